@@ -1,0 +1,719 @@
+"""From click onsets to block-plate impacts, drive phases, ``T_fl`` and branches.
+
+1. **Plate impacts vs bead-bead clicks.**  A landing of the block starts a cascade
+   of clicks lasting a few ms.  Each click carries the spectral centroid of the
+   power it adds (:mod:`acoustics.onsets`): plate collisions ring in the plate's
+   low modes, bead-bead clicks in the beads' higher ones.  The reference centroid
+   of plate collisions is the median over the first clicks of the cascades; a
+   click whose centroid exceeds it by more than ``centroid_ratio`` (default 1.6)
+   while its amplitude is below half the median cascade-opening click, or whose
+   amplitude is below ``min_amplitude_rel`` (default 0.15) of it, is a bead-bead
+   click.
+2. **Impacts.**  The plate clicks are grouped by the project's one chatter rule,
+   :func:`common.impacts.group_impacts` with ``gap_s = 0.1 / f`` by default --
+   the rule the simulation uses -- so measured and simulated ``T_fl`` mean the
+   same thing.
+3. **Timing refinement.**  All impacts of a run ring alike, so their onsets are
+   re-measured against each other: a template (the mean of the aligned impact
+   waveforms) is cross-correlated with each impact (sub-sample peak from an
+   FFT-upsampled correlation), the template re-averaged, three times; the
+   template's own onset (hinge fit on its high-SNR average) fixes the absolute
+   time.  This cancels the per-impact noise of the hinge fit.
+4. **Drive phase.**  From the reference channel (a sinusoid at f fitted per
+   second, its slow phase drift fitted linearly), or -- without one -- fitted
+   from the impacts given f and Gamma: the phase offset for which a completely
+   inelastic block (take-off at ``sin phase = 1/Gamma``) best predicts each
+   landing from the previous one.  Phases are ``omega t + phi`` with the plate
+   at ``z_p = A sin(phase)``.
+5. ``T_fl`` = intervals between impacts (:func:`common.impacts.flight_times`),
+   branches by :func:`common.impacts.find_branches`.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from common.errors import InputError, ParameterError, check_finite
+from common.impacts import ImpactGrouping, detect_period, find_branches, flight_times, group_impacts
+from common.runfolder import G_M_S2, read_experiment
+
+from acoustics.onsets import OnsetParams, Onsets, _sos_cache, _kernels, detect_onsets
+from acoustics.traces import TraceReader, open_trace
+
+log = logging.getLogger(__name__)
+
+PHASE_METHODS = ("auto", "reference", "inelastic-fit", "none")
+
+IMPACT_COLUMNS = {
+    "t_s": "impact time: onset of its first plate collision (s from the first sample)",
+    "phase_rad": "drive phase at the impact, in [0, 2 pi); plate at A sin(phase) (NaN if unknown)",
+    "amplitude": "peak amplitude of its first click (trace unit)",
+    "snr_db": "20 log10(amplitude / noise RMS)",
+    "clicks": "number of clicks (plate and bead-bead) in its cascade",
+    "clipped": "its first click reached the rails",
+}
+
+
+@dataclass
+class FlightTimeResult:
+    """Everything the microphone analysis of one run yields.
+
+    Attributes
+    ----------
+    impacts : DataFrame
+        One row per block-plate impact, columns :data:`IMPACT_COLUMNS`.
+    clicks : DataFrame
+        Every detected click: the onset columns plus ``kind`` (``plate``/``bead``)
+        and ``impact`` (index of the impact whose cascade holds it, -1 if none).
+    flight_times_s : ndarray, shape (K-1,)
+        ``T_fl`` between successive impacts (s).
+    branches_s : ndarray
+        Distinct values ``T_fl`` cycles through (s), :func:`common.impacts.find_branches`.
+    period : int or None
+        Period of the ``T_fl`` series (:func:`common.impacts.detect_period`).
+    sample_rate_hz, duration_s, noise_rms : float
+    frequency_hz, gamma : float or None
+    gap_s, branch_tol_s : float
+        The grouping gap and the branch tolerance used.
+    phase_source : str
+        ``reference``, ``inelastic-fit`` or ``none``.
+    phase_offset_rad : float or None
+        Drive phase at t = 0 (first sample).
+    phase_fit_rms_s : float or None
+        RMS landing-prediction error of the inelastic fit (s).
+    template_onset_s : float or None
+        Onset of the impact template (s after the window start), None if not refined.
+    unit : str
+        Trace unit of the amplitudes.
+    source : str
+        The file analysed.
+    """
+
+    impacts: pd.DataFrame
+    clicks: pd.DataFrame
+    flight_times_s: np.ndarray
+    branches_s: np.ndarray
+    period: int | None
+    sample_rate_hz: float
+    duration_s: float
+    noise_rms: float
+    frequency_hz: float | None
+    gamma: float | None
+    gap_s: float
+    branch_tol_s: float
+    phase_source: str
+    phase_offset_rad: float | None = None
+    phase_fit_rms_s: float | None = None
+    template_onset_s: float | None = None
+    unit: str = ""
+    source: str = ""
+    params: dict = field(default_factory=dict, repr=False)
+
+    def __repr__(self):
+        return (f"FlightTimeResult({len(self.impacts)} impacts, {len(self.clicks)} clicks, "
+                f"T_fl mean {self.flight_time_mean_s * 1e3:.3f} ms, "
+                f"branches {np.round(self.branches_s * 1e3, 3).tolist()} ms)")
+
+    @property
+    def flight_time_mean_s(self) -> float:
+        t = self.flight_times_s
+        return float(np.mean(t)) if t.size else float("nan")
+
+    @property
+    def flight_time_std_s(self) -> float:
+        t = self.flight_times_s
+        return float(np.std(t, ddof=1)) if t.size > 1 else float("nan")
+
+    def summary(self) -> str:
+        lines = [
+            "[trace]",
+            f"  source           {self.source}",
+            f"  sample_rate_hz   {self.sample_rate_hz:g}",
+            f"  duration_s       {self.duration_s:.4f}",
+            f"  noise_rms        {self.noise_rms:.4g} {self.unit}",
+            "[impacts]",
+            f"  clicks           {len(self.clicks)}",
+            f"  impacts          {len(self.impacts)}",
+            f"  gap_s            {self.gap_s:.6g}",
+            f"  phase_source     {self.phase_source}",
+        ]
+        if self.phase_offset_rad is not None:
+            lines.append(f"  phase_offset_rad {self.phase_offset_rad:.4f}")
+        if len(self.impacts) and self.phase_source != "none":
+            ph = self.impacts["phase_rad"].to_numpy()
+            lines.append(f"  phase mean (rad) {float(np.angle(np.mean(np.exp(1j * ph)))) % (2 * np.pi):.4f}")
+        lines += [
+            "[flight times]",
+            f"  gamma            {self.gamma:.4f}" if self.gamma is not None else "  gamma            -",
+            f"  T_fl mean (s)    {self.flight_time_mean_s:.6f}",
+            f"  T_fl std (s)     {self.flight_time_std_s:.6f}",
+            f"  period           {self.period if self.period is not None else '-'}",
+            f"  branches_s       {[round(float(b), 6) for b in self.branches_s]}",
+        ]
+        return "\n".join(lines)
+
+    def to_frame(self) -> pd.DataFrame:
+        """The impacts with their following flight time (``t_fl_s``, NaN for the last)."""
+        df = self.impacts.copy()
+        t = np.full(len(df), np.nan)
+        t[: self.flight_times_s.size] = self.flight_times_s
+        df["t_fl_s"] = t
+        return df
+
+    def to_dict(self) -> dict:
+        """The ``--json`` object."""
+        return {
+            "source": self.source, "sample_rate_hz": self.sample_rate_hz,
+            "duration_s": self.duration_s, "unit": self.unit, "noise_rms": self.noise_rms,
+            "clicks": len(self.clicks), "impacts": len(self.impacts),
+            "frequency_hz": self.frequency_hz, "gamma": self.gamma, "gap_s": self.gap_s,
+            "flight_time_mean_s": self.flight_time_mean_s,
+            "flight_time_std_s": self.flight_time_std_s,
+            "flight_times_s": self.flight_times_s, "branches_s": self.branches_s,
+            "branch_tol_s": self.branch_tol_s, "period": self.period,
+            "phase_source": self.phase_source, "phase_offset_rad": self.phase_offset_rad,
+            "phase_fit_rms_s": self.phase_fit_rms_s, "impact_times_s": self.impacts["t_s"].to_numpy(),
+            "impact_phases_rad": self.impacts["phase_rad"].to_numpy(),
+        }
+
+
+# --------------------------------------------------------------------------------------
+# classification and grouping
+# --------------------------------------------------------------------------------------
+def classify_clicks(clicks: pd.DataFrame, gap_s: float, *, centroid_ratio: float = 1.6,
+                    min_amplitude_rel: float = 0.15) -> np.ndarray:
+    """``'plate'`` or ``'bead'`` for each click (see the module docstring, step 1).
+
+    Parameters
+    ----------
+    clicks : DataFrame
+        Onset table (``t_s``, ``amplitude``, ``centroid_hz``), sorted by time.
+    gap_s : float
+        The chatter-grouping gap (s).
+
+    Returns
+    -------
+    ndarray of str, shape (len(clicks),)
+    """
+    n = len(clicks)
+    kind = np.full(n, "plate", dtype=object)
+    if n == 0:
+        return kind.astype(str)
+    t = clicks["t_s"].to_numpy()
+    firsts = group_impacts(t, gap_s)
+    cen = clicks["centroid_hz"].to_numpy()
+    amp = clicks["amplitude"].to_numpy()
+    c_ref = np.nanmedian(cen[firsts]) if np.any(np.isfinite(cen[firsts])) else np.nan
+    a_ref = np.median(amp[firsts])
+    if np.isfinite(c_ref):
+        # high-pitched *and* weaker than a landing: a plate click's centroid window can
+        # hold the first bead-bead clicks of its own cascade, so pitch alone is not enough
+        kind[np.isfinite(cen) & (cen > centroid_ratio * c_ref) & (amp < 0.5 * a_ref)] = "bead"
+    kind[amp < min_amplitude_rel * a_ref] = "bead"
+    return kind.astype(str)
+
+
+# --------------------------------------------------------------------------------------
+# template refinement of impact onsets
+# --------------------------------------------------------------------------------------
+def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndarray, *,
+                        highpass_hz: float = 1000.0, pre_s: float = 0.5e-3,
+                        post_s: float = 1.0e-3, search_s: float = 0.1e-3, iterations: int = 3,
+                        params: OnsetParams | None = None, engine: str = "auto"
+                        ) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """Re-time impacts against their common template (module docstring, step 3).
+
+    Parameters
+    ----------
+    get : callable ``(start, stop) -> ndarray``
+        Raw samples of the microphone channel.
+    n_samples : int
+    sample_rate_hz : float
+    t_s : ndarray, shape (K,)
+        First-pass onsets (s from the first sample).
+
+    Returns
+    -------
+    t_refined_s : ndarray, shape (K,)
+    template : ndarray
+        The mean impact waveform (high-passed), starting ``pre_s`` before its onset.
+    template_onset_s : float or None
+        Onset within the template (s); None when fewer than 3 impacts.
+    """
+    from scipy.signal import sosfilt
+    fs = sample_rate_hz
+    t = np.asarray(t_s, float).copy()
+    k_imp = t.size
+    pre = int(round(pre_s * fs))
+    post = int(round(post_s * fs))
+    lead = 256  # samples of conditioning before each window (causal high-pass settles)
+    L = pre + post
+    if k_imp < 3:
+        return t, np.zeros(0), None
+    sos = _sos_cache(fs, highpass_hz)
+    # windows of the causally high-passed signal, starting at the rounded onset - pre
+    starts = np.round(t * fs).astype(np.int64) - pre
+    ok = (starts - lead >= 0) & (starts + L + 2 * int(search_s * fs) + 8 <= n_samples)
+    R = max(1, int(round(search_s * fs)))
+    wins = np.zeros((k_imp, L + 2 * R))
+    for i in np.flatnonzero(ok):
+        a = starts[i] - R - lead
+        raw = get(a, a + lead + L + 2 * R)
+        y = sosfilt(sos, raw - raw[:lead].mean())[lead:]
+        wins[i] = y
+    amp = np.max(np.abs(wins[:, R:R + L]), axis=1)
+    good = ok & (amp > 0)
+    if good.sum() < 3:
+        return t, np.zeros(0), None
+    wins[good] /= amp[good, None]
+    shift = np.zeros(k_imp)  # sub-sample shift of each window relative to its start (samples)
+    up = 16
+    nfft = 1 << int(np.ceil(np.log2(2 * (L + 2 * R))))
+    freqs = np.fft.rfftfreq(nfft)
+    spec = np.fft.rfft(wins, nfft, axis=1)
+    for it in range(iterations):
+        # template: mean of windows shifted back by their lag
+        aligned = np.fft.irfft(spec[good] * np.exp(2j * np.pi * freqs * shift[good, None]),
+                               nfft, axis=1)[:, R:R + L]
+        template = aligned.mean(axis=0)
+        tspec = np.fft.rfft(template, nfft)
+        # correlation of each window with the template, upsampled
+        cross = spec * np.conj(tspec)
+        ncc = nfft * up
+        cc = np.fft.irfft(cross, ncc, axis=1) * up
+        lags = np.arange(ncc)
+        lags = np.where(lags > ncc // 2, lags - ncc, lags) / up  # samples
+        allowed = (lags >= 0) & (lags <= 2 * R)
+        cc_a = np.where(allowed[None, :], cc, -np.inf)
+        best = np.argmax(cc_a, axis=1)
+        new = lags[best].astype(float)
+        # parabola through the upsampled peak
+        for i in np.flatnonzero(good):
+            b = best[i]
+            y0, y1, y2 = cc[i, (b - 1) % ncc], cc[i, b], cc[i, (b + 1) % ncc]
+            den = y0 - 2 * y1 + y2
+            if den < 0:
+                new[i] += 0.5 * (y0 - y2) / den / up
+        shift = np.where(good, new - R, 0.0)
+    aligned = np.fft.irfft(spec[good] * np.exp(2j * np.pi * freqs * shift[good, None]),
+                           nfft, axis=1)[:, R:R + L]
+    template = aligned.mean(axis=0)
+    # the template's onset: AIC + hinge fit on its (high-SNR) samples
+    p = params or OnsetParams()
+    k = _kernels(engine)
+    kk = k["aic"](np.ascontiguousarray(template[: pre + post // 2]), max(2, pre // 2),
+                  min(pre + post // 2 - 2, pre + int(0.1e-3 * fs)))
+    hp = max(4, int(round(p.pre_s * fs)))
+    po = max(2, int(round(p.post_s * fs)))
+    f0, f1 = kk - hp, kk + po + 1
+    if f0 < 0:
+        f0 = 0
+    seg = np.ascontiguousarray(template[f0:f1])
+    coef = np.zeros(3 + p.rise_order)
+    t_on = f0 + k["hinge"](seg, np.ones(seg.size), float(kk - f0 - 2), float(kk - f0 + 1.5), 0.05,
+                           3, p.rise_order, coef)
+    t_new = t.copy()
+    t_new[good] = (starts[good] + shift[good] + t_on) / fs
+    return t_new, template, t_on / fs
+
+
+# --------------------------------------------------------------------------------------
+# drive phase
+# --------------------------------------------------------------------------------------
+def fit_reference_phase(get, n_samples: int, sample_rate_hz: float, frequency_hz: float,
+                        *, block_s: float = 1.0) -> tuple[float, float]:
+    """Phase of the drive reference ``d(t) = R sin(2 pi f t + phi(t))``.
+
+    Fits a sinusoid at f (plus offset) to each ``block_s`` of the reference channel,
+    then ``phi(t) = phi0 + 2 pi df t`` to the unwrapped block phases.
+
+    Returns
+    -------
+    phi0_rad : float
+        Phase at t = 0 (first sample).
+    df_hz : float
+        Frequency correction (the drive ran at ``f + df``).
+    """
+    fs = sample_rate_hz
+    w = 2 * np.pi * frequency_hz
+    nb = max(int(block_s * fs), int(2 * fs / frequency_hz))
+    tm, ph, wt = [], [], []
+    for a in range(0, n_samples, nb):
+        d = get(a, min(n_samples, a + nb))
+        if d.size < fs / frequency_hz:
+            continue
+        tt = (a + np.arange(d.size)) / fs
+        m = np.column_stack([np.sin(w * tt), np.cos(w * tt), np.ones(d.size)])
+        c, *_ = np.linalg.lstsq(m, d, rcond=None)
+        amp = math.hypot(c[0], c[1])
+        if amp <= 0:
+            continue
+        tm.append(tt.mean()); ph.append(math.atan2(c[1], c[0])); wt.append(amp)
+    if not tm:
+        raise InputError("drive reference channel: too short for one period of the drive")
+    if max(wt) < 1e-6:
+        raise InputError("drive reference channel: no signal at the drive frequency")
+    ph = np.unwrap(np.asarray(ph))
+    tm = np.asarray(tm)
+    if tm.size >= 2:
+        slope, phi0 = np.polyfit(tm, ph, 1)
+    else:
+        slope, phi0 = 0.0, ph[0]
+    return float(phi0 % (2 * np.pi)), float(slope / (2 * np.pi))
+
+
+def _inelastic_next(t_land, omega, gamma, phi0):
+    """Predicted next landing of a completely inelastic block after each landing.
+
+    Vectorised over ``t_land`` (s); the plate is at ``A sin(omega t + phi0)`` with
+    ``A = gamma g / omega^2``.
+    """
+    a = gamma * G_M_S2 / omega ** 2
+    ph_off = math.asin(1.0 / gamma)
+    ph = (omega * t_land + phi0) % (2 * np.pi)
+    stuck = np.sin(ph) <= 1.0 / gamma
+    t_off = np.where(stuck, t_land + ((ph_off - ph) % (2 * np.pi)) / omega, t_land)
+    z0 = a * np.sin(omega * t_off + phi0)
+    v0 = a * omega * np.cos(omega * t_off + phi0)
+    # march to the first crossing, then bisect
+    dt = (2 * np.pi / omega) / 256
+    tau = np.full(t_land.shape, dt)
+    h = lambda tt: z0 + v0 * tt - 0.5 * G_M_S2 * tt ** 2 - a * np.sin(omega * (t_off + tt) + phi0)
+    active = np.ones(t_land.shape, bool)
+    for _ in range(256 * 6):
+        hv = h(tau)
+        active = hv > 0
+        if not active.any():
+            break
+        tau = np.where(active, tau + dt, tau)
+    lo, hi = tau - dt, tau
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        pos = h(mid) > 0
+        lo = np.where(pos, mid, lo)
+        hi = np.where(pos, hi, mid)
+    return t_off + 0.5 * (lo + hi)
+
+
+def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: float,
+                        *, max_impacts: int = 60) -> tuple[float, float]:
+    """Drive phase at t = 0 from the impacts alone, by the completely inelastic block.
+
+    Returns ``(phi0_rad, rms_s)``: the phase offset minimising the RMS error of each
+    landing predicted from the previous one, and that RMS (s).  Meaningful for a
+    condensed block (low restitution); the RMS tells how well the model fits.
+    """
+    t = np.asarray(impact_times_s, float)[: max_impacts + 1]
+    if t.size < 3:
+        raise ParameterError("impact_times_s: need at least 3 impacts to fit the drive phase")
+    if not gamma > 1:
+        raise ParameterError(f"gamma: the inelastic phase fit needs Gamma > 1, got {gamma:.4g}")
+    w = 2 * np.pi * frequency_hz
+    obs = t[1:]
+
+    def cost(phi):
+        pred = _inelastic_next(t[:-1], w, gamma, phi)
+        e = pred - obs
+        return float(np.sqrt(np.mean(e * e)))
+
+    grid = np.linspace(0, 2 * np.pi, 73)[:-1]
+    costs = np.array([cost(g) for g in grid])
+    b = grid[int(np.argmin(costs))]
+    lo, hi = b - 2 * np.pi / 72, b + 2 * np.pi / 72
+    gr = (math.sqrt(5) - 1) / 2
+    c, d = hi - gr * (hi - lo), lo + gr * (hi - lo)
+    fc, fd = cost(c), cost(d)
+    for _ in range(40):
+        if fc < fd:
+            hi, d, fd = d, c, fc
+            c = hi - gr * (hi - lo)
+            fc = cost(c)
+        else:
+            lo, c, fc = c, d, fd
+            d = lo + gr * (hi - lo)
+            fd = cost(d)
+    phi = 0.5 * (lo + hi)
+    return float(phi % (2 * np.pi)), cost(phi)
+
+
+# --------------------------------------------------------------------------------------
+# the analysis of one trace / run
+# --------------------------------------------------------------------------------------
+def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
+                  gamma: float | None = None, channel: int = 0, drive_channel: int | None = None,
+                  gap_s: float | None = None, branch_tol_s: float | None = None,
+                  phase: str = "auto", refine: bool = True, params: OnsetParams | None = None,
+                  centroid_ratio: float = 1.6, min_amplitude_rel: float = 0.15,
+                  engine: str = "auto", progress: bool = False,
+                  chunk_samples: int = 1 << 20) -> FlightTimeResult:
+    """Impacts, drive phases, ``T_fl`` and branches of one microphone trace.
+
+    Parameters
+    ----------
+    trace : TraceReader
+        From :func:`acoustics.traces.open_trace`.
+    frequency_hz : float, optional
+        Drive frequency f (Hz); needed for the default gap ``0.1/f`` and for phases.
+    gamma : float, optional
+        ``A omega^2 / g``; needed by ``phase='inelastic-fit'``.
+    channel, drive_channel : int
+        Microphone channel; drive-reference channel (optional).
+    gap_s : float, optional
+        Chatter-grouping gap (s); default ``0.1 / frequency_hz``.
+    branch_tol_s : float, optional
+        Tolerance of :func:`common.impacts.find_branches` (s); default ``0.01 / f``
+        (1 % of the period), or 0.5 ms without f.
+    phase : {'auto', 'reference', 'inelastic-fit', 'none'}
+        ``'auto'``: the reference channel when there is one, else the inelastic fit
+        when f and Gamma > 1 are known, else none.
+    refine : bool
+        Template refinement of impact times (step 3).
+    params : OnsetParams, optional
+    centroid_ratio, min_amplitude_rel : float
+        Classification thresholds (step 1).
+    engine : {'auto', 'numba', 'python'}
+    progress : bool
+        tqdm progress bar.
+    chunk_samples : int
+        Block size of the streamed analysis.
+
+    Returns
+    -------
+    FlightTimeResult
+    """
+    if not isinstance(trace, TraceReader):
+        raise ParameterError(f"trace: expected a TraceReader (acoustics.open_trace), got "
+                             f"{type(trace).__name__}")
+    if phase not in PHASE_METHODS:
+        raise ParameterError(f"phase: expected one of {', '.join(map(repr, PHASE_METHODS))}, "
+                             f"got {phase!r}")
+    if frequency_hz is not None:
+        frequency_hz = check_finite("frequency_hz", frequency_hz, lo=0, lo_open=True, unit="Hz")
+    if gamma is not None:
+        gamma = check_finite("gamma", gamma, lo=0)
+    for name, ch in (("channel", channel), ("drive_channel", drive_channel)):
+        if ch is not None and not (isinstance(ch, (int, np.integer)) and 0 <= ch < trace.n_channels):
+            raise ParameterError(f"{name}: {trace.path} has channels 0..{trace.n_channels - 1}, "
+                                 f"got {ch!r}")
+    if drive_channel is not None and drive_channel == channel:
+        raise ParameterError(f"drive_channel: must differ from the microphone channel {channel}")
+    if gap_s is None:
+        if frequency_hz is None:
+            raise ParameterError("gap_s: give the chatter gap or the drive frequency_hz")
+        gap_s = ImpactGrouping.for_drive(frequency_hz).gap_s
+    gap_s = check_finite("gap_s", gap_s, lo=0, lo_open=True, unit="s")
+    if branch_tol_s is None:
+        branch_tol_s = 0.01 / frequency_hz if frequency_hz else 0.5e-3
+    branch_tol_s = check_finite("branch_tol_s", branch_tol_s, lo=0, lo_open=True, unit="s")
+    check_finite("centroid_ratio", centroid_ratio, lo=1)
+    check_finite("min_amplitude_rel", min_amplitude_rel, lo=0, hi=1)
+    if phase == "reference" and drive_channel is None:
+        raise ParameterError("phase='reference' needs a drive_channel")
+    if phase == "inelastic-fit" and (frequency_hz is None or gamma is None or gamma <= 1):
+        raise ParameterError("phase='inelastic-fit' needs frequency_hz and gamma > 1")
+    fs = trace.sample_rate_hz
+    on = detect_onsets((trace, channel), fs, params=params, engine=engine, progress=progress,
+                       chunk_samples=chunk_samples)
+    clicks = on.to_frame()
+    kind = classify_clicks(clicks, gap_s, centroid_ratio=centroid_ratio,
+                           min_amplitude_rel=min_amplitude_rel)
+    clicks["kind"] = kind
+    plate_idx = np.flatnonzero(kind == "plate")
+    first_plate = plate_idx[group_impacts(clicks["t_s"].to_numpy()[plate_idx], gap_s)]
+    t_imp = clicks["t_s"].to_numpy()[first_plate]
+    # cascade membership: each click to the last impact at or before it, within the gap chain
+    owner = np.full(len(clicks), -1, dtype=np.int64)
+    if len(first_plate):
+        tt = clicks["t_s"].to_numpy()
+        j = np.searchsorted(t_imp, tt, side="right") - 1
+        # a click belongs to the impact if it is chained to it by gaps < gap_s
+        chain_start = np.zeros(len(clicks), dtype=np.int64)
+        starts = group_impacts(tt, gap_s)
+        chain_start[starts] = 1
+        chain_id = np.cumsum(chain_start) - 1
+        imp_chain = chain_id[first_plate]
+        ok = (j >= 0)
+        owner[ok] = np.where(chain_id[ok] == imp_chain[j[ok]], j[ok], -1)
+    clicks["impact"] = owner
+    get = lambda a, b: trace.read(a, b)[:, channel]
+    template_onset = None
+    if refine and t_imp.size >= 3:
+        t_imp, _, template_onset = refine_impact_times(get, trace.n_samples, fs, t_imp,
+                                                       highpass_hz=on.params.highpass_hz,
+                                                       params=on.params, engine=engine)
+    n_clicks = np.bincount(owner[owner >= 0], minlength=t_imp.size) if t_imp.size else np.zeros(0, int)
+    impacts = pd.DataFrame({
+        "t_s": t_imp,
+        "phase_rad": np.full(t_imp.size, np.nan),
+        "amplitude": clicks["amplitude"].to_numpy()[first_plate],
+        "snr_db": clicks["snr_db"].to_numpy()[first_plate],
+        "clicks": n_clicks.astype(np.int64),
+        "clipped": clicks["clipped"].to_numpy()[first_plate],
+    })
+    # drive phase
+    phase_source, phi0, fit_rms = "none", None, None
+    if phase == "auto":
+        phase = ("reference" if drive_channel is not None else
+                 "inelastic-fit" if (frequency_hz and gamma and gamma > 1 and t_imp.size >= 3)
+                 else "none")
+    if phase != "none" and frequency_hz is None:
+        raise ParameterError("frequency_hz: needed for drive phases")
+    if phase == "reference":
+        dget = lambda a, b: trace.read(a, b)[:, drive_channel]
+        phi0, df = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz)
+        impacts["phase_rad"] = (2 * np.pi * (frequency_hz + df) * t_imp + phi0) % (2 * np.pi)
+        phase_source = "reference"
+    elif phase == "inelastic-fit" and t_imp.size >= 3:
+        phi0, fit_rms = fit_inelastic_phase(t_imp, frequency_hz, gamma)
+        impacts["phase_rad"] = (2 * np.pi * frequency_hz * t_imp + phi0) % (2 * np.pi)
+        phase_source = "inelastic-fit"
+    tfl = flight_times(t_imp)
+    branches = find_branches(tfl, branch_tol_s) if tfl.size else np.zeros(0)
+    period = detect_period(tfl, branch_tol_s) if tfl.size else None
+    return FlightTimeResult(
+        impacts=impacts, clicks=clicks, flight_times_s=tfl, branches_s=np.asarray(branches),
+        period=period, sample_rate_hz=fs, duration_s=trace.duration_s, noise_rms=on.noise_rms,
+        frequency_hz=frequency_hz, gamma=gamma, gap_s=gap_s, branch_tol_s=branch_tol_s,
+        phase_source=phase_source, phase_offset_rad=phi0, phase_fit_rms_s=fit_rms,
+        template_onset_s=template_onset, unit=trace.unit, source=str(trace.path),
+        params={"onsets": on.params.__dict__, "centroid_ratio": centroid_ratio,
+                "min_amplitude_rel": min_amplitude_rel, "refine": refine})
+
+
+def analyse_run(folder: str | Path, **kwargs) -> FlightTimeResult:
+    """:func:`analyse_trace` on a run folder (``experiment.toml`` + ``mic.wav``/``mic.csv``).
+
+    Frequency, Gamma, the channels and (for CSV) the sample rate come from
+    ``experiment.toml``; keyword arguments override the analysis settings.
+
+    Raises
+    ------
+    InputError
+        No microphone trace in the folder, or a bad trace or ``experiment.toml``.
+    """
+    exp = read_experiment(folder)
+    if exp.mic_path is None:
+        raise InputError(f"{Path(folder)}: no microphone trace (expected mic.wav or mic.csv)")
+    trace = open_trace(exp.mic_path, sample_rate_hz=exp.sample_rate_hz)
+    kwargs.setdefault("frequency_hz", exp.frequency_hz)
+    kwargs.setdefault("gamma", exp.gamma)
+    kwargs.setdefault("channel", exp.channel if exp.channel is not None else 0)
+    kwargs.setdefault("drive_channel", exp.drive_channel)
+    for name in ("channel", "drive_channel"):
+        ch = kwargs[name]
+        if ch is not None and ch >= trace.n_channels:
+            raise InputError(f"{exp.folder / 'experiment.toml'}: microphone.{name} = {ch}, but "
+                             f"{exp.mic_path} has {trace.n_channels} channel(s)")
+    return analyse_trace(trace, **kwargs)
+
+
+# --------------------------------------------------------------------------------------
+# bifurcation diagram across runs
+# --------------------------------------------------------------------------------------
+def bifurcation_diagram(results) -> pd.DataFrame:
+    """Points of a bifurcation diagram: one row per (run, branch).
+
+    Parameters
+    ----------
+    results : iterable of FlightTimeResult
+        Runs with ``gamma`` known.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``gamma``, ``branch_s``, ``period`` (-1 when none), ``source``.
+    """
+    rows = []
+    for r in results:
+        if r.gamma is None:
+            raise ParameterError(f"{r.source}: Gamma unknown; cannot place it in the diagram")
+        for b in r.branches_s:
+            rows.append((r.gamma, float(b), r.period if r.period is not None else -1, r.source))
+    return pd.DataFrame(rows, columns=["gamma", "branch_s", "period", "source"]).sort_values(
+        ["gamma", "branch_s"], kind="stable").reset_index(drop=True)
+
+
+def plot_bifurcation(diagram: pd.DataFrame, path: str | Path, *, frequency_hz: float | None = None):
+    """Save ``T_fl`` (or ``T_fl f``) against Gamma as a PNG (atomically)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from common.tables import atomic_path
+    fig, ax = plt.subplots(figsize=(6, 4))
+    y = diagram["branch_s"] * (frequency_hz if frequency_hz else 1e3)
+    ax.plot(diagram["gamma"], y, "k.", ms=4)
+    ax.set_xlabel("Γ = Aω²/g")
+    ax.set_ylabel("T_fl · f" if frequency_hz else "T_fl (ms)")
+    ax.set_title("bifurcation diagram of the flight time")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_trace(trace: TraceReader, result: FlightTimeResult, path: str | Path, *,
+               channel: int = 0, max_points: int = 20000, zoom_impacts: int = 3) -> Path:
+    """PNG of the trace (min/max envelope, bounded memory) with the impacts marked.
+
+    Top: the whole trace, impacts as red ticks, bead-bead clicks grey; bottom: a
+    zoom on the first ``zoom_impacts`` impacts' cascades.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from common.tables import atomic_path
+    n = trace.n_samples
+    fs = trace.sample_rate_hz
+    bins = max(1, int(math.ceil(n / (max_points // 2))))
+    mins, maxs, tb = [], [], []
+    step = bins * max(1, (1 << 20) // bins)
+    for a in range(0, n, step):
+        x = trace.read(a, min(n, a + step))[:, channel]
+        m = x.size // bins
+        if m == 0:
+            continue
+        xb = x[: m * bins].reshape(m, bins)
+        mins.append(xb.min(axis=1)); maxs.append(xb.max(axis=1))
+        tb.append((a + bins * np.arange(m) + bins / 2) / fs)
+    fig, axes = plt.subplots(2, 1, figsize=(11, 6))
+    ax = axes[0]
+    if tb:
+        t = np.concatenate(tb)
+        ax.fill_between(t, np.concatenate(mins), np.concatenate(maxs), color="tab:blue", lw=0)
+    ti = result.impacts["t_s"].to_numpy()
+    bead = result.clicks.loc[result.clicks["kind"] == "bead", "t_s"].to_numpy()
+    ymax = max(abs(np.concatenate(maxs)).max(), abs(np.concatenate(mins)).max()) if tb else 1.0
+    ax.vlines(bead, -ymax, ymax, color="0.6", lw=0.4, label=f"bead-bead clicks ({bead.size})")
+    ax.vlines(ti, -ymax, ymax, color="tab:red", lw=0.7, label=f"plate impacts ({ti.size})")
+    ax.set_xlabel("t (s)"); ax.set_ylabel(f"signal ({trace.unit})")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"{Path(result.source).name}: T_fl mean {result.flight_time_mean_s * 1e3:.3f} ms, "
+                 f"branches {np.round(result.branches_s * 1e3, 2).tolist()} ms")
+    ax = axes[1]
+    if ti.size:
+        a = max(0, int((ti[0] - 2e-3) * fs))
+        last = ti[min(zoom_impacts, ti.size) - 1]
+        b = min(n, int((last + 6e-3) * fs))
+        b = min(b, a + int(0.5 * fs))
+        x = trace.read(a, b)[:, channel]
+        tt = (a + np.arange(x.size)) / fs
+        ax.plot(tt * 1e3, x, lw=0.5)
+        sel = (result.clicks["t_s"] >= tt[0]) & (result.clicks["t_s"] <= tt[-1])
+        for tc, kd in zip(result.clicks.loc[sel, "t_s"], result.clicks.loc[sel, "kind"]):
+            ax.axvline(tc * 1e3, color="tab:red" if kd == "plate" else "0.5", lw=0.6,
+                       ls="-" if kd == "plate" else ":")
+        for tc in ti[(ti >= tt[0]) & (ti <= tt[-1])]:
+            ax.axvline(tc * 1e3, color="tab:red", lw=1.5)
+        ax.set_xlabel("t (ms)"); ax.set_ylabel(f"signal ({trace.unit})")
+        ax.set_title("zoom: impacts (thick red), plate clicks (red), bead-bead clicks (dotted)")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    return Path(path)

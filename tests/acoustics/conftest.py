@@ -1,0 +1,41 @@
+"""Shared fixtures of the acoustics tests: small synthetic runs with known answers."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from acoustics.synthetic import block_collisions, synthesize_trace
+
+F_HZ = 25.0
+GAMMA = 4.1  # period 2 for the completely inelastic block
+A_MM = GAMMA * 9.81 / (2 * math.pi * F_HZ) ** 2 * 1e3
+
+
+@pytest.fixture(scope="session")
+def period2_trace():
+    """2.5 s of a period-2 run at 20 dB, with in-flight bead clicks and a drive channel."""
+    rng = np.random.default_rng(11)
+    log = block_collisions(F_HZ, A_MM, 2.5, inflight_clicks=0.5, drive_phase_rad=0.7, rng=rng)
+    return synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ,
+                            amplitude_mm=A_MM, snr_db=20.0, drive_phase_rad=0.7, rng=rng)
+
+
+def match(detected: np.ndarray, truth: np.ndarray, tol_s: float = 0.5e-3):
+    """Pair detections with true times (nearest within ``tol_s``): errors, missed, false."""
+    detected = np.sort(np.asarray(detected))
+    truth = np.sort(np.asarray(truth))
+    err, used = [], np.zeros(detected.size, bool)
+    missed = 0
+    for t in truth:
+        if detected.size == 0:
+            missed += 1
+            continue
+        j = int(np.argmin(np.abs(detected - t)))
+        if abs(detected[j] - t) <= tol_s and not used[j]:
+            used[j] = True
+            err.append(detected[j] - t)
+        else:
+            missed += 1
+    return np.asarray(err), missed, int((~used).sum())

@@ -1,0 +1,74 @@
+"""beadcol audio: the CLI contract (JSON keys, outputs, exit codes, nothing partial)."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fitting.cli import main
+
+DEMO = Path(__file__).resolve().parents[2] / "data" / "demo" / "aluminium_mic"
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    from acoustics.synthetic import make_demo_run
+    d = tmp_path_factory.mktemp("run")
+    make_demo_run(d, duration_s=1.5, seed=5)
+    return d
+
+
+def test_json_and_outputs(small_run, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["audio", str(small_run), "--out", str(out), "--json", "-q"]) == 0
+    d = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for k in ("sample_rate_hz", "duration_s", "impacts", "flight_time_mean_s",
+              "flight_time_std_s", "flight_times_s", "branches_s"):
+        assert k in d
+    truth = json.loads((small_run / "truth.json").read_text())
+    assert d["impacts"] == truth["impacts"]
+    np.testing.assert_allclose(d["branches_s"], truth["branches_s"], atol=20e-6)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["clicks.parquet", "flight_times.parquet", "impacts.parquet",
+                     "summary.json", "trace.png"]
+
+
+def test_demo_folder_is_shipped_and_small():
+    assert (DEMO / "experiment.toml").is_file() and (DEMO / "mic.wav").is_file()
+    assert sum(p.stat().st_size for p in DEMO.iterdir()) < 3e6
+
+
+def test_missing_folder(tmp_path, capsys):
+    assert main(["audio", str(tmp_path / "nope"), "--json"]) == 1
+    err = capsys.readouterr().err
+    assert "nope: not a run folder" in err and len(err.strip().splitlines()) == 1
+
+
+def test_truncated_wav_names_file_and_writes_nothing(small_run, tmp_path, capsys):
+    bad = tmp_path / "bad"
+    shutil.copytree(small_run, bad)
+    raw = (bad / "mic.wav").read_bytes()
+    (bad / "mic.wav").write_bytes(raw[: len(raw) // 3])
+    out = tmp_path / "out"
+    assert main(["audio", str(bad), "--out", str(out)]) == 1
+    assert "mic.wav: truncated" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_bad_option_exit_2(small_run, capsys):
+    assert main(["audio", str(small_run), "--gap-s", "-1", "-q"]) == 2
+    assert "gap_s: expected a value > 0" in capsys.readouterr().err
+
+
+def test_csv_run(small_run, tmp_path, capsys):
+    from acoustics.synthetic import make_demo_run
+    d = tmp_path / "csvrun"
+    tr = make_demo_run(d, duration_s=1.0, seed=6)
+    (d / "mic.wav").unlink()
+    tr.write_run(d, fmt="csv")
+    assert main(["audio", str(d), "--json", "-q"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["impacts"] == int(tr.truth["impact"].sum())

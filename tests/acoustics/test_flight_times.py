@@ -1,0 +1,116 @@
+"""acoustics.flight_times: impacts, classification, phases, T_fl, branches vs ground truth."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acoustics import analyse_run, bifurcation_diagram, fit_inelastic_phase, open_trace
+from acoustics.flight_times import analyse_trace
+from acoustics.synthetic import inelastic_block_landings
+from common.errors import InputError, ParameterError
+from common.impacts import find_branches
+
+from .conftest import A_MM, F_HZ, GAMMA, match
+
+
+@pytest.fixture(scope="module")
+def run_dir(period2_trace, tmp_path_factory):
+    return period2_trace.write_run(tmp_path_factory.mktemp("run"))
+
+
+@pytest.fixture(scope="module")
+def result(run_dir):
+    return analyse_run(run_dir)
+
+
+def test_impacts_at_20db(result, period2_trace):
+    err, missed, false = match(result.impacts["t_s"], period2_trace.impact_onsets_s)
+    assert missed == 0 and false == 0
+    # impact-to-impact timing (what T_fl sees): jitter about the common offset
+    assert np.std(err) < 10e-6
+    # the common offset (contact ramp + microphone group delay) stays below one sample
+    assert abs(np.median(err)) < 20e-6
+
+
+def test_flight_times_and_branches(result, period2_trace):
+    true = period2_trace.flight_times_s
+    assert result.flight_times_s.size == true.size
+    assert np.sqrt(np.mean((result.flight_times_s - true) ** 2)) < 10e-6
+    assert result.period == 2
+    np.testing.assert_allclose(result.branches_s, find_branches(true, result.branch_tol_s),
+                               atol=5e-6)
+
+
+def test_in_flight_bead_clicks_are_not_impacts(tmp_path):
+    """At 50 dB and 16 bits the weak mid-flight bead-bead clicks are detected -- and must
+    not count as impacts.  (On an 8-bit scope they sit at 1-2 LSB and are lost.)"""
+    from acoustics.synthetic import block_collisions, synthesize_trace
+    rng = np.random.default_rng(12)
+    log = block_collisions(F_HZ, A_MM, 1.5, inflight_clicks=2.0, rng=rng)
+    loud = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ,
+                            amplitude_mm=A_MM, snr_db=50.0, bits=16, rng=rng)
+    r = analyse_run(loud.write_run(tmp_path, bits=16))
+    imp = loud.impact_onsets_s
+    far = np.array([abs(imp - t).min() > 4e-3 for t in r.clicks["t_s"]])
+    kinds = r.clicks["kind"].to_numpy()[far]
+    assert kinds.size > 0, "the fixture should produce detectable in-flight clicks"
+    assert np.all(kinds == "bead")
+    _, missed, false = match(r.impacts["t_s"], imp)
+    assert missed == 0 and false == 0
+
+
+def test_reference_phase(result, period2_trace):
+    tr = period2_trace
+    expected = (tr.drive_phase_rad + 2 * np.pi * tr.frequency_hz * tr.t0_s) % (2 * np.pi)
+    assert result.phase_source == "reference"
+    assert abs(np.angle(np.exp(1j * (result.phase_offset_rad - expected)))) < 2e-3
+    ph = (2 * np.pi * F_HZ * period2_trace.impact_onsets_s + expected) % (2 * np.pi)
+    d = np.angle(np.exp(1j * (result.impacts["phase_rad"].to_numpy() - ph)))
+    assert np.max(np.abs(d)) < 2 * np.pi * F_HZ * 50e-6
+
+
+def test_inelastic_phase_fit_exact():
+    t, _ = inelastic_block_landings(F_HZ, A_MM, 1.5, drive_phase_rad=2.2)
+    phi, rms = fit_inelastic_phase(t, F_HZ, GAMMA)
+    assert abs(np.angle(np.exp(1j * (phi - 2.2)))) < 1e-6 and rms < 1e-9
+
+
+def test_inelastic_phase_from_trace(run_dir, period2_trace):
+    r = analyse_run(run_dir, drive_channel=None)
+    tr = period2_trace
+    expected = (tr.drive_phase_rad + 2 * np.pi * tr.frequency_hz * tr.t0_s) % (2 * np.pi)
+    assert r.phase_source == "inelastic-fit"
+    assert abs(np.angle(np.exp(1j * (r.phase_offset_rad - expected)))) < 0.02
+
+
+def test_result_objects(result):
+    assert "impacts" in repr(result)
+    s = result.summary()
+    for section in ("[trace]", "[impacts]", "[flight times]"):
+        assert section in s
+    df = result.to_frame()
+    assert list(df.columns[:2]) == ["t_s", "phase_rad"] and "t_fl_s" in df
+    d = result.to_dict()
+    for k in ("sample_rate_hz", "duration_s", "impacts", "flight_time_mean_s",
+              "flight_time_std_s", "flight_times_s", "branches_s"):
+        assert k in d
+
+
+def test_bifurcation_diagram(result):
+    diag = bifurcation_diagram([result, result])
+    assert list(diag.columns) == ["gamma", "branch_s", "period", "source"]
+    assert len(diag) == 2 * result.branches_s.size
+    assert np.allclose(diag["gamma"], GAMMA)
+
+
+def test_errors(run_dir, tmp_path):
+    with pytest.raises(InputError, match="no microphone trace"):
+        (tmp_path / "experiment.toml").write_text((run_dir / "experiment.toml").read_text())
+        analyse_run(tmp_path)
+    tr = open_trace(run_dir / "mic.wav")
+    with pytest.raises(ParameterError, match="drive_channel: .* has channels 0..1, got 5"):
+        analyse_trace(tr, frequency_hz=F_HZ, drive_channel=5)
+    with pytest.raises(ParameterError, match="phase: expected one of"):
+        analyse_trace(tr, frequency_hz=F_HZ, phase="guess")
+    with pytest.raises(ParameterError, match="gap_s: give the chatter gap or the drive"):
+        analyse_trace(tr)

@@ -1,0 +1,97 @@
+"""acoustics.synthetic: the forward model's ground truth is right by construction."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from acoustics.synthetic import block_collisions, inelastic_block_landings, synthesize_trace
+from common.errors import ParameterError
+from common.impacts import group_impacts
+
+from .conftest import A_MM, F_HZ, GAMMA
+
+
+@pytest.mark.parametrize("gamma, sticks", [(1.5, True), (2.5, True), (3.3, False)])
+def test_inelastic_block_period_one(gamma, sticks):
+    """Below the first bifurcation every flight lasts one period.
+
+    For small Gamma the block lands before the take-off phase arcsin(1/Gamma) and
+    rests on the plate; near Gamma = 3.3 it lands after it and leaves at once.
+    """
+    a_mm = gamma * 9.81 / (2 * math.pi * F_HZ) ** 2 * 1e3
+    t, v = inelastic_block_landings(F_HZ, a_mm, 1.0)
+    np.testing.assert_allclose(np.diff(t), 1 / F_HZ, rtol=1e-9)
+    ph = (2 * math.pi * F_HZ * t) % (2 * math.pi)
+    assert np.all(np.sin(ph) <= 1 / gamma) == sticks
+    assert np.all(v > 0)
+
+
+def test_inelastic_block_period_two_and_energy():
+    t, v = inelastic_block_landings(F_HZ, A_MM, 2.0)
+    tf = np.diff(t)
+    assert np.allclose(tf[2:], tf[:-2], atol=1e-9) and not np.allclose(tf[1:], tf[:-1], atol=1e-4)
+    assert tf[0] + tf[1] == pytest.approx(2 / F_HZ, rel=1e-9)  # a period-2 cycle spans 2 periods
+
+
+def test_truth_impacts_follow_the_shared_rule(period2_trace):
+    tr = period2_trace
+    tt = tr.truth
+    plate = tt["pair"].to_numpy() == 0
+    starts = np.flatnonzero(plate)[group_impacts(tt["t_s"].to_numpy()[plate], 0.1 / F_HZ)]
+    assert np.array_equal(np.flatnonzero(tt["impact"].to_numpy()), starts)
+
+
+def test_snr_and_quantisation(period2_trace):
+    tr = period2_trace
+    resid = tr.samples[:, 0] - tr.clean_v - tr.hum_v - tr.dc_offset_v
+    lsb = tr.full_scale_v / 128
+    assert np.std(resid) == pytest.approx(np.hypot(tr.noise_rms_v, lsb / math.sqrt(12)), rel=0.03)
+    ref = np.median(tr.truth.loc[tr.truth["impact"], "peak_v"])
+    assert 20 * np.log10(ref / tr.noise_rms_v) == pytest.approx(20.0, abs=1e-9)
+    codes = tr.samples[:, 0] / lsb
+    np.testing.assert_allclose(codes, np.round(codes), atol=1e-9)
+
+
+def test_seeded_and_louder_when_faster():
+    def make(seed, jitter=0.1):
+        rng = np.random.default_rng(seed)
+        log = block_collisions(F_HZ, A_MM, 0.3, rng=rng)
+        return synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ,
+                                amplitude_mm=A_MM, mode_jitter=jitter, rng=rng)
+    a, b = make(4), make(4)
+    np.testing.assert_array_equal(a.samples, b.samples)
+    # isolated plate collisions without mode jitter: peaks scale as v**1.2 (Hertz),
+    # up to the (weak, v**-0.2) shortening of the contact
+    v = np.array([0.05, 0.1, 0.2, 0.4, 0.8, 1.6])
+    t = 0.01 + 0.03 * np.arange(v.size)
+    c = synthesize_trace(t, np.zeros(v.size, int), v, frequency_hz=F_HZ, amplitude_mm=A_MM,
+                         mode_jitter=0.0, rng=np.random.default_rng(0))
+    slope = np.polyfit(np.log(v), np.log(c.truth["peak_v"]), 1)[0]
+    assert slope == pytest.approx(1.2, abs=0.05)
+
+
+def test_clipping_option():
+    rng = np.random.default_rng(2)
+    log = block_collisions(F_HZ, A_MM, 0.3, rng=rng)
+    tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ,
+                          amplitude_mm=A_MM, clip_rel=0.5, rng=rng)
+    assert tr.clipped_fraction > 0
+    assert np.max(np.abs(tr.samples[:, 0])) <= tr.full_scale_v
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(t_s=[0.1, 0.0], pair=[0, 0], v_rel_m_s=[1, 1]), "non-decreasing"),
+    (dict(t_s=[0.1], pair=[0, 1], v_rel_m_s=[1]), "equal lengths"),
+    (dict(t_s=[0.1], pair=[0], v_rel_m_s=[-1]), "approach speeds >= 0"),
+    (dict(t_s=[], pair=[], v_rel_m_s=[]), "empty"),
+])
+def test_bad_logs(kw, match, rng):
+    with pytest.raises(ParameterError, match=match):
+        synthesize_trace(frequency_hz=F_HZ, amplitude_mm=A_MM, rng=rng, **kw)
+
+
+def test_gamma_below_one():
+    with pytest.raises(ParameterError, match="Gamma = A omega\\^2/g = 0.5"):
+        inelastic_block_landings(F_HZ, 0.5 * 9.81 / (2 * math.pi * F_HZ) ** 2 * 1e3, 1.0)
