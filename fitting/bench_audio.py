@@ -1,0 +1,179 @@
+"""``beadcol bench audio``: the microphone analyser against ground truth and librosa.
+
+For each SNR, one synthetic period-2 run (the demo's parameters: aluminium block,
+f = 25 Hz, Gamma = 4.1, 50 kHz, 8 bit, hum, DC offset, drive channel) is written as
+a run folder and analysed by :func:`acoustics.analyse_run`; the same microphone
+samples go to ``librosa.onset.onset_detect`` (spectral-flux onsets, backtracked,
+hop 32 samples = 0.64 ms), whose onsets are grouped by the same chatter rule
+(:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per case:
+
+* impact-timing error against the true onsets (RMS, median = common offset, and
+  RMS about the median = jitter), in us;
+* ``T_fl`` error (RMS, us) -- what the flight times see;
+* missed and false plate impacts (a detection within 0.5 ms of a true impact
+  matches it);
+* throughput: seconds of audio per wall second (median of ``--repeats`` timed
+  runs, after a warm-up run that compiles/caches the numba kernels), reading the
+  WAV included.
+
+librosa is a benchmark-only extra (``pip install -e '.[bench]'``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def register_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--snr-db", type=float, nargs="+", default=[40, 30, 20, 15, 10],
+                        help="SNRs to test (dB; default 40 30 20 15 10)")
+    parser.add_argument("--duration-s", type=float, default=10.0,
+                        help="length of each synthetic trace (s, default 10)")
+    parser.add_argument("--sample-rate-hz", type=float, default=50_000.0)
+    parser.add_argument("--repeats", type=int, default=3, help="timed repeats (median)")
+    parser.add_argument("--seed", type=int, default=20261214)
+    parser.add_argument("--no-librosa", action="store_true", help="skip the librosa comparison")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _match(det, truth, tol=0.5e-3):
+    det = np.sort(np.asarray(det, float))
+    used = np.zeros(det.size, bool)
+    err, missed = [], 0
+    for t in truth:
+        if det.size == 0:
+            missed += 1
+            continue
+        j = int(np.argmin(np.abs(det - t)))
+        if abs(det[j] - t) <= tol and not used[j]:
+            used[j] = True
+            err.append(det[j] - t)
+        else:
+            missed += 1
+    return np.asarray(err), missed, int((~used).sum())
+
+
+def _scores(det, truth_onsets, truth_tfl):
+    err, missed, false = _match(det, truth_onsets)
+    out = {"missed": missed, "false": false, "matched": int(err.size)}
+    if err.size:
+        out.update(rms_us=float(np.sqrt(np.mean(err ** 2)) * 1e6),
+                   offset_us=float(np.median(err) * 1e6),
+                   jitter_us=float(np.sqrt(np.mean((err - np.median(err)) ** 2)) * 1e6))
+    else:
+        out.update(rms_us=float("nan"), offset_us=float("nan"), jitter_us=float("nan"))
+    d = np.sort(np.asarray(det))
+    if missed == 0 and false == 0 and d.size == truth_onsets.size:
+        out["tfl_rms_us"] = float(np.sqrt(np.mean((np.diff(d) - truth_tfl) ** 2)) * 1e6)
+    else:
+        out["tfl_rms_us"] = float("nan")
+    return out
+
+
+def _librosa_impacts(x, fs, gap_s):
+    import librosa
+    from common.impacts import group_impacts
+    y = (x - np.median(x)).astype(np.float32)
+    on = librosa.onset.onset_detect(y=y, sr=int(fs), hop_length=32, backtrack=True, units="time")
+    on = np.sort(np.asarray(on, float))
+    return on[group_impacts(on, gap_s)] if on.size else on
+
+
+def run(args) -> int:
+    import acoustics
+    from acoustics.synthetic import DEMO, block_collisions, synthesize_trace
+    from common.errors import ParameterError
+    from common.runfolder import G_M_S2
+    acoustics.quiet()
+    if args.duration_s <= 0.2 or args.repeats < 1:
+        raise ParameterError("--duration-s must be > 0.2 and --repeats >= 1")
+    have_librosa = not args.no_librosa
+    if have_librosa:
+        try:
+            import librosa  # noqa: F401
+        except ImportError:
+            raise ParameterError("librosa is not installed: pip install -e '.[bench]' "
+                                 "(or pass --no-librosa)") from None
+    f = DEMO["frequency_hz"]
+    a_mm = DEMO["gamma"] * G_M_S2 / (2 * math.pi * f) ** 2 * 1e3
+    rng = np.random.default_rng(args.seed)
+    log = block_collisions(f, a_mm, args.duration_s, inflight_clicks=DEMO["inflight_clicks"],
+                           drive_phase_rad=DEMO["drive_phase_rad"], rng=rng)
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f, amplitude_mm=a_mm,
+                            sample_rate_hz=args.sample_rate_hz, snr_db=20.0, t_start_s=0.0,
+                            duration_s=args.duration_s, drive_phase_rad=DEMO["drive_phase_rad"],
+                            rng=rng)
+    truth_on = base.impact_onsets_s
+    truth_tfl = base.flight_times_s
+    gap = 0.1 / f
+    cases = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, snr in enumerate(args.snr_db):
+            tr = base.with_snr(float(snr), rng=np.random.default_rng(args.seed + 1 + k))
+            d = tr.write_run(Path(tmp) / f"snr{snr:g}")
+            acoustics.analyse_run(d)  # warm-up (numba cache, imports)
+            walls = []
+            for _ in range(args.repeats):
+                t0 = time.perf_counter()
+                res = acoustics.analyse_run(d)
+                walls.append(time.perf_counter() - t0)
+            case = {"snr_db": float(snr), "impacts_true": int(truth_on.size),
+                    "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl)}
+            case["beadcol"]["x_realtime"] = float(tr.duration_s / np.median(walls))
+            case["beadcol"]["branches_s"] = res.branches_s.tolist()
+            if have_librosa:
+                x = acoustics.open_trace(d / "mic.wav").read()[:, 0]
+                _librosa_impacts(x[: int(args.sample_rate_hz)], args.sample_rate_hz, gap)
+                walls = []
+                for _ in range(args.repeats):
+                    t0 = time.perf_counter()
+                    x = acoustics.open_trace(d / "mic.wav").read()[:, 0]
+                    li = _librosa_impacts(x, args.sample_rate_hz, gap)
+                    walls.append(time.perf_counter() - t0)
+                case["librosa"] = _scores(li, truth_on, truth_tfl)
+                case["librosa"]["x_realtime"] = float(tr.duration_s / np.median(walls))
+            cases.append(case)
+    machine = {"cpus": os.cpu_count(), "machine": platform.machine(),
+               "processor": platform.processor() or platform.machine(),
+               "python": platform.python_version()}
+    out = {"duration_s": args.duration_s, "sample_rate_hz": args.sample_rate_hz,
+           "gamma": DEMO["gamma"], "frequency_hz": f, "true_branches_s": base.branches_s().tolist(),
+           "machine": machine, "cases": cases}
+    if args.json:
+        from fitting.cli import emit_json
+        emit_json(out)
+        return 0
+    print(f"beadcol bench audio: {args.duration_s:g} s traces at {args.sample_rate_hz:g} Hz, "
+          f"8 bit, period-2 run (Gamma {DEMO['gamma']}, f {f:g} Hz, {truth_on.size} impacts); "
+          f"{machine['cpus']} CPUs ({machine['processor']}), medians of {args.repeats} runs")
+    hdr = (f"{'SNR dB':>6} | {'method':<8} | {'RMS us':>7} {'offset':>7} {'jitter':>7} "
+           f"{'T_fl RMS':>8} | {'missed':>6} {'false':>5} | {'x realtime':>10}")
+    print(hdr)
+    print("-" * len(hdr))
+    for c in cases:
+        for m in ("beadcol", "librosa"):
+            if m not in c:
+                continue
+            s = c[m]
+            print(f"{c['snr_db']:6g} | {m:<8} | {s['rms_us']:7.1f} {s['offset_us']:7.1f} "
+                  f"{s['jitter_us']:7.1f} {s['tfl_rms_us']:8.1f} | {s['missed']:6d} "
+                  f"{s['false']:5d} | {s['x_realtime']:10.0f}")
+    return 0
+
+
+def main(argv=None) -> int:  # pragma: no cover - convenience: python -m fitting.bench_audio
+    p = argparse.ArgumentParser(prog="beadcol bench audio", description=__doc__.split("\n")[0])
+    register_args(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,251 @@
+"""Plate-contact root finding: the first time a falling parabola meets the sinusoidal plate.
+
+Kernel contract
+---------------
+A bead (or cluster) in free flight has, in the diameter-independent coordinate z,
+
+    z_b(t) = z0 + v0 (t - t0) - g (t - t0)^2 / 2          (t >= t0)
+
+and the plate z_p(t) = A sin(w t).  We need the *first* t >= ts (ts >= t0 is the current
+time, the bead is not below the plate there) at which the gap f(t) = z_b(t) - z_p(t)
+reaches zero.  Missing it lets a bead pass through the plate, so the search is built to
+never skip a root:
+
+Guarantee (conservative advancement).  At a point t_k with f_k = f(t_k) >= 0 and
+f'_k = f'(t_k), choose a window W and bound the curvature of f on [t_k, t_k + W]:
+
+    -f''(s) = g - A w^2 sin(w s)  <=  M_W := g - A w^2 * min_{[t_k, t_k+W]} sin(w s)
+
+(the minimum of sin over an interval is computed exactly).  Then, on the window,
+
+    f(t_k + h) >= q(h) := f_k + f'_k h - M_W h^2 / 2 .
+
+Let h* be the first h > 0 where q becomes negative (or W if q stays >= 0 on the window).
+f cannot vanish (cross) before t_k + h*, so stepping to t_{k+1} = t_k + h* never jumps over
+a root.  The iterates increase monotonically towards the first root from below.  Near a
+transversal root q matches f to O(h^2), so convergence is quadratic there (Newton-like);
+near a grazing touch it is geometric.  The window follows the step (W ~ 2 h*), so the
+curvature bound is local and tight.  The search stops when
+
+* f_k <= tol_z and f'_k < 0  (the bead is within tol_z of the plate and approaching), or
+* the bound cannot certify progress beyond the time resolution (h* < tol_t + a few ulp
+  of t): then f_k <= |f'_k| h* + M h*^2 / 2, a contact within that resolution (this also
+  covers touching contacts with zero relative velocity);
+
+and it always terminates before t_max = t0 + (v0 + sqrt(v0^2 + 2 g (z0 + A))) / g, the time
+the free parabola reaches -A, the plate's lowest point (a hard upper bound on the first root).
+With A = 0 the root of the parabola is solved in closed form.
+
+The only approximation is tol_z: a grazing trajectory that dips to within tol_z of the plate
+without touching it is reported as a contact with (near-)zero approach speed.
+"""
+from __future__ import annotations
+
+import math
+
+from common.jit import jit
+
+TWO_PI = 2.0 * math.pi
+_MAX_ITER = 100000
+
+
+@jit
+def min_sin(w, t1, t2):
+    """min of sin(w s) over s in [t1, t2] (w > 0, t2 >= t1), exactly."""
+    p1 = w * t1
+    dp = w * (t2 - t1)
+    if dp >= TWO_PI:
+        return -1.0
+    r1 = p1 % TWO_PI
+    m = min(math.sin(p1), math.sin(p1 + dp))
+    d = (1.5 * math.pi - r1) % TWO_PI
+    if d <= dp:
+        return -1.0
+    return m
+
+
+@jit
+def _first_neg(f, fp, M, W):
+    """First h in (0, W] where f + fp h - M h^2/2 < 0, or W if none (f >= 0)."""
+    if M > 0.0:
+        disc = fp * fp + 2.0 * M * f
+        h = (fp + math.sqrt(disc)) / M
+        # cancellation-free form when fp < 0: h = 2 f / (sqrt(disc) - fp)
+        if fp < 0.0:
+            s = math.sqrt(disc) - fp
+            h = 2.0 * f / s if s > 0.0 else 0.0
+        return h if h < W else W
+    if M == 0.0:
+        if fp >= 0.0:
+            return W
+        h = f / (-fp)
+        return h if h < W else W
+    # M < 0: convex lower bound; it goes negative only if fp < 0 and discriminant >= 0
+    if fp >= 0.0:
+        return W
+    disc = fp * fp + 2.0 * M * f
+    if disc < 0.0:
+        return W
+    s = math.sqrt(disc) - fp
+    h = 2.0 * f / s if s > 0.0 else 0.0
+    return h if h < W else W
+
+
+@jit
+def _descend_to(t0, z0, v0, g, level):
+    """Time of the descending passage of the parabola (t0, z0, v0) through ``level``."""
+    disc = v0 * v0 + 2.0 * g * (z0 - level)
+    if disc < 0.0:
+        disc = 0.0
+    return t0 + (v0 + math.sqrt(disc)) / g
+
+
+@jit
+def plate_root(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
+    """First contact time (>= ts) of the parabola (t0, z0, v0) with A sin(w t).
+
+    Returns ``(t_hit, iterations)``.  See the module docstring for the guarantee.
+    ``tol_z`` (m) is the contact distance, ``tol_t`` (s) the smallest certified step.
+    """
+    if A == 0.0:
+        # closed form: z0 + v0 s - g s^2/2 = 0, first root s >= ts - t0
+        disc = v0 * v0 + 2.0 * g * z0
+        if disc < 0.0:
+            disc = 0.0
+        sq = math.sqrt(disc)
+        # larger root (the other is <= 0 when z0 >= 0); cancellation-free
+        if v0 >= 0.0:
+            s = (v0 + sq) / g
+        else:
+            s = 2.0 * z0 / (sq - v0) if (sq - v0) > 0.0 else 0.0
+        te = t0 + s
+        return (te if te > ts else ts), 1
+    Aw2 = A * w * w
+    # hard upper bound: the parabola reaches the plate's lowest level -A
+    t_max = _descend_to(t0, z0, v0, g, -A)
+    t = ts
+    quarter = 0.25 * TWO_PI / w
+    W = t_max - t
+    if W > quarter:
+        W = quarter
+    if W <= 0.0:
+        return t, 0
+    for it in range(_MAX_ITER):
+        dt = t - t0
+        zb = z0 + v0 * dt - 0.5 * g * dt * dt
+        if zb > A:
+            # far field: above the plate's highest level the gap cannot close; jump to the
+            # (closed-form) time the parabola comes back down to +A
+            tj = _descend_to(t0, z0, v0, g, A)
+            if tj > t:
+                t = tj
+                W = quarter
+                if W > t_max - t:
+                    W = t_max - t if t_max > t else tol_t
+                dt = t - t0
+                zb = z0 + v0 * dt - 0.5 * g * dt * dt
+        f = zb - A * math.sin(w * t)
+        fp = v0 - g * dt - A * w * math.cos(w * t)
+        if f < 0.0:
+            f = 0.0  # rounding: the bead is never below the plate between certified steps
+        if f <= tol_z and fp < 0.0:
+            return t, it
+        if t >= t_max:
+            return t_max, it
+        # time resolution here: tol_t or a few ulp of t, whichever is larger
+        res = tol_t + 8.9e-16 * abs(t)
+        Mw = g - Aw2 * min_sin(w, t, t + W)
+        h = _first_neg(f, fp, Mw, W)
+        if h < 0.25 * W and W > res:
+            # the window is pessimistic for this step: tighten it around the step and retry
+            W = 2.0 * h if 2.0 * h > res else res
+            continue
+        if h < res:
+            # no progress can be certified beyond the time resolution: f <= |f'| res + M res^2/2,
+            # i.e. the bead touches the plate within the resolution
+            return t, it
+        t = t + h
+        if t > t_max:
+            t = t_max
+        W = 2.0 * h
+        if W > quarter:
+            W = quarter
+        if W > t_max - t:
+            W = t_max - t if t_max > t else tol_t
+    return t, _MAX_ITER
+
+
+@jit
+def plate_root_bruteforce(t0, z0, v0, ts, A, w, g, n_samples):
+    """Reference: first sign change of f on a uniform grid over [ts, t_max], then bisection.
+
+    ``n_samples`` grid points cover the part of the flight inside the plate's band
+    [-A, A] (above it the gap is trivially positive).  Used only by the tests.  It can miss a dip of depth below (g + A w^2) h^2 / 8 between
+    two grid points (h the grid step); the tests account for that.
+    """
+    t_max = _descend_to(t0, z0, v0, g, -A)
+    if t_max <= ts:
+        return ts
+    t_top = _descend_to(t0, z0, v0, g, A)
+    d0 = ts - t0
+    if z0 + v0 * d0 - 0.5 * g * d0 * d0 > A and t_top > ts:
+        ts = t_top  # above the plate's highest point the gap is positive
+    h = (t_max - ts) / n_samples
+    prev_t = ts
+    for k in range(1, n_samples + 1):
+        t = ts + k * h
+        dt = t - t0
+        f = z0 + v0 * dt - 0.5 * g * dt * dt - A * math.sin(w * t)
+        if f < 0.0:
+            lo = prev_t
+            hi = t
+            for _ in range(200):
+                mid = 0.5 * (lo + hi)
+                dm = mid - t0
+                fm = z0 + v0 * dm - 0.5 * g * dm * dm - A * math.sin(w * mid)
+                if fm < 0.0:
+                    hi = mid
+                else:
+                    lo = mid
+                if hi - lo <= 1e-15 * max(1.0, abs(hi)):
+                    break
+            return 0.5 * (lo + hi)
+        prev_t = t
+    return t_max
+
+
+@jit
+def takeoff_time(t, w, gamma, margin):
+    """First time >= t at which a body resting on the plate leaves it.
+
+    It leaves when the plate's downward acceleration exceeds g: A w^2 sin(w t) >= g, i.e.
+    sin(w t) >= 1/gamma, entered at phase phi_off = arcsin(1/gamma).  Inside the window
+    [phi_off, pi - phi_off - margin) it leaves at once (returns t).  The returned time is
+    nudged so that sin(w t_off) >= 1/gamma holds in floating point.  Returns inf when
+    gamma < 1 (nothing ever leaves the plate).
+    """
+    if gamma < 1.0:
+        return math.inf
+    inv = 1.0 / gamma
+    phi_off = math.asin(inv)
+    ph = (w * t) % TWO_PI
+    if ph >= phi_off and ph < math.pi - phi_off - margin:
+        t_off = t
+    else:
+        d = (phi_off - ph) % TWO_PI
+        t_off = t + d / w
+    k = 0
+    while math.sin(w * t_off) < inv and k < 64:
+        t_off = t_off + (1e-15 * (1.0 + abs(t_off))) * (2.0 ** k)
+        k += 1
+    return t_off
+
+
+@jit
+def can_rest(t, w, gamma, margin):
+    """True when a body with the plate's velocity at time t stays on it (not in the take-off window)."""
+    if gamma < 1.0:
+        return True
+    phi_off = math.asin(1.0 / gamma)
+    ph = (w * t) % TWO_PI
+    return not (ph >= phi_off and ph < math.pi - phi_off - margin)
