@@ -1,0 +1,40 @@
+"""CCD videos of the bead light-dots -> bead heights -> density profile rho(z*), h_cm.
+
+Pipeline (each step a public function; :func:`analyse_run` chains them):
+
+* :func:`open_video` -- frame-by-frame reading (AVI/MP4/... through OpenCV, or ``frames/*.png``);
+* :func:`find_column` -- axis, band, PSF width, hot pixels and noise from the first frames;
+* :func:`detect_frame` -- sub-pixel dots (Gaussian fit or centroid; streaks by their profile);
+* :func:`calibrate`, :func:`scale_from_distances`, :func:`fit_plate` -- px -> mm, z = 0;
+* :func:`analyse_run` -- the whole run folder, full or fast path, outputs in a folder.
+
+The forward model (:mod:`vision.synthetic`) renders test videos with a known answer:
+:class:`Camera`, :class:`Trajectory`, :func:`render_run`, :func:`render_frame`,
+:func:`bouncing_column`, :func:`resting_column`.
+
+Nothing here imports :mod:`sim`: trajectories enter the forward model as arrays.
+"""
+from __future__ import annotations
+
+import logging
+
+from vision.calibrate import Calibration, PlateFit, ScaleFit, calibrate, fit_plate, scale_from_distances
+from vision.detect import ColumnGeometry, FrameDetections, detect_frame, find_column
+from vision.profiles import VideoResult, analyse_run, write_outputs
+from vision.synthetic import (Camera, Trajectory, bouncing_column, render_frame, render_run,
+                              resting_column)
+from vision.video import VideoSource, decode_rate, open_video
+
+__all__ = [
+    "open_video", "VideoSource", "decode_rate",
+    "find_column", "detect_frame", "ColumnGeometry", "FrameDetections",
+    "calibrate", "scale_from_distances", "fit_plate", "Calibration", "ScaleFit", "PlateFit",
+    "analyse_run", "write_outputs", "VideoResult",
+    "Camera", "Trajectory", "render_run", "render_frame", "bouncing_column", "resting_column",
+    "quiet",
+]
+
+
+def quiet(on: bool = True) -> None:
+    """Silence (or restore) the INFO logging of :mod:`vision`."""
+    logging.getLogger("vision").setLevel(logging.WARNING if on else logging.NOTSET)

@@ -1,0 +1,57 @@
+"""Scale from the bead diameter, plate fit from the fiducial."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.errors import InputError
+from vision import calibrate, fit_plate, scale_from_distances
+
+
+@pytest.mark.parametrize("contact", [0.05, 0.35, 0.9, 1.0])
+@pytest.mark.parametrize("noise", [0.05, 0.2])
+def test_diameter_from_the_lower_edge(rng, contact, noise):
+    n = 3000
+    c = rng.random(n) < contact
+    x = np.where(c, 20.0, 20.0 + rng.exponential(10.0, n)) + rng.normal(0, noise, n)
+    fit = scale_from_distances(x)
+    assert fit.diameter_px == pytest.approx(20.0, abs=max(0.25 * noise, 4 * fit.diameter_err_px))
+
+
+def test_diameter_without_contacts_is_biased_high_but_close(rng):
+    x = 20.0 + rng.exponential(10.0, 3000) + rng.normal(0, 0.1, 3000)
+    fit = scale_from_distances(x)
+    assert 20.0 <= fit.diameter_px < 20.5  # documented limitation: no contact peak
+
+
+def test_plate_fit_recovers_sinusoid(rng):
+    t = np.arange(300) / 50.0
+    s = 100.0 + 13.0 * np.sin(2 * np.pi * 21.0 * t + 0.4) + rng.normal(0, 0.1, t.size)
+    s[::17] = np.nan
+    pf = fit_plate(s, t, 21.3)
+    assert pf.success
+    assert pf.mean_px == pytest.approx(100.0, abs=0.03)
+    assert pf.amplitude_px == pytest.approx(13.0, abs=0.05)
+    assert pf.frequency_hz == pytest.approx(21.0, abs=1e-3)
+
+
+def test_plate_fit_flags_dropped_frames(rng):
+    k = np.arange(300)
+    k = np.concatenate([k[:100], k[103:200] , k[210:]])  # two bursts of dropped frames
+    s = 100.0 + 13.0 * np.sin(2 * np.pi * 21.0 * k / 50.0) + rng.normal(0, 0.1, k.size)
+    pf = fit_plate(s, np.arange(k.size) / 50.0, 21.0)
+    assert not pf.success and "dropped frames" in pf.message
+    assert pf.mean_px == pytest.approx(100.0, abs=0.5)
+
+
+def test_calibrate_fallback_zero_and_errors():
+    cal = calibrate(bead_diameter_mm=3.0, amplitude_mm=0.0, frequency_hz=20.0, fps=50.0,
+                    mm_per_px=0.2, bottom_s_px=np.array([57.5, 60.0, 58.0]))  # too few: the min
+    assert cal.zero_px == pytest.approx(57.5 - 7.5)
+    assert cal.zero_source.startswith("lowest bead")
+    with pytest.raises(InputError, match="mm_per_px is not given"):
+        calibrate(bead_diameter_mm=3.0, amplitude_mm=1.0, frequency_hz=20.0, fps=50.0,
+                  mm_per_px=None, distances_px=[], bottom_s_px=[1.0])
+    with pytest.raises(InputError, match="z = 0"):
+        calibrate(bead_diameter_mm=3.0, amplitude_mm=1.0, frequency_hz=20.0, fps=50.0,
+                  mm_per_px=0.2, bottom_s_px=[])

@@ -1,0 +1,70 @@
+"""The numba kernels against their Python references and analytic answers."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vision import _kernels as K
+
+
+@pytest.mark.parametrize("engine", ["python", "numba"])
+def test_render_points_integral_and_centroid(engine):
+    img = np.zeros((40, 30))
+    K.kernel("render_points", engine)(img, np.array([12.3]), np.array([20.7]), np.array([500.0]), 1.4)
+    yy, xx = np.mgrid[0:40, 0:30]
+    assert img.sum() == pytest.approx(500.0, rel=1e-6)
+    assert (img * xx).sum() / img.sum() == pytest.approx(12.3, abs=1e-6)
+    assert (img * yy).sum() / img.sum() == pytest.approx(20.7, abs=1e-6)
+
+
+def test_engines_agree_on_profile_and_runs(rng):
+    img = rng.integers(0, 255, size=(50, 20)).astype(np.uint8)
+    col0 = np.full(50, 5, np.int64)
+    wts = rng.random((50, 7))
+    wsum = wts.sum(axis=1)
+    ring = np.tile(np.array([1, 2, 3, 14, 15, 16]), (50, 1)).astype(np.int64)
+    kern = np.array([0.25, 0.5, 0.25])
+    outs = []
+    for eng in ("python", "numba"):
+        p, q, bg = np.empty(50), np.empty(50), np.empty(50)
+        K.kernel("band_profile", eng)(img, col0, wts, wsum, ring, 3, kern, np.zeros(50), p, q, bg)
+        st, en = np.empty(10, np.int64), np.empty(10, np.int64)
+        n = K.kernel("find_runs", eng)(q, float(np.median(q)), st, en)
+        outs.append((p, q, bg, n, st[:min(n, 10)], en[:min(n, 10)]))
+    for a, b in zip(*outs):
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+
+
+def test_find_runs_counts_edges():
+    q = np.array([0, 2, 2, 0, 0, 3, 0, 5.0])
+    st, en = np.empty(4, np.int64), np.empty(4, np.int64)
+    n = K.kernel("find_runs")(q, 1.0, st, en)
+    assert n == 3
+    assert st[:3].tolist() == [1, 5, 7] and en[:3].tolist() == [3, 6, 8]
+
+
+@pytest.mark.parametrize("engine", ["python", "numba"])
+def test_fit_gauss_recovers_subpixel_centre(engine):
+    img = np.full((21, 21), 10.0)
+    K.kernel("render_points", engine)(img, np.array([10.37]), np.array([9.81]), np.array([900.0]), 1.5)
+    out = np.zeros(6)
+    st = K.kernel("fit_gauss", engine)(img, 10.0, 10.0, 1.5, 4, True, 30, out)
+    assert st == 0
+    # a pixel-integrated Gaussian is symmetric: the fit centre is exact, sigma^2 ~ 1.5^2 + 1/12
+    assert out[0] == pytest.approx(10.37, abs=1e-3)
+    assert out[1] == pytest.approx(9.81, abs=1e-3)
+    assert out[4] == pytest.approx(math.sqrt(1.5 ** 2 + 1 / 12), abs=0.02)
+    assert out[3] == pytest.approx(10.0, abs=0.5)
+
+
+def test_fit_gauss_refuses_window_outside_image():
+    out = np.zeros(6)
+    assert K.kernel("fit_gauss")(np.zeros((10, 10)), 1.0, 5.0, 1.5, 4, False, 10, out) == 1
+
+
+def test_engine_policy_is_checked():
+    from common.errors import ParameterError
+    with pytest.raises(ParameterError, match="engine: expected one of"):
+        K.check_engine("gpu")

@@ -1,0 +1,133 @@
+"""The whole run: heights, density profile, h_cm, flags, errors, outputs."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from common.errors import InputError
+from common.runfolder import write_experiment
+from tests.vision._helpers import D_MM, SMALL, make_run, replace, resting
+from vision import analyse_run
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    rng = np.random.default_rng(21)
+    folder = tmp_path_factory.mktemp("run")
+    info = make_run(folder, rng, n_frames=80, write_mm_per_px=False)
+    return folder, info
+
+
+def test_h_cm_and_heights_match_truth(run, tmp_path):
+    folder, info = run
+    res = analyse_run(folder, out_dir=tmp_path / "out", setup_frames=40)
+    truth = pd.read_parquet(folder / "truth.parquet")
+    assert res.beads_detected_fraction > 0.95
+    assert res.calibration.scale_source == "bead diameter"
+    assert res.mm_per_px == pytest.approx(SMALL.mm_per_px, rel=0.005)
+    assert res.calibration.zero_source == "fiducial"
+    assert res.calibration.plate_amplitude_mm == pytest.approx(1.0, abs=0.03)
+    assert abs(res.h_cm_mm - info["h_cm_mm"]) < 0.01 * D_MM
+    ok = res.heights.status == "ok"
+    err = res.heights.loc[ok, "z3_mm"] - truth.loc[ok, "z3_mm"]
+    assert np.sqrt(np.mean(err ** 2)) < 0.05  # mm; 0.25 px at 0.2 mm/px
+    assert res.dilatation_mm == pytest.approx(info["dilatation_mm"], abs=0.05)
+    # rho integrates to N
+    assert np.sum(res.density_per_mm) * np.diff(res.z_mm)[0] == pytest.approx(4.0, rel=1e-9)
+    assert np.all(res.density_err_per_mm >= 0)
+    for name in ("heights.parquet", "density.csv", "summary.json", "overlay.png"):
+        assert (tmp_path / "out" / name).is_file()
+    summ = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summ["calibration"]["scale_source"] == "bead diameter"
+    assert "h_cm" in res.summary() and "VideoResult(" in repr(res)
+    assert list(res.to_frame().columns[:4]) == ["frame", "t_s", "dots", "status"]
+
+
+def test_resting_column_density_peaks_at_half_integer_diameters(tmp_path, rng):
+    cam = replace(SMALL, fiducial_offset_mm=None)
+    make_run(tmp_path, rng, camera=cam, n_frames=30, trajectory=resting(), amplitude_mm=0.0)
+    res = analyse_run(tmp_path, setup_frames=20, bin_mm=0.2)
+    # amplitude 0: the fallback zero is exact, beads at (i - 1/2) d
+    z = res.heights[[f"z{i}_mm" for i in range(1, 5)]].to_numpy()
+    np.testing.assert_allclose(z.mean(axis=0), (np.arange(4) + 0.5) * D_MM, atol=0.02)
+    peaks = res.z_mm[np.argsort(res.density_per_mm)[-4:]]
+    np.testing.assert_allclose(np.sort(peaks), (np.arange(4) + 0.5) * D_MM, atol=0.2)
+    assert res.dilatation_mm == pytest.approx(0.0, abs=0.02)
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation: the fallback zero (no fiducial) is "
+                   "biased by ~0.1 px on a static column")
+def test_resting_column_h_cm_without_fiducial(tmp_path, rng):
+    cam = replace(SMALL, fiducial_offset_mm=None)
+    make_run(tmp_path, rng, camera=cam, n_frames=30, trajectory=resting(), amplitude_mm=0.0)
+    res = analyse_run(tmp_path, setup_frames=20)
+    assert res.h_cm_mm == pytest.approx(2.0 * D_MM, abs=0.01)
+
+
+def test_fast_path_agrees_with_full_path(run):
+    folder, info = run
+    full = analyse_run(folder, setup_frames=40)
+    fast = analyse_run(folder, setup_frames=40, fast=True)
+    assert fast.heights is None and fast.fast
+    # the fast path calibrates on the setup frames only: close to, not equal to, the full one
+    assert fast.mm_per_px == pytest.approx(full.mm_per_px, rel=0.002)
+    assert abs(fast.h_cm_mm - info["h_cm_mm"]) < 0.1 * D_MM
+    assert abs(full.fast_h_cm_mm - info["h_cm_mm"]) < 0.1 * D_MM
+    # the fast profile is blurred by the PSF (sigma ~ 1 bin here): measured, not required
+    assert 0.0 < full.fast_vs_full_l1 < 0.5
+
+
+def test_dropped_frames_and_bad_frames_are_flagged(tmp_path):
+    rng = np.random.default_rng(3)
+    cam = replace(SMALL, glare_xy_px=(31.0, 100.0), glare_sigma_px=8.0, glare_electrons=20000.0)
+    make_run(tmp_path, rng, camera=cam, n_frames=60, dropped_frames=[20, 21, 22, 40])
+    res = analyse_run(tmp_path, setup_frames=30)
+    st = res.heights.status
+    assert res.frames == 56
+    assert (st != "ok").sum() == res.frames_missing + res.frames_extra
+    assert np.all(res.heights.loc[st != "ok", "z1_mm"].isna())
+    assert any("dropped frames" in w for w in res.warnings)
+
+
+def test_bead_count_mismatch_names_frame_and_key(tmp_path, rng):
+    make_run(tmp_path, rng, n_frames=20)
+    write_experiment(tmp_path, beads=6, bead_diameter_mm=D_MM, frequency_hz=20.0, amplitude_mm=1.0,
+                     camera={"fiducial_offset_mm": 4.0, "mm_per_px": 0.2, "fps": 50.0})
+    with pytest.raises(InputError, match=r"expected 7 dots.*column.beads.*most frames show 5 "
+                                         r"\(e.g. frame \d+\)"):
+        analyse_run(tmp_path, setup_frames=10, out_dir=tmp_path / "out")
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_no_dots_at_all(tmp_path):
+    import cv2
+    (tmp_path / "frames").mkdir()
+    for k in range(5):
+        cv2.imwrite(str(tmp_path / "frames" / f"{k:03d}.png"), np.full((80, 40), 30, np.uint8))
+    write_experiment(tmp_path, beads=3, bead_diameter_mm=3.0, frequency_hz=20.0, amplitude_mm=1.0)
+    with pytest.raises(InputError, match="no dots found in frames 0..4"):
+        analyse_run(tmp_path)
+
+
+def test_missing_video_and_folder(tmp_path):
+    with pytest.raises(InputError, match="not a run folder"):
+        analyse_run(tmp_path / "nope")
+    write_experiment(tmp_path, beads=3, bead_diameter_mm=3.0, frequency_hz=20.0, amplitude_mm=1.0)
+    with pytest.raises(InputError, match="no video.avi, video.mp4 or frames"):
+        analyse_run(tmp_path)
+
+
+def test_truncated_video_names_file_and_frame(run, tmp_path):
+    import shutil
+    folder, _ = run
+    dst = tmp_path / "trunc"
+    shutil.copytree(folder, dst)
+    v = dst / "video.avi"
+    v.write_bytes(v.read_bytes()[: v.stat().st_size // 2])
+    with pytest.raises(InputError, match=r"video.avi: frame \d+ cannot be decoded"):
+        analyse_run(dst, setup_frames=10, out_dir=tmp_path / "out")
+    assert not (tmp_path / "out").exists()

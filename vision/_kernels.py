@@ -1,0 +1,454 @@
+"""Numerical kernels of :mod:`vision` (private).
+
+Each kernel is written once as a plain Python function (``_name_py``, the
+reference, callable without numba) and compiled with the project decorator
+(``_name = jit(_name_py)``).  Kernels take only arrays, scalars and ``out``
+buffers; they never validate, draw random numbers, do I/O or log -- the public
+functions of :mod:`vision.detect`, :mod:`vision.profiles` and
+:mod:`vision.synthetic` do that and are the documented wrappers named below.
+
+Coordinates: ``x`` is the image column, ``y`` the image row (both in pixels,
+pixel centres at integers).
+"""
+from __future__ import annotations
+
+import math
+import types
+
+import numpy as np
+
+from common.jit import jit
+
+ENGINES = ("auto", "python", "numba")
+
+# detection-table columns written by _process_runs (one row per detected dot)
+DET_Y, DET_X, DET_MASS, DET_PEAK, DET_KIND, DET_LEN, DET_START, DET_END = range(8)
+DET_COLS = 8
+KIND_FIT, KIND_CENTROID, KIND_STREAK, KIND_SPLIT = 0, 1, 2, 3
+
+
+def _render_points_py(img, xs, ys, ws, sigma):
+    """Add pixel-integrated Gaussian spots to ``img`` in place.
+
+    Main body of :func:`vision.synthetic.render_frame`.  ``img`` is float64
+    (H, W); spot k has centre (``xs[k]``, ``ys[k]``) px, integral ``ws[k]`` and
+    standard deviation ``sigma`` px.  Spots are truncated at 5 sigma.
+    """
+    h, w = img.shape
+    r = int(math.ceil(5.0 * sigma)) + 1
+    inv = 1.0 / (math.sqrt(2.0) * sigma)
+    ex = np.empty(2 * r + 2)
+    ey = np.empty(2 * r + 2)
+    for k in range(xs.shape[0]):
+        x0 = xs[k]
+        y0 = ys[k]
+        ix = int(math.floor(x0 + 0.5))
+        iy = int(math.floor(y0 + 0.5))
+        for j in range(2 * r + 1):
+            px = ix - r + j
+            ex[j] = 0.5 * (math.erf((px + 0.5 - x0) * inv) - math.erf((px - 0.5 - x0) * inv))
+            py = iy - r + j
+            ey[j] = 0.5 * (math.erf((py + 0.5 - y0) * inv) - math.erf((py - 0.5 - y0) * inv))
+        wk = ws[k]
+        for a in range(2 * r + 1):
+            py = iy - r + a
+            if py < 0 or py >= h:
+                continue
+            fy = wk * ey[a]
+            for b in range(2 * r + 1):
+                px = ix - r + b
+                if px < 0 or px >= w:
+                    continue
+                img[py, px] += fy * ex[b]
+
+
+def _band_profile_py(img, col0, wts, wsum, ring, bg_half, kern, base, p, q, bg):
+    """Background-subtracted, matched-filtered profile along the column.
+
+    Main body of :func:`vision.detect.detect_frame`.  For every row ``y`` of the
+    crop ``img`` (H, W): the weighted sum ``sum_j wts[y, j] img[y, col0[y] + j]``
+    across the band, minus ``wsum[y]`` times the row's background -- the mean of
+    the pixels ``img[y, ring[y, :]]`` beside the band, averaged over the rows
+    ``y - bg_half .. y + bg_half`` -- and minus the static baseline ``base[y]``
+    (what the empty scene leaves, measured by the caller) into ``p[y]``; ``q`` is ``p`` convolved
+    with the odd-length kernel ``kern`` (zero beyond the ends); ``bg[y]`` the
+    smoothed background level per pixel.  Weights and columns are precomputed
+    by the caller (they depend only on the column's geometry).
+    """
+    h = img.shape[0]
+    m = wts.shape[1]
+    nr = ring.shape[1]
+    raw = np.empty(h)
+    for y in range(h):
+        c = col0[y]
+        acc = 0.0
+        for j in range(m):
+            acc += wts[y, j] * img[y, c + j]
+        p[y] = acc
+        b = 0.0
+        for j in range(nr):
+            b += img[y, ring[y, j]]
+        raw[y] = b / nr
+    # running mean of the background over 2 bg_half + 1 rows
+    acc = 0.0
+    cnt = 0
+    hi = -1
+    lo = 0
+    for y in range(h):
+        while hi < min(y + bg_half, h - 1):
+            hi += 1
+            acc += raw[hi]
+            cnt += 1
+        while lo < y - bg_half:
+            acc -= raw[lo]
+            cnt -= 1
+            lo += 1
+        bg[y] = acc / cnt
+        p[y] -= wsum[y] * bg[y] + base[y]
+    r = kern.shape[0] // 2
+    for y in range(h):
+        acc = 0.0
+        for j in range(-r, r + 1):
+            i = y + j
+            if 0 <= i < h:
+                acc += kern[j + r] * p[i]
+        q[y] = acc
+
+
+def _find_runs_py(q, thr, starts, ends):
+    """Runs of ``q > thr``: writes ``[starts[k], ends[k])`` and returns their number.
+
+    Main body of :func:`vision.detect.detect_frame`; at most ``starts.size`` runs
+    are reported (the rest are dropped and the return value says how many
+    there were, so the caller can flag the frame).
+    """
+    n = 0
+    inside = False
+    cap = starts.shape[0]
+    for i in range(q.shape[0]):
+        above = q[i] > thr
+        if above and not inside:
+            if n < cap:
+                starts[n] = i
+            inside = True
+        elif not above and inside:
+            if n < cap:
+                ends[n] = i
+            n += 1
+            inside = False
+    if inside:
+        if n < cap:
+            ends[n] = q.shape[0]
+        n += 1
+    return n
+
+
+def _fit_gauss_py(img, x0, y0, sigma, half, fit_sigma, n_iter, out):
+    """Least-squares fit of a circular Gaussian plus a constant to a window of ``img``.
+
+    Main body of the ``method='gauss'`` localiser of
+    :func:`vision.detect.detect_frame`.  The window is the ``(2 half + 1)^2``
+    pixels around the pixel nearest (``x0``, ``y0``); parameters are amplitude,
+    x, y, background and (if ``fit_sigma``) sigma.  Gauss--Newton with at most
+    ``n_iter`` steps.  Writes ``out = [x, y, amplitude, background, sigma,
+    n_iterations]`` and returns 0 on success, 1 if the window leaves the image,
+    2 if the fit diverged (centre left the window, sigma or amplitude not
+    positive, singular normal equations).
+    """
+    h, w = img.shape
+    ix = int(math.floor(x0 + 0.5))
+    iy = int(math.floor(y0 + 0.5))
+    if ix - half < 0 or iy - half < 0 or ix + half >= w or iy + half >= h:
+        return 1
+    m = 2 * half + 1
+    # initial guess: border median-ish background, centroid of the excess
+    bsum = 0.0
+    nb = 0
+    for a in range(m):
+        for b in range(m):
+            if a == 0 or b == 0 or a == m - 1 or b == m - 1:
+                bsum += img[iy - half + a, ix - half + b]
+                nb += 1
+    bg = bsum / nb
+    sw = 0.0
+    sx = 0.0
+    sy = 0.0
+    pk = -1e300
+    for a in range(m):
+        for b in range(m):
+            v = img[iy - half + a, ix - half + b] - bg
+            if v > pk:
+                pk = v
+            if v > 0:
+                sw += v
+                sx += v * (ix - half + b)
+                sy += v * (iy - half + a)
+    if sw <= 0 or pk <= 0:
+        return 2
+    px = sx / sw
+    py = sy / sw
+    amp = pk
+    sg = sigma
+    npar = 5 if fit_sigma else 4
+    jt = np.zeros(5)
+    ata = np.zeros((npar, npar))
+    atr = np.zeros(npar)
+    it = 0
+    for it in range(n_iter):
+        ata[:, :] = 0.0
+        atr[:] = 0.0
+        inv2 = 1.0 / (sg * sg)
+        for a in range(m):
+            yy = iy - half + a
+            dy = yy - py
+            for b in range(m):
+                xx = ix - half + b
+                dx = xx - px
+                r2 = dx * dx + dy * dy
+                g = math.exp(-0.5 * r2 * inv2)
+                model = bg + amp * g
+                res = img[yy, xx] - model
+                jt[0] = g
+                jt[1] = amp * g * dx * inv2
+                jt[2] = amp * g * dy * inv2
+                jt[3] = 1.0
+                jt[4] = amp * g * r2 * inv2 / sg
+                for i in range(npar):
+                    atr[i] += jt[i] * res
+                    for j in range(i, npar):
+                        ata[i, j] += jt[i] * jt[j]
+        for i in range(npar):
+            for j in range(i):
+                ata[i, j] = ata[j, i]
+        det_ok = True
+        for i in range(npar):
+            if not ata[i, i] > 0:
+                det_ok = False
+        if not det_ok:
+            return 2
+        step = np.linalg.solve(ata, atr)
+        amp += step[0]
+        px += step[1]
+        py += step[2]
+        bg += step[3]
+        if fit_sigma:
+            sg += step[4]
+        if not (amp > 0 and sg > 0.2 and abs(px - ix) <= half and abs(py - iy) <= half):
+            return 2
+        if abs(step[1]) < 1e-4 and abs(step[2]) < 1e-4:
+            break
+    out[0] = px
+    out[1] = py
+    out[2] = amp
+    out[3] = bg
+    out[4] = sg
+    out[5] = it + 1
+    return 0
+
+
+def _process_runs_py(img, p, q, starts, ends, n_runs, xc, sigma, sigma_q, thr, mass1,
+                     half_fit, method, max_split, out):
+    """Turn the runs of one frame's profile into detections (one row each in ``out``).
+
+    Main body of :func:`vision.detect.detect_frame`.  ``img`` is the (hot-pixel
+    repaired) crop as float, ``p`` the band profile of its top-hat, ``q`` the
+    matched-filtered ``p``, runs ``[starts[k], ends[k])`` of ``q > thr``,
+    ``xc[y]`` the axis column of row ``y``, ``sigma`` the PSF sigma (px),
+    ``sigma_q`` the profile smoothing (px), ``mass1`` the median profile mass
+    of one dot (0 while unknown: no splitting).  A run no longer than a point
+    dot would make is localised by a Gaussian fit (``method == 0``) or by the
+    profile centroid (``method == 1``); a longer run is a streak: the profile
+    centroid, or -- when its mass is ``k >= 2`` dots' worth (``k <=
+    max_split``) -- ``k`` equal-mass slices of it.  Rows of ``out``:
+    ``[y, x, mass, peak, kind, length, start, end]``.  Returns the number of
+    rows written (may exceed ``out.shape[0]``; the excess is dropped).
+    """
+    cap = out.shape[0]
+    nh = p.shape[0]
+    pad = int(math.ceil(2.0 * sigma))
+    fit = np.zeros(6)
+    nd = 0
+    for k in range(min(n_runs, starts.shape[0])):
+        a = starts[k]
+        b = ends[k]
+        lo = max(a - pad, 0)
+        hi = min(b + pad, nh)
+        mass = 0.0
+        sy = 0.0
+        pk = -1e300
+        ipk = a
+        for i in range(lo, hi):  # signed sums: the profile's noise has zero mean
+            mass += p[i]
+            sy += p[i] * i
+        for i in range(a, b):
+            if q[i] > pk:
+                pk = q[i]
+                ipk = i
+        if mass <= 0:
+            continue
+        length = b - a
+        # width above threshold of a point dot of this peak height (profile smoothed
+        # by sigma_q on top of the PSF sigma); 3 px of slack for noise and pixelation
+        s_eff = math.sqrt(sigma * sigma + sigma_q * sigma_q)
+        ratio = pk / thr
+        dot_len = 2.0 * s_eff * math.sqrt(2.0 * math.log(ratio)) if ratio > 1.0 else 0.0
+        if length <= dot_len + 3.0:
+            yc = sy / mass
+            kind = KIND_CENTROID
+            x = xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)]
+            if method == 0:
+                st = _fit_gauss(img, x, float(ipk), sigma, half_fit, False, 20, fit)
+                if st == 0 and abs(fit[1] - yc) < 2.0 * sigma + 1.0:
+                    yc = fit[1]
+                    x = fit[0]
+                    kind = KIND_FIT
+            if nd < cap:
+                out[nd, 0] = yc
+                out[nd, 1] = x
+                out[nd, 2] = mass
+                out[nd, 3] = pk
+                out[nd, 4] = kind
+                out[nd, 5] = length
+                out[nd, 6] = a
+                out[nd, 7] = b
+            nd += 1
+            continue
+        nsplit = 1
+        if mass1 > 0:
+            nsplit = int(math.floor(mass / mass1 + 0.5))
+            nsplit = min(max(nsplit, 1), max_split)
+        if nsplit == 1:
+            yc = sy / mass
+            if nd < cap:
+                out[nd, 0] = yc
+                out[nd, 1] = xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)]
+                out[nd, 2] = mass
+                out[nd, 3] = pk
+                out[nd, 4] = KIND_STREAK
+                out[nd, 5] = length
+                out[nd, 6] = lo
+                out[nd, 7] = hi
+            nd += 1
+            continue
+        # equal-mass slices of a merged streak (bottom-up order does not matter here)
+        part = mass / nsplit
+        acc = 0.0
+        cur = 0
+        m0 = 0.0
+        s0 = 0.0
+        first = lo
+        for i in range(lo, hi):
+            v = p[i] if p[i] > 0 else 0.0
+            rem = v
+            while rem > 0 and cur < nsplit:
+                take = min(rem, part - acc) if cur < nsplit - 1 else rem
+                m0 += take
+                s0 += take * i
+                acc += take
+                rem -= take
+                if cur < nsplit - 1 and acc >= part * (1.0 - 1e-12):
+                    yc = s0 / m0
+                    if nd < cap:
+                        out[nd, 0] = yc
+                        out[nd, 1] = xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)]
+                        out[nd, 2] = m0
+                        out[nd, 3] = pk
+                        out[nd, 4] = KIND_SPLIT
+                        out[nd, 5] = i + 1 - first
+                        out[nd, 6] = first
+                        out[nd, 7] = i + 1
+                    nd += 1
+                    cur += 1
+                    acc = 0.0
+                    m0 = 0.0
+                    s0 = 0.0
+                    first = i
+        if m0 > 0:
+            yc = s0 / m0
+            if nd < cap:
+                out[nd, 0] = yc
+                out[nd, 1] = xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)]
+                out[nd, 2] = m0
+                out[nd, 3] = pk
+                out[nd, 4] = KIND_SPLIT
+                out[nd, 5] = hi - first
+                out[nd, 6] = first
+                out[nd, 7] = hi
+            nd += 1
+    return nd
+
+
+def _accumulate_py(det, nd, p, sub, hist):
+    """Add one frame's detections to a density histogram over crop rows, in place.
+
+    Main body of the density accumulation of :func:`vision.profiles.analyse_run`.
+    ``hist`` has ``sub`` bins per crop row (bin ``j`` covers rows
+    ``[j/sub - 1/2, (j+1)/sub - 1/2)``).  Each detection adds unit mass: a dot at
+    its position (split linearly between the two nearest bins), a streak spread
+    over its rows ``[start, end)`` in proportion to the profile ``p`` (its
+    intensity along the column is the time the bead spent there).
+    """
+    nb = hist.shape[0]
+    for k in range(nd):
+        kind = det[k, DET_KIND]
+        if kind == KIND_FIT or kind == KIND_CENTROID:
+            u = (det[k, DET_Y] + 0.5) * sub - 0.5
+            j = int(math.floor(u))
+            f = u - j
+            if 0 <= j < nb:
+                hist[j] += 1.0 - f
+            if 0 <= j + 1 < nb:
+                hist[j + 1] += f
+            continue
+        a = int(det[k, DET_START])
+        b = int(det[k, DET_END])
+        tot = 0.0
+        for i in range(a, b):
+            if p[i] > 0:
+                tot += p[i]
+        if tot <= 0:
+            continue
+        # unit mass in proportion to the profile (the slices of a split streak share
+        # their boundary row; each slice still adds exactly one)
+        scale = 1.0 / tot
+        for i in range(a, b):
+            if p[i] > 0:
+                share = p[i] * scale / sub
+                for s in range(sub):
+                    j = i * sub + s
+                    if 0 <= j < nb:
+                        hist[j] += share
+
+
+_render_points = jit(_render_points_py)
+_band_profile = jit(_band_profile_py)
+_find_runs = jit(_find_runs_py)
+_fit_gauss = jit(_fit_gauss_py)
+# _process_runs_py calls _fit_gauss, which numba resolves to the compiled kernel; the
+# pure-Python twin is the same code with the name bound to the Python reference
+_process_runs = jit(_process_runs_py)
+_process_runs_pure = types.FunctionType(_process_runs_py.__code__,
+                                        {**globals(), "_fit_gauss": _fit_gauss_py},
+                                        "_process_runs_pure")
+_accumulate = jit(_accumulate_py)
+
+_PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
+       "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py,
+       "process_runs": _process_runs_pure, "accumulate": _accumulate_py}
+_NB = {"render_points": _render_points, "band_profile": _band_profile,
+       "find_runs": _find_runs, "fit_gauss": _fit_gauss,
+       "process_runs": _process_runs, "accumulate": _accumulate}
+
+
+def check_engine(engine: str) -> str:
+    """Validate an ``engine`` policy string; returns ``'python'`` or ``'numba'``."""
+    from common.errors import ParameterError
+    if engine not in ENGINES:
+        raise ParameterError(f"engine: expected one of {', '.join(map(repr, ENGINES))}, "
+                             f"got {engine!r}")
+    return "python" if engine == "python" else "numba"
+
+
+def kernel(name: str, engine: str = "numba"):
+    """The kernel ``name`` for a resolved engine (``'python'`` or ``'numba'``)."""
+    return (_PY if engine == "python" else _NB)[name]

@@ -1,0 +1,363 @@
+"""Calibration: pixels to millimetres, and where z = 0 (the plate's mean surface) is.
+
+Scale
+    ``mm_per_px`` from ``experiment.toml`` when given.  Otherwise from the bead
+    diameter: touching beads are exactly ``d`` apart and no two beads are ever
+    closer, so the distribution of centre-to-centre distances of neighbours
+    starts at ``d``.  :func:`scale_from_distances` fits its lower edge by maximum
+    likelihood with a mixture of a contact peak (beads touching: ``N(d, s)``) and
+    a flat continuum above ``d`` (beads apart) smeared by the same localisation
+    noise ``s``, on the lowest few per cent of the distances.
+
+Zero
+    With a fiducial (a mark fixed on the vibrating cell ``fiducial_offset_mm``
+    below the plate's surface), the plate's surface is the fiducial plus the
+    offset in every frame; :func:`fit_plate` fits ``c + A sin(2 pi f t + phi)``
+    to it, ``c`` is the mean surface and ``A``, ``f`` are checked against
+    ``experiment.toml``.  Without one (the fallback), the lowest position the
+    bottom bead's centre ever takes is taken as the plate at its lowest,
+    ``-A``, plus ``d/2``: ``z0 = min(s_1) - d/2 + A`` (A from
+    ``experiment.toml``).  This assumes the bottom bead rests on the plate at
+    the bottom of the stroke at least once in the recording; if it never does
+    the zero is too high and every height too low by the smallest gap seen.
+    The lowest position is the fitted lower edge of the distribution of the
+    bottom bead's positions (the estimator of :func:`scale_from_distances`),
+    not the noisy minimum.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.errors import InputError, ParameterError, check_finite
+
+
+@dataclass(frozen=True)
+class ScaleFit:
+    """Result of :func:`scale_from_distances` (px unless stated)."""
+
+    diameter_px: float
+    diameter_err_px: float
+    noise_px: float
+    contact_fraction: float
+    n_used: int
+    n_total: int
+    success: bool
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class PlateFit:
+    """Result of :func:`fit_plate`: ``s(t) = mean_px + amplitude_px sin(2 pi f t + phase)``."""
+
+    mean_px: float
+    mean_err_px: float
+    amplitude_px: float
+    frequency_hz: float
+    phase_rad: float
+    rms_px: float
+    n_frames: int
+    success: bool
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Everything inferred to turn axis heights in px into z in mm (z up from the plate's mean surface).
+
+    ``z_mm = (s_px - zero_px) * mm_per_px``.  ``*_source`` say where each came
+    from; ``warnings`` lists disagreements with ``experiment.toml``.
+    """
+
+    mm_per_px: float
+    mm_per_px_err: float
+    scale_source: str
+    zero_px: float
+    zero_err_px: float
+    zero_source: str
+    plate_amplitude_mm: float | None = None
+    plate_frequency_hz: float | None = None
+    plate_rms_mm: float | None = None
+    scale_fit: ScaleFit | None = None
+    warnings: tuple = field(default_factory=tuple)
+
+    def z_mm(self, s_px):
+        """Heights in mm above the plate's mean surface of axis heights ``s_px``."""
+        return (np.asarray(s_px, float) - self.zero_px) * self.mm_per_px
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in ("mm_per_px", "mm_per_px_err", "scale_source",
+                                            "zero_px", "zero_err_px", "zero_source",
+                                            "plate_amplitude_mm", "plate_frequency_hz",
+                                            "plate_rms_mm")}
+        d["warnings"] = list(self.warnings)
+        if self.scale_fit is not None:
+            d["scale_fit"] = self.scale_fit.__dict__.copy()
+        return d
+
+
+def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int = 30,
+                         _refine: bool = True) -> ScaleFit:
+    """The bead diameter in px: the lower edge of the neighbour-distance distribution.
+
+    Parameters
+    ----------
+    distances_px : array_like
+        Centre-to-centre distances of neighbouring beads (px), from many frames.
+    quantile : float
+        Fraction of the smallest distances the edge is fitted on.
+    min_count : int
+        Fewest distances in that fraction for a fit.
+
+    Returns
+    -------
+    ScaleFit
+        ``success=False`` with a message when there are too few distances.
+
+    Examples
+    --------
+    Beads always touching, no noise: the edge is the common distance.
+
+    >>> round(scale_from_distances(np.full(100, 20.0)).diameter_px, 6)
+    20.0
+    """
+    from scipy.optimize import minimize
+    from scipy.stats import norm
+    x = np.sort(np.asarray(distances_px, float))
+    x = x[np.isfinite(x) & (x > 0)]
+    check_finite("quantile", quantile, lo=0, hi=1, lo_open=True)
+    n_tot = x.size
+    if n_tot == 0:
+        return ScaleFit(np.nan, np.nan, np.nan, np.nan, 0, 0, False, "no distances")
+    m = max(int(math.ceil(quantile * n_tot)), min(min_count, n_tot))
+    lowest = x[:m]
+    if np.ptp(lowest) < 1e-9:
+        return ScaleFit(float(lowest[0]), 0.0, 0.0, 1.0, m, n_tot, True, "all equal")
+    if m < min(min_count, 10):
+        return ScaleFit(float(lowest[0]), np.nan, np.nan, np.nan, m, n_tot, False,
+                        f"only {m} distances: the edge is the smallest one, not fitted")
+    upper = float(lowest[-1])
+    lo = float(lowest[0])
+    span = upper - lo
+    # binned likelihood (an unbinned mixture is unbounded when the peak collapses on a point)
+    nbins = int(np.clip(m // 8, 10, 60))
+    edges = np.linspace(lo, upper, nbins + 1)
+    counts = np.histogram(lowest, edges)[0].astype(float)
+    e = edges[:, None]
+
+    def probs(d, sg):
+        """Bin probabilities of the peak and of the continuum, shapes (nbins, k)."""
+        z = (e - d) / sg
+        cdf = norm.cdf(z)
+        pk = np.diff(cdf, axis=0) / np.maximum(cdf[-1] - cdf[0], 1e-300)
+        prim = sg * (z * cdf + norm.pdf(z))
+        ct = np.diff(prim, axis=0) / np.maximum(prim[-1] - prim[0], 1e-300)
+        return pk, ct
+
+    def nll(par):
+        d, ls, logit = par
+        sg = math.exp(ls)
+        w = 1.0 / (1.0 + math.exp(-logit))
+        if not (lo - span < d < upper + span) or not (1e-5 * span < sg < 2 * span):
+            return 1e30
+        pk, ct = probs(d, np.array([sg]))
+        pr = w * pk[:, 0] + (1 - w) * ct[:, 0]
+        return -float(np.sum(counts * np.log(np.maximum(pr, 1e-300))))
+
+    s_grid = np.exp(np.linspace(math.log(span / 500), math.log(span), 24))
+    w_grid = np.linspace(0.0, 1.0, 21)
+    best_val, best_par = np.inf, None
+    for dg in np.linspace(lo - 0.2 * span, upper + 0.2 * span, 141):
+        pk, ct = probs(dg, s_grid[None, :])
+        pr = w_grid[:, None, None] * pk[None] + (1 - w_grid[:, None, None]) * ct[None]
+        ll = np.sum(counts[None, :, None] * np.log(np.maximum(pr, 1e-300)), axis=1)
+        i, j = np.unravel_index(np.argmax(ll), ll.shape)
+        if -ll[i, j] < best_val:
+            wi = float(np.clip(w_grid[i], 1e-3, 1 - 1e-3))
+            best_val, best_par = -ll[i, j], [dg, math.log(s_grid[j]), math.log(wi / (1 - wi))]
+    best = minimize(nll, best_par, method="Nelder-Mead",
+                    options={"xatol": 1e-7, "fatol": 1e-9, "maxiter": 4000})
+    if not best.fun <= best_val:
+        best.x, best.fun = np.asarray(best_par), best_val
+    d, ls, logit = best.x
+    s = math.exp(ls)
+    w = 1.0 / (1.0 + math.exp(-logit))
+    h = max(1e-5, 0.05 * s)
+    f0 = nll(best.x)
+    curv = (nll([d + h, ls, logit]) - 2 * f0 + nll([d - h, ls, logit])) / h ** 2
+    err = 1.0 / math.sqrt(curv) if curv > 0 else np.nan
+    if _refine and d + 4 * s > upper and m < n_tot:
+        # the window cut the contact peak: widen it to hold the whole peak and fit again
+        q2 = min(1.0, (np.searchsorted(x, d + 4 * s) + 1) / n_tot)
+        if q2 > quantile:
+            return scale_from_distances(x, quantile=q2, min_count=min_count, _refine=False)
+    return ScaleFit(float(d), float(err), float(s), float(w), m, n_tot, bool(best.success),
+                    "" if best.success else str(best.message))
+
+
+def fit_plate(s_px, t_s, frequency_hz: float, *, rel_span: float = 0.08) -> PlateFit:
+    """Fit ``s(t) = c + a cos(2 pi f t) + b sin(2 pi f t)`` to the plate's positions.
+
+    Parameters
+    ----------
+    s_px : array_like, shape (M,)
+        Plate-surface height in each frame (px); NaN for frames without a fiducial.
+    t_s : array_like, shape (M,)
+        Frame times (s), from the frame index and the frame rate.
+    frequency_hz : float
+        The nominal drive frequency (``experiment.toml``); ``f`` is searched within
+        ``+-rel_span`` of it (frames sample the motion stroboscopically, so only
+        the alias nearest the nominal value is meaningful).
+
+    Returns
+    -------
+    PlateFit
+        ``success=False`` with a message when there are too few frames or the
+        motion is not a sinusoid sampled at the frame rate (dropped frames,
+        wrong fps); ``mean_px`` then falls back to the mid-range of the positions.
+    """
+    from scipy.optimize import least_squares
+    s = np.asarray(s_px, float)
+    t = np.asarray(t_s, float)
+    ok = np.isfinite(s)
+    s, t = s[ok], t[ok]
+    f0 = check_finite("frequency_hz", frequency_hz, lo=0, lo_open=True)
+    if s.size < 8:
+        return PlateFit(float(np.mean(s)) if s.size else np.nan, np.nan, np.nan, np.nan, np.nan,
+                        np.nan, int(s.size), False, f"only {s.size} frames with a fiducial")
+    span = max(t.max() - t.min(), 1e-9)
+    fs = np.arange(f0 * (1 - rel_span), f0 * (1 + rel_span), 0.2 / span)
+    best = (np.inf, f0)
+    for f in fs:
+        A = np.stack([np.ones_like(t), np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)], 1)
+        coef, res, *_ = np.linalg.lstsq(A, s, rcond=None)
+        r = float(res[0]) if res.size else float(np.sum((A @ coef - s) ** 2))
+        if r < best[0]:
+            best = (r, f)
+    f = best[1]
+    A = np.stack([np.ones_like(t), np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)], 1)
+    c, a, b = np.linalg.lstsq(A, s, rcond=None)[0]
+
+    def resid(p):
+        return p[0] + p[1] * np.cos(2 * np.pi * p[3] * t) + p[2] * np.sin(2 * np.pi * p[3] * t) - s
+
+    r = least_squares(resid, [c, a, b, f], x_scale=[1, 1, 1, 1.0 / span])
+    c, a, b, f = r.x
+    res = resid(r.x)
+    rms = float(np.sqrt(np.mean(res ** 2)))
+    J = r.jac
+    try:
+        cov = np.linalg.inv(J.T @ J) * rms ** 2 * s.size / max(s.size - 4, 1)
+        cerr = float(math.sqrt(max(cov[0, 0], 0)))
+    except np.linalg.LinAlgError:
+        cerr = np.nan
+    amp = float(math.hypot(a, b))
+    phase = float(math.atan2(a, b))
+    if rms > max(1.0, 0.15 * amp):
+        lo, hi = np.quantile(s, [0.01, 0.99])
+        return PlateFit(float((lo + hi) / 2), float(rms), float((hi - lo) / 2), float(f), phase, rms,
+                        int(s.size), False,
+                        f"plate motion is not a sinusoid sampled at the frame rate (rms residual "
+                        f"{rms:.2f} px for amplitude {amp:.2f} px: dropped frames or a wrong fps?); "
+                        f"mean surface from the mid-range instead")
+    return PlateFit(float(c), cerr, amp, float(f), phase, rms, int(s.size), True)
+
+
+def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: float,
+              fps: float | None, mm_per_px: float | None, distances_px=None,
+              bottom_s_px=None, fiducial_s_px=None, fiducial_offset_mm: float | None = None,
+              localisation_px: float = 0.1) -> Calibration:
+    """Combine the scale and the zero into a :class:`Calibration`.
+
+    Parameters
+    ----------
+    bead_diameter_mm, amplitude_mm, frequency_hz : float
+        From ``experiment.toml``.
+    fps : float or None
+        Frame rate (frames/s), needed for the plate fit.
+    mm_per_px : float or None
+        Known scale; None to calibrate from ``distances_px``.
+    distances_px : array_like, optional
+        Neighbour distances (px) for the scale.
+    bottom_s_px : array_like, shape (M,)
+        Height of the bottom bead per good frame (px), for the fallback zero.
+    fiducial_s_px : array_like, shape (M,), optional
+        Height of the fiducial per frame (px, NaN where missing).
+    fiducial_offset_mm : float, optional
+        How far below the plate's surface the fiducial is (mm).
+    localisation_px : float
+        Localisation error of one dot (px), the fallback zero's uncertainty.
+
+    Raises
+    ------
+    InputError
+        No scale can be had (no ``mm_per_px`` and too few distances), or no
+        zero (no fiducial positions and no bottom-bead positions).
+    """
+    d_mm = check_finite("bead_diameter_mm", bead_diameter_mm, lo=0, lo_open=True)
+    warnings: list[str] = []
+    fit = None
+    if mm_per_px is not None:
+        scale = check_finite("mm_per_px", mm_per_px, lo=0, lo_open=True)
+        scale_err = 0.0
+        source = "experiment.toml"
+    else:
+        dist = np.asarray(distances_px if distances_px is not None else [], float)
+        fit = scale_from_distances(dist)
+        if not np.isfinite(fit.diameter_px) or fit.diameter_px <= 0:
+            raise InputError("camera.mm_per_px is not given and the bead diameter cannot be "
+                             "measured (no frames with all beads detected); add "
+                             "[camera] mm_per_px to experiment.toml")
+        if not fit.success:
+            warnings.append(f"scale from the bead diameter is rough: {fit.message}")
+        scale = d_mm / fit.diameter_px
+        scale_err = scale * (fit.diameter_err_px / fit.diameter_px) if np.isfinite(
+            fit.diameter_err_px) else np.nan
+        source = "bead diameter"
+        if fit.contact_fraction < 0.05 and fit.n_used < 100:
+            warnings.append("few touching beads seen: the diameter (lower edge of the distance "
+                            "distribution) may be overestimated")
+    amp_mm = float(amplitude_mm)
+    plate_amp = plate_f = plate_rms = None
+    if fiducial_s_px is not None and fiducial_offset_mm is not None and np.isfinite(
+            np.asarray(fiducial_s_px, float)).sum() >= 8 and fps:
+        fs = np.asarray(fiducial_s_px, float)
+        t = np.arange(fs.size) / fps
+        pf = fit_plate(fs, t, frequency_hz)
+        zero = pf.mean_px + fiducial_offset_mm / scale
+        zero_err = pf.mean_err_px if np.isfinite(pf.mean_err_px) else localisation_px
+        zsrc = "fiducial"
+        plate_amp = pf.amplitude_px * scale
+        plate_f = pf.frequency_hz
+        plate_rms = pf.rms_px * scale
+        if not pf.success:
+            warnings.append(pf.message)
+        else:
+            if amp_mm > 0 and abs(plate_amp - amp_mm) > 0.1 * amp_mm + 2 * localisation_px * scale:
+                warnings.append(f"plate amplitude from the fiducial {plate_amp:.3f} mm differs from "
+                                f"drive.amplitude_mm = {amp_mm:g} by more than 10 %")
+            if abs(plate_f - frequency_hz) > 0.01 * frequency_hz:
+                warnings.append(f"plate frequency from the fiducial {plate_f:.3f} Hz differs from "
+                                f"drive.frequency_hz = {frequency_hz:g} by more than 1 %")
+    else:
+        b = np.asarray(bottom_s_px if bottom_s_px is not None else [], float)
+        b = b[np.isfinite(b)]
+        if b.size == 0:
+            raise InputError("no fiducial and no frame with all beads detected: the plate's "
+                             "surface (z = 0) cannot be placed")
+        # the lower edge of the bottom bead's positions (a noisy minimum is biased low)
+        edge = scale_from_distances(b) if b.size >= 10 else None
+        low = edge.diameter_px if edge is not None and np.isfinite(edge.diameter_px) else float(b.min())
+        zero = low - 0.5 * d_mm / scale + amp_mm / scale
+        zero_err = float(edge.diameter_err_px) if edge is not None and np.isfinite(
+            edge.diameter_err_px) else float(localisation_px)
+        zsrc = "lowest bead (fallback: bottom bead on the plate at the bottom of the stroke)"
+        if fiducial_offset_mm is not None:
+            warnings.append("camera.fiducial_offset_mm is set but too few frames showed the "
+                            "fiducial; z = 0 from the fallback")
+    return Calibration(mm_per_px=float(scale), mm_per_px_err=float(scale_err), scale_source=source,
+                       zero_px=float(zero), zero_err_px=float(zero_err), zero_source=zsrc,
+                       plate_amplitude_mm=plate_amp, plate_frequency_hz=plate_f,
+                       plate_rms_mm=plate_rms, scale_fit=fit, warnings=tuple(warnings))

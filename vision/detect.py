@@ -1,0 +1,573 @@
+"""Finding the column and the light dots in each frame.
+
+Two steps:
+
+* :func:`find_column` looks at a few frames (the first ``setup_frames``): it
+  maps the hot pixels (sharp, static outliers of the temporal median), finds
+  candidate dots everywhere with a white top-hat (which keeps step edges such
+  as the window's and large glare out), fits the column's axis to them with a
+  Hough vote over tilts of +-``max_tilt_deg`` and a least-squares refinement,
+  measures the PSF width across the axis (motion blur is along it) and the
+  noise of the detection profile.  The result is a :class:`ColumnGeometry`.
+* :func:`detect_frame` works only inside the band around the axis: a
+  Gaussian-weighted sum across the band minus the background beside it gives
+  a profile along the column; runs of the matched-filtered profile above
+  ``threshold_sigma`` noise levels are dots (localised by a Gaussian fit on the
+  raw pixels, ``method='gauss'``, or by the profile centroid,
+  ``method='centroid'``) or motion streaks (the profile centroid: the bead's
+  mean position over the exposure), split into equal-mass parts when one run
+  holds the light of several beads.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.errors import InputError, ParameterError, check_finite
+from vision import _kernels as K
+
+logger = logging.getLogger(__name__)
+
+METHODS = ("gauss", "centroid")
+
+
+@dataclass(frozen=True)
+class ColumnGeometry:
+    """Where the column is in the image and how its dots look (pixels).
+
+    The axis is ``x = axis_x_px + axis_slope * (y - y_ref_px)`` (image column
+    ``x``, row ``y``); ``tilt_deg`` is its angle from the vertical, positive
+    when it leans right going up.  Heights along the axis, ``s_px``, grow
+    upwards from the row ``y_ref_px``.  Work is confined to the crop
+    ``rows[0]:rows[1], cols[0]:cols[1]`` and within it to ``half_band_px``
+    columns either side of the axis.
+    """
+
+    shape: tuple
+    axis_x_px: float
+    axis_slope: float
+    y_ref_px: float
+    rows: tuple
+    cols: tuple
+    half_band_px: int
+    psf_sigma_px: float
+    noise: float
+    threshold: float
+    threshold_sigma: float
+    mass_px: float
+    hot_pixels: np.ndarray = field(repr=False)
+    axis_rms_px: float = 0.0
+    setup_frames: int = 0
+    ring_px: tuple = (1, 3)
+    baseline: np.ndarray | None = field(default=None, repr=False)
+    # precomputed per-row band weights (crop coordinates), see _prepare
+    _tables: dict = field(default=None, repr=False, compare=False)
+
+    @property
+    def tilt_deg(self) -> float:
+        """Tilt of the axis from the image vertical (deg, positive leaning right going up)."""
+        return -math.degrees(math.atan(self.axis_slope))
+
+    def axis_x(self, y_px):
+        """Image column of the axis at image row(s) ``y_px``."""
+        return self.axis_x_px + self.axis_slope * (np.asarray(y_px, float) - self.y_ref_px)
+
+    def s_px(self, x_px, y_px):
+        """Height along the axis (px, upwards from ``y_ref_px``) of image points."""
+        th = math.atan(self.axis_slope)
+        x0 = self.axis_x_px
+        return (-(np.asarray(y_px, float) - self.y_ref_px) * math.cos(th)
+                - (np.asarray(x_px, float) - x0) * math.sin(th))
+
+    def point(self, s_px):
+        """Image (x, y) of the points of the axis at heights ``s_px``."""
+        th = math.atan(self.axis_slope)
+        s = np.asarray(s_px, float)
+        return self.axis_x_px - s * math.sin(th), self.y_ref_px - s * math.cos(th)
+
+    def to_dict(self) -> dict:
+        return {"axis_x_px": self.axis_x_px, "axis_slope": self.axis_slope,
+                "tilt_deg": self.tilt_deg, "y_ref_px": self.y_ref_px,
+                "crop_rows": list(self.rows), "crop_cols": list(self.cols),
+                "half_band_px": self.half_band_px, "psf_sigma_px": self.psf_sigma_px,
+                "profile_noise": self.noise, "threshold": self.threshold,
+                "threshold_sigma": self.threshold_sigma, "dot_mass": self.mass_px,
+                "hot_pixels": self.hot_pixels.tolist(), "axis_rms_px": self.axis_rms_px,
+                "setup_frames": self.setup_frames, "ring_px": list(self.ring_px)}
+
+
+@dataclass
+class FrameDetections:
+    """The dots found in one frame, bottom (largest row) first.
+
+    Attributes
+    ----------
+    x_px, y_px : ndarray, shape (n,)
+        Image position of each dot (px; for a streak, the exposure-mean position).
+    s_px : ndarray, shape (n,)
+        Height along the axis (px, upwards from ``ColumnGeometry.y_ref_px``).
+    mass : ndarray, shape (n,)
+        Integrated profile of the dot (arbitrary units, ~constant per dot).
+    kind : ndarray of int, shape (n,)
+        0 Gaussian fit, 1 centroid, 2 streak, 3 part of a split streak.
+    length_px : ndarray, shape (n,)
+        Length of the run above threshold (px).
+    runs : int
+        Runs above threshold (before splitting).
+    """
+
+    x_px: np.ndarray
+    y_px: np.ndarray
+    s_px: np.ndarray
+    mass: np.ndarray
+    kind: np.ndarray
+    length_px: np.ndarray
+    runs: int
+    _table: np.ndarray = field(default=None, repr=False)
+    _profile: np.ndarray = field(default=None, repr=False)
+
+    def __len__(self) -> int:
+        return int(self.s_px.size)
+
+
+# ---------------------------------------------------------------------------------------
+def _robust_std(x: np.ndarray) -> float:
+    x = np.asarray(x, float)
+    med = np.median(x)
+    return 1.4826 * float(np.median(np.abs(x - med)))
+
+
+def _hot_pixels(stack: np.ndarray) -> np.ndarray:
+    """Static, one-pixel outliers of the temporal median: (row, col) pairs."""
+    import cv2
+    med = np.median(stack, axis=0).astype(np.float32)
+    diff = med - cv2.medianBlur(med, 3)
+    noise = max(_robust_std(diff), 0.5)
+    cand = np.argwhere(diff > 8 * noise + 3)
+    hot = []
+    h, w = med.shape
+    for r, c in cand:
+        if r == 0 or c == 0 or r == h - 1 or c == w - 1:
+            hot.append((r, c))
+            continue
+        nb = med[r - 1:r + 2, c - 1:c + 2].copy()
+        nb[1, 1] = np.nan
+        base = np.nanmedian(med[max(r - 3, 0):r + 4, max(c - 3, 0):c + 4])
+        # sharp: the neighbours carry little of the excess (a PSF-sized dot's carry ~70 %)
+        if np.nanmean(nb) - base < 0.35 * (med[r, c] - base):
+            hot.append((r, c))
+    return np.asarray(hot, dtype=np.int64).reshape(-1, 2)
+
+
+def _repair(frame: np.ndarray, hot: np.ndarray) -> np.ndarray:
+    """Replace hot pixels by the median of their 4 neighbours (returns a copy if any)."""
+    if hot.size == 0:
+        return frame
+    out = frame.copy()
+    h, w = frame.shape
+    r, c = hot[:, 0], hot[:, 1]
+    nb = np.stack([frame[np.clip(r - 1, 0, h - 1), c], frame[np.clip(r + 1, 0, h - 1), c],
+                   frame[r, np.clip(c - 1, 0, w - 1)], frame[r, np.clip(c + 1, 0, w - 1)]])
+    out[r, c] = np.median(nb, axis=0).astype(frame.dtype)
+    return out
+
+
+def _candidates(frame: np.ndarray, size_px: int) -> np.ndarray:
+    """Local maxima of the smoothed white top-hat, well above its noise: (x, y, value)."""
+    import cv2
+    se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size_px, size_px))
+    th = cv2.morphologyEx(frame, cv2.MORPH_TOPHAT, se).astype(np.float32)
+    sm = cv2.GaussianBlur(th, (0, 0), 1.0)
+    noise = max(_robust_std(sm), 0.3)
+    thr = float(np.median(sm)) + 5.0 * noise
+    mx = cv2.dilate(sm, np.ones((5, 5), np.uint8))
+    keep = (sm >= mx) & (sm > thr)
+    m = size_px // 2 + 1  # the top-hat is unreliable at the image border
+    keep[:m] = keep[-m:] = False
+    keep[:, :m] = keep[:, -m:] = False
+    ys, xs = np.nonzero(keep)
+    return np.stack([xs.astype(float), ys.astype(float), sm[ys, xs]], axis=1)
+
+
+def _fit_axis(pts: np.ndarray, shape, max_tilt_deg: float) -> tuple[float, float, float, np.ndarray]:
+    """Hough vote for the line x = a + b (y - yc) through most candidates, then LSQ."""
+    h, w = shape
+    yc = (h - 1) / 2
+    x, y = pts[:, 0], pts[:, 1]
+    best = (-1, 0.0, 0.0)
+    bw = 2.0
+    edges = np.arange(-0.5 * w, 1.5 * w + bw, bw)
+    for b in np.linspace(-math.tan(math.radians(max_tilt_deg)),
+                         math.tan(math.radians(max_tilt_deg)), 121):
+        u = x - b * (y - yc)
+        cnt, _ = np.histogram(u, edges)
+        c3 = cnt[:-2] + cnt[1:-1] + cnt[2:]
+        i = int(np.argmax(c3))
+        if c3[i] > best[0]:
+            best = (int(c3[i]), b, edges[i + 1] + bw / 2)
+    _, b, a = best
+    tol = 3.0
+    inl = np.abs(x - a - b * (y - yc)) < tol
+    for _ in range(4):
+        if inl.sum() < 3:
+            break
+        A = np.stack([np.ones(inl.sum()), y[inl] - yc], axis=1)
+        a, b = np.linalg.lstsq(A, x[inl], rcond=None)[0]
+        r = x - a - b * (y - yc)
+        rms = float(np.sqrt(np.mean(r[inl] ** 2)))
+        inl = np.abs(r) < max(1.5, 3 * rms)
+    r = x - a - b * (y - yc)
+    return float(a), float(b), float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else 0.0, inl
+
+
+def _perp_sigma(frames, pts_frames, a, b, yc) -> float:
+    """PSF sigma from the stacked profile of the candidates across the axis."""
+    from scipy.optimize import curve_fit
+    offs, vals = [], []
+    for f, pts in zip(frames, pts_frames):
+        if not len(pts):
+            continue
+        g = f.astype(np.float32)
+        for x, y in pts[:, :2]:
+            yi = int(y)
+            xa = a + b * (yi - yc)
+            lo, hi = int(math.floor(xa)) - 6, int(math.floor(xa)) + 7
+            if lo < 0 or hi > f.shape[1] or yi < 2 or yi > f.shape[0] - 3:
+                continue
+            cols = np.arange(lo, hi)
+            prof = g[yi - 1:yi + 2, lo:hi].sum(axis=0)
+            offs.append(cols - xa)
+            vals.append(prof - np.median(np.concatenate([prof[:3], prof[-3:]])))
+            if len(offs) > 400:
+                break
+    if len(offs) < 5:
+        return 1.5
+    o = np.concatenate(offs)
+    v = np.concatenate(vals)
+
+    def model(xx, amp, mu, sg, c):
+        return c + amp * np.exp(-0.5 * (xx - mu) ** 2 / sg ** 2)
+
+    try:
+        p, _ = curve_fit(model, o, v, p0=[v.max(), 0.0, 1.5, 0.0], maxfev=2000)
+    except RuntimeError:
+        return 1.5
+    s = abs(float(p[2]))
+    return s if 0.4 < s < 10 else 1.5
+
+
+def _groove_edge(med: np.ndarray, a: float, b: float, yc: float, reach: int = 20) -> int | None:
+    """Distance (px) from the axis to where the background changes (the groove's edge)."""
+    h, w = med.shape
+    ys = np.arange(h)
+    offs = np.arange(-reach, reach + 1)
+    xs = a + b * (ys - yc)
+    cols = np.clip(np.floor(xs[:, None] + offs[None, :] + 0.5).astype(int), 0, w - 1)
+    cp = np.median(med[ys[:, None], cols], axis=0)
+    centre = np.median(cp[reach - 1:reach + 2])
+    dev = np.abs(cp - centre)
+    noise = max(_robust_std(np.diff(med, axis=0)) / math.sqrt(2), 0.5)
+    if dev.max() < 6 * noise:
+        return None
+    thr = max(0.3 * dev.max(), 4 * noise)
+    for k in range(1, reach + 1):
+        if dev[reach - k] > thr or dev[reach + k] > thr:
+            return k
+    return None
+
+
+def _prepare(geom: ColumnGeometry) -> dict:
+    """Per-row band weights, band start columns, background columns (crop coordinates)."""
+    r0, r1 = geom.rows
+    c0, c1 = geom.cols
+    ys = np.arange(r0, r1, dtype=float)
+    xc = geom.axis_x(ys) - c0
+    hb = geom.half_band_px
+    ic = np.floor(xc + 0.5).astype(np.int64)
+    col0 = ic - hb
+    m = 2 * hb + 1
+    js = col0[:, None] + np.arange(m)[None, :]
+    sw = geom.psf_sigma_px
+    wts = np.exp(-0.5 * ((js - xc[:, None]) / sw) ** 2)
+    wts /= wts.max(axis=1, keepdims=True)  # peak weight 1 per row
+    wsum = wts.sum(axis=1)
+    r_in, r_out = geom.ring_px
+    ring_off = np.concatenate([np.arange(-hb - r_out, -hb - r_in + 1),
+                               np.arange(hb + r_in, hb + r_out + 1)])
+    ring = ic[:, None] + ring_off[None, :]
+    if col0.min() < 0 or ring.min() < 0 or ring.max() >= c1 - c0 or (col0 + m).max() > c1 - c0:
+        raise InputError("the column's band leaves the image: the axis is too close to an edge")
+    s_eff = math.sqrt(2.0) * sw
+    rad = int(math.ceil(3 * s_eff))
+    kern = np.exp(-0.5 * (np.arange(-rad, rad + 1) / sw) ** 2)
+    kern /= kern.sum()
+    hot = geom.hot_pixels
+    if hot.size:
+        sel = (hot[:, 0] >= r0) & (hot[:, 0] < r1) & (hot[:, 1] >= c0) & (hot[:, 1] < c1)
+        hot = hot[sel] - np.array([r0, c0])
+    return {"col0": np.ascontiguousarray(col0), "wts": np.ascontiguousarray(wts),
+            "wsum": wsum, "ring": np.ascontiguousarray(ring), "xc": np.ascontiguousarray(xc),
+            "kern": kern, "bg_half": 6, "hot": hot, "n": r1 - r0,
+            "half_fit": int(math.ceil(2.5 * sw)), "sigma_q": sw,
+            "base": np.zeros(r1 - r0) if geom.baseline is None else geom.baseline}
+
+
+def _with_tables(geom: ColumnGeometry) -> ColumnGeometry:
+    object.__setattr__(geom, "_tables", _prepare(geom))
+    return geom
+
+
+def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
+                threshold_sigma: float = 6.0, dot_size_px: int | None = None,
+                engine: str = "auto") -> ColumnGeometry:
+    """Find the column's axis, band, PSF width and noise level from a few frames.
+
+    Parameters
+    ----------
+    frames : sequence of ndarray of uint8, shape (H, W)
+        The first frames of the video (tens to a couple of hundred).
+    expected_dots : int
+        Dots expected per frame (beads, plus one for a fiducial).
+    max_tilt_deg : float
+        Largest tilt of the axis from the image vertical searched (deg).
+    threshold_sigma : float
+        Detection threshold, in noise standard deviations of the matched profile.
+    dot_size_px : int, optional
+        Size of the top-hat used to find candidates (odd px); default 11.
+    engine : {'auto', 'python', 'numba'}
+
+    Returns
+    -------
+    ColumnGeometry
+
+    Raises
+    ------
+    InputError
+        No frames, frames of different sizes, or no dots anywhere (names the frames).
+    """
+    eng = K.check_engine(engine)
+    frames = [np.asarray(f) for f in frames]
+    if not frames:
+        raise InputError("find_column: no frames to look at")
+    shape = frames[0].shape
+    if any(f.shape != shape or f.dtype != np.uint8 for f in frames):
+        raise InputError("find_column: frames must all be uint8 of one size")
+    if isinstance(expected_dots, bool) or not isinstance(expected_dots, (int, np.integer)) \
+            or expected_dots < 1:
+        raise ParameterError(f"expected_dots: expected a positive integer, got {expected_dots!r}")
+    check_finite("max_tilt_deg", max_tilt_deg, lo=0, hi=30)
+    check_finite("threshold_sigma", threshold_sigma, lo=2, hi=100)
+    size = 11 if dot_size_px is None else int(dot_size_px)
+    if size < 3 or size % 2 == 0:
+        raise ParameterError(f"dot_size_px: expected an odd integer >= 3, got {dot_size_px!r}")
+
+    stack = np.stack(frames)
+    hot = _hot_pixels(stack) if len(frames) >= 3 else np.zeros((0, 2), np.int64)
+    rep = [_repair(f, hot) for f in frames]
+    cands = [_candidates(f, size) for f in rep]
+    pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) else np.zeros((0, 3))
+    if len(pts) < 3:
+        raise InputError(f"no dots found in frames 0..{len(frames) - 1} (nothing stands out of the "
+                         f"background)")
+    h, w = shape
+    yc = (h - 1) / 2
+    a, b, rms, inl = _fit_axis(pts, shape, max_tilt_deg)
+    # keep each frame's inliers for the PSF width
+    per = []
+    k = 0
+    for c in cands:
+        n = len(c)
+        per.append(c[inl[k:k + n]])
+        k += n
+    sigma = _perp_sigma(rep, per, a, b, yc)
+    hb = int(math.ceil(3.0 * sigma))
+    # the background beside the band must come from the groove, not from the brass: find
+    # the groove's edges in the temporal median (dots move; static dots are on the axis)
+    edge = _groove_edge(np.median(stack, axis=0), a, b, yc)
+    ring = (1, 3)
+    if edge is not None:
+        if hb + 3 >= edge:
+            hb = max(int(math.ceil(2.0 * sigma)), edge - 3)
+        ring = (1, max(1, min(3, edge - 1 - hb)))
+    ys = np.array([0.0, h - 1.0])
+    xs = a + b * (ys - yc)
+    c0 = int(math.floor(xs.min())) - hb - 4
+    c1 = int(math.ceil(xs.max())) + hb + 5
+    if c0 < 0 or c1 > w:
+        raise InputError(f"the column's axis (x = {a:.1f} px at row {yc:.0f}, tilt "
+                         f"{-math.degrees(math.atan(b)):.1f} deg) runs too close to the image "
+                         f"edge to work beside it")
+    geom = ColumnGeometry(shape=shape, axis_x_px=a, axis_slope=b, y_ref_px=yc, rows=(0, h),
+                          cols=(c0, c1), half_band_px=hb, psf_sigma_px=sigma, noise=1.0,
+                          threshold=np.inf, threshold_sigma=float(threshold_sigma), mass_px=0.0,
+                          hot_pixels=hot, axis_rms_px=rms, setup_frames=len(frames),
+                          ring_px=ring)
+    geom = _with_tables(geom)
+    # the profile's noise, from the rows away from any run
+    tb = geom._tables
+    qs = []
+    for f in rep:
+        p, q = _profile(f, geom, eng)
+        qs.append(q)
+    qa = np.concatenate(qs)
+    noise = _robust_std(qa)
+    for _ in range(3):
+        keep = np.concatenate([_quiet_rows(q, 5 * noise, tb["kern"].size) for q in qs])
+        noise = float(np.std(qa[keep])) if keep.sum() > 20 else noise
+    noise = max(noise, 1e-6)
+    geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
+    masses = []
+    counts = []
+    fx, fy = [], []
+    for f in frames:
+        det = detect_frame(f, geom, engine=eng)
+        counts.append(len(det))
+        masses.append(det.mass)
+        sel = det.kind == K.KIND_FIT
+        fx.append(det.x_px[sel])
+        fy.append(det.y_px[sel])
+    fx, fy = np.concatenate(fx), np.concatenate(fy)
+    if fx.size >= 10:  # refine the axis with the sub-pixel fits
+        A = np.stack([np.ones(fx.size), fy - yc], axis=1)
+        for _ in range(3):
+            coef = np.linalg.lstsq(A, fx, rcond=None)[0]
+            r = fx - A @ coef
+            keep = np.abs(r) < max(3 * np.std(r), 0.3)
+            A, fx, fy = A[keep], fx[keep], fy[keep]
+        a, b = float(coef[0]), float(coef[1])
+        rms = float(np.std(r[keep]))
+        geom = _replace(geom, axis_x_px=a, axis_slope=b, axis_rms_px=rms)
+    # the static baseline the empty scene leaves in the profile (brass, glare, vignetting):
+    # the mean profile of the setup frames over the rows free of dots in each frame
+    tot = np.zeros(geom._tables["n"])
+    cnt = np.zeros(geom._tables["n"])
+    pad = int(math.ceil(3 * sigma)) + 2
+    for f in rep:
+        det = detect_frame(f, geom, engine=eng)
+        p, _ = _profile(f, geom, eng)
+        free = np.ones(p.size, bool)
+        for st, en in det._table[:, [K.DET_START, K.DET_END]].astype(int):
+            free[max(st - pad, 0):en + pad] = False
+        tot[free] += p[free]
+        cnt[free] += 1
+    if cnt.any():
+        rows = np.arange(cnt.size)
+        have = cnt > 0
+        base = np.interp(rows, rows[have], tot[have] / cnt[have])
+        geom = _replace(geom, baseline=base)
+        qs = [_profile(f, geom, eng)[1] for f in rep]
+        qa = np.concatenate(qs)
+        noise = _robust_std(qa)
+        for _ in range(3):
+            keep = np.concatenate([_quiet_rows(q, 5 * noise, tb["kern"].size) for q in qs])
+            noise = float(np.std(qa[keep])) if keep.sum() > 20 else noise
+        noise = max(noise, 1e-6)
+        geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
+        masses = [detect_frame(f, geom, engine=eng).mass for f in frames]
+        counts = [m.size for m in masses]
+    good = [m for m, c in zip(masses, counts) if c == expected_dots]
+    allm = np.concatenate(good if good else masses) if masses else np.zeros(0)
+    if allm.size == 0:
+        raise InputError(f"no dots found along the column's axis in frames 0..{len(frames) - 1}")
+    geom = _replace(geom, mass_px=float(np.median(allm)))
+    logger.info("column: axis x=%.2f px at row %.0f, tilt %.2f deg, sigma %.2f px, noise %.3g, "
+                "%d hot pixels", a, yc, geom.tilt_deg, sigma, noise, len(hot))
+    return geom
+
+
+def _replace(geom: ColumnGeometry, **kw) -> ColumnGeometry:
+    from dataclasses import replace
+    tables = geom._tables
+    g = replace(geom, **kw)
+    if any(k in kw for k in ("axis_x_px", "axis_slope", "psf_sigma_px", "half_band_px", "rows",
+                             "cols", "hot_pixels", "baseline")):
+        return _with_tables(g)
+    object.__setattr__(g, "_tables", tables)
+    return g
+
+
+def _quiet_rows(q, thr, width) -> np.ndarray:
+    above = q > thr
+    if above.any():
+        k = np.ones(2 * width + 1)
+        above = np.convolve(above.astype(float), k, mode="same") > 0
+    return ~above
+
+
+def _profile(frame, geom, eng):
+    tb = geom._tables
+    r0, r1 = geom.rows
+    c0, c1 = geom.cols
+    crop = frame[r0:r1, c0:c1]
+    p = np.empty(tb["n"])
+    q = np.empty(tb["n"])
+    bg = np.empty(tb["n"])
+    K.kernel("band_profile", eng)(crop, tb["col0"], tb["wts"], tb["wsum"], tb["ring"],
+                                  tb["bg_half"], tb["kern"], tb["base"], p, q, bg)
+    return p, q
+
+
+def detect_frame(frame: np.ndarray, geometry: ColumnGeometry, *, method: str = "gauss",
+                 max_dots: int = 64, engine: str = "auto", _checked: bool = False
+                 ) -> FrameDetections:
+    """Detect the light dots of one frame inside the column's band.
+
+    Parameters
+    ----------
+    frame : ndarray of uint8, shape ``geometry.shape``
+    geometry : ColumnGeometry
+        From :func:`find_column`.
+    method : {'gauss', 'centroid'}
+        Localiser of round dots (streaks always use the profile centroid).
+    max_dots : int
+        Detections kept per frame (more are dropped and show as extra dots).
+    engine : {'auto', 'python', 'numba'}
+
+    Returns
+    -------
+    FrameDetections
+        Bottom dot first.
+    """
+    if not _checked:
+        eng = K.check_engine(engine)
+        if method not in METHODS:
+            raise ParameterError(f"method: expected one of {', '.join(map(repr, METHODS))}, got "
+                                 f"{method!r}")
+        frame = np.asarray(frame)
+        if frame.shape != tuple(geometry.shape) or frame.dtype != np.uint8:
+            raise InputError(f"frame: expected uint8 of shape {tuple(geometry.shape)}, got "
+                             f"{frame.dtype} {frame.shape}")
+    else:
+        eng = engine
+    tb = geometry._tables
+    r0, r1 = geometry.rows
+    c0, c1 = geometry.cols
+    crop = frame[r0:r1, c0:c1]
+    if tb["hot"].size:
+        crop = _repair(crop, tb["hot"])
+    n = tb["n"]
+    p = np.empty(n)
+    q = np.empty(n)
+    bg = np.empty(n)
+    K.kernel("band_profile", eng)(crop, tb["col0"], tb["wts"], tb["wsum"], tb["ring"],
+                                  tb["bg_half"], tb["kern"], tb["base"], p, q, bg)
+    starts = np.empty(max_dots, np.int64)
+    ends = np.empty(max_dots, np.int64)
+    nr = K.kernel("find_runs", eng)(q, geometry.threshold, starts, ends)
+    out = np.empty((max_dots, K.DET_COLS))
+    nd = K.kernel("process_runs", eng)(crop, p, q, starts, ends, nr, tb["xc"],
+                                       geometry.psf_sigma_px, tb["sigma_q"], geometry.threshold,
+                                       geometry.mass_px, tb["half_fit"],
+                                       0 if method == "gauss" else 1, 8, out)
+    nd = min(nd, max_dots)
+    t = out[:nd]
+    order = np.argsort(-t[:, K.DET_Y], kind="stable")
+    t = t[order]
+    y = t[:, K.DET_Y] + r0
+    x = t[:, K.DET_X] + c0
+    return FrameDetections(x_px=x, y_px=y, s_px=geometry.s_px(x, y), mass=t[:, K.DET_MASS],
+                           kind=t[:, K.DET_KIND].astype(np.int64),
+                           length_px=t[:, K.DET_LEN], runs=int(nr), _table=t, _profile=p)

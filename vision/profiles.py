@@ -1,0 +1,669 @@
+"""From a run folder's video to bead heights, the density profile and h_cm.
+
+:func:`analyse_run` streams the video once: the first ``setup_frames`` frames
+are held back to find the column (:func:`vision.detect.find_column`), then
+every frame is processed and dropped.  The full path detects the dots of each
+frame, identifies the beads by order (bottom bead 1) in frames with exactly the
+expected number of dots and flags the others; the density profile accumulates
+each detection as unit mass (a streak spread along its intensity).  The fast
+path (``fast=True``) only sums the background-subtracted profile along the
+column over all frames, as the lab's accumulated images did; its scale and
+zero come from the setup frames.  The full path computes the fast profile too
+and reports how far apart the two are.
+
+Normalisation (as in the paper): ``rho(z)`` is a number density in beads per
+mm with ``integral rho dz = N``, z measured up from the plate's mean surface
+(diameter-dependent coordinates); ``h_cm = integral z rho dz / N``, the time
+average of the mean bead height.  Statistical errors come from the scatter of
+blocks of consecutive frames (each block much longer than the motion's
+correlation time for the default block of >= 10 frames at >= 1 s, or 20 blocks).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from common.errors import InputError, ParameterError, check_finite
+from common.runfolder import Experiment, read_experiment
+from vision import _kernels as K
+from vision.calibrate import Calibration, calibrate
+from vision.detect import METHODS, ColumnGeometry, detect_frame, find_column, _profile
+from vision.video import open_video
+
+logger = logging.getLogger(__name__)
+
+SUB = 4  # density sub-bins per crop row
+G_M_S2 = 9.81
+
+
+@dataclass
+class VideoResult:
+    """Everything :func:`analyse_run` measured.  Every field is always present (None if n/a).
+
+    Attributes
+    ----------
+    run : str
+        The run folder.
+    frames : int
+        Frames read.
+    fps : float or None
+        Frame rate used (``experiment.toml`` first, else the container's).
+    mm_per_px : float
+        Scale (mm/px).
+    beads : int
+    expected_dots : int
+        Dots expected per frame (beads, plus one with a fiducial).
+    bead_diameter_mm : float
+    beads_detected_fraction : float
+        Fraction of frames with exactly the expected dots (beads + fiducial).
+    frames_missing, frames_extra : int
+        Frames with too few / too many dots (flagged, not used).
+    h_cm_mm, h_cm_err_mm : float
+        Height of the centre of mass above the plate's mean surface (mm) and its
+        error (statistical and calibration combined); ``h_cm_stat_err_mm`` the
+        statistical part alone.
+    dilatation_mm : float or None
+        Mean dilatation in diameter-independent coordinates,
+        ``<z_N - z_1> - (N - 1) d`` (mm); ``dilatation_lambda`` is it divided by
+        ``(A omega)^2 / g`` (the paper's Lambda).
+    z_mm, density_per_mm, density_err_per_mm : ndarray
+        Bin centres (mm), ``rho`` (beads/mm, integrating to N) and its
+        statistical error.
+    fast : bool
+        Whether this is the fast (projection only) path.
+    fast_density_per_mm, fast_h_cm_mm : ndarray, float
+        The fast path's profile on the same bins and its h_cm (computed on both paths).
+    fast_vs_full_l1 : float or None
+        ``0.5 integral |rho_fast - rho_full| dz / N`` (0 = identical, 1 = disjoint).
+    calibration : Calibration
+    geometry : ColumnGeometry
+    heights : pandas.DataFrame or None
+        Per-frame table (see :meth:`to_frame`); None on the fast path.
+    warnings : list of str
+    interrupted : bool
+        True when the run was interrupted: the results cover the frames read.
+    elapsed_s : float
+        Wall time of the analysis (s).
+    outputs : dict
+        Files written (name -> path).
+    """
+
+    run: str
+    frames: int
+    fps: float | None
+    mm_per_px: float
+    beads: int
+    expected_dots: int
+    bead_diameter_mm: float
+    beads_detected_fraction: float
+    frames_missing: int
+    frames_extra: int
+    h_cm_mm: float
+    h_cm_err_mm: float
+    h_cm_stat_err_mm: float
+    dilatation_mm: float | None
+    dilatation_lambda: float | None
+    z_mm: np.ndarray
+    density_per_mm: np.ndarray
+    density_err_per_mm: np.ndarray
+    fast: bool
+    fast_density_per_mm: np.ndarray
+    fast_h_cm_mm: float
+    fast_vs_full_l1: float | None
+    calibration: Calibration
+    geometry: ColumnGeometry
+    heights: pd.DataFrame | None = field(repr=False)
+    warnings: list = field(default_factory=list)
+    interrupted: bool = False
+    elapsed_s: float = 0.0
+    outputs: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        return (f"VideoResult(run={self.run!r}, frames={self.frames}, fast={self.fast}, "
+                f"h_cm_mm={self.h_cm_mm:.4g}+-{self.h_cm_err_mm:.2g}, "
+                f"mm_per_px={self.mm_per_px:.5g}, detected={self.beads_detected_fraction:.3f})")
+
+    def to_frame(self) -> pd.DataFrame:
+        """Per-frame table: ``frame``, ``t_s``, ``dots``, ``status`` ('ok', 'missing',
+        'extra'), ``z1_mm`` .. ``zN_mm`` (NaN unless ok), ``h_mm``, ``fiducial_mm``,
+        ``plate_mm`` (NaN without a fiducial).  Empty on the fast path."""
+        return self.heights if self.heights is not None else pd.DataFrame()
+
+    def density_frame(self) -> pd.DataFrame:
+        """The density profile: ``z_mm``, ``density_per_mm``, ``density_err_per_mm``,
+        ``fast_density_per_mm``."""
+        return pd.DataFrame({"z_mm": self.z_mm, "density_per_mm": self.density_per_mm,
+                             "density_err_per_mm": self.density_err_per_mm,
+                             "fast_density_per_mm": self.fast_density_per_mm})
+
+    def to_dict(self) -> dict:
+        """The JSON summary (units in the keys)."""
+        c = self.calibration
+        return {
+            "run": self.run, "frames": self.frames, "fps": self.fps, "mm_per_px": self.mm_per_px,
+            "mm_per_px_err": c.mm_per_px_err, "scale_source": c.scale_source,
+            "zero_source": c.zero_source, "beads": self.beads,
+            "bead_diameter_mm": self.bead_diameter_mm,
+            "beads_detected_fraction": self.beads_detected_fraction,
+            "frames_missing": self.frames_missing, "frames_extra": self.frames_extra,
+            "h_cm_mm": self.h_cm_mm, "h_cm_err_mm": self.h_cm_err_mm,
+            "h_cm_stat_err_mm": self.h_cm_stat_err_mm, "dilatation_mm": self.dilatation_mm,
+            "dilatation_lambda": self.dilatation_lambda,
+            "plate_amplitude_mm": c.plate_amplitude_mm, "plate_frequency_hz": c.plate_frequency_hz,
+            "tilt_deg": self.geometry.tilt_deg, "psf_sigma_px": self.geometry.psf_sigma_px,
+            "fast": self.fast, "fast_h_cm_mm": self.fast_h_cm_mm,
+            "fast_vs_full_l1": self.fast_vs_full_l1,
+            "z_mm": self.z_mm, "density": self.density_per_mm,
+            "density_err": self.density_err_per_mm,
+            "warnings": list(self.warnings), "interrupted": self.interrupted,
+            "elapsed_s": self.elapsed_s, "outputs": {k: str(v) for k, v in self.outputs.items()},
+        }
+
+    def summary(self) -> str:
+        """A fixed-section text report."""
+        c = self.calibration
+        g = self.geometry
+        lines = [
+            f"[run]        {self.run}",
+            f"             {self.frames} frames at {self.fps or float('nan'):.4g} fps, "
+            f"{self.beads} beads of {self.bead_diameter_mm:g} mm, "
+            f"{'fast path (projection)' if self.fast else 'full path (per-frame detection)'}"
+            + ("  [INTERRUPTED: partial]" if self.interrupted else ""),
+            f"[geometry]   tilt {g.tilt_deg:+.2f} deg, PSF sigma {g.psf_sigma_px:.2f} px, "
+            f"band +-{g.half_band_px} px, {len(g.hot_pixels)} hot pixels masked",
+            f"[calibration] {self.mm_per_px:.5g} mm/px ({c.scale_source}); z = 0 from "
+            f"{c.zero_source}",
+        ]
+        if c.plate_amplitude_mm is not None:
+            lines.append(f"             plate: A = {c.plate_amplitude_mm:.3f} mm, f = "
+                         f"{c.plate_frequency_hz:.3f} Hz (fiducial)")
+        lines += [
+            f"[detection]  exactly N dots in {100 * self.beads_detected_fraction:.1f} % of frames "
+            f"({self.frames_missing} missing, {self.frames_extra} extra)",
+            f"[results]    h_cm = {self.h_cm_mm:.3f} +- {self.h_cm_err_mm:.3f} mm "
+            f"(stat {self.h_cm_stat_err_mm:.3f}); fast path h_cm = {self.fast_h_cm_mm:.3f} mm",
+        ]
+        if self.dilatation_mm is not None:
+            lines.append(f"             dilatation <z_N - z_1> - (N-1)d = {self.dilatation_mm:.3f} mm"
+                         + (f", Lambda = {self.dilatation_lambda:.3f}"
+                            if self.dilatation_lambda is not None else ""))
+        if self.fast_vs_full_l1 is not None:
+            lines.append(f"             fast vs full density: L1 distance {self.fast_vs_full_l1:.4f}")
+        for w in self.warnings:
+            lines.append(f"[warning]    {w}")
+        for k, v in self.outputs.items():
+            lines.append(f"[output]     {k}: {v}")
+        return "\n".join(lines)
+
+
+class _Blocks:
+    """Per-block sums (density histogram and h) for block-averaged errors."""
+
+    def __init__(self, n_hist: int, block: int):
+        self.block = block
+        self.n_hist = n_hist
+        self.hists: list[np.ndarray] = []
+        self.frames: list[int] = []
+        self.cur = np.zeros(n_hist)
+        self.cur_frames = 0
+        self.seen = 0
+
+    def step(self):
+        self.seen += 1
+        if self.seen % self.block == 0:
+            self.flush()
+
+    def flush(self):
+        if self.seen and (self.cur_frames or (self.seen % self.block == 0)):
+            self.hists.append(self.cur)
+            self.frames.append(self.cur_frames)
+            self.cur = np.zeros(self.n_hist)
+            self.cur_frames = 0
+
+
+def _block_length(n_expected: int | None, fps: float | None) -> int:
+    n = n_expected or 1000
+    b = max(10, n // 20)
+    if fps:
+        b = max(10, min(b, int(math.ceil(fps))))
+    return b
+
+
+def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
+                setup_frames: int = 100, threshold_sigma: float = 6.0,
+                bin_mm: float | None = None, max_frames: int | None = None,
+                progress: bool | None = None, overlay: bool = True, engine: str = "auto"
+                ) -> VideoResult:
+    """Analyse the video of a run folder: heights, density profile, h_cm.
+
+    Parameters
+    ----------
+    run : path or Experiment
+        The run folder (``experiment.toml`` + ``video.avi``/``video.mp4``/``frames/``).
+    out_dir : path, optional
+        Where to write ``heights.parquet``, ``density.csv``, ``summary.json`` and
+        ``overlay.png`` (atomically; nothing is written on error).  None: write nothing.
+    fast : bool
+        Density only, by projection (no per-frame detection).
+    method : {'gauss', 'centroid'}
+        Localiser of round dots.
+    setup_frames : int
+        Frames used to find the column (held in memory, at most this many).
+    threshold_sigma : float
+        Detection threshold in noise standard deviations.
+    bin_mm : float, optional
+        Density bin width (mm); default d/10.
+    max_frames : int, optional
+        Stop after this many frames.
+    progress : bool, optional
+        Show a progress bar (default: when stderr is a terminal and the video is long).
+    overlay : bool
+        Write ``overlay.png`` (when ``out_dir`` is given).
+    engine : {'auto', 'python', 'numba'}
+
+    Returns
+    -------
+    VideoResult
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable run folder or video (names the file and frame),
+        no dots, no frame with the expected number of dots.
+    ParameterError
+        A bad option.
+    KeyboardInterrupt
+        Re-raised after writing the results of the frames read so far
+        (``interrupted=True`` in ``summary.json``).
+    """
+    t_start = time.perf_counter()
+    eng = K.check_engine(engine)
+    if method not in METHODS:
+        raise ParameterError(f"method: expected one of {', '.join(map(repr, METHODS))}, got "
+                             f"{method!r}")
+    if isinstance(setup_frames, bool) or not isinstance(setup_frames, (int, np.integer)) \
+            or not 3 <= setup_frames <= 10000:
+        raise ParameterError(f"setup_frames: expected an integer in [3, 10000], got {setup_frames!r}")
+    check_finite("threshold_sigma", threshold_sigma, lo=2, hi=100)
+    if bin_mm is not None:
+        check_finite("bin_mm", bin_mm, lo=0, lo_open=True)
+    if max_frames is not None and (not isinstance(max_frames, (int, np.integer)) or max_frames < 1):
+        raise ParameterError(f"max_frames: expected a positive integer, got {max_frames!r}")
+    exp = run if isinstance(run, Experiment) else read_experiment(run)
+    path = exp.video_path or exp.frames_dir
+    if path is None:
+        raise InputError(f"{exp.folder}: no video.avi, video.mp4 or frames/*.png to analyse")
+    src = open_video(path)
+    fps = exp.fps or src.fps
+    n_beads = exp.beads
+    has_fid = exp.fiducial_offset_mm is not None
+    expected = n_beads + (1 if has_fid else 0)
+    n_total = src.frame_count if max_frames is None else min(src.frame_count or max_frames, max_frames)
+    block = _block_length(n_total, fps)
+    if progress is None:
+        import sys
+        progress = sys.stderr.isatty() and (n_total or 0) > 500
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=n_total, unit="frame", desc=f"video {Path(path).name}", leave=False)
+
+    setup: list[np.ndarray] = []
+    geom: ColumnGeometry | None = None
+    state = None
+    interrupted = False
+    k = -1
+    it = iter(src)
+    try:
+        for k, frame in enumerate(it):
+            if max_frames is not None and k >= max_frames:
+                break
+            if geom is None:
+                setup.append(frame)
+                if len(setup) < setup_frames:
+                    continue
+                geom = find_column(setup, expected_dots=expected, threshold_sigma=threshold_sigma,
+                                   engine=eng)
+                state = _State(geom, n_beads, has_fid, block, fast, method, eng, n_total)
+                for f in setup:
+                    state.add(f)
+                    if bar is not None:
+                        bar.update(1)
+                continue
+            state.add(frame)
+            if bar is not None:
+                bar.update(1)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+        close = getattr(it, "close", None)
+        if close is not None:
+            close()
+    if geom is None:  # shorter than setup_frames (or interrupted during setup)
+        if not setup:
+            raise InputError(f"{path}: no frames")
+        geom = find_column(setup, expected_dots=expected, threshold_sigma=threshold_sigma, engine=eng)
+        state = _State(geom, n_beads, has_fid, block, fast, method, eng, n_total)
+        for f in setup:
+            state.add(f)
+    result = state.finish(exp, fps, bin_mm, path, interrupted)
+    result.elapsed_s = time.perf_counter() - t_start
+    if out_dir is not None:
+        write_outputs(result, out_dir, overlay_frames=state.samples if overlay else None)
+    if interrupted:
+        raise KeyboardInterrupt
+    return result
+
+
+class _State:
+    """Streaming accumulator of one analysis (bounded memory except the per-frame heights)."""
+
+    def __init__(self, geom, n_beads, has_fid, block, fast, method, eng, n_total):
+        self.g = geom
+        self.n_beads = n_beads
+        self.has_fid = has_fid
+        self.expected = n_beads + (1 if has_fid else 0)
+        self.fast = fast
+        self.method = method
+        self.eng = eng
+        n = geom._tables["n"]
+        self.blocks = _Blocks(n * SUB, block)
+        self.pblocks = _Blocks(n, block)
+        self.s_rows: list[np.ndarray] = []   # per frame: bead s (px), NaN if not ok
+        self.fid: list[float] = []
+        self.dots: list[int] = []
+        self.n = 0
+        self.calib_frames = geom.setup_frames  # fast path: detect only these
+        self.samples: list[tuple[int, np.ndarray, object]] = []
+        want = n_total or 300
+        self.sample_at = set(np.linspace(0, max(want - 1, 0), 4).round().astype(int).tolist())
+        self.acc = K.kernel("accumulate", eng)
+
+    def add(self, frame):
+        g = self.g
+        k = self.n
+        detect = (not self.fast) or k < self.calib_frames
+        if detect:
+            det = detect_frame(frame, g, method=self.method, engine=self.eng, _checked=True)
+            p = det._profile
+            nd = len(det)
+            self.dots.append(nd)
+            row = np.full(self.n_beads, np.nan)
+            fid = np.nan
+            if nd == self.expected:
+                s = det.s_px
+                if self.has_fid:
+                    fid = s[0]
+                    s = s[1:]
+                row[:] = s
+                if not self.fast:
+                    # table rows are bottom first; the fiducial (lowest) adds no density
+                    t = det._table  # sorted bottom first: the fiducial is row 0
+                    t_beads = np.ascontiguousarray(t[1:] if self.has_fid else t)
+                    self.acc(t_beads, t_beads.shape[0], p, SUB, self.blocks.cur)
+                    self.blocks.cur_frames += 1
+            self.s_rows.append(row)
+            self.fid.append(fid)
+            if k in self.sample_at and len(self.samples) < 4:
+                self.samples.append((k, frame.copy(), det))
+        else:
+            p, _ = _profile(frame, g, self.eng)
+            self.dots.append(-1)
+        self.pblocks.cur += p
+        self.pblocks.cur_frames += 1
+        self.pblocks.step()
+        if not self.fast:
+            self.blocks.step()
+        self.n += 1
+
+    # ------------------------------------------------------------------
+    def finish(self, exp: Experiment, fps, bin_mm, path, interrupted) -> VideoResult:
+        g = self.g
+        self.blocks.flush()
+        self.pblocks.flush()
+        n_beads = self.n_beads
+        d = exp.bead_diameter_mm
+        S = np.asarray(self.s_rows).reshape(-1, n_beads)
+        F = np.asarray(self.fid, float)
+        dots = np.asarray(self.dots)
+        detected = dots[dots >= 0]
+        ok = np.all(np.isfinite(S), axis=1)
+        n_ok = int(ok.sum())
+        warnings: list[str] = []
+        if detected.size and n_ok == 0:
+            vals, cnts = np.unique(detected, return_counts=True)
+            common = int(vals[np.argmax(cnts)])
+            if common == 0:
+                raise InputError(f"{path}: no dots found in frames 0..{detected.size - 1}")
+            raise InputError(f"{path}: no frame shows the expected {self.expected} dots "
+                             f"({n_beads} beads{' + fiducial' if self.has_fid else ''} per "
+                             f"experiment.toml column.beads); most frames show {common} (e.g. "
+                             f"frame {int(np.argmax(detected == common))})")
+        Sok = S[ok]
+        dist = np.diff(Sok, axis=1).ravel()
+        sigma_loc = max(0.05, 0.5 * g.psf_sigma_px / math.sqrt(max(g.mass_px / max(g.noise, 1e-9), 1)))
+        cal = calibrate(bead_diameter_mm=d, amplitude_mm=exp.amplitude_mm,
+                        frequency_hz=exp.frequency_hz, fps=fps, mm_per_px=exp.mm_per_px,
+                        distances_px=dist, bottom_s_px=Sok[:, 0],
+                        fiducial_s_px=F if self.has_fid else None,
+                        fiducial_offset_mm=exp.fiducial_offset_mm, localisation_px=sigma_loc)
+        warnings += list(cal.warnings)
+        mpp = cal.mm_per_px
+        Z = cal.z_mm(S)
+        bin_w = bin_mm if bin_mm is not None else d / 10.0
+        # row -> z of the density sub-bins and of the profile rows
+        r0 = g.rows[0]
+        th = math.atan(g.axis_slope)
+        rows_sub = (np.arange(g._tables["n"] * SUB) + 0.5) / SUB - 0.5 + r0
+        z_sub = cal.z_mm(-(rows_sub - g.y_ref_px) / math.cos(th))
+        rows = np.arange(g._tables["n"]) + r0
+        z_row = cal.z_mm(-(rows - g.y_ref_px) / math.cos(th))
+        zmin = min(np.nanmin(Z) if np.isfinite(Z).any() else 0.0, 0.0)
+        zmax = np.nanmax(Z) if np.isfinite(Z).any() else z_row.max()
+        lo = math.floor((zmin - d) / bin_w) * bin_w
+        hi = math.ceil((zmax + d) / bin_w) * bin_w
+        edges = np.arange(lo, hi + bin_w / 2, bin_w)
+        zc = 0.5 * (edges[1:] + edges[:-1])
+
+        # fast profile: sum of the profile over frames, bead region only
+        PB = np.asarray(self.pblocks.hists, float)
+        PF = np.asarray(self.pblocks.frames, float)
+        fid_cut = None
+        if self.has_fid:
+            fid_cut = 0.5 * (-exp.fiducial_offset_mm + exp.amplitude_mm) + 0.5 * (
+                -exp.amplitude_mm + d / 2)
+            if -exp.fiducial_offset_mm + exp.amplitude_mm > -exp.amplitude_mm + d / 2 - 1e-9:
+                warnings.append("the fiducial's range overlaps the bottom bead's: the fast "
+                                "profile cannot separate them")
+        beadsel = z_row > (fid_cut if fid_cut is not None else -np.inf)
+        fast_rho, fast_err, fast_h = _fast_density(PB, PF, z_row, beadsel, edges, n_beads)
+        if self.fast:
+            rho, err = fast_rho, fast_err
+            h_cm = fast_h
+            hb = _block_means_profile(PB, PF, z_row, beadsel, n_beads)
+            h_stat = _sem(hb)
+            dil = lam = None
+            heights = None
+            l1 = None
+        else:
+            H = np.asarray(self.blocks.hists, float)
+            HF = np.asarray(self.blocks.frames, float)
+            rho, err = _density_from_blocks(H, HF, z_sub, edges)
+            hk = Z[ok].mean(axis=1)
+            h_cm = float(hk.mean())
+            h_stat = _sem(_block_means(hk, self.blocks.block))
+            dil = float(np.mean(Z[ok][:, -1] - Z[ok][:, 0]) - (n_beads - 1) * d)
+            aw2 = (exp.amplitude_mm * 1e-3 * exp.omega_rad_s) ** 2 / G_M_S2 * 1e3  # mm
+            lam = dil / aw2 if aw2 > 0 else None
+            l1 = float(0.5 * np.sum(np.abs(fast_rho - rho)) * bin_w / n_beads)
+            t_s = np.arange(S.shape[0]) / fps if fps else np.full(S.shape[0], np.nan)
+            status = np.where(dots == self.expected, "ok",
+                              np.where(dots < self.expected, "missing", "extra"))
+            heights = pd.DataFrame({"frame": np.arange(S.shape[0]), "t_s": t_s, "dots": dots,
+                                    "status": status})
+            for i in range(n_beads):
+                heights[f"z{i + 1}_mm"] = Z[:, i]
+            heights["h_mm"] = Z.mean(axis=1)
+            fz = cal.z_mm(F)
+            heights["fiducial_mm"] = fz
+            heights["plate_mm"] = fz + exp.fiducial_offset_mm if self.has_fid else np.nan
+        cal_err = math.hypot(cal.zero_err_px * mpp,
+                             (h_cm / mpp) * cal.mm_per_px_err if np.isfinite(cal.mm_per_px_err) else 0)
+        h_err = math.hypot(h_stat, cal_err) if np.isfinite(h_stat) else cal_err
+        det_frames = int(detected.size)
+        frac = n_ok / det_frames if det_frames else 0.0
+        if frac < 0.5:
+            warnings.append(f"only {100 * frac:.0f} % of frames show exactly {self.expected} dots")
+        return VideoResult(
+            run=str(exp.folder), frames=self.n, fps=fps, mm_per_px=mpp, beads=n_beads,
+            expected_dots=self.expected,
+            bead_diameter_mm=d, beads_detected_fraction=float(frac),
+            frames_missing=int(np.sum((detected < self.expected))),
+            frames_extra=int(np.sum(detected > self.expected)), h_cm_mm=float(h_cm),
+            h_cm_err_mm=float(h_err), h_cm_stat_err_mm=float(h_stat), dilatation_mm=dil,
+            dilatation_lambda=lam, z_mm=zc, density_per_mm=rho, density_err_per_mm=err,
+            fast=self.fast, fast_density_per_mm=fast_rho, fast_h_cm_mm=float(fast_h),
+            fast_vs_full_l1=l1, calibration=cal, geometry=g, heights=heights,
+            warnings=warnings, interrupted=interrupted)
+
+
+def _sem(block_means: np.ndarray) -> float:
+    b = np.asarray(block_means, float)
+    b = b[np.isfinite(b)]
+    if b.size < 2:
+        return float("nan")
+    return float(np.std(b, ddof=1) / math.sqrt(b.size))
+
+
+def _block_means(x: np.ndarray, block: int) -> np.ndarray:
+    n = (x.size // block) * block
+    if n < 2 * block:
+        block = max(1, x.size // 10)
+        n = (x.size // block) * block
+    if n == 0:
+        return np.zeros(0)
+    return x[:n].reshape(-1, block).mean(axis=1)
+
+
+def _density_from_blocks(H, HF, z_sub, edges):
+    """rho (beads/mm) and its error from per-block sub-bin histograms."""
+    w = np.diff(edges)
+    per = np.stack([np.histogram(z_sub, edges, weights=h)[0] for h in H]) if len(H) else \
+        np.zeros((0, edges.size - 1))
+    tot = per.sum(axis=0)
+    nf = HF.sum()
+    rho = tot / (nf * w) if nf else np.zeros_like(w)
+    sel = HF > 0
+    if sel.sum() >= 2:
+        rb = per[sel] / (HF[sel, None] * w[None, :])
+        wt = HF[sel] / HF[sel].sum()
+        var = np.sum(wt[:, None] * (rb - rho[None, :]) ** 2, axis=0) / (sel.sum() - 1)
+        err = np.sqrt(var)
+    else:
+        err = np.full_like(rho, np.nan)
+    return rho, err
+
+
+def _fast_density(PB, PF, z_row, beadsel, edges, n_beads):
+    """Density from the accumulated profile, normalised to N beads, with block errors."""
+    w = np.diff(edges)
+    if not len(PB):
+        z = np.zeros(edges.size - 1)
+        return z, z, float("nan")
+    per = np.stack([np.histogram(z_row[beadsel], edges, weights=p[beadsel])[0] for p in PB])
+    tot = per.sum(axis=0)
+    norm = tot.sum()
+    rho = tot / norm * n_beads / w if norm > 0 else np.zeros_like(w)
+    zc = 0.5 * (edges[1:] + edges[:-1])
+    h = float(np.sum(zc * rho * w) / n_beads)
+    if len(PB) >= 2:
+        s = per.sum(axis=1, keepdims=True)
+        rb = np.where(s > 0, per / np.where(s > 0, s, 1) * n_beads / w[None, :], 0)
+        wt = PF / PF.sum()
+        var = np.sum(wt[:, None] * (rb - rho[None, :]) ** 2, axis=0) / (len(PB) - 1)
+        err = np.sqrt(var)
+    else:
+        err = np.full_like(rho, np.nan)
+    return rho, err, h
+
+
+def _block_means_profile(PB, PF, z_row, beadsel, n_beads):
+    out = []
+    for p in PB:
+        m = p[beadsel]
+        tot = m.sum()
+        out.append(np.sum(z_row[beadsel] * m) / tot if tot > 0 else np.nan)
+    return np.asarray(out)
+
+
+# ---------------------------------------------------------------------------------------
+def write_outputs(result: VideoResult, out_dir, *, overlay_frames=None) -> dict:
+    """Write the result's files into ``out_dir`` atomically; returns name -> path."""
+    from common.tables import write_json, write_table
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {}
+    meta = {"calibration": result.calibration.to_dict(), "geometry": result.geometry.to_dict(),
+            "units": "z in mm above the plate's mean surface; density in beads/mm",
+            "interrupted": result.interrupted}
+    if result.heights is not None:
+        files["heights"] = write_table(result.heights, out / "heights.parquet", metadata=meta)
+    files["density"] = write_table(result.density_frame(), out / "density.csv",
+                                   metadata={"units": "z_mm: mm above the plate's mean surface; "
+                                                      "density: beads per mm, integral = N",
+                                             "fast": result.fast})
+    if overlay_frames:
+        files["overlay"] = write_overlay(result, overlay_frames, out / "overlay.png")
+    result.outputs = {k: str(v) for k, v in files.items()}
+    summary = result.to_dict()
+    summary["calibration"] = result.calibration.to_dict()
+    summary["geometry"] = result.geometry.to_dict()
+    files["summary"] = write_json(summary, out / "summary.json")
+    result.outputs["summary"] = str(files["summary"])
+    return files
+
+
+def write_overlay(result: VideoResult, samples, path) -> Path:
+    """A side-by-side picture of a few frames with the axis, band and detections drawn.
+
+    Green circles: frames with the expected dots (labelled by bead number);
+    red: flagged frames; the yellow lines bound the band searched.
+    """
+    import cv2
+    from common.tables import atomic_path
+    g = result.geometry
+    tiles = []
+    scale = 2
+    for k, frame, det in samples:
+        img = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        h = frame.shape[0]
+        for side in (-1, 1):
+            x_top = g.axis_x(0) + side * g.half_band_px
+            x_bot = g.axis_x(h - 1) + side * g.half_band_px
+            cv2.line(img, (int(x_top * scale), 0), (int(x_bot * scale), (h - 1) * scale),
+                     (0, 200, 255), 1)
+        ok = det is not None and len(det) == result.expected_dots
+        colour = (0, 220, 0) if ok else (0, 0, 255)
+        if det is not None:
+            for i, (x, y) in enumerate(zip(det.x_px, det.y_px)):
+                c = (int(round(x * scale)), int(round(y * scale)))
+                cv2.circle(img, c, 6, colour, 1)
+                cv2.putText(img, str(i), (c[0] + 8, c[1] + 4), cv2.FONT_HERSHEY_PLAIN, 0.8,
+                            colour, 1)
+        cv2.putText(img, f"#{k}", (4, 14), cv2.FONT_HERSHEY_PLAIN, 1.0, (255, 255, 255), 1)
+        tiles.append(img)
+    mont = np.concatenate(tiles, axis=1)
+    with atomic_path(path) as tmp:
+        ok = cv2.imwrite(str(tmp), mont)
+        if not ok:
+            raise InputError(f"{path}: cannot write the overlay image")
+    return Path(path)
