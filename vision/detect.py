@@ -169,9 +169,10 @@ def _repair(frame: np.ndarray, hot: np.ndarray) -> np.ndarray:
     out = frame.copy()
     h, w = frame.shape
     r, c = hot[:, 0], hot[:, 1]
-    nb = np.stack([frame[np.clip(r - 1, 0, h - 1), c], frame[np.clip(r + 1, 0, h - 1), c],
-                   frame[r, np.clip(c - 1, 0, w - 1)], frame[r, np.clip(c + 1, 0, w - 1)]])
-    out[r, c] = np.median(nb, axis=0).astype(frame.dtype)
+    nb = (frame[np.clip(r - 1, 0, h - 1), c].astype(np.int32)
+          + frame[np.clip(r + 1, 0, h - 1), c] + frame[r, np.clip(c - 1, 0, w - 1)]
+          + frame[r, np.clip(c + 1, 0, w - 1)])
+    out[r, c] = (nb + 2) // 4  # hot pixels are isolated: the mean of the 4 neighbours
     return out
 
 
@@ -367,7 +368,9 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
     stack = np.stack(frames)
     hot = _hot_pixels(stack) if len(frames) >= 3 else np.zeros((0, 2), np.int64)
     rep = [_repair(f, hot) for f in frames]
-    cands = [_candidates(f, size) for f in rep]
+    # candidates for the axis from at most 30 frames spread over the setup frames
+    pick = np.unique(np.linspace(0, len(rep) - 1, min(30, len(rep))).round().astype(int))
+    cands = [_candidates(rep[i], size) for i in pick]
     pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) else np.zeros((0, 3))
     if len(pts) < 3:
         raise InputError(f"no dots found in frames 0..{len(frames) - 1} (nothing stands out of the "
@@ -382,7 +385,7 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         n = len(c)
         per.append(c[inl[k:k + n]])
         k += n
-    sigma = _perp_sigma(rep, per, a, b, yc)
+    sigma = _perp_sigma([rep[i] for i in pick], per, a, b, yc)
     hb = int(math.ceil(3.0 * sigma))
     # the background beside the band must come from the groove, not from the brass: find
     # the groove's edges in the temporal median (dots move; static dots are on the axis)
@@ -502,6 +505,8 @@ def _profile(frame, geom, eng):
     r0, r1 = geom.rows
     c0, c1 = geom.cols
     crop = frame[r0:r1, c0:c1]
+    if tb["hot"].size:
+        crop = _repair(crop, tb["hot"])
     p = np.empty(tb["n"])
     q = np.empty(tb["n"])
     bg = np.empty(tb["n"])

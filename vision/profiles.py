@@ -386,6 +386,7 @@ class _State:
         want = n_total or 300
         self.sample_at = set(np.linspace(0, max(want - 1, 0), 4).round().astype(int).tolist())
         self.acc = K.kernel("accumulate", eng)
+        self.mass_y: list = []  # (crop row, mass) of detections: the flat field of the fast path
 
     def add(self, frame):
         g = self.g
@@ -412,6 +413,9 @@ class _State:
                     self.blocks.cur_frames += 1
             self.s_rows.append(row)
             self.fid.append(fid)
+            if len(self.mass_y) < 20000 and nd:
+                sel = det.kind <= K.KIND_STREAK  # whole dots and whole streaks
+                self.mass_y.extend(zip(det.y_px[sel] - g.rows[0], det.mass[sel]))
             if k in self.sample_at and len(self.samples) < 4:
                 self.samples.append((k, frame.copy(), det))
         else:
@@ -484,6 +488,10 @@ class _State:
                 warnings.append("the fiducial's range overlaps the bottom bead's: the fast "
                                 "profile cannot separate them")
         beadsel = z_row > (fid_cut if fid_cut is not None else -np.inf)
+        # flat field: a dot's light depends on where it is (vignetting, illumination); the
+        # accumulated profile is divided by the dot mass measured along the column
+        flat = _flat_field(np.asarray(self.mass_y, float).reshape(-1, 2), g._tables["n"])
+        PB = PB / flat[None, :] if len(PB) else PB
         fast_rho, fast_err, fast_h = _fast_density(PB, PF, z_row, beadsel, edges, n_beads)
         if self.fast:
             rho, err = fast_rho, fast_err
@@ -533,6 +541,28 @@ class _State:
             fast=self.fast, fast_density_per_mm=fast_rho, fast_h_cm_mm=float(fast_h),
             fast_vs_full_l1=l1, calibration=cal, geometry=g, heights=heights,
             warnings=warnings, interrupted=interrupted)
+
+
+def _flat_field(my: np.ndarray, n_rows: int) -> np.ndarray:
+    """Relative dot mass per crop row: a robust quadratic fit of mass against row."""
+    if my.shape[0] < 10:
+        return np.ones(n_rows)
+    y, m = my[:, 0], my[:, 1]
+    keep = np.isfinite(m) & (m > 0)
+    y, m = y[keep], m[keep]
+    u = (y - n_rows / 2) / n_rows
+    for _ in range(3):
+        c = np.polyfit(u, m, 2)
+        r = m - np.polyval(c, u)
+        s = 1.4826 * np.median(np.abs(r)) + 1e-12
+        ok = np.abs(r) < 3 * s
+        if ok.sum() < 10:
+            break
+        u, m = u[ok], m[ok]
+    rows = (np.arange(n_rows) - n_rows / 2) / n_rows
+    f = np.polyval(c, rows)
+    f = np.clip(f, 0.2 * np.median(m), None)
+    return f / np.median(m)
 
 
 def _sem(block_means: np.ndarray) -> float:

@@ -1,0 +1,245 @@
+"""``beadcol bench vision``: accuracy and speed of :mod:`vision` against ground truth and trackpy.
+
+Renders reference videos with the forward model (seeded) into a temporary
+folder and measures, in one process:
+
+* localisation error (RMS along the column, px) against signal-to-noise, for the
+  Gaussian fit, the centroid and trackpy (if installed), next to the Cramer--Rao
+  bound of the forward model's noise (static dots, lossless video);
+* h_cm error (mm and % of d) on reference runs (full and fast path);
+* frames per second: bare decoding of the file, the full path, the fast path and
+  trackpy's ``locate`` on the same frames (medians of ``--repeat`` runs).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+
+def register_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=300, help="frames per reference video")
+    parser.add_argument("--repeat", type=int, default=3, help="timing repetitions (median)")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--no-trackpy", action="store_true", help="skip the trackpy comparison")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _trajectory(rng, n_frames, fps=50.0):
+    from vision.synthetic import bouncing_column
+    return bouncing_column(10, 2.99, duration_s=n_frames / fps + 0.1, sample_rate_hz=5000.0,
+                           frequency_hz=21.0, amplitude_mm=1.97, rng=rng)
+
+
+def _decode(path: Path) -> tuple[int, float]:
+    import cv2
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    t = time.perf_counter()
+    while True:
+        ok, _ = cap.read()
+        if not ok:
+            break
+        n += 1
+    dt = time.perf_counter() - t
+    cap.release()
+    return n, dt
+
+
+def _trackpy_locate(frames, diameter, minmass):
+    import warnings
+    import trackpy as tp
+    tp.quiet()
+    warnings.filterwarnings("ignore", message="No maxima survived")
+    out = []
+    for f in frames:
+        out.append(tp.locate(f, diameter, minmass=minmass, engine="numba"))
+    return out
+
+
+def _match(py, px, ty, tx, tol=3.0):
+    """Along-column errors of detections nearest each truth dot (within tol px)."""
+    errs = []
+    for y, x in zip(ty, tx):
+        if len(py) == 0:
+            continue
+        d = np.hypot(py - y, px - x)
+        i = int(np.argmin(d))
+        if d[i] < tol:
+            errs.append(py[i] - y)
+    return errs
+
+
+def run(args: argparse.Namespace) -> int:
+    import pandas as pd
+    from vision import analyse_run, detect_frame, find_column, open_video
+    from vision.synthetic import Camera, crb_px, render_run
+
+    rng = np.random.default_rng(args.seed)
+    have_tp = False
+    if not args.no_trackpy:
+        try:
+            import trackpy  # noqa: F401
+            have_tp = True
+        except ImportError:
+            pass
+    res: dict = {"machine": f"{platform.processor() or platform.machine()}, "
+                            f"{os.cpu_count()} cores, Python {platform.python_version()}",
+                 "frames": args.frames, "trackpy": have_tp}
+    tmp = Path(tempfile.mkdtemp(prefix="bench_vision_"))
+    base = Camera(fiducial_offset_mm=5.0)
+
+    # 1. localisation vs SNR: no motion blur (exposure 0), lossless, no hot pixels
+    loc = []
+    nf = min(args.frames, 120)
+    for electrons in (600.0, 1500.0, 3000.0, 10000.0):
+        cam = replace(base, exposure_ms=0.0, format="ffv1", dot_electrons=electrons,
+                      fiducial_electrons=electrons, hot_pixels=0)
+        folder = tmp / f"loc{int(electrons)}"
+        render_run(folder, _trajectory(rng, nf), cam, bead_diameter_mm=2.99, frequency_hz=21.0,
+                   amplitude_mm=1.97, rng=rng, n_frames=nf)
+        truth = pd.read_parquet(folder / "truth.parquet")
+        frames = list(open_video(folder / "video.avi"))
+        row = {"dot_electrons": electrons, "crb_px": crb_px(cam, 20.0)}
+        peak = electrons / (2 * math.pi * cam.psf_sigma_px ** 2)
+        row["peak_snr"] = peak / math.sqrt(peak + cam.background_electrons + cam.read_noise_electrons ** 2)
+        try:
+            g = find_column(frames[:100], expected_dots=11)
+        except Exception as exc:  # a miss is a result
+            row["error"] = str(exc)
+            loc.append(row)
+            continue
+        for method in ("gauss", "centroid"):
+            errs, found = [], 0
+            for k, f in enumerate(frames):
+                det = detect_frame(f, g, method=method)
+                ty = truth.loc[k, [f"y{i}_px" for i in range(1, 11)]].to_numpy(float)
+                tx = truth.loc[k, [f"x{i}_px" for i in range(1, 11)]].to_numpy(float)
+                e = _match(det.y_px, det.x_px, ty, tx)
+                found += len(e)
+                errs += e
+            row[f"{method}_rms_px"] = float(np.sqrt(np.mean(np.square(errs)))) if errs else None
+            row[f"{method}_found"] = found / (10 * len(frames))
+        if have_tp:
+            mm = 0.1 * electrons / cam.electrons_per_adu  # well below a dot's mass
+            tpl = _trackpy_locate(frames, 7, mm)
+            errs, found = [], 0
+            for k, df in enumerate(tpl):
+                ty = truth.loc[k, [f"y{i}_px" for i in range(1, 11)]].to_numpy(float)
+                tx = truth.loc[k, [f"x{i}_px" for i in range(1, 11)]].to_numpy(float)
+                e = _match(df.y.to_numpy(), df.x.to_numpy(), ty, tx)
+                found += len(e)
+                errs += e
+            row["trackpy_rms_px"] = float(np.sqrt(np.mean(np.square(errs)))) if errs else None
+            row["trackpy_found"] = found / (10 * len(frames))
+        loc.append(row)
+    res["localisation"] = loc
+
+    # 2. h_cm on reference runs (the demo's camera: MJPG, 1 ms, tilt, glare, hot pixels)
+    href = []
+    for name, kw in (("scale given", {}), ("scale from diameter", {"write_mm_per_px": False}),
+                     ("no fiducial, scale given", {"camera": replace(base, fiducial_offset_mm=None)})):
+        cam = kw.pop("camera", base)
+        folder = tmp / ("h_" + name.replace(" ", "_").replace(",", ""))
+        info = render_run(folder, _trajectory(rng, args.frames), cam, bead_diameter_mm=2.99,
+                          frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=args.frames, **kw)
+        full = analyse_run(folder)
+        fast = analyse_run(folder, fast=True)
+        href.append({"case": name, "h_cm_true_mm": info["h_cm_mm"], "h_cm_mm": full.h_cm_mm,
+                     "h_cm_err_mm": full.h_cm_err_mm,
+                     "error_pct_d": 100 * (full.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                     "fast_h_cm_mm": fast.h_cm_mm,
+                     "fast_error_pct_d": 100 * (fast.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                     "fast_vs_full_l1": full.fast_vs_full_l1,
+                     "detected": full.beads_detected_fraction})
+    res["h_cm"] = href
+
+    # 3. speed on the reference MJPG video
+    folder = tmp / "h_scale_given"
+    video = folder / "video.avi"
+    frames = list(open_video(video))
+    dec, full_t, fast_t, tp_t = [], [], [], []
+    for _ in range(max(1, args.repeat)):
+        n, dt = _decode(video)
+        dec.append(n / dt)
+        t = time.perf_counter()
+        analyse_run(folder, overlay=False)
+        full_t.append(n / (time.perf_counter() - t))
+        t = time.perf_counter()
+        analyse_run(folder, fast=True, overlay=False)
+        fast_t.append(n / (time.perf_counter() - t))
+        if have_tp:
+            sub = frames[:50]
+            t = time.perf_counter()
+            _trackpy_locate(sub, 7, 0.1 * base.dot_electrons / base.electrons_per_adu)
+            tp_t.append(len(sub) / (time.perf_counter() - t))
+    # steady state: a 10x longer video, where the fixed cost (setup, calibration) is amortised
+    long = tmp / "long"
+    render_run(long, _trajectory(rng, 10 * args.frames), base, bead_diameter_mm=2.99,
+               frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=10 * args.frames)
+    ldec, lfull, lfast = [], [], []
+    for _ in range(max(1, args.repeat)):
+        n, dt = _decode(long / "video.avi")
+        ldec.append(n / dt)
+        t = time.perf_counter()
+        analyse_run(long, overlay=False)
+        lfull.append(n / (time.perf_counter() - t))
+        t = time.perf_counter()
+        analyse_run(long, fast=True, overlay=False)
+        lfast.append(n / (time.perf_counter() - t))
+    res["speed_long_fps"] = {"frames": n, "decode": float(np.median(ldec)),
+                             "full": float(np.median(lfull)), "fast": float(np.median(lfast))}
+    res["speed_long_fps"]["full_over_decode"] = res["speed_long_fps"]["full"] / res["speed_long_fps"]["decode"]
+    res["speed_fps"] = {"decode": float(np.median(dec)), "full": float(np.median(full_t)),
+                        "fast": float(np.median(fast_t)),
+                        "trackpy_locate": float(np.median(tp_t)) if tp_t else None}
+    s = res["speed_fps"]
+    s["full_over_decode"] = s["full"] / s["decode"]
+    if s["trackpy_locate"]:
+        s["full_over_trackpy"] = s["full"] / s["trackpy_locate"]
+    if args.json:
+        from fitting.cli import emit_json
+        emit_json(res)
+    else:
+        print(_report(res))
+    return 0
+
+
+def _report(r: dict) -> str:
+    out = [f"[machine]  {r['machine']}; {r['frames']} frames per reference video; "
+           f"trackpy {'yes' if r['trackpy'] else 'not installed'}",
+           "[localisation] RMS error along the column (px), static dots, lossless video",
+           "  e-/dot  peakSNR   CRB    gauss  (x CRB)  centroid  trackpy  found(g/c/tp)"]
+    for row in r["localisation"]:
+        if "error" in row:
+            out.append(f"  {row['dot_electrons']:6.0f}  {row['peak_snr']:6.1f}  "
+                       f"{row['crb_px']:.4f}  MISS: {row['error']}")
+            continue
+        g, c, t = row.get("gauss_rms_px"), row.get("centroid_rms_px"), row.get("trackpy_rms_px")
+        f = lambda v: f"{v:.4f}" if v is not None else "  -   "  # noqa: E731
+        out.append(f"  {row['dot_electrons']:6.0f}  {row['peak_snr']:6.1f}  {row['crb_px']:.4f}  "
+                   f"{f(g)}  ({g / row['crb_px']:.2f})  {f(c)}    {f(t)}   "
+                   f"{row.get('gauss_found', 0):.2f}/{row.get('centroid_found', 0):.2f}/"
+                   f"{row.get('trackpy_found', 0) if t is not None else 0:.2f}")
+    out.append("[h_cm]     reference runs (MJPG, 1 ms exposure, tilt 2 deg, glare, hot pixels)")
+    for h in r["h_cm"]:
+        out.append(f"  {h['case']:26s} true {h['h_cm_true_mm']:.3f}  full {h['h_cm_mm']:.3f} "
+                   f"({h['error_pct_d']:+.2f} % d)  fast {h['fast_h_cm_mm']:.3f} "
+                   f"({h['fast_error_pct_d']:+.2f} % d)  L1 fast/full {h['fast_vs_full_l1']:.3f}")
+    s = r["speed_fps"]
+    out.append(f"[speed]    median frames/s: decode {s['decode']:.0f}, full {s['full']:.0f} "
+               f"({s['full_over_decode']:.2f} x decode), fast {s['fast']:.0f}, trackpy locate "
+               + (f"{s['trackpy_locate']:.1f} (full = {s['full_over_trackpy']:.0f} x trackpy)"
+                  if s.get("trackpy_locate") else "-"))
+    L = r["speed_long_fps"]
+    out.append(f"[speed]    {L['frames']}-frame video: decode {L['decode']:.0f}, full {L['full']:.0f} "
+               f"({L['full_over_decode']:.2f} x decode), fast {L['fast']:.0f}")
+    return "\n".join(out)
