@@ -318,8 +318,9 @@ def _hinge_onset_py(x, wgt, lo, hi, step, n_base, order, coef):
 def _render_clicks(t0, dt, onsets, amps, tcs, mode_f, mode_d, weights, ring_decays, out):
     """Add every click's ringing to ``out`` (main body of ``synthesize_trace``).
 
-    ``out[i]`` is the signal at ``t0 + i dt``.  Click k starts at ``onsets[k]`` with
-    amplitude ``amps[k]`` and a half-sine contact force of duration ``tcs[k]``;
+    ``out[i]`` is the signal at ``t0 + i dt``.  Click k is a half-sine contact force
+    of duration ``tcs[k]`` centred on ``onsets[k]`` (the collision instant of an
+    event-driven simulation is the middle of the real contact), amplitude ``amps[k]``;
     mode m has frequency ``mode_f[m]`` (Hz), decay ``mode_d[m]`` (s) and weight
     ``weights[k, m]``; each mode is cut after ``ring_decays`` decay times.
     """
@@ -336,17 +337,18 @@ def _render_clicks(t0, dt, onsets, amps, tcs, mode_f, mode_d, weights, ring_deca
                 tc = 0.45 / mode_f[m]
             beta = math.pi / tc
             den = lam * lam + beta * beta
-            i0 = int(math.floor((onsets[k] - t0) / dt)) + 1
+            t_start = onsets[k] - 0.5 * tc
+            i0 = int(math.floor((t_start - t0) / dt)) + 1
             if i0 < 0:
                 i0 = 0
-            i1 = int(math.floor((onsets[k] + ring_decays * mode_d[m] - t0) / dt)) + 1
+            i1 = int(math.floor((t_start + ring_decays * mode_d[m] - t0) / dt)) + 1
             if i1 > n:
                 i1 = n
             # after the contact: Im(C exp(lam tau)), C fixed
             c_after = (beta + np.exp(-lam * tc) * (-lam * math.sin(beta * tc)
                                                    - beta * math.cos(beta * tc))) / den
             for i in range(i0, i1):
-                tau = t0 + i * dt - onsets[k]
+                tau = t0 + i * dt - t_start
                 if tau <= 0.0:
                     continue
                 if tau < tc:
@@ -356,3 +358,572 @@ def _render_clicks(t0, dt, onsets, amps, tcs, mode_f, mode_d, weights, ring_deca
                     c = c_after
                 e = np.exp(lam * tau) * c
                 out[i] += w * e.imag * (beta / 2.0)
+
+
+# --------------------------------------------------------------------------------------
+# the streamed detector: causal band-pass, jump statistic, per-candidate characterisation
+# --------------------------------------------------------------------------------------
+@jit
+def _sosfilt(sos, x, out):
+    """Causal second-order-section filter of ``x`` into ``out``, zero initial state.
+
+    ``sos`` (n_sections, 6) as in ``scipy.signal.sosfilt`` (transposed direct form
+    II).  Main body of the conditioning in ``detect_onsets``.
+    """
+    n_sec = sos.shape[0]
+    z = np.zeros((n_sec, 2))
+    for i in range(x.size):
+        v = x[i]
+        for s in range(n_sec):
+            b0 = sos[s, 0]
+            b1 = sos[s, 1]
+            b2 = sos[s, 2]
+            a1 = sos[s, 4]
+            a2 = sos[s, 5]
+            y = b0 * v + z[s, 0]
+            z[s, 0] = b1 * v - a1 * y + z[s, 1]
+            z[s, 1] = b2 * v - a2 * y
+            v = y
+        out[i] = v
+
+
+def _sosfilt_py(sos, x, out):
+    """Pure-Python reference of :func:`_sosfilt` (``scipy.signal.sosfilt``)."""
+    from scipy.signal import sosfilt
+    out[:] = sosfilt(sos, x)
+
+
+@jit
+def _jump_difference(y, w, ratio, noise_var, out):
+    """``out[n] = P_f[n] - ratio * P_b[n]``: the unscaled jump statistic of ``y``.
+
+    ``P_f``/``P_b`` as in :func:`_jump_statistic` (``noise_var`` where the window
+    leaves the array).  Contract: ``y`` 1-D float64, ``w >= 1``.
+    """
+    n = y.size
+    sf = 0.0
+    sb = 0.0
+    m = w if w < n else n
+    for i in range(m):
+        sf += y[i] * y[i]
+    for i in range(n):
+        # sf = sum y[i:i+w]**2 (if complete), sb = sum y[i-w:i]**2 (if complete)
+        pf = sf / w if i + w <= n else noise_var
+        pb = sb / w if i - w >= 0 else noise_var
+        out[i] = pf - ratio * pb
+        v = y[i] * y[i]
+        sb += v
+        if i - w >= 0:
+            sb -= y[i - w] * y[i - w]
+        sf -= v
+        if i + w < n:
+            sf += y[i + w] * y[i + w]
+
+
+def _jump_difference_py(y, w, ratio, noise_var, out):
+    """Pure-Python reference of :func:`_jump_difference`."""
+    pf, pb = np.empty(y.size), np.empty(y.size)
+    _jump_statistic_py(y, w, noise_var, pf, pb)
+    out[:] = pf - ratio * pb
+
+
+@jit
+def _ar_innovation(y, a0, a1, order, out):
+    """Prediction error of ``y[a0:a1]`` under an AR(``order``) model fitted before ``a0``.
+
+    Writes ``a1 - a0`` values into ``out``.  Falls back to ``y[a0:a1]`` itself when
+    there is too little history or the model does not predict it (no ringing):
+    residual power above half the history's power.
+    """
+    m = a1 - a0
+    h0 = a0 - 12 * order
+    if h0 < order:
+        h0 = order
+    if order == 0 or a0 - order < 6 * order or a0 - h0 < 2 * order:
+        for i in range(m):
+            out[i] = y[a0 + i]
+        return
+    a = np.zeros((order, order))
+    b = np.zeros(order)
+    e0 = 0.0
+    for t in range(h0, a0):
+        yt = y[t]
+        e0 += yt * yt
+        for r in range(order):
+            yr = y[t - 1 - r]
+            b[r] += yr * yt
+            for c in range(order):
+                a[r, c] += yr * y[t - 1 - c]
+    if e0 <= 0.0:
+        for i in range(m):
+            out[i] = y[a0 + i]
+        return
+    for r in range(order):
+        a[r, r] += 1e-9 * (a[r, r] + 1e-300)
+    aa = a.copy()
+    coef = b.copy()
+    if not _solve_small(aa, coef, order):
+        for i in range(m):
+            out[i] = y[a0 + i]
+        return
+    res = 0.0
+    for t in range(h0, a0):
+        p = 0.0
+        for r in range(order):
+            p += coef[r] * y[t - 1 - r]
+        d = y[t] - p
+        res += d * d
+    if res > 0.5 * e0:
+        for i in range(m):
+            out[i] = y[a0 + i]
+        return
+    for i in range(m):
+        t = a0 + i
+        p = 0.0
+        for r in range(order):
+            p += coef[r] * y[t - 1 - r]
+        out[i] = y[t] - p
+
+
+@jit
+def _minus_forecast(x, f0, f1, order, out):
+    """``x[f0:f1]`` minus the free-running AR(``order``) forecast of the ringing before ``f0``.
+
+    Leaves a new click on a near-constant baseline, so the hinge fit is not thrown
+    by earlier ringing.  Writes ``f1 - f0`` values into ``out``; ``x[f0:f1]``
+    unchanged when the history (``12 order`` samples) holds no strongly
+    predictable ringing (residual above 5 % of its power).
+    """
+    m = f1 - f0
+    for i in range(m):
+        out[i] = x[f0 + i]
+    h0 = f0 - 12 * order
+    if order == 0 or h0 < order:
+        return
+    mu = 0.0
+    for t in range(h0 - order, f0):
+        mu += x[t]
+    mu /= f0 - h0 + order
+    a = np.zeros((order, order))
+    b = np.zeros(order)
+    e0 = 0.0
+    for t in range(h0, f0):
+        yt = x[t] - mu
+        e0 += yt * yt
+        for r in range(order):
+            yr = x[t - 1 - r] - mu
+            b[r] += yr * yt
+            for c in range(order):
+                a[r, c] += yr * (x[t - 1 - c] - mu)
+    if e0 <= 0.0:
+        return
+    for r in range(order):
+        a[r, r] += 1e-9 * (a[r, r] + 1e-300)
+    coef = b.copy()
+    if not _solve_small(a, coef, order):
+        return
+    res = 0.0
+    for t in range(h0, f0):
+        p = 0.0
+        for r in range(order):
+            p += coef[r] * (x[t - 1 - r] - mu)
+        d = x[t] - mu - p
+        res += d * d
+    if res > 0.05 * e0:
+        return
+    buf = np.empty(order + m)
+    for r in range(order):
+        buf[r] = x[f0 - order + r] - mu
+    for i in range(m):
+        p = 0.0
+        for r in range(order):
+            p += coef[r] * buf[order + i - 1 - r]
+        buf[order + i] = p
+        out[i] = x[f0 + i] - (p + mu)
+
+
+@jit
+def _aic_curve_pick(x, lo, hi):
+    """Sub-sample AIC pick: :func:`_aic_pick` refined by a parabola through its minimum."""
+    n = x.size
+    c1 = np.empty(n + 1)
+    c2 = np.empty(n + 1)
+    c1[0] = 0.0
+    c2[0] = 0.0
+    for i in range(n):
+        c1[i + 1] = c1[i] + x[i]
+        c2[i + 1] = c2[i] + x[i] * x[i]
+    k0 = max(lo, 2)
+    k1 = min(hi, n - 2)
+    if k1 <= k0:
+        return float(lo)
+    vals = np.empty(k1 - k0)
+    best = 0
+    for k in range(k0, k1):
+        m1 = c1[k] / k
+        v1 = c2[k] / k - m1 * m1
+        m2 = (c1[n] - c1[k]) / (n - k)
+        v2 = (c2[n] - c2[k]) / (n - k) - m2 * m2
+        if v1 <= 1e-300:
+            v1 = 1e-300
+        if v2 <= 1e-300:
+            v2 = 1e-300
+        vals[k - k0] = k * math.log(v1) + (n - k - 1) * math.log(v2)
+        if vals[k - k0] < vals[best]:
+            best = k - k0
+    t = float(k0 + best)
+    if 0 < best < vals.size - 1:
+        den = vals[best - 1] - 2.0 * vals[best] + vals[best + 1]
+        if den > 0.0:
+            d = 0.5 * (vals[best - 1] - vals[best + 1]) / den
+            if -0.5 <= d <= 0.5:
+                t += d
+    return t
+
+
+@jit
+def _characterise_clicks(y, x, clip, cand, w, spread, ar_order, ring, cw, pre, post,
+                         hinge, rise_order, out):
+    """Onset, amplitude, clipping, pitch and local noise of every candidate.
+
+    Main body of ``detect_onsets_block``.  ``y`` is the causally conditioned
+    signal, ``x`` the raw samples (for the hinge fit), ``clip`` 1.0 at the rails;
+    ``cand`` the candidate indices (sorted).  Row j of ``out`` (len(cand), 7):
+    onset (fractional sample, NaN if the candidate was dropped), AIC pick (sample),
+    amplitude (peak |y| within ``ring`` samples after the onset, up to the next
+    candidate), clipped (0/1), RMS frequency of the power the click adds (cycles
+    per sample), noise power before the onset (NaN when no quiet history), and
+    the mean of ``y**2`` over ``cw`` samples after the onset.  With ``hinge`` the
+    onset is the sub-sample hinge fit on the raw samples, else the AIC pick
+    refined by a parabola.
+    """
+    n = y.size
+    nc = cand.size
+    buf = np.empty(4 * (spread + w) + 8)
+    coef = np.zeros(3 + rise_order)
+    for j in range(nc):
+        for q in range(out.shape[1]):
+            out[j, q] = np.nan
+        c = cand[j]
+        a0 = c - spread - w
+        a1 = c + spread + w
+        if a0 < 0:
+            a0 = 0
+        if a1 > n:
+            a1 = n
+        if j > 0 and a0 < cand[j - 1] + 1:
+            a0 = cand[j - 1] + 1
+        if j + 1 < nc and a1 > cand[j + 1]:
+            a1 = cand[j + 1]
+        if a1 - a0 < 8:
+            continue
+        _ar_innovation(y, a0, a1, ar_order, buf)
+        tk = a0 + _aic_curve_pick(buf[:a1 - a0], 2, a1 - a0 - 2)
+        kk = int(math.floor(tk + 0.5))
+        t_on = tk
+        if hinge:
+            f0 = kk - pre
+            f1 = kk + post + 1
+            if f0 < 0 or f1 > n:
+                continue
+            seg = np.empty(f1 - f0)
+            wgt = np.empty(f1 - f0)
+            nw = 0.0
+            _minus_forecast(x, f0, f1, ar_order, seg)
+            for i in range(f1 - f0):
+                wgt[i] = 1.0 - clip[f0 + i]
+                nw += wgt[i]
+            if nw < 3 + rise_order + 2:
+                continue
+            t_on = f0 + _hinge_onset(seg, wgt, float(pre - 2), float(pre + 1.5), 0.05, 3,
+                                     rise_order, coef)
+        i_on = int(math.ceil(t_on))
+        if i_on < 0:
+            i_on = 0
+        e = i_on + ring
+        if e > n:
+            e = n
+        if j + 1 < nc:
+            lim = cand[j + 1] - spread // 2
+            if lim < i_on + 2:
+                lim = i_on + 2
+            if e > lim:
+                e = lim
+        amp = 0.0
+        for i in range(i_on, e):
+            if abs(y[i]) > amp:
+                amp = abs(y[i])
+        cl = 0.0
+        for i in range(max(0, i_on - 1), e):
+            if clip[i] != 0.0:
+                cl = 1.0
+                break
+        # pitch: RMS frequency of the added power, from the first difference
+        pa = 0.0
+        da = 0.0
+        pb = 0.0
+        db = 0.0
+        for i in range(i_on + 1, min(n, i_on + cw)):
+            pa += y[i] * y[i]
+            d = y[i] - y[i - 1]
+            da += d * d
+        for i in range(max(1, i_on - cw), i_on):
+            pb += y[i] * y[i]
+            d = y[i] - y[i - 1]
+            db += d * d
+        p_add = pa - pb
+        d_add = da - db
+        cen = np.nan
+        if p_add > 0.0 and d_add > 0.0:
+            s = 0.5 * math.sqrt(d_add / p_add)
+            if s > 1.0:
+                s = 1.0
+            cen = math.asin(s) / math.pi
+        nv = np.nan
+        q0 = a0 - 4 * w
+        if q0 < 0:
+            q0 = 0
+        if a0 > 8:
+            acc = 0.0
+            for i in range(q0, a0):
+                acc += y[i] * y[i]
+            nv = acc / (a0 - q0)
+        out[j, 0] = t_on
+        out[j, 1] = kk
+        out[j, 2] = amp
+        out[j, 3] = cl
+        out[j, 4] = cen
+        out[j, 5] = nv
+        out[j, 6] = pa / max(1, min(n, i_on + cw) - i_on - 1)
+
+
+def _characterise_clicks_py(y, x, clip, cand, w, spread, ar_order, ring, cw, pre, post,
+                            hinge, rise_order, out):
+    """Pure-Python reference of :func:`_characterise_clicks` (the same algorithm run by
+    the interpreter, with :func:`_hinge_onset_py` for the sub-sample fit)."""
+    n = y.size
+    out[:] = np.nan
+    for j, c in enumerate(cand):
+        a0 = max(0, c - spread - w)
+        a1 = min(n, c + spread + w)
+        if j > 0:
+            a0 = max(a0, cand[j - 1] + 1)
+        if j + 1 < cand.size:
+            a1 = min(a1, cand[j + 1])
+        if a1 - a0 < 8:
+            continue
+        buf = np.empty(a1 - a0)
+        _ar_innovation.py_func(y, a0, a1, ar_order, buf)
+        tk = a0 + _aic_curve_pick.py_func(buf, 2, a1 - a0 - 2)
+        kk = int(math.floor(tk + 0.5))
+        t_on = tk
+        if hinge:
+            f0, f1 = kk - pre, kk + post + 1
+            if f0 < 0 or f1 > n:
+                continue
+            wgt = 1.0 - clip[f0:f1]
+            if wgt.sum() < 3 + rise_order + 2:
+                continue
+            seg = np.empty(f1 - f0)
+            _minus_forecast.py_func(x, f0, f1, ar_order, seg)
+            t_on = f0 + _hinge_onset_py(seg, wgt, float(pre - 2), float(pre + 1.5),
+                                        0.05, 3, rise_order, np.zeros(3 + rise_order))
+        i_on = max(0, int(math.ceil(t_on)))
+        e = min(n, i_on + ring)
+        if j + 1 < cand.size:
+            e = min(e, max(i_on + 2, cand[j + 1] - spread // 2))
+        amp = float(np.max(np.abs(y[i_on:e]))) if e > i_on else 0.0
+        cl = float(np.any(clip[max(0, i_on - 1):e] != 0))
+        ya = y[i_on:min(n, i_on + cw)]
+        pa, da = float(np.sum(ya[1:] ** 2)), float(np.sum(np.diff(ya) ** 2))
+        lo_b = max(1, i_on - cw)
+        pb = float(np.sum(y[lo_b:i_on] ** 2))
+        db = float(np.sum((y[lo_b:i_on] - y[lo_b - 1:i_on - 1]) ** 2)) if i_on > lo_b else 0.0
+        p_add, d_add = pa - pb, da - db
+        cen = (math.asin(min(1.0, 0.5 * math.sqrt(d_add / p_add))) / math.pi
+               if p_add > 0 and d_add > 0 else np.nan)
+        q0 = max(0, a0 - 4 * w)
+        nv = float(np.mean(y[q0:a0] ** 2)) if a0 > 8 else np.nan
+        out[j] = (t_on, kk, amp, cl, cen, nv, pa / max(1, min(n, i_on + cw) - i_on - 1))
+
+
+# --------------------------------------------------------------------------------------
+# impact template: alignment and sub-sample cross-correlation
+# --------------------------------------------------------------------------------------
+@jit
+def _cubic_at(v, pos):
+    """Keys cubic interpolation of ``v`` at fractional index ``pos`` (0 outside)."""
+    i = int(math.floor(pos))
+    f = pos - i
+    acc = 0.0
+    for m in range(-1, 3):
+        k = i + m
+        if k < 0 or k >= v.size:
+            continue
+        d = abs(f - m)
+        if d < 1.0:
+            wk = (1.5 * d - 2.5) * d * d + 1.0
+        elif d < 2.0:
+            wk = ((-0.5 * d + 2.5) * d - 4.0) * d + 2.0
+        else:
+            wk = 0.0
+        acc += wk * v[k]
+    return acc
+
+
+@jit
+def _align_windows(wins, good, shifts, r, out):
+    """Mean of the windows shifted back by their lags: the impact template.
+
+    ``wins`` (K, L + 2r); window i holds its impact at lag ``r + shifts[i]``
+    samples; ``out`` (L,) receives ``mean_i wins[i](r + shifts[i] + n)`` over the
+    rows with ``good[i]`` (Keys cubic interpolation).  Main body of the template
+    step of ``refine_impact_times``.
+    """
+    L = out.size
+    for n in range(L):
+        out[n] = 0.0
+    cnt = 0
+    for i in range(wins.shape[0]):
+        if not good[i]:
+            continue
+        cnt += 1
+        row = wins[i]
+        for n in range(L):
+            out[n] += _cubic_at(row, r + shifts[i] + n)
+    if cnt > 0:
+        for n in range(L):
+            out[n] /= cnt
+
+
+def _align_windows_py(wins, good, shifts, r, out):
+    """Pure-Python reference of :func:`_align_windows`."""
+    L = out.size
+    rows = [np.array([_cubic_at.py_func(wins[i], r + shifts[i] + n) for n in range(L)])
+            for i in range(wins.shape[0]) if good[i]]
+    out[:] = np.mean(rows, axis=0) if rows else 0.0
+
+
+@jit
+def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
+    """Lag of each window against the template, to 1/``up`` sample and a parabola.
+
+    ``wins`` (K, L + 2r), ``tmpl`` (L,).  For each row: the integer lag in
+    ``[0, 2r]`` maximising ``c(k) = sum_n tmpl[n] wins[i, n + k]``, then ``c`` on a
+    grid of ``1/up`` within one sample of it (the template resampled once on that
+    grid by Keys cubic interpolation), the maximum refined by a parabola.  Writes
+    the lag minus ``r`` (samples), the least-squares amplitude ``c / |tmpl|^2`` and
+    the correlation coefficient at the integer lag.  Main body of the re-timing in
+    ``refine_impact_times``.
+    """
+    L = tmpl.size
+    ee = 0.0
+    for n in range(L):
+        ee += tmpl[n] * tmpl[n]
+    # tu[j] = tmpl((j - 2 up) / up), j in [0, (L + 4) up)
+    nu = (L + 4) * up
+    tu = np.empty(nu)
+    for j in range(nu):
+        tu[j] = _cubic_at(tmpl, (j - 2 * up) / up)
+    nf = 2 * up + 1
+    cf = np.empty(nf)
+    for i in range(wins.shape[0]):
+        row = wins[i]
+        best = 0
+        bestv = -1e300
+        for k in range(2 * r + 1):
+            c = 0.0
+            for n in range(L):
+                c += tmpl[n] * row[n + k]
+            if c > bestv:
+                bestv = c
+                best = k
+        # fine grid: c(tau) = sum_m row[m] tmpl(m - tau), tau = best - 1 + q / up
+        fb = 0
+        for q in range(nf):
+            c = 0.0
+            for m in range(best - 3, best + L + 3):
+                if m < 0 or m >= row.size:
+                    continue
+                j = (m - best + 1) * up - q + 2 * up
+                if 0 <= j < nu:
+                    c += row[m] * tu[j]
+            cf[q] = c
+            if cf[q] > cf[fb]:
+                fb = q
+        tau = best - 1.0 + fb / up
+        if 0 < fb < nf - 1:
+            den = cf[fb - 1] - 2.0 * cf[fb] + cf[fb + 1]
+            if den < 0.0:
+                tau += 0.5 * (cf[fb - 1] - cf[fb + 1]) / den / up
+        out_shift[i] = tau - r
+        out_amp[i] = cf[fb] / ee if ee > 0 else 0.0
+        ss = 0.0
+        for n in range(L):
+            ss += row[n + best] * row[n + best]
+        out_rho[i] = bestv / math.sqrt(ee * ss) if ee > 0 and ss > 0 else 0.0
+
+
+def _xcorr_shift_py(wins, tmpl, r, up, out_shift, out_amp, out_rho):
+    """Pure-Python reference of :func:`_xcorr_shift` (numpy correlation, same grid)."""
+    L = tmpl.size
+    ee = float(tmpl @ tmpl)
+    for i, row in enumerate(wins):
+        c = np.array([tmpl @ row[k:k + L] for k in range(2 * r + 1)])
+        best = int(np.argmax(c))
+        taus = best - 1.0 + np.arange(2 * up + 1) / up
+        m = np.arange(row.size)
+        cf = np.array([sum(row[mm] * _cubic_at.py_func(tmpl, mm - tau) for mm in
+                           m[(m >= max(0, int(math.ceil(tau)) - 2)) & (m < min(row.size, int(math.floor(tau + L)) + 2))])
+                       for tau in taus])
+        fb = int(np.argmax(cf))
+        tau = taus[fb]
+        if 0 < fb < cf.size - 1:
+            den = cf[fb - 1] - 2 * cf[fb] + cf[fb + 1]
+            if den < 0:
+                tau += 0.5 * (cf[fb - 1] - cf[fb + 1]) / den / up
+        out_shift[i] = tau - r
+        out_amp[i] = cf[fb] / ee if ee > 0 else 0.0
+        ss = float(row[best:best + L] @ row[best:best + L])
+        out_rho[i] = c[best] / math.sqrt(ee * ss) if ee > 0 and ss > 0 else 0.0
+
+
+# --------------------------------------------------------------------------------------
+# drive reference: least-squares sums of a sinusoid fit
+# --------------------------------------------------------------------------------------
+@jit
+def _sinusoid_sums(d, c0, s0, cw, sw, out):
+    """Normal-equation sums for ``d ~ a sin + b cos + c`` over one block.
+
+    ``(c0, s0)`` are cos and sin of the phase at the first sample, ``(cw, sw)`` of
+    the phase step; the phase advances by rotation (no per-sample trig).  ``out``
+    (9,) receives sums of ss, cc, sc, s, c, 1, d s, d c, d.  Main body of
+    ``fit_reference_phase``.
+    """
+    for q in range(9):
+        out[q] = 0.0
+    c = c0
+    s = s0
+    for i in range(d.size):
+        v = d[i]
+        out[0] += s * s
+        out[1] += c * c
+        out[2] += s * c
+        out[3] += s
+        out[4] += c
+        out[5] += 1.0
+        out[6] += v * s
+        out[7] += v * c
+        out[8] += v
+        c, s = c * cw - s * sw, s * cw + c * sw
+        if (i & 1023) == 1023:
+            g = 1.0 / math.sqrt(c * c + s * s)
+            c *= g
+            s *= g
+
+
+def _sinusoid_sums_py(d, c0, s0, cw, sw, out):
+    """Pure-Python reference of :func:`_sinusoid_sums` (direct trigonometry)."""
+    ph = math.atan2(s0, c0) + math.atan2(sw, cw) * np.arange(d.size)
+    s, c = np.sin(ph), np.cos(ph)
+    out[:] = [s @ s, c @ c, s @ c, s.sum(), c.sum(), d.size, d @ s, d @ c, d.sum()]

@@ -42,7 +42,7 @@ from common.errors import InputError, ParameterError, check_finite
 from common.impacts import ImpactGrouping, detect_period, find_branches, flight_times, group_impacts
 from common.runfolder import G_M_S2, read_experiment
 
-from acoustics.onsets import OnsetParams, Onsets, _sos_cache, _kernels, detect_onsets
+from acoustics.onsets import OnsetParams, Onsets, _kernels, detect_onsets
 from acoustics.traces import TraceReader, open_trace
 
 log = logging.getLogger(__name__)
@@ -221,11 +221,158 @@ def classify_clicks(clicks: pd.DataFrame, gap_s: float, *, centroid_ratio: float
 # --------------------------------------------------------------------------------------
 # template refinement of impact onsets
 # --------------------------------------------------------------------------------------
+def _gather_windows(get, n_samples: int, starts: np.ndarray, length: int,
+                    chunk: int = 1 << 20) -> tuple[np.ndarray, np.ndarray]:
+    """Raw windows ``[start, start + length)`` of the trace, read chunk by chunk.
+
+    Returns the windows (K, length) and a mask of those inside the trace.
+    """
+    k = starts.size
+    out = np.zeros((k, length))
+    ok = (starts >= 0) & (starts + length <= n_samples)
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return out, ok
+    order = idx[np.argsort(starts[idx], kind="stable")]
+    j = 0
+    while j < order.size:
+        c0 = int(starts[order[j]])
+        c1 = min(n_samples, c0 + chunk + length)
+        sel = [order[j]]
+        j += 1
+        while j < order.size and starts[order[j]] + length <= c1:
+            sel.append(order[j])
+            j += 1
+        block = np.asarray(get(c0, c1), dtype=np.float64)
+        sel = np.asarray(sel)
+        out[sel] = block[(starts[sel] - c0)[:, None] + np.arange(length)[None, :]]
+    return out, ok
+
+
+def _mode_frequencies(template: np.ndarray, i0: int, fs: float, band_hz, n_modes: int,
+                      span: int) -> np.ndarray:
+    """The ``n_modes`` strongest spectral peaks of ``template[i0:i0+span]`` inside the band."""
+    seg = template[i0:i0 + span]
+    if seg.size < 8:
+        return np.zeros(0)
+    nfft = 1 << 13
+    spec = np.abs(np.fft.rfft((seg - seg.mean()) * np.hanning(seg.size), nfft))
+    f = np.fft.rfftfreq(nfft, 1.0 / fs)
+    lo = band_hz[0]
+    hi = band_hz[1] if band_hz[1] is not None else 0.45 * fs
+    ok = (f >= lo) & (f <= hi)
+    peak = np.zeros(spec.size, bool)
+    peak[1:-1] = (spec[1:-1] > spec[:-2]) & (spec[1:-1] >= spec[2:])
+    idx = np.flatnonzero(peak & ok)
+    if idx.size == 0:
+        return np.zeros(0)
+    idx = idx[np.argsort(spec[idx])[::-1]]
+    keep = [i for i in idx if spec[i] >= 0.05 * spec[idx[0]]][:n_modes]
+    return np.sort(f[keep])
+
+
+_MIC_SOS: dict = {}
+
+
+def _mic_sos(band, fs):
+    if (band, fs) not in _MIC_SOS:
+        from scipy.signal import butter
+        _MIC_SOS[(band, fs)] = butter(2, list(band), btype="bandpass", fs=fs, output="sos")
+    return _MIC_SOS[(band, fs)]
+
+
+def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: float, *,
+                         band_hz=(1000.0, None), mic_band_hz=(20.0, 20_000.0),
+                         n_modes: int = 3, fit_pre: int = 12, fit_post: int = 8,
+                         decay_s: float = 2e-3, up: int = 16, max_lead_s: float = 30e-6
+                         ) -> float | None:
+    """Impact time within the template: the instant the plate's modes were struck.
+
+    The forward model of one impact: each plate mode m rings as
+    ``A_m exp(-t/decay) sin(2 pi f_m (t - t_c))`` from ``t_c`` on, heard through the
+    microphone's band-pass (2nd-order Butterworth at ``mic_band_hz``, the
+    microphone's data-sheet band) and the analyser's own conditioning filter.
+    ``t_c`` is the collision instant -- the middle of the short, symmetric contact,
+    to second order in (contact time x frequency) -- and what an event-driven
+    simulation calls the collision time.  The mode frequencies are the strongest
+    peaks of the template's spectrum; ``t_c`` is fitted (grid of 1/``up`` sample
+    from ``max_lead_s`` before to half a sample after the first audible rise
+    ``t_guess`` -- the strike precedes the rise by the microphone's group delay and
+    half the contact, some 20 us -- parabola through the best residuals) with the
+    real amplitudes ``A_m`` and a constant free (linear least squares), on the
+    ``fit_pre`` samples before and ``fit_post`` after ``t_c`` -- before the first
+    bead-bead click of the cascade (about 100 us after the landing).  This timing
+    thus compensates the microphone's group delay and the contact's rise, and uses
+    nothing of the true times.
+
+    Returns
+    -------
+    float or None
+        ``t_c`` in samples from the template's first sample; None when no mode is
+        found.
+    """
+    from scipy.signal import butter, sosfilt
+    from acoustics.onsets import _band_sos
+    fs = sample_rate_hz
+    f_m = _mode_frequencies(template, int(max(0, round(t_guess))), fs, band_hz, n_modes,
+                            int(round(1e-3 * fs)))
+    if f_m.size == 0:
+        return None
+    lead = 64
+    nb = fit_pre + fit_post + 8
+    fs_u = fs * up
+    # high-rate responses of each mode to a strike at fine offset phi (phi / up samples)
+    j = np.arange(up * (lead + nb))
+    phis = np.arange(up)
+    tau = (j[None, :] - (lead + fit_pre) * up - phis[:, None]) / fs_u      # (up, J)
+    resp = np.where(tau[None] >= 0, np.exp(-np.clip(tau[None], 0, None) / decay_s)
+                    * np.sin(2 * np.pi * f_m[:, None, None] * tau[None]), 0.0)   # (M, up, J)
+    mic = _mic_sos(tuple(map(float, mic_band_hz)), float(fs_u))
+    resp = sosfilt(mic, resp, axis=-1)[..., ::up]                         # (M, up, lead + nb)
+    resp = sosfilt(_band_sos(fs, *band_hz), resp, axis=-1)[..., lead:lead + fit_pre + fit_post + 1]
+    m = f_m.size
+    nfit = fit_pre + fit_post + 1
+    basis = np.concatenate([resp.transpose(1, 2, 0), np.ones((up, nfit, 1))], axis=2)  # (up, n, M+1)
+    gram_inv = np.linalg.pinv(np.einsum("pni,pnj->pij", basis, basis))
+    n_c = int(round(t_guess))
+    lo_c, hi_c = t_guess - max_lead_s * fs, t_guess + 0.5
+    cands, rss = [], []
+    for n0 in range(int(np.floor(lo_c)) - 1, int(np.ceil(hi_c)) + 1):
+        a = n0 - fit_pre
+        if a < 0 or a + nfit > template.size:
+            continue
+        yv = template[a:a + nfit]
+        bty = np.einsum("pni,n->pi", basis, yv)
+        coef = np.einsum("pij,pj->pi", gram_inv, bty)
+        r = yv @ yv - np.einsum("pi,pi->p", coef, bty)
+        cands.append(n0 + phis / up)
+        rss.append(r)
+    if not cands:
+        return None
+    tc = np.concatenate(cands)
+    rs = np.concatenate(rss)
+    inside = (tc >= lo_c) & (tc <= hi_c)
+    tc, rs = tc[inside], rs[inside]
+    if tc.size == 0:
+        return None
+    order = np.argsort(tc)
+    tc, rs = tc[order], rs[order]
+    b = int(np.argmin(rs))
+    t = float(tc[b])
+    if 0 < b < rs.size - 1:
+        den = rs[b - 1] - 2 * rs[b] + rs[b + 1]
+        if den > 0:
+            t += 0.5 * (rs[b - 1] - rs[b + 1]) / den / up
+    return t
+
+
 def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndarray, *,
-                        highpass_hz: float = 1000.0, pre_s: float = 0.5e-3,
-                        post_s: float = 1.0e-3, search_s: float = 0.1e-3, iterations: int = 3,
-                        params: OnsetParams | None = None, engine: str = "auto"
-                        ) -> tuple[np.ndarray, np.ndarray, float | None]:
+                        band_hz: tuple[float, float | None] = (1000.0, None),
+                        pre_s: float = 0.5e-3, post_s: float = 1.0e-3, search_s: float = 0.1e-3,
+                        detect_post_s: float = 2.5e-3,
+                        iterations: int = 2, params: OnsetParams | None = None,
+                        timing: str = "strike", mic_band_hz=(20.0, 20_000.0),
+                        engine: str = "auto") -> tuple[np.ndarray, np.ndarray, float | None, dict]:
     """Re-time impacts against their common template (module docstring, step 3).
 
     Parameters
@@ -236,97 +383,178 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     sample_rate_hz : float
     t_s : ndarray, shape (K,)
         First-pass onsets (s from the first sample).
+    band_hz : (low, high or None)
+        Conditioning band (as in :func:`acoustics.onsets.detection_band`).
+    pre_s, post_s : float
+        Template window before and after the onset (s).
+    search_s : float
+        Largest correction of a first-pass onset (s).
 
     Returns
     -------
     t_refined_s : ndarray, shape (K,)
     template : ndarray
-        The mean impact waveform (high-passed), starting ``pre_s`` before its onset.
+        The mean impact waveform (conditioned), starting ``pre_s`` before its onset.
     template_onset_s : float or None
         Onset within the template (s); None when fewer than 3 impacts.
+    fit : dict
+        ``amplitude`` (K,) least-squares scale of the template in each window,
+        ``rho`` (K,) correlation coefficient, ``good`` (K,) bool,
+        ``detect_template`` (the same average over ``pre_s + detect_post_s``, the
+        matched filter of :func:`detect_weak_impacts`), ``pre`` (samples before the
+        first-pass onset in both templates) and ``t_c`` (impact time in the
+        templates, samples).
     """
     from scipy.signal import sosfilt
+    from acoustics.onsets import _band_sos
     fs = sample_rate_hz
     t = np.asarray(t_s, float).copy()
     k_imp = t.size
     pre = int(round(pre_s * fs))
     post = int(round(post_s * fs))
-    lead = 256  # samples of conditioning before each window (causal high-pass settles)
+    lead = 256  # samples of conditioning before each window (causal filter settles)
     L = pre + post
+    empty = {"amplitude": np.zeros(k_imp), "rho": np.zeros(k_imp), "good": np.zeros(k_imp, bool)}
     if k_imp < 3:
-        return t, np.zeros(0), None
-    sos = _sos_cache(fs, highpass_hz)
-    # windows of the causally high-passed signal, starting at the rounded onset - pre
-    starts = np.round(t * fs).astype(np.int64) - pre
-    ok = (starts - lead >= 0) & (starts + L + 2 * int(search_s * fs) + 8 <= n_samples)
+        return t, np.zeros(0), None, empty
+    k = _kernels(engine)
+    sos = _band_sos(fs, *band_hz)
     R = max(1, int(round(search_s * fs)))
-    wins = np.zeros((k_imp, L + 2 * R))
-    for i in np.flatnonzero(ok):
-        a = starts[i] - R - lead
-        raw = get(a, a + lead + L + 2 * R)
-        y = sosfilt(sos, raw - raw[:lead].mean())[lead:]
-        wins[i] = y
+    starts = np.round(t * fs).astype(np.int64) - pre
+    L_det = pre + int(round(detect_post_s * fs))
+    ext = max(0, L_det - L)
+    raw, ok = _gather_windows(get, n_samples, starts - R - lead, lead + L + ext + 2 * R)
+    raw -= raw[:, :lead].mean(axis=1, keepdims=True)
+    wins_long = sosfilt(sos, raw, axis=1)[:, lead:]
+    wins = np.ascontiguousarray(wins_long[:, :L + 2 * R])
     amp = np.max(np.abs(wins[:, R:R + L]), axis=1)
     good = ok & (amp > 0)
     if good.sum() < 3:
-        return t, np.zeros(0), None
-    wins[good] /= amp[good, None]
-    shift = np.zeros(k_imp)  # sub-sample shift of each window relative to its start (samples)
-    up = 16
-    nfft = 1 << int(np.ceil(np.log2(2 * (L + 2 * R))))
-    freqs = np.fft.rfftfreq(nfft)
-    spec = np.fft.rfft(wins, nfft, axis=1)
-    for it in range(iterations):
-        # template: mean of windows shifted back by their lag
-        aligned = np.fft.irfft(spec[good] * np.exp(2j * np.pi * freqs * shift[good, None]),
-                               nfft, axis=1)[:, R:R + L]
-        template = aligned.mean(axis=0)
-        tspec = np.fft.rfft(template, nfft)
-        # correlation of each window with the template, upsampled
-        cross = spec * np.conj(tspec)
-        ncc = nfft * up
-        cc = np.fft.irfft(cross, ncc, axis=1) * up
-        lags = np.arange(ncc)
-        lags = np.where(lags > ncc // 2, lags - ncc, lags) / up  # samples
-        allowed = (lags >= 0) & (lags <= 2 * R)
-        cc_a = np.where(allowed[None, :], cc, -np.inf)
-        best = np.argmax(cc_a, axis=1)
-        new = lags[best].astype(float)
-        # parabola through the upsampled peak
-        for i in np.flatnonzero(good):
-            b = best[i]
-            y0, y1, y2 = cc[i, (b - 1) % ncc], cc[i, b], cc[i, (b + 1) % ncc]
-            den = y0 - 2 * y1 + y2
-            if den < 0:
-                new[i] += 0.5 * (y0 - y2) / den / up
-        shift = np.where(good, new - R, 0.0)
-    aligned = np.fft.irfft(spec[good] * np.exp(2j * np.pi * freqs * shift[good, None]),
-                           nfft, axis=1)[:, R:R + L]
-    template = aligned.mean(axis=0)
+        return t, np.zeros(0), None, empty
+    shift = np.zeros(k_imp)
+    template = np.zeros(L)
+    a_fit, rho = np.zeros(k_imp), np.zeros(k_imp)
+    for _ in range(iterations):
+        k["align"](wins, good, shift, R, template)
+        new = np.zeros(k_imp)
+        k["xcorr"](wins, template, R, 16, new, a_fit, rho)
+        shift = np.where(good, new, 0.0)
+    k["align"](wins, good, shift, R, template)
     # the template's onset: AIC + hinge fit on its (high-SNR) samples
     p = params or OnsetParams()
-    k = _kernels(engine)
     kk = k["aic"](np.ascontiguousarray(template[: pre + post // 2]), max(2, pre // 2),
                   min(pre + post // 2 - 2, pre + int(0.1e-3 * fs)))
     hp = max(4, int(round(p.pre_s * fs)))
     po = max(2, int(round(p.post_s * fs)))
-    f0, f1 = kk - hp, kk + po + 1
-    if f0 < 0:
-        f0 = 0
+    f0, f1 = max(0, kk - hp), kk + po + 1
     seg = np.ascontiguousarray(template[f0:f1])
     coef = np.zeros(3 + p.rise_order)
     t_on = f0 + k["hinge"](seg, np.ones(seg.size), float(kk - f0 - 2), float(kk - f0 + 1.5), 0.05,
                            3, p.rise_order, coef)
+    if timing == "strike":
+        t_c = template_impact_time(template, fs, t_on, band_hz=band_hz, mic_band_hz=mic_band_hz)
+        if t_c is not None:
+            t_on = t_c
     t_new = t.copy()
     t_new[good] = (starts[good] + shift[good] + t_on) / fs
-    return t_new, template, t_on / fs
+    det = np.zeros(L_det)
+    k["align"](np.ascontiguousarray(wins_long), good, shift, R, det)
+    return t_new, template, t_on / fs, {"amplitude": a_fit, "rho": rho, "good": good,
+                                        "detect_template": det, "pre": pre, "t_c": t_on}
+
+
+def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np.ndarray,
+                        template: np.ndarray, pre: int, t_c: float, *,
+                        band_hz=(1000.0, None), search: int | None = None,
+                        threshold: float = 7.0, min_amplitude: float = 0.0,
+                        n_noise: int = 400, avoid_idx: np.ndarray | None = None,
+                        noise_power: float | None = None, quiet_ratio: float = 2.0,
+                        quiet_s: float = 1e-3,
+                        engine: str = "auto") -> dict:
+    """Second detection pass: the average impact as a matched filter on weak candidates.
+
+    Each candidate (a sample index where the jump statistic passed a *low*
+    threshold) is correlated with ``template`` -- the mean waveform of the
+    confidently detected impacts, conditioned like them -- over lags of
+    ``+-search`` samples.  The score is the correlation peak over the matched
+    filter's noise level, the robust spread (1.4826 x median absolute value) of
+    the same correlation at ``n_noise`` evenly spaced positions of the trace (those
+    within 8 ms after an index of ``avoid_idx``, the known impacts, left out); a
+    candidate is an impact when its score exceeds ``threshold``, its
+    least-squares amplitude (in units of the template) exceeds ``min_amplitude``
+    and the ``quiet_s`` before its onset are quiet -- mean power below ``quiet_ratio``
+    x ``noise_power`` (the conditioned noise power) and below that of the 1 ms
+    after it: a landing follows a silent flight, whereas the filter also matches
+    the decaying ringing of an earlier landing.
+
+    Returns
+    -------
+    dict
+        ``t_s`` (impact times, s, timed like the template's own impacts),
+        ``score``, ``amplitude`` (template units) and ``index`` of the accepted
+        candidates; ``noise`` the matched filter's noise level.
+    """
+    from scipy.signal import sosfilt
+    from acoustics.onsets import _band_sos
+    fs = sample_rate_hz
+    k = _kernels(engine)
+    sos = _band_sos(fs, *band_hz)
+    L = template.size
+    lead = 256
+    r = int(search if search is not None else max(4, round(1.0e-3 * fs)))
+    out = {"t_s": np.zeros(0), "score": np.zeros(0), "amplitude": np.zeros(0),
+           "index": np.zeros(0, np.int64), "noise": float("nan")}
+    ee = float(template @ template)
+    if ee <= 0 or n_samples < 4 * (L + lead):
+        return out
+    # noise level of the matched filter: robust spread at evenly spaced positions, away
+    # from the known impacts' ringing
+    pos = np.linspace(lead, n_samples - L - 1, n_noise).astype(np.int64)
+    if avoid_idx is not None and len(avoid_idx):
+        av = np.sort(np.asarray(avoid_idx, np.int64))
+        j = np.searchsorted(av, pos + L, side="right") - 1
+        near = (j >= 0) & (pos - av[np.maximum(j, 0)] < int(8e-3 * fs))
+        if (~near).sum() >= 50:
+            pos = pos[~near]
+    raw, ok = _gather_windows(get, n_samples, pos - lead, lead + L)
+    raw -= raw[:, :lead].mean(axis=1, keepdims=True)
+    c0 = sosfilt(sos, raw, axis=1)[ok, lead:] @ template
+    noise = 1.4826 * float(np.median(np.abs(c0)))
+    out["noise"] = noise
+    cand = np.asarray(cand_idx, np.int64)
+    if cand.size == 0 or not noise > 0:
+        return out
+    starts = cand - pre - r
+    q = max(4, int(round(quiet_s * fs)))
+    raw, ok = _gather_windows(get, n_samples, starts - q - lead, lead + q + L + 2 * r)
+    raw -= raw[:, :lead].mean(axis=1, keepdims=True)
+    full = sosfilt(sos, raw, axis=1)[:, lead:]
+    wins = np.ascontiguousarray(full[:, q:])
+    shift, amp, rho = np.zeros(cand.size), np.zeros(cand.size), np.zeros(cand.size)
+    k["xcorr"](wins, template, r, 16, shift, amp, rho)
+    score = amp * ee / noise
+    # a landing comes out of a quiet flight: the ``quiet`` samples before the onset hold
+    # noise only (not the ringing of an earlier landing, which the filter also matches)
+    on_i = q + np.clip(np.floor(r + shift + t_c - 1).astype(np.int64), 0, wins.shape[1] - 1)
+    idx = on_i[:, None] - q + np.arange(q)[None, :]
+    p_pre = np.mean(np.take_along_axis(full, idx, axis=1) ** 2, axis=1)
+    qa = int(round(1e-3 * fs))
+    idx = np.minimum(on_i[:, None] + 1 + np.arange(qa)[None, :], full.shape[1] - 1)
+    p_post = np.mean(np.take_along_axis(full, idx, axis=1) ** 2, axis=1)
+    quiet = p_post > p_pre  # the power jumps up at the onset (decaying ringing does not)
+    if noise_power is not None:
+        quiet &= p_pre < quiet_ratio * noise_power
+    acc = ok & (score > threshold) & (amp > min_amplitude) & quiet
+    t = (starts + r + shift + t_c) / fs
+    return {"t_s": t[acc], "score": score[acc], "amplitude": amp[acc], "index": cand[acc],
+            "noise": noise}
 
 
 # --------------------------------------------------------------------------------------
 # drive phase
 # --------------------------------------------------------------------------------------
 def fit_reference_phase(get, n_samples: int, sample_rate_hz: float, frequency_hz: float,
-                        *, block_s: float = 1.0) -> tuple[float, float]:
+                        *, block_s: float = 1.0, engine: str = "auto") -> tuple[float, float]:
     """Phase of the drive reference ``d(t) = R sin(2 pi f t + phi(t))``.
 
     Fits a sinusoid at f (plus offset) to each ``block_s`` of the reference channel,
@@ -342,18 +570,27 @@ def fit_reference_phase(get, n_samples: int, sample_rate_hz: float, frequency_hz
     fs = sample_rate_hz
     w = 2 * np.pi * frequency_hz
     nb = max(int(block_s * fs), int(2 * fs / frequency_hz))
+    k = _kernels(engine)
+    sums = np.empty(9)
+    q = max(1, int(fs / (200 * frequency_hz)))  # 200 points per drive period are plenty
+    cw, sw = math.cos(w * q / fs), math.sin(w * q / fs)
     tm, ph, wt = [], [], []
     for a in range(0, n_samples, nb):
-        d = get(a, min(n_samples, a + nb))
+        d = np.ascontiguousarray(get(a, min(n_samples, a + nb)), dtype=np.float64)
         if d.size < fs / frequency_hz:
             continue
-        tt = (a + np.arange(d.size)) / fs
-        m = np.column_stack([np.sin(w * tt), np.cos(w * tt), np.ones(d.size)])
-        c, *_ = np.linalg.lstsq(m, d, rcond=None)
+        d = np.ascontiguousarray(d[::q])
+        k["drive"](d, math.cos(w * a / fs), math.sin(w * a / fs), cw, sw, sums)
+        ss, cc, sc, s1, c1, n1, ds, dc, d1 = sums
+        m = np.array([[ss, sc, s1], [sc, cc, c1], [s1, c1, n1]])
+        try:
+            c = np.linalg.solve(m, np.array([ds, dc, d1]))
+        except np.linalg.LinAlgError:
+            continue
         amp = math.hypot(c[0], c[1])
         if amp <= 0:
             continue
-        tm.append(tt.mean()); ph.append(math.atan2(c[1], c[0])); wt.append(amp)
+        tm.append((a + 0.5 * q * (d.size - 1)) / fs); ph.append(math.atan2(c[1], c[0])); wt.append(amp)
     if not tm:
         raise InputError("drive reference channel: too short for one period of the drive")
     if max(wt) < 1e-6:
@@ -444,13 +681,58 @@ def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: 
 # --------------------------------------------------------------------------------------
 # the analysis of one trace / run
 # --------------------------------------------------------------------------------------
+def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine):
+    """The matched-filter pass of :func:`analyse_trace`: weak impacts join the clicks.
+
+    The template comes from the impacts of the first pass; weak candidates within
+    1 ms before or ``gap_s`` after a first-pass impact (its own cascade) are not
+    tested.  Accepted impacts are plate clicks with ``score`` the matched-filter
+    score.
+    """
+    kind = clicks["kind"].to_numpy()
+    plate_idx = np.flatnonzero(kind == "plate")
+    tt = clicks["t_s"].to_numpy()
+    t_imp = tt[plate_idx[group_impacts(tt[plate_idx], gap_s)]]
+    if t_imp.size < 3 or on.weak_index.size == 0:
+        return clicks
+    _, _, _, fit = refine_impact_times(get, trace.n_samples, fs, t_imp, band_hz=on.band_hz,
+                                       params=on.params, engine=engine)
+    if "detect_template" not in fit:
+        return clicks
+    wt = on.weak_index / fs
+    j = np.searchsorted(t_imp, wt, side="right") - 1
+    after = (j >= 0) & (wt - t_imp[np.maximum(j, 0)] < gap_s)
+    jn = np.minimum(j + 1, t_imp.size - 1)
+    before = (j + 1 < t_imp.size) & (t_imp[jn] - wt < 1e-3)
+    cand = on.weak_index[~after & ~before]
+    a_ref = float(np.median(fit["amplitude"][fit["good"]])) if fit["good"].any() else 0.0
+    res = detect_weak_impacts(get, trace.n_samples, fs, cand, fit["detect_template"], fit["pre"],
+                              fit["t_c"], band_hz=on.band_hz,
+                              min_amplitude=weak_amplitude_rel * a_ref,
+                              avoid_idx=np.round(t_imp * fs).astype(np.int64),
+                              noise_power=on.noise_rms ** 2 if np.isfinite(on.noise_rms) else None,
+                              engine=engine)
+    if res["t_s"].size == 0:
+        return clicks
+    peak = float(np.max(np.abs(fit["detect_template"])))
+    amp = res["amplitude"] * peak
+    add = pd.DataFrame({"t_s": res["t_s"], "index": res["index"], "amplitude": amp,
+                        "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
+                        "score": res["score"], "centroid_hz": np.full(amp.size, np.nan),
+                        "clipped": np.zeros(amp.size, bool), "kind": "plate"})
+    log.info("matched filter: %d weak impacts added", amp.size)
+    return pd.concat([clicks, add], ignore_index=True).sort_values(
+        "t_s", kind="stable").reset_index(drop=True)
+
+
 def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   gamma: float | None = None, channel: int = 0, drive_channel: int | None = None,
                   gap_s: float | None = None, branch_tol_s: float | None = None,
                   phase: str = "auto", refine: bool = True, params: OnsetParams | None = None,
                   centroid_ratio: float = 1.6, min_amplitude_rel: float = 0.15,
                   engine: str = "auto", progress: bool = False,
-                  chunk_samples: int = 1 << 20) -> FlightTimeResult:
+                  chunk_samples: int = 1 << 20, second_pass: bool = True,
+                  weak_amplitude_rel: float = 0.3) -> FlightTimeResult:
     """Impacts, drive phases, ``T_fl`` and branches of one microphone trace.
 
     Parameters
@@ -481,6 +763,13 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         tqdm progress bar.
     chunk_samples : int
         Block size of the streamed analysis.
+    second_pass : bool
+        With ``refine``: look for impacts among the weak candidates with the
+        average impact as a matched filter (:func:`detect_weak_impacts`).
+    weak_amplitude_rel : float
+        A weak impact's matched-filter amplitude must reach this fraction of the
+        median first-pass impact's (default 0.3: landings of one state differ by
+        well under 3x; weak mid-flight bead-bead clicks stay below).
 
     Returns
     -------
@@ -518,11 +807,15 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         raise ParameterError("phase='inelastic-fit' needs frequency_hz and gamma > 1")
     fs = trace.sample_rate_hz
     on = detect_onsets((trace, channel), fs, params=params, engine=engine, progress=progress,
-                       chunk_samples=chunk_samples)
+                       chunk_samples=chunk_samples, subsample="aic" if refine else "hinge")
     clicks = on.to_frame()
     kind = classify_clicks(clicks, gap_s, centroid_ratio=centroid_ratio,
                            min_amplitude_rel=min_amplitude_rel)
     clicks["kind"] = kind
+    get = lambda a, b: trace.read_channel(channel, a, b)
+    if refine and second_pass:
+        clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine)
+        kind = clicks["kind"].to_numpy()
     plate_idx = np.flatnonzero(kind == "plate")
     first_plate = plate_idx[group_impacts(clicks["t_s"].to_numpy()[plate_idx], gap_s)]
     t_imp = clicks["t_s"].to_numpy()[first_plate]
@@ -540,12 +833,11 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         ok = (j >= 0)
         owner[ok] = np.where(chain_id[ok] == imp_chain[j[ok]], j[ok], -1)
     clicks["impact"] = owner
-    get = lambda a, b: trace.read(a, b)[:, channel]
     template_onset = None
     if refine and t_imp.size >= 3:
-        t_imp, _, template_onset = refine_impact_times(get, trace.n_samples, fs, t_imp,
-                                                       highpass_hz=on.params.highpass_hz,
-                                                       params=on.params, engine=engine)
+        t_imp, _, template_onset, _fit = refine_impact_times(get, trace.n_samples, fs, t_imp,
+                                                             band_hz=on.band_hz,
+                                                             params=on.params, engine=engine)
     n_clicks = np.bincount(owner[owner >= 0], minlength=t_imp.size) if t_imp.size else np.zeros(0, int)
     impacts = pd.DataFrame({
         "t_s": t_imp,
@@ -564,8 +856,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     if phase != "none" and frequency_hz is None:
         raise ParameterError("frequency_hz: needed for drive phases")
     if phase == "reference":
-        dget = lambda a, b: trace.read(a, b)[:, drive_channel]
-        phi0, df = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz)
+        dget = lambda a, b: trace.read_channel(drive_channel, a, b)
+        phi0, df = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz, engine=engine)
         impacts["phase_rad"] = (2 * np.pi * (frequency_hz + df) * t_imp + phi0) % (2 * np.pi)
         phase_source = "reference"
     elif phase == "inelastic-fit" and t_imp.size >= 3:

@@ -45,8 +45,14 @@ def _kernels(engine: str):
     from acoustics import _kernels as k
     if engine == "python":
         return dict(jump=k._jump_statistic_py, runs=k._pick_runs_py, aic=k._aic_pick_py,
-                    hinge=k._hinge_onset_py)
-    return dict(jump=k._jump_statistic, runs=k._pick_runs, aic=k._aic_pick, hinge=k._hinge_onset)
+                    hinge=k._hinge_onset_py, sosfilt=k._sosfilt_py,
+                    jump_diff=k._jump_difference_py, characterise=k._characterise_clicks_py,
+                    align=k._align_windows_py, xcorr=k._xcorr_shift_py,
+                    drive=k._sinusoid_sums_py)
+    return dict(jump=k._jump_statistic, runs=k._pick_runs, aic=k._aic_pick, hinge=k._hinge_onset,
+                sosfilt=k._sosfilt, jump_diff=k._jump_difference,
+                characterise=k._characterise_clicks, align=k._align_windows,
+                xcorr=k._xcorr_shift, drive=k._sinusoid_sums)
 
 
 @dataclass(frozen=True)
@@ -74,6 +80,10 @@ class OnsetParams:
     ar_order : int
         Order of the linear predictor that removes earlier ringing before the
         coarse pick (default 8; 0 disables).
+    weak_threshold : float
+        Lower threshold on ``S`` for *weak candidates* (default 4): not clicks by
+        themselves, but the places where the matched-filter pass of
+        :func:`acoustics.analyse_trace` looks for impacts too weak for ``threshold``.
     """
 
     window_s: float = 0.5e-3
@@ -86,6 +96,7 @@ class OnsetParams:
     rise_order: int = 2
     centroid_window_s: float = 0.5e-3
     ar_order: int = 8
+    weak_threshold: float = 4.0
 
     def validated(self, sample_rate_hz: float) -> "OnsetParams":
         check_finite("window_s", self.window_s, lo=2 / sample_rate_hz, unit="s")
@@ -99,6 +110,7 @@ class OnsetParams:
         if self.rise_order not in (1, 2, 3):
             raise ParameterError(f"rise_order: expected 1, 2 or 3, got {self.rise_order!r}")
         check_finite("centroid_window_s", self.centroid_window_s, lo=4 / sample_rate_hz, unit="s")
+        check_finite("weak_threshold", self.weak_threshold, lo=0, lo_open=True)
         if not isinstance(self.ar_order, int) or not 0 <= self.ar_order <= 32:
             raise ParameterError(f"ar_order: expected an integer in [0, 32], got {self.ar_order!r}")
         return self
@@ -127,12 +139,18 @@ class Onsets:
     noise_rms : float
         Median noise RMS of the high-passed signal over the blocks (trace unit).
     params : OnsetParams
+    band_hz : (float, float or None)
+        The conditioning band (:func:`detection_band`; None: a plain high-pass).
+    weak_index : ndarray of int
+        Sample indices of the weak candidates (``OnsetParams.weak_threshold``).
     """
 
     table: pd.DataFrame
     sample_rate_hz: float
     noise_rms: float
     params: OnsetParams = field(default_factory=OnsetParams)
+    band_hz: tuple = (1000.0, None)
+    weak_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __len__(self):
         return len(self.table)
@@ -165,11 +183,6 @@ def _empty_table() -> pd.DataFrame:
                          "centroid_hz": np.zeros(0), "clipped": np.zeros(0, bool)})
 
 
-def _highpass(x: np.ndarray, sample_rate_hz: float, corner_hz: float) -> np.ndarray:
-    from scipy.signal import butter, sosfiltfilt
-    sos = _sos_cache(sample_rate_hz, corner_hz)
-    return sosfiltfilt(sos, x, padtype="odd", padlen=min(x.size - 1, 3 * 64))
-
 
 _SOS: dict = {}
 
@@ -180,65 +193,6 @@ def _sos_cache(fs, fc):
         from scipy.signal import butter
         _SOS[key] = butter(2, fc, btype="highpass", fs=fs, output="sos")
     return _SOS[key]
-
-
-def design_detection_filter(x: np.ndarray, sample_rate_hz: float, *, highpass_hz: float = 1000.0,
-                            n_taps: int = 255, segment: int = 256) -> np.ndarray:
-    """Zero-phase FIR that whitens the noise and weights the bands where clicks add power.
-
-    The Eckart filter ``|H(f)|^2 = S(f) / N(f)^2`` maximises the deflection of a
-    random transient of power spectrum ``S`` in noise of spectrum ``N``.  Both come
-    from the data: over segments of ``segment`` samples, ``N`` is the median
-    periodogram (clicks occupy a minority of segments; chi-square-2 median
-    corrected) and ``S`` the mean minus ``N``.  Stationary lines -- the hum and its
-    harmonics -- are in both and so get no weight; below ``highpass_hz`` the gain is
-    zero (DC offset, hum).  The narrow plate resonances thus get most of the weight,
-    which is what makes weak impacts detectable.  Falls back to a plain high-pass
-    when no band carries excess power (a trace of pure noise).
-
-    Returns
-    -------
-    ndarray, shape (n_taps,)
-        Symmetric taps (unit energy); apply with ``mode='same'`` (no delay).
-    """
-    x = np.asarray(x, dtype=np.float64)
-    freqs = np.fft.rfftfreq(segment, 1.0 / sample_rate_hz)
-    m = x.size // segment
-    gain = (freqs >= highpass_hz).astype(float)
-    if m >= 16:
-        seg = x[: m * segment].reshape(m, segment)
-        seg = (seg - seg.mean(axis=1, keepdims=True)) * np.hanning(segment)
-        per = np.abs(np.fft.rfft(seg, axis=1)) ** 2
-        noise = np.median(per, axis=0) / np.log(2.0)
-        excess = np.clip(per.mean(axis=0) - noise, 0.0, None)
-        noise = np.maximum(noise, 1e-12 * noise.max() + 1e-300)
-        eck = np.sqrt(excess) / noise * gain
-        if np.any(eck > 0) and np.all(np.isfinite(eck)):
-            gain = eck / eck.max()
-    n_taps = int(n_taps) | 1
-    nfft = 2 * (gain.size - 1)
-    h = np.fft.irfft(gain, nfft)
-    h = np.roll(h, n_taps // 2)[:n_taps] if n_taps <= nfft else np.roll(h, nfft // 2)
-    h = h * np.hanning(h.size + 2)[1:-1]
-    return h / np.sqrt(np.sum(h * h))
-
-
-def _apply_fir(y: np.ndarray, taps: np.ndarray, block: int = 1 << 14) -> np.ndarray:
-    """``np.convolve(y, taps, 'same')`` by overlap-add FFT (numpy's pocketfft)."""
-    n, m = y.size, taps.size
-    if n == 0:
-        return y.copy()
-    nfft = block
-    while nfft < 4 * m:
-        nfft *= 2
-    step = nfft - m + 1
-    hf = np.fft.rfft(taps, nfft)
-    full = np.zeros(n + m - 1 + nfft)
-    for i in range(0, n, step):
-        seg = y[i:i + step]
-        full[i:i + nfft] += np.fft.irfft(np.fft.rfft(seg, nfft) * hf, nfft)
-    h = m // 2
-    return full[h:h + n]
 
 
 def _clip_mask(x: np.ndarray, full_scale: float | None, bits: int | None) -> np.ndarray:
@@ -262,11 +216,78 @@ def _clip_mask(x: np.ndarray, full_scale: float | None, bits: int | None) -> np.
     return m
 
 
+def detection_band(x: np.ndarray, sample_rate_hz: float, *, highpass_hz: float = 1000.0,
+                   segment: int = 256, rel: float = 0.1) -> tuple[float, float | None]:
+    """Band where clicks add power, from a training stretch of the trace.
+
+    Over segments of ``segment`` samples, the noise spectrum ``N`` is the median
+    periodogram (clicks occupy a minority of segments; chi-square-2 median
+    corrected) and the click spectrum ``S`` the mean minus ``N``; the Eckart gain
+    ``sqrt(S) / N`` (hum lines and DC are in both and get none) is thresholded at
+    ``rel`` of its maximum.  Returns ``(low_hz, high_hz)``: ``low_hz`` at least
+    ``highpass_hz``; ``high_hz`` None when the band reaches 0.45 fs (then a plain
+    high-pass), and ``(highpass_hz, None)`` for a trace without excess power.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    fs = sample_rate_hz
+    m = x.size // segment
+    if m < 16:
+        return float(highpass_hz), None
+    freqs = np.fft.rfftfreq(segment, 1.0 / fs)
+    seg = x[: m * segment].reshape(m, segment)
+    seg = (seg - seg.mean(axis=1, keepdims=True)) * np.hanning(segment)
+    per = np.abs(np.fft.rfft(seg, axis=1)) ** 2
+    noise = np.median(per, axis=0) / np.log(2.0)
+    excess = np.clip(per.mean(axis=0) - noise, 0.0, None)
+    noise = np.maximum(noise, 1e-12 * noise.max() + 1e-300)
+    eck = np.sqrt(excess) / noise * (freqs >= highpass_hz)
+    if not (np.any(eck > 0) and np.all(np.isfinite(eck))):
+        return float(highpass_hz), None
+    on = np.flatnonzero(eck >= rel * eck.max())
+    df = freqs[1]
+    lo = max(float(highpass_hz), float(freqs[on[0]] - df))
+    hi = float(freqs[on[-1]] + df)
+    if hi >= 0.45 * fs or hi <= 1.5 * lo:
+        return lo, None
+    return lo, hi
+
+
+def _band_sos(fs, lo, hi):
+    key = ("band", float(fs), float(lo), None if hi is None else float(hi))
+    if key not in _SOS:
+        from scipy.signal import butter
+        if hi is None:
+            _SOS[key] = butter(2, lo, btype="highpass", fs=fs, output="sos")
+        else:
+            _SOS[key] = np.ascontiguousarray(
+                butter(2, [lo, hi], btype="bandpass", fs=fs, output="sos"))
+    return _SOS[key]
+
+
+def _condition(x, sos, k, pad: int = 256):
+    """Causal band-pass of the raw samples.
+
+    The filter starts on an odd reflection of the first ``pad`` samples (continuous
+    in value and slope), so neither the DC offset nor the hum's value at the first
+    sample makes a start-up transient.
+    """
+    pad = min(pad, x.size - 1)
+    xp = np.empty(x.size + pad)
+    xp[pad:] = x
+    xp[:pad] = 2.0 * x[0] - x[pad:0:-1]
+    xp -= x[0]
+    y = np.empty(xp.size)
+    k["sosfilt"](sos, xp, y)
+    return y[pad:]
+
+
 def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetParams | None = None,
                         own: tuple[int, int] | None = None, full_scale: float | None = None,
                         bits: int | None = None, engine: str = "auto",
-                        detection_taps: np.ndarray | None = None,
-                        stat_scale: tuple[float, float] | None = None) -> tuple[pd.DataFrame, float]:
+                        band_hz: tuple[float, float | None] | None = None,
+                        stat_scale: tuple[float, float] | None = None,
+                        long_scale: tuple[float, float] | None = None,
+                        subsample: str = "hinge"):
     """Onsets in one block of samples (the worker of :func:`detect_onsets`).
 
     Parameters
@@ -281,52 +302,83 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     full_scale, bits : optional
         The recorder's full scale and resolution, to flag clipped samples.
     engine : {'auto', 'numba', 'python'}
-    detection_taps : ndarray, optional
-        Zero-phase FIR applied before the jump statistic (see
-        :func:`design_detection_filter`); default designed from this block.
+    band_hz : (low, high or None), optional
+        Conditioning band (see :func:`detection_band`); default learned from this block.
+    stat_scale, long_scale : (location, spread), optional
+        Of the jump statistic with ``window_s`` and with 4 x ``window_s`` (weak
+        candidates only); default from this block.
+    subsample : {'hinge', 'aic'}
+        Sub-sample onset: hinge fit on the raw samples, or the parabola through the
+        AIC minimum (cheaper; :func:`acoustics.analyse_trace` re-times impacts
+        against their template anyway).
 
     Returns
     -------
     table : DataFrame
         Columns :data:`ONSET_COLUMNS`, times from sample 0 of the block.
     noise_rms : float
-        Robust noise RMS of the high-passed block.
+        Robust noise RMS of the conditioned block.
+    weak_index : ndarray of int
+        Weak candidates (``OnsetParams.weak_threshold``), sample indices into the block.
     """
     p = (params or OnsetParams()).validated(sample_rate_hz)
+    if subsample not in ("hinge", "aic"):
+        raise ParameterError(f"subsample: expected 'hinge' or 'aic', got {subsample!r}")
     k = _kernels(engine)
     x = np.ascontiguousarray(x, dtype=np.float64)
     n = x.size
     fs = sample_rate_hz
     w = max(2, int(round(p.window_s * fs)))
     if n < 4 * w:
-        return _empty_table(), float("nan")
-    taps = detection_taps if detection_taps is not None else design_detection_filter(
-        x, fs, highpass_hz=p.highpass_hz)
-    m = min(taps.size, n - 1)
-    xp = np.pad(x - np.median(x), m, mode="reflect")  # no edge step into the filter
-    yd = _apply_fir(xp, taps)[m:m + n]
+        return _empty_table(), float("nan"), np.zeros(0, np.int64)
+    if band_hz is None:
+        band_hz = detection_band(x, fs, highpass_hz=p.highpass_hz)
+    sos = _band_sos(fs, *band_hz)
+    y = _condition(x, sos, k)
     nb = n // w
-    # robust noise power: median of non-overlapping window means, chi-square corrected
-    noise_var = float(np.median((yd[: nb * w] ** 2).reshape(nb, w).mean(axis=1)))
+    # robust noise power: median of non-overlapping window means
+    noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1)))
     if not noise_var > 0:
-        noise_var = float(np.mean(yd * yd)) or 1e-30
-    pf = np.empty(n)
-    pb = np.empty(n)
-    k["jump"](yd, w, noise_var, pf, pb)
-    s = pf - p.ratio * pb
-    if stat_scale is None:
-        med, mad = _stat_scale(s, w, noise_var)
-    else:
-        med, mad = stat_scale
-    stat = (s - med) / mad
+        noise_var = float(np.mean(y * y)) or 1e-30
+    s = np.empty(n)
+    k["jump_diff"](y, w, p.ratio, noise_var, s)
+    med, mad = _stat_scale(s, w, noise_var) if stat_scale is None else stat_scale
     lo_own, hi_own = own if own is not None else (0, n)
     cand = np.empty(max(16, n // max(1, w // 2)), dtype=np.int64)
-    nc = k["runs"](stat, p.threshold, int(round(p.min_separation_s * fs)), cand)
+    nc = k["runs"](s, med + p.threshold * mad, int(round(p.min_separation_s * fs)), cand)
     cand = cand[:nc]
-    cand = cand[(cand >= lo_own) & (cand < hi_own)]
-    clip = _clip_mask(x, full_scale, bits)
-    table, noise_rms = _characterise(x, cand, stat, fs, p, k, clip, spread=taps.size // 2)
-    return table, noise_rms
+    cand = np.ascontiguousarray(cand[(cand >= lo_own) & (cand < hi_own)])
+    weak = np.empty(max(16, n // max(1, w // 2)), dtype=np.int64)
+    nw = k["runs"](s, med + min(p.weak_threshold, p.threshold) * mad,
+                   int(round(p.min_separation_s * fs)), weak)
+    weak = weak[:nw]
+    # and with 4x longer windows: more of a weak click's ringing, for the same noise spread
+    wl = 4 * w
+    s_long = np.empty(n)
+    k["jump_diff"](y, wl, p.ratio, noise_var, s_long)
+    med_l, mad_l = _stat_scale(s_long, wl, noise_var) if long_scale is None else long_scale
+    weak_l = np.empty(max(16, n // max(1, wl // 2)), dtype=np.int64)
+    nwl = k["runs"](s_long, med_l + p.weak_threshold * mad_l, wl, weak_l)
+    weak = np.union1d(weak, weak_l[:nwl])
+    weak = weak[(weak >= lo_own) & (weak < hi_own)]
+    clip = _clip_mask(x, full_scale, bits).astype(np.float64)
+    pre = max(4, int(round(p.pre_s * fs)))
+    post = max(2, int(round(p.post_s * fs)))
+    cw = max(4, int(round(p.centroid_window_s * fs)))
+    res = np.empty((cand.size, 7))
+    k["characterise"](y, x, clip, cand, w, w // 2 + 2, p.ar_order, int(round(1e-3 * fs)), cw,
+                      pre, post, subsample == "hinge", p.rise_order, res)
+    ok = np.isfinite(res[:, 0])
+    nv = res[ok, 5]
+    nv = nv[np.isfinite(nv)]
+    noise_rms = float(np.sqrt(np.median(nv))) if nv.size >= 3 else float(np.sqrt(noise_var))
+    r = res[ok]
+    amp = r[:, 2]
+    table = pd.DataFrame({"t_s": r[:, 0] / fs, "index": r[:, 1].astype(np.int64), "amplitude": amp,
+                          "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / noise_rms),
+                          "score": (s[cand[ok]] - med) / mad, "centroid_hz": r[:, 4] * fs,
+                          "clipped": r[:, 3] > 0})
+    return table, noise_rms, weak
 
 
 def _stat_scale(s, w, noise_var):
@@ -338,161 +390,22 @@ def _stat_scale(s, w, noise_var):
     return med, mad
 
 
-def block_scale(x, sample_rate_hz, taps, params):
+def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factor=1):
     """Location and robust spread of the jump statistic of a (training) block."""
-    from acoustics._kernels import _jump_statistic
-    w = max(2, int(round(params.window_s * sample_rate_hz)))
-    yd = _apply_fir(x - x.mean(), taps)
-    nb = yd.size // w
-    noise_var = float(np.median((yd[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
-    pf, pb = np.empty(yd.size), np.empty(yd.size)
-    _jump_statistic(yd, w, noise_var, pf, pb)
-    return _stat_scale(pf - params.ratio * pb, w, noise_var)
-
-
-def _innovation(y: np.ndarray, a0: int, a1: int, order: int) -> np.ndarray:
-    """Prediction error of ``y[a0:a1]`` under an AR(``order``) model fitted before ``a0``.
-
-    The ringing of earlier clicks is a sum of damped sinusoids, which an AR model
-    predicts; a new click is not predictable, so its onset stands out in the error
-    even on top of strong ringing.  With too little history, ``y[a0:a1]`` itself.
-    """
-    hist = a0 - order
-    if order == 0 or hist < 6 * order:
-        return np.ascontiguousarray(y[a0:a1])
-    h0 = max(order, a0 - 12 * order)
-    rows = np.lib.stride_tricks.sliding_window_view(y[h0 - order:a0], order + 1)
-    a, b = rows[:, :-1][:, ::-1], rows[:, -1]
-    scale = float(np.sqrt(np.mean(b * b)))
-    if scale == 0:
-        return np.ascontiguousarray(y[a0:a1])
-    coef, *_ = np.linalg.lstsq(a / scale, b / scale, rcond=None)
-    # only trust the model if it predicts the history well (i.e. there is ringing)
-    res = b - a @ coef
-    if np.mean(res * res) > 0.5 * np.mean(b * b):
-        return np.ascontiguousarray(y[a0:a1])
-    seg = np.lib.stride_tricks.sliding_window_view(y[a0 - order:a1], order + 1)
-    return np.ascontiguousarray(seg[:, -1] - seg[:, :-1][:, ::-1] @ coef)
-
-
-def _minus_forecast(x: np.ndarray, f0: int, f1: int, order: int) -> np.ndarray:
-    """``x[f0:f1]`` minus the free-running AR forecast of the ringing before ``f0``.
-
-    Leaves the new click (plus a small forecast error) on a near-constant
-    baseline, so the hinge fit is not thrown by earlier ringing.  Returns
-    ``x[f0:f1]`` unchanged when the history holds no predictable ringing.
-    """
-    seg = np.ascontiguousarray(x[f0:f1], dtype=np.float64)
-    h0 = f0 - 12 * order
-    if order == 0 or h0 < order:
-        return seg
-    hist = x[h0 - order:f0] - x[h0 - order:f0].mean()
-    rows = np.lib.stride_tricks.sliding_window_view(hist, order + 1)
-    a, b = rows[:, :-1][:, ::-1], rows[:, -1]
-    e0 = float(np.mean(b * b))
-    if e0 == 0:
-        return seg
-    coef, *_ = np.linalg.lstsq(a, b, rcond=None)
-    res = b - a @ coef
-    if np.mean(res * res) > 0.05 * e0:  # no strong predictable ringing: leave as is
-        return seg
-    buf = list(hist[-order:])
-    fc = np.empty(seg.size)
-    for i in range(seg.size):
-        v = float(np.dot(coef, buf[::-1][:order]))
-        fc[i] = v
-        buf.append(v)
-        buf.pop(0)
-    return seg - (fc + x[h0 - order:f0].mean())
-
-
-def _characterise(x, cand, stat, fs, p, k, clip_all, spread):
-    """Coarse pick, sub-sample fit, amplitude, clipping and centroid of each candidate."""
-    n = x.size
-    w = max(2, int(round(p.window_s * fs)))
-    pre = max(4, int(round(p.pre_s * fs)))
-    post = max(2, int(round(p.post_s * fs)))
-    ring = int(round(1e-3 * fs))
-    cw = max(4, int(round(p.centroid_window_s * fs)))
-    nfft = 1 << int(np.ceil(np.log2(2 * cw)))
-    freqs = np.fft.rfftfreq(nfft, 1 / fs)
-    half = spread + 2 * w + pre + 64     # local segment around each candidate
-    rows = []
-    coef = np.zeros(3 + p.rise_order)
-    sos = _sos_cache(fs, p.highpass_hz)
-    from scipy.signal import sosfilt
-    noise_vals = []
-    for j, c in enumerate(cand):
-        s0 = max(0, c - half)
-        s1 = min(n, c + half)
-        xs = x[s0:s1]
-        if xs.size < 64:
-            continue
-        # causal high-pass: no response before the onset (a zero-phase one rings ahead)
-        y = sosfilt(sos, xs - xs[: max(8, pre)].mean())
-        cc = c - s0
-        # 2. coarse: AIC on the high-passed signal over the spread of the detection filter
-        a0 = max(0, cc - spread - w)
-        a1 = min(y.size, cc + spread + w)
-        if j > 0:
-            a0 = max(a0, cand[j - 1] - s0 + 1)
-        if j + 1 < cand.size:
-            a1 = min(a1, cand[j + 1] - s0)
-        if a1 - a0 < 8:
-            continue
-        kk = a0 + k["aic"](_innovation(y, a0, a1, p.ar_order), 2, a1 - a0 - 2)
-        # 3. sub-sample hinge fit on the raw samples
-        f0 = kk - pre
-        f1 = kk + post + 1
-        if f0 + s0 < 0 or f1 + s0 > n or f0 < 0 or f1 > xs.size:
-            continue
-        seg = _minus_forecast(xs, f0, f1, p.ar_order)
-        wgt = (~clip_all[s0 + f0:s0 + f1]).astype(np.float64)
-        if wgt.sum() < 3 + p.rise_order + 2:
-            continue
-        t_rel = k["hinge"](seg, wgt, float(pre - 2), float(pre + 1.5), 0.05, 3, p.rise_order, coef)
-        t_loc = f0 + t_rel
-        i_on = int(np.ceil(t_loc))
-        e = min(y.size, i_on + ring)
-        if j + 1 < cand.size:
-            e = min(e, max(i_on + 2, cand[j + 1] - s0 - spread // 2))
-        amp = float(np.max(np.abs(y[i_on:e]))) if e > i_on else 0.0
-        cl = bool(clip_all[s0 + max(0, i_on - 1):s0 + e].any())
-        sa = y[i_on:min(y.size, i_on + cw)]
-        sb = y[max(0, i_on - cw):i_on]
-        noise_vals.append(float(np.mean(y[max(0, a0 - 4 * w):max(1, a0)] ** 2)) if a0 > 8 else np.nan)
-        if sa.size > 3:
-            pa = np.abs(np.fft.rfft(sa * np.hanning(sa.size), nfft)) ** 2
-            pb_ = np.abs(np.fft.rfft(sb * np.hanning(sb.size), nfft)) ** 2 if sb.size > 3 else 0.0
-            d = np.clip(pa - pb_, 0, None)
-            cen = float(np.sum(freqs * d) / np.sum(d)) if np.sum(d) > 0 else float("nan")
-        else:
-            cen = float("nan")
-        rows.append((t_loc + s0, int(kk + s0), amp, float(stat[c]), cen, cl))
-    # noise of the high-passed signal: quiet stretches before the candidates, else the block
-    nv = np.asarray(noise_vals, float)
-    nv = nv[np.isfinite(nv)]
-    if nv.size >= 3:
-        noise_rms = float(np.sqrt(np.median(nv)))
-    else:
-        yb = sosfilt(sos, x[: min(n, 1 << 16)] - x[: min(n, 1 << 16)].mean())[64:]
-        noise_rms = float(np.sqrt(np.median(yb * yb) / 0.4549))
-    if not rows:
-        return _empty_table(), noise_rms
-    arr = list(zip(*rows))
-    amp = np.asarray(arr[2])
-    table = pd.DataFrame({"t_s": np.asarray(arr[0]) / fs, "index": np.asarray(arr[1], np.int64),
-                          "amplitude": amp,
-                          "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / noise_rms),
-                          "score": np.asarray(arr[3]), "centroid_hz": np.asarray(arr[4]),
-                          "clipped": np.asarray(arr[5], bool)})
-    return table, noise_rms
+    k = _kernels(engine)
+    w = window_factor * max(2, int(round(params.window_s * sample_rate_hz)))
+    y = _condition(np.ascontiguousarray(x, dtype=np.float64), _band_sos(sample_rate_hz, *band_hz), k)
+    nb = y.size // w
+    noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
+    s = np.empty(y.size)
+    k["jump_diff"](y, w, params.ratio, noise_var, s)
+    return _stat_scale(s, w, noise_var)
 
 
 def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None,
                   full_scale: float | None = None, bits: int | None = None,
                   chunk_samples: int = 1 << 20, engine: str = "auto",
-                  progress: bool = False) -> Onsets:
+                  subsample: str = "hinge", progress: bool = False) -> Onsets:
     """Detect click onsets in a trace (an array, or a :class:`~acoustics.traces.TraceReader`).
 
     Parameters
@@ -510,6 +423,9 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     chunk_samples : int
     engine : {'auto', 'numba', 'python'}
         ``'auto'`` uses the numba kernels.
+    subsample : {'hinge', 'aic'}
+        Sub-sample onset of each click: the hinge fit on the raw samples (default),
+        or the parabola through the AIC minimum (about 3x cheaper, a few us worse).
     progress : bool
         Show a tqdm progress bar (seconds of audio).
 
@@ -543,7 +459,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         full_scale = reader.full_scale if full_scale is None else full_scale
         bits = reader.bits if bits is None else bits
         n = reader.n_samples
-        get = lambda a, b: reader.read(a, b)[:, channel]
+        get = lambda a, b: reader.read_channel(channel, a, b)
     else:
         arr = np.asarray(x, dtype=np.float64)
         if arr.ndim != 1:
@@ -559,10 +475,12 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     if not isinstance(chunk_samples, (int, np.integer)) or chunk_samples < 1024:
         raise ParameterError(f"chunk_samples: expected an integer >= 1024, got {chunk_samples!r}")
     margin = int(max(0.02 * fs, 8 * p.window_s * fs, 4 * p.pre_s * fs)) + 8
-    tables, noises = [], []
+    tables, noises, weak = [], [], []
     train = get(0, min(n, int(2 * fs)))  # the first 2 s set the filter and the scale
-    taps = design_detection_filter(train, fs, highpass_hz=p.highpass_hz)
-    scale = block_scale(train, fs, taps, p) if train.size >= 8 * p.window_s * fs else None
+    band = detection_band(train, fs, highpass_hz=p.highpass_hz)
+    scale = block_scale(train, fs, band, p, engine) if train.size >= 8 * p.window_s * fs else None
+    scale_l = (block_scale(train, fs, band, p, engine, 4) if train.size >= 32 * p.window_s * fs
+               else None)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -573,9 +491,11 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
             a = max(0, start - margin)
             b = min(n, start + chunk_samples + margin)
             block = get(a, b)
-            tab, nr = detect_onsets_block(block, fs, params=p, own=(start - a, min(n, start + chunk_samples) - a),
+            tab, nr, wk = detect_onsets_block(block, fs, params=p, own=(start - a, min(n, start + chunk_samples) - a),
                                           full_scale=full_scale, bits=bits, engine=engine,
-                                          detection_taps=taps, stat_scale=scale)
+                                          band_hz=band, stat_scale=scale, long_scale=scale_l,
+                                          subsample=subsample)
+            weak.append(wk + a)
             if len(tab):
                 tab["t_s"] += a / fs
                 tab["index"] += a
@@ -591,4 +511,5 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     table = table.sort_values("t_s", kind="stable").reset_index(drop=True)
     noise = float(np.median(noises)) if noises else float("nan")
     log.info("%d clicks, noise RMS %.3g", len(table), noise)
-    return Onsets(table=table, sample_rate_hz=fs, noise_rms=noise, params=p)
+    return Onsets(table=table, sample_rate_hz=fs, noise_rms=noise, params=p, band_hz=band,
+                  weak_index=np.concatenate(weak) if weak else np.zeros(0, np.int64))

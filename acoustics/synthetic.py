@@ -468,7 +468,6 @@ def synthesize_trace(t_s, pair, v_rel_m_s, *, frequency_hz: float, amplitude_mm:
                    8.0, clean_hi)
     # hum (at the microphone: acoustic and pick-up), then the microphone band-pass
     from scipy.signal import butter, sosfilt
-    t_hi = t_start_s + np.arange(n_hi) / fs_hi
     sos = butter(2, [lo_hz, hi_hz], btype="bandpass", fs=fs_hi, output="sos")
     clean = sosfilt(sos, clean_hi)[::oversample]
     # median plate-impact peak of the clean signal (for SNR and hum scales)
@@ -487,11 +486,14 @@ def synthesize_trace(t_s, pair, v_rel_m_s, *, frequency_hz: float, amplitude_mm:
         imp[starts] = True
     truth["impact"] = imp
     ref = np.nanmedian(peak[imp]) if imp.any() else np.nanmax(peak)
-    ph = 2 * math.pi * f * t_hi + drive_phase_rad
-    hum_hi = np.zeros(n_hi)
+    # the hum runs before the recording starts: filter it from 0.2 s earlier (no start-up
+    # transient of the microphone band-pass at the first sample)
+    n_lead = int(round(0.2 * fs)) * oversample
+    ph = 2 * math.pi * f * (t_start_s + np.arange(-n_lead, n_hi) / fs_hi) + drive_phase_rad
+    hum_hi = np.zeros(n_hi + n_lead)
     for h in range(1, int(hum_harmonics) + 1):
         hum_hi += (hum_rel * ref / h) * np.sin(h * ph + rng.uniform(0, 2 * math.pi))
-    hum = sosfilt(sos, hum_hi)[::oversample]
+    hum = sosfilt(sos, hum_hi)[n_lead::oversample]
     params = dict(sample_rate_hz=fs, snr_db=float(snr_db), frequency_hz=f,
                   amplitude_mm=float(amplitude_mm), drive_phase_rad=float(drive_phase_rad),
                   dc_offset_v=float(dc_offset_v), bits=int(bits), clip_rel=clip_rel,

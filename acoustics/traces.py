@@ -75,6 +75,7 @@ class TraceReader:
     full_scale: float | None = None
     bits: int | None = None
     _loader: object = field(default=None, repr=False)
+    _channel_loader: object = field(default=None, repr=False)
 
     @property
     def duration_s(self) -> float:
@@ -88,6 +89,17 @@ class TraceReader:
         if stop <= start:
             return np.zeros((0, self.n_channels))
         return self._loader(start, stop)
+
+    def read_channel(self, channel: int, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Samples ``[start, stop)`` of one channel, float64, shape (n,) (no other channel
+        is decoded)."""
+        stop = self.n_samples if stop is None else min(int(stop), self.n_samples)
+        start = max(0, int(start))
+        if stop <= start:
+            return np.zeros(0)
+        if self._channel_loader is not None:
+            return self._channel_loader(start, stop, channel)
+        return np.ascontiguousarray(self._loader(start, stop)[:, channel])
 
     def iter_chunks(self, chunk_samples: int = DEFAULT_CHUNK_SAMPLES, overlap: int = 0
                     ) -> Iterator[tuple[int, np.ndarray]]:
@@ -225,9 +237,19 @@ def _open_wav(path: Path) -> TraceReader:
         x = raw.reshape(-1).view(dt).reshape(stop - start, nch)
         return x.astype(np.float64) / float(1 << (bits - 1))
 
+    def load_channel(start: int, stop: int, ch: int) -> np.ndarray:
+        if bits == 8 and kind == "int":
+            raw = np.asarray(mm[start * align: stop * align]).reshape(stop - start, nch)[:, ch]
+            x = raw.astype(np.float64)
+            x -= 128.0
+            x *= 1.0 / 128.0
+            return x
+        return np.ascontiguousarray(load(start, stop)[:, ch])
+
     return TraceReader(path=path, sample_rate_hz=float(rate), n_samples=int(n), n_channels=nch,
                        unit="FS" if kind == "int" else "1", format="wav",
-                       full_scale=1.0 if kind == "int" else None, bits=bits, _loader=load)
+                       full_scale=1.0 if kind == "int" else None, bits=bits, _loader=load,
+                       _channel_loader=load_channel)
 
 
 def write_wav(path: str | Path, samples: np.ndarray, sample_rate_hz: float, *, bits: int = 16

@@ -56,3 +56,79 @@ def test_hinge_ignores_zero_weight_samples():
     w[30:] = 0.0
     c = np.zeros(5)
     assert K._hinge_onset(x_bad, w, 18.0, 23.0, 0.05, 3, 2, c) == pytest.approx(20.4, abs=1e-3)
+
+
+@given(n=st.integers(10, 400), seed=st.integers(0, 10_000))
+@settings(max_examples=20, deadline=None)
+def test_sosfilt_and_jump_difference_match_reference(n, seed):
+    from scipy.signal import butter
+    sos = np.ascontiguousarray(butter(2, [1000, 9000], btype="bandpass", fs=50_000, output="sos"))
+    x = np.random.default_rng(seed).standard_normal(n)
+    a, b = np.empty(n), np.empty(n)
+    K._sosfilt(sos, x, a)
+    K._sosfilt_py(sos, x, b)
+    np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+    for w in (1, 7, 25):
+        c, d = np.empty(n), np.empty(n)
+        K._jump_difference(a, w, 1.5, 0.3, c)
+        K._jump_difference_py(a, w, 1.5, 0.3, d)
+        np.testing.assert_allclose(c, d, rtol=1e-9, atol=1e-10)
+
+
+def _ring(n, t0, f=0.066, tau=150.0):
+    i = np.arange(n, dtype=float)
+    return np.where(i > t0, np.exp(-(i - t0) / tau) * np.sin(2 * np.pi * f * (i - t0)), 0.0)
+
+
+@pytest.mark.parametrize("hinge", [True, False])
+def test_characterise_clicks_matches_reference(rng, hinge):
+    n = 3000
+    x = _ring(n, 700.3) + 0.6 * _ring(n, 1990.7, f=0.11) + 1e-3 * rng.standard_normal(n)
+    clip = np.zeros(n)
+    cand = np.array([705, 1995], np.int64)
+    a, b = np.empty((2, 7)), np.empty((2, 7))
+    args = (x, x, clip, cand, 25, 14, 8, 50, 25, 15, 3, hinge, 2)
+    K._characterise_clicks(*args, a)
+    K._characterise_clicks_py(*args, b)
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(a[:, 0], [700.3, 1990.7], atol=0.1 if hinge else 1.0)
+    assert a[1, 4] > a[0, 4]  # the second click is higher-pitched
+
+
+def _smooth_ring(n, t0):
+    """A band-limited click: a ringing with a smooth (Gaussian-ramp) onset."""
+    i = np.arange(n, dtype=float)
+    d = np.clip(i - t0, 0.0, None)
+    return (1 - np.exp(-(d / 3.0) ** 2)) * np.exp(-d / 40.0) * np.sin(2 * np.pi * 0.08 * d)
+
+
+def test_template_alignment_recovers_known_shifts(rng):
+    """Windows of one waveform at known sub-sample lags: the kernels find the lags."""
+    L, r, k = 60, 5, 12
+    lags = rng.uniform(-3, 3, k)
+    i = np.arange(L + 2 * r, dtype=float)
+    wins = np.stack([_smooth_ring(L + 2 * r, r + 10.0 + d) for d in lags])
+    tmpl = _smooth_ring(L, 10.0)
+    out = [np.zeros(k) for _ in range(3)], [np.zeros(k) for _ in range(3)]
+    K._xcorr_shift(wins, tmpl, r, 16, *out[0])
+    K._xcorr_shift_py(wins, tmpl, r, 16, *out[1])
+    for u, v in zip(*out):
+        np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(out[0][0], lags, atol=0.02)
+    np.testing.assert_allclose(out[0][1], 1.0, atol=0.02)
+    good = np.ones(k, bool)
+    t1, t2 = np.zeros(L), np.zeros(L)
+    K._align_windows(wins, good, lags, r, t1)
+    K._align_windows_py(wins, good, lags, r, t2)
+    np.testing.assert_allclose(t1, t2, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(t1, tmpl, atol=0.02)
+    assert i.size == L + 2 * r
+
+
+def test_sinusoid_sums_match_reference(rng):
+    d = rng.standard_normal(5000)
+    w = 2 * np.pi * 25 / 5000.0
+    a, b = np.empty(9), np.empty(9)
+    K._sinusoid_sums(d, np.cos(0.3), np.sin(0.3), np.cos(w), np.sin(w), a)
+    K._sinusoid_sums_py(d, np.cos(0.3), np.sin(0.3), np.cos(w), np.sin(w), b)
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-8)
