@@ -927,3 +927,43 @@ def _sinusoid_sums_py(d, c0, s0, cw, sw, out):
     ph = math.atan2(s0, c0) + math.atan2(sw, cw) * np.arange(d.size)
     s, c = np.sin(ph), np.cos(ph)
     out[:] = [s @ s, c @ c, s @ c, s.sum(), c.sum(), d.size, d @ s, d @ c, d.sum()]
+
+
+@jit
+def _ncc_lag(wins, tmpl, r, out):
+    """Integer lag in ``[0, 2r]`` of the largest normalised cross-correlation.
+
+    ``c(k) / sqrt(sum_n wins[i, n + k]**2)`` with ``c(k) = sum_n tmpl[n] wins[i, n + k]``:
+    unlike the plain correlation it penalises signal where the template is silent,
+    so a template that starts with silence finds where the click *starts*.
+    Writes the lag minus ``r`` into ``out``.  Main body of the cycle-slip search in
+    ``refine_impact_times``.
+    """
+    L = tmpl.size
+    for i in range(wins.shape[0]):
+        row = wins[i]
+        ss = 0.0
+        for n in range(L):
+            ss += row[n] * row[n]
+        best = 0
+        bestv = -1e300
+        for k in range(2 * r + 1):
+            if k > 0:
+                ss += row[k + L - 1] * row[k + L - 1] - row[k - 1] * row[k - 1]
+            c = 0.0
+            for n in range(L):
+                c += tmpl[n] * row[n + k]
+            v = c / math.sqrt(ss) if ss > 1e-300 else -1e300
+            if v > bestv:
+                bestv = v
+                best = k
+        out[i] = best - r
+
+
+def _ncc_lag_py(wins, tmpl, r, out):
+    """Pure-Python reference of :func:`_ncc_lag`."""
+    L = tmpl.size
+    for i, row in enumerate(wins):
+        v = [tmpl @ row[k:k + L] / np.sqrt(max(row[k:k + L] @ row[k:k + L], 1e-300))
+             for k in range(2 * r + 1)]
+        out[i] = int(np.argmax(v)) - r

@@ -369,7 +369,8 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
 def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndarray, *,
                         band_hz: tuple[float, float | None] = (1000.0, None),
                         pre_s: float = 0.5e-3, post_s: float = 1.0e-3, search_s: float = 0.1e-3,
-                        detect_post_s: float = 2.5e-3,
+                        detect_post_s: float = 5e-3, onset_search_s: float = 0.4e-3,
+                        onset_post_s: float = 1.0e-3,
                         iterations: int = 2, params: OnsetParams | None = None,
                         timing: str = "strike", mic_band_hz=(20.0, 20_000.0),
                         engine: str = "auto") -> tuple[np.ndarray, np.ndarray, float | None, dict]:
@@ -388,7 +389,12 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     pre_s, post_s : float
         Template window before and after the onset (s).
     search_s : float
-        Largest correction of a first-pass onset (s).
+        Largest correction of a first-pass onset by the full template (s).
+    onset_search_s, onset_post_s : float
+        Before that, each onset is moved by up to ``onset_search_s`` to the best match
+        of the template's onset (``pre_s`` of silence and ``onset_post_s`` of the
+        click): the cure for cycle slips, a first-pass onset one period of the
+        ringing off (0: no such search).
 
     Returns
     -------
@@ -423,10 +429,12 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     starts = np.round(t * fs).astype(np.int64) - pre
     L_det = pre + int(round(detect_post_s * fs))
     ext = max(0, L_det - L)
-    raw, ok = _gather_windows(get, n_samples, starts - R - lead, lead + L + ext + 2 * R)
+    r2 = int(round(onset_search_s * fs))
+    raw, ok = _gather_windows(get, n_samples, starts - R - r2 - lead,
+                              lead + L + ext + 2 * (R + r2))
     raw -= raw[:, :lead].mean(axis=1, keepdims=True)
-    wins_long = sosfilt(sos, raw, axis=1)[:, lead:]
-    wins = np.ascontiguousarray(wins_long[:, :L + 2 * R])
+    wins_all = sosfilt(sos, raw, axis=1)[:, lead:]
+    wins = np.ascontiguousarray(wins_all[:, r2:r2 + L + 2 * R])
     amp = np.max(np.abs(wins[:, R:R + L]), axis=1)
     good = ok & (amp > 0)
     if good.sum() < 3:
@@ -434,6 +442,23 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     shift = np.zeros(k_imp)
     template = np.zeros(L)
     a_fit, rho = np.zeros(k_imp), np.zeros(k_imp)
+    if r2 > 0:
+        # cycle slips: a first-pass onset a whole period of the ringing off.  Search
+        # +-onset_search_s with the template's onset alone (its first ``onset_post_s``),
+        # which -- unlike the ringing -- does not repeat itself a period later, by
+        # normalised correlation (which penalises sound where the template is silent).
+        k["align"](wins, good, shift, R, template)
+        lo_ = pre + int(round(onset_post_s * fs))
+        sub = np.ascontiguousarray(wins_all[:, R:R + lo_ + 2 * r2])
+        d = np.zeros(k_imp, np.int64)
+        k["ncc"](sub, np.ascontiguousarray(template[:lo_]), r2, d)
+        d = np.where(good, d, 0)
+        starts = starts + d
+        rows = (r2 + d)[:, None] + np.arange(L + ext + 2 * R)[None, :]
+        wins_long = np.take_along_axis(wins_all, rows, axis=1)
+    else:
+        wins_long = wins_all
+    wins = np.ascontiguousarray(wins_long[:, :L + 2 * R])
     for _ in range(iterations):
         k["align"](wins, good, shift, R, template)
         new = np.zeros(k_imp)
@@ -699,12 +724,21 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
                                        params=on.params, engine=engine)
     if "detect_template" not in fit:
         return clicks
-    wt = on.weak_index / fs
+    # weak candidates again, in the band of the impacts' own spectrum (narrower than the
+    # first pass's, learned from the first 2 s): less noise for the same ringing
+    from acoustics.onsets import detect_candidates, template_band
+    band2 = template_band(fit["detect_template"], fs, within=on.band_hz)
+    extra = detect_candidates(get, trace.n_samples, fs, band2, window_s=4 * on.params.window_s,
+                              threshold=0.75 * on.params.weak_threshold, ratio=1.0,
+                              engine=engine)
+    weak = np.union1d(on.weak_index, extra)
+    log.info("matched-filter pass: band %.0f-%.0f Hz, %d weak candidates", *band2, weak.size)
+    wt = weak / fs
     j = np.searchsorted(t_imp, wt, side="right") - 1
     after = (j >= 0) & (wt - t_imp[np.maximum(j, 0)] < gap_s)
     jn = np.minimum(j + 1, t_imp.size - 1)
     before = (j + 1 < t_imp.size) & (t_imp[jn] - wt < 1e-3)
-    cand = on.weak_index[~after & ~before]
+    cand = weak[~after & ~before]
     a_ref = float(np.median(fit["amplitude"][fit["good"]])) if fit["good"].any() else 0.0
     res = detect_weak_impacts(get, trace.n_samples, fs, cand, fit["detect_template"], fit["pre"],
                               fit["t_c"], band_hz=on.band_hz,

@@ -48,11 +48,11 @@ def _kernels(engine: str):
                     hinge=k._hinge_onset_py, sosfilt=k._sosfilt_py,
                     jump_diff=k._jump_difference_py, characterise=k._characterise_clicks_py,
                     align=k._align_windows_py, xcorr=k._xcorr_shift_py,
-                    drive=k._sinusoid_sums_py)
+                    drive=k._sinusoid_sums_py, ncc=k._ncc_lag_py)
     return dict(jump=k._jump_statistic, runs=k._pick_runs, aic=k._aic_pick, hinge=k._hinge_onset,
                 sosfilt=k._sosfilt, jump_diff=k._jump_difference,
                 characterise=k._characterise_clicks, align=k._align_windows,
-                xcorr=k._xcorr_shift, drive=k._sinusoid_sums)
+                xcorr=k._xcorr_shift, drive=k._sinusoid_sums, ncc=k._ncc_lag)
 
 
 @dataclass(frozen=True)
@@ -400,6 +400,59 @@ def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factor
     s = np.empty(y.size)
     k["jump_diff"](y, w, params.ratio, noise_var, s)
     return _stat_scale(s, w, noise_var)
+
+
+def template_band(template: np.ndarray, sample_rate_hz: float, *, rel: float = 0.1,
+                  within: tuple[float, float | None] = (1000.0, None)) -> tuple[float, float]:
+    """Band holding the template's power: where its spectrum exceeds ``rel`` of the peak.
+
+    Clipped to ``within`` (the conditioning band); at least one octave wide.
+    """
+    fs = sample_rate_hz
+    nfft = 1 << max(10, int(np.ceil(np.log2(4 * template.size))))
+    f = np.fft.rfftfreq(nfft, 1.0 / fs)
+    pw = np.abs(np.fft.rfft((template - template.mean()) * np.hanning(template.size), nfft)) ** 2
+    hi_w = within[1] if within[1] is not None else 0.45 * fs
+    pw[(f < within[0]) | (f > hi_w)] = 0.0
+    on = np.flatnonzero(pw >= rel * pw.max())
+    lo, hi = float(f[on[0]]), float(f[on[-1]])
+    mid = np.sqrt(lo * hi)
+    lo, hi = min(lo, mid / np.sqrt(2)), max(hi, mid * np.sqrt(2))
+    return max(lo, within[0]), min(hi, hi_w)
+
+
+def detect_candidates(get, n_samples: int, sample_rate_hz: float, band_hz, *, window_s: float,
+                      threshold: float, ratio: float = 1.5, chunk_samples: int = 1 << 20,
+                      engine: str = "auto") -> np.ndarray:
+    """Candidate onsets of the jump statistic in a given band, streamed in chunks.
+
+    The statistic's location and spread come from the first 2 s.  Returns sample
+    indices (the maxima of the runs above ``threshold``).
+    """
+    k = _kernels(engine)
+    fs = sample_rate_hz
+    sos = _band_sos(fs, *band_hz)
+    w = max(2, int(round(window_s * fs)))
+    margin = 4 * w + 512
+    out, scale = [], None
+    for start in range(0, n_samples, chunk_samples):
+        a = max(0, start - margin)
+        b = min(n_samples, start + chunk_samples + margin)
+        x = np.ascontiguousarray(get(a, b), dtype=np.float64)
+        if x.size < 4 * w:
+            continue
+        y = _condition(x, sos, k)
+        nb = y.size // w
+        noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
+        s = np.empty(y.size)
+        k["jump_diff"](y, w, ratio, noise_var, s)
+        if scale is None:
+            scale = _stat_scale(s[: int(2 * fs)], w, noise_var)
+        cand = np.empty(max(16, y.size // max(1, w // 2)), dtype=np.int64)
+        nc = k["runs"](s, scale[0] + threshold * scale[1], w, cand)
+        c = cand[:nc] + a
+        out.append(c[(c >= start) & (c < min(n_samples, start + chunk_samples))])
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
 
 
 def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None,

@@ -132,3 +132,22 @@ def test_sinusoid_sums_match_reference(rng):
     K._sinusoid_sums(d, np.cos(0.3), np.sin(0.3), np.cos(w), np.sin(w), a)
     K._sinusoid_sums_py(d, np.cos(0.3), np.sin(0.3), np.cos(w), np.sin(w), b)
     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-8)
+
+
+def test_ncc_lag_finds_the_onset_not_a_later_cycle(rng):
+    """A template starting with silence, a slowly rising ringing: the normalised
+    correlation finds the onset, where the plain one prefers a later, louder cycle."""
+    L, r = 40, 20
+    i = np.arange(L + 2 * r, dtype=float)
+    d = np.clip(i - (r + 25.0), 0, None)
+    row = np.where(d > 0, (1 - np.exp(-d / 60.0)) * np.sin(2 * np.pi * d / 16.0), 0.0)
+    tmpl = row[r:r + L].copy()  # lag r: the template itself
+    shifts = (-5, 0, 3)
+    wins = np.stack([np.roll(row, s) for s in shifts]) + 1e-4 * rng.standard_normal((3, row.size))
+    a, b = np.zeros(3, np.int64), np.zeros(3, np.int64)
+    K._ncc_lag(wins, tmpl, r, a)
+    K._ncc_lag_py(wins, tmpl, r, b)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, shifts)
+    plain = [int(np.argmax([tmpl @ w[k:k + L] for k in range(2 * r + 1)])) - r for w in wins]
+    assert plain != list(shifts)
