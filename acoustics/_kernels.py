@@ -364,14 +364,15 @@ def _render_clicks(t0, dt, onsets, amps, tcs, mode_f, mode_d, weights, ring_deca
 # the streamed detector: causal band-pass, jump statistic, per-candidate characterisation
 # --------------------------------------------------------------------------------------
 @jit
-def _sosfilt(sos, x, out):
-    """Causal second-order-section filter of ``x`` into ``out``, zero initial state.
+def _sosfilt(sos, x, zi, out):
+    """Causal second-order-section filter of ``x`` into ``out``, initial state ``zi``.
 
-    ``sos`` (n_sections, 6) as in ``scipy.signal.sosfilt`` (transposed direct form
-    II).  Main body of the conditioning in ``detect_onsets``.
+    ``sos`` (n_sections, 6) and ``zi`` (n_sections, 2) as in
+    ``scipy.signal.sosfilt`` (transposed direct form II).  Main body of the
+    conditioning in ``detect_onsets``.
     """
     n_sec = sos.shape[0]
-    z = np.zeros((n_sec, 2))
+    z = zi.copy()
     for i in range(x.size):
         v = x[i]
         for s in range(n_sec):
@@ -387,10 +388,10 @@ def _sosfilt(sos, x, out):
         out[i] = v
 
 
-def _sosfilt_py(sos, x, out):
+def _sosfilt_py(sos, x, zi, out):
     """Pure-Python reference of :func:`_sosfilt` (``scipy.signal.sosfilt``)."""
     from scipy.signal import sosfilt
-    out[:] = sosfilt(sos, x)
+    out[:] = sosfilt(sos, x, zi=zi)[0]
 
 
 @jit
@@ -631,7 +632,7 @@ def _characterise_clicks(y, x, clip, cand, w, spread, ar_order, ring, cw, pre, p
             nw = 0.0
             _minus_forecast(x, f0, f1, ar_order, seg)
             for i in range(f1 - f0):
-                wgt[i] = 1.0 - clip[f0 + i]
+                wgt[i] = 0.0 if clip[f0 + i] != 0 else 1.0
                 nw += wgt[i]
             if nw < 3 + rise_order + 2:
                 continue
@@ -721,7 +722,7 @@ def _characterise_clicks_py(y, x, clip, cand, w, spread, ar_order, ring, cw, pre
             f0, f1 = kk - pre, kk + post + 1
             if f0 < 0 or f1 > n:
                 continue
-            wgt = 1.0 - clip[f0:f1]
+            wgt = (clip[f0:f1] == 0).astype(np.float64)
             if wgt.sum() < 3 + rise_order + 2:
                 continue
             seg = np.empty(f1 - f0)

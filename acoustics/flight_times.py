@@ -318,7 +318,7 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
                             int(round(1e-3 * fs)))
     if f_m.size == 0:
         return None
-    lead = 64
+    lead = 2  # the responses are causal: zero before the strike, whatever the lead
     nb = fit_pre + fit_post + 8
     fs_u = fs * up
     # high-rate responses of each mode to a strike at fine offset phi (phi / up samples)
@@ -709,7 +709,11 @@ def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: 
 def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine):
     """The matched-filter pass of :func:`analyse_trace`: weak impacts join the clicks.
 
-    The template comes from the impacts of the first pass; weak candidates within
+    Skipped when the first pass cannot have missed an impact: when the amplitude
+    at its detection threshold is below 1/1.5 of the weakest impact the state can
+    have (``weak_amplitude_rel`` x the median first-pass impact).  Otherwise the
+    template comes from the impacts of the first pass; weak candidates (those of
+    the first pass, and those of the energy jump in the impacts' own band) within
     1 ms before or ``gap_s`` after a first-pass impact (its own cascade) are not
     tested.  Accepted impacts are plate clicks with ``score`` the matched-filter
     score.
@@ -720,6 +724,19 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
     t_imp = tt[plate_idx[group_impacts(tt[plate_idx], gap_s)]]
     if t_imp.size < 3 or on.weak_index.size == 0:
         return clicks
+    # needed at all?  The first pass's score grows as the click's power (amplitude**2):
+    # the amplitude at its threshold, a_lim, against the weakest impact the state can
+    # have (weak_amplitude_rel x the median).  With a margin of 1.5 none was missed.
+    first = plate_idx[group_impacts(tt[plate_idx], gap_s)]
+    amp1 = clicks["amplitude"].to_numpy()[first]
+    sc1 = clicks["score"].to_numpy()[first]
+    ok1 = (amp1 > 0) & (sc1 > 0)
+    if ok1.sum() >= 3:
+        a_lim = float(np.median(amp1[ok1] / np.sqrt(sc1[ok1]))) * math.sqrt(on.params.threshold)
+        if weak_amplitude_rel * float(np.median(amp1[ok1])) > 1.5 * a_lim:
+            log.info("matched-filter pass skipped: weakest possible impact %.3g > 1.5 x %.3g",
+                     weak_amplitude_rel * float(np.median(amp1[ok1])), a_lim)
+            return clicks
     _, _, _, fit = refine_impact_times(get, trace.n_samples, fs, t_imp, band_hz=on.band_hz,
                                        params=on.params, engine=engine)
     if "detect_template" not in fit:
@@ -846,7 +863,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     kind = classify_clicks(clicks, gap_s, centroid_ratio=centroid_ratio,
                            min_amplitude_rel=min_amplitude_rel)
     clicks["kind"] = kind
-    get = lambda a, b: trace.read_channel(channel, a, b)
+    get = trace.channel_getter(channel, chunk_samples + 8192)
     if refine and second_pass:
         clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine)
         kind = clicks["kind"].to_numpy()

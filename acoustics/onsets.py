@@ -264,21 +264,22 @@ def _band_sos(fs, lo, hi):
     return _SOS[key]
 
 
-def _condition(x, sos, k, pad: int = 256):
+_ZI: dict = {}
+
+
+def _condition(x, sos, k):
     """Causal band-pass of the raw samples.
 
-    The filter starts on an odd reflection of the first ``pad`` samples (continuous
-    in value and slope), so neither the DC offset nor the hum's value at the first
-    sample makes a start-up transient.
+    The filter starts in the steady state of a constant input equal to the first
+    sample, so the DC offset (and the hum's value there) makes no start-up step.
     """
-    pad = min(pad, x.size - 1)
-    xp = np.empty(x.size + pad)
-    xp[pad:] = x
-    xp[:pad] = 2.0 * x[0] - x[pad:0:-1]
-    xp -= x[0]
-    y = np.empty(xp.size)
-    k["sosfilt"](sos, xp, y)
-    return y[pad:]
+    key = sos.tobytes()
+    if key not in _ZI:
+        from scipy.signal import sosfilt_zi
+        _ZI[key] = sosfilt_zi(sos)
+    y = np.empty(x.size)
+    k["sosfilt"](sos, x, _ZI[key] * x[0], y)
+    return y
 
 
 def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetParams | None = None,
@@ -286,7 +287,6 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
                         bits: int | None = None, engine: str = "auto",
                         band_hz: tuple[float, float | None] | None = None,
                         stat_scale: tuple[float, float] | None = None,
-                        long_scale: tuple[float, float] | None = None,
                         subsample: str = "hinge"):
     """Onsets in one block of samples (the worker of :func:`detect_onsets`).
 
@@ -304,9 +304,8 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     engine : {'auto', 'numba', 'python'}
     band_hz : (low, high or None), optional
         Conditioning band (see :func:`detection_band`); default learned from this block.
-    stat_scale, long_scale : (location, spread), optional
-        Of the jump statistic with ``window_s`` and with 4 x ``window_s`` (weak
-        candidates only); default from this block.
+    stat_scale : (location, spread), optional
+        Of the jump statistic; default from this block.
     subsample : {'hinge', 'aic'}
         Sub-sample onset: hinge fit on the raw samples, or the parabola through the
         AIC minimum (cheaper; :func:`acoustics.analyse_trace` re-times impacts
@@ -335,8 +334,8 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
         band_hz = detection_band(x, fs, highpass_hz=p.highpass_hz)
     sos = _band_sos(fs, *band_hz)
     y = _condition(x, sos, k)
-    nb = n // w
-    # robust noise power: median of non-overlapping window means
+    nb = min(n, 1 << 16) // w
+    # robust noise power: median of non-overlapping window means (of the first 2**16)
     noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1)))
     if not noise_var > 0:
         noise_var = float(np.mean(y * y)) or 1e-30
@@ -352,16 +351,8 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     nw = k["runs"](s, med + min(p.weak_threshold, p.threshold) * mad,
                    int(round(p.min_separation_s * fs)), weak)
     weak = weak[:nw]
-    # and with 4x longer windows: more of a weak click's ringing, for the same noise spread
-    wl = 4 * w
-    s_long = np.empty(n)
-    k["jump_diff"](y, wl, p.ratio, noise_var, s_long)
-    med_l, mad_l = _stat_scale(s_long, wl, noise_var) if long_scale is None else long_scale
-    weak_l = np.empty(max(16, n // max(1, wl // 2)), dtype=np.int64)
-    nwl = k["runs"](s_long, med_l + p.weak_threshold * mad_l, wl, weak_l)
-    weak = np.union1d(weak, weak_l[:nwl])
     weak = weak[(weak >= lo_own) & (weak < hi_own)]
-    clip = _clip_mask(x, full_scale, bits).astype(np.float64)
+    clip = _clip_mask(x, full_scale, bits).view(np.uint8)
     pre = max(4, int(round(p.pre_s * fs)))
     post = max(2, int(round(p.post_s * fs)))
     cw = max(4, int(round(p.centroid_window_s * fs)))
@@ -390,16 +381,23 @@ def _stat_scale(s, w, noise_var):
     return med, mad
 
 
-def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factor=1):
-    """Location and robust spread of the jump statistic of a (training) block."""
+def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factors=(1,)):
+    """Location and robust spread of the jump statistic of a (training) block, one pair
+    per window (``window_factors`` x ``params.window_s``); one conditioning for all."""
     k = _kernels(engine)
-    w = window_factor * max(2, int(round(params.window_s * sample_rate_hz)))
     y = _condition(np.ascontiguousarray(x, dtype=np.float64), _band_sos(sample_rate_hz, *band_hz), k)
-    nb = y.size // w
-    noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
-    s = np.empty(y.size)
-    k["jump_diff"](y, w, params.ratio, noise_var, s)
-    return _stat_scale(s, w, noise_var)
+    out = []
+    for f in window_factors:
+        w = f * max(2, int(round(params.window_s * sample_rate_hz)))
+        if y.size < 8 * w:
+            out.append(None)
+            continue
+        nb = y.size // w
+        noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
+        s = np.empty(y.size)
+        k["jump_diff"](y, w, params.ratio, noise_var, s)
+        out.append(_stat_scale(s, w, noise_var))
+    return out
 
 
 def template_band(template: np.ndarray, sample_rate_hz: float, *, rel: float = 0.1,
@@ -512,7 +510,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         full_scale = reader.full_scale if full_scale is None else full_scale
         bits = reader.bits if bits is None else bits
         n = reader.n_samples
-        get = lambda a, b: reader.read_channel(channel, a, b)
+        get = reader.channel_getter(channel, chunk_samples + 8192)
     else:
         arr = np.asarray(x, dtype=np.float64)
         if arr.ndim != 1:
@@ -531,9 +529,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     tables, noises, weak = [], [], []
     train = get(0, min(n, int(2 * fs)))  # the first 2 s set the filter and the scale
     band = detection_band(train, fs, highpass_hz=p.highpass_hz)
-    scale = block_scale(train, fs, band, p, engine) if train.size >= 8 * p.window_s * fs else None
-    scale_l = (block_scale(train, fs, band, p, engine, 4) if train.size >= 32 * p.window_s * fs
-               else None)
+    scale, = block_scale(train, fs, band, p, engine, (1,))
     bar = None
     if progress:
         from tqdm import tqdm
@@ -546,7 +542,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
             block = get(a, b)
             tab, nr, wk = detect_onsets_block(block, fs, params=p, own=(start - a, min(n, start + chunk_samples) - a),
                                           full_scale=full_scale, bits=bits, engine=engine,
-                                          band_hz=band, stat_scale=scale, long_scale=scale_l,
+                                          band_hz=band, stat_scale=scale,
                                           subsample=subsample)
             weak.append(wk + a)
             if len(tab):

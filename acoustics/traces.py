@@ -76,6 +76,7 @@ class TraceReader:
     bits: int | None = None
     _loader: object = field(default=None, repr=False)
     _channel_loader: object = field(default=None, repr=False)
+    _caches: dict = field(default_factory=dict, repr=False)
 
     @property
     def duration_s(self) -> float:
@@ -101,6 +102,14 @@ class TraceReader:
             return self._channel_loader(start, stop, channel)
         return np.ascontiguousarray(self._loader(start, stop)[:, channel])
 
+    def channel_getter(self, channel: int, block: int = DEFAULT_CHUNK_SAMPLES):
+        """A shared ``get(start, stop)`` over one channel that keeps the last block read
+        (:class:`BlockCache`), so the passes of an analysis read the file once."""
+        key = (int(channel), int(block))
+        if key not in self._caches:
+            self._caches[key] = BlockCache(self, channel, block)
+        return self._caches[key]
+
     def iter_chunks(self, chunk_samples: int = DEFAULT_CHUNK_SAMPLES, overlap: int = 0
                     ) -> Iterator[tuple[int, np.ndarray]]:
         """Yield ``(start, block)``: blocks of ``chunk_samples`` plus ``overlap`` more.
@@ -118,6 +127,25 @@ class TraceReader:
         return (f"{self.path.name}: {self.format}, {self.n_channels} channel(s), "
                 f"{self.sample_rate_hz:g} Hz, {self.n_samples} samples ({self.duration_s:.3f} s), "
                 f"unit {self.unit}")
+
+
+class BlockCache:
+    """``get(start, stop)`` over one channel of a trace, keeping the last block read.
+
+    Requests inside the kept block are slices of it; others read a new block of at
+    least ``block`` samples, so memory stays bounded by the block size.
+    """
+
+    def __init__(self, trace: TraceReader, channel: int, block: int):
+        self.trace, self.channel, self.block = trace, int(channel), int(block)
+        self.a, self.x = 0, np.zeros(0)
+
+    def __call__(self, a: int, b: int) -> np.ndarray:
+        a, b = max(0, int(a)), min(self.trace.n_samples, int(b))
+        if not (self.a <= a and b <= self.a + self.x.size):
+            self.a = a
+            self.x = self.trace.read_channel(self.channel, a, max(b, a + self.block))
+        return self.x[a - self.a:b - self.a]
 
 
 def open_trace(path: str | Path, *, sample_rate_hz: float | None = None) -> TraceReader:

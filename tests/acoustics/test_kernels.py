@@ -65,8 +65,9 @@ def test_sosfilt_and_jump_difference_match_reference(n, seed):
     sos = np.ascontiguousarray(butter(2, [1000, 9000], btype="bandpass", fs=50_000, output="sos"))
     x = np.random.default_rng(seed).standard_normal(n)
     a, b = np.empty(n), np.empty(n)
-    K._sosfilt(sos, x, a)
-    K._sosfilt_py(sos, x, b)
+    zi = np.random.default_rng(seed + 1).standard_normal((sos.shape[0], 2))
+    K._sosfilt(sos, x, zi, a)
+    K._sosfilt_py(sos, x, zi, b)
     np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
     for w in (1, 7, 25):
         c, d = np.empty(n), np.empty(n)
@@ -84,7 +85,7 @@ def _ring(n, t0, f=0.066, tau=150.0):
 def test_characterise_clicks_matches_reference(rng, hinge):
     n = 3000
     x = _ring(n, 700.3) + 0.6 * _ring(n, 1990.7, f=0.11) + 1e-3 * rng.standard_normal(n)
-    clip = np.zeros(n)
+    clip = np.zeros(n, np.uint8)
     cand = np.array([705, 1995], np.int64)
     a, b = np.empty((2, 7)), np.empty((2, 7))
     args = (x, x, clip, cand, 25, 14, 8, 50, 25, 15, 3, hinge, 2)
