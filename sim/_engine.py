@@ -130,7 +130,10 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     prm[K.P_TOLZ] = params.root_tol * scale
     prm[K.P_TOLT] = params.root_tol * unit_s
     prm[K.P_GAMMA] = params.gamma
-    prm[K.P_MARGIN] = 1e-9 * unit_s
+    # a body landing in the last 1e-4 period of the take-off window rests instead of leaving:
+    # leaving there it would separate by only ~A (2 pi 1e-4)^3 before falling back (below
+    # the resolution of double precision), and come back within ~1e-4 period
+    prm[K.P_MARGIN] = 1e-4 * unit_s
     prm[K.P_TAVG] = t_avg
     prm[K.P_TEND] = t_end
     prm[K.P_D] = d
@@ -187,7 +190,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=round(periods, 3), unit="period", desc="simulate", leave=False,
+        bar = tqdm(total=round(periods, 3), unit="period", desc="simulate", leave=False, delay=1.0,
                    dynamic_ncols=True)
     t_mid = 0.5 * (t_avg + t_end)
     half = None

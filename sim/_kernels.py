@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 from common.jit import jit
-from sim._roots import can_rest, plate_root, takeoff_time
+from sim._roots import can_rest, plate_root, takeoff_time, window_end
 
 # ---- float parameters: prm[...]
 P_A = 0          # plate amplitude (m)
@@ -163,7 +163,11 @@ def slot_time(s, t, tr, zr, vr, bond, nplate, prm, ist):
     if s == 0:
         if nplate > 0:
             return takeoff_time(t, w, prm[P_GAMMA], prm[P_MARGIN])
-        th, it = plate_root(tr[0], zr[0], vr[0], t, A, w, g, prm[P_TOLZ], prm[P_TOLT])
+        ts = t
+        if tr[0] == t and vr[0] == A * w * math.cos(w * t) and zr[0] == A * math.sin(w * t):
+            # left the plate with its velocity (take-off): no contact before the window ends
+            ts = window_end(t, w, prm[P_GAMMA])
+        th, it = plate_root(tr[0], zr[0], vr[0], ts, A, w, g, prm[P_TOLZ], prm[P_TOLT])
         ist[I_ROOT_ITERS] += it
         ist[I_ROOT_CALLS] += 1
         return th
@@ -490,6 +494,14 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
             for k in range(a, b + 1):
                 _flush(k, t, tr, zr, vr, ti, nplate, prm, acc, n)
                 uk = _vel(k, t, tr, vr, nplate, A, w, g)
+                if k >= nplate and uk != 0.0:
+                    # the bead is put exactly at the contact height zc; its computed height
+                    # differs by rounding (~ |u| ulp(t)).  Shift its speed so that
+                    # u^2/2 + g z is unchanged: no energy drift from rounding of event times.
+                    dz = zc - _pos(k, t, tr, zr, vr, nplate, A, w, g)
+                    q = uk * uk - 2.0 * g * dz
+                    if q > 0.0:
+                        uk = math.sqrt(q) if uk > 0.0 else -math.sqrt(q)
                 ubuf[k - a] = uk
                 ke0 += 0.5 * uk * uk
             s_lo = 0 if plate else a + 1

@@ -242,6 +242,24 @@ def takeoff_time(t, w, gamma, margin):
 
 
 @jit
+def window_end(t, w, gamma):
+    """End of the take-off window containing t (or t itself when t is outside one).
+
+    Inside the window [phi_off, pi - phi_off] the plate decelerates faster than g, so a
+    body that leaves the plate there with the plate's velocity separates from it
+    (f'' > 0): its next contact is after the window's end.  Starting the contact search
+    there avoids a search from a point where f = f' = f'' = 0 to rounding.
+    """
+    if gamma < 1.0:
+        return t
+    phi_off = math.asin(1.0 / gamma)
+    ph = (w * t) % TWO_PI
+    if ph >= phi_off and ph < math.pi - phi_off:
+        return t + (math.pi - phi_off - ph) / w
+    return t
+
+
+@jit
 def can_rest(t, w, gamma, margin):
     """True when a body with the plate's velocity at time t stays on it (not in the take-off window)."""
     if gamma < 1.0:
