@@ -7,6 +7,7 @@ Public API (everything else is private):
 * onsets -- :func:`detect_onsets`, :class:`Onsets`, :class:`OnsetParams`;
 * impacts and flight times -- :func:`analyse_run`, :func:`analyse_trace`,
   :class:`FlightTimeResult`, :func:`classify_clicks`, :func:`refine_impact_times`,
+  :func:`template_impact_time`, :func:`detect_weak_impacts`,
   :func:`fit_reference_phase`, :func:`fit_inelastic_phase`,
   :func:`bifurcation_diagram`, :func:`plot_bifurcation`, :func:`plot_trace`;
 * forward model -- :func:`synthesize_trace`, :class:`SyntheticTrace`,
@@ -23,9 +24,9 @@ import logging
 from acoustics.traces import TraceReader, open_trace, write_wav
 from acoustics.onsets import OnsetParams, Onsets, detect_onsets
 from acoustics.flight_times import (FlightTimeResult, analyse_run, analyse_trace,
-                                    bifurcation_diagram, classify_clicks, fit_inelastic_phase,
-                                    fit_reference_phase, plot_bifurcation, plot_trace,
-                                    refine_impact_times)
+                                    bifurcation_diagram, classify_clicks, detect_weak_impacts,
+                                    fit_inelastic_phase, fit_reference_phase, plot_bifurcation,
+                                    plot_trace, refine_impact_times, template_impact_time)
 from acoustics.synthetic import (CollisionLog, SyntheticTrace, block_collisions,
                                  inelastic_block_landings, synthesize_trace)
 
@@ -34,7 +35,7 @@ __all__ = [
     "OnsetParams", "Onsets", "detect_onsets",
     "FlightTimeResult", "analyse_run", "analyse_trace", "bifurcation_diagram",
     "classify_clicks", "fit_inelastic_phase", "fit_reference_phase", "plot_bifurcation",
-    "plot_trace", "refine_impact_times",
+    "plot_trace", "refine_impact_times", "template_impact_time", "detect_weak_impacts",
     "CollisionLog", "SyntheticTrace", "block_collisions", "inelastic_block_landings",
     "synthesize_trace", "quiet",
 ]

@@ -968,3 +968,100 @@ def _ncc_lag_py(wins, tmpl, r, out):
         v = [tmpl @ row[k:k + L] / np.sqrt(max(row[k:k + L] @ row[k:k + L], 1e-300))
              for k in range(2 * r + 1)]
         out[i] = int(np.argmax(v)) - r
+
+
+@jit
+def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y, out_s,
+                 out_cand, out_weak):
+    """Conditioning, jump statistic and candidate picking in one pass over ``x``.
+
+    Equivalent to :func:`_sosfilt` into ``out_y``, :func:`_jump_difference` into
+    ``out_s`` and :func:`_pick_runs` at ``thr`` into ``out_cand`` and at
+    ``thr_weak`` into ``out_weak``; returns the two counts.  Main body of
+    ``detect_onsets_block`` (one sweep of memory instead of four).
+    """
+    n = x.size
+    n_sec = sos.shape[0]
+    z = zi.copy()
+    sf = 0.0  # sum y[j:j+w]**2 for the j being finalised
+    sb = 0.0  # sum y[j-w:j]**2
+    # streaming run pickers: (in_run, best, last_end, count) for both thresholds
+    in_a = False
+    best_a = 0
+    end_a = -min_gap - 1
+    k_a = 0
+    in_b = False
+    best_b = 0
+    end_b = -min_gap - 1
+    k_b = 0
+    for i in range(n + w - 1):
+        if i < n:
+            v = x[i]
+            for s_ in range(n_sec):
+                y = sos[s_, 0] * v + z[s_, 0]
+                z[s_, 0] = sos[s_, 1] * v - sos[s_, 4] * y + z[s_, 1]
+                z[s_, 1] = sos[s_, 2] * v - sos[s_, 5] * y
+                v = y
+            out_y[i] = v
+            sf += v * v
+        j = i - w + 1
+        if j < 0:
+            continue
+        # out_s[j]
+        pf = sf / w if j + w <= n else noise_var
+        pb = sb / w if j - w >= 0 else noise_var
+        val = pf - ratio * pb
+        out_s[j] = val
+        # slide: y[j] leaves the forward window and enters the backward one
+        yj = out_y[j]
+        sf -= yj * yj
+        sb += yj * yj
+        if j - w >= 0:
+            sb -= out_y[j - w] * out_y[j - w]
+        # pickers
+        if val > thr:
+            if not in_a:
+                in_a = True
+                best_a = j
+                start_a = j
+            elif val > out_s[best_a]:
+                best_a = j
+        if in_a and (val <= thr or j == n - 1):
+            stop = j if val <= thr else j + 1
+            if k_a > 0 and start_a - end_a <= min_gap:
+                if out_s[best_a] > out_s[out_cand[k_a - 1]]:
+                    out_cand[k_a - 1] = best_a
+            elif k_a < out_cand.size:
+                out_cand[k_a] = best_a
+                k_a += 1
+            end_a = stop
+            in_a = False
+        if val > thr_weak:
+            if not in_b:
+                in_b = True
+                best_b = j
+                start_b = j
+            elif val > out_s[best_b]:
+                best_b = j
+        if in_b and (val <= thr_weak or j == n - 1):
+            stop = j if val <= thr_weak else j + 1
+            if k_b > 0 and start_b - end_b <= min_gap:
+                if out_s[best_b] > out_s[out_weak[k_b - 1]]:
+                    out_weak[k_b - 1] = best_b
+            elif k_b < out_weak.size:
+                out_weak[k_b] = best_b
+                k_b += 1
+            end_b = stop
+            in_b = False
+        if j == n - 1:
+            break
+    return k_a, k_b
+
+
+def _detect_pass_py(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y, out_s,
+                    out_cand, out_weak):
+    """Pure-Python reference of :func:`_detect_pass`: the three references in turn."""
+    _sosfilt_py(sos, x, zi, out_y)
+    _jump_difference_py(out_y, w, ratio, noise_var, out_s)
+    return (_pick_runs_py(out_s, thr, min_gap, out_cand),
+            _pick_runs_py(out_s, thr_weak, min_gap, out_weak))

@@ -15,10 +15,21 @@
    same thing.
 3. **Timing refinement.**  All impacts of a run ring alike, so their onsets are
    re-measured against each other: a template (the mean of the aligned impact
-   waveforms) is cross-correlated with each impact (sub-sample peak from an
-   FFT-upsampled correlation), the template re-averaged, three times; the
-   template's own onset (hinge fit on its high-SNR average) fixes the absolute
-   time.  This cancels the per-impact noise of the hinge fit.
+   waveforms) is matched to each impact -- first its onset alone by normalised
+   correlation within +-0.4 ms (no cycle slips), then the whole 1.5 ms by
+   correlation to 1/16 sample and a parabola -- and re-averaged.  The absolute
+   time is the template's *strike time* (:func:`template_impact_time`): the
+   instant from which damped plate modes, heard through the microphone's
+   band-pass (data-sheet corners, ``mic_band_hz``) and the conditioning filter,
+   best fit the template's first 160 us.  That is the collision instant (the
+   middle of the short symmetric contact) -- what the simulation logs -- with the
+   microphone's group delay and the contact's rise compensated by the model, not
+   by any measured offset.
+   **Matched-filter pass.**  When the first pass may have missed impacts (the
+   amplitude at its threshold is within 1.5x of the weakest impact the state can
+   have), weak candidates -- runs of the energy jump, in the band of the
+   impacts' own spectrum, above a low threshold -- are tested with a 5.5 ms
+   template as matched filter (:func:`detect_weak_impacts`).
 4. **Drive phase.**  From the reference channel (a sinusoid at f fitted per
    second, its slow phase drift fitted linearly), or -- without one -- fitted
    from the impacts given f and Gamma: the phase offset for which a completely

@@ -48,11 +48,12 @@ def _kernels(engine: str):
                     hinge=k._hinge_onset_py, sosfilt=k._sosfilt_py,
                     jump_diff=k._jump_difference_py, characterise=k._characterise_clicks_py,
                     align=k._align_windows_py, xcorr=k._xcorr_shift_py,
-                    drive=k._sinusoid_sums_py, ncc=k._ncc_lag_py)
+                    drive=k._sinusoid_sums_py, ncc=k._ncc_lag_py, detect=k._detect_pass_py)
     return dict(jump=k._jump_statistic, runs=k._pick_runs, aic=k._aic_pick, hinge=k._hinge_onset,
                 sosfilt=k._sosfilt, jump_diff=k._jump_difference,
                 characterise=k._characterise_clicks, align=k._align_windows,
-                xcorr=k._xcorr_shift, drive=k._sinusoid_sums, ncc=k._ncc_lag)
+                xcorr=k._xcorr_shift, drive=k._sinusoid_sums, ncc=k._ncc_lag,
+                detect=k._detect_pass)
 
 
 @dataclass(frozen=True)
@@ -273,20 +274,25 @@ def _condition(x, sos, k):
     The filter starts in the steady state of a constant input equal to the first
     sample, so the DC offset (and the hum's value there) makes no start-up step.
     """
+    y = np.empty(x.size)
+    k["sosfilt"](sos, x, _zi(sos) * x[0], y)
+    return y
+
+
+def _zi(sos):
+    """Steady-state filter state for a unit constant input (cached)."""
     key = sos.tobytes()
     if key not in _ZI:
         from scipy.signal import sosfilt_zi
         _ZI[key] = sosfilt_zi(sos)
-    y = np.empty(x.size)
-    k["sosfilt"](sos, x, _ZI[key] * x[0], y)
-    return y
+    return _ZI[key]
 
 
 def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetParams | None = None,
                         own: tuple[int, int] | None = None, full_scale: float | None = None,
                         bits: int | None = None, engine: str = "auto",
                         band_hz: tuple[float, float | None] | None = None,
-                        stat_scale: tuple[float, float] | None = None,
+                        stat_scale: tuple[float, float, float] | None = None,
                         subsample: str = "hinge"):
     """Onsets in one block of samples (the worker of :func:`detect_onsets`).
 
@@ -304,8 +310,8 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     engine : {'auto', 'numba', 'python'}
     band_hz : (low, high or None), optional
         Conditioning band (see :func:`detection_band`); default learned from this block.
-    stat_scale : (location, spread), optional
-        Of the jump statistic; default from this block.
+    stat_scale : (location, spread, noise power), optional
+        Of the jump statistic (:func:`block_scale`); default from this block.
     subsample : {'hinge', 'aic'}
         Sub-sample onset: hinge fit on the raw samples, or the parabola through the
         AIC minimum (cheaper; :func:`acoustics.analyse_trace` re-times impacts
@@ -333,23 +339,32 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     if band_hz is None:
         band_hz = detection_band(x, fs, highpass_hz=p.highpass_hz)
     sos = _band_sos(fs, *band_hz)
-    y = _condition(x, sos, k)
-    nb = min(n, 1 << 16) // w
-    # robust noise power: median of non-overlapping window means (of the first 2**16)
-    noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1)))
-    if not noise_var > 0:
-        noise_var = float(np.mean(y * y)) or 1e-30
-    s = np.empty(n)
-    k["jump_diff"](y, w, p.ratio, noise_var, s)
-    med, mad = _stat_scale(s, w, noise_var) if stat_scale is None else stat_scale
     lo_own, hi_own = own if own is not None else (0, n)
+    min_gap = int(round(p.min_separation_s * fs))
     cand = np.empty(max(16, n // max(1, w // 2)), dtype=np.int64)
-    nc = k["runs"](s, med + p.threshold * mad, int(round(p.min_separation_s * fs)), cand)
+    weak = np.empty(max(16, n // max(1, w // 2)), dtype=np.int64)
+    s = np.empty(n)
+    if stat_scale is None:
+        y = _condition(x, sos, k)
+        nb = min(n, 1 << 16) // w
+        # robust noise power: median of non-overlapping window means (of the first 2**16)
+        noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1)))
+        if not noise_var > 0:
+            noise_var = float(np.mean(y * y)) or 1e-30
+        k["jump_diff"](y, w, p.ratio, noise_var, s)
+        med, mad = _stat_scale(s, w, noise_var)
+        nc = k["runs"](s, med + p.threshold * mad, min_gap, cand)
+        nw = k["runs"](s, med + min(p.weak_threshold, p.threshold) * mad, min_gap, weak)
+    else:
+        # one sweep: conditioning, statistic and both pickers (scale from the training block)
+        med, mad, noise_var = stat_scale
+        y = np.empty(n)
+        nc, nw = k["detect"](sos, x, _zi(sos) * x[0], w, p.ratio, noise_var,
+                             med + p.threshold * mad,
+                             med + min(p.weak_threshold, p.threshold) * mad, min_gap, y, s,
+                             cand, weak)
     cand = cand[:nc]
     cand = np.ascontiguousarray(cand[(cand >= lo_own) & (cand < hi_own)])
-    weak = np.empty(max(16, n // max(1, w // 2)), dtype=np.int64)
-    nw = k["runs"](s, med + min(p.weak_threshold, p.threshold) * mad,
-                   int(round(p.min_separation_s * fs)), weak)
     weak = weak[:nw]
     weak = weak[(weak >= lo_own) & (weak < hi_own)]
     clip = _clip_mask(x, full_scale, bits).view(np.uint8)
@@ -382,8 +397,8 @@ def _stat_scale(s, w, noise_var):
 
 
 def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factors=(1,)):
-    """Location and robust spread of the jump statistic of a (training) block, one pair
-    per window (``window_factors`` x ``params.window_s``); one conditioning for all."""
+    """Location and robust spread of the jump statistic of a (training) block, and its
+    noise power, one triple per window (``window_factors`` x ``params.window_s``)."""
     k = _kernels(engine)
     y = _condition(np.ascontiguousarray(x, dtype=np.float64), _band_sos(sample_rate_hz, *band_hz), k)
     out = []
@@ -396,7 +411,7 @@ def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factor
         noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
         s = np.empty(y.size)
         k["jump_diff"](y, w, params.ratio, noise_var, s)
-        out.append(_stat_scale(s, w, noise_var))
+        out.append(_stat_scale(s, w, noise_var) + (noise_var,))
     return out
 
 

@@ -16,7 +16,9 @@ collision log, or :func:`block_collisions` below):
 recorded: each collision excites a damped ringing (the plate's modes for a plate
 collision, the beads'/tube's higher, shorter modes for a bead-bead click, plus a
 weak coupling into the plate) with a Hertzian half-sine contact force whose
-amplitude grows as ``v**1.2`` and whose duration shrinks as ``v**-0.2``; the
+amplitude grows as ``v**1.2`` and whose duration shrinks as ``v**-0.2``, centred on
+the collision time (an event-driven simulation's instantaneous collision stands
+for the whole, symmetric contact; its instant is the contact's middle); the
 shaker's hum at f and its harmonics; a microphone band-pass (2nd-order
 Butterworth, causal, at 4x the scope rate); the scope's instantaneous sampling,
 input noise, DC offset and 8-bit quantisation; optional clipping; an optional
@@ -206,7 +208,9 @@ class SyntheticTrace:
         Time of sample 0 in the collision log's time base (s).
     truth : DataFrame
         One row per collision: ``t_s``, ``pair``, ``v_rel_m_s``, ``t_onset_s``
-        (when its sound reaches the microphone), ``kind`` (``plate``/``bead``),
+        (the collision instant -- the middle of its contact -- at the microphone:
+        ``t_s`` plus the acoustic delay; what :mod:`acoustics` estimates as an
+        impact time), ``kind`` (``plate``/``bead``),
         ``peak_v`` (peak |clean| within 1 ms after onset), ``impact`` (first
         collision of a block-plate impact by :func:`common.impacts.group_impacts`).
     clean_v : ndarray, shape (n,)

@@ -152,3 +152,21 @@ def test_ncc_lag_finds_the_onset_not_a_later_cycle(rng):
     np.testing.assert_array_equal(a, shifts)
     plain = [int(np.argmax([tmpl @ w[k:k + L] for k in range(2 * r + 1)])) - r for w in wins]
     assert plain != list(shifts)
+
+
+@given(n=st.integers(120, 3000), seed=st.integers(0, 10_000), w=st.integers(2, 30))
+@settings(max_examples=25, deadline=None)
+def test_detect_pass_equals_its_parts(n, seed, w):
+    from scipy.signal import butter
+    sos = np.ascontiguousarray(butter(2, [1000, 9000], btype="bandpass", fs=50_000, output="sos"))
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal(n) + np.where(np.arange(n) > n // 2, 4 * np.sin(0.5 * np.arange(n)), 0)
+    zi = rng.standard_normal((2, 2))
+    outs = []
+    for f in (K._detect_pass, K._detect_pass_py):
+        y, s = np.empty(n), np.empty(n)
+        c, wk = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        k = f(sos, x, zi, w, 1.5, 0.7, 3.0, 1.0, 3, y, s, c, wk)
+        outs.append((y, s, c[:k[0]], wk[:k[1]]))
+    for a, b in zip(*outs):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
