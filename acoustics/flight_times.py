@@ -380,7 +380,8 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
 def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndarray, *,
                         band_hz: tuple[float, float | None] = (1000.0, None),
                         pre_s: float = 0.5e-3, post_s: float = 1.0e-3, search_s: float = 0.1e-3,
-                        detect_post_s: float = 5e-3, onset_search_s: float = 0.4e-3,
+                        detect_post_s: float = 5e-3, detect_template: bool = False,
+                        onset_search_s: float = 0.4e-3,
                         onset_post_s: float = 1.0e-3,
                         iterations: int = 2, params: OnsetParams | None = None,
                         timing: str = "strike", mic_band_hz=(20.0, 20_000.0),
@@ -416,8 +417,8 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         Onset within the template (s); None when fewer than 3 impacts.
     fit : dict
         ``amplitude`` (K,) least-squares scale of the template in each window,
-        ``rho`` (K,) correlation coefficient, ``good`` (K,) bool,
-        ``detect_template`` (the same average over ``pre_s + detect_post_s``, the
+        ``rho`` (K,) correlation coefficient, ``good`` (K,) bool, with
+        ``detect_template`` also ``detect_template`` (the same average over ``pre_s + detect_post_s``, the
         matched filter of :func:`detect_weak_impacts`), ``pre`` (samples before the
         first-pass onset in both templates) and ``t_c`` (impact time in the
         templates, samples).
@@ -439,7 +440,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     R = max(1, int(round(search_s * fs)))
     starts = np.round(t * fs).astype(np.int64) - pre
     L_det = pre + int(round(detect_post_s * fs))
-    ext = max(0, L_det - L)
+    ext = max(0, L_det - L) if detect_template else 0
     r2 = int(round(onset_search_s * fs))
     raw, ok = _gather_windows(get, n_samples, starts - R - r2 - lead,
                               lead + L + ext + 2 * (R + r2))
@@ -473,7 +474,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     for _ in range(iterations):
         k["align"](wins, good, shift, R, template)
         new = np.zeros(k_imp)
-        k["xcorr"](wins, template, R, 16, new, a_fit, rho)
+        k["xcorr"](wins, template, R, 8, new, a_fit, rho)
         shift = np.where(good, new, 0.0)
     k["align"](wins, good, shift, R, template)
     # the template's onset: AIC + hinge fit on its (high-SNR) samples
@@ -493,10 +494,12 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
             t_on = t_c
     t_new = t.copy()
     t_new[good] = (starts[good] + shift[good] + t_on) / fs
-    det = np.zeros(L_det)
-    k["align"](np.ascontiguousarray(wins_long), good, shift, R, det)
-    return t_new, template, t_on / fs, {"amplitude": a_fit, "rho": rho, "good": good,
-                                        "detect_template": det, "pre": pre, "t_c": t_on}
+    fit = {"amplitude": a_fit, "rho": rho, "good": good, "pre": pre, "t_c": t_on}
+    if detect_template:
+        det = np.zeros(L_det)
+        k["align"](np.ascontiguousarray(wins_long), good, shift, R, det)
+        fit["detect_template"] = det
+    return t_new, template, t_on / fs, fit
 
 
 def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np.ndarray,
@@ -749,7 +752,7 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
                      weak_amplitude_rel * float(np.median(amp1[ok1])), a_lim)
             return clicks
     _, _, _, fit = refine_impact_times(get, trace.n_samples, fs, t_imp, band_hz=on.band_hz,
-                                       params=on.params, engine=engine)
+                                       params=on.params, engine=engine, detect_template=True)
     if "detect_template" not in fit:
         return clicks
     # weak candidates again, in the band of the impacts' own spectrum (narrower than the
