@@ -233,17 +233,34 @@ def classify_clicks(clicks: pd.DataFrame, gap_s: float, *, centroid_ratio: float
 # template refinement of impact onsets
 # --------------------------------------------------------------------------------------
 def _gather_windows(get, n_samples: int, starts: np.ndarray, length: int,
-                    chunk: int = 1 << 20) -> tuple[np.ndarray, np.ndarray]:
+                    chunk: int = 1 << 20, lead: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Raw windows ``[start, start + length)`` of the trace, read chunk by chunk.
 
-    Returns the windows (K, length) and a mask of those inside the trace.
+    The first ``lead`` samples of a window (conditioning run-in) may lie before
+    the trace: they repeat its first sample.  Returns the windows (K, length) and
+    a mask of those whose rest lies inside the trace.
     """
     k = starts.size
     out = np.zeros((k, length))
-    ok = (starts >= 0) & (starts + length <= n_samples)
+    ok = (starts + lead >= 0) & (starts + length <= n_samples)
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return out, ok
+    order = idx[np.argsort(starts[idx], kind="stable")]
+    j = 0
+    while j < order.size:
+        c0 = max(0, int(starts[order[j]]))
+        c1 = min(n_samples, c0 + chunk + length)
+        sel = [order[j]]
+        j += 1
+        while j < order.size and starts[order[j]] + length <= c1:
+            sel.append(order[j])
+            j += 1
+        block = np.asarray(get(c0, c1), dtype=np.float64)
+        sel = np.asarray(sel)
+        pos = np.maximum((starts[sel] - c0)[:, None] + np.arange(length)[None, :], 0)
+        out[sel] = block[pos]
+    return out, ok
     order = idx[np.argsort(starts[idx], kind="stable")]
     j = 0
     while j < order.size:
@@ -443,7 +460,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     ext = max(0, L_det - L) if detect_template else 0
     r2 = int(round(onset_search_s * fs))
     raw, ok = _gather_windows(get, n_samples, starts - R - r2 - lead,
-                              lead + L + ext + 2 * (R + r2))
+                              lead + L + ext + 2 * (R + r2), lead=lead)
     raw -= raw[:, :lead].mean(axis=1, keepdims=True)
     wins_all = sosfilt(sos, raw, axis=1)[:, lead:]
     wins = np.ascontiguousarray(wins_all[:, r2:r2 + L + 2 * R])
@@ -505,7 +522,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
 def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np.ndarray,
                         template: np.ndarray, pre: int, t_c: float, *,
                         band_hz=(1000.0, None), search: int | None = None,
-                        threshold: float = 7.0, min_amplitude: float = 0.0,
+                        threshold=7.0, min_amplitude: float = 0.0,
                         n_noise: int = 400, avoid_idx: np.ndarray | None = None,
                         noise_power: float | None = None, quiet_ratio: float = 2.0,
                         quiet_s: float = 1e-3,
@@ -519,7 +536,8 @@ def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np
     filter's noise level, the robust spread (1.4826 x median absolute value) of
     the same correlation at ``n_noise`` evenly spaced positions of the trace (those
     within 8 ms after an index of ``avoid_idx``, the known impacts, left out); a
-    candidate is an impact when its score exceeds ``threshold``, its
+    candidate is an impact when its score exceeds ``threshold`` (a scalar, or one
+    per candidate), its
     least-squares amplitude (in units of the template) exceeds ``min_amplitude``
     and the ``quiet_s`` before its onset are quiet -- mean power below ``quiet_ratio``
     x ``noise_power`` (the conditioned noise power) and below that of the 1 ms
@@ -565,7 +583,7 @@ def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np
         return out
     starts = cand - pre - r
     q = max(4, int(round(quiet_s * fs)))
-    raw, ok = _gather_windows(get, n_samples, starts - q - lead, lead + q + L + 2 * r)
+    raw, ok = _gather_windows(get, n_samples, starts - q - lead, lead + q + L + 2 * r, lead=lead)
     raw -= raw[:, :lead].mean(axis=1, keepdims=True)
     full = sosfilt(sos, raw, axis=1)[:, lead:]
     wins = np.ascontiguousarray(full[:, q:])
@@ -720,7 +738,10 @@ def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: 
 # --------------------------------------------------------------------------------------
 # the analysis of one trace / run
 # --------------------------------------------------------------------------------------
-def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine):
+def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine, *,
+                      phase_fn=None, phase_window_rad: float = 0.05,
+                      max_phase_cover: float = 0.1, threshold: float = 7.0,
+                      phase_threshold: float = 5.5):
     """The matched-filter pass of :func:`analyse_trace`: weak impacts join the clicks.
 
     Skipped when the first pass cannot have missed an impact: when the amplitude
@@ -729,8 +750,13 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
     template comes from the impacts of the first pass; weak candidates (those of
     the first pass, and those of the energy jump in the impacts' own band) within
     1 ms before or ``gap_s`` after a first-pass impact (its own cascade) are not
-    tested.  Accepted impacts are plate clicks with ``score`` the matched-filter
-    score.
+    tested.  A candidate needs a matched-filter score of ``threshold``; with a
+    drive reference (``phase_fn``, time -> drive phase) and first-pass impacts
+    locked to the drive -- the union of ``+-phase_window_rad`` about their phases
+    covers at most ``max_phase_cover`` of the cycle, as in any periodic state --
+    a candidate at such a phase needs only ``phase_threshold``: it is tested
+    against far fewer noise excursions.  Accepted impacts are plate clicks with
+    ``score`` the matched-filter score.
     """
     kind = clicks["kind"].to_numpy()
     plate_idx = np.flatnonzero(kind == "plate")
@@ -771,12 +797,28 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
     before = (j + 1 < t_imp.size) & (t_imp[jn] - wt < 1e-3)
     cand = weak[~after & ~before]
     a_ref = float(np.median(fit["amplitude"][fit["good"]])) if fit["good"].any() else 0.0
+    kw = dict(band_hz=on.band_hz, min_amplitude=weak_amplitude_rel * a_ref,
+              avoid_idx=np.round(t_imp * fs).astype(np.int64),
+              noise_power=on.noise_rms ** 2 if np.isfinite(on.noise_rms) else None, engine=engine)
+    thr = np.full(cand.size, float(threshold))
     res = detect_weak_impacts(get, trace.n_samples, fs, cand, fit["detect_template"], fit["pre"],
-                              fit["t_c"], band_hz=on.band_hz,
-                              min_amplitude=weak_amplitude_rel * a_ref,
-                              avoid_idx=np.round(t_imp * fs).astype(np.int64),
-                              noise_power=on.noise_rms ** 2 if np.isfinite(on.noise_rms) else None,
-                              engine=engine)
+                              fit["t_c"], threshold=thr, **kw)
+    if phase_fn is not None and cand.size:
+        # drive-locked impacts: candidates at their phases meet fewer noise excursions.
+        # The phases come from all impacts found so far (the first pass may hold only
+        # the louder branch of a period-n state).
+        ph = phase_fn(np.concatenate([t_imp, res["t_s"]]))
+        grid = np.linspace(0, 2 * np.pi, 2048, endpoint=False)
+        cover = float(np.mean(np.min(np.abs(np.angle(np.exp(1j * (grid[:, None] - ph[None, :])))),
+                                     axis=1) <= phase_window_rad))
+        if cover <= max_phase_cover:
+            dc = np.angle(np.exp(1j * (phase_fn(cand / fs)[:, None] - ph[None, :])))
+            near = np.min(np.abs(dc), axis=1) <= phase_window_rad
+            thr[near] = phase_threshold
+            log.info("drive-locked impacts (phase cover %.3f): %d candidates at their phases",
+                     cover, int(near.sum()))
+            res = detect_weak_impacts(get, trace.n_samples, fs, cand, fit["detect_template"],
+                                      fit["pre"], fit["t_c"], threshold=thr, **kw)
     if res["t_s"].size == 0:
         return clicks
     peak = float(np.max(np.abs(fit["detect_template"])))
@@ -878,8 +920,17 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                            min_amplitude_rel=min_amplitude_rel)
     clicks["kind"] = kind
     get = trace.channel_getter(channel, chunk_samples + 8192)
+    ref_phase = None  # (phi0, df) of the drive reference, fitted once
+    if drive_channel is not None and phase in ("auto", "reference") and frequency_hz:
+        dget = lambda a, b: trace.read_channel(drive_channel, a, b)
+        ref_phase = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz, engine=engine)
     if refine and second_pass:
-        clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine)
+        phase_fn = None
+        if ref_phase is not None:
+            phase_fn = lambda tt: (2 * np.pi * (frequency_hz + ref_phase[1]) * tt
+                                   + ref_phase[0]) % (2 * np.pi)
+        clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine,
+                                   phase_fn=phase_fn)
         kind = clicks["kind"].to_numpy()
     plate_idx = np.flatnonzero(kind == "plate")
     first_plate = plate_idx[group_impacts(clicks["t_s"].to_numpy()[plate_idx], gap_s)]
@@ -921,8 +972,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     if phase != "none" and frequency_hz is None:
         raise ParameterError("frequency_hz: needed for drive phases")
     if phase == "reference":
-        dget = lambda a, b: trace.read_channel(drive_channel, a, b)
-        phi0, df = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz, engine=engine)
+        phi0, df = ref_phase
         impacts["phase_rad"] = (2 * np.pi * (frequency_hz + df) * t_imp + phi0) % (2 * np.pi)
         phase_source = "reference"
     elif phase == "inelastic-fit" and t_imp.size >= 3:

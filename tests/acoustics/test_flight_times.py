@@ -114,3 +114,19 @@ def test_errors(run_dir, tmp_path):
         analyse_trace(tr, frequency_hz=F_HZ, phase="guess")
     with pytest.raises(ParameterError, match="gap_s: give the chatter gap or the drive"):
         analyse_trace(tr)
+
+
+def test_matched_filter_pass_finds_the_weak_branch(tmp_path):
+    """At 13 dB the weaker landings of the period-2 state fall below the first pass's
+    threshold; the matched-filter pass recovers every one, and nothing else."""
+    from acoustics.synthetic import block_collisions, synthesize_trace
+    rng = np.random.default_rng(21)
+    log = block_collisions(F_HZ, A_MM, 2.5, inflight_clicks=0.5, drive_phase_rad=0.7, rng=rng)
+    tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ, amplitude_mm=A_MM,
+                          snr_db=13.0, drive_phase_rad=0.7, rng=rng)
+    d = tr.write_run(tmp_path)
+    _, missed1, _ = match(analyse_run(d, second_pass=False).impacts["t_s"], tr.impact_onsets_s)
+    assert missed1 > 10
+    err, missed, false = match(analyse_run(d).impacts["t_s"], tr.impact_onsets_s)
+    assert missed == 0 and false == 0
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
