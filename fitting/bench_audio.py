@@ -7,8 +7,10 @@ samples go to ``librosa.onset.onset_detect`` (spectral-flux onsets, backtracked,
 hop 32 samples = 0.64 ms), whose onsets are grouped by the same chatter rule
 (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per case:
 
-* impact-timing error against the true onsets (RMS, median = common offset, and
-  RMS about the median = jitter), in us;
+* impact-timing error against the true impact times -- the collision instants
+  of the log (the middle of each contact) at the microphone, which the analyser
+  estimates as the template's strike time -- as RMS, median (common offset) and
+  RMS about the median (jitter), in us;
 * ``T_fl`` error (RMS, us) -- what the flight times see;
 * missed and false plate impacts (a detection within 0.5 ms of a true impact
   matches it);

@@ -44,6 +44,8 @@ def register(subparsers) -> None:
                    help="high-pass corner removing DC and hum (Hz, default 1000)")
     p.add_argument("--no-refine", action="store_true",
                    help="skip the template refinement of impact times")
+    p.add_argument("--no-second-pass", action="store_true",
+                   help="skip the matched-filter pass for impacts too weak for the first pass")
     p.add_argument("--engine", choices=("auto", "numba", "python"), default="auto")
     p.add_argument("--no-plot", action="store_true", help="do not write trace.png")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no report")
@@ -62,7 +64,8 @@ def _one(folder: Path, args) -> "object":
     params = OnsetParams(**kw)
     return acoustics.analyse_run(
         folder, gap_s=args.gap_s, branch_tol_s=args.branch_tol_s, phase=args.phase,
-        refine=not args.no_refine, params=params, engine=args.engine,
+        refine=not args.no_refine, second_pass=not args.no_second_pass, params=params,
+        engine=args.engine,
         progress=not args.quiet and sys.stderr.isatty())
 
 
