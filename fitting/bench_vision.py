@@ -205,6 +205,8 @@ def run(args: argparse.Namespace) -> int:
     s["full_over_decode"] = s["full"] / s["decode"]
     if s["trackpy_locate"]:
         s["full_over_trackpy"] = s["full"] / s["trackpy_locate"]
+    import shutil
+    shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
         from fitting.cli import emit_json
         emit_json(res)
