@@ -738,6 +738,21 @@ def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: 
 # --------------------------------------------------------------------------------------
 # the analysis of one trace / run
 # --------------------------------------------------------------------------------------
+def _phase_distance(x: np.ndarray, sorted_ph: np.ndarray) -> np.ndarray:
+    """Circular distance (rad) of each phase in ``x`` to the nearest of ``sorted_ph``."""
+    ext = np.concatenate([sorted_ph[-1:] - 2 * np.pi, sorted_ph, sorted_ph[:1] + 2 * np.pi])
+    j = np.clip(np.searchsorted(ext, x), 1, ext.size - 1)
+    return np.minimum(np.abs(x - ext[j - 1]), np.abs(ext[j] - x))
+
+
+def _phase_cover(sorted_ph: np.ndarray, half_width: float) -> float:
+    """Fraction of the cycle within ``half_width`` of one of ``sorted_ph`` (in [0, 2 pi))."""
+    if sorted_ph.size == 0:
+        return 0.0
+    gaps = np.diff(np.concatenate([sorted_ph, sorted_ph[:1] + 2 * np.pi]))
+    return float(np.sum(np.minimum(gaps, 2 * half_width)) / (2 * np.pi))
+
+
 def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine, *,
                       phase_fn=None, phase_window_rad: float = 0.05,
                       max_phase_cover: float = 0.1, threshold: float = 7.0,
@@ -807,13 +822,10 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
         # drive-locked impacts: candidates at their phases meet fewer noise excursions.
         # The phases come from all impacts found so far (the first pass may hold only
         # the louder branch of a period-n state).
-        ph = phase_fn(np.concatenate([t_imp, res["t_s"]]))
-        grid = np.linspace(0, 2 * np.pi, 2048, endpoint=False)
-        cover = float(np.mean(np.min(np.abs(np.angle(np.exp(1j * (grid[:, None] - ph[None, :])))),
-                                     axis=1) <= phase_window_rad))
+        ph = np.sort(phase_fn(np.concatenate([t_imp, res["t_s"]])) % (2 * np.pi))
+        cover = _phase_cover(ph, phase_window_rad)
         if cover <= max_phase_cover:
-            dc = np.angle(np.exp(1j * (phase_fn(cand / fs)[:, None] - ph[None, :])))
-            near = np.min(np.abs(dc), axis=1) <= phase_window_rad
+            near = _phase_distance(phase_fn(cand / fs) % (2 * np.pi), ph) <= phase_window_rad
             thr[near] = phase_threshold
             log.info("drive-locked impacts (phase cover %.3f): %d candidates at their phases",
                      cover, int(near.sum()))

@@ -447,22 +447,28 @@ def detect_candidates(get, n_samples: int, sample_rate_hz: float, band_hz, *, wi
     sos = _band_sos(fs, *band_hz)
     w = max(2, int(round(window_s * fs)))
     margin = 4 * w + 512
-    out, scale = [], None
+    train = np.ascontiguousarray(get(0, min(n_samples, int(2 * fs))), dtype=np.float64)
+    if train.size < 8 * w:
+        return np.zeros(0, np.int64)
+    y = _condition(train, sos, k)
+    nb = y.size // w
+    noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
+    s = np.empty(y.size)
+    k["jump_diff"](y, w, ratio, noise_var, s)
+    med, mad = _stat_scale(s, w, noise_var)
+    thr = med + threshold * mad
+    out = []
     for start in range(0, n_samples, chunk_samples):
         a = max(0, start - margin)
         b = min(n_samples, start + chunk_samples + margin)
         x = np.ascontiguousarray(get(a, b), dtype=np.float64)
         if x.size < 4 * w:
             continue
-        y = _condition(x, sos, k)
-        nb = y.size // w
-        noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
-        s = np.empty(y.size)
-        k["jump_diff"](y, w, ratio, noise_var, s)
-        if scale is None:
-            scale = _stat_scale(s[: int(2 * fs)], w, noise_var)
-        cand = np.empty(max(16, y.size // max(1, w // 2)), dtype=np.int64)
-        nc = k["runs"](s, scale[0] + threshold * scale[1], w, cand)
+        y, s = np.empty(x.size), np.empty(x.size)
+        cand = np.empty(max(16, x.size // max(1, w // 2)), dtype=np.int64)
+        spare = np.empty(cand.size, dtype=np.int64)
+        nc, _ = k["detect"](sos, x, _zi(sos) * x[0], w, ratio, noise_var, thr, thr, w, y, s,
+                            cand, spare)
         c = cand[:nc] + a
         out.append(c[(c >= start) & (c < min(n_samples, start + chunk_samples))])
     return np.concatenate(out) if out else np.zeros(0, np.int64)

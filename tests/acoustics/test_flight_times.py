@@ -130,3 +130,13 @@ def test_matched_filter_pass_finds_the_weak_branch(tmp_path):
     err, missed, false = match(analyse_run(d).impacts["t_s"], tr.impact_onsets_s)
     assert missed == 0 and false == 0
     assert np.sqrt(np.mean(err ** 2)) < 10e-6
+
+
+def test_phase_helpers():
+    from acoustics.flight_times import _phase_cover, _phase_distance
+    ph = np.sort(np.array([0.01, 3.0, 6.27]))
+    np.testing.assert_allclose(_phase_distance(np.array([0.0, 3.1, 1.5]), ph),
+                               [0.01, 0.1, 1.49], atol=1e-12)
+    # windows of +-0.05 about 3 phases, two of them overlapping across 2 pi
+    gap = 0.01 + 2 * np.pi - 6.27
+    assert _phase_cover(ph, 0.05) == pytest.approx((0.2 + gap) / (2 * np.pi))
