@@ -1,0 +1,87 @@
+"""``beadcol bench sim``: speed and run-time-versus-error of the simulation.
+
+Prints, for the issue's reference scenes, events per second, simulated periods per wall
+second and peak memory (tracemalloc of the Python-side allocations, which hold every
+array the kernel touches); then h_cm and tau_D against a high-accuracy reference run as
+v_c and the root tolerance vary.  Medians over --repeat runs, in one process, after a
+warm-up run that compiles (or loads from cache) every kernel.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import time
+import tracemalloc
+
+SCENES = [
+    # name, N, eps, gamma, periods
+    ("N=10 fluidized (eps=0.92, Gamma=8)", 10, 0.92, 8.0, 20000),
+    ("N=10 condensed (eps=0.6, Gamma=2.5)", 10, 0.6, 2.5, 20000),
+    ("N=100 (eps=0.99, Gamma=8)", 100, 0.99, 8.0, 2000),
+    ("N=1000 (eps=0.99, Gamma=8)", 1000, 0.99, 8.0, 100),
+    ("N=10^4 (eps=0.99, Gamma=8)", 10000, 0.99, 8.0, 5),
+]
+
+
+def register_args(p) -> None:
+    p.add_argument("--repeat", type=int, default=3, help="runs per scene (median; default 3)")
+    p.add_argument("--quick", action="store_true", help="shorter runs")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+
+def run(args) -> int:
+    from sim import SimParams, simulate
+
+    simulate(SimParams.from_gamma(8.0, beads=3), periods=20, seed=0)  # warm the kernels
+    scale = 0.1 if args.quick else 1.0
+    rows = []
+    for name, n, eps, gam, per in SCENES:
+        p = SimParams.from_gamma(gam, frequency_hz=20.0, beads=n, eps=eps)
+        walls, evs, peaks = [], [], []
+        for r in range(args.repeat):
+            tracemalloc.start()
+            res = simulate(p, periods=max(per * scale, 2), seed=r)
+            peaks.append(tracemalloc.get_traced_memory()[1])
+            tracemalloc.stop()
+            walls.append(res.wall_s)
+            evs.append(res.events)
+        w = statistics.median(walls)
+        e = statistics.median(evs)
+        rows.append({"scene": name, "beads": n, "events": e, "wall_s": w,
+                     "events_per_s": e / w, "periods_per_s": per * scale / w,
+                     "ns_per_event": 1e9 * w / e, "peak_mem_mib": max(peaks) / 2 ** 20})
+    # run time versus error (N = 10, eps = 0.92, Gamma = 8 and the condensed scene)
+    err_rows = []
+    for name, n, eps, gam in (("fluidized", 10, 0.92, 8.0), ("condensed", 10, 0.6, 2.5)):
+        base = SimParams.from_gamma(gam, frequency_hz=20.0, beads=n, eps=eps)
+        per = 20000 * scale
+        ref = simulate(base.replace(v_cut_m_s=base.v_cut / 100, root_tol=1e-14), periods=per, seed=0)
+        for label, p in (("default", base),
+                         ("v_c x10", base.replace(v_cut_m_s=base.v_cut * 10)),
+                         ("v_c x100", base.replace(v_cut_m_s=base.v_cut * 100)),
+                         ("v_c /10", base.replace(v_cut_m_s=base.v_cut / 10)),
+                         ("root_tol 1e-9", base.replace(root_tol=1e-9)),
+                         ("root_tol 1e-6", base.replace(root_tol=1e-6))):
+            r = simulate(p, periods=per, seed=0)
+            err_rows.append({"scene": name, "setting": label, "wall_s": r.wall_s,
+                             "wall_ratio_to_ref": r.wall_s / ref.wall_s,
+                             "h_cm_rel_err": (r.dh_cm_m - ref.dh_cm_m) / ref.dh_cm_m,
+                             "tau_d_rel_err": (r.tau_d_s - ref.tau_d_s) / ref.tau_d_s})
+    machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}"
+    if args.json:
+        from fitting.cli import emit_json
+        emit_json({"machine": machine, "scenes": rows, "error": err_rows})
+        return 0
+    print(f"beadcol bench sim  (machine: {machine}; medians of {args.repeat}; one core)")
+    print(f"{'scene':40s} {'events':>10s} {'Mevents/s':>10s} {'ns/event':>9s} {'periods/s':>10s} {'peak MiB':>9s}")
+    for r in rows:
+        print(f"{r['scene']:40s} {r['events']:10.0f} {r['events_per_s'] / 1e6:10.2f} "
+              f"{r['ns_per_event']:9.0f} {r['periods_per_s']:10.0f} {r['peak_mem_mib']:9.2f}")
+    print("\nrun time vs error against a reference run (v_c/100, root_tol 1e-14), same seed;"
+          " differences include the chaotic divergence of trajectories (statistical error)")
+    print(f"{'scene':10s} {'setting':14s} {'wall ratio':>10s} {'h_cm-h0 err':>12s} {'tau_D err':>10s}")
+    for r in err_rows:
+        print(f"{r['scene']:10s} {r['setting']:14s} {r['wall_ratio_to_ref']:10.2f} "
+              f"{100 * r['h_cm_rel_err']:11.2f}% {100 * r['tau_d_rel_err']:9.2f}%")
+    return 0
