@@ -756,7 +756,7 @@ def _phase_cover(sorted_ph: np.ndarray, half_width: float) -> float:
 def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine, *,
                       phase_fn=None, phase_window_rad: float = 0.05,
                       max_phase_cover: float = 0.1, threshold: float = 7.0,
-                      phase_threshold: float = 5.5):
+                      phase_threshold: float = 5.5, mic_band_hz=(20.0, 20_000.0)):
     """The matched-filter pass of :func:`analyse_trace`: weak impacts join the clicks.
 
     Skipped when the first pass cannot have missed an impact: when the amplitude
@@ -793,7 +793,8 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
                      weak_amplitude_rel * float(np.median(amp1[ok1])), a_lim)
             return clicks
     _, _, _, fit = refine_impact_times(get, trace.n_samples, fs, t_imp, band_hz=on.band_hz,
-                                       params=on.params, engine=engine, detect_template=True)
+                                       params=on.params, engine=engine, detect_template=True,
+                                       mic_band_hz=mic_band_hz)
     if "detect_template" not in fit:
         return clicks
     # weak candidates again, in the band of the impacts' own spectrum (narrower than the
@@ -851,7 +852,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   centroid_ratio: float = 1.6, min_amplitude_rel: float = 0.15,
                   engine: str = "auto", progress: bool = False,
                   chunk_samples: int = 1 << 20, second_pass: bool = True,
-                  weak_amplitude_rel: float = 0.3) -> FlightTimeResult:
+                  weak_amplitude_rel: float = 0.3,
+                  mic_band_hz: tuple[float, float] = (20.0, 20_000.0)) -> FlightTimeResult:
     """Impacts, drive phases, ``T_fl`` and branches of one microphone trace.
 
     Parameters
@@ -889,6 +891,9 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         A weak impact's matched-filter amplitude must reach this fraction of the
         median first-pass impact's (default 0.3: landings of one state differ by
         well under 3x; weak mid-flight bead-bead clicks stay below).
+    mic_band_hz : (low, high)
+        The microphone's band-pass corners (Hz, data sheet), for the strike-time
+        model of :func:`template_impact_time`.
 
     Returns
     -------
@@ -920,6 +925,10 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     branch_tol_s = check_finite("branch_tol_s", branch_tol_s, lo=0, lo_open=True, unit="s")
     check_finite("centroid_ratio", centroid_ratio, lo=1)
     check_finite("min_amplitude_rel", min_amplitude_rel, lo=0, hi=1)
+    check_finite("weak_amplitude_rel", weak_amplitude_rel, lo=0, hi=1)
+    if not (len(mic_band_hz) == 2 and 0 < mic_band_hz[0] < mic_band_hz[1] < 0.5 * 16 * trace.sample_rate_hz):
+        raise ParameterError(f"mic_band_hz: expected (low, high) with 0 < low < high (Hz), got "
+                             f"{mic_band_hz!r}")
     if phase == "reference" and drive_channel is None:
         raise ParameterError("phase='reference' needs a drive_channel")
     if phase == "inelastic-fit" and (frequency_hz is None or gamma is None or gamma <= 1):
@@ -942,7 +951,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             phase_fn = lambda tt: (2 * np.pi * (frequency_hz + ref_phase[1]) * tt
                                    + ref_phase[0]) % (2 * np.pi)
         clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine,
-                                   phase_fn=phase_fn)
+                                   phase_fn=phase_fn, mic_band_hz=mic_band_hz)
         kind = clicks["kind"].to_numpy()
     plate_idx = np.flatnonzero(kind == "plate")
     first_plate = plate_idx[group_impacts(clicks["t_s"].to_numpy()[plate_idx], gap_s)]
@@ -965,7 +974,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     if refine and t_imp.size >= 3:
         t_imp, _, template_onset, _fit = refine_impact_times(get, trace.n_samples, fs, t_imp,
                                                              band_hz=on.band_hz,
-                                                             params=on.params, engine=engine)
+                                                             params=on.params, engine=engine,
+                                                             mic_band_hz=mic_band_hz)
     n_clicks = np.bincount(owner[owner >= 0], minlength=t_imp.size) if t_imp.size else np.zeros(0, int)
     impacts = pd.DataFrame({
         "t_s": t_imp,

@@ -28,8 +28,10 @@ def test_impacts_at_20db(result, period2_trace):
     assert missed == 0 and false == 0
     # impact-to-impact timing (what T_fl sees): jitter about the common offset
     assert np.std(err) < 10e-6
-    # the common offset (contact ramp + microphone group delay) stays below one sample
-    assert abs(np.median(err)) < 20e-6
+    # the impact time is the collision instant: the strike-time model compensates the
+    # contact's rise and the microphone's group delay (~11 us), leaving no common offset
+    assert abs(np.median(err)) < 5e-6
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
 
 
 def test_flight_times_and_branches(result, period2_trace):
@@ -140,3 +142,15 @@ def test_phase_helpers():
     # windows of +-0.05 about 3 phases, two of them overlapping across 2 pi
     gap = 0.01 + 2 * np.pi - 6.27
     assert _phase_cover(ph, 0.05) == pytest.approx((0.2 + gap) / (2 * np.pi))
+
+
+def test_strike_time_follows_the_microphone_model(run_dir, result, period2_trace):
+    """The absolute timing comes from the model of the recording chain: a microphone
+    assumed to cut at 10 kHz instead of 20 kHz (about twice the group delay) moves every
+    impact earlier by the difference, ~9 us; T_fl does not change."""
+    r = analyse_run(run_dir, mic_band_hz=(20.0, 10_000.0))
+    d = r.impacts["t_s"].to_numpy() - result.impacts["t_s"].to_numpy()
+    assert np.all(d < -5e-6) and np.all(d > -15e-6)
+    np.testing.assert_allclose(r.flight_times_s, result.flight_times_s, atol=1e-9)
+    with pytest.raises(ParameterError, match="mic_band_hz: expected"):
+        analyse_run(run_dir, mic_band_hz=(20.0, 10.0))
