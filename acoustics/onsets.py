@@ -2,26 +2,30 @@
 
 The method, in three steps per click:
 
-1. **Condition and detect.**  A zero-phase Butterworth high-pass (default 1 kHz)
-   removes the DC offset and the shaker's hum at f and its harmonics.  With
-   ``P_f[n]`` and ``P_b[n]`` the mean power in the ``window_s`` after and before
-   sample n, the jump statistic ``S = (P_f - ratio * P_b) / sigma_S`` is large only
-   where a click *starts*: the decay of an earlier click's ringing makes
-   ``P_f < P_b`` (hence robust to ringing), stationary noise makes ``S`` zero-mean.
-   ``sigma_S`` is the spread of S over the block (median absolute deviation, so
-   robust to the clicks themselves).  Each run of ``S > threshold`` gives one
-   candidate at its maximum.
-2. **Coarse pick.**  Maeda's AIC picker on the high-passed signal around the
-   candidate gives the onset to the sample.
-3. **Sub-sample fit.**  On the *raw* samples (no filter, so no filter delay or
-   pre-ringing), a least-squares hinge model -- a quadratic baseline (DC offset
-   and hum) plus, from the onset ``t0`` on, a polynomial rise ``c1 (t-t0) + c2
-   (t-t0)^2`` -- is fitted for ``t0`` on a grid of 1/20 sample around the pick,
-   and the minimum of the residual is refined by a parabola.  Clipped samples
-   (at the rails) get zero weight.
+1. **Condition and detect.**  A causal Butterworth band-pass over the band where
+   clicks add power (:func:`detection_band`, learned from the first 2 s: hum lines
+   and DC get no weight), started in steady state, removes the DC offset and the
+   shaker's hum.  With ``P_f[n]`` and ``P_b[n]`` the mean power in the
+   ``window_s`` after and before sample n, the jump statistic
+   ``S = (P_f - ratio * P_b)`` is large only where a click *starts*: the decay of
+   an earlier click's ringing makes ``P_f < P_b`` (hence robust to ringing),
+   stationary noise makes it small.  Its location and spread (median absolute
+   deviation, robust to the clicks) come from the training stretch.  Each run of
+   ``S`` above ``threshold`` spreads gives one candidate at its maximum; runs above
+   ``weak_threshold`` are kept as weak candidates for the matched-filter pass of
+   :func:`acoustics.analyse_trace`.  One numba sweep does all of this.
+2. **Coarse pick.**  Maeda's AIC picker on the prediction error of an AR model of
+   the preceding ringing, around the candidate, refined by a parabola through the
+   AIC minimum (``subsample='aic'``).
+3. **Sub-sample fit** (``subsample='hinge'``, the default of
+   :func:`detect_onsets`).  On the *raw* samples minus the AR forecast of earlier
+   ringing, a least-squares hinge model -- a quadratic baseline plus, from the
+   onset ``t0`` on, a polynomial rise -- is fitted for ``t0`` on a grid of 1/20
+   sample around the pick, and the minimum of the residual is refined by a
+   parabola.  Clipped samples (at the rails) get zero weight.
 
 The result is a :class:`Onsets` table; :mod:`acoustics.flight_times` tells plate
-impacts from bead-bead clicks.
+impacts from bead-bead clicks and re-times the impacts against their template.
 """
 from __future__ import annotations
 
@@ -186,14 +190,6 @@ def _empty_table() -> pd.DataFrame:
 
 
 _SOS: dict = {}
-
-
-def _sos_cache(fs, fc):
-    key = (float(fs), float(fc))
-    if key not in _SOS:
-        from scipy.signal import butter
-        _SOS[key] = butter(2, fc, btype="highpass", fs=fs, output="sos")
-    return _SOS[key]
 
 
 def _clip_mask(x: np.ndarray, full_scale: float | None, bits: int | None) -> np.ndarray:
