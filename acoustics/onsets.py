@@ -473,7 +473,7 @@ def detect_candidates(get, n_samples: int, sample_rate_hz: float, band_hz, *, wi
 def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None,
                   full_scale: float | None = None, bits: int | None = None,
                   chunk_samples: int = 1 << 20, engine: str = "auto",
-                  subsample: str = "hinge", progress: bool = False) -> Onsets:
+                  subsample: str = "hinge", workers: int = 2, progress: bool = False) -> Onsets:
     """Detect click onsets in a trace (an array, or a :class:`~acoustics.traces.TraceReader`).
 
     Parameters
@@ -494,6 +494,9 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     subsample : {'hinge', 'aic'}
         Sub-sample onset of each click: the hinge fit on the raw samples (default),
         or the parabola through the AIC minimum (about 3x cheaper, a few us worse).
+    workers : int
+        Threads analysing blocks at once (a trace shorter than a chunk is split in
+        that many blocks when it holds at least 2**17 samples per block).
     progress : bool
         Show a tqdm progress bar (seconds of audio).
 
@@ -540,6 +543,8 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         p = (params or OnsetParams()).validated(fs)
         n = arr.size
         get = lambda a, b: arr[a:b]
+    if not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ParameterError(f"workers: expected an integer >= 1, got {workers!r}")
     if not isinstance(chunk_samples, (int, np.integer)) or chunk_samples < 1024:
         raise ParameterError(f"chunk_samples: expected an integer >= 1024, got {chunk_samples!r}")
     margin = int(max(0.02 * fs, 8 * p.window_s * fs, 4 * p.pre_s * fs)) + 8
@@ -552,15 +557,44 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         from tqdm import tqdm
         bar = tqdm(total=n / fs, unit="s", unit_scale=False, desc="onsets", leave=False,
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s audio [{elapsed}<{remaining}]")
+    # the blocks: chunks of chunk_samples, and a trace that fits one chunk split in
+    # ``workers`` pieces; blocks are read here and analysed by a pool of threads (the
+    # kernels release the GIL), at most ``workers`` blocks in memory at a time
+    step = chunk_samples
+    if workers > 1 and n <= chunk_samples and n >= workers * (1 << 17):
+        step = -(-n // workers)
+    starts = list(range(0, n, step))
+
+    def work(start):
+        a = max(0, start - margin)
+        b = min(n, start + step + margin)
+        return start, a, detect_onsets_block(get(a, b), fs, params=p,
+                                             own=(start - a, min(n, start + step) - a),
+                                             full_scale=full_scale, bits=bits, engine=engine,
+                                             band_hz=band, stat_scale=scale,
+                                             subsample=subsample)
+
+    def blocks():
+        if workers <= 1 or len(starts) == 1:
+            for st in starts:
+                yield work(st)
+            return
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(workers) as ex:
+            for i in range(0, len(starts), workers):
+                # read in this thread (the block cache is not shared between threads)
+                group = [(st, max(0, st - margin), get(max(0, st - margin),
+                                                       min(n, st + step + margin)).copy())
+                         for st in starts[i:i + workers]]
+                futs = [ex.submit(detect_onsets_block, x_, fs, params=p,
+                                  own=(st - a, min(n, st + step) - a), full_scale=full_scale,
+                                  bits=bits, engine=engine, band_hz=band, stat_scale=scale,
+                                  subsample=subsample) for st, a, x_ in group]
+                for (st, a, _), f in zip(group, futs):
+                    yield st, a, f.result()
+
     try:
-        for start in range(0, n, chunk_samples):
-            a = max(0, start - margin)
-            b = min(n, start + chunk_samples + margin)
-            block = get(a, b)
-            tab, nr, wk = detect_onsets_block(block, fs, params=p, own=(start - a, min(n, start + chunk_samples) - a),
-                                          full_scale=full_scale, bits=bits, engine=engine,
-                                          band_hz=band, stat_scale=scale,
-                                          subsample=subsample)
+        for start, a, (tab, nr, wk) in blocks():
             weak.append(wk + a)
             if len(tab):
                 tab["t_s"] += a / fs
@@ -569,7 +603,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
             if np.isfinite(nr):
                 noises.append(nr)
             if bar is not None:
-                bar.update((min(n, start + chunk_samples) - start) / fs)
+                bar.update((min(n, start + step) - start) / fs)
     finally:
         if bar is not None:
             bar.close()
