@@ -1,7 +1,8 @@
 """Forward model: the microphone trace of a simulated run, with its ground truth.
 
 A run's collisions come in as three plain arrays (the simulation's opt-in
-collision log, or :func:`block_collisions` below):
+collision log -- ``fitting.sim_audio`` couples the two, this package never imports
+``sim`` -- or :func:`block_collisions` below):
 
 ``t_s`` (K,)
     collision times (s), in the time base where the plate is at
@@ -18,7 +19,9 @@ collision, the beads'/tube's higher, shorter modes for a bead-bead click, plus a
 weak coupling into the plate) with a Hertzian half-sine contact force whose
 amplitude grows as ``v**1.2`` and whose duration shrinks as ``v**-0.2``, centred on
 the collision time (an event-driven simulation's instantaneous collision stands
-for the whole, symmetric contact; its instant is the contact's middle); the
+for the whole, symmetric contact; its instant is the contact's middle) --
+collisions at the same instant (a cluster's cascade: hundreds per landing of an
+aluminium block) sum their ringing into one click per kind; the
 shaker's hum at f and its harmonics; a microphone band-pass (2nd-order
 Butterworth, causal, at 4x the scope rate); the scope's instantaneous sampling,
 input noise, DC offset and 8-bit quantisation; optional clipping; an optional
@@ -207,7 +210,10 @@ class SyntheticTrace:
     t0_s : float
         Time of sample 0 in the collision log's time base (s).
     truth : DataFrame
-        One row per collision: ``t_s``, ``pair``, ``v_rel_m_s``, ``t_onset_s``
+        One row per click -- collisions of one kind (plate / bead-bead) at the same
+        instant, as an LRV/ICW cluster cascade logs them, ring together and are
+        merged (``collisions`` counts them, ``v_max_m_s`` is their largest approach
+        speed; ``pair`` and ``v_rel_m_s`` are the first one's): ``t_s``, ``t_onset_s``
         (the collision instant -- the middle of its contact -- at the microphone:
         ``t_s`` plus the acoustic delay; what :mod:`acoustics` estimates as an
         impact time), ``kind`` (``plate``/``bead``),
@@ -353,6 +359,18 @@ def _mode_response_py(tau_s: np.ndarray, f_hz: float, decay_s: float, tc_s: floa
     return np.where(tau_s > 0, r, 0.0)
 
 
+def _same_instant_groups(t: np.ndarray, is_plate: np.ndarray, tol_s: float = 1e-9):
+    """Collisions at one instant (within ``tol_s``) and of one kind form one click.
+
+    Returns the index of each group's first collision (time order) and each
+    collision's group.
+    """
+    instant = np.concatenate(([0], np.cumsum(np.diff(t) > tol_s)))
+    key = 2 * instant + (~is_plate).astype(np.int64)
+    _, first_sorted, g_of = np.unique(key, return_index=True, return_inverse=True)
+    return first_sorted, g_of.ravel()
+
+
 def synthesize_trace(t_s, pair, v_rel_m_s, *, frequency_hz: float, amplitude_mm: float,
                      sample_rate_hz: float = 50_000.0, snr_db: float = 30.0,
                      t_start_s: float | None = None, duration_s: float | None = None,
@@ -467,16 +485,31 @@ def synthesize_trace(t_s, pair, v_rel_m_s, *, frequency_hz: float, amplitude_mm:
     rel = np.where(v > 0, v / v_ref_m_s, 0.0)
     amps = plate_peak_v * rel ** velocity_exponent * np.where(is_plate, 1.0, bead_gain)
     tcs = contact_time_s * np.where(rel > 0, rel, 1.0) ** -0.2
+    # collisions at the same instant (an LRV/ICW cascade resolves a whole cluster at once)
+    # ring together: one click per instant and kind, its mode weights the sum of theirs,
+    # its contact time their amplitude-weighted mean
+    g_first, g_of = _same_instant_groups(t, is_plate)
+    g_w = np.zeros((g_first.size, weights.shape[1]))
+    np.add.at(g_w, g_of, weights * amps[:, None])
+    g_a = np.bincount(g_of, weights=amps, minlength=g_first.size)
+    g_tc = np.bincount(g_of, weights=amps * tcs, minlength=g_first.size)
+    g_n = np.bincount(g_of, minlength=g_first.size)
+    g_tc = np.where(g_a > 0, g_tc / np.where(g_a > 0, g_a, 1.0),
+                    np.bincount(g_of, weights=tcs, minlength=g_first.size) / g_n)
+    g_vmax = np.zeros(g_first.size)
+    np.maximum.at(g_vmax, g_of, v)
     from acoustics._kernels import _render_clicks
-    _render_clicks(float(t_start_s), 1.0 / fs_hi, t_on, amps, tcs, mode_f, mode_d, weights,
-                   8.0, clean_hi)
+    _render_clicks(float(t_start_s), 1.0 / fs_hi, t_on[g_first], np.ones(g_first.size), g_tc,
+                   mode_f, mode_d, g_w, 8.0, clean_hi)
     # hum (at the microphone: acoustic and pick-up), then the microphone band-pass
     from scipy.signal import butter, sosfilt
     sos = butter(2, [lo_hz, hi_hz], btype="bandpass", fs=fs_hi, output="sos")
     clean = sosfilt(sos, clean_hi)[::oversample]
     # median plate-impact peak of the clean signal (for SNR and hum scales)
+    t, p, v, t_on, kind = t[g_first], p[g_first], v[g_first], t_on[g_first], kind[g_first]
     truth = pd.DataFrame({"t_s": t, "pair": p.astype(np.int64), "v_rel_m_s": v,
-                          "t_onset_s": t_on, "kind": kind})
+                          "t_onset_s": t_on, "kind": kind, "collisions": g_n.astype(np.int64),
+                          "v_max_m_s": g_vmax})
     idx0 = np.round((t_on - t_start_s) * fs).astype(np.int64)
     w1 = int(1e-3 * fs)
     peak = np.array([np.max(np.abs(clean[max(i, 0):max(i, 0) + w1])) if 0 <= i < n else np.nan
@@ -550,25 +583,46 @@ DEMO = dict(frequency_hz=25.0, gamma=4.1, duration_s=8.0, snr_db=20.0, seed=2026
 """Parameters of the shipped demo run ``data/demo/aluminium_mic`` (period 2 at Gamma 4.1)."""
 
 
-def make_demo_run(folder: str | Path, **overrides) -> SyntheticTrace:
+def make_demo_run(folder: str | Path, *, log: CollisionLog | None = None,
+                  t_start_s: float = 0.0, **overrides) -> SyntheticTrace:
     """Write the demo run folder (deterministic for given parameters; see :data:`DEMO`).
 
-    An aluminium column (N = 10, eps ~ 0.6, modelled as a completely inelastic block
-    with hand-made chatter cascades, :func:`block_collisions`) at f = 25 Hz,
-    Gamma = 4.1 -- a period-2 state, T_fl alternating between about 0.80/f and
-    1.20/f -- recorded at 50 kHz, 8 bits, SNR 20 dB, with a drive-reference channel.
+    Parameters
+    ----------
+    folder : path
+    log : CollisionLog, optional
+        The run's collisions, e.g. an event-driven simulation's log
+        (``fitting.sim_audio.make_simulated_demo_run`` passes one: this package never
+        imports ``sim``); its ``frequency_hz`` and ``amplitude_mm`` override
+        :data:`DEMO`'s.  Default: an aluminium column (N = 10) modelled as a
+        completely inelastic block with hand-made chatter cascades
+        (:func:`block_collisions`).
+    t_start_s : float
+        Start of the recorded window in the log's time base (s); the window lasts
+        ``duration_s``.
+    **overrides
+        Keys of :data:`DEMO`.
+
+    At f = 25 Hz, Gamma = 4.1 the state is period 2 (T_fl alternating between about
+    0.80/f and 1.20/f), recorded at 50 kHz, 8 bits, SNR 20 dB, with a drive-reference
+    channel.
     """
     p = dict(DEMO)
     p.update(overrides)
     rng = np.random.default_rng(p["seed"])
-    f = p["frequency_hz"]
-    a_mm = p["gamma"] * G_M_S2 / (2 * math.pi * f) ** 2 * 1e3
-    log = block_collisions(f, a_mm, p["duration_s"], n_beads=p["n_beads"],
-                           drive_phase_rad=p["drive_phase_rad"],
-                           inflight_clicks=p["inflight_clicks"], rng=rng)
+    if log is None:
+        f = p["frequency_hz"]
+        a_mm = p["gamma"] * G_M_S2 / (2 * math.pi * f) ** 2 * 1e3
+        log = block_collisions(f, a_mm, p["duration_s"], n_beads=p["n_beads"],
+                               drive_phase_rad=p["drive_phase_rad"],
+                               inflight_clicks=p["inflight_clicks"], rng=rng)
+    else:
+        f, a_mm = log.frequency_hz, log.amplitude_mm
+        p.update(frequency_hz=f, gamma=log.gamma, inflight_clicks=None)
     tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f, amplitude_mm=a_mm,
-                          snr_db=p["snr_db"], t_start_s=0.0, duration_s=p["duration_s"],
-                          drive_phase_rad=p["drive_phase_rad"], rng=rng)
+                          snr_db=p["snr_db"], t_start_s=float(t_start_s),
+                          duration_s=p["duration_s"], drive_phase_rad=p["drive_phase_rad"],
+                          rng=rng)
     tr.params["demo"] = p
     tr.write_run(folder, beads=p["n_beads"])
     return tr

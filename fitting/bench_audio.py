@@ -1,7 +1,9 @@
 """``beadcol bench audio``: the microphone analyser against ground truth and librosa.
 
-For each SNR, one synthetic period-2 run (the demo's parameters: aluminium block,
-f = 25 Hz, Gamma = 4.1, 50 kHz, 8 bit, hum, DC offset, drive channel) is written as
+For each SNR, one synthetic period-2 run (the demo's parameters: the event-driven
+simulation of an aluminium column, N = 10, eps = 0.6, f = 25 Hz, Gamma = 4.1, its
+collision log after the transient rendered by :func:`acoustics.synthesize_trace`
+at 50 kHz, 8 bit, hum, DC offset, drive channel) is written as
 a run folder and analysed by :func:`acoustics.analyse_run`; the same microphone
 samples go to ``librosa.onset.onset_detect`` (spectral-flux onsets, backtracked,
 hop 32 samples = 0.64 ms), whose onsets are grouped by the same chatter rule
@@ -91,7 +93,7 @@ def _librosa_impacts(x, fs, gap_s):
 
 def run(args) -> int:
     import acoustics
-    from acoustics.synthetic import DEMO, block_collisions, synthesize_trace
+    from acoustics.synthetic import synthesize_trace
     from common.errors import ParameterError
     from common.runfolder import G_M_S2
     acoustics.quiet()
@@ -104,15 +106,20 @@ def run(args) -> int:
         except ImportError:
             raise ParameterError("librosa is not installed: pip install -e '.[bench]' "
                                  "(or pass --no-librosa)") from None
-    f = DEMO["frequency_hz"]
-    a_mm = DEMO["gamma"] * G_M_S2 / (2 * math.pi * f) ** 2 * 1e3
+    from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    f = DEMO_SIM["frequency_hz"]
+    run_sim = simulate_collisions(DEMO_SIM["gamma"], frequency_hz=f, duration_s=args.duration_s,
+                                  beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
+                                  eps_plate=DEMO_SIM["eps_plate"],
+                                  diameter_m=DEMO_SIM["diameter_m"],
+                                  transient_periods=DEMO_SIM["transient_periods"],
+                                  seed=DEMO_SIM["sim_seed"])
+    log = run_sim.log
     rng = np.random.default_rng(args.seed)
-    log = block_collisions(f, a_mm, args.duration_s, inflight_clicks=DEMO["inflight_clicks"],
-                           drive_phase_rad=DEMO["drive_phase_rad"], rng=rng)
-    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f, amplitude_mm=a_mm,
-                            sample_rate_hz=args.sample_rate_hz, snr_db=20.0, t_start_s=0.0,
-                            duration_s=args.duration_s, drive_phase_rad=DEMO["drive_phase_rad"],
-                            rng=rng)
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=args.sample_rate_hz,
+                            snr_db=20.0, t_start_s=run_sim.t_start_s,
+                            duration_s=args.duration_s, drive_phase_rad=0.0, rng=rng)
     truth_on = base.impact_onsets_s
     truth_tfl = base.flight_times_s
     gap = 0.1 / f
@@ -147,14 +154,14 @@ def run(args) -> int:
                "processor": platform.processor() or platform.machine(),
                "python": platform.python_version()}
     out = {"duration_s": args.duration_s, "sample_rate_hz": args.sample_rate_hz,
-           "gamma": DEMO["gamma"], "frequency_hz": f, "true_branches_s": base.branches_s().tolist(),
+           "gamma": DEMO_SIM["gamma"], "frequency_hz": f, "true_branches_s": base.branches_s().tolist(),
            "machine": machine, "cases": cases}
     if args.json:
         from fitting.cli import emit_json
         emit_json(out)
         return 0
     print(f"beadcol bench audio: {args.duration_s:g} s traces at {args.sample_rate_hz:g} Hz, "
-          f"8 bit, period-2 run (Gamma {DEMO['gamma']}, f {f:g} Hz, {truth_on.size} impacts); "
+          f"8 bit, period-2 run (Gamma {DEMO_SIM['gamma']}, f {f:g} Hz, {truth_on.size} impacts); "
           f"{machine['cpus']} CPUs ({machine['processor']}), medians of {args.repeats} runs")
     hdr = (f"{'SNR dB':>6} | {'method':<8} | {'RMS us':>7} {'offset':>7} {'jitter':>7} "
            f"{'T_fl RMS':>8} | {'missed':>6} {'false':>5} | {'x realtime':>10}")

@@ -1,0 +1,132 @@
+"""Coupling of the simulation to the acoustic forward model (sim -> acoustics).
+
+:mod:`acoustics` never imports :mod:`sim`: its forward model
+(:func:`acoustics.synthesize_trace`) takes a run's collisions as plain arrays.
+This module runs the event-driven simulation and hands its collision log over,
+windowed to the recorded interval, together with the simulation's own plate
+impacts and flight times (grouped by :func:`common.impacts.group_impacts`, the
+rule the analyser uses), so that a rendered trace can be checked against the
+simulation's ``T_fl``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from acoustics.synthetic import CollisionLog
+from common.errors import ParameterError, check_finite
+
+
+@dataclass(frozen=True)
+class SimulatedRun:
+    """A simulated run, windowed to the recording.
+
+    Attributes
+    ----------
+    log : CollisionLog
+        Collisions in ``[t_start_s, t_start_s + duration_s)`` (sim time base: plate at
+        ``z_p = A sin(2 pi f t)``, drive phase 0); ``landing_times_s`` the sim's impact
+        times in the window.
+    t_start_s, duration_s : float
+        The recorded window (s, sim time).
+    impact_times_s : ndarray, shape (K,)
+        The simulation's impacts (first collision of each group) in the window (s).
+    flight_times_s : ndarray, shape (K-1,)
+        ``T_fl`` between them (s).
+    gamma : float
+    result : sim.SimResult
+        The full result (collisions from t = 0).
+    """
+
+    log: CollisionLog
+    t_start_s: float
+    duration_s: float
+    impact_times_s: np.ndarray
+    flight_times_s: np.ndarray
+    gamma: float
+    result: object
+
+
+def simulate_collisions(gamma: float, *, frequency_hz: float = 25.0, duration_s: float = 8.0,
+                        beads: int = 10, eps: float = 0.6, eps_plate: float = 1.0,
+                        diameter_m: float = 3e-3, transient_periods: int = 20,
+                        seed: int = 1) -> SimulatedRun:
+    """Simulate a column and return its collision log over a recording window.
+
+    The window starts after ``transient_periods`` drive periods and lasts
+    ``duration_s``; the simulation runs 2 periods past its end so that the last
+    impact's chatter is complete.
+
+    Parameters
+    ----------
+    gamma : float
+        Normalised acceleration ``A omega**2 / g``.
+    frequency_hz, duration_s : float
+        Drive frequency (Hz) and recorded duration (s).
+    beads, eps, eps_plate, diameter_m
+        The column (aluminium: ``eps ~ 0.6``).
+    transient_periods : int
+        Periods simulated before the window (left out).
+    seed : int
+
+    Returns
+    -------
+    SimulatedRun
+    """
+    from sim import Observables, SimParams, simulate
+    f = check_finite("frequency_hz", frequency_hz, lo=0, lo_open=True, unit="Hz")
+    dur = check_finite("duration_s", duration_s, lo=0, lo_open=True, unit="s")
+    if not isinstance(transient_periods, (int, np.integer)) or transient_periods < 0:
+        raise ParameterError(f"transient_periods: expected an integer >= 0, got "
+                             f"{transient_periods!r}")
+    p = SimParams.from_gamma(gamma, frequency_hz=f, beads=beads, eps=eps, eps_plate=eps_plate,
+                             diameter_m=diameter_m)
+    t0 = transient_periods / f
+    periods = int(math.ceil(dur * f)) + 2
+    r = simulate(p, periods=transient_periods + periods, transient_periods=transient_periods,
+                 seed=seed, observables=Observables(collisions=True, flight_times=True))
+    c = r.collisions
+    t = c["t_s"].to_numpy()
+    keep = (t >= t0) & (t < t0 + dur)
+    imp = r.impacts
+    ti = imp.loc[imp["impact"].to_numpy(), "t_s"].to_numpy()
+    ti = ti[(ti >= t0) & (ti < t0 + dur)]
+    log = CollisionLog(t_s=t[keep], pair=c["pair"].to_numpy().astype(np.int64)[keep],
+                       v_rel_m_s=c["v_rel_m_s"].to_numpy()[keep], frequency_hz=f,
+                       amplitude_mm=p.amplitude_m * 1e3, landing_times_s=ti)
+    return SimulatedRun(log=log, t_start_s=t0, duration_s=dur, impact_times_s=ti,
+                        flight_times_s=np.diff(ti), gamma=p.gamma, result=r)
+
+
+DEMO_SIM = dict(gamma=4.1, frequency_hz=25.0, duration_s=8.0, beads=10, eps=0.6, eps_plate=1.0,
+                diameter_m=3e-3, transient_periods=20, sim_seed=1, snr_db=20.0, seed=20261214)
+"""The shipped demo ``data/demo/aluminium_mic``: an aluminium column (N = 10, eps = 0.6)
+at f = 25 Hz, Gamma = 4.1 (period 2), simulated, 8 s recorded after 20 periods."""
+
+
+def make_simulated_demo_run(folder, **overrides):
+    """Simulate the demo column and write its run folder (see :data:`DEMO_SIM`).
+
+    The event-driven simulation's collision log (after the transient) is rendered by
+    :func:`acoustics.synthetic.make_demo_run` (drive phase 0: the simulation's plate
+    is ``A sin(2 pi f t)``).  Returns ``(SyntheticTrace, SimulatedRun)``.
+    """
+    from acoustics.synthetic import make_demo_run
+    p = dict(DEMO_SIM)
+    unknown = set(overrides) - set(p)
+    if unknown:
+        raise ParameterError(f"make_simulated_demo_run: unknown keys {sorted(unknown)}; "
+                             f"expected some of {sorted(p)}")
+    p.update(overrides)
+    run = simulate_collisions(p["gamma"], frequency_hz=p["frequency_hz"],
+                              duration_s=p["duration_s"], beads=p["beads"], eps=p["eps"],
+                              eps_plate=p["eps_plate"], diameter_m=p["diameter_m"],
+                              transient_periods=p["transient_periods"], seed=p["sim_seed"])
+    tr = make_demo_run(folder, log=run.log, t_start_s=run.t_start_s, duration_s=p["duration_s"],
+                       snr_db=p["snr_db"], seed=p["seed"], n_beads=p["beads"],
+                       drive_phase_rad=0.0)
+    tr.params["demo"].update(sim={k: p[k] for k in ("eps", "eps_plate", "diameter_m",
+                                                    "transient_periods", "sim_seed")})
+    return tr, run
