@@ -6,8 +6,10 @@ Scale
     closer, so the distribution of centre-to-centre distances of neighbours
     starts at ``d``.  :func:`scale_from_distances` fits its lower edge by maximum
     likelihood with a mixture of a contact peak (beads touching: ``N(d, s)``) and
-    a flat continuum above ``d`` (beads apart) smeared by the same localisation
-    noise ``s``, on the lowest few per cent of the distances.
+    a continuum above ``d`` (beads apart: flat, or linear in the distance when
+    that fits significantly better, as the gaps of a fluidised column, whose
+    density rises above the edge, need) smeared by the same localisation noise ``s``,
+    on the lowest quarter of the distances.
 
 Zero
     With a fiducial (a mark fixed on the vibrating cell ``fiducial_offset_mm``
@@ -99,7 +101,7 @@ class Calibration:
 
 
 def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int = 30,
-                         _refine: bool = True) -> ScaleFit:
+                         noise_px_max: float | None = None, _refine: bool = True) -> ScaleFit:
     """The bead diameter in px: the lower edge of the neighbour-distance distribution.
 
     Parameters
@@ -110,6 +112,10 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
         Fraction of the smallest distances the edge is fitted on.
     min_count : int
         Fewest distances in that fraction for a fit.
+    noise_px_max : float, optional
+        Upper bound of the smearing ``s`` (px): the localisation noise of a
+        distance.  Without it a wide "contact peak" can absorb a continuum whose
+        density rises above the edge (a fluidised column) and the edge reads high.
 
     Returns
     -------
@@ -145,54 +151,83 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
     nbins = int(np.clip(m // 8, 10, 60))
     edges = np.linspace(lo, upper, nbins + 1)
     counts = np.histogram(lowest, edges)[0].astype(float)
-    e = edges[:, None]
 
-    def probs(d, sg):
-        """Bin probabilities of the peak and of the continuum, shapes (nbins, k)."""
+    def probs(d, sg, slope):
+        """Bin probabilities of the peak and of the continuum (broadcast over d, sg, slope).
+
+        The continuum's density above ``d`` is ``1 + slope (x - d)`` (flat at slope 0;
+        a fluidised column's gaps make it rise or fall), smeared by ``N(0, sg)``.
+        """
+        e = edges.reshape((-1,) + (1,) * max(np.ndim(sg), np.ndim(slope), 1))
         z = (e - d) / sg
         cdf = norm.cdf(z)
+        pdf = norm.pdf(z)
         pk = np.diff(cdf, axis=0) / np.maximum(cdf[-1] - cdf[0], 1e-300)
-        prim = sg * (z * cdf + norm.pdf(z))
-        ct = np.diff(prim, axis=0) / np.maximum(prim[-1] - prim[0], 1e-300)
+        step = sg * (z * cdf + pdf)  # integral of the smeared step
+        ramp = sg * sg * (0.5 * (z * z + 1) * cdf + 0.5 * z * pdf)  # ... of the smeared ramp
+        prim = step + slope * ramp
+        ct = np.maximum(np.diff(prim, axis=0), 0.0)
+        ct = ct / np.maximum(ct.sum(axis=0), 1e-300)
         return pk, ct
 
-    def nll(par):
-        d, ls, logit = par
+    def nll(par, free_slope=True):
+        d, ls, logit, sl = par if free_slope else (*par, 0.0)
         sg = math.exp(ls)
         w = 1.0 / (1.0 + math.exp(-logit))
-        if not (lo - span < d < upper + span) or not (1e-5 * span < sg < 2 * span):
+        slope = sl / span
+        if not (lo - span < d < upper + span) or not (1e-5 * span < sg < s_max) \
+                or not -1.0 <= sl * (upper - d) / span <= 1e3:
             return 1e30
-        pk, ct = probs(d, np.array([sg]))
+        pk, ct = probs(d, sg, slope)
         pr = w * pk[:, 0] + (1 - w) * ct[:, 0]
         return -float(np.sum(counts * np.log(np.maximum(pr, 1e-300))))
 
-    s_grid = np.exp(np.linspace(math.log(span / 500), math.log(span), 24))
-    w_grid = np.linspace(0.0, 1.0, 21)
-    best_val, best_par = np.inf, None
-    for dg in np.linspace(lo - 0.2 * span, upper + 0.2 * span, 141):
-        pk, ct = probs(dg, s_grid[None, :])
-        pr = w_grid[:, None, None] * pk[None] + (1 - w_grid[:, None, None]) * ct[None]
-        ll = np.sum(counts[None, :, None] * np.log(np.maximum(pr, 1e-300)), axis=1)
-        i, j = np.unravel_index(np.argmax(ll), ll.shape)
-        if -ll[i, j] < best_val:
-            wi = float(np.clip(w_grid[i], 1e-3, 1 - 1e-3))
-            best_val, best_par = -ll[i, j], [dg, math.log(s_grid[j]), math.log(wi / (1 - wi))]
-    best = minimize(nll, best_par, method="Nelder-Mead",
-                    options={"xatol": 1e-7, "fatol": 1e-9, "maxiter": 4000})
-    if not best.fun <= best_val:
-        best.x, best.fun = np.asarray(best_par), best_val
-    d, ls, logit = best.x
+    s_max = 2 * span if noise_px_max is None else min(2 * span, float(noise_px_max))
+    s_grid = np.exp(np.linspace(math.log(min(span, s_max) / 300), math.log(min(span, s_max)), 12))
+    w_grid = np.linspace(0.0, 1.0, 11)
+
+    def fit(free_slope):
+        sl_grid = np.array([-0.9, -0.5, 0.0, 1.0, 3.0, 10.0, 30.0]) if free_slope else \
+            np.zeros(1)  # slope * span
+        best_val, best_par = np.inf, None
+        sg_b, sl_b = s_grid[:, None], sl_grid[None, :] / span
+        for dg in np.linspace(lo - 0.2 * span, upper + 0.2 * span, 61):
+            pk, ct = probs(dg, sg_b, sl_b)
+            pk = np.broadcast_to(pk, ct.shape)
+            pr = w_grid[:, None, None, None] * pk[None] + (1 - w_grid[:, None, None, None]) * ct[None]
+            ll = np.sum(counts[None, :, None, None] * np.log(np.maximum(pr, 1e-300)), axis=1)
+            i, j, q = np.unravel_index(np.argmax(ll), ll.shape)
+            if -ll[i, j, q] < best_val:
+                wi = float(np.clip(w_grid[i], 1e-3, 1 - 1e-3))
+                best_val = -ll[i, j, q]
+                best_par = [dg, math.log(s_grid[j]), math.log(wi / (1 - wi))] + \
+                    ([sl_grid[q]] if free_slope else [])
+        best = minimize(nll, best_par, args=(free_slope,), method="Nelder-Mead",
+                        options={"xatol": 1e-7, "fatol": 1e-9, "maxiter": 4000})
+        if not best.fun <= best_val:
+            best.x, best.fun = np.asarray(best_par), best_val
+        return best
+
+    # the flat continuum unless a sloped one is significantly better (likelihood ratio,
+    # one more parameter, p < 0.001): the extra freedom costs precision when not needed
+    best = fit(False)
+    sloped = fit(True)
+    if 2 * (best.fun - sloped.fun) > 10.8:
+        best = sloped
+    par = list(best.x) + ([0.0] if len(best.x) == 3 else [])
+    d, ls, logit, sl = par
     s = math.exp(ls)
     w = 1.0 / (1.0 + math.exp(-logit))
     h = max(1e-5, 0.05 * s)
-    f0 = nll(best.x)
-    curv = (nll([d + h, ls, logit]) - 2 * f0 + nll([d - h, ls, logit])) / h ** 2
+    f0 = nll(par)
+    curv = (nll([d + h, ls, logit, sl]) - 2 * f0 + nll([d - h, ls, logit, sl])) / h ** 2
     err = 1.0 / math.sqrt(curv) if curv > 0 else np.nan
     if _refine and d + 4 * s > upper and m < n_tot:
         # the window cut the contact peak: widen it to hold the whole peak and fit again
         q2 = min(1.0, (np.searchsorted(x, d + 4 * s) + 1) / n_tot)
         if q2 > quantile:
-            return scale_from_distances(x, quantile=q2, min_count=min_count, _refine=False)
+            return scale_from_distances(x, quantile=q2, min_count=min_count,
+                                        noise_px_max=noise_px_max, _refine=False)
     return ScaleFit(float(d), float(err), float(s), float(w), m, n_tot, bool(best.success),
                     "" if best.success else str(best.message))
 
@@ -305,7 +340,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         source = "experiment.toml"
     else:
         dist = np.asarray(distances_px if distances_px is not None else [], float)
-        fit = scale_from_distances(dist)
+        # a distance's noise: two localisations (x 4 for margin, at least 0.3 px)
+        fit = scale_from_distances(dist, noise_px_max=max(0.15, 3 * math.sqrt(2) * localisation_px))
         if not np.isfinite(fit.diameter_px) or fit.diameter_px <= 0:
             raise InputError("camera.mm_per_px is not given and the bead diameter cannot be "
                              "measured (no frames with all beads detected); add "
@@ -348,7 +384,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
             raise InputError("no fiducial and no frame with all beads detected: the plate's "
                              "surface (z = 0) cannot be placed")
         # the lower edge of the bottom bead's positions (a noisy minimum is biased low)
-        edge = scale_from_distances(b) if b.size >= 10 else None
+        edge = scale_from_distances(b, noise_px_max=max(0.15, 3 * localisation_px)) \
+            if b.size >= 10 else None
         low = edge.diameter_px if edge is not None and np.isfinite(edge.diameter_px) else float(b.min())
         zero = low - 0.5 * d_mm / scale + amp_mm / scale
         zero_err = float(edge.diameter_err_px) if edge is not None and np.isfinite(

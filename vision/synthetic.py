@@ -18,8 +18,10 @@ glare spot, vignetting, a small tilt of the column, hot pixels, an optional
 fiducial on the vibrating cell, optional lossy compression and dropped frames.
 
 :func:`bouncing_column` and :func:`resting_column` make kinematic test
-trajectories (ordered, never overlapping, touching often) until the event-driven
-simulation is wired in.
+trajectories (ordered, never overlapping, touching often) for small unit tests;
+the demo and the benchmark render the event-driven simulation's trajectories
+(coupled outside this package, in ``data/demo/make_vision_demo.py`` and
+:mod:`fitting.bench_vision`).
 """
 from __future__ import annotations
 
@@ -468,22 +470,24 @@ def _check_count(name, v):
 
 DEMO_SEED = 20261214
 
+#: The demo's camera: the default one, taller (the sim's top bead reaches ~61 mm).
+DEMO_CAMERA = Camera(height_px=512, plate_y_px=452.4)
 
-def make_demo(folder: str | Path, *, seed: int = DEMO_SEED, n_frames: int = 300) -> dict:
-    """Regenerate the shipped demo run folder deterministically.
+
+def make_demo(folder: str | Path, trajectory: Trajectory, *, seed: int = DEMO_SEED,
+              n_frames: int = 300, camera: Camera = DEMO_CAMERA) -> dict:
+    """Render the shipped demo run folder deterministically from ``trajectory``.
 
     Ten steel beads, d = 2.99 mm, f = 21 Hz, A = 1.97 mm (the parameters of
     the paper's Fig. 10), filmed at 50 fps with 1 ms exposures, a 2 degree tilt,
     glare, hot pixels, a fiducial 5 mm below the plate and MJPG compression.
     ``experiment.toml`` leaves ``mm_per_px`` out, so the pipeline calibrates the
-    scale from the bead diameter.  The trajectory is the kinematic
-    :func:`bouncing_column` (to be replaced by the event-driven simulation).
+    scale from the bead diameter.  The trajectory comes from the caller (the demo
+    script couples it to the event-driven simulation; :mod:`vision` never imports
+    :mod:`sim`); the first exposure starts at its first sample.
     """
     rng = np.random.default_rng(seed)
-    duration = n_frames / 50.0 + 0.1
-    tr = bouncing_column(10, 2.99, duration_s=duration, sample_rate_hz=5000.0, frequency_hz=21.0,
-                         amplitude_mm=1.97, rng=rng)
-    return render_run(folder, tr, Camera(), bead_diameter_mm=2.99, frequency_hz=21.0,
+    return render_run(folder, trajectory, camera, bead_diameter_mm=2.99, frequency_hz=21.0,
                       amplitude_mm=1.97, rng=rng, n_frames=n_frames, write_mm_per_px=False)
 
 

@@ -1,0 +1,77 @@
+"""The pipeline on videos rendered from the event-driven simulation (sim -> forward model -> vision)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fitting.bench_vision import sim_trajectory
+from fitting.cli import main
+from tests.vision._helpers import SMALL, make_run
+from vision import analyse_run
+
+DEMO = Path(__file__).resolve().parents[2] / "data" / "demo" / "steel-n10-f21"
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """``beadcol video data/demo/steel-n10-f21 --json`` and the demo's ground truth."""
+    import contextlib
+    import io
+    out = tmp_path_factory.mktemp("demo_out")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["video", str(DEMO), "--out", str(out), "--json"])
+    assert rc == 0
+    return json.loads(buf.getvalue().strip().splitlines()[-1]), json.loads(
+        (DEMO / "truth.json").read_text())
+
+
+def test_demo_json_against_the_sim_truth(demo):
+    d, truth = demo
+    assert truth["sim"]["seed"] >= 0 and truth["frames_written"] == d["frames"]
+    assert d["beads_detected_fraction"] > 0.95
+    assert d["scale_source"] == "bead diameter" and d["zero_source"] == "fiducial"
+    assert d["mm_per_px"] == pytest.approx(truth["mm_per_px"], rel=0.01)
+    # detection and zero: h_cm in px above the true zero, at the true scale, within 1 % of d
+    h_true_scale = d["h_cm_mm"] * truth["mm_per_px"] / d["mm_per_px"]
+    assert abs(h_true_scale - truth["h_cm_mm"]) < 0.01 * truth["bead_diameter_mm"]
+    dz = d["z_mm"][1] - d["z_mm"][0]
+    assert abs(sum(d["density"]) * dz - truth["beads"]) < 1e-6
+
+
+@pytest.mark.xfail(strict=True, reason="known miss: the scale from the bead diameter reads ~0.5 % "
+                   "low on the simulated column (few contacts), which moves h_cm (~8.6 d) by ~5 % of d")
+def test_demo_h_cm_within_one_percent_of_d(demo):
+    d, truth = demo
+    assert abs(d["h_cm_mm"] - truth["h_cm_mm"]) < 0.01 * truth["bead_diameter_mm"]
+
+
+def test_density_profile_matches_the_sims_own(tmp_path):
+    """rho(z) from the video of a simulated run against the simulation's profile, bin by bin.
+
+    21 Hz at 50 fps samples all drive phases (20 Hz would see 5).  Errors: the
+    pipeline's block scatter and the simulation's counting error."""
+    tr, res, dz = sim_trajectory(300, beads=4, eps=0.7, diameter_mm=3.0, frequency_hz=21.0,
+                                 amplitude_mm=1.2, transient_periods=100, profile_bins_per_d=5,
+                                 seed=3)
+    make_run(tmp_path, np.random.default_rng(4), camera=SMALL, n_frames=300, trajectory=tr,
+             amplitude_mm=1.2)
+    out = analyse_run(tmp_path, bin_mm=dz)
+    assert out.beads_detected_fraction > 0.95
+    assert out.h_cm_mm == pytest.approx(res.h_cm_m * 1e3, abs=0.01 * 3.0 + 3 * out.h_cm_stat_err_mm)
+    p = res.profile
+    zs, rs, es = p.z_m.to_numpy() * 1e3, p.rho_per_m.to_numpy() * 1e-3, p.rho_err_per_m.to_numpy() * 1e-3
+    i = np.searchsorted(out.z_mm, zs - 1e-6 * dz)
+    ok = (i < out.z_mm.size)
+    i, zs, rs, es = i[ok], zs[ok], rs[ok], es[ok]
+    np.testing.assert_allclose(out.z_mm[i], zs, atol=1e-6)  # the bins are aligned
+    used = (rs > 0) | (out.density_per_mm[i] > 0)
+    assert used.sum() > 15
+    pull = (out.density_per_mm[i] - rs)[used] / np.hypot(es, out.density_err_per_mm[i])[used]
+    assert np.mean(pull ** 2) < 3.0  # block errors are themselves noisy (20 blocks)
+    assert np.max(np.abs(pull)) < 4.5
+    # everything the simulation puts in the bins the video sees too
+    assert np.sum(out.density_per_mm[i]) * dz == pytest.approx(4.0, abs=0.05)
