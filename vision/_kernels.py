@@ -422,6 +422,34 @@ def _accumulate_py(det, nd, p, sub, hist):
 
 _render_points = jit(_render_points_py)
 _band_profile = jit(_band_profile_py)
+def _temporal_median_u8_py(stack, out):
+    """Per-pixel median over frames of a uint8 stack (the "main body" of the setup's
+    temporal median in :func:`vision.detect.find_column`).
+
+    ``stack`` uint8, shape (F, H, W), F >= 1; ``out`` float64, shape (H, W).  The
+    mean of the two middle values for even F (as :func:`numpy.median`), from a
+    256-bin count per pixel.
+    """
+    nf, h, w = stack.shape
+    k1 = (nf - 1) // 2
+    k2 = nf // 2
+    hist = np.zeros(256, np.int64)
+    for i in range(h):
+        for j in range(w):
+            hist[:] = 0
+            for f in range(nf):
+                hist[stack[f, i, j]] += 1
+            c = 0
+            v1 = -1
+            for v in range(256):
+                c += hist[v]
+                if v1 < 0 and c > k1:
+                    v1 = v
+                if c > k2:
+                    out[i, j] = 0.5 * (v1 + v)
+                    break
+
+
 _find_runs = jit(_find_runs_py)
 _fit_gauss = jit(_fit_gauss_py)
 # _process_runs_py calls _fit_gauss, which numba resolves to the compiled kernel; the
@@ -431,13 +459,16 @@ _process_runs_pure = types.FunctionType(_process_runs_py.__code__,
                                         {**globals(), "_fit_gauss": _fit_gauss_py},
                                         "_process_runs_pure")
 _accumulate = jit(_accumulate_py)
+_temporal_median_u8 = jit(_temporal_median_u8_py)
 
 _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py,
-       "process_runs": _process_runs_pure, "accumulate": _accumulate_py}
+       "process_runs": _process_runs_pure, "accumulate": _accumulate_py,
+       "temporal_median_u8": _temporal_median_u8_py}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss,
-       "process_runs": _process_runs, "accumulate": _accumulate}
+       "process_runs": _process_runs, "accumulate": _accumulate,
+       "temporal_median_u8": _temporal_median_u8}
 
 
 def check_engine(engine: str) -> str:

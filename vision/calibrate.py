@@ -130,7 +130,7 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
     20.0
     """
     from scipy.optimize import minimize
-    from scipy.stats import norm
+    from scipy.special import ndtr  # the normal CDF, without scipy.stats' per-call overhead
     x = np.sort(np.asarray(distances_px, float))
     x = x[np.isfinite(x) & (x > 0)]
     check_finite("quantile", quantile, lo=0, hi=1, lo_open=True)
@@ -160,8 +160,8 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
         """
         e = edges.reshape((-1,) + (1,) * max(np.ndim(sg), np.ndim(slope), 1))
         z = (e - d) / sg
-        cdf = norm.cdf(z)
-        pdf = norm.pdf(z)
+        cdf = ndtr(z)
+        pdf = np.exp(-0.5 * z * z) * (1.0 / math.sqrt(2.0 * math.pi))
         pk = np.diff(cdf, axis=0) / np.maximum(cdf[-1] - cdf[0], 1e-300)
         step = sg * (z * cdf + pdf)  # integral of the smeared step
         ramp = sg * sg * (0.5 * (z * z + 1) * cdf + 0.5 * z * pdf)  # ... of the smeared ramp
@@ -203,7 +203,7 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
                 best_par = [dg, math.log(s_grid[j]), math.log(wi / (1 - wi))] + \
                     ([sl_grid[q]] if free_slope else [])
         best = minimize(nll, best_par, args=(free_slope,), method="Nelder-Mead",
-                        options={"xatol": 1e-7, "fatol": 1e-9, "maxiter": 4000})
+                        options={"xatol": 1e-6, "fatol": 1e-7, "maxiter": 2000})
         if not best.fun <= best_val:
             best.x, best.fun = np.asarray(best_par), best_val
         return best

@@ -140,10 +140,10 @@ def _robust_std(x: np.ndarray) -> float:
     return 1.4826 * float(np.median(np.abs(x - med)))
 
 
-def _hot_pixels(stack: np.ndarray) -> np.ndarray:
-    """Static, one-pixel outliers of the temporal median: (row, col) pairs."""
+def _hot_pixels(med: np.ndarray) -> np.ndarray:
+    """Static, one-pixel outliers of the temporal median ``med``: (row, col) pairs."""
     import cv2
-    med = np.median(stack, axis=0).astype(np.float32)
+    med = med.astype(np.float32)
     diff = med - cv2.medianBlur(med, 3)
     noise = max(_robust_std(diff), 0.5)
     cand = np.argwhere(diff > 8 * noise + 3)
@@ -366,7 +366,13 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         raise ParameterError(f"dot_size_px: expected an odd integer >= 3, got {dot_size_px!r}")
 
     stack = np.stack(frames)
-    hot = _hot_pixels(stack) if len(frames) >= 3 else np.zeros((0, 2), np.int64)
+    # the temporal median, once (uint8 frames: a partition per pixel column is the cost)
+    if stack.dtype == np.uint8:
+        tmed = np.empty(stack.shape[1:])
+        K.kernel("temporal_median_u8", eng)(stack, tmed)
+    else:
+        tmed = np.median(stack, axis=0)
+    hot = _hot_pixels(tmed) if len(frames) >= 3 else np.zeros((0, 2), np.int64)
     rep = [_repair(f, hot) for f in frames]
     # candidates for the axis from at most 30 frames spread over the setup frames
     pick = np.unique(np.linspace(0, len(rep) - 1, min(30, len(rep))).round().astype(int))
@@ -389,7 +395,7 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
     hb = int(math.ceil(3.0 * sigma))
     # the background beside the band must come from the groove, not from the brass: find
     # the groove's edges in the temporal median (dots move; static dots are on the axis)
-    edge = _groove_edge(np.median(stack, axis=0), a, b, yc)
+    edge = _groove_edge(tmed, a, b, yc)
     ring = (1, 3)
     if edge is not None:
         if hb + 3 >= edge:

@@ -68,3 +68,14 @@ def test_engine_policy_is_checked():
     from common.errors import ParameterError
     with pytest.raises(ParameterError, match="engine: expected one of"):
         K.check_engine("gpu")
+
+
+@pytest.mark.parametrize("engine", ["python", "numba"])
+@pytest.mark.parametrize("n_frames", [1, 4, 7])
+def test_temporal_median_u8_equals_numpy(engine, n_frames, rng):
+    stack = rng.integers(0, 256, size=(n_frames, 9, 5)).astype(np.uint8)
+    stack[:, 0, 0] = 255  # the top bin
+    stack[:, 0, 1] = 0
+    out = np.full((9, 5), -1.0)
+    K.kernel("temporal_median_u8", engine)(stack, out)
+    np.testing.assert_array_equal(out, np.median(stack, axis=0))
