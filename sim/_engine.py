@@ -155,7 +155,9 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     opt[K.O_REC_DT] = int(obs.event_intervals)
     opt[K.O_TRAJ_EV] = int(obs.trajectory_events)
     opt[K.O_REC_CM] = int(obs.cm_samples)
-    opt[K.O_LRV_CAP] = max(1000, 50 * n * n) if n <= 1000 else 50_000_000
+    # binary collisions allowed in one cascade before it is ended inelastically (see
+    # sim._kernels.resolve); cascades of N=10 columns need at most a few thousand
+    opt[K.O_LRV_CAP] = max(10_000, 20 * n)
 
     tr = np.zeros(n)
     zr = z.copy()
@@ -173,6 +175,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     clock[K.C_LAST_EV] = 0.0
     ubuf = np.zeros(n + 1)
     dvbuf = np.zeros(n + 2)
+    ibuf = np.zeros(2 * (n + 2), dtype=np.int64)
     need_frames = obs.frame_rate_hz is not None or obs.trajectory_events
     bufs = _Buffers(
         coll=np.zeros((_BUF + opt[K.O_LRV_CAP] + 1 if obs.collisions else 1, 3)),
@@ -209,7 +212,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
                         truncated = True
                         break
                 st = K.run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
-                                 ubuf, dvbuf, bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm,
+                                 ubuf, dvbuf, ibuf, bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm,
                                  prof_n, prof_v2, budget)
                 _drain(bufs, ist, chunks)
                 if check_invariants:

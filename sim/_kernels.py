@@ -256,18 +256,32 @@ def _dv(s, u, off, vp):
 
 @jit
 def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_coll, coll,
-            ist, dvbuf):
+            ist, dvbuf, ibuf):
     """Run the collision cascade on contacts s_lo..s_hi (bead velocities u[k - off]).
 
     ``s_first`` is the contact that started the event.  Returns ``(plate_work, n_binary,
     first_plate_dv)``; ``dvbuf[s - s_lo]`` holds the final dv of each contact.
-    LRV: always collide the contact with the largest dv until all dv <= vc.
+    LRV: always collide the contact with the largest dv (ties: the lowest) until all
+    dv <= vc.  Only contacts with dv > vc are candidates, kept in a list (``ibuf``), so a
+    step costs O(number of wave fronts), not O(cluster size).
     ICW: sweep outward from s_first (up, then down), colliding every contact with dv > vc,
     until a sweep collides nothing.
+    A cascade that reaches ``cap`` binary collisions is ended inelastically: every contact
+    gets dv = 0 and the caller merges the whole contact set (momentum conserved; counted in
+    ist[I_LRV_CAPPED]).  This bounds the cost of inelastic collapse in large clusters.
     """
     m = s_hi - s_lo + 1
+    flag = ibuf[:m]
+    cand = ibuf[m:2 * m]
+    nc = 0
     for i in range(m):
-        dvbuf[i] = _dv(s_lo + i, u, off, vp)
+        d = _dv(s_lo + i, u, off, vp)
+        dvbuf[i] = d
+        flag[i] = 0
+        if d > vc:
+            cand[nc] = i
+            flag[i] = 1
+            nc += 1
     work = 0.0
     nb = 0
     first_plate = -1.0
@@ -275,10 +289,19 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
         while nb < cap:
             best = -1
             bv = vc
-            for i in range(m):
-                if dvbuf[i] > bv:
-                    bv = dvbuf[i]
-                    best = i
+            q = 0
+            while q < nc:
+                i = cand[q]
+                d = dvbuf[i]
+                if d > vc:
+                    if d > bv or (d == bv and i < best):
+                        bv = d
+                        best = i
+                    q += 1
+                else:
+                    flag[i] = 0
+                    nc -= 1
+                    cand[q] = cand[nc]
             if best < 0:
                 break
             s = s_lo + best
@@ -294,7 +317,12 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
             work += _binary(s, u, off, vp, eps, epsp)
             nb += 1
             for i in range(max(best - 1, 0), min(best + 2, m)):
-                dvbuf[i] = _dv(s_lo + i, u, off, vp)
+                d = _dv(s_lo + i, u, off, vp)
+                dvbuf[i] = d
+                if d > vc and flag[i] == 0:
+                    flag[i] = 1
+                    cand[nc] = i
+                    nc += 1
     else:
         changed = True
         while changed and nb < cap:
@@ -309,7 +337,6 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
                     stop = s_lo - 1
                     step = -1
                 for s in range(start, stop, step):
-                    i = s - s_lo
                     d = _dv(s, u, off, vp)
                     if d > vc:
                         if s == 0 and first_plate < 0.0:
@@ -327,7 +354,13 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
         for i in range(m):
             dvbuf[i] = _dv(s_lo + i, u, off, vp)
     if nb >= cap:
+        # end the cascade inelastically: every contact of the set closes, so the caller merges
+        # the whole set into one object (on the plate if the plate is in it).  Each capped
+        # cascade therefore removes objects, and a chain of zero-time events cannot go on
+        # for ever.
         ist[I_LRV_CAPPED] += 1
+        for i in range(m):
+            dvbuf[i] = 0.0
     return work, nb, first_plate
 
 
@@ -375,7 +408,7 @@ def _frame(ts, tr, zr, vr, nplate, prm, ist, frames, n):
 
 @jit
 def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
-              ubuf, dvbuf, coll, imp, dts, frames, cm, prof_n, prof_v2, max_events):
+              ubuf, dvbuf, ibuf, coll, imp, dts, frames, cm, prof_n, prof_v2, max_events):
     """Advance the column until t_end, ``max_events`` events, or a full output buffer.
 
     Returns the status (ST_DONE, ST_BUDGET, ST_FULL); also stored in ist[I_STATUS].
@@ -506,7 +539,7 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
                 ke0 += 0.5 * uk * uk
             s_lo = 0 if plate else a + 1
             work, nbin, fp_dv = resolve(j, s_lo, b, a, ubuf, vp, eps, epsp, vc, method, cap, t,
-                                        rec_coll, coll, ist, dvbuf)
+                                        rec_coll, coll, ist, dvbuf, ibuf)
             if nbin > ist[I_MAX_CASCADE]:
                 ist[I_MAX_CASCADE] = nbin
             if j == 0:

@@ -18,7 +18,8 @@ def _cascade(v, vp, eps, epsp, method, vc=0.0):
     ist = np.zeros(K.N_IST, dtype=np.int64)
     dv = np.zeros(n + 2)
     coll = np.zeros((1, 3))
-    K.resolve(0, 0, n - 1, 0, u, vp, eps, epsp, vc, method, 100000, 0.0, 0, coll, ist, dv)
+    K.resolve(0, 0, n - 1, 0, u, vp, eps, epsp, vc, method, 100000, 0.0, 0, coll, ist, dv,
+              np.zeros(2 * n + 4, dtype=np.int64))
     return u
 
 
@@ -60,7 +61,8 @@ def test_cascade_conserves_momentum_and_never_gains_energy(v, eps, method):
     coll = np.zeros((1, 3))
     p0, e0 = u.sum(), (u ** 2).sum()
     vc = 1e-6
-    K.resolve(1, 1, n - 1, 0, u, 0.0, eps, 1.0, vc, method, 1_000_000, 0.0, 0, coll, ist, dv)
+    K.resolve(1, 1, n - 1, 0, u, 0.0, eps, 1.0, vc, method, 1_000_000, 0.0, 0, coll, ist, dv,
+              np.zeros(2 * n + 4, dtype=np.int64))
     assert u.sum() == pytest.approx(p0, abs=1e-12 * n)
     assert (u ** 2).sum() <= e0 * (1 + 1e-12) + 1e-15
     if ist[K.I_LRV_CAPPED] == 0:
@@ -153,8 +155,8 @@ def test_stress_random_parameters_invariants():
     """Random parameters over the issue's ranges; invariants checked after every batch."""
     import os
     # CI runs a bounded slice; the full campaign is BEADCOL_STRESS_EVENTS=1000000000.
-    # Known: a budget of 3e6 events (seed 99) reaches a stall (no time advance over 20000
-    # events) at N=787, eps=0.691, eps_p=0.573, f=13.34 Hz, A=18.66 mm -- see issue notes.
+    # (Before cascades were capped, 3e6 events of seed 99 stalled -- no time advance over
+    # 20000 events -- at N=787, eps=0.691, eps_p=0.573, f=13.34 Hz, A=18.66 mm.)
     budget = int(os.environ.get("BEADCOL_STRESS_EVENTS", "300000"))
     rng = np.random.default_rng(99)
     done = 0
