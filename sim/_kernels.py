@@ -255,6 +255,17 @@ def _dv(s, u, off, vp):
 
 
 @jit
+def _record(coll, ist, t, s, dv):
+    """Append one binary collision (t, contact, approach speed) to the collision log."""
+    c = ist[I_C_COLL]
+    if c < coll.shape[0]:
+        coll[c, 0] = t
+        coll[c, 1] = s
+        coll[c, 2] = dv
+        ist[I_C_COLL] = c + 1
+
+
+@jit
 def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_coll, coll,
             ist, dvbuf, ibuf):
     """Run the collision cascade on contacts s_lo..s_hi (bead velocities u[k - off]).
@@ -308,12 +319,7 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
             if s == 0 and first_plate < 0.0:
                 first_plate = bv
             if rec_coll != 0:
-                c = ist[I_C_COLL]
-                if c < coll.shape[0]:
-                    coll[c, 0] = t
-                    coll[c, 1] = s
-                    coll[c, 2] = bv
-                    ist[I_C_COLL] = c + 1
+                _record(coll, ist, t, s, bv)
             work += _binary(s, u, off, vp, eps, epsp)
             nb += 1
             for i in range(max(best - 1, 0), min(best + 2, m)):
@@ -342,12 +348,7 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
                         if s == 0 and first_plate < 0.0:
                             first_plate = d
                         if rec_coll != 0:
-                            c = ist[I_C_COLL]
-                            if c < coll.shape[0]:
-                                coll[c, 0] = t
-                                coll[c, 1] = s
-                                coll[c, 2] = d
-                                ist[I_C_COLL] = c + 1
+                            _record(coll, ist, t, s, d)
                         work += _binary(s, u, off, vp, eps, epsp)
                         nb += 1
                         changed = True
