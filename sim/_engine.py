@@ -199,6 +199,10 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     half = None
     interrupted = False
     truncated = False
+    # a zero-event call compiles (or loads from the numba cache) the kernel before the clock
+    # starts, so wall_s and events/s measure the simulation, not the JIT
+    K.run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock, ubuf, dvbuf, ibuf,
+                bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm, prof_n, prof_v2, 0)
     wall0 = time.perf_counter()
     t_prev = 0.0
     try:
