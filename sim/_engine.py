@@ -220,7 +220,10 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
                                  prof_n, prof_v2, budget)
                 _drain(bufs, ist, chunks)
                 if check_invariants:
-                    _check(clock[K.C_NOW], t_prev, tr, zr, vr, ist, prm, params)
+                    # time must advance over a full batch of events (a batch cut short by a
+                    # full output buffer may legitimately end at the same instant)
+                    _check(clock[K.C_NOW], t_prev, tr, zr, vr, ist, prm, params,
+                           require_progress=(st == K.ST_BUDGET))
                     t_prev = clock[K.C_NOW]
                 if bar is not None:
                     bar.n = round(clock[K.C_NOW] / unit_s, 3)
@@ -262,7 +265,7 @@ def _drain(bufs: _Buffers, ist, chunks) -> None:
             ist[counter] = 0
 
 
-def _check(t, t_prev, tr, zr, vr, ist, prm, params) -> None:
+def _check(t, t_prev, tr, zr, vr, ist, prm, params, require_progress=True) -> None:
     n = tr.shape[0]
     z = np.zeros(n)
     v = np.zeros(n)
@@ -277,7 +280,7 @@ def _check(t, t_prev, tr, zr, vr, ist, prm, params) -> None:
     if n > 1 and np.any(np.diff(z) < -tol):
         k = int(np.argmin(np.diff(z)))
         problems.append(f"beads {k + 1} and {k + 2} overlap by {-np.diff(z)[k]:.3e} m")
-    if not t > t_prev:
+    if require_progress and not t > t_prev:
         problems.append(f"time did not advance ({t_prev!r} -> {t!r})")
     if problems:
         raise InvariantError(f"at t = {t!r} s, {params}: " + "; ".join(problems))
