@@ -246,6 +246,20 @@ def _fit_gauss_py(img, x0, y0, sigma, half, fit_sigma, n_iter, out):
     return 0
 
 
+def _emit_row_py(out, nd, cap, y, x, mass, pk, kind, length, a, b):
+    """Write detection ``nd`` (if it fits in ``out``) and return the new count."""
+    if nd < cap:
+        out[nd, 0] = y
+        out[nd, 1] = x
+        out[nd, 2] = mass
+        out[nd, 3] = pk
+        out[nd, 4] = kind
+        out[nd, 5] = length
+        out[nd, 6] = a
+        out[nd, 7] = b
+    return nd + 1
+
+
 def _process_runs_py(img, p, q, starts, ends, n_runs, xc, sigma, sigma_q, thr, mass1,
                      half_fit, method, max_split, out):
     """Turn the runs of one frame's profile into detections (one row each in ``out``).
@@ -302,16 +316,8 @@ def _process_runs_py(img, p, q, starts, ends, n_runs, xc, sigma, sigma_q, thr, m
                     yc = fit[1]
                     x = fit[0]
                     kind = KIND_FIT
-            if nd < cap:
-                out[nd, 0] = yc
-                out[nd, 1] = x
-                out[nd, 2] = mass
-                out[nd, 3] = pk
-                out[nd, 4] = kind
-                out[nd, 5] = length
-                out[nd, 6] = a
-                out[nd, 7] = b
-            nd += 1
+            nd = _emit_row(out, nd, cap, yc, x, mass, pk, kind,
+                           length, a, b)
             continue
         nsplit = 1
         if mass1 > 0:
@@ -319,16 +325,8 @@ def _process_runs_py(img, p, q, starts, ends, n_runs, xc, sigma, sigma_q, thr, m
             nsplit = min(max(nsplit, 1), max_split)
         if nsplit == 1:
             yc = sy / mass
-            if nd < cap:
-                out[nd, 0] = yc
-                out[nd, 1] = xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)]
-                out[nd, 2] = mass
-                out[nd, 3] = pk
-                out[nd, 4] = KIND_STREAK
-                out[nd, 5] = length
-                out[nd, 6] = lo
-                out[nd, 7] = hi
-            nd += 1
+            nd = _emit_row(out, nd, cap, yc, xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)], mass, pk, KIND_STREAK,
+                           length, lo, hi)
             continue
         # equal-mass slices of a merged streak (bottom-up order does not matter here)
         part = mass / nsplit
@@ -348,16 +346,8 @@ def _process_runs_py(img, p, q, starts, ends, n_runs, xc, sigma, sigma_q, thr, m
                 rem -= take
                 if cur < nsplit - 1 and acc >= part * (1.0 - 1e-12):
                     yc = s0 / m0
-                    if nd < cap:
-                        out[nd, 0] = yc
-                        out[nd, 1] = xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)]
-                        out[nd, 2] = m0
-                        out[nd, 3] = pk
-                        out[nd, 4] = KIND_SPLIT
-                        out[nd, 5] = i + 1 - first
-                        out[nd, 6] = first
-                        out[nd, 7] = i + 1
-                    nd += 1
+                    nd = _emit_row(out, nd, cap, yc, xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)], m0, pk, KIND_SPLIT,
+                                   i + 1 - first, first, i + 1)
                     cur += 1
                     acc = 0.0
                     m0 = 0.0
@@ -365,16 +355,8 @@ def _process_runs_py(img, p, q, starts, ends, n_runs, xc, sigma, sigma_q, thr, m
                     first = i
         if m0 > 0:
             yc = s0 / m0
-            if nd < cap:
-                out[nd, 0] = yc
-                out[nd, 1] = xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)]
-                out[nd, 2] = m0
-                out[nd, 3] = pk
-                out[nd, 4] = KIND_SPLIT
-                out[nd, 5] = hi - first
-                out[nd, 6] = first
-                out[nd, 7] = hi
-            nd += 1
+            nd = _emit_row(out, nd, cap, yc, xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)], m0, pk, KIND_SPLIT,
+                           hi - first, first, hi)
     return nd
 
 
@@ -452,11 +434,13 @@ def _temporal_median_u8_py(stack, out):
 
 _find_runs = jit(_find_runs_py)
 _fit_gauss = jit(_fit_gauss_py)
-# _process_runs_py calls _fit_gauss, which numba resolves to the compiled kernel; the
+_emit_row = jit(_emit_row_py)
+# _process_runs_py calls _fit_gauss and _emit_row, which numba resolves to the compiled kernels; the
 # pure-Python twin is the same code with the name bound to the Python reference
 _process_runs = jit(_process_runs_py)
 _process_runs_pure = types.FunctionType(_process_runs_py.__code__,
-                                        {**globals(), "_fit_gauss": _fit_gauss_py},
+                                        {**globals(), "_fit_gauss": _fit_gauss_py,
+                                         "_emit_row": _emit_row_py},
                                         "_process_runs_pure")
 _accumulate = jit(_accumulate_py)
 _temporal_median_u8 = jit(_temporal_median_u8_py)
