@@ -971,6 +971,34 @@ def _ncc_lag_py(wins, tmpl, r, out):
 
 
 @jit
+def _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st):
+    """One sample of the streaming run picker of :func:`_detect_pass` (state ``st``).
+
+    A run is a stretch of ``out_s > thr``; its best sample is a candidate, and a run that
+    starts within ``min_gap`` of the previous one's end replaces that candidate when it
+    scores higher.
+    """
+    if val > thr:
+        if st[0] == 0:
+            st[0] = 1
+            st[1] = j
+            st[2] = j
+        elif val > out_s[st[1]]:
+            st[1] = j
+    if st[0] != 0 and (val <= thr or last):
+        stop = j if val <= thr else j + 1
+        k = st[4]
+        if k > 0 and st[2] - st[3] <= min_gap:
+            if out_s[st[1]] > out_s[out_cand[k - 1]]:
+                out_cand[k - 1] = st[1]
+        elif k < out_cand.size:
+            out_cand[k] = st[1]
+            st[4] = k + 1
+        st[3] = stop
+        st[0] = 0
+
+
+@jit
 def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y, out_s,
                  out_cand, out_weak):
     """Conditioning, jump statistic and candidate picking in one pass over ``x``.
@@ -985,15 +1013,9 @@ def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y,
     z = zi.copy()
     sf = 0.0  # sum y[j:j+w]**2 for the j being finalised
     sb = 0.0  # sum y[j-w:j]**2
-    # streaming run pickers: (in_run, best, last_end, count) for both thresholds
-    in_a = False
-    best_a = 0
-    end_a = -min_gap - 1
-    k_a = 0
-    in_b = False
-    best_b = 0
-    end_b = -min_gap - 1
-    k_b = 0
+    # streaming run pickers, one per threshold: (in_run, best, start, last_end, count)
+    st_a = np.array([0, 0, 0, -min_gap - 1, 0], dtype=np.int64)
+    st_b = st_a.copy()
     for i in range(n + w - 1):
         if i < n:
             v = x[i]
@@ -1019,43 +1041,12 @@ def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y,
         if j - w >= 0:
             sb -= out_y[j - w] * out_y[j - w]
         # pickers
-        if val > thr:
-            if not in_a:
-                in_a = True
-                best_a = j
-                start_a = j
-            elif val > out_s[best_a]:
-                best_a = j
-        if in_a and (val <= thr or j == n - 1):
-            stop = j if val <= thr else j + 1
-            if k_a > 0 and start_a - end_a <= min_gap:
-                if out_s[best_a] > out_s[out_cand[k_a - 1]]:
-                    out_cand[k_a - 1] = best_a
-            elif k_a < out_cand.size:
-                out_cand[k_a] = best_a
-                k_a += 1
-            end_a = stop
-            in_a = False
-        if val > thr_weak:
-            if not in_b:
-                in_b = True
-                best_b = j
-                start_b = j
-            elif val > out_s[best_b]:
-                best_b = j
-        if in_b and (val <= thr_weak or j == n - 1):
-            stop = j if val <= thr_weak else j + 1
-            if k_b > 0 and start_b - end_b <= min_gap:
-                if out_s[best_b] > out_s[out_weak[k_b - 1]]:
-                    out_weak[k_b - 1] = best_b
-            elif k_b < out_weak.size:
-                out_weak[k_b] = best_b
-                k_b += 1
-            end_b = stop
-            in_b = False
+        last = j == n - 1
+        _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st_a)
+        _picker_step(val, j, last, thr_weak, min_gap, out_s, out_weak, st_b)
         if j == n - 1:
             break
-    return k_a, k_b
+    return st_a[4], st_b[4]
 
 
 def _detect_pass_py(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y, out_s,
