@@ -261,20 +261,6 @@ def _gather_windows(get, n_samples: int, starts: np.ndarray, length: int,
         pos = np.maximum((starts[sel] - c0)[:, None] + np.arange(length)[None, :], 0)
         out[sel] = block[pos]
     return out, ok
-    order = idx[np.argsort(starts[idx], kind="stable")]
-    j = 0
-    while j < order.size:
-        c0 = int(starts[order[j]])
-        c1 = min(n_samples, c0 + chunk + length)
-        sel = [order[j]]
-        j += 1
-        while j < order.size and starts[order[j]] + length <= c1:
-            sel.append(order[j])
-            j += 1
-        block = np.asarray(get(c0, c1), dtype=np.float64)
-        sel = np.asarray(sel)
-        out[sel] = block[(starts[sel] - c0)[:, None] + np.arange(length)[None, :]]
-    return out, ok
 
 
 def _mode_frequencies(template: np.ndarray, i0: int, fs: float, band_hz, n_modes: int,

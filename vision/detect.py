@@ -321,6 +321,17 @@ def _with_tables(geom: ColumnGeometry) -> ColumnGeometry:
     return geom
 
 
+def _profile_noise(qs, kern_size: int) -> float:
+    """Noise of the background-subtracted profiles ``qs``: robust estimate, then the std of
+    the rows away from dots (3 refinements), floored at 1e-6."""
+    qa = np.concatenate(qs)
+    noise = _robust_std(qa)
+    for _ in range(3):
+        keep = np.concatenate([_quiet_rows(q, 5 * noise, kern_size) for q in qs])
+        noise = float(np.std(qa[keep])) if keep.sum() > 20 else noise
+    return max(noise, 1e-6)
+
+
 def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
                 threshold_sigma: float = 6.0, dot_size_px: int | None = None,
                 engine: str = "auto") -> ColumnGeometry:
@@ -421,12 +432,7 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
     for f in rep:
         p, q = _profile(f, geom, eng)
         qs.append(q)
-    qa = np.concatenate(qs)
-    noise = _robust_std(qa)
-    for _ in range(3):
-        keep = np.concatenate([_quiet_rows(q, 5 * noise, tb["kern"].size) for q in qs])
-        noise = float(np.std(qa[keep])) if keep.sum() > 20 else noise
-    noise = max(noise, 1e-6)
+    noise = _profile_noise(qs, tb["kern"].size)
     geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
     masses = []
     counts = []
@@ -468,12 +474,7 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         base = np.interp(rows, rows[have], tot[have] / cnt[have])
         geom = _replace(geom, baseline=base)
         qs = [_profile(f, geom, eng)[1] for f in rep]
-        qa = np.concatenate(qs)
-        noise = _robust_std(qa)
-        for _ in range(3):
-            keep = np.concatenate([_quiet_rows(q, 5 * noise, tb["kern"].size) for q in qs])
-            noise = float(np.std(qa[keep])) if keep.sum() > 20 else noise
-        noise = max(noise, 1e-6)
+        noise = _profile_noise(qs, tb["kern"].size)
         geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
         masses = [detect_frame(f, geom, engine=eng).mass for f in frames]
         counts = [m.size for m in masses]
