@@ -137,7 +137,6 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     prm[K.P_TAVG] = t_avg
     prm[K.P_TEND] = t_end
     prm[K.P_D] = d
-    prm[K.P_FT0] = obs.trajectory_start_s
     nbins = obs.profile_bins
     aw = params.plate_speed_m_s
     zmax = obs.profile_z_max_m or (n * d + 4 * aw * aw / params.g_m_s2 + 2 * params.amplitude_m)

@@ -60,8 +60,7 @@ P_FDT = 13       # trajectory frame interval (s), 0 = off
 P_D = 14         # bead diameter (m)
 P_ZMIN = 15      # profile grid: lower edge of bin 0 (m, diameter-dependent z*)
 P_DZ = 16        # profile grid: bin width (m)
-P_FT0 = 17       # trajectory frames start (s)
-N_PRM = 18
+N_PRM = 17
 
 # ---- int options: opt[...]
 O_METHOD = 0     # 0 = LRV, 1 = ICW
@@ -366,7 +365,7 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
 
 
 @jit
-def _sample(ts, tr, zr, vr, nplate, prm, opt, ist, acc, prof_n, prof_v2, cm, frames, n):
+def _sample(ts, tr, zr, vr, nplate, prm, opt, ist, acc, prof_n, prof_v2, cm, n):
     """Take one sample of all beads at time ts (profiles, c.m. sample)."""
     A = prm[P_A]
     w = prm[P_W]
@@ -461,8 +460,7 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
                     return ST_FULL
                 ts = clock[C_NEXT_S]
                 if ts >= t_avg:
-                    _sample(ts, tr, zr, vr, nplate, prm, opt, ist, acc, prof_n, prof_v2, cm,
-                            frames, n)
+                    _sample(ts, tr, zr, vr, nplate, prm, opt, ist, acc, prof_n, prof_v2, cm, n)
                 clock[C_NEXT_S] = ts + sdt
         if fdt > 0.0:
             while clock[C_NEXT_F] <= t_stop:

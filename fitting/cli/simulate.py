@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 from common.errors import ParameterError
@@ -58,11 +57,10 @@ def run(args) -> int:
 
     if args.out is not None and args.out.suffix.lower() not in (".parquet", ".csv"):
         raise ParameterError(f"--out: expected a .parquet or .csv file name, got {args.out}")
-    kw = dict(beads=args.beads, eps=args.eps, eps_plate=args.eps_plate,
-              diameter_m=args.diameter_mm * 1e-3 if args.diameter_mm is not None else None,
-              v_cut_m_s=args.v_cut_m_s, method=args.method)
-    if not (args.diameter_mm > 0 and math.isfinite(args.diameter_mm)):
+    if not args.diameter_mm > 0:  # named in the CLI's unit; SimParams checks the rest
         raise ParameterError(f"--diameter-mm: expected a value > 0, got {args.diameter_mm!r}")
+    kw = dict(beads=args.beads, eps=args.eps, eps_plate=args.eps_plate,
+              diameter_m=args.diameter_mm * 1e-3, v_cut_m_s=args.v_cut_m_s, method=args.method)
     if args.amplitude_mm is not None:
         params = SimParams(frequency_hz=args.freq_hz, amplitude_m=args.amplitude_mm * 1e-3, **kw)
     else:
