@@ -1016,6 +1016,7 @@ def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y,
     # streaming run pickers, one per threshold: (in_run, best, start, last_end, count)
     st_a = np.array([0, 0, 0, -min_gap - 1, 0], dtype=np.int64)
     st_b = st_a.copy()
+    thr_lo = min(thr, thr_weak)
     for i in range(n + w - 1):
         if i < n:
             v = x[i]
@@ -1040,10 +1041,12 @@ def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y,
         sb += yj * yj
         if j - w >= 0:
             sb -= out_y[j - w] * out_y[j - w]
-        # pickers
+        # pickers (below both thresholds, outside a run, a step does nothing -- and the
+        # call, with its array arguments, costs more than the rest of the sample's work)
         last = j == n - 1
-        _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st_a)
-        _picker_step(val, j, last, thr_weak, min_gap, out_s, out_weak, st_b)
+        if val > thr_lo or st_b[0] != 0 or st_a[0] != 0 or last:
+            _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st_a)
+            _picker_step(val, j, last, thr_weak, min_gap, out_s, out_weak, st_b)
         if j == n - 1:
             break
     return st_a[4], st_b[4]
