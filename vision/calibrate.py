@@ -100,22 +100,72 @@ class Calibration:
         return d
 
 
+_SQ2PI = math.sqrt(2.0 * math.pi)
+
+
+def _edge_terms(u, d, sg):
+    """Smeared-step helpers at ``u``: ``t = u - d``, the normal CDF and PDF of ``t / sg``."""
+    from scipy.special import ndtr  # the normal CDF, without scipy.stats' per-call overhead
+    t = u - d
+    z = t / sg
+    return t, ndtr(z), np.exp(-0.5 * z * z) / _SQ2PI
+
+
+def _edge_nll(x, lo, hi, d, sg, w, a):
+    """Unbinned negative log-likelihood of the lower-edge model on the window [lo, hi].
+
+    Density: ``w N(d, sg)`` (touching beads) plus ``(1 - w)`` a continuum
+    ``1 + a (y - d)`` for ``y > d`` (beads apart), convolved with ``N(0, sg)``
+    (localisation noise), each part normalised on the window.
+    """
+    t, c, p = _edge_terms(x, d, sg)
+    cont = c + a * (t * c + sg * p)
+    if np.any(cont <= 0):
+        return np.inf
+    tt, cc, pp = _edge_terms(np.array([lo, hi]), d, sg)
+    zz = tt / sg
+    prim = sg * (zz * cc + pp) + a * sg * sg * (0.5 * (zz * zz + 1) * cc + 0.5 * zz * pp)
+    cnorm = prim[1] - prim[0]
+    pnorm = cc[1] - cc[0]
+    if cnorm <= 0 or (w > 0 and pnorm <= 1e-300):
+        return np.inf
+    dens = (1 - w) * cont / cnorm
+    if w > 0:
+        dens = dens + w * p / (sg * pnorm)
+    return -float(np.sum(np.log(np.maximum(dens, 1e-300))))
+
+
 def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int = 30,
-                         noise_px_max: float | None = None, _refine: bool = True) -> ScaleFit:
+                         noise_px_max: float | None = None, noise_px: float | None = None,
+                         window_quantile: float = 0.1) -> ScaleFit:
     """The bead diameter in px: the lower edge of the neighbour-distance distribution.
+
+    Two stages.  A coarse binned grid fit of a contact peak plus a flat continuum
+    on the lowest ``quantile`` of the distances places the edge to within the
+    noise.  Then an unbinned maximum-likelihood fit on a narrow window -- from
+    below the smallest distance to the ``window_quantile`` quantile, widened to
+    hold the whole contact peak -- of a contact peak ``N(d, s)`` plus a continuum
+    that starts at ``d`` and is linear in the distance there, both smeared by the
+    localisation noise ``s``.  The narrow window matters: a fluidised column's
+    gap density rises and falls within a few tenths of a pixel of contact, which
+    no simple continuum follows over a wide window, and the edge then reads high.
 
     Parameters
     ----------
     distances_px : array_like
         Centre-to-centre distances of neighbouring beads (px), from many frames.
     quantile : float
-        Fraction of the smallest distances the edge is fitted on.
+        Fraction of the smallest distances the coarse fit uses.
     min_count : int
-        Fewest distances in that fraction for a fit.
+        Fewest distances in a window for a fit.
     noise_px_max : float, optional
-        Upper bound of the smearing ``s`` (px): the localisation noise of a
-        distance.  Without it a wide "contact peak" can absorb a continuum whose
-        density rises above the edge (a fluidised column) and the edge reads high.
+        Upper bound of the smearing ``s`` (px) when it is fitted.
+    noise_px : float, optional
+        The smearing ``s`` (px), the noise of one distance, when it is known (the
+        pipeline passes its estimate): ``s`` is then not fitted, which removes its
+        trade-off against the edge when few beads touch.
+    window_quantile : float
+        Fraction of the smallest distances the fine fit's window reaches at least.
 
     Returns
     -------
@@ -130,10 +180,12 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
     20.0
     """
     from scipy.optimize import minimize
-    from scipy.special import ndtr  # the normal CDF, without scipy.stats' per-call overhead
     x = np.sort(np.asarray(distances_px, float))
     x = x[np.isfinite(x) & (x > 0)]
     check_finite("quantile", quantile, lo=0, hi=1, lo_open=True)
+    check_finite("window_quantile", window_quantile, lo=0, hi=1, lo_open=True)
+    if noise_px is not None:
+        check_finite("noise_px", noise_px, lo=0, lo_open=True)
     n_tot = x.size
     if n_tot == 0:
         return ScaleFit(np.nan, np.nan, np.nan, np.nan, 0, 0, False, "no distances")
@@ -144,92 +196,68 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
     if m < min(min_count, 10):
         return ScaleFit(float(lowest[0]), np.nan, np.nan, np.nan, m, n_tot, False,
                         f"only {m} distances: the edge is the smallest one, not fitted")
+    from scipy.special import ndtr
     upper = float(lowest[-1])
     lo = float(lowest[0])
     span = upper - lo
-    # binned likelihood (an unbinned mixture is unbounded when the peak collapses on a point)
+    s_max = 2 * span if noise_px_max is None else min(2 * span, float(noise_px_max))
+    if noise_px is not None:
+        s_max = max(s_max, float(noise_px))
+    # 1. coarse: binned grid of (edge, smearing, peak weight), flat continuum
     nbins = int(np.clip(m // 8, 10, 60))
     edges = np.linspace(lo, upper, nbins + 1)
     counts = np.histogram(lowest, edges)[0].astype(float)
-
-    def probs(d, sg, slope):
-        """Bin probabilities of the peak and of the continuum (broadcast over d, sg, slope).
-
-        The continuum's density above ``d`` is ``1 + slope (x - d)`` (flat at slope 0;
-        a fluidised column's gaps make it rise or fall), smeared by ``N(0, sg)``.
-        """
-        e = edges.reshape((-1,) + (1,) * max(np.ndim(sg), np.ndim(slope), 1))
-        z = (e - d) / sg
-        cdf = ndtr(z)
-        pdf = np.exp(-0.5 * z * z) * (1.0 / math.sqrt(2.0 * math.pi))
-        pk = np.diff(cdf, axis=0) / np.maximum(cdf[-1] - cdf[0], 1e-300)
-        step = sg * (z * cdf + pdf)  # integral of the smeared step
-        ramp = sg * sg * (0.5 * (z * z + 1) * cdf + 0.5 * z * pdf)  # ... of the smeared ramp
-        prim = step + slope * ramp
-        ct = np.maximum(np.diff(prim, axis=0), 0.0)
-        ct = ct / np.maximum(ct.sum(axis=0), 1e-300)
-        return pk, ct
-
-    def nll(par, free_slope=True):
-        d, ls, logit, sl = par if free_slope else (*par, 0.0)
-        sg = math.exp(ls)
-        w = 1.0 / (1.0 + math.exp(-logit))
-        slope = sl / span
-        if not (lo - span < d < upper + span) or not (1e-5 * span < sg < s_max) \
-                or not -1.0 <= sl * (upper - d) / span <= 1e3:
-            return 1e30
-        pk, ct = probs(d, sg, slope)
-        pr = w * pk[:, 0] + (1 - w) * ct[:, 0]
-        return -float(np.sum(counts * np.log(np.maximum(pr, 1e-300))))
-
-    s_max = 2 * span if noise_px_max is None else min(2 * span, float(noise_px_max))
-    s_grid = np.exp(np.linspace(math.log(min(span, s_max) / 300), math.log(min(span, s_max)), 12))
+    s_grid = np.array([float(noise_px)]) if noise_px is not None else \
+        np.exp(np.linspace(math.log(min(span, s_max) / 300), math.log(min(span, s_max)), 12))
     w_grid = np.linspace(0.0, 1.0, 11)
+    dg = np.linspace(lo - 0.2 * span, upper + 0.2 * span, 61)
+    e = edges[:, None, None]
+    z = (e - dg[None, :, None]) / s_grid[None, None, :]          # (bins+1, d, s)
+    cdf = ndtr(z)
+    pdf = np.exp(-0.5 * z * z) / _SQ2PI
+    pk = np.diff(cdf, axis=0) / np.maximum(cdf[-1] - cdf[0], 1e-300)
+    ct = np.maximum(np.diff(s_grid * (z * cdf + pdf), axis=0), 0.0)
+    ct = ct / np.maximum(ct.sum(axis=0), 1e-300)
+    pr = w_grid[:, None, None, None] * pk[None] + (1 - w_grid[:, None, None, None]) * ct[None]
+    ll = np.einsum("b,wbds->wds", counts, np.log(np.maximum(pr, 1e-300)))
+    iw, idd, js = np.unravel_index(np.argmax(ll), ll.shape)
+    d1, s1, w1 = float(dg[idd]), float(s_grid[js]), float(w_grid[iw])
+    # 2. fine: unbinned fit on a narrow window above the smallest distance
+    sg0 = float(noise_px) if noise_px is not None else s1
+    w_lo = min(lo, d1 - 5 * sg0)
+    k_hi = max(int(math.ceil(window_quantile * n_tot)), min(min_count, n_tot))
+    w_hi = max(float(x[k_hi - 1]), d1 + 6 * sg0)
+    xs = x[(x >= w_lo) & (x <= w_hi)]
+    fixed_s = noise_px is not None
 
-    def fit(free_slope):
-        sl_grid = np.array([-0.9, -0.5, 0.0, 1.0, 3.0, 10.0, 30.0]) if free_slope else \
-            np.zeros(1)  # slope * span
-        best_val, best_par = np.inf, None
-        sg_b, sl_b = s_grid[:, None], sl_grid[None, :] / span
-        for dg in np.linspace(lo - 0.2 * span, upper + 0.2 * span, 61):
-            pk, ct = probs(dg, sg_b, sl_b)
-            pk = np.broadcast_to(pk, ct.shape)
-            pr = w_grid[:, None, None, None] * pk[None] + (1 - w_grid[:, None, None, None]) * ct[None]
-            ll = np.sum(counts[None, :, None, None] * np.log(np.maximum(pr, 1e-300)), axis=1)
-            i, j, q = np.unravel_index(np.argmax(ll), ll.shape)
-            if -ll[i, j, q] < best_val:
-                wi = float(np.clip(w_grid[i], 1e-3, 1 - 1e-3))
-                best_val = -ll[i, j, q]
-                best_par = [dg, math.log(s_grid[j]), math.log(wi / (1 - wi))] + \
-                    ([sl_grid[q]] if free_slope else [])
-        best = minimize(nll, best_par, args=(free_slope,), method="Nelder-Mead",
-                        options={"xatol": 1e-6, "fatol": 1e-7, "maxiter": 2000})
-        if not best.fun <= best_val:
-            best.x, best.fun = np.asarray(best_par), best_val
-        return best
+    def unpack(par):
+        d = par[0]
+        sg = sg0 if fixed_s else math.exp(min(par[1], 50.0))
+        k = 1 if fixed_s else 2
+        w = math.sin(par[k]) ** 2  # bounded, without the plateaus of a saturated logistic
+        a = par[k + 1]
+        return d, sg, w, a
 
-    # the flat continuum unless a sloped one is significantly better (likelihood ratio,
-    # one more parameter, p < 0.001): the extra freedom costs precision when not needed
-    best = fit(False)
-    sloped = fit(True)
-    if 2 * (best.fun - sloped.fun) > 10.8:
-        best = sloped
-    par = list(best.x) + ([0.0] if len(best.x) == 3 else [])
-    d, ls, logit, sl = par
-    s = math.exp(ls)
-    w = 1.0 / (1.0 + math.exp(-logit))
+    def nll(par):
+        d, sg, w, a = unpack(par)
+        if not (w_lo - 5 * sg0 < d < w_hi) or not (1e-5 * span < sg <= s_max * 1.0001) \
+                or a * (w_hi - d) < -1.0:
+            return 1e30
+        v = _edge_nll(xs, w_lo, w_hi, d, sg, w, a)
+        return v if np.isfinite(v) else 1e30
+
+    wstart = float(np.clip(w1, 0.02, 0.98))
+    p0 = [d1] + ([] if fixed_s else [math.log(s1)]) + [math.asin(math.sqrt(wstart)), 0.0]
+    best = minimize(nll, p0, method="Nelder-Mead",
+                    options={"xatol": 2e-5, "fatol": 1e-5, "maxiter": 4000})
+    d, s, w, a = unpack(best.x)
     h = max(1e-5, 0.05 * s)
-    f0 = nll(par)
-    curv = (nll([d + h, ls, logit, sl]) - 2 * f0 + nll([d - h, ls, logit, sl])) / h ** 2
-    err = 1.0 / math.sqrt(curv) if curv > 0 else np.nan
-    if _refine and d + 4 * s > upper and m < n_tot:
-        # the window cut the contact peak: widen it to hold the whole peak and fit again
-        q2 = min(1.0, (np.searchsorted(x, d + 4 * s) + 1) / n_tot)
-        if q2 > quantile:
-            return scale_from_distances(x, quantile=q2, min_count=min_count,
-                                        noise_px_max=noise_px_max, _refine=False)
-    return ScaleFit(float(d), float(err), float(s), float(w), m, n_tot, bool(best.success),
-                    "" if best.success else str(best.message))
+    par = list(best.x)
+    f3 = [nll([d + h] + par[1:]), nll(par), nll([d - h] + par[1:])]
+    curv = (f3[0] - 2 * f3[1] + f3[2]) / h ** 2
+    err = 1.0 / math.sqrt(curv) if curv > 0 and max(f3) < 1e29 else np.nan
+    return ScaleFit(float(d), float(err), float(s), float(w), int(xs.size), n_tot,
+                    bool(best.success), "" if best.success else str(best.message))
 
 
 def fit_plate(s_px, t_s, frequency_hz: float, *, rel_span: float = 0.08) -> PlateFit:
@@ -340,8 +368,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         source = "experiment.toml"
     else:
         dist = np.asarray(distances_px if distances_px is not None else [], float)
-        # a distance's noise: two localisations (x 4 for margin, at least 0.3 px)
-        fit = scale_from_distances(dist, noise_px_max=max(0.15, 3 * math.sqrt(2) * localisation_px))
+        # a distance's noise: two localisations
+        fit = scale_from_distances(dist, noise_px=math.sqrt(2) * localisation_px)
         if not np.isfinite(fit.diameter_px) or fit.diameter_px <= 0:
             raise InputError("camera.mm_per_px is not given and the bead diameter cannot be "
                              "measured (no frames with all beads detected); add "

@@ -140,6 +140,14 @@ def _robust_std(x: np.ndarray) -> float:
     return 1.4826 * float(np.median(np.abs(x - med)))
 
 
+def _image_stats(img: np.ndarray, step: int = 3) -> tuple[float, float]:
+    """Median and robust standard deviation of an image from every ``step``-th pixel of every
+    ``step``-th row (the statistics of a large, mostly empty image; 9x fewer values to sort)."""
+    sub = np.asarray(img[::step, ::step], np.float32).ravel()
+    med = float(np.median(sub))
+    return med, 1.4826 * float(np.median(np.abs(sub - med)))
+
+
 def _hot_pixels(med: np.ndarray) -> np.ndarray:
     """Static, one-pixel outliers of the temporal median ``med``: (row, col) pairs."""
     import cv2
@@ -182,8 +190,9 @@ def _candidates(frame: np.ndarray, size_px: int) -> np.ndarray:
     se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size_px, size_px))
     th = cv2.morphologyEx(frame, cv2.MORPH_TOPHAT, se).astype(np.float32)
     sm = cv2.GaussianBlur(th, (0, 0), 1.0)
-    noise = max(_robust_std(sm), 0.3)
-    thr = float(np.median(sm)) + 5.0 * noise
+    med, noise = _image_stats(sm)
+    noise = max(noise, 0.3)
+    thr = med + 5.0 * noise
     mx = cv2.dilate(sm, np.ones((5, 5), np.uint8))
     keep = (sm >= mx) & (sm > thr)
     m = size_px // 2 + 1  # the top-hat is unreliable at the image border
@@ -385,8 +394,8 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         tmed = np.median(stack, axis=0)
     hot = _hot_pixels(tmed) if len(frames) >= 3 else np.zeros((0, 2), np.int64)
     rep = [_repair(f, hot) for f in frames]
-    # candidates for the axis from at most 30 frames spread over the setup frames
-    pick = np.unique(np.linspace(0, len(rep) - 1, min(30, len(rep))).round().astype(int))
+    # candidates for the axis from at most 16 frames spread over the setup frames
+    pick = np.unique(np.linspace(0, len(rep) - 1, min(16, len(rep))).round().astype(int))
     cands = [_candidates(rep[i], size) for i in pick]
     pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) else np.zeros((0, 3))
     if len(pts) < 3:
@@ -426,6 +435,11 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
                           hot_pixels=hot, axis_rms_px=rms, setup_frames=len(frames),
                           ring_px=ring)
     geom = _with_tables(geom)
+    # the statistics below (noise, axis refinement, baseline, dot mass) come from at most
+    # 40 frames spread over the setup frames: each pass costs a detection per frame
+    use = np.unique(np.linspace(0, len(frames) - 1, min(40, len(frames))).round().astype(int))
+    frames = [frames[i] for i in use]
+    rep = [rep[i] for i in use]
     # the profile's noise, from the rows away from any run
     tb = geom._tables
     qs = []

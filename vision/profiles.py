@@ -34,7 +34,7 @@ from common.runfolder import Experiment, read_experiment
 from vision import _kernels as K
 from vision.calibrate import Calibration, calibrate
 from vision.detect import METHODS, ColumnGeometry, detect_frame, find_column, _profile
-from vision.video import open_video
+from vision.video import open_video, prefetch
 
 logger = logging.getLogger(__name__)
 
@@ -90,6 +90,11 @@ class VideoResult:
         True when the run was interrupted: the results cover the frames read.
     elapsed_s : float
         Wall time of the analysis (s).
+    timings_s : dict
+        Wall time per stage (s): ``open`` (run folder, video container), ``setup``
+        (holding the setup frames and :func:`vision.detect.find_column`), ``frames``
+        (decoding and per-frame work after setup, including the setup frames'
+        detection), ``finish`` (calibration, profiles, tables), ``write`` (outputs).
     outputs : dict
         Files written (name -> path).
     """
@@ -122,6 +127,7 @@ class VideoResult:
     warnings: list = field(default_factory=list)
     interrupted: bool = False
     elapsed_s: float = 0.0
+    timings_s: dict = field(default_factory=dict)
     outputs: dict = field(default_factory=dict)
 
     def __repr__(self) -> str:
@@ -162,7 +168,8 @@ class VideoResult:
             "z_mm": self.z_mm, "density": self.density_per_mm,
             "density_err": self.density_err_per_mm,
             "warnings": list(self.warnings), "interrupted": self.interrupted,
-            "elapsed_s": self.elapsed_s, "outputs": {k: str(v) for k, v in self.outputs.items()},
+            "elapsed_s": self.elapsed_s, "timings_s": dict(self.timings_s),
+            "outputs": {k: str(v) for k, v in self.outputs.items()},
         }
 
     def summary(self) -> str:
@@ -313,13 +320,15 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=n_total, unit="frame", desc=f"video {Path(path).name}", leave=False)
+    timings = {"open": time.perf_counter() - t_start, "setup": 0.0, "frames": 0.0}
 
     setup: list[np.ndarray] = []
     geom: ColumnGeometry | None = None
     state = None
     interrupted = False
     k = -1
-    it = iter(src)
+    it = prefetch(src)
+    t_stage = time.perf_counter()
     try:
         for k, frame in enumerate(it):
             if max_frames is not None and k >= max_frames:
@@ -330,11 +339,15 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
                     continue
                 geom = find_column(setup, expected_dots=expected, threshold_sigma=threshold_sigma,
                                    engine=eng)
+                now = time.perf_counter()
+                timings["setup"] = now - t_stage
+                t_stage = now
                 state = _State(geom, n_beads, has_fid, block, fast, method, eng, n_total)
                 for f in setup:
                     state.add(f)
                     if bar is not None:
                         bar.update(1)
+                setup = []
                 continue
             state.add(frame)
             if bar is not None:
@@ -344,20 +357,29 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
     finally:
         if bar is not None:
             bar.close()
-        close = getattr(it, "close", None)
-        if close is not None:
-            close()
+        it.close()
     if geom is None:  # shorter than setup_frames (or interrupted during setup)
         if not setup:
             raise InputError(f"{path}: no frames")
         geom = find_column(setup, expected_dots=expected, threshold_sigma=threshold_sigma, engine=eng)
+        now = time.perf_counter()
+        timings["setup"] = now - t_stage
+        t_stage = now
         state = _State(geom, n_beads, has_fid, block, fast, method, eng, n_total)
         for f in setup:
             state.add(f)
+    now = time.perf_counter()
+    timings["frames"] = now - t_stage
     result = state.finish(exp, fps, bin_mm, path, interrupted)
+    timings["finish"] = time.perf_counter() - now
+    result.timings_s = timings
     result.elapsed_s = time.perf_counter() - t_start
     if out_dir is not None:
+        t_w = time.perf_counter()
         write_outputs(result, out_dir, overlay_frames=state.samples if overlay else None)
+        timings["write"] = time.perf_counter() - t_w
+    result.elapsed_s = time.perf_counter() - t_start
+    result.timings_s = timings
     if interrupted:
         raise KeyboardInterrupt
     return result

@@ -134,6 +134,62 @@ def _to_grey(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+def prefetch(frames, depth: int = 16) -> Iterator[np.ndarray]:
+    """Iterate over ``frames`` with the decoding done ahead in a background thread.
+
+    OpenCV releases the GIL while it decodes and the per-frame kernels of
+    :mod:`vision` release it while they run, so on two cores decoding and
+    analysis overlap.  At most ``depth`` decoded frames wait in the queue
+    (memory stays bounded).  An exception raised while reading (a corrupt or
+    truncated file) is raised here, after the frames read before it.  Closing
+    the generator (or leaving the loop) stops the thread.
+    """
+    import queue
+    import threading
+    q: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+    stop = threading.Event()
+    done = object()
+
+    def work():
+        it = iter(frames)
+        try:
+            for f in it:
+                while not stop.is_set():
+                    try:
+                        q.put((f, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    break
+        except BaseException as exc:  # handed to the consumer
+            q.put((done, exc))
+            return
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
+        q.put((done, None))
+
+    th = threading.Thread(target=work, name="vision-prefetch", daemon=True)
+    th.start()
+    try:
+        while True:
+            f, exc = q.get()
+            if f is done:
+                if exc is not None:
+                    raise exc
+                return
+            yield f
+    finally:
+        stop.set()
+        while th.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.05)
+
+
 def open_video(path: str | Path) -> VideoSource:
     """Open a video file (``.avi``, ``.mp4``, ...) or a folder of ``*.png`` frames.
 
