@@ -388,6 +388,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
                         onset_post_s: float = 1.0e-3,
                         iterations: int = 2, params: OnsetParams | None = None,
                         timing: str = "strike", mic_band_hz=(20.0, 20_000.0),
+                        pinned: np.ndarray | None = None,
                         engine: str = "auto") -> tuple[np.ndarray, np.ndarray, float | None, dict]:
     """Re-time impacts against their common template (module docstring, step 3).
 
@@ -410,6 +411,10 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         of the template's onset (``pre_s`` of silence and ``onset_post_s`` of the
         click): the cure for cycle slips, a first-pass onset one period of the
         ringing off (0: no such search).
+    pinned : bool array, shape (K,), optional
+        Impacts left out of that onset search (their onsets already come from a
+        matched filter over several ms, e.g. the drive-locked pass: the 1-ms onset
+        piece alone is less reliable at low SNR).
 
     Returns
     -------
@@ -468,6 +473,8 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         d = np.zeros(k_imp, np.int64)
         k["ncc"](sub, np.ascontiguousarray(template[:lo_]), r2, d)
         d = np.where(good, d, 0)
+        if pinned is not None:
+            d = np.where(np.asarray(pinned, bool), 0, d)
         starts = starts + d
         rows = (r2 + d)[:, None] + np.arange(L + ext + 2 * R)[None, :]
         wins_long = np.take_along_axis(wins_all, rows, axis=1)
@@ -831,6 +838,68 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
         "t_s", kind="stable").reset_index(drop=True)
 
 
+def _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
+    """Whether the first pass can have missed an impact (see :func:`_add_weak_impacts`).
+
+    True with fewer than 3 first-pass impacts, or when the amplitude at the first
+    pass's threshold is within 1.5x of the weakest impact the state can have
+    (``weak_amplitude_rel`` x the median first-pass impact).
+    """
+    kind = clicks["kind"].to_numpy()
+    plate_idx = np.flatnonzero(kind == "plate")
+    tt = clicks["t_s"].to_numpy()
+    first = plate_idx[group_impacts(tt[plate_idx], gap_s)]
+    if first.size < 3:
+        return True
+    amp1 = clicks["amplitude"].to_numpy()[first]
+    sc1 = clicks["score"].to_numpy()[first]
+    ok1 = (amp1 > 0) & (sc1 > 0)
+    if ok1.sum() < 3:
+        return True
+    a_lim = float(np.median(amp1[ok1] / np.sqrt(sc1[ok1]))) * math.sqrt(on.params.threshold)
+    return not weak_amplitude_rel * float(np.median(amp1[ok1])) > 1.5 * a_lim
+
+
+def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_phase,
+                        weak_amplitude_rel, engine, *, chunk_samples=1 << 20):
+    """The drive-locked pass of :func:`analyse_trace` (:mod:`acoustics.locked`).
+
+    Returns ``(clicks, done, t_added_s)``: ``done`` False when the pass did not apply (the
+    first pass cannot have missed an impact -- then nothing is to be done either,
+    ``done`` is True -- or the trace shows no drive-locked impacts: False, the
+    caller falls back to the matched-filter pass).
+    """
+    from acoustics.locked import detect_locked_impacts
+    if not _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
+        log.info("drive-locked pass skipped: the first pass cannot have missed an impact")
+        return clicks, True, np.zeros(0)
+    kind = clicks["kind"].to_numpy()
+    plate_idx = np.flatnonzero(kind == "plate")
+    tt = clicks["t_s"].to_numpy()
+    t_imp = tt[plate_idx[group_impacts(tt[plate_idx], gap_s)]]
+    phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
+    res = detect_locked_impacts(get, trace.n_samples, fs, frequency_hz, on.band_hz,
+                                cycles_at_0=phi0 / (2 * np.pi), df_hz=df, skip_t_s=t_imp,
+                                skip_after_s=gap_s, chunk_samples=chunk_samples, engine=engine,
+                                min_amplitude_rel=weak_amplitude_rel)
+    if res["phases_cycles"].size == 0:
+        log.info("drive-locked pass: no drive-locked impacts in the fold")
+        return clicks, False, np.zeros(0)
+    log.info("drive-locked pass: phases %s (cycles), period %d, %d windows, %d impacts added",
+             np.round(res["phases_cycles"], 4).tolist(), res["period"], res["n_windows"],
+             res["t_s"].size)
+    if res["t_s"].size == 0:
+        return clicks, True, np.zeros(0)
+    amp = res["amplitude"]
+    add = pd.DataFrame({"t_s": res["t_s"], "index": np.round(res["t_s"] * fs).astype(np.int64),
+                        "amplitude": amp,
+                        "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
+                        "score": res["score"], "centroid_hz": np.full(amp.size, np.nan),
+                        "clipped": np.zeros(amp.size, bool), "kind": "plate"})
+    return pd.concat([clicks, add], ignore_index=True).sort_values(
+        "t_s", kind="stable").reset_index(drop=True), True, res["t_s"]
+
+
 def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   gamma: float | None = None, channel: int = 0, drive_channel: int | None = None,
                   gap_s: float | None = None, branch_tol_s: float | None = None,
@@ -838,7 +907,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   centroid_ratio: float = 1.6, min_amplitude_rel: float = 0.15,
                   engine: str = "auto", progress: bool = False,
                   chunk_samples: int = 1 << 20, second_pass: bool = True,
-                  weak_amplitude_rel: float = 0.3,
+                  weak_amplitude_rel: float = 0.3, locked: bool = True,
                   mic_band_hz: tuple[float, float] = (20.0, 20_000.0)) -> FlightTimeResult:
     """Impacts, drive phases, ``T_fl`` and branches of one microphone trace.
 
@@ -873,6 +942,12 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     second_pass : bool
         With ``refine``: look for impacts among the weak candidates with the
         average impact as a matched filter (:func:`detect_weak_impacts`).
+    locked : bool
+        With ``second_pass`` and f known: the drive-locked pass
+        (:func:`acoustics.locked.detect_locked_impacts`) looks for the impacts the
+        first pass may have missed; the matched-filter pass of
+        :func:`detect_weak_impacts` is used only when the trace shows no
+        drive-locked impacts (or ``locked=False``).
     weak_amplitude_rel : float
         A weak impact's matched-filter amplitude must reach this fraction of the
         median first-pass impact's (default 0.3: landings of one state differ by
@@ -931,13 +1006,20 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     if drive_channel is not None and phase in ("auto", "reference") and frequency_hz:
         dget = lambda a, b: trace.read_channel(drive_channel, a, b)
         ref_phase = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz, engine=engine)
+    locked_t = np.zeros(0)  # impacts of the drive-locked pass
     if refine and second_pass:
         phase_fn = None
         if ref_phase is not None:
             phase_fn = lambda tt: (2 * np.pi * (frequency_hz + ref_phase[1]) * tt
                                    + ref_phase[0]) % (2 * np.pi)
-        clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, engine,
-                                   phase_fn=phase_fn, mic_band_hz=mic_band_hz)
+        done = False
+        if frequency_hz and locked:
+            clicks, done, locked_t = _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz,
+                                               ref_phase, weak_amplitude_rel, engine,
+                                               chunk_samples=chunk_samples)
+        if not done:
+            clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel,
+                                       engine, phase_fn=phase_fn, mic_band_hz=mic_band_hz)
         kind = clicks["kind"].to_numpy()
     plate_idx = np.flatnonzero(kind == "plate")
     first_plate = plate_idx[group_impacts(clicks["t_s"].to_numpy()[plate_idx], gap_s)]
@@ -958,10 +1040,12 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     clicks["impact"] = owner
     template_onset = None
     if refine and t_imp.size >= 3:
+        pinned = np.isin(t_imp, locked_t) if locked_t.size else None
         t_imp, _, template_onset, _fit = refine_impact_times(get, trace.n_samples, fs, t_imp,
                                                              band_hz=on.band_hz,
                                                              params=on.params, engine=engine,
-                                                             mic_band_hz=mic_band_hz)
+                                                             mic_band_hz=mic_band_hz,
+                                                             pinned=pinned)
     n_clicks = np.bincount(owner[owner >= 0], minlength=t_imp.size) if t_imp.size else np.zeros(0, int)
     impacts = pd.DataFrame({
         "t_s": t_imp,

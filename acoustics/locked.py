@@ -1,0 +1,409 @@
+"""Drive-locked detection of weak impacts: fold, per-phase matched filter, period classes.
+
+A vibrated block lands at (nearly) fixed phases of the drive.  When the first
+pass (:mod:`acoustics.onsets`) may have missed impacts -- at low SNR it may find
+none at all -- :func:`detect_locked_impacts` uses that prior:
+
+1. **Fold.**  One streamed sweep band-passes the trace (the first pass's
+   conditioning filter) and adds ``y**2`` into bins of the drive cycle (0.1 ms
+   wide; the cycle from the drive-reference fit, or ``t f`` without one).  Over
+   hundreds of periods the impacts' energy piles up at their phases while the
+   noise averages out.  Its jump statistic (power over the next 1 ms minus 1.5 x
+   that over the 1 ms before, in robust standard deviations of the bins: the
+   decaying ringing after an impact makes it negative) peaks at the impacts'
+   onset phases (``fold_z``, default 8; the strongest within 0.1 cycle, the
+   chatter gap, kept).  No peak: the state is not drive-locked (e.g.
+   chaotic) and nothing is done.
+2. **Windows and templates.**  Every drive cycle gets one window per peak phase
+   (``pre_s`` before the predicted onset, ``template_s`` after, +-``search_s``
+   of lag).  Per phase, the template is the mean of its windows, then twice the
+   mean of the confident ones aligned by their lags.  Score = correlation peak
+   (best lag, 1/4 sample) / the matched filter's noise level -- its robust spread
+   over windows at phases away from every peak (noise only).
+3. **Confident impacts.**  Score above ``thr_full`` = the Gaussian quantile of
+   ``alpha / (windows x lags)`` (default alpha 0.01: < 1 % chance of one false
+   impact in the whole trace, whatever the state), and an amplitude (least-squares
+   scale of the template) of at least ``min_amplitude_rel`` (0.3) of the phase's
+   landings -- the decaying ringing of an earlier landing matches the filter too,
+   but weakly.
+4. **Period classes.**  A period-n state lands at the same phases every n drive
+   cycles: with classes (cycle mod n, phase), the period is the smallest n (up to
+   ``max_period``) whose occupied classes (> 20 % confident windows, >= 3 of them)
+   are filled best.  In an occupied class a landing is expected in every window:
+   its lag is searched only within the class's spread of lags (+-max(2, 3 x robust
+   spread) samples), and the window is an impact when its score exceeds half the
+   class's typical (median confident) score -- the point of equal error between
+   "noise" and "an impact like the others of the class", weighted by the class's
+   occupancy: a two-component mixture, the noise component measured by the same
+   search on noise-only windows, the landing component and the occupancy (at most
+   0.99) fitted by EM; a window is an impact when its posterior exceeds 1/2 (and
+   its amplitude reaches ``min_amplitude_rel``).  Windows of other classes need
+   ``thr_full``.
+
+The analyser's other stages (grouping, re-timing against the common template,
+phases) treat the accepted windows like first-pass impacts.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.jit import jit
+DEBUG = False  # print the class decisions (development aid)
+
+
+# --------------------------------------------------------------------------------------
+# kernel: band-pass and fold the power by drive phase, streamed
+# --------------------------------------------------------------------------------------
+@jit
+def _fold_power(sos, x, z, c0, dc, acc, cnt):
+    """Band-pass ``x`` (state ``z``, updated in place) and fold ``y**2`` by cycle phase.
+
+    Sample i is at drive cycle ``c0 + i dc``; its bin is ``floor(frac(c) nb)`` with
+    ``nb = acc.size``; ``acc[b] += y**2``, ``cnt[b] += 1``.  Main body of the fold
+    in :func:`fold_trace`.
+    """
+    n_sec = sos.shape[0]
+    nb = acc.size
+    for i in range(x.size):
+        v = x[i]
+        for s_ in range(n_sec):
+            y = sos[s_, 0] * v + z[s_, 0]
+            z[s_, 0] = sos[s_, 1] * v - sos[s_, 4] * y + z[s_, 1]
+            z[s_, 1] = sos[s_, 2] * v - sos[s_, 5] * y
+            v = y
+        c = c0 + i * dc
+        b = int((c - math.floor(c)) * nb)
+        if b >= nb:
+            b = nb - 1
+        acc[b] += v * v
+        cnt[b] += 1.0
+
+
+def _fold_power_py(sos, x, z, c0, dc, acc, cnt):
+    """Pure-Python reference of :func:`_fold_power`."""
+    from scipy.signal import sosfilt
+    y, zf = sosfilt(sos, x, zi=z)
+    z[:] = zf
+    c = c0 + np.arange(x.size) * dc
+    b = np.minimum(((c - np.floor(c)) * acc.size).astype(np.int64), acc.size - 1)
+    acc += np.bincount(b, weights=y * y, minlength=acc.size)
+    cnt += np.bincount(b, minlength=acc.size)
+
+
+def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0: float,
+               cycles_per_s: float, *, bin_s: float = 1e-4, chunk_samples: int = 1 << 20,
+               engine: str = "auto") -> np.ndarray:
+    """Mean band-passed power per drive-phase bin (``bin_s`` wide), streamed in chunks.
+
+    The filter runs continuously over the chunks (started in the steady state of
+    the first sample), so memory is one chunk.  Returns the fold, shape (nb,).
+    """
+    from acoustics.onsets import _band_sos, _zi
+    fs = sample_rate_hz
+    nb = max(8, int(round(1.0 / (cycles_per_s * bin_s))))
+    sos = _band_sos(fs, *band_hz)
+    acc, cnt = np.zeros(nb), np.zeros(nb)
+    kern = _fold_power_py if engine == "python" else _fold_power
+    z = None
+    dc = cycles_per_s / fs
+    for a in range(0, n_samples, chunk_samples):
+        x = np.ascontiguousarray(get(a, min(n_samples, a + chunk_samples)), dtype=np.float64)
+        if z is None:
+            z = np.ascontiguousarray(_zi(sos) * x[0])
+        kern(sos, x, z, cycles_at_0 + a * dc, dc, acc, cnt)
+    return acc / np.maximum(cnt, 1.0)
+
+
+def fold_peaks(fold: np.ndarray, cycles_per_s: float, *, sum_s: float = 1e-3,
+               ratio: float = 1.5, merge_cycles: float = 0.1, z_min: float = 8.0,
+               max_peaks: int = 16):
+    """Impact phases in a fold: where its power *starts*.
+
+    The fold's jump statistic -- its sum over the next ``sum_s`` minus ``ratio``
+    times its sum over the ``sum_s`` before, as in the first pass: the decaying
+    ringing after an impact makes it negative -- in robust standard deviations of
+    its bins; its peaks above ``z_min``, the strongest within ``merge_cycles``
+    (default 0.1 cycle, the chatter gap) kept.  Returns ``(phases_cycles, z)``
+    (strongest first), empty when there is none or when more than ``max_peaks``
+    are found (not a drive-locked state).
+    """
+    nb = fold.size
+    w = max(1, int(round(sum_s * cycles_per_s * nb)))
+    ext = np.concatenate([fold[-w:], fold, fold[:w]])
+    cs = np.concatenate([[0.0], np.cumsum(ext)])
+    fwd = cs[2 * w:2 * w + nb] - cs[w:w + nb]
+    bwd = cs[w:w + nb] - cs[:nb]
+    J = fwd - ratio * bwd
+    med = float(np.median(J))
+    mad = 1.4826 * float(np.median(np.abs(J - med)))
+    if not mad > 0:
+        return np.zeros(0), np.zeros(0)
+    z = (J - med) / mad
+    loc = np.flatnonzero((z > z_min) & (z >= np.roll(z, 1)) & (z >= np.roll(z, -1)))
+    loc = loc[np.argsort(z[loc])[::-1]]
+    m = max(1, int(round(merge_cycles * nb)))
+    keep = []
+    for j in loc:
+        if all(min(abs(j - k), nb - abs(j - k)) > m for k in keep):
+            keep.append(int(j))
+    if len(keep) > max_peaks:
+        return np.zeros(0), np.zeros(0)
+    keep = np.asarray(keep, np.int64)
+    return (keep + 0.5) / nb, z[keep]
+
+
+# --------------------------------------------------------------------------------------
+# the pass
+# --------------------------------------------------------------------------------------
+def _windows(get, n_samples, sos, starts, length, lead=256):
+    """Conditioned windows ``[start, start + length)`` (``lead`` samples of filter run-in).
+
+    A window running past the end of the trace is zero there (after conditioning).
+    Returns the windows and how many of their samples lie inside the trace.
+    """
+    from scipy.signal import sosfilt
+    from acoustics.flight_times import _gather_windows
+    starts = np.asarray(starts, np.int64)
+    avail = np.clip(n_samples - starts, 0, length)
+    raw, ok = _gather_windows(get, n_samples, starts - lead, lead + length, lead=lead)
+    part = np.flatnonzero(~ok & (starts >= 0) & (avail > 0))
+    for i in part:  # the last windows: read what there is
+        a = int(starts[i]) - lead
+        seg = np.asarray(get(max(0, a), n_samples), dtype=np.float64)
+        if a < 0:
+            seg = np.concatenate([np.full(-a, seg[0]), seg])
+        raw[i, : seg.size] = seg
+        raw[i, seg.size:] = seg[-1]
+    raw -= raw[:, :lead].mean(axis=1, keepdims=True)
+    y = sosfilt(sos, raw, axis=1)[:, lead:]
+    y[np.arange(length)[None, :] >= avail[:, None]] = 0.0
+    return np.ascontiguousarray(y), avail
+
+
+def _reference_amplitude(amp, score, conf):
+    """A phase's landing amplitude: the median over the better-scoring half of its
+    confident windows (robust to windows holding only the ringing of an earlier
+    landing, which the matched filter also finds, at a small amplitude)."""
+    if not conf.any():
+        return 0.0
+    a = amp[conf][np.argsort(score[conf])[::-1]]
+    return float(np.median(a[: max(1, (a.size + 1) // 2)]))
+
+
+def _occupied_posterior(s, g, mu0, sd0, iterations: int = 30, pi_max: float = 0.99):
+    """Posterior probability that each window of an occupied class holds a landing.
+
+    Two-component mixture: noise ``N(mu0, sd0)`` (measured on noise-only windows
+    with the same search) and a landing ``N(g mu1, sd1)`` (``g`` <= 1: the part of
+    the template inside the trace); the class's occupancy ``pi`` (at most
+    ``pi_max``), ``mu1`` and ``sd1`` are fitted by EM.
+    """
+    sd0 = max(sd0, 1e-6)
+    mu1 = float(np.median(s / g))
+    sd1 = 1.0
+    pi = 0.9
+    for _ in range(iterations):
+        l0 = (1 - pi) * np.exp(-0.5 * ((s - mu0) / sd0) ** 2) / sd0
+        l1 = pi * np.exp(-0.5 * ((s - g * mu1) / sd1) ** 2) / sd1
+        w = l1 / np.maximum(l0 + l1, 1e-300)
+        if w.sum() < 1:
+            break
+        pi = float(min(pi_max, max(0.01, w.mean())))
+        mu1 = float(np.sum(w * s * g) / np.sum(w * g * g))
+        sd1 = float(max(0.5, math.sqrt(np.sum(w * (s - g * mu1) ** 2) / w.sum())))
+    l0 = (1 - pi) * np.exp(-0.5 * ((s - mu0) / sd0) ** 2) / sd0
+    l1 = pi * np.exp(-0.5 * ((s - g * mu1) / sd1) ** 2) / sd1
+    return l1 / np.maximum(l0 + l1, 1e-300)
+
+
+def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_hz: float,
+                          band_hz, *, cycles_at_0: float = 0.0, df_hz: float = 0.0,
+                          skip_t_s=None, skip_before_s: float = 1e-3,
+                          skip_after_s: float | None = None,
+                          pre_s: float = 0.5e-3, template_s: float = 4e-3,
+                          search_s: float = 0.3e-3, alpha: float = 0.01,
+                          fold_z: float = 5.0, max_period: int = 8, n_noise: int = 600,
+                          min_amplitude_rel: float = 0.3,
+                          chunk_samples: int = 1 << 20, engine: str = "auto") -> dict:
+    """The drive-locked pass (module docstring).
+
+    Parameters
+    ----------
+    get : callable ``(start, stop) -> ndarray``
+        Raw microphone samples.
+    frequency_hz, df_hz : float
+        The drive frequency and its correction from the reference fit (Hz).
+    band_hz : (low, high or None)
+        The conditioning band (the first pass's).
+    cycles_at_0 : float
+        Drive phase at sample 0, in cycles (``phi0 / 2 pi``; 0 without a reference).
+    skip_t_s : array, optional
+        Impacts already found: windows whose predicted onset lies within
+        ``skip_before_s`` before or ``skip_after_s`` (default ``0.1 / f``) after one
+        are not reported (they are scored, so that the templates and classes see them).
+
+    Returns
+    -------
+    dict
+        ``t_s`` (predicted onset + lag, s), ``score``, ``amplitude`` (peak of the
+        scaled template, trace unit), ``phases_cycles`` (fold peaks), ``period``
+        (drive cycles, 0 when none), ``thr_full``, ``noise`` and ``n_windows``.
+    """
+    from scipy.stats import norm
+    from acoustics.onsets import _band_sos, _kernels
+    fs = sample_rate_hz
+    fd = frequency_hz + df_hz
+    out = {"t_s": np.zeros(0), "score": np.zeros(0), "amplitude": np.zeros(0),
+           "phases_cycles": np.zeros(0), "period": 0, "thr_full": float("nan"),
+           "noise": float("nan"), "n_windows": 0}
+    fold = fold_trace(get, n_samples, fs, band_hz, cycles_at_0, fd,
+                      chunk_samples=chunk_samples, engine=engine)
+    ph, _ = fold_peaks(fold, fd, z_min=fold_z, merge_cycles=min(0.5, 0.1 * fd / frequency_hz))
+    out["phases_cycles"] = ph
+    if ph.size == 0:
+        return out
+    k = _kernels(engine)
+    sos = _band_sos(fs, *band_hz)
+    pre = int(round(pre_s * fs))
+    L = pre + int(round(template_s * fs))
+    r = max(2, int(round(search_s * fs)))
+    n_cyc = int(math.ceil(n_samples / fs * fd)) + 1
+    cyc = np.arange(-1, n_cyc + 1)
+    # noise: windows at phases away from every peak
+    rng = np.random.default_rng(0)
+    pos = rng.integers(256, max(257, n_samples - L), 8 * n_noise)
+    since = ((cycles_at_0 + pos / fs * fd)[:, None] - ph[None, :]) % 1.0  # cycles since a peak
+    for after_s in (8e-3, 4e-3):
+        far = np.all((since >= after_s * fd) & (since + (L / fs + 1e-3) * fd <= 1.0), axis=1)
+        if far.sum() >= 50:
+            break
+    pos = pos[far][:n_noise]
+    noise_wins, nav = _windows(get, n_samples, sos, pos, L + 2 * r)
+    noise_wins = noise_wins[nav >= L + 2 * r]
+    thr_full = float(norm.isf(alpha / max(1, ph.size * n_cyc * (2 * r + 1))))
+    out["thr_full"] = thr_full
+    rows = []  # per phase: (cycle, t_pred, score, shift, amp, template peak, ok)
+    for p in ph:
+        t_pred = (cyc + p - cycles_at_0) / fd
+        starts = np.round(t_pred * fs).astype(np.int64) - pre - r
+        inside = (starts >= 0) & (starts + r + pre + int(0.5e-3 * fs) <= n_samples)
+        if inside.sum() < 8:
+            continue
+        c_p, t_p, starts = cyc[inside], t_pred[inside], starts[inside]
+        wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r)
+        full = avail >= L + 2 * r
+        ok = np.ones(starts.size, bool)
+        tmpl = wins[full, r:r + L].mean(axis=0)
+        K = wins.shape[0]
+        shift, amp, rho = np.zeros(K), np.zeros(K), np.zeros(K)
+        score, noise, gain = np.zeros(K), float("nan"), np.ones(K)
+        for it in range(3):
+            ee = float(tmpl @ tmpl)
+            noise = (1.4826 * float(np.median(np.abs(noise_wins[:, r:r + L] @ tmpl)))
+                     if noise_wins.size else 0.0)
+            if not (ee > 0 and noise > 0):
+                break
+            k["xcorr"](wins, tmpl, r, 4, shift, amp, rho)
+            # a window cut by the end of the trace: the noise of the part of the template left
+            cum = np.concatenate([[0.0], np.cumsum(tmpl * tmpl)])
+            gain = np.sqrt(np.maximum(cum[np.clip(avail - r, 0, L)], 1e-30 * ee) / ee)
+            score = amp * ee / (noise * gain)
+            conf = ok & (score > thr_full)
+            a_ref = _reference_amplitude(amp, score, conf)
+            conf &= amp > min_amplitude_rel * a_ref
+            if conf.sum() < 3 or it == 2:
+                break
+            new = np.zeros(L)
+            k["align"](wins, conf, shift, r, new)
+            tmpl = new
+        a_ref = _reference_amplitude(amp, score, ok & (score > thr_full))
+        rows.append(dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, ok=ok, tmpl=tmpl,
+                         score=score, shift=shift, amp=amp, noise=noise, gain=gain,
+                         a_ref=a_ref))
+    if not rows:
+        return out
+    out["noise"] = float(np.median([rw["noise"] for rw in rows]))
+    out["n_windows"] = int(sum(rw["score"].size for rw in rows))
+    for rw in rows:
+        rw["conf"] = rw["ok"] & (rw["score"] > thr_full) & (rw["amp"] > min_amplitude_rel
+                                                            * rw["a_ref"])
+    # period classes: the smallest n whose occupied classes are filled best
+    best_n, best_q, classes = 0, 0.0, {}
+    n_top = min(max_period, max(1, n_cyc // 8))
+    quals = {}
+    for n in range(1, n_top + 1):
+        occ, q = {}, []
+        for i, rw in enumerate(rows):
+            for c in range(n):
+                sel = (rw["cyc"] % n) == c
+                nc = int((rw["conf"] & sel).sum())
+                frac = nc / max(1, int((rw["ok"] & sel).sum()))
+                if frac > 0.2 and nc >= 3:
+                    occ[(i, c)] = sel
+                    q.append(frac)
+        quals[n] = (min(q) if q else 0.0, occ)
+    q_max = max(v[0] for v in quals.values())
+    if q_max > 0:
+        for n in range(1, n_top + 1):
+            if quals[n][0] >= 0.9 * q_max:
+                best_n, best_q, classes = n, quals[n][0], quals[n][1]
+                break
+    out["period"] = best_n
+    # decisions
+    gap = skip_after_s if skip_after_s is not None else 0.1 / frequency_hz
+    skip = np.sort(np.asarray(skip_t_s, float)) if skip_t_s is not None else np.zeros(0)
+    ts, sc, am = [], [], []
+    for i, rw in enumerate(rows):
+        acc = rw["conf"].copy()
+        t_on = (rw["starts"] + r + rw["shift"] + pre) / fs
+        score = rw["score"].copy()
+        for (ii, c), sel in classes.items():
+            if ii != i:
+                continue
+            cs = sel & rw["conf"]
+            centre = float(np.median(rw["shift"][cs]))
+            spread = 1.4826 * float(np.median(np.abs(rw["shift"][cs] - centre)))
+            r2 = int(min(r - 1, max(1, math.ceil(3 * spread))))
+            c0 = int(round(centre))
+            if abs(c0) + r2 > r:
+                continue
+            idx = np.flatnonzero(sel & rw["ok"])
+            tm = rw["tmpl"]
+            ee = float(tm @ tm)
+            sub = np.ascontiguousarray(rw["wins"][idx][:, r + c0 - r2:r + c0 + r2 + L])
+            sh, a2, rh = np.zeros(idx.size), np.zeros(idx.size), np.zeros(idx.size)
+            k["xcorr"](sub, tm, r2, 4, sh, a2, rh)
+            g = rw["gain"][idx]
+            s2 = a2 * ee / (rw["noise"] * g)
+            # the same search on noise-only windows: the null distribution of s2
+            nw = np.ascontiguousarray(noise_wins[:, : L + 2 * r2]) if noise_wins.shape[1] >= L + 2 * r2 \
+                else None
+            if nw is None or nw.shape[0] < 20:
+                continue
+            s0 = np.zeros(nw.shape[0])
+            k["xcorr"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(nw.shape[0]))
+            s0 = s0 * ee / rw["noise"]
+            post = _occupied_posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
+            if DEBUG:
+                print("class", i, c, "r2", r2, "conf", int(cs.sum()), "n", idx.size,
+                      "null", round(float(np.mean(s0)), 2), round(float(np.std(s0)), 2),
+                      "min s2", np.sort(s2)[:4].round(2), "post min", np.sort(post)[:4].round(3))
+            acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])
+            score[idx] = s2
+            t_on[idx] = (rw["starts"][idx] + r + c0 + sh + pre) / fs
+            rw["amp"][idx] = a2
+        acc &= rw["ok"]
+        if skip.size:
+            j = np.searchsorted(skip, t_on, side="right") - 1
+            after = (j >= 0) & (t_on - skip[np.maximum(j, 0)] < gap)
+            jn = np.minimum(j + 1, skip.size - 1)
+            before = (j + 1 < skip.size) & (skip[jn] - t_on < skip_before_s)
+            acc &= ~after & ~before
+        peak = float(np.max(np.abs(rw["tmpl"]))) if rw["tmpl"].size else 0.0
+        ts.append(t_on[acc]); sc.append(score[acc]); am.append(rw["amp"][acc] * peak)
+    t = np.concatenate(ts)
+    o = np.argsort(t, kind="stable")
+    out.update(t_s=t[o], score=np.concatenate(sc)[o], amplitude=np.concatenate(am)[o])
+    return out
