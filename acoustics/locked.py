@@ -182,6 +182,18 @@ def _windows(get, n_samples, sos, starts, length, lead=256):
     return np.ascontiguousarray(y), avail
 
 
+def _template_onset(tmpl, r, fs, window_s: float = 0.25e-3, ratio: float = 1.5) -> int:
+    """Onset index of a (high-SNR) template: the maximum of its power jump (power in
+    the next ``window_s`` minus ``ratio`` x the power in the ``window_s`` before)."""
+    w = max(2, int(round(window_s * fs)))
+    e = np.concatenate([[0.0], np.cumsum(tmpl * tmpl)])
+    i = np.arange(w, tmpl.size - w)
+    if i.size == 0:
+        return 0
+    jump = (e[i + w] - e[i]) - ratio * (e[i] - e[i - w])
+    return int(i[np.argmax(jump)])
+
+
 def _reference_amplitude(amp, score, conf):
     """A phase's landing amplitude: the median over the better-scoring half of its
     confident windows (robust to windows holding only the ringing of an earlier
@@ -224,7 +236,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           skip_after_s: float | None = None,
                           pre_s: float = 0.5e-3, template_s: float = 4e-3,
                           search_s: float = 0.3e-3, alpha: float = 0.01,
-                          fold_z: float = 5.0, max_period: int = 8, n_noise: int = 600,
+                          fold_z: float = 3.5, max_period: int = 8, n_noise: int = 600,
                           min_amplitude_rel: float = 0.3,
                           chunk_samples: int = 1 << 20, engine: str = "auto") -> dict:
     """The drive-locked pass (module docstring).
@@ -286,38 +298,49 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     out["thr_full"] = thr_full
     rows = []  # per phase: (cycle, t_pred, score, shift, amp, template peak, ok)
     for p in ph:
-        t_pred = (cyc + p - cycles_at_0) / fd
-        starts = np.round(t_pred * fs).astype(np.int64) - pre - r
-        inside = (starts >= 0) & (starts + r + pre + int(0.5e-3 * fs) <= n_samples)
-        if inside.sum() < 8:
+        wins = None
+        for attempt in range(2):
+            t_pred = (cyc + p - cycles_at_0) / fd
+            starts = np.round(t_pred * fs).astype(np.int64) - pre - r
+            inside = (starts >= 0) & (starts + r + pre + int(0.5e-3 * fs) <= n_samples)
+            if inside.sum() < 8:
+                break
+            c_p, t_p, starts = cyc[inside], t_pred[inside], starts[inside]
+            wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r)
+            full = avail >= L + 2 * r
+            ok = np.ones(starts.size, bool)
+            tmpl = wins[full, r:r + L].mean(axis=0)
+            K = wins.shape[0]
+            shift, amp, rho = np.zeros(K), np.zeros(K), np.zeros(K)
+            score, noise, gain = np.zeros(K), float("nan"), np.ones(K)
+            for it in range(3):
+                ee = float(tmpl @ tmpl)
+                noise = (1.4826 * float(np.median(np.abs(noise_wins[:, r:r + L] @ tmpl)))
+                         if noise_wins.size else 0.0)
+                if not (ee > 0 and noise > 0):
+                    break
+                k["xcorr"](wins, tmpl, r, 4, shift, amp, rho)
+                # a window cut by the end of the trace: the noise of the part of the template left
+                cum = np.concatenate([[0.0], np.cumsum(tmpl * tmpl)])
+                gain = np.sqrt(np.maximum(cum[np.clip(avail - r, 0, L)], 1e-30 * ee) / ee)
+                score = amp * ee / (noise * gain)
+                conf = ok & (score > thr_full)
+                a_ref = _reference_amplitude(amp, score, conf)
+                conf &= amp > min_amplitude_rel * a_ref
+                if conf.sum() < 3 or it == 2:
+                    break
+                new = np.zeros(L)
+                k["align"](wins, conf, shift, r, new)
+                tmpl = new
+            # re-centre the phase on the template's onset (the fold's peak is only
+            # as sharp as its bins and noise allow), then score once more
+            d_on = _template_onset(tmpl, r, fs) - pre
+            if attempt == 0 and abs(d_on) > 1:
+                p = p + d_on / fs * fd
+                continue
+            break
+        if wins is None or inside.sum() < 8:
             continue
-        c_p, t_p, starts = cyc[inside], t_pred[inside], starts[inside]
-        wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r)
-        full = avail >= L + 2 * r
-        ok = np.ones(starts.size, bool)
-        tmpl = wins[full, r:r + L].mean(axis=0)
-        K = wins.shape[0]
-        shift, amp, rho = np.zeros(K), np.zeros(K), np.zeros(K)
-        score, noise, gain = np.zeros(K), float("nan"), np.ones(K)
-        for it in range(3):
-            ee = float(tmpl @ tmpl)
-            noise = (1.4826 * float(np.median(np.abs(noise_wins[:, r:r + L] @ tmpl)))
-                     if noise_wins.size else 0.0)
-            if not (ee > 0 and noise > 0):
-                break
-            k["xcorr"](wins, tmpl, r, 4, shift, amp, rho)
-            # a window cut by the end of the trace: the noise of the part of the template left
-            cum = np.concatenate([[0.0], np.cumsum(tmpl * tmpl)])
-            gain = np.sqrt(np.maximum(cum[np.clip(avail - r, 0, L)], 1e-30 * ee) / ee)
-            score = amp * ee / (noise * gain)
-            conf = ok & (score > thr_full)
-            a_ref = _reference_amplitude(amp, score, conf)
-            conf &= amp > min_amplitude_rel * a_ref
-            if conf.sum() < 3 or it == 2:
-                break
-            new = np.zeros(L)
-            k["align"](wins, conf, shift, r, new)
-            tmpl = new
         a_ref = _reference_amplitude(amp, score, ok & (score > thr_full))
         rows.append(dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, ok=ok, tmpl=tmpl,
                          score=score, shift=shift, amp=amp, noise=noise, gain=gain,

@@ -1,0 +1,113 @@
+"""acoustics.locked: the drive-locked pass finds impacts far below the first pass's reach.
+
+Truth is the forward model's: the event-driven simulation's collision log rendered
+by :func:`acoustics.synthesize_trace` (``truth.csv`` onsets).  At 10 dB SNR (median
+plate-impact peak / noise RMS) the first pass finds no impact at all.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acoustics import analyse_run
+from acoustics import _kernels  # noqa: F401  (numba kernels compiled once)
+from acoustics.locked import _fold_power, _fold_power_py, fold_peaks
+from acoustics.onsets import _band_sos, _zi
+from acoustics.synthetic import synthesize_trace
+from fitting.sim_audio import simulate_collisions
+
+from .conftest import match
+
+F_HZ = 25.0
+DUR_S = 4.0
+
+
+@pytest.fixture(scope="module")
+def sim_run():
+    """4 s of the demo column (aluminium, N = 10, Gamma = 4.1: period 2) after 20 periods."""
+    return simulate_collisions(4.1, frequency_hz=F_HZ, duration_s=DUR_S, eps=0.6, eps_plate=1.0,
+                               transient_periods=20)
+
+
+def _render(log, run, snr_db, seed, keep=None):
+    t, p, v = log.t_s, log.pair, log.v_rel_m_s
+    if keep is not None:
+        t, p, v = t[keep], p[keep], v[keep]
+    return synthesize_trace(t, p, v, frequency_hz=F_HZ, amplitude_mm=log.amplitude_mm,
+                            snr_db=snr_db, t_start_s=run.t_start_s, duration_s=DUR_S,
+                            rng=np.random.default_rng(seed))
+
+
+def test_fold_kernel_matches_reference_across_chunks(rng):
+    x = rng.standard_normal(5000)
+    sos = _band_sos(50_000.0, 1000.0, None)
+    out = []
+    for kern in (_fold_power, _fold_power_py):
+        acc, cnt = np.zeros(37), np.zeros(37)
+        z = np.ascontiguousarray(_zi(sos) * x[0])
+        dc = 25.0 / 50_000.0
+        for a in (0, 1234, 4000):  # chunks of different sizes: the state carries over
+            b = {0: 1234, 1234: 4000, 4000: 5000}[a]
+            kern(sos, np.ascontiguousarray(x[a:b]), z, 0.3 + a * dc, dc, acc, cnt)
+        out.append((acc, cnt))
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-9)
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    assert out[0][1].sum() == x.size
+
+
+def test_fold_peaks_are_onsets_not_ringing():
+    """A fold with an impact's decaying ringing: one peak, at the onset."""
+    nb = 400
+    fold = np.ones(nb)
+    on = 123
+    k = np.arange(60)
+    fold[on:on + 60] += 50.0 * np.exp(-k / 15.0)
+    fold += 0.05 * np.random.default_rng(2).standard_normal(nb)
+    ph, z = fold_peaks(fold, F_HZ)
+    assert ph.size == 1 and abs(ph[0] * nb - on) <= 1.5 and z[0] > 8
+    assert fold_peaks(np.ones(nb) + 0.01 * np.random.default_rng(3).standard_normal(nb),
+                      F_HZ)[0].size == 0
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_10db_every_impact_and_nothing_else(sim_run, tmp_path, seed):
+    """At 10 dB: every simulated landing found, none invented, T_fl equal to the sim's."""
+    tr = _render(sim_run.log, sim_run, 10.0, seed)
+    d = tr.write_run(tmp_path / "r")
+    first = analyse_run(d, second_pass=False)
+    assert len(first.impacts) < 0.1 * tr.impact_onsets_s.size  # the first pass is blind here
+    res = analyse_run(d)
+    err, missed, false = match(res.impacts["t_s"], tr.impact_onsets_s)
+    assert missed == 0 and false == 0
+    # T_fl against the simulation's own (a common timing offset cancels in T_fl)
+    tfl_err = res.flight_times_s - tr.flight_times_s
+    print("10 dB: offset %.1f us, T_fl RMS %.1f us" % (np.median(err) * 1e6,
+                                                      np.sqrt(np.mean(tfl_err ** 2)) * 1e6))
+    assert np.sqrt(np.mean(tfl_err ** 2)) < 30e-6
+    np.testing.assert_allclose(np.sort(res.branches_s), np.sort(tr.branches_s()), atol=50e-6)
+
+
+def test_10db_dropped_landings_are_not_invented(sim_run, tmp_path):
+    """Landings removed from the log (their whole cascade) leave windows of a
+    drive-locked class empty: the pass must not fill them."""
+    log = sim_run.log
+    land = np.sort(log.landing_times_s)
+    drop = land[[5, 18, 33, 34, 61]]
+    keep = np.ones(log.t_s.size, bool)
+    for t in drop:
+        keep &= ~((log.t_s >= t - 1e-9) & (log.t_s < t + 2e-3))
+    tr = _render(log, sim_run, 10.0, 5, keep=keep)
+    assert tr.impact_onsets_s.size == land.size - drop.size
+    res = analyse_run(tr.write_run(tmp_path / "r"))
+    _, missed, false = match(res.impacts["t_s"], tr.impact_onsets_s)
+    assert false == 0 and missed == 0
+
+
+def test_old_matched_filter_pass_still_available(sim_run, tmp_path):
+    """``locked=False`` keeps the earlier matched-filter pass (e.g. 15 dB: it helps)."""
+    tr = _render(sim_run.log, sim_run, 15.0, 6)
+    d = tr.write_run(tmp_path / "r")
+    _, m0, _ = match(analyse_run(d, second_pass=False).impacts["t_s"], tr.impact_onsets_s)
+    _, m1, f1 = match(analyse_run(d, locked=False).impacts["t_s"], tr.impact_onsets_s)
+    _, m2, f2 = match(analyse_run(d).impacts["t_s"], tr.impact_onsets_s)
+    assert m1 <= m0 and m2 == 0 and f2 == 0
