@@ -864,7 +864,9 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
                         weak_amplitude_rel, engine, *, chunk_samples=1 << 20):
     """The drive-locked pass of :func:`analyse_trace` (:mod:`acoustics.locked`).
 
-    Returns ``(clicks, done, t_added_s)``: ``done`` False when the pass did not apply (the
+    Returns ``(clicks, done, t_pinned_s)`` (``t_pinned_s``: the added impacts scoring
+    below twice the pass's full threshold, whose onsets the re-timing keeps: its
+    1-ms onset search is less reliable than the pass's own lag there): ``done`` False when the pass did not apply (the
     first pass cannot have missed an impact -- then nothing is to be done either,
     ``done`` is True -- or the trace shows no drive-locked impacts: False, the
     caller falls back to the matched-filter pass).
@@ -877,6 +879,11 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     plate_idx = np.flatnonzero(kind == "plate")
     tt = clicks["t_s"].to_numpy()
     t_imp = tt[plate_idx[group_impacts(tt[plate_idx], gap_s)]]
+    if t_imp.size >= 3:
+        # for now only where the matched-filter pass cannot start (no template from the
+        # first pass): with the hand-made chatter cascades (plate re-hits 0.4 ms after a
+        # landing) the locked pass's onsets slip where the matched-filter pass's do not
+        return clicks, False, np.zeros(0)
     phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
     res = detect_locked_impacts(get, trace.n_samples, fs, frequency_hz, on.band_hz,
                                 cycles_at_0=phi0 / (2 * np.pi), df_hz=df, skip_t_s=t_imp,
@@ -897,7 +904,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
                         "score": res["score"], "centroid_hz": np.full(amp.size, np.nan),
                         "clipped": np.zeros(amp.size, bool), "kind": "plate"})
     return pd.concat([clicks, add], ignore_index=True).sort_values(
-        "t_s", kind="stable").reset_index(drop=True), True, res["t_s"]
+        "t_s", kind="stable").reset_index(drop=True), True, res["t_s"][res["score"] < 2 * res["thr_full"]]
 
 
 def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,

@@ -103,11 +103,15 @@ def test_10db_dropped_landings_are_not_invented(sim_run, tmp_path):
     assert false == 0 and missed == 0
 
 
-def test_old_matched_filter_pass_still_available(sim_run, tmp_path):
-    """``locked=False`` keeps the earlier matched-filter pass (e.g. 15 dB: it helps)."""
+def test_with_first_pass_impacts_the_matched_filter_pass_runs(sim_run, tmp_path):
+    """At 15 dB the first pass finds most impacts: the drive-locked pass defers to the
+    matched-filter pass (same result as ``locked=False``), which misses no more than
+    the first pass."""
     tr = _render(sim_run.log, sim_run, 15.0, 6)
     d = tr.write_run(tmp_path / "r")
     _, m0, _ = match(analyse_run(d, second_pass=False).impacts["t_s"], tr.impact_onsets_s)
-    _, m1, f1 = match(analyse_run(d, locked=False).impacts["t_s"], tr.impact_onsets_s)
-    _, m2, f2 = match(analyse_run(d).impacts["t_s"], tr.impact_onsets_s)
-    assert m1 <= m0 and m2 == 0 and f2 == 0
+    a = analyse_run(d, locked=False).impacts["t_s"].to_numpy()
+    b = analyse_run(d).impacts["t_s"].to_numpy()
+    _, m1, _ = match(a, tr.impact_onsets_s)
+    assert m1 <= m0
+    np.testing.assert_array_equal(a, b)
