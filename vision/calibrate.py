@@ -281,7 +281,6 @@ def fit_plate(s_px, t_s, frequency_hz: float, *, rel_span: float = 0.08) -> Plat
         motion is not a sinusoid sampled at the frame rate (dropped frames,
         wrong fps); ``mean_px`` then falls back to the mid-range of the positions.
     """
-    from scipy.optimize import least_squares
     s = np.asarray(s_px, float)
     t = np.asarray(t_s, float)
     ok = np.isfinite(s)
@@ -292,25 +291,57 @@ def fit_plate(s_px, t_s, frequency_hz: float, *, rel_span: float = 0.08) -> Plat
                         np.nan, int(s.size), False, f"only {s.size} frames with a fiducial")
     span = max(t.max() - t.min(), 1e-9)
     fs = np.arange(f0 * (1 - rel_span), f0 * (1 + rel_span), 0.2 / span)
-    best = (np.inf, f0)
-    for f in fs:
-        A = np.stack([np.ones_like(t), np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)], 1)
-        coef, res, *_ = np.linalg.lstsq(A, s, rcond=None)
-        r = float(res[0]) if res.size else float(np.sum((A @ coef - s) ** 2))
-        if r < best[0]:
-            best = (r, f)
-    f = best[1]
-    A = np.stack([np.ones_like(t), np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)], 1)
-    c, a, b = np.linalg.lstsq(A, s, rcond=None)[0]
+    # linear least squares of (c, a, b) at every trial frequency at once (normal equations)
+    ph = 2 * np.pi * fs[:, None] * t[None, :]
+    cs, sn = np.cos(ph), np.sin(ph)
+    n1 = float(s.size)
+    M = np.empty((fs.size, 3, 3))
+    M[:, 0, 0] = n1
+    M[:, 0, 1] = M[:, 1, 0] = cs.sum(1)
+    M[:, 0, 2] = M[:, 2, 0] = sn.sum(1)
+    M[:, 1, 1] = (cs * cs).sum(1)
+    M[:, 2, 2] = (sn * sn).sum(1)
+    M[:, 1, 2] = M[:, 2, 1] = (cs * sn).sum(1)
+    rhs = np.stack([np.full(fs.size, s.sum()), cs @ s, sn @ s], axis=1)
+    try:
+        coef = np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:  # a degenerate trial frequency: least squares one by one
+        coef = np.stack([np.linalg.lstsq(np.stack([np.ones_like(t), cs[i], sn[i]], 1), s,
+                                         rcond=None)[0] for i in range(fs.size)])
+    rss = float(s @ s) - np.einsum("ij,ij->i", coef, rhs)  # any least-squares solution
+    j = int(np.argmin(rss))
+    c, a, b = (float(v) for v in coef[j])
+    f = float(fs[j])
 
     def resid(p):
         return p[0] + p[1] * np.cos(2 * np.pi * p[3] * t) + p[2] * np.sin(2 * np.pi * p[3] * t) - s
 
-    r = least_squares(resid, [c, a, b, f], x_scale=[1, 1, 1, 1.0 / span])
-    c, a, b, f = r.x
-    res = resid(r.x)
+    def jac(p):
+        w = 2 * np.pi * p[3] * t
+        cw, sw = np.cos(w), np.sin(w)
+        return np.stack([np.ones_like(t), cw, sw, 2 * np.pi * t * (p[2] * cw - p[1] * sw)], axis=1)
+
+    # Gauss--Newton on (c, a, b, f) from the best grid point (a few steps: it starts close)
+    par = np.array([c, a, b, f])
+    cost = float(np.sum(resid(par) ** 2))
+    for _ in range(20):
+        J = jac(par)
+        try:
+            step = np.linalg.lstsq(J, -resid(par), rcond=None)[0]
+        except np.linalg.LinAlgError:
+            break
+        trial = par + step
+        tc = float(np.sum(resid(trial) ** 2))
+        if not tc <= cost:
+            break
+        par, done = trial, cost - tc <= 1e-12 * max(cost, 1e-300)
+        cost = tc
+        if done:
+            break
+    c, a, b, f = (float(v) for v in par)
+    res = resid(par)
     rms = float(np.sqrt(np.mean(res ** 2)))
-    J = r.jac
+    J = jac(par)
     try:
         cov = np.linalg.inv(J.T @ J) * rms ** 2 * s.size / max(s.size - 4, 1)
         cerr = float(math.sqrt(max(cov[0, 0], 0)))

@@ -170,16 +170,25 @@ def _hot_pixels(med: np.ndarray) -> np.ndarray:
     return np.asarray(hot, dtype=np.int64).reshape(-1, 2)
 
 
-def _repair(frame: np.ndarray, hot: np.ndarray) -> np.ndarray:
-    """Replace hot pixels by the median of their 4 neighbours (returns a copy if any)."""
+def _repair_index(hot: np.ndarray, shape) -> tuple | None:
+    """Index arrays of :func:`_repair` for the hot pixels ``hot`` in frames of ``shape``."""
+    if hot.size == 0:
+        return None
+    h, w = shape
+    r, c = hot[:, 0], hot[:, 1]
+    return (r, c, np.clip(r - 1, 0, h - 1), np.clip(r + 1, 0, h - 1), np.clip(c - 1, 0, w - 1),
+            np.clip(c + 1, 0, w - 1))
+
+
+def _repair(frame: np.ndarray, hot: np.ndarray, index: tuple | None = None) -> np.ndarray:
+    """Replace hot pixels by the mean of their 4 neighbours (returns a copy if any).
+
+    ``index`` is :func:`_repair_index` of ``hot`` for this frame shape (computed if None)."""
     if hot.size == 0:
         return frame
+    r, c, rn, rs, cw, ce = index if index is not None else _repair_index(hot, frame.shape)
     out = frame.copy()
-    h, w = frame.shape
-    r, c = hot[:, 0], hot[:, 1]
-    nb = (frame[np.clip(r - 1, 0, h - 1), c].astype(np.int32)
-          + frame[np.clip(r + 1, 0, h - 1), c] + frame[r, np.clip(c - 1, 0, w - 1)]
-          + frame[r, np.clip(c + 1, 0, w - 1)])
+    nb = (frame[rn, c].astype(np.int32) + frame[rs, c] + frame[r, cw] + frame[r, ce])
     out[r, c] = (nb + 2) // 4  # hot pixels are isolated: the mean of the 4 neighbours
     return out
 
@@ -207,17 +216,20 @@ def _fit_axis(pts: np.ndarray, shape, max_tilt_deg: float) -> tuple[float, float
     h, w = shape
     yc = (h - 1) / 2
     x, y = pts[:, 0], pts[:, 1]
-    best = (-1, 0.0, 0.0)
     bw = 2.0
     edges = np.arange(-0.5 * w, 1.5 * w + bw, bw)
-    for b in np.linspace(-math.tan(math.radians(max_tilt_deg)),
-                         math.tan(math.radians(max_tilt_deg)), 121):
-        u = x - b * (y - yc)
-        cnt, _ = np.histogram(u, edges)
-        c3 = cnt[:-2] + cnt[1:-1] + cnt[2:]
-        i = int(np.argmax(c3))
-        if c3[i] > best[0]:
-            best = (int(c3[i]), b, edges[i + 1] + bw / 2)
+    nb = edges.size - 1
+    slopes = np.linspace(-math.tan(math.radians(max_tilt_deg)), math.tan(math.radians(max_tilt_deg)),
+                         121)
+    # all tilts at once: one histogram of the intercepts per tilt (a flattened bincount)
+    u = x[None, :] - slopes[:, None] * (y - yc)[None, :]
+    idx = np.floor((u - edges[0]) / bw).astype(np.int64)
+    ok = (idx >= 0) & (idx < nb)
+    flat = (idx + nb * np.arange(slopes.size)[:, None])[ok]
+    cnt = np.bincount(flat, minlength=nb * slopes.size).reshape(slopes.size, nb)
+    c3 = cnt[:, :-2] + cnt[:, 1:-1] + cnt[:, 2:]
+    ib, i = np.unravel_index(int(np.argmax(c3)), c3.shape)  # the first best (tilt, intercept)
+    best = (int(c3[ib, i]), float(slopes[ib]), edges[i + 1] + bw / 2)
     _, b, a = best
     tol = 3.0
     inl = np.abs(x - a - b * (y - yc)) < tol
@@ -234,29 +246,33 @@ def _fit_axis(pts: np.ndarray, shape, max_tilt_deg: float) -> tuple[float, float
 
 
 def _perp_sigma(frames, pts_frames, a, b, yc) -> float:
-    """PSF sigma from the stacked profile of the candidates across the axis."""
+    """PSF sigma from the stacked profile of the candidates across the axis (at most ~400)."""
     from scipy.optimize import curve_fit
     offs, vals = [], []
+    n_used = 0
     for f, pts in zip(frames, pts_frames):
-        if not len(pts):
+        if not len(pts) or n_used > 400:
             continue
-        g = f.astype(np.float32)
-        for x, y in pts[:, :2]:
-            yi = int(y)
-            xa = a + b * (yi - yc)
-            lo, hi = int(math.floor(xa)) - 6, int(math.floor(xa)) + 7
-            if lo < 0 or hi > f.shape[1] or yi < 2 or yi > f.shape[0] - 3:
-                continue
-            cols = np.arange(lo, hi)
-            prof = g[yi - 1:yi + 2, lo:hi].sum(axis=0)
-            offs.append(cols - xa)
-            vals.append(prof - np.median(np.concatenate([prof[:3], prof[-3:]])))
-            if len(offs) > 400:
-                break
-    if len(offs) < 5:
+        yi = pts[:, 1].astype(np.int64)
+        xa = a + b * (yi - yc)
+        lo = np.floor(xa).astype(np.int64) - 6
+        ok = (lo >= 0) & (lo + 13 <= f.shape[1]) & (yi >= 2) & (yi <= f.shape[0] - 3)
+        yi, xa, lo = yi[ok], xa[ok], lo[ok]
+        if not yi.size:
+            continue
+        cols = lo[:, None] + np.arange(13)[None, :]
+        prof = (f[yi[:, None] - 1, cols].astype(np.float64) + f[yi[:, None], cols]
+                + f[yi[:, None] + 1, cols])
+        base = np.median(np.concatenate([prof[:, :3], prof[:, -3:]], axis=1), axis=1)
+        offs.append((cols - xa[:, None]).ravel())
+        vals.append((prof - base[:, None]).ravel())
+        n_used += yi.size
+    if not offs:
         return 1.5
     o = np.concatenate(offs)
     v = np.concatenate(vals)
+    if o.size < 5 * 13:
+        return 1.5
 
     def model(xx, amp, mu, sg, c):
         return c + amp * np.exp(-0.5 * (xx - mu) ** 2 / sg ** 2)
@@ -318,9 +334,10 @@ def _prepare(geom: ColumnGeometry) -> dict:
     if hot.size:
         sel = (hot[:, 0] >= r0) & (hot[:, 0] < r1) & (hot[:, 1] >= c0) & (hot[:, 1] < c1)
         hot = hot[sel] - np.array([r0, c0])
+    hot_index = _repair_index(hot, (r1 - r0, c1 - c0))
     return {"col0": np.ascontiguousarray(col0), "wts": np.ascontiguousarray(wts),
             "wsum": wsum, "ring": np.ascontiguousarray(ring), "xc": np.ascontiguousarray(xc),
-            "kern": kern, "bg_half": 6, "hot": hot, "n": r1 - r0,
+            "kern": kern, "bg_half": 6, "hot": hot, "hot_index": hot_index, "n": r1 - r0,
             "half_fit": int(math.ceil(2.5 * sw)), "sigma_q": sw,
             "base": np.zeros(r1 - r0) if geom.baseline is None else geom.baseline}
 
@@ -385,18 +402,22 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
     if size < 3 or size % 2 == 0:
         raise ParameterError(f"dot_size_px: expected an odd integer >= 3, got {dot_size_px!r}")
 
-    stack = np.stack(frames)
-    # the temporal median, once (uint8 frames: a partition per pixel column is the cost)
+    # the temporal median of at most 50 frames spread over the setup frames (hot pixels and the
+    # groove's edges are static; the dots move or, at rest, are not sharp)
+    msel = np.unique(np.linspace(0, len(frames) - 1, min(50, len(frames))).round().astype(int))
+    stack = np.stack([frames[i] for i in msel])
     if stack.dtype == np.uint8:
         tmed = np.empty(stack.shape[1:])
         K.kernel("temporal_median_u8", eng)(stack, tmed)
     else:
         tmed = np.median(stack, axis=0)
     hot = _hot_pixels(tmed) if len(frames) >= 3 else np.zeros((0, 2), np.int64)
-    rep = [_repair(f, hot) for f in frames]
-    # candidates for the axis from at most 16 frames spread over the setup frames
-    pick = np.unique(np.linspace(0, len(rep) - 1, min(16, len(rep))).round().astype(int))
-    cands = [_candidates(rep[i], size) for i in pick]
+    rix = _repair_index(hot, shape)
+    # candidates for the axis from at most 16 frames spread over the setup frames (hot pixels
+    # repaired; the band's kernels repair their own crop)
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(16, len(frames))).round().astype(int))
+    rep = [_repair(frames[i], hot, rix) for i in pick]
+    cands = [_candidates(f, size) for f in rep]
     pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) else np.zeros((0, 3))
     if len(pts) < 3:
         raise InputError(f"no dots found in frames 0..{len(frames) - 1} (nothing stands out of the "
@@ -411,7 +432,7 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         n = len(c)
         per.append(c[inl[k:k + n]])
         k += n
-    sigma = _perp_sigma([rep[i] for i in pick], per, a, b, yc)
+    sigma = _perp_sigma(rep, per, a, b, yc)
     hb = int(math.ceil(3.0 * sigma))
     # the background beside the band must come from the groove, not from the brass: find
     # the groove's edges in the temporal median (dots move; static dots are on the axis)
@@ -436,25 +457,18 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
                           ring_px=ring)
     geom = _with_tables(geom)
     # the statistics below (noise, axis refinement, baseline, dot mass) come from at most
-    # 40 frames spread over the setup frames: each pass costs a detection per frame
+    # 40 frames spread over the setup frames: each pass costs a profile or a detection per frame
     use = np.unique(np.linspace(0, len(frames) - 1, min(40, len(frames))).round().astype(int))
     frames = [frames[i] for i in use]
-    rep = [rep[i] for i in use]
     # the profile's noise, from the rows away from any run
     tb = geom._tables
-    qs = []
-    for f in rep:
-        p, q = _profile(f, geom, eng)
-        qs.append(q)
-    noise = _profile_noise(qs, tb["kern"].size)
+    noise = _profile_noise([_profile(f, geom, eng)[1] for f in frames], tb["kern"].size)
     geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
-    masses = []
-    counts = []
+    runs = []
     fx, fy = [], []
     for f in frames:
         det = detect_frame(f, geom, engine=eng)
-        counts.append(len(det))
-        masses.append(det.mass)
+        runs.append(det._table[:, [K.DET_START, K.DET_END]].astype(int))
         sel = det.kind == K.KIND_FIT
         fx.append(det.x_px[sel])
         fy.append(det.y_px[sel])
@@ -470,15 +484,18 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         rms = float(np.std(r[keep]))
         geom = _replace(geom, axis_x_px=a, axis_slope=b, axis_rms_px=rms)
     # the static baseline the empty scene leaves in the profile (brass, glare, vignetting):
-    # the mean profile of the setup frames over the rows free of dots in each frame
-    tot = np.zeros(geom._tables["n"])
-    cnt = np.zeros(geom._tables["n"])
+    # the mean profile of the setup frames over the rows free of dots in each frame (the
+    # runs found above, padded: the refined axis moves them by a fraction of a pixel)
+    n_rows = geom._tables["n"]
+    tot = np.zeros(n_rows)
+    cnt = np.zeros(n_rows)
     pad = int(math.ceil(3 * sigma)) + 2
-    for f in rep:
-        det = detect_frame(f, geom, engine=eng)
+    ps = []
+    for f, rr in zip(frames, runs):
         p, _ = _profile(f, geom, eng)
+        ps.append(p)
         free = np.ones(p.size, bool)
-        for st, en in det._table[:, [K.DET_START, K.DET_END]].astype(int):
+        for st, en in rr:
             free[max(st - pad, 0):en + pad] = False
         tot[free] += p[free]
         cnt[free] += 1
@@ -487,11 +504,13 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         have = cnt > 0
         base = np.interp(rows, rows[have], tot[have] / cnt[have])
         geom = _replace(geom, baseline=base)
-        qs = [_profile(f, geom, eng)[1] for f in rep]
-        noise = _profile_noise(qs, tb["kern"].size)
+        # the matched profile with the baseline removed, as the band kernel computes it
+        kern = geom._tables["kern"]
+        qs = [np.convolve(p - base, kern, mode="same") for p in ps]
+        noise = _profile_noise(qs, kern.size)
         geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
-        masses = [detect_frame(f, geom, engine=eng).mass for f in frames]
-        counts = [m.size for m in masses]
+    masses = [detect_frame(f, geom, engine=eng).mass for f in frames]
+    counts = [m.size for m in masses]
     good = [m for m, c in zip(masses, counts) if c == expected_dots]
     allm = np.concatenate(good if good else masses) if masses else np.zeros(0)
     if allm.size == 0:
@@ -514,10 +533,12 @@ def _replace(geom: ColumnGeometry, **kw) -> ColumnGeometry:
 
 
 def _quiet_rows(q, thr, width) -> np.ndarray:
+    """Rows farther than ``width`` from any row where ``q > thr``."""
     above = q > thr
     if above.any():
-        k = np.ones(2 * width + 1)
-        above = np.convolve(above.astype(float), k, mode="same") > 0
+        c = np.concatenate([[0], np.cumsum(above)])
+        i = np.arange(above.size)
+        above = c[np.minimum(i + width + 1, above.size)] - c[np.maximum(i - width, 0)] > 0
     return ~above
 
 
@@ -527,7 +548,7 @@ def _profile(frame, geom, eng):
     c0, c1 = geom.cols
     crop = frame[r0:r1, c0:c1]
     if tb["hot"].size:
-        crop = _repair(crop, tb["hot"])
+        crop = _repair(crop, tb["hot"], tb["hot_index"])
     p = np.empty(tb["n"])
     q = np.empty(tb["n"])
     bg = np.empty(tb["n"])
@@ -573,7 +594,7 @@ def detect_frame(frame: np.ndarray, geometry: ColumnGeometry, *, method: str = "
     c0, c1 = geometry.cols
     crop = frame[r0:r1, c0:c1]
     if tb["hot"].size:
-        crop = _repair(crop, tb["hot"])
+        crop = _repair(crop, tb["hot"], tb["hot_index"])
     n = tb["n"]
     p = np.empty(n)
     q = np.empty(n)

@@ -327,7 +327,8 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
     state = None
     interrupted = False
     k = -1
-    it = prefetch(src)
+    # decoding runs ahead while the column is found: up to ~64 MB of frames (at least 16)
+    it = prefetch(src, depth=int(np.clip(64e6 / max(src.shape[0] * src.shape[1], 1), 16, 1024)))
     t_stage = time.perf_counter()
     try:
         for k, frame in enumerate(it):

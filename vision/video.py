@@ -41,6 +41,7 @@ class VideoSource:
         import cv2
         self.path = Path(path)
         self._files: list[Path] | None = None
+        self.raw_jpeg = False
         if self.path.is_dir():
             self._files = sorted(self.path.glob("*.png"))
             if not self._files:
@@ -57,6 +58,7 @@ class VideoSource:
                                  f"unsupported codec)")
             fps = cap.get(cv2.CAP_PROP_FPS)
             n = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+            fourcc = int(cap.get(cv2.CAP_PROP_FOURCC))
             ok, img = cap.read()
             cap.release()
             if not ok or img is None:
@@ -64,7 +66,29 @@ class VideoSource:
             self.fps = float(fps) if fps and math.isfinite(fps) and fps > 0 else None
             self.frame_count = int(n) if n and math.isfinite(n) and n > 0 else None
             first = _to_grey(img)
+            self.raw_jpeg = fourcc_text(fourcc) == "MJPG" and self._raw_jpeg_works(first.shape)
         self.shape = first.shape
+
+    raw_jpeg: bool = False
+    """True when frames are decoded straight to grey from the container's JPEG packets (an
+    MJPG video): the luma plane is all the pipeline uses, so colour reconstruction and the
+    conversion back to grey are skipped (about 1.5x faster than ``cv2.VideoCapture.read``)."""
+
+    def _raw_jpeg_works(self, shape) -> bool:
+        import cv2
+        cap = cv2.VideoCapture(str(self.path))
+        try:
+            if not cap.set(cv2.CAP_PROP_FORMAT, -1):
+                return False
+            ok, pkt = cap.read()
+            if not ok or pkt is None or pkt.ndim > 2 or pkt.dtype != np.uint8:
+                return False
+            img = cv2.imdecode(pkt.reshape(-1), cv2.IMREAD_GRAYSCALE)
+            return img is not None and img.shape == tuple(shape)
+        except cv2.error:
+            return False
+        finally:
+            cap.release()
 
     def __repr__(self) -> str:
         return (f"VideoSource({str(self.path)!r}, frames={self.frame_count}, fps={self.fps}, "
@@ -97,13 +121,20 @@ class VideoSource:
         cap = cv2.VideoCapture(str(self.path))
         if not cap.isOpened():
             raise InputError(f"{self.path}: OpenCV cannot open the video")
+        raw = self.raw_jpeg and cap.set(cv2.CAP_PROP_FORMAT, -1)
         k = 0
         try:
             while True:
                 ok, img = cap.read()
                 if not ok or img is None:
                     break
-                g = _to_grey(img)
+                if raw:
+                    g = cv2.imdecode(img.reshape(-1), cv2.IMREAD_GRAYSCALE)
+                    if g is None:
+                        raise InputError(f"{self.path}: frame {k} cannot be decoded (corrupt JPEG "
+                                         f"data)")
+                else:
+                    g = _to_grey(img)
                 if g.shape != self.shape:
                     raise InputError(f"{self.path}: frame {k} is {g.shape[1]}x{g.shape[0]} px, "
                                      f"the first frame {self.shape[1]}x{self.shape[0]} px")
@@ -116,6 +147,11 @@ class VideoSource:
         if self.frame_count is not None and k < self.frame_count:
             raise InputError(f"{self.path}: frame {k} cannot be decoded: the file declares "
                              f"{self.frame_count} frames (truncated or corrupt video)")
+
+
+def fourcc_text(code: int) -> str:
+    """The four characters of an OpenCV FOURCC code (``CAP_PROP_FOURCC``)."""
+    return "".join(chr((int(code) >> (8 * i)) & 0xFF) for i in range(4))
 
 
 def _to_grey(img: np.ndarray) -> np.ndarray:
