@@ -772,19 +772,9 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
     t_imp = tt[plate_idx[group_impacts(tt[plate_idx], gap_s)]]
     if t_imp.size < 3 or on.weak_index.size == 0:
         return clicks
-    # needed at all?  The first pass's score grows as the click's power (amplitude**2):
-    # the amplitude at its threshold, a_lim, against the weakest impact the state can
-    # have (weak_amplitude_rel x the median).  With a margin of 1.5 none was missed.
-    first = plate_idx[group_impacts(tt[plate_idx], gap_s)]
-    amp1 = clicks["amplitude"].to_numpy()[first]
-    sc1 = clicks["score"].to_numpy()[first]
-    ok1 = (amp1 > 0) & (sc1 > 0)
-    if ok1.sum() >= 3:
-        a_lim = float(np.median(amp1[ok1] / np.sqrt(sc1[ok1]))) * math.sqrt(on.params.threshold)
-        if weak_amplitude_rel * float(np.median(amp1[ok1])) > 1.5 * a_lim:
-            log.info("matched-filter pass skipped: weakest possible impact %.3g > 1.5 x %.3g",
-                     weak_amplitude_rel * float(np.median(amp1[ok1])), a_lim)
-            return clicks
+    if not _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
+        log.info("matched-filter pass skipped: the first pass cannot have missed an impact")
+        return clicks
     _, _, _, fit = refine_impact_times(get, trace.n_samples, fs, t_imp, band_hz=on.band_hz,
                                        params=on.params, engine=engine, detect_template=True,
                                        mic_band_hz=mic_band_hz)
@@ -839,11 +829,14 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
 
 
 def _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
-    """Whether the first pass can have missed an impact (see :func:`_add_weak_impacts`).
+    """Whether the first pass can have missed an impact.
 
     True with fewer than 3 first-pass impacts, or when the amplitude at the first
     pass's threshold is within 1.5x of the weakest impact the state can have
-    (``weak_amplitude_rel`` x the median first-pass impact).
+    (``weak_amplitude_rel`` x the median first-pass impact).  The first pass's score
+    grows as the click's power (amplitude**2), so the amplitude at its threshold is
+    ``a_lim = median(amplitude / sqrt(score)) x sqrt(threshold)``; with a margin of
+    1.5 between it and the weakest possible impact, none was missed.
     """
     kind = clicks["kind"].to_numpy()
     plate_idx = np.flatnonzero(kind == "plate")

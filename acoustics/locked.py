@@ -50,7 +50,6 @@ import math
 import numpy as np
 
 from common.jit import jit
-DEBUG = False  # print the class decisions (development aid)
 
 
 # --------------------------------------------------------------------------------------
@@ -409,10 +408,6 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             k["xcorr"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(nw.shape[0]))
             s0 = s0 * ee / rw["noise"]
             post = _occupied_posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
-            if DEBUG:
-                print("class", i, c, "r2", r2, "conf", int(cs.sum()), "n", idx.size,
-                      "null", round(float(np.mean(s0)), 2), round(float(np.std(s0)), 2),
-                      "min s2", np.sort(s2)[:4].round(2), "post min", np.sort(post)[:4].round(3))
             acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])
             score[idx] = s2
             t_on[idx] = (rw["starts"][idx] + r + c0 + sh + pre) / fs
