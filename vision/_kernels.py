@@ -193,11 +193,20 @@ def _fit_gauss_py(img, x0, y0, sigma, half, fit_sigma, n_iter, out):
     jt = np.zeros(5)
     ata = np.zeros((npar, npar))
     atr = np.zeros(npar)
+    step = np.zeros(npar)
+    ex = np.empty(m)
+    ey = np.empty(m)
     it = 0
     for it in range(n_iter):
         ata[:, :] = 0.0
         atr[:] = 0.0
         inv2 = 1.0 / (sg * sg)
+        # the Gaussian is separable: one exponential per window row and column
+        for a in range(m):
+            dy = iy - half + a - py
+            ey[a] = math.exp(-0.5 * dy * dy * inv2)
+            dx = ix - half + a - px
+            ex[a] = math.exp(-0.5 * dx * dx * inv2)
         for a in range(m):
             yy = iy - half + a
             dy = yy - py
@@ -205,7 +214,7 @@ def _fit_gauss_py(img, x0, y0, sigma, half, fit_sigma, n_iter, out):
                 xx = ix - half + b
                 dx = xx - px
                 r2 = dx * dx + dy * dy
-                g = math.exp(-0.5 * r2 * inv2)
+                g = ey[a] * ex[b]
                 model = bg + amp * g
                 res = img[yy, xx] - model
                 jt[0] = g
@@ -226,7 +235,34 @@ def _fit_gauss_py(img, x0, y0, sigma, half, fit_sigma, n_iter, out):
                 det_ok = False
         if not det_ok:
             return 2
-        step = np.linalg.solve(ata, atr)
+        # solve ata step = atr in place (Gaussian elimination, partial pivoting; no allocation)
+        for i in range(npar):
+            step[i] = atr[i]
+        for c in range(npar):
+            piv = c
+            for r in range(c + 1, npar):
+                if abs(ata[r, c]) > abs(ata[piv, c]):
+                    piv = r
+            if not abs(ata[piv, c]) > 1e-300:
+                return 2
+            if piv != c:
+                for j in range(npar):
+                    tmp = ata[c, j]
+                    ata[c, j] = ata[piv, j]
+                    ata[piv, j] = tmp
+                tmp = step[c]
+                step[c] = step[piv]
+                step[piv] = tmp
+            for r in range(c + 1, npar):
+                fct = ata[r, c] / ata[c, c]
+                for j in range(c, npar):
+                    ata[r, j] -= fct * ata[c, j]
+                step[r] -= fct * step[c]
+        for c in range(npar - 1, -1, -1):
+            acc = step[c]
+            for j in range(c + 1, npar):
+                acc -= ata[c, j] * step[j]
+            step[c] = acc / ata[c, c]
         amp += step[0]
         px += step[1]
         py += step[2]
@@ -402,8 +438,27 @@ def _accumulate_py(det, nd, p, sub, hist):
                         hist[j] += share
 
 
+def _repair_py(src, dst, r, c, rn, rs, cw, ce):
+    """Copy ``src`` into ``dst`` with the pixels ``(r[k], c[k])`` replaced by the rounded mean
+    of the four pixels ``(rn[k], c[k])``, ``(rs[k], c[k])``, ``(r[k], cw[k])``, ``(r[k], ce[k])``.
+
+    Main body of :func:`vision.detect._repair` (hot pixels, read from ``src``).
+    """
+    h, w = src.shape
+    for i in range(h):
+        for j in range(w):
+            dst[i, j] = src[i, j]
+    for k in range(r.shape[0]):
+        s4 = (np.int64(src[rn[k], c[k]]) + np.int64(src[rs[k], c[k]]) + np.int64(src[r[k], cw[k]])
+              + np.int64(src[r[k], ce[k]]))
+        dst[r[k], c[k]] = (s4 + 2) // 4
+
+
 _render_points = jit(_render_points_py)
 _band_profile = jit(_band_profile_py)
+_repair = jit(_repair_py)
+
+
 def _temporal_median_u8_py(stack, out):
     """Per-pixel median over frames of a uint8 stack (the "main body" of the setup's
     temporal median in :func:`vision.detect.find_column`).
@@ -418,7 +473,6 @@ def _temporal_median_u8_py(stack, out):
     hist = np.zeros(256, np.int64)
     for i in range(h):
         for j in range(w):
-            hist[:] = 0
             for f in range(nf):
                 hist[stack[f, i, j]] += 1
             c = 0
@@ -430,6 +484,8 @@ def _temporal_median_u8_py(stack, out):
                 if c > k2:
                     out[i, j] = 0.5 * (v1 + v)
                     break
+            for f in range(nf):  # back to zero (cheaper than clearing 256 bins)
+                hist[stack[f, i, j]] -= 1
 
 
 _find_runs = jit(_find_runs_py)
@@ -448,11 +504,11 @@ _temporal_median_u8 = jit(_temporal_median_u8_py)
 _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py,
        "process_runs": _process_runs_pure, "accumulate": _accumulate_py,
-       "temporal_median_u8": _temporal_median_u8_py}
+       "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss,
        "process_runs": _process_runs, "accumulate": _accumulate,
-       "temporal_median_u8": _temporal_median_u8}
+       "temporal_median_u8": _temporal_median_u8, "repair": _repair}
 
 
 def check_engine(engine: str) -> str:

@@ -78,9 +78,8 @@ class ColumnGeometry:
     def s_px(self, x_px, y_px):
         """Height along the axis (px, upwards from ``y_ref_px``) of image points."""
         th = math.atan(self.axis_slope)
-        x0 = self.axis_x_px
-        return (-(np.asarray(y_px, float) - self.y_ref_px) * math.cos(th)
-                - (np.asarray(x_px, float) - x0) * math.sin(th))
+        return ((self.y_ref_px - np.asarray(y_px, float)) * math.cos(th)
+                - (np.asarray(x_px, float) - self.axis_x_px) * math.sin(th))
 
     def point(self, s_px):
         """Image (x, y) of the points of the axis at heights ``s_px``."""
@@ -180,16 +179,16 @@ def _repair_index(hot: np.ndarray, shape) -> tuple | None:
             np.clip(c + 1, 0, w - 1))
 
 
-def _repair(frame: np.ndarray, hot: np.ndarray, index: tuple | None = None) -> np.ndarray:
+def _repair(frame: np.ndarray, hot: np.ndarray, index: tuple | None = None,
+            eng: str = "numba") -> np.ndarray:
     """Replace hot pixels by the mean of their 4 neighbours (returns a copy if any).
 
     ``index`` is :func:`_repair_index` of ``hot`` for this frame shape (computed if None)."""
     if hot.size == 0:
         return frame
     r, c, rn, rs, cw, ce = index if index is not None else _repair_index(hot, frame.shape)
-    out = frame.copy()
-    nb = (frame[rn, c].astype(np.int32) + frame[rs, c] + frame[r, cw] + frame[r, ce])
-    out[r, c] = (nb + 2) // 4  # hot pixels are isolated: the mean of the 4 neighbours
+    out = np.empty(frame.shape, frame.dtype)
+    K.kernel("repair", eng)(frame, out, r, c, rn, rs, cw, ce)
     return out
 
 
@@ -350,10 +349,15 @@ def _with_tables(geom: ColumnGeometry) -> ColumnGeometry:
 def _profile_noise(qs, kern_size: int) -> float:
     """Noise of the background-subtracted profiles ``qs``: robust estimate, then the std of
     the rows away from dots (3 refinements), floored at 1e-6."""
-    qa = np.concatenate(qs)
-    noise = _robust_std(qa)
+    qa = np.stack(qs) if len(qs) else np.zeros((1, 1))
+    noise = _robust_std(qa.ravel())
+    n = qa.shape[1]
+    i = np.arange(n)
+    hi_i, lo_i = np.minimum(i + kern_size + 1, n), np.maximum(i - kern_size, 0)
     for _ in range(3):
-        keep = np.concatenate([_quiet_rows(q, 5 * noise, kern_size) for q in qs])
+        above = qa > 5 * noise  # rows within kern_size of a row above 5 sigma are not quiet
+        c = np.concatenate([np.zeros((qa.shape[0], 1), np.int64), np.cumsum(above, axis=1)], axis=1)
+        keep = (c[:, hi_i] - c[:, lo_i]) == 0
         noise = float(np.std(qa[keep])) if keep.sum() > 20 else noise
     return max(noise, 1e-6)
 
@@ -413,10 +417,10 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         tmed = np.median(stack, axis=0)
     hot = _hot_pixels(tmed) if len(frames) >= 3 else np.zeros((0, 2), np.int64)
     rix = _repair_index(hot, shape)
-    # candidates for the axis from at most 16 frames spread over the setup frames (hot pixels
+    # candidates for the axis from at most 12 frames spread over the setup frames (hot pixels
     # repaired; the band's kernels repair their own crop)
-    pick = np.unique(np.linspace(0, len(frames) - 1, min(16, len(frames))).round().astype(int))
-    rep = [_repair(frames[i], hot, rix) for i in pick]
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(12, len(frames))).round().astype(int))
+    rep = [_repair(frames[i], hot, rix, eng) for i in pick]
     cands = [_candidates(f, size) for f in rep]
     pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) else np.zeros((0, 3))
     if len(pts) < 3:
@@ -532,23 +536,13 @@ def _replace(geom: ColumnGeometry, **kw) -> ColumnGeometry:
     return g
 
 
-def _quiet_rows(q, thr, width) -> np.ndarray:
-    """Rows farther than ``width`` from any row where ``q > thr``."""
-    above = q > thr
-    if above.any():
-        c = np.concatenate([[0], np.cumsum(above)])
-        i = np.arange(above.size)
-        above = c[np.minimum(i + width + 1, above.size)] - c[np.maximum(i - width, 0)] > 0
-    return ~above
-
-
 def _profile(frame, geom, eng):
     tb = geom._tables
     r0, r1 = geom.rows
     c0, c1 = geom.cols
     crop = frame[r0:r1, c0:c1]
     if tb["hot"].size:
-        crop = _repair(crop, tb["hot"], tb["hot_index"])
+        crop = _repair(crop, tb["hot"], tb["hot_index"], eng)
     p = np.empty(tb["n"])
     q = np.empty(tb["n"])
     bg = np.empty(tb["n"])
@@ -594,7 +588,7 @@ def detect_frame(frame: np.ndarray, geometry: ColumnGeometry, *, method: str = "
     c0, c1 = geometry.cols
     crop = frame[r0:r1, c0:c1]
     if tb["hot"].size:
-        crop = _repair(crop, tb["hot"], tb["hot_index"])
+        crop = _repair(crop, tb["hot"], tb["hot_index"], eng)
     n = tb["n"]
     p = np.empty(n)
     q = np.empty(n)
