@@ -7,8 +7,13 @@ folder and measures, in one process:
   Gaussian fit, the centroid and trackpy (if installed), next to the Cramer--Rao
   bound of the forward model's noise (static dots, lossless video);
 * h_cm error (mm and % of d) on reference runs (full and fast path);
-* frames per second: bare decoding of the file, the full path, the fast path and
-  trackpy's ``locate`` on the same frames (medians of ``--repeat`` runs).
+* the scale from the bead diameter on ``--scale-videos`` simulated runs (diameter
+  error in px and %, h_cm error in % of d), each a different simulation seed;
+* frames per second: bare decoding of the file (``cv2.VideoCapture.read``, BGR, the
+  reference), the pipeline's own reader alone (grey; JPEG packets decoded straight to
+  grey for MJPG), the full path (without and with writing the outputs), the fast path
+  and trackpy's ``locate`` on the same frames, with the full path's per-stage times
+  (medians of ``--repeat`` runs, all in one process).
 """
 from __future__ import annotations
 
@@ -30,6 +35,8 @@ def register_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=3, help="timing repetitions (median)")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--no-trackpy", action="store_true", help="skip the trackpy comparison")
+    parser.add_argument("--scale-videos", type=int, default=6,
+                        help="simulated runs for the scale-from-diameter check (0: skip)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -129,8 +136,9 @@ def _match(py, px, ty, tx, tol=3.0):
 
 
 def run(args: argparse.Namespace) -> int:
+    import shutil
     import pandas as pd
-    from vision import analyse_run, detect_frame, find_column, open_video
+    from vision import analyse_run, decode_rate, detect_frame, find_column, open_video
     from vision.synthetic import DEMO_CAMERA, crb_px, render_run
 
     rng = np.random.default_rng(args.seed)
@@ -212,17 +220,43 @@ def run(args: argparse.Namespace) -> int:
                      "detected": full.beads_detected_fraction})
     res["h_cm"] = href
 
-    # 3. speed on the reference MJPG video
+    # 3. the scale from the bead diameter on several simulated runs (different seeds)
+    scale_rows = []
+    for j in range(max(0, args.scale_videos)):
+        folder = tmp / f"scale{j}"
+        info = render_run(folder, _trajectory(rng, args.frames), base, bead_diameter_mm=2.99,
+                          frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=args.frames,
+                          write_mm_per_px=False)
+        r = analyse_run(folder)
+        d_true = 2.99 / base.mm_per_px
+        d_px = r.calibration.scale_fit.diameter_px
+        scale_rows.append({"diameter_px": d_px, "diameter_true_px": d_true,
+                           "diameter_err_pct": 100 * (d_px - d_true) / d_true,
+                           "diameter_err_px": d_px - d_true,
+                           "diameter_stat_err_px": r.calibration.scale_fit.diameter_err_px,
+                           "h_cm_error_pct_d": 100 * (r.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                           "h_cm_error_pct_d_true_scale":
+                               100 * (r.h_cm_mm * base.mm_per_px / r.mm_per_px - info["h_cm_mm"]) / 2.99})
+        shutil.rmtree(folder, ignore_errors=True)
+    res["scale_from_diameter"] = scale_rows
+
+    # 4. speed on the reference MJPG video
     folder = tmp / "h_scale_given"
     video = folder / "video.avi"
     frames = list(open_video(video))
-    dec, full_t, fast_t, tp_t = [], [], [], []
+    dec, grey, full_t, out_t, fast_t, tp_t, stages = [], [], [], [], [], [], []
     for _ in range(max(1, args.repeat)):
         n, dt = _decode(video)
         dec.append(n / dt)
+        ng, dtg = decode_rate(video)
+        grey.append(ng / dtg)
         t = time.perf_counter()
-        analyse_run(folder, overlay=False)
+        r = analyse_run(folder, overlay=False)
         full_t.append(n / (time.perf_counter() - t))
+        stages.append(r.timings_s)
+        t = time.perf_counter()
+        analyse_run(folder, out_dir=tmp / "out", overlay=True)
+        out_t.append(n / (time.perf_counter() - t))
         t = time.perf_counter()
         analyse_run(folder, fast=True, overlay=False)
         fast_t.append(n / (time.perf_counter() - t))
@@ -235,27 +269,32 @@ def run(args: argparse.Namespace) -> int:
     long = tmp / "long"
     render_run(long, _trajectory(rng, 10 * args.frames), base, bead_diameter_mm=2.99,
                frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=10 * args.frames)
-    ldec, lfull, lfast = [], [], []
+    ldec, lgrey, lfull, lfast = [], [], [], []
     for _ in range(max(1, args.repeat)):
         n, dt = _decode(long / "video.avi")
         ldec.append(n / dt)
+        ng, dtg = decode_rate(long / "video.avi")
+        lgrey.append(ng / dtg)
         t = time.perf_counter()
         analyse_run(long, overlay=False)
         lfull.append(n / (time.perf_counter() - t))
         t = time.perf_counter()
         analyse_run(long, fast=True, overlay=False)
         lfast.append(n / (time.perf_counter() - t))
-    res["speed_long_fps"] = {"frames": n, "decode": float(np.median(ldec)),
-                             "full": float(np.median(lfull)), "fast": float(np.median(lfast))}
-    res["speed_long_fps"]["full_over_decode"] = res["speed_long_fps"]["full"] / res["speed_long_fps"]["decode"]
-    res["speed_fps"] = {"decode": float(np.median(dec)), "full": float(np.median(full_t)),
-                        "fast": float(np.median(fast_t)),
-                        "trackpy_locate": float(np.median(tp_t)) if tp_t else None}
-    s = res["speed_fps"]
-    s["full_over_decode"] = s["full"] / s["decode"]
-    if s["trackpy_locate"]:
-        s["full_over_trackpy"] = s["full"] / s["trackpy_locate"]
-    import shutil
+    med = lambda v: float(np.median(v))  # noqa: E731
+    L = res["speed_long_fps"] = {"frames": n, "decode": med(ldec), "decode_grey": med(lgrey),
+                                 "full": med(lfull), "fast": med(lfast)}
+    L["full_over_decode"] = L["full"] / L["decode"]
+    L["full_over_decode_grey"] = L["full"] / L["decode_grey"]
+    S = res["speed_fps"] = {"decode": med(dec), "decode_grey": med(grey), "full": med(full_t),
+                            "full_with_outputs": med(out_t), "fast": med(fast_t),
+                            "trackpy_locate": med(tp_t) if tp_t else None}
+    S["full_over_decode"] = S["full"] / S["decode"]
+    S["full_over_decode_grey"] = S["full"] / S["decode_grey"]
+    S["full_with_outputs_over_decode"] = S["full_with_outputs"] / S["decode"]
+    if S["trackpy_locate"]:
+        S["full_over_trackpy"] = S["full"] / S["trackpy_locate"]
+    S["stages_ms"] = {k: 1e3 * med([st.get(k, 0.0) for st in stages]) for k in stages[0]}
     shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
         from fitting.cli import emit_json
@@ -286,12 +325,30 @@ def _report(r: dict) -> str:
         out.append(f"  {h['case']:26s} true {h['h_cm_true_mm']:.3f}  full {h['h_cm_mm']:.3f} "
                    f"({h['error_pct_d']:+.2f} % d)  fast {h['fast_h_cm_mm']:.3f} "
                    f"({h['fast_error_pct_d']:+.2f} % d)  L1 fast/full {h['fast_vs_full_l1']:.3f}")
+    if r.get("scale_from_diameter"):
+        rows = r["scale_from_diameter"]
+        out.append(f"[scale]    from the bead diameter, {len(rows)} simulated runs (true d = "
+                   f"{rows[0]['diameter_true_px']:.3f} px)")
+        for x in rows:
+            out.append(f"  d {x['diameter_px']:.3f} px ({x['diameter_err_pct']:+.2f} %, stat +-"
+                       f"{x['diameter_stat_err_px']:.3f} px)  h_cm {x['h_cm_error_pct_d']:+.2f} % d"
+                       f"  (at the true scale {x['h_cm_error_pct_d_true_scale']:+.2f} % d)")
+        e = np.array([x["diameter_err_pct"] for x in rows])
+        h = np.array([x["h_cm_error_pct_d"] for x in rows])
+        out.append(f"  diameter error mean {e.mean():+.2f} %, rms {np.sqrt(np.mean(e ** 2)):.2f} %;"
+                   f" h_cm error rms {np.sqrt(np.mean(h ** 2)):.2f} % d, within 1 % d in "
+                   f"{int(np.sum(np.abs(h) < 1))}/{h.size}")
     s = r["speed_fps"]
-    out.append(f"[speed]    median frames/s: decode {s['decode']:.0f}, full {s['full']:.0f} "
-               f"({s['full_over_decode']:.2f} x decode), fast {s['fast']:.0f}, trackpy locate "
-               + (f"{s['trackpy_locate']:.1f} (full = {s['full_over_trackpy']:.0f} x trackpy)"
+    out.append(f"[speed]    median frames/s: decode {s['decode']:.0f} (grey reader "
+               f"{s['decode_grey']:.0f}), full {s['full']:.0f} ({s['full_over_decode']:.2f} x decode, "
+               f"{s['full_over_decode_grey']:.2f} x grey reader), with outputs "
+               f"{s['full_with_outputs']:.0f}, fast {s['fast']:.0f}, trackpy locate "
+               + (f"{s['trackpy_locate']:.1f} (full = {s['full_over_trackpy']:.1f} x trackpy)"
                   if s.get("trackpy_locate") else "-"))
+    out.append("           full path stages (ms): " + ", ".join(
+        f"{k} {v:.1f}" for k, v in s["stages_ms"].items()))
     L = r["speed_long_fps"]
-    out.append(f"[speed]    {L['frames']}-frame video: decode {L['decode']:.0f}, full {L['full']:.0f} "
-               f"({L['full_over_decode']:.2f} x decode), fast {L['fast']:.0f}")
+    out.append(f"[speed]    {L['frames']}-frame video: decode {L['decode']:.0f} (grey reader "
+               f"{L['decode_grey']:.0f}), full {L['full']:.0f} ({L['full_over_decode']:.2f} x decode, "
+               f"{L['full_over_decode_grey']:.2f} x grey reader), fast {L['fast']:.0f}")
     return "\n".join(out)

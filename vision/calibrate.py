@@ -442,10 +442,13 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         if b.size == 0:
             raise InputError("no fiducial and no frame with all beads detected: the plate's "
                              "surface (z = 0) cannot be placed")
-        # the lower edge of the bottom bead's positions (a noisy minimum is biased low)
-        edge = scale_from_distances(b, noise_px_max=max(0.15, 3 * localisation_px)) \
+        # the lower edge of the bottom bead's positions (a noisy minimum is biased low), fitted
+        # on positions shifted to be positive (the edge fit takes distances)
+        shift = float(b.min()) - 10.0
+        edge = scale_from_distances(b - shift, noise_px=max(localisation_px, 1e-3)) \
             if b.size >= 10 else None
-        low = edge.diameter_px if edge is not None and np.isfinite(edge.diameter_px) else float(b.min())
+        low = edge.diameter_px + shift if edge is not None and np.isfinite(edge.diameter_px) \
+            else float(b.min())
         zero = low - 0.5 * d_mm / scale + amp_mm / scale
         zero_err = float(edge.diameter_err_px) if edge is not None and np.isfinite(
             edge.diameter_err_px) else float(localisation_px)

@@ -59,9 +59,9 @@ def test_resting_column_density_peaks_at_half_integer_diameters(tmp_path, rng):
     assert res.dilatation_mm == pytest.approx(0.0, abs=0.02)
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: the fallback zero (no fiducial) is "
-                   "biased by ~0.1 px on a static column")
 def test_resting_column_h_cm_without_fiducial(tmp_path, rng):
+    """The fallback zero is the fitted lower edge of the bottom bead's positions (at rest: their
+    centre), not their noisy minimum (which sat ~0.1 px low)."""
     cam = replace(SMALL, fiducial_offset_mm=None)
     make_run(tmp_path, rng, camera=cam, n_frames=30, trajectory=resting(), amplitude_mm=0.0)
     res = analyse_run(tmp_path, setup_frames=20)
