@@ -454,9 +454,33 @@ def _repair_py(src, dst, r, c, rn, rs, cw, ce):
         dst[r[k], c[k]] = (s4 + 2) // 4
 
 
+def _free_rows_py(p, starts, ends, n_runs, pad, tot, cnt):
+    """Add the profile ``p`` into ``tot`` (and 1 into ``cnt``) on the rows farther than ``pad``
+    from every run ``[starts[k], ends[k])``, ``k < n_runs``: the rows free of dots.
+
+    Main body of the residual-baseline sums of :class:`vision.profiles._State` (the static
+    background the setup frames' baseline left, measured over the whole video).
+    """
+    n = p.shape[0]
+    k = 0
+    nr = min(n_runs, starts.shape[0])
+    i = 0
+    while i < n:
+        # skip runs that end (with the pad) before row i
+        while k < nr and ends[k] + pad <= i:
+            k += 1
+        if k < nr and starts[k] - pad <= i:
+            i = ends[k] + pad
+            continue
+        tot[i] += p[i]
+        cnt[i] += 1
+        i += 1
+
+
 _render_points = jit(_render_points_py)
 _band_profile = jit(_band_profile_py)
 _repair = jit(_repair_py)
+_free_rows = jit(_free_rows_py)
 
 
 def _temporal_median_u8_py(stack, out):
@@ -504,11 +528,13 @@ _temporal_median_u8 = jit(_temporal_median_u8_py)
 _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py,
        "process_runs": _process_runs_pure, "accumulate": _accumulate_py,
-       "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py}
+       "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py,
+       "free_rows": _free_rows_py}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss,
        "process_runs": _process_runs, "accumulate": _accumulate,
-       "temporal_median_u8": _temporal_median_u8, "repair": _repair}
+       "temporal_median_u8": _temporal_median_u8, "repair": _repair,
+       "free_rows": _free_rows}
 
 
 def check_engine(engine: str) -> str:

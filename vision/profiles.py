@@ -410,6 +410,15 @@ class _State:
         self.sample_at = set(np.linspace(0, max(want - 1, 0), 4).round().astype(int).tolist())
         self.acc = K.kernel("accumulate", eng)
         self.mass_y: list = []  # (crop row, mass) of detections: the flat field of the fast path
+        # the residual static baseline, summed over the rows free of dots in every frame (the
+        # setup's baseline comes from a few frames; its error accumulates in the fast profile)
+        self.free_tot = np.zeros(n)
+        self.free_cnt = np.zeros(n)
+        self.pad = int(math.ceil(3 * geom.psf_sigma_px)) + 2
+        self.free_rows = K.kernel("free_rows", eng)
+        self.find_runs = K.kernel("find_runs", eng)
+        self._st = np.empty(64, np.int64)
+        self._en = np.empty(64, np.int64)
 
     def add(self, frame):
         g = self.g
@@ -441,9 +450,20 @@ class _State:
                 self.mass_y.extend(zip(det.y_px[sel] - g.rows[0], det.mass[sel]))
             if k in self.sample_at and len(self.samples) < 4:
                 self.samples.append((k, frame.copy(), det))
+            if nd:
+                t = det._table
+                o = np.argsort(t[:, K.DET_START], kind="stable")
+                st = np.ascontiguousarray(t[o, K.DET_START].astype(np.int64))
+                en = np.ascontiguousarray(t[o, K.DET_END].astype(np.int64))
+            else:
+                st = en = self._st[:0]
+            self.free_rows(p, st, en, st.size, self.pad, self.free_tot, self.free_cnt)
         else:
-            p, _ = _profile(frame, g, self.eng)
+            p, q = _profile(frame, g, self.eng)
             self.dots.append(-1)
+            nr = self.find_runs(q, g.threshold, self._st, self._en)
+            if nr <= self._st.size:
+                self.free_rows(p, self._st, self._en, nr, self.pad, self.free_tot, self.free_cnt)
         self.pblocks.cur += p
         self.pblocks.cur_frames += 1
         self.pblocks.step()
@@ -503,6 +523,11 @@ class _State:
         # fast profile: sum of the profile over frames, bead region only
         PB = np.asarray(self.pblocks.hists, float)
         PF = np.asarray(self.pblocks.frames, float)
+        have = self.free_cnt >= 5
+        if have.any() and len(PB):
+            rr = np.arange(self.free_cnt.size)
+            resid = np.interp(rr, rr[have], self.free_tot[have] / self.free_cnt[have])
+            PB = PB - PF[:, None] * resid[None, :]
         fid_cut = None
         if self.has_fid:
             fid_cut = 0.5 * (-exp.fiducial_offset_mm + exp.amplitude_mm) + 0.5 * (
@@ -635,8 +660,9 @@ def _fast_density(PB, PF, z_row, beadsel, edges, n_beads):
     tot = per.sum(axis=0)
     norm = tot.sum()
     rho = tot / norm * n_beads / w if norm > 0 else np.zeros_like(w)
-    zc = 0.5 * (edges[1:] + edges[:-1])
-    h = float(np.sum(zc * rho * w) / n_beads)
+    # h from the rows themselves (bin centres would move each row by up to half a bin)
+    m = tot_rows = PB[:, beadsel].sum(axis=0)
+    h = float(np.sum(z_row[beadsel] * m) / tot_rows.sum()) if tot_rows.sum() > 0 else float("nan")
     if len(PB) >= 2:
         s = per.sum(axis=1, keepdims=True)
         rb = np.where(s > 0, per / np.where(s > 0, s, 1) * n_beads / w[None, :], 0)
