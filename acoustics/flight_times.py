@@ -854,15 +854,24 @@ def _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
 
 
 def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_phase,
-                        weak_amplitude_rel, engine, *, chunk_samples=1 << 20):
+                        weak_amplitude_rel, engine, *, chunk_samples=1 << 20,
+                        onset_search_s: float = 0.4e-3):
     """The drive-locked pass of :func:`analyse_trace` (:mod:`acoustics.locked`).
 
-    Returns ``(clicks, done, t_pinned_s)`` (``t_pinned_s``: the added impacts scoring
-    below twice the pass's full threshold, whose onsets the re-timing keeps: its
-    1-ms onset search is less reliable than the pass's own lag there): ``done`` False when the pass did not apply (the
-    first pass cannot have missed an impact -- then nothing is to be done either,
-    ``done`` is True -- or the trace shows no drive-locked impacts: False, the
-    caller falls back to the matched-filter pass).
+    Runs whenever the first pass may have missed impacts (also when it found many:
+    at 15 dB it finds the louder branch of a period-2 state).  A locked impact within
+    1 ms before or ``gap_s`` after a first-pass impact is that landing: it is not
+    added, but when the two onsets differ by more than ``onset_search_s`` (the
+    re-timing's onset search, which could not bridge them) the first-pass onset --
+    one click's AIC pick, at low SNR sometimes on a noise excursion before the
+    landing -- is replaced by the pass's.
+
+    Returns ``(clicks, done, t_pinned_s)`` (``t_pinned_s``: the pass's impacts scoring
+    below twice its full threshold, whose onsets the re-timing keeps: its 1-ms onset
+    search is less reliable than the pass's own lag there): ``done`` False when the
+    pass did not apply (the first pass cannot have missed an impact -- then nothing
+    is to be done either, ``done`` is True -- or the trace shows no drive-locked
+    impacts: False, the caller falls back to the matched-filter pass).
     """
     from acoustics.locked import detect_locked_impacts
     if not _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
@@ -871,33 +880,62 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     kind = clicks["kind"].to_numpy()
     plate_idx = np.flatnonzero(kind == "plate")
     tt = clicks["t_s"].to_numpy()
-    t_imp = tt[plate_idx[group_impacts(tt[plate_idx], gap_s)]]
-    if t_imp.size >= 3:
-        # for now only where the matched-filter pass cannot start (no template from the
-        # first pass): with the hand-made chatter cascades (plate re-hits 0.4 ms after a
-        # landing) the locked pass's onsets slip where the matched-filter pass's do not
-        return clicks, False, np.zeros(0)
+    first = plate_idx[group_impacts(tt[plate_idx], gap_s)]
+    t_imp = tt[first]
     phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
     res = detect_locked_impacts(get, trace.n_samples, fs, frequency_hz, on.band_hz,
-                                cycles_at_0=phi0 / (2 * np.pi), df_hz=df, skip_t_s=t_imp,
-                                skip_after_s=gap_s, chunk_samples=chunk_samples, engine=engine,
+                                cycles_at_0=phi0 / (2 * np.pi), df_hz=df,
+                                chunk_samples=chunk_samples, engine=engine,
                                 min_amplitude_rel=weak_amplitude_rel)
     if res["phases_cycles"].size == 0:
         log.info("drive-locked pass: no drive-locked impacts in the fold")
         return clicks, False, np.zeros(0)
-    log.info("drive-locked pass: phases %s (cycles), period %d, %d windows, %d impacts added",
-             np.round(res["phases_cycles"], 4).tolist(), res["period"], res["n_windows"],
-             res["t_s"].size)
-    if res["t_s"].size == 0:
-        return clicks, True, np.zeros(0)
-    amp = res["amplitude"]
-    add = pd.DataFrame({"t_s": res["t_s"], "index": np.round(res["t_s"] * fs).astype(np.int64),
-                        "amplitude": amp,
-                        "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
-                        "score": res["score"], "centroid_hz": np.full(amp.size, np.nan),
-                        "clipped": np.zeros(amp.size, bool), "kind": "plate"})
-    return pd.concat([clicks, add], ignore_index=True).sort_values(
-        "t_s", kind="stable").reset_index(drop=True), True, res["t_s"][res["score"] < 2 * res["thr_full"]]
+    lt = res["t_s"]
+    # a locked impact within 1 ms before or gap_s after a first-pass impact is that
+    # landing: the first pass's onset -- one click's AIC pick, which at low SNR can sit
+    # on a noise excursion up to 0.8 ms early, beyond the re-timing's onset search --
+    # is replaced by the pass's (a matched filter over the whole landing, at its phase)
+    same = np.full(lt.size, -1, np.int64)
+    if t_imp.size and lt.size:
+        j = np.searchsorted(t_imp, lt, side="right") - 1
+        after = (j >= 0) & (lt - t_imp[np.maximum(j, 0)] < gap_s)
+        jn = np.minimum(j + 1, t_imp.size - 1)
+        before = (j + 1 < t_imp.size) & (t_imp[jn] - lt < 1e-3)
+        same = np.where(after, j, np.where(before, jn, -1))
+        # one locked impact per first-pass impact (the nearest)
+        for i in np.unique(same[same >= 0]):
+            k = np.flatnonzero(same == i)
+            if k.size > 1:
+                keep = k[np.argmin(np.abs(lt[k] - t_imp[i]))]
+                same[k[k != keep]] = -2
+    # ... but only where the re-timing's onset search (+-onset_search_s) cannot reach
+    # the pass's onset: a nearer first-pass onset is re-timed against the common
+    # template of all impacts, more precise than a per-phase template
+    if t_imp.size:
+        far = (same >= 0) & (np.abs(lt - t_imp[np.maximum(same, 0)]) > onset_search_s)
+        same[(same >= 0) & ~far] = -2
+    n_rep = int((same >= 0).sum())
+    new = same == -1
+    log.info("drive-locked pass: phases %s (cycles), period %d, %d windows, %d impacts added, "
+             "%d first-pass onsets replaced", np.round(res["phases_cycles"], 4).tolist(),
+             res["period"], res["n_windows"], int(new.sum()), n_rep)
+    weak = res["score"] < 2 * res["thr_full"]
+    pinned = lt[weak & (same != -2)]
+    if n_rep:
+        clicks = clicks.copy()
+        col = clicks.columns.get_loc("t_s")
+        clicks.iloc[first[same[same >= 0]], col] = lt[same >= 0]
+    if new.any():
+        amp = res["amplitude"][new]
+        add = pd.DataFrame({"t_s": lt[new], "index": np.round(lt[new] * fs).astype(np.int64),
+                            "amplitude": amp,
+                            "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
+                            "score": res["score"][new], "centroid_hz": np.full(amp.size, np.nan),
+                            "clipped": np.zeros(amp.size, bool), "kind": "plate"})
+        clicks = pd.concat([clicks, add], ignore_index=True)
+    if n_rep or new.any():
+        clicks = clicks.sort_values("t_s", kind="stable").reset_index(drop=True)
+    return clicks, True, pinned
 
 
 def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,

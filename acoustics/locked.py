@@ -181,16 +181,30 @@ def _windows(get, n_samples, sos, starts, length, lead=256):
     return np.ascontiguousarray(y), avail
 
 
-def _template_onset(tmpl, r, fs, window_s: float = 0.25e-3, ratio: float = 1.5) -> int:
-    """Onset index of a (high-SNR) template: the maximum of its power jump (power in
-    the next ``window_s`` minus ``ratio`` x the power in the ``window_s`` before)."""
+def _template_onset(tmpl, r, fs, window_s: float = 0.25e-3, ratio: float = 1.5,
+                    rel: float = 0.5) -> int:
+    """Onset index of a (high-SNR) template: where its power *first* jumps.
+
+    The jump is the power in the next ``window_s`` minus ``ratio`` x the power in the
+    ``window_s`` before; the onset is its maximum over the first run above ``rel`` x
+    its global maximum.  (Not the global maximum: a plate re-hit a few tenths of a ms
+    after the landing can add as large a jump to the averaged template -- whose own
+    onset is a little smeared by the windows' lag errors -- and the phase would be
+    re-centred on the re-hit.)
+    """
     w = max(2, int(round(window_s * fs)))
     e = np.concatenate([[0.0], np.cumsum(tmpl * tmpl)])
     i = np.arange(w, tmpl.size - w)
     if i.size == 0:
         return 0
     jump = (e[i + w] - e[i]) - ratio * (e[i] - e[i - w])
-    return int(i[np.argmax(jump)])
+    top = float(jump.max())
+    if not top > 0:
+        return int(i[np.argmax(jump)])
+    above = jump > rel * top
+    a = int(np.argmax(above))
+    b = a + int(np.argmin(above[a:])) if not above[a:].all() else jump.size
+    return int(i[a + np.argmax(jump[a:b])])
 
 
 def _reference_amplitude(amp, score, conf):
@@ -201,6 +215,19 @@ def _reference_amplitude(amp, score, conf):
         return 0.0
     a = amp[conf][np.argsort(score[conf])[::-1]]
     return float(np.median(a[: max(1, (a.size + 1) // 2)]))
+
+
+def _null_scores(k, noise_wins, tmpl, r, noise):
+    """Median and robust spread of the score (best lag within +-r) on noise-only windows."""
+    if noise_wins.shape[0] < 20 or noise_wins.shape[1] < tmpl.size + 2 * r or not noise > 0:
+        return float("nan"), float("nan")
+    nw = np.ascontiguousarray(noise_wins[:, : tmpl.size + 2 * r])
+    m = nw.shape[0]
+    a = np.zeros(m)
+    k["xcorr"](nw, tmpl, r, 4, np.zeros(m), a, np.zeros(m))
+    s0 = a * float(tmpl @ tmpl) / noise
+    med = float(np.median(s0))
+    return med, 1.4826 * float(np.median(np.abs(s0 - med)))
 
 
 def _occupied_posterior(s, g, mu0, sd0, iterations: int = 30, pi_max: float = 0.99):
@@ -378,7 +405,27 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     skip = np.sort(np.asarray(skip_t_s, float)) if skip_t_s is not None else np.zeros(0)
     ts, sc, am = [], [], []
     for i, rw in enumerate(rows):
+        # outside the occupied classes a window needs the full threshold, and a score
+        # beyond its class's own null: the empty windows of a class (the large majority
+        # outside the occupied ones) show what an empty window scores there (noise plus,
+        # e.g., the ringing of a landing at another phase, which the filter also
+        # matches); the full threshold's distance from the noise-only null (same search,
+        # noise-only windows) is measured from their median, in units of their spread
+        # where that exceeds the noise-only one
         acc = rw["conf"].copy()
+        n_cl = best_n if best_n > 0 else 1
+        mu0, sd0 = _null_scores(k, noise_wins, rw["tmpl"], r, rw["noise"])
+        for c in range(n_cl):
+            if (i, c) in classes:
+                continue
+            sel = ((rw["cyc"] % n_cl) == c) & rw["ok"]
+            if sel.sum() < 8 or not sd0 > 0:
+                continue
+            sc_ = rw["score"][sel]
+            med = float(np.median(sc_))
+            sd = 1.4826 * float(np.median(np.abs(sc_ - med)))
+            thr_c = max(thr_full, med + (thr_full - mu0) * max(1.0, sd / sd0))
+            acc[sel] &= sc_ > thr_c
         t_on = (rw["starts"] + r + rw["shift"] + pre) / fs
         score = rw["score"].copy()
         for (ii, c), sel in classes.items():

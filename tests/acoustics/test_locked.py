@@ -103,15 +103,40 @@ def test_10db_dropped_landings_are_not_invented(sim_run, tmp_path):
     assert false == 0 and missed == 0
 
 
-def test_with_first_pass_impacts_the_matched_filter_pass_runs(sim_run, tmp_path):
-    """At 15 dB the first pass finds most impacts: the drive-locked pass defers to the
-    matched-filter pass (same result as ``locked=False``), which misses no more than
-    the first pass."""
-    tr = _render(sim_run.log, sim_run, 15.0, 6)
+@pytest.mark.parametrize("seed", [6, 7])
+def test_15db_first_pass_impacts_completed_by_the_locked_pass(sim_run, tmp_path, seed):
+    """At 15 dB the first pass finds only part of the landings (the louder branch) and
+    the matched-filter pass alone leaves some missed; the drive-locked pass finds every
+    one and nothing else.  Seed 7 holds a first-pass onset on a noise excursion ~0.6 ms
+    before its landing (beyond the re-timing's onset search): the pass's onset replaces
+    it."""
+    tr = _render(sim_run.log, sim_run, 15.0, seed)
     d = tr.write_run(tmp_path / "r")
     _, m0, _ = match(analyse_run(d, second_pass=False).impacts["t_s"], tr.impact_onsets_s)
-    a = analyse_run(d, locked=False).impacts["t_s"].to_numpy()
-    b = analyse_run(d).impacts["t_s"].to_numpy()
-    _, m1, _ = match(a, tr.impact_onsets_s)
-    assert m1 <= m0
-    np.testing.assert_array_equal(a, b)
+    assert m0 > 10
+    _, m_mf, _ = match(analyse_run(d, locked=False).impacts["t_s"], tr.impact_onsets_s)
+    assert m_mf > 0  # what the drive-locked pass is needed for
+    err, missed, false = match(analyse_run(d).impacts["t_s"], tr.impact_onsets_s)
+    assert missed == 0 and false == 0
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
+
+
+def test_template_onset_is_the_first_jump_not_a_later_rehit():
+    """A landing whose averaged onset rises over a few samples, then a plate re-hit
+    0.3 ms later that adds as large a power jump: the onset is the landing's."""
+    from acoustics.locked import _template_onset
+    fs = 50_000.0
+    n = 225
+    t = np.arange(n) / fs
+    x = np.zeros(n)
+    for t0, a, rise in ((25 / fs, 1.0, 4), (40 / fs, 0.8, 1)):
+        tau = t - t0
+        env = np.clip(tau * fs / rise, 0, 1) * np.exp(-np.clip(tau, 0, None) / 1e-3)
+        x += np.where(tau >= 0, a * env * np.sin(2 * np.pi * 3300 * tau), 0.0)
+    # the later jump is the larger one: the global maximum would pick the re-hit
+    w = int(round(0.25e-3 * fs))
+    e = np.concatenate([[0.0], np.cumsum(x * x)])
+    i = np.arange(w, n - w)
+    jump = (e[i + w] - e[i]) - 1.5 * (e[i] - e[i - w])
+    assert abs(i[np.argmax(jump)] - 40) <= 3  # the global maximum: the re-hit
+    assert abs(_template_onset(x, 15, fs) - 25) <= 3
