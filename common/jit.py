@@ -13,3 +13,41 @@ jit = numba.njit(cache=True, nogil=True)
 
 jit_parallel = numba.njit(cache=True, nogil=True, parallel=True)
 """``@jit_parallel`` for kernels with an explicit ``numba.prange`` loop."""
+
+
+def drop_stale_cache(package_file: str, modules: tuple[str, ...]) -> None:
+    """Delete a package's numba cache when any of ``modules`` (source files) changed.
+
+    numba's on-disk cache checks only the source file of the cached function itself: a
+    kernel in ``_kernels.py`` that calls a kernel in ``_roots.py`` keeps the old callee's
+    machine code after ``_roots.py`` is edited.  Call this at the top of the module
+    whose kernels call across files, before anything is compiled: it hashes the listed
+    source files and, when the hash differs from the one stored beside the cache, removes
+    the cache entries of those modules.  Cheap (a few small files hashed at import).
+    """
+    import hashlib
+    from pathlib import Path
+
+    pkg = Path(package_file).resolve().parent
+    cache = pkg / "__pycache__"
+    h = hashlib.sha1()
+    for m in modules:
+        try:
+            h.update((pkg / f"{m}.py").read_bytes())
+        except OSError:
+            return
+    digest = h.hexdigest()
+    stamp = cache / "beadcol-numba-sources.sha1"
+    try:
+        if stamp.read_text() == digest:
+            return
+    except OSError:
+        pass
+    try:
+        cache.mkdir(exist_ok=True)
+        for m in modules:
+            for f in cache.glob(f"{m}.*.nb[ic]"):
+                f.unlink(missing_ok=True)
+        stamp.write_text(digest)
+    except OSError:
+        pass  # read-only install: numba then caches elsewhere or not at all

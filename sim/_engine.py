@@ -55,7 +55,8 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
              observables: Observables | None = None,
              initial: tuple[np.ndarray, np.ndarray] | None = None,
              progress: bool = False, check_invariants: bool = False,
-             batch_events: int = BATCH_EVENTS, max_events: int | None = None) -> SimResult:
+             batch_events: int = BATCH_EVENTS, max_events: int | None = None,
+             _generic_binary: bool = False) -> SimResult:
     """Run the event-driven column and return its observables.
 
     Parameters
@@ -86,6 +87,9 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
         Events per kernel call (progress granularity).
     max_events : int or None
         Stop after this many events (the result is then flagged ``truncated``).
+    _generic_binary : bool
+        Tests only: resolve two lone beads meeting by the generic cascade code instead of
+        its written-out special case (the results must be identical).
 
     Returns
     -------
@@ -157,6 +161,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     # binary collisions allowed in one cascade before it is ended inelastically (see
     # sim._kernels.resolve); cascades of N=10 columns need at most a few thousand
     opt[K.O_LRV_CAP] = max(10_000, 20 * n)
+    opt[K.O_GENERIC] = int(_generic_binary)
 
     tr = np.zeros(n)
     zr = z.copy()
@@ -164,7 +169,8 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     ti = np.zeros(n)
     bond = np.zeros(n + 1, dtype=np.int8)
     leaf_base = 1 << max(1, math.ceil(math.log2(n + 1)))
-    slot_t = np.full(leaf_base + 1, np.inf)
+    tree_t = np.full(2 * leaf_base, np.inf)  # event queue: times of the tree's nodes
+    lazy = np.zeros(leaf_base, dtype=np.int8)
     tree = np.zeros(2 * leaf_base, dtype=np.int64)
     ist = np.zeros(K.N_IST, dtype=np.int64)
     acc = np.zeros(K.N_ACC)
@@ -187,7 +193,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     prof_v2 = np.zeros(max(nbins, 1))
     chunks: dict[str, list[np.ndarray]] = {"coll": [], "imp": [], "dts": [], "frames": [], "cm": []}
 
-    K.init_slots(0.0, tr, zr, vr, bond, slot_t, tree, prm, ist)
+    K.init_slots(0.0, tr, zr, vr, bond, tree_t, lazy, tree, prm, ist)
 
     bar = None
     if progress:
@@ -200,7 +206,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     truncated = False
     # a zero-event call compiles (or loads from the numba cache) the kernel before the clock
     # starts, so wall_s and events/s measure the simulation, not the JIT
-    K.run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock, ubuf, dvbuf, ibuf,
+    K.run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock, ubuf, dvbuf, ibuf,
                 bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm, prof_n, prof_v2, 0)
     wall0 = time.perf_counter()
     t_prev = 0.0
@@ -214,7 +220,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
                     if budget <= 0:
                         truncated = True
                         break
-                st = K.run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
+                st = K.run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock,
                                  ubuf, dvbuf, ibuf, bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm,
                                  prof_n, prof_v2, budget)
                 _drain(bufs, ist, chunks)

@@ -18,7 +18,8 @@ s-1 and s.  bond[s] = 1 when that contact is closed (the two objects move togeth
 cluster).  A run of bonded slots is a cluster; bond[0] = 1 means the cluster holding bead 0
 rests on the plate and moves with it (``nplate`` beads).  An open slot carries the time of
 its next event; slot 0 carries the take-off time while beads rest on the plate.  The queue is
-a tournament tree over the slots (O(log N) update, O(1) minimum).
+a tournament tree over the slots (O(log N) update, O(1) minimum), holding each match's
+winner and its time.
 
 Collisions.  The objects that meet, plus the plate when a cluster rests on it or is hit by
 it, form the contact set.  The LRV cascade (Appendix A) repeatedly collides the contact pair
@@ -39,8 +40,15 @@ import math
 
 import numpy as np
 
-from common.jit import jit
-from sim._roots import can_rest, plate_root, takeoff_time, window_end
+from common.jit import drop_stale_cache, jit
+from sim._roots import _descend_to, can_rest, plate_root, plate_root_steps, takeoff_time, window_end
+
+# run_batch compiles _roots' kernels into itself; numba's cache would not notice their edits
+drop_stale_cache(__file__, ("_kernels", "_roots"))
+
+# certified advances a plate-contact search makes when its slot is rescheduled; if it has
+# not converged by then the queue holds the bound reached (see _plate_search)
+PROBE_STEPS = 1
 
 # ---- float parameters: prm[...]
 P_A = 0          # plate amplitude (m)
@@ -71,7 +79,8 @@ O_REC_DT = 4     # record event intervals
 O_TRAJ_EV = 5    # record a trajectory row at every event
 O_REC_CM = 6     # record c.m. samples at the sampling interval
 O_LRV_CAP = 7    # max binary collisions in one cascade
-N_OPT = 8
+O_GENERIC = 8    # 1 = no special path for binary bead-bead collisions (tests: same results)
+N_OPT = 9
 
 # ---- int state / counters: ist[...]
 I_NPLATE = 0
@@ -91,7 +100,8 @@ I_C_FRAME = 13
 I_C_CM = 14
 I_ROOT_CALLS = 15
 I_MAX_CASCADE = 16
-N_IST = 17
+I_BINARY = 17    # binary collisions (all cascades)
+N_IST = 18
 
 # ---- float accumulators: acc[...]
 A_ZSUM = 0       # int sum_k z_k dt   (reduced coordinates) over the averaging window
@@ -117,33 +127,39 @@ ST_FULL = 2      # an output buffer is full: flush and call again
 INF = math.inf
 
 
-@jit
-def tree_update(tree, slot_t, leaf_base, s):
-    """Set leaf s of the tournament tree and re-play the matches up to the root."""
-    i = (leaf_base + s) >> 1
-    while i >= 1:
-        l = tree[2 * i]
-        r = tree[2 * i + 1]
-        tree[i] = l if slot_t[l] <= slot_t[r] else r
-        i >>= 1
+# Performance note.  Every numba call that receives an array reference-counts it (an atomic
+# increment and decrement in NRT), and LLVM's refcount pruning cannot remove those pairs in
+# a loop as branchy as run_batch: with array-taking helpers they cost ~80% of an event.  So
+# the helpers called per event take and return scalars only, and run_batch does its own
+# array reads and writes (queue updates, flushes, rescheduling) inline.
 
 
 @jit
-def tree_build(tree, slot_t, leaf_base, n):
+def tree_build(tree, tree_t, leaf_base):
+    """Play every match of the tournament tree from its leaves (tree_t[leaf_base + s])."""
     for s in range(leaf_base):
-        tree[leaf_base + s] = s if s < n else n  # index n = sentinel slot with time inf
+        tree[leaf_base + s] = s
     for i in range(leaf_base - 1, 0, -1):
-        l = tree[2 * i]
-        r = tree[2 * i + 1]
-        tree[i] = l if slot_t[l] <= slot_t[r] else r
+        l = 2 * i
+        if tree_t[l] <= tree_t[l + 1]:
+            tree[i] = tree[l]
+            tree_t[i] = tree_t[l]
+        else:
+            tree[i] = tree[l + 1]
+            tree_t[i] = tree_t[l + 1]
+
+
+@jit
+def _ballistic(t, trk, zrk, vrk, g):
+    d = t - trk
+    return zrk + vrk * d - 0.5 * g * d * d
 
 
 @jit
 def _pos(k, t, tr, zr, vr, nplate, A, w, g):
     if k < nplate:
         return A * math.sin(w * t)
-    d = t - tr[k]
-    return zr[k] + vr[k] * d - 0.5 * g * d * d
+    return _ballistic(t, tr[k], zr[k], vr[k], g)
 
 
 @jit
@@ -154,37 +170,28 @@ def _vel(k, t, tr, vr, nplate, A, w, g):
 
 
 @jit
-def slot_time(s, t, tr, zr, vr, bond, nplate, prm, ist):
-    """Next event time of slot s, searched from time t."""
-    A = prm[P_A]
-    w = prm[P_W]
-    g = prm[P_G]
-    if s == 0:
-        if nplate > 0:
-            return takeoff_time(t, w, prm[P_GAMMA], prm[P_MARGIN])
-        ts = t
-        if tr[0] == t and vr[0] == A * w * math.cos(w * t) and zr[0] == A * math.sin(w * t):
-            # left the plate with its velocity (take-off): no contact before the window ends
-            ts = window_end(t, w, prm[P_GAMMA])
-        th, it = plate_root(tr[0], zr[0], vr[0], ts, A, w, g, prm[P_TOLZ], prm[P_TOLT])
-        ist[I_ROOT_ITERS] += it
-        ist[I_ROOT_CALLS] += 1
-        return th
-    if bond[s] != 0:
-        return INF
-    if s == nplate:
-        th, it = plate_root(tr[s], zr[s], vr[s], t, A, w, g, prm[P_TOLZ], prm[P_TOLT])
-        ist[I_ROOT_ITERS] += it
-        ist[I_ROOT_CALLS] += 1
-        return th
-    # both ballistic under the same gravity: the gap closes linearly
-    gap = _pos(s, t, tr, zr, vr, nplate, A, w, g) - _pos(s - 1, t, tr, zr, vr, nplate, A, w, g)
-    u = _vel(s - 1, t, tr, vr, nplate, A, w, g) - _vel(s, t, tr, vr, nplate, A, w, g)
-    if u <= 0.0:
-        return INF
-    if gap <= 0.0:
-        return t
-    return t + gap / u
+def _flush_terms(t1, t, trk, zrk, vrk, on_plate, A, w, g):
+    """Exact time integrals of one bead over [t1, t]: (int z dt, int E dt, plate work).
+
+    ``on_plate``: the bead rides the plate (z = A sin(w t)); else it flies ballistically from
+    its state (trk, zrk, vrk).  E per unit mass, u^2/2 + g z.
+    """
+    if on_plate:
+        c1 = math.cos(w * t1)
+        c2 = math.cos(w * t)
+        iz = A * (c1 - c2) / w
+        aw = A * w
+        ie = 0.5 * aw * aw * (0.5 * (t - t1) + (math.sin(2 * w * t) - math.sin(2 * w * t1)) / (4 * w)) \
+            + g * iz
+        # work done by the plate on a bead riding on it: its energy change over [t1, t]
+        e1 = 0.5 * (aw * c1) ** 2 + g * A * math.sin(w * t1)
+        e2 = 0.5 * (aw * c2) ** 2 + g * A * math.sin(w * t)
+        return iz, ie, e2 - e1
+    a = t1 - trk
+    b = t - trk
+    iz = zrk * (b - a) + 0.5 * vrk * (b * b - a * a) - g * (b * b * b - a * a * a) / 6.0
+    ie = (0.5 * vrk * vrk + g * zrk) * (t - t1)
+    return iz, ie, 0.0
 
 
 @jit
@@ -199,29 +206,10 @@ def _flush(k, t, tr, zr, vr, ti, nplate, prm, acc, n):
         t1 = t_avg
     if t <= t1:
         return
-    g = prm[P_G]
-    if k < nplate:
-        A = prm[P_A]
-        w = prm[P_W]
-        c1 = math.cos(w * t1)
-        c2 = math.cos(w * t)
-        iz = A * (c1 - c2) / w
-        aw = A * w
-        ie = 0.5 * aw * aw * (0.5 * (t - t1) + (math.sin(2 * w * t) - math.sin(2 * w * t1)) / (4 * w)) \
-            + g * iz
-        # work done by the plate on a bead riding on it: its energy change over [t1, t]
-        e1 = 0.5 * (aw * c1) ** 2 + g * A * math.sin(w * t1)
-        e2 = 0.5 * (aw * c2) ** 2 + g * A * math.sin(w * t)
-        acc[A_WIN] += e2 - e1
-    else:
-        a = t1 - tr[k]
-        b = t - tr[k]
-        z0 = zr[k]
-        v0 = vr[k]
-        iz = z0 * (b - a) + 0.5 * v0 * (b * b - a * a) - g * (b * b * b - a * a * a) / 6.0
-        ie = (0.5 * v0 * v0 + g * z0) * (t - t1)
+    iz, ie, wi = _flush_terms(t1, t, tr[k], zr[k], vr[k], k < nplate, prm[P_A], prm[P_W], prm[P_G])
     acc[A_ZSUM] += iz
     acc[A_E] += ie
+    acc[A_WIN] += wi
     if k == 0:
         acc[A_Z1] += iz
     if k == n - 1:
@@ -229,28 +217,58 @@ def _flush(k, t, tr, zr, vr, ti, nplate, prm, acc, n):
 
 
 @jit
-def _binary(s, u, off, vp, eps, epsp):
-    """Collide contact s (u holds velocities of beads off..): returns the plate work (J/kg)."""
-    if s == 0:
-        u0 = u[0 - off]
-        new = vp + epsp * (vp - u0)
-        u[0 - off] = new
-        return 0.5 * (new * new - u0 * u0)
-    lo = s - 1 - off
-    ul = u[lo]
-    uu = u[lo + 1]
-    vcm = 0.5 * (ul + uu)
-    dv = ul - uu
-    u[lo] = vcm - 0.5 * eps * dv
-    u[lo + 1] = vcm + 0.5 * eps * dv
-    return 0.0
+def _plate_search(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
+    """Plate contact of the parabola (t0, z0, v0) from ts: ``(t, lazy, iterations)``.
+
+    Above the plate's highest level +A the gap cannot close before the parabola comes back
+    down to +A (closed form).  Then that time is returned with ``lazy = 1``: the queue holds
+    it as a lower bound, and the search (:func:`sim._roots.plate_root`, which would make the
+    same jump) runs only if the bound comes up first -- most such searches are never needed,
+    because the bead meets its neighbour before.  The lazy bound is the point plate_root's
+    far-field jump lands on, so the root found later is bit-identical to an eager search.
+    """
+    if A > 0.0:
+        dt = ts - t0
+        if z0 + v0 * dt - 0.5 * g * dt * dt > A:
+            tj = _descend_to(t0, z0, v0, g, A)
+            if tj > ts:
+                return tj, 1, 0
+    th, it, found = plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, PROBE_STEPS)
+    return th, 0 if found else 1, it
 
 
 @jit
-def _dv(s, u, off, vp):
+def _slot_event(s, t, nplate, bond_s, left, tr_l, zr_l, vr_l, tr_s, zr_s, vr_s,
+                A, w, g, gamma, margin, tol_z, tol_t):
+    """Next event of slot s, searched from time t: ``(time, lazy, root iterations, root calls)``.
+
+    Slot 0 is bead 0 against the plate (its take-off while beads rest on the plate); slot
+    s >= 1 the contact of beads s-1 (state ``*_l``) and s (state ``*_s``).  ``left``: bead 0
+    has just left the plate with the plate's velocity (take-off).
+    """
     if s == 0:
-        return vp - u[0 - off]
-    return u[s - 1 - off] - u[s - off]
+        if nplate > 0:
+            return takeoff_time(t, w, gamma, margin), 0, 0, 0
+        ts = t
+        if left:
+            # left the plate with its velocity (take-off): no contact before the window ends
+            ts = window_end(t, w, gamma)
+        th, lz, it = _plate_search(tr_s, zr_s, vr_s, ts, A, w, g, tol_z, tol_t)
+        return th, lz, it, 1 if it > 0 else 0
+    if bond_s != 0:
+        return INF, 0, 0, 0
+    if s == nplate:
+        # bead s above the cluster riding the plate: a plate contact
+        th, lz, it = _plate_search(tr_s, zr_s, vr_s, t, A, w, g, tol_z, tol_t)
+        return th, lz, it, 1 if it > 0 else 0
+    # both ballistic under the same gravity: the gap closes linearly
+    gap = _ballistic(t, tr_s, zr_s, vr_s, g) - _ballistic(t, tr_l, zr_l, vr_l, g)
+    u = (vr_l - g * (t - tr_l)) - (vr_s - g * (t - tr_s))
+    if u <= 0.0:
+        return INF, 0, 0, 0
+    if gap <= 0.0:
+        return t, 0, 0, 0
+    return t + gap / u, 0, 0, 0
 
 
 @jit
@@ -279,29 +297,33 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
     A cascade that reaches ``cap`` binary collisions is ended inelastically: every contact
     gets dv = 0 and the caller merges the whole contact set (momentum conserved; counted in
     ist[I_LRV_CAPPED]).  This bounds the cost of inelastic collapse in large clusters.
+    Contact s has dv = (vp if s == 0 else u[s - 1 - off]) - u[s - off]; a binary collision
+    at s uses the collision matrices (Eqs. 4, 5).  Written out inline (no array-taking
+    helper calls in the loop, see the performance note above).
     """
     m = s_hi - s_lo + 1
-    flag = ibuf[:m]
-    cand = ibuf[m:2 * m]
+    # ibuf[0:m] = candidate flags, ibuf[m:2m] = candidate list
     nc = 0
     for i in range(m):
-        d = _dv(s_lo + i, u, off, vp)
+        s = s_lo + i
+        d = (vp if s == 0 else u[s - 1 - off]) - u[s - off]
         dvbuf[i] = d
-        flag[i] = 0
+        ibuf[i] = 0
         if d > vc:
-            cand[nc] = i
-            flag[i] = 1
+            ibuf[m + nc] = i
+            ibuf[i] = 1
             nc += 1
     work = 0.0
     nb = 0
     first_plate = -1.0
+    half_eps = 0.5 * eps
     if method == 0:
         while nb < cap:
             best = -1
             bv = vc
             q = 0
             while q < nc:
-                i = cand[q]
+                i = ibuf[m + q]
                 d = dvbuf[i]
                 if d > vc:
                     if d > bv or (d == bv and i < best):
@@ -309,24 +331,37 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
                         best = i
                     q += 1
                 else:
-                    flag[i] = 0
+                    ibuf[i] = 0
                     nc -= 1
-                    cand[q] = cand[nc]
+                    ibuf[m + q] = ibuf[m + nc]
             if best < 0:
                 break
             s = s_lo + best
-            if s == 0 and first_plate < 0.0:
-                first_plate = bv
             if rec_coll != 0:
                 _record(coll, ist, t, s, bv)
-            work += _binary(s, u, off, vp, eps, epsp)
+            if s == 0:
+                if first_plate < 0.0:
+                    first_plate = bv
+                u0 = u[0 - off]
+                new = vp + epsp * (vp - u0)
+                u[0 - off] = new
+                work += 0.5 * (new * new - u0 * u0)
+            else:
+                lo = s - 1 - off
+                ul = u[lo]
+                uu = u[lo + 1]
+                vcm = 0.5 * (ul + uu)
+                dv = ul - uu
+                u[lo] = vcm - half_eps * dv
+                u[lo + 1] = vcm + half_eps * dv
             nb += 1
             for i in range(max(best - 1, 0), min(best + 2, m)):
-                d = _dv(s_lo + i, u, off, vp)
+                s = s_lo + i
+                d = (vp if s == 0 else u[s - 1 - off]) - u[s - off]
                 dvbuf[i] = d
-                if d > vc and flag[i] == 0:
-                    flag[i] = 1
-                    cand[nc] = i
+                if d > vc and ibuf[i] == 0:
+                    ibuf[i] = 1
+                    ibuf[m + nc] = i
                     nc += 1
     else:
         changed = True
@@ -342,17 +377,30 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
                     stop = s_lo - 1
                     step = -1
                 for s in range(start, stop, step):
-                    d = _dv(s, u, off, vp)
+                    d = (vp if s == 0 else u[s - 1 - off]) - u[s - off]
                     if d > vc:
-                        if s == 0 and first_plate < 0.0:
-                            first_plate = d
                         if rec_coll != 0:
                             _record(coll, ist, t, s, d)
-                        work += _binary(s, u, off, vp, eps, epsp)
+                        if s == 0:
+                            if first_plate < 0.0:
+                                first_plate = d
+                            u0 = u[0 - off]
+                            new = vp + epsp * (vp - u0)
+                            u[0 - off] = new
+                            work += 0.5 * (new * new - u0 * u0)
+                        else:
+                            lo = s - 1 - off
+                            ul = u[lo]
+                            uu = u[lo + 1]
+                            vcm = 0.5 * (ul + uu)
+                            dv = ul - uu
+                            u[lo] = vcm - half_eps * dv
+                            u[lo + 1] = vcm + half_eps * dv
                         nb += 1
                         changed = True
         for i in range(m):
-            dvbuf[i] = _dv(s_lo + i, u, off, vp)
+            s = s_lo + i
+            dvbuf[i] = (vp if s == 0 else u[s - 1 - off]) - u[s - off]
     if nb >= cap:
         # end the cascade inelastically: every contact of the set closes, so the caller merges
         # the whole set into one object (on the plate if the plate is in it).  Each capped
@@ -374,16 +422,24 @@ def _sample(ts, tr, zr, vr, nplate, prm, opt, ist, acc, prof_n, prof_v2, cm, n):
     nb = opt[O_NBINS]
     zmin = prm[P_ZMIN]
     dz = prm[P_DZ]
+    zp = A * math.sin(w * ts)
+    vp = A * w * math.cos(w * ts)
     hsum = 0.0
     for k in range(n):
-        zs = _pos(k, ts, tr, zr, vr, nplate, A, w, g) + (k + 0.5) * d
+        if k < nplate:
+            zk = zp
+            vk = vp
+        else:
+            dt = ts - tr[k]
+            zk = zr[k] + vr[k] * dt - 0.5 * g * dt * dt
+            vk = vr[k] - g * dt
+        zs = zk + (k + 0.5) * d
         hsum += zs
         if nb > 0:
-            v = _vel(k, ts, tr, vr, nplate, A, w, g)
             b = int(math.floor((zs - zmin) / dz))
             if 0 <= b < nb:
                 prof_n[b] += 1.0
-                prof_v2[b] += v * v
+                prof_v2[b] += vk * vk
     if nb > 0:
         acc[A_PROF_N] += 1.0
     if opt[O_REC_CM] != 0:
@@ -399,20 +455,29 @@ def _frame(ts, tr, zr, vr, nplate, prm, ist, frames, n):
     g = prm[P_G]
     d = prm[P_D]
     c = ist[I_C_FRAME]
+    zp = A * math.sin(w * ts)
     frames[c, 0] = ts
-    frames[c, 1] = A * math.sin(w * ts)
+    frames[c, 1] = zp
     for k in range(n):
-        frames[c, 2 + k] = _pos(k, ts, tr, zr, vr, nplate, A, w, g) + (k + 0.5) * d
+        zk = zp if k < nplate else _ballistic(ts, tr[k], zr[k], vr[k], g)
+        frames[c, 2 + k] = zk + (k + 0.5) * d
     ist[I_C_FRAME] = c + 1
 
 
 @jit
-def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
+def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock,
               ubuf, dvbuf, ibuf, coll, imp, dts, frames, cm, prof_n, prof_v2, max_events):
     """Advance the column until t_end, ``max_events`` events, or a full output buffer.
 
     Returns the status (ST_DONE, ST_BUDGET, ST_FULL); also stored in ist[I_STATUS].
     All arrays are modified in place; see the module docstring for their meaning.
+    ``lazy[s] = 1``: slot s holds a lower bound of its plate contact, to be searched when
+    it comes up (see :func:`_plate_search`); popping it is not an event.
+
+    The event queue is a tournament tree: node i (1 = root) holds the winning slot
+    ``tree[i]`` and its time ``tree_t[i]``; slot s is leaf ``leaf_base + s``, its time
+    ``tree_t[leaf_base + s]``.  Storing the times in the nodes keeps an update a chain of
+    compares on values already loaded (no load of slot times through the winners' indices).
     """
     n = tr.shape[0]
     leaf_base = tree.shape[0] // 2
@@ -426,6 +491,11 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
     t_avg = prm[P_TAVG]
     sdt = prm[P_SDT]
     fdt = prm[P_FDT]
+    gamma = prm[P_GAMMA]
+    margin = prm[P_MARGIN]
+    tol_z = prm[P_TOLZ]
+    tol_t = prm[P_TOLT]
+    half_eps = 0.5 * eps
     method = opt[O_METHOD]
     cap = opt[O_LRV_CAP]
     rec_coll = opt[O_REC_COLL]
@@ -433,6 +503,7 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
     rec_dt = opt[O_REC_DT]
     traj_ev = opt[O_TRAJ_EV]
     rec_cm = opt[O_REC_CM]
+    fast = opt[O_GENERIC] == 0
     done = 0
     while done < max_events:
         # buffers must have room for one more event's output
@@ -449,7 +520,7 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
             ist[I_STATUS] = ST_FULL
             return ST_FULL
         j = tree[1]
-        t = slot_t[j]
+        t = tree_t[1]
         t_stop = t if t < t_end else t_end
         nplate = ist[I_NPLATE]
         # samples and frames strictly before the event (state valid up to t)
@@ -473,6 +544,24 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
             clock[C_NOW] = t_end
             ist[I_STATUS] = ST_DONE
             return ST_DONE
+        if lazy[j] != 0:
+            # a lower bound came up: search the plate contact from it (not an event)
+            th, it = plate_root(tr[j], zr[j], vr[j], t, A, w, g, tol_z, tol_t)
+            ist[I_ROOT_ITERS] += it
+            ist[I_ROOT_CALLS] += 1
+            lazy[j] = 0
+            i = leaf_base + j
+            tree_t[i] = th
+            while i > 1:
+                l = i & ~1
+                i >>= 1
+                if tree_t[l] <= tree_t[l + 1]:
+                    tree[i] = tree[l]
+                    tree_t[i] = tree_t[l]
+                else:
+                    tree[i] = tree[l + 1]
+                    tree_t[i] = tree_t[l + 1]
+            continue
         if rec_dt != 0:
             c = ist[I_C_DT]
             dts[c] = t - clock[C_LAST_EV]
@@ -483,62 +572,168 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
         clock[C_NOW] = t
         ist[I_EVENTS] += 1
         done += 1
-        zp = A * math.sin(w * t)
-        vp = A * w * math.cos(w * t)
-        if j == 0 and nplate > 0:
-            # ---- take-off of the cluster resting on the plate
-            for k in range(nplate):
-                _flush(k, t, tr, zr, vr, ti, nplate, prm, acc, n)
-                tr[k] = t
-                zr[k] = zp
-                vr[k] = vp
-            top = nplate
-            bond[0] = 0
-            ist[I_NPLATE] = 0
-            ist[I_TAKEOFF] += 1
-            slot_t[0] = slot_time(0, t, tr, zr, vr, bond, 0, prm, ist)
-            tree_update(tree, slot_t, leaf_base, 0)
-            if top < n:
-                slot_t[top] = slot_time(top, t, tr, zr, vr, bond, 0, prm, ist)
-                tree_update(tree, slot_t, leaf_base, top)
+        takeoff = j == 0 and nplate > 0
+        # ---- the beads a..b that take part in the event
+        plate = takeoff or j == 0 or j - 1 < nplate
+        zp = 0.0
+        vp = 0.0
+        if plate:
+            # the plate takes part (only then its state is needed: sin and cos cost ~40 ns)
+            zp = A * math.sin(w * t)
+            vp = A * w * math.cos(w * t)
+        zc = zp
+        if takeoff:
+            # the cluster resting on the plate leaves it
+            a = 0
+            b = nplate - 1
         else:
-            # ---- a collision at contact j: find the objects that meet
-            plate = False
-            if j == 0:
+            # a collision at contact j: the objects that meet
+            if plate:
                 a = 0
-                plate = True
-                zc = zp
             else:
-                if j - 1 < nplate:
-                    a = 0
-                    plate = True
-                    zc = zp
-                else:
-                    a = j - 1
-                    while a > 0 and bond[a] != 0:
-                        a -= 1
-                    zc = 0.5 * (_pos(j - 1, t, tr, zr, vr, nplate, A, w, g)
-                                + _pos(j, t, tr, zr, vr, nplate, A, w, g))
+                a = j - 1
+                while a > 0 and bond[a] != 0:
+                    a -= 1
+                zc = 0.5 * (_ballistic(t, tr[j - 1], zr[j - 1], vr[j - 1], g)
+                            + _ballistic(t, tr[j], zr[j], vr[j], g))
             b = j
             while b + 1 < n and bond[b + 1] != 0:
                 b += 1
+        # ---- their time integrals up to t
+        if t > t_avg:
+            for k in range(a, b + 1):
+                t1 = ti[k]
+                if t1 < t_avg:
+                    t1 = t_avg
+                if t > t1:
+                    iz, ie, wi = _flush_terms(t1, t, tr[k], zr[k], vr[k], k < nplate, A, w, g)
+                    acc[A_ZSUM] += iz
+                    acc[A_E] += ie
+                    acc[A_WIN] += wi
+                    if k == 0:
+                        acc[A_Z1] += iz
+                    if k == n - 1:
+                        acc[A_ZN] += iz
+        for k in range(a, b + 1):
+            ti[k] = t
+        if fast and not plate and a == j - 1 and b == j:
+            # ---- two lone beads meet (most events of a fluidized column): the generic code
+            # below written out for this case, same arithmetic, same results (tested)
+            k = j - 1
+            ul = vr[k] - g * (t - tr[k])
+            if ul != 0.0:
+                q = ul * ul - 2.0 * g * (zc - _ballistic(t, tr[k], zr[k], vr[k], g))
+                if q > 0.0:
+                    ul = math.sqrt(q) if ul > 0.0 else -math.sqrt(q)
+            uu = vr[j] - g * (t - tr[j])
+            if uu != 0.0:
+                q = uu * uu - 2.0 * g * (zc - _ballistic(t, tr[j], zr[j], vr[j], g))
+                if q > 0.0:
+                    uu = math.sqrt(q) if uu > 0.0 else -math.sqrt(q)
+            ke0 = 0.5 * ul * ul + 0.5 * uu * uu
+            d = ul - uu
+            if d > vc:
+                if rec_coll != 0:
+                    c = ist[I_C_COLL]
+                    coll[c, 0] = t
+                    coll[c, 1] = j
+                    coll[c, 2] = d
+                    ist[I_C_COLL] = c + 1
+                vcm = 0.5 * (ul + uu)
+                ul = vcm - half_eps * d
+                uu = vcm + half_eps * d
+                d = ul - uu
+                ist[I_BINARY] += 1
+                if ist[I_MAX_CASCADE] < 1:
+                    ist[I_MAX_CASCADE] = 1
+            ist[I_BB_COLL] += 1
+            if vc > 0.0 and d <= vc and d >= -vc:
+                bond[j] = 1
+                ist[I_MERGES] += 1
+                ul = (ul + uu) / 2
+                uu = ul
+            else:
+                bond[j] = 0
+            if t >= t_avg:
+                acc[A_WDISS] += 0.0 - ((0.5 * ul * ul + 0.5 * uu * uu) - ke0)
+            tr[k] = t
+            zr[k] = zc
+            vr[k] = ul
+            tr[j] = t
+            zr[j] = zc
+            vr[j] = uu
+            new_nplate = nplate
+            left = False
+            s_a = k
+            s_b = j + 1 if j + 1 < n else n - 1
+        elif takeoff:
+            for k in range(nplate):
+                tr[k] = t
+                zr[k] = zp
+                vr[k] = vp
+            bond[0] = 0
+            new_nplate = 0
+            ist[I_NPLATE] = 0
+            ist[I_TAKEOFF] += 1
+            left = True
+            s_a = 0
+            s_b = nplate if nplate < n else n - 1
+        else:
             ke0 = 0.0
             for k in range(a, b + 1):
-                _flush(k, t, tr, zr, vr, ti, nplate, prm, acc, n)
-                uk = _vel(k, t, tr, vr, nplate, A, w, g)
-                if k >= nplate and uk != 0.0:
-                    # the bead is put exactly at the contact height zc; its computed height
-                    # differs by rounding (~ |u| ulp(t)).  Shift its speed so that
-                    # u^2/2 + g z is unchanged: no energy drift from rounding of event times.
-                    dz = zc - _pos(k, t, tr, zr, vr, nplate, A, w, g)
-                    q = uk * uk - 2.0 * g * dz
-                    if q > 0.0:
-                        uk = math.sqrt(q) if uk > 0.0 else -math.sqrt(q)
+                if k < nplate:
+                    uk = vp
+                else:
+                    uk = vr[k] - g * (t - tr[k])
+                    if uk != 0.0:
+                        # the bead is put exactly at the contact height zc; its computed height
+                        # differs by rounding (~ |u| ulp(t)).  Shift its speed so that
+                        # u^2/2 + g z is unchanged: no energy drift from rounding of event times.
+                        dz = zc - _ballistic(t, tr[k], zr[k], vr[k], g)
+                        q = uk * uk - 2.0 * g * dz
+                        if q > 0.0:
+                            uk = math.sqrt(q) if uk > 0.0 else -math.sqrt(q)
                 ubuf[k - a] = uk
                 ke0 += 0.5 * uk * uk
             s_lo = 0 if plate else a + 1
-            work, nbin, fp_dv = resolve(j, s_lo, b, a, ubuf, vp, eps, epsp, vc, method, cap, t,
-                                        rec_coll, coll, ist, dvbuf, ibuf)
+            if s_lo == b:
+                # one contact (a bead meets a bead, or a lone bead the plate): one binary
+                # collision at most, written out (same arithmetic as resolve)
+                if plate:
+                    d = vp - ubuf[0]
+                else:
+                    d = ubuf[0] - ubuf[1]
+                nbin = 0
+                fp_dv = -1.0
+                work = 0.0
+                if d > vc:
+                    if rec_coll != 0:
+                        c = ist[I_C_COLL]
+                        coll[c, 0] = t
+                        coll[c, 1] = b
+                        coll[c, 2] = d
+                        ist[I_C_COLL] = c + 1
+                    if plate:
+                        fp_dv = d
+                        u0 = ubuf[0]
+                        new = vp + epsp * (vp - u0)
+                        ubuf[0] = new
+                        work = 0.5 * (new * new - u0 * u0)
+                        d = vp - new
+                    else:
+                        ul = ubuf[0]
+                        uu = ubuf[1]
+                        vcm = 0.5 * (ul + uu)
+                        dv = ul - uu
+                        ubuf[0] = vcm - half_eps * dv
+                        ubuf[1] = vcm + half_eps * dv
+                        d = ubuf[0] - ubuf[1]
+                    nbin = 1
+                dvbuf[0] = d
+            else:
+                work, nbin, fp_dv = resolve(j, s_lo, b, a, ubuf, vp, eps, epsp, vc, method, cap,
+                                            t, rec_coll, coll, ist, dvbuf, ibuf)
+            ist[I_BINARY] += nbin
             if nbin > ist[I_MAX_CASCADE]:
                 ist[I_MAX_CASCADE] = nbin
             if j == 0:
@@ -571,17 +766,17 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
                         uk = ubuf[k - a]
                         work += 0.5 * (vp * vp - uk * uk)
                         ubuf[k - a] = vp
-                    if can_rest(t, w, prm[P_GAMMA], prm[P_MARGIN]):
+                    if can_rest(t, w, gamma, margin):
                         new_nplate = k1 + 1
                     else:
                         bond[0] = 0  # in the take-off window: leaves with the plate's velocity
                 elif k1 > k0:
-                    m = 0.0
+                    mv = 0.0
                     for k in range(k0, k1 + 1):
-                        m += ubuf[k - a]
-                    m /= (k1 - k0 + 1)
+                        mv += ubuf[k - a]
+                    mv /= (k1 - k0 + 1)
                     for k in range(k0, k1 + 1):
-                        ubuf[k - a] = m
+                        ubuf[k - a] = mv
                 k0 = k1 + 1
             ke1 = 0.0
             for k in range(a, b + 1):
@@ -593,10 +788,40 @@ def run_batch(tr, zr, vr, ti, bond, slot_t, tree, prm, opt, ist, acc, clock,
                 acc[A_WIN] += work
                 acc[A_WDISS] += work - (ke1 - ke0)
             ist[I_NPLATE] = new_nplate
-            hi = b + 1 if b + 1 < n else n - 1
-            for s in range(a, hi + 1):
-                slot_t[s] = slot_time(s, t, tr, zr, vr, bond, new_nplate, prm, ist)
-                tree_update(tree, slot_t, leaf_base, s)
+            # bead 0 left the plate with the plate's velocity (landed in the take-off window)
+            left = plate and new_nplate == 0 and zr[0] == zp and vr[0] == vp
+            s_a = a
+            s_b = b + 1 if b + 1 < n else n - 1
+        # ---- reschedule the contacts of the beads that changed
+        for s in range(s_a, s_b + 1):
+            if takeoff and 0 < s < s_b:
+                continue  # inside the cluster that left: bonded, no event
+            if s == 0:
+                th, lz, it, nr = _slot_event(0, t, new_nplate, bond[0], left, 0.0, 0.0, 0.0,
+                                             tr[0], zr[0], vr[0], A, w, g, gamma, margin,
+                                             tol_z, tol_t)
+            else:
+                th, lz, it, nr = _slot_event(s, t, new_nplate, bond[s], False, tr[s - 1],
+                                             zr[s - 1], vr[s - 1], tr[s], zr[s], vr[s], A, w, g,
+                                             gamma, margin, tol_z, tol_t)
+            ist[I_ROOT_ITERS] += it
+            ist[I_ROOT_CALLS] += nr
+            tree_t[leaf_base + s] = th
+            lazy[s] = lz
+        # replay the matches above the changed leaves, level by level
+        lo = (leaf_base + s_a) >> 1
+        hi = (leaf_base + s_b) >> 1
+        while lo >= 1:
+            for i in range(lo, hi + 1):
+                l = 2 * i
+                if tree_t[l] <= tree_t[l + 1]:
+                    tree[i] = tree[l]
+                    tree_t[i] = tree_t[l]
+                else:
+                    tree[i] = tree[l + 1]
+                    tree_t[i] = tree_t[l + 1]
+            lo >>= 1
+            hi >>= 1
         if traj_ev != 0:
             _frame(t, tr, zr, vr, ist[I_NPLATE], prm, ist, frames, n)
     ist[I_STATUS] = ST_BUDGET
@@ -620,11 +845,20 @@ def state_at(t, tr, zr, vr, nplate, prm, z_out, v_out):
 
 
 @jit
-def init_slots(t, tr, zr, vr, bond, slot_t, tree, prm, ist):
+def init_slots(t, tr, zr, vr, bond, tree_t, lazy, tree, prm, ist):
     n = tr.shape[0]
     leaf_base = tree.shape[0] // 2
+    nplate = ist[I_NPLATE]
     for s in range(n):
-        slot_t[s] = slot_time(s, t, tr, zr, vr, bond, ist[I_NPLATE], prm, ist)
-    for s in range(n, slot_t.shape[0]):
-        slot_t[s] = INF
-    tree_build(tree, slot_t, leaf_base, n)
+        lo = s - 1 if s > 0 else 0
+        th, lz, it, nr = _slot_event(s, t, nplate, bond[s], False, tr[lo], zr[lo], vr[lo],
+                                     tr[s], zr[s], vr[s], prm[P_A], prm[P_W], prm[P_G],
+                                     prm[P_GAMMA], prm[P_MARGIN], prm[P_TOLZ], prm[P_TOLT])
+        ist[I_ROOT_ITERS] += it
+        ist[I_ROOT_CALLS] += nr
+        tree_t[leaf_base + s] = th
+        lazy[s] = lz
+    for s in range(n, leaf_base):
+        tree_t[leaf_base + s] = INF
+        lazy[s] = 0
+    tree_build(tree, tree_t, leaf_base)

@@ -16,7 +16,8 @@ f'_k = f'(t_k), choose a window W and bound the curvature of f on [t_k, t_k + W]
 
     -f''(s) = g - A w^2 sin(w s)  <=  M_W := g - A w^2 * min_{[t_k, t_k+W]} sin(w s)
 
-(the minimum of sin over an interval is computed exactly).  Then, on the window,
+(the minimum of sin over an interval is computed exactly, up to the rounding of the
+phase w s).  Then, on the window,
 
     f(t_k + h) >= q(h) := f_k + f'_k h - M_W h^2 / 2 .
 
@@ -50,18 +51,56 @@ _MAX_ITER = 100000
 
 
 @jit
-def min_sin(w, t1, t2):
-    """min of sin(w s) over s in [t1, t2] (w > 0, t2 >= t1), exactly."""
-    p1 = w * t1
-    dp = w * (t2 - t1)
+def _mod2pi(x):
+    """x modulo 2 pi in [0, 2 pi) (floor form: a few ns; numba's float % calls x87 fprem).
+
+    Absolute error ~ ulp(x): ~1e-10 rad at x ~ 1e6 (10^4 s at 20 Hz), far below the
+    resolution of the phase itself.
+    """
+    r = x - TWO_PI * math.floor(x / TWO_PI)
+    if r < 0.0:
+        r = 0.0
+    elif r >= TWO_PI:
+        r = 0.0
+    return r
+
+
+@jit
+def _min_sin_from(p1, s1, dp):
+    """min of sin over [p1, p1 + dp] (dp >= 0), given s1 = sin(p1).
+
+    -1 when the interval holds a minimum of sin (a phase 3 pi/2 mod 2 pi, located to the
+    rounding of the phase, see :func:`_mod2pi`), else the smaller end value.
+    """
     if dp >= TWO_PI:
         return -1.0
-    r1 = p1 % TWO_PI
-    m = min(math.sin(p1), math.sin(p1 + dp))
-    d = (1.5 * math.pi - r1) % TWO_PI
-    if d <= dp:
+    if _mod2pi(1.5 * math.pi - p1) <= dp:
         return -1.0
-    return m
+    s2 = math.sin(p1 + dp)
+    return s1 if s1 < s2 else s2
+
+
+@jit
+def _min_sin_bound(p1, s1, c1, dp):
+    """A lower bound of sin over [p1, p1 + dp] (dp >= 0), given s1 = sin(p1), c1 = cos(p1).
+
+    Short windows (dp <= 1/4 rad, where the plate-contact search spends most steps):
+    sin(p1 + x) >= s1 + c1 x - x^2 / 2 on [0, dp] (Taylor with |sin''| <= 1), a concave
+    parabola whose minimum is at an end -- no further sine evaluation, and at most
+    dp^2 / 2 <= 0.03 below the true minimum.  Longer windows: the exact minimum.
+    """
+    if dp <= 0.25:
+        e = s1 + (c1 - 0.5 * dp) * dp
+        m = s1 if s1 < e else e
+        return m if m > -1.0 else -1.0
+    return _min_sin_from(p1, s1, dp)
+
+
+@jit
+def min_sin(w, t1, t2):
+    """min of sin(w s) over s in [t1, t2] (w > 0, t2 >= t1)."""
+    p1 = w * t1
+    return _min_sin_from(p1, math.sin(p1), w * (t2 - t1))
 
 
 @jit
@@ -107,6 +146,19 @@ def plate_root(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
     Returns ``(t_hit, iterations)``.  See the module docstring for the guarantee.
     ``tol_z`` (m) is the contact distance, ``tol_t`` (s) the smallest certified step.
     """
+    t, it, found = plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, _MAX_ITER)
+    return t, it
+
+
+@jit
+def plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, max_steps):
+    """:func:`plate_root` with at most ``max_steps`` certified advances of t.
+
+    Returns ``(t, iterations, found)``.  ``found``: t is the contact.  Otherwise t is a
+    certified lower bound (no contact in [ts, t)) from which the search can resume later:
+    the event queue holds it, and most such searches are never resumed because the bead
+    meets its neighbour first.
+    """
     if A == 0.0:
         # closed form: z0 + v0 s - g s^2/2 = 0, first root s >= ts - t0
         disc = v0 * v0 + 2.0 * g * z0
@@ -119,7 +171,7 @@ def plate_root(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
         else:
             s = 2.0 * z0 / (sq - v0) if (sq - v0) > 0.0 else 0.0
         te = t0 + s
-        return (te if te > ts else ts), 1
+        return (te if te > ts else ts), 1, True
     Aw2 = A * w * w
     # hard upper bound: the parabola reaches the plate's lowest level -A
     t_max = _descend_to(t0, z0, v0, g, -A)
@@ -129,32 +181,44 @@ def plate_root(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
     if W > quarter:
         W = quarter
     if W <= 0.0:
-        return t, 0
+        return t, 0, True
+    steps = 0
+    st = 0.0
+    ct = 0.0
+    f = 0.0
+    fp = 0.0
+    fresh = False  # f, fp and sin(w t) are up to date for the current t
     for it in range(_MAX_ITER):
-        dt = t - t0
-        zb = z0 + v0 * dt - 0.5 * g * dt * dt
-        if zb > A:
-            # far field: above the plate's highest level the gap cannot close; jump to the
-            # (closed-form) time the parabola comes back down to +A
-            tj = _descend_to(t0, z0, v0, g, A)
-            if tj > t:
-                t = tj
-                W = quarter
-                if W > t_max - t:
-                    W = t_max - t if t_max > t else tol_t
-                dt = t - t0
-                zb = z0 + v0 * dt - 0.5 * g * dt * dt
-        f = zb - A * math.sin(w * t)
-        fp = v0 - g * dt - A * w * math.cos(w * t)
-        if f < 0.0:
-            f = 0.0  # rounding: the bead is never below the plate between certified steps
-        if f <= tol_z and fp < 0.0:
-            return t, it
-        if t >= t_max:
-            return t_max, it
+        if not fresh:
+            dt = t - t0
+            zb = z0 + v0 * dt - 0.5 * g * dt * dt
+            if zb > A:
+                # far field: above the plate's highest level the gap cannot close; jump to the
+                # (closed-form) time the parabola comes back down to +A
+                tj = _descend_to(t0, z0, v0, g, A)
+                if tj > t:
+                    t = tj
+                    W = quarter
+                    if W > t_max - t:
+                        W = t_max - t if t_max > t else tol_t
+                    dt = t - t0
+                    zb = z0 + v0 * dt - 0.5 * g * dt * dt
+            st = math.sin(w * t)
+            ct = math.cos(w * t)
+            f = zb - A * st
+            fp = v0 - g * dt - A * w * ct
+            if f < 0.0:
+                f = 0.0  # rounding: the bead is never below the plate between certified steps
+            fresh = True
+            if f <= tol_z and fp < 0.0:
+                return t, it, True
+            if t >= t_max:
+                return t_max, it, True
+            if steps >= max_steps:
+                return t, it, False
         # time resolution here: tol_t or a few ulp of t, whichever is larger
         res = tol_t + 8.9e-16 * abs(t)
-        Mw = g - Aw2 * min_sin(w, t, t + W)
+        Mw = g - Aw2 * _min_sin_bound(w * t, st, ct, w * ((t + W) - t))
         h = _first_neg(f, fp, Mw, W)
         if h < 0.25 * W and W > res:
             # the window is pessimistic for this step: tighten it around the step and retry
@@ -163,8 +227,10 @@ def plate_root(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
         if h < res:
             # no progress can be certified beyond the time resolution: f <= |f'| res + M res^2/2,
             # i.e. the bead touches the plate within the resolution
-            return t, it
+            return t, it, True
         t = t + h
+        steps += 1
+        fresh = False
         if t > t_max:
             t = t_max
         W = 2.0 * h
@@ -172,7 +238,7 @@ def plate_root(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
             W = quarter
         if W > t_max - t:
             W = t_max - t if t_max > t else tol_t
-    return t, _MAX_ITER
+    return t, _MAX_ITER, True
 
 
 @jit
@@ -228,11 +294,11 @@ def takeoff_time(t, w, gamma, margin):
         return math.inf
     inv = 1.0 / gamma
     phi_off = math.asin(inv)
-    ph = (w * t) % TWO_PI
+    ph = _mod2pi(w * t)
     if ph >= phi_off and ph < math.pi - phi_off - margin:
         t_off = t
     else:
-        d = (phi_off - ph) % TWO_PI
+        d = _mod2pi(phi_off - ph)
         t_off = t + d / w
     k = 0
     while math.sin(w * t_off) < inv and k < 64:
@@ -253,7 +319,7 @@ def window_end(t, w, gamma):
     if gamma < 1.0:
         return t
     phi_off = math.asin(1.0 / gamma)
-    ph = (w * t) % TWO_PI
+    ph = _mod2pi(w * t)
     if ph >= phi_off and ph < math.pi - phi_off:
         return t + (math.pi - phi_off - ph) / w
     return t
@@ -265,5 +331,5 @@ def can_rest(t, w, gamma, margin):
     if gamma < 1.0:
         return True
     phi_off = math.asin(1.0 / gamma)
-    ph = (w * t) % TWO_PI
+    ph = _mod2pi(w * t)
     return not (ph >= phi_off and ph < math.pi - phi_off - margin)

@@ -125,6 +125,8 @@ class SimResult:
             "takeoffs": int(ist[K.I_TAKEOFF]), "merges": int(ist[K.I_MERGES]),
             "cascades_capped": int(ist[K.I_LRV_CAPPED]), "zero_time_events": int(ist[K.I_ZERO_DT]),
             "largest_cascade": int(ist[K.I_MAX_CASCADE]),
+            "binary_collisions": int(ist[K.I_BINARY]),
+            "root_searches": int(ist[K.I_ROOT_CALLS]),
             "root_iterations_mean": float(ist[K.I_ROOT_ITERS] / max(ist[K.I_ROOT_CALLS], 1)),
             "beads_on_plate_at_end": int(ist[K.I_NPLATE]),
         }

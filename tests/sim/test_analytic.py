@@ -190,3 +190,23 @@ def test_reproducible_from_seed():
     c = simulate(p, periods=50, seed=8)
     assert a.h_cm_m == b.h_cm_m and a.events == b.events
     assert a.h_cm_m != c.h_cm_m
+
+
+@pytest.mark.parametrize("beads,eps,eps_p,gamma,vc_factor", [
+    (10, 0.92, 1.0, 8.0, 1.0),     # fluidized: nearly all events are two lone beads
+    (10, 0.6, 0.6, 2.5, 1.0),      # condensed: clusters, take-offs, cascades
+    (30, 0.95, 0.8, 4.0, 100.0),   # a large v_c: many binary collisions end in a merge
+])
+def test_binary_special_case_equals_generic_cascade(beads, eps, eps_p, gamma, vc_factor):
+    """The written-out path for two lone beads gives bit-identical runs to the generic code."""
+    p = SimParams.from_gamma(gamma, beads=beads, eps=eps, eps_plate=eps_p)
+    p = p.replace(v_cut_m_s=p.v_cut * vc_factor)
+    obs = Observables(collisions=True, flight_times=True, profile_bins=8)
+    a = simulate(p, periods=60, seed=3, observables=obs)
+    b = simulate(p, periods=60, seed=3, observables=obs, _generic_binary=True)
+    assert a.counts["merges"] > 0 or beads == 10 and eps == 0.92
+    assert a.events == b.events and a.counts == b.counts
+    assert a.h_cm_m == b.h_cm_m and a.tau_d_s == b.tau_d_s
+    np.testing.assert_array_equal(a.final_z_m, b.final_z_m)
+    np.testing.assert_array_equal(a.collisions.to_numpy(), b.collisions.to_numpy())
+    np.testing.assert_array_equal(a.profile.to_numpy(), b.profile.to_numpy())
