@@ -828,28 +828,36 @@ def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
         tu[j] = _cubic_at(tmpl, (j - 2 * up) / up)
     nf = 2 * up + 1
     cf = np.empty(nf)
+    nk = 2 * r + 1
+    cs = np.empty(nk)
     for i in range(wins.shape[0]):
         row = wins[i]
+        # c(k) for every lag at once: the loop over n outside, so that the lags' sums
+        # (each still added in the order of n: the same rounding) run side by side
+        for k in range(nk):
+            cs[k] = 0.0
+        for n in range(L):
+            tn = tmpl[n]
+            for k in range(nk):
+                cs[k] += tn * row[n + k]
         best = 0
         bestv = -1e300
-        for k in range(2 * r + 1):
-            c = 0.0
-            for n in range(L):
-                c += tmpl[n] * row[n + k]
-            if c > bestv:
-                bestv = c
+        for k in range(nk):
+            if cs[k] > bestv:
+                bestv = cs[k]
                 best = k
         # fine grid: c(tau) = sum_m row[m] tmpl(m - tau), tau = best - 1 + q / up
+        for q in range(nf):
+            cf[q] = 0.0
+        for m in range(max(0, best - 3), min(row.size, best + L + 3)):
+            rm = row[m]
+            j0 = (m - best + 1) * up + 2 * up
+            q0 = j0 - nu + 1 if j0 - nu + 1 > 0 else 0  # the q with 0 <= j0 - q < nu
+            q1 = j0 + 1 if j0 + 1 < nf else nf
+            for q in range(q0, q1):
+                cf[q] += rm * tu[j0 - q]
         fb = 0
         for q in range(nf):
-            c = 0.0
-            for m in range(best - 3, best + L + 3):
-                if m < 0 or m >= row.size:
-                    continue
-                j = (m - best + 1) * up - q + 2 * up
-                if 0 <= j < nu:
-                    c += row[m] * tu[j]
-            cf[q] = c
             if cf[q] > cf[fb]:
                 fb = q
         tau = best - 1.0 + fb / up
@@ -941,19 +949,25 @@ def _ncc_lag(wins, tmpl, r, out):
     ``refine_impact_times``.
     """
     L = tmpl.size
+    nk = 2 * r + 1
+    cs = np.empty(nk)
     for i in range(wins.shape[0]):
         row = wins[i]
+        for k in range(nk):  # all lags side by side (each summed in the order of n)
+            cs[k] = 0.0
+        for n in range(L):
+            tn = tmpl[n]
+            for k in range(nk):
+                cs[k] += tn * row[n + k]
         ss = 0.0
         for n in range(L):
             ss += row[n] * row[n]
         best = 0
         bestv = -1e300
-        for k in range(2 * r + 1):
+        for k in range(nk):
             if k > 0:
                 ss += row[k + L - 1] * row[k + L - 1] - row[k - 1] * row[k - 1]
-            c = 0.0
-            for n in range(L):
-                c += tmpl[n] * row[n + k]
+            c = cs[k]
             v = c / math.sqrt(ss) if ss > 1e-300 else -1e300
             if v > bestv:
                 bestv = v
