@@ -284,6 +284,82 @@ def _perp_sigma(frames, pts_frames, a, b, yc) -> float:
     return s if 0.4 < s < 10 else 1.5
 
 
+def _axis_from_motion(frames, max_tilt_deg: float, smooth_px: float = 1.3):
+    """The axis from where light moves: ``(a, b, sigma)`` or None (no line stands out).
+
+    For dots too faint to find in single frames.  Over the (hot-pixel repaired) frames,
+    the per-pixel variance in excess of the noise -- a Poisson--Gaussian model
+    ``var = c0 mean + c1`` fitted robustly over the image -- relative to that noise is
+    large only where dots pass; static structure (brass, glare, the window's edges,
+    resting dots) has none.  Summed along lines of every tilt within ``max_tilt_deg``
+    (a Radon transform), the column's axis is the strongest line.  The PSF sigma
+    across comes from the width of the excess across the axis (variance goes as the
+    square of the PSF: sigma = sqrt(2) x its width).
+    """
+    from scipy.optimize import curve_fit
+    R = np.stack(frames).astype(np.float32)
+    if R.shape[0] < 8:
+        return None
+    M = R.mean(axis=0)
+    V = R.var(axis=0)
+    m, v = M.ravel().astype(float), V.ravel().astype(float)
+    c = np.polyfit(m, v, 1)
+    for _ in range(3):
+        r = v - np.polyval(c, m)
+        sd = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-9
+        keep = np.abs(r) < 3 * sd
+        if keep.sum() < 10:
+            break
+        c = np.polyfit(m[keep], v[keep], 1)
+    model = np.maximum(np.polyval(c, M), 1e-3).astype(np.float32)
+    rel = (V - model) / model
+    import cv2
+    sm = cv2.GaussianBlur(rel, (0, 0), smooth_px)
+    h, w = rel.shape
+    yc = (h - 1) / 2
+    ys = (np.arange(h) - yc)[:, None]
+    xs = np.arange(w)[None, :]
+    margin = 8
+    best = (-np.inf, 0.0, 0)
+    for b in np.linspace(-math.tan(math.radians(max_tilt_deg)), math.tan(math.radians(max_tilt_deg)),
+                         121):
+        idx = np.floor(xs - b * ys + 0.5).astype(np.int64)
+        ok = (idx >= 0) & (idx < w)
+        prof = np.bincount(idx[ok], weights=sm[ok], minlength=w)
+        i = int(np.argmax(prof[margin:w - margin])) + margin
+        if prof[i] > best[0]:
+            best = (float(prof[i]), float(b), i)
+    _, b, i = best
+    # is it a line? the peak against the spread of the other intercepts of that tilt
+    idx = np.floor(xs - b * ys + 0.5).astype(np.int64)
+    ok = (idx >= 0) & (idx < w)
+    prof = np.bincount(idx[ok], weights=sm[ok], minlength=w)
+    others = np.r_[prof[margin:max(i - 6, margin)], prof[min(i + 7, w - margin):w - margin]]
+    if others.size < 5 or prof[i] < np.median(others) + 8 * (_robust_std(others) + 1e-9):
+        return None
+    # sub-pixel intercept and the width across, from the unsmoothed excess in 0.25 px bins
+    u = (xs - b * ys).ravel()
+    vv = rel.ravel()
+    near = np.abs(u - i) < 6
+    ub = np.round((u[near] - i) * 4).astype(np.int64) + 24
+    prof_u = np.bincount(ub, weights=vv[near], minlength=49) / np.maximum(
+        np.bincount(ub, minlength=49), 1)
+    off = (np.arange(49) - 24) / 4.0
+
+    def g(x, amp, mu, sg, c0):
+        return c0 + amp * np.exp(-0.5 * (x - mu) ** 2 / sg ** 2)
+
+    try:
+        p, _ = curve_fit(g, off, prof_u, p0=[prof_u.max(), 0.0, 1.0, 0.0], maxfev=2000)
+        mu, sv = float(p[1]), abs(float(p[2]))
+    except RuntimeError:
+        mu, sv = 0.0, 1.5 / math.sqrt(2)
+    sigma = math.sqrt(2.0) * sv
+    if not 0.4 < sigma < 10 or abs(mu) > 2:
+        sigma, mu = 1.5, 0.0
+    return float(i + mu), float(b), float(sigma)
+
+
 def _groove_edge(med: np.ndarray, a: float, b: float, yc: float, reach: int = 20) -> int | None:
     """Distance (px) from the axis to where the background changes (the groove's edge)."""
     h, w = med.shape
@@ -385,6 +461,13 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
     -------
     ColumnGeometry
 
+    Notes
+    -----
+    When single frames show no dots along any line (dots too faint for the
+    per-frame candidates), the axis is found instead from where light moves over
+    the frames (:func:`_axis_from_motion`: the excess temporal variance, summed
+    along lines of every tilt), then refined by the sub-pixel fits as usual.
+
     Raises
     ------
     InputError
@@ -406,6 +489,26 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
     if size < 3 or size % 2 == 0:
         raise ParameterError(f"dot_size_px: expected an odd integer >= 3, got {dot_size_px!r}")
 
+    try:
+        return _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng,
+                            motion=False)
+    except InputError as exc:
+        if "no dots found" not in str(exc) or len(frames) < 8:
+            raise
+        # too faint for single frames: the axis from the light that moves (accumulated frames)
+        try:
+            geom = _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng,
+                                motion=True)
+        except InputError:
+            raise exc from None
+        logger.info("column found from the accumulated motion (single frames too faint)")
+        return geom
+
+
+def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng, *, motion):
+    """The body of :func:`find_column` (arguments checked); ``motion``: find the axis with
+    :func:`_axis_from_motion` instead of per-frame candidates."""
+    shape = frames[0].shape
     # the temporal median of at most 50 frames spread over the setup frames (hot pixels and the
     # groove's edges are static; the dots move or, at rest, are not sharp)
     msel = np.unique(np.linspace(0, len(frames) - 1, min(50, len(frames))).round().astype(int))
@@ -420,23 +523,32 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
     # candidates for the axis from at most 12 frames spread over the setup frames (hot pixels
     # repaired; the band's kernels repair their own crop)
     pick = np.unique(np.linspace(0, len(frames) - 1, min(12, len(frames))).round().astype(int))
-    rep = [_repair(frames[i], hot, rix, eng) for i in pick]
-    cands = [_candidates(f, size) for f in rep]
-    pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) else np.zeros((0, 3))
-    if len(pts) < 3:
-        raise InputError(f"no dots found in frames 0..{len(frames) - 1} (nothing stands out of the "
-                         f"background)")
     h, w = shape
     yc = (h - 1) / 2
-    a, b, rms, inl = _fit_axis(pts, shape, max_tilt_deg)
-    # keep each frame's inliers for the PSF width
-    per = []
-    k = 0
-    for c in cands:
-        n = len(c)
-        per.append(c[inl[k:k + n]])
-        k += n
-    sigma = _perp_sigma(rep, per, a, b, yc)
+    if motion:
+        found = _axis_from_motion([_repair(frames[i], hot, rix, eng) for i in msel], max_tilt_deg)
+        if found is None:
+            raise InputError(f"no dots found in frames 0..{len(frames) - 1} (no light moves "
+                             f"along a line)")
+        a, b, sigma = found
+        rms = float("nan")
+    else:
+        rep = [_repair(frames[i], hot, rix, eng) for i in pick]
+        cands = [_candidates(f, size) for f in rep]
+        pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) \
+            else np.zeros((0, 3))
+        if len(pts) < 3:
+            raise InputError(f"no dots found in frames 0..{len(frames) - 1} (nothing stands out "
+                             f"of the background)")
+        a, b, rms, inl = _fit_axis(pts, shape, max_tilt_deg)
+        # keep each frame's inliers for the PSF width
+        per = []
+        k = 0
+        for c in cands:
+            n = len(c)
+            per.append(c[inl[k:k + n]])
+            k += n
+        sigma = _perp_sigma(rep, per, a, b, yc)
     hb = int(math.ceil(3.0 * sigma))
     # the background beside the band must come from the groove, not from the brass: find
     # the groove's edges in the temporal median (dots move; static dots are on the axis)
@@ -468,51 +580,75 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
     tb = geom._tables
     noise = _profile_noise([_profile(f, geom, eng)[1] for f in frames], tb["kern"].size)
     geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
-    runs = []
-    fx, fy = [], []
-    for f in frames:
-        det = detect_frame(f, geom, engine=eng)
-        runs.append(det._table[:, [K.DET_START, K.DET_END]].astype(int))
-        sel = det.kind == K.KIND_FIT
-        fx.append(det.x_px[sel])
-        fy.append(det.y_px[sel])
-    fx, fy = np.concatenate(fx), np.concatenate(fy)
-    if fx.size >= 10:  # refine the axis with the sub-pixel fits
-        A = np.stack([np.ones(fx.size), fy - yc], axis=1)
-        for _ in range(3):
-            coef = np.linalg.lstsq(A, fx, rcond=None)[0]
-            r = fx - A @ coef
-            keep = np.abs(r) < max(3 * np.std(r), 0.3)
-            A, fx, fy = A[keep], fx[keep], fy[keep]
-        a, b = float(coef[0]), float(coef[1])
-        rms = float(np.std(r[keep]))
-        geom = _replace(geom, axis_x_px=a, axis_slope=b, axis_rms_px=rms)
+    # refine the axis with the sub-pixel fits; again while it moves (a window centred on a
+    # rough axis pulls faint dots' fits towards it, so a coarse start converges in steps)
+    def refine(geom):
+        done = False
+        for _ in range(4):
+            runs = []
+            fx, fy = [], []
+            for f in frames:
+                det = detect_frame(f, geom, engine=eng)
+                runs.append(det._table[:, [K.DET_START, K.DET_END]].astype(int))
+                sel = det.kind == K.KIND_FIT
+                fx.append(det.x_px[sel])
+                fy.append(det.y_px[sel])
+            fx, fy = np.concatenate(fx), np.concatenate(fy)
+            if fx.size < 10:
+                break
+            A = np.stack([np.ones(fx.size), fy - yc], axis=1)
+            for _ in range(3):
+                coef = np.linalg.lstsq(A, fx, rcond=None)[0]
+                r = fx - A @ coef
+                keep = np.abs(r) < max(3 * np.std(r), 0.3)
+                A, fx, fy = A[keep], fx[keep], fy[keep]
+            a_new, b_new = float(coef[0]), float(coef[1])
+            ends = np.array([geom.rows[0], geom.rows[1] - 1.0]) - yc
+            moved = float(np.max(np.abs((a_new + b_new * ends)
+                                        - (geom.axis_x_px + geom.axis_slope * ends))))
+            geom = _replace(geom, axis_x_px=a_new, axis_slope=b_new,
+                            axis_rms_px=float(np.std(r[keep])))
+            if moved < 0.1:
+                done = True
+                break
+        return geom, runs, done
+
     # the static baseline the empty scene leaves in the profile (brass, glare, vignetting):
     # the mean profile of the setup frames over the rows free of dots in each frame (the
-    # runs found above, padded: the refined axis moves them by a fraction of a pixel)
-    n_rows = geom._tables["n"]
-    tot = np.zeros(n_rows)
-    cnt = np.zeros(n_rows)
+    # runs found while refining, padded: the refined axis moves them by a fraction of a pixel)
     pad = int(math.ceil(3 * sigma)) + 2
-    ps = []
-    for f, rr in zip(frames, runs):
-        p, _ = _profile(f, geom, eng)
-        ps.append(p)
-        free = np.ones(p.size, bool)
-        for st, en in rr:
-            free[max(st - pad, 0):en + pad] = False
-        tot[free] += p[free]
-        cnt[free] += 1
-    if cnt.any():
+
+    def with_baseline(geom, runs):
+        geom = _replace(geom, baseline=None)
+        n_rows = geom._tables["n"]
+        tot = np.zeros(n_rows)
+        cnt = np.zeros(n_rows)
+        ps = []
+        for f, rr in zip(frames, runs):
+            p, _ = _profile(f, geom, eng)
+            ps.append(p)
+            free = np.ones(p.size, bool)
+            for st, en in rr:
+                free[max(st - pad, 0):en + pad] = False
+            tot[free] += p[free]
+            cnt[free] += 1
+        if not cnt.any():
+            return geom
         rows = np.arange(cnt.size)
         have = cnt > 0
         base = np.interp(rows, rows[have], tot[have] / cnt[have])
         geom = _replace(geom, baseline=base)
         # the matched profile with the baseline removed, as the band kernel computes it
         kern = geom._tables["kern"]
-        qs = [np.convolve(p - base, kern, mode="same") for p in ps]
-        noise = _profile_noise(qs, kern.size)
-        geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
+        noise = _profile_noise([np.convolve(p - base, kern, mode="same") for p in ps], kern.size)
+        return _replace(geom, noise=noise, threshold=threshold_sigma * noise)
+
+    geom, runs, refined = refine(geom)
+    geom = with_baseline(geom, runs)
+    if not refined:  # faint dots only show above the lower noise without the baseline
+        geom, runs, _ = refine(geom)
+        geom = with_baseline(geom, runs)
+    noise = geom.noise
     masses = [detect_frame(f, geom, engine=eng).mass for f in frames]
     counts = [m.size for m in masses]
     good = [m for m, c in zip(masses, counts) if c == expected_dots]
@@ -521,7 +657,7 @@ def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
         raise InputError(f"no dots found along the column's axis in frames 0..{len(frames) - 1}")
     geom = _replace(geom, mass_px=float(np.median(allm)))
     logger.info("column: axis x=%.2f px at row %.0f, tilt %.2f deg, sigma %.2f px, noise %.3g, "
-                "%d hot pixels", a, yc, geom.tilt_deg, sigma, noise, len(hot))
+                "%d hot pixels", geom.axis_x_px, yc, geom.tilt_deg, sigma, noise, len(hot))
     return geom
 
 

@@ -93,8 +93,28 @@ def test_long_exposure_streaks_give_the_exposure_mean(tmp_path):
     assert np.median(np.abs(err)) < 0.3
 
 
-@pytest.mark.xfail(strict=True, reason="known miss: at ~500 electrons per dot find_column finds "
-                   "no candidates (its threshold is set for the default brightness)")
+def test_faint_dots_column_from_the_accumulated_motion(tmp_path):
+    """At 800 electrons per dot single frames show no candidates (the per-frame axis search
+    fails); the axis comes from where light moves over the setup frames, then the fits."""
+    from vision import detect as D
+    rng = np.random.default_rng(6)
+    cam = replace(SMALL, dot_electrons=800.0, fiducial_offset_mm=None)
+    make_run(tmp_path, rng, camera=cam, n_frames=40)
+    truth = pd.read_parquet(tmp_path / "truth.parquet")
+    frames = _frames(tmp_path)
+    with pytest.raises(InputError, match="no dots found"):
+        D._find_column(frames, 4, 10.0, 6.0, 11, "numba", motion=False)
+    g = find_column(frames, expected_dots=4)
+    assert g.tilt_deg == pytest.approx(cam.tilt_deg, abs=0.1)
+    assert g.axis_x(cam.plate_y_px) == pytest.approx(cam.axis_x_px, abs=0.2)
+    err, good = _match_errors(frames, g, truth, 4, fid=False)
+    assert good > 0.9
+    assert np.sqrt(np.mean(err ** 2)) < 1.5 * crb_px(cam, 10.0)
+
+
+@pytest.mark.xfail(strict=True, reason="known miss: at ~500 electrons per dot (1 ms blur) the dots' "
+                   "matched-profile SNR (~4) is below the 6 sigma detection threshold, so no dots "
+                   "are detected even on the axis found from the accumulated motion")
 def test_low_snr_still_finds_dots(tmp_path):
     rng = np.random.default_rng(6)
     cam = replace(SMALL, dot_electrons=500.0, fiducial_offset_mm=None)

@@ -42,8 +42,10 @@ def test_demo_json_against_the_sim_truth(demo):
     assert abs(sum(d["density"]) * dz - truth["beads"]) < 1e-6
 
 
-@pytest.mark.xfail(strict=True, reason="known miss: the scale from the bead diameter reads ~0.5 % "
-                   "low on the simulated column (few contacts), which moves h_cm (~8.6 d) by ~5 % of d")
+@pytest.mark.xfail(strict=True, reason="known miss: the scale from the bead diameter reads 0.17 % "
+                   "high on the demo (the lower edge of 300 frames' distances is statistically "
+                   "uncertain by ~0.1-0.2 %, and exposure-mean distances rarely reach d), which moves "
+                   "h_cm (~8.6 d) by +1.45 % of d")
 def test_demo_h_cm_within_one_percent_of_d(demo):
     d, truth = demo
     assert abs(d["h_cm_mm"] - truth["h_cm_mm"]) < 0.01 * truth["bead_diameter_mm"]
