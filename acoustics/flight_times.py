@@ -604,11 +604,14 @@ def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np
 # drive phase
 # --------------------------------------------------------------------------------------
 def fit_reference_phase(get, n_samples: int, sample_rate_hz: float, frequency_hz: float,
-                        *, block_s: float = 1.0, engine: str = "auto") -> tuple[float, float]:
+                        *, block_s: float = 1.0, engine: str = "auto",
+                        get_step=None) -> tuple[float, float]:
     """Phase of the drive reference ``d(t) = R sin(2 pi f t + phi(t))``.
 
-    Fits a sinusoid at f (plus offset) to each ``block_s`` of the reference channel,
-    then ``phi(t) = phi0 + 2 pi df t`` to the unwrapped block phases.
+    Fits a sinusoid at f (plus offset) to each ``block_s`` of the reference channel
+    (every q-th sample: 200 per drive period), then ``phi(t) = phi0 + 2 pi df t`` to
+    the unwrapped block phases.  ``get_step(start, stop, q)``, when given, reads those
+    samples alone (``get(start, stop)[::q]``, without decoding the others).
 
     Returns
     -------
@@ -626,10 +629,13 @@ def fit_reference_phase(get, n_samples: int, sample_rate_hz: float, frequency_hz
     cw, sw = math.cos(w * q / fs), math.sin(w * q / fs)
     tm, ph, wt = [], [], []
     for a in range(0, n_samples, nb):
-        d = np.ascontiguousarray(get(a, min(n_samples, a + nb)), dtype=np.float64)
-        if d.size < fs / frequency_hz:
+        b = min(n_samples, a + nb)
+        if b - a < fs / frequency_hz:
             continue
-        d = np.ascontiguousarray(d[::q])
+        if get_step is not None:
+            d = np.ascontiguousarray(get_step(a, b, q), dtype=np.float64)
+        else:
+            d = np.ascontiguousarray(np.asarray(get(a, b), dtype=np.float64)[::q])
         k["drive"](d, math.cos(w * a / fs), math.sin(w * a / fs), cw, sw, sums)
         ss, cc, sc, s1, c1, n1, ds, dc, d1 = sums
         m = np.array([[ss, sc, s1], [sc, cc, c1], [s1, c1, n1]])
@@ -1043,7 +1049,9 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     ref_phase = None  # (phi0, df) of the drive reference, fitted once
     if drive_channel is not None and phase in ("auto", "reference") and frequency_hz:
         dget = lambda a, b: trace.read_channel(drive_channel, a, b)
-        ref_phase = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz, engine=engine)
+        dstep = lambda a, b, q: trace.read_channel(drive_channel, a, b, step=q)
+        ref_phase = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz, engine=engine,
+                                        get_step=dstep)
     locked_t = np.zeros(0)  # impacts of the drive-locked pass
     if refine and second_pass:
         phase_fn = None

@@ -582,9 +582,11 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(workers) as ex:
             for i in range(0, len(starts), workers):
-                # read in this thread (the block cache is not shared between threads)
+                # read in this thread (the block cache is not shared between threads); a
+                # block is a view of the cache's array, which a later read replaces but
+                # never overwrites, so the view stays valid without a copy
                 group = [(st, max(0, st - margin), get(max(0, st - margin),
-                                                       min(n, st + step + margin)).copy())
+                                                       min(n, st + step + margin)))
                          for st in starts[i:i + workers]]
                 futs = [ex.submit(detect_onsets_block, x_, fs, params=p,
                                   own=(st - a, min(n, st + step) - a), full_scale=full_scale,

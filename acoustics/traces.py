@@ -91,16 +91,20 @@ class TraceReader:
             return np.zeros((0, self.n_channels))
         return self._loader(start, stop)
 
-    def read_channel(self, channel: int, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """Samples ``[start, stop)`` of one channel, float64, shape (n,) (no other channel
-        is decoded)."""
+    def read_channel(self, channel: int, start: int = 0, stop: int | None = None,
+                     step: int = 1) -> np.ndarray:
+        """Samples ``start, start + step, ... < stop`` of one channel, float64, shape (n,)
+        (no other channel, and of a WAV no skipped sample, is decoded)."""
         stop = self.n_samples if stop is None else min(int(stop), self.n_samples)
         start = max(0, int(start))
+        step = int(step)
+        if step < 1:
+            raise ParameterError(f"step: expected an integer >= 1, got {step!r}")
         if stop <= start:
             return np.zeros(0)
         if self._channel_loader is not None:
-            return self._channel_loader(start, stop, channel)
-        return np.ascontiguousarray(self._loader(start, stop)[:, channel])
+            return self._channel_loader(start, stop, channel, step)
+        return np.ascontiguousarray(self._loader(start, stop)[::step, channel])
 
     def channel_getter(self, channel: int, block: int = DEFAULT_CHUNK_SAMPLES):
         """A shared ``get(start, stop)`` over one channel that keeps the last block read
@@ -250,7 +254,11 @@ def _open_wav(path: Path) -> TraceReader:
     mm = np.memmap(path, dtype=np.uint8, mode="r", offset=data_off, shape=(n * align,))
 
     def load(start: int, stop: int) -> np.ndarray:
-        raw = np.asarray(mm[start * align: stop * align]).reshape(stop - start, nch, width)
+        return _decode(np.asarray(mm[start * align: stop * align]), stop - start)
+
+    def _decode(flat: np.ndarray, m: int) -> np.ndarray:
+        raw = flat.reshape(m, nch, width)
+        start, stop = 0, m
         if kind == "float":
             x = raw.reshape(-1).view("<f4" if bits == 32 else "<f8").reshape(stop - start, nch)
             return x.astype(np.float64)
@@ -265,13 +273,18 @@ def _open_wav(path: Path) -> TraceReader:
         x = raw.reshape(-1).view(dt).reshape(stop - start, nch)
         return x.astype(np.float64) / float(1 << (bits - 1))
 
-    def load_channel(start: int, stop: int, ch: int) -> np.ndarray:
+    def load_channel(start: int, stop: int, ch: int, step: int = 1) -> np.ndarray:
         if bits == 8 and kind == "int":
-            raw = np.asarray(mm[start * align: stop * align]).reshape(stop - start, nch)[:, ch]
+            raw = np.asarray(mm[start * align: stop * align]).reshape(stop - start, nch)[::step, ch]
             x = raw.astype(np.float64)
             x -= 128.0
             x *= 1.0 / 128.0
             return x
+        if step > 1:
+            # decode only the kept frames: the byte rows of every step-th frame
+            rows = np.ascontiguousarray(
+                np.asarray(mm[start * align: stop * align]).reshape(stop - start, align)[::step])
+            return np.ascontiguousarray(_decode(rows.reshape(-1), rows.shape[0])[:, ch])
         return np.ascontiguousarray(load(start, stop)[:, ch])
 
     return TraceReader(path=path, sample_rate_hz=float(rate), n_samples=int(n), n_channels=nch,

@@ -22,6 +22,11 @@ def test_wav_int_roundtrip(tmp_path, rng, bits, ch):
     assert (tr.n_channels, tr.n_samples, tr.sample_rate_hz, tr.bits) == (ch, 3000, 48000.0, bits)
     assert tr.unit == "FS" and tr.full_scale == 1.0
     np.testing.assert_allclose(tr.read(), x, atol=1.0 / 2 ** (bits - 1))
+    # a strided read of one channel: the same samples as every q-th of the full read
+    for c in range(ch):
+        for q in (1, 3, 7):
+            np.testing.assert_array_equal(tr.read_channel(c, 17, 2999, step=q),
+                                          tr.read()[17:2999:q, c])
 
 
 def test_wav_float_and_extensible(tmp_path, rng):
@@ -30,6 +35,7 @@ def test_wav_float_and_extensible(tmp_path, rng):
     wavfile.write(tmp_path / "f.wav", 50000, x)
     tr = open_trace(tmp_path / "f.wav")
     np.testing.assert_array_equal(tr.read(), x.astype(np.float64))
+    np.testing.assert_array_equal(tr.read_channel(1, 5, 2000, step=4), x[5:2000:4, 1])
     assert tr.unit == "1"
 
 
