@@ -216,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
                      "error_pct_d": 100 * (full.h_cm_mm - info["h_cm_mm"]) / 2.99,
                      "fast_h_cm_mm": fast.h_cm_mm,
                      "fast_error_pct_d": 100 * (fast.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                     # the projection alone: the fast profile with the full path's calibration
+                     "projection_error_pct_d": 100 * (full.fast_h_cm_mm - info["h_cm_mm"]) / 2.99,
                      "fast_vs_full_l1": full.fast_vs_full_l1,
                      "detected": full.beads_detected_fraction})
     res["h_cm"] = href
@@ -324,7 +326,8 @@ def _report(r: dict) -> str:
     for h in r["h_cm"]:
         out.append(f"  {h['case']:26s} true {h['h_cm_true_mm']:.3f}  full {h['h_cm_mm']:.3f} "
                    f"({h['error_pct_d']:+.2f} % d)  fast {h['fast_h_cm_mm']:.3f} "
-                   f"({h['fast_error_pct_d']:+.2f} % d)  L1 fast/full {h['fast_vs_full_l1']:.3f}")
+                   f"({h['fast_error_pct_d']:+.2f} % d; projection with the full calibration "
+                   f"{h['projection_error_pct_d']:+.2f} % d)  L1 fast/full {h['fast_vs_full_l1']:.3f}")
     if r.get("scale_from_diameter"):
         rows = r["scale_from_diameter"]
         out.append(f"[scale]    from the bead diameter, {len(rows)} simulated runs (true d = "

@@ -7,9 +7,11 @@ frame, identifies the beads by order (bottom bead 1) in frames with exactly the
 expected number of dots and flags the others; the density profile accumulates
 each detection as unit mass (a streak spread along its intensity).  The fast
 path (``fast=True``) only sums the background-subtracted profile along the
-column over all frames, as the lab's accumulated images did; its scale and
-zero come from the setup frames.  The full path computes the fast profile too
-and reports how far apart the two are.
+column over all frames, as the lab's accumulated images did, minus the static
+baseline measured on the dot-free rows of every frame; its scale, zero and flat
+field come from detections in the setup frames and in every
+``FAST_CALIB_EVERY``-th frame after them (the profile itself is never localised).
+The full path computes the fast profile too and reports how far apart the two are.
 
 Normalisation (as in the paper): ``rho(z)`` is a number density in beads per
 mm with ``integral rho dz = N``, z measured up from the plate's mean surface
@@ -39,6 +41,7 @@ from vision.video import open_video, prefetch
 logger = logging.getLogger(__name__)
 
 SUB = 4  # density sub-bins per crop row
+FAST_CALIB_EVERY = 4  # the fast path detects every 4th frame after setup, for the calibration
 G_M_S2 = 9.81
 
 
@@ -404,7 +407,9 @@ class _State:
         self.fid: list[float] = []
         self.dots: list[int] = []
         self.n = 0
-        self.calib_frames = geom.setup_frames  # fast path: detect only these
+        # fast path: detect the setup frames and every FAST_CALIB_EVERY-th frame after them,
+        # for the calibration (scale, zero) and the flat field only
+        self.calib_frames = geom.setup_frames
         self.samples: list[tuple[int, np.ndarray, object]] = []
         want = n_total or 300
         self.sample_at = set(np.linspace(0, max(want - 1, 0), 4).round().astype(int).tolist())
@@ -423,7 +428,8 @@ class _State:
     def add(self, frame):
         g = self.g
         k = self.n
-        detect = (not self.fast) or k < self.calib_frames
+        detect = (not self.fast) or k < self.calib_frames or \
+            (k - self.calib_frames) % FAST_CALIB_EVERY == 0
         if detect:
             det = detect_frame(frame, g, method=self.method, engine=self.eng, _checked=True)
             p = det._profile
@@ -461,6 +467,8 @@ class _State:
         else:
             p, q = _profile(frame, g, self.eng)
             self.dots.append(-1)
+            self.s_rows.append(np.full(self.n_beads, np.nan))  # keeps frames aligned in time
+            self.fid.append(np.nan)
             nr = self.find_runs(q, g.threshold, self._st, self._en)
             if nr <= self._st.size:
                 self.free_rows(p, self._st, self._en, nr, self.pad, self.free_tot, self.free_cnt)
