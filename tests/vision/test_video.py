@@ -33,3 +33,50 @@ def test_unreadable_files(tmp_path):
     (tmp_path / "f").mkdir()
     with pytest.raises(InputError, match="no \\*.png frames"):
         open_video(tmp_path / "f")
+
+
+def test_mjpg_frames_decoded_straight_to_grey(tmp_path):
+    """MJPG packets are decoded to grey directly; the frames equal the colour decode's grey
+    within 1 ADU, and a truncated file names the frame."""
+    from tests.vision._helpers import SMALL, make_run, replace
+    make_run(tmp_path, np.random.default_rng(2), camera=replace(SMALL, format="mjpg"), n_frames=12)
+    src = open_video(tmp_path / "video.avi")
+    assert src.raw_jpeg
+    fast = list(src)
+    cap = cv2.VideoCapture(str(tmp_path / "video.avi"))
+    ref = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        ref.append(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+    assert len(fast) == len(ref) == 12
+    for a, b in zip(fast, ref):
+        assert a.shape == b.shape and a.dtype == np.uint8
+        assert np.abs(a.astype(int) - b).max() <= 1
+    v = tmp_path / "video.avi"
+    v.write_bytes(v.read_bytes()[: v.stat().st_size * 2 // 3])
+    with pytest.raises(InputError, match=r"video.avi: frame \d+ cannot be decoded"):
+        list(open_video(v))
+
+
+def test_prefetch_keeps_order_raises_and_stops():
+    import threading
+    from vision.video import prefetch
+
+    def frames(n, fail_at=None):
+        for k in range(n):
+            if k == fail_at:
+                raise InputError(f"frame {k} cannot be decoded")
+            yield np.full((2, 2), k, np.uint8)
+
+    assert [int(f[0, 0]) for f in prefetch(frames(50), depth=4)] == list(range(50))
+    with pytest.raises(InputError, match="frame 7"):
+        list(prefetch(frames(50, fail_at=7), depth=4))
+    it = prefetch(frames(10 ** 6), depth=4)
+    assert int(next(it)[0, 0]) == 0
+    it.close()  # the reader thread must stop instead of decoding the rest
+    for th in threading.enumerate():
+        if th.name == "vision-prefetch":
+            th.join(2.0)
+            assert not th.is_alive()
