@@ -1073,3 +1073,52 @@ def _detect_pass_py(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out
     _jump_difference_py(out_y, w, ratio, noise_var, out_s)
     return (_pick_runs_py(out_s, thr, min_gap, out_cand),
             _pick_runs_py(out_s, thr_weak, min_gap, out_weak))
+
+
+# --------------------------------------------------------------------------------------
+# conditioned windows: gather, remove the run-in's mean, band-pass, in one loop
+# --------------------------------------------------------------------------------------
+@jit
+def _condition_windows(block, offs, lead, sos, out):
+    """Conditioned windows of ``block``: the main body of ``conditioned_windows``.
+
+    Window i covers ``block[offs[i] - lead : offs[i] + L]`` (``L = out.shape[1]``;
+    indices below 0 repeat ``block[0]``, the trace's first sample); the mean of its
+    first ``lead`` samples is removed, it is filtered by ``sos`` (transposed direct
+    form II, zero initial state, as ``scipy.signal.sosfilt``) and its last ``L``
+    samples go to ``out[i]`` (the first ``lead`` are the filter's run-in).
+    """
+    n_sec = sos.shape[0]
+    L = out.shape[1]
+    z = np.zeros((n_sec, 2))
+    for i in range(offs.size):
+        a = offs[i] - lead
+        m = 0.0
+        for j in range(lead):
+            p = a + j
+            m += block[p if p > 0 else 0]
+        m = m / lead if lead > 0 else 0.0
+        for s_ in range(n_sec):
+            z[s_, 0] = 0.0
+            z[s_, 1] = 0.0
+        for j in range(lead + L):
+            p = a + j
+            v = block[p if p > 0 else 0] - m
+            for s_ in range(n_sec):
+                y = sos[s_, 0] * v + z[s_, 0]
+                z[s_, 0] = sos[s_, 1] * v - sos[s_, 4] * y + z[s_, 1]
+                z[s_, 1] = sos[s_, 2] * v - sos[s_, 5] * y
+                v = y
+            if j >= lead:
+                out[i, j - lead] = v
+
+
+def _condition_windows_py(block, offs, lead, sos, out):
+    """Pure-Python reference of :func:`_condition_windows` (numpy gather, scipy filter)."""
+    from scipy.signal import sosfilt
+    L = out.shape[1]
+    pos = np.maximum(offs[:, None] - lead + np.arange(lead + L)[None, :], 0)
+    raw = block[pos].astype(np.float64)
+    if lead > 0:
+        raw -= raw[:, :lead].mean(axis=1, keepdims=True)
+    out[:] = sosfilt(sos, raw, axis=1)[:, lead:]

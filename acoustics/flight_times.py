@@ -263,6 +263,42 @@ def _gather_windows(get, n_samples: int, starts: np.ndarray, length: int,
     return out, ok
 
 
+def conditioned_windows(get, n_samples: int, sos: np.ndarray, starts: np.ndarray, length: int,
+                        lead: int = 256, chunk: int = 1 << 20,
+                        engine: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """Band-passed windows ``[start, start + length)`` of the trace, read chunk by chunk.
+
+    Each window is preceded by ``lead`` samples of filter run-in (before the trace:
+    its first sample repeated), whose mean is removed first; then ``sos`` filters it
+    from rest.  One kernel pass per chunk (no raw copy of the windows).  Returns the
+    windows (K, length) -- zero where the window leaves the trace -- and a mask of
+    those inside it (``start >= 0`` and ``start + length <= n_samples``).
+    """
+    k = _kernels(engine)
+    starts = np.asarray(starts, np.int64)
+    out = np.zeros((starts.size, length))
+    ok = (starts >= 0) & (starts + length <= n_samples)
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return out, ok
+    order = idx[np.argsort(starts[idx], kind="stable")]
+    sos = np.ascontiguousarray(sos, dtype=np.float64)
+    j = 0
+    while j < order.size:
+        c0 = max(0, int(starts[order[j]]) - lead)
+        c1 = min(n_samples, c0 + chunk + lead + length)
+        j1 = j + 1
+        while j1 < order.size and starts[order[j1]] + length <= c1:
+            j1 += 1
+        sel = order[j:j1]
+        block = np.ascontiguousarray(get(c0, c1), dtype=np.float64)
+        res = np.empty((sel.size, length))
+        k["cond_windows"](block, np.ascontiguousarray(starts[sel] - c0), lead, sos, res)
+        out[sel] = res
+        j = j1
+    return out, ok
+
+
 def _mode_frequencies(template: np.ndarray, i0: int, fs: float, band_hz, n_modes: int,
                       span: int) -> np.ndarray:
     """The ``n_modes`` strongest spectral peaks of ``template[i0:i0+span]`` inside the band."""
@@ -450,10 +486,8 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     L_det = pre + int(round(detect_post_s * fs))
     ext = max(0, L_det - L) if detect_template else 0
     r2 = int(round(onset_search_s * fs))
-    raw, ok = _gather_windows(get, n_samples, starts - R - r2 - lead,
-                              lead + L + ext + 2 * (R + r2), lead=lead)
-    raw -= raw[:, :lead].mean(axis=1, keepdims=True)
-    wins_all = sosfilt(sos, raw, axis=1)[:, lead:]
+    wins_all, ok = conditioned_windows(get, n_samples, sos, starts - R - r2,
+                                       L + ext + 2 * (R + r2), lead, engine=engine)
     wins = np.ascontiguousarray(wins_all[:, r2:r2 + L + 2 * R])
     amp = np.max(np.abs(wins[:, R:R + L]), axis=1)
     good = ok & (amp > 0)

@@ -156,29 +156,30 @@ def fold_peaks(fold: np.ndarray, cycles_per_s: float, *, sum_s: float = 1e-3,
 # --------------------------------------------------------------------------------------
 # the pass
 # --------------------------------------------------------------------------------------
-def _windows(get, n_samples, sos, starts, length, lead=256):
+def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto"):
     """Conditioned windows ``[start, start + length)`` (``lead`` samples of filter run-in).
 
     A window running past the end of the trace is zero there (after conditioning).
     Returns the windows and how many of their samples lie inside the trace.
     """
     from scipy.signal import sosfilt
-    from acoustics.flight_times import _gather_windows
+    from acoustics.flight_times import conditioned_windows
     starts = np.asarray(starts, np.int64)
     avail = np.clip(n_samples - starts, 0, length)
-    raw, ok = _gather_windows(get, n_samples, starts - lead, lead + length, lead=lead)
+    y, ok = conditioned_windows(get, n_samples, sos, starts, length, lead, engine=engine)
     part = np.flatnonzero(~ok & (starts >= 0) & (avail > 0))
     for i in part:  # the last windows: read what there is
         a = int(starts[i]) - lead
         seg = np.asarray(get(max(0, a), n_samples), dtype=np.float64)
         if a < 0:
             seg = np.concatenate([np.full(-a, seg[0]), seg])
-        raw[i, : seg.size] = seg
-        raw[i, seg.size:] = seg[-1]
-    raw -= raw[:, :lead].mean(axis=1, keepdims=True)
-    y = sosfilt(sos, raw, axis=1)[:, lead:]
+        raw = np.empty(lead + length)
+        raw[: seg.size] = seg
+        raw[seg.size:] = seg[-1]
+        raw -= raw[:lead].mean()
+        y[i] = sosfilt(sos, raw)[lead:]
     y[np.arange(length)[None, :] >= avail[:, None]] = 0.0
-    return np.ascontiguousarray(y), avail
+    return y, avail
 
 
 def _template_onset(tmpl, r, fs, window_s: float = 0.25e-3, ratio: float = 1.5,
@@ -318,7 +319,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         if far.sum() >= 50:
             break
     pos = pos[far][:n_noise]
-    noise_wins, nav = _windows(get, n_samples, sos, pos, L + 2 * r)
+    noise_wins, nav = _windows(get, n_samples, sos, pos, L + 2 * r, engine=engine)
     noise_wins = noise_wins[nav >= L + 2 * r]
     thr_full = float(norm.isf(alpha / max(1, ph.size * n_cyc * (2 * r + 1))))
     out["thr_full"] = thr_full
@@ -332,7 +333,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             if inside.sum() < 8:
                 break
             c_p, t_p, starts = cyc[inside], t_pred[inside], starts[inside]
-            wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r)
+            wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r, engine=engine)
             full = avail >= L + 2 * r
             ok = np.ones(starts.size, bool)
             tmpl = wins[full, r:r + L].mean(axis=0)
@@ -414,12 +415,17 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         # where that exceeds the noise-only one
         acc = rw["conf"].copy()
         n_cl = best_n if best_n > 0 else 1
-        mu0, sd0 = _null_scores(k, noise_wins, rw["tmpl"], r, rw["noise"])
+        null = None
         for c in range(n_cl):
             if (i, c) in classes:
                 continue
             sel = ((rw["cyc"] % n_cl) == c) & rw["ok"]
-            if sel.sum() < 8 or not sd0 > 0:
+            if sel.sum() < 8 or not acc[sel].any():
+                continue
+            if null is None:  # (only where there is something to decide)
+                null = _null_scores(k, noise_wins, rw["tmpl"], r, rw["noise"])
+            mu0, sd0 = null
+            if not sd0 > 0:
                 continue
             sc_ = rw["score"][sel]
             med = float(np.median(sc_))

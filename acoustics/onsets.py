@@ -52,12 +52,13 @@ def _kernels(engine: str):
                     hinge=k._hinge_onset_py, sosfilt=k._sosfilt_py,
                     jump_diff=k._jump_difference_py, characterise=k._characterise_clicks_py,
                     align=k._align_windows_py, xcorr=k._xcorr_shift_py,
-                    drive=k._sinusoid_sums_py, ncc=k._ncc_lag_py, detect=k._detect_pass_py)
+                    drive=k._sinusoid_sums_py, ncc=k._ncc_lag_py, detect=k._detect_pass_py,
+                    cond_windows=k._condition_windows_py)
     return dict(jump=k._jump_statistic, runs=k._pick_runs, aic=k._aic_pick, hinge=k._hinge_onset,
                 sosfilt=k._sosfilt, jump_diff=k._jump_difference,
                 characterise=k._characterise_clicks, align=k._align_windows,
                 xcorr=k._xcorr_shift, drive=k._sinusoid_sums, ncc=k._ncc_lag,
-                detect=k._detect_pass)
+                detect=k._detect_pass, cond_windows=k._condition_windows)
 
 
 @dataclass(frozen=True)

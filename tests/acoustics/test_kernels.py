@@ -170,3 +170,33 @@ def test_detect_pass_equals_its_parts(n, seed, w):
         outs.append((y, s, c[:k[0]], wk[:k[1]]))
     for a, b in zip(*outs):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+
+
+def test_condition_windows_matches_reference(rng):
+    """Gather + run-in mean + band-pass in one kernel = numpy gather + scipy sosfilt,
+    also for windows whose run-in starts before the trace."""
+    from acoustics.onsets import _band_sos
+    x = rng.standard_normal(3000) + 0.3
+    sos = np.ascontiguousarray(_band_sos(50_000.0, 1000.0, 15_000.0))
+    offs = np.array([0, 5, 40, 900, 2500], np.int64)
+    a, b = np.empty((offs.size, 300)), np.empty((offs.size, 300))
+    K._condition_windows(x, offs, 64, sos, a)
+    K._condition_windows_py(x, offs, 64, sos, b)
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
+def test_conditioned_windows_across_chunks(rng):
+    """Chunked reading gives the same windows as one block; windows leaving the trace
+    are zero and flagged."""
+    from acoustics.flight_times import conditioned_windows
+    from acoustics.onsets import _band_sos
+    x = rng.standard_normal(20_000)
+    sos = _band_sos(50_000.0, 1000.0, None)
+    get = lambda a, b: x[a:b]
+    starts = np.array([-10, 3, 4000, 9000, 15_000, 19_900], np.int64)
+    w1, ok1 = conditioned_windows(get, x.size, sos, starts, 200, 128, chunk=1024)
+    w2, ok2 = conditioned_windows(get, x.size, sos, starts, 200, 128, chunk=1 << 20)
+    np.testing.assert_array_equal(ok1, [False, True, True, True, True, False])
+    np.testing.assert_array_equal(ok1, ok2)
+    np.testing.assert_allclose(w1, w2, rtol=1e-12, atol=1e-15)
+    assert not w1[~ok1].any()
