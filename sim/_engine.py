@@ -251,13 +251,14 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     z_now = np.zeros(n)
     v_now = np.zeros(n)
     K.state_at(t_now, tr, zr, vr, ist[K.I_NPLATE], prm, z_now, v_now)
+    e_final = K.energy_of_state(t_now, tr, zr, vr, ist[K.I_NPLATE], prm)
     cat = {k: (np.concatenate(v) if v else None) for k, v in chunks.items()}
     return SimResult.build(
         params=params, observables=obs, seed=seed, periods=periods, t_avg_s=t_avg,
         t_end_s=t_end, t_now_s=t_now, wall_s=wall, ist=ist.copy(), acc=acc.copy(), half=half,
         prof_n=prof_n if nbins else None, prof_v2=prof_v2 if nbins else None,
         z_min_m=prm[K.P_ZMIN], dz_m=prm[K.P_DZ], chunks=cat,
-        final_z_m=z_now + (np.arange(n) + 0.5) * d, final_v_m_s=v_now,
+        final_z_m=z_now + (np.arange(n) + 0.5) * d, final_v_m_s=v_now, final_energy_j_kg=e_final,
         interrupted=interrupted, truncated=truncated)
 
 

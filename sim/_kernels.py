@@ -594,8 +594,15 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                 a = j - 1
                 while a > 0 and bond[a] != 0:
                     a -= 1
-                zc = 0.5 * (_ballistic(t, tr[j - 1], zr[j - 1], vr[j - 1], g)
-                            + _ballistic(t, tr[j], zr[j], vr[j], g))
+                # the contact height: where the slower of the two objects is.  Its computed
+                # height and that of the other differ by rounding (~ |u| ulp(t)); the faster
+                # one is moved to it and its speed shifted to keep u^2/2 + g z (below).  A
+                # bead near its apex (u ~ 0) has no kinetic energy to absorb such a shift,
+                # so it must not be the one that moves (that lost ~1e-11 J/kg per event).
+                if abs(vr[j - 1] - g * (t - tr[j - 1])) <= abs(vr[j] - g * (t - tr[j])):
+                    zc = _ballistic(t, tr[j - 1], zr[j - 1], vr[j - 1], g)
+                else:
+                    zc = _ballistic(t, tr[j], zr[j], vr[j], g)
             b = j
             while b + 1 < n and bond[b + 1] != 0:
                 b += 1
@@ -796,6 +803,20 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
         for s in range(s_a, s_b + 1):
             if takeoff and 0 < s < s_b:
                 continue  # inside the cluster that left: bonded, no event
+            if s != 0 and s != new_nplate:
+                # two ballistic beads (the case of _slot_event, written out: no call)
+                th = INF
+                if bond[s] == 0:
+                    dl = t - tr[s - 1]
+                    du = t - tr[s]
+                    gap = (zr[s] + vr[s] * du - 0.5 * g * du * du) \
+                        - (zr[s - 1] + vr[s - 1] * dl - 0.5 * g * dl * dl)
+                    u = (vr[s - 1] - g * dl) - (vr[s] - g * du)
+                    if u > 0.0:
+                        th = t if gap <= 0.0 else t + gap / u
+                tree_t[leaf_base + s] = th
+                lazy[s] = 0
+                continue
             if s == 0:
                 th, lz, it, nr = _slot_event(0, t, new_nplate, bond[0], left, 0.0, 0.0, 0.0,
                                              tr[0], zr[0], vr[0], A, w, g, gamma, margin,
@@ -842,6 +863,27 @@ def state_at(t, tr, zr, vr, nplate, prm, z_out, v_out):
     for k in range(tr.shape[0]):
         z_out[k] = _pos(k, t, tr, zr, vr, nplate, prm[P_A], prm[P_W], prm[P_G])
         v_out[k] = _vel(k, t, tr, vr, nplate, prm[P_A], prm[P_W], prm[P_G])
+
+
+@jit
+def energy_of_state(t, tr, zr, vr, nplate, prm):
+    """E = sum_k (u_k^2/2 + g z_k) (J/kg) of the state at time t, from each bead's reference.
+
+    A ballistic bead's energy is constant between events, so it is taken from its
+    reference state (tr, zr, vr) without evaluating the flight at the absolute time t:
+    free of the rounding ~ |u| ulp(t) g that a position computed at large t carries.
+    """
+    A = prm[P_A]
+    w = prm[P_W]
+    g = prm[P_G]
+    e = 0.0
+    for k in range(tr.shape[0]):
+        if k < nplate:
+            vp = A * w * math.cos(w * t)
+            e += 0.5 * vp * vp + g * A * math.sin(w * t)
+        else:
+            e += 0.5 * vr[k] * vr[k] + g * zr[k]
+    return e
 
 
 @jit

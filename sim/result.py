@@ -87,6 +87,7 @@ class SimResult:
     event_intervals_s: np.ndarray | None = None
     final_z_m: np.ndarray | None = field(default=None, repr=False)
     final_v_m_s: np.ndarray | None = field(default=None, repr=False)
+    final_energy_j_kg: float = math.nan
     interrupted: bool = False
     truncated: bool = False
 
@@ -94,7 +95,7 @@ class SimResult:
     @classmethod
     def build(cls, *, params, observables, seed, periods, t_avg_s, t_end_s, t_now_s, wall_s,
               ist, acc, half, prof_n, prof_v2, z_min_m, dz_m, chunks, final_z_m, final_v_m_s,
-              interrupted, truncated):
+              interrupted, truncated, final_energy_j_kg=math.nan):
         n = params.beads
         d = params.diameter_m
         span = t_now_s - t_avg_s
@@ -135,7 +136,8 @@ class SimResult:
                   events=int(ist[K.I_EVENTS]), counts=counts, h_cm_m=h_cm, h_cm0_m=n * d / 2,
                   dh_cm_m=h_cm - n * d / 2, lambda_=lam, energy_mean_j_kg=e_mean,
                   power_mean_w_kg=p_mean, dissipation_w_kg=diss, tau_d_s=tau, steady=steady,
-                  final_z_m=final_z_m, final_v_m_s=final_v_m_s, interrupted=interrupted,
+                  final_z_m=final_z_m, final_v_m_s=final_v_m_s,
+                  final_energy_j_kg=final_energy_j_kg, interrupted=interrupted,
                   truncated=truncated)
         w = params.omega_rad_s
         if observables.flight_times:

@@ -144,10 +144,7 @@ def test_inelastic_ball_first_doubling_at_sqrt_4_plus_pi2():
 @pytest.mark.parametrize("n, events, rel", [
     (10, 1_000_000, 1e-12),
     (3, 1_000_000, 1e-11),
-    pytest.param(10, 10_000_000, 1e-12, marks=pytest.mark.xfail(
-        strict=True, reason="known, issue 2 target missed: over 10^7 events the energy drifts "
-                            "to ~7e-12 (N=10) and ~1e-9 (N=2); it grows faster than a random walk "
-                            "of rounding errors as absolute time grows; cause not yet found")),
+    (10, 10_000_000, 1e-12),
 ])
 def test_energy_conserved_elastic_resting_plate(n, events, rel):
     """eps = eps_p = 1, plate at rest: energy conserved to 1e-12 over 10^7 events."""
@@ -164,6 +161,8 @@ def test_energy_conserved_elastic_resting_plate(n, events, rel):
     zr = res.final_z_m - (np.arange(n) + 0.5) * d
     e1 = np.sum(0.5 * res.final_v_m_s ** 2 + G * zr)
     assert abs(e1 - e0) / e0 < rel
+    # the same from the beads' reference states (no evaluation at the absolute time)
+    assert abs(res.final_energy_j_kg - e0) / e0 < rel
     assert res.counts["merges"] == 0
     assert np.all(np.diff(zr) >= -1e-12) and zr[0] >= -1e-12
 
