@@ -230,15 +230,24 @@ def run(args: argparse.Namespace) -> int:
                           frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=args.frames,
                           write_mm_per_px=False)
         r = analyse_run(folder)
+        # the same run analysed at the true scale: what the scale alone costs
+        from common.runfolder import read_experiment
+        r_true = analyse_run(replace(read_experiment(folder), mm_per_px=base.mm_per_px))
         d_true = 2.99 / base.mm_per_px
         d_px = r.calibration.scale_fit.diameter_px
+        truth = pd.read_parquet(folder / "truth.parquet")
+        zt = truth[[f"z{i}_mm" for i in range(1, 11)]].to_numpy(float)
+        gaps = np.sort(np.diff(zt, axis=1).ravel()) / base.mm_per_px - d_true
         scale_rows.append({"diameter_px": d_px, "diameter_true_px": d_true,
                            "diameter_err_pct": 100 * (d_px - d_true) / d_true,
                            "diameter_err_px": d_px - d_true,
                            "diameter_stat_err_px": r.calibration.scale_fit.diameter_err_px,
+                           # the exposure-mean distances of the truth: how far above d they start
+                           "true_min_gap_px": float(gaps[0]),
+                           "true_gap_q01_px": float(np.quantile(gaps, 0.01)),
                            "h_cm_error_pct_d": 100 * (r.h_cm_mm - info["h_cm_mm"]) / 2.99,
                            "h_cm_error_pct_d_true_scale":
-                               100 * (r.h_cm_mm * base.mm_per_px / r.mm_per_px - info["h_cm_mm"]) / 2.99})
+                               100 * (r_true.h_cm_mm - info["h_cm_mm"]) / 2.99})
         shutil.rmtree(folder, ignore_errors=True)
     res["scale_from_diameter"] = scale_rows
 
@@ -334,7 +343,9 @@ def _report(r: dict) -> str:
                    f"{rows[0]['diameter_true_px']:.3f} px)")
         for x in rows:
             out.append(f"  d {x['diameter_px']:.3f} px ({x['diameter_err_pct']:+.2f} %, stat +-"
-                       f"{x['diameter_stat_err_px']:.3f} px)  h_cm {x['h_cm_error_pct_d']:+.2f} % d"
+                       f"{x['diameter_stat_err_px']:.3f} px; true distances start "
+                       f"{x['true_min_gap_px']:+.3f} px above d, 1 % quantile "
+                       f"{x['true_gap_q01_px']:+.3f})  h_cm {x['h_cm_error_pct_d']:+.2f} % d"
                        f"  (at the true scale {x['h_cm_error_pct_d_true_scale']:+.2f} % d)")
         e = np.array([x["diameter_err_pct"] for x in rows])
         h = np.array([x["h_cm_error_pct_d"] for x in rows])

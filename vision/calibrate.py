@@ -289,59 +289,66 @@ def fit_plate(s_px, t_s, frequency_hz: float, *, rel_span: float = 0.08) -> Plat
     if s.size < 8:
         return PlateFit(float(np.mean(s)) if s.size else np.nan, np.nan, np.nan, np.nan, np.nan,
                         np.nan, int(s.size), False, f"only {s.size} frames with a fiducial")
-    span = max(t.max() - t.min(), 1e-9)
-    fs = np.arange(f0 * (1 - rel_span), f0 * (1 + rel_span), 0.2 / span)
-    # linear least squares of (c, a, b) at every trial frequency at once (normal equations)
-    ph = 2 * np.pi * fs[:, None] * t[None, :]
-    cs, sn = np.cos(ph), np.sin(ph)
-    n1 = float(s.size)
-    M = np.empty((fs.size, 3, 3))
-    M[:, 0, 0] = n1
-    M[:, 0, 1] = M[:, 1, 0] = cs.sum(1)
-    M[:, 0, 2] = M[:, 2, 0] = sn.sum(1)
-    M[:, 1, 1] = (cs * cs).sum(1)
-    M[:, 2, 2] = (sn * sn).sum(1)
-    M[:, 1, 2] = M[:, 2, 1] = (cs * sn).sum(1)
-    rhs = np.stack([np.full(fs.size, s.sum()), cs @ s, sn @ s], axis=1)
-    try:
-        coef = np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
-    except np.linalg.LinAlgError:  # a degenerate trial frequency: least squares one by one
-        coef = np.stack([np.linalg.lstsq(np.stack([np.ones_like(t), cs[i], sn[i]], 1), s,
-                                         rcond=None)[0] for i in range(fs.size)])
-    rss = float(s @ s) - np.einsum("ij,ij->i", coef, rhs)  # any least-squares solution
-    j = int(np.argmin(rss))
-    c, a, b = (float(v) for v in coef[j])
-    f = float(fs[j])
+    def sinusoid_fit(t, s):
+        """Grid over f (batched normal equations), then Gauss--Newton on (c, a, b, f)."""
+        span = max(t.max() - t.min(), 1e-9)
+        fs = np.arange(f0 * (1 - rel_span), f0 * (1 + rel_span), 0.2 / span)
+        ph = 2 * np.pi * fs[:, None] * t[None, :]
+        cs, sn = np.cos(ph), np.sin(ph)
+        M = np.empty((fs.size, 3, 3))
+        M[:, 0, 0] = float(s.size)
+        M[:, 0, 1] = M[:, 1, 0] = cs.sum(1)
+        M[:, 0, 2] = M[:, 2, 0] = sn.sum(1)
+        M[:, 1, 1] = (cs * cs).sum(1)
+        M[:, 2, 2] = (sn * sn).sum(1)
+        M[:, 1, 2] = M[:, 2, 1] = (cs * sn).sum(1)
+        rhs = np.stack([np.full(fs.size, s.sum()), cs @ s, sn @ s], axis=1)
+        try:
+            coef = np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # a degenerate trial frequency: least squares one by one
+            coef = np.stack([np.linalg.lstsq(np.stack([np.ones_like(t), cs[i], sn[i]], 1), s,
+                                             rcond=None)[0] for i in range(fs.size)])
+        rss = float(s @ s) - np.einsum("ij,ij->i", coef, rhs)  # any least-squares solution
+        j = int(np.argmin(rss))
+        return newton(np.array([*coef[j], fs[j]], float), t, s)
 
-    def resid(p):
+    def resid(p, t, s):
         return p[0] + p[1] * np.cos(2 * np.pi * p[3] * t) + p[2] * np.sin(2 * np.pi * p[3] * t) - s
 
-    def jac(p):
+    def jac(p, t):
         w = 2 * np.pi * p[3] * t
         cw, sw = np.cos(w), np.sin(w)
         return np.stack([np.ones_like(t), cw, sw, 2 * np.pi * t * (p[2] * cw - p[1] * sw)], axis=1)
 
-    # Gauss--Newton on (c, a, b, f) from the best grid point (a few steps: it starts close)
-    par = np.array([c, a, b, f])
-    cost = float(np.sum(resid(par) ** 2))
-    for _ in range(20):
-        J = jac(par)
-        try:
-            step = np.linalg.lstsq(J, -resid(par), rcond=None)[0]
-        except np.linalg.LinAlgError:
-            break
-        trial = par + step
-        tc = float(np.sum(resid(trial) ** 2))
-        if not tc <= cost:
-            break
-        par, done = trial, cost - tc <= 1e-12 * max(cost, 1e-300)
-        cost = tc
-        if done:
-            break
+    def newton(par, t, s):
+        """Gauss--Newton on (c, a, b, f) from ``par`` (a few steps: it starts close)."""
+        cost = float(np.sum(resid(par, t, s) ** 2))
+        for _ in range(20):
+            try:
+                step = np.linalg.lstsq(jac(par, t), -resid(par, t, s), rcond=None)[0]
+            except np.linalg.LinAlgError:
+                break
+            trial = par + step
+            tc = float(np.sum(resid(trial, t, s) ** 2))
+            if not tc <= cost:
+                break
+            par, done = trial, cost - tc <= 1e-12 * max(cost, 1e-300)
+            cost = tc
+            if done:
+                break
+        return par
+
+    # long videos: the frequency grid (its step ~ 1 / span) on the first 400 frames, then
+    # Gauss--Newton over longer and longer stretches (each starts well inside its peak)
+    k = min(s.size, 400)
+    par = sinusoid_fit(t[:k], s[:k])
+    while k < s.size:
+        k = min(s.size, 4 * k)
+        par = newton(par, t[:k], s[:k])
     c, a, b, f = (float(v) for v in par)
-    res = resid(par)
+    res = resid(par, t, s)
     rms = float(np.sqrt(np.mean(res ** 2)))
-    J = jac(par)
+    J = jac(par, t)
     try:
         cov = np.linalg.inv(J.T @ J) * rms ** 2 * s.size / max(s.size - 4, 1)
         cerr = float(math.sqrt(max(cov[0, 0], 0)))
