@@ -893,13 +893,50 @@ def _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
     return not weak_amplitude_rel * float(np.median(amp1[ok1])) > 1.5 * a_lim
 
 
+def _first_pass_complete(clicks, first, on, branch_tol_s, phases_cycles, cycles_at_0,
+                         cycles_per_s, *, margin: float = 1.5, min_impacts: int = 8,
+                         phase_tol_s: float = 1e-3) -> bool:
+    """Whether the first pass found every impact of a periodic, drive-locked state.
+
+    True when (i) its impacts' ``T_fl`` series is periodic
+    (:func:`common.impacts.detect_period`: a missed landing merges two flights
+    into one and breaks the period), (ii) its weakest impact is ``margin`` x above
+    the amplitude at its threshold (see :func:`_first_pass_may_miss`), and (iii)
+    every drive-locked phase of the fold (``phases_cycles``) holds first-pass
+    impacts within ``phase_tol_s`` -- a branch missed whole would leave the series
+    periodic, but its phase in the fold without impacts.
+    """
+    if first.size < min_impacts or phases_cycles.size == 0:
+        return False
+    t = clicks["t_s"].to_numpy()[first]
+    tfl = flight_times(t)
+    if detect_period(tfl, branch_tol_s) is None:
+        return False
+    amp = clicks["amplitude"].to_numpy()[first]
+    sc = clicks["score"].to_numpy()[first]
+    ok = (amp > 0) & (sc > 0)
+    if ok.sum() < 3:
+        return False
+    a_lim = float(np.median(amp[ok] / np.sqrt(sc[ok]))) * math.sqrt(on.params.threshold)
+    if not amp.min() > margin * a_lim:
+        return False
+    ph = (cycles_at_0 + t * cycles_per_s) % 1.0
+    tol = phase_tol_s * cycles_per_s
+    for p in phases_cycles:
+        d = np.abs((ph - p + 0.5) % 1.0 - 0.5)
+        if not np.any(d <= tol):
+            return False
+    return True
+
+
 def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_phase,
                         weak_amplitude_rel, engine, *, chunk_samples=1 << 20,
-                        onset_search_s: float = 0.4e-3):
+                        onset_search_s: float = 0.4e-3, branch_tol_s: float | None = None):
     """The drive-locked pass of :func:`analyse_trace` (:mod:`acoustics.locked`).
 
     Runs whenever the first pass may have missed impacts (also when it found many:
-    at 15 dB it finds the louder branch of a period-2 state).  A locked impact within
+    at 15 dB it finds the louder branch of a period-2 state), unless the fold shows
+    that it found them all (:func:`_first_pass_complete`).  A locked impact within
     1 ms before or ``gap_s`` after a first-pass impact is that landing: it is not
     added, but when the two onsets differ by more than ``onset_search_s`` (the
     re-timing's onset search, which could not bridge them) the first-pass onset --
@@ -913,7 +950,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     is to be done either, ``done`` is True -- or the trace shows no drive-locked
     impacts: False, the caller falls back to the matched-filter pass).
     """
-    from acoustics.locked import detect_locked_impacts
+    from acoustics.locked import detect_locked_impacts, fold_trace, locked_phases
     if not _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
         log.info("drive-locked pass skipped: the first pass cannot have missed an impact")
         return clicks, True, np.zeros(0)
@@ -923,8 +960,18 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     first = plate_idx[group_impacts(tt[plate_idx], gap_s)]
     t_imp = tt[first]
     phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
+    c0 = phi0 / (2 * np.pi)
+    fold = fold_trace(get, trace.n_samples, fs, on.band_hz, c0, frequency_hz + df,
+                      chunk_samples=chunk_samples, engine=engine)
+    if branch_tol_s is None:
+        branch_tol_s = 0.01 / frequency_hz
+    if _first_pass_complete(clicks, first, on, branch_tol_s,
+                            locked_phases(fold, frequency_hz, df), c0, frequency_hz + df):
+        log.info("drive-locked pass skipped: the first pass's impacts are periodic, well above "
+                 "its threshold and cover every drive-locked phase")
+        return clicks, True, np.zeros(0)
     res = detect_locked_impacts(get, trace.n_samples, fs, frequency_hz, on.band_hz,
-                                cycles_at_0=phi0 / (2 * np.pi), df_hz=df,
+                                cycles_at_0=c0, df_hz=df, fold=fold,
                                 chunk_samples=chunk_samples, engine=engine,
                                 min_amplitude_rel=weak_amplitude_rel)
     if res["phases_cycles"].size == 0:
@@ -1094,9 +1141,11 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                                    + ref_phase[0]) % (2 * np.pi)
         done = False
         if frequency_hz and locked:
-            clicks, done, locked_t = _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz,
-                                               ref_phase, weak_amplitude_rel, engine,
-                                               chunk_samples=chunk_samples)
+            clicks, done, locked_t = _add_locked_impacts(clicks, on, get, trace, fs, gap_s,
+                                                         frequency_hz, ref_phase,
+                                                         weak_amplitude_rel, engine,
+                                                         chunk_samples=chunk_samples,
+                                                         branch_tol_s=branch_tol_s)
         if not done:
             clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel,
                                        engine, phase_fn=phase_fn, mic_band_hz=mic_band_hz)

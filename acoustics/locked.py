@@ -153,6 +153,15 @@ def fold_peaks(fold: np.ndarray, cycles_per_s: float, *, sum_s: float = 1e-3,
     return (keep + 0.5) / nb, z[keep]
 
 
+def locked_phases(fold: np.ndarray, frequency_hz: float, df_hz: float = 0.0, *,
+                  fold_z: float = 3.5) -> np.ndarray:
+    """The drive phases (cycles) where impacts land, from a fold: :func:`fold_peaks`
+    above ``fold_z``, the strongest within the chatter gap (0.1 / f) kept."""
+    fd = frequency_hz + df_hz
+    ph, _ = fold_peaks(fold, fd, z_min=fold_z, merge_cycles=min(0.5, 0.1 * fd / frequency_hz))
+    return ph
+
+
 # --------------------------------------------------------------------------------------
 # the pass
 # --------------------------------------------------------------------------------------
@@ -264,7 +273,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           pre_s: float = 0.5e-3, template_s: float = 4e-3,
                           search_s: float = 0.3e-3, alpha: float = 0.01,
                           fold_z: float = 3.5, max_period: int = 8, n_noise: int = 600,
-                          min_amplitude_rel: float = 0.3,
+                          min_amplitude_rel: float = 0.3, fold: np.ndarray | None = None,
                           chunk_samples: int = 1 << 20, engine: str = "auto") -> dict:
     """The drive-locked pass (module docstring).
 
@@ -278,6 +287,9 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         The conditioning band (the first pass's).
     cycles_at_0 : float
         Drive phase at sample 0, in cycles (``phi0 / 2 pi``; 0 without a reference).
+    fold : ndarray, optional
+        The trace's fold (:func:`fold_trace` with these ``band_hz``, ``cycles_at_0``
+        and ``frequency_hz + df_hz``), when already computed.
     skip_t_s : array, optional
         Impacts already found: windows whose predicted onset lies within
         ``skip_before_s`` before or ``skip_after_s`` (default ``0.1 / f``) after one
@@ -297,9 +309,10 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     out = {"t_s": np.zeros(0), "score": np.zeros(0), "amplitude": np.zeros(0),
            "phases_cycles": np.zeros(0), "period": 0, "thr_full": float("nan"),
            "noise": float("nan"), "n_windows": 0}
-    fold = fold_trace(get, n_samples, fs, band_hz, cycles_at_0, fd,
-                      chunk_samples=chunk_samples, engine=engine)
-    ph, _ = fold_peaks(fold, fd, z_min=fold_z, merge_cycles=min(0.5, 0.1 * fd / frequency_hz))
+    if fold is None:
+        fold = fold_trace(get, n_samples, fs, band_hz, cycles_at_0, fd,
+                          chunk_samples=chunk_samples, engine=engine)
+    ph = locked_phases(fold, frequency_hz, df_hz, fold_z=fold_z)
     out["phases_cycles"] = ph
     if ph.size == 0:
         return out

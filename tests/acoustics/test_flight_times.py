@@ -154,3 +154,30 @@ def test_strike_time_follows_the_microphone_model(run_dir, result, period2_trace
     np.testing.assert_allclose(r.flight_times_s, result.flight_times_s, atol=1e-9)
     with pytest.raises(ParameterError, match="mic_band_hz: expected"):
         analyse_run(run_dir, mic_band_hz=(20.0, 10.0))
+
+
+def test_first_pass_complete_only_when_nothing_can_be_missing():
+    """The skip of the drive-locked pass: periodic T_fl, margin above the threshold and
+    every fold phase covered.  One missed landing breaks the period; a branch missed
+    whole keeps it, but leaves its fold phase without impacts."""
+    import pandas as pd
+    from types import SimpleNamespace
+    from acoustics.flight_times import _first_pass_complete
+    from acoustics.onsets import OnsetParams
+    f = 25.0
+    land = np.sort(np.concatenate([np.arange(40) * 2 / f + 0.18 / f,   # phase 0.18, even cycles
+                                   np.arange(40) * 2 / f + 0.98 / f]))  # phase 0.98
+    on = SimpleNamespace(params=OnsetParams())
+
+    def complete(t, amp=1.0, score=400.0, phases=(0.18, 0.98)):
+        clicks = pd.DataFrame({"t_s": t, "amplitude": np.full(t.size, amp),
+                               "score": np.full(t.size, score)})
+        return _first_pass_complete(clicks, np.arange(t.size), on, 0.01 / f,
+                                    np.asarray(phases), 0.0, f)
+
+    assert complete(land)
+    assert not complete(np.delete(land, 17))                 # one landing missed
+    assert not complete(land[1::2])                          # a branch missed whole ...
+    assert complete(land[1::2], phases=(0.98,))              # ... seen only in the fold
+    # weakest impact within 1.5x of the amplitude at the threshold (a = amp sqrt(10 / score))
+    assert not complete(land, score=20.0)
