@@ -30,15 +30,28 @@ def register_args(p) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 
+def _baseline_ns_per_event(repeat: int) -> float:
+    """The floor of the event loop: one elastic ball on a resting plate (closed-form events)."""
+    from sim import SimParams, simulate
+
+    p = SimParams(beads=1, eps=1.0, eps_plate=1.0, amplitude_m=0.0, v_cut_m_s=0.0)
+    walls = []
+    for _ in range(repeat):
+        r = simulate(p, periods=1e9, max_events=2_000_000, initial=([0.01], [0.0]))
+        walls.append(r.wall_s / r.events)
+    return 1e9 * statistics.median(walls)
+
+
 def run(args) -> int:
     from sim import SimParams, simulate
 
     simulate(SimParams.from_gamma(8.0, beads=3), periods=20, seed=0)  # warm the kernels
     scale = 0.1 if args.quick else 1.0
+    base_ns = _baseline_ns_per_event(args.repeat)
     rows = []
     for name, n, eps, gam, per in SCENES:
         p = SimParams.from_gamma(gam, frequency_hz=20.0, beads=n, eps=eps)
-        walls, evs, peaks = [], [], []
+        walls, evs, bins, peaks = [], [], [], []
         for r in range(args.repeat):
             tracemalloc.start()
             res = simulate(p, periods=max(per * scale, 2), seed=r)
@@ -46,11 +59,16 @@ def run(args) -> int:
             tracemalloc.stop()
             walls.append(res.wall_s)
             evs.append(res.events)
+            bins.append(res.counts["binary_collisions"])
         w = statistics.median(walls)
         e = statistics.median(evs)
+        b = statistics.median(bins)
         rows.append({"scene": name, "beads": n, "events": e, "wall_s": w,
                      "events_per_s": e / w, "periods_per_s": per * scale / w,
-                     "ns_per_event": 1e9 * w / e, "peak_mem_mib": max(peaks) / 2 ** 20})
+                     "ns_per_event": 1e9 * w / e, "ratio_to_baseline": 1e9 * w / e / base_ns,
+                     "binary_collisions_per_event": b / e,
+                     "ns_per_binary_collision": 1e9 * w / max(b, 1),
+                     "peak_mem_mib": max(peaks) / 2 ** 20})
     # run time versus error (N = 10, eps = 0.92, Gamma = 8 and the condensed scene)
     err_rows = []
     for name, n, eps, gam in (("fluidized", 10, 0.92, 8.0), ("condensed", 10, 0.6, 2.5)):
@@ -71,13 +89,21 @@ def run(args) -> int:
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}"
     if args.json:
         from fitting.cli import emit_json
-        emit_json({"machine": machine, "scenes": rows, "error": err_rows})
+        emit_json({"machine": machine, "baseline_ns_per_event": base_ns, "scenes": rows,
+                   "error": err_rows})
         return 0
     print(f"beadcol bench sim  (machine: {machine}; medians of {args.repeat}; one core)")
-    print(f"{'scene':40s} {'events':>10s} {'Mevents/s':>10s} {'ns/event':>9s} {'periods/s':>10s} {'peak MiB':>9s}")
+    print(f"baseline: one elastic ball on a resting plate (closed-form events), "
+          f"{base_ns:.0f} ns/event in this process")
+    print(f"{'scene':40s} {'events':>10s} {'Mevents/s':>10s} {'ns/event':>9s} {'x base':>7s} "
+          f"{'coll/ev':>8s} {'ns/coll':>8s} {'periods/s':>10s} {'peak MiB':>9s}")
     for r in rows:
         print(f"{r['scene']:40s} {r['events']:10.0f} {r['events_per_s'] / 1e6:10.2f} "
-              f"{r['ns_per_event']:9.0f} {r['periods_per_s']:10.0f} {r['peak_mem_mib']:9.2f}")
+              f"{r['ns_per_event']:9.0f} {r['ratio_to_baseline']:7.1f} "
+              f"{r['binary_collisions_per_event']:8.1f} {r['ns_per_binary_collision']:8.0f} "
+              f"{r['periods_per_s']:10.0f} {r['peak_mem_mib']:9.2f}")
+    print("(an event is one pop of the event queue; a cluster collision is one event holding"
+          " coll/ev binary collisions of its LRV cascade)")
     print("\nrun time vs error against a reference run (v_c/100, root_tol 1e-14), same seed;"
           " differences include the chaotic divergence of trajectories (statistical error)")
     print(f"{'scene':10s} {'setting':14s} {'wall ratio':>10s} {'h_cm-h0 err':>12s} {'tau_D err':>10s}")

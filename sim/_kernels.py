@@ -577,7 +577,7 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
         plate = takeoff or j == 0 or j - 1 < nplate
         zp = 0.0
         vp = 0.0
-        if plate:
+        if plate and A != 0.0:
             # the plate takes part (only then its state is needed: sin and cos cost ~40 ns)
             zp = A * math.sin(w * t)
             vp = A * w * math.cos(w * t)
@@ -631,12 +631,12 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             if ul != 0.0:
                 q = ul * ul - 2.0 * g * (zc - _ballistic(t, tr[k], zr[k], vr[k], g))
                 if q > 0.0:
-                    ul = math.sqrt(q) if ul > 0.0 else -math.sqrt(q)
+                    ul = math.copysign(math.sqrt(q), ul)
             uu = vr[j] - g * (t - tr[j])
             if uu != 0.0:
                 q = uu * uu - 2.0 * g * (zc - _ballistic(t, tr[j], zr[j], vr[j], g))
                 if q > 0.0:
-                    uu = math.sqrt(q) if uu > 0.0 else -math.sqrt(q)
+                    uu = math.copysign(math.sqrt(q), uu)
             ke0 = 0.5 * ul * ul + 0.5 * uu * uu
             d = ul - uu
             if d > vc:
@@ -699,7 +699,7 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                         dz = zc - _ballistic(t, tr[k], zr[k], vr[k], g)
                         q = uk * uk - 2.0 * g * dz
                         if q > 0.0:
-                            uk = math.sqrt(q) if uk > 0.0 else -math.sqrt(q)
+                            uk = math.copysign(math.sqrt(q), uk)
                 ubuf[k - a] = uk
                 ke0 += 0.5 * uk * uk
             s_lo = 0 if plate else a + 1
