@@ -1122,3 +1122,26 @@ def _condition_windows_py(block, offs, lead, sos, out):
     if lead > 0:
         raw -= raw[:, :lead].mean(axis=1, keepdims=True)
     out[:] = sosfilt(sos, raw, axis=1)[:, lead:]
+
+
+# --------------------------------------------------------------------------------------
+# WAV decoding of one channel
+# --------------------------------------------------------------------------------------
+@jit
+def _decode_u8_channel(raw, nch, ch, step, out):
+    """Unsigned 8-bit PCM frames ``raw`` (flat, ``nch`` bytes per frame) to float64 full
+    scale, channel ``ch`` of every ``step``-th frame: ``(b - 128) / 128``."""
+    for i in range(out.size):
+        out[i] = (raw[(i * step) * nch + ch] - 128.0) * (1.0 / 128.0)
+
+
+@jit
+def _decode_i16_channel(raw, nch, ch, step, out):
+    """Signed little-endian 16-bit PCM frames ``raw`` (flat bytes) to float64 full scale,
+    channel ``ch`` of every ``step``-th frame."""
+    for i in range(out.size):
+        j = 2 * ((i * step) * nch + ch)
+        v = raw[j] | (raw[j + 1] << 8)
+        if v >= 32768:
+            v -= 65536
+        out[i] = v * (1.0 / 32768.0)

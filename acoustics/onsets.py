@@ -30,6 +30,7 @@ impacts from bead-bead clicks and re-times the impacts against their template.
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -340,7 +341,7 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     min_gap = int(round(p.min_separation_s * fs))
     cand = np.empty(max(16, n // max(1, w // 2)), dtype=np.int64)
     weak = np.empty(max(16, n // max(1, w // 2)), dtype=np.int64)
-    s = np.empty(n)
+    s = _scratch("s", n)
     if stat_scale is None:
         y = _condition(x, sos, k)
         nb = min(n, 1 << 16) // w
@@ -355,7 +356,7 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     else:
         # one sweep: conditioning, statistic and both pickers (scale from the training block)
         med, mad, noise_var = stat_scale
-        y = np.empty(n)
+        y = _scratch("y", n)
         nc, nw = k["detect"](sos, x, _zi(sos) * x[0], w, p.ratio, noise_var,
                              med + p.threshold * mad,
                              med + min(p.weak_threshold, p.threshold) * mad, min_gap, y, s,
@@ -382,6 +383,22 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
                           "score": (s[cand[ok]] - med) / mad, "centroid_hz": r[:, 4] * fs,
                           "clipped": r[:, 3] > 0})
     return table, noise_rms, weak
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, n: int) -> np.ndarray:
+    """A float64 work array of ``n`` samples, kept per thread and reused by the next
+    block (fresh multi-MB arrays cost their page faults on every block).  Only for
+    arrays that do not outlive the call."""
+    pool = getattr(_SCRATCH, "pool", None)
+    if pool is None:
+        pool = _SCRATCH.pool = {}
+    buf = pool.get(name)
+    if buf is None or buf.size < n:
+        buf = pool[name] = np.empty(n)
+    return buf[:n]
 
 
 def _stat_scale(s, w, noise_var):

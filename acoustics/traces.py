@@ -274,12 +274,13 @@ def _open_wav(path: Path) -> TraceReader:
         return x.astype(np.float64) / float(1 << (bits - 1))
 
     def load_channel(start: int, stop: int, ch: int, step: int = 1) -> np.ndarray:
-        if bits == 8 and kind == "int":
-            raw = np.asarray(mm[start * align: stop * align]).reshape(stop - start, nch)[::step, ch]
-            x = raw.astype(np.float64)
-            x -= 128.0
-            x *= 1.0 / 128.0
-            return x
+        if kind == "int" and bits in (8, 16):
+            # one numba loop over the frames (no strided float copies)
+            from acoustics import _kernels as k
+            out = np.empty((stop - start + step - 1) // step)
+            raw = np.asarray(mm[start * align: stop * align])
+            (k._decode_u8_channel if bits == 8 else k._decode_i16_channel)(raw, nch, ch, step, out)
+            return out
         if step > 1:
             # decode only the kept frames: the byte rows of every step-th frame
             rows = np.ascontiguousarray(
