@@ -36,16 +36,41 @@ def test_lrv_equals_icw_for_small_x():
         assert np.all(np.diff(u) >= -1e-12) and u[0] >= -1e-12
 
 
-@pytest.mark.xfail(strict=True, reason="known, issue 2 item 4 not met: our ICW reconstruction "
-                   "(ordered sweeps outward from the first contact, colliding approaching pairs, "
-                   "repeated) picks the same collision order as LRV for eps = 0.6 too, so it does not "
-                   "reproduce the paper's large-X difference; Bernu & Mazighi's transfer-matrix "
-                   "waves (Eqs. A1-A2) need a closer reading")
-def test_lrv_differs_from_icw_for_large_x():
+@pytest.mark.parametrize("n, eps", [(10, 0.6), (6, 0.6), (5, 0.3), (20, 0.9)])
+def test_lrv_differs_from_icw_for_large_x(n, eps):
+    """For large X = (N-1)(1-eps) later collision waves catch up with earlier ones: LRV
+    (largest approach speed first) and ICW (waves from the plate, one after the other)
+    collide adjacent pairs in a different causal order and the outcomes differ, by
+    1e-4..1e-1 m/s after a 0.5 m/s impact (v_c = 5e-5 m/s).  With eps = 0.9 and N <= 10
+    (small X) they are bit-identical (see above and the next test)."""
+    v = np.full(n, -0.5)
+    a = _cascade(v, 0.0, eps, 1.0, 0, vc=5e-5)
+    b = _cascade(v, 0.0, eps, 1.0, 1, vc=5e-5)
+    assert np.max(np.abs(a - b)) > 1e-5
+    for u in (a, b):  # both end with no contact approaching faster than v_c
+        assert np.all(np.diff(u) >= -5e-5 * (1 + 1e-9)) and u[0] >= -5e-5
+
+
+@pytest.mark.parametrize("n", [5, 8, 10])
+def test_lrv_equals_icw_bitwise_for_small_x(n):
+    v = np.full(n, -0.5)
+    a = _cascade(v, 0.0, 0.9, 1.0, 0, vc=5e-5)
+    b = _cascade(v, 0.0, 0.9, 1.0, 1, vc=5e-5)
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.xfail(strict=True, reason="known, issue 2 item 4, the paper's exact case: for N = 5, "
+                   "eps = 0.6 (eps_p = 1 or 0.6, plate at rest or moving) LRV and ICW both perform "
+                   "5 full collision waves in the same causal order of adjacent pairs (only "
+                   "commuting, non-adjacent collisions are reordered), so the outcomes are "
+                   "bit-identical; also for two other readings of Eq. A1 (unconditional "
+                   "transfer-matrix waves; waves that stop at the first separating pair).  They "
+                   "differ from X ~ 2 on (N = 6, eps = 0.6; N = 5, eps = 0.3): see the test above")
+def test_lrv_differs_from_icw_paper_case_n5_eps06():
     v = np.full(5, -0.5)
-    a6 = _cascade(v, 0.0, 0.6, 1.0, 0)
-    b6 = _cascade(v, 0.0, 0.6, 1.0, 1)
-    assert np.max(np.abs(a6 - b6)) > 1e-4
+    a6 = _cascade(v, 0.0, 0.6, 1.0, 0, vc=5e-5)
+    b6 = _cascade(v, 0.0, 0.6, 1.0, 1, vc=5e-5)
+    assert np.max(np.abs(a6 - b6)) > 1e-5
 
 
 @settings(max_examples=300, deadline=None)
