@@ -5,9 +5,13 @@ simulation of an aluminium column, N = 10, eps = 0.6, f = 25 Hz, Gamma = 4.1, it
 collision log after the transient rendered by :func:`acoustics.synthesize_trace`
 at 50 kHz, 8 bit, hum, DC offset, drive channel) is written as
 a run folder and analysed by :func:`acoustics.analyse_run`; the same microphone
-samples go to ``librosa.onset.onset_detect`` (spectral-flux onsets, backtracked,
-hop 32 samples = 0.64 ms), whose onsets are grouped by the same chatter rule
-(:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per case:
+samples go to librosa's onset detection, set up for clicks (:data:`LIBROSA_SETTINGS`:
+``onset_strength`` -- mel spectral flux -- with a 2.56 ms window (``n_fft`` 128 at
+50 kHz, not the 41 ms default), hop 16 samples = 0.32 ms, 16 mel bands from 1 kHz;
+``onset_detect`` backtracked, peak-picking ``delta`` 0.2, ``wait`` one chatter gap;
+chosen as the fewest missed + false impacts at 20 dB over a small grid: ``n_fft``
+64-512, hop 8-32, ``delta`` 0.07-0.5), whose onsets are grouped by the same
+chatter rule (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per case:
 
 * impact-timing error against the true impact times -- the collision instants
   of the log (the middle of each contact) at the microphone, which the analyser
@@ -82,11 +86,28 @@ def _scores(det, truth_onsets, truth_tfl):
     return out
 
 
-def _librosa_impacts(x, fs, gap_s):
+LIBROSA_SETTINGS = {"n_fft": 128, "hop_length": 16, "n_mels": 16, "fmin": 1000.0,
+                    "backtrack": True, "delta": 0.2}
+"""librosa onset settings for clicks at 50 kHz (window and hop scale with the rate)."""
+
+
+def _librosa_impacts(x, fs, gap_s, settings=None):
+    import warnings
     import librosa
     from common.impacts import group_impacts
+    st = dict(LIBROSA_SETTINGS, **(settings or {}))
+    scale = fs / 50_000.0
+    n_fft = max(16, int(round(st["n_fft"] * scale)))
+    hop = max(1, int(round(st["hop_length"] * scale)))
     y = (x - np.median(x)).astype(np.float32)
-    on = librosa.onset.onset_detect(y=y, sr=int(fs), hop_length=32, backtrack=True, units="time")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # (empty mel filters at the band edges)
+        env = librosa.onset.onset_strength(y=y, sr=fs, hop_length=hop, n_fft=n_fft,
+                                           n_mels=st["n_mels"], fmin=st["fmin"], fmax=fs / 2)
+        on = librosa.onset.onset_detect(onset_envelope=env, sr=fs, hop_length=hop,
+                                        backtrack=st["backtrack"], units="time",
+                                        delta=st["delta"],
+                                        wait=max(1, int(gap_s * fs / hop)))
     on = np.sort(np.asarray(on, float))
     return on[group_impacts(on, gap_s)] if on.size else on
 
@@ -154,6 +175,7 @@ def run(args) -> int:
                "processor": platform.processor() or platform.machine(),
                "python": platform.python_version()}
     out = {"duration_s": args.duration_s, "sample_rate_hz": args.sample_rate_hz,
+           "librosa_settings": LIBROSA_SETTINGS if have_librosa else None,
            "gamma": DEMO_SIM["gamma"], "frequency_hz": f, "true_branches_s": base.branches_s().tolist(),
            "machine": machine, "cases": cases}
     if args.json:
@@ -163,6 +185,9 @@ def run(args) -> int:
     print(f"beadcol bench audio: {args.duration_s:g} s traces at {args.sample_rate_hz:g} Hz, "
           f"8 bit, period-2 run (Gamma {DEMO_SIM['gamma']}, f {f:g} Hz, {truth_on.size} impacts); "
           f"{machine['cpus']} CPUs ({machine['processor']}), medians of {args.repeats} runs")
+    if have_librosa:
+        print("librosa: " + ", ".join(f"{k} {v}" for k, v in LIBROSA_SETTINGS.items())
+              + " (at 50 kHz; onsets grouped by the chatter gap)")
     hdr = (f"{'SNR dB':>6} | {'method':<8} | {'RMS us':>7} {'offset':>7} {'jitter':>7} "
            f"{'T_fl RMS':>8} | {'missed':>6} {'false':>5} | {'x realtime':>10}")
     print(hdr)
