@@ -21,8 +21,9 @@ chatter rule (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per ca
 * missed and false plate impacts (a detection within 0.5 ms of a true impact
   matches it);
 * throughput: seconds of audio per wall second (median of ``--repeats`` timed
-  runs, after a warm-up run that compiles/caches the numba kernels), reading the
-  WAV included.
+  runs, after a warm-up run, so numba compilation is excluded and its cache warm),
+  reading the WAV included; beside it the bare read of the same file (open and
+  decode every channel to float64, same process, median of as many repeats).
 
 librosa is a benchmark-only extra (``pip install -e '.[bench]'``).
 """
@@ -158,6 +159,13 @@ def run(args) -> int:
             case = {"snr_db": float(snr), "impacts_true": int(truth_on.size),
                     "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl)}
             case["beadcol"]["x_realtime"] = float(tr.duration_s / np.median(walls))
+            # baseline: opening and decoding the same file (every channel, float64), same process
+            walls = []
+            for _ in range(args.repeats):
+                t0 = time.perf_counter()
+                acoustics.open_trace(d / "mic.wav").read()
+                walls.append(time.perf_counter() - t0)
+            case["read_x_realtime"] = float(tr.duration_s / np.median(walls))
             case["beadcol"]["branches_s"] = res.branches_s.tolist()
             if have_librosa:
                 x = acoustics.open_trace(d / "mic.wav").read()[:, 0]
@@ -189,7 +197,8 @@ def run(args) -> int:
         print("librosa: " + ", ".join(f"{k} {v}" for k, v in LIBROSA_SETTINGS.items())
               + " (at 50 kHz; onsets grouped by the chatter gap)")
     hdr = (f"{'SNR dB':>6} | {'method':<8} | {'RMS us':>7} {'offset':>7} {'jitter':>7} "
-           f"{'T_fl RMS':>8} | {'missed':>6} {'false':>5} | {'x realtime':>10}")
+           f"{'T_fl RMS':>8} | {'missed':>6} {'false':>5} | {'x realtime':>10} | "
+           f"{'read x':>7}")
     print(hdr)
     print("-" * len(hdr))
     for c in cases:
@@ -199,7 +208,8 @@ def run(args) -> int:
             s = c[m]
             print(f"{c['snr_db']:6g} | {m:<8} | {s['rms_us']:7.1f} {s['offset_us']:7.1f} "
                   f"{s['jitter_us']:7.1f} {s['tfl_rms_us']:8.1f} | {s['missed']:6d} "
-                  f"{s['false']:5d} | {s['x_realtime']:10.0f}")
+                  f"{s['false']:5d} | {s['x_realtime']:10.0f} | "
+                  + (f"{c['read_x_realtime']:7.0f}" if m == "beadcol" else f"{'':7}"))
     return 0
 
 
