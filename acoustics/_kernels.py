@@ -830,6 +830,14 @@ def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
     cf = np.empty(nf)
     nk = 2 * r + 1
     cs = np.empty(nk)
+    # the resampled template by window sample: tq[mm, q] = tu[mm up - q] (0 outside), for
+    # window samples m = best - 3 + mm; the grid's sums then run side by side over q
+    tq = np.zeros((L + 6, nf))
+    for mm in range(L + 6):
+        for q in range(nf):
+            j = mm * up - q
+            if 0 <= j < nu:
+                tq[mm, q] = tu[j]
     for i in range(wins.shape[0]):
         row = wins[i]
         # c(k) for every lag at once: the loop over n outside, so that the lags' sums
@@ -851,11 +859,9 @@ def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
             cf[q] = 0.0
         for m in range(max(0, best - 3), min(row.size, best + L + 3)):
             rm = row[m]
-            j0 = (m - best + 1) * up + 2 * up
-            q0 = j0 - nu + 1 if j0 - nu + 1 > 0 else 0  # the q with 0 <= j0 - q < nu
-            q1 = j0 + 1 if j0 + 1 < nf else nf
-            for q in range(q0, q1):
-                cf[q] += rm * tu[j0 - q]
+            mm = m - best + 3
+            for q in range(nf):
+                cf[q] += rm * tq[mm, q]
         fb = 0
         for q in range(nf):
             if cf[q] > cf[fb]:
