@@ -785,13 +785,41 @@ def _align_windows(wins, good, shifts, r, out):
     for n in range(L):
         out[n] = 0.0
     cnt = 0
+    wk = np.empty(4)
     for i in range(wins.shape[0]):
         if not good[i]:
             continue
         cnt += 1
         row = wins[i]
+        m_ = row.size
+        # the shift is the same for every sample of the row: one set of Keys weights
+        # (those of _cubic_at at r + shift + n, to the rounding of the fraction)
+        x0 = r + shifts[i]
+        i0 = int(math.floor(x0))
+        f = x0 - i0
+        for m in range(-1, 3):
+            d = abs(f - m)
+            if d < 1.0:
+                wk[m + 1] = (1.5 * d - 2.5) * d * d + 1.0
+            elif d < 2.0:
+                wk[m + 1] = ((-0.5 * d + 2.5) * d - 4.0) * d + 2.0
+            else:
+                wk[m + 1] = 0.0
+        w0, w1, w2, w3 = wk[0], wk[1], wk[2], wk[3]
+        # samples whose 4 taps lie inside the row, then the edges (0 outside)
+        lo = 1 - i0 if 1 - i0 > 0 else 0
+        hi = m_ - 2 - i0 if m_ - 2 - i0 < L else L
         for n in range(L):
-            out[n] += _cubic_at(row, r + shifts[i] + n)
+            if n >= lo and n < hi:
+                k = i0 + n
+                out[n] += ((w0 * row[k - 1] + w1 * row[k]) + w2 * row[k + 1]) + w3 * row[k + 2]
+            else:
+                acc = 0.0
+                for m in range(-1, 3):
+                    k = i0 + n + m
+                    if 0 <= k < m_:
+                        acc += wk[m + 1] * row[k]
+                out[n] += acc
     if cnt > 0:
         for n in range(L):
             out[n] /= cnt
