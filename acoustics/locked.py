@@ -252,15 +252,19 @@ def _occupied_posterior(s, g, mu0, sd0, iterations: int = 30, pi_max: float = 0.
     mu1 = float(np.median(s / g))
     sd1 = 1.0
     pi = 0.9
+    e0 = np.exp(-0.5 * ((s - mu0) / sd0) ** 2) / sd0  # the noise part is fixed
     for _ in range(iterations):
-        l0 = (1 - pi) * np.exp(-0.5 * ((s - mu0) / sd0) ** 2) / sd0
+        l0 = (1 - pi) * e0
         l1 = pi * np.exp(-0.5 * ((s - g * mu1) / sd1) ** 2) / sd1
         w = l1 / np.maximum(l0 + l1, 1e-300)
         if w.sum() < 1:
             break
+        old = (pi, mu1, sd1)
         pi = float(min(pi_max, max(0.01, w.mean())))
         mu1 = float(np.sum(w * s * g) / np.sum(w * g * g))
         sd1 = float(max(0.5, math.sqrt(np.sum(w * (s - g * mu1) ** 2) / w.sum())))
+        if max(abs(a - b) for a, b in zip(old, (pi, mu1, sd1))) < 1e-12:
+            break  # converged
     l0 = (1 - pi) * np.exp(-0.5 * ((s - mu0) / sd0) ** 2) / sd0
     l1 = pi * np.exp(-0.5 * ((s - g * mu1) / sd1) ** 2) / sd1
     return l1 / np.maximum(l0 + l1, 1e-300)
