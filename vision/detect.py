@@ -520,9 +520,9 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
         tmed = np.median(stack, axis=0)
     hot = _hot_pixels(tmed) if len(frames) >= 3 else np.zeros((0, 2), np.int64)
     rix = _repair_index(hot, shape)
-    # candidates for the axis from at most 12 frames spread over the setup frames (hot pixels
+    # candidates for the axis from at most 8 frames spread over the setup frames (hot pixels
     # repaired; the band's kernels repair their own crop)
-    pick = np.unique(np.linspace(0, len(frames) - 1, min(12, len(frames))).round().astype(int))
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(8, len(frames))).round().astype(int))
     h, w = shape
     yc = (h - 1) / 2
     if motion:
@@ -573,8 +573,8 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
                           ring_px=ring)
     geom = _with_tables(geom)
     # the statistics below (noise, axis refinement, baseline, dot mass) come from at most
-    # 40 frames spread over the setup frames: each pass costs a profile or a detection per frame
-    use = np.unique(np.linspace(0, len(frames) - 1, min(40, len(frames))).round().astype(int))
+    # 30 frames spread over the setup frames: each pass costs a profile or a detection per frame
+    use = np.unique(np.linspace(0, len(frames) - 1, min(30, len(frames))).round().astype(int))
     frames = [frames[i] for i in use]
     # the profile's noise, from the rows away from any run
     tb = geom._tables

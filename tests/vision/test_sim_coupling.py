@@ -42,7 +42,7 @@ def test_demo_json_against_the_sim_truth(demo):
     assert abs(sum(d["density"]) * dz - truth["beads"]) < 1e-6
 
 
-@pytest.mark.xfail(strict=True, reason="known miss: the scale from the bead diameter reads 0.17 % "
+@pytest.mark.xfail(strict=True, reason="known miss: the scale from the bead diameter reads 0.15 % "
                    "high on the demo (the lower edge of 300 frames' distances is statistically "
                    "uncertain by ~0.1-0.2 %, and exposure-mean distances rarely reach d), which moves "
                    "h_cm (~8.6 d) by +1.45 % of d")
