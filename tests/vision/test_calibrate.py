@@ -55,3 +55,15 @@ def test_calibrate_fallback_zero_and_errors():
     with pytest.raises(InputError, match="z = 0"):
         calibrate(bead_diameter_mm=3.0, amplitude_mm=1.0, frequency_hz=20.0, fps=50.0,
                   mm_per_px=0.2, bottom_s_px=[])
+
+
+def test_edge_when_the_gap_density_vanishes_at_contact(rng):
+    """Like a fluidised column filmed with finite exposures: the density of gaps rises from zero
+    at contact (here ~ sqrt(gap)) and then falls; the edge is still 20 px.  The narrow-window fit
+    with the noise held at its known value reads within one noise sigma (the previous wide binned
+    fit read 0.12-0.2 px high on such data)."""
+    n = 2700
+    gap = np.where(rng.random(n) < 0.4, rng.gamma(1.5, 0.4, n), rng.exponential(8.0, n))
+    x = 20.0 + gap + rng.normal(0, 0.07, n)
+    fit = scale_from_distances(x, noise_px=0.07)
+    assert abs(fit.diameter_px - 20.0) < 0.07
