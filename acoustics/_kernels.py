@@ -361,6 +361,128 @@ def _render_clicks(t0, dt, onsets, amps, tcs, mode_f, mode_d, weights, ring_deca
 
 
 # --------------------------------------------------------------------------------------
+# the causal band-pass, four lanes at once
+# --------------------------------------------------------------------------------------
+@jit
+def _unit_zi(sos):
+    """Steady-state state of the cascade for a unit constant input (transposed direct
+    form II, as ``scipy.signal.sosfilt_zi``, to rounding)."""
+    n_sec = sos.shape[0]
+    zu = np.empty((n_sec, 2))
+    g = 1.0
+    for s_ in range(n_sec):
+        b0, b1, b2, a1, a2 = sos[s_, 0], sos[s_, 1], sos[s_, 2], sos[s_, 4], sos[s_, 5]
+        y = (b0 + b1 + b2) / (1.0 + a1 + a2) * g
+        zu[s_, 1] = b2 * g - a2 * y
+        zu[s_, 0] = b1 * g - a1 * y + zu[s_, 1]
+        g = y
+    return zu
+
+
+@jit
+def _settle_samples(sos):
+    """Samples after which a start-up error of the cascade has decayed by e^-80 (its
+    slowest pole); -1 when a pole is not inside the unit circle."""
+    r_max = 0.0
+    for s_ in range(sos.shape[0]):
+        a1, a2 = sos[s_, 4], sos[s_, 5]
+        disc = a1 * a1 - 4.0 * a2
+        if disc < 0.0:
+            r = math.sqrt(a2)
+        else:
+            q = math.sqrt(disc)
+            r = max(abs(0.5 * (-a1 + q)), abs(0.5 * (-a1 - q)))
+        if r > r_max:
+            r_max = r
+    if not r_max < 1.0:
+        return -1
+    if r_max <= 0.0:
+        return 16
+    return int(80.0 / -math.log(r_max)) + 16
+
+
+@jit
+def _biquad2(v, b00, b01, b02, a01, a02, b10, b11, b12, a11, a12, s0, s1, s2, s3):
+    """One sample through two second-order sections (transposed direct form II)."""
+    y = b00 * v + s0
+    s0 = b01 * v - a01 * y + s1
+    s1 = b02 * v - a02 * y
+    u = b10 * y + s2
+    s2 = b11 * y - a11 * u + s3
+    s3 = b12 * y - a12 * u
+    return u, s0, s1, s2, s3
+
+
+@jit
+def _sosfilt_inplace(sos, x, z, out):
+    """Causal second-order-section filter of ``x`` into ``out``, state ``z`` (updated)."""
+    n_sec = sos.shape[0]
+    for i in range(x.size):
+        v = x[i]
+        for s_ in range(n_sec):
+            y = sos[s_, 0] * v + z[s_, 0]
+            z[s_, 0] = sos[s_, 1] * v - sos[s_, 4] * y + z[s_, 1]
+            z[s_, 1] = sos[s_, 2] * v - sos[s_, 5] * y
+            v = y
+        out[i] = v
+
+
+@jit
+def _sosfilt_fast(sos, x, z, out):
+    """:func:`_sosfilt_inplace`, for a two-section cascade in four interleaved lanes.
+
+    The recursion is latency-bound, so the trace is cut in four quarters filtered side
+    by side (independent dependency chains).  Lane 0 starts from ``z``; lanes 1-3
+    start :func:`_settle_samples` before their quarter, in the steady state of the
+    sample there, and have forgotten that start (by e^-80, in practice to the last
+    bit) when their quarter begins.  ``z`` ends as the state after the last sample.
+    Short inputs, other cascades: the plain loop.
+    """
+    n = x.size
+    margin = _settle_samples(sos) if sos.shape[0] == 2 else -1
+    if margin < 0 or n < 16 * margin or n < 4096:
+        _sosfilt_inplace(sos, x, z, out)
+        return
+    zu = _unit_zi(sos)
+    seg = (n + 3) // 4
+    b00, b01, b02, a01, a02 = sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]
+    b10, b11, b12, a11, a12 = sos[1, 0], sos[1, 1], sos[1, 2], sos[1, 4], sos[1, 5]
+    p1, p2, p3 = seg - margin, 2 * seg - margin, 3 * seg - margin
+    A0, A1, A2, A3 = z[0, 0], z[0, 1], z[1, 0], z[1, 1]
+    x1, x2, x3 = x[p1], x[p2], x[p3]
+    B0, B1, B2, B3 = zu[0, 0] * x1, zu[0, 1] * x1, zu[1, 0] * x1, zu[1, 1] * x1
+    C0, C1, C2, C3 = zu[0, 0] * x2, zu[0, 1] * x2, zu[1, 0] * x2, zu[1, 1] * x2
+    D0, D1, D2, D3 = zu[0, 0] * x3, zu[0, 1] * x3, zu[1, 0] * x3, zu[1, 1] * x3
+    last = n - 1 - p3
+    for i in range(margin):  # lanes 1-3 settle while lane 0 runs
+        u, A0, A1, A2, A3 = _biquad2(x[i], b00, b01, b02, a01, a02, b10, b11, b12, a11, a12,
+                                     A0, A1, A2, A3)
+        out[i] = u
+        u, B0, B1, B2, B3 = _biquad2(x[p1 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+                                     a12, B0, B1, B2, B3)
+        u, C0, C1, C2, C3 = _biquad2(x[p2 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+                                     a12, C0, C1, C2, C3)
+        u, D0, D1, D2, D3 = _biquad2(x[p3 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+                                     a12, D0, D1, D2, D3)
+    for i in range(margin, margin + seg):
+        if i < seg:
+            u, A0, A1, A2, A3 = _biquad2(x[i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+                                         a12, A0, A1, A2, A3)
+            out[i] = u
+        u, B0, B1, B2, B3 = _biquad2(x[p1 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+                                     a12, B0, B1, B2, B3)
+        out[p1 + i] = u
+        u, C0, C1, C2, C3 = _biquad2(x[p2 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+                                     a12, C0, C1, C2, C3)
+        out[p2 + i] = u
+        if i <= last:
+            u, D0, D1, D2, D3 = _biquad2(x[p3 + i], b00, b01, b02, a01, a02, b10, b11, b12,
+                                         a11, a12, D0, D1, D2, D3)
+            out[p3 + i] = u
+    z[0, 0], z[0, 1], z[1, 0], z[1, 1] = D0, D1, D2, D3
+
+
+# --------------------------------------------------------------------------------------
 # the streamed detector: causal band-pass, jump statistic, per-candidate characterisation
 # --------------------------------------------------------------------------------------
 @jit
@@ -371,21 +493,8 @@ def _sosfilt(sos, x, zi, out):
     ``scipy.signal.sosfilt`` (transposed direct form II).  Main body of the
     conditioning in ``detect_onsets``.
     """
-    n_sec = sos.shape[0]
     z = zi.copy()
-    for i in range(x.size):
-        v = x[i]
-        for s in range(n_sec):
-            b0 = sos[s, 0]
-            b1 = sos[s, 1]
-            b2 = sos[s, 2]
-            a1 = sos[s, 4]
-            a2 = sos[s, 5]
-            y = b0 * v + z[s, 0]
-            z[s, 0] = b1 * v - a1 * y + z[s, 1]
-            z[s, 1] = b2 * v - a2 * y
-            v = y
-        out[i] = v
+    _sosfilt_fast(sos, x, z, out)
 
 
 def _sosfilt_py(sos, x, zi, out):
@@ -1057,8 +1166,9 @@ def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y,
     ``detect_onsets_block`` (one sweep of memory instead of four).
     """
     n = x.size
-    n_sec = sos.shape[0]
     z = zi.copy()
+    # the band-pass first (four lanes: the recursion is latency-bound), then one sweep
+    _sosfilt_fast(sos, x, z, out_y)
     sf = 0.0  # sum y[j:j+w]**2 for the j being finalised
     sb = 0.0  # sum y[j-w:j]**2
     # streaming run pickers, one per threshold: (in_run, best, start, last_end, count)
@@ -1067,13 +1177,7 @@ def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y,
     thr_lo = min(thr, thr_weak)
     for i in range(n + w - 1):
         if i < n:
-            v = x[i]
-            for s_ in range(n_sec):
-                y = sos[s_, 0] * v + z[s_, 0]
-                z[s_, 0] = sos[s_, 1] * v - sos[s_, 4] * y + z[s_, 1]
-                z[s_, 1] = sos[s_, 2] * v - sos[s_, 5] * y
-                v = y
-            out_y[i] = v
+            v = out_y[i]
             sf += v * v
         j = i - w + 1
         if j < 0:

@@ -51,6 +51,8 @@ import numpy as np
 
 from common.jit import jit
 
+from acoustics._kernels import _sosfilt_fast
+
 
 # --------------------------------------------------------------------------------------
 # kernel: band-pass and fold the power by drive phase, streamed
@@ -63,15 +65,11 @@ def _fold_power(sos, x, z, c0, dc, acc, cnt):
     ``nb = acc.size``; ``acc[b] += y**2``, ``cnt[b] += 1``.  Main body of the fold
     in :func:`fold_trace`.
     """
-    n_sec = sos.shape[0]
     nb = acc.size
+    y = np.empty(x.size)
+    _sosfilt_fast(sos, x, z, y)  # (four lanes; z ends as the state after the chunk)
     for i in range(x.size):
-        v = x[i]
-        for s_ in range(n_sec):
-            y = sos[s_, 0] * v + z[s_, 0]
-            z[s_, 0] = sos[s_, 1] * v - sos[s_, 4] * y + z[s_, 1]
-            z[s_, 1] = sos[s_, 2] * v - sos[s_, 5] * y
-            v = y
+        v = y[i]
         c = c0 + i * dc
         b = int((c - math.floor(c)) * nb)
         if b >= nb:

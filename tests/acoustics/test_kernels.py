@@ -200,3 +200,26 @@ def test_conditioned_windows_across_chunks(rng):
     np.testing.assert_array_equal(ok1, ok2)
     np.testing.assert_allclose(w1, w2, rtol=1e-12, atol=1e-15)
     assert not w1[~ok1].any()
+
+
+@pytest.mark.parametrize("band", [(1000.0, 19_531.0), (300.0, 5000.0)])
+def test_four_lane_bandpass_equals_scipy_across_chunks(rng, band):
+    """The four-lane filter (long inputs) = scipy's sosfilt to rounding, and its final
+    state carries over to the next chunk as scipy's does."""
+    from scipy.signal import butter, sosfilt, sosfilt_zi
+    sos = np.ascontiguousarray(butter(2, list(band), btype="bandpass", fs=50_000.0, output="sos"))
+    n = 80_000
+    x = rng.standard_normal(n) + 0.4 + np.sin(2 * np.pi * 25.0 * np.arange(n) / 50_000.0)
+    assert n >= 16 * K._settle_samples(sos)  # the lanes are used
+    zi = sosfilt_zi(sos) * x[0]
+    ref, zf = sosfilt(sos, x[:60_000], zi=zi)
+    ref2, _ = sosfilt(sos, x[60_000:], zi=zf)
+    z = zi.copy()
+    a, b = np.empty(60_000), np.empty(20_000)
+    K._sosfilt_fast(sos, np.ascontiguousarray(x[:60_000]), z, a)
+    np.testing.assert_allclose(z, zf, rtol=1e-12, atol=1e-12)
+    K._sosfilt_fast(sos, np.ascontiguousarray(x[60_000:]), z, b)
+    scale = np.max(np.abs(ref))
+    assert np.max(np.abs(a - ref)) < 1e-12 * scale
+    assert np.max(np.abs(b - ref2)) < 1e-12 * scale
+    np.testing.assert_allclose(K._unit_zi(sos), sosfilt_zi(sos), rtol=1e-12, atol=1e-14)
