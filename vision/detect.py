@@ -246,7 +246,6 @@ def _fit_axis(pts: np.ndarray, shape, max_tilt_deg: float) -> tuple[float, float
 
 def _perp_sigma(frames, pts_frames, a, b, yc) -> float:
     """PSF sigma from the stacked profile of the candidates across the axis (at most ~400)."""
-    from scipy.optimize import curve_fit
     offs, vals = [], []
     n_used = 0
     for f, pts in zip(frames, pts_frames):
@@ -273,15 +272,56 @@ def _perp_sigma(frames, pts_frames, a, b, yc) -> float:
     if o.size < 5 * 13:
         return 1.5
 
-    def model(xx, amp, mu, sg, c):
-        return c + amp * np.exp(-0.5 * (xx - mu) ** 2 / sg ** 2)
-
-    try:
-        p, _ = curve_fit(model, o, v, p0=[v.max(), 0.0, 1.5, 0.0], maxfev=2000)
-    except RuntimeError:
+    p = _fit_gauss_1d(o, v, [float(v.max()), 0.0, 1.5, 0.0])
+    if p is None:
         return 1.5
     s = abs(float(p[2]))
     return s if 0.4 < s < 10 else 1.5
+
+
+def _fit_gauss_1d(x, y, p0, n_iter: int = 100):
+    """Least squares of ``c + amp exp(-(x - mu)^2 / (2 sg^2))`` by damped Gauss--Newton
+    (Levenberg--Marquardt): ``[amp, mu, sg, c]``, or None if it does not converge.
+
+    The setup's PSF width without importing scipy.optimize (which costs a fresh process ~0.1 s).
+    """
+    p = np.asarray(p0, float).copy()
+
+    def res_jac(p):
+        amp, mu, sg, c = p
+        d = x - mu
+        g = np.exp(-0.5 * d * d / (sg * sg))
+        r = c + amp * g - y
+        J = np.stack([g, amp * g * d / sg ** 2, amp * g * d * d / sg ** 3, np.ones_like(x)], axis=1)
+        return r, J
+
+    r, J = res_jac(p)
+    cost = float(r @ r)
+    lam = 1e-3
+    for _ in range(n_iter):
+        A = J.T @ J
+        gvec = J.T @ r
+        try:
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -gvec)
+        except np.linalg.LinAlgError:
+            return None
+        trial = p + step
+        if trial[2] == 0:
+            lam *= 10
+            continue
+        rt, Jt = res_jac(trial)
+        ct = float(rt @ rt)
+        if ct < cost:
+            done = cost - ct <= 1e-10 * max(cost, 1e-300) and np.all(np.abs(step) <= 1e-8 + 1e-6 * np.abs(p))
+            p, r, J, cost = trial, rt, Jt, ct
+            lam = max(lam / 10, 1e-12)
+            if done:
+                return p
+        else:
+            lam *= 10
+            if lam > 1e12:
+                return p
+    return p
 
 
 def _axis_from_motion(frames, max_tilt_deg: float, smooth_px: float = 1.3):
@@ -296,7 +336,6 @@ def _axis_from_motion(frames, max_tilt_deg: float, smooth_px: float = 1.3):
     across comes from the width of the excess across the axis (variance goes as the
     square of the PSF: sigma = sqrt(2) x its width).
     """
-    from scipy.optimize import curve_fit
     R = np.stack(frames).astype(np.float32)
     if R.shape[0] < 8:
         return None
@@ -346,14 +385,8 @@ def _axis_from_motion(frames, max_tilt_deg: float, smooth_px: float = 1.3):
         np.bincount(ub, minlength=49), 1)
     off = (np.arange(49) - 24) / 4.0
 
-    def g(x, amp, mu, sg, c0):
-        return c0 + amp * np.exp(-0.5 * (x - mu) ** 2 / sg ** 2)
-
-    try:
-        p, _ = curve_fit(g, off, prof_u, p0=[prof_u.max(), 0.0, 1.0, 0.0], maxfev=2000)
-        mu, sv = float(p[1]), abs(float(p[2]))
-    except RuntimeError:
-        mu, sv = 0.0, 1.5 / math.sqrt(2)
+    p = _fit_gauss_1d(off, prof_u, [float(prof_u.max()), 0.0, 1.0, 0.0])
+    mu, sv = (float(p[1]), abs(float(p[2]))) if p is not None else (0.0, 1.5 / math.sqrt(2))
     sigma = math.sqrt(2.0) * sv
     if not 0.4 < sigma < 10 or abs(mu) > 2:
         sigma, mu = 1.5, 0.0
