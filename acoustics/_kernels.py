@@ -1229,7 +1229,11 @@ def _condition_windows(block, offs, lead, sos, out):
     n_sec = sos.shape[0]
     L = out.shape[1]
     z = np.zeros((n_sec, 2))
-    for i in range(offs.size):
+    i_first = 0
+    if n_sec == 2:
+        # four windows side by side (independent recursions: the filter is latency-bound)
+        i_first = _condition_windows4(block, offs, lead, sos, out)
+    for i in range(i_first, offs.size):
         a = offs[i] - lead
         m = 0.0
         for j in range(lead):
@@ -1249,6 +1253,51 @@ def _condition_windows(block, offs, lead, sos, out):
                 v = y
             if j >= lead:
                 out[i, j - lead] = v
+
+
+@jit
+def _window_mean(block, a, lead):
+    m = 0.0
+    for j in range(lead):
+        p = a + j
+        m += block[p if p > 0 else 0]
+    return m / lead if lead > 0 else 0.0
+
+
+@jit
+def _condition_windows4(block, offs, lead, sos, out):
+    """The windows of :func:`_condition_windows` in groups of four, filtered side by
+    side (two-section cascade); returns the index of the first window left over."""
+    L = out.shape[1]
+    b00, b01, b02, a01, a02 = sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]
+    b10, b11, b12, a11, a12 = sos[1, 0], sos[1, 1], sos[1, 2], sos[1, 4], sos[1, 5]
+    n4 = (offs.size // 4) * 4
+    for g in range(0, n4, 4):
+        pa, pb, pc, pd = offs[g] - lead, offs[g + 1] - lead, offs[g + 2] - lead, offs[g + 3] - lead
+        ma = _window_mean(block, pa, lead)
+        mb = _window_mean(block, pb, lead)
+        mc = _window_mean(block, pc, lead)
+        md = _window_mean(block, pd, lead)
+        A0 = A1 = A2 = A3 = 0.0
+        B0 = B1 = B2 = B3 = 0.0
+        C0 = C1 = C2 = C3 = 0.0
+        D0 = D1 = D2 = D3 = 0.0
+        for j in range(lead + L):
+            qa, qb, qc, qd = pa + j, pb + j, pc + j, pd + j
+            ua, A0, A1, A2, A3 = _biquad2(block[qa if qa > 0 else 0] - ma, b00, b01, b02, a01,
+                                          a02, b10, b11, b12, a11, a12, A0, A1, A2, A3)
+            ub, B0, B1, B2, B3 = _biquad2(block[qb if qb > 0 else 0] - mb, b00, b01, b02, a01,
+                                          a02, b10, b11, b12, a11, a12, B0, B1, B2, B3)
+            uc, C0, C1, C2, C3 = _biquad2(block[qc if qc > 0 else 0] - mc, b00, b01, b02, a01,
+                                          a02, b10, b11, b12, a11, a12, C0, C1, C2, C3)
+            ud, D0, D1, D2, D3 = _biquad2(block[qd if qd > 0 else 0] - md, b00, b01, b02, a01,
+                                          a02, b10, b11, b12, a11, a12, D0, D1, D2, D3)
+            if j >= lead:
+                out[g, j - lead] = ua
+                out[g + 1, j - lead] = ub
+                out[g + 2, j - lead] = uc
+                out[g + 3, j - lead] = ud
+    return n4
 
 
 def _condition_windows_py(block, offs, lead, sos, out):
