@@ -1167,41 +1167,95 @@ def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y,
     """
     n = x.size
     z = zi.copy()
-    # the band-pass first (four lanes: the recursion is latency-bound), then one sweep
+    # the band-pass (four lanes: the recursion is latency-bound), the statistic (four
+    # lanes: its running sums are latency-bound too), then the pickers in one sweep
     _sosfilt_fast(sos, x, z, out_y)
-    sf = 0.0  # sum y[j:j+w]**2 for the j being finalised
-    sb = 0.0  # sum y[j-w:j]**2
+    _jump_lanes(out_y, w, ratio, noise_var, out_s)
     # streaming run pickers, one per threshold: (in_run, best, start, last_end, count)
     st_a = np.array([0, 0, 0, -min_gap - 1, 0], dtype=np.int64)
     st_b = st_a.copy()
     thr_lo = min(thr, thr_weak)
-    for i in range(n + w - 1):
-        if i < n:
-            v = out_y[i]
-            sf += v * v
-        j = i - w + 1
-        if j < 0:
-            continue
-        # out_s[j]
-        pf = sf / w if j + w <= n else noise_var
-        pb = sb / w if j - w >= 0 else noise_var
-        val = pf - ratio * pb
-        out_s[j] = val
-        # slide: y[j] leaves the forward window and enters the backward one
-        yj = out_y[j]
-        sf -= yj * yj
-        sb += yj * yj
-        if j - w >= 0:
-            sb -= out_y[j - w] * out_y[j - w]
-        # pickers (below both thresholds, outside a run, a step does nothing -- and the
-        # call, with its array arguments, costs more than the rest of the sample's work)
+    j = 0
+    while j < n:
+        if st_a[0] == 0 and st_b[0] == 0:
+            # outside both runs a step does nothing below both thresholds (and the call,
+            # with its array arguments, costs more than the scan): skip to the next
+            # sample above them (or the last)
+            while j < n - 1 and out_s[j] <= thr_lo:
+                j += 1
+        val = out_s[j]
         last = j == n - 1
-        if val > thr_lo or st_b[0] != 0 or st_a[0] != 0 or last:
-            _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st_a)
-            _picker_step(val, j, last, thr_weak, min_gap, out_s, out_weak, st_b)
-        if j == n - 1:
-            break
+        _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st_a)
+        _picker_step(val, j, last, thr_weak, min_gap, out_s, out_weak, st_b)
+        j += 1
     return st_a[4], st_b[4]
+
+
+@jit
+def _jump_init(y, lo, w):
+    """Running sums of the jump statistic at sample ``lo``: ``sum y[lo:lo+w]**2`` and
+    ``sum y[lo-w:lo]**2`` (clipped to the array)."""
+    n = y.size
+    sf = 0.0
+    for i in range(lo, min(n, lo + w)):
+        sf += y[i] * y[i]
+    sb = 0.0
+    for i in range(max(0, lo - w), lo):
+        sb += y[i] * y[i]
+    return sf, sb
+
+
+@jit
+def _jump_step(j, n, w, inv_w, ratio, noise_var, yj, y_in, y_out, sf, sb):
+    """``P_f - ratio P_b`` at sample j (``noise_var`` where a window leaves the array)
+    and the running sums slid to j + 1 (as :func:`_jump_difference`, the means as
+    products with ``inv_w = 1 / w``: divisions would bound the loop); ``yj = y[j]``,
+    ``y_in = y[j + w]``, ``y_out = y[j - w]`` (any value where outside).  Scalars only:
+    an array argument would be reference-counted at every call."""
+    pf = sf * inv_w if j + w <= n else noise_var
+    pb = sb * inv_w if j - w >= 0 else noise_var
+    val = pf - ratio * pb
+    sf -= yj * yj
+    if j + w < n:
+        sf += y_in * y_in
+    sb += yj * yj
+    if j - w >= 0:
+        sb -= y_out * y_out
+    return val, sf, sb
+
+
+@jit
+def _jump_lanes(y, w, ratio, noise_var, out):
+    """:func:`_jump_difference` in four interleaved lanes (quarters of ``y``, each with
+    its running sums started afresh: equal to the serial sums to rounding)."""
+    n = y.size
+    inv_w = 1.0 / w
+    if n < 64 * w or n < 4096:
+        sf, sb = _jump_init(y, 0, w)
+        for j in range(n):
+            yi = y[j + w] if j + w < n else 0.0
+            yo = y[j - w] if j - w >= 0 else 0.0
+            out[j], sf, sb = _jump_step(j, n, w, inv_w, ratio, noise_var, y[j], yi, yo, sf, sb)
+        return
+    seg = (n + 3) // 4
+    l1, l2, l3 = seg, 2 * seg, 3 * seg
+    f0, b0 = _jump_init(y, 0, w)
+    f1, b1 = _jump_init(y, l1, w)
+    f2, b2 = _jump_init(y, l2, w)
+    f3, b3 = _jump_init(y, l3, w)
+    last = n - l3
+    for t in range(seg):
+        # lanes 1-3 start >= 64 w into the array and end >= w before its end (but the last)
+        yo = y[t - w] if t >= w else 0.0
+        out[t], f0, b0 = _jump_step(t, n, w, inv_w, ratio, noise_var, y[t], y[t + w], yo, f0, b0)
+        j = l1 + t
+        out[j], f1, b1 = _jump_step(j, n, w, inv_w, ratio, noise_var, y[j], y[j + w], y[j - w], f1, b1)
+        j = l2 + t
+        out[j], f2, b2 = _jump_step(j, n, w, inv_w, ratio, noise_var, y[j], y[j + w], y[j - w], f2, b2)
+        if t < last:
+            j = l3 + t
+            yi = y[j + w] if j + w < n else 0.0
+            out[j], f3, b3 = _jump_step(j, n, w, inv_w, ratio, noise_var, y[j], yi, y[j - w], f3, b3)
 
 
 def _detect_pass_py(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y, out_s,

@@ -223,3 +223,25 @@ def test_four_lane_bandpass_equals_scipy_across_chunks(rng, band):
     assert np.max(np.abs(a - ref)) < 1e-12 * scale
     assert np.max(np.abs(b - ref2)) < 1e-12 * scale
     np.testing.assert_allclose(K._unit_zi(sos), sosfilt_zi(sos), rtol=1e-12, atol=1e-14)
+
+
+def test_detect_pass_long_input_equals_its_parts(rng):
+    """Long inputs take the four-lane filter and statistic: still the references' output
+    (to rounding), the same candidates."""
+    from scipy.signal import butter, sosfilt_zi
+    sos = np.ascontiguousarray(butter(2, [1000, 19_000], btype="bandpass", fs=50_000, output="sos"))
+    n = 40_000
+    x = 0.1 * rng.standard_normal(n) + 0.3
+    for c in rng.integers(100, n - 500, 40):  # clicks, some near the lane boundaries
+        x[c:c + 300] += np.exp(-np.arange(300) / 60.0) * np.sin(0.9 * np.arange(300))
+    x[9_990:10_300] += np.exp(-np.arange(310) / 60.0) * np.sin(0.9 * np.arange(310))
+    zi = sosfilt_zi(sos) * x[0]
+    outs = []
+    for f in (K._detect_pass, K._detect_pass_py):
+        y, s = np.empty(n), np.empty(n)
+        c, wk = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        k = f(sos, x, zi, 25, 1.5, 0.01, 0.05, 0.02, 5, y, s, c, wk)
+        outs.append((y, s, c[:k[0]], wk[:k[1]]))
+    assert outs[0][2].size >= 30
+    for a, b in zip(*outs):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
