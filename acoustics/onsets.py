@@ -385,6 +385,22 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     return table, noise_rms, weak
 
 
+_POOLS: dict = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(workers: int):
+    """A process-wide pool of ``workers`` threads (started once: starting threads on
+    every call costs a noticeable part of a short trace's analysis on a loaded
+    machine).  The pool only runs :func:`detect_onsets_block`, which holds no state."""
+    with _POOLS_LOCK:
+        ex = _POOLS.get(workers)
+        if ex is None:
+            from concurrent.futures import ThreadPoolExecutor
+            ex = _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="beadcol-onsets")
+        return ex
+
+
 _SCRATCH = threading.local()
 
 
@@ -513,8 +529,9 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         Sub-sample onset of each click: the hinge fit on the raw samples (default),
         or the parabola through the AIC minimum (about 3x cheaper, a few us worse).
     workers : int
-        Threads analysing blocks at once (a trace shorter than a chunk is split in
-        that many blocks when it holds at least 2**17 samples per block).
+        Threads analysing blocks at once: the calling one and ``workers - 1`` of a
+        process-wide pool (a trace shorter than a chunk is split in that many blocks
+        when it holds at least 2**17 samples per block).
     progress : bool
         Show a tqdm progress bar (seconds of audio).
 
@@ -597,21 +614,23 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
             for st in starts:
                 yield work(st)
             return
-        from concurrent.futures import ThreadPoolExecutor
-        with ThreadPoolExecutor(workers) as ex:
-            for i in range(0, len(starts), workers):
-                # read in this thread (the block cache is not shared between threads); a
-                # block is a view of the cache's array, which a later read replaces but
-                # never overwrites, so the view stays valid without a copy
-                group = [(st, max(0, st - margin), get(max(0, st - margin),
-                                                       min(n, st + step + margin)))
-                         for st in starts[i:i + workers]]
-                futs = [ex.submit(detect_onsets_block, x_, fs, params=p,
-                                  own=(st - a, min(n, st + step) - a), full_scale=full_scale,
-                                  bits=bits, engine=engine, band_hz=band, stat_scale=scale,
-                                  subsample=subsample) for st, a, x_ in group]
-                for (st, a, _), f in zip(group, futs):
-                    yield st, a, f.result()
+        ex = _pool(workers - 1)
+        for i in range(0, len(starts), workers):
+            # read in this thread (the block cache is not shared between threads); a
+            # block is a view of the cache's array, which a later read replaces but
+            # never overwrites, so the view stays valid without a copy
+            group = [(st, max(0, st - margin), get(max(0, st - margin),
+                                                   min(n, st + step + margin)))
+                     for st in starts[i:i + workers]]
+            kw = dict(params=p, full_scale=full_scale, bits=bits, engine=engine, band_hz=band,
+                      stat_scale=scale, subsample=subsample)
+            # the first block of the group in this thread, the others in the pool
+            futs = [ex.submit(detect_onsets_block, x_, fs, own=(st - a, min(n, st + step) - a),
+                              **kw) for st, a, x_ in group[1:]]
+            st, a, x_ = group[0]
+            yield st, a, detect_onsets_block(x_, fs, own=(st - a, min(n, st + step) - a), **kw)
+            for (st, a, _), f in zip(group[1:], futs):
+                yield st, a, f.result()
 
     try:
         for start, a, (tab, nr, wk) in blocks():
