@@ -943,6 +943,26 @@ def _align_windows_py(wins, good, shifts, r, out):
 
 
 @jit
+def _lag_sums(row, tmpl, nk, cs):
+    """``cs[k] = sum_n tmpl[n] row[n + k]`` for k < nk, each sum in the order of n: many
+    lags side by side (the loop over n outside, vectorised over k), a few one by one."""
+    L = tmpl.size
+    if nk >= 8:
+        for k in range(nk):
+            cs[k] = 0.0
+        for n in range(L):
+            tn = tmpl[n]
+            for k in range(nk):
+                cs[k] += tn * row[n + k]
+        return
+    for k in range(nk):
+        c0 = 0.0
+        for n in range(L):
+            c0 += tmpl[n] * row[n + k]
+        cs[k] = c0
+
+
+@jit
 def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
     """Lag of each window against the template, to 1/``up`` sample and a parabola.
 
@@ -979,12 +999,7 @@ def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
         row = wins[i]
         # c(k) for every lag at once: the loop over n outside, so that the lags' sums
         # (each still added in the order of n: the same rounding) run side by side
-        for k in range(nk):
-            cs[k] = 0.0
-        for n in range(L):
-            tn = tmpl[n]
-            for k in range(nk):
-                cs[k] += tn * row[n + k]
+        _lag_sums(row, tmpl, nk, cs)
         best = 0
         bestv = -1e300
         for k in range(nk):
