@@ -58,27 +58,46 @@ from acoustics._kernels import _sosfilt_fast
 # kernel: band-pass and fold the power by drive phase, streamed
 # --------------------------------------------------------------------------------------
 @jit
-def _fold_power(sos, x, z, c0, dc, acc, cnt):
+def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
     """Band-pass ``x`` (state ``z``, updated in place) and fold ``y**2`` by cycle phase.
 
     Sample i is at drive cycle ``c0 + i dc``; its bin is ``floor(frac(c) nb)`` with
-    ``nb = acc.size``; ``acc[b] += y**2``, ``cnt[b] += 1``.  Main body of the fold
-    in :func:`fold_trace`.
+    ``nb = acc.size``; ``acc[b] += y**2``, ``cnt[b] += 1``; ``y`` (``x.size``) is work
+    space.  Main body of the fold in :func:`fold_trace`.
     """
     nb = acc.size
-    y = np.empty(x.size)
     _sosfilt_fast(sos, x, z, y)  # (four lanes; z ends as the state after the chunk)
+    # the bin changes every few samples: it is recomputed (floor, int) only once the
+    # cycle count passes the current bin's upper edge
+    # (the bin's sums stay in registers meanwhile: the same additions, in the same order)
+    nxt = -1e300
+    b = -1
+    a_ = 0.0
+    n_ = 0.0
     for i in range(x.size):
         v = y[i]
         c = c0 + i * dc
-        b = int((c - math.floor(c)) * nb)
-        if b >= nb:
-            b = nb - 1
-        acc[b] += v * v
-        cnt[b] += 1.0
+        if c >= nxt:
+            fl = math.floor(c)
+            nb_ = int((c - fl) * nb)
+            if nb_ >= nb:
+                nb_ = nb - 1
+            nxt = fl + (nb_ + 1) / nb
+            if nb_ != b:
+                if b >= 0:
+                    acc[b] = a_
+                    cnt[b] = n_
+                b = nb_
+                a_ = acc[b]
+                n_ = cnt[b]
+        a_ += v * v
+        n_ += 1.0
+    if b >= 0:
+        acc[b] = a_
+        cnt[b] = n_
 
 
-def _fold_power_py(sos, x, z, c0, dc, acc, cnt):
+def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None):
     """Pure-Python reference of :func:`_fold_power`."""
     from scipy.signal import sosfilt
     y, zf = sosfilt(sos, x, zi=z)
@@ -97,7 +116,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     The filter runs continuously over the chunks (started in the steady state of
     the first sample), so memory is one chunk.  Returns the fold, shape (nb,).
     """
-    from acoustics.onsets import _band_sos, _zi
+    from acoustics.onsets import _band_sos, _scratch, _zi
     fs = sample_rate_hz
     nb = max(8, int(round(1.0 / (cycles_per_s * bin_s))))
     sos = _band_sos(fs, *band_hz)
@@ -109,7 +128,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
         x = np.ascontiguousarray(get(a, min(n_samples, a + chunk_samples)), dtype=np.float64)
         if z is None:
             z = np.ascontiguousarray(_zi(sos) * x[0])
-        kern(sos, x, z, cycles_at_0 + a * dc, dc, acc, cnt)
+        kern(sos, x, z, cycles_at_0 + a * dc, dc, acc, cnt, _scratch("fold", x.size))
     return acc / np.maximum(cnt, 1.0)
 
 

@@ -48,7 +48,7 @@ def test_fold_kernel_matches_reference_across_chunks(rng):
         dc = 25.0 / 50_000.0
         for a in (0, 1234, 4000):  # chunks of different sizes: the state carries over
             b = {0: 1234, 1234: 4000, 4000: 5000}[a]
-            kern(sos, np.ascontiguousarray(x[a:b]), z, 0.3 + a * dc, dc, acc, cnt)
+            kern(sos, np.ascontiguousarray(x[a:b]), z, 0.3 + a * dc, dc, acc, cnt, np.empty(b - a))
         out.append((acc, cnt))
     np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-9)
     np.testing.assert_array_equal(out[0][1], out[1][1])
