@@ -196,14 +196,15 @@ def test_stress_random_parameters_invariants():
         done += r.events
 
 
-@pytest.mark.stress_full
+@pytest.mark.stress
 def test_inelastic_collapse_does_not_stall():
     """eps = 0.01, N = 100, Gamma = 1.5 advances 1000 periods.
 
-    It does, but slowly (221 s on the 2-core machine: LRV cascades over ~100-bead clusters
-    scan all contacts per binary collision), so it is outside the CI slice:
-    run with ``pytest -m stress_full``.
+    Every landing of the block is an inelastic collapse: its LRV cascade reaches the cap
+    (10^4 binary collisions) and the block merges.  ~1.5 s here (was 221 s before the
+    cap and the candidate list), so it runs in CI.
     """
     p = SimParams.from_gamma(1.5, frequency_hz=20.0, beads=100, eps=0.01)
     r = simulate(p, periods=1000, seed=1, check_invariants=True, max_events=5_000_000)
     assert not r.truncated and r.sim_time_s == pytest.approx(1000 / 20.0)
+    assert r.counts["takeoffs"] > 900  # the block leaves the plate once a period
