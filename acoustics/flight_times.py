@@ -1008,20 +1008,25 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
              res["period"], res["n_windows"], int(new.sum()), n_rep)
     weak = res["score"] < 2 * res["thr_full"]
     pinned = lt[weak & (same != -2)]
-    if n_rep:
-        clicks = clicks.copy()
-        col = clicks.columns.get_loc("t_s")
-        clicks.iloc[first[same[same >= 0]], col] = lt[same >= 0]
-    if new.any():
-        amp = res["amplitude"][new]
-        add = pd.DataFrame({"t_s": lt[new], "index": np.round(lt[new] * fs).astype(np.int64),
-                            "amplitude": amp,
-                            "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
-                            "score": res["score"][new], "centroid_hz": np.full(amp.size, np.nan),
-                            "clipped": np.zeros(amp.size, bool), "kind": "plate"})
-        clicks = pd.concat([clicks, add], ignore_index=True)
     if n_rep or new.any():
-        clicks = clicks.sort_values("t_s", kind="stable").reset_index(drop=True)
+        # (as columns: one table built at the end, stably sorted by time)
+        cols = {c: clicks[c].to_numpy() for c in clicks.columns}
+        if n_rep:
+            cols["t_s"] = cols["t_s"].copy()
+            cols["t_s"][first[same[same >= 0]]] = lt[same >= 0]
+        if new.any():
+            amp = res["amplitude"][new]
+            add = {"t_s": lt[new], "index": np.round(lt[new] * fs).astype(np.int64),
+                   "amplitude": amp,
+                   "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
+                   "score": res["score"][new], "centroid_hz": np.full(amp.size, np.nan),
+                   "clipped": np.zeros(amp.size, bool),
+                   "kind": np.full(amp.size, "plate", dtype=object)}
+            cols = {c: np.concatenate([np.asarray(v, dtype=object) if c == "kind" else v,
+                                       add[c]]) for c, v in cols.items()}
+        o = np.argsort(cols["t_s"], kind="stable")
+        clicks = pd.DataFrame({c: v[o] for c, v in cols.items()})
+        clicks["kind"] = clicks["kind"].astype(str)
     return clicks, True, pinned
 
 

@@ -291,7 +291,7 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
                         bits: int | None = None, engine: str = "auto",
                         band_hz: tuple[float, float | None] | None = None,
                         stat_scale: tuple[float, float, float] | None = None,
-                        subsample: str = "hinge"):
+                        subsample: str = "hinge", _columns: bool = False):
     """Onsets in one block of samples (the worker of :func:`detect_onsets`).
 
     Parameters
@@ -333,7 +333,9 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     fs = sample_rate_hz
     w = max(2, int(round(p.window_s * fs)))
     if n < 4 * w:
-        return _empty_table(), float("nan"), np.zeros(0, np.int64)
+        t = _empty_table()
+        return ({c: t[c].to_numpy() for c in t.columns} if _columns else t), float("nan"), \
+            np.zeros(0, np.int64)
     if band_hz is None:
         band_hz = detection_band(x, fs, highpass_hz=p.highpass_hz)
     sos = _band_sos(fs, *band_hz)
@@ -378,11 +380,11 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     noise_rms = float(np.sqrt(np.median(nv))) if nv.size >= 3 else float(np.sqrt(noise_var))
     r = res[ok]
     amp = r[:, 2]
-    table = pd.DataFrame({"t_s": r[:, 0] / fs, "index": r[:, 1].astype(np.int64), "amplitude": amp,
-                          "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / noise_rms),
-                          "score": (s[cand[ok]] - med) / mad, "centroid_hz": r[:, 4] * fs,
-                          "clipped": r[:, 3] > 0})
-    return table, noise_rms, weak
+    cols = {"t_s": r[:, 0] / fs, "index": r[:, 1].astype(np.int64), "amplitude": amp,
+            "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / noise_rms),
+            "score": (s[cand[ok]] - med) / mad, "centroid_hz": r[:, 4] * fs,
+            "clipped": r[:, 3] > 0}
+    return (cols if _columns else pd.DataFrame(cols)), noise_rms, weak
 
 
 _POOLS: dict = {}
@@ -607,7 +609,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
                                              own=(start - a, min(n, start + step) - a),
                                              full_scale=full_scale, bits=bits, engine=engine,
                                              band_hz=band, stat_scale=scale,
-                                             subsample=subsample)
+                                             subsample=subsample, _columns=True)
 
     def blocks():
         if workers <= 1 or len(starts) == 1:
@@ -623,7 +625,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
                                                    min(n, st + step + margin)))
                      for st in starts[i:i + workers]]
             kw = dict(params=p, full_scale=full_scale, bits=bits, engine=engine, band_hz=band,
-                      stat_scale=scale, subsample=subsample)
+                      stat_scale=scale, subsample=subsample, _columns=True)
             # the first block of the group in this thread, the others in the pool
             futs = [ex.submit(detect_onsets_block, x_, fs, own=(st - a, min(n, st + step) - a),
                               **kw) for st, a, x_ in group[1:]]
@@ -635,9 +637,9 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     try:
         for start, a, (tab, nr, wk) in blocks():
             weak.append(wk + a)
-            if len(tab):
-                tab["t_s"] += a / fs
-                tab["index"] += a
+            if tab["t_s"].size:
+                tab["t_s"] = tab["t_s"] + a / fs
+                tab["index"] = tab["index"] + a
                 tables.append(tab)
             if np.isfinite(nr):
                 noises.append(nr)
@@ -646,8 +648,13 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     finally:
         if bar is not None:
             bar.close()
-    table = pd.concat(tables, ignore_index=True) if tables else _empty_table()
-    table = table.sort_values("t_s", kind="stable").reset_index(drop=True)
+    if tables:
+        # one table at the end (columns concatenated, stably sorted by time)
+        cols = {c: np.concatenate([t[c] for t in tables]) for c in tables[0]}
+        o = np.argsort(cols["t_s"], kind="stable")
+        table = pd.DataFrame({c: v[o] for c, v in cols.items()})
+    else:
+        table = _empty_table()
     noise = float(np.median(noises)) if noises else float("nan")
     log.info("%d clicks, noise RMS %.3g", len(table), noise)
     return Onsets(table=table, sample_rate_hz=fs, noise_rms=noise, params=p, band_hz=band,
