@@ -74,7 +74,14 @@ def run(args) -> int:
     for name, n, eps, gam in (("fluidized", 10, 0.92, 8.0), ("condensed", 10, 0.6, 2.5)):
         base = SimParams.from_gamma(gam, frequency_hz=20.0, beads=n, eps=eps)
         per = 20000 * scale
-        ref = simulate(base.replace(v_cut_m_s=base.v_cut / 100, root_tol=1e-14), periods=per, seed=0)
+        ref_p = base.replace(v_cut_m_s=base.v_cut / 100, root_tol=1e-14)
+        ref = simulate(ref_p, periods=per, seed=0)
+        # the statistical scale of the differences: the same reference run from another seed
+        ref2 = simulate(ref_p, periods=per, seed=1)
+        err_rows.append({"scene": name, "setting": "reference, seed 1", "wall_s": ref2.wall_s,
+                         "wall_ratio_to_ref": ref2.wall_s / ref.wall_s,
+                         "h_cm_rel_err": (ref2.dh_cm_m - ref.dh_cm_m) / ref.dh_cm_m,
+                         "tau_d_rel_err": (ref2.tau_d_s - ref.tau_d_s) / ref.tau_d_s})
         for label, p in (("default", base),
                          ("v_c x10", base.replace(v_cut_m_s=base.v_cut * 10)),
                          ("v_c x100", base.replace(v_cut_m_s=base.v_cut * 100)),
@@ -105,9 +112,10 @@ def run(args) -> int:
     print("(an event is one pop of the event queue; a cluster collision is one event holding"
           " coll/ev binary collisions of its LRV cascade)")
     print("\nrun time vs error against a reference run (v_c/100, root_tol 1e-14), same seed;"
-          " differences include the chaotic divergence of trajectories (statistical error)")
-    print(f"{'scene':10s} {'setting':14s} {'wall ratio':>10s} {'h_cm-h0 err':>12s} {'tau_D err':>10s}")
+          " differences include the chaotic divergence of trajectories (statistical error):"
+          " the row 'reference, seed 1' shows its size")
+    print(f"{'scene':10s} {'setting':18s} {'wall ratio':>10s} {'h_cm-h0 err':>12s} {'tau_D err':>10s}")
     for r in err_rows:
-        print(f"{r['scene']:10s} {r['setting']:14s} {r['wall_ratio_to_ref']:10.2f} "
+        print(f"{r['scene']:10s} {r['setting']:18s} {r['wall_ratio_to_ref']:10.2f} "
               f"{100 * r['h_cm_rel_err']:11.2f}% {100 * r['tau_d_rel_err']:9.2f}%")
     return 0
