@@ -1173,12 +1173,13 @@ def _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st):
 @jit
 def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y, out_s,
                  out_cand, out_weak):
-    """Conditioning, jump statistic and candidate picking in one pass over ``x``.
+    """Conditioning, jump statistic and candidate picking of ``x``.
 
     Equivalent to :func:`_sosfilt` into ``out_y``, :func:`_jump_difference` into
-    ``out_s`` and :func:`_pick_runs` at ``thr`` into ``out_cand`` and at
-    ``thr_weak`` into ``out_weak``; returns the two counts.  Main body of
-    ``detect_onsets_block`` (one sweep of memory instead of four).
+    ``out_s`` (both in four lanes: :func:`_sosfilt_fast`, :func:`_jump_lanes`; equal
+    to rounding) and :func:`_pick_runs` at ``thr`` into ``out_cand`` and at
+    ``thr_weak`` into ``out_weak`` (one sweep); returns the two counts.  Main body of
+    ``detect_onsets_block``.
     """
     n = x.size
     z = zi.copy()

@@ -25,11 +25,15 @@
    middle of the short symmetric contact) -- what the simulation logs -- with the
    microphone's group delay and the contact's rise compensated by the model, not
    by any measured offset.
-   **Matched-filter pass.**  When the first pass may have missed impacts (the
+   **Second passes.**  When the first pass may have missed impacts (the
    amplitude at its threshold is within 1.5x of the weakest impact the state can
-   have), weak candidates -- runs of the energy jump, in the band of the
-   impacts' own spectrum, above a low threshold -- are tested with a 5.5 ms
-   template as matched filter (:func:`detect_weak_impacts`).
+   have) and, with f known, the fold does not show it complete
+   (:func:`_first_pass_complete`): the drive-locked pass
+   (:mod:`acoustics.locked`; it also replaces first-pass onsets that lie beyond
+   the re-timing's onset search from its own), or -- without f, or without
+   drive-locked phases in the fold -- the matched-filter pass: weak candidates
+   (runs of the energy jump, in the band of the impacts' own spectrum, above a
+   low threshold) tested with a 5.5 ms template (:func:`detect_weak_impacts`).
 4. **Drive phase.**  From the reference channel (a sinusoid at f fitted per
    second, its slow phase drift fitted linearly), or -- without one -- fitted
    from the impacts given f and Gamma: the phase offset for which a completely

@@ -41,7 +41,10 @@ none at all -- :func:`detect_locked_impacts` uses that prior:
    ``thr_full``.
 
 The analyser's other stages (grouping, re-timing against the common template,
-phases) treat the accepted windows like first-pass impacts.
+phases) treat the accepted windows like first-pass impacts; a window that is a
+landing the first pass already found is not added, but replaces the first-pass
+onset when the two lie further apart than the re-timing's onset search
+(:func:`acoustics.flight_times._add_locked_impacts`).
 """
 from __future__ import annotations
 
