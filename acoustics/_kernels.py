@@ -1402,3 +1402,11 @@ def _decode_i16_channel(raw, nch, ch, step, out):
         if v >= 32768:
             v -= 65536
         out[i] = v * (1.0 / 32768.0)
+
+
+@jit
+def _rails_mask(x, hi, lo, out):
+    """``out[i] = x[i] >= hi or x[i] <= lo`` (uint8): samples at the recorder's rails."""
+    for i in range(x.size):
+        v = x[i]
+        out[i] = 1 if (v >= hi or v <= lo) else 0

@@ -202,7 +202,11 @@ def _clip_mask(x: np.ndarray, full_scale: float | None, bits: int | None) -> np.
     """
     if full_scale is not None:
         lsb = full_scale / (2 ** (bits - 1)) if bits else 0.0
-        return (x >= full_scale - 1.5 * lsb) | (x <= -full_scale + 0.5 * lsb)
+        from acoustics._kernels import _rails_mask
+        m = np.empty(x.size, np.uint8)
+        _rails_mask(np.ascontiguousarray(x, dtype=np.float64), full_scale - 1.5 * lsb,
+                    -full_scale + 0.5 * lsb, m)
+        return m.view(bool)
     m = np.zeros(x.size, bool)
     if x.size == 0:
         return m
