@@ -181,6 +181,8 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     ubuf = np.zeros(n + 1)
     dvbuf = np.zeros(n + 2)
     ibuf = np.zeros(2 * (n + 2), dtype=np.int64)
+    qv = np.zeros(2 * leaf_base)  # LRV's tournament tree over the contacts of a cascade
+    qi = np.zeros(2 * leaf_base, dtype=np.int64)
     need_frames = obs.frame_rate_hz is not None or obs.trajectory_events
     bufs = _Buffers(
         coll=np.zeros((_BUF + opt[K.O_LRV_CAP] + 1 if obs.collisions else 1, 3)),
@@ -206,7 +208,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     truncated = False
     # a zero-event call compiles (or loads from the numba cache) the kernel before the clock
     # starts, so wall_s and events/s measure the simulation, not the JIT
-    K.run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock, ubuf, dvbuf, ibuf,
+    K.run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock, ubuf, dvbuf, ibuf, qv, qi,
                 bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm, prof_n, prof_v2, 0)
     wall0 = time.perf_counter()
     t_prev = 0.0
@@ -221,7 +223,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
                         truncated = True
                         break
                 st = K.run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock,
-                                 ubuf, dvbuf, ibuf, bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm,
+                                 ubuf, dvbuf, ibuf, qv, qi, bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm,
                                  prof_n, prof_v2, budget)
                 _drain(bufs, ist, chunks)
                 if check_invariants:

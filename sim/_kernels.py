@@ -50,6 +50,10 @@ drop_stale_cache(__file__, ("_kernels", "_roots"))
 # not converged by then the queue holds the bound reached (see _plate_search)
 PROBE_STEPS = 1
 
+# LRV cascades over more contacts than this pick the largest approach speed from a
+# tournament tree (O(log m) per binary collision) instead of a candidate list (see resolve)
+LRV_TREE_MIN = 24
+
 # ---- float parameters: prm[...]
 P_A = 0          # plate amplitude (m)
 P_W = 1          # angular frequency (rad/s)
@@ -284,14 +288,17 @@ def _record(coll, ist, t, s, dv):
 
 @jit
 def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_coll, coll,
-            ist, dvbuf, ibuf):
+            ist, dvbuf, ibuf, qv, qi, tree_min):
     """Run the collision cascade on contacts s_lo..s_hi (bead velocities u[k - off]).
 
     ``s_first`` is the contact that started the event.  Returns ``(plate_work, n_binary,
     first_plate_dv)``; ``dvbuf[s - s_lo]`` holds the final dv of each contact.
     LRV: always collide the contact with the largest dv (ties: the lowest) until all
-    dv <= vc.  Only contacts with dv > vc are candidates, kept in a list (``ibuf``), so a
-    step costs O(number of wave fronts), not O(cluster size).
+    dv <= vc.  Up to ``tree_min`` contacts, only contacts with dv > vc are candidates, kept
+    in a list (``ibuf``): a step costs O(number of wave fronts).  Larger contact sets keep
+    every dv in a max-tournament tree (``qv`` values, ``qi`` contact indices, leaves from
+    ``L`` = the power of 2 >= m; ties go to the lower contact): a step costs O(log m),
+    whatever the number of fronts.  Both pick the same collision at every step.
     ICW: sweep outward from s_first (up, then down), colliding every contact with dv > vc,
     until a sweep collides nothing.
     A cascade that reaches ``cap`` binary collisions is ended inelastically: every contact
@@ -317,7 +324,66 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
     nb = 0
     first_plate = -1.0
     half_eps = 0.5 * eps
-    if method == 0:
+    if method == 0 and m > tree_min:
+        L = 1
+        while L < m:
+            L <<= 1
+        for i in range(L):
+            qv[L + i] = dvbuf[i] if i < m else -INF
+            qi[L + i] = i
+        for i in range(L - 1, 0, -1):
+            l = 2 * i
+            if qv[l] >= qv[l + 1]:
+                qv[i] = qv[l]
+                qi[i] = qi[l]
+            else:
+                qv[i] = qv[l + 1]
+                qi[i] = qi[l + 1]
+        while nb < cap:
+            bv = qv[1]
+            if not bv > vc:
+                break
+            best = qi[1]
+            s = s_lo + best
+            if rec_coll != 0:
+                _record(coll, ist, t, s, bv)
+            if s == 0:
+                if first_plate < 0.0:
+                    first_plate = bv
+                u0 = u[0 - off]
+                new = vp + epsp * (vp - u0)
+                u[0 - off] = new
+                work += 0.5 * (new * new - u0 * u0)
+            else:
+                lo = s - 1 - off
+                ul = u[lo]
+                uu = u[lo + 1]
+                vcm = 0.5 * (ul + uu)
+                dv = ul - uu
+                u[lo] = vcm - half_eps * dv
+                u[lo + 1] = vcm + half_eps * dv
+            nb += 1
+            i0 = best - 1 if best > 0 else 0
+            i1 = best + 1 if best + 1 < m else m - 1
+            for i in range(i0, i1 + 1):
+                s = s_lo + i
+                d = (vp if s == 0 else u[s - 1 - off]) - u[s - off]
+                dvbuf[i] = d
+                qv[L + i] = d
+            lo = (L + i0) >> 1
+            hi = (L + i1) >> 1
+            while lo >= 1:
+                for i in range(lo, hi + 1):
+                    l = 2 * i
+                    if qv[l] >= qv[l + 1]:
+                        qv[i] = qv[l]
+                        qi[i] = qi[l]
+                    else:
+                        qv[i] = qv[l + 1]
+                        qi[i] = qi[l + 1]
+                lo >>= 1
+                hi >>= 1
+    elif method == 0:
         while nb < cap:
             best = -1
             bv = vc
@@ -466,7 +532,7 @@ def _frame(ts, tr, zr, vr, nplate, prm, ist, frames, n):
 
 @jit
 def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock,
-              ubuf, dvbuf, ibuf, coll, imp, dts, frames, cm, prof_n, prof_v2, max_events):
+              ubuf, dvbuf, ibuf, qv, qi, coll, imp, dts, frames, cm, prof_n, prof_v2, max_events):
     """Advance the column until t_end, ``max_events`` events, or a full output buffer.
 
     Returns the status (ST_DONE, ST_BUDGET, ST_FULL); also stored in ist[I_STATUS].
@@ -739,7 +805,8 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                 dvbuf[0] = d
             else:
                 work, nbin, fp_dv = resolve(j, s_lo, b, a, ubuf, vp, eps, epsp, vc, method, cap,
-                                            t, rec_coll, coll, ist, dvbuf, ibuf)
+                                            t, rec_coll, coll, ist, dvbuf, ibuf, qv, qi,
+                                            LRV_TREE_MIN)
             ist[I_BINARY] += nbin
             if nbin > ist[I_MAX_CASCADE]:
                 ist[I_MAX_CASCADE] = nbin

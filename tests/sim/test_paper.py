@@ -11,7 +11,12 @@ from sim import InvariantError, Observables, SimParams, simulate
 from sim import _kernels as K
 
 
-def _cascade(v, vp, eps, epsp, method, vc=0.0):
+def _queue(n):
+    L = 1 << max(1, math.ceil(math.log2(n + 1)))
+    return np.zeros(2 * L), np.zeros(2 * L, dtype=np.int64)
+
+
+def _cascade(v, vp, eps, epsp, method, vc=0.0, tree_min=K.LRV_TREE_MIN):
     """Resolve one collision of beads 0..n-1 with the plate (contacts 0..n-1)."""
     u = np.array(v, dtype=float)
     n = u.size
@@ -19,8 +24,19 @@ def _cascade(v, vp, eps, epsp, method, vc=0.0):
     dv = np.zeros(n + 2)
     coll = np.zeros((1, 3))
     K.resolve(0, 0, n - 1, 0, u, vp, eps, epsp, vc, method, 100000, 0.0, 0, coll, ist, dv,
-              np.zeros(2 * n + 4, dtype=np.int64))
+              np.zeros(2 * n + 4, dtype=np.int64), *_queue(n), tree_min)
     return u
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-2, 2), min_size=1, max_size=60), st.floats(0.0, 1.0),
+       st.floats(0.0, 1.0), st.floats(-1, 1), st.sampled_from([0.0, 1e-6, 1e-3]))
+def test_lrv_tree_and_candidate_list_pick_the_same_collisions(v, eps, epsp, vp, vc):
+    """LRV's two selection structures (list for small contact sets, tree for large) give
+    bit-identical cascades."""
+    a = _cascade(v, vp, eps, epsp, 0, vc, tree_min=10 ** 9)
+    b = _cascade(v, vp, eps, epsp, 0, vc, tree_min=0)
+    np.testing.assert_array_equal(a, b)
 
 
 def test_lrv_equals_icw_for_small_x():
@@ -87,7 +103,7 @@ def test_cascade_conserves_momentum_and_never_gains_energy(v, eps, method):
     p0, e0 = u.sum(), (u ** 2).sum()
     vc = 1e-6
     K.resolve(1, 1, n - 1, 0, u, 0.0, eps, 1.0, vc, method, 1_000_000, 0.0, 0, coll, ist, dv,
-              np.zeros(2 * n + 4, dtype=np.int64))
+              np.zeros(2 * n + 4, dtype=np.int64), *_queue(n), K.LRV_TREE_MIN)
     assert u.sum() == pytest.approx(p0, abs=1e-12 * n)
     assert (u ** 2).sum() <= e0 * (1 + 1e-12) + 1e-15
     if ist[K.I_LRV_CAPPED] == 0:
@@ -182,7 +198,7 @@ def test_stress_random_parameters_invariants():
     # CI runs a bounded slice; the full campaign is BEADCOL_STRESS_EVENTS=1000000000.
     # (Before cascades were capped, 3e6 events of seed 99 stalled -- no time advance over
     # 20000 events -- at N=787, eps=0.691, eps_p=0.573, f=13.34 Hz, A=18.66 mm.)
-    budget = int(os.environ.get("BEADCOL_STRESS_EVENTS", "300000"))
+    budget = int(os.environ.get("BEADCOL_STRESS_EVENTS", "1000000"))
     rng = np.random.default_rng(99)
     done = 0
     while done < budget:
