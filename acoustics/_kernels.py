@@ -439,6 +439,20 @@ def _sosfilt_fast(sos, x, z, out):
     Short inputs, other cascades: the plain loop.
     """
     n = x.size
+    if sos.shape[0] == 1 and n >= 4096:
+        # one section (the high-pass of a band reaching 0.45 fs): the lanes with an
+        # identity second section (u = 1 y + 0, exactly y), state padded with zeros
+        sos2 = np.zeros((2, 6))
+        sos2[0, :] = sos[0, :]
+        sos2[1, 0] = 1.0
+        sos2[1, 3] = 1.0
+        z2 = np.zeros((2, 2))
+        z2[0, 0] = z[0, 0]
+        z2[0, 1] = z[0, 1]
+        _sosfilt_fast(sos2, x, z2, out)
+        z[0, 0] = z2[0, 0]
+        z[0, 1] = z2[0, 1]
+        return
     margin = _settle_samples(sos) if sos.shape[0] == 2 else -1
     if margin < 0 or n < 16 * margin or n < 4096:
         _sosfilt_inplace(sos, x, z, out)
@@ -1303,6 +1317,14 @@ def _condition_windows(block, offs, lead, sos, out):
     if n_sec == 2:
         # four windows side by side (independent recursions: the filter is latency-bound)
         i_first = _condition_windows4(block, offs, lead, sos, out)
+    elif n_sec == 1:
+        # one section (a high-pass): the same, with an identity second section (u = 1 y
+        # + 0: exactly the one-section output)
+        sos2 = np.zeros((2, 6))
+        sos2[0, :] = sos[0, :]
+        sos2[1, 0] = 1.0
+        sos2[1, 3] = 1.0
+        i_first = _condition_windows4(block, offs, lead, sos2, out)
     for i in range(i_first, offs.size):
         a = offs[i] - lead
         m = 0.0

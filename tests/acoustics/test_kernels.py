@@ -245,3 +245,30 @@ def test_detect_pass_long_input_equals_its_parts(rng):
     assert outs[0][2].size >= 30
     for a, b in zip(*outs):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
+def test_one_section_highpass_takes_the_lanes_and_equals_scipy(rng):
+    """A band reaching 0.45 fs is a one-section high-pass: the four-lane filter (an
+    identity second section) and the four-window conditioning equal scipy's sosfilt,
+    state carried over as scipy's."""
+    from scipy.signal import butter, sosfilt, sosfilt_zi
+    sos = np.ascontiguousarray(butter(2, 1367.0, btype="highpass", fs=50_000.0, output="sos"))
+    assert sos.shape[0] == 1
+    n = 80_000
+    x = rng.standard_normal(n) + 0.4 + np.sin(2 * np.pi * 25.0 * np.arange(n) / 50_000.0)
+    zi = sosfilt_zi(sos) * x[0]
+    ref, zf = sosfilt(sos, x[:60_000], zi=zi)
+    ref2, _ = sosfilt(sos, x[60_000:], zi=zf)
+    z = zi.copy()
+    a, b = np.empty(60_000), np.empty(20_000)
+    K._sosfilt_fast(sos, np.ascontiguousarray(x[:60_000]), z, a)
+    np.testing.assert_allclose(z, zf, rtol=1e-12, atol=1e-12)
+    K._sosfilt_fast(sos, np.ascontiguousarray(x[60_000:]), z, b)
+    scale = np.max(np.abs(ref))
+    assert np.max(np.abs(a - ref)) < 1e-12 * scale
+    assert np.max(np.abs(b - ref2)) < 1e-12 * scale
+    offs = np.array([0, 5, 40, 900, 2500, 7000, 31_000, 50_000, 79_000], np.int64)
+    w1, w2 = np.empty((offs.size, 300)), np.empty((offs.size, 300))
+    K._condition_windows(x, offs, 64, sos, w1)
+    K._condition_windows_py(x, offs, 64, sos, w2)
+    np.testing.assert_allclose(w1, w2, rtol=1e-9, atol=1e-12)
