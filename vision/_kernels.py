@@ -512,6 +512,159 @@ def _temporal_median_u8_py(stack, out):
                 hist[stack[f, i, j]] -= 1
 
 
+def _edge_obj_py(par, xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim):
+    """Negative log-likelihood of the lower-edge model at ``par`` (1e30 outside the bounds).
+
+    The objective of :func:`vision.calibrate.scale_from_distances`'s fine fit: a contact peak
+    ``w N(d, sg)`` plus ``(1 - w)`` a continuum ``1 + a (y - d)`` for ``y > d``, smeared by
+    ``N(0, sg)``, each normalised on the window ``[lo, hi]``.  ``par`` is ``(d, [log sg,]
+    asin(sqrt w), a)`` (``log sg`` only when ``fixed_s`` is false; else ``sg = sg0``).
+    Bounds: ``d_lo < d < d_hi``, ``s_lo < sg <= s_max``, ``a (hi - d) >= a_lim``.
+    """
+    d = par[0]
+    if fixed_s:
+        sg = sg0
+        k = 1
+    else:
+        sg = math.exp(min(par[1], 50.0))
+        k = 2
+    sw = math.sin(par[k])
+    w = sw * sw
+    a = par[k + 1]
+    if not (d_lo < d < d_hi) or not (s_lo < sg <= s_max) or a * (hi - d) < a_lim:
+        return 1e30
+    r2 = math.sqrt(2.0)
+    isq = 1.0 / math.sqrt(2.0 * math.pi)
+    # window normalisations
+    prim0 = 0.0
+    prim1 = 0.0
+    c0 = 0.0
+    c1 = 0.0
+    for e in range(2):
+        tt = (lo if e == 0 else hi) - d
+        zz = tt / sg
+        cc = 0.5 * math.erfc(-zz / r2)
+        pp = math.exp(-0.5 * zz * zz) * isq
+        pr = sg * (zz * cc + pp) + a * sg * sg * (0.5 * (zz * zz + 1.0) * cc + 0.5 * zz * pp)
+        if e == 0:
+            prim0 = pr
+            c0 = cc
+        else:
+            prim1 = pr
+            c1 = cc
+    cnorm = prim1 - prim0
+    pnorm = c1 - c0
+    if cnorm <= 0.0 or (w > 0.0 and pnorm <= 1e-300):
+        return 1e30
+    tot = 0.0
+    for i in range(xs.shape[0]):
+        t = xs[i] - d
+        z = t / sg
+        c = 0.5 * math.erfc(-z / r2)
+        p = math.exp(-0.5 * z * z) * isq
+        cont = c + a * (t * c + sg * p)
+        if cont <= 0.0:
+            return 1e30
+        dens = (1.0 - w) * cont / cnorm
+        if w > 0.0:
+            dens += w * p / (sg * pnorm)
+        tot -= math.log(max(dens, 1e-300))
+    return tot
+
+
+def _edge_fit_py(xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim, simplex, xatol,
+                 fatol, maxiter, out):
+    """Nelder--Mead (scipy's coefficients and stopping rule) of :func:`_edge_obj_py` from
+    ``simplex`` (k + 1, k); writes the best point into ``out`` (k,), returns its objective.
+
+    Main body of :func:`vision.calibrate.scale_from_distances`'s fine fit and jackknife.
+    """
+    npt = simplex.shape[0]
+    k = simplex.shape[1]
+    sim = simplex.copy()
+    f = np.empty(npt)
+    for j in range(npt):
+        f[j] = _edge_obj(sim[j], xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim)
+    xbar = np.empty(k)
+    xr = np.empty(k)
+    xe = np.empty(k)
+    xc = np.empty(k)
+    for it in range(maxiter):
+        # sort by value (insertion sort: k + 1 <= 5 points)
+        for j in range(1, npt):
+            fv = f[j]
+            row = sim[j].copy()
+            i = j - 1
+            while i >= 0 and f[i] > fv:
+                f[i + 1] = f[i]
+                sim[i + 1] = sim[i]
+                i -= 1
+            f[i + 1] = fv
+            sim[i + 1] = row
+        dx = 0.0
+        dfv = 0.0
+        for j in range(1, npt):
+            dfv = max(dfv, abs(f[j] - f[0]))
+            for m in range(k):
+                dx = max(dx, abs(sim[j, m] - sim[0, m]))
+        if dx <= xatol and dfv <= fatol:
+            break
+        for m in range(k):
+            xbar[m] = 0.0
+            for j in range(npt - 1):
+                xbar[m] += sim[j, m]
+            xbar[m] /= npt - 1
+        for m in range(k):
+            xr[m] = 2.0 * xbar[m] - sim[npt - 1, m]
+        fr = _edge_obj(xr, xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim)
+        shrink = False
+        if fr < f[0]:
+            for m in range(k):
+                xe[m] = 3.0 * xbar[m] - 2.0 * sim[npt - 1, m]
+            fe = _edge_obj(xe, xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim)
+            if fe < fr:
+                sim[npt - 1] = xe
+                f[npt - 1] = fe
+            else:
+                sim[npt - 1] = xr
+                f[npt - 1] = fr
+        elif fr < f[npt - 2]:
+            sim[npt - 1] = xr
+            f[npt - 1] = fr
+        else:
+            if fr < f[npt - 1]:
+                for m in range(k):
+                    xc[m] = 1.5 * xbar[m] - 0.5 * sim[npt - 1, m]
+                fc = _edge_obj(xc, xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim)
+                if fc <= fr:
+                    sim[npt - 1] = xc
+                    f[npt - 1] = fc
+                else:
+                    shrink = True
+            else:
+                for m in range(k):
+                    xc[m] = 0.5 * xbar[m] + 0.5 * sim[npt - 1, m]
+                fc = _edge_obj(xc, xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim)
+                if fc < f[npt - 1]:
+                    sim[npt - 1] = xc
+                    f[npt - 1] = fc
+                else:
+                    shrink = True
+            if shrink:
+                for j in range(1, npt):
+                    for m in range(k):
+                        sim[j, m] = sim[0, m] + 0.5 * (sim[j, m] - sim[0, m])
+                    f[j] = _edge_obj(sim[j], xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max,
+                                     a_lim)
+    jb = 0
+    for j in range(1, npt):
+        if f[j] < f[jb]:
+            jb = j
+    for m in range(k):
+        out[m] = sim[jb, m]
+    return f[jb]
+
+
 _find_runs = jit(_find_runs_py)
 _fit_gauss = jit(_fit_gauss_py)
 _emit_row = jit(_emit_row_py)
@@ -523,18 +676,22 @@ _process_runs_pure = types.FunctionType(_process_runs_py.__code__,
                                          "_emit_row": _emit_row_py},
                                         "_process_runs_pure")
 _accumulate = jit(_accumulate_py)
+_edge_obj = jit(_edge_obj_py)
+_edge_fit = jit(_edge_fit_py)
+_edge_fit_pure = types.FunctionType(_edge_fit_py.__code__, {**globals(), "_edge_obj": _edge_obj_py},
+                                    "_edge_fit_pure")
 _temporal_median_u8 = jit(_temporal_median_u8_py)
 
 _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py,
        "process_runs": _process_runs_pure, "accumulate": _accumulate_py,
        "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py,
-       "free_rows": _free_rows_py}
+       "free_rows": _free_rows_py, "edge_obj": _edge_obj_py, "edge_fit": _edge_fit_pure}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss,
        "process_runs": _process_runs, "accumulate": _accumulate,
        "temporal_median_u8": _temporal_median_u8, "repair": _repair,
-       "free_rows": _free_rows}
+       "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit}
 
 
 def check_engine(engine: str) -> str:

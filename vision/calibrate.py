@@ -48,6 +48,11 @@ class ScaleFit:
     n_total: int
     success: bool
     message: str = ""
+    fit_err_px: float = float("nan")
+    """The curvature (Fisher) error of the edge, which treats every distance as independent."""
+    jackknife_groups: int = 0
+    """Groups of frames of the delete-one-group jackknife behind ``diameter_err_px`` (0: none;
+    it is then the curvature error ``fit_err_px``)."""
 
 
 @dataclass(frozen=True)
@@ -84,16 +89,32 @@ class Calibration:
     plate_rms_mm: float | None = None
     scale_fit: ScaleFit | None = None
     warnings: tuple = field(default_factory=tuple)
+    scale_pivot_mm: float = 0.0
+    """The height whose z does not depend on the scale: the zero is placed a fixed length in mm
+    from a point seen in px (the fiducial, ``-fiducial_offset_mm``; the fallback's lowest bead
+    position, ``d/2 - A``), so a scale error ``e`` moves ``z`` by ``(z - pivot) e / scale``."""
 
     def z_mm(self, s_px):
         """Heights in mm above the plate's mean surface of axis heights ``s_px``."""
         return (np.asarray(s_px, float) - self.zero_px) * self.mm_per_px
 
+    @property
+    def zero_err_mm(self) -> float:
+        return float(self.zero_err_px * self.mm_per_px)
+
+    def z_err_mm(self, z_mm):
+        """Calibration error (mm) of a height ``z_mm`` (or of a mean of heights, e.g. h_cm): the
+        zero's error and the scale's, ``(z - scale_pivot_mm) mm_per_px_err / mm_per_px``, in
+        quadrature (independent).  Every height shares it: it does not shrink with frames."""
+        z = np.asarray(z_mm, float)
+        rel = self.mm_per_px_err / self.mm_per_px if np.isfinite(self.mm_per_px_err) else 0.0
+        return np.hypot(self.zero_err_mm, (z - self.scale_pivot_mm) * rel)
+
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("mm_per_px", "mm_per_px_err", "scale_source",
                                             "zero_px", "zero_err_px", "zero_source",
                                             "plate_amplitude_mm", "plate_frequency_hz",
-                                            "plate_rms_mm")}
+                                            "plate_rms_mm", "scale_pivot_mm")}
         d["warnings"] = list(self.warnings)
         if self.scale_fit is not None:
             d["scale_fit"] = self.scale_fit.__dict__.copy()
@@ -111,33 +132,10 @@ def _edge_terms(u, d, sg):
     return t, ndtr(z), np.exp(-0.5 * z * z) / _SQ2PI
 
 
-def _edge_nll(x, lo, hi, d, sg, w, a):
-    """Unbinned negative log-likelihood of the lower-edge model on the window [lo, hi].
-
-    Density: ``w N(d, sg)`` (touching beads) plus ``(1 - w)`` a continuum
-    ``1 + a (y - d)`` for ``y > d`` (beads apart), convolved with ``N(0, sg)``
-    (localisation noise), each part normalised on the window.
-    """
-    t, c, p = _edge_terms(x, d, sg)
-    cont = c + a * (t * c + sg * p)
-    if np.any(cont <= 0):
-        return np.inf
-    tt, cc, pp = _edge_terms(np.array([lo, hi]), d, sg)
-    zz = tt / sg
-    prim = sg * (zz * cc + pp) + a * sg * sg * (0.5 * (zz * zz + 1) * cc + 0.5 * zz * pp)
-    cnorm = prim[1] - prim[0]
-    pnorm = cc[1] - cc[0]
-    if cnorm <= 0 or (w > 0 and pnorm <= 1e-300):
-        return np.inf
-    dens = (1 - w) * cont / cnorm
-    if w > 0:
-        dens = dens + w * p / (sg * pnorm)
-    return -float(np.sum(np.log(np.maximum(dens, 1e-300))))
-
-
 def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int = 30,
                          noise_px_max: float | None = None, noise_px: float | None = None,
-                         window_quantile: float = 0.1) -> ScaleFit:
+                         window_quantile: float = 0.1, groups=None,
+                         engine: str = "numba") -> ScaleFit:
     """The bead diameter in px: the lower edge of the neighbour-distance distribution.
 
     Two stages.  A coarse binned grid fit of a contact peak plus a flat continuum
@@ -166,6 +164,14 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
         trade-off against the edge when few beads touch.
     window_quantile : float
         Fraction of the smallest distances the fine fit's window reaches at least.
+    groups : array_like of int, optional
+        A label per distance (the pipeline passes blocks of consecutive frames).  With at
+        least 5 groups, ``diameter_err_px`` is the delete-one-group jackknife error of the
+        edge: distances of one frame, and of the frames of one contact, are correlated, so
+        the curvature error (``fit_err_px``, every distance independent) understates the
+        spread 2-3x.  Each jackknife fit is on the same window and starts from the full fit.
+    engine : {'numba', 'python'}
+        The fit's kernels (:mod:`vision._kernels`).
 
     Returns
     -------
@@ -179,9 +185,15 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
     >>> round(scale_from_distances(np.full(100, 20.0)).diameter_px, 6)
     20.0
     """
-    from scipy.optimize import minimize
-    x = np.sort(np.asarray(distances_px, float))
-    x = x[np.isfinite(x) & (x > 0)]
+    x = np.asarray(distances_px, float).ravel()
+    lab = None if groups is None else np.asarray(groups).ravel()
+    if lab is not None and lab.shape != x.shape:
+        raise ParameterError(f"groups: expected one label per distance ({x.size}), got {lab.size}")
+    keep = np.isfinite(x) & (x > 0)
+    o = np.argsort(x[keep], kind="stable")
+    x = x[keep][o]
+    if lab is not None:
+        lab = lab[keep][o]
     check_finite("quantile", quantile, lo=0, hi=1, lo_open=True)
     check_finite("window_quantile", window_quantile, lo=0, hi=1, lo_open=True)
     if noise_px is not None:
@@ -227,7 +239,8 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
     w_lo = min(lo, d1 - 5 * sg0)
     k_hi = max(int(math.ceil(window_quantile * n_tot)), min(min_count, n_tot))
     w_hi = max(float(x[k_hi - 1]), d1 + 6 * sg0)
-    xs = x[(x >= w_lo) & (x <= w_hi)]
+    win = (x >= w_lo) & (x <= w_hi)
+    xs = x[win]
     fixed_s = noise_px is not None
 
     def unpack(par):
@@ -238,26 +251,59 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
         a = par[k + 1]
         return d, sg, w, a
 
-    def nll(par):
-        d, sg, w, a = unpack(par)
-        if not (w_lo - 5 * sg0 < d < w_hi) or not (1e-5 * span < sg <= s_max * 1.0001) \
-                or a * (w_hi - d) < -1.0:
-            return 1e30
-        v = _edge_nll(xs, w_lo, w_hi, d, sg, w, a)
-        return v if np.isfinite(v) else 1e30
+    from vision._kernels import kernel
+    obj, nm = kernel("edge_obj", engine), kernel("edge_fit", engine)
+    bounds = (w_lo, w_hi, sg0, fixed_s, w_lo - 5 * sg0, w_hi, 1e-5 * span, s_max * 1.0001, -1.0)
+
+    def nll(par, xs=xs):
+        return obj(np.asarray(par, float), xs, *bounds)
+
+    def nelder_mead(xs, simplex, xatol, fatol, maxiter):
+        out = np.empty(simplex.shape[1])
+        fv = nm(xs, *bounds, simplex, xatol, fatol, maxiter, out)
+        return out, fv
 
     wstart = float(np.clip(w1, 0.02, 0.98))
-    p0 = [d1] + ([] if fixed_s else [math.log(s1)]) + [math.asin(math.sqrt(wstart)), 0.0]
-    best = minimize(nll, p0, method="Nelder-Mead",
-                    options={"xatol": 2e-5, "fatol": 1e-5, "maxiter": 4000})
-    d, s, w, a = unpack(best.x)
+    p0 = np.array([d1] + ([] if fixed_s else [math.log(s1)]) + [math.asin(math.sqrt(wstart)), 0.0])
+    # scipy's default start: each non-zero coordinate moved by 5 %, zeros by 0.00025
+    simplex = np.vstack([p0] + [p0 + np.eye(p0.size)[j] * (0.05 * p0[j] if p0[j] != 0 else 0.00025)
+                                for j in range(p0.size)])
+    par, fbest = nelder_mead(xs, simplex, 2e-5, 1e-5, 4000)
+    ok = fbest < 1e29
+    d, s, w, a = unpack(par)
     h = max(1e-5, 0.05 * s)
-    par = list(best.x)
-    f3 = [nll([d + h] + par[1:]), nll(par), nll([d - h] + par[1:])]
+    pl, pm = par.copy(), par.copy()
+    pl[0] += h
+    pm[0] -= h
+    f3 = [nll(pl), nll(par), nll(pm)]
     curv = (f3[0] - 2 * f3[1] + f3[2]) / h ** 2
     err = 1.0 / math.sqrt(curv) if curv > 0 and max(f3) < 1e29 else np.nan
+    fit_err = err
+    n_groups = 0
+    if lab is not None and np.isfinite(fit_err):
+        # delete-one-group jackknife: each fit on the same window, from the full fit
+        lw = lab[win]
+        ug = np.unique(lw)
+        if ug.size >= 5:
+            steps = np.diag([max(0.3 * sg0, 1e-3)] + ([] if fixed_s else [0.2]) +
+                            [0.15, 0.3 / max(w_hi - w_lo, 1e-6)])
+            jsim = np.vstack([par, par + steps])
+            dj = []
+            for gi in ug:
+                sub = np.ascontiguousarray(xs[lw != gi])
+                if sub.size < 10:
+                    continue
+                pj, fj = nelder_mead(sub, jsim, 1e-4, 1e-4, 1000)
+                if fj < 1e29:
+                    dj.append(pj[0])
+            if len(dj) >= 5:
+                dj = np.asarray(dj)
+                g = dj.size
+                err = float(math.sqrt((g - 1) / g * np.sum((dj - dj.mean()) ** 2)))
+                n_groups = int(g)
     return ScaleFit(float(d), float(err), float(s), float(w), int(xs.size), n_tot,
-                    bool(best.success), "" if best.success else str(best.message))
+                    bool(ok), "" if ok else "the edge fit did not converge",
+                    fit_err_px=float(fit_err), jackknife_groups=n_groups)
 
 
 def fit_plate(s_px, t_s, frequency_hz: float, *, rel_span: float = 0.08) -> PlateFit:
@@ -366,6 +412,52 @@ def fit_plate(s_px, t_s, frequency_hz: float, *, rel_span: float = 0.08) -> Plat
     return PlateFit(float(c), cerr, amp, float(f), phase, rms, int(s.size), True)
 
 
+JACKKNIFE_GROUPS = 10
+"""Blocks of consecutive frames of the edge fits' jackknife errors (scale and fallback zero)."""
+
+EDGE_SYSTEMATIC_REL = 0.002
+"""Systematic error of the diameter from the edge (relative), added in quadrature to its
+jackknife error.  With finite exposures a bead pair's exposure-mean distance reaches d only when
+the beads touch for the whole exposure, so the edge reads high on fluidised columns: on 80
+forward-model videos of the reference column (simulated trajectories, 1 ms exposures, 300
+frames) the edge was +0.15 % high on average with tails beyond the jackknife error; this term
+makes the error cover 68 % / 95 % of them (bench vision reports the coverage)."""
+
+
+def _frame_groups(a) -> np.ndarray | None:
+    """Labels of ``JACKKNIFE_GROUPS`` blocks of consecutive rows (frames) for every element."""
+    a = np.asarray(a)
+    if a.ndim == 0 or a.shape[0] < 2 * JACKKNIFE_GROUPS:
+        return None
+    g = (np.arange(a.shape[0]) * JACKKNIFE_GROUPS) // a.shape[0]
+    return np.repeat(g, int(np.prod(a.shape[1:], dtype=int))) if a.ndim > 1 else g
+
+
+def _contact_edge(b, wt, a_px, noise):
+    """Lower edge of ``b - a_px sin(wt + phi)`` over the phase ``phi`` that raises it most.
+
+    Returns ``(edge, phi, fit_err)``: the edge by :func:`scale_from_distances` (px), the phase
+    (rad) and the edge fit's curvature error.  The phase maximises a low order statistic (the
+    ``M/200``-th smallest) on a grid of 240, refined on a grid 40x finer.
+    """
+    j = max(2, b.size // 200)
+
+    def low_at(phis):
+        R = b[None, :] - a_px * np.sin(wt[None, :] + phis[:, None])
+        return np.partition(R, j, axis=1)[:, j]
+
+    phis = np.linspace(0, 2 * math.pi, 240, endpoint=False)
+    i = int(np.argmax(low_at(phis)))
+    fine = phis[i] + np.linspace(-1, 1, 41) * (phis[1] - phis[0])
+    phi = float(fine[int(np.argmax(low_at(fine)))])
+    r = b - a_px * np.sin(wt + phi)
+    shift = float(r.min()) - 10.0
+    edge = scale_from_distances(r - shift, noise_px=noise)
+    if not np.isfinite(edge.diameter_px):
+        return float(r.min()), phi, float(noise)
+    return float(edge.diameter_px + shift), phi, float(edge.diameter_err_px)
+
+
 def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: float,
               fps: float | None, mm_per_px: float | None, distances_px=None,
               bottom_s_px=None, fiducial_s_px=None, fiducial_offset_mm: float | None = None,
@@ -381,9 +473,11 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
     mm_per_px : float or None
         Known scale; None to calibrate from ``distances_px``.
     distances_px : array_like, optional
-        Neighbour distances (px) for the scale.
+        Neighbour distances (px) for the scale, shape (frames, N - 1) in frame order (the
+        jackknife error groups consecutive frames); a 1-D array is taken as one per frame.
     bottom_s_px : array_like, shape (M,)
-        Height of the bottom bead per good frame (px), for the fallback zero.
+        Height of the bottom bead in every frame (px, NaN where the frame is not good), for
+        the fallback zero; frame k is at time k / fps.
     fiducial_s_px : array_like, shape (M,), optional
         Height of the fiducial per frame (px, NaN where missing).
     fiducial_offset_mm : float, optional
@@ -406,8 +500,9 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         source = "experiment.toml"
     else:
         dist = np.asarray(distances_px if distances_px is not None else [], float)
-        # a distance's noise: two localisations
-        fit = scale_from_distances(dist, noise_px=math.sqrt(2) * localisation_px)
+        # a distance's noise: two localisations; frames (rows) in JACKKNIFE_GROUPS blocks
+        fit = scale_from_distances(dist.ravel(), noise_px=math.sqrt(2) * localisation_px,
+                                   groups=_frame_groups(dist))
         if not np.isfinite(fit.diameter_px) or fit.diameter_px <= 0:
             raise InputError("camera.mm_per_px is not given and the bead diameter cannot be "
                              "measured (no frames with all beads detected); add "
@@ -415,8 +510,9 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         if not fit.success:
             warnings.append(f"scale from the bead diameter is rough: {fit.message}")
         scale = d_mm / fit.diameter_px
-        scale_err = scale * (fit.diameter_err_px / fit.diameter_px) if np.isfinite(
+        rel = math.hypot(fit.diameter_err_px / fit.diameter_px, EDGE_SYSTEMATIC_REL) if np.isfinite(
             fit.diameter_err_px) else np.nan
+        scale_err = scale * rel
         source = "bead diameter"
         if fit.contact_fraction < 0.05 and fit.n_used < 100:
             warnings.append("few touching beads seen: the diameter (lower edge of the distance "
@@ -431,6 +527,7 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         zero = pf.mean_px + fiducial_offset_mm / scale
         zero_err = pf.mean_err_px if np.isfinite(pf.mean_err_px) else localisation_px
         zsrc = "fiducial"
+        pivot = -float(fiducial_offset_mm)
         plate_amp = pf.amplitude_px * scale
         plate_f = pf.frequency_hz
         plate_rms = pf.rms_px * scale
@@ -444,26 +541,54 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
                 warnings.append(f"plate frequency from the fiducial {plate_f:.3f} Hz differs from "
                                 f"drive.frequency_hz = {frequency_hz:g} by more than 1 %")
     else:
-        b = np.asarray(bottom_s_px if bottom_s_px is not None else [], float)
-        b = b[np.isfinite(b)]
+        b_all = np.asarray(bottom_s_px if bottom_s_px is not None else [], float).ravel()
+        kk = np.flatnonzero(np.isfinite(b_all))
+        b = b_all[kk]
         if b.size == 0:
             raise InputError("no fiducial and no frame with all beads detected: the plate's "
                              "surface (z = 0) cannot be placed")
-        # the lower edge of the bottom bead's positions (a noisy minimum is biased low), fitted
-        # on positions shifted to be positive (the edge fit takes distances)
-        shift = float(b.min()) - 10.0
-        edge = scale_from_distances(b - shift, noise_px=max(localisation_px, 1e-3)) \
-            if b.size >= 10 else None
-        low = edge.diameter_px + shift if edge is not None and np.isfinite(edge.diameter_px) \
-            else float(b.min())
-        zero = low - 0.5 * d_mm / scale + amp_mm / scale
-        zero_err = float(edge.diameter_err_px) if edge is not None and np.isfinite(
-            edge.diameter_err_px) else float(localisation_px)
+        a_px = amp_mm / scale
+        pivot = 0.5 * d_mm - amp_mm
         zsrc = "lowest bead (fallback: bottom bead on the plate at the bottom of the stroke)"
+        noise = max(localisation_px, 1e-3)
+        if fps and frequency_hz > 0 and a_px > 3 * localisation_px and b.size >= 30:
+            # the bottom bead rests on the plate at many phases, not only at the bottom of the
+            # stroke: its height minus the plate's motion A sin(w t + phi) has its lower edge
+            # at zero + d/2, and the plate's phase is the one that raises that edge the most
+            wt = 2 * math.pi * float(frequency_hz) * kk / float(fps)
+            low, phi, e_fit = _contact_edge(b, wt, a_px, noise)
+            groups = _frame_groups(b)
+            lows = []
+            if groups is not None:  # jackknife of the whole estimate (phase and edge)
+                for g in range(JACKKNIFE_GROUPS):
+                    keep = groups != g
+                    lows.append(_contact_edge(b[keep], wt[keep], a_px, noise)[0])
+            lows = np.asarray([v for v in lows if np.isfinite(v)])
+            G = lows.size
+            zero_err = float(math.sqrt((G - 1) / G * np.sum((lows - lows.mean()) ** 2))) \
+                if G >= 5 else e_fit
+            zero = low - 0.5 * d_mm / scale
+            plate = a_px * np.sin(wt + phi)
+            # heights at contact are fixed in mm from the plate: the scale's pivot
+            near = b - plate < low + 2 * max(noise, zero_err)
+            pivot = 0.5 * d_mm + float(np.mean(plate[near])) * scale if near.any() else 0.5 * d_mm
+            zsrc = ("bottom bead on the plate (fallback: the lower edge of its height minus the "
+                    "plate's motion at the drive's frequency and amplitude)")
+        else:
+            # static or unknown timing: the lowest position is the plate's lowest, -A, plus d/2
+            shift = float(b.min()) - 10.0
+            edge = scale_from_distances(b - shift, noise_px=noise, groups=_frame_groups(b)) \
+                if b.size >= 10 else None
+            low = edge.diameter_px + shift if edge is not None and np.isfinite(edge.diameter_px) \
+                else float(b.min())
+            zero = low - 0.5 * d_mm / scale + a_px
+            zero_err = float(edge.diameter_err_px) if edge is not None and np.isfinite(
+                edge.diameter_err_px) else float(localisation_px)
         if fiducial_offset_mm is not None:
             warnings.append("camera.fiducial_offset_mm is set but too few frames showed the "
                             "fiducial; z = 0 from the fallback")
     return Calibration(mm_per_px=float(scale), mm_per_px_err=float(scale_err), scale_source=source,
                        zero_px=float(zero), zero_err_px=float(zero_err), zero_source=zsrc,
                        plate_amplitude_mm=plate_amp, plate_frequency_hz=plate_f,
-                       plate_rms_mm=plate_rms, scale_fit=fit, warnings=tuple(warnings))
+                       plate_rms_mm=plate_rms, scale_fit=fit, warnings=tuple(warnings),
+                       scale_pivot_mm=float(pivot))

@@ -69,8 +69,20 @@ class VideoResult:
         Frames with too few / too many dots (flagged, not used).
     h_cm_mm, h_cm_err_mm : float
         Height of the centre of mass above the plate's mean surface (mm) and its
-        error (statistical and calibration combined); ``h_cm_stat_err_mm`` the
-        statistical part alone.
+        error: the statistical (``h_cm_stat_err_mm``) and the calibration
+        (``h_cm_cal_err_mm``) parts in quadrature.  The statistical part is the error
+        of this video's time average as an estimate of the long-time mean (the
+        integrated autocorrelation of the per-frame heights, Geyer's initial positive
+        sequence: the column's motion is correlated over tens of frames); the
+        calibration part (scale and zero, see :meth:`Calibration.z_err_mm`) is the
+        error of the heights themselves, shared by all frames.
+    h_cm_cal_err_mm, fast_h_cm_err_mm : float
+        The calibration part of ``h_cm_err_mm``; the whole error of ``fast_h_cm_mm``.
+    dilatation_err_mm : float or None
+        Statistical and scale error of ``dilatation_mm`` (the zero cancels).
+    z_cal_err_mm : ndarray
+        Calibration error of the bin positions ``z_mm`` (the profile's z-axis moves as a
+        whole with the zero and stretches about ``calibration.scale_pivot_mm`` with the scale).
     dilatation_mm : float or None
         Mean dilatation in diameter-independent coordinates,
         ``<z_N - z_1> - (N - 1) d`` (mm); ``dilatation_lambda`` is it divided by
@@ -115,6 +127,10 @@ class VideoResult:
     h_cm_mm: float
     h_cm_err_mm: float
     h_cm_stat_err_mm: float
+    h_cm_cal_err_mm: float
+    fast_h_cm_err_mm: float
+    dilatation_err_mm: float | None
+    z_cal_err_mm: np.ndarray
     dilatation_mm: float | None
     dilatation_lambda: float | None
     z_mm: np.ndarray
@@ -145,9 +161,10 @@ class VideoResult:
         return self.heights if self.heights is not None else pd.DataFrame()
 
     def density_frame(self) -> pd.DataFrame:
-        """The density profile: ``z_mm``, ``density_per_mm``, ``density_err_per_mm``,
-        ``fast_density_per_mm``."""
-        return pd.DataFrame({"z_mm": self.z_mm, "density_per_mm": self.density_per_mm,
+        """The density profile: ``z_mm``, ``z_cal_err_mm``, ``density_per_mm``,
+        ``density_err_per_mm``, ``fast_density_per_mm``."""
+        return pd.DataFrame({"z_mm": self.z_mm, "z_cal_err_mm": self.z_cal_err_mm,
+                             "density_per_mm": self.density_per_mm,
                              "density_err_per_mm": self.density_err_per_mm,
                              "fast_density_per_mm": self.fast_density_per_mm})
 
@@ -162,14 +179,16 @@ class VideoResult:
             "beads_detected_fraction": self.beads_detected_fraction,
             "frames_missing": self.frames_missing, "frames_extra": self.frames_extra,
             "h_cm_mm": self.h_cm_mm, "h_cm_err_mm": self.h_cm_err_mm,
-            "h_cm_stat_err_mm": self.h_cm_stat_err_mm, "dilatation_mm": self.dilatation_mm,
+            "h_cm_stat_err_mm": self.h_cm_stat_err_mm, "h_cm_cal_err_mm": self.h_cm_cal_err_mm,
+            "dilatation_mm": self.dilatation_mm, "dilatation_err_mm": self.dilatation_err_mm,
             "dilatation_lambda": self.dilatation_lambda,
             "plate_amplitude_mm": c.plate_amplitude_mm, "plate_frequency_hz": c.plate_frequency_hz,
             "tilt_deg": self.geometry.tilt_deg, "psf_sigma_px": self.geometry.psf_sigma_px,
             "fast": self.fast, "fast_h_cm_mm": self.fast_h_cm_mm,
+            "fast_h_cm_err_mm": self.fast_h_cm_err_mm,
             "fast_vs_full_l1": self.fast_vs_full_l1,
             "z_mm": self.z_mm, "density": self.density_per_mm,
-            "density_err": self.density_err_per_mm,
+            "density_err": self.density_err_per_mm, "z_cal_err_mm": self.z_cal_err_mm,
             "warnings": list(self.warnings), "interrupted": self.interrupted,
             "elapsed_s": self.elapsed_s, "timings_s": dict(self.timings_s),
             "outputs": {k: str(v) for k, v in self.outputs.items()},
@@ -197,7 +216,8 @@ class VideoResult:
             f"[detection]  exactly N dots in {100 * self.beads_detected_fraction:.1f} % of frames "
             f"({self.frames_missing} missing, {self.frames_extra} extra)",
             f"[results]    h_cm = {self.h_cm_mm:.3f} +- {self.h_cm_err_mm:.3f} mm "
-            f"(stat {self.h_cm_stat_err_mm:.3f}); fast path h_cm = {self.fast_h_cm_mm:.3f} mm",
+            f"(stat {self.h_cm_stat_err_mm:.3f}, calibration {self.h_cm_cal_err_mm:.3f}); fast path "
+            f"h_cm = {self.fast_h_cm_mm:.3f} +- {self.fast_h_cm_err_mm:.3f} mm",
         ]
         if self.dilatation_mm is not None:
             lines.append(f"             dilatation <z_N - z_1> - (N-1)d = {self.dilatation_mm:.3f} mm"
@@ -503,11 +523,11 @@ class _State:
                              f"experiment.toml column.beads); most frames show {common} (e.g. "
                              f"frame {int(np.argmax(detected == common))})")
         Sok = S[ok]
-        dist = np.diff(Sok, axis=1).ravel()
+        dist = np.diff(Sok, axis=1)  # (frames, N - 1), in frame order
         sigma_loc = max(0.05, 0.5 * g.psf_sigma_px / math.sqrt(max(g.mass_px / max(g.noise, 1e-9), 1)))
         cal = calibrate(bead_diameter_mm=d, amplitude_mm=exp.amplitude_mm,
                         frequency_hz=exp.frequency_hz, fps=fps, mm_per_px=exp.mm_per_px,
-                        distances_px=dist, bottom_s_px=Sok[:, 0],
+                        distances_px=dist, bottom_s_px=np.where(ok, S[:, 0], np.nan),
                         fiducial_s_px=F if self.has_fid else None,
                         fiducial_offset_mm=exp.fiducial_offset_mm, localisation_px=sigma_loc)
         warnings += list(cal.warnings)
@@ -549,11 +569,13 @@ class _State:
         flat = _flat_field(np.asarray(self.mass_y, float).reshape(-1, 2), g._tables["n"])
         PB = PB / flat[None, :] if len(PB) else PB
         fast_rho, fast_err, fast_h = _fast_density(PB, PF, z_row, beadsel, edges, n_beads)
+        hb = _block_means_profile(PB, PF, z_row, beadsel, n_beads)
+        fast_stat = _sem_ips(hb)
+        dil_err = None
         if self.fast:
             rho, err = fast_rho, fast_err
             h_cm = fast_h
-            hb = _block_means_profile(PB, PF, z_row, beadsel, n_beads)
-            h_stat = _sem(hb)
+            h_stat = fast_stat
             dil = lam = None
             heights = None
             l1 = None
@@ -563,8 +585,12 @@ class _State:
             rho, err = _density_from_blocks(H, HF, z_sub, edges)
             hk = Z[ok].mean(axis=1)
             h_cm = float(hk.mean())
-            h_stat = _sem(_block_means(hk, self.blocks.block))
-            dil = float(np.mean(Z[ok][:, -1] - Z[ok][:, 0]) - (n_beads - 1) * d)
+            h_stat = _sem_ips(hk)
+            spread = Z[ok][:, -1] - Z[ok][:, 0]
+            dil = float(np.mean(spread) - (n_beads - 1) * d)
+            # the spread z_N - z_1 scales with the scale (no pivot); the zero cancels
+            rel = cal.mm_per_px_err / mpp if np.isfinite(cal.mm_per_px_err) else 0.0
+            dil_err = float(np.hypot(_sem_ips(spread), np.mean(spread) * rel))
             aw2 = (exp.amplitude_mm * 1e-3 * exp.omega_rad_s) ** 2 / G_M_S2 * 1e3  # mm
             lam = dil / aw2 if aw2 > 0 else None
             l1 = float(0.5 * np.sum(np.abs(fast_rho - rho)) * bin_w / n_beads)
@@ -579,9 +605,11 @@ class _State:
             fz = cal.z_mm(F)
             heights["fiducial_mm"] = fz
             heights["plate_mm"] = fz + exp.fiducial_offset_mm if self.has_fid else np.nan
-        cal_err = math.hypot(cal.zero_err_px * mpp,
-                             (h_cm / mpp) * cal.mm_per_px_err if np.isfinite(cal.mm_per_px_err) else 0)
+        # calibration (scale and zero), shared by every frame: it does not average out
+        cal_err = float(cal.z_err_mm(h_cm))
         h_err = math.hypot(h_stat, cal_err) if np.isfinite(h_stat) else cal_err
+        fast_err_h = math.hypot(fast_stat, float(cal.z_err_mm(fast_h))) \
+            if np.isfinite(fast_stat) else float(cal.z_err_mm(fast_h))
         det_frames = int(detected.size)
         frac = n_ok / det_frames if det_frames else 0.0
         if frac < 0.5:
@@ -592,7 +620,10 @@ class _State:
             bead_diameter_mm=d, beads_detected_fraction=float(frac),
             frames_missing=int(np.sum((detected < self.expected))),
             frames_extra=int(np.sum(detected > self.expected)), h_cm_mm=float(h_cm),
-            h_cm_err_mm=float(h_err), h_cm_stat_err_mm=float(h_stat), dilatation_mm=dil,
+            h_cm_err_mm=float(h_err), h_cm_stat_err_mm=float(h_stat),
+            h_cm_cal_err_mm=float(cal_err), fast_h_cm_err_mm=float(fast_err_h),
+            dilatation_err_mm=dil_err, z_cal_err_mm=np.asarray(cal.z_err_mm(zc), float),
+            dilatation_mm=dil,
             dilatation_lambda=lam, z_mm=zc, density_per_mm=rho, density_err_per_mm=err,
             fast=self.fast, fast_density_per_mm=fast_rho, fast_h_cm_mm=float(fast_h),
             fast_vs_full_l1=l1, calibration=cal, geometry=g, heights=heights,
@@ -621,22 +652,37 @@ def _flat_field(my: np.ndarray, n_rows: int) -> np.ndarray:
     return f / np.median(m)
 
 
-def _sem(block_means: np.ndarray) -> float:
-    b = np.asarray(block_means, float)
-    b = b[np.isfinite(b)]
-    if b.size < 2:
+def _sem_ips(x) -> float:
+    """Standard error of the mean of a correlated series (Geyer's initial positive sequence).
+
+    ``var(mean) = var(x) tau / n`` with the integrated autocorrelation time
+    ``tau = -1 + 2 sum_k (r_2k + r_2k+1)`` summed while the pair sums stay positive.  The
+    column's heights are correlated over tens of frames, so blocks of ~15 frames (the
+    previous estimate) gave errors ~1.7x too small against the spread of 39 simulated runs.
+    """
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    n = x.size
+    if n < 4:
         return float("nan")
-    return float(np.std(b, ddof=1) / math.sqrt(b.size))
-
-
-def _block_means(x: np.ndarray, block: int) -> np.ndarray:
-    n = (x.size // block) * block
-    if n < 2 * block:
-        block = max(1, x.size // 10)
-        n = (x.size // block) * block
-    if n == 0:
-        return np.zeros(0)
-    return x[:n].reshape(-1, block).mean(axis=1)
+    y = x - x.mean()
+    v0 = float(y @ y) / n
+    if v0 <= 0:
+        return 0.0
+    f = np.fft.rfft(y, 2 * n)
+    r = np.fft.irfft(f * np.conj(f), 2 * n)[:n] / (n * v0)
+    s = 0.0
+    m = 0
+    for k in range(n // 2):
+        g = r[2 * k] + r[2 * k + 1]
+        if g <= 0:
+            break
+        s += g
+        m = 2 * k + 1
+    # the autocorrelation about the series' own mean is low by ~ tau / n at every lag, so the
+    # sum to lag m is low by ~ (2 m + 1) tau / n: undone (at most 2x)
+    tau = max(1.0, 2.0 * s - 1.0) / max(1.0 - (2 * m + 2) / n, 0.5)
+    return float(math.sqrt(v0 * n / (n - 1) * tau / n))
 
 
 def _density_from_blocks(H, HF, z_sub, edges):
