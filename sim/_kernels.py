@@ -237,6 +237,12 @@ def _plate_search(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
             tj = _descend_to(t0, z0, v0, g, A)
             if tj > ts:
                 return tj, 1, 0
+        # rising faster than the plate can move (A w): the gap, >= 0 now, cannot close
+        # within 2 (u - A w) / g (its slope is >= u - g h - A w), a bound without trigonometry
+        u = v0 - g * dt
+        aw = A * w
+        if u > aw:
+            return ts + 2.0 * (u - aw) / g, 1, 0
     th, it, found = plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, PROBE_STEPS)
     return th, 0 if found else 1, it
 
