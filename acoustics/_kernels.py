@@ -497,6 +497,50 @@ def _sosfilt_fast(sos, x, z, out):
 
 
 # --------------------------------------------------------------------------------------
+# the drive-locked pass's fold: band-pass and fold the power by drive phase
+# --------------------------------------------------------------------------------------
+@jit
+def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
+    """Band-pass ``x`` (state ``z``, updated in place) and fold ``y**2`` by cycle phase.
+
+    Sample i is at drive cycle ``c0 + i dc``; its bin is ``floor(frac(c) nb)`` with
+    ``nb = acc.size``; ``acc[b] += y**2``, ``cnt[b] += 1``; ``y`` (``x.size``) is work
+    space.  Main body of the fold in :func:`fold_trace`.
+    """
+    nb = acc.size
+    _sosfilt_fast(sos, x, z, y)  # (four lanes; z ends as the state after the chunk)
+    # the bin changes every few samples: it is recomputed (floor, int) only once the
+    # cycle count passes the current bin's upper edge
+    # (the bin's sums stay in registers meanwhile: the same additions, in the same order)
+    nxt = -1e300
+    b = -1
+    a_ = 0.0
+    n_ = 0.0
+    for i in range(x.size):
+        v = y[i]
+        c = c0 + i * dc
+        if c >= nxt:
+            fl = math.floor(c)
+            nb_ = int((c - fl) * nb)
+            if nb_ >= nb:
+                nb_ = nb - 1
+            nxt = fl + (nb_ + 1) / nb
+            if nb_ != b:
+                if b >= 0:
+                    acc[b] = a_
+                    cnt[b] = n_
+                b = nb_
+                a_ = acc[b]
+                n_ = cnt[b]
+        a_ += v * v
+        n_ += 1.0
+    if b >= 0:
+        acc[b] = a_
+        cnt[b] = n_
+
+
+
+# --------------------------------------------------------------------------------------
 # the streamed detector: causal band-pass, jump statistic, per-candidate characterisation
 # --------------------------------------------------------------------------------------
 @jit

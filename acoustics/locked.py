@@ -52,54 +52,16 @@ import math
 
 import numpy as np
 
-from common.jit import jit
-
-from acoustics._kernels import _sosfilt_fast
+# (the fold's kernel lives in acoustics._kernels, beside the filter it calls: numba's
+# cache is invalidated by changes to the kernel's own source file only, so a kernel
+# calling another module's kernel could keep a stale copy of it)
+from acoustics._kernels import _fold_power  # noqa: F401
 
 
 # --------------------------------------------------------------------------------------
-# kernel: band-pass and fold the power by drive phase, streamed
+# the fold: band-pass and fold the power by drive phase, streamed (kernel
+# acoustics._kernels._fold_power)
 # --------------------------------------------------------------------------------------
-@jit
-def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
-    """Band-pass ``x`` (state ``z``, updated in place) and fold ``y**2`` by cycle phase.
-
-    Sample i is at drive cycle ``c0 + i dc``; its bin is ``floor(frac(c) nb)`` with
-    ``nb = acc.size``; ``acc[b] += y**2``, ``cnt[b] += 1``; ``y`` (``x.size``) is work
-    space.  Main body of the fold in :func:`fold_trace`.
-    """
-    nb = acc.size
-    _sosfilt_fast(sos, x, z, y)  # (four lanes; z ends as the state after the chunk)
-    # the bin changes every few samples: it is recomputed (floor, int) only once the
-    # cycle count passes the current bin's upper edge
-    # (the bin's sums stay in registers meanwhile: the same additions, in the same order)
-    nxt = -1e300
-    b = -1
-    a_ = 0.0
-    n_ = 0.0
-    for i in range(x.size):
-        v = y[i]
-        c = c0 + i * dc
-        if c >= nxt:
-            fl = math.floor(c)
-            nb_ = int((c - fl) * nb)
-            if nb_ >= nb:
-                nb_ = nb - 1
-            nxt = fl + (nb_ + 1) / nb
-            if nb_ != b:
-                if b >= 0:
-                    acc[b] = a_
-                    cnt[b] = n_
-                b = nb_
-                a_ = acc[b]
-                n_ = cnt[b]
-        a_ += v * v
-        n_ += 1.0
-    if b >= 0:
-        acc[b] = a_
-        cnt[b] = n_
-
-
 def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None):
     """Pure-Python reference of :func:`_fold_power`."""
     from scipy.signal import sosfilt
