@@ -137,10 +137,24 @@ def test_fig3_three_regimes():
     assert frac[8.0] < 0.1
     assert frac[2.0] > 0.2
     assert frac[1.5] > 0.9
-    # the Gamma = 1.5 spectrum has a peak at f/2 (subharmonic)
-    P = spec[1.5]
+
+
+def test_fig3_gamma_1p5_period_doubled_state():
+    """Gamma = 1.5 (Fig. 3c): the locked column has a sub-harmonic f/2 peak.
+
+    Here a period-1 and a period-2 locked state coexist: which one a run settles in depends
+    on its initial velocities (about half of the seeds each; unchanged over 2000 periods of
+    transient).  Every run must be locked, and the period-doubled state must be reached."""
+    p = SimParams.from_gamma(1.5, frequency_hz=20.0, beads=10, eps=0.92)
     i_half = int(round(0.5 * 2 ** 13 / 25))
-    assert P[i_half - 2:i_half + 3].sum() > 1e-3 * P.sum()
+    half_share = []
+    for seed in range(1, 7):
+        r = simulate(p, periods=2 * 328 + 20, transient_periods=328, seed=seed,
+                     observables=Observables(cm_samples=True, sample_per_period=25))
+        frac, P = _peak_fraction(r.cm_samples_m[:2 ** 13], 25)
+        assert frac > 0.9
+        half_share.append(P[i_half - 2:i_half + 3].sum() / P.sum())
+    assert sum(h > 1e-3 for h in half_share) >= 2
 
 
 def test_fig4_lambda_collapses_across_frequencies():
