@@ -19,7 +19,13 @@ cluster).  A run of bonded slots is a cluster; bond[0] = 1 means the cluster hol
 rests on the plate and moves with it (``nplate`` beads).  An open slot carries the time of
 its next event; slot 0 carries the take-off time while beads rest on the plate.  The queue is
 a tournament tree over the slots (O(log N) update, O(1) minimum), holding each match's
-winner and its time.
+winner and its time.  A plate-contact slot may hold a certified lower bound instead of the
+contact time (``lazy``): the search runs only if the bound comes up first (_plate_search).
+
+Contact height.  When two objects meet, the rounding of the event time leaves their computed
+heights ~|u| ulp(t) apart; both are put at the slower one's height, and the faster one's
+speed is shifted to keep its u^2/2 + g z: energy is not changed by rounding of event times
+(4e-14 over 10^7 elastic events).
 
 Collisions.  The objects that meet, plus the plate when a cluster rests on it or is hit by
 it, form the contact set.  The LRV cascade (Appendix A) repeatedly collides the contact pair
