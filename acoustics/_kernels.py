@@ -1476,3 +1476,95 @@ def _rails_mask(x, hi, lo, out):
     for i in range(x.size):
         v = x[i]
         out[i] = 1 if (v >= hi or v <= lo) else 0
+
+
+# --------------------------------------------------------------------------------------
+# training: noise and click spectra of the segments, robust scales
+# --------------------------------------------------------------------------------------
+@jit
+def _select_median(v):
+    """Median of ``v`` (overwritten: partially reordered), as ``numpy.median``: the
+    middle value, or the mean ``(a + b) / 2`` of the two middle values of an even
+    count.  Quickselect with branch-free partitions (the branches of a classic
+    partition mispredict on every other element): elements below the pivot to the
+    front, then those equal to it; short ranges by insertion."""
+    n = v.size
+    k = n // 2
+    lo = 0
+    hi = n  # v[:lo] <= v[lo:hi] <= v[hi:]
+    while hi - lo > 16:
+        a, b, c = v[lo], v[(lo + hi) // 2], v[hi - 1]
+        piv = max(min(a, b), min(max(a, b), c))
+        st = lo
+        for i in range(lo, hi):
+            x = v[i]
+            v[i] = v[st]
+            v[st] = x
+            st += 1 if x < piv else 0
+        st2 = st
+        for i in range(st, hi):
+            x = v[i]
+            v[i] = v[st2]
+            v[st2] = x
+            st2 += 1 if x <= piv else 0
+        if k < st:
+            hi = st
+        elif k < st2:  # v[k] is the pivot
+            lo = k
+            hi = k + 1
+            break
+        else:
+            lo = st2
+    for i in range(lo + 1, hi):
+        x = v[i]
+        j = i - 1
+        while j >= lo and v[j] > x:
+            v[j + 1] = v[j]
+            j -= 1
+        v[j + 1] = x
+    if n % 2 == 1:
+        return v[k]
+    m = v[0]  # the k smallest are v[:k]: the lower middle value is their maximum
+    for i in range(1, k):
+        if v[i] > m:
+            m = v[i]
+    return (m + v[k]) / 2.0
+
+
+@jit
+def _median_of(x, work):
+    """``numpy.median(x)`` of a 1-D array, through the work array ``work`` (x.size)."""
+    for i in range(x.size):
+        work[i] = x[i]
+    return _select_median(work)
+
+
+@jit
+def _median_abs_dev(x, med, work):
+    """``numpy.median(numpy.abs(x - med))`` through ``work`` (x.size)."""
+    for i in range(x.size):
+        work[i] = abs(x[i] - med)
+    return _select_median(work)
+
+
+@jit
+def _segment_spectra(per, out_median, out_mean, work):
+    """Per frequency bin of the segments' periodograms ``per`` (m, nf): the median
+    (as ``numpy.median``) and the mean over the segments (summed in segment order, as
+    numpy's reduction along the first axis).  ``work`` (m,) is scratch.  Main body of
+    ``detection_band``."""
+    m, nf = per.shape
+    for j in range(nf):
+        s = 0.0
+        for i in range(m):
+            p = per[i, j]
+            work[i] = p
+            s += p
+        out_mean[j] = s / m
+        out_median[j] = _select_median(work)
+
+
+def _segment_spectra_py(per, out_median, out_mean, work=None):
+    """Pure-Python reference of :func:`_segment_spectra`."""
+    out_median[:] = np.median(per, axis=0)
+    out_mean[:] = per.mean(axis=0)

@@ -240,8 +240,13 @@ def detection_band(x: np.ndarray, sample_rate_hz: float, *, highpass_hz: float =
     seg = x[: m * segment].reshape(m, segment)
     seg = (seg - seg.mean(axis=1, keepdims=True)) * np.hanning(segment)
     per = np.abs(np.fft.rfft(seg, axis=1)) ** 2
-    noise = np.median(per, axis=0) / np.log(2.0)
-    excess = np.clip(per.mean(axis=0) - noise, 0.0, None)
+    # median and mean over the segments per bin (one kernel: numpy's median along the
+    # first axis was a third of the training)
+    from acoustics import _kernels as K
+    med, mean = np.empty(per.shape[1]), np.empty(per.shape[1])
+    K._segment_spectra(per, med, mean, np.empty(m))
+    noise = med / np.log(2.0)
+    excess = np.clip(mean - noise, 0.0, None)
     noise = np.maximum(noise, 1e-12 * noise.max() + 1e-300)
     eck = np.sqrt(excess) / noise * (freqs >= highpass_hz)
     if not (np.any(eck > 0) and np.all(np.isfinite(eck))):
@@ -424,9 +429,11 @@ def _scratch(name: str, n: int) -> np.ndarray:
 
 
 def _stat_scale(s, w, noise_var):
+    from acoustics import _kernels as K
     sub = s[::max(1, w // 4)]
-    med = float(np.median(sub))
-    mad = float(np.median(np.abs(sub - med))) * 1.4826
+    work = np.empty(sub.size)
+    med = float(K._median_of(sub, work))  # (= numpy.median, by selection)
+    mad = float(K._median_abs_dev(sub, med, work)) * 1.4826
     if not mad > 0:
         mad = noise_var * np.sqrt(4.0 / w)
     return med, mad
@@ -444,7 +451,9 @@ def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factor
             out.append(None)
             continue
         nb = y.size // w
-        noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1))) or 1e-30
+        from acoustics import _kernels as K
+        pw = (y[: nb * w] ** 2).reshape(nb, w).mean(axis=1)
+        noise_var = float(K._median_of(pw, np.empty(nb))) or 1e-30
         s = np.empty(y.size)
         k["jump_diff"](y, w, params.ratio, noise_var, s)
         out.append(_stat_scale(s, w, noise_var) + (noise_var,))

@@ -272,3 +272,22 @@ def test_one_section_highpass_takes_the_lanes_and_equals_scipy(rng):
     K._condition_windows(x, offs, 64, sos, w1)
     K._condition_windows_py(x, offs, 64, sos, w2)
     np.testing.assert_allclose(w1, w2, rtol=1e-9, atol=1e-12)
+
+
+def test_selection_median_equals_numpy(rng):
+    """The selection median (training scales, segment spectra) is numpy's, bit for bit:
+    odd and even counts, ties, short and long inputs."""
+    for i in range(400):
+        n = int(rng.integers(1, 600))
+        v = rng.integers(0, 4, n).astype(float) if i % 3 == 0 else rng.standard_normal(n)
+        work = np.empty(n)
+        assert K._median_of(v, work) == np.median(v)
+        assert K._median_abs_dev(v, 0.25, work) == np.median(np.abs(v - 0.25))
+    per = rng.exponential(size=(391, 129))
+    per[:, 5] = 1.0  # a constant bin
+    m1, a1 = np.empty(129), np.empty(129)
+    m2, a2 = np.empty(129), np.empty(129)
+    K._segment_spectra(per, m1, a1, np.empty(391))
+    K._segment_spectra_py(per, m2, a2)
+    np.testing.assert_array_equal(m1, m2)
+    np.testing.assert_array_equal(a1, a2)
