@@ -415,13 +415,15 @@ def fit_plate(s_px, t_s, frequency_hz: float, *, rel_span: float = 0.08) -> Plat
 JACKKNIFE_GROUPS = 10
 """Blocks of consecutive frames of the edge fits' jackknife errors (scale and fallback zero)."""
 
-EDGE_SYSTEMATIC_REL = 0.002
-"""Systematic error of the diameter from the edge (relative), added in quadrature to its
-jackknife error.  With finite exposures a bead pair's exposure-mean distance reaches d only when
-the beads touch for the whole exposure, so the edge reads high on fluidised columns: on 80
-forward-model videos of the reference column (simulated trajectories, 1 ms exposures, 300
-frames) the edge was +0.15 % high on average with tails beyond the jackknife error; this term
-makes the error cover 68 % / 95 % of them (bench vision reports the coverage)."""
+EDGE_SYSTEMATIC_NOISE = 1.0
+"""Systematic error of the diameter from the edge, in units of one distance's localisation noise,
+added in quadrature to its jackknife error.  With finite exposures a bead pair's exposure-mean
+distance reaches d only when the beads touch for the whole exposure: pairs that chatter in and
+out of contact sit a few hundredths of a pixel above d, which the noise cannot tell from contact,
+so the edge reads high by up to about the noise.  Measured on forward-model videos of simulated
+columns (1 ms exposures, 300 frames): the reference column (N = 10, 80 videos) read +0.03 px
+high on average, a 4-bead column (eps = 0.7, 20 videos) +0.06 px, against a noise of 0.07 px;
+with this term the error covers about 68 % / 95 % of them (see ``beadcol bench vision``)."""
 
 
 def _frame_groups(a) -> np.ndarray | None:
@@ -510,7 +512,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         if not fit.success:
             warnings.append(f"scale from the bead diameter is rough: {fit.message}")
         scale = d_mm / fit.diameter_px
-        rel = math.hypot(fit.diameter_err_px / fit.diameter_px, EDGE_SYSTEMATIC_REL) if np.isfinite(
+        sys_px = EDGE_SYSTEMATIC_NOISE * math.sqrt(2) * localisation_px
+        rel = math.hypot(fit.diameter_err_px, sys_px) / fit.diameter_px if np.isfinite(
             fit.diameter_err_px) else np.nan
         scale_err = scale * rel
         source = "bead diameter"
@@ -551,39 +554,51 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         pivot = 0.5 * d_mm - amp_mm
         zsrc = "lowest bead (fallback: bottom bead on the plate at the bottom of the stroke)"
         noise = max(localisation_px, 1e-3)
+        # the lowest position is the plate's lowest, -A, plus d/2 (when the bottom bead rests
+        # on the plate at the bottom of the stroke at least once)
+        shift = float(b.min()) - 10.0
+        edge = scale_from_distances(b - shift, noise_px=noise, groups=_frame_groups(b)) \
+            if b.size >= 10 else None
+        low = edge.diameter_px + shift if edge is not None and np.isfinite(edge.diameter_px) \
+            else float(b.min())
+        zero = low - 0.5 * d_mm / scale + a_px
+        zero_err = float(edge.diameter_err_px) if edge is not None and np.isfinite(
+            edge.diameter_err_px) else float(localisation_px)
         if fps and frequency_hz > 0 and a_px > 3 * localisation_px and b.size >= 30:
-            # the bottom bead rests on the plate at many phases, not only at the bottom of the
-            # stroke: its height minus the plate's motion A sin(w t + phi) has its lower edge
-            # at zero + d/2, and the plate's phase is the one that raises that edge the most
+            # better: the bottom bead rests on the plate at many phases, not only at the bottom
+            # of the stroke, so its height minus the plate's motion A sin(w t + phi) has its
+            # lower edge at zero + d/2; the plate's phase is the one that raises that edge most
             wt = 2 * math.pi * float(frequency_hz) * kk / float(fps)
-            low, phi, e_fit = _contact_edge(b, wt, a_px, noise)
-            groups = _frame_groups(b)
-            lows = []
-            if groups is not None:  # jackknife of the whole estimate (phase and edge)
-                for g in range(JACKKNIFE_GROUPS):
-                    keep = groups != g
-                    lows.append(_contact_edge(b[keep], wt[keep], a_px, noise)[0])
-            lows = np.asarray([v for v in lows if np.isfinite(v)])
-            G = lows.size
-            zero_err = float(math.sqrt((G - 1) / G * np.sum((lows - lows.mean()) ** 2))) \
-                if G >= 5 else e_fit
-            zero = low - 0.5 * d_mm / scale
+            low_c, phi, e_fit = _contact_edge(b, wt, a_px, noise)
             plate = a_px * np.sin(wt + phi)
-            # heights at contact are fixed in mm from the plate: the scale's pivot
-            near = b - plate < low + 2 * max(noise, zero_err)
-            pivot = 0.5 * d_mm + float(np.mean(plate[near])) * scale if near.any() else 0.5 * d_mm
-            zsrc = ("bottom bead on the plate (fallback: the lower edge of its height minus the "
-                    "plate's motion at the drive's frequency and amplitude)")
-        else:
-            # static or unknown timing: the lowest position is the plate's lowest, -A, plus d/2
-            shift = float(b.min()) - 10.0
-            edge = scale_from_distances(b - shift, noise_px=noise, groups=_frame_groups(b)) \
-                if b.size >= 10 else None
-            low = edge.diameter_px + shift if edge is not None and np.isfinite(edge.diameter_px) \
-                else float(b.min())
-            zero = low - 0.5 * d_mm / scale + a_px
-            zero_err = float(edge.diameter_err_px) if edge is not None and np.isfinite(
-                edge.diameter_err_px) else float(localisation_px)
+            r = b - plate
+            # the contacts line up (a wrong frequency smears them out): many more frames near
+            # the edge (within d/20) than without the plate's motion
+            tol = 0.05 * d_mm / scale
+            n_near_c = int(np.sum(r < low_c + tol))
+            n_near = int(np.sum(b < low + tol))
+            if n_near_c >= max(10, 2 * n_near):
+                groups = _frame_groups(b)
+                lows = []
+                if groups is not None:  # jackknife of the whole estimate (phase and edge)
+                    for g in range(JACKKNIFE_GROUPS):
+                        keep = groups != g
+                        lows.append(_contact_edge(b[keep], wt[keep], a_px, noise)[0])
+                lows = np.asarray([v for v in lows if np.isfinite(v)])
+                G = lows.size
+                zero_err = float(math.sqrt((G - 1) / G * np.sum((lows - lows.mean()) ** 2))) \
+                    if G >= 5 else e_fit
+                zero = low_c - 0.5 * d_mm / scale
+                # heights at contact are fixed in mm from the plate: the scale's pivot
+                near = r <= max(low_c + 2 * max(noise, zero_err), np.partition(r, 4)[4])
+                pivot = 0.5 * d_mm + float(np.mean(plate[near])) * scale
+                zsrc = ("bottom bead on the plate (fallback: the lower edge of its height minus "
+                        "the plate's motion at the drive's frequency and amplitude)")
+            else:
+                warnings.append("no fiducial: the bottom bead's contacts with the plate do not "
+                                "line up with a sinusoid at drive.frequency_hz (wrong frequency or "
+                                "fps?); z = 0 from its lowest position instead (reads high if it "
+                                "never rests on the plate at the bottom of the stroke)")
         if fiducial_offset_mm is not None:
             warnings.append("camera.fiducial_offset_mm is set but too few frames showed the "
                             "fiducial; z = 0 from the fallback")

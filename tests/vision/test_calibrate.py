@@ -67,3 +67,31 @@ def test_edge_when_the_gap_density_vanishes_at_contact(rng):
     x = 20.0 + gap + rng.normal(0, 0.07, n)
     fit = scale_from_distances(x, noise_px=0.07)
     assert abs(fit.diameter_px - 20.0) < 0.07
+
+
+def _correlated_distances(rng, frames=300, pairs=9, d=20.0, noise=0.07):
+    """Distances like a filmed column's: a pair's gap persists over ~10 frames (contacts and
+    flights last several frames), so distances of neighbouring frames are not independent."""
+    hold = 10
+    n_state = frames // hold + 1
+    touching = rng.random((n_state, pairs)) < 0.15
+    gap = np.where(touching, 0.0, rng.exponential(4.0, (n_state, pairs)))
+    gap = np.repeat(gap, hold, axis=0)[:frames]
+    return d + gap + rng.normal(0, noise, gap.shape)
+
+
+def test_diameter_error_is_a_jackknife_over_frames(rng):
+    """The edge's error covers its scatter over independent videos (68 % / 95 %), where the
+    curvature error, which takes every distance as independent, is too small."""
+    from vision.calibrate import _frame_groups
+    pulls, pulls_fit = [], []
+    for _ in range(40):
+        x = _correlated_distances(rng)
+        fit = scale_from_distances(x.ravel(), noise_px=0.07, groups=_frame_groups(x))
+        assert fit.jackknife_groups == 10
+        pulls.append((fit.diameter_px - 20.0) / fit.diameter_err_px)
+        pulls_fit.append((fit.diameter_px - 20.0) / fit.fit_err_px)
+    a, b = np.abs(pulls), np.abs(pulls_fit)
+    assert 0.55 <= np.mean(a < 1) <= 0.85 and np.mean(a < 2) >= 0.88, np.round(pulls, 2)
+    # the old error fails the same check: the distances of one contact count many times
+    assert np.mean(b < 2) < 0.88 and np.median(b / a) > 1.3

@@ -77,3 +77,35 @@ def test_density_profile_matches_the_sims_own(tmp_path):
     assert np.max(np.abs(pull)) < 4.5
     # everything the simulation puts in the bins the video sees too
     assert np.sum(out.density_per_mm[i]) * dz == pytest.approx(4.0, abs=0.05)
+
+
+def test_calibration_errors_cover_the_truth(tmp_path):
+    """Coverage of the calibration error of h_cm against the forward model's truth (the mean
+    height of the same exposures) over independent simulated runs: scale from the bead diameter
+    with a fiducial, and no fiducial with the scale given (the fallback zero).  Before, the
+    quoted errors covered 25 % / 65 % and 13 % / 31 % of such runs within 1 / 2 sigma."""
+    from dataclasses import replace
+
+    from common.runfolder import read_experiment
+    from vision.synthetic import render_run
+    pulls = {"scale": [], "zero": []}
+    for j in range(8):
+        tr, _, _ = sim_trajectory(200, beads=4, eps=0.7, diameter_mm=3.0, frequency_hz=21.0,
+                                  amplitude_mm=1.2, transient_periods=40, seed=300 + j)
+        for case, cam in (("scale", SMALL), ("zero", replace(SMALL, fiducial_offset_mm=None))):
+            folder = tmp_path / f"{case}{j}"
+            info = render_run(folder, tr, cam, bead_diameter_mm=3.0, frequency_hz=21.0,
+                              amplitude_mm=1.2, rng=np.random.default_rng(400 + j),
+                              n_frames=200, write_mm_per_px=False)
+            exp = read_experiment(folder)
+            if case == "zero":
+                exp = replace(exp, mm_per_px=SMALL.mm_per_px)
+            r = analyse_run(exp)
+            assert r.beads_detected_fraction > 0.95
+            assert r.h_cm_err_mm == pytest.approx(np.hypot(r.h_cm_stat_err_mm, r.h_cm_cal_err_mm))
+            pulls[case].append((r.h_cm_mm - info["h_cm_mm"]) / r.h_cm_cal_err_mm)
+    for case, p in pulls.items():
+        a = np.abs(p)
+        assert np.sum(a < 2) >= 7, (case, np.round(p, 2))  # of 8
+        assert np.sum(a < 1) >= 3, (case, np.round(p, 2))
+        assert np.median(a) > 0.25, (case, np.round(p, 2))  # not inflated out of use
