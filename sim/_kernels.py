@@ -707,12 +707,12 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             k = j - 1
             ul = vr[k] - g * (t - tr[k])
             if ul != 0.0:
-                q = ul * ul - 2.0 * g * (zc - _ballistic(t, tr[k], zr[k], vr[k], g))
+                q = vr[k] * vr[k] + 2.0 * g * (zr[k] - zc)
                 if q > 0.0:
                     ul = math.copysign(math.sqrt(q), ul)
             uu = vr[j] - g * (t - tr[j])
             if uu != 0.0:
-                q = uu * uu - 2.0 * g * (zc - _ballistic(t, tr[j], zr[j], vr[j], g))
+                q = vr[j] * vr[j] + 2.0 * g * (zr[j] - zc)
                 if q > 0.0:
                     uu = math.copysign(math.sqrt(q), uu)
             ke0 = 0.5 * ul * ul + 0.5 * uu * uu
@@ -772,10 +772,12 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                     uk = vr[k] - g * (t - tr[k])
                     if uk != 0.0:
                         # the bead is put exactly at the contact height zc; its computed height
-                        # differs by rounding (~ |u| ulp(t)).  Shift its speed so that
-                        # u^2/2 + g z is unchanged: no energy drift from rounding of event times.
-                        dz = zc - _ballistic(t, tr[k], zr[k], vr[k], g)
-                        q = uk * uk - 2.0 * g * dz
+                        # differs by rounding (~ |u| ulp(t)).  Its speed is taken from energy
+                        # conservation since its reference state, u^2 = vr^2 + 2 g (zr - zc):
+                        # no energy drift from the rounding of event times, nor from the
+                        # evaluation of the flight at t (that left a bias of ~1e-18 J/kg per
+                        # event when the evaluated u^2/2 + g z was kept instead).
+                        q = vr[k] * vr[k] + 2.0 * g * (zr[k] - zc)
                         if q > 0.0:
                             uk = math.copysign(math.sqrt(q), uk)
                 ubuf[k - a] = uk

@@ -143,8 +143,9 @@ def test_inelastic_ball_first_doubling_at_sqrt_4_plus_pi2():
 
 @pytest.mark.parametrize("n, events, rel", [
     (10, 1_000_000, 1e-12),
-    (3, 1_000_000, 1e-11),
+    (3, 1_000_000, 1e-12),
     (10, 10_000_000, 1e-12),
+    (2, 10_000_000, 1e-12),
 ])
 def test_energy_conserved_elastic_resting_plate(n, events, rel):
     """eps = eps_p = 1, plate at rest: energy conserved to 1e-12 over 10^7 events."""
