@@ -1003,7 +1003,8 @@ def _align_windows_py(wins, good, shifts, r, out):
 @jit
 def _lag_sums(row, tmpl, nk, cs):
     """``cs[k] = sum_n tmpl[n] row[n + k]`` for k < nk, each sum in the order of n: many
-    lags side by side (the loop over n outside, vectorised over k), a few one by one."""
+    lags side by side (the loop over n outside, vectorised over k), a few two by two
+    (two independent sums per loop, in registers)."""
     L = tmpl.size
     if nk >= 8:
         for k in range(nk):
@@ -1013,7 +1014,18 @@ def _lag_sums(row, tmpl, nk, cs):
             for k in range(nk):
                 cs[k] += tn * row[n + k]
         return
-    for k in range(nk):
+    k = 0
+    while k + 2 <= nk:  # two lags per loop (two independent sums, each in the order of n)
+        c0 = 0.0
+        c1 = 0.0
+        for n in range(L):
+            tn = tmpl[n]
+            c0 += tn * row[n + k]
+            c1 += tn * row[n + k + 1]
+        cs[k] = c0
+        cs[k + 1] = c1
+        k += 2
+    if k < nk:
         c0 = 0.0
         for n in range(L):
             c0 += tmpl[n] * row[n + k]
@@ -1029,8 +1041,8 @@ def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
     grid of ``1/up`` within one sample of it (the template resampled once on that
     grid by Keys cubic interpolation), the maximum refined by a parabola.  Writes
     the lag minus ``r`` (samples), the least-squares amplitude ``c / |tmpl|^2`` and
-    the correlation coefficient at the integer lag.  Main body of the re-timing in
-    ``refine_impact_times``.
+    the correlation coefficient at the integer lag (not computed when ``out_rho`` is
+    empty).  Main body of the re-timing in ``refine_impact_times``.
     """
     L = tmpl.size
     ee = 0.0
@@ -1083,6 +1095,8 @@ def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
                 tau += 0.5 * (cf[fb - 1] - cf[fb + 1]) / den / up
         out_shift[i] = tau - r
         out_amp[i] = cf[fb] / ee if ee > 0 else 0.0
+        if out_rho.size == 0:  # (not wanted)
+            continue
         ss = 0.0
         for n in range(L):
             ss += row[n + best] * row[n + best]
@@ -1109,6 +1123,8 @@ def _xcorr_shift_py(wins, tmpl, r, up, out_shift, out_amp, out_rho):
                 tau += 0.5 * (cf[fb - 1] - cf[fb + 1]) / den / up
         out_shift[i] = tau - r
         out_amp[i] = cf[fb] / ee if ee > 0 else 0.0
+        if len(out_rho) == 0:
+            continue
         ss = float(row[best:best + L] @ row[best:best + L])
         out_rho[i] = c[best] / math.sqrt(ee * ss) if ee > 0 and ss > 0 else 0.0
 

@@ -216,7 +216,7 @@ def _null_scores(k, noise_wins, tmpl, r, noise):
     nw = np.ascontiguousarray(noise_wins[:, : tmpl.size + 2 * r])
     m = nw.shape[0]
     a = np.zeros(m)
-    k["xcorr"](nw, tmpl, r, 4, np.zeros(m), a, np.zeros(m))
+    k["xcorr"](nw, tmpl, r, 4, np.zeros(m), a, np.zeros(0))  # (no rho)
     s0 = a * float(tmpl @ tmpl) / noise
     med = float(np.median(s0))
     return med, 1.4826 * float(np.median(np.abs(s0 - med)))
@@ -337,7 +337,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             ok = np.ones(starts.size, bool)
             tmpl = wins[full, r:r + L].mean(axis=0)
             K = wins.shape[0]
-            shift, amp, rho = np.zeros(K), np.zeros(K), np.zeros(K)
+            shift, amp, rho = np.zeros(K), np.zeros(K), np.zeros(0)  # (rho unused)
             score, noise, gain = np.zeros(K), float("nan"), np.ones(K)
             for it in range(3):
                 ee = float(tmpl @ tmpl)
@@ -447,7 +447,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             tm = rw["tmpl"]
             ee = float(tm @ tm)
             sub = np.ascontiguousarray(rw["wins"][idx][:, r + c0 - r2:r + c0 + r2 + L])
-            sh, a2, rh = np.zeros(idx.size), np.zeros(idx.size), np.zeros(idx.size)
+            sh, a2, rh = np.zeros(idx.size), np.zeros(idx.size), np.zeros(0)
             k["xcorr"](sub, tm, r2, 4, sh, a2, rh)
             g = rw["gain"][idx]
             s2 = a2 * ee / (rw["noise"] * g)
@@ -457,7 +457,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             if nw is None or nw.shape[0] < 20:
                 continue
             s0 = np.zeros(nw.shape[0])
-            k["xcorr"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(nw.shape[0]))
+            k["xcorr"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
             s0 = s0 * ee / rw["noise"]
             post = _occupied_posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
             acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])
