@@ -428,6 +428,49 @@ def _sosfilt_inplace(sos, x, z, out):
 
 
 @jit
+def _biquad1(v, b0, b1, b2, a1, a2, s0, s1):
+    """One sample through one second-order section (transposed direct form II)."""
+    y = b0 * v + s0
+    s0 = b1 * v - a1 * y + s1
+    s1 = b2 * v - a2 * y
+    return y, s0, s1
+
+
+@jit
+def _sosfilt_lanes1(sos, x, z, out, margin):
+    """:func:`_sosfilt_fast` for one section: four interleaved lanes, the same scheme."""
+    n = x.size
+    zu = _unit_zi(sos)
+    seg = (n + 3) // 4
+    b0, b1, b2, a1, a2 = sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]
+    p1, p2, p3 = seg - margin, 2 * seg - margin, 3 * seg - margin
+    A0, A1 = z[0, 0], z[0, 1]
+    x1, x2, x3 = x[p1], x[p2], x[p3]
+    B0, B1 = zu[0, 0] * x1, zu[0, 1] * x1
+    C0, C1 = zu[0, 0] * x2, zu[0, 1] * x2
+    D0, D1 = zu[0, 0] * x3, zu[0, 1] * x3
+    last = n - 1 - p3
+    for i in range(margin):  # lanes 1-3 settle while lane 0 runs
+        u, A0, A1 = _biquad1(x[i], b0, b1, b2, a1, a2, A0, A1)
+        out[i] = u
+        u, B0, B1 = _biquad1(x[p1 + i], b0, b1, b2, a1, a2, B0, B1)
+        u, C0, C1 = _biquad1(x[p2 + i], b0, b1, b2, a1, a2, C0, C1)
+        u, D0, D1 = _biquad1(x[p3 + i], b0, b1, b2, a1, a2, D0, D1)
+    for i in range(margin, margin + seg):
+        if i < seg:
+            u, A0, A1 = _biquad1(x[i], b0, b1, b2, a1, a2, A0, A1)
+            out[i] = u
+        u, B0, B1 = _biquad1(x[p1 + i], b0, b1, b2, a1, a2, B0, B1)
+        out[p1 + i] = u
+        u, C0, C1 = _biquad1(x[p2 + i], b0, b1, b2, a1, a2, C0, C1)
+        out[p2 + i] = u
+        if i <= last:
+            u, D0, D1 = _biquad1(x[p3 + i], b0, b1, b2, a1, a2, D0, D1)
+            out[p3 + i] = u
+    z[0, 0], z[0, 1] = D0, D1
+
+
+@jit
 def _sosfilt_fast(sos, x, z, out):
     """:func:`_sosfilt_inplace`, for a two-section cascade in four interleaved lanes.
 
@@ -439,19 +482,13 @@ def _sosfilt_fast(sos, x, z, out):
     Short inputs, other cascades: the plain loop.
     """
     n = x.size
-    if sos.shape[0] == 1 and n >= 4096:
-        # one section (the high-pass of a band reaching 0.45 fs): the lanes with an
-        # identity second section (u = 1 y + 0, exactly y), state padded with zeros
-        sos2 = np.zeros((2, 6))
-        sos2[0, :] = sos[0, :]
-        sos2[1, 0] = 1.0
-        sos2[1, 3] = 1.0
-        z2 = np.zeros((2, 2))
-        z2[0, 0] = z[0, 0]
-        z2[0, 1] = z[0, 1]
-        _sosfilt_fast(sos2, x, z2, out)
-        z[0, 0] = z2[0, 0]
-        z[0, 1] = z2[0, 1]
+    if sos.shape[0] == 1:
+        # one section (the high-pass of a band reaching 0.45 fs): its own lanes
+        margin = _settle_samples(sos)
+        if margin < 0 or n < 16 * margin or n < 4096:
+            _sosfilt_inplace(sos, x, z, out)
+        else:
+            _sosfilt_lanes1(sos, x, z, out, margin)
         return
     margin = _settle_samples(sos) if sos.shape[0] == 2 else -1
     if margin < 0 or n < 16 * margin or n < 4096:
@@ -1378,13 +1415,7 @@ def _condition_windows(block, offs, lead, sos, out):
         # four windows side by side (independent recursions: the filter is latency-bound)
         i_first = _condition_windows4(block, offs, lead, sos, out)
     elif n_sec == 1:
-        # one section (a high-pass): the same, with an identity second section (u = 1 y
-        # + 0: exactly the one-section output)
-        sos2 = np.zeros((2, 6))
-        sos2[0, :] = sos[0, :]
-        sos2[1, 0] = 1.0
-        sos2[1, 3] = 1.0
-        i_first = _condition_windows4(block, offs, lead, sos2, out)
+        i_first = _condition_windows4_1(block, offs, lead, sos, out)  # (a high-pass)
     for i in range(i_first, offs.size):
         a = offs[i] - lead
         m = 0.0
@@ -1444,6 +1475,33 @@ def _condition_windows4(block, offs, lead, sos, out):
                                           a02, b10, b11, b12, a11, a12, C0, C1, C2, C3)
             ud, D0, D1, D2, D3 = _biquad2(block[qd if qd > 0 else 0] - md, b00, b01, b02, a01,
                                           a02, b10, b11, b12, a11, a12, D0, D1, D2, D3)
+            if j >= lead:
+                out[g, j - lead] = ua
+                out[g + 1, j - lead] = ub
+                out[g + 2, j - lead] = uc
+                out[g + 3, j - lead] = ud
+    return n4
+
+
+@jit
+def _condition_windows4_1(block, offs, lead, sos, out):
+    """:func:`_condition_windows4` for one section (a high-pass)."""
+    L = out.shape[1]
+    b0, b1, b2, a1, a2 = sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]
+    n4 = (offs.size // 4) * 4
+    for g in range(0, n4, 4):
+        pa, pb, pc, pd = offs[g] - lead, offs[g + 1] - lead, offs[g + 2] - lead, offs[g + 3] - lead
+        ma = _window_mean(block, pa, lead)
+        mb = _window_mean(block, pb, lead)
+        mc = _window_mean(block, pc, lead)
+        md = _window_mean(block, pd, lead)
+        A0 = A1 = B0 = B1 = C0 = C1 = D0 = D1 = 0.0
+        for j in range(lead + L):
+            qa, qb, qc, qd = pa + j, pb + j, pc + j, pd + j
+            ua, A0, A1 = _biquad1(block[qa if qa > 0 else 0] - ma, b0, b1, b2, a1, a2, A0, A1)
+            ub, B0, B1 = _biquad1(block[qb if qb > 0 else 0] - mb, b0, b1, b2, a1, a2, B0, B1)
+            uc, C0, C1 = _biquad1(block[qc if qc > 0 else 0] - mc, b0, b1, b2, a1, a2, C0, C1)
+            ud, D0, D1 = _biquad1(block[qd if qd > 0 else 0] - md, b0, b1, b2, a1, a2, D0, D1)
             if j >= lead:
                 out[g, j - lead] = ua
                 out[g + 1, j - lead] = ub
