@@ -286,14 +286,14 @@ def conditioned_windows(get, n_samples: int, sos: np.ndarray, starts: np.ndarray
     if idx.size == 0:
         return out, ok
     order = idx[np.argsort(starts[idx], kind="stable")]
+    ends = starts[order] + length  # (ascending)
     sos = np.ascontiguousarray(sos, dtype=np.float64)
     j = 0
     while j < order.size:
         c0 = max(0, int(starts[order[j]]) - lead)
         c1 = min(n_samples, c0 + chunk + lead + length)
-        j1 = j + 1
-        while j1 < order.size and starts[order[j1]] + length <= c1:
-            j1 += 1
+        # the windows that end inside this chunk (at least the first)
+        j1 = max(j + 1, int(np.searchsorted(ends, c1, side="right")))
         sel = order[j:j1]
         block = np.ascontiguousarray(get(c0, c1), dtype=np.float64)
         res = np.empty((sel.size, length))

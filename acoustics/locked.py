@@ -340,6 +340,9 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             shift, amp, rho = np.zeros(K), np.zeros(K), np.zeros(0)  # (rho unused)
             score, noise, gain = np.zeros(K), float("nan"), np.ones(K)
             for it in range(3):
+                if it == 2 and attempt == 0 and abs(_template_onset(tmpl, r, fs) - pre) > 1:
+                    break  # (the phase is re-centred below on this template: the last
+                    # scoring would be discarded)
                 ee = float(tmpl @ tmpl)
                 noise = (1.4826 * float(np.median(np.abs(noise_wins[:, r:r + L] @ tmpl)))
                          if noise_wins.size else 0.0)
