@@ -512,6 +512,13 @@ def _temporal_median_u8_py(stack, out):
                 hist[stack[f, i, j]] -= 1
 
 
+def _ndtr_py(z, out):
+    """The standard normal CDF of ``z`` (1-D) into ``out``."""
+    r2 = math.sqrt(2.0)
+    for i in range(z.shape[0]):
+        out[i] = 0.5 * math.erfc(-z[i] / r2)
+
+
 def _edge_obj_py(par, xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim):
     """Negative log-likelihood of the lower-edge model at ``par`` (1e30 outside the bounds).
 
@@ -676,6 +683,7 @@ _process_runs_pure = types.FunctionType(_process_runs_py.__code__,
                                          "_emit_row": _emit_row_py},
                                         "_process_runs_pure")
 _accumulate = jit(_accumulate_py)
+_ndtr = jit(_ndtr_py)
 _edge_obj = jit(_edge_obj_py)
 _edge_fit = jit(_edge_fit_py)
 _edge_fit_pure = types.FunctionType(_edge_fit_py.__code__, {**globals(), "_edge_obj": _edge_obj_py},
@@ -686,12 +694,14 @@ _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py,
        "process_runs": _process_runs_pure, "accumulate": _accumulate_py,
        "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py,
-       "free_rows": _free_rows_py, "edge_obj": _edge_obj_py, "edge_fit": _edge_fit_pure}
+       "free_rows": _free_rows_py, "edge_obj": _edge_obj_py, "edge_fit": _edge_fit_pure,
+       "ndtr": _ndtr_py}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss,
        "process_runs": _process_runs, "accumulate": _accumulate,
        "temporal_median_u8": _temporal_median_u8, "repair": _repair,
-       "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit}
+       "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit,
+       "ndtr": _ndtr}
 
 
 def check_engine(engine: str) -> str:

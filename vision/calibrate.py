@@ -124,12 +124,13 @@ class Calibration:
 _SQ2PI = math.sqrt(2.0 * math.pi)
 
 
-def _edge_terms(u, d, sg):
-    """Smeared-step helpers at ``u``: ``t = u - d``, the normal CDF and PDF of ``t / sg``."""
-    from scipy.special import ndtr  # the normal CDF, without scipy.stats' per-call overhead
-    t = u - d
-    z = t / sg
-    return t, ndtr(z), np.exp(-0.5 * z * z) / _SQ2PI
+def _ndtr(z, engine: str = "numba") -> np.ndarray:
+    """The normal CDF of an array (a kernel: scipy.special costs a fresh process ~30 ms)."""
+    from vision._kernels import kernel
+    z = np.ascontiguousarray(z, float)
+    out = np.empty(z.size)
+    kernel("ndtr", engine)(z.ravel(), out)
+    return out.reshape(z.shape)
 
 
 def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int = 30,
@@ -208,7 +209,6 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
     if m < min(min_count, 10):
         return ScaleFit(float(lowest[0]), np.nan, np.nan, np.nan, m, n_tot, False,
                         f"only {m} distances: the edge is the smallest one, not fitted")
-    from scipy.special import ndtr
     upper = float(lowest[-1])
     lo = float(lowest[0])
     span = upper - lo
@@ -225,7 +225,7 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
     dg = np.linspace(lo - 0.2 * span, upper + 0.2 * span, 61)
     e = edges[:, None, None]
     z = (e - dg[None, :, None]) / s_grid[None, None, :]          # (bins+1, d, s)
-    cdf = ndtr(z)
+    cdf = _ndtr(z, engine)
     pdf = np.exp(-0.5 * z * z) / _SQ2PI
     pk = np.diff(cdf, axis=0) / np.maximum(cdf[-1] - cdf[0], 1e-300)
     ct = np.maximum(np.diff(s_grid * (z * cdf + pdf), axis=0), 0.0)

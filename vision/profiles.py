@@ -597,14 +597,15 @@ class _State:
             t_s = np.arange(S.shape[0]) / fps if fps else np.full(S.shape[0], np.nan)
             status = np.where(dots == self.expected, "ok",
                               np.where(dots < self.expected, "missing", "extra"))
-            heights = pd.DataFrame({"frame": np.arange(S.shape[0]), "t_s": t_s, "dots": dots,
-                                    "status": status})
-            for i in range(n_beads):
-                heights[f"z{i + 1}_mm"] = Z[:, i]
-            heights["h_mm"] = Z.mean(axis=1)
             fz = cal.z_mm(F)
-            heights["fiducial_mm"] = fz
-            heights["plate_mm"] = fz + exp.fiducial_offset_mm if self.has_fid else np.nan
+            cols = {"frame": np.arange(S.shape[0]), "t_s": t_s, "dots": dots, "status": status}
+            for i in range(n_beads):
+                cols[f"z{i + 1}_mm"] = Z[:, i]
+            cols["h_mm"] = Z.mean(axis=1)
+            cols["fiducial_mm"] = fz
+            cols["plate_mm"] = fz + exp.fiducial_offset_mm if self.has_fid else \
+                np.full(S.shape[0], np.nan)
+            heights = pd.DataFrame(cols)  # at once: column by column costs ~5 ms a column
         # calibration (scale and zero), shared by every frame: it does not average out
         cal_err = float(cal.z_err_mm(h_cm))
         h_err = math.hypot(h_stat, cal_err) if np.isfinite(h_stat) else cal_err

@@ -79,3 +79,37 @@ def test_temporal_median_u8_equals_numpy(engine, n_frames, rng):
     out = np.full((9, 5), -1.0)
     K.kernel("temporal_median_u8", engine)(stack, out)
     np.testing.assert_array_equal(out, np.median(stack, axis=0))
+
+
+def test_ndtr_is_the_normal_cdf():
+    z = np.array([-40.0, -1.0, 0.0, 0.5, 3.0])
+    for eng in ("python", "numba"):
+        out = np.empty(z.size)
+        K.kernel("ndtr", eng)(z, out)
+        np.testing.assert_allclose(out, [0.0, 0.15865525393145707, 0.5, 0.6914624612740131,
+                                         0.9986501019683699], atol=1e-15)
+
+
+def test_edge_fit_engines_agree_and_find_the_minimum(rng):
+    """The Nelder-Mead kernel of the diameter's edge fit: both engines reach the same point,
+    and it is the likelihood's minimum (no neighbouring point is lower)."""
+    x = np.sort(20.0 + np.where(rng.random(400) < 0.3, 0.0, rng.exponential(1.0, 400))
+                + rng.normal(0, 0.07, 400))
+    lo, hi = float(x[0]) - 0.3, float(x[-1])
+    args = (lo, hi, 0.07, True, lo - 0.35, hi, 1e-5, 1.0, -1.0)
+    p0 = np.array([20.1, 0.5, 0.0])
+    simplex = np.vstack([p0, p0 + np.diag([0.05, 0.1, 0.1])])
+    outs = []
+    for eng in ("python", "numba"):
+        out = np.empty(3)
+        f = K.kernel("edge_fit", eng)(x, *args, simplex, 1e-7, 1e-7, 4000, out)
+        outs.append((out, f))
+    np.testing.assert_allclose(outs[0][0], outs[1][0], rtol=1e-9)
+    best, f = outs[1]
+    assert abs(best[0] - 20.0) < 0.03
+    obj = K.kernel("edge_obj", "numba")
+    for j in range(3):
+        for h in (-1e-3, 1e-3):
+            q = best.copy()
+            q[j] += h
+            assert obj(q, x, *args) >= f - 1e-9
