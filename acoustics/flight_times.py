@@ -200,13 +200,28 @@ class FlightTimeResult:
 # --------------------------------------------------------------------------------------
 # classification and grouping
 # --------------------------------------------------------------------------------------
+def _col(tab, name: str) -> np.ndarray:
+    """Column ``name`` of a click table: a DataFrame, or (inside :func:`analyse_trace`,
+    which builds its DataFrames only at the end) a dict of numpy columns."""
+    v = tab[name]
+    return v if isinstance(v, np.ndarray) else v.to_numpy()
+
+
+def _sorted_columns(cols: dict, add: dict | None = None) -> dict:
+    """The columns (plus the rows ``add``), stably sorted by ``t_s``."""
+    if add is not None:
+        cols = {c: np.concatenate([v, add[c]]) for c, v in cols.items()}
+    o = np.argsort(cols["t_s"], kind="stable")
+    return {c: v[o] for c, v in cols.items()}
+
+
 def classify_clicks(clicks: pd.DataFrame, gap_s: float, *, centroid_ratio: float = 1.6,
                     min_amplitude_rel: float = 0.15) -> np.ndarray:
     """``'plate'`` or ``'bead'`` for each click (see the module docstring, step 1).
 
     Parameters
     ----------
-    clicks : DataFrame
+    clicks : DataFrame (or a dict of numpy columns)
         Onset table (``t_s``, ``amplitude``, ``centroid_hz``), sorted by time.
     gap_s : float
         The chatter-grouping gap (s).
@@ -215,14 +230,14 @@ def classify_clicks(clicks: pd.DataFrame, gap_s: float, *, centroid_ratio: float
     -------
     ndarray of str, shape (len(clicks),)
     """
-    n = len(clicks)
+    t = _col(clicks, "t_s")
+    n = t.size
     kind = np.full(n, "plate", dtype=object)
     if n == 0:
         return kind.astype(str)
-    t = clicks["t_s"].to_numpy()
     firsts = group_impacts(t, gap_s)
-    cen = clicks["centroid_hz"].to_numpy()
-    amp = clicks["amplitude"].to_numpy()
+    cen = _col(clicks, "centroid_hz")
+    amp = _col(clicks, "amplitude")
     c_ref = np.nanmedian(cen[firsts]) if np.any(np.isfinite(cen[firsts])) else np.nan
     a_ref = np.median(amp[firsts])
     if np.isfinite(c_ref):
@@ -810,9 +825,9 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
     against far fewer noise excursions.  Accepted impacts are plate clicks with
     ``score`` the matched-filter score.
     """
-    kind = clicks["kind"].to_numpy()
+    kind = _col(clicks, "kind")
     plate_idx = np.flatnonzero(kind == "plate")
-    tt = clicks["t_s"].to_numpy()
+    tt = _col(clicks, "t_s")
     t_imp = tt[plate_idx[group_impacts(tt[plate_idx], gap_s)]]
     if t_imp.size < 3 or on.weak_index.size == 0:
         return clicks
@@ -863,13 +878,13 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
         return clicks
     peak = float(np.max(np.abs(fit["detect_template"])))
     amp = res["amplitude"] * peak
-    add = pd.DataFrame({"t_s": res["t_s"], "index": res["index"], "amplitude": amp,
-                        "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
-                        "score": res["score"], "centroid_hz": np.full(amp.size, np.nan),
-                        "clipped": np.zeros(amp.size, bool), "kind": "plate"})
+    add = {"t_s": res["t_s"], "index": np.asarray(res["index"], np.int64), "amplitude": amp,
+           "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
+           "score": res["score"], "centroid_hz": np.full(amp.size, np.nan),
+           "clipped": np.zeros(amp.size, bool), "kind": np.full(amp.size, "plate")}
     log.info("matched filter: %d weak impacts added", amp.size)
-    return pd.concat([clicks, add], ignore_index=True).sort_values(
-        "t_s", kind="stable").reset_index(drop=True)
+    cols = {c: _col(clicks, c) for c in clicks}
+    return _sorted_columns(cols, {c: add[c] for c in cols})
 
 
 def _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
@@ -882,14 +897,14 @@ def _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
     ``a_lim = median(amplitude / sqrt(score)) x sqrt(threshold)``; with a margin of
     1.5 between it and the weakest possible impact, none was missed.
     """
-    kind = clicks["kind"].to_numpy()
+    kind = _col(clicks, "kind")
     plate_idx = np.flatnonzero(kind == "plate")
-    tt = clicks["t_s"].to_numpy()
+    tt = _col(clicks, "t_s")
     first = plate_idx[group_impacts(tt[plate_idx], gap_s)]
     if first.size < 3:
         return True
-    amp1 = clicks["amplitude"].to_numpy()[first]
-    sc1 = clicks["score"].to_numpy()[first]
+    amp1 = _col(clicks, "amplitude")[first]
+    sc1 = _col(clicks, "score")[first]
     ok1 = (amp1 > 0) & (sc1 > 0)
     if ok1.sum() < 3:
         return True
@@ -912,12 +927,12 @@ def _first_pass_complete(clicks, first, on, branch_tol_s, phases_cycles, cycles_
     """
     if first.size < min_impacts or phases_cycles.size == 0:
         return False
-    t = clicks["t_s"].to_numpy()[first]
+    t = _col(clicks, "t_s")[first]
     tfl = flight_times(t)
     if detect_period(tfl, branch_tol_s) is None:
         return False
-    amp = clicks["amplitude"].to_numpy()[first]
-    sc = clicks["score"].to_numpy()[first]
+    amp = _col(clicks, "amplitude")[first]
+    sc = _col(clicks, "score")[first]
     ok = (amp > 0) & (sc > 0)
     if ok.sum() < 3:
         return False
@@ -958,9 +973,9 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     if not _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
         log.info("drive-locked pass skipped: the first pass cannot have missed an impact")
         return clicks, True, np.zeros(0)
-    kind = clicks["kind"].to_numpy()
+    kind = _col(clicks, "kind")
     plate_idx = np.flatnonzero(kind == "plate")
-    tt = clicks["t_s"].to_numpy()
+    tt = _col(clicks, "t_s")
     first = plate_idx[group_impacts(tt[plate_idx], gap_s)]
     t_imp = tt[first]
     phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
@@ -1013,24 +1028,21 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     weak = res["score"] < 2 * res["thr_full"]
     pinned = lt[weak & (same != -2)]
     if n_rep or new.any():
-        # (as columns: one table built at the end, stably sorted by time)
-        cols = {c: clicks[c].to_numpy() for c in clicks.columns}
+        # (as numpy columns, stably sorted by time; the DataFrame is built at the end)
+        cols = {c: _col(clicks, c) for c in clicks}
         if n_rep:
             cols["t_s"] = cols["t_s"].copy()
             cols["t_s"][first[same[same >= 0]]] = lt[same >= 0]
+        add = None
         if new.any():
             amp = res["amplitude"][new]
             add = {"t_s": lt[new], "index": np.round(lt[new] * fs).astype(np.int64),
                    "amplitude": amp,
                    "snr_db": 20 * np.log10(np.maximum(amp, 1e-300) / on.noise_rms),
                    "score": res["score"][new], "centroid_hz": np.full(amp.size, np.nan),
-                   "clipped": np.zeros(amp.size, bool),
-                   "kind": np.full(amp.size, "plate", dtype=object)}
-            cols = {c: np.concatenate([np.asarray(v, dtype=object) if c == "kind" else v,
-                                       add[c]]) for c, v in cols.items()}
-        o = np.argsort(cols["t_s"], kind="stable")
-        clicks = pd.DataFrame({c: v[o] for c, v in cols.items()})
-        clicks["kind"] = clicks["kind"].astype(str)
+                   "clipped": np.zeros(amp.size, bool), "kind": np.full(amp.size, "plate")}
+            add = {c: add[c] for c in cols}
+        clicks = _sorted_columns(cols, add)
     return clicks, True, pinned
 
 
@@ -1131,7 +1143,9 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     fs = trace.sample_rate_hz
     on = detect_onsets((trace, channel), fs, params=params, engine=engine, progress=progress,
                        chunk_samples=chunk_samples, subsample="aic" if refine else "hinge")
-    clicks = on.to_frame()
+    # the click table as numpy columns until the end (pandas column access and
+    # assignment cost more than the arithmetic on a few hundred rows)
+    clicks = {c: on.table[c].to_numpy() for c in on.table.columns}
     kind = classify_clicks(clicks, gap_s, centroid_ratio=centroid_ratio,
                            min_amplitude_rel=min_amplitude_rel)
     clicks["kind"] = kind
@@ -1158,17 +1172,17 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         if not done:
             clicks = _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel,
                                        engine, phase_fn=phase_fn, mic_band_hz=mic_band_hz)
-        kind = clicks["kind"].to_numpy()
+        kind = _col(clicks, "kind")
     plate_idx = np.flatnonzero(kind == "plate")
-    first_plate = plate_idx[group_impacts(clicks["t_s"].to_numpy()[plate_idx], gap_s)]
-    t_imp = clicks["t_s"].to_numpy()[first_plate]
+    tt = _col(clicks, "t_s")
+    first_plate = plate_idx[group_impacts(tt[plate_idx], gap_s)]
+    t_imp = tt[first_plate]
     # cascade membership: each click to the last impact at or before it, within the gap chain
-    owner = np.full(len(clicks), -1, dtype=np.int64)
+    owner = np.full(tt.size, -1, dtype=np.int64)
     if len(first_plate):
-        tt = clicks["t_s"].to_numpy()
         j = np.searchsorted(t_imp, tt, side="right") - 1
         # a click belongs to the impact if it is chained to it by gaps < gap_s
-        chain_start = np.zeros(len(clicks), dtype=np.int64)
+        chain_start = np.zeros(tt.size, dtype=np.int64)
         starts = group_impacts(tt, gap_s)
         chain_start[starts] = 1
         chain_id = np.cumsum(chain_start) - 1
@@ -1185,14 +1199,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                                                              mic_band_hz=mic_band_hz,
                                                              pinned=pinned)
     n_clicks = np.bincount(owner[owner >= 0], minlength=t_imp.size) if t_imp.size else np.zeros(0, int)
-    impacts = pd.DataFrame({
-        "t_s": t_imp,
-        "phase_rad": np.full(t_imp.size, np.nan),
-        "amplitude": clicks["amplitude"].to_numpy()[first_plate],
-        "snr_db": clicks["snr_db"].to_numpy()[first_plate],
-        "clicks": n_clicks.astype(np.int64),
-        "clipped": clicks["clipped"].to_numpy()[first_plate],
-    })
+    phase_rad = np.full(t_imp.size, np.nan)
     # drive phase
     phase_source, phi0, fit_rms = "none", None, None
     if phase == "auto":
@@ -1203,12 +1210,21 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         raise ParameterError("frequency_hz: needed for drive phases")
     if phase == "reference":
         phi0, df = ref_phase
-        impacts["phase_rad"] = (2 * np.pi * (frequency_hz + df) * t_imp + phi0) % (2 * np.pi)
+        phase_rad = (2 * np.pi * (frequency_hz + df) * t_imp + phi0) % (2 * np.pi)
         phase_source = "reference"
     elif phase == "inelastic-fit" and t_imp.size >= 3:
         phi0, fit_rms = fit_inelastic_phase(t_imp, frequency_hz, gamma)
-        impacts["phase_rad"] = (2 * np.pi * frequency_hz * t_imp + phi0) % (2 * np.pi)
+        phase_rad = (2 * np.pi * frequency_hz * t_imp + phi0) % (2 * np.pi)
         phase_source = "inelastic-fit"
+    impacts = pd.DataFrame({
+        "t_s": t_imp,
+        "phase_rad": phase_rad,
+        "amplitude": _col(clicks, "amplitude")[first_plate],
+        "snr_db": _col(clicks, "snr_db")[first_plate],
+        "clicks": n_clicks.astype(np.int64),
+        "clipped": _col(clicks, "clipped")[first_plate],
+    })
+    clicks = pd.DataFrame(clicks)  # (the API's table)
     tfl = flight_times(t_imp)
     branches = find_branches(tfl, branch_tol_s) if tfl.size else np.zeros(0)
     period = detect_period(tfl, branch_tol_s) if tfl.size else None
