@@ -494,22 +494,26 @@ def _temporal_median_u8_py(stack, out):
     nf, h, w = stack.shape
     k1 = (nf - 1) // 2
     k2 = nf // 2
-    hist = np.zeros(256, np.int64)
+    # one row at a time, frames outer: the stack is read contiguously (a pixel's values are a
+    # frame apart in memory, so a per-pixel loop over frames missed the cache at every value)
+    hist = np.zeros((w, 256), np.int32)
     for i in range(h):
+        for f in range(nf):
+            for j in range(w):
+                hist[j, stack[f, i, j]] += 1
         for j in range(w):
-            for f in range(nf):
-                hist[stack[f, i, j]] += 1
             c = 0
             v1 = -1
             for v in range(256):
-                c += hist[v]
+                c += hist[j, v]
                 if v1 < 0 and c > k1:
                     v1 = v
                 if c > k2:
                     out[i, j] = 0.5 * (v1 + v)
                     break
-            for f in range(nf):  # back to zero (cheaper than clearing 256 bins)
-                hist[stack[f, i, j]] -= 1
+        for f in range(nf):  # back to zero (cheaper than clearing 256 bins)
+            for j in range(w):
+                hist[j, stack[f, i, j]] -= 1
 
 
 def _ndtr_py(z, out):

@@ -293,7 +293,7 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
                 sub = np.ascontiguousarray(xs[lw != gi])
                 if sub.size < 10:
                     continue
-                pj, fj = nelder_mead(sub, jsim, 1e-4, 1e-4, 1000)
+                pj, fj = nelder_mead(sub, jsim, 1e-3, 1e-3, 1000)
                 if fj < 1e29:
                     dj.append(pj[0])
             if len(dj) >= 5:

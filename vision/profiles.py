@@ -41,7 +41,7 @@ from vision.video import open_video, prefetch
 logger = logging.getLogger(__name__)
 
 SUB = 4  # density sub-bins per crop row
-FAST_CALIB_EVERY = 4  # the fast path detects every 4th frame after setup, for the calibration
+FAST_CALIB_EVERY = 2  # the fast path detects every 2nd frame after setup, for the calibration
 G_M_S2 = 9.81
 
 
@@ -435,6 +435,8 @@ class _State:
         self.sample_at = set(np.linspace(0, max(want - 1, 0), 4).round().astype(int).tolist())
         self.acc = K.kernel("accumulate", eng)
         self.mass_y: list = []  # (crop row, mass) of detections: the flat field of the fast path
+        self.n_mass = 0
+        self._nan_row = np.full(n_beads, np.nan)
         # the residual static baseline, summed over the rows free of dots in every frame (the
         # setup's baseline comes from a few frames; its error accumulates in the fast profile)
         self.free_tot = np.zeros(n)
@@ -455,7 +457,7 @@ class _State:
             p = det._profile
             nd = len(det)
             self.dots.append(nd)
-            row = np.full(self.n_beads, np.nan)
+            row = self._nan_row.copy()
             fid = np.nan
             if nd == self.expected:
                 s = det.s_px
@@ -471,23 +473,25 @@ class _State:
                     self.blocks.cur_frames += 1
             self.s_rows.append(row)
             self.fid.append(fid)
-            if len(self.mass_y) < 20000 and nd:
-                sel = det.kind <= K.KIND_STREAK  # whole dots and whole streaks
-                self.mass_y.extend(zip(det.y_px[sel] - g.rows[0], det.mass[sel]))
+            if self.n_mass < 20000 and nd:
+                t = det._table
+                sel = t[:, K.DET_KIND] <= K.KIND_STREAK  # whole dots and whole streaks
+                self.mass_y.append(t[sel][:, [K.DET_Y, K.DET_MASS]])  # crop row, mass
+                self.n_mass += int(sel.sum())
             if k in self.sample_at and len(self.samples) < 4:
                 self.samples.append((k, frame.copy(), det))
             if nd:
-                t = det._table
-                o = np.argsort(t[:, K.DET_START], kind="stable")
-                st = np.ascontiguousarray(t[o, K.DET_START].astype(np.int64))
-                en = np.ascontiguousarray(t[o, K.DET_END].astype(np.int64))
+                # the table is sorted top first (descending row): reversed, the runs ascend
+                t = det._table[::-1]
+                st = t[:, K.DET_START].astype(np.int64)
+                en = t[:, K.DET_END].astype(np.int64)
             else:
                 st = en = self._st[:0]
             self.free_rows(p, st, en, st.size, self.pad, self.free_tot, self.free_cnt)
         else:
             p, q = _profile(frame, g, self.eng)
             self.dots.append(-1)
-            self.s_rows.append(np.full(self.n_beads, np.nan))  # keeps frames aligned in time
+            self.s_rows.append(self._nan_row)  # keeps frames aligned in time (never written)
             self.fid.append(np.nan)
             nr = self.find_runs(q, g.threshold, self._st, self._en)
             if nr <= self._st.size:
@@ -566,7 +570,8 @@ class _State:
         beadsel = z_row > (fid_cut if fid_cut is not None else -np.inf)
         # flat field: a dot's light depends on where it is (vignetting, illumination); the
         # accumulated profile is divided by the dot mass measured along the column
-        flat = _flat_field(np.asarray(self.mass_y, float).reshape(-1, 2), g._tables["n"])
+        my = np.concatenate(self.mass_y) if self.mass_y else np.zeros((0, 2))
+        flat = _flat_field(my, g._tables["n"])
         PB = PB / flat[None, :] if len(PB) else PB
         fast_rho, fast_err, fast_h = _fast_density(PB, PF, z_row, beadsel, edges, n_beads)
         hb = _block_means_profile(PB, PF, z_row, beadsel, n_beads)
