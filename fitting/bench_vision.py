@@ -8,7 +8,9 @@ folder and measures, in one process:
   bound of the forward model's noise (static dots, lossless video);
 * h_cm error (mm and % of d) on reference runs (full and fast path);
 * the scale from the bead diameter on ``--scale-videos`` simulated runs (diameter
-  error in px and %, h_cm error in % of d), each a different simulation seed;
+  error in px and %, h_cm error in % of d), each a different simulation seed, with the
+  coverage of h_cm's calibration error against the truth, the same trajectory filmed
+  without a fiducial (the fallback zero) and the fast path at the true scale;
 * frames per second: bare decoding of the file (``cv2.VideoCapture.read``, BGR, the
   reference), the pipeline's own reader alone (grey; JPEG packets decoded straight to
   grey for MJPG), the full path (without and with writing the outputs), the fast path
@@ -224,15 +226,25 @@ def run(args: argparse.Namespace) -> int:
 
     # 3. the scale from the bead diameter on several simulated runs (different seeds)
     scale_rows = []
+    from common.runfolder import read_experiment
     for j in range(max(0, args.scale_videos)):
         folder = tmp / f"scale{j}"
-        info = render_run(folder, _trajectory(rng, args.frames), base, bead_diameter_mm=2.99,
+        traj = _trajectory(rng, args.frames)
+        info = render_run(folder, traj, base, bead_diameter_mm=2.99,
                           frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=args.frames,
                           write_mm_per_px=False)
         r = analyse_run(folder)
         # the same run analysed at the true scale: what the scale alone costs
-        from common.runfolder import read_experiment
-        r_true = analyse_run(replace(read_experiment(folder), mm_per_px=base.mm_per_px))
+        exp_true = replace(read_experiment(folder), mm_per_px=base.mm_per_px)
+        r_true = analyse_run(exp_true)
+        r_fast = analyse_run(exp_true, fast=True)
+        # the same trajectory filmed without a fiducial, the scale given: the fallback zero
+        nofid = tmp / f"scale{j}_nofid"
+        info_n = render_run(nofid, traj, replace(base, fiducial_offset_mm=None),
+                            bead_diameter_mm=2.99, frequency_hz=21.0, amplitude_mm=1.97, rng=rng,
+                            n_frames=args.frames)
+        r_n = analyse_run(nofid)
+        shutil.rmtree(nofid, ignore_errors=True)
         d_true = 2.99 / base.mm_per_px
         d_px = r.calibration.scale_fit.diameter_px
         truth = pd.read_parquet(folder / "truth.parquet")
@@ -247,7 +259,16 @@ def run(args: argparse.Namespace) -> int:
                            "true_gap_q01_px": float(np.quantile(gaps, 0.01)),
                            "h_cm_error_pct_d": 100 * (r.h_cm_mm - info["h_cm_mm"]) / 2.99,
                            "h_cm_error_pct_d_true_scale":
-                               100 * (r_true.h_cm_mm - info["h_cm_mm"]) / 2.99})
+                               100 * (r_true.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                           # the calibration error against the truth of the same frames
+                           "h_cm_cal_err_mm": r.h_cm_cal_err_mm,
+                           "cal_pull": (r.h_cm_mm - info["h_cm_mm"]) / r.h_cm_cal_err_mm,
+                           "h_cm_stat_err_mm": r.h_cm_stat_err_mm,
+                           "h_cm_true_mm": info["h_cm_mm"],
+                           "fast_error_pct_d_true_scale":
+                               100 * (r_fast.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                           "nofid_error_pct_d": 100 * (r_n.h_cm_mm - info_n["h_cm_mm"]) / 2.99,
+                           "nofid_cal_pull": (r_n.h_cm_mm - info_n["h_cm_mm"]) / r_n.h_cm_cal_err_mm})
         shutil.rmtree(folder, ignore_errors=True)
     res["scale_from_diameter"] = scale_rows
 
@@ -352,6 +373,21 @@ def _report(r: dict) -> str:
         out.append(f"  diameter error mean {e.mean():+.2f} %, rms {np.sqrt(np.mean(e ** 2)):.2f} %;"
                    f" h_cm error rms {np.sqrt(np.mean(h ** 2)):.2f} % d, within 1 % d in "
                    f"{int(np.sum(np.abs(h) < 1))}/{h.size}")
+        cp = np.abs([x["cal_pull"] for x in rows])
+        npull = np.abs([x["nofid_cal_pull"] for x in rows])
+        ne = np.array([x["nofid_error_pct_d"] for x in rows])
+        fe = np.array([x["fast_error_pct_d_true_scale"] for x in rows])
+        ht = np.array([x["h_cm_true_mm"] for x in rows])
+        st = np.array([x["h_cm_stat_err_mm"] for x in rows])
+        out.append(f"  calibration error of h_cm covers the truth of the same frames within 1/2 "
+                   f"sigma: scale from the diameter {np.mean(cp < 1):.2f}/{np.mean(cp < 2):.2f}; "
+                   f"no fiducial, scale given {np.mean(npull < 1):.2f}/{np.mean(npull < 2):.2f} "
+                   f"(its h_cm error mean {ne.mean():+.2f}, rms {np.sqrt(np.mean(ne ** 2)):.2f} % d)")
+        if ht.size >= 3:
+            out.append(f"  statistical error of h_cm: median {np.median(st):.3f} mm against the "
+                       f"spread of the runs' true time averages {np.std(ht, ddof=1):.3f} mm")
+        out.append(f"  fast path, scale given: h_cm error mean {fe.mean():+.2f}, rms "
+                   f"{np.sqrt(np.mean(fe ** 2)):.2f} % d")
     s = r["speed_fps"]
     out.append(f"[speed]    median frames/s: decode {s['decode']:.0f} (grey reader "
                f"{s['decode_grey']:.0f}), full {s['full']:.0f} ({s['full_over_decode']:.2f} x decode, "

@@ -21,9 +21,18 @@ import logging
 from vision.calibrate import Calibration, PlateFit, ScaleFit, calibrate, fit_plate, scale_from_distances
 from vision.detect import ColumnGeometry, FrameDetections, detect_frame, find_column
 from vision.profiles import VideoResult, analyse_run, write_outputs
-from vision.synthetic import (Camera, Trajectory, bouncing_column, render_frame, render_run,
-                              resting_column)
 from vision.video import VideoSource, decode_rate, open_video
+
+_SYNTHETIC = ("Camera", "Trajectory", "bouncing_column", "render_frame", "render_run",
+              "resting_column")
+
+
+def __getattr__(name):
+    """The forward model's names load on first use (an analysis never needs them)."""
+    if name in _SYNTHETIC:
+        from vision import synthetic
+        return getattr(synthetic, name)
+    raise AttributeError(f"module 'vision' has no attribute {name!r}")
 
 __all__ = [
     "open_video", "VideoSource", "decode_rate",
