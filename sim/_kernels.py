@@ -630,15 +630,16 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             lazy[j] = 0
             i = leaf_base + j
             tree_t[i] = th
-            while i > 1:
-                l = i & ~1
+            ct = th
+            ci = j
+            while i > 1:  # up the leaf's path, the winner carried in registers
+                st = tree_t[i ^ 1]
+                if (st < ct) if (i & 1) == 0 else (st <= ct):  # ties: the left child wins
+                    ct = st
+                    ci = tree[i ^ 1]
                 i >>= 1
-                if tree_t[l] <= tree_t[l + 1]:
-                    tree[i] = tree[l]
-                    tree_t[i] = tree_t[l]
-                else:
-                    tree[i] = tree[l + 1]
-                    tree_t[i] = tree_t[l + 1]
+                tree_t[i] = ct
+                tree[i] = ci
             continue
         if rec_dt != 0:
             c = ist[I_C_DT]
@@ -910,10 +911,12 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             ist[I_ROOT_CALLS] += nr
             tree_t[leaf_base + s] = th
             lazy[s] = lz
-        # replay the matches above the changed leaves, level by level
+        # replay the matches above the changed leaves: level by level while the changed
+        # nodes are several, then up one path with the winner carried in registers (each
+        # match loads only the untouched sibling: no store-to-load chain between levels)
         lo = (leaf_base + s_a) >> 1
         hi = (leaf_base + s_b) >> 1
-        while lo >= 1:
+        while lo < hi:
             for i in range(lo, hi + 1):
                 l = 2 * i
                 if tree_t[l] <= tree_t[l + 1]:
@@ -924,6 +927,25 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                     tree_t[i] = tree_t[l + 1]
             lo >>= 1
             hi >>= 1
+        if lo >= 1:
+            l = 2 * lo
+            if tree_t[l] <= tree_t[l + 1]:
+                ct = tree_t[l]
+                ci = tree[l]
+            else:
+                ct = tree_t[l + 1]
+                ci = tree[l + 1]
+            i = lo
+            tree_t[i] = ct
+            tree[i] = ci
+            while i > 1:
+                st = tree_t[i ^ 1]
+                if (st < ct) if (i & 1) == 0 else (st <= ct):  # ties: the left child wins
+                    ct = st
+                    ci = tree[i ^ 1]
+                i >>= 1
+                tree_t[i] = ct
+                tree[i] = ci
         if traj_ev != 0:
             _frame(t, tr, zr, vr, ist[I_NPLATE], prm, ist, frames, n)
     ist[I_STATUS] = ST_BUDGET
