@@ -25,6 +25,8 @@ import io
 import logging
 import re
 import struct
+import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -92,19 +94,28 @@ class TraceReader:
         return self._loader(start, stop)
 
     def read_channel(self, channel: int, start: int = 0, stop: int | None = None,
-                     step: int = 1) -> np.ndarray:
+                     step: int = 1, out: np.ndarray | None = None) -> np.ndarray:
         """Samples ``start, start + step, ... < stop`` of one channel, float64, shape (n,)
-        (no other channel, and of a WAV no skipped sample, is decoded)."""
+        (no other channel, and of a WAV no skipped sample, is decoded).  ``out``: a
+        float64 array of that shape to decode into (returned)."""
         stop = self.n_samples if stop is None else min(int(stop), self.n_samples)
         start = max(0, int(start))
         step = int(step)
         if step < 1:
             raise ParameterError(f"step: expected an integer >= 1, got {step!r}")
+        m = max(0, (stop - start + step - 1) // step)
+        if out is not None and (out.shape != (m,) or out.dtype != np.float64):
+            raise ParameterError(f"out: expected a float64 array of shape ({m},), got "
+                                 f"{out.dtype} {out.shape}")
         if stop <= start:
-            return np.zeros(0)
+            return np.zeros(0) if out is None else out
         if self._channel_loader is not None:
-            return self._channel_loader(start, stop, channel, step)
-        return np.ascontiguousarray(self._loader(start, stop)[::step, channel])
+            return self._channel_loader(start, stop, channel, step, out)
+        x = np.ascontiguousarray(self._loader(start, stop)[::step, channel])
+        if out is None:
+            return x
+        out[:] = x
+        return out
 
     def channel_getter(self, channel: int, block: int = DEFAULT_CHUNK_SAMPLES):
         """A shared ``get(start, stop)`` over one channel that keeps the last block read
@@ -133,22 +144,70 @@ class TraceReader:
                 f"unit {self.unit}")
 
 
+_BLOCKS = threading.local()  # per thread: float64 block buffers for reuse
+_MAX_POOLED = 2  # (a block is at most chunk + 8192 samples: <= 2 x 8.5 MB kept per thread)
+
+
+def _refs(bufs: list, i: int) -> int:
+    return sys.getrefcount(bufs[i])
+
+
+_IDLE_REFS = _refs([np.empty(1)], 0)  # the count of a buffer only the pool holds
+
+
+def _block_buffer(n: int) -> np.ndarray:
+    """A float64 buffer of ``n`` samples from this thread's pool: one that nothing
+    outside the pool references any more (no block cache, no view of it: its
+    reference count says so), else a new one (pooled; at most ``_MAX_POOLED``, the
+    oldest idle one dropped).  A fresh multi-MB array costs its page faults on every
+    analysis -- about as long as decoding the samples into it."""
+    bufs = getattr(_BLOCKS, "bufs", None)
+    if bufs is None:
+        bufs = _BLOCKS.bufs = []
+    for i in range(len(bufs)):
+        if bufs[i].size == n and _refs(bufs, i) == _IDLE_REFS:
+            return bufs[i]
+    buf = np.empty(n)
+    if len(bufs) >= _MAX_POOLED:
+        idle = [i for i in range(len(bufs)) if _refs(bufs, i) == _IDLE_REFS]
+        if not idle:
+            return buf  # (not pooled)
+        del bufs[idle[0]]
+    bufs.append(buf)
+    return buf
+
+
 class BlockCache:
     """``get(start, stop)`` over one channel of a trace, keeping the last block read.
 
     Requests inside the kept block are slices of it; others read a new block of at
-    least ``block`` samples, so memory stays bounded by the block size.
+    least ``block`` samples, so memory stays bounded by the block size.  Blocks are
+    decoded into per-thread buffers that are reused once nothing refers to them.
     """
 
     def __init__(self, trace: TraceReader, channel: int, block: int):
-        self.trace, self.channel, self.block = trace, int(channel), int(block)
+        # (the trace keeps its caches, so a cache holds the trace's loaders, not the
+        # trace: no reference cycle, and trace, cache and block are freed -- the buffer
+        # reusable -- as soon as the trace is dropped, not at a later garbage collection)
+        self.n_samples = trace.n_samples
+        self._chan, self._load = trace._channel_loader, trace._loader
+        self.channel, self.block = int(channel), int(block)
         self.a, self.x = 0, np.zeros(0)
 
+    def _read(self, a: int, b: int, out: np.ndarray) -> np.ndarray:
+        if self._chan is not None:
+            return self._chan(a, b, self.channel, 1, out)
+        out[:] = self._load(a, b)[:, self.channel]
+        return out
+
     def __call__(self, a: int, b: int) -> np.ndarray:
-        a, b = max(0, int(a)), min(self.trace.n_samples, int(b))
+        a, b = max(0, int(a)), min(self.n_samples, int(b))
         if not (self.a <= a and b <= self.a + self.x.size):
             self.a = a
-            self.x = self.trace.read_channel(self.channel, a, max(b, a + self.block))
+            stop = min(self.n_samples, max(b, a + self.block))
+            self.x = np.zeros(0)  # (the old block's buffer may be reused now)
+            self.x = self._read(a, stop, _block_buffer(max(0, stop - a))) if stop > a \
+                else np.zeros(0)
         return self.x[a - self.a:b - self.a]
 
 
@@ -273,11 +332,13 @@ def _open_wav(path: Path) -> TraceReader:
         x = raw.reshape(-1).view(dt).reshape(stop - start, nch)
         return x.astype(np.float64) / float(1 << (bits - 1))
 
-    def load_channel(start: int, stop: int, ch: int, step: int = 1) -> np.ndarray:
+    def load_channel(start: int, stop: int, ch: int, step: int = 1,
+                     out: np.ndarray | None = None) -> np.ndarray:
         if kind == "int" and bits in (8, 16):
             # one numba loop over the frames (no strided float copies)
             from acoustics import _kernels as k
-            out = np.empty((stop - start + step - 1) // step)
+            if out is None:
+                out = np.empty((stop - start + step - 1) // step)
             raw = np.asarray(mm[start * align: stop * align])
             (k._decode_u8_channel if bits == 8 else k._decode_i16_channel)(raw, nch, ch, step, out)
             return out
@@ -285,8 +346,13 @@ def _open_wav(path: Path) -> TraceReader:
             # decode only the kept frames: the byte rows of every step-th frame
             rows = np.ascontiguousarray(
                 np.asarray(mm[start * align: stop * align]).reshape(stop - start, align)[::step])
-            return np.ascontiguousarray(_decode(rows.reshape(-1), rows.shape[0])[:, ch])
-        return np.ascontiguousarray(load(start, stop)[:, ch])
+            x = _decode(rows.reshape(-1), rows.shape[0])[:, ch]
+        else:
+            x = load(start, stop)[:, ch]
+        if out is None:
+            return np.ascontiguousarray(x)
+        out[:] = x
+        return out
 
     return TraceReader(path=path, sample_rate_hz=float(rate), n_samples=int(n), n_channels=nch,
                        unit="FS" if kind == "int" else "1", format="wav",

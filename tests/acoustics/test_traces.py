@@ -125,3 +125,34 @@ def test_csv_rate_disagreement(tmp_path):
     p.write_text("time,v\n" + "\n".join(f"{i / FS:.7e},0.1" for i in range(20)) + "\n")
     with pytest.raises(InputError, match="experiment.toml says sample_rate_hz = 50000"):
         open_trace(p, sample_rate_hz=50000.0)
+
+
+@pytest.mark.parametrize("bits", [8, 16, 32])
+def test_block_buffers_reused_only_when_nothing_refers_to_them(tmp_path, rng, bits):
+    """A block cache decodes into pooled buffers: a buffer is reused by the next cache
+    once the old cache and every view of its block are gone, never while a view of it
+    lives (that view keeps its samples); the samples are the file's."""
+    owner = lambda v: id(v.base if v.base is not None else v)
+    x = rng.uniform(-0.9, 0.9, size=(30_000, 2))
+    write_wav(tmp_path / "a.wav", x, 50_000.0, bits=bits)
+    y = rng.uniform(-0.9, 0.9, size=(30_000, 2))
+    write_wav(tmp_path / "b.wav", y, 50_000.0, bits=bits)
+    ta, tb = open_trace(tmp_path / "a.wav"), open_trace(tmp_path / "b.wav")
+    ref_a, ref_b = ta.read_channel(1), tb.read_channel(1)
+    np.testing.assert_allclose(ref_a, x[:, 1], atol=2.0 / 2 ** (bits - 1))
+    view = ta.channel_getter(1, 1 << 16)(0, 20_000)[100:]  # (block: the whole trace)
+    keep, id_a = view.copy(), owner(view)
+    ta._caches.clear()  # the cache is gone, the view is not
+    got = tb.channel_getter(1, 1 << 16)(0, 30_000)
+    id_b = owner(got)
+    assert id_b != id_a  # (a's buffer is still in use)
+    np.testing.assert_array_equal(view, keep)
+    np.testing.assert_array_equal(got, ref_b)
+    del view
+    tb._caches.clear()
+    again = open_trace(tmp_path / "a.wav").channel_getter(1, 1 << 16)(0, 30_000)
+    assert owner(again) == id_a  # a's buffer (idle now; b's is still held by ``got``)
+    np.testing.assert_array_equal(again, ref_a)
+    np.testing.assert_array_equal(got, ref_b)
+    with pytest.raises(Exception, match="out"):
+        ta.read_channel(0, 0, 10, out=np.empty(3))
