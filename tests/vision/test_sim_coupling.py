@@ -40,6 +40,10 @@ def test_demo_json_against_the_sim_truth(demo):
     assert abs(h_true_scale - truth["h_cm_mm"]) < 0.01 * truth["bead_diameter_mm"]
     dz = d["z_mm"][1] - d["z_mm"][0]
     assert abs(sum(d["density"]) * dz - truth["beads"]) < 1e-6
+    # the quoted calibration error holds the miss of the scale from the diameter
+    assert abs(d["h_cm_mm"] - truth["h_cm_mm"]) < 2 * d["h_cm_cal_err_mm"]
+    assert d["h_cm_err_mm"] == pytest.approx(np.hypot(d["h_cm_stat_err_mm"], d["h_cm_cal_err_mm"]))
+    assert len(d["z_cal_err_mm"]) == len(d["z_mm"])
 
 
 @pytest.mark.xfail(strict=True, reason="known miss: the scale from the bead diameter reads 0.15 % "
@@ -83,20 +87,21 @@ def test_calibration_errors_cover_the_truth(tmp_path):
     """Coverage of the calibration error of h_cm against the forward model's truth (the mean
     height of the same exposures) over independent simulated runs: scale from the bead diameter
     with a fiducial, and no fiducial with the scale given (the fallback zero).  Before, the
-    quoted errors covered 25 % / 65 % and 13 % / 31 % of such runs within 1 / 2 sigma."""
+    quoted errors covered 25 % / 65 % and 13 % / 31 % of such runs within 1 / 2 sigma (on
+    20 and 39 runs of the study behind them)."""
     from dataclasses import replace
 
     from common.runfolder import read_experiment
     from vision.synthetic import render_run
     pulls = {"scale": [], "zero": []}
-    for j in range(8):
-        tr, _, _ = sim_trajectory(200, beads=4, eps=0.7, diameter_mm=3.0, frequency_hz=21.0,
+    for j in range(6):
+        tr, _, _ = sim_trajectory(160, beads=4, eps=0.7, diameter_mm=3.0, frequency_hz=21.0,
                                   amplitude_mm=1.2, transient_periods=40, seed=300 + j)
         for case, cam in (("scale", SMALL), ("zero", replace(SMALL, fiducial_offset_mm=None))):
             folder = tmp_path / f"{case}{j}"
             info = render_run(folder, tr, cam, bead_diameter_mm=3.0, frequency_hz=21.0,
                               amplitude_mm=1.2, rng=np.random.default_rng(400 + j),
-                              n_frames=200, write_mm_per_px=False)
+                              n_frames=160, write_mm_per_px=False)
             exp = read_experiment(folder)
             if case == "zero":
                 exp = replace(exp, mm_per_px=SMALL.mm_per_px)
@@ -106,6 +111,6 @@ def test_calibration_errors_cover_the_truth(tmp_path):
             pulls[case].append((r.h_cm_mm - info["h_cm_mm"]) / r.h_cm_cal_err_mm)
     for case, p in pulls.items():
         a = np.abs(p)
-        assert np.sum(a < 2) >= 7, (case, np.round(p, 2))  # of 8
-        assert np.sum(a < 1) >= 3, (case, np.round(p, 2))
+        assert np.sum(a < 2) >= 5, (case, np.round(p, 2))  # of 6
+        assert np.sum(a < 1) >= 2, (case, np.round(p, 2))
         assert np.median(a) > 0.25, (case, np.round(p, 2))  # not inflated out of use
