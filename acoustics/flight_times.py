@@ -1008,12 +1008,15 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
         jn = np.minimum(j + 1, t_imp.size - 1)
         before = (j + 1 < t_imp.size) & (t_imp[jn] - lt < 1e-3)
         same = np.where(after, j, np.where(before, jn, -1))
-        # one locked impact per first-pass impact (the nearest)
-        for i in np.unique(same[same >= 0]):
-            k = np.flatnonzero(same == i)
-            if k.size > 1:
-                keep = k[np.argmin(np.abs(lt[k] - t_imp[i]))]
-                same[k[k != keep]] = -2
+        # one locked impact per first-pass impact (the nearest; the first of equals)
+        k = np.flatnonzero(same >= 0)
+        if k.size:
+            dist = np.abs(lt[k] - t_imp[same[k]])
+            o = np.lexsort((k, dist, same[k]))  # by impact, then distance, then index
+            g = same[k][o]
+            head = np.ones(o.size, bool)
+            head[1:] = g[1:] != g[:-1]
+            same[k[o[~head]]] = -2
     # ... but only where the re-timing's onset search (+-onset_search_s) cannot reach
     # the pass's onset: a nearer first-pass onset is re-timed against the common
     # template of all impacts, more precise than a per-phase template
