@@ -311,9 +311,13 @@ def conditioned_windows(get, n_samples: int, sos: np.ndarray, starts: np.ndarray
         j1 = max(j + 1, int(np.searchsorted(ends, c1, side="right")))
         sel = order[j:j1]
         block = np.ascontiguousarray(get(c0, c1), dtype=np.float64)
-        res = np.empty((sel.size, length))
-        k["cond_windows"](block, np.ascontiguousarray(starts[sel] - c0), lead, sos, res)
-        out[sel] = res
+        offs = np.ascontiguousarray(starts[sel] - c0)
+        if sel.size == out.shape[0] and np.all(sel[1:] > sel[:-1]):
+            k["cond_windows"](block, offs, lead, sos, out)  # (all rows, in order: in place)
+        else:
+            res = np.empty((sel.size, length))
+            k["cond_windows"](block, offs, lead, sos, res)
+            out[sel] = res
         j = j1
     return out, ok
 
