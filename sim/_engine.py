@@ -197,11 +197,6 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
 
     K.init_slots(0.0, tr, zr, vr, bond, tree_t, lazy, tree, prm, ist)
 
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=round(periods, 3), unit="period", desc="simulate", leave=False, delay=1.0,
-                   dynamic_ncols=True)
     t_mid = 0.5 * (t_avg + t_end)
     half = None
     interrupted = False
@@ -210,6 +205,11 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     # starts, so wall_s and events/s measure the simulation, not the JIT
     K.run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock, ubuf, dvbuf, ibuf, qv, qi,
                 bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm, prof_n, prof_v2, 0)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=round(periods, 3), unit="period", desc="simulate", leave=False, delay=1.0,
+                   dynamic_ncols=True)
     wall0 = time.perf_counter()
     t_prev = 0.0
     try:
@@ -233,8 +233,8 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
                            require_progress=(st == K.ST_BUDGET))
                     t_prev = clock[K.C_NOW]
                 if bar is not None:
-                    bar.n = round(clock[K.C_NOW] / unit_s, 3)
-                    bar.refresh()
+                    # update(), not refresh(): refresh() would show the bar before its delay
+                    bar.update(round(clock[K.C_NOW] / unit_s, 3) - bar.n)
                 if st == K.ST_DONE:
                     break
             if truncated:
