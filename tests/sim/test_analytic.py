@@ -210,3 +210,26 @@ def test_binary_special_case_equals_generic_cascade(beads, eps, eps_p, gamma, vc
     np.testing.assert_array_equal(a.final_z_m, b.final_z_m)
     np.testing.assert_array_equal(a.collisions.to_numpy(), b.collisions.to_numpy())
     np.testing.assert_array_equal(a.profile.to_numpy(), b.profile.to_numpy())
+
+
+def test_ctrl_c_returns_the_finished_part(monkeypatch, capsys):
+    """Ctrl-C during a run: the result holds what was simulated, flagged ``interrupted``."""
+    import sim._engine as E
+
+    real = E.K.run_batch
+    calls = {"n": 0}
+
+    def interrupting(*a):
+        calls["n"] += 1
+        if calls["n"] == 4:  # warm-up call, then two batches, then the user's Ctrl-C
+            raise KeyboardInterrupt
+        return real(*a)
+
+    monkeypatch.setattr(E.K, "run_batch", interrupting)
+    p = SimParams.from_gamma(8.0, beads=10, eps=0.92)
+    r = simulate(p, periods=1e6, transient_periods=0, batch_events=20_000, progress=True)
+    assert r.interrupted and not r.truncated
+    assert r.events == 40_000 and 0 < r.sim_time_s < 1e6 * p.period_s
+    assert np.isfinite(r.h_cm_m) and np.all(np.isfinite(r.final_z_m))
+    # a run this short (well under the bar's 1 s delay) prints no progress bar
+    assert capsys.readouterr().err == ""
