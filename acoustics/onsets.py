@@ -238,8 +238,17 @@ def detection_band(x: np.ndarray, sample_rate_hz: float, *, highpass_hz: float =
         return float(highpass_hz), None
     freqs = np.fft.rfftfreq(segment, 1.0 / fs)
     seg = x[: m * segment].reshape(m, segment)
-    seg = (seg - seg.mean(axis=1, keepdims=True)) * np.hanning(segment)
-    per = np.abs(np.fft.rfft(seg, axis=1)) ** 2
+    # (the same operations into per-thread work arrays: fresh ones cost their page
+    # faults on every analysis, as much time as the arithmetic)
+    nf = segment // 2 + 1
+    w = _scratch("band_seg", m * segment).reshape(m, segment)
+    np.subtract(seg, seg.mean(axis=1, keepdims=True), out=w)
+    np.multiply(w, np.hanning(segment), out=w)
+    spec = _scratch("band_fft", 2 * m * nf).view(np.complex128).reshape(m, nf)
+    np.fft.rfft(w, axis=1, out=spec)
+    per = _scratch("band_per", m * nf).reshape(m, nf)
+    np.abs(spec, out=per)
+    np.square(per, out=per)
     # median and mean over the segments per bin (one kernel: numpy's median along the
     # first axis was a third of the training)
     from acoustics import _kernels as K
@@ -443,7 +452,10 @@ def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factor
     """Location and robust spread of the jump statistic of a (training) block, and its
     noise power, one triple per window (``window_factors`` x ``params.window_s``)."""
     k = _kernels(engine)
-    y = _condition(np.ascontiguousarray(x, dtype=np.float64), _band_sos(sample_rate_hz, *band_hz), k)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    sos = _band_sos(sample_rate_hz, *band_hz)
+    y = _scratch("train_y", x.size)  # (as _condition, into a per-thread work array)
+    k["sosfilt"](sos, x, _zi(sos) * x[0], y)
     out = []
     for f in window_factors:
         w = f * max(2, int(round(params.window_s * sample_rate_hz)))
@@ -452,9 +464,11 @@ def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factor
             continue
         nb = y.size // w
         from acoustics import _kernels as K
-        pw = (y[: nb * w] ** 2).reshape(nb, w).mean(axis=1)
+        sq = _scratch("train_sq", nb * w)
+        np.square(y[: nb * w], out=sq)
+        pw = sq.reshape(nb, w).mean(axis=1)
         noise_var = float(K._median_of(pw, np.empty(nb))) or 1e-30
-        s = np.empty(y.size)
+        s = _scratch("train_s", y.size)
         k["jump_diff"](y, w, params.ratio, noise_var, s)
         out.append(_stat_scale(s, w, noise_var) + (noise_var,))
     return out
