@@ -284,19 +284,28 @@ def _gather_windows(get, n_samples: int, starts: np.ndarray, length: int,
 
 def conditioned_windows(get, n_samples: int, sos: np.ndarray, starts: np.ndarray, length: int,
                         lead: int = 256, chunk: int = 1 << 20,
-                        engine: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+                        engine: str = "auto", out: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
     """Band-passed windows ``[start, start + length)`` of the trace, read chunk by chunk.
 
     Each window is preceded by ``lead`` samples of filter run-in (before the trace:
     its first sample repeated), whose mean is removed first; then ``sos`` filters it
     from rest.  One kernel pass per chunk (no raw copy of the windows).  Returns the
     windows (K, length) -- zero where the window leaves the trace -- and a mask of
-    those inside it (``start >= 0`` and ``start + length <= n_samples``).
+    those inside it (``start >= 0`` and ``start + length <= n_samples``).  ``out``: a
+    float64 array (K, length) to write the windows into (returned).
     """
     k = _kernels(engine)
     starts = np.asarray(starts, np.int64)
-    out = np.zeros((starts.size, length))
     ok = (starts >= 0) & (starts + length <= n_samples)
+    if out is None:
+        out = np.zeros((starts.size, length))
+    else:
+        if out.shape != (starts.size, length) or out.dtype != np.float64 \
+                or not out.flags.c_contiguous:
+            raise ParameterError(f"out: expected a C-contiguous float64 array of shape "
+                                 f"({starts.size}, {length}), got {out.dtype} {out.shape}")
+        out[~ok] = 0.0
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return out, ok

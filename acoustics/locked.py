@@ -147,7 +147,7 @@ def locked_phases(fold: np.ndarray, frequency_hz: float, df_hz: float = 0.0, *,
 # --------------------------------------------------------------------------------------
 # the pass
 # --------------------------------------------------------------------------------------
-def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto"):
+def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=None):
     """Conditioned windows ``[start, start + length)`` (``lead`` samples of filter run-in).
 
     A window running past the end of the trace is zero there (after conditioning).
@@ -157,7 +157,8 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto"):
     from acoustics.flight_times import conditioned_windows
     starts = np.asarray(starts, np.int64)
     avail = np.clip(n_samples - starts, 0, length)
-    y, ok = conditioned_windows(get, n_samples, sos, starts, length, lead, engine=engine)
+    y, ok = conditioned_windows(get, n_samples, sos, starts, length, lead, engine=engine,
+                                out=out)
     part = np.flatnonzero(~ok & (starts >= 0) & (avail > 0))
     for i in part:  # the last windows: read what there is
         a = int(starts[i]) - lead
@@ -318,8 +319,15 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         if far.sum() >= 50:
             break
     pos = pos[far][:n_noise]
-    noise_wins, nav = _windows(get, n_samples, sos, pos, L + 2 * r, engine=engine)
-    noise_wins = noise_wins[nav >= L + 2 * r]
+    # (into a per-thread work array: the noise windows are a fixed ~1 MB, and a fresh
+    # one costs its page faults on every analysis)
+    from acoustics.onsets import _scratch
+    nw_all = _scratch("locked_noise", pos.size * (L + 2 * r)).reshape(pos.size, L + 2 * r)
+    noise_wins, nav = _windows(get, n_samples, sos, pos, L + 2 * r, engine=engine, out=nw_all)
+    full_nw = nav >= L + 2 * r
+    noise_wins = noise_wins if full_nw.all() else noise_wins[full_nw]
+    noise_mid = _scratch("locked_noise_mid", noise_wins.shape[0] * L).reshape(-1, L)
+    noise_mid[:] = noise_wins[:, r:r + L]  # (contiguous once: matmul copied it every time)
     thr_full = float(norm.isf(alpha / max(1, ph.size * n_cyc * (2 * r + 1))))
     out["thr_full"] = thr_full
     rows = []  # per phase: (cycle, t_pred, score, shift, amp, template peak, ok)
@@ -344,7 +352,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                     break  # (the phase is re-centred below on this template: the last
                     # scoring would be discarded)
                 ee = float(tmpl @ tmpl)
-                noise = (1.4826 * float(np.median(np.abs(noise_wins[:, r:r + L] @ tmpl)))
+                noise = (1.4826 * float(np.median(np.abs(noise_mid @ tmpl)))
                          if noise_wins.size else 0.0)
                 if not (ee > 0 and noise > 0):
                     break
@@ -449,14 +457,17 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             idx = np.flatnonzero(sel & rw["ok"])
             tm = rw["tmpl"]
             ee = float(tm @ tm)
-            sub = np.ascontiguousarray(rw["wins"][idx][:, r + c0 - r2:r + c0 + r2 + L])
+            sub = np.ascontiguousarray(rw["wins"][idx, r + c0 - r2:r + c0 + r2 + L])
             sh, a2, rh = np.zeros(idx.size), np.zeros(idx.size), np.zeros(0)
             k["xcorr"](sub, tm, r2, 4, sh, a2, rh)
             g = rw["gain"][idx]
             s2 = a2 * ee / (rw["noise"] * g)
             # the same search on noise-only windows: the null distribution of s2
-            nw = np.ascontiguousarray(noise_wins[:, : L + 2 * r2]) if noise_wins.shape[1] >= L + 2 * r2 \
-                else None
+            nw = None
+            if noise_wins.shape[1] >= L + 2 * r2:  # (contiguous, in a per-thread work array)
+                nw = _scratch("locked_noise_r2", noise_wins.shape[0] * (L + 2 * r2)).reshape(
+                    noise_wins.shape[0], L + 2 * r2)
+                nw[:] = noise_wins[:, : L + 2 * r2]
             if nw is None or nw.shape[0] < 20:
                 continue
             s0 = np.zeros(nw.shape[0])
