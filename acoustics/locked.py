@@ -396,12 +396,14 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     for n in range(1, n_top + 1):
         occ, q = {}, []
         for i, rw in enumerate(rows):
+            cls = rw["cyc"] % n  # (>= 0)
+            n_conf = np.bincount(cls[rw["conf"]], minlength=n)
+            n_ok = np.bincount(cls[rw["ok"]], minlength=n)
             for c in range(n):
-                sel = (rw["cyc"] % n) == c
-                nc = int((rw["conf"] & sel).sum())
-                frac = nc / max(1, int((rw["ok"] & sel).sum()))
+                nc = int(n_conf[c])
+                frac = nc / max(1, int(n_ok[c]))
                 if frac > 0.2 and nc >= 3:
-                    occ[(i, c)] = sel
+                    occ[(i, c)] = cls == c
                     q.append(frac)
         quals[n] = (min(q) if q else 0.0, occ)
     q_max = max(v[0] for v in quals.values())
