@@ -448,6 +448,48 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
     return t
 
 
+def _significant_slips(sub: np.ndarray, tmpl: np.ndarray, d: np.ndarray, r: int, keep: int,
+                       pre: int, good: np.ndarray, *, z_min: float) -> np.ndarray:
+    """The onset search's lags ``d`` with the insignificant ones set to 0.
+
+    A lag beyond ``keep`` samples (what the full-template correlation corrects
+    anyway) moves an onset by about a period of the ringing, where the
+    normalised correlation ``v(k)`` of :func:`acoustics._kernels._ncc_lag` has
+    another peak of nearly the same height.  At low SNR noise decides between the
+    two (a correct first-pass onset moved 0.32 ms at 13 dB), so the move is kept
+    only when ``v(d) - v(0)`` exceeds ``z_min`` standard deviations of what white
+    noise of the windows' level gives that difference:
+    ``sigma * ||T(. - d) - T|| / sqrt(mean window energy)``.  ``sigma**2`` is the
+    median (over the ``good`` rows) mean square of the first ``r + pre // 2``
+    samples of each row (before the first-pass onset).
+    """
+    big = np.flatnonzero(np.abs(d) > keep)
+    if big.size == 0:
+        return d
+    L = tmpl.size
+    noise_var = float(np.median(np.mean(sub[good, : r + pre // 2] ** 2, axis=1)))
+    out = d.copy()
+    for i in big:
+        a, b = sub[i, r:r + L], sub[i, r + d[i]:r + d[i] + L]
+        ea, eb = float(a @ a), float(b @ b)
+        if not (ea > 0 and eb > 0):
+            out[i] = 0
+            continue
+        dv = float(tmpl @ b) / math.sqrt(eb) - float(tmpl @ a) / math.sqrt(ea)
+        s = abs(int(d[i]))
+        diff = np.zeros(L + s)  # T(. - d) - T on the union of the two supports
+        if d[i] > 0:
+            diff[:L] -= tmpl
+            diff[s:] += tmpl
+        else:
+            diff[s:] -= tmpl
+            diff[:L] += tmpl
+        sd = math.sqrt(noise_var) * float(np.linalg.norm(diff)) / math.sqrt(0.5 * (ea + eb))
+        if not dv > z_min * sd:
+            out[i] = 0
+    return out
+
+
 def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndarray, *,
                         band_hz: tuple[float, float | None] = (1000.0, None),
                         pre_s: float = 0.5e-3, post_s: float = 1.0e-3, search_s: float = 0.1e-3,
@@ -456,7 +498,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
                         onset_post_s: float = 1.0e-3,
                         iterations: int = 2, params: OnsetParams | None = None,
                         timing: str = "strike", mic_band_hz=(20.0, 20_000.0),
-                        pinned: np.ndarray | None = None,
+                        pinned: np.ndarray | None = None, slip_z: float = 3.0,
                         engine: str = "auto") -> tuple[np.ndarray, np.ndarray, float | None, dict]:
     """Re-time impacts against their common template (module docstring, step 3).
 
@@ -483,6 +525,11 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         Impacts left out of that onset search (their onsets already come from a
         matched filter over several ms, e.g. the drive-locked pass: the 1-ms onset
         piece alone is less reliable at low SNR).
+    slip_z : float
+        A move of the onset search beyond ``search_s`` (about a period of the
+        ringing) is kept only when its gain in normalised correlation is this many
+        noise standard deviations (:func:`_significant_slips`); else the first-pass
+        onset stays (0: every move kept, as before).
 
     Returns
     -------
@@ -539,6 +586,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         d = np.zeros(k_imp, np.int64)
         k["ncc"](sub, np.ascontiguousarray(template[:lo_]), r2, d)
         d = np.where(good, d, 0)
+        d = _significant_slips(sub, template[:lo_], d, r2, R, pre, good, z_min=slip_z)
         if pinned is not None:
             d = np.where(np.asarray(pinned, bool), 0, d)
         starts = starts + d

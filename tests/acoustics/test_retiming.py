@@ -1,0 +1,68 @@
+"""The re-timing's onset search keeps correct onsets at low SNR (no noise-made cycle slips).
+
+Truth is the forward model's: the bench's 10 s of the simulated period-2 column rendered
+at 13 dB (`beadcol bench audio --snr-db 40 30 25 20 17 15 13 ...`, seed 20261214: the same
+collision log and noise draws).  There the first-pass onsets of the loud branch were
+right (about -10 us), but the +-0.4 ms onset search moved eight of them by a period of the
+ringing (+0.32 ms) on a gain in normalised correlation of 0-1.4 noise standard
+deviations: 57 us RMS.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import acoustics
+import acoustics.flight_times as ft
+from acoustics.synthetic import synthesize_trace
+from fitting.sim_audio import DEMO_SIM, simulate_collisions
+
+from .conftest import match
+
+SEED = 20261214
+
+
+@pytest.fixture(scope="module")
+def bench_13db(tmp_path_factory):
+    f = DEMO_SIM["frequency_hz"]
+    run = simulate_collisions(DEMO_SIM["gamma"], frequency_hz=f, duration_s=10.0,
+                              beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
+                              eps_plate=DEMO_SIM["eps_plate"], diameter_m=DEMO_SIM["diameter_m"],
+                              transient_periods=DEMO_SIM["transient_periods"],
+                              seed=DEMO_SIM["sim_seed"])
+    log = run.log
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
+                            t_start_s=run.t_start_s, duration_s=10.0, drive_phase_rad=0.0,
+                            rng=np.random.default_rng(SEED))
+    # the bench's 13 dB case is the 7th of the extended grid: noise seed SEED + 1 + 6
+    tr = base.with_snr(13.0, rng=np.random.default_rng(SEED + 7))
+    d = tr.write_run(Path(tmp_path_factory.mktemp("r13")) / "run")
+    return d, tr.impact_onsets_s
+
+
+def _errors(d, truth):
+    acoustics.quiet()
+    res = acoustics.analyse_run(d)
+    return match(res.impacts["t_s"].to_numpy(), truth)
+
+
+def test_no_cycle_slips_at_13_db(bench_13db):
+    d, truth = bench_13db
+    err, missed, false = _errors(d, truth)
+    assert (missed, false) == (0, 0)
+    assert np.max(np.abs(err - np.median(err))) < 60e-6  # a slip is 320 us
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
+
+
+def test_every_move_kept_slips(bench_13db, monkeypatch):
+    """Without the significance test (every move of the onset search kept) the same
+    run has cycle slips: the case above is one the test decides."""
+    d, truth = bench_13db
+    orig = ft._significant_slips
+    monkeypatch.setattr(ft, "_significant_slips",
+                        lambda *a, **kw: orig(*a, **dict(kw, z_min=0.0)))
+    err, _, _ = _errors(d, truth)
+    assert np.sum(np.abs(err) > 0.2e-3) >= 3
