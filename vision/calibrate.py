@@ -29,6 +29,7 @@ Zero
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -288,14 +289,20 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
             steps = np.diag([max(0.3 * sg0, 1e-3)] + ([] if fixed_s else [0.2]) +
                             [0.15, 0.3 / max(w_hi - w_lo, 1e-6)])
             jsim = np.vstack([par, par + steps])
-            dj = []
-            for gi in ug:
-                sub = np.ascontiguousarray(xs[lw != gi])
-                if sub.size < 10:
-                    continue
-                pj, fj = nelder_mead(sub, jsim, 1e-3, 1e-3, 1000)
-                if fj < 1e29:
-                    dj.append(pj[0])
+            subs = [np.ascontiguousarray(xs[lw != gi]) for gi in ug]
+            subs = [sub for sub in subs if sub.size >= 10]
+
+            def fit(sub):
+                return nelder_mead(sub, jsim, 1e-3, 1e-3, 1000)
+
+            if engine != "python" and (os.cpu_count() or 1) > 1 and len(subs) > 1:
+                # the fits are independent and the kernel releases the GIL: two at a time
+                from concurrent.futures import ThreadPoolExecutor
+                with ThreadPoolExecutor(max_workers=2) as ex:
+                    fits = list(ex.map(fit, subs))
+            else:
+                fits = [fit(sub) for sub in subs]
+            dj = [pj[0] for pj, fj in fits if fj < 1e29]
             if len(dj) >= 5:
                 dj = np.asarray(dj)
                 g = dj.size

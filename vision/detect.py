@@ -133,18 +133,31 @@ class FrameDetections:
 
 
 # ---------------------------------------------------------------------------------------
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D float array (float64 or float32), exactly, by one partition
+    (about 2x faster)."""
+    n = x.size
+    if n == 0 or np.isnan(x).any():
+        return float(np.median(x))
+    h = n // 2
+    if n % 2:
+        return float(np.partition(x, h)[h])
+    part = np.partition(x, (h - 1, h))
+    return float((part[h - 1] + part[h]) / 2)
+
+
 def _robust_std(x: np.ndarray) -> float:
-    x = np.asarray(x, float)
-    med = np.median(x)
-    return 1.4826 * float(np.median(np.abs(x - med)))
+    x = np.asarray(x, float).ravel()
+    med = _median(x)
+    return 1.4826 * _median(np.abs(x - med))
 
 
 def _image_stats(img: np.ndarray, step: int = 3) -> tuple[float, float]:
     """Median and robust standard deviation of an image from every ``step``-th pixel of every
     ``step``-th row (the statistics of a large, mostly empty image; 9x fewer values to sort)."""
     sub = np.asarray(img[::step, ::step], np.float32).ravel()
-    med = float(np.median(sub))
-    return med, 1.4826 * float(np.median(np.abs(sub - med)))
+    med = _median(sub)
+    return med, 1.4826 * _median(np.abs(sub - med))
 
 
 def _hot_pixels(med: np.ndarray) -> np.ndarray:

@@ -36,7 +36,7 @@ from common.runfolder import Experiment, read_experiment
 from vision import _kernels as K
 from vision.calibrate import Calibration, calibrate
 from vision.detect import METHODS, ColumnGeometry, detect_frame, find_column, _profile
-from vision.video import open_video, prefetch
+from vision.video import decode_ahead, open_video
 
 logger = logging.getLogger(__name__)
 
@@ -350,8 +350,10 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
     state = None
     interrupted = False
     k = -1
-    # decoding runs ahead while the column is found: up to ~64 MB of frames (at least 16)
-    it = prefetch(src, depth=int(np.clip(64e6 / max(src.shape[0] * src.shape[1], 1), 16, 1024)))
+    # decoding runs ahead while the column is found: up to ~64 MB of frames (at least 16); the
+    # setup frames (MJPG) on two threads while nothing else runs, then one
+    it = decode_ahead(src, depth=int(np.clip(64e6 / max(src.shape[0] * src.shape[1], 1), 16, 1024)),
+                      boost=setup_frames)
     t_stage = time.perf_counter()
     try:
         for k, frame in enumerate(it):

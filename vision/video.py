@@ -226,6 +226,132 @@ def prefetch(frames, depth: int = 16) -> Iterator[np.ndarray]:
                 th.join(0.05)
 
 
+def decode_ahead(src: "VideoSource", depth: int = 16, workers: int | None = None,
+                 boost: int = 0) -> Iterator[np.ndarray]:
+    """Iterate over the frames of ``src`` decoded ahead by background threads.
+
+    For an MJPG video read from its JPEG packets (``src.raw_jpeg``), one thread
+    reads the packets (cheap) and decodes them in order. The first ``boost``
+    frames (the pipeline's setup frames, which the consumer only waits for) are
+    decoded by ``workers`` threads instead (default: 2 when there are two cores);
+    the rest by the reading thread alone, which leaves a core to the analysis.
+    Any other video: :func:`prefetch`.
+
+    At most ``depth`` frames are read ahead of the consumer (memory stays
+    bounded). A frame that does not decode, changes size, or a file that ends
+    before the frame count it declares raises an :class:`InputError` naming the
+    file and the frame, after the frames before it. Closing the generator stops
+    the threads. The frames are exactly those of iterating ``src``.
+    """
+    import os
+    if workers is None:
+        workers = min(2, os.cpu_count() or 1)
+    if not getattr(src, "raw_jpeg", False):
+        return prefetch(src, depth=depth)
+    return _jpeg_ahead(src, max(1, int(depth)), int(workers) if boost > 0 else 1, int(boost))
+
+
+class _Done:
+    """A decoded frame in place of a future (decoded by the reading thread itself)."""
+    __slots__ = ("value",)
+
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+
+def _jpeg_ahead(src: "VideoSource", depth: int, workers: int, boost: int
+                ) -> Iterator[np.ndarray]:
+    import queue
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+    import cv2
+    path = src.path
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+    pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vision-decode") \
+        if workers > 1 else None
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work():
+        cap = cv2.VideoCapture(str(path))
+        n = 0
+        last = None
+        try:
+            if not cap.isOpened() or not cap.set(cv2.CAP_PROP_FORMAT, -1):
+                put((done, InputError(f"{path}: OpenCV cannot open the video")))
+                return
+            while not stop.is_set():
+                ok, pkt = cap.read()
+                if not ok or pkt is None:
+                    break
+                if pool is not None and n < boost:
+                    fut = last = pool.submit(cv2.imdecode, pkt.reshape(-1), cv2.IMREAD_GRAYSCALE)
+                else:
+                    if last is not None:  # the boosted frames first: the consumer waits on them
+                        last.exception()
+                        last = None
+                    try:
+                        fut = _Done(cv2.imdecode(pkt.reshape(-1), cv2.IMREAD_GRAYSCALE))
+                    except cv2.error:
+                        fut = _Done(None)
+                if not put((fut, None)):
+                    return
+                n += 1
+            put((done, n))
+        except BaseException as exc:  # handed to the consumer
+            put((done, exc))
+        finally:
+            cap.release()
+
+    th = threading.Thread(target=work, name="vision-prefetch", daemon=True)
+    th.start()
+    k = 0
+    try:
+        while True:
+            item, info = q.get()
+            if item is done:
+                if isinstance(info, BaseException):
+                    raise info
+                if k == 0:
+                    raise InputError(f"{path}: frame 0 cannot be decoded")
+                if src.frame_count is not None and k < src.frame_count:
+                    raise InputError(f"{path}: frame {k} cannot be decoded: the file declares "
+                                     f"{src.frame_count} frames (truncated or corrupt video)")
+                return
+            try:
+                g = item.result()
+            except cv2.error:
+                g = None
+            if g is None:
+                raise InputError(f"{path}: frame {k} cannot be decoded (corrupt JPEG data)")
+            if g.shape != src.shape:
+                raise InputError(f"{path}: frame {k} is {g.shape[1]}x{g.shape[0]} px, "
+                                 f"the first frame {src.shape[1]}x{src.shape[0]} px")
+            yield g
+            k += 1
+    finally:
+        stop.set()
+        while th.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.05)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
 def open_video(path: str | Path) -> VideoSource:
     """Open a video file (``.avi``, ``.mp4``, ...) or a folder of ``*.png`` frames.
 

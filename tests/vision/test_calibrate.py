@@ -95,3 +95,16 @@ def test_diameter_error_is_a_jackknife_over_frames(rng):
     assert 0.55 <= np.mean(a < 1) <= 0.85 and np.mean(a < 2) >= 0.88, np.round(pulls, 2)
     # the old error fails the same check: the distances of one contact count many times
     assert np.mean(b < 2) < 0.88 and np.median(b / a) > 1.3
+
+
+def test_jackknife_on_two_threads_equals_one(rng, monkeypatch):
+    """The jackknife's fits run two at a time; the result is the serial one, exactly."""
+    import sys
+    C = sys.modules["vision.calibrate"]
+    x = _correlated_distances(rng)
+    fit2 = scale_from_distances(x.ravel(), noise_px=0.07, groups=C._frame_groups(x))
+    monkeypatch.setattr(C.os, "cpu_count", lambda: 1)
+    fit1 = scale_from_distances(x.ravel(), noise_px=0.07, groups=C._frame_groups(x))
+    assert fit2.jackknife_groups == fit1.jackknife_groups == 10
+    assert fit2.diameter_err_px == fit1.diameter_err_px
+    assert fit2.diameter_px == fit1.diameter_px

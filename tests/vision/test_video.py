@@ -80,3 +80,52 @@ def test_prefetch_keeps_order_raises_and_stops():
         if th.name == "vision-prefetch":
             th.join(2.0)
             assert not th.is_alive()
+
+
+def test_decode_ahead_equals_the_reader_raises_and_stops(tmp_path):
+    """The pipeline's threaded MJPG decoding (setup frames on two threads, then one) yields
+    exactly the reader's frames in order, raises the same errors, and stops its threads."""
+    import threading
+    from tests.vision._helpers import SMALL, make_run, replace
+    from vision.video import decode_ahead
+    make_run(tmp_path, np.random.default_rng(3), camera=replace(SMALL, format="mjpg"), n_frames=12)
+    src = open_video(tmp_path / "video.avi")
+    assert src.raw_jpeg
+    ref = list(src)
+    for boost, workers, depth in ((0, None, 16), (5, 2, 16), (5, 2, 2), (100, 2, 3)):
+        got = list(decode_ahead(src, depth=depth, workers=workers, boost=boost))
+        assert len(got) == len(ref)
+        assert all(np.array_equal(a, b) for a, b in zip(got, ref))
+    it = decode_ahead(src, depth=2, workers=2, boost=4)
+    assert np.array_equal(next(it), ref[0])
+    it.close()
+    for th in threading.enumerate():
+        if th.name == "vision-prefetch" or th.name.startswith("vision-decode"):
+            th.join(2.0)
+            assert not th.is_alive()
+    v = tmp_path / "video.avi"
+    v.write_bytes(v.read_bytes()[: v.stat().st_size * 2 // 3])
+    src = open_video(v)
+    with pytest.raises(InputError) as ref_exc:
+        list(src)
+    with pytest.raises(InputError) as exc:
+        list(decode_ahead(src, depth=4, workers=2, boost=6))
+    assert str(exc.value) == str(ref_exc.value)
+
+
+def test_median_is_numpys():
+    """The partition median of the setup's robust statistics equals np.median exactly."""
+    from vision.detect import _image_stats, _median, _robust_std
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 3, 4, 11, 1000, 1001, 5462):
+        for dtype in (np.float64, np.float32):
+            x = np.round(rng.normal(size=n) * 7).astype(dtype) if n % 2 else \
+                (rng.normal(size=n) * 1e3).astype(dtype)
+            assert _median(x) == float(np.median(x))
+            med = float(np.median(x.astype(float)))
+            assert _robust_std(x) == 1.4826 * float(np.median(np.abs(x.astype(float) - med)))
+    img = rng.gamma(2.0, 3.0, size=(40, 50)).astype(np.float32)
+    sub = img[::3, ::3].ravel()
+    med = float(np.median(sub))
+    assert _image_stats(img) == (med, 1.4826 * float(np.median(np.abs(sub - med))))
+    assert np.isnan(_median(np.array([1.0, np.nan, 2.0])))
