@@ -288,6 +288,23 @@ def _slot_event(s, t, nplate, bond_s, left, tr_l, zr_l, vr_l, tr_s, zr_s, vr_s,
 
 
 @jit
+def _pair_collision(ul, uu, half_eps):
+    """Eq. 4, two beads of equal mass: their velocities after (c.m. velocity kept, relative
+    velocity reversed and scaled by eps; ``half_eps`` = eps / 2)."""
+    vcm = 0.5 * (ul + uu)
+    dv = ul - uu
+    return vcm - half_eps * dv, vcm + half_eps * dv
+
+
+@jit
+def _plate_collision(u0, vp, epsp):
+    """Eq. 5, a bead against the plate of infinite mass (velocity vp): the bead's velocity
+    after and the work done by the plate (J/kg)."""
+    new = vp + epsp * (vp - u0)
+    return new, 0.5 * (new * new - u0 * u0)
+
+
+@jit
 def _record(coll, ist, t, s, dv):
     """Append one binary collision (t, contact, approach speed) to the collision log."""
     c = ist[I_C_COLL]
@@ -362,18 +379,11 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
             if s == 0:
                 if first_plate < 0.0:
                     first_plate = bv
-                u0 = u[0 - off]
-                new = vp + epsp * (vp - u0)
-                u[0 - off] = new
-                work += 0.5 * (new * new - u0 * u0)
+                u[0 - off], wk = _plate_collision(u[0 - off], vp, epsp)
+                work += wk
             else:
                 lo = s - 1 - off
-                ul = u[lo]
-                uu = u[lo + 1]
-                vcm = 0.5 * (ul + uu)
-                dv = ul - uu
-                u[lo] = vcm - half_eps * dv
-                u[lo + 1] = vcm + half_eps * dv
+                u[lo], u[lo + 1] = _pair_collision(u[lo], u[lo + 1], half_eps)
             nb += 1
             i0 = best - 1 if best > 0 else 0
             i1 = best + 1 if best + 1 < m else m - 1
@@ -420,18 +430,11 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
             if s == 0:
                 if first_plate < 0.0:
                     first_plate = bv
-                u0 = u[0 - off]
-                new = vp + epsp * (vp - u0)
-                u[0 - off] = new
-                work += 0.5 * (new * new - u0 * u0)
+                u[0 - off], wk = _plate_collision(u[0 - off], vp, epsp)
+                work += wk
             else:
                 lo = s - 1 - off
-                ul = u[lo]
-                uu = u[lo + 1]
-                vcm = 0.5 * (ul + uu)
-                dv = ul - uu
-                u[lo] = vcm - half_eps * dv
-                u[lo + 1] = vcm + half_eps * dv
+                u[lo], u[lo + 1] = _pair_collision(u[lo], u[lo + 1], half_eps)
             nb += 1
             for i in range(max(best - 1, 0), min(best + 2, m)):
                 s = s_lo + i
@@ -462,18 +465,11 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
                         if s == 0:
                             if first_plate < 0.0:
                                 first_plate = d
-                            u0 = u[0 - off]
-                            new = vp + epsp * (vp - u0)
-                            u[0 - off] = new
-                            work += 0.5 * (new * new - u0 * u0)
+                            u[0 - off], wk = _plate_collision(u[0 - off], vp, epsp)
+                            work += wk
                         else:
                             lo = s - 1 - off
-                            ul = u[lo]
-                            uu = u[lo + 1]
-                            vcm = 0.5 * (ul + uu)
-                            dv = ul - uu
-                            u[lo] = vcm - half_eps * dv
-                            u[lo + 1] = vcm + half_eps * dv
+                            u[lo], u[lo + 1] = _pair_collision(u[lo], u[lo + 1], half_eps)
                         nb += 1
                         changed = True
         for i in range(m):
@@ -725,9 +721,7 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                     coll[c, 1] = j
                     coll[c, 2] = d
                     ist[I_C_COLL] = c + 1
-                vcm = 0.5 * (ul + uu)
-                ul = vcm - half_eps * d
-                uu = vcm + half_eps * d
+                ul, uu = _pair_collision(ul, uu, half_eps)
                 d = ul - uu
                 ist[I_BINARY] += 1
                 if ist[I_MAX_CASCADE] < 1:
@@ -803,18 +797,10 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                         ist[I_C_COLL] = c + 1
                     if plate:
                         fp_dv = d
-                        u0 = ubuf[0]
-                        new = vp + epsp * (vp - u0)
-                        ubuf[0] = new
-                        work = 0.5 * (new * new - u0 * u0)
-                        d = vp - new
+                        ubuf[0], work = _plate_collision(ubuf[0], vp, epsp)
+                        d = vp - ubuf[0]
                     else:
-                        ul = ubuf[0]
-                        uu = ubuf[1]
-                        vcm = 0.5 * (ul + uu)
-                        dv = ul - uu
-                        ubuf[0] = vcm - half_eps * dv
-                        ubuf[1] = vcm + half_eps * dv
+                        ubuf[0], ubuf[1] = _pair_collision(ubuf[0], ubuf[1], half_eps)
                         d = ubuf[0] - ubuf[1]
                     nbin = 1
                 dvbuf[0] = d
