@@ -353,26 +353,48 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
     nb = 0
     first_plate = -1.0
     half_eps = 0.5 * eps
-    if method == 0 and m > tree_min:
+    if method == 0:
+        use_tree = m > tree_min
         L = 1
-        while L < m:
-            L <<= 1
-        for i in range(L):
-            qv[L + i] = dvbuf[i] if i < m else -INF
-            qi[L + i] = i
-        for i in range(L - 1, 0, -1):
-            l = 2 * i
-            if qv[l] >= qv[l + 1]:
-                qv[i] = qv[l]
-                qi[i] = qi[l]
-            else:
-                qv[i] = qv[l + 1]
-                qi[i] = qi[l + 1]
+        if use_tree:
+            while L < m:
+                L <<= 1
+            for i in range(L):
+                qv[L + i] = dvbuf[i] if i < m else -INF
+                qi[L + i] = i
+            for i in range(L - 1, 0, -1):
+                l = 2 * i
+                if qv[l] >= qv[l + 1]:
+                    qv[i] = qv[l]
+                    qi[i] = qi[l]
+                else:
+                    qv[i] = qv[l + 1]
+                    qi[i] = qi[l + 1]
         while nb < cap:
-            bv = qv[1]
-            if not bv > vc:
-                break
-            best = qi[1]
+            # the contact with the largest approach speed (ties: the lowest)
+            if use_tree:
+                bv = qv[1]
+                if not bv > vc:
+                    break
+                best = qi[1]
+            else:
+                best = -1
+                bv = vc
+                q = 0
+                while q < nc:
+                    i = ibuf[m + q]
+                    d = dvbuf[i]
+                    if d > vc:
+                        if d > bv or (d == bv and i < best):
+                            bv = d
+                            best = i
+                        q += 1
+                    else:
+                        ibuf[i] = 0
+                        nc -= 1
+                        ibuf[m + q] = ibuf[m + nc]
+                if best < 0:
+                    break
             s = s_lo + best
             if rec_coll != 0:
                 _record(coll, ist, t, s, bv)
@@ -385,65 +407,33 @@ def resolve(s_first, s_lo, s_hi, off, u, vp, eps, epsp, vc, method, cap, t, rec_
                 lo = s - 1 - off
                 u[lo], u[lo + 1] = _pair_collision(u[lo], u[lo + 1], half_eps)
             nb += 1
+            # the approach speeds of the contact and its two neighbours changed
             i0 = best - 1 if best > 0 else 0
             i1 = best + 1 if best + 1 < m else m - 1
             for i in range(i0, i1 + 1):
                 s = s_lo + i
                 d = (vp if s == 0 else u[s - 1 - off]) - u[s - off]
                 dvbuf[i] = d
-                qv[L + i] = d
-            lo = (L + i0) >> 1
-            hi = (L + i1) >> 1
-            while lo >= 1:
-                for i in range(lo, hi + 1):
-                    l = 2 * i
-                    if qv[l] >= qv[l + 1]:
-                        qv[i] = qv[l]
-                        qi[i] = qi[l]
-                    else:
-                        qv[i] = qv[l + 1]
-                        qi[i] = qi[l + 1]
-                lo >>= 1
-                hi >>= 1
-    elif method == 0:
-        while nb < cap:
-            best = -1
-            bv = vc
-            q = 0
-            while q < nc:
-                i = ibuf[m + q]
-                d = dvbuf[i]
-                if d > vc:
-                    if d > bv or (d == bv and i < best):
-                        bv = d
-                        best = i
-                    q += 1
-                else:
-                    ibuf[i] = 0
-                    nc -= 1
-                    ibuf[m + q] = ibuf[m + nc]
-            if best < 0:
-                break
-            s = s_lo + best
-            if rec_coll != 0:
-                _record(coll, ist, t, s, bv)
-            if s == 0:
-                if first_plate < 0.0:
-                    first_plate = bv
-                u[0 - off], wk = _plate_collision(u[0 - off], vp, epsp)
-                work += wk
-            else:
-                lo = s - 1 - off
-                u[lo], u[lo + 1] = _pair_collision(u[lo], u[lo + 1], half_eps)
-            nb += 1
-            for i in range(max(best - 1, 0), min(best + 2, m)):
-                s = s_lo + i
-                d = (vp if s == 0 else u[s - 1 - off]) - u[s - off]
-                dvbuf[i] = d
-                if d > vc and ibuf[i] == 0:
+                if use_tree:
+                    qv[L + i] = d
+                elif d > vc and ibuf[i] == 0:
                     ibuf[i] = 1
                     ibuf[m + nc] = i
                     nc += 1
+            if use_tree:
+                lo = (L + i0) >> 1
+                hi = (L + i1) >> 1
+                while lo >= 1:
+                    for i in range(lo, hi + 1):
+                        l = 2 * i
+                        if qv[l] >= qv[l + 1]:
+                            qv[i] = qv[l]
+                            qi[i] = qi[l]
+                        else:
+                            qv[i] = qv[l + 1]
+                            qi[i] = qi[l + 1]
+                    lo >>= 1
+                    hi >>= 1
     else:
         changed = True
         while changed and nb < cap:
