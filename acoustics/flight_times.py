@@ -948,6 +948,18 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
     return _sorted_columns(cols, {c: add[c] for c in cols})
 
 
+def _threshold_amplitude(clicks, idx, threshold):
+    """The amplitude at the first pass's threshold, median(amplitude / sqrt(score)) x
+    sqrt(threshold), over the clicks ``idx`` with positive amplitude and score; with the
+    amplitudes of ``idx``.  ``None`` for the limit when fewer than 3 such clicks."""
+    amp = _col(clicks, "amplitude")[idx]
+    sc = _col(clicks, "score")[idx]
+    ok = (amp > 0) & (sc > 0)
+    if ok.sum() < 3:
+        return None, amp, ok
+    return float(np.median(amp[ok] / np.sqrt(sc[ok]))) * math.sqrt(threshold), amp, ok
+
+
 def _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
     """Whether the first pass can have missed an impact.
 
@@ -964,12 +976,9 @@ def _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
     first = plate_idx[group_impacts(tt[plate_idx], gap_s)]
     if first.size < 3:
         return True
-    amp1 = _col(clicks, "amplitude")[first]
-    sc1 = _col(clicks, "score")[first]
-    ok1 = (amp1 > 0) & (sc1 > 0)
-    if ok1.sum() < 3:
+    a_lim, amp1, ok1 = _threshold_amplitude(clicks, first, on.params.threshold)
+    if a_lim is None:
         return True
-    a_lim = float(np.median(amp1[ok1] / np.sqrt(sc1[ok1]))) * math.sqrt(on.params.threshold)
     return not weak_amplitude_rel * float(np.median(amp1[ok1])) > 1.5 * a_lim
 
 
@@ -992,12 +1001,9 @@ def _first_pass_complete(clicks, first, on, branch_tol_s, phases_cycles, cycles_
     tfl = flight_times(t)
     if detect_period(tfl, branch_tol_s) is None:
         return False
-    amp = _col(clicks, "amplitude")[first]
-    sc = _col(clicks, "score")[first]
-    ok = (amp > 0) & (sc > 0)
-    if ok.sum() < 3:
+    a_lim, amp, _ = _threshold_amplitude(clicks, first, on.params.threshold)
+    if a_lim is None:
         return False
-    a_lim = float(np.median(amp[ok] / np.sqrt(sc[ok]))) * math.sqrt(on.params.threshold)
     if not amp.min() > margin * a_lim:
         return False
     ph = (cycles_at_0 + t * cycles_per_s) % 1.0

@@ -170,6 +170,18 @@ def _to_grey(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+def _stop_producer(stop, q, th) -> None:
+    """Tell a producer thread to stop and wait for it, draining the queue it may block on."""
+    import queue
+
+    stop.set()
+    while th.is_alive():  # unblock a producer waiting on a full queue
+        try:
+            q.get_nowait()
+        except queue.Empty:
+            th.join(0.05)
+
+
 def prefetch(frames, depth: int = 16) -> Iterator[np.ndarray]:
     """Iterate over ``frames`` with the decoding done ahead in a background thread.
 
@@ -218,12 +230,7 @@ def prefetch(frames, depth: int = 16) -> Iterator[np.ndarray]:
                 return
             yield f
     finally:
-        stop.set()
-        while th.is_alive():  # unblock a producer waiting on a full queue
-            try:
-                q.get_nowait()
-            except queue.Empty:
-                th.join(0.05)
+        _stop_producer(stop, q, th)
 
 
 def decode_ahead(src: "VideoSource", depth: int = 16, workers: int | None = None,
@@ -342,12 +349,7 @@ def _jpeg_ahead(src: "VideoSource", depth: int, workers: int, boost: int
             yield g
             k += 1
     finally:
-        stop.set()
-        while th.is_alive():  # unblock a producer waiting on a full queue
-            try:
-                q.get_nowait()
-            except queue.Empty:
-                th.join(0.05)
+        _stop_producer(stop, q, th)
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
 
