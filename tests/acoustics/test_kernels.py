@@ -202,26 +202,33 @@ def test_conditioned_windows_across_chunks(rng):
     assert not w1[~ok1].any()
 
 
-@pytest.mark.parametrize("band", [(1000.0, 19_531.0), (300.0, 5000.0)])
-def test_four_lane_bandpass_equals_scipy_across_chunks(rng, band):
-    """The four-lane filter (long inputs) = scipy's sosfilt to rounding, and its final
-    state carries over to the next chunk as scipy's does."""
-    from scipy.signal import butter, sosfilt, sosfilt_zi
-    sos = np.ascontiguousarray(butter(2, list(band), btype="bandpass", fs=50_000.0, output="sos"))
-    n = 80_000
-    x = rng.standard_normal(n) + 0.4 + np.sin(2 * np.pi * 25.0 * np.arange(n) / 50_000.0)
-    assert n >= 16 * K._settle_samples(sos)  # the lanes are used
+def _assert_fast_sosfilt_equals_scipy_in_two_chunks(sos, x):
+    """K._sosfilt_fast over x[:60000] then x[60000:] = scipy's sosfilt to rounding, the
+    filter state carried between the chunks as scipy carries it."""
+    from scipy.signal import sosfilt, sosfilt_zi
     zi = sosfilt_zi(sos) * x[0]
     ref, zf = sosfilt(sos, x[:60_000], zi=zi)
     ref2, _ = sosfilt(sos, x[60_000:], zi=zf)
     z = zi.copy()
-    a, b = np.empty(60_000), np.empty(20_000)
+    a, b = np.empty(60_000), np.empty(x.size - 60_000)
     K._sosfilt_fast(sos, np.ascontiguousarray(x[:60_000]), z, a)
     np.testing.assert_allclose(z, zf, rtol=1e-12, atol=1e-12)
     K._sosfilt_fast(sos, np.ascontiguousarray(x[60_000:]), z, b)
     scale = np.max(np.abs(ref))
     assert np.max(np.abs(a - ref)) < 1e-12 * scale
     assert np.max(np.abs(b - ref2)) < 1e-12 * scale
+
+
+@pytest.mark.parametrize("band", [(1000.0, 19_531.0), (300.0, 5000.0)])
+def test_four_lane_bandpass_equals_scipy_across_chunks(rng, band):
+    """The four-lane filter (long inputs) = scipy's sosfilt to rounding, and its final
+    state carries over to the next chunk as scipy's does."""
+    from scipy.signal import butter, sosfilt_zi
+    sos = np.ascontiguousarray(butter(2, list(band), btype="bandpass", fs=50_000.0, output="sos"))
+    n = 80_000
+    x = rng.standard_normal(n) + 0.4 + np.sin(2 * np.pi * 25.0 * np.arange(n) / 50_000.0)
+    assert n >= 16 * K._settle_samples(sos)  # the lanes are used
+    _assert_fast_sosfilt_equals_scipy_in_two_chunks(sos, x)
     np.testing.assert_allclose(K._unit_zi(sos), sosfilt_zi(sos), rtol=1e-12, atol=1e-14)
 
 
@@ -251,22 +258,12 @@ def test_one_section_highpass_takes_the_lanes_and_equals_scipy(rng):
     """A band reaching 0.45 fs is a one-section high-pass: the four-lane filter (an
     identity second section) and the four-window conditioning equal scipy's sosfilt,
     state carried over as scipy's."""
-    from scipy.signal import butter, sosfilt, sosfilt_zi
+    from scipy.signal import butter
     sos = np.ascontiguousarray(butter(2, 1367.0, btype="highpass", fs=50_000.0, output="sos"))
     assert sos.shape[0] == 1
     n = 80_000
     x = rng.standard_normal(n) + 0.4 + np.sin(2 * np.pi * 25.0 * np.arange(n) / 50_000.0)
-    zi = sosfilt_zi(sos) * x[0]
-    ref, zf = sosfilt(sos, x[:60_000], zi=zi)
-    ref2, _ = sosfilt(sos, x[60_000:], zi=zf)
-    z = zi.copy()
-    a, b = np.empty(60_000), np.empty(20_000)
-    K._sosfilt_fast(sos, np.ascontiguousarray(x[:60_000]), z, a)
-    np.testing.assert_allclose(z, zf, rtol=1e-12, atol=1e-12)
-    K._sosfilt_fast(sos, np.ascontiguousarray(x[60_000:]), z, b)
-    scale = np.max(np.abs(ref))
-    assert np.max(np.abs(a - ref)) < 1e-12 * scale
-    assert np.max(np.abs(b - ref2)) < 1e-12 * scale
+    _assert_fast_sosfilt_equals_scipy_in_two_chunks(sos, x)
     offs = np.array([0, 5, 40, 900, 2500, 7000, 31_000, 50_000, 79_000], np.int64)
     w1, w2 = np.empty((offs.size, 300)), np.empty((offs.size, 300))
     K._condition_windows(x, offs, 64, sos, w1)
