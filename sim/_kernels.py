@@ -180,6 +180,36 @@ def _vel(k, t, tr, vr, nplate, A, w, g):
 
 
 @jit
+def _contact_speed(uk, vrk, zrk, zc, g):
+    """Speed of a ballistic bead put at the contact height zc (its velocity at t is uk).
+
+    Its computed height differs from zc by rounding (~ |u| ulp(t)); the speed is taken from
+    energy conservation since its reference state, u^2 = vr^2 + 2 g (zr - zc), with uk's
+    sign: no energy drift from the rounding of event times, nor from the evaluation of the
+    flight at t (keeping the evaluated u^2/2 + g z left a bias of ~1e-18 J/kg per event).
+    uk is kept when it is 0 or the square would be negative (rounding near an apex).
+    """
+    if uk != 0.0:
+        q = vrk * vrk + 2.0 * g * (zrk - zc)
+        if q > 0.0:
+            return math.copysign(math.sqrt(q), uk)
+    return uk
+
+
+@jit
+def _pair_time(t, tr_l, zr_l, vr_l, tr_s, zr_s, vr_s, g):
+    """Contact time (>= t) of two ballistic beads, lower (``*_l``) and upper (``*_s``):
+    under the same gravity their gap closes linearly.  inf when they do not approach."""
+    gap = _ballistic(t, tr_s, zr_s, vr_s, g) - _ballistic(t, tr_l, zr_l, vr_l, g)
+    u = (vr_l - g * (t - tr_l)) - (vr_s - g * (t - tr_s))
+    if u <= 0.0:
+        return INF
+    if gap <= 0.0:
+        return t
+    return t + gap / u
+
+
+@jit
 def _flush_terms(t1, t, trk, zrk, vrk, on_plate, A, w, g):
     """Exact time integrals of one bead over [t1, t]: (int z dt, int E dt, plate work).
 
@@ -277,14 +307,7 @@ def _slot_event(s, t, nplate, bond_s, left, tr_l, zr_l, vr_l, tr_s, zr_s, vr_s,
         # bead s above the cluster riding the plate: a plate contact
         th, lz, it = _plate_search(tr_s, zr_s, vr_s, t, A, w, g, tol_z, tol_t)
         return th, lz, it, 1 if it > 0 else 0
-    # both ballistic under the same gravity: the gap closes linearly
-    gap = _ballistic(t, tr_s, zr_s, vr_s, g) - _ballistic(t, tr_l, zr_l, vr_l, g)
-    u = (vr_l - g * (t - tr_l)) - (vr_s - g * (t - tr_s))
-    if u <= 0.0:
-        return INF, 0, 0, 0
-    if gap <= 0.0:
-        return t, 0, 0, 0
-    return t + gap / u, 0, 0, 0
+    return _pair_time(t, tr_l, zr_l, vr_l, tr_s, zr_s, vr_s, g), 0, 0, 0
 
 
 @jit
@@ -692,16 +715,8 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             # ---- two lone beads meet (most events of a fluidized column): the generic code
             # below written out for this case, same arithmetic, same results (tested)
             k = j - 1
-            ul = vr[k] - g * (t - tr[k])
-            if ul != 0.0:
-                q = vr[k] * vr[k] + 2.0 * g * (zr[k] - zc)
-                if q > 0.0:
-                    ul = math.copysign(math.sqrt(q), ul)
-            uu = vr[j] - g * (t - tr[j])
-            if uu != 0.0:
-                q = vr[j] * vr[j] + 2.0 * g * (zr[j] - zc)
-                if q > 0.0:
-                    uu = math.copysign(math.sqrt(q), uu)
+            ul = _contact_speed(vr[k] - g * (t - tr[k]), vr[k], zr[k], zc, g)
+            uu = _contact_speed(vr[j] - g * (t - tr[j]), vr[j], zr[j], zc, g)
             ke0 = 0.5 * ul * ul + 0.5 * uu * uu
             d = ul - uu
             if d > vc:
@@ -754,17 +769,8 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                 if k < nplate:
                     uk = vp
                 else:
-                    uk = vr[k] - g * (t - tr[k])
-                    if uk != 0.0:
-                        # the bead is put exactly at the contact height zc; its computed height
-                        # differs by rounding (~ |u| ulp(t)).  Its speed is taken from energy
-                        # conservation since its reference state, u^2 = vr^2 + 2 g (zr - zc):
-                        # no energy drift from the rounding of event times, nor from the
-                        # evaluation of the flight at t (that left a bias of ~1e-18 J/kg per
-                        # event when the evaluated u^2/2 + g z was kept instead).
-                        q = vr[k] * vr[k] + 2.0 * g * (zr[k] - zc)
-                        if q > 0.0:
-                            uk = math.copysign(math.sqrt(q), uk)
+                    # put at the contact height zc, energy kept (see _contact_speed)
+                    uk = _contact_speed(vr[k] - g * (t - tr[k]), vr[k], zr[k], zc, g)
                 ubuf[k - a] = uk
                 ke0 += 0.5 * uk * uk
             s_lo = 0 if plate else a + 1
@@ -862,16 +868,10 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             if takeoff and 0 < s < s_b:
                 continue  # inside the cluster that left: bonded, no event
             if s != 0 and s != new_nplate:
-                # two ballistic beads (the case of _slot_event, written out: no call)
+                # two ballistic beads (no plate search: the scalar helper, not _slot_event)
                 th = INF
                 if bond[s] == 0:
-                    dl = t - tr[s - 1]
-                    du = t - tr[s]
-                    gap = (zr[s] + vr[s] * du - 0.5 * g * du * du) \
-                        - (zr[s - 1] + vr[s - 1] * dl - 0.5 * g * dl * dl)
-                    u = (vr[s - 1] - g * dl) - (vr[s] - g * du)
-                    if u > 0.0:
-                        th = t if gap <= 0.0 else t + gap / u
+                    th = _pair_time(t, tr[s - 1], zr[s - 1], vr[s - 1], tr[s], zr[s], vr[s], g)
                 tree_t[leaf_base + s] = th
                 lazy[s] = 0
                 continue
