@@ -15,12 +15,14 @@ import time
 import tracemalloc
 
 SCENES = [
-    # name, N, eps, gamma, periods
-    ("N=10 fluidized (eps=0.92, Gamma=8)", 10, 0.92, 8.0, 20000),
-    ("N=10 condensed (eps=0.6, Gamma=2.5)", 10, 0.6, 2.5, 20000),
-    ("N=100 (eps=0.99, Gamma=8)", 100, 0.99, 8.0, 2000),
-    ("N=1000 (eps=0.99, Gamma=8)", 1000, 0.99, 8.0, 100),
-    ("N=10^4 (eps=0.99, Gamma=8)", 10000, 0.99, 8.0, 5),
+    # name, N, eps, eps_p, gamma, f (Hz), periods
+    ("N=10 fluidized (eps=0.92, Gamma=8)", 10, 0.92, 1.0, 8.0, 20.0, 20000),
+    ("N=10 condensed (eps=0.6, Gamma=2.5)", 10, 0.6, 1.0, 2.5, 20.0, 20000),
+    ("N=100 (eps=0.99, Gamma=8)", 100, 0.99, 1.0, 8.0, 20.0, 2000),
+    ("N=1000 (eps=0.99, Gamma=8)", 1000, 0.99, 1.0, 8.0, 20.0, 100),
+    ("N=10^4 (eps=0.99, Gamma=8)", 10000, 0.99, 1.0, 8.0, 20.0, 5),
+    # from the stress ranges (X = 24): large cascades, some capped at 10^4 collisions
+    ("N=73 stress case (eps=.67, eps_p=.45, G=142)", 73, 0.67, 0.45, 141.7, 17.0, 400),
 ]
 
 
@@ -49,8 +51,8 @@ def run(args) -> int:
     scale = 0.1 if args.quick else 1.0
     base_ns = _baseline_ns_per_event(args.repeat)
     rows = []
-    for name, n, eps, gam, per in SCENES:
-        p = SimParams.from_gamma(gam, frequency_hz=20.0, beads=n, eps=eps)
+    for name, n, eps, eps_p, gam, f, per in SCENES:
+        p = SimParams.from_gamma(gam, frequency_hz=f, beads=n, eps=eps, eps_plate=eps_p)
         walls, evs, bins, peaks = [], [], [], []
         for r in range(args.repeat):
             tracemalloc.start()
@@ -93,11 +95,25 @@ def run(args) -> int:
                              "wall_ratio_to_ref": r.wall_s / ref.wall_s,
                              "h_cm_rel_err": (r.dh_cm_m - ref.dh_cm_m) / ref.dh_cm_m,
                              "tau_d_rel_err": (r.tau_d_s - ref.tau_d_s) / ref.tau_d_s})
+    # energy drift, eps = eps_p = 1, plate at rest: the reference states' energy after 10^7
+    # events (SimResult.final_energy_j_kg) against the initial energy
+    drift_rows = []
+    for n in (2, 10):
+        import numpy as np
+        pe = SimParams(beads=n, eps=1.0, eps_plate=1.0, amplitude_m=0.0, v_cut_m_s=0.0)
+        z = (np.arange(n) + 1) * 2e-3
+        v = np.random.default_rng(3).uniform(-1, 1, n)
+        e0 = float(np.sum(0.5 * v ** 2 + pe.g_m_s2 * z))
+        events = int(1e6 if args.quick else 1e7)
+        r = simulate(pe, periods=1e9, transient_periods=0, max_events=events,
+                     initial=(z + (np.arange(n) + 0.5) * pe.diameter_m, v))
+        drift_rows.append({"beads": n, "events": r.events,
+                           "energy_rel_drift": (r.final_energy_j_kg - e0) / e0})
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}"
     if args.json:
         from fitting.cli import emit_json
         emit_json({"machine": machine, "baseline_ns_per_event": base_ns, "scenes": rows,
-                   "error": err_rows})
+                   "error": err_rows, "energy_drift": drift_rows})
         return 0
     print(f"beadcol bench sim  (machine: {machine}; medians of {args.repeat}; one core)")
     print(f"baseline: one elastic ball on a resting plate (closed-form events), "
@@ -118,4 +134,7 @@ def run(args) -> int:
     for r in err_rows:
         print(f"{r['scene']:10s} {r['setting']:18s} {r['wall_ratio_to_ref']:10.2f} "
               f"{100 * r['h_cm_rel_err']:11.2f}% {100 * r['tau_d_rel_err']:9.2f}%")
+    print("\nenergy drift, eps = eps_p = 1, plate at rest (target 1e-12 over 10^7 events)")
+    for r in drift_rows:
+        print(f"  N={r['beads']:<3d} {r['events']:>10,d} events   relative drift {r['energy_rel_drift']:+.1e}")
     return 0
