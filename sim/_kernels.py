@@ -47,7 +47,8 @@ import math
 import numpy as np
 
 from common.jit import drop_stale_cache, jit
-from sim._roots import _descend_to, can_rest, plate_root, plate_root_steps, takeoff_time, window_end
+from sim._roots import (_descend_to, can_rest, plate_root, plate_root_steps, plate_sin, plate_sincos,
+                        takeoff_time, window_end)
 
 # run_batch compiles _roots' kernels into itself; numba's cache would not notice their edits
 drop_stale_cache(__file__, ("_kernels", "_roots"))
@@ -168,14 +169,14 @@ def _ballistic(t, trk, zrk, vrk, g):
 @jit
 def _pos(k, t, tr, zr, vr, nplate, A, w, g):
     if k < nplate:
-        return A * math.sin(w * t)
+        return A * plate_sin(w * t)
     return _ballistic(t, tr[k], zr[k], vr[k], g)
 
 
 @jit
 def _vel(k, t, tr, vr, nplate, A, w, g):
     if k < nplate:
-        return A * w * math.cos(w * t)
+        return A * w * plate_sincos(w * t)[1]
     return vr[k] - g * (t - tr[k])
 
 
@@ -210,27 +211,40 @@ def _pair_time(t, tr_l, zr_l, vr_l, tr_s, zr_s, vr_s, g):
 
 
 @jit
-def _flush_terms(t1, t, trk, zrk, vrk, on_plate, A, w, g):
-    """Exact time integrals of one bead over [t1, t]: (int z dt, int E dt, plate work).
-
-    ``on_plate``: the bead rides the plate (z = A sin(w t)); else it flies ballistically from
-    its state (trk, zrk, vrk).  E per unit mass, u^2/2 + g z.
-    """
-    if on_plate:
-        c1 = math.cos(w * t1)
-        c2 = math.cos(w * t)
-        iz = A * (c1 - c2) / w
-        aw = A * w
-        ie = 0.5 * aw * aw * (0.5 * (t - t1) + (math.sin(2 * w * t) - math.sin(2 * w * t1)) / (4 * w)) \
-            + g * iz
-        # work done by the plate on a bead riding on it: its energy change over [t1, t]
-        e1 = 0.5 * (aw * c1) ** 2 + g * A * math.sin(w * t1)
-        e2 = 0.5 * (aw * c2) ** 2 + g * A * math.sin(w * t)
-        return iz, ie, e2 - e1
+def _flight_terms(t1, t, trk, zrk, vrk, g):
+    """Exact time integrals of a ballistic bead (state trk, zrk, vrk) over [t1, t]:
+    (int z dt, int E dt), E per unit mass u^2/2 + g z (constant in flight)."""
     a = t1 - trk
     b = t - trk
     iz = zrk * (b - a) + 0.5 * vrk * (b * b - a * a) - g * (b * b * b - a * a * a) / 6.0
     ie = (0.5 * vrk * vrk + g * zrk) * (t - t1)
+    return iz, ie
+
+
+@jit
+def _riding_terms(t1, t, A, w, g):
+    """Exact time integrals of a bead riding the plate (z = A sin(w t)) over [t1, t]:
+    (int z dt, int E dt, work done on it by the plate = its energy change)."""
+    s1, c1 = plate_sincos(w * t1)
+    s2, c2 = plate_sincos(w * t)
+    iz = A * (c1 - c2) / w
+    aw = A * w
+    ie = 0.5 * aw * aw * (0.5 * (t - t1) + (s2 * c2 - s1 * c1) / (2 * w)) + g * iz
+    e1 = 0.5 * (aw * c1) ** 2 + g * A * s1
+    e2 = 0.5 * (aw * c2) ** 2 + g * A * s2
+    return iz, ie, e2 - e1
+
+
+@jit
+def _flush_terms(t1, t, trk, zrk, vrk, on_plate, A, w, g):
+    """Exact time integrals of one bead over [t1, t]: (int z dt, int E dt, plate work).
+
+    ``on_plate``: the bead rides the plate (:func:`_riding_terms`); else it flies
+    ballistically from its state (trk, zrk, vrk) (:func:`_flight_terms`, no work).
+    """
+    if on_plate:
+        return _riding_terms(t1, t, A, w, g)
+    iz, ie = _flight_terms(t1, t, trk, zrk, vrk, g)
     return iz, ie, 0.0
 
 
@@ -509,8 +523,9 @@ def _sample(ts, tr, zr, vr, nplate, prm, opt, ist, acc, prof_n, prof_v2, cm, n):
     nb = opt[O_NBINS]
     zmin = prm[P_ZMIN]
     dz = prm[P_DZ]
-    zp = A * math.sin(w * ts)
-    vp = A * w * math.cos(w * ts)
+    sp, cp = plate_sincos(w * ts)
+    zp = A * sp
+    vp = A * w * cp
     hsum = 0.0
     for k in range(n):
         if k < nplate:
@@ -542,7 +557,7 @@ def _frame(ts, tr, zr, vr, nplate, prm, ist, frames, n):
     g = prm[P_G]
     d = prm[P_D]
     c = ist[I_C_FRAME]
-    zp = A * math.sin(w * ts)
+    zp = A * plate_sin(w * ts)
     frames[c, 0] = ts
     frames[c, 1] = zp
     for k in range(n):
@@ -667,8 +682,9 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
         vp = 0.0
         if plate and A != 0.0:
             # the plate takes part (only then its state is needed: sin and cos cost ~40 ns)
-            zp = A * math.sin(w * t)
-            vp = A * w * math.cos(w * t)
+            sp, cp = plate_sincos(w * t)
+            zp = A * sp
+            vp = A * w * cp
         zc = zp
         if takeoff:
             # the cluster resting on the plate leaves it
@@ -701,10 +717,14 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                 if t1 < t_avg:
                     t1 = t_avg
                 if t > t1:
-                    iz, ie, wi = _flush_terms(t1, t, tr[k], zr[k], vr[k], k < nplate, A, w, g)
+                    # (the flight's terms inline; the riding ones, with trigonometry, a call)
+                    if k < nplate:
+                        iz, ie, wi = _riding_terms(t1, t, A, w, g)
+                        acc[A_WIN] += wi
+                    else:
+                        iz, ie = _flight_terms(t1, t, tr[k], zr[k], vr[k], g)
                     acc[A_ZSUM] += iz
                     acc[A_E] += ie
-                    acc[A_WIN] += wi
                     if k == 0:
                         acc[A_Z1] += iz
                     if k == n - 1:
@@ -958,8 +978,9 @@ def energy_of_state(t, tr, zr, vr, nplate, prm):
     e = 0.0
     for k in range(tr.shape[0]):
         if k < nplate:
-            vp = A * w * math.cos(w * t)
-            e += 0.5 * vp * vp + g * A * math.sin(w * t)
+            sp, cp = plate_sincos(w * t)
+            vp = A * w * cp
+            e += 0.5 * vp * vp + g * A * sp
         else:
             e += 0.5 * vr[k] * vr[k] + g * zr[k]
     return e

@@ -49,6 +49,63 @@ from common.jit import jit
 TWO_PI = 2.0 * math.pi
 _MAX_ITER = 100000
 
+# ---- the plate's sine: plate_sincos
+# pi/2 in two parts (fdlibm's pio2_1, 33 significant bits, and its tail pio2_1t): n * _PIO2_1
+# is exact for |n| < 2^20, so the reduced argument is exact to ~|n| 1e-27 rad
+_PIO2_1 = 1.57079632673412561417e+00
+_PIO2_1T = 6.07710050650619224932e-11
+_INV_PIO2 = 6.36619772367581382433e-01
+_SINCOS_FAST_MAX = 8.0e5  # |x| below 2^19 pi/2 = 8.24e5: |n| < 2^19
+# fdlibm's __kernel_sin and __kernel_cos minimax coefficients on [-pi/4, pi/4] (< 1 ulp)
+_S1 = -1.66666666666666324348e-01
+_S2 = 8.33333333332248946124e-03
+_S3 = -1.98412698298579493134e-04
+_S4 = 2.75573137070700676789e-06
+_S5 = -2.50507602534068634195e-08
+_S6 = 1.58969099521155010221e-10
+_C1 = 4.16666666666666019037e-02
+_C2 = -1.38888888888741095749e-03
+_C3 = 2.48015872894767294178e-05
+_C4 = -2.75573143513906633035e-07
+_C5 = 2.08757232129817482790e-09
+_C6 = -1.13596475577881948265e-11
+
+
+@jit
+def plate_sincos(x):
+    """``(sin x, cos x)`` of a plate phase x = w t (rad): the one definition of the plate.
+
+    Every kernel evaluates the plate's position, velocity and acceleration through this
+    function, so they all see the same plate to the last bit (the contact search, the
+    collision, the take-off window, the samples).  Inline arithmetic, branch-free: ~3x
+    cheaper than libm's sin and cos in the event loop, which also spill the loop's live
+    registers around each call.  Cody-Waite reduction by pi/2 (exact for |x| < 8e5 rad,
+    i.e. 6300 s at 20 Hz; beyond that libm's sin and cos), then fdlibm's kernels on
+    [-pi/4, pi/4].  Error <= 2 ulp of 1 (2.2e-16) against libm (tested), below the
+    rounding of the phase x itself (ulp(x) ~ 1e-11 rad at x ~ 1e5).
+    """
+    if not (abs(x) < _SINCOS_FAST_MAX):
+        return math.sin(x), math.cos(x)
+    n = math.floor(x * _INV_PIO2 + 0.5)
+    r = (x - n * _PIO2_1) - n * _PIO2_1T
+    z = r * r
+    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    q = int(n)
+    sq = c if (q & 1) else s
+    cq = s if (q & 1) else c
+    if q & 2:
+        sq = -sq
+    if (q + 1) & 2:
+        cq = -cq
+    return sq, cq
+
+
+@jit
+def plate_sin(x):
+    """sin of a plate phase (see :func:`plate_sincos`)."""
+    return plate_sincos(x)[0]
+
 
 @jit
 def _mod2pi(x):
@@ -76,7 +133,7 @@ def _min_sin_from(p1, s1, dp):
         return -1.0
     if _mod2pi(1.5 * math.pi - p1) <= dp:
         return -1.0
-    s2 = math.sin(p1 + dp)
+    s2 = plate_sin(p1 + dp)
     return s1 if s1 < s2 else s2
 
 
@@ -100,7 +157,7 @@ def _min_sin_bound(p1, s1, c1, dp):
 def min_sin(w, t1, t2):
     """min of sin(w s) over s in [t1, t2] (w > 0, t2 >= t1)."""
     p1 = w * t1
-    return _min_sin_from(p1, math.sin(p1), w * (t2 - t1))
+    return _min_sin_from(p1, plate_sin(p1), w * (t2 - t1))
 
 
 @jit
@@ -203,8 +260,7 @@ def plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, max_steps):
                         W = t_max - t if t_max > t else tol_t
                     dt = t - t0
                     zb = z0 + v0 * dt - 0.5 * g * dt * dt
-            st = math.sin(w * t)
-            ct = math.cos(w * t)
+            st, ct = plate_sincos(w * t)
             f = zb - A * st
             fp = v0 - g * dt - A * w * ct
             if f < 0.0:
@@ -261,14 +317,14 @@ def plate_root_bruteforce(t0, z0, v0, ts, A, w, g, n_samples):
     for k in range(1, n_samples + 1):
         t = ts + k * h
         dt = t - t0
-        f = z0 + v0 * dt - 0.5 * g * dt * dt - A * math.sin(w * t)
+        f = z0 + v0 * dt - 0.5 * g * dt * dt - A * plate_sin(w * t)
         if f < 0.0:
             lo = prev_t
             hi = t
             for _ in range(200):
                 mid = 0.5 * (lo + hi)
                 dm = mid - t0
-                fm = z0 + v0 * dm - 0.5 * g * dm * dm - A * math.sin(w * mid)
+                fm = z0 + v0 * dm - 0.5 * g * dm * dm - A * plate_sin(w * mid)
                 if fm < 0.0:
                     hi = mid
                 else:
@@ -301,7 +357,7 @@ def takeoff_time(t, w, gamma, margin):
         d = _mod2pi(phi_off - ph)
         t_off = t + d / w
     k = 0
-    while math.sin(w * t_off) < inv and k < 64:
+    while plate_sin(w * t_off) < inv and k < 64:
         t_off = t_off + (1e-15 * (1.0 + abs(t_off))) * (2.0 ** k)
         k += 1
     return t_off

@@ -158,10 +158,13 @@ def test_fig3_gamma_1p5_period_doubled_state():
 
 
 def test_fig4_lambda_collapses_across_frequencies():
+    """Fig. 4: at fixed Gamma, lambda does not depend on f.  One 4000-period run scatters by
+    1-2 % (sd over seeds), so a single seed per frequency made a 3 % range a coin toss on
+    any rounding change; the mean of 8 seeds has a standard error of ~0.5 %."""
     lam = []
     for f in (10.0, 20.0, 40.0):
         p = SimParams.from_gamma(20.0, frequency_hz=f, beads=10, eps=0.92)
-        lam.append(simulate(p, periods=4000, seed=1).lambda_)
+        lam.append(np.mean([simulate(p, periods=4000, seed=s).lambda_ for s in range(1, 9)]))
     assert np.ptp(lam) / np.mean(lam) < 0.03
 
 

@@ -18,7 +18,9 @@ import numba
 import numpy as np
 import pytest
 
-from sim._roots import min_sin, plate_root, takeoff_time
+from hypothesis import given, settings, strategies as st
+
+from sim._roots import min_sin, plate_root, plate_sincos, takeoff_time
 
 G = 9.81
 N_CONFIGS = int(os.environ.get("BEADCOL_ROOT_CONFIGS", "1000000"))
@@ -125,3 +127,44 @@ def test_takeoff_phase():
     t = takeoff_time(0.0, w, gam, 0.0)
     assert math.sin(w * t) >= 1 / gam and math.sin(w * t) == pytest.approx(1 / gam, abs=1e-12)
     assert takeoff_time(0.0, w, 0.9, 0.0) == math.inf
+
+
+@numba.njit(cache=True)
+def _sincos_many(x, out):
+    for i in range(x.shape[0]):
+        out[i, 0], out[i, 1] = plate_sincos(x[i])
+
+
+def _sincos_err(x):
+    out = np.zeros((x.size, 2))
+    _sincos_many(x, out)
+    # against libm (numpy's sin and cos are within ~1 ulp of the correctly rounded value)
+    return np.abs(out[:, 0] - np.sin(x)).max(), np.abs(out[:, 1] - np.cos(x)).max()
+
+
+@pytest.mark.parametrize("hi", [1.0, 10.0, 1e3, 1e5, 7.9e5, 1e7])
+def test_plate_sincos_matches_libm(hi):
+    """The plate's own sine and cosine: within 2 ulp of 1 of libm's, over the phases of
+    runs up to 10^7 rad (the fast path ends at 8e5 rad, libm beyond), both signs."""
+    rng = np.random.default_rng(int(hi))
+    x = np.concatenate([rng.uniform(-hi, hi, 200_000), [0.0, -0.0, hi, -hi]])
+    es, ec = _sincos_err(x)
+    assert es <= 2.3e-16 and ec <= 2.3e-16, (es, ec)
+
+
+def test_plate_sincos_at_quadrant_boundaries():
+    """Around every multiple of pi/4 (where the reduction switches quadrant and kernel)."""
+    k = np.arange(-4000, 4000)
+    base = k * (math.pi / 4)
+    x = np.concatenate([np.nextafter(base, -np.inf), base, np.nextafter(base, np.inf),
+                        base + 1e-9, base - 1e-9])
+    es, ec = _sincos_err(x)
+    assert es <= 2.3e-16 and ec <= 2.3e-16, (es, ec)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(min_value=-1e6, max_value=1e6, allow_nan=False))
+def test_plate_sincos_property(x):
+    s, c = plate_sincos(x)
+    assert abs(s - math.sin(x)) <= 2.3e-16 and abs(c - math.cos(x)) <= 2.3e-16
+    assert abs(s * s + c * c - 1.0) <= 5e-16
