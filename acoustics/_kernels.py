@@ -544,8 +544,15 @@ def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
     ``nb = acc.size``; ``acc[b] += y**2``, ``cnt[b] += 1``; ``y`` (``x.size``) is work
     space.  Main body of the fold in :func:`fold_trace`.
     """
-    nb = acc.size
     _sosfilt_fast(sos, x, z, y)  # (four lanes; z ends as the state after the chunk)
+    _fold_bins(y, x.size, c0, dc, acc, cnt)
+
+
+@jit
+def _fold_bins(y, n, c0, dc, acc, cnt):
+    """The fold of :func:`_fold_power` without its filter: ``y[:n]**2`` into the bins
+    (``y`` already band-passed)."""
+    nb = acc.size
     # the bin changes every few samples: it is recomputed (floor, int) only once the
     # cycle count passes the current bin's upper edge
     # (the bin's sums stay in registers meanwhile: the same additions, in the same order)
@@ -553,7 +560,7 @@ def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
     b = -1
     a_ = 0.0
     n_ = 0.0
-    for i in range(x.size):
+    for i in range(n):
         v = y[i]
         c = c0 + i * dc
         if c >= nxt:
@@ -575,6 +582,27 @@ def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
         acc[b] = a_
         cnt[b] = n_
 
+
+
+@jit
+def _gather_rows(y, starts, out):
+    """``out[i] = y[starts[i]:starts[i] + L]`` (``L = out.shape[1]``), zero past the end
+    of ``y`` and for a negative start: windows of an already band-passed trace."""
+    n = y.size
+    L = out.shape[1]
+    for i in range(starts.size):
+        s0 = starts[i]
+        m = 0
+        if s0 >= 0:
+            m = n - s0
+            if m > L:
+                m = L
+            if m < 0:
+                m = 0
+        for j in range(m):
+            out[i, j] = y[s0 + j]
+        for j in range(m, L):
+            out[i, j] = 0.0
 
 
 # --------------------------------------------------------------------------------------
@@ -1164,6 +1192,241 @@ def _xcorr_shift_py(wins, tmpl, r, up, out_shift, out_amp, out_rho):
             continue
         ss = float(row[best:best + L] @ row[best:best + L])
         out_rho[i] = c[best] / math.sqrt(ee * ss) if ee > 0 and ss > 0 else 0.0
+
+
+@jit
+def _xcorr_shift_gemm(wins, tmpl, r, up, out_shift, out_amp, out_rho):
+    """:func:`_xcorr_shift` with both correlations as matrix products (BLAS ``dgemm``).
+
+    Same contract and result to rounding: the lag sums of a block of rows are
+    ``wins[a:b] @ T`` with the Toeplitz matrix ``T[n + k, k] = tmpl[n]``, and the fine
+    grid is ``R @ tq`` with ``R`` the rows' samples about their best lags (zero
+    outside the row) and ``tq`` the resampled template of :func:`_xcorr_shift`.  The
+    products add in BLAS's order (not in the order of n), so a lag sum can differ in
+    its last bits, and the best integer lag of a near-tie can be the neighbour (the
+    fine grid spans +-1 sample about it either way).  ``wins`` and ``tmpl`` C-contiguous.
+    The rows go in blocks of 32, small enough for OpenBLAS to stay on the calling
+    thread (its own threads spin against busy cores), and the work arrays stay small.
+    """
+    n_rows = wins.shape[0]
+    M = wins.shape[1]
+    L = tmpl.size
+    ee = 0.0
+    for n in range(L):
+        ee += tmpl[n] * tmpl[n]
+    nk = 2 * r + 1
+    T = np.zeros((M, nk))
+    for k in range(nk):
+        for n in range(L):
+            T[n + k, k] = tmpl[n]
+    # tu[j] = tmpl((j - 2 up) / up); tq[mm, q] = tu[mm up - q] (0 outside), as _xcorr_shift
+    nu = (L + 4) * up
+    tu = np.empty(nu)
+    for j in range(nu):
+        tu[j] = _cubic_at(tmpl, (j - 2 * up) / up)
+    nf = 2 * up + 1
+    nm = L + 6
+    tq = np.zeros((nm, nf))
+    for mm in range(nm):
+        for q in range(nf):
+            j = mm * up - q
+            if 0 <= j < nu:
+                tq[mm, q] = tu[j]
+    blk = 32
+    R = np.empty((blk, nm))
+    bests = np.empty(blk, np.int64)
+    for a in range(0, n_rows, blk):
+        b = min(n_rows, a + blk)
+        C = np.dot(wins[a:b], T)
+        for i in range(b - a):
+            best = 0
+            bestv = -1e300
+            for k in range(nk):
+                if C[i, k] > bestv:
+                    bestv = C[i, k]
+                    best = k
+            bests[i] = best
+            # window samples m = best - 3 + mm (0 outside the row)
+            for mm in range(nm):
+                m = best - 3 + mm
+                R[i, mm] = wins[a + i, m] if 0 <= m < M else 0.0
+        CF = np.dot(R[: b - a], tq)
+        for i in range(b - a):
+            best = bests[i]
+            fb = 0
+            for q in range(nf):
+                if CF[i, q] > CF[i, fb]:
+                    fb = q
+            tau = best - 1.0 + fb / up
+            if 0 < fb < nf - 1:
+                den = CF[i, fb - 1] - 2.0 * CF[i, fb] + CF[i, fb + 1]
+                if den < 0.0:
+                    tau += 0.5 * (CF[i, fb - 1] - CF[i, fb + 1]) / den / up
+            out_shift[a + i] = tau - r
+            out_amp[a + i] = CF[i, fb] / ee if ee > 0 else 0.0
+            if out_rho.size == 0:  # (not wanted)
+                continue
+            ss = 0.0
+            for n in range(L):
+                v = wins[a + i, n + best]
+                ss += v * v
+            out_rho[a + i] = C[i, best] / math.sqrt(ee * ss) if ee > 0 and ss > 0 else 0.0
+
+
+# --------------------------------------------------------------------------------------
+# the drive-locked pass: one phase's template iterations (acoustics.locked)
+# --------------------------------------------------------------------------------------
+@jit
+def _template_onset_k(tmpl, w, ratio, rel):
+    """Onset index of a template (``acoustics.locked._template_onset``; ``w`` its window
+    in samples): the maximum of the power jump over its first run above ``rel`` x the
+    jump's global maximum."""
+    n = tmpl.size
+    if n - 2 * w <= 0:
+        return 0
+    e = np.empty(n + 1)
+    e[0] = 0.0
+    for j in range(n):  # (as numpy.cumsum: in order)
+        e[j + 1] = e[j] + tmpl[j] * tmpl[j]
+    m = n - 2 * w
+    jump = np.empty(m)
+    top = -np.inf
+    arg = 0
+    for q in range(m):
+        i = w + q
+        jump[q] = (e[i + w] - e[i]) - ratio * (e[i] - e[i - w])
+        if jump[q] > top:
+            top = jump[q]
+            arg = q
+    if not top > 0:
+        return w + arg
+    a = 0
+    while a < m and not jump[a] > rel * top:
+        a += 1
+    b = a
+    while b < m and jump[b] > rel * top:
+        b += 1
+    best = a
+    for q in range(a, b):
+        if jump[q] > jump[best]:
+            best = q
+    return w + best
+
+
+@jit
+def _reference_amplitude_k(amp, score, conf, work_s, work_i, work_a):
+    """``acoustics.locked._reference_amplitude``: the median amplitude of the better-
+    scoring half of the confident windows (0 when none)."""
+    m = 0
+    for i in range(conf.size):
+        if conf[i]:
+            work_s[m] = score[i]
+            work_i[m] = i
+            m += 1
+    if m == 0:
+        return 0.0
+    o = np.argsort(work_s[:m])
+    h = max(1, (m + 1) // 2)
+    for j in range(h):  # the h largest scores
+        work_a[j] = amp[work_i[o[m - 1 - j]]]
+    return _select_median(work_a[:h])
+
+
+@jit
+def _matvec_rows(a, v, out):
+    """``out = a @ v`` (BLAS), 32 rows at a time (OpenBLAS then stays on this thread)."""
+    for s0 in range(0, a.shape[0], 32):
+        s1 = min(a.shape[0], s0 + 32)
+        out[s0:s1] = np.dot(a[s0:s1], v)
+
+
+@jit
+def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
+                       on_rel, first_attempt, tmpl, shift, amp, score, gain):
+    """One phase's template and scores in the drive-locked pass (main body of the
+    per-phase loop of ``acoustics.locked.detect_locked_impacts``).
+
+    ``wins`` (K, L + 2r) its windows (``avail``: samples inside the trace); the
+    template starts as the mean of the complete windows, then twice the mean of the
+    confident ones aligned by their lags.  Each round: noise = 1.4826 x median
+    |noise_mid @ tmpl| (the filter's robust spread on noise-only windows), lags and
+    amplitudes (:func:`_xcorr_shift_gemm`, 1/4 sample), ``gain`` (the part of the
+    template inside the trace), ``score = amp |tmpl|^2 / (noise gain)``; confident:
+    score > ``thr_full`` and amplitude > ``min_rel`` x the reference amplitude.  On the
+    first attempt the last round is skipped when the template's onset is more than one
+    sample off ``pre`` (the phase is re-centred, the round would be discarded).
+    Writes ``tmpl`` (L), ``shift``, ``amp``, ``score``, ``gain`` (K); returns the noise
+    level and the template's onset minus ``pre`` (``on_*``: :func:`_template_onset_k`).
+    """
+    K = wins.shape[0]
+    L = tmpl.size
+    M = L + 2 * r
+    # the mean of the complete windows (numpy's mean over axis 0: rows added in order)
+    nfull = 0
+    for j in range(L):
+        tmpl[j] = 0.0
+    for i in range(K):
+        if avail[i] >= M:
+            if nfull == 0:
+                for j in range(L):
+                    tmpl[j] = wins[i, r + j]
+            else:
+                for j in range(L):
+                    tmpl[j] += wins[i, r + j]
+            nfull += 1
+    for j in range(L):
+        tmpl[j] = tmpl[j] / nfull if nfull > 0 else np.nan
+    for i in range(K):
+        shift[i] = 0.0
+        amp[i] = 0.0
+        score[i] = 0.0
+        gain[i] = 1.0
+    noise = np.nan
+    nm = noise_mid.shape[0]
+    pn = np.empty(nm)
+    cum = np.empty(L + 1)
+    conf = np.zeros(K, np.bool_)
+    work_s = np.empty(K)
+    work_i = np.empty(K, np.int64)
+    work_a = np.empty(K)
+    new = np.empty(L)
+    no_rho = np.zeros(0)
+    for it in range(3):
+        if it == 2 and first_attempt and abs(_template_onset_k(tmpl, on_w, on_ratio, on_rel)
+                                             - pre) > 1:
+            break
+        ee = np.dot(tmpl, tmpl)
+        if nm > 0:
+            _matvec_rows(noise_mid, tmpl, pn)
+            for q in range(nm):
+                pn[q] = abs(pn[q])
+            noise = 1.4826 * _select_median(pn)
+        else:
+            noise = 0.0
+        if not (ee > 0 and noise > 0):
+            break
+        _xcorr_shift_gemm(wins, tmpl, r, 4, shift, amp, no_rho)
+        cum[0] = 0.0
+        for j in range(L):
+            cum[j + 1] = cum[j] + tmpl[j] * tmpl[j]
+        for i in range(K):
+            c = avail[i] - r
+            c = 0 if c < 0 else (L if c > L else c)
+            g = cum[c] if cum[c] > 1e-30 * ee else 1e-30 * ee
+            gain[i] = math.sqrt(g / ee)
+            score[i] = amp[i] * ee / (noise * gain[i])
+            conf[i] = score[i] > thr_full
+        a_ref = _reference_amplitude_k(amp, score, conf, work_s, work_i, work_a)
+        n_conf = 0
+        for i in range(K):
+            conf[i] = conf[i] and amp[i] > min_rel * a_ref
+            n_conf += 1 if conf[i] else 0
+        if n_conf < 3 or it == 2:
+            break
+        _align_windows(wins, conf, shift, r, new)
+        for j in range(L):
+            tmpl[j] = new[j]
+    return noise, _template_onset_k(tmpl, on_w, on_ratio, on_rel) - pre
 
 
 # --------------------------------------------------------------------------------------

@@ -1047,8 +1047,10 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     t_imp = tt[first]
     phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
     c0 = phi0 / (2 * np.pi)
+    from acoustics.onsets import conditioned_trace
+    cond = conditioned_trace(on, trace.n_samples)  # (the first pass's band-passed trace)
     fold = fold_trace(get, trace.n_samples, fs, on.band_hz, c0, frequency_hz + df,
-                      chunk_samples=chunk_samples, engine=engine)
+                      chunk_samples=chunk_samples, engine=engine, conditioned=cond)
     if branch_tol_s is None:
         branch_tol_s = 0.01 / frequency_hz
     if _first_pass_complete(clicks, first, on, branch_tol_s,
@@ -1059,7 +1061,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     res = detect_locked_impacts(get, trace.n_samples, fs, frequency_hz, on.band_hz,
                                 cycles_at_0=c0, df_hz=df, fold=fold,
                                 chunk_samples=chunk_samples, engine=engine,
-                                min_amplitude_rel=weak_amplitude_rel)
+                                min_amplitude_rel=weak_amplitude_rel, conditioned=cond)
     if res["phases_cycles"].size == 0:
         log.info("drive-locked pass: no drive-locked impacts in the fold")
         return clicks, False, np.zeros(0)

@@ -48,6 +48,7 @@ onset when the two lie further apart than the re-timing's onset search
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -75,20 +76,34 @@ def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None):
 
 def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0: float,
                cycles_per_s: float, *, bin_s: float = 1e-4, chunk_samples: int = 1 << 20,
-               engine: str = "auto") -> np.ndarray:
+               engine: str = "auto", conditioned: np.ndarray | None = None) -> np.ndarray:
     """Mean band-passed power per drive-phase bin (``bin_s`` wide), streamed in chunks.
 
     The filter runs continuously over the chunks (started in the steady state of
-    the first sample), so memory is one chunk.  Returns the fold, shape (nb,).
+    the first sample), so memory is one chunk.  ``conditioned``: the trace already
+    band-passed by that filter (:func:`acoustics.onsets.conditioned_trace`), folded as
+    it is.  Returns the fold, shape (nb,).
     """
     from acoustics.onsets import _band_sos, _scratch, _zi
     fs = sample_rate_hz
     nb = max(8, int(round(1.0 / (cycles_per_s * bin_s))))
-    sos = _band_sos(fs, *band_hz)
     acc, cnt = np.zeros(nb), np.zeros(nb)
+    dc = cycles_per_s / fs
+    if conditioned is not None and conditioned.size == n_samples:
+        from acoustics._kernels import _fold_bins
+        for a in range(0, n_samples, chunk_samples):
+            yc = conditioned[a:min(n_samples, a + chunk_samples)]
+            if engine == "python":
+                c = cycles_at_0 + a * dc + np.arange(yc.size) * dc
+                b = np.minimum(((c - np.floor(c)) * nb).astype(np.int64), nb - 1)
+                acc += np.bincount(b, weights=yc * yc, minlength=nb)
+                cnt += np.bincount(b, minlength=nb)
+            else:
+                _fold_bins(yc, yc.size, cycles_at_0 + a * dc, dc, acc, cnt)
+        return acc / np.maximum(cnt, 1.0)
+    sos = _band_sos(fs, *band_hz)
     kern = _fold_power_py if engine == "python" else _fold_power
     z = None
-    dc = cycles_per_s / fs
     for a in range(0, n_samples, chunk_samples):
         x = np.ascontiguousarray(get(a, min(n_samples, a + chunk_samples)), dtype=np.float64)
         if z is None:
@@ -147,16 +162,33 @@ def locked_phases(fold: np.ndarray, frequency_hz: float, df_hz: float = 0.0, *,
 # --------------------------------------------------------------------------------------
 # the pass
 # --------------------------------------------------------------------------------------
-def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=None):
+def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=None,
+             conditioned=None):
     """Conditioned windows ``[start, start + length)`` (``lead`` samples of filter run-in).
 
     A window running past the end of the trace is zero there (after conditioning).
+    ``conditioned``: the whole trace already band-passed by ``sos``
+    (:func:`acoustics.onsets.conditioned_trace`); the windows are then its samples (no
+    run-in: they differ from re-filtered ones by the run-in's start-up error, ~1e-10 of
+    the hum and offset for the first pass's bands).
     Returns the windows and how many of their samples lie inside the trace.
     """
     from scipy.signal import sosfilt
     from acoustics.flight_times import conditioned_windows
     starts = np.asarray(starts, np.int64)
     avail = np.clip(n_samples - starts, 0, length)
+    if conditioned is not None and conditioned.size == n_samples:
+        if out is None:
+            out = np.empty((starts.size, length))
+        if engine == "python":
+            for i, s0 in enumerate(starts):
+                out[i] = 0.0
+                if s0 >= 0:
+                    out[i, : avail[i]] = conditioned[s0:s0 + avail[i]]
+        else:
+            from acoustics._kernels import _gather_rows
+            _gather_rows(conditioned, np.ascontiguousarray(starts), out)
+        return out, avail  # (a window starting before the trace is zero, as below)
     y, ok = conditioned_windows(get, n_samples, sos, starts, length, lead, engine=engine,
                                 out=out)
     part = np.flatnonzero(~ok & (starts >= 0) & (avail > 0))
@@ -210,6 +242,43 @@ def _reference_amplitude(amp, score, conf):
     return float(np.median(a[: max(1, (a.size + 1) // 2)]))
 
 
+def _locked_iterations_py(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
+                          on_rel, first_attempt, tmpl, shift, amp, score, gain, *, fs):
+    """Pure-Python reference of :func:`acoustics._kernels._locked_iterations`."""
+    from acoustics._kernels import _xcorr_shift_py, _align_windows_py
+    L = tmpl.size
+    full = avail >= L + 2 * r
+    t = wins[full, r:r + L].mean(axis=0)
+    K = wins.shape[0]
+    shift[:], amp[:], score[:], gain[:] = 0.0, 0.0, 0.0, 1.0
+    noise = float("nan")
+    tone = functools.partial(_template_onset, r=r, fs=fs, window_s=on_w / fs, ratio=on_ratio,
+                             rel=on_rel)
+    for it in range(3):
+        if it == 2 and first_attempt and abs(tone(t) - pre) > 1:
+            break  # (the phase is re-centred on this template: the last scoring would be
+            # discarded)
+        ee = float(t @ t)
+        noise = 1.4826 * float(np.median(np.abs(noise_mid @ t))) if noise_mid.size else 0.0
+        if not (ee > 0 and noise > 0):
+            break
+        _xcorr_shift_py(wins, t, r, 4, shift, amp, np.zeros(0))
+        # a window cut by the end of the trace: the noise of the part of the template left
+        cum = np.concatenate([[0.0], np.cumsum(t * t)])
+        gain[:] = np.sqrt(np.maximum(cum[np.clip(avail - r, 0, L)], 1e-30 * ee) / ee)
+        score[:] = amp * ee / (noise * gain)
+        conf = score > thr_full
+        a_ref = _reference_amplitude(amp, score, conf)
+        conf &= amp > min_rel * a_ref
+        if conf.sum() < 3 or it == 2:
+            break
+        new = np.zeros(L)
+        _align_windows_py(wins, conf, shift, r, new)
+        t = new
+    tmpl[:] = t
+    return noise, tone(t) - pre
+
+
 def _null_scores(k, noise_wins, tmpl, r, noise):
     """Median and robust spread of the score (best lag within +-r) on noise-only windows."""
     if noise_wins.shape[0] < 20 or noise_wins.shape[1] < tmpl.size + 2 * r or not noise > 0:
@@ -217,7 +286,7 @@ def _null_scores(k, noise_wins, tmpl, r, noise):
     nw = np.ascontiguousarray(noise_wins[:, : tmpl.size + 2 * r])
     m = nw.shape[0]
     a = np.zeros(m)
-    k["xcorr"](nw, tmpl, r, 4, np.zeros(m), a, np.zeros(0))  # (no rho)
+    k["xcorr_gemm"](nw, tmpl, r, 4, np.zeros(m), a, np.zeros(0))  # (no rho)
     s0 = a * float(tmpl @ tmpl) / noise
     med = float(np.median(s0))
     return med, 1.4826 * float(np.median(np.abs(s0 - med)))
@@ -261,7 +330,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           search_s: float = 0.3e-3, alpha: float = 0.01,
                           fold_z: float = 3.5, max_period: int = 8, n_noise: int = 600,
                           min_amplitude_rel: float = 0.3, fold: np.ndarray | None = None,
-                          chunk_samples: int = 1 << 20, engine: str = "auto") -> dict:
+                          chunk_samples: int = 1 << 20, engine: str = "auto",
+                          conditioned: np.ndarray | None = None) -> dict:
     """The drive-locked pass (module docstring).
 
     Parameters
@@ -277,6 +347,10 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     fold : ndarray, optional
         The trace's fold (:func:`fold_trace` with these ``band_hz``, ``cycles_at_0``
         and ``frequency_hz + df_hz``), when already computed.
+    conditioned : ndarray, optional
+        The whole trace band-passed in ``band_hz`` (the first pass's
+        :func:`acoustics.onsets.conditioned_trace`): the windows are cut from it
+        instead of being band-passed one by one.
     skip_t_s : array, optional
         Impacts already found: windows whose predicted onset lies within
         ``skip_before_s`` before or ``skip_after_s`` (default ``0.1 / f``) after one
@@ -298,7 +372,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
            "noise": float("nan"), "n_windows": 0}
     if fold is None:
         fold = fold_trace(get, n_samples, fs, band_hz, cycles_at_0, fd,
-                          chunk_samples=chunk_samples, engine=engine)
+                          chunk_samples=chunk_samples, engine=engine, conditioned=conditioned)
     ph = locked_phases(fold, frequency_hz, df_hz, fold_z=fold_z)
     out["phases_cycles"] = ph
     if ph.size == 0:
@@ -323,7 +397,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     # one costs its page faults on every analysis)
     from acoustics.onsets import _scratch
     nw_all = _scratch("locked_noise", pos.size * (L + 2 * r)).reshape(pos.size, L + 2 * r)
-    noise_wins, nav = _windows(get, n_samples, sos, pos, L + 2 * r, engine=engine, out=nw_all)
+    noise_wins, nav = _windows(get, n_samples, sos, pos, L + 2 * r, engine=engine, out=nw_all,
+                               conditioned=conditioned)
     full_nw = nav >= L + 2 * r
     noise_wins = noise_wins if full_nw.all() else noise_wins[full_nw]
     noise_mid = _scratch("locked_noise_mid", noise_wins.shape[0] * L).reshape(-1, L)
@@ -331,6 +406,11 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     thr_full = float(norm.isf(alpha / max(1, ph.size * n_cyc * (2 * r + 1))))
     out["thr_full"] = thr_full
     rows = []  # per phase: (cycle, t_pred, score, shift, amp, template peak, ok)
+    on_w = max(2, int(round(0.25e-3 * fs)))  # (_template_onset's window)
+    if engine == "python":
+        iterate = functools.partial(_locked_iterations_py, fs=fs)
+    else:
+        from acoustics._kernels import _locked_iterations as iterate
     for p in ph:
         wins = None
         for attempt in range(2):
@@ -340,38 +420,16 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             if inside.sum() < 8:
                 break
             c_p, t_p, starts = cyc[inside], t_pred[inside], starts[inside]
-            wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r, engine=engine)
-            full = avail >= L + 2 * r
+            wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r, engine=engine,
+                                   conditioned=conditioned)
             ok = np.ones(starts.size, bool)
-            tmpl = wins[full, r:r + L].mean(axis=0)
             K = wins.shape[0]
-            shift, amp, rho = np.zeros(K), np.zeros(K), np.zeros(0)  # (rho unused)
-            score, noise, gain = np.zeros(K), float("nan"), np.ones(K)
-            for it in range(3):
-                if it == 2 and attempt == 0 and abs(_template_onset(tmpl, r, fs) - pre) > 1:
-                    break  # (the phase is re-centred below on this template: the last
-                    # scoring would be discarded)
-                ee = float(tmpl @ tmpl)
-                noise = (1.4826 * float(np.median(np.abs(noise_mid @ tmpl)))
-                         if noise_wins.size else 0.0)
-                if not (ee > 0 and noise > 0):
-                    break
-                k["xcorr"](wins, tmpl, r, 4, shift, amp, rho)
-                # a window cut by the end of the trace: the noise of the part of the template left
-                cum = np.concatenate([[0.0], np.cumsum(tmpl * tmpl)])
-                gain = np.sqrt(np.maximum(cum[np.clip(avail - r, 0, L)], 1e-30 * ee) / ee)
-                score = amp * ee / (noise * gain)
-                conf = ok & (score > thr_full)
-                a_ref = _reference_amplitude(amp, score, conf)
-                conf &= amp > min_amplitude_rel * a_ref
-                if conf.sum() < 3 or it == 2:
-                    break
-                new = np.zeros(L)
-                k["align"](wins, conf, shift, r, new)
-                tmpl = new
+            tmpl, shift, amp = np.empty(L), np.empty(K), np.empty(K)
+            score, gain = np.empty(K), np.empty(K)
+            noise, d_on = iterate(wins, avail, noise_mid, r, pre, thr_full, min_amplitude_rel,
+                                  on_w, 1.5, 0.5, attempt == 0, tmpl, shift, amp, score, gain)
             # re-centre the phase on the template's onset (the fold's peak is only
             # as sharp as its bins and noise allow), then score once more
-            d_on = _template_onset(tmpl, r, fs) - pre
             if attempt == 0 and abs(d_on) > 1:
                 p = p + d_on / fs * fd
                 continue
@@ -461,7 +519,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             ee = float(tm @ tm)
             sub = np.ascontiguousarray(rw["wins"][idx, r + c0 - r2:r + c0 + r2 + L])
             sh, a2, rh = np.zeros(idx.size), np.zeros(idx.size), np.zeros(0)
-            k["xcorr"](sub, tm, r2, 4, sh, a2, rh)
+            k["xcorr_gemm"](sub, tm, r2, 4, sh, a2, rh)
             g = rw["gain"][idx]
             s2 = a2 * ee / (rw["noise"] * g)
             # the same search on noise-only windows: the null distribution of s2
@@ -473,7 +531,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             if nw is None or nw.shape[0] < 20:
                 continue
             s0 = np.zeros(nw.shape[0])
-            k["xcorr"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
+            k["xcorr_gemm"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
             s0 = s0 * ee / rw["noise"]
             post = _occupied_posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
             acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])

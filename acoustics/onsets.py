@@ -29,6 +29,7 @@ impacts from bead-bead clicks and re-times the impacts against their template.
 """
 from __future__ import annotations
 
+import itertools
 import logging
 import threading
 from dataclasses import dataclass, field
@@ -53,12 +54,14 @@ def _kernels(engine: str):
                     hinge=k._hinge_onset_py, sosfilt=k._sosfilt_py,
                     jump_diff=k._jump_difference_py, characterise=k._characterise_clicks_py,
                     align=k._align_windows_py, xcorr=k._xcorr_shift_py,
+                    xcorr_gemm=k._xcorr_shift_py,
                     drive=k._sinusoid_sums_py, ncc=k._ncc_lag_py, detect=k._detect_pass_py,
                     cond_windows=k._condition_windows_py)
     return dict(jump=k._jump_statistic, runs=k._pick_runs, aic=k._aic_pick, hinge=k._hinge_onset,
                 sosfilt=k._sosfilt, jump_diff=k._jump_difference,
                 characterise=k._characterise_clicks, align=k._align_windows,
-                xcorr=k._xcorr_shift, drive=k._sinusoid_sums, ncc=k._ncc_lag,
+                xcorr=k._xcorr_shift, xcorr_gemm=k._xcorr_shift_gemm, drive=k._sinusoid_sums,
+                ncc=k._ncc_lag,
                 detect=k._detect_pass, cond_windows=k._condition_windows)
 
 
@@ -158,6 +161,11 @@ class Onsets:
     params: OnsetParams = field(default_factory=OnsetParams)
     band_hz: tuple = (1000.0, None)
     weak_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    _conditioned: tuple | None = field(default=None, repr=False, compare=False)
+    """(private) The band-passed blocks of the sweep, ``(generation, [(own_lo, own_hi,
+    block_start, y), ...])`` -- per-thread work arrays of the calling thread, valid until
+    its next :func:`detect_onsets` (see :func:`conditioned_trace`); None when the trace
+    took more than one group of blocks."""
 
     def __len__(self):
         return len(self.table)
@@ -309,7 +317,8 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
                         bits: int | None = None, engine: str = "auto",
                         band_hz: tuple[float, float | None] | None = None,
                         stat_scale: tuple[float, float, float] | None = None,
-                        subsample: str = "hinge", _columns: bool = False):
+                        subsample: str = "hinge", _columns: bool = False,
+                        _out_y: np.ndarray | None = None):
     """Onsets in one block of samples (the worker of :func:`detect_onsets`).
 
     Parameters
@@ -332,6 +341,10 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
         Sub-sample onset: hinge fit on the raw samples, or the parabola through the
         AIC minimum (cheaper; :func:`acoustics.analyse_trace` re-times impacts
         against their template anyway).
+
+    _out_y : ndarray, optional
+        (private) Where to write the band-passed block (``x.size`` float64), kept by
+        :func:`detect_onsets` for :func:`conditioned_trace`.
 
     Returns
     -------
@@ -363,7 +376,11 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     weak = np.empty(max(16, n // max(1, w // 2)), dtype=np.int64)
     s = _scratch("s", n)
     if stat_scale is None:
-        y = _condition(x, sos, k)
+        if _out_y is None:
+            y = _condition(x, sos, k)
+        else:
+            y = _out_y
+            k["sosfilt"](sos, x, _zi(sos) * x[0], y)
         nb = min(n, 1 << 16) // w
         # robust noise power: median of non-overlapping window means (of the first 2**16)
         noise_var = float(np.median((y[: nb * w] ** 2).reshape(nb, w).mean(axis=1)))
@@ -376,7 +393,7 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     else:
         # one sweep: conditioning, statistic and both pickers (scale from the training block)
         med, mad, noise_var = stat_scale
-        y = _scratch("y", n)
+        y = _scratch("y", n) if _out_y is None else _out_y
         nc, nw = k["detect"](sos, x, _zi(sos) * x[0], w, p.ratio, noise_var,
                              med + p.threshold * mad,
                              med + min(p.weak_threshold, p.threshold) * mad, min_gap, y, s,
@@ -628,6 +645,20 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     if workers > 1 and n <= chunk_samples and n >= workers * (1 << 17):
         step = -(-n // workers)
     starts = list(range(0, n, step))
+    # a trace of one group of blocks keeps their band-passed samples (work arrays of this
+    # thread, bounded by the group's size) for the later passes (conditioned_trace)
+    keep = len(starts) <= max(1, workers)
+    gen = _next_generation()
+    kept = []
+
+    def out_y(start):
+        if not keep:
+            return None
+        a = max(0, start - margin)
+        b = min(n, start + step + margin)
+        y = _scratch(f"cond_block{len(kept)}", b - a)
+        kept.append((start, min(n, start + step), a, y))
+        return y
 
     def work(start):
         a = max(0, start - margin)
@@ -636,7 +667,8 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
                                              own=(start - a, min(n, start + step) - a),
                                              full_scale=full_scale, bits=bits, engine=engine,
                                              band_hz=band, stat_scale=scale,
-                                             subsample=subsample, _columns=True)
+                                             subsample=subsample, _columns=True,
+                                             _out_y=out_y(start))
 
     def blocks():
         if workers <= 1 or len(starts) == 1:
@@ -654,10 +686,12 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
             kw = dict(params=p, full_scale=full_scale, bits=bits, engine=engine, band_hz=band,
                       stat_scale=scale, subsample=subsample, _columns=True)
             # the first block of the group in this thread, the others in the pool
+            ys = [out_y(st) for st, _, _ in group]
             futs = [ex.submit(detect_onsets_block, x_, fs, own=(st - a, min(n, st + step) - a),
-                              **kw) for st, a, x_ in group[1:]]
+                              _out_y=y_, **kw) for (st, a, x_), y_ in zip(group[1:], ys[1:])]
             st, a, x_ = group[0]
-            yield st, a, detect_onsets_block(x_, fs, own=(st - a, min(n, st + step) - a), **kw)
+            yield st, a, detect_onsets_block(x_, fs, own=(st - a, min(n, st + step) - a),
+                                             _out_y=ys[0], **kw)
             for (st, a, _), f in zip(group[1:], futs):
                 yield st, a, f.result()
 
@@ -685,4 +719,38 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     noise = float(np.median(noises)) if noises else float("nan")
     log.info("%d clicks, noise RMS %.3g", len(table), noise)
     return Onsets(table=table, sample_rate_hz=fs, noise_rms=noise, params=p, band_hz=band,
-                  weak_index=np.concatenate(weak) if weak else np.zeros(0, np.int64))
+                  weak_index=np.concatenate(weak) if weak else np.zeros(0, np.int64),
+                  _conditioned=(gen, kept) if keep else None)
+
+
+_GENERATIONS = itertools.count(1)
+
+
+def _next_generation() -> int:
+    """A new process-wide number for this thread's kept blocks (older Onsets, and those
+    of other threads, then see theirs as gone)."""
+    g = next(_GENERATIONS)
+    _SCRATCH.generation = g
+    return g
+
+
+def conditioned_trace(on: Onsets, n_samples: int) -> np.ndarray | None:
+    """The whole band-passed trace of :func:`detect_onsets`'s sweep, or None.
+
+    The sweep's blocks (each filtered from the steady state of its first sample, a
+    margin before the samples it owns) assembled by owned range into one per-thread work
+    array: the trace's samples through the first pass's conditioning filter, as a
+    continuous run of it gives them to rounding (the margin, >= 1000 samples, is many
+    times the filter's settling).  None when the sweep did not keep its blocks (a trace
+    of more than one group of blocks), from another thread, or when this thread ran
+    :func:`detect_onsets` again since.  Valid until this thread's next call.
+    """
+    c = on._conditioned
+    if c is None or getattr(_SCRATCH, "generation", 0) != c[0] or not c[1]:
+        return None
+    if c[1][-1][1] != n_samples:
+        return None
+    y = _scratch("cond_trace", n_samples)
+    for lo, hi, a, yb in c[1]:
+        y[lo:hi] = yb[lo - a:hi - a]
+    return y

@@ -288,3 +288,36 @@ def test_selection_median_equals_numpy(rng):
     K._segment_spectra_py(per, m2, a2)
     np.testing.assert_array_equal(m1, m2)
     np.testing.assert_array_equal(a1, a2)
+
+
+@pytest.mark.parametrize("k_rows, L, r, up", [(70, 60, 5, 16), (33, 40, 2, 4), (5, 90, 15, 8)])
+def test_xcorr_shift_gemm_matches_reference(rng, k_rows, L, r, up):
+    """The matrix-product correlation (rows in blocks of 32, a block cut short, few and
+    many lags) gives the loop kernel's lags, amplitudes and correlations to rounding."""
+    lags = rng.uniform(-r + 1.5, r - 1.5, k_rows)
+    wins = np.stack([_smooth_ring(L + 2 * r, r + 10.0 + d) for d in lags])
+    wins += 0.01 * rng.standard_normal(wins.shape)
+    tmpl = _smooth_ring(L, 10.0)
+    out = [[np.zeros(k_rows) for _ in range(3)] for _ in range(3)]
+    K._xcorr_shift_gemm(wins, tmpl, r, up, *out[0])
+    K._xcorr_shift(wins, tmpl, r, up, *out[1])
+    K._xcorr_shift_py(wins, tmpl, r, up, *out[2])
+    for ref in out[1:]:
+        for u, v in zip(out[0], ref):
+            np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-9)
+    if L >= 60:  # (a template long enough for the ringing: the true lags)
+        np.testing.assert_allclose(out[0][0], lags, atol=0.05)
+    sh, amp = np.zeros(k_rows), np.zeros(k_rows)
+    K._xcorr_shift_gemm(wins, tmpl, r, up, sh, amp, np.zeros(0))  # (no rho)
+    np.testing.assert_array_equal(sh, out[0][0])
+
+
+def test_gather_rows_zero_outside(rng):
+    y = rng.standard_normal(50)
+    starts = np.array([0, 10, 45, -3, 50], np.int64)
+    out = np.full((5, 8), 7.0)
+    K._gather_rows(y, starts, out)
+    np.testing.assert_array_equal(out[0], y[:8])
+    np.testing.assert_array_equal(out[1], y[10:18])
+    np.testing.assert_array_equal(out[2], np.r_[y[45:], np.zeros(3)])
+    np.testing.assert_array_equal(out[3:], 0.0)

@@ -140,3 +140,69 @@ def test_template_onset_is_the_first_jump_not_a_later_rehit():
     jump = (e[i + w] - e[i]) - 1.5 * (e[i] - e[i - w])
     assert abs(i[np.argmax(jump)] - 40) <= 3  # the global maximum: the re-hit
     assert abs(_template_onset(x, 15, fs) - 25) <= 3
+
+
+@pytest.mark.parametrize("first_attempt", [True, False])
+def test_locked_iterations_kernel_matches_reference(rng, first_attempt):
+    """One phase's template rounds: the numba kernel and the numpy reference agree
+    (template, lags, amplitudes, scores, gains, noise, onset) on windows of a ringing
+    at jittered lags, some empty, the last cut by the end of the trace."""
+    from acoustics._kernels import _locked_iterations
+    from acoustics.locked import _locked_iterations_py
+    fs, L, r, pre = 50_000.0, 120, 6, 20
+    k = np.arange(L + 2 * r, dtype=float)
+    rows = []
+    for i in range(40):
+        d = np.clip(k - (r + pre + rng.uniform(-2, 2)), 0.0, None)
+        ring = (1 - np.exp(-(d / 2.0) ** 2)) * np.exp(-d / 30.0) * np.sin(2 * np.pi * 0.11 * d)
+        rows.append((0.0 if i % 5 == 4 else 1.0) * ring + 0.1 * rng.standard_normal(k.size))
+    wins = np.ascontiguousarray(rows)
+    avail = np.full(wins.shape[0], L + 2 * r, np.int64)
+    avail[-1] = L // 2
+    wins[-1, L // 2:] = 0.0
+    noise_mid = np.ascontiguousarray(0.1 * rng.standard_normal((50, L)))
+    out = []
+    for fn in (_locked_iterations, _locked_iterations_py):
+        bufs = [np.empty(L)] + [np.empty(wins.shape[0]) for _ in range(4)]
+        kw = {} if fn is _locked_iterations else {"fs": fs}
+        res = fn(wins, avail, noise_mid, r, pre, 4.0, 0.3, 12, 1.5, 0.5, first_attempt,
+                 *bufs, **kw)
+        out.append((res, bufs))
+    (n0, d0), b0 = out[0]
+    (n1, d1), b1 = out[1]
+    assert d0 == d1 and abs(d0) <= 2
+    np.testing.assert_allclose(n0, n1, rtol=1e-12)
+    for u, v in zip(b0, b1):
+        np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-12)
+    score = b0[3]
+    assert np.all(score[np.arange(40) % 5 != 4][:-1] > 4.0)  # the ringing scores
+    assert np.median(score[np.arange(40) % 5 == 4]) < 4.0  # the empty windows do not
+
+
+def test_conditioned_trace_is_the_continuous_band_pass(rng):
+    """The first pass's kept blocks (two, in two threads) assemble to the whole trace
+    band-passed in one run (to rounding); the fold and the windows cut from it agree
+    with those filtered anew; a later sweep in the same thread retires them."""
+    from scipy.signal import sosfilt
+    from acoustics.locked import _windows, fold_trace
+    from acoustics.onsets import conditioned_trace, detect_onsets
+    fs, n = 50_000.0, 300_000
+    x = 0.3 + 0.05 * np.sin(2 * np.pi * 50 * np.arange(n) / fs) + rng.standard_normal(n)
+    on = detect_onsets(x, fs)
+    y = conditioned_trace(on, n)
+    assert y is not None and len(on._conditioned[1]) == 2
+    sos = _band_sos(fs, *on.band_hz)
+    ref = sosfilt(sos, x, zi=_zi(sos) * x[0])[0]
+    np.testing.assert_allclose(y, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+    get = lambda a, b: x[a:b]
+    f1 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0, conditioned=y)
+    f2 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0)
+    np.testing.assert_allclose(f1, f2, rtol=1e-9)
+    starts = np.array([300, 150_000, n - 100], np.int64)
+    w1, a1 = _windows(get, n, sos, starts, 400, conditioned=y)
+    w2, a2 = _windows(get, n, sos, starts, 400)
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_allclose(w1, w2, rtol=0, atol=1e-6 * np.abs(ref).max())
+    assert np.all(w1[2, 100:] == 0.0)
+    detect_onsets(x[:1000], fs)
+    assert conditioned_trace(on, n) is None
