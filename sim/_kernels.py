@@ -210,13 +210,17 @@ def _pair_time(t, tr_l, zr_l, vr_l, tr_s, zr_s, vr_s, g):
     return t + gap / u
 
 
+_SIXTH = 1.0 / 6.0
+
+
 @jit
 def _flight_terms(t1, t, trk, zrk, vrk, g):
     """Exact time integrals of a ballistic bead (state trk, zrk, vrk) over [t1, t]:
     (int z dt, int E dt), E per unit mass u^2/2 + g z (constant in flight)."""
     a = t1 - trk
     b = t - trk
-    iz = zrk * (b - a) + 0.5 * vrk * (b * b - a * a) - g * (b * b * b - a * a * a) / 6.0
+    # (times 1/6, not / 6: a division is ~4% of a fluidized event, and this is an average)
+    iz = zrk * (b - a) + 0.5 * vrk * (b * b - a * a) - g * (b * b * b - a * a * a) * _SIXTH
     ie = (0.5 * vrk * vrk + g * zrk) * (t - t1)
     return iz, ie
 

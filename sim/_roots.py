@@ -89,8 +89,14 @@ def plate_sincos(x):
     n = math.floor(x * _INV_PIO2 + 0.5)
     r = (x - n * _PIO2_1) - n * _PIO2_1T
     z = r * r
-    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
-    c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    # Estrin's scheme (z^2, z^4 in parallel): half the dependency chain of Horner's -- the
+    # contact search's iterations are latency-bound
+    z2 = z * z
+    z4 = z2 * z2
+    ps = (_S1 + _S2 * z) + z2 * (_S3 + _S4 * z) + z4 * (_S5 + _S6 * z)
+    pc = (_C1 + _C2 * z) + z2 * (_C3 + _C4 * z) + z4 * (_C5 + _C6 * z)
+    s = r + (r * z) * ps
+    c = (1.0 - 0.5 * z) + z2 * pc
     q = int(n)
     sq = c if (q & 1) else s
     cq = s if (q & 1) else c
@@ -230,6 +236,7 @@ def plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, max_steps):
         te = t0 + s
         return (te if te > ts else ts), 1, True
     Aw2 = A * w * w
+    Mmax = g + Aw2  # the largest |curvature bound| any window can give
     # hard upper bound: the parabola reaches the plate's lowest level -A
     t_max = _descend_to(t0, z0, v0, g, -A)
     t = ts
@@ -276,8 +283,12 @@ def plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, max_steps):
         res = tol_t + 8.9e-16 * abs(t)
         Mw = g - Aw2 * _min_sin_bound(w * t, st, ct, w * ((t + W) - t))
         h = _first_neg(f, fp, Mw, W)
-        if h < 0.25 * W and W > res:
-            # the window is pessimistic for this step: tighten it around the step and retry
+        if h < 0.25 * W and W > res and Mmax * h > 0.05 * abs(fp):
+            # the window is pessimistic for this step: tighten it around the step and retry.
+            # Not when the curvature hardly matters for the step (|M| h << |f'| for every
+            # possible M, |M| <= g + A w^2: the step is ~ f / |f'| whatever the window, as in
+            # the quadratic convergence onto a transversal root, where retries were a third
+            # of all passes and changed nothing)
             W = 2.0 * h if 2.0 * h > res else res
             continue
         if h < res:
