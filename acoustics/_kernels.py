@@ -1517,31 +1517,64 @@ def _ncc_lag_py(wins, tmpl, r, out):
 
 
 @jit
-def _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st):
-    """One sample of the streaming run picker of :func:`_detect_pass` (state ``st``).
+def _runs_in(stat, i0, i1, thr, min_gap, out_idx, k, last_end):
+    """:func:`_pick_runs` over ``stat[i0:i1]``, continuing from ``k`` picks and the last
+    run's end ``last_end``; returns both updated."""
+    i = i0
+    while i < i1:
+        if stat[i] > thr:
+            j = i
+            best = i
+            while j < i1 and stat[j] > thr:
+                if stat[j] > stat[best]:
+                    best = j
+                j += 1
+            if k > 0 and i - last_end <= min_gap:
+                if stat[best] > stat[out_idx[k - 1]]:
+                    out_idx[k - 1] = best
+            else:
+                if k < out_idx.size:
+                    out_idx[k] = best
+                    k += 1
+            last_end = j
+            i = j
+        else:
+            i += 1
+    return k, last_end
 
-    A run is a stretch of ``out_s > thr``; its best sample is a candidate, and a run that
-    starts within ``min_gap`` of the previous one's end replaces that candidate when it
-    scores higher.
-    """
-    if val > thr:
-        if st[0] == 0:
-            st[0] = 1
-            st[1] = j
-            st[2] = j
-        elif val > out_s[st[1]]:
-            st[1] = j
-    if st[0] != 0 and (val <= thr or last):
-        stop = j if val <= thr else j + 1
-        k = st[4]
-        if k > 0 and st[2] - st[3] <= min_gap:
-            if out_s[st[1]] > out_s[out_cand[k - 1]]:
-                out_cand[k - 1] = st[1]
-        elif k < out_cand.size:
-            out_cand[k] = st[1]
-            st[4] = k + 1
-        st[3] = stop
-        st[0] = 0
+
+@jit
+def _pick_runs2(stat, thr_a, thr_b, min_gap, out_a, out_b):
+    """:func:`_pick_runs` at ``thr_a`` into ``out_a`` and at ``thr_b`` into ``out_b``, in one
+    sweep; returns both counts.  The sweep skips to the next sample above the lower
+    threshold (8 samples tested at a time, vectorised); the runs of either threshold lie
+    inside the stretches above it, which go to :func:`_runs_in`."""
+    n = stat.size
+    lo = min(thr_a, thr_b)
+    ka = 0
+    kb = 0
+    la = -min_gap - 1
+    lb = -min_gap - 1
+    i = 0
+    while i < n:
+        while i + 8 <= n:
+            hit = False
+            for q in range(8):
+                hit |= stat[i + q] > lo
+            if hit:
+                break
+            i += 8
+        while i < n and not stat[i] > lo:
+            i += 1
+        if i >= n:
+            break
+        j = i
+        while j < n and stat[j] > lo:
+            j += 1
+        ka, la = _runs_in(stat, i, j, thr_a, min_gap, out_a, ka, la)
+        kb, lb = _runs_in(stat, i, j, thr_b, min_gap, out_b, kb, lb)
+        i = j
+    return ka, kb
 
 
 @jit
@@ -1561,24 +1594,9 @@ def _detect_pass(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y,
     # lanes: its running sums are latency-bound too), then the pickers in one sweep
     _sosfilt_fast(sos, x, z, out_y)
     _jump_lanes(out_y, w, ratio, noise_var, out_s)
-    # streaming run pickers, one per threshold: (in_run, best, start, last_end, count)
-    st_a = np.array([0, 0, 0, -min_gap - 1, 0], dtype=np.int64)
-    st_b = st_a.copy()
-    thr_lo = min(thr, thr_weak)
-    j = 0
-    while j < n:
-        if st_a[0] == 0 and st_b[0] == 0:
-            # outside both runs a step does nothing below both thresholds (and the call,
-            # with its array arguments, costs more than the scan): skip to the next
-            # sample above them (or the last)
-            while j < n - 1 and out_s[j] <= thr_lo:
-                j += 1
-        val = out_s[j]
-        last = j == n - 1
-        _picker_step(val, j, last, thr, min_gap, out_s, out_cand, st_a)
-        _picker_step(val, j, last, thr_weak, min_gap, out_s, out_weak, st_b)
-        j += 1
-    return st_a[4], st_b[4]
+    # the run pickers of both thresholds in one sweep (between runs a block of 8 samples
+    # is skipped when none of them is above the lower threshold)
+    return _pick_runs2(out_s, thr, thr_weak, min_gap, out_cand, out_weak)
 
 
 @jit

@@ -1213,21 +1213,31 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     if phase == "inelastic-fit" and (frequency_hz is None or gamma is None or gamma <= 1):
         raise ParameterError("phase='inelastic-fit' needs frequency_hz and gamma > 1")
     fs = trace.sample_rate_hz
-    on = detect_onsets((trace, channel), fs, params=params, engine=engine, progress=progress,
-                       chunk_samples=chunk_samples, subsample="aic" if refine else "hinge")
-    # the click table as numpy columns until the end (pandas column access and
-    # assignment cost more than the arithmetic on a few hundred rows)
-    clicks = {c: on.table[c].to_numpy() for c in on.table.columns}
+    ref_fit = None  # the drive reference's fit, (phi0, df), in the pool's thread meanwhile
+    if drive_channel is not None and phase in ("auto", "reference") and frequency_hz:
+        from acoustics.onsets import _pool
+        dget = lambda a, b: trace.read_channel(drive_channel, a, b)
+        dstep = lambda a, b, q: trace.read_channel(drive_channel, a, b, step=q)
+        # (it reads the drive channel only -- the reader's decoding is thread-safe -- and
+        # runs while this thread trains the first pass; the pool's thread is free then)
+        ref_fit = _pool(1).submit(fit_reference_phase, dget, trace.n_samples, fs,
+                                  frequency_hz, engine=engine, get_step=dstep)
+    try:
+        # the click table as numpy columns until the end (pandas column access and
+        # assignment cost more than the arithmetic on a few hundred rows)
+        on = detect_onsets((trace, channel), fs, params=params, engine=engine,
+                           progress=progress, chunk_samples=chunk_samples,
+                           subsample="aic" if refine else "hinge", _columns=True)
+    except BaseException:
+        if ref_fit is not None and not ref_fit.cancel():
+            ref_fit.exception()  # (let it finish; the first error is the one raised)
+        raise
+    ref_phase = ref_fit.result() if ref_fit is not None else None  # (phi0, df)
+    clicks = dict(on.table)
     kind = classify_clicks(clicks, gap_s, centroid_ratio=centroid_ratio,
                            min_amplitude_rel=min_amplitude_rel)
     clicks["kind"] = kind
     get = trace.channel_getter(channel, chunk_samples + 8192)
-    ref_phase = None  # (phi0, df) of the drive reference, fitted once
-    if drive_channel is not None and phase in ("auto", "reference") and frequency_hz:
-        dget = lambda a, b: trace.read_channel(drive_channel, a, b)
-        dstep = lambda a, b, q: trace.read_channel(drive_channel, a, b, step=q)
-        ref_phase = fit_reference_phase(dget, trace.n_samples, fs, frequency_hz, engine=engine,
-                                        get_step=dstep)
     locked_t = np.zeros(0)  # impacts of the drive-locked pass
     if refine and second_pass:
         phase_fn = None

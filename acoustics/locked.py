@@ -363,7 +363,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         scaled template, trace unit), ``phases_cycles`` (fold peaks), ``period``
         (drive cycles, 0 when none), ``thr_full``, ``noise`` and ``n_windows``.
     """
-    from scipy.stats import norm
+    from scipy.special import ndtri
     from acoustics.onsets import _band_sos, _kernels
     fs = sample_rate_hz
     fd = frequency_hz + df_hz
@@ -403,15 +403,14 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     noise_wins = noise_wins if full_nw.all() else noise_wins[full_nw]
     noise_mid = _scratch("locked_noise_mid", noise_wins.shape[0] * L).reshape(-1, L)
     noise_mid[:] = noise_wins[:, r:r + L]  # (contiguous once: matmul copied it every time)
-    thr_full = float(norm.isf(alpha / max(1, ph.size * n_cyc * (2 * r + 1))))
+    thr_full = float(-ndtri(alpha / max(1, ph.size * n_cyc * (2 * r + 1))))  # (= norm.isf)
     out["thr_full"] = thr_full
-    rows = []  # per phase: (cycle, t_pred, score, shift, amp, template peak, ok)
     on_w = max(2, int(round(0.25e-3 * fs)))  # (_template_onset's window)
     if engine == "python":
         iterate = functools.partial(_locked_iterations_py, fs=fs)
     else:
         from acoustics._kernels import _locked_iterations as iterate
-    for p in ph:
+    def phase_row(p):
         wins = None
         for attempt in range(2):
             t_pred = (cyc + p - cycles_at_0) / fd
@@ -435,11 +434,21 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                 continue
             break
         if wins is None or inside.sum() < 8:
-            continue
+            return None
         a_ref = _reference_amplitude(amp, score, ok & (score > thr_full))
-        rows.append(dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, ok=ok, tmpl=tmpl,
-                         score=score, shift=shift, amp=amp, noise=noise, gain=gain,
-                         a_ref=a_ref))
+        return dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, ok=ok, tmpl=tmpl,
+                    score=score, shift=shift, amp=amp, noise=noise, gain=gain, a_ref=a_ref)
+
+    if conditioned is not None and engine != "python" and ph.size > 1:
+        # the phases side by side: the pool's thread takes every other one (the kernels
+        # release the GIL; windows cut from the band-passed trace need no shared reader)
+        from acoustics.onsets import _pool
+        futs = {i: _pool(1).submit(phase_row, ph[i]) for i in range(1, ph.size, 2)}
+        got = {i: phase_row(ph[i]) for i in range(0, ph.size, 2)}
+        got.update({i: f.result() for i, f in futs.items()})
+        rows = [got[i] for i in range(ph.size) if got[i] is not None]
+    else:
+        rows = [rw for rw in map(phase_row, ph) if rw is not None]
     if not rows:
         return out
     out["noise"] = float(np.median([rw["noise"] for rw in rows]))

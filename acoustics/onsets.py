@@ -553,7 +553,8 @@ def detect_candidates(get, n_samples: int, sample_rate_hz: float, band_hz, *, wi
 def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None,
                   full_scale: float | None = None, bits: int | None = None,
                   chunk_samples: int = 1 << 20, engine: str = "auto",
-                  subsample: str = "hinge", workers: int = 2, progress: bool = False) -> Onsets:
+                  subsample: str = "hinge", workers: int = 2, progress: bool = False,
+                  _columns: bool = False) -> Onsets:
     """Detect click onsets in a trace (an array, or a :class:`~acoustics.traces.TraceReader`).
 
     Parameters
@@ -580,6 +581,9 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         when it holds at least 2**17 samples per block).
     progress : bool
         Show a tqdm progress bar (seconds of audio).
+    _columns : bool
+        (private) ``table`` as a dict of numpy columns, not a DataFrame (for
+        :func:`acoustics.analyse_trace`, which builds its own tables).
 
     Returns
     -------
@@ -713,11 +717,15 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         # one table at the end (columns concatenated, stably sorted by time)
         cols = {c: np.concatenate([t[c] for t in tables]) for c in tables[0]}
         o = np.argsort(cols["t_s"], kind="stable")
-        table = pd.DataFrame({c: v[o] for c, v in cols.items()})
+        table = {c: v[o] for c, v in cols.items()}
+        if not _columns:
+            table = pd.DataFrame(table)
     else:
         table = _empty_table()
+        if _columns:
+            table = {c: table[c].to_numpy() for c in table.columns}
     noise = float(np.median(noises)) if noises else float("nan")
-    log.info("%d clicks, noise RMS %.3g", len(table), noise)
+    log.info("%d clicks, noise RMS %.3g", len(table["t_s"]), noise)
     return Onsets(table=table, sample_rate_hz=fs, noise_rms=noise, params=p, band_hz=band,
                   weak_index=np.concatenate(weak) if weak else np.zeros(0, np.int64),
                   _conditioned=(gen, kept) if keep else None)

@@ -321,3 +321,18 @@ def test_gather_rows_zero_outside(rng):
     np.testing.assert_array_equal(out[1], y[10:18])
     np.testing.assert_array_equal(out[2], np.r_[y[45:], np.zeros(3)])
     np.testing.assert_array_equal(out[3:], 0.0)
+
+
+@given(stat=st.lists(st.floats(-5, 5), min_size=1, max_size=300), gap=st.integers(0, 10),
+       thr=st.sampled_from([(1.0, 0.3), (0.3, 1.0), (1.0, 1.0)]))
+@settings(max_examples=60, deadline=None)
+def test_pick_runs2_is_two_pickers(stat, gap, thr):
+    """Both thresholds' runs in one sweep: the picks of two separate _pick_runs."""
+    s = np.asarray(stat)
+    oa, ob = np.zeros(s.size, np.int64), np.zeros(s.size, np.int64)
+    ka, kb = K._pick_runs2(s, thr[0], thr[1], gap, oa, ob)
+    ra, rb = np.zeros(s.size, np.int64), np.zeros(s.size, np.int64)
+    assert ka == K._pick_runs_py(s, thr[0], gap, ra)
+    assert kb == K._pick_runs_py(s, thr[1], gap, rb)
+    np.testing.assert_array_equal(oa[:ka], ra[:ka])
+    np.testing.assert_array_equal(ob[:kb], rb[:kb])
