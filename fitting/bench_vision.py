@@ -39,6 +39,11 @@ def register_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-trackpy", action="store_true", help="skip the trackpy comparison")
     parser.add_argument("--scale-videos", type=int, default=6,
                         help="simulated runs for the scale-from-diameter check (0: skip)")
+    parser.add_argument("--scale-frames", type=int, default=None,
+                        help="frames per run of the scale-from-diameter check (default --frames)")
+    parser.add_argument("--scale-exposure-ms", type=float, default=None,
+                        help="exposure of the scale-from-diameter check's runs (default the "
+                             "reference camera's 1 ms; 0: no motion blur)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -122,6 +127,42 @@ def _trackpy_locate(frames, diameter, minmass):
     for f in frames:
         out.append(tp.locate(f, diameter, minmass=minmass, engine="numba"))
     return out
+
+
+MIN_POOLED_GAPS = 50000
+
+
+def _edge_fisher_bound(gaps_px, noise_px: float, n_distances: float) -> float:
+    """Cramer--Rao bound (px) on the lower edge of the neighbour-distance distribution.
+
+    The best any estimator of the edge could do from ``n_distances`` independent distances
+    if it knew the exact shape of the true distribution above the edge -- the pooled true
+    exposure-mean gaps ``gaps_px`` (px above d, from many simulated runs) -- and the
+    Gaussian localisation noise ``noise_px`` of one distance: ``1 / sqrt(n I)``, ``I`` the
+    Fisher information of a shift of the noise-smeared pooled distribution.  Real
+    estimators know neither the shape nor the noise exactly, and distances of one frame
+    and of consecutive frames are correlated, so they do worse.  The pooled histogram's
+    sampling noise adds spurious structure, i.e. information, so the bound errs low (still
+    a lower bound on the error); it is computed from at least ``MIN_POOLED_GAPS`` gaps
+    (20 runs of 300 frames of the reference column: 0.017-0.018 px for each half of 40
+    runs, 0.020 px for all 40).
+    """
+    g = np.asarray(gaps_px, float)
+    g = g[np.isfinite(g)]
+    if g.size < MIN_POOLED_GAPS:
+        return float("nan")
+    step = noise_px / 40
+    lo, hi = g.min() - 8 * noise_px, g.max() + 8 * noise_px
+    edges = np.arange(lo, hi + step, step)
+    counts = np.histogram(g, edges)[0] / g.size
+    u = np.arange(-8 * noise_px, 8 * noise_px + step / 2, step)
+    ker = np.exp(-0.5 * (u / noise_px) ** 2) / (noise_px * math.sqrt(2 * math.pi))
+    dker = -u / noise_px ** 2 * ker
+    p = np.convolve(counts, ker, mode="same")
+    dp = np.convolve(counts, dker, mode="same")
+    ok = p > 1e-12 * p.max()
+    info = float(np.sum(dp[ok] ** 2 / p[ok]) * step)
+    return 1.0 / math.sqrt(n_distances * info) if info > 0 else float("nan")
 
 
 def _match(py, px, ty, tx, tol=3.0):
@@ -226,12 +267,18 @@ def run(args: argparse.Namespace) -> int:
 
     # 3. the scale from the bead diameter on several simulated runs (different seeds)
     scale_rows = []
+    pooled_gaps, pooled_err = [], []
     from common.runfolder import read_experiment
+    n_scale = args.scale_frames or args.frames
+    cam_s = base if args.scale_exposure_ms is None else replace(
+        base, exposure_ms=float(args.scale_exposure_ms))
+    res["scale_frames"] = n_scale
+    res["scale_exposure_ms"] = cam_s.exposure_ms
     for j in range(max(0, args.scale_videos)):
         folder = tmp / f"scale{j}"
-        traj = _trajectory(rng, args.frames)
-        info = render_run(folder, traj, base, bead_diameter_mm=2.99,
-                          frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=args.frames,
+        traj = _trajectory(rng, n_scale)
+        info = render_run(folder, traj, cam_s, bead_diameter_mm=2.99,
+                          frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=n_scale,
                           write_mm_per_px=False)
         r = analyse_run(folder)
         # the same run analysed at the true scale: what the scale alone costs
@@ -240,9 +287,9 @@ def run(args: argparse.Namespace) -> int:
         r_fast = analyse_run(exp_true, fast=True)
         # the same trajectory filmed without a fiducial, the scale given: the fallback zero
         nofid = tmp / f"scale{j}_nofid"
-        info_n = render_run(nofid, traj, replace(base, fiducial_offset_mm=None),
+        info_n = render_run(nofid, traj, replace(cam_s, fiducial_offset_mm=None),
                             bead_diameter_mm=2.99, frequency_hz=21.0, amplitude_mm=1.97, rng=rng,
-                            n_frames=args.frames)
+                            n_frames=n_scale)
         r_n = analyse_run(nofid)
         shutil.rmtree(nofid, ignore_errors=True)
         d_true = 2.99 / base.mm_per_px
@@ -250,6 +297,14 @@ def run(args: argparse.Namespace) -> int:
         truth = pd.read_parquet(folder / "truth.parquet")
         zt = truth[[f"z{i}_mm" for i in range(1, 11)]].to_numpy(float)
         gaps = np.sort(np.diff(zt, axis=1).ravel()) / base.mm_per_px - d_true
+        # the measured distances (px: independent of the scale) against the true ones
+        zm = r.heights[[f"z{i}_mm" for i in range(1, 11)]].to_numpy(float)
+        good = np.isfinite(zm).all(axis=1)
+        d_err = (np.diff(zm[good], axis=1) / r.mm_per_px
+                 - np.diff(zt[good], axis=1) / base.mm_per_px).ravel()
+        pooled_gaps.append(gaps)
+        pooled_err.append(d_err)
+        noise_true = float(np.std(d_err))
         scale_rows.append({"diameter_px": d_px, "diameter_true_px": d_true,
                            "diameter_err_pct": 100 * (d_px - d_true) / d_true,
                            "diameter_err_px": d_px - d_true,
@@ -257,6 +312,13 @@ def run(args: argparse.Namespace) -> int:
                            # the exposure-mean distances of the truth: how far above d they start
                            "true_min_gap_px": float(gaps[0]),
                            "true_gap_q01_px": float(np.quantile(gaps, 0.01)),
+                           # true distances within one distance-noise of d, and that noise
+                           "true_near_edge": int(np.sum(gaps < noise_true)),
+                           "distance_noise_px": noise_true,
+                           "distance_bias_near_px": float(np.mean(d_err[(np.diff(
+                               zt[good], axis=1).ravel() / base.mm_per_px - d_true) < 0.5])),
+                           "distance_noise_assumed_px": float(r.calibration.scale_fit.noise_px),
+                           "distances": int(d_err.size),
                            "h_cm_error_pct_d": 100 * (r.h_cm_mm - info["h_cm_mm"]) / 2.99,
                            "h_cm_error_pct_d_true_scale":
                                100 * (r_true.h_cm_mm - info["h_cm_mm"]) / 2.99,
@@ -271,6 +333,22 @@ def run(args: argparse.Namespace) -> int:
                            "nofid_cal_pull": (r_n.h_cm_mm - info_n["h_cm_mm"]) / r_n.h_cm_cal_err_mm})
         shutil.rmtree(folder, ignore_errors=True)
     res["scale_from_diameter"] = scale_rows
+    if scale_rows:
+        # the information in the distances: the edge's Cramer--Rao bound for one video, with
+        # the true distribution's shape (pooled over the runs) and the true noise known
+        g_all, e_all = np.concatenate(pooled_gaps), np.concatenate(pooled_err)
+        noise = float(np.std(e_all))
+        n_dist = float(np.mean([x["distances"] for x in scale_rows]))
+        crb = _edge_fisher_bound(g_all, noise, n_dist)
+        d_true = 2.99 / base.mm_per_px
+        lever = float(np.mean([x["h_cm_true_mm"] for x in scale_rows])) + base.fiducial_offset_mm
+        res["scale_edge_bound"] = {
+            "distance_noise_px": noise, "distances_per_video": n_dist,
+            "true_gap_fraction_below": {str(v): float(np.mean(g_all < v))
+                                        for v in (0.02, 0.05, 0.1, 0.2)},
+            "edge_crb_px": crb, "edge_crb_pct": 100 * crb / d_true,
+            "h_cm_floor_pct_d": 100 * crb / d_true * lever / 2.99,
+            "lever_mm": lever}
 
     # 4. speed on the reference MJPG video
     folder = tmp / "h_scale_given"
@@ -360,7 +438,8 @@ def _report(r: dict) -> str:
                    f"{h['projection_error_pct_d']:+.2f} % d)  L1 fast/full {h['fast_vs_full_l1']:.3f}")
     if r.get("scale_from_diameter"):
         rows = r["scale_from_diameter"]
-        out.append(f"[scale]    from the bead diameter, {len(rows)} simulated runs (true d = "
+        out.append(f"[scale]    from the bead diameter, {len(rows)} simulated runs of "
+                   f"{r['scale_frames']} frames, {r['scale_exposure_ms']:g} ms exposures (true d = "
                    f"{rows[0]['diameter_true_px']:.3f} px)")
         for x in rows:
             out.append(f"  d {x['diameter_px']:.3f} px ({x['diameter_err_pct']:+.2f} %, stat +-"
@@ -369,10 +448,31 @@ def _report(r: dict) -> str:
                        f"{x['true_gap_q01_px']:+.3f})  h_cm {x['h_cm_error_pct_d']:+.2f} % d"
                        f"  (at the true scale {x['h_cm_error_pct_d_true_scale']:+.2f} % d)")
         e = np.array([x["diameter_err_pct"] for x in rows])
+        ep = np.array([x["diameter_err_px"] for x in rows])
         h = np.array([x["h_cm_error_pct_d"] for x in rows])
-        out.append(f"  diameter error mean {e.mean():+.2f} %, rms {np.sqrt(np.mean(e ** 2)):.2f} %;"
+        out.append(f"  diameter error mean {e.mean():+.2f} %, rms {np.sqrt(np.mean(e ** 2)):.2f} % "
+                   f"({ep.mean():+.4f} / {np.sqrt(np.mean(ep ** 2)):.4f} px);"
                    f" h_cm error rms {np.sqrt(np.mean(h ** 2)):.2f} % d, within 1 % d in "
                    f"{int(np.sum(np.abs(h) < 1))}/{h.size}")
+        b = r.get("scale_edge_bound")
+        if b:
+            fr = b["true_gap_fraction_below"]
+            out.append(f"  the edge's information ({b['distances_per_video']:.0f} distances a "
+                       f"video): true exposure-mean "
+                       f"distances within 0.02/0.05/0.1/0.2 px of d: "
+                       f"{100 * fr['0.02']:.2f}/{100 * fr['0.05']:.2f}/{100 * fr['0.1']:.2f}/"
+                       f"{100 * fr['0.2']:.2f} %; distance noise {b['distance_noise_px']:.4f} px "
+                       f"(the fit assumes {rows[0]['distance_noise_assumed_px']:.4f}), mean "
+                       f"distance error within 0.5 px of contact "
+                       f"{np.mean([x['distance_bias_near_px'] for x in rows]):+.4f} px")
+            if np.isfinite(b["edge_crb_px"]):
+                out.append(f"  Cramer-Rao bound of the edge with the true shape and noise known: "
+                           f"{b['edge_crb_px']:.4f} px ({b['edge_crb_pct']:.3f} %), i.e. h_cm "
+                           f"(lever {b['lever_mm']:.1f} mm from the pivot) at best "
+                           f"{b['h_cm_floor_pct_d']:.2f} % d rms")
+            else:
+                out.append(f"  Cramer-Rao bound of the edge: needs >= {MIN_POOLED_GAPS} pooled "
+                           f"true distances (e.g. --scale-videos 20)")
         cp = np.abs([x["cal_pull"] for x in rows])
         npull = np.abs([x["nofid_cal_pull"] for x in rows])
         ne = np.array([x["nofid_error_pct_d"] for x in rows])

@@ -114,3 +114,22 @@ def test_calibration_errors_cover_the_truth(tmp_path):
         assert np.sum(a < 2) >= 5, (case, np.round(p, 2))  # of 6
         assert np.sum(a < 1) >= 2, (case, np.round(p, 2))
         assert np.median(a) > 0.25, (case, np.round(p, 2))  # not inflated out of use
+
+
+def test_edge_fisher_bound_of_a_smeared_uniform():
+    """The bench's Cramer--Rao bound of the distance distribution's edge on a case with a
+    closed form: gaps uniform on [0, L] smeared by N(0, s) have the Fisher information of a
+    shift 2 K / (L s) per distance, K = int phi^2 / Phi (two edges, L >> s)."""
+    from scipy.special import ndtr
+
+    from fitting.bench_vision import MIN_POOLED_GAPS, _edge_fisher_bound
+    z = np.linspace(-12, 12, 200001)
+    phi = np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)
+    k = np.sum(phi ** 2 / np.maximum(ndtr(z), 1e-300)) * (z[1] - z[0])  # 0.903
+    length, s, n = 2.0, 0.08, 2700
+    gaps = np.random.default_rng(5).uniform(0, length, 400000)
+    expected = 1 / np.sqrt(n * 2 * k / (length * s))
+    assert _edge_fisher_bound(gaps, s, n) == pytest.approx(expected, rel=0.05)
+    # a step twice as sharp carries twice the information
+    assert _edge_fisher_bound(gaps, s / 2, n) == pytest.approx(expected / np.sqrt(2), rel=0.05)
+    assert np.isnan(_edge_fisher_bound(gaps[:MIN_POOLED_GAPS - 1], s, n))
