@@ -545,13 +545,14 @@ def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
     space.  Main body of the fold in :func:`fold_trace`.
     """
     _sosfilt_fast(sos, x, z, y)  # (four lanes; z ends as the state after the chunk)
-    _fold_bins(y, x.size, c0, dc, acc, cnt)
+    _fold_bins(y, x.size, 0, c0, dc, acc, cnt)
 
 
 @jit
-def _fold_bins(y, n, c0, dc, acc, cnt):
+def _fold_bins(y, n, i0, c0, dc, acc, cnt):
     """The fold of :func:`_fold_power` without its filter: ``y[:n]**2`` into the bins
-    (``y`` already band-passed)."""
+    (``y`` already band-passed), sample i at cycle ``c0 + (i0 + i) dc`` (a part of a
+    longer run folds as the whole run would, to the bit)."""
     nb = acc.size
     # the bin changes every few samples: it is recomputed (floor, int) only once the
     # cycle count passes the current bin's upper edge
@@ -562,7 +563,7 @@ def _fold_bins(y, n, c0, dc, acc, cnt):
     n_ = 0.0
     for i in range(n):
         v = y[i]
-        c = c0 + i * dc
+        c = c0 + (i0 + i) * dc
         if c >= nxt:
             fl = math.floor(c)
             nb_ = int((c - fl) * nb)

@@ -91,15 +91,30 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     dc = cycles_per_s / fs
     if conditioned is not None and conditioned.size == n_samples:
         from acoustics._kernels import _fold_bins
-        for a in range(0, n_samples, chunk_samples):
-            yc = conditioned[a:min(n_samples, a + chunk_samples)]
-            if engine == "python":
+        if engine == "python":
+            for a in range(0, n_samples, chunk_samples):
+                yc = conditioned[a:a + chunk_samples]
                 c = cycles_at_0 + a * dc + np.arange(yc.size) * dc
                 b = np.minimum(((c - np.floor(c)) * nb).astype(np.int64), nb - 1)
                 acc += np.bincount(b, weights=yc * yc, minlength=nb)
                 cnt += np.bincount(b, minlength=nb)
-            else:
-                _fold_bins(yc, yc.size, cycles_at_0 + a * dc, dc, acc, cnt)
+        elif n_samples > chunk_samples:  # (the cycles counted per chunk, as below)
+            for a in range(0, n_samples, chunk_samples):
+                m = min(n_samples, a + chunk_samples) - a
+                _fold_bins(conditioned[a:a + m], m, 0, cycles_at_0 + a * dc, dc, acc, cnt)
+        elif n_samples >= 1 << 17:
+            # two halves side by side (the second in the pool's thread), their bins added
+            from acoustics.onsets import _pool
+            h = n_samples // 2
+            acc2, cnt2 = np.zeros(nb), np.zeros(nb)
+            fut = _pool(1).submit(_fold_bins, conditioned[h:], n_samples - h, h,
+                                  cycles_at_0, dc, acc2, cnt2)
+            _fold_bins(conditioned, h, 0, cycles_at_0, dc, acc, cnt)
+            fut.result()
+            acc += acc2
+            cnt += cnt2
+        else:
+            _fold_bins(conditioned, n_samples, 0, cycles_at_0, dc, acc, cnt)
         return acc / np.maximum(cnt, 1.0)
     sos = _band_sos(fs, *band_hz)
     kern = _fold_power_py if engine == "python" else _fold_power

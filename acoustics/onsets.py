@@ -660,7 +660,10 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
             return None
         a = max(0, start - margin)
         b = min(n, start + step + margin)
-        y = _scratch(f"cond_block{len(kept)}", b - a)
+        if a == 0:  # (the first block straight into the whole trace's array)
+            y = _scratch("cond_trace", max(n, b))[:b]
+        else:
+            y = _scratch(f"cond_block{len(kept)}", b - a)
         kept.append((start, min(n, start + step), a, y))
         return y
 
@@ -760,5 +763,6 @@ def conditioned_trace(on: Onsets, n_samples: int) -> np.ndarray | None:
         return None
     y = _scratch("cond_trace", n_samples)
     for lo, hi, a, yb in c[1]:
-        y[lo:hi] = yb[lo - a:hi - a]
+        if a > 0:  # (the first block was written in place)
+            y[lo:hi] = yb[lo - a:hi - a]
     return y
