@@ -1430,6 +1430,57 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
     return noise, _template_onset_k(tmpl, on_w, on_ratio, on_rel) - pre
 
 
+@jit
+def _occupied_posterior_k(s, g, mu0, sd0, iterations, pi_max, out):
+    """``acoustics.locked._occupied_posterior`` (two-component mixture fitted by EM) into
+    ``out``; the sums in order (numpy's are pairwise: equal to rounding)."""
+    n = s.size
+    if sd0 < 1e-6:
+        sd0 = 1e-6
+    work = np.empty(n)
+    for i in range(n):
+        work[i] = s[i] / g[i]
+    mu1 = _select_median(work) if n > 0 else np.nan
+    sd1 = 1.0
+    pi = 0.9
+    e0 = np.empty(n)
+    for i in range(n):
+        z = (s[i] - mu0) / sd0
+        e0[i] = math.exp(-0.5 * (z * z)) / sd0
+    w = work
+    for _ in range(iterations):
+        ws = 0.0
+        for i in range(n):
+            z = (s[i] - g[i] * mu1) / sd1
+            l1 = pi * (math.exp(-0.5 * (z * z)) / sd1)
+            l0 = (1 - pi) * e0[i]
+            w[i] = l1 / max(l0 + l1, 1e-300)
+            ws += w[i]
+        if ws < 1:
+            break
+        o_pi, o_mu, o_sd = pi, mu1, sd1
+        pi = min(pi_max, max(0.01, ws / n))
+        a = 0.0
+        b = 0.0
+        for i in range(n):
+            a += w[i] * s[i] * g[i]
+            b += w[i] * g[i] * g[i]
+        mu1 = a / b
+        q = 0.0
+        for i in range(n):
+            d = s[i] - g[i] * mu1
+            q += w[i] * (d * d)
+        sd1 = max(0.5, math.sqrt(q / ws))
+        if max(abs(o_pi - pi), max(abs(o_mu - mu1), abs(o_sd - sd1))) < 1e-12:
+            break
+    for i in range(n):
+        z0 = (s[i] - mu0) / sd0
+        z1 = (s[i] - g[i] * mu1) / sd1
+        l0 = (1 - pi) * (math.exp(-0.5 * (z0 * z0)) / sd0)
+        l1 = pi * (math.exp(-0.5 * (z1 * z1)) / sd1)
+        out[i] = l1 / max(l0 + l1, 1e-300)
+
+
 # --------------------------------------------------------------------------------------
 # drive reference: least-squares sums of a sinusoid fit
 # --------------------------------------------------------------------------------------

@@ -498,8 +498,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     # decisions
     gap = skip_after_s if skip_after_s is not None else 0.1 / frequency_hz
     skip = np.sort(np.asarray(skip_t_s, float)) if skip_t_s is not None else np.zeros(0)
-    ts, sc, am = [], [], []
-    for i, rw in enumerate(rows):
+    def decide(i):
+        rw = rows[i]
         # outside the occupied classes a window needs the full threshold, and a score
         # beyond its class's own null: the empty windows of a class (the large majority
         # outside the occupied ones) show what an empty window scores there (noise plus,
@@ -557,7 +557,13 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             s0 = np.zeros(nw.shape[0])
             k["xcorr_gemm"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
             s0 = s0 * ee / rw["noise"]
-            post = _occupied_posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
+            if engine == "python":
+                post = _occupied_posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
+            else:
+                from acoustics._kernels import _occupied_posterior_k
+                post = np.empty(s2.size)
+                _occupied_posterior_k(s2, g, float(np.mean(s0)), float(np.std(s0)), 30, 0.99,
+                                      post)
             acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])
             score[idx] = s2
             t_on[idx] = (rw["starts"][idx] + r + c0 + sh + pre) / fs
@@ -570,7 +576,18 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             before = (j + 1 < skip.size) & (skip[jn] - t_on < skip_before_s)
             acc &= ~after & ~before
         peak = float(np.max(np.abs(rw["tmpl"]))) if rw["tmpl"].size else 0.0
-        ts.append(t_on[acc]); sc.append(score[acc]); am.append(rw["amp"][acc] * peak)
+        return t_on[acc], score[acc], rw["amp"][acc] * peak
+
+    if conditioned is not None and engine != "python" and len(rows) > 1:
+        # the phases side by side again (their classes' searches are independent)
+        from acoustics.onsets import _pool
+        futs = {i: _pool(1).submit(decide, i) for i in range(1, len(rows), 2)}
+        got = {i: decide(i) for i in range(0, len(rows), 2)}
+        got.update({i: f.result() for i, f in futs.items()})
+        dec = [got[i] for i in range(len(rows))]
+    else:
+        dec = [decide(i) for i in range(len(rows))]
+    ts, sc, am = ([d[q] for d in dec] for q in range(3))
     t = np.concatenate(ts)
     o = np.argsort(t, kind="stable")
     out.update(t_s=t[o], score=np.concatenate(sc)[o], amplitude=np.concatenate(am)[o])

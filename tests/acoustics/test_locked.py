@@ -206,3 +206,19 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
     assert np.all(w1[2, 100:] == 0.0)
     detect_onsets(x[:1000], fs)
     assert conditioned_trace(on, n) is None
+
+
+def test_occupied_posterior_kernel_matches_reference(rng):
+    """The EM posterior of an occupied class: numba and numpy agree (to rounding) on a
+    class of landings with a few empty windows and a few cut by the trace's end."""
+    from acoustics._kernels import _occupied_posterior_k
+    from acoustics.locked import _occupied_posterior
+    n = 125
+    g = np.where(rng.random(n) < 0.05, rng.uniform(0.3, 1.0, n), 1.0)
+    land = rng.random(n) < 0.85
+    s = np.where(land, 6.0 + rng.standard_normal(n), 1.4 + 0.7 * rng.standard_normal(n)) * g
+    ref = _occupied_posterior(s, g, 1.4, 0.7)
+    out = np.empty(n)
+    _occupied_posterior_k(s, g, 1.4, 0.7, 30, 0.99, out)
+    np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12)
+    assert np.mean((out > 0.5) == land) > 0.95
