@@ -217,10 +217,14 @@ _SIXTH = 1.0 / 6.0
 def _flight_terms(t1, t, trk, zrk, vrk, g):
     """Exact time integrals of a ballistic bead (state trk, zrk, vrk) over [t1, t]:
     (int z dt, int E dt), E per unit mass u^2/2 + g z (constant in flight)."""
-    a = t1 - trk
     b = t - trk
-    # (times 1/6, not / 6: a division is ~4% of a fluidized event, and this is an average)
-    iz = zrk * (b - a) + 0.5 * vrk * (b * b - a * a) - g * (b * b * b - a * a * a) * _SIXTH
+    if t1 == trk:
+        # the usual case: the segment starts at the bead's last event (Horner form)
+        iz = b * (zrk + b * (0.5 * vrk - g * _SIXTH * b))
+    else:
+        # (times 1/6, not / 6: a division was ~3% of a fluidized event)
+        a = t1 - trk
+        iz = zrk * (b - a) + 0.5 * vrk * (b * b - a * a) - g * (b * b * b - a * a * a) * _SIXTH
     ie = (0.5 * vrk * vrk + g * zrk) * (t - t1)
     return iz, ie
 
@@ -680,6 +684,7 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
         ist[I_EVENTS] += 1
         done += 1
         takeoff = j == 0 and nplate > 0
+        pair_done = -1  # a contact known to have no event (set by the two-bead path)
         # ---- the beads a..b that take part in the event
         plate = takeoff or j == 0 or j - 1 < nplate
         zp = 0.0
@@ -775,6 +780,9 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             left = False
             s_a = k
             s_b = j + 1 if j + 1 < n else n - 1
+            # contact j itself: both beads at zc, their velocities now separating (d < 0) or
+            # bonded -- _pair_time would return inf; it is not computed
+            pair_done = j
         elif takeoff:
             for k in range(nplate):
                 tr[k] = t
@@ -894,7 +902,7 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             if s != 0 and s != new_nplate:
                 # two ballistic beads (no plate search: the scalar helper, not _slot_event)
                 th = INF
-                if bond[s] == 0:
+                if bond[s] == 0 and s != pair_done:
                     th = _pair_time(t, tr[s - 1], zr[s - 1], vr[s - 1], tr[s], zr[s], vr[s], g)
                 tree_t[leaf_base + s] = th
                 lazy[s] = 0

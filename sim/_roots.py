@@ -47,6 +47,7 @@ import math
 from common.jit import jit
 
 TWO_PI = 2.0 * math.pi
+_INV_TWO_PI = 1.0 / TWO_PI
 _MAX_ITER = 100000
 
 # ---- the plate's sine: plate_sincos
@@ -120,7 +121,8 @@ def _mod2pi(x):
     Absolute error ~ ulp(x): ~1e-10 rad at x ~ 1e6 (10^4 s at 20 Hz), far below the
     resolution of the phase itself.
     """
-    r = x - TWO_PI * math.floor(x / TWO_PI)
+    r = x - TWO_PI * math.floor(x * _INV_TWO_PI)  # (times 1/(2 pi): no division; an
+    # off-by-one floor at a period boundary leaves r just below 0 or at 2 pi, clamped below)
     if r < 0.0:
         r = 0.0
     elif r >= TWO_PI:
@@ -168,14 +170,27 @@ def min_sin(w, t1, t2):
 
 @jit
 def _first_neg(f, fp, M, W):
-    """First h in (0, W] where f + fp h - M h^2/2 < 0, or W if none (f >= 0)."""
+    """First h in (0, W] where f + fp h - M h^2/2 < 0, or W if none (f >= 0).
+
+    Approaching (fp < 0) with |M| f << fp^2 -- the quadratic convergence onto a transversal
+    root -- it returns a lower bound of that h without the square root (which is half the
+    latency of a search iteration): sqrt(fp^2 + 2 M f) <= |fp| + M f / |fp| (either sign
+    of M) gives h >= 2 f |fp| / (2 fp^2 + M f), within ~(M f / fp^2)^2 / 4 of h
+    (relative), and a shorter step is still a certified one.
+    """
+    if fp < 0.0:
+        mf = M * f
+        if abs(mf) < 0.005 * (fp * fp):
+            h = 2.0 * f * (-fp) / (2.0 * (fp * fp) + mf)
+            return h if h < W else W
     if M > 0.0:
         disc = fp * fp + 2.0 * M * f
-        h = (fp + math.sqrt(disc)) / M
-        # cancellation-free form when fp < 0: h = 2 f / (sqrt(disc) - fp)
         if fp < 0.0:
+            # cancellation-free form when fp < 0: h = 2 f / (sqrt(disc) - fp)
             s = math.sqrt(disc) - fp
             h = 2.0 * f / s if s > 0.0 else 0.0
+        else:
+            h = (fp + math.sqrt(disc)) / M
         return h if h < W else W
     if M == 0.0:
         if fp >= 0.0:
