@@ -598,7 +598,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     for _ in range(iterations):
         k["align"](wins, good, shift, R, template)
         new = np.zeros(k_imp)
-        k["xcorr"](wins, template, R, 8, new, a_fit, rho)
+        k["xcorr_gemm"](wins, template, R, 8, new, a_fit, rho)
         shift = np.where(good, new, 0.0)
     k["align"](wins, good, shift, R, template)
     # the template's onset: AIC + hinge fit on its (high-SNR) samples
