@@ -662,6 +662,49 @@ def _jump_difference_py(y, w, ratio, noise_var, out):
 
 
 @jit
+def _ar_normal(y, h0, a0, order, a, b):
+    """Normal equations of an AR(``order``) fit over ``t in [h0, a0)``: ``a[r, c] = sum_t
+    y[t-1-r] y[t-1-c]``, ``b[r] = sum_t y[t-1-r] y[t]`` (into zeroed ``a``, ``b``);
+    returns ``sum_t y[t]**2``.  Each sum in the order of t, as one loop over t adding
+    into every element would give, to the bit (a product's factors commute), but in
+    registers, four elements of a row at a time, and the upper triangle mirrored."""
+    e0 = 0.0
+    for t in range(h0, a0):
+        e0 += y[t] * y[t]
+    for r in range(order):
+        c = r
+        while c + 4 <= order:
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            for t in range(h0, a0):
+                yr = y[t - 1 - r]
+                s0 += yr * y[t - 1 - c]
+                s1 += yr * y[t - 2 - c]
+                s2 += yr * y[t - 3 - c]
+                s3 += yr * y[t - 4 - c]
+            a[r, c] = s0
+            a[r, c + 1] = s1
+            a[r, c + 2] = s2
+            a[r, c + 3] = s3
+            c += 4
+        while c < order:
+            s0 = 0.0
+            for t in range(h0, a0):
+                s0 += y[t - 1 - r] * y[t - 1 - c]
+            a[r, c] = s0
+            c += 1
+        for c in range(r):
+            a[r, c] = a[c, r]
+        s0 = 0.0
+        for t in range(h0, a0):
+            s0 += y[t - 1 - r] * y[t]
+        b[r] = s0
+    return e0
+
+
+@jit
 def _ar_innovation(y, a0, a1, order, out):
     """Prediction error of ``y[a0:a1]`` under an AR(``order``) model fitted before ``a0``.
 
@@ -679,15 +722,7 @@ def _ar_innovation(y, a0, a1, order, out):
         return
     a = np.zeros((order, order))
     b = np.zeros(order)
-    e0 = 0.0
-    for t in range(h0, a0):
-        yt = y[t]
-        e0 += yt * yt
-        for r in range(order):
-            yr = y[t - 1 - r]
-            b[r] += yr * yt
-            for c in range(order):
-                a[r, c] += yr * y[t - 1 - c]
+    e0 = _ar_normal(y, h0, a0, order, a, b)
     if e0 <= 0.0:
         for i in range(m):
             out[i] = y[a0 + i]
