@@ -14,6 +14,15 @@ jit = numba.njit(cache=True, nogil=True)
 jit_parallel = numba.njit(cache=True, nogil=True, parallel=True)
 """``@jit_parallel`` for kernels with an explicit ``numba.prange`` loop."""
 
+jit_ieee = numba.njit(cache=True, nogil=True, error_model="numpy")
+"""``@jit`` with IEEE division (x / 0 is inf or nan, as in numpy; no ZeroDivisionError).
+
+numba's default error model tests every float division for a zero divisor and keeps an
+exception path beside it.  The simulation's event loop guards its divisions itself and
+its driver checks every batch's state for non-finite values, so its kernels use this:
+it removes a compare-and-branch per division on the hot path.
+"""
+
 
 def drop_stale_cache(package_file: str, modules: tuple[str, ...]) -> None:
     """Delete a package's numba cache when any of ``modules`` (source files) changed.

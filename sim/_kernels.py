@@ -46,7 +46,7 @@ import math
 
 import numpy as np
 
-from common.jit import drop_stale_cache, jit
+from common.jit import drop_stale_cache, jit_ieee as jit
 from sim._roots import (_descend_to, can_rest, plate_root, plate_root_steps, plate_sin, plate_sincos,
                         takeoff_time, window_end)
 
