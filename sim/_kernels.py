@@ -203,11 +203,11 @@ def _pair_time(t, tr_l, zr_l, vr_l, tr_s, zr_s, vr_s, g):
     under the same gravity their gap closes linearly.  inf when they do not approach."""
     gap = _ballistic(t, tr_s, zr_s, vr_s, g) - _ballistic(t, tr_l, zr_l, vr_l, g)
     u = (vr_l - g * (t - tr_l)) - (vr_s - g * (t - tr_s))
-    if u <= 0.0:
-        return INF
-    if gap <= 0.0:
-        return t
-    return t + gap / u
+    # computed, then selected without branches (approaching or not is data-dependent;
+    # u = 0 gives inf or nan, not selected)
+    th = t + gap / u
+    th = t if gap <= 0.0 else th
+    return INF if u <= 0.0 else th
 
 
 _SIXTH = 1.0 / 6.0
@@ -712,10 +712,12 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                 # one is moved to it and its speed shifted to keep u^2/2 + g z (below).  A
                 # bead near its apex (u ~ 0) has no kinetic energy to absorb such a shift,
                 # so it must not be the one that moves (that lost ~1e-11 J/kg per event).
-                if abs(vr[j - 1] - g * (t - tr[j - 1])) <= abs(vr[j] - g * (t - tr[j])):
-                    zc = _ballistic(t, tr[j - 1], zr[j - 1], vr[j - 1], g)
-                else:
-                    zc = _ballistic(t, tr[j], zr[j], vr[j], g)
+                # (both heights computed and one selected: which bead is slower is a coin toss
+                # for the branch predictor)
+                zl = _ballistic(t, tr[j - 1], zr[j - 1], vr[j - 1], g)
+                zu = _ballistic(t, tr[j], zr[j], vr[j], g)
+                slower_low = abs(vr[j - 1] - g * (t - tr[j - 1])) <= abs(vr[j] - g * (t - tr[j]))
+                zc = zl if slower_low else zu
             b = j
             while b + 1 < n and bond[b + 1] != 0:
                 b += 1
