@@ -666,9 +666,11 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             ci = j
             while i > 1:  # up the leaf's path, the winner carried in registers
                 st = tree_t[i ^ 1]
-                if (st < ct) if (i & 1) == 0 else (st <= ct):  # ties: the left child wins
-                    ct = st
-                    ci = tree[i ^ 1]
+                si = tree[i ^ 1]
+                # (branch-free, as in the replay below)
+                take = (st < ct) | ((st == ct) & ((i & 1) == 1))
+                ct = st if take else ct
+                ci = si if take else ci
                 i >>= 1
                 tree_t[i] = ct
                 tree[i] = ci
@@ -950,9 +952,12 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             tree[i] = ci
             while i > 1:
                 st = tree_t[i ^ 1]
-                if (st < ct) if (i & 1) == 0 else (st <= ct):  # ties: the left child wins
-                    ct = st
-                    ci = tree[i ^ 1]
+                si = tree[i ^ 1]
+                # the sibling wins when earlier, or on a tie when it is the left child (i odd);
+                # selected without a branch
+                take = (st < ct) | ((st == ct) & ((i & 1) == 1))
+                ct = st if take else ct
+                ci = si if take else ci
                 i >>= 1
                 tree_t[i] = ct
                 tree[i] = ci
