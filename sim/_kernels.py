@@ -738,10 +738,9 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                         iz, ie = _flight_terms(t1, t, tr[k], zr[k], vr[k], g)
                     acc[A_ZSUM] += iz
                     acc[A_E] += ie
-                    if k == 0:
-                        acc[A_Z1] += iz
-                    if k == n - 1:
-                        acc[A_ZN] += iz
+                    # (added as 0 for the other beads: no branch on which bead this is)
+                    acc[A_Z1] += iz if k == 0 else 0.0
+                    acc[A_ZN] += iz if k == n - 1 else 0.0
         for k in range(a, b + 1):
             ti[k] = t
         if fast and not plate and a == j - 1 and b == j:
