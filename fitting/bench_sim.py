@@ -1,7 +1,8 @@
 """``beadcol bench sim``: speed and run-time-versus-error of the simulation.
 
-Prints, for the issue's reference scenes, events per second, simulated periods per wall
-second and peak memory (tracemalloc of the Python-side allocations, which hold every
+Prints, for the issue's reference scenes, events per second (of wall time and of the
+thread's CPU time: on a shared machine the wall time also counts the time the process
+waited for a core), simulated periods per wall second and peak memory (tracemalloc of the Python-side allocations, which hold every
 array the kernel touches); then h_cm and tau_D against a high-accuracy reference run as
 v_c and the root tolerance vary.  Medians over --repeat runs, in one process, after a
 warm-up run that compiles (or loads from cache) every kernel.
@@ -9,6 +10,7 @@ warm-up run that compiles (or loads from cache) every kernel.
 from __future__ import annotations
 
 import json
+import os
 import platform
 import statistics
 import time
@@ -37,11 +39,12 @@ def _baseline_ns_per_event(repeat: int) -> float:
     from sim import SimParams, simulate
 
     p = SimParams(beads=1, eps=1.0, eps_plate=1.0, amplitude_m=0.0, v_cut_m_s=0.0)
-    walls = []
+    walls, cpus = [], []
     for _ in range(repeat):
         r = simulate(p, periods=1e9, max_events=2_000_000, initial=([0.01], [0.0]))
+        cpus.append(r.cpu_s / r.events)
         walls.append(r.wall_s / r.events)
-    return 1e9 * statistics.median(walls)
+    return 1e9 * statistics.median(walls), 1e9 * statistics.median(cpus)
 
 
 def run(args) -> int:
@@ -49,25 +52,30 @@ def run(args) -> int:
 
     simulate(SimParams.from_gamma(8.0, beads=3), periods=20, seed=0)  # warm the kernels
     scale = 0.1 if args.quick else 1.0
-    base_ns = _baseline_ns_per_event(args.repeat)
+    load_1min = os.getloadavg()[0]
+    base_ns, base_cpu_ns = _baseline_ns_per_event(args.repeat)
     rows = []
     for name, n, eps, eps_p, gam, f, per in SCENES:
         p = SimParams.from_gamma(gam, frequency_hz=f, beads=n, eps=eps, eps_plate=eps_p)
-        walls, evs, bins, peaks = [], [], [], []
+        walls, cpus, evs, bins, peaks = [], [], [], [], []
         for r in range(args.repeat):
+            # (tracemalloc slows Python-side allocations only, none inside the kernel)
             tracemalloc.start()
             res = simulate(p, periods=max(per * scale, 2), seed=r)
+            cpus.append(res.cpu_s)
             peaks.append(tracemalloc.get_traced_memory()[1])
             tracemalloc.stop()
             walls.append(res.wall_s)
             evs.append(res.events)
             bins.append(res.counts["binary_collisions"])
         w = statistics.median(walls)
+        cpu = statistics.median(cpus)
         e = statistics.median(evs)
         b = statistics.median(bins)
         rows.append({"scene": name, "beads": n, "events": e, "wall_s": w,
                      "events_per_s": e / w, "periods_per_s": per * scale / w,
                      "ns_per_event": 1e9 * w / e, "ratio_to_baseline": 1e9 * w / e / base_ns,
+                     "cpu_s": cpu, "events_per_cpu_s": e / cpu, "ns_per_event_cpu": 1e9 * cpu / e,
                      "binary_collisions_per_event": b / e,
                      "ns_per_binary_collision": 1e9 * w / max(b, 1),
                      "peak_mem_mib": max(peaks) / 2 ** 20})
@@ -112,21 +120,26 @@ def run(args) -> int:
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}"
     if args.json:
         from fitting.cli import emit_json
-        emit_json({"machine": machine, "baseline_ns_per_event": base_ns, "scenes": rows,
+        emit_json({"machine": machine, "load_avg_1min": load_1min,
+                   "baseline_ns_per_event": base_ns, "baseline_ns_per_event_cpu": base_cpu_ns,
+                   "scenes": rows,
                    "error": err_rows, "energy_drift": drift_rows})
         return 0
-    print(f"beadcol bench sim  (machine: {machine}; medians of {args.repeat}; one core)")
+    print(f"beadcol bench sim  (machine: {machine}; load {load_1min:.2f} at start; "
+          f"medians of {args.repeat}; one core)")
     print(f"baseline: one elastic ball on a resting plate (closed-form events), "
-          f"{base_ns:.0f} ns/event in this process")
-    print(f"{'scene':40s} {'events':>10s} {'Mevents/s':>10s} {'ns/event':>9s} {'x base':>7s} "
-          f"{'coll/ev':>8s} {'ns/coll':>8s} {'periods/s':>10s} {'peak MiB':>9s}")
+          f"{base_ns:.0f} ns/event in this process ({base_cpu_ns:.0f} ns of CPU time)")
+    print(f"{'scene':40s} {'events':>10s} {'Mevents/s':>10s} {'(CPU)':>7s} {'ns/event':>9s} "
+          f"{'x base':>7s} {'coll/ev':>8s} {'ns/coll':>8s} {'periods/s':>10s} {'peak MiB':>9s}")
     for r in rows:
         print(f"{r['scene']:40s} {r['events']:10.0f} {r['events_per_s'] / 1e6:10.2f} "
+              f"{r['events_per_cpu_s'] / 1e6:7.2f} "
               f"{r['ns_per_event']:9.0f} {r['ratio_to_baseline']:7.1f} "
               f"{r['binary_collisions_per_event']:8.1f} {r['ns_per_binary_collision']:8.0f} "
               f"{r['periods_per_s']:10.0f} {r['peak_mem_mib']:9.2f}")
     print("(an event is one pop of the event queue; a cluster collision is one event holding"
-          " coll/ev binary collisions of its LRV cascade)")
+          " coll/ev binary collisions of its LRV cascade; Mevents/s of wall time, and of the"
+          " thread's CPU time in brackets)")
     print("\nrun time vs error against a reference run (v_c/100, root_tol 1e-14), same seed;"
           " differences include the chaotic divergence of trajectories (statistical error):"
           " the row 'reference, seed 1' shows its size")

@@ -211,6 +211,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
         bar = tqdm(total=round(periods, 3), unit="period", desc="simulate", leave=False, delay=1.0,
                    dynamic_ncols=True)
     wall0 = time.perf_counter()
+    cpu0 = time.thread_time()
     t_prev = 0.0
     try:
         for stop_at in (t_mid, t_end):
@@ -248,6 +249,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    cpu = time.thread_time() - cpu0
     t_now = clock[K.C_NOW]
     K.finalize(t_now, tr, zr, vr, ti, ist, prm, acc)
     z_now = np.zeros(n)
@@ -257,7 +259,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     cat = {k: (np.concatenate(v) if v else None) for k, v in chunks.items()}
     return SimResult.build(
         params=params, observables=obs, seed=seed, periods=periods, t_avg_s=t_avg,
-        t_end_s=t_end, t_now_s=t_now, wall_s=wall, ist=ist.copy(), acc=acc.copy(), half=half,
+        t_end_s=t_end, t_now_s=t_now, wall_s=wall, cpu_s=cpu, ist=ist.copy(), acc=acc.copy(), half=half,
         prof_n=prof_n if nbins else None, prof_v2=prof_v2 if nbins else None,
         z_min_m=prm[K.P_ZMIN], dz_m=prm[K.P_DZ], chunks=cat,
         final_z_m=z_now + (np.arange(n) + 0.5) * d, final_v_m_s=v_now, final_energy_j_kg=e_final,

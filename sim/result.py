@@ -40,6 +40,9 @@ class SimResult:
     steady : dict
         The steady-state check: h_cm over the first and second half of the window,
         their relative difference, the transient in units of tau_D.
+    wall_s, cpu_s : float
+        Wall time and CPU time (of the calling thread) of the event loop, s: the kernel's
+        run time without setup (cpu_s does not count time spent waiting for a core).
     events, counts : int, dict
         Number of events; counts of plate and bead collisions, take-offs, merges, ...
     impacts : DataFrame or None
@@ -67,6 +70,7 @@ class SimResult:
     t_end_s: float
     sim_time_s: float
     wall_s: float
+    cpu_s: float
     events: int
     counts: dict
     h_cm_m: float
@@ -93,7 +97,7 @@ class SimResult:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def build(cls, *, params, observables, seed, periods, t_avg_s, t_end_s, t_now_s, wall_s,
+    def build(cls, *, params, observables, seed, periods, t_avg_s, t_end_s, t_now_s, wall_s, cpu_s,
               ist, acc, half, prof_n, prof_v2, z_min_m, dz_m, chunks, final_z_m, final_v_m_s,
               interrupted, truncated, final_energy_j_kg=math.nan):
         n = params.beads
@@ -132,7 +136,7 @@ class SimResult:
             "beads_on_plate_at_end": int(ist[K.I_NPLATE]),
         }
         res = cls(params=params, observables=observables, seed=seed, periods=periods,
-                  t_avg_s=t_avg_s, t_end_s=t_end_s, sim_time_s=t_now_s, wall_s=wall_s,
+                  t_avg_s=t_avg_s, t_end_s=t_end_s, sim_time_s=t_now_s, wall_s=wall_s, cpu_s=cpu_s,
                   events=int(ist[K.I_EVENTS]), counts=counts, h_cm_m=h_cm, h_cm0_m=n * d / 2,
                   dh_cm_m=h_cm - n * d / 2, lambda_=lam, energy_mean_j_kg=e_mean,
                   power_mean_w_kg=p_mean, dissipation_w_kg=diss, tau_d_s=tau, steady=steady,
@@ -202,7 +206,7 @@ class SimResult:
             "lambda": self.lambda_, "energy_mean_j_kg": self.energy_mean_j_kg,
             "power_mean_w_kg": self.power_mean_w_kg, "dissipation_w_kg": self.dissipation_w_kg,
             "tau_d_s": self.tau_d_s, "events": self.events, "sim_time_s": self.sim_time_s,
-            "wall_s": self.wall_s, "events_per_s": self.events_per_s,
+            "wall_s": self.wall_s, "cpu_s": self.cpu_s, "events_per_s": self.events_per_s,
             "flight_time_mean_s": m, "flight_time_std_s": s, "flight_times_count": c,
             "interrupted": self.interrupted, "truncated": self.truncated,
             **{f"count_{k}": v for k, v in self.counts.items()},
