@@ -46,10 +46,12 @@ def test_demo_json_against_the_sim_truth(demo):
     assert len(d["z_cal_err_mm"]) == len(d["z_mm"])
 
 
-@pytest.mark.xfail(strict=True, reason="known miss: the scale from the bead diameter reads 0.15 % "
-                   "high on the demo (the lower edge of 300 frames' distances is statistically "
-                   "uncertain by ~0.1-0.2 %, and exposure-mean distances rarely reach d), which moves "
-                   "h_cm (~8.6 d) by +1.45 % of d")
+@pytest.mark.xfail(strict=True, reason="known miss, not reachable at 300 frames: the scale from the "
+                   "bead diameter reads 0.15 % high on the demo, which moves h_cm (~10 d above the "
+                   "fiducial pivot) by +1.45 % of d; no two beads of this fluidised column touch, "
+                   "and even knowing the true distances' distribution and noise the lower edge of "
+                   "300 frames' distances is uncertain by >= 0.10 % (Cramer-Rao), >= 1.0 % of d on "
+                   "h_cm (beadcol bench vision --scale-videos 40); met at 3000 frames")
 def test_demo_h_cm_within_one_percent_of_d(demo):
     d, truth = demo
     assert abs(d["h_cm_mm"] - truth["h_cm_mm"]) < 0.01 * truth["bead_diameter_mm"]
@@ -88,13 +90,19 @@ def test_calibration_errors_cover_the_truth(tmp_path):
     height of the same exposures) over independent simulated runs: scale from the bead diameter
     with a fiducial, and no fiducial with the scale given (the fallback zero).  Before this
     test, the quoted errors covered 5 % / 15 % and 10 % / 20 % of such runs within 1 / 2 sigma
-    (20 runs of 300 frames); now 50 % / 100 % and 55 % / 85 %."""
+    (20 runs of 300 frames); now, over this test's 24 runs, 75 % / 100 % and 62 % / 88 %
+    (median |pull| 0.73 and 0.38).
+
+    24 runs: with 6, the outcome was the draw's (after a change of the simulation's contact
+    search, the fallback zero's first 6 pulls were all but one within 0.21 sigma, median 0.19,
+    failing the median criterion that the 24 pass)."""
     from dataclasses import replace
 
     from common.runfolder import read_experiment
     from vision.synthetic import render_run
     pulls = {"scale": [], "zero": []}
-    for j in range(6):
+    n_runs = 24
+    for j in range(n_runs):
         tr, _, _ = sim_trajectory(160, beads=4, eps=0.7, diameter_mm=3.0, frequency_hz=21.0,
                                   amplitude_mm=1.2, transient_periods=40, seed=300 + j)
         for case, cam in (("scale", SMALL), ("zero", replace(SMALL, fiducial_offset_mm=None))):
@@ -111,8 +119,8 @@ def test_calibration_errors_cover_the_truth(tmp_path):
             pulls[case].append((r.h_cm_mm - info["h_cm_mm"]) / r.h_cm_cal_err_mm)
     for case, p in pulls.items():
         a = np.abs(p)
-        assert np.sum(a < 2) >= 5, (case, np.round(p, 2))  # of 6
-        assert np.sum(a < 1) >= 2, (case, np.round(p, 2))
+        assert np.sum(a < 2) >= 5 * n_runs // 6, (case, np.round(p, 2))
+        assert np.sum(a < 1) >= 2 * n_runs // 6, (case, np.round(p, 2))
         assert np.median(a) > 0.25, (case, np.round(p, 2))  # not inflated out of use
 
 
