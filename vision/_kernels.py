@@ -282,6 +282,159 @@ def _fit_gauss_py(img, x0, y0, sigma, half, fit_sigma, n_iter, out):
     return 0
 
 
+def _fit_gauss4_py(img, x0, y0, sigma, half, n_iter, out):
+    """:func:`_fit_gauss_py` with ``fit_sigma=False`` (amplitude, x, y, background), the normal
+    equations summed in scalars instead of arrays: the same operations in the same order, so
+    the same result to the bit, about 2x faster.  The fit of :func:`_process_runs_py`.
+    """
+    h, w = img.shape
+    ix = int(math.floor(x0 + 0.5))
+    iy = int(math.floor(y0 + 0.5))
+    if ix - half < 0 or iy - half < 0 or ix + half >= w or iy + half >= h:
+        return 1
+    m = 2 * half + 1
+    bsum = 0.0
+    nb = 0
+    for a in range(m):
+        for b in range(m):
+            if a == 0 or b == 0 or a == m - 1 or b == m - 1:
+                bsum += img[iy - half + a, ix - half + b]
+                nb += 1
+    bg = bsum / nb
+    sw = 0.0
+    sx = 0.0
+    sy = 0.0
+    pk = -1e300
+    for a in range(m):
+        for b in range(m):
+            v = img[iy - half + a, ix - half + b] - bg
+            if v > pk:
+                pk = v
+            if v > 0:
+                sw += v
+                sx += v * (ix - half + b)
+                sy += v * (iy - half + a)
+    if sw <= 0 or pk <= 0:
+        return 2
+    px = sx / sw
+    py = sy / sw
+    amp = pk
+    sg = sigma
+    npar = 4
+    ata = np.zeros((npar, npar))
+    step = np.zeros(npar)
+    ex = np.empty(m)
+    ey = np.empty(m)
+    it = 0
+    for it in range(n_iter):
+        r0 = 0.0
+        r1 = 0.0
+        r2 = 0.0
+        r3 = 0.0
+        a00 = 0.0
+        a01 = 0.0
+        a02 = 0.0
+        a03 = 0.0
+        a11 = 0.0
+        a12 = 0.0
+        a13 = 0.0
+        a22 = 0.0
+        a23 = 0.0
+        a33 = 0.0
+        inv2 = 1.0 / (sg * sg)
+        for a in range(m):
+            dy = iy - half + a - py
+            ey[a] = math.exp(-0.5 * dy * dy * inv2)
+            dx = ix - half + a - px
+            ex[a] = math.exp(-0.5 * dx * dx * inv2)
+        for a in range(m):
+            yy = iy - half + a
+            dy = yy - py
+            for b in range(m):
+                xx = ix - half + b
+                dx = xx - px
+                g = ey[a] * ex[b]
+                model = bg + amp * g
+                res = img[yy, xx] - model
+                j0 = g
+                j1 = amp * g * dx * inv2
+                j2 = amp * g * dy * inv2
+                j3 = 1.0
+                r0 += j0 * res
+                a00 += j0 * j0
+                a01 += j0 * j1
+                a02 += j0 * j2
+                a03 += j0 * j3
+                r1 += j1 * res
+                a11 += j1 * j1
+                a12 += j1 * j2
+                a13 += j1 * j3
+                r2 += j2 * res
+                a22 += j2 * j2
+                a23 += j2 * j3
+                r3 += j3 * res
+                a33 += j3 * j3
+        ata[0, 0] = a00
+        ata[0, 1] = a01
+        ata[0, 2] = a02
+        ata[0, 3] = a03
+        ata[1, 1] = a11
+        ata[1, 2] = a12
+        ata[1, 3] = a13
+        ata[2, 2] = a22
+        ata[2, 3] = a23
+        ata[3, 3] = a33
+        for i in range(npar):
+            for j in range(i):
+                ata[i, j] = ata[j, i]
+        if not (a00 > 0 and a11 > 0 and a22 > 0 and a33 > 0):
+            return 2
+        step[0] = r0
+        step[1] = r1
+        step[2] = r2
+        step[3] = r3
+        for c in range(npar):
+            piv = c
+            for r in range(c + 1, npar):
+                if abs(ata[r, c]) > abs(ata[piv, c]):
+                    piv = r
+            if not abs(ata[piv, c]) > 1e-300:
+                return 2
+            if piv != c:
+                for j in range(npar):
+                    tmp = ata[c, j]
+                    ata[c, j] = ata[piv, j]
+                    ata[piv, j] = tmp
+                tmp = step[c]
+                step[c] = step[piv]
+                step[piv] = tmp
+            for r in range(c + 1, npar):
+                fct = ata[r, c] / ata[c, c]
+                for j in range(c, npar):
+                    ata[r, j] -= fct * ata[c, j]
+                step[r] -= fct * step[c]
+        for c in range(npar - 1, -1, -1):
+            acc = step[c]
+            for j in range(c + 1, npar):
+                acc -= ata[c, j] * step[j]
+            step[c] = acc / ata[c, c]
+        amp += step[0]
+        px += step[1]
+        py += step[2]
+        bg += step[3]
+        if not (amp > 0 and sg > 0.2 and abs(px - ix) <= half and abs(py - iy) <= half):
+            return 2
+        if abs(step[1]) < 1e-4 and abs(step[2]) < 1e-4:
+            break
+    out[0] = px
+    out[1] = py
+    out[2] = amp
+    out[3] = bg
+    out[4] = sg
+    out[5] = it + 1
+    return 0
+
+
 def _emit_row_py(out, nd, cap, y, x, mass, pk, kind, length, a, b):
     """Write detection ``nd`` (if it fits in ``out``) and return the new count."""
     if nd < cap:
@@ -347,7 +500,7 @@ def _process_runs_py(img, p, q, starts, ends, n_runs, xc, sigma, sigma_q, thr, m
             kind = KIND_CENTROID
             x = xc[min(max(int(math.floor(yc + 0.5)), 0), nh - 1)]
             if method == 0:
-                st = _fit_gauss(img, x, float(ipk), sigma, half_fit, False, 20, fit)
+                st = _fit_gauss4(img, x, float(ipk), sigma, half_fit, 20, fit)
                 if st == 0 and abs(fit[1] - yc) < 2.0 * sigma + 1.0:
                     yc = fit[1]
                     x = fit[0]
@@ -678,12 +831,13 @@ def _edge_fit_py(xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim, simpl
 
 _find_runs = jit(_find_runs_py)
 _fit_gauss = jit(_fit_gauss_py)
+_fit_gauss4 = jit(_fit_gauss4_py)
 _emit_row = jit(_emit_row_py)
-# _process_runs_py calls _fit_gauss and _emit_row, which numba resolves to the compiled kernels; the
-# pure-Python twin is the same code with the name bound to the Python reference
+# _process_runs_py calls _fit_gauss4 and _emit_row, which numba resolves to the compiled kernels;
+# the pure-Python twin is the same code with the names bound to the Python references
 _process_runs = jit(_process_runs_py)
 _process_runs_pure = types.FunctionType(_process_runs_py.__code__,
-                                        {**globals(), "_fit_gauss": _fit_gauss_py,
+                                        {**globals(), "_fit_gauss4": _fit_gauss4_py,
                                          "_emit_row": _emit_row_py},
                                         "_process_runs_pure")
 _accumulate = jit(_accumulate_py)
@@ -695,13 +849,13 @@ _edge_fit_pure = types.FunctionType(_edge_fit_py.__code__, {**globals(), "_edge_
 _temporal_median_u8 = jit(_temporal_median_u8_py)
 
 _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
-       "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py,
+       "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py, "fit_gauss4": _fit_gauss4_py,
        "process_runs": _process_runs_pure, "accumulate": _accumulate_py,
        "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py,
        "free_rows": _free_rows_py, "edge_obj": _edge_obj_py, "edge_fit": _edge_fit_pure,
        "ndtr": _ndtr_py}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
-       "find_runs": _find_runs, "fit_gauss": _fit_gauss,
+       "find_runs": _find_runs, "fit_gauss": _fit_gauss, "fit_gauss4": _fit_gauss4,
        "process_runs": _process_runs, "accumulate": _accumulate,
        "temporal_median_u8": _temporal_median_u8, "repair": _repair,
        "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit,

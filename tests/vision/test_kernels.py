@@ -64,6 +64,31 @@ def test_fit_gauss_refuses_window_outside_image():
     assert K.kernel("fit_gauss")(np.zeros((10, 10)), 1.0, 5.0, 1.5, 4, False, 10, out) == 1
 
 
+@pytest.mark.parametrize("engine", ["python", "numba"])
+def test_fit_gauss4_is_the_generic_fit_to_the_bit(engine, rng):
+    """The written-out 4-parameter fit of the detector against the generic fit with the width
+    held: the same status and the same numbers, bit for bit, on noisy spots of every offset
+    (and on windows that leave the image or do not converge)."""
+    gen, four = K.kernel("fit_gauss", engine), K.kernel("fit_gauss4", engine)
+    n = 40 if engine == "python" else 400
+    statuses = set()
+    for k in range(n):
+        img = rng.normal(8.0, 2.0, size=(17, 17))
+        if k % 10:  # every 10th window is noise only
+            K.kernel("render_points", "numba")(img, rng.uniform(6, 10, 1), rng.uniform(6, 10, 1),
+                                               rng.uniform(100, 3000, 1), 1.4)
+        img = np.round(img)
+        x0, y0 = rng.uniform(2, 14, 2)
+        a, b = np.full(6, np.nan), np.full(6, np.nan)
+        sa = gen(img, x0, y0, 1.4, 4, False, 20, a)
+        sb = four(img, x0, y0, 1.4, 4, 20, b)
+        statuses.add(sa)
+        assert sa == sb
+        if sa == 0:
+            assert np.array_equal(a, b)
+    assert statuses >= {0, 1}
+
+
 def test_engine_policy_is_checked():
     from common.errors import ParameterError
     with pytest.raises(ParameterError, match="engine: expected one of"):
