@@ -1077,17 +1077,24 @@ def _align_windows(wins, good, shifts, r, out):
         # samples whose 4 taps lie inside the row, then the edges (0 outside)
         lo = 1 - i0 if 1 - i0 > 0 else 0
         hi = m_ - 2 - i0 if m_ - 2 - i0 < L else L
-        for n in range(L):
-            if n >= lo and n < hi:
-                k = i0 + n
-                out[n] += ((w0 * row[k - 1] + w1 * row[k]) + w2 * row[k + 1]) + w3 * row[k + 2]
-            else:
-                acc = 0.0
-                for m in range(-1, 3):
-                    k = i0 + n + m
-                    if 0 <= k < m_:
-                        acc += wk[m + 1] * row[k]
-                out[n] += acc
+        if hi < lo:
+            hi = lo
+        # (the edges, then the inside as a loop without branches: it vectorises)
+        for e in range(lo + (L - hi)):
+            n = e if e < lo else hi + (e - lo)
+            acc = 0.0
+            for m in range(-1, 3):
+                k = i0 + n + m
+                if 0 <= k < m_:
+                    acc += wk[m + 1] * row[k]
+            out[n] += acc
+        if hi > lo:
+            # (slices indexed from 0: no negative-index wraparound test in the loop)
+            base = i0 + lo - 1
+            sr = row[base:base + (hi - lo) + 3]
+            so = out[lo:hi]
+            for q in range(hi - lo):
+                so[q] += ((w0 * sr[q] + w1 * sr[q + 1]) + w2 * sr[q + 2]) + w3 * sr[q + 3]
     if cnt > 0:
         for n in range(L):
             out[n] /= cnt
