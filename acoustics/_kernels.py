@@ -505,31 +505,34 @@ def _sosfilt_fast(sos, x, z, out):
     C0, C1, C2, C3 = zu[0, 0] * x2, zu[0, 1] * x2, zu[1, 0] * x2, zu[1, 1] * x2
     D0, D1, D2, D3 = zu[0, 0] * x3, zu[0, 1] * x3, zu[1, 0] * x3, zu[1, 1] * x3
     last = n - 1 - p3
+    # (lanes through 0-based views: no negative-index wraparound test in the loops)
+    x1, x2, x3 = x[p1:], x[p2:], x[p3:]
+    o1, o2, o3 = out[p1:], out[p2:], out[p3:]
     for i in range(margin):  # lanes 1-3 settle while lane 0 runs
         u, A0, A1, A2, A3 = _biquad2(x[i], b00, b01, b02, a01, a02, b10, b11, b12, a11, a12,
                                      A0, A1, A2, A3)
         out[i] = u
-        u, B0, B1, B2, B3 = _biquad2(x[p1 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+        u, B0, B1, B2, B3 = _biquad2(x1[i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
                                      a12, B0, B1, B2, B3)
-        u, C0, C1, C2, C3 = _biquad2(x[p2 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+        u, C0, C1, C2, C3 = _biquad2(x2[i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
                                      a12, C0, C1, C2, C3)
-        u, D0, D1, D2, D3 = _biquad2(x[p3 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+        u, D0, D1, D2, D3 = _biquad2(x3[i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
                                      a12, D0, D1, D2, D3)
     for i in range(margin, margin + seg):
         if i < seg:
             u, A0, A1, A2, A3 = _biquad2(x[i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
                                          a12, A0, A1, A2, A3)
             out[i] = u
-        u, B0, B1, B2, B3 = _biquad2(x[p1 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+        u, B0, B1, B2, B3 = _biquad2(x1[i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
                                      a12, B0, B1, B2, B3)
-        out[p1 + i] = u
-        u, C0, C1, C2, C3 = _biquad2(x[p2 + i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
+        o1[i] = u
+        u, C0, C1, C2, C3 = _biquad2(x2[i], b00, b01, b02, a01, a02, b10, b11, b12, a11,
                                      a12, C0, C1, C2, C3)
-        out[p2 + i] = u
+        o2[i] = u
         if i <= last:
-            u, D0, D1, D2, D3 = _biquad2(x[p3 + i], b00, b01, b02, a01, a02, b10, b11, b12,
+            u, D0, D1, D2, D3 = _biquad2(x3[i], b00, b01, b02, a01, a02, b10, b11, b12,
                                          a11, a12, D0, D1, D2, D3)
-            out[p3 + i] = u
+            o3[i] = u
     z[0, 0], z[0, 1], z[1, 0], z[1, 1] = D0, D1, D2, D3
 
 
@@ -668,38 +671,47 @@ def _ar_normal(y, h0, a0, order, a, b):
     returns ``sum_t y[t]**2``.  Each sum in the order of t, as one loop over t adding
     into every element would give, to the bit (a product's factors commute), but in
     registers, four elements of a row at a time, and the upper triangle mirrored."""
+    m = a0 - h0
+    yt = y[h0:a0]
     e0 = 0.0
-    for t in range(h0, a0):
-        e0 += y[t] * y[t]
+    for q in range(m):
+        e0 += yt[q] * yt[q]
+    # (0-based views, y[t - 1 - c] = lag(c)[t - h0]: no negative-index wraparound test)
     for r in range(order):
+        yr = y[h0 - 1 - r:a0 - 1 - r]
         c = r
         while c + 4 <= order:
+            v0 = y[h0 - 1 - c:a0 - 1 - c]
+            v1 = y[h0 - 2 - c:a0 - 2 - c]
+            v2 = y[h0 - 3 - c:a0 - 3 - c]
+            v3 = y[h0 - 4 - c:a0 - 4 - c]
             s0 = 0.0
             s1 = 0.0
             s2 = 0.0
             s3 = 0.0
-            for t in range(h0, a0):
-                yr = y[t - 1 - r]
-                s0 += yr * y[t - 1 - c]
-                s1 += yr * y[t - 2 - c]
-                s2 += yr * y[t - 3 - c]
-                s3 += yr * y[t - 4 - c]
+            for q in range(m):
+                u = yr[q]
+                s0 += u * v0[q]
+                s1 += u * v1[q]
+                s2 += u * v2[q]
+                s3 += u * v3[q]
             a[r, c] = s0
             a[r, c + 1] = s1
             a[r, c + 2] = s2
             a[r, c + 3] = s3
             c += 4
         while c < order:
+            v0 = y[h0 - 1 - c:a0 - 1 - c]
             s0 = 0.0
-            for t in range(h0, a0):
-                s0 += y[t - 1 - r] * y[t - 1 - c]
+            for q in range(m):
+                s0 += yr[q] * v0[q]
             a[r, c] = s0
             c += 1
         for c in range(r):
             a[r, c] = a[c, r]
         s0 = 0.0
-        for t in range(h0, a0):
-            s0 += y[t - 1 - r] * y[t]
+        for q in range(m):
+            s0 += yr[q] * yt[q]
         b[r] = s0
     return e0
 
@@ -735,23 +747,25 @@ def _ar_innovation(y, a0, a1, order, out):
         for i in range(m):
             out[i] = y[a0 + i]
         return
+    # (y[t - 1 - r] as hist[t - h0 + order - 1 - r], from 0: no wraparound test)
+    hist = y[h0 - order:]
     res = 0.0
-    for t in range(h0, a0):
+    for q in range(a0 - h0):
         p = 0.0
         for r in range(order):
-            p += coef[r] * y[t - 1 - r]
-        d = y[t] - p
+            p += coef[r] * hist[q + order - 1 - r]
+        d = hist[q + order] - p
         res += d * d
     if res > 0.5 * e0:
         for i in range(m):
             out[i] = y[a0 + i]
         return
+    cur = y[a0 - order:]
     for i in range(m):
-        t = a0 + i
         p = 0.0
         for r in range(order):
-            p += coef[r] * y[t - 1 - r]
-        out[i] = y[t] - p
+            p += coef[r] * cur[i + order - 1 - r]
+        out[i] = cur[i + order] - p
 
 
 @jit
@@ -1290,9 +1304,16 @@ def _xcorr_shift_gemm(wins, tmpl, r, up, out_shift, out_amp, out_rho):
                     best = k
             bests[i] = best
             # window samples m = best - 3 + mm (0 outside the row)
-            for mm in range(nm):
-                m = best - 3 + mm
-                R[i, mm] = wins[a + i, m] if 0 <= m < M else 0.0
+            m0 = 3 - best if best < 3 else 0
+            m1 = M + 3 - best if M + 3 - best < nm else nm
+            for mm in range(m0):
+                R[i, mm] = 0.0
+            src = wins[a + i, best - 3 + m0:]
+            dst = R[i]
+            for q in range(m1 - m0):
+                dst[m0 + q] = src[q]
+            for mm in range(m1, nm):
+                R[i, mm] = 0.0
         CF = np.dot(R[: b - a], tq)
         for i in range(b - a):
             best = bests[i]
@@ -1746,18 +1767,25 @@ def _jump_lanes(y, w, ratio, noise_var, out):
     f2, b2 = _jump_init(y, l2, w)
     f3, b3 = _jump_init(y, l3, w)
     last = n - l3
+    # (each lane through 0-based views: indices like j - w would carry numba's
+    # negative-index wraparound test into the loop)
+    y0p = y[w:]
+    y1, y1p, y1m, o1 = y[l1:], y[l1 + w:], y[l1 - w:], out[l1:]
+    y2, y2p, y2m, o2 = y[l2:], y[l2 + w:], y[l2 - w:], out[l2:]
+    y3, y3p, y3m, o3 = y[l3:], y[l3 + w:], y[l3 - w:], out[l3:]
+    n3p = y3p.size
     for t in range(seg):
         # lanes 1-3 start >= 64 w into the array and end >= w before its end (but the last)
         yo = y[t - w] if t >= w else 0.0
-        out[t], f0, b0 = _jump_step(t, n, w, inv_w, ratio, noise_var, y[t], y[t + w], yo, f0, b0)
-        j = l1 + t
-        out[j], f1, b1 = _jump_step(j, n, w, inv_w, ratio, noise_var, y[j], y[j + w], y[j - w], f1, b1)
-        j = l2 + t
-        out[j], f2, b2 = _jump_step(j, n, w, inv_w, ratio, noise_var, y[j], y[j + w], y[j - w], f2, b2)
+        out[t], f0, b0 = _jump_step(t, n, w, inv_w, ratio, noise_var, y[t], y0p[t], yo, f0, b0)
+        o1[t], f1, b1 = _jump_step(l1 + t, n, w, inv_w, ratio, noise_var, y1[t], y1p[t], y1m[t],
+                                   f1, b1)
+        o2[t], f2, b2 = _jump_step(l2 + t, n, w, inv_w, ratio, noise_var, y2[t], y2p[t], y2m[t],
+                                   f2, b2)
         if t < last:
-            j = l3 + t
-            yi = y[j + w] if j + w < n else 0.0
-            out[j], f3, b3 = _jump_step(j, n, w, inv_w, ratio, noise_var, y[j], yi, y[j - w], f3, b3)
+            yi = y3p[t] if t < n3p else 0.0
+            o3[t], f3, b3 = _jump_step(l3 + t, n, w, inv_w, ratio, noise_var, y3[t], yi, y3m[t],
+                                       f3, b3)
 
 
 def _detect_pass_py(sos, x, zi, w, ratio, noise_var, thr, thr_weak, min_gap, out_y, out_s,
