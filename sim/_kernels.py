@@ -606,6 +606,8 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
     tol_z = prm[P_TOLZ]
     tol_t = prm[P_TOLT]
     half_eps = 0.5 * eps
+    Aw = A * w
+    Aw2 = A * w * w
     method = opt[O_METHOD]
     cap = opt[O_LRV_CAP]
     rec_coll = opt[O_REC_COLL]
@@ -909,6 +911,20 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                     th = _pair_time(t, tr[s - 1], zr[s - 1], vr[s - 1], tr[s], zr[s], vr[s], g)
                 tree_t[leaf_base + s] = th
                 lazy[s] = 0
+                continue
+            if s == 0 and plate and new_nplate == 0 and not left and vr[0] > vp and A != 0.0:
+                # bead 0 leaves the plate now, from the plate's height (zr[0] == zp): the gap
+                # starts at 0 with slope vr[0] - vp, and its curvature is >= -(g + A w^2), so
+                # it cannot close before 2 (vr[0] - vp) / (g + A w^2) -- a lower bound for the
+                # queue without the search's first step (the plate's state is known here)
+                th = t + 2.0 * (vr[0] - vp) / (g + Aw2)
+                u0 = vr[0]
+                if u0 > Aw:
+                    # rising faster than the plate can move (as in _plate_search)
+                    th2 = t + 2.0 * (u0 - Aw) / g
+                    th = th2 if th2 > th else th
+                tree_t[leaf_base] = th
+                lazy[0] = 1
                 continue
             if s == 0:
                 th, lz, it, nr = _slot_event(0, t, new_nplate, bond[0], left, 0.0, 0.0, 0.0,
