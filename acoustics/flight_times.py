@@ -1053,15 +1053,16 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
                       chunk_samples=chunk_samples, engine=engine, conditioned=cond)
     if branch_tol_s is None:
         branch_tol_s = 0.01 / frequency_hz
-    if _first_pass_complete(clicks, first, on, branch_tol_s,
-                            locked_phases(fold, frequency_hz, df), c0, frequency_hz + df):
+    phases = locked_phases(fold, frequency_hz, df)
+    if _first_pass_complete(clicks, first, on, branch_tol_s, phases, c0, frequency_hz + df):
         log.info("drive-locked pass skipped: the first pass's impacts are periodic, well above "
                  "its threshold and cover every drive-locked phase")
         return clicks, True, np.zeros(0)
     res = detect_locked_impacts(get, trace.n_samples, fs, frequency_hz, on.band_hz,
                                 cycles_at_0=c0, df_hz=df, fold=fold,
                                 chunk_samples=chunk_samples, engine=engine,
-                                min_amplitude_rel=weak_amplitude_rel, conditioned=cond)
+                                min_amplitude_rel=weak_amplitude_rel, conditioned=cond,
+                                phases_cycles=phases)
     if res["phases_cycles"].size == 0:
         log.info("drive-locked pass: no drive-locked impacts in the fold")
         return clicks, False, np.zeros(0)

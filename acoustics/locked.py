@@ -147,8 +147,8 @@ def fold_peaks(fold: np.ndarray, cycles_per_s: float, *, sum_s: float = 1e-3,
     fwd = cs[2 * w:2 * w + nb] - cs[w:w + nb]
     bwd = cs[w:w + nb] - cs[:nb]
     J = fwd - ratio * bwd
-    med = float(np.median(J))
-    mad = 1.4826 * float(np.median(np.abs(J - med)))
+    med = _median(J)
+    mad = 1.4826 * _median(np.abs(J - med))
     if not mad > 0:
         return np.zeros(0), np.zeros(0)
     z = (J - med) / mad
@@ -247,6 +247,16 @@ def _template_onset(tmpl, r, fs, window_s: float = 0.25e-3, ratio: float = 1.5,
     return int(i[a + np.argmax(jump[a:b])])
 
 
+def _median(x) -> float:
+    """``numpy.median`` of a 1-D float array without NaN, by selection (the same value;
+    numpy's call costs more than the selection on a few hundred values)."""
+    from acoustics._kernels import _median_of
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if x.size == 0:
+        return float("nan")
+    return float(_median_of(x, np.empty(x.size)))
+
+
 def _reference_amplitude(amp, score, conf):
     """A phase's landing amplitude: the median over the better-scoring half of its
     confident windows (robust to windows holding only the ringing of an earlier
@@ -254,7 +264,7 @@ def _reference_amplitude(amp, score, conf):
     if not conf.any():
         return 0.0
     a = amp[conf][np.argsort(score[conf])[::-1]]
-    return float(np.median(a[: max(1, (a.size + 1) // 2)]))
+    return _median(a[: max(1, (a.size + 1) // 2)])
 
 
 def _locked_iterations_py(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
@@ -346,7 +356,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           fold_z: float = 3.5, max_period: int = 8, n_noise: int = 600,
                           min_amplitude_rel: float = 0.3, fold: np.ndarray | None = None,
                           chunk_samples: int = 1 << 20, engine: str = "auto",
-                          conditioned: np.ndarray | None = None) -> dict:
+                          conditioned: np.ndarray | None = None,
+                          phases_cycles: np.ndarray | None = None) -> dict:
     """The drive-locked pass (module docstring).
 
     Parameters
@@ -362,6 +373,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     fold : ndarray, optional
         The trace's fold (:func:`fold_trace` with these ``band_hz``, ``cycles_at_0``
         and ``frequency_hz + df_hz``), when already computed.
+    phases_cycles : ndarray, optional
+        ``locked_phases(fold, frequency_hz, df_hz, fold_z=fold_z)``, when already known.
     conditioned : ndarray, optional
         The whole trace band-passed in ``band_hz`` (the first pass's
         :func:`acoustics.onsets.conditioned_trace`): the windows are cut from it
@@ -388,7 +401,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     if fold is None:
         fold = fold_trace(get, n_samples, fs, band_hz, cycles_at_0, fd,
                           chunk_samples=chunk_samples, engine=engine, conditioned=conditioned)
-    ph = locked_phases(fold, frequency_hz, df_hz, fold_z=fold_z)
+    ph = (np.asarray(phases_cycles, float) if phases_cycles is not None
+          else locked_phases(fold, frequency_hz, df_hz, fold_z=fold_z))
     out["phases_cycles"] = ph
     if ph.size == 0:
         return out
@@ -522,8 +536,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             if not sd0 > 0:
                 continue
             sc_ = rw["score"][sel]
-            med = float(np.median(sc_))
-            sd = 1.4826 * float(np.median(np.abs(sc_ - med)))
+            med = _median(sc_)
+            sd = 1.4826 * _median(np.abs(sc_ - med))
             thr_c = max(thr_full, med + (thr_full - mu0) * max(1.0, sd / sd0))
             acc[sel] &= sc_ > thr_c
         t_on = (rw["starts"] + r + rw["shift"] + pre) / fs
@@ -532,8 +546,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             if ii != i:
                 continue
             cs = sel & rw["conf"]
-            centre = float(np.median(rw["shift"][cs]))
-            spread = 1.4826 * float(np.median(np.abs(rw["shift"][cs] - centre)))
+            centre = _median(rw["shift"][cs])
+            spread = 1.4826 * _median(np.abs(rw["shift"][cs] - centre))
             r2 = int(min(r - 1, max(1, math.ceil(3 * spread))))
             c0 = int(round(centre))
             if abs(c0) + r2 > r:
