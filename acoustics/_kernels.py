@@ -1545,6 +1545,89 @@ def _occupied_posterior_k(s, g, mu0, sd0, iterations, pi_max, out):
 
 
 # --------------------------------------------------------------------------------------
+# the template's strike time: residuals of the mode model (flight_times.template_impact_time)
+# --------------------------------------------------------------------------------------
+@jit
+def _strike_rss(template, f_m, fs, up, lead, fit_pre, fit_post, decay_s, mic_sos, band_sos,
+                n0_lo, n0_hi, out_tc, out_rs):
+    """Residual of the best mode fit for each strike time on the grid (main body of
+    ``template_impact_time``).
+
+    For each fine offset p (p / ``up`` sample) the basis is the response of every mode
+    ``f_m`` (``exp(-t/decay) sin(2 pi f t)`` from the strike on) at ``up x fs``, through
+    ``mic_sos`` (at that rate, from rest), taken every ``up``-th sample, through
+    ``band_sos`` (from rest), samples ``lead .. lead + fit_pre + fit_post``, and a
+    constant; for each strike sample ``n0`` in ``[n0_lo, n0_hi)`` whose fit stretch
+    ``template[n0 - fit_pre : n0 + fit_post + 1]`` lies inside the template, the
+    residual of the least-squares fit (pseudo-inverse of the basis's Gram matrix).
+    Writes ``out_tc`` (n0 + p / up) and ``out_rs``; returns how many.
+    """
+    M = f_m.size
+    nb = fit_pre + fit_post + 8
+    J = up * (lead + nb)
+    nfit = fit_pre + fit_post + 1
+    fs_u = fs * up
+    nq = M + 1
+    basis = np.empty((up, nfit, nq))
+    h = np.empty(J)
+    d = np.empty(lead + nb)
+    for p in range(up):
+        for m in range(M):
+            w = 2 * np.pi * f_m[m]
+            for j in range(J):
+                tau = (j - (lead + fit_pre) * up - p) / fs_u
+                if tau >= 0:
+                    h[j] = math.exp(-tau / decay_s) * math.sin(w * tau)
+                else:
+                    h[j] = 0.0
+            z = np.zeros((mic_sos.shape[0], 2))
+            _sosfilt_inplace(mic_sos, h, z, h)
+            for q in range(lead + nb):
+                d[q] = h[q * up]
+            z = np.zeros((band_sos.shape[0], 2))
+            _sosfilt_inplace(band_sos, d, z, d)
+            for n in range(nfit):
+                basis[p, n, m] = d[lead + n]
+        for n in range(nfit):
+            basis[p, n, M] = 1.0
+    gram_inv = np.empty((up, nq, nq))
+    g = np.empty((nq, nq))
+    for p in range(up):
+        for i in range(nq):
+            for k in range(nq):
+                acc = 0.0
+                for n in range(nfit):
+                    acc += basis[p, n, i] * basis[p, n, k]
+                g[i, k] = acc
+        gram_inv[p] = np.linalg.pinv(g)
+    cnt = 0
+    bty = np.empty(nq)
+    for n0 in range(n0_lo, n0_hi):
+        a = n0 - fit_pre
+        if a < 0 or a + nfit > template.size:
+            continue
+        yy = 0.0
+        for n in range(nfit):
+            yy += template[a + n] * template[a + n]
+        for p in range(up):
+            for i in range(nq):
+                acc = 0.0
+                for n in range(nfit):
+                    acc += basis[p, n, i] * template[a + n]
+                bty[i] = acc
+            cb = 0.0
+            for i in range(nq):
+                c = 0.0
+                for k in range(nq):
+                    c += gram_inv[p, i, k] * bty[k]
+                cb += c * bty[i]
+            out_tc[cnt] = n0 + p / up
+            out_rs[cnt] = yy - cb
+            cnt += 1
+    return cnt
+
+
+# --------------------------------------------------------------------------------------
 # drive reference: least-squares sums of a sinusoid fit
 # --------------------------------------------------------------------------------------
 @jit

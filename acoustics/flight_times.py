@@ -366,8 +366,8 @@ def _mic_sos(band, fs):
 def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: float, *,
                          band_hz=(1000.0, None), mic_band_hz=(20.0, 20_000.0),
                          n_modes: int = 3, fit_pre: int = 12, fit_post: int = 8,
-                         decay_s: float = 2e-3, up: int = 16, max_lead_s: float = 30e-6
-                         ) -> float | None:
+                         decay_s: float = 2e-3, up: int = 16, max_lead_s: float = 30e-6,
+                         engine: str = "auto") -> float | None:
     """Impact time within the template: the instant the plate's modes were struck.
 
     The forward model of one impact: each plate mode m rings as
@@ -401,6 +401,19 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
     if f_m.size == 0:
         return None
     lead = 2  # the responses are causal: zero before the strike, whatever the lead
+    mic = _mic_sos(tuple(map(float, mic_band_hz)), float(fs * up))
+    lo_c, hi_c = t_guess - max_lead_s * fs, t_guess + 0.5
+    if engine != "python":
+        # (the same model and fit in one kernel: _kernels._strike_rss)
+        from acoustics._kernels import _strike_rss
+        n0_lo, n0_hi = int(np.floor(lo_c)) - 1, int(np.ceil(hi_c)) + 1
+        n_max = max(0, n0_hi - n0_lo) * up
+        tc, rs = np.empty(n_max), np.empty(n_max)
+        cnt = _strike_rss(np.ascontiguousarray(template, dtype=np.float64),
+                          np.ascontiguousarray(f_m, dtype=np.float64), float(fs), int(up), lead,
+                          int(fit_pre), int(fit_post), float(decay_s), np.ascontiguousarray(mic),
+                          np.ascontiguousarray(_band_sos(fs, *band_hz)), n0_lo, n0_hi, tc, rs)
+        return _strike_pick(tc[:cnt], rs[:cnt], lo_c, hi_c, up)
     nb = fit_pre + fit_post + 8
     fs_u = fs * up
     # high-rate responses of each mode to a strike at fine offset phi (phi / up samples)
@@ -409,15 +422,12 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
     tau = (j[None, :] - (lead + fit_pre) * up - phis[:, None]) / fs_u      # (up, J)
     resp = np.where(tau[None] >= 0, np.exp(-np.clip(tau[None], 0, None) / decay_s)
                     * np.sin(2 * np.pi * f_m[:, None, None] * tau[None]), 0.0)   # (M, up, J)
-    mic = _mic_sos(tuple(map(float, mic_band_hz)), float(fs_u))
     resp = sosfilt(mic, resp, axis=-1)[..., ::up]                         # (M, up, lead + nb)
     resp = sosfilt(_band_sos(fs, *band_hz), resp, axis=-1)[..., lead:lead + fit_pre + fit_post + 1]
     m = f_m.size
     nfit = fit_pre + fit_post + 1
     basis = np.concatenate([resp.transpose(1, 2, 0), np.ones((up, nfit, 1))], axis=2)  # (up, n, M+1)
     gram_inv = np.linalg.pinv(np.einsum("pni,pnj->pij", basis, basis))
-    n_c = int(round(t_guess))
-    lo_c, hi_c = t_guess - max_lead_s * fs, t_guess + 0.5
     cands, rss = [], []
     for n0 in range(int(np.floor(lo_c)) - 1, int(np.ceil(hi_c)) + 1):
         a = n0 - fit_pre
@@ -431,8 +441,14 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
         rss.append(r)
     if not cands:
         return None
-    tc = np.concatenate(cands)
-    rs = np.concatenate(rss)
+    return _strike_pick(np.concatenate(cands), np.concatenate(rss), lo_c, hi_c, up)
+
+
+def _strike_pick(tc, rs, lo_c, hi_c, up):
+    """The strike time of :func:`template_impact_time`: the grid point of least
+    residual within ``[lo_c, hi_c]``, refined by a parabola; None when there is none."""
+    if tc.size == 0:
+        return None
     inside = (tc >= lo_c) & (tc <= hi_c)
     tc, rs = tc[inside], rs[inside]
     if tc.size == 0:
@@ -613,7 +629,8 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     t_on = f0 + k["hinge"](seg, np.ones(seg.size), float(kk - f0 - 2), float(kk - f0 + 1.5), 0.05,
                            3, p.rise_order, coef)
     if timing == "strike":
-        t_c = template_impact_time(template, fs, t_on, band_hz=band_hz, mic_band_hz=mic_band_hz)
+        t_c = template_impact_time(template, fs, t_on, band_hz=band_hz, mic_band_hz=mic_band_hz,
+                                   engine=engine)
         if t_c is not None:
             t_on = t_c
     t_new = t.copy()

@@ -336,3 +336,26 @@ def test_pick_runs2_is_two_pickers(stat, gap, thr):
     assert kb == K._pick_runs_py(s, thr[1], gap, rb)
     np.testing.assert_array_equal(oa[:ka], ra[:ka])
     np.testing.assert_array_equal(ob[:kb], rb[:kb])
+
+
+def test_strike_time_kernel_matches_numpy_model():
+    """template_impact_time: the numba kernel of the mode model gives the numpy model's
+    strike time (to rounding), and the strike of a rendered two-mode template."""
+    from scipy.signal import sosfilt
+    from acoustics.flight_times import _mic_sos, template_impact_time
+    from acoustics.onsets import _band_sos
+    fs, up, t_c = 50_000.0, 16, 25.37
+    # a template rendered as the model describes it: modes struck at t_c, through the
+    # microphone (at 16 fs) and the conditioning band-pass
+    j = np.arange(75 * up)
+    tau = (j - t_c * up) / (fs * up)
+    x = np.where(tau >= 0, np.exp(-np.clip(tau, 0, None) / 2e-3)
+                 * (np.sin(2 * np.pi * 4100.0 * tau) + 0.6 * np.sin(2 * np.pi * 9300.0 * tau)),
+                 0.0)
+    x = sosfilt(_mic_sos((20.0, 20_000.0), fs * up), x)[::up]
+    tmpl = sosfilt(_band_sos(fs, 1000.0, 19_500.0), x)
+    kw = dict(band_hz=(1000.0, 19_500.0), mic_band_hz=(20.0, 20_000.0))
+    a = template_impact_time(tmpl, fs, 26.0, **kw)
+    b = template_impact_time(tmpl, fs, 26.0, engine="python", **kw)
+    assert a is not None and abs(a - b) < 1e-9
+    assert abs(a - t_c) < 0.05
