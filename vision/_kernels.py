@@ -636,6 +636,28 @@ _repair = jit(_repair_py)
 _free_rows = jit(_free_rows_py)
 
 
+def _detect_frames_py(frames, r0, r1, c0, c1, hr, hc, hrn, hrs, hcw, hce, col0, wts, wsum, ring,
+                      bg_half, kern, base, xc, sigma, sigma_q, thr, mass1, half_fit, method,
+                      max_split, work, P, Q, BG, starts, ends, n_runs, out, n_det):
+    """:func:`vision.detect.detect_frame`'s kernels for every frame of a stack, in one call.
+
+    ``frames`` (F, H, W) uint8.  Frame ``f``'s crop ``[r0:r1, c0:c1]`` is copied into ``work``
+    (C-ordered, so the kernels below run on contiguous rows) with the hot pixels ``(hr, hc)``
+    repaired (:func:`_repair_py`; none when the arrays are empty), then gives the band profile
+    ``P[f]``, ``Q[f]``, ``BG[f]`` (:func:`_band_profile_py`), its runs ``starts[f]``,
+    ``ends[f]`` (their number in ``n_runs[f]``, :func:`_find_runs_py`) and its detections
+    ``out[f]`` (their number in ``n_det[f]``, :func:`_process_runs_py`): the same kernels on
+    the same values as one ``detect_frame`` per frame, without a call from Python for each.
+    """
+    for f in range(frames.shape[0]):
+        _repair(frames[f, r0:r1, c0:c1], work, hr, hc, hrn, hrs, hcw, hce)
+        _band_profile(work, col0, wts, wsum, ring, bg_half, kern, base, P[f], Q[f], BG[f])
+        nr = _find_runs(Q[f], thr, starts[f], ends[f])
+        n_runs[f] = nr
+        n_det[f] = _process_runs(work, P[f], Q[f], starts[f], ends[f], nr, xc, sigma, sigma_q,
+                                 thr, mass1, half_fit, method, max_split, out[f])
+
+
 def _temporal_median_u8_py(stack, out):
     """Per-pixel median over frames of a uint8 stack (the "main body" of the setup's
     temporal median in :func:`vision.detect.find_column`).
@@ -847,19 +869,27 @@ _edge_fit = jit(_edge_fit_py)
 _edge_fit_pure = types.FunctionType(_edge_fit_py.__code__, {**globals(), "_edge_obj": _edge_obj_py},
                                     "_edge_fit_pure")
 _temporal_median_u8 = jit(_temporal_median_u8_py)
+# _detect_frames_py calls the compiled kernels above; its pure-Python twin the references
+_detect_frames = jit(_detect_frames_py)
+_detect_frames_pure = types.FunctionType(_detect_frames_py.__code__,
+                                         {**globals(), "_repair": _repair_py,
+                                          "_band_profile": _band_profile_py,
+                                          "_find_runs": _find_runs_py,
+                                          "_process_runs": _process_runs_pure},
+                                         "_detect_frames_pure")
 
 _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "find_runs": _find_runs_py, "fit_gauss": _fit_gauss_py, "fit_gauss4": _fit_gauss4_py,
        "process_runs": _process_runs_pure, "accumulate": _accumulate_py,
        "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py,
        "free_rows": _free_rows_py, "edge_obj": _edge_obj_py, "edge_fit": _edge_fit_pure,
-       "ndtr": _ndtr_py}
+       "ndtr": _ndtr_py, "detect_frames": _detect_frames_pure}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss, "fit_gauss4": _fit_gauss4,
        "process_runs": _process_runs, "accumulate": _accumulate,
        "temporal_median_u8": _temporal_median_u8, "repair": _repair,
        "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit,
-       "ndtr": _ndtr}
+       "ndtr": _ndtr, "detect_frames": _detect_frames}
 
 
 def check_engine(engine: str) -> str:

@@ -633,8 +633,7 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
         for _ in range(4):
             runs = []
             fx, fy = [], []
-            for f in frames:
-                det = detect_frame(f, geom, engine=eng)
+            for det in _detections_of(*_detect_kernels(frames, geom, "gauss", eng), geom):
                 runs.append(det._table[:, [K.DET_START, K.DET_END]].astype(int))
                 sel = det.kind == K.KIND_FIT
                 fx.append(det.x_px[sel])
@@ -695,7 +694,8 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
         geom, runs, _ = refine(geom)
         geom = with_baseline(geom, runs)
     noise = geom.noise
-    masses = [detect_frame(f, geom, engine=eng).mass for f in frames]
+    masses = [det.mass for det in
+              _detections_of(*_detect_kernels(frames, geom, "gauss", eng), geom)]
     counts = [m.size for m in masses]
     good = [m for m, c in zip(masses, counts) if c == expected_dots]
     allm = np.concatenate(good if good else masses) if masses else np.zeros(0)
@@ -785,12 +785,89 @@ def detect_frame(frame: np.ndarray, geometry: ColumnGeometry, *, method: str = "
                                        geometry.psf_sigma_px, tb["sigma_q"], geometry.threshold,
                                        geometry.mass_px, tb["half_fit"],
                                        0 if method == "gauss" else 1, 8, out)
-    nd = min(nd, max_dots)
-    t = out[:nd]
+    return _detections(out[:min(nd, max_dots)], int(nr), p, geometry)
+
+
+def _detections(t, nr, p, geometry) -> FrameDetections:
+    """The :class:`FrameDetections` of one frame's kernel table ``t`` (rows as written),
+    ``nr`` runs and profile ``p``."""
     order = np.argsort(-t[:, K.DET_Y], kind="stable")
     t = t[order]
-    y = t[:, K.DET_Y] + r0
-    x = t[:, K.DET_X] + c0
+    y = t[:, K.DET_Y] + geometry.rows[0]
+    x = t[:, K.DET_X] + geometry.cols[0]
     return FrameDetections(x_px=x, y_px=y, s_px=geometry.s_px(x, y), mass=t[:, K.DET_MASS],
                            kind=t[:, K.DET_KIND].astype(np.int64),
-                           length_px=t[:, K.DET_LEN], runs=int(nr), _table=t, _profile=p)
+                           length_px=t[:, K.DET_LEN], runs=nr, _table=t, _profile=p)
+
+
+_NO_HOT = tuple(np.zeros(0, np.int64) for _ in range(6))
+
+
+def _detect_kernels(frames, geometry: ColumnGeometry, method: str, eng: str, max_dots: int = 64):
+    """The kernel part of :func:`detect_frame` for a list of frames, in one kernel call (which
+    releases the GIL throughout): ``(P, n_runs, out, n_det)``, turned into detections by
+    :func:`_detections`.  Exactly the detections of ``detect_frame`` for each frame."""
+    tb = geometry._tables
+    r0, r1 = geometry.rows
+    c0, c1 = geometry.cols
+    st = np.stack(frames)
+    nf, n = st.shape[0], tb["n"]
+    hot = tb["hot_index"] if tb["hot"].size else _NO_HOT
+    work = np.empty((r1 - r0, c1 - c0), np.uint8)
+    P, Q, BG = np.empty((nf, n)), np.empty((nf, n)), np.empty((nf, n))
+    starts = np.empty((nf, max_dots), np.int64)
+    ends = np.empty((nf, max_dots), np.int64)
+    n_runs = np.empty(nf, np.int64)
+    out = np.empty((nf, max_dots, K.DET_COLS))
+    n_det = np.empty(nf, np.int64)
+    K.kernel("detect_frames", eng)(st, r0, r1, c0, c1, *hot, tb["col0"], tb["wts"], tb["wsum"],
+                                   tb["ring"], tb["bg_half"], tb["kern"], tb["base"], tb["xc"],
+                                   geometry.psf_sigma_px, tb["sigma_q"], geometry.threshold,
+                                   geometry.mass_px, tb["half_fit"],
+                                   0 if method == "gauss" else 1, 8, work, P, Q, BG, starts, ends,
+                                   n_runs, out, n_det)
+    return P, n_runs, out, np.minimum(n_det, max_dots)
+
+
+def detect_frames(frames, geometry: ColumnGeometry, *, method: str = "gauss",
+                  engine: str = "auto") -> list[FrameDetections]:
+    """:func:`detect_frame` of every frame of ``frames`` (a sequence of uint8 frames of
+    ``geometry.shape``), with the kernels of all of them in one call.  Identical results."""
+    eng = K.check_engine(engine)
+    if method not in METHODS:
+        raise ParameterError(f"method: expected one of {', '.join(map(repr, METHODS))}, got "
+                             f"{method!r}")
+    frames = [np.asarray(f) for f in frames]
+    for f in frames:
+        if f.shape != tuple(geometry.shape) or f.dtype != np.uint8:
+            raise InputError(f"frame: expected uint8 of shape {tuple(geometry.shape)}, got "
+                             f"{f.dtype} {f.shape}")
+    if not frames:
+        return []
+    return _detections_of(*_detect_kernels(frames, geometry, method, eng), geometry)
+
+
+def _detections_of(P, n_runs, out, n_det, geometry) -> list[FrameDetections]:
+    """The :class:`FrameDetections` of every frame of :func:`_detect_kernels`' output: those of
+    :func:`_detections` frame by frame, with the positions of all the frames' dots computed in
+    one pass (the same arithmetic element by element)."""
+    nf = n_det.size
+    tabs = []
+    for i in range(nf):
+        t = out[i, :n_det[i]]
+        tabs.append(t[np.argsort(-t[:, K.DET_Y], kind="stable")])
+    T = np.concatenate(tabs) if nf else np.zeros((0, K.DET_COLS))
+    y = T[:, K.DET_Y] + geometry.rows[0]
+    x = T[:, K.DET_X] + geometry.cols[0]
+    s = geometry.s_px(x, y)
+    mass, length = T[:, K.DET_MASS], T[:, K.DET_LEN]
+    kind = T[:, K.DET_KIND].astype(np.int64)
+    res = []
+    a = 0
+    for i in range(nf):
+        b = a + int(n_det[i])
+        res.append(FrameDetections(x_px=x[a:b], y_px=y[a:b], s_px=s[a:b], mass=mass[a:b],
+                                   kind=kind[a:b], length_px=length[a:b], runs=int(n_runs[i]),
+                                   _table=T[a:b], _profile=P[i]))
+        a = b
+    return res

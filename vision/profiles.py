@@ -22,6 +22,7 @@ correlation time for the default block of >= 10 frames at >= 1 s, or 20 blocks).
 """
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import time
@@ -35,7 +36,8 @@ from common.errors import InputError, ParameterError, check_finite
 from common.runfolder import Experiment, read_experiment
 from vision import _kernels as K
 from vision.calibrate import Calibration, calibrate
-from vision.detect import METHODS, ColumnGeometry, detect_frame, find_column, _profile
+from vision.detect import (METHODS, ColumnGeometry, _detect_kernels, _detections_of, _profile,
+                           detect_frame, find_column)
 from vision.video import decode_ahead, open_video
 
 logger = logging.getLogger(__name__)
@@ -43,6 +45,7 @@ logger = logging.getLogger(__name__)
 SUB = 4  # density sub-bins per crop row
 FAST_CALIB_EVERY = 2  # the fast path detects every 2nd frame after setup, for the calibration
 G_M_S2 = 9.81
+DETECT_CHUNK = 16  # frames per call of the detection kernels (full path)
 
 
 @dataclass
@@ -349,35 +352,33 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
     geom: ColumnGeometry | None = None
     state = None
     interrupted = False
-    k = -1
     # decoding runs ahead while the column is found: up to ~64 MB of frames (at least 16); the
     # setup frames (MJPG) on two threads while nothing else runs, then one
     it = decode_ahead(src, depth=int(np.clip(64e6 / max(src.shape[0] * src.shape[1], 1), 16, 1024)),
                       boost=setup_frames)
     t_stage = time.perf_counter()
+    frames_in = it if max_frames is None else itertools.islice(it, max_frames)
     try:
-        for k, frame in enumerate(it):
-            if max_frames is not None and k >= max_frames:
+        for frame in frames_in:
+            setup.append(frame)
+            if len(setup) == setup_frames:
                 break
-            if geom is None:
-                setup.append(frame)
-                if len(setup) < setup_frames:
-                    continue
-                geom = find_column(setup, expected_dots=expected, threshold_sigma=threshold_sigma,
-                                   engine=eng)
-                now = time.perf_counter()
-                timings["setup"] = now - t_stage
-                t_stage = now
-                state = _State(geom, n_beads, has_fid, block, fast, method, eng, n_total)
-                for f in setup:
-                    state.add(f)
+        if len(setup) == setup_frames:
+            geom = find_column(setup, expected_dots=expected, threshold_sigma=threshold_sigma,
+                               engine=eng)
+            now = time.perf_counter()
+            timings["setup"] = now - t_stage
+            t_stage = now
+            state = _State(geom, n_beads, has_fid, block, fast, method, eng, n_total)
+            # the setup frames, then the rest, each frame with its detection
+            dets = state.detections(itertools.chain(setup, frames_in))
+            try:
+                for frame, det in dets:
+                    state.add(frame, det)
                     if bar is not None:
                         bar.update(1)
-                setup = []
-                continue
-            state.add(frame)
-            if bar is not None:
-                bar.update(1)
+            finally:
+                dets.close()
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -449,13 +450,38 @@ class _State:
         self._st = np.empty(64, np.int64)
         self._en = np.empty(64, np.int64)
 
-    def add(self, frame):
+    def _detect(self, frame):
+        return detect_frame(frame, self.g, method=self.method, engine=self.eng, _checked=True)
+
+    def detections(self, frames):
+        """``(frame, detections)`` for every frame of ``frames``, in order.
+
+        The full path detects every frame: the detection kernels of ``DETECT_CHUNK`` frames at
+        a time run in one call (:func:`vision.detect._detect_kernels`; the detections are those
+        of :func:`detect_frame` frame by frame, to the bit), which saves a call from Python
+        per kernel and frame.  The fast path detects only some frames: ``detections`` is then
+        None and :meth:`add` detects.
+        """
+        if self.fast:
+            for f in frames:
+                yield f, None
+            return
+        g, method, eng = self.g, self.method, self.eng
+        src = iter(frames)
+        while True:
+            chunk = list(itertools.islice(src, DETECT_CHUNK))
+            if not chunk:
+                return
+            yield from zip(chunk, _detections_of(*_detect_kernels(chunk, g, method, eng), g))
+
+    def add(self, frame, det=None):
         g = self.g
         k = self.n
         detect = (not self.fast) or k < self.calib_frames or \
             (k - self.calib_frames) % FAST_CALIB_EVERY == 0
         if detect:
-            det = detect_frame(frame, g, method=self.method, engine=self.eng, _checked=True)
+            if det is None:
+                det = self._detect(frame)
             p = det._profile
             nd = len(det)
             self.dots.append(nd)
@@ -693,11 +719,32 @@ def _sem_ips(x) -> float:
     return float(math.sqrt(v0 * n / (n - 1) * tau / n))
 
 
+def _histograms(x, edges, W) -> np.ndarray:
+    """``np.histogram(x, edges, weights=w)[0]`` for every row ``w`` of ``W``, to the bit.
+
+    numpy bins weighted values against explicit edges by sorting ``x``, summing the sorted
+    weights cumulatively and differencing the sums at the edges; here the sort and the edges'
+    places are found once for all rows and the rows' cumulative sums taken together (each
+    row's in its own order, as numpy's).  Beyond numpy's block of 65536 values: numpy itself.
+    """
+    W = np.asarray(W, float)
+    x = np.asarray(x, float).ravel()
+    if W.ndim != 2 or x.size > 65536 or W.shape[1] != x.size:
+        return np.stack([np.histogram(x, edges, weights=w)[0] for w in W]) if len(W) else \
+            np.zeros((0, edges.size - 1))
+    order = np.argsort(x)
+    sx = x[order]
+    at = np.concatenate((sx.searchsorted(edges[:-1], "left"), sx.searchsorted(edges[-1:], "right")))
+    cw = np.zeros((W.shape[0], x.size + 1))
+    np.cumsum(W[:, order], axis=1, out=cw[:, 1:])
+    # C order, as np.stack gives: later sums over either axis then add in the same order
+    return np.ascontiguousarray(np.diff(np.zeros(edges.shape) + cw[:, at], axis=1))
+
+
 def _density_from_blocks(H, HF, z_sub, edges):
     """rho (beads/mm) and its error from per-block sub-bin histograms."""
     w = np.diff(edges)
-    per = np.stack([np.histogram(z_sub, edges, weights=h)[0] for h in H]) if len(H) else \
-        np.zeros((0, edges.size - 1))
+    per = _histograms(z_sub, edges, H) if len(H) else np.zeros((0, edges.size - 1))
     tot = per.sum(axis=0)
     nf = HF.sum()
     rho = tot / (nf * w) if nf else np.zeros_like(w)
@@ -718,7 +765,7 @@ def _fast_density(PB, PF, z_row, beadsel, edges, n_beads):
     if not len(PB):
         z = np.zeros(edges.size - 1)
         return z, z, float("nan")
-    per = np.stack([np.histogram(z_row[beadsel], edges, weights=p[beadsel])[0] for p in PB])
+    per = _histograms(z_row[beadsel], edges, PB[:, beadsel])
     tot = per.sum(axis=0)
     norm = tot.sum()
     rho = tot / norm * n_beads / w if norm > 0 else np.zeros_like(w)

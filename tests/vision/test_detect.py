@@ -145,3 +145,26 @@ def test_detect_frame_checks_its_input(small_run):
         detect_frame(frames[0][:50], g)
     with pytest.raises(ParameterError, match="method: expected one of"):
         detect_frame(frames[0], g, method="psf")
+
+
+@pytest.mark.parametrize("engine", ["python", "numba"])
+@pytest.mark.parametrize("hot", [True, False])
+def test_detect_frames_is_detect_frame_to_the_bit(small_run, engine, hot):
+    """The detection kernels of many frames in one call give each frame's detect_frame
+    detections exactly (every field), with hot pixels to repair and without."""
+    from vision.detect import detect_frames
+    folder, _ = small_run
+    frames = _frames(folder)
+    g = find_column(frames[:40], expected_dots=5)
+    if not hot:
+        from vision.detect import _replace
+        g = _replace(g, hot_pixels=np.zeros((0, 2), np.int64))
+    fr = frames[:12] if engine == "python" else frames
+    for method in ("gauss", "centroid"):
+        one = [detect_frame(f, g, method=method, engine=engine) for f in fr]
+        many = detect_frames(fr, g, method=method, engine=engine)
+        assert len(many) == len(one)
+        for a, b in zip(one, many):
+            assert a.runs == b.runs
+            for k in ("x_px", "y_px", "s_px", "mass", "kind", "length_px", "_table", "_profile"):
+                assert np.array_equal(getattr(a, k), getattr(b, k)), k

@@ -131,3 +131,22 @@ def test_truncated_video_names_file_and_frame(run, tmp_path):
     with pytest.raises(InputError, match=r"video.avi: frame \d+ cannot be decoded"):
         analyse_run(dst, setup_frames=10, out_dir=tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_histograms_are_numpys_to_the_bit():
+    """The block histograms of the density (one sort for every block) equal np.histogram's
+    block by block, ties and values outside the edges included, in C order."""
+    from vision.profiles import _histograms
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        n = int(rng.integers(1, 3000))
+        x = rng.normal(0, 5, n)
+        if trial % 3 == 0:
+            x = np.round(x, 1)  # ties
+        edges = np.arange(-12, 12.01, rng.uniform(0.1, 1.0))
+        W = rng.random((int(rng.integers(1, 25)), n)) * (rng.random((1, n)) > 0.2)
+        ref = np.stack([np.histogram(x, edges, weights=w)[0] for w in W])
+        got = _histograms(x, edges, W)
+        assert np.array_equal(got, ref) and got.flags["C_CONTIGUOUS"]
+        assert np.array_equal(got.sum(axis=0), ref.sum(axis=0))
+        assert np.array_equal(got.sum(axis=1), ref.sum(axis=1))
