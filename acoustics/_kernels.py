@@ -2038,6 +2038,26 @@ def _rails_mask(x, hi, lo, out):
         out[i] = 1 if (v >= hi or v <= lo) else 0
 
 
+@jit
+def _rails_mask_near(x, hi, lo, cand, before, after, out):
+    """:func:`_rails_mask` only within ``[c - before, c + after]`` of each candidate c
+    (``out`` zero elsewhere, as given): the samples the per-click kernel reads."""
+    n = x.size
+    done = 0  # (candidates sorted: the ranges are filled left to right, once)
+    for j in range(cand.size):
+        a = cand[j] - before
+        b = cand[j] + after + 1
+        if a < done:
+            a = done
+        if b > n:
+            b = n
+        for i in range(a, b):
+            v = x[i]
+            out[i] = 1 if (v >= hi or v <= lo) else 0
+        if b > done:
+            done = b
+
+
 # --------------------------------------------------------------------------------------
 # training: noise and click spectra of the segments, robust scales
 # --------------------------------------------------------------------------------------

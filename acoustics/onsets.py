@@ -402,12 +402,23 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     cand = np.ascontiguousarray(cand[(cand >= lo_own) & (cand < hi_own)])
     weak = weak[:nw]
     weak = weak[(weak >= lo_own) & (weak < hi_own)]
-    clip = _clip_mask(x, full_scale, bits).view(np.uint8)
     pre = max(4, int(round(p.pre_s * fs)))
     post = max(2, int(round(p.post_s * fs)))
     cw = max(4, int(round(p.centroid_window_s * fs)))
+    ring = int(round(1e-3 * fs))
+    if full_scale is not None:
+        # the rails only where the per-click kernel looks: within its search (spread + w
+        # about the candidate), the hinge fit's pre/post and the ringing after the onset
+        lsb = full_scale / (2 ** (bits - 1)) if bits else 0.0
+        from acoustics._kernels import _rails_mask_near
+        clip = np.zeros(n, np.uint8)
+        sp = w // 2 + 2
+        _rails_mask_near(x, full_scale - 1.5 * lsb, -full_scale + 0.5 * lsb, cand,
+                         sp + w + pre + 8, sp + w + max(ring, cw) + post + 8, clip)
+    else:
+        clip = _clip_mask(x, full_scale, bits).view(np.uint8)
     res = np.empty((cand.size, 7))
-    k["characterise"](y, x, clip, cand, w, w // 2 + 2, p.ar_order, int(round(1e-3 * fs)), cw,
+    k["characterise"](y, x, clip, cand, w, w // 2 + 2, p.ar_order, ring, cw,
                       pre, post, subsample == "hinge", p.rise_order, res)
     ok = np.isfinite(res[:, 0])
     nv = res[ok, 5]

@@ -359,3 +359,18 @@ def test_strike_time_kernel_matches_numpy_model():
     b = template_impact_time(tmpl, fs, 26.0, engine="python", **kw)
     assert a is not None and abs(a - b) < 1e-9
     assert abs(a - t_c) < 0.05
+
+
+def test_rails_mask_near_candidates(rng):
+    """The rails mask near the candidates only: the full mask there, zero elsewhere."""
+    x = np.clip(rng.standard_normal(2000) * 0.6, -1.0, 1.0)
+    full = np.empty(x.size, np.uint8)
+    K._rails_mask(x, 0.99, -0.99, full)
+    cand = np.array([5, 300, 310, 1990], np.int64)
+    near = np.zeros(x.size, np.uint8)
+    K._rails_mask_near(x, 0.99, -0.99, cand, 20, 40, near)
+    inside = np.zeros(x.size, bool)
+    for c in cand:
+        inside[max(0, c - 20):c + 41] = True
+    np.testing.assert_array_equal(near[inside], full[inside])
+    assert not near[~inside].any() and full[~inside].any()
