@@ -668,11 +668,9 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             ci = j
             while i > 1:  # up the leaf's path, the winner carried in registers
                 st = tree_t[i ^ 1]
-                si = tree[i ^ 1]
-                # (branch-free, as in the replay below)
-                take = (st < ct) | ((st == ct) & ((i & 1) == 1))
-                ct = st if take else ct
-                ci = si if take else ci
+                if (st < ct) if (i & 1) == 0 else (st <= ct):  # ties: the left child wins
+                    ct = st
+                    ci = tree[i ^ 1]
                 i >>= 1
                 tree_t[i] = ct
                 tree[i] = ci
@@ -943,6 +941,32 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
         # match loads only the untouched sibling: no store-to-load chain between levels)
         lo = (leaf_base + s_a) >> 1
         hi = (leaf_base + s_b) >> 1
+        if s_b - s_a <= 2:
+            # up to three adjacent leaves (every lone binary collision): at most two changed
+            # nodes per level, so replay two per level up to the root -- node lo and lo + 1,
+            # or lo again (replaying a node is harmless): a loop of fixed trip count and
+            # branch-free matches, where the loop below exits after a data-dependent number
+            # of levels (a mispredicted branch per event)
+            while lo >= 1:
+                l = 2 * lo
+                tl = tree_t[l]
+                tr_ = tree_t[l + 1]
+                il = tree[l]
+                ir = tree[l + 1]
+                left_wins = tl <= tr_  # ties: the left child wins
+                tree_t[lo] = tl if left_wins else tr_
+                tree[lo] = il if left_wins else ir
+                i2 = lo + 1 if lo < hi else lo
+                l = 2 * i2
+                tl = tree_t[l]
+                tr_ = tree_t[l + 1]
+                il = tree[l]
+                ir = tree[l + 1]
+                left_wins = tl <= tr_
+                tree_t[i2] = tl if left_wins else tr_
+                tree[i2] = il if left_wins else ir
+                lo >>= 1
+                hi >>= 1
         while lo < hi:
             for i in range(lo, hi + 1):
                 l = 2 * i
@@ -967,12 +991,9 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             tree[i] = ci
             while i > 1:
                 st = tree_t[i ^ 1]
-                si = tree[i ^ 1]
-                # the sibling wins when earlier, or on a tie when it is the left child (i odd);
-                # selected without a branch
-                take = (st < ct) | ((st == ct) & ((i & 1) == 1))
-                ct = st if take else ct
-                ci = si if take else ci
+                if (st < ct) if (i & 1) == 0 else (st <= ct):  # ties: the left child wins
+                    ct = st
+                    ci = tree[i ^ 1]
                 i >>= 1
                 tree_t[i] = ct
                 tree[i] = ci
