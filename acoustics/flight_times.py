@@ -1064,10 +1064,11 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     t_imp = tt[first]
     phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
     c0 = phi0 / (2 * np.pi)
-    from acoustics.onsets import conditioned_trace
-    cond = conditioned_trace(on, trace.n_samples)  # (the first pass's band-passed trace)
+    from acoustics.onsets import conditioned_parts, conditioned_trace
+    # (the first pass's band-passed trace: its blocks for the fold, assembled for windows)
     fold = fold_trace(get, trace.n_samples, fs, on.band_hz, c0, frequency_hz + df,
-                      chunk_samples=chunk_samples, engine=engine, conditioned=cond)
+                      chunk_samples=chunk_samples, engine=engine,
+                      conditioned=conditioned_parts(on, trace.n_samples))
     if branch_tol_s is None:
         branch_tol_s = 0.01 / frequency_hz
     phases = locked_phases(fold, frequency_hz, df)
@@ -1075,6 +1076,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
         log.info("drive-locked pass skipped: the first pass's impacts are periodic, well above "
                  "its threshold and cover every drive-locked phase")
         return clicks, True, np.zeros(0)
+    cond = conditioned_trace(on, trace.n_samples)
     res = detect_locked_impacts(get, trace.n_samples, fs, frequency_hz, on.band_hz,
                                 cycles_at_0=c0, df_hz=df, fold=fold,
                                 chunk_samples=chunk_samples, engine=engine,

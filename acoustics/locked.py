@@ -82,13 +82,36 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     The filter runs continuously over the chunks (started in the steady state of
     the first sample), so memory is one chunk.  ``conditioned``: the trace already
     band-passed by that filter (:func:`acoustics.onsets.conditioned_trace`), folded as
-    it is.  Returns the fold, shape (nb,).
+    it is -- or its consecutive parts ``[(start, samples), ...]``
+    (:func:`acoustics.onsets.conditioned_parts`), each folded into its own bins (in the
+    pool's thread but the first), the bins then added in order.  Returns the fold,
+    shape (nb,).
     """
     from acoustics.onsets import _band_sos, _scratch, _zi
     fs = sample_rate_hz
     nb = max(8, int(round(1.0 / (cycles_per_s * bin_s))))
     acc, cnt = np.zeros(nb), np.zeros(nb)
     dc = cycles_per_s / fs
+    if isinstance(conditioned, list) and engine != "python" and n_samples <= chunk_samples \
+            and sum(part.size for _, part in conditioned) == n_samples:
+        from acoustics._kernels import _fold_bins
+        from acoustics.onsets import _pool
+        bins = [(np.zeros(nb), np.zeros(nb)) for _ in conditioned[1:]]
+        futs = [_pool(1).submit(_fold_bins, part, part.size, lo, cycles_at_0, dc, a_, c_)
+                for (lo, part), (a_, c_) in zip(conditioned[1:], bins)]
+        lo, part = conditioned[0]
+        _fold_bins(part, part.size, lo, cycles_at_0, dc, acc, cnt)
+        for f, (a_, c_) in zip(futs, bins):
+            f.result()
+            acc += a_
+            cnt += c_
+        return acc / np.maximum(cnt, 1.0)
+    if isinstance(conditioned, list):
+        from acoustics.onsets import _scratch
+        y = _scratch("fold_parts", n_samples)
+        for lo, part in conditioned:
+            y[lo:lo + part.size] = part
+        conditioned = y
     if conditioned is not None and conditioned.size == n_samples:
         from acoustics._kernels import _fold_bins
         if engine == "python":

@@ -756,6 +756,17 @@ def _next_generation() -> int:
     return g
 
 
+def conditioned_parts(on: Onsets, n_samples: int) -> list | None:
+    """The band-passed trace of :func:`conditioned_trace` as its blocks' owned parts,
+    ``[(start, samples), ...]`` in order (views, no copy), or None (as there)."""
+    c = on._conditioned
+    if c is None or getattr(_SCRATCH, "generation", 0) != c[0] or not c[1]:
+        return None
+    if c[1][-1][1] != n_samples:
+        return None
+    return [(lo, yb[lo - a:hi - a]) for lo, hi, a, yb in c[1]]
+
+
 def conditioned_trace(on: Onsets, n_samples: int) -> np.ndarray | None:
     """The whole band-passed trace of :func:`detect_onsets`'s sweep, or None.
 
@@ -768,9 +779,7 @@ def conditioned_trace(on: Onsets, n_samples: int) -> np.ndarray | None:
     :func:`detect_onsets` again since.  Valid until this thread's next call.
     """
     c = on._conditioned
-    if c is None or getattr(_SCRATCH, "generation", 0) != c[0] or not c[1]:
-        return None
-    if c[1][-1][1] != n_samples:
+    if conditioned_parts(on, n_samples) is None:
         return None
     y = _scratch("cond_trace", n_samples)
     for lo, hi, a, yb in c[1]:

@@ -198,6 +198,9 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
     f1 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0, conditioned=y)
     f2 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0)
     np.testing.assert_allclose(f1, f2, rtol=1e-9)
+    from acoustics.onsets import conditioned_parts
+    f3 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0, conditioned=conditioned_parts(on, n))
+    np.testing.assert_allclose(f3, f2, rtol=1e-9)
     starts = np.array([300, 150_000, n - 100], np.int64)
     w1, a1 = _windows(get, n, sos, starts, 400, conditioned=y)
     w2, a2 = _windows(get, n, sos, starts, 400)
