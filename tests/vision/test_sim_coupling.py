@@ -51,7 +51,7 @@ def test_demo_json_against_the_sim_truth(demo):
                    "fiducial pivot) by +1.45 % of d; no two beads of this fluidised column touch, "
                    "and even knowing the true distances' distribution and noise the lower edge of "
                    "300 frames' distances is uncertain by >= 0.10 % (Cramer-Rao), >= 1.0 % of d on "
-                   "h_cm (beadcol bench vision --scale-videos 40); met at 3000 frames")
+                   "h_cm (beadcol bench vision --scale-videos 40)")
 def test_demo_h_cm_within_one_percent_of_d(demo):
     d, truth = demo
     assert abs(d["h_cm_mm"] - truth["h_cm_mm"]) < 0.01 * truth["bead_diameter_mm"]
