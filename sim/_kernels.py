@@ -143,6 +143,14 @@ INF = math.inf
 # a loop as branchy as run_batch: with array-taking helpers they cost ~80% of an event.  So
 # the helpers called per event take and return scalars only, and run_batch does its own
 # array reads and writes (queue updates, flushes, rescheduling) inline.
+# Measured later (session 3, N=10 fluidized, 140 -> 96 ns/event): libm's sin and cos were
+# ~30% of an event (sim._roots.plate_sincos is inline arithmetic); numba's default error
+# model tests every division for zero (the kernels use common.jit.jit_ieee); and
+# data-dependent branches mispredict -- which of two beads is slower, whether two beads
+# approach, after how many levels the tree replay stops -- so those are computed both ways
+# and selected.  Not every branch-free rewrite pays: the path replay's branch-free form was
+# 2% slower than its branchy one (kept branchy).  Compare variants with interleaved runs and
+# the thread's CPU time (SimResult.cpu_s): the noise between identical builds is ~1.5%.
 
 
 @jit
