@@ -522,14 +522,15 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                 nc = int(n_conf[c])
                 frac = nc / max(1, int(n_ok[c]))
                 if frac > 0.2 and nc >= 3:
-                    occ[(i, c)] = cls == c
+                    occ[(i, c)] = None  # (the class's mask is made for the chosen n only)
                     q.append(frac)
         quals[n] = (min(q) if q else 0.0, occ)
     q_max = max(v[0] for v in quals.values())
     if q_max > 0:
         for n in range(1, n_top + 1):
             if quals[n][0] >= 0.9 * q_max:
-                best_n, best_q, classes = n, quals[n][0], quals[n][1]
+                best_n, best_q = n, quals[n][0]
+                classes = {(i, c): (rows[i]["cyc"] % n) == c for (i, c) in quals[n][1]}
                 break
     out["period"] = best_n
     # decisions
