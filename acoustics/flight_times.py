@@ -1068,7 +1068,9 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     # (the first pass's band-passed trace: its blocks for the fold, assembled for windows)
     fold = fold_trace(get, trace.n_samples, fs, on.band_hz, c0, frequency_hz + df,
                       chunk_samples=chunk_samples, engine=engine,
-                      conditioned=conditioned_parts(on, trace.n_samples))
+                      conditioned=(conditioned_parts(on, trace.n_samples)
+                                   if trace.n_samples <= chunk_samples
+                                   else conditioned_trace(on, trace.n_samples)))
     if branch_tol_s is None:
         branch_tol_s = 0.01 / frequency_hz
     phases = locked_phases(fold, frequency_hz, df)
