@@ -603,10 +603,13 @@ def _gather_rows(y, starts, out):
                 m = L
             if m < 0:
                 m = 0
-        for j in range(m):
-            out[i, j] = y[s0 + j]
+        dst = out[i]
+        if m > 0:
+            src = y[s0:s0 + m]  # (0-based: no wraparound test in the copy)
+            for j in range(m):
+                dst[j] = src[j]
         for j in range(m, L):
-            out[i, j] = 0.0
+            dst[j] = 0.0
 
 
 # --------------------------------------------------------------------------------------
@@ -1431,12 +1434,13 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
         tmpl[j] = 0.0
     for i in range(K):
         if avail[i] >= M:
+            wr = wins[i, r:r + L]  # (0-based view: no wraparound test)
             if nfull == 0:
                 for j in range(L):
-                    tmpl[j] = wins[i, r + j]
+                    tmpl[j] = wr[j]
             else:
                 for j in range(L):
-                    tmpl[j] += wins[i, r + j]
+                    tmpl[j] += wr[j]
             nfull += 1
     for j in range(L):
         tmpl[j] = tmpl[j] / nfull if nfull > 0 else np.nan
@@ -2072,21 +2076,27 @@ def _select_median(v):
     k = n // 2
     lo = 0
     hi = n  # v[:lo] <= v[lo:hi] <= v[hi:]
+    # (each range through a 0-based view: indices from lo would carry numba's
+    # negative-index wraparound test into the loops)
     while hi - lo > 16:
-        a, b, c = v[lo], v[(lo + hi) // 2], v[hi - 1]
+        w = v[lo:hi]
+        m = hi - lo
+        a, b, c = w[0], w[m // 2], w[m - 1]
         piv = max(min(a, b), min(max(a, b), c))
-        st = lo
-        for i in range(lo, hi):
-            x = v[i]
-            v[i] = v[st]
-            v[st] = x
+        st = 0
+        for i in range(m):
+            x = w[i]
+            w[i] = w[st]
+            w[st] = x
             st += 1 if x < piv else 0
         st2 = st
-        for i in range(st, hi):
-            x = v[i]
-            v[i] = v[st2]
-            v[st2] = x
+        for i in range(st, m):
+            x = w[i]
+            w[i] = w[st2]
+            w[st2] = x
             st2 += 1 if x <= piv else 0
+        st += lo
+        st2 += lo
         if k < st:
             hi = st
         elif k < st2:  # v[k] is the pivot
@@ -2095,13 +2105,14 @@ def _select_median(v):
             break
         else:
             lo = st2
-    for i in range(lo + 1, hi):
-        x = v[i]
+    w = v[lo:hi]
+    for i in range(1, hi - lo):
+        x = w[i]
         j = i - 1
-        while j >= lo and v[j] > x:
-            v[j + 1] = v[j]
+        while j >= 0 and w[j] > x:
+            w[j + 1] = w[j]
             j -= 1
-        v[j + 1] = x
+        w[j + 1] = x
     if n % 2 == 1:
         return v[k]
     m = v[0]  # the k smallest are v[:k]: the lower middle value is their maximum
