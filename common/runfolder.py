@@ -25,6 +25,8 @@ A run folder holds ``experiment.toml`` and the recordings it has::
     sample_rate_hz = 50000        # needed for CSV only
     channel = 0                   # optional
     drive_channel = 1             # optional: a channel carrying the drive signal
+    [site]                        # optional section
+    gravity_m_s2 = 9.8066         # optional: the lab's free fall (the video's scale from gravity)
 
 Unknown keys and missing required keys are errors naming the key.  The reader
 never writes into the folder: recordings are read-only to beadcol.
@@ -49,10 +51,11 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple, bool]]] = {
                "exposure_ms": ((int, float), False), "fiducial_offset_mm": ((int, float), False)},
     "microphone": {"sample_rate_hz": ((int, float), False), "channel": (int, False),
                    "drive_channel": (int, False)},
+    "site": {"gravity_m_s2": ((int, float), False)},
 }
 _REQUIRED_SECTIONS = ("column", "drive")
 _POSITIVE = {"beads", "bead_diameter_mm", "frequency_hz", "fps", "mm_per_px", "exposure_ms",
-             "sample_rate_hz"}
+             "sample_rate_hz", "gravity_m_s2"}
 _NONNEGATIVE = {"amplitude_mm", "fiducial_offset_mm", "channel", "drive_channel"}
 
 VIDEO_NAMES = ("video.avi", "video.mp4")
@@ -79,6 +82,7 @@ class Experiment:
     sample_rate_hz: float | None = None
     channel: int | None = None
     drive_channel: int | None = None
+    gravity_m_s2: float | None = None
     video_path: Path | None = None
     frames_dir: Path | None = None
     mic_path: Path | None = None
@@ -173,7 +177,8 @@ def read_experiment(folder: str | Path) -> Experiment:
 
 def write_experiment(folder: str | Path, *, beads: int, bead_diameter_mm: float,
                      frequency_hz: float, amplitude_mm: float, material: str | None = None,
-                     camera: dict | None = None, microphone: dict | None = None) -> Path:
+                     camera: dict | None = None, microphone: dict | None = None,
+                     site: dict | None = None) -> Path:
     """Write an ``experiment.toml`` (used by the forward models and the demo set)."""
     from common.tables import atomic_path
 
@@ -189,7 +194,7 @@ def write_experiment(folder: str | Path, *, beads: int, bead_diameter_mm: float,
         lines.append(f"material = {fmt(material)}")
     lines += ["", "[drive]", f"frequency_hz = {fmt(float(frequency_hz))}",
               f"amplitude_mm = {fmt(float(amplitude_mm))}"]
-    for name, sec in (("camera", camera), ("microphone", microphone)):
+    for name, sec in (("camera", camera), ("microphone", microphone), ("site", site)):
         if sec:
             lines += ["", f"[{name}]"] + [f"{k} = {fmt(v)}" for k, v in sec.items()]
     folder = Path(folder)

@@ -851,6 +851,58 @@ def _edge_fit_py(xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim, simpl
     return f[jb]
 
 
+def _gauss_flat_em_py(x, lo, hi, par, tol, maxiter, resp):
+    """EM fit of ``w N(mu, sg) + (1 - w) U(lo, hi)`` to ``x`` (every value inside ``[lo, hi]``).
+
+    Main body of :func:`vision.calibrate.gravity_from_heights`: the peak of the frames' second
+    differences that free flight makes, over a flat continuum of the triples a collision or the
+    plate spoils.  ``par = (mu, sg, w)`` is the start and receives the fit; ``resp`` (``x``'s
+    size) receives each value's probability of being in the peak.  The Gaussian is not truncated
+    to the window (the caller keeps the window at >= 8 sg).  Returns the iterations used
+    (``maxiter`` when it did not converge to ``tol`` in ``mu`` and ``sg``, relative to ``sg``,
+    and in ``w``), or -1 when the peak collapsed (``sg`` or ``w`` at zero).
+    """
+    n = x.shape[0]
+    mu = par[0]
+    sg = par[1]
+    w = par[2]
+    b = 1.0 / (hi - lo)
+    isq = 1.0 / math.sqrt(2.0 * math.pi)
+    for it in range(maxiter):
+        if not (sg > 0.0) or not (w > 0.0) or n == 0:
+            return -1
+        a = w * isq / sg
+        bb = (1.0 - w) * b
+        s0 = 0.0
+        s1 = 0.0
+        for i in range(n):
+            z = (x[i] - mu) / sg
+            p = a * math.exp(-0.5 * z * z)
+            r = p / (p + bb) if p + bb > 0.0 else 0.0
+            resp[i] = r
+            s0 += r
+            s1 += r * x[i]
+        if not (s0 > 0.0):
+            return -1
+        mu_n = s1 / s0
+        s2 = 0.0
+        for i in range(n):
+            d = x[i] - mu_n
+            s2 += resp[i] * d * d
+        sg_n = math.sqrt(s2 / s0)
+        w_n = min(s0 / n, 1.0 - 1e-12)
+        done = abs(mu_n - mu) <= tol * sg and abs(sg_n - sg) <= tol * sg and abs(w_n - w) <= tol
+        mu = mu_n
+        sg = sg_n
+        w = w_n
+        par[0] = mu
+        par[1] = sg
+        par[2] = w
+        if done:
+            return it + 1
+    return maxiter
+
+
 _find_runs = jit(_find_runs_py)
 _fit_gauss = jit(_fit_gauss_py)
 _fit_gauss4 = jit(_fit_gauss4_py)
@@ -866,6 +918,7 @@ _accumulate = jit(_accumulate_py)
 _ndtr = jit(_ndtr_py)
 _edge_obj = jit(_edge_obj_py)
 _edge_fit = jit(_edge_fit_py)
+_gauss_flat_em = jit(_gauss_flat_em_py)
 _edge_fit_pure = types.FunctionType(_edge_fit_py.__code__, {**globals(), "_edge_obj": _edge_obj_py},
                                     "_edge_fit_pure")
 _temporal_median_u8 = jit(_temporal_median_u8_py)
@@ -883,13 +936,15 @@ _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "process_runs": _process_runs_pure, "accumulate": _accumulate_py,
        "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py,
        "free_rows": _free_rows_py, "edge_obj": _edge_obj_py, "edge_fit": _edge_fit_pure,
-       "ndtr": _ndtr_py, "detect_frames": _detect_frames_pure}
+       "ndtr": _ndtr_py, "detect_frames": _detect_frames_pure,
+       "gauss_flat_em": _gauss_flat_em_py}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss, "fit_gauss4": _fit_gauss4,
        "process_runs": _process_runs, "accumulate": _accumulate,
        "temporal_median_u8": _temporal_median_u8, "repair": _repair,
        "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit,
-       "ndtr": _ndtr, "detect_frames": _detect_frames}
+       "ndtr": _ndtr, "detect_frames": _detect_frames,
+       "gauss_flat_em": _gauss_flat_em}
 
 
 def check_engine(engine: str) -> str:

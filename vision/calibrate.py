@@ -9,7 +9,11 @@ Scale
     a continuum above ``d`` (beads apart: flat, or linear in the distance when
     that fits significantly better, as the gaps of a fluidised column, whose
     density rises above the edge, need) smeared by the same localisation noise ``s``,
-    on the lowest quarter of the distances.
+    on the lowest quarter of the distances.  And, independently, from gravity: in free
+    flight a bead's second difference of height over three consecutive frames is
+    ``-g / fps^2`` (:func:`gravity_from_heights`), so ``mm_per_px = g / g_px``.  The two are
+    combined by inverse-variance weighting unless they disagree (then the diameter's is
+    used, with a warning).
 
 Zero
     With a fiducial (a mark fixed on the vibrating cell ``fiducial_offset_mm``
@@ -57,6 +61,31 @@ class ScaleFit:
 
 
 @dataclass(frozen=True)
+class GravityFit:
+    """Result of :func:`gravity_from_heights`: free fall along the column's axis, in px."""
+
+    g_px_s2: float
+    """The acceleration of free fall along the axis (px/s^2): ``-second_difference_px fps^2``."""
+    g_px_s2_err: float
+    """Its statistical error: the delete-one-group jackknife over blocks of frames, at least
+    the peak's width over the root of the triples in it."""
+    second_difference_px: float
+    """The free-flight peak of ``z[k+1] - 2 z[k] + z[k-1]`` (px; negative)."""
+    noise_px: float
+    """The peak's fitted width: the noise of one second difference (px)."""
+    free_triples: float
+    """Frame triples in the peak (the fitted weight times the triples in the window)."""
+    n_window: int
+    n_triples: int
+    """Triples of consecutive frames with every bead found (all beads counted)."""
+    success: bool
+    message: str = ""
+    fit_err_px_s2: float = float("nan")
+    """The peak's width over the root of its triples (every triple independent), in px/s^2."""
+    jackknife_groups: int = 0
+
+
+@dataclass(frozen=True)
 class PlateFit:
     """Result of :func:`fit_plate`: ``s(t) = mean_px + amplitude_px sin(2 pi f t + phase)``."""
 
@@ -94,6 +123,16 @@ class Calibration:
     """The height whose z does not depend on the scale: the zero is placed a fixed length in mm
     from a point seen in px (the fiducial, ``-fiducial_offset_mm``; the fallback's lowest bead
     position, ``d/2 - A``), so a scale error ``e`` moves ``z`` by ``(z - pivot) e / scale``."""
+    gravity_fit: GravityFit | None = None
+    mm_per_px_diameter: float | None = None
+    mm_per_px_diameter_err: float | None = None
+    mm_per_px_gravity: float | None = None
+    mm_per_px_gravity_err: float | None = None
+    """The two independent scales (None when not measured) and their errors; the gravity's
+    includes the error of ``gravity_m_s2`` itself when that is the default."""
+    gravity_m_s2: float | None = None
+    gravity_source: str | None = None
+    """The acceleration of free fall used (m/s^2) and where it came from."""
 
     def z_mm(self, s_px):
         """Heights in mm above the plate's mean surface of axis heights ``s_px``."""
@@ -115,10 +154,15 @@ class Calibration:
         d = {k: getattr(self, k) for k in ("mm_per_px", "mm_per_px_err", "scale_source",
                                             "zero_px", "zero_err_px", "zero_source",
                                             "plate_amplitude_mm", "plate_frequency_hz",
-                                            "plate_rms_mm", "scale_pivot_mm")}
+                                            "plate_rms_mm", "scale_pivot_mm",
+                                            "mm_per_px_diameter", "mm_per_px_diameter_err",
+                                            "mm_per_px_gravity", "mm_per_px_gravity_err",
+                                            "gravity_m_s2", "gravity_source")}
         d["warnings"] = list(self.warnings)
         if self.scale_fit is not None:
             d["scale_fit"] = self.scale_fit.__dict__.copy()
+        if self.gravity_fit is not None:
+            d["gravity_fit"] = self.gravity_fit.__dict__.copy()
         return d
 
 
@@ -442,6 +486,146 @@ def _frame_groups(a) -> np.ndarray | None:
     return np.repeat(g, int(np.prod(a.shape[1:], dtype=int))) if a.ndim > 1 else g
 
 
+GRAVITY_M_S2 = 9.81
+"""The default acceleration of free fall (m/s^2): the simulation's.  ``[site] gravity_m_s2`` in
+``experiment.toml`` gives the lab's."""
+GRAVITY_DEFAULT_REL_ERR = 0.0015
+"""Relative error of the default ``GRAVITY_M_S2`` as the lab's gravity: on the Earth's surface
+g runs from 9.780 (equator) to 9.832 m/s^2 (poles), +-0.26 % about 9.81; as a uniform
+spread, 0.15 % standard deviation.  Not applied when ``[site] gravity_m_s2`` is given."""
+MIN_FREE_TRIPLES = 25
+"""Fewest frame triples in the free-flight peak for a scale from gravity."""
+GRAVITY_WINDOW = 10.0
+"""Half-width of the free-flight fit's window, in widths of the peak."""
+GRAVITY_MAX_WIDTH = 3.0
+"""Widest free-flight peak accepted, in units of the second difference's localisation noise
+``sqrt(6) sigma``: a wider peak is a blend of triples a collision spoiled slightly, not free
+flight."""
+SCALES_DISAGREE_SIGMA = 3.0
+"""The diameter's and the gravity's scales disagree when further apart than this many combined
+standard deviations (then the diameter's is used, with a warning)."""
+
+
+def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
+                         engine: str = "numba") -> GravityFit:
+    """The acceleration of free fall along the column's axis (px/s^2) from the beads' heights.
+
+    For a bead in free flight over frames ``k - 1, k, k + 1`` the second difference
+    ``D = z[k+1] - 2 z[k] + z[k-1]`` is ``-g_px / fps^2`` exactly: the exposure-mean position
+    of a parabola is its mid-exposure position minus the constant ``g T^2 / 24``, so motion
+    blur cancels.  A collision or the plate inside a triple, a frame with a wrong dot count
+    or a dropped frame spoil it.  So the second differences of every bead are pooled, the
+    densest narrow window of them below ``-max(8 sqrt(6) noise, 1 px)`` (a column at rest has
+    ``D = 0``) places the free-flight peak, and an EM fit of a Gaussian peak over a flat
+    continuum (the spoilt triples) on a window of ``GRAVITY_WINDOW`` peak widths about it
+    gives its centre.  Its error is the delete-one-group jackknife over
+    :data:`JACKKNIFE_GROUPS` blocks of frames (triples of one flight are correlated), at least
+    the peak's width over the root of its triples.
+
+    Parameters
+    ----------
+    heights_px : array_like, shape (M, N)
+        Each bead's height along the axis (px, up) in every frame, NaN where the frame is
+        not good; frame ``k`` at time ``k / fps`` (no frame missing from the sequence).
+    fps : float
+        Frame rate (frames/s).
+    noise_px : float, optional
+        Localisation noise of one height (px): sets the peak's expected width
+        ``sqrt(6) noise_px`` (default 0.1 px).
+    engine : {'numba', 'python'}
+
+    Returns
+    -------
+    GravityFit
+        ``success=False`` with a message saying why when no free flight is found: fewer than
+        :data:`MIN_FREE_TRIPLES` triples in the peak, or a peak wider than
+        :data:`GRAVITY_MAX_WIDTH` noises.
+    """
+    from vision._kernels import kernel
+    nan = float("nan")
+    z = np.asarray(heights_px, float)
+    if z.ndim == 1:
+        z = z[:, None]
+    if z.ndim != 2:
+        raise ParameterError(f"heights_px: expected shape (frames, beads), got {z.shape}")
+    f = check_finite("fps", fps, lo=0, lo_open=True)
+    s0 = math.sqrt(6.0) * (float(noise_px) if noise_px is not None else 0.1)
+    if noise_px is not None:
+        check_finite("noise_px", noise_px, lo=0, lo_open=True)
+
+    def fail(msg, n_tr=0, n_win=0):
+        return GravityFit(nan, nan, nan, nan, 0.0, n_win, n_tr, False, msg)
+
+    if z.shape[0] < 3:
+        return fail("fewer than 3 frames")
+    D = z[2:] - 2.0 * z[1:-1] + z[:-2]
+    kc = np.repeat(np.arange(1, z.shape[0] - 1), z.shape[1])
+    x = D.ravel()
+    good = np.isfinite(x)
+    x, kc = x[good], kc[good]
+    n_tr = int(x.size)
+    if n_tr < MIN_FREE_TRIPLES:
+        return fail(f"only {n_tr} triples of consecutive frames with every bead found", n_tr)
+    cut = -max(8.0 * s0, 1.0)
+    xs = np.sort(x[x < cut])
+    if xs.size < MIN_FREE_TRIPLES:
+        return fail(f"only {xs.size} of {n_tr} frame triples show a bead falling (second "
+                    f"difference below {cut:.2f} px)", n_tr)
+    ends = np.searchsorted(xs, xs + 4.0 * s0, side="right")
+    cnt = ends - np.arange(xs.size)
+    i = int(np.argmax(cnt))
+    if cnt[i] < MIN_FREE_TRIPLES:
+        return fail(f"no free-flight peak: at most {int(cnt[i])} of {n_tr} frame triples within "
+                    f"{4 * s0:.2f} px of each other (needs {MIN_FREE_TRIPLES})", n_tr)
+    m = float(np.median(xs[i:ends[i]]))
+    em = kernel("gauss_flat_em", engine)
+    half = GRAVITY_WINDOW * s0
+    par = np.array([m, s0, 0.5])
+    for _ in range(5):
+        sel = np.abs(x - m) <= half
+        xw = np.ascontiguousarray(x[sel])
+        par = np.array([m, max(par[1], 1e-3 * s0), 0.5])
+        it = em(xw, m - half, m + half, par, 1e-7, 500, np.empty(xw.size))
+        if it < 0:
+            return fail("the free-flight fit collapsed (no peak)", n_tr, int(xw.size))
+        settled = GRAVITY_WINDOW * par[1] <= 1.25 * half and abs(par[0] - m) <= 0.1 * half
+        if settled:
+            break
+        m, half = float(par[0]), GRAVITY_WINDOW * max(float(par[1]), s0)
+    else:
+        return fail("the free-flight fit's window did not settle", n_tr, int(xw.size))
+    mu, sg, w = (float(v) for v in par)
+    n_free = w * xw.size
+    if n_free < MIN_FREE_TRIPLES:
+        return fail(f"only {n_free:.0f} frame triples in free flight (needs {MIN_FREE_TRIPLES})",
+                    n_tr, int(xw.size))
+    if sg > GRAVITY_MAX_WIDTH * s0:
+        return fail(f"the second differences' peak is {sg:.3f} px wide, more than "
+                    f"{GRAVITY_MAX_WIDTH:g}x the {s0:.3f} px the localisation noise gives: a blend "
+                    f"of triples spoilt by collisions, not free flight", n_tr, int(xw.size))
+    fit_err = sg / math.sqrt(n_free)
+    err = fit_err
+    n_groups = 0
+    grp = _frame_groups(np.arange(z.shape[0]))
+    if grp is not None:
+        gw = grp[kc[sel]]
+        mus = []
+        for g in np.unique(gw):
+            sub = np.ascontiguousarray(xw[gw != g])
+            pj = par.copy()
+            if sub.size >= MIN_FREE_TRIPLES and em(sub, m - half, m + half, pj, 1e-7, 500,
+                                                    np.empty(sub.size)) > 0:
+                mus.append(pj[0])
+        if len(mus) >= 5:
+            mus = np.asarray(mus)
+            G = mus.size
+            err = max(fit_err, float(math.sqrt((G - 1) / G * np.sum((mus - mus.mean()) ** 2))))
+            n_groups = int(G)
+    f2 = f * f
+    return GravityFit(float(-mu * f2), float(err * f2), mu, sg, float(n_free), int(xw.size), n_tr,
+                      True, "", fit_err_px_s2=float(fit_err * f2), jackknife_groups=n_groups)
+
+
 def _contact_edge(b, wt, a_px, noise):
     """Lower edge of ``b - a_px sin(wt + phi)`` over the phase ``phi`` that raises it most.
 
@@ -470,7 +654,8 @@ def _contact_edge(b, wt, a_px, noise):
 def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: float,
               fps: float | None, mm_per_px: float | None, distances_px=None,
               bottom_s_px=None, fiducial_s_px=None, fiducial_offset_mm: float | None = None,
-              localisation_px: float = 0.1) -> Calibration:
+              localisation_px: float = 0.1, heights_px=None,
+              gravity_m_s2: float | None = None) -> Calibration:
     """Combine the scale and the zero into a :class:`Calibration`.
 
     Parameters
@@ -493,40 +678,99 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         How far below the plate's surface the fiducial is (mm).
     localisation_px : float
         Localisation error of one dot (px), the fallback zero's uncertainty.
+    heights_px : array_like, shape (M, N), optional
+        Every bead's height (px, up) per frame, NaN where the frame is not good, for the scale
+        from gravity (:func:`gravity_from_heights`; needs ``fps``).  Without ``mm_per_px`` it
+        is combined with the diameter's scale by inverse-variance weighting, unless the two
+        disagree by more than :data:`SCALES_DISAGREE_SIGMA` combined standard deviations (a
+        wrong frame rate or bead diameter): then the diameter's is used, with a warning.  With
+        ``mm_per_px`` it is only a check (a warning when it disagrees).
+    gravity_m_s2 : float, optional
+        The lab's acceleration of free fall (``[site] gravity_m_s2``); default
+        :data:`GRAVITY_M_S2`, whose error as the lab's, :data:`GRAVITY_DEFAULT_REL_ERR`, is
+        then part of the gravity scale's error.
 
     Raises
     ------
     InputError
-        No scale can be had (no ``mm_per_px`` and too few distances), or no
+        No scale can be had (no ``mm_per_px``, too few distances and no free flight), or no
         zero (no fiducial positions and no bottom-bead positions).
     """
     d_mm = check_finite("bead_diameter_mm", bead_diameter_mm, lo=0, lo_open=True)
     warnings: list[str] = []
     fit = None
+    # the scale from gravity (free flight), independent of the bead diameter
+    g_given = gravity_m_s2 is not None
+    g_used = check_finite("gravity_m_s2", gravity_m_s2, lo=0, lo_open=True) if g_given \
+        else GRAVITY_M_S2
+    g_src = ("experiment.toml ([site] gravity_m_s2)" if g_given else
+             f"default {GRAVITY_M_S2:g} m/s^2 (set [site] gravity_m_s2 for the lab's; its "
+             f"+-{100 * GRAVITY_DEFAULT_REL_ERR:.2f} % is in the gravity scale's error)")
+    gfit = None
+    s_d = e_d = s_g = e_g = None
+    if heights_px is not None:
+        if fps:
+            gfit = gravity_from_heights(heights_px, fps, noise_px=max(localisation_px, 1e-3))
+        else:
+            nan = float("nan")
+            gfit = GravityFit(nan, nan, nan, nan, 0.0, 0, 0, False, "no frame rate")
+        if gfit.success and gfit.g_px_s2 > 0:
+            s_g = g_used * 1e3 / gfit.g_px_s2
+            e_g = s_g * math.hypot(gfit.g_px_s2_err / gfit.g_px_s2,
+                                   0.0 if g_given else GRAVITY_DEFAULT_REL_ERR)
+    g_why = "" if gfit is None or s_g is not None else gfit.message
     if mm_per_px is not None:
         scale = check_finite("mm_per_px", mm_per_px, lo=0, lo_open=True)
         scale_err = 0.0
         source = "experiment.toml"
+        if s_g is not None and abs(s_g - scale) > SCALES_DISAGREE_SIGMA * e_g:
+            warnings.append(f"the scale from gravity, {s_g:.5g} +- {e_g:.2g} mm/px, disagrees with "
+                            f"camera.mm_per_px = {scale:g} by {abs(s_g - scale) / e_g:.1f} sigma "
+                            f"(a wrong camera.fps, mm_per_px or [site] gravity_m_s2?); "
+                            f"camera.mm_per_px is used")
     else:
         dist = np.asarray(distances_px if distances_px is not None else [], float)
         # a distance's noise: two localisations; frames (rows) in JACKKNIFE_GROUPS blocks
         fit = scale_from_distances(dist.ravel(), noise_px=math.sqrt(2) * localisation_px,
                                    groups=_frame_groups(dist))
-        if not np.isfinite(fit.diameter_px) or fit.diameter_px <= 0:
-            raise InputError("camera.mm_per_px is not given and the bead diameter cannot be "
-                             "measured (no frames with all beads detected); add "
+        if np.isfinite(fit.diameter_px) and fit.diameter_px > 0:
+            if not fit.success:
+                warnings.append(f"scale from the bead diameter is rough: {fit.message}")
+            s_d = d_mm / fit.diameter_px
+            sys_px = EDGE_SYSTEMATIC_NOISE * math.sqrt(2) * localisation_px
+            e_d = s_d * math.hypot(fit.diameter_err_px, sys_px) / fit.diameter_px if np.isfinite(
+                fit.diameter_err_px) else np.nan
+            if fit.contact_fraction < 0.05 and fit.n_used < 100:
+                warnings.append("few touching beads seen: the diameter (lower edge of the "
+                                "distance distribution) may be overestimated")
+        elif s_g is None:
+            raise InputError("camera.mm_per_px is not given and neither the bead diameter nor "
+                             "free fall can be measured (no frames with all beads detected"
+                             + (f"; gravity: {g_why}" if g_why else "") + "); add "
                              "[camera] mm_per_px to experiment.toml")
-        if not fit.success:
-            warnings.append(f"scale from the bead diameter is rough: {fit.message}")
-        scale = d_mm / fit.diameter_px
-        sys_px = EDGE_SYSTEMATIC_NOISE * math.sqrt(2) * localisation_px
-        rel = math.hypot(fit.diameter_err_px, sys_px) / fit.diameter_px if np.isfinite(
-            fit.diameter_err_px) else np.nan
-        scale_err = scale * rel
-        source = "bead diameter"
-        if fit.contact_fraction < 0.05 and fit.n_used < 100:
-            warnings.append("few touching beads seen: the diameter (lower edge of the distance "
-                            "distribution) may be overestimated")
+        if s_d is not None and s_g is not None and np.isfinite(e_d) and e_d > 0:
+            sig = math.hypot(e_d, e_g)
+            if abs(s_d - s_g) > SCALES_DISAGREE_SIGMA * sig:
+                warnings.append(f"the scales from the bead diameter ({s_d:.5g} +- {e_d:.2g} "
+                                f"mm/px) and from gravity ({s_g:.5g} +- {e_g:.2g} mm/px) disagree "
+                                f"by {abs(s_d - s_g) / sig:.1f} sigma: a wrong camera.fps (the "
+                                f"gravity scale goes with its square), column.bead_diameter_mm "
+                                f"or [site] gravity_m_s2?  The bead diameter's is used")
+                scale, scale_err, source = s_d, e_d, "bead diameter"
+            else:
+                wd, wg = 1.0 / e_d ** 2, 1.0 / e_g ** 2
+                scale = (wd * s_d + wg * s_g) / (wd + wg)
+                scale_err = 1.0 / math.sqrt(wd + wg)
+                source = "bead diameter + gravity"
+        elif s_g is None:
+            scale, scale_err, source = s_d, e_d, "bead diameter"
+            warnings.append("scale from the bead diameter alone: no scale from gravity ("
+                            + (g_why or "no heights") + ")")
+        else:  # gravity alone: the diameter failed or has no error
+            scale, scale_err, source = s_g, e_g, "gravity"
+            warnings.append("scale from gravity alone: the bead diameter "
+                            + ("has no error estimate" if s_d is not None else
+                               "cannot be measured"))
     amp_mm = float(amplitude_mm)
     plate_amp = plate_f = plate_rms = None
     if fiducial_s_px is not None and fiducial_offset_mm is not None and np.isfinite(
@@ -613,4 +857,11 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
                        zero_px=float(zero), zero_err_px=float(zero_err), zero_source=zsrc,
                        plate_amplitude_mm=plate_amp, plate_frequency_hz=plate_f,
                        plate_rms_mm=plate_rms, scale_fit=fit, warnings=tuple(warnings),
-                       scale_pivot_mm=float(pivot))
+                       scale_pivot_mm=float(pivot), gravity_fit=gfit,
+                       mm_per_px_diameter=_opt(s_d), mm_per_px_diameter_err=_opt(e_d),
+                       mm_per_px_gravity=_opt(s_g), mm_per_px_gravity_err=_opt(e_g),
+                       gravity_m_s2=float(g_used), gravity_source=g_src)
+
+
+def _opt(v) -> float | None:
+    return None if v is None else float(v)

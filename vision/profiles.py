@@ -177,6 +177,11 @@ class VideoResult:
         return {
             "run": self.run, "frames": self.frames, "fps": self.fps, "mm_per_px": self.mm_per_px,
             "mm_per_px_err": c.mm_per_px_err, "scale_source": c.scale_source,
+            "mm_per_px_diameter": c.mm_per_px_diameter,
+            "mm_per_px_diameter_err": c.mm_per_px_diameter_err,
+            "mm_per_px_gravity": c.mm_per_px_gravity,
+            "mm_per_px_gravity_err": c.mm_per_px_gravity_err,
+            "gravity_m_s2": c.gravity_m_s2,
             "zero_source": c.zero_source, "beads": self.beads,
             "bead_diameter_mm": self.bead_diameter_mm,
             "beads_detected_fraction": self.beads_detected_fraction,
@@ -212,6 +217,15 @@ class VideoResult:
             f"[calibration] {self.mm_per_px:.5g} mm/px ({c.scale_source}); z = 0 from "
             f"{c.zero_source}",
         ]
+        parts = []
+        if c.mm_per_px_diameter is not None:
+            parts.append(f"bead diameter {c.mm_per_px_diameter:.5g} +- "
+                         f"{c.mm_per_px_diameter_err:.2g}")
+        if c.mm_per_px_gravity is not None:
+            parts.append(f"gravity {c.mm_per_px_gravity:.5g} +- {c.mm_per_px_gravity_err:.2g} "
+                         f"(g = {c.gravity_m_s2:g} m/s^2)")
+        if parts:
+            lines.append("             scales (mm/px): " + "; ".join(parts))
         if c.plate_amplitude_mm is not None:
             lines.append(f"             plate: A = {c.plate_amplitude_mm:.3f} mm, f = "
                          f"{c.plate_frequency_hz:.3f} Hz (fiducial)")
@@ -561,7 +575,8 @@ class _State:
                         frequency_hz=exp.frequency_hz, fps=fps, mm_per_px=exp.mm_per_px,
                         distances_px=dist, bottom_s_px=np.where(ok, S[:, 0], np.nan),
                         fiducial_s_px=F if self.has_fid else None,
-                        fiducial_offset_mm=exp.fiducial_offset_mm, localisation_px=sigma_loc)
+                        fiducial_offset_mm=exp.fiducial_offset_mm, localisation_px=sigma_loc,
+                        heights_px=S, gravity_m_s2=exp.gravity_m_s2)
         warnings += list(cal.warnings)
         mpp = cal.mm_per_px
         Z = cal.z_mm(S)

@@ -33,8 +33,16 @@ def test_demo_json_against_the_sim_truth(demo):
     d, truth = demo
     assert truth["sim"]["seed"] >= 0 and truth["frames_written"] == d["frames"]
     assert d["beads_detected_fraction"] > 0.95
-    assert d["scale_source"] == "bead diameter" and d["zero_source"] == "fiducial"
+    assert d["scale_source"] == "bead diameter + gravity" and d["zero_source"] == "fiducial"
     assert d["mm_per_px"] == pytest.approx(truth["mm_per_px"], rel=0.01)
+    # both scales and their errors, and the combination by inverse variance
+    sd, ed = d["mm_per_px_diameter"], d["mm_per_px_diameter_err"]
+    sg, eg = d["mm_per_px_gravity"], d["mm_per_px_gravity_err"]
+    assert d["gravity_m_s2"] == 9.81 and 0 < eg < ed
+    assert d["mm_per_px"] == pytest.approx((sd / ed ** 2 + sg / eg ** 2) / (ed ** -2 + eg ** -2))
+    assert d["mm_per_px_err"] == pytest.approx((ed ** -2 + eg ** -2) ** -0.5)
+    for s, e in ((sd, ed), (sg, eg)):
+        assert abs(s - truth["mm_per_px"]) < 2 * e
     # detection and zero: h_cm in px above the true zero, at the true scale, within 1 % of d
     h_true_scale = d["h_cm_mm"] * truth["mm_per_px"] / d["mm_per_px"]
     assert abs(h_true_scale - truth["h_cm_mm"]) < 0.01 * truth["bead_diameter_mm"]
@@ -46,13 +54,11 @@ def test_demo_json_against_the_sim_truth(demo):
     assert len(d["z_cal_err_mm"]) == len(d["z_mm"])
 
 
-@pytest.mark.xfail(strict=True, reason="known miss, not reachable at 300 frames: the scale from the "
-                   "bead diameter reads 0.15 % high on the demo, which moves h_cm (~10 d above the "
-                   "fiducial pivot) by +1.45 % of d; no two beads of this fluidised column touch, "
-                   "and even knowing the true distances' distribution and noise the lower edge of "
-                   "300 frames' distances is uncertain by >= 0.10 % (Cramer-Rao), >= 1.0 % of d on "
-                   "h_cm (beadcol bench vision --scale-videos 40)")
 def test_demo_h_cm_within_one_percent_of_d(demo):
+    """Issue 3's target on the demo, without camera.mm_per_px: met with the scale from gravity
+    combined with the diameter's (the diameter's alone read +1.45 % of d here; its Cramer--Rao
+    bound at 300 frames is 1.0 % of d RMS).  The demo's g is the default, 9.81 m/s^2, which is
+    the simulation's."""
     d, truth = demo
     assert abs(d["h_cm_mm"] - truth["h_cm_mm"]) < 0.01 * truth["bead_diameter_mm"]
 
