@@ -363,25 +363,50 @@ def plate_root_bruteforce(t0, z0, v0, ts, A, w, g, n_samples):
 
 
 @jit
+def _in_takeoff_window(t, w, gamma, margin):
+    """``(inside, phase, phi_off)``: is t inside the take-off window (less its last margin)?
+
+    The window is where the plate's downward acceleration exceeds g, A w^2 sin(w t) >= g,
+    i.e. sin(w t) >= 1/gamma: phases [phi_off, pi - phi_off] with phi_off = arcsin(1/gamma).
+    Its entry is decided by that sine itself (:func:`plate_sin`), not by comparing the
+    phase with phi_off: the two can disagree by an ulp at the entry, and a body taking off
+    where one says "inside" and landing where the other says "outside" would take off and
+    land again at the same instant forever (seen in the stress runs at gamma = 1.05).  The
+    last ``margin`` (s) of the window counts as outside (see :func:`takeoff_time`).
+    """
+    inv = 1.0 / gamma
+    phi_off = math.asin(inv)
+    ph = _mod2pi(w * t)
+    inside = ph < math.pi - phi_off - margin * w and plate_sin(w * t) >= inv
+    return inside, ph, phi_off
+
+
+@jit
 def takeoff_time(t, w, gamma, margin):
     """First time >= t at which a body resting on the plate leaves it.
 
     It leaves when the plate's downward acceleration exceeds g: A w^2 sin(w t) >= g, i.e.
     sin(w t) >= 1/gamma, entered at phase phi_off = arcsin(1/gamma).  Inside the window
-    [phi_off, pi - phi_off - margin) it leaves at once (returns t).  The returned time is
-    nudged so that sin(w t_off) >= 1/gamma holds in floating point.  Returns inf when
-    gamma < 1 (nothing ever leaves the plate).
+    [phi_off, pi - phi_off - margin) it leaves at once (returns t); see
+    :func:`_in_takeoff_window` for the test.  The returned time is nudged so that
+    sin(w t_off) >= 1/gamma holds in floating point.  Returns inf when gamma < 1 (nothing
+    ever leaves the plate).
     """
     if gamma < 1.0:
         return math.inf
+    inside, ph, phi_off = _in_takeoff_window(t, w, gamma, margin)
+    if inside:
+        return t
     inv = 1.0 / gamma
-    phi_off = math.asin(inv)
-    ph = _mod2pi(w * t)
-    if ph >= phi_off and ph < math.pi - phi_off - margin:
-        t_off = t
+    d = phi_off - ph
+    # at the entry to rounding (the phase already past phi_off while the sine is still
+    # below 1/gamma): the nudge below finds the first time the sine says so, not the next
+    # period's entry
+    if d <= 0.0 and d > -(8.9e-16 * abs(w * t) + 1e-15):
+        d = 0.0
     else:
-        d = _mod2pi(phi_off - ph)
-        t_off = t + d / w
+        d = _mod2pi(d)
+    t_off = t + d / w
     k = 0
     while plate_sin(w * t_off) < inv and k < 64:
         t_off = t_off + (1e-15 * (1.0 + abs(t_off))) * (2.0 ** k)
@@ -396,22 +421,23 @@ def window_end(t, w, gamma):
     Inside the window [phi_off, pi - phi_off] the plate decelerates faster than g, so a
     body that leaves the plate there with the plate's velocity separates from it
     (f'' > 0): its next contact is after the window's end.  Starting the contact search
-    there avoids a search from a point where f = f' = f'' = 0 to rounding.
+    there avoids a search from a point where f = f' = f'' = 0 to rounding.  Inside is
+    decided as in :func:`_in_takeoff_window` (with no margin).
     """
     if gamma < 1.0:
         return t
-    phi_off = math.asin(1.0 / gamma)
-    ph = _mod2pi(w * t)
-    if ph >= phi_off and ph < math.pi - phi_off:
-        return t + (math.pi - phi_off - ph) / w
+    inside, ph, phi_off = _in_takeoff_window(t, w, gamma, 0.0)
+    if inside:
+        te = t + (math.pi - phi_off - ph) / w
+        return te if te > t else t
     return t
 
 
 @jit
 def can_rest(t, w, gamma, margin):
-    """True when a body with the plate's velocity at time t stays on it (not in the take-off window)."""
+    """True when a body with the plate's velocity at time t stays on it (not in the take-off
+    window less its last margin: the complement of :func:`takeoff_time` leaving at once)."""
     if gamma < 1.0:
         return True
-    phi_off = math.asin(1.0 / gamma)
-    ph = _mod2pi(w * t)
-    return not (ph >= phi_off and ph < math.pi - phi_off - margin)
+    inside, ph, phi_off = _in_takeoff_window(t, w, gamma, margin)
+    return not inside

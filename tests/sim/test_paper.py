@@ -229,6 +229,17 @@ def test_stress_random_parameters_invariants():
         done += r.events
 
 
+def test_takeoff_at_window_entry_does_not_stall():
+    """A stress-run configuration (seed 99's 12th) that stalled at t = 1.7229 s: the column
+    took off where the plate's sine said "inside the take-off window" and landed at the same
+    instant where the phase said "outside", 20000 events without time advancing."""
+    p = SimParams.from_gamma(1.0543094264348984, frequency_hz=15.205750222159724, beads=4,
+                             eps=0.6270007793728524, eps_plate=0.388581646783263)
+    r = simulate(p, periods=1e6, seed=757721607, check_invariants=True, batch_events=1000,
+                 max_events=20_000)
+    assert r.counts["zero_time_events"] < 100 and r.sim_time_s > 50.0
+
+
 @pytest.mark.stress
 def test_inelastic_collapse_does_not_stall():
     """eps = 0.01, N = 100, Gamma = 1.5 advances 1000 periods.

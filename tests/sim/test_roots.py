@@ -20,7 +20,7 @@ import pytest
 
 from hypothesis import given, settings, strategies as st
 
-from sim._roots import min_sin, plate_root, plate_sincos, takeoff_time
+from sim._roots import can_rest, min_sin, plate_root, plate_sin, plate_sincos, takeoff_time, window_end
 
 G = 9.81
 N_CONFIGS = int(os.environ.get("BEADCOL_ROOT_CONFIGS", "1000000"))
@@ -168,3 +168,22 @@ def test_plate_sincos_property(x):
     s, c = plate_sincos(x)
     assert abs(s - math.sin(x)) <= 2.3e-16 and abs(c - math.cos(x)) <= 2.3e-16
     assert abs(s * s + c * c - 1.0) <= 5e-16
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.floats(1.0001, 1e4), st.floats(3.0, 1000.0), st.floats(0.0, 1e4), st.booleans())
+def test_takeoff_window_tests_agree(gamma, f, t, at_entry):
+    """take-off, rest and window end decide "inside the window" the same way: a body that
+    takes off at t_off cannot rest there, and its search starts after t_off.  (They once
+    disagreed by an ulp at the entry: take-off and landing at one instant, forever.)"""
+    w = 2 * math.pi * f
+    margin = 1e-4 / f
+    if at_entry:  # t within a few ulps of a window entry
+        k = math.floor(w * t / (2 * math.pi))
+        t = (2 * math.pi * k + math.asin(1 / gamma)) / w
+        t = float(np.nextafter(t, -np.inf)) if int(t * 1e6) % 2 else t
+    t_off = takeoff_time(t, w, gamma, margin)
+    assert t <= t_off < t + 1.0 / f + 1e-9
+    assert plate_sin(w * t_off) >= 1 / gamma
+    assert not can_rest(t_off, w, gamma, margin)
+    assert window_end(t_off, w, gamma) > t_off
