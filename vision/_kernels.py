@@ -851,37 +851,61 @@ def _edge_fit_py(xs, lo, hi, sg0, fixed_s, d_lo, d_hi, s_lo, s_max, a_lim, simpl
     return f[jb]
 
 
-def _gauss_flat_em_py(x, lo, hi, par, tol, maxiter, resp):
-    """EM fit of ``w N(mu, sg) + (1 - w) U(lo, hi)`` to ``x`` (every value inside ``[lo, hi]``).
+def _step_integral_py(t, sg):
+    """``sg (t Phi(t) + phi(t))``: the integral of ``Phi((x - mu) / sg)`` dx up to ``t = (x - mu) / sg``."""
+    return sg * (t * 0.5 * math.erfc(-t / math.sqrt(2.0))
+                 + math.exp(-0.5 * t * t) / math.sqrt(2.0 * math.pi))
 
-    Main body of :func:`vision.calibrate.gravity_from_heights`: the peak of the frames' second
-    differences that free flight makes, over a flat continuum of the triples a collision or the
-    plate spoils.  ``par = (mu, sg, w)`` is the start and receives the fit; ``resp`` (``x``'s
-    size) receives each value's probability of being in the peak.  The Gaussian is not truncated
-    to the window (the caller keeps the window at >= 8 sg).  Returns the iterations used
-    (``maxiter`` when it did not converge to ``tol`` in ``mu`` and ``sg``, relative to ``sg``,
-    and in ``w``), or -1 when the peak collapsed (``sg`` or ``w`` at zero).
+
+def _peak_em_py(x, lo, hi, par, tol, maxiter, resp):
+    """EM fit of a Gaussian peak over two smeared steps to ``x`` (every value in ``[lo, hi]``).
+
+    Main body of :func:`vision.calibrate.gravity_from_heights`: the free-flight peak of the
+    frames' second differences ``w N(mu, sg)`` over the triples a collision spoilt.  A collision
+    at a uniformly distributed time inside a triple shifts its second difference by the
+    velocity change times a uniform fraction of a frame, so each sign of kick makes a flat
+    continuum that starts at the peak: ``cp Phi((x - mu) / sg)`` above it and ``(1 - w - cp)
+    Phi(-(x - mu) / sg)`` below (smeared by the same noise), each normalised on the window.
+    ``par = (mu, sg, w, cp)`` is the start and receives the fit; ``resp`` (``x``'s size)
+    receives each value's probability of being in the peak.  The M-step updates ``mu`` and
+    ``sg`` from the peak's responsibilities alone (the steps follow ``mu`` in the next E-step).
+    The Gaussian is not truncated to the window (the caller keeps it >= 8 sg wide on each
+    side).  Returns the iterations used (``maxiter`` when it did not converge to ``tol`` in
+    ``mu`` and ``sg``, relative to ``sg``, and in the weights), or -1 when the peak collapsed.
     """
     n = x.shape[0]
     mu = par[0]
     sg = par[1]
     w = par[2]
-    b = 1.0 / (hi - lo)
+    cp = par[3]
     isq = 1.0 / math.sqrt(2.0 * math.pi)
+    r2 = math.sqrt(2.0)
     for it in range(maxiter):
         if not (sg > 0.0) or not (w > 0.0) or n == 0:
             return -1
+        cm = max(1.0 - w - cp, 0.0)
+        zp = _step_integral((hi - mu) / sg, sg) - _step_integral((lo - mu) / sg, sg)
+        zm = _step_integral((mu - lo) / sg, sg) - _step_integral((mu - hi) / sg, sg)
+        if not (zp > 0.0 and zm > 0.0):
+            return -1
         a = w * isq / sg
-        bb = (1.0 - w) * b
+        bp = cp / zp
+        bm = cm / zm
         s0 = 0.0
         s1 = 0.0
+        sp = 0.0
         for i in range(n):
             z = (x[i] - mu) / sg
-            p = a * math.exp(-0.5 * z * z)
-            r = p / (p + bb) if p + bb > 0.0 else 0.0
+            g = a * math.exp(-0.5 * z * z)
+            up = bp * 0.5 * math.erfc(-z / r2)
+            dn = bm * 0.5 * math.erfc(z / r2)
+            tot = g + up + dn
+            r = g / tot if tot > 0.0 else 0.0
             resp[i] = r
             s0 += r
             s1 += r * x[i]
+            if tot > 0.0:
+                sp += up / tot
         if not (s0 > 0.0):
             return -1
         mu_n = s1 / s0
@@ -891,17 +915,20 @@ def _gauss_flat_em_py(x, lo, hi, par, tol, maxiter, resp):
             s2 += resp[i] * d * d
         sg_n = math.sqrt(s2 / s0)
         w_n = min(s0 / n, 1.0 - 1e-12)
-        done = abs(mu_n - mu) <= tol * sg and abs(sg_n - sg) <= tol * sg and abs(w_n - w) <= tol
+        cp_n = min(sp / n, 1.0 - w_n)
+        done = (abs(mu_n - mu) <= tol * sg and abs(sg_n - sg) <= tol * sg
+                and abs(w_n - w) <= tol and abs(cp_n - cp) <= tol)
         mu = mu_n
         sg = sg_n
         w = w_n
+        cp = cp_n
         par[0] = mu
         par[1] = sg
         par[2] = w
+        par[3] = cp
         if done:
             return it + 1
     return maxiter
-
 
 _find_runs = jit(_find_runs_py)
 _fit_gauss = jit(_fit_gauss_py)
@@ -918,7 +945,11 @@ _accumulate = jit(_accumulate_py)
 _ndtr = jit(_ndtr_py)
 _edge_obj = jit(_edge_obj_py)
 _edge_fit = jit(_edge_fit_py)
-_gauss_flat_em = jit(_gauss_flat_em_py)
+_step_integral = jit(_step_integral_py)
+_peak_em = jit(_peak_em_py)
+_peak_em_pure = types.FunctionType(_peak_em_py.__code__,
+                                   {**globals(), "_step_integral": _step_integral_py},
+                                   "_peak_em_pure")
 _edge_fit_pure = types.FunctionType(_edge_fit_py.__code__, {**globals(), "_edge_obj": _edge_obj_py},
                                     "_edge_fit_pure")
 _temporal_median_u8 = jit(_temporal_median_u8_py)
@@ -937,14 +968,14 @@ _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py,
        "free_rows": _free_rows_py, "edge_obj": _edge_obj_py, "edge_fit": _edge_fit_pure,
        "ndtr": _ndtr_py, "detect_frames": _detect_frames_pure,
-       "gauss_flat_em": _gauss_flat_em_py}
+       "peak_em": _peak_em_pure}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss, "fit_gauss4": _fit_gauss4,
        "process_runs": _process_runs, "accumulate": _accumulate,
        "temporal_median_u8": _temporal_median_u8, "repair": _repair,
        "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit,
        "ndtr": _ndtr, "detect_frames": _detect_frames,
-       "gauss_flat_em": _gauss_flat_em}
+       "peak_em": _peak_em}
 
 
 def check_engine(engine: str) -> str:

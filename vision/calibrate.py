@@ -493,11 +493,20 @@ GRAVITY_DEFAULT_REL_ERR = 0.0015
 """Relative error of the default ``GRAVITY_M_S2`` as the lab's gravity: on the Earth's surface
 g runs from 9.780 (equator) to 9.832 m/s^2 (poles), +-0.26 % about 9.81; as a uniform
 spread, 0.15 % standard deviation.  Not applied when ``[site] gravity_m_s2`` is given."""
-MIN_FREE_TRIPLES = 25
-"""Fewest frame triples in the free-flight peak for a scale from gravity."""
+MIN_FREE_TRIPLES = 30
+"""Fewest frame triples in the free-flight peak for a scale from gravity.  With this and
+:data:`GRAVITY_MAX_WIDTH`, measured on forward-model videos of simulated columns: the reference
+column (N = 10, eps = 0.92, 300 frames, 80 videos) has 93-135 triples in a peak 0.74-1.47
+noises wide, every one accepted; a denser 4-bead column (eps = 0.7, 160 frames, 48 videos) has
+almost no free flight (4-13 truly free triples a video), and the 6 peaks the fit found there
+(25-33 triples, 1.50-2.38 noises wide, the scale 0.3-1.0 % off) are all rejected."""
+MIN_FREE_FRAMES = 20
+"""Fewest distinct frames among the free-flight peak's triples: the beads of a column riding
+the plate share one second difference per frame (the plate's), whose sampled sinusoid piles up
+at its extremes into a sharp peak of many beads' triples but few frames."""
 GRAVITY_WINDOW = 10.0
 """Half-width of the free-flight fit's window, in widths of the peak."""
-GRAVITY_MAX_WIDTH = 3.0
+GRAVITY_MAX_WIDTH = 1.6
 """Widest free-flight peak accepted, in units of the second difference's localisation noise
 ``sqrt(6) sigma``: a wider peak is a blend of triples a collision spoiled slightly, not free
 flight."""
@@ -507,7 +516,7 @@ standard deviations (then the diameter's is used, with a warning)."""
 
 
 def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
-                         engine: str = "numba") -> GravityFit:
+                         contact_px: float | None = None, engine: str = "numba") -> GravityFit:
     """The acceleration of free fall along the column's axis (px/s^2) from the beads' heights.
 
     For a bead in free flight over frames ``k - 1, k, k + 1`` the second difference
@@ -516,9 +525,12 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
     blur cancels.  A collision or the plate inside a triple, a frame with a wrong dot count
     or a dropped frame spoil it.  So the second differences of every bead are pooled, the
     densest narrow window of them below ``-max(8 sqrt(6) noise, 1 px)`` (a column at rest has
-    ``D = 0``) places the free-flight peak, and an EM fit of a Gaussian peak over a flat
-    continuum (the spoilt triples) on a window of ``GRAVITY_WINDOW`` peak widths about it
-    gives its centre.  Its error is the delete-one-group jackknife over
+    ``D = 0``) places the free-flight peak, and an EM fit of a Gaussian peak over the spoilt
+    triples on a window of ``GRAVITY_WINDOW`` peak widths about it gives its centre.  The
+    spoilt triples are modelled as two flat continua that start at the peak, one on each side
+    (a collision at a uniform time inside a triple shifts it by the velocity change times a
+    uniform fraction of a frame; kicks from below shift it up, from above down), smeared by
+    the noise: on a 4-bead column (eps = 0.8) this halved the bias of a flat continuum.  Its error is the delete-one-group jackknife over
     :data:`JACKKNIFE_GROUPS` blocks of frames (triples of one flight are correlated), at least
     the peak's width over the root of its triples.
 
@@ -532,6 +544,12 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
     noise_px : float, optional
         Localisation noise of one height (px): sets the peak's expected width
         ``sqrt(6) noise_px`` (default 0.1 px).
+    contact_px : float, optional
+        The distance of touching beads (px).  A bead within three distance noises of contact
+        with the bead below in all three frames of a triple moves with it (a column riding
+        the plate, a block of beads in flight), so its triple is left out: the beads of a
+        column riding the plate share the plate's second difference, whose sampled sinusoid
+        piles up into sharp peaks at its extremes.
     engine : {'numba', 'python'}
 
     Returns
@@ -559,6 +577,10 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
     if z.shape[0] < 3:
         return fail("fewer than 3 frames")
     D = z[2:] - 2.0 * z[1:-1] + z[:-2]
+    if contact_px is not None and z.shape[1] > 1 and np.isfinite(contact_px):
+        with np.errstate(invalid="ignore"):
+            touch = np.diff(z, axis=1) - float(contact_px) < 3.0 * math.sqrt(2.0) * s0 / math.sqrt(6.0)
+        D[:, 1:][touch[2:] & touch[1:-1] & touch[:-2]] = np.nan
     kc = np.repeat(np.arange(1, z.shape[0] - 1), z.shape[1])
     x = D.ravel()
     good = np.isfinite(x)
@@ -578,13 +600,13 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
         return fail(f"no free-flight peak: at most {int(cnt[i])} of {n_tr} frame triples within "
                     f"{4 * s0:.2f} px of each other (needs {MIN_FREE_TRIPLES})", n_tr)
     m = float(np.median(xs[i:ends[i]]))
-    em = kernel("gauss_flat_em", engine)
+    em = kernel("peak_em", engine)
     half = GRAVITY_WINDOW * s0
-    par = np.array([m, s0, 0.5])
+    par = np.array([m, s0, 0.5, 0.25])
     for _ in range(5):
         sel = np.abs(x - m) <= half
         xw = np.ascontiguousarray(x[sel])
-        par = np.array([m, max(par[1], 1e-3 * s0), 0.5])
+        par = np.array([m, max(par[1], 1e-3 * s0), 0.5, 0.25])
         it = em(xw, m - half, m + half, par, 1e-7, 500, np.empty(xw.size))
         if it < 0:
             return fail("the free-flight fit collapsed (no peak)", n_tr, int(xw.size))
@@ -594,11 +616,16 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
         m, half = float(par[0]), GRAVITY_WINDOW * max(float(par[1]), s0)
     else:
         return fail("the free-flight fit's window did not settle", n_tr, int(xw.size))
-    mu, sg, w = (float(v) for v in par)
+    mu, sg, w = (float(v) for v in par[:3])
     n_free = w * xw.size
     if n_free < MIN_FREE_TRIPLES:
         return fail(f"only {n_free:.0f} frame triples in free flight (needs {MIN_FREE_TRIPLES})",
                     n_tr, int(xw.size))
+    n_frames_peak = int(np.unique(kc[sel][np.abs(xw - mu) <= 2.0 * sg]).size)
+    if n_frames_peak < MIN_FREE_FRAMES:
+        return fail(f"the second differences' peak at {mu:.2f} px holds triples of only "
+                    f"{n_frames_peak} distinct frames (needs {MIN_FREE_FRAMES}): beads moving "
+                    f"together (riding the plate), not free flight", n_tr, int(xw.size))
     if sg > GRAVITY_MAX_WIDTH * s0:
         return fail(f"the second differences' peak is {sg:.3f} px wide, more than "
                     f"{GRAVITY_MAX_WIDTH:g}x the {s0:.3f} px the localisation noise gives: a blend "
@@ -708,9 +735,20 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
              f"+-{100 * GRAVITY_DEFAULT_REL_ERR:.2f} % is in the gravity scale's error)")
     gfit = None
     s_d = e_d = s_g = e_g = None
+    if mm_per_px is None:
+        dist = np.asarray(distances_px if distances_px is not None else [], float)
+        # a distance's noise: two localisations; frames (rows) in JACKKNIFE_GROUPS blocks
+        fit = scale_from_distances(dist.ravel(), noise_px=math.sqrt(2) * localisation_px,
+                                   groups=_frame_groups(dist))
     if heights_px is not None:
         if fps:
-            gfit = gravity_from_heights(heights_px, fps, noise_px=max(localisation_px, 1e-3))
+            contact = None  # the distance of touching beads, to leave out beads moving together
+            if mm_per_px is not None:
+                contact = d_mm / check_finite("mm_per_px", mm_per_px, lo=0, lo_open=True)
+            elif np.isfinite(fit.diameter_px):
+                contact = float(fit.diameter_px)
+            gfit = gravity_from_heights(heights_px, fps, noise_px=max(localisation_px, 1e-3),
+                                        contact_px=contact)
         else:
             nan = float("nan")
             gfit = GravityFit(nan, nan, nan, nan, 0.0, 0, 0, False, "no frame rate")
@@ -729,10 +767,6 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
                             f"(a wrong camera.fps, mm_per_px or [site] gravity_m_s2?); "
                             f"camera.mm_per_px is used")
     else:
-        dist = np.asarray(distances_px if distances_px is not None else [], float)
-        # a distance's noise: two localisations; frames (rows) in JACKKNIFE_GROUPS blocks
-        fit = scale_from_distances(dist.ravel(), noise_px=math.sqrt(2) * localisation_px,
-                                   groups=_frame_groups(dist))
         if np.isfinite(fit.diameter_px) and fit.diameter_px > 0:
             if not fit.success:
                 warnings.append(f"scale from the bead diameter is rough: {fit.message}")
