@@ -223,8 +223,10 @@ def test_stress_random_parameters_invariants():
         p = SimParams.from_gamma(float(10 ** rng.uniform(math.log10(0.5), 4)),
                                  frequency_hz=float(10 ** rng.uniform(0.7, 2.5)), beads=n,
                                  eps=float(rng.uniform(0.01, 1)), eps_plate=float(rng.uniform(0, 1)))
+        # 2*10^4 events a configuration (was 2*10^5): ~50 configurations in CI's slice instead
+        # of ~6 -- failures are configuration-specific (a stall at Gamma = 1.054 was the 12th)
         r = simulate(p, periods=1e6, seed=int(rng.integers(1 << 30)), check_invariants=True,
-                     batch_events=20_000, max_events=min(200_000, budget - done))
+                     batch_events=2_000, max_events=min(20_000, budget - done))
         assert r.sim_time_s > 0 and np.all(np.isfinite(r.final_z_m))
         done += r.events
 
