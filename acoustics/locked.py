@@ -38,7 +38,10 @@ none at all -- :func:`detect_locked_impacts` uses that prior:
    search on noise-only windows, the landing component and the occupancy (at most
    0.99) fitted by EM; a window is an impact when its posterior exceeds 1/2 (and
    its amplitude reaches ``min_amplitude_rel``).  Windows of other classes need
-   ``thr_full``.
+   ``thr_full`` and that amplitude, scored on what is left of them after their
+   class's mean window (what every cycle puts there: the ringing of a landing at
+   another phase, which the matched filter also matches; with it, a noise excursion
+   that alone stays below ``thr_full`` can pass it).
 
 The analyser's other stages (grouping, re-timing against the common template,
 phases) treat the accepted windows like first-pass impacts; a window that is a
@@ -340,6 +343,39 @@ def _null_scores(k, noise_wins, tmpl, r, noise):
     return med, 1.4826 * float(np.median(np.abs(s0 - med)))
 
 
+def _empty_class_scores(k, rw, sel, r, min_windows: int = 8):
+    """Scores, amplitudes and lags of the windows ``sel`` of an empty class, each scored
+    on what is left of it after removing what the class's windows hold in common.
+
+    The windows of a class outside the occupied ones share what lands at other
+    phases: e.g. the ringing of a landing 8 ms earlier, the same in every drive
+    cycle (the state is drive-locked), which the matched filter also matches -- at
+    its best lag the score of such a window is that ringing's correlation plus the
+    noise's, a tail the noise-only null does not have.  Their mean over the class's
+    windows (not the confident ones; at least ``min_windows`` whole windows, else
+    nothing is removed) estimates it; each window is scored without it, its noise
+    level scaled for the mean's own noise (by sqrt(1 -+ 1/n) for windows in and out
+    of the mean).  Returns ``(score, amplitude, shift)`` for ``np.flatnonzero(sel)``.
+    """
+    idx = np.flatnonzero(sel)
+    w = rw["wins"][idx]  # (a copy)
+    m = w.shape[1]
+    avail = rw["avail"][idx]
+    bg = (avail >= m) & ~rw["conf"][idx]
+    nb = int(bg.sum())
+    infl = np.ones(idx.size)
+    if nb >= min_windows:
+        w -= w[bg].mean(axis=0)
+        for j in np.flatnonzero(avail < m):  # (zero past the end of the trace, as before)
+            w[j, max(0, int(avail[j])):] = 0.0
+        infl = np.sqrt(np.where(bg, 1.0 - 1.0 / nb, 1.0 + 1.0 / nb))
+    tm = rw["tmpl"]
+    sh, a = np.zeros(idx.size), np.zeros(idx.size)
+    k["xcorr_gemm"](np.ascontiguousarray(w), tm, r, 4, sh, a, np.zeros(0))
+    score = a * float(tm @ tm) / (rw["noise"] * rw["gain"][idx] * infl)
+    return score, a, sh
+
+
 def _occupied_posterior(s, g, mu0, sd0, iterations: int = 30, pi_max: float = 0.99):
     """Posterior probability that each window of an occupied class holds a landing.
 
@@ -488,7 +524,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         if wins is None or inside.sum() < 8:
             return None
         a_ref = _reference_amplitude(amp, score, ok & (score > thr_full))
-        return dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, ok=ok, tmpl=tmpl,
+        return dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, avail=avail, ok=ok, tmpl=tmpl,
                     score=score, shift=shift, amp=amp, noise=noise, gain=gain, a_ref=a_ref)
 
     if conditioned is not None and engine != "python" and ph.size > 1:
@@ -538,14 +574,17 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     skip = np.sort(np.asarray(skip_t_s, float)) if skip_t_s is not None else np.zeros(0)
     def decide(i):
         rw = rows[i]
-        # outside the occupied classes a window needs the full threshold, and a score
-        # beyond its class's own null: the empty windows of a class (the large majority
-        # outside the occupied ones) show what an empty window scores there (noise plus,
-        # e.g., the ringing of a landing at another phase, which the filter also
-        # matches); the full threshold's distance from the noise-only null (same search,
-        # noise-only windows) is measured from their median, in units of their spread
-        # where that exceeds the noise-only one
+        # outside the occupied classes a window needs the full threshold and an
+        # amplitude of min_amplitude_rel of the phase's landings, both measured on what
+        # is left of it after the class's common part (_empty_class_scores: e.g. the
+        # ringing of a landing at another phase, the same in every cycle, which the
+        # filter also matches), and a score beyond its class's own null: the full
+        # threshold's distance from the noise-only null (same search, noise-only
+        # windows) measured from the class's median, in units of its spread where that
+        # exceeds the noise-only one
         acc = rw["conf"].copy()
+        shift = rw["shift"].copy()
+        redo = []  # (windows, scores, amplitudes) of the empty classes decided
         n_cl = best_n if best_n > 0 else 1
         null = None
         for c in range(n_cl):
@@ -559,13 +598,19 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             mu0, sd0 = null
             if not sd0 > 0:
                 continue
-            sc_ = rw["score"][sel]
+            sc_, am_, sh_ = _empty_class_scores(k, rw, sel, r)
             med = _median(sc_)
             sd = 1.4826 * _median(np.abs(sc_ - med))
             thr_c = max(thr_full, med + (thr_full - mu0) * max(1.0, sd / sd0))
-            acc[sel] &= sc_ > thr_c
-        t_on = (rw["starts"] + r + rw["shift"] + pre) / fs
+            idx = np.flatnonzero(sel)
+            acc[idx] &= (sc_ > thr_c) & (am_ > min_amplitude_rel * rw["a_ref"])
+            shift[idx] = sh_  # (timed, scored and scaled on what is left of them)
+            redo.append((idx, sc_, am_))
+        t_on = (rw["starts"] + r + shift + pre) / fs
         score = rw["score"].copy()
+        for idx, sc_, am_ in redo:
+            score[idx] = sc_
+            rw["amp"][idx] = am_
         for (ii, c), sel in classes.items():
             if ii != i:
                 continue

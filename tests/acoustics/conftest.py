@@ -13,6 +13,29 @@ GAMMA = 4.1  # period 2 for the completely inelastic block
 A_MM = GAMMA * 9.81 / (2 * math.pi * F_HZ) ** 2 * 1e3
 
 
+BENCH_SEED = 20261214  # fitting.bench_audio's default --seed
+
+
+@pytest.fixture(scope="session")
+def bench_base():
+    """The bench's clean 10-s render (``beadcol bench audio``, default seed): the
+    simulated period-2 column (the demo's parameters) after the transient; fresh noise
+    by ``.with_snr(snr, rng=np.random.default_rng(noise_seed))`` -- the bench's case k
+    of ``--seed S`` is noise seed ``S + 1 + k``."""
+    from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    f = DEMO_SIM["frequency_hz"]
+    run = simulate_collisions(DEMO_SIM["gamma"], frequency_hz=f, duration_s=10.0,
+                              beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
+                              eps_plate=DEMO_SIM["eps_plate"], diameter_m=DEMO_SIM["diameter_m"],
+                              transient_periods=DEMO_SIM["transient_periods"],
+                              seed=DEMO_SIM["sim_seed"])
+    log = run.log
+    return synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
+                            t_start_s=run.t_start_s, duration_s=10.0, drive_phase_rad=0.0,
+                            rng=np.random.default_rng(BENCH_SEED))
+
+
 @pytest.fixture(scope="session")
 def period2_trace():
     """2.5 s of a period-2 run at 20 dB, with in-flight bead clicks and a drive channel."""

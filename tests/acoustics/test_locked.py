@@ -225,3 +225,60 @@ def test_occupied_posterior_kernel_matches_reference(rng):
     _occupied_posterior_k(s, g, 1.4, 0.7, 30, 0.99, out)
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12)
     assert np.mean((out > 0.5) == land) > 0.95
+
+
+@pytest.mark.parametrize("engine", ["numba", "python"])
+def test_empty_class_scores_ignore_what_the_windows_share(rng, engine):
+    """An empty class's windows scored on what is left after their common part: the
+    same scores whether every window carries a drive-locked ringing (of a landing at
+    another phase) or not; a landing in one window still scores as one."""
+    from acoustics.locked import _empty_class_scores
+    from acoustics.onsets import _kernels
+    k = _kernels(engine)
+    L, r, K = 120, 6, 60
+    d = np.arange(L, dtype=float)
+    tmpl = np.exp(-d / 30.0) * np.sin(2 * np.pi * 0.11 * d)
+    noise = rng.standard_normal((K, L + 2 * r))
+    m = np.arange(L + 2 * r)
+    ringing = 0.8 * np.exp(-m / 200.0) * np.sin(2 * np.pi * 0.11 * m + 0.4)
+    landing = np.zeros(L + 2 * r)
+    landing[r + 2:r + 2 + L] = 4.0 * tmpl  # (score ~11)
+    def rw(wins, conf):
+        return dict(wins=np.ascontiguousarray(wins), avail=np.full(K, L + 2 * r, np.int64),
+                    conf=conf, tmpl=tmpl, noise=float(np.linalg.norm(tmpl)),
+                    gain=np.ones(K))
+    conf = np.zeros(K, bool)
+    conf[7] = True  # (the candidate: not in the class's mean)
+    sel = np.ones(K, bool)
+    bare = noise.copy()
+    bare[7] += landing
+    s0, a0, h0 = _empty_class_scores(k, rw(bare, conf), sel, r)
+    s1, a1, h1 = _empty_class_scores(k, rw(bare + ringing, conf), sel, r)
+    np.testing.assert_allclose(s1, s0, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(a1, a0, rtol=1e-9, atol=1e-12)
+    assert np.argmax(s1) == 7 and s1[7] > 2 * np.sort(s1)[-2] and abs(h1[7] - 2) < 0.3
+    # as they were, the ringing raises every score
+    s2, _, _ = _empty_class_scores(k, rw(bare + ringing, conf), sel, r, min_windows=K + 1)
+    assert np.median(s2) > np.median(s1) + 1.0
+
+
+def test_ringing_in_an_empty_class_is_not_a_landing(bench_base, tmp_path, monkeypatch):
+    """The bench's render with noise draw 14 (`--seed 11` at 20 dB, `--seed 10` at 15 dB,
+    the extended grid's `--seed 7` at 13 dB and `--seed 6` at 12 dB): a noise excursion
+    of ~4.4 sigma at 1.0475 s, 8.2 ms after a loud landing, in the windows where the weak
+    branch does not land -- windows that all hold the ringing of that loud landing, which
+    the weak phase's template matches too.  Scored on what is left of each window after
+    the class's common part, it stays below the full threshold; scored with the ringing,
+    it was a false impact (at 13 and 15 dB with this collision log's render)."""
+    import acoustics.locked as locked
+    tr = bench_base.with_snr(13.0, rng=np.random.default_rng(14))
+    d = tr.write_run(tmp_path / "r")
+    _, missed, false = match(analyse_run(d).impacts["t_s"], tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
+    orig = locked._empty_class_scores
+    monkeypatch.setattr(locked, "_empty_class_scores",
+                        lambda k, rw, sel, r, **kw: orig(k, rw, sel, r, min_windows=10 ** 9))
+    t = analyse_run(d).impacts["t_s"].to_numpy()
+    _, missed, false = match(t, tr.impact_onsets_s)
+    assert false == 1 and missed == 0
+    assert np.min(np.abs(t - 1.04745)) < 0.2e-3

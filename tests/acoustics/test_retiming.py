@@ -16,27 +16,13 @@ import pytest
 
 import acoustics
 import acoustics.flight_times as ft
-from acoustics.synthetic import synthesize_trace
-from fitting.sim_audio import DEMO_SIM, simulate_collisions
 
-from .conftest import match
-
-SEED = 20261214
+from .conftest import BENCH_SEED as SEED, match
 
 
 @pytest.fixture(scope="module")
-def bench_13db(tmp_path_factory):
-    f = DEMO_SIM["frequency_hz"]
-    run = simulate_collisions(DEMO_SIM["gamma"], frequency_hz=f, duration_s=10.0,
-                              beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
-                              eps_plate=DEMO_SIM["eps_plate"], diameter_m=DEMO_SIM["diameter_m"],
-                              transient_periods=DEMO_SIM["transient_periods"],
-                              seed=DEMO_SIM["sim_seed"])
-    log = run.log
-    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f,
-                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
-                            t_start_s=run.t_start_s, duration_s=10.0, drive_phase_rad=0.0,
-                            rng=np.random.default_rng(SEED))
+def bench_13db(bench_base, tmp_path_factory):
+    base = bench_base
     # the bench's 13 dB case is the 7th of the extended grid: noise seed SEED + 1 + 6
     tr = base.with_snr(13.0, rng=np.random.default_rng(SEED + 7))
     d = tr.write_run(Path(tmp_path_factory.mktemp("r13")) / "run")
