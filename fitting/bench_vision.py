@@ -10,7 +10,9 @@ folder and measures, in one process:
 * the scale from the bead diameter on ``--scale-videos`` simulated runs (diameter
   error in px and %, h_cm error in % of d), each a different simulation seed, with the
   coverage of h_cm's calibration error against the truth, the same trajectory filmed
-  without a fiducial (the fallback zero) and the fast path at the true scale;
+  without a fiducial (the fallback zero) and the fast path at the true scale; beside it the
+  scale from gravity (free flight) alone and the two combined, with and without a fiducial
+  (the lab's g stated as the simulation's, 9.81 m/s^2);
 * frames per second: bare decoding of the file (``cv2.VideoCapture.read``, BGR, the
   reference), the pipeline's own reader alone (grey; JPEG packets decoded straight to
   grey for MJPG), the full path (without and with writing the outputs), the fast path
@@ -246,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
 
     # 2. h_cm on reference runs (the demo's camera: MJPG, 1 ms, tilt, glare, hot pixels)
     href = []
-    for name, kw in (("scale given", {}), ("scale from diameter", {"write_mm_per_px": False}),
+    for name, kw in (("scale given", {}), ("scale measured", {"write_mm_per_px": False}),
                      ("no fiducial, scale given", {"camera": replace(base, fiducial_offset_mm=None)})):
         cam = kw.pop("camera", base)
         folder = tmp / ("h_" + name.replace(" ", "_").replace(",", ""))
@@ -280,7 +282,14 @@ def run(args: argparse.Namespace) -> int:
         info = render_run(folder, traj, cam_s, bead_diameter_mm=2.99,
                           frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=n_scale,
                           write_mm_per_px=False)
-        r = analyse_run(folder)
+        # the lab states its g: the simulation's (the default would add its 0.15 % as the lab's)
+        exp = replace(read_experiment(folder), gravity_m_s2=9.81)
+        r = analyse_run(exp)  # the diameter's and the gravity's scales combined
+        c = r.calibration
+        # each scale alone: the same run analysed at it (the zero placed with it)
+        r_d = analyse_run(replace(exp, mm_per_px=c.mm_per_px_diameter))
+        r_g = analyse_run(replace(exp, mm_per_px=c.mm_per_px_gravity)) \
+            if c.mm_per_px_gravity is not None else None
         # the same run analysed at the true scale: what the scale alone costs
         exp_true = replace(read_experiment(folder), mm_per_px=base.mm_per_px)
         r_true = analyse_run(exp_true)
@@ -291,9 +300,16 @@ def run(args: argparse.Namespace) -> int:
                             bead_diameter_mm=2.99, frequency_hz=21.0, amplitude_mm=1.97, rng=rng,
                             n_frames=n_scale)
         r_n = analyse_run(nofid)
+        # and without the scale given: the diameter's and the gravity's combined, fallback zero
+        r_nc = analyse_run(replace(read_experiment(nofid), mm_per_px=None, gravity_m_s2=9.81))
         shutil.rmtree(nofid, ignore_errors=True)
         d_true = 2.99 / base.mm_per_px
         d_px = r.calibration.scale_fit.diameter_px
+
+        def pull(res, s, e):  # h_cm against the truth in units of its calibration error at s
+            cal = math.hypot(res.calibration.zero_err_mm,
+                             (res.h_cm_mm - res.calibration.scale_pivot_mm) * e / s)
+            return (res.h_cm_mm - info["h_cm_mm"]) / cal
         truth = pd.read_parquet(folder / "truth.parquet")
         zt = truth[[f"z{i}_mm" for i in range(1, 11)]].to_numpy(float)
         gaps = np.sort(np.diff(zt, axis=1).ravel()) / base.mm_per_px - d_true
@@ -319,12 +335,39 @@ def run(args: argparse.Namespace) -> int:
                                zt[good], axis=1).ravel() / base.mm_per_px - d_true) < 0.5])),
                            "distance_noise_assumed_px": float(r.calibration.scale_fit.noise_px),
                            "distances": int(d_err.size),
-                           "h_cm_error_pct_d": 100 * (r.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                           "h_cm_error_pct_d": 100 * (r_d.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                           "scale_source": c.scale_source,
+                           "scale_diameter_err_pct": 100 * (c.mm_per_px_diameter / base.mm_per_px
+                                                            - 1),
+                           "scale_diameter_pull": (c.mm_per_px_diameter - base.mm_per_px)
+                           / c.mm_per_px_diameter_err,
+                           "gravity_ok": r_g is not None,
+                           "gravity_message": c.gravity_fit.message,
+                           "gravity_free_triples": c.gravity_fit.free_triples,
+                           "scale_gravity_err_pct": 100 * (c.mm_per_px_gravity / base.mm_per_px
+                                                           - 1) if r_g else None,
+                           "scale_gravity_stat_pct": 100 * c.mm_per_px_gravity_err
+                           / c.mm_per_px_gravity if r_g else None,
+                           "scale_gravity_pull": (c.mm_per_px_gravity - base.mm_per_px)
+                           / c.mm_per_px_gravity_err if r_g else None,
+                           "h_cm_error_pct_d_gravity": 100 * (r_g.h_cm_mm - info["h_cm_mm"]) / 2.99
+                           if r_g else None,
+                           "cal_pull_gravity": pull(r_g, c.mm_per_px_gravity,
+                                                    c.mm_per_px_gravity_err) if r_g else None,
+                           "scale_combined_err_pct": 100 * (c.mm_per_px / base.mm_per_px - 1),
+                           "scale_combined_pull": (c.mm_per_px - base.mm_per_px) / c.mm_per_px_err,
+                           "h_cm_error_pct_d_combined": 100 * (r.h_cm_mm - info["h_cm_mm"]) / 2.99,
+                           "cal_pull_combined": (r.h_cm_mm - info["h_cm_mm"]) / r.h_cm_cal_err_mm,
+                           "nofid_combined_error_pct_d":
+                               100 * (r_nc.h_cm_mm - info_n["h_cm_mm"]) / 2.99,
+                           "nofid_combined_cal_pull":
+                               (r_nc.h_cm_mm - info_n["h_cm_mm"]) / r_nc.h_cm_cal_err_mm,
+                           "nofid_combined_source": r_nc.calibration.scale_source,
                            "h_cm_error_pct_d_true_scale":
                                100 * (r_true.h_cm_mm - info["h_cm_mm"]) / 2.99,
                            # the calibration error against the truth of the same frames
-                           "h_cm_cal_err_mm": r.h_cm_cal_err_mm,
-                           "cal_pull": (r.h_cm_mm - info["h_cm_mm"]) / r.h_cm_cal_err_mm,
+                           "h_cm_cal_err_mm": r.h_cm_cal_err_mm,  # combined
+                           "cal_pull": pull(r_d, c.mm_per_px_diameter, c.mm_per_px_diameter_err),
                            "h_cm_stat_err_mm": r.h_cm_stat_err_mm,
                            "h_cm_true_mm": info["h_cm_mm"],
                            "fast_error_pct_d_true_scale":
@@ -488,6 +531,7 @@ def _report(r: dict) -> str:
                        f"spread of the runs' true time averages {np.std(ht, ddof=1):.3f} mm")
         out.append(f"  fast path, scale given: h_cm error mean {fe.mean():+.2f}, rms "
                    f"{np.sqrt(np.mean(fe ** 2)):.2f} % d")
+        out += _gravity_rows(rows)
     s = r["speed_fps"]
     out.append(f"[speed]    median frames/s: decode {s['decode']:.0f} (grey reader "
                f"{s['decode_grey']:.0f}), full {s['full']:.0f} ({s['full_over_decode']:.2f} x decode, "
@@ -502,3 +546,50 @@ def _report(r: dict) -> str:
                f"{L['decode_grey']:.0f}), full {L['full']:.0f} ({L['full_over_decode']:.2f} x decode, "
                f"{L['full_over_decode_grey']:.2f} x grey reader), fast {L['fast']:.0f}")
     return "\n".join(out)
+
+
+def _gravity_rows(rows) -> list:
+    """The report's rows of the scale from gravity and of the combination, beside the diameter's."""
+    def stats(key):
+        v = np.array([x[key] for x in rows if x.get(key) is not None], float)
+        return v
+
+    def cov(key):
+        a = np.abs(stats(key))
+        return f"{np.mean(a < 1):.2f}/{np.mean(a < 2):.2f}" if a.size else "-"
+
+    out = []
+    sd = stats("scale_diameter_err_pct")
+    out.append(f"  scale from the diameter: error mean {sd.mean():+.3f} %, rms "
+               f"{np.sqrt(np.mean(sd ** 2)):.3f} %, its error covers {cov('scale_diameter_pull')} "
+               f"within 1/2 sigma")
+    ok = [x for x in rows if x["gravity_ok"]]
+    out.append(f"[scale]    from gravity (free flight; g = 9.81 m/s^2 stated, the simulation's): "
+               f"found in {len(ok)}/{len(rows)} runs")
+    for x in rows:
+        if not x["gravity_ok"]:
+            out.append(f"  not found: {x['gravity_message']}")
+    if ok:
+        sg, st, hg = (stats(k) for k in ("scale_gravity_err_pct", "scale_gravity_stat_pct",
+                                         "h_cm_error_pct_d_gravity"))
+        ft = stats("gravity_free_triples")
+        out.append(f"  scale error mean {sg.mean():+.3f} %, rms {np.sqrt(np.mean(sg ** 2)):.3f} % "
+                   f"(quoted median {np.median(st):.3f} %; covers {cov('scale_gravity_pull')} "
+                   f"within 1/2 sigma; {np.median(ft):.0f} free-flight triples a run); h_cm "
+                   f"error rms {np.sqrt(np.mean(hg ** 2)):.2f} % d, within 1 % d in "
+                   f"{int(np.sum(np.abs(hg) < 1))}/{hg.size}, calibration error covers "
+                   f"{cov('cal_pull_gravity')}")
+    sc, hc = stats("scale_combined_err_pct"), stats("h_cm_error_pct_d_combined")
+    nc = stats("nofid_combined_error_pct_d")
+    srcs = sorted({x["scale_source"] for x in rows})
+    out.append(f"[scale]    combined (inverse variance; used: {', '.join(srcs)}): scale error mean "
+               f"{sc.mean():+.3f} %, rms {np.sqrt(np.mean(sc ** 2)):.3f} % (covers "
+               f"{cov('scale_combined_pull')}); h_cm error mean {hc.mean():+.2f}, rms "
+               f"{np.sqrt(np.mean(hc ** 2)):.2f} % d, within 1 % d in "
+               f"{int(np.sum(np.abs(hc) < 1))}/{hc.size}, calibration error covers "
+               f"{cov('cal_pull_combined')}")
+    out.append(f"  no fiducial, combined: h_cm error mean {nc.mean():+.2f}, rms "
+               f"{np.sqrt(np.mean(nc ** 2)):.2f} % d, within 1 % d in "
+               f"{int(np.sum(np.abs(nc) < 1))}/{nc.size}, calibration error covers "
+               f"{cov('nofid_combined_cal_pull')}")
+    return out

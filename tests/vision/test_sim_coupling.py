@@ -101,7 +101,12 @@ def test_calibration_errors_cover_the_truth(tmp_path):
 
     24 runs: with 6, the outcome was the draw's (after a change of the simulation's contact
     search, the fallback zero's first 6 pulls were all but one within 0.21 sigma, median 0.19,
-    failing the median criterion that the 24 pass)."""
+    failing the median criterion that the 24 pass).
+
+    This dense column (eps = 0.7) has almost no free flight, so the scale from gravity must be
+    rejected and the scale is the diameter's (before the gravity fit's width and count checks,
+    it accepted blends of spoilt triples in 6 of 48 such videos, 0.3-1.0 % off).  The gravity
+    and combined scales' coverage is tested on a free-flying column in ``test_gravity.py``."""
     from dataclasses import replace
 
     from common.runfolder import read_experiment
@@ -119,8 +124,11 @@ def test_calibration_errors_cover_the_truth(tmp_path):
             exp = read_experiment(folder)
             if case == "zero":
                 exp = replace(exp, mm_per_px=SMALL.mm_per_px)
-            r = analyse_run(exp)
+            r = analyse_run(replace(exp, gravity_m_s2=9.81))
             assert r.beads_detected_fraction > 0.95
+            if case == "scale":
+                assert r.calibration.scale_source == "bead diameter", r.warnings
+                assert not r.calibration.gravity_fit.success
             assert r.h_cm_err_mm == pytest.approx(np.hypot(r.h_cm_stat_err_mm, r.h_cm_cal_err_mm))
             pulls[case].append((r.h_cm_mm - info["h_cm_mm"]) / r.h_cm_cal_err_mm)
     for case, p in pulls.items():
