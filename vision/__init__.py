@@ -5,7 +5,8 @@ Pipeline (each step a public function; :func:`analyse_run` chains them):
 * :func:`open_video` -- frame-by-frame reading (AVI/MP4/... through OpenCV, or ``frames/*.png``);
 * :func:`find_column` -- axis, band, PSF width, hot pixels and noise from the first frames;
 * :func:`detect_frame` -- sub-pixel dots (Gaussian fit or centroid; streaks by their profile);
-* :func:`calibrate`, :func:`scale_from_distances`, :func:`fit_plate` -- px -> mm, z = 0;
+* :func:`calibrate`, :func:`scale_from_distances`, :func:`gravity_from_heights`,
+  :func:`fit_plate` -- px -> mm, z = 0;
 * :func:`analyse_run` -- the whole run folder, full or fast path, outputs in a folder.
 
 The forward model (:mod:`vision.synthetic`) renders test videos with a known answer:
@@ -18,7 +19,8 @@ from __future__ import annotations
 
 import logging
 
-from vision.calibrate import Calibration, PlateFit, ScaleFit, calibrate, fit_plate, scale_from_distances
+from vision.calibrate import (Calibration, GravityFit, PlateFit, ScaleFit, calibrate, fit_plate,
+                              gravity_from_heights, scale_from_distances)
 from vision.detect import ColumnGeometry, FrameDetections, detect_frame, find_column
 from vision.profiles import VideoResult, analyse_run, write_outputs
 from vision.video import VideoSource, decode_rate, open_video
@@ -37,7 +39,8 @@ def __getattr__(name):
 __all__ = [
     "open_video", "VideoSource", "decode_rate",
     "find_column", "detect_frame", "ColumnGeometry", "FrameDetections",
-    "calibrate", "scale_from_distances", "fit_plate", "Calibration", "ScaleFit", "PlateFit",
+    "calibrate", "scale_from_distances", "gravity_from_heights", "fit_plate", "Calibration",
+    "ScaleFit", "GravityFit", "PlateFit",
     "analyse_run", "write_outputs", "VideoResult",
     "Camera", "Trajectory", "render_run", "render_frame", "bouncing_column", "resting_column",
     "quiet",

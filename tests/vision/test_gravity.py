@@ -99,14 +99,14 @@ def test_no_free_flight_is_a_clear_failure(rng):
     assert "fewer than 3" in gravity_from_heights(rest[:2], FPS).message
 
 
-def _free_flying_run(folder, seed, n_frames=300, camera=SMALL, fps_toml=None):
+def _free_flying_run(folder, seed, n_frames=300, camera=SMALL, fps_toml=None, dropped=None):
     """A simulated 4-bead column that flies freely often enough (eps = 0.8, Gamma = 2.1), on
     the test camera, without mm_per_px; the lab's g (the simulation's) given."""
     tr, _, _ = sim_trajectory(n_frames, beads=4, eps=0.8, diameter_mm=D_MM, frequency_hz=21.0,
                               amplitude_mm=1.2, transient_periods=40, seed=seed)
     info = render_run(folder, tr, camera, bead_diameter_mm=D_MM, frequency_hz=21.0,
                       amplitude_mm=1.2, rng=np.random.default_rng(seed + 1), n_frames=n_frames,
-                      write_mm_per_px=False)
+                      write_mm_per_px=False, dropped_frames=dropped)
     if fps_toml is not None:
         cam = {"fps": fps_toml, "exposure_ms": camera.exposure_ms}
         if camera.fiducial_offset_mm is not None:
@@ -182,6 +182,18 @@ def test_wrong_fps_warns_that_the_scales_disagree(tmp_path):
     assert len(msg) == 1 and "camera.fps" in msg[0] and "bead diameter's is used" in msg[0]
     assert c.scale_source == "bead diameter" and r.mm_per_px == c.mm_per_px_diameter
     assert r.mm_per_px == pytest.approx(SMALL.mm_per_px, rel=0.01)
+
+
+def test_dropped_frames_spoil_only_their_triples(tmp_path):
+    """A dropped frame puts the frames after it early, which spoils the fiducial's sinusoid
+    (a warning) but only the triples that span the drop: the gravity scale still holds."""
+    info, exp = _free_flying_run(tmp_path, 806, dropped=[60, 61, 150, 151, 152, 240])
+    r = analyse_run(exp)
+    c = r.calibration
+    assert r.frames == 294 and any("dropped frames" in w for w in r.warnings)
+    assert c.gravity_fit.success, c.gravity_fit.message
+    assert abs(c.mm_per_px_gravity - SMALL.mm_per_px) < 3 * c.mm_per_px_gravity_err
+    assert c.mm_per_px_gravity_err / c.mm_per_px_gravity < 0.003
 
 
 def test_given_scale_is_checked_against_gravity(tmp_path):
