@@ -296,7 +296,8 @@ def plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, max_steps):
                 return t, it, False
         # time resolution here: tol_t or a few ulp of t, whichever is larger
         res = tol_t + 8.9e-16 * abs(t)
-        Mw = g - Aw2 * _min_sin_bound(w * t, st, ct, w * ((t + W) - t))
+        dp = w * ((t + W) - t)
+        Mw = g - Aw2 * _min_sin_bound(w * t, st, ct, dp)
         h = _first_neg(f, fp, Mw, W)
         if h < 0.25 * W and W > res and Mmax * h > 0.05 * abs(fp):
             # the window is pessimistic for this step: tighten it around the step and retry.
@@ -310,6 +311,23 @@ def plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, max_steps):
             # no progress can be certified beyond the time resolution: f <= |f'| res + M res^2/2,
             # i.e. the bead touches the plate within the resolution
             return t, it, True
+        if fp < 0.0 and dp <= 0.25:
+            # The contact at t + h, certified without evaluating the plate there.  On the
+            # window -f'' >= m = g - A w^2 smax (smax: the Taylor upper bound of sin, the mirror
+            # of _min_sin_bound), so f(t + h) <= f + f' h - m h^2 / 2 and f'(t + h) <= f' - m h;
+            # f(t + h) >= 0 as h is certified.  When these put f(t + h) within tol_z / 2 and
+            # keep f' < 0 there, the evaluation at t + h would return t + h as the contact
+            # (f <= tol_z, f' < 0): return it now -- the same time, one plate evaluation (a
+            # search iteration's whole latency) less per search.
+            smax = st + (ct + 0.5 * dp) * dp
+            if smax < st:
+                smax = st
+            if smax > 1.0:
+                smax = 1.0
+            m = g - Aw2 * smax
+            tn = t + h
+            if tn < t_max and f + fp * h - 0.5 * m * h * h <= 0.5 * tol_z and fp - m * h < 0.5 * fp:
+                return tn, it + 1, True
         t = t + h
         steps += 1
         fresh = False
