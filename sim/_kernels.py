@@ -695,6 +695,8 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
         done += 1
         takeoff = j == 0 and nplate > 0
         pair_done = -1  # a contact known to have no event (set by the two-bead path)
+        resched_lo = 0  # the contacts the loop below reschedules (s_a..s_b unless the
+        resched_hi = -1  # two-bead path did it; then at most its plate contact)
         # ---- the beads a..b that take part in the event
         plate = takeoff or j == 0 or j - 1 < nplate
         zp = 0.0
@@ -794,6 +796,24 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             # contact j itself: both beads at zc, their velocities now separating (d < 0) or
             # bonded -- _pair_time would return inf; it is not computed
             pair_done = j
+            # the contacts above and below, written out (the loop below, for this case)
+            if j + 1 < n:
+                th = INF
+                if bond[j + 1] == 0:
+                    th = _pair_time(t, tr[j], zr[j], vr[j], tr[j + 1], zr[j + 1], vr[j + 1], g)
+                tree_t[leaf_base + j + 1] = th
+                lazy[j + 1] = 0
+            tree_t[leaf_base + j] = INF
+            lazy[j] = 0
+            if k != 0 and k != nplate:
+                th = INF
+                if bond[k] == 0:
+                    th = _pair_time(t, tr[k - 1], zr[k - 1], vr[k - 1], tr[k], zr[k], vr[k], g)
+                tree_t[leaf_base + k] = th
+                lazy[k] = 0
+            else:
+                resched_lo = k  # a plate contact: the loop below
+                resched_hi = k
         elif takeoff:
             for k in range(nplate):
                 tr[k] = t
@@ -806,6 +826,8 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             left = True
             s_a = 0
             s_b = nplate if nplate < n else n - 1
+            resched_lo = s_a
+            resched_hi = s_b
         else:
             ke0 = 0.0
             for k in range(a, b + 1):
@@ -906,8 +928,10 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             left = plate and new_nplate == 0 and zr[0] == zp and vr[0] == vp
             s_a = a
             s_b = b + 1 if b + 1 < n else n - 1
+            resched_lo = s_a
+            resched_hi = s_b
         # ---- reschedule the contacts of the beads that changed
-        for s in range(s_a, s_b + 1):
+        for s in range(resched_lo, resched_hi + 1):
             if takeoff and 0 < s < s_b:
                 continue  # inside the cluster that left: bonded, no event
             if s != 0 and s != new_nplate:
