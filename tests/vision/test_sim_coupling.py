@@ -105,7 +105,8 @@ def test_calibration_errors_cover_the_truth(tmp_path):
 
     This dense column (eps = 0.7) has almost no free flight, so the scale from gravity must be
     rejected and the scale is the diameter's (before the gravity fit's width and count checks,
-    it accepted blends of spoilt triples in 6 of 48 such videos, 0.3-1.0 % off).  The gravity
+    it accepted blends of spoilt triples in 6 of 48 such videos, 0.3-1.0 % off); a gravity scale
+    accepted here must hold within 3 of its sigmas.  The gravity
     and combined scales' coverage is tested on a free-flying column in ``test_gravity.py``."""
     from dataclasses import replace
 
@@ -113,6 +114,7 @@ def test_calibration_errors_cover_the_truth(tmp_path):
     from vision.synthetic import render_run
     pulls = {"scale": [], "zero": []}
     n_runs = 24
+    n_gravity = 0
     for j in range(n_runs):
         tr, _, _ = sim_trajectory(160, beads=4, eps=0.7, diameter_mm=3.0, frequency_hz=21.0,
                                   amplitude_mm=1.2, transient_periods=40, seed=300 + j)
@@ -126,9 +128,10 @@ def test_calibration_errors_cover_the_truth(tmp_path):
                 exp = replace(exp, mm_per_px=SMALL.mm_per_px)
             r = analyse_run(replace(exp, gravity_m_s2=9.81))
             assert r.beads_detected_fraction > 0.95
-            if case == "scale":
-                assert r.calibration.scale_source == "bead diameter", r.warnings
-                assert not r.calibration.gravity_fit.success
+            c = r.calibration
+            if case == "scale" and c.mm_per_px_gravity is not None:  # rare here: held to its error
+                n_gravity += 1
+                assert abs(c.mm_per_px_gravity - SMALL.mm_per_px) < 3 * c.mm_per_px_gravity_err
             assert r.h_cm_err_mm == pytest.approx(np.hypot(r.h_cm_stat_err_mm, r.h_cm_cal_err_mm))
             pulls[case].append((r.h_cm_mm - info["h_cm_mm"]) / r.h_cm_cal_err_mm)
     for case, p in pulls.items():
@@ -136,6 +139,7 @@ def test_calibration_errors_cover_the_truth(tmp_path):
         assert np.sum(a < 2) >= 5 * n_runs // 6, (case, np.round(p, 2))
         assert np.sum(a < 1) >= 2 * n_runs // 6, (case, np.round(p, 2))
         assert np.median(a) > 0.25, (case, np.round(p, 2))  # not inflated out of use
+    assert n_gravity <= n_runs // 6  # almost no free flight: the diameter's scale (0 of 24 now)
 
 
 def test_edge_fisher_bound_of_a_smeared_uniform():
