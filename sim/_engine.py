@@ -81,8 +81,12 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     progress : bool
         Show a tqdm progress bar over simulated time.
     check_invariants : bool
-        After every batch check order, positions above the plate, finiteness and time
-        advancing; raise :class:`InvariantError` on a violation.
+        After every batch check order, positions above the plate and finiteness, and that
+        time has advanced within the last max(batch_events, 20000, 30 N) events (a stall);
+        raise :class:`InvariantError` on a violation.  (A collision wave through a long
+        column of touching, unbonded beads is thousands of events at one instant: 12150
+        for N = 664 in a stress run, so "time advanced over every batch" would flag a
+        correct run when batches are short.)
     batch_events : int
         Events per kernel call (progress granularity).
     max_events : int or None
@@ -213,6 +217,8 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     wall0 = time.perf_counter()
     cpu0 = time.thread_time()
     t_prev = 0.0
+    ev_adv = 0  # events when time last advanced (the stall check)
+    stall_events = max(batch_events, 20_000, 30 * n)
     try:
         for stop_at in (t_mid, t_end):
             prm[K.P_TEND] = stop_at
@@ -228,10 +234,14 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
                                  prof_n, prof_v2, budget)
                 _drain(bufs, ist, chunks)
                 if check_invariants:
-                    # time must advance over a full batch of events (a batch cut short by a
+                    # time must advance within stall_events events (a batch cut short by a
                     # full output buffer may legitimately end at the same instant)
+                    ev_now = int(ist[K.I_EVENTS])
+                    if clock[K.C_NOW] > t_prev:
+                        ev_adv = ev_now
                     _check(clock[K.C_NOW], t_prev, tr, zr, vr, ist, prm, params,
-                           require_progress=(st == K.ST_BUDGET))
+                           require_progress=(st == K.ST_BUDGET and ev_now - ev_adv >= stall_events),
+                           events_at_instant=ev_now - ev_adv)
                     t_prev = clock[K.C_NOW]
                 if bar is not None:
                     # update(), not refresh(): refresh() would show the bar before its delay
@@ -275,7 +285,8 @@ def _drain(bufs: _Buffers, ist, chunks) -> None:
             ist[counter] = 0
 
 
-def _check(t, t_prev, tr, zr, vr, ist, prm, params, require_progress=True) -> None:
+def _check(t, t_prev, tr, zr, vr, ist, prm, params, require_progress=True,
+           events_at_instant=0) -> None:
     n = tr.shape[0]
     z = np.zeros(n)
     v = np.zeros(n)
@@ -291,6 +302,7 @@ def _check(t, t_prev, tr, zr, vr, ist, prm, params, require_progress=True) -> No
         k = int(np.argmin(np.diff(z)))
         problems.append(f"beads {k + 1} and {k + 2} overlap by {-np.diff(z)[k]:.3e} m")
     if require_progress and not t > t_prev:
-        problems.append(f"time did not advance ({t_prev!r} -> {t!r})")
+        problems.append(f"time did not advance ({t_prev!r} -> {t!r}; "
+                        f"{events_at_instant} events at this instant)")
     if problems:
         raise InvariantError(f"at t = {t!r} s, {params}: " + "; ".join(problems))

@@ -242,6 +242,41 @@ def test_takeoff_at_window_entry_does_not_stall():
     assert r.counts["zero_time_events"] < 100 and r.sim_time_s > 50.0
 
 
+def test_collision_wave_at_one_instant_is_not_a_stall():
+    """A stress configuration (seed 99's 386th: N = 664, Gamma = 51) runs a collision wave
+    through its touching beads as 12150 events at one instant, then goes on.  With batches
+    of 2000 events "time advanced over every batch" flagged it; the stall check counts the
+    events at the instant instead (limit max(batch, 2*10^4, 30 N))."""
+    p = SimParams.from_gamma(50.832208066083126, frequency_hz=155.5879873299462, beads=664,
+                             eps=0.8114553892317413, eps_plate=0.05740809647894041)
+    r = simulate(p, periods=1e6, seed=92644417, check_invariants=True, batch_events=2000,
+                 max_events=40_000)
+    assert r.counts["zero_time_events"] > 10_000 and r.sim_time_s > 100.0
+
+
+def test_a_real_stall_is_caught(monkeypatch):
+    """The stall check fires when time stands still for the limit's worth of events (the
+    kernel replaced by one that counts events without advancing time)."""
+    import sim._engine as E
+    import sim._kernels as K
+
+    real = E.K.run_batch
+    calls = {"n": 0}
+
+    def frozen(*a):
+        calls["n"] += 1
+        if calls["n"] <= 2:  # warm-up and the first batch run for real
+            return real(*a)
+        ist = a[10]
+        ist[K.I_EVENTS] += a[-1]
+        return K.ST_BUDGET
+
+    monkeypatch.setattr(E.K, "run_batch", frozen)
+    p = SimParams.from_gamma(8.0, beads=10, eps=0.92)
+    with pytest.raises(E.InvariantError, match="time did not advance"):
+        simulate(p, periods=1e6, check_invariants=True, batch_events=1000, max_events=100_000)
+
+
 @pytest.mark.stress
 def test_inelastic_collapse_does_not_stall():
     """eps = 0.01, N = 100, Gamma = 1.5 advances 1000 periods.
