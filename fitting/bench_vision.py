@@ -197,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
     res: dict = {"machine": f"{platform.processor() or platform.machine()}, "
                             f"{os.cpu_count()} cores, Python {platform.python_version()}",
                  "frames": args.frames, "trackpy": have_tp}
+    if args.no_trackpy:
+        res["trackpy_why"] = "skipped (--no-trackpy)"
     tmp = Path(tempfile.mkdtemp(prefix="bench_vision_"))
     base = replace(DEMO_CAMERA, fiducial_offset_mm=5.0)
 
@@ -459,7 +461,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _report(r: dict) -> str:
     out = [f"[machine]  {r['machine']}; {r['frames']} frames per reference video; "
-           f"trackpy {'yes' if r['trackpy'] else 'not installed'}",
+           f"trackpy {'yes' if r['trackpy'] else r.get('trackpy_why', 'not installed')}",
            "[localisation] RMS error along the column (px), static dots, lossless video",
            "  e-/dot  peakSNR   CRB    gauss  (x CRB)  centroid  trackpy  found(g/c/tp)"]
     for row in r["localisation"]:
