@@ -406,6 +406,42 @@ def _occupied_posterior(s, g, mu0, sd0, iterations: int = 30, pi_max: float = 0.
     return l1 / np.maximum(l0 + l1, 1e-300)
 
 
+_NOISE_DRAWS: dict = {}
+
+
+def _noise_positions(n_samples, L, n_noise, cycles_at_0, fs, fd, ph):
+    """Starts of the noise-only windows: ``8 n_noise`` positions drawn by
+    ``default_rng(0)`` (the same draw for the same trace length: kept), the first
+    ``n_noise`` of those at least 8 ms (else 4 ms, when fewer than 50 are) after every
+    peak ``ph`` and ending 1 ms before the next.
+
+    The cycles since a peak as ``x - floor(x)``, one phase at a time: equal to the
+    bit to ``x % 1.0`` (both are one rounding of the same exact fraction), a quarter
+    of its cost on a (positions x phases) array reduced along its short axis.
+    """
+    key = (256, max(257, n_samples - L), 8 * n_noise)
+    draw = _NOISE_DRAWS.get(key)
+    if draw is None:
+        if len(_NOISE_DRAWS) > 16:
+            _NOISE_DRAWS.clear()
+        draw = _NOISE_DRAWS[key] = np.random.default_rng(0).integers(*key)
+        draw.flags.writeable = False
+    c = cycles_at_0 + draw / fs * fd
+    since = []
+    for p in ph:
+        x = c - p
+        since.append(x - np.floor(x))  # (cycles since the peak p)
+    span = (L / fs + 1e-3) * fd
+    for after_s in (8e-3, 4e-3):
+        lo = after_s * fd
+        far = np.ones(draw.size, bool)
+        for x in since:
+            far &= (x >= lo) & (x + span <= 1.0)
+        if np.count_nonzero(far) >= 50:
+            break
+    return draw[far][:n_noise]
+
+
 def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_hz: float,
                           band_hz, *, cycles_at_0: float = 0.0, df_hz: float = 0.0,
                           skip_t_s=None, skip_before_s: float = 1e-3,
@@ -473,14 +509,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     n_cyc = int(math.ceil(n_samples / fs * fd)) + 1
     cyc = np.arange(-1, n_cyc + 1)
     # noise: windows at phases away from every peak
-    rng = np.random.default_rng(0)
-    pos = rng.integers(256, max(257, n_samples - L), 8 * n_noise)
-    since = ((cycles_at_0 + pos / fs * fd)[:, None] - ph[None, :]) % 1.0  # cycles since a peak
-    for after_s in (8e-3, 4e-3):
-        far = np.all((since >= after_s * fd) & (since + (L / fs + 1e-3) * fd <= 1.0), axis=1)
-        if far.sum() >= 50:
-            break
-    pos = pos[far][:n_noise]
+    pos = _noise_positions(n_samples, L, n_noise, cycles_at_0, fs, fd, ph)
     # (into a per-thread work array: the noise windows are a fixed ~1 MB, and a fresh
     # one costs its page faults on every analysis)
     from acoustics.onsets import _scratch
