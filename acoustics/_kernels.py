@@ -612,6 +612,42 @@ def _gather_rows(y, starts, out):
             dst[j] = 0.0
 
 
+
+@jit
+def _gather_rows2(y0, y1, starts, out):
+    """:func:`_gather_rows` from a trace held as two consecutive parts: sample ``j`` is
+    ``y0[j]`` for ``j < y0.size``, else ``y1[j - y0.size]`` (the first pass's two
+    kept blocks, no assembled copy); the same copies, so the same windows."""
+    n0 = y0.size
+    n = n0 + y1.size
+    L = out.shape[1]
+    for i in range(starts.size):
+        s0 = starts[i]
+        m = 0
+        if s0 >= 0:
+            m = n - s0
+            if m > L:
+                m = L
+            if m < 0:
+                m = 0
+        dst = out[i]
+        j = 0
+        if m > 0 and s0 < n0:
+            k0 = n0 - s0
+            if k0 > m:
+                k0 = m
+            src = y0[s0:s0 + k0]  # (0-based views: no wraparound test in the copies)
+            for q in range(k0):
+                dst[q] = src[q]
+            j = k0
+        if j < m:
+            off = s0 + j - n0
+            src = y1[off:off + m - j]
+            for q in range(m - j):
+                dst[j + q] = src[q]
+        for q in range(m, L):
+            dst[q] = 0.0
+
 # --------------------------------------------------------------------------------------
 # the streamed detector: causal band-pass, jump statistic, per-candidate characterisation
 # --------------------------------------------------------------------------------------

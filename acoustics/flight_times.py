@@ -1065,7 +1065,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
     c0 = phi0 / (2 * np.pi)
     from acoustics.onsets import conditioned_parts, conditioned_trace
-    # (the first pass's band-passed trace: its blocks for the fold, assembled for windows)
+    # (the first pass's band-passed trace: its blocks for the fold and the windows)
     fold = fold_trace(get, trace.n_samples, fs, on.band_hz, c0, frequency_hz + df,
                       chunk_samples=chunk_samples, engine=engine,
                       conditioned=(conditioned_parts(on, trace.n_samples)
@@ -1078,7 +1078,11 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
         log.info("drive-locked pass skipped: the first pass's impacts are periodic, well above "
                  "its threshold and cover every drive-locked phase")
         return clicks, True, np.zeros(0)
-    cond = conditioned_trace(on, trace.n_samples)
+    # (the windows are cut from the blocks' parts as they are: no assembled copy)
+    cond = (conditioned_parts(on, trace.n_samples) if trace.n_samples <= chunk_samples
+            else None)
+    if cond is None:
+        cond = conditioned_trace(on, trace.n_samples)
     res = detect_locked_impacts(get, trace.n_samples, fs, frequency_hz, on.band_hz,
                                 cycles_at_0=c0, df_hz=df, fold=fold,
                                 chunk_samples=chunk_samples, engine=engine,

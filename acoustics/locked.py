@@ -209,7 +209,9 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
 
     A window running past the end of the trace is zero there (after conditioning).
     ``conditioned``: the whole trace already band-passed by ``sos``
-    (:func:`acoustics.onsets.conditioned_trace`); the windows are then its samples (no
+    (:func:`acoustics.onsets.conditioned_trace`), or its consecutive parts
+    ``[(start, samples), ...]`` (:func:`acoustics.onsets.conditioned_parts`: the same
+    samples without the assembled copy); the windows are then its samples (no
     run-in: they differ from re-filtered ones by the run-in's start-up error, ~1e-10 of
     the hum and offset for the first pass's bands).
     Returns the windows and how many of their samples lie inside the trace.
@@ -218,6 +220,19 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
     from acoustics.flight_times import conditioned_windows
     starts = np.asarray(starts, np.int64)
     avail = np.clip(n_samples - starts, 0, length)
+    if isinstance(conditioned, list):  # (consecutive parts, :func:`fold_trace`'s form)
+        if sum(part.size for _, part in conditioned) != n_samples:
+            conditioned = None
+        elif engine != "python" and len(conditioned) <= 2:
+            from acoustics._kernels import _gather_rows2
+            if out is None:
+                out = np.empty((starts.size, length))
+            y0 = conditioned[0][1]
+            y1 = conditioned[1][1] if len(conditioned) == 2 else y0[:0]
+            _gather_rows2(y0, y1, np.ascontiguousarray(starts), out)
+            return out, avail
+        else:
+            conditioned = np.concatenate([part for _, part in conditioned])
     if conditioned is not None and conditioned.size == n_samples:
         if out is None:
             out = np.empty((starts.size, length))
@@ -470,9 +485,10 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         and ``frequency_hz + df_hz``), when already computed.
     phases_cycles : ndarray, optional
         ``locked_phases(fold, frequency_hz, df_hz, fold_z=fold_z)``, when already known.
-    conditioned : ndarray, optional
+    conditioned : ndarray or list, optional
         The whole trace band-passed in ``band_hz`` (the first pass's
-        :func:`acoustics.onsets.conditioned_trace`): the windows are cut from it
+        :func:`acoustics.onsets.conditioned_trace`, or its parts,
+        :func:`acoustics.onsets.conditioned_parts`): the windows are cut from it
         instead of being band-passed one by one.
     skip_t_s : array, optional
         Impacts already found: windows whose predicted onset lies within

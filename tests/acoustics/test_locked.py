@@ -207,6 +207,17 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
     np.testing.assert_array_equal(a1, a2)
     np.testing.assert_allclose(w1, w2, rtol=0, atol=1e-6 * np.abs(ref).max())
     assert np.all(w1[2, 100:] == 0.0)
+    # cut from the two parts as they are (no assembled copy): the same samples, to the
+    # bit -- a window across the parts' boundary, one past the end, one before the start
+    parts = conditioned_parts(on, n)
+    lo1 = parts[1][0]
+    st = np.array([-5, 0, 300, lo1 - 400, lo1 - 1, lo1, lo1 + 7, n - 100, n + 3], np.int64)
+    w3, a3 = _windows(get, n, sos, st, 400, conditioned=parts)
+    w4, a4 = _windows(get, n, sos, st, 400, conditioned=y)
+    np.testing.assert_array_equal(a3, a4)
+    np.testing.assert_array_equal(w3, w4)
+    w5, _ = _windows(get, n, sos, st, 400, conditioned=parts, engine="python")
+    np.testing.assert_array_equal(w5, w4)
     detect_onsets(x[:1000], fs)
     assert conditioned_trace(on, n) is None
 
