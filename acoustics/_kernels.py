@@ -59,31 +59,10 @@ def _pick_runs(stat, thr, min_gap, out_idx):
     """Indices of the maxima of ``stat`` in each run where ``stat > thr``.
 
     Runs closer than ``min_gap`` samples are merged.  Writes into ``out_idx`` and
-    returns the count (main body of candidate picking in ``detect_onsets``).
+    returns the count (main body of candidate picking in ``detect_onsets``).  The sweep
+    itself is :func:`_runs_in` over the whole array.
     """
-    n = stat.size
-    k = 0
-    i = 0
-    last_end = -min_gap - 1
-    while i < n:
-        if stat[i] > thr:
-            j = i
-            best = i
-            while j < n and stat[j] > thr:
-                if stat[j] > stat[best]:
-                    best = j
-                j += 1
-            if k > 0 and i - last_end <= min_gap:
-                if stat[best] > stat[out_idx[k - 1]]:
-                    out_idx[k - 1] = best
-            else:
-                if k < out_idx.size:
-                    out_idx[k] = best
-                    k += 1
-            last_end = j
-            i = j
-        else:
-            i += 1
+    k, last_end = _runs_in(stat, 0, stat.size, thr, min_gap, out_idx, 0, -min_gap - 1)
     return k
 
 
