@@ -287,6 +287,14 @@ def _flush(k, t, tr, zr, vr, ti, nplate, prm, acc, n):
 
 
 @jit
+def _rise_bound(ts, u, aw, g):
+    """Lower bound of the next plate contact of a bead rising at u > A w (= ``aw``) at ts from
+    at or above the plate: the gap's slope is >= u - g h - A w, so it cannot close within
+    2 (u - A w) / g -- no trigonometry."""
+    return ts + 2.0 * (u - aw) / g
+
+
+@jit
 def _plate_search(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
     """Plate contact of the parabola (t0, z0, v0) from ts: ``(t, lazy, iterations)``.
 
@@ -308,7 +316,7 @@ def _plate_search(t0, z0, v0, ts, A, w, g, tol_z, tol_t):
         u = v0 - g * dt
         aw = A * w
         if u > aw:
-            return ts + 2.0 * (u - aw) / g, 1, 0
+            return _rise_bound(ts, u, aw, g), 1, 0
     th, it, found = plate_root_steps(t0, z0, v0, ts, A, w, g, tol_z, tol_t, PROBE_STEPS)
     return th, 0 if found else 1, it
 
@@ -694,7 +702,6 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
         ist[I_EVENTS] += 1
         done += 1
         takeoff = j == 0 and nplate > 0
-        pair_done = -1  # a contact known to have no event (set by the two-bead path)
         resched_lo = 0  # the contacts the loop below reschedules (s_a..s_b unless the
         resched_hi = -1  # two-bead path did it; then at most its plate contact)
         # ---- the beads a..b that take part in the event
@@ -793,10 +800,9 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             left = False
             s_a = k
             s_b = j + 1 if j + 1 < n else n - 1
-            # contact j itself: both beads at zc, their velocities now separating (d < 0) or
-            # bonded -- _pair_time would return inf; it is not computed
-            pair_done = j
-            # the contacts above and below, written out (the loop below, for this case)
+            # reschedule written out (the loop below, for this case): contact j itself has both
+            # beads at zc with separating (d < 0) or bonded velocities -- _pair_time would return
+            # inf, so it is not computed; the contacts above and below
             if j + 1 < n:
                 th = INF
                 if bond[j + 1] == 0:
@@ -937,7 +943,7 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
             if s != 0 and s != new_nplate:
                 # two ballistic beads (no plate search: the scalar helper, not _slot_event)
                 th = INF
-                if bond[s] == 0 and s != pair_done:
+                if bond[s] == 0:
                     th = _pair_time(t, tr[s - 1], zr[s - 1], vr[s - 1], tr[s], zr[s], vr[s], g)
                 tree_t[leaf_base + s] = th
                 lazy[s] = 0
@@ -951,7 +957,7 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
                 u0 = vr[0]
                 if u0 > Aw:
                     # rising faster than the plate can move (as in _plate_search)
-                    th2 = t + 2.0 * (u0 - Aw) / g
+                    th2 = _rise_bound(t, u0, Aw, g)
                     th = th2 if th2 > th else th
                 tree_t[leaf_base] = th
                 lazy[0] = 1
