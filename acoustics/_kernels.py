@@ -570,26 +570,9 @@ def _fold_bins(y, n, i0, c0, dc, acc, cnt):
 @jit
 def _gather_rows(y, starts, out):
     """``out[i] = y[starts[i]:starts[i] + L]`` (``L = out.shape[1]``), zero past the end
-    of ``y`` and for a negative start: windows of an already band-passed trace."""
-    n = y.size
-    L = out.shape[1]
-    for i in range(starts.size):
-        s0 = starts[i]
-        m = 0
-        if s0 >= 0:
-            m = n - s0
-            if m > L:
-                m = L
-            if m < 0:
-                m = 0
-        dst = out[i]
-        if m > 0:
-            src = y[s0:s0 + m]  # (0-based: no wraparound test in the copy)
-            for j in range(m):
-                dst[j] = src[j]
-        for j in range(m, L):
-            dst[j] = 0.0
-
+    of ``y`` and for a negative start: windows of an already band-passed trace.  It is
+    :func:`_gather_rows2` with an empty second part."""
+    _gather_rows2(y, y[:0], starts, out)
 
 
 @jit
