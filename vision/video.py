@@ -135,9 +135,7 @@ class VideoSource:
                                          f"data)")
                 else:
                     g = _to_grey(img)
-                if g.shape != self.shape:
-                    raise InputError(f"{self.path}: frame {k} is {g.shape[1]}x{g.shape[0]} px, "
-                                     f"the first frame {self.shape[1]}x{self.shape[0]} px")
+                _check_frame_shape(self.path, k, g, self.shape)
                 yield g
                 k += 1
         finally:
@@ -152,6 +150,13 @@ class VideoSource:
 def fourcc_text(code: int) -> str:
     """The four characters of an OpenCV FOURCC code (``CAP_PROP_FOURCC``)."""
     return "".join(chr((int(code) >> (8 * i)) & 0xFF) for i in range(4))
+
+
+def _check_frame_shape(path, k: int, g: np.ndarray, shape: tuple) -> None:
+    """Every frame must have the first frame's size: else an error naming file and frame."""
+    if g.shape != shape:
+        raise InputError(f"{path}: frame {k} is {g.shape[1]}x{g.shape[0]} px, "
+                         f"the first frame {shape[1]}x{shape[0]} px")
 
 
 def _to_grey(img: np.ndarray) -> np.ndarray:
@@ -343,9 +348,7 @@ def _jpeg_ahead(src: "VideoSource", depth: int, workers: int, boost: int
                 g = None
             if g is None:
                 raise InputError(f"{path}: frame {k} cannot be decoded (corrupt JPEG data)")
-            if g.shape != src.shape:
-                raise InputError(f"{path}: frame {k} is {g.shape[1]}x{g.shape[0]} px, "
-                                 f"the first frame {src.shape[1]}x{src.shape[0]} px")
+            _check_frame_shape(path, k, g, src.shape)
             yield g
             k += 1
     finally:
