@@ -13,7 +13,6 @@ import json
 import os
 import platform
 import statistics
-import time
 import tracemalloc
 
 SCENES = [
