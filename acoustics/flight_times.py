@@ -107,10 +107,16 @@ class FlightTimeResult:
         Trace unit of the amplitudes.
     source : str
         The file analysed.
+
+    Notes
+    -----
+    ``impacts`` and ``clicks`` are built as DataFrames on first access (the analysis
+    hands over numpy columns: a DataFrame costs ~0.5 ms, a few % of a 10-s trace's
+    analysis, and ``--json`` needs neither table).
     """
 
-    impacts: pd.DataFrame
-    clicks: pd.DataFrame
+    _impacts: object  # DataFrame, or a dict of numpy columns until first access
+    _clicks: object
     flight_times_s: np.ndarray
     branches_s: np.ndarray
     period: int | None
@@ -129,8 +135,35 @@ class FlightTimeResult:
     source: str = ""
     params: dict = field(default_factory=dict, repr=False)
 
+    @property
+    def impacts(self) -> pd.DataFrame:
+        """One row per block-plate impact, columns :data:`IMPACT_COLUMNS`."""
+        if not isinstance(self._impacts, pd.DataFrame):
+            self._impacts = pd.DataFrame(self._impacts)
+        return self._impacts
+
+    @property
+    def clicks(self) -> pd.DataFrame:
+        """Every detected click (onset columns, ``kind``, ``impact``)."""
+        if not isinstance(self._clicks, pd.DataFrame):
+            self._clicks = pd.DataFrame(self._clicks)
+        return self._clicks
+
+    def _column(self, table: str, name: str) -> np.ndarray:
+        """One column as numpy, without building the DataFrame."""
+        t = getattr(self, table)
+        return t[name].to_numpy() if isinstance(t, pd.DataFrame) else np.asarray(t[name])
+
+    @property
+    def n_impacts(self) -> int:
+        return int(self._column("_impacts", "t_s").size)
+
+    @property
+    def n_clicks(self) -> int:
+        return int(self._column("_clicks", "t_s").size)
+
     def __repr__(self):
-        return (f"FlightTimeResult({len(self.impacts)} impacts, {len(self.clicks)} clicks, "
+        return (f"FlightTimeResult({self.n_impacts} impacts, {self.n_clicks} clicks, "
                 f"T_fl mean {self.flight_time_mean_s * 1e3:.3f} ms, "
                 f"branches {np.round(self.branches_s * 1e3, 3).tolist()} ms)")
 
@@ -152,15 +185,15 @@ class FlightTimeResult:
             f"  duration_s       {self.duration_s:.4f}",
             f"  noise_rms        {self.noise_rms:.4g} {self.unit}",
             "[impacts]",
-            f"  clicks           {len(self.clicks)}",
-            f"  impacts          {len(self.impacts)}",
+            f"  clicks           {self.n_clicks}",
+            f"  impacts          {self.n_impacts}",
             f"  gap_s            {self.gap_s:.6g}",
             f"  phase_source     {self.phase_source}",
         ]
         if self.phase_offset_rad is not None:
             lines.append(f"  phase_offset_rad {self.phase_offset_rad:.4f}")
-        if len(self.impacts) and self.phase_source != "none":
-            ph = self.impacts["phase_rad"].to_numpy()
+        if self.n_impacts and self.phase_source != "none":
+            ph = self._column("_impacts", "phase_rad")
             lines.append(f"  phase mean (rad) {float(np.angle(np.mean(np.exp(1j * ph)))) % (2 * np.pi):.4f}")
         lines += [
             "[flight times]",
@@ -185,15 +218,15 @@ class FlightTimeResult:
         return {
             "source": self.source, "sample_rate_hz": self.sample_rate_hz,
             "duration_s": self.duration_s, "unit": self.unit, "noise_rms": self.noise_rms,
-            "clicks": len(self.clicks), "impacts": len(self.impacts),
+            "clicks": self.n_clicks, "impacts": self.n_impacts,
             "frequency_hz": self.frequency_hz, "gamma": self.gamma, "gap_s": self.gap_s,
             "flight_time_mean_s": self.flight_time_mean_s,
             "flight_time_std_s": self.flight_time_std_s,
             "flight_times_s": self.flight_times_s, "branches_s": self.branches_s,
             "branch_tol_s": self.branch_tol_s, "period": self.period,
             "phase_source": self.phase_source, "phase_offset_rad": self.phase_offset_rad,
-            "phase_fit_rms_s": self.phase_fit_rms_s, "impact_times_s": self.impacts["t_s"].to_numpy(),
-            "impact_phases_rad": self.impacts["phase_rad"].to_numpy(),
+            "phase_fit_rms_s": self.phase_fit_rms_s, "impact_times_s": self._column("_impacts", "t_s"),
+            "impact_phases_rad": self._column("_impacts", "phase_rad"),
         }
 
 
@@ -1324,20 +1357,19 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         phi0, fit_rms = fit_inelastic_phase(t_imp, frequency_hz, gamma)
         phase_rad = (2 * np.pi * frequency_hz * t_imp + phi0) % (2 * np.pi)
         phase_source = "inelastic-fit"
-    impacts = pd.DataFrame({
+    impacts = {  # (numpy columns: the result builds its DataFrames on first access)
         "t_s": t_imp,
         "phase_rad": phase_rad,
         "amplitude": _col(clicks, "amplitude")[first_plate],
         "snr_db": _col(clicks, "snr_db")[first_plate],
         "clicks": n_clicks.astype(np.int64),
         "clipped": _col(clicks, "clipped")[first_plate],
-    })
-    clicks = pd.DataFrame(clicks)  # (the API's table)
+    }
     tfl = flight_times(t_imp)
     branches = find_branches(tfl, branch_tol_s) if tfl.size else np.zeros(0)
     period = detect_period(tfl, branch_tol_s) if tfl.size else None
     return FlightTimeResult(
-        impacts=impacts, clicks=clicks, flight_times_s=tfl, branches_s=np.asarray(branches),
+        impacts, clicks, flight_times_s=tfl, branches_s=np.asarray(branches),
         period=period, sample_rate_hz=fs, duration_s=trace.duration_s, noise_rms=on.noise_rms,
         frequency_hz=frequency_hz, gamma=gamma, gap_s=gap_s, branch_tol_s=branch_tol_s,
         phase_source=phase_source, phase_offset_rad=phi0, phase_fit_rms_s=fit_rms,

@@ -22,7 +22,9 @@ chatter rule (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per ca
   matches it);
 * throughput: seconds of audio per wall second (median of ``--repeats`` timed
   runs, after a warm-up run, so numba compilation is excluded and its cache warm),
-  reading the WAV included; beside it the bare read of the same file (open and
+  reading the WAV and forming the ``--json`` object (``FlightTimeResult.to_dict``)
+  included -- the impact and click DataFrames are built on first access, so a
+  script that reads them pays ~0.5 ms each on top; beside it the bare read of the same file (open and
   decode every channel to float64, same process, median of as many repeats).
 
 librosa is a benchmark-only extra (``pip install -e '.[bench]'``).
@@ -155,6 +157,7 @@ def run(args) -> int:
             for _ in range(args.repeats):
                 t0 = time.perf_counter()
                 res = acoustics.analyse_run(d)
+                res.to_dict()  # (what --json prints; the tables are built on access)
                 walls.append(time.perf_counter() - t0)
             case = {"snr_db": float(snr), "impacts_true": int(truth_on.size),
                     "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl)}
