@@ -391,8 +391,8 @@ _MIC_SOS: dict = {}
 
 def _mic_sos(band, fs):
     if (band, fs) not in _MIC_SOS:
-        from scipy.signal import butter
-        _MIC_SOS[(band, fs)] = butter(2, list(band), btype="bandpass", fs=fs, output="sos")
+        from acoustics._filters import butter2_sos  # (= scipy.signal.butter, to the bit)
+        _MIC_SOS[(band, fs)] = butter2_sos(fs, *band)
     return _MIC_SOS[(band, fs)]
 
 
@@ -426,7 +426,6 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
         ``t_c`` in samples from the template's first sample; None when no mode is
         found.
     """
-    from scipy.signal import butter, sosfilt
     from acoustics.onsets import _band_sos
     fs = sample_rate_hz
     f_m = _mode_frequencies(template, int(max(0, round(t_guess))), fs, band_hz, n_modes,
@@ -447,6 +446,7 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
                           int(fit_pre), int(fit_post), float(decay_s), np.ascontiguousarray(mic),
                           np.ascontiguousarray(_band_sos(fs, *band_hz)), n0_lo, n0_hi, tc, rs)
         return _strike_pick(tc[:cnt], rs[:cnt], lo_c, hi_c, up)
+    from scipy.signal import sosfilt  # (the python engine's reference)
     nb = fit_pre + fit_post + 8
     fs_u = fs * up
     # high-rate responses of each mode to a strike at fine offset phi (phi / up samples)
@@ -595,7 +595,6 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         first-pass onset in both templates) and ``t_c`` (impact time in the
         templates, samples).
     """
-    from scipy.signal import sosfilt
     from acoustics.onsets import _band_sos
     fs = sample_rate_hz
     t = np.asarray(t_s, float).copy()
@@ -708,8 +707,7 @@ def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np
         ``score``, ``amplitude`` (template units) and ``index`` of the accepted
         candidates; ``noise`` the matched filter's noise level.
     """
-    from scipy.signal import sosfilt
-    from acoustics.onsets import _band_sos
+    from acoustics.onsets import _band_sos, _filter_rows
     fs = sample_rate_hz
     k = _kernels(engine)
     sos = _band_sos(fs, *band_hz)
@@ -732,7 +730,7 @@ def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np
             pos = pos[~near]
     raw, ok = _gather_windows(get, n_samples, pos - lead, lead + L)
     raw -= raw[:, :lead].mean(axis=1, keepdims=True)
-    c0 = sosfilt(sos, raw, axis=1)[ok, lead:] @ template
+    c0 = _filter_rows(sos, raw, k)[ok, lead:] @ template
     noise = 1.4826 * float(np.median(np.abs(c0)))
     out["noise"] = noise
     cand = np.asarray(cand_idx, np.int64)
@@ -742,7 +740,7 @@ def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np
     q = max(4, int(round(quiet_s * fs)))
     raw, ok = _gather_windows(get, n_samples, starts - q - lead, lead + q + L + 2 * r, lead=lead)
     raw -= raw[:, :lead].mean(axis=1, keepdims=True)
-    full = sosfilt(sos, raw, axis=1)[:, lead:]
+    full = _filter_rows(sos, raw, k)[:, lead:]
     wins = np.ascontiguousarray(full[:, q:])
     shift, amp, rho = np.zeros(cand.size), np.zeros(cand.size), np.zeros(cand.size)
     k["xcorr"](wins, template, r, 16, shift, amp, rho)

@@ -55,6 +55,7 @@ import functools
 import math
 
 import numpy as np
+from acoustics._filters import norm_isf
 
 # (the fold's kernel lives in acoustics._kernels, beside the filter it calls: numba's
 # cache is invalidated by changes to the kernel's own source file only, so a kernel
@@ -216,8 +217,8 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
     the hum and offset for the first pass's bands).
     Returns the windows and how many of their samples lie inside the trace.
     """
-    from scipy.signal import sosfilt
     from acoustics.flight_times import conditioned_windows
+    from acoustics.onsets import _filter_rows, _kernels
     starts = np.asarray(starts, np.int64)
     avail = np.clip(n_samples - starts, 0, length)
     if isinstance(conditioned, list):  # (consecutive parts, :func:`fold_trace`'s form)
@@ -257,7 +258,7 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
         raw[: seg.size] = seg
         raw[seg.size:] = seg[-1]
         raw -= raw[:lead].mean()
-        y[i] = sosfilt(sos, raw)[lead:]
+        y[i] = _filter_rows(sos, raw[None, :], _kernels(engine))[0, lead:]
     y[np.arange(length)[None, :] >= avail[:, None]] = 0.0
     return y, avail
 
@@ -502,7 +503,6 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         scaled template, trace unit), ``phases_cycles`` (fold peaks), ``period``
         (drive cycles, 0 when none), ``thr_full``, ``noise`` and ``n_windows``.
     """
-    from scipy.special import ndtri
     from acoustics.onsets import _band_sos, _kernels
     fs = sample_rate_hz
     fd = frequency_hz + df_hz
@@ -536,7 +536,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     noise_wins = noise_wins if full_nw.all() else noise_wins[full_nw]
     noise_mid = _scratch("locked_noise_mid", noise_wins.shape[0] * L).reshape(-1, L)
     noise_mid[:] = noise_wins[:, r:r + L]  # (contiguous once: matmul copied it every time)
-    thr_full = float(-ndtri(alpha / max(1, ph.size * n_cyc * (2 * r + 1))))  # (= norm.isf)
+    thr_full = norm_isf(alpha / max(1, ph.size * n_cyc * (2 * r + 1)))
     out["thr_full"] = thr_full
     on_w = max(2, int(round(0.25e-3 * fs)))  # (_template_onset's window)
     if engine == "python":

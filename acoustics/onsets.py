@@ -280,12 +280,9 @@ def detection_band(x: np.ndarray, sample_rate_hz: float, *, highpass_hz: float =
 def _band_sos(fs, lo, hi):
     key = ("band", float(fs), float(lo), None if hi is None else float(hi))
     if key not in _SOS:
-        from scipy.signal import butter
-        if hi is None:
-            _SOS[key] = butter(2, lo, btype="highpass", fs=fs, output="sos")
-        else:
-            _SOS[key] = np.ascontiguousarray(
-                butter(2, [lo, hi], btype="bandpass", fs=fs, output="sos"))
+        # (scipy.signal's butter to the bit, without its ~0.6 s import: acoustics._filters)
+        from acoustics._filters import butter2_sos
+        _SOS[key] = np.ascontiguousarray(butter2_sos(fs, lo, hi))
     return _SOS[key]
 
 
@@ -303,11 +300,22 @@ def _condition(x, sos, k):
     return y
 
 
+def _filter_rows(sos, x, k):
+    """Each row of ``x`` filtered from rest (``scipy.signal.sosfilt(sos, x, axis=1)``,
+    equal to rounding), by the engine's ``sosfilt``."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    out = np.empty_like(x)
+    z0 = np.zeros((sos.shape[0], 2))
+    for i in range(x.shape[0]):
+        k["sosfilt"](sos, x[i], z0, out[i])
+    return out
+
+
 def _zi(sos):
     """Steady-state filter state for a unit constant input (cached)."""
     key = sos.tobytes()
     if key not in _ZI:
-        from scipy.signal import sosfilt_zi
+        from acoustics._filters import sosfilt_zi
         _ZI[key] = sosfilt_zi(sos)
     return _ZI[key]
 
