@@ -1175,6 +1175,24 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     return clicks, True, pinned
 
 
+def _releasing_long_scratch(fn):
+    """After the analysis of a trace longer than one group of blocks (two chunks), its
+    kept band-passed blocks are released (:func:`acoustics.onsets.release_long_scratch`)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(trace, **kwargs):
+        try:
+            return fn(trace, **kwargs)
+        finally:
+            chunk = kwargs.get("chunk_samples", 1 << 20)
+            if isinstance(trace, TraceReader) and trace.n_samples > 2 * chunk:
+                from acoustics.onsets import release_long_scratch
+                release_long_scratch(chunk)
+    return wrapper
+
+
+@_releasing_long_scratch
 def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   gamma: float | None = None, channel: int = 0, drive_channel: int | None = None,
                   gap_s: float | None = None, branch_tol_s: float | None = None,

@@ -126,9 +126,22 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
                 acc += np.bincount(b, weights=yc * yc, minlength=nb)
                 cnt += np.bincount(b, minlength=nb)
         elif n_samples > chunk_samples:  # (the cycles counted per chunk, as below)
-            for a in range(0, n_samples, chunk_samples):
-                m = min(n_samples, a + chunk_samples) - a
-                _fold_bins(conditioned[a:a + m], m, 0, cycles_at_0 + a * dc, dc, acc, cnt)
+            # every other chunk in the pool's thread, each into its own bins, added in order
+            from acoustics.onsets import _pool
+            parts = [(a, min(n_samples, a + chunk_samples) - a)
+                     for a in range(0, n_samples, chunk_samples)]
+            bins = [(np.zeros(nb), np.zeros(nb)) for _ in parts]
+            futs = [_pool(1).submit(_fold_bins, conditioned[a:a + m], m, 0,
+                                    cycles_at_0 + a * dc, dc, *bins[i])
+                    for i, (a, m) in enumerate(parts) if i % 2]
+            for i, (a, m) in enumerate(parts):
+                if i % 2 == 0:
+                    _fold_bins(conditioned[a:a + m], m, 0, cycles_at_0 + a * dc, dc, *bins[i])
+            for f in futs:
+                f.result()
+            for a_, c_ in bins:
+                acc += a_
+                cnt += c_
         elif n_samples >= 1 << 17:
             # two halves side by side (the second in the pool's thread), their bins added
             from acoustics.onsets import _pool

@@ -668,9 +668,12 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     if workers > 1 and n <= chunk_samples and n >= workers * (1 << 17):
         step = -(-n // workers)
     starts = list(range(0, n, step))
-    # a trace of one group of blocks keeps their band-passed samples (work arrays of this
-    # thread, bounded by the group's size) for the later passes (conditioned_trace)
-    keep = len(starts) <= max(1, workers)
+    # the blocks keep their band-passed samples (work arrays of this thread) for the
+    # later passes (conditioned_trace) when the trace is one group of blocks, or up to
+    # KEEP_MAX_SAMPLES (longer traces are streamed again by the later passes; the
+    # arrays of a trace beyond one group are released after its analysis,
+    # release_long_scratch)
+    keep = len(starts) <= max(1, workers) or n <= KEEP_MAX_SAMPLES
     gen = _next_generation()
     kept = []
 
@@ -755,6 +758,29 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
 
 _GENERATIONS = itertools.count(1)
 
+KEEP_MAX_SAMPLES = 1 << 23
+"""Longest trace (samples) whose band-passed samples the first pass keeps for the later
+passes (2.8 min at 50 kHz; then up to ~2 x 8 bytes per sample are held during the
+analysis: the blocks and their assembly).  Longer traces are read and filtered again
+by the fold and the drive-locked pass, in chunks (bounded memory)."""
+
+
+def release_long_scratch(chunk_samples: int) -> None:
+    """Drop this thread's work arrays beyond what a trace of one group of blocks keeps
+    (called after the analysis of a longer trace: its kept blocks and their assembly
+    would otherwise stay allocated until the thread's next analysis)."""
+    pool = getattr(_SCRATCH, "pool", None)
+    if not pool:
+        return
+    limit = 2 * chunk_samples + (1 << 16)
+    drop = [k for k, v in pool.items()
+            if v.size > limit or (k.startswith("cond_block") and k != "cond_block1")]
+    for name in drop:
+        del pool[name]
+    if drop:  # (the kept blocks are gone: conditioned_parts/_trace then return None)
+        _SCRATCH.generation = 0
+        _SCRATCH.assembled = None
+
 
 def _next_generation() -> int:
     """A new process-wide number for this thread's kept blocks (older Onsets, and those
@@ -790,7 +816,9 @@ def conditioned_trace(on: Onsets, n_samples: int) -> np.ndarray | None:
     if conditioned_parts(on, n_samples) is None:
         return None
     y = _scratch("cond_trace", n_samples)
-    for lo, hi, a, yb in c[1]:
-        if a > 0:  # (the first block was written in place)
-            y[lo:hi] = yb[lo - a:hi - a]
+    if getattr(_SCRATCH, "assembled", None) != c[0]:  # (once per sweep)
+        for lo, hi, a, yb in c[1]:
+            if a > 0:  # (the first block was written in place)
+                y[lo:hi] = yb[lo - a:hi - a]
+        _SCRATCH.assembled = c[0]
     return y

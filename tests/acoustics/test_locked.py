@@ -293,3 +293,26 @@ def test_ringing_in_an_empty_class_is_not_a_landing(bench_base, tmp_path, monkey
     _, missed, false = match(t, tr.impact_onsets_s)
     assert false == 1 and missed == 0
     assert np.min(np.abs(t - 1.04745)) < 0.2e-3
+
+
+def test_long_trace_kept_blocks_equal_the_streamed_passes(bench_base, tmp_path, monkeypatch):
+    """A trace of several groups of blocks (here 10 s in chunks of 2^17 samples: 4 blocks)
+    keeps its band-passed blocks for the fold and the drive-locked pass, as a short one
+    does; streamed again instead (``KEEP_MAX_SAMPLES`` 0, the path of traces beyond it)
+    the same impacts come out, to rounding -- and both find every true one.  After the
+    analysis the thread's work arrays are back to a short trace's footprint."""
+    import acoustics.onsets as onsets
+    tr = bench_base.with_snr(15.0, rng=np.random.default_rng(5))
+    d = tr.write_run(tmp_path / "r")
+    chunk = 1 << 17
+    kept = analyse_run(d, chunk_samples=chunk)
+    pool = getattr(onsets._SCRATCH, "pool", {})
+    assert max(v.size for v in pool.values()) <= 2 * chunk + (1 << 16)
+    monkeypatch.setattr(onsets, "KEEP_MAX_SAMPLES", 0)
+    streamed = analyse_run(d, chunk_samples=chunk)
+    a, b = kept.impacts["t_s"].to_numpy(), streamed.impacts["t_s"].to_numpy()
+    assert a.size == b.size
+    assert np.max(np.abs(a - b)) < 1e-9
+    for t in (a, b):
+        _, missed, false = match(t, tr.impact_onsets_s)
+        assert (missed, false) == (0, 0)
