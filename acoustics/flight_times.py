@@ -653,6 +653,16 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     p = params or OnsetParams()
     kk = k["aic"](np.ascontiguousarray(template[: pre + post // 2]), max(2, pre // 2),
                   min(pre + post // 2 - 2, pre + int(0.1e-3 * fs)))
+    # ... but not after the rise: the AIC split of so short a stretch after the onset can
+    # fall past the click's first peak (a common +40 us offset on every impact at
+    # Gamma = 4.6, where the averaged template's first peak is one sample after the
+    # rise); at most one sample before the first sample reaching a quarter of the peak
+    # of the template's first 0.2 ms after the onset
+    a0 = max(2, pre // 2)
+    head = np.abs(template[a0:pre + max(4, int(round(0.2e-3 * fs)))])
+    if head.size and head.max() > 0:
+        cross = a0 + int(np.argmax(head >= 0.25 * head.max()))
+        kk = min(int(kk), max(a0, cross - 1))
     hp = max(4, int(round(p.pre_s * fs)))
     po = max(2, int(round(p.post_s * fs)))
     f0, f1 = max(0, kk - hp), kk + po + 1

@@ -52,3 +52,31 @@ def test_every_move_kept_slips(bench_13db, monkeypatch):
                         lambda *a, **kw: orig(*a, **dict(kw, z_min=0.0)))
     err, _, _ = _errors(d, truth)
     assert np.sum(np.abs(err) > 0.2e-3) >= 3
+
+
+def test_template_onset_not_past_the_first_peak(tmp_path):
+    """Gamma = 4.6 (6 s of the simulated column, demo's parameters otherwise, 20 dB, noise
+    draws 1005 / 2005): the averaged template's first peak is one sample after its rise,
+    and the AIC split over the short stretch after the onset fell past that peak --
+    2.4 samples late, outside the strike-time search (1.5 samples before the guess), so
+    every impact came out +42 us late (RMS 41 us against the 10 us target; the offset
+    cancels in T_fl).  The onset guess is now held before the first sample reaching a
+    quarter of the peak."""
+    from acoustics.synthetic import synthesize_trace
+    from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    f = DEMO_SIM["frequency_hz"]
+    run = simulate_collisions(4.6, frequency_hz=f, duration_s=6.0, beads=DEMO_SIM["beads"],
+                              eps=DEMO_SIM["eps"], eps_plate=DEMO_SIM["eps_plate"],
+                              diameter_m=DEMO_SIM["diameter_m"],
+                              transient_periods=DEMO_SIM["transient_periods"],
+                              seed=DEMO_SIM["sim_seed"])
+    log = run.log
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0,
+                            snr_db=20.0, t_start_s=run.t_start_s, duration_s=6.0,
+                            drive_phase_rad=0.0, rng=np.random.default_rng(1005))
+    tr = base.with_snr(20.0, rng=np.random.default_rng(2005))
+    err, missed, false = _errors(tr.write_run(tmp_path / "r"), tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
+    assert abs(np.median(err)) < 8e-6
