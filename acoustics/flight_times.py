@@ -1401,14 +1401,17 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         phase_source=phase_source, phase_offset_rad=phi0, phase_fit_rms_s=fit_rms,
         template_onset_s=template_onset, unit=trace.unit, source=str(trace.path),
         params={"onsets": on.params.__dict__, "centroid_ratio": centroid_ratio,
-                "min_amplitude_rel": min_amplitude_rel, "refine": refine})
+                "min_amplitude_rel": min_amplitude_rel, "refine": refine,
+                "mic_band_hz": [float(mic_band_hz[0]), float(mic_band_hz[1])]})
 
 
 def analyse_run(folder: str | Path, **kwargs) -> FlightTimeResult:
     """:func:`analyse_trace` on a run folder (``experiment.toml`` + ``mic.wav``/``mic.csv``).
 
-    Frequency, Gamma, the channels and (for CSV) the sample rate come from
-    ``experiment.toml``; keyword arguments override the analysis settings.
+    Frequency, Gamma, the channels, the microphone's band (``[microphone]
+    band_low_hz`` / ``band_high_hz``, for the strike-time model) and (for CSV) the
+    sample rate come from ``experiment.toml``; keyword arguments override the
+    analysis settings.
 
     Raises
     ------
@@ -1423,6 +1426,10 @@ def analyse_run(folder: str | Path, **kwargs) -> FlightTimeResult:
     kwargs.setdefault("gamma", exp.gamma)
     kwargs.setdefault("channel", exp.channel if exp.channel is not None else 0)
     kwargs.setdefault("drive_channel", exp.drive_channel)
+    if exp.mic_band_low_hz is not None or exp.mic_band_high_hz is not None:
+        kwargs.setdefault("mic_band_hz", (
+            exp.mic_band_low_hz if exp.mic_band_low_hz is not None else 20.0,
+            exp.mic_band_high_hz if exp.mic_band_high_hz is not None else 20_000.0))
     for name in ("channel", "drive_channel"):
         ch = kwargs[name]
         if ch is not None and ch >= trace.n_channels:

@@ -310,6 +310,9 @@ class SyntheticTrace:
         from acoustics.traces import write_wav
         folder = Path(folder)
         mic = {"sample_rate_hz": float(self.sample_rate_hz), "channel": 0}
+        band = self.params.get("info", {}).get("mic_band_hz")
+        if band is not None and tuple(band) != (20.0, 20_000.0):  # (the analyser's default)
+            mic.update(band_low_hz=float(band[0]), band_high_hz=float(band[1]))
         if self.drive_channel is not None:
             mic["drive_channel"] = int(self.drive_channel)
         if fmt == "wav":

@@ -25,6 +25,8 @@ A run folder holds ``experiment.toml`` and the recordings it has::
     sample_rate_hz = 50000        # needed for CSV only
     channel = 0                   # optional
     drive_channel = 1             # optional: a channel carrying the drive signal
+    band_low_hz = 20.0            # optional: the microphone's band-pass corners (data sheet;
+    band_high_hz = 20000.0        #   default 20 Hz-20 kHz), for the absolute impact timing
     [site]                        # optional section
     gravity_m_s2 = 9.8066         # optional: the lab's free fall (the video's scale from gravity)
 
@@ -50,12 +52,16 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple, bool]]] = {
     "camera": {"fps": ((int, float), False), "mm_per_px": ((int, float), False),
                "exposure_ms": ((int, float), False), "fiducial_offset_mm": ((int, float), False)},
     "microphone": {"sample_rate_hz": ((int, float), False), "channel": (int, False),
-                   "drive_channel": (int, False)},
+                   "drive_channel": (int, False), "band_low_hz": ((int, float), False),
+                   "band_high_hz": ((int, float), False)},
     "site": {"gravity_m_s2": ((int, float), False)},
 }
 _REQUIRED_SECTIONS = ("column", "drive")
 _POSITIVE = {"beads", "bead_diameter_mm", "frequency_hz", "fps", "mm_per_px", "exposure_ms",
-             "sample_rate_hz", "gravity_m_s2"}
+             "sample_rate_hz", "gravity_m_s2", "band_low_hz", "band_high_hz"}
+# keys stored under another attribute name (section, key) -> attribute
+_ATTRIBUTE = {("microphone", "band_low_hz"): "mic_band_low_hz",
+              ("microphone", "band_high_hz"): "mic_band_high_hz"}
 _NONNEGATIVE = {"amplitude_mm", "fiducial_offset_mm", "channel", "drive_channel"}
 
 VIDEO_NAMES = ("video.avi", "video.mp4")
@@ -82,6 +88,8 @@ class Experiment:
     sample_rate_hz: float | None = None
     channel: int | None = None
     drive_channel: int | None = None
+    mic_band_low_hz: float | None = None
+    mic_band_high_hz: float | None = None
     gravity_m_s2: float | None = None
     video_path: Path | None = None
     frames_dir: Path | None = None
@@ -165,7 +173,11 @@ def read_experiment(folder: str | Path) -> Experiment:
                 raise InputError(f"{path}: '{section}.{key}' must be > 0, got {v!r}")
             if key in _NONNEGATIVE and v < 0:
                 raise InputError(f"{path}: '{section}.{key}' must be >= 0, got {v!r}")
-            values[key] = float(v) if typ == (int, float) else v
+            values[_ATTRIBUTE.get((section, key), key)] = float(v) if typ == (int, float) else v
+    lo, hi = values.get("mic_band_low_hz"), values.get("mic_band_high_hz")
+    if not (lo if lo is not None else 20.0) < (hi if hi is not None else 20_000.0):
+        raise InputError(f"{path}: 'microphone.band_low_hz' must be below 'microphone.band_high_hz' "
+                         f"(defaults 20 and 20000 Hz), got {lo!r} and {hi!r}")
 
     video = next((folder / n for n in VIDEO_NAMES if (folder / n).is_file()), None)
     frames = folder / "frames"

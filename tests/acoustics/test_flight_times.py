@@ -181,3 +181,40 @@ def test_first_pass_complete_only_when_nothing_can_be_missing():
     assert complete(land[1::2], phases=(0.98,))              # ... seen only in the fold
     # weakest impact within 1.5x of the amplitude at the threshold (a = amp sqrt(10 / score))
     assert not complete(land, score=20.0)
+
+
+def test_microphone_band_from_experiment_toml(tmp_path):
+    """A lab microphone cutting at 8 kHz (the forward model renders it; its run folder
+    says so in ``[microphone] band_low_hz / band_high_hz``): the analysis reads the band
+    and times the impacts to the truth; told the default 20 kHz band instead, every
+    impact comes out later by the group-delay difference (T_fl unchanged)."""
+    from acoustics.synthetic import block_collisions, synthesize_trace
+    from common.runfolder import read_experiment
+    rng = np.random.default_rng(3)
+    log = block_collisions(F_HZ, A_MM, 2.0, drive_phase_rad=0.3, rng=rng)
+    tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ, amplitude_mm=A_MM,
+                          snr_db=30.0, drive_phase_rad=0.3, mic_band_hz=(50.0, 8000.0), rng=rng)
+    d = tr.write_run(tmp_path / "r")
+    exp = read_experiment(d)
+    assert (exp.mic_band_low_hz, exp.mic_band_high_hz) == (50.0, 8000.0)
+    told = analyse_run(d)
+    err, missed, false = match(told.impacts["t_s"], tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
+    assert abs(np.median(err)) < 6e-6 and np.sqrt(np.mean(err ** 2)) < 10e-6
+    default = analyse_run(d, mic_band_hz=(20.0, 20_000.0))
+    shift = default.impacts["t_s"].to_numpy() - told.impacts["t_s"].to_numpy()
+    assert np.all(shift > 5e-6)
+    np.testing.assert_allclose(default.flight_times_s, told.flight_times_s, atol=1e-9)
+
+
+def test_microphone_band_bad_keys(tmp_path, period2_trace):
+    d = period2_trace.write_run(tmp_path / "r")
+    toml = (d / "experiment.toml").read_text()
+    (d / "experiment.toml").write_text(toml.replace("[microphone]",
+                                                    "[microphone]\nband_low_hz = 30000.0"))
+    with pytest.raises(InputError, match=r"experiment.toml: 'microphone.band_low_hz' must be below"):
+        analyse_run(d)
+    (d / "experiment.toml").write_text(toml.replace("[microphone]",
+                                                    "[microphone]\nband_high_hz = -5"))
+    with pytest.raises(InputError, match=r"'microphone.band_high_hz' must be > 0"):
+        analyse_run(d)
