@@ -1375,6 +1375,17 @@ def _template_onset_k(tmpl, w, ratio, rel):
     for q in range(a, b):
         if jump[q] > jump[best]:
             best = q
+    # the first sample from 2 before that maximum, within the window after it, reaching
+    # half the template's largest magnitude there
+    lo = max(0, w + best - 2)
+    hi = min(n, w + best + w)
+    pk = 0.0
+    for j in range(lo, hi):
+        if abs(tmpl[j]) > pk:
+            pk = abs(tmpl[j])
+    for j in range(lo, hi):
+        if abs(tmpl[j]) >= 0.5 * pk:
+            return j
     return w + best
 
 

@@ -281,11 +281,15 @@ def _template_onset(tmpl, r, fs, window_s: float = 0.25e-3, ratio: float = 1.5,
     """Onset index of a (high-SNR) template: where its power *first* jumps.
 
     The jump is the power in the next ``window_s`` minus ``ratio`` x the power in the
-    ``window_s`` before; the onset is its maximum over the first run above ``rel`` x
-    its global maximum.  (Not the global maximum: a plate re-hit a few tenths of a ms
-    after the landing can add as large a jump to the averaged template -- whose own
+    ``window_s`` before; its maximum over the first run above ``rel`` x its global
+    maximum locates the click.  (Not the global maximum: a plate re-hit a few tenths of
+    a ms after the landing can add as large a jump to the averaged template -- whose own
     onset is a little smeared by the windows' lag errors -- and the phase would be
-    re-centred on the re-hit.)
+    re-centred on the re-hit.)  The onset is then the first sample, from 2 before that
+    maximum and within ``window_s`` after it, reaching half the template's largest
+    magnitude there: for a click shorter than the window the jump is flat over the
+    window's length ahead of it, and its maximum was placed by noise up to 0.14 ms
+    early (Gamma = 4.6, 12 dB, the weak branch: its impacts then 75-250 us early).
     """
     w = max(2, int(round(window_s * fs)))
     e = np.concatenate([[0.0], np.cumsum(tmpl * tmpl)])
@@ -299,7 +303,10 @@ def _template_onset(tmpl, r, fs, window_s: float = 0.25e-3, ratio: float = 1.5,
     above = jump > rel * top
     a = int(np.argmax(above))
     b = a + int(np.argmin(above[a:])) if not above[a:].all() else jump.size
-    return int(i[a + np.argmax(jump[a:b])])
+    best = int(i[a + np.argmax(jump[a:b])])
+    lo, hi = max(0, best - 2), min(tmpl.size, best + w)
+    mag = np.abs(tmpl[lo:hi])
+    return lo + int(np.argmax(mag >= 0.5 * mag.max())) if mag.size else best
 
 
 def _median(x) -> float:

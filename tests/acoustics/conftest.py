@@ -37,6 +37,19 @@ def bench_base():
 
 
 @pytest.fixture(scope="session")
+def sim_gamma46():
+    """6 s of the simulated column at Gamma = 4.6 (the demo's parameters otherwise):
+    ``(log, run)`` of :func:`fitting.sim_audio.simulate_collisions`."""
+    from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    run = simulate_collisions(4.6, frequency_hz=DEMO_SIM["frequency_hz"], duration_s=6.0,
+                              beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
+                              eps_plate=DEMO_SIM["eps_plate"], diameter_m=DEMO_SIM["diameter_m"],
+                              transient_periods=DEMO_SIM["transient_periods"],
+                              seed=DEMO_SIM["sim_seed"])
+    return run.log, run
+
+
+@pytest.fixture(scope="session")
 def period2_trace():
     """2.5 s of a period-2 run at 20 dB, with in-flight bead clicks and a drive channel."""
     rng = np.random.default_rng(11)

@@ -142,6 +142,48 @@ def test_template_onset_is_the_first_jump_not_a_later_rehit():
     assert abs(_template_onset(x, 15, fs) - 25) <= 3
 
 
+def test_template_onset_of_a_click_shorter_than_the_window(rng):
+    """A click that has died away well within the jump's 0.25-ms window (the weak
+    branch's averaged landing at Gamma = 4.6): the jump is flat over the window's length
+    ahead of it, and its maximum is anywhere there; the onset is the click's first
+    large sample, in the Python reference and the kernel alike."""
+    from acoustics._kernels import _template_onset_k
+    from acoustics.locked import _template_onset
+    fs = 50_000.0
+    n, t0 = 225, 32
+    tau = (np.arange(n) - t0) / fs
+    click = np.where(tau >= 0, np.exp(-np.clip(tau, 0, None) / 40e-6)
+                     * np.cos(2 * np.pi * 9000 * tau), 0.0)
+    w = int(round(0.25e-3 * fs))
+    for k in range(20):
+        x = click + 0.08 * rng.standard_normal(n)
+        got = _template_onset(x, 15, fs)
+        assert got == t0
+        assert _template_onset_k(x, w, 1.5, 0.5) == got
+    # without the refinement the maximum of the flat jump sits up to ~0.14 ms early
+    e = np.concatenate([[0.0], np.cumsum(click * click)])
+    i = np.arange(w, n - w)
+    jump = (e[i + w] - e[i]) - 1.5 * (e[i] - e[i - w])
+    assert np.sum(jump > 0.99 * jump.max()) >= 5
+
+
+def test_weak_branch_timed_at_its_onset(sim_gamma46, tmp_path):
+    """Gamma = 4.6 at 12 dB (6 s, noise draws 1000 / 2000): the weak branch (0.44 of the
+    median peak) is found by the drive-locked pass; its template's onset was placed 7
+    samples early by the flat jump, and the re-timing then locked its impacts 75-250 us
+    early (121 us RMS).  Now every impact within the 10 us RMS."""
+    log, run = sim_gamma46
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0,
+                            snr_db=20.0, t_start_s=run.t_start_s, duration_s=6.0,
+                            drive_phase_rad=0.0, rng=np.random.default_rng(1000))
+    tr = base.with_snr(12.0, rng=np.random.default_rng(2000))
+    err, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
+                               tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
+
+
 @pytest.mark.parametrize("first_attempt", [True, False])
 def test_locked_iterations_kernel_matches_reference(rng, first_attempt):
     """One phase's template rounds: the numba kernel and the numpy reference agree

@@ -43,18 +43,37 @@ def test_no_cycle_slips_at_13_db(bench_13db):
     assert np.sqrt(np.mean(err ** 2)) < 10e-6
 
 
-def test_every_move_kept_slips(bench_13db, monkeypatch):
-    """Without the significance test (every move of the onset search kept) the same
-    run has cycle slips: the case above is one the test decides."""
-    d, truth = bench_13db
-    orig = ft._significant_slips
-    monkeypatch.setattr(ft, "_significant_slips",
-                        lambda *a, **kw: orig(*a, **dict(kw, z_min=0.0)))
-    err, _, _ = _errors(d, truth)
-    assert np.sum(np.abs(err) > 0.2e-3) >= 3
+def test_significant_slips_keeps_only_real_moves(rng):
+    """The significance test of the onset search, on windows with known onsets: a click
+    ringing with period P, at lag 0 in half of the rows and at lag +P in the others;
+    the search proposes +P everywhere (where the ringing repeats itself).  The move is
+    kept where the click is at +P and dropped where it is at 0.  (The near ties that
+    made the threshold necessary -- gains of 0-1.4 noise standard deviations for wrong
+    moves at 13 dB -- came from the drive-locked pass's template onsets, placed up to
+    0.14 ms early by the flat power jump; since those are exact, the bench's renders
+    show no slip even with every move kept (60 renders at 11-15 dB checked), so the
+    threshold's benefit has no demonstrating case in the pipeline any more; it stays as
+    a safeguard, and this test checks what it keeps and drops.)"""
+    from acoustics.flight_times import _significant_slips
+    P, pre, L, r, keep = 16, 25, 60, 20, 5
+    j = np.arange(L) - pre
+    tmpl = np.where(j >= 0, np.exp(-np.clip(j, 0, None) / 60.0) * np.sin(2 * np.pi * j / P), 0.0)
+    rows = 40
+    sub = 0.05 * rng.standard_normal((rows, L + 2 * r + P))
+    for i in range(rows):
+        lag = 0 if i < rows // 2 else P
+        sub[i, r + lag:r + lag + L] += tmpl
+    d = np.full(rows, P, np.int64)
+    out = _significant_slips(sub, tmpl, d, r, keep, pre, np.ones(rows, bool), z_min=3.0)
+    assert np.all(out[: rows // 2] == 0)
+    assert np.all(out[rows // 2:] == P)
+    # a move within ``keep`` (what the full-template correlation corrects) is never tested
+    small = np.full(rows, keep, np.int64)
+    assert np.array_equal(_significant_slips(sub, tmpl, small, r, keep, pre,
+                                             np.ones(rows, bool), z_min=3.0), small)
 
 
-def test_template_onset_not_past_the_first_peak(tmp_path):
+def test_template_onset_not_past_the_first_peak(sim_gamma46, tmp_path):
     """Gamma = 4.6 (6 s of the simulated column, demo's parameters otherwise, 20 dB, noise
     draws 1005 / 2005): the averaged template's first peak is one sample after its rise,
     and the AIC split over the short stretch after the onset fell past that peak --
@@ -63,15 +82,8 @@ def test_template_onset_not_past_the_first_peak(tmp_path):
     cancels in T_fl).  The onset guess is now held before the first sample reaching a
     quarter of the peak."""
     from acoustics.synthetic import synthesize_trace
-    from fitting.sim_audio import DEMO_SIM, simulate_collisions
-    f = DEMO_SIM["frequency_hz"]
-    run = simulate_collisions(4.6, frequency_hz=f, duration_s=6.0, beads=DEMO_SIM["beads"],
-                              eps=DEMO_SIM["eps"], eps_plate=DEMO_SIM["eps_plate"],
-                              diameter_m=DEMO_SIM["diameter_m"],
-                              transient_periods=DEMO_SIM["transient_periods"],
-                              seed=DEMO_SIM["sim_seed"])
-    log = run.log
-    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f,
+    log, run = sim_gamma46
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
                             amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0,
                             snr_db=20.0, t_start_s=run.t_start_s, duration_s=6.0,
                             drive_phase_rad=0.0, rng=np.random.default_rng(1005))
