@@ -1,7 +1,7 @@
 """``beadcol bench audio``: the microphone analyser against ground truth and librosa.
 
 For each SNR, one synthetic period-2 run (the demo's parameters: the event-driven
-simulation of an aluminium column, N = 10, eps = 0.6, f = 25 Hz, Gamma = 4.1, its
+simulation of an aluminium column, N = 10, eps = 0.6, f = 25 Hz, Gamma = 4.1 or ``--gamma``, its
 collision log after the transient rendered by :func:`acoustics.synthesize_trace`
 at 50 kHz, 8 bit, hum, DC offset, drive channel) is written as
 a run folder and analysed by :func:`acoustics.analyse_run`; the same microphone
@@ -51,6 +51,10 @@ def register_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sample-rate-hz", type=float, default=50_000.0)
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats (median)")
     parser.add_argument("--seed", type=int, default=20261214)
+    parser.add_argument("--gamma", type=float, default=None,
+                        help="simulate the column at this Gamma instead of the demo's 4.1 "
+                             "(the demo's other parameters; e.g. 4.3 or 4.6 for the "
+                             "period-2 states whose weak branch is fainter)")
     parser.add_argument("--no-librosa", action="store_true", help="skip the librosa comparison")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -132,7 +136,10 @@ def run(args) -> int:
                                  "(or pass --no-librosa)") from None
     from fitting.sim_audio import DEMO_SIM, simulate_collisions
     f = DEMO_SIM["frequency_hz"]
-    run_sim = simulate_collisions(DEMO_SIM["gamma"], frequency_hz=f, duration_s=args.duration_s,
+    gamma = DEMO_SIM["gamma"] if args.gamma is None else args.gamma
+    if not gamma > 1:
+        raise ParameterError(f"--gamma: expected > 1 (the block must take off), got {gamma}")
+    run_sim = simulate_collisions(gamma, frequency_hz=f, duration_s=args.duration_s,
                                   beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
                                   eps_plate=DEMO_SIM["eps_plate"],
                                   diameter_m=DEMO_SIM["diameter_m"],
@@ -187,14 +194,15 @@ def run(args) -> int:
                "python": platform.python_version()}
     out = {"duration_s": args.duration_s, "sample_rate_hz": args.sample_rate_hz,
            "librosa_settings": LIBROSA_SETTINGS if have_librosa else None,
-           "gamma": DEMO_SIM["gamma"], "frequency_hz": f, "true_branches_s": base.branches_s().tolist(),
+           "gamma": gamma, "frequency_hz": f, "true_branches_s": base.branches_s().tolist(),
            "machine": machine, "cases": cases}
     if args.json:
         from fitting.cli import emit_json
         emit_json(out)
         return 0
     print(f"beadcol bench audio: {args.duration_s:g} s traces at {args.sample_rate_hz:g} Hz, "
-          f"8 bit, period-2 run (Gamma {DEMO_SIM['gamma']}, f {f:g} Hz, {truth_on.size} impacts); "
+          f"8 bit, simulated run (Gamma {gamma:g}, {len(base.branches_s())} T_fl branch(es), "
+          f"f {f:g} Hz, {truth_on.size} impacts); "
           f"{machine['cpus']} CPUs ({machine['processor']}), medians of {args.repeats} runs")
     if have_librosa:
         print("librosa: " + ", ".join(f"{k} {v}" for k, v in LIBROSA_SETTINGS.items())
