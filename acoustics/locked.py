@@ -478,6 +478,49 @@ def _noise_positions(n_samples, L, n_noise, cycles_at_0, fs, fd, ph):
     return draw[far][:n_noise]
 
 
+def _period_by_bic(rows, n_top: int, min_frac: float) -> int:
+    """The period n (drive cycles) that best explains which windows are confident.
+
+    Each phase row's windows fall in classes ``cycle mod n``; each class gets its own
+    rate of confident windows (binomial).  The n of least BIC (-2 log-likelihood +
+    (rows x n) log(windows)) wins: a larger n must earn its extra classes, so a
+    period-2 state gives 2 (not 4, whose classes repeat 2's rates, nor 1, which mixes
+    a full and an empty class), a period-4 state 4 (not 3: mod 3 mixes its classes).
+    (The older rule -- the n whose *least-filled* occupied class is filled best --
+    chose n = 1 for a period-2 state whose weak branch only 15-25 % of the windows
+    confirm: its loud phase, half filled under n = 1, scored above the weak class
+    under n = 2.)  0 when no class of the n found holds at least 3 confident windows at
+    a rate above ``min_frac``.
+    """
+    def xlogx(k, n):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = np.where(n > 0, k / np.maximum(n, 1), 0.0)
+            return np.where((k > 0) & (k < n),
+                            k * np.log(np.where(q > 0, q, 1.0))
+                            + (n - k) * np.log(np.where(q < 1, 1 - q, 1.0)), 0.0)
+    n_win = sum(int(rw["ok"].sum()) for rw in rows)
+    if n_win == 0:
+        return 0
+    best, best_bic = 0, np.inf
+    for n in range(1, n_top + 1):
+        ll = 0.0
+        for rw in rows:
+            cls = rw["cyc"] % n
+            k = np.bincount(cls[rw["conf"] & rw["ok"]], minlength=n).astype(float)
+            m = np.bincount(cls[rw["ok"]], minlength=n).astype(float)
+            ll += float(np.sum(xlogx(k, m)))
+        bic = -2 * ll + len(rows) * n * np.log(n_win)
+        if bic < best_bic - 1e-9:
+            best, best_bic = n, bic
+    for rw in rows:
+        cls = rw["cyc"] % best
+        k = np.bincount(cls[rw["conf"] & rw["ok"]], minlength=best)
+        m = np.bincount(cls[rw["ok"]], minlength=best)
+        if np.any((k >= 3) & (k > min_frac * np.maximum(m, 1))):
+            return best
+    return 0
+
+
 def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_hz: float,
                           band_hz, *, cycles_at_0: float = 0.0, df_hz: float = 0.0,
                           skip_t_s=None, skip_before_s: float = 1e-3,
@@ -488,7 +531,9 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           min_amplitude_rel: float = 0.3, fold: np.ndarray | None = None,
                           chunk_samples: int = 1 << 20, engine: str = "auto",
                           conditioned: np.ndarray | None = None,
-                          phases_cycles: np.ndarray | None = None) -> dict:
+                          phases_cycles: np.ndarray | None = None,
+                          bic_period: bool = True,
+                          min_occupied_frac: float = 0.1) -> dict:
     """The drive-locked pass (module docstring).
 
     Parameters
@@ -511,6 +556,16 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         :func:`acoustics.onsets.conditioned_trace`, or its parts,
         :func:`acoustics.onsets.conditioned_parts`): the windows are cut from it
         instead of being band-passed one by one.
+    bic_period : bool
+        The period is the n that best explains which windows are confident
+        (:func:`_period_by_bic`); False: the older rule (the n whose least-filled
+        occupied class is filled best), also the fallback.
+    min_occupied_frac : float
+        A class (cycle mod n, phase) is occupied when at least 3 and more than this
+        fraction of its windows are confident (default 0.1; it was 0.2, which left a
+        weak branch that only 12-19 % of its windows confirm, at Gamma 4.3 / 4.6 and
+        10 dB, to the empty-class rule: missed whole).  A false confident window is rare
+        (the full threshold is Bonferroni-corrected over all windows and lags).
     skip_t_s : array, optional
         Impacts already found: windows whose predicted onset lies within
         ``skip_before_s`` before or ``skip_after_s`` (default ``0.1 / f``) after one
@@ -622,12 +677,16 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             for c in range(n):
                 nc = int(n_conf[c])
                 frac = nc / max(1, int(n_ok[c]))
-                if frac > 0.2 and nc >= 3:
+                if frac > min_occupied_frac and nc >= 3:
                     occ[(i, c)] = None  # (the class's mask is made for the chosen n only)
                     q.append(frac)
         quals[n] = (min(q) if q else 0.0, occ)
     q_max = max(v[0] for v in quals.values())
-    if q_max > 0:
+    n_split = _period_by_bic(rows, n_top, min_occupied_frac) if bic_period else 0
+    if n_split:
+        best_n, best_q = n_split, quals[n_split][0]
+        classes = {(i, c): (rows[i]["cyc"] % n_split) == c for (i, c) in quals[n_split][1]}
+    elif q_max > 0:
         for n in range(1, n_top + 1):
             if quals[n][0] >= 0.9 * q_max:
                 best_n, best_q = n, quals[n][0]

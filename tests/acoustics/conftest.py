@@ -36,17 +36,39 @@ def bench_base():
                             rng=np.random.default_rng(BENCH_SEED))
 
 
-@pytest.fixture(scope="session")
-def sim_gamma46():
-    """6 s of the simulated column at Gamma = 4.6 (the demo's parameters otherwise):
-    ``(log, run)`` of :func:`fitting.sim_audio.simulate_collisions`."""
+def _sim_at(gamma):
     from fitting.sim_audio import DEMO_SIM, simulate_collisions
-    run = simulate_collisions(4.6, frequency_hz=DEMO_SIM["frequency_hz"], duration_s=6.0,
+    run = simulate_collisions(gamma, frequency_hz=DEMO_SIM["frequency_hz"], duration_s=6.0,
                               beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
                               eps_plate=DEMO_SIM["eps_plate"], diameter_m=DEMO_SIM["diameter_m"],
                               transient_periods=DEMO_SIM["transient_periods"],
                               seed=DEMO_SIM["sim_seed"])
     return run.log, run
+
+
+@pytest.fixture(scope="session")
+def sim_gamma46():
+    """6 s of the simulated column at Gamma = 4.6 (the demo's parameters otherwise):
+    ``(log, run)`` of :func:`fitting.sim_audio.simulate_collisions` -- what
+    ``beadcol bench audio --gamma 4.6 --duration-s 6`` renders."""
+    return _sim_at(4.6)
+
+
+@pytest.fixture(scope="session")
+def sim_gamma43():
+    """As :func:`sim_gamma46` at Gamma = 4.3."""
+    return _sim_at(4.3)
+
+
+def bench_render(log, run, seed: int, snr_db: float, snr_list=(20.0, 15.0, 12.0, 10.0)):
+    """The bench's render of ``--seed seed --snr-db *snr_list`` at ``snr_db`` (its case k
+    draws the noise from ``seed + 1 + k``)."""
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0,
+                            snr_db=20.0, t_start_s=run.t_start_s, duration_s=run.duration_s,
+                            drive_phase_rad=0.0, rng=np.random.default_rng(seed))
+    k = list(snr_list).index(snr_db)
+    return base.with_snr(snr_db, rng=np.random.default_rng(seed + 1 + k))
 
 
 @pytest.fixture(scope="session")

@@ -16,7 +16,7 @@ from acoustics.onsets import _band_sos, _zi
 from acoustics.synthetic import synthesize_trace
 from fitting.sim_audio import simulate_collisions
 
-from .conftest import match
+from .conftest import bench_render, match
 
 F_HZ = 25.0
 DUR_S = 4.0
@@ -358,3 +358,41 @@ def test_long_trace_kept_blocks_equal_the_streamed_passes(bench_base, tmp_path, 
     for t in (a, b):
         _, missed, false = match(t, tr.impact_onsets_s)
         assert (missed, false) == (0, 0)
+
+
+def _rows(patterns, n_cyc=150):
+    """Phase rows for :func:`acoustics.locked._unsplit_period`: ``patterns`` maps a row
+    to a function cycle -> confident (bool)."""
+    cyc = np.arange(n_cyc)
+    return [{"cyc": cyc, "ok": np.ones(n_cyc, bool), "conf": np.array([f(c) for c in cyc])}
+            for f in patterns]
+
+
+def test_period_from_which_windows_are_confident(rng):
+    """A period-2 state: the loud phase confirmed in every even cycle, the weak phase in
+    ~20 % of the odd ones (never in the even ones): period 2 -- the older rule (the
+    n whose least-filled occupied class is filled best) took 1, the loud phase's
+    half-filled single class beating the weak one's 20 %.  Period 1 and 4 states, and
+    noise with a couple of scattered confident windows (no class with 3 at > 10 %)."""
+    from acoustics.locked import _period_by_bic
+    weak = rng.random(150) < 0.2
+    rows = _rows([lambda c: c % 2 == 0, lambda c: c % 2 == 1 and weak[c]])
+    assert _period_by_bic(rows, 8, 0.1) == 2
+    assert _period_by_bic(_rows([lambda c: True, lambda c: weak[c]]), 8, 0.1) == 1
+    assert _period_by_bic(_rows([lambda c: c % 4 == 1, lambda c: c % 4 == 3]), 8, 0.1) == 4
+    assert _period_by_bic(_rows([lambda c: c in (17, 90)]), 8, 0.1) == 0
+
+
+@pytest.mark.parametrize("gamma", [4.3, 4.6])
+def test_weak_branch_found_at_10_db(gamma, sim_gamma43, sim_gamma46, tmp_path):
+    """The bench's Gamma = 4.3 and 4.6 renders at 10 dB (`beadcol bench audio --gamma G
+    --duration-s 6 --seed 1 --snr-db 20 15 12 10`): the weak branch, 0.62 / 0.44 of the
+    median peak (~6 / ~3 dB), is confirmed by only 16-23 % of its windows; it was
+    missed whole (75 landings) -- period 1 chosen at 4.6, the class not counted as
+    occupied at 4.3.  Now (nearly) every landing, none false."""
+    log, run = sim_gamma43 if gamma == 4.3 else sim_gamma46
+    tr = bench_render(log, run, 1, 10.0)
+    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"]
+    _, missed, false = match(t, tr.impact_onsets_s)
+    assert false == 0
+    assert missed <= (0 if gamma == 4.3 else 12)
