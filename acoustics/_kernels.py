@@ -520,6 +520,12 @@ def _sosfilt_fast(sos, x, z, out):
 # --------------------------------------------------------------------------------------
 @jit
 def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
+    """:func:`_fold_power_k` over one drive cycle."""
+    _fold_power_k(sos, x, z, c0, dc, acc, cnt, y, 1)
+
+
+@jit
+def _fold_power_k(sos, x, z, c0, dc, acc, cnt, y, k_c):
     """Band-pass ``x`` (state ``z``, updated in place) and fold ``y**2`` by cycle phase.
 
     Sample i is at drive cycle ``c0 + i dc``; its bin is ``floor(frac(c) nb)`` with
@@ -527,15 +533,23 @@ def _fold_power(sos, x, z, c0, dc, acc, cnt, y):
     space.  Main body of the fold in :func:`fold_trace`.
     """
     _sosfilt_fast(sos, x, z, y)  # (four lanes; z ends as the state after the chunk)
-    _fold_bins(y, x.size, 0, c0, dc, acc, cnt)
+    _fold_bins_k(y, x.size, 0, c0, dc, acc, cnt, k_c)
 
 
 @jit
 def _fold_bins(y, n, i0, c0, dc, acc, cnt):
+    """:func:`_fold_bins_k` over one drive cycle."""
+    _fold_bins_k(y, n, i0, c0, dc, acc, cnt, 1)
+
+
+@jit
+def _fold_bins_k(y, n, i0, c0, dc, acc, cnt, k_c):
     """The fold of :func:`_fold_power` without its filter: ``y[:n]**2`` into the bins
     (``y`` already band-passed), sample i at cycle ``c0 + (i0 + i) dc`` (a part of a
-    longer run folds as the whole run would, to the bit)."""
-    nb = acc.size
+    longer run folds as the whole run would, to the bit).  Over ``k_c`` cycles: the
+    ``acc.size // k_c`` one-cycle bins of cycle ``floor(c) mod k_c`` (so the halves of
+    a two-cycle fold add up to the one-cycle fold, bin by bin)."""
+    nb = acc.size // k_c
     # the bin changes every few samples: it is recomputed (floor, int) only once the
     # cycle count passes the current bin's upper edge
     # (the bin's sums stay in registers meanwhile: the same additions, in the same order)
@@ -552,6 +566,8 @@ def _fold_bins(y, n, i0, c0, dc, acc, cnt):
             if nb_ >= nb:
                 nb_ = nb - 1
             nxt = fl + (nb_ + 1) / nb
+            if k_c > 1:
+                nb_ += nb * ((int(fl) % k_c + k_c) % k_c)
             if nb_ != b:
                 if b >= 0:
                     acc[b] = a_

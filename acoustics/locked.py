@@ -60,27 +60,30 @@ from acoustics._filters import norm_isf
 # (the fold's kernel lives in acoustics._kernels, beside the filter it calls: numba's
 # cache is invalidated by changes to the kernel's own source file only, so a kernel
 # calling another module's kernel could keep a stale copy of it)
-from acoustics._kernels import _fold_power  # noqa: F401
+from acoustics._kernels import _fold_power, _fold_power_k  # noqa: F401
 
 
 # --------------------------------------------------------------------------------------
 # the fold: band-pass and fold the power by drive phase, streamed (kernel
 # acoustics._kernels._fold_power)
 # --------------------------------------------------------------------------------------
-def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None):
-    """Pure-Python reference of :func:`_fold_power`."""
+def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None, k_c=1):
+    """Pure-Python reference of :func:`_fold_power_k` (of :func:`_fold_power`: ``k_c`` 1)."""
     from scipy.signal import sosfilt
     y, zf = sosfilt(sos, x, zi=z)
     z[:] = zf
     c = c0 + np.arange(x.size) * dc
-    b = np.minimum(((c - np.floor(c)) * acc.size).astype(np.int64), acc.size - 1)
+    nb = acc.size // k_c
+    b = np.minimum(((c - np.floor(c)) * nb).astype(np.int64), nb - 1)
+    b = b + nb * (np.floor(c).astype(np.int64) % k_c)
     acc += np.bincount(b, weights=y * y, minlength=acc.size)
     cnt += np.bincount(b, minlength=acc.size)
 
 
 def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0: float,
                cycles_per_s: float, *, bin_s: float = 1e-4, chunk_samples: int = 1 << 20,
-               engine: str = "auto", conditioned: np.ndarray | None = None) -> np.ndarray:
+               engine: str = "auto", conditioned: np.ndarray | None = None,
+               two_cycles: bool = False):
     """Mean band-passed power per drive-phase bin (``bin_s`` wide), streamed in chunks.
 
     The filter runs continuously over the chunks (started in the steady state of
@@ -89,16 +92,30 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     it is -- or its consecutive parts ``[(start, samples), ...]``
     (:func:`acoustics.onsets.conditioned_parts`), each folded into its own bins (in the
     pool's thread but the first), the bins then added in order.  Returns the fold,
-    shape (nb,).
+    shape (nb,).  ``two_cycles``: also the fold over two drive cycles (shape (2 nb,),
+    phase in units of two cycles), from the same sweep -- a period-2 state's branch
+    lands in one half of it only, twice as distinct as in the one-cycle fold, which
+    is then the sum of its two halves; returns ``(fold, fold_2)``.
     """
     from acoustics.onsets import _band_sos, _scratch, _zi
     fs = sample_rate_hz
-    nb = max(8, int(round(1.0 / (cycles_per_s * bin_s))))
+    nb1 = max(8, int(round(1.0 / (cycles_per_s * bin_s))))
+    k_c = 2 if two_cycles else 1
+    nb = k_c * nb1  # (the bins of the fold swept: over k_c cycles)
     acc, cnt = np.zeros(nb), np.zeros(nb)
     dc = cycles_per_s / fs
+    from acoustics._kernels import _fold_bins_k
+
+    def _fold_bins(y, n, i0, c0, dc, acc, cnt):  # (over k_c cycles)
+        _fold_bins_k(y, n, i0, c0, dc, acc, cnt, k_c)
+
+    def out(acc, cnt):
+        f = acc / np.maximum(cnt, 1.0)
+        if k_c == 1:
+            return f
+        return (acc[:nb1] + acc[nb1:]) / np.maximum(cnt[:nb1] + cnt[nb1:], 1.0), f
     if isinstance(conditioned, list) and engine != "python" and n_samples <= chunk_samples \
             and sum(part.size for _, part in conditioned) == n_samples:
-        from acoustics._kernels import _fold_bins
         from acoustics.onsets import _pool
         bins = [(np.zeros(nb), np.zeros(nb)) for _ in conditioned[1:]]
         futs = [_pool(1).submit(_fold_bins, part, part.size, lo, cycles_at_0, dc, a_, c_)
@@ -109,7 +126,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             f.result()
             acc += a_
             cnt += c_
-        return acc / np.maximum(cnt, 1.0)
+        return out(acc, cnt)
     if isinstance(conditioned, list):
         from acoustics.onsets import _scratch
         y = _scratch("fold_parts", n_samples)
@@ -117,12 +134,12 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             y[lo:lo + part.size] = part
         conditioned = y
     if conditioned is not None and conditioned.size == n_samples:
-        from acoustics._kernels import _fold_bins
         if engine == "python":
             for a in range(0, n_samples, chunk_samples):
                 yc = conditioned[a:a + chunk_samples]
                 c = cycles_at_0 + a * dc + np.arange(yc.size) * dc
-                b = np.minimum(((c - np.floor(c)) * nb).astype(np.int64), nb - 1)
+                b = np.minimum(((c - np.floor(c)) * nb1).astype(np.int64), nb1 - 1)
+                b = b + nb1 * (np.floor(c).astype(np.int64) % k_c)
                 acc += np.bincount(b, weights=yc * yc, minlength=nb)
                 cnt += np.bincount(b, minlength=nb)
         elif n_samples > chunk_samples:  # (the cycles counted per chunk, as below)
@@ -155,16 +172,16 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             cnt += cnt2
         else:
             _fold_bins(conditioned, n_samples, 0, cycles_at_0, dc, acc, cnt)
-        return acc / np.maximum(cnt, 1.0)
+        return out(acc, cnt)
     sos = _band_sos(fs, *band_hz)
-    kern = _fold_power_py if engine == "python" else _fold_power
+    kern = _fold_power_py if engine == "python" else _fold_power_k
     z = None
     for a in range(0, n_samples, chunk_samples):
         x = np.ascontiguousarray(get(a, min(n_samples, a + chunk_samples)), dtype=np.float64)
         if z is None:
             z = np.ascontiguousarray(_zi(sos) * x[0])
-        kern(sos, x, z, cycles_at_0 + a * dc, dc, acc, cnt, _scratch("fold", x.size))
-    return acc / np.maximum(cnt, 1.0)
+        kern(sos, x, z, cycles_at_0 + a * dc, dc, acc, cnt, _scratch("fold", x.size), k_c)
+    return out(acc, cnt)
 
 
 def fold_peaks(fold: np.ndarray, cycles_per_s: float, *, sum_s: float = 1e-3,
@@ -206,12 +223,27 @@ def fold_peaks(fold: np.ndarray, cycles_per_s: float, *, sum_s: float = 1e-3,
 
 
 def locked_phases(fold: np.ndarray, frequency_hz: float, df_hz: float = 0.0, *,
-                  fold_z: float = 3.5) -> np.ndarray:
+                  fold_z: float = 3.5, fold_2: np.ndarray | None = None) -> np.ndarray:
     """The drive phases (cycles) where impacts land, from a fold: :func:`fold_peaks`
-    above ``fold_z``, the strongest within the chatter gap (0.1 / f) kept."""
+    above ``fold_z``, the strongest within the chatter gap (0.1 / f) kept.
+
+    ``fold_2``: the fold over two drive cycles (:func:`fold_trace` ``two_cycles``); its
+    peaks above ``fold_z`` add their phases (mod 1) not within the gap of one found: a
+    period-2 state's weak branch lands in every other cycle, so the one-cycle fold
+    averages it with as many empty cycles (Gamma = 4.6, 10 dB: z 2.8-3.8 there, as
+    high as noise reaches; in the two-cycle fold twice the contrast).
+    """
     fd = frequency_hz + df_hz
-    ph, _ = fold_peaks(fold, fd, z_min=fold_z, merge_cycles=min(0.5, 0.1 * fd / frequency_hz))
-    return ph
+    merge = min(0.5, 0.1 * fd / frequency_hz)
+    ph, _ = fold_peaks(fold, fd, z_min=fold_z, merge_cycles=merge)
+    if fold_2 is None:
+        return ph
+    ph2, _ = fold_peaks(fold_2, fd / 2, z_min=fold_z, merge_cycles=merge / 2)
+    out = list(ph)
+    for p in (2 * ph2) % 1.0:
+        if all(abs((p - q + 0.5) % 1.0 - 0.5) > merge for q in out):
+            out.append(float(p))
+    return np.asarray(out, float)
 
 
 # --------------------------------------------------------------------------------------

@@ -243,6 +243,21 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
     from acoustics.onsets import conditioned_parts
     f3 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0, conditioned=conditioned_parts(on, n))
     np.testing.assert_allclose(f3, f2, rtol=1e-9)
+    # the two-cycle fold of the same sweep: its halves add up to the one-cycle fold, and
+    # each half is the one-cycle fold of the even / odd cycles (brute force; a drive
+    # frequency whose bins do not fall on samples, so that rounding cannot move a sample)
+    fd = 25.0137
+    f_1 = fold_trace(get, n, fs, on.band_hz, 0.2, fd, conditioned=y)
+    for cond in (y, conditioned_parts(on, n), None):
+        g1, g2 = fold_trace(get, n, fs, on.band_hz, 0.2, fd, conditioned=cond, two_cycles=True)
+        np.testing.assert_allclose(g1, f_1, rtol=1e-9)
+        c = 0.2 + np.arange(n) * fd / fs
+        nb1 = f_1.size
+        b2 = np.minimum(((c - np.floor(c)) * nb1).astype(np.int64), nb1 - 1)
+        b2 = b2 + nb1 * (np.floor(c).astype(np.int64) % 2)
+        ref2 = np.bincount(b2, weights=ref * ref, minlength=2 * nb1) / np.maximum(
+            np.bincount(b2, minlength=2 * nb1), 1)
+        np.testing.assert_allclose(g2, ref2, rtol=1e-6)
     starts = np.array([300, 150_000, n - 100], np.int64)
     w1, a1 = _windows(get, n, sos, starts, 400, conditioned=y)
     w2, a2 = _windows(get, n, sos, starts, 400)
@@ -383,16 +398,19 @@ def test_period_from_which_windows_are_confident(rng):
     assert _period_by_bic(_rows([lambda c: c in (17, 90)]), 8, 0.1) == 0
 
 
-@pytest.mark.parametrize("gamma", [4.3, 4.6])
-def test_weak_branch_found_at_10_db(gamma, sim_gamma43, sim_gamma46, tmp_path):
+@pytest.mark.parametrize("gamma, seed, max_missed", [(4.3, 1, 0), (4.6, 1, 12), (4.6, 2, 25)])
+def test_weak_branch_found_at_10_db(gamma, seed, max_missed, sim_gamma43, sim_gamma46, tmp_path):
     """The bench's Gamma = 4.3 and 4.6 renders at 10 dB (`beadcol bench audio --gamma G
     --duration-s 6 --seed 1 --snr-db 20 15 12 10`): the weak branch, 0.62 / 0.44 of the
     median peak (~6 / ~3 dB), is confirmed by only 16-23 % of its windows; it was
     missed whole (75 landings) -- period 1 chosen at 4.6, the class not counted as
-    occupied at 4.3.  Now (nearly) every landing, none false."""
+    occupied at 4.3.  `--seed 2` at 4.6: the weak phase's peak in the one-cycle fold is
+    z = 3.0 (noise reaches 2.9), below the fold's 3.5 -- the phase was never tried; in
+    the two-cycle fold it stands at 4.5.  Now most landings (75 missed before), none
+    false."""
     log, run = sim_gamma43 if gamma == 4.3 else sim_gamma46
-    tr = bench_render(log, run, 1, 10.0)
+    tr = bench_render(log, run, seed, 10.0)
     t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"]
     _, missed, false = match(t, tr.impact_onsets_s)
     assert false == 0
-    assert missed <= (0 if gamma == 4.3 else 12)
+    assert missed <= max_missed
