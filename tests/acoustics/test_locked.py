@@ -362,11 +362,18 @@ def test_long_trace_kept_blocks_equal_the_streamed_passes(bench_base, tmp_path, 
     tr = bench_base.with_snr(15.0, rng=np.random.default_rng(5))
     d = tr.write_run(tmp_path / "r")
     chunk = 1 << 17
+    used = []  # what the later passes got: the kept trace, or None (stream again)
+    orig = onsets.conditioned_trace
+    monkeypatch.setattr(onsets, "conditioned_trace",
+                        lambda on, n: used.append(orig(on, n)) or used[-1])
     kept = analyse_run(d, chunk_samples=chunk)
+    assert used and all(u is not None and u.size == tr.samples.shape[0] for u in used)
     pool = getattr(onsets._SCRATCH, "pool", {})
     assert max(v.size for v in pool.values()) <= 2 * chunk + (1 << 16)
     monkeypatch.setattr(onsets, "KEEP_MAX_SAMPLES", 0)
+    used.clear()
     streamed = analyse_run(d, chunk_samples=chunk)
+    assert used and all(u is None for u in used)
     a, b = kept.impacts["t_s"].to_numpy(), streamed.impacts["t_s"].to_numpy()
     assert a.size == b.size
     assert np.max(np.abs(a - b)) < 1e-9
