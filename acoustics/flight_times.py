@@ -1075,17 +1075,19 @@ def _first_pass_complete(clicks, first, on, branch_tol_s, phases_cycles, cycles_
 
 def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_phase,
                         weak_amplitude_rel, engine, *, chunk_samples=1 << 20,
-                        onset_search_s: float = 0.4e-3, branch_tol_s: float | None = None):
+                        onset_search_s: float = 0.4e-3, branch_tol_s: float | None = None,
+                        replace_beyond_s: float = 0.1e-3):
     """The drive-locked pass of :func:`analyse_trace` (:mod:`acoustics.locked`).
 
     Runs whenever the first pass may have missed impacts (also when it found many:
     at 15 dB it finds the louder branch of a period-2 state), unless the fold shows
     that it found them all (:func:`_first_pass_complete`).  A locked impact within
     1 ms before or ``gap_s`` after a first-pass impact is that landing: it is not
-    added, but when the two onsets differ by more than ``onset_search_s`` (the
-    re-timing's onset search, which could not bridge them) the first-pass onset --
-    one click's AIC pick, at low SNR sometimes on a noise excursion before the
-    landing -- is replaced by the pass's.
+    added, but when the two onsets differ by more than ``replace_beyond_s`` (0.1 ms:
+    beyond the re-timing's fine alignment; its onset search moves an onset that far
+    only on a significant gain) the first-pass onset -- one click's AIC pick, at low
+    SNR sometimes on a noise excursion before the landing -- is replaced by the
+    pass's.  (It was ``onset_search_s``, 0.4 ms, before session 4.)
 
     Returns ``(clicks, done, t_pinned_s)`` (``t_pinned_s``: the pass's impacts scoring
     below twice its full threshold, whose onsets the re-timing keeps: its 1-ms onset
@@ -1153,11 +1155,13 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
             head = np.ones(o.size, bool)
             head[1:] = g[1:] != g[:-1]
             same[k[o[~head]]] = -2
-    # ... but only where the re-timing's onset search (+-onset_search_s) cannot reach
-    # the pass's onset: a nearer first-pass onset is re-timed against the common
-    # template of all impacts, more precise than a per-phase template
+    # ... but only beyond replace_beyond_s (0.1 ms, the re-timing's fine alignment
+    # reach): a nearer first-pass onset is re-timed against the common template of all
+    # impacts, more precise than a per-phase template; a farther one would need the
+    # re-timing's onset search to move it, which it does only on a significant gain
+    # (at 15 dB a first-pass onset 0.21 ms early stayed, and came out 242 us early)
     if t_imp.size:
-        far = (same >= 0) & (np.abs(lt - t_imp[np.maximum(same, 0)]) > onset_search_s)
+        far = (same >= 0) & (np.abs(lt - t_imp[np.maximum(same, 0)]) > replace_beyond_s)
         same[(same >= 0) & ~far] = -2
     n_rep = int((same >= 0).sum())
     new = same == -1

@@ -421,3 +421,25 @@ def test_weak_branch_found_at_10_db(gamma, seed, max_missed, sim_gamma43, sim_ga
     _, missed, false = match(t, tr.impact_onsets_s)
     assert false == 0
     assert missed <= max_missed
+
+
+def test_first_pass_onset_far_off_is_replaced(tmp_path):
+    """The bench's `--seed 30` at 15 dB (its own render: clean signal from seed 30, noise
+    from 34): the first pass's onset of the landing at 1.839 s is 0.21 ms early (one
+    click's AIC pick on a noise excursion).  The drive-locked pass's onset of the same
+    landing was kept out because the two were within the re-timing's 0.4-ms onset
+    search -- but that search only moves an onset beyond 0.1 ms on a significant gain,
+    which this noise does not give, so the impact came out 242 us early.  Now the pass's
+    onset replaces a first-pass one beyond 0.1 ms (the fine alignment's reach)."""
+    from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    run = simulate_collisions(DEMO_SIM["gamma"], frequency_hz=F_HZ, duration_s=10.0,
+                              beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
+                              eps_plate=DEMO_SIM["eps_plate"], diameter_m=DEMO_SIM["diameter_m"],
+                              transient_periods=DEMO_SIM["transient_periods"],
+                              seed=DEMO_SIM["sim_seed"])
+    tr = bench_render(run.log, run, 30, 15.0, snr_list=(40.0, 30.0, 20.0, 15.0, 10.0))
+    err, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
+                               tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
+    assert np.max(np.abs(err)) < 30e-6
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
