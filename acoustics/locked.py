@@ -510,7 +510,17 @@ def _noise_positions(n_samples, L, n_noise, cycles_at_0, fs, fd, ph):
     return draw[far][:n_noise]
 
 
-def _period_by_bic(rows, n_top: int, min_frac: float) -> int:
+def _class_counts(rows, n_top: int) -> dict:
+    """Per period n <= ``n_top`` and phase row: the confident and the usable windows per
+    class ``cycle mod n`` (two int arrays of length n)."""
+    out = {}
+    for n in range(1, n_top + 1):
+        out[n] = [(np.bincount(rw["cyc"][rw["conf"] & rw["ok"]] % n, minlength=n),
+                   np.bincount(rw["cyc"][rw["ok"]] % n, minlength=n)) for rw in rows]
+    return out
+
+
+def _period_by_bic(rows, n_top: int, min_frac: float, counts: dict | None = None) -> int:
     """The period n (drive cycles) that best explains which windows are confident.
 
     Each phase row's windows fall in classes ``cycle mod n``; each class gets its own
@@ -522,32 +532,26 @@ def _period_by_bic(rows, n_top: int, min_frac: float) -> int:
     chose n = 1 for a period-2 state whose weak branch only 15-25 % of the windows
     confirm: its loud phase, half filled under n = 1, scored above the weak class
     under n = 2.)  0 when no class of the n found holds at least 3 confident windows at
-    a rate above ``min_frac``.
+    a rate above ``min_frac``.  ``counts``: :func:`_class_counts` of the rows.
     """
-    def xlogx(k, n):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            q = np.where(n > 0, k / np.maximum(n, 1), 0.0)
-            return np.where((k > 0) & (k < n),
-                            k * np.log(np.where(q > 0, q, 1.0))
-                            + (n - k) * np.log(np.where(q < 1, 1 - q, 1.0)), 0.0)
+    if counts is None:
+        counts = _class_counts(rows, n_top)
     n_win = sum(int(rw["ok"].sum()) for rw in rows)
     if n_win == 0:
         return 0
-    best, best_bic = 0, np.inf
+    log_w = math.log(n_win)
+    best, best_bic = 0, math.inf
     for n in range(1, n_top + 1):
         ll = 0.0
-        for rw in rows:
-            cls = rw["cyc"] % n
-            k = np.bincount(cls[rw["conf"] & rw["ok"]], minlength=n).astype(float)
-            m = np.bincount(cls[rw["ok"]], minlength=n).astype(float)
-            ll += float(np.sum(xlogx(k, m)))
-        bic = -2 * ll + len(rows) * n * np.log(n_win)
+        for k, m in counts[n]:
+            for kk, mm in zip(k.tolist(), m.tolist()):
+                if 0 < kk < mm:
+                    q = kk / mm
+                    ll += kk * math.log(q) + (mm - kk) * math.log1p(-q)
+        bic = -2.0 * ll + len(rows) * n * log_w
         if bic < best_bic - 1e-9:
             best, best_bic = n, bic
-    for rw in rows:
-        cls = rw["cyc"] % best
-        k = np.bincount(cls[rw["conf"] & rw["ok"]], minlength=best)
-        m = np.bincount(cls[rw["ok"]], minlength=best)
+    for k, m in counts[best]:
         if np.any((k >= 3) & (k > min_frac * np.maximum(m, 1))):
             return best
     return 0
@@ -697,33 +701,36 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         rw["conf"] = rw["ok"] & (rw["score"] > thr_full) & (rw["amp"] > min_amplitude_rel
                                                             * rw["a_ref"])
     # period classes: the smallest n whose occupied classes are filled best
-    best_n, best_q, classes = 0, 0.0, {}
+    best_n, classes = 0, {}
     n_top = min(max_period, max(1, n_cyc // 8))
-    quals = {}
-    for n in range(1, n_top + 1):
-        occ, q = {}, []
-        for i, rw in enumerate(rows):
-            cls = rw["cyc"] % n  # (>= 0)
-            n_conf = np.bincount(cls[rw["conf"]], minlength=n)
-            n_ok = np.bincount(cls[rw["ok"]], minlength=n)
+    counts = _class_counts(rows, n_top)
+
+    def occupied(n):
+        # (the least-filled occupied class's fill, and the occupied (row, class) pairs)
+        occ, q = [], []
+        for i, (n_conf, n_ok) in enumerate(counts[n]):
             for c in range(n):
                 nc = int(n_conf[c])
                 frac = nc / max(1, int(n_ok[c]))
                 if frac > min_occupied_frac and nc >= 3:
-                    occ[(i, c)] = None  # (the class's mask is made for the chosen n only)
+                    occ.append((i, c))
                     q.append(frac)
-        quals[n] = (min(q) if q else 0.0, occ)
-    q_max = max(v[0] for v in quals.values())
-    n_split = _period_by_bic(rows, n_top, min_occupied_frac) if bic_period else 0
-    if n_split:
-        best_n, best_q = n_split, quals[n_split][0]
-        classes = {(i, c): (rows[i]["cyc"] % n_split) == c for (i, c) in quals[n_split][1]}
-    elif q_max > 0:
-        for n in range(1, n_top + 1):
-            if quals[n][0] >= 0.9 * q_max:
-                best_n, best_q = n, quals[n][0]
-                classes = {(i, c): (rows[i]["cyc"] % n) == c for (i, c) in quals[n][1]}
-                break
+        return (min(q) if q else 0.0), occ
+
+    n_bic = _period_by_bic(rows, n_top, min_occupied_frac, counts) if bic_period else 0
+    if n_bic:
+        best_n = n_bic
+        _, occ = occupied(n_bic)
+        classes = {(i, c): (rows[i]["cyc"] % n_bic) == c for (i, c) in occ}
+    else:  # (the older rule)
+        quals = {n: occupied(n) for n in range(1, n_top + 1)}
+        q_max = max(v[0] for v in quals.values())
+        if q_max > 0:
+            for n in range(1, n_top + 1):
+                if quals[n][0] >= 0.9 * q_max:
+                    best_n = n
+                    classes = {(i, c): (rows[i]["cyc"] % n) == c for (i, c) in quals[n][1]}
+                    break
     out["period"] = best_n
     # decisions
     gap = skip_after_s if skip_after_s is not None else 0.1 / frequency_hz
