@@ -586,7 +586,8 @@ def _fold_bins_k(y, n, i0, c0, dc, acc, cnt, k_c):
 @jit
 def _gather_rows(y, starts, out):
     """``out[i] = y[starts[i]:starts[i] + L]`` (``L = out.shape[1]``), zero past the end
-    of ``y`` and for a negative start: windows of an already band-passed trace.  It is
+    of ``y`` and before its start (a negative start): windows of an already band-passed
+    trace.  It is
     :func:`_gather_rows2` with an empty second part."""
     _gather_rows2(y, y[:0], starts, out)
 
@@ -601,14 +602,22 @@ def _gather_rows2(y0, y1, starts, out):
     L = out.shape[1]
     for i in range(starts.size):
         s0 = starts[i]
-        m = 0
-        if s0 >= 0:
-            m = n - s0
-            if m > L:
-                m = L
-            if m < 0:
-                m = 0
         dst = out[i]
+        if s0 < 0:  # (a window starting before the trace: zero there, the samples after)
+            for q in range(L):
+                jj = s0 + q
+                if jj < 0 or jj >= n:
+                    dst[q] = 0.0
+                elif jj < n0:
+                    dst[q] = y0[jj]
+                else:
+                    dst[q] = y1[jj - n0]
+            continue
+        m = n - s0
+        if m > L:
+            m = L
+        if m < 0:
+            m = 0
         j = 0
         if m > 0 and s0 < n0:
             k0 = n0 - s0

@@ -287,6 +287,9 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
                 out[i] = 0.0
                 if s0 >= 0:
                     out[i, : avail[i]] = conditioned[s0:s0 + avail[i]]
+                elif -s0 < length:  # (zero before the trace, as _gather_rows)
+                    take = min(length + s0, n_samples)
+                    out[i, -s0:-s0 + take] = conditioned[:take]
         else:
             from acoustics._kernels import _gather_rows
             _gather_rows(conditioned, np.ascontiguousarray(starts), out)
@@ -659,7 +662,10 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         for attempt in range(2):
             t_pred = (cyc + p - cycles_at_0) / fd
             starts = np.round(t_pred * fs).astype(np.int64) - pre - r
-            inside = (starts >= 0) & (starts + r + pre + int(0.5e-3 * fs) <= n_samples)
+            # (from the band-passed trace a window may start before the trace -- zero there
+            # -- so that a landing in its first 0.8 ms is scored too; streamed, it may not)
+            inside = ((starts >= (2 - r - pre if conditioned is not None else 0))
+                      & (starts + r + pre + int(0.5e-3 * fs) <= n_samples))
             if inside.sum() < 8:
                 break
             c_p, t_p, starts = cyc[inside], t_pred[inside], starts[inside]

@@ -60,6 +60,13 @@ def sim_gamma43():
     return _sim_at(4.3)
 
 
+@pytest.fixture(scope="session")
+def sim_gamma30():
+    """As :func:`sim_gamma46` at Gamma = 3.0 (period 1; its first landing 0.15 ms after
+    the rendered trace starts)."""
+    return _sim_at(3.0)
+
+
 def bench_render(log, run, seed: int, snr_db: float, snr_list=(20.0, 15.0, 12.0, 10.0)):
     """The bench's render of ``--seed seed --snr-db *snr_list`` at ``snr_db`` (its case k
     draws the noise from ``seed + 1 + k``)."""

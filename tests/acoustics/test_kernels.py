@@ -320,7 +320,17 @@ def test_gather_rows_zero_outside(rng):
     np.testing.assert_array_equal(out[0], y[:8])
     np.testing.assert_array_equal(out[1], y[10:18])
     np.testing.assert_array_equal(out[2], np.r_[y[45:], np.zeros(3)])
-    np.testing.assert_array_equal(out[3:], 0.0)
+    # before the trace: zero there, then the trace's first samples (a landing in the
+    # trace's first 0.8 ms gets a drive-locked window)
+    np.testing.assert_array_equal(out[3], np.r_[np.zeros(3), y[:5]])
+    np.testing.assert_array_equal(out[4], 0.0)
+    out2 = np.full((5, 8), 7.0)
+    K._gather_rows2(y[:20], y[20:], starts, out2)
+    np.testing.assert_array_equal(out2, out)
+    # the python engine's windows of a band-passed trace: the same rows
+    from acoustics.locked import _windows
+    w_py, a_py = _windows(None, y.size, None, starts, 8, engine="python", conditioned=y)
+    np.testing.assert_array_equal(w_py, out)
 
 
 @given(stat=st.lists(st.floats(-5, 5), min_size=1, max_size=300), gap=st.integers(0, 10),

@@ -443,3 +443,20 @@ def test_first_pass_onset_far_off_is_replaced(tmp_path):
     assert (missed, false) == (0, 0)
     assert np.max(np.abs(err)) < 30e-6
     assert np.sqrt(np.mean(err ** 2)) < 10e-6
+
+
+def test_landing_at_the_start_of_the_trace(sim_gamma30, tmp_path):
+    """Gamma = 3.0, the bench's `--seed 2` render at 12 dB: the trace's first landing is
+    0.15 ms after its first sample.  The drive-locked pass's window for it starts before
+    the trace (zero there); it was not opened, and the landing was missed (at 15 dB it
+    also gave a false impact: the first pass's onset 0.73 ms off)."""
+    log, run = sim_gamma30
+    truth_first = None
+    for snr in (12.0, 15.0):
+        tr = bench_render(log, run, 2, snr)
+        truth_first = float(np.min(tr.impact_onsets_s))
+        t = analyse_run(tr.write_run(tmp_path / f"r{snr:g}")).impacts["t_s"].to_numpy()
+        _, missed, false = match(t, tr.impact_onsets_s)
+        assert (missed, false) == (0, 0)
+        assert np.min(np.abs(t - truth_first)) < 0.1e-3
+    assert truth_first < 0.3e-3
