@@ -317,8 +317,8 @@ def _gather_windows(get, n_samples: int, starts: np.ndarray, length: int,
 
 def conditioned_windows(get, n_samples: int, sos: np.ndarray, starts: np.ndarray, length: int,
                         lead: int = 256, chunk: int = 1 << 20,
-                        engine: str = "auto", out: np.ndarray | None = None
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        engine: str = "auto", out: np.ndarray | None = None,
+                        partial: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Band-passed windows ``[start, start + length)`` of the trace, read chunk by chunk.
 
     Each window is preceded by ``lead`` samples of filter run-in (before the trace:
@@ -326,7 +326,8 @@ def conditioned_windows(get, n_samples: int, sos: np.ndarray, starts: np.ndarray
     from rest.  One kernel pass per chunk (no raw copy of the windows).  Returns the
     windows (K, length) -- zero where the window leaves the trace -- and a mask of
     those inside it (``start >= 0`` and ``start + length <= n_samples``).  ``out``: a
-    float64 array (K, length) to write the windows into (returned).
+    float64 array (K, length) to write the windows into (returned).  ``partial``: a
+    window that leaves the trace holds what lies inside it (else it is all zero).
     """
     k = _kernels(engine)
     starts = np.asarray(starts, np.int64)
@@ -361,6 +362,23 @@ def conditioned_windows(get, n_samples: int, sos: np.ndarray, starts: np.ndarray
             k["cond_windows"](block, offs, lead, sos, res)
             out[sel] = res
         j = j1
+    if partial:
+        # windows leaving the trace: what lies inside, filtered as a whole window is (run-in
+        # before the trace: its first sample repeated; past its end: its last), zero outside
+        from acoustics.onsets import _filter_rows
+        for i in np.flatnonzero(~ok & (starts < n_samples) & (starts + length > 0)):
+            a0, s0 = int(starts[i]) - lead, int(starts[i])
+            seg = np.asarray(get(max(0, a0), min(n_samples, s0 + length)), dtype=np.float64)
+            raw = np.empty(lead + length)
+            head = max(0, -a0)
+            raw[:head] = seg[0]
+            raw[head:head + seg.size] = seg
+            raw[head + seg.size:] = seg[-1]
+            raw -= raw[:lead].mean()
+            y = _filter_rows(sos, raw[None, :], k)[0, lead:]
+            q = s0 + np.arange(length)
+            y[(q < 0) | (q >= n_samples)] = 0.0
+            out[i] = y
     return out, ok
 
 
@@ -614,7 +632,13 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     ext = max(0, L_det - L) if detect_template else 0
     r2 = int(round(onset_search_s * fs))
     wins_all, ok = conditioned_windows(get, n_samples, sos, starts - R - r2,
-                                       L + ext + 2 * (R + r2), lead, engine=engine)
+                                       L + ext + 2 * (R + r2), lead, engine=engine,
+                                       partial=True)
+    # a landing whose window leaves the trace (its first or last ms) is not averaged into
+    # the template, but aligned to it on what lies inside: its onset 2 samples in and
+    # 0.3 ms of it after the onset
+    edge = (~ok & (starts + pre + R >= 2)
+            & (starts + pre + R + int(round(0.3e-3 * fs)) <= n_samples))
     wins = np.ascontiguousarray(wins_all[:, r2:r2 + L + 2 * R])
     amp = np.max(np.abs(wins[:, R:R + L]), axis=1)
     good = ok & (amp > 0)
@@ -677,6 +701,11 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
             t_on = t_c
     t_new = t.copy()
     t_new[good] = (starts[good] + shift[good] + t_on) / fs
+    if edge.any():
+        ie = np.flatnonzero(edge)
+        sh_e, a_e, r_e = np.zeros(ie.size), np.zeros(ie.size), np.zeros(ie.size)
+        k["xcorr_gemm"](np.ascontiguousarray(wins[ie]), template, R, 8, sh_e, a_e, r_e)
+        t_new[ie] = (starts[ie] + sh_e + t_on) / fs
     fit = {"amplitude": a_fit, "rho": rho, "good": good, "pre": pre, "t_c": t_on}
     if detect_template:
         det = np.zeros(L_det)

@@ -218,3 +218,32 @@ def test_microphone_band_bad_keys(tmp_path, period2_trace):
                                                     "[microphone]\nband_high_hz = -5"))
     with pytest.raises(InputError, match=r"'microphone.band_high_hz' must be > 0"):
         analyse_run(d)
+
+
+def test_conditioned_windows_partial(rng):
+    """Windows leaving the trace (``partial=True``): what lies inside, filtered as the
+    whole padded window is (run-in before the trace = its first sample, past its end =
+    its last), zero outside; windows inside are the usual ones; without ``partial``,
+    leaving windows are all zero."""
+    from scipy.signal import sosfilt
+    from acoustics.flight_times import conditioned_windows
+    from acoustics.onsets import _band_sos
+    fs, n = 50_000.0, 20_000
+    x = 0.2 + rng.standard_normal(n)
+    get = lambda a, b: x[a:b]
+    sos = _band_sos(fs, 1000.0, None)
+    starts = np.array([-40, -3, 500, n - 30, n + 5], np.int64)
+    L, lead = 80, 256
+    w, ok = conditioned_windows(get, n, sos, starts, L, lead, partial=True)
+    assert ok.tolist() == [False, False, True, False, False]
+    for i, s0 in enumerate(starts):
+        q = s0 - lead + np.arange(lead + L)
+        raw = x[np.clip(q, 0, n - 1)].astype(float)
+        raw -= raw[:lead].mean()
+        ref = sosfilt(sos, raw)[lead:]
+        inside = (s0 + np.arange(L) >= 0) & (s0 + np.arange(L) < n)
+        ref[~inside] = 0.0
+        np.testing.assert_allclose(w[i], ref, rtol=0, atol=1e-9)
+    w0, _ = conditioned_windows(get, n, sos, starts, L, lead)
+    np.testing.assert_array_equal(w0[~ok], 0.0)
+    np.testing.assert_allclose(w0[ok], w[ok], rtol=0, atol=0)

@@ -449,7 +449,8 @@ def test_landing_at_the_start_of_the_trace(sim_gamma30, tmp_path):
     """Gamma = 3.0, the bench's `--seed 2` render at 12 dB: the trace's first landing is
     0.15 ms after its first sample.  The drive-locked pass's window for it starts before
     the trace (zero there); it was not opened, and the landing was missed (at 15 dB it
-    also gave a false impact: the first pass's onset 0.73 ms off)."""
+    also gave a false impact: the first pass's onset 0.73 ms off).  Its re-timing window
+    leaves the trace too: it is aligned to the template on the part inside."""
     log, run = sim_gamma30
     truth_first = None
     for snr in (12.0, 15.0):
@@ -458,5 +459,7 @@ def test_landing_at_the_start_of_the_trace(sim_gamma30, tmp_path):
         t = analyse_run(tr.write_run(tmp_path / f"r{snr:g}")).impacts["t_s"].to_numpy()
         _, missed, false = match(t, tr.impact_onsets_s)
         assert (missed, false) == (0, 0)
-        assert np.min(np.abs(t - truth_first)) < 0.1e-3
+        # re-timed on what of its window lies inside the trace (it kept the pass's onset,
+        # 25-26 us off, when such windows were left out of the re-timing)
+        assert np.min(np.abs(t - truth_first)) < 15e-6
     assert truth_first < 0.3e-3
