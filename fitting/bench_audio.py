@@ -56,6 +56,10 @@ def register_args(parser: argparse.ArgumentParser) -> None:
                              "(the demo's other parameters; e.g. 4.3 or 4.6 for the "
                              "period-2 states whose weak branch is fainter)")
     parser.add_argument("--no-librosa", action="store_true", help="skip the librosa comparison")
+    parser.add_argument("--stages", action="store_true",
+                        help="also time the analysis' stages (per thread: CPU and wall ms per "
+                             "analysis, over the repeats) and the whole analysis with every "
+                             "pool call run in the calling thread ('inline')")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -117,6 +121,83 @@ def _librosa_impacts(x, fs, gap_s, settings=None):
                                         wait=max(1, int(gap_s * fs / hop)))
     on = np.sort(np.asarray(on, float))
     return on[group_impacts(on, gap_s)] if on.size else on
+
+
+STAGES = (("acoustics.flight_times", "read_experiment"), ("acoustics.flight_times", "open_trace"),
+          ("acoustics.flight_times", "fit_reference_phase"), ("acoustics.onsets", "detection_band"),
+          ("acoustics.onsets", "block_scale"), ("acoustics.onsets", "detect_onsets_block"),
+          ("acoustics.flight_times", "detect_onsets"), ("acoustics.flight_times", "classify_clicks"),
+          ("acoustics.locked", "fold_trace"), ("acoustics.locked", "detect_locked_impacts"),
+          ("acoustics.flight_times", "_add_locked_impacts"),
+          ("acoustics.flight_times", "refine_impact_times"),
+          ("acoustics.flight_times", "template_impact_time"))
+"""Functions ``--stages`` times (module, name): the analysis' stages, nested."""
+
+
+def _time_stages(folder, repeats: int) -> dict:
+    """Per stage and thread: calls, CPU and wall ms per analysis (``--stages``); and the
+    analysis' wall time threaded and with every pool call inline (medians)."""
+    import functools
+    import importlib
+    import threading
+    from collections import defaultdict
+    from concurrent.futures import Future
+    import acoustics
+    import acoustics.onsets as onsets
+    rec = defaultdict(list)
+    saved = []
+
+    def wrap(mod, name):
+        fn = getattr(mod, name)
+
+        @functools.wraps(fn)
+        def timed(*a, **kw):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                return fn(*a, **kw)
+            finally:
+                thread = "main" if threading.current_thread() is threading.main_thread() else "pool"
+                rec[(name, thread)].append((time.thread_time() - c0, time.perf_counter() - t0))
+        saved.append((mod, name, fn))
+        setattr(mod, name, timed)
+
+    class _Inline:  # (an executor running each call in the calling thread)
+        def submit(self, fn, *a, **kw):
+            f = Future()
+            f.set_result(fn(*a, **kw))
+            return f
+
+    def walls():
+        acoustics.analyse_run(folder)
+        w = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            acoustics.analyse_run(folder).to_dict()
+            w.append(time.perf_counter() - t0)
+        return float(np.median(w) * 1e3)
+
+    out = {}
+    try:
+        for modname, name in STAGES:
+            wrap(importlib.import_module(modname), name)
+        acoustics.analyse_run(folder)
+        rec.clear()
+        out["wall_ms"] = walls()
+        n_runs = repeats + 1
+        out["stages"] = [{"stage": k[0], "thread": k[1], "calls": len(v) / n_runs,
+                          "cpu_ms": float(np.sum([x[0] for x in v]) / n_runs * 1e3),
+                          "wall_ms": float(np.sum([x[1] for x in v]) / n_runs * 1e3)}
+                         for k, v in rec.items()]
+        pool = onsets._pool
+        onsets._pool = lambda workers: _Inline()
+        try:
+            out["inline_wall_ms"] = walls()
+        finally:
+            onsets._pool = pool
+    finally:
+        for mod, name, fn in saved:
+            setattr(mod, name, fn)
+    return out
 
 
 def run(args) -> int:
@@ -188,6 +269,8 @@ def run(args) -> int:
                     walls.append(time.perf_counter() - t0)
                 case["librosa"] = _scores(li, truth_on, truth_tfl)
                 case["librosa"]["x_realtime"] = float(tr.duration_s / np.median(walls))
+            if getattr(args, "stages", False):
+                case["stages"] = _time_stages(d, args.repeats)
             cases.append(case)
     machine = {"cpus": os.cpu_count(), "machine": platform.machine(),
                "processor": platform.processor() or platform.machine(),
@@ -221,6 +304,18 @@ def run(args) -> int:
                   f"{s['jitter_us']:7.1f} {s['tfl_rms_us']:8.1f} | {s['missed']:6d} "
                   f"{s['false']:5d} | {s['x_realtime']:10.0f} | "
                   + (f"{c['read_x_realtime']:7.0f}" if m == "beadcol" else f"{'':7}"))
+    for c in cases:
+        if "stages" not in c:
+            continue
+        st = c["stages"]
+        print(f"\nstages at {c['snr_db']:g} dB (ms per analysis, totals over its calls; nested: "
+              f"a stage includes those it calls; the pool's thread runs beside the main one): "
+              f"wall {st['wall_ms']:.2f} ms (timers on), {st['inline_wall_ms']:.2f} ms with "
+              f"every pool call inline")
+        print(f"  {'stage':<24} {'thread':<6} {'calls':>5} {'CPU ms':>7} {'wall ms':>7}")
+        for r in sorted(st["stages"], key=lambda r: -r["wall_ms"]):
+            print(f"  {r['stage']:<24} {r['thread']:<6} {r['calls']:5.1f} {r['cpu_ms']:7.2f} "
+                  f"{r['wall_ms']:7.2f}")
     return 0
 
 

@@ -1,0 +1,35 @@
+"""``beadcol bench audio``: its options run and leave the analyser as they found it (no
+timing is asserted: figures belong to the benchmark, not to tests)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import acoustics.flight_times as ft
+import acoustics.locked as lk
+import acoustics.onsets as on
+from common.errors import ParameterError
+from fitting import bench_audio
+
+
+def test_stages_report_and_restore(capsys):
+    before = {(m.__name__, n): getattr(m, n) for m in (ft, lk, on)
+              for n in dir(m) if callable(getattr(m, n))}
+    pool = on._pool
+    assert bench_audio.main(["--duration-s", "1.5", "--repeats", "1", "--no-librosa",
+                             "--snr-db", "20", "--stages", "--gamma", "4.3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["gamma"] == 4.3
+    st = out["cases"][0]["stages"]
+    names = {(r["stage"], r["thread"]) for r in st["stages"]}
+    assert ("detect_onsets", "main") in names and ("refine_impact_times", "main") in names
+    assert st["wall_ms"] > 0 and st["inline_wall_ms"] > 0
+    after = {(m.__name__, n): getattr(m, n) for m in (ft, lk, on)
+             for n in dir(m) if callable(getattr(m, n))}
+    assert after == before and on._pool is pool
+
+
+def test_gamma_must_lift_the_block():
+    with pytest.raises(ParameterError, match="--gamma: expected > 1"):
+        bench_audio.main(["--gamma", "0.8", "--no-librosa", "--repeats", "1"])
