@@ -67,17 +67,23 @@ from acoustics._kernels import _fold_power, _fold_power_k  # noqa: F401
 # the fold: band-pass and fold the power by drive phase, streamed (kernel
 # acoustics._kernels._fold_power)
 # --------------------------------------------------------------------------------------
-def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None, k_c=1):
-    """Pure-Python reference of :func:`_fold_power_k` (of :func:`_fold_power`: ``k_c`` 1)."""
-    from scipy.signal import sosfilt
-    y, zf = sosfilt(sos, x, zi=z)
-    z[:] = zf
-    c = c0 + np.arange(x.size) * dc
+def _fold_bins_py(y, c, acc, cnt, k_c=1):
+    """Pure-Python reference of :func:`acoustics._kernels._fold_bins_k`: ``y**2`` of the
+    samples at cycles ``c`` into the ``acc.size // k_c`` one-cycle bins of cycle
+    ``floor(c) mod k_c``."""
     nb = acc.size // k_c
     b = np.minimum(((c - np.floor(c)) * nb).astype(np.int64), nb - 1)
     b = b + nb * (np.floor(c).astype(np.int64) % k_c)
     acc += np.bincount(b, weights=y * y, minlength=acc.size)
     cnt += np.bincount(b, minlength=acc.size)
+
+
+def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None, k_c=1):
+    """Pure-Python reference of :func:`_fold_power_k` (of :func:`_fold_power`: ``k_c`` 1)."""
+    from scipy.signal import sosfilt
+    y, zf = sosfilt(sos, x, zi=z)
+    z[:] = zf
+    _fold_bins_py(y, c0 + np.arange(x.size) * dc, acc, cnt, k_c)
 
 
 def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0: float,
@@ -106,7 +112,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     dc = cycles_per_s / fs
     from acoustics._kernels import _fold_bins_k
 
-    def _fold_bins(y, n, i0, c0, dc, acc, cnt):  # (over k_c cycles)
+    def fold_part(y, n, i0, c0, dc, acc, cnt):  # (_fold_bins_k over k_c cycles)
         _fold_bins_k(y, n, i0, c0, dc, acc, cnt, k_c)
 
     def out(acc, cnt):
@@ -118,10 +124,10 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             and sum(part.size for _, part in conditioned) == n_samples:
         from acoustics.onsets import _pool
         bins = [(np.zeros(nb), np.zeros(nb)) for _ in conditioned[1:]]
-        futs = [_pool(1).submit(_fold_bins, part, part.size, lo, cycles_at_0, dc, a_, c_)
+        futs = [_pool(1).submit(fold_part, part, part.size, lo, cycles_at_0, dc, a_, c_)
                 for (lo, part), (a_, c_) in zip(conditioned[1:], bins)]
         lo, part = conditioned[0]
-        _fold_bins(part, part.size, lo, cycles_at_0, dc, acc, cnt)
+        fold_part(part, part.size, lo, cycles_at_0, dc, acc, cnt)
         for f, (a_, c_) in zip(futs, bins):
             f.result()
             acc += a_
@@ -137,23 +143,19 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
         if engine == "python":
             for a in range(0, n_samples, chunk_samples):
                 yc = conditioned[a:a + chunk_samples]
-                c = cycles_at_0 + a * dc + np.arange(yc.size) * dc
-                b = np.minimum(((c - np.floor(c)) * nb1).astype(np.int64), nb1 - 1)
-                b = b + nb1 * (np.floor(c).astype(np.int64) % k_c)
-                acc += np.bincount(b, weights=yc * yc, minlength=nb)
-                cnt += np.bincount(b, minlength=nb)
+                _fold_bins_py(yc, cycles_at_0 + a * dc + np.arange(yc.size) * dc, acc, cnt, k_c)
         elif n_samples > chunk_samples:  # (the cycles counted per chunk, as below)
             # every other chunk in the pool's thread, each into its own bins, added in order
             from acoustics.onsets import _pool
             parts = [(a, min(n_samples, a + chunk_samples) - a)
                      for a in range(0, n_samples, chunk_samples)]
             bins = [(np.zeros(nb), np.zeros(nb)) for _ in parts]
-            futs = [_pool(1).submit(_fold_bins, conditioned[a:a + m], m, 0,
+            futs = [_pool(1).submit(fold_part, conditioned[a:a + m], m, 0,
                                     cycles_at_0 + a * dc, dc, *bins[i])
                     for i, (a, m) in enumerate(parts) if i % 2]
             for i, (a, m) in enumerate(parts):
                 if i % 2 == 0:
-                    _fold_bins(conditioned[a:a + m], m, 0, cycles_at_0 + a * dc, dc, *bins[i])
+                    fold_part(conditioned[a:a + m], m, 0, cycles_at_0 + a * dc, dc, *bins[i])
             for f in futs:
                 f.result()
             for a_, c_ in bins:
@@ -164,14 +166,14 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             from acoustics.onsets import _pool
             h = n_samples // 2
             acc2, cnt2 = np.zeros(nb), np.zeros(nb)
-            fut = _pool(1).submit(_fold_bins, conditioned[h:], n_samples - h, h,
+            fut = _pool(1).submit(fold_part, conditioned[h:], n_samples - h, h,
                                   cycles_at_0, dc, acc2, cnt2)
-            _fold_bins(conditioned, h, 0, cycles_at_0, dc, acc, cnt)
+            fold_part(conditioned, h, 0, cycles_at_0, dc, acc, cnt)
             fut.result()
             acc += acc2
             cnt += cnt2
         else:
-            _fold_bins(conditioned, n_samples, 0, cycles_at_0, dc, acc, cnt)
+            fold_part(conditioned, n_samples, 0, cycles_at_0, dc, acc, cnt)
         return out(acc, cnt)
     sos = _band_sos(fs, *band_hz)
     kern = _fold_power_py if engine == "python" else _fold_power_k
@@ -253,7 +255,7 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
              conditioned=None):
     """Conditioned windows ``[start, start + length)`` (``lead`` samples of filter run-in).
 
-    A window running past the end of the trace is zero there (after conditioning).
+    A window leaving the trace is zero outside it (after conditioning).
     ``conditioned``: the whole trace already band-passed by ``sos``
     (:func:`acoustics.onsets.conditioned_trace`), or its consecutive parts
     ``[(start, samples), ...]`` (:func:`acoustics.onsets.conditioned_parts`: the same
@@ -263,7 +265,6 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
     Returns the windows and how many of their samples lie inside the trace.
     """
     from acoustics.flight_times import conditioned_windows
-    from acoustics.onsets import _filter_rows, _kernels
     starts = np.asarray(starts, np.int64)
     avail = np.clip(n_samples - starts, 0, length)
     if isinstance(conditioned, list):  # (consecutive parts, :func:`fold_trace`'s form)
@@ -293,21 +294,10 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
         else:
             from acoustics._kernels import _gather_rows
             _gather_rows(conditioned, np.ascontiguousarray(starts), out)
-        return out, avail  # (a window starting before the trace is zero, as below)
-    y, ok = conditioned_windows(get, n_samples, sos, starts, length, lead, engine=engine,
-                                out=out)
-    part = np.flatnonzero(~ok & (starts >= 0) & (avail > 0))
-    for i in part:  # the last windows: read what there is
-        a = int(starts[i]) - lead
-        seg = np.asarray(get(max(0, a), n_samples), dtype=np.float64)
-        if a < 0:
-            seg = np.concatenate([np.full(-a, seg[0]), seg])
-        raw = np.empty(lead + length)
-        raw[: seg.size] = seg
-        raw[seg.size:] = seg[-1]
-        raw -= raw[:lead].mean()
-        y[i] = _filter_rows(sos, raw[None, :], _kernels(engine))[0, lead:]
-    y[np.arange(length)[None, :] >= avail[:, None]] = 0.0
+        return out, avail  # (zero before and after the trace, as below)
+    # (a window leaving the trace: what lies inside, zero outside)
+    y, _ = conditioned_windows(get, n_samples, sos, starts, length, lead, engine=engine,
+                               out=out, partial=True)
     return y, avail
 
 
@@ -523,6 +513,21 @@ def _class_counts(rows, n_top: int) -> dict:
     return out
 
 
+def _occupied_classes(counts_n, min_frac: float):
+    """The occupied classes of one period n (:func:`_class_counts` ``[n]``): at least 3
+    confident windows, more than ``min_frac`` of the class's windows.  Returns the least
+    fill among them (0 when none) and their ``(row, class)`` pairs."""
+    occ, q = [], []
+    for i, (n_conf, n_ok) in enumerate(counts_n):
+        for c in range(n_conf.size):
+            nc = int(n_conf[c])
+            frac = nc / max(1, int(n_ok[c]))
+            if frac > min_frac and nc >= 3:
+                occ.append((i, c))
+                q.append(frac)
+    return (min(q) if q else 0.0), occ
+
+
 def _period_by_bic(rows, n_top: int, min_frac: float, counts: dict | None = None) -> int:
     """The period n (drive cycles) that best explains which windows are confident.
 
@@ -554,10 +559,7 @@ def _period_by_bic(rows, n_top: int, min_frac: float, counts: dict | None = None
         bic = -2.0 * ll + len(rows) * n * log_w
         if bic < best_bic - 1e-9:
             best, best_bic = n, bic
-    for k, m in counts[best]:
-        if np.any((k >= 3) & (k > min_frac * np.maximum(m, 1))):
-            return best
-    return 0
+    return best if _occupied_classes(counts[best], min_frac)[1] else 0
 
 
 def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_hz: float,
@@ -571,7 +573,6 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           chunk_samples: int = 1 << 20, engine: str = "auto",
                           conditioned: np.ndarray | None = None,
                           phases_cycles: np.ndarray | None = None,
-                          bic_period: bool = True,
                           min_occupied_frac: float = 0.1) -> dict:
     """The drive-locked pass (module docstring).
 
@@ -595,16 +596,15 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         :func:`acoustics.onsets.conditioned_trace`, or its parts,
         :func:`acoustics.onsets.conditioned_parts`): the windows are cut from it
         instead of being band-passed one by one.
-    bic_period : bool
-        The period is the n that best explains which windows are confident
-        (:func:`_period_by_bic`); False: the older rule (the n whose least-filled
-        occupied class is filled best), also the fallback.
     min_occupied_frac : float
         A class (cycle mod n, phase) is occupied when at least 3 and more than this
         fraction of its windows are confident (default 0.1; it was 0.2, which left a
         weak branch that only 12-19 % of its windows confirm, at Gamma 4.3 / 4.6 and
         10 dB, to the empty-class rule: missed whole).  A false confident window is rare
-        (the full threshold is Bonferroni-corrected over all windows and lags).
+        (the full threshold is Bonferroni-corrected over all windows and lags).  The
+        period is the n that best explains which windows are confident
+        (:func:`_period_by_bic`); when that n has no occupied class, the older rule (the
+        n whose least-filled occupied class is filled best).
     skip_t_s : array, optional
         Impacts already found: windows whose predicted onset lies within
         ``skip_before_s`` before or ``skip_after_s`` (default ``0.1 / f``) after one
@@ -706,30 +706,17 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     for rw in rows:
         rw["conf"] = rw["ok"] & (rw["score"] > thr_full) & (rw["amp"] > min_amplitude_rel
                                                             * rw["a_ref"])
-    # period classes: the smallest n whose occupied classes are filled best
+    # period classes (cycle mod n, phase) and the period n
     best_n, classes = 0, {}
     n_top = min(max_period, max(1, n_cyc // 8))
     counts = _class_counts(rows, n_top)
-
-    def occupied(n):
-        # (the least-filled occupied class's fill, and the occupied (row, class) pairs)
-        occ, q = [], []
-        for i, (n_conf, n_ok) in enumerate(counts[n]):
-            for c in range(n):
-                nc = int(n_conf[c])
-                frac = nc / max(1, int(n_ok[c]))
-                if frac > min_occupied_frac and nc >= 3:
-                    occ.append((i, c))
-                    q.append(frac)
-        return (min(q) if q else 0.0), occ
-
-    n_bic = _period_by_bic(rows, n_top, min_occupied_frac, counts) if bic_period else 0
+    n_bic = _period_by_bic(rows, n_top, min_occupied_frac, counts)
     if n_bic:
         best_n = n_bic
-        _, occ = occupied(n_bic)
+        _, occ = _occupied_classes(counts[n_bic], min_occupied_frac)
         classes = {(i, c): (rows[i]["cyc"] % n_bic) == c for (i, c) in occ}
-    else:  # (the older rule)
-        quals = {n: occupied(n) for n in range(1, n_top + 1)}
+    else:  # (the older rule: the n whose least-filled occupied class is filled best)
+        quals = {n: _occupied_classes(counts[n], min_occupied_frac) for n in range(1, n_top + 1)}
         q_max = max(v[0] for v in quals.values())
         if q_max > 0:
             for n in range(1, n_top + 1):
