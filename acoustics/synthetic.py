@@ -291,6 +291,33 @@ class SyntheticTrace:
     def to_frame(self) -> pd.DataFrame:
         return self.truth.copy()
 
+    def oracle_z(self, *, pre_s: float = 0.5e-3, post_s: float = 4e-3) -> np.ndarray:
+        """Matched-filter SNR of each block-plate impact for an observer who knows it.
+
+        ``z_i = ||s_i|| / sigma``: ``s_i`` the clean microphone signal from ``pre_s``
+        before the impact's onset to ``post_s`` after it (the drive-locked pass's
+        window: 0.5 + 4 ms), ``sigma`` the RMS of the white noise and the 8-bit
+        quantisation together (``sqrt(noise_rms**2 + step**2 / 12)``).  It is the SNR
+        of the best linear detector of that landing -- exact waveform, exact time,
+        hum and offset known -- in white noise: its statistic ``<x, s_i> / (sigma
+        ||s_i||)`` is normal with unit variance and mean ``z_i`` (0 without the
+        landing).  No detector that must learn the waveform and find the time from
+        the trace does better, so it bounds what any analyser can detect: a landing
+        with ``z_i`` of 3-4 is missed by that oracle about half the time at a
+        1 %-per-trace false-alarm threshold (:func:`oracle_missed`).  In order of
+        :attr:`impact_onsets_s`.
+        """
+        fs = self.sample_rate_hz
+        pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
+        step = self.full_scale_v / 2 ** (int(self.params.get("bits", 8)) - 1)
+        sigma = math.sqrt(self.noise_rms_v ** 2 + step ** 2 / 12.0)
+        c = np.asarray(self.clean_v, float)
+        cum = np.concatenate([[0.0], np.cumsum(c * c)])
+        i = np.round(self.impact_onsets_s * fs).astype(np.int64)
+        a = np.clip(i - pre, 0, c.size)
+        b = np.clip(i + post, 0, c.size)
+        return np.sqrt(np.maximum(cum[b] - cum[a], 0.0)) / sigma
+
     def with_snr(self, snr_db: float, *, rng: np.random.Generator) -> "SyntheticTrace":
         """The same collisions and clean signal with fresh noise at ``snr_db``."""
         p = dict(self.params)
@@ -344,6 +371,27 @@ class SyntheticTrace:
                     "params": {k: v for k, v in self.params.items()}},
                    folder / "truth.json")
         return folder
+
+
+def oracle_missed(z: np.ndarray, *, alpha: float = 0.01) -> float:
+    """Expected number of landings the oracle detector of :meth:`SyntheticTrace.oracle_z`
+    misses.
+
+    The oracle tests each of the ``n = z.size`` landings once (known waveform, known
+    time) against a threshold that keeps the chance of any false landing in the trace
+    at ``alpha`` (Bonferroni: ``t = Phi^-1(1 - alpha / n)``, 3.9 for 250 landings); it
+    misses landing i with probability ``Phi(t - z_i)``.  The sum is a floor for an
+    analyser that decides landing by landing at that false-alarm rate; one that also
+    uses the drive-locked periodicity (a class of landings at the same phase) can go
+    below it.
+    """
+    from statistics import NormalDist
+    z = np.asarray(z, float)
+    if z.size == 0:
+        return 0.0
+    nd = NormalDist()
+    t = nd.inv_cdf(1.0 - alpha / z.size)
+    return float(sum(nd.cdf(t - float(v)) for v in z))
 
 
 def _mode_response_py(tau_s: np.ndarray, f_hz: float, decay_s: float, tc_s: float) -> np.ndarray:

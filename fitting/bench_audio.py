@@ -20,6 +20,13 @@ chatter rule (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per ca
 * ``T_fl`` error (RMS, us) -- what the flight times see;
 * missed and false plate impacts (a detection within 0.5 ms of a true impact
   matches it);
+* what can be detected at all: each true landing's oracle matched-filter SNR z
+  (:meth:`acoustics.SyntheticTrace.oracle_z`: exact waveform and time known) --
+  the weakest (``oracle_z_min``), the expected misses of that oracle deciding
+  landing by landing at 1 % false alarms per trace (``oracle_missed_expected``,
+  :func:`acoustics.synthetic.oracle_missed`), and the oracle z of each landing the
+  analyser missed (``missed_oracle_z``) -- at 10 dB a period-2 state's weak branch
+  can lie at z 3-4, where no detector finds every landing without false ones;
 * throughput: seconds of audio per wall second (median of ``--repeats`` timed
   runs, after a warm-up run, so numba compilation is excluded and its cache warm),
   reading the WAV and forming the ``--json`` object (``FlightTimeResult.to_dict``)
@@ -64,25 +71,29 @@ def register_args(parser: argparse.ArgumentParser) -> None:
 
 
 def _match(det, truth, tol=0.5e-3):
+    """Errors of the matched detections, the missed-truth mask, the false count."""
     det = np.sort(np.asarray(det, float))
     used = np.zeros(det.size, bool)
-    err, missed = [], 0
-    for t in truth:
+    err, missed = [], np.zeros(len(truth), bool)
+    for i, t in enumerate(truth):
         if det.size == 0:
-            missed += 1
+            missed[i] = True
             continue
         j = int(np.argmin(np.abs(det - t)))
         if abs(det[j] - t) <= tol and not used[j]:
             used[j] = True
             err.append(det[j] - t)
         else:
-            missed += 1
+            missed[i] = True
     return np.asarray(err), missed, int((~used).sum())
 
 
-def _scores(det, truth_onsets, truth_tfl):
-    err, missed, false = _match(det, truth_onsets)
+def _scores(det, truth_onsets, truth_tfl, oracle_z=None):
+    err, missed_mask, false = _match(det, truth_onsets)
+    missed = int(missed_mask.sum())
     out = {"missed": missed, "false": false, "matched": int(err.size)}
+    if oracle_z is not None:  # (the oracle's SNR of the landings missed, weakest first)
+        out["missed_oracle_z"] = sorted(float(round(v, 2)) for v in oracle_z[missed_mask])
     if err.size:
         out.update(rms_us=float(np.sqrt(np.mean(err ** 2)) * 1e6),
                    offset_us=float(np.median(err) * 1e6),
@@ -202,7 +213,7 @@ def _time_stages(folder, repeats: int) -> dict:
 
 def run(args) -> int:
     import acoustics
-    from acoustics.synthetic import synthesize_trace
+    from acoustics.synthetic import oracle_missed, synthesize_trace
     from common.errors import ParameterError
     from common.runfolder import G_M_S2
     acoustics.quiet()
@@ -247,8 +258,11 @@ def run(args) -> int:
                 res = acoustics.analyse_run(d)
                 res.to_dict()  # (what --json prints; the tables are built on access)
                 walls.append(time.perf_counter() - t0)
+            z = tr.oracle_z()
             case = {"snr_db": float(snr), "impacts_true": int(truth_on.size),
-                    "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl)}
+                    "oracle_z_min": float(z.min()) if z.size else float("nan"),
+                    "oracle_missed_expected": oracle_missed(z),
+                    "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl, z)}
             case["beadcol"]["x_realtime"] = float(tr.duration_s / np.median(walls))
             # baseline: opening and decoding the same file (every channel, float64), same process
             walls = []
@@ -267,7 +281,7 @@ def run(args) -> int:
                     x = acoustics.open_trace(d / "mic.wav").read()[:, 0]
                     li = _librosa_impacts(x, args.sample_rate_hz, gap)
                     walls.append(time.perf_counter() - t0)
-                case["librosa"] = _scores(li, truth_on, truth_tfl)
+                case["librosa"] = _scores(li, truth_on, truth_tfl, z)
                 case["librosa"]["x_realtime"] = float(tr.duration_s / np.median(walls))
             if getattr(args, "stages", False):
                 case["stages"] = _time_stages(d, args.repeats)
@@ -292,7 +306,7 @@ def run(args) -> int:
               + " (at 50 kHz; onsets grouped by the chatter gap)")
     hdr = (f"{'SNR dB':>6} | {'method':<8} | {'RMS us':>7} {'offset':>7} {'jitter':>7} "
            f"{'T_fl RMS':>8} | {'missed':>6} {'false':>5} | {'x realtime':>10} | "
-           f"{'read x':>7}")
+           f"{'read x':>7} | {'oracle z_min':>12} {'oracle missed':>13}")
     print(hdr)
     print("-" * len(hdr))
     for c in cases:
@@ -303,7 +317,17 @@ def run(args) -> int:
             print(f"{c['snr_db']:6g} | {m:<8} | {s['rms_us']:7.1f} {s['offset_us']:7.1f} "
                   f"{s['jitter_us']:7.1f} {s['tfl_rms_us']:8.1f} | {s['missed']:6d} "
                   f"{s['false']:5d} | {s['x_realtime']:10.0f} | "
-                  + (f"{c['read_x_realtime']:7.0f}" if m == "beadcol" else f"{'':7}"))
+                  + (f"{c['read_x_realtime']:7.0f} | {c['oracle_z_min']:12.1f} "
+                     f"{c['oracle_missed_expected']:13.2f}" if m == "beadcol" else f"{'':7} |"))
+    missed = [(c["snr_db"], c["beadcol"]["missed_oracle_z"]) for c in cases
+              if c["beadcol"]["missed"]]
+    print("oracle: each landing's matched-filter SNR z for an observer knowing its waveform and "
+          "time (SyntheticTrace.oracle_z); 'oracle missed': how many such an observer, deciding "
+          "landing by landing at 1 % false alarms per trace, misses on average "
+          "(acoustics.synthetic.oracle_missed)")
+    for snr, zs in missed:
+        print(f"  beadcol's missed landings at {snr:g} dB have oracle z "
+              + ", ".join(f"{v:.1f}" for v in zs[:12]) + (" ..." if len(zs) > 12 else ""))
     for c in cases:
         if "stages" not in c:
             continue

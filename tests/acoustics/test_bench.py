@@ -25,6 +25,9 @@ def test_stages_report_and_restore(capsys):
     names = {(r["stage"], r["thread"]) for r in st["stages"]}
     assert ("detect_onsets", "main") in names and ("refine_impact_times", "main") in names
     assert st["wall_ms"] > 0 and st["inline_wall_ms"] > 0
+    case = out["cases"][0]
+    assert case["oracle_z_min"] > 0 and case["oracle_missed_expected"] >= 0
+    assert len(case["beadcol"]["missed_oracle_z"]) == case["beadcol"]["missed"]
     after = {(m.__name__, n): getattr(m, n) for m in (ft, lk, on)
              for n in dir(m) if callable(getattr(m, n))}
     assert after == before and on._pool is pool
@@ -33,3 +36,13 @@ def test_stages_report_and_restore(capsys):
 def test_gamma_must_lift_the_block():
     with pytest.raises(ParameterError, match="--gamma: expected > 1"):
         bench_audio.main(["--gamma", "0.8", "--no-librosa", "--repeats", "1"])
+
+
+def test_text_table_names_the_oracle(capsys):
+    """The printed table (not --json) runs through, with the oracle's columns and, for a
+    case with missed landings, their oracle z."""
+    assert bench_audio.main(["--duration-s", "1.5", "--repeats", "1", "--no-librosa",
+                             "--snr-db", "-4", "--gamma", "4.6"]) == 0
+    text = capsys.readouterr().out
+    assert "oracle z_min" in text and "oracle missed" in text
+    assert "missed landings at -4 dB have oracle z" in text

@@ -95,3 +95,42 @@ def test_bad_logs(kw, match, rng):
 def test_gamma_below_one():
     with pytest.raises(ParameterError, match="Gamma = A omega\\^2/g = 0.5"):
         inelastic_block_landings(F_HZ, 0.5 * 9.81 / (2 * math.pi * F_HZ) ** 2 * 1e3, 1.0)
+
+
+def test_oracle_z_is_the_known_waveform_matched_filter_snr(period2_trace):
+    """Brute force: over fresh noise draws, the statistic of the observer who knows each
+    landing's waveform ``s`` and time, ``T = <x - hum - offset, s> / ||s||`` on the
+    recorded (noisy, quantised) samples, has mean ``||s||`` and spread ``sigma``; their
+    ratio is ``oracle_z`` -- at 10 dB, where the 8-bit steps matter little, and at 40 dB,
+    where they are a good part of sigma (a z without them is 12 % high there)."""
+    from acoustics.synthetic import oracle_missed
+    tr0 = period2_trace
+    fs = tr0.sample_rate_hz
+    pre, post = int(round(0.5e-3 * fs)), int(round(4e-3 * fs))
+    idx = np.round(tr0.impact_onsets_s * fs).astype(int)[:6]
+    for j, snr in enumerate((10.0, 40.0)):
+        stats, zs = [], []
+        for k in range(400):
+            tr = tr0.with_snr(snr, rng=np.random.default_rng(1000 * j + k))
+            r = tr.samples[:, 0] - tr.hum_v - tr.dc_offset_v
+            row = []
+            for i in idx:
+                s = tr.clean_v[i - pre:i + post]
+                row.append(float(r[i - pre:i + post] @ s) / float(np.linalg.norm(s)))
+            stats.append(row)
+            zs.append(tr.oracle_z()[:6])
+        stats = np.asarray(stats)
+        ratio = stats.mean(axis=0) / stats.std(axis=0) / np.mean(zs, axis=0)
+        # (400 draws: a spread's relative error is 1 / sqrt(800) = 3.5 %, the mean of six
+        # independent windows' 1.4 %)
+        np.testing.assert_allclose(ratio, 1.0, atol=0.15)
+        assert np.mean(ratio) == pytest.approx(1.0, abs=0.05)
+    # the oracle's expected misses against a Monte-Carlo count of its decisions
+    rng = np.random.default_rng(5)
+    z = np.array([2.0, 3.5, 4.0, 5.0, 8.0] * 20)
+    from statistics import NormalDist
+    t = NormalDist().inv_cdf(1 - 0.01 / z.size)
+    draws = z[None, :] + rng.standard_normal((4000, z.size))
+    assert oracle_missed(z) == pytest.approx(np.mean(np.sum(draws < t, axis=1)), rel=0.02)
+    assert oracle_missed(np.zeros(0)) == 0.0
+    assert oracle_missed(np.full(10, 20.0)) < 1e-6
