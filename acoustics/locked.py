@@ -52,10 +52,13 @@ onset when the two lie further apart than the re-timing's onset search
 from __future__ import annotations
 
 import functools
+import logging
 import math
 
 import numpy as np
 from acoustics._filters import norm_isf
+
+log = logging.getLogger(__name__)
 
 # (the fold's kernel lives in acoustics._kernels, beside the filter it calls: numba's
 # cache is invalidated by changes to the kernel's own source file only, so a kernel
@@ -562,6 +565,35 @@ def _period_by_bic(rows, n_top: int, min_frac: float, counts: dict | None = None
     return best if _occupied_classes(counts[best], min_frac)[1] else 0
 
 
+def _drop_echo_rows(rows, r: int, fs: float, fd: float, *, merge_cycles: float) -> list:
+    """The phase rows without those that see another row's landings.
+
+    A row whose template's onset, re-centred once, is still more than the lag search
+    ``r`` (samples) from its windows' onset point, and lies within ``merge_cycles`` of
+    another row's phase, holds that row's landings late in its windows: a noise peak
+    of the fold up to ~4 ms before the landings' phase, re-centred on its own noise
+    template to where every window holds a landing near its end.  All its windows
+    match, and every impact would be timed ``d_on`` early -- the chatter grouping then
+    takes them for the landings (Gamma 5.3, 10 dB: one draw in 200, every impact 3.7
+    ms early).  It is dropped.  A row off by as much without another row there (a weak
+    branch whose noisy template's onset is poorly placed) is kept, as before.
+    """
+    keep = [rw for rw in rows if abs(rw["d_on"]) <= r]
+    out = []
+    for rw in rows:
+        if abs(rw["d_on"]) > r:
+            onset = rw["p"] + rw["d_on"] / fs * fd
+            near = [q["p"] for q in keep
+                    if abs((onset - q["p"] + 0.5) % 1.0 - 0.5) <= merge_cycles]
+            if near:
+                log.info("drive-locked pass: phase %.4f dropped (its template's onset %+d "
+                         "samples off, at the landings of phase %.4f)", rw["p"],
+                         int(round(rw["d_on"])), near[0])
+                continue
+        out.append(rw)
+    return out
+
+
 def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_hz: float,
                           band_hz, *, cycles_at_0: float = 0.0, df_hz: float = 0.0,
                           skip_t_s=None, skip_before_s: float = 1e-3,
@@ -687,7 +719,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             return None
         a_ref = _reference_amplitude(amp, score, ok & (score > thr_full))
         return dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, avail=avail, ok=ok, tmpl=tmpl,
-                    score=score, shift=shift, amp=amp, noise=noise, gain=gain, a_ref=a_ref)
+                    score=score, shift=shift, amp=amp, noise=noise, gain=gain, a_ref=a_ref,
+                    d_on=float(d_on))
 
     if conditioned is not None and engine != "python" and ph.size > 1:
         # the phases side by side: the pool's thread takes every other one (the kernels
@@ -699,6 +732,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         rows = [got[i] for i in range(ph.size) if got[i] is not None]
     else:
         rows = [rw for rw in map(phase_row, ph) if rw is not None]
+    rows = _drop_echo_rows(rows, r, fs, fd, merge_cycles=min(0.5, 0.1 * fd / frequency_hz))
     if not rows:
         return out
     out["noise"] = float(np.median([rw["noise"] for rw in rows]))

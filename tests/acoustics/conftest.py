@@ -67,6 +67,12 @@ def sim_gamma30():
     return _sim_at(3.0)
 
 
+@pytest.fixture(scope="session")
+def sim_gamma53():
+    """As :func:`sim_gamma46` at Gamma = 5.3 (period 2: one landing every two cycles)."""
+    return _sim_at(5.3)
+
+
 def bench_render(log, run, seed: int, snr_db: float, snr_list=(20.0, 15.0, 12.0, 10.0)):
     """The bench's render of ``--seed seed --snr-db *snr_list`` at ``snr_db`` (its case k
     draws the noise from ``seed + 1 + k``)."""

@@ -463,3 +463,23 @@ def test_landing_at_the_start_of_the_trace(sim_gamma30, tmp_path):
         # 25-26 us off, when such windows were left out of the re-timing)
         assert np.min(np.abs(t - truth_first)) < 15e-6
     assert truth_first < 0.3e-3
+
+
+def test_fold_noise_peak_before_the_landings_is_not_a_phase(sim_gamma53, tmp_path):
+    """Gamma = 5.3 (one landing every two cycles), clean render of seed 1, 10 dB with noise
+    seed 5135 (one of 200 draws): the fold has a noise peak 5.9 ms before the landings'
+    phase.  Its windows held no landing; their template's onset (noise) re-centred the
+    phase to 3.7 ms before the landings, where every window holds a landing near its end
+    -- 75 confident 'impacts' at the wrong phase, which the chatter grouping then took
+    for the landings: every impact 3.7 ms early (75 false, 75 missed).  A phase whose
+    template's onset is still beyond the lag search after re-centring is dropped."""
+    log, run = sim_gamma53
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
+                            t_start_s=run.t_start_s, duration_s=run.duration_s,
+                            drive_phase_rad=0.0, rng=np.random.default_rng(1))
+    tr = base.with_snr(10.0, rng=np.random.default_rng(5135))
+    err, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
+                               tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
