@@ -1443,7 +1443,7 @@ def _matvec_rows(a, v, out):
 
 @jit
 def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
-                       on_rel, first_attempt, tmpl, shift, amp, score, gain):
+                       on_rel, first_attempt, tmpl, shift, amp, score, gain, in_tmpl, tmpl_shift):
     """One phase's template and scores in the drive-locked pass (main body of the
     per-phase loop of ``acoustics.locked.detect_locked_impacts``).
 
@@ -1456,8 +1456,11 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
     score > ``thr_full`` and amplitude > ``min_rel`` x the reference amplitude.  On the
     first attempt the last round is skipped when the template's onset is more than one
     sample off ``pre`` (the phase is re-centred, the round would be discarded).
-    Writes ``tmpl`` (L), ``shift``, ``amp``, ``score``, ``gain`` (K); returns the noise
-    level and the template's onset minus ``pre`` (``on_*``: :func:`_template_onset_k`).
+    Writes ``tmpl`` (L), ``shift``, ``amp``, ``score``, ``gain`` (K), and which windows
+    the final template averages (``in_tmpl``, K, 0/1) at which lags (``tmpl_shift``; 0
+    for the plain mean of the complete windows), so that a window can be scored
+    against the template without its own contribution; returns the noise level and
+    the template's onset minus ``pre`` (``on_*``: :func:`_template_onset_k`).
     """
     K = wins.shape[0]
     L = tmpl.size
@@ -1467,6 +1470,8 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
     for j in range(L):
         tmpl[j] = 0.0
     for i in range(K):
+        in_tmpl[i] = 1 if avail[i] >= M else 0
+        tmpl_shift[i] = 0.0
         if avail[i] >= M:
             wr = wins[i, r:r + L]  # (0-based view: no wraparound test)
             if nfull == 0:
@@ -1528,6 +1533,9 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
         _align_windows(wins, conf, shift, r, new)
         for j in range(L):
             tmpl[j] = new[j]
+        for i in range(K):
+            in_tmpl[i] = 1 if conf[i] else 0
+            tmpl_shift[i] = shift[i]
     return noise, _template_onset_k(tmpl, on_w, on_ratio, on_rel) - pre
 
 

@@ -358,12 +358,14 @@ def _reference_amplitude(amp, score, conf):
 
 
 def _locked_iterations_py(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
-                          on_rel, first_attempt, tmpl, shift, amp, score, gain, *, fs):
+                          on_rel, first_attempt, tmpl, shift, amp, score, gain, in_tmpl,
+                          tmpl_shift, *, fs):
     """Pure-Python reference of :func:`acoustics._kernels._locked_iterations`."""
     from acoustics._kernels import _xcorr_shift_py, _align_windows_py
     L = tmpl.size
     full = avail >= L + 2 * r
     t = wins[full, r:r + L].mean(axis=0)
+    in_tmpl[:], tmpl_shift[:] = full, 0.0
     K = wins.shape[0]
     shift[:], amp[:], score[:], gain[:] = 0.0, 0.0, 0.0, 1.0
     noise = float("nan")
@@ -390,6 +392,7 @@ def _locked_iterations_py(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_
         new = np.zeros(L)
         _align_windows_py(wins, conf, shift, r, new)
         t = new
+        in_tmpl[:], tmpl_shift[:] = conf, shift
     tmpl[:] = t
     return noise, tone(t) - pre
 
@@ -407,7 +410,7 @@ def _null_scores(k, noise_wins, tmpl, r, noise):
     return med, 1.4826 * float(np.median(np.abs(s0 - med)))
 
 
-def _empty_class_scores(k, rw, sel, r, min_windows: int = 8):
+def _empty_class_scores(k, rw, sel, r, min_windows: int = 8, noise_mid=None):
     """Scores, amplitudes and lags of the windows ``sel`` of an empty class, each scored
     on what is left of it after removing what the class's windows hold in common.
 
@@ -419,7 +422,13 @@ def _empty_class_scores(k, rw, sel, r, min_windows: int = 8):
     windows (not the confident ones; at least ``min_windows`` whole windows, else
     nothing is removed) estimates it; each window is scored without it, its noise
     level scaled for the mean's own noise (by sqrt(1 -+ 1/n) for windows in and out
-    of the mean).  Returns ``(score, amplitude, shift)`` for ``np.flatnonzero(sel)``.
+    of the mean).  A window the template averages (``rw['in_tmpl']``, at lag
+    ``rw['tmpl_shift']``) is scored against the template without it, its noise level
+    measured anew on ``noise_mid`` (the noise-only windows): against its own template it
+    would match its own noise -- a noise window that crossed the threshold once, and
+    joined the template, rose by 0.2-1.2 noise units (more with fewer windows in the
+    template), the false landings of 1-2.5 % of period-2 traces at 10 dB.  Returns
+    ``(score, amplitude, shift)`` for ``np.flatnonzero(sel)``.
     """
     idx = np.flatnonzero(sel)
     w = rw["wins"][idx]  # (a copy)
@@ -435,8 +444,28 @@ def _empty_class_scores(k, rw, sel, r, min_windows: int = 8):
         infl = np.sqrt(np.where(bg, 1.0 - 1.0 / nb, 1.0 + 1.0 / nb))
     tm = rw["tmpl"]
     sh, a = np.zeros(idx.size), np.zeros(idx.size)
-    k["xcorr_gemm"](np.ascontiguousarray(w), tm, r, 4, sh, a, np.zeros(0))
+    w = np.ascontiguousarray(w)
+    k["xcorr_gemm"](w, tm, r, 4, sh, a, np.zeros(0))
     score = a * float(tm @ tm) / (rw["noise"] * rw["gain"][idx] * infl)
+    in_t = rw.get("in_tmpl")
+    if in_t is not None and noise_mid is not None and noise_mid.shape[0] >= 20:
+        n_t = int(np.count_nonzero(in_t))
+        L = tm.size
+        for j in np.flatnonzero(in_t[idx]) if n_t >= 3 else ():
+            i = idx[j]
+            own = np.zeros(L)
+            k["align"](rw["wins"][i:i + 1], np.ones(1, bool), rw["tmpl_shift"][i:i + 1], r, own)
+            t_j = (n_t * tm - own) / (n_t - 1)
+            ee = float(t_j @ t_j)
+            noise_j = 1.4826 * _median(np.abs(noise_mid @ t_j))
+            if not (ee > 0 and noise_j > 0):
+                continue
+            c = int(min(max(rw["avail"][i] - r, 0), L))
+            g = math.sqrt(max(float(t_j[:c] @ t_j[:c]), 1e-30 * ee) / ee)
+            s1, a1 = np.zeros(1), np.zeros(1)
+            k["xcorr_gemm"](w[j:j + 1], t_j, r, 4, s1, a1, np.zeros(0))
+            sh[j], a[j] = s1[0], a1[0]
+            score[j] = a1[0] * ee / (noise_j * g * infl[j])
     return score, a, sh
 
 
@@ -600,6 +629,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           skip_after_s: float | None = None,
                           pre_s: float = 0.5e-3, template_s: float = 4e-3,
                           search_s: float = 0.3e-3, alpha: float = 0.01,
+                          alpha_empty: float = 0.001,
                           fold_z: float = 3.5, max_period: int = 8, n_noise: int = 600,
                           min_amplitude_rel: float = 0.3, fold: np.ndarray | None = None,
                           chunk_samples: int = 1 << 20, engine: str = "auto",
@@ -628,6 +658,14 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         :func:`acoustics.onsets.conditioned_trace`, or its parts,
         :func:`acoustics.onsets.conditioned_parts`): the windows are cut from it
         instead of being band-passed one by one.
+    alpha, alpha_empty : float
+        Chance of a false landing per trace that the full threshold ``thr_full`` allows
+        (Bonferroni over all windows and lags; default 1 %), and that a window outside
+        the period's occupied classes must beat (default 0.1 %: a landing the periodic
+        state does not predict needs ten times the evidence -- at 1 %, 1-2.5 % of
+        period-2 traces at 10 dB had a false landing there, noise windows whose score
+        the search over lags lifts beyond the bound; with 0.1 %, 2 of 1400 draws, and
+        no landing lost).  Without a period, ``alpha`` applies everywhere.
     min_occupied_frac : float
         A class (cycle mod n, phase) is occupied when at least 3 and more than this
         fraction of its windows are confident (default 0.1; it was 0.2, which left a
@@ -683,6 +721,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     noise_mid = _scratch("locked_noise_mid", noise_wins.shape[0] * L).reshape(-1, L)
     noise_mid[:] = noise_wins[:, r:r + L]  # (contiguous once: matmul copied it every time)
     thr_full = norm_isf(alpha / max(1, ph.size * n_cyc * (2 * r + 1)))
+    thr_empty = norm_isf(alpha_empty / max(1, ph.size * n_cyc * (2 * r + 1)))
     out["thr_full"] = thr_full
     on_w = max(2, int(round(0.25e-3 * fs)))  # (_template_onset's window)
     if engine == "python":
@@ -707,8 +746,10 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             K = wins.shape[0]
             tmpl, shift, amp = np.empty(L), np.empty(K), np.empty(K)
             score, gain = np.empty(K), np.empty(K)
+            in_tmpl, tmpl_shift = np.empty(K, np.uint8), np.empty(K)
             noise, d_on = iterate(wins, avail, noise_mid, r, pre, thr_full, min_amplitude_rel,
-                                  on_w, 1.5, 0.5, attempt == 0, tmpl, shift, amp, score, gain)
+                                  on_w, 1.5, 0.5, attempt == 0, tmpl, shift, amp, score, gain,
+                                  in_tmpl, tmpl_shift)
             # re-centre the phase on the template's onset (the fold's peak is only
             # as sharp as its bins and noise allow), then score once more
             if attempt == 0 and abs(d_on) > 1:
@@ -720,7 +761,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         a_ref = _reference_amplitude(amp, score, ok & (score > thr_full))
         return dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, avail=avail, ok=ok, tmpl=tmpl,
                     score=score, shift=shift, amp=amp, noise=noise, gain=gain, a_ref=a_ref,
-                    d_on=float(d_on))
+                    d_on=float(d_on), in_tmpl=in_tmpl.astype(bool), tmpl_shift=tmpl_shift)
 
     if conditioned is not None and engine != "python" and ph.size > 1:
         # the phases side by side: the pool's thread takes every other one (the kernels
@@ -764,11 +805,13 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     skip = np.sort(np.asarray(skip_t_s, float)) if skip_t_s is not None else np.zeros(0)
     def decide(i):
         rw = rows[i]
-        # outside the occupied classes a window needs the full threshold and an
+        # outside the occupied classes a window needs the empty-class threshold
+        # (thr_empty, alpha_empty; thr_full without a period) and an
         # amplitude of min_amplitude_rel of the phase's landings, both measured on what
         # is left of it after the class's common part (_empty_class_scores: e.g. the
         # ringing of a landing at another phase, the same in every cycle, which the
-        # filter also matches), and a score beyond its class's own null: the full
+        # filter also matches; a window the template averages against the template
+        # without it), and a score beyond its class's own null: the
         # threshold's distance from the noise-only null (same search, noise-only
         # windows) measured from the class's median, in units of its spread where that
         # exceeds the noise-only one
@@ -788,10 +831,11 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             mu0, sd0 = null
             if not sd0 > 0:
                 continue
-            sc_, am_, sh_ = _empty_class_scores(k, rw, sel, r)
+            sc_, am_, sh_ = _empty_class_scores(k, rw, sel, r, noise_mid=noise_mid)
             med = _median(sc_)
             sd = 1.4826 * _median(np.abs(sc_ - med))
-            thr_c = max(thr_full, med + (thr_full - mu0) * max(1.0, sd / sd0))
+            thr_e = thr_empty if best_n > 0 else thr_full
+            thr_c = max(thr_e, med + (thr_e - mu0) * max(1.0, sd / sd0))
             idx = np.flatnonzero(sel)
             acc[idx] &= (sc_ > thr_c) & (am_ > min_amplitude_rel * rw["a_ref"])
             shift[idx] = sh_  # (timed, scored and scaled on what is left of them)

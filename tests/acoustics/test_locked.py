@@ -205,7 +205,8 @@ def test_locked_iterations_kernel_matches_reference(rng, first_attempt):
     noise_mid = np.ascontiguousarray(0.1 * rng.standard_normal((50, L)))
     out = []
     for fn in (_locked_iterations, _locked_iterations_py):
-        bufs = [np.empty(L)] + [np.empty(wins.shape[0]) for _ in range(4)]
+        bufs = ([np.empty(L)] + [np.empty(wins.shape[0]) for _ in range(4)]
+                + [np.empty(wins.shape[0], np.uint8), np.empty(wins.shape[0])])
         kw = {} if fn is _locked_iterations else {"fs": fs}
         res = fn(wins, avail, noise_mid, r, pre, 4.0, 0.3, 12, 1.5, 0.5, first_attempt,
                  *bufs, **kw)
@@ -216,6 +217,13 @@ def test_locked_iterations_kernel_matches_reference(rng, first_attempt):
     np.testing.assert_allclose(n0, n1, rtol=1e-12)
     for u, v in zip(b0, b1):
         np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-12)
+    # the template is the aligned mean of the windows and lags it reports (what its
+    # leave-one-out copies are built from), and those are the ringing's windows
+    from acoustics._kernels import _align_windows
+    again = np.empty(L)
+    _align_windows(wins, b0[5].astype(bool), b0[6], r, again)
+    np.testing.assert_allclose(again, b0[0], rtol=0, atol=1e-14)
+    assert b0[5][np.arange(40) % 5 == 4].sum() <= 1 and b0[5].sum() >= 25
     score = b0[3]
     assert np.all(score[np.arange(40) % 5 != 4][:-1] > 4.0)  # the ringing scores
     assert np.median(score[np.arange(40) % 5 == 4]) < 4.0  # the empty windows do not
@@ -330,6 +338,61 @@ def test_empty_class_scores_ignore_what_the_windows_share(rng, engine):
     assert np.median(s2) > np.median(s1) + 1.0
 
 
+@pytest.mark.parametrize("engine", ["numba", "python"])
+def test_empty_class_window_in_the_template_is_scored_without_it(rng, engine):
+    """A window the template averages is scored against the template rebuilt without it
+    (brute force: the aligned mean of the other windows), its noise level measured anew
+    on the noise-only windows; a noise window's score against a template that holds
+    it is raised by its own share (1/n of its noise, matched to itself)."""
+    from acoustics._kernels import _align_windows
+    from acoustics.locked import _empty_class_scores
+    from acoustics.onsets import _kernels
+    k = _kernels(engine)
+    L, r, K, n_t = 120, 6, 60, 3
+    d = np.arange(L, dtype=float)
+    ring = np.exp(-d / 30.0) * np.sin(2 * np.pi * 0.11 * d)
+    wins = rng.standard_normal((K, L + 2 * r))
+    in_t = np.zeros(K, bool)
+    in_t[:n_t - 1] = True  # two landings at lags 0.3 ...
+    for i in range(n_t - 1):
+        wins[i, r:r + L] += 3.0 * ring
+    in_t[20] = True  # ... and a noise window that joined them, at lag -2
+    t_shift = np.where(in_t, 0.3, 0.0)
+    t_shift[20] = -2.0
+    tmpl = np.empty(L)
+    _align_windows(wins, in_t, t_shift, r, tmpl)
+    noise_mid = np.ascontiguousarray(rng.standard_normal((200, L)))
+    noise = 1.4826 * float(np.median(np.abs(noise_mid @ tmpl)))
+    conf = in_t.copy()
+    sel = np.zeros(K, bool)
+    sel[10:] = True  # the empty class: windows 10..59, the noise window 20 among them
+    rw = dict(wins=np.ascontiguousarray(wins), avail=np.full(K, L + 2 * r, np.int64),
+              conf=conf, tmpl=tmpl, noise=noise, gain=np.ones(K), in_tmpl=in_t,
+              tmpl_shift=t_shift)
+    s_loo, a_loo, h_loo = _empty_class_scores(k, rw, sel, r, noise_mid=noise_mid)
+    s_own, _, _ = _empty_class_scores(k, rw, sel, r)  # (no noise windows: as before)
+    j = 20 - 10
+    others = [i for i in np.flatnonzero(sel) if i != 20]
+    np.testing.assert_allclose(np.delete(s_loo, j), s_own[np.arange(sel.sum()) != j],
+                               rtol=1e-12)
+    # brute force: window 20, less the class's background mean, against the template of
+    # the other two at its best lag (the same search)
+    wo = in_t.copy()
+    wo[20] = False
+    t5 = np.empty(L)
+    _align_windows(wins, wo, t_shift, r, t5)
+    bg = sel & ~conf
+    w20 = wins[20] - wins[bg].mean(axis=0)
+    sh, a = np.zeros(1), np.zeros(1)
+    k["xcorr_gemm"](np.ascontiguousarray(w20[None]), t5, r, 4, sh, a, np.zeros(0))
+    n5 = 1.4826 * float(np.median(np.abs(noise_mid @ t5)))
+    nb = int(bg.sum())
+    ref = a[0] * float(t5 @ t5) / (n5 * np.sqrt(1 + 1 / nb))
+    assert s_loo[j] == pytest.approx(ref, rel=1e-9)
+    assert s_own[j] > s_loo[j] + 1.0  # (its own share, a third, raised it)
+    assert len(others) == sel.sum() - 1
+
+
 def test_ringing_in_an_empty_class_is_not_a_landing(bench_base, tmp_path, monkeypatch):
     """The bench's render with noise draw 14 (`--seed 11` at 20 dB, `--seed 10` at 15 dB,
     the extended grid's `--seed 7` at 13 dB and `--seed 6` at 12 dB): a noise excursion
@@ -337,18 +400,26 @@ def test_ringing_in_an_empty_class_is_not_a_landing(bench_base, tmp_path, monkey
     branch does not land -- windows that all hold the ringing of that loud landing, which
     the weak phase's template matches too.  Scored on what is left of each window after
     the class's common part, it stays below the full threshold; scored with the ringing,
-    it was a false impact (at 13 and 15 dB with this collision log's render)."""
+    it was a false impact (at 13 and 15 dB with this collision log's render).  (The two
+    later guards -- a window scored against the template without its own share, and the
+    empty classes' 0.1 % threshold -- are turned off for the comparison: with either,
+    this excursion is not a landing even with the ringing.)"""
+    import functools
     import acoustics.locked as locked
     tr = bench_base.with_snr(13.0, rng=np.random.default_rng(14))
     d = tr.write_run(tmp_path / "r")
     _, missed, false = match(analyse_run(d).impacts["t_s"], tr.impact_onsets_s)
     assert (missed, false) == (0, 0)
-    orig = locked._empty_class_scores
-    monkeypatch.setattr(locked, "_empty_class_scores",
-                        lambda k, rw, sel, r, **kw: orig(k, rw, sel, r, min_windows=10 ** 9))
-    t = analyse_run(d).impacts["t_s"].to_numpy()
-    _, missed, false = match(t, tr.impact_onsets_s)
-    assert false == 1 and missed == 0
+    orig, orig_pass = locked._empty_class_scores, locked.detect_locked_impacts
+    monkeypatch.setattr(locked, "detect_locked_impacts",
+                        functools.partial(orig_pass, alpha_empty=0.01))
+    for bg_min, want_false in ((8, 0), (10 ** 9, 1)):  # (the common part removed, or not)
+        monkeypatch.setattr(locked, "_empty_class_scores",
+                            lambda k, rw, sel, r, bg_min=bg_min, **kw:
+                            orig(k, rw, sel, r, min_windows=bg_min))
+        t = analyse_run(d).impacts["t_s"].to_numpy()
+        _, missed, false = match(t, tr.impact_onsets_s)
+        assert false == want_false and missed == 0
     assert np.min(np.abs(t - 1.04745)) < 0.2e-3
 
 
@@ -483,3 +554,41 @@ def test_fold_noise_peak_before_the_landings_is_not_a_phase(sim_gamma53, tmp_pat
                                tr.impact_onsets_s)
     assert (missed, false) == (0, 0)
     assert np.sqrt(np.mean(err ** 2)) < 10e-6
+
+
+def _fa_render(log, run, noise_seed, snr_db=10.0):
+    """A clean render of seed 1 with noise draw ``noise_seed`` (the 200-draw false-alarm
+    sweeps of session 5: draws 5000-5199)."""
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
+                            t_start_s=run.t_start_s, duration_s=run.duration_s,
+                            drive_phase_rad=0.0, rng=np.random.default_rng(1))
+    return base.with_snr(snr_db, rng=np.random.default_rng(noise_seed))
+
+
+def test_noise_window_that_joined_the_template_is_not_a_landing(sim_gamma43, tmp_path):
+    """Gamma 4.3, 10 dB, noise draw 5013: a noise window where the weak branch does not
+    land crossed the full threshold in the template rounds, joined the template, and then
+    matched its own noise in it: 6.0 against it, 4.9 against the template of the other 31
+    -- a false landing 13 ms after a true one.  Scored without its own share, and against
+    the empty-class threshold, it is not one (the threshold alone does not remove it)."""
+    log, run = sim_gamma43
+    tr = _fa_render(log, run, 5013)
+    _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
+                             tr.impact_onsets_s)
+    assert false == 0
+    assert missed <= 3
+
+
+def test_unexpected_landing_needs_ten_times_the_evidence(sim_gamma53, tmp_path):
+    """Gamma 5.3 (one landing every two cycles), 10 dB, noise draw 5041: a 5-sigma noise
+    window one cycle after a landing, where the state does not land, passed the full
+    threshold (Bonferroni at 1 % per trace) -- 1-2.5 % of period-2 traces at 10 dB had
+    such a false landing (200 draws x 5 Gammas).  Outside the period's occupied classes a
+    window now needs the threshold at 0.1 % per trace (``alpha_empty``): the false rate
+    is then 2 in 1400 draws, and no landing was lost in them."""
+    log, run = sim_gamma53
+    tr = _fa_render(log, run, 5041)
+    _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
+                             tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
