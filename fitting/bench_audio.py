@@ -27,6 +27,9 @@ chatter rule (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per ca
   :func:`acoustics.synthetic.oracle_missed`), and the oracle z of each landing the
   analyser missed (``missed_oracle_z``) -- at 10 dB a period-2 state's weak branch
   can lie at z 3-4, where no detector finds every landing without false ones;
+* with ``--draws N``: missed and false landings summed over N independent noise
+  draws of each case and the number of traces with any (rates per trace, which one
+  draw per case cannot give: the cases of nearby ``--seed`` values share noise draws);
 * throughput: seconds of audio per wall second (median of ``--repeats`` timed
   runs, after a warm-up run, so numba compilation is excluded and its cache warm),
   reading the WAV and forming the ``--json`` object (``FlightTimeResult.to_dict``)
@@ -57,7 +60,18 @@ def register_args(parser: argparse.ArgumentParser) -> None:
                         help="length of each synthetic trace (s, default 10)")
     parser.add_argument("--sample-rate-hz", type=float, default=50_000.0)
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats (median)")
-    parser.add_argument("--seed", type=int, default=20261214)
+    parser.add_argument("--seed", type=int, default=20261214,
+                        help="seed of the clean render; case k (the k-th --snr-db) draws its "
+                             "noise from seed + 1 + k, so seeds less than 6 apart share "
+                             "noise draws -- space them for independent cases, or use "
+                             "--draws")
+    parser.add_argument("--draws", type=int, default=1,
+                        help="analyse each SNR case over this many independent noise draws "
+                             "(the first is the timed one; the others from "
+                             "default_rng([seed, k, j])) and report missed and false "
+                             "landings summed over them and the traces with any (default "
+                             "1; e.g. --gamma 5.3 --duration-s 6 --snr-db 10 --draws 200 "
+                             "for false-alarm rates per trace; Ctrl-C keeps the draws done)")
     parser.add_argument("--gamma", type=float, default=None,
                         help="simulate the column at this Gamma instead of the demo's 4.1 "
                              "(the demo's other parameters; e.g. 4.3 or 4.6 for the "
@@ -211,6 +225,36 @@ def _time_stages(folder, repeats: int) -> dict:
     return out
 
 
+def _over_draws(base, snr, seed, k, n_draws, folder, first, truth_on, oracle_per_draw):
+    """Missed and false landings of case k over ``n_draws`` independent noise draws
+    (draw 0: the timed case's, ``first``; draw j: ``default_rng([seed, k, j])``), each
+    analysed as a run folder.  Interrupted (Ctrl-C), the draws done are reported."""
+    from tqdm import tqdm
+    import acoustics
+    per = []  # (missed, false) per draw
+    err = []
+    def add(res):
+        e, miss, false = _match(res.impacts["t_s"].to_numpy(), truth_on)
+        per.append((int(miss.sum()), false))
+        err.append(e)
+    add(first)
+    interrupted = False
+    try:
+        for j in tqdm(range(1, n_draws), desc=f"{snr:g} dB draws", unit="draw", leave=False):
+            tr = base.with_snr(snr, rng=np.random.default_rng([seed, k, j]))
+            add(acoustics.analyse_run(tr.write_run(folder / f"d{j}")))
+    except KeyboardInterrupt:
+        interrupted = True
+    m = np.asarray(per)
+    e = np.concatenate(err) if err else np.zeros(0)
+    return {"n": int(m.shape[0]), "interrupted": interrupted,
+            "missed": int(m[:, 0].sum()), "false": int(m[:, 1].sum()),
+            "traces_with_missed": int(np.count_nonzero(m[:, 0])),
+            "traces_with_false": int(np.count_nonzero(m[:, 1])),
+            "rms_us": float(np.sqrt(np.mean(e ** 2)) * 1e6) if e.size else float("nan"),
+            "oracle_missed_expected": float(oracle_per_draw * m.shape[0])}
+
+
 def run(args) -> int:
     import acoustics
     from acoustics.synthetic import oracle_missed, synthesize_trace
@@ -219,6 +263,9 @@ def run(args) -> int:
     acoustics.quiet()
     if args.duration_s <= 0.2 or args.repeats < 1:
         raise ParameterError("--duration-s must be > 0.2 and --repeats >= 1")
+    n_draws = getattr(args, "draws", 1)
+    if not n_draws >= 1:
+        raise ParameterError(f"--draws: expected >= 1, got {n_draws}")
     have_librosa = not args.no_librosa
     if have_librosa:
         try:
@@ -285,6 +332,10 @@ def run(args) -> int:
                 case["librosa"]["x_realtime"] = float(tr.duration_s / np.median(walls))
             if getattr(args, "stages", False):
                 case["stages"] = _time_stages(d, args.repeats)
+            if n_draws > 1:
+                case["draws"] = _over_draws(base, float(snr), args.seed, k, n_draws,
+                                            Path(tmp) / f"draws{snr:g}", res, truth_on,
+                                            oracle_missed(z))
             cases.append(case)
     machine = {"cpus": os.cpu_count(), "machine": platform.machine(),
                "processor": platform.processor() or platform.machine(),
@@ -328,6 +379,15 @@ def run(args) -> int:
     for snr, zs in missed:
         print(f"  beadcol's missed landings at {snr:g} dB have oracle z "
               + ", ".join(f"{v:.1f}" for v in zs[:12]) + (" ..." if len(zs) > 12 else ""))
+    for c in cases:
+        if "draws" in c:
+            dr = c["draws"]
+            print(f"{c['snr_db']:g} dB over {dr['n']} noise draws"
+                  + (" (interrupted)" if dr["interrupted"] else "")
+                  + f": missed {dr['missed']} of {dr['n'] * c['impacts_true']} landings (in "
+                  f"{dr['traces_with_missed']} traces; the oracle misses "
+                  f"{dr['oracle_missed_expected']:.0f}), false {dr['false']} (in "
+                  f"{dr['traces_with_false']} traces), RMS {dr['rms_us']:.1f} us")
     for c in cases:
         if "stages" not in c:
             continue

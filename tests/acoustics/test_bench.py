@@ -18,7 +18,8 @@ def test_stages_report_and_restore(capsys):
               for n in dir(m) if callable(getattr(m, n))}
     pool = on._pool
     assert bench_audio.main(["--duration-s", "1.5", "--repeats", "1", "--no-librosa",
-                             "--snr-db", "20", "--stages", "--gamma", "4.3", "--json"]) == 0
+                             "--snr-db", "20", "--stages", "--gamma", "4.3", "--json",
+                             "--draws", "3"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["gamma"] == 4.3
     st = out["cases"][0]["stages"]
@@ -28,6 +29,10 @@ def test_stages_report_and_restore(capsys):
     case = out["cases"][0]
     assert case["oracle_z_min"] > 0 and case["oracle_missed_expected"] >= 0
     assert len(case["beadcol"]["missed_oracle_z"]) == case["beadcol"]["missed"]
+    dr = case["draws"]
+    assert dr["n"] == 3 and not dr["interrupted"]
+    assert dr["missed"] >= case["beadcol"]["missed"] and dr["false"] >= case["beadcol"]["false"]
+    assert dr["oracle_missed_expected"] == pytest.approx(3 * case["oracle_missed_expected"])
     after = {(m.__name__, n): getattr(m, n) for m in (ft, lk, on)
              for n in dir(m) if callable(getattr(m, n))}
     assert after == before and on._pool is pool
