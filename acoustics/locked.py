@@ -635,7 +635,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           chunk_samples: int = 1 << 20, engine: str = "auto",
                           conditioned: np.ndarray | None = None,
                           phases_cycles: np.ndarray | None = None,
-                          min_occupied_frac: float = 0.1) -> dict:
+                          min_occupied_frac: float = 0.05) -> dict:
     """The drive-locked pass (module docstring).
 
     Parameters
@@ -668,9 +668,12 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         no landing lost).  Without a period, ``alpha`` applies everywhere.
     min_occupied_frac : float
         A class (cycle mod n, phase) is occupied when at least 3 and more than this
-        fraction of its windows are confident (default 0.1; it was 0.2, which left a
+        fraction of its windows are confident (default 0.05; it was 0.2, which left a
         weak branch that only 12-19 % of its windows confirm, at Gamma 4.3 / 4.6 and
-        10 dB, to the empty-class rule: missed whole).  A false confident window is rare
+        10 dB, to the empty-class rule: missed whole; then 0.1, which still lost the weak
+        branch whole in 49 of 200 noise draws at Gamma 4.6, 10 dB -- 19 at 0.05, no
+        draw worse, no false landing added in 1400 draws at 10 dB and 800 at 12-15 dB).
+        A false confident window is rare
         (the full threshold is Bonferroni-corrected over all windows and lags).  The
         period is the n that best explains which windows are confident
         (:func:`_period_by_bic`); when that n has no occupied class, the older rule (the

@@ -592,3 +592,18 @@ def test_unexpected_landing_needs_ten_times_the_evidence(sim_gamma53, tmp_path):
     _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
                              tr.impact_onsets_s)
     assert (missed, false) == (0, 0)
+
+
+def test_weak_class_confirmed_by_few_windows_is_occupied(sim_gamma46, tmp_path):
+    """Gamma 4.6, 10 dB, noise draw 5108: the weak branch (oracle z 3.8 per landing: an
+    observer who knew each waveform and time would miss ~46 % of them) is confirmed by
+    only 5-10 % of its class's windows -- the class was not counted as occupied (10 %),
+    and all 75 of its landings went to the empty-class rule: missed whole.  At 5 % (and
+    3 windows at least) the class's windows are decided by the occupied-class posterior:
+    most of them found, none false."""
+    log, run = sim_gamma46
+    tr = _fa_render(log, run, 5108)
+    _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
+                             tr.impact_onsets_s)
+    assert false == 0
+    assert missed <= 25
