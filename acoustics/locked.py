@@ -629,7 +629,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                           skip_after_s: float | None = None,
                           pre_s: float = 0.5e-3, template_s: float = 4e-3,
                           search_s: float = 0.3e-3, alpha: float = 0.01,
-                          alpha_empty: float = 0.001,
+                          alpha_empty: float = 1e-4,
                           fold_z: float = 3.5, max_period: int = 8, n_noise: int = 600,
                           min_amplitude_rel: float = 0.3, fold: np.ndarray | None = None,
                           chunk_samples: int = 1 << 20, engine: str = "auto",
@@ -661,11 +661,13 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     alpha, alpha_empty : float
         Chance of a false landing per trace that the full threshold ``thr_full`` allows
         (Bonferroni over all windows and lags; default 1 %), and that a window outside
-        the period's occupied classes must beat (default 0.1 %: a landing the periodic
-        state does not predict needs ten times the evidence -- at 1 %, 1-2.5 % of
-        period-2 traces at 10 dB had a false landing there, noise windows whose score
-        the search over lags lifts beyond the bound; with 0.1 %, 2 of 1400 draws, and
-        no landing lost).  Without a period, ``alpha`` applies everywhere.
+        the period's occupied classes must beat (default 0.01 %: a landing the periodic
+        state does not predict needs a hundred times the evidence, ~0.9 noise units more
+        -- at 1 %, 1-2.5 % of period-2 traces at 10 dB had a false landing there; the
+        search over quarter-sample lags and the template's own windows lift noise
+        beyond the bound; at 0.1 % 2 in 1400 independent draws at 10 dB and 2 in 800 at
+        Gamma 4.3, 10-12 dB; at 0.01 % 1 and 0, and no landing lost in any of them).
+        Without a period, ``alpha`` applies everywhere.
     min_occupied_frac : float
         A class (cycle mod n, phase) is occupied when at least 3 and more than this
         fraction of its windows are confident (default 0.05; it was 0.2, which left a

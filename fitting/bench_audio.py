@@ -251,6 +251,7 @@ def _over_draws(base, snr, seed, k, n_draws, folder, first, truth_on, oracle_per
             "missed": int(m[:, 0].sum()), "false": int(m[:, 1].sum()),
             "traces_with_missed": int(np.count_nonzero(m[:, 0])),
             "traces_with_false": int(np.count_nonzero(m[:, 1])),
+            "false_draws": np.flatnonzero(m[:, 1]).tolist(),  # (j: default_rng([seed, k, j]))
             "rms_us": float(np.sqrt(np.mean(e ** 2)) * 1e6) if e.size else float("nan"),
             "oracle_missed_expected": float(oracle_per_draw * m.shape[0])}
 
@@ -387,7 +388,9 @@ def run(args) -> int:
                   + f": missed {dr['missed']} of {dr['n'] * c['impacts_true']} landings (in "
                   f"{dr['traces_with_missed']} traces; the oracle misses "
                   f"{dr['oracle_missed_expected']:.0f}), false {dr['false']} (in "
-                  f"{dr['traces_with_false']} traces), RMS {dr['rms_us']:.1f} us")
+                  f"{dr['traces_with_false']} traces"
+                  + (f": draws {dr['false_draws'][:10]}" if dr["false_draws"] else "")
+                  + f"), RMS {dr['rms_us']:.1f} us")
     for c in cases:
         if "stages" not in c:
             continue

@@ -402,7 +402,7 @@ def test_ringing_in_an_empty_class_is_not_a_landing(bench_base, tmp_path, monkey
     the class's common part, it stays below the full threshold; scored with the ringing,
     it was a false impact (at 13 and 15 dB with this collision log's render).  (The two
     later guards -- a window scored against the template without its own share, and the
-    empty classes' 0.1 % threshold -- are turned off for the comparison: with either,
+    empty classes' 0.01 % threshold -- are turned off for the comparison: with either,
     this excursion is not a landing even with the ringing.)"""
     import functools
     import acoustics.locked as locked
@@ -580,13 +580,13 @@ def test_noise_window_that_joined_the_template_is_not_a_landing(sim_gamma43, tmp
     assert missed <= 3
 
 
-def test_unexpected_landing_needs_ten_times_the_evidence(sim_gamma53, tmp_path):
+def test_unexpected_landing_needs_more_evidence(sim_gamma53, tmp_path):
     """Gamma 5.3 (one landing every two cycles), 10 dB, noise draw 5041: a 5-sigma noise
     window one cycle after a landing, where the state does not land, passed the full
     threshold (Bonferroni at 1 % per trace) -- 1-2.5 % of period-2 traces at 10 dB had
     such a false landing (200 draws x 5 Gammas).  Outside the period's occupied classes a
-    window now needs the threshold at 0.1 % per trace (``alpha_empty``): the false rate
-    is then 2 in 1400 draws, and no landing was lost in them."""
+    window now needs the threshold at 0.01 % per trace (``alpha_empty``): the false rate
+    is then 1 in 1400 draws, and no landing was lost in them."""
     log, run = sim_gamma53
     tr = _fa_render(log, run, 5041)
     _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
