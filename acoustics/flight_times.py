@@ -591,7 +591,9 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     pinned : bool array, shape (K,), optional
         Impacts left out of that onset search (their onsets already come from a
         matched filter over several ms, e.g. the drive-locked pass: the 1-ms onset
-        piece alone is less reliable at low SNR).
+        piece alone is less reliable at low SNR), and aligned to the template within
+        +-1 sample only, not ``search_s`` (its correlation's side peaks a ringing period
+        away win on noise for faint landings).
     slip_z : float
         A move of the onset search beyond ``search_s`` (about a period of the
         ringing) is kept only when its gain in normalised correlation is this many
@@ -667,10 +669,22 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     else:
         wins_long = wins_all
     wins = np.ascontiguousarray(wins_long[:, :L + 2 * R])
+    # impacts whose onsets come from the drive-locked pass's matched filter (``pinned``)
+    # are aligned within +-1 sample only: sub-sample placement on the common template,
+    # but not the +-R search, whose correlation peaks a ringing period away (~75 us) win
+    # on noise for faint landings (Gamma 4.6, 10 dB: 101 of 1792 weak landings moved
+    # from < 50 us to 50-100 us off)
+    pin = (np.flatnonzero(np.asarray(pinned, bool) & good) if pinned is not None and R > 1
+           else np.zeros(0, np.int64))
     for _ in range(iterations):
         k["align"](wins, good, shift, R, template)
         new = np.zeros(k_imp)
         k["xcorr_gemm"](wins, template, R, 8, new, a_fit, rho)
+        if pin.size:
+            sp, ap, rp = np.zeros(pin.size), np.zeros(pin.size), np.zeros(pin.size)
+            k["xcorr_gemm"](np.ascontiguousarray(wins[pin, R - 1:R + 1 + L]), template, 1, 8,
+                            sp, ap, rp)
+            new[pin], a_fit[pin], rho[pin] = sp, ap, rp
         shift = np.where(good, new, 0.0)
     k["align"](wins, good, shift, R, template)
     # the template's onset: AIC + hinge fit on its (high-SNR) samples

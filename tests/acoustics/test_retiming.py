@@ -92,3 +92,19 @@ def test_template_onset_not_past_the_first_peak(sim_gamma46, tmp_path):
     assert (missed, false) == (0, 0)
     assert np.sqrt(np.mean(err ** 2)) < 10e-6
     assert abs(np.median(err)) < 8e-6
+
+
+def test_drive_locked_onsets_not_slipped_by_the_fine_alignment(sim_gamma46, tmp_path):
+    """The bench's `--gamma 4.6 --duration-s 6 --seed 3` render at 10 dB: the weak branch's
+    landings (oracle z ~3.8) come from the drive-locked pass's matched filter, kept out of
+    the re-timing's onset search -- but its fine alignment (+-0.1 ms against the common
+    template) moved many of them by a ringing period (~75 us: the correlation's side peak
+    wins on noise), RMS 16.7 us.  Such impacts are now aligned within +-1 sample only."""
+    from .conftest import bench_render
+    log, run = sim_gamma46
+    tr = bench_render(log, run, 3, 10.0)
+    err, missed, false = match(acoustics.analyse_run(tr.write_run(tmp_path / "r"))
+                               .impacts["t_s"], tr.impact_onsets_s)
+    assert false == 0 and missed <= 10
+    assert np.sqrt(np.mean(err ** 2)) < 8e-6
+    assert np.mean(np.abs(err) > 50e-6) < 0.01
