@@ -565,7 +565,8 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
                         onset_post_s: float = 1.0e-3,
                         iterations: int = 2, params: OnsetParams | None = None,
                         timing: str = "strike", mic_band_hz=(20.0, 20_000.0),
-                        pinned: np.ndarray | None = None, slip_z: float = 3.0,
+                        pinned: np.ndarray | None = None,
+                        pinned_group: np.ndarray | None = None, slip_z: float = 3.0,
                         engine: str = "auto") -> tuple[np.ndarray, np.ndarray, float | None, dict]:
     """Re-time impacts against their common template (module docstring, step 3).
 
@@ -594,6 +595,13 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         piece alone is less reliable at low SNR), and aligned to the template within
         +-1 sample only, not ``search_s`` (its correlation's side peaks a ringing period
         away win on noise for faint landings).
+    pinned_group : int array, shape (K,), optional
+        For pinned impacts, the drive-locked phase (row) each came from (-1: none).  A
+        group of at least 8 is moved as one by the onset search (the mean of its
+        windows against the template's onset): the pass times a row's landings against
+        its own template, whose onset a faint branch's noisy template can misplace by
+        several samples for every landing of the row at once (Gamma 4.6, 10 dB, 2 of
+        30 draws: every weak landing 170-220 us early).
     slip_z : float
         A move of the onset search beyond ``search_s`` (about a period of the
         ringing) is kept only when its gain in normalised correlation is this many
@@ -663,6 +671,16 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         d = _significant_slips(sub, template[:lo_], d, r2, R, pre, good, z_min=slip_z)
         if pinned is not None:
             d = np.where(np.asarray(pinned, bool), 0, d)
+            if pinned_group is not None:
+                pg = np.asarray(pinned_group, np.int64)
+                for g_ in np.unique(pg[(pg >= 0) & np.asarray(pinned, bool) & good]):
+                    mem = np.flatnonzero((pg == g_) & np.asarray(pinned, bool) & good)
+                    if mem.size < 8:
+                        continue
+                    d_g = np.zeros(1, np.int64)
+                    k["ncc"](np.ascontiguousarray(sub[mem].mean(axis=0)[None, :]),
+                             np.ascontiguousarray(template[:lo_]), r2, d_g)
+                    d[mem] = d_g[0]
         starts = starts + d
         rows = (r2 + d)[:, None] + np.arange(L + ext + 2 * R)[None, :]
         wins_long = np.take_along_axis(wins_all, rows, axis=1)
@@ -1132,9 +1150,10 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     SNR sometimes on a noise excursion before the landing -- is replaced by the
     pass's.  (It was ``onset_search_s``, 0.4 ms, before session 4.)
 
-    Returns ``(clicks, done, t_pinned_s)`` (``t_pinned_s``: the pass's impacts scoring
-    below twice its full threshold, whose onsets the re-timing keeps: its 1-ms onset
-    search is less reliable than the pass's own lag there): ``done`` False when the
+    Returns ``(clicks, done, (t_pinned_s, rows))`` (``t_pinned_s``: the pass's impacts
+    scoring below twice its full threshold, whose onsets the re-timing keeps -- its 1-ms
+    onset search is less reliable than the pass's own lag there -- and ``rows`` the
+    phase row each came from, which the re-timing moves as one): ``done`` False when the
     pass did not apply (the first pass cannot have missed an impact -- then nothing
     is to be done either, ``done`` is True -- or the trace shows no drive-locked
     impacts: False, the caller falls back to the matched-filter pass).
@@ -1142,7 +1161,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     from acoustics.locked import detect_locked_impacts, fold_trace, locked_phases
     if not _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
         log.info("drive-locked pass skipped: the first pass cannot have missed an impact")
-        return clicks, True, np.zeros(0)
+        return clicks, True, (np.zeros(0), np.zeros(0, np.int64))
     kind = _col(clicks, "kind")
     plate_idx = np.flatnonzero(kind == "plate")
     tt = _col(clicks, "t_s")
@@ -1163,7 +1182,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     if _first_pass_complete(clicks, first, on, branch_tol_s, phases, c0, frequency_hz + df):
         log.info("drive-locked pass skipped: the first pass's impacts are periodic, well above "
                  "its threshold and cover every drive-locked phase")
-        return clicks, True, np.zeros(0)
+        return clicks, True, (np.zeros(0), np.zeros(0, np.int64))
     # (the windows are cut from the blocks' parts as they are: no assembled copy)
     cond = (conditioned_parts(on, trace.n_samples) if trace.n_samples <= chunk_samples
             else None)
@@ -1176,7 +1195,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
                                 phases_cycles=phases)
     if res["phases_cycles"].size == 0:
         log.info("drive-locked pass: no drive-locked impacts in the fold")
-        return clicks, False, np.zeros(0)
+        return clicks, False, (np.zeros(0), np.zeros(0, np.int64))
     lt = res["t_s"]
     # a locked impact within 1 ms before or gap_s after a first-pass impact is that
     # landing: the first pass's onset -- one click's AIC pick, which at low SNR can sit
@@ -1212,7 +1231,9 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
              "%d first-pass onsets replaced", np.round(res["phases_cycles"], 4).tolist(),
              res["period"], res["n_windows"], int(new.sum()), n_rep)
     weak = res["score"] < 2 * res["thr_full"]
-    pinned = lt[weak & (same != -2)]
+    keep_pin = weak & (same != -2)
+    pinned = lt[keep_pin]
+    pinned_rows = res["row"][keep_pin] if "row" in res else np.full(pinned.size, -1)
     if n_rep or new.any():
         # (as numpy columns, stably sorted by time; the DataFrame is built at the end)
         cols = {c: _col(clicks, c) for c in clicks}
@@ -1229,7 +1250,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
                    "clipped": np.zeros(amp.size, bool), "kind": np.full(amp.size, "plate")}
             add = {c: add[c] for c in cols}
         clicks = _sorted_columns(cols, add)
-    return clicks, True, pinned
+    return clicks, True, (pinned, pinned_rows)
 
 
 def _releasing_long_scratch(fn):
@@ -1370,7 +1391,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                            min_amplitude_rel=min_amplitude_rel)
     clicks["kind"] = kind
     get = trace.channel_getter(channel, chunk_samples + 8192)
-    locked_t = np.zeros(0)  # impacts of the drive-locked pass
+    locked_t = (np.zeros(0), np.zeros(0, np.int64))  # pinned impacts of the pass, their rows
     if refine and second_pass:
         phase_fn = None
         if ref_phase is not None:
@@ -1406,12 +1427,18 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     clicks["impact"] = owner
     template_onset = None
     if refine and t_imp.size >= 3:
-        pinned = np.isin(t_imp, locked_t) if locked_t.size else None
+        pinned = pinned_group = None
+        if locked_t[0].size:
+            pinned = np.isin(t_imp, locked_t[0])
+            o_ = np.argsort(locked_t[0])
+            j_ = np.clip(np.searchsorted(locked_t[0][o_], t_imp), 0, locked_t[0].size - 1)
+            pinned_group = np.where(pinned, locked_t[1][o_][j_], -1)
         t_imp, _, template_onset, _fit = refine_impact_times(get, trace.n_samples, fs, t_imp,
                                                              band_hz=on.band_hz,
                                                              params=on.params, engine=engine,
                                                              mic_band_hz=mic_band_hz,
-                                                             pinned=pinned)
+                                                             pinned=pinned,
+                                                             pinned_group=pinned_group)
     n_clicks = np.bincount(owner[owner >= 0], minlength=t_imp.size) if t_imp.size else np.zeros(0, int)
     phase_rad = np.full(t_imp.size, np.nan)
     # drive phase

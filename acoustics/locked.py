@@ -696,6 +696,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     fs = sample_rate_hz
     fd = frequency_hz + df_hz
     out = {"t_s": np.zeros(0), "score": np.zeros(0), "amplitude": np.zeros(0),
+           "row": np.zeros(0, np.int64),
            "phases_cycles": np.zeros(0), "period": 0, "thr_full": float("nan"),
            "noise": float("nan"), "n_windows": 0}
     if fold is None:
@@ -898,7 +899,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             before = (j + 1 < skip.size) & (skip[jn] - t_on < skip_before_s)
             acc &= ~after & ~before
         peak = float(np.max(np.abs(rw["tmpl"]))) if rw["tmpl"].size else 0.0
-        return t_on[acc], score[acc], rw["amp"][acc] * peak
+        return t_on[acc], score[acc], rw["amp"][acc] * peak, np.full(int(acc.sum()), i)
 
     if conditioned is not None and engine != "python" and len(rows) > 1:
         # the phases side by side again (their classes' searches are independent)
@@ -909,8 +910,9 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         dec = [got[i] for i in range(len(rows))]
     else:
         dec = [decide(i) for i in range(len(rows))]
-    ts, sc, am = ([d[q] for d in dec] for q in range(3))
+    ts, sc, am, rw_i = ([d[q] for d in dec] for q in range(4))
     t = np.concatenate(ts)
     o = np.argsort(t, kind="stable")
-    out.update(t_s=t[o], score=np.concatenate(sc)[o], amplitude=np.concatenate(am)[o])
+    out.update(t_s=t[o], score=np.concatenate(sc)[o], amplitude=np.concatenate(am)[o],
+               row=np.concatenate(rw_i)[o])
     return out

@@ -108,3 +108,24 @@ def test_drive_locked_onsets_not_slipped_by_the_fine_alignment(sim_gamma46, tmp_
     assert false == 0 and missed <= 10
     assert np.sqrt(np.mean(err ** 2)) < 8e-6
     assert np.mean(np.abs(err) > 50e-6) < 0.01
+
+
+def test_faint_branch_offset_as_a_whole(sim_gamma46, tmp_path):
+    """`beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 20 15 12 10 --draws 30`,
+    10 dB, draw 21 (noise ``default_rng([20261214, 3, 21])``): the weak branch's template
+    in the drive-locked pass is noisy (14 windows confident) and its onset sat 8 samples
+    early, so every weak landing came out ~220 us early -- and, being the pass's own
+    onsets, none was moved by the re-timing's onset search.  Such a row's impacts are now
+    moved as one: the mean of their windows against the template's onset."""
+    from acoustics.synthetic import synthesize_trace
+    log, run = sim_gamma46
+    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
+                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
+                            t_start_s=run.t_start_s, duration_s=run.duration_s,
+                            drive_phase_rad=0.0, rng=np.random.default_rng(SEED))
+    tr = base.with_snr(10.0, rng=np.random.default_rng([SEED, 3, 21]))
+    err, missed, false = match(acoustics.analyse_run(tr.write_run(tmp_path / "r"))
+                               .impacts["t_s"], tr.impact_onsets_s)
+    assert false == 0 and missed <= 20
+    assert np.mean(np.abs(err) > 50e-6) < 0.03
+    assert np.sqrt(np.mean(err ** 2)) < 10e-6
