@@ -338,6 +338,8 @@ def run(args) -> int:
                                             Path(tmp) / f"draws{snr:g}", res, truth_on,
                                             oracle_missed(z))
             cases.append(case)
+            if n_draws > 1 and case["draws"]["interrupted"]:
+                break  # (Ctrl-C: report the cases done, this one's draws so far)
     machine = {"cpus": os.cpu_count(), "machine": platform.machine(),
                "processor": platform.processor() or platform.machine(),
                "python": platform.python_version()}

@@ -51,3 +51,25 @@ def test_text_table_names_the_oracle(capsys):
     text = capsys.readouterr().out
     assert "oracle z_min" in text and "oracle missed" in text
     assert "missed landings at -4 dB have oracle z" in text
+
+
+def test_draws_interrupted_report_what_is_done(capsys, monkeypatch):
+    """Ctrl-C during --draws: the draws done are reported (``interrupted``) and the bench
+    stops after that case."""
+    import acoustics
+    real = acoustics.analyse_run
+    calls = {"n": 0}
+
+    def flaky(folder, **kw):
+        if "draws" in str(folder):
+            calls["n"] += 1
+            if calls["n"] == 2:
+                raise KeyboardInterrupt
+        return real(folder, **kw)
+    monkeypatch.setattr(acoustics, "analyse_run", flaky)
+    assert bench_audio.main(["--duration-s", "1.5", "--repeats", "1", "--no-librosa",
+                             "--snr-db", "20", "15", "--draws", "5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["cases"]) == 1
+    dr = out["cases"][0]["draws"]
+    assert dr["interrupted"] and dr["n"] == 2  # (the timed draw and one more)
