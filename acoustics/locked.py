@@ -11,9 +11,12 @@ none at all -- :func:`detect_locked_impacts` uses that prior:
    noise averages out.  Its jump statistic (power over the next 1 ms minus 1.5 x
    that over the 1 ms before, in robust standard deviations of the bins: the
    decaying ringing after an impact makes it negative) peaks at the impacts'
-   onset phases (``fold_z``, default 8; the strongest within 0.1 cycle, the
-   chatter gap, kept).  No peak: the state is not drive-locked (e.g.
-   chaotic) and nothing is done.
+   onset phases (``fold_z``, default 3.5; the strongest within 0.1 cycle, the
+   chatter gap, kept; the fold over two cycles adds the phases of a branch landing
+   every other cycle).  No peak: the state is not drive-locked (e.g. chaotic) and
+   nothing is done.  A phase row whose template, re-centred once, still has its
+   onset beyond the lag search and at another row's phase sees that row's landings
+   late in its windows, and is dropped (:func:`_drop_echo_rows`).
 2. **Windows and templates.**  Every drive cycle gets one window per peak phase
    (``pre_s`` before the predicted onset, ``template_s`` after, +-``search_s``
    of lag).  Per phase, the template is the mean of its windows, then twice the
@@ -27,9 +30,10 @@ none at all -- :func:`detect_locked_impacts` uses that prior:
    landings -- the decaying ringing of an earlier landing matches the filter too,
    but weakly.
 4. **Period classes.**  A period-n state lands at the same phases every n drive
-   cycles: with classes (cycle mod n, phase), the period is the smallest n (up to
-   ``max_period``) whose occupied classes (> 20 % confident windows, >= 3 of them)
-   are filled best.  In an occupied class a landing is expected in every window:
+   cycles: with classes (cycle mod n, phase), the period is the n (up to
+   ``max_period``) of least BIC for the rate of confident windows per class
+   (:func:`_period_by_bic`); a class is occupied with > 5 % confident windows, >= 3
+   of them.  In an occupied class a landing is expected in every window:
    its lag is searched only within the class's spread of lags (+-max(2, 3 x robust
    spread) samples), and the window is an impact when its score exceeds half the
    class's typical (median confident) score -- the point of equal error between
@@ -38,10 +42,12 @@ none at all -- :func:`detect_locked_impacts` uses that prior:
    search on noise-only windows, the landing component and the occupancy (at most
    0.99) fitted by EM; a window is an impact when its posterior exceeds 1/2 (and
    its amplitude reaches ``min_amplitude_rel``).  Windows of other classes need
-   ``thr_full`` and that amplitude, scored on what is left of them after their
+   the empty-class threshold (``alpha_empty``, 0.01 % per trace; ``thr_full``
+   without a period) and that amplitude, scored on what is left of them after their
    class's mean window (what every cycle puts there: the ringing of a landing at
    another phase, which the matched filter also matches; with it, a noise excursion
-   that alone stays below ``thr_full`` can pass it).
+   that alone stays below the threshold can pass it), a window the template
+   averages against the template without it (:func:`_empty_class_scores`).
 
 The analyser's other stages (grouping, re-timing against the common template,
 phases) treat the accepted windows like first-pass impacts; a window that is a
