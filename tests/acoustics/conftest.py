@@ -73,13 +73,19 @@ def sim_gamma53():
     return _sim_at(5.3)
 
 
-def bench_render(log, run, seed: int, snr_db: float, snr_list=(20.0, 15.0, 12.0, 10.0)):
-    """The bench's render of ``--seed seed --snr-db *snr_list`` at ``snr_db`` (its case k
-    draws the noise from ``seed + 1 + k``)."""
-    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
+def base_render(log, run, seed: int):
+    """The bench's clean render of a simulated run (``--seed seed``; 20 dB, 50 kHz, drive
+    phase 0): fresh noise by ``.with_snr(snr, rng=...)``."""
+    return synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
                             amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0,
                             snr_db=20.0, t_start_s=run.t_start_s, duration_s=run.duration_s,
                             drive_phase_rad=0.0, rng=np.random.default_rng(seed))
+
+
+def bench_render(log, run, seed: int, snr_db: float, snr_list=(20.0, 15.0, 12.0, 10.0)):
+    """The bench's render of ``--seed seed --snr-db *snr_list`` at ``snr_db`` (its case k
+    draws the noise from ``seed + 1 + k``)."""
+    base = base_render(log, run, seed)
     k = list(snr_list).index(snr_db)
     return base.with_snr(snr_db, rng=np.random.default_rng(seed + 1 + k))
 

@@ -16,7 +16,7 @@ from acoustics.onsets import _band_sos, _zi
 from acoustics.synthetic import synthesize_trace
 from fitting.sim_audio import simulate_collisions
 
-from .conftest import bench_render, match
+from .conftest import base_render, bench_render, match
 
 F_HZ = 25.0
 DUR_S = 4.0
@@ -173,11 +173,7 @@ def test_weak_branch_timed_at_its_onset(sim_gamma46, tmp_path):
     samples early by the flat jump, and the re-timing then locked its impacts 75-250 us
     early (121 us RMS).  Now every impact within the 10 us RMS."""
     log, run = sim_gamma46
-    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ,
-                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0,
-                            snr_db=20.0, t_start_s=run.t_start_s, duration_s=6.0,
-                            drive_phase_rad=0.0, rng=np.random.default_rng(1000))
-    tr = base.with_snr(12.0, rng=np.random.default_rng(2000))
+    tr = base_render(log, run, 1000).with_snr(12.0, rng=np.random.default_rng(2000))
     err, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
                                tr.impact_onsets_s)
     assert (missed, false) == (0, 0)
@@ -545,11 +541,7 @@ def test_fold_noise_peak_before_the_landings_is_not_a_phase(sim_gamma53, tmp_pat
     for the landings: every impact 3.7 ms early (75 false, 75 missed).  A phase whose
     template's onset is still beyond the lag search after re-centring is dropped."""
     log, run = sim_gamma53
-    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
-                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
-                            t_start_s=run.t_start_s, duration_s=run.duration_s,
-                            drive_phase_rad=0.0, rng=np.random.default_rng(1))
-    tr = base.with_snr(10.0, rng=np.random.default_rng(5135))
+    tr = _fa_render(log, run, 5135)
     err, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
                                tr.impact_onsets_s)
     assert (missed, false) == (0, 0)
@@ -559,11 +551,7 @@ def test_fold_noise_peak_before_the_landings_is_not_a_phase(sim_gamma53, tmp_pat
 def _fa_render(log, run, noise_seed, snr_db=10.0):
     """A clean render of seed 1 with noise draw ``noise_seed`` (the 200-draw false-alarm
     sweeps of session 5: draws 5000-5199)."""
-    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
-                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
-                            t_start_s=run.t_start_s, duration_s=run.duration_s,
-                            drive_phase_rad=0.0, rng=np.random.default_rng(1))
-    return base.with_snr(snr_db, rng=np.random.default_rng(noise_seed))
+    return base_render(log, run, 1).with_snr(snr_db, rng=np.random.default_rng(noise_seed))
 
 
 def test_noise_window_that_joined_the_template_is_not_a_landing(sim_gamma43, tmp_path):

@@ -117,13 +117,9 @@ def test_faint_branch_offset_as_a_whole(sim_gamma46, tmp_path):
     early, so every weak landing came out ~220 us early -- and, being the pass's own
     onsets, none was moved by the re-timing's onset search.  Such a row's impacts are now
     moved as one: the mean of their windows against the template's onset."""
-    from acoustics.synthetic import synthesize_trace
+    from .conftest import base_render
     log, run = sim_gamma46
-    base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
-                            amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0, snr_db=20.0,
-                            t_start_s=run.t_start_s, duration_s=run.duration_s,
-                            drive_phase_rad=0.0, rng=np.random.default_rng(SEED))
-    tr = base.with_snr(10.0, rng=np.random.default_rng([SEED, 3, 21]))
+    tr = base_render(log, run, SEED).with_snr(10.0, rng=np.random.default_rng([SEED, 3, 21]))
     err, missed, false = match(acoustics.analyse_run(tr.write_run(tmp_path / "r"))
                                .impacts["t_s"], tr.impact_onsets_s)
     assert false == 0 and missed <= 20
