@@ -554,16 +554,21 @@ def _fa_render(log, run, noise_seed, snr_db=10.0):
     return base_render(log, run, 1).with_snr(snr_db, rng=np.random.default_rng(noise_seed))
 
 
+def _fa_counts(sim, noise_seed, tmp_path):
+    """(missed, false) of the analysis of :func:`_fa_render` for ``sim = (log, run)``."""
+    tr = _fa_render(*sim, noise_seed)
+    _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
+                             tr.impact_onsets_s)
+    return missed, false
+
+
 def test_noise_window_that_joined_the_template_is_not_a_landing(sim_gamma43, tmp_path):
     """Gamma 4.3, 10 dB, noise draw 5013: a noise window where the weak branch does not
     land crossed the full threshold in the template rounds, joined the template, and then
     matched its own noise in it: 6.0 against it, 4.9 against the template of the other 31
     -- a false landing 13 ms after a true one.  Scored without its own share, and against
     the empty-class threshold, it is not one (the threshold alone does not remove it)."""
-    log, run = sim_gamma43
-    tr = _fa_render(log, run, 5013)
-    _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
-                             tr.impact_onsets_s)
+    missed, false = _fa_counts(sim_gamma43, 5013, tmp_path)
     assert false == 0
     assert missed <= 3
 
@@ -575,10 +580,7 @@ def test_unexpected_landing_needs_more_evidence(sim_gamma53, tmp_path):
     such a false landing (200 draws x 5 Gammas).  Outside the period's occupied classes a
     window now needs the threshold at 0.01 % per trace (``alpha_empty``): the false rate
     is then 1 in 1400 draws, and no landing was lost in them."""
-    log, run = sim_gamma53
-    tr = _fa_render(log, run, 5041)
-    _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
-                             tr.impact_onsets_s)
+    missed, false = _fa_counts(sim_gamma53, 5041, tmp_path)
     assert (missed, false) == (0, 0)
 
 
@@ -589,9 +591,6 @@ def test_weak_class_confirmed_by_few_windows_is_occupied(sim_gamma46, tmp_path):
     and all 75 of its landings went to the empty-class rule: missed whole.  At 5 % (and
     3 windows at least) the class's windows are decided by the occupied-class posterior:
     most of them found, none false."""
-    log, run = sim_gamma46
-    tr = _fa_render(log, run, 5108)
-    _, missed, false = match(analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"],
-                             tr.impact_onsets_s)
+    missed, false = _fa_counts(sim_gamma46, 5108, tmp_path)
     assert false == 0
     assert missed <= 25
