@@ -726,6 +726,14 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     coef = np.zeros(3 + p.rise_order)
     t_on = f0 + k["hinge"](seg, np.ones(seg.size), float(kk - f0 - 2), float(kk - f0 + 1.5), 0.05,
                            3, p.rise_order, coef)
+    # ... and not more than 20 us before the first sample reaching 15 % of that early peak:
+    # a noise bump of the template itself (its windows' noise averaged, ~4-5 of its own
+    # sigma, 10-13 % of the peak, 3-4 samples before the rise) drew the hinge and the
+    # strike fit onto it -- every impact of the trace 90-120 us early (Gamma 5.6, 12 dB,
+    # 2 of 60 draws); a rise is at most ~0.5 sample before that crossing at 50 kHz
+    if head.size and head.max() > 0:
+        c15 = a0 + int(np.argmax(head >= 0.15 * head.max()))
+        t_on = max(t_on, c15 - max(1.0, 20e-6 * fs))
     if timing == "strike":
         t_c = template_impact_time(template, fs, t_on, band_hz=band_hz, mic_band_hz=mic_band_hz,
                                    engine=engine)

@@ -73,6 +73,12 @@ def sim_gamma53():
     return _sim_at(5.3)
 
 
+@pytest.fixture(scope="session")
+def sim_gamma56():
+    """As :func:`sim_gamma46` at Gamma = 5.6 (one landing every two cycles)."""
+    return _sim_at(5.6)
+
+
 def base_render(log, run, seed: int):
     """The bench's clean render of a simulated run (``--seed seed``; 20 dB, 50 kHz, drive
     phase 0): fresh noise by ``.with_snr(snr, rng=...)``."""

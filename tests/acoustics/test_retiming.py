@@ -125,3 +125,19 @@ def test_faint_branch_offset_as_a_whole(sim_gamma46, tmp_path):
     assert false == 0 and missed <= 20
     assert np.mean(np.abs(err) > 50e-6) < 0.03
     assert np.sqrt(np.mean(err ** 2)) < 10e-6
+
+
+def test_template_noise_bump_before_the_rise_is_not_its_onset(sim_gamma56, tmp_path):
+    """`beadcol bench audio --gamma 5.6 --duration-s 6 --snr-db 20 12 10 --draws 60`, 12 dB,
+    draw 16: the common template (75 windows, consistently aligned) carries a bump of its
+    own averaged noise, 12 % of its peak 3-4 samples before its rise; the hinge onset and
+    the strike fit took it for the start -- every impact 116 us early (T_fl unaffected).
+    The template's onset is now held within 20 us before its first sample at 15 % of the
+    early peak."""
+    from .conftest import base_render
+    log, run = sim_gamma56
+    tr = base_render(log, run, SEED).with_snr(12.0, rng=np.random.default_rng([SEED, 1, 16]))
+    err, missed, false = match(acoustics.analyse_run(tr.write_run(tmp_path / "r"))
+                               .impacts["t_s"], tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
+    assert np.max(np.abs(err)) < 20e-6
