@@ -636,6 +636,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         return t, np.zeros(0), None, empty
     k = _kernels(engine)
     sos = _band_sos(fs, *band_hz)
+    pin_mask = np.asarray(pinned, bool) if pinned is not None else None
     R = max(1, int(round(search_s * fs)))
     starts = np.round(t * fs).astype(np.int64) - pre
     L_det = pre + int(round(detect_post_s * fs))
@@ -669,12 +670,12 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         k["ncc"](sub, np.ascontiguousarray(template[:lo_]), r2, d)
         d = np.where(good, d, 0)
         d = _significant_slips(sub, template[:lo_], d, r2, R, pre, good, z_min=slip_z)
-        if pinned is not None:
-            d = np.where(np.asarray(pinned, bool), 0, d)
+        if pin_mask is not None:
+            d = np.where(pin_mask, 0, d)
             if pinned_group is not None:
-                pg = np.asarray(pinned_group, np.int64)
-                for g_ in np.unique(pg[(pg >= 0) & np.asarray(pinned, bool) & good]):
-                    mem = np.flatnonzero((pg == g_) & np.asarray(pinned, bool) & good)
+                pg = np.where(pin_mask & good, np.asarray(pinned_group, np.int64), -1)
+                for g_ in np.unique(pg[pg >= 0]):
+                    mem = np.flatnonzero(pg == g_)
                     if mem.size < 8:
                         continue
                     d_g = np.zeros(1, np.int64)
@@ -692,7 +693,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
     # but not the +-R search, whose correlation peaks a ringing period away (~75 us) win
     # on noise for faint landings (Gamma 4.6, 10 dB: 101 of 1792 weak landings moved
     # from < 50 us to 50-100 us off)
-    pin = (np.flatnonzero(np.asarray(pinned, bool) & good) if pinned is not None and R > 1
+    pin = (np.flatnonzero(pin_mask & good) if pin_mask is not None and R > 1
            else np.zeros(0, np.int64))
     for _ in range(iterations):
         k["align"](wins, good, shift, R, template)

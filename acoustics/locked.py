@@ -454,10 +454,10 @@ def _empty_class_scores(k, rw, sel, r, min_windows: int = 8, noise_mid=None):
     k["xcorr_gemm"](w, tm, r, 4, sh, a, np.zeros(0))
     score = a * float(tm @ tm) / (rw["noise"] * rw["gain"][idx] * infl)
     in_t = rw.get("in_tmpl")
-    if in_t is not None and noise_mid is not None and noise_mid.shape[0] >= 20:
-        n_t = int(np.count_nonzero(in_t))
+    n_t = int(np.count_nonzero(in_t)) if in_t is not None else 0
+    if n_t >= 3 and noise_mid is not None and noise_mid.shape[0] >= 20:
         L = tm.size
-        for j in np.flatnonzero(in_t[idx]) if n_t >= 3 else ():
+        for j in np.flatnonzero(in_t[idx]):
             i = idx[j]
             own = np.zeros(L)
             k["align"](rw["wins"][i:i + 1], np.ones(1, bool), rw["tmpl_shift"][i:i + 1], r, own)

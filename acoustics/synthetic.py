@@ -303,7 +303,7 @@ class SyntheticTrace:
         ||s_i||)`` is normal with unit variance and mean ``z_i`` (0 without the
         landing).  No detector that must learn the waveform and find the time from
         the trace does better, so it bounds what any analyser can detect: a landing
-        with ``z_i`` of 3-4 is missed by that oracle about half the time at a
+        with ``z_i`` of 3-4 is missed by that oracle 46-82 % of the time (250 landings) at a
         1 %-per-trace false-alarm threshold (:func:`oracle_missed`).  In order of
         :attr:`impact_onsets_s`.
         """
@@ -385,13 +385,12 @@ def oracle_missed(z: np.ndarray, *, alpha: float = 0.01) -> float:
     uses the drive-locked periodicity (a class of landings at the same phase) can go
     below it.
     """
-    from statistics import NormalDist
+    from acoustics._filters import norm_isf
     z = np.asarray(z, float)
     if z.size == 0:
         return 0.0
-    nd = NormalDist()
-    t = nd.inv_cdf(1.0 - alpha / z.size)
-    return float(sum(nd.cdf(t - float(v)) for v in z))
+    t = norm_isf(alpha / z.size)  # (the drive-locked pass's own quantile)
+    return float(sum(0.5 * math.erfc((float(v) - t) / math.sqrt(2.0)) for v in z))
 
 
 def _mode_response_py(tau_s: np.ndarray, f_hz: float, decay_s: float, tc_s: float) -> np.ndarray:

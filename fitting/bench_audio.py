@@ -228,7 +228,9 @@ def _time_stages(folder, repeats: int) -> dict:
 def _over_draws(base, snr, seed, k, n_draws, folder, first, truth_on, oracle_per_draw):
     """Missed and false landings of case k over ``n_draws`` independent noise draws
     (draw 0: the timed case's, ``first``; draw j: ``default_rng([seed, k, j])``), each
-    analysed as a run folder.  Interrupted (Ctrl-C), the draws done are reported."""
+    analysed as a run folder.  Interrupted (Ctrl-C), the draws done are reported.  The
+    oracle's expected misses are the timed draw's times the draws done (its z depend on
+    the draw only through the scope's full scale, i.e. the 8-bit step: < 0.1 % at 10-40 dB)."""
     from tqdm import tqdm
     import acoustics
     per = []  # (missed, false) per draw
