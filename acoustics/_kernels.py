@@ -1443,13 +1443,15 @@ def _matvec_rows(a, v, out):
 
 @jit
 def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
-                       on_rel, first_attempt, tmpl, shift, amp, score, gain, in_tmpl, tmpl_shift):
+                       on_rel, first_attempt, init_sel, tmpl, shift, amp, score, gain, in_tmpl,
+                       tmpl_shift):
     """One phase's template and scores in the drive-locked pass (main body of the
     per-phase loop of ``acoustics.locked.detect_locked_impacts``).
 
     ``wins`` (K, L + 2r) its windows (``avail``: samples inside the trace); the
-    template starts as the mean of the complete windows, then twice the mean of the
-    confident ones aligned by their lags.  Each round: noise = 1.4826 x median
+    template starts as the mean of the complete windows among ``init_sel`` (K, 0/1: all
+    of them, or one period class's), then twice the mean of the confident ones aligned
+    by their lags.  Each round: noise = 1.4826 x median
     |noise_mid @ tmpl| (the filter's robust spread on noise-only windows), lags and
     amplitudes (:func:`_xcorr_shift_gemm`, 1/4 sample), ``gain`` (the part of the
     template inside the trace), ``score = amp |tmpl|^2 / (noise gain)``; confident:
@@ -1470,9 +1472,10 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
     for j in range(L):
         tmpl[j] = 0.0
     for i in range(K):
-        in_tmpl[i] = 1 if avail[i] >= M else 0
+        use = avail[i] >= M and init_sel[i] != 0
+        in_tmpl[i] = 1 if use else 0
         tmpl_shift[i] = 0.0
-        if avail[i] >= M:
+        if use:
             wr = wins[i, r:r + L]  # (0-based view: no wraparound test)
             if nfull == 0:
                 for j in range(L):

@@ -364,12 +364,12 @@ def _reference_amplitude(amp, score, conf):
 
 
 def _locked_iterations_py(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
-                          on_rel, first_attempt, tmpl, shift, amp, score, gain, in_tmpl,
-                          tmpl_shift, *, fs):
+                          on_rel, first_attempt, init_sel, tmpl, shift, amp, score, gain,
+                          in_tmpl, tmpl_shift, *, fs):
     """Pure-Python reference of :func:`acoustics._kernels._locked_iterations`."""
     from acoustics._kernels import _xcorr_shift_py, _align_windows_py
     L = tmpl.size
-    full = avail >= L + 2 * r
+    full = (avail >= L + 2 * r) & (np.asarray(init_sel) != 0)
     t = wins[full, r:r + L].mean(axis=0)
     in_tmpl[:], tmpl_shift[:] = full, 0.0
     K = wins.shape[0]
@@ -453,26 +453,43 @@ def _empty_class_scores(k, rw, sel, r, min_windows: int = 8, noise_mid=None):
     w = np.ascontiguousarray(w)
     k["xcorr_gemm"](w, tm, r, 4, sh, a, np.zeros(0))
     score = a * float(tm @ tm) / (rw["noise"] * rw["gain"][idx] * infl)
+    _leave_one_out(k, rw, idx, w, r, noise_mid, infl, score, a, sh)
+    return score, a, sh
+
+
+def _leave_one_out(k, rw, idx, w, r, noise_mid, infl, score, a, sh, r_search=None):
+    """Rescore, in place, the windows ``idx`` of a phase row that its template averages
+    (``rw['in_tmpl']``, at lags ``rw['tmpl_shift']``) against the template without them,
+    its noise level measured anew on ``noise_mid``: against its own template a window
+    matches its own noise (a noise window in a template of n adds ~sqrt(L / n) noise
+    units at lag 0).  ``w``: the windows scored (rows of ``idx``, as they are or with a
+    common part removed; ``L + 2 r_search`` samples, the lags searched within
+    ``+-r_search``, default the row's ``r``, and reported from the middle of ``w``),
+    ``infl`` their noise inflation; ``score``, ``a``, ``sh``: their scores, amplitudes
+    and lags, overwritten for the windows in the template.  Nothing is done with fewer
+    than 3 windows in the template or 20 noise windows."""
+    rs = r if r_search is None else r_search
     in_t = rw.get("in_tmpl")
     n_t = int(np.count_nonzero(in_t)) if in_t is not None else 0
-    if n_t >= 3 and noise_mid is not None and noise_mid.shape[0] >= 20:
-        L = tm.size
-        for j in np.flatnonzero(in_t[idx]):
-            i = idx[j]
-            own = np.zeros(L)
-            k["align"](rw["wins"][i:i + 1], np.ones(1, bool), rw["tmpl_shift"][i:i + 1], r, own)
-            t_j = (n_t * tm - own) / (n_t - 1)
-            ee = float(t_j @ t_j)
-            noise_j = 1.4826 * _median(np.abs(noise_mid @ t_j))
-            if not (ee > 0 and noise_j > 0):
-                continue
-            c = int(min(max(rw["avail"][i] - r, 0), L))
-            g = math.sqrt(max(float(t_j[:c] @ t_j[:c]), 1e-30 * ee) / ee)
-            s1, a1 = np.zeros(1), np.zeros(1)
-            k["xcorr_gemm"](w[j:j + 1], t_j, r, 4, s1, a1, np.zeros(0))
-            sh[j], a[j] = s1[0], a1[0]
-            score[j] = a1[0] * ee / (noise_j * g * infl[j])
-    return score, a, sh
+    if not (n_t >= 3 and noise_mid is not None and noise_mid.shape[0] >= 20):
+        return
+    tm = rw["tmpl"]
+    L = tm.size
+    for j in np.flatnonzero(in_t[idx]):
+        i = idx[j]
+        own = np.zeros(L)
+        k["align"](rw["wins"][i:i + 1], np.ones(1, bool), rw["tmpl_shift"][i:i + 1], r, own)
+        t_j = (n_t * tm - own) / (n_t - 1)
+        ee = float(t_j @ t_j)
+        noise_j = 1.4826 * _median(np.abs(noise_mid @ t_j))
+        if not (ee > 0 and noise_j > 0):
+            continue
+        c = int(min(max(rw["avail"][i] - r, 0), L))
+        g = math.sqrt(max(float(t_j[:c] @ t_j[:c]), 1e-30 * ee) / ee)
+        s1, a1 = np.zeros(1), np.zeros(1)
+        k["xcorr_gemm"](np.ascontiguousarray(w[j:j + 1]), t_j, rs, 4, s1, a1, np.zeros(0))
+        sh[j], a[j] = s1[0], a1[0]
+        score[j] = a1[0] * ee / (noise_j * g * infl[j])
 
 
 def _occupied_posterior(s, g, mu0, sd0, iterations: int = 30, pi_max: float = 0.99):
@@ -598,6 +615,81 @@ def _period_by_bic(rows, n_top: int, min_frac: float, counts: dict | None = None
         if bic < best_bic - 1e-9:
             best, best_bic = n, bic
     return best if _occupied_classes(counts[best], min_frac)[1] else 0
+
+
+def _retemplate_rows(rows, classes, n, k, iterate, noise_wins, noise_mid, r, pre, L, thr_full,
+                     thr_class, min_rel, on_w):
+    """Rows without an occupied class under the period ``n`` (>= 2), scored again
+    against one class's mean window.
+
+    A row's template starts as the mean of all its windows -- for a branch that lands
+    in one cycle of ``n``, ``1/n`` of its waveform in the noise of all -- and the rounds
+    that follow, twice the mean of the few windows above the full threshold, can settle
+    on noise: at 10 dB (Gamma = 4.6, the weak branch at oracle z ~4) the branch was
+    then lost whole, in every window of its class (19 of 200 noise draws).  Here the
+    template of each class ``c`` with at least 8 complete windows is the mean of those
+    windows, kept as it is (a template rebuilt from the few of them above the threshold
+    is noisier than the mean of all: 4-13 windows, whose leave-one-out scores then fall
+    below it); each window of the class is scored against the mean of the others
+    (:func:`_leave_one_out`: in its own mean a window matches its own noise, by
+    ~sqrt(L / n_windows) noise units).  The class is occupied when the median of those
+    scores stands above the noise-only null's (:func:`_null_scores`, the same template
+    and lag search) by ``thr_class`` standard errors (``1.2533 sd0 sqrt(2 / n)``: the
+    median's, doubled in variance for the scores' shared windows -- each pair of windows
+    meets in both leave-one-out means), and when the mean's onset (``_template_onset``)
+    lies within the lag search ``r`` of the windows' onset point: a landing at this
+    phase, not the decaying ringing of an earlier one that every window of the class
+    holds (its power has no jump).  Of the classes that pass, the one of largest z
+    replaces the row; its windows are then decided as an occupied class's, on their
+    leave-one-out scores (``rw['loo']``; ``detect_locked_impacts``' decisions).
+    Returns ``(rows, classes)``.
+    """
+    M = L + 2 * r
+    for i, rw in enumerate(rows):
+        if any(ii == i for (ii, _) in classes):
+            continue
+        cls = rw["cyc"] % n
+        best = None
+        for c in range(n):
+            init = (cls == c) & (rw["avail"] >= M)
+            n_init = int(init.sum())
+            if n_init < 8:
+                continue
+            K = rw["wins"].shape[0]
+            tmpl, shift, amp = np.empty(L), np.empty(K), np.empty(K)
+            score, gain = np.empty(K), np.empty(K)
+            in_tmpl, tmpl_shift = np.empty(K, np.uint8), np.empty(K)
+            # (no threshold: the first template, the class's mean, stays; one scoring)
+            noise, d_on = iterate(rw["wins"], rw["avail"], noise_mid, r, pre, math.inf,
+                                  min_rel, on_w, 1.5, 0.5, False, init.astype(np.uint8),
+                                  tmpl, shift, amp, score, gain, in_tmpl, tmpl_shift)
+            if not (noise > 0 and abs(d_on) <= r):
+                continue
+            new = dict(rw, tmpl=tmpl, score=score, shift=shift, amp=amp, noise=noise, gain=gain,
+                       d_on=float(d_on), in_tmpl=in_tmpl.astype(bool), tmpl_shift=tmpl_shift)
+            idx = np.flatnonzero((cls == c) & rw["ok"])
+            s_c, a_c, sh_c = score[idx].copy(), amp[idx].copy(), shift[idx].copy()
+            _leave_one_out(k, new, idx, rw["wins"][idx], r, noise_mid, np.ones(idx.size),
+                           s_c, a_c, sh_c)
+            mu0, sd0 = _null_scores(k, noise_wins, tmpl, r, noise)
+            if not (sd0 > 0 and idx.size >= 8):
+                continue
+            z = (_median(s_c) - mu0) / (1.2533 * sd0 * math.sqrt(2.0 / idx.size))
+            if not z > thr_class:
+                continue
+            if best is None or z > best[0]:
+                a_ref = _reference_amplitude(a_c, s_c, np.ones(idx.size, bool))
+                conf = np.zeros(K, bool)
+                conf[idx] = (s_c > thr_full) & (a_c > min_rel * a_ref)
+                new.update(a_ref=a_ref, conf=conf, loo=(c, idx, s_c, a_c, sh_c))
+                best = (z, c, new)
+        if best is not None:
+            z, c, new = best
+            log.info("drive-locked pass: phase %.4f scored again against the mean of class "
+                     "%d of %d: occupied at z %.1f", rw["p"], c, n, z)
+            rows[i] = new
+            classes[(i, c)] = cls == c
+    return rows, classes
 
 
 def _drop_echo_rows(rows, r: int, fs: float, fd: float, *, merge_cycles: float) -> list:
@@ -760,8 +852,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             score, gain = np.empty(K), np.empty(K)
             in_tmpl, tmpl_shift = np.empty(K, np.uint8), np.empty(K)
             noise, d_on = iterate(wins, avail, noise_mid, r, pre, thr_full, min_amplitude_rel,
-                                  on_w, 1.5, 0.5, attempt == 0, tmpl, shift, amp, score, gain,
-                                  in_tmpl, tmpl_shift)
+                                  on_w, 1.5, 0.5, attempt == 0, np.ones(K, np.uint8), tmpl,
+                                  shift, amp, score, gain, in_tmpl, tmpl_shift)
             # re-centre the phase on the template's onset (the fold's peak is only
             # as sharp as its bins and noise allow), then score once more
             if attempt == 0 and abs(d_on) > 1:
@@ -811,9 +903,24 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                     best_n = n
                     classes = {(i, c): (rows[i]["cyc"] % n) == c for (i, c) in quals[n][1]}
                     break
+    if best_n >= 2:
+        n_tests = max(1, best_n * sum(1 for i in range(len(rows))
+                                      if not any(ii == i for (ii, _) in classes)))
+        rows, classes = _retemplate_rows(rows, classes, best_n, k, iterate, noise_wins,
+                                         noise_mid, r, pre, L, thr_full,
+                                         norm_isf(alpha_empty / n_tests), min_amplitude_rel,
+                                         on_w)
     out["period"] = best_n
     # decisions
     gap = skip_after_s if skip_after_s is not None else 0.1 / frequency_hz
+
+    def _posterior(s_, g_, mu0, sd0):
+        if engine == "python":
+            return _occupied_posterior(s_, g_, mu0, sd0)
+        from acoustics._kernels import _occupied_posterior_k
+        post = np.empty(s_.size)
+        _occupied_posterior_k(s_, g_, mu0, sd0, 30, 0.99, post)
+        return post
     skip = np.sort(np.asarray(skip_t_s, float)) if skip_t_s is not None else np.zeros(0)
     def decide(i):
         rw = rows[i]
@@ -860,6 +967,37 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         for (ii, c), sel in classes.items():
             if ii != i:
                 continue
+            if "loo" in rw and rw["loo"][0] == c:  # (scored against the others' mean)
+                # as below: the lags searched again within 3 spreads of the class's centre
+                # (the better-scoring half's lags: over +-r a landing at z ~4 takes a
+                # noise peak or another cycle of its ringing up to 0.3 ms off in ~1 of 10
+                # windows), each window against the mean of the others
+                _, idx, s_c, a_c, sh_c = rw["loo"]
+                top = sh_c[s_c >= _median(s_c)]
+                centre = _median(top)
+                spread = 1.4826 * _median(np.abs(top - centre))
+                r2 = int(min(r - 1, max(1, math.ceil(3 * spread))))
+                c0 = int(round(centre))
+                if abs(c0) + r2 > r or noise_wins.shape[0] < 20:
+                    continue
+                sub = rw["wins"][idx, r + c0 - r2:r + c0 + r2 + L]
+                tm = rw["tmpl"]
+                s2, a2, sh2 = np.zeros(idx.size), np.zeros(idx.size), np.zeros(idx.size)
+                k["xcorr_gemm"](np.ascontiguousarray(sub), tm, r2, 4, sh2, a2, np.zeros(0))
+                g = rw["gain"][idx]
+                s2 = a2 * float(tm @ tm) / (rw["noise"] * g)
+                _leave_one_out(k, rw, idx, sub, r, noise_mid, np.ones(idx.size), s2, a2, sh2,
+                               r_search=r2)
+                s0 = np.zeros(noise_wins.shape[0])
+                nw = np.ascontiguousarray(noise_wins[:, : L + 2 * r2])
+                k["xcorr_gemm"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
+                s0 = s0 * float(tm @ tm) / rw["noise"]
+                post = _posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
+                acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])
+                score[idx] = s2
+                t_on[idx] = (rw["starts"][idx] + r + c0 + sh2 + pre + rw["d_on"]) / fs
+                rw["amp"][idx] = a2
+                continue
             cs = sel & rw["conf"]
             centre = _median(rw["shift"][cs])
             spread = 1.4826 * _median(np.abs(rw["shift"][cs] - centre))
@@ -886,13 +1024,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             s0 = np.zeros(nw.shape[0])
             k["xcorr_gemm"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
             s0 = s0 * ee / rw["noise"]
-            if engine == "python":
-                post = _occupied_posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
-            else:
-                from acoustics._kernels import _occupied_posterior_k
-                post = np.empty(s2.size)
-                _occupied_posterior_k(s2, g, float(np.mean(s0)), float(np.std(s0)), 30, 0.99,
-                                      post)
+            post = _posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
             acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])
             score[idx] = s2
             t_on[idx] = (rw["starts"][idx] + r + c0 + sh + pre) / fs

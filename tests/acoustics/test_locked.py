@@ -181,10 +181,12 @@ def test_weak_branch_timed_at_its_onset(sim_gamma46, tmp_path):
 
 
 @pytest.mark.parametrize("first_attempt", [True, False])
-def test_locked_iterations_kernel_matches_reference(rng, first_attempt):
+@pytest.mark.parametrize("init", ["all", "class"])
+def test_locked_iterations_kernel_matches_reference(rng, first_attempt, init):
     """One phase's template rounds: the numba kernel and the numpy reference agree
     (template, lags, amplitudes, scores, gains, noise, onset) on windows of a ringing
-    at jittered lags, some empty, the last cut by the end of the trace."""
+    at jittered lags, some empty, the last cut by the end of the trace; the first
+    template from every window or from every other one (a period class's)."""
     from acoustics._kernels import _locked_iterations
     from acoustics.locked import _locked_iterations_py
     fs, L, r, pre = 50_000.0, 120, 6, 20
@@ -199,13 +201,14 @@ def test_locked_iterations_kernel_matches_reference(rng, first_attempt):
     avail[-1] = L // 2
     wins[-1, L // 2:] = 0.0
     noise_mid = np.ascontiguousarray(0.1 * rng.standard_normal((50, L)))
+    init_sel = (np.ones(40) if init == "all" else np.arange(40) % 2 == 0).astype(np.uint8)
     out = []
     for fn in (_locked_iterations, _locked_iterations_py):
         bufs = ([np.empty(L)] + [np.empty(wins.shape[0]) for _ in range(4)]
                 + [np.empty(wins.shape[0], np.uint8), np.empty(wins.shape[0])])
         kw = {} if fn is _locked_iterations else {"fs": fs}
         res = fn(wins, avail, noise_mid, r, pre, 4.0, 0.3, 12, 1.5, 0.5, first_attempt,
-                 *bufs, **kw)
+                 init_sel, *bufs, **kw)
         out.append((res, bufs))
     (n0, d0), b0 = out[0]
     (n1, d1), b1 = out[1]
@@ -220,6 +223,17 @@ def test_locked_iterations_kernel_matches_reference(rng, first_attempt):
     _align_windows(wins, b0[5].astype(bool), b0[6], r, again)
     np.testing.assert_allclose(again, b0[0], rtol=0, atol=1e-14)
     assert b0[5][np.arange(40) % 5 == 4].sum() <= 1 and b0[5].sum() >= 25
+    # nothing confident (threshold out of reach): the template stays the first one, the
+    # mean of the complete windows among init_sel
+    first = (avail >= L + 2 * r) & (init_sel != 0)
+    for fn in (_locked_iterations, _locked_iterations_py):
+        bufs = ([np.empty(L)] + [np.empty(wins.shape[0]) for _ in range(4)]
+                + [np.empty(wins.shape[0], np.uint8), np.empty(wins.shape[0])])
+        kw = {} if fn is _locked_iterations else {"fs": fs}
+        fn(wins, avail, noise_mid, r, pre, 1e9, 0.3, 12, 1.5, 0.5, first_attempt, init_sel,
+           *bufs, **kw)
+        np.testing.assert_array_equal(bufs[5].astype(bool), first)
+        np.testing.assert_allclose(bufs[0], wins[first, r:r + L].mean(axis=0), rtol=1e-12)
     score = b0[3]
     assert np.all(score[np.arange(40) % 5 != 4][:-1] > 4.0)  # the ringing scores
     assert np.median(score[np.arange(40) % 5 == 4]) < 4.0  # the empty windows do not
@@ -594,3 +608,79 @@ def test_weak_class_confirmed_by_few_windows_is_occupied(sim_gamma46, tmp_path):
     missed, false = _fa_counts(sim_gamma46, 5108, tmp_path)
     assert false == 0
     assert missed <= 25
+
+
+def _class_rows(rng, class1, n_cyc=150, r=15, pre=25, L=225):
+    """A phase row of ``n_cyc`` windows (L + 2r samples, white noise of unit variance)
+    whose odd cycles hold ``class1`` (an array of L + 2r samples, the same in each), and
+    600 noise-only windows: the arguments of :func:`acoustics.locked._retemplate_rows`."""
+    from acoustics._kernels import _locked_iterations
+    from acoustics._filters import norm_isf
+    from acoustics.onsets import _kernels
+    M = L + 2 * r
+    cyc = np.arange(n_cyc)
+    wins = rng.standard_normal((n_cyc, M))
+    wins[cyc % 2 == 1] += class1
+    noise_wins = rng.standard_normal((600, M))
+    row = {"p": 0.4, "cyc": cyc, "wins": np.ascontiguousarray(wins),
+           "avail": np.full(n_cyc, M, np.int64), "ok": np.ones(n_cyc, bool),
+           "conf": np.zeros(n_cyc, bool), "starts": 1000 * cyc}
+    thr_full = norm_isf(0.01 / (n_cyc * (2 * r + 1)))
+    return ([row], {}, 2, _kernels("auto"), _locked_iterations, noise_wins,
+            np.ascontiguousarray(noise_wins[:, r:r + L]), r, pre, L, thr_full,
+            norm_isf(1e-4 / 2), 0.3, 12)
+
+
+def _ringing(r=15, pre=25, L=225, start=0.0):
+    d = np.arange(L + 2 * r) - (r + pre) - start
+    return np.where(d > 0, (1 - np.exp(-(d / 2.0) ** 2)) * np.exp(-d / 40.0)
+                    * np.sin(2 * np.pi * 0.11 * d), 0.0)
+
+
+def test_class_mean_finds_a_branch_too_faint_for_its_windows(rng):
+    """A branch in every other cycle at matched-filter z 3.5 per window (the Gamma = 4.6
+    weak branch at 10 dB: ~4), none of its windows past the full threshold on its own
+    (z ~4.6): against the mean of its class's other windows the class stands out and is
+    occupied; the row's windows are then decided as an occupied class's."""
+    from acoustics.locked import _retemplate_rows
+    ring = _ringing()
+    args = _class_rows(rng, 3.5 * ring / np.sqrt(ring @ ring))
+    rows, classes = _retemplate_rows(*args)
+    assert list(classes) == [(0, 1)]
+    c, idx, s_c, a_c, sh_c = rows[0]["loo"]
+    assert c == 1 and np.all(rows[0]["cyc"][idx] % 2 == 1)
+    assert 2.5 < np.median(s_c) < 4.5  # (its z, seen through the noisy mean of 74)
+
+
+def test_class_mean_of_noise_or_ringing_is_no_branch():
+    """Pure noise in both classes (20 draws), and a class whose windows all hold the same
+    decaying ringing of an earlier landing (no onset in them): no class occupied.  Each
+    window is scored against the mean of the others -- against a mean that holds it, a
+    noise window scores up to sqrt(L / n) = 1.7 noise units higher (at the lag of its own
+    share), and 2 of these 20 noise rows had a class occupied."""
+    from acoustics.locked import _retemplate_rows
+    for seed in range(20):
+        _, classes = _retemplate_rows(*_class_rows(np.random.default_rng(seed), 0.0))
+        assert classes == {}, seed
+    tail = 2.0 * _ringing(start=-60.0)
+    _, classes = _retemplate_rows(*_class_rows(np.random.default_rng(99), tail))
+    assert classes == {}
+
+
+@pytest.mark.parametrize("draw", [10, 15])
+def test_weak_branch_lost_whole_is_found_from_its_class_mean(sim_gamma46, tmp_path, draw):
+    """`beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 20 15 12 10 --draws 200`,
+    10 dB, draws 10 and 15 (``default_rng([20261214, 3, j])``): the weak branch's row
+    (oracle z ~3.9 per landing) built its template from the few windows above the full
+    threshold, which settled on noise (1 and 3 confident of 75): all 75 landings missed.
+    Scored against the mean of its class's windows (:func:`acoustics.locked.
+    _retemplate_rows`: class z 17.7 and 12.4) they are found and timed like the other
+    draws' weak landings; nothing false."""
+    log, run = sim_gamma46
+    tr = base_render(log, run, 20261214).with_snr(
+        10.0, rng=np.random.default_rng([20261214, 3, draw]))
+    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
+    err, missed, false = match(t, tr.impact_onsets_s)
+    assert false == 0
+    assert missed <= 5
+    assert np.sqrt(np.mean(err ** 2)) < 15e-6
