@@ -617,10 +617,51 @@ def _period_by_bic(rows, n_top: int, min_frac: float, counts: dict | None = None
     return best if _occupied_classes(counts[best], min_frac)[1] else 0
 
 
-def _retemplate_rows(rows, classes, n, k, iterate, noise_wins, noise_mid, r, pre, L, thr_full,
-                     thr_class, min_rel, on_w):
-    """Rows without an occupied class under the period ``n`` (>= 2), scored again
-    against one class's mean window.
+def _onset_jump(mean, on: int, w: int, ratio: float = 2.0) -> bool:
+    """Whether a class's mean window has a landing's power jump at index ``on``: its mean
+    power over the ``w`` samples from ``on`` above ``ratio`` x that over the ``w`` before
+    (the decaying ringing of an earlier landing, the same in every window of a class,
+    has none: ~0.9; noise ~1, within a factor ~2)."""
+    a = mean[on:on + w]
+    b = mean[max(0, on - w):on]
+    if a.size == 0 or b.size == 0:
+        return False
+    return bool(np.mean(a * a) > ratio * np.mean(b * b))
+
+
+def _drop_ringing_classes(rows, classes, r, pre, L, fs) -> dict:
+    """The occupied classes without those whose mean window (at lag 0, over the class's
+    complete windows) has no landing: its onset (:func:`_template_onset`) more than the
+    lag search ``r`` from the windows' onset point, or no power jump there
+    (:func:`_onset_jump`, over the 0.5-ms pre-window).  Such a class holds what every
+    drive cycle puts at that phase -- the ringing of a loud landing ~7 ms earlier (Gamma
+    = 4.6, 12 dB: a fold noise peak there, re-centred, 7 of 75 windows past the full
+    threshold on that ringing, then 34 false landings from the occupied-class
+    posterior) -- and its windows go to the empty-class rule, which scores them on what
+    is left after that common part."""
+    M = L + 2 * r
+    out = {}
+    for (i, c), sel in classes.items():
+        rw = rows[i]
+        use = sel & rw["ok"] & (rw["avail"] >= M)
+        if use.sum() >= 8:
+            mean = rw["wins"][use, r:r + L].mean(axis=0)
+            on = _template_onset(mean, r, fs)
+            if abs(on - pre) > r or not _onset_jump(mean, on, pre):
+                log.info("drive-locked pass: phase %.4f, class %d: its mean window has no "
+                         "landing onset (ringing of another); decided as an empty class",
+                         rw["p"], c)
+                continue
+        out[(i, c)] = sel
+    return out
+
+
+def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid, r, pre, L,
+                     thr_full, thr_class, min_rel, on_w, fs, fd, *, weak_frac: float = 0.5,
+                     fold_tol_s: float = 1e-3):
+    """Rows without an occupied class under the period ``n`` (>= 2), and rows whose one
+    occupied class has fewer than ``weak_frac`` of its windows confident, scored again
+    against one class's mean window (the occupied one, for the latter).
 
     A row's template starts as the mean of all its windows -- for a branch that lands
     in one cycle of ``n``, ``1/n`` of its waveform in the noise of all -- and the rounds
@@ -641,36 +682,69 @@ def _retemplate_rows(rows, classes, n, k, iterate, noise_wins, noise_mid, r, pre
     phase, not the decaying ringing of an earlier one that every window of the class
     holds (its power has no jump).  Of the classes that pass, the one of largest z
     replaces the row; its windows are then decided as an occupied class's, on their
-    leave-one-out scores (``rw['loo']``; ``detect_locked_impacts``' decisions).
+    leave-one-out scores (``rw['loo']``; ``detect_locked_impacts``' decisions).  A faint
+    row that the usual rule found occupied decides better so too (the mean of its 75
+    windows is a better template than that of the 5-40 confident ones): Gamma = 4.6 at
+    10 dB, 100 draws, 1439 -> 416 of 15 000 landings missed, none false, at 12 dB 29 ->
+    16.  The mean is taken at the fold's phase (``rw['p_fold']``, windows from
+    ``gather(p)``), re-centred once on its own onset, and must stay within
+    ``fold_tol_s`` of it: the row's own re-centring on its noisy template had moved a
+    faint row 1.1 ms past its landings, onto the chatter after them (74 false landings).
     Returns ``(rows, classes)``.
     """
     M = L + 2 * r
     for i, rw in enumerate(rows):
-        if any(ii == i for (ii, _) in classes):
-            continue
-        cls = rw["cyc"] % n
+        occ = [c for (ii, c) in classes if ii == i]
+        cands = range(n)
+        if occ:
+            if len(occ) != 1:
+                continue
+            sel = ((rw["cyc"] % n) == occ[0]) & rw["ok"]
+            if not rw["conf"][sel].mean() < weak_frac:
+                continue
+            cands = occ
         best = None
-        for c in range(n):
-            init = (cls == c) & (rw["avail"] >= M)
-            n_init = int(init.sum())
-            if n_init < 8:
+        for c in cands:
+            # from the fold's phase, re-centred once on the class mean's onset (the row's
+            # own re-centring, on its noisy template, could move a faint row 1.5 ms --
+            # onto the chatter after its landings)
+            p = rw.get("p_fold", rw["p"])
+            got = None
+            for attempt in range(2):
+                got = gather(p)
+                if got is None:
+                    break
+                c_p, t_p, starts, wins, avail = got
+                init = ((c_p % n) == c) & (avail >= M)
+                if init.sum() < 8:
+                    got = None
+                    break
+                K = wins.shape[0]
+                tmpl, shift, amp = np.empty(L), np.empty(K), np.empty(K)
+                score, gain = np.empty(K), np.empty(K)
+                in_tmpl, tmpl_shift = np.empty(K, np.uint8), np.empty(K)
+                # (no threshold: the first template, the class's mean, stays; one scoring)
+                noise, d_on = iterate(wins, avail, noise_mid, r, pre, math.inf, min_rel, on_w,
+                                      1.5, 0.5, False, init.astype(np.uint8), tmpl, shift, amp,
+                                      score, gain, in_tmpl, tmpl_shift)
+                if attempt == 0 and abs(d_on) > 1 and noise > 0:
+                    p = p + d_on / fs * fd
+                    continue
+                break
+            if got is None or not (noise > 0 and abs(d_on) <= r
+                                   and _onset_jump(tmpl, pre + int(round(d_on)), pre)):
                 continue
-            K = rw["wins"].shape[0]
-            tmpl, shift, amp = np.empty(L), np.empty(K), np.empty(K)
-            score, gain = np.empty(K), np.empty(K)
-            in_tmpl, tmpl_shift = np.empty(K, np.uint8), np.empty(K)
-            # (no threshold: the first template, the class's mean, stays; one scoring)
-            noise, d_on = iterate(rw["wins"], rw["avail"], noise_mid, r, pre, math.inf,
-                                  min_rel, on_w, 1.5, 0.5, False, init.astype(np.uint8),
-                                  tmpl, shift, amp, score, gain, in_tmpl, tmpl_shift)
-            if not (noise > 0 and abs(d_on) <= r):
+            p0 = rw.get("p_fold", rw["p"])
+            if abs((p - p0 + 0.5) % 1.0 - 0.5) > fold_tol_s * fd:
                 continue
-            new = dict(rw, tmpl=tmpl, score=score, shift=shift, amp=amp, noise=noise, gain=gain,
+            ok = np.ones(starts.size, bool)
+            new = dict(rw, p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, avail=avail, ok=ok,
+                       tmpl=tmpl, score=score, shift=shift, amp=amp, noise=noise, gain=gain,
                        d_on=float(d_on), in_tmpl=in_tmpl.astype(bool), tmpl_shift=tmpl_shift)
-            idx = np.flatnonzero((cls == c) & rw["ok"])
+            idx = np.flatnonzero((c_p % n) == c)
             s_c, a_c, sh_c = score[idx].copy(), amp[idx].copy(), shift[idx].copy()
-            _leave_one_out(k, new, idx, rw["wins"][idx], r, noise_mid, np.ones(idx.size),
-                           s_c, a_c, sh_c)
+            _leave_one_out(k, new, idx, wins[idx], r, noise_mid, np.ones(idx.size), s_c, a_c,
+                           sh_c)
             mu0, sd0 = _null_scores(k, noise_wins, tmpl, r, noise)
             if not (sd0 > 0 and idx.size >= 8):
                 continue
@@ -685,10 +759,10 @@ def _retemplate_rows(rows, classes, n, k, iterate, noise_wins, noise_mid, r, pre
                 best = (z, c, new)
         if best is not None:
             z, c, new = best
-            log.info("drive-locked pass: phase %.4f scored again against the mean of class "
-                     "%d of %d: occupied at z %.1f", rw["p"], c, n, z)
+            log.info("drive-locked pass: phase %.4f scored against the mean of class %d of "
+                     "%d's windows (phase %.4f): occupied at z %.1f", rw["p"], c, n, new["p"], z)
             rows[i] = new
-            classes[(i, c)] = cls == c
+            classes[(i, c)] = (new["cyc"] % n) == c
     return rows, classes
 
 
@@ -832,20 +906,29 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         iterate = functools.partial(_locked_iterations_py, fs=fs)
     else:
         from acoustics._kernels import _locked_iterations as iterate
+    def gather(p):
+        """The windows at phase ``p`` (cycles): ``(cycles, predicted onsets, starts,
+        windows, samples inside the trace)``, or None with fewer than 8."""
+        t_pred = (cyc + p - cycles_at_0) / fd
+        starts = np.round(t_pred * fs).astype(np.int64) - pre - r
+        # (from the band-passed trace a window may start before the trace -- zero there
+        # -- so that a landing in its first 0.8 ms is scored too; streamed, it may not)
+        inside = ((starts >= (2 - r - pre if conditioned is not None else 0))
+                  & (starts + r + pre + int(0.5e-3 * fs) <= n_samples))
+        if inside.sum() < 8:
+            return None
+        starts = starts[inside]
+        wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r, engine=engine,
+                               conditioned=conditioned)
+        return cyc[inside], t_pred[inside], starts, wins, avail
+
     def phase_row(p):
-        wins = None
+        p_fold = p
         for attempt in range(2):
-            t_pred = (cyc + p - cycles_at_0) / fd
-            starts = np.round(t_pred * fs).astype(np.int64) - pre - r
-            # (from the band-passed trace a window may start before the trace -- zero there
-            # -- so that a landing in its first 0.8 ms is scored too; streamed, it may not)
-            inside = ((starts >= (2 - r - pre if conditioned is not None else 0))
-                      & (starts + r + pre + int(0.5e-3 * fs) <= n_samples))
-            if inside.sum() < 8:
-                break
-            c_p, t_p, starts = cyc[inside], t_pred[inside], starts[inside]
-            wins, avail = _windows(get, n_samples, sos, starts, L + 2 * r, engine=engine,
-                                   conditioned=conditioned)
+            got = gather(p)
+            if got is None:
+                return None
+            c_p, t_p, starts, wins, avail = got
             ok = np.ones(starts.size, bool)
             K = wins.shape[0]
             tmpl, shift, amp = np.empty(L), np.empty(K), np.empty(K)
@@ -860,12 +943,11 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                 p = p + d_on / fs * fd
                 continue
             break
-        if wins is None or inside.sum() < 8:
-            return None
         a_ref = _reference_amplitude(amp, score, ok & (score > thr_full))
-        return dict(p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, avail=avail, ok=ok, tmpl=tmpl,
-                    score=score, shift=shift, amp=amp, noise=noise, gain=gain, a_ref=a_ref,
-                    d_on=float(d_on), in_tmpl=in_tmpl.astype(bool), tmpl_shift=tmpl_shift)
+        return dict(p=p, p_fold=p_fold, cyc=c_p, t=t_p, starts=starts, wins=wins, avail=avail,
+                    ok=ok, tmpl=tmpl, score=score, shift=shift, amp=amp, noise=noise, gain=gain,
+                    a_ref=a_ref, d_on=float(d_on), in_tmpl=in_tmpl.astype(bool),
+                    tmpl_shift=tmpl_shift)
 
     if conditioned is not None and engine != "python" and ph.size > 1:
         # the phases side by side: the pool's thread takes every other one (the kernels
@@ -903,13 +985,13 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                     best_n = n
                     classes = {(i, c): (rows[i]["cyc"] % n) == c for (i, c) in quals[n][1]}
                     break
+    classes = _drop_ringing_classes(rows, classes, r, pre, L, fs)
     if best_n >= 2:
-        n_tests = max(1, best_n * sum(1 for i in range(len(rows))
-                                      if not any(ii == i for (ii, _) in classes)))
-        rows, classes = _retemplate_rows(rows, classes, best_n, k, iterate, noise_wins,
+        n_tests = max(1, best_n * len(rows))  # (every class of every row: an upper bound)
+        rows, classes = _retemplate_rows(rows, classes, best_n, k, iterate, gather, noise_wins,
                                          noise_mid, r, pre, L, thr_full,
                                          norm_isf(alpha_empty / n_tests), min_amplitude_rel,
-                                         on_w)
+                                         on_w, fs, fd)
     out["period"] = best_n
     # decisions
     gap = skip_after_s if skip_after_s is not None else 0.1 / frequency_hz

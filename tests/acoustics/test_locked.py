@@ -626,9 +626,10 @@ def _class_rows(rng, class1, n_cyc=150, r=15, pre=25, L=225):
            "avail": np.full(n_cyc, M, np.int64), "ok": np.ones(n_cyc, bool),
            "conf": np.zeros(n_cyc, bool), "starts": 1000 * cyc}
     thr_full = norm_isf(0.01 / (n_cyc * (2 * r + 1)))
-    return ([row], {}, 2, _kernels("auto"), _locked_iterations, noise_wins,
+    gather = lambda p: (cyc, cyc / 25.0, row["starts"], row["wins"], row["avail"])
+    return ([row], {}, 2, _kernels("auto"), _locked_iterations, gather, noise_wins,
             np.ascontiguousarray(noise_wins[:, r:r + L]), r, pre, L, thr_full,
-            norm_isf(1e-4 / 2), 0.3, 12)
+            norm_isf(1e-4 / 2), 0.3, 12, 50_000.0, 25.0)
 
 
 def _ringing(r=15, pre=25, L=225, start=0.0):
@@ -667,20 +668,51 @@ def test_class_mean_of_noise_or_ringing_is_no_branch():
     assert classes == {}
 
 
-@pytest.mark.parametrize("draw", [10, 15])
-def test_weak_branch_lost_whole_is_found_from_its_class_mean(sim_gamma46, tmp_path, draw):
+@pytest.mark.parametrize("k, draw", [(3, 10), (3, 15), (1, 76)])
+def test_weak_branch_lost_whole_is_found_from_its_class_mean(sim_gamma46, tmp_path, k, draw):
     """`beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 20 15 12 10 --draws 200`,
-    10 dB, draws 10 and 15 (``default_rng([20261214, 3, j])``): the weak branch's row
-    (oracle z ~3.9 per landing) built its template from the few windows above the full
-    threshold, which settled on noise (1 and 3 confident of 75): all 75 landings missed.
-    Scored against the mean of its class's windows (:func:`acoustics.locked.
-    _retemplate_rows`: class z 17.7 and 12.4) they are found and timed like the other
-    draws' weak landings; nothing false."""
+    10 dB, draws 10 and 15 (``default_rng([20261214, 3, j])``), and `--snr-db 12 10`'s
+    draw 76 (``[20261214, 1, 76]``): the weak branch's row (oracle z ~3.9 per landing)
+    built its template from the few windows above the full threshold, which settled on
+    noise (1 and 3 confident of 75): all 75 landings missed.  Scored against the mean of
+    its class's windows (:func:`acoustics.locked._retemplate_rows`: class z 12-17) they
+    are found and timed like the other draws' weak landings; nothing false.  In draw 76
+    the row's own re-centring had moved it 1.1 ms past the landings, onto the chatter
+    after them: the class mean there, at its own onset, made 74 false landings -- the
+    class mean is now taken from the fold's phase, re-centred on its own onset."""
     log, run = sim_gamma46
     tr = base_render(log, run, 20261214).with_snr(
-        10.0, rng=np.random.default_rng([20261214, 3, draw]))
+        10.0, rng=np.random.default_rng([20261214, k, draw]))
     t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
     err, missed, false = match(t, tr.impact_onsets_s)
     assert false == 0
     assert missed <= 5
     assert np.sqrt(np.mean(err ** 2)) < 15e-6
+
+
+def test_class_holding_another_landings_ringing_is_not_occupied(sim_gamma46, tmp_path):
+    """`beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 12 10 --draws 100`, 12 dB,
+    draw 59 (``default_rng([20261214, 0, 59])``): a noise peak of the two-cycle fold, its
+    row re-centred to 6.9 ms after the loud landings, found 7 of 75 windows of the loud
+    landings' class past the full threshold on their ringing; the class counted as
+    occupied, and its posterior accepted 34 false landings.  The class's mean window has
+    no onset there (no power jump: the ringing decays through it), so it is decided as an
+    empty class -- on what is left after that common ringing: nothing."""
+    log, run = sim_gamma46
+    tr = base_render(log, run, 20261214).with_snr(
+        12.0, rng=np.random.default_rng([20261214, 0, 59]))
+    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
+    _, missed, false = match(t, tr.impact_onsets_s)
+    assert (missed, false) == (0, 0)
+
+
+def test_onset_jump_of_a_landing_not_of_ringing():
+    """The class-mean onset test: a ringing that starts at the index has the jump, the
+    same ringing started 60 samples earlier (its tail) has none, nor has flat noise."""
+    from acoustics.locked import _onset_jump
+    rng = np.random.default_rng(5)
+    ring, tail = _ringing(), _ringing(start=-60.0)
+    noise = 0.02 * rng.standard_normal(ring.size)
+    assert _onset_jump(ring + noise, 15 + 25, 25)
+    assert not _onset_jump(tail + noise, 15 + 25, 25)
+    assert not _onset_jump(noise, 15 + 25, 25)
