@@ -1363,6 +1363,102 @@ def _xcorr_shift_gemm(wins, tmpl, r, up, out_shift, out_amp, out_rho):
             out_rho[a + i] = C[i, best] / math.sqrt(ee * ss) if ee > 0 and ss > 0 else 0.0
 
 
+@jit
+def _loo_xcorr(scored, full, shifts, tmpl, n_t, r, rs, up, out_tmpls, out_shift, out_amp):
+    """Each window against its template without its own share (the leave-one-out scores
+    of ``acoustics.locked._leave_one_out``): for row q, ``own`` = ``full[q]`` aligned at
+    ``shifts[q]`` (:func:`_align_windows` of that row alone, ``full`` of L + 2 ``r``
+    samples), ``out_tmpls[q] = (n_t tmpl - own) / (n_t - 1)``, and ``scored[q]`` (L + 2
+    ``rs`` samples) against it as :func:`_xcorr_shift` does (lags within +-``rs``, then
+    ``up`` sub-steps about the best and a parabola) into ``out_shift[q]``,
+    ``out_amp[q]``.  The sub-sample correlation is that of the template resampled by
+    Keys' cubic, which is the same cubic through the integer-lag correlations
+    (``c(k0 + f) = sum_a K(a - f) c(k0 + a)``: the double sum of template, row and
+    kernel taken in the other order): no resampled template per row -- equal to
+    :func:`_xcorr_shift` to rounding, ~8x faster for one row per template."""
+    m = scored.shape[0]
+    L = tmpl.size
+    M = scored.shape[1]
+    nk = 2 * rs + 1
+    one = np.ones(1, np.bool_)
+    own = np.empty(L)
+    c = np.empty(nk + 5)  # lags -2 .. nk + 2 at c[k + 2]
+    nf = 2 * up + 1
+    cf = np.empty(nf)
+    kw = np.empty((up, 4))  # Keys weights K(a - f), a = -1..2, for f = i / up
+    for i in range(up):
+        f = i / up
+        for a in range(-1, 3):
+            d = abs(f - a)
+            if d < 1.0:
+                kw[i, a + 1] = (1.5 * d - 2.5) * d * d + 1.0
+            elif d < 2.0:
+                kw[i, a + 1] = ((-0.5 * d + 2.5) * d - 4.0) * d + 2.0
+            else:
+                kw[i, a + 1] = 0.0
+    for q in range(m):
+        _align_windows(full[q:q + 1], one, shifts[q:q + 1], r, own)
+        t = out_tmpls[q]
+        ee = 0.0
+        for j in range(L):
+            t[j] = (n_t * tmpl[j] - own[j]) / (n_t - 1)
+            ee += t[j] * t[j]
+        row = scored[q]
+        for kk in range(-2, nk + 3):
+            acc = 0.0
+            n0 = -kk if kk < 0 else 0
+            n1 = M - kk if M - kk < L else L
+            for n in range(n0, n1):
+                acc += t[n] * row[n + kk]
+            c[kk + 2] = acc
+        best = 0
+        bestv = -1e300
+        for k in range(nk):
+            if c[k + 2] > bestv:
+                bestv = c[k + 2]
+                best = k
+        for qq in range(nf):
+            k0 = best - 1 + qq // up
+            fi = qq % up
+            acc = 0.0
+            for a in range(-1, 3):
+                acc += kw[fi, a + 1] * c[k0 + a + 2]
+            cf[qq] = acc
+        fb = 0
+        for qq in range(nf):
+            if cf[qq] > cf[fb]:
+                fb = qq
+        tau = best - 1.0 + fb / up
+        if 0 < fb < nf - 1:
+            den = cf[fb - 1] - 2.0 * cf[fb] + cf[fb + 1]
+            if den < 0.0:
+                tau += 0.5 * (cf[fb - 1] - cf[fb + 1]) / den / up
+        out_shift[q] = tau - rs
+        out_amp[q] = cf[fb] / ee if ee > 0 else 0.0
+
+
+@jit
+def _abs_median_rows(p, out):
+    """``out[i] = numpy.median(abs(p[i]))`` for each row of ``p`` (by selection)."""
+    n = p.shape[1]
+    work = np.empty(n)
+    for i in range(p.shape[0]):
+        for j in range(n):
+            work[j] = abs(p[i, j])
+        out[i] = _select_median(work)
+
+
+def _loo_xcorr_py(scored, full, shifts, tmpl, n_t, r, rs, up, out_tmpls, out_shift, out_amp):
+    """Pure-Python reference of :func:`_loo_xcorr`."""
+    L = tmpl.size
+    for q in range(scored.shape[0]):
+        own = np.zeros(L)
+        _align_windows_py(full[q:q + 1], np.ones(1, bool), shifts[q:q + 1], r, own)
+        out_tmpls[q] = (n_t * tmpl - own) / (n_t - 1)
+        _xcorr_shift_py(scored[q:q + 1], out_tmpls[q], rs, up, out_shift[q:q + 1],
+                        out_amp[q:q + 1], np.zeros(0))
+
+
 # --------------------------------------------------------------------------------------
 # the drive-locked pass: one phase's template iterations (acoustics.locked)
 # --------------------------------------------------------------------------------------

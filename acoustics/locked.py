@@ -475,21 +475,29 @@ def _leave_one_out(k, rw, idx, w, r, noise_mid, infl, score, a, sh, r_search=Non
         return
     tm = rw["tmpl"]
     L = tm.size
-    for j in np.flatnonzero(in_t[idx]):
-        i = idx[j]
-        own = np.zeros(L)
-        k["align"](rw["wins"][i:i + 1], np.ones(1, bool), rw["tmpl_shift"][i:i + 1], r, own)
-        t_j = (n_t * tm - own) / (n_t - 1)
-        ee = float(t_j @ t_j)
-        noise_j = 1.4826 * _median(np.abs(noise_mid @ t_j))
-        if not (ee > 0 and noise_j > 0):
-            continue
-        c = int(min(max(rw["avail"][i] - r, 0), L))
-        g = math.sqrt(max(float(t_j[:c] @ t_j[:c]), 1e-30 * ee) / ee)
-        s1, a1 = np.zeros(1), np.zeros(1)
-        k["xcorr_gemm"](np.ascontiguousarray(w[j:j + 1]), t_j, rs, 4, s1, a1, np.zeros(0))
-        sh[j], a[j] = s1[0], a1[0]
-        score[j] = a1[0] * ee / (noise_j * g * infl[j])
+    js = np.flatnonzero(in_t[idx])
+    if js.size == 0:
+        return
+    ii = idx[js]
+    # (the templates without each window and its best lag in one kernel, their noise
+    # levels from one product with the noise-only windows)
+    tj = np.empty((js.size, L))
+    s1, a1 = np.zeros(js.size), np.zeros(js.size)
+    k["loo_xcorr"](np.ascontiguousarray(w[js]), np.ascontiguousarray(rw["wins"][ii]),
+                   np.ascontiguousarray(rw["tmpl_shift"][ii], dtype=np.float64), tm,
+                   float(n_t), r, rs, 4, tj, s1, a1)
+    ee = np.einsum("ij,ij->i", tj, tj)
+    from acoustics._kernels import _abs_median_rows
+    noise_j = np.empty(js.size)
+    _abs_median_rows(tj @ noise_mid.T, noise_j)
+    noise_j *= 1.4826
+    cum = np.concatenate([np.zeros((js.size, 1)), np.cumsum(tj * tj, axis=1)], axis=1)
+    c = np.clip(rw["avail"][ii] - r, 0, L).astype(np.int64)
+    g = np.sqrt(np.maximum(cum[np.arange(js.size), c], 1e-30 * ee) / np.where(ee > 0, ee, 1.0))
+    good = (ee > 0) & (noise_j > 0)
+    sh[js[good]] = s1[good]
+    a[js[good]] = a1[good]
+    score[js[good]] = (a1 * ee / (np.where(good, noise_j, 1.0) * g * infl[js]))[good]
 
 
 def _occupied_posterior(s, g, mu0, sd0, iterations: int = 30, pi_max: float = 0.99):
@@ -686,10 +694,11 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
     row that the usual rule found occupied decides better so too (the mean of its 75
     windows is a better template than that of the 5-40 confident ones): Gamma = 4.6 at
     10 dB, 100 draws, 1439 -> 416 of 15 000 landings missed, none false, at 12 dB 29 ->
-    16.  The mean is taken at the fold's phase (``rw['p_fold']``, windows from
-    ``gather(p)``), re-centred once on its own onset, and must stay within
-    ``fold_tol_s`` of it: the row's own re-centring on its noisy template had moved a
-    faint row 1.1 ms past its landings, onto the chatter after them (74 false landings).
+    16.  The mean is taken at the row's phase, or at the fold's (``rw['p_fold']``,
+    windows from ``gather(p)``) when the row's own re-centring on its noisy template
+    moved it more than ``fold_tol_s`` from there (a faint row 1.1 ms past its landings,
+    onto the chatter after them: 74 false landings); it is re-centred once on its own
+    onset and must stay within ``fold_tol_s`` of the fold's phase.
     Returns ``(rows, classes)``.
     """
     M = L + 2 * r
@@ -705,13 +714,17 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
             cands = occ
         best = None
         for c in cands:
-            # from the fold's phase, re-centred once on the class mean's onset (the row's
-            # own re-centring, on its noisy template, could move a faint row 1.5 ms --
-            # onto the chatter after its landings)
-            p = rw.get("p_fold", rw["p"])
+            # at the row's phase (its windows) unless its re-centring on its own noisy
+            # template moved it beyond fold_tol_s from the fold's phase (a faint row 1.1
+            # ms, onto the chatter after its landings): then at the fold's; re-centred
+            # once on the class mean's onset, and within fold_tol_s of the fold's phase
+            p0 = rw.get("p_fold", rw["p"])
+            near = abs((rw["p"] - p0 + 0.5) % 1.0 - 0.5) <= fold_tol_s * fd
+            p = rw["p"] if near else p0
             got = None
             for attempt in range(2):
-                got = gather(p)
+                got = ((rw["cyc"], rw["t"], rw["starts"], rw["wins"], rw["avail"])
+                       if attempt == 0 and near else gather(p))
                 if got is None:
                     break
                 c_p, t_p, starts, wins, avail = got
@@ -734,7 +747,6 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
             if got is None or not (noise > 0 and abs(d_on) <= r
                                    and _onset_jump(tmpl, pre + int(round(d_on)), pre)):
                 continue
-            p0 = rw.get("p_fold", rw["p"])
             if abs((p - p0 + 0.5) % 1.0 - 0.5) > fold_tol_s * fd:
                 continue
             ok = np.ones(starts.size, bool)
@@ -1062,14 +1074,20 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                 c0 = int(round(centre))
                 if abs(c0) + r2 > r or noise_wins.shape[0] < 20:
                     continue
-                sub = rw["wins"][idx, r + c0 - r2:r + c0 + r2 + L]
                 tm = rw["tmpl"]
-                s2, a2, sh2 = np.zeros(idx.size), np.zeros(idx.size), np.zeros(idx.size)
-                k["xcorr_gemm"](np.ascontiguousarray(sub), tm, r2, 4, sh2, a2, np.zeros(0))
                 g = rw["gain"][idx]
-                s2 = a2 * float(tm @ tm) / (rw["noise"] * g)
-                _leave_one_out(k, rw, idx, sub, r, noise_mid, np.ones(idx.size), s2, a2, sh2,
-                               r_search=r2)
+                # (a window whose best lag over +-r lies inside the narrowed range keeps it:
+                # the same samples against the same template; the others are searched again)
+                s2, a2, sh2 = s_c.copy(), a_c.copy(), sh_c - c0
+                redo = np.flatnonzero(np.abs(sh2) > r2 - 1)
+                if redo.size:
+                    sub = np.ascontiguousarray(rw["wins"][idx[redo], r + c0 - r2:r + c0 + r2 + L])
+                    s_r, a_r, sh_r = np.zeros(redo.size), np.zeros(redo.size), np.zeros(redo.size)
+                    k["xcorr_gemm"](sub, tm, r2, 4, sh_r, a_r, np.zeros(0))
+                    s_r = a_r * float(tm @ tm) / (rw["noise"] * g[redo])
+                    _leave_one_out(k, rw, idx[redo], sub, r, noise_mid, np.ones(redo.size), s_r,
+                                   a_r, sh_r, r_search=r2)
+                    s2[redo], a2[redo], sh2[redo] = s_r, a_r, sh_r
                 s0 = np.zeros(noise_wins.shape[0])
                 nw = np.ascontiguousarray(noise_wins[:, : L + 2 * r2])
                 k["xcorr_gemm"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))

@@ -56,13 +56,14 @@ def _kernels(engine: str):
                     align=k._align_windows_py, xcorr=k._xcorr_shift_py,
                     xcorr_gemm=k._xcorr_shift_py,
                     drive=k._sinusoid_sums_py, ncc=k._ncc_lag_py, detect=k._detect_pass_py,
-                    cond_windows=k._condition_windows_py)
+                    cond_windows=k._condition_windows_py, loo_xcorr=k._loo_xcorr_py)
     return dict(jump=k._jump_statistic, runs=k._pick_runs, aic=k._aic_pick, hinge=k._hinge_onset,
                 sosfilt=k._sosfilt, jump_diff=k._jump_difference,
                 characterise=k._characterise_clicks, align=k._align_windows,
                 xcorr=k._xcorr_shift, xcorr_gemm=k._xcorr_shift_gemm, drive=k._sinusoid_sums,
                 ncc=k._ncc_lag,
-                detect=k._detect_pass, cond_windows=k._condition_windows)
+                detect=k._detect_pass, cond_windows=k._condition_windows,
+                loo_xcorr=k._loo_xcorr)
 
 
 @dataclass(frozen=True)

@@ -624,7 +624,7 @@ def _class_rows(rng, class1, n_cyc=150, r=15, pre=25, L=225):
     noise_wins = rng.standard_normal((600, M))
     row = {"p": 0.4, "cyc": cyc, "wins": np.ascontiguousarray(wins),
            "avail": np.full(n_cyc, M, np.int64), "ok": np.ones(n_cyc, bool),
-           "conf": np.zeros(n_cyc, bool), "starts": 1000 * cyc}
+           "conf": np.zeros(n_cyc, bool), "starts": 1000 * cyc, "t": cyc / 25.0}
     thr_full = norm_isf(0.01 / (n_cyc * (2 * r + 1)))
     gather = lambda p: (cyc, cyc / 25.0, row["starts"], row["wins"], row["avail"])
     return ([row], {}, 2, _kernels("auto"), _locked_iterations, gather, noise_wins,
