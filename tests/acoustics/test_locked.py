@@ -716,3 +716,33 @@ def test_onset_jump_of_a_landing_not_of_ringing():
     assert _onset_jump(ring + noise, 15 + 25, 25)
     assert not _onset_jump(tail + noise, 15 + 25, 25)
     assert not _onset_jump(noise, 15 + 25, 25)
+
+
+@pytest.mark.parametrize("rs", [15, 3])
+def test_loo_xcorr_kernel_matches_reference(rng, rs):
+    """The leave-one-out lags: the numba kernel (sub-sample correlation as the cubic
+    through the integer-lag ones) and the reference (the resampled template of
+    ``_xcorr_shift``) agree to rounding, on ringing windows at jittered lags scored
+    over +-15 and, cut to the middle, +-3 samples; each window's template is the
+    template without its own aligned share."""
+    from acoustics._kernels import _align_windows, _loo_xcorr, _loo_xcorr_py
+    L, r, n = 225, 15, 40
+    k = np.arange(L + 2 * r, dtype=float)
+    lags = rng.uniform(-2, 2, n)
+    wins = np.ascontiguousarray([10 * _ringing(start=d) + rng.standard_normal(k.size)
+                                 for d in lags])
+    tmpl = np.empty(L)
+    _align_windows(wins, np.ones(n, bool), lags, r, tmpl)
+    scored = np.ascontiguousarray(wins[:, r - rs:r + rs + L])
+    out = []
+    for fn in (_loo_xcorr, _loo_xcorr_py):
+        bufs = (np.empty((n, L)), np.zeros(n), np.zeros(n))
+        fn(scored, wins, lags, tmpl, float(n), r, rs, 4, *bufs)
+        out.append(bufs)
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out[0][2], out[1][2], rtol=1e-9)
+    own = np.empty(L)
+    _align_windows(wins[3:4], np.ones(1, bool), lags[3:4], r, own)
+    np.testing.assert_allclose(out[0][0][3], (n * tmpl - own) / (n - 1), rtol=1e-12)
+    assert np.all(np.abs(out[0][1] - lags) < 0.25)  # (the ringing's own lags)
