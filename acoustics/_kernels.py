@@ -584,6 +584,36 @@ def _fold_bins_k(y, n, i0, c0, dc, acc, cnt, k_c):
 
 
 @jit
+def _coherent_fold_k(y, n, i0, c0, dc, acc, cnt):
+    """The coherent fold over two drive cycles: ``y[:n]`` (band-passed) added, sample by
+    sample, into the ``acc.size`` bins of the two-cycle phase ``frac(c / 2)`` (sample i
+    at cycle ``c0 + (i0 + i) dc``; the nearest bin, not interpolated), ``cnt`` counting.
+    The bins' mean is the two-cycle synchronous average: a landing locked to the drive
+    adds coherently (its mean waveform's power falls as 1/cycles less than the noise's),
+    where the power fold (:func:`_fold_bins_k`) only averages its power."""
+    nb = acc.size
+    for i in range(n):
+        c = c0 + (i0 + i) * dc
+        u = 0.5 * c
+        u -= math.floor(u)
+        b = int(u * nb)
+        if b >= nb:
+            b = nb - 1
+        acc[b] += y[i]
+        cnt[b] += 1.0
+
+
+def _coherent_fold_py(y, n, i0, c0, dc, acc, cnt):
+    """Pure-Python reference of :func:`_coherent_fold_k`."""
+    c = c0 + (i0 + np.arange(n)) * dc
+    u = 0.5 * c
+    u -= np.floor(u)
+    b = np.minimum((u * acc.size).astype(np.int64), acc.size - 1)
+    acc += np.bincount(b, weights=y[:n], minlength=acc.size)
+    cnt += np.bincount(b, minlength=acc.size)
+
+
+@jit
 def _gather_rows(y, starts, out):
     """``out[i] = y[starts[i]:starts[i] + L]`` (``L = out.shape[1]``), zero past the end
     of ``y`` and before its start (a negative start): windows of an already band-passed

@@ -1180,14 +1180,15 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     c0 = phi0 / (2 * np.pi)
     from acoustics.onsets import conditioned_parts, conditioned_trace
     # (the first pass's band-passed trace: its blocks for the fold and the windows)
-    fold, fold_2 = fold_trace(get, trace.n_samples, fs, on.band_hz, c0, frequency_hz + df,
-                              chunk_samples=chunk_samples, engine=engine, two_cycles=True,
-                              conditioned=(conditioned_parts(on, trace.n_samples)
-                                           if trace.n_samples <= chunk_samples
-                                           else conditioned_trace(on, trace.n_samples)))
+    fold, fold_2, avg_2 = fold_trace(get, trace.n_samples, fs, on.band_hz, c0,
+                                     frequency_hz + df, chunk_samples=chunk_samples,
+                                     engine=engine, two_cycles=True, coherent=True,
+                                     conditioned=(conditioned_parts(on, trace.n_samples)
+                                                  if trace.n_samples <= chunk_samples
+                                                  else conditioned_trace(on, trace.n_samples)))
     if branch_tol_s is None:
         branch_tol_s = 0.01 / frequency_hz
-    phases = locked_phases(fold, frequency_hz, df, fold_2=fold_2)
+    phases = locked_phases(fold, frequency_hz, df, fold_2=fold_2, average_2=avg_2)
     if _first_pass_complete(clicks, first, on, branch_tol_s, phases, c0, frequency_hz + df):
         log.info("drive-locked pass skipped: the first pass's impacts are periodic, well above "
                  "its threshold and cover every drive-locked phase")

@@ -98,7 +98,7 @@ def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None, k_c=1):
 def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0: float,
                cycles_per_s: float, *, bin_s: float = 1e-4, chunk_samples: int = 1 << 20,
                engine: str = "auto", conditioned: np.ndarray | None = None,
-               two_cycles: bool = False):
+               two_cycles: bool = False, coherent: bool = False):
     """Mean band-passed power per drive-phase bin (``bin_s`` wide), streamed in chunks.
 
     The filter runs continuously over the chunks (started in the steady state of
@@ -110,29 +110,40 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     shape (nb,).  ``two_cycles``: also the fold over two drive cycles (shape (2 nb,),
     phase in units of two cycles), from the same sweep -- a period-2 state's branch
     lands in one half of it only, twice as distinct as in the one-cycle fold, which
-    is then the sum of its two halves; returns ``(fold, fold_2)``.
+    is then the sum of its two halves; returns ``(fold, fold_2)``.  ``coherent`` (with
+    ``two_cycles``): also the two-cycle synchronous average of the band-passed samples,
+    one bin per sample period (``round(2 fs / f)`` bins; :func:`acoustics._kernels.
+    _coherent_fold_k`), from the same sweep; returns ``(fold, fold_2, average_2)``.
     """
     from acoustics.onsets import _band_sos, _scratch, _zi
     fs = sample_rate_hz
     nb1 = max(8, int(round(1.0 / (cycles_per_s * bin_s))))
     k_c = 2 if two_cycles else 1
     nb = k_c * nb1  # (the bins of the fold swept: over k_c cycles)
-    acc, cnt = np.zeros(nb), np.zeros(nb)
+    coherent = bool(coherent and two_cycles)
+    ns = max(16, int(round(2 * fs / cycles_per_s))) if coherent else 0
+    acc, cnt = np.zeros(nb + ns), np.zeros(nb + ns)  # (the coherent bins after the fold's)
     dc = cycles_per_s / fs
-    from acoustics._kernels import _fold_bins_k
+    from acoustics._kernels import _coherent_fold_k, _coherent_fold_py, _fold_bins_k
+    coh_k = _coherent_fold_py if engine == "python" else _coherent_fold_k
 
     def fold_part(y, n, i0, c0, dc, acc, cnt):  # (_fold_bins_k over k_c cycles)
-        _fold_bins_k(y, n, i0, c0, dc, acc, cnt, k_c)
+        _fold_bins_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c)
+        if coherent:
+            coh_k(y, n, i0, c0, dc, acc[nb:], cnt[nb:])
 
     def out(acc, cnt):
-        f = acc / np.maximum(cnt, 1.0)
+        f = acc[:nb] / np.maximum(cnt[:nb], 1.0)
         if k_c == 1:
             return f
-        return (acc[:nb1] + acc[nb1:]) / np.maximum(cnt[:nb1] + cnt[nb1:], 1.0), f
+        res = ((acc[:nb1] + acc[nb1:nb]) / np.maximum(cnt[:nb1] + cnt[nb1:nb], 1.0), f)
+        if coherent:
+            res = res + (acc[nb:] / np.maximum(cnt[nb:], 1.0),)
+        return res
     if isinstance(conditioned, list) and engine != "python" and n_samples <= chunk_samples \
             and sum(part.size for _, part in conditioned) == n_samples:
         from acoustics.onsets import _pool
-        bins = [(np.zeros(nb), np.zeros(nb)) for _ in conditioned[1:]]
+        bins = [(np.zeros(nb + ns), np.zeros(nb + ns)) for _ in conditioned[1:]]
         futs = [_pool(1).submit(fold_part, part, part.size, lo, cycles_at_0, dc, a_, c_)
                 for (lo, part), (a_, c_) in zip(conditioned[1:], bins)]
         lo, part = conditioned[0]
@@ -152,13 +163,16 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
         if engine == "python":
             for a in range(0, n_samples, chunk_samples):
                 yc = conditioned[a:a + chunk_samples]
-                _fold_bins_py(yc, cycles_at_0 + a * dc + np.arange(yc.size) * dc, acc, cnt, k_c)
+                _fold_bins_py(yc, cycles_at_0 + a * dc + np.arange(yc.size) * dc, acc[:nb],
+                              cnt[:nb], k_c)
+                if coherent:
+                    coh_k(yc, yc.size, a, cycles_at_0, dc, acc[nb:], cnt[nb:])
         elif n_samples > chunk_samples:  # (the cycles counted per chunk, as below)
             # every other chunk in the pool's thread, each into its own bins, added in order
             from acoustics.onsets import _pool
             parts = [(a, min(n_samples, a + chunk_samples) - a)
                      for a in range(0, n_samples, chunk_samples)]
-            bins = [(np.zeros(nb), np.zeros(nb)) for _ in parts]
+            bins = [(np.zeros(nb + ns), np.zeros(nb + ns)) for _ in parts]
             futs = [_pool(1).submit(fold_part, conditioned[a:a + m], m, 0,
                                     cycles_at_0 + a * dc, dc, *bins[i])
                     for i, (a, m) in enumerate(parts) if i % 2]
@@ -174,7 +188,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             # two halves side by side (the second in the pool's thread), their bins added
             from acoustics.onsets import _pool
             h = n_samples // 2
-            acc2, cnt2 = np.zeros(nb), np.zeros(nb)
+            acc2, cnt2 = np.zeros(nb + ns), np.zeros(nb + ns)
             fut = _pool(1).submit(fold_part, conditioned[h:], n_samples - h, h,
                                   cycles_at_0, dc, acc2, cnt2)
             fold_part(conditioned, h, 0, cycles_at_0, dc, acc, cnt)
@@ -191,7 +205,10 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
         x = np.ascontiguousarray(get(a, min(n_samples, a + chunk_samples)), dtype=np.float64)
         if z is None:
             z = np.ascontiguousarray(_zi(sos) * x[0])
-        kern(sos, x, z, cycles_at_0 + a * dc, dc, acc, cnt, _scratch("fold", x.size), k_c)
+        y = _scratch("fold", x.size)
+        kern(sos, x, z, cycles_at_0 + a * dc, dc, acc[:nb], cnt[:nb], y, k_c)
+        if coherent:  # (y: the chunk band-passed)
+            coh_k(y, x.size, a, cycles_at_0, dc, acc[nb:], cnt[nb:])
     return out(acc, cnt)
 
 
@@ -234,7 +251,8 @@ def fold_peaks(fold: np.ndarray, cycles_per_s: float, *, sum_s: float = 1e-3,
 
 
 def locked_phases(fold: np.ndarray, frequency_hz: float, df_hz: float = 0.0, *,
-                  fold_z: float = 3.5, fold_2: np.ndarray | None = None) -> np.ndarray:
+                  fold_z: float = 3.5, fold_2: np.ndarray | None = None,
+                  average_2: np.ndarray | None = None, average_z: float = 8.0) -> np.ndarray:
     """The drive phases (cycles) where impacts land, from a fold: :func:`fold_peaks`
     above ``fold_z``, the strongest within the chatter gap (0.1 / f) kept.
 
@@ -242,7 +260,13 @@ def locked_phases(fold: np.ndarray, frequency_hz: float, df_hz: float = 0.0, *,
     peaks above ``fold_z`` add their phases (mod 1) not within the gap of one found: a
     period-2 state's weak branch lands in every other cycle, so the one-cycle fold
     averages it with as many empty cycles (Gamma = 4.6, 10 dB: z 2.8-3.8 there, as
-    high as noise reaches; in the two-cycle fold twice the contrast).
+    high as noise reaches; in the two-cycle fold twice the contrast).  ``average_2``: the
+    two-cycle synchronous average (:func:`fold_trace` ``coherent``); the peaks of its
+    power above ``average_z`` (default 8, :func:`fold_peaks`' own default) add their
+    phases likewise: a landing locked to the drive adds there coherently, so a branch
+    whose power the folds show at z ~3 (Gamma = 4.6, 10 dB, ~10 % of noise draws: the
+    branch then lost whole) stands at z 10-17, and noise (at 10-20 dB, 12 draws) never
+    reached 3.
     """
     fd = frequency_hz + df_hz
     merge = min(0.5, 0.1 * fd / frequency_hz)
@@ -251,7 +275,12 @@ def locked_phases(fold: np.ndarray, frequency_hz: float, df_hz: float = 0.0, *,
         return ph
     ph2, _ = fold_peaks(fold_2, fd / 2, z_min=fold_z, merge_cycles=merge / 2)
     out = list(ph)
-    for p in (2 * ph2) % 1.0:
+    extra = [(2 * ph2) % 1.0]
+    if average_2 is not None:
+        ph3, _ = fold_peaks(average_2 * average_2, fd / 2, z_min=average_z,
+                            merge_cycles=merge / 2)
+        extra.append((2 * ph3) % 1.0)
+    for p in np.concatenate(extra):
         if all(abs((p - q + 0.5) % 1.0 - 0.5) > merge for q in out):
             out.append(float(p))
     return np.asarray(out, float)

@@ -276,6 +276,20 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
         ref2 = np.bincount(b2, weights=ref * ref, minlength=2 * nb1) / np.maximum(
             np.bincount(b2, minlength=2 * nb1), 1)
         np.testing.assert_allclose(g2, ref2, rtol=1e-6)
+    # the two-cycle synchronous average of the same sweep, every path (whole trace, its
+    # parts in two threads, streamed, numpy): the samples' mean per two-cycle phase bin
+    # of one sample period (brute force)
+    ns = int(round(2 * fs / fd))
+    u = 0.5 * c - np.floor(0.5 * c)
+    b3 = np.minimum((u * ns).astype(np.int64), ns - 1)
+    ref3 = np.bincount(b3, weights=ref, minlength=ns) / np.maximum(
+        np.bincount(b3, minlength=ns), 1)
+    for cond, eng in ((y, "auto"), (conditioned_parts(on, n), "auto"), (None, "auto"),
+                      (y, "python")):
+        h1, h2, h3 = fold_trace(get, n, fs, on.band_hz, 0.2, fd, conditioned=cond,
+                                two_cycles=True, coherent=True, engine=eng)
+        np.testing.assert_allclose(h1, f_1, rtol=1e-9)
+        np.testing.assert_allclose(h3, ref3, rtol=0, atol=1e-9 * np.abs(ref).max())
     starts = np.array([300, 150_000, n - 100], np.int64)
     w1, a1 = _windows(get, n, sos, starts, 400, conditioned=y)
     w2, a2 = _windows(get, n, sos, starts, 400)
@@ -746,3 +760,18 @@ def test_loo_xcorr_kernel_matches_reference(rng, rs):
     _align_windows(wins[3:4], np.ones(1, bool), lags[3:4], r, own)
     np.testing.assert_allclose(out[0][0][3], (n * tmpl - own) / (n - 1), rtol=1e-12)
     assert np.all(np.abs(out[0][1] - lags) < 0.25)  # (the ringing's own lags)
+
+
+def test_branch_the_folds_miss_is_found_in_the_synchronous_average(sim_gamma46, tmp_path):
+    """`beadcol bench audio --gamma 4.6 --duration-s 6 --seed 7 --snr-db 15 12 10 --draws
+    200`, 10 dB, draw 25 (``default_rng([7, 2, 25])``): the weak branch's phase stands at
+    z 3.2 in the two-cycle power fold (below its 3.5) and nowhere in the one-cycle fold --
+    no row, all 75 landings missed (4 of 40 draws so).  In the two-cycle synchronous
+    average, where a drive-locked landing adds coherently, it stands at z 17."""
+    log, run = sim_gamma46
+    tr = base_render(log, run, 7).with_snr(10.0, rng=np.random.default_rng([7, 2, 25]))
+    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
+    err, missed, false = match(t, tr.impact_onsets_s)
+    assert false == 0
+    assert missed <= 5
+    assert np.sqrt(np.mean(err ** 2)) < 15e-6
