@@ -592,11 +592,13 @@ def _coherent_fold_k(y, n, i0, c0, dc, acc, cnt):
     adds coherently (its mean waveform's power falls as 1/cycles less than the noise's),
     where the power fold (:func:`_fold_bins_k`) only averages its power."""
     nb = acc.size
+    # (floor(c / 2) kept as a counter: it moves by one every two cycles, dc > 0)
+    k = math.floor(0.5 * (c0 + i0 * dc))
     for i in range(n):
-        c = c0 + (i0 + i) * dc
-        u = 0.5 * c
-        u -= math.floor(u)
-        b = int(u * nb)
+        v = 0.5 * (c0 + (i0 + i) * dc)
+        while v - k >= 1.0:
+            k += 1.0
+        b = int((v - k) * nb)
         if b >= nb:
             b = nb - 1
         acc[b] += y[i]
@@ -605,10 +607,8 @@ def _coherent_fold_k(y, n, i0, c0, dc, acc, cnt):
 
 def _coherent_fold_py(y, n, i0, c0, dc, acc, cnt):
     """Pure-Python reference of :func:`_coherent_fold_k`."""
-    c = c0 + (i0 + np.arange(n)) * dc
-    u = 0.5 * c
-    u -= np.floor(u)
-    b = np.minimum((u * acc.size).astype(np.int64), acc.size - 1)
+    v = 0.5 * (c0 + (i0 + np.arange(n)) * dc)
+    b = np.minimum(((v - np.floor(v)) * acc.size).astype(np.int64), acc.size - 1)
     acc += np.bincount(b, weights=y[:n], minlength=acc.size)
     cnt += np.bincount(b, minlength=acc.size)
 
