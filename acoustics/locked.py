@@ -98,7 +98,8 @@ def _fold_power_py(sos, x, z, c0, dc, acc, cnt, y=None, k_c=1):
 def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0: float,
                cycles_per_s: float, *, bin_s: float = 1e-4, chunk_samples: int = 1 << 20,
                engine: str = "auto", conditioned: np.ndarray | None = None,
-               two_cycles: bool = False, coherent: bool = False):
+               two_cycles: bool = False, coherent: bool = False,
+               average_cycles: int = 256):
     """Mean band-passed power per drive-phase bin (``bin_s`` wide), streamed in chunks.
 
     The filter runs continuously over the chunks (started in the steady state of
@@ -113,7 +114,10 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     is then the sum of its two halves; returns ``(fold, fold_2)``.  ``coherent`` (with
     ``two_cycles``): also the two-cycle synchronous average of the band-passed samples,
     one bin per sample period (``round(2 fs / f)`` bins; :func:`acoustics._kernels.
-    _coherent_fold_k`), from the same sweep; returns ``(fold, fold_2, average_2)``.
+    _coherent_fold_k`), over the first ``average_cycles`` drive cycles (256: ~10 s at 25
+    Hz; the phases it finds are scored on every cycle, and a faint branch of 75 two-cycle
+    periods already stands at z 10-17 at 10 dB -- over a 40-s trace the average cost
+    ~4 ms more), from the same sweep; returns ``(fold, fold_2, average_2)``.
     """
     from acoustics.onsets import _band_sos, _scratch, _zi
     fs = sample_rate_hz
@@ -127,10 +131,13 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     from acoustics._kernels import _coherent_fold_k, _coherent_fold_py, _fold_bins_k
     coh_k = _coherent_fold_py if engine == "python" else _coherent_fold_k
 
-    def fold_part(y, n, i0, c0, dc, acc, cnt):  # (_fold_bins_k over k_c cycles)
-        _fold_bins_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c)
-        if coherent:
-            coh_k(y, n, i0, c0, dc, acc[nb:], cnt[nb:])
+    n_avg = int(math.ceil(average_cycles / cycles_per_s * fs)) if coherent else 0
+
+    def fold_part(y, n, i0, c0, dc, acc, cnt, g0=0):  # (_fold_bins_k over k_c cycles;
+        _fold_bins_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c)  # y[0] is sample g0)
+        m = min(n, n_avg - g0)
+        if m > 0:
+            coh_k(y, m, i0, c0, dc, acc[nb:], cnt[nb:])
 
     def out(acc, cnt):
         f = acc[:nb] / np.maximum(cnt[:nb], 1.0)
@@ -144,10 +151,10 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             and sum(part.size for _, part in conditioned) == n_samples:
         from acoustics.onsets import _pool
         bins = [(np.zeros(nb + ns), np.zeros(nb + ns)) for _ in conditioned[1:]]
-        futs = [_pool(1).submit(fold_part, part, part.size, lo, cycles_at_0, dc, a_, c_)
+        futs = [_pool(1).submit(fold_part, part, part.size, lo, cycles_at_0, dc, a_, c_, lo)
                 for (lo, part), (a_, c_) in zip(conditioned[1:], bins)]
         lo, part = conditioned[0]
-        fold_part(part, part.size, lo, cycles_at_0, dc, acc, cnt)
+        fold_part(part, part.size, lo, cycles_at_0, dc, acc, cnt, lo)
         for f, (a_, c_) in zip(futs, bins):
             f.result()
             acc += a_
@@ -165,8 +172,9 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
                 yc = conditioned[a:a + chunk_samples]
                 _fold_bins_py(yc, cycles_at_0 + a * dc + np.arange(yc.size) * dc, acc[:nb],
                               cnt[:nb], k_c)
-                if coherent:
-                    coh_k(yc, yc.size, a, cycles_at_0, dc, acc[nb:], cnt[nb:])
+                m = min(yc.size, n_avg - a)
+                if m > 0:
+                    coh_k(yc, m, a, cycles_at_0, dc, acc[nb:], cnt[nb:])
         elif n_samples > chunk_samples:  # (the cycles counted per chunk, as below)
             # every other chunk in the pool's thread, each into its own bins, added in order
             from acoustics.onsets import _pool
@@ -174,11 +182,11 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
                      for a in range(0, n_samples, chunk_samples)]
             bins = [(np.zeros(nb + ns), np.zeros(nb + ns)) for _ in parts]
             futs = [_pool(1).submit(fold_part, conditioned[a:a + m], m, 0,
-                                    cycles_at_0 + a * dc, dc, *bins[i])
+                                    cycles_at_0 + a * dc, dc, *bins[i], a)
                     for i, (a, m) in enumerate(parts) if i % 2]
             for i, (a, m) in enumerate(parts):
                 if i % 2 == 0:
-                    fold_part(conditioned[a:a + m], m, 0, cycles_at_0 + a * dc, dc, *bins[i])
+                    fold_part(conditioned[a:a + m], m, 0, cycles_at_0 + a * dc, dc, *bins[i], a)
             for f in futs:
                 f.result()
             for a_, c_ in bins:
@@ -190,7 +198,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             h = n_samples // 2
             acc2, cnt2 = np.zeros(nb + ns), np.zeros(nb + ns)
             fut = _pool(1).submit(fold_part, conditioned[h:], n_samples - h, h,
-                                  cycles_at_0, dc, acc2, cnt2)
+                                  cycles_at_0, dc, acc2, cnt2, h)
             fold_part(conditioned, h, 0, cycles_at_0, dc, acc, cnt)
             fut.result()
             acc += acc2
@@ -207,8 +215,9 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             z = np.ascontiguousarray(_zi(sos) * x[0])
         y = _scratch("fold", x.size)
         kern(sos, x, z, cycles_at_0 + a * dc, dc, acc[:nb], cnt[:nb], y, k_c)
-        if coherent:  # (y: the chunk band-passed)
-            coh_k(y, x.size, a, cycles_at_0, dc, acc[nb:], cnt[nb:])
+        m = min(x.size, n_avg - a)
+        if m > 0:  # (y: the chunk band-passed)
+            coh_k(y, m, a, cycles_at_0, dc, acc[nb:], cnt[nb:])
     return out(acc, cnt)
 
 
@@ -695,7 +704,7 @@ def _drop_ringing_classes(rows, classes, r, pre, L, fs) -> dict:
 
 def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid, r, pre, L,
                      thr_full, thr_class, min_rel, on_w, fs, fd, *, weak_frac: float = 0.5,
-                     fold_tol_s: float = 1e-3):
+                     max_conf: int = 40, fold_tol_s: float = 1e-3):
     """Rows without an occupied class under the period ``n`` (>= 2), and rows whose one
     occupied class has fewer than ``weak_frac`` of its windows confident, scored again
     against one class's mean window (the occupied one, for the latter).
@@ -728,6 +737,10 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
     moved it more than ``fold_tol_s`` from there (a faint row 1.1 ms past its landings,
     onto the chatter after them: 74 false landings); it is re-centred once on its own
     onset and must stay within ``fold_tol_s`` of the fold's phase.
+    Only while its template is poor: fewer than ``max_conf`` (40) confident windows -- a
+    mean of that many aligned landings is as good a template as the class's mean (over a
+    40-s trace a row of 500 windows, 40 % confident under the stricter Bonferroni
+    threshold, was rescored for 9 ms and no landing).
     Returns ``(rows, classes)``.
     """
     M = L + 2 * r
@@ -738,7 +751,8 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
             if len(occ) != 1:
                 continue
             sel = ((rw["cyc"] % n) == occ[0]) & rw["ok"]
-            if not rw["conf"][sel].mean() < weak_frac:
+            n_conf = int(rw["conf"][sel].sum())
+            if not (n_conf < weak_frac * sel.sum() and n_conf < max_conf):
                 continue
             cands = occ
         best = None

@@ -290,6 +290,13 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
                                 two_cycles=True, coherent=True, engine=eng)
         np.testing.assert_allclose(h1, f_1, rtol=1e-9)
         np.testing.assert_allclose(h3, ref3, rtol=0, atol=1e-9 * np.abs(ref).max())
+        # over the first average_cycles cycles only
+        m = int(np.ceil(40 / fd * fs))
+        ref4 = np.bincount(b3[:m], weights=ref[:m], minlength=ns) / np.maximum(
+            np.bincount(b3[:m], minlength=ns), 1)
+        h4 = fold_trace(get, n, fs, on.band_hz, 0.2, fd, conditioned=cond, two_cycles=True,
+                        coherent=True, engine=eng, average_cycles=40)[2]
+        np.testing.assert_allclose(h4, ref4, rtol=0, atol=1e-9 * np.abs(ref).max())
     starts = np.array([300, 150_000, n - 100], np.int64)
     w1, a1 = _windows(get, n, sos, starts, 400, conditioned=y)
     w2, a2 = _windows(get, n, sos, starts, 400)
