@@ -1119,10 +1119,11 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                     continue
                 tm = rw["tmpl"]
                 g = rw["gain"][idx]
-                # (a window whose best lag over +-r lies inside the narrowed range keeps it:
-                # the same samples against the same template; the others are searched again)
+                # (a window whose best lag over +-r lies inside the narrowed range, with the
+                # sample either side its fine grid reads, keeps it: the same samples against
+                # the same template; the others are searched again)
                 s2, a2, sh2 = s_c.copy(), a_c.copy(), sh_c - c0
-                redo = np.flatnonzero(np.abs(sh2) > r2 - 1)
+                redo = np.flatnonzero(np.abs(sh2) > r2 - 2)
                 if redo.size:
                     sub = np.ascontiguousarray(rw["wins"][idx[redo], r + c0 - r2:r + c0 + r2 + L])
                     s_r, a_r, sh_r = np.zeros(redo.size), np.zeros(redo.size), np.zeros(redo.size)
