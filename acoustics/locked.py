@@ -702,9 +702,51 @@ def _drop_ringing_classes(rows, classes, r, pre, L, fs) -> dict:
     return out
 
 
+def _aligned_class_mean(k, rw, idx, s_c, a_c, sh_c, noise_wins, noise_mid, r, pre, L, fs):
+    """One alignment round of a class mean: the mean of the class's complete windows
+    ``idx`` aligned at their leave-one-out lags ``sh_c`` (a branch whose landings jitter
+    against the drive -- by 20-100 us -- is smeared in the mean at lag 0: its ringing,
+    a few kHz, averages out), the row scored against it as the pass's rounds score
+    (noise level on ``noise_mid``, lags to 1/4 sample, gains), its class's windows again
+    against the mean of the others, and the class's z against the null of the new
+    template.  Returns ``(row, scores, amplitudes, lags, z)`` or None."""
+    M = L + 2 * r
+    wins, avail = rw["wins"], rw["avail"]
+    pos = np.flatnonzero(avail[idx] >= M)
+    if pos.size < 8:
+        return None
+    full = idx[pos]
+    t2 = np.empty(L)
+    k["align"](np.ascontiguousarray(wins[full]), np.ones(full.size, bool),
+               np.ascontiguousarray(sh_c[pos]), r, t2)
+    ee = float(t2 @ t2)
+    noise = 1.4826 * _median(np.abs(noise_mid @ t2)) if noise_mid.shape[0] else 0.0
+    if not (ee > 0 and noise > 0):
+        return None
+    K = wins.shape[0]
+    shift, amp = np.zeros(K), np.zeros(K)
+    k["xcorr_gemm"](wins, t2, r, 4, shift, amp, np.zeros(0))
+    cum = np.concatenate([[0.0], np.cumsum(t2 * t2)])
+    gain = np.sqrt(np.maximum(cum[np.clip(avail - r, 0, L)], 1e-30 * ee) / ee)
+    score = amp * ee / (noise * gain)
+    in_t = np.zeros(K, bool)
+    in_t[full] = True
+    ts = np.zeros(K)
+    ts[full] = sh_c[pos]
+    new = dict(rw, tmpl=t2, score=score, shift=shift, amp=amp, noise=noise, gain=gain,
+               d_on=float(_template_onset(t2, r, fs) - pre), in_tmpl=in_t, tmpl_shift=ts)
+    s2, a2, sh2 = score[idx].copy(), amp[idx].copy(), shift[idx].copy()
+    _leave_one_out(k, new, idx, wins[idx], r, noise_mid, np.ones(idx.size), s2, a2, sh2)
+    mu0, sd0 = _null_scores(k, noise_wins, t2, r, noise)
+    if not sd0 > 0:
+        return None
+    z = (_median(s2) - mu0) / (1.2533 * sd0 * math.sqrt(2.0 / idx.size))
+    return new, s2, a2, sh2, z
+
+
 def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid, r, pre, L,
                      thr_full, thr_class, min_rel, on_w, fs, fd, *, weak_frac: float = 0.5,
-                     max_conf: int = 40, fold_tol_s: float = 1e-3):
+                     max_conf: int = 40, fold_tol_s: float = 1e-3, align_rounds: int = 1):
     """Rows without an occupied class under the period ``n`` (>= 2), and rows whose one
     occupied class has fewer than ``weak_frac`` of its windows confident, scored again
     against one class's mean window (the occupied one, for the latter).
@@ -806,6 +848,15 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
             z = (_median(s_c) - mu0) / (1.2533 * sd0 * math.sqrt(2.0 / idx.size))
             if not z > thr_class:
                 continue
+            for _ in range(align_rounds):
+                got = _aligned_class_mean(k, new, idx, s_c, a_c, sh_c, noise_wins, noise_mid,
+                                          r, pre, L, fs)
+                if got is None:
+                    break
+                new2, s2_, a2_, sh2_, z2 = got
+                if not z2 > thr_class:
+                    break
+                new, s_c, a_c, sh_c, z = new2, s2_, a2_, sh2_, z2
             if best is None or z > best[0]:
                 a_ref = _reference_amplitude(a_c, s_c, np.ones(idx.size, bool))
                 conf = np.zeros(K, bool)
