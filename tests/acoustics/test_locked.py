@@ -782,3 +782,30 @@ def test_branch_the_folds_miss_is_found_in_the_synchronous_average(sim_gamma46, 
     assert false == 0
     assert missed <= 5
     assert np.sqrt(np.mean(err ** 2)) < 15e-6
+
+
+def test_class_mean_aligned_for_a_jittered_branch():
+    """A faint branch (z 4 per window) whose landings jitter by 2.5 samples (50 us at
+    50 kHz) against the drive: the class's mean at lag 0 is smeared (its 9-sample ringing
+    half averaged out); averaged again at the windows' leave-one-out lags it is sharper --
+    in each of 6 draws the windows' leave-one-out scores rise (median +0.5 to +1.1) and
+    more of their lags (the decisions' lags) come within 2 samples of the true jitter."""
+    from acoustics.locked import _retemplate_rows
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        jit = 2.5 * rng.standard_normal(150)
+        args = list(_class_rows(rng, 0.0))
+        row = args[0][0]
+        ring = _ringing()
+        scale = 4.0 / np.sqrt(ring @ ring)
+        for i in np.flatnonzero(row["cyc"] % 2 == 1):
+            row["wins"][i] += scale * _ringing(start=jit[i])
+        got = []
+        for rounds in (0, 1):
+            rows, classes = _retemplate_rows([dict(row)], {}, *args[2:], align_rounds=rounds)
+            assert list(classes) == [(0, 1)]
+            c, idx, s_c, a_c, sh_c = rows[0]["loo"]
+            e = sh_c + rows[0]["d_on"] - jit[idx]
+            got.append((np.mean(np.abs(e - np.median(e)) < 2), np.median(s_c)))
+        (f0, m0), (f1, m1) = got
+        assert f1 > f0 and m1 > m0 + 0.3, (seed, got)
