@@ -1211,6 +1211,24 @@ def _lag_sums(row, tmpl, nk, cs):
 
 
 @jit
+def _grid_peak(cf, best, up):
+    """The peak of a fine lag grid ``cf`` (lags ``best - 1 + q / up``, q = 0 .. 2 up):
+    the lag of its largest value (the first of equals), refined by the parabola through
+    it and its neighbours when that is a maximum inside the grid, and the value."""
+    nf = cf.size
+    fb = 0
+    for q in range(nf):
+        if cf[q] > cf[fb]:
+            fb = q
+    tau = best - 1.0 + fb / up
+    if 0 < fb < nf - 1:
+        den = cf[fb - 1] - 2.0 * cf[fb] + cf[fb + 1]
+        if den < 0.0:
+            tau += 0.5 * (cf[fb - 1] - cf[fb + 1]) / den / up
+    return tau, cf[fb]
+
+
+@jit
 def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
     """Lag of each window against the template, to 1/``up`` sample and a parabola.
 
@@ -1262,17 +1280,9 @@ def _xcorr_shift(wins, tmpl, r, up, out_shift, out_amp, out_rho):
             mm = m - best + 3
             for q in range(nf):
                 cf[q] += rm * tq[mm, q]
-        fb = 0
-        for q in range(nf):
-            if cf[q] > cf[fb]:
-                fb = q
-        tau = best - 1.0 + fb / up
-        if 0 < fb < nf - 1:
-            den = cf[fb - 1] - 2.0 * cf[fb] + cf[fb + 1]
-            if den < 0.0:
-                tau += 0.5 * (cf[fb - 1] - cf[fb + 1]) / den / up
+        tau, top = _grid_peak(cf, best, up)
         out_shift[i] = tau - r
-        out_amp[i] = cf[fb] / ee if ee > 0 else 0.0
+        out_amp[i] = top / ee if ee > 0 else 0.0
         if out_rho.size == 0:  # (not wanted)
             continue
         ss = 0.0
@@ -1373,17 +1383,9 @@ def _xcorr_shift_gemm(wins, tmpl, r, up, out_shift, out_amp, out_rho):
         CF = np.dot(R[: b - a], tq)
         for i in range(b - a):
             best = bests[i]
-            fb = 0
-            for q in range(nf):
-                if CF[i, q] > CF[i, fb]:
-                    fb = q
-            tau = best - 1.0 + fb / up
-            if 0 < fb < nf - 1:
-                den = CF[i, fb - 1] - 2.0 * CF[i, fb] + CF[i, fb + 1]
-                if den < 0.0:
-                    tau += 0.5 * (CF[i, fb - 1] - CF[i, fb + 1]) / den / up
+            tau, top = _grid_peak(CF[i], best, up)
             out_shift[a + i] = tau - r
-            out_amp[a + i] = CF[i, fb] / ee if ee > 0 else 0.0
+            out_amp[a + i] = top / ee if ee > 0 else 0.0
             if out_rho.size == 0:  # (not wanted)
                 continue
             ss = 0.0
@@ -1454,17 +1456,9 @@ def _loo_xcorr(scored, full, shifts, tmpl, n_t, r, rs, up, out_tmpls, out_shift,
             for a in range(-1, 3):
                 acc += kw[fi, a + 1] * c[k0 + a + 2]
             cf[qq] = acc
-        fb = 0
-        for qq in range(nf):
-            if cf[qq] > cf[fb]:
-                fb = qq
-        tau = best - 1.0 + fb / up
-        if 0 < fb < nf - 1:
-            den = cf[fb - 1] - 2.0 * cf[fb] + cf[fb + 1]
-            if den < 0.0:
-                tau += 0.5 * (cf[fb - 1] - cf[fb + 1]) / den / up
+        tau, top = _grid_peak(cf, best, up)
         out_shift[q] = tau - rs
-        out_amp[q] = cf[fb] / ee if ee > 0 else 0.0
+        out_amp[q] = top / ee if ee > 0 else 0.0
 
 
 @jit
