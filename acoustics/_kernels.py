@@ -1563,15 +1563,16 @@ def _matvec_rows(a, v, out):
 
 @jit
 def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
-                       on_rel, first_attempt, init_sel, tmpl, shift, amp, score, gain, in_tmpl,
-                       tmpl_shift):
+                       on_rel, first_attempt, init_sel, init_shift, tmpl, shift, amp, score, gain,
+                       in_tmpl, tmpl_shift):
     """One phase's template and scores in the drive-locked pass (main body of the
     per-phase loop of ``acoustics.locked.detect_locked_impacts``).
 
     ``wins`` (K, L + 2r) its windows (``avail``: samples inside the trace); the
     template starts as the mean of the complete windows among ``init_sel`` (K, 0/1: all
-    of them, or one period class's), then twice the mean of the confident ones aligned
-    by their lags.  Each round: noise = 1.4826 x median
+    of them, or one period class's) -- aligned at ``init_shift`` (K) when that is given
+    (size K; size 0: at lag 0) -- then twice the mean of the confident ones aligned by
+    their lags.  Each round: noise = 1.4826 x median
     |noise_mid @ tmpl| (the filter's robust spread on noise-only windows), lags and
     amplitudes (:func:`_xcorr_shift_gemm`, 1/4 sample), ``gain`` (the part of the
     template inside the trace), ``score = amp |tmpl|^2 / (noise gain)``; confident:
@@ -1606,6 +1607,12 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
             nfull += 1
     for j in range(L):
         tmpl[j] = tmpl[j] / nfull if nfull > 0 else np.nan
+    if init_shift.size == K and nfull > 0:  # (the same windows, aligned at the lags given)
+        good = np.zeros(K, np.bool_)
+        for i in range(K):
+            good[i] = in_tmpl[i] != 0
+            tmpl_shift[i] = init_shift[i] if good[i] else 0.0
+        _align_windows(wins, good, init_shift, r, tmpl)
     for i in range(K):
         shift[i] = 0.0
         amp[i] = 0.0

@@ -402,14 +402,18 @@ def _reference_amplitude(amp, score, conf):
 
 
 def _locked_iterations_py(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, on_ratio,
-                          on_rel, first_attempt, init_sel, tmpl, shift, amp, score, gain,
-                          in_tmpl, tmpl_shift, *, fs):
+                          on_rel, first_attempt, init_sel, init_shift, tmpl, shift, amp, score,
+                          gain, in_tmpl, tmpl_shift, *, fs):
     """Pure-Python reference of :func:`acoustics._kernels._locked_iterations`."""
     from acoustics._kernels import _xcorr_shift_py, _align_windows_py
     L = tmpl.size
     full = (avail >= L + 2 * r) & (np.asarray(init_sel) != 0)
     t = wins[full, r:r + L].mean(axis=0)
     in_tmpl[:], tmpl_shift[:] = full, 0.0
+    if np.size(init_shift) == wins.shape[0] and full.any():
+        t = np.zeros(L)
+        _align_windows_py(wins, full, init_shift, r, t)
+        tmpl_shift[full] = np.asarray(init_shift)[full]
     K = wins.shape[0]
     shift[:], amp[:], score[:], gain[:] = 0.0, 0.0, 0.0, 1.0
     noise = float("nan")
@@ -702,39 +706,32 @@ def _drop_ringing_classes(rows, classes, r, pre, L, fs) -> dict:
     return out
 
 
-def _aligned_class_mean(k, rw, idx, s_c, a_c, sh_c, noise_wins, noise_mid, r, pre, L, fs):
+def _aligned_class_mean(k, iterate, rw, idx, s_c, a_c, sh_c, noise_wins, noise_mid, r, pre, L,
+                        on_w):
     """One alignment round of a class mean: the mean of the class's complete windows
     ``idx`` aligned at their leave-one-out lags ``sh_c`` (a branch whose landings jitter
     against the drive -- by 20-100 us -- is smeared in the mean at lag 0: its ringing,
     a few kHz, averages out), the row scored against it as the pass's rounds score
-    (noise level on ``noise_mid``, lags to 1/4 sample, gains), its class's windows again
+    (``iterate`` with that first template and no threshold), its class's windows again
     against the mean of the others, and the class's z against the null of the new
     template.  Returns ``(row, scores, amplitudes, lags, z)`` or None."""
-    M = L + 2 * r
     wins, avail = rw["wins"], rw["avail"]
-    pos = np.flatnonzero(avail[idx] >= M)
-    if pos.size < 8:
-        return None
-    full = idx[pos]
-    t2 = np.empty(L)
-    k["align"](np.ascontiguousarray(wins[full]), np.ones(full.size, bool),
-               np.ascontiguousarray(sh_c[pos]), r, t2)
-    ee = float(t2 @ t2)
-    noise = 1.4826 * _median(np.abs(noise_mid @ t2)) if noise_mid.shape[0] else 0.0
-    if not (ee > 0 and noise > 0):
-        return None
     K = wins.shape[0]
-    shift, amp = np.zeros(K), np.zeros(K)
-    k["xcorr_gemm"](wins, t2, r, 4, shift, amp, np.zeros(0))
-    cum = np.concatenate([[0.0], np.cumsum(t2 * t2)])
-    gain = np.sqrt(np.maximum(cum[np.clip(avail - r, 0, L)], 1e-30 * ee) / ee)
-    score = amp * ee / (noise * gain)
-    in_t = np.zeros(K, bool)
-    in_t[full] = True
-    ts = np.zeros(K)
-    ts[full] = sh_c[pos]
+    init = np.zeros(K, np.uint8)
+    init[idx] = 1
+    shifts = np.zeros(K)
+    shifts[idx] = sh_c
+    if int((init.astype(bool) & (avail >= L + 2 * r)).sum()) < 8:
+        return None
+    t2, shift, amp = np.empty(L), np.empty(K), np.empty(K)
+    score, gain = np.empty(K), np.empty(K)
+    in_t, ts = np.empty(K, np.uint8), np.empty(K)
+    noise, d_on = iterate(wins, avail, noise_mid, r, pre, math.inf, 0.0, on_w, 1.5, 0.5, False,
+                          init, shifts, t2, shift, amp, score, gain, in_t, ts)
+    if not noise > 0:
+        return None
     new = dict(rw, tmpl=t2, score=score, shift=shift, amp=amp, noise=noise, gain=gain,
-               d_on=float(_template_onset(t2, r, fs) - pre), in_tmpl=in_t, tmpl_shift=ts)
+               d_on=float(d_on), in_tmpl=in_t.astype(bool), tmpl_shift=ts)
     s2, a2, sh2 = score[idx].copy(), amp[idx].copy(), shift[idx].copy()
     _leave_one_out(k, new, idx, wins[idx], r, noise_mid, np.ones(idx.size), s2, a2, sh2)
     mu0, sd0 = _null_scores(k, noise_wins, t2, r, noise)
@@ -823,8 +820,8 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
                 in_tmpl, tmpl_shift = np.empty(K, np.uint8), np.empty(K)
                 # (no threshold: the first template, the class's mean, stays; one scoring)
                 noise, d_on = iterate(wins, avail, noise_mid, r, pre, math.inf, min_rel, on_w,
-                                      1.5, 0.5, False, init.astype(np.uint8), tmpl, shift, amp,
-                                      score, gain, in_tmpl, tmpl_shift)
+                                      1.5, 0.5, False, init.astype(np.uint8), np.zeros(0), tmpl,
+                                      shift, amp, score, gain, in_tmpl, tmpl_shift)
                 if attempt == 0 and abs(d_on) > 1 and noise > 0:
                     p = p + d_on / fs * fd
                     continue
@@ -849,8 +846,8 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
             if not z > thr_class:
                 continue
             for _ in range(align_rounds):
-                got = _aligned_class_mean(k, new, idx, s_c, a_c, sh_c, noise_wins, noise_mid,
-                                          r, pre, L, fs)
+                got = _aligned_class_mean(k, iterate, new, idx, s_c, a_c, sh_c, noise_wins,
+                                          noise_mid, r, pre, L, on_w)
                 if got is None:
                     break
                 new2, s2_, a2_, sh2_, z2 = got
@@ -1041,8 +1038,8 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
             score, gain = np.empty(K), np.empty(K)
             in_tmpl, tmpl_shift = np.empty(K, np.uint8), np.empty(K)
             noise, d_on = iterate(wins, avail, noise_mid, r, pre, thr_full, min_amplitude_rel,
-                                  on_w, 1.5, 0.5, attempt == 0, np.ones(K, np.uint8), tmpl,
-                                  shift, amp, score, gain, in_tmpl, tmpl_shift)
+                                  on_w, 1.5, 0.5, attempt == 0, np.ones(K, np.uint8),
+                                  np.zeros(0), tmpl, shift, amp, score, gain, in_tmpl, tmpl_shift)
             # re-centre the phase on the template's onset (the fold's peak is only
             # as sharp as its bins and noise allow), then score once more
             if attempt == 0 and abs(d_on) > 1:

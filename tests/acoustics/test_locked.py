@@ -181,19 +181,21 @@ def test_weak_branch_timed_at_its_onset(sim_gamma46, tmp_path):
 
 
 @pytest.mark.parametrize("first_attempt", [True, False])
-@pytest.mark.parametrize("init", ["all", "class"])
+@pytest.mark.parametrize("init", ["all", "class", "aligned"])
 def test_locked_iterations_kernel_matches_reference(rng, first_attempt, init):
     """One phase's template rounds: the numba kernel and the numpy reference agree
     (template, lags, amplitudes, scores, gains, noise, onset) on windows of a ringing
     at jittered lags, some empty, the last cut by the end of the trace; the first
-    template from every window or from every other one (a period class's)."""
+    template from every window, from every other one (a period class's), or from every
+    other one aligned at the ringing's lags."""
     from acoustics._kernels import _locked_iterations
     from acoustics.locked import _locked_iterations_py
     fs, L, r, pre = 50_000.0, 120, 6, 20
     k = np.arange(L + 2 * r, dtype=float)
     rows = []
+    lags = rng.uniform(-2, 2, 40)
     for i in range(40):
-        d = np.clip(k - (r + pre + rng.uniform(-2, 2)), 0.0, None)
+        d = np.clip(k - (r + pre + lags[i]), 0.0, None)
         ring = (1 - np.exp(-(d / 2.0) ** 2)) * np.exp(-d / 30.0) * np.sin(2 * np.pi * 0.11 * d)
         rows.append((0.0 if i % 5 == 4 else 1.0) * ring + 0.1 * rng.standard_normal(k.size))
     wins = np.ascontiguousarray(rows)
@@ -202,13 +204,14 @@ def test_locked_iterations_kernel_matches_reference(rng, first_attempt, init):
     wins[-1, L // 2:] = 0.0
     noise_mid = np.ascontiguousarray(0.1 * rng.standard_normal((50, L)))
     init_sel = (np.ones(40) if init == "all" else np.arange(40) % 2 == 0).astype(np.uint8)
+    init_shift = lags if init == "aligned" else np.zeros(0)
     out = []
     for fn in (_locked_iterations, _locked_iterations_py):
         bufs = ([np.empty(L)] + [np.empty(wins.shape[0]) for _ in range(4)]
                 + [np.empty(wins.shape[0], np.uint8), np.empty(wins.shape[0])])
         kw = {} if fn is _locked_iterations else {"fs": fs}
         res = fn(wins, avail, noise_mid, r, pre, 4.0, 0.3, 12, 1.5, 0.5, first_attempt,
-                 init_sel, *bufs, **kw)
+                 init_sel, init_shift, *bufs, **kw)
         out.append((res, bufs))
     (n0, d0), b0 = out[0]
     (n1, d1), b1 = out[1]
@@ -231,9 +234,15 @@ def test_locked_iterations_kernel_matches_reference(rng, first_attempt, init):
                 + [np.empty(wins.shape[0], np.uint8), np.empty(wins.shape[0])])
         kw = {} if fn is _locked_iterations else {"fs": fs}
         fn(wins, avail, noise_mid, r, pre, 1e9, 0.3, 12, 1.5, 0.5, first_attempt, init_sel,
-           *bufs, **kw)
+           init_shift, *bufs, **kw)
         np.testing.assert_array_equal(bufs[5].astype(bool), first)
-        np.testing.assert_allclose(bufs[0], wins[first, r:r + L].mean(axis=0), rtol=1e-12)
+        if init == "aligned":  # (the mean of the windows aligned at the lags given)
+            again = np.empty(L)
+            _align_windows(wins, first, lags, r, again)
+            np.testing.assert_allclose(bufs[0], again, rtol=1e-12)
+            np.testing.assert_array_equal(bufs[6], np.where(first, lags, 0.0))
+        else:
+            np.testing.assert_allclose(bufs[0], wins[first, r:r + L].mean(axis=0), rtol=1e-12)
     score = b0[3]
     assert np.all(score[np.arange(40) % 5 != 4][:-1] > 4.0)  # the ringing scores
     assert np.median(score[np.arange(40) % 5 == 4]) < 4.0  # the empty windows do not
