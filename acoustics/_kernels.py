@@ -1090,6 +1090,16 @@ def _characterise_clicks_py(y, x, clip, cand, w, spread, ar_order, ring, cw, pre
 # impact template: alignment and sub-sample cross-correlation
 # --------------------------------------------------------------------------------------
 @jit
+def _keys_weight(d):
+    """Keys' cubic convolution kernel (a = -1/2) at distance ``d`` >= 0 (samples)."""
+    if d < 1.0:
+        return (1.5 * d - 2.5) * d * d + 1.0
+    if d < 2.0:
+        return ((-0.5 * d + 2.5) * d - 4.0) * d + 2.0
+    return 0.0
+
+
+@jit
 def _cubic_at(v, pos):
     """Keys cubic interpolation of ``v`` at fractional index ``pos`` (0 outside)."""
     i = int(math.floor(pos))
@@ -1099,14 +1109,7 @@ def _cubic_at(v, pos):
         k = i + m
         if k < 0 or k >= v.size:
             continue
-        d = abs(f - m)
-        if d < 1.0:
-            wk = (1.5 * d - 2.5) * d * d + 1.0
-        elif d < 2.0:
-            wk = ((-0.5 * d + 2.5) * d - 4.0) * d + 2.0
-        else:
-            wk = 0.0
-        acc += wk * v[k]
+        acc += _keys_weight(abs(f - m)) * v[k]
     return acc
 
 
@@ -1136,13 +1139,7 @@ def _align_windows(wins, good, shifts, r, out):
         i0 = int(math.floor(x0))
         f = x0 - i0
         for m in range(-1, 3):
-            d = abs(f - m)
-            if d < 1.0:
-                wk[m + 1] = (1.5 * d - 2.5) * d * d + 1.0
-            elif d < 2.0:
-                wk[m + 1] = ((-0.5 * d + 2.5) * d - 4.0) * d + 2.0
-            else:
-                wk[m + 1] = 0.0
+            wk[m + 1] = _keys_weight(abs(f - m))
         w0, w1, w2, w3 = wk[0], wk[1], wk[2], wk[3]
         # samples whose 4 taps lie inside the row, then the edges (0 outside)
         lo = 1 - i0 if 1 - i0 > 0 else 0
@@ -1421,13 +1418,7 @@ def _loo_xcorr(scored, full, shifts, tmpl, n_t, r, rs, up, out_tmpls, out_shift,
     for i in range(up):
         f = i / up
         for a in range(-1, 3):
-            d = abs(f - a)
-            if d < 1.0:
-                kw[i, a + 1] = (1.5 * d - 2.5) * d * d + 1.0
-            elif d < 2.0:
-                kw[i, a + 1] = ((-0.5 * d + 2.5) * d - 4.0) * d + 2.0
-            else:
-                kw[i, a + 1] = 0.0
+            kw[i, a + 1] = _keys_weight(abs(f - a))
     for q in range(m):
         _align_windows(full[q:q + 1], one, shifts[q:q + 1], r, own)
         t = out_tmpls[q]
@@ -1592,11 +1583,12 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
     nfull = 0
     for j in range(L):
         tmpl[j] = 0.0
+    aligned = init_shift.size == K
     for i in range(K):
         use = avail[i] >= M and init_sel[i] != 0
         in_tmpl[i] = 1 if use else 0
-        tmpl_shift[i] = 0.0
-        if use:
+        tmpl_shift[i] = init_shift[i] if (use and aligned) else 0.0
+        if use and not aligned:
             wr = wins[i, r:r + L]  # (0-based view: no wraparound test)
             if nfull == 0:
                 for j in range(L):
@@ -1604,15 +1596,13 @@ def _locked_iterations(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_w, 
             else:
                 for j in range(L):
                     tmpl[j] += wr[j]
+        if use:
             nfull += 1
-    for j in range(L):
-        tmpl[j] = tmpl[j] / nfull if nfull > 0 else np.nan
-    if init_shift.size == K and nfull > 0:  # (the same windows, aligned at the lags given)
-        good = np.zeros(K, np.bool_)
-        for i in range(K):
-            good[i] = in_tmpl[i] != 0
-            tmpl_shift[i] = init_shift[i] if good[i] else 0.0
-        _align_windows(wins, good, init_shift, r, tmpl)
+    if aligned and nfull > 0:  # (the same windows, aligned at the lags given)
+        _align_windows(wins, in_tmpl != 0, init_shift, r, tmpl)
+    else:
+        for j in range(L):
+            tmpl[j] = tmpl[j] / nfull if nfull > 0 else np.nan
     for i in range(K):
         shift[i] = 0.0
         amp[i] = 0.0

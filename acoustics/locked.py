@@ -133,11 +133,14 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
 
     n_avg = int(math.ceil(average_cycles / cycles_per_s * fs)) if coherent else 0
 
-    def fold_part(y, n, i0, c0, dc, acc, cnt, g0=0):  # (_fold_bins_k over k_c cycles;
-        _fold_bins_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c)  # y[0] is sample g0)
+    def average_part(y, n, i0, c0, g0, acc, cnt):  # (y[0] is sample g0 of the trace)
         m = min(n, n_avg - g0)
         if m > 0:
             coh_k(y, m, i0, c0, dc, acc[nb:], cnt[nb:])
+
+    def fold_part(y, n, i0, c0, dc, acc, cnt, g0=0):  # (_fold_bins_k over k_c cycles)
+        _fold_bins_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c)
+        average_part(y, n, i0, c0, g0, acc, cnt)
 
     def out(acc, cnt):
         f = acc[:nb] / np.maximum(cnt[:nb], 1.0)
@@ -172,9 +175,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
                 yc = conditioned[a:a + chunk_samples]
                 _fold_bins_py(yc, cycles_at_0 + a * dc + np.arange(yc.size) * dc, acc[:nb],
                               cnt[:nb], k_c)
-                m = min(yc.size, n_avg - a)
-                if m > 0:
-                    coh_k(yc, m, a, cycles_at_0, dc, acc[nb:], cnt[nb:])
+                average_part(yc, yc.size, a, cycles_at_0, a, acc, cnt)
         elif n_samples > chunk_samples:  # (the cycles counted per chunk, as below)
             # every other chunk in the pool's thread, each into its own bins, added in order
             from acoustics.onsets import _pool
@@ -215,9 +216,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             z = np.ascontiguousarray(_zi(sos) * x[0])
         y = _scratch("fold", x.size)
         kern(sos, x, z, cycles_at_0 + a * dc, dc, acc[:nb], cnt[:nb], y, k_c)
-        m = min(x.size, n_avg - a)
-        if m > 0:  # (y: the chunk band-passed)
-            coh_k(y, m, a, cycles_at_0, dc, acc[nb:], cnt[nb:])
+        average_part(y, x.size, a, cycles_at_0, a, acc, cnt)  # (y: the chunk band-passed)
     return out(acc, cnt)
 
 
@@ -706,6 +705,44 @@ def _drop_ringing_classes(rows, classes, r, pre, L, fs) -> dict:
     return out
 
 
+def _class_z(k, noise_wins, tmpl, r, noise, s_c):
+    """How far a class's leave-one-out scores ``s_c`` stand above the noise-only null of
+    ``tmpl`` (:func:`_null_scores`): their median's distance from the null's, in standard
+    errors of a median (``1.2533 sd0 sqrt(2 / n)``, the variance doubled because each pair
+    of windows meets in both leave-one-out means).  None without a null or 8 scores."""
+    mu0, sd0 = _null_scores(k, noise_wins, tmpl, r, noise)
+    if not (sd0 > 0 and s_c.size >= 8):
+        return None
+    return (_median(s_c) - mu0) / (1.2533 * sd0 * math.sqrt(2.0 / s_c.size))
+
+
+def _narrowed_lags(shifts, r):
+    """The lag range of an occupied class: ``(c0, r2)``, its centre (the median of
+    ``shifts``) and half-width (3 robust spreads, 1 to ``r - 1`` samples), or None when
+    it would reach beyond the windows' +-``r``."""
+    centre = _median(shifts)
+    spread = 1.4826 * _median(np.abs(shifts - centre))
+    r2 = int(min(r - 1, max(1, math.ceil(3 * spread))))
+    c0 = int(round(centre))
+    return None if abs(c0) + r2 > r else (c0, r2)
+
+
+def _null_moments(k, noise_wins, tmpl, r2, noise):
+    """Mean and standard deviation of the score on the noise-only windows, lags within
+    +-``r2`` (the null of an occupied class's narrowed search), or None with < 20."""
+    L = tmpl.size
+    if noise_wins.shape[0] < 20 or noise_wins.shape[1] < L + 2 * r2:
+        return None
+    from acoustics.onsets import _scratch  # (contiguous, in a per-thread work array)
+    nw = _scratch("locked_noise_r2", noise_wins.shape[0] * (L + 2 * r2)).reshape(
+        noise_wins.shape[0], L + 2 * r2)
+    nw[:] = noise_wins[:, : L + 2 * r2]
+    s0 = np.zeros(nw.shape[0])
+    k["xcorr_gemm"](nw, tmpl, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
+    s0 = s0 * float(tmpl @ tmpl) / noise
+    return float(np.mean(s0)), float(np.std(s0))
+
+
 def _aligned_class_mean(k, iterate, rw, idx, s_c, a_c, sh_c, noise_wins, noise_mid, r, pre, L,
                         on_w):
     """One alignment round of a class mean: the mean of the class's complete windows
@@ -734,11 +771,8 @@ def _aligned_class_mean(k, iterate, rw, idx, s_c, a_c, sh_c, noise_wins, noise_m
                d_on=float(d_on), in_tmpl=in_t.astype(bool), tmpl_shift=ts)
     s2, a2, sh2 = score[idx].copy(), amp[idx].copy(), shift[idx].copy()
     _leave_one_out(k, new, idx, wins[idx], r, noise_mid, np.ones(idx.size), s2, a2, sh2)
-    mu0, sd0 = _null_scores(k, noise_wins, t2, r, noise)
-    if not sd0 > 0:
-        return None
-    z = (_median(s2) - mu0) / (1.2533 * sd0 * math.sqrt(2.0 / idx.size))
-    return new, s2, a2, sh2, z
+    z = _class_z(k, noise_wins, t2, r, noise, s2)
+    return None if z is None else (new, s2, a2, sh2, z)
 
 
 def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid, r, pre, L,
@@ -839,11 +873,8 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
             s_c, a_c, sh_c = score[idx].copy(), amp[idx].copy(), shift[idx].copy()
             _leave_one_out(k, new, idx, wins[idx], r, noise_mid, np.ones(idx.size), s_c, a_c,
                            sh_c)
-            mu0, sd0 = _null_scores(k, noise_wins, tmpl, r, noise)
-            if not (sd0 > 0 and idx.size >= 8):
-                continue
-            z = (_median(s_c) - mu0) / (1.2533 * sd0 * math.sqrt(2.0 / idx.size))
-            if not z > thr_class:
+            z = _class_z(k, noise_wins, tmpl, r, noise, s_c)
+            if z is None or not z > thr_class:
                 continue
             for _ in range(align_rounds):
                 got = _aligned_class_mean(k, iterate, new, idx, s_c, a_c, sh_c, noise_wins,
@@ -1152,26 +1183,24 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         for (ii, c), sel in classes.items():
             if ii != i:
                 continue
-            if "loo" in rw and rw["loo"][0] == c:  # (scored against the others' mean)
-                # as below: the lags searched again within 3 spreads of the class's centre
-                # (the better-scoring half's lags: over +-r a landing at z ~4 takes a
-                # noise peak or another cycle of its ringing up to 0.3 ms off in ~1 of 10
-                # windows), each window against the mean of the others
+            # the lags searched again within 3 spreads of the class's centre, against
+            # the noise-only windows' same search; the windows decided by the posterior
+            tm = rw["tmpl"]
+            if "loo" in rw and rw["loo"][0] == c:
+                # (scored against the mean of the others: the centre from the better-
+                # scoring half's lags -- over +-r a landing at z ~4 takes a noise peak or
+                # another cycle of its ringing up to 0.3 ms off in ~1 of 10 windows)
                 _, idx, s_c, a_c, sh_c = rw["loo"]
-                top = sh_c[s_c >= _median(s_c)]
-                centre = _median(top)
-                spread = 1.4826 * _median(np.abs(top - centre))
-                r2 = int(min(r - 1, max(1, math.ceil(3 * spread))))
-                c0 = int(round(centre))
-                if abs(c0) + r2 > r or noise_wins.shape[0] < 20:
+                rng_ = _narrowed_lags(sh_c[s_c >= _median(s_c)], r)
+                if rng_ is None:
                     continue
-                tm = rw["tmpl"]
+                c0, r2 = rng_
                 g = rw["gain"][idx]
                 # (a window whose best lag over +-r lies inside the narrowed range, with the
                 # sample either side its fine grid reads, keeps it: the same samples against
                 # the same template; the others are searched again)
-                s2, a2, sh2 = s_c.copy(), a_c.copy(), sh_c - c0
-                redo = np.flatnonzero(np.abs(sh2) > r2 - 2)
+                s2, a2, sh = s_c.copy(), a_c.copy(), sh_c - c0
+                redo = np.flatnonzero(np.abs(sh) > r2 - 2)
                 if redo.size:
                     sub = np.ascontiguousarray(rw["wins"][idx[redo], r + c0 - r2:r + c0 + r2 + L])
                     s_r, a_r, sh_r = np.zeros(redo.size), np.zeros(redo.size), np.zeros(redo.size)
@@ -1179,47 +1208,27 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
                     s_r = a_r * float(tm @ tm) / (rw["noise"] * g[redo])
                     _leave_one_out(k, rw, idx[redo], sub, r, noise_mid, np.ones(redo.size), s_r,
                                    a_r, sh_r, r_search=r2)
-                    s2[redo], a2[redo], sh2[redo] = s_r, a_r, sh_r
-                s0 = np.zeros(noise_wins.shape[0])
-                nw = np.ascontiguousarray(noise_wins[:, : L + 2 * r2])
-                k["xcorr_gemm"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
-                s0 = s0 * float(tm @ tm) / rw["noise"]
-                post = _posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
-                acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])
-                score[idx] = s2
-                t_on[idx] = (rw["starts"][idx] + r + c0 + sh2 + pre + rw["d_on"]) / fs
-                rw["amp"][idx] = a2
+                    s2[redo], a2[redo], sh[redo] = s_r, a_r, sh_r
+                onset = pre + rw["d_on"]  # (the class mean's own onset)
+            else:
+                rng_ = _narrowed_lags(rw["shift"][sel & rw["conf"]], r)
+                if rng_ is None:
+                    continue
+                c0, r2 = rng_
+                idx = np.flatnonzero(sel & rw["ok"])
+                sub = np.ascontiguousarray(rw["wins"][idx, r + c0 - r2:r + c0 + r2 + L])
+                sh, a2 = np.zeros(idx.size), np.zeros(idx.size)
+                k["xcorr_gemm"](sub, tm, r2, 4, sh, a2, np.zeros(0))
+                g = rw["gain"][idx]
+                s2 = a2 * float(tm @ tm) / (rw["noise"] * g)
+                onset = pre
+            null = _null_moments(k, noise_wins, tm, r2, rw["noise"])
+            if null is None:
                 continue
-            cs = sel & rw["conf"]
-            centre = _median(rw["shift"][cs])
-            spread = 1.4826 * _median(np.abs(rw["shift"][cs] - centre))
-            r2 = int(min(r - 1, max(1, math.ceil(3 * spread))))
-            c0 = int(round(centre))
-            if abs(c0) + r2 > r:
-                continue
-            idx = np.flatnonzero(sel & rw["ok"])
-            tm = rw["tmpl"]
-            ee = float(tm @ tm)
-            sub = np.ascontiguousarray(rw["wins"][idx, r + c0 - r2:r + c0 + r2 + L])
-            sh, a2, rh = np.zeros(idx.size), np.zeros(idx.size), np.zeros(0)
-            k["xcorr_gemm"](sub, tm, r2, 4, sh, a2, rh)
-            g = rw["gain"][idx]
-            s2 = a2 * ee / (rw["noise"] * g)
-            # the same search on noise-only windows: the null distribution of s2
-            nw = None
-            if noise_wins.shape[1] >= L + 2 * r2:  # (contiguous, in a per-thread work array)
-                nw = _scratch("locked_noise_r2", noise_wins.shape[0] * (L + 2 * r2)).reshape(
-                    noise_wins.shape[0], L + 2 * r2)
-                nw[:] = noise_wins[:, : L + 2 * r2]
-            if nw is None or nw.shape[0] < 20:
-                continue
-            s0 = np.zeros(nw.shape[0])
-            k["xcorr_gemm"](nw, tm, r2, 4, np.zeros(nw.shape[0]), s0, np.zeros(0))
-            s0 = s0 * ee / rw["noise"]
-            post = _posterior(s2, g, float(np.mean(s0)), float(np.std(s0)))
+            post = _posterior(s2, g, *null)
             acc[idx] = (post > 0.5) & (a2 > min_amplitude_rel * rw["a_ref"])
             score[idx] = s2
-            t_on[idx] = (rw["starts"][idx] + r + c0 + sh + pre) / fs
+            t_on[idx] = (rw["starts"][idx] + r + c0 + sh + onset) / fs
             rw["amp"][idx] = a2
         acc &= rw["ok"]
         if skip.size:
