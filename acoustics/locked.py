@@ -13,8 +13,9 @@ none at all -- :func:`detect_locked_impacts` uses that prior:
    decaying ringing after an impact makes it negative) peaks at the impacts'
    onset phases (``fold_z``, default 3.5; the strongest within 0.1 cycle, the
    chatter gap, kept; the fold over two cycles adds the phases of a branch landing
-   every other cycle).  No peak: the state is not drive-locked (e.g. chaotic) and
-   nothing is done.  A phase row whose template, re-centred once, still has its
+   every other cycle, and the two-cycle synchronous average -- the samples
+   themselves, where a drive-locked landing adds coherently -- those above z 8).
+   No peak: the state is not drive-locked (e.g. chaotic) and nothing is done.  A phase row whose template, re-centred once, still has its
    onset beyond the lag search and at another row's phase sees that row's landings
    late in its windows, and is dropped (:func:`_drop_echo_rows`).
 2. **Windows and templates.**  Every drive cycle gets one window per peak phase
@@ -33,15 +34,17 @@ none at all -- :func:`detect_locked_impacts` uses that prior:
    cycles: with classes (cycle mod n, phase), the period is the n (up to
    ``max_period``) of least BIC for the rate of confident windows per class
    (:func:`_period_by_bic`); a class is occupied with > 5 % confident windows, >= 3
-   of them.  In an occupied class a landing is expected in every window:
-   its lag is searched only within the class's spread of lags (+-max(2, 3 x robust
-   spread) samples), and the window is an impact when its score exceeds half the
-   class's typical (median confident) score -- the point of equal error between
-   "noise" and "an impact like the others of the class", weighted by the class's
-   occupancy: a two-component mixture, the noise component measured by the same
-   search on noise-only windows, the landing component and the occupancy (at most
-   0.99) fitted by EM; a window is an impact when its posterior exceeds 1/2 (and
-   its amplitude reaches ``min_amplitude_rel``).  Windows of other classes need
+   of them, and its mean window must show a landing's onset
+   (:func:`_drop_ringing_classes`).  A faint row -- no occupied class, or one with
+   few confident windows -- is scored again against its class's mean window, each
+   window against the mean of the others (:func:`_retemplate_rows`; the class is
+   occupied on the median of those scores against the noise-only null).  In an
+   occupied class a landing is expected in every window: its lag is searched only
+   within the class's spread of lags (+-max(1, 3 x robust spread) samples), and the
+   window is an impact by a two-component mixture -- the noise component measured by
+   the same search on noise-only windows, the landing component and the occupancy (at
+   most 0.99) fitted by EM -- when its posterior exceeds 1/2 (and its amplitude
+   reaches ``min_amplitude_rel``).  Windows of other classes need
    the empty-class threshold (``alpha_empty``, 0.01 % per trace; ``thr_full``
    without a period) and that amplitude, scored on what is left of them after their
    class's mean window (what every cycle puts there: the ringing of a landing at
@@ -804,8 +807,9 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
     leave-one-out scores (``rw['loo']``; ``detect_locked_impacts``' decisions).  A faint
     row that the usual rule found occupied decides better so too (the mean of its 75
     windows is a better template than that of the 5-40 confident ones): Gamma = 4.6 at
-    10 dB, 100 draws, 1439 -> 416 of 15 000 landings missed, none false, at 12 dB 29 ->
-    16.  The mean is taken at the row's phase, or at the fold's (``rw['p_fold']``,
+    10 dB, `beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 12 10 --draws 100`
+    at commit 30532c6 (before the synchronous average and the alignment round), 1439 ->
+    416 of 15 000 landings missed, none false, at 12 dB 29 -> 16.  The mean is taken at the row's phase, or at the fold's (``rw['p_fold']``,
     windows from ``gather(p)``) when the row's own re-centring on its noisy template
     moved it more than ``fold_tol_s`` from there (a faint row 1.1 ms past its landings,
     onto the chatter after them: 74 false landings); it is re-centred once on its own
