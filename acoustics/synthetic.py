@@ -291,6 +291,18 @@ class SyntheticTrace:
     def to_frame(self) -> pd.DataFrame:
         return self.truth.copy()
 
+    def impact_snr_db(self) -> np.ndarray:
+        """Each block-plate impact's own SNR (dB): ``20 log10(peak_v / noise_rms_v)``.
+
+        The trace's :attr:`snr_db` with the landing's own peak (``truth['peak_v']``, peak
+        |clean| within 1 ms after the onset) in place of the median landing's: in a
+        period-2 state whose branches land at different speeds, the weak branch lies
+        well below the trace's SNR (at Gamma 4.6 ~7 dB below).  In order of
+        :attr:`impact_onsets_s`.
+        """
+        peak = self.truth.loc[self.truth["impact"], "peak_v"].to_numpy(float)
+        return 20.0 * np.log10(np.maximum(peak, 1e-300) / self.noise_rms_v)
+
     def oracle_z(self, *, pre_s: float = 0.5e-3, post_s: float = 4e-3) -> np.ndarray:
         """Matched-filter SNR of each block-plate impact for an observer who knows it.
 

@@ -27,6 +27,12 @@ chatter rule (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per ca
   :func:`acoustics.synthetic.oracle_missed`), and the oracle z of each landing the
   analyser missed (``missed_oracle_z``) -- at 10 dB a period-2 state's weak branch
   can lie at z 3-4, where no detector finds every landing without false ones;
+* each true landing's own SNR, ``20 log10(peak / noise RMS)`` with its own peak
+  (:meth:`acoustics.SyntheticTrace.impact_snr_db`; the trace's ``--snr-db`` uses the
+  median landing's peak, and a period-2 state's weak branch lies up to ~7 dB below
+  it): the weakest (``own_snr_db_min``), how many landings reach 10 dB
+  (``impacts_own_snr_ge``), the missed ones' own SNR (``missed_own_snr_db``) and how
+  many missed landings were at 10 dB or more of their own (``missed_own_snr_ge``);
 * with ``--draws N``: missed and false landings summed over N independent noise
   draws of each case and the number of traces with any (rates per trace, which one
   draw per case cannot give: the cases of nearby ``--seed`` values share noise draws);
@@ -102,12 +108,15 @@ def _match(det, truth, tol=0.5e-3):
     return np.asarray(err), missed, int((~used).sum())
 
 
-def _scores(det, truth_onsets, truth_tfl, oracle_z=None):
+def _scores(det, truth_onsets, truth_tfl, oracle_z=None, own_snr_db=None):
     err, missed_mask, false = _match(det, truth_onsets)
     missed = int(missed_mask.sum())
     out = {"missed": missed, "false": false, "matched": int(err.size)}
     if oracle_z is not None:  # (the oracle's SNR of the landings missed, weakest first)
         out["missed_oracle_z"] = sorted(float(round(v, 2)) for v in oracle_z[missed_mask])
+    if own_snr_db is not None:  # (the missed landings' own SNR, and those at >= OWN_SNR_DB)
+        out["missed_own_snr_db"] = sorted(float(round(v, 2)) for v in own_snr_db[missed_mask])
+        out["missed_own_snr_ge"] = int(np.count_nonzero(missed_mask & (own_snr_db >= OWN_SNR_DB)))
     if err.size:
         out.update(rms_us=float(np.sqrt(np.mean(err ** 2)) * 1e6),
                    offset_us=float(np.median(err) * 1e6),
@@ -121,6 +130,11 @@ def _scores(det, truth_onsets, truth_tfl, oracle_z=None):
         out["tfl_rms_us"] = float("nan")
     return out
 
+
+OWN_SNR_DB = 10.0
+"""The landings counted apart by their own SNR (:meth:`acoustics.SyntheticTrace.impact_snr_db`):
+``missed_own_snr_ge`` counts the missed ones at or above it (the issue's "10 dB and above"
+read landing by landing)."""
 
 LIBROSA_SETTINGS = {"n_fft": 128, "hop_length": 16, "n_mels": 16, "fmin": 1000.0,
                     "backtrack": True, "delta": 0.2}
@@ -225,19 +239,22 @@ def _time_stages(folder, repeats: int) -> dict:
     return out
 
 
-def _over_draws(base, snr, seed, k, n_draws, folder, first, truth_on, oracle_per_draw):
+def _over_draws(base, snr, seed, k, n_draws, folder, first, truth_on, oracle_per_draw,
+                own_snr_db):
     """Missed and false landings of case k over ``n_draws`` independent noise draws
     (draw 0: the timed case's, ``first``; draw j: ``default_rng([seed, k, j])``), each
     analysed as a run folder.  Interrupted (Ctrl-C), the draws done are reported.  The
     oracle's expected misses are the timed draw's times the draws done (its z depend on
-    the draw only through the scope's full scale, i.e. the 8-bit step: < 0.1 % at 10-40 dB)."""
+    the draw only through the scope's full scale, i.e. the 8-bit step: < 0.1 % at 10-40 dB);
+    the landings' own SNR (``own_snr_db``) is the same in every draw (same noise RMS)."""
     from tqdm import tqdm
     import acoustics
-    per = []  # (missed, false) per draw
+    per = []  # (missed, false, missed at own SNR >= OWN_SNR_DB) per draw
     err = []
     def add(res):
         e, miss, false = _match(res.impacts["t_s"].to_numpy(), truth_on)
-        per.append((int(miss.sum()), false))
+        per.append((int(miss.sum()), false,
+                    int(np.count_nonzero(miss & (own_snr_db >= OWN_SNR_DB)))))
         err.append(e)
     add(first)
     interrupted = False
@@ -251,6 +268,7 @@ def _over_draws(base, snr, seed, k, n_draws, folder, first, truth_on, oracle_per
     e = np.concatenate(err) if err else np.zeros(0)
     return {"n": int(m.shape[0]), "interrupted": interrupted,
             "missed": int(m[:, 0].sum()), "false": int(m[:, 1].sum()),
+            "missed_own_snr_ge": int(m[:, 2].sum()),
             "traces_with_missed": int(np.count_nonzero(m[:, 0])),
             "traces_with_false": int(np.count_nonzero(m[:, 1])),
             "false_draws": np.flatnonzero(m[:, 1]).tolist(),  # (j: default_rng([seed, k, j]))
@@ -309,10 +327,14 @@ def run(args) -> int:
                 res.to_dict()  # (what --json prints; the tables are built on access)
                 walls.append(time.perf_counter() - t0)
             z = tr.oracle_z()
+            own = tr.impact_snr_db()
             case = {"snr_db": float(snr), "impacts_true": int(truth_on.size),
                     "oracle_z_min": float(z.min()) if z.size else float("nan"),
                     "oracle_missed_expected": oracle_missed(z),
-                    "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl, z)}
+                    "own_snr_db_min": float(own.min()) if own.size else float("nan"),
+                    "impacts_own_snr_ge": int(np.count_nonzero(own >= OWN_SNR_DB)),
+                    "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl, z,
+                                       own)}
             case["beadcol"]["x_realtime"] = float(tr.duration_s / np.median(walls))
             # baseline: opening and decoding the same file (every channel, float64), same process
             walls = []
@@ -331,14 +353,14 @@ def run(args) -> int:
                     x = acoustics.open_trace(d / "mic.wav").read()[:, 0]
                     li = _librosa_impacts(x, args.sample_rate_hz, gap)
                     walls.append(time.perf_counter() - t0)
-                case["librosa"] = _scores(li, truth_on, truth_tfl, z)
+                case["librosa"] = _scores(li, truth_on, truth_tfl, z, own)
                 case["librosa"]["x_realtime"] = float(tr.duration_s / np.median(walls))
             if getattr(args, "stages", False):
                 case["stages"] = _time_stages(d, args.repeats)
             if n_draws > 1:
                 case["draws"] = _over_draws(base, float(snr), args.seed, k, n_draws,
                                             Path(tmp) / f"draws{snr:g}", res, truth_on,
-                                            oracle_missed(z))
+                                            oracle_missed(z), own)
             cases.append(case)
             if n_draws > 1 and case["draws"]["interrupted"]:
                 break  # (Ctrl-C: report the cases done, this one's draws so far)
@@ -375,15 +397,23 @@ def run(args) -> int:
                   f"{s['false']:5d} | {s['x_realtime']:10.0f} | "
                   + (f"{c['read_x_realtime']:7.0f} | {c['oracle_z_min']:12.1f} "
                      f"{c['oracle_missed_expected']:13.2f}" if m == "beadcol" else f"{'':7} |"))
-    missed = [(c["snr_db"], c["beadcol"]["missed_oracle_z"]) for c in cases
-              if c["beadcol"]["missed"]]
+    missed = [(c["snr_db"], c["beadcol"]["missed_oracle_z"], c["beadcol"]["missed_own_snr_db"])
+              for c in cases if c["beadcol"]["missed"]]
     print("oracle: each landing's matched-filter SNR z for an observer knowing its waveform and "
           "time (SyntheticTrace.oracle_z); 'oracle missed': how many such an observer, deciding "
           "landing by landing at 1 % false alarms per trace, misses on average "
           "(acoustics.synthetic.oracle_missed)")
-    for snr, zs in missed:
+    for snr, zs, own in missed:
         print(f"  beadcol's missed landings at {snr:g} dB have oracle z "
-              + ", ".join(f"{v:.1f}" for v in zs[:12]) + (" ..." if len(zs) > 12 else ""))
+              + ", ".join(f"{v:.1f}" for v in zs[:12]) + (" ..." if len(zs) > 12 else "")
+              + f"; own SNR {min(own):.1f}-{max(own):.1f} dB")
+    print(f"own SNR: each landing's 20 log10(peak / noise RMS) (SyntheticTrace.impact_snr_db; "
+          f"the trace's SNR takes the median landing's peak)")
+    for c in cases:
+        print(f"  {c['snr_db']:g} dB: weakest landing {c['own_snr_db_min']:.1f} dB, "
+              f"{c['impacts_own_snr_ge']} of {c['impacts_true']} at >= {OWN_SNR_DB:g} dB; "
+              f"missed among those: {c['beadcol']['missed_own_snr_ge']}"
+              + (f" (librosa {c['librosa']['missed_own_snr_ge']})" if "librosa" in c else ""))
     for c in cases:
         if "draws" in c:
             dr = c["draws"]
@@ -394,7 +424,8 @@ def run(args) -> int:
                   f"{dr['oracle_missed_expected']:.0f}), false {dr['false']} (in "
                   f"{dr['traces_with_false']} traces"
                   + (f": draws {dr['false_draws'][:10]}" if dr["false_draws"] else "")
-                  + f"), RMS {dr['rms_us']:.1f} us")
+                  + f"), RMS {dr['rms_us']:.1f} us; missed at own SNR >= {OWN_SNR_DB:g} dB: "
+                  f"{dr['missed_own_snr_ge']}")
     for c in cases:
         if "stages" not in c:
             continue

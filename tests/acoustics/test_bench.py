@@ -29,10 +29,14 @@ def test_stages_report_and_restore(capsys):
     case = out["cases"][0]
     assert case["oracle_z_min"] > 0 and case["oracle_missed_expected"] >= 0
     assert len(case["beadcol"]["missed_oracle_z"]) == case["beadcol"]["missed"]
+    assert len(case["beadcol"]["missed_own_snr_db"]) == case["beadcol"]["missed"]
+    assert 0 <= case["beadcol"]["missed_own_snr_ge"] <= case["beadcol"]["missed"]
+    assert 0 < case["impacts_own_snr_ge"] <= case["impacts_true"]
     dr = case["draws"]
     assert dr["n"] == 3 and not dr["interrupted"]
     assert dr["missed"] >= case["beadcol"]["missed"] and dr["false"] >= case["beadcol"]["false"]
     assert dr["oracle_missed_expected"] == pytest.approx(3 * case["oracle_missed_expected"])
+    assert dr["missed_own_snr_ge"] <= dr["missed"]
     after = {(m.__name__, n): getattr(m, n) for m in (ft, lk, on)
              for n in dir(m) if callable(getattr(m, n))}
     assert after == before and on._pool is pool

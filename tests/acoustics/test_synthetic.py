@@ -97,6 +97,25 @@ def test_gamma_below_one():
         inelastic_block_landings(F_HZ, 0.5 * 9.81 / (2 * math.pi * F_HZ) ** 2 * 1e3, 1.0)
 
 
+def test_impact_snr_db_is_each_landings_peak_over_the_measured_noise(period2_trace):
+    """Brute force from the recorded samples: each landing's peak |clean| in the ms after
+    its onset over the RMS of what the recording adds to the clean signal and the hum
+    (noise and 8-bit steps; at 10 dB the steps are a small part) -- and the trace's SNR
+    is the median landing's (the weak branch of this period-2 state lies below it)."""
+    for snr in (10.0, 20.0):
+        tr = period2_trace.with_snr(snr, rng=np.random.default_rng(3))
+        fs = tr.sample_rate_hz
+        resid = tr.samples[:, 0] - tr.clean_v - tr.hum_v - tr.dc_offset_v
+        sigma = float(np.sqrt(np.mean((resid - resid.mean()) ** 2)))
+        idx = np.round(tr.impact_onsets_s * fs).astype(int)
+        peaks = np.array([np.abs(tr.clean_v[i:i + int(1e-3 * fs)]).max() for i in idx])
+        own = tr.impact_snr_db()
+        assert own.shape == idx.shape
+        np.testing.assert_allclose(own, 20 * np.log10(peaks / sigma), atol=0.15)
+        assert np.median(own) == pytest.approx(snr, abs=0.15)
+        assert own.min() < snr - 1.0 < snr + 1.0 < own.max()  # (two branches)
+
+
 def test_oracle_z_is_the_known_waveform_matched_filter_snr(period2_trace):
     """Brute force: over fresh noise draws, the statistic of the observer who knows each
     landing's waveform ``s`` and time, ``T = <x - hum - offset, s> / ||s||`` on the
