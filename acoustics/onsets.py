@@ -193,10 +193,15 @@ class Onsets:
         return self.table.copy()
 
 
+def _empty_columns() -> dict:
+    """The columns of a table without clicks (numpy; a DataFrame of them costs ~0.8 ms)."""
+    return {"t_s": np.zeros(0), "index": np.zeros(0, np.int64), "amplitude": np.zeros(0),
+            "snr_db": np.zeros(0), "score": np.zeros(0), "centroid_hz": np.zeros(0),
+            "clipped": np.zeros(0, bool)}
+
+
 def _empty_table() -> pd.DataFrame:
-    return pd.DataFrame({"t_s": np.zeros(0), "index": np.zeros(0, np.int64),
-                         "amplitude": np.zeros(0), "snr_db": np.zeros(0), "score": np.zeros(0),
-                         "centroid_hz": np.zeros(0), "clipped": np.zeros(0, bool)})
+    return pd.DataFrame(_empty_columns())
 
 
 
@@ -373,8 +378,7 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
     fs = sample_rate_hz
     w = max(2, int(round(p.window_s * fs)))
     if n < 4 * w:
-        t = _empty_table()
-        return ({c: t[c].to_numpy() for c in t.columns} if _columns else t), float("nan"), \
+        return (_empty_columns() if _columns else _empty_table()), float("nan"), \
             np.zeros(0, np.int64)
     if band_hz is None:
         band_hz = detection_band(x, fs, highpass_hz=p.highpass_hz)
@@ -747,9 +751,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
         if not _columns:
             table = pd.DataFrame(table)
     else:
-        table = _empty_table()
-        if _columns:
-            table = {c: table[c].to_numpy() for c in table.columns}
+        table = _empty_columns() if _columns else _empty_table()
     noise = float(np.median(noises)) if noises else float("nan")
     log.info("%d clicks, noise RMS %.3g", len(table["t_s"]), noise)
     return Onsets(table=table, sample_rate_hz=fs, noise_rms=noise, params=p, band_hz=band,

@@ -330,6 +330,31 @@ class SyntheticTrace:
         b = np.clip(i + post, 0, c.size)
         return np.sqrt(np.maximum(cum[b] - cum[a], 0.0)) / sigma
 
+    def oracle_statistic(self, *, pre_s: float = 0.5e-3, post_s: float = 4e-3) -> np.ndarray:
+        """The oracle's statistic on *this* noise draw, one per block-plate impact.
+
+        ``T_i = <x - hum - offset, s_i> / (sigma ||s_i||)`` with ``x`` the recorded
+        (noisy, quantised) microphone samples and ``s_i``, ``sigma`` as in
+        :meth:`oracle_z`: normal with unit variance and mean ``z_i`` over draws.  The
+        oracle misses landing i in this draw when ``T_i`` stays below its threshold
+        (:func:`oracle_threshold`) -- a landing the noise cancelled, which no
+        detector at that false-alarm rate could have found.  In order of
+        :attr:`impact_onsets_s`.
+        """
+        fs = self.sample_rate_hz
+        pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
+        step = self.full_scale_v / 2 ** (int(self.params.get("bits", 8)) - 1)
+        sigma = math.sqrt(self.noise_rms_v ** 2 + step ** 2 / 12.0)
+        c = np.asarray(self.clean_v, float)
+        r = self.samples[:, 0] - self.hum_v - self.dc_offset_v
+        out = np.zeros(self.impact_onsets_s.size)
+        for q, i in enumerate(np.round(self.impact_onsets_s * fs).astype(np.int64)):
+            a, b = max(i - pre, 0), min(i + post, c.size)
+            s_ = c[a:b]
+            nrm = float(np.sqrt(s_ @ s_)) if b > a else 0.0
+            out[q] = float(r[a:b] @ s_) / (sigma * nrm) if nrm > 0 else 0.0
+        return out
+
     def with_snr(self, snr_db: float, *, rng: np.random.Generator) -> "SyntheticTrace":
         """The same collisions and clean signal with fresh noise at ``snr_db``."""
         p = dict(self.params)
@@ -385,6 +410,13 @@ class SyntheticTrace:
         return folder
 
 
+def oracle_threshold(n_landings: int, *, alpha: float = 0.01) -> float:
+    """The oracle's threshold on its statistic: ``Phi^-1(1 - alpha / n)`` (Bonferroni
+    over the ``n`` landings it tests: any false landing in the trace at most ``alpha``)."""
+    from acoustics._filters import norm_isf
+    return float(norm_isf(alpha / max(1, int(n_landings))))
+
+
 def oracle_missed(z: np.ndarray, *, alpha: float = 0.01) -> float:
     """Expected number of landings the oracle detector of :meth:`SyntheticTrace.oracle_z`
     misses.
@@ -397,11 +429,10 @@ def oracle_missed(z: np.ndarray, *, alpha: float = 0.01) -> float:
     uses the drive-locked periodicity (a class of landings at the same phase) can go
     below it.
     """
-    from acoustics._filters import norm_isf
     z = np.asarray(z, float)
     if z.size == 0:
         return 0.0
-    t = norm_isf(alpha / z.size)  # (the drive-locked pass's own quantile)
+    t = oracle_threshold(z.size, alpha=alpha)  # (the drive-locked pass's own quantile)
     return float(sum(0.5 * math.erfc((float(v) - t) / math.sqrt(2.0)) for v in z))
 
 

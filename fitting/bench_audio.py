@@ -26,7 +26,12 @@ chatter rule (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per ca
   landing by landing at 1 % false alarms per trace (``oracle_missed_expected``,
   :func:`acoustics.synthetic.oracle_missed`), and the oracle z of each landing the
   analyser missed (``missed_oracle_z``) -- at 10 dB a period-2 state's weak branch
-  can lie at z 3-4, where no detector finds every landing without false ones;
+  can lie at z 3-4, where no detector finds every landing without false ones --
+  and that oracle's decisions on this very noise draw
+  (:meth:`acoustics.SyntheticTrace.oracle_statistic`): the landings it misses
+  (``oracle_missed``: the noise cancelled them) and the landings the analyser missed
+  although the oracle found them (``missed_oracle_found``: the misses that are the
+  analyser's, not the noise's);
 * each true landing's own SNR, ``20 log10(peak / noise RMS)`` with its own peak
   (:meth:`acoustics.SyntheticTrace.impact_snr_db`; the trace's ``--snr-db`` uses the
   median landing's peak, and a period-2 state's weak branch lies up to ~7 dB below
@@ -108,7 +113,7 @@ def _match(det, truth, tol=0.5e-3):
     return np.asarray(err), missed, int((~used).sum())
 
 
-def _scores(det, truth_onsets, truth_tfl, oracle_z=None, own_snr_db=None):
+def _scores(det, truth_onsets, truth_tfl, oracle_z=None, own_snr_db=None, oracle_found=None):
     err, missed_mask, false = _match(det, truth_onsets)
     missed = int(missed_mask.sum())
     out = {"missed": missed, "false": false, "matched": int(err.size)}
@@ -117,6 +122,8 @@ def _scores(det, truth_onsets, truth_tfl, oracle_z=None, own_snr_db=None):
     if own_snr_db is not None:  # (the missed landings' own SNR, and those at >= OWN_SNR_DB)
         out["missed_own_snr_db"] = sorted(float(round(v, 2)) for v in own_snr_db[missed_mask])
         out["missed_own_snr_ge"] = int(np.count_nonzero(missed_mask & (own_snr_db >= OWN_SNR_DB)))
+    if oracle_found is not None:  # (missed, though the oracle found them in this draw)
+        out["missed_oracle_found"] = int(np.count_nonzero(missed_mask & oracle_found))
     if err.size:
         out.update(rms_us=float(np.sqrt(np.mean(err ** 2)) * 1e6),
                    offset_us=float(np.median(err) * 1e6),
@@ -239,29 +246,42 @@ def _time_stages(folder, repeats: int) -> dict:
     return out
 
 
-def _over_draws(base, snr, seed, k, n_draws, folder, first, truth_on, oracle_per_draw,
-                own_snr_db):
+def _oracle_found(tr) -> np.ndarray:
+    """Which landings the oracle finds in this draw: its statistic
+    (:meth:`acoustics.SyntheticTrace.oracle_statistic`) at or above its threshold at 1 %
+    false alarms per trace (:func:`acoustics.synthetic.oracle_threshold`)."""
+    from acoustics.synthetic import oracle_threshold
+    t = tr.oracle_statistic()
+    return t >= oracle_threshold(t.size)
+
+
+def _over_draws(base, snr, seed, k, n_draws, folder, first, first_trace, truth_on,
+                oracle_per_draw, own_snr_db):
     """Missed and false landings of case k over ``n_draws`` independent noise draws
     (draw 0: the timed case's, ``first``; draw j: ``default_rng([seed, k, j])``), each
     analysed as a run folder.  Interrupted (Ctrl-C), the draws done are reported.  The
     oracle's expected misses are the timed draw's times the draws done (its z depend on
     the draw only through the scope's full scale, i.e. the 8-bit step: < 0.1 % at 10-40 dB);
-    the landings' own SNR (``own_snr_db``) is the same in every draw (same noise RMS)."""
+    the landings' own SNR (``own_snr_db``) is the same in every draw (same noise RMS); the
+    oracle's realised decisions are each draw's (:func:`_oracle_found`)."""
     from tqdm import tqdm
     import acoustics
-    per = []  # (missed, false, missed at own SNR >= OWN_SNR_DB) per draw
+    per = []  # (missed, false, missed at own SNR >= OWN_SNR_DB, oracle missed,
+    #           missed though the oracle found them) per draw
     err = []
-    def add(res):
+    def add(res, tr):
         e, miss, false = _match(res.impacts["t_s"].to_numpy(), truth_on)
+        found = _oracle_found(tr)
         per.append((int(miss.sum()), false,
-                    int(np.count_nonzero(miss & (own_snr_db >= OWN_SNR_DB)))))
+                    int(np.count_nonzero(miss & (own_snr_db >= OWN_SNR_DB))),
+                    int(np.count_nonzero(~found)), int(np.count_nonzero(miss & found))))
         err.append(e)
-    add(first)
+    add(first, first_trace)
     interrupted = False
     try:
         for j in tqdm(range(1, n_draws), desc=f"{snr:g} dB draws", unit="draw", leave=False):
             tr = base.with_snr(snr, rng=np.random.default_rng([seed, k, j]))
-            add(acoustics.analyse_run(tr.write_run(folder / f"d{j}")))
+            add(acoustics.analyse_run(tr.write_run(folder / f"d{j}")), tr)
     except KeyboardInterrupt:
         interrupted = True
     m = np.asarray(per)
@@ -269,6 +289,8 @@ def _over_draws(base, snr, seed, k, n_draws, folder, first, truth_on, oracle_per
     return {"n": int(m.shape[0]), "interrupted": interrupted,
             "missed": int(m[:, 0].sum()), "false": int(m[:, 1].sum()),
             "missed_own_snr_ge": int(m[:, 2].sum()),
+            "oracle_missed": int(m[:, 3].sum()),
+            "missed_oracle_found": int(m[:, 4].sum()),
             "traces_with_missed": int(np.count_nonzero(m[:, 0])),
             "traces_with_false": int(np.count_nonzero(m[:, 1])),
             "false_draws": np.flatnonzero(m[:, 1]).tolist(),  # (j: default_rng([seed, k, j]))
@@ -328,13 +350,15 @@ def run(args) -> int:
                 walls.append(time.perf_counter() - t0)
             z = tr.oracle_z()
             own = tr.impact_snr_db()
+            found = _oracle_found(tr)
             case = {"snr_db": float(snr), "impacts_true": int(truth_on.size),
                     "oracle_z_min": float(z.min()) if z.size else float("nan"),
                     "oracle_missed_expected": oracle_missed(z),
                     "own_snr_db_min": float(own.min()) if own.size else float("nan"),
                     "impacts_own_snr_ge": int(np.count_nonzero(own >= OWN_SNR_DB)),
+                    "oracle_missed": int(np.count_nonzero(~found)),
                     "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl, z,
-                                       own)}
+                                       own, found)}
             case["beadcol"]["x_realtime"] = float(tr.duration_s / np.median(walls))
             # baseline: opening and decoding the same file (every channel, float64), same process
             walls = []
@@ -353,13 +377,13 @@ def run(args) -> int:
                     x = acoustics.open_trace(d / "mic.wav").read()[:, 0]
                     li = _librosa_impacts(x, args.sample_rate_hz, gap)
                     walls.append(time.perf_counter() - t0)
-                case["librosa"] = _scores(li, truth_on, truth_tfl, z, own)
+                case["librosa"] = _scores(li, truth_on, truth_tfl, z, own, found)
                 case["librosa"]["x_realtime"] = float(tr.duration_s / np.median(walls))
             if getattr(args, "stages", False):
                 case["stages"] = _time_stages(d, args.repeats)
             if n_draws > 1:
                 case["draws"] = _over_draws(base, float(snr), args.seed, k, n_draws,
-                                            Path(tmp) / f"draws{snr:g}", res, truth_on,
+                                            Path(tmp) / f"draws{snr:g}", res, tr, truth_on,
                                             oracle_missed(z), own)
             cases.append(case)
             if n_draws > 1 and case["draws"]["interrupted"]:
@@ -407,6 +431,10 @@ def run(args) -> int:
         print(f"  beadcol's missed landings at {snr:g} dB have oracle z "
               + ", ".join(f"{v:.1f}" for v in zs[:12]) + (" ..." if len(zs) > 12 else "")
               + f"; own SNR {min(own):.1f}-{max(own):.1f} dB")
+    for c in cases:
+        print(f"  {c['snr_db']:g} dB: the oracle misses {c['oracle_missed']} in this draw; beadcol "
+              f"missed {c['beadcol']['missed_oracle_found']} that the oracle found"
+              + (f" (librosa {c['librosa']['missed_oracle_found']})" if "librosa" in c else ""))
     print(f"own SNR: each landing's 20 log10(peak / noise RMS) (SyntheticTrace.impact_snr_db; "
           f"the trace's SNR takes the median landing's peak)")
     for c in cases:
@@ -425,7 +453,9 @@ def run(args) -> int:
                   f"{dr['traces_with_false']} traces"
                   + (f": draws {dr['false_draws'][:10]}" if dr["false_draws"] else "")
                   + f"), RMS {dr['rms_us']:.1f} us; missed at own SNR >= {OWN_SNR_DB:g} dB: "
-                  f"{dr['missed_own_snr_ge']}")
+                  f"{dr['missed_own_snr_ge']}; the oracle's own decisions in these draws: "
+                  f"{dr['oracle_missed']} missed, beadcol missed {dr['missed_oracle_found']} "
+                  f"that it found")
     for c in cases:
         if "stages" not in c:
             continue

@@ -37,6 +37,8 @@ def test_stages_report_and_restore(capsys):
     assert dr["missed"] >= case["beadcol"]["missed"] and dr["false"] >= case["beadcol"]["false"]
     assert dr["oracle_missed_expected"] == pytest.approx(3 * case["oracle_missed_expected"])
     assert dr["missed_own_snr_ge"] <= dr["missed"]
+    assert 0 <= dr["missed_oracle_found"] <= dr["missed"] and dr["oracle_missed"] >= 0
+    assert 0 <= case["beadcol"]["missed_oracle_found"] <= case["beadcol"]["missed"]
     after = {(m.__name__, n): getattr(m, n) for m in (ft, lk, on)
              for n in dir(m) if callable(getattr(m, n))}
     assert after == before and on._pool is pool

@@ -122,8 +122,12 @@ def test_oracle_z_is_the_known_waveform_matched_filter_snr(period2_trace):
     recorded (noisy, quantised) samples, has mean ``||s||`` and spread ``sigma``; their
     ratio is ``oracle_z`` -- at 10 dB, where the 8-bit steps matter little, and at 40 dB,
     where they are a good part of sigma (a z without them is 12 % high there)."""
-    from acoustics.synthetic import oracle_missed
+    from acoustics.synthetic import oracle_missed, oracle_threshold
     tr0 = period2_trace
+
+    def sigma_of(tr):  # (white noise and 8-bit steps: what the statistic is normalised by)
+        step = tr.full_scale_v / 2 ** 7
+        return math.sqrt(tr.noise_rms_v ** 2 + step ** 2 / 12.0)
     fs = tr0.sample_rate_hz
     pre, post = int(round(0.5e-3 * fs)), int(round(4e-3 * fs))
     idx = np.round(tr0.impact_onsets_s * fs).astype(int)[:6]
@@ -137,6 +141,9 @@ def test_oracle_z_is_the_known_waveform_matched_filter_snr(period2_trace):
                 s = tr.clean_v[i - pre:i + post]
                 row.append(float(r[i - pre:i + post] @ s) / float(np.linalg.norm(s)))
             stats.append(row)
+            if k < 3:  # (the method computes this very statistic)
+                np.testing.assert_allclose(tr.oracle_statistic()[:6], np.array(row) / sigma_of(tr),
+                                           rtol=1e-9)
             zs.append(tr.oracle_z()[:6])
         stats = np.asarray(stats)
         ratio = stats.mean(axis=0) / stats.std(axis=0) / np.mean(zs, axis=0)
@@ -151,5 +158,8 @@ def test_oracle_z_is_the_known_waveform_matched_filter_snr(period2_trace):
     t = NormalDist().inv_cdf(1 - 0.01 / z.size)
     draws = z[None, :] + rng.standard_normal((4000, z.size))
     assert oracle_missed(z) == pytest.approx(np.mean(np.sum(draws < t, axis=1)), rel=0.02)
+    # its threshold: noise alone passes it somewhere in the trace in alpha = 1 % of traces
+    noise = rng.standard_normal((20000, z.size))
+    assert np.mean((noise >= oracle_threshold(z.size)).any(axis=1)) == pytest.approx(0.01, abs=0.004)
     assert oracle_missed(np.zeros(0)) == 0.0
     assert oracle_missed(np.full(10, 20.0)) < 1e-6
