@@ -6,6 +6,7 @@ Public API (everything else is private):
   CSV exports; chunked), :class:`TraceReader`, :func:`write_wav`;
 * onsets -- :func:`detect_onsets`, :class:`Onsets`, :class:`OnsetParams`;
 * impacts and flight times -- :func:`analyse_run`, :func:`analyse_trace`,
+  :func:`analyse_runs` / :func:`iter_analyse_runs` (many runs, one per core),
   :class:`FlightTimeResult`, :func:`classify_clicks`, :func:`refine_impact_times`,
   :func:`template_impact_time`, :func:`detect_weak_impacts`,
   :func:`fit_reference_phase`, :func:`fit_inelastic_phase`,
@@ -27,13 +28,15 @@ from acoustics.flight_times import (FlightTimeResult, analyse_run, analyse_trace
                                     bifurcation_diagram, classify_clicks, detect_weak_impacts,
                                     fit_inelastic_phase, fit_reference_phase, plot_bifurcation,
                                     plot_trace, refine_impact_times, template_impact_time)
+from acoustics.batch import analyse_runs, iter_analyse_runs
 from acoustics.synthetic import (CollisionLog, SyntheticTrace, block_collisions,
                                  inelastic_block_landings, synthesize_trace)
 
 __all__ = [
     "TraceReader", "open_trace", "write_wav",
     "OnsetParams", "Onsets", "detect_onsets",
-    "FlightTimeResult", "analyse_run", "analyse_trace", "bifurcation_diagram",
+    "FlightTimeResult", "analyse_run", "analyse_runs", "analyse_trace", "bifurcation_diagram",
+    "iter_analyse_runs",
     "classify_clicks", "fit_inelastic_phase", "fit_reference_phase", "plot_bifurcation",
     "plot_trace", "refine_impact_times", "template_impact_time", "detect_weak_impacts",
     "CollisionLog", "SyntheticTrace", "block_collisions", "inelastic_block_landings",

@@ -450,10 +450,34 @@ _POOLS: dict = {}
 _POOLS_LOCK = threading.Lock()
 
 
+class _InlineExecutor:
+    """An executor that runs each call at once in the calling thread (the pool of a
+    process that analyses one trace per core: :mod:`acoustics.batch`).  The work is
+    split and summed as with threads, so the results are the same to the bit."""
+
+    def submit(self, fn, *args, **kwargs):
+        from concurrent.futures import Future
+        f = Future()
+        try:
+            f.set_result(fn(*args, **kwargs))
+        except BaseException as e:  # (raised by result(), as a thread pool's would be)
+            f.set_exception(e)
+        return f
+
+
+_SINGLE_THREAD = False
+"""True in the worker processes of :func:`acoustics.batch.analyse_runs`: every pool call
+runs inline (each process has a core of its own; no threads are started)."""
+
+
 def _pool(workers: int):
     """A process-wide pool of ``workers`` threads (started once: starting threads on
     every call costs a noticeable part of a short trace's analysis on a loaded
-    machine).  The pool only runs :func:`detect_onsets_block`, which holds no state."""
+    machine), or -- in a batch worker (``_SINGLE_THREAD``) -- an inline executor.  The
+    pool runs the analysis' independent parts (blocks, fold halves, phase rows), which
+    hold no shared state."""
+    if _SINGLE_THREAD:
+        return _InlineExecutor()
     with _POOLS_LOCK:
         ex = _POOLS.get(workers)
         if ex is None:

@@ -46,7 +46,11 @@ chatter rule (:func:`common.impacts.group_impacts`, gap 0.1/f).  Reported per ca
   reading the WAV and forming the ``--json`` object (``FlightTimeResult.to_dict``)
   included -- the impact and click DataFrames are built on first access, so a
   script that reads them pays ~0.5 ms each on top; beside it the bare read of the same file (open and
-  decode every channel to float64, same process, median of as many repeats).
+  decode every channel to float64, same process, median of as many repeats);
+  ``x realtime`` is one trace at a time (the analysis' own threads on the cores),
+  ``batch x`` a batch of them, one single-threaded analysis per core in worker
+  processes (:func:`acoustics.analyse_runs`, ``--workers``; the same results to the
+  bit) -- how a bifurcation diagram's runs, ``--draws`` and fits are analysed.
 
 librosa is a benchmark-only extra (``pip install -e '.[bench]'``).
 """
@@ -87,6 +91,10 @@ def register_args(parser: argparse.ArgumentParser) -> None:
                         help="simulate the column at this Gamma instead of the demo's 4.1 "
                              "(the demo's other parameters; e.g. 4.3 or 4.6 for the "
                              "period-2 states whose weak branch is fainter)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="worker processes of the batch figure and of --draws "
+                             "(acoustics.analyse_runs; default: the cores; 1: no batch "
+                             "figure, draws analysed one after the other)")
     parser.add_argument("--no-librosa", action="store_true", help="skip the librosa comparison")
     parser.add_argument("--stages", action="store_true",
                         help="also time the analysis' stages (per thread: CPU and wall ms per "
@@ -187,7 +195,6 @@ def _time_stages(folder, repeats: int) -> dict:
     import importlib
     import threading
     from collections import defaultdict
-    from concurrent.futures import Future
     import acoustics
     import acoustics.onsets as onsets
     rec = defaultdict(list)
@@ -206,12 +213,6 @@ def _time_stages(folder, repeats: int) -> dict:
                 rec[(name, thread)].append((time.thread_time() - c0, time.perf_counter() - t0))
         saved.append((mod, name, fn))
         setattr(mod, name, timed)
-
-    class _Inline:  # (an executor running each call in the calling thread)
-        def submit(self, fn, *a, **kw):
-            f = Future()
-            f.set_result(fn(*a, **kw))
-            return f
 
     def walls():
         acoustics.analyse_run(folder)
@@ -235,7 +236,7 @@ def _time_stages(folder, repeats: int) -> dict:
                           "wall_ms": float(np.sum([x[1] for x in v]) / n_runs * 1e3)}
                          for k, v in rec.items()]
         pool = onsets._pool
-        onsets._pool = lambda workers: _Inline()
+        onsets._pool = lambda workers: onsets._InlineExecutor()
         try:
             out["inline_wall_ms"] = walls()
         finally:
@@ -255,17 +256,35 @@ def _oracle_found(tr) -> np.ndarray:
     return t >= oracle_threshold(t.size)
 
 
+def _batch_x_realtime(folder, duration_s, workers, repeats):
+    """Seconds of audio per wall second of a batch: the same run folder analysed
+    ``max(8 workers, 2 repeats)`` times by :func:`acoustics.analyse_runs` (``workers``
+    processes, one single-threaded analysis each; the ``--json`` object formed of every
+    result), median of 3 batches after a warm-up one (which starts the workers)."""
+    from acoustics.batch import analyse_runs
+    n = max(8 * workers, 2 * repeats)
+    analyse_runs([folder] * (2 * workers), workers=workers)
+    walls = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for r in analyse_runs([folder] * n, workers=workers):
+            r.to_dict()
+        walls.append(time.perf_counter() - t0)
+    return float(n * duration_s / np.median(walls))
+
+
 def _over_draws(base, snr, seed, k, n_draws, folder, first, first_trace, truth_on,
-                oracle_per_draw, own_snr_db):
+                oracle_per_draw, own_snr_db, workers=None):
     """Missed and false landings of case k over ``n_draws`` independent noise draws
     (draw 0: the timed case's, ``first``; draw j: ``default_rng([seed, k, j])``), each
-    analysed as a run folder.  Interrupted (Ctrl-C), the draws done are reported.  The
+    analysed as a run folder (by ``workers`` processes, :func:`acoustics.batch.
+    iter_analyse_runs`).  Interrupted (Ctrl-C), the draws done are reported.  The
     oracle's expected misses are the timed draw's times the draws done (its z depend on
     the draw only through the scope's full scale, i.e. the 8-bit step: < 0.1 % at 10-40 dB);
     the landings' own SNR (``own_snr_db``) is the same in every draw (same noise RMS); the
     oracle's realised decisions are each draw's (:func:`_oracle_found`)."""
     from tqdm import tqdm
-    import acoustics
+    from acoustics.batch import iter_analyse_runs
     per = []  # (missed, false, missed at own SNR >= OWN_SNR_DB, oracle missed,
     #           missed though the oracle found them) per draw
     err = []
@@ -278,10 +297,17 @@ def _over_draws(base, snr, seed, k, n_draws, folder, first, first_trace, truth_o
         err.append(e)
     add(first, first_trace)
     interrupted = False
+    traces = {}  # (the draws written and not yet scored)
+
+    def folders():
+        for j in range(1, n_draws):
+            traces[j] = tr = base.with_snr(snr, rng=np.random.default_rng([seed, k, j]))
+            yield tr.write_run(folder / f"d{j}")
     try:
-        for j in tqdm(range(1, n_draws), desc=f"{snr:g} dB draws", unit="draw", leave=False):
-            tr = base.with_snr(snr, rng=np.random.default_rng([seed, k, j]))
-            add(acoustics.analyse_run(tr.write_run(folder / f"d{j}")), tr)
+        with tqdm(total=n_draws - 1, desc=f"{snr:g} dB draws", unit="draw", leave=False) as bar:
+            for j, res in enumerate(iter_analyse_runs(folders(), workers=workers), start=1):
+                add(res, traces.pop(j))
+                bar.update()
     except KeyboardInterrupt:
         interrupted = True
     m = np.asarray(per)
@@ -317,6 +343,10 @@ def run(args) -> int:
             raise ParameterError("librosa is not installed: pip install -e '.[bench]' "
                                  "(or pass --no-librosa)") from None
     from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    from acoustics.batch import default_workers
+    workers = default_workers() if args.workers is None else args.workers
+    if not workers >= 1:
+        raise ParameterError(f"--workers: expected >= 1, got {workers}")
     f = DEMO_SIM["frequency_hz"]
     gamma = DEMO_SIM["gamma"] if args.gamma is None else args.gamma
     if not gamma > 1:
@@ -360,6 +390,9 @@ def run(args) -> int:
                     "beadcol": _scores(res.impacts["t_s"].to_numpy(), truth_on, truth_tfl, z,
                                        own, found)}
             case["beadcol"]["x_realtime"] = float(tr.duration_s / np.median(walls))
+            if workers > 1:
+                case["beadcol"]["batch_x_realtime"] = _batch_x_realtime(d, tr.duration_s,
+                                                                        workers, args.repeats)
             # baseline: opening and decoding the same file (every channel, float64), same process
             walls = []
             for _ in range(args.repeats):
@@ -384,7 +417,7 @@ def run(args) -> int:
             if n_draws > 1:
                 case["draws"] = _over_draws(base, float(snr), args.seed, k, n_draws,
                                             Path(tmp) / f"draws{snr:g}", res, tr, truth_on,
-                                            oracle_missed(z), own)
+                                            oracle_missed(z), own, workers)
             cases.append(case)
             if n_draws > 1 and case["draws"]["interrupted"]:
                 break  # (Ctrl-C: report the cases done, this one's draws so far)
@@ -394,6 +427,7 @@ def run(args) -> int:
     out = {"duration_s": args.duration_s, "sample_rate_hz": args.sample_rate_hz,
            "librosa_settings": LIBROSA_SETTINGS if have_librosa else None,
            "gamma": gamma, "frequency_hz": f, "true_branches_s": base.branches_s().tolist(),
+           "workers": workers,
            "machine": machine, "cases": cases}
     if args.json:
         from fitting.cli import emit_json
@@ -407,7 +441,7 @@ def run(args) -> int:
         print("librosa: " + ", ".join(f"{k} {v}" for k, v in LIBROSA_SETTINGS.items())
               + " (at 50 kHz; onsets grouped by the chatter gap)")
     hdr = (f"{'SNR dB':>6} | {'method':<8} | {'RMS us':>7} {'offset':>7} {'jitter':>7} "
-           f"{'T_fl RMS':>8} | {'missed':>6} {'false':>5} | {'x realtime':>10} | "
+           f"{'T_fl RMS':>8} | {'missed':>6} {'false':>5} | {'x realtime':>10} {'batch x':>7} | "
            f"{'read x':>7} | {'oracle z_min':>12} {'oracle missed':>13}")
     print(hdr)
     print("-" * len(hdr))
@@ -418,7 +452,8 @@ def run(args) -> int:
             s = c[m]
             print(f"{c['snr_db']:6g} | {m:<8} | {s['rms_us']:7.1f} {s['offset_us']:7.1f} "
                   f"{s['jitter_us']:7.1f} {s['tfl_rms_us']:8.1f} | {s['missed']:6d} "
-                  f"{s['false']:5d} | {s['x_realtime']:10.0f} | "
+                  f"{s['false']:5d} | {s['x_realtime']:10.0f} "
+                  f"{s.get('batch_x_realtime', float('nan')):7.0f} | "
                   + (f"{c['read_x_realtime']:7.0f} | {c['oracle_z_min']:12.1f} "
                      f"{c['oracle_missed_expected']:13.2f}" if m == "beadcol" else f"{'':7} |"))
     missed = [(c["snr_db"], c["beadcol"]["missed_oracle_z"], c["beadcol"]["missed_own_snr_db"])
@@ -435,8 +470,8 @@ def run(args) -> int:
         print(f"  {c['snr_db']:g} dB: the oracle misses {c['oracle_missed']} in this draw; beadcol "
               f"missed {c['beadcol']['missed_oracle_found']} that the oracle found"
               + (f" (librosa {c['librosa']['missed_oracle_found']})" if "librosa" in c else ""))
-    print(f"own SNR: each landing's 20 log10(peak / noise RMS) (SyntheticTrace.impact_snr_db; "
-          f"the trace's SNR takes the median landing's peak)")
+    print("own SNR: each landing's 20 log10(peak / noise RMS) (SyntheticTrace.impact_snr_db; "
+          "the trace's SNR takes the median landing's peak)")
     for c in cases:
         print(f"  {c['snr_db']:g} dB: weakest landing {c['own_snr_db_min']:.1f} dB, "
               f"{c['impacts_own_snr_ge']} of {c['impacts_true']} at >= {OWN_SNR_DB:g} dB; "

@@ -47,26 +47,26 @@ def register(subparsers) -> None:
     p.add_argument("--no-second-pass", action="store_true",
                    help="skip the matched-filter pass for impacts too weak for the first pass")
     p.add_argument("--engine", choices=("auto", "numba", "python"), default="auto")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="with several RUN_DIRs: analyse N at once, one per core in worker "
+                        "processes (default: the cores; the same results as one at a time)")
     p.add_argument("--no-plot", action="store_true", help="do not write trace.png")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no report")
     p.add_argument("-v", "--verbose", action="store_true", help="INFO logging")
     p.set_defaults(func=run)
 
 
-def _one(folder: Path, args) -> "object":
-    import acoustics
+def _settings(args) -> dict:
+    """The analysis settings of the options (keyword arguments of analyse_run)."""
     from acoustics.onsets import OnsetParams
     kw = {}
     for name in ("threshold", "highpass_hz"):
         v = getattr(args, name)
         if v is not None:
             kw[name] = v
-    params = OnsetParams(**kw)
-    return acoustics.analyse_run(
-        folder, gap_s=args.gap_s, branch_tol_s=args.branch_tol_s, phase=args.phase,
-        refine=not args.no_refine, second_pass=not args.no_second_pass, params=params,
-        engine=args.engine,
-        progress=not args.quiet and sys.stderr.isatty())
+    return dict(gap_s=args.gap_s, branch_tol_s=args.branch_tol_s, phase=args.phase,
+                refine=not args.no_refine, second_pass=not args.no_second_pass,
+                params=OnsetParams(**kw), engine=args.engine)
 
 
 def _write(result, out: Path, fmt: str, plot: bool) -> list[Path]:
@@ -103,8 +103,15 @@ def run(args) -> int:
     for f in folders:
         if not f.is_dir():
             raise InputError(f"{f}: not a run folder (no such directory)")
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers: expected >= 1, got {args.workers}")
     # analyse everything first: nothing is written unless every run succeeded
-    results = [_one(f, args) for f in folders]
+    bar = not args.quiet and sys.stderr.isatty()
+    if len(folders) == 1:  # (one run: its own threads, its own progress bar)
+        results = [acoustics.analyse_run(folders[0], progress=bar, **_settings(args))]
+    else:
+        results = acoustics.analyse_runs(folders, workers=args.workers, progress=bar,
+                                         **_settings(args))
     if args.out:
         out = Path(args.out)
         if out.exists() and not out.is_dir():

@@ -59,22 +59,23 @@ def test_text_table_names_the_oracle(capsys):
     assert "missed landings at -4 dB have oracle z" in text
 
 
-def test_draws_interrupted_report_what_is_done(capsys, monkeypatch):
-    """Ctrl-C during --draws: the draws done are reported (``interrupted``) and the bench
-    stops after that case."""
-    import acoustics
-    real = acoustics.analyse_run
+@pytest.mark.parametrize("workers", [1, 2])
+def test_draws_interrupted_report_what_is_done(capsys, monkeypatch, workers):
+    """Ctrl-C during --draws (here: while the second extra draw is scored): the draws
+    done are reported (``interrupted``) and the bench stops after that case -- with the
+    draws analysed here and by worker processes."""
+    real = bench_audio._oracle_found
     calls = {"n": 0}
 
-    def flaky(folder, **kw):
-        if "draws" in str(folder):
-            calls["n"] += 1
-            if calls["n"] == 2:
-                raise KeyboardInterrupt
-        return real(folder, **kw)
-    monkeypatch.setattr(acoustics, "analyse_run", flaky)
+    def flaky(tr):  # (called for the timed case, its draw 0, then each draw j)
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(tr)
+    monkeypatch.setattr(bench_audio, "_oracle_found", flaky)
     assert bench_audio.main(["--duration-s", "1.5", "--repeats", "1", "--no-librosa",
-                             "--snr-db", "20", "15", "--draws", "5", "--json"]) == 0
+                             "--snr-db", "20", "15", "--draws", "5", "--json",
+                             "--workers", str(workers)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert len(out["cases"]) == 1
     dr = out["cases"][0]["draws"]
