@@ -72,3 +72,32 @@ def test_csv_run(small_run, tmp_path, capsys):
     assert main(["audio", str(d), "--json", "-q"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["impacts"] == int(tr.truth["impact"].sum())
+
+
+def test_several_runs_in_workers(small_run, tmp_path, capsys):
+    """Several RUN_DIRs are analysed by worker processes: each run's JSON equals its
+    one-run JSON, the bifurcation diagram is written; a bad run among them exits 1
+    naming its file and writes nothing; --workers below 1 exits 2."""
+    from acoustics.synthetic import make_demo_run
+    other = tmp_path / "other"
+    make_demo_run(other, duration_s=1.2, seed=8)
+    single = []
+    for d in (small_run, other):
+        assert main(["audio", str(d), "--json", "-q"]) == 0
+        single.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1]))
+    out = tmp_path / "out"
+    assert main(["audio", str(small_run), str(other), "--out", str(out), "--json", "-q",
+                 "--workers", "2", "--no-plot"]) == 0
+    both = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert both["runs"] == single
+    assert (out / "bifurcation.csv").is_file() and (out / other.name / "impacts.parquet").is_file()
+    bad = tmp_path / "bad"
+    shutil.copytree(small_run, bad)
+    raw = (bad / "mic.wav").read_bytes()
+    (bad / "mic.wav").write_bytes(raw[: len(raw) // 3])
+    out2 = tmp_path / "out2"
+    assert main(["audio", str(small_run), str(bad), "--out", str(out2), "-q"]) == 1
+    assert "mic.wav: truncated" in capsys.readouterr().err
+    assert not out2.exists()
+    assert main(["audio", str(small_run), str(other), "--workers", "0", "-q"]) == 2
+    assert "--workers: expected >= 1" in capsys.readouterr().err
