@@ -813,7 +813,10 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
     windows from ``gather(p)``) when the row's own re-centring on its noisy template
     moved it more than ``fold_tol_s`` from there (a faint row 1.1 ms past its landings,
     onto the chatter after them: 74 false landings); it is re-centred once on its own
-    onset and must stay within ``fold_tol_s`` of the fold's phase.
+    onset and must stay within ``fold_tol_s`` of the fold's phase -- or come back to
+    within 2 samples of the row's own phase (the fold's peak off, the row right: the
+    class mean at the fold's phase, 2.9 ms before the landings, re-centred onto them;
+    Gamma 4.6, 10 dB, ``--seed 7`` draw 98: 14 weak landings missed, none now).
     Only while its template is poor: fewer than ``max_conf`` (40) confident windows -- a
     mean of that many aligned landings is as good a template as the class's mean (over a
     40-s trace a row of 500 windows, 40 % confident under the stricter Bonferroni
@@ -867,7 +870,11 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
             if got is None or not (noise > 0 and abs(d_on) <= r
                                    and _onset_jump(tmpl, pre + int(round(d_on)), pre)):
                 continue
-            if abs((p - p0 + 0.5) % 1.0 - 0.5) > fold_tol_s * fd:
+            # (within fold_tol_s of the fold's phase -- or, for a row that had moved away,
+            # back at the row's own phase: the fold's class mean re-centred on its onset
+            # to where the row's own template had put it, two estimates agreeing)
+            if abs((p - p0 + 0.5) % 1.0 - 0.5) > fold_tol_s * fd and (
+                    near or abs((p - rw["p"] + 0.5) % 1.0 - 0.5) > 2.0 / fs * fd):
                 continue
             ok = np.ones(starts.size, bool)
             new = dict(rw, p=p, cyc=c_p, t=t_p, starts=starts, wins=wins, avail=avail, ok=ok,

@@ -720,6 +720,24 @@ def test_weak_branch_lost_whole_is_found_from_its_class_mean(sim_gamma46, tmp_pa
     assert np.sqrt(np.mean(err ** 2)) < 15e-6
 
 
+def test_faint_row_right_where_the_fold_peak_is_off(sim_gamma46, tmp_path):
+    """`beadcol bench audio --gamma 4.6 --duration-s 6 --seed 7 --snr-db 15 12 10 --draws
+    200`, 10 dB, draw 98 (``default_rng([7, 2, 98])``): the weak branch's fold peak lay
+    2.9 ms before its landings and the row re-centred onto them; the class mean, taken at
+    the fold's phase (the rule against a row re-centred onto chatter), re-centred onto
+    them too -- and was then refused for lying beyond 1 ms of the fold's phase.  The row
+    stayed on its template of 9 confident windows, whose amplitudes (2.4x its landings')
+    set the floor that 14 landings fell below (2 of them found by the oracle in this
+    draw).  Two estimates agreeing on the row's phase now stand."""
+    log, run = sim_gamma46
+    tr = base_render(log, run, 7).with_snr(10.0, rng=np.random.default_rng([7, 2, 98]))
+    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
+    err, missed, false = match(t, tr.impact_onsets_s)
+    assert false == 0
+    assert missed <= 3
+    assert np.sqrt(np.mean(err ** 2)) < 15e-6
+
+
 def test_class_holding_another_landings_ringing_is_not_occupied(sim_gamma46, tmp_path):
     """`beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 12 10 --draws 100`, 12 dB,
     draw 59 (``default_rng([20261214, 0, 59])``): a noise peak of the two-cycle fold, its
