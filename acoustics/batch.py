@@ -43,10 +43,18 @@ def default_workers() -> int:
 
 
 def _init_worker(log_level: int) -> None:
-    """In each worker: no threads of its own, the caller's log level, no Ctrl-C (the
-    caller handles it and cancels what has not started)."""
+    """In each worker: no threads of its own -- neither the analysis' pool nor BLAS's
+    (the template correlations are ``dgemm`` calls: with OpenBLAS's threads in every
+    worker, two workers on two cores took 80 ms per 6-s Gamma = 4.6 trace at 10 dB
+    instead of 20) -- the caller's log level, and no Ctrl-C (the caller handles it and
+    cancels what has not started)."""
     import acoustics.onsets as onsets
     onsets._SINGLE_THREAD = True
+    try:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(1)  # (for the life of the worker)
+    except ImportError:  # pragma: no cover - a dependency; without it, BLAS keeps its threads
+        pass
     logging.getLogger("acoustics").setLevel(log_level)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 

@@ -71,3 +71,19 @@ def test_bad_run_raises_its_error_after_the_good_ones(runs, tmp_path):
     with pytest.raises(ParameterError, match="workers"):
         analyse_runs(runs, workers=0)
     assert analyse_runs([], workers=2) == []
+
+
+def _worker_state():
+    import acoustics.onsets as onsets
+    from threadpoolctl import threadpool_info
+    return onsets._SINGLE_THREAD, [i["num_threads"] for i in threadpool_info()]
+
+
+def test_workers_run_single_threaded():
+    """Each worker runs without the analysis' thread pool and with BLAS on one thread
+    (with OpenBLAS's own threads in each worker, two workers took 4x as long per trace
+    on two cores: the template correlations are dgemm calls)."""
+    from acoustics.batch import _executor
+    single, blas = _executor(2).submit(_worker_state).result()
+    assert single is True
+    assert blas and all(n == 1 for n in blas)
