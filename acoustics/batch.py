@@ -6,7 +6,7 @@ analysis is serial Python and numpy that holds the GIL: on two cores a 10-s trac
 takes ~14 ms with the second thread against ~17 ms without it.  A batch -- the runs
 of a bifurcation diagram, the noise draws of a benchmark, the traces a fit
 simulates -- goes faster with one single-threaded analysis per core in its own
-process: ~8.5 ms per 10-s trace on two cores (``beadcol bench audio``'s ``batch x``
+process: ~9 ms per 10-s trace on two cores (``beadcol bench audio``'s ``batch x``
 column measures it).  Each worker runs the very same analysis with every pool call
 inline (:data:`acoustics.onsets._SINGLE_THREAD`), so its results equal
 :func:`~acoustics.analyse_run`'s to the bit.

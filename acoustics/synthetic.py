@@ -319,16 +319,22 @@ class SyntheticTrace:
         1 %-per-trace false-alarm threshold (:func:`oracle_missed`).  In order of
         :attr:`impact_onsets_s`.
         """
+        a, b, sigma = self._oracle_windows(pre_s, post_s)
+        c = np.asarray(self.clean_v, float)
+        cum = np.concatenate([[0.0], np.cumsum(c * c)])
+        return np.sqrt(np.maximum(cum[b] - cum[a], 0.0)) / sigma
+
+    def _oracle_windows(self, pre_s: float, post_s: float):
+        """The oracle's windows about each landing's onset (sample ranges ``[a, b)``,
+        clipped to the trace) and its noise level ``sigma``: the RMS of the white noise
+        and the 8-bit quantisation together, ``sqrt(noise_rms**2 + step**2 / 12)``."""
         fs = self.sample_rate_hz
         pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
         step = self.full_scale_v / 2 ** (int(self.params.get("bits", 8)) - 1)
         sigma = math.sqrt(self.noise_rms_v ** 2 + step ** 2 / 12.0)
-        c = np.asarray(self.clean_v, float)
-        cum = np.concatenate([[0.0], np.cumsum(c * c)])
         i = np.round(self.impact_onsets_s * fs).astype(np.int64)
-        a = np.clip(i - pre, 0, c.size)
-        b = np.clip(i + post, 0, c.size)
-        return np.sqrt(np.maximum(cum[b] - cum[a], 0.0)) / sigma
+        n = self.clean_v.size
+        return np.clip(i - pre, 0, n), np.clip(i + post, 0, n), sigma
 
     def oracle_statistic(self, *, pre_s: float = 0.5e-3, post_s: float = 4e-3) -> np.ndarray:
         """The oracle's statistic on *this* noise draw, one per block-plate impact.
@@ -341,17 +347,13 @@ class SyntheticTrace:
         detector at that false-alarm rate could have found.  In order of
         :attr:`impact_onsets_s`.
         """
-        fs = self.sample_rate_hz
-        pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
-        step = self.full_scale_v / 2 ** (int(self.params.get("bits", 8)) - 1)
-        sigma = math.sqrt(self.noise_rms_v ** 2 + step ** 2 / 12.0)
+        lo, hi, sigma = self._oracle_windows(pre_s, post_s)
         c = np.asarray(self.clean_v, float)
         r = self.samples[:, 0] - self.hum_v - self.dc_offset_v
-        out = np.zeros(self.impact_onsets_s.size)
-        for q, i in enumerate(np.round(self.impact_onsets_s * fs).astype(np.int64)):
-            a, b = max(i - pre, 0), min(i + post, c.size)
+        out = np.zeros(lo.size)
+        for q, (a, b) in enumerate(zip(lo, hi)):
             s_ = c[a:b]
-            nrm = float(np.sqrt(s_ @ s_)) if b > a else 0.0
+            nrm = float(np.sqrt(s_ @ s_))
             out[q] = float(r[a:b] @ s_) / (sigma * nrm) if nrm > 0 else 0.0
         return out
 
