@@ -698,6 +698,16 @@ def test_class_mean_of_noise_or_ringing_is_no_branch():
     assert classes == {}
 
 
+def _assert_found(tr, tmp_path, *, max_missed: int):
+    """The analysed run folder of ``tr``: no false landing, at most ``max_missed``
+    missed, the found ones timed within 15 us RMS."""
+    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
+    err, missed, false = match(t, tr.impact_onsets_s)
+    assert false == 0
+    assert missed <= max_missed
+    assert np.sqrt(np.mean(err ** 2)) < 15e-6
+
+
 @pytest.mark.parametrize("k, draw", [(3, 10), (3, 15), (1, 76)])
 def test_weak_branch_lost_whole_is_found_from_its_class_mean(sim_gamma46, tmp_path, k, draw):
     """`beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 20 15 12 10 --draws 200`,
@@ -713,11 +723,7 @@ def test_weak_branch_lost_whole_is_found_from_its_class_mean(sim_gamma46, tmp_pa
     log, run = sim_gamma46
     tr = base_render(log, run, 20261214).with_snr(
         10.0, rng=np.random.default_rng([20261214, k, draw]))
-    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
-    err, missed, false = match(t, tr.impact_onsets_s)
-    assert false == 0
-    assert missed <= 5
-    assert np.sqrt(np.mean(err ** 2)) < 15e-6
+    _assert_found(tr, tmp_path, max_missed=5)
 
 
 def test_faint_row_right_where_the_fold_peak_is_off(sim_gamma46, tmp_path):
@@ -731,11 +737,7 @@ def test_faint_row_right_where_the_fold_peak_is_off(sim_gamma46, tmp_path):
     draw).  Two estimates agreeing on the row's phase now stand."""
     log, run = sim_gamma46
     tr = base_render(log, run, 7).with_snr(10.0, rng=np.random.default_rng([7, 2, 98]))
-    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
-    err, missed, false = match(t, tr.impact_onsets_s)
-    assert false == 0
-    assert missed <= 3
-    assert np.sqrt(np.mean(err ** 2)) < 15e-6
+    _assert_found(tr, tmp_path, max_missed=3)
 
 
 def test_class_holding_another_landings_ringing_is_not_occupied(sim_gamma46, tmp_path):
@@ -804,11 +806,7 @@ def test_branch_the_folds_miss_is_found_in_the_synchronous_average(sim_gamma46, 
     average, where a drive-locked landing adds coherently, it stands at z 17."""
     log, run = sim_gamma46
     tr = base_render(log, run, 7).with_snr(10.0, rng=np.random.default_rng([7, 2, 25]))
-    t = analyse_run(tr.write_run(tmp_path / "r")).impacts["t_s"].to_numpy()
-    err, missed, false = match(t, tr.impact_onsets_s)
-    assert false == 0
-    assert missed <= 5
-    assert np.sqrt(np.mean(err ** 2)) < 15e-6
+    _assert_found(tr, tmp_path, max_missed=5)
 
 
 def test_class_mean_aligned_for_a_jittered_branch():
