@@ -12,9 +12,9 @@ inline (:data:`acoustics.onsets._SINGLE_THREAD`), so its results equal
 :func:`~acoustics.analyse_run`'s to the bit.
 
 The worker processes are started once and kept (like the analysis' thread pool):
-forked from the calling process where the platform allows it (they inherit its
-compiled kernels and its ``acoustics`` log level), spawned elsewhere (then each
-loads the numba cache once, ~0.5 s).  They ignore Ctrl-C: the caller's
+forked from the calling process on Linux (they inherit its compiled kernels), started
+by a fork server or spawned elsewhere (:func:`_start_method`; then each loads the
+numba cache once, ~0.5 s); either way with the caller's ``acoustics`` log level.  They ignore Ctrl-C: the caller's
 ``KeyboardInterrupt`` cancels the runs not started, and the runs done are kept by
 :func:`iter_analyse_runs`'s consumer.
 """
@@ -52,11 +52,31 @@ def _init_worker(log_level: int) -> None:
     onsets._SINGLE_THREAD = True
     try:
         from threadpoolctl import threadpool_limits
+        # (both BLAS libraries loaded first -- numpy's, and scipy's, whose dgemm the numba
+        # kernels call -- so that the limit holds for both: a spawned worker has not
+        # loaded scipy's yet)
+        import numpy  # noqa: F401
+        import scipy.linalg.cython_blas  # noqa: F401
         threadpool_limits(1)  # (for the life of the worker)
     except ImportError:  # pragma: no cover - a dependency; without it, BLAS keeps its threads
         pass
     logging.getLogger("acoustics").setLevel(log_level)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _start_method() -> str:
+    """``fork`` on Linux (the workers inherit the compiled kernels: no start-up), unless
+    Python >= 3.12 sees other threads alive (it warns that forking them may deadlock;
+    the analysis' own pool threads are idle and never used by a worker, but the warning
+    is right in general); else ``forkserver`` or ``spawn`` (macOS, Windows: each worker
+    then loads the numba cache once, ~0.5 s)."""
+    import multiprocessing as mp
+    import sys
+    methods = mp.get_all_start_methods()
+    if (sys.platform.startswith("linux") and "fork" in methods
+            and (sys.version_info < (3, 12) or threading.active_count() == 1)):
+        return "fork"
+    return "forkserver" if "forkserver" in methods else "spawn"
 
 
 def _analyse(folder: str, kwargs: dict):
@@ -73,8 +93,7 @@ def _executor(workers: int):
             return _POOL[0]
         if _POOL is not None:
             _POOL[0].shutdown(wait=False, cancel_futures=True)
-        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        ex = ProcessPoolExecutor(workers, mp_context=mp.get_context(method),
+        ex = ProcessPoolExecutor(workers, mp_context=mp.get_context(_start_method()),
                                  initializer=_init_worker,
                                  initargs=(logging.getLogger("acoustics").getEffectiveLevel(),))
         if not _ATEXIT:

@@ -87,3 +87,22 @@ def test_workers_run_single_threaded():
     single, blas = _executor(2).submit(_worker_state).result()
     assert single is True
     assert blas and all(n == 1 for n in blas)
+
+
+@pytest.mark.parametrize("method", ["spawn"])
+def test_workers_started_afresh_give_the_same_results(runs, monkeypatch, method):
+    """Workers that do not inherit this process (spawned: macOS, Windows, or Python >=
+    3.12 with threads alive) import the package and load the kernels themselves -- and
+    give the same results to the bit."""
+    import acoustics.batch as batch
+    one = [acoustics.analyse_run(d) for d in runs[1:]]
+    monkeypatch.setattr(batch, "_start_method", lambda: method)
+    batch.shutdown()
+    try:
+        got = analyse_runs(runs[1:], workers=2)
+        single, blas = batch._executor(2).submit(_worker_state).result()
+    finally:
+        batch.shutdown()  # (the next test's pool is forked again)
+    for a, b in zip(one, got):
+        _same(a, b)
+    assert single is True and all(n == 1 for n in blas)
