@@ -584,6 +584,53 @@ def _fold_bins_k(y, n, i0, c0, dc, acc, cnt, k_c):
 
 
 @jit
+def _fold_both_k(y, n, i0, c0, dc, acc, cnt, k_c, acc2, cnt2, m):
+    """:func:`_fold_bins_k` of ``y[:n]`` and, in the same sweep, :func:`_coherent_fold_k`
+    of its first ``m`` samples into ``acc2``/``cnt2`` -- the same additions in the same
+    order as the two kernels one after the other, so the same bins to the bit (one pass
+    over the samples instead of two: ~15 % of the fold's time)."""
+    nb = acc.size // k_c
+    nb2 = acc2.size
+    nxt = -1e300
+    b = -1
+    a_ = 0.0
+    n_ = 0.0
+    k = math.floor(0.5 * (c0 + i0 * dc))
+    for i in range(n):
+        v = y[i]
+        c = c0 + (i0 + i) * dc
+        if c >= nxt:
+            fl = math.floor(c)
+            nb_ = int((c - fl) * nb)
+            if nb_ >= nb:
+                nb_ = nb - 1
+            nxt = fl + (nb_ + 1) / nb
+            if k_c > 1:
+                nb_ += nb * ((int(fl) % k_c + k_c) % k_c)
+            if nb_ != b:
+                if b >= 0:
+                    acc[b] = a_
+                    cnt[b] = n_
+                b = nb_
+                a_ = acc[b]
+                n_ = cnt[b]
+        a_ += v * v
+        n_ += 1.0
+        if i < m:
+            w = 0.5 * c
+            while w - k >= 1.0:
+                k += 1.0
+            bb = int((w - k) * nb2)
+            if bb >= nb2:
+                bb = nb2 - 1
+            acc2[bb] += v
+            cnt2[bb] += 1.0
+    if b >= 0:
+        acc[b] = a_
+        cnt[b] = n_
+
+
+@jit
 def _coherent_fold_k(y, n, i0, c0, dc, acc, cnt):
     """The coherent fold over two drive cycles: ``y[:n]`` (band-passed) added, sample by
     sample, into the ``acc.size`` bins of the two-cycle phase ``frac(c / 2)`` (sample i

@@ -131,7 +131,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     ns = max(16, int(round(2 * fs / cycles_per_s))) if coherent else 0
     acc, cnt = np.zeros(nb + ns), np.zeros(nb + ns)  # (the coherent bins after the fold's)
     dc = cycles_per_s / fs
-    from acoustics._kernels import _coherent_fold_k, _coherent_fold_py, _fold_bins_k
+    from acoustics._kernels import _coherent_fold_k, _coherent_fold_py, _fold_bins_k, _fold_both_k
     coh_k = _coherent_fold_py if engine == "python" else _coherent_fold_k
 
     n_avg = int(math.ceil(average_cycles / cycles_per_s * fs)) if coherent else 0
@@ -142,8 +142,11 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             coh_k(y, m, i0, c0, dc, acc[nb:], cnt[nb:])
 
     def fold_part(y, n, i0, c0, dc, acc, cnt, g0=0):  # (_fold_bins_k over k_c cycles)
-        _fold_bins_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c)
-        average_part(y, n, i0, c0, g0, acc, cnt)
+        m = min(n, n_avg - g0)
+        if m > 0:  # (and the synchronous average of its first m samples, in one sweep)
+            _fold_both_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c, acc[nb:], cnt[nb:], m)
+        else:
+            _fold_bins_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c)
 
     def out(acc, cnt):
         f = acc[:nb] / np.maximum(cnt[:nb], 1.0)

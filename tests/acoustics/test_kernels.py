@@ -384,3 +384,22 @@ def test_rails_mask_near_candidates(rng):
         inside[max(0, c - 20):c + 41] = True
     np.testing.assert_array_equal(near[inside], full[inside])
     assert not near[~inside].any() and full[~inside].any()
+
+
+@pytest.mark.parametrize("k_c, m", [(2, 7000), (1, 20_000), (2, 0)])
+def test_fused_fold_equals_the_two_folds_to_the_bit(rng, k_c, m):
+    """_fold_both_k: the power fold of every sample and the synchronous average of the
+    first m, in one sweep -- the same bins, to the bit, as _fold_bins_k and
+    _coherent_fold_k one after the other (a part of a trace: i0 > 0)."""
+    from acoustics._kernels import _coherent_fold_k, _fold_bins_k, _fold_both_k
+    y = rng.standard_normal(20_000)
+    i0, c0, dc = 1234, 0.377, 25.0137 / 50_000.0
+    nb, ns = 400 * k_c, 3998
+    a1, n1, a2, n2 = np.zeros(nb), np.zeros(nb), np.zeros(ns), np.zeros(ns)
+    _fold_bins_k(y, y.size, i0, c0, dc, a1, n1, k_c)
+    _coherent_fold_k(y, m, i0, c0, dc, a2, n2)
+    b1, m1, b2, m2 = np.zeros(nb), np.zeros(nb), np.zeros(ns), np.zeros(ns)
+    _fold_both_k(y, y.size, i0, c0, dc, b1, m1, k_c, b2, m2, m)
+    for u, v in ((a1, b1), (n1, m1), (a2, b2), (n2, m2)):
+        np.testing.assert_array_equal(u, v)
+    assert n2.sum() == m and n1.sum() == y.size
