@@ -548,49 +548,22 @@ def _fold_bins_k(y, n, i0, c0, dc, acc, cnt, k_c):
     (``y`` already band-passed), sample i at cycle ``c0 + (i0 + i) dc`` (a part of a
     longer run folds as the whole run would, to the bit).  Over ``k_c`` cycles: the
     ``acc.size // k_c`` one-cycle bins of cycle ``floor(c) mod k_c`` (so the halves of
-    a two-cycle fold add up to the one-cycle fold, bin by bin)."""
-    nb = acc.size // k_c
-    # the bin changes every few samples: it is recomputed (floor, int) only once the
-    # cycle count passes the current bin's upper edge
-    # (the bin's sums stay in registers meanwhile: the same additions, in the same order)
-    nxt = -1e300
-    b = -1
-    a_ = 0.0
-    n_ = 0.0
-    for i in range(n):
-        v = y[i]
-        c = c0 + (i0 + i) * dc
-        if c >= nxt:
-            fl = math.floor(c)
-            nb_ = int((c - fl) * nb)
-            if nb_ >= nb:
-                nb_ = nb - 1
-            nxt = fl + (nb_ + 1) / nb
-            if k_c > 1:
-                nb_ += nb * ((int(fl) % k_c + k_c) % k_c)
-            if nb_ != b:
-                if b >= 0:
-                    acc[b] = a_
-                    cnt[b] = n_
-                b = nb_
-                a_ = acc[b]
-                n_ = cnt[b]
-        a_ += v * v
-        n_ += 1.0
-    if b >= 0:
-        acc[b] = a_
-        cnt[b] = n_
-
+    a two-cycle fold add up to the one-cycle fold, bin by bin).  It is
+    :func:`_fold_both_k` without the synchronous average."""
+    _fold_both_k(y, n, i0, c0, dc, acc, cnt, k_c, acc[:0], cnt[:0], 0)
 
 
 @jit
 def _fold_both_k(y, n, i0, c0, dc, acc, cnt, k_c, acc2, cnt2, m):
     """:func:`_fold_bins_k` of ``y[:n]`` and, in the same sweep, :func:`_coherent_fold_k`
-    of its first ``m`` samples into ``acc2``/``cnt2`` -- the same additions in the same
-    order as the two kernels one after the other, so the same bins to the bit (one pass
-    over the samples instead of two: ~15 % of the fold's time)."""
+    of its first ``m`` samples into ``acc2``/``cnt2`` (none with ``m`` 0) -- the same
+    additions in the same order as the two kernels one after the other, so the same bins
+    to the bit (one pass over the samples instead of two: ~15 % of the fold's time)."""
     nb = acc.size // k_c
     nb2 = acc2.size
+    # the power fold's bin changes every few samples: it is recomputed (floor, int) only
+    # once the cycle count passes the current bin's upper edge (the bin's sums stay in
+    # registers meanwhile: the same additions, in the same order)
     nxt = -1e300
     b = -1
     a_ = 0.0
