@@ -3,7 +3,8 @@
 :func:`acoustics.analyse_run` spreads one trace over the machine's cores with
 threads (blocks of the first pass, halves of the fold, phase rows), but much of an
 analysis is serial Python and numpy that holds the GIL: on two cores a 10-s trace
-takes ~14 ms with the second thread against ~17 ms without it.  A batch -- the runs
+takes ~14 ms with the second thread against ~17 ms without it (``beadcol bench audio
+--stages``: ``wall_ms`` against ``inline_wall_ms``).  A batch -- the runs
 of a bifurcation diagram, the noise draws of a benchmark, the traces a fit
 simulates -- goes faster with one single-threaded analysis per core in its own
 process: ~9 ms per 10-s trace on two cores (``beadcol bench audio``'s ``batch x``
@@ -20,6 +21,7 @@ numba cache once, ~0.5 s); either way with the caller's ``acoustics`` log level.
 """
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import signal
@@ -31,7 +33,6 @@ from common.errors import ParameterError
 
 _POOL = None  # (executor, workers)
 _POOL_LOCK = threading.Lock()
-_ATEXIT: list = []
 
 
 def default_workers() -> int:
@@ -46,16 +47,15 @@ def _init_worker(log_level: int) -> None:
     """In each worker: no threads of its own -- neither the analysis' pool nor BLAS's
     (the template correlations are ``dgemm`` calls: with OpenBLAS's threads in every
     worker, two workers on two cores took 80 ms per 6-s Gamma = 4.6 trace at 10 dB
-    instead of 20) -- the caller's log level, and no Ctrl-C (the caller handles it and
+    instead of 20: the bench's batch column at 149-157x instead of 580-593x) -- the caller's log level, and no Ctrl-C (the caller handles it and
     cancels what has not started)."""
     import acoustics.onsets as onsets
     onsets._SINGLE_THREAD = True
     try:
         from threadpoolctl import threadpool_limits
-        # (both BLAS libraries loaded first -- numpy's, and scipy's, whose dgemm the numba
-        # kernels call -- so that the limit holds for both: a spawned worker has not
+        # (scipy's BLAS, whose dgemm the numba kernels call, loaded first -- numpy's came
+        # with acoustics -- so that the limit holds for both: a spawned worker has not
         # loaded scipy's yet)
-        import numpy  # noqa: F401
         import scipy.linalg.cython_blas  # noqa: F401
         threadpool_limits(1)  # (for the life of the worker)
     except ImportError:  # pragma: no cover - a dependency; without it, BLAS keeps its threads
@@ -96,10 +96,6 @@ def _executor(workers: int):
         ex = ProcessPoolExecutor(workers, mp_context=mp.get_context(_start_method()),
                                  initializer=_init_worker,
                                  initargs=(logging.getLogger("acoustics").getEffectiveLevel(),))
-        if not _ATEXIT:
-            import atexit
-            atexit.register(shutdown)  # (before the interpreter's teardown, not during it)
-            _ATEXIT.append(True)
         _POOL = (ex, workers)
         return ex
 
@@ -111,6 +107,9 @@ def shutdown() -> None:
         if _POOL is not None:
             _POOL[0].shutdown(wait=True, cancel_futures=True)
             _POOL = None
+
+
+atexit.register(shutdown)  # (the workers stopped before the interpreter's teardown, not during it)
 
 
 def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int | None = None,

@@ -15,8 +15,9 @@ none at all -- :func:`detect_locked_impacts` uses that prior:
    chatter gap, kept; the fold over two cycles adds the phases of a branch landing
    every other cycle, and the two-cycle synchronous average -- the samples
    themselves, where a drive-locked landing adds coherently -- those above z 8).
-   No peak: the state is not drive-locked (e.g. chaotic) and nothing is done.  A phase row whose template, re-centred once, still has its
-   onset beyond the lag search and at another row's phase sees that row's landings
+   No peak: the state is not drive-locked (e.g. chaotic) and nothing is done.  A
+   phase row whose template, re-centred once, still has its onset beyond the lag
+   search and at another row's phase sees that row's landings
    late in its windows, and is dropped (:func:`_drop_echo_rows`).
 2. **Windows and templates.**  Every drive cycle gets one window per peak phase
    (``pre_s`` before the predicted onset, ``template_s`` after, +-``search_s``
@@ -131,22 +132,24 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     ns = max(16, int(round(2 * fs / cycles_per_s))) if coherent else 0
     acc, cnt = np.zeros(nb + ns), np.zeros(nb + ns)  # (the coherent bins after the fold's)
     dc = cycles_per_s / fs
-    from acoustics._kernels import _coherent_fold_k, _coherent_fold_py, _fold_bins_k, _fold_both_k
+    from acoustics._kernels import _coherent_fold_k, _coherent_fold_py, _fold_both_k
     coh_k = _coherent_fold_py if engine == "python" else _coherent_fold_k
 
     n_avg = int(math.ceil(average_cycles / cycles_per_s * fs)) if coherent else 0
 
+    def averaged(n, g0):  # (how many of n samples from sample g0 on the average takes)
+        return max(0, min(n, n_avg - g0))
+
     def average_part(y, n, i0, c0, g0, acc, cnt):  # (y[0] is sample g0 of the trace)
-        m = min(n, n_avg - g0)
+        m = averaged(n, g0)
         if m > 0:
             coh_k(y, m, i0, c0, dc, acc[nb:], cnt[nb:])
 
-    def fold_part(y, n, i0, c0, dc, acc, cnt, g0=0):  # (_fold_bins_k over k_c cycles)
-        m = min(n, n_avg - g0)
-        if m > 0:  # (and the synchronous average of its first m samples, in one sweep)
-            _fold_both_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c, acc[nb:], cnt[nb:], m)
-        else:
-            _fold_bins_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c)
+    def fold_part(y, n, i0, c0, dc, acc, cnt, g0=0):
+        # (the fold over k_c cycles and the synchronous average of its first samples, one
+        # sweep: _kernels._fold_both_k)
+        _fold_both_k(y, n, i0, c0, dc, acc[:nb], cnt[:nb], k_c, acc[nb:], cnt[nb:],
+                     averaged(n, g0))
 
     def out(acc, cnt):
         f = acc[:nb] / np.maximum(cnt[:nb], 1.0)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import itertools
 import logging
 import threading
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -456,7 +457,6 @@ class _InlineExecutor:
     split and summed as with threads, so the results are the same to the bit."""
 
     def submit(self, fn, *args, **kwargs):
-        from concurrent.futures import Future
         f = Future()
         try:
             f.set_result(fn(*args, **kwargs))

@@ -273,7 +273,7 @@ def _batch_x_realtime(folder, duration_s, workers, repeats):
     return float(n * duration_s / np.median(walls))
 
 
-def _over_draws(base, snr, seed, k, n_draws, folder, first, first_trace, truth_on,
+def _over_draws(base, snr, seed, k, n_draws, folder, first, first_found, truth_on,
                 oracle_per_draw, own_snr_db, workers=None):
     """Missed and false landings of case k over ``n_draws`` independent noise draws
     (draw 0: the timed case's, ``first``; draw j: ``default_rng([seed, k, j])``), each
@@ -288,14 +288,13 @@ def _over_draws(base, snr, seed, k, n_draws, folder, first, first_trace, truth_o
     per = []  # (missed, false, missed at own SNR >= OWN_SNR_DB, oracle missed,
     #           missed though the oracle found them) per draw
     err = []
-    def add(res, tr):
+    def add(res, found):
         e, miss, false = _match(res.impacts["t_s"].to_numpy(), truth_on)
-        found = _oracle_found(tr)
         per.append((int(miss.sum()), false,
                     int(np.count_nonzero(miss & (own_snr_db >= OWN_SNR_DB))),
                     int(np.count_nonzero(~found)), int(np.count_nonzero(miss & found))))
         err.append(e)
-    add(first, first_trace)
+    add(first, first_found)  # (draw 0: the timed case's, its oracle decisions as scored)
     interrupted = False
     traces = {}  # (the draws written and not yet scored)
 
@@ -306,7 +305,7 @@ def _over_draws(base, snr, seed, k, n_draws, folder, first, first_trace, truth_o
     try:
         with tqdm(total=n_draws - 1, desc=f"{snr:g} dB draws", unit="draw", leave=False) as bar:
             for j, res in enumerate(iter_analyse_runs(folders(), workers=workers), start=1):
-                add(res, traces.pop(j))
+                add(res, _oracle_found(traces.pop(j)))
                 bar.update()
     except KeyboardInterrupt:
         interrupted = True
@@ -416,7 +415,7 @@ def run(args) -> int:
                 case["stages"] = _time_stages(d, args.repeats)
             if n_draws > 1:
                 case["draws"] = _over_draws(base, float(snr), args.seed, k, n_draws,
-                                            Path(tmp) / f"draws{snr:g}", res, tr, truth_on,
+                                            Path(tmp) / f"draws{snr:g}", res, found, truth_on,
                                             oracle_missed(z), own, workers)
             cases.append(case)
             if n_draws > 1 and case["draws"]["interrupted"]:

@@ -89,14 +89,13 @@ def test_workers_run_single_threaded():
     assert blas and all(n == 1 for n in blas)
 
 
-@pytest.mark.parametrize("method", ["spawn"])
-def test_workers_started_afresh_give_the_same_results(runs, monkeypatch, method):
+def test_workers_started_afresh_give_the_same_results(runs, monkeypatch):
     """Workers that do not inherit this process (spawned: macOS, Windows, or Python >=
     3.12 with threads alive) import the package and load the kernels themselves -- and
     give the same results to the bit."""
     import acoustics.batch as batch
     one = [acoustics.analyse_run(d) for d in runs[1:]]
-    monkeypatch.setattr(batch, "_start_method", lambda: method)
+    monkeypatch.setattr(batch, "_start_method", lambda: "spawn")
     batch.shutdown()
     try:
         got = analyse_runs(runs[1:], workers=2)
