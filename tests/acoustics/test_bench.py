@@ -67,9 +67,9 @@ def test_draws_interrupted_report_what_is_done(capsys, monkeypatch, workers):
     real = bench_audio._oracle_found
     calls = {"n": 0}
 
-    def flaky(tr):  # (called for the timed case, its draw 0, then each draw j)
+    def flaky(tr):  # (called for the timed case -- also draw 0 -- then each draw j)
         calls["n"] += 1
-        if calls["n"] == 4:
+        if calls["n"] == 3:
             raise KeyboardInterrupt
         return real(tr)
     monkeypatch.setattr(bench_audio, "_oracle_found", flaky)
