@@ -22,14 +22,14 @@ from __future__ import annotations
 
 import logging
 
-from acoustics.traces import TraceReader, open_trace, write_wav
-from acoustics.onsets import OnsetParams, Onsets, detect_onsets
-from acoustics.flight_times import (FlightTimeResult, analyse_run, analyse_trace,
+from beadcol.acoustics.traces import TraceReader, open_trace, write_wav
+from beadcol.acoustics.onsets import OnsetParams, Onsets, detect_onsets
+from beadcol.acoustics.flight_times import (FlightTimeResult, analyse_run, analyse_trace,
                                     bifurcation_diagram, classify_clicks, detect_weak_impacts,
                                     fit_inelastic_phase, fit_reference_phase, plot_bifurcation,
                                     plot_trace, refine_impact_times, template_impact_time)
-from acoustics.batch import analyse_runs, iter_analyse_runs
-from acoustics.synthetic import (CollisionLog, SyntheticTrace, block_collisions,
+from beadcol.acoustics.batch import analyse_runs, iter_analyse_runs
+from beadcol.acoustics.synthetic import (CollisionLog, SyntheticTrace, block_collisions,
                                  inelastic_block_landings, synthesize_trace)
 
 __all__ = [

@@ -17,7 +17,7 @@ from statistics import NormalDist
 
 import numpy as np
 
-from common.errors import ParameterError
+from beadcol.common.errors import ParameterError
 
 __all__ = ["butter2_sos", "sosfilt_zi", "norm_isf"]
 

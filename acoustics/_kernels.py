@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from common.jit import jit
+from beadcol.common.jit import jit
 
 
 # --------------------------------------------------------------------------------------

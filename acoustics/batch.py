@@ -29,7 +29,7 @@ import threading
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from common.errors import ParameterError
+from beadcol.common.errors import ParameterError
 
 _POOL = None  # (executor, workers)
 _POOL_LOCK = threading.Lock()
@@ -49,7 +49,7 @@ def _init_worker(log_level: int) -> None:
     worker, two workers on two cores took 80 ms per 6-s Gamma = 4.6 trace at 10 dB
     instead of 20: the bench's batch column at 149-157x instead of 580-593x) -- the caller's log level, and no Ctrl-C (the caller handles it and
     cancels what has not started)."""
-    import acoustics.onsets as onsets
+    import beadcol.acoustics.onsets as onsets
     onsets._SINGLE_THREAD = True
     try:
         from threadpoolctl import threadpool_limits
@@ -80,7 +80,7 @@ def _start_method() -> str:
 
 
 def _analyse(folder: str, kwargs: dict):
-    from acoustics.flight_times import analyse_run
+    from beadcol.acoustics.flight_times import analyse_run
     return analyse_run(folder, **kwargs)
 
 
@@ -137,7 +137,7 @@ def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int | None = No
         :class:`~common.errors.InputError` naming the file) here, after the results
         before it; the runs after it are cancelled.
     """
-    from acoustics.flight_times import analyse_run
+    from beadcol.acoustics.flight_times import analyse_run
     workers = default_workers() if workers is None else workers
     if not (isinstance(workers, int) and workers >= 1):
         raise ParameterError(f"workers: expected an integer >= 1, got {workers!r}")

@@ -53,12 +53,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from common.errors import InputError, ParameterError, check_finite
-from common.impacts import ImpactGrouping, detect_period, find_branches, flight_times, group_impacts
-from common.runfolder import G_M_S2, read_experiment
+from beadcol.common.errors import InputError, ParameterError, check_finite
+from beadcol.common.impacts import ImpactGrouping, detect_period, find_branches, flight_times, group_impacts
+from beadcol.common.runfolder import G_M_S2, read_experiment
 
-from acoustics.onsets import OnsetParams, Onsets, _kernels, detect_onsets
-from acoustics.traces import TraceReader, open_trace
+from beadcol.acoustics.onsets import OnsetParams, Onsets, _kernels, detect_onsets
+from beadcol.acoustics.traces import TraceReader, open_trace
 
 log = logging.getLogger(__name__)
 
@@ -365,7 +365,7 @@ def conditioned_windows(get, n_samples: int, sos: np.ndarray, starts: np.ndarray
     if partial:
         # windows leaving the trace: what lies inside, filtered as a whole window is (run-in
         # before the trace: its first sample repeated; past its end: its last), zero outside
-        from acoustics.onsets import _filter_rows
+        from beadcol.acoustics.onsets import _filter_rows
         for i in np.flatnonzero(~ok & (starts < n_samples) & (starts + length > 0)):
             a0, s0 = int(starts[i]) - lead, int(starts[i])
             seg = np.asarray(get(max(0, a0), min(n_samples, s0 + length)), dtype=np.float64)
@@ -409,7 +409,7 @@ _MIC_SOS: dict = {}
 
 def _mic_sos(band, fs):
     if (band, fs) not in _MIC_SOS:
-        from acoustics._filters import butter2_sos  # (= scipy.signal.butter, to the bit)
+        from beadcol.acoustics._filters import butter2_sos  # (= scipy.signal.butter, to the bit)
         _MIC_SOS[(band, fs)] = butter2_sos(fs, *band)
     return _MIC_SOS[(band, fs)]
 
@@ -444,7 +444,7 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
         ``t_c`` in samples from the template's first sample; None when no mode is
         found.
     """
-    from acoustics.onsets import _band_sos
+    from beadcol.acoustics.onsets import _band_sos
     fs = sample_rate_hz
     f_m = _mode_frequencies(template, int(max(0, round(t_guess))), fs, band_hz, n_modes,
                             int(round(1e-3 * fs)))
@@ -455,7 +455,7 @@ def template_impact_time(template: np.ndarray, sample_rate_hz: float, t_guess: f
     lo_c, hi_c = t_guess - max_lead_s * fs, t_guess + 0.5
     if engine != "python":
         # (the same model and fit in one kernel: _kernels._strike_rss)
-        from acoustics._kernels import _strike_rss
+        from beadcol.acoustics._kernels import _strike_rss
         n0_lo, n0_hi = int(np.floor(lo_c)) - 1, int(np.ceil(hi_c)) + 1
         n_max = max(0, n0_hi - n0_lo) * up
         tc, rs = np.empty(n_max), np.empty(n_max)
@@ -623,7 +623,7 @@ def refine_impact_times(get, n_samples: int, sample_rate_hz: float, t_s: np.ndar
         first-pass onset in both templates) and ``t_c`` (impact time in the
         templates, samples).
     """
-    from acoustics.onsets import _band_sos
+    from beadcol.acoustics.onsets import _band_sos
     fs = sample_rate_hz
     t = np.asarray(t_s, float).copy()
     k_imp = t.size
@@ -787,7 +787,7 @@ def detect_weak_impacts(get, n_samples: int, sample_rate_hz: float, cand_idx: np
         ``score``, ``amplitude`` (template units) and ``index`` of the accepted
         candidates; ``noise`` the matched filter's noise level.
     """
-    from acoustics.onsets import _band_sos, _filter_rows
+    from beadcol.acoustics.onsets import _band_sos, _filter_rows
     fs = sample_rate_hz
     k = _kernels(engine)
     sos = _band_sos(fs, *band_hz)
@@ -1030,7 +1030,7 @@ def _add_weak_impacts(clicks, on, get, trace, fs, gap_s, weak_amplitude_rel, eng
         return clicks
     # weak candidates again, in the band of the impacts' own spectrum (narrower than the
     # first pass's, learned from the first 2 s): less noise for the same ringing
-    from acoustics.onsets import detect_candidates, template_band
+    from beadcol.acoustics.onsets import detect_candidates, template_band
     band2 = template_band(fit["detect_template"], fs, within=on.band_hz)
     extra = detect_candidates(get, trace.n_samples, fs, band2, window_s=4 * on.params.window_s,
                               threshold=0.75 * on.params.weak_threshold, ratio=1.0,
@@ -1167,7 +1167,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     is to be done either, ``done`` is True -- or the trace shows no drive-locked
     impacts: False, the caller falls back to the matched-filter pass).
     """
-    from acoustics.locked import detect_locked_impacts, fold_trace, locked_phases
+    from beadcol.acoustics.locked import detect_locked_impacts, fold_trace, locked_phases
     if not _first_pass_may_miss(clicks, on, gap_s, weak_amplitude_rel):
         log.info("drive-locked pass skipped: the first pass cannot have missed an impact")
         return clicks, True, (np.zeros(0), np.zeros(0, np.int64))
@@ -1178,7 +1178,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     t_imp = tt[first]
     phi0, df = ref_phase if ref_phase is not None else (0.0, 0.0)
     c0 = phi0 / (2 * np.pi)
-    from acoustics.onsets import conditioned_parts, conditioned_trace
+    from beadcol.acoustics.onsets import conditioned_parts, conditioned_trace
     # (the first pass's band-passed trace: its blocks for the fold and the windows)
     fold, fold_2, avg_2 = fold_trace(get, trace.n_samples, fs, on.band_hz, c0,
                                      frequency_hz + df, chunk_samples=chunk_samples,
@@ -1275,7 +1275,7 @@ def _releasing_long_scratch(fn):
         finally:
             chunk = kwargs.get("chunk_samples", 1 << 20)
             if isinstance(trace, TraceReader) and trace.n_samples > 2 * chunk:
-                from acoustics.onsets import release_long_scratch
+                from beadcol.acoustics.onsets import release_long_scratch
                 release_long_scratch(chunk)
     return wrapper
 
@@ -1378,7 +1378,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     fs = trace.sample_rate_hz
     ref_fit = None  # the drive reference's fit, (phi0, df), in the pool's thread meanwhile
     if drive_channel is not None and phase in ("auto", "reference") and frequency_hz:
-        from acoustics.onsets import _pool
+        from beadcol.acoustics.onsets import _pool
         dget = lambda a, b: trace.read_channel(drive_channel, a, b)
         dstep = lambda a, b, q: trace.read_channel(drive_channel, a, b, step=q)
         # (it reads the drive channel only -- the reader's decoding is thread-safe -- and
@@ -1553,7 +1553,7 @@ def plot_bifurcation(diagram: pd.DataFrame, path: str | Path, *, frequency_hz: f
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from common.tables import atomic_path
+    from beadcol.common.tables import atomic_path
     fig, ax = plt.subplots(figsize=(6, 4))
     y = diagram["branch_s"] * (frequency_hz if frequency_hz else 1e3)
     ax.plot(diagram["gamma"], y, "k.", ms=4)
@@ -1577,7 +1577,7 @@ def plot_trace(trace: TraceReader, result: FlightTimeResult, path: str | Path, *
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from common.tables import atomic_path
+    from beadcol.common.tables import atomic_path
     n = trace.n_samples
     fs = trace.sample_rate_hz
     bins = max(1, int(math.ceil(n / (max_points // 2))))

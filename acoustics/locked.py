@@ -66,14 +66,14 @@ import logging
 import math
 
 import numpy as np
-from acoustics._filters import norm_isf
+from beadcol.acoustics._filters import norm_isf
 
 log = logging.getLogger(__name__)
 
 # (the fold's kernel lives in acoustics._kernels, beside the filter it calls: numba's
 # cache is invalidated by changes to the kernel's own source file only, so a kernel
 # calling another module's kernel could keep a stale copy of it)
-from acoustics._kernels import _fold_power, _fold_power_k  # noqa: F401
+from beadcol.acoustics._kernels import _fold_power, _fold_power_k  # noqa: F401
 
 
 # --------------------------------------------------------------------------------------
@@ -123,7 +123,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     periods already stands at z 10-17 at 10 dB -- over a 40-s trace the average cost
     ~4 ms more), from the same sweep; returns ``(fold, fold_2, average_2)``.
     """
-    from acoustics.onsets import _band_sos, _scratch, _zi
+    from beadcol.acoustics.onsets import _band_sos, _scratch, _zi
     fs = sample_rate_hz
     nb1 = max(8, int(round(1.0 / (cycles_per_s * bin_s))))
     k_c = 2 if two_cycles else 1
@@ -132,7 +132,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
     ns = max(16, int(round(2 * fs / cycles_per_s))) if coherent else 0
     acc, cnt = np.zeros(nb + ns), np.zeros(nb + ns)  # (the coherent bins after the fold's)
     dc = cycles_per_s / fs
-    from acoustics._kernels import _coherent_fold_k, _coherent_fold_py, _fold_both_k
+    from beadcol.acoustics._kernels import _coherent_fold_k, _coherent_fold_py, _fold_both_k
     coh_k = _coherent_fold_py if engine == "python" else _coherent_fold_k
 
     n_avg = int(math.ceil(average_cycles / cycles_per_s * fs)) if coherent else 0
@@ -161,7 +161,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
         return res
     if isinstance(conditioned, list) and engine != "python" and n_samples <= chunk_samples \
             and sum(part.size for _, part in conditioned) == n_samples:
-        from acoustics.onsets import _pool
+        from beadcol.acoustics.onsets import _pool
         bins = [(np.zeros(nb + ns), np.zeros(nb + ns)) for _ in conditioned[1:]]
         futs = [_pool(1).submit(fold_part, part, part.size, lo, cycles_at_0, dc, a_, c_, lo)
                 for (lo, part), (a_, c_) in zip(conditioned[1:], bins)]
@@ -173,7 +173,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
             cnt += c_
         return out(acc, cnt)
     if isinstance(conditioned, list):
-        from acoustics.onsets import _scratch
+        from beadcol.acoustics.onsets import _scratch
         y = _scratch("fold_parts", n_samples)
         for lo, part in conditioned:
             y[lo:lo + part.size] = part
@@ -187,7 +187,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
                 average_part(yc, yc.size, a, cycles_at_0, a, acc, cnt)
         elif n_samples > chunk_samples:  # (the cycles counted per chunk, as below)
             # every other chunk in the pool's thread, each into its own bins, added in order
-            from acoustics.onsets import _pool
+            from beadcol.acoustics.onsets import _pool
             parts = [(a, min(n_samples, a + chunk_samples) - a)
                      for a in range(0, n_samples, chunk_samples)]
             bins = [(np.zeros(nb + ns), np.zeros(nb + ns)) for _ in parts]
@@ -204,7 +204,7 @@ def fold_trace(get, n_samples: int, sample_rate_hz: float, band_hz, cycles_at_0:
                 cnt += c_
         elif n_samples >= 1 << 17:
             # two halves side by side (the second in the pool's thread), their bins added
-            from acoustics.onsets import _pool
+            from beadcol.acoustics.onsets import _pool
             h = n_samples // 2
             acc2, cnt2 = np.zeros(nb + ns), np.zeros(nb + ns)
             fut = _pool(1).submit(fold_part, conditioned[h:], n_samples - h, h,
@@ -319,14 +319,14 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
     the hum and offset for the first pass's bands).
     Returns the windows and how many of their samples lie inside the trace.
     """
-    from acoustics.flight_times import conditioned_windows
+    from beadcol.acoustics.flight_times import conditioned_windows
     starts = np.asarray(starts, np.int64)
     avail = np.clip(n_samples - starts, 0, length)
     if isinstance(conditioned, list):  # (consecutive parts, :func:`fold_trace`'s form)
         if sum(part.size for _, part in conditioned) != n_samples:
             conditioned = None
         elif engine != "python" and len(conditioned) <= 2:
-            from acoustics._kernels import _gather_rows2
+            from beadcol.acoustics._kernels import _gather_rows2
             if out is None:
                 out = np.empty((starts.size, length))
             y0 = conditioned[0][1]
@@ -347,7 +347,7 @@ def _windows(get, n_samples, sos, starts, length, lead=256, engine="auto", out=N
                     take = min(length + s0, n_samples)
                     out[i, -s0:-s0 + take] = conditioned[:take]
         else:
-            from acoustics._kernels import _gather_rows
+            from beadcol.acoustics._kernels import _gather_rows
             _gather_rows(conditioned, np.ascontiguousarray(starts), out)
         return out, avail  # (zero before and after the trace, as below)
     # (a window leaving the trace: what lies inside, zero outside)
@@ -392,7 +392,7 @@ def _template_onset(tmpl, r, fs, window_s: float = 0.25e-3, ratio: float = 1.5,
 def _median(x) -> float:
     """``numpy.median`` of a 1-D float array without NaN, by selection (the same value;
     numpy's call costs more than the selection on a few hundred values)."""
-    from acoustics._kernels import _median_of
+    from beadcol.acoustics._kernels import _median_of
     x = np.ascontiguousarray(x, dtype=np.float64)
     if x.size == 0:
         return float("nan")
@@ -413,7 +413,7 @@ def _locked_iterations_py(wins, avail, noise_mid, r, pre, thr_full, min_rel, on_
                           on_rel, first_attempt, init_sel, init_shift, tmpl, shift, amp, score,
                           gain, in_tmpl, tmpl_shift, *, fs):
     """Pure-Python reference of :func:`acoustics._kernels._locked_iterations`."""
-    from acoustics._kernels import _xcorr_shift_py, _align_windows_py
+    from beadcol.acoustics._kernels import _xcorr_shift_py, _align_windows_py
     L = tmpl.size
     full = (avail >= L + 2 * r) & (np.asarray(init_sel) != 0)
     t = wins[full, r:r + L].mean(axis=0)
@@ -537,7 +537,7 @@ def _leave_one_out(k, rw, idx, w, r, noise_mid, infl, score, a, sh, r_search=Non
                    np.ascontiguousarray(rw["tmpl_shift"][ii], dtype=np.float64), tm,
                    float(n_t), r, rs, 4, tj, s1, a1)
     ee = np.einsum("ij,ij->i", tj, tj)
-    from acoustics._kernels import _abs_median_rows
+    from beadcol.acoustics._kernels import _abs_median_rows
     noise_j = np.empty(js.size)
     _abs_median_rows(tj @ noise_mid.T, noise_j)
     noise_j *= 1.4826
@@ -742,7 +742,7 @@ def _null_moments(k, noise_wins, tmpl, r2, noise):
     L = tmpl.size
     if noise_wins.shape[0] < 20 or noise_wins.shape[1] < L + 2 * r2:
         return None
-    from acoustics.onsets import _scratch  # (contiguous, in a per-thread work array)
+    from beadcol.acoustics.onsets import _scratch  # (contiguous, in a per-thread work array)
     nw = _scratch("locked_noise_r2", noise_wins.shape[0] * (L + 2 * r2)).reshape(
         noise_wins.shape[0], L + 2 * r2)
     nw[:] = noise_wins[:, : L + 2 * r2]
@@ -1015,7 +1015,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
         scaled template, trace unit), ``phases_cycles`` (fold peaks), ``period``
         (drive cycles, 0 when none), ``thr_full``, ``noise`` and ``n_windows``.
     """
-    from acoustics.onsets import _band_sos, _kernels
+    from beadcol.acoustics.onsets import _band_sos, _kernels
     fs = sample_rate_hz
     fd = frequency_hz + df_hz
     out = {"t_s": np.zeros(0), "score": np.zeros(0), "amplitude": np.zeros(0),
@@ -1041,7 +1041,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     pos = _noise_positions(n_samples, L, n_noise, cycles_at_0, fs, fd, ph)
     # (into a per-thread work array: the noise windows are a fixed ~1 MB, and a fresh
     # one costs its page faults on every analysis)
-    from acoustics.onsets import _scratch
+    from beadcol.acoustics.onsets import _scratch
     nw_all = _scratch("locked_noise", pos.size * (L + 2 * r)).reshape(pos.size, L + 2 * r)
     noise_wins, nav = _windows(get, n_samples, sos, pos, L + 2 * r, engine=engine, out=nw_all,
                                conditioned=conditioned)
@@ -1056,7 +1056,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     if engine == "python":
         iterate = functools.partial(_locked_iterations_py, fs=fs)
     else:
-        from acoustics._kernels import _locked_iterations as iterate
+        from beadcol.acoustics._kernels import _locked_iterations as iterate
     def gather(p):
         """The windows at phase ``p`` (cycles): ``(cycles, predicted onsets, starts,
         windows, samples inside the trace)``, or None with fewer than 8."""
@@ -1103,7 +1103,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     if conditioned is not None and engine != "python" and ph.size > 1:
         # the phases side by side: the pool's thread takes every other one (the kernels
         # release the GIL; windows cut from the band-passed trace need no shared reader)
-        from acoustics.onsets import _pool
+        from beadcol.acoustics.onsets import _pool
         futs = {i: _pool(1).submit(phase_row, ph[i]) for i in range(1, ph.size, 2)}
         got = {i: phase_row(ph[i]) for i in range(0, ph.size, 2)}
         got.update({i: f.result() for i, f in futs.items()})
@@ -1150,7 +1150,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
     def _posterior(s_, g_, mu0, sd0):
         if engine == "python":
             return _occupied_posterior(s_, g_, mu0, sd0)
-        from acoustics._kernels import _occupied_posterior_k
+        from beadcol.acoustics._kernels import _occupied_posterior_k
         post = np.empty(s_.size)
         _occupied_posterior_k(s_, g_, mu0, sd0, 30, 0.99, post)
         return post
@@ -1259,7 +1259,7 @@ def detect_locked_impacts(get, n_samples: int, sample_rate_hz: float, frequency_
 
     if conditioned is not None and engine != "python" and len(rows) > 1:
         # the phases side by side again (their classes' searches are independent)
-        from acoustics.onsets import _pool
+        from beadcol.acoustics.onsets import _pool
         futs = {i: _pool(1).submit(decide, i) for i in range(1, len(rows), 2)}
         got = {i: decide(i) for i in range(0, len(rows), 2)}
         got.update({i: f.result() for i, f in futs.items()})

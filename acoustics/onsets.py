@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from common.errors import ParameterError, check_finite
+from beadcol.common.errors import ParameterError, check_finite
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +49,7 @@ def _kernels(engine: str):
     if engine not in ENGINES:
         raise ParameterError(f"engine: expected one of {', '.join(map(repr, ENGINES))}, "
                              f"got {engine!r}")
-    from acoustics import _kernels as k
+    from beadcol.acoustics import _kernels as k
     if engine == "python":
         return dict(jump=k._jump_statistic_py, runs=k._pick_runs_py, aic=k._aic_pick_py,
                     hinge=k._hinge_onset_py, sosfilt=k._sosfilt_py,
@@ -217,7 +217,7 @@ def _clip_mask(x: np.ndarray, full_scale: float | None, bits: int | None) -> np.
     """
     if full_scale is not None:
         lsb = full_scale / (2 ** (bits - 1)) if bits else 0.0
-        from acoustics._kernels import _rails_mask
+        from beadcol.acoustics._kernels import _rails_mask
         m = np.empty(x.size, np.uint8)
         _rails_mask(np.ascontiguousarray(x, dtype=np.float64), full_scale - 1.5 * lsb,
                     -full_scale + 0.5 * lsb, m)
@@ -266,7 +266,7 @@ def detection_band(x: np.ndarray, sample_rate_hz: float, *, highpass_hz: float =
     np.square(per, out=per)
     # median and mean over the segments per bin (one kernel: numpy's median along the
     # first axis was a third of the training)
-    from acoustics import _kernels as K
+    from beadcol.acoustics import _kernels as K
     med, mean = np.empty(per.shape[1]), np.empty(per.shape[1])
     K._segment_spectra(per, med, mean, np.empty(m))
     noise = med / np.log(2.0)
@@ -288,7 +288,7 @@ def _band_sos(fs, lo, hi):
     key = ("band", float(fs), float(lo), None if hi is None else float(hi))
     if key not in _SOS:
         # (scipy.signal's butter to the bit, without its ~0.6 s import: acoustics._filters)
-        from acoustics._filters import butter2_sos
+        from beadcol.acoustics._filters import butter2_sos
         _SOS[key] = np.ascontiguousarray(butter2_sos(fs, lo, hi))
     return _SOS[key]
 
@@ -322,7 +322,7 @@ def _zi(sos):
     """Steady-state filter state for a unit constant input (cached)."""
     key = sos.tobytes()
     if key not in _ZI:
-        from acoustics._filters import sosfilt_zi
+        from beadcol.acoustics._filters import sosfilt_zi
         _ZI[key] = sosfilt_zi(sos)
     return _ZI[key]
 
@@ -424,7 +424,7 @@ def detect_onsets_block(x: np.ndarray, sample_rate_hz: float, *, params: OnsetPa
         # the rails only where the per-click kernel looks: within its search (spread + w
         # about the candidate), the hinge fit's pre/post and the ringing after the onset
         lsb = full_scale / (2 ** (bits - 1)) if bits else 0.0
-        from acoustics._kernels import _rails_mask_near
+        from beadcol.acoustics._kernels import _rails_mask_near
         clip = np.zeros(n, np.uint8)
         sp = w // 2 + 2
         _rails_mask_near(x, full_scale - 1.5 * lsb, -full_scale + 0.5 * lsb, cand,
@@ -503,7 +503,7 @@ def _scratch(name: str, n: int) -> np.ndarray:
 
 
 def _stat_scale(s, w, noise_var):
-    from acoustics import _kernels as K
+    from beadcol.acoustics import _kernels as K
     sub = s[::max(1, w // 4)]
     work = np.empty(sub.size)
     med = float(K._median_of(sub, work))  # (= numpy.median, by selection)
@@ -528,7 +528,7 @@ def block_scale(x, sample_rate_hz, band_hz, params, engine="auto", window_factor
             out.append(None)
             continue
         nb = y.size // w
-        from acoustics import _kernels as K
+        from beadcol.acoustics import _kernels as K
         sq = _scratch("train_sq", nb * w)
         np.square(y[: nb * w], out=sq)
         pw = sq.reshape(nb, w).mean(axis=1)
@@ -652,7 +652,7 @@ def detect_onsets(x, sample_rate_hz: float, *, params: OnsetParams | None = None
     >>> len(on), round(abs(on.t_s[0] - 0.0101) * 1e6) < 5
     (1, True)
     """
-    from acoustics.traces import TraceReader
+    from beadcol.acoustics.traces import TraceReader
     if isinstance(x, tuple) and len(x) == 2 and isinstance(x[0], TraceReader):
         reader, channel = x
         if not (0 <= channel < reader.n_channels):

@@ -42,9 +42,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from common.errors import ParameterError, check_finite
-from common.impacts import ImpactGrouping, find_branches, flight_times, group_impacts
-from common.runfolder import G_M_S2
+from beadcol.common.errors import ParameterError, check_finite
+from beadcol.common.impacts import ImpactGrouping, find_branches, flight_times, group_impacts
+from beadcol.common.runfolder import G_M_S2
 
 PLATE_MODES = ((3300.0, 4.0e-3, 1.0), (5900.0, 2.5e-3, 0.6), (9700.0, 1.5e-3, 0.35))
 """Default plate modes: (frequency Hz, decay time s, relative weight)."""
@@ -371,9 +371,9 @@ class SyntheticTrace:
         ``truth.csv`` holds :attr:`truth` with onsets in trace time
         (``t_onset_trace_s``); ``truth.json`` the run's parameters and answer.
         """
-        from common.runfolder import write_experiment
-        from common.tables import write_json, write_table
-        from acoustics.traces import write_wav
+        from beadcol.common.runfolder import write_experiment
+        from beadcol.common.tables import write_json, write_table
+        from beadcol.acoustics.traces import write_wav
         folder = Path(folder)
         mic = {"sample_rate_hz": float(self.sample_rate_hz), "channel": 0}
         band = self.params.get("info", {}).get("mic_band_hz")
@@ -385,7 +385,7 @@ class SyntheticTrace:
             write_wav(folder / "mic.wav", self.samples / self.full_scale_v, self.sample_rate_hz,
                       bits=bits)
         elif fmt == "csv":
-            from common.tables import atomic_path
+            from beadcol.common.tables import atomic_path
             t = np.arange(self.samples.shape[0]) / self.sample_rate_hz
             cols = ["CH1"] + (["CH2"] if self.samples.shape[1] > 1 else [])
             with atomic_path(folder / "mic.csv") as tmp:
@@ -415,7 +415,7 @@ class SyntheticTrace:
 def oracle_threshold(n_landings: int, *, alpha: float = 0.01) -> float:
     """The oracle's threshold on its statistic: ``Phi^-1(1 - alpha / n)`` (Bonferroni
     over the ``n`` landings it tests: any false landing in the trace at most ``alpha``)."""
-    from acoustics._filters import norm_isf
+    from beadcol.acoustics._filters import norm_isf
     return float(norm_isf(alpha / max(1, int(n_landings))))
 
 
@@ -593,7 +593,7 @@ def synthesize_trace(t_s, pair, v_rel_m_s, *, frequency_hz: float, amplitude_mm:
                     np.bincount(g_of, weights=tcs, minlength=g_first.size) / g_n)
     g_vmax = np.zeros(g_first.size)
     np.maximum.at(g_vmax, g_of, v)
-    from acoustics._kernels import _render_clicks
+    from beadcol.acoustics._kernels import _render_clicks
     _render_clicks(float(t_start_s), 1.0 / fs_hi, t_on[g_first], np.ones(g_first.size), g_tc,
                    mode_f, mode_d, g_w, 8.0, clean_hi)
     # hum (at the microphone: acoustic and pick-up), then the microphone band-pass

@@ -33,7 +33,7 @@ from typing import Iterator
 
 import numpy as np
 
-from common.errors import InputError, ParameterError
+from beadcol.common.errors import InputError, ParameterError
 
 log = logging.getLogger(__name__)
 
@@ -336,7 +336,7 @@ def _open_wav(path: Path) -> TraceReader:
                      out: np.ndarray | None = None) -> np.ndarray:
         if kind == "int" and bits in (8, 16):
             # one numba loop over the frames (no strided float copies)
-            from acoustics import _kernels as k
+            from beadcol.acoustics import _kernels as k
             if out is None:
                 out = np.empty((stop - start + step - 1) // step)
             raw = np.asarray(mm[start * align: stop * align])
@@ -367,7 +367,7 @@ def write_wav(path: str | Path, samples: np.ndarray, sample_rate_hz: float, *, b
     Values are rounded to ``bits`` (8, 16, 24 or 32) and saturate at full scale.
     Written atomically.
     """
-    from common.tables import atomic_path
+    from beadcol.common.tables import atomic_path
     x = np.asarray(samples, dtype=np.float64)
     if x.ndim == 1:
         x = x[:, None]

@@ -10,9 +10,9 @@ agree on lives here:
   microphone analyser, so that the two ``T_fl`` are comparable);
 * :mod:`common.tables`    -- atomic writing of tables (Parquet / CSV) and JSON.
 """
-from common.errors import BeadcolError, InputError, ParameterError
-from common.impacts import ImpactGrouping, group_impacts, flight_times, find_branches
-from common.runfolder import Experiment, read_experiment
+from beadcol.common.errors import BeadcolError, InputError, ParameterError
+from beadcol.common.impacts import ImpactGrouping, group_impacts, flight_times, find_branches
+from beadcol.common.runfolder import Experiment, read_experiment
 
 __all__ = [
     "BeadcolError", "InputError", "ParameterError",

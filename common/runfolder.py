@@ -40,7 +40,7 @@ import tomllib
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
 
-from common.errors import InputError
+from beadcol.common.errors import InputError
 
 G_M_S2 = 9.81  # gravity used to convert amplitude and frequency into Gamma (paper: g)
 
@@ -192,7 +192,7 @@ def write_experiment(folder: str | Path, *, beads: int, bead_diameter_mm: float,
                      camera: dict | None = None, microphone: dict | None = None,
                      site: dict | None = None) -> Path:
     """Write an ``experiment.toml`` (used by the forward models and the demo set)."""
-    from common.tables import atomic_path
+    from beadcol.common.tables import atomic_path
 
     def fmt(v):
         if isinstance(v, str):

@@ -16,7 +16,7 @@ from typing import Iterator, Mapping
 import numpy as np
 import pandas as pd
 
-from common.errors import InputError
+from beadcol.common.errors import InputError
 
 TABLE_SUFFIXES = (".parquet", ".csv")
 

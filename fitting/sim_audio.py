@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acoustics.synthetic import CollisionLog
-from common.errors import ParameterError, check_finite
+from beadcol.acoustics.synthetic import CollisionLog
+from beadcol.common.errors import ParameterError, check_finite
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ def simulate_collisions(gamma: float, *, frequency_hz: float = 25.0, duration_s:
     -------
     SimulatedRun
     """
-    from sim import Observables, SimParams, simulate
+    from beadcol.sim import Observables, SimParams, simulate
     f = check_finite("frequency_hz", frequency_hz, lo=0, lo_open=True, unit="Hz")
     dur = check_finite("duration_s", duration_s, lo=0, lo_open=True, unit="s")
     if not isinstance(transient_periods, (int, np.integer)) or transient_periods < 0:
@@ -113,7 +113,7 @@ def make_simulated_demo_run(folder, **overrides):
     :func:`acoustics.synthetic.make_demo_run` (drive phase 0: the simulation's plate
     is ``A sin(2 pi f t)``).  Returns ``(SyntheticTrace, SimulatedRun)``.
     """
-    from acoustics.synthetic import make_demo_run
+    from beadcol.acoustics.synthetic import make_demo_run
     p = dict(DEMO_SIM)
     unknown = set(overrides) - set(p)
     if unknown:

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.errors import ParameterError, check_finite
-from sim import _kernels as K
-from sim.observables import Observables
-from sim.params import SimParams
-from sim.result import SimResult
+from beadcol.common.errors import ParameterError, check_finite
+from beadcol.sim import _kernels as K
+from beadcol.sim.observables import Observables
+from beadcol.sim.params import SimParams
+from beadcol.sim.result import SimResult
 
 BATCH_EVENTS = 2_000_000
 _BUF = 65536

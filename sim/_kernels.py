@@ -46,8 +46,8 @@ import math
 
 import numpy as np
 
-from common.jit import drop_stale_cache, jit_ieee as jit
-from sim._roots import (_descend_to, can_rest, plate_root, plate_root_steps, plate_sin, plate_sincos,
+from beadcol.common.jit import drop_stale_cache, jit_ieee as jit
+from beadcol.sim._roots import (_descend_to, can_rest, plate_root, plate_root_steps, plate_sin, plate_sincos,
                         takeoff_time, window_end)
 
 # run_batch compiles _roots' kernels into itself; numba's cache would not notice their edits

@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 
-from common.jit import jit_ieee as jit
+from beadcol.common.jit import jit_ieee as jit
 
 TWO_PI = 2.0 * math.pi
 _INV_TWO_PI = 1.0 / TWO_PI

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common.errors import ParameterError, check_finite
+from beadcol.common.errors import ParameterError, check_finite
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, asdict, replace
 
-from common.errors import ParameterError, check_finite
+from beadcol.common.errors import ParameterError, check_finite
 
 G_M_S2 = 9.81
 """Gravity (m/s^2) used throughout (the paper's g)."""

@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from common.impacts import ImpactGrouping, flight_times, group_impacts
-from sim import _kernels as K
-from sim.observables import Observables
-from sim.params import SimParams
+from beadcol.common.impacts import ImpactGrouping, flight_times, group_impacts
+from beadcol.sim import _kernels as K
+from beadcol.sim.observables import Observables
+from beadcol.sim.params import SimParams
 
 
 @dataclass

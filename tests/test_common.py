@@ -5,10 +5,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from common.errors import InputError
-from common.impacts import detect_period, find_branches, flight_times, group_impacts
-from common.runfolder import read_experiment, write_experiment
-from common.tables import read_table, write_table
+from beadcol.common.errors import InputError
+from beadcol.common.impacts import detect_period, find_branches, flight_times, group_impacts
+from beadcol.common.runfolder import read_experiment, write_experiment
+from beadcol.common.tables import read_table, write_table
 
 GOOD = """[column]
 beads = 10

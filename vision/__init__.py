@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import logging
 
-from vision.calibrate import (Calibration, GravityFit, PlateFit, ScaleFit, calibrate, fit_plate,
+from beadcol.vision.calibrate import (Calibration, GravityFit, PlateFit, ScaleFit, calibrate, fit_plate,
                               gravity_from_heights, scale_from_distances)
-from vision.detect import ColumnGeometry, FrameDetections, detect_frame, find_column
-from vision.profiles import VideoResult, analyse_run, write_outputs
-from vision.video import VideoSource, decode_rate, open_video
+from beadcol.vision.detect import ColumnGeometry, FrameDetections, detect_frame, find_column
+from beadcol.vision.profiles import VideoResult, analyse_run, write_outputs
+from beadcol.vision.video import VideoSource, decode_rate, open_video
 
 _SYNTHETIC = ("Camera", "Trajectory", "bouncing_column", "render_frame", "render_run",
               "resting_column")
@@ -32,7 +32,7 @@ _SYNTHETIC = ("Camera", "Trajectory", "bouncing_column", "render_frame", "render
 def __getattr__(name):
     """The forward model's names load on first use (an analysis never needs them)."""
     if name in _SYNTHETIC:
-        from vision import synthetic
+        from beadcol.vision import synthetic
         return getattr(synthetic, name)
     raise AttributeError(f"module 'vision' has no attribute {name!r}")
 

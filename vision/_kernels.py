@@ -17,7 +17,7 @@ import types
 
 import numpy as np
 
-from common.jit import jit
+from beadcol.common.jit import jit
 
 ENGINES = ("auto", "python", "numba")
 
@@ -980,7 +980,7 @@ _NB = {"render_points": _render_points, "band_profile": _band_profile,
 
 def check_engine(engine: str) -> str:
     """Validate an ``engine`` policy string; returns ``'python'`` or ``'numba'``."""
-    from common.errors import ParameterError
+    from beadcol.common.errors import ParameterError
     if engine not in ENGINES:
         raise ParameterError(f"engine: expected one of {', '.join(map(repr, ENGINES))}, "
                              f"got {engine!r}")

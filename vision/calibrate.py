@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.errors import InputError, ParameterError, check_finite
+from beadcol.common.errors import InputError, ParameterError, check_finite
 
 
 @dataclass(frozen=True)
@@ -171,7 +171,7 @@ _SQ2PI = math.sqrt(2.0 * math.pi)
 
 def _ndtr(z, engine: str = "numba") -> np.ndarray:
     """The normal CDF of an array (a kernel: scipy.special costs a fresh process ~30 ms)."""
-    from vision._kernels import kernel
+    from beadcol.vision._kernels import kernel
     z = np.ascontiguousarray(z, float)
     out = np.empty(z.size)
     kernel("ndtr", engine)(z.ravel(), out)
@@ -296,7 +296,7 @@ def scale_from_distances(distances_px, *, quantile: float = 0.25, min_count: int
         a = par[k + 1]
         return d, sg, w, a
 
-    from vision._kernels import kernel
+    from beadcol.vision._kernels import kernel
     obj, nm = kernel("edge_obj", engine), kernel("edge_fit", engine)
     bounds = (w_lo, w_hi, sg0, fixed_s, w_lo - 5 * sg0, w_hi, 1e-5 * span, s_max * 1.0001, -1.0)
 
@@ -559,7 +559,7 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
         :data:`MIN_FREE_TRIPLES` triples in the peak, or a peak wider than
         :data:`GRAVITY_MAX_WIDTH` noises.
     """
-    from vision._kernels import kernel
+    from beadcol.vision._kernels import kernel
     nan = float("nan")
     z = np.asarray(heights_px, float)
     if z.ndim == 1:

@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.errors import InputError, ParameterError, check_finite
-from vision import _kernels as K
+from beadcol.common.errors import InputError, ParameterError, check_finite
+from beadcol.vision import _kernels as K
 
 logger = logging.getLogger(__name__)
 

@@ -32,13 +32,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from common.errors import InputError, ParameterError, check_finite
-from common.runfolder import Experiment, read_experiment
-from vision import _kernels as K
-from vision.calibrate import Calibration, calibrate
-from vision.detect import (METHODS, ColumnGeometry, _detect_kernels, _detections_of, _profile,
+from beadcol.common.errors import InputError, ParameterError, check_finite
+from beadcol.common.runfolder import Experiment, read_experiment
+from beadcol.vision import _kernels as K
+from beadcol.vision.calibrate import Calibration, calibrate
+from beadcol.vision.detect import (METHODS, ColumnGeometry, _detect_kernels, _detections_of, _profile,
                            detect_frame, find_column)
-from vision.video import decode_ahead, open_video
+from beadcol.vision.video import decode_ahead, open_video
 
 logger = logging.getLogger(__name__)
 
@@ -810,7 +810,7 @@ def _block_means_profile(PB, PF, z_row, beadsel, n_beads):
 # ---------------------------------------------------------------------------------------
 def write_outputs(result: VideoResult, out_dir, *, overlay_frames=None) -> dict:
     """Write the result's files into ``out_dir`` atomically; returns name -> path."""
-    from common.tables import write_json, write_table
+    from beadcol.common.tables import write_json, write_table
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {}
@@ -841,7 +841,7 @@ def write_overlay(result: VideoResult, samples, path) -> Path:
     red: flagged frames; the yellow lines bound the band searched.
     """
     import cv2
-    from common.tables import atomic_path
+    from beadcol.common.tables import atomic_path
     g = result.geometry
     tiles = []
     scale = 2

@@ -21,7 +21,7 @@ fiducial on the vibrating cell, optional lossy compression and dropped frames.
 trajectories (ordered, never overlapping, touching often) for small unit tests;
 the demo and the benchmark render the event-driven simulation's trajectories
 (coupled outside this package, in ``data/demo/make_vision_demo.py`` and
-:mod:`fitting.bench_vision`).
+:mod:`beadcol.fitting.sim_vision`).
 """
 from __future__ import annotations
 
@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from common.errors import ParameterError, check_finite
-from common.runfolder import write_experiment
-from common.tables import write_json, write_table
-from vision._kernels import check_engine, kernel
+from beadcol.common.errors import ParameterError, check_finite
+from beadcol.common.runfolder import write_experiment
+from beadcol.common.tables import write_json, write_table
+from beadcol.vision._kernels import check_engine, kernel
 
 G_M_S2 = 9.81
 FORMATS = ("png", "ffv1", "mjpg", "mp4v")

@@ -13,7 +13,7 @@ from typing import Iterator
 
 import numpy as np
 
-from common.errors import InputError
+from beadcol.common.errors import InputError
 
 logger = logging.getLogger(__name__)
 

@@ -19,9 +19,9 @@ sys.path.insert(0, str(HERE.parents[1]))
 
 import pandas as pd  # noqa: E402
 
-from common.tables import write_json, write_table  # noqa: E402
-from fitting.bench_vision import REFERENCE, sim_trajectory  # noqa: E402
-from vision.synthetic import make_demo  # noqa: E402
+from beadcol.common.tables import write_json, write_table  # noqa: E402
+from beadcol.fitting.sim_vision import REFERENCE, sim_trajectory  # noqa: E402
+from beadcol.vision.synthetic import make_demo  # noqa: E402
 
 SIM_SEED = 1
 TRANSIENT_PERIODS = 200.0

@@ -14,7 +14,7 @@ import importlib
 import json
 import sys
 
-from common.errors import InputError, ParameterError
+from beadcol.common.errors import InputError, ParameterError
 
 # subcommand modules, in --help order; a module that fails to import is a bug, not hidden
 _SUBCOMMANDS = ("simulate", "video", "audio", "bench")
@@ -34,9 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in _SUBCOMMANDS:
         try:
-            mod = importlib.import_module(f"fitting.cli.{name}")
+            mod = importlib.import_module(f"beadcol.fitting.cli.{name}")
         except ModuleNotFoundError as exc:
-            if exc.name == f"fitting.cli.{name}":
+            if exc.name == f"beadcol.fitting.cli.{name}":
                 continue  # this stage has not landed yet
             raise
         mod.register(sub)
@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def emit_json(obj) -> None:
     """Print one JSON object on one line on stdout (the ``--json`` contract)."""
-    from common.tables import jsonable
+    from beadcol.common.tables import jsonable
     sys.stdout.write(json.dumps(jsonable(obj), allow_nan=False) + "\n")
     sys.stdout.flush()
 

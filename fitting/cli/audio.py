@@ -9,7 +9,7 @@ import logging
 import sys
 from pathlib import Path
 
-from common.errors import InputError, ParameterError
+from beadcol.common.errors import InputError, ParameterError
 
 
 def register(subparsers) -> None:
@@ -58,7 +58,7 @@ def register(subparsers) -> None:
 
 def _settings(args) -> dict:
     """The analysis settings of the options (keyword arguments of analyse_run)."""
-    from acoustics.onsets import OnsetParams
+    from beadcol.acoustics.onsets import OnsetParams
     kw = {}
     for name in ("threshold", "highpass_hz"):
         v = getattr(args, name)
@@ -72,8 +72,8 @@ def _settings(args) -> dict:
 def _write(result, out: Path, fmt: str, plot: bool) -> list[Path]:
     import numpy as np
     import pandas as pd
-    from acoustics import open_trace, plot_trace
-    from common.tables import write_json, write_table
+    from beadcol.acoustics import open_trace, plot_trace
+    from beadcol.common.tables import write_json, write_table
     meta = {"source": result.source, "sample_rate_hz": result.sample_rate_hz, "unit": result.unit,
             "gap_s": result.gap_s, "phase_source": result.phase_source}
     paths = [
@@ -93,8 +93,8 @@ def _write(result, out: Path, fmt: str, plot: bool) -> list[Path]:
 
 
 def run(args) -> int:
-    import acoustics
-    from fitting.cli import emit_json
+    from beadcol import acoustics
+    from beadcol.fitting.cli import emit_json
     if args.quiet:
         acoustics.quiet()
     if args.verbose:
@@ -119,8 +119,8 @@ def run(args) -> int:
         for f, r in zip(folders, results):
             _write(r, out if len(folders) == 1 else out / f.name, args.format, not args.no_plot)
         if len(results) > 1:
-            from acoustics import bifurcation_diagram, plot_bifurcation
-            from common.tables import write_table
+            from beadcol.acoustics import bifurcation_diagram, plot_bifurcation
+            from beadcol.common.tables import write_table
             diag = bifurcation_diagram(results)
             write_table(diag, out / "bifurcation.csv")
             if not args.no_plot:
@@ -130,7 +130,7 @@ def run(args) -> int:
         if len(results) == 1:
             emit_json(results[0].to_dict())
         else:
-            from acoustics import bifurcation_diagram
+            from beadcol.acoustics import bifurcation_diagram
             diag = bifurcation_diagram(results)
             emit_json({"runs": [r.to_dict() for r in results],
                        "bifurcation": {"gamma": diag["gamma"].to_numpy(),

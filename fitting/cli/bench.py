@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-STAGES = {"sim": "fitting.bench_sim", "vision": "fitting.bench_vision", "audio": "fitting.bench_audio"}
+STAGES = {"sim": "beadcol.benchmarks.sim", "vision": "beadcol.benchmarks.vision", "audio": "beadcol.benchmarks.audio"}
 
 
 def register(sub) -> None:

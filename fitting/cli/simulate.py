@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common.errors import ParameterError
+from beadcol.common.errors import ParameterError
 
 HELP = """Simulate N beads on a plate vibrating as z_p(t) = A sin(2 pi f t) (Luding et al. 1994).
 
@@ -53,7 +53,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from sim import Observables, SimParams, simulate
+    from beadcol.sim import Observables, SimParams, simulate
 
     if args.out is not None and args.out.suffix.lower() not in (".parquet", ".csv"):
         raise ParameterError(f"--out: expected a .parquet or .csv file name, got {args.out}")
@@ -71,12 +71,12 @@ def run(args) -> int:
     res = simulate(params, periods=args.periods, transient_periods=args.transient_periods,
                    seed=args.seed, observables=obs, progress=not (args.quiet or args.json))
     if args.out is not None:
-        from common.tables import write_table
+        from beadcol.common.tables import write_table
         table = res.trajectory if args.frame_rate_hz is not None else res.impacts
         write_table(table, args.out, {"kind": "trajectory" if args.frame_rate_hz else "impacts",
                                       **res.to_dict()})
     if args.json:
-        from fitting.cli import emit_json
+        from beadcol.fitting.cli import emit_json
         d = res.to_dict()
         if res.profile is not None:
             d["profile_z_m"] = res.profile["z_m"].to_numpy()

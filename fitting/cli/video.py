@@ -35,8 +35,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fitting.cli import emit_json
-    from vision import analyse_run
+    from beadcol.fitting.cli import emit_json
+    from beadcol.vision import analyse_run
     if args.verbose:
         logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     out = args.out

@@ -6,14 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from acoustics.synthetic import block_collisions, synthesize_trace
+from beadcol.acoustics.synthetic import block_collisions, synthesize_trace
 
 F_HZ = 25.0
 GAMMA = 4.1  # period 2 for the completely inelastic block
 A_MM = GAMMA * 9.81 / (2 * math.pi * F_HZ) ** 2 * 1e3
 
 
-BENCH_SEED = 20261214  # fitting.bench_audio's default --seed
+BENCH_SEED = 20261214  # beadcol.benchmarks.audio's default --seed
 
 
 @pytest.fixture(scope="session")
@@ -22,7 +22,7 @@ def bench_base():
     simulated period-2 column (the demo's parameters) after the transient; fresh noise
     by ``.with_snr(snr, rng=np.random.default_rng(noise_seed))`` -- the bench's case k
     of ``--seed S`` is noise seed ``S + 1 + k``."""
-    from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    from beadcol.fitting.sim_audio import DEMO_SIM, simulate_collisions
     f = DEMO_SIM["frequency_hz"]
     run = simulate_collisions(DEMO_SIM["gamma"], frequency_hz=f, duration_s=10.0,
                               beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
@@ -37,7 +37,7 @@ def bench_base():
 
 
 def _sim_at(gamma):
-    from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    from beadcol.fitting.sim_audio import DEMO_SIM, simulate_collisions
     run = simulate_collisions(gamma, frequency_hz=DEMO_SIM["frequency_hz"], duration_s=6.0,
                               beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
                               eps_plate=DEMO_SIM["eps_plate"], diameter_m=DEMO_SIM["diameter_m"],

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import acoustics
-from acoustics.batch import analyse_runs, iter_analyse_runs
-from common.errors import InputError, ParameterError
+from beadcol import acoustics
+from beadcol.acoustics.batch import analyse_runs, iter_analyse_runs
+from beadcol.common.errors import InputError, ParameterError
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,7 @@ def test_batch_equals_one_at_a_time_to_the_bit(runs):
 def test_inline_pool_is_the_threaded_analysis(runs, monkeypatch):
     """The workers' setting (every pool call inline) alone, in this process: the same
     numbers as with the pool's thread."""
-    import acoustics.onsets as onsets
+    import beadcol.acoustics.onsets as onsets
     threaded = acoustics.analyse_run(runs[2])
     monkeypatch.setattr(onsets, "_SINGLE_THREAD", True)
     assert isinstance(onsets._pool(1), onsets._InlineExecutor)
@@ -74,7 +74,7 @@ def test_bad_run_raises_its_error_after_the_good_ones(runs, tmp_path):
 
 
 def _worker_state():
-    import acoustics.onsets as onsets
+    import beadcol.acoustics.onsets as onsets
     from threadpoolctl import threadpool_info
     return onsets._SINGLE_THREAD, [i["num_threads"] for i in threadpool_info()]
 
@@ -83,7 +83,7 @@ def test_workers_run_single_threaded():
     """Each worker runs without the analysis' thread pool and with BLAS on one thread
     (with OpenBLAS's own threads in each worker, two workers took 4x as long per trace
     on two cores: the template correlations are dgemm calls)."""
-    from acoustics.batch import _executor
+    from beadcol.acoustics.batch import _executor
     single, blas = _executor(2).submit(_worker_state).result()
     assert single is True
     assert blas and all(n == 1 for n in blas)
@@ -93,7 +93,7 @@ def test_workers_started_afresh_give_the_same_results(runs, monkeypatch):
     """Workers that do not inherit this process (spawned: macOS, Windows, or Python >=
     3.12 with threads alive) import the package and load the kernels themselves -- and
     give the same results to the bit."""
-    import acoustics.batch as batch
+    import beadcol.acoustics.batch as batch
     one = [acoustics.analyse_run(d) for d in runs[1:]]
     monkeypatch.setattr(batch, "_start_method", lambda: "spawn")
     batch.shutdown()

@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-import acoustics.flight_times as ft
-import acoustics.locked as lk
-import acoustics.onsets as on
-from common.errors import ParameterError
-from fitting import bench_audio
+import beadcol.acoustics.flight_times as ft
+import beadcol.acoustics.locked as lk
+import beadcol.acoustics.onsets as on
+from beadcol.common.errors import ParameterError
+from beadcol.benchmarks import audio as bench_audio
 
 
 def test_stages_report_and_restore(capsys):

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fitting.cli import main
+from beadcol.fitting.cli import main
 
 DEMO = Path(__file__).resolve().parents[2] / "data" / "demo" / "aluminium_mic"
 
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    from acoustics.synthetic import make_demo_run
+    from beadcol.acoustics.synthetic import make_demo_run
     d = tmp_path_factory.mktemp("run")
     make_demo_run(d, duration_s=1.5, seed=5)
     return d
@@ -64,7 +64,7 @@ def test_bad_option_exit_2(small_run, capsys):
 
 
 def test_csv_run(small_run, tmp_path, capsys):
-    from acoustics.synthetic import make_demo_run
+    from beadcol.acoustics.synthetic import make_demo_run
     d = tmp_path / "csvrun"
     tr = make_demo_run(d, duration_s=1.0, seed=6)
     (d / "mic.wav").unlink()
@@ -78,7 +78,7 @@ def test_several_runs_in_workers(small_run, tmp_path, capsys):
     """Several RUN_DIRs are analysed by worker processes: each run's JSON equals its
     one-run JSON, the bifurcation diagram is written; a bad run among them exits 1
     naming its file and writes nothing; --workers below 1 exits 2."""
-    from acoustics.synthetic import make_demo_run
+    from beadcol.acoustics.synthetic import make_demo_run
     other = tmp_path / "other"
     make_demo_run(other, duration_s=1.2, seed=8)
     single = []

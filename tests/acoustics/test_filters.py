@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acoustics._filters import butter2_sos, norm_isf, sosfilt_zi
-from common.errors import ParameterError
+from beadcol.acoustics._filters import butter2_sos, norm_isf, sosfilt_zi
+from beadcol.common.errors import ParameterError
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -63,7 +63,7 @@ def test_butter2_sos_is_a_butterworth():
 def test_sosfilt_zi_is_the_step_steady_state():
     """Filtering a constant from the state zi * c leaves it in that state (and gives the
     DC gain times c), independent of scipy."""
-    from acoustics._kernels import _sosfilt
+    from beadcol.acoustics._kernels import _sosfilt
     sos = butter2_sos(50000.0, 300.0, 15000.0)
     zi = sosfilt_zi(sos)
     x = np.full(64, 3.0)

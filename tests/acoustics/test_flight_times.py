@@ -1,14 +1,14 @@
-"""acoustics.flight_times: impacts, classification, phases, T_fl, branches vs ground truth."""
+"""beadcol.acoustics.flight_times: impacts, classification, phases, T_fl, branches vs ground truth."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from acoustics import analyse_run, bifurcation_diagram, fit_inelastic_phase, open_trace
-from acoustics.flight_times import analyse_trace
-from acoustics.synthetic import inelastic_block_landings
-from common.errors import InputError, ParameterError
-from common.impacts import find_branches
+from beadcol.acoustics import analyse_run, bifurcation_diagram, fit_inelastic_phase, open_trace
+from beadcol.acoustics.flight_times import analyse_trace
+from beadcol.acoustics.synthetic import inelastic_block_landings
+from beadcol.common.errors import InputError, ParameterError
+from beadcol.common.impacts import find_branches
 
 from .conftest import A_MM, F_HZ, GAMMA, match
 
@@ -46,7 +46,7 @@ def test_flight_times_and_branches(result, period2_trace):
 def test_in_flight_bead_clicks_are_not_impacts(tmp_path):
     """At 50 dB and 16 bits the weak mid-flight bead-bead clicks are detected -- and must
     not count as impacts.  (On an 8-bit scope they sit at 1-2 LSB and are lost.)"""
-    from acoustics.synthetic import block_collisions, synthesize_trace
+    from beadcol.acoustics.synthetic import block_collisions, synthesize_trace
     rng = np.random.default_rng(12)
     log = block_collisions(F_HZ, A_MM, 1.5, inflight_clicks=2.0, rng=rng)
     loud = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ,
@@ -121,7 +121,7 @@ def test_errors(run_dir, tmp_path):
 def test_matched_filter_pass_finds_the_weak_branch(tmp_path):
     """At 13 dB the weaker landings of the period-2 state fall below the first pass's
     threshold; the matched-filter pass recovers every one, and nothing else."""
-    from acoustics.synthetic import block_collisions, synthesize_trace
+    from beadcol.acoustics.synthetic import block_collisions, synthesize_trace
     rng = np.random.default_rng(21)
     log = block_collisions(F_HZ, A_MM, 2.5, inflight_clicks=0.5, drive_phase_rad=0.7, rng=rng)
     tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ, amplitude_mm=A_MM,
@@ -135,7 +135,7 @@ def test_matched_filter_pass_finds_the_weak_branch(tmp_path):
 
 
 def test_phase_helpers():
-    from acoustics.flight_times import _phase_cover, _phase_distance
+    from beadcol.acoustics.flight_times import _phase_cover, _phase_distance
     ph = np.sort(np.array([0.01, 3.0, 6.27]))
     np.testing.assert_allclose(_phase_distance(np.array([0.0, 3.1, 1.5]), ph),
                                [0.01, 0.1, 1.49], atol=1e-12)
@@ -162,8 +162,8 @@ def test_first_pass_complete_only_when_nothing_can_be_missing():
     whole keeps it, but leaves its fold phase without impacts."""
     import pandas as pd
     from types import SimpleNamespace
-    from acoustics.flight_times import _first_pass_complete
-    from acoustics.onsets import OnsetParams
+    from beadcol.acoustics.flight_times import _first_pass_complete
+    from beadcol.acoustics.onsets import OnsetParams
     f = 25.0
     land = np.sort(np.concatenate([np.arange(40) * 2 / f + 0.18 / f,   # phase 0.18, even cycles
                                    np.arange(40) * 2 / f + 0.98 / f]))  # phase 0.98
@@ -188,8 +188,8 @@ def test_microphone_band_from_experiment_toml(tmp_path):
     says so in ``[microphone] band_low_hz / band_high_hz``): the analysis reads the band
     and times the impacts to the truth; told the default 20 kHz band instead, every
     impact comes out later by the group-delay difference (T_fl unchanged)."""
-    from acoustics.synthetic import block_collisions, synthesize_trace
-    from common.runfolder import read_experiment
+    from beadcol.acoustics.synthetic import block_collisions, synthesize_trace
+    from beadcol.common.runfolder import read_experiment
     rng = np.random.default_rng(3)
     log = block_collisions(F_HZ, A_MM, 2.0, drive_phase_rad=0.3, rng=rng)
     tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=F_HZ, amplitude_mm=A_MM,
@@ -226,8 +226,8 @@ def test_conditioned_windows_partial(rng):
     its last), zero outside; windows inside are the usual ones; without ``partial``,
     leaving windows are all zero."""
     from scipy.signal import sosfilt
-    from acoustics.flight_times import conditioned_windows
-    from acoustics.onsets import _band_sos
+    from beadcol.acoustics.flight_times import conditioned_windows
+    from beadcol.acoustics.onsets import _band_sos
     fs, n = 50_000.0, 20_000
     x = 0.2 + rng.standard_normal(n)
     get = lambda a, b: x[a:b]

@@ -1,11 +1,11 @@
-"""acoustics._kernels: every numba kernel agrees with its pure-Python reference."""
+"""beadcol.acoustics._kernels: every numba kernel agrees with its pure-Python reference."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from acoustics import _kernels as K
+from beadcol.acoustics import _kernels as K
 
 
 @given(n=st.integers(5, 300), w=st.integers(1, 40), seed=st.integers(0, 10_000))
@@ -175,7 +175,7 @@ def test_detect_pass_equals_its_parts(n, seed, w):
 def test_condition_windows_matches_reference(rng):
     """Gather + run-in mean + band-pass in one kernel = numpy gather + scipy sosfilt,
     also for windows whose run-in starts before the trace."""
-    from acoustics.onsets import _band_sos
+    from beadcol.acoustics.onsets import _band_sos
     x = rng.standard_normal(3000) + 0.3
     sos = np.ascontiguousarray(_band_sos(50_000.0, 1000.0, 15_000.0))
     offs = np.array([0, 5, 40, 900, 2500], np.int64)
@@ -188,8 +188,8 @@ def test_condition_windows_matches_reference(rng):
 def test_conditioned_windows_across_chunks(rng):
     """Chunked reading gives the same windows as one block; windows leaving the trace
     are zero and flagged."""
-    from acoustics.flight_times import conditioned_windows
-    from acoustics.onsets import _band_sos
+    from beadcol.acoustics.flight_times import conditioned_windows
+    from beadcol.acoustics.onsets import _band_sos
     x = rng.standard_normal(20_000)
     sos = _band_sos(50_000.0, 1000.0, None)
     get = lambda a, b: x[a:b]
@@ -328,7 +328,7 @@ def test_gather_rows_zero_outside(rng):
     K._gather_rows2(y[:20], y[20:], starts, out2)
     np.testing.assert_array_equal(out2, out)
     # the python engine's windows of a band-passed trace: the same rows
-    from acoustics.locked import _windows
+    from beadcol.acoustics.locked import _windows
     w_py, a_py = _windows(None, y.size, None, starts, 8, engine="python", conditioned=y)
     np.testing.assert_array_equal(w_py, out)
 
@@ -352,8 +352,8 @@ def test_strike_time_kernel_matches_numpy_model():
     """template_impact_time: the numba kernel of the mode model gives the numpy model's
     strike time (to rounding), and the strike of a rendered two-mode template."""
     from scipy.signal import sosfilt
-    from acoustics.flight_times import _mic_sos, template_impact_time
-    from acoustics.onsets import _band_sos
+    from beadcol.acoustics.flight_times import _mic_sos, template_impact_time
+    from beadcol.acoustics.onsets import _band_sos
     fs, up, t_c = 50_000.0, 16, 25.37
     # a template rendered as the model describes it: modes struck at t_c, through the
     # microphone (at 16 fs) and the conditioning band-pass
@@ -391,7 +391,7 @@ def test_fused_fold_equals_the_two_folds_to_the_bit(rng, k_c, m):
     """_fold_both_k: the power fold of every sample and the synchronous average of the
     first m, in one sweep -- the same bins, to the bit, as _fold_bins_k and
     _coherent_fold_k one after the other (a part of a trace: i0 > 0)."""
-    from acoustics._kernels import _coherent_fold_k, _fold_bins_k, _fold_both_k
+    from beadcol.acoustics._kernels import _coherent_fold_k, _fold_bins_k, _fold_both_k
     y = rng.standard_normal(20_000)
     i0, c0, dc = 1234, 0.377, 25.0137 / 50_000.0
     nb, ns = 400 * k_c, 3998

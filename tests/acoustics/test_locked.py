@@ -1,4 +1,4 @@
-"""acoustics.locked: the drive-locked pass finds impacts far below the first pass's reach.
+"""beadcol.acoustics.locked: the drive-locked pass finds impacts far below the first pass's reach.
 
 Truth is the forward model's: the event-driven simulation's collision log rendered
 by :func:`acoustics.synthesize_trace` (``truth.csv`` onsets).  At 10 dB SNR (median
@@ -9,12 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from acoustics import analyse_run
-from acoustics import _kernels  # noqa: F401  (numba kernels compiled once)
-from acoustics.locked import _fold_power, _fold_power_py, fold_peaks
-from acoustics.onsets import _band_sos, _zi
-from acoustics.synthetic import synthesize_trace
-from fitting.sim_audio import simulate_collisions
+from beadcol.acoustics import analyse_run
+from beadcol.acoustics import _kernels  # noqa: F401  (numba kernels compiled once)
+from beadcol.acoustics.locked import _fold_power, _fold_power_py, fold_peaks
+from beadcol.acoustics.onsets import _band_sos, _zi
+from beadcol.acoustics.synthetic import synthesize_trace
+from beadcol.fitting.sim_audio import simulate_collisions
 
 from .conftest import base_render, bench_render, match
 
@@ -124,7 +124,7 @@ def test_15db_first_pass_impacts_completed_by_the_locked_pass(sim_run, tmp_path,
 def test_template_onset_is_the_first_jump_not_a_later_rehit():
     """A landing whose averaged onset rises over a few samples, then a plate re-hit
     0.3 ms later that adds as large a power jump: the onset is the landing's."""
-    from acoustics.locked import _template_onset
+    from beadcol.acoustics.locked import _template_onset
     fs = 50_000.0
     n = 225
     t = np.arange(n) / fs
@@ -147,8 +147,8 @@ def test_template_onset_of_a_click_shorter_than_the_window(rng):
     branch's averaged landing at Gamma = 4.6): the jump is flat over the window's length
     ahead of it, and its maximum is anywhere there; the onset is the click's first
     large sample, in the Python reference and the kernel alike."""
-    from acoustics._kernels import _template_onset_k
-    from acoustics.locked import _template_onset
+    from beadcol.acoustics._kernels import _template_onset_k
+    from beadcol.acoustics.locked import _template_onset
     fs = 50_000.0
     n, t0 = 225, 32
     tau = (np.arange(n) - t0) / fs
@@ -188,8 +188,8 @@ def test_locked_iterations_kernel_matches_reference(rng, first_attempt, init):
     at jittered lags, some empty, the last cut by the end of the trace; the first
     template from every window, from every other one (a period class's), or from every
     other one aligned at the ringing's lags."""
-    from acoustics._kernels import _locked_iterations
-    from acoustics.locked import _locked_iterations_py
+    from beadcol.acoustics._kernels import _locked_iterations
+    from beadcol.acoustics.locked import _locked_iterations_py
     fs, L, r, pre = 50_000.0, 120, 6, 20
     k = np.arange(L + 2 * r, dtype=float)
     rows = []
@@ -221,7 +221,7 @@ def test_locked_iterations_kernel_matches_reference(rng, first_attempt, init):
         np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-12)
     # the template is the aligned mean of the windows and lags it reports (what its
     # leave-one-out copies are built from), and those are the ringing's windows
-    from acoustics._kernels import _align_windows
+    from beadcol.acoustics._kernels import _align_windows
     again = np.empty(L)
     _align_windows(wins, b0[5].astype(bool), b0[6], r, again)
     np.testing.assert_allclose(again, b0[0], rtol=0, atol=1e-14)
@@ -253,8 +253,8 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
     band-passed in one run (to rounding); the fold and the windows cut from it agree
     with those filtered anew; a later sweep in the same thread retires them."""
     from scipy.signal import sosfilt
-    from acoustics.locked import _windows, fold_trace
-    from acoustics.onsets import conditioned_trace, detect_onsets
+    from beadcol.acoustics.locked import _windows, fold_trace
+    from beadcol.acoustics.onsets import conditioned_trace, detect_onsets
     fs, n = 50_000.0, 300_000
     x = 0.3 + 0.05 * np.sin(2 * np.pi * 50 * np.arange(n) / fs) + rng.standard_normal(n)
     on = detect_onsets(x, fs)
@@ -267,7 +267,7 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
     f1 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0, conditioned=y)
     f2 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0)
     np.testing.assert_allclose(f1, f2, rtol=1e-9)
-    from acoustics.onsets import conditioned_parts
+    from beadcol.acoustics.onsets import conditioned_parts
     f3 = fold_trace(get, n, fs, on.band_hz, 0.2, 25.0, conditioned=conditioned_parts(on, n))
     np.testing.assert_allclose(f3, f2, rtol=1e-9)
     # the two-cycle fold of the same sweep: its halves add up to the one-cycle fold, and
@@ -330,8 +330,8 @@ def test_conditioned_trace_is_the_continuous_band_pass(rng):
 def test_occupied_posterior_kernel_matches_reference(rng):
     """The EM posterior of an occupied class: numba and numpy agree (to rounding) on a
     class of landings with a few empty windows and a few cut by the trace's end."""
-    from acoustics._kernels import _occupied_posterior_k
-    from acoustics.locked import _occupied_posterior
+    from beadcol.acoustics._kernels import _occupied_posterior_k
+    from beadcol.acoustics.locked import _occupied_posterior
     n = 125
     g = np.where(rng.random(n) < 0.05, rng.uniform(0.3, 1.0, n), 1.0)
     land = rng.random(n) < 0.85
@@ -348,8 +348,8 @@ def test_empty_class_scores_ignore_what_the_windows_share(rng, engine):
     """An empty class's windows scored on what is left after their common part: the
     same scores whether every window carries a drive-locked ringing (of a landing at
     another phase) or not; a landing in one window still scores as one."""
-    from acoustics.locked import _empty_class_scores
-    from acoustics.onsets import _kernels
+    from beadcol.acoustics.locked import _empty_class_scores
+    from beadcol.acoustics.onsets import _kernels
     k = _kernels(engine)
     L, r, K = 120, 6, 60
     d = np.arange(L, dtype=float)
@@ -384,9 +384,9 @@ def test_empty_class_window_in_the_template_is_scored_without_it(rng, engine):
     (brute force: the aligned mean of the other windows), its noise level measured anew
     on the noise-only windows; a noise window's score against a template that holds
     it is raised by its own share (1/n of its noise, matched to itself)."""
-    from acoustics._kernels import _align_windows
-    from acoustics.locked import _empty_class_scores
-    from acoustics.onsets import _kernels
+    from beadcol.acoustics._kernels import _align_windows
+    from beadcol.acoustics.locked import _empty_class_scores
+    from beadcol.acoustics.onsets import _kernels
     k = _kernels(engine)
     L, r, K, n_t = 120, 6, 60, 3
     d = np.arange(L, dtype=float)
@@ -445,7 +445,7 @@ def test_ringing_in_an_empty_class_is_not_a_landing(bench_base, tmp_path, monkey
     empty classes' 0.01 % threshold -- are turned off for the comparison: with either,
     this excursion is not a landing even with the ringing.)"""
     import functools
-    import acoustics.locked as locked
+    import beadcol.acoustics.locked as locked
     tr = bench_base.with_snr(13.0, rng=np.random.default_rng(14))
     d = tr.write_run(tmp_path / "r")
     _, missed, false = match(analyse_run(d).impacts["t_s"], tr.impact_onsets_s)
@@ -469,7 +469,7 @@ def test_long_trace_kept_blocks_equal_the_streamed_passes(bench_base, tmp_path, 
     does; streamed again instead (``KEEP_MAX_SAMPLES`` 0, the path of traces beyond it)
     the same impacts come out, to rounding -- and both find every true one.  After the
     analysis the thread's work arrays are back to a short trace's footprint."""
-    import acoustics.onsets as onsets
+    import beadcol.acoustics.onsets as onsets
     tr = bench_base.with_snr(15.0, rng=np.random.default_rng(5))
     d = tr.write_run(tmp_path / "r")
     chunk = 1 << 17
@@ -507,7 +507,7 @@ def test_period_from_which_windows_are_confident(rng):
     n whose least-filled occupied class is filled best) took 1, the loud phase's
     half-filled single class beating the weak one's 20 %.  Period 1 and 4 states, and
     noise with a couple of scattered confident windows (no class with 3 at > 10 %)."""
-    from acoustics.locked import _period_by_bic
+    from beadcol.acoustics.locked import _period_by_bic
     weak = rng.random(150) < 0.2
     rows = _rows([lambda c: c % 2 == 0, lambda c: c % 2 == 1 and weak[c]])
     assert _period_by_bic(rows, 8, 0.1) == 2
@@ -542,7 +542,7 @@ def test_first_pass_onset_far_off_is_replaced(tmp_path):
     search -- but that search only moves an onset beyond 0.1 ms on a significant gain,
     which this noise does not give, so the impact came out 242 us early.  Now the pass's
     onset replaces a first-pass one beyond 0.1 ms (the fine alignment's reach)."""
-    from fitting.sim_audio import DEMO_SIM, simulate_collisions
+    from beadcol.fitting.sim_audio import DEMO_SIM, simulate_collisions
     run = simulate_collisions(DEMO_SIM["gamma"], frequency_hz=F_HZ, duration_s=10.0,
                               beads=DEMO_SIM["beads"], eps=DEMO_SIM["eps"],
                               eps_plate=DEMO_SIM["eps_plate"], diameter_m=DEMO_SIM["diameter_m"],
@@ -644,9 +644,9 @@ def _class_rows(rng, class1, n_cyc=150, r=15, pre=25, L=225):
     """A phase row of ``n_cyc`` windows (L + 2r samples, white noise of unit variance)
     whose odd cycles hold ``class1`` (an array of L + 2r samples, the same in each), and
     600 noise-only windows: the arguments of :func:`acoustics.locked._retemplate_rows`."""
-    from acoustics._kernels import _locked_iterations
-    from acoustics._filters import norm_isf
-    from acoustics.onsets import _kernels
+    from beadcol.acoustics._kernels import _locked_iterations
+    from beadcol.acoustics._filters import norm_isf
+    from beadcol.acoustics.onsets import _kernels
     M = L + 2 * r
     cyc = np.arange(n_cyc)
     wins = rng.standard_normal((n_cyc, M))
@@ -673,7 +673,7 @@ def test_class_mean_finds_a_branch_too_faint_for_its_windows(rng):
     weak branch at 10 dB: ~4), none of its windows past the full threshold on its own
     (z ~4.6): against the mean of its class's other windows the class stands out and is
     occupied; the row's windows are then decided as an occupied class's."""
-    from acoustics.locked import _retemplate_rows
+    from beadcol.acoustics.locked import _retemplate_rows
     ring = _ringing()
     args = _class_rows(rng, 3.5 * ring / np.sqrt(ring @ ring))
     rows, classes = _retemplate_rows(*args)
@@ -689,7 +689,7 @@ def test_class_mean_of_noise_or_ringing_is_no_branch():
     window is scored against the mean of the others -- against a mean that holds it, a
     noise window scores up to sqrt(L / n) = 1.7 noise units higher (at the lag of its own
     share), and 2 of these 20 noise rows had a class occupied."""
-    from acoustics.locked import _retemplate_rows
+    from beadcol.acoustics.locked import _retemplate_rows
     for seed in range(20):
         _, classes = _retemplate_rows(*_class_rows(np.random.default_rng(seed), 0.0))
         assert classes == {}, seed
@@ -759,7 +759,7 @@ def test_class_holding_another_landings_ringing_is_not_occupied(sim_gamma46, tmp
 def test_onset_jump_of_a_landing_not_of_ringing():
     """The class-mean onset test: a ringing that starts at the index has the jump, the
     same ringing started 60 samples earlier (its tail) has none, nor has flat noise."""
-    from acoustics.locked import _onset_jump
+    from beadcol.acoustics.locked import _onset_jump
     rng = np.random.default_rng(5)
     ring, tail = _ringing(), _ringing(start=-60.0)
     noise = 0.02 * rng.standard_normal(ring.size)
@@ -775,7 +775,7 @@ def test_loo_xcorr_kernel_matches_reference(rng, rs):
     ``_xcorr_shift``) agree to rounding, on ringing windows at jittered lags scored
     over +-15 and, cut to the middle, +-3 samples; each window's template is the
     template without its own aligned share."""
-    from acoustics._kernels import _align_windows, _loo_xcorr, _loo_xcorr_py
+    from beadcol.acoustics._kernels import _align_windows, _loo_xcorr, _loo_xcorr_py
     L, r, n = 225, 15, 40
     k = np.arange(L + 2 * r, dtype=float)
     lags = rng.uniform(-2, 2, n)
@@ -815,7 +815,7 @@ def test_class_mean_aligned_for_a_jittered_branch():
     half averaged out); averaged again at the windows' leave-one-out lags it is sharper --
     in each of 6 draws the windows' leave-one-out scores rise (median +0.5 to +1.1) and
     more of their lags (the decisions' lags) come within 2 samples of the true jitter."""
-    from acoustics.locked import _retemplate_rows
+    from beadcol.acoustics.locked import _retemplate_rows
     for seed in range(6):
         rng = np.random.default_rng(seed)
         jit = 2.5 * rng.standard_normal(150)

@@ -1,12 +1,12 @@
-"""acoustics.onsets: sub-sample onsets, robust to hum, DC, noise, clipping, ringing."""
+"""beadcol.acoustics.onsets: sub-sample onsets, robust to hum, DC, noise, clipping, ringing."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from acoustics.onsets import OnsetParams, detect_onsets
-from common.errors import ParameterError
+from beadcol.acoustics.onsets import OnsetParams, detect_onsets
+from beadcol.common.errors import ParameterError
 
 FS = 50_000.0
 

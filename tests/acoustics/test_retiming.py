@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import acoustics
-import acoustics.flight_times as ft
+from beadcol import acoustics
+import beadcol.acoustics.flight_times as ft
 
 from .conftest import BENCH_SEED as SEED, match
 
@@ -54,7 +54,7 @@ def test_significant_slips_keeps_only_real_moves(rng):
     show no slip even with every move kept (60 renders at 11-15 dB checked), so the
     threshold's benefit has no demonstrating case in the pipeline any more; it stays as
     a safeguard, and this test checks what it keeps and drops.)"""
-    from acoustics.flight_times import _significant_slips
+    from beadcol.acoustics.flight_times import _significant_slips
     P, pre, L, r, keep = 16, 25, 60, 20, 5
     j = np.arange(L) - pre
     tmpl = np.where(j >= 0, np.exp(-np.clip(j, 0, None) / 60.0) * np.sin(2 * np.pi * j / P), 0.0)
@@ -81,7 +81,7 @@ def test_template_onset_not_past_the_first_peak(sim_gamma46, tmp_path):
     every impact came out +42 us late (RMS 41 us against the 10 us target; the offset
     cancels in T_fl).  The onset guess is now held before the first sample reaching a
     quarter of the peak."""
-    from acoustics.synthetic import synthesize_trace
+    from beadcol.acoustics.synthetic import synthesize_trace
     log, run = sim_gamma46
     base = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=log.frequency_hz,
                             amplitude_mm=log.amplitude_mm, sample_rate_hz=50_000.0,

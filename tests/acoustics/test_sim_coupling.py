@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from acoustics import analyse_run, bifurcation_diagram
-from acoustics.synthetic import synthesize_trace
-from common.impacts import find_branches
-from fitting.sim_audio import simulate_collisions
+from beadcol.acoustics import analyse_run, bifurcation_diagram
+from beadcol.acoustics.synthetic import synthesize_trace
+from beadcol.common.impacts import find_branches
+from beadcol.fitting.sim_audio import simulate_collisions
 
 F_HZ = 25.0
 

@@ -1,4 +1,4 @@
-"""acoustics.synthetic: the forward model's ground truth is right by construction."""
+"""beadcol.acoustics.synthetic: the forward model's ground truth is right by construction."""
 from __future__ import annotations
 
 import math
@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from acoustics.synthetic import block_collisions, inelastic_block_landings, synthesize_trace
-from common.errors import ParameterError
-from common.impacts import group_impacts
+from beadcol.acoustics.synthetic import block_collisions, inelastic_block_landings, synthesize_trace
+from beadcol.common.errors import ParameterError
+from beadcol.common.impacts import group_impacts
 
 from .conftest import A_MM, F_HZ, GAMMA
 
@@ -122,7 +122,7 @@ def test_oracle_z_is_the_known_waveform_matched_filter_snr(period2_trace):
     recorded (noisy, quantised) samples, has mean ``||s||`` and spread ``sigma``; their
     ratio is ``oracle_z`` -- at 10 dB, where the 8-bit steps matter little, and at 40 dB,
     where they are a good part of sigma (a z without them is 12 % high there)."""
-    from acoustics.synthetic import oracle_missed, oracle_threshold
+    from beadcol.acoustics.synthetic import oracle_missed, oracle_threshold
     tr0 = period2_trace
 
     def sigma_of(tr):  # (white noise and 8-bit steps: what the statistic is normalised by)

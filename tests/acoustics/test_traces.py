@@ -1,12 +1,12 @@
-"""acoustics.traces: WAV of any bit depth / channel count, oscilloscope CSV layouts, chunks."""
+"""beadcol.acoustics.traces: WAV of any bit depth / channel count, oscilloscope CSV layouts, chunks."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from acoustics.traces import open_trace, write_wav
-from common.errors import InputError
+from beadcol.acoustics.traces import open_trace, write_wav
+from beadcol.common.errors import InputError
 
 
 def _signal(rng, n=3000, ch=2):

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-from common.errors import ParameterError
-from sim import Observables, SimParams, simulate
+from beadcol.common.errors import ParameterError
+from beadcol.sim import Observables, SimParams, simulate
 
 G = 9.81
 
@@ -214,7 +214,7 @@ def test_binary_special_case_equals_generic_cascade(beads, eps, eps_p, gamma, vc
 
 def test_ctrl_c_returns_the_finished_part(monkeypatch, capsys):
     """Ctrl-C during a run: the result holds what was simulated, flagged ``interrupted``."""
-    import sim._engine as E
+    import beadcol.sim._engine as E
 
     real = E.K.run_batch
     calls = {"n": 0}

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from sim import InvariantError, Observables, SimParams, simulate
-from sim import _kernels as K
+from beadcol.sim import InvariantError, Observables, SimParams, simulate
+from beadcol.sim import _kernels as K
 
 
 def _queue(n):
@@ -257,8 +257,8 @@ def test_collision_wave_at_one_instant_is_not_a_stall():
 def test_a_real_stall_is_caught(monkeypatch):
     """The stall check fires when time stands still for the limit's worth of events (the
     kernel replaced by one that counts events without advancing time)."""
-    import sim._engine as E
-    import sim._kernels as K
+    import beadcol.sim._engine as E
+    import beadcol.sim._kernels as K
 
     real = E.K.run_batch
     calls = {"n": 0}

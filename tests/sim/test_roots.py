@@ -20,7 +20,7 @@ import pytest
 
 from hypothesis import given, settings, strategies as st
 
-from sim._roots import can_rest, min_sin, plate_root, plate_sin, plate_sincos, takeoff_time, window_end
+from beadcol.sim._roots import can_rest, min_sin, plate_root, plate_sin, plate_sincos, takeoff_time, window_end
 
 G = 9.81
 N_CONFIGS = int(os.environ.get("BEADCOL_ROOT_CONFIGS", "1000000"))

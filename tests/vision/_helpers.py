@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from vision.synthetic import Camera, bouncing_column, render_run, resting_column
+from beadcol.vision.synthetic import Camera, bouncing_column, render_run, resting_column
 
 D_MM = 3.0
 

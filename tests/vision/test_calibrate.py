@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.errors import InputError
-from vision import calibrate, fit_plate, scale_from_distances
+from beadcol.common.errors import InputError
+from beadcol.vision import calibrate, fit_plate, scale_from_distances
 
 
 @pytest.mark.parametrize("contact", [0.05, 0.35, 0.9, 1.0])
@@ -83,7 +83,7 @@ def _correlated_distances(rng, frames=300, pairs=9, d=20.0, noise=0.07):
 def test_diameter_error_is_a_jackknife_over_frames(rng):
     """The edge's error covers its scatter over independent videos (68 % / 95 %), where the
     curvature error, which takes every distance as independent, is too small."""
-    from vision.calibrate import _frame_groups
+    from beadcol.vision.calibrate import _frame_groups
     pulls, pulls_fit = [], []
     for _ in range(40):
         x = _correlated_distances(rng)
@@ -100,7 +100,7 @@ def test_diameter_error_is_a_jackknife_over_frames(rng):
 def test_jackknife_on_two_threads_equals_one(rng, monkeypatch):
     """The jackknife's fits run two at a time; the result is the serial one, exactly."""
     import sys
-    C = sys.modules["vision.calibrate"]
+    C = sys.modules["beadcol.vision.calibrate"]
     x = _correlated_distances(rng)
     fit2 = scale_from_distances(x.ravel(), noise_px=0.07, groups=C._frame_groups(x))
     monkeypatch.setattr(C.os, "cpu_count", lambda: 1)

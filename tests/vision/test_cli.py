@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 
-from fitting.cli import main
+from beadcol.fitting.cli import main
 from tests.vision._helpers import make_run
 
 

@@ -7,10 +7,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from common.errors import InputError, ParameterError
+from beadcol.common.errors import InputError, ParameterError
 from tests.vision._helpers import D_MM, SMALL, bouncing, make_run, replace, resting
-from vision import detect_frame, find_column, open_video
-from vision.synthetic import crb_px
+from beadcol.vision import detect_frame, find_column, open_video
+from beadcol.vision.synthetic import crb_px
 
 
 def _frames(folder):
@@ -96,7 +96,7 @@ def test_long_exposure_streaks_give_the_exposure_mean(tmp_path):
 def test_faint_dots_column_from_the_accumulated_motion(tmp_path):
     """At 800 electrons per dot single frames show no candidates (the per-frame axis search
     fails); the axis comes from where light moves over the setup frames, then the fits."""
-    from vision import detect as D
+    from beadcol.vision import detect as D
     rng = np.random.default_rng(6)
     cam = replace(SMALL, dot_electrons=800.0, fiducial_offset_mm=None)
     make_run(tmp_path, rng, camera=cam, n_frames=40)
@@ -152,12 +152,12 @@ def test_detect_frame_checks_its_input(small_run):
 def test_detect_frames_is_detect_frame_to_the_bit(small_run, engine, hot):
     """The detection kernels of many frames in one call give each frame's detect_frame
     detections exactly (every field), with hot pixels to repair and without."""
-    from vision.detect import detect_frames
+    from beadcol.vision.detect import detect_frames
     folder, _ = small_run
     frames = _frames(folder)
     g = find_column(frames[:40], expected_dots=5)
     if not hot:
-        from vision.detect import _replace
+        from beadcol.vision.detect import _replace
         g = _replace(g, hot_pixels=np.zeros((0, 2), np.int64))
     fr = frames[:12] if engine == "python" else frames
     for method in ("gauss", "centroid"):

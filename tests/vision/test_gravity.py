@@ -7,15 +7,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from common.errors import InputError
-from common.runfolder import read_experiment, write_experiment
-from fitting.bench_vision import sim_trajectory
+from beadcol.common.errors import InputError
+from beadcol.common.runfolder import read_experiment, write_experiment
+from beadcol.fitting.sim_vision import sim_trajectory
 from tests.vision._helpers import D_MM, SMALL, make_run
-from vision import _kernels as K
-from vision import analyse_run
-from vision.calibrate import (GRAVITY_DEFAULT_REL_ERR, MIN_FREE_TRIPLES, _frame_groups,
+from beadcol.vision import _kernels as K
+from beadcol.vision import analyse_run
+from beadcol.vision.calibrate import (GRAVITY_DEFAULT_REL_ERR, MIN_FREE_TRIPLES, _frame_groups,
                               gravity_from_heights)
-from vision.synthetic import render_run
+from beadcol.vision.synthetic import render_run
 
 FPS = 50.0
 

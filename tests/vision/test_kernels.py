@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from vision import _kernels as K
+from beadcol.vision import _kernels as K
 
 
 @pytest.mark.parametrize("engine", ["python", "numba"])
@@ -90,7 +90,7 @@ def test_fit_gauss4_is_the_generic_fit_to_the_bit(engine, rng):
 
 
 def test_engine_policy_is_checked():
-    from common.errors import ParameterError
+    from beadcol.common.errors import ParameterError
     with pytest.raises(ParameterError, match="engine: expected one of"):
         K.check_engine("gpu")
 

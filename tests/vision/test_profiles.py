@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from common.errors import InputError
-from common.runfolder import write_experiment
+from beadcol.common.errors import InputError
+from beadcol.common.runfolder import write_experiment
 from tests.vision._helpers import D_MM, SMALL, make_run, replace, resting
-from vision import analyse_run
+from beadcol.vision import analyse_run
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_truncated_video_names_file_and_frame(run, tmp_path):
 def test_histograms_are_numpys_to_the_bit():
     """The block histograms of the density (one sort for every block) equal np.histogram's
     block by block, ties and values outside the edges included, in C order."""
-    from vision.profiles import _histograms
+    from beadcol.vision.profiles import _histograms
     rng = np.random.default_rng(3)
     for trial in range(60):
         n = int(rng.integers(1, 3000))

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fitting.bench_vision import sim_trajectory
-from fitting.cli import main
+from beadcol.fitting.sim_vision import sim_trajectory
+from beadcol.fitting.cli import main
 from tests.vision._helpers import SMALL, make_run
-from vision import analyse_run
+from beadcol.vision import analyse_run
 
 DEMO = Path(__file__).resolve().parents[2] / "data" / "demo" / "steel-n10-f21"
 
@@ -110,8 +110,8 @@ def test_calibration_errors_cover_the_truth(tmp_path):
     and combined scales' coverage is tested on a free-flying column in ``test_gravity.py``."""
     from dataclasses import replace
 
-    from common.runfolder import read_experiment
-    from vision.synthetic import render_run
+    from beadcol.common.runfolder import read_experiment
+    from beadcol.vision.synthetic import render_run
     pulls = {"scale": [], "zero": []}
     n_runs = 24
     n_gravity = 0
@@ -148,7 +148,7 @@ def test_edge_fisher_bound_of_a_smeared_uniform():
     shift 2 K / (L s) per distance, K = int phi^2 / Phi (two edges, L >> s)."""
     from scipy.special import ndtr
 
-    from fitting.bench_vision import MIN_POOLED_GAPS, _edge_fisher_bound
+    from beadcol.benchmarks.vision import MIN_POOLED_GAPS, _edge_fisher_bound
     z = np.linspace(-12, 12, 200001)
     phi = np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)
     k = np.sum(phi ** 2 / np.maximum(ndtr(z), 1e-300)) * (z[1] - z[0])  # 0.903

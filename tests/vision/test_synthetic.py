@@ -7,10 +7,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from common.errors import ParameterError
-from common.runfolder import read_experiment
+from beadcol.common.errors import ParameterError
+from beadcol.common.runfolder import read_experiment
 from tests.vision._helpers import D_MM, SMALL, make_run, replace, resting
-from vision.synthetic import Camera, Trajectory, crb_px, render_frame
+from beadcol.vision.synthetic import Camera, Trajectory, crb_px, render_frame
 
 
 def test_resting_column_is_analytic():

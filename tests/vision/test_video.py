@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from common.errors import InputError
-from vision import open_video
+from beadcol.common.errors import InputError
+from beadcol.vision import open_video
 
 
 def test_png_sequence_in_name_order(tmp_path):
@@ -62,7 +62,7 @@ def test_mjpg_frames_decoded_straight_to_grey(tmp_path):
 
 def test_prefetch_keeps_order_raises_and_stops():
     import threading
-    from vision.video import prefetch
+    from beadcol.vision.video import prefetch
 
     def frames(n, fail_at=None):
         for k in range(n):
@@ -87,7 +87,7 @@ def test_decode_ahead_equals_the_reader_raises_and_stops(tmp_path):
     exactly the reader's frames in order, raises the same errors, and stops its threads."""
     import threading
     from tests.vision._helpers import SMALL, make_run, replace
-    from vision.video import decode_ahead
+    from beadcol.vision.video import decode_ahead
     make_run(tmp_path, np.random.default_rng(3), camera=replace(SMALL, format="mjpg"), n_frames=12)
     src = open_video(tmp_path / "video.avi")
     assert src.raw_jpeg
@@ -115,7 +115,7 @@ def test_decode_ahead_equals_the_reader_raises_and_stops(tmp_path):
 
 def test_median_is_numpys():
     """The partition median of the setup's robust statistics equals np.median exactly."""
-    from vision.detect import _image_stats, _median, _robust_std
+    from beadcol.vision.detect import _image_stats, _median, _robust_std
     rng = np.random.default_rng(4)
     for n in (1, 2, 3, 4, 11, 1000, 1001, 5462):
         for dtype in (np.float64, np.float32):

@@ -11,7 +11,7 @@ instant -- a cluster's cascade -- are merged, their count in `collisions`).
 """
 from pathlib import Path
 
-from fitting.sim_audio import make_simulated_demo_run
+from beadcol.fitting.sim_audio import make_simulated_demo_run
 
 if __name__ == "__main__":
     here = Path(__file__).resolve().parent

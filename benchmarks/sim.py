@@ -35,7 +35,7 @@ def register_args(p) -> None:
 
 def _baseline_ns_per_event(repeat: int) -> float:
     """The floor of the event loop: one elastic ball on a resting plate (closed-form events)."""
-    from sim import SimParams, simulate
+    from beadcol.sim import SimParams, simulate
 
     p = SimParams(beads=1, eps=1.0, eps_plate=1.0, amplitude_m=0.0, v_cut_m_s=0.0)
     walls, cpus = [], []
@@ -47,7 +47,7 @@ def _baseline_ns_per_event(repeat: int) -> float:
 
 
 def run(args) -> int:
-    from sim import SimParams, simulate
+    from beadcol.sim import SimParams, simulate
 
     simulate(SimParams.from_gamma(8.0, beads=3), periods=20, seed=0)  # warm the kernels
     scale = 0.1 if args.quick else 1.0
@@ -118,7 +118,7 @@ def run(args) -> int:
                            "energy_rel_drift": (r.final_energy_j_kg - e0) / e0})
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}"
     if args.json:
-        from fitting.cli import emit_json
+        from beadcol.fitting.cli import emit_json
         emit_json({"machine": machine, "load_avg_1min": load_1min,
                    "baseline_ns_per_event": base_ns, "baseline_ns_per_event_cpu": base_cpu_ns,
                    "scenes": rows,

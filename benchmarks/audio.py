@@ -159,7 +159,7 @@ LIBROSA_SETTINGS = {"n_fft": 128, "hop_length": 16, "n_mels": 16, "fmin": 1000.0
 def _librosa_impacts(x, fs, gap_s, settings=None):
     import warnings
     import librosa
-    from common.impacts import group_impacts
+    from beadcol.common.impacts import group_impacts
     st = dict(LIBROSA_SETTINGS, **(settings or {}))
     scale = fs / 50_000.0
     n_fft = max(16, int(round(st["n_fft"] * scale)))
@@ -177,14 +177,14 @@ def _librosa_impacts(x, fs, gap_s, settings=None):
     return on[group_impacts(on, gap_s)] if on.size else on
 
 
-STAGES = (("acoustics.flight_times", "read_experiment"), ("acoustics.flight_times", "open_trace"),
-          ("acoustics.flight_times", "fit_reference_phase"), ("acoustics.onsets", "detection_band"),
-          ("acoustics.onsets", "block_scale"), ("acoustics.onsets", "detect_onsets_block"),
-          ("acoustics.flight_times", "detect_onsets"), ("acoustics.flight_times", "classify_clicks"),
-          ("acoustics.locked", "fold_trace"), ("acoustics.locked", "detect_locked_impacts"),
-          ("acoustics.flight_times", "_add_locked_impacts"),
-          ("acoustics.flight_times", "refine_impact_times"),
-          ("acoustics.flight_times", "template_impact_time"))
+STAGES = (("beadcol.acoustics.flight_times", "read_experiment"), ("beadcol.acoustics.flight_times", "open_trace"),
+          ("beadcol.acoustics.flight_times", "fit_reference_phase"), ("beadcol.acoustics.onsets", "detection_band"),
+          ("beadcol.acoustics.onsets", "block_scale"), ("beadcol.acoustics.onsets", "detect_onsets_block"),
+          ("beadcol.acoustics.flight_times", "detect_onsets"), ("beadcol.acoustics.flight_times", "classify_clicks"),
+          ("beadcol.acoustics.locked", "fold_trace"), ("beadcol.acoustics.locked", "detect_locked_impacts"),
+          ("beadcol.acoustics.flight_times", "_add_locked_impacts"),
+          ("beadcol.acoustics.flight_times", "refine_impact_times"),
+          ("beadcol.acoustics.flight_times", "template_impact_time"))
 """Functions ``--stages`` times (module, name): the analysis' stages, nested."""
 
 
@@ -195,8 +195,8 @@ def _time_stages(folder, repeats: int) -> dict:
     import importlib
     import threading
     from collections import defaultdict
-    import acoustics
-    import acoustics.onsets as onsets
+    from beadcol import acoustics
+    import beadcol.acoustics.onsets as onsets
     rec = defaultdict(list)
     saved = []
 
@@ -251,7 +251,7 @@ def _oracle_found(tr) -> np.ndarray:
     """Which landings the oracle finds in this draw: its statistic
     (:meth:`acoustics.SyntheticTrace.oracle_statistic`) at or above its threshold at 1 %
     false alarms per trace (:func:`acoustics.synthetic.oracle_threshold`)."""
-    from acoustics.synthetic import oracle_threshold
+    from beadcol.acoustics.synthetic import oracle_threshold
     t = tr.oracle_statistic()
     return t >= oracle_threshold(t.size)
 
@@ -261,7 +261,7 @@ def _batch_x_realtime(folder, duration_s, workers, repeats):
     ``max(8 workers, 2 repeats)`` times by :func:`acoustics.analyse_runs` (``workers``
     processes, one single-threaded analysis each; the ``--json`` object formed of every
     result), median of 3 batches after a warm-up one (which starts the workers)."""
-    from acoustics.batch import analyse_runs
+    from beadcol.acoustics.batch import analyse_runs
     n = max(8 * workers, 2 * repeats)
     analyse_runs([folder] * (2 * workers), workers=workers)
     walls = []
@@ -284,7 +284,7 @@ def _over_draws(base, snr, seed, k, n_draws, folder, first, first_found, truth_o
     the landings' own SNR (``own_snr_db``) is the same in every draw (same noise RMS); the
     oracle's realised decisions are each draw's (:func:`_oracle_found`)."""
     from tqdm import tqdm
-    from acoustics.batch import iter_analyse_runs
+    from beadcol.acoustics.batch import iter_analyse_runs
     per = []  # (missed, false, missed at own SNR >= OWN_SNR_DB, oracle missed,
     #           missed though the oracle found them) per draw
     err = []
@@ -324,10 +324,10 @@ def _over_draws(base, snr, seed, k, n_draws, folder, first, first_found, truth_o
 
 
 def run(args) -> int:
-    import acoustics
-    from acoustics.synthetic import oracle_missed, synthesize_trace
-    from common.errors import ParameterError
-    from common.runfolder import G_M_S2
+    from beadcol import acoustics
+    from beadcol.acoustics.synthetic import oracle_missed, synthesize_trace
+    from beadcol.common.errors import ParameterError
+    from beadcol.common.runfolder import G_M_S2
     acoustics.quiet()
     if args.duration_s <= 0.2 or args.repeats < 1:
         raise ParameterError("--duration-s must be > 0.2 and --repeats >= 1")
@@ -341,8 +341,8 @@ def run(args) -> int:
         except ImportError:
             raise ParameterError("librosa is not installed: pip install -e '.[bench]' "
                                  "(or pass --no-librosa)") from None
-    from fitting.sim_audio import DEMO_SIM, simulate_collisions
-    from acoustics.batch import default_workers
+    from beadcol.fitting.sim_audio import DEMO_SIM, simulate_collisions
+    from beadcol.acoustics.batch import default_workers
     workers = default_workers() if args.workers is None else args.workers
     if not workers >= 1:
         raise ParameterError(f"--workers: expected >= 1, got {workers}")
@@ -429,7 +429,7 @@ def run(args) -> int:
            "workers": workers,
            "machine": machine, "cases": cases}
     if args.json:
-        from fitting.cli import emit_json
+        from beadcol.fitting.cli import emit_json
         emit_json(out)
         return 0
     print(f"beadcol bench audio: {args.duration_s:g} s traces at {args.sample_rate_hz:g} Hz, "
@@ -505,7 +505,7 @@ def run(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:  # pragma: no cover - convenience: python -m fitting.bench_audio
+def main(argv=None) -> int:  # pragma: no cover - convenience: python -m beadcol.benchmarks.audio
     p = argparse.ArgumentParser(prog="beadcol bench audio", description=__doc__.split("\n")[0])
     register_args(p)
     return run(p.parse_args(argv))

@@ -49,54 +49,7 @@ def register_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-#: The reference column of the paper's Fig. 10 (steel, N = 10).
-REFERENCE = dict(beads=10, eps=0.92, eps_plate=1.0, frequency_hz=21.0, amplitude_mm=1.97,
-                 diameter_mm=2.99)
-
-
-def sim_trajectory(n_frames: int, *, fps: float = 50.0, seed: int = 1,
-                   transient_periods: float = 200.0, sample_rate_hz: float = 5000.0,
-                   profile_bins_per_d: int = 10, beads: int = 10, eps: float = 0.92,
-                   eps_plate: float = 1.0, frequency_hz: float = 21.0, amplitude_mm: float = 1.97,
-                   diameter_mm: float = 2.99):
-    """The event-driven simulation's trajectory, as the forward model's input.
-
-    Runs :func:`sim.simulate` for ``transient_periods`` plus the ``n_frames / fps``
-    seconds the video covers, recording the trajectory at ``sample_rate_hz``
-    from the end of the transient, and the density profile over the same window.
-    The profile's bins are aligned with the pipeline's (edges on multiples of the
-    bin width ``dz = A / k``, ``dz`` close to ``d / profile_bins_per_d``), so the
-    two profiles compare bin by bin with ``analyse_run(..., bin_mm=dz_mm)``.
-
-    Returns
-    -------
-    trajectory : vision.Trajectory
-        ``t_s`` (from the end of the transient), ``z_m`` (N columns, z* above the
-        plate's mean surface), ``plate_z_m``.
-    result : sim.SimResult
-        The whole simulation result (``profile``: z_m, rho_per_m, rho_err_per_m).
-    dz_mm : float
-        The profile's bin width (mm).
-    """
-    import math
-    from sim import Observables, SimParams, simulate
-    from vision.synthetic import Trajectory
-    p = SimParams(beads=beads, eps=eps, eps_plate=eps_plate, frequency_hz=frequency_hz,
-                  amplitude_m=amplitude_mm * 1e-3, diameter_m=diameter_mm * 1e-3)
-    t0 = transient_periods / frequency_hz
-    window_periods = (n_frames / fps) * frequency_hz + 0.05
-    k = max(1, round(amplitude_mm / (diameter_mm / profile_bins_per_d)))
-    dz = amplitude_mm / k
-    z_top = beads * diameter_mm + 4 * (amplitude_mm * 1e-3 * 2 * math.pi * frequency_hz) ** 2 \
-        / 9.81 * 1e3 + 2 * amplitude_mm
-    n_bins = int(math.ceil((z_top + amplitude_mm) / dz))
-    obs = Observables(frame_rate_hz=sample_rate_hz, trajectory_start_s=t0, profile_bins=n_bins,
-                      profile_z_max_m=(n_bins * dz - amplitude_mm) * 1e-3)
-    r = simulate(p, periods=transient_periods + window_periods,
-                 transient_periods=transient_periods, seed=seed, observables=obs)
-    tr = r.trajectory
-    z = tr[[f"z{i + 1}_m" for i in range(beads)]].to_numpy(float)
-    return Trajectory(tr.t_s.to_numpy(float), z, tr.plate_z_m.to_numpy(float)), r, dz
+from beadcol.fitting.sim_vision import REFERENCE, sim_trajectory  # noqa: E402
 
 
 def _trajectory(rng, n_frames, fps=50.0):
@@ -183,8 +136,8 @@ def _match(py, px, ty, tx, tol=3.0):
 def run(args: argparse.Namespace) -> int:
     import shutil
     import pandas as pd
-    from vision import analyse_run, decode_rate, detect_frame, find_column, open_video
-    from vision.synthetic import DEMO_CAMERA, crb_px, render_run
+    from beadcol.vision import analyse_run, decode_rate, detect_frame, find_column, open_video
+    from beadcol.vision.synthetic import DEMO_CAMERA, crb_px, render_run
 
     rng = np.random.default_rng(args.seed)
     have_tp = False
@@ -272,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
     # 3. the scale from the bead diameter on several simulated runs (different seeds)
     scale_rows = []
     pooled_gaps, pooled_err = [], []
-    from common.runfolder import read_experiment
+    from beadcol.common.runfolder import read_experiment
     n_scale = args.scale_frames or args.frames
     cam_s = base if args.scale_exposure_ms is None else replace(
         base, exposure_ms=float(args.scale_exposure_ms))
@@ -452,7 +405,7 @@ def run(args: argparse.Namespace) -> int:
     S["stages_ms"] = {k: 1e3 * med([st.get(k, 0.0) for st in stages]) for k in stages[0]}
     shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
-        from fitting.cli import emit_json
+        from beadcol.fitting.cli import emit_json
         emit_json(res)
     else:
         print(_report(res))
