@@ -20,7 +20,7 @@ plain arrays.
 """
 from __future__ import annotations
 
-import logging
+from beadcol.common.log import quiet as _quiet
 
 from beadcol.acoustics.traces import TraceReader, open_trace, write_wav
 from beadcol.acoustics.onsets import OnsetParams, Onsets, detect_onsets
@@ -44,6 +44,6 @@ __all__ = [
 ]
 
 
-def quiet(level: int = logging.WARNING) -> None:
-    """Silence the INFO messages of :mod:`acoustics` (set its logger to ``level``)."""
-    logging.getLogger("acoustics").setLevel(level)
+def quiet(on: bool = True) -> None:
+    """Silence (``on=True``) or restore the INFO logging of :mod:`beadcol.acoustics`."""
+    _quiet(on, logger=__name__)

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from beadcol.common._linalg import solve_small
 from beadcol.common.jit import jit
 
 
@@ -141,41 +142,6 @@ def _aic_pick_py(x, lo, hi):
 
 
 @jit
-def _solve_small(a, b, m):
-    """Solve the m x m system ``a x = b`` in place by Gaussian elimination with pivoting.
-
-    Returns False when singular.  ``a`` (m, m) and ``b`` (m,) are overwritten; the
-    solution ends up in ``b``.
-    """
-    for c in range(m):
-        p = c
-        for r in range(c + 1, m):
-            if abs(a[r, c]) > abs(a[p, c]):
-                p = r
-        if abs(a[p, c]) < 1e-300:
-            return False
-        if p != c:
-            for j in range(m):
-                t = a[c, j]
-                a[c, j] = a[p, j]
-                a[p, j] = t
-            t = b[c]
-            b[c] = b[p]
-            b[p] = t
-        for r in range(c + 1, m):
-            f = a[r, c] / a[c, c]
-            for j in range(c, m):
-                a[r, j] -= f * a[c, j]
-            b[r] -= f * b[c]
-    for c in range(m - 1, -1, -1):
-        s = b[c]
-        for j in range(c + 1, m):
-            s -= a[c, j] * b[j]
-        b[c] = s / a[c, c]
-    return True
-
-
-@jit
 def _hinge_rss(x, wgt, t0, n_base, order, coef):
     """Weighted residual sum of squares of the hinge model with onset ``t0`` (samples).
 
@@ -210,7 +176,7 @@ def _hinge_rss(x, wgt, t0, n_base, order, coef):
             b[r] += wgt[i] * basis[r] * x[i]
             for c in range(m):
                 a[r, c] += wgt[i] * basis[r] * basis[c]
-    if not _solve_small(a, b, m):
+    if not solve_small(a, b, m):
         return np.inf
     rss = 0.0
     for i in range(n):
@@ -819,7 +785,7 @@ def _ar_innovation(y, a0, a1, order, out):
         a[r, r] += 1e-9 * (a[r, r] + 1e-300)
     aa = a.copy()
     coef = b.copy()
-    if not _solve_small(aa, coef, order):
+    if not solve_small(aa, coef, order):
         for i in range(m):
             out[i] = y[a0 + i]
         return
@@ -879,7 +845,7 @@ def _minus_forecast(x, f0, f1, order, out):
     for r in range(order):
         a[r, r] += 1e-9 * (a[r, r] + 1e-300)
     coef = b.copy()
-    if not _solve_small(a, coef, order):
+    if not solve_small(a, coef, order):
         return
     res = 0.0
     for t in range(h0, f0):

@@ -60,7 +60,7 @@ def _init_worker(log_level: int) -> None:
         threadpool_limits(1)  # (for the life of the worker)
     except ImportError:  # pragma: no cover - a dependency; without it, BLAS keeps its threads
         pass
-    logging.getLogger("acoustics").setLevel(log_level)
+    logging.getLogger("beadcol.acoustics").setLevel(log_level)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
@@ -95,7 +95,7 @@ def _executor(workers: int):
             _POOL[0].shutdown(wait=False, cancel_futures=True)
         ex = ProcessPoolExecutor(workers, mp_context=mp.get_context(_start_method()),
                                  initializer=_init_worker,
-                                 initargs=(logging.getLogger("acoustics").getEffectiveLevel(),))
+                                 initargs=(logging.getLogger("beadcol.acoustics").getEffectiveLevel(),))
         _POOL = (ex, workers)
         return ex
 

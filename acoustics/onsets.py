@@ -39,18 +39,13 @@ import numpy as np
 import pandas as pd
 
 from beadcol.common.errors import ParameterError, check_finite
+from beadcol.common.jit import ENGINES, check_engine
 
 log = logging.getLogger(__name__)
 
-ENGINES = ("auto", "numba", "python")
-
-
 def _kernels(engine: str):
-    if engine not in ENGINES:
-        raise ParameterError(f"engine: expected one of {', '.join(map(repr, ENGINES))}, "
-                             f"got {engine!r}")
     from beadcol.acoustics import _kernels as k
-    if engine == "python":
+    if check_engine(engine) == "python":
         return dict(jump=k._jump_statistic_py, runs=k._pick_runs_py, aic=k._aic_pick_py,
                     hinge=k._hinge_onset_py, sosfilt=k._sosfilt_py,
                     jump_diff=k._jump_difference_py, characterise=k._characterise_clicks_py,

@@ -11,6 +11,23 @@ import numba
 jit = numba.njit(cache=True, nogil=True)
 """``@jit`` -- ``numba.njit(cache=True, nogil=True)``."""
 
+ENGINES = ("auto", "python", "numba")
+"""The ``engine`` policy strings every public function with kernels accepts."""
+
+
+def check_engine(engine: str) -> str:
+    """Validate an ``engine`` policy string; returns the resolved ``'python'`` or ``'numba'``.
+
+    ``'auto'`` resolves to ``'numba'`` (numba is a dependency); ``'python'`` runs the
+    pure-Python reference of each kernel (slow; for tests and debugging).
+    """
+    from beadcol.common.errors import ParameterError
+    if engine not in ENGINES:
+        raise ParameterError(f"engine: expected one of {', '.join(map(repr, ENGINES))}, "
+                             f"got {engine!r}")
+    return "python" if engine == "python" else "numba"
+
+
 jit_parallel = numba.njit(cache=True, nogil=True, parallel=True)
 """``@jit_parallel`` for kernels with an explicit ``numba.prange`` loop."""
 
@@ -60,3 +77,34 @@ def drop_stale_cache(package_file: str, modules: tuple[str, ...]) -> None:
         stamp.write_text(digest)
     except OSError:
         pass  # read-only install: numba then caches elsewhere or not at all
+
+
+def is_cached(dispatcher) -> bool | None:
+    """Whether numba's on-disk cache holds compiled code of ``dispatcher`` (None: unknown).
+
+    Reads the cache index's location from numba's dispatcher; any signature counts.
+    """
+    import os
+    try:
+        return os.path.exists(dispatcher._cache._cache_file._index_path)
+    except AttributeError:
+        return None
+
+
+def compile_notice(module: str, kernel: str, typical_s: float) -> bool:
+    """Say on stderr that kernels will compile when ``module.kernel`` is not in the cache.
+
+    Returns True when the notice was given.  ``typical_s`` is the command's measured cold
+    start on a reference machine (``beadcol bench startup`` measures it on this one).
+    """
+    import importlib
+    import sys
+    try:
+        d = getattr(importlib.import_module(module), kernel)
+    except (ImportError, AttributeError):
+        return False
+    if is_cached(d) is False:
+        print(f"beadcol: compiling kernels (first run only, ~{typical_s:.0f} s; "
+              "'beadcol warmup' compiles every stage at once)", file=sys.stderr, flush=True)
+        return True
+    return False

@@ -40,9 +40,9 @@ import tomllib
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
 
+from beadcol.common.constants import G_M_S2
 from beadcol.common.errors import InputError
 
-G_M_S2 = 9.81  # gravity used to convert amplitude and frequency into Gamma (paper: g)
 
 # section -> key -> (type, required)
 _SCHEMA: dict[str, dict[str, tuple[type | tuple, bool]]] = {

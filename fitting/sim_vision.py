@@ -38,6 +38,7 @@ def sim_trajectory(n_frames: int, *, fps: float = 50.0, seed: int = 1,
         The profile's bin width (mm).
     """
     import math
+    from beadcol.common.constants import G_M_S2
     from beadcol.sim import Observables, SimParams, simulate
     from beadcol.vision.synthetic import Trajectory
     p = SimParams(beads=beads, eps=eps, eps_plate=eps_plate, frequency_hz=frequency_hz,
@@ -47,7 +48,7 @@ def sim_trajectory(n_frames: int, *, fps: float = 50.0, seed: int = 1,
     k = max(1, round(amplitude_mm / (diameter_mm / profile_bins_per_d)))
     dz = amplitude_mm / k
     z_top = beads * diameter_mm + 4 * (amplitude_mm * 1e-3 * 2 * math.pi * frequency_hz) ** 2 \
-        / 9.81 * 1e3 + 2 * amplitude_mm
+        / G_M_S2 * 1e3 + 2 * amplitude_mm
     n_bins = int(math.ceil((z_top + amplitude_mm) / dz))
     obs = Observables(frame_rate_hz=sample_rate_hz, trajectory_start_s=t0, profile_bins=n_bins,
                       profile_z_max_m=(n_bins * dz - amplitude_mm) * 1e-3)

@@ -20,6 +20,9 @@ from beadcol.sim.params import SimParams
 from beadcol.sim.result import SimResult
 
 BATCH_EVENTS = 2_000_000
+BATCH_WALL_S = 0.2
+"""Target wall time of one kernel call (s): Ctrl-C and the progress bar act between calls."""
+FIRST_BATCH_EVENTS = 20_000
 _BUF = 65536
 
 
@@ -64,8 +67,8 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     params : SimParams
         Physical and numerical parameters (default: the paper's Fig. 3(a) column).
     periods : float
-        Length of the run in drive periods (or in units of 1 s when the plate is at
-        rest, A = 0).
+        Length of the run in drive periods, 1/f each (also when the plate is at rest,
+        A = 0).
     transient_periods : float or None
         Averaging starts after this many periods.  ``None``: one fifth of the run (the
         paper averages from 10 tau_D to 50 tau_D, i.e. from 1/5 of its runs); the result
@@ -88,7 +91,10 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
         for N = 664 in a stress run, so "time advanced over every batch" would flag a
         correct run when batches are short.)
     batch_events : int
-        Events per kernel call (progress granularity).
+        Most events per kernel call.  Calls are sized to last about ``BATCH_WALL_S`` (from
+        the event rate measured so far), so that Ctrl-C stops a run within a fraction of a
+        second whatever its cost per event; where a run splits into calls does not change
+        its result (the kernel resumes from its state arrays).
     max_events : int or None
         Stop after this many events (the result is then flagged ``truncated``).
     _generic_binary : bool
@@ -102,7 +108,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     params = params if params is not None else SimParams()
     obs = observables if observables is not None else Observables()
     periods = check_finite("periods", periods, lo=0, lo_open=True)
-    unit_s = params.period_s if params.amplitude_m > 0 else 1.0
+    unit_s = params.period_s  # periods of the drive frequency, also with the plate at rest
     t_end = periods * unit_s
     if transient_periods is None:
         transient_periods = periods / 5.0
@@ -219,20 +225,26 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     t_prev = 0.0
     ev_adv = 0  # events when time last advanced (the stall check)
     stall_events = max(batch_events, 20_000, 30 * n)
+    chunk = min(batch_events, FIRST_BATCH_EVENTS)
     try:
         for stop_at in (t_mid, t_end):
             prm[K.P_TEND] = stop_at
             while True:
-                budget = batch_events
+                budget = chunk
                 if max_events is not None:
                     budget = min(budget, max_events - int(ist[K.I_EVENTS]))
                     if budget <= 0:
                         truncated = True
                         break
+                ev0, c0 = int(ist[K.I_EVENTS]), time.perf_counter()
                 st = K.run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock,
                                  ubuf, dvbuf, ibuf, qv, qi, bufs.coll, bufs.imp, bufs.dts, bufs.frames, bufs.cm,
                                  prof_n, prof_v2, budget)
                 _drain(bufs, ist, chunks)
+                took = time.perf_counter() - c0
+                done = int(ist[K.I_EVENTS]) - ev0
+                if done > 0 and took > 0:  # size the next call to last about BATCH_WALL_S
+                    chunk = int(min(batch_events, max(1000, done * BATCH_WALL_S / took)))
                 if check_invariants:
                     # time must advance within stall_events events (a batch cut short by a
                     # full output buffer may legitimately end at the same instant)
@@ -255,6 +267,7 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
                 half = (acc.copy(), clock[K.C_NOW])
     except KeyboardInterrupt:
         interrupted = True
+        _drain(bufs, ist, chunks)  # what the last call recorded before the interrupt
     finally:
         if bar is not None:
             bar.close()

@@ -4,10 +4,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, asdict, replace
 
+from beadcol.common.constants import G_M_S2
 from beadcol.common.errors import ParameterError, check_finite
-
-G_M_S2 = 9.81
-"""Gravity (m/s^2) used throughout (the paper's g)."""
 
 DEFAULT_VC_FRACTION = 1e-4
 """Default cutoff velocity as a fraction of the plate's velocity scale A*omega.

@@ -227,7 +227,9 @@ class SimResult:
             f"d={p.diameter_m * 1e3:g} mm, v_c={p.v_cut:.3g} m/s, {p.method.upper()}, seed={self.seed}",
             f"  run         {self.periods:g} periods = {self.sim_time_s:.6g} s simulated, "
             f"averaged after {self.t_avg_s:.4g} s"
-            + ("  [INTERRUPTED]" if self.interrupted else "") + ("  [TRUNCATED]" if self.truncated else ""),
+            + ("  [INTERRUPTED]" if self.interrupted else "") + ("  [TRUNCATED]" if self.truncated else "")
+            + (f"\n  stopped at  {self.sim_time_s:.4g} s, before the averaging window: no averages, "
+               "no flights counted" if self.sim_time_s <= self.t_avg_s else ""),
             f"  h_cm        {self.h_cm_m * 1e3:.5g} mm   (h_cm0 = {self.h_cm0_m * 1e3:.5g} mm, "
             f"h_cm - h_cm0 = {self.dh_cm_m * 1e3:.5g} mm)",
             f"  lambda      {self.lambda_:.5g}",

@@ -78,4 +78,5 @@ def test_table_roundtrip_atomic(tmp_path, suffix):
     back, meta = read_table(p)
     assert meta == {"fps": 50.0}
     pd.testing.assert_frame_equal(back, df)
-    assert [q.name for q in tmp_path.iterdir()] == [p.name]  # no temporaries left
+    pd.testing.assert_frame_equal(pd.read_csv(p) if suffix == ".csv" else pd.read_parquet(p), df)
+    assert not [q.name for q in tmp_path.iterdir() if q.name.startswith(".")]  # no temporaries

@@ -17,7 +17,7 @@ Nothing here imports :mod:`sim`: trajectories enter the forward model as arrays.
 """
 from __future__ import annotations
 
-import logging
+from beadcol.common.log import quiet as _quiet
 
 from beadcol.vision.calibrate import (Calibration, GravityFit, PlateFit, ScaleFit, calibrate, fit_plate,
                               gravity_from_heights, scale_from_distances)
@@ -48,5 +48,5 @@ __all__ = [
 
 
 def quiet(on: bool = True) -> None:
-    """Silence (or restore) the INFO logging of :mod:`vision`."""
-    logging.getLogger("vision").setLevel(logging.WARNING if on else logging.NOTSET)
+    """Silence (``on=True``) or restore the INFO logging of :mod:`beadcol.vision`."""
+    _quiet(on, logger=__name__)

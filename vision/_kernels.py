@@ -17,9 +17,8 @@ import types
 
 import numpy as np
 
-from beadcol.common.jit import jit
-
-ENGINES = ("auto", "python", "numba")
+from beadcol.common._linalg import solve_small
+from beadcol.common.jit import ENGINES, check_engine, jit
 
 # detection-table columns written by _process_runs (one row per detected dot)
 DET_Y, DET_X, DET_MASS, DET_PEAK, DET_KIND, DET_LEN, DET_START, DET_END = range(8)
@@ -235,34 +234,11 @@ def _fit_gauss_py(img, x0, y0, sigma, half, fit_sigma, n_iter, out):
                 det_ok = False
         if not det_ok:
             return 2
-        # solve ata step = atr in place (Gaussian elimination, partial pivoting; no allocation)
+        # solve ata step = atr in place (no allocation)
         for i in range(npar):
             step[i] = atr[i]
-        for c in range(npar):
-            piv = c
-            for r in range(c + 1, npar):
-                if abs(ata[r, c]) > abs(ata[piv, c]):
-                    piv = r
-            if not abs(ata[piv, c]) > 1e-300:
-                return 2
-            if piv != c:
-                for j in range(npar):
-                    tmp = ata[c, j]
-                    ata[c, j] = ata[piv, j]
-                    ata[piv, j] = tmp
-                tmp = step[c]
-                step[c] = step[piv]
-                step[piv] = tmp
-            for r in range(c + 1, npar):
-                fct = ata[r, c] / ata[c, c]
-                for j in range(c, npar):
-                    ata[r, j] -= fct * ata[c, j]
-                step[r] -= fct * step[c]
-        for c in range(npar - 1, -1, -1):
-            acc = step[c]
-            for j in range(c + 1, npar):
-                acc -= ata[c, j] * step[j]
-            step[c] = acc / ata[c, c]
+        if not solve_small(ata, step, npar):
+            return 2
         amp += step[0]
         px += step[1]
         py += step[2]
@@ -976,15 +952,6 @@ _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit,
        "ndtr": _ndtr, "detect_frames": _detect_frames,
        "peak_em": _peak_em}
-
-
-def check_engine(engine: str) -> str:
-    """Validate an ``engine`` policy string; returns ``'python'`` or ``'numba'``."""
-    from beadcol.common.errors import ParameterError
-    if engine not in ENGINES:
-        raise ParameterError(f"engine: expected one of {', '.join(map(repr, ENGINES))}, "
-                             f"got {engine!r}")
-    return "python" if engine == "python" else "numba"
 
 
 def kernel(name: str, engine: str = "numba"):

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from beadcol.common.constants import G_M_S2
 from beadcol.common.errors import InputError, ParameterError, check_finite
 
 
@@ -486,9 +487,9 @@ def _frame_groups(a) -> np.ndarray | None:
     return np.repeat(g, int(np.prod(a.shape[1:], dtype=int))) if a.ndim > 1 else g
 
 
-GRAVITY_M_S2 = 9.81
-"""The default acceleration of free fall (m/s^2): the simulation's.  ``[site] gravity_m_s2`` in
-``experiment.toml`` gives the lab's."""
+GRAVITY_M_S2 = G_M_S2
+"""The default acceleration of free fall (m/s^2): the simulation's (:data:`beadcol.common.constants.G_M_S2`).
+``[site] gravity_m_s2`` in ``experiment.toml`` gives the lab's."""
 GRAVITY_DEFAULT_REL_ERR = 0.0015
 """Relative error of the default ``GRAVITY_M_S2`` as the lab's gravity: on the Earth's surface
 g runs from 9.780 (equator) to 9.832 m/s^2 (poles), +-0.26 % about 9.81; as a uniform

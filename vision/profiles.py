@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from beadcol.common.constants import G_M_S2
 from beadcol.common.errors import InputError, ParameterError, check_finite
 from beadcol.common.runfolder import Experiment, read_experiment
 from beadcol.vision import _kernels as K
@@ -44,7 +45,6 @@ logger = logging.getLogger(__name__)
 
 SUB = 4  # density sub-bins per crop row
 FAST_CALIB_EVERY = 2  # the fast path detects every 2nd frame after setup, for the calibration
-G_M_S2 = 9.81
 DETECT_CHUNK = 16  # frames per call of the detection kernels (full path)
 
 
@@ -825,12 +825,12 @@ def write_outputs(result: VideoResult, out_dir, *, overlay_frames=None) -> dict:
                                              "fast": result.fast})
     if overlay_frames:
         files["overlay"] = write_overlay(result, overlay_frames, out / "overlay.png")
-    result.outputs = {k: str(v) for k, v in files.items()}
+    result.outputs = {k: Path(v).name for k, v in files.items()}
     summary = result.to_dict()
     summary["calibration"] = result.calibration.to_dict()
     summary["geometry"] = result.geometry.to_dict()
     files["summary"] = write_json(summary, out / "summary.json")
-    result.outputs["summary"] = str(files["summary"])
+    result.outputs["summary"] = Path(files["summary"]).name
     return files
 
 

@@ -33,11 +33,11 @@ import numpy as np
 import pandas as pd
 
 from beadcol.common.errors import ParameterError, check_finite
+from beadcol.common.constants import G_M_S2
 from beadcol.common.runfolder import write_experiment
 from beadcol.common.tables import write_json, write_table
 from beadcol.vision._kernels import check_engine, kernel
 
-G_M_S2 = 9.81
 FORMATS = ("png", "ffv1", "mjpg", "mp4v")
 
 

@@ -5,11 +5,15 @@ A thin layer over :func:`acoustics.analyse_run`; no signal processing here.
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from pathlib import Path
 
 from beadcol.common.errors import InputError, ParameterError
+from beadcol.fitting.cli._common import add_common_args, compile_notice, out_dir, progress
+
+COLD_START_S = 40
+"""Typical first start of ``beadcol audio`` (s) while numba compiles the analyser's kernels
+(``beadcol bench startup`` measures it on this machine)."""
 
 
 def register(subparsers) -> None:
@@ -26,9 +30,6 @@ def register(subparsers) -> None:
                "with impacts marked); with several runs also bifurcation.csv/.png. "
                "Exit 1: bad or missing input file (named); 2: bad option.")
     p.add_argument("run_dir", nargs="+", metavar="RUN_DIR", help="run folder(s)")
-    p.add_argument("--out", metavar="DIR", help="write the tables and plots here "
-                   "(one sub-folder per run when several)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--format", choices=("parquet", "csv"), default="parquet",
                    help="table format in --out (default parquet)")
     p.add_argument("--gap-s", type=float, default=None,
@@ -51,8 +52,9 @@ def register(subparsers) -> None:
                    help="with several RUN_DIRs: analyse N at once, one per core in worker "
                         "processes (default: the cores; the same results as one at a time)")
     p.add_argument("--no-plot", action="store_true", help="do not write trace.png")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no report")
-    p.add_argument("-v", "--verbose", action="store_true", help="INFO logging")
+    add_common_args(p, out_help="output folder (default beadcol-out/audio/RUN_NAME, or "
+                                "beadcol-out/audio with one sub-folder per run when several); "
+                                "each run's folder is replaced whole")
     p.set_defaults(func=run)
 
 
@@ -95,36 +97,36 @@ def _write(result, out: Path, fmt: str, plot: bool) -> list[Path]:
 def run(args) -> int:
     from beadcol import acoustics
     from beadcol.fitting.cli import emit_json
-    if args.quiet:
-        acoustics.quiet()
-    if args.verbose:
-        logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     folders = [Path(d) for d in args.run_dir]
     for f in folders:
         if not f.is_dir():
             raise InputError(f"{f}: not a run folder (no such directory)")
     if args.workers is not None and args.workers < 1:
         raise ParameterError(f"--workers: expected >= 1, got {args.workers}")
+    out = out_dir(args, "audio", *([folders[0].resolve().name] if len(folders) == 1 else []))
+    compile_notice(args, "beadcol.acoustics._kernels", "_detect_pass", COLD_START_S)
     # analyse everything first: nothing is written unless every run succeeded
-    bar = not args.quiet and sys.stderr.isatty()
+    bar = progress(args)
     if len(folders) == 1:  # (one run: its own threads, its own progress bar)
         results = [acoustics.analyse_run(folders[0], progress=bar, **_settings(args))]
     else:
         results = acoustics.analyse_runs(folders, workers=args.workers, progress=bar,
                                          **_settings(args))
-    if args.out:
-        out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise ParameterError(f"--out: {out} exists and is not a directory")
+    from beadcol import __version__
+    from beadcol.common.tables import output_dir
+    marker = {"command": "audio", "version": __version__}
+    with output_dir(out, marker=marker) as tmp:
         for f, r in zip(folders, results):
-            _write(r, out if len(folders) == 1 else out / f.name, args.format, not args.no_plot)
+            sub = tmp if len(folders) == 1 else tmp / f.name
+            sub.mkdir(exist_ok=True)
+            _write(r, sub, args.format, not args.no_plot)
         if len(results) > 1:
             from beadcol.acoustics import bifurcation_diagram, plot_bifurcation
             from beadcol.common.tables import write_table
             diag = bifurcation_diagram(results)
-            write_table(diag, out / "bifurcation.csv")
+            write_table(diag, tmp / "bifurcation.csv")
             if not args.no_plot:
-                plot_bifurcation(diag, out / "bifurcation.png",
+                plot_bifurcation(diag, tmp / "bifurcation.png",
                                  frequency_hz=results[0].frequency_hz)
     if args.json:
         if len(results) == 1:
@@ -138,4 +140,5 @@ def run(args) -> int:
     elif not args.quiet:
         for r in results:
             print(r.summary())
+        print(f"  wrote       {out}")
     return 0

@@ -5,6 +5,11 @@ import argparse
 from pathlib import Path
 
 from beadcol.common.errors import ParameterError
+from beadcol.fitting.cli._common import add_common_args, compile_notice, out_dir, progress
+
+COLD_START_S = 25
+"""Typical first start of ``beadcol simulate`` (s): numba compiles the event loop
+(``beadcol bench startup`` measures it on this machine)."""
 
 HELP = """Simulate N beads on a plate vibrating as z_p(t) = A sin(2 pi f t) (Luding et al. 1994).
 
@@ -16,8 +21,13 @@ The summary reports time averages after the transient (default: the first fifth 
 run): h_cm (diameter-dependent c.m. height above the plate's mean surface), lambda
 (dilatation, Eq. 7), <E>, <P> and tau_D = <E>/<P> (Eq. 8), and the flight times T_fl of the
 lowest bead/cluster between grouped plate impacts (rule: common/impacts.py).
---out writes the plate impacts (or, with --frame-rate-hz, the trajectory) as Parquet or
-CSV (by extension) with the parameters in its metadata.
+
+Files in --out (default beadcol-out/simulate): summary.json (the --json payload),
+impacts.parquet (plate impacts after the transient: t_s, v_rel_m_s, phase_rad, impact),
+profile.csv with --profile-bins, trajectory.parquet with --frame-rate-hz.  An --out
+ending in .parquet or .csv writes that one table instead (the trajectory if recorded,
+else the impacts).  Ctrl-C stops within a fraction of a second and keeps what was
+simulated (exit 130).
 """
 
 
@@ -46,17 +56,17 @@ def register(sub) -> None:
                    help="also compute rho(z*) and theta(z*) on this many bins")
     p.add_argument("--frame-rate-hz", type=float, default=None,
                    help="record the trajectory at this rate (written by --out)")
-    p.add_argument("--out", type=Path, default=None, help="write a table (.parquet or .csv)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_common_args(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from beadcol.sim import Observables, SimParams, simulate
 
-    if args.out is not None and args.out.suffix.lower() not in (".parquet", ".csv"):
-        raise ParameterError(f"--out: expected a .parquet or .csv file name, got {args.out}")
+    table_file = args.out is not None and args.out.suffix.lower() in (".parquet", ".csv")
+    out = args.out if table_file else out_dir(args, "simulate")
+    if table_file and args.out.exists() and args.out.is_dir():
+        raise ParameterError(f"--out: {args.out} is a folder; a table file name was expected")
     if not args.diameter_mm > 0:  # named in the CLI's unit; SimParams checks the rest
         raise ParameterError(f"--diameter-mm: expected a value > 0, got {args.diameter_mm!r}")
     kw = dict(beads=args.beads, eps=args.eps, eps_plate=args.eps_plate,
@@ -66,25 +76,34 @@ def run(args) -> int:
     else:
         params = SimParams.from_gamma(8.0 if args.gamma is None else args.gamma,
                                       frequency_hz=args.freq_hz, **kw)
+    compile_notice(args, "beadcol.sim._kernels", "run_batch", COLD_START_S)
     obs = Observables(flight_times=True, profile_bins=args.profile_bins,
                       frame_rate_hz=args.frame_rate_hz)
     res = simulate(params, periods=args.periods, transient_periods=args.transient_periods,
-                   seed=args.seed, observables=obs, progress=not (args.quiet or args.json))
-    if args.out is not None:
-        from beadcol.common.tables import write_table
+                   seed=args.seed, observables=obs, progress=progress(args))
+    d = res.to_dict()
+    if res.profile is not None:
+        d["profile_z_m"] = res.profile["z_m"].to_numpy()
+        d["profile_rho_per_m"] = res.profile["rho_per_m"].to_numpy()
+        d["profile_theta_m2_s2"] = res.profile["theta_m2_s2"].to_numpy()
+    from beadcol.common.tables import output_dir, write_json, write_table
+    meta = res.to_dict()
+    if table_file:
         table = res.trajectory if args.frame_rate_hz is not None else res.impacts
-        write_table(table, args.out, {"kind": "trajectory" if args.frame_rate_hz else "impacts",
-                                      **res.to_dict()})
+        write_table(table, out, {"kind": "trajectory" if args.frame_rate_hz else "impacts", **meta})
+    else:
+        from beadcol import __version__
+        with output_dir(out, marker={"command": "simulate", "version": __version__}) as tmp:
+            write_json(d, tmp / "summary.json")
+            write_table(res.impacts, tmp / "impacts.parquet", {"kind": "impacts", **meta})
+            if res.profile is not None:
+                write_table(res.profile, tmp / "profile.csv", {"kind": "profile", **meta})
+            if res.trajectory is not None:
+                write_table(res.trajectory, tmp / "trajectory.parquet", {"kind": "trajectory", **meta})
     if args.json:
         from beadcol.fitting.cli import emit_json
-        d = res.to_dict()
-        if res.profile is not None:
-            d["profile_z_m"] = res.profile["z_m"].to_numpy()
-            d["profile_rho_per_m"] = res.profile["rho_per_m"].to_numpy()
-            d["profile_theta_m2_s2"] = res.profile["theta_m2_s2"].to_numpy()
         emit_json(d)
-    else:
+    elif not args.quiet:
         print(res.summary())
-        if args.out is not None:
-            print(f"  wrote       {args.out}")
+        print(f"  wrote       {out}")
     return 130 if res.interrupted else 0

@@ -92,7 +92,7 @@ def test_analysis_imports_no_scipy_signal():
     """The analysis of a run (drive reference, first pass, drive-locked pass, re-timing)
     must not import scipy.signal / scipy.stats / scipy.special: ~0.7 s of a fresh
     process's first analysis."""
-    code = ("import sys, acoustics; acoustics.quiet(); "
+    code = ("import sys; from beadcol import acoustics; acoustics.quiet(); "
             "acoustics.analyse_run(sys.argv[1]).to_dict(); "
             "print(','.join(m for m in ('scipy.signal', 'scipy.stats', 'scipy.special') "
             "if m in sys.modules))")

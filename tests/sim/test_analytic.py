@@ -19,7 +19,7 @@ def test_zeno_bouncing_ball_on_resting_plate():
     vc = 1e-4
     p = SimParams(beads=1, eps=1.0, eps_plate=eps_p, frequency_hz=20.0, amplitude_m=0.0,
                   diameter_m=d, v_cut_m_s=vc)
-    res = simulate(p, periods=5.0, transient_periods=0.0, initial=(np.array([h + d / 2]), np.zeros(1)),
+    res = simulate(p, periods=100.0, transient_periods=0.0, initial=(np.array([h + d / 2]), np.zeros(1)),
                    observables=Observables(flight_times=True))
     t0 = math.sqrt(2 * h / G)
     v0 = G * t0
@@ -36,7 +36,7 @@ def test_zeno_bouncing_ball_on_resting_plate():
     t_rest = t0 * (1 + eps_p) / (1 - eps_p)
     assert t[-1] == pytest.approx(t_rest, abs=2 * t0 * eps_p ** (k_last + 1) / (1 - eps_p) * 1.0001)
     assert res.counts["beads_on_plate_at_end"] == 1
-    assert res.sim_time_s == 5.0  # time keeps advancing with the bead at rest
+    assert res.sim_time_s == pytest.approx(5.0, rel=1e-15)  # 100 periods of 20 Hz, the bead at rest
     assert res.final_z_m[0] == pytest.approx(d / 2, abs=1e-15)
 
 
