@@ -23,6 +23,7 @@ BATCH_EVENTS = 2_000_000
 BATCH_WALL_S = 0.2
 """Target wall time of one kernel call (s): Ctrl-C and the progress bar act between calls."""
 FIRST_BATCH_EVENTS = 20_000
+BATCH_BINARY = 4_000_000
 _BUF = 65536
 
 
@@ -172,6 +173,9 @@ def simulate(params: SimParams | None = None, *, periods: float = 2000.0,
     # sim._kernels.resolve); cascades of N=10 columns need at most a few thousand
     opt[K.O_LRV_CAP] = max(10_000, 20 * n)
     opt[K.O_GENERIC] = int(_generic_binary)
+    # one call's work in binary collisions (~BATCH_WALL_S at ~50 ns each): the cost of an
+    # event changes by orders of magnitude when the column condenses into long cascades
+    opt[K.O_MAX_BINARY] = BATCH_BINARY
 
     tr = np.zeros(n)
     zr = z.copy()

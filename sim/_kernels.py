@@ -91,7 +91,8 @@ O_TRAJ_EV = 5    # record a trajectory row at every event
 O_REC_CM = 6     # record c.m. samples at the sampling interval
 O_LRV_CAP = 7    # max binary collisions in one cascade
 O_GENERIC = 8    # 1 = no special path for binary bead-bead collisions (tests: same results)
-N_OPT = 9
+O_MAX_BINARY = 9  # a call returns (ST_BUDGET) after this many binary collisions (0: no limit)
+N_OPT = 10
 
 # ---- int state / counters: ist[...]
 I_NPLATE = 0
@@ -143,13 +144,12 @@ INF = math.inf
 # a loop as branchy as run_batch: with array-taking helpers they cost ~80% of an event.  So
 # the helpers called per event take and return scalars only, and run_batch does its own
 # array reads and writes (queue updates, flushes, rescheduling) inline.
-# Measured later (session 3, N=10 fluidized, 140 -> 96 ns/event): libm's sin and cos were
-# ~30% of an event (sim._roots.plate_sincos is inline arithmetic); numba's default error
-# model tests every division for zero (the kernels use common.jit.jit_ieee); and
-# data-dependent branches mispredict -- which of two beads is slower, whether two beads
-# approach, after how many levels the tree replay stops -- so those are computed both ways
-# and selected.  Not every branch-free rewrite pays: the path replay's branch-free form was
-# 2% slower than its branchy one (kept branchy).  Compare variants with interleaved runs and
+# Three more costs of a fluidized event: libm's sin and cos (~30% of it; sim._roots.plate_sincos
+# is inline arithmetic); numba's default error model, which tests every division for zero
+# (the kernels use common.jit.jit_ieee); and data-dependent branches that mispredict --
+# which of two beads is slower, whether two beads approach, after how many levels the tree
+# replay stops -- so those are computed both ways and selected.  Not every branch-free
+# rewrite pays: the path replay's branch-free form is ~2% slower than its branchy one.  Compare variants with interleaved runs and
 # the thread's CPU time (SimResult.cpu_s): the noise between identical builds is ~1.5%.
 
 
@@ -593,7 +593,8 @@ def _frame(ts, tr, zr, vr, nplate, prm, ist, frames, n):
 @jit
 def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, clock,
               ubuf, dvbuf, ibuf, qv, qi, coll, imp, dts, frames, cm, prof_n, prof_v2, max_events):
-    """Advance the column until t_end, ``max_events`` events, or a full output buffer.
+    """Advance the column until t_end, ``max_events`` events, ``opt[O_MAX_BINARY]`` binary
+    collisions (the work of cascades: an event can hold 10^4 of them), or a full output buffer.
 
     Returns the status (ST_DONE, ST_BUDGET, ST_FULL); also stored in ist[I_STATUS].
     All arrays are modified in place; see the module docstring for their meaning.
@@ -633,7 +634,8 @@ def run_batch(tr, zr, vr, ti, bond, tree_t, lazy, tree, prm, opt, ist, acc, cloc
     rec_cm = opt[O_REC_CM]
     fast = opt[O_GENERIC] == 0
     done = 0
-    while done < max_events:
+    bin_stop = ist[I_BINARY] + opt[O_MAX_BINARY] if opt[O_MAX_BINARY] > 0 else 1 << 62
+    while done < max_events and ist[I_BINARY] < bin_stop:
         # buffers must have room for one more event's output
         if rec_coll != 0 and ist[I_C_COLL] + cap + 1 > coll.shape[0]:
             ist[I_STATUS] = ST_FULL

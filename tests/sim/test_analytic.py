@@ -233,3 +233,19 @@ def test_ctrl_c_returns_the_finished_part(monkeypatch, capsys):
     assert np.isfinite(r.h_cm_m) and np.all(np.isfinite(r.final_z_m))
     # a run this short (well under the bar's 1 s delay) prints no progress bar
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("n, eps, gamma", [(10, 0.92, 8.0), (10, 0.6, 2.5)])
+def test_result_does_not_depend_on_how_the_run_splits_into_calls(monkeypatch, n, eps, gamma):
+    """Kernel calls are sized by wall time (Ctrl-C between them): the split must not matter."""
+    import beadcol.sim._engine as E
+    p = SimParams.from_gamma(gamma, beads=n, eps=eps)
+    obs = Observables(flight_times=True, profile_bins=20)
+    a = simulate(p, periods=300, seed=3, observables=obs)
+    monkeypatch.setattr(E, "BATCH_BINARY", 777)
+    monkeypatch.setattr(E, "FIRST_BATCH_EVENTS", 1001)
+    b = simulate(p, periods=300, seed=3, observables=obs, batch_events=1001)
+    assert a.events == b.events
+    assert a.h_cm_m == b.h_cm_m and a.tau_d_s == b.tau_d_s
+    np.testing.assert_array_equal(a.impacts["t_s"], b.impacts["t_s"])
+    np.testing.assert_array_equal(a.profile["rho_per_m"], b.profile["rho_per_m"])

@@ -168,6 +168,7 @@ def test_fig4_lambda_collapses_across_frequencies():
     assert np.ptp(lam) / np.mean(lam) < 0.03
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n, eps, gamma", [(10, 0.99, 20.0), (20, 0.995, 50.0)])
 def test_eq14_height_for_small_x(n, eps, gamma):
     """h_cm - h_cm0 = 4/(3X) (A w)^2 / g within 5% for X < 0.1 (eps_p = 1: X = (N-1)(1-eps))."""
@@ -208,14 +209,8 @@ def test_profiles_integrate_to_n():
     assert zbar == pytest.approx(r.h_cm_m, rel=0.02)
 
 
-@pytest.mark.stress
-def test_stress_random_parameters_invariants():
-    """Random parameters over the issue's ranges; invariants checked after every batch."""
-    import os
-    # CI runs a bounded slice; the full campaign is BEADCOL_STRESS_EVENTS=1000000000.
-    # (Before cascades were capped, 3e6 events of seed 99 stalled -- no time advance over
-    # 20000 events -- at N=787, eps=0.691, eps_p=0.573, f=13.34 Hz, A=18.66 mm.)
-    budget = int(os.environ.get("BEADCOL_STRESS_EVENTS", "1000000"))
+def _stress(budget: int) -> None:
+    """Random parameters over the stress ranges, invariants checked every 2000 events."""
     rng = np.random.default_rng(99)
     done = 0
     while done < budget:
@@ -223,12 +218,26 @@ def test_stress_random_parameters_invariants():
         p = SimParams.from_gamma(float(10 ** rng.uniform(math.log10(0.5), 4)),
                                  frequency_hz=float(10 ** rng.uniform(0.7, 2.5)), beads=n,
                                  eps=float(rng.uniform(0.01, 1)), eps_plate=float(rng.uniform(0, 1)))
-        # 2*10^4 events a configuration (was 2*10^5): ~50 configurations in CI's slice instead
-        # of ~6 -- failures are configuration-specific (a stall at Gamma = 1.054 was the 12th)
+        # 2*10^4 events a configuration: many configurations per slice, since failures are
+        # configuration-specific (a take-off-window stall at Gamma = 1.054 was the 12th)
         r = simulate(p, periods=1e6, seed=int(rng.integers(1 << 30)), check_invariants=True,
                      batch_events=2_000, max_events=min(20_000, budget - done))
         assert r.sim_time_s > 0 and np.all(np.isfinite(r.final_z_m))
         done += r.events
+
+
+@pytest.mark.stress
+def test_stress_random_parameters_invariants():
+    """A bounded slice of the stability campaign (10^5 events; BEADCOL_STRESS_EVENTS sets it)."""
+    import os
+    _stress(int(os.environ.get("BEADCOL_STRESS_EVENTS", "100000")))
+
+
+@pytest.mark.stress
+@pytest.mark.slow
+def test_stress_random_parameters_invariants_long():
+    """10^6 events of the stability campaign (the full one is BEADCOL_STRESS_EVENTS=10^9)."""
+    _stress(1_000_000)
 
 
 def test_takeoff_at_window_entry_does_not_stall():

@@ -23,7 +23,7 @@ from hypothesis import given, settings, strategies as st
 from beadcol.sim._roots import can_rest, min_sin, plate_root, plate_sin, plate_sincos, takeoff_time, window_end
 
 G = 9.81
-N_CONFIGS = int(os.environ.get("BEADCOL_ROOT_CONFIGS", "1000000"))
+N_CONFIGS = int(os.environ.get("BEADCOL_ROOT_CONFIGS", "100000"))
 
 
 @numba.njit(parallel=True, cache=True)
@@ -84,7 +84,18 @@ def _gap_ld(cfg, t):
 
 
 def test_plate_root_never_skips_against_brute_force():
-    rng = np.random.default_rng(12345)
+    """10^5 random configurations (BEADCOL_ROOT_CONFIGS sets it; the slow test runs 10^6)."""
+    _brute_force(N_CONFIGS, seed=12345)
+
+
+@pytest.mark.slow
+def test_plate_root_never_skips_against_brute_force_long():
+    _brute_force(1_000_000, seed=54321)
+
+
+def _brute_force(n_configs: int, seed: int) -> None:
+    N_CONFIGS = n_configs
+    rng = np.random.default_rng(seed)
     worst_iter = 0
     n_done = 0
     while n_done < N_CONFIGS:

@@ -91,6 +91,7 @@ def test_density_profile_matches_the_sims_own(tmp_path):
     assert np.sum(out.density_per_mm[i]) * dz == pytest.approx(4.0, abs=0.05)
 
 
+@pytest.mark.slow
 def test_calibration_errors_cover_the_truth(tmp_path):
     """Coverage of the calibration error of h_cm against the forward model's truth (the mean
     height of the same exposures) over independent simulated runs: scale from the bead diameter
