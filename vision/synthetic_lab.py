@@ -1004,8 +1004,10 @@ class _Writer:
             return
         if container == "avi":
             self.path = folder / "video.avi"
+            # grey frames go in as three equal channels: OpenCV's single-channel MJPEG
+            # encoder fails on sharp bright edges ("put_bits" assertion, OpenCV 5.1)
             w = cv2.VideoWriter(str(self.path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"),
-                                float(fps_hz), size, colour)
+                                float(fps_hz), size, True)
             if not w.isOpened():
                 raise ParameterError("container='avi': OpenCV cannot open its MJPG writer here")
             w.set(cv2.VIDEOWRITER_PROP_QUALITY, float(quality))
@@ -1029,7 +1031,7 @@ class _Writer:
         if self._w is None:
             cv2.imwrite(str(self.path / f"{self.count:06d}.png"), img)
         else:
-            if self.container == "mp4" and img.ndim == 2:
+            if img.ndim == 2:
                 img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
             self._w.write(img)
         self.count += 1
