@@ -884,16 +884,15 @@ def _interp_rows(t_s: np.ndarray, values: np.ndarray, tau_s: np.ndarray) -> np.n
 
 def _subsample_times(start_s: float, exposure_s: float, t_s: np.ndarray, z_mm: np.ndarray,
                      plate_mm: np.ndarray, px_per_mm: float, blur: bool) -> np.ndarray:
-    """Mid-point times of the exposure's sub-samples (fine enough for < 0.2 px steps)."""
+    """Mid-point times of the exposure's sub-samples: no object moves more than 0.2 px
+    between two of them (path length along the trajectory, bounces included)."""
     if not blur:
         return np.array([start_s + exposure_s / 2.0])
     inside = (t_s > start_s) & (t_s < start_s + exposure_s)
-    ends = np.array([start_s, start_s + exposure_s])
-    zz = np.vstack([_interp_rows(t_s, z_mm, ends), z_mm[inside]])
-    pp = np.concatenate([_interp_rows(t_s, plate_mm, ends), plate_mm[inside]])
-    span = max(float(np.max(zz.max(axis=0) - zz.min(axis=0))), float(pp.max() - pp.min()))
-    k = int(min(max(math.ceil(span * px_per_mm / _MAX_SUBSTEP_PX), 1), _MAX_SUBSAMPLES))
-    k += int(inside.sum() > 0)   # path bends at the samples inside the window
+    tt = np.concatenate([[start_s], t_s[inside], [start_s + exposure_s]])
+    path = np.column_stack([_interp_rows(t_s, z_mm, tt), _interp_rows(t_s, plate_mm, tt)])
+    length_px = float(np.abs(np.diff(path, axis=0)).sum(axis=0).max()) * px_per_mm
+    k = int(min(max(math.ceil(length_px / _MAX_SUBSTEP_PX), 1), _MAX_SUBSAMPLES))
     return start_s + (np.arange(k) + 0.5) * exposure_s / k
 
 
@@ -1232,8 +1231,7 @@ def render_lab_run(folder: str | os.PathLike, t_s, z_m, plate_z_m, *, bead_diame
 
     from tqdm.auto import tqdm
 
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent
-                                if folder.parent.exists() else None))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
     try:
         writer = _Writer(tmp, container, (geo.width_px, geo.height_px), fps, nz.colour, quality)
         rows: list[tuple[int, bool, float, float, np.ndarray, float]] = []
