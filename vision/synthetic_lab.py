@@ -1221,7 +1221,7 @@ def render_lab_run(folder: str | os.PathLike, t_s, z_m, plate_z_m, *, bead_diame
     if xs.min() < margin or xs.max() > width_px - 1 - margin:
         raise ParameterError(f"width_px: {width_px} px is too narrow for the column and the fiducial "
                              f"at {s:g} mm/px with the axis at {tilt + roll:+.2f} deg; needs about "
-                             f"{int(2 * max(abs(xs - (width_px - 1) / 2)).max() + 2 * margin) + 1} px")
+                             f"{int(2 * np.abs(xs - (width_px - 1) / 2).max() + 2 * margin) + 1} px")
     fid_uv = (_FIDUCIAL_U_MM, -fid_off) if fiducial else None
     scene = _build_scene(geo, nz, beads=n_beads, bead_diameter_mm=d_mm, amplitude_mm=a_mm,
                          fiducial_uv_mm=fid_uv, fiducial_sigma_mm=fid_sigma_mm, mm_per_px=s,
