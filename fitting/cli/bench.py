@@ -1,10 +1,11 @@
-"""``beadcol bench {sim,vision,audio}``: benchmarks that print figures (never timed tests)."""
+"""``beadcol bench {sim,vision,audio,startup}``: benchmarks that print figures (never timed tests)."""
 from __future__ import annotations
 
 import argparse
 import importlib
 
-STAGES = {"sim": "beadcol.benchmarks.sim", "vision": "beadcol.benchmarks.vision", "audio": "beadcol.benchmarks.audio"}
+STAGES = {"sim": "beadcol.benchmarks.sim", "vision": "beadcol.benchmarks.vision",
+          "audio": "beadcol.benchmarks.audio", "startup": "beadcol.benchmarks.startup"}
 
 
 def register(sub) -> None:
