@@ -1157,7 +1157,7 @@ def _add_locked_impacts(clicks, on, get, trace, fs, gap_s, frequency_hz, ref_pha
     beyond the re-timing's fine alignment; its onset search moves an onset that far
     only on a significant gain) the first-pass onset -- one click's AIC pick, at low
     SNR sometimes on a noise excursion before the landing -- is replaced by the
-    pass's.  (It was ``onset_search_s``, 0.4 ms, before session 4.)
+    pass's.
 
     Returns ``(clicks, done, (t_pinned_s, rows))`` (``t_pinned_s``: the pass's impacts
     scoring below twice its full threshold, whose onsets the re-timing keeps -- its 1-ms

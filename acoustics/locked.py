@@ -813,16 +813,16 @@ def _retemplate_rows(rows, classes, n, k, iterate, gather, noise_wins, noise_mid
     leave-one-out scores (``rw['loo']``; ``detect_locked_impacts``' decisions).  A faint
     row that the usual rule found occupied decides better so too (the mean of its 75
     windows is a better template than that of the 5-40 confident ones): Gamma = 4.6 at
-    10 dB, `beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 12 10 --draws 100`
-    at commit 30532c6 (before the synchronous average and the alignment round), 1439 ->
-    416 of 15 000 landings missed, none false, at 12 dB 29 -> 16.  The mean is taken at the row's phase, or at the fold's (``rw['p_fold']``,
+    10 dB (`beadcol bench audio --gamma 4.6 --duration-s 6 --snr-db 12 10 --draws 100`
+    with and without this rescoring, the other passes alike) it misses about a third as
+    many landings, none false.  The mean is taken at the row's phase, or at the fold's (``rw['p_fold']``,
     windows from ``gather(p)``) when the row's own re-centring on its noisy template
     moved it more than ``fold_tol_s`` from there (a faint row 1.1 ms past its landings,
     onto the chatter after them: 74 false landings); it is re-centred once on its own
     onset and must stay within ``fold_tol_s`` of the fold's phase -- or come back to
     within 2 samples of the row's own phase (the fold's peak off, the row right: the
     class mean at the fold's phase, 2.9 ms before the landings, re-centred onto them;
-    Gamma 4.6, 10 dB, ``--seed 7`` draw 98: 14 weak landings missed, none now).
+    a faint branch is otherwise lost whole at Gamma 4.6, 10 dB).
     Only while its template is poor: fewer than ``max_conf`` (40) confident windows -- a
     mean of that many aligned landings is as good a template as the class's mean (over a
     40-s trace a row of 500 windows, 40 % confident under the stricter Bonferroni

@@ -594,7 +594,7 @@ def test_fold_noise_peak_before_the_landings_is_not_a_phase(sim_gamma53, tmp_pat
 
 def _fa_render(log, run, noise_seed, snr_db=10.0):
     """A clean render of seed 1 with noise draw ``noise_seed`` (the 200-draw false-alarm
-    sweeps of session 5: draws 5000-5199)."""
+    sweeps use noise seeds 5000-5199)."""
     return base_render(log, run, 1).with_snr(snr_db, rng=np.random.default_rng(noise_seed))
 
 
