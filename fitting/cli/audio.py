@@ -11,7 +11,7 @@ from pathlib import Path
 from beadcol.common.errors import InputError, ParameterError
 from beadcol.fitting.cli._common import add_common_args, compile_notice, out_dir, progress
 
-COLD_START_S = 40
+COLD_START_S = 50
 """Typical first start of ``beadcol audio`` (s) while numba compiles the analyser's kernels
 (``beadcol bench startup`` measures it on this machine)."""
 

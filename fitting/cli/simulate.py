@@ -7,7 +7,7 @@ from pathlib import Path
 from beadcol.common.errors import ParameterError
 from beadcol.fitting.cli._common import add_common_args, compile_notice, out_dir, progress
 
-COLD_START_S = 25
+COLD_START_S = 60
 """Typical first start of ``beadcol simulate`` (s): numba compiles the event loop
 (``beadcol bench startup`` measures it on this machine)."""
 

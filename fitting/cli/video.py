@@ -6,7 +6,7 @@ from pathlib import Path
 
 from beadcol.fitting.cli._common import add_common_args, compile_notice, out_dir, progress
 
-COLD_START_S = 30
+COLD_START_S = 15
 """Typical first start of ``beadcol video`` (s) while numba compiles the detection kernels
 (``beadcol bench startup`` measures it on this machine)."""
 
