@@ -49,6 +49,7 @@ def register_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+from beadcol.common.constants import G_M_S2  # noqa: E402
 from beadcol.fitting.sim_vision import REFERENCE, sim_trajectory  # noqa: E402
 
 
@@ -238,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
                           frequency_hz=21.0, amplitude_mm=1.97, rng=rng, n_frames=n_scale,
                           write_mm_per_px=False)
         # the lab states its g: the simulation's (the default would add its 0.15 % as the lab's)
-        exp = replace(read_experiment(folder), gravity_m_s2=9.81)
+        exp = replace(read_experiment(folder), gravity_m_s2=G_M_S2)
         r = analyse_run(exp)  # the diameter's and the gravity's scales combined
         c = r.calibration
         # each scale alone: the same run analysed at it (the zero placed with it)
@@ -256,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
                             n_frames=n_scale)
         r_n = analyse_run(nofid)
         # and without the scale given: the diameter's and the gravity's combined, fallback zero
-        r_nc = analyse_run(replace(read_experiment(nofid), mm_per_px=None, gravity_m_s2=9.81))
+        r_nc = analyse_run(replace(read_experiment(nofid), mm_per_px=None, gravity_m_s2=G_M_S2))
         shutil.rmtree(nofid, ignore_errors=True)
         d_true = 2.99 / base.mm_per_px
         d_px = r.calibration.scale_fit.diameter_px

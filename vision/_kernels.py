@@ -369,31 +369,8 @@ def _fit_gauss4_py(img, x0, y0, sigma, half, n_iter, out):
         step[1] = r1
         step[2] = r2
         step[3] = r3
-        for c in range(npar):
-            piv = c
-            for r in range(c + 1, npar):
-                if abs(ata[r, c]) > abs(ata[piv, c]):
-                    piv = r
-            if not abs(ata[piv, c]) > 1e-300:
-                return 2
-            if piv != c:
-                for j in range(npar):
-                    tmp = ata[c, j]
-                    ata[c, j] = ata[piv, j]
-                    ata[piv, j] = tmp
-                tmp = step[c]
-                step[c] = step[piv]
-                step[piv] = tmp
-            for r in range(c + 1, npar):
-                fct = ata[r, c] / ata[c, c]
-                for j in range(c, npar):
-                    ata[r, j] -= fct * ata[c, j]
-                step[r] -= fct * step[c]
-        for c in range(npar - 1, -1, -1):
-            acc = step[c]
-            for j in range(c + 1, npar):
-                acc -= ata[c, j] * step[j]
-            step[c] = acc / ata[c, c]
+        if not solve_small(ata, step, npar):
+            return 2
         amp += step[0]
         px += step[1]
         py += step[2]
