@@ -571,3 +571,50 @@ def test_a_recording_is_never_overwritten(tmp_path):
     _render(tmp_path / "r", [0.01], ["plate"], [0.2])
     with pytest.raises(ParameterError, match="other format"):
         _render(tmp_path / "r", [0.01], ["plate"], [0.1], fmt="csv")
+
+
+# ----------------------------------------------------------------------------- invariants
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_a=st.integers(1, 6), n_b=st.integers(1, 6),
+       band=st.booleans())
+def test_clicks_superpose(seed, n_a, n_b, band):
+    """Sound is linear: the clicks of two logs together are the sum of each log's clicks."""
+    g = np.random.default_rng(seed)
+    logs = [(np.sort(g.uniform(0.0, 0.04, n)), g.choice(["plate", "bead"], n),
+             g.uniform(0.0, 1.0, n)) for n in (n_a, n_b)]
+    nz = LabNuisances.clean(bead_clicks=True, echo=True, band_pass=band)
+    both = [np.concatenate(parts) for parts in zip(*logs)]
+    out = []
+    with tempfile.TemporaryDirectory() as d:
+        for k, (t, kind, v) in enumerate(logs + [tuple(both)]):
+            tr = _render(Path(d) / str(k), t, kind, v, duration_s=0.05, nuisances=nz,
+                         keep_components=True)
+            out.append(sum(tr.components_v[c] for c in ("plate_clicks", "bead_clicks", "echo")))
+    scale = np.abs(out[2]).max()
+    np.testing.assert_allclose(out[0] + out[1], out[2], rtol=0, atol=1e-12 * scale)
+
+
+def test_same_generator_state_same_files(tmp_path, sim_log):
+    c = sim_log.collisions
+    for name in ("a", "b"):
+        _render(tmp_path / name, c.t_s, c.pair, c.v_rel_m_s, duration_s=0.2, t_start_s=0.6,
+                snr_db=20.0, nuisances=LabNuisances.all(), rng=_gen(5), bits=16)
+    for f in ("mic.wav", "truth.csv", "truth.json", "experiment.toml"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+
+
+def test_random_cells_stay_in_the_documented_ranges(tmp_path):
+    g = np.random.default_rng(2)
+    for k in range(5):
+        nz = LabNuisances.clean(bead_clicks=True).with_random_cell(g)
+        assert all(2000 <= f <= 8000 for f in nz.plate_modes_hz)
+        assert all(0.3 <= d <= 2.0 for d in nz.plate_decays_ms)
+        assert all(8000 <= f <= 15000 for f in nz.bead_modes_hz)
+        assert all(0.15 <= d <= 0.6 for d in nz.bead_decays_ms)
+        assert nz.switched_on == ("bead_clicks",)
+        tr = _render(tmp_path / str(k), [0.01, 0.02], ["plate", "bead"], [nz.speed_ref_m_s] * 2,
+                     duration_s=0.05, nuisances=nz)
+        # each cell's nominal click is normalised to its stated peak at speed_ref
+        grid = 1 - math.cos(math.pi / 32)
+        assert tr.peak_pa[0] == pytest.approx(nz.plate_peak_pa_at_ref, rel=grid)
+        assert tr.peak_pa[1] == pytest.approx(nz.bead_peak_pa_at_ref, rel=grid)
