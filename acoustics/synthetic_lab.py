@@ -985,7 +985,7 @@ def _render(folder, trace_name, t, is_plate_all, pair_all, v, nz, rng, bar, *, b
     def click_render(onset_true_s, sel_rows, kind_name, gain=1.0):
         out = np.zeros(n_int)
         m = mode_of[kind_name]
-        if onset_true_s.size:
+        if onset_true_s.size and np.any(sel_rows[0]):
             order = np.argsort(onset_true_s, kind="stable")
             _K.render_modes(onset_true_s[order] * fs_int + n_pre_int,
                             sel_rows[1][order] * fs_int, gain * sel_rows[0][order],
