@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from beadcol.fitting.cli import main
+from beadcol.common.tables import OUTPUT_MARKER
 
 DEMO = Path(__file__).resolve().parents[2] / "data" / "demo" / "aluminium_mic"
 
@@ -32,7 +33,7 @@ def test_json_and_outputs(small_run, tmp_path, capsys):
     assert d["impacts"] == truth["impacts"]
     np.testing.assert_allclose(d["branches_s"], truth["branches_s"], atol=20e-6)
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["clicks.parquet", "flight_times.parquet", "impacts.parquet",
+    assert names == [OUTPUT_MARKER, "clicks.parquet", "flight_times.parquet", "impacts.parquet",
                      "summary.json", "trace.png"]
 
 
