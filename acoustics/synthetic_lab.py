@@ -1268,7 +1268,7 @@ def _write_truth(tr: LabTraceTruth, sha: str, material) -> None:
         "nuisances": tr.nuisances.to_dict(),
         "collision_columns": _COLUMNS,
     }
-    write_json(doc, tr.folder / "truth.json")
+    write_json(doc, tr.folder / "truth.json", digits=None)
 
 
 def read_lab_truth(folder) -> LabTraceTruth:

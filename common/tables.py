@@ -179,11 +179,16 @@ def read_table(path: str | os.PathLike) -> tuple[pd.DataFrame, dict]:
     return pd.read_csv(path), meta
 
 
-def write_json(obj: Mapping[str, object], path: str | os.PathLike) -> Path:
-    """Write ``obj`` as pretty JSON, atomically (floats to :data:`JSON_DIGITS` digits)."""
+def write_json(obj: Mapping[str, object], path: str | os.PathLike, *,
+               digits: int | None = JSON_DIGITS) -> Path:
+    """Write ``obj`` as pretty JSON, atomically.
+
+    Floats are rounded to ``digits`` significant digits; ``digits=None`` keeps them
+    exact (shortest round-trip repr), as ground-truth files of the forward models need.
+    """
     path = Path(path)
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(jsonable(dict(obj)), indent=2, sort_keys=True,
+        tmp.write_text(json.dumps(jsonable(dict(obj), digits=digits), indent=2, sort_keys=True,
                                   allow_nan=False) + "\n")
     return path
 
@@ -195,25 +200,27 @@ def round_float(x: float, digits: int = JSON_DIGITS) -> float:
     return float(f"{x:.{digits}g}")
 
 
-def jsonable(x):
+def jsonable(x, digits: int | None = JSON_DIGITS):
     """Convert numpy scalars and arrays (recursively) into JSON values.
 
-    Floats are rounded to :data:`JSON_DIGITS` significant digits; non-finite floats
-    become ``None`` (JSON has no NaN).
+    Floats are rounded to ``digits`` significant digits (``None``: kept exact);
+    non-finite floats become ``None`` (JSON has no NaN).
     """
     if isinstance(x, Mapping):
-        return {str(k): jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v, digits) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
+        return [jsonable(v, digits) for v in x]
     if isinstance(x, np.ndarray):
-        return [jsonable(v) for v in x.tolist()]
+        return [jsonable(v, digits) for v in x.tolist()]
     if isinstance(x, (bool, np.bool_)):
         return bool(x)
     if isinstance(x, (np.integer,)):
         return int(x)
     if isinstance(x, (float, np.floating)):
         x = float(x)
-        return round_float(x) if math.isfinite(x) else None
+        if not math.isfinite(x):
+            return None
+        return x if digits is None else round_float(x, digits)
     if isinstance(x, Path):
         return str(x)
     return x

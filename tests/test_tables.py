@@ -118,3 +118,10 @@ def test_out_below_a_file_is_refused_before_the_work(tmp_path):
     (tmp_path / "afile").write_text("x")
     with pytest.raises(ParameterError, match="is not a folder"):
         check_output_dir(tmp_path / "afile" / "out")
+
+
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=5))
+def test_json_without_rounding_round_trips_exactly(tmp_path_factory, xs):
+    path = tmp_path_factory.mktemp("j") / "truth.json"
+    write_json({"x": xs}, path, digits=None)
+    assert json.loads(path.read_text())["x"] == xs

@@ -395,7 +395,7 @@ def render_run(folder: str | Path, trajectory: Trajectory, camera: Camera, *,
     if has_fid:
         camera_toml["fiducial_offset_mm"] = float(camera.fiducial_offset_mm)
     write_table(truth, folder / "truth.parquet", metadata={"units": "mm, px, s"})
-    write_json(info, folder / "truth.json")
+    write_json(info, folder / "truth.json", digits=None)
     write_experiment(folder, beads=n_beads, bead_diameter_mm=d, frequency_hz=frequency_hz,
                      amplitude_mm=amplitude_mm, material=material, camera=camera_toml or None)
     return info

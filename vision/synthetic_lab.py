@@ -1284,7 +1284,7 @@ def render_lab_run(folder: str | os.PathLike, t_s, z_m, plate_z_m, *, bead_diame
             mm_per_px_written=bool(write_mm_per_px), colour=bool(nz.colour), nuisances=nz.to_dict())
         meta = truth.to_json_dict()
         write_table(truth.to_frame(), tmp / "truth.parquet", metadata={"truth": "truth.json"})
-        write_json(meta, tmp / "truth.json")
+        write_json(meta, tmp / "truth.json", digits=None)
         camera: dict[str, float] = {"fps": fps, "exposure_ms": exp_ms}
         if write_mm_per_px:
             camera["mm_per_px"] = s

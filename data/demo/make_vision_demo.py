@@ -42,6 +42,6 @@ if __name__ == "__main__":
                    "sample_rate_hz": 5000.0, "bin_mm": dz_mm,
                    "h_cm_mm": float(res.h_cm_m * 1e3),
                    "events": int(res.events)}
-    write_json(info, folder / "truth.json")
+    write_json(info, folder / "truth.json", digits=None)
     print(f"wrote {info['frames_written']} frames; true h_cm = {info['h_cm_mm']:.4f} mm "
           f"(simulation's time average {info['sim']['h_cm_mm']:.4f} mm)")

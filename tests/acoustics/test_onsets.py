@@ -87,7 +87,7 @@ def test_chunked_equals_whole(period2_trace):
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(engine="gpu"), "engine: expected one of 'auto', 'numba', 'python', got 'gpu'"),
+    (dict(engine="gpu"), "engine: expected one of 'auto', 'python', 'numba', got 'gpu'"),
     (dict(params=OnsetParams(threshold=-1)), "threshold: expected a value > 0"),
     (dict(params=OnsetParams(highpass_hz=40_000)), r"highpass_hz: expected a value in \(0, 22500\]"),
     (dict(params=OnsetParams(rise_order=5)), "rise_order: expected 1, 2 or 3"),
