@@ -630,6 +630,87 @@ def _free_rows_py(p, starts, ends, n_runs, pad, tot, cnt):
         i += 1
 
 
+
+def _greedy_select_py(offsets, key, s, ok, n_pick, gap, out):
+    """Per frame, choose up to ``n_pick`` candidates by decreasing ``key`` at least ``gap`` apart.
+
+    Main body of the per-frame bead choice of :func:`vision.select.select_beads`.  The
+    candidates of frame ``f`` are ``offsets[f]:offsets[f + 1]`` (any order); only those with
+    ``ok`` non-zero compete.  Taken in order of decreasing ``key`` (ties: the earlier index),
+    a candidate is chosen when its height ``s`` is at least ``gap`` from every one chosen
+    before in its frame.  Writes ``out[j] = 1`` for the chosen, else 0; returns the number
+    chosen over all frames.
+    """
+    total = 0
+    for f in range(offsets.shape[0] - 1):
+        a = offsets[f]
+        b = offsets[f + 1]
+        for j in range(a, b):
+            out[j] = 0
+        taken = 0
+        while taken < n_pick:
+            best = -1
+            for j in range(a, b):
+                if ok[j] == 0 or out[j] != 0:
+                    continue
+                if best < 0 or key[j] > key[best]:
+                    clash = False
+                    for i in range(a, b):
+                        if out[i] == 1 and abs(s[i] - s[j]) < gap:
+                            clash = True
+                            break
+                    if not clash:
+                        best = j
+            if best < 0:
+                break
+            out[best] = 1
+            taken += 1
+        total += taken
+    return total
+
+
+def _accumulate_selected_py(y, kind, start, end, seg_off, seg, block, sub, hist):
+    """Add the chosen detections of a whole video to per-block density histograms, in place.
+
+    Main body of the density accumulation of :func:`vision.profiles.analyse_run`: for
+    detection ``k`` (crop row ``y[k]``, ``kind[k]``, run ``[start[k], end[k])``) of block
+    ``block[k]``, exactly what :func:`_accumulate_py` adds for it to ``hist[block[k]]``
+    (``sub`` bins per crop row), with the frame's profile over the run given as
+    ``seg[seg_off[k]:seg_off[k] + end[k] - start[k]]`` (streaks only; unused for dots).
+    """
+    nb = hist.shape[1]
+    for k in range(y.shape[0]):
+        h = hist[block[k]]
+        kd = kind[k]
+        if kd == KIND_FIT or kd == KIND_CENTROID:
+            u = (y[k] + 0.5) * sub - 0.5
+            j = int(math.floor(u))
+            f = u - j
+            if 0 <= j < nb:
+                h[j] += 1.0 - f
+            if 0 <= j + 1 < nb:
+                h[j + 1] += f
+            continue
+        a = int(start[k])
+        b = int(end[k])
+        o = seg_off[k]
+        tot = 0.0
+        for i in range(a, b):
+            v = seg[o + i - a]
+            if v > 0:
+                tot += v
+        if tot <= 0:
+            continue
+        scale = 1.0 / tot
+        for i in range(a, b):
+            v = seg[o + i - a]
+            if v > 0:
+                share = v * scale / sub
+                for q in range(sub):
+                    j = i * sub + q
+                    if 0 <= j < nb:
+                        h[j] += share
+
 _render_points = jit(_render_points_py)
 _band_profile = jit(_band_profile_py)
 _repair = jit(_repair_py)
@@ -942,6 +1023,8 @@ _process_runs_pure = types.FunctionType(_process_runs_py.__code__,
                                          "_emit_row": _emit_row_py},
                                         "_process_runs_pure")
 _accumulate = jit(_accumulate_py)
+_greedy_select = jit(_greedy_select_py)
+_accumulate_selected = jit(_accumulate_selected_py)
 _ndtr = jit(_ndtr_py)
 _edge_obj = jit(_edge_obj_py)
 _edge_fit = jit(_edge_fit_py)
@@ -968,14 +1051,16 @@ _PY = {"render_points": _render_points_py, "band_profile": _band_profile_py,
        "temporal_median_u8": _temporal_median_u8_py, "repair": _repair_py,
        "free_rows": _free_rows_py, "edge_obj": _edge_obj_py, "edge_fit": _edge_fit_pure,
        "ndtr": _ndtr_py, "detect_frames": _detect_frames_pure,
-       "peak_em": _peak_em_pure}
+       "peak_em": _peak_em_pure, "greedy_select": _greedy_select_py,
+       "accumulate_selected": _accumulate_selected_py}
 _NB = {"render_points": _render_points, "band_profile": _band_profile,
        "find_runs": _find_runs, "fit_gauss": _fit_gauss, "fit_gauss4": _fit_gauss4,
        "process_runs": _process_runs, "accumulate": _accumulate,
        "temporal_median_u8": _temporal_median_u8, "repair": _repair,
        "free_rows": _free_rows, "edge_obj": _edge_obj, "edge_fit": _edge_fit,
        "ndtr": _ndtr, "detect_frames": _detect_frames,
-       "peak_em": _peak_em}
+       "peak_em": _peak_em, "greedy_select": _greedy_select,
+       "accumulate_selected": _accumulate_selected}
 
 
 def check_engine(engine: str) -> str:

@@ -33,9 +33,11 @@ import numpy as np
 import pandas as pd
 
 from beadcol.common.errors import InputError, ParameterError, check_finite
-from beadcol.common.runfolder import Experiment, read_experiment
+from beadcol.common.runfolder import G_M_S2, Experiment, read_experiment
 from beadcol.vision import _kernels as K
 from beadcol.vision.calibrate import Calibration, calibrate
+from beadcol.vision.select import (C_COLS, C_DX, C_END, C_FRAME, C_KIND, C_LEN, C_MASS, C_S,
+                                   C_START, C_X, C_Y, R_SURPLUS, select_beads)
 from beadcol.vision.detect import (METHODS, ColumnGeometry, _detect_kernels, _detections_of, _profile,
                            detect_frame, find_column)
 from beadcol.vision.video import decode_ahead, open_video
@@ -44,7 +46,6 @@ logger = logging.getLogger(__name__)
 
 SUB = 4  # density sub-bins per crop row
 FAST_CALIB_EVERY = 2  # the fast path detects every 2nd frame after setup, for the calibration
-G_M_S2 = 9.81
 DETECT_CHUNK = 16  # frames per call of the detection kernels (full path)
 
 
@@ -67,9 +68,21 @@ class VideoResult:
         Dots expected per frame (beads, plus one with a fiducial).
     bead_diameter_mm : float
     beads_detected_fraction : float
-        Fraction of frames with exactly the expected dots (beads + fiducial).
+        Fraction of the frames looked at in which all N beads (and the fiducial, when the run
+        has one) were found.
     frames_missing, frames_extra : int
-        Frames with too few / too many dots (flagged, not used).
+        Frames with fewer than N beads found; frames where bead-like spots were left over
+        (more than N passed every test).  Both are kept and used.
+    frames_partial, frames_empty : int
+        Frames with some but not all beads found (used: the missing beads are filled in, see
+        :func:`_bead_density_blocks`), and with none (not used).
+    beads_found_mean : float
+        Beads found per frame looked at, on average.
+    imputed_fraction : float
+        Fraction of the bead positions of the used frames that were filled in.
+    selection : dict
+        The figures of the bead choice (:meth:`vision.select.Selection.to_dict`): spots per
+        frame, bead-like spots per frame, what was rejected and why.
     h_cm_mm, h_cm_err_mm : float
         Height of the centre of mass above the plate's mean surface (mm) and its
         error: the statistical (``h_cm_stat_err_mm``) and the calibration
@@ -151,6 +164,11 @@ class VideoResult:
     elapsed_s: float = 0.0
     timings_s: dict = field(default_factory=dict)
     outputs: dict = field(default_factory=dict)
+    frames_partial: int = 0
+    frames_empty: int = 0
+    beads_found_mean: float = 0.0
+    imputed_fraction: float = 0.0
+    selection: dict = field(default_factory=dict)
 
     def __repr__(self) -> str:
         return (f"VideoResult(run={self.run!r}, frames={self.frames}, fast={self.fast}, "
@@ -158,9 +176,12 @@ class VideoResult:
                 f"mm_per_px={self.mm_per_px:.5g}, detected={self.beads_detected_fraction:.3f})")
 
     def to_frame(self) -> pd.DataFrame:
-        """Per-frame table: ``frame``, ``t_s``, ``dots``, ``status`` ('ok', 'missing',
-        'extra'), ``z1_mm`` .. ``zN_mm`` (NaN unless ok), ``h_mm``, ``fiducial_mm``,
-        ``plate_mm`` (NaN without a fiducial).  Empty on the fast path."""
+        """Per-frame table: ``frame``, ``t_s``, ``dots`` (spots along the axis),
+        ``status`` ('ok': all beads and the fiducial; 'partial'; 'empty': no bead),
+        ``beads_found``, ``fiducial_found``, ``z1_mm`` .. ``zN_mm`` (NaN where that bead was not
+        found), ``h_mm`` (the mean bead height, missing beads filled in; NaN for empty frames),
+        ``beads_imputed``, ``fiducial_mm``, ``plate_mm`` (NaN without a fiducial).  Empty on
+        the fast path."""
         return self.heights if self.heights is not None else pd.DataFrame()
 
     def density_frame(self) -> pd.DataFrame:
@@ -186,6 +207,9 @@ class VideoResult:
             "bead_diameter_mm": self.bead_diameter_mm,
             "beads_detected_fraction": self.beads_detected_fraction,
             "frames_missing": self.frames_missing, "frames_extra": self.frames_extra,
+            "frames_partial": self.frames_partial, "frames_empty": self.frames_empty,
+            "beads_found_mean": self.beads_found_mean, "imputed_fraction": self.imputed_fraction,
+            "selection": dict(self.selection),
             "h_cm_mm": self.h_cm_mm, "h_cm_err_mm": self.h_cm_err_mm,
             "h_cm_stat_err_mm": self.h_cm_stat_err_mm, "h_cm_cal_err_mm": self.h_cm_cal_err_mm,
             "dilatation_mm": self.dilatation_mm, "dilatation_err_mm": self.dilatation_err_mm,
@@ -230,8 +254,11 @@ class VideoResult:
             lines.append(f"             plate: A = {c.plate_amplitude_mm:.3f} mm, f = "
                          f"{c.plate_frequency_hz:.3f} Hz (fiducial)")
         lines += [
-            f"[detection]  exactly N dots in {100 * self.beads_detected_fraction:.1f} % of frames "
-            f"({self.frames_missing} missing, {self.frames_extra} extra)",
+            f"[detection]  all {self.beads} beads found in {100 * self.beads_detected_fraction:.1f} "
+            f"% of frames ({self.frames_partial} partial, {self.frames_empty} empty; "
+            f"{100 * self.imputed_fraction:.1f} % of positions filled in); spots not taken: "
+            + (", ".join(f"{k} {v}" for k, v in self.selection.get("rejected", {}).items() if v)
+               or "none"),
             f"[results]    h_cm = {self.h_cm_mm:.3f} +- {self.h_cm_err_mm:.3f} mm "
             f"(stat {self.h_cm_stat_err_mm:.3f}, calibration {self.h_cm_cal_err_mm:.3f}); fast path "
             f"h_cm = {self.fast_h_cm_mm:.3f} +- {self.fast_h_cm_err_mm:.3f} mm",
@@ -438,10 +465,13 @@ class _State:
         self.method = method
         self.eng = eng
         n = geom._tables["n"]
-        self.blocks = _Blocks(n * SUB, block)
+        self.block = block
         self.pblocks = _Blocks(n, block)
-        self.s_rows: list[np.ndarray] = []   # per frame: bead s (px), NaN if not ok
-        self.fid: list[float] = []
+        self.cand: list[np.ndarray] = []     # every spot of every frame looked at (C_* columns)
+        self.seg_off: list[np.ndarray] = []  # per spot: where its profile stretch starts (-1: none)
+        self.segs: list[np.ndarray] = []     # the profile over each streak's run
+        self.seg_len = 0
+        self.looked: list[bool] = []
         self.dots: list[int] = []
         self.n = 0
         # fast path: detect the setup frames and every FAST_CALIB_EVERY-th frame after them,
@@ -451,9 +481,6 @@ class _State:
         want = n_total or 300
         self.sample_at = set(np.linspace(0, max(want - 1, 0), 4).round().astype(int).tolist())
         self.acc = K.kernel("accumulate", eng)
-        self.mass_y: list = []  # (crop row, mass) of detections: the flat field of the fast path
-        self.n_mass = 0
-        self._nan_row = np.full(n_beads, np.nan)
         # the residual static baseline, summed over the rows free of dots in every frame (the
         # setup's baseline comes from a few frames; its error accumulates in the fast profile)
         self.free_tot = np.zeros(n)
@@ -499,27 +526,30 @@ class _State:
             p = det._profile
             nd = len(det)
             self.dots.append(nd)
-            row = self._nan_row.copy()
-            fid = np.nan
-            if nd == self.expected:
-                s = det.s_px
-                if self.has_fid:
-                    fid = s[0]
-                    s = s[1:]
-                row[:] = s
+            self.looked.append(True)
+            if nd:
+                t = det._table  # bottom first
+                rows = np.empty((nd, C_COLS))
+                rows[:, C_FRAME] = k
+                rows[:, C_S] = det.s_px
+                rows[:, C_X] = det.x_px
+                rows[:, C_Y] = t[:, K.DET_Y]
+                rows[:, C_MASS] = t[:, K.DET_MASS]
+                rows[:, C_KIND] = t[:, K.DET_KIND]
+                rows[:, C_LEN] = t[:, K.DET_LEN]
+                rows[:, C_START] = t[:, K.DET_START]
+                rows[:, C_END] = t[:, K.DET_END]
+                rows[:, C_DX] = det.x_px - g.axis_x(det.y_px)
+                self.cand.append(rows)
+                off = np.full(nd, -1, np.int64)
                 if not self.fast:
-                    # table rows are bottom first; the fiducial (lowest) adds no density
-                    t = det._table  # sorted bottom first: the fiducial is row 0
-                    t_beads = np.ascontiguousarray(t[1:] if self.has_fid else t)
-                    self.acc(t_beads, t_beads.shape[0], p, SUB, self.blocks.cur)
-                    self.blocks.cur_frames += 1
-            self.s_rows.append(row)
-            self.fid.append(fid)
-            if self.n_mass < 20000 and nd:
-                t = det._table
-                sel = t[:, K.DET_KIND] <= K.KIND_STREAK  # whole dots and whole streaks
-                self.mass_y.append(t[sel][:, [K.DET_Y, K.DET_MASS]])  # crop row, mass
-                self.n_mass += int(sel.sum())
+                    # a streak's density follows its light along the run: keep that stretch
+                    for i in np.flatnonzero(t[:, K.DET_KIND] >= K.KIND_STREAK):
+                        a, b = int(t[i, K.DET_START]), int(t[i, K.DET_END])
+                        off[i] = self.seg_len
+                        self.segs.append(p[a:b].copy())
+                        self.seg_len += b - a
+                self.seg_off.append(off)
             if k in self.sample_at and len(self.samples) < 4:
                 self.samples.append((k, frame.copy(), det))
             if nd:
@@ -533,47 +563,50 @@ class _State:
         else:
             p, q = _profile(frame, g, self.eng)
             self.dots.append(-1)
-            self.s_rows.append(self._nan_row)  # keeps frames aligned in time (never written)
-            self.fid.append(np.nan)
+            self.looked.append(False)
             nr = self.find_runs(q, g.threshold, self._st, self._en)
             if nr <= self._st.size:
                 self.free_rows(p, self._st, self._en, nr, self.pad, self.free_tot, self.free_cnt)
         self.pblocks.cur += p
         self.pblocks.cur_frames += 1
         self.pblocks.step()
-        if not self.fast:
-            self.blocks.step()
         self.n += 1
 
     # ------------------------------------------------------------------
     def finish(self, exp: Experiment, fps, bin_mm, path, interrupted) -> VideoResult:
         g = self.g
-        self.blocks.flush()
         self.pblocks.flush()
         n_beads = self.n_beads
         d = exp.bead_diameter_mm
-        S = np.asarray(self.s_rows).reshape(-1, n_beads)
-        F = np.asarray(self.fid, float)
+        nfr = self.n
+        looked = np.asarray(self.looked, bool)
         dots = np.asarray(self.dots)
-        detected = dots[dots >= 0]
-        ok = np.all(np.isfinite(S), axis=1)
-        n_ok = int(ok.sum())
-        warnings: list[str] = []
-        if detected.size and n_ok == 0:
-            vals, cnts = np.unique(detected, return_counts=True)
-            common = int(vals[np.argmax(cnts)])
-            if common == 0:
-                raise InputError(f"{path}: no dots found in frames 0..{detected.size - 1}")
-            raise InputError(f"{path}: no frame shows the expected {self.expected} dots "
-                             f"({n_beads} beads{' + fiducial' if self.has_fid else ''} per "
-                             f"experiment.toml column.beads); most frames show {common} (e.g. "
-                             f"frame {int(np.argmax(detected == common))})")
-        Sok = S[ok]
-        dist = np.diff(Sok, axis=1)  # (frames, N - 1), in frame order
+        C = np.concatenate(self.cand) if self.cand else np.zeros((0, C_COLS))
+        seg_off = np.concatenate(self.seg_off) if self.seg_off else np.zeros(0, np.int64)
         sigma_loc = max(0.05, 0.5 * g.psf_sigma_px / math.sqrt(max(g.mass_px / max(g.noise, 1e-9), 1)))
+        sel = select_beads(C, nfr, looked, n_beads=n_beads, has_fiducial=self.has_fid,
+                           bead_diameter_mm=d, mm_per_px=exp.mm_per_px,
+                           amplitude_mm=exp.amplitude_mm, fiducial_offset_mm=exp.fiducial_offset_mm,
+                           psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc, engine=self.eng)
+        S = sel.heights_px
+        F = sel.fiducial_px if self.has_fid else np.full(nfr, np.nan)
+        found = sel.found
+        n_look = int(looked.sum())
+        if not np.any(found > 0):
+            seen = ", ".join(f"{k} {v}" for k, v in sel.counts.items() if k != "bead" and v)
+            raise InputError(
+                f"{path}: no dots found in frames 0..{nfr - 1}: looked for {n_beads} beads"
+                f"{' and a fiducial' if self.has_fid else ''} (experiment.toml column.beads) as "
+                f"spots of about one dot's light on the column's axis (x = {g.axis_x_px:.1f} px "
+                f"at row {g.y_ref_px:.0f}, tilt {g.tilt_deg:.1f} deg), above the plate and "
+                f"moving; saw a median of {sel.candidates_per_frame:g} spots per frame along the "
+                f"axis" + (f", rejected as: {seen}" if seen else ", none bead-like"))
+        complete = (found == n_beads) & (np.isfinite(F) if self.has_fid else True)
+        warnings: list[str] = []
+        dist = np.diff(S, axis=1)  # (frames, N - 1), in frame order; NaN where a bead is missing
         cal = calibrate(bead_diameter_mm=d, amplitude_mm=exp.amplitude_mm,
                         frequency_hz=exp.frequency_hz, fps=fps, mm_per_px=exp.mm_per_px,
-                        distances_px=dist, bottom_s_px=np.where(ok, S[:, 0], np.nan),
+                        distances_px=dist, bottom_s_px=S[:, 0],
                         fiducial_s_px=F if self.has_fid else None,
                         fiducial_offset_mm=exp.fiducial_offset_mm, localisation_px=sigma_loc,
                         heights_px=S, gravity_m_s2=exp.gravity_m_s2)
@@ -584,9 +617,10 @@ class _State:
         # row -> z of the density sub-bins and of the profile rows
         r0 = g.rows[0]
         th = math.atan(g.axis_slope)
-        rows_sub = (np.arange(g._tables["n"] * SUB) + 0.5) / SUB - 0.5 + r0
+        n_rows = g._tables["n"]
+        rows_sub = (np.arange(n_rows * SUB) + 0.5) / SUB - 0.5 + r0
         z_sub = cal.z_mm(-(rows_sub - g.y_ref_px) / math.cos(th))
-        rows = np.arange(g._tables["n"]) + r0
+        rows = np.arange(n_rows) + r0
         z_row = cal.z_mm(-(rows - g.y_ref_px) / math.cos(th))
         zmin = min(np.nanmin(Z) if np.isfinite(Z).any() else 0.0, 0.0)
         zmax = np.nanmax(Z) if np.isfinite(Z).any() else z_row.max()
@@ -612,14 +646,17 @@ class _State:
                                 "profile cannot separate them")
         beadsel = z_row > (fid_cut if fid_cut is not None else -np.inf)
         # flat field: a dot's light depends on where it is (vignetting, illumination); the
-        # accumulated profile is divided by the dot mass measured along the column
-        my = np.concatenate(self.mass_y) if self.mass_y else np.zeros((0, 2))
-        flat = _flat_field(my, g._tables["n"])
+        # accumulated profile is divided by the light of the beads found along the column
+        bsel = (sel.bead >= 0) & (C[:, C_KIND] <= K.KIND_STREAK)
+        my = C[bsel][:20000][:, [C_Y, C_MASS]]
+        flat = _flat_field(my, n_rows)
         PB = PB / flat[None, :] if len(PB) else PB
         fast_rho, fast_err, fast_h = _fast_density(PB, PF, z_row, beadsel, edges, n_beads)
         hb = _block_means_profile(PB, PF, z_row, beadsel, n_beads)
         fast_stat = _sem_ips(hb)
         dil_err = None
+        imputed_frac = 0.0
+        used = looked & (found > 0)
         if self.fast:
             rho, err = fast_rho, fast_err
             h_cm = fast_h
@@ -628,47 +665,68 @@ class _State:
             heights = None
             l1 = None
         else:
-            H = np.asarray(self.blocks.hists, float)
-            HF = np.asarray(self.blocks.frames, float)
+            H, HF, Zi = _bead_density_blocks(C, seg_off, self.segs, sel, used, self.block,
+                                             n_rows * SUB, g, z_sub, self.eng)
             rho, err = _density_from_blocks(H, HF, z_sub, edges)
-            hk = Z[ok].mean(axis=1)
-            h_cm = float(hk.mean())
+            imputed_frac = float(np.sum(np.isfinite(Zi) & ~np.isfinite(S))) / max(
+                float(used.sum()) * n_beads, 1.0)
+            Zh = np.where(np.isfinite(Z), Z, Zi)
+            hk = Zh[used].mean(axis=1)
+            h_cm = float(np.mean(hk))
             h_stat = _sem_ips(hk)
-            spread = Z[ok][:, -1] - Z[ok][:, 0]
-            dil = float(np.mean(spread) - (n_beads - 1) * d)
-            # the spread z_N - z_1 scales with the scale (no pivot); the zero cancels
-            rel = cal.mm_per_px_err / mpp if np.isfinite(cal.mm_per_px_err) else 0.0
-            dil_err = float(np.hypot(_sem_ips(spread), np.mean(spread) * rel))
-            aw2 = (exp.amplitude_mm * 1e-3 * exp.omega_rad_s) ** 2 / G_M_S2 * 1e3  # mm
-            lam = dil / aw2 if aw2 > 0 else None
+            ends_ok = np.isfinite(Z[:, 0]) & np.isfinite(Z[:, -1])
+            spread = Z[ends_ok][:, -1] - Z[ends_ok][:, 0]
+            if spread.size:
+                dil = float(np.mean(spread) - (n_beads - 1) * d)
+                # the spread z_N - z_1 scales with the scale (no pivot); the zero cancels
+                rel = cal.mm_per_px_err / mpp if np.isfinite(cal.mm_per_px_err) else 0.0
+                dil_err = float(np.hypot(_sem_ips(spread), np.mean(spread) * rel))
+                aw2 = (exp.amplitude_mm * 1e-3 * exp.omega_rad_s) ** 2 / G_M_S2 * 1e3  # mm
+                lam = dil / aw2 if aw2 > 0 else None
+            else:
+                dil = lam = None
             l1 = float(0.5 * np.sum(np.abs(fast_rho - rho)) * bin_w / n_beads)
-            t_s = np.arange(S.shape[0]) / fps if fps else np.full(S.shape[0], np.nan)
-            status = np.where(dots == self.expected, "ok",
-                              np.where(dots < self.expected, "missing", "extra"))
+            t_s = np.arange(nfr) / fps if fps else np.full(nfr, np.nan)
+            status = np.where(complete, "ok", np.where(found > 0, "partial", "empty"))
             fz = cal.z_mm(F)
-            cols = {"frame": np.arange(S.shape[0]), "t_s": t_s, "dots": dots, "status": status}
+            cols = {"frame": np.arange(nfr), "t_s": t_s, "dots": dots, "status": status,
+                    "beads_found": found, "fiducial_found": np.isfinite(F)}
             for i in range(n_beads):
                 cols[f"z{i + 1}_mm"] = Z[:, i]
-            cols["h_mm"] = Z.mean(axis=1)
+            cols["h_mm"] = np.where(used, Zh.mean(axis=1), np.nan)
+            cols["beads_imputed"] = np.where(used, np.sum(~np.isfinite(Z), axis=1), 0)
             cols["fiducial_mm"] = fz
             cols["plate_mm"] = fz + exp.fiducial_offset_mm if self.has_fid else \
-                np.full(S.shape[0], np.nan)
+                np.full(nfr, np.nan)
             heights = pd.DataFrame(cols)  # at once: column by column costs ~5 ms a column
         # calibration (scale and zero), shared by every frame: it does not average out
         cal_err = float(cal.z_err_mm(h_cm))
         h_err = math.hypot(h_stat, cal_err) if np.isfinite(h_stat) else cal_err
         fast_err_h = math.hypot(fast_stat, float(cal.z_err_mm(fast_h))) \
             if np.isfinite(fast_stat) else float(cal.z_err_mm(fast_h))
-        det_frames = int(detected.size)
-        frac = n_ok / det_frames if det_frames else 0.0
-        if frac < 0.5:
-            warnings.append(f"only {100 * frac:.0f} % of frames show exactly {self.expected} dots")
+        _check_possible(h_cm, h_err, exp, path)
+        frac = float(np.mean(complete[looked])) if n_look else 0.0
+        sdict = sel.to_dict()
+        if frac < 0.9 or sel.beadlike_per_frame != n_beads:
+            rej = ", ".join(f"{k} {v}" for k, v in sdict["rejected"].items() if v)
+            warnings.append(
+                f"{n_beads} beads{' and a fiducial' if self.has_fid else ''} expected "
+                f"(experiment.toml column.beads): all found in {100 * frac:.1f} % of frames, "
+                f"{sdict['beads_found_mean']:.2f} beads a frame on average; a median of "
+                f"{sel.candidates_per_frame:g} spots a frame along the axis, "
+                f"{sel.beadlike_per_frame:g} of them bead-like; spots not taken for beads: "
+                f"{rej or 'none'}" + ("" if self.fast else
+                                      f"; {100 * imputed_frac:.1f} % of the bead positions of "
+                                      f"the profile and h_cm filled in (see docs/vision.md)"))
+        surplus = np.bincount(C[sel.reason == R_SURPLUS, C_FRAME].astype(np.int64),
+                              minlength=nfr) if len(C) else np.zeros(nfr, np.int64)
+        self.samples = [(k, frame, _sample_marks(C, sel, k)) for k, frame, _ in self.samples]
         return VideoResult(
-            run=str(exp.folder), frames=self.n, fps=fps, mm_per_px=mpp, beads=n_beads,
+            run=str(exp.folder), frames=nfr, fps=fps, mm_per_px=mpp, beads=n_beads,
             expected_dots=self.expected,
-            bead_diameter_mm=d, beads_detected_fraction=float(frac),
-            frames_missing=int(np.sum((detected < self.expected))),
-            frames_extra=int(np.sum(detected > self.expected)), h_cm_mm=float(h_cm),
+            bead_diameter_mm=d, beads_detected_fraction=frac,
+            frames_missing=int(np.sum(looked & (found < n_beads))),
+            frames_extra=int(np.sum(looked & (surplus > 0))), h_cm_mm=float(h_cm),
             h_cm_err_mm=float(h_err), h_cm_stat_err_mm=float(h_stat),
             h_cm_cal_err_mm=float(cal_err), fast_h_cm_err_mm=float(fast_err_h),
             dilatation_err_mm=dil_err, z_cal_err_mm=np.asarray(cal.z_err_mm(zc), float),
@@ -676,7 +734,118 @@ class _State:
             dilatation_lambda=lam, z_mm=zc, density_per_mm=rho, density_err_per_mm=err,
             fast=self.fast, fast_density_per_mm=fast_rho, fast_h_cm_mm=float(fast_h),
             fast_vs_full_l1=l1, calibration=cal, geometry=g, heights=heights,
-            warnings=warnings, interrupted=interrupted)
+            warnings=warnings, interrupted=interrupted,
+            frames_partial=int(np.sum(looked & (found > 0) & (found < n_beads))),
+            frames_empty=int(np.sum(looked & (found == 0))),
+            beads_found_mean=float(sdict["beads_found_mean"]), imputed_fraction=imputed_frac,
+            selection=sdict)
+
+
+def _check_possible(h_cm, h_err, exp, path) -> None:
+    """An impossible h_cm is an error naming the suspect fields: N beads of diameter d cannot
+    have their centre of mass below ``N d / 2 - A`` (touching, on the plate at its lowest)."""
+    d = exp.bead_diameter_mm
+    floor = exp.beads * d / 2 - exp.amplitude_mm
+    if np.isfinite(h_cm) and h_cm < floor - max(3 * h_err, 0.1 * d):
+        raise InputError(
+            f"{path}: impossible result: h_cm = {h_cm:.3f} +- {h_err:.3f} mm, but {exp.beads} "
+            f"beads of {d:g} mm cannot have their centre of mass below N d/2 - A = {floor:.3f} "
+            f"mm above the plate's mean surface; check experiment.toml column.bead_diameter_mm, "
+            f"camera.mm_per_px and camera.fiducial_offset_mm")
+
+
+def _sample_marks(C, sel, k):
+    """The spots of frame ``k`` for the overlay: (x_px, y_px, reason, bead number) rows."""
+    if not len(C):
+        return np.zeros((0, 4))
+    m = C[:, C_FRAME] == k
+    return np.stack([C[m, C_X], C[m, C_Y], sel.reason[m], sel.bead[m]], axis=1)
+
+
+def _runs(mask: np.ndarray) -> list:
+    """``[start, end)`` of the runs of True in a boolean array."""
+    m = np.r_[False, np.asarray(mask, bool), False]
+    e = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(e[::2], e[1::2]))
+
+
+def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, eng):
+    """Per-block density histograms (sub-bins of crop rows) of the beads, missing beads filled in.
+
+    Each bead found adds unit mass (a dot at its place, a streak along its light).  A bead not
+    found in a frame where others are adds unit mass too, spread as that bead's own
+    distribution (over the frames where it was found) restricted to where it can be: above
+    the bead found below it (or the floor) and below the one found above it, by the
+    diameters between them.  Frames where no bead was found add nothing.
+
+    Returns ``(H, HF, Zi)``: histograms (blocks, n_sub), frames per block, and per frame and
+    bead the filled-in mean height (mm; NaN where the bead was found or the frame not used).
+    """
+    nfr, N = sel.heights_px.shape
+    nblk = max(1, int(math.ceil(nfr / block)))
+    H = np.zeros((nblk, n_sub))
+    Mb = np.zeros((N, n_sub))
+    ci = np.flatnonzero(sel.bead >= 0)
+    acc = K.kernel("accumulate_selected", eng)
+    seg = np.concatenate(segs) if segs else np.zeros(0)
+    if ci.size:
+        y = np.ascontiguousarray(C[ci, C_Y])
+        kind = np.ascontiguousarray(C[ci, C_KIND].astype(np.int64))
+        st = np.ascontiguousarray(C[ci, C_START].astype(np.int64))
+        en = np.ascontiguousarray(C[ci, C_END].astype(np.int64))
+        so = np.ascontiguousarray(seg_off[ci])
+        acc(y, kind, st, en, so, seg, C[ci, C_FRAME].astype(np.int64) // block, SUB, H)
+        acc(y, kind, st, en, so, seg, sel.bead[ci], SUB, Mb)
+    HF = np.bincount(np.flatnonzero(used) // block, minlength=nblk).astype(float)
+    Zi = np.full((nfr, N), np.nan)
+    S = sel.heights_px
+    dpx = sel.diameter_px
+    th = math.atan(g.axis_slope)
+    c = math.cos(th)
+
+    def sub_of(s):  # the sub-bin of a height on the axis
+        return (g.y_ref_px - s * c - g.rows[0] + 0.5) * SUB - 0.5
+
+    blind = np.zeros(n_sub, bool)
+    for lo_b, hi_b in sel.blind_px:
+        j0b, j1b = sorted((sub_of(lo_b), sub_of(hi_b)))
+        blind[max(int(math.ceil(j0b)), 0):max(min(int(math.floor(j1b)) + 1, n_sub), 0)] = True
+    # each bead's distribution across the blind stretches: linear between their edges (the
+    # mean over a diameter's sub-bins beside each edge), a little above zero everywhere
+    Mf = Mb.copy()
+    w_edge = max(int(dpx * SUB), 1)
+    idx = np.arange(n_sub)
+    for a, b in _runs(blind):
+        for i in range(N):
+            left = Mb[i, max(a - w_edge, 0):a]
+            right = Mb[i, b:b + w_edge]
+            va = left.mean() if left.size else (right.mean() if right.size else 0.0)
+            vb = right.mean() if right.size else va
+            Mf[i, a:b] = va + (vb - va) * (idx[a:b] - a + 0.5) / max(b - a, 1)
+    Mf += 1e-6 * Mf.max(axis=1, keepdims=True) + 1e-300
+    for f in np.flatnonzero(used & (sel.found < N)):
+        have = np.flatnonzero(np.isfinite(S[f]))
+        for i in np.flatnonzero(~np.isfinite(S[f])):
+            below, above = have[have < i], have[have > i]
+            lo = S[f, below[-1]] + (i - below[-1]) * 0.9 * dpx if below.size else \
+                sel.floor_px[f] + i * 0.85 * dpx
+            hi_s = S[f, above[0]] - (above[0] - i) * 0.9 * dpx if above.size else np.inf
+            j0 = 0 if not np.isfinite(hi_s) else int(min(max(math.ceil(sub_of(hi_s)), 0), n_sub))
+            j1 = int(min(max(math.floor(sub_of(lo)), -1), n_sub - 1)) if np.isfinite(lo) \
+                else n_sub - 1
+            m = Mb[i, j0:j1 + 1] if j1 >= j0 else Mb[i, :0]
+            bl = blind[j0:j0 + m.size]
+            if bl.any():  # it can be where static light hides the beads: it is there
+                m = Mf[i, j0:j0 + m.size] * bl
+            if m.sum() <= 0:  # nowhere it was seen: its whole distribution
+                j0, m = 0, Mb[i]
+            tot = m.sum()
+            if tot <= 0:
+                continue
+            w = m / tot
+            H[f // block, j0:j0 + w.size] += w
+            Zi[f, i] = float(w @ z_sub[j0:j0 + w.size])
+    return H, HF, Zi
 
 
 def _flat_field(my: np.ndarray, n_rows: int) -> np.ndarray:
@@ -835,17 +1004,21 @@ def write_outputs(result: VideoResult, out_dir, *, overlay_frames=None) -> dict:
 
 
 def write_overlay(result: VideoResult, samples, path) -> Path:
-    """A side-by-side picture of a few frames with the axis, band and detections drawn.
+    """A side-by-side picture of a few frames with the axis, band and every spot drawn.
 
-    Green circles: frames with the expected dots (labelled by bead number);
-    red: flagged frames; the yellow lines bound the band searched.
+    Green circles: the beads, labelled by number (1 = bottom); blue: the fiducial; red: spots
+    not taken, labelled with their reason's letter (:data:`vision.select.REASON_LETTERS`:
+    S static, M shape (light), A off the axis, P below the plate, C too close to a bead,
+    X surplus); the yellow lines bound the band searched.  ``samples`` holds
+    ``(frame index, frame, marks)`` with marks rows ``(x_px, crop row, reason, bead)``.
     """
     import cv2
     from beadcol.common.tables import atomic_path
+    from beadcol.vision.select import R_BEAD, R_FIDUCIAL, REASON_LETTERS
     g = result.geometry
     tiles = []
     scale = 2
-    for k, frame, det in samples:
+    for k, frame, marks in samples:
         img = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
         img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
         h = frame.shape[0]
@@ -854,14 +1027,17 @@ def write_overlay(result: VideoResult, samples, path) -> Path:
             x_bot = g.axis_x(h - 1) + side * g.half_band_px
             cv2.line(img, (int(x_top * scale), 0), (int(x_bot * scale), (h - 1) * scale),
                      (0, 200, 255), 1)
-        ok = det is not None and len(det) == result.expected_dots
-        colour = (0, 220, 0) if ok else (0, 0, 255)
-        if det is not None:
-            for i, (x, y) in enumerate(zip(det.x_px, det.y_px)):
-                c = (int(round(x * scale)), int(round(y * scale)))
-                cv2.circle(img, c, 6, colour, 1)
-                cv2.putText(img, str(i), (c[0] + 8, c[1] + 4), cv2.FONT_HERSHEY_PLAIN, 0.8,
-                            colour, 1)
+        for x, y, why, bead in np.asarray(marks, float).reshape(-1, 4):
+            c = (int(round(x * scale)), int(round((y + g.rows[0]) * scale)))
+            why = int(why)
+            if why == R_BEAD:
+                colour, label = (0, 220, 0), str(int(bead) + 1)
+            elif why == R_FIDUCIAL:
+                colour, label = (255, 128, 0), "F"
+            else:
+                colour, label = (0, 0, 255), REASON_LETTERS[why]
+            cv2.circle(img, c, 6, colour, 1)
+            cv2.putText(img, label, (c[0] + 8, c[1] + 4), cv2.FONT_HERSHEY_PLAIN, 0.8, colour, 1)
         cv2.putText(img, f"#{k}", (4, 14), cv2.FONT_HERSHEY_PLAIN, 1.0, (255, 255, 255), 1)
         tiles.append(img)
     mont = np.concatenate(tiles, axis=1)

@@ -81,26 +81,43 @@ def test_fast_path_agrees_with_full_path(run):
     assert 0.0 < full.fast_vs_full_l1 < 0.5
 
 
-def test_dropped_frames_and_bad_frames_are_flagged(tmp_path):
+def test_dropped_frames_and_beads_hidden_by_glare_are_flagged_not_refused(tmp_path):
+    """A glare spot on the column hides beads in most frames: the run is analysed, the frames
+    with beads missing are kept and flagged 'partial' with the missing heights NaN, the glare
+    is rejected as static, and one warning gives the figures."""
     rng = np.random.default_rng(3)
     cam = replace(SMALL, glare_xy_px=(31.0, 100.0), glare_sigma_px=8.0, glare_electrons=20000.0)
     make_run(tmp_path, rng, camera=cam, n_frames=60, dropped_frames=[20, 21, 22, 40])
     res = analyse_run(tmp_path, setup_frames=30)
-    st = res.heights.status
+    h = res.heights
     assert res.frames == 56
-    assert (st != "ok").sum() == res.frames_missing + res.frames_extra
-    assert np.all(res.heights.loc[st != "ok", "z1_mm"].isna())
+    zc = [f"z{i}_mm" for i in range(1, 5)]
+    partial = h.status == "partial"
+    assert partial.sum() == res.frames_partial > 0
+    assert (h.status != "ok").sum() == res.frames_missing
+    assert np.all(h.loc[partial, zc].isna().sum(axis=1) == 4 - h.loc[partial, "beads_found"])
+    assert np.all(np.isfinite(h.loc[h.status != "empty", "h_mm"]))
+    assert res.selection["rejected"]["static"] > 0
     assert any("dropped frames" in w for w in res.warnings)
+    msg = [w for w in res.warnings if "expected (experiment.toml column.beads)" in w]
+    assert len(msg) == 1 and "static" in msg[0] and "filled in" in msg[0]
 
 
-def test_bead_count_mismatch_names_frame_and_key(tmp_path, rng):
+def test_bead_count_off_proceeds_and_warns_with_the_figures(tmp_path, rng):
+    """experiment.toml says 6 beads, the video shows 4: the analysis proceeds, warns once
+    with the fraction of frames holding all 6 (none) and the beads found a frame, and
+    writes its outputs."""
     make_run(tmp_path, rng, n_frames=20)
     write_experiment(tmp_path, beads=6, bead_diameter_mm=D_MM, frequency_hz=20.0, amplitude_mm=1.0,
                      camera={"fiducial_offset_mm": 4.0, "mm_per_px": 0.2, "fps": 50.0})
-    with pytest.raises(InputError, match=r"expected 7 dots.*column.beads.*most frames show 5 "
-                                         r"\(e.g. frame \d+\)"):
-        analyse_run(tmp_path, setup_frames=10, out_dir=tmp_path / "out")
-    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    res = analyse_run(tmp_path, setup_frames=10, out_dir=tmp_path / "out")
+    msg = [w for w in res.warnings if "6 beads and a fiducial expected" in w]
+    assert len(msg) == 1 and "all found in 0.0 % of frames" in msg[0]
+    assert res.beads_detected_fraction == 0.0
+    assert res.beads_found_mean == pytest.approx(4.0, abs=0.3)
+    summ = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summ["selection"]["frames_all_beads_fraction"] == 0.0
+    assert summ["warnings"] == res.warnings
 
 
 def test_no_dots_at_all(tmp_path):
