@@ -205,12 +205,18 @@ def _repair(frame: np.ndarray, hot: np.ndarray, index: tuple | None = None,
     return out
 
 
-def _candidates(frame: np.ndarray, size_px: int) -> np.ndarray:
-    """Local maxima of the smoothed white top-hat, well above its noise: (x, y, value)."""
+def _tophat_map(frame: np.ndarray, size_px: int) -> np.ndarray:
+    """The white top-hat of ``frame`` (an ellipse of ``size_px``), smoothed by a 1 px Gaussian."""
     import cv2
     se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size_px, size_px))
     th = cv2.morphologyEx(frame, cv2.MORPH_TOPHAT, se).astype(np.float32)
-    sm = cv2.GaussianBlur(th, (0, 0), 1.0)
+    return cv2.GaussianBlur(th, (0, 0), 1.0)
+
+
+def _candidates(frame: np.ndarray, size_px: int) -> np.ndarray:
+    """Local maxima of the smoothed white top-hat, well above its noise: (x, y, value)."""
+    import cv2
+    sm = _tophat_map(frame, size_px)
     med, noise = _image_stats(sm)
     noise = max(noise, 0.3)
     thr = med + 5.0 * noise
@@ -581,6 +587,14 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
     else:
         rep = [_repair(frames[i], hot, rix, eng) for i in pick]
         cands = [_candidates(f, size) for f in rep]
+        # static structures (glare stripes, edges, texture) stand out as much in the temporal
+        # median: the axis is fitted to the candidates that move, when there are enough
+        if len(frames) >= 8:
+            med_th = _tophat_map(np.clip(np.rint(tmed), 0, 255).astype(np.uint8), size)
+            moving = [c[med_th[c[:, 1].astype(int), c[:, 0].astype(int)] < 0.5 * c[:, 2]]
+                      for c in cands]
+            if sum(len(c) for c in moving) >= max(12, 0.2 * sum(len(c) for c in cands)):
+                cands = moving
         pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) \
             else np.zeros((0, 3))
         if len(pts) < 3:
