@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from beadcol.common.constants import G_M_S2
 from beadcol.common.errors import InputError, ParameterError, check_finite
 from beadcol.common.runfolder import G_M_S2, Experiment, read_experiment
 from beadcol.vision import _kernels as K
@@ -994,12 +995,12 @@ def write_outputs(result: VideoResult, out_dir, *, overlay_frames=None) -> dict:
                                              "fast": result.fast})
     if overlay_frames:
         files["overlay"] = write_overlay(result, overlay_frames, out / "overlay.png")
-    result.outputs = {k: str(v) for k, v in files.items()}
+    result.outputs = {k: Path(v).name for k, v in files.items()}
     summary = result.to_dict()
     summary["calibration"] = result.calibration.to_dict()
     summary["geometry"] = result.geometry.to_dict()
     files["summary"] = write_json(summary, out / "summary.json")
-    result.outputs["summary"] = str(files["summary"])
+    result.outputs["summary"] = Path(files["summary"]).name
     return files
 
 

@@ -19,7 +19,7 @@ def test_zeno_bouncing_ball_on_resting_plate():
     vc = 1e-4
     p = SimParams(beads=1, eps=1.0, eps_plate=eps_p, frequency_hz=20.0, amplitude_m=0.0,
                   diameter_m=d, v_cut_m_s=vc)
-    res = simulate(p, periods=5.0, transient_periods=0.0, initial=(np.array([h + d / 2]), np.zeros(1)),
+    res = simulate(p, periods=100.0, transient_periods=0.0, initial=(np.array([h + d / 2]), np.zeros(1)),
                    observables=Observables(flight_times=True))
     t0 = math.sqrt(2 * h / G)
     v0 = G * t0
@@ -36,7 +36,7 @@ def test_zeno_bouncing_ball_on_resting_plate():
     t_rest = t0 * (1 + eps_p) / (1 - eps_p)
     assert t[-1] == pytest.approx(t_rest, abs=2 * t0 * eps_p ** (k_last + 1) / (1 - eps_p) * 1.0001)
     assert res.counts["beads_on_plate_at_end"] == 1
-    assert res.sim_time_s == 5.0  # time keeps advancing with the bead at rest
+    assert res.sim_time_s == pytest.approx(5.0, rel=1e-15)  # 100 periods of 20 Hz, the bead at rest
     assert res.final_z_m[0] == pytest.approx(d / 2, abs=1e-15)
 
 
@@ -233,3 +233,19 @@ def test_ctrl_c_returns_the_finished_part(monkeypatch, capsys):
     assert np.isfinite(r.h_cm_m) and np.all(np.isfinite(r.final_z_m))
     # a run this short (well under the bar's 1 s delay) prints no progress bar
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("n, eps, gamma", [(10, 0.92, 8.0), (10, 0.6, 2.5)])
+def test_result_does_not_depend_on_how_the_run_splits_into_calls(monkeypatch, n, eps, gamma):
+    """Kernel calls are sized by wall time (Ctrl-C between them): the split must not matter."""
+    import beadcol.sim._engine as E
+    p = SimParams.from_gamma(gamma, beads=n, eps=eps)
+    obs = Observables(flight_times=True, profile_bins=20)
+    a = simulate(p, periods=300, seed=3, observables=obs)
+    monkeypatch.setattr(E, "BATCH_BINARY", 777)
+    monkeypatch.setattr(E, "FIRST_BATCH_EVENTS", 1001)
+    b = simulate(p, periods=300, seed=3, observables=obs, batch_events=1001)
+    assert a.events == b.events
+    assert a.h_cm_m == b.h_cm_m and a.tau_d_s == b.tau_d_s
+    np.testing.assert_array_equal(a.impacts["t_s"], b.impacts["t_s"])
+    np.testing.assert_array_equal(a.profile["rho_per_m"], b.profile["rho_per_m"])
