@@ -47,6 +47,8 @@ def register_args(parser: argparse.ArgumentParser) -> None:
                         help="exposure of the scale-from-diameter check's runs (default the "
                              "reference camera's 1 ms; 0: no motion blur)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    from beadcol.benchmarks._vision_matrix import register_args as _matrix_args
+    _matrix_args(parser)
 
 
 from beadcol.common.constants import G_M_S2  # noqa: E402
@@ -135,6 +137,28 @@ def _match(py, px, ty, tx, tol=3.0):
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "matrix", "no") == "only":
+        return _run_matrix_only(args)
+    return _run_all(args)
+
+
+def _run_matrix_only(args) -> int:
+    import shutil
+    from beadcol.benchmarks._vision_matrix import report, run_matrix
+    tmp = Path(tempfile.mkdtemp(prefix="bench_vision_matrix_"))
+    try:
+        m = run_matrix(args, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if args.json:
+        from beadcol.fitting.cli import emit_json
+        emit_json({"matrix": m})
+    else:
+        print("\n".join(report(m)))
+    return 0
+
+
+def _run_all(args: argparse.Namespace) -> int:
     import shutil
     import pandas as pd
     from beadcol.vision import analyse_run, decode_rate, detect_frame, find_column, open_video
@@ -404,12 +428,19 @@ def run(args: argparse.Namespace) -> int:
     if S["trackpy_locate"]:
         S["full_over_trackpy"] = S["full"] / S["trackpy_locate"]
     S["stages_ms"] = {k: 1e3 * med([st.get(k, 0.0) for st in stages]) for k in stages[0]}
+    if args.matrix == "yes":
+        from beadcol.benchmarks._vision_matrix import run_matrix
+        res["matrix"] = run_matrix(args, tmp)
     shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
         from beadcol.fitting.cli import emit_json
         emit_json(res)
     else:
-        print(_report(res))
+        text = _report(res)
+        if "matrix" in res:
+            from beadcol.benchmarks._vision_matrix import report
+            text += "\n" + "\n".join(report(res["matrix"]))
+        print(text)
     return 0
 
 

@@ -514,6 +514,31 @@ flight."""
 SCALES_DISAGREE_SIGMA = 3.0
 """The diameter's and the gravity's scales disagree when further apart than this many combined
 standard deviations (then the diameter's is used, with a warning)."""
+SCALES_IMPOSSIBLE_SIGMA = 20.0
+SCALES_IMPOSSIBLE_REL = 0.1
+"""Two scales (diameter and gravity, or ``camera.mm_per_px`` and gravity) further apart than
+:data:`SCALES_IMPOSSIBLE_SIGMA` combined standard deviations *and* than this fraction of
+either cannot both describe the recording: one of the fields they rest on is wrong, and the
+analysis stops with an error naming them (no result is better than a wrong one)."""
+
+
+def _impossible_scales(a: float, a_err: float, a_name: str, s_g: float, e_g: float,
+                       a_fields: str, bead_diameter_mm: float, fps: float) -> None:
+    """Raise :class:`InputError` when scale ``a`` (mm/px) and the gravity scale ``s_g`` are
+    impossibly far apart (see :data:`SCALES_IMPOSSIBLE_SIGMA`); the message names the fields
+    and the values that would reconcile them."""
+    sig = math.hypot(a_err if np.isfinite(a_err) else 0.0, e_g)
+    if not (sig > 0 and abs(a - s_g) > SCALES_IMPOSSIBLE_SIGMA * sig
+            and abs(a - s_g) > SCALES_IMPOSSIBLE_REL * min(a, s_g)):
+        return
+    r = s_g / a
+    raise InputError(
+        f"impossible calibration: the scale from {a_name} ({a:.5g} +- {a_err:.2g} mm/px) and "
+        f"the scale from free fall ({s_g:.5g} +- {e_g:.2g} mm/px) differ by a factor "
+        f"{max(r, 1 / r):.3g}, {abs(a - s_g) / sig:.0f} sigma: one of {a_fields}, camera.fps "
+        f"or [site] gravity_m_s2 in experiment.toml is wrong (they would agree with "
+        f"column.bead_diameter_mm = {bead_diameter_mm * r:.4g} mm, or camera.mm_per_px = "
+        f"{s_g:.5g}, or camera.fps = {fps * math.sqrt(r):.4g})")
 
 
 def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
@@ -721,8 +746,9 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
     Raises
     ------
     InputError
-        No scale can be had (no ``mm_per_px``, too few distances and no free flight), or no
-        zero (no fiducial positions and no bottom-bead positions).
+        Two scales impossibly far apart (:data:`SCALES_IMPOSSIBLE_SIGMA`; the message names
+        the fields they rest on); no scale can be had (no ``mm_per_px``, too few distances and
+        no free flight), or no zero (no fiducial positions and no bottom-bead positions).
     """
     d_mm = check_finite("bead_diameter_mm", bead_diameter_mm, lo=0, lo_open=True)
     warnings: list[str] = []
@@ -762,6 +788,9 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         scale = check_finite("mm_per_px", mm_per_px, lo=0, lo_open=True)
         scale_err = 0.0
         source = "experiment.toml"
+        if s_g is not None:
+            _impossible_scales(scale, 0.0, "camera.mm_per_px", s_g, e_g, "camera.mm_per_px",
+                               d_mm, fps)
         if s_g is not None and abs(s_g - scale) > SCALES_DISAGREE_SIGMA * e_g:
             warnings.append(f"the scale from gravity, {s_g:.5g} +- {e_g:.2g} mm/px, disagrees with "
                             f"camera.mm_per_px = {scale:g} by {abs(s_g - scale) / e_g:.1f} sigma "
@@ -783,6 +812,9 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
                              "free fall can be measured (no frames with all beads detected"
                              + (f"; gravity: {g_why}" if g_why else "") + "); add "
                              "[camera] mm_per_px to experiment.toml")
+        if s_d is not None and s_g is not None:
+            _impossible_scales(s_d, e_d, "the bead diameter", s_g, e_g,
+                               "column.bead_diameter_mm", d_mm, fps)
         if s_d is not None and s_g is not None and np.isfinite(e_d) and e_d > 0:
             sig = math.hypot(e_d, e_g)
             if abs(s_d - s_g) > SCALES_DISAGREE_SIGMA * sig:
@@ -822,6 +854,10 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         plate_rms = pf.rms_px * scale
         if not pf.success:
             warnings.append(pf.message)
+        elif amp_mm > 0 and plate_amp < 0.1 * amp_mm + 2 * localisation_px * scale:
+            warnings.append(f"the fiducial does not move ({plate_amp:.3f} mm of amplitude against "
+                            f"drive.amplitude_mm = {amp_mm:g}): a mark on the cell, not on the "
+                            f"plate; it gives the plate's mean surface only")
         else:
             if amp_mm > 0 and abs(plate_amp - amp_mm) > 0.1 * amp_mm + 2 * localisation_px * scale:
                 warnings.append(f"plate amplitude from the fiducial {plate_amp:.3f} mm differs from "

@@ -474,9 +474,22 @@ def _with_tables(geom: ColumnGeometry) -> ColumnGeometry:
     return geom
 
 
-def _profile_noise(qs, kern_size: int) -> float:
+def _quantisation_noise(tb: dict) -> float:
+    """The matched profile's noise from the rounding of 8-bit pixels alone (grey levels).
+
+    Rounding to integers adds independent noise of variance 1/12 to every pixel; through
+    the band's weights and the matched kernel (both linear) it becomes
+    ``sqrt(mean_y sum_j wts[y, j]^2) * |kern| / sqrt(12)``.  No 8-bit recording is quieter,
+    so a noise-free scene (a rendering without sensor noise) does not turn the rounding
+    and compression ripples into dots.
+    """
+    w = math.sqrt(float(np.mean(np.sum(tb["wts"] ** 2, axis=1))))
+    return w * float(np.sqrt(np.sum(tb["kern"] ** 2))) / math.sqrt(12.0)
+
+
+def _profile_noise(qs, kern_size: int, floor: float = 1e-6) -> float:
     """Noise of the background-subtracted profiles ``qs``: robust estimate, then the std of
-    the rows away from dots (3 refinements), floored at 1e-6."""
+    the rows away from dots (3 refinements), at least ``floor``."""
     qa = np.stack(qs) if len(qs) else np.zeros((1, 1))
     noise = _robust_std(qa.ravel())
     n = qa.shape[1]
@@ -486,8 +499,8 @@ def _profile_noise(qs, kern_size: int) -> float:
         above = qa > 5 * noise  # rows within kern_size of a row above 5 sigma are not quiet
         c = np.concatenate([np.zeros((qa.shape[0], 1), np.int64), np.cumsum(above, axis=1)], axis=1)
         keep = (c[:, hi_i] - c[:, lo_i]) == 0
-        noise = float(np.std(qa[keep])) if keep.sum() > 20 else noise
-    return max(noise, 1e-6)
+        noise = max(float(np.std(qa[keep])) if keep.sum() > 20 else noise, floor)
+    return max(noise, floor)
 
 
 def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
@@ -638,7 +651,8 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
     frames = [frames[i] for i in use]
     # the profile's noise, from the rows away from any run
     tb = geom._tables
-    noise = _profile_noise([_profile(f, geom, eng)[1] for f in frames], tb["kern"].size)
+    q_floor = _quantisation_noise(tb)
+    noise = _profile_noise([_profile(f, geom, eng)[1] for f in frames], tb["kern"].size, q_floor)
     geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
     # refine the axis with the sub-pixel fits; again while it moves (a window centred on a
     # rough axis pulls faint dots' fits towards it, so a coarse start converges in steps)
@@ -699,7 +713,8 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
         geom = _replace(geom, baseline=base)
         # the matched profile with the baseline removed, as the band kernel computes it
         kern = geom._tables["kern"]
-        noise = _profile_noise([np.convolve(p - base, kern, mode="same") for p in ps], kern.size)
+        noise = _profile_noise([np.convolve(p - base, kern, mode="same") for p in ps], kern.size,
+                               q_floor)
         return _replace(geom, noise=noise, threshold=threshold_sigma * noise)
 
     geom, runs, refined = refine(geom)

@@ -38,7 +38,8 @@ from beadcol.common.runfolder import G_M_S2, Experiment, read_experiment
 from beadcol.vision import _kernels as K
 from beadcol.vision.calibrate import Calibration, calibrate
 from beadcol.vision.select import (C_COLS, C_DX, C_END, C_FRAME, C_KIND, C_LEN, C_MASS, C_S,
-                                   C_START, C_X, C_Y, R_SURPLUS, select_beads)
+                                   C_START, C_X, C_Y, R_SURPLUS, REASON_MEANINGS,
+                                   select_beads)
 from beadcol.vision.detect import (METHODS, ColumnGeometry, _detect_kernels, _detections_of, _profile,
                            detect_frame, find_column)
 from beadcol.vision.video import decode_ahead, open_video
@@ -84,6 +85,14 @@ class VideoResult:
     selection : dict
         The figures of the bead choice (:meth:`vision.select.Selection.to_dict`): spots per
         frame, bead-like spots per frame, what was rejected and why.
+    bead_count : dict
+        Whether the expected count was off (``count_off``: all N beads, and the fiducial, in
+        fewer than 90 % of the frames, or a median count of bead-like spots other than N)
+        and the figures of its warning: ``beads_expected``, ``fiducial_expected``,
+        ``frames_all_beads_fraction``, ``beads_found_mean``, ``spots_per_frame_median``,
+        ``beadlike_per_frame_median``, ``rejected`` (reason -> spots), ``reasons`` (reason
+        -> what it means), ``imputed_fraction`` and ``message`` (the warning's text, or
+        None).
     h_cm_mm, h_cm_err_mm : float
         Height of the centre of mass above the plate's mean surface (mm) and its
         error: the statistical (``h_cm_stat_err_mm``) and the calibration
@@ -170,6 +179,7 @@ class VideoResult:
     beads_found_mean: float = 0.0
     imputed_fraction: float = 0.0
     selection: dict = field(default_factory=dict)
+    bead_count: dict = field(default_factory=dict)
 
     def __repr__(self) -> str:
         return (f"VideoResult(run={self.run!r}, frames={self.frames}, fast={self.fast}, "
@@ -210,7 +220,7 @@ class VideoResult:
             "frames_missing": self.frames_missing, "frames_extra": self.frames_extra,
             "frames_partial": self.frames_partial, "frames_empty": self.frames_empty,
             "beads_found_mean": self.beads_found_mean, "imputed_fraction": self.imputed_fraction,
-            "selection": dict(self.selection),
+            "selection": dict(self.selection), "bead_count": dict(self.bead_count),
             "h_cm_mm": self.h_cm_mm, "h_cm_err_mm": self.h_cm_err_mm,
             "h_cm_stat_err_mm": self.h_cm_stat_err_mm, "h_cm_cal_err_mm": self.h_cm_cal_err_mm,
             "dilatation_mm": self.dilatation_mm, "dilatation_err_mm": self.dilatation_err_mm,
@@ -412,6 +422,7 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
             timings["setup"] = now - t_stage
             t_stage = now
             state = _State(geom, n_beads, has_fid, block, fast, method, eng, n_total)
+            state.side = _side_fiducial(setup, geom, exp) if has_fid else []
             # the setup frames, then the rest, each frame with its detection
             dets = state.detections(itertools.chain(setup, frames_in))
             try:
@@ -435,6 +446,7 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
         timings["setup"] = now - t_stage
         t_stage = now
         state = _State(geom, n_beads, has_fid, block, fast, method, eng, n_total)
+        state.side = _side_fiducial(setup, geom, exp) if has_fid else []
         for f in setup:
             state.add(f)
     now = time.perf_counter()
@@ -452,6 +464,12 @@ def analyse_run(run, *, out_dir=None, fast: bool = False, method: str = "gauss",
     if interrupted:
         raise KeyboardInterrupt
     return result
+
+
+def _side_fiducial(setup, geom, exp):
+    """Candidates for a fiducial beside the column in the setup frames (:mod:`vision._fiducial`)."""
+    from beadcol.vision._fiducial import find_side_fiducials
+    return find_side_fiducials(setup, geom)
 
 
 class _State:
@@ -491,6 +509,8 @@ class _State:
         self.find_runs = K.kernel("find_runs", eng)
         self._st = np.empty(64, np.int64)
         self._en = np.empty(64, np.int64)
+        self.side: list = []  # candidates for a fiducial beside the column (SideFiducial)
+        self.side_xy: list[list[tuple[float, float]]] = []
 
     def _detect(self, frame):
         return detect_frame(frame, self.g, method=self.method, engine=self.eng, _checked=True)
@@ -519,6 +539,9 @@ class _State:
     def add(self, frame, det=None):
         g = self.g
         k = self.n
+        if self.side:
+            from beadcol.vision._fiducial import measure_side_fiducial
+            self.side_xy.append([measure_side_fiducial(frame, c) for c in self.side])
         detect = (not self.fast) or k < self.calib_frames or \
             (k - self.calib_frames) % FAST_CALIB_EVERY == 0
         if detect:
@@ -588,27 +611,59 @@ class _State:
         sel = select_beads(C, nfr, looked, n_beads=n_beads, has_fiducial=self.has_fid,
                            bead_diameter_mm=d, mm_per_px=exp.mm_per_px,
                            amplitude_mm=exp.amplitude_mm, fiducial_offset_mm=exp.fiducial_offset_mm,
-                           psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc, engine=self.eng)
+                           psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc,
+                           top_px=(g.y_ref_px - g.rows[0] + 0.5) / math.cos(math.atan(g.axis_slope)),
+                           engine=self.eng)
         S = sel.heights_px
-        F = sel.fiducial_px if self.has_fid else np.full(nfr, np.nan)
+        has_fid = self.has_fid and sel.fiducial_on_axis
+        F = sel.fiducial_px if has_fid else np.full(nfr, np.nan)
+        side = None
+        if self.has_fid and not has_fid and self.side and len(self.side_xy) == nfr:
+            # the fiducial beside the column: the candidate where the mark must be,
+            # fiducial_offset_mm below the plate's mean surface (its lowest position, the
+            # bottom bead's lowest height less d/2, plus the amplitude)
+            from beadcol.vision._fiducial import choose_side_fiducial
+            xy = np.asarray(self.side_xy, float)  # (frames, candidates, 2)
+            tracks = np.stack([g.s_px(xy[:, i, 0], xy[:, i, 1]) for i in range(xy.shape[1])])
+            dpx = sel.diameter_px
+            ppm = dpx / d  # px per mm
+            low = np.nanquantile(S[:, 0], 0.02) if np.isfinite(S[:, 0]).any() else np.nan
+            if np.isfinite(low):
+                want = low - 0.5 * dpx + (exp.amplitude_mm - exp.fiducial_offset_mm) * ppm
+                i = choose_side_fiducial(tracks, want, exp.amplitude_mm * ppm + 0.5 * dpx + 3.0)
+                if i is not None:
+                    F, has_fid, side = tracks[i], True, self.side[i]
+        side_used = side is not None
+        sdict_side = side.to_dict() if side_used else None
         found = sel.found
         n_look = int(looked.sum())
         if not np.any(found > 0):
             seen = ", ".join(f"{k} {v}" for k, v in sel.counts.items() if k != "bead" and v)
             raise InputError(
                 f"{path}: no dots found in frames 0..{nfr - 1}: looked for {n_beads} beads"
-                f"{' and a fiducial' if self.has_fid else ''} (experiment.toml column.beads) as "
+                f"{' and a fiducial' if has_fid else ''} (experiment.toml column.beads) as "
                 f"spots of about one dot's light on the column's axis (x = {g.axis_x_px:.1f} px "
                 f"at row {g.y_ref_px:.0f}, tilt {g.tilt_deg:.1f} deg), above the plate and "
                 f"moving; saw a median of {sel.candidates_per_frame:g} spots per frame along the "
                 f"axis" + (f", rejected as: {seen}" if seen else ", none bead-like"))
-        complete = (found == n_beads) & (np.isfinite(F) if self.has_fid else True)
+        complete = (found == n_beads) & (np.isfinite(F) if has_fid else True)
         warnings: list[str] = []
+        if side_used:
+            warnings.append(
+                f"the fiducial is not on the column's axis: found beside it, at x = "
+                f"{side.x_px:.1f} px, in {100 * np.mean(np.isfinite(F)):.1f} % of the "
+                f"frames; the zero comes from it")
+        if self.has_fid and not has_fid:
+            warnings.append(
+                f"no fiducial on the column's axis (experiment.toml camera.fiducial_offset_mm = "
+                f"{exp.fiducial_offset_mm:g}): the lowest spot is less than the offset plus half "
+                f"a diameter below the next one in most frames, so it is a bead; the zero comes "
+                f"from the bottom bead's heights")
         dist = np.diff(S, axis=1)  # (frames, N - 1), in frame order; NaN where a bead is missing
         cal = calibrate(bead_diameter_mm=d, amplitude_mm=exp.amplitude_mm,
                         frequency_hz=exp.frequency_hz, fps=fps, mm_per_px=exp.mm_per_px,
                         distances_px=dist, bottom_s_px=S[:, 0],
-                        fiducial_s_px=F if self.has_fid else None,
+                        fiducial_s_px=F if has_fid else None,
                         fiducial_offset_mm=exp.fiducial_offset_mm, localisation_px=sigma_loc,
                         heights_px=S, gravity_m_s2=exp.gravity_m_s2)
         warnings += list(cal.warnings)
@@ -639,7 +694,7 @@ class _State:
             resid = np.interp(rr, rr[have], self.free_tot[have] / self.free_cnt[have])
             PB = PB - PF[:, None] * resid[None, :]
         fid_cut = None
-        if self.has_fid:
+        if has_fid:
             fid_cut = 0.5 * (-exp.fiducial_offset_mm + exp.amplitude_mm) + 0.5 * (
                 -exp.amplitude_mm + d / 2)
             if -exp.fiducial_offset_mm + exp.amplitude_mm > -exp.amplitude_mm + d / 2 - 1e-9:
@@ -697,7 +752,7 @@ class _State:
             cols["h_mm"] = np.where(used, Zh.mean(axis=1), np.nan)
             cols["beads_imputed"] = np.where(used, np.sum(~np.isfinite(Z), axis=1), 0)
             cols["fiducial_mm"] = fz
-            cols["plate_mm"] = fz + exp.fiducial_offset_mm if self.has_fid else \
+            cols["plate_mm"] = fz + exp.fiducial_offset_mm if has_fid else \
                 np.full(nfr, np.nan)
             heights = pd.DataFrame(cols)  # at once: column by column costs ~5 ms a column
         # calibration (scale and zero), shared by every frame: it does not average out
@@ -708,10 +763,15 @@ class _State:
         _check_possible(h_cm, h_err, exp, path)
         frac = float(np.mean(complete[looked])) if n_look else 0.0
         sdict = sel.to_dict()
-        if frac < 0.9 or sel.beadlike_per_frame != n_beads:
+        sdict["fiducial_beside_axis"] = sdict_side
+        # the fiducial may pass for bead-like (a mark of one dot's light) or not
+        count_off = bool(frac < 0.9 or sel.beadlike_per_frame not in (
+            (n_beads, n_beads + 1) if has_fid else (n_beads,)))
+        count_msg = None
+        if count_off:
             rej = ", ".join(f"{k} {v}" for k, v in sdict["rejected"].items() if v)
-            warnings.append(
-                f"{n_beads} beads{' and a fiducial' if self.has_fid else ''} expected "
+            count_msg = (
+                f"{n_beads} beads{' and a fiducial' if has_fid else ''} expected "
                 f"(experiment.toml column.beads): all found in {100 * frac:.1f} % of frames, "
                 f"{sdict['beads_found_mean']:.2f} beads a frame on average; a median of "
                 f"{sel.candidates_per_frame:g} spots a frame along the axis, "
@@ -719,6 +779,18 @@ class _State:
                 f"{rej or 'none'}" + ("" if self.fast else
                                       f"; {100 * imputed_frac:.1f} % of the bead positions of "
                                       f"the profile and h_cm filled in (see docs/vision.md)"))
+            warnings.append(count_msg)
+        bead_count = {"count_off": count_off, "beads_expected": n_beads,
+                      "fiducial_expected": bool(self.has_fid),
+                      "fiducial_on_axis": bool(sel.fiducial_on_axis) if self.has_fid else None,
+                      "fiducial_beside_axis": sdict_side is not None if self.has_fid else None,
+                      "frames_all_beads_fraction": frac,
+                      "beads_found_mean": float(sdict["beads_found_mean"]),
+                      "spots_per_frame_median": float(sel.candidates_per_frame),
+                      "beadlike_per_frame_median": float(sel.beadlike_per_frame),
+                      "rejected": dict(sdict["rejected"]), "reasons": dict(REASON_MEANINGS),
+                      "imputed_fraction": None if self.fast else float(imputed_frac),
+                      "message": count_msg}
         surplus = np.bincount(C[sel.reason == R_SURPLUS, C_FRAME].astype(np.int64),
                               minlength=nfr) if len(C) else np.zeros(nfr, np.int64)
         self.samples = [(k, frame, _sample_marks(C, sel, k)) for k, frame, _ in self.samples]
@@ -739,7 +811,7 @@ class _State:
             frames_partial=int(np.sum(looked & (found > 0) & (found < n_beads))),
             frames_empty=int(np.sum(looked & (found == 0))),
             beads_found_mean=float(sdict["beads_found_mean"]), imputed_fraction=imputed_frac,
-            selection=sdict)
+            selection=sdict, bead_count=bead_count)
 
 
 def _check_possible(h_cm, h_err, exp, path) -> None:

@@ -44,6 +44,18 @@ C_COLS = 10
 REASONS = ("bead", "static", "shape", "off axis", "below the plate", "too close",
            "surplus", "fiducial")
 """Why a spot was or was not taken for a bead (index = the code in :attr:`Selection.reason`)."""
+REASON_MEANINGS = {
+    "static": "at the same height in most frames while the beads move (glare, reflections of "
+              "fixed lights, texture)",
+    "shape": "not one dot's light (far brighter or fainter than the calibrated dot)",
+    "off axis": "beside the column's axis",
+    "below the plate": "below the plate's surface plus half a diameter (plate edge, cell base, "
+                       "reflections in the glass)",
+    "too close": "closer than a diameter to a bead (of two such spots one at most is a bead)",
+    "surplus": "bead-like but more than N in the frame",
+    "fiducial": "the fiducial mark",
+}
+"""What each rejection reason of :data:`REASONS` means (for the outputs)."""
 R_BEAD, R_STATIC, R_SHAPE, R_OFF_AXIS, R_BELOW, R_CLOSE, R_SURPLUS, R_FIDUCIAL = range(8)
 REASON_LETTERS = "BSMAPCXF"
 
@@ -97,6 +109,10 @@ class Selection:
         Median number of spots per frame looked at.
     beadlike_per_frame : float
         Median number of spots per frame that pass the shape and motion tests.
+    fiducial_on_axis : bool
+        False when a fiducial is declared but none lies on the column's axis (the spot below
+        the beads is a bead: it is less than ``fiducial_offset_mm`` + d/2 below the next one);
+        the beads are then chosen as without a fiducial.
     """
 
     bead: np.ndarray
@@ -114,6 +130,7 @@ class Selection:
     counts: dict = field(default_factory=dict)
     candidates_per_frame: float = 0.0
     beadlike_per_frame: float = 0.0
+    fiducial_on_axis: bool = True
 
     def __repr__(self) -> str:
         f = self.found[self.found >= 0]
@@ -133,7 +150,8 @@ class Selection:
                 if f.size else 0.0,
                 "rejected": {k: int(v) for k, v in self.counts.items() if k != "bead"},
                 "diameter_px": float(self.diameter_px), "dot_mass": float(self.dot_mass),
-                "static_test": bool(self.moving)}
+                "static_test": bool(self.moving),
+                "fiducial_on_axis": bool(self.fiducial_on_axis)}
 
 
 def _robust_quantile_edge(x: np.ndarray, q: float = 0.02) -> float:
@@ -145,7 +163,8 @@ def _robust_quantile_edge(x: np.ndarray, q: float = 0.02) -> float:
 def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads: int,
                  has_fiducial: bool, bead_diameter_mm: float, mm_per_px: float | None,
                  amplitude_mm: float, fiducial_offset_mm: float | None, psf_sigma_px: float,
-                 noise_px: float, engine: str = "numba") -> Selection:
+                 noise_px: float, top_px: float | None = None,
+                 engine: str = "numba") -> Selection:
     """Choose the beads and the fiducial among the spots of every frame.
 
     Parameters
@@ -167,6 +186,9 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     fiducial_offset_mm : float or None
     psf_sigma_px, noise_px : float
         The PSF width and the localisation noise of one dot (px).
+    top_px : float, optional
+        Height of the picture's top edge along the axis (px): a bead whose room lies beyond
+        it may be missing unseen.  Default: half a diameter above the highest spot.
     engine : {'numba', 'python'}
 
     Returns
@@ -264,6 +286,31 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
             m = sel & (rank == 0)
             fid0[fr[idx[m]]] = s[idx[m]]
             fid0_m[fr[idx[m]]] = mass[idx[m]]
+    if has_fiducial and fiducial_offset_mm is not None and idx.size and full.any():
+        # the fiducial rides with the plate fiducial_offset_mm below its surface and a bead's
+        # centre never comes closer to the surface than d/2: the fiducial lies at least
+        # offset + d/2 below the bottom bead in every frame.  When the lowest two spots of
+        # most complete frames are closer than that, the lowest is a bead: no fiducial on
+        # the axis (beside the column, or absent)
+        fk = fr[idx]
+        fsel = full[fk]
+        rank = np.arange(idx.size) - offsets_of(fk, n_frames)[fk]
+        low0 = np.full(n_frames, np.nan)
+        low1 = np.full(n_frames, np.nan)
+        low0[fk[fsel & (rank == 0)]] = s[idx[fsel & (rank == 0)]]
+        low1[fk[fsel & (rank == 1)]] = s[idx[fsel & (rank == 1)]]
+        gapf = (low1 - low0)[full]
+        gapf = gapf[np.isfinite(gapf)]
+        need = (float(fiducial_offset_mm) + 0.5 * float(bead_diameter_mm)) * d_px / float(
+            bead_diameter_mm)
+        if gapf.size and np.mean(gapf >= need - max(0.2 * d_px, 3.0 * noise, 1.5)) < 0.5:
+            out = select_beads(cand, n_frames, looked, n_beads=n_beads, has_fiducial=False,
+                               bead_diameter_mm=bead_diameter_mm, mm_per_px=mm_per_px,
+                               amplitude_mm=amplitude_mm, fiducial_offset_mm=None,
+                               psf_sigma_px=psf_sigma_px, noise_px=noise_px, top_px=top_px,
+                               engine=engine)
+            out.fiducial_on_axis = False
+            return out
     e1 = _robust_quantile_edge(b1, 0.02)
     if not np.isfinite(e1):  # no complete frame: the lowest bead-like spot of each frame
         low = np.full(n_frames, np.nan)
@@ -318,7 +365,8 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     # -- where static light may hide a bead: each static structure widened by half a diameter
     blind = _blind_intervals(s[static & looked[fr]], fr[static & looked[fr]],
                              C[static & looked[fr], C_LEN], n_looked, d_px) if moving else []
-    top = float(s.max()) + 0.5 * d_px
+    top = float(top_px) if top_px is not None and np.isfinite(top_px) else \
+        float(s.max()) + 0.5 * d_px
     # -- identities: order along the axis, with room below for the beads not found
     bead = np.full(n, -1, np.int64)
     H = np.full((n_frames, N), np.nan)
@@ -326,6 +374,16 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     ci = np.flatnonzero(chosen == 1)
     starts = offsets_of(fr[ci], n_frames) if ci.size else np.zeros(n_frames + 1, np.int64)
     base = np.where(np.isfinite(plate), plate + 0.5 * d_px, e1)
+    # each bead's height above the lowest place a bottom bead may have (the plate's surface
+    # plus d/2 where the fiducial shows it: the column rides the plate) in the frames where
+    # all N were chosen: how well a height found in a frame with beads missing suits each
+    # number
+    Hc = np.full((n_frames, N), np.nan)
+    cnt = starts[1:] - starts[:-1]
+    comp = np.flatnonzero((cnt == N) & np.isfinite(base))
+    if comp.size:
+        Hc[comp] = s[ci[starts[comp][:, None] + np.arange(N)[None, :]]] - base[comp][:, None]
+    dist = _bead_distributions(Hc, np.isin(np.arange(n_frames), comp), 0.0, d_px)
     for f in range(n_frames):
         a, z = starts[f], starts[f + 1]
         if z == a:
@@ -335,7 +393,10 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
         if k == N:
             lab = np.arange(N)
         else:
-            lab = _assign(s[j], last, base[f], top, d_px, tol, blind)
+            b_f = base[f] if np.isfinite(base[f]) else 0.0
+            lab = _assign(s[j], _fit_costs(s[j] - b_f, last - b_f, dist, d_px), base[f], top,
+                          d_px, tol, blind,
+                          None if dist is None else (dist[0] + b_f, dist[2]))
         bead[j] = lab
         H[f, lab] = s[j]
         last[lab] = s[j]
@@ -397,8 +458,8 @@ def _blind_intervals(s, fr, length, n_looked, d_px) -> list:
     return [(lo, hi) for lo, hi in merged]
 
 
-def _assign(s: np.ndarray, last: np.ndarray, base: float, top: float, d_px: float, tol: float,
-            blind: list) -> np.ndarray:
+def _assign(s: np.ndarray, fit: np.ndarray, base: float, top: float, d_px: float, tol: float,
+            blind: list, cdf=None) -> np.ndarray:
     """Bead numbers (0..N-1, increasing) for the ``k < N`` beads found in a frame, heights ``s``
     (px, increasing).
 
@@ -406,43 +467,57 @@ def _assign(s: np.ndarray, last: np.ndarray, base: float, top: float, d_px: floa
     The numbers left out are the beads not found; between two beads found (and below the
     lowest, down to ``base``, the lowest a bottom bead may be) there must be room for them,
     0.85 diameters each.  A bead not found costs 1 where nothing can hide it, 0.1 where a
-    static structure (``blind``, intervals in px) or the top of the picture (``top``) lies in
-    its room: beads are lost where light hides them.  Ties are broken by the distance of each
-    bead to the last position of its number (a small weight: beads move up to several
-    diameters between frames).
+    static structure (``blind``, intervals in px) lies in its room or its room runs past the
+    top of the picture (``top``, px): beads are lost where light or the frame's edge hides
+    them.  Found bead ``j`` given number ``i`` costs ``fit[j, i]`` (how well its height suits
+    that bead: see :func:`_fit_costs`).  With ``cdf = (edges, F)`` (each bead's cumulative
+    height distribution at the edges, px, ``F`` of shape (N, E)), a bead ``n`` not found also
+    costs ``-FIT_WEIGHT log P_n(room)``, the probability that it lies in the room the
+    numbering leaves it (between its neighbours found, 0.85 diameters from each per bead
+    between them), floored at 1e-6.
     """
     k = s.size
-    N = last.size
+    N = fit.shape[1]
     INF = np.inf
     room = 0.85 * d_px
 
-    def miss_cost(lo, hi, m):
-        """Cost of m beads not found between heights lo and hi (beads at lo, hi excluded)."""
+    def miss_cost(lo, hi, n0, n1):
+        """Cost of beads n0 .. n1 - 1 not found between heights lo and hi (found beads at lo,
+        hi; -inf/inf: none)."""
+        m = n1 - n0
         if m == 0:
             return 0.0
         if np.isfinite(lo) and hi - lo < (m + 1) * room - tol:
             return INF
-        hidden = any(b0 < hi and b1 > lo for b0, b1 in blind) or hi >= top
-        return m * (0.1 if hidden else 1.0)
+        hidden = any(b0 < hi and b1 > lo for b0, b1 in blind) or (
+            np.isfinite(lo) and lo + m * room > top)
+        c = m * (0.1 if hidden else 1.0)
+        if cdf is not None:
+            edges, F = cdf
+            for q in range(m):
+                a = lo + (q + 1) * room if np.isfinite(lo) else -INF
+                b = hi - (m - q) * room if np.isfinite(hi) else INF
+                pa = 0.0 if not np.isfinite(a) else float(np.interp(a, edges, F[n0 + q]))
+                pb = 1.0 if not np.isfinite(b) else float(np.interp(b, edges, F[n0 + q]))
+                c -= FIT_WEIGHT * math.log(max(pb - pa, 1e-6))
+        return c
 
-    near = np.abs(s[:, None] - last[None, :])
-    near = 0.01 * np.where(np.isfinite(near), near, 2 * d_px) / d_px
     lo0 = base - room if np.isfinite(base) else -INF
     # D[j, i]: best cost with found bead j - 1 given number i - 1 (j, i >= 1)
     D = np.full((k + 1, N + 1), INF)
     P = np.zeros((k + 1, N + 1), np.int64)
     for i in range(1, N + 1):
-        D[1, i] = miss_cost(lo0, s[0], i - 1) + near[0, i - 1]
+        D[1, i] = miss_cost(lo0, s[0], 0, i - 1) + fit[0, i - 1]
     for j in range(2, k + 1):
         for i in range(j, N + 1):
             best, arg = INF, 0
             for ip in range(j - 1, i):
-                c = D[j - 1, ip] + miss_cost(s[j - 2], s[j - 1], i - ip - 1)
+                c = D[j - 1, ip] + miss_cost(s[j - 2], s[j - 1], ip, i - 1)
                 if c < best:
                     best, arg = c, ip
-            D[j, i] = best + near[j - 1, i - 1]
+            D[j, i] = best + fit[j - 1, i - 1]
             P[j, i] = arg
-    tail = np.array([D[k, i] + miss_cost(s[-1], np.inf, N - i) if np.isfinite(D[k, i]) else INF
+    tail = np.array([D[k, i] + miss_cost(s[-1], np.inf, i, N) if np.isfinite(D[k, i]) else INF
                      for i in range(N + 1)])
     tail[0] = INF
     i = int(np.argmin(tail))
@@ -453,3 +528,47 @@ def _assign(s: np.ndarray, last: np.ndarray, base: float, top: float, d_px: floa
         lab[j - 1] = i - 1
         i = P[j, i]
     return lab
+
+
+FIT_WEIGHT = 0.25
+"""Weight of a found bead's log-likelihood under each bead's height distribution in the
+numbering of a frame with beads missing (:func:`_fit_costs`): a factor e^4 in likelihood
+weighs as much as one bead not found where nothing hides it."""
+
+
+def _bead_distributions(H: np.ndarray, complete: np.ndarray, lo: float, d_px: float):
+    """Each bead's height distribution over the complete frames: (edges, log-density, CDF at
+    the edges), bins of a quarter diameter, smoothed over a diameter, floored at 1e-3 of one
+    frame's weight per bin (a bead may be where it has not been seen); None when too few
+    complete frames."""
+    Hc = H[complete]
+    if Hc.shape[0] < 10 or not np.isfinite(Hc).all():
+        return None
+    w = 0.25 * d_px
+    top = float(np.max(Hc)) + 4 * d_px
+    edges = np.arange(lo - 4 * d_px, top + w, w)
+    kern = np.exp(-0.5 * (np.arange(-4, 5) / 2.0) ** 2)
+    kern /= kern.sum()
+    L = np.empty((H.shape[1], edges.size - 1))
+    F = np.zeros((H.shape[1], edges.size))
+    for i in range(H.shape[1]):
+        c = np.histogram(Hc[:, i], edges)[0].astype(float)
+        c = np.convolve(c, kern, mode="same") + 1e-3
+        L[i] = np.log(c / (c.sum() * w))
+        F[i, 1:] = np.cumsum(c) / c.sum()
+    return edges, L, F
+
+
+def _fit_costs(s: np.ndarray, last: np.ndarray, dist, d_px: float) -> np.ndarray:
+    """Cost (k, N) of giving found heights ``s`` each bead's number: minus
+    :data:`FIT_WEIGHT` times the log-likelihood under that bead's height distribution in the
+    complete frames (``dist`` from :func:`_bead_distributions`; nothing when None), plus a
+    small continuity term, 0.01 per diameter from the bead's last position."""
+    near = np.abs(s[:, None] - last[None, :])
+    cost = 0.01 * np.where(np.isfinite(near), near, 2 * d_px) / d_px
+    if dist is not None:
+        edges, L = dist[0], dist[1]
+        b = np.clip(np.searchsorted(edges, s) - 1, 0, L.shape[1] - 1)
+        ll = L[:, b].T  # (k, N)
+        cost = cost - FIT_WEIGHT * (ll - ll.max(axis=1, keepdims=True))
+    return cost

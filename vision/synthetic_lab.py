@@ -1296,7 +1296,8 @@ def render_lab_run(folder: str | os.PathLike, t_s, z_m, plate_z_m, *, bead_diame
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return truth
+    # the truth as written (truth.json keeps 12 significant digits): what a reader gets
+    return read_lab_truth(folder)
 
 
 def _check_target(folder: Path, overwrite: bool) -> None:

@@ -259,3 +259,27 @@ def test_frame_groups_of_triples_match_the_diameters():
     """The gravity jackknife groups triples by their centre frame into the diameter's blocks."""
     g = _frame_groups(np.arange(300))
     assert g.min() == 0 and g.max() == 9 and np.all(np.diff(g) >= 0)
+
+
+@pytest.mark.parametrize("field, value", [("bead_diameter_mm", D_MM / 10), ("mm_per_px", 2.0)])
+def test_impossible_scale_is_an_error_naming_the_field(tmp_path, capsys, field, value):
+    """A bead diameter ten times too small (no mm_per_px), or a given scale ten times too
+    large, puts the scale it gives a factor 10 from the scale of free fall, hundreds of their
+    errors apart: no result, an error naming the field (exit code 1 from the command line),
+    and nothing written."""
+    from beadcol.fitting.cli import main
+    info, exp = _free_flying_run(tmp_path / "run", 808)
+    bad = replace(exp, **{field: value})
+    with pytest.raises(InputError) as e:
+        analyse_run(bad)
+    assert field in str(e.value) and "impossible" in str(e.value)
+    write_experiment(tmp_path / "run", beads=4, bead_diameter_mm=bad.bead_diameter_mm,
+                     frequency_hz=21.0, amplitude_mm=1.2,
+                     camera={"fps": 50.0, "exposure_ms": SMALL.exposure_ms,
+                             "fiducial_offset_mm": SMALL.fiducial_offset_mm,
+                             **({"mm_per_px": bad.mm_per_px} if bad.mm_per_px else {})},
+                     site={"gravity_m_s2": 9.81})
+    rc = main(["video", str(tmp_path / "run"), "--out", str(tmp_path / "out"), "-q"])
+    err = capsys.readouterr().err
+    assert rc != 0 and field in err, err
+    assert not (tmp_path / "out").exists()

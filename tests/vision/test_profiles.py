@@ -103,7 +103,7 @@ def test_dropped_frames_and_beads_hidden_by_glare_are_flagged_not_refused(tmp_pa
     assert len(msg) == 1 and "static" in msg[0] and "filled in" in msg[0]
 
 
-def test_bead_count_off_proceeds_and_warns_with_the_figures(tmp_path, rng):
+def test_bead_count_off_proceeds_and_warns_with_the_figures(tmp_path, rng, capsys):
     """experiment.toml says 6 beads, the video shows 4: the analysis proceeds, warns once
     with the fraction of frames holding all 6 (none) and the beads found a frame, and
     writes its outputs."""
@@ -118,6 +118,26 @@ def test_bead_count_off_proceeds_and_warns_with_the_figures(tmp_path, rng):
     summ = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summ["selection"]["frames_all_beads_fraction"] == 0.0
     assert summ["warnings"] == res.warnings
+    # the warning's figures also as JSON keys, in summary.json and on `beadcol video --json`
+    from beadcol.fitting.cli import main
+    assert main(["video", str(tmp_path), "--out", str(tmp_path / "o2"), "--json",
+                 "--setup-frames", "10"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for bc in (summ["bead_count"], out["bead_count"]):
+        assert bc["count_off"] is True and bc["message"] == msg[0]
+        assert bc["beads_expected"] == 6 and bc["fiducial_expected"] is True
+        assert bc["frames_all_beads_fraction"] == 0.0
+        assert bc["beads_found_mean"] == pytest.approx(res.beads_found_mean)
+        assert bc["rejected"] == summ["selection"]["rejected"]
+        assert set(bc["rejected"]) <= set(bc["reasons"])
+        assert all(f"{k} {v}" in msg[0] for k, v in bc["rejected"].items() if v)
+
+
+def test_bead_count_right_is_not_flagged(run):
+    """On a clean video with the right count the JSON says so, without a message."""
+    bc = analyse_run(run[0], setup_frames=30).to_dict()["bead_count"]
+    assert bc["count_off"] is False and bc["message"] is None
+    assert bc["frames_all_beads_fraction"] > 0.9
 
 
 def test_no_dots_at_all(tmp_path):

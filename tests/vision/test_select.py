@@ -3,13 +3,14 @@ the order-keeping assignment against exhaustive search, the profile with beads m
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
 from beadcol.vision import _kernels as K
-from beadcol.vision.select import _assign
+from beadcol.vision.select import FIT_WEIGHT, _assign, _bead_distributions, _fit_costs
 
 
 def _frames(rng, n_frames=40):
@@ -72,26 +73,42 @@ def test_accumulate_selected_is_accumulate_frame_by_frame_to_the_bit():
         assert np.array_equal(H, H_ref)
 
 
-def _brute_assign(s, last, base, top, d_px, tol, blind):
-    """Exhaustive search over every increasing numbering, with the cost _assign documents."""
-    N, k = last.size, s.size
+def _assign_cost(lab, s, fit, base, top, d_px, tol, blind, cdf=None):
+    """The cost _assign documents, of the increasing numbering ``lab`` of the beads found:
+    written per bead not found (its room from its own neighbours found)."""
+    N, k = fit.shape[1], s.size
     room = 0.85 * d_px
-
-    def miss(lo, hi, m):
-        if m == 0:
-            return 0.0
+    found = dict(zip(lab, s))
+    c = float(sum(fit[j, lab[j]] for j in range(k)))
+    gaps = {}  # (lo, hi) of each run of numbers not found -> those numbers
+    for n in range(N):
+        if n in found:
+            continue
+        below = [q for q in found if q < n]
+        above = [q for q in found if q > n]
+        lo = found[max(below)] if below else base - room
+        hi = found[min(above)] if above else np.inf
+        gaps.setdefault((lo, hi, max(below) if below else -1), []).append(n)
+    for (lo, hi, nb), ns in gaps.items():
+        m = len(ns)
         if np.isfinite(lo) and hi - lo < (m + 1) * room - tol:
             return np.inf
-        hidden = any(b0 < hi and b1 > lo for b0, b1 in blind) or hi >= top
-        return m * (0.1 if hidden else 1.0)
+        hidden = any(b0 < hi and b1 > lo for b0, b1 in blind) or lo + m * room > top
+        c += m * (0.1 if hidden else 1.0)
+        if cdf is not None:
+            edges, F = cdf
+            for q, n in enumerate(ns):
+                a, b = lo + (q + 1) * room, hi - (m - q) * room
+                pb = 1.0 if not np.isfinite(b) else np.interp(b, edges, F[n])
+                c -= FIT_WEIGHT * math.log(max(pb - np.interp(a, edges, F[n]), 1e-6))
+    return c
 
+
+def _brute_assign(s, fit, base, top, d_px, tol, blind, cdf=None):
+    """Exhaustive search over every increasing numbering: the least cost and a numbering."""
     best, arg = np.inf, None
-    for lab in itertools.combinations(range(N), k):
-        c = miss(base - room, s[0], lab[0]) + miss(s[-1], np.inf, N - 1 - lab[-1])
-        for j in range(1, k):
-            c += miss(s[j - 1], s[j], lab[j] - lab[j - 1] - 1)
-        near = np.abs(s - last[list(lab)])
-        c += float(np.sum(0.01 * np.where(np.isfinite(near), near, 2 * d_px) / d_px))
+    for lab in itertools.combinations(range(fit.shape[1]), s.size):
+        c = _assign_cost(lab, s, fit, base, top, d_px, tol, blind, cdf)
         if c < best - 1e-12:
             best, arg = c, lab
     return best, arg
@@ -109,8 +126,18 @@ def test_assign_is_the_exhaustive_optimum(seed):
     last[rng.random(N) < 0.2] = np.nan
     blind = [(30.0, 45.0)] if rng.random() < 0.5 else []
     base = float(rng.uniform(-5, 5))
-    lab = _assign(s, last, base, 90.0, d, 2.0, blind)
-    best, ref = _brute_assign(s, last, base, 90.0, d, 2.0, blind)
+    top = float(rng.uniform(60, 120))
+    dist = cdf = None
+    if rng.random() < 0.7:  # bead distributions from fake complete frames
+        Hc = np.sort(rng.uniform(0, 8 * d, (40, N)), axis=1)
+        dist = _bead_distributions(Hc, np.ones(40, bool), base, d)
+        cdf = (dist[0], dist[2])
+        assert np.all(np.diff(dist[2], axis=1) >= 0) and np.allclose(dist[2][:, -1], 1)
+    fit = _fit_costs(s, last, dist, d)
+    assert fit.shape == (k, N) and np.all(np.isfinite(fit)) and np.all(fit >= 0)
+    lab = _assign(s, fit, base, top, d, 2.0, blind, cdf)
+    best, ref = _brute_assign(s, fit, base, top, d, 2.0, blind, cdf)
     assert np.all(np.diff(lab) > 0) and lab.min() >= 0 and lab.max() < N
-    if np.isfinite(best):
-        assert tuple(lab) == tuple(ref)
+    if np.isfinite(best):  # the least cost (equal costs are ties: either numbering is optimal)
+        assert _assign_cost(tuple(lab), s, fit, base, top, d, 2.0, blind, cdf) <= best + 1e-9, (
+            tuple(lab), ref)

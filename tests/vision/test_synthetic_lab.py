@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given, settings, HealthCheck
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from beadcol.common.errors import ParameterError
@@ -376,6 +376,7 @@ def test_density_integrates_to_the_beads_inside(small_truth, data):
                                     max_size=f * n))).reshape(f, n)
     edges = np.sort(np.array(data.draw(st.lists(st.floats(-20, 90), min_size=2, max_size=12,
                                                 unique=True))))
+    assume(np.all(np.diff(edges) > 1e-6))  # bins of a width (a denormal one holds infinite density)
     truth = replace(small_truth, h_mm=h, is_duplicate=np.zeros(f, bool), t_s=np.zeros(f))
     dens = truth.density_per_mm(edges)
     assert np.all(dens >= 0)
