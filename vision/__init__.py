@@ -11,7 +11,10 @@ Pipeline (each step a public function; :func:`analyse_run` chains them):
 
 The forward model (:mod:`vision.synthetic`) renders test videos with a known answer:
 :class:`Camera`, :class:`Trajectory`, :func:`render_run`, :func:`render_frame`,
-:func:`bouncing_column`, :func:`resting_column`.
+:func:`bouncing_column`, :func:`resting_column`.  The second forward model
+(:mod:`vision.synthetic_lab`, written apart from the first and from the analysis):
+:class:`LabNuisances`, :func:`lab_case`, :data:`LAB_CASES`, :func:`render_lab_run`,
+:class:`LabTruth`, :func:`read_lab_truth`.
 
 Nothing here imports :mod:`sim`: trajectories enter the forward model as arrays.
 """
@@ -27,13 +30,18 @@ from beadcol.vision.video import VideoSource, decode_rate, open_video
 
 _SYNTHETIC = ("Camera", "Trajectory", "bouncing_column", "render_frame", "render_run",
               "resting_column")
+_SYNTHETIC_LAB = ("LabNuisances", "LabTruth", "LAB_CASES", "lab_case", "render_lab_run",
+                  "read_lab_truth")
 
 
 def __getattr__(name):
-    """The forward model's names load on first use (an analysis never needs them)."""
+    """The forward models' names load on first use (an analysis never needs them)."""
     if name in _SYNTHETIC:
         from beadcol.vision import synthetic
         return getattr(synthetic, name)
+    if name in _SYNTHETIC_LAB:
+        from beadcol.vision import synthetic_lab
+        return getattr(synthetic_lab, name)
     raise AttributeError(f"module 'vision' has no attribute {name!r}")
 
 __all__ = [
@@ -43,6 +51,7 @@ __all__ = [
     "ScaleFit", "GravityFit", "PlateFit",
     "analyse_run", "write_outputs", "VideoResult",
     "Camera", "Trajectory", "render_run", "render_frame", "bouncing_column", "resting_column",
+    "LabNuisances", "LabTruth", "LAB_CASES", "lab_case", "render_lab_run", "read_lab_truth",
     "quiet",
 ]
 

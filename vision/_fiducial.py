@@ -5,7 +5,8 @@ rides with the plate, or sits on the cell's face).  When it is not on the column
 mark on the cell's face beside the groove), the detector of :mod:`vision.detect`, which
 looks only along the axis, does not see it.  It is then looked for over the whole picture of
 the setup frames: local maxima of the white top-hat (bright compact spots) away from the
-axis, grouped by image column; every group found in most frames that stays in its column
+axis, compact (not part of a line: a glare stripe, an edge), grouped by image column; every
+group found in most frames that stays in its column
 (spread < 1.5 px) is a candidate (:func:`find_side_fiducials`, at most
 :data:`MAX_CANDIDATES`), measured in every frame (:func:`measure_side_fiducial`).  Once the
 beads are known, the fiducial is the candidate whose mean height lies where the mark must
@@ -14,7 +15,8 @@ heights), within the plate's amplitude and half a diameter
 (:func:`choose_side_fiducial`); glare spots and texture lie elsewhere.
 
 Each frame gives a mark's position as the centroid of its light above half its peak,
-inside a window around the group's range (background: the window's median).
+inside a window around the group's range, after each row's and then each column's lower
+quartile is taken out (the background, and lines crossing the window).
 """
 from __future__ import annotations
 
@@ -27,8 +29,11 @@ from beadcol.vision.detect import ColumnGeometry, _candidates, _image_stats
 
 MIN_PRESENT = 0.8
 """Fraction of the setup frames in which a group of spots must be found to be a candidate."""
-MAX_CANDIDATES = 4
+MAX_CANDIDATES = 8
 """Candidates kept (those found in most setup frames)."""
+ISOLATION_PX = 6
+"""A candidate spot is compact: twice as bright (top-hat) as the picture this far beside it,
+along and across."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,9 @@ def find_side_fiducials(frames, geom: ColumnGeometry, *, size_px: int = 15) -> l
         if c.size:
             off = np.abs(c[:, 0] - geom.axis_x(c[:, 1]))
             c = c[off > geom.half_band_px + 4]
+        if len(c):
+            c = c[_isolated(f, c, size_px)]
+        if len(c):
             pts.append(np.column_stack([np.full(len(c), k), c]))
     P = np.concatenate(pts) if pts else np.zeros((0, 4))
     if not len(P):
@@ -109,10 +117,25 @@ def find_side_fiducials(frames, geom: ColumnGeometry, *, size_px: int = 15) -> l
         pad = 0.5 * (y_hi - y_lo) + size_px
         found.append((nf, SideFiducial(
             x_px=float(np.median(Q[:, 1])), y_lo_px=y_lo - pad, y_hi_px=y_hi + pad,
-            half_width_px=int(math.ceil(size_px / 2)),
+            half_width_px=int(size_px),
             peak_threshold=max(0.5 * float(np.median(Q[:, 3])), 5.0 * max(noise, 0.3)))))
     found.sort(key=lambda t: -t[0])
     return [f for _, f in found[:MAX_CANDIDATES]]
+
+
+def _isolated(frame: np.ndarray, c: np.ndarray, size_px: int) -> np.ndarray:
+    """Which spots ``c`` (x, y, value) are compact: their top-hat value at least twice the
+    image's at ISOLATION_PX along and across (a glare stripe, an edge or a line is not)."""
+    from beadcol.vision.detect import _tophat_map
+    sm = _tophat_map(frame, size_px)
+    h, w = sm.shape
+    x = c[:, 0].astype(np.int64)
+    y = c[:, 1].astype(np.int64)
+    r = ISOLATION_PX
+    around = np.zeros(len(c))
+    for dx, dy in ((r, 0), (-r, 0), (0, r), (0, -r)):
+        around = np.maximum(around, sm[np.clip(y + dy, 0, h - 1), np.clip(x + dx, 0, w - 1)])
+    return sm[y, x] >= 2.0 * around
 
 
 def choose_side_fiducial(s_tracks: np.ndarray, expected_s_px: float, tolerance_px: float):
@@ -144,7 +167,10 @@ def measure_side_fiducial(frame: np.ndarray, fid: SideFiducial) -> tuple[float, 
     if r1 - r0 < 3 or c1 - c0 < 3:
         return math.nan, math.nan
     win = frame[r0:r1, c0:c1].astype(np.float64)
-    v = win - np.median(win)
+    # static lines through the window (the plate's or the base's edge, a stripe) taken out:
+    # each row's lower quartile, then each column's
+    v = win - np.quantile(win, 0.25, axis=1, keepdims=True)
+    v = v - np.quantile(v, 0.25, axis=0, keepdims=True)
     peak = float(v.max())
     if peak < fid.peak_threshold:
         return math.nan, math.nan

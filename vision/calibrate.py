@@ -12,8 +12,8 @@ Scale
     on the lowest quarter of the distances.  And, independently, from gravity: in free
     flight a bead's second difference of height over three consecutive frames is
     ``-g / fps^2`` (:func:`gravity_from_heights`), so ``mm_per_px = g / g_px``.  The two are
-    combined by inverse-variance weighting unless they disagree (then the diameter's is
-    used, with a warning).
+    combined by inverse-variance weighting unless they disagree (then the more precise is
+    used, with a warning); far apart (:data:`SCALES_IMPOSSIBLE_SIGMA`), an error.
 
 Zero
     With a fiducial (a mark fixed on the vibrating cell ``fiducial_offset_mm``
@@ -513,7 +513,7 @@ GRAVITY_MAX_WIDTH = 1.6
 flight."""
 SCALES_DISAGREE_SIGMA = 3.0
 """The diameter's and the gravity's scales disagree when further apart than this many combined
-standard deviations (then the diameter's is used, with a warning)."""
+standard deviations (then the more precise is used, with a warning)."""
 SCALES_IMPOSSIBLE_SIGMA = 20.0
 SCALES_IMPOSSIBLE_REL = 0.1
 """Two scales (diameter and gravity, or ``camera.mm_per_px`` and gravity) further apart than
@@ -736,7 +736,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         from gravity (:func:`gravity_from_heights`; needs ``fps``).  Without ``mm_per_px`` it
         is combined with the diameter's scale by inverse-variance weighting, unless the two
         disagree by more than :data:`SCALES_DISAGREE_SIGMA` combined standard deviations (a
-        wrong frame rate or bead diameter): then the diameter's is used, with a warning.  With
+        wrong frame rate or bead diameter): then the more precise one is used (gravity's when
+        few beads touch), with a warning.  With
         ``mm_per_px`` it is only a check (a warning when it disagrees).
     gravity_m_s2 : float, optional
         The lab's acceleration of free fall (``[site] gravity_m_s2``); default
@@ -804,7 +805,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
             sys_px = EDGE_SYSTEMATIC_NOISE * math.sqrt(2) * localisation_px
             e_d = s_d * math.hypot(fit.diameter_err_px, sys_px) / fit.diameter_px if np.isfinite(
                 fit.diameter_err_px) else np.nan
-            if fit.contact_fraction < 0.05 and fit.n_used < 100:
+            few_contacts = fit.contact_fraction < 0.05 and fit.n_used < 100
+            if few_contacts:
                 warnings.append("few touching beads seen: the diameter (lower edge of the "
                                 "distance distribution) may be overestimated")
         elif s_g is None:
@@ -818,12 +820,19 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         if s_d is not None and s_g is not None and np.isfinite(e_d) and e_d > 0:
             sig = math.hypot(e_d, e_g)
             if abs(s_d - s_g) > SCALES_DISAGREE_SIGMA * sig:
+                # the more precise one is used; with few beads touching, gravity's (the
+                # diameter is the lower edge of the neighbour distances and reads long)
+                use_g = few_contacts or e_g < e_d
                 warnings.append(f"the scales from the bead diameter ({s_d:.5g} +- {e_d:.2g} "
                                 f"mm/px) and from gravity ({s_g:.5g} +- {e_g:.2g} mm/px) disagree "
                                 f"by {abs(s_d - s_g) / sig:.1f} sigma: a wrong camera.fps (the "
                                 f"gravity scale goes with its square), column.bead_diameter_mm "
-                                f"or [site] gravity_m_s2?  The bead diameter's is used")
-                scale, scale_err, source = s_d, e_d, "bead diameter"
+                                f"or [site] gravity_m_s2?  " + (
+                                    "The scale from gravity is used (the more precise, or few "
+                                    "beads touch)" if use_g else
+                                    "The bead diameter's is used (the more precise)"))
+                scale, scale_err, source = (s_g, e_g, "gravity") if use_g else (
+                    s_d, e_d, "bead diameter")
             else:
                 wd, wg = 1.0 / e_d ** 2, 1.0 / e_g ** 2
                 scale = (wd * s_d + wg * s_g) / (wd + wg)

@@ -171,7 +171,8 @@ def test_combined_scale_and_h_cm_errors_cover_the_truth(free_runs):
 
 def test_wrong_fps_warns_that_the_scales_disagree(tmp_path):
     """A frame rate 4 % off in experiment.toml puts the gravity scale 8 % off (it goes with
-    fps^2): the two scales disagree, the warning says so and the diameter's is used."""
+    fps^2): the two scales disagree, the warning says so and names camera.fps, and the more
+    precise one is used."""
     info, exp = _free_flying_run(tmp_path, 800, fps_toml=48.0)
     assert exp.fps == 48.0 and exp.gravity_m_s2 == 9.81
     r = analyse_run(exp)
@@ -179,9 +180,12 @@ def test_wrong_fps_warns_that_the_scales_disagree(tmp_path):
     assert c.gravity_fit.success
     assert c.mm_per_px_gravity == pytest.approx(SMALL.mm_per_px * (50 / 48) ** 2, rel=0.01)
     msg = [w for w in r.warnings if "disagree" in w]
-    assert len(msg) == 1 and "camera.fps" in msg[0] and "bead diameter's is used" in msg[0]
-    assert c.scale_source == "bead diameter" and r.mm_per_px == c.mm_per_px_diameter
-    assert r.mm_per_px == pytest.approx(SMALL.mm_per_px, rel=0.01)
+    assert len(msg) == 1 and "camera.fps" in msg[0] and "the more precise" in msg[0]
+    if c.mm_per_px_gravity_err < c.mm_per_px_diameter_err:
+        assert c.scale_source == "gravity" and r.mm_per_px == c.mm_per_px_gravity
+    else:
+        assert c.scale_source == "bead diameter" and r.mm_per_px == c.mm_per_px_diameter
+        assert r.mm_per_px == pytest.approx(SMALL.mm_per_px, rel=0.01)
 
 
 def test_dropped_frames_spoil_only_their_triples(tmp_path):

@@ -1,0 +1,70 @@
+"""Beads missing at the top or the bottom of the column: rho(z) and h_cm account for them.
+
+The same column is filmed twice with the same noise: complete, and with the top (or the
+bottom) bead gone from 30 % of the frames, chosen at random (its dot moved out of the
+picture during those exposures).  The frames with a bead missing are kept; the bead's place
+is filled in from its own height distribution in its room (docs/vision.md, "Beads not
+found").  Against the truth of the same frames, the complete video's h_cm and profile are
+the reference: the video with beads missing must stay close to them, while the average of
+the beads found alone (what ignoring the missing beads gives) is far off.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from beadcol.vision import analyse_run
+from beadcol.vision.synthetic import Trajectory, render_run
+from tests.vision._helpers import D_MM, SMALL, bouncing, replace
+
+N_FRAMES = 150
+LOSS = 0.3
+
+
+def _render(folder, tr, cam, seed, t0_s=None):
+    render_run(folder, tr, cam, bead_diameter_mm=D_MM, frequency_hz=20.0, amplitude_mm=1.0,
+               rng=np.random.default_rng(seed), n_frames=N_FRAMES, t0_s=t0_s)
+    return pd.read_parquet(folder / "truth.parquet")
+
+
+def _l1(res, z_true):
+    w = float(res.z_mm[1] - res.z_mm[0])
+    edges = np.r_[res.z_mm - w / 2, res.z_mm[-1] + w / 2]
+    rho = np.histogram(z_true.ravel(), edges)[0] / (z_true.shape[0] * w)
+    return float(np.sum(np.abs(res.density_per_mm - rho)) * w / z_true.shape[1])
+
+
+@pytest.mark.parametrize("where", ["top", "bottom"])
+def test_beads_missing_at_an_end_do_not_bias_h_cm_or_the_profile(tmp_path, where):
+    seed = 700
+    tr = bouncing(np.random.default_rng(seed), seconds=N_FRAMES / 50 + 0.5)
+    cam = replace(SMALL, glare_electrons=0.0)
+    truth = _render(tmp_path / "complete", tr, cam, seed)
+    tk = truth.t_s.to_numpy()
+    lost = np.flatnonzero(np.random.default_rng(seed + 1).random(N_FRAMES) < LOSS)
+    z = np.array(tr.z_m, float)
+    bead = 3 if where == "top" else 0
+    for k in lost:  # out of the picture during the exposure of frame k
+        z[np.abs(tr.t_s - tk[k]) < cam.exposure_ms * 1e-3, bead] = 10.0
+    _render(tmp_path / "missing", Trajectory(tr.t_s, z, tr.plate_z_m), cam, seed,
+            t0_s=float(tk[0]))
+    full = analyse_run(tmp_path / "complete")
+    miss = analyse_run(tmp_path / "missing")
+    zc = [f"z{i}_mm" for i in range(1, 5)]
+    z_true = truth[zc].to_numpy()
+    # the frames are kept, flagged, and the missing beads counted
+    h = miss.heights
+    assert miss.frames == N_FRAMES and miss.frames_partial == pytest.approx(lost.size, abs=3)
+    assert miss.imputed_fraction == pytest.approx(lost.size / (4 * N_FRAMES), abs=0.01)
+    assert np.all(h.loc[h.status == "partial", "beads_imputed"] == 1)
+    # ignoring the missing beads is far off: the test can tell
+    naive = float(np.nanmean(h[zc].to_numpy(), axis=1).mean())
+    d_naive = naive - full.h_cm_mm
+    assert abs(d_naive) > 0.1 * D_MM
+    # filled in: h_cm within 2 % of d of the complete video's and 15 % of the naive shift
+    d_h = miss.h_cm_mm - full.h_cm_mm
+    assert abs(d_h) < 0.02 * D_MM and abs(d_h) < 0.15 * abs(d_naive), (d_h, d_naive)
+    assert abs(full.h_cm_mm - z_true.mean()) < 0.01 * D_MM
+    # the profile: within 0.05 N of the complete video's distance to the truth
+    assert _l1(miss, z_true) < _l1(full, z_true) + 0.05
