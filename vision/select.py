@@ -421,7 +421,8 @@ def offsets_of(fr: np.ndarray, n_frames: int) -> np.ndarray:
 
 def _provisional_diameter(s, fr, prov, n_frames, n_beads) -> float:
     """The low edge of the distances between neighbouring provisional beads (px): their 2 %
-    quantile, over the frames where the provisional choice holds N or more."""
+    quantile, over the frames where the provisional choice holds N or more, leaving out the
+    distances under half their median."""
     idx = np.flatnonzero(prov == 1)
     if idx.size < 2:
         return float("nan")
@@ -431,6 +432,9 @@ def _provisional_diameter(s, fr, prov, n_frames, n_beads) -> float:
     if use.sum() < 20:
         use = same
     d = np.diff(s[idx])[use]
+    # spots far closer than most neighbours are pieces of one structure (the flanks of a
+    # glare spot on the column), not touching beads
+    d = d[d > 0.5 * np.median(d)] if d.size >= 5 else d
     return float(np.quantile(d, 0.02)) if d.size >= 5 else float("nan")
 
 
