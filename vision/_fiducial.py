@@ -25,12 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from beadcol.vision.detect import ColumnGeometry, _candidates, _image_stats
+from beadcol.vision.detect import ColumnGeometry, _image_stats, _tophat_map
 
 MIN_PRESENT = 0.8
 """Fraction of the setup frames in which a group of spots must be found to be a candidate."""
+SEARCH_FRAMES = 12
+"""Setup frames searched (spread evenly over them)."""
 MAX_CANDIDATES = 8
-"""Candidates kept (those found in most setup frames)."""
+"""Candidates kept (those found in most of the setup frames searched)."""
 ISOLATION_PX = 6
 """A candidate spot is compact: twice as bright (top-hat) as the picture this far beside it,
 along and across."""
@@ -83,14 +85,19 @@ def find_side_fiducials(frames, geom: ColumnGeometry, *, size_px: int = 15) -> l
     """
     if len(frames) < 10:
         return []
+    # SEARCH_FRAMES frames spread over the setup (a top-hat of the whole picture each)
+    use = np.unique(np.linspace(0, len(frames) - 1, min(SEARCH_FRAMES, len(frames))).round()
+                    .astype(int))
+    frames = [frames[i] for i in use]
     pts = []
     for k, f in enumerate(frames):
-        c = _candidates(f, size_px)
+        sm = _tophat_map(f, size_px)
+        c = _maxima(sm, size_px)
         if c.size:
             off = np.abs(c[:, 0] - geom.axis_x(c[:, 1]))
             c = c[off > geom.half_band_px + 4]
         if len(c):
-            c = c[_isolated(f, c, size_px)]
+            c = c[_isolated(sm, c)]
         if len(c):
             pts.append(np.column_stack([np.full(len(c), k), c]))
     P = np.concatenate(pts) if pts else np.zeros((0, 4))
@@ -123,11 +130,25 @@ def find_side_fiducials(frames, geom: ColumnGeometry, *, size_px: int = 15) -> l
     return [f for _, f in found[:MAX_CANDIDATES]]
 
 
-def _isolated(frame: np.ndarray, c: np.ndarray, size_px: int) -> np.ndarray:
-    """Which spots ``c`` (x, y, value) are compact: their top-hat value at least twice the
-    image's at ISOLATION_PX along and across (a glare stripe, an edge or a line is not)."""
-    from beadcol.vision.detect import _tophat_map
-    sm = _tophat_map(frame, size_px)
+def _maxima(sm: np.ndarray, size_px: int) -> np.ndarray:
+    """Local maxima of the top-hat map ``sm`` well above its noise: (x, y, value) rows (as
+    :func:`vision.detect._candidates`)."""
+    import cv2
+    med, noise = _image_stats(sm)
+    thr = med + 5.0 * max(noise, 0.3)
+    mx = cv2.dilate(sm, np.ones((5, 5), np.uint8))
+    keep = (sm >= mx) & (sm > thr)
+    m = size_px // 2 + 1  # the top-hat is unreliable at the image border
+    keep[:m] = keep[-m:] = False
+    keep[:, :m] = keep[:, -m:] = False
+    ys, xs = np.nonzero(keep)
+    return np.stack([xs.astype(float), ys.astype(float), sm[ys, xs]], axis=1)
+
+
+def _isolated(sm: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Which spots ``c`` (x, y, value) are compact: their top-hat value (map ``sm``) at least
+    twice the map's at ISOLATION_PX along and across (a glare stripe, an edge or a line is
+    not)."""
     h, w = sm.shape
     x = c[:, 0].astype(np.int64)
     y = c[:, 1].astype(np.int64)
