@@ -12,8 +12,8 @@ Scale
     on the lowest quarter of the distances.  And, independently, from gravity: in free
     flight a bead's second difference of height over three consecutive frames is
     ``-g / fps^2`` (:func:`gravity_from_heights`), so ``mm_per_px = g / g_px``.  The two are
-    combined by inverse-variance weighting unless they disagree (then the diameter's is
-    used, with a warning).
+    combined by inverse-variance weighting unless they disagree (then the more precise is
+    used, with a warning); far apart (:data:`SCALES_IMPOSSIBLE_SIGMA`), an error.
 
 Zero
     With a fiducial (a mark fixed on the vibrating cell ``fiducial_offset_mm``
@@ -513,7 +513,32 @@ GRAVITY_MAX_WIDTH = 1.6
 flight."""
 SCALES_DISAGREE_SIGMA = 3.0
 """The diameter's and the gravity's scales disagree when further apart than this many combined
-standard deviations (then the diameter's is used, with a warning)."""
+standard deviations (then the more precise is used, with a warning)."""
+SCALES_IMPOSSIBLE_SIGMA = 20.0
+SCALES_IMPOSSIBLE_REL = 0.1
+"""Two scales (diameter and gravity, or ``camera.mm_per_px`` and gravity) further apart than
+:data:`SCALES_IMPOSSIBLE_SIGMA` combined standard deviations *and* than this fraction of
+either cannot both describe the recording: one of the fields they rest on is wrong, and the
+analysis stops with an error naming them (no result is better than a wrong one)."""
+
+
+def _impossible_scales(a: float, a_err: float, a_name: str, s_g: float, e_g: float,
+                       a_fields: str, bead_diameter_mm: float, fps: float) -> None:
+    """Raise :class:`InputError` when scale ``a`` (mm/px) and the gravity scale ``s_g`` are
+    impossibly far apart (see :data:`SCALES_IMPOSSIBLE_SIGMA`); the message names the fields
+    and the values that would reconcile them."""
+    sig = math.hypot(a_err if np.isfinite(a_err) else 0.0, e_g)
+    if not (sig > 0 and abs(a - s_g) > SCALES_IMPOSSIBLE_SIGMA * sig
+            and abs(a - s_g) > SCALES_IMPOSSIBLE_REL * min(a, s_g)):
+        return
+    r = s_g / a
+    raise InputError(
+        f"impossible calibration: the scale from {a_name} ({a:.5g} +- {a_err:.2g} mm/px) and "
+        f"the scale from free fall ({s_g:.5g} +- {e_g:.2g} mm/px) differ by a factor "
+        f"{max(r, 1 / r):.3g}, {abs(a - s_g) / sig:.0f} sigma: one of {a_fields}, camera.fps "
+        f"or [site] gravity_m_s2 in experiment.toml is wrong (they would agree with "
+        f"column.bead_diameter_mm = {bead_diameter_mm * r:.4g} mm, or camera.mm_per_px = "
+        f"{s_g:.5g}, or camera.fps = {fps * math.sqrt(r):.4g})")
 
 
 def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
@@ -711,7 +736,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         from gravity (:func:`gravity_from_heights`; needs ``fps``).  Without ``mm_per_px`` it
         is combined with the diameter's scale by inverse-variance weighting, unless the two
         disagree by more than :data:`SCALES_DISAGREE_SIGMA` combined standard deviations (a
-        wrong frame rate or bead diameter): then the diameter's is used, with a warning.  With
+        wrong frame rate or bead diameter): then the more precise one is used (gravity's when
+        few beads touch), with a warning.  With
         ``mm_per_px`` it is only a check (a warning when it disagrees).
     gravity_m_s2 : float, optional
         The lab's acceleration of free fall (``[site] gravity_m_s2``); default
@@ -721,8 +747,9 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
     Raises
     ------
     InputError
-        No scale can be had (no ``mm_per_px``, too few distances and no free flight), or no
-        zero (no fiducial positions and no bottom-bead positions).
+        Two scales impossibly far apart (:data:`SCALES_IMPOSSIBLE_SIGMA`; the message names
+        the fields they rest on); no scale can be had (no ``mm_per_px``, too few distances and
+        no free flight), or no zero (no fiducial positions and no bottom-bead positions).
     """
     d_mm = check_finite("bead_diameter_mm", bead_diameter_mm, lo=0, lo_open=True)
     warnings: list[str] = []
@@ -762,6 +789,9 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         scale = check_finite("mm_per_px", mm_per_px, lo=0, lo_open=True)
         scale_err = 0.0
         source = "experiment.toml"
+        if s_g is not None:
+            _impossible_scales(scale, 0.0, "camera.mm_per_px", s_g, e_g, "camera.mm_per_px",
+                               d_mm, fps)
         if s_g is not None and abs(s_g - scale) > SCALES_DISAGREE_SIGMA * e_g:
             warnings.append(f"the scale from gravity, {s_g:.5g} +- {e_g:.2g} mm/px, disagrees with "
                             f"camera.mm_per_px = {scale:g} by {abs(s_g - scale) / e_g:.1f} sigma "
@@ -775,7 +805,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
             sys_px = EDGE_SYSTEMATIC_NOISE * math.sqrt(2) * localisation_px
             e_d = s_d * math.hypot(fit.diameter_err_px, sys_px) / fit.diameter_px if np.isfinite(
                 fit.diameter_err_px) else np.nan
-            if fit.contact_fraction < 0.05 and fit.n_used < 100:
+            few_contacts = fit.contact_fraction < 0.05 and fit.n_used < 100
+            if few_contacts:
                 warnings.append("few touching beads seen: the diameter (lower edge of the "
                                 "distance distribution) may be overestimated")
         elif s_g is None:
@@ -783,15 +814,25 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
                              "free fall can be measured (no frames with all beads detected"
                              + (f"; gravity: {g_why}" if g_why else "") + "); add "
                              "[camera] mm_per_px to experiment.toml")
+        if s_d is not None and s_g is not None:
+            _impossible_scales(s_d, e_d, "the bead diameter", s_g, e_g,
+                               "column.bead_diameter_mm", d_mm, fps)
         if s_d is not None and s_g is not None and np.isfinite(e_d) and e_d > 0:
             sig = math.hypot(e_d, e_g)
             if abs(s_d - s_g) > SCALES_DISAGREE_SIGMA * sig:
+                # the more precise one is used; with few beads touching, gravity's (the
+                # diameter is the lower edge of the neighbour distances and reads long)
+                use_g = few_contacts or e_g < e_d
                 warnings.append(f"the scales from the bead diameter ({s_d:.5g} +- {e_d:.2g} "
                                 f"mm/px) and from gravity ({s_g:.5g} +- {e_g:.2g} mm/px) disagree "
                                 f"by {abs(s_d - s_g) / sig:.1f} sigma: a wrong camera.fps (the "
                                 f"gravity scale goes with its square), column.bead_diameter_mm "
-                                f"or [site] gravity_m_s2?  The bead diameter's is used")
-                scale, scale_err, source = s_d, e_d, "bead diameter"
+                                f"or [site] gravity_m_s2?  " + (
+                                    "The scale from gravity is used (the more precise, or few "
+                                    "beads touch)" if use_g else
+                                    "The bead diameter's is used (the more precise)"))
+                scale, scale_err, source = (s_g, e_g, "gravity") if use_g else (
+                    s_d, e_d, "bead diameter")
             else:
                 wd, wg = 1.0 / e_d ** 2, 1.0 / e_g ** 2
                 scale = (wd * s_d + wg * s_g) / (wd + wg)
@@ -822,6 +863,10 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
         plate_rms = pf.rms_px * scale
         if not pf.success:
             warnings.append(pf.message)
+        elif amp_mm > 0 and plate_amp < 0.1 * amp_mm + 2 * localisation_px * scale:
+            warnings.append(f"the fiducial does not move ({plate_amp:.3f} mm of amplitude against "
+                            f"drive.amplitude_mm = {amp_mm:g}): a mark on the cell, not on the "
+                            f"plate; it gives the plate's mean surface only")
         else:
             if amp_mm > 0 and abs(plate_amp - amp_mm) > 0.1 * amp_mm + 2 * localisation_px * scale:
                 warnings.append(f"plate amplitude from the fiducial {plate_amp:.3f} mm differs from "
