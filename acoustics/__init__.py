@@ -1,49 +1,59 @@
 """Microphone traces to block flight times ``T_fl`` (paper Sec. V.B, Fig. 11).
 
-Public API (everything else is private):
+Public API (every other name is private):
 
 * reading -- :func:`open_trace` (WAV of any bit depth and channel count, oscilloscope
-  CSV exports; chunked), :class:`TraceReader`, :func:`write_wav`;
-* onsets -- :func:`detect_onsets`, :class:`Onsets`, :class:`OnsetParams`;
-* impacts and flight times -- :func:`analyse_run`, :func:`analyse_trace`,
-  :func:`analyse_runs` / :func:`iter_analyse_runs` (many runs, one per core),
-  :class:`FlightTimeResult`, :func:`classify_clicks`, :func:`refine_impact_times`,
-  :func:`template_impact_time`, :func:`detect_weak_impacts`,
-  :func:`fit_reference_phase`, :func:`fit_inelastic_phase`,
-  :func:`bifurcation_diagram`, :func:`plot_bifurcation`, :func:`plot_trace`;
+  CSV exports), :class:`TraceReader`, :func:`write_wav`;
+* the analysis -- :func:`analyse_run`, :func:`analyse_trace`, :class:`FlightTimeResult`,
+  :func:`bifurcation_diagram`; its stages, each with a typed result:
+  :func:`learn_band` (:class:`Band`), :func:`detect_events` (:class:`Events`),
+  :func:`click_features` / :func:`classify_clicks` (:class:`ClickFeatures`,
+  :class:`Classification`), :func:`time_impacts` (:class:`ImpactTiming`),
+  :func:`fit_drive_channel` (:class:`DriveFit`), :func:`check_drive`,
+  :func:`fit_inelastic_phase`;
+* many runs -- :func:`iter_analyse_runs`, :func:`analyse_runs` (:class:`RunOutcome`),
+  :func:`write_outputs`, :func:`output_names`;
+* figures -- :func:`plot_trace`, :func:`plot_bifurcation`;
 * forward model -- :func:`synthesize_trace`, :class:`SyntheticTrace`,
-  :func:`block_collisions`, :func:`inelastic_block_landings`, :class:`CollisionLog`;
+  :func:`block_collisions`, :func:`inelastic_block_landings`,
+  :class:`CollisionLog`;
 * :func:`quiet` silences the package's INFO logging.
 
 The analyser never imports ``sim``; the forward model takes a run's collisions as
-plain arrays.
+plain arrays.  docs/acoustics.md describes the method, its limits and its measured
+accuracy and speed.
 """
 from __future__ import annotations
 
 import logging
 
 from beadcol.acoustics.traces import TraceReader, open_trace, write_wav
-from beadcol.acoustics.onsets import OnsetParams, Onsets, detect_onsets
-from beadcol.acoustics.flight_times import (FlightTimeResult, analyse_run, analyse_trace,
-                                    bifurcation_diagram, classify_clicks, detect_weak_impacts,
-                                    fit_inelastic_phase, fit_reference_phase, plot_bifurcation,
-                                    plot_trace, refine_impact_times, template_impact_time)
-from beadcol.acoustics.batch import analyse_runs, iter_analyse_runs
+from beadcol.acoustics.condition import Band, learn_band
+from beadcol.acoustics.detect import Events, detect_events
+from beadcol.acoustics.classify import Classification, ClickFeatures, classify_clicks, click_features
+from beadcol.acoustics.timing import ImpactTiming, time_impacts
+from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
+from beadcol.acoustics.analysis import (FlightTimeResult, analyse_run, analyse_trace,
+                                        bifurcation_diagram)
+from beadcol.acoustics.batch import (RunOutcome, analyse_runs, iter_analyse_runs, output_names,
+                                     write_outputs)
+from beadcol.acoustics.plots import plot_bifurcation, plot_trace
 from beadcol.acoustics.synthetic import (CollisionLog, SyntheticTrace, block_collisions,
-                                 inelastic_block_landings, synthesize_trace)
+                                         inelastic_block_landings, synthesize_trace)
 
 __all__ = [
     "TraceReader", "open_trace", "write_wav",
-    "OnsetParams", "Onsets", "detect_onsets",
-    "FlightTimeResult", "analyse_run", "analyse_runs", "analyse_trace", "bifurcation_diagram",
-    "iter_analyse_runs",
-    "classify_clicks", "fit_inelastic_phase", "fit_reference_phase", "plot_bifurcation",
-    "plot_trace", "refine_impact_times", "template_impact_time", "detect_weak_impacts",
+    "Band", "learn_band", "Events", "detect_events", "ClickFeatures", "Classification",
+    "click_features", "classify_clicks", "ImpactTiming", "time_impacts", "DriveFit",
+    "fit_drive_channel", "check_drive", "fit_inelastic_phase",
+    "FlightTimeResult", "analyse_run", "analyse_trace", "bifurcation_diagram",
+    "RunOutcome", "iter_analyse_runs", "analyse_runs", "output_names", "write_outputs",
+    "plot_trace", "plot_bifurcation",
     "CollisionLog", "SyntheticTrace", "block_collisions", "inelastic_block_landings",
     "synthesize_trace", "quiet",
 ]
 
 
 def quiet(level: int = logging.WARNING) -> None:
-    """Silence the INFO messages of :mod:`acoustics` (set its logger to ``level``)."""
-    logging.getLogger("acoustics").setLevel(level)
+    """Silence the INFO messages of :mod:`beadcol.acoustics` (its logger to ``level``)."""
+    logging.getLogger("beadcol.acoustics").setLevel(level)

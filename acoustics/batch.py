@@ -1,185 +1,202 @@
-"""Many run folders at once: one analysis per core, in worker processes.
+"""Many runs: analysed one per core, each run's outputs written as soon as it is done.
 
-:func:`acoustics.analyse_run` spreads one trace over the machine's cores with
-threads (blocks of the first pass, halves of the fold, phase rows), but much of an
-analysis is serial Python and numpy that holds the GIL: on two cores a 10-s trace
-takes ~14 ms with the second thread against ~17 ms without it (``beadcol bench audio
---stages``: ``wall_ms`` against ``inline_wall_ms``).  A batch -- the runs
-of a bifurcation diagram, the noise draws of a benchmark, the traces a fit
-simulates -- goes faster with one single-threaded analysis per core in its own
-process: ~9 ms per 10-s trace on two cores (``beadcol bench audio``'s ``batch x``
-column measures it).  Each worker runs the very same analysis with every pool call
-inline (:data:`acoustics.onsets._SINGLE_THREAD`), so its results equal
-:func:`~acoustics.analyse_run`'s to the bit.
-
-The worker processes are started once and kept (like the analysis' thread pool):
-forked from the calling process on Linux (they inherit its compiled kernels), started
-by a fork server or spawned elsewhere (:func:`_start_method`; then each loads the
-numba cache once, ~0.5 s); either way with the caller's ``acoustics`` log level.  They ignore Ctrl-C: the caller's
-``KeyboardInterrupt`` cancels the runs not started, and the runs done are kept by
-:func:`iter_analyse_runs`'s consumer.
+:func:`iter_analyse_runs` yields a :class:`RunOutcome` per run folder as each
+finishes (in worker processes when ``workers > 1``): the result, or the error that
+run raised -- a bad run is reported and the others go on.  With ``out`` given, each
+finished run's outputs are written at once into their own folder (:func:`write_outputs`),
+named by :func:`output_names` so that runs of the same name (``day1/run``,
+``day2/run``) do not collide; an interrupted batch keeps every run finished before
+the interruption.  The runtime -- how many worker processes -- is the explicit
+``workers`` argument; each worker runs the same single-threaded analysis as
+:func:`~beadcol.acoustics.analyse_run`.
 """
 from __future__ import annotations
 
-import atexit
-import logging
 import os
-import signal
-import threading
+import shutil
+import tempfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from beadcol.common.errors import ParameterError
+from beadcol.acoustics.analysis import FlightTimeResult, analyse_run
+from beadcol.common.errors import BeadcolError, ParameterError
 
-_POOL = None  # (executor, workers)
-_POOL_LOCK = threading.Lock()
+__all__ = ["RunOutcome", "iter_analyse_runs", "analyse_runs", "output_names", "write_outputs"]
 
 
-def default_workers() -> int:
-    """The cores this process may run on (``os.sched_getaffinity`` where available)."""
+@dataclass
+class RunOutcome:
+    """One run of a batch: its result, or the error it raised.
+
+    Attributes
+    ----------
+    folder : Path
+    name : str
+        Its output folder's name (:func:`output_names`).
+    result : FlightTimeResult or None
+    error : str or None
+        The message of the run's error (an input or parameter error).
+    output : Path or None
+        Where its outputs were written.
+    """
+
+    folder: Path
+    name: str
+    result: FlightTimeResult | None = None
+    error: str | None = None
+    output: Path | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def output_names(folders: Iterable[str | Path]) -> list[str]:
+    """Distinct output-folder names: each run folder's name, or where two share it,
+    its last path components joined by ``_`` (``day1_run``, ``day2_run``), numbered
+    when even those agree."""
+    paths = [Path(os.path.abspath(f)) for f in folders]
+    names = []
+    for p in paths:
+        depth = 1
+        while True:
+            cand = "_".join(p.parts[-depth:]).strip("/_") or "run"
+            same = [q for q in paths if q != p and "_".join(q.parts[-depth:]) == cand]
+            if not same or depth >= len(p.parts):
+                break
+            depth += 1
+        names.append(cand)
+    seen: dict[str, int] = {}
+    out = []
+    for n in names:
+        k = seen.get(n, 0)
+        seen[n] = k + 1
+        out.append(n if k == 0 else f"{n}_{k + 1}")
+    return out
+
+
+def write_outputs(result: FlightTimeResult, folder: str | Path, *, fmt: str = "parquet",
+                  plot: bool = True) -> Path:
+    """Write one run's outputs into ``folder``, replacing it whole and atomically.
+
+    ``impacts.FMT``, ``clicks.FMT``, ``flight_times.FMT`` (``t_s``, ``t_fl_s``),
+    ``branches.FMT`` (:meth:`FlightTimeResult.branch_table`), ``summary.json``
+    (``to_dict()`` and the settings) and, with ``plot``, ``trace.png``.  Everything
+    goes to a temporary sibling folder first, which then takes the place of
+    ``folder``: an interrupted write leaves the old outputs or none.
+    """
+    import numpy as np
+    import pandas as pd
+    from beadcol.common.tables import write_json, write_table
+    if fmt not in ("parquet", "csv"):
+        raise ParameterError(f"fmt: expected 'parquet' or 'csv', got {fmt!r}")
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
     try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def _init_worker(log_level: int) -> None:
-    """In each worker: no threads of its own -- neither the analysis' pool nor BLAS's
-    (the template correlations are ``dgemm`` calls: with OpenBLAS's threads in every
-    worker, two workers on two cores took 80 ms per 6-s Gamma = 4.6 trace at 10 dB
-    instead of 20: the bench's batch column at 149-157x instead of 580-593x) -- the caller's log level, and no Ctrl-C (the caller handles it and
-    cancels what has not started)."""
-    import beadcol.acoustics.onsets as onsets
-    onsets._SINGLE_THREAD = True
-    try:
-        from threadpoolctl import threadpool_limits
-        # (scipy's BLAS, whose dgemm the numba kernels call, loaded first -- numpy's came
-        # with acoustics -- so that the limit holds for both: a spawned worker has not
-        # loaded scipy's yet)
-        import scipy.linalg.cython_blas  # noqa: F401
-        threadpool_limits(1)  # (for the life of the worker)
-    except ImportError:  # pragma: no cover - a dependency; without it, BLAS keeps its threads
-        pass
-    logging.getLogger("acoustics").setLevel(log_level)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _start_method() -> str:
-    """``fork`` on Linux (the workers inherit the compiled kernels: no start-up), unless
-    Python >= 3.12 sees other threads alive (it warns that forking them may deadlock;
-    the analysis' own pool threads are idle and never used by a worker, but the warning
-    is right in general); else ``forkserver`` or ``spawn`` (macOS, Windows: each worker
-    then loads the numba cache once, ~0.5 s)."""
-    import multiprocessing as mp
-    import sys
-    methods = mp.get_all_start_methods()
-    if (sys.platform.startswith("linux") and "fork" in methods
-            and (sys.version_info < (3, 12) or threading.active_count() == 1)):
-        return "fork"
-    return "forkserver" if "forkserver" in methods else "spawn"
+        meta = {"source": result.source, "sample_rate_hz": result.sample_rate_hz,
+                "unit": result.unit, "gap_s": result.gap_s, "phase_source": result.phase_source}
+        write_table(result.impacts, tmp / f"impacts.{fmt}", meta)
+        write_table(result.clicks, tmp / f"clicks.{fmt}", meta)
+        t = result.impact_times_s
+        write_table(pd.DataFrame({"t_s": t[:-1] if t.size else np.zeros(0),
+                                  "t_fl_s": result.flight_times_s}), tmp / f"flight_times.{fmt}", meta)
+        write_table(result.branch_table(), tmp / f"branches.{fmt}", meta)
+        summary = result.to_dict()
+        summary["params"] = result.params
+        write_json(summary, tmp / "summary.json")
+        if plot:
+            from beadcol.acoustics.plots import plot_trace
+            from beadcol.acoustics.traces import open_trace
+            plot_trace(open_trace(result.source), result, tmp / "trace.png")
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o777 & ~mask)
+        old = None
+        if folder.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.old.", dir=folder.parent))
+            os.replace(folder, old / "x")
+        os.replace(tmp, folder)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return folder
 
 
 def _analyse(folder: str, kwargs: dict):
-    from beadcol.acoustics.flight_times import analyse_run
-    return analyse_run(folder, **kwargs)
+    try:
+        return analyse_run(folder, **kwargs), None
+    except BeadcolError as exc:
+        return None, str(exc)
 
 
-def _executor(workers: int):
-    global _POOL
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-    with _POOL_LOCK:
-        if _POOL is not None and _POOL[1] == workers and not getattr(_POOL[0], "_broken", False):
-            return _POOL[0]
-        if _POOL is not None:
-            _POOL[0].shutdown(wait=False, cancel_futures=True)
-        ex = ProcessPoolExecutor(workers, mp_context=mp.get_context(_start_method()),
-                                 initializer=_init_worker,
-                                 initargs=(logging.getLogger("acoustics").getEffectiveLevel(),))
-        _POOL = (ex, workers)
-        return ex
-
-
-def shutdown() -> None:
-    """Stop the worker processes (they are otherwise kept until the interpreter exits)."""
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is not None:
-            _POOL[0].shutdown(wait=True, cancel_futures=True)
-            _POOL = None
-
-
-atexit.register(shutdown)  # (the workers stopped before the interpreter's teardown, not during it)
-
-
-def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int | None = None,
-                      progress: bool = False, **kwargs) -> Iterator:
-    """:func:`acoustics.analyse_run` on each folder, one analysis per core; yields the
-    results in the order of ``folders`` as they are done.
+def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int = 1,
+                      out: str | Path | None = None, fmt: str = "parquet", plot: bool = True,
+                      progress: bool = False, **kwargs) -> Iterator[RunOutcome]:
+    """Analyse run folders, yielding each :class:`RunOutcome` as it finishes.
 
     Parameters
     ----------
     folders : iterable of path
-        Run folders (``experiment.toml`` + ``mic.wav``/``mic.csv``); consumed as the
-        workers need them (a generator may write each folder just in time).
-    workers : int, optional
-        Worker processes (default: the cores this process may use).  With 1, the runs
-        are analysed here, one after the other, each with the usual threads.
+    workers : int
+        Worker processes (1: one run after the other in this process).
+    out : path, optional
+        Write each finished run's outputs into ``out / name``
+        (:func:`output_names`, :func:`write_outputs`).
+    fmt, plot
+        As :func:`write_outputs`.
     progress : bool
-        A tqdm bar over the runs.
+        A tqdm progress bar over the runs.
     **kwargs
-        Passed to :func:`~acoustics.analyse_run` (picklable values only).
+        Settings of :func:`~beadcol.acoustics.analyse_run`.
 
-    Yields
-    ------
-    FlightTimeResult
-        One per folder, in order.  The first run that fails raises its error (an
-        :class:`~common.errors.InputError` naming the file) here, after the results
-        before it; the runs after it are cancelled.
+    Ctrl-C stops the batch: the runs not started are cancelled; those finished have
+    their outputs written already.
     """
-    from beadcol.acoustics.flight_times import analyse_run
-    workers = default_workers() if workers is None else workers
-    if not (isinstance(workers, int) and workers >= 1):
+    folders = [Path(f) for f in folders]
+    if not isinstance(workers, int) or workers < 1:
         raise ParameterError(f"workers: expected an integer >= 1, got {workers!r}")
+    names = output_names(folders)
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(desc="runs", unit="run", leave=False)
+        bar = tqdm(total=len(folders), unit="run", leave=False)
+
+    def finish(i, res, err):
+        o = RunOutcome(folder=folders[i], name=names[i], result=res, error=err)
+        if res is not None and out is not None:
+            o.output = write_outputs(res, Path(out) / names[i], fmt=fmt, plot=plot)
+        if bar is not None:
+            bar.update(1)
+        return o
+
     try:
-        if workers == 1:
-            for f in folders:
-                yield analyse_run(f, **kwargs)
-                if bar is not None:
-                    bar.update()
+        if workers == 1 or len(folders) <= 1:
+            for i, f in enumerate(folders):
+                yield finish(i, *_analyse(str(f), kwargs))
             return
-        ex = _executor(workers)
-        it = iter(folders)
-        pending = []  # futures in the order of the folders; at most 2 per worker ahead
-        done_all = False
-        try:
-            while True:
-                while not done_all and len(pending) < 2 * workers:
-                    try:
-                        f = next(it)
-                    except StopIteration:
-                        done_all = True
-                        break
-                    pending.append(ex.submit(_analyse, str(f), kwargs))
-                if not pending:
-                    return
-                res = pending.pop(0).result()
-                if bar is not None:
-                    bar.update()
-                yield res
-        finally:
-            for fut in pending:  # (an error, Ctrl-C or an abandoned generator)
-                fut.cancel()
+        with ProcessPoolExecutor(max_workers=min(workers, len(folders))) as pool:
+            futs = {pool.submit(_analyse, str(f), kwargs): i for i, f in enumerate(folders)}
+            try:
+                for fut in as_completed(futs):
+                    yield finish(futs[fut], *fut.result())
+            except BaseException:
+                for fut in futs:
+                    fut.cancel()
+                raise
     finally:
         if bar is not None:
             bar.close()
 
 
-def analyse_runs(folders: Iterable[str | Path], *, workers: int | None = None,
-                 progress: bool = False, **kwargs) -> list:
-    """:func:`iter_analyse_runs` as a list (see there)."""
-    return list(iter_analyse_runs(folders, workers=workers, progress=progress, **kwargs))
+def analyse_runs(folders: Iterable[str | Path], **kwargs) -> list[RunOutcome]:
+    """:func:`iter_analyse_runs`, collected in the order of ``folders``."""
+    folders = [Path(f) for f in folders]
+    got = list(iter_analyse_runs(folders, **kwargs))
+    order = {id(f): i for i, f in enumerate(folders)}
+    by_folder = {str(o.folder): o for o in got}
+    return [by_folder[str(f)] for f in folders]

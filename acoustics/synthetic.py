@@ -412,11 +412,70 @@ class SyntheticTrace:
         return folder
 
 
+@dataclass(frozen=True)
+class Nuisances:
+    """Lab nuisances added on top of :func:`synthesize_trace`'s hum, offset and noise.
+
+    Attributes (amplitudes relative to the median plate-impact peak)
+    ----------
+    mains_hz, mains_rel : float
+        A mains line and its odd harmonics up to 7 (amplitude ``mains_rel / k``).
+    drift_rel : float
+        A slow drift of the offset (a 0.3 Hz sinusoid).
+    echo_delay_s, echo_gain : float
+        One room reflection of the clicks.
+    bursts_per_s, burst_rel : float
+        Background bursts: 3-10 ms of band-limited noise at random times.
+    """
+
+    mains_hz: float = 50.0
+    mains_rel: float = 0.0
+    drift_rel: float = 0.0
+    echo_delay_s: float = 10e-3
+    echo_gain: float = 0.0
+    bursts_per_s: float = 0.0
+    burst_rel: float = 0.5
+
+
+def with_nuisances(trace: "SyntheticTrace", nuisances: Nuisances, *, snr_db: float | None = None,
+                   rng: np.random.Generator) -> "SyntheticTrace":
+    """The same collisions with ``nuisances`` added to the hum and fresh noise at
+    ``snr_db`` (default the trace's); the truth is unchanged."""
+    p = dict(trace.params)
+    if snr_db is not None:
+        p["snr_db"] = float(snr_db)
+    fs = trace.sample_rate_hz
+    n = trace.clean_v.size
+    ref = p["ref_peak_v"]
+    t = trace.t0_s + np.arange(n) / fs
+    extra = np.zeros(n)
+    nu = nuisances
+    if nu.mains_rel:
+        for h in (1, 3, 5, 7):
+            extra += (nu.mains_rel * ref / h) * np.sin(2 * math.pi * h * nu.mains_hz * t
+                                                       + rng.uniform(0, 2 * math.pi))
+    if nu.drift_rel:
+        extra += nu.drift_rel * ref * np.sin(2 * math.pi * 0.3 * t + rng.uniform(0, 2 * math.pi))
+    if nu.echo_gain:
+        d = int(round(nu.echo_delay_s * fs))
+        extra[d:] += nu.echo_gain * trace.clean_v[:-d]
+    if nu.bursts_per_s:
+        from scipy.signal import butter, sosfilt
+        sos = butter(2, [500.0, min(15000.0, 0.45 * fs)], "bandpass", fs=fs, output="sos")
+        for _ in range(rng.poisson(nu.bursts_per_s * n / fs)):
+            a = int(rng.integers(0, n))
+            m = int(rng.uniform(3e-3, 10e-3) * fs)
+            b = min(n, a + m)
+            w = sosfilt(sos, rng.standard_normal(b - a)) * np.hanning(b - a)
+            extra[a:b] += nu.burst_rel * ref * w / max(np.max(np.abs(w)), 1e-300)
+    return _finish(trace.clean_v, trace.hum_v + extra, trace.truth, trace.t0_s, rng=rng, **p)
+
+
 def oracle_threshold(n_landings: int, *, alpha: float = 0.01) -> float:
     """The oracle's threshold on its statistic: ``Phi^-1(1 - alpha / n)`` (Bonferroni
     over the ``n`` landings it tests: any false landing in the trace at most ``alpha``)."""
-    from beadcol.acoustics._filters import norm_isf
-    return float(norm_isf(alpha / max(1, int(n_landings))))
+    from statistics import NormalDist
+    return float(NormalDist().inv_cdf(1.0 - alpha / max(1, int(n_landings))))
 
 
 def oracle_missed(z: np.ndarray, *, alpha: float = 0.01) -> float:

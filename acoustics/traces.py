@@ -1,35 +1,35 @@
-"""Reading microphone traces: WAV files and oscilloscope CSV exports, in chunks.
+"""Reading microphone traces: WAV files and oscilloscope CSV exports.
 
-:func:`open_trace` returns a :class:`TraceReader` that knows the sample rate, the
-number of samples and channels, and hands out blocks of samples
-(:meth:`TraceReader.iter_chunks`, :meth:`TraceReader.read`) so that long
-recordings are analysed with bounded memory.
+:func:`open_trace` returns a :class:`TraceReader`: sample rate, samples, channels,
+unit, and the samples of one channel (:meth:`TraceReader.read_channel`) or of all
+(:meth:`TraceReader.read`).
 
 WAV
     RIFF/WAVE, integer PCM of 8 (unsigned), 16, 24 or 32 bits, IEEE float of 32 or
     64 bits, ``WAVE_FORMAT_EXTENSIBLE``; any number of channels.  Integer samples
-    are scaled to full scale (-1 <= x < 1, unit ``"FS"``); float samples are taken
-    as they are.  The file is memory-mapped, never read whole.
+    are scaled to full scale (-1 <= x < 1, unit ``"FS"``), float samples taken as
+    they are (unit ``"1"``).  The file is memory-mapped; only the channel asked
+    for is decoded.
 CSV (oscilloscope exports)
-    Delimiter ``,`` ``;`` tab or blanks; any number of header lines before the
-    numeric block.  Recognised layouts: a time column followed by one column per
-    channel (generic, Keysight/Agilent ``x-axis``, PicoScope with a units row such
-    as ``(ms),(mV)``, LeCroy ``Time,Ampl``, Tektronix MSO/DPO ``TIME,CH1``);
-    Tektronix TDS (metadata in columns 1-3, time and volts in columns 4-5); Rigol
-    (``X,CH1,Start,Increment`` then a sample index column).  Without a time
-    column the sample rate comes from ``experiment.toml``.  Unit ``"V"``.
+    Delimiter ``,`` ``;`` tab or blanks, any number of header lines before the
+    numeric block.  Column names may carry units in every usual spelling
+    (``time``, ``time_s``, ``t (s)``, ``Time [ms]``, ``t/us``; ``volts``, ``V``,
+    ``CH1 (mV)``), or a units row may follow the names (Keysight ``x-axis``,
+    PicoScope ``(ms),(mV)``).  Also Tektronix TDS (metadata in columns 1-3, time
+    and volts in columns 4-5) and Rigol (``X,CH1,Start,Increment`` with a sample
+    index column).  Without a time column the sample rate comes from a header line
+    (``Sample Rate,50000``, ``Sample Interval,2e-05``, ``XIncrement``) or from
+    ``experiment.toml`` (``[microphone] sample_rate_hz``, passed as
+    ``sample_rate_hz``).  The whole numeric block is parsed at open (pandas' C
+    parser); a damaged row is an error naming its line.  Unit ``"V"``.
 """
 from __future__ import annotations
 
-import io
 import logging
 import re
 import struct
-import sys
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -37,7 +37,7 @@ from beadcol.common.errors import InputError, ParameterError
 
 log = logging.getLogger(__name__)
 
-DEFAULT_CHUNK_SAMPLES = 1 << 20
+__all__ = ["TraceReader", "open_trace", "write_wav"]
 
 _WAVE_FORMAT_PCM = 1
 _WAVE_FORMAT_IEEE_FLOAT = 3
@@ -46,7 +46,7 @@ _WAVE_FORMAT_EXTENSIBLE = 0xFFFE
 
 @dataclass
 class TraceReader:
-    """An open recording: metadata plus chunked access to its samples.
+    """An open recording: its metadata and access to its samples.
 
     Attributes
     ----------
@@ -59,12 +59,14 @@ class TraceReader:
         ``"FS"`` (fraction of full scale, integer WAV), ``"V"`` (CSV) or ``"1"``
         (float WAV).
     t0_s : float
-        Time of the first sample (s); 0 for WAV, the CSV time column otherwise.
+        Time of the first sample (s): 0 for WAV, the CSV's first time value.
     format : str
-        ``"wav"`` or the recognised CSV layout.
+        ``"wav"`` or ``"csv/LAYOUT"``.
     full_scale : float or None
-        Magnitude of the largest representable sample (integer WAV: 1.0), used to
-        flag clipping; ``None`` when unknown.
+        Magnitude of the largest representable sample (integer WAV: 1), for
+        flagging clipped samples; ``None`` when unknown.
+    bits : int or None
+        Bits per sample of a WAV.
     """
 
     path: Path
@@ -76,152 +78,48 @@ class TraceReader:
     format: str = "wav"
     full_scale: float | None = None
     bits: int | None = None
-    _loader: object = field(default=None, repr=False)
-    _channel_loader: object = field(default=None, repr=False)
-    _caches: dict = field(default_factory=dict, repr=False)
+    _channel: object = field(default=None, repr=False)
 
     @property
     def duration_s(self) -> float:
         """Length of the recording (s)."""
         return self.n_samples / self.sample_rate_hz
 
+    def read_channel(self, channel: int = 0, start: int = 0, stop: int | None = None
+                     ) -> np.ndarray:
+        """Samples ``[start, stop)`` of one channel, float64, shape (n,)."""
+        if not (isinstance(channel, (int, np.integer)) and 0 <= channel < self.n_channels):
+            raise ParameterError(f"channel: {self.path} has channels 0..{self.n_channels - 1}, "
+                                 f"got {channel!r}")
+        stop = self.n_samples if stop is None else min(int(stop), self.n_samples)
+        start = max(0, int(start))
+        if stop <= start:
+            return np.zeros(0)
+        return self._channel(int(channel), start, stop)
+
     def read(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Samples ``[start, stop)`` of every channel, float64, shape (n, n_channels)."""
-        stop = self.n_samples if stop is None else min(int(stop), self.n_samples)
-        start = max(0, int(start))
-        if stop <= start:
-            return np.zeros((0, self.n_channels))
-        return self._loader(start, stop)
-
-    def read_channel(self, channel: int, start: int = 0, stop: int | None = None,
-                     step: int = 1, out: np.ndarray | None = None) -> np.ndarray:
-        """Samples ``start, start + step, ... < stop`` of one channel, float64, shape (n,)
-        (no other channel, and of a WAV no skipped sample, is decoded).  ``out``: a
-        float64 array of that shape to decode into (returned)."""
-        stop = self.n_samples if stop is None else min(int(stop), self.n_samples)
-        start = max(0, int(start))
-        step = int(step)
-        if step < 1:
-            raise ParameterError(f"step: expected an integer >= 1, got {step!r}")
-        m = max(0, (stop - start + step - 1) // step)
-        if out is not None and (out.shape != (m,) or out.dtype != np.float64):
-            raise ParameterError(f"out: expected a float64 array of shape ({m},), got "
-                                 f"{out.dtype} {out.shape}")
-        if stop <= start:
-            return np.zeros(0) if out is None else out
-        if self._channel_loader is not None:
-            return self._channel_loader(start, stop, channel, step, out)
-        x = np.ascontiguousarray(self._loader(start, stop)[::step, channel])
-        if out is None:
-            return x
-        out[:] = x
-        return out
-
-    def channel_getter(self, channel: int, block: int = DEFAULT_CHUNK_SAMPLES):
-        """A shared ``get(start, stop)`` over one channel that keeps the last block read
-        (:class:`BlockCache`), so the passes of an analysis read the file once."""
-        key = (int(channel), int(block))
-        if key not in self._caches:
-            self._caches[key] = BlockCache(self, channel, block)
-        return self._caches[key]
-
-    def iter_chunks(self, chunk_samples: int = DEFAULT_CHUNK_SAMPLES, overlap: int = 0
-                    ) -> Iterator[tuple[int, np.ndarray]]:
-        """Yield ``(start, block)``: blocks of ``chunk_samples`` plus ``overlap`` more.
-
-        ``block`` holds samples ``[start, start + chunk_samples + overlap)`` (shorter
-        at the end); consecutive ``start`` differ by ``chunk_samples``.
-        """
-        if chunk_samples < 1 or overlap < 0:
-            raise ParameterError(f"chunk_samples must be >= 1 and overlap >= 0, got "
-                                 f"{chunk_samples}, {overlap}")
-        for start in range(0, self.n_samples, chunk_samples):
-            yield start, self.read(start, start + chunk_samples + overlap)
+        return np.column_stack([self.read_channel(c, start, stop)
+                                for c in range(self.n_channels)])
 
     def summary(self) -> str:
+        """One line: file, format, channels, rate, length, unit."""
         return (f"{self.path.name}: {self.format}, {self.n_channels} channel(s), "
-                f"{self.sample_rate_hz:g} Hz, {self.n_samples} samples ({self.duration_s:.3f} s), "
-                f"unit {self.unit}")
-
-
-_BLOCKS = threading.local()  # per thread: float64 block buffers for reuse
-_MAX_POOLED = 2  # (a block is at most chunk + 8192 samples: <= 2 x 8.5 MB kept per thread)
-
-
-def _refs(bufs: list, i: int) -> int:
-    return sys.getrefcount(bufs[i])
-
-
-_IDLE_REFS = _refs([np.empty(1)], 0)  # the count of a buffer only the pool holds
-
-
-def _block_buffer(n: int) -> np.ndarray:
-    """A float64 buffer of ``n`` samples from this thread's pool: one that nothing
-    outside the pool references any more (no block cache, no view of it: its
-    reference count says so), else a new one (pooled; at most ``_MAX_POOLED``, the
-    oldest idle one dropped).  A fresh multi-MB array costs its page faults on every
-    analysis -- about as long as decoding the samples into it."""
-    bufs = getattr(_BLOCKS, "bufs", None)
-    if bufs is None:
-        bufs = _BLOCKS.bufs = []
-    for i in range(len(bufs)):
-        if bufs[i].size == n and _refs(bufs, i) == _IDLE_REFS:
-            return bufs[i]
-    buf = np.empty(n)
-    if len(bufs) >= _MAX_POOLED:
-        idle = [i for i in range(len(bufs)) if _refs(bufs, i) == _IDLE_REFS]
-        if not idle:
-            return buf  # (not pooled)
-        del bufs[idle[0]]
-    bufs.append(buf)
-    return buf
-
-
-class BlockCache:
-    """``get(start, stop)`` over one channel of a trace, keeping the last block read.
-
-    Requests inside the kept block are slices of it; others read a new block of at
-    least ``block`` samples, so memory stays bounded by the block size.  Blocks are
-    decoded into per-thread buffers that are reused once nothing refers to them.
-    """
-
-    def __init__(self, trace: TraceReader, channel: int, block: int):
-        # (the trace keeps its caches, so a cache holds the trace's loaders, not the
-        # trace: no reference cycle, and trace, cache and block are freed -- the buffer
-        # reusable -- as soon as the trace is dropped, not at a later garbage collection)
-        self.n_samples = trace.n_samples
-        self._chan, self._load = trace._channel_loader, trace._loader
-        self.channel, self.block = int(channel), int(block)
-        self.a, self.x = 0, np.zeros(0)
-
-    def _read(self, a: int, b: int, out: np.ndarray) -> np.ndarray:
-        if self._chan is not None:
-            return self._chan(a, b, self.channel, 1, out)
-        out[:] = self._load(a, b)[:, self.channel]
-        return out
-
-    def __call__(self, a: int, b: int) -> np.ndarray:
-        a, b = max(0, int(a)), min(self.n_samples, int(b))
-        if not (self.a <= a and b <= self.a + self.x.size):
-            self.a = a
-            stop = min(self.n_samples, max(b, a + self.block))
-            self.x = np.zeros(0)  # (the old block's buffer may be reused now)
-            self.x = self._read(a, stop, _block_buffer(max(0, stop - a))) if stop > a \
-                else np.zeros(0)
-        return self.x[a - self.a:b - self.a]
+                f"{self.sample_rate_hz:g} Hz, {self.n_samples} samples "
+                f"({self.duration_s:.3f} s), unit {self.unit}")
 
 
 def open_trace(path: str | Path, *, sample_rate_hz: float | None = None) -> TraceReader:
-    """Open a microphone trace (``.wav`` or ``.csv``) for chunked reading.
+    """Open a microphone trace (``.wav`` or ``.csv``).
 
     Parameters
     ----------
     path : path
         The recording.
     sample_rate_hz : float, optional
-        Needed for a CSV file without a time column (and without a Rigol
-        ``Increment``); for a WAV or a timed CSV it must agree with the file
-        within 0.1 % if given.
+        ``[microphone] sample_rate_hz`` of ``experiment.toml``: needed for a CSV file
+        without a time column or a sample-rate header line; where the file states
+        its rate, the two must agree within 0.1 %.
 
     Returns
     -------
@@ -230,7 +128,8 @@ def open_trace(path: str | Path, *, sample_rate_hz: float | None = None) -> Trac
     Raises
     ------
     InputError
-        Missing, empty, truncated or malformed file (the message names it).
+        Missing, empty, truncated or malformed file, or a rate disagreeing with
+        ``sample_rate_hz`` (the message names the file).
     """
     path = Path(path)
     if not path.is_file():
@@ -248,7 +147,7 @@ def open_trace(path: str | Path, *, sample_rate_hz: float | None = None) -> Trac
         raise InputError(f"{path}: unknown trace format {suffix!r}; expected .wav or .csv")
     if sample_rate_hz is not None and abs(reader.sample_rate_hz / sample_rate_hz - 1) > 1e-3:
         raise InputError(f"{path}: the file says {reader.sample_rate_hz:g} Hz but "
-                         f"experiment.toml says sample_rate_hz = {sample_rate_hz:g}")
+                         f"experiment.toml says [microphone] sample_rate_hz = {sample_rate_hz:g}")
     if reader.n_samples < 2:
         raise InputError(f"{path}: holds {reader.n_samples} sample(s); need at least 2")
     log.info("%s", reader.summary())
@@ -258,7 +157,8 @@ def open_trace(path: str | Path, *, sample_rate_hz: float | None = None) -> Trac
 # --------------------------------------------------------------------------------------
 # WAV
 # --------------------------------------------------------------------------------------
-def _open_wav(path: Path) -> TraceReader:
+def _wav_header(path: Path) -> tuple[tuple[int, int, int, int, int], int, int]:
+    """``(tag, channels, rate, block_align, bits)``, data offset and length in bytes."""
     size = path.stat().st_size
     with open(path, "rb") as fh:
         head = fh.read(12)
@@ -267,7 +167,6 @@ def _open_wav(path: Path) -> TraceReader:
         if head[:4] == b"RIFX":
             raise InputError(f"{path}: big-endian RIFX WAV is not supported; convert to RIFF")
         fmt = None
-        data_off = data_len = None
         pos = 12
         while pos + 8 <= size:
             fh.seek(pos)
@@ -283,14 +182,17 @@ def _open_wav(path: Path) -> TraceReader:
                     tag = struct.unpack("<H", raw[24:26])[0]
                 fmt = (tag, nch, rate, align, bits)
             elif cid == b"data":
-                data_off, data_len = pos + 8, clen
-                break
+                if fmt is None:
+                    raise InputError(f"{path}: 'data' chunk before any 'fmt ' chunk")
+                return fmt, pos + 8, clen
             pos += 8 + clen + (clen & 1)
     if fmt is None:
         raise InputError(f"{path}: no 'fmt ' chunk; not a valid WAV file")
-    if data_off is None:
-        raise InputError(f"{path}: no 'data' chunk; the file is truncated or not a WAV file")
-    tag, nch, rate, align, bits = fmt
+    raise InputError(f"{path}: no 'data' chunk; the file is truncated or not a WAV file")
+
+
+def _open_wav(path: Path) -> TraceReader:
+    (tag, nch, rate, align, bits), data_off, data_len = _wav_header(path)
     if nch < 1 or rate <= 0 or align <= 0:
         raise InputError(f"{path}: bad WAV header (channels {nch}, rate {rate}, block {align})")
     if tag == _WAVE_FORMAT_PCM and bits in (8, 16, 24, 32):
@@ -303,69 +205,41 @@ def _open_wav(path: Path) -> TraceReader:
     width = bits // 8
     if align != width * nch:
         raise InputError(f"{path}: block align {align} does not match {nch} x {bits} bits")
-    available = size - data_off
+    available = path.stat().st_size - data_off
     if data_len > available:
         raise InputError(f"{path}: truncated: the data chunk announces {data_len} bytes, "
                          f"the file holds {available}")
     n = data_len // align
     if n == 0:
         raise InputError(f"{path}: the data chunk holds no samples")
-    mm = np.memmap(path, dtype=np.uint8, mode="r", offset=data_off, shape=(n * align,))
+    mm = np.memmap(path, dtype=np.uint8, mode="r", offset=data_off, shape=(n, nch, width))
 
-    def load(start: int, stop: int) -> np.ndarray:
-        return _decode(np.asarray(mm[start * align: stop * align]), stop - start)
-
-    def _decode(flat: np.ndarray, m: int) -> np.ndarray:
-        raw = flat.reshape(m, nch, width)
-        start, stop = 0, m
+    def channel(ch: int, start: int, stop: int) -> np.ndarray:
+        raw = mm[start:stop, ch]
         if kind == "float":
-            x = raw.reshape(-1).view("<f4" if bits == 32 else "<f8").reshape(stop - start, nch)
-            return x.astype(np.float64)
+            return np.ascontiguousarray(raw).view("<f4" if bits == 32 else "<f8")[:, 0] \
+                .astype(np.float64)
         if bits == 8:
-            return (raw[..., 0].astype(np.float64) - 128.0) / 128.0
+            return (raw[:, 0].astype(np.float64) - 128.0) * (1.0 / 128.0)
         if bits == 24:
-            v = (raw[..., 0].astype(np.int32) | (raw[..., 1].astype(np.int32) << 8)
-                 | (raw[..., 2].astype(np.int32) << 16))
+            v = (raw[:, 0].astype(np.int32) | (raw[:, 1].astype(np.int32) << 8)
+                 | (raw[:, 2].astype(np.int32) << 16))
             v = np.where(v >= 1 << 23, v - (1 << 24), v)
-            return v.astype(np.float64) / float(1 << 23)
-        dt = "<i2" if bits == 16 else "<i4"
-        x = raw.reshape(-1).view(dt).reshape(stop - start, nch)
-        return x.astype(np.float64) / float(1 << (bits - 1))
-
-    def load_channel(start: int, stop: int, ch: int, step: int = 1,
-                     out: np.ndarray | None = None) -> np.ndarray:
-        if kind == "int" and bits in (8, 16):
-            # one numba loop over the frames (no strided float copies)
-            from beadcol.acoustics import _kernels as k
-            if out is None:
-                out = np.empty((stop - start + step - 1) // step)
-            raw = np.asarray(mm[start * align: stop * align])
-            (k._decode_u8_channel if bits == 8 else k._decode_i16_channel)(raw, nch, ch, step, out)
-            return out
-        if step > 1:
-            # decode only the kept frames: the byte rows of every step-th frame
-            rows = np.ascontiguousarray(
-                np.asarray(mm[start * align: stop * align]).reshape(stop - start, align)[::step])
-            x = _decode(rows.reshape(-1), rows.shape[0])[:, ch]
-        else:
-            x = load(start, stop)[:, ch]
-        if out is None:
-            return np.ascontiguousarray(x)
-        out[:] = x
-        return out
+            return v.astype(np.float64) * (1.0 / float(1 << 23))
+        v = np.ascontiguousarray(raw).view("<i2" if bits == 16 else "<i4")[:, 0]
+        return v.astype(np.float64) * (1.0 / float(1 << (bits - 1)))
 
     return TraceReader(path=path, sample_rate_hz=float(rate), n_samples=int(n), n_channels=nch,
                        unit="FS" if kind == "int" else "1", format="wav",
-                       full_scale=1.0 if kind == "int" else None, bits=bits, _loader=load,
-                       _channel_loader=load_channel)
+                       full_scale=1.0 if kind == "int" else None, bits=bits, _channel=channel)
 
 
 def write_wav(path: str | Path, samples: np.ndarray, sample_rate_hz: float, *, bits: int = 16
               ) -> Path:
-    """Write ``samples`` (n,) or (n, channels), in full-scale units, as integer PCM WAV.
+    """Write ``samples``, shape (n,) or (n, channels), in full-scale units, as PCM WAV.
 
     Values are rounded to ``bits`` (8, 16, 24 or 32) and saturate at full scale.
-    Written atomically.
+    Written atomically (a temporary file renamed into place).
     """
     from beadcol.common.tables import atomic_path
     x = np.asarray(samples, dtype=np.float64)
@@ -386,9 +260,9 @@ def write_wav(path: str | Path, samples: np.ndarray, sample_rate_hz: float, *, b
         u = (v & 0xFFFFFF).astype("<u4").view(np.uint8).reshape(n, nch, 4)[..., :3]
         data = np.ascontiguousarray(u).tobytes()
     width = bits // 8
+    rate = int(round(sample_rate_hz))
     hdr = struct.pack("<4sI4s4sIHHIIHH4sI", b"RIFF", 36 + len(data), b"WAVE", b"fmt ", 16,
-                      _WAVE_FORMAT_PCM, nch, int(round(sample_rate_hz)),
-                      int(round(sample_rate_hz)) * nch * width, nch * width, bits,
+                      _WAVE_FORMAT_PCM, nch, rate, rate * nch * width, nch * width, bits,
                       b"data", len(data))
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -404,19 +278,58 @@ def write_wav(path: str | Path, samples: np.ndarray, sample_rate_hz: float, *, b
 # CSV
 # --------------------------------------------------------------------------------------
 _NUM = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
-_TIME_UNITS = {"s": 1.0, "sec": 1.0, "second": 1.0, "seconds": 1.0, "ms": 1e-3, "us": 1e-6,
-               "µs": 1e-6, "μs": 1e-6, "ns": 1e-9}
-_VOLT_UNITS = {"v": 1.0, "volt": 1.0, "volts": 1.0, "mv": 1e-3, "uv": 1e-6, "µv": 1e-6, "kv": 1e3}
+_TIME_UNITS = {"s": 1.0, "sec": 1.0, "secs": 1.0, "second": 1.0, "seconds": 1.0, "ms": 1e-3,
+               "us": 1e-6, "µs": 1e-6, "μs": 1e-6, "ns": 1e-9}
+_VOLT_UNITS = {"v": 1.0, "volt": 1.0, "volts": 1.0, "mv": 1e-3, "uv": 1e-6, "µv": 1e-6,
+               "μv": 1e-6, "kv": 1e3}
+_TIME_NAMES = {"time", "t", "x-axis", "x axis", "second", "seconds", "sec", "s", "timestamp",
+               "time stamp", "x"}
+_INDEX_NAMES = {"index", "sample", "samples", "no", "no.", "n", "sequence", "point", "#"}
+# a column name: base word(s), then optionally a unit in () or [], or after _ / or a blank
+_NAME = re.compile(r"^(?P<base>[^()\[\]/_]*?)\s*(?:[(\[]\s*(?P<u1>[^)\]]*?)\s*[)\]]"
+                   r"|[_/ ]\s*(?P<u2>[a-zµμ]+))?\s*$")
+_RATE_KEYS = re.compile(r"^(sample[ _]?rate|sampling[ _]?rate|samplerate|fs)\b")
+_INTERVAL_KEYS = re.compile(r"^(sample[ _]?interval|sampling[ _]?interval|xincrement|"
+                            r"x[ _]?increment|time[ _]?per[ _]?point|dt|horizontal[ _]?scale)\b")
 _HEAD_LINES = 200
 
 
 def _split(line: str, delim: str | None) -> list[str]:
     parts = line.strip().split(delim) if delim else line.split()
-    return [p.strip().strip('"').strip() for p in parts]
+    return [p.strip().strip('"').strip("'").strip() for p in parts]
 
 
 def _is_num(s: str) -> bool:
     return bool(_NUM.match(s))
+
+
+def _name_unit(name: str) -> tuple[str, str | None]:
+    """``'t (s)'`` -> ``('t', 's')``; ``'time_s'`` -> ``('time', 's')``; ``'V'`` ->
+    ``('v', None)``: a column name's base word and its unit, lower case."""
+    s = name.strip().lower()
+    m = _NAME.match(s)
+    if not m:
+        return s, None
+    base, unit = m.group("base").strip(), m.group("u1") or m.group("u2")
+    if unit is not None and unit not in _TIME_UNITS and unit not in _VOLT_UNITS:
+        return s, None  # ('ch_1', 'x axis'): the suffix is no unit
+    if not base and unit is not None:
+        return unit, None  # '(s)' alone: a units cell
+    return base, unit
+
+
+def _header_rate(header_rows: list[list[str]]) -> float | None:
+    """The sample rate stated on a ``key,value`` header line (Hz), or None."""
+    for row in header_rows:
+        if len(row) < 2 or not _is_num(row[1]):
+            continue
+        key, v = row[0].strip().lower(), float(row[1])
+        unit = row[2].strip().lower() if len(row) > 2 else ""
+        if _RATE_KEYS.match(key) and v > 0:
+            return v * {"khz": 1e3, "mhz": 1e6, "ksa/s": 1e3, "msa/s": 1e6}.get(unit, 1.0)
+        if _INTERVAL_KEYS.match(key) and v > 0:
+            return 1.0 / (v * _TIME_UNITS.get(unit, 1.0))
+    return None
 
 
 def _open_csv(path: Path, sample_rate_hz: float | None) -> TraceReader:
@@ -425,228 +338,173 @@ def _open_csv(path: Path, sample_rate_hz: float | None) -> TraceReader:
     head = [h for h in head if h != ""]
     if not head:
         raise InputError(f"{path}: empty file")
-    # delimiter: the one that gives >= 2 numeric fields on most of the last head lines
     tail = [h for h in head[-20:] if h.strip()]
-    delim = None
+    delim: str | None = ","
     for d in (",", ";", "\t", None):
-        if tail and all(len([p for p in _split(h, d) if p]) >= 2 for h in tail):
+        if tail and sum(sum(_is_num(p) for p in _split(h, d)) >= 2 for h in tail) >= 0.8 * len(tail):
             delim = d
             break
     else:
-        if tail and all(_is_num(h.strip().strip(",;")) for h in tail):
-            delim = ","  # a single column of samples
-        else:
-            raise InputError(f"{path}: cannot find a delimited numeric block (expected columns "
-                             "separated by ',', ';', tab or blanks)")
+        if not (tail and sum(_is_num(h.strip().strip(",;")) for h in tail) >= 0.8 * len(tail)):
+            raise InputError(f"{path}: cannot find a numeric block (expected columns separated "
+                             "by ',', ';', tab or blanks, or one column of samples)")
 
     def numeric_cols(line):
         parts = _split(line, delim)
         return [i for i, p in enumerate(parts) if p and _is_num(p)], parts
 
-    # first data line: from it on, the numeric columns stay the same for 5 lines
-    first = None
+    first = None  # the first line of the numeric block: its numeric columns repeat 5 times
     for i in range(len(head)):
         cols, _ = numeric_cols(head[i])
-        if len(cols) < 1:
+        if not cols:
             continue
         nxt = [numeric_cols(h)[0] for h in head[i + 1: i + 6] if h.strip()]
-        if nxt and all(c == cols for c in nxt) and len(cols) >= 1:
+        if (nxt and all(c == cols for c in nxt)) or (not nxt and i == len(head) - 1):
             first = i
             break
-        if not nxt and i == len(head) - 1:
-            first = i
     if first is None:
         raise InputError(f"{path}: no block of numeric rows found in the first {_HEAD_LINES} lines")
     header = [_split(h, delim) for h in head[:first] if h.strip()]
     cols, parts = numeric_cols(head[first])
-    ncols = len(parts)
     lower = [[p.lower() for p in row] for row in header]
 
-    layout = "generic"
-    time_col: int | None = None
-    t_scale = 1.0
-    v_scale = 1.0
-    start_s = None
-    incr_s = None
-    data_cols = list(cols)
-    # Tektronix TDS: 5-6 columns, metadata in the first three, e.g. 'Record Length,2500,Points,t,v'
-    tds = any(row and row[0].startswith("record length") for row in lower) or (
-        ncols >= 5 and parts[0] == "" and cols[:2] == [3, 4])
-    if tds:
-        layout = "tektronix-tds"
-        time_col, data_cols = 3, [c for c in cols if c >= 4]
-        # the metadata rows carry samples in columns 4-5 too
-        for i, h in enumerate(head):
+    layout, time_col, data_cols = "generic", None, list(cols)
+    t_scale, v_scale, t0_s, rate = 1.0, 1.0, None, None
+    if any(row and row[0].startswith("record length") for row in lower) or (
+            len(parts) >= 5 and parts[0] == "" and cols[:2] == [3, 4]):
+        layout, time_col, data_cols = "tektronix-tds", 3, [c for c in cols if c >= 4]
+        for i, h in enumerate(head):  # (its metadata rows carry samples in columns 4-5)
             hp = _split(h, delim)
             if len(hp) > 4 and _is_num(hp[3]) and _is_num(hp[4]):
                 first = i
                 break
     elif any(len(r) >= 4 and r[0] == "x" and "increment" in r for r in lower):
         layout = "rigol"
-        for r_names, r_vals in zip(lower, header[1:] + [parts]):
-            if "start" in r_names and "increment" in r_names:
-                try:
-                    start_s = float(r_vals[r_names.index("start")])
-                    incr_s = float(r_vals[r_names.index("increment")])
-                except (ValueError, IndexError):
-                    raise InputError(f"{path}: Rigol header without numeric Start/Increment") from None
-                break
-        time_col = None
-        data_cols = [c for c in cols if c >= 1 and c < len(lower[0]) and lower[0][c].startswith("ch")]
-        if not data_cols:
-            data_cols = [c for c in cols if c >= 1][:1]
+        names = next(r for r in lower if len(r) >= 4 and r[0] == "x" and "increment" in r)
+        vals = header[lower.index(names) + 1] if lower.index(names) + 1 < len(header) else parts
+        try:
+            t0_s = float(vals[names.index("start")]) if "start" in names else 0.0
+            incr = float(vals[names.index("increment")])
+        except (ValueError, IndexError):
+            raise InputError(f"{path}: Rigol header without numeric Start/Increment") from None
+        if not incr > 0:
+            raise InputError(f"{path}: Rigol Increment must be > 0, got {incr}")
+        rate = 1.0 / incr
+        data_cols = [c for c in cols if 1 <= c < len(names) and names[c].startswith("ch")] \
+            or [c for c in cols if c >= 1][:1]
     else:
-        def is_units(row):
-            vals = [q.strip("()") for q in row if q]
-            return bool(vals) and all(q in _TIME_UNITS or q in _VOLT_UNITS for q in vals)
-
+        # the names row: the last header row with a name over the first numeric column
         names = None
-        for row in reversed(lower):
-            if len(row) >= len(cols) and any(re.search(r"[a-z]", q) for q in row) \
-                    and not is_units(row):
+        for row in reversed(header):
+            if len(row) > cols[0] and any(re.search(r"[A-Za-z]", q) for q in row):
                 names = row
                 break
         units_row = None
         if names is not None:
-            idx = len(lower) - 1 - lower[::-1].index(names)
-            if idx + 1 < len(lower) and is_units(lower[idx + 1]):
-                units_row = lower[idx + 1]
-                layout = "keysight" if names[0] == "x-axis" else "picoscope" if any(
-                    "(" in q for q in units_row) else "generic"
-        first_name = names[cols[0]] if names is not None and cols[0] < len(names) else ""
-        if names is not None and re.match(r"^(time|x-axis|t|second|s|sec)\b", first_name):
-            time_col = cols[0]
+            idx = len(header) - 1 - header[::-1].index(names)
+            nxt = lower[idx + 1] if idx + 1 < len(lower) else None
+            if nxt and all(q.strip("()[] ") in _TIME_UNITS or q.strip("()[] ") in _VOLT_UNITS
+                           for q in nxt if q):
+                units_row = [q.strip("()[] ") for q in nxt]
+                if names[0].lower() == "x-axis":
+                    layout = "keysight"
+                elif any("(" in q for q in nxt):
+                    layout = "picoscope"
+            elif all(_name_unit(q)[0] in _TIME_UNITS or _name_unit(q)[0] in _VOLT_UNITS
+                     for q in names if q):
+                # the names row itself is a units row, e.g. '(ms),(mV)' or 's,V'
+                units_row = [_name_unit(q)[0] for q in names]
+                names = None
+        parsed = [_name_unit(q) for q in names] if names is not None else []
+        unit_of = lambda c: (units_row[c] if units_row is not None and c < len(units_row)
+                             and units_row[c] else parsed[c][1] if c < len(parsed) else None)
+        base0 = parsed[cols[0]][0] if cols[0] < len(parsed) else ""
+        if base0 in _TIME_NAMES or (units_row is not None and unit_of(cols[0]) in _TIME_UNITS):
+            time_col, data_cols = cols[0], cols[1:]
+        elif base0 in _INDEX_NAMES:
             data_cols = cols[1:]
-            if layout == "generic" and any(r and r[0].startswith("lecroy") for r in lower):
-                layout = "lecroy"
-        elif names is None and len(cols) >= 2:
-            time_col = cols[0]
-            data_cols = cols[1:]
-        elif names is not None and re.match(r"^(index|sample|no\.?|n)$", first_name):
-            time_col = None
-            data_cols = cols[1:]
-        elif names is None and len(cols) == 1:
-            time_col = None
-        if units_row is not None and time_col is not None:
-            u = units_row[time_col].strip("()") if time_col < len(units_row) else "s"
-            t_scale = _TIME_UNITS.get(u, 1.0)
-            if data_cols and data_cols[0] < len(units_row):
-                v_scale = _VOLT_UNITS.get(units_row[data_cols[0]].strip("()"), 1.0)
+        elif names is None and units_row is None and len(cols) >= 2:
+            # no names: two or more columns, the first increasing -> a time column
+            time_col, data_cols = cols[0], cols[1:]
+        if any(r and r[0].startswith("lecroy") for r in lower):
+            layout = "lecroy"
+        if time_col is not None:
+            u = unit_of(time_col)
+            t_scale = _TIME_UNITS.get(u, 1.0) if u else 1.0
+        if data_cols:
+            u = unit_of(data_cols[0])
+            v_scale = _VOLT_UNITS.get(u, 1.0) if u else 1.0
     if not data_cols:
         raise InputError(f"{path}: found no voltage column in the numeric block")
+    stated = rate if rate is not None else _header_rate(header)
 
-    # count rows (fast, in binary), then load lazily
-    n_rows = _count_rows(path, first)
     usecols = ([time_col] if time_col is not None else []) + data_cols
-    stream = _CsvStream(path, first, delim, usecols)
-
-    def load_rows(r0: int, r1: int) -> np.ndarray:
-        return stream.rows(r0, r1)
-
-    probe = load_rows(0, min(n_rows, 4096))
+    arr = _read_block(path, first, delim, usecols)
+    n_rows = arr.shape[0]
     if time_col is not None:
-        t = probe[:, 0] * t_scale
-        dt = np.diff(t)
-        if dt.size < 1 or not np.all(dt > 0):
-            raise InputError(f"{path}: the time column is not increasing")
-        rate = 1.0 / np.median(dt)
-        t0 = float(t[0])
-        # time printed with few digits: allow 1 % jitter per step, no drift
-        if np.max(np.abs(dt * rate - 1)) > 0.05:
-            raise InputError(f"{path}: irregular sampling in the time column (steps from "
-                             f"{dt.min():.3g} to {dt.max():.3g} s)")
-        if n_rows > probe.shape[0]:
-            last = load_rows(n_rows - 2, n_rows)[:, 0] * t_scale
-            rate = (n_rows - 2 + 1) / (last[1] - t0) if last[1] > t0 else rate
-    elif incr_s is not None:
-        if not incr_s > 0:
-            raise InputError(f"{path}: Rigol Increment must be > 0, got {incr_s}")
-        rate = 1.0 / incr_s
-        t0 = float(start_s or 0.0)
+        t = arr[:, 0] * t_scale
+        if n_rows < 2 or not np.all(np.diff(t) > 0):
+            bad = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1 if n_rows >= 2 else 0
+            raise InputError(f"{path}: line {first + bad + 1}: the time column is not increasing")
+        dt = (t[-1] - t[0]) / (n_rows - 1)
+        dev = np.abs(t - (t[0] + dt * np.arange(n_rows)))
+        if dev.max() > 0.5 * dt:
+            i = int(np.argmax(dev))
+            raise InputError(f"{path}: line {first + i + 1}: irregular sampling in the time "
+                             f"column ({dev.max() / dt:.2f} steps off a uniform grid of "
+                             f"{dt:.6g} s)")
+        rate, t0_s = 1.0 / dt, float(t[0])
+        if stated is not None and abs(rate / stated - 1) > 1e-3:
+            raise InputError(f"{path}: the time column gives {rate:g} Hz but the header says "
+                             f"{stated:g} Hz")
+        samples = arr[:, 1:] * v_scale
     else:
-        if sample_rate_hz is None:
-            raise InputError(f"{path}: no time column; set [microphone] sample_rate_hz in "
-                             "experiment.toml")
-        rate = float(sample_rate_hz)
-        t0 = 0.0
-    nt = 1 if time_col is not None else 0
+        rate = stated if stated is not None else sample_rate_hz
+        if rate is None:
+            raise InputError(f"{path}: no time column and no sample-rate header line; set "
+                             "[microphone] sample_rate_hz in experiment.toml")
+        t0_s = t0_s or 0.0
+        samples = arr * v_scale
+    samples = np.ascontiguousarray(samples.T)  # (channels, n): one contiguous row each
 
-    def load(start: int, stop: int) -> np.ndarray:
-        return load_rows(start, stop)[:, nt:] * v_scale
+    def channel(ch: int, start: int, stop: int) -> np.ndarray:
+        return samples[ch, start:stop].copy()
 
     return TraceReader(path=path, sample_rate_hz=float(rate), n_samples=int(n_rows),
-                       n_channels=len(data_cols), unit="V", t0_s=t0, format=f"csv/{layout}",
-                       full_scale=None, _loader=load)
+                       n_channels=samples.shape[0], unit="V", t0_s=float(t0_s),
+                       format=f"csv/{layout}", full_scale=None, _channel=channel)
 
 
-class _CsvStream:
-    """Sequential, bounded-memory access to the numeric rows of a CSV file.
+def _read_block(path: Path, skip: int, delim: str | None, usecols: list[int]) -> np.ndarray:
+    """The numeric rows from line ``skip`` on, columns ``usecols``, float64 (rows, cols).
 
-    Keeps one buffer of parsed rows; a request before the buffer restarts the
-    parse from the top (the analysis reads forward, so this is rare).
-    """
-
-    def __init__(self, path: Path, skip: int, delim: str | None, usecols: list[int],
-                 chunk_rows: int = 1 << 18):
-        self.path, self.skip, self.delim, self.usecols = path, skip, delim, usecols
-        self.chunk_rows = chunk_rows
-        self._reset()
-
-    def _reset(self):
-        self._it = None
-        self.buf = np.zeros((0, len(self.usecols)))
-        self.buf_start = 0
-
-    def _open(self):
-        import pandas as pd
-        self._it = pd.read_csv(self.path, sep=self.delim if self.delim else r"\s+", header=None,
-                               skiprows=self.skip, usecols=self.usecols, chunksize=self.chunk_rows,
-                               engine="c" if self.delim else "python", skip_blank_lines=True)
-
-    def rows(self, r0: int, r1: int) -> np.ndarray:
-        import pandas as pd
-        if self._it is None or r0 < self.buf_start:
-            self._reset()
-            self._open()
-        while self.buf_start + self.buf.shape[0] < r1:
-            try:
-                df = next(self._it)
-            except StopIteration:
-                break
-            except (ValueError, pd.errors.ParserError) as exc:
-                raise InputError(f"{self.path}: unreadable numeric rows ({exc})") from None
-            try:
-                arr = df.to_numpy(dtype=np.float64, na_value=np.nan)
-            except (ValueError, TypeError):
-                arr = df.apply(pd.to_numeric, errors="coerce").to_numpy(dtype=np.float64,
-                                                                         na_value=np.nan)
-            keep_from = max(0, r0 - self.buf_start)
-            self.buf = np.concatenate((self.buf[keep_from:], arr))
-            self.buf_start += keep_from
-        out = self.buf[r0 - self.buf_start: r1 - self.buf_start]
-        if out.shape[0] != r1 - r0 or not np.all(np.isfinite(out)):
-            bad = np.flatnonzero(~np.all(np.isfinite(out), axis=1)) if out.size else np.zeros(0, int)
-            row = r0 + (int(bad[0]) if bad.size else out.shape[0])
-            raise InputError(f"{self.path}: line {self.skip + row + 1}: missing or non-numeric "
-                             "value (truncated or damaged export?)")
-        return out
-
-
-def _count_rows(path: Path, skip: int) -> int:
-    """Number of lines after the first ``skip``, not counting trailing blank lines."""
-    n = 0
-    with open(path, "rb") as fh:
-        for _ in range(skip):
-            fh.readline()
-        last = b""
-        while True:
-            buf = fh.read(1 << 22)
-            if not buf:
-                break
-            n += buf.count(b"\n")
-            last = (last + buf)[-4096:]
-    if last and not last.endswith(b"\n"):
-        n += 1
-    stripped = last.rstrip(b"\r\n\t ")
-    trailing_blank = last[len(stripped):].count(b"\n") - (1 if last.endswith(b"\n") else 0)
-    return max(0, n - max(0, trailing_blank))
+    Trailing blank lines are ignored; any other non-numeric or missing value is an
+    error naming its line."""
+    import pandas as pd
+    sep = delim if delim else r"\s+"
+    try:  # the fast path: every value numeric
+        arr = pd.read_csv(path, sep=sep, header=None, skiprows=skip, usecols=usecols,
+                          engine="c", skip_blank_lines=True, dtype=np.float64)[usecols] \
+            .to_numpy(dtype=np.float64)
+        if np.all(np.isfinite(arr)):
+            return arr
+    except (ValueError, pd.errors.ParserError):
+        pass
+    except pd.errors.EmptyDataError:
+        raise InputError(f"{path}: no numeric rows") from None
+    try:  # find the damaged line
+        df = pd.read_csv(path, sep=sep, header=None, skiprows=skip, usecols=usecols,
+                         engine="c", skip_blank_lines=False, dtype=str, keep_default_na=False,
+                         na_filter=False)[usecols]
+    except (ValueError, pd.errors.ParserError) as exc:
+        raise InputError(f"{path}: unreadable numeric rows ({exc})") from None
+    blank = (df == "").all(axis=1).to_numpy()
+    last = len(blank) - (int(np.argmin(blank[::-1])) if not blank.all() else len(blank))
+    arr = df.iloc[:last].apply(pd.to_numeric, errors="coerce").to_numpy(
+        dtype=np.float64, na_value=np.nan)
+    bad = ~np.all(np.isfinite(arr), axis=1)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: line {skip + row + 1}: missing or non-numeric value "
+                         "(truncated or damaged export?)")
+    return arr

@@ -32,8 +32,8 @@ def test_json_and_outputs(small_run, tmp_path, capsys):
     assert d["impacts"] == truth["impacts"]
     np.testing.assert_allclose(d["branches_s"], truth["branches_s"], atol=20e-6)
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["clicks.parquet", "flight_times.parquet", "impacts.parquet",
-                     "summary.json", "trace.png"]
+    assert names == ["branches.parquet", "clicks.parquet", "flight_times.parquet",
+                     "impacts.parquet", "summary.json", "trace.png"]
 
 
 def test_demo_folder_is_shipped_and_small():
@@ -76,10 +76,11 @@ def test_csv_run(small_run, tmp_path, capsys):
 
 def test_several_runs_in_workers(small_run, tmp_path, capsys):
     """Several RUN_DIRs are analysed by worker processes: each run's JSON equals its
-    one-run JSON, the bifurcation diagram is written; a bad run among them exits 1
-    naming its file and writes nothing; --workers below 1 exits 2."""
+    one-run JSON, the bifurcation diagram is written; runs of the same name get
+    distinct output folders; a bad run among them exits 1 naming its file while the
+    good runs' outputs are kept; --workers below 1 exits 2."""
     from beadcol.acoustics.synthetic import make_demo_run
-    other = tmp_path / "other"
+    other = tmp_path / "day2" / small_run.name
     make_demo_run(other, duration_s=1.2, seed=8)
     single = []
     for d in (small_run, other):
@@ -89,15 +90,24 @@ def test_several_runs_in_workers(small_run, tmp_path, capsys):
     assert main(["audio", str(small_run), str(other), "--out", str(out), "--json", "-q",
                  "--workers", "2", "--no-plot"]) == 0
     both = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert both["runs"] == single
-    assert (out / "bifurcation.csv").is_file() and (out / other.name / "impacts.parquet").is_file()
+    by_source = {r["source"]: r for r in both["runs"]}
+    for s_ in single:
+        got = dict(by_source[s_["source"]])
+        got.pop("name")
+        assert {k: v for k, v in got.items() if k != "timings_s"} == \
+            {k: v for k, v in s_.items() if k != "timings_s"}
+    dirs = sorted(p.name for p in out.iterdir() if p.is_dir())
+    assert len(dirs) == 2 and all((out / d_ / "impacts.parquet").is_file() for d_ in dirs)
+    assert (out / "bifurcation.csv").is_file()
     bad = tmp_path / "bad"
     shutil.copytree(small_run, bad)
     raw = (bad / "mic.wav").read_bytes()
     (bad / "mic.wav").write_bytes(raw[: len(raw) // 3])
     out2 = tmp_path / "out2"
-    assert main(["audio", str(small_run), str(bad), "--out", str(out2), "-q"]) == 1
+    assert main(["audio", str(small_run), str(bad), str(other), "--out", str(out2), "-q",
+                 "--no-plot"]) == 1
     assert "mic.wav: truncated" in capsys.readouterr().err
-    assert not out2.exists()
+    kept = sorted(p.name for p in out2.iterdir() if p.is_dir())
+    assert len(kept) == 2 and "bad" not in kept
     assert main(["audio", str(small_run), str(other), "--workers", "0", "-q"]) == 2
     assert "--workers: expected >= 1" in capsys.readouterr().err

@@ -1,9 +1,8 @@
-"""beadcol.acoustics.traces: WAV of any bit depth / channel count, oscilloscope CSV layouts, chunks."""
+"""beadcol.acoustics.traces: WAV of any bit depth / channel count, oscilloscope CSV layouts."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
 
 from beadcol.acoustics.traces import open_trace, write_wav
 from beadcol.common.errors import InputError
@@ -22,11 +21,8 @@ def test_wav_int_roundtrip(tmp_path, rng, bits, ch):
     assert (tr.n_channels, tr.n_samples, tr.sample_rate_hz, tr.bits) == (ch, 3000, 48000.0, bits)
     assert tr.unit == "FS" and tr.full_scale == 1.0
     np.testing.assert_allclose(tr.read(), x, atol=1.0 / 2 ** (bits - 1))
-    # a strided read of one channel: the same samples as every q-th of the full read
     for c in range(ch):
-        for q in (1, 3, 7):
-            np.testing.assert_array_equal(tr.read_channel(c, 17, 2999, step=q),
-                                          tr.read()[17:2999:q, c])
+        np.testing.assert_array_equal(tr.read_channel(c, 17, 2999), tr.read()[17:2999, c])
 
 
 def test_wav_float_and_extensible(tmp_path, rng):
@@ -35,21 +31,8 @@ def test_wav_float_and_extensible(tmp_path, rng):
     wavfile.write(tmp_path / "f.wav", 50000, x)
     tr = open_trace(tmp_path / "f.wav")
     np.testing.assert_array_equal(tr.read(), x.astype(np.float64))
-    np.testing.assert_array_equal(tr.read_channel(1, 5, 2000, step=4), x[5:2000:4, 1])
+    np.testing.assert_array_equal(tr.read_channel(1, 5, 2000), x[5:2000, 1])
     assert tr.unit == "1"
-
-
-@given(chunk=st.integers(1, 700), overlap=st.integers(0, 50))
-@settings(max_examples=25, deadline=None)
-def test_chunks_cover_the_trace_exactly(tmp_path_factory, chunk, overlap):
-    d = tmp_path_factory.mktemp("c")
-    x = np.linspace(-0.5, 0.5, 2001)
-    write_wav(d / "c.wav", x, 1000.0, bits=16)
-    tr = open_trace(d / "c.wav")
-    got = [blk[:chunk, 0] for _, blk in tr.iter_chunks(chunk, overlap)]
-    starts = [s for s, _ in tr.iter_chunks(chunk, overlap)]
-    assert starts == list(range(0, 2001, chunk))
-    np.testing.assert_allclose(np.concatenate(got), tr.read()[:, 0])
 
 
 def test_wav_truncated_empty_and_garbage(tmp_path, rng):
@@ -106,7 +89,7 @@ def test_csv_layouts(tmp_path, rng, layout):
 def test_csv_without_time_needs_rate(tmp_path):
     p = tmp_path / "mic.csv"
     p.write_text("\n".join(f"{x:.3f}" for x in np.sin(np.arange(50))) + "\n")
-    with pytest.raises(InputError, match=r"mic\.csv: no time column; set \[microphone\] sample_rate_hz"):
+    with pytest.raises(InputError, match=r"mic\.csv: no time column and no sample-rate header line; set \[microphone\] sample_rate_hz"):
         open_trace(p)
     assert open_trace(p, sample_rate_hz=1000.0).n_samples == 50
 
@@ -123,36 +106,53 @@ def test_csv_damaged_row_names_line(tmp_path):
 def test_csv_rate_disagreement(tmp_path):
     p = tmp_path / "mic.csv"
     p.write_text("time,v\n" + "\n".join(f"{i / FS:.7e},0.1" for i in range(20)) + "\n")
-    with pytest.raises(InputError, match="experiment.toml says sample_rate_hz = 50000"):
+    with pytest.raises(InputError, match=r"experiment.toml says \[microphone\] sample_rate_hz = 50000"):
         open_trace(p, sample_rate_hz=50000.0)
 
 
-@pytest.mark.parametrize("bits", [8, 16, 32])
-def test_block_buffers_reused_only_when_nothing_refers_to_them(tmp_path, rng, bits):
-    """A block cache decodes into pooled buffers: a buffer is reused by the next cache
-    once the old cache and every view of its block are gone, never while a view of it
-    lives (that view keeps its samples); the samples are the file's."""
-    owner = lambda v: id(v.base if v.base is not None else v)
-    x = rng.uniform(-0.9, 0.9, size=(30_000, 2))
-    write_wav(tmp_path / "a.wav", x, 50_000.0, bits=bits)
-    y = rng.uniform(-0.9, 0.9, size=(30_000, 2))
-    write_wav(tmp_path / "b.wav", y, 50_000.0, bits=bits)
-    ta, tb = open_trace(tmp_path / "a.wav"), open_trace(tmp_path / "b.wav")
-    ref_a, ref_b = ta.read_channel(1), tb.read_channel(1)
-    np.testing.assert_allclose(ref_a, x[:, 1], atol=2.0 / 2 ** (bits - 1))
-    view = ta.channel_getter(1, 1 << 16)(0, 20_000)[100:]  # (block: the whole trace)
-    keep, id_a = view.copy(), owner(view)
-    ta._caches.clear()  # the cache is gone, the view is not
-    got = tb.channel_getter(1, 1 << 16)(0, 30_000)
-    id_b = owner(got)
-    assert id_b != id_a  # (a's buffer is still in use)
-    np.testing.assert_array_equal(view, keep)
-    np.testing.assert_array_equal(got, ref_b)
-    del view
-    tb._caches.clear()
-    again = open_trace(tmp_path / "a.wav").channel_getter(1, 1 << 16)(0, 30_000)
-    assert owner(again) == id_a  # a's buffer (idle now; b's is still held by ``got``)
-    np.testing.assert_array_equal(again, ref_a)
-    np.testing.assert_array_equal(got, ref_b)
-    with pytest.raises(Exception, match="out"):
-        ta.read_channel(0, 0, 10, out=np.empty(3))
+
+
+@pytest.mark.parametrize("time_name,volt_name,t_scale,v_scale", [
+    ("time_s", "volts", 1.0, 1.0), ("t (s)", "V", 1.0, 1.0), ("Time [ms]", "CH1 (mV)", 1e3, 1e3),
+    ("t/us", "mic_V", 1e6, 1.0), ("TIME", "Ampl", 1.0, 1.0), ("time", "voltage (V)", 1.0, 1.0)])
+def test_csv_headers_with_units(tmp_path, rng, time_name, volt_name, t_scale, v_scale):
+    """Column names carrying units: the time column is found and scaled, the rate is the
+    time column's, and a stated [microphone] sample_rate_hz that agrees is accepted."""
+    v = np.round(rng.uniform(-1, 1, 400), 4)
+    t = np.arange(400) / 100_000.0
+    p = tmp_path / "mic.csv"
+    p.write_text(f"{time_name},{volt_name}\n"
+                 + "".join(f"{ti * t_scale:.9g},{vi * v_scale:.6g}\n" for ti, vi in zip(t, v)))
+    for rate in (None, 100_000.0):
+        tr = open_trace(p, sample_rate_hz=rate)
+        assert tr.n_channels == 1 and tr.sample_rate_hz == pytest.approx(100_000.0, rel=1e-6)
+        np.testing.assert_allclose(tr.read_channel(0), v, atol=1e-6)
+
+
+def test_csv_rate_from_header_line_or_experiment(tmp_path):
+    """Without a time column the rate comes from a 'Sample Rate' header line or from
+    experiment.toml's [microphone] sample_rate_hz."""
+    v = np.sin(np.arange(300) * 0.1)
+    p = tmp_path / "mic.csv"
+    p.write_text("Model,X\nSample Rate,50000\nvolts\n" + "".join(f"{x:.5f}\n" for x in v))
+    assert open_trace(p).sample_rate_hz == 50000.0
+    q = tmp_path / "b.csv"
+    q.write_text("volts\n" + "".join(f"{x:.5f}\n" for x in v))
+    tr = open_trace(q, sample_rate_hz=100_000.0)
+    assert tr.sample_rate_hz == 100_000.0 and tr.n_samples == 300
+    np.testing.assert_allclose(tr.read_channel(0), np.round(v, 5))
+
+
+def test_long_csv_rate_and_length(tmp_path):
+    """A plain time,volts CSV longer than the parser's chunks: rate and length exact."""
+    fs, n = 50_000.0, 400_000  # 8 s
+    t = np.arange(n) / fs
+    v = np.round(np.sin(2 * np.pi * 100 * t), 4)
+    p = tmp_path / "mic.csv"
+    with open(p, "w") as fh:
+        fh.write("time,volts\n")
+        np.savetxt(fh, np.column_stack([t, v]), fmt=["%.8f", "%.4f"], delimiter=",")
+    tr = open_trace(p)
+    assert tr.n_samples == n and tr.sample_rate_hz == pytest.approx(fs, rel=1e-7)
+    assert tr.duration_s == pytest.approx(8.0, rel=1e-7)
+    np.testing.assert_array_equal(tr.read_channel(0, n - 5), v[n - 5:])

@@ -1,0 +1,453 @@
+"""One microphone trace to block-plate impacts, flight times ``T_fl`` and branches.
+
+The stages, each a module with a typed result:
+
+1. :mod:`.condition` -- the detection band, learned from the trace;
+2. :mod:`.detect` -- clicks by their energy above the trace's own noise floor;
+3. :mod:`.classify` -- coarse onsets, spectral centroids, plate vs bead-bead;
+4. impacts -- plate clicks grouped by the project's one chatter rule
+   (:func:`beadcol.common.impacts.group_impacts`, gap ``0.1 / f``: the rule the
+   simulation uses), so measured and simulated ``T_fl`` mean the same thing;
+5. :mod:`.timing` -- sub-sample impact times from the impacts' common waveform;
+6. :mod:`.drive` -- the stated drive checked against the trace, drive phases.
+
+:func:`analyse_trace` runs them; ``on_stage(name, seconds)``, when given, is called
+after each stage with its wall time (the bench's timing hook), and the result keeps
+the same figures in :attr:`FlightTimeResult.timings_s`.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+
+from beadcol.acoustics.classify import classify_clicks, click_features
+from beadcol.acoustics.condition import learn_band
+from beadcol.acoustics.detect import detect_events
+from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
+from beadcol.acoustics.timing import time_impacts
+from beadcol.acoustics.traces import TraceReader, open_trace
+from beadcol.common.errors import InputError, ParameterError, check_finite
+from beadcol.common.impacts import ImpactGrouping, detect_period, find_branches, flight_times, group_impacts
+from beadcol.common.runfolder import read_experiment
+
+log = logging.getLogger(__name__)
+
+__all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",
+           "PHASE_METHODS", "STAGES"]
+
+PHASE_METHODS = ("auto", "reference", "inelastic-fit", "none")
+STAGES = ("read", "condition", "detect", "classify", "timing", "drive")
+"""Stage names passed to ``on_stage`` (and keys of ``timings_s``)."""
+
+IMPACT_COLUMNS = {
+    "t_s": "impact time: the collision instant of its first plate click (s from the first sample)",
+    "phase_rad": "drive phase at the impact, in [0, 2 pi); plate at A sin(phase) (NaN if unknown)",
+    "amplitude": "peak of its first click in the detection band (trace unit)",
+    "snr_db": "20 log10(amplitude / band-passed noise RMS)",
+    "clicks": "number of clicks (plate and bead-bead) chained to it",
+    "correlation": "normalised correlation of its waveform with its template",
+}
+
+
+def _block_sem(x: np.ndarray, blocks: int = 10) -> float:
+    """Standard error of the mean of a time-correlated series by batch means:
+    ``std(block means) / sqrt(blocks)`` over ``blocks`` contiguous blocks."""
+    x = np.asarray(x, float)
+    if x.size < 2 * blocks:
+        return float(np.std(x, ddof=1) / math.sqrt(x.size)) if x.size > 1 else float("nan")
+    m = x.size // blocks
+    means = x[: m * blocks].reshape(blocks, m).mean(axis=1)
+    return float(np.std(means, ddof=1) / math.sqrt(blocks))
+
+
+@dataclass
+class FlightTimeResult:
+    """Everything the microphone analysis of one run yields.
+
+    Attributes
+    ----------
+    impacts : DataFrame
+        One row per block-plate impact, columns :data:`IMPACT_COLUMNS`.
+    clicks : DataFrame
+        Every detected click: ``t_s`` (coarse onset), ``kind`` (``plate``/``bead``),
+        ``amplitude``, ``snr_db``, ``centroid_hz``, ``impact`` (index of the impact
+        whose chain holds it, -1 if none).
+    flight_times_s : ndarray, shape (K-1,)
+        ``T_fl`` between successive impacts (s).
+    branches_s : ndarray
+        Distinct values ``T_fl`` cycles through (s), :func:`common.impacts.find_branches`.
+    period : int or None
+        Period of the ``T_fl`` series (:func:`common.impacts.detect_period`).
+    sample_rate_hz, duration_s, noise_rms : float
+    frequency_hz, gamma : float or None
+    gap_s, branch_tol_s : float
+    phase_source : str
+        ``reference``, ``inelastic-fit`` or ``none``.
+    phase_offset_rad : float or None
+        Drive phase at the first sample.
+    phase_fit_rms_s : float or None
+        RMS landing-prediction error of the inelastic fit (s).
+    band_hz : (float, float or None)
+        The detection band learned.
+    unit, source : str
+    timings_s : dict
+        Wall time of each stage (s), keys :data:`STAGES`.
+    params : dict
+        The settings used.
+    """
+
+    impacts: pd.DataFrame
+    clicks: pd.DataFrame
+    flight_times_s: np.ndarray
+    branches_s: np.ndarray
+    period: int | None
+    sample_rate_hz: float
+    duration_s: float
+    noise_rms: float
+    frequency_hz: float | None
+    gamma: float | None
+    gap_s: float
+    branch_tol_s: float
+    phase_source: str
+    phase_offset_rad: float | None = None
+    phase_fit_rms_s: float | None = None
+    band_hz: tuple = (float("nan"), None)
+    unit: str = ""
+    source: str = ""
+    timings_s: dict = field(default_factory=dict, repr=False)
+    params: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_impacts(self) -> int:
+        return int(len(self.impacts))
+
+    @property
+    def impact_times_s(self) -> np.ndarray:
+        """Impact times (s from the first sample), shape (K,)."""
+        return self.impacts["t_s"].to_numpy()
+
+    @property
+    def flight_time_mean_s(self) -> float:
+        t = self.flight_times_s
+        return float(np.mean(t)) if t.size else float("nan")
+
+    @property
+    def flight_time_std_s(self) -> float:
+        t = self.flight_times_s
+        return float(np.std(t, ddof=1)) if t.size > 1 else float("nan")
+
+    @property
+    def flight_time_mean_err_s(self) -> float:
+        """Standard error of :attr:`flight_time_mean_s` by batch means over 10
+        contiguous blocks (flights are correlated in time)."""
+        return _block_sem(self.flight_times_s)
+
+    def branch_table(self) -> pd.DataFrame:
+        """Per branch: ``branch_s``, ``count``, ``std_s`` and ``mean_err_s`` (batch means
+        of that branch's flights in time order), the flights assigned to the nearest
+        branch."""
+        t, b = self.flight_times_s, np.asarray(self.branches_s)
+        rows = []
+        if t.size and b.size:
+            own = np.argmin(np.abs(t[:, None] - b[None, :]), axis=1)
+            for i, v in enumerate(b):
+                x = t[own == i]
+                rows.append((float(v), int(x.size), float(np.std(x, ddof=1)) if x.size > 1
+                             else float("nan"), _block_sem(x)))
+        return pd.DataFrame(rows, columns=["branch_s", "count", "std_s", "mean_err_s"])
+
+    def __repr__(self):
+        return (f"FlightTimeResult({self.n_impacts} impacts, {len(self.clicks)} clicks, "
+                f"T_fl mean {self.flight_time_mean_s * 1e3:.3f} ms, "
+                f"branches {np.round(self.branches_s * 1e3, 3).tolist()} ms)")
+
+    def summary(self) -> str:
+        hi = self.band_hz[1]
+        lines = [
+            "[trace]",
+            f"  source           {self.source}",
+            f"  sample_rate_hz   {self.sample_rate_hz:g}",
+            f"  duration_s       {self.duration_s:.4f}",
+            f"  noise_rms        {self.noise_rms:.4g} {self.unit}",
+            f"  band_hz          {self.band_hz[0]:.0f}-{'%.0f' % hi if hi else 'fs/2'}",
+            "[impacts]",
+            f"  clicks           {len(self.clicks)}",
+            f"  impacts          {self.n_impacts}",
+            f"  gap_s            {self.gap_s:.6g}",
+            f"  phase_source     {self.phase_source}",
+        ]
+        if self.phase_offset_rad is not None:
+            lines.append(f"  phase_offset_rad {self.phase_offset_rad:.4f}")
+        lines += [
+            "[flight times]",
+            f"  gamma            {self.gamma:.4f}" if self.gamma is not None else "  gamma            -",
+            f"  T_fl mean (s)    {self.flight_time_mean_s:.6f} +- {self.flight_time_mean_err_s:.2g}",
+            f"  T_fl std (s)     {self.flight_time_std_s:.6f}",
+            f"  period           {self.period if self.period is not None else '-'}",
+            f"  branches_s       {[round(float(b), 6) for b in self.branches_s]}",
+        ]
+        return "\n".join(lines)
+
+    def to_frame(self) -> pd.DataFrame:
+        """The impacts with their following flight time (``t_fl_s``, NaN for the last)."""
+        df = self.impacts.copy()
+        t = np.full(len(df), np.nan)
+        t[: self.flight_times_s.size] = self.flight_times_s
+        df["t_fl_s"] = t
+        return df
+
+    def to_dict(self) -> dict:
+        """The ``--json`` object (units in the keys)."""
+        return {
+            "source": self.source, "sample_rate_hz": self.sample_rate_hz,
+            "duration_s": self.duration_s, "unit": self.unit, "noise_rms": self.noise_rms,
+            "clicks": int(len(self.clicks)), "impacts": self.n_impacts,
+            "frequency_hz": self.frequency_hz, "gamma": self.gamma, "gap_s": self.gap_s,
+            "flight_time_mean_s": self.flight_time_mean_s,
+            "flight_time_mean_err_s": self.flight_time_mean_err_s,
+            "flight_time_std_s": self.flight_time_std_s,
+            "flight_times_s": self.flight_times_s, "branches_s": self.branches_s,
+            "branch_tol_s": self.branch_tol_s, "period": self.period,
+            "phase_source": self.phase_source, "phase_offset_rad": self.phase_offset_rad,
+            "phase_fit_rms_s": self.phase_fit_rms_s, "impact_times_s": self.impact_times_s,
+            "impact_phases_rad": self.impacts["phase_rad"].to_numpy(),
+            "band_low_hz": self.band_hz[0], "band_high_hz": self.band_hz[1],
+            "timings_s": dict(self.timings_s),
+        }
+
+
+class _Clock:
+    """Calls ``on_stage(name, seconds)`` and records the stage times."""
+
+    def __init__(self, on_stage: Callable[[str, float], None] | None):
+        self.on_stage, self.times, self.t = on_stage, {}, time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        now = time.perf_counter()
+        self.times[name] = self.times.get(name, 0.0) + now - self.t
+        if self.on_stage is not None:
+            self.on_stage(name, now - self.t)
+        self.t = now
+
+
+def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
+                  gamma: float | None = None, channel: int = 0, drive_channel: int | None = None,
+                  gap_s: float | None = None, branch_tol_s: float | None = None,
+                  phase: str = "auto", refine: bool = True, check: bool = True,
+                  alpha: float = 0.01, min_low_hz: float = 300.0,
+                  mic_band_hz: tuple[float, float] | None = (20.0, 20_000.0),
+                  experiment: str | Path | None = None, engine: str = "auto",
+                  on_stage: Callable[[str, float], None] | None = None) -> FlightTimeResult:
+    """Impacts, drive phases, ``T_fl`` and branches of one microphone trace.
+
+    Parameters
+    ----------
+    trace : TraceReader
+        From :func:`beadcol.acoustics.open_trace`.
+    frequency_hz : float, optional
+        Drive frequency f (Hz): the default gap ``0.1/f``, the checks, the phases.
+    gamma : float, optional
+        ``A omega^2 / g``: the checks and ``phase='inelastic-fit'``.
+    channel, drive_channel : int
+        Microphone channel; drive-reference channel (optional).
+    gap_s : float, optional
+        Chatter-grouping gap (s); default ``0.1 / frequency_hz``.
+    branch_tol_s : float, optional
+        Tolerance of :func:`common.impacts.find_branches` (s); default ``0.01 / f``.
+    phase : {'auto', 'reference', 'inelastic-fit', 'none'}
+        ``'auto'``: the drive channel when there is one, else the inelastic fit
+        when f and Gamma > 1 are known, else none.
+    refine : bool
+        Sub-sample template timing (:mod:`.timing`); else the coarse onsets.
+    check : bool
+        Check the stated drive against the trace (:func:`.drive.check_drive`).
+    alpha : float
+        False clicks per trace the detection threshold allows.
+    min_low_hz : float
+        Lowest corner of the learned detection band (Hz).
+    mic_band_hz : (low, high) or None
+        The microphone's band (data sheet, Hz); the group delay of its upper corner
+        is subtracted from the impact times.  None: nothing subtracted.
+    experiment : path, optional
+        The ``experiment.toml`` named by the checks' messages.
+    engine : {'auto', 'numba', 'python'}
+    on_stage : callable, optional
+        ``on_stage(name, seconds)`` after each stage of :data:`STAGES`.
+
+    Returns
+    -------
+    FlightTimeResult
+
+    Raises
+    ------
+    InputError
+        The trace holds too little to analyse, or contradicts the stated drive.
+    """
+    clock = _Clock(on_stage)
+    if not isinstance(trace, TraceReader):
+        raise ParameterError(f"trace: expected a TraceReader (acoustics.open_trace), got "
+                             f"{type(trace).__name__}")
+    if phase not in PHASE_METHODS:
+        raise ParameterError(f"phase: expected one of {', '.join(map(repr, PHASE_METHODS))}, "
+                             f"got {phase!r}")
+    if frequency_hz is not None:
+        frequency_hz = check_finite("frequency_hz", frequency_hz, lo=0, lo_open=True, unit="Hz")
+    if gamma is not None:
+        gamma = check_finite("gamma", gamma, lo=0)
+    for name, ch in (("channel", channel), ("drive_channel", drive_channel)):
+        if ch is not None and not (isinstance(ch, (int, np.integer)) and 0 <= ch < trace.n_channels):
+            raise ParameterError(f"{name}: {trace.path} has channels 0..{trace.n_channels - 1}, "
+                                 f"got {ch!r}")
+    if drive_channel is not None and drive_channel == channel:
+        raise ParameterError(f"drive_channel: must differ from the microphone channel {channel}")
+    if gap_s is None:
+        if frequency_hz is None:
+            raise ParameterError("gap_s: give the chatter gap or the drive frequency_hz")
+        gap_s = ImpactGrouping.for_drive(frequency_hz).gap_s
+    gap_s = check_finite("gap_s", gap_s, lo=0, lo_open=True, unit="s")
+    if branch_tol_s is None:
+        branch_tol_s = 0.01 / frequency_hz if frequency_hz else 0.5e-3
+    branch_tol_s = check_finite("branch_tol_s", branch_tol_s, lo=0, lo_open=True, unit="s")
+    if phase == "reference" and drive_channel is None:
+        raise ParameterError("phase='reference' needs a drive_channel")
+    if phase == "inelastic-fit" and (frequency_hz is None or gamma is None or gamma <= 1):
+        raise ParameterError("phase='inelastic-fit' needs frequency_hz and gamma > 1")
+    if mic_band_hz is not None and not (len(mic_band_hz) == 2 and 0 < mic_band_hz[0] < mic_band_hz[1]):
+        raise ParameterError(f"mic_band_hz: expected (low, high) with 0 < low < high (Hz), got "
+                             f"{mic_band_hz!r}")
+    fs = trace.sample_rate_hz
+    x = trace.read_channel(channel)
+    clock("read")
+    try:
+        band = learn_band(x, fs, min_low_hz=min_low_hz)
+    except ParameterError as exc:
+        raise InputError(f"{trace.path}: too short to analyse ({exc})") from None
+    clock("condition")
+    ev = detect_events(x, fs, band, alpha=alpha, engine=engine)
+    clock("detect")
+    feat = click_features(x, ev, band, engine=engine)
+    order = np.argsort(feat.onset_sample, kind="stable")
+    t_click = feat.onset_sample[order] / fs
+    opens = np.concatenate([[True], np.diff(t_click) >= gap_s]) if t_click.size else np.zeros(0, bool)
+    opens_o = np.empty_like(opens)
+    opens_o[order] = opens
+    cls = classify_clicks(feat, opens_o)
+    is_plate = cls.is_plate[order]
+    plate = np.flatnonzero(is_plate)
+    first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
+    clock("classify")
+    coarse = feat.onset_sample[order][first]
+    if refine and first.size >= 3:
+        tim = time_impacts(x, fs, coarse, low_hz=band.low_hz,
+                           mic_high_hz=mic_band_hz[1] if mic_band_hz is not None else None,
+                           engine=engine)
+        t_imp, rho = tim.t_s, tim.correlation
+        o = np.argsort(t_imp, kind="stable")
+        t_imp, rho, first = t_imp[o], rho[o], first[o]
+    else:
+        t_imp, rho = coarse / fs, np.full(first.size, np.nan)
+    clock("timing")
+    # chain membership: each click to the impact whose gap-chain holds it
+    owner = np.full(t_click.size, -1, dtype=np.int64)
+    if first.size:
+        chain = np.cumsum(opens) - 1
+        imp_chain = {int(chain[i]): k for k, i in enumerate(first)}
+        owner = np.array([imp_chain.get(int(c), -1) for c in chain], dtype=np.int64)
+    n_clicks = np.bincount(owner[owner >= 0], minlength=first.size) if first.size \
+        else np.zeros(0, np.int64)
+    drive = None
+    if drive_channel is not None and phase in ("auto", "reference"):
+        drive = fit_drive_channel(trace.read_channel(drive_channel), fs)
+    if check and frequency_hz is not None:
+        check_drive(t_imp, frequency_hz=frequency_hz, gamma=gamma, drive=drive,
+                    experiment=experiment or "experiment.toml")
+    phase_rad = np.full(t_imp.size, np.nan)
+    phase_source, phi0, fit_rms = "none", None, None
+    if phase == "auto":
+        phase = ("reference" if drive is not None else
+                 "inelastic-fit" if (frequency_hz and gamma and gamma > 1 and t_imp.size >= 3)
+                 else "none")
+    if phase == "reference":
+        phase_rad, phi0, phase_source = drive.phase_at(t_imp), drive.phase_rad, "reference"
+    elif phase == "inelastic-fit" and t_imp.size >= 3:
+        phi0, fit_rms = fit_inelastic_phase(t_imp, frequency_hz, gamma)
+        phase_rad = (2 * np.pi * frequency_hz * t_imp + phi0) % (2 * np.pi)
+        phase_source = "inelastic-fit"
+    clock("drive")
+    a = feat.amplitude[order]
+    impacts = pd.DataFrame({"t_s": t_imp, "phase_rad": phase_rad, "amplitude": a[first],
+                            "snr_db": feat.snr_db[order][first], "clicks": n_clicks.astype(np.int64),
+                            "correlation": rho})
+    clicks = pd.DataFrame({"t_s": t_click, "kind": np.where(is_plate, "plate", "bead"),
+                           "amplitude": a, "snr_db": feat.snr_db[order],
+                           "centroid_hz": feat.centroid_hz[order], "impact": owner})
+    tfl = flight_times(t_imp)
+    branches = find_branches(tfl, branch_tol_s) if tfl.size else np.zeros(0)
+    period = detect_period(tfl, branch_tol_s) if tfl.size else None
+    return FlightTimeResult(
+        impacts=impacts, clicks=clicks, flight_times_s=tfl, branches_s=np.asarray(branches),
+        period=period, sample_rate_hz=fs, duration_s=trace.duration_s,
+        noise_rms=math.sqrt(ev.noise_var), frequency_hz=frequency_hz, gamma=gamma, gap_s=gap_s,
+        branch_tol_s=branch_tol_s, phase_source=phase_source, phase_offset_rad=phi0,
+        phase_fit_rms_s=fit_rms, band_hz=(band.low_hz, band.high_hz), unit=trace.unit,
+        source=str(trace.path), timings_s=dict(clock.times),
+        params={"alpha": alpha, "min_low_hz": min_low_hz, "refine": refine, "check": check,
+                "window_s": ev.window_blocks * ev.block_samples / fs,
+                "threshold_ratio": ev.threshold_ratio, "classes": cls.summary(),
+                "mic_band_hz": None if mic_band_hz is None else list(map(float, mic_band_hz))})
+
+
+def analyse_run(folder: str | Path, **kwargs) -> FlightTimeResult:
+    """:func:`analyse_trace` on a run folder (``experiment.toml`` + ``mic.wav``/``mic.csv``).
+
+    Frequency, Gamma, the channels, the microphone's band (``[microphone]
+    band_low_hz`` / ``band_high_hz``) and the sample rate of a CSV without a time
+    column come from ``experiment.toml``; keyword arguments override them.
+
+    Raises
+    ------
+    InputError
+        No microphone trace in the folder, a bad trace or ``experiment.toml``, or a
+        stated drive the trace contradicts.
+    """
+    exp = read_experiment(folder)
+    if exp.mic_path is None:
+        raise InputError(f"{Path(folder)}: no microphone trace (expected mic.wav or mic.csv)")
+    trace = open_trace(exp.mic_path, sample_rate_hz=exp.sample_rate_hz)
+    kwargs.setdefault("frequency_hz", exp.frequency_hz)
+    kwargs.setdefault("gamma", exp.gamma)
+    kwargs.setdefault("channel", exp.channel if exp.channel is not None else 0)
+    kwargs.setdefault("drive_channel", exp.drive_channel)
+    kwargs.setdefault("experiment", exp.folder / "experiment.toml")
+    kwargs.setdefault("mic_band_hz", (
+        exp.mic_band_low_hz if exp.mic_band_low_hz is not None else 20.0,
+        exp.mic_band_high_hz if exp.mic_band_high_hz is not None else 20_000.0))
+    for name in ("channel", "drive_channel"):
+        ch = kwargs[name]
+        if ch is not None and ch >= trace.n_channels:
+            raise InputError(f"{exp.folder / 'experiment.toml'}: microphone.{name} = {ch}, but "
+                             f"{exp.mic_path} has {trace.n_channels} channel(s)")
+    return analyse_trace(trace, **kwargs)
+
+
+def bifurcation_diagram(results) -> pd.DataFrame:
+    """Points of a bifurcation diagram: one row per (run, branch).
+
+    Returns a DataFrame with columns ``gamma``, ``branch_s``, ``period`` (-1 when
+    none), ``source``.
+    """
+    rows = []
+    for r in results:
+        if r.gamma is None:
+            raise ParameterError(f"{r.source}: Gamma unknown; cannot place it in the diagram")
+        for b in r.branches_s:
+            rows.append((r.gamma, float(b), r.period if r.period is not None else -1, r.source))
+    return pd.DataFrame(rows, columns=["gamma", "branch_s", "period", "source"]).sort_values(
+        ["gamma", "branch_s"], kind="stable").reset_index(drop=True)

@@ -1,0 +1,201 @@
+"""Stage 3, classification: plate collisions and bead-bead clicks, from the trace's own clicks.
+
+Each detected click gets a coarse onset (Akaike's change point of the band-passed
+trace near its detection, less the band's group delay) and a spectral centroid:
+a short Hann-windowed spectrum of the raw samples from its onset on (about 0.6 ms;
+a quadratic fit removed first, which takes the hum and the drift out of so short a
+window), less the noise floor learned by :mod:`.condition`, weighted over the
+bins above its lower corner.  Plate collisions ring in the plate's low modes,
+bead-bead clicks in the beads' higher ones; the clicks' log-centroids are split in
+two by the threshold of least within-class variance (Otsu).  The split is used only
+when the two classes are distinct -- centres at least 1.3x apart and Ashman's D
+above 2 -- and each holds at least 3 clicks; otherwise every click is a plate click.
+The plate's class is the one holding most of the clicks that open a chain (follow a
+quiet gap of the grouping rule): every flight ends with a landing, and a landing
+opens a chain, so landings outnumber the bead-bead clicks of mid-flight there --
+the one physical assumption of the stage.  (A landing's first click may itself
+carry the beads' modes -- a block landing as one cluster rings in both -- so the
+class's pitch is not assumed.)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from beadcol.acoustics._kernels import kernels
+from beadcol.acoustics.condition import Band
+from beadcol.acoustics.detect import Events
+
+__all__ = ["ClickFeatures", "Classification", "click_features", "classify_clicks"]
+
+
+@dataclass
+class ClickFeatures:
+    """Per click: onset, amplitude, spectral centroid (:func:`click_features`).
+
+    Attributes
+    ----------
+    onset_sample : ndarray of int, shape (K,)
+        Coarse onset (sample index of the trace).
+    amplitude : ndarray, shape (K,)
+        Peak of the band-passed trace within 0.5 ms of the onset (trace unit).
+    snr_db : ndarray, shape (K,)
+        ``20 log10(amplitude / band-passed noise RMS)``.
+    centroid_hz : ndarray, shape (K,)
+        Noise-corrected spectral centroid of the first ~0.6 ms (Hz; NaN when the
+        click adds no power above the floor).
+    """
+
+    onset_sample: np.ndarray
+    amplitude: np.ndarray
+    snr_db: np.ndarray
+    centroid_hz: np.ndarray
+
+
+@dataclass
+class Classification:
+    """Plate or bead-bead per click (:func:`classify_clicks`).
+
+    Attributes
+    ----------
+    is_plate : ndarray of bool, shape (K,)
+    split_hz : float or None
+        Centroid threshold between the classes; None when the clicks form one class.
+    plate_hz, bead_hz : float or None
+        Geometric mean centroid of each class.
+    ashman_d : float or None
+        Separation of the two classes (> 2: distinct).
+    """
+
+    is_plate: np.ndarray
+    split_hz: float | None
+    plate_hz: float | None
+    bead_hz: float | None
+    ashman_d: float | None
+
+    def summary(self) -> str:
+        if self.split_hz is None:
+            return f"one class of clicks ({self.is_plate.size}, all taken as plate)"
+        return (f"plate {int(self.is_plate.sum())} (~{self.plate_hz:.0f} Hz), bead-bead "
+                f"{int((~self.is_plate).sum())} (~{self.bead_hz:.0f} Hz), split "
+                f"{self.split_hz:.0f} Hz, D {self.ashman_d:.1f}")
+
+
+def _aic_onsets(y, starts, pre, post, lo, hi, engine):
+    k = kernels(engine)
+    out = np.empty(starts.size, dtype=np.int64)
+    n = y.size
+    for i, s in enumerate(starts):
+        a, b = max(0, s - pre), min(n, s + post)
+        out[i] = a + k.aic_pick(y[a:b], max(2, s - pre + lo - a), min(b - a - 2, s - pre + hi - a))
+    return out
+
+
+def group_delay_s(sos: np.ndarray, frequency_hz: float, sample_rate_hz: float) -> float:
+    """Group delay (s) of the sections ``sos`` at ``frequency_hz``."""
+    w = 2 * math.pi * frequency_hz / sample_rate_hz
+    dw = 1e-4 * w
+    ph = []
+    for ww in (w - dw, w + dw):
+        z = np.exp(-1j * ww)
+        h = np.prod((sos[:, 0] + sos[:, 1] * z + sos[:, 2] * z * z)
+                    / (sos[:, 3] + sos[:, 4] * z + sos[:, 5] * z * z))
+        ph.append(np.angle(h))
+    d = np.angle(np.exp(1j * (ph[1] - ph[0])))
+    return float(-d / (2 * dw) / sample_rate_hz)
+
+
+def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "auto"
+                   ) -> ClickFeatures:
+    """Onset, amplitude and spectral centroid of every detected click.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The raw microphone samples.
+    events : Events
+        From :func:`.detect.detect_events` (with its band-passed trace).
+    band : Band
+    engine : {'auto', 'numba', 'python'}
+    """
+    fs = band.sample_rate_hz
+    y = events.band_passed
+    bs, w = events.block_samples, events.window_blocks
+    starts = events.start_sample
+    pre = int(round(1e-3 * fs))
+    post = w * bs + int(round(0.5e-3 * fs))
+    on = _aic_onsets(y, starts, pre, post, pre - 2 * bs, pre + w * bs + bs, engine)
+    centre = float(np.sqrt(band.low_hz * (band.high_hz or 0.4 * fs)))
+    on = on - int(round(group_delay_s(band.sos, centre, fs) * fs))
+    on = np.clip(on, 0, x.size - 1)
+    na = int(round(0.5e-3 * fs))
+    idx = np.clip(on[:, None] + np.arange(na), 0, y.size - 1)
+    amp = np.max(np.abs(y[idx]), axis=1) if on.size else np.zeros(0)
+    snr = 20 * np.log10(np.maximum(amp, 1e-300) / math.sqrt(events.noise_var))
+    # short spectra of the raw samples from each onset
+    L = int(2 ** np.clip(round(math.log2(0.6e-3 * fs)), 4, 8))
+    idx = np.clip(on[:, None] + np.arange(L), 0, x.size - 1)
+    seg = x[idx]
+    t = np.linspace(-1, 1, L)
+    basis = np.vstack([np.ones(L), t, t * t]).T
+    coef, *_ = np.linalg.lstsq(basis, seg.T, rcond=None)
+    seg = seg - (basis @ coef).T
+    win = np.hanning(L)
+    p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
+    f = np.fft.rfftfreq(L, 1.0 / fs)
+    floor = np.interp(f, band.freqs_hz, band.floor_psd)
+    # the bins where the training found the clicks' power: the others hold only noise
+    excess = np.interp(f, band.freqs_hz, band.excess_psd)
+    sel = (f >= band.low_hz) & (excess >= 0.02 * excess.max()) if excess.max() > 0 \
+        else f >= band.low_hz
+    ex = p[:, sel] - floor[sel]  # (unclipped: the noise's fluctuations average out)
+    tot = ex.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cen = np.where(tot > 0, (ex * f[sel]).sum(axis=1) / tot, np.nan)
+    return ClickFeatures(onset_sample=on.astype(np.int64), amplitude=amp, snr_db=snr,
+                         centroid_hz=cen)
+
+
+def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_ratio: float = 1.3,
+                    min_d: float = 2.0, min_class: int = 3) -> Classification:
+    """Split the clicks into plate and bead-bead by their centroids (module docstring).
+
+    Parameters
+    ----------
+    features : ClickFeatures
+    opens_chain : ndarray of bool, shape (K,)
+        Clicks that follow a quiet gap (the grouping gap): every flight ends with a
+        landing there, so the class holding most of them is the plate's.
+    """
+    c = features.centroid_hz
+    k = c.size
+    ok = np.isfinite(c) & (c > 0)
+    one = Classification(is_plate=np.ones(k, bool), split_hz=None, plate_hz=None, bead_hz=None,
+                         ashman_d=None)
+    if ok.sum() < 2 * min_class:
+        return one
+    v = np.sort(np.log(c[ok]))
+    n = v.size
+    cs, cs2 = np.cumsum(v), np.cumsum(v * v)
+    i = np.arange(min_class, n - min_class + 1)  # split after i values
+    m1, m2 = cs[i - 1] / i, (cs[-1] - cs[i - 1]) / (n - i)
+    within = (cs2[i - 1] - i * m1 ** 2) + ((cs2[-1] - cs2[i - 1]) - (n - i) * m2 ** 2)
+    if i.size == 0:
+        return one
+    b = int(np.argmin(within))
+    j = int(i[b])
+    lo, hi = v[:j], v[j:]
+    d = math.sqrt(2.0) * (hi.mean() - lo.mean()) / math.sqrt(max(lo.var() + hi.var(), 1e-30))
+    if math.exp(hi.mean() - lo.mean()) < min_ratio or d < min_d:
+        return one
+    split = 0.5 * (v[j - 1] + v[j])
+    low = np.log(np.where(ok, c, 1.0)) < split
+    opens = np.asarray(opens_chain, bool) & ok
+    plate_low = np.count_nonzero(low & opens) >= np.count_nonzero(~low & opens)
+    is_plate = ~ok | (low if plate_low else ~low)
+    m_lo, m_hi = float(math.exp(lo.mean())), float(math.exp(hi.mean()))
+    return Classification(is_plate=is_plate, split_hz=float(math.exp(split)),
+                          plate_hz=m_lo if plate_low else m_hi,
+                          bead_hz=m_hi if plate_low else m_lo, ashman_d=float(d))

@@ -1,0 +1,190 @@
+"""Stage 1, conditioning: the band where the trace's clicks stand above its noise.
+
+Nothing about the clicks is assumed but that they are short and sparse.  The
+trace is cut into short segments (about 5 ms, Hann-windowed), spread evenly over
+the recording; for each frequency bin the *median* periodogram over the segments is
+the persistent part -- white noise, the shaker's hum at f and its harmonics, mains
+lines, drift -- and the *mean* minus that floor is what the sparse clicks add.  The
+detection band ``[low_hz, high_hz]`` is the contiguous run of bins that maximises
+an energy detector's deflection, ``sum(excess) / sqrt(sum(floor**2))``: bins
+holding a strong line add to the floor's square sum and stay out, bins where clicks
+add power come in.  The band is realised as a 4th-order Butterworth high-pass at
+``low_hz`` (the hum, its harmonics and DC fall by 80 dB a decade below it) and,
+unless ``high_hz`` reaches 0.4 of the sample rate, a 2nd-order Butterworth low-pass
+at ``high_hz``.
+
+The lower corner is never below ``min_low_hz`` (default 300 Hz: above the drive's
+low harmonics and the mains fundamental whatever the training finds).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from beadcol.common.errors import ParameterError
+
+__all__ = ["Band", "learn_band", "butterworth_sos", "noise_statistics"]
+
+
+def _section(kind: str, fc_hz: float, fs_hz: float, q: float) -> np.ndarray:
+    """One bilinear-transformed (pre-warped) 2nd-order section, scipy's sos layout."""
+    k = math.tan(math.pi * fc_hz / fs_hz)
+    norm = 1.0 / (1.0 + k / q + k * k)
+    a1, a2 = 2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm
+    if kind == "hp":
+        return np.array([norm, -2.0 * norm, norm, 1.0, a1, a2])
+    b0 = k * k * norm
+    return np.array([b0, 2.0 * b0, b0, 1.0, a1, a2])
+
+
+def butterworth_sos(sample_rate_hz: float, low_hz: float | None, high_hz: float | None,
+                    *, high_pass_order: int = 4, low_pass_order: int = 2) -> np.ndarray:
+    """Second-order sections of a Butterworth high-pass at ``low_hz`` (order 2 or 4)
+    followed by a low-pass at ``high_hz`` (order 2 or 4); either may be None.
+
+    Returns an array of shape (m, 6) in ``scipy.signal.sosfilt``'s layout; its
+    response equals ``scipy.signal.butter``'s of the same order and corner
+    (bilinear transform with pre-warping), tested.
+    """
+    qs = {2: (math.sqrt(0.5),), 4: (1.0 / (2 * math.cos(math.pi / 8)),
+                                     1.0 / (2 * math.cos(3 * math.pi / 8)))}
+    rows = []
+    for kind, fc, order in (("hp", low_hz, high_pass_order), ("lp", high_hz, low_pass_order)):
+        if fc is None:
+            continue
+        if order not in qs:
+            raise ParameterError(f"{kind} order: expected 2 or 4, got {order!r}")
+        if not 0 < fc < 0.5 * sample_rate_hz:
+            raise ParameterError(f"corner {fc!r} Hz: expected 0 < corner < "
+                                 f"{0.5 * sample_rate_hz:g} Hz (half the sample rate)")
+        rows += [_section(kind, fc, sample_rate_hz, q) for q in qs[order]]
+    if not rows:
+        raise ParameterError("butterworth_sos: give low_hz, high_hz or both")
+    return np.array(rows)
+
+
+@dataclass(frozen=True)
+class Band:
+    """The detection band learned from a trace (:func:`learn_band`).
+
+    Attributes
+    ----------
+    low_hz, high_hz : float
+        Corners (Hz); ``high_hz`` is None when no low-pass is applied.
+    sos : ndarray, shape (m, 6)
+        The band-pass as second-order sections.
+    sample_rate_hz : float
+    freqs_hz : ndarray, shape (B,)
+        Bin centres of the training spectra.
+    floor_psd : ndarray, shape (B,)
+        Persistent power per bin (median periodogram / ln 2: the mean of the noise).
+    excess_psd : ndarray, shape (B,)
+        Power the sparse clicks add per bin (mean periodogram minus ``floor_psd``).
+    segments : int
+        Training segments used.
+    learned : bool
+        False when the training found no excess power (a trace without clicks): the
+        band is then the default ``[max(min_low_hz, 1 kHz), 0.4 fs]``.
+    """
+
+    low_hz: float
+    high_hz: float | None
+    sos: np.ndarray = field(repr=False)
+    sample_rate_hz: float
+    freqs_hz: np.ndarray = field(repr=False)
+    floor_psd: np.ndarray = field(repr=False)
+    excess_psd: np.ndarray = field(repr=False)
+    segments: int
+    learned: bool
+
+    def summary(self) -> str:
+        hi = f"{self.high_hz:.0f}" if self.high_hz is not None else "-"
+        return (f"band {self.low_hz:.0f}-{hi} Hz ({'learned from' if self.learned else 'default, no excess in'}"
+                f" {self.segments} segments)")
+
+
+def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.0,
+               segments: int = 384, segment_s: float = 5e-3) -> Band:
+    """Learn the detection band of a microphone trace (see the module docstring).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        Microphone samples (any unit).
+    sample_rate_hz : float
+    min_low_hz : float
+        Lowest allowed lower corner (Hz).
+    segments : int
+        Training segments, spread evenly over the trace (fewer if it is short).
+    segment_s : float
+        Segment length (s), rounded to a power of two of samples (64-2048).
+
+    Returns
+    -------
+    Band
+    """
+    fs = float(sample_rate_hz)
+    if not 0 < min_low_hz < 0.3 * fs:
+        raise ParameterError(f"min_low_hz: expected 0 < min_low_hz < {0.3 * fs:g} Hz, got "
+                             f"{min_low_hz!r}")
+    x = np.asarray(x, dtype=np.float64)
+    L = int(2 ** np.clip(round(math.log2(max(segment_s * fs, 2.0))), 6, 11))
+    n_seg = int(min(segments, x.size // L))
+    if n_seg < 8:
+        raise ParameterError(f"x: {x.size} samples hold fewer than 8 training segments of {L}")
+    starts = np.linspace(0, x.size - L, n_seg).astype(np.int64)
+    seg = x[starts[:, None] + np.arange(L)]
+    seg = seg - seg.mean(axis=1, keepdims=True)
+    win = np.hanning(L)
+    p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
+    freqs = np.fft.rfftfreq(L, 1.0 / fs)
+    floor = np.median(p, axis=0) / math.log(2.0)
+    excess = np.maximum(p.mean(axis=0) - floor, 0.0)
+    k_lo = int(np.searchsorted(freqs, min_low_hz))
+    k_hi = int(np.searchsorted(freqs, 0.45 * fs, side="right"))
+    e, f2 = excess[k_lo:k_hi], floor[k_lo:k_hi] ** 2
+    ce, cf = np.concatenate([[0.0], np.cumsum(e)]), np.concatenate([[0.0], np.cumsum(f2)])
+    # deflection of every contiguous band [i, j): sum(e) / sqrt(sum(floor^2))
+    i, j = np.triu_indices(e.size + 1, 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        score = (ce[j] - ce[i]) / np.sqrt(cf[j] - cf[i])
+    score = np.where(np.isfinite(score), score, -np.inf)
+    best = int(np.argmax(score))
+    # no excess worth the name: a trace without clicks, or a white one
+    learned = bool(score[best] > 0 and ce[-1] > 1e-3 * cf[-1] ** 0.5)
+    df = freqs[1] - freqs[0]
+    if learned:
+        lo = max(min_low_hz, (freqs[k_lo + i[best]] - 0.5 * df) / 1.25)
+        hi = (freqs[k_lo + j[best] - 1] + 0.5 * df) * 1.25
+    else:
+        lo, hi = max(min_low_hz, 1000.0), 0.4 * fs
+    high = hi if hi < 0.4 * fs else None
+    return Band(low_hz=float(lo), high_hz=None if high is None else float(high),
+                sos=butterworth_sos(fs, lo, high), sample_rate_hz=fs, freqs_hz=freqs,
+                floor_psd=floor, excess_psd=excess, segments=n_seg, learned=learned)
+
+
+def noise_statistics(sos: np.ndarray, window_samples: int, *, n_impulse: int = 4096,
+                     engine: str = "auto") -> tuple[float, float]:
+    """White noise through ``sos``: its power gain and the shape of its window energy.
+
+    Returns ``(gain, k)``: the filtered noise has ``gain`` times the input's variance,
+    and the sum of ``window_samples`` squared filtered samples is close to a Gamma
+    variable of shape ``k = N**2 / (2 sum_{|m|<N} (N-|m|) rho(m)**2)`` (its exact
+    mean and variance; ``rho`` the filter's normalised autocorrelation), e.g. ``N/2``
+    for unfiltered white noise.
+    """
+    imp = np.zeros(n_impulse)
+    imp[0] = 1.0
+    from beadcol.acoustics._kernels import kernels
+    h = np.empty(n_impulse)
+    kernels(engine).sosfilt(np.ascontiguousarray(sos, dtype=np.float64), imp, h)
+    gain = float(h @ h)
+    N = int(window_samples)
+    spec = np.fft.rfft(h, 2 * n_impulse)
+    r = np.fft.irfft(np.abs(spec) ** 2)[:n_impulse] / gain  # rho(m), m >= 0
+    m = np.arange(1, min(N, n_impulse))
+    s = N * r[0] ** 2 + 2.0 * np.sum((N - m) * r[m] ** 2)
+    return gain, float(N * N / (2.0 * s))

@@ -1,0 +1,222 @@
+"""Stage 5, the drive: its phase, and the run's stated drive checked against the trace.
+
+*Phase.*  From a drive-reference channel: a sinusoid (plus offset) fitted to each
+second of the channel at its own frequency -- the channel's spectral peak, refined
+by a parabola through the Hann-windowed spectrum's three top bins -- and the
+unwrapped phases fitted by a line.  Without a channel, from the impacts alone given
+f and Gamma: the phase for which a completely inelastic block (take-off where
+``sin(phase) = 1/Gamma``) best predicts each landing from the previous one.
+Phases are ``2 pi f t + phi0`` with the plate at ``A sin(phase)``.
+
+*Checks* (:func:`check_drive`), each an :class:`~beadcol.common.errors.InputError`
+naming ``experiment.toml``'s field:
+
+* a drive channel whose frequency differs from ``drive.frequency_hz`` by more than 1 %;
+* impacts that do not recur with the stated frequency: the Rayleigh statistic
+  ``Z = K |mean exp(2 pi i f t_k)|**2`` of the K impact times, maximised over
+  ``f (1 +- 0.2 %)``, below 3 -- landings lock to the drive in every periodic state
+  and in the chaotic ones (Z of hundreds for a few hundred impacts), while at a
+  wrong frequency the phases wind round (Z of order 1) -- when a frequency between
+  0.5 Hz and 4 / median(T_fl) does show them locked (Z above 25 and 10x the stated
+  frequency's); the message names it;
+* a Gamma below 1 (the block never leaves the plate) while the trace has impacts;
+* a median flight longer than any the stated drive allows: a block leaving the plate at
+  most at the plate's top speed ``A omega`` and landing at worst ``A`` below flies
+  at most ``(Gamma + sqrt(Gamma**2 + 4 Gamma)) / omega``.
+
+A stated frequency of half the true one cannot be told from a period-2 state by the
+impacts alone (both make the impacts recur with period 2/f): the drive channel
+catches that, the checks without one do not.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from beadcol.common.errors import InputError, ParameterError
+from beadcol.common.runfolder import G_M_S2
+
+__all__ = ["DriveFit", "fit_drive_channel", "check_drive", "fit_inelastic_phase",
+           "rayleigh_z"]
+
+
+@dataclass(frozen=True)
+class DriveFit:
+    """A drive-reference channel's sinusoid (:func:`fit_drive_channel`).
+
+    Attributes
+    ----------
+    frequency_hz : float
+    phase_rad : float
+        Phase at the first sample, in [0, 2 pi): ``d(t) ~ R sin(2 pi f t + phase)``.
+    amplitude : float
+        ``R`` (trace unit).
+    """
+
+    frequency_hz: float
+    phase_rad: float
+    amplitude: float
+
+    def phase_at(self, t_s: np.ndarray) -> np.ndarray:
+        """Drive phase (rad, in [0, 2 pi)) at the times ``t_s`` (s from the first sample)."""
+        return (2 * np.pi * self.frequency_hz * np.asarray(t_s) + self.phase_rad) % (2 * np.pi)
+
+
+def fit_drive_channel(d: np.ndarray, sample_rate_hz: float, *, block_s: float = 1.0
+                      ) -> DriveFit:
+    """Fit the drive reference ``d(t) = R sin(2 pi f t + phi) + c`` (module docstring).
+
+    Parameters
+    ----------
+    d : ndarray, shape (n,)
+        The drive channel.
+    sample_rate_hz : float
+    block_s : float
+        Length of the blocks whose phases are fitted by a line (s).
+    """
+    fs = float(sample_rate_hz)
+    d = np.asarray(d, dtype=np.float64)
+    q = max(1, int(fs // 2000))  # the drive is far below 1 kHz: every q-th sample
+    v = d[::q] - d[::q].mean()
+    fsq = fs / q
+    if v.size < 16 or not np.any(v):
+        raise InputError("drive channel: no signal (constant or too short)")
+    win = np.hanning(v.size)
+    spec = np.abs(np.fft.rfft(v * win))
+    spec[0] = 0.0
+    k = int(np.argmax(spec[1:-1])) + 1
+    a, b, c = np.log(spec[k - 1: k + 2] + 1e-300)
+    frac = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) < 0 else 0.0
+    f = (k + frac) * fsq / v.size
+    if f <= 0:
+        raise InputError("drive channel: no sinusoid found")
+    w = 2 * np.pi * f
+    nb = max(int(block_s * fsq), int(2 * fsq / f))
+    tm, ph, amp = [], [], []
+    for a0 in range(0, v.size, nb):
+        seg = v[a0: a0 + nb]
+        if seg.size < fsq / f:
+            continue
+        t = (a0 + np.arange(seg.size)) / fsq
+        m = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones(seg.size)])
+        coef, *_ = np.linalg.lstsq(m, seg, rcond=None)
+        tm.append(t.mean())
+        ph.append(math.atan2(coef[1], coef[0]))
+        amp.append(math.hypot(coef[0], coef[1]))
+    ph = np.unwrap(np.asarray(ph))
+    slope, phi0 = (np.polyfit(tm, ph, 1) if len(tm) >= 2 else (0.0, ph[0]))
+    return DriveFit(frequency_hz=float(f + slope / (2 * np.pi)),
+                    phase_rad=float(phi0 % (2 * np.pi)), amplitude=float(np.median(amp)))
+
+
+def rayleigh_z(t_s: np.ndarray, frequency_hz: np.ndarray) -> np.ndarray:
+    """``Z = K |mean_k exp(2 pi i f t_k)|**2`` for each frequency (K impact times)."""
+    t = np.asarray(t_s, dtype=float)
+    f = np.atleast_1d(np.asarray(frequency_hz, dtype=float))
+    if t.size == 0:
+        return np.zeros(f.size)
+    out = np.empty(f.size)
+    for i in range(0, f.size, 256):
+        e = np.exp(2j * np.pi * np.outer(f[i:i + 256], t - t[0]))
+        out[i:i + 256] = np.abs(e.sum(axis=1)) ** 2 / t.size
+    return out
+
+
+def check_drive(impact_times_s: np.ndarray, *, frequency_hz: float, gamma: float | None,
+                experiment: str | Path = "experiment.toml", drive: DriveFit | None = None
+                ) -> None:
+    """Raise :class:`InputError` when the stated drive contradicts the trace (module
+    docstring).  ``experiment`` names the file in the messages."""
+    t = np.asarray(impact_times_s, dtype=float)
+    where = str(experiment)
+    if drive is not None and abs(drive.frequency_hz / frequency_hz - 1) > 0.01:
+        raise InputError(f"{where}: drive.frequency_hz = {frequency_hz:g}, but the drive channel "
+                         f"runs at {drive.frequency_hz:.4g} Hz (Hz expected, not rad/s?)")
+    if t.size >= 8:
+        z0 = float(rayleigh_z(t, frequency_hz * (1 + np.linspace(-2e-3, 2e-3, 21))).max())
+        if z0 < 3.0:
+            tfl = np.diff(t)
+            hi = 4.0 / max(float(np.median(tfl)), 1e-6)
+            span = max(t[-1] - t[0], 1e-6)
+            grid = np.arange(0.5, hi, 0.1 / span)
+            z = rayleigh_z(t, grid)
+            j = int(np.argmax(z))
+            if z[j] > 25.0 and z[j] > 10 * z0:
+                raise InputError(
+                    f"{where}: drive.frequency_hz = {frequency_hz:g}, but the {t.size} impacts do "
+                    f"not recur at that frequency (Rayleigh Z {z0:.1f}); they lock to "
+                    f"{grid[j]:.4g} Hz (Z {z[j]:.0f}): the drive frequency or a multiple of it "
+                    "(Hz expected, not rad/s)")
+    if gamma is None or t.size < 2:
+        return
+    if gamma <= 1.0:
+        raise InputError(f"{where}: drive.amplitude_mm and drive.frequency_hz give Gamma = "
+                         f"{gamma:.4g} <= 1, where the block never leaves the plate, yet the trace "
+                         f"has {t.size} impacts (amplitude in mm expected, not m?)")
+    w = 2 * np.pi * frequency_hz
+    longest = (gamma + math.sqrt(gamma * gamma + 4 * gamma)) / w
+    tfl = np.diff(t)
+    typical = float(np.median(tfl))  # (a missed landing merges two flights: not the maximum)
+    if typical > 1.1 * longest + 1e-3:
+        raise InputError(f"{where}: drive.amplitude_mm and drive.frequency_hz give Gamma = "
+                         f"{gamma:.4g}, which allows flights of at most {longest * 1e3:.3g} ms, but "
+                         f"the trace's median flight lasts {typical * 1e3:.4g} ms (amplitude in mm and "
+                         "frequency in Hz expected)")
+
+
+def _inelastic_next(t_land, omega, gamma, phi0):
+    """Predicted next landing of a completely inelastic block after each landing
+    (vectorised over ``t_land``, s; plate at ``A sin(omega t + phi0)``)."""
+    a = gamma * G_M_S2 / omega ** 2
+    ph_off = math.asin(1.0 / gamma)
+    ph = (omega * t_land + phi0) % (2 * np.pi)
+    stuck = np.sin(ph) <= 1.0 / gamma
+    t_off = np.where(stuck, t_land + ((ph_off - ph) % (2 * np.pi)) / omega, t_land)
+    z0 = a * np.sin(omega * t_off + phi0)
+    v0 = a * omega * np.cos(omega * t_off + phi0)
+    dt = (2 * np.pi / omega) / 256
+    tau = np.full(t_land.shape, dt)
+    h = lambda tt: z0 + v0 * tt - 0.5 * G_M_S2 * tt ** 2 - a * np.sin(omega * (t_off + tt) + phi0)
+    for _ in range(256 * 6):  # march to the first crossing, then bisect
+        active = h(tau) > 0
+        if not active.any():
+            break
+        tau = np.where(active, tau + dt, tau)
+    lo, hi = tau - dt, tau
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        pos = h(mid) > 0
+        lo, hi = np.where(pos, mid, lo), np.where(pos, hi, mid)
+    return t_off + 0.5 * (lo + hi)
+
+
+def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: float,
+                        *, max_impacts: int = 60) -> tuple[float, float]:
+    """Drive phase at t = 0 from the impacts alone, by the completely inelastic block.
+
+    Returns ``(phi0_rad, rms_s)``: the phase offset minimising the RMS error of each
+    landing predicted from the previous one, and that RMS (s).  Meaningful for a
+    condensed block (low restitution); the RMS tells how well the model fits.
+    """
+    t = np.asarray(impact_times_s, float)[: max_impacts + 1]
+    if t.size < 3:
+        raise ParameterError("impact_times_s: need at least 3 impacts to fit the drive phase")
+    if not gamma > 1:
+        raise ParameterError(f"gamma: the inelastic phase fit needs Gamma > 1, got {gamma:.4g}")
+    w = 2 * np.pi * frequency_hz
+    cost = lambda phi: float(np.sqrt(np.mean((_inelastic_next(t[:-1], w, gamma, phi) - t[1:]) ** 2)))
+    grid = np.linspace(0, 2 * np.pi, 73)[:-1]
+    b = grid[int(np.argmin([cost(g) for g in grid]))]
+    lo, hi = b - 2 * np.pi / 72, b + 2 * np.pi / 72
+    gr = (math.sqrt(5) - 1) / 2
+    for _ in range(40):  # golden section
+        c, d = hi - gr * (hi - lo), lo + gr * (hi - lo)
+        if cost(c) < cost(d):
+            hi = d
+        else:
+            lo = c
+    phi = 0.5 * (lo + hi)
+    return float(phi % (2 * np.pi)), cost(phi)

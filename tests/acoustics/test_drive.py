@@ -1,0 +1,58 @@
+"""beadcol.acoustics.drive: the stated drive checked against the impacts and the channel."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from beadcol.acoustics.drive import check_drive, fit_drive_channel, rayleigh_z
+from beadcol.acoustics.synthetic import inelastic_block_landings
+from beadcol.common.errors import InputError
+
+F, G = 25.0, 4.1
+A_MM = G * 9.81 / (2 * math.pi * F) ** 2 * 1e3
+
+
+@pytest.fixture(scope="module")
+def landings():
+    return inelastic_block_landings(F, A_MM, 8.0)[0]
+
+
+def test_true_drive_passes(landings):
+    check_drive(landings, frequency_hz=F, gamma=G)
+
+
+def test_wrong_frequency_is_caught(landings):
+    with pytest.raises(InputError, match=r"frequency_hz = 20, but the \d+ impacts do not recur"):
+        check_drive(landings, frequency_hz=20.0, gamma=G)
+    with pytest.raises(InputError, match="not rad/s"):
+        check_drive(landings, frequency_hz=2 * math.pi * F, gamma=G)
+
+
+def test_amplitude_in_metres_is_caught(landings):
+    gam = (A_MM * 1e-3) * 1e-3 * (2 * math.pi * F) ** 2 / 9.81
+    with pytest.raises(InputError, match="Gamma = 0.0041 <= 1"):
+        check_drive(landings, frequency_hz=F, gamma=gam)
+
+
+def test_gamma_too_small_for_the_flights(landings):
+    with pytest.raises(InputError, match="allows flights of at most"):
+        check_drive(landings, frequency_hz=F, gamma=1.05)
+
+
+def test_drive_channel_fit_and_check(rng):
+    fs = 50_000.0
+    t = np.arange(int(3 * fs)) / fs
+    d = 0.8 * np.sin(2 * np.pi * 25.013 * t + 0.7) + 0.01 * rng.standard_normal(t.size)
+    fit = fit_drive_channel(d, fs)
+    assert fit.frequency_hz == pytest.approx(25.013, abs=1e-3)
+    assert fit.phase_rad == pytest.approx(0.7, abs=5e-3)
+    with pytest.raises(InputError, match="the drive channel runs at 25.01 Hz"):
+        check_drive(np.arange(20) / 25.013, frequency_hz=20.0, gamma=None, drive=fit)
+
+
+def test_rayleigh_z_of_locked_and_random_times(rng):
+    t = np.arange(200) / 25.0 + 1e-4 * rng.standard_normal(200)
+    assert rayleigh_z(t, 25.0)[0] > 190
+    assert rayleigh_z(np.sort(rng.uniform(0, 8, 200)), 25.0)[0] < 10
