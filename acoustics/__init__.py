@@ -25,7 +25,7 @@ accuracy and speed.
 """
 from __future__ import annotations
 
-import logging
+from beadcol.common.log import quiet as _quiet
 
 from beadcol.acoustics.traces import TraceReader, open_trace, write_wav
 from beadcol.acoustics.condition import Band, learn_band
@@ -54,6 +54,6 @@ __all__ = [
 ]
 
 
-def quiet(level: int = logging.WARNING) -> None:
-    """Silence the INFO messages of :mod:`beadcol.acoustics` (its logger to ``level``)."""
-    logging.getLogger("beadcol.acoustics").setLevel(level)
+def quiet(on: bool = True) -> None:
+    """Silence (``on=True``) or restore the INFO logging of :mod:`beadcol.acoustics`."""
+    _quiet(on, logger=__name__)

@@ -240,8 +240,9 @@ class _Clock:
 def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   gamma: float | None = None, channel: int = 0, drive_channel: int | None = None,
                   gap_s: float | None = None, branch_tol_s: float | None = None,
-                  phase: str = "auto", refine: bool = True, check: bool = True,
-                  alpha: float = 0.01, min_low_hz: float = 300.0,
+                  phase: str = "auto", refine: bool = True, second_pass: bool = True,
+                  check: bool = True, alpha: float = 0.01, threshold: float | None = None,
+                  min_low_hz: float = 300.0,
                   mic_band_hz: tuple[float, float] | None = (20.0, 20_000.0),
                   experiment: str | Path | None = None, engine: str = "auto",
                   on_stage: Callable[[str, float], None] | None = None) -> FlightTimeResult:
@@ -268,8 +269,14 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         Sub-sample template timing (:mod:`.timing`); else the coarse onsets.
     check : bool
         Check the stated drive against the trace (:func:`.drive.check_drive`).
+    second_pass : bool
+        Search the drive-locked windows where a landing is due for landings too faint
+        for the first pass (:func:`.detect.locked_search`).
     alpha : float
         False clicks per trace the detection threshold allows.
+    threshold : float, optional
+        The detection threshold as a window energy over the floor's mean, in place of
+        the one ``alpha`` sets.
     min_low_hz : float
         Lowest corner of the learned detection band (Hz).
     mic_band_hz : (low, high) or None
@@ -330,7 +337,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     except ParameterError as exc:
         raise InputError(f"{trace.path}: too short to analyse ({exc})") from None
     clock("condition")
-    ev = detect_events(x, fs, band, alpha=alpha, engine=engine)
+    ev = detect_events(x, fs, band, alpha=alpha, threshold_ratio=threshold, engine=engine)
     clock("detect")
     feat = click_features(x, ev, band, engine=engine)
     order = np.argsort(feat.onset_sample, kind="stable")

@@ -12,9 +12,9 @@ the interruption.  The runtime -- how many worker processes -- is the explicit
 """
 from __future__ import annotations
 
+import logging
 import os
-import shutil
-import tempfile
+import signal
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,13 +79,13 @@ def output_names(folders: Iterable[str | Path]) -> list[str]:
 
 def write_outputs(result: FlightTimeResult, folder: str | Path, *, fmt: str = "parquet",
                   plot: bool = True) -> Path:
-    """Write one run's outputs into ``folder``, replacing it whole and atomically.
+    """Write one run's outputs into the existing folder ``folder``.
 
     ``impacts.FMT``, ``clicks.FMT``, ``flight_times.FMT`` (``t_s``, ``t_fl_s``),
     ``branches.FMT`` (:meth:`FlightTimeResult.branch_table`), ``summary.json``
-    (``to_dict()`` and the settings) and, with ``plot``, ``trace.png``.  Everything
-    goes to a temporary sibling folder first, which then takes the place of
-    ``folder``: an interrupted write leaves the old outputs or none.
+    (``to_dict()`` and the settings) and, with ``plot``, ``trace.png``.  Call it on the
+    temporary folder of :func:`beadcol.common.tables.output_dir`, which swaps the
+    finished set in whole.
     """
     import numpy as np
     import pandas as pd
@@ -93,38 +93,34 @@ def write_outputs(result: FlightTimeResult, folder: str | Path, *, fmt: str = "p
     if fmt not in ("parquet", "csv"):
         raise ParameterError(f"fmt: expected 'parquet' or 'csv', got {fmt!r}")
     folder = Path(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-    try:
-        meta = {"source": result.source, "sample_rate_hz": result.sample_rate_hz,
-                "unit": result.unit, "gap_s": result.gap_s, "phase_source": result.phase_source}
-        write_table(result.impacts, tmp / f"impacts.{fmt}", meta)
-        write_table(result.clicks, tmp / f"clicks.{fmt}", meta)
-        t = result.impact_times_s
-        write_table(pd.DataFrame({"t_s": t[:-1] if t.size else np.zeros(0),
-                                  "t_fl_s": result.flight_times_s}), tmp / f"flight_times.{fmt}", meta)
-        write_table(result.branch_table(), tmp / f"branches.{fmt}", meta)
-        summary = result.to_dict()
-        summary["params"] = result.params
-        write_json(summary, tmp / "summary.json")
-        if plot:
-            from beadcol.acoustics.plots import plot_trace
-            from beadcol.acoustics.traces import open_trace
-            plot_trace(open_trace(result.source), result, tmp / "trace.png")
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o777 & ~mask)
-        old = None
-        if folder.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.old.", dir=folder.parent))
-            os.replace(folder, old / "x")
-        os.replace(tmp, folder)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+    meta = {"source": result.source, "sample_rate_hz": result.sample_rate_hz,
+            "unit": result.unit, "gap_s": result.gap_s, "phase_source": result.phase_source}
+    write_table(result.impacts, folder / f"impacts.{fmt}", meta)
+    write_table(result.clicks, folder / f"clicks.{fmt}", meta)
+    t = result.impact_times_s
+    write_table(pd.DataFrame({"t_s": t[:-1] if t.size else np.zeros(0),
+                              "t_fl_s": result.flight_times_s}), folder / f"flight_times.{fmt}", meta)
+    write_table(result.branch_table(), folder / f"branches.{fmt}", meta)
+    summary = result.to_dict()
+    summary["params"] = result.params
+    write_json(summary, folder / "summary.json")
+    if plot:
+        from beadcol.acoustics.plots import plot_trace
+        from beadcol.acoustics.traces import open_trace
+        plot_trace(open_trace(result.source), result, folder / "trace.png")
     return folder
+
+
+def _init_worker(log_level: int) -> None:
+    """In each worker: BLAS on one thread (one analysis per core), the caller's log
+    level, and Ctrl-C ignored (the caller handles it and cancels what has not started)."""
+    try:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(1)
+    except ImportError:  # pragma: no cover - a dependency
+        pass
+    logging.getLogger("beadcol.acoustics").setLevel(log_level)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _analyse(folder: str, kwargs: dict):
@@ -136,7 +132,8 @@ def _analyse(folder: str, kwargs: dict):
 
 def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int = 1,
                       out: str | Path | None = None, fmt: str = "parquet", plot: bool = True,
-                      progress: bool = False, **kwargs) -> Iterator[RunOutcome]:
+                      progress: bool = False, marker: dict | None = None,
+                      **kwargs) -> Iterator[RunOutcome]:
     """Analyse run folders, yielding each :class:`RunOutcome` as it finishes.
 
     Parameters
@@ -145,22 +142,31 @@ def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int = 1,
     workers : int
         Worker processes (1: one run after the other in this process).
     out : path, optional
-        Write each finished run's outputs into ``out / name``
-        (:func:`output_names`, :func:`write_outputs`).
+        The batch's output folder: checked and emptied before the first run (an
+        earlier beadcol output there is removed whole,
+        :func:`beadcol.common.tables.output_dir`), then each finished run's outputs
+        are swapped in whole as ``out / name`` (:func:`output_names`,
+        :func:`write_outputs`).
     fmt, plot
         As :func:`write_outputs`.
     progress : bool
         A tqdm progress bar over the runs.
+    marker : dict, optional
+        Written into each output folder's marker file.
     **kwargs
         Settings of :func:`~beadcol.acoustics.analyse_run`.
 
     Ctrl-C stops the batch: the runs not started are cancelled; those finished have
     their outputs written already.
     """
+    from beadcol.common.tables import output_dir
     folders = [Path(f) for f in folders]
     if not isinstance(workers, int) or workers < 1:
         raise ParameterError(f"workers: expected an integer >= 1, got {workers!r}")
     names = output_names(folders)
+    if out is not None:
+        with output_dir(out, marker=marker):
+            pass  # (an empty, marked folder in place of any earlier output)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -169,7 +175,9 @@ def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int = 1,
     def finish(i, res, err):
         o = RunOutcome(folder=folders[i], name=names[i], result=res, error=err)
         if res is not None and out is not None:
-            o.output = write_outputs(res, Path(out) / names[i], fmt=fmt, plot=plot)
+            with output_dir(Path(out) / names[i], marker=marker) as tmp:
+                write_outputs(res, tmp, fmt=fmt, plot=plot)
+            o.output = Path(out) / names[i]
         if bar is not None:
             bar.update(1)
         return o
@@ -179,7 +187,11 @@ def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int = 1,
             for i, f in enumerate(folders):
                 yield finish(i, *_analyse(str(f), kwargs))
             return
-        with ProcessPoolExecutor(max_workers=min(workers, len(folders))) as pool:
+        import multiprocessing as mp
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        level = logging.getLogger("beadcol.acoustics").getEffectiveLevel()
+        with ProcessPoolExecutor(max_workers=min(workers, len(folders)), mp_context=ctx,
+                                 initializer=_init_worker, initargs=(level,)) as pool:
             futs = {pool.submit(_analyse, str(f), kwargs): i for i, f in enumerate(folders)}
             try:
                 for fut in as_completed(futs):
@@ -196,7 +208,5 @@ def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int = 1,
 def analyse_runs(folders: Iterable[str | Path], **kwargs) -> list[RunOutcome]:
     """:func:`iter_analyse_runs`, collected in the order of ``folders``."""
     folders = [Path(f) for f in folders]
-    got = list(iter_analyse_runs(folders, **kwargs))
-    order = {id(f): i for i, f in enumerate(folders)}
-    by_folder = {str(o.folder): o for o in got}
-    return [by_folder[str(f)] for f in folders]
+    rank = {n: i for i, n in enumerate(output_names(folders))}
+    return sorted(iter_analyse_runs(folders, **kwargs), key=lambda o: rank[o.name])

@@ -144,11 +144,11 @@ def _runs(cond: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
 
 
-def _threshold_runs(e, w, k, alpha, seg_blocks):
+def _threshold_runs(e, w, k, alpha, seg_blocks, r_fixed=None):
     s = _window_sum(e, w)
     mu = _floor(s, seg_blocks, 0.1, k)
     m = max(1.0, e.size / w)
-    r_t = float(gamma_quantile(1.0 - alpha / m, k))
+    r_t = float(gamma_quantile(1.0 - alpha / m, k)) if r_fixed is None else float(r_fixed)
     prev = np.concatenate([np.full(w, np.nan), s[:-w]])[: s.size]
     excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
     cond = s > r_t * mu + JUMP_FACTOR * excess
@@ -179,7 +179,8 @@ def _decay_time(e, mu_block, a, peak, block_s, n_loud=40):
 
 def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: float = 0.01,
                   block_s: float = 1e-4, window_s: float | None = None,
-                  segment_s: float = 0.5, engine: str = "auto") -> Events:
+                  segment_s: float = 0.5, threshold_ratio: float | None = None,
+                  engine: str = "auto") -> Events:
     """Detect the clicks of a microphone trace (see the module docstring).
 
     Parameters
@@ -198,6 +199,8 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
         The energy window; default learned from the loudest clicks' decay.
     segment_s : float
         Length over which the floor is taken as constant (s).
+    threshold_ratio : float, optional
+        ``r_T`` given instead of the quantile ``alpha`` sets.
     engine : {'auto', 'numba', 'python'}
 
     Returns
@@ -223,7 +226,7 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
     if window_s is None:
         w = max(1, int(round(1e-3 / block)))
         _, k = noise_statistics(band.sos, w * bs, engine=engine)
-        s, mu, _, a, _, peak = _threshold_runs(e, w, k, alpha, seg_blocks)
+        s, mu, _, a, _, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio)
         decay = _decay_time(e, mu / w, a, peak, block)
         if decay is not None:
             w = int(np.clip(round(1.26 * decay / block), round(0.3e-3 / block),
@@ -232,7 +235,7 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
     else:
         w = max(1, int(round(window_s / block)))
     _, k = noise_statistics(band.sos, w * bs, engine=engine)
-    s, mu, r_t, a, b, peak = _threshold_runs(e, w, k, alpha, seg_blocks)
+    s, mu, r_t, a, b, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio)
     return Events(start_block=a.astype(np.int64), end_block=b.astype(np.int64),
                   peak_ratio=peak, block_samples=bs, window_blocks=w, threshold_ratio=r_t,
                   dof=k, alpha=alpha, energy=e, window_energy=s, floor=mu,
