@@ -81,22 +81,29 @@ def _render_ours(folder, gamma, nuisance, snr_db, duration_s, rng):
     return tr.impact_onsets_s, tr.flight_times_s
 
 
+LAB_NAMES = {"none": "clean", "mains": "mains_hum", "drift": "dc_drift", "echo": "echo",
+             "bursts": "bursts", "clip": "clipping", "bits16": "quantisation", "fs100k": "clean",
+             "all": "all"}
+"""The lab model's case for each nuisance of the matrix (``fs100k``: clean, at 100 kHz)."""
+
+
 def _render_lab(folder, gamma, nuisance, snr_db, duration_s, rng):
+    """The lab forward model's trace of a block's collisions (10 aluminium beads): the
+    truth's impact times as they reach the microphone (its acoustic delay is a fixed
+    offset no trace can reveal; ``T_fl`` is unaffected)."""
     from beadcol.acoustics import synthetic_lab as lab
-    names = {n for n in getattr(lab, "LAB_CASES", ())}
-    nu = lab.lab_case(nuisance) if nuisance in names else lab.lab_case("none") \
-        if "none" in names else lab.LabNuisances()
+    from beadcol.acoustics.synthetic import block_collisions
+    nu = lab.lab_case(LAB_NAMES.get(nuisance, nuisance))
     f = 25.0
     a_mm = gamma * 9.81 / (2 * math.pi * f) ** 2 * 1e3
-    from beadcol.acoustics.synthetic import block_collisions
     log = block_collisions(f, a_mm, duration_s + 0.1, inflight_clicks=0.3, rng=rng)
     truth = lab.render_lab_trace(folder, log.t_s, np.where(log.pair == 0, "plate", "bead"),
                                  log.v_rel_m_s, beads=10, bead_diameter_mm=3.0, frequency_hz=f,
                                  amplitude_mm=a_mm, duration_s=duration_s, t_start_s=0.0,
                                  sample_rate_hz=100_000.0 if nuisance in ("fs100k", "all") else 50_000.0,
-                                 snr_db=snr_db, fmt="wav", bits=16 if nuisance in ("bits16", "all") else 8,
-                                 nuisances=nu, drive_channel=False, rng=rng)
-    return truth.plate_impact_times_s(), truth.flight_times_s()
+                                 snr_db=snr_db, fmt="wav", bits=16, nuisances=nu,
+                                 drive_channel=False, rng=rng)
+    return truth.plate_impact_times_s(at="microphone"), truth.flight_times_s()
 
 
 def _score(res, t_true, tfl_true):

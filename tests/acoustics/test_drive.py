@@ -56,3 +56,16 @@ def test_rayleigh_z_of_locked_and_random_times(rng):
     t = np.arange(200) / 25.0 + 1e-4 * rng.standard_normal(200)
     assert rayleigh_z(t, 25.0)[0] > 190
     assert rayleigh_z(np.sort(rng.uniform(0, 8, 200)), 25.0)[0] < 10
+
+
+@pytest.mark.parametrize("gamma", [3.0, 4.1])
+def test_inelastic_phase_recovers_the_drive_phase(gamma):
+    """Landings rendered with drive phase phi at t = 0 give phi back; shifting every
+    landing by dt shifts it by -2 pi f dt."""
+    from beadcol.acoustics.drive import fit_inelastic_phase
+    a_mm = gamma * 9.81 / (2 * math.pi * F) ** 2 * 1e3
+    t = inelastic_block_landings(F, a_mm, 3.0, drive_phase_rad=1.1)[0]
+    phi, rms = fit_inelastic_phase(t, F, gamma)
+    assert abs(np.angle(np.exp(1j * (phi - 1.1)))) < 1e-3 and rms < 1e-6
+    phi2, _ = fit_inelastic_phase(t + 2e-3, F, gamma)
+    assert abs(np.angle(np.exp(1j * (phi2 - phi + 2 * math.pi * F * 2e-3)))) < 1e-3
