@@ -27,7 +27,7 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from beadcol.acoustics.classify import classify_clicks, click_features
+from beadcol.acoustics.classify import classify_clicks, click_features, find_echoes
 from beadcol.acoustics.condition import learn_band
 from beadcol.acoustics.detect import detect_events
 from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
@@ -76,7 +76,7 @@ class FlightTimeResult:
     impacts : DataFrame
         One row per block-plate impact, columns :data:`IMPACT_COLUMNS`.
     clicks : DataFrame
-        Every detected click: ``t_s`` (coarse onset), ``kind`` (``plate``/``bead``),
+        Every detected click: ``t_s`` (coarse onset), ``kind`` (``plate``, ``bead`` or ``echo``),
         ``amplitude``, ``snr_db``, ``centroid_hz``, ``impact`` (index of the impact
         whose chain holds it, -1 if none).
     flight_times_s : ndarray, shape (K-1,)
@@ -342,11 +342,18 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     feat = click_features(x, ev, band, engine=engine)
     order = np.argsort(feat.onset_sample, kind="stable")
     t_click = feat.onset_sample[order] / fs
-    opens = np.concatenate([[True], np.diff(t_click) >= gap_s]) if t_click.size else np.zeros(0, bool)
+    echo = find_echoes(t_click, feat.amplitude[order], min_delay_s=gap_s)
+    live = ~echo.is_echo
+    opens = np.zeros(t_click.size, bool)
+    tl = t_click[live]
+    opens[np.flatnonzero(live)] = np.concatenate([[True], np.diff(tl) >= gap_s]) if tl.size \
+        else np.zeros(0, bool)
     opens_o = np.empty_like(opens)
     opens_o[order] = opens
-    cls = classify_clicks(feat, opens_o)
-    is_plate = cls.is_plate[order]
+    keep_o = np.empty_like(live)
+    keep_o[order] = live
+    cls = classify_clicks(feat, opens_o, use=keep_o)
+    is_plate = cls.is_plate[order] & live
     plate = np.flatnonzero(is_plate)
     first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
     clock("classify")
@@ -392,7 +399,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     impacts = pd.DataFrame({"t_s": t_imp, "phase_rad": phase_rad, "amplitude": a[first],
                             "snr_db": feat.snr_db[order][first], "clicks": n_clicks.astype(np.int64),
                             "correlation": rho})
-    clicks = pd.DataFrame({"t_s": t_click, "kind": np.where(is_plate, "plate", "bead"),
+    kind = np.where(echo.is_echo, "echo", np.where(is_plate, "plate", "bead"))
+    clicks = pd.DataFrame({"t_s": t_click, "kind": kind,
                            "amplitude": a, "snr_db": feat.snr_db[order],
                            "centroid_hz": feat.centroid_hz[order], "impact": owner})
     tfl = flight_times(t_imp)
@@ -408,6 +416,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         params={"alpha": alpha, "min_low_hz": min_low_hz, "refine": refine, "check": check,
                 "window_s": ev.window_blocks * ev.block_samples / fs,
                 "threshold_ratio": ev.threshold_ratio, "classes": cls.summary(),
+                "echo": echo.summary(), "echo_delay_s": echo.delay_s,
                 "mic_band_hz": None if mic_band_hz is None else list(map(float, mic_band_hz))})
 
 

@@ -6,9 +6,10 @@ a short Hann-windowed spectrum of the raw samples from its onset on (about 0.6 m
 a quadratic fit removed first, which takes the hum and the drift out of so short a
 window), less the noise floor learned by :mod:`.condition`, weighted over the
 bins above its lower corner.  Plate collisions ring in the plate's low modes,
-bead-bead clicks in the beads' higher ones; the clicks' log-centroids are split in
+bead-bead clicks in the beads' higher ones; the log-centroids of the clicks at least
+20 dB above the noise (a fainter click's centroid is mostly the noise's) are split in
 two by the threshold of least within-class variance (Otsu).  The split is used only
-when the two classes are distinct -- centres at least 1.3x apart and Ashman's D
+when the two classes are distinct -- centres at least 1.5x apart and Ashman's D
 above 2 -- and each holds at least 3 clicks; otherwise every click is a plate click.
 The plate's class is the one holding most of the clicks that open a chain (follow a
 quiet gap of the grouping rule): every flight ends with a landing, and a landing
@@ -28,7 +29,8 @@ from beadcol.acoustics._kernels import kernels
 from beadcol.acoustics.condition import Band
 from beadcol.acoustics.detect import Events
 
-__all__ = ["ClickFeatures", "Classification", "click_features", "classify_clicks"]
+__all__ = ["ClickFeatures", "Classification", "Echoes", "click_features", "classify_clicks",
+           "find_echoes"]
 
 
 @dataclass
@@ -158,8 +160,9 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
                          centroid_hz=cen)
 
 
-def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_ratio: float = 1.3,
-                    min_d: float = 2.0, min_class: int = 3) -> Classification:
+def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_ratio: float = 1.5,
+                    min_d: float = 2.0, min_class: int = 3, min_snr_db: float = 20.0,
+                    use: np.ndarray | None = None) -> Classification:
     """Split the clicks into plate and bead-bead by their centroids (module docstring).
 
     Parameters
@@ -168,15 +171,25 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
     opens_chain : ndarray of bool, shape (K,)
         Clicks that follow a quiet gap (the grouping gap): every flight ends with a
         landing there, so the class holding most of them is the plate's.
+    min_ratio, min_d, min_class
+        The two classes' least centre ratio, Ashman's D and size.
+    min_snr_db : float
+        Only clicks at least this far above the noise train the split (a fainter
+        click's centroid is mostly the noise's); all are then assigned by it.
+    use : ndarray of bool, shape (K,), optional
+        The clicks that may train the split (e.g. not the echoes).
     """
     c = features.centroid_hz
     k = c.size
     ok = np.isfinite(c) & (c > 0)
+    train = ok & (features.snr_db >= min_snr_db)
+    if use is not None:
+        train &= np.asarray(use, bool)
     one = Classification(is_plate=np.ones(k, bool), split_hz=None, plate_hz=None, bead_hz=None,
                          ashman_d=None)
-    if ok.sum() < 2 * min_class:
+    if train.sum() < 2 * min_class:
         return one
-    v = np.sort(np.log(c[ok]))
+    v = np.sort(np.log(c[train]))
     n = v.size
     cs, cs2 = np.cumsum(v), np.cumsum(v * v)
     i = np.arange(min_class, n - min_class + 1)  # split after i values
@@ -192,10 +205,87 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
         return one
     split = 0.5 * (v[j - 1] + v[j])
     low = np.log(np.where(ok, c, 1.0)) < split
-    opens = np.asarray(opens_chain, bool) & ok
+    opens = np.asarray(opens_chain, bool) & train
     plate_low = np.count_nonzero(low & opens) >= np.count_nonzero(~low & opens)
     is_plate = ~ok | (low if plate_low else ~low)
     m_lo, m_hi = float(math.exp(lo.mean())), float(math.exp(hi.mean()))
     return Classification(is_plate=is_plate, split_hz=float(math.exp(split)),
                           plate_hz=m_lo if plate_low else m_hi,
                           bead_hz=m_hi if plate_low else m_lo, ashman_d=float(d))
+
+
+@dataclass
+class Echoes:
+    """Clicks that repeat an earlier, louder click at the room's echo delay
+    (:func:`find_echoes`).
+
+    Attributes
+    ----------
+    is_echo : ndarray of bool, shape (K,)
+    delay_s : float or None
+        The echo delay learned from the trace; None when none stands out.
+    pairs : int
+        Click pairs found at that delay.
+    """
+
+    is_echo: np.ndarray
+    delay_s: float | None
+    pairs: int
+
+    def summary(self) -> str:
+        if self.delay_s is None:
+            return "no echo"
+        return f"echo at {self.delay_s * 1e3:.2f} ms: {int(self.is_echo.sum())} clicks"
+
+
+def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
+                max_delay_s: float = 25e-3, bin_s: float = 0.1e-3, tol_s: float = 0.5e-3,
+                min_pairs: int = 5) -> Echoes:
+    """Echoes of the room: the one lag at which many clicks follow a louder one.
+
+    Every pair of clicks ``(i, j)``, ``t_j - t_i`` between ``min_delay_s`` and
+    ``max_delay_s`` with ``j`` the quieter, votes for its lag in bins of ``bin_s``;
+    a reflection makes one bin (with its neighbours) hold a fifth of the clicks or
+    more and ten times the bins' mean -- landings recur at the drive's periods,
+    never at one lag that short.  Each click then found at that lag (+-``tol_s``:
+    an echo's coarse onset is less sharp than its source's) behind a louder one --
+    the source, or an echo of it -- is an echo.
+
+    Parameters
+    ----------
+    t_s, amplitude : ndarray, shape (K,)
+        Click times (sorted) and amplitudes.
+    min_delay_s : float
+        Shortest lag tested (s): the chatter gap (an echo within it joins its
+        click's chain and is harmless).
+    """
+    t = np.asarray(t_s, float)
+    a = np.asarray(amplitude, float)
+    k = t.size
+    none = Echoes(np.zeros(k, bool), None, 0)
+    if k < 2 * min_pairs or not max_delay_s > min_delay_s:
+        return none
+    j_hi = np.searchsorted(t, t + max_delay_s, side="right")
+    ii, jj = [], []
+    for i in range(k):
+        j = np.arange(i + 1, j_hi[i])
+        j = j[(t[j] - t[i] >= min_delay_s) & (a[j] < a[i])]
+        ii.append(np.full(j.size, i))
+        jj.append(j)
+    ii, jj = np.concatenate(ii), np.concatenate(jj)
+    if ii.size < min_pairs:
+        return none
+    lag = t[jj] - t[ii]
+    nb = int(math.ceil((max_delay_s - min_delay_s) / bin_s))
+    h = np.bincount(np.minimum(((lag - min_delay_s) / bin_s).astype(np.int64), nb - 1),
+                    minlength=nb).astype(float)
+    h3 = np.convolve(h, np.ones(3), "same")
+    b = int(np.argmax(h3))
+    if h3[b] < max(min_pairs, 0.2 * k) or h3[b] < 10.0 * max(h.mean() * 3, 1e-300):
+        return none
+    sel = np.abs(lag - (min_delay_s + (b + 0.5) * bin_s)) <= 1.5 * bin_s
+    delay = float(np.median(lag[sel]))
+    sel = np.abs(lag - delay) <= tol_s
+    echo = np.zeros(k, bool)
+    echo[jj[sel]] = True
+    return Echoes(echo, delay, int(sel.sum()))

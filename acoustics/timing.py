@@ -8,12 +8,17 @@ correlation over +-(a quarter of the template's period) and the peak placed to a
 fraction of a sample by a parabola through the three best lags; the template is
 averaged again with the windows so shifted (by Fourier phase), twice.
 
-The template's own onset is where its first lobe starts: a damped ringing struck at
-``t0`` starts as ``sin(omega (t - t0))`` (the sum of modes struck together, too),
-so the line through the first lobe's rise -- its samples between 15 % and 60 % of
-the lobe's extremum, on the template interpolated 8x -- crosses zero at ``t0``.  A
-finite contact shifts that point to the contact's centroid, the collision instant
-an event-driven simulation logs.  The microphone's own low-pass delays every onset
+The template's own onset assumes no click model: any structure struck from rest
+starts to ring as ``a (t - t0)**p`` to leading order (one mode: ``p = 1``; modes whose
+first slopes cancel, or a smooth contact force: higher ``p``), so ``t0`` is where that
+rise, with ``p`` in {1, 1.5, 2, 3} and a constant and a slope for what the hum leaves,
+fits best the samples up to the first to reach a quarter of the peak.  It is taken on
+the same windows, aligned by the template's shifts, high-passed with zero phase at
+only half the band's corner and 2nd order: the filter's two-sided smear of the onset
+scales as one over its corner.  On both forward models this places the onset within
+about 25 us (``beadcol bench audio``, the ``bias`` column); the shifts between
+impacts, which ``T_fl`` rests on, are much finer.
+The microphone's own low-pass delays every onset
 by its group delay, ``sqrt(2) / (2 pi f_high)`` for the 2nd-order Butterworth of a
 data sheet's upper corner (default 20 kHz: 11.3 us); it is subtracted when
 ``mic_high_hz`` is given.
@@ -103,40 +108,44 @@ def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int):
     return shift, rho
 
 
-def template_onset(template: np.ndarray, *, upsample: int = 8, lo: float = 0.15,
-                   hi: float = 0.6) -> float:
-    """Onset of a click waveform (samples): the zero of the line through its first
-    lobe's rise (module docstring).  NaN when the template has no clear lobe."""
+def template_onset(template: np.ndarray, *, upsample: int = 8, rise: float = 0.25,
+                   powers: tuple = (1.0, 1.5, 2.0, 3.0)) -> float:
+    """Onset of a click waveform (samples): where a power-law rise from rest,
+    ``a (t - t0)**p`` for ``t > t0`` and 0 before, fits its start best (least squares
+    over ``t0`` on the template interpolated ``upsample`` times and ``p`` in
+    ``powers``), the fit spanning the samples up to the first to reach ``rise`` of the
+    template's peak.  Any structure struck from rest starts so to leading order: a
+    single mode as ``p = 1``, modes whose first slopes cancel, or a smooth contact
+    force, with higher ``p``.  NaN when the template is zero."""
     n = template.size
     up = np.fft.irfft(np.fft.rfft(template), n * upsample) * upsample
     mag = np.abs(up)
     peak = float(mag.max())
-    if peak <= 0:
+    if not peak > 0:
         return float("nan")
-    # the first lobe: the first local extremum above half the peak
-    big = np.flatnonzero(mag >= 0.5 * peak)
-    i = int(big[0])
-    while i + 1 < mag.size and mag[i + 1] >= mag[i]:
-        i += 1
-    sgn = np.sign(up[i])
-    lobe = sgn * up[: i + 1]
-    # walk back from the extremum while the lobe keeps the sign: its rise
-    j = i
-    while j > 0 and lobe[j - 1] > 0:
-        j -= 1
-    seg = np.arange(j, i + 1)
-    sel = seg[(lobe[seg] >= lo * lobe[i]) & (lobe[seg] <= hi * lobe[i])]
-    if sel.size < 2:
-        sel = seg[lobe[seg] <= hi * lobe[i]]
-        if sel.size < 2:
-            return float(j) / upsample
-    slope, icpt = np.polyfit(sel.astype(float), lobe[sel], 1)
-    if slope <= 0:
-        return float(j) / upsample
-    return float(-icpt / slope) / upsample
+    end = int(np.flatnonzero(mag >= rise * peak)[0]) + 1
+    if end < 4:
+        return 0.0
+    i = np.arange(end, dtype=float)
+    # a constant and a slope (what the hum leaves in so short a window) projected out
+    q, _ = np.linalg.qr(np.vstack([np.ones(end), i / end]).T)
+    proj = lambda v: v - q @ (q.T @ v)
+    u = proj(up[:end])
+    uu = float(u @ u)
+    best, arg = np.inf, 0.0
+    for p in powers:
+        b = np.maximum(i[:, None] - i[None, : end - 2], 0.0) ** p  # column k: onset at k
+        b = b - q @ (q.T @ b)
+        bb = np.einsum("ij,ij->j", b, b)
+        ub = u @ b
+        rss = uu - ub ** 2 / np.maximum(bb, 1e-300)
+        k = int(np.argmin(rss))
+        if rss[k] < best:
+            best, arg = float(rss[k]), float(k)
+    return arg / upsample
 
 
-def _rounds(rows, pick, base, pre, L, span, fs, iterations):
+def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide):
     """The template rounds on one group of windows: times (s, before the microphone
     delay), shifts, correlations, template and its onset."""
     wide = max(2, int(round(0.1e-3 * fs)))
@@ -155,7 +164,12 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations):
             base, pick = base + step, pick + step
             segs = cut(pick)
     shift, rho = _match(segs, tmpl, pad_w, 2)
-    on = template_onset(tmpl)
+    wide_segs = np.take_along_axis(
+        rows_wide, np.clip(pick[:, None] - pre - pad_w + np.arange(L + 2 * pad_w), 0, span - 1),
+        axis=1)
+    wide_t = _shift(wide_segs, -shift)[:, pad_w: pad_w + L]
+    on = template_onset(wide_t[rho > 0.3].mean(axis=0) if np.count_nonzero(rho > 0.3) >= 3
+                        else wide_t.mean(axis=0))
     if not math.isfinite(on):
         on = float(pre)
     return (base - pre + on + shift) / fs, shift, rho, tmpl, on
@@ -163,8 +177,8 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations):
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
                  low_hz: float, mic_high_hz: float | None = None, pre_s: float = 0.3e-3,
-                 post_s: float = 0.6e-3, iterations: int = 2, engine: str = "auto"
-                 ) -> ImpactTiming:
+                 post_s: float = 0.6e-3, iterations: int = 2,
+                 engine: str = "auto") -> ImpactTiming:
     """Sub-sample impact times (see the module docstring).
 
     Parameters
@@ -199,6 +213,8 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     lead, search = int(round(1e-3 * fs)), int(round(0.4e-3 * fs))
     span = lead + search + post + 2 * pre
     rows = zero_phase_windows(x, sos, c - lead, span, lead, engine=engine)
+    sos_w = butterworth_sos(fs, 0.5 * low_hz, None, high_pass_order=2)
+    rows_w = zero_phase_windows(x, sos_w, c - lead, span, lead, engine=engine)
     tail = search + int(round(0.3e-3 * fs))
     pick = np.array([k.aic_pick(row[: lead + tail], lead - search, lead + search)
                      for row in rows], dtype=np.int64) if c.size else np.zeros(0, np.int64)
@@ -209,7 +225,8 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     templates, onsets = [], []
     while groups:
         g = groups.pop()
-        tg, sg, rg, tmpl, on = _rounds(rows[g], pick[g], base[g], pre, L, span, fs, iterations)
+        tg, sg, rg, tmpl, on = _rounds(rows[g], pick[g], base[g], pre, L, span, fs, iterations,
+                                       rows_w[g])
         # impacts that ring otherwise (another branch of a period-n state): their own template
         odd = rg < 0.7 * np.median(rg)
         if len(templates) < 2 and odd.sum() >= max(5, 0.05 * g.size) and (~odd).sum() >= 5:

@@ -61,6 +61,11 @@ def _match(det, truth, tol=0.5e-3):
     return e[ok], int((~ok).sum()), int(det.size - used.size)
 
 
+_HUM_ALL = 3.0 * (1 + 1 / 3 + 1 / 5 + 1 / 7) + 2.0
+"""Peak of the mains hum and drift of ``all`` (x the median impact peak): its full scale
+clips the clicks at 0.6 of their median peak above the hum's crest, not the hum itself."""
+
+
 def _render_ours(folder, gamma, nuisance, snr_db, duration_s, rng):
     from beadcol.acoustics.synthetic import (Nuisances, block_collisions, synthesize_trace,
                                              with_nuisances)
@@ -68,7 +73,7 @@ def _render_ours(folder, gamma, nuisance, snr_db, duration_s, rng):
     a_mm = gamma * 9.81 / (2 * math.pi * f) ** 2 * 1e3
     log = block_collisions(f, a_mm, duration_s, inflight_clicks=0.3, drive_phase_rad=0.7, rng=rng)
     kw = dict(sample_rate_hz=100_000.0 if nuisance in ("fs100k", "all") else 50_000.0,
-              clip_rel=0.6 if nuisance in ("clip", "all") else None)
+              clip_rel={"clip": 0.6, "all": 0.6 + _HUM_ALL}.get(nuisance))
     tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f, amplitude_mm=a_mm,
                           snr_db=snr_db, t_start_s=0.0, duration_s=duration_s,
                           drive_phase_rad=0.7, drive_channel=False, rng=rng, **kw)
