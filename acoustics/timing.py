@@ -1,33 +1,34 @@
 """Stage 4, timing: sub-sample impact times from the impacts' common waveform.
 
-The landings of a run ring alike.  Each impact's window (from 0.3 ms before its
-coarse onset to 0.6 ms after) is high-passed at the band's lower corner with zero
-phase (forwards and backwards: no delay, the onset not smeared one way); the
-windows' mean is the *template*; every window is matched to the template by
-correlation over +-(a quarter of the template's period) and the peak placed to a
-fraction of a sample by a parabola through the three best lags; the template is
-averaged again with the windows so shifted (by Fourier phase), twice.
+The landings of a run ring alike. Each impact's window (from 0.3 ms before its coarse
+onset to 0.6 ms after) is high-passed at the band's lower corner with zero phase
+(forwards and backwards: no delay, the onset not smeared one way); the windows' mean
+is the *template*; every window is matched to the template by correlation over +-2
+samples and the peak placed to a fraction of a sample by a
+parabola through the three best lags; the template is averaged again with the windows
+so shifted (by Fourier phase), twice.
 
-The template's own onset assumes no click model: any structure struck from rest
-starts to ring as ``a (t - t0)**p`` to leading order (one mode: ``p = 1``; modes whose
-first slopes cancel, or a smooth contact force: higher ``p``), so ``t0`` is where that
-rise, with ``p`` in {1, 1.5, 2, 3} and a constant and a slope for what the hum leaves,
-fits best the samples up to the first to reach a quarter of the peak.  It is taken on
-the same windows, aligned by the template's shifts, high-passed with zero phase at
-only half the band's corner and 2nd order: the filter's two-sided smear of the onset
-scales as one over its corner.  On both forward models this places the onset within
-about 25 us (``beadcol bench audio``, the ``bias`` column); the shifts between
-impacts, which ``T_fl`` rests on, are much finer.
-The microphone's own low-pass delays every onset
-by its group delay, ``sqrt(2) / (2 pi f_high)`` for the 2nd-order Butterworth of a
-data sheet's upper corner (default 20 kHz: 11.3 us); it is subtracted when
-``mic_high_hz`` is given.
+The template's own onset assumes no click model: any structure struck from rest starts
+to ring as ``a (t - t0)**p`` to leading order (one mode: ``p = 1``; modes whose first
+slopes cancel, or a smooth contact force: higher ``p``), so ``t0`` is where that rise,
+with ``p`` in {1, 1.5, 2, 3} and a constant and a slope for what the hum leaves, fits
+best the samples up to the first to reach a quarter of the peak. It is taken on the
+same windows, aligned by the template's shifts, high-passed with zero phase at only
+half the band's corner and 2nd order: the filter's two-sided smear of the onset scales
+as one over its corner. On both forward models this places the onset within about 25
+us (``beadcol bench audio``, the ``bias`` column); the shifts between impacts, which
+``T_fl`` rests on, are much finer.
 
-Coarse onsets are placed again first on the same zero-phase windows by Akaike's
-change point (within +-0.4 ms); the first template round searches lags of
-+-0.1 ms, the later ones +-2 samples.  An impact time is ``(window start + template
-onset + shift) / fs``.  Impacts that match the template at less than 0.7 of the
-median correlation (5 % of them at least, and 5 or more) -- another branch of a
+The microphone's own low-pass delays every onset by its group delay, ``sqrt(2) / (2 pi
+f_high)`` for the 2nd-order Butterworth of a data sheet's upper corner (default 20
+kHz: 11.3 us); it is subtracted when ``mic_high_hz`` is given.
+
+Each window is first placed to a ringing cycle by its energy envelope (a boxcar of 0.2
+ms over the squared samples) against the louder half's mean envelope, within +-0.1 ms
+-- a ringing's waveform correlation peaks at every cycle, its envelope only once --
+then the template rounds search +-2 samples. An impact time is ``(window start +
+template onset + shift) / fs``. Impacts that match the template at less than 0.7 of
+the median correlation (5 % of them at least, and 5 or more) -- another branch of a
 period-n state, whose landing rings otherwise -- get a template of their own (up to
 three templates).
 """
@@ -109,14 +110,16 @@ def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int):
 
 
 def template_onset(template: np.ndarray, *, upsample: int = 8, rise: float = 0.25,
-                   powers: tuple = (1.0, 1.5, 2.0, 3.0)) -> float:
+                   powers: tuple = (1.0, 1.5, 2.0, 3.0),
+                   search: tuple[float, float] | None = None) -> float:
     """Onset of a click waveform (samples): where a power-law rise from rest,
     ``a (t - t0)**p`` for ``t > t0`` and 0 before, fits its start best (least squares
     over ``t0`` on the template interpolated ``upsample`` times and ``p`` in
     ``powers``), the fit spanning the samples up to the first to reach ``rise`` of the
     template's peak.  Any structure struck from rest starts so to leading order: a
     single mode as ``p = 1``, modes whose first slopes cancel, or a smooth contact
-    force, with higher ``p``.  NaN when the template is zero."""
+    force, with higher ``p``.  ``search`` bounds ``t0`` (samples).  NaN when the
+    template is zero."""
     n = template.size
     up = np.fft.irfft(np.fft.rfft(template), n * upsample) * upsample
     mag = np.abs(up)
@@ -133,16 +136,35 @@ def template_onset(template: np.ndarray, *, upsample: int = 8, rise: float = 0.2
     u = proj(up[:end])
     uu = float(u @ u)
     best, arg = np.inf, 0.0
+    k_lo, k_hi = 0, end - 2
+    if search is not None:
+        k_lo = int(np.clip(math.floor(search[0] * upsample), 0, end - 3))
+        k_hi = int(np.clip(math.ceil(search[1] * upsample), k_lo + 1, end - 2))
     for p in powers:
-        b = np.maximum(i[:, None] - i[None, : end - 2], 0.0) ** p  # column k: onset at k
+        b = np.maximum(i[:, None] - i[None, k_lo:k_hi], 0.0) ** p  # column k: onset at k_lo + k
         b = b - q @ (q.T @ b)
         bb = np.einsum("ij,ij->j", b, b)
         ub = u @ b
         rss = uu - ub ** 2 / np.maximum(bb, 1e-300)
         k = int(np.argmin(rss))
         if rss[k] < best:
-            best, arg = float(rss[k]), float(k)
+            best, arg = float(rss[k]), float(k_lo + k)
     return arg / upsample
+
+
+def _envelope_lag(segs, loud, pad_w, L, r, smooth):
+    """Integer lag of each window's energy envelope (boxcar of ``smooth`` samples)
+    against the louder windows' mean envelope, within +-r: a ringing's waveform
+    correlation has a peak at every cycle, its envelope's only one."""
+    kern = np.ones(smooth) / smooth
+    env = np.apply_along_axis(lambda v: np.convolve(v, kern, "same"), 1, segs ** 2)
+    ref = env[loud, pad_w: pad_w + L].mean(axis=0)
+    ref = ref - ref.mean()
+    lags = np.arange(-r, r + 1)
+    c = np.stack([(env[:, pad_w + g: pad_w + g + L]
+                   - env[:, pad_w + g: pad_w + g + L].mean(axis=1, keepdims=True)) @ ref
+                  for g in lags], axis=1)
+    return lags[np.argmax(c, axis=1)]
 
 
 def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide):
@@ -153,9 +175,17 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide):
     cut = lambda p: np.take_along_axis(
         rows, np.clip(p[:, None] - pre - pad_w + np.arange(L + 2 * pad_w), 0, span - 1), axis=1)
     segs = cut(pick)
-    tmpl = segs[:, pad_w: pad_w + L].mean(axis=0)
+    # the first template from the louder half: a faint impact's coarse onset may be off
+    energy = np.sum(segs[:, pad_w: pad_w + L] ** 2, axis=1)
+    loud = energy >= np.median(energy)
+    tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
     for it in range(iterations + 1):
-        shift, rho = _match(segs, tmpl, pad_w, wide if it == 0 else 2)
+        if it == 0:  # the energy envelopes place each window to a ringing cycle first
+            g = _envelope_lag(segs, loud, pad_w, L, wide, max(2, int(round(0.2e-3 * fs))))
+            base, pick = base + g, pick + g
+            segs = cut(pick)
+            tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
+        shift, rho = _match(segs, tmpl, pad_w, 2)
         aligned = _shift(segs, -shift)[:, pad_w: pad_w + L]
         good = rho > 0.3 if np.count_nonzero(rho > 0.3) >= 3 else np.ones(rho.size, bool)
         tmpl = aligned[good].mean(axis=0)
@@ -168,8 +198,9 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide):
         rows_wide, np.clip(pick[:, None] - pre - pad_w + np.arange(L + 2 * pad_w), 0, span - 1),
         axis=1)
     wide_t = _shift(wide_segs, -shift)[:, pad_w: pad_w + L]
+    near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
     on = template_onset(wide_t[rho > 0.3].mean(axis=0) if np.count_nonzero(rho > 0.3) >= 3
-                        else wide_t.mean(axis=0))
+                        else wide_t.mean(axis=0), search=(pre - near, pre + 3 * near))
     if not math.isfinite(on):
         on = float(pre)
     return (base - pre + on + shift) / fs, shift, rho, tmpl, on
@@ -177,7 +208,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide):
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
                  low_hz: float, mic_high_hz: float | None = None, pre_s: float = 0.3e-3,
-                 post_s: float = 0.6e-3, iterations: int = 2,
+                 post_s: float = 0.6e-3, iterations: int = 2, max_templates: int = 3,
                  engine: str = "auto") -> ImpactTiming:
     """Sub-sample impact times (see the module docstring).
 
@@ -207,17 +238,13 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     if c.size == 0:
         return ImpactTiming(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(L), float("nan"),
                             mic_delay)
-    # zero-phase windows from 1 ms before the coarse onset; each onset placed again on
-    # them by Akaike's change point within +-search (a wide-band, delay-free onset)
-    k = kernels(engine)
+    # zero-phase windows from 1 ms before the coarse onset
     lead, search = int(round(1e-3 * fs)), int(round(0.4e-3 * fs))
     span = lead + search + post + 2 * pre
     rows = zero_phase_windows(x, sos, c - lead, span, lead, engine=engine)
     sos_w = butterworth_sos(fs, 0.5 * low_hz, None, high_pass_order=2)
     rows_w = zero_phase_windows(x, sos_w, c - lead, span, lead, engine=engine)
-    tail = search + int(round(0.3e-3 * fs))
-    pick = np.array([k.aic_pick(row[: lead + tail], lead - search, lead + search)
-                     for row in rows], dtype=np.int64) if c.size else np.zeros(0, np.int64)
+    pick = np.full(c.size, lead, dtype=np.int64)
     base = c - lead + pick  # integer onsets
     t = np.zeros(c.size)
     shift, rho = np.zeros(c.size), np.zeros(c.size)
@@ -229,7 +256,8 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
                                        rows_w[g])
         # impacts that ring otherwise (another branch of a period-n state): their own template
         odd = rg < 0.7 * np.median(rg)
-        if len(templates) < 2 and odd.sum() >= max(5, 0.05 * g.size) and (~odd).sum() >= 5:
+        if (len(templates) < max_templates - 1 and odd.sum() >= max(5, 0.05 * g.size)
+                and (~odd).sum() >= 5):
             groups += [g[odd], g[~odd]]
             continue
         t[g], shift[g], rho[g] = tg, sg, rg
