@@ -29,14 +29,39 @@ from pathlib import Path
 
 import numpy as np
 
-STATES = {"period1": 3.0, "period2": 4.1, "period2w": 4.6}
+STATES = {"period1": 3.0, "period2": 4.1, "period2w": 4.6, "chaotic": 5.0}
+"""Gamma of each state: an inelastic block's landings (``block_collisions``), except
+``chaotic``: the simulation of 10 beads (eps 0.9, plate 0.8), whose T_fl has no period."""
+
+
+def _collisions(state, duration_s, rng, drive_phase_rad):
+    """``(t_s, pair, v_rel_m_s, t_start_s, amplitude_mm, drive_phase_rad)`` of a state."""
+    f = 25.0
+    gamma = STATES[state]
+    a_mm = gamma * 9.81 / (2 * math.pi * f) ** 2 * 1e3
+    if state == "chaotic":
+        from beadcol.fitting.sim_audio import simulate_collisions
+        r = simulate_collisions(gamma, frequency_hz=f, duration_s=duration_s + 0.1, beads=10,
+                                eps=0.9, eps_plate=0.8, seed=int(rng.integers(1 << 30)))
+        c = r.log
+        return c.t_s, c.pair, c.v_rel_m_s, r.t_start_s, a_mm, 0.0
+    from beadcol.acoustics.synthetic import block_collisions
+    log = block_collisions(f, a_mm, duration_s + 0.1, inflight_clicks=0.3,
+                           drive_phase_rad=drive_phase_rad, rng=rng)
+    return log.t_s, log.pair, log.v_rel_m_s, 0.0, a_mm, drive_phase_rad
 NUISANCES = ("none", "mains", "drift", "echo", "bursts", "clip", "bits16", "fs100k", "all")
+"""The nuisances both forward models render."""
+LAB_ONLY = ("shaker_hum", "bead_clicks", "click_scatter", "band_pass", "coloured_noise",
+            "clock_error", "drive_lag")
+"""Nuisances of the lab model alone (its own switches, each alone)."""
+ALL_NUISANCES = NUISANCES + LAB_ONLY
 
 
 def register_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--snr-db", type=float, nargs="+", default=[40, 20, 10])
     parser.add_argument("--states", nargs="+", default=list(STATES), choices=list(STATES))
-    parser.add_argument("--nuisances", nargs="+", default=list(NUISANCES), choices=NUISANCES)
+    parser.add_argument("--nuisances", nargs="+", default=list(ALL_NUISANCES),
+                        choices=ALL_NUISANCES)
     parser.add_argument("--models", nargs="+", default=["ours", "lab"], choices=["ours", "lab"])
     parser.add_argument("--duration-s", type=float, default=4.0)
     parser.add_argument("--draws", type=int, default=1)
@@ -66,24 +91,24 @@ _HUM_ALL = 3.0 * (1 + 1 / 3 + 1 / 5 + 1 / 7) + 2.0
 clips the clicks at 0.6 of their median peak above the hum's crest, not the hum itself."""
 
 
-def _render_ours(folder, gamma, nuisance, snr_db, duration_s, rng):
-    from beadcol.acoustics.synthetic import (Nuisances, block_collisions, synthesize_trace,
-                                             with_nuisances)
+def _render_ours(folder, state, nuisance, snr_db, duration_s, rng):
+    from beadcol.acoustics.synthetic import Nuisances, synthesize_trace, with_nuisances
     f = 25.0
-    a_mm = gamma * 9.81 / (2 * math.pi * f) ** 2 * 1e3
-    log = block_collisions(f, a_mm, duration_s, inflight_clicks=0.3, drive_phase_rad=0.7, rng=rng)
+    t, pair, v, t0, a_mm, phase = _collisions(state, duration_s, rng, 0.7)
     kw = dict(sample_rate_hz=100_000.0 if nuisance in ("fs100k", "all") else 50_000.0,
               clip_rel={"clip": 0.6, "all": 0.6 + _HUM_ALL}.get(nuisance))
-    tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f, amplitude_mm=a_mm,
-                          snr_db=snr_db, t_start_s=0.0, duration_s=duration_s,
-                          drive_phase_rad=0.7, drive_channel=False, rng=rng, **kw)
+    tr = synthesize_trace(t, pair, v, frequency_hz=f, amplitude_mm=a_mm,
+                          snr_db=snr_db, t_start_s=t0, duration_s=duration_s,
+                          drive_phase_rad=phase, drive_channel=False, rng=rng, **kw)
     nu = Nuisances(mains_rel=3.0 if nuisance in ("mains", "all") else 0.0,
                    drift_rel=2.0 if nuisance in ("drift", "all") else 0.0,
                    echo_delay_s=12e-3, echo_gain=0.4 if nuisance in ("echo", "all") else 0.0,
                    bursts_per_s=2.0 if nuisance in ("bursts", "all") else 0.0)
     tr = with_nuisances(tr, nu, rng=rng)
     tr.write_run(folder, bits=16 if nuisance in ("bits16", "all") else 8)
-    return tr.impact_onsets_s, tr.flight_times_s
+    t_imp = tr.impact_onsets_s
+    t_imp = t_imp[(t_imp >= 0) & (t_imp < duration_s)]  # (the log runs on past the end)
+    return t_imp, np.diff(t_imp)
 
 
 LAB_NAMES = {"none": "clean", "mains": "mains_hum", "drift": "dc_drift", "echo": "echo",
@@ -92,19 +117,16 @@ LAB_NAMES = {"none": "clean", "mains": "mains_hum", "drift": "dc_drift", "echo":
 """The lab model's case for each nuisance of the matrix (``fs100k``: clean, at 100 kHz)."""
 
 
-def _render_lab(folder, gamma, nuisance, snr_db, duration_s, rng):
-    """The lab forward model's trace of a block's collisions (10 aluminium beads): the
+def _render_lab(folder, state, nuisance, snr_db, duration_s, rng):
+    """The lab forward model's trace of a state's collisions (10 aluminium beads): the
     truth's impact times as they reach the microphone (its acoustic delay is a fixed
     offset no trace can reveal; ``T_fl`` is unaffected)."""
     from beadcol.acoustics import synthetic_lab as lab
-    from beadcol.acoustics.synthetic import block_collisions
     nu = lab.lab_case(LAB_NAMES.get(nuisance, nuisance))
-    f = 25.0
-    a_mm = gamma * 9.81 / (2 * math.pi * f) ** 2 * 1e3
-    log = block_collisions(f, a_mm, duration_s + 0.1, inflight_clicks=0.3, rng=rng)
-    truth = lab.render_lab_trace(folder, log.t_s, np.where(log.pair == 0, "plate", "bead"),
-                                 log.v_rel_m_s, beads=10, bead_diameter_mm=3.0, frequency_hz=f,
-                                 amplitude_mm=a_mm, duration_s=duration_s, t_start_s=0.0,
+    t, pair, v, t0, a_mm, _ = _collisions(state, duration_s, rng, 0.0)
+    truth = lab.render_lab_trace(folder, t, np.where(pair == 0, "plate", "bead"), v, beads=10,
+                                 bead_diameter_mm=3.0, frequency_hz=25.0, amplitude_mm=a_mm,
+                                 duration_s=duration_s, t_start_s=t0,
                                  sample_rate_hz=100_000.0 if nuisance in ("fs100k", "all") else 50_000.0,
                                  snr_db=snr_db, fmt="wav", bits=16, nuisances=nu,
                                  drive_channel=False, rng=rng)
@@ -121,20 +143,91 @@ def _score(res, t_true, tfl_true):
         bt, ba = find_branches(tfl_true, tol), res.branches_s
         br_ok = bool(ba.size == bt.size and np.all(np.abs(np.sort(ba) - np.sort(bt)) < tol))
     m_true = float(np.mean(tfl_true)) if tfl_true.size else float("nan")
-    return dict(missed=missed, false=false, impacts=int(len(t_true)),
-                sq=float(np.sum(e ** 2)), n_err=int(e.size),
+    return dict(missed=missed, false=false, impacts=int(len(t_true)), errors_s=e,
                 tfl_mean_rel=abs(res.flight_time_mean_s / m_true - 1) if tfl_true.size else float("nan"),
                 count_rel=abs(res.flight_times_s.size / max(tfl_true.size, 1) - 1),
                 branches_ok=br_ok)
 
 
+MODELS = {"ours": _render_ours, "lab": _render_lab}
+
+
+def evaluate_case(model: str, state: str, nuisance: str, snr_db: float, *, draws: int,
+                  duration_s: float, seed: int, folder: Path) -> dict | None:
+    """Render ``draws`` traces of one case with ``model``, analyse each, and score them
+    against the truth; None when the model has no such nuisance.
+
+    Returns a dict: ``impacts``, ``missed``, ``false`` (summed), ``errors`` (runs the
+    analysis refused), ``rms_us`` / ``bias_us`` / ``jitter_us`` of the matched impacts'
+    timing errors, the largest ``tfl_mean_rel`` and ``count_rel`` over the draws, and
+    ``branches_ok`` (None where the truth is not periodic).
+    """
+    from beadcol import acoustics
+    from beadcol.common.errors import BeadcolError
+    if model == "ours" and nuisance not in NUISANCES:
+        return None
+    acc = dict(missed=0, false=0, impacts=0, errors=0, e=[], tfl=[], cnt=[], br=[])
+    for k in range(draws):
+        rng = np.random.default_rng([seed, k, int(snr_db * 10), ALL_NUISANCES.index(nuisance),
+                                     list(STATES).index(state)])
+        d = Path(folder) / f"{model}-{state}-{nuisance}-{snr_db:g}-{k}"
+        t_true, tfl_true = MODELS[model](d, state, nuisance, snr_db, duration_s, rng)
+        try:
+            res = acoustics.analyse_run(d)
+        except BeadcolError:
+            acc["errors"] += 1
+            acc["missed"] += len(t_true)
+            acc["impacts"] += len(t_true)
+            continue
+        s = _score(res, t_true, tfl_true)
+        for key in ("missed", "false", "impacts"):
+            acc[key] += s[key]
+        acc["e"].append(s["errors_s"])
+        acc["tfl"].append(s["tfl_mean_rel"])
+        acc["cnt"].append(s["count_rel"])
+        if s["branches_ok"] is not None:
+            acc["br"].append(s["branches_ok"])
+    e = np.concatenate(acc["e"]) if acc["e"] else np.zeros(0)
+    nan = float("nan")
+    return dict(model=model, state=state, nuisance=nuisance, snr_db=snr_db, draws=draws,
+                impacts=acc["impacts"], missed=acc["missed"], false=acc["false"],
+                errors=acc["errors"],
+                rms_us=1e6 * float(np.sqrt(np.mean(e ** 2))) if e.size else nan,
+                bias_us=1e6 * float(np.mean(e)) if e.size else nan,
+                jitter_us=1e6 * float(np.std(e)) if e.size > 1 else nan,
+                tfl_mean_rel_max=max(acc["tfl"]) if acc["tfl"] else nan,
+                count_rel_max=max(acc["cnt"]) if acc["cnt"] else nan,
+                branches_ok=(all(acc["br"]) if acc["br"] else None))
+
+
+def targets_met(row: dict) -> list[str]:
+    """The issue's targets a case misses (empty: all met): at >= 20 dB no missed and no
+    false impacts, at lower SNR at most 1 % missed and none false; the T_fl mean
+    within 0.5 % and the count within 2 %; the branches right where the truth is
+    periodic; timing <= 10 us RMS at 20 dB and above."""
+    bad = []
+    if row["snr_db"] >= 20:
+        if row["missed"] or row["false"]:
+            bad.append("detection")
+        if not row["rms_us"] <= 10.0:
+            bad.append("timing")
+    elif row["missed"] > 0.01 * row["impacts"] or row["false"]:
+        bad.append("detection")
+    if not (row["tfl_mean_rel_max"] <= 0.005 and row["count_rel_max"] <= 0.02):
+        bad.append("T_fl")
+    if row["branches_ok"] is False:
+        bad.append("branches")
+    return bad
+
+
 def _speed(duration_s, repeats, seed):
-    """Throughput on one 10-s trace (50 kHz, 8 bit, period 2, 20 dB): audio s per wall s."""
+    """Throughput on one trace (50 kHz, 8 bit, period 2, 20 dB): audio s per wall s, and
+    each stage's median time from the analysis' ``on_stage`` hook."""
     from beadcol import acoustics
     from beadcol.acoustics.traces import open_trace
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp) / "speed"
-        _render_ours(d, 4.1, "none", 20.0, duration_s, np.random.default_rng(seed))
+        _render_ours(d, "period2", "none", 20.0, duration_s, np.random.default_rng(seed))
         acoustics.analyse_run(d)  # warm-up: numba cache, imports
         t_an, t_rd, stages = [], [], []
         for _ in range(repeats):
@@ -142,11 +235,13 @@ def _speed(duration_s, repeats, seed):
             tr = open_trace(d / "mic.wav")
             tr.read_channel(0)
             t_rd.append(time.perf_counter() - t0)
+            got: dict[str, float] = {}
+            hook = lambda name, sec: got.__setitem__(name, got.get(name, 0.0) + sec)
             t0 = time.perf_counter()
-            r = acoustics.analyse_run(d)
+            r = acoustics.analyse_run(d, on_stage=hook)
             r.to_dict()
             t_an.append(time.perf_counter() - t0)
-            stages.append(r.timings_s)
+            stages.append(got)
     med = float(np.median(t_an))
     return dict(duration_s=duration_s, analysis_ms=med * 1e3, x_realtime=duration_s / med,
                 read_x=duration_s / float(np.median(t_rd)),
@@ -154,53 +249,31 @@ def _speed(duration_s, repeats, seed):
                            for k in stages[0]})
 
 
+def _cell(r):
+    if r is None:
+        return f"{'(not rendered)':>44}"
+    br = "-" if r["branches_ok"] is None else ("ok" if r["branches_ok"] else "WRONG")
+    miss = targets_met(r)
+    return (f"{r['missed']:4d}/{r['impacts']:<4d}{r['false']:4d}{r['errors']:2d} "
+            f"{r['bias_us']:6.0f}{r['jitter_us']:6.0f} {100 * r['tfl_mean_rel_max']:6.2f}"
+            f"{100 * r['count_rel_max']:5.1f} {br:5} {'ok' if not miss else ','.join(miss)}")
+
+
 def run(args) -> int:
     from threadpoolctl import threadpool_limits
-    from beadcol import acoustics
-    from beadcol.common.errors import BeadcolError
-    models = {"ours": _render_ours}
-    if "lab" in args.models:
-        try:
-            import beadcol.acoustics.synthetic_lab  # noqa: F401
-            models["lab"] = _render_lab
-        except ImportError:
-            pass
-    models = {k: v for k, v in models.items() if k in args.models}
     rows = []
     with threadpool_limits(1), tempfile.TemporaryDirectory() as tmp:
         speed = _speed(args.speed_duration_s, args.repeats, args.seed)
-        for model, render in models.items():
-            for state in args.states:
-                for nu in args.nuisances:
-                    for snr in args.snr_db:
-                        acc = dict(missed=0, false=0, impacts=0, sq=0.0, n_err=0, tfl=[], cnt=[],
-                                   br=[], errors=0)
-                        for k in range(args.draws):
-                            rng = np.random.default_rng([args.seed, k, int(snr * 10),
-                                                         NUISANCES.index(nu)])
-                            d = Path(tmp) / f"{model}-{state}-{nu}-{snr}-{k}"
-                            t_true, tfl_true = render(d, STATES[state], nu, snr, args.duration_s, rng)
-                            try:
-                                res = acoustics.analyse_run(d)
-                            except BeadcolError:
-                                acc["errors"] += 1
-                                acc["missed"] += len(t_true)
-                                continue
-                            s = _score(res, t_true, tfl_true)
-                            for key in ("missed", "false", "impacts", "sq", "n_err"):
-                                acc[key] += s[key]
-                            acc["tfl"].append(s["tfl_mean_rel"])
-                            acc["cnt"].append(s["count_rel"])
-                            if s["branches_ok"] is not None:
-                                acc["br"].append(s["branches_ok"])
-                        rows.append(dict(
-                            model=model, state=state, nuisance=nu, snr_db=snr, draws=args.draws,
-                            impacts=acc["impacts"], missed=acc["missed"], false=acc["false"],
-                            errors=acc["errors"],
-                            rms_us=1e6 * math.sqrt(acc["sq"] / acc["n_err"]) if acc["n_err"] else float("nan"),
-                            tfl_mean_rel_max=max(acc["tfl"]) if acc["tfl"] else float("nan"),
-                            count_rel_max=max(acc["cnt"]) if acc["cnt"] else float("nan"),
-                            branches_ok=(all(acc["br"]) if acc["br"] else None)))
+        for state in args.states:
+            for nu in args.nuisances:
+                for snr in args.snr_db:
+                    for model in args.models:
+                        r = evaluate_case(model, state, nu, snr, draws=args.draws,
+                                          duration_s=args.duration_s, seed=args.seed,
+                                          folder=Path(tmp))
+                        if r is not None:
+                            r["targets_missed"] = targets_met(r)
+                            rows.append(r)
     out = dict(machine=f"{platform.machine()} {platform.processor() or ''}".strip(),
                cpus=__import__("os").cpu_count(), speed=speed, cases=rows)
     if args.json:
@@ -212,13 +285,21 @@ def run(args) -> int:
     print(f"speed: {sp['duration_s']:g}-s trace analysed in {sp['analysis_ms']:.1f} ms: "
           f"{sp['x_realtime']:.0f}x real time (reading the file alone {sp['read_x']:.0f}x); "
           f"stages ms {({k: round(v, 2) for k, v in sp['stages_ms'].items()})}")
-    print(f"{'model':6} {'state':9} {'nuisance':8} {'SNR':>4} {'impacts':>7} {'missed':>6} "
-          f"{'false':>5} {'err':>3} {'RMS us':>7} {'Tfl mean':>8} {'count':>6} branches")
+    print(f"{args.draws} draw(s) of {args.duration_s:g} s per case; per model: missed/impacts, "
+          "false, refused runs, timing bias and jitter (us), T_fl mean and count error (%, "
+          "worst draw), branches, targets")
+    head = f"{'miss/imp':>9}{'fal':>4}{'er':>3}{'bias':>7}{'jit':>6}{'Tfl%':>7}{'cnt%':>5} {'br':5} targets"
+    print(f"{'state':9} {'nuisance':11} {'SNR':>4} | " + " | ".join(
+        f"{m + ': ' + head}" for m in args.models))
+    by = {}
     for r in rows:
-        br = "-" if r["branches_ok"] is None else ("ok" if r["branches_ok"] else "WRONG")
-        print(f"{r['model']:6} {r['state']:9} {r['nuisance']:8} {r['snr_db']:4.0f} {r['impacts']:7d} "
-              f"{r['missed']:6d} {r['false']:5d} {r['errors']:3d} {r['rms_us']:7.1f} "
-              f"{100 * r['tfl_mean_rel_max']:7.3f}% {100 * r['count_rel_max']:5.2f}% {br}")
+        by[(r["state"], r["nuisance"], r["snr_db"], r["model"])] = r
+    for state in args.states:
+        for nu in args.nuisances:
+            for snr in args.snr_db:
+                cells = [_cell(by.get((state, nu, snr, m))) for m in args.models]
+                print(f"{state:9} {nu:11} {snr:4.0f} | " + " | ".join(
+                    f"{' ' * (len(m) + 2)}{c}" for m, c in zip(args.models, cells)))
     return 0
 
 
