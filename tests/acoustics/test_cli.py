@@ -112,3 +112,53 @@ def test_several_runs_in_workers(small_run, tmp_path, capsys):
     assert len(kept) == 2 and "bad" not in kept
     assert main(["audio", str(small_run), str(other), "--workers", "0", "-q"]) == 2
     assert "--workers: expected >= 1" in capsys.readouterr().err
+
+
+def test_ctrl_c_keeps_the_finished_runs(small_run, tmp_path):
+    """SIGINT during a batch: exit 130, the runs finished before it are in --out whole,
+    no run half-written."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from beadcol.acoustics.synthetic import make_demo_run
+    runs = [small_run]
+    for k in range(4):
+        d = tmp_path / f"day{k}" / "run"
+        make_demo_run(d, duration_s=6.0, seed=20 + k)
+        runs.append(d)
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "beadcol", "audio", *map(str, runs), "--out",
+                          str(out), "--workers", "1", "--no-plot", "-q"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = out / small_run.name / "summary.json"
+    t0 = time.monotonic()
+    while not first.exists() and p.poll() is None and time.monotonic() - t0 < 300:
+        time.sleep(0.05)
+    assert first.exists(), p.communicate()
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "finished run(s) kept" in err and "Traceback" not in err
+    done = sorted(d.name for d in out.iterdir() if d.is_dir() and not d.name.startswith("."))
+    assert small_run.name in done and len(done) < len(runs)
+    for d in done:  # each one whole
+        assert {"summary.json", "impacts.parquet", "flight_times.parquet"} <= set(os.listdir(out / d))
+    assert not [d for d in os.listdir(out) if d.startswith(".") and d != OUTPUT_MARKER]
+
+
+def test_stated_drive_far_off_names_the_field(small_run, tmp_path, capsys):
+    """experiment.toml's drive frequency in rad/s: exit 1, the field named, nothing written."""
+    bad = tmp_path / "radps"
+    shutil.copytree(small_run, bad)
+    toml = (bad / "experiment.toml").read_text()
+    import re
+    f = float(re.search(r"frequency_hz\s*=\s*([0-9.eE+-]+)", toml).group(1))
+    (bad / "experiment.toml").write_text(re.sub(r"frequency_hz\s*=\s*[0-9.eE+-]+",
+                                                f"frequency_hz = {2 * np.pi * f!r}", toml))
+    out = tmp_path / "out"
+    assert main(["audio", str(bad), "--out", str(out), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "drive.frequency_hz" in err and "experiment.toml" in err
+    assert not out.exists()
