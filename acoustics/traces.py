@@ -283,14 +283,14 @@ _TIME_UNITS = {"s": 1.0, "sec": 1.0, "secs": 1.0, "second": 1.0, "seconds": 1.0,
 _VOLT_UNITS = {"v": 1.0, "volt": 1.0, "volts": 1.0, "mv": 1e-3, "uv": 1e-6, "µv": 1e-6,
                "μv": 1e-6, "kv": 1e3}
 _TIME_NAMES = {"time", "t", "x-axis", "x axis", "second", "seconds", "sec", "s", "timestamp",
-               "time stamp", "x"}
+               "time stamp", "x", "temps", "zeit", "tiempo", "tempo"}
 _INDEX_NAMES = {"index", "sample", "samples", "no", "no.", "n", "sequence", "point", "#"}
 # a column name: base word(s), then optionally a unit in () or [], or after _ / or a blank
 _NAME = re.compile(r"^(?P<base>[^()\[\]/_]*?)\s*(?:[(\[]\s*(?P<u1>[^)\]]*?)\s*[)\]]"
                    r"|[_/ ]\s*(?P<u2>[a-zµμ]+))?\s*$")
 _RATE_KEYS = re.compile(r"^(sample[ _]?rate|sampling[ _]?rate|samplerate|fs)\b")
 _INTERVAL_KEYS = re.compile(r"^(sample[ _]?interval|sampling[ _]?interval|xincrement|"
-                            r"x[ _]?increment|time[ _]?per[ _]?point|dt|horizontal[ _]?scale)\b")
+                            r"x[ _]?increment|time[ _]?per[ _]?point|dt)\b")
 _HEAD_LINES = 200
 
 
@@ -338,11 +338,20 @@ def _open_csv(path: Path, sample_rate_hz: float | None) -> TraceReader:
     head = [h for h in head if h != ""]
     if not head:
         raise InputError(f"{path}: empty file")
+    decimal = "."
     tail = [h for h in head[-20:] if h.strip()]
     delim: str | None = ","
-    for d in (",", ";", "\t", None):
+    semi = tail and all(";" in h for h in tail)  # (';' splits first: ',' may be decimal)
+    for d in ((";", ",", "\t", None) if semi else (",", ";", "\t", None)):
         if tail and sum(sum(_is_num(p) for p in _split(h, d)) >= 2 for h in tail) >= 0.8 * len(tail):
             delim = d
+            break
+        if d != "," and tail and sum(sum(_is_num(p.replace(",", ".")) for p in _split(h, d)) >= 2
+                                     for h in tail) >= 0.8 * len(tail):
+            delim = d  # decimal commas (a European locale's export)
+            head = [h.replace(",", ".") for h in head]
+            tail = [h.replace(",", ".") for h in tail]
+            decimal = ","
             break
     else:
         if not (tail and sum(_is_num(h.strip().strip(",;")) for h in tail) >= 0.8 * len(tail)):
@@ -370,8 +379,8 @@ def _open_csv(path: Path, sample_rate_hz: float | None) -> TraceReader:
 
     layout, time_col, data_cols = "generic", None, list(cols)
     t_scale, v_scale, t0_s, rate = 1.0, 1.0, None, None
-    if any(row and row[0].startswith("record length") for row in lower) or (
-            len(parts) >= 5 and parts[0] == "" and cols[:2] == [3, 4]):
+    if len(parts) >= 5 and cols[:2] == [3, 4] and (
+            parts[0] == "" or any(row and row[0].startswith("record length") for row in lower)):
         layout, time_col, data_cols = "tektronix-tds", 3, [c for c in cols if c >= 4]
         for i, h in enumerate(head):  # (its metadata rows carry samples in columns 4-5)
             hp = _split(h, delim)
@@ -419,7 +428,7 @@ def _open_csv(path: Path, sample_rate_hz: float | None) -> TraceReader:
         unit_of = lambda c: (units_row[c] if units_row is not None and c < len(units_row)
                              and units_row[c] else parsed[c][1] if c < len(parsed) else None)
         base0 = parsed[cols[0]][0] if cols[0] < len(parsed) else ""
-        if base0 in _TIME_NAMES or (units_row is not None and unit_of(cols[0]) in _TIME_UNITS):
+        if base0 in _TIME_NAMES or unit_of(cols[0]) in _TIME_UNITS:
             time_col, data_cols = cols[0], cols[1:]
         elif base0 in _INDEX_NAMES:
             data_cols = cols[1:]
@@ -439,7 +448,7 @@ def _open_csv(path: Path, sample_rate_hz: float | None) -> TraceReader:
     stated = rate if rate is not None else _header_rate(header)
 
     usecols = ([time_col] if time_col is not None else []) + data_cols
-    arr = _read_block(path, first, delim, usecols)
+    arr = _read_block(path, first, delim, usecols, decimal)
     n_rows = arr.shape[0]
     if time_col is not None:
         t = arr[:, 0] * t_scale
@@ -475,7 +484,8 @@ def _open_csv(path: Path, sample_rate_hz: float | None) -> TraceReader:
                        format=f"csv/{layout}", full_scale=None, _channel=channel)
 
 
-def _read_block(path: Path, skip: int, delim: str | None, usecols: list[int]) -> np.ndarray:
+def _read_block(path: Path, skip: int, delim: str | None, usecols: list[int],
+                decimal: str = ".") -> np.ndarray:
     """The numeric rows from line ``skip`` on, columns ``usecols``, float64 (rows, cols).
 
     Trailing blank lines are ignored; any other non-numeric or missing value is an
@@ -484,7 +494,8 @@ def _read_block(path: Path, skip: int, delim: str | None, usecols: list[int]) ->
     sep = delim if delim else r"\s+"
     try:  # the fast path: every value numeric
         arr = pd.read_csv(path, sep=sep, header=None, skiprows=skip, usecols=usecols,
-                          engine="c", skip_blank_lines=True, dtype=np.float64)[usecols] \
+                          engine="c", skip_blank_lines=True, dtype=np.float64,
+                          decimal=decimal)[usecols] \
             .to_numpy(dtype=np.float64)
         if np.all(np.isfinite(arr)):
             return arr
@@ -498,6 +509,8 @@ def _read_block(path: Path, skip: int, delim: str | None, usecols: list[int]) ->
                          na_filter=False)[usecols]
     except (ValueError, pd.errors.ParserError) as exc:
         raise InputError(f"{path}: unreadable numeric rows ({exc})") from None
+    if decimal != ".":
+        df = df.apply(lambda c: c.str.replace(decimal, ".", regex=False))
     blank = (df == "").all(axis=1).to_numpy()
     last = len(blank) - (int(np.argmin(blank[::-1])) if not blank.all() else len(blank))
     arr = df.iloc[:last].apply(pd.to_numeric, errors="coerce").to_numpy(

@@ -156,3 +156,26 @@ def test_long_csv_rate_and_length(tmp_path):
     assert tr.n_samples == n and tr.sample_rate_hz == pytest.approx(fs, rel=1e-7)
     assert tr.duration_s == pytest.approx(8.0, rel=1e-7)
     np.testing.assert_array_equal(tr.read_channel(0, n - 5), v[n - 5:])
+
+
+@pytest.mark.parametrize("layout", ["time_s", "t_V", "tektronix", "rigol", "semicolon", "no_time"])
+def test_lab_model_oscilloscope_exports_read_and_analysed(tmp_path, layout):
+    """Every oscilloscope layout the lab forward model writes (Tektronix MDO key,value
+    preamble, Rigol, decimal commas with ';', no time column) is read at its rate and
+    length, and analysed to its true impact count."""
+    import math
+    from beadcol.acoustics import analyse_run, synthetic_lab as lab
+    from beadcol.acoustics.synthetic import block_collisions
+    f, gamma = 25.0, 4.1
+    a_mm = gamma * 9.81 / (2 * math.pi * f) ** 2 * 1e3
+    rng = np.random.default_rng(3)
+    log = block_collisions(f, a_mm, 1.6, rng=rng)
+    tr = lab.render_lab_trace(tmp_path / "r", log.t_s, np.where(log.pair == 0, "plate", "bead"),
+                              log.v_rel_m_s, beads=10, bead_diameter_mm=3.0, frequency_hz=f,
+                              amplitude_mm=a_mm, duration_s=1.5, sample_rate_hz=100_000,
+                              snr_db=20.0, fmt="csv", bits=8, nuisances=lab.lab_case("clean"),
+                              rng=rng, csv_layout=layout)
+    t = open_trace(tmp_path / "r" / "mic.csv",
+                   sample_rate_hz=100_000.0 if layout == "no_time" else None)
+    assert t.sample_rate_hz == pytest.approx(100_000.0, rel=1e-9) and t.n_samples == 150_000
+    assert analyse_run(tmp_path / "r").n_impacts == tr.impact_t_s.size
