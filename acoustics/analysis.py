@@ -27,9 +27,10 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from beadcol.acoustics.classify import classify_clicks, click_features, find_echoes
+from beadcol.acoustics.classify import (ClickFeatures, classify_clicks, click_features,
+                                        find_echoes)
 from beadcol.acoustics.condition import learn_band
-from beadcol.acoustics.detect import detect_events
+from beadcol.acoustics.detect import detect_events, locked_search
 from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
 from beadcol.acoustics.timing import time_impacts
 from beadcol.acoustics.traces import TraceReader, open_trace
@@ -223,6 +224,23 @@ class FlightTimeResult:
         }
 
 
+def _chain_openers(t_s: np.ndarray, live: np.ndarray, gap_s: float) -> np.ndarray:
+    """Per click (in the given order, times ``t_s``): does it open a chain -- is it
+    live and at least ``gap_s`` after the previous live click?"""
+    out = np.zeros(t_s.size, bool)
+    idx = np.flatnonzero(live)
+    idx = idx[np.argsort(t_s[idx], kind="stable")]
+    if idx.size:
+        out[idx] = np.concatenate([[True], np.diff(t_s[idx]) >= gap_s])
+    return out
+
+
+def _impacts_of(t_s: np.ndarray, plate: np.ndarray, gap_s: float) -> np.ndarray:
+    """Times of the impacts (first plate click of each chain, sorted)."""
+    tp = np.sort(t_s[plate])
+    return tp[group_impacts(tp, gap_s)] if tp.size else tp
+
+
 class _Clock:
     """Calls ``on_stage(name, seconds)`` and records the stage times."""
 
@@ -341,19 +359,27 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     clock("detect")
     feat = click_features(x, ev, band, engine=engine)
     order = np.argsort(feat.onset_sample, kind="stable")
+    echo_o = np.zeros(order.size, bool)
+    echo = find_echoes(feat.onset_sample[order] / fs, feat.amplitude[order], min_delay_s=gap_s)
+    echo_o[order] = echo.is_echo
+    opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+    cls = classify_clicks(feat, opens_o, use=~echo_o)
+    plate_o = cls.is_plate & ~echo_o
+    search = None
+    if second_pass and frequency_hz is not None:
+        t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
+        search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha)
+        if len(search.events):
+            extra = click_features(x, search.events, band, engine=engine)
+            feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
+                                   for n in ("onset_sample", "amplitude", "snr_db",
+                                             "centroid_hz")))
+            plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
+            echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
+            opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+    order = np.argsort(feat.onset_sample, kind="stable")
     t_click = feat.onset_sample[order] / fs
-    echo = find_echoes(t_click, feat.amplitude[order], min_delay_s=gap_s)
-    live = ~echo.is_echo
-    opens = np.zeros(t_click.size, bool)
-    tl = t_click[live]
-    opens[np.flatnonzero(live)] = np.concatenate([[True], np.diff(tl) >= gap_s]) if tl.size \
-        else np.zeros(0, bool)
-    opens_o = np.empty_like(opens)
-    opens_o[order] = opens
-    keep_o = np.empty_like(live)
-    keep_o[order] = live
-    cls = classify_clicks(feat, opens_o, use=keep_o)
-    is_plate = cls.is_plate[order] & live
+    opens, is_plate, is_echo = opens_o[order], plate_o[order], echo_o[order]
     plate = np.flatnonzero(is_plate)
     first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
     clock("classify")
@@ -399,7 +425,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     impacts = pd.DataFrame({"t_s": t_imp, "phase_rad": phase_rad, "amplitude": a[first],
                             "snr_db": feat.snr_db[order][first], "clicks": n_clicks.astype(np.int64),
                             "correlation": rho})
-    kind = np.where(echo.is_echo, "echo", np.where(is_plate, "plate", "bead"))
+    kind = np.where(is_echo, "echo", np.where(is_plate, "plate", "bead"))
     clicks = pd.DataFrame({"t_s": t_click, "kind": kind,
                            "amplitude": a, "snr_db": feat.snr_db[order],
                            "centroid_hz": feat.centroid_hz[order], "impact": owner})
@@ -417,6 +443,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 "window_s": ev.window_blocks * ev.block_samples / fs,
                 "threshold_ratio": ev.threshold_ratio, "classes": cls.summary(),
                 "echo": echo.summary(), "echo_delay_s": echo.delay_s,
+                "locked_search": search.summary() if search is not None else None,
                 "mic_band_hz": None if mic_band_hz is None else list(map(float, mic_band_hz))})
 
 

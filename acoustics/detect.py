@@ -25,7 +25,7 @@ an energy detector's deflection for an exponentially decaying energy), between
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from statistics import NormalDist
 
 import numpy as np
@@ -34,7 +34,7 @@ from beadcol.acoustics._kernels import kernels
 from beadcol.acoustics.condition import Band, noise_statistics
 from beadcol.common.errors import ParameterError
 
-__all__ = ["Events", "detect_events", "gamma_quantile"]
+__all__ = ["Events", "LockedSearch", "detect_events", "gamma_quantile", "locked_search"]
 
 JUMP_FACTOR = 1.5
 
@@ -240,3 +240,137 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
                   peak_ratio=peak, block_samples=bs, window_blocks=w, threshold_ratio=r_t,
                   dof=k, alpha=alpha, energy=e, window_energy=s, floor=mu,
                   noise_var=float(np.median(mu) / (w * bs)), decay_s=decay, band_passed=y)
+
+
+@dataclass
+class LockedSearch:
+    """Landings found by the drive-locked search (:func:`locked_search`).
+
+    Attributes
+    ----------
+    events : Events
+        The landings found, as detections (their start blocks), for
+        :func:`.classify.click_features`.
+    cycle_periods : int or None
+        ``n``: the impacts recur at fixed phases of ``n`` drive periods (None: they do
+        not, e.g. a chaotic state, and nothing was searched).
+    windows : int
+        Windows searched (cycles where a branch's landing was due and not found).
+    threshold_ratio : float
+        ``S / floor`` a window's energy had to exceed.
+    """
+
+    events: Events
+    cycle_periods: int | None
+    windows: int
+    threshold_ratio: float
+
+    def summary(self) -> str:
+        if self.cycle_periods is None:
+            return "drive-locked search: impacts not phase-locked, none searched"
+        return (f"drive-locked search over {self.cycle_periods} period(s): {len(self.events)} "
+                f"of {self.windows} windows above {self.threshold_ratio:.2f} x floor")
+
+
+def _branch_phases(t, cycle_s, width_s):
+    """Centres (s, in [0, cycle)) of the phase clusters holding the impacts, and the
+    fraction of impacts within ``width_s`` of one."""
+    ph = np.mod(t, cycle_s)
+    nb = max(1, int(round(cycle_s / width_s)))
+    h = np.bincount(np.minimum((ph / cycle_s * nb).astype(np.int64), nb - 1), minlength=nb)
+    cycles = max(1.0, (t[-1] - t[0]) / cycle_s)
+    centres = []
+    for b in np.flatnonzero(h + np.roll(h, 1) + np.roll(h, -1) >= max(3, 0.3 * cycles)):
+        if h[b] < h[(b - 1) % nb] or h[b] < h[(b + 1) % nb]:
+            continue  # (a cluster's peak bin only)
+        c = (b + 0.5) * cycle_s / nb
+        near = np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cycle_s))) * cycle_s / (2 * np.pi)
+        sel = near <= width_s
+        if sel.any():
+            c = float(np.mod(c + np.mean(np.angle(np.exp(2j * np.pi * (ph[sel] - c) / cycle_s)))
+                             * cycle_s / (2 * np.pi), cycle_s))
+            if not any(abs(c - q) < width_s for q in centres):
+                centres.append(c)
+    if not centres:
+        return [], 0.0
+    d = np.min([np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cycle_s))) for c in centres],
+               axis=0) * cycle_s / (2 * np.pi)
+    return centres, float(np.mean(d <= width_s))
+
+
+def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
+                  frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
+                  half_width_s: float = 1e-3, width_s: float = 1e-3,
+                  min_locked: float = 0.9) -> LockedSearch:
+    """Landings too faint for :func:`detect_events`, where the drive says they are due.
+
+    In a periodic state the impacts recur at fixed phases of ``n`` drive periods
+    (``n`` the smallest of 1, 2, 4 for which ``min_locked`` of the impacts lie within
+    ``width_s`` of a phase cluster -- a branch -- and the branches land in 70 % of the
+    cycles or more).  Each branch's landings follow one
+    another by ``n`` periods; where one is missing between two found (the cycle
+    index skips), its time is interpolated between them, and the window of
+    ``+-half_width_s`` there is tested: its largest ``S / floor`` against the Gamma
+    quantile at ``1 - alpha / M``, ``M`` now the number of independent windows
+    searched -- far fewer than the whole trace's, so the threshold is lower -- with
+    the first pass's allowance for an earlier click's ringing.  Windows
+    within ``gap_s`` of a found impact are not searched.  Chaotic states (no
+    phase-locking) are left as they are.
+    """
+    t = np.sort(np.asarray(impact_times_s, float))
+    fs = float(sample_rate_hz)
+    bs, w = events.block_samples, events.window_blocks
+    block_s = bs / fs
+    empty = lambda n, m, r: LockedSearch(replace(events, start_block=np.zeros(0, np.int64),
+                                                 end_block=np.zeros(0, np.int64),
+                                                 peak_ratio=np.zeros(0)), n, m, r)
+    if t.size < 8 or not frequency_hz > 0:
+        return empty(None, 0, float("nan"))
+    n_locked, centres = None, []
+    span = t[-1] - t[0]
+    for n in (1, 2, 4):
+        centres, frac = _branch_phases(t, n / frequency_hz, width_s)
+        cycles = span * frequency_hz / n
+        if centres and frac >= min_locked and frac * t.size / len(centres) >= 0.7 * cycles:
+            n_locked = n  # (and each branch lands in most cycles: not a period-2n state)
+            break
+    if n_locked is None:
+        return empty(None, 0, float("nan"))
+    cyc = n_locked / frequency_hz
+    cand = []
+    for c in centres:
+        k = np.round((t - c) / cyc)
+        near = np.abs(t - (c + k * cyc)) <= width_s
+        tb, kb = t[near], k[near].astype(np.int64)
+        for i in range(tb.size - 1):
+            for m in range(kb[i] + 1, kb[i + 1]):  # cycles skipped between two found
+                cand.append(tb[i] + (tb[i + 1] - tb[i]) * (m - kb[i]) / (kb[i + 1] - kb[i]))
+    cand = np.asarray(cand)
+    if cand.size:
+        j = np.searchsorted(t, cand)
+        d = np.minimum(np.abs(cand - t[np.clip(j - 1, 0, t.size - 1)]),
+                       np.abs(t[np.clip(j, 0, t.size - 1)] - cand))
+        cand = cand[d >= gap_s]
+    half = max(1, int(round(half_width_s / block_s)))
+    m = max(1.0, cand.size * (2 * half + 1) / w)
+    r_t = float(gamma_quantile(1.0 - alpha / m, events.dof))
+    s_, mu = events.window_energy, events.floor
+    prev = np.concatenate([np.full(w, np.nan), s_[:-w]])[: s_.size]
+    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
+    ratio = s_ / mu
+    cond = s_ > r_t * mu + JUMP_FACTOR * excess  # (the first pass's test: not a ringing's tail)
+    found = []
+    for tc in cand:
+        a = int(round(tc / block_s)) - half - w  # (S_j sums the w blocks from j on)
+        a, b = max(0, a), min(ratio.size, int(round(tc / block_s)) + half + 1)
+        if b - a < 1:
+            continue
+        over = np.flatnonzero(cond[a:b])
+        if over.size:
+            found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
+    if not found:
+        return empty(n_locked, int(cand.size), r_t)
+    s0, s1, pk = map(np.asarray, zip(*found))
+    return LockedSearch(replace(events, start_block=s0.astype(np.int64),
+                                end_block=s1.astype(np.int64), peak_ratio=pk),
+                        n_locked, int(cand.size), r_t)
