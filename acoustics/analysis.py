@@ -100,6 +100,8 @@ class FlightTimeResult:
     unit, source : str
     timings_s : dict
         Wall time of each stage (s), keys :data:`STAGES`.
+    warnings : list of str
+        What the analysis doubts (e.g. flights longer than the stated drive allows).
     params : dict
         The settings used.
     """
@@ -124,6 +126,7 @@ class FlightTimeResult:
     source: str = ""
     timings_s: dict = field(default_factory=dict, repr=False)
     params: dict = field(default_factory=dict, repr=False)
+    warnings: list = field(default_factory=list)
 
     @property
     def n_impacts(self) -> int:
@@ -194,6 +197,7 @@ class FlightTimeResult:
             f"  period           {self.period if self.period is not None else '-'}",
             f"  branches_s       {[round(float(b), 6) for b in self.branches_s]}",
         ]
+        lines += [f"  warning          {w}" for w in self.warnings]
         return "\n".join(lines)
 
     def to_frame(self) -> pd.DataFrame:
@@ -220,7 +224,7 @@ class FlightTimeResult:
             "phase_fit_rms_s": self.phase_fit_rms_s, "impact_times_s": self.impact_times_s,
             "impact_phases_rad": self.impacts["phase_rad"].to_numpy(),
             "band_low_hz": self.band_hz[0], "band_high_hz": self.band_hz[1],
-            "timings_s": dict(self.timings_s),
+            "timings_s": dict(self.timings_s), "warnings": list(self.warnings),
         }
 
 
@@ -405,9 +409,12 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     drive = None
     if drive_channel is not None and phase in ("auto", "reference"):
         drive = fit_drive_channel(trace.read_channel(drive_channel), fs)
+    warnings = []
     if check and frequency_hz is not None:
-        check_drive(t_imp, frequency_hz=frequency_hz, gamma=gamma, drive=drive,
-                    experiment=experiment or "experiment.toml")
+        warnings = check_drive(t_imp, frequency_hz=frequency_hz, gamma=gamma, drive=drive,
+                               experiment=experiment or "experiment.toml")
+        for w_ in warnings:
+            log.warning(w_)
     phase_rad = np.full(t_imp.size, np.nan)
     phase_source, phi0, fit_rms = "none", None, None
     if phase == "auto":
@@ -438,7 +445,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         noise_rms=math.sqrt(ev.noise_var), frequency_hz=frequency_hz, gamma=gamma, gap_s=gap_s,
         branch_tol_s=branch_tol_s, phase_source=phase_source, phase_offset_rad=phi0,
         phase_fit_rms_s=fit_rms, band_hz=(band.low_hz, band.high_hz), unit=trace.unit,
-        source=str(trace.path), timings_s=dict(clock.times),
+        source=str(trace.path), timings_s=dict(clock.times), warnings=list(warnings),
         params={"alpha": alpha, "min_low_hz": min_low_hz, "refine": refine, "check": check,
                 "window_s": ev.window_blocks * ev.block_samples / fs,
                 "threshold_ratio": ev.threshold_ratio, "classes": cls.summary(),

@@ -20,9 +20,11 @@ naming ``experiment.toml``'s field:
   0.5 Hz and 4 / median(T_fl) does show them locked (Z above 25 and 10x the stated
   frequency's); the message names it;
 * a Gamma below 1 (the block never leaves the plate) while the trace has impacts;
-* a median flight longer than any the stated drive allows: a block leaving the plate at
-  most at the plate's top speed ``A omega`` and landing at worst ``A`` below flies
-  at most ``(Gamma + sqrt(Gamma**2 + 4 Gamma)) / omega``.
+* flights longer than any the stated drive allows: a block leaving the plate at most
+  at the plate's top speed ``A omega`` and landing at worst ``2 A`` lower flies at
+  most ``(Gamma + sqrt(Gamma**2 + 4 Gamma)) / omega``.  The flights' 10 % quantile is
+  compared (a missed landing lengthens flights, never shortens them): beyond 2.2x the
+  bound it is an error, beyond 1.1x a warning -- missed faint landings can do that.
 
 A stated frequency of half the true one cannot be told from a period-2 state by the
 impacts alone (both make the impacts recur with period 2/f): the drive channel
@@ -127,9 +129,10 @@ def rayleigh_z(t_s: np.ndarray, frequency_hz: np.ndarray) -> np.ndarray:
 
 def check_drive(impact_times_s: np.ndarray, *, frequency_hz: float, gamma: float | None,
                 experiment: str | Path = "experiment.toml", drive: DriveFit | None = None
-                ) -> None:
+                ) -> list[str]:
     """Raise :class:`InputError` when the stated drive contradicts the trace (module
-    docstring).  ``experiment`` names the file in the messages."""
+    docstring); return the warnings of the doubtful cases.  ``experiment`` names the
+    file in the messages."""
     t = np.asarray(impact_times_s, dtype=float)
     where = str(experiment)
     if drive is not None and abs(drive.frequency_hz / frequency_hz - 1) > 0.01:
@@ -151,7 +154,7 @@ def check_drive(impact_times_s: np.ndarray, *, frequency_hz: float, gamma: float
                     f"{grid[j]:.4g} Hz (Z {z[j]:.0f}): the drive frequency or a multiple of it "
                     "(Hz expected, not rad/s)")
     if gamma is None or t.size < 2:
-        return
+        return []
     if gamma <= 1.0:
         raise InputError(f"{where}: drive.amplitude_mm and drive.frequency_hz give Gamma = "
                          f"{gamma:.4g} <= 1, where the block never leaves the plate, yet the trace "
@@ -159,12 +162,15 @@ def check_drive(impact_times_s: np.ndarray, *, frequency_hz: float, gamma: float
     w = 2 * np.pi * frequency_hz
     longest = (gamma + math.sqrt(gamma * gamma + 4 * gamma)) / w
     tfl = np.diff(t)
-    typical = float(np.median(tfl))  # (a missed landing merges two flights: not the maximum)
-    if typical > 1.1 * longest + 1e-3:
-        raise InputError(f"{where}: drive.amplitude_mm and drive.frequency_hz give Gamma = "
-                         f"{gamma:.4g}, which allows flights of at most {longest * 1e3:.3g} ms, but "
-                         f"the trace's median flight lasts {typical * 1e3:.4g} ms (amplitude in mm and "
-                         "frequency in Hz expected)")
+    short = float(np.quantile(tfl, 0.1))  # (a missed landing merges two flights)
+    msg = (f"{where}: drive.amplitude_mm and drive.frequency_hz give Gamma = {gamma:.4g}, which "
+           f"allows flights of at most {longest * 1e3:.3g} ms, but the trace's shorter flights "
+           f"(10 % quantile) last {short * 1e3:.4g} ms")
+    if short > 2.2 * longest + 1e-3:  # not even every other landing missed explains it
+        raise InputError(msg + " (amplitude in mm and frequency in Hz expected)")
+    if short > 1.1 * longest + 1e-3:
+        return [msg + ": landings missed, or the stated drive is off"]
+    return []
 
 
 def _inelastic_next(t_land, omega, gamma, phi0):

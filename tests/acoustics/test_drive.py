@@ -37,8 +37,14 @@ def test_amplitude_in_metres_is_caught(landings):
 
 
 def test_gamma_too_small_for_the_flights(landings):
-    with pytest.raises(InputError, match="allows flights of at most"):
-        check_drive(landings, frequency_hz=F, gamma=1.05)
+    """Gamma stated too small for the flights: a warning (missed faint landings could
+    lengthen flights too); far too small for the flights' frequency: an error."""
+    got = check_drive(landings, frequency_hz=F, gamma=1.05)
+    assert len(got) == 1 and "allows flights of at most" in got[0]
+    assert check_drive(landings, frequency_hz=F, gamma=G) == []
+    sparse = landings * 3.0  # still locked to F, flights 3x longer
+    with pytest.raises(InputError, match="x.toml: drive.amplitude_mm .* allows flights of at most"):
+        check_drive(sparse, frequency_hz=F, gamma=1.05, experiment="x.toml")
 
 
 def test_drive_channel_fit_and_check(rng):
