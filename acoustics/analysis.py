@@ -53,6 +53,7 @@ IMPACT_COLUMNS = {
     "amplitude": "peak of its first click in the detection band (trace unit)",
     "snr_db": "20 log10(amplitude / band-passed noise RMS)",
     "clicks": "number of clicks (plate and bead-bead) chained to it",
+    "clipped": "its first click reached the trace's rails (two samples or more at its extreme)",
     "correlation": "normalised correlation of its waveform with its template",
 }
 
@@ -237,6 +238,20 @@ def _chain_openers(t_s: np.ndarray, live: np.ndarray, gap_s: float) -> np.ndarra
     if idx.size:
         out[idx] = np.concatenate([[True], np.diff(t_s[idx]) >= gap_s])
     return out
+
+
+def _clipped(x: np.ndarray, onsets: np.ndarray, n: int) -> np.ndarray:
+    """Whether the ``n`` samples from each onset hold two or more at the trace's
+    largest or smallest value (its rails, when a recorder clipped)."""
+    if not onsets.size:
+        return np.zeros(0, bool)
+    hi, lo = float(x.max()), float(x.min())
+    rails = np.count_nonzero(x >= hi) + np.count_nonzero(x <= lo)
+    if rails < 4:  # (a trace whose extremes are single samples never clipped)
+        return np.zeros(onsets.size, bool)
+    idx = np.clip(onsets[:, None] + np.arange(n), 0, x.size - 1)
+    w = x[idx]
+    return (np.count_nonzero(w >= hi, axis=1) + np.count_nonzero(w <= lo, axis=1)) >= 2
 
 
 def _impacts_of(t_s: np.ndarray, plate: np.ndarray, gap_s: float) -> np.ndarray:
@@ -431,6 +446,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     a = feat.amplitude[order]
     impacts = pd.DataFrame({"t_s": t_imp, "phase_rad": phase_rad, "amplitude": a[first],
                             "snr_db": feat.snr_db[order][first], "clicks": n_clicks.astype(np.int64),
+                            "clipped": _clipped(x, feat.onset_sample[order][first],
+                                                int(round(0.5e-3 * fs))),
                             "correlation": rho})
     kind = np.where(is_echo, "echo", np.where(is_plate, "plate", "bead"))
     clicks = pd.DataFrame({"t_s": t_click, "kind": kind,

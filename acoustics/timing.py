@@ -24,7 +24,7 @@ f_high)`` for the 2nd-order Butterworth of a data sheet's upper corner (default 
 kHz: 11.3 us); it is subtracted when ``mic_high_hz`` is given.
 
 Each window is first placed to a ringing cycle by its energy envelope (a boxcar of 0.2
-ms over the squared samples) against the louder half's mean envelope, within +-0.1 ms
+ms over the squared samples) against the louder half's mean envelope, within +-0.5 ms
 -- a ringing's waveform correlation peaks at every cycle, its envelope only once --
 then the template rounds search +-2 samples. An impact time is ``(window start +
 template onset + shift) / fs``. Impacts that match the template at less than 0.7 of
@@ -170,7 +170,7 @@ def _envelope_lag(segs, loud, pad_w, L, r, smooth):
 def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide):
     """The template rounds on one group of windows: times (s, before the microphone
     delay), shifts, correlations, template and its onset."""
-    wide = max(2, int(round(0.1e-3 * fs)))
+    wide = max(2, int(round(0.5e-3 * fs)))
     pad_w = wide + 2
     cut = lambda p: np.take_along_axis(
         rows, np.clip(p[:, None] - pre - pad_w + np.arange(L + 2 * pad_w), 0, span - 1), axis=1)

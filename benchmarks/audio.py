@@ -1,21 +1,24 @@
-"""``beadcol bench audio``: the microphone analyser on a robustness matrix.
+"""``beadcol bench audio``: the microphone analyser on a robustness matrix, both forward models.
 
-Each case is a rendered run folder with its ground truth -- a state (an inelastic
-aluminium block at f = 25 Hz: ``period1`` Gamma 3.0, ``period2`` Gamma 4.1,
-``period2w`` Gamma 4.6, whose second branch lands faintly), a nuisance (``none``,
-``mains`` 50 Hz and odd harmonics at 3x the impacts' median peak, ``drift``,
-``echo`` one 12-ms reflection at 0.4, ``bursts`` two background bursts per second,
-``clip`` a full scale at 0.6 of the median peak, ``bits16``, ``fs100k``, and ``all``
-of them) and an SNR -- rendered by each forward model available: ``ours``
-(:func:`beadcol.acoustics.synthesize_trace` with
-:func:`beadcol.acoustics.synthetic.with_nuisances`) and, when present, ``lab``
+Each case is a state, a nuisance and an SNR, rendered into a run folder with its ground
+truth by each forward model: ``ours`` (:func:`beadcol.acoustics.synthesize_trace` with
+:func:`beadcol.acoustics.synthetic.with_nuisances`) and ``lab``
 (:func:`beadcol.acoustics.synthetic_lab.render_lab_trace`, written apart from the
-analyser).  Per case, summed over ``--draws`` noise draws: missed and false plate
-impacts (a detection within 0.5 ms of a true impact matches it), the timing RMS
-against the true impact times (us), the ``T_fl`` mean's and count's relative
-errors, whether the branches are right where the truth is periodic, and the
-analysis' speed as seconds of audio per second of wall time (one thread: BLAS held
-to one), next to reading the same file in the same process (``read x``).
+analyser), printed side by side.  States (f = 25 Hz): an inelastic aluminium block's
+landings, ``period1`` Gamma 3.0, ``period2`` 4.1, ``period2w`` 4.6 (its second branch
+lands faintly), and ``chaotic``: the simulation of 10 beads (eps 0.9) at Gamma 5, whose
+T_fl has no period.  Nuisances both models render: ``none``, ``mains`` (50 Hz and odd
+harmonics, 3x the median impact peak in ours), ``drift``, ``echo``, ``bursts``,
+``clip``, ``bits16``, ``fs100k`` and ``all``; the lab model's own switches alone:
+``shaker_hum``, ``bead_clicks``, ``click_scatter``, ``band_pass``, ``coloured_noise``,
+``clock_error``, ``drive_lag``.  Per case, over ``--draws`` draws: missed and false
+plate impacts (a detection within 0.5 ms of a true impact matches it), runs the
+analysis refused, the timing error's bias and jitter against the true impact times
+(us; the lab's as the sound reaches the microphone), the T_fl mean's and count's
+relative errors (worst draw), the branches where the truth is periodic, and the
+issue's targets the case misses (:func:`targets_met`).  Speed: one trace analysed on
+one thread (BLAS held to one), the stages' times from the analysis' ``on_stage``
+hook, next to reading the same file.
 """
 from __future__ import annotations
 

@@ -22,12 +22,11 @@ FAST = [("ours", "period2", "none"), ("lab", "period2", "none"), ("ours", "perio
 DETECTION_NOT_MET = {("ours", "period2", "none"): "1 false impact over 3 draws (a mid-flight "
                      "bead-bead click of the first model, one class of clicks found)"}
 TIMING_NOT_MET = {
-    ("ours", "period2", "none"): "RMS 10.6 us: the template's onset 9 us before the first "
-                                 "model's collision instants (the contact's centre)",
-    ("lab", "period2", "none"): "RMS 23 us: a few impacts a ringing cycle off",
-    ("ours", "period1", "mains"): "RMS 23 us (bias -15 us, jitter 18 us)",
-    ("lab", "period2", "mains"): "RMS 20 us (bias -11 us, jitter 17 us)",
-    ("lab", "period1", "bead_clicks"): "RMS 132 us: impacts a ringing cycle off",
+    ("lab", "period2", "none"): "RMS 11 us (bias -4 us, jitter 10 us: a few impacts slip)",
+    ("ours", "period1", "mains"): "RMS 15 us: the template's onset 14 us before the first "
+                                  "model's collision instants (the contact's centre)",
+    ("lab", "period2", "mains"): "RMS 21 us (bias -10 us, jitter 18 us)",
+    ("lab", "period1", "bead_clicks"): "RMS 134 us: impacts a ringing cycle off in one draw",
 }
 
 
