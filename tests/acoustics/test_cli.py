@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from beadcol.fitting.cli import main
 from beadcol.common.tables import OUTPUT_MARKER
+from beadcol.fitting.cli import main
 
 DEMO = Path(__file__).resolve().parents[2] / "data" / "demo" / "aluminium_mic"
 
@@ -33,8 +33,8 @@ def test_json_and_outputs(small_run, tmp_path, capsys):
     assert d["impacts"] == truth["impacts"]
     np.testing.assert_allclose(d["branches_s"], truth["branches_s"], atol=20e-6)
     names = sorted(p.name for p in out.iterdir())
-    assert names == [OUTPUT_MARKER, "clicks.parquet", "flight_times.parquet", "impacts.parquet",
-                     "summary.json", "trace.png"]
+    assert names == [OUTPUT_MARKER, "branches.parquet", "clicks.parquet", "flight_times.parquet",
+                     "impacts.parquet", "summary.json", "trace.png"]
 
 
 def test_demo_folder_is_shipped_and_small():
@@ -77,10 +77,11 @@ def test_csv_run(small_run, tmp_path, capsys):
 
 def test_several_runs_in_workers(small_run, tmp_path, capsys):
     """Several RUN_DIRs are analysed by worker processes: each run's JSON equals its
-    one-run JSON, the bifurcation diagram is written; a bad run among them exits 1
-    naming its file and writes nothing; --workers below 1 exits 2."""
+    one-run JSON, the bifurcation diagram is written; runs of the same name get
+    distinct output folders; a bad run among them exits 1 naming its file while the
+    good runs' outputs are kept; --workers below 1 exits 2."""
     from beadcol.acoustics.synthetic import make_demo_run
-    other = tmp_path / "other"
+    other = tmp_path / "day2" / small_run.name
     make_demo_run(other, duration_s=1.2, seed=8)
     single = []
     for d in (small_run, other):
@@ -90,15 +91,74 @@ def test_several_runs_in_workers(small_run, tmp_path, capsys):
     assert main(["audio", str(small_run), str(other), "--out", str(out), "--json", "-q",
                  "--workers", "2", "--no-plot"]) == 0
     both = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert both["runs"] == single
-    assert (out / "bifurcation.csv").is_file() and (out / other.name / "impacts.parquet").is_file()
+    by_source = {r["source"]: r for r in both["runs"]}
+    for s_ in single:
+        got = dict(by_source[s_["source"]])
+        got.pop("name")
+        assert {k: v for k, v in got.items() if k != "timings_s"} == \
+            {k: v for k, v in s_.items() if k != "timings_s"}
+    dirs = sorted(p.name for p in out.iterdir() if p.is_dir())
+    assert len(dirs) == 2 and all((out / d_ / "impacts.parquet").is_file() for d_ in dirs)
+    assert (out / "bifurcation.csv").is_file()
     bad = tmp_path / "bad"
     shutil.copytree(small_run, bad)
     raw = (bad / "mic.wav").read_bytes()
     (bad / "mic.wav").write_bytes(raw[: len(raw) // 3])
     out2 = tmp_path / "out2"
-    assert main(["audio", str(small_run), str(bad), "--out", str(out2), "-q"]) == 1
+    assert main(["audio", str(small_run), str(bad), str(other), "--out", str(out2), "-q",
+                 "--no-plot"]) == 1
     assert "mic.wav: truncated" in capsys.readouterr().err
-    assert not out2.exists()
+    kept = sorted(p.name for p in out2.iterdir() if p.is_dir())
+    assert len(kept) == 2 and "bad" not in kept
     assert main(["audio", str(small_run), str(other), "--workers", "0", "-q"]) == 2
     assert "--workers: expected >= 1" in capsys.readouterr().err
+
+
+def test_ctrl_c_keeps_the_finished_runs(small_run, tmp_path):
+    """SIGINT during a batch: exit 130, the runs finished before it are in --out whole,
+    no run half-written."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from beadcol.acoustics.synthetic import make_demo_run
+    runs = [small_run]
+    for k in range(4):
+        d = tmp_path / f"day{k}" / "run"
+        make_demo_run(d, duration_s=6.0, seed=20 + k)
+        runs.append(d)
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "beadcol", "audio", *map(str, runs), "--out",
+                          str(out), "--workers", "1", "--no-plot", "-q"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = out / small_run.name / "summary.json"
+    t0 = time.monotonic()
+    while not first.exists() and p.poll() is None and time.monotonic() - t0 < 300:
+        time.sleep(0.05)
+    assert first.exists(), p.communicate()
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "finished run(s) kept" in err and "Traceback" not in err
+    done = sorted(d.name for d in out.iterdir() if d.is_dir() and not d.name.startswith("."))
+    assert small_run.name in done and len(done) < len(runs)
+    for d in done:  # each one whole
+        assert {"summary.json", "impacts.parquet", "flight_times.parquet"} <= set(os.listdir(out / d))
+    assert not [d for d in os.listdir(out) if d.startswith(".") and d != OUTPUT_MARKER]
+
+
+def test_stated_drive_far_off_names_the_field(small_run, tmp_path, capsys):
+    """experiment.toml's drive frequency in rad/s: exit 1, the field named, nothing written."""
+    bad = tmp_path / "radps"
+    shutil.copytree(small_run, bad)
+    toml = (bad / "experiment.toml").read_text()
+    import re
+    f = float(re.search(r"frequency_hz\s*=\s*([0-9.eE+-]+)", toml).group(1))
+    (bad / "experiment.toml").write_text(re.sub(r"frequency_hz\s*=\s*[0-9.eE+-]+",
+                                                f"frequency_hz = {2 * np.pi * f!r}", toml))
+    out = tmp_path / "out"
+    assert main(["audio", str(bad), "--out", str(out), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "drive.frequency_hz" in err and "experiment.toml" in err
+    assert not out.exists()

@@ -1,0 +1,77 @@
+"""beadcol.acoustics.drive: the stated drive checked against the impacts and the channel."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from beadcol.acoustics.drive import check_drive, fit_drive_channel, rayleigh_z
+from beadcol.acoustics.synthetic import inelastic_block_landings
+from beadcol.common.errors import InputError
+
+F, G = 25.0, 4.1
+A_MM = G * 9.81 / (2 * math.pi * F) ** 2 * 1e3
+
+
+@pytest.fixture(scope="module")
+def landings():
+    return inelastic_block_landings(F, A_MM, 8.0)[0]
+
+
+def test_true_drive_passes(landings):
+    check_drive(landings, frequency_hz=F, gamma=G)
+
+
+def test_wrong_frequency_is_caught(landings):
+    with pytest.raises(InputError, match=r"frequency_hz = 20, but the \d+ impacts do not recur"):
+        check_drive(landings, frequency_hz=20.0, gamma=G)
+    with pytest.raises(InputError, match="not rad/s"):
+        check_drive(landings, frequency_hz=2 * math.pi * F, gamma=G)
+
+
+def test_amplitude_in_metres_is_caught(landings):
+    gam = (A_MM * 1e-3) * 1e-3 * (2 * math.pi * F) ** 2 / 9.81
+    with pytest.raises(InputError, match="Gamma = 0.0041 <= 1"):
+        check_drive(landings, frequency_hz=F, gamma=gam)
+
+
+def test_gamma_too_small_for_the_flights(landings):
+    """Gamma stated too small for the flights: a warning (missed faint landings could
+    lengthen flights too); far too small for the flights' frequency: an error."""
+    got = check_drive(landings, frequency_hz=F, gamma=1.05)
+    assert len(got) == 1 and "allows flights of at most" in got[0]
+    assert check_drive(landings, frequency_hz=F, gamma=G) == []
+    sparse = landings * 3.0  # still locked to F, flights 3x longer
+    with pytest.raises(InputError, match="x.toml: drive.amplitude_mm .* allows flights of at most"):
+        check_drive(sparse, frequency_hz=F, gamma=1.05, experiment="x.toml")
+
+
+def test_drive_channel_fit_and_check(rng):
+    fs = 50_000.0
+    t = np.arange(int(3 * fs)) / fs
+    d = 0.8 * np.sin(2 * np.pi * 25.013 * t + 0.7) + 0.01 * rng.standard_normal(t.size)
+    fit = fit_drive_channel(d, fs)
+    assert fit.frequency_hz == pytest.approx(25.013, abs=1e-3)
+    assert fit.phase_rad == pytest.approx(0.7, abs=5e-3)
+    with pytest.raises(InputError, match="the drive channel runs at 25.01 Hz"):
+        check_drive(np.arange(20) / 25.013, frequency_hz=20.0, gamma=None, drive=fit)
+
+
+def test_rayleigh_z_of_locked_and_random_times(rng):
+    t = np.arange(200) / 25.0 + 1e-4 * rng.standard_normal(200)
+    assert rayleigh_z(t, 25.0)[0] > 190
+    assert rayleigh_z(np.sort(rng.uniform(0, 8, 200)), 25.0)[0] < 10
+
+
+@pytest.mark.parametrize("gamma", [3.0, 4.1])
+def test_inelastic_phase_recovers_the_drive_phase(gamma):
+    """Landings rendered with drive phase phi at t = 0 give phi back; shifting every
+    landing by dt shifts it by -2 pi f dt."""
+    from beadcol.acoustics.drive import fit_inelastic_phase
+    a_mm = gamma * 9.81 / (2 * math.pi * F) ** 2 * 1e3
+    t = inelastic_block_landings(F, a_mm, 3.0, drive_phase_rad=1.1)[0]
+    phi, rms = fit_inelastic_phase(t, F, gamma)
+    assert abs(np.angle(np.exp(1j * (phi - 1.1)))) < 1e-3 and rms < 1e-6
+    phi2, _ = fit_inelastic_phase(t + 2e-3, F, gamma)
+    assert abs(np.angle(np.exp(1j * (phi2 - phi + 2 * math.pi * F * 2e-3)))) < 1e-3
