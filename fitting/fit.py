@@ -1,0 +1,616 @@
+"""Fit the restitution coefficient(s) of recorded runs: :func:`fit_restitution`.
+
+The method (why each step is there):
+
+1. *Observe.* Each run folder's recordings are reduced to summary vectors with a
+   covariance estimated from the recording itself (:mod:`beadcol.fitting.observed`; block
+   means, because frames and flights are correlated in time).
+2. *Design.* The simulation is chaotic: a single run's time average is a noisy function of
+   eps (runs a few 1e-3 apart in eps differ by their noise, not by the trend), so neither
+   finite differences nor least squares over single runs converge.  Instead each run's
+   conditions are simulated at a design of eps values (and eps_plate), each with several
+   seeds, through an executor (local processes or Dask).
+3. *Emulate.* The mean over seeds and the run-to-run covariance are smooth in eps; a local
+   regression (:class:`beadcol.fitting.emulator.Emulator`) estimates them between design
+   points, with the covariance of its own estimate.
+4. *Score.* A Gaussian synthetic likelihood (:mod:`beadcol.fitting.likelihood`):
+   ``chi2(eps) = r^T (Sigma_obs + Sigma_sim(eps))^-1 r`` summed over the recordings.
+5. *Refine.* New design points are placed where the posterior is not negligible (a
+   deviance within :data:`REFINE_DELTA` of its minimum), with more replicates, and the
+   emulator is refitted on all points; repeated ``stages`` times.
+6. *Read off.* eps is the posterior median on a dense grid; its 1-sigma error half the
+   central 68 % interval (the 95 % interval is reported too).
+7. *Check.* The best eps is simulated again (fresh seeds) and its observables are reported
+   beside the measured ones; chi2/dof is computed with those simulations.
+
+With ``params=('eps', 'eps_plate')`` the design and the emulator are 2-D.  In the fluidized
+regime h_cm depends on eps and eps_plate almost only through X (paper Eq. 13), so the
+posterior is a ridge: the result reports the correlation and says when the data cannot
+separate them.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from beadcol.common.errors import InputError, ParameterError, check_finite
+from beadcol.fitting.design import SimCache, SimTask, run_tasks
+from beadcol.fitting.emulator import Emulator, from_u, to_u
+from beadcol.fitting.likelihood import chi2_terms, posterior_1d, posterior_2d
+from beadcol.fitting.observed import ObservedRun, observe_run
+
+__all__ = ["fit_restitution", "fit_observed", "FitResult", "FitSettings"]
+
+log = logging.getLogger(__name__)
+
+#: Deviance above its minimum beyond which the design is not refined.
+REFINE_DELTA = 30.0
+#: Points of the dense grid (1-D), per axis (2-D).
+GRID_1D = 2001
+GRID_2D = 121
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """How much simulation a fit spends, and where.
+
+    Attributes
+    ----------
+    eps_range : (float, float)
+        The prior range of eps (flat prior in eps).
+    eps_plate_range : (float, float)
+        The prior range of eps_plate (only with ``eps_plate`` fitted).
+    eps_plate : float
+        eps_plate held fixed when it is not fitted (the paper assumes 1).
+    periods : float
+        Periods averaged per simulation (after ``transient_periods``).
+    transient_periods : float
+    points : int
+        Design points of the first stage (per axis in 2-D: ``ceil(sqrt(points))`` ... see
+        :func:`_design`); each later stage adds ``refine_points``.
+    replicates, refine_replicates : int
+        Seeds per design point in the first and in later stages.
+    stages : int
+        Refinement stages after the first.
+    check_replicates : int
+        Fresh simulations at the best eps (for the report and chi2/dof).
+    seed : int
+        Base of every simulation's seed.
+    """
+
+    eps_range: tuple = (0.5, 0.99)
+    eps_plate_range: tuple = (0.5, 0.99)
+    eps_plate: float = 1.0
+    periods: float = 1000.0
+    transient_periods: float = 200.0
+    points: int = 12
+    replicates: int = 3
+    refine_points: int = 10
+    refine_replicates: int = 4
+    stages: int = 2
+    check_replicates: int = 4
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("eps_range", "eps_plate_range"):
+            lo, hi = getattr(self, name)
+            check_finite(f"{name}[0]", lo, lo=0, hi=0.999)
+            check_finite(f"{name}[1]", hi, lo=0, hi=0.999)
+            if not lo < hi:
+                raise ParameterError(f"{name}: expected low < high, got {lo}, {hi}")
+        check_finite("eps_plate", self.eps_plate, lo=0, hi=1)
+        check_finite("periods", self.periods, lo=10)
+        check_finite("transient_periods", self.transient_periods, lo=0)
+        for name in ("points", "replicates", "refine_points", "refine_replicates",
+                     "check_replicates"):
+            v = getattr(self, name)
+            least = 2 if name in ("replicates", "refine_replicates") else 1
+            if isinstance(v, bool) or not isinstance(v, int) or v < least:
+                raise ParameterError(f"{name}: expected an integer >= {least}, got {v!r}")
+        if not isinstance(self.stages, int) or self.stages < 0:
+            raise ParameterError(f"stages: expected an integer >= 0, got {self.stages!r}")
+
+
+@dataclass
+class FitResult:
+    """The result of :func:`fit_restitution`.  Every attribute is always present.
+
+    Attributes
+    ----------
+    params : tuple of str
+        The fitted parameters (``('eps',)`` or ``('eps', 'eps_plate')``).
+    eps, eps_err : float
+        Posterior median and 1-sigma error (half the central 68 % interval).
+    eps_interval_68, eps_interval_95 : (float, float)
+    eps_plate, eps_plate_err : float or None
+        When fitted (else ``eps_plate_fixed`` holds the assumed value).
+    eps_plate_fixed : float or None
+    correlation : float or None
+        Posterior correlation of eps and eps_plate (2-D fits).
+    chi2, dof, chi2_dof : float, int, float
+        chi2 at the best value against the emulator (dof: summary components minus fitted
+        parameters), and chi2/dof.
+    chi2_check : float
+        chi2 of the recordings against fresh simulations at the best value.
+    runs : list of dict
+        Per run: name, conditions, which observables were used, measured and simulated
+        (at the best value) summaries with errors, what was left out and why.
+    grid : DataFrame
+        The dense grid: ``eps`` (and ``eps_plate``), ``chi2``, ``deviance``, ``posterior``.
+    design : DataFrame
+        Every simulation: run, stage, eps, eps_plate, seed, the summaries, wall_s, events.
+    emulated : dict
+        run name -> kind -> DataFrame of the emulator on the 1-D grid (mean and error of
+        each summary), for the report.
+    best_sims : dict
+        run name -> the check simulations' profiles and flights.
+    constrained : bool
+        False when the 68 % interval covers more than half the prior range.
+    success : bool
+    message : str
+    warnings : list of str
+    settings : FitSettings
+    timings_s : dict
+        ``observe`` (analysis of the recordings), ``simulate``, ``emulate``, ``total``.
+    report : str or None
+        The report's ``index.html`` once written.
+    """
+
+    params: tuple
+    eps: float
+    eps_err: float
+    eps_interval_68: tuple
+    eps_interval_95: tuple
+    eps_plate: float | None
+    eps_plate_err: float | None
+    eps_plate_fixed: float | None
+    correlation: float | None
+    chi2: float
+    dof: int
+    chi2_dof: float
+    chi2_check: float
+    runs: list
+    grid: pd.DataFrame
+    design: pd.DataFrame
+    emulated: dict
+    best_sims: dict
+    constrained: bool
+    success: bool
+    message: str
+    warnings: list
+    settings: FitSettings
+    timings_s: dict
+    observed: list = field(default_factory=list, repr=False)
+    report: str | None = None
+
+    def __repr__(self) -> str:
+        s = f"<FitResult eps={self.eps:.4f}+-{self.eps_err:.4f}"
+        if self.eps_plate is not None:
+            s += f" eps_plate={self.eps_plate:.4f}+-{self.eps_plate_err:.4f}"
+        return s + f" chi2/dof={self.chi2_dof:.3g} runs={len(self.runs)}>"
+
+    def to_dict(self) -> dict:
+        """The ``--json`` payload (units in the keys; restitution coefficients are pure numbers)."""
+        d = {"eps": self.eps, "eps_err": self.eps_err,
+             "eps_interval_68": list(self.eps_interval_68),
+             "eps_interval_95": list(self.eps_interval_95),
+             "chi2": self.chi2, "dof": self.dof, "chi2_dof": self.chi2_dof,
+             "chi2_check": self.chi2_check, "params": list(self.params),
+             "constrained": self.constrained, "success": self.success,
+             "message": self.message, "warnings": list(self.warnings),
+             "runs": self.runs, "report": self.report,
+             "simulations": int(len(self.design)), "timings_s": dict(self.timings_s)}
+        if self.eps_plate is not None:
+            d.update(eps_plate=self.eps_plate, eps_plate_err=self.eps_plate_err,
+                     correlation=self.correlation)
+        else:
+            d["eps_plate_fixed"] = self.eps_plate_fixed
+        return d
+
+    def to_frame(self) -> pd.DataFrame:
+        """One row per fitted parameter: ``name``, ``value``, ``stderr``, ``lo68``, ``hi68``,
+        ``lo95``, ``hi95`` (as lmfit's parameter table)."""
+        rows = [{"name": "eps", "value": self.eps, "stderr": self.eps_err,
+                 "lo68": self.eps_interval_68[0], "hi68": self.eps_interval_68[1],
+                 "lo95": self.eps_interval_95[0], "hi95": self.eps_interval_95[1]}]
+        if self.eps_plate is not None:
+            rows.append({"name": "eps_plate", "value": self.eps_plate,
+                         "stderr": self.eps_plate_err, **self._plate_intervals})
+        return pd.DataFrame(rows)
+
+    _plate_intervals: dict = field(default_factory=dict, repr=False)
+
+    def summary(self) -> str:
+        """A fixed-section text report (fit statistics, variables, runs, warnings)."""
+        lines = ["[[Fit]]",
+                 f"    parameters       {', '.join(self.params)}"
+                 + ("" if self.eps_plate is not None else
+                    f" (eps_plate fixed at {self.eps_plate_fixed:g})"),
+                 f"    simulations      {len(self.design)} ({self.settings.periods:g} periods each, "
+                 f"{self.settings.stages} refinement stages)",
+                 f"    chi-square       {self.chi2:.4g} ({self.dof} degrees of freedom; "
+                 f"chi2/dof = {self.chi2_dof:.3g}; against fresh simulations at the best value "
+                 f"{self.chi2_check:.4g})",
+                 "[[Variables]]",
+                 f"    eps:        {self.eps:.4f} +/- {self.eps_err:.4f}   68 %: "
+                 f"[{self.eps_interval_68[0]:.4f}, {self.eps_interval_68[1]:.4f}]   95 %: "
+                 f"[{self.eps_interval_95[0]:.4f}, {self.eps_interval_95[1]:.4f}]"]
+        if self.eps_plate is not None:
+            lines.append(f"    eps_plate:  {self.eps_plate:.4f} +/- {self.eps_plate_err:.4f}")
+            lines.append("[[Correlations]]")
+            lines.append(f"    C(eps, eps_plate) = {self.correlation:+.3f}")
+        lines.append("[[Runs]]")
+        for r in self.runs:
+            used = ", ".join(r["used"]) or "nothing"
+            lines.append(f"    {r['name']}: N={r['beads']}, f={r['frequency_hz']:g} Hz, "
+                         f"Gamma={r['gamma']:.3g}; used {used}")
+            for kind, o in r["observables"].items():
+                for lab, m, e, s, se in zip(o["labels"], o["measured"], o["measured_err"],
+                                            o["simulated"], o["simulated_err"]):
+                    lines.append(f"        {lab:<28s} measured {m:9.4g} +- {e:<8.2g} "
+                                 f"simulated {s:9.4g} +- {se:.2g}")
+            for kind, why in r["skipped"]:
+                lines.append(f"        left out ({kind}): {why}")
+        for w in self.warnings:
+            lines.append(f"[warning] {w}")
+        if self.report:
+            lines.append(f"[report]  {self.report}")
+        return "\n".join(lines)
+
+    def plot(self, ax=None):
+        """chi2(eps) and the posterior (1-D), or the posterior's contours (2-D); returns the axes."""
+        import matplotlib
+        if ax is None:
+            import matplotlib.pyplot as plt
+            _, ax = plt.subplots(figsize=(6, 4))
+        g = self.grid
+        if self.eps_plate is None:
+            ax.plot(g["eps"], g["chi2"] - g["chi2"].min(), color="C0", label="chi2 - min")
+            ax.set_ylim(0, max(10, min(50, float(np.nanpercentile(g["chi2"] - g["chi2"].min(), 30)))))
+            ax.set_xlabel("eps")
+            ax.set_ylabel("chi2 - min", color="C0")
+            ax2 = ax.twinx()
+            ax2.plot(g["eps"], g["posterior"], color="C1", label="posterior")
+            ax2.set_ylabel("posterior density", color="C1")
+            for x in self.eps_interval_68:
+                ax.axvline(x, color="C1", ls="--", lw=0.8)
+            ax.axvline(self.eps, color="k", lw=0.8)
+            ax.set_title(f"eps = {self.eps:.4f} +- {self.eps_err:.4f}")
+        else:
+            e1 = np.unique(g["eps"])
+            e2 = np.unique(g["eps_plate"])
+            P = g["posterior"].to_numpy().reshape(e1.size, e2.size)
+            ax.contour(e1, e2, P.T, levels=_hpd_levels(P, (0.95, 0.68)), colors=["C1", "C0"])
+            ax.plot([self.eps], [self.eps_plate], "k+")
+            ax.set_xlabel("eps")
+            ax.set_ylabel("eps_plate")
+            ax.set_title(f"68 % / 95 % regions; correlation {self.correlation:+.2f}")
+        matplotlib.pyplot.tight_layout()
+        return ax
+
+
+def _hpd_levels(P: np.ndarray, masses) -> list:
+    flat = np.sort(P.ravel())[::-1]
+    c = np.cumsum(flat) / flat.sum()
+    return sorted(float(flat[min(np.searchsorted(c, m), flat.size - 1)]) for m in masses)
+
+
+# ----------------------------------------------------------------------------- helpers
+def _seed(base: int, run: str, theta, rep: int, stage: int) -> int:
+    h = hashlib.sha1(f"{base}|{run}|{np.round(theta, 9).tolist()}|{rep}|{stage}".encode())
+    return int.from_bytes(h.digest()[:4], "little")
+
+
+def _axis(lo: float, hi: float, n: int) -> np.ndarray:
+    """n points uniform in u = -log(1 - eps) between lo and hi."""
+    return from_u(np.linspace(to_u(lo), to_u(hi), n))
+
+
+def _design(ranges: list, n: int) -> np.ndarray:
+    if len(ranges) == 1:
+        return _axis(*ranges[0], n)[:, None]
+    m = max(3, int(math.ceil(math.sqrt(n))))
+    a, b = (_axis(lo, hi, m) for lo, hi in ranges)
+    return np.array([(x, y) for x in a for y in b])
+
+
+def _grid(ranges: list):
+    if len(ranges) == 1:
+        g = np.linspace(*ranges[0], GRID_1D)
+        return [g], g[:, None]
+    g1 = np.linspace(*ranges[0], GRID_2D)
+    g2 = np.linspace(*ranges[1], GRID_2D)
+    x1, x2 = np.meshgrid(g1, g2, indexing="ij")
+    return [g1, g2], np.column_stack([x1.ravel(), x2.ravel()])
+
+
+def _check_runs(runs: list[ObservedRun], mixed_materials: bool) -> None:
+    mats = {r.material for r in runs}
+    if len(mats) > 1 and not mixed_materials:
+        names = ", ".join(f"{r.name} ({r.experiment.material or 'no material given'})"
+                          for r in runs)
+        raise InputError(f"runs of different materials: {names}; one eps is fitted to all "
+                         "of them -- fit each material on its own, or pass "
+                         "mixed_materials=True (--mixed-materials) if they are one material")
+    if not any(r.summaries for r in runs):
+        why = "; ".join(f"{r.name}: {reason}" for r in runs for _, reason in r.skipped)
+        raise InputError(f"no usable recording in any run ({why or 'nothing to fit'})")
+
+
+# ----------------------------------------------------------------------------- the fit
+def fit_restitution(run_dirs, *, params=("eps",), settings: FitSettings | None = None,
+                    executor=None, cache_dir=None, mixed_materials: bool = False,
+                    progress: bool = False, kinds=("video", "audio")) -> FitResult:
+    """Fit eps (and optionally eps_plate) to one or several recorded runs.
+
+    Parameters
+    ----------
+    run_dirs : path or list of paths
+        Run folders (``experiment.toml`` + recordings).
+    params : ('eps',) or ('eps', 'eps_plate')
+    settings : FitSettings, optional
+    executor : concurrent.futures.Executor, optional
+        Where the simulations run (:func:`beadcol.fitting.executor.make_executor`); ``None``
+        runs them in this process.
+    cache_dir : path, optional
+        Analyses and finished simulations are kept there and reused.
+    mixed_materials : bool
+        Allow runs whose ``column.material`` differ.
+    progress : bool
+    kinds : tuple
+        Which recordings to use.
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    InputError
+        A run folder without recordings, runs of different materials, no usable recording.
+    ParameterError
+        Bad ``params`` or settings.
+    KeyboardInterrupt
+        Finished simulations are kept in ``cache_dir``.
+    """
+    if isinstance(run_dirs, (str, Path)):
+        run_dirs = [run_dirs]
+    if not run_dirs:
+        raise ParameterError("run_dirs: expected at least one run folder")
+    t0 = time.perf_counter()
+    observed = [observe_run(d, cache_dir=cache_dir, kinds=kinds, progress=progress)
+                for d in run_dirs]
+    t_obs = time.perf_counter() - t0
+    res = fit_observed(observed, params=params, settings=settings, executor=executor,
+                       cache_dir=cache_dir, mixed_materials=mixed_materials, progress=progress)
+    res.timings_s["observe"] = t_obs
+    res.timings_s["total"] = time.perf_counter() - t0
+    return res
+
+
+def _tasks_for(runs, thetas, reps, stage, settings, fit_plate, profile=False):
+    tasks, index = [], []
+    for ri, r in enumerate(runs):
+        if not r.summaries:
+            continue
+        edges = r.summary("video").edges_mm if r.summary("video") is not None else ()
+        for th in thetas:
+            th = np.atleast_1d(th)
+            for rep in range(reps):
+                eps_p = float(th[1]) if fit_plate else settings.eps_plate
+                tasks.append(SimTask(conditions=r.conditions, eps=float(th[0]), eps_plate=eps_p,
+                                     seed=_seed(settings.seed, r.name, th, rep, stage),
+                                     periods=float(settings.periods),
+                                     transient_periods=float(settings.transient_periods),
+                                     kinds=r.kinds, edges_mm=tuple(edges), profile=profile))
+                index.append((ri, tuple(float(x) for x in th), stage))
+    return tasks, index
+
+
+def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSettings | None = None,
+                 executor=None, cache_dir=None, mixed_materials: bool = False,
+                 progress: bool = False) -> FitResult:
+    """:func:`fit_restitution` on runs already reduced to summaries (:func:`observe_run`).
+
+    The calibration benchmark calls it directly with summaries of simulated recordings.
+    """
+    params = tuple(params)
+    if params not in (("eps",), ("eps", "eps_plate")):
+        raise ParameterError(f"params: expected ('eps',) or ('eps', 'eps_plate'), got {params!r}")
+    settings = settings or FitSettings()
+    fit_plate = len(params) == 2
+    _check_runs(runs, mixed_materials)
+    warnings = [f"{r.name}: {kind} left out: {why}" for r in runs for kind, why in r.skipped]
+    cache = SimCache(cache_dir)
+    ranges = [tuple(settings.eps_range)] + ([tuple(settings.eps_plate_range)] if fit_plate else [])
+    axes, grid = _grid(ranges)
+    t_sim = t_emu = 0.0
+
+    results_all = []  # (run index, theta tuple, stage, TaskResult)
+    design_thetas = _design(ranges, settings.points)
+    stage_plan = [(design_thetas, settings.replicates)]
+    post = None
+    stage = 0
+    while True:
+        thetas, reps = stage_plan[-1]
+        tasks, index = _tasks_for(runs, thetas, reps, stage, settings, fit_plate)
+        t = time.perf_counter()
+        out = run_tasks(tasks, executor, cache=cache, progress=progress,
+                        desc=f"design stage {stage}")
+        t_sim += time.perf_counter() - t
+        results_all += [(i[0], i[1], i[2], o) for i, o in zip(index, out)]
+        t = time.perf_counter()
+        dev, chi2, emus = _score(runs, results_all, grid)
+        t_emu += time.perf_counter() - t
+        post = _posterior(axes, dev, fit_plate)
+        if stage >= settings.stages:
+            break
+        stage += 1
+        region = _region(axes, grid, dev, ranges)
+        stage_plan.append((_design(region, settings.refine_points), settings.refine_replicates))
+
+    # best value and its checks
+    best = np.array([post["median"]] if not fit_plate else
+                    [post["first"]["median"], post["second"]["median"]])
+    ibest = int(np.argmin(((grid - best[None, :]) ** 2).sum(axis=1)))
+    chi2_best = float(chi2[ibest])
+    dof = sum(len(s.value) for r in runs for s in r.summaries) - len(params)
+    tasks, index = _tasks_for(runs, [best], settings.check_replicates, -1, settings, fit_plate,
+                              profile=True)
+    t = time.perf_counter()
+    checks = run_tasks(tasks, executor, cache=cache, progress=progress, desc="check at best")
+    t_sim += time.perf_counter() - t
+    run_rows, chi2_check, best_sims = _compare(runs, index, checks, emus, ibest)
+
+    width = ranges[0][1] - ranges[0][0]
+    p1 = post if not fit_plate else post["first"]
+    constrained = (p1["hi68"] - p1["lo68"]) < 0.5 * width
+    msg = "fit converged"
+    if not constrained:
+        msg = ("the recordings do not constrain eps: its 68 % interval covers more than half "
+               f"of the prior range [{ranges[0][0]:g}, {ranges[0][1]:g}]")
+        warnings.append(msg)
+    for lim, name in ((ranges[0][0], "lower"), (ranges[0][1], "upper")):
+        if abs(p1["median"] - lim) < 2 * max(p1["err"], 1e-4):
+            warnings.append(f"eps lies within 2 sigma of the prior range's {name} end ({lim:g}); "
+                            "widen --eps-range")
+    corr = None
+    plate_iv = {}
+    if fit_plate:
+        corr = post["correlation"]
+        p2 = post["second"]
+        plate_iv = {"lo68": p2["lo68"], "hi68": p2["hi68"], "lo95": p2["lo95"], "hi95": p2["hi95"]}
+        if abs(corr) > 0.9:
+            warnings.append(f"the data cannot separate eps and eps_plate (posterior correlation "
+                            f"{corr:+.2f}): they constrain mainly the dissipation X (Eq. 13)")
+
+    grid_df = pd.DataFrame({"eps": grid[:, 0], "chi2": chi2, "deviance": dev})
+    if fit_plate:
+        grid_df["eps_plate"] = grid[:, 1]
+        grid_df["posterior"] = post["posterior"].ravel()
+    else:
+        grid_df["posterior"] = post["posterior"]
+    design_df = _design_frame(runs, results_all)
+    emulated = {}
+    if not fit_plate:
+        for (ri, kind), (emu, pred) in emus.items():
+            sel = slice(None, None, 10)
+            df = pd.DataFrame({"eps": grid[sel, 0]})
+            lab = runs[ri].summary(kind).labels
+            for k, name in enumerate(lab):
+                df[name] = pred["mean"][sel, k]
+                df[name + "_err"] = np.sqrt(pred["sigma_sim"][sel, k, k])
+                df[name + "_run_sd"] = np.sqrt(pred["run_cov"][sel, k, k])
+            emulated.setdefault(runs[ri].name, {})[kind] = df
+    chi2_dof = chi2_best / dof if dof > 0 else float("nan")
+    return FitResult(params=params, eps=float(p1["median"]), eps_err=float(p1["err"]),
+                     eps_interval_68=(p1["lo68"], p1["hi68"]),
+                     eps_interval_95=(p1["lo95"], p1["hi95"]),
+                     eps_plate=float(post["second"]["median"]) if fit_plate else None,
+                     eps_plate_err=float(post["second"]["err"]) if fit_plate else None,
+                     eps_plate_fixed=None if fit_plate else settings.eps_plate,
+                     correlation=corr, chi2=chi2_best, dof=dof, chi2_dof=chi2_dof,
+                     chi2_check=chi2_check, runs=run_rows, grid=grid_df, design=design_df,
+                     emulated=emulated, best_sims=best_sims, constrained=bool(constrained),
+                     success=True, message=msg, warnings=warnings, settings=settings,
+                     timings_s={"simulate": t_sim, "emulate": t_emu}, observed=runs,
+                     _plate_intervals=plate_iv)
+
+
+def _score(runs, results_all, grid):
+    """Deviance and chi2 on the grid, summed over every run's summaries."""
+    dev = np.zeros(grid.shape[0])
+    chi2 = np.zeros(grid.shape[0])
+    emus = {}
+    for ri, r in enumerate(runs):
+        for s in r.summaries:
+            pts: dict = {}
+            for rj, th, _, o in results_all:
+                if rj != ri:
+                    continue
+                v = getattr(o, s.kind)
+                if v is None:
+                    continue
+                pts.setdefault(th, []).append(v)
+            thetas = list(pts)
+            emu = Emulator(np.array(thetas), [np.array(pts[t]) for t in thetas])
+            pred = emu.predict(grid)
+            c, ld = chi2_terms(s.value, s.cov, pred["mean"], pred["sigma_sim"])
+            chi2 += c
+            dev += c + ld
+            emus[(ri, s.kind)] = (emu, pred)
+    return dev, chi2, emus
+
+
+def _posterior(axes, dev, fit_plate):
+    if not fit_plate:
+        return posterior_1d(axes[0], dev)
+    return posterior_2d(axes[0], axes[1], dev.reshape(axes[0].size, axes[1].size))
+
+
+def _region(axes, grid, dev, ranges):
+    """The box where the deviance is within REFINE_DELTA of its minimum, widened a little."""
+    keep = dev - dev.min() < REFINE_DELTA
+    out = []
+    for k, (lo, hi) in enumerate(ranges):
+        a, b = grid[keep, k].min(), grid[keep, k].max()
+        pad = max(0.15 * (b - a), 0.01 * (hi - lo))
+        out.append((max(lo, a - pad), min(hi, b + pad)))
+    return out
+
+
+def _compare(runs, index, checks, emus, ibest):
+    """Per-run measured vs simulated-at-best summaries; chi2 against the check runs."""
+    rows, chi2_check, best_sims = [], 0.0, {}
+    for ri, r in enumerate(runs):
+        row = {"name": r.name, "folder": str(r.folder), "beads": r.conditions.beads,
+               "bead_diameter_mm": r.conditions.diameter_m * 1e3,
+               "frequency_hz": r.conditions.frequency_hz,
+               "amplitude_mm": r.conditions.amplitude_m * 1e3, "gamma": r.conditions.gamma,
+               "material": r.experiment.material, "used": list(r.kinds),
+               "skipped": [list(x) for x in r.skipped], "observables": {}}
+        mine = [o for (rj, _, _), o in zip(index, checks) if rj == ri]
+        best_sims[r.name] = mine
+        for s in r.summaries:
+            sims = np.array([getattr(o, s.kind) for o in mine], float)
+            emu, pred = emus[(ri, s.kind)]
+            sim_mean = np.nanmean(sims, axis=0) if sims.size else np.full(len(s.value), np.nan)
+            run_cov = pred["run_cov"][ibest]
+            n = max(len(sims), 1)
+            S = s.cov + run_cov / n
+            rr = s.value - sim_mean
+            try:
+                chi2_check += float(rr @ np.linalg.solve(S, rr))
+            except np.linalg.LinAlgError:
+                chi2_check = float("nan")
+            row["observables"][s.kind] = {
+                "labels": list(s.labels), "measured": s.value.tolist(),
+                "measured_err": s.err.tolist(), "simulated": sim_mean.tolist(),
+                "simulated_err": np.sqrt(np.diag(run_cov) / n).tolist(),
+                "emulated": pred["mean"][ibest].tolist(),
+                "emulated_err": np.sqrt(np.diag(pred["sigma_sim"][ibest])).tolist(),
+                "blocks": s.n_blocks, "block_samples": s.block_samples,
+                "reused_analysis": bool(s.details.get("reused", False))}
+        rows.append(row)
+    return rows, chi2_check, best_sims
+
+
+def _design_frame(runs, results_all) -> pd.DataFrame:
+    rows = []
+    for ri, th, stage, o in results_all:
+        row = {"run": runs[ri].name, "stage": stage, "eps": o.eps, "eps_plate": o.eps_plate,
+               "seed": o.seed, "wall_s": o.wall_s, "events": o.events}
+        for s in runs[ri].summaries:
+            v = getattr(o, s.kind)
+            if v is not None:
+                for lab, x in zip(s.labels, v):
+                    row[f"{s.kind}:{lab}"] = x
+        rows.append(row)
+    return pd.DataFrame(rows)
