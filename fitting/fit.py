@@ -416,10 +416,11 @@ def _tasks_for(runs, thetas, reps, stage, settings, fit_plate, profile=False):
 
 def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSettings | None = None,
                  executor=None, cache_dir=None, mixed_materials: bool = False,
-                 progress: bool = False) -> FitResult:
+                 progress: bool = False, sim_cache: SimCache | None = None) -> FitResult:
     """:func:`fit_restitution` on runs already reduced to summaries (:func:`observe_run`).
 
-    The calibration benchmark calls it directly with summaries of simulated recordings.
+    The calibration (:mod:`beadcol.fitting.calibration`) calls it directly with summaries
+    of simulated recordings, sharing one in-memory ``sim_cache`` between fits.
     """
     params = tuple(params)
     if params not in (("eps",), ("eps", "eps_plate")):
@@ -428,7 +429,7 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
     fit_plate = len(params) == 2
     _check_runs(runs, mixed_materials)
     warnings = [f"{r.name}: {kind} left out: {why}" for r in runs for kind, why in r.skipped]
-    cache = SimCache(cache_dir)
+    cache = sim_cache if sim_cache is not None else SimCache(cache_dir)
     ranges = [tuple(settings.eps_range)] + ([tuple(settings.eps_plate_range)] if fit_plate else [])
     axes, grid = _grid(ranges)
     t_sim = t_emu = 0.0
