@@ -133,7 +133,9 @@ def simulate_task(task: SimTask) -> TaskResult:
         if task.profile:
             d_mm = c.diameter_m * 1e3
             dz = PROFILE_BIN_D * d_mm
-            top = max(float(np.nanmax(z_mm)), d_mm) + dz
+            from beadcol.common.constants import G_M_S2
+            aw = c.amplitude_m * 2 * math.pi * c.frequency_hz
+            top = c.beads * d_mm + 8e3 * aw ** 2 / G_M_S2 + 2e3 * c.amplitude_m  # fixed grid
             edges = np.arange(-c.amplitude_m * 1e3, top + dz, dz)
             hist, _ = np.histogram(z_mm.ravel(), bins=edges)
             out.profile_z_mm = (0.5 * (edges[1:] + edges[:-1])).tolist()

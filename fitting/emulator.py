@@ -158,6 +158,15 @@ class Emulator:
             expect = np.diag(self.C_design[j]) / self.R[j] + np.einsum(
                 "m,mk->k", l ** 2, np.diagonal(self.C_design, axis1=1, axis2=2) / self.R[:, None])
             excess[j] = np.maximum(resid[j] ** 2 - expect, 0.0)
+        # a design point on the boundary is extrapolated when left out: its residual measures
+        # extrapolation, not the interpolation the grid needs, so it is given the nearest
+        # interior point's excess instead
+        edge = np.any((self.z == self.z.min(axis=0)) | (self.z == self.z.max(axis=0)), axis=1)
+        inner = np.flatnonzero(~edge)
+        if inner.size:
+            for j in np.flatnonzero(edge):
+                near = inner[np.argmin(((self.z[inner] - self.z[j]) ** 2).sum(axis=1))]
+                excess[j] = excess[near]
         return excess, resid
 
     # ------------------------------------------------------------ public

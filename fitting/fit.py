@@ -385,6 +385,14 @@ def fit_restitution(run_dirs, *, params=("eps",), settings: FitSettings | None =
     if not run_dirs:
         raise ParameterError("run_dirs: expected at least one run folder")
     t0 = time.perf_counter()
+    from beadcol.common.runfolder import read_experiment
+    exps = [read_experiment(d) for d in run_dirs]  # bad folders and mixed materials: before any work
+    mats = {(e.material or "").strip().lower() or None for e in exps}
+    if len(mats) > 1 and not mixed_materials:
+        names = ", ".join(f"{e.folder} ({e.material or 'no material given'})" for e in exps)
+        raise InputError(f"runs of different materials: {names}; one eps is fitted to all "
+                         "of them -- fit each material on its own, or pass "
+                         "mixed_materials=True (--mixed-materials) if they are one material")
     observed = [observe_run(d, cache_dir=cache_dir, kinds=kinds, progress=progress)
                 for d in run_dirs]
     t_obs = time.perf_counter() - t0

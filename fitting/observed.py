@@ -309,7 +309,7 @@ def observe_run(folder: str | Path, *, cache_dir: str | Path | None = None,
             else:
                 s = summarise_flights(data, exp.frequency_hz)
         except InputError as exc:
-            reason = f"{rec}: {exc}"
+            reason = str(exc) if str(rec) in str(exc) else f"{rec}: {exc}"
             log.warning("left out of the fit: %s", reason)
             skipped.append((kind, reason))
             continue
