@@ -490,6 +490,13 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
         if abs(p1["median"] - lim) < 2 * max(p1["err"], 1e-4):
             warnings.append(f"eps lies within 2 sigma of the prior range's {name} end ({lim:g}); "
                             "widen --eps-range")
+    if dof > 0 and np.isfinite(chi2_check):
+        from scipy.stats import chi2 as chi2_dist
+        p_check = float(chi2_dist.sf(chi2_check, dof + len(params)))
+        if p_check < 1e-3:
+            msg = (f"poor fit: the recordings differ from simulations at the best value by chi2 = "
+                   f"{chi2_check:.3g} over {dof + len(params)} summaries (p = {p_check:.2g})")
+            warnings.append(msg + "; the model (or a recording) does not describe the data")
     corr = None
     plate_iv = {}
     if fit_plate:
