@@ -1,0 +1,131 @@
+"""``beadcol bench fit``: calibration, accuracy and cost of the restitution fit.
+
+1. Coverage: --recordings synthetic video recordings (observable level: a fresh simulation
+   per recording at a known eps drawn uniformly from --eps-truth, 300 frames at 50 fps, a
+   drawn calibration error of the heights) fitted with one shared design; prints how often
+   the 68 % and 95 % intervals hold the truth (with the binomial error of that rate), the
+   SBC rank histogram and its KS p-value, bias and rmse.
+2. Whole pipeline with nuisances the fit's model lacks: --pipeline videos rendered by the
+   forward model vision.synthetic (the demo's camera: tilt, glare, hot pixels, noise, MJPG,
+   scale calibrated from the bead diameter) from simulations with a plate restitution
+   eps_plate = 0.95 while the fit assumes 1; each analysed by the vision pipeline and
+   fitted; prints eps - truth against the error bar and where the time goes.
+3. Where the time goes (video analysis, simulation, emulator) and how the run time trades
+   against the error of eps: periods per design point and replicates.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+STEEL = dict(beads=10, diameter_m=2.99e-3, frequency_hz=21.0, amplitude_m=1.97e-3)
+
+
+def register_args(p) -> None:
+    p.add_argument("--recordings", type=int, default=200,
+                   help="synthetic recordings of the coverage test (default 200)")
+    p.add_argument("--eps-truth", default="0.91,0.96", metavar="LOW,HIGH",
+                   help="range of the true eps (default 0.91,0.96)")
+    p.add_argument("--pipeline", type=int, default=3,
+                   help="whole-pipeline recordings with nuisances (default 3)")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--quick", action="store_true", help="40 recordings, 1 pipeline run, no trade-off")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+
+def _coverage(n, lo, hi, ex, settings, seed=7):
+    from beadcol.fitting.calibration import coverage
+    from beadcol.fitting.design import Conditions
+    rng = np.random.default_rng(seed)
+    truths = rng.uniform(lo, hi, n)
+    t = time.perf_counter()
+    r = coverage(Conditions(**STEEL), truths, settings=settings, executor=ex, seed=seed,
+                 progress=True)
+    return r, time.perf_counter() - t
+
+
+def _pipeline(n, ex, lo, hi, seed=11):
+    from beadcol.fitting.fit import FitSettings, fit_restitution
+    from beadcol.fitting.sim_vision import sim_trajectory
+    from beadcol.vision.synthetic import make_demo
+    rng = np.random.default_rng(seed)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(n):
+            eps = float(rng.uniform(lo, hi))
+            t = time.perf_counter()
+            tr, res, _ = sim_trajectory(300, seed=1000 + i, eps=eps, eps_plate=0.95)
+            folder = Path(tmp) / f"lab{i}"
+            make_demo(folder, tr, seed=seed + i, n_frames=300)
+            t_render = time.perf_counter() - t
+            t = time.perf_counter()
+            fr = fit_restitution([folder], settings=FitSettings(eps_range=(0.85, 0.99)),
+                                 executor=ex, kinds=("video",))
+            rows.append({"truth": eps, "eps": fr.eps, "eps_err": fr.eps_err,
+                         "pull": (fr.eps - eps) / fr.eps_err, "render_s": t_render,
+                         "fit_s": time.perf_counter() - t, "timings_s": fr.timings_s,
+                         "chi2_dof": fr.chi2_dof})
+    return rows
+
+
+def _tradeoff(ex, lo, hi):
+    from beadcol.fitting.fit import FitSettings
+    rows = []
+    for periods, reps in ((250, 2), (500, 3), (1000, 4), (2000, 4)):
+        s = FitSettings(stages=0, points=20, replicates=reps, eps_range=(0.85, 0.99),
+                        periods=periods)
+        r, wall = _coverage(30, lo, hi, ex, s, seed=periods)
+        rows.append({"periods": periods, "replicates": reps, "wall_s": wall,
+                     "rmse": r.rmse, "median_err": float(np.median(r.eps_err)),
+                     "cover68": r.cover68})
+    return rows
+
+
+def run(args) -> int:
+    from beadcol.fitting.executor import make_executor, warm_kernels
+    from beadcol.fitting.fit import FitSettings
+    lo, hi = (float(x) for x in args.eps_truth.split(","))
+    n = 40 if args.quick else args.recordings
+    warm_kernels()
+    out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                       "load_1min": os.getloadavg()[0]}}
+    with make_executor(None, args.workers) as ex:
+        s = FitSettings(stages=0, points=24, replicates=4, eps_range=(0.85, 0.99))
+        cov, wall = _coverage(n, lo, hi, ex, s)
+        out["coverage"] = {"recordings": n, "cover68": cov.cover68, "cover95": cov.cover95,
+                           "cover68_binomial_err": float(np.sqrt(0.68 * 0.32 / n)),
+                           "cover95_binomial_err": float(np.sqrt(0.95 * 0.05 / n)),
+                           "sbc_rank_hist": cov.rank_hist.tolist(), "sbc_ks_p": cov.rank_ks_p,
+                           "bias": cov.bias, "rmse": cov.rmse,
+                           "median_err": float(np.median(cov.eps_err)), "wall_s": wall}
+        if not args.json:
+            print(f"[coverage]  {cov.summary()}  ({wall:.0f} s)", flush=True)
+        pipe = _pipeline(1 if args.quick else args.pipeline, ex, lo, hi)
+        out["pipeline"] = pipe
+        if not args.json:
+            for r in pipe:
+                t = r["timings_s"]
+                print(f"[pipeline]  truth {r['truth']:.4f} (eps_plate 0.95, fit assumes 1; camera "
+                      f"nuisances): eps {r['eps']:.4f} +- {r['eps_err']:.4f}, pull "
+                      f"{r['pull']:+.2f}, chi2/dof {r['chi2_dof']:.3g}; time: render "
+                      f"{r['render_s']:.1f} s, video analysis {t.get('observe', 0):.1f} s, "
+                      f"simulation {t['simulate']:.1f} s, emulator {t['emulate']:.1f} s", flush=True)
+        if not args.quick:
+            trade = _tradeoff(ex, lo, hi)
+            out["tradeoff"] = trade
+            if not args.json:
+                for r in trade:
+                    print(f"[trade-off] {r['periods']:5d} periods x {r['replicates']} replicates "
+                          f"x 20 points: 30 fits in {r['wall_s']:.0f} s; rmse {r['rmse']:.4f}, "
+                          f"median error bar {r['median_err']:.4f}, 68 % covers "
+                          f"{100 * r['cover68']:.0f} %", flush=True)
+    if args.json:
+        from beadcol.common.tables import jsonable
+        print(json.dumps(jsonable(out)))
+    return 0
