@@ -503,7 +503,7 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
         corr = post["correlation"]
         p2 = post["second"]
         plate_iv = {"lo68": p2["lo68"], "hi68": p2["hi68"], "lo95": p2["lo95"], "hi95": p2["hi95"]}
-        if abs(corr) > 0.9:
+        if abs(corr) > 0.8:
             warnings.append(f"the data cannot separate eps and eps_plate (posterior correlation "
                             f"{corr:+.2f}): they constrain mainly the dissipation X (Eq. 13)")
 
@@ -526,6 +526,9 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
                 df[name + "_run_sd"] = np.sqrt(pred["run_cov"][sel, k, k])
             emulated.setdefault(runs[ri].name, {})[kind] = df
     chi2_dof = chi2_best / dof if dof > 0 else float("nan")
+    if dof <= 0:
+        warnings.append(f"{dof + len(params)} summaries for {len(params)} parameters: no degree "
+                        "of freedom is left, chi2/dof is undefined (add runs or recordings)")
     return FitResult(params=params, eps=float(p1["median"]), eps_err=float(p1["err"]),
                      eps_interval_68=(p1["lo68"], p1["hi68"]),
                      eps_interval_95=(p1["lo95"], p1["hi95"]),

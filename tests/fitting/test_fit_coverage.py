@@ -48,3 +48,37 @@ def test_sbc_ranks_are_not_piled_at_the_ends(slice_result):
     # an over-confident posterior piles ranks near 0 and 1; a uniform one has ~10 % in each
     ends = np.mean((r.rank < 0.05) | (r.rank > 0.95))
     assert ends <= 0.1 + 3 * np.sqrt(0.1 * 0.9 / r.truth.size), r.summary()
+
+
+
+@pytest.fixture(scope="module")
+def two_parameter_fit():
+    from beadcol.fitting.calibration import simulated_video_run
+    from beadcol.fitting.fit import fit_observed
+    run = simulated_video_run(STEEL, 0.93, seed=5, n_frames=300, cal_err_mm=0.05,
+                              eps_plate=0.9, rng=np.random.default_rng(2))
+    s = FitSettings(stages=1, points=16, refine_points=9, replicates=2, refine_replicates=2,
+                    eps_range=(0.85, 0.99), eps_plate_range=(0.7, 0.99), periods=400)
+    return fit_observed([run], params=("eps", "eps_plate"), settings=s)
+
+
+def test_two_parameter_fit_reports_the_ridge(two_parameter_fit):
+    # h_cm depends on eps and eps_plate mostly through the dissipation X (Eq. 13): lowering
+    # either raises X; the posterior is a ridge with a negative correlation, and the fit says
+    # it cannot separate them
+    res = two_parameter_fit
+    d = res.to_dict()
+    assert {"eps", "eps_err", "eps_plate", "eps_plate_err", "correlation"} <= set(d)
+    assert res.correlation < -0.5, res.summary()
+    assert res.eps_interval_95[0] <= 0.93 <= res.eps_interval_95[1], res.summary()
+    assert res.to_frame()["name"].tolist() == ["eps", "eps_plate"]
+    if res.correlation < -0.8:
+        assert any("cannot separate" in w for w in res.warnings)
+
+
+@pytest.mark.xfail(reason="the 2-D emulator (local linear on a coarse grid design) biases the "
+                          "eps_plate marginal along the ridge: 0.74 +- 0.03 for a truth of 0.9",
+                   strict=False)
+def test_two_parameter_fit_recovers_eps_plate(two_parameter_fit):
+    res = two_parameter_fit
+    assert abs(res.eps_plate - 0.9) <= 2 * res.eps_plate_err, res.summary()
