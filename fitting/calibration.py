@@ -68,7 +68,8 @@ def simulated_video_run(conditions: Conditions, eps: float, seed: int, *, n_fram
         rng = rng if rng is not None else np.random.default_rng(seed)
         z = z + rng.normal(0.0, cal_err_mm)
     s = summarise_video_heights(z, cal_err_mm=cal_err_mm, edges_mm=edges_mm)
-    s.details.update(h_cm_mm=float(s.value[0]), recording="simulated (observable level)")
+    s.details.update(h_cm_mm=float(s.value[0]), fps=fps,
+                     recording="simulated (observable level)")
     exp = Experiment(folder=Path(name), beads=c.beads,
                      bead_diameter_mm=c.diameter_m * 1e3, frequency_hz=c.frequency_hz,
                      amplitude_mm=c.amplitude_m * 1e3, material="synthetic", fps=fps)

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from beadcol.common.errors import InputError, ParameterError
+
 __all__ = ["Conditions", "SimTask", "TaskResult", "simulate_task", "run_tasks", "SimCache"]
 
 #: Samples of the trajectory per drive period (the simulation's time average of the profile).
@@ -63,6 +65,13 @@ class SimTask:
         Inner bin edges of the video summary (mm).
     profile : bool
         Also return the fine density profile (for the report).
+    frame_rate_hz : float or None
+        Sample the trajectory at the recording's frame rate (default: 25 per period).
+    segment_frames : int
+        Also cut the sampled frames into segments as long as the recording (this many
+        frames) and return each segment's mean and its block-estimated covariance: how
+        well a recording of that length estimates its own covariance (see
+        :func:`beadcol.fitting.fit._short_record_cov`).
     """
 
     conditions: Conditions
@@ -74,6 +83,8 @@ class SimTask:
     kinds: tuple
     edges_mm: tuple = ()
     profile: bool = False
+    frame_rate_hz: float | None = None
+    segment_frames: int = 0
 
     def key(self) -> str:
         """A stable hash of the task (the cache key)."""
@@ -92,6 +103,8 @@ class TaskResult:
     seed: int
     video: list | None = None
     audio: list | None = None
+    video_segments: list | None = None
+    video_segment_cov: list | None = None
     profile_z_mm: list | None = None
     profile_per_mm: list | None = None
     flight_times_periods: list | None = None
@@ -118,7 +131,8 @@ def simulate_task(task: SimTask) -> TaskResult:
                   diameter_m=c.diameter_m)
     t0 = task.transient_periods / c.frequency_hz
     video = "video" in task.kinds
-    obs = Observables(frame_rate_hz=SAMPLES_PER_PERIOD * c.frequency_hz if video else None,
+    rate = task.frame_rate_hz or SAMPLES_PER_PERIOD * c.frequency_hz
+    obs = Observables(frame_rate_hz=rate if video else None,
                       trajectory_start_s=t0, flight_times="audio" in task.kinds)
     t = time.perf_counter()
     r = simulate(p, periods=task.transient_periods + task.periods,
@@ -130,6 +144,18 @@ def simulate_task(task: SimTask) -> TaskResult:
         z_mm = tr[[f"z{i + 1}_m" for i in range(c.beads)]].to_numpy(float) * 1e3
         s = video_frame_summaries(z_mm, VideoSummaryDef(tuple(task.edges_mm)))
         out.video = s.mean(axis=0).tolist()
+        n = int(task.segment_frames)
+        if n > 0 and s.shape[0] >= n:
+            from beadcol.fitting.summaries import block_covariance
+            segs, covs = [], []
+            for k in range(s.shape[0] // n):
+                try:
+                    m, cv, _ = block_covariance(s[k * n:(k + 1) * n])
+                except (InputError, ParameterError):
+                    break
+                segs.append(m.tolist())
+                covs.append(cv.tolist())
+            out.video_segments, out.video_segment_cov = segs, covs
         if task.profile:
             d_mm = c.diameter_m * 1e3
             dz = PROFILE_BIN_D * d_mm

@@ -67,9 +67,12 @@ class Emulator:
     replicates : list of ndarray, shape (R_j, K)
         The summary vectors of each design point's replicate runs (R_j >= 1; design points
         with a NaN summary are dropped).
+    extra : list of ndarray, shape (K, K), optional
+        A further covariance per design point, kernel-averaged like the run covariance
+        and returned by :meth:`predict` as ``extra`` (made positive semi-definite).
     """
 
-    def __init__(self, theta: np.ndarray, replicates: list):
+    def __init__(self, theta: np.ndarray, replicates: list, extra: list | None = None):
         theta = np.atleast_2d(np.asarray(theta, float))
         if theta.shape[0] != len(replicates):
             raise ParameterError(f"theta: {theta.shape[0]} design points but "
@@ -78,6 +81,8 @@ class Emulator:
                 if np.asarray(r).size and np.all(np.isfinite(np.asarray(r, float)))]
         theta = theta[keep]
         reps = [np.atleast_2d(np.asarray(replicates[j], float)) for j in keep]
+        self.extra = None if extra is None else np.array([np.asarray(extra[j], float)
+                                                          for j in keep])
         self.theta = theta
         self.u = to_u(theta)
         self.d = theta.shape[1]
@@ -187,7 +192,7 @@ class Emulator:
         if th.ndim == 1:
             th = th[:, None]
         z0 = to_u(th) / self.scale
-        out_mean, out_sig, out_run = [], [], []
+        out_mean, out_sig, out_run, out_extra = [], [], [], []
         for s in range(0, z0.shape[0], 512):
             zz = z0[s:s + 512]
             l = self._weights(zz)
@@ -203,8 +208,18 @@ class Emulator:
             sig[:, idx, idx] += lof
             out_sig.append(sig)
             out_run.append(self._run_cov(zz))
-        return {"mean": np.concatenate(out_mean), "sigma_sim": np.concatenate(out_sig),
-                "run_cov": np.concatenate(out_run)}
+            if self.extra is not None:  # as local as the lack of fit: it changes fast in eps
+                dist, h = self._bandwidth(zz, None, 0.5 * self._fit.factor)
+                w = np.exp(-0.5 * (dist / h[:, None]) ** 2)
+                w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
+                e = np.einsum("gm,mij->gij", w, self.extra)
+                val, vec = np.linalg.eigh(0.5 * (e + np.swapaxes(e, 1, 2)))
+                out_extra.append(np.einsum("gik,gk,gjk->gij", vec, np.maximum(val, 0), vec))
+        res = {"mean": np.concatenate(out_mean), "sigma_sim": np.concatenate(out_sig),
+               "run_cov": np.concatenate(out_run)}
+        if self.extra is not None:
+            res["extra"] = np.concatenate(out_extra)
+        return res
 
     @property
     def bandwidth_factor(self) -> float:

@@ -14,7 +14,9 @@ The method (why each step is there):
    regression (:class:`beadcol.fitting.emulator.Emulator`) estimates them between design
    points, with the covariance of its own estimate.
 4. *Score.* A Gaussian synthetic likelihood (:mod:`beadcol.fitting.likelihood`):
-   ``chi2(eps) = r^T (Sigma_obs + Sigma_sim(eps))^-1 r`` summed over the recordings.
+   ``chi2(eps) = r^T (Sigma_obs + Sigma_sim(eps))^-1 r`` summed over the recordings, with
+   Sigma_obs's own uncertainty (it is estimated from a few blocks) marginalised: the
+   Gaussian becomes a multivariate t in chi2 (:func:`likelihood.deviance_terms`).
 5. *Refine.* New design points are placed where the posterior is not negligible (a
    deviance within :data:`REFINE_DELTA` of its minimum), with more replicates, and the
    emulator is refitted on all points; repeated ``stages`` times.
@@ -43,7 +45,8 @@ import pandas as pd
 from beadcol.common.errors import InputError, ParameterError, check_finite
 from beadcol.fitting.design import SimCache, SimTask, run_tasks
 from beadcol.fitting.emulator import Emulator, from_u, to_u
-from beadcol.fitting.likelihood import chi2_terms, posterior_1d, posterior_2d
+from beadcol.fitting.likelihood import (chi2_terms, deviance_terms, posterior_1d,
+                                        posterior_2d)
 from beadcol.fitting.observed import ObservedRun, observe_run
 
 __all__ = ["fit_restitution", "fit_observed", "FitResult", "FitSettings"]
@@ -408,7 +411,10 @@ def _tasks_for(runs, thetas, reps, stage, settings, fit_plate, profile=False):
     for ri, r in enumerate(runs):
         if not r.summaries:
             continue
-        edges = r.summary("video").edges_mm if r.summary("video") is not None else ()
+        sv = r.summary("video")
+        edges = sv.edges_mm if sv is not None else ()
+        fps = sv.details.get("fps") if sv is not None else None
+        seg = int(sv.details.get("frames_used", 0)) if sv is not None and fps else 0
         for th in thetas:
             th = np.atleast_1d(th)
             for rep in range(reps):
@@ -417,7 +423,9 @@ def _tasks_for(runs, thetas, reps, stage, settings, fit_plate, profile=False):
                                      seed=_seed(settings.seed, r.name, th, rep, stage),
                                      periods=float(settings.periods),
                                      transient_periods=float(settings.transient_periods),
-                                     kinds=r.kinds, edges_mm=tuple(edges), profile=profile))
+                                     kinds=r.kinds, edges_mm=tuple(edges), profile=profile,
+                                     frame_rate_hz=float(fps) if fps else None,
+                                     segment_frames=seg))
                 index.append((ri, tuple(float(x) for x in th), stage))
     return tasks, index
 
@@ -551,6 +559,7 @@ def _score(runs, results_all, grid):
     for ri, r in enumerate(runs):
         for s in r.summaries:
             pts: dict = {}
+            segs: dict = {}
             for rj, th, _, o in results_all:
                 if rj != ri:
                     continue
@@ -558,14 +567,45 @@ def _score(runs, results_all, grid):
                 if v is None:
                     continue
                 pts.setdefault(th, []).append(v)
+                if s.kind == "video" and o.video_segments:
+                    sg = segs.setdefault(th, ([], []))
+                    sg[0].extend(o.video_segments)
+                    sg[1].extend(o.video_segment_cov)
             thetas = list(pts)
-            emu = Emulator(np.array(thetas), [np.array(pts[t]) for t in thetas])
+            extra = _short_record_cov(thetas, segs, len(s.value)) if segs else None
+            emu = Emulator(np.array(thetas), [np.array(pts[t]) for t in thetas], extra=extra)
             pred = emu.predict(grid)
-            c, ld = chi2_terms(s.value, s.cov, pred["mean"], pred["sigma_sim"])
+            sig = pred["sigma_sim"] + pred["extra"] if extra is not None else pred["sigma_sim"]
+            c, ld = chi2_terms(s.value, s.cov, pred["mean"], sig)
             chi2 += c
-            dev += c + ld
+            dev += deviance_terms(c, ld, s.n_blocks)
             emus[(ri, s.kind)] = (emu, pred)
     return dev, chi2, emus
+
+
+def _short_record_cov(thetas, segs, K):
+    """Per design point: the covariance a recording's own block estimate misses.
+
+    A recording of a few hundred frames cannot see correlations longer than its blocks:
+    near the transition where the column locks into a periodic state it switches between
+    states over seconds, and the block estimate of Sigma_obs comes out several times too
+    small (measured: 0.30 mm stated against 0.86 mm actual scatter of h_cm over 300-frame
+    recordings at eps = 0.915).  The design's simulations, cut into segments as long as the
+    recording and sampled at its frame rate, measure both the actual scatter of a
+    recording's summaries and the mean of their block estimates; the difference is added
+    to the likelihood's covariance.  Returns a list of (K, K) arrays (zeros where too few
+    segments).
+    """
+    out = []
+    for th in thetas:
+        m, c = segs.get(th, ([], []))
+        if len(m) < 4:
+            out.append(np.zeros((K, K)))
+            continue
+        m = np.asarray(m, float)
+        actual = np.atleast_2d(np.cov(m, rowvar=False, ddof=1))
+        out.append(actual - np.mean(np.asarray(c, float), axis=0))
+    return out
 
 
 def _posterior(axes, dev, fit_plate):

@@ -8,14 +8,15 @@ mean ``Sigma_sim(theta)``::
 
 summed over recordings.  Because ``Sigma_sim`` depends on theta the log-likelihood also has
 ``-1/2 log det(Sigma_obs + Sigma_sim)``; the posterior (flat prior over the design range)
-is ``exp(-(chi2 + log det) / 2)``, normalised on a dense grid, and eps is read off it: the
+is ``exp(-(chi2 + log det) / 2)`` -- with the covariance's estimation error taken into
+account, see :func:`deviance_terms` -- normalised on a dense grid, and eps is read off it: the
 median and the central 68 % and 95 % intervals (the 1-sigma error is half the 68 % width).
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["chi2_terms", "posterior_1d", "posterior_2d"]
+__all__ = ["chi2_terms", "deviance_terms", "posterior_1d", "posterior_2d"]
 
 
 def chi2_terms(value: np.ndarray, cov_obs: np.ndarray, mean: np.ndarray,
@@ -38,6 +39,26 @@ def chi2_terms(value: np.ndarray, cov_obs: np.ndarray, mean: np.ndarray,
     chi2 = np.einsum("gk,gk->g", y, y)
     logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
     return chi2, logdet
+
+
+def deviance_terms(chi2: np.ndarray, logdet: np.ndarray, n_blocks: int | None) -> np.ndarray:
+    """-2 log L of one recording, its covariance estimated from ``n_blocks`` blocks.
+
+    Sigma_obs is itself an estimate, from the scatter of a handful of block means; plugging
+    it into a Gaussian treats it as exact and makes the intervals too narrow (measured: with
+    ~9 blocks the 68 % interval covered 54 % of 200 synthetic recordings).  Marginalising
+    the unknown covariance over its Wishart sampling distribution (Sellentin & Heavens,
+    MNRAS 456, L132, 2016) turns the Gaussian into a multivariate t::
+
+        -2 log L = n log(1 + chi2 / (n - 1)) + log det Sigma
+
+    with ``n`` the number of blocks; ``None`` (or n > 10^6) gives the Gaussian,
+    ``chi2 + log det Sigma``.
+    """
+    if n_blocks is None or n_blocks > 1e6:
+        return chi2 + logdet
+    n = float(max(n_blocks, 2))
+    return n * np.log1p(chi2 / (n - 1.0)) + logdet
 
 
 def _quantiles(x: np.ndarray, p: np.ndarray, qs) -> list[float]:

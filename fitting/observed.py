@@ -40,7 +40,7 @@ __all__ = ["ObservedSummary", "ObservedRun", "observe_run", "summarise_video_hei
 log = logging.getLogger(__name__)
 
 #: Version of the reduction from analyser outputs to summaries (part of the reuse key).
-ANALYSIS_VERSION = 1
+ANALYSIS_VERSION = 2
 #: Fewest frames with every bead found that a video needs; fewest flights for a trace.
 MIN_VIDEO_FRAMES = 4 * MIN_BLOCKS
 MIN_FLIGHTS = 4 * MIN_BLOCKS
@@ -165,7 +165,8 @@ def summarise_video_heights(heights_mm: np.ndarray, *, cal_err_mm: float = 0.0,
         J = 0.5 * (up - dn)
         cov = cov + np.outer(J, J)
     return ObservedSummary(kind="video", labels=sdef.labels, value=value, cov=cov,
-                           n_blocks=nb, block_samples=n_ok // nb, edges_mm=sdef.edges_mm)
+                           n_blocks=nb, block_samples=n_ok // nb, edges_mm=sdef.edges_mm,
+                           details={"frames_used": n_ok})
 
 
 def summarise_flights(flight_times_s: np.ndarray, frequency_hz: float) -> ObservedSummary:
@@ -217,7 +218,7 @@ def _analyse_video(exp: Experiment, progress: bool) -> tuple[np.ndarray, dict]:
     z = np.array(h[cols].to_numpy(float), copy=True)
     if "status" in h:
         z[(h["status"] != "ok").to_numpy()] = np.nan
-    det = {"h_cm_mm": float(res.h_cm_mm), "h_cm_err_mm": float(res.h_cm_err_mm),
+    det = {"fps": float(res.fps) if res.fps else None, "h_cm_mm": float(res.h_cm_mm), "h_cm_err_mm": float(res.h_cm_err_mm),
            "h_cm_cal_err_mm": float(res.h_cm_cal_err_mm),
            "beads_detected_fraction": float(res.beads_detected_fraction),
            "frames": int(res.frames), "z_mm": np.asarray(res.z_mm, float).tolist(),
