@@ -494,6 +494,12 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
         msg = ("the recordings do not constrain eps: its 68 % interval covers more than half "
                f"of the prior range [{ranges[0][0]:g}, {ranges[0][1]:g}]")
         warnings.append(msg)
+    if not fit_plate:
+        flat = float(np.mean(dev - dev.min() < 1.0))
+        if constrained and flat > 0.25:
+            warnings.append(f"the likelihood is flat (within 1 of its best) over {100 * flat:.0f} % "
+                            "of the prior range: the recordings bound eps rather than measure "
+                            "it, and the interval reflects the prior range")
     for lim, name in ((ranges[0][0], "lower"), (ranges[0][1], "upper")):
         if abs(p1["median"] - lim) < 2 * max(p1["err"], 1e-4):
             warnings.append(f"eps lies within 2 sigma of the prior range's {name} end ({lim:g}); "
