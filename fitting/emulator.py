@@ -8,7 +8,7 @@ over ``simulate`` calls, therefore fail.  What is smooth is the *mean* of a summ
 seeds, mu(eps), and its covariance over seeds.  Both are estimated from a design of eps
 values, each simulated with several seeds, by local regression:
 
-* the mean: local quadratic regression (1-D; local linear in 2-D) in ``u = -log(1 - eps)``
+* the mean: local quadratic regression in ``u = -log(1 - eps)`` (and in eps_plate's u)
   (the response h_cm - h_cm0 ~ 1/X ~ 1/(1 - eps) is smooth in u), Gaussian kernel weights
   with a bandwidth adapted to the design's local spacing (a multiple of the distance to the
   k-th nearest design point, the multiple chosen by leave-one-out cross-validation), each
@@ -48,7 +48,8 @@ def _basis(du: np.ndarray) -> np.ndarray:
     one = np.ones(du.shape[:-1] + (1,))
     if d == 1:
         return np.concatenate([one, du, du ** 2], axis=-1)
-    return np.concatenate([one, du], axis=-1)
+    cross = du[..., :1] * du[..., 1:2]
+    return np.concatenate([one, du, du ** 2, cross], axis=-1)
 
 
 @dataclass
@@ -89,7 +90,7 @@ class Emulator:
         self.K = reps[0].shape[1]
         self.R = np.array([r.shape[0] for r in reps], float)
         self.ybar = np.array([r.mean(axis=0) for r in reps])
-        self.nbasis = 3 if self.d == 1 else 1 + self.d
+        self.nbasis = 3 if self.d == 1 else 6
         if theta.shape[0] < self.nbasis + 2:
             raise ParameterError(f"design: {theta.shape[0]} usable points; need >= "
                                  f"{self.nbasis + 2}")

@@ -76,8 +76,9 @@ def test_two_parameter_fit_reports_the_ridge(two_parameter_fit):
         assert any("cannot separate" in w for w in res.warnings)
 
 
-@pytest.mark.xfail(reason="the 2-D emulator (local linear on a coarse grid design) biases the "
-                          "eps_plate marginal along the ridge: 0.74 +- 0.03 for a truth of 0.9",
+@pytest.mark.xfail(reason="on this coarse design (16 + 9 points, 2 seeds) the eps_plate marginal "
+                          "along the ridge is too narrow: 0.73 +- 0.04 for a truth of 0.9 (with "
+                          "36 + 36 points and 3 seeds: 0.76 +- 0.09, 95 % [0.70, 0.97])",
                    strict=False)
 def test_two_parameter_fit_recovers_eps_plate(two_parameter_fit):
     res = two_parameter_fit
