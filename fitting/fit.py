@@ -285,6 +285,9 @@ class FitResult:
             for x in self.eps_interval_68:
                 ax.axvline(x, color="C1", ls="--", lw=0.8)
             ax.axvline(self.eps, color="k", lw=0.8)
+            pad = 3 * (self.eps_interval_95[1] - self.eps_interval_95[0])
+            ax.set_xlim(max(float(g["eps"].min()), self.eps_interval_95[0] - pad),
+                        min(float(g["eps"].max()), self.eps_interval_95[1] + pad))
             ax.set_title(f"eps = {self.eps:.4f} +- {self.eps_err:.4f}")
         else:
             e1 = np.unique(g["eps"])

@@ -115,6 +115,9 @@ def write_report(res, folder: str | Path) -> Path:
             ax.errorbar(x, m, me, fmt="o", color="C0", label="measured (video)")
             ax.errorbar(x, s, se, fmt="s", mfc="none", color="C3",
                         label=f"simulated, eps = {res.eps:.3f}")
+            for (r, *_), xi, yi in zip(hc, x, m):
+                ax.annotate(f"N={r['beads']}" if not byN else f"G={r['gamma']:.2g}", (xi, yi),
+                            textcoords="offset points", xytext=(6, 0), fontsize=7)
             ax.set_xlabel("N" if byN else "Gamma")
             ax.set_ylabel("h_cm (mm)")
             ax.legend()
