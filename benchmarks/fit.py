@@ -5,11 +5,11 @@
    drawn calibration error of the heights) fitted with one shared design; prints how often
    the 68 % and 95 % intervals hold the truth (with the binomial error of that rate), the
    SBC rank histogram and its KS p-value, bias and rmse.
-2. Whole pipeline with nuisances the fit's model lacks: --pipeline videos rendered by the
-   forward model vision.synthetic (the demo's camera: tilt, glare, hot pixels, noise, MJPG,
-   scale calibrated from the bead diameter) from simulations with a plate restitution
-   eps_plate = 0.95 while the fit assumes 1; each analysed by the vision pipeline and
-   fitted; prints eps - truth against the error bar and where the time goes.
+2. Whole pipeline: --pipeline videos rendered by the forward model vision.synthetic (the
+   demo's camera: tilt, glare, hot pixels, noise, MJPG, scale calibrated from the bead
+   diameter) from simulations with eps_plate = 1 as the fit assumes, and --pipeline more
+   with a nuisance the fit's model lacks, eps_plate = 0.95; each analysed by the vision
+   pipeline and fitted; prints eps - truth against the error bar and where the time goes.
 3. Where the time goes (video analysis, simulation, emulator) and how the run time trades
    against the error of eps: periods per design point and replicates.
 """
@@ -50,7 +50,8 @@ def _coverage(n, lo, hi, ex, settings, seed=7):
     return r, time.perf_counter() - t
 
 
-def _pipeline(n, ex, lo, hi, seed=11):
+def _pipeline(n, ex, lo, hi, seed=11, eps_plate=0.95):
+    from beadcol.common.errors import InputError
     from beadcol.fitting.fit import FitSettings, fit_restitution
     from beadcol.fitting.sim_vision import sim_trajectory
     from beadcol.vision.synthetic import make_demo
@@ -60,14 +61,18 @@ def _pipeline(n, ex, lo, hi, seed=11):
         for i in range(n):
             eps = float(rng.uniform(lo, hi))
             t = time.perf_counter()
-            tr, res, _ = sim_trajectory(300, seed=1000 + i, eps=eps, eps_plate=0.95)
+            tr, res, _ = sim_trajectory(300, seed=1000 + i, eps=eps, eps_plate=eps_plate)
             folder = Path(tmp) / f"lab{i}"
             make_demo(folder, tr, seed=seed + i, n_frames=300)
             t_render = time.perf_counter() - t
             t = time.perf_counter()
-            fr = fit_restitution([folder], settings=FitSettings(eps_range=(0.85, 0.99)),
-                                 executor=ex, kinds=("video",))
-            rows.append({"truth": eps, "eps": fr.eps, "eps_err": fr.eps_err,
+            try:
+                fr = fit_restitution([folder], settings=FitSettings(eps_range=(0.85, 0.99)),
+                                     executor=ex, kinds=("video",))
+            except InputError as exc:  # the video was unusable: say so, go on
+                rows.append({"truth": eps, "eps_plate": eps_plate, "error": str(exc)})
+                continue
+            rows.append({"truth": eps, "eps_plate": eps_plate, "eps": fr.eps, "eps_err": fr.eps_err,
                          "pull": (fr.eps - eps) / fr.eps_err, "render_s": t_render,
                          "fit_s": time.perf_counter() - t, "timings_s": fr.timings_s,
                          "chi2_dof": fr.chi2_dof})
@@ -106,13 +111,18 @@ def run(args) -> int:
                            "median_err": float(np.median(cov.eps_err)), "wall_s": wall}
         if not args.json:
             print(f"[coverage]  {cov.summary()}  ({wall:.0f} s)", flush=True)
-        pipe = _pipeline(1 if args.quick else args.pipeline, ex, lo, hi)
+        m = 1 if args.quick else args.pipeline
+        pipe = _pipeline(m, ex, lo, hi, eps_plate=1.0) + _pipeline(m, ex, lo, hi, seed=23)
         out["pipeline"] = pipe
         if not args.json:
             for r in pipe:
+                if "error" in r:
+                    print(f"[pipeline]  truth {r['truth']:.4f} (eps_plate {r['eps_plate']:g}): "
+                          f"not fitted: {r['error']}", flush=True)
+                    continue
                 t = r["timings_s"]
-                print(f"[pipeline]  truth {r['truth']:.4f} (eps_plate 0.95, fit assumes 1; camera "
-                      f"nuisances): eps {r['eps']:.4f} +- {r['eps_err']:.4f}, pull "
+                print(f"[pipeline]  truth {r['truth']:.4f} (eps_plate {r['eps_plate']:g}, fit "
+                      f"assumes 1; camera nuisances): eps {r['eps']:.4f} +- {r['eps_err']:.4f}, pull "
                       f"{r['pull']:+.2f}, chi2/dof {r['chi2_dof']:.3g}; time: render "
                       f"{r['render_s']:.1f} s, video analysis {t.get('observe', 0):.1f} s, "
                       f"simulation {t['simulate']:.1f} s, emulator {t['emulate']:.1f} s", flush=True)
