@@ -124,3 +124,29 @@ def test_posterior_of_a_gaussian_problem(rng):
         covered95 += p["lo95"] <= theta <= p["hi95"]
     assert covered68 / n == pytest.approx(0.68, abs=0.05)
     assert covered95 / n == pytest.approx(0.95, abs=0.03)
+
+
+def test_audio_summary_of_a_period_two_sequence(rng):
+    # T_fl alternating 0.8 and 1.2 periods with timing jitter: mean 1, spread 0.2 (periods)
+    from beadcol.fitting.observed import AUDIO_FLOOR_PERIODS, summarise_flights
+    f = 25.0
+    x = np.tile([0.8, 1.2], 200) + rng.normal(0, 1e-3, 400)
+    s = summarise_flights(x / f, f)
+    assert s.labels == ["t_fl_mean_periods", "t_fl_std_periods"]
+    assert s.value[0] == pytest.approx(1.0, abs=5 * s.err[0])
+    assert s.value[1] == pytest.approx(0.2, abs=1e-3)
+    assert np.all(s.err >= AUDIO_FLOOR_PERIODS)
+    with pytest.raises(InputError, match="flights"):
+        summarise_flights(x[:10] / f, f)
+
+
+def test_video_summary_calibration_term_is_the_shift_response(rng):
+    from beadcol.fitting.observed import summarise_video_heights
+    z = np.sort(rng.uniform(0, 40, size=(400, 6)), axis=1)
+    a = summarise_video_heights(z, edges_mm=(10.0, 20.0))
+    b = summarise_video_heights(z, edges_mm=(10.0, 20.0), cal_err_mm=0.5)
+    extra = b.cov - a.cov
+    # a common shift of every height by 0.5 mm moves h by exactly 0.5 mm
+    assert extra[0, 0] == pytest.approx(0.25, rel=1e-9)
+    assert np.all(np.linalg.eigvalsh(extra) > -1e-12)  # rank one, positive
+    assert np.linalg.matrix_rank(extra, tol=1e-9) == 1
