@@ -78,7 +78,9 @@ def posterior_1d(grid: np.ndarray, deviance: np.ndarray) -> dict:
     Returns
     -------
     dict: ``posterior`` (G,) density, ``median``, ``map``, ``lo68``, ``hi68``, ``lo95``,
-    ``hi95``, ``err`` (half the 68 % width), ``mean``, ``sd``.
+    ``hi95`` (central intervals), ``err`` (half the central 68 % width), ``mean``, ``sd``,
+    ``hpd_lo68``, ``hpd_hi68``, ``hpd_lo95``, ``hpd_hi95`` (the highest-density regions'
+    extent).
     """
     d = deviance - np.nanmin(deviance)
     p = np.exp(-0.5 * np.where(np.isfinite(d), d, np.inf))
@@ -87,11 +89,17 @@ def posterior_1d(grid: np.ndarray, deviance: np.ndarray) -> dict:
     lo95, lo68, med, hi68, hi95 = _quantiles(grid, p, (0.025, 0.16, 0.5, 0.84, 0.975))
     w = p * np.gradient(grid)
     w = w / w.sum()
+    hpd = {}
+    order = np.argsort(p)[::-1]
+    csum = np.cumsum(w[order])
+    for mass, name in ((0.68, "68"), (0.95, "95")):
+        sel = order[:int(np.searchsorted(csum, mass)) + 1]
+        hpd["hpd_lo" + name], hpd["hpd_hi" + name] = float(grid[sel].min()), float(grid[sel].max())
     mean = float((w * grid).sum())
     sd = float(np.sqrt((w * (grid - mean) ** 2).sum()))
     return {"posterior": p, "median": med, "map": float(grid[np.argmin(d)]), "lo68": lo68,
             "hi68": hi68, "lo95": lo95, "hi95": hi95, "err": 0.5 * (hi68 - lo68),
-            "mean": mean, "sd": sd}
+            "mean": mean, "sd": sd, **hpd}
 
 
 def posterior_2d(g1: np.ndarray, g2: np.ndarray, deviance: np.ndarray) -> dict:
