@@ -39,6 +39,7 @@ def register(subparsers) -> None:
                "kept in --cache and reused by the next run).")
     p.add_argument("run_dir", nargs="+", metavar="RUN_DIR", help="run folder(s)")
     p.add_argument("--params", choices=("eps", "eps,eps_plate"), default="eps",
+                   metavar="eps|eps,eps_plate",
                    help="what to fit (default eps, with eps_plate held at --eps-plate)")
     p.add_argument("--eps-plate", type=float, default=1.0,
                    help="eps_plate when it is not fitted (default 1, as the paper assumes)")
