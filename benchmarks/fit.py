@@ -10,8 +10,9 @@
    diameter) from simulations with eps_plate = 1 as the fit assumes, and --pipeline more
    with a nuisance the fit's model lacks, eps_plate = 0.95; each analysed by the vision
    pipeline and fitted; prints eps - truth against the error bar and where the time goes.
-3. Where the time goes (video analysis, simulation, emulator) and how the run time trades
-   against the error of eps: periods per design point and replicates.
+3. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
+   fit of the aluminium demo trace) and how the run time trades against the error of eps:
+   periods per design point and replicates.
 """
 from __future__ import annotations
 
@@ -126,6 +127,19 @@ def run(args) -> int:
                       f"{r['pull']:+.2f}, chi2/dof {r['chi2_dof']:.3g}; time: render "
                       f"{r['render_s']:.1f} s, video analysis {t.get('observe', 0):.1f} s, "
                       f"simulation {t['simulate']:.1f} s, emulator {t['emulate']:.1f} s", flush=True)
+        from beadcol.data import demo_dir
+        from beadcol.fitting.fit import fit_restitution
+        t = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:  # a fresh cache: the trace is analysed
+            fa = fit_restitution([demo_dir() / "aluminium_mic"], executor=ex, cache_dir=tmp,
+                                 settings=FitSettings(eps_range=(0.3, 0.95)))
+        ta = fa.timings_s
+        out["audio_run"] = {"wall_s": time.perf_counter() - t, **ta, "eps": fa.eps,
+                            "eps_err": fa.eps_err}
+        if not args.json:
+            print(f"[audio]     the aluminium demo trace: eps {fa.eps:.3f} +- {fa.eps_err:.3f} "
+                  f"(T_fl bounds eps from above); time: audio analysis {ta['observe']:.1f} s, "
+                  f"simulation {ta['simulate']:.1f} s, emulator {ta['emulate']:.1f} s", flush=True)
         if not args.quick:
             trade = _tradeoff(ex, lo, hi)
             out["tradeoff"] = trade
