@@ -72,8 +72,8 @@ PARAMS = ("beads", "eps", "one_minus_eps", "x", "eps_plate", "frequency_hz", "ga
           "root_tol")
 SWEEP_KEYS = ("name", "periods", "transient", "seeds", "observables", "profile_bins",
               "profile_z_max_mm", "samples_per_period", "frame_rate_hz", "trajectory_start_s",
-              "trajectory_events", "max_events", "check_invariants", "initial_gap_mm",
-              "initial_speed_max_m_s", "description")
+              "trajectory_events", "max_events", "check_invariants", "check_every_events", "initial_gap_mm",
+              "initial_speed_max_m_s", "check_every_events", "description")
 STORE_FORMAT = 1
 """Version of the per-run store's layout (part of every run key)."""
 
@@ -343,7 +343,7 @@ def run_key(run: Mapping, settings: Mapping, version: str) -> str:
     params = resolve_params(run).to_dict()
     obs_opts = {k: settings.get(k) for k in ("profile_bins", "profile_z_max_mm", "samples_per_period",
                                              "frame_rate_hz", "trajectory_start_s",
-                                             "trajectory_events", "max_events", "check_invariants",
+                                             "trajectory_events", "max_events", "check_invariants", "check_every_events",
                                              "initial_gap_mm", "initial_speed_max_m_s")}
     payload = {"params": params, "seed": run["seed"],
                "periods": run.get("periods", settings["periods"]),
@@ -408,10 +408,23 @@ def _run_one(run: Mapping, settings: Mapping, t0: float) -> dict:
     if isinstance(periods, Mapping):
         periods, pilot = _size_run(params, periods, seed, init, max_events)
         row.update(pilot)
-    res = simulate(params, periods=float(periods), transient_periods=frac * float(periods), seed=seed,
-                   observables=obs, initial=init,
-                   check_invariants=bool(settings.get("check_invariants", False)),
-                   max_events=None if max_events is None else int(max_events))
+    rule = run.get("periods", settings["periods"])
+    for attempt in range(4):
+        res = simulate(params, periods=float(periods), transient_periods=frac * float(periods),
+                       seed=seed, observables=obs, initial=init,
+                       check_invariants=bool(settings.get("check_invariants", False)),
+                       batch_events=int(settings.get("check_every_events", 2_000_000)),
+                       max_events=None if max_events is None else int(max_events))
+        row["length_attempts"] = attempt + 1
+        # a run sized in tau_D must last that many of its own measured tau_D (the pilot
+        # sees the transient, whose <E>/<P> underestimates the steady state's)
+        if not isinstance(rule, Mapping) or "tau_d" not in rule or res.truncated:
+            break
+        need = float(rule["tau_d"]) * res.tau_d_s * params.frequency_hz
+        top = float(rule.get("max", 1e8))
+        if not (np.isfinite(need) and need > periods and periods < top):
+            break
+        periods = min(top, 1.5 * need)
     d = res.to_dict()
     keep = ("events", "sim_time_s", "wall_s", "cpu_s", "transient_s", "interrupted", "truncated")
     row.update({k: d[k] for k in keep})

@@ -1,11 +1,12 @@
-"""``beadcol bench {sim,vision,audio,startup}``: benchmarks that print figures (never timed tests)."""
+"""``beadcol bench {sim,vision,audio,startup,sweep}``: benchmarks that print figures (never timed tests)."""
 from __future__ import annotations
 
 import argparse
 import importlib
 
 STAGES = {"sim": "beadcol.benchmarks.sim", "vision": "beadcol.benchmarks.vision",
-          "audio": "beadcol.benchmarks.audio", "startup": "beadcol.benchmarks.startup"}
+          "audio": "beadcol.benchmarks.audio", "startup": "beadcol.benchmarks.startup",
+          "sweep": "beadcol.benchmarks.sweep"}
 
 
 def register(sub) -> None:
