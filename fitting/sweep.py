@@ -15,7 +15,7 @@ A sweep spec (TOML, or the same structure as a dict) names the runs::
 
 ``[[runs]]`` tables list parameter sets explicitly (each crossed with the grid), and
 ``[random]`` (``num``, ``seed``) draws ``num`` parameter sets, each parameter given as
-``{low, high[, log = true][, integer = true]}`` or ``{choices = [...]}``.  Parameters:
+``{low, high[, log = true][, integer = true]}`` or ``{choices = [...]}`` (a scalar is fixed).  Parameters:
 ``beads``, ``eps`` (or ``one_minus_eps``, or ``x`` -- the paper's X of Eq. 13, which with
 ``beads`` fixes eps), ``eps_plate``, ``frequency_hz``, ``gamma`` (or ``amplitude_mm``, or
 ``plate_speed_m_s`` = A omega), ``diameter_mm``, ``v_cut_m_s``, ``method``, ``periods``.
@@ -188,6 +188,10 @@ def _draw(rtable: Mapping, source: str) -> list[dict]:
     out = [{} for _ in range(num)]
     for key, d in spec.items():  # one column at a time, in the spec's order: reproducible
         where = _where(source, "random." + key)
+        if not isinstance(d, (Mapping, list)):  # a scalar is fixed
+            for o in out:
+                o[key] = d
+            continue
         if isinstance(d, Mapping) and "choices" in d:
             ch = list(d["choices"])
             idx = rng.integers(0, len(ch), num)

@@ -20,7 +20,7 @@ import sys
 from beadcol.common.errors import InputError, ParameterError
 
 # subcommand modules, in --help order
-_SUBCOMMANDS = ("simulate", "video", "audio", "sweep", "warmup", "bench")
+_SUBCOMMANDS = ("simulate", "video", "audio", "sweep", "figures", "warmup", "bench")
 
 EXIT_CODES = """exit codes:
   0    success
