@@ -18,7 +18,9 @@ A sweep spec (TOML, or the same structure as a dict) names the runs::
 ``{low, high[, log = true][, integer = true]}`` or ``{choices = [...]}`` (a scalar is fixed).  Parameters:
 ``beads``, ``eps`` (or ``one_minus_eps``, or ``x`` -- the paper's X of Eq. 13, which with
 ``beads`` fixes eps), ``eps_plate``, ``frequency_hz``, ``gamma`` (or ``amplitude_mm``, or
-``plate_speed_m_s`` = A omega), ``diameter_mm``, ``v_cut_m_s``, ``method``, ``periods``.
+``plate_speed_m_s`` = A omega), ``diameter_mm``, ``v_cut_m_s``, ``method``, ``periods``, and in ``[[runs]]`` the initial
+bead-centre heights and velocities ``initial_z_mm``, ``initial_v_m_s`` (lists of N).
+``label`` and keys starting with ``tag_`` are carried into the rows untouched.
 
 A run length ``{events, tau_d, min, max}`` is sized per run from a pilot run (its first
 ``events / 10`` events, averaged from the start): long enough for ``events`` events and
@@ -33,7 +35,7 @@ energy_mean_j_kg, power_mean_w_kg, dissipation_w_kg), ``lambda``, ``flight_times
 bins), ``cm_spectrum`` (spectrum_f_hz, spectrum_power_m2 of h_cm(t) sampled
 ``samples_per_period`` times a period), ``trajectory`` (trajectory_t_s, plate_z_m,
 trajectory_z_m: bead heights at ``frame_rate_hz`` from ``trajectory_start_s``, or at
-every event with ``trajectory_events = true``), ``event_intervals``.  Every row also has
+every event with ``trajectory_events = true``; final_z_m, final_v_m_s), ``event_intervals``.  Every row also has
 events, wall and CPU times, the steady-state check and the event counts.
 
 Each finished run is written at once, atomically, to ``OUT/runs/KEY.json``, where KEY
@@ -69,7 +71,7 @@ OBSERVABLES = ("h_cm", "tau_d", "lambda", "flight_times", "profile", "cm_spectru
                "trajectory", "event_intervals")
 PARAMS = ("beads", "eps", "one_minus_eps", "x", "eps_plate", "frequency_hz", "gamma",
           "amplitude_mm", "plate_speed_m_s", "diameter_mm", "v_cut_m_s", "method", "periods",
-          "root_tol")
+          "root_tol", "initial_z_mm", "initial_v_m_s")
 SWEEP_KEYS = ("name", "periods", "transient", "seeds", "observables", "profile_bins",
               "profile_z_max_mm", "samples_per_period", "frame_rate_hz", "trajectory_start_s",
               "trajectory_events", "max_events", "check_invariants", "check_every_events", "initial_gap_mm",
@@ -171,9 +173,13 @@ def _values(key: str, v, source: str) -> list:
     return [v]
 
 
+def _is_tag(k: str) -> bool:
+    return k == "label" or k.startswith("tag_")
+
+
 def _check_param_names(keys: Iterable[str], table: str, source: str) -> None:
     for k in keys:
-        if k not in PARAMS:
+        if k not in PARAMS and not _is_tag(k):
             raise ParameterError(f"{_where(source, table + '.' + k)}: unknown parameter; "
                                  f"expected one of {', '.join(PARAMS)}")
 
@@ -298,8 +304,10 @@ def resolve_params(r: Mapping):
     from beadcol.sim import SimParams
     from beadcol.common.constants import G_M_S2
     r = dict(r)
-    r.pop("seed", None)
-    r.pop("periods", None)
+    for k in ("seed", "periods", "initial_z_mm", "initial_v_m_s"):
+        r.pop(k, None)
+    for k in [k for k in r if _is_tag(k)]:
+        r.pop(k)
     beads = r.pop("beads", 10)
     n_eps = sum(k in r for k in ("eps", "one_minus_eps", "x"))
     if n_eps > 1:
@@ -350,6 +358,8 @@ def run_key(run: Mapping, settings: Mapping, version: str) -> str:
                                              "trajectory_events", "max_events", "check_invariants", "check_every_events",
                                              "initial_gap_mm", "initial_speed_max_m_s")}
     payload = {"params": params, "seed": run["seed"],
+               "initial": [run.get("initial_z_mm"), run.get("initial_v_m_s")],
+               "tags": {k: v for k, v in run.items() if _is_tag(k)},
                "periods": run.get("periods", settings["periods"]),
                "transient": settings["transient"], "observables": list(settings["observables"]),
                "options": obs_opts, "version": version}
@@ -374,7 +384,11 @@ def _observables(settings: Mapping):
         trajectory_start_s=float(settings.get("trajectory_start_s", 0.0)))
 
 
-def _initial(params, settings, seed):
+def _initial(params, settings, seed, run=None):
+    if run is not None and ("initial_z_mm" in run or "initial_v_m_s" in run):
+        if not ("initial_z_mm" in run and "initial_v_m_s" in run):
+            raise ParameterError("initial_z_mm and initial_v_m_s go together")
+        return (np.asarray(run["initial_z_mm"], float) * 1e-3, np.asarray(run["initial_v_m_s"], float))
     if "initial_gap_mm" not in settings and "initial_speed_max_m_s" not in settings:
         return None
     from beadcol.sim import initial_state
@@ -408,7 +422,7 @@ def _run_one(run: Mapping, settings: Mapping, t0: float) -> dict:
     frac = float(settings["transient"])
     max_events = settings.get("max_events")
     row: dict[str, Any] = dict(run)
-    init = _initial(params, settings, seed)
+    init = _initial(params, settings, seed, run)
     if isinstance(periods, Mapping):
         periods, pilot = _size_run(params, periods, seed, init, max_events)
         row.update(pilot)
@@ -464,6 +478,7 @@ def _run_one(run: Mapping, settings: Mapping, t0: float) -> dict:
         row.update(trajectory_t_s=tr["t_s"].tolist(), plate_z_m=tr["plate_z_m"].tolist(),
                    trajectory_z_m=[tr[f"z{k + 1}_m"].tolist() for k in range(p.beads)]
                    if len(tr) else [])
+        row.update(final_z_m=res.final_z_m.tolist(), final_v_m_s=res.final_v_m_s.tolist())
     if "event_intervals" in want:
         row["event_intervals_s"] = res.event_intervals_s.tolist()
     row["worker_wall_s"] = time.perf_counter() - t0

@@ -52,3 +52,10 @@ def by_group(df: pd.DataFrame, key: str):
     """Groups of ``df`` by ``key`` with a colour and a marker each."""
     for k, (val, g) in enumerate(sorted(df.groupby(key), key=lambda t: t[0])):
         yield val, g, COLORS[k % len(COLORS)], MARKERS[k % len(MARKERS)]
+
+
+def save_table(data: pd.DataFrame, out: Path, stem: str, meta: Mapping | None = None) -> Path:
+    """Write a figure's extra data table ``stem.csv``."""
+    from beadcol.common.tables import write_table
+    out.mkdir(parents=True, exist_ok=True)
+    return write_table(data.reset_index(drop=True), out / f"{stem}.csv", dict(meta or {}))
