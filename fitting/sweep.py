@@ -13,7 +13,8 @@ A sweep spec (TOML, or the same structure as a dict) names the runs::
     frequency_hz = 20
     gamma = {start = 2.0, stop = 8.0, num = 4}     # a range; add log = true for log spacing
 
-``[[runs]]`` tables list parameter sets explicitly (each crossed with the grid), and
+``[[runs]]`` tables list parameter sets explicitly (each a sub-grid of its own lists and
+ranges, crossed with the grid), and
 ``[random]`` (``num``, ``seed``) draws ``num`` parameter sets, each parameter given as
 ``{low, high[, log = true][, integer = true]}`` or ``{choices = [...]}`` (a scalar is fixed).  Parameters:
 ``beads``, ``eps`` (or ``one_minus_eps``, or ``x`` -- the paper's X of Eq. 13, which with
@@ -269,6 +270,13 @@ def expand(raw: Mapping, *, source: str = "<dict>", default_name: str = "sweep")
         raise ParameterError(f"{source}: [[runs]] must be an array of tables")
     for r in listed:
         _check_param_names(r, "runs", source)
+    # each [[runs]] table is a sub-grid: its lists and ranges expand (initial states stay lists)
+    sub = []
+    for r in listed:
+        keys_r = [k for k in r if k not in ("initial_z_mm", "initial_v_m_s")]
+        for combo in itertools.product(*(_values(k, r[k], source) for k in keys_r)):
+            sub.append({**dict(r), **dict(zip(keys_r, combo))})
+    listed = sub
     drawn = _draw(raw["random"], source) if "random" in raw else [{}]
     sets = [{**g, **dict(r), **d} for r in listed for d in drawn for g in grid]
     runs = [{**s, "seed": seed} for s in sets for seed in seeds]
