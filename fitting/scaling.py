@@ -189,7 +189,7 @@ def scaling_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
             f = fit_power_law(x, d["dh_cm_m"], grp)
             v, e = f["beta"]
             add(name, v, e, f.points, f"h_cm - h_cm0 ~ ({label})^-{name} (Eqs. 11-12), fluidized runs "
-                f"with X <= {X_POWER_MAX}, one prefactor per {'N' if grp is d['beads'] else 'eps'}")
+                f"with X <= {X_POWER_MAX}, one prefactor per {'N' if var == 'one_minus_eps' else 'eps'}")
     if "fig8a" in tables:
         d = tables["fig8a"]
         d = d[fluidized(d) & (d["x_dissipation"] < X_SMALL)]

@@ -23,6 +23,8 @@ ranges, crossed with the grid), and
 bead-centre heights and velocities ``initial_z_mm``, ``initial_v_m_s`` (lists of N).
 ``label`` and keys starting with ``tag_`` are carried into the rows untouched.
 
+A ``[quick]`` table (overrides for ``beadcol figures --quick``) is ignored here.
+
 A run length ``{events, tau_d, min, max}`` is sized per run from a pilot run (its first
 ``events / 10`` events, averaged from the start): long enough for ``events`` events and
 ``tau_d`` dissipation times, within [``min``, ``max``] periods; the pilot's numbers are in
@@ -77,7 +79,7 @@ SWEEP_KEYS = ("name", "periods", "transient", "seeds", "observables", "profile_b
               "profile_z_max_mm", "samples_per_period", "frame_rate_hz", "trajectory_start_s",
               "trajectory_events", "max_events", "check_invariants", "check_every_events", "initial_gap_mm",
               "initial_speed_max_m_s", "check_every_events", "description")
-STORE_FORMAT = 1
+STORE_FORMAT = 2
 """Version of the per-run store's layout (part of every run key)."""
 
 _SOURCES = ("sim", "common")
@@ -224,7 +226,7 @@ def _draw(rtable: Mapping, source: str) -> list[dict]:
 
 def expand(raw: Mapping, *, source: str = "<dict>", default_name: str = "sweep") -> SweepSpec:
     """Expand a spec's structure into its list of runs (see the module docstring)."""
-    unknown = set(raw) - {"sweep", "params", "runs", "random"}
+    unknown = set(raw) - {"sweep", "params", "runs", "random", "quick"}
     if unknown:
         raise ParameterError(f"{source}: unknown table(s) {', '.join(sorted(unknown))}; "
                              "expected [sweep], [params], [[runs]], [random]")
@@ -414,8 +416,11 @@ def run_one(run: Mapping, settings: Mapping) -> dict:
     parameters instead of a result.
     """
     t0 = time.perf_counter()
+    c0 = time.process_time()
     try:
-        return _run_one(run, settings, t0)
+        row = _run_one(run, settings, t0)
+        row["worker_cpu_s"] = time.process_time() - c0
+        return row
     except Exception as exc:  # reported with the parameters; the sweep goes on
         return {**dict(run), "error": f"{type(exc).__name__}: {exc}",
                 "worker_wall_s": time.perf_counter() - t0}
@@ -547,8 +552,8 @@ class SweepResult:
     table_path, out : Path or None
         The Parquet table and the sweep's folder.
     cpu_s, wall_s : float
-        CPU seconds summed over the runs done now (their kernels' wall times: one core each),
-        and the sweep's wall time.
+        CPU seconds of the worker processes summed over the runs done now (pilot runs
+        included), and the sweep's wall time.
     """
 
     runs: int
@@ -697,7 +702,7 @@ def run_sweep(spec: SweepSpec | Mapping | str | os.PathLike, out: str | os.PathL
                         _store_write(row, store / f"{keys[i]}.json")
                     rows[i] = row
                     done += 1
-                    cpu += float(row.get("worker_wall_s", 0.0))
+                    cpu += float(row.get("worker_cpu_s", 0.0))
                 if bar is not None:
                     bar.update(1)
         except KeyboardInterrupt:

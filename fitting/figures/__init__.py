@@ -136,7 +136,7 @@ def make_figures(ids: Iterable[str] | None, out: Path, *, quick: bool = False,
                       workers=workers, progress=progress)
         tables[name] = r.table
         res.sweeps[name] = {"runs": r.runs, "done": r.done, "cached": r.cached, "failed": r.failed,
-                            "core_s": float(r.table["worker_wall_s"].sum()) if len(r.table) else 0.0,
+                            "core_s": float(r.table["worker_cpu_s"].sum()) if len(r.table) else 0.0,
                             "wall_s": time.perf_counter() - t0}
         if r.interrupted:
             raise KeyboardInterrupt

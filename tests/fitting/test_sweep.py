@@ -33,7 +33,7 @@ gamma = {start = 2.0, stop = 8.0, num = 4}
 """
 
 # columns that measure the machine, not the physics
-TIMING = ("wall_s", "cpu_s", "worker_wall_s")
+TIMING = ("wall_s", "cpu_s", "worker_wall_s", "worker_cpu_s")
 
 
 def tiny(n_beads=(3, 4), seeds=(1, 2), periods=60, **extra):
