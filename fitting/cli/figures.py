@@ -58,6 +58,9 @@ def run(args) -> int:
             for r in res.scaling.to_dict("records"):
                 paper = "" if r["paper"] is None else f"{r['paper']:.4g}"
                 print(f"  {r['name']:18s} {r['value']:9.4g} ± {r['err']:<9.2g} {paper}")
-        print(f"  cost: {d['core_hours']:.3g} core-hours of simulation for this set "
-              f"({'quick' if args.quick else 'full'} statistics)")
+        print(f"  cost: {d['core_hours']:.3g} core-hours of simulation (CPU time of the runs) for "
+              f"this set at {'quick' if args.quick else 'full'} statistics")
+        if args.quick:
+            print(f"  the same figures at full statistics: about {d['full_set_core_hours']:.3g} "
+                  "core-hours (each sweep's cost scaled by its runs and run length)")
     return 1 if res.failed else 0

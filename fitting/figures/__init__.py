@@ -66,6 +66,20 @@ def sweep_spec(name: str, quick: bool = False) -> dict:
     return raw
 
 
+def _length(settings: dict) -> float:
+    p = settings["periods"]
+    if isinstance(p, dict):
+        return float(p.get("events", 0) or p.get("tau_d", 1))
+    return float(p)
+
+
+def _full_over_quick(name: str) -> float:
+    """How much more a sweep costs at full statistics: ratio of runs times ratio of run length."""
+    from beadcol.fitting.sweep import expand
+    full, quick = expand(sweep_spec(name, False)), expand(sweep_spec(name, True))
+    return len(full) / len(quick) * _length(full.settings) / _length(quick.settings)
+
+
 class FigureSet:
     """What :func:`make_figures` made: figure id -> files, the scaling table, the costs."""
 
@@ -82,8 +96,10 @@ class FigureSet:
                 sc[r["name"]] = {"value": r["value"], "err": r["err"], "paper": r["paper"],
                                  "points": r["points"]}
         core_s = sum(s["core_s"] for s in self.sweeps.values())
+        full_s = sum(s["projected_full_core_s"] for s in self.sweeps.values())
         return {"figures": {k: [str(p) for p in v] for k, v in self.figures.items()},
                 "scaling": sc, "sweeps": self.sweeps, "core_hours": core_s / 3600,
+                "full_set_core_hours": full_s / 3600,
                 "failed": self.failed}
 
 
@@ -138,6 +154,8 @@ def make_figures(ids: Iterable[str] | None, out: Path, *, quick: bool = False,
         res.sweeps[name] = {"runs": r.runs, "done": r.done, "cached": r.cached, "failed": r.failed,
                             "core_s": float(r.table["worker_cpu_s"].sum()) if len(r.table) else 0.0,
                             "wall_s": time.perf_counter() - t0}
+        res.sweeps[name]["projected_full_core_s"] = (
+            res.sweeps[name]["core_s"] * _full_over_quick(name) if quick else res.sweeps[name]["core_s"])
         if r.interrupted:
             raise KeyboardInterrupt
     if need_scaling:
