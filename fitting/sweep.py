@@ -456,6 +456,8 @@ def _run_one(run: Mapping, settings: Mapping, t0: float) -> dict:
         if not (np.isfinite(need) and need > periods and periods < top):
             break
         periods = min(top, 1.5 * need)
+    if res.interrupted:  # Ctrl-C reached the worker: the run is not finished, nothing is kept
+        return {**dict(run), "error": "interrupted before the end of the run", "interrupted_run": True}
     d = res.to_dict()
     keep = ("events", "sim_time_s", "wall_s", "cpu_s", "transient_s", "interrupted", "truncated")
     row.update({k: d[k] for k in keep})
@@ -691,7 +693,9 @@ def run_sweep(spec: SweepSpec | Mapping | str | os.PathLike, out: str | os.PathL
                     row = fut.result()
                 except Exception as exc:  # the worker itself died
                     row = {**spec.runs[i], "error": f"{type(exc).__name__}: {exc}"}
-                if "error" in row:
+                if row.get("interrupted_run"):
+                    interrupted = True
+                elif "error" in row:
                     failures.append(row)
                     log.warning("run %d failed (%s): %s", i, _fmt_params(spec.runs[i]), row["error"])
                 else:

@@ -220,3 +220,20 @@ frequency_hz = 20
     # the stored runs were not rewritten, and every run is now in the table
     assert stored <= {p.name for p in runs.glob("*.json")}
     assert len(res.table) == 12 and res.table["h_cm_m"].notna().all()
+
+
+def test_an_interrupted_run_is_not_stored(tmp_path, monkeypatch):
+    """A run whose simulation was stopped by Ctrl-C (flagged interrupted) is not a finished run."""
+    import beadcol.sim as sim
+    real = sim.simulate
+
+    def interrupted(*a, **kw):
+        r = real(*a, **kw)
+        r.interrupted = True
+        return r
+
+    monkeypatch.setattr(sim, "simulate", interrupted)
+    with ThreadPoolExecutor(1) as ex:
+        res = S.run_sweep(tiny(n_beads=(3,), seeds=(1,)), tmp_path / "sw", executor=ex)
+    assert res.interrupted and res.done == 0 and res.failed == 0
+    assert not list((tmp_path / "sw" / "runs").glob("*.json"))
