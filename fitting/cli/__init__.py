@@ -20,7 +20,8 @@ import sys
 from beadcol.common.errors import InputError, ParameterError
 
 # subcommand modules, in --help order
-_SUBCOMMANDS = ("simulate", "video", "audio", "fit", "demo", "warmup", "bench")
+_SUBCOMMANDS = ("simulate", "video", "audio", "fit", "demo", "sweep", "figures", "warmup",
+               "bench")
 
 EXIT_CODES = """exit codes:
   0    success

@@ -1,4 +1,4 @@
-"""``beadcol bench {sim,vision,audio,startup,fit}``: benchmarks that print figures (never timed tests)."""
+"""``beadcol bench {sim,vision,audio,startup,fit,sweep}``: benchmarks that print figures (never timed tests)."""
 from __future__ import annotations
 
 import argparse
@@ -6,7 +6,7 @@ import importlib
 
 STAGES = {"sim": "beadcol.benchmarks.sim", "vision": "beadcol.benchmarks.vision",
           "audio": "beadcol.benchmarks.audio", "startup": "beadcol.benchmarks.startup",
-          "fit": "beadcol.benchmarks.fit"}
+          "fit": "beadcol.benchmarks.fit", "sweep": "beadcol.benchmarks.sweep"}
 
 
 def register(sub) -> None:
