@@ -14,9 +14,9 @@ The method (why each step is there):
    regression (:class:`beadcol.fitting.emulator.Emulator`) estimates them between design
    points, with the covariance of its own estimate.
 4. *Score.* A Gaussian synthetic likelihood (:mod:`beadcol.fitting.likelihood`):
-   ``chi2(eps) = r^T (Sigma_obs + Sigma_sim(eps))^-1 r`` summed over the recordings, with
-   Sigma_obs's own uncertainty (it is estimated from a few blocks) marginalised: the
-   Gaussian becomes a multivariate t in chi2 (:func:`likelihood.deviance_terms`).
+   ``chi2(eps) = r^T (Sigma_obs + Sigma_sim(eps))^-1 r`` summed over the recordings;
+   Sigma also holds the part of a short recording's covariance that its own block estimate
+   misses, measured on the design's simulations (:func:`_short_record_cov`).
 5. *Refine.* New design points are placed where the posterior is not negligible (a
    deviance within :data:`REFINE_DELTA` of its minimum), with more replicates, and the
    emulator is refitted on all points; repeated ``stages`` times.
@@ -86,6 +86,14 @@ class FitSettings:
         Fresh simulations at the best eps (for the report and chi2/dof).
     seed : int
         Base of every simulation's seed.
+    likelihood : {'gauss', 't'}
+        ``'gauss'``: the Gaussian synthetic likelihood.  ``'t'``: Sigma_obs's sampling error
+        (it comes from a few blocks) marginalised, a multivariate t
+        (:func:`beadcol.fitting.likelihood.deviance_terms`).  Measured on 200 recordings
+        (``beadcol bench fit``'s): 'gauss' 68 % / 95 % intervals cover 64.5 % / 98.5 %
+        (SBC KS p = 0.59); 't' 70.0 % / 99.5 %; on 200 others 68.5 % / 97.0 % against
+        70.0 % / 98.0 %: once the short-record covariance is added, the t's heavier tails
+        over-cover.
     """
 
     eps_range: tuple = (0.5, 0.99)
@@ -100,6 +108,7 @@ class FitSettings:
     stages: int = 2
     check_replicates: int = 4
     seed: int = 0
+    likelihood: str = "gauss"
 
     def __post_init__(self):
         for name in ("eps_range", "eps_plate_range"):
@@ -117,6 +126,8 @@ class FitSettings:
             least = 2 if name in ("replicates", "refine_replicates") else 1
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
                 raise ParameterError(f"{name}: expected an integer >= {least}, got {v!r}")
+        if self.likelihood not in ("gauss", "t"):
+            raise ParameterError(f"likelihood: expected 'gauss' or 't', got {self.likelihood!r}")
         if not isinstance(self.stages, int) or self.stages < 0:
             raise ParameterError(f"stages: expected an integer >= 0, got {self.stages!r}")
 
@@ -467,7 +478,7 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
         t_sim += time.perf_counter() - t
         results_all += [(i[0], i[1], i[2], o) for i, o in zip(index, out)]
         t = time.perf_counter()
-        dev, chi2, emus = _score(runs, results_all, grid)
+        dev, chi2, emus = _score(runs, results_all, grid, settings.likelihood)
         t_emu += time.perf_counter() - t
         post = _posterior(axes, dev, fit_plate)
         if stage >= settings.stages:
@@ -560,7 +571,7 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
                      _plate_intervals=plate_iv)
 
 
-def _score(runs, results_all, grid):
+def _score(runs, results_all, grid, likelihood="gauss"):
     """Deviance and chi2 on the grid, summed over every run's summaries."""
     dev = np.zeros(grid.shape[0])
     chi2 = np.zeros(grid.shape[0])
@@ -587,7 +598,7 @@ def _score(runs, results_all, grid):
             sig = pred["sigma_sim"] + pred["extra"] if extra is not None else pred["sigma_sim"]
             c, ld = chi2_terms(s.value, s.cov, pred["mean"], sig)
             chi2 += c
-            dev += deviance_terms(c, ld, s.n_blocks)
+            dev += deviance_terms(c, ld, s.n_blocks if likelihood == "t" else None)
             emus[(ri, s.kind)] = (emu, pred)
     return dev, chi2, emus
 

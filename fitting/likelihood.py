@@ -45,10 +45,10 @@ def deviance_terms(chi2: np.ndarray, logdet: np.ndarray, n_blocks: int | None) -
     """-2 log L of one recording, its covariance estimated from ``n_blocks`` blocks.
 
     Sigma_obs is itself an estimate, from the scatter of a handful of block means; plugging
-    it into a Gaussian treats it as exact and makes the intervals too narrow (measured: with
-    ~9 blocks the 68 % interval covered 54 % of 200 synthetic recordings).  Marginalising
-    the unknown covariance over its Wishart sampling distribution (Sellentin & Heavens,
-    MNRAS 456, L132, 2016) turns the Gaussian into a multivariate t::
+    it into a Gaussian treats it as exact.  Marginalising the unknown covariance over its
+    Wishart sampling distribution (Sellentin & Heavens, MNRAS 456, L132, 2016) turns the
+    Gaussian into a multivariate t (the fit's ``likelihood='t'``; its default is the
+    Gaussian, see :class:`beadcol.fitting.fit.FitSettings` for the measured coverage)::
 
         -2 log L = n log(1 + chi2 / (n - 1)) + log det Sigma
 
