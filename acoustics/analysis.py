@@ -410,6 +410,14 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         t_imp, rho = tim.t_s, tim.correlation
         o = np.argsort(t_imp, kind="stable")
         t_imp, rho, first = t_imp[o], rho[o], first[o]
+        if search is not None and t_imp.size:
+            # a phase-locked state: an "impact" off every branch's phase that rings unlike
+            # the landings is a mid-flight click
+            odd = search.off_branch(t_imp) & (rho < 0.5 * np.median(rho))
+            if odd.any():
+                is_plate = is_plate.copy()
+                is_plate[first[odd]] = False
+                t_imp, rho, first = t_imp[~odd], rho[~odd], first[~odd]
     else:
         t_imp, rho = coarse / fs, np.full(first.size, np.nan)
     clock("timing")

@@ -258,12 +258,30 @@ class LockedSearch:
         Windows searched (cycles where a branch's landing was due and not found).
     threshold_ratio : float
         ``S / floor`` a window's energy had to exceed.
+    branch_phases_s : tuple of float
+        Each branch's phase (s into the cycle of ``cycle_periods`` periods).
+    cycle_s : float
+        ``cycle_periods / f`` (s).
     """
 
     events: Events
     cycle_periods: int | None
     windows: int
     threshold_ratio: float
+    branch_phases_s: tuple = ()
+    cycle_s: float = float("nan")
+
+    def off_branch(self, t_s: np.ndarray, width_s: float = 1e-3) -> np.ndarray:
+        """Times farther than ``width_s`` from every branch's phase (none when the
+        impacts are not phase-locked)."""
+        t = np.asarray(t_s, float)
+        if self.cycle_periods is None or not self.branch_phases_s:
+            return np.zeros(t.size, bool)
+        cyc = self.cycle_s
+        ph = np.mod(t, cyc)
+        d = np.min([np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cyc))) for c in
+                    self.branch_phases_s], axis=0) * cyc / (2 * np.pi)
+        return d > width_s
 
     def summary(self) -> str:
         if self.cycle_periods is None:
@@ -273,14 +291,15 @@ class LockedSearch:
 
 
 def _branch_phases(t, cycle_s, width_s):
-    """Centres (s, in [0, cycle)) of the phase clusters holding the impacts, and the
-    fraction of impacts within ``width_s`` of one."""
+    """Centres (s, in [0, cycle)) of the phase clusters holding the impacts (a tenth
+    of the cycles or more), the fraction of impacts within ``width_s`` of one, and the
+    largest cluster's share of the cycles."""
     ph = np.mod(t, cycle_s)
     nb = max(1, int(round(cycle_s / width_s)))
     h = np.bincount(np.minimum((ph / cycle_s * nb).astype(np.int64), nb - 1), minlength=nb)
     cycles = max(1.0, (t[-1] - t[0]) / cycle_s)
     centres = []
-    for b in np.flatnonzero(h + np.roll(h, 1) + np.roll(h, -1) >= max(3, 0.3 * cycles)):
+    for b in np.flatnonzero(h + np.roll(h, 1) + np.roll(h, -1) >= max(3, 0.1 * cycles)):
         if h[b] < h[(b - 1) % nb] or h[b] < h[(b + 1) % nb]:
             continue  # (a cluster's peak bin only)
         c = (b + 0.5) * cycle_s / nb
@@ -292,10 +311,11 @@ def _branch_phases(t, cycle_s, width_s):
             if not any(abs(c - q) < width_s for q in centres):
                 centres.append(c)
     if not centres:
-        return [], 0.0
-    d = np.min([np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cycle_s))) for c in centres],
-               axis=0) * cycle_s / (2 * np.pi)
-    return centres, float(np.mean(d <= width_s))
+        return [], 0.0, 0.0
+    d = np.array([np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cycle_s))) for c in centres]
+                 ) * cycle_s / (2 * np.pi)
+    occupancy = np.max(np.sum(d <= width_s, axis=1)) / cycles
+    return centres, float(np.mean(d.min(axis=0) <= width_s)), float(occupancy)
 
 
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
@@ -306,10 +326,11 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
     (``n`` the smallest of 1, 2, 4 for which ``min_locked`` of the impacts lie within
-    ``width_s`` of a phase cluster -- a branch -- and the branches land in 70 % of the
-    cycles or more).  Each branch's landings follow one
+    ``width_s`` of a phase cluster -- a branch, a tenth of the cycles or more -- and the
+    strongest branch lands in 70 % of the cycles or more).  Each branch's landings follow one
     another by ``n`` periods; where one is missing between two found (the cycle
-    index skips), its time is interpolated between them, and the window of
+    index skips), its time is interpolated between them (before the first and after
+    the last, extrapolated by ``n`` periods), and the window of
     ``+-half_width_s`` there is tested: its largest ``S / floor`` against the Gamma
     quantile at ``1 - alpha / M``, ``M`` now the number of independent windows
     searched -- far fewer than the whole trace's, so the threshold is lower -- with
@@ -320,19 +341,22 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     t = np.sort(np.asarray(impact_times_s, float))
     fs = float(sample_rate_hz)
     bs, w = events.block_samples, events.window_blocks
+    t_end_s = events.energy.size * bs / fs
     block_s = bs / fs
-    empty = lambda n, m, r: LockedSearch(replace(events, start_block=np.zeros(0, np.int64),
-                                                 end_block=np.zeros(0, np.int64),
-                                                 peak_ratio=np.zeros(0)), n, m, r)
+    def empty(n, m, r, phases=()):
+        out = LockedSearch(replace(events, start_block=np.zeros(0, np.int64),
+                                   end_block=np.zeros(0, np.int64), peak_ratio=np.zeros(0)),
+                           n, m, r, tuple(phases),
+                           (n / frequency_hz) if n else float("nan"))
+        return out
     if t.size < 8 or not frequency_hz > 0:
         return empty(None, 0, float("nan"))
     n_locked, centres = None, []
     span = t[-1] - t[0]
     for n in (1, 2, 4):
-        centres, frac = _branch_phases(t, n / frequency_hz, width_s)
-        cycles = span * frequency_hz / n
-        if centres and frac >= min_locked and frac * t.size / len(centres) >= 0.7 * cycles:
-            n_locked = n  # (and each branch lands in most cycles: not a period-2n state)
+        centres, frac, occupancy = _branch_phases(t, n / frequency_hz, width_s)
+        if centres and frac >= min_locked and occupancy >= 0.7:
+            n_locked = n  # (and a branch lands in most cycles: not a period-2n state)
             break
     if n_locked is None:
         return empty(None, 0, float("nan"))
@@ -342,9 +366,15 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         k = np.round((t - c) / cyc)
         near = np.abs(t - (c + k * cyc)) <= width_s
         tb, kb = t[near], k[near].astype(np.int64)
+        if tb.size < 2:
+            continue
         for i in range(tb.size - 1):
             for m in range(kb[i] + 1, kb[i + 1]):  # cycles skipped between two found
                 cand.append(tb[i] + (tb[i + 1] - tb[i]) * (m - kb[i]) / (kb[i + 1] - kb[i]))
+        # and the cycles before the first found and after the last, within the trace
+        cand += [tb[0] - j * cyc for j in range(1, int((tb[0] - 2 * half_width_s) / cyc) + 1)]
+        cand += [tb[-1] + j * cyc for j in range(1, int((t_end_s - tb[-1] - 2 * half_width_s)
+                                                        / cyc) + 1)]
     cand = np.asarray(cand)
     if cand.size:
         j = np.searchsorted(t, cand)
@@ -369,8 +399,9 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         if over.size:
             found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
     if not found:
-        return empty(n_locked, int(cand.size), r_t)
+        return empty(n_locked, int(cand.size), r_t, centres)
     s0, s1, pk = map(np.asarray, zip(*found))
-    return LockedSearch(replace(events, start_block=s0.astype(np.int64),
-                                end_block=s1.astype(np.int64), peak_ratio=pk),
-                        n_locked, int(cand.size), r_t)
+    out = LockedSearch(replace(events, start_block=s0.astype(np.int64),
+                               end_block=s1.astype(np.int64), peak_ratio=pk),
+                       n_locked, int(cand.size), r_t, tuple(centres), cyc)
+    return out

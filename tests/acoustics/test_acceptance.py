@@ -19,8 +19,7 @@ def _xfail(why):
 
 FAST = [("ours", "period2", "none"), ("lab", "period2", "none"), ("ours", "period1", "mains"),
         ("lab", "period2", "mains"), ("lab", "period1", "bead_clicks")]
-DETECTION_NOT_MET = {("ours", "period2", "none"): "1 false impact over 3 draws (a mid-flight "
-                     "bead-bead click of the first model, one class of clicks found)"}
+DETECTION_NOT_MET: dict = {}
 TIMING_NOT_MET = {
     ("lab", "period2", "none"): "RMS 11 us (bias -4 us, jitter 10 us: a few impacts slip)",
     ("ours", "period1", "mains"): "RMS 15 us: the template's onset 14 us before the first "

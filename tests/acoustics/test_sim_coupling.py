@@ -68,8 +68,6 @@ def test_analyser_recovers_the_simulated_flight_times(tmp_path):
                                atol=5e-6)
 
 
-@pytest.mark.xfail(strict=True, reason="not met: at Gamma 4.3 outlying impact times make 4 "
-                   "branches of the simulation's 2")
 def test_bifurcation_sim_vs_analyser(tmp_path):
     """Fig. 11 in miniature: aluminium (eps = 0.6, N = 10) doubles its period near
     Gamma ~ 3.7, and the branches split further with Gamma -- the analyser sees the
