@@ -4,11 +4,15 @@ The stages, each a module with a typed result:
 
 1. :mod:`.condition` -- the detection band, learned from the trace;
 2. :mod:`.detect` -- clicks by their energy above the trace's own noise floor;
-3. :mod:`.classify` -- coarse onsets, spectral centroids, plate vs bead-bead;
+3. :mod:`.classify` -- coarse onsets, spectral centroids, the room's echoes, plate vs
+   bead-bead;
 4. impacts -- plate clicks grouped by the project's one chatter rule
    (:func:`beadcol.common.impacts.group_impacts`, gap ``0.1 / f``: the rule the
-   simulation uses), so measured and simulated ``T_fl`` mean the same thing;
-5. :mod:`.timing` -- sub-sample impact times from the impacts' common waveform;
+   simulation uses), so measured and simulated ``T_fl`` mean the same thing; then
+   :func:`.detect.locked_search` for faint landings where the drive says they are due;
+5. :mod:`.timing` -- sub-sample impact times from the impacts' common waveform (in a
+   phase-locked state, an impact off every branch's phase that rings unlike the
+   landings is dropped as a mid-flight click);
 6. :mod:`.drive` -- the stated drive checked against the trace, drive phases.
 
 :func:`analyse_trace` runs them; ``on_stage(name, seconds)``, when given, is called
