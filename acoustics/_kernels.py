@@ -276,10 +276,77 @@ def _render_clicks_py(t0, dt, onsets, amps, tcs, mode_f, mode_d, weights, ring_d
             out[i0:i1] += np.where(tau > 0, w * np.imag(np.exp(lam * tau) * c) * (beta / 2), 0.0)
 
 
+# --------------------------------------------------------------------------------------
+# the completely inelastic block: next landing after each landing
+# --------------------------------------------------------------------------------------
+@jit
+def _inelastic_next(t_land, omega, gamma, g, phi0, out):
+    """Next landing of a completely inelastic block after each landing (main body of
+    ``drive.fit_inelastic_phase``): ``out[p, k]`` for landing ``t_land[k]`` (s) and drive
+    phase offset ``phi0[p]`` (plate at ``A sin(omega t + phi0)``, ``A = gamma g /
+    omega**2``).  The block rests until ``sin(phase) = 1/gamma``, then flies; the landing
+    is the first crossing of block and plate, marched in steps of a 64th of a period
+    (at most 4 periods) and bisected 30 times."""
+    a = gamma * g / (omega * omega)
+    ph_off = math.asin(1.0 / gamma)
+    two_pi = 2.0 * math.pi
+    dt = (two_pi / omega) / 64.0
+    for p in range(phi0.size):
+        for k in range(t_land.size):
+            ph = (omega * t_land[k] + phi0[p]) % two_pi
+            t_off = t_land[k]
+            if math.sin(ph) <= 1.0 / gamma:
+                t_off = t_land[k] + ((ph_off - ph) % two_pi) / omega
+            z0 = a * math.sin(omega * t_off + phi0[p])
+            v0 = a * omega * math.cos(omega * t_off + phi0[p])
+            tau = dt
+            for _ in range(64 * 4):
+                h = z0 + v0 * tau - 0.5 * g * tau * tau - a * math.sin(omega * (t_off + tau) + phi0[p])
+                if h <= 0.0:
+                    break
+                tau += dt
+            lo, hi = tau - dt, tau
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                h = z0 + v0 * mid - 0.5 * g * mid * mid - a * math.sin(omega * (t_off + mid) + phi0[p])
+                if h > 0.0:
+                    lo = mid
+                else:
+                    hi = mid
+            out[p, k] = t_off + 0.5 * (lo + hi)
+
+
+def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
+    t_land = np.asarray(t_land, float)[None, :]
+    phi0 = np.asarray(phi0, float)[:, None]
+    a = gamma * g / omega ** 2
+    ph = (omega * t_land + phi0) % (2 * np.pi)
+    t_off = np.where(np.sin(ph) <= 1.0 / gamma,
+                     t_land + ((math.asin(1.0 / gamma) - ph) % (2 * np.pi)) / omega, t_land)
+    z0 = a * np.sin(omega * t_off + phi0)
+    v0 = a * omega * np.cos(omega * t_off + phi0)
+    dt = (2 * np.pi / omega) / 64
+    h = lambda tt: z0 + v0 * tt - 0.5 * g * tt ** 2 - a * np.sin(omega * (t_off + tt) + phi0)
+    tau = np.full(t_off.shape, dt)
+    for _ in range(64 * 4):
+        active = h(tau) > 0
+        if not active.any():
+            break
+        tau = np.where(active, tau + dt, tau)
+    lo, hi = tau - dt, tau
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        pos = h(mid) > 0
+        lo, hi = np.where(pos, mid, lo), np.where(pos, hi, mid)
+    out[:, :] = t_off + 0.5 * (lo + hi)
+
+
 _NUMBA = SimpleNamespace(band_energy=_band_energy, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
-                         aic_pick=_aic_pick, render_clicks=_render_clicks)
+                         aic_pick=_aic_pick, render_clicks=_render_clicks,
+                         inelastic_next=_inelastic_next)
 _PYTHON = SimpleNamespace(band_energy=_band_energy_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
-                          aic_pick=_aic_pick_py, render_clicks=_render_clicks_py)
+                          aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
+                          inelastic_next=_inelastic_next_py)
 
 
 def kernels(engine: str = "auto") -> SimpleNamespace:

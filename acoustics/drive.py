@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from beadcol.acoustics._kernels import kernels
 from beadcol.common.errors import InputError, ParameterError
 from beadcol.common.runfolder import G_M_S2
 
@@ -173,42 +174,13 @@ def check_drive(impact_times_s: np.ndarray, *, frequency_hz: float, gamma: float
     return []
 
 
-def _inelastic_next(t_land, omega, gamma, phi0):
-    """Predicted next landing of a completely inelastic block after each landing
-    (plate at ``A sin(omega t + phi0)``).  ``t_land`` shape (K,), ``phi0`` shape (P,):
-    returns shape (P, K), s."""
-    t_land = np.asarray(t_land, float)[None, :]
-    phi0 = np.atleast_1d(np.asarray(phi0, float))[:, None]
-    a = gamma * G_M_S2 / omega ** 2
-    ph_off = math.asin(1.0 / gamma)
-    ph = (omega * t_land + phi0) % (2 * np.pi)
-    stuck = np.sin(ph) <= 1.0 / gamma
-    t_off = np.where(stuck, t_land + ((ph_off - ph) % (2 * np.pi)) / omega, t_land)
-    z0 = a * np.sin(omega * t_off + phi0)
-    v0 = a * omega * np.cos(omega * t_off + phi0)
-    dt = (2 * np.pi / omega) / 128
-    h = lambda tt: z0 + v0 * tt - 0.5 * G_M_S2 * tt ** 2 - a * np.sin(omega * (t_off + tt) + phi0)
-    tau = np.full(t_off.shape, dt)
-    for _ in range(128 * 6):  # march to the first crossing, then bisect
-        active = h(tau) > 0
-        if not active.any():
-            break
-        tau = np.where(active, tau + dt, tau)
-    lo, hi = tau - dt, tau
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        pos = h(mid) > 0
-        lo, hi = np.where(pos, mid, lo), np.where(pos, hi, mid)
-    return t_off + 0.5 * (lo + hi)
-
-
 def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: float,
-                        *, max_impacts: int = 40) -> tuple[float, float]:
+                        *, max_impacts: int = 40, engine: str = "auto") -> tuple[float, float]:
     """Drive phase at t = 0 from the impacts alone, by the completely inelastic block.
 
     Returns ``(phi0_rad, rms_s)``: the phase offset minimising the RMS error of each
     landing predicted from the previous one (a grid of 72 phases refined twice by
-    grids 20x finer), and that RMS (s).  Meaningful for a condensed block (low
+    grids 20x finer; numba kernel ``_kernels._inelastic_next``), and that RMS (s).  Meaningful for a condensed block (low
     restitution); the RMS tells how well the model fits.
     """
     t = np.asarray(impact_times_s, float)[: max_impacts + 1]
@@ -217,8 +189,13 @@ def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: 
     if not gamma > 1:
         raise ParameterError(f"gamma: the inelastic phase fit needs Gamma > 1, got {gamma:.4g}")
     w = 2 * np.pi * frequency_hz
-    cost = lambda phi: np.sqrt(np.mean((_inelastic_next(t[:-1], w, gamma, phi) - t[1:]) ** 2,
-                                       axis=1))
+    k = kernels(engine)
+
+    def cost(phi):
+        phi = np.ascontiguousarray(phi, dtype=np.float64)
+        nxt = np.empty((phi.size, t.size - 1))
+        k.inelastic_next(np.ascontiguousarray(t[:-1]), w, float(gamma), G_M_S2, phi, nxt)
+        return np.sqrt(np.mean((nxt - t[1:]) ** 2, axis=1))
     step = 2 * np.pi / 72
     grid = np.arange(72) * step
     for _ in range(3):

@@ -95,3 +95,21 @@ def test_engine_names():
     from beadcol.common.errors import ParameterError
     with pytest.raises(ParameterError, match="engine: expected one of"):
         k.kernels("fortran")
+
+
+def test_inelastic_next_agrees_with_reference_and_the_renderer():
+    """The landing predictor's kernel equals its reference, and predicts the exact
+    inelastic landings of the forward model from each previous one."""
+    import math
+    from beadcol.acoustics._kernels import _inelastic_next, _inelastic_next_py
+    from beadcol.acoustics.synthetic import inelastic_block_landings
+    from beadcol.common.constants import G_M_S2
+    f, gamma = 25.0, 4.1
+    t = inelastic_block_landings(f, gamma * G_M_S2 / (2 * math.pi * f) ** 2 * 1e3, 1.0,
+                                 drive_phase_rad=0.4)[0]
+    phi = np.array([0.4, 2.0, 5.5])
+    a, b = np.empty((3, t.size - 1)), np.empty((3, t.size - 1))
+    _inelastic_next(t[:-1], 2 * math.pi * f, gamma, G_M_S2, phi, a)
+    _inelastic_next_py(t[:-1], 2 * math.pi * f, gamma, G_M_S2, phi, b)
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a[0], t[1:], rtol=0, atol=1e-6)
