@@ -53,7 +53,7 @@ def test_simulated_cascades_share_instants():
 
 
 @pytest.mark.xfail(strict=True, reason="not met: one impact of the 2.5-s Gamma 4.1 render is "
-                   "timed 0.41 ms early (T_fl RMS 77 us, the others within 5 us)")
+                   "timed 0.16 ms off (T_fl RMS 29 us; the others within 3 us)")
 def test_analyser_recovers_the_simulated_flight_times(tmp_path):
     run, tr, res = _render_and_analyse(4.1, 2.5, tmp_path, seed=3)
     sim_tfl = run.flight_times_s
