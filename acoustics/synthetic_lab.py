@@ -63,7 +63,7 @@ from beadcol.acoustics import _lab_kernels as _K
 from beadcol.common.errors import InputError, ParameterError, check_finite
 from beadcol.common.impacts import ImpactGrouping, flight_times, group_impacts
 from beadcol.common.runfolder import write_experiment
-from beadcol.common.tables import atomic_path, read_table, write_table
+from beadcol.common.tables import atomic_path, read_table, write_json, write_table
 
 __all__ = ["LabNuisances", "LabTraceTruth", "LAB_CASES", "CSV_LAYOUTS", "lab_case",
            "render_lab_trace", "read_lab_truth"]
@@ -1268,24 +1268,7 @@ def _write_truth(tr: LabTraceTruth, sha: str, material) -> None:
         "nuisances": tr.nuisances.to_dict(),
         "collision_columns": _COLUMNS,
     }
-    import json
-    with atomic_path(tr.folder / "truth.json") as tmp:  # (full precision: the truth round-trips)
-        tmp.write_text(json.dumps(_exact(doc), indent=2, sort_keys=True, allow_nan=False) + "\n")
-
-
-def _exact(x):
-    """``x`` as JSON values at full float precision (non-finite floats as None)."""
-    if isinstance(x, dict):
-        return {str(k): _exact(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple, np.ndarray)):
-        return [_exact(v) for v in (x.tolist() if isinstance(x, np.ndarray) else x)]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    return x
+    write_json(doc, tr.folder / "truth.json", digits=None)
 
 
 def read_lab_truth(folder) -> LabTraceTruth:
