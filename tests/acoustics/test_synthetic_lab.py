@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy import integrate, signal
 from scipy.io import wavfile
@@ -577,6 +577,7 @@ def test_a_recording_is_never_overwritten(tmp_path):
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), n_a=st.integers(1, 6), n_b=st.integers(1, 6),
        band=st.booleans())
+@example(seed=978, n_a=3, n_b=2, band=True)
 def test_clicks_superpose(seed, n_a, n_b, band):
     """Sound is linear: the clicks of two logs together are the sum of each log's clicks."""
     g = np.random.default_rng(seed)
@@ -590,7 +591,8 @@ def test_clicks_superpose(seed, n_a, n_b, band):
             tr = _render(Path(d) / str(k), t, kind, v, duration_s=0.05, nuisances=nz,
                          keep_components=True)
             out.append(sum(tr.components_v[c] for c in ("plate_clicks", "bead_clicks", "echo")))
-    scale = np.abs(out[2]).max()
+    # rounding errors scale with the summands, not with their sum (two clicks can cancel)
+    scale = np.abs(out[0]).max() + np.abs(out[1]).max()
     np.testing.assert_allclose(out[0] + out[1], out[2], rtol=0, atol=1e-12 * scale)
 
 
