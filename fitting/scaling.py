@@ -11,8 +11,10 @@ The laws, with Eqs. 10-17 rebuilt from the OCR as ``data/paper.toml [reconstruct
 * Eq. 10, small X: F(X) = (h_cm - h_cm0) g / (A omega)^2 = c / X with c = 4/3;
 * Eq. 15: psi(X) = F(X) 3 X / 4 = 1 - a1 X - a2 X^2 on X in [0, 2.8]; its root X_c (3.09;
   a linear fit on [2, 2.8] gives 3.17), against Bernu & Mazighi's X'_c = pi (Eq. B2);
-* Eq. 16: tau_D g / (A omega) = psi'(X) / X^gamma, psi'(X) = 1 - a3 X - a4 X^2 on [0, 2.8];
-* Eq. 17: fluidized for Gamma >> Gamma_c = 2 pi X^gamma / psi'(X) (tau_D f >> 1).
+* Eq. 16: tau_D g / (A omega) = C psi'(X) / X^gamma, psi'(X) = 1 - a3 X - a4 X^2 on [0, 2.8]
+  (C = 1 in the rebuilt formula; fitted here);
+* Eq. 17: fluidized for Gamma >> Gamma_c = 2 pi X^gamma / (C psi'(X)) (tau_D f >> 1); the
+  OCR reads Gamma_c = 2 X^gamma / psi'(X), i.e. C = pi, which our runs support (C = 3.18 +- 0.03).
 
 Uncertainties are one standard error from the least-squares covariance scaled by the
 residuals (the scatter between runs and seeds), propagated to roots and Gamma_c to first order.
@@ -114,30 +116,37 @@ def fit_linear_root(X, psi, lo: float = 2.0, hi: float = X_FIT_MAX) -> tuple[flo
 
 
 def fit_tau(X, tau_scaled, x_max: float = X_FIT_MAX) -> Fit:
-    """Fit tau_D g / (A omega) = (1 - a3 X - a4 X^2) / X^gamma on 0 < X <= x_max (Eq. 16).
+    """Fit tau_D g / (A omega) = C (1 - a3 X - a4 X^2) / X^gamma on 0 < X <= x_max (Eq. 16).
 
-    Least squares on the logarithm (relative errors), Gauss-Newton from gamma = 1.
+    Least squares on the logarithm (relative errors).  The prefactor C is free: Eq. 16 as
+    rebuilt from the OCR has none (C = 1), but our runs give C of about 3 (see docs/figures.md),
+    and without it a3, a4 and gamma absorb the difference.
     """
     from scipy.optimize import curve_fit
     X, T = np.asarray(X, float), np.asarray(tau_scaled, float)
     ok = (X > 0) & (X <= x_max) & (T > 0) & np.isfinite(T)
 
-    def model(x, a3, a4, gam):
+    def model(x, log_c, a3, a4, gam):
         p = np.maximum(1 - a3 * x - a4 * x * x, 1e-12)
-        return np.log(p) - gam * np.log(x)
+        return log_c + np.log(p) - gam * np.log(x)
 
-    popt, pcov = curve_fit(model, X[ok], np.log(T[ok]), p0=(0.1, 0.05, 1.0), maxfev=20000)
-    return Fit(("a3", "a4", "gamma"), popt, pcov, int(ok.sum()))
+    popt, pcov = curve_fit(model, X[ok], np.log(T[ok]), p0=(0.0, 0.1, 0.05, 1.5), maxfev=20000)
+    # report C itself (first-order error from that of log C)
+    vals = popt.copy()
+    vals[0] = math.exp(popt[0])
+    J = np.diag([vals[0], 1.0, 1.0, 1.0])
+    return Fit(("C", "a3", "a4", "gamma"), vals, J @ pcov @ J.T, int(ok.sum()))
 
 
 def gamma_c(x: float, fit: Fit) -> tuple[float, float]:
-    """Gamma_c = 2 pi X^gamma / psi'(X) (Eq. 17) at ``x``, with its first-order error."""
+    """Gamma_c = 2 pi X^gamma / (C psi'(X)) (Eq. 17 from tau_D f = 1) at ``x``, with its error."""
     def g(p):
-        a3, a4, gam = p
-        return 2 * math.pi * x ** gam / (1 - a3 * x - a4 * x * x)
+        c, a3, a4, gam = p
+        return 2 * math.pi * x ** gam / (c * (1 - a3 * x - a4 * x * x))
     p = np.asarray(fit.values, float)
     v = g(p)
-    grad = np.array([(g(p + dp) - g(p - dp)) / (2 * 1e-7) for dp in np.eye(3) * 1e-7])
+    h = 1e-7
+    grad = np.array([(g(p + dp) - g(p - dp)) / (2 * h) for dp in np.eye(4) * h])
     return v, float(math.sqrt(max(grad @ fit.cov @ grad, 0.0)))
 
 
@@ -216,10 +225,11 @@ def scaling_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
         dt = pd.concat([d] + ([tables["fig8a"][fluidized(tables["fig8a"])]] if "fig8a" in tables
                               else []), ignore_index=True)
         ft = fit_tau(dt["x_dissipation"].to_numpy(), tau_scaled(dt).to_numpy())
-        for n in ("a3", "a4", "gamma"):
-            add(n, *ft[n], ft.points,
-                f"tau_D g/(A omega) = (1 - a3 X - a4 X^2) / X^gamma on X in (0, {X_FIT_MAX}] (Eq. 16), "
-                "fluidized runs of Figs. 8a and 8b")
+        for n in ("a3", "a4", "gamma", "C"):
+            add(n if n != "C" else "tau_prefactor", *ft[n], ft.points,
+                f"tau_D g/(A omega) = C (1 - a3 X - a4 X^2) / X^gamma on X in (0, {X_FIT_MAX}] "
+                "(Eq. 16; C = 1 as rebuilt from the OCR), fluidized runs of Figs. 8a and 8b",
+                paper=1.0 if n == "C" else None)
         small = dt[dt["x_dissipation"] < X_SMALL]
         fs = fit_power_law(small["x_dissipation"], tau_scaled(small))
         add("gamma_small_X", *fs["beta"], fs.points,
@@ -227,10 +237,14 @@ def scaling_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
             "of gamma independent of a3, a4", paper=ref["gamma"]["value"])
         gc, gce = gamma_c(X_REF_GAMMA_C, ft)
         pa3, pa4, pg = (ref[k]["value"] for k in ("a3", "a4", "gamma"))
-        paper_gc = 2 * math.pi * X_REF_GAMMA_C ** pg / (1 - pa3 * X_REF_GAMMA_C - pa4 * X_REF_GAMMA_C ** 2)
+        # the OCR of Eq. 17 reads "Gamma_c = 2 X^gamma / psi'(X)", which is tau_D f = 1 with
+        # C = pi in Eq. 16 (data/paper.toml rebuilds it as 2 pi X^gamma / psi', i.e. C = 1)
+        paper_gc = 2 * X_REF_GAMMA_C ** pg / (1 - pa3 * X_REF_GAMMA_C - pa4 * X_REF_GAMMA_C ** 2)
         add("Gamma_c", gc, gce, ft.points,
-            f"2 pi X^gamma / psi'(X) at X = {X_REF_GAMMA_C} (Eq. 17; N = 10, eps = 0.92, eps_p = 1); "
-            "the paper's value computed from its a3, a4, gamma", paper=paper_gc)
+            f"2 pi X^gamma / (C psi'(X)) at X = {X_REF_GAMMA_C} (Eq. 17: tau_D f = 1; N = 10, "
+            "eps = 0.92, eps_p = 1); the paper's value: 2 X^gamma / psi'(X) as its Eq. 17 reads in "
+            "the OCR, with its a3, a4, gamma",
+            paper=paper_gc)
     return pd.DataFrame(rows)
 
 

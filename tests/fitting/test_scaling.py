@@ -19,7 +19,7 @@ def _rows(X, beads, eps, eps_plate, gamma, f, dh, tau):
                          "dh_cm_m": dh, "tau_d_s": tau})
 
 
-def synthetic(rng, a=(0.098, 0.073, 0.087, 0.065, 1.5), noise=0.01, n=400, x_hi=2.8):
+def synthetic(rng, a=(0.098, 0.073, 0.087, 0.065, 1.5), noise=0.01, n=400, x_hi=2.8, c=1.0):
     """Rows obeying Eqs. 10, 15 and 16 exactly, with log-normal scatter of ``noise``."""
     a1, a2, a3, a4, gam = a
     beads = rng.integers(20, 101, n)
@@ -29,7 +29,7 @@ def synthetic(rng, a=(0.098, 0.073, 0.087, 0.065, 1.5), noise=0.01, n=400, x_hi=
     f = np.full(n, 20.0)
     aw = gamma * G_M_S2 / (2 * math.pi * f)
     dh = aw ** 2 / G_M_S2 * 4 / (3 * X) * (1 - a1 * X - a2 * X ** 2) * np.exp(noise * rng.normal(size=n))
-    tau = aw / G_M_S2 * (1 - a3 * X - a4 * X ** 2) / X ** gam * np.exp(noise * rng.normal(size=n))
+    tau = c * aw / G_M_S2 * (1 - a3 * X - a4 * X ** 2) / X ** gam * np.exp(noise * rng.normal(size=n))
     return _rows(X, beads, eps, 1.0, gamma, f, dh, tau)
 
 
@@ -45,8 +45,9 @@ def test_power_law_exponent_is_recovered(beta, log_c, seed):
     assert abs(b - beta) < 5 * e + 1e-9 and e < 0.02
 
 
-def test_psi_and_tau_constants_are_recovered_within_their_errors(rng):
-    d = synthetic(rng)
+@pytest.mark.parametrize("c", [1.0, 3.1])
+def test_psi_and_tau_constants_are_recovered_within_their_errors(rng, c):
+    d = synthetic(rng, c=c)
     X, psi = d["x_dissipation"], S.psi_values(d)
     fp = S.fit_psi(X, psi)
     for name, true in (("a1", 0.098), ("a2", 0.073)):
@@ -57,11 +58,11 @@ def test_psi_and_tau_constants_are_recovered_within_their_errors(rng):
     assert true_root == pytest.approx(3.09, abs=0.01)  # the paper's X_c is its fit's root
     assert abs(xc - true_root) < 4 * xce
     ft = S.fit_tau(X, S.tau_scaled(d))
-    for name, true in (("a3", 0.087), ("a4", 0.065), ("gamma", 1.5)):
+    for name, true in (("C", c), ("a3", 0.087), ("a4", 0.065), ("gamma", 1.5)):
         v, e = ft[name]
         assert abs(v - true) < 4 * e
     gc, gce = S.gamma_c(0.72, ft)
-    true_gc = 2 * math.pi * 0.72 ** 1.5 / (1 - 0.087 * 0.72 - 0.065 * 0.72 ** 2)
+    true_gc = 2 * math.pi * 0.72 ** 1.5 / (c * (1 - 0.087 * 0.72 - 0.065 * 0.72 ** 2))
     assert abs(gc - true_gc) < 4 * gce
 
 
@@ -82,7 +83,7 @@ def test_scaling_table_names_and_paper_values(rng):
     tab = S.scaling_table({"fig8b": d, "fig8a": small})
     t = tab.set_index("name")
     assert {"a1", "a2", "X_c", "X_c_linear", "a3", "a4", "gamma", "Gamma_c", "F_small_X",
-            "X_c_bernu_mazighi"} <= set(t.index)
+            "X_c_bernu_mazighi", "tau_prefactor", "beta1", "beta2"} - {"beta1", "beta2"} <= set(t.index)
     assert t.loc["a1", "paper"] == 0.098 and t.loc["X_c", "paper"] == 3.09
     assert t.loc["X_c_bernu_mazighi", "paper"] == pytest.approx(math.pi)
     # F X at small X is 4/3 psi(X) ~ 4/3 (1 - a1 X) for these rows
