@@ -99,7 +99,7 @@ def _plot_8b(d, out, scaling, a_table=None):
     ax.set_ylim(-0.25, 1.15)
     ax.set_xlabel(r"$X$")
     ax.set_ylabel(r"$\psi = (h_{cm}-h_{cm,0}) / (h^{(0)}_{cm}-h_{cm,0})$")
-    ax.legend(fontsize=7.5, loc="lower left", handlelength=1.6)
+    ax.legend(fontsize=7.2, loc="upper right", handlelength=1.6)
     ax.set_title(r"Fig. 8(b): $\psi(X)$ at $\Gamma = 10^4$", fontsize=10.5)
     ax2.loglog(fl["x_dissipation"], fl["tau_d_scaled_dimensionless"], "o", ms=3, color=st.COLORS[2],
                alpha=0.6, label=r"runs, $\Gamma = 10^4$")
@@ -111,15 +111,17 @@ def _plot_8b(d, out, scaling, a_table=None):
     xs = np.geomspace(max(lo, 1e-3), S.X_FIT_MAX, 100)
     pa3, pa4, pg = (ref[k]["value"] for k in ("a3", "a4", "gamma"))
     ax2.loglog(xs, (1 - pa3 * xs - pa4 * xs ** 2) / xs ** pg, color="0.5", ls=":", lw=1.2,
-               label=rf"paper: $\gamma$={pg}")
+               label=rf"paper's a3, a4, $\gamma$={pg}, C = 1")
+    ax2.loglog(xs, np.pi * (1 - pa3 * xs - pa4 * xs ** 2) / xs ** pg, color="0.5", ls="--", lw=1.0,
+               label=r"the same, C = $\pi$")
     if scaling is not None and (scaling["name"] == "gamma").any():
-        a3, a4, g = (_val(scaling, k)[0] for k in ("a3", "a4", "gamma"))
+        a3, a4, g, c = (_val(scaling, k)[0] for k in ("a3", "a4", "gamma", "tau_prefactor"))
         ge = _val(scaling, "gamma")[1]
-        ax2.loglog(xs, (1 - a3 * xs - a4 * xs ** 2) / xs ** g, "k-", lw=1.2,
-                   label=rf"fit: $\gamma$={g:.3f}±{ge:.3f}," + f"\na3={a3:.3f}, a4={a4:.3f}")
+        ax2.loglog(xs, c * (1 - a3 * xs - a4 * xs ** 2) / xs ** g, "k-", lw=1.2,
+                   label=rf"fit: $\gamma$={g:.3f}±{ge:.3f}, C={c:.2f}," + f"\na3={a3:.3f}, a4={a4:.3f}")
     ax2.set_xlabel(r"$X$")
     ax2.set_ylabel(r"$\tau_D\, g/(A\omega)$")
-    ax2.set_title(r"Eq. 16: $\tau_D g/(A\omega) = \psi'(X)/X^\gamma$", fontsize=10.5)
+    ax2.set_title(r"Eq. 16: $\tau_D g/(A\omega) = C\,\psi'(X)/X^\gamma$", fontsize=10.5)
     ax2.legend(fontsize=7.5, loc="lower left")
     fig.tight_layout()
     return st.save(fig, d, out, "fig8b", {"what": "psi(X) and tau_D g/(A omega) against X"})
