@@ -70,7 +70,7 @@ def _plot_8b(d, out, scaling, a_table=None):
     from beadcol.data import paper_reference
     from beadcol.fitting import scaling as S
     ref = paper_reference()["scaling"]
-    fig, axes = st.figure(1, 2, height_in=4.4)
+    fig, axes = st.figure(1, 2, height_in=5.0)
     ax, ax2 = axes[0]
     fl, nf = d[d["fluidized"]], d[~d["fluidized"]]
     ax.plot(fl["x_dissipation"], fl["psi_dimensionless"], "o", ms=3, color=st.COLORS[0], alpha=0.6,
@@ -99,7 +99,7 @@ def _plot_8b(d, out, scaling, a_table=None):
     ax.set_ylim(-0.25, 1.15)
     ax.set_xlabel(r"$X$")
     ax.set_ylabel(r"$\psi = (h_{cm}-h_{cm,0}) / (h^{(0)}_{cm}-h_{cm,0})$")
-    ax.legend(fontsize=7.2, loc="upper right", handlelength=1.6)
+    ax.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, handlelength=1.6)
     ax.set_title(r"Fig. 8(b): $\psi(X)$ at $\Gamma = 10^4$", fontsize=10.5)
     ax2.loglog(fl["x_dissipation"], fl["tau_d_scaled_dimensionless"], "o", ms=3, color=st.COLORS[2],
                alpha=0.6, label=r"runs, $\Gamma = 10^4$")
@@ -122,6 +122,6 @@ def _plot_8b(d, out, scaling, a_table=None):
     ax2.set_xlabel(r"$X$")
     ax2.set_ylabel(r"$\tau_D\, g/(A\omega)$")
     ax2.set_title(r"Eq. 16: $\tau_D g/(A\omega) = C\,\psi'(X)/X^\gamma$", fontsize=10.5)
-    ax2.legend(fontsize=7.5, loc="lower left")
+    ax2.legend(fontsize=7.5, loc="upper right")
     fig.tight_layout()
     return st.save(fig, d, out, "fig8b", {"what": "psi(X) and tau_D g/(A omega) against X"})
