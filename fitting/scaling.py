@@ -14,7 +14,7 @@ The laws, with Eqs. 10-17 rebuilt from the OCR as ``data/paper.toml [reconstruct
 * Eq. 16: tau_D g / (A omega) = C psi'(X) / X^gamma, psi'(X) = 1 - a3 X - a4 X^2 on [0, 2.8]
   (C = 1 in the rebuilt formula; fitted here);
 * Eq. 17: fluidized for Gamma >> Gamma_c = 2 pi X^gamma / (C psi'(X)) (tau_D f >> 1); the
-  OCR reads Gamma_c = 2 X^gamma / psi'(X), i.e. C = pi, which our runs support (C = 3.18 +- 0.03).
+  OCR reads Gamma_c = 2 X^gamma / psi'(X), i.e. C = pi, which our runs support (docs/figures.md).
 
 Uncertainties are one standard error from the least-squares covariance scaled by the
 residuals (the scatter between runs and seeds), propagated to roots and Gamma_c to first order.
@@ -119,7 +119,7 @@ def fit_tau(X, tau_scaled, x_max: float = X_FIT_MAX) -> Fit:
     """Fit tau_D g / (A omega) = C (1 - a3 X - a4 X^2) / X^gamma on 0 < X <= x_max (Eq. 16).
 
     Least squares on the logarithm (relative errors).  The prefactor C is free: Eq. 16 as
-    rebuilt from the OCR has none (C = 1), but our runs give C of about 3 (see docs/figures.md),
+    rebuilt from the OCR has none (C = 1), but our runs give C of about pi (docs/figures.md),
     and without it a3, a4 and gamma absorb the difference.
     """
     from scipy.optimize import curve_fit
