@@ -125,11 +125,15 @@ def test_closed_stdout_exits_quietly(tmp_path):
 
 def test_ctrl_c_stops_a_slow_run_at_once_and_keeps_its_flights(tmp_path):
     """SIGINT during a long, costly-per-event run: out within a second or two, results kept."""
-    p = subprocess.Popen([sys.executable, "-m", "beadcol", "simulate", "--beads", "300",
-                          "--eps", "0.99", "--gamma", "8", "--periods", "1e6",
-                          "--transient-periods", "2", "--json"],
+    args = [sys.executable, "-m", "beadcol", "simulate", "--beads", "300", "--eps", "0.99",
+            "--gamma", "8", "--transient-periods", "2", "--json", "--out", "run"]
+    # how long start-up, the transient and a few periods take on this machine now
+    t0 = time.monotonic()
+    subprocess.run(args + ["--periods", "4"], capture_output=True, check=True, cwd=tmp_path)
+    reach = time.monotonic() - t0
+    p = subprocess.Popen(args + ["--periods", "1e6"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    time.sleep(8.0)  # start-up, then the 2-period transient and some flights
+    time.sleep(max(8.0, 2.0 * reach))  # well into the averaging, with flights recorded
     assert p.poll() is None, p.communicate()
     t0 = time.monotonic()
     p.send_signal(signal.SIGINT)
