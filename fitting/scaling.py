@@ -12,9 +12,10 @@ The laws, with Eqs. 10-17 rebuilt from the OCR as ``data/paper.toml [reconstruct
 * Eq. 15: psi(X) = F(X) 3 X / 4 = 1 - a1 X - a2 X^2 on X in [0, 2.8]; its root X_c (3.09;
   a linear fit on [2, 2.8] gives 3.17), against Bernu & Mazighi's X'_c = pi (Eq. B2);
 * Eq. 16: tau_D g / (A omega) = C psi'(X) / X^gamma, psi'(X) = 1 - a3 X - a4 X^2 on [0, 2.8]
-  (C = 1 in the rebuilt formula; fitted here);
+  (C = pi in the rebuilt formula; fitted here);
 * Eq. 17: fluidized for Gamma >> Gamma_c = 2 pi X^gamma / (C psi'(X)) (tau_D f >> 1); the
-  OCR reads Gamma_c = 2 X^gamma / psi'(X), i.e. C = pi, which our runs support (docs/figures.md).
+  paper's Gamma_c = 2 X^gamma / psi'(X) is this with C = pi, as Eq. 16 is rebuilt in
+  data/paper.toml; the prefactor is fitted, not assumed.
 
 Uncertainties are one standard error from the least-squares covariance scaled by the
 residuals (the scatter between runs and seeds), propagated to roots and Gamma_c to first order.
@@ -118,9 +119,9 @@ def fit_linear_root(X, psi, lo: float = 2.0, hi: float = X_FIT_MAX) -> tuple[flo
 def fit_tau(X, tau_scaled, x_max: float = X_FIT_MAX) -> Fit:
     """Fit tau_D g / (A omega) = C (1 - a3 X - a4 X^2) / X^gamma on 0 < X <= x_max (Eq. 16).
 
-    Least squares on the logarithm (relative errors).  The prefactor C is free: Eq. 16 as
-    rebuilt from the OCR has none (C = 1), but our runs give C of about pi (docs/figures.md),
-    and without it a3, a4 and gamma absorb the difference.
+    Least squares on the logarithm (relative errors).  The prefactor C is free (Eq. 16 as
+    rebuilt in data/paper.toml has C = pi); fixed at a wrong value, a3, a4 and gamma would
+    absorb the difference.
     """
     from scipy.optimize import curve_fit
     X, T = np.asarray(X, float), np.asarray(tau_scaled, float)
@@ -228,8 +229,8 @@ def scaling_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
         for n in ("a3", "a4", "gamma", "C"):
             add(n if n != "C" else "tau_prefactor", *ft[n], ft.points,
                 f"tau_D g/(A omega) = C (1 - a3 X - a4 X^2) / X^gamma on X in (0, {X_FIT_MAX}] "
-                "(Eq. 16; C = 1 as rebuilt from the OCR), fluidized runs of Figs. 8a and 8b",
-                paper=1.0 if n == "C" else None)
+                "(Eq. 16), fluidized runs of Figs. 8a and 8b",
+                paper=ref["tau_prefactor"]["value"] if n == "C" else None)
         small = dt[dt["x_dissipation"] < X_SMALL]
         fs = fit_power_law(small["x_dissipation"], tau_scaled(small))
         add("gamma_small_X", *fs["beta"], fs.points,
@@ -237,13 +238,12 @@ def scaling_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
             "of gamma independent of a3, a4", paper=ref["gamma"]["value"])
         gc, gce = gamma_c(X_REF_GAMMA_C, ft)
         pa3, pa4, pg = (ref[k]["value"] for k in ("a3", "a4", "gamma"))
-        # the OCR of Eq. 17 reads "Gamma_c = 2 X^gamma / psi'(X)", which is tau_D f = 1 with
-        # C = pi in Eq. 16 (data/paper.toml rebuilds it as 2 pi X^gamma / psi', i.e. C = 1)
+        # the paper's Eq. 17: Gamma_c = 2 X^gamma / psi'(X) (tau_D f = 1 with C = pi in Eq. 16)
         paper_gc = 2 * X_REF_GAMMA_C ** pg / (1 - pa3 * X_REF_GAMMA_C - pa4 * X_REF_GAMMA_C ** 2)
         add("Gamma_c", gc, gce, ft.points,
             f"2 pi X^gamma / (C psi'(X)) at X = {X_REF_GAMMA_C} (Eq. 17: tau_D f = 1; N = 10, "
-            "eps = 0.92, eps_p = 1); the paper's value: 2 X^gamma / psi'(X) as its Eq. 17 reads in "
-            "the OCR, with its a3, a4, gamma",
+            "eps = 0.92, eps_p = 1); the paper's value: its Eq. 17, 2 X^gamma / psi'(X), with its "
+            "a3, a4, gamma",
             paper=paper_gc)
     return pd.DataFrame(rows)
 
