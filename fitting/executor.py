@@ -7,7 +7,10 @@ and a Dask cluster are interchangeable (``distributed.Client.get_executor()`` ha
 Workers are started single-threaded (``NUMBA_NUM_THREADS=1``, BLAS on one thread): each runs
 one simulation at a time, and the machine's cores are shared by running one worker per core.
 The numba cache is warmed in the parent before workers start (:func:`warm_kernels`), so that
-workers load compiled kernels instead of each compiling them at once.
+workers load compiled kernels instead of each compiling them at once.  On a Dask cluster,
+whose workers may not share this machine's disk, every worker is prepared the same way
+(BLAS on one thread, kernels compiled or loaded) before the first task reaches it; start the
+workers themselves with ``--nthreads 1`` and ``NUMBA_NUM_THREADS=1`` in their environment.
 """
 from __future__ import annotations
 
@@ -40,6 +43,11 @@ def _init_worker() -> None:
         threadpool_limits(1)
     except ImportError:  # pragma: no cover - threadpoolctl is a dependency
         pass
+
+
+def _prepare_dask_worker() -> None:
+    _init_worker()
+    warm_kernels()
 
 
 def warm_kernels() -> None:
@@ -75,6 +83,7 @@ def make_executor(scheduler: str | None = None, workers: int | None = None) -> E
             raise ParameterError(f"--scheduler {scheduler}: dask.distributed is not installed "
                                  "(pip install 'beadcol[dask]')") from None
         client = Client(scheduler)
+        client.run(_prepare_dask_worker)
         ex = client.get_executor()
         _close = ex.shutdown
 
