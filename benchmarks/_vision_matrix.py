@@ -62,10 +62,18 @@ def _first_cases():
 
 def _tall_enough(cam, tr):
     """The camera with a picture tall enough for the whole trajectory (5 mm above the highest
-    bead, the plate 60 px above the bottom edge)."""
+    bead, the plate 60 px above the bottom edge), and wide enough that a tilted column stays
+    30 px inside it from the plate to the top edge (the picture widened, the column centred)."""
     top_mm = float(np.max(tr.z_m)) * 1e3 + D_MM / 2 + 5.0
-    h = int(math.ceil(top_mm / cam.mm_per_px)) + 60
-    return replace(cam, height_px=max(cam.height_px, h), plate_y_px=max(cam.height_px, h) - 59.6)
+    h = max(cam.height_px, int(math.ceil(top_mm / cam.mm_per_px)) + 60)
+    plate_y = h - 59.6
+    cam = replace(cam, height_px=h, plate_y_px=plate_y)
+    shift = math.tan(math.radians(cam.tilt_deg)) * plate_y  # x at the top minus x at the plate
+    xs = (cam.axis_x_px, cam.axis_x_px + shift)
+    if min(xs) < 30 or max(xs) > cam.width_px - 30:
+        w = max(cam.width_px, int(math.ceil(abs(shift))) + 96)
+        cam = replace(cam, width_px=w, axis_x_px=(w - shift) / 2)
+    return cam
 
 
 def register_args(parser) -> None:

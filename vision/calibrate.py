@@ -515,11 +515,14 @@ SCALES_DISAGREE_SIGMA = 3.0
 """The diameter's and the gravity's scales disagree when further apart than this many combined
 standard deviations (then the more precise is used, with a warning)."""
 SCALES_IMPOSSIBLE_SIGMA = 20.0
-SCALES_IMPOSSIBLE_REL = 0.1
+SCALES_IMPOSSIBLE_REL = 1.0
 """Two scales (diameter and gravity, or ``camera.mm_per_px`` and gravity) further apart than
-:data:`SCALES_IMPOSSIBLE_SIGMA` combined standard deviations *and* than this fraction of
-either cannot both describe the recording: one of the fields they rest on is wrong, and the
-analysis stops with an error naming them (no result is better than a wrong one)."""
+:data:`SCALES_IMPOSSIBLE_SIGMA` combined standard deviations *and* than this fraction of the
+smaller (a factor two) cannot both describe the recording: one of the fields they rest on is
+wrong, and the analysis stops with an error naming them (no result is better than a wrong
+one).  Closer, a measurement may be at fault (the diameter, the lower edge of the neighbour
+distances, reads up to a third long in a sparse column where beads seldom touch): the more
+precise scale is used, with a warning."""
 
 
 def _impossible_scales(a: float, a_err: float, a_name: str, s_g: float, e_g: float,

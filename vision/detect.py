@@ -432,6 +432,20 @@ def _groove_edge(med: np.ndarray, a: float, b: float, yc: float, reach: int = 20
     return None
 
 
+def _rows_inside(a: float, b: float, yc: float, h: int, w: int, left: float, right: float
+                 ) -> tuple[int, int]:
+    """The rows ``[r0, r1)`` of an ``h`` x ``w`` picture where the axis ``x = a + b (y - yc)``
+    lies at least ``left`` px from the left edge and ``right`` px from the right one (the
+    column of x = floor(x) - left and ceil(x) + right inside the picture)."""
+    ys = np.arange(h, dtype=float)
+    x = a + b * (ys - yc)
+    ok = (np.floor(x) - left >= 0) & (np.ceil(x) + right <= w)
+    if not ok.any():
+        return 0, 0
+    idx = np.flatnonzero(ok)
+    return int(idx[0]), int(idx[-1]) + 1
+
+
 def _prepare(geom: ColumnGeometry) -> dict:
     """Per-row band weights, band start columns, background columns (crop coordinates)."""
     r0, r1 = geom.rows
@@ -631,15 +645,20 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
         if hb + 3 >= edge:
             hb = max(int(math.ceil(2.0 * sigma)), edge - 3)
         ring = (1, max(1, min(3, edge - 1 - hb)))
-    ys = np.array([0.0, h - 1.0])
-    xs = a + b * (ys - yc)
-    c0 = int(math.floor(xs.min())) - hb - 4
-    c1 = int(math.ceil(xs.max())) + hb + 5
-    if c0 < 0 or c1 > w:
+    # the rows where the band and the background beside it fit in the picture (a tilted
+    # column may leave it at the top or the bottom: the rows beyond are not looked at)
+    r0, r1 = _rows_inside(a, b, yc, h, w, hb + 4, hb + 5)
+    if r1 - r0 < min(h, 20):
         raise InputError(f"the column's axis (x = {a:.1f} px at row {yc:.0f}, tilt "
                          f"{-math.degrees(math.atan(b)):.1f} deg) runs too close to the image "
                          f"edge to work beside it")
-    geom = ColumnGeometry(shape=shape, axis_x_px=a, axis_slope=b, y_ref_px=yc, rows=(0, h),
+    if (r0, r1) != (0, h):
+        logger.info("column: rows %d..%d only (the band leaves the picture beyond)", r0, r1 - 1)
+    ys = np.array([float(r0), r1 - 1.0])
+    xs = a + b * (ys - yc)
+    c0 = max(int(math.floor(xs.min())) - hb - 4, 0)
+    c1 = min(int(math.ceil(xs.max())) + hb + 5, w)
+    geom = ColumnGeometry(shape=shape, axis_x_px=a, axis_slope=b, y_ref_px=yc, rows=(r0, r1),
                           cols=(c0, c1), half_band_px=hb, psf_sigma_px=sigma, noise=1.0,
                           threshold=np.inf, threshold_sigma=float(threshold_sigma), mass_px=0.0,
                           hot_pixels=hot, axis_rms_px=rms, setup_frames=len(frames),
