@@ -205,12 +205,18 @@ def _repair(frame: np.ndarray, hot: np.ndarray, index: tuple | None = None,
     return out
 
 
-def _candidates(frame: np.ndarray, size_px: int) -> np.ndarray:
-    """Local maxima of the smoothed white top-hat, well above its noise: (x, y, value)."""
+def _tophat_map(frame: np.ndarray, size_px: int) -> np.ndarray:
+    """The white top-hat of ``frame`` (an ellipse of ``size_px``), smoothed by a 1 px Gaussian."""
     import cv2
     se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size_px, size_px))
     th = cv2.morphologyEx(frame, cv2.MORPH_TOPHAT, se).astype(np.float32)
-    sm = cv2.GaussianBlur(th, (0, 0), 1.0)
+    return cv2.GaussianBlur(th, (0, 0), 1.0)
+
+
+def _candidates(frame: np.ndarray, size_px: int) -> np.ndarray:
+    """Local maxima of the smoothed white top-hat, well above its noise: (x, y, value)."""
+    import cv2
+    sm = _tophat_map(frame, size_px)
     med, noise = _image_stats(sm)
     noise = max(noise, 0.3)
     thr = med + 5.0 * noise
@@ -426,6 +432,20 @@ def _groove_edge(med: np.ndarray, a: float, b: float, yc: float, reach: int = 20
     return None
 
 
+def _rows_inside(a: float, b: float, yc: float, h: int, w: int, left: float, right: float
+                 ) -> tuple[int, int]:
+    """The rows ``[r0, r1)`` of an ``h`` x ``w`` picture where the axis ``x = a + b (y - yc)``
+    lies at least ``left`` px from the left edge and ``right`` px from the right one (the
+    column of x = floor(x) - left and ceil(x) + right inside the picture)."""
+    ys = np.arange(h, dtype=float)
+    x = a + b * (ys - yc)
+    ok = (np.floor(x) - left >= 0) & (np.ceil(x) + right <= w)
+    if not ok.any():
+        return 0, 0
+    idx = np.flatnonzero(ok)
+    return int(idx[0]), int(idx[-1]) + 1
+
+
 def _prepare(geom: ColumnGeometry) -> dict:
     """Per-row band weights, band start columns, background columns (crop coordinates)."""
     r0, r1 = geom.rows
@@ -468,9 +488,22 @@ def _with_tables(geom: ColumnGeometry) -> ColumnGeometry:
     return geom
 
 
-def _profile_noise(qs, kern_size: int) -> float:
+def _quantisation_noise(tb: dict) -> float:
+    """The matched profile's noise from the rounding of 8-bit pixels alone (grey levels).
+
+    Rounding to integers adds independent noise of variance 1/12 to every pixel; through
+    the band's weights and the matched kernel (both linear) it becomes
+    ``sqrt(mean_y sum_j wts[y, j]^2) * |kern| / sqrt(12)``.  No 8-bit recording is quieter,
+    so a noise-free scene (a rendering without sensor noise) does not turn the rounding
+    and compression ripples into dots.
+    """
+    w = math.sqrt(float(np.mean(np.sum(tb["wts"] ** 2, axis=1))))
+    return w * float(np.sqrt(np.sum(tb["kern"] ** 2))) / math.sqrt(12.0)
+
+
+def _profile_noise(qs, kern_size: int, floor: float = 1e-6) -> float:
     """Noise of the background-subtracted profiles ``qs``: robust estimate, then the std of
-    the rows away from dots (3 refinements), floored at 1e-6."""
+    the rows away from dots (3 refinements), at least ``floor``."""
     qa = np.stack(qs) if len(qs) else np.zeros((1, 1))
     noise = _robust_std(qa.ravel())
     n = qa.shape[1]
@@ -480,8 +513,8 @@ def _profile_noise(qs, kern_size: int) -> float:
         above = qa > 5 * noise  # rows within kern_size of a row above 5 sigma are not quiet
         c = np.concatenate([np.zeros((qa.shape[0], 1), np.int64), np.cumsum(above, axis=1)], axis=1)
         keep = (c[:, hi_i] - c[:, lo_i]) == 0
-        noise = float(np.std(qa[keep])) if keep.sum() > 20 else noise
-    return max(noise, 1e-6)
+        noise = max(float(np.std(qa[keep])) if keep.sum() > 20 else noise, floor)
+    return max(noise, floor)
 
 
 def find_column(frames, *, expected_dots: int, max_tilt_deg: float = 10.0,
@@ -581,6 +614,14 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
     else:
         rep = [_repair(frames[i], hot, rix, eng) for i in pick]
         cands = [_candidates(f, size) for f in rep]
+        # static structures (glare stripes, edges, texture) stand out as much in the temporal
+        # median: the axis is fitted to the candidates that move, when there are enough
+        if len(frames) >= 8:
+            med_th = _tophat_map(np.clip(np.rint(tmed), 0, 255).astype(np.uint8), size)
+            moving = [c[med_th[c[:, 1].astype(int), c[:, 0].astype(int)] < 0.5 * c[:, 2]]
+                      for c in cands]
+            if sum(len(c) for c in moving) >= max(12, 0.2 * sum(len(c) for c in cands)):
+                cands = moving
         pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) \
             else np.zeros((0, 3))
         if len(pts) < 3:
@@ -604,15 +645,20 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
         if hb + 3 >= edge:
             hb = max(int(math.ceil(2.0 * sigma)), edge - 3)
         ring = (1, max(1, min(3, edge - 1 - hb)))
-    ys = np.array([0.0, h - 1.0])
-    xs = a + b * (ys - yc)
-    c0 = int(math.floor(xs.min())) - hb - 4
-    c1 = int(math.ceil(xs.max())) + hb + 5
-    if c0 < 0 or c1 > w:
+    # the rows where the band and the background beside it fit in the picture (a tilted
+    # column may leave it at the top or the bottom: the rows beyond are not looked at)
+    r0, r1 = _rows_inside(a, b, yc, h, w, hb + 4, hb + 5)
+    if r1 - r0 < min(h, 20):
         raise InputError(f"the column's axis (x = {a:.1f} px at row {yc:.0f}, tilt "
                          f"{-math.degrees(math.atan(b)):.1f} deg) runs too close to the image "
                          f"edge to work beside it")
-    geom = ColumnGeometry(shape=shape, axis_x_px=a, axis_slope=b, y_ref_px=yc, rows=(0, h),
+    if (r0, r1) != (0, h):
+        logger.info("column: rows %d..%d only (the band leaves the picture beyond)", r0, r1 - 1)
+    ys = np.array([float(r0), r1 - 1.0])
+    xs = a + b * (ys - yc)
+    c0 = max(int(math.floor(xs.min())) - hb - 4, 0)
+    c1 = min(int(math.ceil(xs.max())) + hb + 5, w)
+    geom = ColumnGeometry(shape=shape, axis_x_px=a, axis_slope=b, y_ref_px=yc, rows=(r0, r1),
                           cols=(c0, c1), half_band_px=hb, psf_sigma_px=sigma, noise=1.0,
                           threshold=np.inf, threshold_sigma=float(threshold_sigma), mass_px=0.0,
                           hot_pixels=hot, axis_rms_px=rms, setup_frames=len(frames),
@@ -624,7 +670,8 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
     frames = [frames[i] for i in use]
     # the profile's noise, from the rows away from any run
     tb = geom._tables
-    noise = _profile_noise([_profile(f, geom, eng)[1] for f in frames], tb["kern"].size)
+    q_floor = _quantisation_noise(tb)
+    noise = _profile_noise([_profile(f, geom, eng)[1] for f in frames], tb["kern"].size, q_floor)
     geom = _replace(geom, noise=noise, threshold=threshold_sigma * noise)
     # refine the axis with the sub-pixel fits; again while it moves (a window centred on a
     # rough axis pulls faint dots' fits towards it, so a coarse start converges in steps)
@@ -685,7 +732,8 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
         geom = _replace(geom, baseline=base)
         # the matched profile with the baseline removed, as the band kernel computes it
         kern = geom._tables["kern"]
-        noise = _profile_noise([np.convolve(p - base, kern, mode="same") for p in ps], kern.size)
+        noise = _profile_noise([np.convolve(p - base, kern, mode="same") for p in ps], kern.size,
+                               q_floor)
         return _replace(geom, noise=noise, threshold=threshold_sigma * noise)
 
     geom, runs, refined = refine(geom)

@@ -171,7 +171,8 @@ def test_combined_scale_and_h_cm_errors_cover_the_truth(free_runs):
 
 def test_wrong_fps_warns_that_the_scales_disagree(tmp_path):
     """A frame rate 4 % off in experiment.toml puts the gravity scale 8 % off (it goes with
-    fps^2): the two scales disagree, the warning says so and the diameter's is used."""
+    fps^2): the two scales disagree, the warning says so and names camera.fps, and the more
+    precise one is used."""
     info, exp = _free_flying_run(tmp_path, 800, fps_toml=48.0)
     assert exp.fps == 48.0 and exp.gravity_m_s2 == 9.81
     r = analyse_run(exp)
@@ -179,9 +180,12 @@ def test_wrong_fps_warns_that_the_scales_disagree(tmp_path):
     assert c.gravity_fit.success
     assert c.mm_per_px_gravity == pytest.approx(SMALL.mm_per_px * (50 / 48) ** 2, rel=0.01)
     msg = [w for w in r.warnings if "disagree" in w]
-    assert len(msg) == 1 and "camera.fps" in msg[0] and "bead diameter's is used" in msg[0]
-    assert c.scale_source == "bead diameter" and r.mm_per_px == c.mm_per_px_diameter
-    assert r.mm_per_px == pytest.approx(SMALL.mm_per_px, rel=0.01)
+    assert len(msg) == 1 and "camera.fps" in msg[0] and "the more precise" in msg[0]
+    if c.mm_per_px_gravity_err < c.mm_per_px_diameter_err:
+        assert c.scale_source == "gravity" and r.mm_per_px == c.mm_per_px_gravity
+    else:
+        assert c.scale_source == "bead diameter" and r.mm_per_px == c.mm_per_px_diameter
+        assert r.mm_per_px == pytest.approx(SMALL.mm_per_px, rel=0.01)
 
 
 def test_dropped_frames_spoil_only_their_triples(tmp_path):
@@ -259,3 +263,27 @@ def test_frame_groups_of_triples_match_the_diameters():
     """The gravity jackknife groups triples by their centre frame into the diameter's blocks."""
     g = _frame_groups(np.arange(300))
     assert g.min() == 0 and g.max() == 9 and np.all(np.diff(g) >= 0)
+
+
+@pytest.mark.parametrize("field, value", [("bead_diameter_mm", D_MM / 10), ("mm_per_px", 2.0)])
+def test_impossible_scale_is_an_error_naming_the_field(tmp_path, capsys, field, value):
+    """A bead diameter ten times too small (no mm_per_px), or a given scale ten times too
+    large, puts the scale it gives a factor 10 from the scale of free fall, hundreds of their
+    errors apart: no result, an error naming the field (exit code 1 from the command line),
+    and nothing written."""
+    from beadcol.fitting.cli import main
+    info, exp = _free_flying_run(tmp_path / "run", 808)
+    bad = replace(exp, **{field: value})
+    with pytest.raises(InputError) as e:
+        analyse_run(bad)
+    assert field in str(e.value) and "impossible" in str(e.value)
+    write_experiment(tmp_path / "run", beads=4, bead_diameter_mm=bad.bead_diameter_mm,
+                     frequency_hz=21.0, amplitude_mm=1.2,
+                     camera={"fps": 50.0, "exposure_ms": SMALL.exposure_ms,
+                             "fiducial_offset_mm": SMALL.fiducial_offset_mm,
+                             **({"mm_per_px": bad.mm_per_px} if bad.mm_per_px else {})},
+                     site={"gravity_m_s2": 9.81})
+    rc = main(["video", str(tmp_path / "run"), "--out", str(tmp_path / "out"), "-q"])
+    err = capsys.readouterr().err
+    assert rc != 0 and field in err, err
+    assert not (tmp_path / "out").exists()
