@@ -10,6 +10,10 @@
    diameter) from simulations with eps_plate = 1 as the fit assumes, and --pipeline more
    with a nuisance the fit's model lacks, eps_plate = 0.95; each analysed by the vision
    pipeline and fitted; prints eps - truth against the error bar and where the time goes.
+   The same with videos of the second forward model, vision.synthetic_lab (written apart
+   from the first and from the analysis), for each of --lab-cases (its robustness matrix's
+   names: 'clean', one nuisance, 'all'); beside eps, the h_cm the vision pipeline measured
+   against the truth of the same frames, so that a vision error shows as such.
 3. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
    fit of the aluminium demo trace) and how the run time trades against the error of eps:
    periods per design point and replicates.
@@ -35,6 +39,9 @@ def register_args(p) -> None:
                    help="range of the true eps (default 0.91,0.96)")
     p.add_argument("--pipeline", type=int, default=3,
                    help="whole-pipeline recordings with nuisances (default 3)")
+    p.add_argument("--lab-cases", default="clean,all", metavar="CASE[,CASE...]",
+                   help="nuisance cases of the second forward model's whole-pipeline runs "
+                        "(vision.synthetic_lab names; default clean,all; 'none' skips them)")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quick", action="store_true", help="40 recordings, 1 pipeline run, no trade-off")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -80,6 +87,47 @@ def _pipeline(n, ex, lo, hi, seed=11, eps_plate=0.95):
     return rows
 
 
+def _pipeline_lab(n, ex, lo, hi, case, seed=31, eps_plate=1.0):
+    """Whole pipeline on videos of the second forward model (vision.synthetic_lab)."""
+    from beadcol.common.errors import InputError
+    from beadcol.fitting.fit import FitSettings, fit_restitution
+    from beadcol.fitting.sim_vision import REFERENCE, sim_trajectory
+    from beadcol.vision.synthetic_lab import lab_case, render_lab_run
+    rng = np.random.default_rng(seed)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(n):
+            eps = float(rng.uniform(lo, hi))
+            t = time.perf_counter()
+            tr, _, _ = sim_trajectory(300, seed=5000 + i, eps=eps, eps_plate=eps_plate)
+            n_t = int(np.searchsorted(tr.t_s, tr.t_s[0] + 301 / 50.0))
+            folder = Path(tmp) / f"lab{i}"
+            truth = render_lab_run(folder, tr.t_s[:n_t], tr.z_m[:n_t], tr.plate_z_m[:n_t],
+                                   bead_diameter_mm=REFERENCE["diameter_mm"],
+                                   frequency_hz=REFERENCE["frequency_hz"],
+                                   amplitude_mm=REFERENCE["amplitude_mm"],
+                                   nuisances=lab_case(case), rng=np.random.default_rng(77 + i),
+                                   progress=False)
+            t_render = time.perf_counter() - t
+            row = {"renderer": "lab", "case": case, "truth": eps, "eps_plate": eps_plate,
+                   "h_cm_true_mm": truth.h_cm_mm()}
+            t = time.perf_counter()
+            try:
+                fr = fit_restitution([folder], settings=FitSettings(eps_range=(0.85, 0.99)),
+                                     executor=ex, kinds=("video",))
+            except InputError as exc:  # the video was unusable: say so, go on
+                rows.append({**row, "error": str(exc)})
+                continue
+            h = fr.runs[0]["observables"]["video"]
+            rows.append({**row, "eps": fr.eps, "eps_err": fr.eps_err,
+                         "pull": (fr.eps - eps) / fr.eps_err, "render_s": t_render,
+                         "fit_s": time.perf_counter() - t, "timings_s": fr.timings_s,
+                         "chi2_dof": fr.chi2_dof, "h_cm_measured_mm": h["measured"][0],
+                         "h_cm_measured_err_mm": h["measured_err"][0],
+                         "poor_fit": any(w.startswith("poor fit") for w in fr.warnings)})
+    return rows
+
+
 def _tradeoff(ex, lo, hi):
     from beadcol.fitting.fit import FitSettings
     rows = []
@@ -114,9 +162,22 @@ def run(args) -> int:
             print(f"[coverage]  {cov.summary()}  ({wall:.0f} s)", flush=True)
         m = 1 if args.quick else args.pipeline
         pipe = _pipeline(m, ex, lo, hi, eps_plate=1.0) + _pipeline(m, ex, lo, hi, seed=23)
+        cases = [c.strip() for c in args.lab_cases.split(",") if c.strip() and c.strip() != "none"]
+        for c in cases:
+            pipe += _pipeline_lab(m, ex, lo, hi, c)
         out["pipeline"] = pipe
         if not args.json:
             for r in pipe:
+                if r.get("renderer") == "lab":
+                    what = (f"not fitted: {r['error']}" if "error" in r else
+                            f"eps {r['eps']:.4f} +- {r['eps_err']:.4f}, eps - truth "
+                            f"{r['eps'] - r['truth']:+.4f}, pull {r['pull']:+.2f}, chi2/dof "
+                            f"{r['chi2_dof']:.3g}{' (poor fit)' if r['poor_fit'] else ''}; "
+                            f"h_cm measured {r['h_cm_measured_mm']:.2f} +- "
+                            f"{r['h_cm_measured_err_mm']:.2f} mm, truth {r['h_cm_true_mm']:.2f}")
+                    print(f"[pipeline]  lab forward model, {r['case']}: truth {r['truth']:.4f}: "
+                          f"{what}", flush=True)
+                    continue
                 if "error" in r:
                     print(f"[pipeline]  truth {r['truth']:.4f} (eps_plate {r['eps_plate']:g}): "
                           f"not fitted: {r['error']}", flush=True)
