@@ -46,7 +46,7 @@ from beadcol.common.errors import InputError, ParameterError, check_finite
 from beadcol.fitting.design import SimCache, SimTask, run_tasks
 from beadcol.fitting.emulator import Emulator, from_u, to_u
 from beadcol.fitting.likelihood import (chi2_terms, deviance_terms, posterior_1d,
-                                        posterior_2d)
+                                        posterior_2d, profile_interval)
 from beadcol.fitting.observed import ObservedRun, observe_run
 
 __all__ = ["fit_restitution", "fit_observed", "FitResult", "FitSettings"]
@@ -55,6 +55,9 @@ log = logging.getLogger(__name__)
 
 #: Deviance above its minimum beyond which the design is not refined.
 REFINE_DELTA = 30.0
+#: Share of eps_plate's prior range its 95 % interval must stay under for it to count as
+#: identified by the recordings (else the marginal mostly follows the prior box).
+IDENTIFIED_SHARE = 0.5
 #: Points of the dense grid (1-D), per axis (2-D).
 GRID_1D = 2001
 GRID_2D = 121
@@ -94,6 +97,14 @@ class FitSettings:
         (SBC KS p = 0.59); 't' 70.0 % / 99.5 %; on 200 others 68.5 % / 97.0 % against
         70.0 % / 98.0 %: once the short-record covariance is added, the t's heavier tails
         over-cover.
+    emulator_logdet : bool
+        Whether the log det of the likelihood's covariance includes the emulator's own
+        error Sigma_sim (True, the Gaussian synthetic likelihood with the emulator's
+        uncertainty marginalised) or only Sigma_obs and the short-record term (False).
+        Measured on the 200 recordings above: False gives 64.0 % / 97.0 % but SBC KS
+        p = 0.001 and a bias of -0.0021 (True: -0.0008): chi2 alone is drawn to where the
+        emulator is least certain (the locking transition, below the truth), and the log
+        det balances that.
     """
 
     eps_range: tuple = (0.5, 0.99)
@@ -109,6 +120,7 @@ class FitSettings:
     check_replicates: int = 4
     seed: int = 0
     likelihood: str = "gauss"
+    emulator_logdet: bool = True
 
     def __post_init__(self):
         for name in ("eps_range", "eps_plate_range"):
@@ -126,6 +138,9 @@ class FitSettings:
             least = 2 if name in ("replicates", "refine_replicates") else 1
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
                 raise ParameterError(f"{name}: expected an integer >= {least}, got {v!r}")
+        if not isinstance(self.emulator_logdet, bool):
+            raise ParameterError(f"emulator_logdet: expected True or False, got "
+                                 f"{self.emulator_logdet!r}")
         if self.likelihood not in ("gauss", "t"):
             raise ParameterError(f"likelihood: expected 'gauss' or 't', got {self.likelihood!r}")
         if not isinstance(self.stages, int) or self.stages < 0:
@@ -148,6 +163,13 @@ class FitResult:
     eps_plate_fixed : float or None
     correlation : float or None
         Posterior correlation of eps and eps_plate (2-D fits).
+    eps_plate_identified : bool or None
+        2-D fits: False when eps_plate's 95 % interval spans more than
+        :data:`IDENTIFIED_SHARE` of its prior range -- the recordings constrain the
+        dissipation X (the ridge), not eps_plate, and its marginal follows the prior.
+    eps_plate_profile_68, eps_plate_profile_95 : (float, float) or None
+        2-D fits: the profile-likelihood intervals of eps_plate along the ridge
+        (:func:`beadcol.fitting.likelihood.profile_interval`).
     chi2, dof, chi2_dof : float, int, float
         chi2 at the best value against the emulator (dof: summary components minus fitted
         parameters), and chi2/dof.
@@ -203,6 +225,9 @@ class FitResult:
     timings_s: dict
     observed: list = field(default_factory=list, repr=False)
     report: str | None = None
+    eps_plate_identified: bool | None = None
+    eps_plate_profile_68: tuple | None = None
+    eps_plate_profile_95: tuple | None = None
 
     def __repr__(self) -> str:
         s = f"<FitResult eps={self.eps:.4f}+-{self.eps_err:.4f}"
@@ -223,7 +248,14 @@ class FitResult:
              "simulations": int(len(self.design)), "timings_s": dict(self.timings_s)}
         if self.eps_plate is not None:
             d.update(eps_plate=self.eps_plate, eps_plate_err=self.eps_plate_err,
-                     correlation=self.correlation)
+                     correlation=self.correlation,
+                     eps_plate_identified=self.eps_plate_identified,
+                     eps_plate_interval_68=[self._plate_intervals.get("lo68"),
+                                            self._plate_intervals.get("hi68")],
+                     eps_plate_interval_95=[self._plate_intervals.get("lo95"),
+                                            self._plate_intervals.get("hi95")],
+                     eps_plate_profile_68=list(self.eps_plate_profile_68 or ()),
+                     eps_plate_profile_95=list(self.eps_plate_profile_95 or ()))
         else:
             d["eps_plate_fixed"] = self.eps_plate_fixed
         return d
@@ -257,7 +289,16 @@ class FitResult:
                  f"[{self.eps_interval_68[0]:.4f}, {self.eps_interval_68[1]:.4f}]   95 %: "
                  f"[{self.eps_interval_95[0]:.4f}, {self.eps_interval_95[1]:.4f}]"]
         if self.eps_plate is not None:
-            lines.append(f"    eps_plate:  {self.eps_plate:.4f} +/- {self.eps_plate_err:.4f}")
+            pi = self._plate_intervals
+            lines.append(f"    eps_plate:  {self.eps_plate:.4f} +/- {self.eps_plate_err:.4f}   "
+                         f"68 %: [{pi['lo68']:.4f}, {pi['hi68']:.4f}]   95 %: "
+                         f"[{pi['lo95']:.4f}, {pi['hi95']:.4f}]"
+                         + ("" if self.eps_plate_identified else "   (not identified)"))
+            if self.eps_plate_profile_95 is not None:
+                a, b = self.eps_plate_profile_68
+                c, e = self.eps_plate_profile_95
+                lines.append(f"    eps_plate profile likelihood along the ridge: 68 %: "
+                             f"[{a:.4f}, {b:.4f}]   95 %: [{c:.4f}, {e:.4f}]")
             lines.append("[[Correlations]]")
             lines.append(f"    C(eps, eps_plate) = {self.correlation:+.3f}")
         lines.append("[[Runs]]")
@@ -478,7 +519,8 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
         t_sim += time.perf_counter() - t
         results_all += [(i[0], i[1], i[2], o) for i, o in zip(index, out)]
         t = time.perf_counter()
-        dev, chi2, emus = _score(runs, results_all, grid, settings.likelihood)
+        dev, chi2, emus = _score(runs, results_all, grid, settings.likelihood,
+                                 settings.emulator_logdet)
         t_emu += time.perf_counter() - t
         post = _posterior(axes, dev, fit_plate)
         if stage >= settings.stages:
@@ -527,6 +569,7 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
             warnings.append(msg + "; the model (or a recording) does not describe the data")
     corr = None
     plate_iv = {}
+    identified = prof68 = prof95 = None
     if fit_plate:
         corr = post["correlation"]
         p2 = post["second"]
@@ -534,6 +577,20 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
         if abs(corr) > 0.8:
             warnings.append(f"the data cannot separate eps and eps_plate (posterior correlation "
                             f"{corr:+.2f}): they constrain mainly the dissipation X (Eq. 13)")
+        d2 = dev.reshape(axes[0].size, axes[1].size)
+        prof68 = profile_interval(axes[1], d2, 1.0)
+        prof95 = profile_interval(axes[1], d2, 3.84)
+        lo, hi = ranges[1]
+        share = (p2["hi95"] - p2["lo95"]) / (hi - lo)
+        identified = bool(share <= IDENTIFIED_SHARE)
+        if not identified:
+            warnings.append(
+                f"eps_plate is not identified by these recordings: its 95 % interval "
+                f"[{p2['lo95']:.3f}, {p2['hi95']:.3f}] spans {100 * share:.0f} % of the prior "
+                f"range [{lo:g}, {hi:g}], so its value and error follow the prior box (the "
+                f"profile likelihood along the ridge gives 95 % [{prof95[0]:.3f}, "
+                f"{prof95[1]:.3f}]); read the contour, hold eps_plate fixed (--eps-plate), or "
+                "add runs across Gamma or N")
 
     grid_df = pd.DataFrame({"eps": grid[:, 0], "chi2": chi2, "deviance": dev})
     if fit_plate:
@@ -568,10 +625,11 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
                      emulated=emulated, best_sims=best_sims, constrained=bool(constrained),
                      success=True, message=msg, warnings=warnings, settings=settings,
                      timings_s={"simulate": t_sim, "emulate": t_emu}, observed=runs,
-                     _plate_intervals=plate_iv)
+                     _plate_intervals=plate_iv, eps_plate_identified=identified,
+                     eps_plate_profile_68=prof68, eps_plate_profile_95=prof95)
 
 
-def _score(runs, results_all, grid, likelihood="gauss"):
+def _score(runs, results_all, grid, likelihood="gauss", emulator_logdet=True):
     """Deviance and chi2 on the grid, summed over every run's summaries."""
     dev = np.zeros(grid.shape[0])
     chi2 = np.zeros(grid.shape[0])
@@ -596,7 +654,11 @@ def _score(runs, results_all, grid, likelihood="gauss"):
             emu = Emulator(np.array(thetas), [np.array(pts[t]) for t in thetas], extra=extra)
             pred = emu.predict(grid)
             sig = pred["sigma_sim"] + pred["extra"] if extra is not None else pred["sigma_sim"]
-            c, ld = chi2_terms(s.value, s.cov, pred["mean"], sig)
+            phys = None
+            if not emulator_logdet:
+                phys = np.broadcast_to(s.cov, sig.shape) + (
+                    pred["extra"] if extra is not None else 0.0)
+            c, ld = chi2_terms(s.value, s.cov, pred["mean"], sig, phys)
             chi2 += c
             dev += deviance_terms(c, ld, s.n_blocks if likelihood == "t" else None)
             emus[(ri, s.kind)] = (emu, pred)

@@ -16,17 +16,21 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["chi2_terms", "deviance_terms", "posterior_1d", "posterior_2d"]
+__all__ = ["chi2_terms", "deviance_terms", "posterior_1d", "posterior_2d", "profile_interval"]
 
 
 def chi2_terms(value: np.ndarray, cov_obs: np.ndarray, mean: np.ndarray,
-               sigma_sim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+               sigma_sim: np.ndarray, logdet_cov: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """chi2 and log det of one recording on a grid.
 
     Parameters
     ----------
     value : (K,), cov_obs : (K, K)
     mean : (G, K), sigma_sim : (G, K, K)
+    logdet_cov : (G, K, K), optional
+        The covariance whose log det is returned (default ``cov_obs + sigma_sim``, the one
+        in chi2).
 
     Returns
     -------
@@ -37,6 +41,8 @@ def chi2_terms(value: np.ndarray, cov_obs: np.ndarray, mean: np.ndarray,
     L = np.linalg.cholesky(S + 1e-300 * np.eye(S.shape[-1]))
     y = np.linalg.solve(L, r[..., None])[..., 0]
     chi2 = np.einsum("gk,gk->g", y, y)
+    if logdet_cov is not None:
+        L = np.linalg.cholesky(logdet_cov + 1e-300 * np.eye(S.shape[-1]))
     logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
     return chi2, logdet
 
@@ -120,3 +126,26 @@ def posterior_2d(g1: np.ndarray, g2: np.ndarray, deviance: np.ndarray) -> dict:
     c12 = (w * (x1 - mu1) * (x2 - mu2)).sum()
     corr = float(c12 / np.sqrt(c11 * c22)) if c11 > 0 and c22 > 0 else float("nan")
     return {"first": a, "second": b, "correlation": corr, "posterior": p / p.sum()}
+
+
+def profile_interval(g2: np.ndarray, deviance: np.ndarray, delta: float) -> tuple[float, float]:
+    """The profile-likelihood interval of the second parameter of a 2-D grid.
+
+    The profile deviance ``min over the first parameter of deviance(., g2)`` is the
+    deviance along the ridge's crest; the interval is the extent of the ``g2`` where it is
+    within ``delta`` of its minimum (1 for 68 %, 3.84 for 95 %, one parameter).  Unlike the
+    marginal, it does not depend on how long the ridge runs inside the prior box.
+
+    Parameters
+    ----------
+    g2 : (G2,) increasing
+    deviance : (G1, G2)
+    delta : float
+
+    Returns
+    -------
+    (low, high) : float
+    """
+    prof = np.nanmin(deviance, axis=0)
+    keep = prof - np.nanmin(prof) <= delta
+    return float(g2[keep].min()), float(g2[keep].max())

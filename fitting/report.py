@@ -186,7 +186,9 @@ def write_report(res, folder: str | Path) -> Path:
     plate = ""
     if res.eps_plate is not None:
         plate = (f"<p class='value'>eps_plate = <span id='eps-plate'>{res.eps_plate:.4f}</span>"
-                 f" &plusmn; {res.eps_plate_err:.4f}; correlation {res.correlation:+.2f}</p>")
+                 f" &plusmn; {res.eps_plate_err:.4f}; correlation {res.correlation:+.2f}"
+                 + ("" if res.eps_plate_identified is not False else
+                    " (not identified by these recordings: read the contour)") + "</p>")
     else:
         plate = f"<p>eps_plate held at {res.eps_plate_fixed:g}.</p>"
     body = "".join(f"<figure><img src='{f}' alt='{html.escape(t)}'><figcaption>{t}</figcaption>"

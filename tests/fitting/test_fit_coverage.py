@@ -76,9 +76,28 @@ def test_two_parameter_fit_reports_the_ridge(two_parameter_fit):
         assert any("cannot separate" in w for w in res.warnings)
 
 
-@pytest.mark.xfail(reason="on this coarse design (16 + 9 points, 2 seeds) the eps_plate marginal "
-                          "along the ridge is too narrow: 0.73 +- 0.04 for a truth of 0.9 (with "
-                          "36 + 36 points and 3 seeds: 0.76 +- 0.09, 95 % [0.70, 0.97])",
+def test_two_parameter_fit_says_when_eps_plate_is_not_identified(two_parameter_fit):
+    # one run at one Gamma fixes the dissipation X, not eps_plate: its 95 % interval spans
+    # most of the prior range (40 such recordings fitted with one 16-point, 3-seed design:
+    # every one flagged), and the fit says so instead of quoting the marginal as a
+    # measurement
+    res = two_parameter_fit
+    d = res.to_dict()
+    assert d["eps_plate_identified"] is False, res.summary()
+    assert any("eps_plate is not identified" in w for w in res.warnings), res.summary()
+    lo, hi = d["eps_plate_interval_95"]
+    assert hi - lo > 0.5 * (0.99 - 0.7), res.summary()
+    a, b = d["eps_plate_profile_68"]
+    c, e = d["eps_plate_profile_95"]
+    assert 0.7 <= c <= a <= b <= e <= 0.99, res.summary()
+
+
+@pytest.mark.xfail(reason="this recording's eps_plate marginal leans to the low end of the ridge: "
+                          "0.74 +- 0.05, 95 % [0.70, 0.89] for a truth of 0.9 (the emulator's "
+                          "own error is smaller there, and its log det pulls the posterior "
+                          "along the ridge, where chi2 is flat); over 40 recordings and one "
+                          "16-point, 3-seed design the 95 % interval held the truth in all "
+                          "of them and the 68 % in 82 %",
                    strict=False)
 def test_two_parameter_fit_recovers_eps_plate(two_parameter_fit):
     res = two_parameter_fit

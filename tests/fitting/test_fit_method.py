@@ -15,7 +15,7 @@ from hypothesis import given, settings, strategies as st
 
 from beadcol.common.errors import InputError
 from beadcol.fitting.emulator import Emulator
-from beadcol.fitting.likelihood import chi2_terms, posterior_1d
+from beadcol.fitting.likelihood import chi2_terms, posterior_1d, posterior_2d, profile_interval
 from beadcol.fitting.summaries import (VideoSummaryDef, block_covariance, integrated_time,
                                        video_frame_summaries)
 
@@ -150,3 +150,25 @@ def test_video_summary_calibration_term_is_the_shift_response(rng):
     assert extra[0, 0] == pytest.approx(0.25, rel=1e-9)
     assert np.all(np.linalg.eigvalsh(extra) > -1e-12)  # rank one, positive
     assert np.linalg.matrix_rank(extra, tol=1e-9) == 1
+
+
+@settings(max_examples=15, deadline=None)
+@given(y0=st.floats(0.3, 0.7), t=st.floats(0.02, 0.1), slope=st.floats(-3.0, 3.0),
+       s=st.floats(0.05, 0.2))
+def test_profile_interval_of_a_gaussian_ridge(y0, t, slope, s):
+    # a ridge x = slope * y, narrow across (s) and wide along y (t): profiling x out leaves
+    # (y - y0)^2 / t^2, whose Delta = 1 and 3.84 intervals are y0 +- t and y0 +- 1.96 t --
+    # whatever the ridge's tilt, and so whatever length of it the box holds
+    g1 = np.linspace(-4.0, 4.0, 1601)   # fine against s: the grid's own minimum is exact
+    g2 = np.linspace(0.0, 1.0, 501)
+    x, y = np.meshgrid(g1, g2, indexing="ij")
+    dev = (x - slope * y) ** 2 / s ** 2 + (y - y0) ** 2 / t ** 2
+    step = g2[1] - g2[0]
+    for delta, k in ((1.0, 1.0), (3.84, 1.96)):
+        lo, hi = profile_interval(g2, dev, delta)
+        assert abs(lo - (y0 - k * t)) < 2 * step + 0.01 * t
+        assert abs(hi - (y0 + k * t)) < 2 * step + 0.01 * t
+    # the marginal of the same Gaussian is the same here (a Gaussian's marginal and profile
+    # agree); the two part ways only when the box cuts the ridge
+    p = posterior_2d(g1, g2, dev)["second"]
+    assert abs(p["median"] - y0) < 3 * step
