@@ -59,6 +59,8 @@ def _coverage(n, lo, hi, ex, settings, seed=7):
 
 
 def _pipeline(n, ex, lo, hi, seed=11, eps_plate=0.95):
+    """Whole pipeline on videos of the first forward model; each group (``seed``) has its
+    own simulations, so that the groups' errors are independent."""
     from beadcol.common.errors import InputError
     from beadcol.fitting.fit import FitSettings, fit_restitution
     from beadcol.fitting.sim_vision import sim_trajectory
@@ -69,7 +71,7 @@ def _pipeline(n, ex, lo, hi, seed=11, eps_plate=0.95):
         for i in range(n):
             eps = float(rng.uniform(lo, hi))
             t = time.perf_counter()
-            tr, res, _ = sim_trajectory(300, seed=1000 + i, eps=eps, eps_plate=eps_plate)
+            tr, res, _ = sim_trajectory(300, seed=1000 * seed + i, eps=eps, eps_plate=eps_plate)
             folder = Path(tmp) / f"lab{i}"
             make_demo(folder, tr, seed=seed + i, n_frames=300)
             t_render = time.perf_counter() - t
