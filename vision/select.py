@@ -111,8 +111,9 @@ class Selection:
         Median number of spots per frame that pass the shape and motion tests.
     fiducial_on_axis : bool
         False when a fiducial is declared but none lies on the column's axis (the spot below
-        the beads is a bead: it is less than ``fiducial_offset_mm`` + d/2 below the next one);
-        the beads are then chosen as without a fiducial.
+        the beads is a bead: it is less than ``fiducial_offset_mm`` + d/2 below the next one,
+        or ranges over more than the plate's stroke); the beads are then chosen as without a
+        fiducial.
     """
 
     bead: np.ndarray
@@ -303,7 +304,13 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
         gapf = gapf[np.isfinite(gapf)]
         need = (float(fiducial_offset_mm) + 0.5 * float(bead_diameter_mm)) * d_px / float(
             bead_diameter_mm)
-        if gapf.size and np.mean(gapf >= need - max(0.2 * d_px, 3.0 * noise, 1.5)) < 0.5:
+        # (nor when the lowest spot ranges over more than the plate's stroke: the fiducial
+        # rides with the plate, or does not move; a bottom bead flies)
+        l0 = low0[full]
+        l0 = l0[np.isfinite(l0)]
+        spread = float(np.quantile(l0, 0.95) - np.quantile(l0, 0.05)) if l0.size >= 10 else 0.0
+        if (gapf.size and np.mean(gapf >= need - max(0.2 * d_px, 3.0 * noise, 1.5)) < 0.5) or (
+                spread > 2.0 * amp_px + max(0.5 * d_px, 3.0)):
             out = select_beads(cand, n_frames, looked, n_beads=n_beads, has_fiducial=False,
                                bead_diameter_mm=bead_diameter_mm, mm_per_px=mm_per_px,
                                amplitude_mm=amplitude_mm, fiducial_offset_mm=None,
@@ -327,6 +334,12 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
         off_px = float(fiducial_offset_mm) * d_px / float(bead_diameter_mm)
         centre = e1 + amp_px - 0.5 * d_px - off_px  # the fiducial's mean height
         half = amp_px + max(0.3 * d_px, 0.2 * off_px, 3.0)
+        # the lowest spot of the complete frames, where it lies near there, is the fiducial:
+        # its median is the better centre (a bottom bead that seldom rests at the bottom of
+        # the stroke puts e1 high, and the window would miss the fiducial's lowest positions)
+        f0 = fid0[np.isfinite(fid0) & (np.abs(fid0 - centre) <= half + amp_px)]
+        if f0.size >= 5:
+            centre = float(np.median(f0))
         inwin = (np.abs(s - centre) <= half) & (mass > 0)
         fm = fid0_m[np.isfinite(fid0) & (np.abs(fid0 - centre) <= half)]
         mf = float(np.median(fm)) if fm.size >= 5 else float(np.median(mass[inwin])) \
