@@ -111,9 +111,9 @@ def _plot_8b(d, out, scaling, a_table=None):
     xs = np.geomspace(max(lo, 1e-3), S.X_FIT_MAX, 100)
     pa3, pa4, pg = (ref[k]["value"] for k in ("a3", "a4", "gamma"))
     ax2.loglog(xs, (1 - pa3 * xs - pa4 * xs ** 2) / xs ** pg, color="0.5", ls=":", lw=1.2,
-               label=rf"paper's a3, a4, $\gamma$={pg}, C = 1")
+               label=rf"paper: a3, a4, $\gamma$={pg}, C = 1")
     ax2.loglog(xs, np.pi * (1 - pa3 * xs - pa4 * xs ** 2) / xs ** pg, color="0.5", ls="--", lw=1.0,
-               label=r"the same, C = $\pi$")
+               label=r"paper, C = $\pi$ (Eq. 16)")
     if scaling is not None and (scaling["name"] == "gamma").any():
         a3, a4, g, c = (_val(scaling, k)[0] for k in ("a3", "a4", "gamma", "tau_prefactor"))
         ge = _val(scaling, "gamma")[1]
@@ -122,6 +122,6 @@ def _plot_8b(d, out, scaling, a_table=None):
     ax2.set_xlabel(r"$X$")
     ax2.set_ylabel(r"$\tau_D\, g/(A\omega)$")
     ax2.set_title(r"Eq. 16: $\tau_D g/(A\omega) = C\,\psi'(X)/X^\gamma$", fontsize=10.5)
-    ax2.legend(fontsize=7.5, loc="upper right")
+    ax2.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1, handlelength=1.6)
     fig.tight_layout()
     return st.save(fig, d, out, "fig8b", {"what": "psi(X) and tau_D g/(A omega) against X"})
