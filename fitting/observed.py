@@ -229,9 +229,9 @@ def _analyse_video(exp: Experiment, progress: bool) -> tuple[np.ndarray, dict]:
 
 
 def _analyse_audio(exp: Experiment, progress: bool) -> tuple[np.ndarray, dict]:
-    """acoustics -> (flight times (s), details)."""
+    """acoustics -> (flight times (s), details).  One trace takes well under a second: no bar."""
     from beadcol.acoustics import analyse_run
-    res = analyse_run(exp.folder, progress=progress)
+    res = analyse_run(exp.folder)
     det = {"branches_s": np.asarray(res.branches_s, float).tolist(), "period": res.period,
            "impacts": int(len(res.flight_times_s) + 1)}
     return np.asarray(res.flight_times_s, float), det

@@ -109,3 +109,18 @@ def test_cache_inside_a_run_folder_is_refused(tmp_path, steel_run):
     p = _beadcol("fit", steel_run, "--out", tmp_path / "o", "--cache", steel_run / "cache")
     assert p.returncode == 2 and "--cache" in p.stderr
     assert not (steel_run / "cache").exists()
+
+
+def test_a_trace_goes_through_the_acoustics_analyser_into_the_fit():
+    """The fit's adapter calls the acoustics stage as it is: T_fl of the demo trace, in periods."""
+    import numpy as np
+    from beadcol.fitting.observed import observe_run
+    run = demo_dir() / "aluminium-g3.2"
+    truth = json.loads((run / "truth.json").read_text())
+    obs = observe_run(run, kinds=("audio",))
+    assert obs.skipped == []
+    (s,) = obs.summaries
+    assert s.kind == "audio"
+    f = obs.experiment.frequency_hz
+    mean_periods = float(np.mean(truth["flight_times_s"])) * f
+    assert s.value[0] == pytest.approx(mean_periods, rel=0.005)
