@@ -18,6 +18,19 @@ from beadcol.common.jit import jit
 ENGINES = ("auto", "numba", "python")
 
 
+@jit
+def _sos_step(sos, v, z):
+    """One sample ``v`` through the cascade of second-order sections ``sos`` (shape (m, 6),
+    scipy's layout, transposed direct form II); the state ``z`` (m, 2) is updated in place.
+    Returns the output sample."""
+    for s in range(sos.shape[0]):
+        y = sos[s, 0] * v + z[s, 0]
+        z[s, 0] = sos[s, 1] * v - sos[s, 4] * y + z[s, 1]
+        z[s, 1] = sos[s, 2] * v - sos[s, 5] * y
+        v = y
+    return v
+
+
 # --------------------------------------------------------------------------------------
 # the detection band: causal second-order sections, energy per block
 # --------------------------------------------------------------------------------------
@@ -37,33 +50,20 @@ def _band_energy(sos, x, offset, lead, block, y_out, out):
     z = np.zeros((m, 2))
     for i in range(lead, 0, -1):
         v = x[i] - offset
-        for s in range(m):
-            y = sos[s, 0] * v + z[s, 0]
-            z[s, 0] = sos[s, 1] * v - sos[s, 4] * y + z[s, 1]
-            z[s, 1] = sos[s, 2] * v - sos[s, 5] * y
-            v = y
+        v = _sos_step(sos, v, z)
     for j in range(out.size):
         acc = 0.0
         for i in range(j * block, (j + 1) * block):
             v = x[i] - offset
-            for s in range(m):
-                y = sos[s, 0] * v + z[s, 0]
-                z[s, 0] = sos[s, 1] * v - sos[s, 4] * y + z[s, 1]
-                z[s, 1] = sos[s, 2] * v - sos[s, 5] * y
-                v = y
+            v = _sos_step(sos, v, z)
             y_out[i] = v
             acc += v * v
         out[j] = acc
 
 
-def _sos_py(sos, v, z):
-    """One sample through the sections (reference of the loops above)."""
-    for s in range(sos.shape[0]):
-        y = sos[s, 0] * v + z[s, 0]
-        z[s, 0] = sos[s, 1] * v - sos[s, 4] * y + z[s, 1]
-        z[s, 1] = sos[s, 2] * v - sos[s, 5] * y
-        v = y
-    return v
+_sos_py = _sos_step.py_func
+"""One sample through the sections, in Python (the references' step; the tests check the
+filters against scipy's ``sosfilt``, which is the independent reference)."""
 
 
 def _band_energy_py(sos, x, offset, lead, block, y_out, out):
@@ -83,11 +83,7 @@ def _sosfilt(sos, x, out):
     z = np.zeros((m, 2))
     for i in range(x.size):
         v = x[i]
-        for s in range(m):
-            y = sos[s, 0] * v + z[s, 0]
-            z[s, 0] = sos[s, 1] * v - sos[s, 4] * y + z[s, 1]
-            z[s, 1] = sos[s, 2] * v - sos[s, 5] * y
-            v = y
+        v = _sos_step(sos, v, z)
         out[i] = v
 
 
@@ -132,20 +128,12 @@ def _filtfilt_rows(sos, x, starts, pad, out):
         z[:, :] = 0.0
         for i in range(w):
             v = buf[i] - mean
-            for s in range(m):
-                y = sos[s, 0] * v + z[s, 0]
-                z[s, 0] = sos[s, 1] * v - sos[s, 4] * y + z[s, 1]
-                z[s, 1] = sos[s, 2] * v - sos[s, 5] * y
-                v = y
+            v = _sos_step(sos, v, z)
             buf[i] = v
         z[:, :] = 0.0
         for i in range(w - 1, -1, -1):
             v = buf[i]
-            for s in range(m):
-                y = sos[s, 0] * v + z[s, 0]
-                z[s, 0] = sos[s, 1] * v - sos[s, 4] * y + z[s, 1]
-                z[s, 1] = sos[s, 2] * v - sos[s, 5] * y
-                v = y
+            v = _sos_step(sos, v, z)
             buf[i] = v
         for i in range(length):
             out[k, i] = buf[pad + i]
