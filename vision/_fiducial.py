@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from beadcol.vision.detect import ColumnGeometry, _image_stats, _tophat_map
+from beadcol.vision.detect import ColumnGeometry, _image_stats, _maxima, _tophat_map
 
 MIN_PRESENT = 0.8
 """Fraction of the setup frames in which a group of spots must be found to be a candidate."""
@@ -128,21 +128,6 @@ def find_side_fiducials(frames, geom: ColumnGeometry, *, size_px: int = 15) -> l
             peak_threshold=max(0.5 * float(np.median(Q[:, 3])), 5.0 * max(noise, 0.3)))))
     found.sort(key=lambda t: -t[0])
     return [f for _, f in found[:MAX_CANDIDATES]]
-
-
-def _maxima(sm: np.ndarray, size_px: int) -> np.ndarray:
-    """Local maxima of the top-hat map ``sm`` well above its noise: (x, y, value) rows (as
-    :func:`vision.detect._candidates`)."""
-    import cv2
-    med, noise = _image_stats(sm)
-    thr = med + 5.0 * max(noise, 0.3)
-    mx = cv2.dilate(sm, np.ones((5, 5), np.uint8))
-    keep = (sm >= mx) & (sm > thr)
-    m = size_px // 2 + 1  # the top-hat is unreliable at the image border
-    keep[:m] = keep[-m:] = False
-    keep[:, :m] = keep[:, -m:] = False
-    ys, xs = np.nonzero(keep)
-    return np.stack([xs.astype(float), ys.astype(float), sm[ys, xs]], axis=1)
 
 
 def _isolated(sm: np.ndarray, c: np.ndarray) -> np.ndarray:

@@ -215,11 +215,14 @@ def _tophat_map(frame: np.ndarray, size_px: int) -> np.ndarray:
 
 def _candidates(frame: np.ndarray, size_px: int) -> np.ndarray:
     """Local maxima of the smoothed white top-hat, well above its noise: (x, y, value)."""
+    return _maxima(_tophat_map(frame, size_px), size_px)
+
+
+def _maxima(sm: np.ndarray, size_px: int) -> np.ndarray:
+    """Local maxima of the top-hat map ``sm`` well above its noise: (x, y, value) rows."""
     import cv2
-    sm = _tophat_map(frame, size_px)
     med, noise = _image_stats(sm)
-    noise = max(noise, 0.3)
-    thr = med + 5.0 * noise
+    thr = med + 5.0 * max(noise, 0.3)
     mx = cv2.dilate(sm, np.ones((5, 5), np.uint8))
     keep = (sm >= mx) & (sm > thr)
     m = size_px // 2 + 1  # the top-hat is unreliable at the image border
