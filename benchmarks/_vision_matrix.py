@@ -8,12 +8,15 @@ eps = 0.92) at N beads and Gamma, with and without ``camera.mm_per_px`` in exper
 The analysis (:func:`beadcol.vision.analyse_run`, full path) is scored against the truth of
 the same frames: h_cm's error in % of d, the density profile's L1 distance to the truth's
 histogram on the analyser's bins in units of N (``integral |rho - rho_true| dz / N``), and
-whether it refused.  Targets (issue 14): |h_cm error| < 1 % d, L1 < 0.1 N, none refused.
+whether it refused.  Targets: |h_cm error| < 1 % d, L1 < 0.1 N, none refused.
 
 The clean case's speed is a ratio of frame rates measured in this process against the
 analyser of a given git revision (``--baseline-ref``), extracted with ``git archive`` into a
 package of its own (``_vision_baseline``; its imports of ``beadcol.vision`` rewritten), the
-two timed alternately on the same video (medians).
+two timed alternately on the same video (medians).  The extracted package is kept, with its
+numba cache, in the system's temporary folder (``beadcol-vision-baseline-SHA``, one per
+revision), so that later benches of the same baseline neither extract nor compile it again;
+delete those folders to reclaim the space.
 """
 from __future__ import annotations
 
