@@ -87,9 +87,11 @@ class SimTask:
     segment_frames: int = 0
 
     def key(self) -> str:
-        """A stable hash of the task (the cache key)."""
+        """A stable hash of the task and of the simulation's code (the cache key)."""
+        from beadcol.fitting.executor import simulation_version
         d = asdict(self)
         d["_v"] = 1
+        d["_code"] = simulation_version()
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=float).encode()).hexdigest()
 
 

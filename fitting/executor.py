@@ -14,10 +14,11 @@ workers themselves with ``--nthreads 1`` and ``NUMBA_NUM_THREADS=1`` in their en
 """
 from __future__ import annotations
 
+import functools
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
 
-__all__ = ["make_executor", "warm_kernels", "worker_count"]
+__all__ = ["make_executor", "simulation_version", "warm_kernels", "worker_count"]
 
 _SINGLE_THREAD_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
                       "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -34,6 +35,27 @@ def worker_count(workers: int | None = None) -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+@functools.lru_cache(maxsize=1)
+def simulation_version() -> str:
+    """beadcol's version and a hash of the sources a simulation's numbers depend on.
+
+    The hash covers the ``.py`` files of :mod:`beadcol.sim` and :mod:`beadcol.common`; stores
+    of finished simulations (sweeps, a fit's design) put it in their keys, so that a change
+    of the simulation invalidates them and nothing else does.
+    """
+    import hashlib
+    from pathlib import Path
+    from beadcol import __version__
+    import beadcol.common as common
+    import beadcol.sim as sim
+    h = hashlib.sha256()
+    for mod in (sim, common):
+        for p in sorted(Path(mod.__file__).parent.glob("*.py")):
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+    return f"{__version__}+{h.hexdigest()[:12]}"
 
 
 def _init_worker() -> None:

@@ -82,27 +82,12 @@ SWEEP_KEYS = ("name", "periods", "transient", "seeds", "observables", "profile_b
 STORE_FORMAT = 2
 """Version of the per-run store's layout (part of every run key)."""
 
-_SOURCES = ("sim", "common")
-
-
 def code_version() -> str:
-    """The code version in every run key: beadcol's version and a hash of the simulation's sources.
-
-    The hash covers the ``.py`` files of :mod:`beadcol.sim` and :mod:`beadcol.common` (what a
-    run's numbers depend on) and this module's run function's store format, so that a change
-    of the simulation invalidates stored runs and nothing else does.
-    """
-    from beadcol import __version__
-    import beadcol.common as common
-    import beadcol.sim as sim
-    h = hashlib.sha256()
-    for mod in (sim, common):
-        root = Path(mod.__file__).parent
-        for p in sorted(root.glob("*.py")):
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
-    h.update(str(STORE_FORMAT).encode())
-    return f"{__version__}+{h.hexdigest()[:12]}"
+    """The code version in every run key: :func:`beadcol.fitting.executor.simulation_version`
+    and this module's store format, so that a change of the simulation invalidates stored
+    runs and nothing else does."""
+    from beadcol.fitting.executor import simulation_version
+    return f"{simulation_version()}.s{STORE_FORMAT}"
 
 
 # ---------------------------------------------------------------------------------- specs

@@ -71,3 +71,13 @@ def test_cache_survives_a_line_cut_short(tmp_path):
         fh.write('{"key": "abc", "eps"')  # a crash in the middle of a write
     c2 = SimCache(tmp_path)
     assert c2.get(r.key).video == r.video
+
+
+def test_a_change_of_the_simulation_code_is_a_cache_miss(monkeypatch):
+    """Stored simulations are keyed by the simulation's code: another version, another key."""
+    from beadcol.fitting import executor
+    task = _tasks(1)[0]
+    key = task.key()
+    assert task.key() == key
+    monkeypatch.setattr(executor, "simulation_version", lambda: "0.0.0+000000000000")
+    assert task.key() != key
