@@ -73,11 +73,17 @@ def _prepare_dask_worker() -> None:
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the simulation's kernels in this process."""
+    """Compile (or load from the cache) every kernel of the simulation in this process:
+    both cluster methods, every observable, a few tiny runs (a second or so once cached)."""
     from beadcol.sim import Observables, SimParams, simulate
-    simulate(SimParams.from_gamma(3.0, beads=3), periods=5, seed=0,
-             observables=Observables(flight_times=True, profile_bins=4, collisions=True,
-                                     cm_samples=True, frame_rate_hz=100.0))
+    obs = Observables(profile_bins=20, cm_samples=True, flight_times=True, collisions=True,
+                      event_intervals=True, frame_rate_hz=500.0)
+    for method in ("lrv", "icw"):
+        for eps in (0.95, 0.6):
+            simulate(SimParams.from_gamma(3.0, beads=4, eps=eps, method=method), periods=20,
+                     seed=1, observables=obs)
+    simulate(SimParams.from_gamma(3.0, beads=3, eps=0.9), periods=2, seed=1,
+             observables=Observables(trajectory_events=True))
 
 
 def make_executor(scheduler: str | None = None, workers: int | None = None) -> Executor:

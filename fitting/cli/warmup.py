@@ -32,15 +32,8 @@ def _demo_runs(kind: str):
 
 
 def warm_sim() -> None:
-    from beadcol.sim import Observables, SimParams, simulate
-    obs = Observables(profile_bins=20, cm_samples=True, flight_times=True, collisions=True,
-                      event_intervals=True, frame_rate_hz=500.0)
-    for method in ("lrv", "icw"):
-        for eps in (0.95, 0.6):
-            simulate(SimParams.from_gamma(3.0, beads=4, eps=eps, method=method), periods=20,
-                     seed=1, observables=obs)
-    simulate(SimParams.from_gamma(3.0, beads=3, eps=0.9), periods=2, seed=1,
-             observables=Observables(trajectory_events=True))
+    from beadcol.fitting.executor import warm_kernels
+    warm_kernels()
 
 
 def warm_video() -> None:
