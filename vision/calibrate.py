@@ -477,6 +477,16 @@ columns (1 ms exposures, 300 frames): the reference column (N = 10, 80 videos) r
 high on average, a 4-bead column (eps = 0.7, 20 videos) +0.06 px, against a noise of 0.07 px;
 with this term the error covers about 68 % / 95 % of them (see ``beadcol bench vision``)."""
 
+EDGE_SYSTEMATIC_REL = 0.01
+"""Relative systematic error of the scale from the bead diameter, added in quadrature to its
+jackknife and noise terms.  The edge of the neighbour distances reads long wherever the beads'
+exposure-mean distances seldom come down to d (pairs colliding within an exposure, sparse or
+flying columns, streaks).  Measured on the robustness matrix's videos without ``mm_per_px``
+(both forward models, 150 frames, 148 videos): the diameter's scale was off by an RMS of 1.4 %
+at N = 6 and 0.4-0.9 % at N = 10, mostly low, against a median quoted error (without this
+term) of 0.25-0.9 %.  With it, the scale from gravity, where it is found, dominates the
+combination, as its precision (0.01-0.2 % there) deserves."""
+
 
 def _frame_groups(a) -> np.ndarray | None:
     """Labels of ``JACKKNIFE_GROUPS`` blocks of consecutive rows (frames) for every element."""
@@ -494,7 +504,7 @@ GRAVITY_DEFAULT_REL_ERR = 0.0015
 """Relative error of the default ``GRAVITY_M_S2`` as the lab's gravity: on the Earth's surface
 g runs from 9.780 (equator) to 9.832 m/s^2 (poles), +-0.26 % about 9.81; as a uniform
 spread, 0.15 % standard deviation.  Not applied when ``[site] gravity_m_s2`` is given."""
-MIN_FREE_TRIPLES = 30
+MIN_FREE_TRIPLES = 20
 """Fewest frame triples in the free-flight peak for a scale from gravity.  With this and
 :data:`GRAVITY_MAX_WIDTH`, measured on forward-model videos of simulated columns: the reference
 column (N = 10, eps = 0.92, 300 frames, 80 videos) has 93-135 triples in a peak 0.74-1.47
@@ -507,6 +517,16 @@ the plate share one second difference per frame (the plate's), whose sampled sin
 at its extremes into a sharp peak of many beads' triples but few frames."""
 GRAVITY_WINDOW = 10.0
 """Half-width of the free-flight fit's window, in widths of the peak."""
+GRAVITY_NEAR_WIDTHS = 3.0
+"""A bead's triple is left out of the free-flight fit when, in one of its frames, the bead is
+closer to a neighbour than contact plus this many peak widths (plus three distance noises): a
+collision inside the triple shifts its second difference by the velocity change times the time
+from the frame before it, while the pair was the relative velocity times that time from contact,
+so the triples a collision spoils slightly -- those that would blend into the peak and widen or
+shift it -- are the ones near contact.  Triples spoilt by more lie in the fit's continua."""
+GRAVITY_MIN_NOISE_PAIRS = 10
+"""Fewest pairs of consecutive free-flight triples of one bead (third differences) for the
+measured localisation noise that sets the widest peak accepted (else the nominal noise)."""
 GRAVITY_MAX_WIDTH = 1.6
 """Widest free-flight peak accepted, in units of the second difference's localisation noise
 ``sqrt(6) sigma``: a wider peak is a blend of triples a collision spoiled slightly, not free
@@ -606,16 +626,30 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
     if z.shape[0] < 3:
         return fail("fewer than 3 frames")
     D = z[2:] - 2.0 * z[1:-1] + z[:-2]
+    n_all = int(np.isfinite(D).sum())
     if contact_px is not None and z.shape[1] > 1 and np.isfinite(contact_px):
+        gap = np.diff(z, axis=1) - float(contact_px)
         with np.errstate(invalid="ignore"):
-            touch = np.diff(z, axis=1) - float(contact_px) < 3.0 * math.sqrt(2.0) * s0 / math.sqrt(6.0)
+            touch = gap < 3.0 * math.sqrt(2.0) * s0 / math.sqrt(6.0)
+            # a collision spoils D by less than delta only if, in a frame of the triple, the
+            # pair is within about delta of contact (a collision a time tau after a frame
+            # shifts D by the velocity change times tau, and the pair was v_rel tau from
+            # contact then); so no triple spoilt by a bead within the fit's window is kept
+            near = gap < GRAVITY_NEAR_WIDTHS * s0 + 3.0 * math.sqrt(2.0) * s0 / math.sqrt(6.0)
         D[:, 1:][touch[2:] & touch[1:-1] & touch[:-2]] = np.nan
+        near3 = near[2:] | near[1:-1] | near[:-2]  # (triples, N - 1): pair j, j + 1
+        D[:, 1:][near3] = np.nan   # the upper bead of a pair near contact
+        D[:, :-1][near3] = np.nan  # and the lower one
     kc = np.repeat(np.arange(1, z.shape[0] - 1), z.shape[1])
     x = D.ravel()
     good = np.isfinite(x)
     x, kc = x[good], kc[good]
     n_tr = int(x.size)
     if n_tr < MIN_FREE_TRIPLES:
+        if n_all >= MIN_FREE_TRIPLES:
+            return fail(f"only {n_tr} of {n_all} bead triples of consecutive frames have the "
+                        f"bead clear of contact with its neighbours (beads moving together or "
+                        f"colliding: no free flight)", n_tr)
         return fail(f"only {n_tr} triples of consecutive frames with every bead found", n_tr)
     cut = -max(8.0 * s0, 1.0)
     xs = np.sort(x[x < cut])
@@ -655,10 +689,22 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
         return fail(f"the second differences' peak at {mu:.2f} px holds triples of only "
                     f"{n_frames_peak} distinct frames (needs {MIN_FREE_FRAMES}): beads moving "
                     f"together (riding the plate), not free flight", n_tr, int(xw.size))
-    if sg > GRAVITY_MAX_WIDTH * s0:
+    # the localisation noise of these heights, measured: consecutive triples of one bead in the
+    # window give third differences z[k+2] - 3 z[k+1] + 3 z[k] - z[k-1], zero for a parabola and
+    # sqrt(20) sigma of noise (streaks, defocus and textured backgrounds localise worse than the
+    # round dot the nominal noise describes)
+    Dw = np.where(np.abs(D - mu) <= half, D, np.nan)
+    t3 = (Dw[1:] - Dw[:-1]).ravel()
+    t3 = t3[np.isfinite(t3)]
+    s_ref = s0
+    noise_meas = nan
+    if t3.size >= GRAVITY_MIN_NOISE_PAIRS:
+        noise_meas = 1.4826 * float(np.median(np.abs(t3 - np.median(t3)))) / math.sqrt(20.0)
+        s_ref = max(s0, math.sqrt(6.0) * noise_meas)
+    if sg > GRAVITY_MAX_WIDTH * s_ref:
         return fail(f"the second differences' peak is {sg:.3f} px wide, more than "
-                    f"{GRAVITY_MAX_WIDTH:g}x the {s0:.3f} px the localisation noise gives: a blend "
-                    f"of triples spoilt by collisions, not free flight", n_tr, int(xw.size))
+                    f"{GRAVITY_MAX_WIDTH:g}x the {s_ref:.3f} px the localisation noise gives: a "
+                    f"blend of triples spoilt by collisions, not free flight", n_tr, int(xw.size))
     fit_err = sg / math.sqrt(n_free)
     err = fit_err
     n_groups = 0
@@ -806,7 +852,8 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
                 warnings.append(f"scale from the bead diameter is rough: {fit.message}")
             s_d = d_mm / fit.diameter_px
             sys_px = EDGE_SYSTEMATIC_NOISE * math.sqrt(2) * localisation_px
-            e_d = s_d * math.hypot(fit.diameter_err_px, sys_px) / fit.diameter_px if np.isfinite(
+            e_d = s_d * math.hypot(math.hypot(fit.diameter_err_px, sys_px) / fit.diameter_px,
+                                   EDGE_SYSTEMATIC_REL) if np.isfinite(
                 fit.diameter_err_px) else np.nan
             few_contacts = fit.contact_fraction < 0.05 and fit.n_used < 100
             if few_contacts:

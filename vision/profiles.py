@@ -613,7 +613,7 @@ class _State:
                            amplitude_mm=exp.amplitude_mm, fiducial_offset_mm=exp.fiducial_offset_mm,
                            psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc,
                            top_px=(g.y_ref_px - g.rows[0] + 0.5) / math.cos(math.atan(g.axis_slope)),
-                           engine=self.eng)
+                           fps=fps, gravity_m_s2=exp.gravity_m_s2, engine=self.eng)
         S = sel.heights_px
         has_fid = self.has_fid and sel.fiducial_on_axis
         F = sel.fiducial_px if has_fid else np.full(nfr, np.nan)

@@ -164,8 +164,8 @@ def _robust_quantile_edge(x: np.ndarray, q: float = 0.02) -> float:
 def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads: int,
                  has_fiducial: bool, bead_diameter_mm: float, mm_per_px: float | None,
                  amplitude_mm: float, fiducial_offset_mm: float | None, psf_sigma_px: float,
-                 noise_px: float, top_px: float | None = None,
-                 engine: str = "numba") -> Selection:
+                 noise_px: float, top_px: float | None = None, fps: float | None = None,
+                 gravity_m_s2: float | None = None, engine: str = "numba") -> Selection:
     """Choose the beads and the fiducial among the spots of every frame.
 
     Parameters
@@ -190,6 +190,11 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     top_px : float, optional
         Height of the picture's top edge along the axis (px): a bead whose room lies beyond
         it may be missing unseen.  Default: half a diameter above the highest spot.
+    fps : float, optional
+        Frame rate (frames/s).  Without ``mm_per_px`` it gives the diameter in px from free
+        fall (:func:`provisional_diameter_px`), which holds where beads seldom touch.
+    gravity_m_s2 : float, optional
+        The lab's acceleration of free fall (default :data:`vision.calibrate.GRAVITY_M_S2`).
     engine : {'numba', 'python'}
 
     Returns
@@ -250,7 +255,8 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
         if np.median(np.bincount(fr[pool], minlength=n_frames)[looked]) < N:
             pool = shape_ok
         greedy(offsets, s, s, pool.astype(np.int64), n_pick, gap, prov)
-        d_px = _provisional_diameter(s, fr, prov, n_frames, N)
+        d_px, _ = provisional_diameter_px(s, fr, prov, n_frames, N, bead_diameter_mm, fps,
+                                          gravity_m_s2, noise, engine)
         if not np.isfinite(d_px):
             d_px = 4.0 * float(psf_sigma_px)
     gap = max(GAP_FRACTION * d_px, 2.5 * float(psf_sigma_px))
@@ -315,7 +321,7 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
                                bead_diameter_mm=bead_diameter_mm, mm_per_px=mm_per_px,
                                amplitude_mm=amplitude_mm, fiducial_offset_mm=None,
                                psf_sigma_px=psf_sigma_px, noise_px=noise_px, top_px=top_px,
-                               engine=engine)
+                               fps=fps, gravity_m_s2=gravity_m_s2, engine=engine)
             out.fiducial_on_axis = False
             return out
     e1 = _robust_quantile_edge(b1, 0.02)
@@ -430,6 +436,54 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
 def offsets_of(fr: np.ndarray, n_frames: int) -> np.ndarray:
     """Start index of each frame's rows in a frame-sorted index array (length n_frames + 1)."""
     return np.searchsorted(fr, np.arange(n_frames + 1)).astype(np.int64)
+
+
+GRAVITY_DIAMETER_RANGE = (0.5, 1.1)
+"""The diameter from free fall is used for the selection when it lies within this range of
+the low edge of the provisional beads' distances (which is at most a little below the diameter,
+beads never being closer, and reads long where they seldom touch)."""
+
+
+def provisional_diameter_px(s, fr, prov, n_frames, n_beads, bead_diameter_mm, fps,
+                            gravity_m_s2, noise_px, engine="numba") -> tuple[float, str]:
+    """The bead diameter in px for the selection when ``mm_per_px`` is not given.
+
+    The low edge of the distances between neighbouring provisional beads (their 2 % quantile)
+    is the diameter only when beads touch in a few per cent of the frames; in a sparse or
+    flying column it reads long, by a third at N = 6, Gamma = 4.4, and the spacing test then
+    rejects touching beads.  Free fall does not need contacts: the provisional beads of the
+    frames holding N or more (the highest N of them, numbered from the bottom) give the
+    acceleration of free fall in px (:func:`vision.calibrate.gravity_from_heights`), and
+    ``d_px = bead_diameter_mm g_px / g``.  It is used when the fit succeeds and lies within
+    :data:`GRAVITY_DIAMETER_RANGE` of the edge.
+
+    Returns
+    -------
+    (float, str)
+        The diameter (px; NaN when neither can be had) and where it came from (``gravity`` or
+        ``edge``).
+    """
+    edge = _provisional_diameter(s, fr, prov, n_frames, n_beads)
+    if not fps or not np.isfinite(edge):
+        return edge, "edge"
+    from beadcol.vision.calibrate import GRAVITY_M_S2, gravity_from_heights
+    idx = np.flatnonzero(prov == 1)
+    cnt = np.bincount(fr[idx], minlength=n_frames)
+    # the highest n_beads provisional spots of each frame holding at least that many
+    rank_top = cnt[fr[idx]] - (np.arange(idx.size) - offsets_of(fr[idx], n_frames)[fr[idx]]) - 1
+    keep = (cnt[fr[idx]] >= n_beads) & (rank_top < n_beads)
+    H = np.full((n_frames, n_beads), np.nan)
+    H[fr[idx[keep]], n_beads - 1 - rank_top[keep]] = s[idx[keep]]
+    gf = gravity_from_heights(H, float(fps), noise_px=max(float(noise_px), 1e-3),
+                              contact_px=edge, engine=engine)
+    if not (gf.success and gf.g_px_s2 > 0):
+        return edge, "edge"
+    g = float(gravity_m_s2) if gravity_m_s2 is not None else GRAVITY_M_S2
+    d_g = float(bead_diameter_mm) * gf.g_px_s2 / (g * 1e3)
+    lo, hi = GRAVITY_DIAMETER_RANGE
+    if lo * edge <= d_g <= hi * edge:
+        return d_g, "gravity"
+    return edge, "edge"
 
 
 def _provisional_diameter(s, fr, prov, n_frames, n_beads) -> float:

@@ -92,10 +92,11 @@ def test_no_free_flight_is_a_clear_failure(rng):
     assert not gf.success and "falling" in gf.message and math.isnan(gf.g_px_s2)
     ride = rest + 5.0 * np.sin(2 * np.pi * 21.0 * t)[:, None]
     # touching beads share the plate's second difference (sampled at 21 Hz / 50 fps, it piles
-    # up at the sinusoid's extremes): left out as moving together, only bead 1's are left
+    # up at the sinusoid's extremes): left out as moving together, and bead 1 with them (it
+    # touches bead 2)
     assert gravity_from_heights(ride, FPS, noise_px=0.05).success  # the pile-up, when not told
     gf = gravity_from_heights(ride, FPS, noise_px=0.05, contact_px=15.0)
-    assert not gf.success and "no free-flight peak" in gf.message, gf.message
+    assert not gf.success and "clear of contact" in gf.message, gf.message
     assert "fewer than 3" in gravity_from_heights(rest[:2], FPS).message
 
 
