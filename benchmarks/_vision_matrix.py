@@ -103,11 +103,63 @@ def _truth_first(folder):
     return float(z.mean(axis=1).mean()), z
 
 
-def _score(res, h_true, rho_true, n_beads):
+def _truth_times_first(folder) -> np.ndarray:
+    """Mid-exposure times (s) of the written frames of a first-model rendering."""
+    import pandas as pd
+    return pd.read_parquet(Path(folder) / "truth.parquet")["t_s"].to_numpy(float)
+
+
+def _score(res, h_true, rho_true, n_beads, rho_true_fn=None):
+    """The case's figures: h_cm's error (% d), the density's L1 (the target's, on
+    :func:`_l1_edges` against ``rho_true_fn(edges)``, the exposure-resolved truth; and the
+    analyser's own bins of d/10 against ``rho_true``, the histogram of exposure-mean heights,
+    ``l1_d10_over_n``, for reference)."""
     w = float(res.z_mm[1] - res.z_mm[0])
+    fine = float(np.sum(np.abs(res.density_per_mm - rho_true)) * w / n_beads)
     return {"h_err_pct_d": 100.0 * (res.h_cm_mm - h_true) / D_MM,
-            "l1_over_n": float(np.sum(np.abs(res.density_per_mm - rho_true)) * w / n_beads),
+            "l1_over_n": _l1(res, rho_true_fn, n_beads) if rho_true_fn is not None else fine,
+            "l1_d10_over_n": fine,
             "all_found": res.beads_detected_fraction, "imputed": res.imputed_fraction}
+
+
+EXPOSURE_SAMPLES = 32
+"""Instants per exposure at which the truth's density samples the trajectory."""
+L1_BIN_D = 0.5
+"""Bin width of the matrix's density L1, in bead diameters (the same bins for the truth and
+the analysis: the analyser's bins of d/10 merged five at a time).  On finer bins the L1 of a
+150-frame video measures the truth's sampling, not the profile: each bin of d/10 holds a few
+heights, so moving every height by 1 % of d (the h_cm target) moves the truth's own histogram
+by 0.11-0.15 N, and a noise of 1 % d by 0.08-0.16 N (the clean first-model videos, N = 6 and
+10, Gamma = 2.7 and 4.4); on bins of d/2 by 0.02-0.03 N."""
+
+
+def _exposure_density(tr, t_start_s, exposure_s: float, edges) -> np.ndarray:
+    """The true density (beads per mm) of the same frames: each written frame's beads spread
+    over its exposure, the trajectory at :data:`EXPOSURE_SAMPLES` instants evenly over
+    ``[t_start_s, t_start_s + exposure_s]``, unit mass a bead and frame."""
+    k = (np.arange(EXPOSURE_SAMPLES) + 0.5) / EXPOSURE_SAMPLES
+    ts = (np.asarray(t_start_s, float)[:, None] + k[None, :] * exposure_s).ravel()
+    z = np.stack([np.interp(ts, tr.t_s, tr.z_m[:, i]) for i in range(tr.z_m.shape[1])], axis=1)
+    counts = np.histogram(z.ravel() * 1e3, edges)[0]
+    return counts / (ts.size * np.diff(edges))
+
+
+def _l1_edges(res):
+    """The L1's bins: the analyser's bins merged to about :data:`L1_BIN_D` diameters (the
+    merged count of its bins, from the lowest edge)."""
+    e = _edges(res)
+    w = float(e[1] - e[0])
+    k = max(1, int(round(L1_BIN_D * D_MM / w)))
+    m = ((e.size - 1) // k) * k
+    return e[:m + 1:k], k, m
+
+
+def _l1(res, rho_true_fn, n_beads) -> float:
+    """``integral |rho - rho_true| dz / N`` on the L1's bins (:func:`_l1_edges`)."""
+    ek, k, m = _l1_edges(res)
+    rho = res.density_per_mm[:m].reshape(-1, k).mean(axis=1)
+    rho_t = rho_true_fn(ek)
+    return float(np.sum(np.abs(rho - rho_t) * np.diff(ek)) / n_beads)
 
 
 def _edges(res):
@@ -197,9 +249,17 @@ def run_matrix(args, tmp: Path) -> dict:
             if rend == "first":
                 rho_true = np.histogram(zt.ravel(), _edges(res))[0] / (zt.shape[0] * (
                     res.z_mm[1] - res.z_mm[0]))
+                exp_s = cam.exposure_ms * 1e-3
+                t_start = _truth_times_first(folder) - exp_s / 2
             else:
                 rho_true = truth.density_per_mm(_edges(res))
-            row.update(_score(res, h_true, rho_true, n_beads), refused=None)
+                keep = ~truth.is_duplicate
+                exp_s = truth.exposure_ms * 1e-3
+                t_start = truth.exposure_start_s[keep]
+                if not truth.nuisances.get("motion_blur", True):  # a snapshot at mid-exposure
+                    t_start, exp_s = t_start + exp_s / 2, 0.0
+            row.update(_score(res, h_true, rho_true, n_beads,
+                              lambda e: _exposure_density(tr, t_start, exp_s, e)), refused=None)
             done(row)
             shutil.rmtree(folder, ignore_errors=True)
     except KeyboardInterrupt:  # the finished cases are reported

@@ -623,7 +623,11 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
             med_th = _tophat_map(np.clip(np.rint(tmed), 0, 255).astype(np.uint8), size)
             moving = [c[med_th[c[:, 1].astype(int), c[:, 0].astype(int)] < 0.5 * c[:, 2]]
                       for c in cands]
-            if sum(len(c) for c in moving) >= max(12, 0.2 * sum(len(c) for c in cands)):
+            # enough of them: a fifth of all, or, however much static clutter (texture, hot
+            # pixels, a stripe's ripples) there is, half the expected dots of these frames
+            n_mov = sum(len(c) for c in moving)
+            if n_mov >= max(12, min(0.2 * sum(len(c) for c in cands),
+                                    0.5 * expected_dots * len(pick))):
                 cands = moving
         pts = np.concatenate([c for c in cands if len(c)]) if any(len(c) for c in cands) \
             else np.zeros((0, 3))

@@ -230,7 +230,16 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     kind = C[:, C_KIND].astype(np.int64)
     mass = C[:, C_MASS]
     point = (kind == K.KIND_FIT) | (kind == K.KIND_CENTROID)
-    ref = mass[point & ~static & (mass > 0)]
+    # the calibrated dot: the brightest N moving point-like spots of each frame (a bead's
+    # highlight outshines what moves with it: the rims of its lit body, its reflections in the
+    # glass, compression ripples; static glare is out already)
+    ri = np.flatnonzero(point & ~static & (mass > 0))
+    if ri.size:
+        o = ri[np.lexsort((-mass[ri], fr[ri]))]
+        first = np.r_[0, np.flatnonzero(np.diff(fr[o])) + 1]
+        rank = np.arange(o.size) - np.repeat(first, np.diff(np.r_[first, o.size]))
+        ri = o[rank < N]
+    ref = mass[ri]
     if ref.size < 10:
         ref = mass[mass > 0]
     m0 = float(np.median(ref)) if ref.size else 1.0
@@ -267,7 +276,12 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     moving_cnt = np.bincount(fr[shape_ok & ~static], minlength=n_frames)[looked]
     moving = bool(amp_px >= MOVING_STROKE_PX or (moving_cnt.size and np.median(moving_cnt) >= N))
     beadlike = shape_ok & ~static if moving else shape_ok
-    key = score - (0.5 * static if not moving else 0.0)
+    # of spots that pass the shape test alike, the brighter wins a clash: a bead's highlight
+    # over the fainter light around it (the rim of its lit body half a diameter above and below,
+    # a reflection, a compression ripple)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bright = np.clip(np.log(np.where(mass > 0, mass, np.nan) / m0), -5.0, 5.0)
+    key = score - (0.5 * static if not moving else 0.0) + 0.01 * np.nan_to_num(bright, nan=-5.0)
     # -- provisional beads: the highest bead-like spots (everything else of the scene that
     #    moves -- the fiducial, the plate's edge, reflections in the glass -- lies below them)
     greedy(offsets, s, s, beadlike.astype(np.int64), n_pick, gap, prov)
@@ -362,7 +376,12 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
         pick = pick[cost[pick] < math.log(MASS_TOLERANCE ** 2)]
         fid_idx[fr[pick]] = pick
         plate[fr[pick]] = s[pick] + off_px
-    floor = np.where(np.isfinite(plate), plate + 0.5 * d_px - tol, e1 - tol)
+    # without the plate's position, the floor is the bottom bead's low edge (its 2 % quantile)
+    # less a margin: a bead on the plate moving fast at the bottom of a long stroke lies below
+    # that quantile in a few frames by up to a fraction of the stroke (half of it, at most half
+    # a diameter: a reflection in the plate lies a diameter below the bead it mirrors)
+    tol_e1 = max(tol, min(0.5 * amp_px, 0.5 * d_px))
+    floor = np.where(np.isfinite(plate), plate + 0.5 * d_px - tol, e1 - tol_e1)
     # -- the beads: bead-like, not the fiducial, above the floor, a diameter apart, N at most
     isfid = np.zeros(n, bool)
     isfid[fid_idx[fid_idx >= 0]] = True

@@ -100,6 +100,37 @@ def test_no_free_flight_is_a_clear_failure(rng):
     assert "fewer than 3" in gravity_from_heights(rest[:2], FPS).message
 
 
+def test_beads_near_contact_are_left_out_of_the_free_flight_fit(rng):
+    """Four beads in free flight, far apart, except that bead 2 flies half a pixel above
+    contact with bead 1 in frames 100..199: with the contact distance known, every triple with
+    a frame in that stretch is left out for both beads (a collision there would spoil the
+    second difference by about the distance to contact), and none else; g within its error."""
+    g_px, contact, noise, frames = 49050.0, 15.0, 0.05, 300
+    t = np.arange(frames) / FPS
+    flight = 30.0 * t - 0.5 * g_px * (t % 0.4) ** 2  # a bounce every 20 frames
+    z = np.column_stack([flight + 1000.0 * b for b in range(4)])
+    z[100:200, 1] = z[100:200, 0] + contact + 0.5
+    z += rng.normal(0, noise, z.shape)
+    free = gravity_from_heights(z, FPS, noise_px=noise)
+    gf = gravity_from_heights(z, FPS, noise_px=noise, contact_px=contact)
+    assert free.success and gf.success, (free.message, gf.message)
+    # triples k (centre frame) with a frame in 100..199: k = 99..200, 102 a bead, 2 beads
+    assert free.n_triples - gf.n_triples == 2 * 102
+    assert abs(gf.g_px_s2 - g_px) < 3 * gf.g_px_s2_err
+
+
+def test_peak_width_is_judged_against_the_measured_noise(rng):
+    """Heights localised 3x worse than the nominal noise (streaks, defocus): the free-flight
+    peak is 3x wider than the nominal noise allows, and accepted because the third
+    differences of consecutive free triples measure that noise; g within its error."""
+    g_px = 49050.0
+    z = _kicked_flights(rng, g_px=g_px, noise=0.15, kicks_per_frame=0.2)
+    gf = gravity_from_heights(z, FPS, noise_px=0.05)
+    assert gf.success, gf.message
+    assert gf.noise_px > 1.6 * math.sqrt(6) * 0.05
+    assert abs(gf.g_px_s2 - g_px) < 3 * gf.g_px_s2_err
+
+
 def _free_flying_run(folder, seed, n_frames=300, camera=SMALL, fps_toml=None, dropped=None):
     """A simulated 4-bead column that flies freely often enough (eps = 0.8, Gamma = 2.1), on
     the test camera, without mm_per_px; the lab's g (the simulation's) given."""
