@@ -457,6 +457,14 @@ def offsets_of(fr: np.ndarray, n_frames: int) -> np.ndarray:
     return np.searchsorted(fr, np.arange(n_frames + 1)).astype(np.int64)
 
 
+MISS_COST_SEEN = 4.0
+"""Cost of a bead not found where nothing hides it (its room clear of static light and inside
+the picture), in the order-keeping assignment; 0.1 where something may hide it.  A bead in
+clear view is found in all but a few per cent of the frames (every clean case of the
+robustness matrix finds all beads in at least 98 % of them): -ln 0.02 ~ 4.  With a cost of 1,
+the summed height likelihoods of the beads above a bead hidden under glare often outweighed it,
+and the frame was numbered as missing a bead in clear view (second model, occluding glare:
+h_cm +2.7 to +6.3 % of d)."""
 GRAVITY_DIAMETER_RANGE = (0.5, 1.1)
 """The diameter from free fall is used for the selection when it lies within this range of
 the low edge of the provisional beads' distances (which is at most a little below the diameter,
@@ -556,7 +564,8 @@ def _assign(s: np.ndarray, fit: np.ndarray, base: float, top: float, d_px: float
     An order-keeping assignment (dynamic programme over found bead and number, O(k N^2)).
     The numbers left out are the beads not found; between two beads found (and below the
     lowest, down to ``base``, the lowest a bottom bead may be) there must be room for them,
-    0.85 diameters each.  A bead not found costs 1 where nothing can hide it, 0.1 where a
+    0.85 diameters each.  A bead not found costs :data:`MISS_COST_SEEN` where nothing can
+    hide it, 0.1 where a
     static structure (``blind``, intervals in px) lies in its room or its room runs past the
     top of the picture (``top``, px): beads are lost where light or the frame's edge hides
     them.  Found bead ``j`` given number ``i`` costs ``fit[j, i]`` (how well its height suits
@@ -581,7 +590,7 @@ def _assign(s: np.ndarray, fit: np.ndarray, base: float, top: float, d_px: float
             return INF
         hidden = any(b0 < hi and b1 > lo for b0, b1 in blind) or (
             np.isfinite(lo) and lo + m * room > top)
-        c = m * (0.1 if hidden else 1.0)
+        c = m * (0.1 if hidden else MISS_COST_SEEN)
         if cdf is not None:
             edges, F = cdf
             for q in range(m):

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from beadcol.vision import _kernels as K
-from beadcol.vision.select import FIT_WEIGHT, _assign, _bead_distributions, _fit_costs
+from beadcol.vision.select import (FIT_WEIGHT, MISS_COST_SEEN, _assign, _bead_distributions,
+                                    _fit_costs)
 
 
 def _frames(rng, n_frames=40):
@@ -94,7 +95,7 @@ def _assign_cost(lab, s, fit, base, top, d_px, tol, blind, cdf=None):
         if np.isfinite(lo) and hi - lo < (m + 1) * room - tol:
             return np.inf
         hidden = any(b0 < hi and b1 > lo for b0, b1 in blind) or lo + m * room > top
-        c += m * (0.1 if hidden else 1.0)
+        c += m * (0.1 if hidden else MISS_COST_SEEN)
         if cdf is not None:
             edges, F = cdf
             for q, n in enumerate(ns):
