@@ -174,14 +174,69 @@ def check_drive(impact_times_s: np.ndarray, *, frequency_hz: float, gamma: float
     return []
 
 
+class _LandingDelay:
+    """Time from a landing to the next, ``delay(phase)``, for a completely inelastic block
+    landing at drive phase ``phase`` (plate at ``A sin(phase)``).
+
+    It depends on the landing's phase alone: landed where ``sin(phase) <= 1/Gamma`` the
+    block rests until the take-off phase ``asin(1/Gamma)`` and then always flies the same
+    flight; landed where the plate pulls away faster than g it takes off at once, on a
+    flight that depends on that phase.  The flights of that interval are computed once on
+    ``nodes`` phases by the landing kernel (``_kernels._inelastic_next``) and interpolated
+    linearly; phases in a cell where the interpolation is not good to ``tol_s`` (by the
+    second differences: near a flight that grazes the plate and jumps a cycle) are
+    computed by the kernel itself.  Agrees with the kernel to ``tol_s`` (tested).
+    """
+
+    def __init__(self, omega: float, gamma: float, kern, *, nodes: int = 256,
+                 tol_s: float = 1e-6):
+        self.omega, self.gamma, self.kern = float(omega), float(gamma), kern
+        self.off = math.asin(1.0 / gamma)
+        # the interval's last node just inside it (at its end the block rests)
+        self.nodes = np.linspace(self.off, math.pi - self.off, nodes)
+        self.nodes[-1] = np.nextafter(self.nodes[-1], 0.0) - 1e-12
+        self.flight = self._exact(self.nodes)
+        self.rest_flight = float(self.flight[0])
+        d2 = np.abs(np.diff(self.flight, 2)) / 8.0  # linear interpolation error of a cell
+        err = np.full(nodes - 1, np.inf)
+        err[1:] = d2
+        err[:-1] = np.maximum(err[:-1], d2)
+        self.bad_cell = err > tol_s
+
+    def _exact(self, phase: np.ndarray) -> np.ndarray:
+        out = np.empty((phase.size, 1))
+        self.kern.inelastic_next(np.zeros(1), self.omega, self.gamma, G_M_S2,
+                                 np.ascontiguousarray(phase, dtype=np.float64), out)
+        return out[:, 0]
+
+    def __call__(self, phase: np.ndarray) -> np.ndarray:
+        """Delay (s) to the next landing after a landing at ``phase`` (rad, any shape)."""
+        ph = np.mod(np.asarray(phase, dtype=np.float64), 2 * np.pi)
+        out = np.empty(ph.shape)
+        rest = np.sin(ph) <= 1.0 / self.gamma
+        out[rest] = np.mod(self.off - ph[rest], 2 * np.pi) / self.omega + self.rest_flight
+        go = ~rest
+        p = ph[go]
+        cell = np.clip(np.searchsorted(self.nodes, p) - 1, 0, self.nodes.size - 2)
+        v = np.interp(p, self.nodes, self.flight)
+        bad = self.bad_cell[cell] | (p > self.nodes[-1])
+        if bad.any():
+            v[bad] = self._exact(p[bad])
+        out[go] = v
+        return out
+
+
 def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: float,
                         *, max_impacts: int = 40, engine: str = "auto") -> tuple[float, float]:
     """Drive phase at t = 0 from the impacts alone, by the completely inelastic block.
 
     Returns ``(phi0_rad, rms_s)``: the phase offset minimising the RMS error of each
     landing predicted from the previous one (a grid of 72 phases refined twice by
-    grids 20x finer; numba kernel ``_kernels._inelastic_next``), and that RMS (s).  Meaningful for a condensed block (low
-    restitution); the RMS tells how well the model fits.
+    grids 20x finer), and that RMS (s).  A landing's successor depends on its drive
+    phase alone (:class:`_LandingDelay`, from the kernel ``_kernels._inelastic_next``),
+    so the grids cost one table; the RMS at the phase found is computed by the kernel
+    directly.  Meaningful for a condensed block (low restitution); the RMS tells how
+    well the model fits.
     """
     t = np.asarray(impact_times_s, float)[: max_impacts + 1]
     if t.size < 3:
@@ -190,12 +245,12 @@ def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: 
         raise ParameterError(f"gamma: the inelastic phase fit needs Gamma > 1, got {gamma:.4g}")
     w = 2 * np.pi * frequency_hz
     k = kernels(engine)
+    delay = _LandingDelay(w, float(gamma), k)
+    t0, t1 = t[:-1], t[1:]
 
     def cost(phi):
-        phi = np.ascontiguousarray(phi, dtype=np.float64)
-        nxt = np.empty((phi.size, t.size - 1))
-        k.inelastic_next(np.ascontiguousarray(t[:-1]), w, float(gamma), G_M_S2, phi, nxt)
-        return np.sqrt(np.mean((nxt - t[1:]) ** 2, axis=1))
+        d = delay(w * t0[None, :] + np.asarray(phi, dtype=np.float64)[:, None])
+        return np.sqrt(np.mean((t0[None, :] + d - t1[None, :]) ** 2, axis=1))
     step = 2 * np.pi / 72
     grid = np.arange(72) * step
     for _ in range(3):
@@ -204,4 +259,6 @@ def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: 
         grid = b + np.linspace(-step, step, 41)
         step /= 20
     phi = float(b)
-    return float(phi % (2 * np.pi)), float(cost(np.array([phi]))[0])
+    nxt = np.empty((1, t0.size))
+    k.inelastic_next(np.ascontiguousarray(t0), w, float(gamma), G_M_S2, np.array([phi]), nxt)
+    return float(phi % (2 * np.pi)), float(np.sqrt(np.mean((nxt[0] - t1) ** 2)))

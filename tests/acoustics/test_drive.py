@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from beadcol.acoustics.drive import check_drive, fit_drive_channel, rayleigh_z
 from beadcol.acoustics.synthetic import inelastic_block_landings
@@ -75,3 +76,21 @@ def test_inelastic_phase_recovers_the_drive_phase(gamma):
     assert abs(np.angle(np.exp(1j * (phi - 1.1)))) < 1e-3 and rms < 1e-6
     phi2, _ = fit_inelastic_phase(t + 2e-3, F, gamma)
     assert abs(np.angle(np.exp(1j * (phi2 - phi + 2 * math.pi * F * 2e-3)))) < 1e-3
+
+
+@settings(max_examples=25, deadline=None)
+@given(gamma=st.floats(1.2, 7.0), seed=st.integers(0, 2**31))
+def test_landing_delay_table_agrees_with_the_kernel(gamma, seed):
+    """The phase-only delay table of the inelastic fit predicts each next landing as the
+    landing kernel does (1 us), over every drive phase, with a cycle-jumping flight or not."""
+    from beadcol.acoustics._kernels import kernels
+    from beadcol.acoustics.drive import _LandingDelay
+    from beadcol.common.constants import G_M_S2
+    w = 2 * math.pi * F
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0, 1.0, 60))
+    phi = rng.uniform(0, 2 * math.pi, 3)
+    exact = np.empty((3, t.size))
+    kernels("numba").inelastic_next(t, w, gamma, G_M_S2, phi, exact)
+    got = t[None, :] + _LandingDelay(w, gamma, kernels("numba"))(w * t[None, :] + phi[:, None])
+    assert np.max(np.abs(got - exact)) < 1e-6
