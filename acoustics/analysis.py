@@ -285,7 +285,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   check: bool = True, alpha: float = 0.01, threshold: float | None = None,
                   min_low_hz: float = 300.0,
                   mic_band_hz: tuple[float, float] | None = (20.0, 20_000.0),
-                  experiment: str | Path | None = None, engine: str = "auto",
+                  experiment: str | Path | None = None, onset: str = "ringing",
+                  engine: str = "auto",
                   on_stage: Callable[[str, float], None] | None = None) -> FlightTimeResult:
     """Impacts, drive phases, ``T_fl`` and branches of one microphone trace.
 
@@ -321,10 +322,12 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     min_low_hz : float
         Lowest corner of the learned detection band (Hz).
     mic_band_hz : (low, high) or None
-        The microphone's band (data sheet, Hz); the group delay of its upper corner
-        is subtracted from the impact times.  None: nothing subtracted.
+        The microphone's band (data sheet, Hz); its phase is removed from the impact
+        times (:func:`.timing.time_impacts`).  None: nothing removed.
     experiment : path, optional
         The ``experiment.toml`` named by the checks' messages.
+    onset : {'ringing', 'rise'}
+        How the impacts' template is placed in time (:func:`.timing.time_impacts`).
     engine : {'auto', 'numba', 'python'}
     on_stage : callable, optional
         ``on_stage(name, seconds)`` after each stage of :data:`STAGES`.
@@ -408,9 +411,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     clock("classify")
     coarse = feat.onset_sample[order][first]
     if refine and first.size >= 3:
-        tim = time_impacts(x, fs, coarse, low_hz=band.low_hz,
-                           mic_high_hz=mic_band_hz[1] if mic_band_hz is not None else None,
-                           engine=engine)
+        tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
+                           onset=onset, engine=engine)
         t_imp, rho = tim.t_s, tim.correlation
         o = np.argsort(t_imp, kind="stable")
         t_imp, rho, first = t_imp[o], rho[o], first[o]

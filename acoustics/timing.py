@@ -1,36 +1,46 @@
 """Stage 4, timing: sub-sample impact times from the impacts' common waveform.
 
-The landings of a run ring alike. Each impact's window (from 0.3 ms before its coarse
+The landings of a run ring alike.  Each impact's window (from 0.3 ms before its coarse
 onset to 0.6 ms after) is high-passed at the band's lower corner with zero phase
 (forwards and backwards: no delay, the onset not smeared one way); the windows' mean
 is the *template*; every window is matched to the template by correlation over +-2
-samples and the peak placed to a fraction of a sample by a
-parabola through the three best lags; the template is averaged again with the windows
-so shifted (by Fourier phase), twice.
+samples and the peak placed to a fraction of a sample by a parabola through the three
+best lags; the template is averaged again with the windows so shifted (by Fourier
+phase), twice.  Each window is first placed to a ringing cycle by its energy envelope
+(a boxcar of 0.2 ms over the squared samples) against the louder half's mean envelope,
+within +-0.5 ms -- a ringing's waveform correlation peaks at every cycle, its envelope
+only once -- and once the template is made, a window whose correlation over that whole
+range peaks higher elsewhere is moved there (a faint impact's envelope may mislead it
+by a cycle).  Impacts that match the template at less than 0.7 of the median
+correlation (5 % of them at least, and 5 or more) -- another branch of a period-n
+state, whose landing rings otherwise -- get a template of their own when they match it
+(up to three templates).
 
-The template's own onset assumes no click model: any structure struck from rest starts
-to ring as ``a (t - t0)**p`` to leading order (one mode: ``p = 1``; modes whose first
-slopes cancel, or a smooth contact force: higher ``p``), so ``t0`` is where that rise,
-with ``p`` in {1, 1.5, 2, 3} and a constant and a slope for what the hum leaves, fits
-best the samples up to the first to reach a quarter of the peak. It is taken on the
-same windows, aligned by the template's shifts, high-passed with zero phase at only
-half the band's corner and 2nd order: the filter's two-sided smear of the onset scales
-as one over its corner. On both forward models this places the onset within about 25
-us (``beadcol bench audio``, the ``bias`` column); the shifts between impacts, which
-``T_fl`` rests on, are much finer.
+*The template's onset* (``onset='ringing'``) rests on one property of a structure struck
+from rest by a short force, whatever its modes: each mode rings as ``A exp(lam (t -
+t0))`` with ``A`` real, all from the same instant ``t0`` -- the force's centroid, to
+second order in the contact's duration times the mode's frequency; so the mode's phase
+at any later time tells ``t0`` and the amplitude does not enter.  The template is
+re-cut from windows high-passed at half the band's corner (2nd order, zero phase) and
+2 ms long; its modes (complex rates ``lam``) come from the matrix pencil of its ringing;
+the ringing cycle is found first by fitting the whole window with silence before a
+candidate ``t0`` and those modes after it (:func:`struck_onset`: a cycle late leaves
+ringing unexplained, a cycle early puts ringing in the silence); then ``t0`` is the
+instant, within 80 us of it, whose phases fit the ringing best, by least squares over
+real amplitudes (:func:`phase_onsets`), after the modes are estimated again from the
+ringing right after it.  Every filter between the click and the template is removed
+mode by mode at its complex rate, exactly: the zero-phase high-pass (``H(z) H(1/z)``)
+and the microphone's declared band (``[microphone] band_low_hz``/``band_high_hz``, 2nd-
+order Butterworth corners; default 20 Hz-20 kHz).  Modes below 0.8 of the band's corner
+(the hum's residue, the high-pass's own transient) are fitted with free phases.  An
+impact time is ``(window start + template onset + shift) / fs``.  A filter the
+experiment does not declare (a recorder's anti-alias low-pass) delays every impact by
+its phase delay.
 
-The microphone's own low-pass delays every onset by its group delay, ``sqrt(2) / (2 pi
-f_high)`` for the 2nd-order Butterworth of a data sheet's upper corner (default 20
-kHz: 11.3 us); it is subtracted when ``mic_high_hz`` is given.
-
-Each window is first placed to a ringing cycle by its energy envelope (a boxcar of 0.2
-ms over the squared samples) against the louder half's mean envelope, within +-0.5 ms
--- a ringing's waveform correlation peaks at every cycle, its envelope only once --
-then the template rounds search +-2 samples. An impact time is ``(window start +
-template onset + shift) / fs``. Impacts that match the template at less than 0.7 of
-the median correlation (5 % of them at least, and 5 or more) -- another branch of a
-period-n state, whose landing rings otherwise -- get a template of their own (up to
-three templates).
+``onset='rise'`` places the template where a power-law rise from rest ``a (t -
+t0)**p`` fits its start best (:func:`template_onset`) and subtracts the microphone's
+low-frequency group delay ``sqrt(2) / (2 pi f_high)``; it serves as the ringing fit's
+first guess and as the comparison in ``beadcol bench audio --onset``.
 """
 from __future__ import annotations
 
@@ -41,6 +51,9 @@ import numpy as np
 
 from beadcol.acoustics._kernels import kernels
 from beadcol.acoustics.condition import butterworth_sos
+from beadcol.common.errors import ParameterError
+
+_POOR, _GAIN = 2.0, 0.05
 
 __all__ = ["ImpactTiming", "time_impacts", "template_onset", "zero_phase_windows"]
 
@@ -62,7 +75,10 @@ class ImpactTiming:
     template_onset_samples : float
         The template's onset within it (samples).
     mic_delay_s : float
-        The microphone group delay subtracted (s).
+        The microphone's low-frequency group delay subtracted (s; ``onset='rise'``; the
+        ringing onset removes the microphone's phase mode by mode instead).
+    modes_hz : tuple of tuples of float
+        Per template, the frequencies of the modes whose phases placed it (Hz).
     """
 
     t_s: np.ndarray
@@ -71,6 +87,7 @@ class ImpactTiming:
     template: np.ndarray = field(repr=False)
     template_onset_samples: float = float("nan")
     mic_delay_s: float = 0.0
+    modes_hz: tuple = ()
 
 
 def zero_phase_windows(x: np.ndarray, sos: np.ndarray, starts: np.ndarray, length: int,
@@ -83,12 +100,13 @@ def zero_phase_windows(x: np.ndarray, sos: np.ndarray, starts: np.ndarray, lengt
     return out
 
 
-def _shift(rows: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Rows delayed by ``d`` samples each (Fourier phase; circular, windows are padded)."""
+def _shifted_mean(rows: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Mean of the rows each delayed by ``d`` samples (Fourier phase; circular, windows
+    are padded): one transform of the rows, one back."""
     n = rows.shape[1]
     f = np.fft.rfftfreq(n)
-    return np.fft.irfft(np.fft.rfft(rows, axis=1) * np.exp(-2j * np.pi * f * d[:, None]), n,
-                        axis=1)
+    spec = np.fft.rfft(rows, axis=1) * np.exp(-2j * np.pi * f * d[:, None])
+    return np.fft.irfft(spec.mean(axis=0), n)
 
 
 def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int):
@@ -103,9 +121,10 @@ def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int):
     den = y0 - 2 * y1 + y2
     frac = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
     shift = lags[j] + np.clip(frac, -1, 1)
-    seg = np.stack([rows[i, a + lags[j[i]]: a + lags[j[i]] + L] for i in k]) if k.size \
-        else np.zeros((0, L))
-    rho = y1 / np.maximum(np.linalg.norm(seg, axis=1) * np.linalg.norm(tmpl), 1e-300)
+    cs = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows ** 2, axis=1)], axis=1)
+    start = a + lags[j]
+    seg_norm = np.sqrt(np.maximum(cs[k, start + L] - cs[k, start], 0.0))
+    rho = y1 / np.maximum(seg_norm * np.linalg.norm(tmpl), 1e-300)
     return shift, rho
 
 
@@ -152,12 +171,211 @@ def template_onset(template: np.ndarray, *, upsample: int = 8, rise: float = 0.2
     return arg / upsample
 
 
+def mic_response(s_per_s: np.ndarray, band_hz: tuple[float, float]) -> np.ndarray:
+    """Complex gain at the complex rates ``s_per_s`` (1/s) of a microphone whose band
+    ``(low, high)`` (Hz, its data sheet's corners) is a 2nd-order Butterworth high-pass
+    at ``low`` and a 2nd-order Butterworth low-pass at ``high`` (analogue, causal).  At
+    ``s = i omega`` it is the frequency response; at a damped mode's ``s = -1/tau + i
+    omega`` it is the complex gain of that mode's ringing once the filter's own transient
+    is over."""
+    s = np.asarray(s_per_s, dtype=complex)
+    wl, wh = 2 * math.pi * band_hz[0], 2 * math.pi * band_hz[1]
+    q = math.sqrt(2.0)
+    return (s * s / (s * s + q * wl * s + wl * wl)) * (wh * wh / (s * s + q * wh * s + wh * wh))
+
+
+def zero_phase_response(sos: np.ndarray, lam_per_sample: np.ndarray) -> np.ndarray:
+    """Complex gain of ``sos`` run forwards and backwards on a mode ``exp(lam n)``:
+    ``H(z) H(1/z)`` at ``z = exp(lam)`` (real on the unit circle: no delay; for a damped
+    mode nearly so)."""
+    def h(z):
+        out = np.ones_like(z)
+        for b0, b1, b2, a0, a1, a2 in np.asarray(sos, float):
+            out = out * (b0 + b1 / z + b2 / z ** 2) / (a0 + a1 / z + a2 / z ** 2)
+        return out
+    z = np.exp(np.asarray(lam_per_sample, dtype=complex))
+    return h(z) * h(1.0 / z)
+
+
+def pencil_rates(y: np.ndarray, *, max_poles: int = 16, floor_factor: float = 3.0,
+                 rows: float = 0.5) -> np.ndarray:
+    """Complex rates ``lam`` (per sample, ``Im lam > -1e-9``) of the damped exponentials
+    that make up ``y``: the matrix pencil of Hua and Sarkar on the Hankel matrix of ``y``
+    (pencil parameter ``rows`` of its length), keeping the singular vectors above
+    ``floor_factor`` times the noise's singular values (the median of the smaller half),
+    at most ``max_poles``."""
+    y = np.asarray(y, float)
+    n = y.size
+    lp = int(np.clip(round(rows * n), 2, n - 2))
+    hank = y[np.arange(n - lp)[:, None] + np.arange(lp + 1)[None, :]]
+    _, sv, vh = np.linalg.svd(hank, full_matrices=False)
+    floor = float(np.median(sv[sv.size // 2:])) if sv.size >= 4 else 0.0
+    m = int(min(max_poles, np.count_nonzero(sv > floor_factor * floor), lp - 1))
+    if m < 1:
+        return np.zeros(0, complex)
+    v = vh[:m].T
+    z = np.linalg.eigvals(np.linalg.pinv(v[:-1]) @ v[1:])
+    lam = np.log(z.astype(complex))
+    return lam[lam.imag > -1e-9]
+
+
+def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, search: float,
+                 length: int, click: np.ndarray, gain_of_modes: np.ndarray,
+                 step: float = 1 / 16) -> tuple[np.ndarray, np.ndarray]:
+    """Onsets (samples into each row) of clicks ringing in the modes ``lam`` struck from
+    rest (see :func:`ringing_onset`), one per row of ``rows`` within ``guesses +-
+    search``, each fitted on ``length`` samples of its row from ``guess + search + 2``
+    on.  ``click`` marks the modes whose phase the onset sets (gains ``gain_of_modes``);
+    the others are fitted with free phases.  Returns the onsets and each fit's residual
+    as a fraction of the row's energy in the fitted samples."""
+    rows = np.atleast_2d(np.asarray(rows, float))
+    g0 = np.asarray(guesses, float).reshape(-1)
+    a = np.ceil(g0 + search).astype(np.int64) + 2
+    n = np.arange(length)
+    y = np.take_along_axis(rows, np.clip(a[:, None] + n, 0, rows.shape[1] - 1), axis=1)
+    free = []
+    for lm in lam[~click]:
+        e = np.exp(lm * n)
+        free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
+    lc = lam[click]
+    ec = np.exp(lc[None, :] * n[:, None])  # (N, M) modes from the segment's start
+    yr, cr, dr = y, ec.real, ec.imag
+    if free:  # the free components projected out of the data and of the click modes
+        q, _ = np.linalg.qr(np.array(free).T)
+        yr = y - (y @ q) @ q.T
+        cr, dr = cr - q @ (q.T @ cr), dr - q @ (q.T @ dr)
+    cc, cd, dd = cr.T @ cr, cr.T @ dr, dr.T @ dr
+    cy, dy = yr @ cr, yr @ dr  # (I, M)
+    yy = np.einsum("in,in->i", yr, yr)
+    u = np.arange(-search, search + 1e-9, step)
+    t0s = g0[:, None] + u[None, :]  # (I, T)
+    # mode m at segment sample n: Im(c_m exp(lam_m n)), c_m = g_m exp(lam_m (a - t0))
+    # = Im(c_m) Re(e) + Re(c_m) Im(e): least squares over real amplitudes from the Gram
+    # matrices, every onset of every row at once
+    c = gain_of_modes[None, None, :] * np.exp(lc[None, None, :] * (a[:, None, None]
+                                                                   - t0s[:, :, None]))
+    si, re = c.imag, c.real
+    gram = (si[..., :, None] * si[..., None, :] * cc + si[..., :, None] * re[..., None, :] * cd
+            + re[..., :, None] * si[..., None, :] * cd.T + re[..., :, None] * re[..., None, :] * dd)
+    h = si * cy[:, None, :] + re * dy[:, None, :]
+    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(lc.size)
+    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
+    r = yy[:, None] - np.einsum("itm,itm->it", h, coef)
+    k = np.argmin(r, axis=1)
+    idx = np.arange(r.shape[0])
+    kk = np.clip(k, 1, u.size - 2)
+    r0, r1, r2 = r[idx, kk - 1], r[idx, kk], r[idx, kk + 1]
+    den = r0 - 2 * r1 + r2
+    frac = np.where((den > 0) & (k == kk), 0.5 * (r0 - r2) / np.where(den > 0, den, 1.0), 0.0)
+    t0 = t0s[idx, k] + step * np.clip(frac, -1, 1)
+    energy = np.einsum("in,in->i", y, y)
+    return t0, r[idx, k] / np.maximum(energy, 1e-300)
+
+
+def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
+                     click: np.ndarray, gain_of_modes: np.ndarray) -> np.ndarray:
+    """Residual (least squares over the whole row) of each row of ``rows`` fitted by zero
+    before each of its candidate onsets ``t0s[i]`` (samples) and the modes ``lam[click]``
+    started there with real amplitudes after it (gains ``gain_of_modes``), the other
+    modes with free phases throughout.  Shape of ``t0s``: (rows, candidates)."""
+    rows = np.atleast_2d(np.asarray(rows, float))
+    t0s = np.atleast_2d(np.asarray(t0s, float))
+    n = np.arange(rows.shape[1], dtype=float)
+    free = []
+    for lm in lam[~click]:
+        e = np.exp(lm * (n - n.size / 2))
+        free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
+    yr, q = rows, None
+    if free:
+        q, _ = np.linalg.qr(np.array(free).T)
+        yr = rows - (rows @ q) @ q.T
+    lc = lam[click]
+    u = n[None, None, :] - t0s[:, :, None]  # (I, T, N)
+    b = np.where(u[..., None] >= 0, (gain_of_modes * np.exp(lc * np.maximum(u, 0.0)[..., None])
+                                     ).imag, 0.0)  # (I, T, N, M)
+    if q is not None:
+        b = b - np.einsum("nk,itkm->itnm", q, np.einsum("nk,itnm->itkm", q, b))
+    gram = np.einsum("itnm,itnj->itmj", b, b)
+    h = np.einsum("itnm,in->itm", b, yr)
+    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(lc.size)
+    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
+    return np.einsum("in,in->i", yr, yr)[:, None] - np.einsum("itm,itm->it", h, coef)
+
+
+def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
+                 gain_of_modes: np.ndarray, lo: float, hi: float, step: float = 0.5
+                 ) -> float:
+    """Onset (samples into ``y``) of a click struck from rest, within ``[lo, hi]``: the
+    instant ``t0`` for which ``y`` is best fitted by zero before ``t0`` and the click's
+    modes started at ``t0`` (:func:`struck_residuals`), on a grid of ``step`` samples.
+    Unlike the ringing's phases alone (:func:`phase_onsets`) it tells a ringing cycle from
+    the next: one cycle late leaves a cycle of ringing unexplained, one early puts
+    ringing where there is none."""
+    t0s = np.arange(lo, hi + 1e-9, step)
+    r = struck_residuals(np.asarray(y, float)[None, :], t0s[None, :], lam, click=click,
+                         gain_of_modes=gain_of_modes)[0]
+    return float(t0s[int(np.argmin(r))])
+
+
+def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
+                  search: float, fit_end: int, free_below_hz: float,
+                  gain=None, step: float = 1 / 16, pencil: dict | None = None,
+                  coarse: tuple[float, float] | None = None) -> tuple[float, np.ndarray]:
+    """Onset of a click (samples into ``template``) from the phases of its ringing.
+
+    A structure struck from rest by a short force rings in each mode as ``A exp(lam (t -
+    t0))`` with ``A`` real: every mode starts at zero with the same instant ``t0``, the
+    force's centroid (to second order in the contact's duration times the mode's
+    frequency).  The template's modes -- their complex rates ``lam`` -- come from the
+    matrix pencil (:func:`pencil_rates`) of its ringing from ``guess + search`` to
+    ``fit_end``; ``t0`` is then the instant, within ``guess +- search``, for which the
+    ringing is best fitted (least squares) by such modes with real amplitudes, each mode's
+    phase corrected by ``gain(lam)`` (the complex gain of the filters between the click and
+    the template: the microphone's, the zero-phase high-pass), modes below
+    ``free_below_hz`` (the hum's residue, a filter's transient) fitted with free phases
+    (:func:`phase_onsets`).  Amplitude-independent by construction; a grid of ``step``
+    samples, refined by a parabola.  Returns ``(t0, lam)``; ``t0`` NaN when the ringing
+    holds no mode above ``free_below_hz``.
+    """
+    fs = float(sample_rate_hz)
+    a = int(math.ceil(max(guess, coarse[1] if coarse is not None else guess) + search)) + 2
+    b = int(min(fit_end, template.size))
+    if b - a < 12:
+        return float("nan"), np.zeros(0, complex)
+    lam = pencil_rates(np.asarray(template[a:b], float), **(pencil or {}))
+    click = (lam.imag * fs / (2 * math.pi) >= free_below_hz) & (lam.real < 0)
+    if not click.any():
+        return float("nan"), lam
+    g = gain(lam[click]) if gain is not None else np.ones(int(click.sum()), complex)
+    if coarse is not None:  # the ringing cycle first, the phases then
+        guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g,
+                             lo=coarse[0], hi=coarse[1])
+        a = int(math.ceil(guess + search)) + 2
+    t0, _ = phase_onsets(template[None, :], np.array([guess]), lam, search=search,
+                         length=b - a, click=click, gain_of_modes=g, step=step)
+    t0 = float(t0[0])
+    if coarse is not None:  # the modes again from the ringing right after the onset
+        a = int(math.ceil(t0 + 1.0)) + 2
+        lam2 = pencil_rates(np.asarray(template[a:b], float), **(pencil or {}))
+        click2 = (lam2.imag * fs / (2 * math.pi) >= free_below_hz) & (lam2.real < 0)
+        if click2.any():
+            g2 = gain(lam2[click2]) if gain is not None else np.ones(int(click2.sum()), complex)
+            t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=1.0,
+                                 length=b - a, click=click2, gain_of_modes=g2, step=step)
+            t0, lam = float(t1[0]), lam2
+    return t0, lam
+
+
 def _envelope_lag(segs, loud, pad_w, L, r, smooth):
     """Integer lag of each window's energy envelope (boxcar of ``smooth`` samples)
     against the louder windows' mean envelope, within +-r: a ringing's waveform
     correlation has a peak at every cycle, its envelope's only one."""
-    kern = np.ones(smooth) / smooth
-    env = np.apply_along_axis(lambda v: np.convolve(v, kern, "same"), 1, segs ** 2)
+    n = segs.shape[1]
+    cs = np.concatenate([np.zeros((segs.shape[0], 1)), np.cumsum(segs ** 2, axis=1)], axis=1)
+    # np.convolve(v, ones(smooth) / smooth, 'same'): sample i sums v[i - h0 : i - h0 + smooth]
+    h0 = smooth // 2
+    i = np.arange(n)
+    env = (cs[:, np.clip(i - h0 + smooth, 0, n)] - cs[:, np.clip(i - h0, 0, n)]) / smooth
     ref = env[loud, pad_w: pad_w + L].mean(axis=0)
     ref = ref - ref.mean()
     lags = np.arange(-r, r + 1)
@@ -167,9 +385,9 @@ def _envelope_lag(segs, loud, pad_w, L, r, smooth):
     return lags[np.argmax(c, axis=1)]
 
 
-def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide):
-    """The template rounds on one group of windows: times (s, before the microphone
-    delay), shifts, correlations, template and its onset."""
+def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide, onset_of, ring):
+    """The template rounds on one group of windows: times (s, the filters' delays
+    removed), shifts, correlations, template and its onset."""
     wide = max(2, int(round(0.5e-3 * fs)))
     pad_w = wide + 2
     cut = lambda p: np.take_along_axis(
@@ -186,30 +404,51 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide):
             segs = cut(pick)
             tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
         shift, rho = _match(segs, tmpl, pad_w, 2)
-        aligned = _shift(segs, -shift)[:, pad_w: pad_w + L]
         good = rho > 0.3 if np.count_nonzero(rho > 0.3) >= 3 else np.ones(rho.size, bool)
-        tmpl = aligned[good].mean(axis=0)
+        tmpl = _shifted_mean(segs[good], -shift[good])[pad_w: pad_w + L]
         if it == 0:  # re-cut the windows about the new shifts
             step = np.round(shift).astype(np.int64)
             base, pick = base + step, pick + step
             segs = cut(pick)
     shift, rho = _match(segs, tmpl, pad_w, 2)
+    # a window that matches poorly may sit a ringing cycle or more off (its envelope
+    # misled by noise or a neighbour): the template searched over the envelope's range
+    poor = np.flatnonzero(rho < _POOR * np.median(rho))
+    if poor.size:
+        lags = np.arange(-wide, wide + 1)
+        cw = np.stack([segs[poor, pad_w + g: pad_w + g + L] @ tmpl for g in lags], axis=1)
+        cs = np.concatenate([np.zeros((poor.size, 1)), np.cumsum(segs[poor] ** 2, axis=1)], 1)
+        norm = np.sqrt(np.maximum(cs[:, pad_w + lags + L] - cs[:, pad_w + lags], 1e-300))
+        rw = cw / (norm * max(float(np.linalg.norm(tmpl)), 1e-300))
+        best = np.argmax(rw, axis=1)
+        move = rw[np.arange(poor.size), best] > rho[poor] + _GAIN
+        if move.any():
+            step = np.zeros(rho.size, np.int64)
+            step[poor[move]] = lags[best[move]]
+            base, pick = base + step, pick + step
+            segs = cut(pick)
+            shift, rho = _match(segs, tmpl, pad_w, 2)
+    good = rho > 0.3 if np.count_nonzero(rho > 0.3) >= 3 else np.ones(rho.size, bool)
+    long_n = pre + ring
     wide_segs = np.take_along_axis(
-        rows_wide, np.clip(pick[:, None] - pre - pad_w + np.arange(L + 2 * pad_w), 0, span - 1),
-        axis=1)
-    wide_t = _shift(wide_segs, -shift)[:, pad_w: pad_w + L]
+        rows_wide, np.clip(pick[:, None] - pre - pad_w + np.arange(long_n + 2 * pad_w), 0,
+                           span - 1), axis=1)
+    wide_t = _shifted_mean(wide_segs[good], -shift[good])[pad_w: pad_w + long_n]
     near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
-    on = template_onset(wide_t[rho > 0.3].mean(axis=0) if np.count_nonzero(rho > 0.3) >= 3
-                        else wide_t.mean(axis=0), search=(pre - near, pre + 3 * near))
-    if not math.isfinite(on):
-        on = float(pre)
-    return (base - pre + on + shift) / fs, shift, rho, tmpl, on
+
+    def rise():
+        on = template_onset(wide_t[:L], search=(pre - near, pre + 3 * near))
+        return on if math.isfinite(on) else float(pre)
+    on, delay = onset_of(wide_t, rise)
+    return (base - pre + on + shift) / fs - delay, shift, rho, tmpl, on
 
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
-                 low_hz: float, mic_high_hz: float | None = None, pre_s: float = 0.3e-3,
-                 post_s: float = 0.6e-3, iterations: int = 2, max_templates: int = 3,
-                 engine: str = "auto") -> ImpactTiming:
+                 low_hz: float, mic_band_hz: tuple[float, float] | None = None,
+                 mic_high_hz: float | None = None, onset: str = "ringing",
+                 pre_s: float = 0.3e-3, post_s: float = 0.6e-3, ring_s: float = 2.0e-3,
+                 iterations: int = 2, max_templates: int = 3, engine: str = "auto"
+                 ) -> ImpactTiming:
     """Sub-sample impact times (see the module docstring).
 
     Parameters
@@ -222,48 +461,84 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         of the impacts' first clicks.
     low_hz : float
         Corner of the zero-phase high-pass (Hz): the detection band's lower one.
+    mic_band_hz : (low, high), optional
+        The microphone's band (Hz, data sheet): its phase at each mode is removed.
     mic_high_hz : float, optional
-        The microphone's upper band corner (Hz) whose group delay is subtracted.
+        Only the microphone's upper corner (Hz), when its band is not given.
+    onset : {'ringing', 'rise'}
+        The templates' onset: from the phases of their ringing (:func:`ringing_onset`,
+        the microphone's phase removed mode by mode), or where a power-law rise fits
+        their start (:func:`template_onset`, less the microphone's low-frequency group
+        delay).
     pre_s, post_s : float
         Template extent before and after the onset (s).
+    ring_s : float
+        Length of the ringing after the onset whose modes place the template (s).
     iterations : int
         Template rounds after the first.
     """
+    if onset not in ("ringing", "rise"):
+        raise ParameterError(f"onset: expected 'ringing' or 'rise', got {onset!r}")
     fs = float(sample_rate_hz)
     c = np.asarray(coarse_onsets, dtype=np.int64)
     pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
     L = pre + post
     sos = butterworth_sos(fs, low_hz, None)
-    mic_delay = math.sqrt(2.0) / (2 * math.pi * mic_high_hz) if mic_high_hz else 0.0
+    if mic_band_hz is None and mic_high_hz:
+        mic_band_hz = (1e-3, float(mic_high_hz))
+    mic_delay = math.sqrt(2.0) / (2 * math.pi * mic_band_hz[1]) if mic_band_hz else 0.0
     if c.size == 0:
         return ImpactTiming(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(L), float("nan"),
                             mic_delay)
     # zero-phase windows from 1 ms before the coarse onset
     lead, search = int(round(1e-3 * fs)), int(round(0.4e-3 * fs))
-    span = lead + search + post + 2 * pre
+    ring = int(round(ring_s * fs))
+    span = lead + search + max(post, ring) + 2 * pre
     rows = zero_phase_windows(x, sos, c - lead, span, lead, engine=engine)
     sos_w = butterworth_sos(fs, 0.5 * low_hz, None, high_pass_order=2)
     rows_w = zero_phase_windows(x, sos_w, c - lead, span, lead, engine=engine)
+    modes = []
+
+    def gain(lam):
+        g = zero_phase_response(sos_w, lam)
+        return g * mic_response(lam * fs, mic_band_hz) if mic_band_hz else g
+
+    def onset_of(wide_t, rise):
+        if onset == "rise":
+            return rise(), mic_delay
+        search_t = max(2.0, 80e-6 * fs)
+        t0, lam = ringing_onset(wide_t, fs, guess=float(pre), search=search_t,
+                                fit_end=wide_t.size, free_below_hz=0.8 * low_hz, gain=gain,
+                                coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs))
+        if not math.isfinite(t0):
+            return rise(), mic_delay
+        click = (lam.imag * fs / (2 * math.pi) >= 0.8 * low_hz) & (lam.real < 0)
+        modes.append(np.sort(lam[click].imag * fs / (2 * math.pi)))
+        return t0, 0.0
     pick = np.full(c.size, lead, dtype=np.int64)
     base = c - lead + pick  # integer onsets
     t = np.zeros(c.size)
     shift, rho = np.zeros(c.size), np.zeros(c.size)
-    groups = [np.arange(c.size)]
     templates, onsets = [], []
-    while groups:
-        g = groups.pop()
-        tg, sg, rg, tmpl, on = _rounds(rows[g], pick[g], base[g], pre, L, span, fs, iterations,
-                                       rows_w[g])
-        # impacts that ring otherwise (another branch of a period-n state): their own template
+
+    def solve(g, budget):
+        """Time the impacts ``g`` with at most ``budget`` templates: ``(idx, t, shift,
+        rho, template, onset)`` per template used."""
+        tg, sg, rg, tmpl, on = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
+                                       iterations, rows_w[g], onset_of, ring)
+        # impacts that ring otherwise (another branch of a period-n state): their own
+        # template -- if they match it: a few windows that match nothing stay with this one
         odd = rg < 0.7 * np.median(rg)
-        if (len(templates) < max_templates - 1 and odd.sum() >= max(5, 0.05 * g.size)
-                and (~odd).sum() >= 5):
-            groups += [g[odd], g[~odd]]
-            continue
+        if budget > 1 and odd.sum() >= max(5, 0.05 * g.size) and (~odd).sum() >= 5:
+            own = solve(g[odd], 1)[0]
+            if np.median(own[3]) >= max(0.7 * np.median(rg), np.median(rg[odd]) + 0.1):
+                return solve(g[~odd], budget - 1) + [own]
+        return [(g, tg, sg, rg, tmpl, on)]
+    for g, tg, sg, rg, tmpl, on in solve(np.arange(c.size), max_templates):
         t[g], shift[g], rho[g] = tg, sg, rg
         templates.append(tmpl)
         onsets.append(on)
-    t = t - mic_delay
     tmpl, on = templates[-1], onsets[-1]
     return ImpactTiming(t_s=t, shift_samples=shift, correlation=rho, template=tmpl,
-                        template_onset_samples=on, mic_delay_s=mic_delay)
+                        template_onset_samples=on, mic_delay_s=mic_delay if onset == "rise"
+                        else 0.0, modes_hz=tuple(map(tuple, modes)))

@@ -20,13 +20,7 @@ def _xfail(why):
 FAST = [("ours", "period2", "none"), ("lab", "period2", "none"), ("ours", "period1", "mains"),
         ("lab", "period2", "mains"), ("lab", "period1", "bead_clicks")]
 DETECTION_NOT_MET: dict = {}
-TIMING_NOT_MET = {
-    ("lab", "period2", "none"): "RMS 11 us (bias -4 us, jitter 10 us: a few impacts slip)",
-    ("ours", "period1", "mains"): "RMS 15 us: the template's onset 14 us before the first "
-                                  "model's collision instants (the contact's centre)",
-    ("lab", "period2", "mains"): "RMS 21 us (bias -10 us, jitter 18 us)",
-    ("lab", "period1", "bead_clicks"): "RMS 134 us: impacts a ringing cycle off in one draw",
-}
+TIMING_NOT_MET: dict = {}
 
 
 def _case(tmp_path, model, state, nuisance, snr, draws, duration_s=2.0):
