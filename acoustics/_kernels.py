@@ -18,17 +18,67 @@ from beadcol.common.jit import jit
 ENGINES = ("auto", "numba", "python")
 
 
-@jit
-def _sos_step(sos, v, z):
+def _sos_py(sos, v, z):
     """One sample ``v`` through the cascade of second-order sections ``sos`` (shape (m, 6),
-    scipy's layout, transposed direct form II); the state ``z`` (m, 2) is updated in place.
-    Returns the output sample."""
+    scipy's layout, transposed direct form II), in Python; the state ``z`` (m, 2) is
+    updated in place.  Returns the output sample.  (The references' step; the tests check
+    the filters against scipy's ``sosfilt``, which is the independent reference.)"""
     for s in range(sos.shape[0]):
         y = sos[s, 0] * v + z[s, 0]
         z[s, 0] = sos[s, 1] * v - sos[s, 4] * y + z[s, 1]
         z[s, 1] = sos[s, 2] * v - sos[s, 5] * y
         v = y
     return v
+
+
+MAX_SECTIONS = 4
+"""Sections the kernels' filters take (``condition.butterworth_sos`` makes at most 4)."""
+
+
+@jit
+def _cascade(sos):
+    """The coefficients of up to four sections as one tuple (b0, b1, b2, a1, a2 each),
+    missing sections passing the signal through unchanged: the filters' state then
+    lives in registers (:func:`_cascade_step`), not in an array."""
+    if sos.shape[0] > 4:
+        raise ValueError("at most 4 second-order sections")
+    c = np.zeros((4, 5))
+    for s in range(4):
+        if s < sos.shape[0]:
+            c[s, 0], c[s, 1], c[s, 2] = sos[s, 0], sos[s, 1], sos[s, 2]
+            c[s, 3], c[s, 4] = sos[s, 4], sos[s, 5]
+        else:
+            c[s, 0] = 1.0
+    return (c[0, 0], c[0, 1], c[0, 2], c[0, 3], c[0, 4], c[1, 0], c[1, 1], c[1, 2], c[1, 3],
+            c[1, 4], c[2, 0], c[2, 1], c[2, 2], c[2, 3], c[2, 4], c[3, 0], c[3, 1], c[3, 2],
+            c[3, 3], c[3, 4])
+
+
+_REST = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+"""The state of four sections at rest."""
+
+
+@jit
+def _cascade_step(c, z, v):
+    """One sample ``v`` through the sections ``c`` (:func:`_cascade`) in state ``z`` (8
+    floats): ``(output, new state)`` -- the same arithmetic, in the same order, as
+    :func:`_sos_py` (an added pass-through section changes no bit)."""
+    y = c[0] * v + z[0]
+    z0 = c[1] * v - c[3] * y + z[1]
+    z1 = c[2] * v - c[4] * y
+    v = y
+    y = c[5] * v + z[2]
+    z2 = c[6] * v - c[8] * y + z[3]
+    z3 = c[7] * v - c[9] * y
+    v = y
+    y = c[10] * v + z[4]
+    z4 = c[11] * v - c[13] * y + z[5]
+    z5 = c[12] * v - c[14] * y
+    v = y
+    y = c[15] * v + z[6]
+    z6 = c[16] * v - c[18] * y + z[7]
+    z7 = c[17] * v - c[19] * y
+    return y, (z0, z1, z2, z3, z4, z5, z6, z7)
 
 
 # --------------------------------------------------------------------------------------
@@ -46,24 +96,17 @@ def _band_energy(sos, x, offset, lead, block, y_out, out):
     ``out[j] = sum(y_out[j*block:(j+1)*block]**2)`` for ``j < out.size``
     (``y_out.size == out.size * block``).
     """
-    m = sos.shape[0]
-    z = np.zeros((m, 2))
+    c = _cascade(sos)
+    z = _REST
     for i in range(lead, 0, -1):
-        v = x[i] - offset
-        v = _sos_step(sos, v, z)
+        v, z = _cascade_step(c, z, x[i] - offset)
     for j in range(out.size):
         acc = 0.0
         for i in range(j * block, (j + 1) * block):
-            v = x[i] - offset
-            v = _sos_step(sos, v, z)
+            v, z = _cascade_step(c, z, x[i] - offset)
             y_out[i] = v
             acc += v * v
         out[j] = acc
-
-
-_sos_py = _sos_step.py_func
-"""One sample through the sections, in Python (the references' step; the tests check the
-filters against scipy's ``sosfilt``, which is the independent reference)."""
 
 
 def _band_energy_py(sos, x, offset, lead, block, y_out, out):
@@ -79,11 +122,10 @@ def _band_energy_py(sos, x, offset, lead, block, y_out, out):
 def _sosfilt(sos, x, out):
     """``x`` through the sections ``sos`` from rest, into ``out`` (scipy's ``sosfilt``
     with zero initial state; main body of ``condition.noise_statistics``)."""
-    m = sos.shape[0]
-    z = np.zeros((m, 2))
+    c = _cascade(sos)
+    z = _REST
     for i in range(x.size):
-        v = x[i]
-        v = _sos_step(sos, v, z)
+        v, z = _cascade_step(c, z, x[i])
         out[i] = v
 
 
@@ -106,11 +148,10 @@ def _filtfilt_rows(sos, x, starts, pad, out):
     mean removed first; the widening absorbs both passes' start-up transients.
     """
     n = x.size
-    m = sos.shape[0]
+    c = _cascade(sos)
     length = out.shape[1]
     w = length + 2 * pad
     buf = np.empty(w)
-    z = np.zeros((m, 2))
     for k in range(starts.size):
         a = starts[k] - pad
         mean = 0.0
@@ -125,15 +166,13 @@ def _filtfilt_rows(sos, x, starts, pad, out):
             buf[i] = x[j]
             mean += x[j]
         mean /= w
-        z[:, :] = 0.0
+        z = _REST
         for i in range(w):
-            v = buf[i] - mean
-            v = _sos_step(sos, v, z)
+            v, z = _cascade_step(c, z, buf[i] - mean)
             buf[i] = v
-        z[:, :] = 0.0
+        z = _REST
         for i in range(w - 1, -1, -1):
-            v = buf[i]
-            v = _sos_step(sos, v, z)
+            v, z = _cascade_step(c, z, buf[i])
             buf[i] = v
         for i in range(length):
             out[k, i] = buf[pad + i]

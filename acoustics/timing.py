@@ -285,34 +285,42 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
     for lm in lam[~click]:
         e = np.exp(lm * (n - n.size / 2))
         free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
-    yr, q = rows, None
-    if free:
-        q, _ = np.linalg.qr(np.array(free).T)
-        yr = rows - (rows @ q) @ q.T
+    f = np.array(free).T if free else np.zeros((n.size, 0))
     lc = lam[click]
     u = n[None, None, :] - t0s[:, :, None]  # (I, T, N)
     b = np.where(u[..., None] >= 0, (gain_of_modes * np.exp(lc * np.maximum(u, 0.0)[..., None])
                                      ).imag, 0.0)  # (I, T, N, M)
-    if q is not None:
-        b = b - np.einsum("nk,itkm->itnm", q, np.einsum("nk,itnm->itkm", q, b))
-    gram = np.einsum("itnm,itnj->itmj", b, b)
-    h = np.einsum("itnm,in->itm", b, yr)
-    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(lc.size)
+    kf, m = f.shape[1], lc.size
+    # normal equations of [free | modes] for every row and candidate
+    gram = np.empty(b.shape[:2] + (kf + m, kf + m))
+    gram[..., :kf, :kf] = f.T @ f
+    fb = np.einsum("nk,itnm->itkm", f, b)
+    gram[..., :kf, kf:] = fb
+    gram[..., kf:, :kf] = np.swapaxes(fb, -1, -2)
+    gram[..., kf:, kf:] = np.einsum("itnm,itnj->itmj", b, b)
+    h = np.empty(b.shape[:2] + (kf + m,))
+    h[..., :kf] = (rows @ f)[:, None, :]
+    h[..., kf:] = np.einsum("itnm,in->itm", b, rows)
+    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(kf + m)
     coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
-    return np.einsum("in,in->i", yr, yr)[:, None] - np.einsum("itm,itm->it", h, coef)
+    return np.einsum("in,in->i", rows, rows)[:, None] - np.einsum("itm,itm->it", h, coef)
 
 
 def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
-                 gain_of_modes: np.ndarray, lo: float, hi: float, step: float = 0.5
-                 ) -> float:
+                 gain_of_modes: np.ndarray, lo: float, hi: float, step: float = 1.0,
+                 after: int | None = None) -> float:
     """Onset (samples into ``y``) of a click struck from rest, within ``[lo, hi]``: the
     instant ``t0`` for which ``y`` is best fitted by zero before ``t0`` and the click's
     modes started at ``t0`` (:func:`struck_residuals`), on a grid of ``step`` samples.
     Unlike the ringing's phases alone (:func:`phase_onsets`) it tells a ringing cycle from
     the next: one cycle late leaves a cycle of ringing unexplained, one early puts
-    ringing where there is none."""
+    ringing where there is none.  The fit spans ``y`` up to ``after`` samples past
+    ``hi`` (default: all of it)."""
+    y = np.asarray(y, float)
+    if after is not None:
+        y = y[: int(math.ceil(hi)) + int(after)]
     t0s = np.arange(lo, hi + 1e-9, step)
-    r = struck_residuals(np.asarray(y, float)[None, :], t0s[None, :], lam, click=click,
+    r = struck_residuals(y[None, :], t0s[None, :], lam, click=click,
                          gain_of_modes=gain_of_modes)[0]
     return float(t0s[int(np.argmin(r))])
 
@@ -349,7 +357,7 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     g = gain(lam[click]) if gain is not None else np.ones(int(click.sum()), complex)
     if coarse is not None:  # the ringing cycle first, the phases then
         guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g,
-                             lo=coarse[0], hi=coarse[1])
+                             lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)))
         a = int(math.ceil(guess + search)) + 2
     t0, _ = phase_onsets(template[None, :], np.array([guess]), lam, search=search,
                          length=b - a, click=click, gain_of_modes=g, step=step)
@@ -432,7 +440,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide, onset_of,
     long_n = pre + ring
     wide_segs = np.take_along_axis(
         rows_wide, np.clip(pick[:, None] - pre - pad_w + np.arange(long_n + 2 * pad_w), 0,
-                           span - 1), axis=1)
+                           rows_wide.shape[1] - 1), axis=1)
     wide_t = _shifted_mean(wide_segs[good], -shift[good])[pad_w: pad_w + long_n]
     near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
 
@@ -493,10 +501,13 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     # zero-phase windows from 1 ms before the coarse onset
     lead, search = int(round(1e-3 * fs)), int(round(0.4e-3 * fs))
     ring = int(round(ring_s * fs))
-    span = lead + search + max(post, ring) + 2 * pre
+    # (a window moves by the envelope's lag and the wide search, each up to 0.5 ms)
+    wide = max(2, int(round(0.5e-3 * fs)))
+    span = lead + 3 * wide + post + 4
     rows = zero_phase_windows(x, sos, c - lead, span, lead, engine=engine)
     sos_w = butterworth_sos(fs, 0.5 * low_hz, None, high_pass_order=2)
-    rows_w = zero_phase_windows(x, sos_w, c - lead, span, lead, engine=engine)
+    rows_w = zero_phase_windows(x, sos_w, c - lead, lead + 3 * wide + ring + 4, lead,
+                                engine=engine)
     modes = []
 
     def gain(lam):

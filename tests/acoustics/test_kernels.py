@@ -113,3 +113,22 @@ def test_inelastic_next_agrees_with_reference_and_the_renderer():
     _inelastic_next_py(t[:-1], 2 * math.pi * f, gamma, G_M_S2, phi, b)
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a[0], t[1:], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("hp, lp, lp_order", [(2, None, 2), (4, None, 2), (4, 9000.0, 2),
+                                              (4, 9000.0, 4)])
+def test_filters_of_one_to_four_sections_equal_their_reference_to_the_bit(rng, hp, lp, lp_order):
+    """The kernels hold up to four sections' state in registers: the same arithmetic as
+    the references' array-held step, so the same bits; a fifth section is refused."""
+    sos = butterworth_sos(50e3, 800.0, lp, high_pass_order=hp, low_pass_order=lp_order)
+    x = rng.standard_normal(2000) + 0.3
+    a, b = np.empty(2000), np.empty(2000)
+    k._sosfilt(sos, x, a)
+    k._sosfilt_py(sos, x, b)
+    assert np.array_equal(a, b)
+    y1, y2, e1, e2 = np.empty(2000), np.empty(2000), np.empty(400), np.empty(400)
+    k._band_energy(sos, x, 0.3, 100, 5, y1, e1)
+    k._band_energy_py(sos, x, 0.3, 100, 5, y2, e2)
+    assert np.array_equal(y1, y2)
+    with pytest.raises(ValueError, match="at most 4"):
+        k._sosfilt(np.vstack([sos] * 5), x, a)
