@@ -53,7 +53,20 @@ from beadcol.acoustics._kernels import kernels
 from beadcol.acoustics.condition import butterworth_sos
 from beadcol.common.errors import ParameterError
 
-_POOR, _GAIN = 2.0, 0.05
+WIDE_GAIN = 0.05
+"""Correlation a window must gain to be moved by the wide search (:func:`time_impacts`)."""
+TEMPLATE_ROWS = 64
+"""Windows averaged into a template at most: those matching it best."""
+
+
+def _template_rows(rho: np.ndarray) -> np.ndarray:
+    """Indices of the windows a template is averaged from: those correlating above 0.3
+    (all, when fewer than 3 do), at most :data:`TEMPLATE_ROWS` of the best."""
+    idx = np.flatnonzero(rho > 0.3) if np.count_nonzero(rho > 0.3) >= 3 else np.arange(rho.size)
+    if idx.size > TEMPLATE_ROWS:
+        idx = idx[np.argsort(-rho[idx], kind="stable")[:TEMPLATE_ROWS]]
+    return np.sort(idx)
+
 
 __all__ = ["ImpactTiming", "time_impacts", "template_onset", "zero_phase_windows"]
 
@@ -285,7 +298,8 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
     for lm in lam[~click]:
         e = np.exp(lm * (n - n.size / 2))
         free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
-    f = np.array(free).T if free else np.zeros((n.size, 0))
+    # (orthonormal: the free exponentials may grow or decay steeply over the row)
+    f = np.linalg.qr(np.array(free).T)[0] if free else np.zeros((n.size, 0))
     lc = lam[click]
     u = n[None, None, :] - t0s[:, :, None]  # (I, T, N)
     b = np.where(u[..., None] >= 0, (gain_of_modes * np.exp(lc * np.maximum(u, 0.0)[..., None])
@@ -301,7 +315,8 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
     h = np.empty(b.shape[:2] + (kf + m,))
     h[..., :kf] = (rows @ f)[:, None, :]
     h[..., kf:] = np.einsum("itnm,in->itm", b, rows)
-    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(kf + m)
+    diag = np.concatenate([np.zeros(kf), np.ones(m)])  # (the modes' block only)
+    ridge = 1e-12 * np.trace(gram[..., kf:, kf:], axis1=-2, axis2=-1)[..., None, None] * np.diag(diag)
     coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
     return np.einsum("in,in->i", rows, rows)[:, None] - np.einsum("itm,itm->it", h, coef)
 
@@ -341,8 +356,8 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     phase corrected by ``gain(lam)`` (the complex gain of the filters between the click and
     the template: the microphone's, the zero-phase high-pass), modes below
     ``free_below_hz`` (the hum's residue, a filter's transient) fitted with free phases
-    (:func:`phase_onsets`).  Amplitude-independent by construction; a grid of ``step``
-    samples, refined by a parabola.  Returns ``(t0, lam)``; ``t0`` NaN when the ringing
+    (:func:`phase_onsets`).  Amplitude-independent by construction; a grid of a quarter
+    sample, then of ``step`` samples within half a sample, refined by a parabola.  Returns ``(t0, lam)``; ``t0`` NaN when the ringing
     holds no mode above ``free_below_hz``.
     """
     fs = float(sample_rate_hz)
@@ -360,7 +375,9 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
                              lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)))
         a = int(math.ceil(guess + search)) + 2
     t0, _ = phase_onsets(template[None, :], np.array([guess]), lam, search=search,
-                         length=b - a, click=click, gain_of_modes=g, step=step)
+                         length=b - a, click=click, gain_of_modes=g, step=0.25)
+    t0, _ = phase_onsets(template[None, :], t0, lam, search=0.5, length=b - a, click=click,
+                         gain_of_modes=g, step=step)
     t0 = float(t0[0])
     if coarse is not None:  # the modes again from the ringing right after the onset
         a = int(math.ceil(t0 + 1.0)) + 2
@@ -368,7 +385,7 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
         click2 = (lam2.imag * fs / (2 * math.pi) >= free_below_hz) & (lam2.real < 0)
         if click2.any():
             g2 = gain(lam2[click2]) if gain is not None else np.ones(int(click2.sum()), complex)
-            t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=1.0,
+            t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5,
                                  length=b - a, click=click2, gain_of_modes=g2, step=step)
             t0, lam = float(t1[0]), lam2
     return t0, lam
@@ -393,9 +410,10 @@ def _envelope_lag(segs, loud, pad_w, L, r, smooth):
     return lags[np.argmax(c, axis=1)]
 
 
-def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide, onset_of, ring):
+def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring):
     """The template rounds on one group of windows: times (s, the filters' delays
-    removed), shifts, correlations, template and its onset."""
+    removed), shifts, correlations, template and its onset.  ``wide_rows(sel)``: the
+    long, gently high-passed windows of the impacts ``sel`` (the template's onset)."""
     wide = max(2, int(round(0.5e-3 * fs)))
     pad_w = wide + 2
     cut = lambda p: np.take_along_axis(
@@ -412,36 +430,35 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, rows_wide, onset_of,
             segs = cut(pick)
             tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
         shift, rho = _match(segs, tmpl, pad_w, 2)
-        good = rho > 0.3 if np.count_nonzero(rho > 0.3) >= 3 else np.ones(rho.size, bool)
+        good = _template_rows(rho)
         tmpl = _shifted_mean(segs[good], -shift[good])[pad_w: pad_w + L]
         if it == 0:  # re-cut the windows about the new shifts
             step = np.round(shift).astype(np.int64)
             base, pick = base + step, pick + step
             segs = cut(pick)
     shift, rho = _match(segs, tmpl, pad_w, 2)
-    # a window that matches poorly may sit a ringing cycle or more off (its envelope
-    # misled by noise or a neighbour): the template searched over the envelope's range
-    poor = np.flatnonzero(rho < _POOR * np.median(rho))
-    if poor.size:
-        lags = np.arange(-wide, wide + 1)
-        cw = np.stack([segs[poor, pad_w + g: pad_w + g + L] @ tmpl for g in lags], axis=1)
-        cs = np.concatenate([np.zeros((poor.size, 1)), np.cumsum(segs[poor] ** 2, axis=1)], 1)
-        norm = np.sqrt(np.maximum(cs[:, pad_w + lags + L] - cs[:, pad_w + lags], 1e-300))
-        rw = cw / (norm * max(float(np.linalg.norm(tmpl)), 1e-300))
-        best = np.argmax(rw, axis=1)
-        move = rw[np.arange(poor.size), best] > rho[poor] + _GAIN
-        if move.any():
-            step = np.zeros(rho.size, np.int64)
-            step[poor[move]] = lags[best[move]]
-            base, pick = base + step, pick + step
-            segs = cut(pick)
-            shift, rho = _match(segs, tmpl, pad_w, 2)
-    good = rho > 0.3 if np.count_nonzero(rho > 0.3) >= 3 else np.ones(rho.size, bool)
+    # a window may sit a ringing cycle or more off (its envelope misled by noise or a
+    # neighbour): the template searched over the envelope's whole range, moved where its
+    # correlation is higher by WIDE_GAIN
+    lags = np.arange(-wide, wide + 1)
+    cw = np.stack([segs[:, pad_w + g: pad_w + g + L] @ tmpl for g in lags], axis=1)
+    cs = np.concatenate([np.zeros((rho.size, 1)), np.cumsum(segs ** 2, axis=1)], 1)
+    norm = np.sqrt(np.maximum(cs[:, pad_w + lags + L] - cs[:, pad_w + lags], 1e-300))
+    rw = cw / (norm * max(float(np.linalg.norm(tmpl)), 1e-300))
+    best = np.argmax(rw, axis=1)
+    move = rw[np.arange(rho.size), best] > rho + WIDE_GAIN
+    if move.any():
+        step = np.where(move, lags[best], 0)
+        base, pick = base + step, pick + step
+        segs = cut(pick)
+        shift, rho = _match(segs, tmpl, pad_w, 2)
+    good = _template_rows(rho)
     long_n = pre + ring
+    rw_ = wide_rows(good)
     wide_segs = np.take_along_axis(
-        rows_wide, np.clip(pick[:, None] - pre - pad_w + np.arange(long_n + 2 * pad_w), 0,
-                           rows_wide.shape[1] - 1), axis=1)
-    wide_t = _shifted_mean(wide_segs[good], -shift[good])[pad_w: pad_w + long_n]
+        rw_, np.clip(pick[good, None] - pre - pad_w + np.arange(long_n + 2 * pad_w), 0,
+                     rw_.shape[1] - 1), axis=1)
+    wide_t = _shifted_mean(wide_segs, -shift[good])[pad_w: pad_w + long_n]
     near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
 
     def rise():
@@ -506,8 +523,8 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     span = lead + 3 * wide + post + 4
     rows = zero_phase_windows(x, sos, c - lead, span, lead, engine=engine)
     sos_w = butterworth_sos(fs, 0.5 * low_hz, None, high_pass_order=2)
-    rows_w = zero_phase_windows(x, sos_w, c - lead, lead + 3 * wide + ring + 4, lead,
-                                engine=engine)
+    wide_of = lambda idx: zero_phase_windows(x, sos_w, c[idx] - lead, lead + 3 * wide + ring + 4,
+                                             lead, engine=engine)
     modes = []
 
     def gain(lam):
@@ -536,7 +553,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         """Time the impacts ``g`` with at most ``budget`` templates: ``(idx, t, shift,
         rho, template, onset)`` per template used."""
         tg, sg, rg, tmpl, on = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
-                                       iterations, rows_w[g], onset_of, ring)
+                                       iterations, lambda sel: wide_of(g[sel]), onset_of, ring)
         # impacts that ring otherwise (another branch of a period-n state): their own
         # template -- if they match it: a few windows that match nothing stay with this one
         odd = rg < 0.7 * np.median(rg)
