@@ -8,7 +8,6 @@ trace, within its timing accuracy (impact jitter of a few us at 20 dB).
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from beadcol.acoustics import analyse_run, bifurcation_diagram
 from beadcol.acoustics.synthetic import synthesize_trace
@@ -52,9 +51,9 @@ def test_simulated_cascades_share_instants():
     assert np.sum(np.diff(t) == 0) > t.size // 2  # the block lands as one cluster
 
 
-@pytest.mark.xfail(strict=True, reason="not met: one impact of the 2.5-s Gamma 4.1 render is "
-                   "timed 0.16 ms off (T_fl RMS 29 us; the others within 3 us)")
 def test_analyser_recovers_the_simulated_flight_times(tmp_path):
+    """The simulation's own flight times (Gamma 4.1, 2.5 s) recovered from its render:
+    within 10 us RMS and 30 us at worst, period 2, its branches."""
     run, tr, res = _render_and_analyse(4.1, 2.5, tmp_path, seed=3)
     sim_tfl = run.flight_times_s
     assert sim_tfl.size > 40
