@@ -21,11 +21,11 @@ from rest by a short force, whatever its modes: each mode rings as ``A exp(lam (
 t0))`` with ``A`` real, all from the same instant ``t0`` -- the force's centroid, to
 second order in the contact's duration times the mode's frequency; so the mode's phase
 at any later time tells ``t0`` and the amplitude does not enter.  The template is
-re-cut from windows high-passed at half the band's corner (2nd order, zero phase) and
-2 ms long; its modes (complex rates ``lam``) come from the matrix pencil of its ringing;
-the ringing cycle is found first by fitting the whole window with silence before a
-candidate ``t0`` and those modes after it (:func:`struck_onset`: a cycle late leaves
-ringing unexplained, a cycle early puts ringing in the silence); then ``t0`` is the
+re-cut from the same windows 2 ms long; its modes (complex rates ``lam``) come from the
+matrix pencil of its ringing; the ringing cycle is found first by fitting the whole
+window with silence before a candidate ``t0`` and those modes after it
+(:func:`struck_onset`: a cycle late leaves ringing unexplained, a cycle early puts
+ringing in the silence); then ``t0`` is the
 instant, within 80 us of it, whose phases fit the ringing best, by least squares over
 real amplitudes (:func:`phase_onsets`), after the modes are estimated again from the
 ringing right after it.  Every filter between the click and the template is removed
@@ -38,9 +38,10 @@ experiment does not declare (a recorder's anti-alias low-pass) delays every impa
 its phase delay.
 
 ``onset='rise'`` places the template where a power-law rise from rest ``a (t -
-t0)**p`` fits its start best (:func:`template_onset`) and subtracts the microphone's
-low-frequency group delay ``sqrt(2) / (2 pi f_high)``; it serves as the ringing fit's
-first guess and as the comparison in ``beadcol bench audio --onset``.
+t0)**p`` fits its start best (:func:`template_onset`), on windows high-passed at half
+the band's corner (2nd order, zero phase: less smear of the start), and subtracts the
+microphone's low-frequency group delay ``sqrt(2) / (2 pi f_high)``: the comparison of
+``beadcol bench audio --onset rise``.
 """
 from __future__ import annotations
 
@@ -122,12 +123,19 @@ def _shifted_mean(rows: np.ndarray, d: np.ndarray) -> np.ndarray:
     return np.fft.irfft(spec.mean(axis=0), n)
 
 
+def _lagged(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int) -> np.ndarray:
+    """``c[k, g + r] = rows[k, a + g : a + g + L] @ tmpl`` for lags ``g`` in ``-r..r``
+    (``L = tmpl.size``), shape (K, 2r + 1)."""
+    win = np.lib.stride_tricks.sliding_window_view(rows, tmpl.size, axis=1)
+    return win[:, a - r: a + r + 1, :] @ tmpl
+
+
 def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int):
     """Shift (samples, sub-sample) of each row against ``tmpl`` placed at ``a``, lags
     +-r, and the normalised correlation there."""
     L = tmpl.size
     lags = np.arange(-r, r + 1)
-    c = np.stack([rows[:, a + g: a + g + L] @ tmpl for g in lags], axis=1)
+    c = _lagged(rows, tmpl, a, r)
     j = np.clip(np.argmax(c, axis=1), 1, 2 * r - 1)
     k = np.arange(rows.shape[0])
     y0, y1, y2 = c[k, j - 1], c[k, j], c[k, j + 1]
@@ -316,7 +324,8 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
     h[..., :kf] = (rows @ f)[:, None, :]
     h[..., kf:] = np.einsum("itnm,in->itm", b, rows)
     diag = np.concatenate([np.zeros(kf), np.ones(m)])  # (the modes' block only)
-    ridge = 1e-12 * np.trace(gram[..., kf:, kf:], axis1=-2, axis2=-1)[..., None, None] * np.diag(diag)
+    ridge = (1e-12 * np.trace(gram[..., kf:, kf:], axis1=-2, axis2=-1)[..., None, None]
+             * np.diag(diag))
     coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
     return np.einsum("in,in->i", rows, rows)[:, None] - np.einsum("itm,itm->it", h, coef)
 
@@ -357,8 +366,9 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     the template: the microphone's, the zero-phase high-pass), modes below
     ``free_below_hz`` (the hum's residue, a filter's transient) fitted with free phases
     (:func:`phase_onsets`).  Amplitude-independent by construction; a grid of a quarter
-    sample, then of ``step`` samples within half a sample, refined by a parabola.  Returns ``(t0, lam)``; ``t0`` NaN when the ringing
-    holds no mode above ``free_below_hz``.
+    sample, then of ``step`` samples within half a sample, refined by a parabola.
+    Returns ``(t0, lam)``; ``t0`` NaN when the ringing holds no mode above
+    ``free_below_hz``.
     """
     fs = float(sample_rate_hz)
     a = int(math.ceil(max(guess, coarse[1] if coarse is not None else guess) + search)) + 2
@@ -402,12 +412,9 @@ def _envelope_lag(segs, loud, pad_w, L, r, smooth):
     i = np.arange(n)
     env = (cs[:, np.clip(i - h0 + smooth, 0, n)] - cs[:, np.clip(i - h0, 0, n)]) / smooth
     ref = env[loud, pad_w: pad_w + L].mean(axis=0)
-    ref = ref - ref.mean()
+    ref = ref - ref.mean()  # (so a window's own mean drops out of its correlation)
     lags = np.arange(-r, r + 1)
-    c = np.stack([(env[:, pad_w + g: pad_w + g + L]
-                   - env[:, pad_w + g: pad_w + g + L].mean(axis=1, keepdims=True)) @ ref
-                  for g in lags], axis=1)
-    return lags[np.argmax(c, axis=1)]
+    return lags[np.argmax(_lagged(env, ref, pad_w, r), axis=1)]
 
 
 def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring):
@@ -441,7 +448,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
     # neighbour): the template searched over the envelope's whole range, moved where its
     # correlation is higher by WIDE_GAIN
     lags = np.arange(-wide, wide + 1)
-    cw = np.stack([segs[:, pad_w + g: pad_w + g + L] @ tmpl for g in lags], axis=1)
+    cw = _lagged(segs, tmpl, pad_w, wide)
     cs = np.concatenate([np.zeros((rho.size, 1)), np.cumsum(segs ** 2, axis=1)], 1)
     norm = np.sqrt(np.maximum(cs[:, pad_w + lags + L] - cs[:, pad_w + lags], 1e-300))
     rw = cw / (norm * max(float(np.linalg.norm(tmpl)), 1e-300))
@@ -522,7 +529,10 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     wide = max(2, int(round(0.5e-3 * fs)))
     span = lead + 3 * wide + post + 4
     rows = zero_phase_windows(x, sos, c - lead, span, lead, engine=engine)
-    sos_w = butterworth_sos(fs, 0.5 * low_hz, None, high_pass_order=2)
+    # the template's onset: from the ringing, on the same high-pass (the hum's residue
+    # biases the phases); from the rise, on a gentler one (less smear of the start)
+    sos_w = sos if onset == "ringing" else butterworth_sos(fs, 0.5 * low_hz, None,
+                                                           high_pass_order=2)
     wide_of = lambda idx: zero_phase_windows(x, sos_w, c[idx] - lead, lead + 3 * wide + ring + 4,
                                              lead, engine=engine)
     modes = []
