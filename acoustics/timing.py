@@ -54,6 +54,11 @@ from beadcol.acoustics._kernels import kernels
 from beadcol.acoustics.condition import butterworth_sos
 from beadcol.common.errors import ParameterError
 
+__all__ = ["ImpactTiming", "time_impacts", "ringing_onset", "phase_onsets", "struck_onset",
+           "struck_residuals", "pencil_rates", "mic_response", "zero_phase_response",
+           "template_onset", "zero_phase_windows"]
+
+
 WIDE_GAIN = 0.05
 """Correlation a window must gain to be moved by the wide search (:func:`time_impacts`)."""
 TEMPLATE_ROWS = 64
@@ -67,9 +72,6 @@ def _template_rows(rho: np.ndarray) -> np.ndarray:
     if idx.size > TEMPLATE_ROWS:
         idx = idx[np.argsort(-rho[idx], kind="stable")[:TEMPLATE_ROWS]]
     return np.sort(idx)
-
-
-__all__ = ["ImpactTiming", "time_impacts", "template_onset", "zero_phase_windows"]
 
 
 @dataclass
