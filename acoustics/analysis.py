@@ -413,13 +413,13 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     if refine and first.size >= 3:
         tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
                            onset=onset, engine=engine)
-        t_imp, rho = tim.t_s, tim.correlation
+        t_imp, rho, rho0 = tim.t_s, tim.correlation, tim.correlation_in_place
         o = np.argsort(t_imp, kind="stable")
-        t_imp, rho, first = t_imp[o], rho[o], first[o]
+        t_imp, rho, rho0, first = t_imp[o], rho[o], rho0[o], first[o]
         if search is not None and t_imp.size:
             # a phase-locked state: an "impact" off every branch's phase that rings unlike
             # the landings is a mid-flight click
-            odd = search.off_branch(t_imp) & (rho < 0.5 * np.median(rho))
+            odd = search.off_branch(t_imp) & (rho0 < 0.5 * np.median(rho0))
             if odd.any():
                 is_plate = is_plate.copy()
                 is_plate[first[odd]] = False

@@ -95,6 +95,9 @@ class ImpactTiming:
         ringing onset removes the microphone's phase mode by mode instead).
     modes_hz : tuple of tuples of float
         Per template, the frequencies of the modes whose phases placed it (Hz).
+    correlation_in_place : ndarray, shape (K,)
+        Each window's correlation with the template where its envelope put it, before the
+        wide search moved it (a click unlike the landings gains there by chance).
     """
 
     t_s: np.ndarray
@@ -104,6 +107,7 @@ class ImpactTiming:
     template_onset_samples: float = float("nan")
     mic_delay_s: float = 0.0
     modes_hz: tuple = ()
+    correlation_in_place: np.ndarray | None = field(default=None, repr=False)
 
 
 def zero_phase_windows(x: np.ndarray, sos: np.ndarray, starts: np.ndarray, length: int,
@@ -421,7 +425,8 @@ def _envelope_lag(segs, loud, pad_w, L, r, smooth):
 
 def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring):
     """The template rounds on one group of windows: times (s, the filters' delays
-    removed), shifts, correlations, template and its onset.  ``wide_rows(sel)``: the
+    removed), shifts, correlations, template, its onset and the correlations before the
+    wide search.  ``wide_rows(sel)``: the
     long, gently high-passed windows of the impacts ``sel`` (the template's onset)."""
     wide = max(2, int(round(0.5e-3 * fs)))
     pad_w = wide + 2
@@ -449,6 +454,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
     # a window may sit a ringing cycle or more off (its envelope misled by noise or a
     # neighbour): the template searched over the envelope's whole range, moved where its
     # correlation is higher by WIDE_GAIN
+    rho_first = rho.copy()
     lags = np.arange(-wide, wide + 1)
     cw = _lagged(segs, tmpl, pad_w, wide)
     cs = np.concatenate([np.zeros((rho.size, 1)), np.cumsum(segs ** 2, axis=1)], 1)
@@ -474,7 +480,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
         on = template_onset(wide_t[:L], search=(pre - near, pre + 3 * near))
         return on if math.isfinite(on) else float(pre)
     on, delay = onset_of(wide_t, rise)
-    return (base - pre + on + shift) / fs - delay, shift, rho, tmpl, on
+    return (base - pre + on + shift) / fs - delay, shift, rho, tmpl, on, rho_first
 
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
@@ -523,7 +529,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     mic_delay = math.sqrt(2.0) / (2 * math.pi * mic_band_hz[1]) if mic_band_hz else 0.0
     if c.size == 0:
         return ImpactTiming(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(L), float("nan"),
-                            mic_delay)
+                            mic_delay, correlation_in_place=np.zeros(0))
     # zero-phase windows from 1 ms before the coarse onset
     lead, search = int(round(1e-3 * fs)), int(round(0.4e-3 * fs))
     ring = int(round(ring_s * fs))
@@ -558,13 +564,13 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     pick = np.full(c.size, lead, dtype=np.int64)
     base = c - lead + pick  # integer onsets
     t = np.zeros(c.size)
-    shift, rho = np.zeros(c.size), np.zeros(c.size)
+    shift, rho, rho_first = np.zeros(c.size), np.zeros(c.size), np.zeros(c.size)
     templates, onsets = [], []
 
     def solve(g, budget):
         """Time the impacts ``g`` with at most ``budget`` templates: ``(idx, t, shift,
-        rho, template, onset)`` per template used."""
-        tg, sg, rg, tmpl, on = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
+        rho, template, onset, rho before the wide search)`` per template used."""
+        tg, sg, rg, tmpl, on, r1 = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
                                        iterations, lambda sel: wide_of(g[sel]), onset_of, ring)
         # impacts that ring otherwise (another branch of a period-n state): their own
         # template -- if they match it: a few windows that match nothing stay with this one
@@ -573,12 +579,13 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
             own = solve(g[odd], 1)[0]
             if np.median(own[3]) >= max(0.7 * np.median(rg), np.median(rg[odd]) + 0.1):
                 return solve(g[~odd], budget - 1) + [own]
-        return [(g, tg, sg, rg, tmpl, on)]
-    for g, tg, sg, rg, tmpl, on in solve(np.arange(c.size), max_templates):
-        t[g], shift[g], rho[g] = tg, sg, rg
+        return [(g, tg, sg, rg, tmpl, on, r1)]
+    for g, tg, sg, rg, tmpl, on, r1 in solve(np.arange(c.size), max_templates):
+        t[g], shift[g], rho[g], rho_first[g] = tg, sg, rg, r1
         templates.append(tmpl)
         onsets.append(on)
     tmpl, on = templates[-1], onsets[-1]
-    return ImpactTiming(t_s=t, shift_samples=shift, correlation=rho, template=tmpl,
+    return ImpactTiming(t_s=t, shift_samples=shift, correlation=rho,
+                        correlation_in_place=rho_first, template=tmpl,
                         template_onset_samples=on, mic_delay_s=mic_delay if onset == "rise"
                         else 0.0, modes_hz=tuple(map(tuple, modes)))
