@@ -28,6 +28,7 @@ import math
 import platform
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -89,17 +90,38 @@ def _match(det, truth, tol=0.5e-3):
     return e[ok], int((~ok).sum()), int(det.size - used.size)
 
 
+CLIP_REL = 0.6
+"""``clip``: the scope's full scale at this fraction of the impacts' median peak as recorded
+(click, hum and DC offset together), and never below 1.1x the baseline's crest (hum and
+offset): most impacts clip, the baseline does not -- a full scale below the baseline's crest
+is a trace at one rail, nothing a person could read."""
 _HUM_ALL = 3.0 * (1 + 1 / 3 + 1 / 5 + 1 / 7) + 2.0
 """Peak of the mains hum and drift of ``all`` (x the median impact peak): its full scale
-clips the clicks at 0.6 of their median peak above the hum's crest, not the hum itself."""
+is 0.6 of the median impact peak above them and the shaker's hum and offset."""
+
+
+def _clipping(tr, nuisance):
+    """The first model's trace ``tr`` with the scope's full scale of ``clip`` or ``all``."""
+    ref = tr.params["ref_peak_v"]
+    base = tr.hum_v + tr.dc_offset_v
+    crest = float(np.max(np.abs(base))) / ref
+    if nuisance == "all":
+        rel = CLIP_REL + crest + _HUM_ALL
+    else:
+        fs = tr.sample_rate_hz
+        on = np.round(tr.impact_onsets_s * fs).astype(np.int64)
+        on = on[(on >= 0) & (on + int(1e-3 * fs) < base.size)]
+        w = on[:, None] + np.arange(int(1e-3 * fs))
+        peak = np.max(np.abs(base[w] + tr.clean_v[w]), axis=1) / ref
+        rel = max(CLIP_REL * float(np.median(peak)), 1.1 * crest)
+    return replace(tr, params={**tr.params, "clip_rel": rel})
 
 
 def _render_ours(folder, state, nuisance, snr_db, duration_s, rng):
     from beadcol.acoustics.synthetic import Nuisances, synthesize_trace, with_nuisances
     f = 25.0
     t, pair, v, t0, a_mm, phase = _collisions(state, duration_s, rng, 0.7)
-    kw = dict(sample_rate_hz=100_000.0 if nuisance in ("fs100k", "all") else 50_000.0,
-              clip_rel={"clip": 0.6, "all": 0.6 + _HUM_ALL}.get(nuisance))
+    kw = dict(sample_rate_hz=100_000.0 if nuisance in ("fs100k", "all") else 50_000.0)
     tr = synthesize_trace(t, pair, v, frequency_hz=f, amplitude_mm=a_mm,
                           snr_db=snr_db, t_start_s=t0, duration_s=duration_s,
                           drive_phase_rad=phase, drive_channel=False, rng=rng, **kw)
@@ -107,6 +129,8 @@ def _render_ours(folder, state, nuisance, snr_db, duration_s, rng):
                    drift_rel=2.0 if nuisance in ("drift", "all") else 0.0,
                    echo_delay_s=12e-3, echo_gain=0.4 if nuisance in ("echo", "all") else 0.0,
                    bursts_per_s=2.0 if nuisance in ("bursts", "all") else 0.0)
+    if nuisance in ("clip", "all"):
+        tr = _clipping(tr, nuisance)
     tr = with_nuisances(tr, nu, rng=rng)
     tr.write_run(folder, bits=16 if nuisance in ("bits16", "all") else 8)
     t_imp = tr.impact_onsets_s
