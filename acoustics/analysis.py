@@ -383,7 +383,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     feat = click_features(x, ev, band, engine=engine)
     order = np.argsort(feat.onset_sample, kind="stable")
     echo_o = np.zeros(order.size, bool)
-    echo = find_echoes(feat.onset_sample[order] / fs, feat.amplitude[order], min_delay_s=gap_s)
+    echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order], min_delay_s=gap_s)
     echo_o[order] = echo.is_echo
     opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     cls = classify_clicks(feat, opens_o, use=~echo_o)
@@ -391,12 +391,13 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     search = None
     if second_pass and frequency_hz is not None:
         t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
-        search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha)
+        search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha,
+                               clicks_s=feat.onset_sample / fs)
         if len(search.events):
             extra = click_features(x, search.events, band, engine=engine)
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
                                    for n in ("onset_sample", "amplitude", "snr_db",
-                                             "centroid_hz")))
+                                             "centroid_hz", "level")))
             plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
             echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)

@@ -48,12 +48,17 @@ class ClickFeatures:
     centroid_hz : ndarray, shape (K,)
         Noise-corrected spectral centroid of the first ~0.6 ms (Hz; NaN when the
         click adds no power above the floor).
+    level : ndarray, shape (K,)
+        Root of the largest band-passed window energy of its detection (trace unit x
+        sqrt(samples)): the click's loudness over its whole ringing, which the echo
+        test compares (a slowly rising click peaks after ``amplitude``'s 0.5 ms).
     """
 
     onset_sample: np.ndarray
     amplitude: np.ndarray
     snr_db: np.ndarray
     centroid_hz: np.ndarray
+    level: np.ndarray
 
 
 @dataclass
@@ -156,8 +161,10 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     tot = ex.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         cen = np.where(tot > 0, (ex * f[sel]).sum(axis=1) / tot, np.nan)
+    level = np.sqrt(events.peak_ratio * events.floor[np.clip(events.start_block, 0,
+                                                             events.floor.size - 1)])
     return ClickFeatures(onset_sample=on.astype(np.int64), amplitude=amp, snr_db=snr,
-                         centroid_hz=cen)
+                         centroid_hz=cen, level=level)
 
 
 def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_ratio: float = 1.5,
@@ -225,22 +232,26 @@ class Echoes:
     delay_s : float or None
         The echo delay learned from the trace; None when none stands out.
     pairs : int
-        Click pairs found at that delay.
+        Click pairs found at the delays.
+    delays_s : tuple of float
+        Every path's delay found (s), the strongest first.
     """
 
     is_echo: np.ndarray
     delay_s: float | None
     pairs: int
+    delays_s: tuple = ()
 
     def summary(self) -> str:
         if self.delay_s is None:
             return "no echo"
-        return f"echo at {self.delay_s * 1e3:.2f} ms: {int(self.is_echo.sum())} clicks"
+        at = ", ".join(f"{d * 1e3:.2f}" for d in (self.delays_s or (self.delay_s,)))
+        return f"echo at {at} ms: {int(self.is_echo.sum())} clicks"
 
 
 def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
-                max_delay_s: float = 25e-3, bin_s: float = 0.1e-3, tol_s: float = 0.5e-3,
-                min_pairs: int = 5) -> Echoes:
+                max_delay_s: float = 25e-3, bin_s: float = 0.1e-3, tol_s: float = 1e-3,
+                min_pairs: int = 5, max_paths: int = 3) -> Echoes:
     """Echoes of the room: the one lag at which many clicks follow a louder one.
 
     Every pair of clicks ``(i, j)``, ``t_j - t_i`` between ``min_delay_s`` and
@@ -249,7 +260,11 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     more and ten times the bins' mean -- landings recur at the drive's periods,
     never at one lag that short.  Each click then found at that lag (+-``tol_s``:
     an echo's coarse onset is less sharp than its source's) behind a louder one --
-    the source, or an echo of it -- is an echo.
+    the source, or an echo of it -- is an echo.  A room has weaker paths too, up to
+    ``max_paths`` in all: only the loudest clicks' echoes of a weak path are heard,
+    and those clicks' strongest-path echo is heard too; so the next path is the lag at
+    which quieter clicks follow the clicks that have a strongest-path echo (at least
+    ``min_pairs`` pairs, ten times the bins' mean).
 
     Parameters
     ----------
@@ -277,15 +292,36 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         return none
     lag = t[jj] - t[ii]
     nb = int(math.ceil((max_delay_s - min_delay_s) / bin_s))
-    h = np.bincount(np.minimum(((lag - min_delay_s) / bin_s).astype(np.int64), nb - 1),
-                    minlength=nb).astype(float)
-    h3 = np.convolve(h, np.ones(3), "same")
-    b = int(np.argmax(h3))
-    if h3[b] < max(min_pairs, 0.2 * k) or h3[b] < 10.0 * max(h.mean() * 3, 1e-300):
+
+    def best_lag(use):
+        h = np.bincount(np.minimum(((lag[use] - min_delay_s) / bin_s).astype(np.int64), nb - 1),
+                        minlength=nb).astype(float)
+        h3 = np.convolve(h, np.ones(3), "same")
+        b = int(np.argmax(h3))
+        sel = use & (np.abs(lag - (min_delay_s + (b + 0.5) * bin_s)) <= 1.5 * bin_s)
+        return h3[b], float(h.mean()), (float(np.median(lag[sel])) if sel.any() else None)
+
+    votes, mean, delay = best_lag(np.ones(lag.size, bool))
+    if delay is None or votes < max(min_pairs, 0.2 * k) or votes < 10.0 * max(mean * 3, 1e-300):
         return none
-    sel = np.abs(lag - (min_delay_s + (b + 0.5) * bin_s)) <= 1.5 * bin_s
-    delay = float(np.median(lag[sel]))
     sel = np.abs(lag - delay) <= tol_s
     echo = np.zeros(k, bool)
     echo[jj[sel]] = True
-    return Echoes(echo, delay, int(sel.sum()))
+    has_echo = np.zeros(k, bool)
+    has_echo[ii[sel]] = True
+    delays, n_pairs = [delay], int(sel.sum())
+    # the room's weaker paths: heard only behind the loudest clicks, whose strongest-path
+    # echo is heard too
+    for _ in range(max_paths - 1):
+        use = has_echo[ii] & np.all([np.abs(lag - d) > tol_s for d in delays], axis=0)
+        if not use.any():
+            break
+        votes, mean, d2 = best_lag(use)
+        if d2 is None or votes < min_pairs or votes < 10.0 * max(mean * 3, 1e-300):
+            break
+        sel = use & (np.abs(lag - d2) <= tol_s)
+        echo[jj[sel]] = True
+        delays.append(d2)
+        n_pairs += int(sel.sum())
+    return Echoes(echo, delays[0], n_pairs, tuple(delays))
+

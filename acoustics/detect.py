@@ -321,7 +321,7 @@ def _branch_phases(t, cycle_s, width_s):
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
-                  min_locked: float = 0.9) -> LockedSearch:
+                  min_locked: float = 0.9, clicks_s: np.ndarray | None = None) -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
@@ -335,7 +335,9 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     quantile at ``1 - alpha / M``, ``M`` now the number of independent windows
     searched -- far fewer than the whole trace's, so the threshold is lower -- with
     the first pass's allowance for an earlier click's ringing.  Windows
-    within ``gap_s`` of a found impact are not searched.  Chaotic states (no
+    within ``gap_s`` of a found impact are not searched, nor those holding a click
+    the first pass detected and classified (``clicks_s``: an echo or a bead-bead
+    click recurring at a fixed phase is not a landing).  Chaotic states (no
     phase-locking) are left as they are.
     """
     t = np.sort(np.asarray(impact_times_s, float))
@@ -381,6 +383,12 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         d = np.minimum(np.abs(cand - t[np.clip(j - 1, 0, t.size - 1)]),
                        np.abs(t[np.clip(j, 0, t.size - 1)] - cand))
         cand = cand[d >= gap_s]
+    if cand.size and clicks_s is not None and np.size(clicks_s):
+        c = np.sort(np.asarray(clicks_s, float))
+        j = np.searchsorted(c, cand)
+        d = np.minimum(np.abs(cand - c[np.clip(j - 1, 0, c.size - 1)]),
+                       np.abs(c[np.clip(j, 0, c.size - 1)] - cand))
+        cand = cand[d > half_width_s]
     half = max(1, int(round(half_width_s / block_s)))
     m = max(1.0, cand.size * (2 * half + 1) / w)
     r_t = float(gamma_quantile(1.0 - alpha / m, events.dof))

@@ -1,0 +1,66 @@
+"""Classification rules on click lists built here, with known answers."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from beadcol.acoustics.classify import find_echoes
+
+
+def _room(rng, delays_s, gains, n_clicks=60, weak_path_min=0.5):
+    """Click times and amplitudes: sources 25-45 ms apart with amplitudes spread over
+    20 dB, each followed by its echo at every path's delay x gain, a path's echo kept only
+    where it stays above ``weak_path_min`` (what a detector would hear)."""
+    t0 = np.cumsum(rng.uniform(25e-3, 45e-3, n_clicks))
+    a0 = 10 ** rng.uniform(0, 1, n_clicks)
+    t, a, echo = [t0], [a0], [np.zeros(n_clicks, bool)]
+    for d, g in zip(delays_s, gains):
+        keep = a0 * g >= weak_path_min
+        t.append(t0[keep] + d + rng.normal(0, 0.05e-3, keep.sum()))
+        a.append(a0[keep] * g)
+        echo.append(np.ones(keep.sum(), bool))
+    t, a, echo = map(np.concatenate, (t, a, echo))
+    o = np.argsort(t)
+    return t[o], a[o], echo[o]
+
+
+def test_every_path_of_a_room_is_found():
+    """Three paths (6.3, 9.0, 19.5 ms; gains 0.15, 0.1, 0.08): the weaker paths' echoes
+    are heard only behind the loudest clicks; their echoes are found (behind the source
+    or behind an earlier echo of it), no source is taken for an echo; the strongest path
+    alone leaves the weaker paths' echoes as clicks."""
+    rng = np.random.default_rng(11)
+    t, a, is_echo = _room(rng, (6.3e-3, 9.0e-3, 19.5e-3), (0.15, 0.1, 0.08))
+    e = find_echoes(t, a, min_delay_s=4e-3)
+    assert e.delay_s == pytest.approx(6.3e-3, abs=0.2e-3)
+    assert 2 <= len(e.delays_s) <= 3
+    assert not np.any(e.is_echo & ~is_echo)
+    assert np.mean(e.is_echo[is_echo]) >= 0.95
+    one = find_echoes(t, a, min_delay_s=4e-3, max_paths=1)
+    assert np.mean(one.is_echo[is_echo]) < 0.8
+
+
+def test_clicks_at_a_fixed_lag_behind_clicks_without_a_heard_echo_are_not_echoes():
+    """Quieter clicks at one fixed lag behind the quieter sources -- those whose
+    strongest-path echo is not heard -- are landings, not a weaker path of the room."""
+    rng = np.random.default_rng(5)
+    t, a, is_echo = _room(rng, (6.3e-3,), (0.3,))
+    src = np.flatnonzero(~is_echo & (a * 0.3 < 0.5))  # (their echo too faint to be heard)
+    assert src.size >= 10
+    t2 = np.concatenate([t, t[src] + 14e-3])
+    a2 = np.concatenate([a, 0.8 * a[src]])
+    o = np.argsort(t2)
+    e = find_echoes(t2[o], a2[o], min_delay_s=4e-3)
+    assert len(e.delays_s) == 1 and e.delay_s == pytest.approx(6.3e-3, abs=0.2e-3)
+    assert not e.is_echo[o >= t.size].any()
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1))
+def test_no_room_no_echo(seed):
+    """Clicks 25-45 ms apart with no reflection: no path found, no click an echo."""
+    rng = np.random.default_rng(seed)
+    t, a, _ = _room(rng, (), ())
+    e = find_echoes(t, a, min_delay_s=4e-3)
+    assert e.delay_s is None and not e.is_echo.any()
