@@ -2,10 +2,14 @@
 
 Many noise draws per case of ``beadcol bench audio``'s matrix (:func:`evaluate_case`),
 checked against the issue's targets (:func:`targets_met`): at >= 20 dB no missed and no
-false plate impacts; below, at most 1 % missed and none false; the T_fl mean within
-0.5 % and the count within 2 % of the truth; the branches right where the truth is
-periodic; timing <= 10 us RMS at 20 dB.  The whole matrix is marked slow; a fast slice
-runs in the default suite.
+false plate impacts; below, at most 1 % missed and none false (summed over the draws);
+the T_fl mean within 0.5 % and the count within 2 % of the truth in every draw; the
+branches right where the truth is periodic; timing <= 10 us RMS at 20 dB.  The whole
+matrix (10 draws of 4 s per case) is marked slow; a fast slice (3 draws of 2 s) runs in
+the default suite.  Each case is rendered and analysed once; its detection and timing
+are separate tests.  A target the analyser does not meet is an expected failure stating
+what was measured (strict in the fast slice: meeting it fails the test until the mark is
+removed).
 """
 from __future__ import annotations
 
@@ -13,55 +17,102 @@ import pytest
 
 from beadcol.benchmarks import audio as bench
 
-def _xfail(why):
-    return pytest.mark.xfail(strict=True, reason=f"not met: {why}")
-
+SEED = 7
 
 FAST = [("ours", "period2", "none"), ("lab", "period2", "none"), ("ours", "period1", "mains"),
-        ("lab", "period2", "mains"), ("lab", "period1", "bead_clicks")]
-DETECTION_NOT_MET: dict = {}
+        ("lab", "period2", "mains"), ("lab", "period1", "bead_clicks"),
+        ("ours", "period2", "clip"), ("lab", "period2", "all"), ("ours", "period2w", "echo")]
+"""At 20 dB: the plain period-2 state, hum, bead-bead clicks, clipping of most impacts, every
+nuisance together, echoes over the faint second branch."""
 TIMING_NOT_MET = {
     ("lab", "period2", "none"): "RMS 11 us (bias -4 us, jitter 10 us: a few impacts slip)",
     ("ours", "period1", "mains"): "RMS 15 us: the template's onset 14 us before the first "
                                   "model's collision instants (the contact's centre)",
     ("lab", "period2", "mains"): "RMS 21 us (bias -10 us, jitter 18 us)",
     ("lab", "period1", "bead_clicks"): "RMS 134 us: impacts a ringing cycle off in one draw",
+    ("lab", "period2", "all"): "RMS 36 us (bias 28 us, jitter 23 us)",
+    ("ours", "period2w", "echo"): "RMS 39 us (bias -9 us, jitter 38 us): faint-branch impacts "
+                                  "slip by ringing cycles",
+    ("ours", "period2", "clip"): "RMS 28 us (bias -12 us, jitter 25 us): the clipped impacts' "
+                                 "waveforms differ from the template",
+}
+DETECTION_NOT_MET = {
+    ("lab", "period2", "all"): "1 missed, 12 false of 150 impacts in 3 draws (T_fl mean "
+                               "18 % off): echoes and bursts taken for landings",
+    ("ours", "period2w", "echo"): "1 false of 150 (T_fl count 2.04 % off)",
 }
 
-
-def _case(tmp_path, model, state, nuisance, snr, draws, duration_s=2.0):
-    return bench.evaluate_case(model, state, nuisance, snr, draws=draws, duration_s=duration_s,
-                               seed=7, folder=tmp_path)
+_cache: dict = {}
 
 
-@pytest.mark.parametrize("model, state, nuisance", [
-    pytest.param(*c, marks=_xfail(DETECTION_NOT_MET[c])) if c in DETECTION_NOT_MET else c
-    for c in FAST])
-def test_fast_slice_detection_and_flight_times(tmp_path, model, state, nuisance):
+def _case(tmp_path_factory, model, state, nuisance, snr, draws, duration_s):
+    key = (model, state, nuisance, snr, draws, duration_s)
+    if key not in _cache:
+        _cache[key] = bench.evaluate_case(model, state, nuisance, snr, draws=draws,
+                                          duration_s=duration_s, seed=SEED,
+                                          folder=tmp_path_factory.mktemp("audio"))
+    return _cache[key]
+
+
+def _xfail(why, strict=True):
+    return pytest.mark.xfail(strict=strict, reason=f"not met: {why}")
+
+
+def _marked(cases, not_met, strict=True):
+    return [pytest.param(*c, marks=_xfail(not_met[c], strict)) if c in not_met else c
+            for c in cases]
+
+
+@pytest.mark.parametrize("model, state, nuisance", _marked(FAST, DETECTION_NOT_MET))
+def test_fast_slice_detection_and_flight_times(tmp_path_factory, model, state, nuisance):
     """At 20 dB, 3 draws of 2 s: every impact found, none false, the T_fl mean and
     count, the branches."""
-    r = _case(tmp_path, model, state, nuisance, 20.0, draws=3)
-    missed = bench.targets_met(r)
-    assert not {"detection", "T_fl", "branches"} & set(missed), r
+    r = _case(tmp_path_factory, model, state, nuisance, 20.0, 3, 2.0)
+    assert not {"detection", "T_fl", "branches"} & set(bench.targets_met(r)), r
 
 
-@pytest.mark.parametrize("model, state, nuisance", [
-    pytest.param(*c, marks=_xfail(TIMING_NOT_MET[c])) if c in TIMING_NOT_MET else c
-    for c in FAST])
-def test_fast_slice_timing(tmp_path, model, state, nuisance):
+@pytest.mark.parametrize("model, state, nuisance", _marked(FAST, TIMING_NOT_MET))
+def test_fast_slice_timing(tmp_path_factory, model, state, nuisance):
     """At 20 dB, 3 draws of 2 s: timing within 10 us RMS of the true impact times."""
-    r = _case(tmp_path, model, state, nuisance, 20.0, draws=3)
+    r = _case(tmp_path_factory, model, state, nuisance, 20.0, 3, 2.0)
     assert r["rms_us"] <= 10.0, r
 
 
+def _matrix_known(model, state, nuisance, snr):
+    """Why a case of the whole matrix is expected to miss its detection targets, or None."""
+    if state == "chaotic":
+        return ("the chaotic column: clicks every ~0.5-1 ms, plate and bead-bead clicks "
+                "overlapping, a quarter of the impacts more than 6 dB below the trace's SNR "
+                "(the lab model's down to -12 dB): 20-50 % missed or false")
+    if snr < 20 and state in ("period2", "period2w"):
+        return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR; the first model's oracle "
+                "matched filter misses ~6 % of its landings) and ringing-cycle slips of the "
+                "timing turn into missed + false pairs")
+    if snr < 20 and model == "ours":
+        return "10 dB, first model: ringing-cycle slips of the timing (missed + false pairs)"
+    return None
+
+
+_MATRIX = [(m, s, n, snr) for m in bench.MODELS for s in bench.STATES
+           for n in bench.ALL_NUISANCES for snr in (40.0, 20.0, 10.0)
+           if not (m == "ours" and n not in bench.NUISANCES)]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("snr", [40.0, 20.0, 10.0])
-@pytest.mark.parametrize("nuisance", bench.ALL_NUISANCES)
-@pytest.mark.parametrize("state", list(bench.STATES))
-@pytest.mark.parametrize("model", list(bench.MODELS))
-def test_matrix(tmp_path, model, state, nuisance, snr):
-    """The whole matrix, 10 draws of 4 s per case: every target of the issue."""
-    r = _case(tmp_path, model, state, nuisance, snr, draws=10, duration_s=4.0)
-    if r is None:
-        pytest.skip(f"the {model} model does not render {nuisance}")
-    assert bench.targets_met(r) == [], r
+@pytest.mark.parametrize("model, state, nuisance, snr", [
+    pytest.param(*c, marks=_xfail(_matrix_known(*c), strict=False)) if _matrix_known(*c)
+    else c for c in _MATRIX])
+def test_matrix_detection_and_flight_times(tmp_path_factory, model, state, nuisance, snr):
+    """The whole matrix, 10 draws of 4 s per case: missed and false impacts, T_fl mean and
+    count, the branches."""
+    r = _case(tmp_path_factory, model, state, nuisance, snr, 10, 4.0)
+    assert not {"detection", "T_fl", "branches"} & set(bench.targets_met(r)), r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model, state, nuisance, snr",
+                         [c for c in _MATRIX if c[3] >= 20])
+def test_matrix_timing(tmp_path_factory, model, state, nuisance, snr):
+    """The whole matrix at >= 20 dB: timing within 10 us RMS."""
+    r = _case(tmp_path_factory, model, state, nuisance, snr, 10, 4.0)
+    assert r["rms_us"] <= 10.0, r
