@@ -418,7 +418,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         if search is not None and t_imp.size:
             # a phase-locked state: an "impact" off every branch's phase that rings unlike
             # the landings is a mid-flight click
-            odd = search.off_branch(t_imp) & (rho < 0.5 * np.median(rho))
+            odd = search.mid_flight(t_imp, rho)
             if odd.any():
                 is_plate = is_plate.copy()
                 is_plate[first[odd]] = False

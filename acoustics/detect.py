@@ -283,6 +283,22 @@ class LockedSearch:
                     self.branch_phases_s], axis=0) * cyc / (2 * np.pi)
         return d > width_s
 
+    def mid_flight(self, t_s: np.ndarray, correlation: np.ndarray, *, quantile: float = 0.05,
+                   min_on: int = 10) -> np.ndarray:
+        """Impacts that are mid-flight clicks: off every branch's phase
+        (:meth:`off_branch`) and ringing unlike the landings -- their waveform's
+        correlation with the landings' template (:mod:`.timing`) below the ``quantile``
+        of the impacts on a branch (``min_on`` of them at least; else below half the
+        median of all).  None when the impacts are not phase-locked."""
+        rho = np.asarray(correlation, float)
+        off = self.off_branch(t_s)
+        on = ~off & np.isfinite(rho)
+        if not off.any():
+            return off
+        cut = (float(np.quantile(rho[on], quantile)) if on.sum() >= min_on
+               else 0.5 * float(np.nanmedian(rho)))
+        return off & (rho < cut)
+
     def summary(self) -> str:
         if self.cycle_periods is None:
             return "drive-locked search: impacts not phase-locked, none searched"
@@ -321,13 +337,15 @@ def _branch_phases(t, cycle_s, width_s):
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
-                  min_locked: float = 0.9, clicks_s: np.ndarray | None = None) -> LockedSearch:
+                  min_locked: float = 0.6, clicks_s: np.ndarray | None = None) -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
     (``n`` the smallest of 1, 2, 4 for which ``min_locked`` of the impacts lie within
     ``width_s`` of a phase cluster -- a branch, a tenth of the cycles or more -- and the
-    strongest branch lands in 70 % of the cycles or more).  Each branch's landings follow one
+    strongest branch lands in 70 % of the cycles or more; ``min_locked`` leaves room for
+    the mid-flight clicks and bursts taken for impacts, which :meth:`LockedSearch.mid_flight`
+    then finds).  Each branch's landings follow one
     another by ``n`` periods; where one is missing between two found (the cycle
     index skips), its time is interpolated between them (before the first and after
     the last, extrapolated by ``n`` periods), and the window of
