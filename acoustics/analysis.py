@@ -400,6 +400,13 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                                              "centroid_hz", "level")))
             plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
             echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
+            # the room's echoes once more, among all the clicks: a weak path's echoes may
+            # recur at a branch's phase and be found by the search
+            order = np.argsort(feat.onset_sample, kind="stable")
+            echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order],
+                               min_delay_s=gap_s)
+            echo_o[order] |= echo.is_echo
+            plate_o &= ~echo_o
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     order = np.argsort(feat.onset_sample, kind="stable")
     t_click = feat.onset_sample[order] / fs
