@@ -251,12 +251,12 @@ class Echoes:
 
 def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
                 max_delay_s: float = 25e-3, bin_s: float = 0.1e-3, tol_s: float = 1e-3,
-                min_pairs: int = 5, max_paths: int = 3) -> Echoes:
+                min_pairs: int = 5, min_share: float = 0.1, max_paths: int = 3) -> Echoes:
     """Echoes of the room: the one lag at which many clicks follow a louder one.
 
     Every pair of clicks ``(i, j)``, ``t_j - t_i`` between ``min_delay_s`` and
     ``max_delay_s`` with ``j`` the quieter, votes for its lag in bins of ``bin_s``;
-    a reflection makes one bin (with its neighbours) hold a fifth of the clicks or
+    a reflection makes one bin (with its neighbours) hold ``min_share`` of the clicks or
     more and ten times the bins' mean -- landings recur at the drive's periods,
     never at one lag that short.  Each click then found at that lag (+-``tol_s``:
     an echo's coarse onset is less sharp than its source's) behind a louder one --
@@ -269,7 +269,8 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     Parameters
     ----------
     t_s, amplitude : ndarray, shape (K,)
-        Click times (sorted) and amplitudes.
+        Click times (sorted) and loudness (any measure proportional to amplitude;
+        the analysis passes :attr:`ClickFeatures.level`).
     min_delay_s : float
         Shortest lag tested (s): the chatter gap (an echo within it joins its
         click's chain and is harmless).
@@ -302,7 +303,8 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         return h3[b], float(h.mean()), (float(np.median(lag[sel])) if sel.any() else None)
 
     votes, mean, delay = best_lag(np.ones(lag.size, bool))
-    if delay is None or votes < max(min_pairs, 0.2 * k) or votes < 10.0 * max(mean * 3, 1e-300):
+    if (delay is None or votes < max(min_pairs, min_share * k)
+            or votes < 10.0 * max(mean * 3, 1e-300)):
         return none
     sel = np.abs(lag - delay) <= tol_s
     echo = np.zeros(k, bool)
