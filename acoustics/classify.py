@@ -257,14 +257,15 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     Every pair of clicks ``(i, j)``, ``t_j - t_i`` between ``min_delay_s`` and
     ``max_delay_s`` with ``j`` the quieter, votes for its lag in bins of ``bin_s``;
     a reflection makes one bin (with its neighbours) hold ``min_share`` of the clicks or
-    more and ten times the bins' mean -- landings recur at the drive's periods,
+    more and ten times the median of the bins (the background of chance pairs; a mean
+    would hold the echo paths' own pairs) -- landings recur at the drive's periods,
     never at one lag that short.  Each click then found at that lag (+-``tol_s``:
     an echo's coarse onset is less sharp than its source's) behind a louder one --
     the source, or an echo of it -- is an echo.  A room has weaker paths too, up to
     ``max_paths`` in all: only the loudest clicks' echoes of a weak path are heard,
     and those clicks' strongest-path echo is heard too; so the next path is the lag at
     which quieter clicks follow the clicks that have a strongest-path echo (at least
-    ``min_pairs`` pairs, ten times the bins' mean).
+    ``min_pairs`` pairs, ten times the bins' median).
 
     Parameters
     ----------
@@ -300,11 +301,11 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         h3 = np.convolve(h, np.ones(3), "same")
         b = int(np.argmax(h3))
         sel = use & (np.abs(lag - (min_delay_s + (b + 0.5) * bin_s)) <= 1.5 * bin_s)
-        return h3[b], float(h.mean()), (float(np.median(lag[sel])) if sel.any() else None)
+        return h3[b], float(np.median(h3)), (float(np.median(lag[sel])) if sel.any() else None)
 
-    votes, mean, delay = best_lag(np.ones(lag.size, bool))
+    votes, back, delay = best_lag(np.ones(lag.size, bool))
     if (delay is None or votes < max(min_pairs, min_share * k)
-            or votes < 10.0 * max(mean * 3, 1e-300)):
+            or votes < 10.0 * back):
         return none
     sel = np.abs(lag - delay) <= tol_s
     echo = np.zeros(k, bool)
@@ -318,8 +319,8 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         use = has_echo[ii] & np.all([np.abs(lag - d) > tol_s for d in delays], axis=0)
         if not use.any():
             break
-        votes, mean, d2 = best_lag(use)
-        if d2 is None or votes < min_pairs or votes < 10.0 * max(mean * 3, 1e-300):
+        votes, back, d2 = best_lag(use)
+        if d2 is None or votes < min_pairs or votes < 10.0 * back:
             break
         sel = use & (np.abs(lag - d2) <= tol_s)
         echo[jj[sel]] = True
