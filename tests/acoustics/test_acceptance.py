@@ -30,15 +30,15 @@ TIMING_NOT_MET = {
                                   "model's collision instants (the contact's centre)",
     ("lab", "period2", "mains"): "RMS 21 us (bias -10 us, jitter 18 us)",
     ("lab", "period1", "bead_clicks"): "RMS 134 us: impacts a ringing cycle off in one draw",
-    ("lab", "period2", "all"): "RMS 36 us (bias 28 us, jitter 23 us)",
+    ("lab", "period2", "all"): "RMS 39 us (bias 26 us, jitter 28 us)",
     ("ours", "period2w", "echo"): "RMS 39 us (bias -9 us, jitter 38 us): faint-branch impacts "
                                   "slip by ringing cycles",
     ("ours", "period2", "clip"): "RMS 28 us (bias -12 us, jitter 25 us): the clipped impacts' "
                                  "waveforms differ from the template",
 }
 DETECTION_NOT_MET = {
-    ("lab", "period2", "all"): "1 missed, 12 false of 150 impacts in 3 draws (T_fl mean "
-                               "18 % off): echoes and bursts taken for landings",
+    ("lab", "period2", "all"): "1 missed and 1 false of 150 impacts in 3 draws; the "
+                               "branches wrong in a draw",
     ("ours", "period2w", "echo"): "1 false of 150 (T_fl count 2.04 % off)",
 }
 
