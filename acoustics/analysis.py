@@ -386,7 +386,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     feat = click_features(x, ev, band, engine=engine)
     order = np.argsort(feat.onset_sample, kind="stable")
     echo_o = np.zeros(order.size, bool)
-    echo = find_echoes(feat.onset_sample[order] / fs, feat.amplitude[order], min_delay_s=gap_s)
+    echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order], min_delay_s=gap_s)
     echo_o[order] = echo.is_echo
     opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     cls = classify_clicks(feat, opens_o, use=~echo_o)
@@ -394,14 +394,22 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     search = None
     if second_pass and frequency_hz is not None:
         t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
-        search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha)
+        search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha,
+                               clicks_s=feat.onset_sample / fs)
         if len(search.events):
             extra = click_features(x, search.events, band, engine=engine)
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
                                    for n in ("onset_sample", "amplitude", "snr_db",
-                                             "centroid_hz")))
+                                             "centroid_hz", "level")))
             plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
             echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
+            # the room's echoes once more, among all the clicks: a weak path's echoes may
+            # recur at a branch's phase and be found by the search
+            order = np.argsort(feat.onset_sample, kind="stable")
+            echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order],
+                               min_delay_s=gap_s)
+            echo_o[order] |= echo.is_echo
+            plate_o &= ~echo_o
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     order = np.argsort(feat.onset_sample, kind="stable")
     t_click = feat.onset_sample[order] / fs
@@ -419,7 +427,9 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         if search is not None and t_imp.size:
             # a phase-locked state: an "impact" off every branch's phase that rings unlike
             # the landings is a mid-flight click
-            odd = search.off_branch(t_imp) & (rho0 < 0.5 * np.median(rho0))
+            # the in-place correlation: the +-0.5 ms re-search would move an odd click
+            # onto a landing-like stretch of its own ringing
+            odd = search.mid_flight(t_imp, rho0)
             if odd.any():
                 is_plate = is_plate.copy()
                 is_plate[first[odd]] = False
