@@ -31,6 +31,9 @@ from beadcol.common.errors import ParameterError
 __all__ = ["Emulator", "to_u", "from_u"]
 
 _FACTORS = (0.5, 0.7, 1.0, 1.5, 2.2)
+#: Degrees of freedom (replicates - 1, summed over design points) per summary component
+#: that the run-to-run covariance's window must hold (:meth:`Emulator._run_cov`).
+COV_DOF_PER_COMPONENT = 6
 
 
 def to_u(theta: np.ndarray) -> np.ndarray:
@@ -134,8 +137,28 @@ class Emulator:
         return np.einsum("gp,gpm->gm", coef, BtW)
 
     def _run_cov(self, z0: np.ndarray, factor: float | None = None) -> np.ndarray:
+        """The run-to-run covariance at z0: the replicates' sample covariances, averaged
+        with Gaussian weights over at least :data:`COV_DOF_PER_COMPONENT` x K degrees of
+        freedom.
+
+        The likelihood inverts this covariance (through Sigma_sim).  A K x K sample
+        covariance with few degrees of freedom has its small eigenvalues biased low, and
+        its inverse blows up the directions where the summaries are nearly dependent (h_cm
+        is close to a linear combination of the bin counts).  Where a refined design
+        clusters its points, a window of a few neighbours held only ~10 degrees of freedom
+        for K = 6, Sigma's smallest eigenvalue fell to 3e-5 mm^2 and the fit's error bar
+        to 0.0002 (pulls of 4 to 18).  The covariance changes slowly with eps, so
+        widening its window until it holds enough degrees of freedom costs little bias.
+        """
         f = 1.5 * (self._fit.factor if factor is None else factor)
         dist, h = self._bandwidth(z0, None, f)
+        need = COV_DOF_PER_COMPONENT * self.K
+        if self.dof.sum() > need:
+            order = np.argsort(dist, axis=1)
+            cum = np.cumsum(self.dof[order], axis=1)
+            at = np.minimum(np.argmax(cum >= need, axis=1), dist.shape[1] - 1)
+            reach = np.take_along_axis(dist, order, axis=1)[np.arange(dist.shape[0]), at]
+            h = np.maximum(h, reach)
         w = np.exp(-0.5 * (dist / h[:, None]) ** 2) * self.dof[None, :]
         w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
         return np.einsum("gm,mij->gij", w, self.S)

@@ -35,7 +35,7 @@ from beadcol.fitting.summaries import (MAX_VIDEO_BINS, MIN_BLOCKS, AudioSummaryD
                                        video_bins, video_frame_summaries)
 
 __all__ = ["ObservedSummary", "ObservedRun", "observe_run", "summarise_video_heights",
-           "summarise_flights", "ANALYSIS_VERSION"]
+           "summarise_flights", "thin_edges", "ANALYSIS_VERSION"]
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +137,9 @@ def summarise_video_heights(heights_mm: np.ndarray, *, cal_err_mm: float = 0.0,
     max_bins : int
         At most this many bins (fewer when the recording has few independent blocks).
     edges_mm : tuple, optional
-        Use these inner bin edges instead of the recording's quantiles.
+        Use these inner bin edges instead of the recording's quantiles (thinned by
+        :func:`thin_edges` when the recording has too few blocks for that many bins; the
+        given edges are then in ``details['edges_given_mm']``).
 
     Raises
     ------
@@ -150,12 +152,21 @@ def summarise_video_heights(heights_mm: np.ndarray, *, cal_err_mm: float = 0.0,
     if n_ok < MIN_VIDEO_FRAMES:
         raise InputError(f"{n_ok} frames with every bead found; need >= {MIN_VIDEO_FRAMES}")
     zo = z[ok]
+    # The summary may have no more components than its block estimate can support: the
+    # inverse of a K x K covariance estimated from n blocks is biased by (n - 1)/(n - K - 2)
+    # and unbounded for K >= n - 2 (Hartlap et al. 2007).  Measured on 100 simulated
+    # 300-frame recordings at eps = 0.94 (8-10 blocks): with 6 components chi2 against the
+    # recording's own covariance averaged 31.7 (max 352) for 6 degrees of freedom; with 2
+    # (the rule below) 3.4 for 2.  Given edges are thinned to the same rule.
+    tau = integrated_time(zo.mean(axis=1))
+    block = int(min(max(5, math.ceil(4 * tau)), n_ok // MIN_BLOCKS))
+    n_bins = int(max(1, min(max_bins, (n_ok // block) // 4)))
+    given = None
     if edges_mm is None:
-        tau = integrated_time(zo.mean(axis=1))
-        block = int(min(max(5, math.ceil(4 * tau)), n_ok // MIN_BLOCKS))
-        nb = n_ok // block
-        n_bins = int(max(1, min(max_bins, nb // 4)))
         edges_mm = video_bins(zo, n_bins)
+    elif len(edges_mm) + 1 > n_bins:
+        given = tuple(edges_mm)
+        edges_mm = thin_edges(given, n_bins)
     sdef = VideoSummaryDef(tuple(edges_mm))
     per = video_frame_summaries(zo, sdef)
     value, cov, nb = block_covariance(per)
@@ -166,7 +177,24 @@ def summarise_video_heights(heights_mm: np.ndarray, *, cal_err_mm: float = 0.0,
         cov = cov + np.outer(J, J)
     return ObservedSummary(kind="video", labels=sdef.labels, value=value, cov=cov,
                            n_blocks=nb, block_samples=n_ok // nb, edges_mm=sdef.edges_mm,
-                           details={"frames_used": n_ok})
+                           details={"frames_used": n_ok,
+                                    **({"edges_given_mm": list(given)} if given else {})})
+
+
+def thin_edges(edges_mm: tuple, n_bins: int) -> tuple:
+    """Keep ``n_bins - 1`` of the inner edges ``edges_mm``, merging neighbouring bins.
+
+    The kept edges are the ones nearest equal shares of the given bins (for equal-share
+    edges, nearest the quantiles of the coarser binning), so recordings thinned to the same
+    count share their edges.
+    """
+    e = tuple(float(x) for x in edges_mm)
+    m = len(e) + 1
+    if n_bins >= m:
+        return e
+    if n_bins <= 1:
+        return ()
+    return tuple(e[int(round(k * m / n_bins)) - 1] for k in range(1, n_bins))
 
 
 def summarise_flights(flight_times_s: np.ndarray, frequency_hz: float) -> ObservedSummary:
