@@ -1,6 +1,9 @@
 """``beadcol bench fit``: calibration, accuracy and cost of the restitution fit.
 
-1. Coverage: --recordings synthetic video recordings (observable level: a fresh simulation
+1. Coverage: --real-recordings synthetic video recordings (observable level, see below)
+   fitted exactly as fit_restitution fits a video -- each its own bins, the default design
+   with its refinement, simulations of its own, eps marginalised over eps_plate's default
+   prior (the recordings' eps_plate drawn from it) -- and --recordings (observable level: a fresh simulation
    per recording at a known eps drawn uniformly from --eps-truth, 300 frames at 50 fps, a
    drawn calibration error of the heights) fitted with one shared design; prints how often
    the 68 % and 95 % intervals hold the truth (with the binomial error of that rate), the
@@ -37,6 +40,10 @@ def register_args(p) -> None:
                    help="synthetic recordings of the coverage test (default 200)")
     p.add_argument("--eps-truth", default="0.91,0.96", metavar="LOW,HIGH",
                    help="range of the true eps (default 0.91,0.96)")
+    p.add_argument("--real-recordings", type=int, default=200,
+                   help="synthetic recordings fitted as fit_restitution fits a video: own bins, "
+                        "the default design and refinement, simulations of their own, "
+                        "eps_plate drawn from the default prior (default 200; 0 skips)")
     p.add_argument("--pipeline", type=int, default=3,
                    help="whole-pipeline recordings with nuisances (default 3)")
     p.add_argument("--lab-cases", default="clean,all", metavar="CASE[,CASE...]",
@@ -56,6 +63,22 @@ def _coverage(n, lo, hi, ex, settings, seed=7):
     r = coverage(Conditions(**STEEL), truths, settings=settings, executor=ex, seed=seed,
                  progress=True)
     return r, time.perf_counter() - t
+
+
+def _coverage_real(n, lo, hi, ex, seed=8):
+    """The real path: each recording fitted with FitSettings()'s defaults (its own bins,
+    design and refinement, eps marginalised over eps_plate's default prior) and
+    simulations of its own; the recordings' eps_plate drawn from that prior."""
+    from beadcol.fitting.calibration import coverage
+    from beadcol.fitting.design import Conditions
+    from beadcol.fitting.fit import DEFAULT_EPS_PLATE_PRIOR
+    rng = np.random.default_rng(seed)
+    truths = rng.uniform(lo, hi, n)
+    plates = rng.uniform(*DEFAULT_EPS_PLATE_PRIOR, n)
+    t = time.perf_counter()
+    r = coverage(Conditions(**STEEL), truths, executor=ex, seed=seed, progress=True,
+                 real_path=True, eps_plate=plates)
+    return r, plates, time.perf_counter() - t
 
 
 def _pipeline(n, ex, lo, hi, seed=11, eps_plate=0.95):
@@ -135,7 +158,7 @@ def _tradeoff(ex, lo, hi):
     rows = []
     for periods, reps in ((250, 2), (500, 3), (1000, 4), (2000, 4)):
         s = FitSettings(stages=0, points=20, replicates=reps, eps_range=(0.85, 0.99),
-                        periods=periods)
+                        periods=periods, eps_plate_prior=None)
         r, wall = _coverage(30, lo, hi, ex, s, seed=periods)
         rows.append({"periods": periods, "replicates": reps, "wall_s": wall,
                      "rmse": r.rmse, "median_err": float(np.median(r.eps_err)),
@@ -152,7 +175,8 @@ def run(args) -> int:
     out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                        "load_1min": os.getloadavg()[0]}}
     with make_executor(None, args.workers) as ex:
-        s = FitSettings(stages=0, points=24, replicates=4, eps_range=(0.85, 0.99))
+        s = FitSettings(stages=0, points=24, replicates=4, eps_range=(0.85, 0.99),
+                        eps_plate_prior=None)
         cov, wall = _coverage(n, lo, hi, ex, s)
         out["coverage"] = {"recordings": n, "cover68": cov.cover68, "cover95": cov.cover95,
                            "cover68_binomial_err": float(np.sqrt(0.68 * 0.32 / n)),
@@ -162,6 +186,21 @@ def run(args) -> int:
                            "median_err": float(np.median(cov.eps_err)), "wall_s": wall}
         if not args.json:
             print(f"[coverage]  {cov.summary()}  ({wall:.0f} s)", flush=True)
+        nr = 8 if args.quick else args.real_recordings
+        if nr > 0:
+            cr, plates, wall = _coverage_real(nr, lo, hi, ex)
+            out["coverage_real_path"] = {
+                "recordings": nr, "cover68": cr.cover68, "cover95": cr.cover95,
+                "cover68_binomial_err": float(np.sqrt(0.68 * 0.32 / nr)),
+                "cover95_binomial_err": float(np.sqrt(0.95 * 0.05 / nr)),
+                "sbc_rank_hist": cr.rank_hist.tolist(), "sbc_ks_p": cr.rank_ks_p,
+                "bias": cr.bias, "rmse": cr.rmse, "median_err": float(np.median(cr.eps_err)),
+                "max_abs_pull": float(np.max(np.abs((cr.eps - cr.truth) / cr.eps_err))),
+                "wall_s": wall, "s_per_fit": wall / nr}
+            if not args.json:
+                print(f"[coverage, real path]  {cr.summary()}; max |pull| "
+                      f"{out['coverage_real_path']['max_abs_pull']:.2f}  ({wall:.0f} s, "
+                      f"{wall / nr:.1f} s per fit)", flush=True)
         m = 1 if args.quick else args.pipeline
         pipe = _pipeline(m, ex, lo, hi, eps_plate=1.0) + _pipeline(m, ex, lo, hi, seed=23)
         cases = [c.strip() for c in args.lab_cases.split(",") if c.strip() and c.strip() != "none"]

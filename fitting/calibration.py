@@ -123,36 +123,56 @@ class CoverageResult:
 
 def coverage(conditions: Conditions, truths, *, settings=None, executor=None, cache_dir=None,
              n_frames: int = 300, fps: float = 50.0, cal_err_mm: float = 0.05,
-             seed: int = 1, progress: bool = False) -> CoverageResult:
+             seed: int = 1, progress: bool = False, real_path: bool = False,
+             eps_plate=1.0) -> CoverageResult:
     """Fit synthetic recordings at the eps values ``truths`` and measure the coverage.
 
-    The design is fixed (``settings.stages`` is used as given; 0 keeps one design for all
-    recordings, whose simulations are then run once) and the summary bins are those of the
-    first recording, so that every fit shares the design's simulations.
+    ``real_path=False``: the design is fixed (``settings.stages`` is used as given; 0 keeps
+    one design for all recordings, whose simulations are then run once) and the summary
+    bins are those of the first recording (thinned where a recording's blocks support
+    fewer, :func:`beadcol.fitting.observed.thin_edges`), so that the fits share the
+    design's simulations.
+
+    ``real_path=True``: every recording is fitted as :func:`beadcol.fitting.fit.fit_restitution`
+    fits a video -- its own bins, the default design with its refinement (``settings``,
+    default :class:`beadcol.fitting.fit.FitSettings`) -- with simulations of its own
+    (the design's seeds differ between recordings), so that the fits are independent.
+
+    ``eps_plate``: the recordings' eps_plate, a number or an array (one per truth).
     """
+    from dataclasses import replace
+
     from scipy.stats import kstest
 
     from beadcol.fitting.design import SimCache
     from beadcol.fitting.fit import FitSettings, fit_observed
-    settings = settings or FitSettings(stages=0, points=24, replicates=4)
+    if settings is None:
+        settings = FitSettings() if real_path else FitSettings(stages=0, points=24,
+                                                               replicates=4,
+                                                               eps_plate_prior=None)
     truths = np.asarray(truths, float)
+    plates = np.broadcast_to(np.asarray(eps_plate, float), truths.shape)
     rng = np.random.default_rng(seed)
-    first = simulated_video_run(conditions, float(truths[0]), seed=10_000 + seed,
-                                n_frames=n_frames, fps=fps, cal_err_mm=cal_err_mm, rng=rng)
-    edges = first.summaries[0].edges_mm
+    edges = None
+    if not real_path:
+        first = simulated_video_run(conditions, float(truths[0]), seed=10_000 + seed,
+                                    n_frames=n_frames, fps=fps, cal_err_mm=cal_err_mm, rng=rng)
+        edges = first.summaries[0].edges_mm
     cache = cache_dir if cache_dir is not None else None
     mem = SimCache(None) if cache is None else None
     rows = []
     it = range(truths.size)
     if progress:
         from tqdm import tqdm
-        it = tqdm(it, desc="coverage", unit="fit", leave=False)
+        it = tqdm(it, desc="coverage" + (" (real path)" if real_path else ""), unit="fit",
+                  leave=False)
     for i in it:
         run = simulated_video_run(conditions, float(truths[i]), seed=20_000 + 1000 * seed + i,
                                   n_frames=n_frames, fps=fps, cal_err_mm=cal_err_mm, rng=rng,
-                                  edges_mm=edges)
-        res = fit_observed([run], settings=settings, executor=executor,
-                           cache_dir=cache, sim_cache=mem)
+                                  edges_mm=edges, eps_plate=float(plates[i]))
+        s = replace(settings, seed=settings.seed + 100_003 * seed + i) if real_path else settings
+        res = fit_observed([run], settings=s, executor=executor, cache_dir=cache,
+                           sim_cache=SimCache(None) if real_path and cache is None else mem)
         g = res.grid
         cdf = np.cumsum(g["posterior"].to_numpy()) * (g["eps"].iloc[1] - g["eps"].iloc[0])
         rank = float(np.interp(truths[i], g["eps"], cdf / cdf[-1]))

@@ -58,6 +58,14 @@ REFINE_DELTA = 30.0
 #: Share of eps_plate's prior range its 95 % interval must stay under for it to count as
 #: identified by the recordings (else the marginal mostly follows the prior box).
 IDENTIFIED_SHARE = 0.5
+#: eps_plate's range when it is not fitted and nothing else is said: the paper assumes 1
+#: for its glass plate without an error; the range reaches down to the steel beads' own
+#: rebound value (0.90, paper Sec. II), so that a plate as lossy as a bead is allowed for.
+DEFAULT_EPS_PLATE_PRIOR = (0.9, 1.0)
+#: Points of eps_plate's prior over which the marginal posterior is averaged, and the
+#: posterior quantiles taken of each.
+PLATE_PRIOR_POINTS = 41
+PLATE_QUANTILES = 2001
 #: Points of the dense grid (1-D), per axis (2-D).
 GRID_1D = 2001
 GRID_2D = 121
@@ -74,7 +82,13 @@ class FitSettings:
     eps_plate_range : (float, float)
         The prior range of eps_plate (only with ``eps_plate`` fitted).
     eps_plate : float
-        eps_plate held fixed when it is not fitted (the paper assumes 1).
+        eps_plate of the design's simulations when it is not fitted (the paper assumes 1).
+    eps_plate_prior : (float, float) or None
+        When eps_plate is not fitted: the range it is only known to lie in (a uniform
+        prior, holding ``eps_plate``); eps's posterior is marginalised over it
+        (:func:`_marginalise_plate`), so that the error bar carries what is not known of
+        eps_plate.  Default :data:`DEFAULT_EPS_PLATE_PRIOR`.  ``None`` holds eps_plate at
+        ``eps_plate`` exactly.
     periods : float
         Periods averaged per simulation (after ``transient_periods``).
     transient_periods : float
@@ -110,6 +124,7 @@ class FitSettings:
     eps_range: tuple = (0.5, 0.99)
     eps_plate_range: tuple = (0.5, 0.99)
     eps_plate: float = 1.0
+    eps_plate_prior: tuple | None = DEFAULT_EPS_PLATE_PRIOR
     periods: float = 1000.0
     transient_periods: float = 200.0
     points: int = 12
@@ -130,6 +145,19 @@ class FitSettings:
             if not lo < hi:
                 raise ParameterError(f"{name}: expected low < high, got {lo}, {hi}")
         check_finite("eps_plate", self.eps_plate, lo=0, hi=1)
+        if self.eps_plate_prior is not None:
+            try:
+                lo, hi = (float(x) for x in self.eps_plate_prior)
+            except (TypeError, ValueError):
+                raise ParameterError(f"eps_plate_prior: expected (low, high) or None, got "
+                                     f"{self.eps_plate_prior!r}") from None
+            check_finite("eps_plate_prior[0]", lo, lo=0, hi=1)
+            check_finite("eps_plate_prior[1]", hi, lo=0, hi=1)
+            if not lo <= self.eps_plate <= hi:
+                raise ParameterError(
+                    f"eps_plate_prior: ({lo:g}, {hi:g}) must hold eps_plate = "
+                    f"{self.eps_plate:g} (the design's value); give eps_plate_prior=None to "
+                    "hold eps_plate fixed")
         check_finite("periods", self.periods, lo=10)
         check_finite("transient_periods", self.transient_periods, lo=0)
         for name in ("points", "replicates", "refine_points", "refine_replicates",
@@ -161,6 +189,16 @@ class FitResult:
     eps_plate, eps_plate_err : float or None
         When fitted (else ``eps_plate_fixed`` holds the assumed value).
     eps_plate_fixed : float or None
+        eps_plate of the design's simulations when it is not fitted.
+    eps_plate_prior : (float, float) or None
+        When eps_plate is not fitted and not held exactly: the range eps is marginalised
+        over (``eps``, ``eps_err`` and the intervals are the marginal's).
+    eps_plate_shift : dict or None
+        The move of eps's posterior median from the design's eps_plate to each end of
+        the prior (keys: that end's eps_plate).
+    eps_err_at_eps_plate : float or None
+        eps's error with eps_plate held at ``eps_plate_fixed`` (the marginal's less
+        what eps_plate adds).
     correlation : float or None
         Posterior correlation of eps and eps_plate (2-D fits).
     eps_plate_identified : bool or None
@@ -228,6 +266,9 @@ class FitResult:
     eps_plate_identified: bool | None = None
     eps_plate_profile_68: tuple | None = None
     eps_plate_profile_95: tuple | None = None
+    eps_plate_prior: tuple | None = None
+    eps_plate_shift: dict | None = None
+    eps_err_at_eps_plate: float | None = None
 
     def __repr__(self) -> str:
         s = f"<FitResult eps={self.eps:.4f}+-{self.eps_err:.4f}"
@@ -258,6 +299,10 @@ class FitResult:
                      eps_plate_profile_95=list(self.eps_plate_profile_95 or ()))
         else:
             d["eps_plate_fixed"] = self.eps_plate_fixed
+            d["eps_plate_prior"] = (None if self.eps_plate_prior is None
+                                    else list(self.eps_plate_prior))
+            d["eps_plate_shift"] = self.eps_plate_shift
+            d["eps_err_at_eps_plate"] = self.eps_err_at_eps_plate
         return d
 
     def to_frame(self) -> pd.DataFrame:
@@ -278,7 +323,11 @@ class FitResult:
         lines = ["[[Fit]]",
                  f"    parameters       {', '.join(self.params)}"
                  + ("" if self.eps_plate is not None else
-                    f" (eps_plate fixed at {self.eps_plate_fixed:g})"),
+                    f" (eps_plate fixed at {self.eps_plate_fixed:g})"
+                    if self.eps_plate_prior is None else
+                    f" (eps_plate not fitted: marginalised over [{self.eps_plate_prior[0]:g}, "
+                    f"{self.eps_plate_prior[1]:g}], uniform; the design at "
+                    f"{self.eps_plate_fixed:g})"),
                  f"    simulations      {len(self.design)} ({self.settings.periods:g} periods each, "
                  f"{self.settings.stages} refinement stages)",
                  f"    chi-square       {self.chi2:.4g} ({self.dof} degrees of freedom; "
@@ -505,31 +554,18 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
     axes, grid = _grid(ranges)
     t_sim = t_emu = 0.0
 
-    results_all = []  # (run index, theta tuple, stage, TaskResult)
-    design_thetas = _design(ranges, settings.points)
-    stage_plan = [(design_thetas, settings.replicates)]
-    post = None
-    stage = 0
-    while True:
-        thetas, reps = stage_plan[-1]
-        tasks, index = _tasks_for(runs, thetas, reps, stage, settings, fit_plate)
-        t = time.perf_counter()
-        out = run_tasks(tasks, executor, cache=cache, progress=progress,
-                        desc=f"design stage {stage}")
-        t_sim += time.perf_counter() - t
-        results_all += [(i[0], i[1], i[2], o) for i, o in zip(index, out)]
-        t = time.perf_counter()
-        dev, chi2, emus = _score(runs, results_all, grid, settings.likelihood,
-                                 settings.emulator_logdet)
-        t_emu += time.perf_counter() - t
-        post = _posterior(axes, dev, fit_plate)
-        if stage >= settings.stages:
-            break
-        stage += 1
-        region = _region(axes, grid, dev, ranges)
-        stage_plan.append((_design(region, settings.refine_points), settings.refine_replicates))
+    results_all, dev, chi2, emus, post, ts = _run_design(
+        runs, axes, grid, ranges, _design(ranges, settings.points), settings, fit_plate,
+        executor, cache, progress)
+    t_sim, t_emu = t_sim + ts[0], t_emu + ts[1]
+    plate = None
+    if not fit_plate and settings.eps_plate_prior is not None:
+        plate = _marginalise_plate(runs, axes, grid, ranges, dev, post, settings, executor,
+                                   cache, progress)
+        t_sim, t_emu = t_sim + plate["timings"][0], t_emu + plate["timings"][1]
+        results_all = results_all + plate["results"]
 
-    # best value and its checks
+    # best value and its checks (at the design's eps_plate: the best eps there)
     best = np.array([post["median"]] if not fit_plate else
                     [post["first"]["median"], post["second"]["median"]])
     ibest = int(np.argmin(((grid - best[None, :]) ** 2).sum(axis=1)))
@@ -544,6 +580,10 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
 
     width = ranges[0][1] - ranges[0][0]
     p1 = post if not fit_plate else post["first"]
+    if plate is not None:
+        p1 = plate["posterior"]
+        if plate["message"]:
+            warnings.append(plate["message"])
     constrained = (p1["hi68"] - p1["lo68"]) < 0.5 * width
     msg = "fit converged"
     if not constrained:
@@ -597,7 +637,9 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
         grid_df["eps_plate"] = grid[:, 1]
         grid_df["posterior"] = post["posterior"].ravel()
     else:
-        grid_df["posterior"] = post["posterior"]
+        grid_df["posterior"] = p1["posterior"]
+        if plate is not None:
+            grid_df["posterior_at_eps_plate"] = post["posterior"]
     design_df = _design_frame(runs, results_all)
     emulated = {}
     if not fit_plate:
@@ -626,7 +668,131 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
                      success=True, message=msg, warnings=warnings, settings=settings,
                      timings_s={"simulate": t_sim, "emulate": t_emu}, observed=runs,
                      _plate_intervals=plate_iv, eps_plate_identified=identified,
-                     eps_plate_profile_68=prof68, eps_plate_profile_95=prof95)
+                     eps_plate_profile_68=prof68, eps_plate_profile_95=prof95,
+                     eps_plate_prior=None if plate is None else plate["prior"],
+                     eps_plate_shift=None if plate is None else plate["shift"],
+                     eps_err_at_eps_plate=None if plate is None else float(post["err"]))
+
+
+def _run_design(runs, axes, grid, ranges, first, settings, fit_plate, executor, cache,
+                progress, stage0=0, label="design"):
+    """The design's stages: simulate ``first`` (then ``settings.stages`` refinements),
+    emulate, score.  Returns (results, deviance, chi2, emulators, posterior, (t_sim,
+    t_emu))."""
+    results_all = []  # (run index, theta tuple, stage, TaskResult)
+    stage_plan = [(first, settings.replicates)]
+    t_sim = t_emu = 0.0
+    stage = 0
+    while True:
+        thetas, reps = stage_plan[-1]
+        tasks, index = _tasks_for(runs, thetas, reps, stage0 + stage, settings, fit_plate)
+        t = time.perf_counter()
+        out = run_tasks(tasks, executor, cache=cache, progress=progress,
+                        desc=f"{label} stage {stage}")
+        t_sim += time.perf_counter() - t
+        results_all += [(i[0], i[1], i[2], o) for i, o in zip(index, out)]
+        t = time.perf_counter()
+        dev, chi2, emus = _score(runs, results_all, grid, settings.likelihood,
+                                 settings.emulator_logdet)
+        t_emu += time.perf_counter() - t
+        post = _posterior(axes, dev, fit_plate)
+        if stage >= settings.stages:
+            break
+        stage += 1
+        region = _region(axes, grid, dev, ranges)
+        stage_plan.append((_design(region, settings.refine_points), settings.refine_replicates))
+    return results_all, dev, chi2, emus, post, (t_sim, t_emu)
+
+
+def _marginalise_plate(runs, axes, grid, ranges, dev, post, settings, executor, cache,
+                       progress) -> dict:
+    """eps's posterior with eps_plate unknown within ``settings.eps_plate_prior``.
+
+    Why.  With eps_plate held at a value it does not have, the fit moves eps along the
+    ridge of equal dissipation X (paper Eq. 13; rebuilt, X ~ (N - 1)(1 - eps) + (1 -
+    eps_p)), and the error bar at fixed eps_plate has no room for that: recordings made
+    with eps_p = 0.95 came out 0.006-0.010 low, 2 to 4 error bars.  The recordings cannot
+    tell eps_plate from eps (one run fixes X), so what is not known of eps_plate has to
+    enter as a prior and be integrated out.
+
+    How.  The posterior at the design's eps_plate p_0 is known; the fit is repeated at each
+    end of the prior that differs from p_0 (a design over the region where the first
+    posterior lives, moved along the ridge, one refinement), which gives the posterior
+    there.  In between, the posterior is the displacement interpolation of the two (their
+    quantile functions interpolated linearly in eps_plate: exact at the ends, a shift along
+    the ridge in between, the ridge being close to straight over 0.1 in eps_plate), and the
+    marginal is the average over the uniform prior -- the mixture's quantiles are read off
+    the pooled quantiles.  Each eps_plate is weighted by the prior alone, not by the
+    recordings' evidence: along the ridge the likelihood is flat to within what the
+    emulators' own errors change, so weighting by it would only add their noise.
+    """
+    from dataclasses import replace
+    lo, hi = (float(x) for x in settings.eps_plate_prior)
+    p0 = float(settings.eps_plate)
+    g = axes[0]
+    u = (np.arange(PLATE_QUANTILES) + 0.5) / PLATE_QUANTILES
+    q0 = _quantile_fn(g, post["posterior"], u)
+    ends, results, t_sim, t_emu = {}, [], 0.0, 0.0
+    inv_n1 = max(1.0 / max(r.conditions.beads - 1, 1) for r in runs if r.summaries)
+    keep = dev - dev.min() < REFINE_DELTA
+    a, b = float(grid[keep, 0].min()), float(grid[keep, 0].max())
+    for k, e in enumerate((lo, hi)):
+        if abs(e - p0) < 1e-9:
+            continue
+        # the ridge moves eps by about (p0 - e) / (N - 1) (Eq. 13); search twice as far
+        move = 2.0 * (p0 - e) * inv_n1
+        ra = (max(ranges[0][0], a + min(0.0, move)), min(ranges[0][1], b + max(0.0, move)))
+        pad = 0.15 * (ra[1] - ra[0])
+        ra = (max(ranges[0][0], ra[0] - pad), min(ranges[0][1], ra[1] + pad))
+        side = replace(settings, eps_plate=e, eps_plate_prior=None,
+                       replicates=settings.refine_replicates, stages=min(settings.stages, 1))
+        res, _, _, _, sp, ts = _run_design(runs, axes, grid, ranges,
+                                           _design([ra], settings.refine_points), side, False,
+                                           executor, cache, progress, stage0=100 + 10 * k,
+                                           label=f"eps_plate {e:g}")
+        t_sim, t_emu = t_sim + ts[0], t_emu + ts[1]
+        results += res
+        ends[e] = _quantile_fn(g, sp["posterior"], u)
+    qlo, qhi = ends.get(lo, q0), ends.get(hi, q0)
+    ps = np.linspace(lo, hi, PLATE_PRIOR_POINTS)
+    pooled = []
+    for x in ps:
+        if x <= p0 and p0 > lo:
+            t = (p0 - x) / (p0 - lo)
+            pooled.append((1 - t) * q0 + t * qlo)
+        elif x > p0:
+            t = (x - p0) / (hi - p0)
+            pooled.append((1 - t) * q0 + t * qhi)
+        else:
+            pooled.append(q0)
+    pooled = np.sort(np.concatenate(pooled))
+    lo95, lo68, med, hi68, hi95 = np.quantile(pooled, (0.025, 0.16, 0.5, 0.84, 0.975))
+    dens, _ = np.histogram(pooled, bins=np.concatenate([[g[0] - 0.5 * (g[1] - g[0])],
+                                                        0.5 * (g[1:] + g[:-1]),
+                                                        [g[-1] + 0.5 * (g[-1] - g[-2])]]),
+                           density=True)
+    shift = {f"{e:g}": float(np.median(q) - np.median(q0)) for e, q in ends.items()}
+    marg = {"posterior": dens, "median": float(med), "lo68": float(lo68), "hi68": float(hi68),
+            "lo95": float(lo95), "hi95": float(hi95), "err": 0.5 * float(hi68 - lo68),
+            "map": float(post["map"]), "mean": float(pooled.mean()),
+            "sd": float(pooled.std())}
+    msg = ""
+    if shift:
+        moved = ", ".join(f"{v:+.4f} at eps_plate {k}" for k, v in shift.items())
+        msg = (f"eps_plate is not fitted: eps is marginalised over eps_plate in "
+               f"[{lo:g}, {hi:g}] (uniform; the design's simulations at {p0:g}); eps's "
+               f"posterior median moves {moved}, and the error bar holds that "
+               f"({post['err']:.4f} at eps_plate = {p0:g} alone)")
+    return {"posterior": marg, "prior": (lo, hi), "shift": shift, "results": results,
+            "timings": (t_sim, t_emu), "message": msg}
+
+
+def _quantile_fn(grid: np.ndarray, density: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The quantiles ``u`` of a density on a grid (trapezoid CDF, linear interpolation)."""
+    c = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(grid))])
+    c = c / c[-1]
+    keep = np.concatenate([[True], np.diff(c) > 0])
+    return np.interp(u, c[keep], grid[keep])
 
 
 def _score(runs, results_all, grid, likelihood="gauss", emulator_logdet=True):

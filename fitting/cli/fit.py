@@ -20,6 +20,12 @@ def _pair(text: str) -> tuple:
     return lo, hi
 
 
+def _prior(text: str):
+    if text.strip().lower() == "none":
+        return "none"
+    return _pair(text)
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "fit", help="fit eps (and eps_plate) to recorded runs: value, error bar, report",
@@ -42,8 +48,14 @@ def register(subparsers) -> None:
     p.add_argument("--params", choices=("eps", "eps,eps_plate"), default="eps",
                    metavar="eps|eps,eps_plate",
                    help="what to fit (default eps, with eps_plate held at --eps-plate)")
-    p.add_argument("--eps-plate", type=float, default=1.0,
-                   help="eps_plate when it is not fitted (default 1, as the paper assumes)")
+    p.add_argument("--eps-plate", type=float, default=None,
+                   help="eps_plate of the simulations when it is not fitted (default 1, as "
+                        "the paper assumes); given alone, eps_plate is held at it exactly")
+    p.add_argument("--eps-plate-prior", type=_prior, default=None, metavar="LOW,HIGH|none",
+                   help="when eps_plate is not fitted: the range it is known to lie in; eps "
+                        "is marginalised over it, so its error bar holds what is not known "
+                        "of eps_plate (default 0.9,1 unless --eps-plate is given; 'none' "
+                        "holds eps_plate at --eps-plate)")
     p.add_argument("--eps-range", type=_pair, default=(0.5, 0.99), metavar="LOW,HIGH",
                    help="prior range of eps (default 0.5,0.99)")
     p.add_argument("--eps-plate-range", type=_pair, default=(0.5, 0.99), metavar="LOW,HIGH",
@@ -94,8 +106,20 @@ def run(args) -> int:
         raise ParameterError(f"--cache: {cache} is inside the run folder {f}; recordings' "
                              "folders are never written")
     params = tuple(args.params.split(","))
+    from beadcol.fitting.fit import DEFAULT_EPS_PLATE_PRIOR
+    if args.eps_plate_prior == "none":
+        prior = None
+    elif args.eps_plate_prior is not None:
+        prior = args.eps_plate_prior
+    else:  # the documented default, unless an eps_plate was named
+        prior = None if args.eps_plate is not None else DEFAULT_EPS_PLATE_PRIOR
+    eps_plate = args.eps_plate if args.eps_plate is not None else 1.0
+    if prior is not None and not prior[0] <= eps_plate <= prior[1]:
+        raise ParameterError(f"--eps-plate-prior: {prior[0]:g},{prior[1]:g} must hold "
+                             f"--eps-plate {eps_plate:g} (the simulations' value)")
     settings = FitSettings(eps_range=args.eps_range, eps_plate_range=args.eps_plate_range,
-                           eps_plate=args.eps_plate, periods=args.periods, points=args.points,
+                           eps_plate=eps_plate, eps_plate_prior=prior,
+                           periods=args.periods, points=args.points,
                            replicates=args.replicates, stages=args.stages, seed=args.seed)
     kinds = (args.only,) if args.only else ("video", "audio")
     warm_kernels()

@@ -18,6 +18,9 @@ import pytest
 from beadcol.data import demo_dir
 
 FAST = ["--points", "8", "--stages", "1", "--periods", "500", "--workers", "2"]
+# the demo video was simulated with eps_plate = 1: held there, the fit's accuracy is the
+# pipeline's (the default marginalises over eps_plate in [0.9, 1]: tests/fitting/test_fit_plate.py)
+KNOWN_PLATE = ["--eps-plate", "1"]
 
 
 def _beadcol(*args, cwd=None):
@@ -38,7 +41,7 @@ def steel_run(tmp_path_factory):
 def fitted(steel_run, tmp_path_factory):
     base = tmp_path_factory.mktemp("fit")
     p = _beadcol("fit", steel_run, "--out", base / "out", "--cache", base / "cache", "--json",
-                 *FAST)
+                 *FAST, *KNOWN_PLATE)
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout.strip().splitlines()[-1]), base, p
 
@@ -81,7 +84,7 @@ def test_unusable_trace_is_left_out_with_its_reason(fitted):
 def test_second_fit_reuses_the_analysis(fitted, steel_run):
     _, base, _ = fitted
     p = _beadcol("fit", steel_run, "--out", base / "out2", "--cache", base / "cache", "--json",
-                 "--no-report", *FAST)
+                 "--no-report", *FAST, *KNOWN_PLATE)
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout.strip().splitlines()[-1])
     assert d["runs"][0]["observables"]["video"]["reused_analysis"] is True

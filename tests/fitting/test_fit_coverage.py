@@ -22,7 +22,8 @@ STEEL = Conditions(beads=10, diameter_m=2.99e-3, frequency_hz=21.0, amplitude_m=
 def slice_result():
     rng = np.random.default_rng(20261222)
     truths = rng.uniform(0.91, 0.96, 24)
-    s = FitSettings(stages=0, points=16, replicates=4, eps_range=(0.85, 0.99), periods=600)
+    s = FitSettings(stages=0, points=16, replicates=4, eps_range=(0.85, 0.99), periods=600,
+                    eps_plate_prior=None)
     return coverage(STEEL, truths, settings=s, seed=3)
 
 

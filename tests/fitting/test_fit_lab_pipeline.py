@@ -15,7 +15,8 @@ from beadcol.fitting.fit import FitSettings, fit_restitution
 from beadcol.fitting.sim_vision import REFERENCE, sim_trajectory
 
 TRUTH = 0.94
-FAST = FitSettings(points=8, stages=1, periods=500, eps_range=(0.85, 0.99))
+FAST = FitSettings(points=8, stages=1, periods=500, eps_range=(0.85, 0.99),
+                   eps_plate_prior=None)  # eps_plate is known here: 1
 
 
 @pytest.fixture(scope="module")
