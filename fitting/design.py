@@ -5,9 +5,9 @@ run's summary vector (:mod:`beadcol.fitting.summaries`) computed exactly as from
 recording: the video summary from the trajectory sampled 25 times a period, the audio
 summary from the simulated flights.  Tasks run through an executor with the
 :class:`concurrent.futures.Executor` interface (:func:`beadcol.fitting.executor.make_executor`:
-local processes, or a Dask cluster); each finished task is appended to a cache file at
-once, so that Ctrl-C (or a crash) loses only the tasks still running and a rerun starts
-where the last one stopped.
+local processes, or a Dask cluster); each finished task is written at once to the store
+sweeps use (``CACHE/runs/KEY.json``), so that Ctrl-C (or a crash) loses only the tasks
+still running and a rerun starts where the last one stopped.
 """
 from __future__ import annotations
 
@@ -183,16 +183,21 @@ def simulate_task(task: SimTask) -> TaskResult:
 
 
 class SimCache:
-    """Finished tasks, one JSON line each, in ``folder/simulations.jsonl`` (append-only).
+    """Finished tasks in the store sweeps use: ``folder/runs/KEY.json``, one file each,
+    written atomically (:func:`beadcol.fitting.sweep.store_write`).
 
-    ``folder=None`` keeps them in memory only.
+    ``folder=None`` keeps them in memory only.  A ``folder/simulations.jsonl`` (one JSON
+    line per task, the format of earlier versions of the fit) is read too, so that such a
+    cache keeps being reused.
     """
 
     def __init__(self, folder: str | os.PathLike | None):
-        self.path = None if folder is None else Path(folder) / "simulations.jsonl"
+        self.folder = None if folder is None else Path(folder)
+        self.path = None if folder is None else self.folder / "runs"
         self._mem: dict[str, TaskResult] = {}
-        if self.path is not None and self.path.is_file():
-            for line in self.path.read_text().splitlines():
+        legacy = None if folder is None else self.folder / "simulations.jsonl"
+        if legacy is not None and legacy.is_file():
+            for line in legacy.read_text().splitlines():
                 try:
                     r = TaskResult.from_json(line)
                 except (ValueError, TypeError):
@@ -200,14 +205,33 @@ class SimCache:
                 self._mem[r.key] = r
 
     def get(self, key: str) -> TaskResult | None:
-        return self._mem.get(key)
+        r = self._mem.get(key)
+        if r is None and self.path is not None:
+            from beadcol.fitting.sweep import store_read
+            d = store_read(self.path / f"{key}.json")
+            if d is not None:
+                try:
+                    r = TaskResult(**_nan_lists(d))
+                except TypeError:
+                    return None
+                self._mem[key] = r
+        return r
 
     def put(self, r: TaskResult) -> None:
         self._mem[r.key] = r
         if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            with open(self.path, "a") as fh:
-                fh.write(r.to_json() + "\n")
+            from beadcol.fitting.sweep import store_write
+            self.path.mkdir(parents=True, exist_ok=True)
+            store_write(asdict(r), self.path / f"{r.key}.json")
+
+
+def _nan_lists(d: dict) -> dict:
+    """A stored TaskResult's nulls back to NaN (the store writes non-finite numbers as null)."""
+    def fix(v):
+        if isinstance(v, list):
+            return [fix(x) for x in v]
+        return float("nan") if v is None else v
+    return {k: (fix(v) if isinstance(v, list) else v) for k, v in d.items()}
 
 
 def run_tasks(tasks: list[SimTask], executor=None, *, cache: SimCache | None = None,

@@ -190,7 +190,17 @@ def write_report(res, folder: str | Path) -> Path:
                  + ("" if res.eps_plate_identified is not False else
                     " (not identified by these recordings: read the contour)") + "</p>")
     else:
-        plate = f"<p>eps_plate held at {res.eps_plate_fixed:g}.</p>"
+        if res.eps_plate_prior is None:
+            plate = f"<p>eps_plate held at {res.eps_plate_fixed:g}.</p>"
+        else:
+            lo, hi = res.eps_plate_prior
+            moved = ", ".join(f"{v:+.4f} at eps_plate {k}"
+                              for k, v in (res.eps_plate_shift or {}).items())
+            plate = (f"<p>eps_plate not fitted: eps is marginalised over eps_plate in "
+                     f"[{lo:g}, {hi:g}] (uniform; the simulations at {res.eps_plate_fixed:g}"
+                     + (f"; eps moves {moved}" if moved else "")
+                     + f"). With eps_plate held at {res.eps_plate_fixed:g} the error would be "
+                     f"{res.eps_err_at_eps_plate:.4f}.</p>")
     body = "".join(f"<figure><img src='{f}' alt='{html.escape(t)}'><figcaption>{t}</figcaption>"
                    "</figure>" for t, f in figs)
     page = f"""<!DOCTYPE html>

@@ -66,7 +66,7 @@ import pandas as pd
 from beadcol.common.errors import InputError, ParameterError
 
 __all__ = ["SweepSpec", "SweepResult", "load_spec", "expand", "run_sweep", "run_one",
-           "code_version", "run_key", "OBSERVABLES", "PARAMS"]
+           "code_version", "run_key", "store_read", "store_write", "OBSERVABLES", "PARAMS"]
 
 log = logging.getLogger("beadcol.sweep")
 
@@ -589,17 +589,28 @@ def _plain(x):
     return x
 
 
-def _store_write(row: Mapping, path: Path) -> None:
+def store_write(row: Mapping, path: Path) -> None:
+    """Write one finished run of a store (``OUT/runs/KEY.json``) atomically.
+
+    The store of finished simulations, shared by sweeps and by a fit's design
+    (:class:`beadcol.fitting.design.SimCache`): one JSON file per run, named by a key that
+    hashes what the run computed and the simulation's code
+    (:func:`beadcol.fitting.executor.simulation_version`); non-finite numbers become null.
+    """
     from beadcol.common.tables import atomic_path
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(row, allow_nan=False, sort_keys=True))
+        tmp.write_text(json.dumps(_plain(row), allow_nan=False, sort_keys=True))
 
 
-def _store_read(path: Path) -> dict | None:
+def store_read(path: Path) -> dict | None:
+    """One stored run, or None when it is not there (or unreadable)."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):  # a file cut short cannot exist (atomic), but be lenient
         return None
+
+
+_store_write, _store_read = store_write, store_read
 
 
 def run_sweep(spec: SweepSpec | Mapping | str | os.PathLike, out: str | os.PathLike | None = None, *,

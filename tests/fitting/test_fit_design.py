@@ -53,8 +53,7 @@ def test_interrupt_keeps_finished_simulations(tmp_path, monkeypatch):
     monkeypatch.setattr(design, "simulate_task", flaky)
     with pytest.raises(KeyboardInterrupt):
         run_tasks(tasks, None, cache=SimCache(tmp_path))
-    lines = (tmp_path / "simulations.jsonl").read_text().splitlines()
-    assert len(lines) == 2
+    assert len(list((tmp_path / "runs").glob("*.json"))) == 2
     # the rerun simulates only what is missing
     calls.clear()
     stop["at"] = None
@@ -63,11 +62,25 @@ def test_interrupt_keeps_finished_simulations(tmp_path, monkeypatch):
     assert [o.seed for o in out] == [t.seed for t in tasks]
 
 
-def test_cache_survives_a_line_cut_short(tmp_path):
+def test_cache_is_the_sweeps_store(tmp_path):
+    """One store for finished simulations: a fit's design writes OUT/runs/KEY.json as a
+    sweep does (fitting.sweep.store_write), and a new cache reads it back."""
+    from beadcol.fitting.sweep import store_read
+    t = SimTask(conditions=_tasks(1)[0].conditions, eps=0.9, eps_plate=1.0, seed=3,
+                periods=30, transient_periods=5, kinds=("video", "audio"), edges_mm=(10.0,))
+    r = simulate_task(t)
+    SimCache(tmp_path).put(r)
+    f = tmp_path / "runs" / f"{r.key}.json"
+    assert store_read(f)["key"] == r.key
+    got = SimCache(tmp_path).get(r.key)
+    assert got.video == r.video
+    np.testing.assert_array_equal(np.asarray(got.audio, float), np.asarray(r.audio, float))
+
+
+def test_an_older_jsonl_cache_is_still_read_with_a_line_cut_short(tmp_path):
     r = simulate_task(_tasks(1)[0])
-    c = SimCache(tmp_path)
-    c.put(r)
-    with open(tmp_path / "simulations.jsonl", "a") as fh:
+    with open(tmp_path / "simulations.jsonl", "w") as fh:
+        fh.write(r.to_json() + "\n")
         fh.write('{"key": "abc", "eps"')  # a crash in the middle of a write
     c2 = SimCache(tmp_path)
     assert c2.get(r.key).video == r.video
