@@ -554,14 +554,14 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
     axes, grid = _grid(ranges)
     t_sim = t_emu = 0.0
 
-    results_all, dev, chi2, emus, post, ts = _run_design(
+    results_all, dev, chi2, emus, post, ts, dev_own = _run_design(
         runs, axes, grid, ranges, _design(ranges, settings.points), settings, fit_plate,
         executor, cache, progress)
     t_sim, t_emu = t_sim + ts[0], t_emu + ts[1]
     plate = None
     if not fit_plate and settings.eps_plate_prior is not None:
-        plate = _marginalise_plate(runs, axes, grid, ranges, dev, post, settings, executor,
-                                   cache, progress)
+        plate = _marginalise_plate(runs, axes, grid, ranges, dev, dev_own, post, settings,
+                                   executor, cache, progress)
         t_sim, t_emu = t_sim + plate["timings"][0], t_emu + plate["timings"][1]
         results_all = results_all + plate["results"]
 
@@ -678,7 +678,7 @@ def _run_design(runs, axes, grid, ranges, first, settings, fit_plate, executor, 
                 progress, stage0=0, label="design"):
     """The design's stages: simulate ``first`` (then ``settings.stages`` refinements),
     emulate, score.  Returns (results, deviance, chi2, emulators, posterior, (t_sim,
-    t_emu))."""
+    t_emu), the deviance with the recordings' own covariance in the log det)."""
     results_all = []  # (run index, theta tuple, stage, TaskResult)
     stage_plan = [(first, settings.replicates)]
     t_sim = t_emu = 0.0
@@ -692,8 +692,8 @@ def _run_design(runs, axes, grid, ranges, first, settings, fit_plate, executor, 
         t_sim += time.perf_counter() - t
         results_all += [(i[0], i[1], i[2], o) for i, o in zip(index, out)]
         t = time.perf_counter()
-        dev, chi2, emus = _score(runs, results_all, grid, settings.likelihood,
-                                 settings.emulator_logdet)
+        dev, chi2, emus, dev_own = _score(runs, results_all, grid, settings.likelihood,
+                                          settings.emulator_logdet)
         t_emu += time.perf_counter() - t
         post = _posterior(axes, dev, fit_plate)
         if stage >= settings.stages:
@@ -701,11 +701,11 @@ def _run_design(runs, axes, grid, ranges, first, settings, fit_plate, executor, 
         stage += 1
         region = _region(axes, grid, dev, ranges)
         stage_plan.append((_design(region, settings.refine_points), settings.refine_replicates))
-    return results_all, dev, chi2, emus, post, (t_sim, t_emu)
+    return results_all, dev, chi2, emus, post, (t_sim, t_emu), dev_own
 
 
-def _marginalise_plate(runs, axes, grid, ranges, dev, post, settings, executor, cache,
-                       progress) -> dict:
+def _marginalise_plate(runs, axes, grid, ranges, dev, dev_own, post, settings, executor,
+                       cache, progress) -> dict:
     """eps's posterior with eps_plate unknown within ``settings.eps_plate_prior``.
 
     Why.  With eps_plate held at a value it does not have, the fit moves eps along the
@@ -721,10 +721,14 @@ def _marginalise_plate(runs, axes, grid, ranges, dev, post, settings, executor, 
     there.  In between, the posterior is the displacement interpolation of the two (their
     quantile functions interpolated linearly in eps_plate: exact at the ends, a shift along
     the ridge in between, the ridge being close to straight over 0.1 in eps_plate), and the
-    marginal is the average over the uniform prior -- the mixture's quantiles are read off
-    the pooled quantiles.  Each eps_plate is weighted by the prior alone, not by the
-    recordings' evidence: along the ridge the likelihood is flat to within what the
-    emulators' own errors change, so weighting by it would only add their noise.
+    marginal is their average over the prior weighted by the recordings' likelihood of each
+    eps_plate, ``Z(eps_p) = integral of exp(-deviance / 2) over eps`` (log Z interpolated
+    linearly in eps_plate between the ends), read off the pooled, weighted quantiles.
+    One run at one Gamma constrains only X, Z is about flat and the marginal about the
+    prior's average; several runs across Gamma or N can tell eps_plate apart, and Z says so
+    (the three steel demo videos: chi2 6.6 at eps_plate 1 against 17.8 at 0.9 for 9 degrees
+    of freedom).  Z's log det holds only the recordings' own covariance, not the
+    emulator's, whose size follows how densely each design was simulated.
     """
     from dataclasses import replace
     lo, hi = (float(x) for x in settings.eps_plate_prior)
@@ -732,7 +736,7 @@ def _marginalise_plate(runs, axes, grid, ranges, dev, post, settings, executor, 
     g = axes[0]
     u = (np.arange(PLATE_QUANTILES) + 0.5) / PLATE_QUANTILES
     q0 = _quantile_fn(g, post["posterior"], u)
-    ends, results, t_sim, t_emu = {}, [], 0.0, 0.0
+    ends, logz, results, t_sim, t_emu = {}, {}, [], 0.0, 0.0
     inv_n1 = max(1.0 / max(r.conditions.beads - 1, 1) for r in runs if r.summaries)
     keep = dev - dev.min() < REFINE_DELTA
     a, b = float(grid[keep, 0].min()), float(grid[keep, 0].max())
@@ -746,45 +750,69 @@ def _marginalise_plate(runs, axes, grid, ranges, dev, post, settings, executor, 
         ra = (max(ranges[0][0], ra[0] - pad), min(ranges[0][1], ra[1] + pad))
         side = replace(settings, eps_plate=e, eps_plate_prior=None,
                        replicates=settings.refine_replicates, stages=min(settings.stages, 1))
-        res, _, _, _, sp, ts = _run_design(runs, axes, grid, ranges,
+        res, _, _, _, sp, ts, dev_e = _run_design(runs, axes, grid, ranges,
                                            _design([ra], settings.refine_points), side, False,
                                            executor, cache, progress, stage0=100 + 10 * k,
                                            label=f"eps_plate {e:g}")
         t_sim, t_emu = t_sim + ts[0], t_emu + ts[1]
         results += res
         ends[e] = _quantile_fn(g, sp["posterior"], u)
+        logz[e] = _log_evidence(g, dev_e)
     qlo, qhi = ends.get(lo, q0), ends.get(hi, q0)
+    z0 = _log_evidence(g, dev_own)
+    zlo, zhi = logz.get(lo, z0), logz.get(hi, z0)
     ps = np.linspace(lo, hi, PLATE_PRIOR_POINTS)
-    pooled = []
+    pooled, logw = [], []
     for x in ps:
         if x <= p0 and p0 > lo:
             t = (p0 - x) / (p0 - lo)
             pooled.append((1 - t) * q0 + t * qlo)
+            logw.append((1 - t) * z0 + t * zlo)
         elif x > p0:
             t = (x - p0) / (hi - p0)
             pooled.append((1 - t) * q0 + t * qhi)
+            logw.append((1 - t) * z0 + t * zhi)
         else:
             pooled.append(q0)
-    pooled = np.sort(np.concatenate(pooled))
-    lo95, lo68, med, hi68, hi95 = np.quantile(pooled, (0.025, 0.16, 0.5, 0.84, 0.975))
-    dens, _ = np.histogram(pooled, bins=np.concatenate([[g[0] - 0.5 * (g[1] - g[0])],
-                                                        0.5 * (g[1:] + g[:-1]),
-                                                        [g[-1] + 0.5 * (g[-1] - g[-2])]]),
+            logw.append(z0)
+    logw = np.array(logw)
+    w = np.exp(logw - logw.max())
+    w = np.repeat(w / w.sum(), PLATE_QUANTILES) / PLATE_QUANTILES
+    pooled = np.concatenate(pooled)
+    order = np.argsort(pooled)
+    pooled, w = pooled[order], w[order]
+    cw = np.cumsum(w) - 0.5 * w
+    lo95, lo68, med, hi68, hi95 = np.interp((0.025, 0.16, 0.5, 0.84, 0.975), cw, pooled)
+    dens, _ = np.histogram(pooled, weights=w,
+                           bins=np.concatenate([[g[0] - 0.5 * (g[1] - g[0])],
+                                                0.5 * (g[1:] + g[:-1]),
+                                                [g[-1] + 0.5 * (g[-1] - g[-2])]]),
                            density=True)
     shift = {f"{e:g}": float(np.median(q) - np.median(q0)) for e, q in ends.items()}
+    weight = {f"{e:g}": float(np.exp(np.clip(z - z0, -700.0, 700.0))) for e, z in logz.items()}
     marg = {"posterior": dens, "median": float(med), "lo68": float(lo68), "hi68": float(hi68),
             "lo95": float(lo95), "hi95": float(hi95), "err": 0.5 * float(hi68 - lo68),
-            "map": float(post["map"]), "mean": float(pooled.mean()),
-            "sd": float(pooled.std())}
+            "map": float(post["map"]), "mean": float(np.sum(w * pooled)),
+            "sd": float(np.sqrt(np.sum(w * (pooled - np.sum(w * pooled)) ** 2)))}
     msg = ""
     if shift:
         moved = ", ".join(f"{v:+.4f} at eps_plate {k}" for k, v in shift.items())
+        rel = ", ".join(f"{v:.3g} at eps_plate {k}" for k, v in weight.items())
         msg = (f"eps_plate is not fitted: eps is marginalised over eps_plate in "
-               f"[{lo:g}, {hi:g}] (uniform; the design's simulations at {p0:g}); eps's "
-               f"posterior median moves {moved}, and the error bar holds that "
+               f"[{lo:g}, {hi:g}] (uniform prior; the design's simulations at {p0:g}); eps's "
+               f"posterior median moves {moved}, the recordings' likelihood relative to "
+               f"eps_plate = {p0:g} is {rel}, and the error bar holds that "
                f"({post['err']:.4f} at eps_plate = {p0:g} alone)")
-    return {"posterior": marg, "prior": (lo, hi), "shift": shift, "results": results,
-            "timings": (t_sim, t_emu), "message": msg}
+    return {"posterior": marg, "prior": (lo, hi), "shift": shift, "evidence_ratio": weight,
+            "results": results, "timings": (t_sim, t_emu), "message": msg}
+
+
+def _log_evidence(grid: np.ndarray, deviance: np.ndarray) -> float:
+    """log of the integral over eps of exp(-deviance / 2) (flat prior on the grid)."""
+    m = float(np.nanmin(deviance))
+    f = np.exp(-0.5 * (deviance - m))
+    area = np.trapezoid(f, grid) if hasattr(np, "trapezoid") else np.trapz(f, grid)
+    return float(np.log(max(area, 1e-300)) - 0.5 * m)
 
 
 def _quantile_fn(grid: np.ndarray, density: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -796,9 +824,11 @@ def _quantile_fn(grid: np.ndarray, density: np.ndarray, u: np.ndarray) -> np.nda
 
 
 def _score(runs, results_all, grid, likelihood="gauss", emulator_logdet=True):
-    """Deviance and chi2 on the grid, summed over every run's summaries."""
+    """Deviance, chi2 and the deviance with the recordings' own covariance in the log det,
+    on the grid, summed over every run's summaries; and the emulators."""
     dev = np.zeros(grid.shape[0])
     chi2 = np.zeros(grid.shape[0])
+    dev_own = np.zeros(grid.shape[0])
     emus = {}
     for ri, r in enumerate(runs):
         for s in r.summaries:
@@ -827,8 +857,15 @@ def _score(runs, results_all, grid, likelihood="gauss", emulator_logdet=True):
             c, ld = chi2_terms(s.value, s.cov, pred["mean"], sig, phys)
             chi2 += c
             dev += deviance_terms(c, ld, s.n_blocks if likelihood == "t" else None)
+            # the deviance with only the recording's own covariance in the log det (its
+            # emulator's share depends on how dense the design is, not on the parameters):
+            # what designs at different eps_plate are compared by (_marginalise_plate)
+            own = np.broadcast_to(s.cov, sig.shape) + (pred["extra"] if extra is not None
+                                                        else 0.0)
+            L = np.linalg.cholesky(own + 1e-300 * np.eye(own.shape[-1]))
+            dev_own += c + 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
             emus[(ri, s.kind)] = (emu, pred)
-    return dev, chi2, emus
+    return dev, chi2, emus, dev_own
 
 
 def _short_record_cov(thetas, segs, K):

@@ -58,3 +58,43 @@ def test_prior_must_hold_the_designs_eps_plate():
         FitSettings(eps_plate=0.8)
     FitSettings(eps_plate=0.8, eps_plate_prior=None)
     FitSettings(eps_plate=0.95, eps_plate_prior=(0.9, 1.0))
+
+
+def _gauss_dev(g, mu, sd, offset=0.0):
+    return ((g - mu) / sd) ** 2 + offset
+
+
+@pytest.mark.parametrize("delta_dev", [0.0, 20.0])
+def test_marginal_is_the_evidence_weighted_mixture_along_the_ridge(monkeypatch, delta_dev):
+    # the posterior at eps_plate = 1 is N(0.92, 0.002); the repeated fit at eps_plate = 0.9
+    # finds N(0.935, 0.002) with its deviance delta_dev higher.  With equal evidence the
+    # marginal is the Gaussian convolved with a uniform of width 0.015 (median 0.9275, sd
+    # sqrt(0.002^2 + 0.015^2 / 12)); with the 0.9 end 20 units of deviance worse, the
+    # weights fall as exp(-10 t) along the prior and the marginal stays near 0.92
+    import beadcol.fitting.fit as F
+    from beadcol.fitting.likelihood import posterior_1d
+    g = np.linspace(0.85, 0.99, 2001)
+    axes, grid = [g], g[:, None]
+    main = _gauss_dev(g, 0.92, 0.002)
+
+    def fake_design(runs, axes, grid, ranges, first, settings, *a, **k):
+        dev = _gauss_dev(g, 0.935, 0.002, delta_dev)
+        return [], dev, dev, {}, posterior_1d(g, dev), (0.0, 0.0), dev
+    monkeypatch.setattr(F, "_run_design", fake_design)
+
+    class Run:  # what _marginalise_plate reads of a run
+        summaries = [object()]
+        conditions = STEEL
+    out = F._marginalise_plate([Run()], axes, grid, [(0.85, 0.99)], main, main,
+                               posterior_1d(g, main), FitSettings(), None, None, False)
+    m = out["posterior"]
+    assert out["shift"]["0.9"] == pytest.approx(0.015, abs=2e-4)
+    if delta_dev == 0.0:
+        assert out["evidence_ratio"]["0.9"] == pytest.approx(1.0, rel=1e-6)
+        assert m["median"] == pytest.approx(0.9275, abs=3e-4)
+        assert m["sd"] == pytest.approx(np.sqrt(0.002 ** 2 + 0.015 ** 2 / 12), rel=0.05)
+    else:
+        assert out["evidence_ratio"]["0.9"] == pytest.approx(np.exp(-10.0), rel=1e-3)
+        # weights exp(-10 t), t in [0, 1]: mean shift 0.015 * (1/10 - e^-10 / (1 - e^-10))
+        assert m["mean"] == pytest.approx(0.92 + 0.0015, abs=3e-4)
+        assert m["hi95"] < 0.9275
