@@ -1,11 +1,11 @@
 """``beadcol bench fit``: calibration, accuracy and cost of the restitution fit.
 
-1. Coverage: --real-recordings synthetic video recordings (observable level, see below)
-   fitted exactly as fit_restitution fits a video -- each its own bins, the default design
-   with its refinement, simulations of its own, eps marginalised over eps_plate's default
-   prior (the recordings' eps_plate drawn from it) -- and --recordings (observable level: a fresh simulation
-   per recording at a known eps drawn uniformly from --eps-truth, 300 frames at 50 fps, a
-   drawn calibration error of the heights) fitted with one shared design; prints how often
+1. Coverage: synthetic video recordings at the observable level (a fresh simulation per
+   recording at a known eps drawn uniformly from --eps-truth, 300 frames at 50 fps, a drawn
+   calibration error of the heights): --real-recordings fitted exactly as fit_restitution
+   fits a video (each its own bins, the default design with its refinement, simulations
+   of its own, eps marginalised over eps_plate's default prior, the recordings' eps_plate
+   drawn from it), and --recordings fitted with one shared design; prints how often
    the 68 % and 95 % intervals hold the truth (with the binomial error of that rate), the
    SBC rank histogram and its KS p-value, bias and rmse.
 2. Whole pipeline: --pipeline videos rendered by the forward model vision.synthetic (the
