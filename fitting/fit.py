@@ -750,10 +750,15 @@ def _marginalise_plate(runs, axes, grid, ranges, dev, dev_own, post, settings, e
         ra = (max(ranges[0][0], ra[0] - pad), min(ranges[0][1], ra[1] + pad))
         side = replace(settings, eps_plate=e, eps_plate_prior=None,
                        replicates=settings.refine_replicates, stages=min(settings.stages, 1))
-        res, _, _, _, sp, ts, dev_e = _run_design(runs, axes, grid, ranges,
-                                           _design([ra], settings.refine_points), side, False,
-                                           executor, cache, progress, stage0=100 + 10 * k,
-                                           label=f"eps_plate {e:g}")
+        res, dev_s, _, _, sp, ts, dev_e = _run_design(
+            runs, axes, grid, [ra], _design([ra], settings.refine_points), side, False,
+            executor, cache, progress, stage0=100 + 10 * k, label=f"eps_plate {e:g}")
+        # the repeated fit's emulator knows only its design's range: outside it, it
+        # extrapolates, and a spurious minimum there took a posterior to eps = 0.70 for a
+        # recording at 0.947; the posterior and the evidence are read inside that range only
+        outside = (g < ra[0]) | (g > ra[1])
+        dev_s, dev_e = np.where(outside, np.inf, dev_s), np.where(outside, np.inf, dev_e)
+        sp = posterior_1d(g, dev_s)
         t_sim, t_emu = t_sim + ts[0], t_emu + ts[1]
         results += res
         ends[e] = _quantile_fn(g, sp["posterior"], u)

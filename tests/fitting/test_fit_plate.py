@@ -98,3 +98,26 @@ def test_marginal_is_the_evidence_weighted_mixture_along_the_ridge(monkeypatch, 
         # weights exp(-10 t), t in [0, 1]: mean shift 0.015 * (1/10 - e^-10 / (1 - e^-10))
         assert m["mean"] == pytest.approx(0.92 + 0.0015, abs=3e-4)
         assert m["hi95"] < 0.9275
+
+
+def test_repeated_fit_is_read_inside_its_designs_range(monkeypatch):
+    # the repeated fit at eps_plate = 0.9 is designed near the first posterior; its
+    # emulator extrapolates elsewhere, and a spurious deep minimum there (here at 0.70)
+    # must not become the posterior (it took one recording at eps = 0.947 to 0.80 +- 0.11)
+    import beadcol.fitting.fit as F
+    from beadcol.fitting.likelihood import posterior_1d
+    g = np.linspace(0.5, 0.99, 2001)
+    main = _gauss_dev(g, 0.92, 0.002)
+
+    def fake_design(runs, axes, grid, ranges, first, settings, *a, **k):
+        dev = np.minimum(_gauss_dev(g, 0.935, 0.002), _gauss_dev(g, 0.70, 0.01, -50.0))
+        return [], dev, dev, {}, posterior_1d(g, dev), (0.0, 0.0), dev
+    monkeypatch.setattr(F, "_run_design", fake_design)
+
+    class Run:
+        summaries = [object()]
+        conditions = STEEL
+    out = F._marginalise_plate([Run()], [g], g[:, None], [(0.5, 0.99)], main, main,
+                               posterior_1d(g, main), FitSettings(), None, None, False)
+    assert out["shift"]["0.9"] == pytest.approx(0.015, abs=5e-4)
+    assert 0.92 < out["posterior"]["median"] < 0.935
