@@ -896,6 +896,7 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
             vb = right.mean() if right.size else va
             Mf[i, a:b] = va + (vb - va) * (idx[a:b] - a + 0.5) / max(b - a, 1)
     Mf += 1e-6 * Mf.max(axis=1, keepdims=True) + 1e-300
+    ref = _ReferenceFrames(S[used & (sel.found == N) & np.isfinite(S).all(axis=1)], dpx)
     for f in np.flatnonzero(used & (sel.found < N)):
         have = np.flatnonzero(np.isfinite(S[f]))
         for i in np.flatnonzero(~np.isfinite(S[f])):
@@ -908,6 +909,18 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
                 else n_sub - 1
             m = Mb[i, j0:j1 + 1] if j1 >= j0 else Mb[i, :0]
             bl = blind[j0:j0 + m.size]
+            if not bl.any() and ref.usable:
+                # where the complete frames that look like this one had it
+                u, wu = ref.fill(S[f], have, i, lo, hi_s)
+                if wu is not None:
+                    u = sub_of(u)
+                    jl = np.floor(u).astype(np.int64)
+                    fr_ = u - jl
+                    for jj, ww in ((jl, wu * (1.0 - fr_)), (jl + 1, wu * fr_)):
+                        ok = (jj >= 0) & (jj < n_sub)
+                        np.add.at(H[f // block], jj[ok], ww[ok])
+                    Zi[f, i] = float(wu @ np.interp(u, idx, z_sub))
+                    continue
             if bl.any():  # it can be where static light hides the beads: it is there
                 m = Mf[i, j0:j0 + m.size] * bl
             if m.sum() <= 0:  # nowhere it was seen: its whole distribution
@@ -919,6 +932,68 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
             H[f // block, j0:j0 + w.size] += w
             Zi[f, i] = float(w @ z_sub[j0:j0 + w.size])
     return H, HF, Zi
+
+
+class _ReferenceFrames:
+    """The frames where all N beads were found, as the reference for filling in a bead not found.
+
+    A bead not found in frame ``f`` is placed where it was, relative to its nearest neighbour
+    found, in the complete frames whose found beads lie as in frame ``f``: each complete frame
+    ``r`` weighs by a Gaussian kernel in the lowest height and the gaps between consecutive
+    beads among those found in ``f`` (:func:`gaps_of`; bandwidths by Scott's
+    rule, at least a tenth of a diameter), and puts the bead at ``S[f, nb] + R[r, i] - R[r, nb]``
+    (``nb`` its nearest neighbour found, the one below on a tie), inside the room the beads
+    found leave it.  Conditioned on the whole frame, not on the bead's own distribution: a top
+    bead missing in a frame where the column rides low is low too.
+    """
+
+    MIN_FRAMES = 20
+    MAX_FRAMES = 4000
+
+    def __init__(self, R: np.ndarray, d_px: float):
+        if R.shape[0] > self.MAX_FRAMES:  # evenly spread over the video
+            R = R[np.linspace(0, R.shape[0] - 1, self.MAX_FRAMES).astype(np.int64)]
+        self.R = R
+        self.usable = R.shape[0] >= self.MIN_FRAMES
+        self.d_px = float(d_px)
+        self._bw = {}
+
+    def _bandwidth(self, have: np.ndarray) -> np.ndarray:
+        key = tuple(have.tolist())
+        if key not in self._bw:
+            X = gaps_of(self.R[:, have])
+            n, k = X.shape
+            sd = np.std(X, axis=0)
+            self._bw[key] = np.maximum(sd * n ** (-1.0 / (k + 4)), 0.1 * self.d_px)
+        return self._bw[key]
+
+    def fill(self, s: np.ndarray, have: np.ndarray, i: int, lo: float, hi: float):
+        """Heights (px) and weights (summing to 1) of bead ``i`` missing from a frame with
+        heights ``s`` (NaN where not found; ``have`` the beads found), restricted to
+        ``(lo, hi)``; ``(None, None)`` when no reference frame puts it there."""
+        if not have.size:
+            return None, None
+        b = self._bandwidth(have)
+        q = ((gaps_of(s[have][None, :]) - gaps_of(self.R[:, have])) / b[None, :]) ** 2
+        lw = -0.5 * q.sum(axis=1)
+        dn = np.abs(have - i)
+        nb = have[np.flatnonzero(dn == dn.min())[0]]
+        u = s[nb] + self.R[:, i] - self.R[:, nb]
+        inside = (u > lo if np.isfinite(lo) else True) & (u < hi if np.isfinite(hi) else True)
+        if not np.any(inside):
+            return None, None
+        lw = np.where(inside, lw, -np.inf)
+        w = np.exp(lw - lw.max())
+        tot = w.sum()
+        if not np.isfinite(tot) or tot <= 0:
+            return None, None
+        return u, w / tot
+
+
+def gaps_of(X: np.ndarray) -> np.ndarray:
+    """Heights (frames, k) -> the lowest and the gaps between consecutive ones (frames, k): the
+    coordinates of the kernel of :class:`_ReferenceFrames` (a linear map of unit Jacobian)."""
+    return np.concatenate([X[:, :1], np.diff(X, axis=1)], axis=1)
 
 
 def _flat_field(my: np.ndarray, n_rows: int) -> np.ndarray:

@@ -68,3 +68,51 @@ def test_beads_missing_at_an_end_do_not_bias_h_cm_or_the_profile(tmp_path, where
     assert abs(full.h_cm_mm - z_true.mean()) < 0.01 * D_MM
     # the profile: within 0.05 N of the complete video's distance to the truth
     assert _l1(miss, z_true) < _l1(full, z_true) + 0.05
+
+
+def _fill_mean(S, d, how):
+    """Mean height over the frames of heights ``S`` (NaN where a bead is missing), each missing
+    bead filled in from the complete frames: ``how='frame'`` conditioned on the frame
+    (:class:`_ReferenceFrames`), ``'own'`` from its own distribution in its room."""
+    from beadcol.vision.profiles import _ReferenceFrames
+    ref = _ReferenceFrames(S[np.isfinite(S).all(axis=1)], d)
+    out = S.copy()
+    for f in np.flatnonzero(~np.isfinite(S).all(axis=1)):
+        have = np.flatnonzero(np.isfinite(S[f]))
+        for i in np.flatnonzero(~np.isfinite(S[f])):
+            b, a = have[have < i], have[have > i]
+            lo = S[f, b[-1]] + (i - b[-1]) * 0.9 * d if b.size else -np.inf
+            hi = S[f, a[0]] - (a[0] - i) * 0.9 * d if a.size else np.inf
+            if how == "frame":
+                u, w = ref.fill(S[f], have, i, lo, hi)
+                out[f, i] = w @ u
+            else:
+                x = ref.R[:, i]
+                out[f, i] = x[(x > lo) & (x < hi)].mean()
+    return out.mean()
+
+
+@pytest.mark.parametrize("column", ["dense", "flying"])
+@pytest.mark.parametrize("where", ["top", "bottom"])
+def test_a_missing_bead_is_filled_in_from_frames_like_its_own(where, column):
+    """The fill-in alone, on the forward models' true heights (numbering known): an end bead
+    gone from 30 % of 600 frames at random.  Conditioned on the frame it lands within 0.5 % of
+    d of the true mean height; from its own distribution in its room it does not (a top bead
+    missing while the column rides low is put too high, a bottom bead too low)."""
+    from beadcol.fitting.sim_vision import sim_trajectory
+    rng = np.random.default_rng(11)
+    n = 600
+    if column == "dense":
+        tr = bouncing(rng, seconds=n / 50 + 0.5)
+    else:
+        tr, _, _ = sim_trajectory(n + 20, beads=4, eps=0.8, diameter_mm=D_MM, frequency_hz=21.0,
+                                  amplitude_mm=1.2, transient_periods=40, seed=5)
+    t = tr.t_s[0] + np.arange(n) / 50.0
+    z = np.stack([np.interp(t, tr.t_s, tr.z_m[:, i]) for i in range(4)], axis=1) * 1e3
+    true = z.mean()
+    S = z.copy()
+    S[rng.random(n) < LOSS, 3 if where == "top" else 0] = np.nan
+    frame = _fill_mean(S, D_MM, "frame") - true
+    own = _fill_mean(S, D_MM, "own") - true
+    assert abs(frame) < 0.005 * D_MM, (frame / D_MM, own / D_MM)
+    assert abs(own) > 2 * abs(frame) and abs(own) > 0.005 * D_MM, (frame / D_MM, own / D_MM)
