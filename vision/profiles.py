@@ -721,13 +721,13 @@ class _State:
             heights = None
             l1 = None
         else:
-            H, HF, Zi = _bead_density_blocks(C, seg_off, self.segs, sel, used, self.block,
-                                             n_rows * SUB, g, z_sub, self.eng)
+            H, HF, fill_sum, fill_n = _bead_density_blocks(C, seg_off, self.segs, sel, used,
+                                                           self.block, n_rows * SUB, g, z_sub,
+                                                           self.eng)
             rho, err = _density_from_blocks(H, HF, z_sub, edges)
-            imputed_frac = float(np.sum(np.isfinite(Zi) & ~np.isfinite(S))) / max(
-                float(used.sum()) * n_beads, 1.0)
-            Zh = np.where(np.isfinite(Z), Z, Zi)
-            hk = Zh[used].mean(axis=1)
+            imputed_frac = float(np.sum(fill_n[used])) / max(float(used.sum()) * n_beads, 1.0)
+            h_all = (np.nansum(Z, axis=1) + fill_sum) / n_beads
+            hk = h_all[used]
             h_cm = float(np.mean(hk))
             h_stat = _sem_ips(hk)
             ends_ok = np.isfinite(Z[:, 0]) & np.isfinite(Z[:, -1])
@@ -749,7 +749,7 @@ class _State:
                     "beads_found": found, "fiducial_found": np.isfinite(F)}
             for i in range(n_beads):
                 cols[f"z{i + 1}_mm"] = Z[:, i]
-            cols["h_mm"] = np.where(used, Zh.mean(axis=1), np.nan)
+            cols["h_mm"] = np.where(used, h_all, np.nan)
             cols["beads_imputed"] = np.where(used, np.sum(~np.isfinite(Z), axis=1), 0)
             cols["fiducial_mm"] = fz
             cols["plate_mm"] = fz + exp.fiducial_offset_mm if has_fid else \
@@ -846,13 +846,23 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
     """Per-block density histograms (sub-bins of crop rows) of the beads, missing beads filled in.
 
     Each bead found adds unit mass (a dot at its place, a streak along its light).  A bead not
-    found in a frame where others are adds unit mass too, spread as that bead's own
-    distribution (over the frames where it was found) restricted to where it can be: above
-    the bead found below it (or the floor) and below the one found above it, by the
-    diameters between them.  Frames where no bead was found add nothing.
+    found in a frame where others are adds unit mass too, spread where the complete frames
+    that look like this one had it (:class:`_ReferenceFrames`, heights above each frame's
+    floor), summed over the ways of numbering the beads found (:meth:`_ReferenceFrames.mixture`)
+    by their posterior probabilities.  Their prior -- how often each bead (or set of beads)
+    goes missing -- is estimated from the video itself, by expectation-maximisation over the
+    frames with beads missing (:data:`EM_ITERATIONS`), starting from equal odds: a video that
+    loses its top bead lends a frame that could be missing either end the odds of the others.
+    Where static light may hide a missing bead (its room, by the numbering of
+    :func:`vision.select.select_beads`, overlaps a blind stretch), with fewer than
+    ``_ReferenceFrames.MIN_FRAMES`` complete frames, or where no numbering is allowed, the
+    bead is spread as its own distribution (over the frames where it was found) restricted
+    to where it can be: above the bead found below it (or the floor) and below the one found
+    above it, by the diameters between them, and into the blind stretch when its room
+    reaches one.  Frames where no bead was found add nothing.
 
-    Returns ``(H, HF, Zi)``: histograms (blocks, n_sub), frames per block, and per frame and
-    bead the filled-in mean height (mm; NaN where the bead was found or the frame not used).
+    Returns ``(H, HF, fill_sum, fill_n)``: histograms (blocks, n_sub), frames per block, and
+    per frame the sum of the filled-in mean heights (mm) and the number of beads filled in.
     """
     nfr, N = sel.heights_px.shape
     nblk = max(1, int(math.ceil(nfr / block)))
@@ -870,7 +880,8 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
         acc(y, kind, st, en, so, seg, C[ci, C_FRAME].astype(np.int64) // block, SUB, H)
         acc(y, kind, st, en, so, seg, sel.bead[ci], SUB, Mb)
     HF = np.bincount(np.flatnonzero(used) // block, minlength=nblk).astype(float)
-    Zi = np.full((nfr, N), np.nan)
+    fill_sum = np.zeros(nfr)
+    fill_n = np.zeros(nfr, np.int64)
     S = sel.heights_px
     dpx = sel.diameter_px
     th = math.atan(g.axis_slope)
@@ -896,31 +907,50 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
             vb = right.mean() if right.size else va
             Mf[i, a:b] = va + (vb - va) * (idx[a:b] - a + 0.5) / max(b - a, 1)
     Mf += 1e-6 * Mf.max(axis=1, keepdims=True) + 1e-300
-    ref = _ReferenceFrames(S[used & (sel.found == N) & np.isfinite(S).all(axis=1)], dpx)
+    # heights above each frame's floor (the plate's surface plus d/2 where the fiducial shows
+    # it): a bottom bead sits there whenever the column rides the plate
+    fl = np.where(np.isfinite(sel.floor_px), sel.floor_px, 0.0)
+    comp = used & (sel.found == N) & np.isfinite(S).all(axis=1)
+    ref = _ReferenceFrames(S[comp] - fl[comp, None], dpx)
+    tol = max(0.2 * dpx, 1.5)
+    s_top = (g.y_ref_px - g.rows[0] + 0.5) / c
+
+    def deposit(f, u, w):
+        u = sub_of(u)
+        jl = np.floor(u).astype(np.int64)
+        fr_ = u - jl
+        for jj, ww in ((jl, w * (1.0 - fr_)), (jl + 1, w * fr_)):
+            ok = (jj >= 0) & (jj < n_sub)
+            np.add.at(H[f // block], jj[ok], ww[ok])
+        return float(w @ np.interp(u, idx, z_sub))
+
+    mixed = []
     for f in np.flatnonzero(used & (sel.found < N)):
         have = np.flatnonzero(np.isfinite(S[f]))
-        for i in np.flatnonzero(~np.isfinite(S[f])):
-            below, above = have[have < i], have[have > i]
-            lo = S[f, below[-1]] + (i - below[-1]) * 0.9 * dpx if below.size else \
-                sel.floor_px[f] + i * 0.85 * dpx
-            hi_s = S[f, above[0]] - (above[0] - i) * 0.9 * dpx if above.size else np.inf
+        miss = np.flatnonzero(~np.isfinite(S[f]))
+        fill_n[f] = miss.size
+        hidden = False
+        for i in miss:
+            lo, hi_s = _room(S[f], have, i, sel.floor_px[f], dpx)
+            j0 = 0 if not np.isfinite(hi_s) else int(min(max(math.ceil(sub_of(hi_s)), 0), n_sub))
+            j1 = int(min(max(math.floor(sub_of(lo)), -1), n_sub - 1)) if np.isfinite(lo) \
+                else n_sub - 1
+            hidden |= bool(blind[j0:max(j1 + 1, j0)].any())
+        if not hidden and ref.usable:
+            # where the complete frames that look like this one had them, over the ways of
+            # numbering the beads found
+            mix = ref.mixture(S[f, have] - fl[f], sel.floor_px[f] - fl[f], s_top - fl[f], tol,
+                              [(a0 - fl[f], a1 - fl[f]) for a0, a1 in sel.blind_px])
+            if mix is not None:
+                mixed.append((f, mix))
+                continue
+        for i in miss:
+            lo, hi_s = _room(S[f], have, i, sel.floor_px[f], dpx)
             j0 = 0 if not np.isfinite(hi_s) else int(min(max(math.ceil(sub_of(hi_s)), 0), n_sub))
             j1 = int(min(max(math.floor(sub_of(lo)), -1), n_sub - 1)) if np.isfinite(lo) \
                 else n_sub - 1
             m = Mb[i, j0:j1 + 1] if j1 >= j0 else Mb[i, :0]
             bl = blind[j0:j0 + m.size]
-            if not bl.any() and ref.usable:
-                # where the complete frames that look like this one had it
-                u, wu = ref.fill(S[f], have, i, lo, hi_s)
-                if wu is not None:
-                    u = sub_of(u)
-                    jl = np.floor(u).astype(np.int64)
-                    fr_ = u - jl
-                    for jj, ww in ((jl, wu * (1.0 - fr_)), (jl + 1, wu * fr_)):
-                        ok = (jj >= 0) & (jj < n_sub)
-                        np.add.at(H[f // block], jj[ok], ww[ok])
-                    Zi[f, i] = float(wu @ np.interp(u, idx, z_sub))
-                    continue
             if bl.any():  # it can be where static light hides the beads: it is there
                 m = Mf[i, j0:j0 + m.size] * bl
             if m.sum() <= 0:  # nowhere it was seen: its whole distribution
@@ -930,8 +960,42 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
                 continue
             w = m / tot
             H[f // block, j0:j0 + w.size] += w
-            Zi[f, i] = float(w @ z_sub[j0:j0 + w.size])
-    return H, HF, Zi
+            fill_sum[f] += float(w @ z_sub[j0:j0 + w.size])
+    # which beads go missing, and how often, from the video itself: the prior of each way of
+    # numbering by expectation-maximisation over the frames it is open in
+    keys = sorted({k for _, mix in mixed for k, _, _ in mix})
+    prior = {k: 1.0 / len(keys) for k in keys}
+    for _ in range(EM_ITERATIONS if keys else 0):
+        tot = dict.fromkeys(keys, 0.0)
+        for _, mix in mixed:
+            for k, p in zip((m[0] for m in mix), _posterior(mix, prior)):
+                tot[k] += p
+        prior = {k: max(v / len(mixed), 1e-6) for k, v in tot.items()}
+    for f, mix in mixed:
+        for p, (_, _, fills) in zip(_posterior(mix, prior), mix):
+            if p > 1e-9:
+                fill_sum[f] += sum(deposit(f, u + fl[f], w * p) for u, w in fills)
+    return H, HF, fill_sum, fill_n
+
+
+EM_ITERATIONS = 30
+"""Iterations of the estimate of how often each bead goes missing (:func:`_bead_density_blocks`)."""
+
+
+def _posterior(mix: list, prior: dict) -> np.ndarray:
+    """The probabilities of a frame's ways of numbering (``(key, log-likelihood, fills)``)."""
+    lp = np.array([ll + math.log(prior[k]) for k, ll, _ in mix])
+    p = np.exp(lp - lp.max())
+    return p / p.sum()
+
+
+def _room(s: np.ndarray, have: np.ndarray, i: int, floor: float, d_px: float):
+    """Where bead ``i``, not found, can be (px): above the bead found below it (or the floor)
+    and below the one found above it, by 0.9 diameters per bead between them."""
+    below, above = have[have < i], have[have > i]
+    lo = s[below[-1]] + (i - below[-1]) * 0.9 * d_px if below.size else floor + i * 0.85 * d_px
+    hi = s[above[0]] - (above[0] - i) * 0.9 * d_px if above.size else np.inf
+    return lo, hi
 
 
 class _ReferenceFrames:
@@ -966,6 +1030,72 @@ class _ReferenceFrames:
             sd = np.std(X, axis=0)
             self._bw[key] = np.maximum(sd * n ** (-1.0 / (k + 4)), 0.1 * self.d_px)
         return self._bw[key]
+
+    MAX_CHOICES = 64
+
+    def mixture(self, s: np.ndarray, floor: float, top: float, tol: float, blind: list):
+        """The beads not found in a frame whose ``k < N`` beads found lie at heights ``s`` (px
+        above the frame's floor, increasing), over the ways of numbering them: a list of
+        ``(missing, log_likelihood, fills)``, one per numbering allowed (``missing`` the tuple
+        of the numbers left out, ``fills`` one ``(heights, weights)`` per bead left out, from
+        :meth:`fill`); None when there are too many numberings or none is allowed.
+
+        A numbering (a choice of ``k`` numbers among N) weighs as the kernel density of the
+        heights found under the complete frames' heights of those numbers (the kernel of
+        :meth:`fill`), times ``exp(-MISS_COST_SEEN)`` per bead it leaves out where nothing
+        can hide it and ``exp(-0.1)`` where a static structure (``blind``) lies in its room or
+        its room runs past the picture's top (``top``), as in the numbering of
+        :func:`vision.select.select_beads`.  A numbering that leaves a bead less room than
+        0.85 diameters (less ``tol``) between its neighbours found, or above ``floor``, is
+        not allowed.  The profile and h_cm do not depend on the numbers of the beads found,
+        only on where the missing ones are: summed over the numberings (with how often each
+        bead goes missing in the video, :func:`_bead_density_blocks`), a frame that may be
+        missing its top or its bottom bead counts as both by their probabilities.
+        """
+        from itertools import combinations
+        from beadcol.vision.select import MISS_COST_SEEN
+        k, N = s.size, self.R.shape[1]
+        if k == 0 or k >= N or math.comb(N, k) > self.MAX_CHOICES:
+            return None
+        room = 0.85 * self.d_px
+        hyps = []
+        for lab in combinations(range(N), k):
+            lab = np.asarray(lab)
+            cost, prev_h, prev_i = 0.0, floor - room, -1
+            for h, i in zip(np.r_[s, np.inf], np.r_[lab, N]):
+                m = i - prev_i - 1
+                if m:
+                    if np.isfinite(h) and h - prev_h < (m + 1) * room - tol:
+                        cost = np.inf
+                        break
+                    hid = any(b0 < h and b1 > prev_h for b0, b1 in blind) or \
+                        prev_h + m * room > top
+                    cost += m * (0.1 if hid else MISS_COST_SEEN)
+                prev_h, prev_i = h, i
+            if not np.isfinite(cost):
+                continue
+            sf = np.full(N, np.nan)
+            sf[lab] = s
+            fills = []
+            for i in np.setdiff1d(np.arange(N), lab):
+                lo, hi = _room(sf, lab, i, floor, self.d_px)
+                u, w = self.fill(sf, lab, i, lo, hi)
+                if w is None:
+                    break
+                fills.append((u, w))
+            else:
+                key = tuple(np.setdiff1d(np.arange(N), lab).tolist())
+                hyps.append((key, self.log_density(s, lab) - cost, fills))
+        return hyps or None
+
+    def log_density(self, s: np.ndarray, have: np.ndarray) -> float:
+        """Log kernel density of heights ``s`` (px) as beads ``have`` (per px^k)."""
+        b = self._bandwidth(have)
+        X = gaps_of(self.R[:, have])
+        lw = -0.5 * np.sum(((gaps_of(s[None, :]) - X) / b[None, :]) ** 2, axis=1)
+        mx = float(lw.max())
+        return mx + math.log(float(np.exp(lw - mx).sum())) - math.log(X.shape[0]) \
+            - float(np.log(b).sum()) - 0.5 * have.size * math.log(2 * math.pi)
 
     def fill(self, s: np.ndarray, have: np.ndarray, i: int, lo: float, hi: float):
         """Heights (px) and weights (summing to 1) of bead ``i`` missing from a frame with
