@@ -1,10 +1,10 @@
 """Beads missing at the top or the bottom of the column: rho(z) and h_cm account for them.
 
 The same column is filmed twice with the same noise: complete, and with the top (or the
-bottom) bead gone from 30 % of the frames, chosen at random (its dot moved out of the
-picture during those exposures).  The frames with a bead missing are kept; the bead's place
-is filled in from its own height distribution in its room (docs/vision.md, "Beads not
-found").  Against the truth of the same frames, the complete video's h_cm and profile are
+bottom) bead gone from 30 % of the frames (15 % for a column that flies), chosen at random
+(its dot moved out of the picture during those exposures).  The frames with a bead missing
+are kept; the bead's place is filled in from the complete frames that look like its frame,
+over the ways of numbering the beads found (docs/vision.md, "Beads not found").  Against the truth of the same frames, the complete video's h_cm and profile are
 the reference: the video with beads missing must stay close to them, while the average of
 the beads found alone (what ignoring the missing beads gives) is far off.
 """
@@ -22,10 +22,22 @@ N_FRAMES = 150
 LOSS = 0.3
 
 
-def _render(folder, tr, cam, seed, t0_s=None):
-    render_run(folder, tr, cam, bead_diameter_mm=D_MM, frequency_hz=20.0, amplitude_mm=1.0,
-               rng=np.random.default_rng(seed), n_frames=N_FRAMES, t0_s=t0_s)
+def _render(folder, tr, cam, seed, t0_s=None, frequency_hz=20.0, amplitude_mm=1.0):
+    render_run(folder, tr, cam, bead_diameter_mm=D_MM, frequency_hz=frequency_hz,
+               amplitude_mm=amplitude_mm, rng=np.random.default_rng(seed), n_frames=N_FRAMES,
+               t0_s=t0_s)
     return pd.read_parquet(folder / "truth.parquet")
+
+
+def _column(column, seed):
+    """A trajectory and its drive: ``dense``, the kinematic column of beads in contact hopping
+    about 1 mm; ``flying``, a simulated column (eps = 0.8, Gamma = 2.1) whose beads part."""
+    if column == "dense":
+        return bouncing(np.random.default_rng(seed), seconds=N_FRAMES / 50 + 0.5), 20.0, 1.0
+    from beadcol.fitting.sim_vision import sim_trajectory
+    tr, _, _ = sim_trajectory(N_FRAMES + 20, beads=4, eps=0.8, diameter_mm=D_MM,
+                              frequency_hz=21.0, amplitude_mm=1.2, transient_periods=40, seed=seed)
+    return tr, 21.0, 1.2
 
 
 def _l1(res, z_true):
@@ -35,20 +47,25 @@ def _l1(res, z_true):
     return float(np.sum(np.abs(res.density_per_mm - rho)) * w / z_true.shape[1])
 
 
+@pytest.mark.parametrize("column, loss", [("dense", LOSS), ("flying", LOSS / 2)])
 @pytest.mark.parametrize("where", ["top", "bottom"])
-def test_beads_missing_at_an_end_do_not_bias_h_cm_or_the_profile(tmp_path, where):
+def test_beads_missing_at_an_end_do_not_bias_h_cm_or_the_profile(tmp_path, where, column, loss):
+    """h_cm within 1.5 % of d of the complete video's (measured: dense -1.4 % top, +0.1 %
+    bottom; flying -0.8 % and -0.1 %); the remainder is frames that could be missing either
+    end (a column high in flight seen without its top bead looks like one low without its
+    bottom bead)."""
     seed = 700
-    tr = bouncing(np.random.default_rng(seed), seconds=N_FRAMES / 50 + 0.5)
+    tr, f_hz, a_mm = _column(column, seed)
     cam = replace(SMALL, glare_electrons=0.0)
-    truth = _render(tmp_path / "complete", tr, cam, seed)
+    truth = _render(tmp_path / "complete", tr, cam, seed, frequency_hz=f_hz, amplitude_mm=a_mm)
     tk = truth.t_s.to_numpy()
-    lost = np.flatnonzero(np.random.default_rng(seed + 1).random(N_FRAMES) < LOSS)
+    lost = np.flatnonzero(np.random.default_rng(seed + 1).random(N_FRAMES) < loss)
     z = np.array(tr.z_m, float)
     bead = 3 if where == "top" else 0
     for k in lost:  # out of the picture during the exposure of frame k
         z[np.abs(tr.t_s - tk[k]) < cam.exposure_ms * 1e-3, bead] = 10.0
     _render(tmp_path / "missing", Trajectory(tr.t_s, z, tr.plate_z_m), cam, seed,
-            t0_s=float(tk[0]))
+            t0_s=float(tk[0]), frequency_hz=f_hz, amplitude_mm=a_mm)
     full = analyse_run(tmp_path / "complete")
     miss = analyse_run(tmp_path / "missing")
     zc = [f"z{i}_mm" for i in range(1, 5)]
@@ -62,9 +79,9 @@ def test_beads_missing_at_an_end_do_not_bias_h_cm_or_the_profile(tmp_path, where
     naive = float(np.nanmean(h[zc].to_numpy(), axis=1).mean())
     d_naive = naive - full.h_cm_mm
     assert abs(d_naive) > 0.1 * D_MM
-    # filled in: h_cm within 2 % of d of the complete video's and 15 % of the naive shift
+    # filled in: h_cm within 1.5 % of d of the complete video's and 10 % of the naive shift
     d_h = miss.h_cm_mm - full.h_cm_mm
-    assert abs(d_h) < 0.02 * D_MM and abs(d_h) < 0.15 * abs(d_naive), (d_h, d_naive)
+    assert abs(d_h) < 0.015 * D_MM and abs(d_h) < 0.1 * abs(d_naive), (d_h, d_naive)
     assert abs(full.h_cm_mm - z_true.mean()) < 0.01 * D_MM
     # the profile: within 0.05 N of the complete video's distance to the truth
     assert _l1(miss, z_true) < _l1(full, z_true) + 0.05
