@@ -133,3 +133,56 @@ def test_a_missing_bead_is_filled_in_from_frames_like_its_own(where, column):
     own = _fill_mean(S, D_MM, "own") - true
     assert abs(frame) < 0.005 * D_MM, (frame / D_MM, own / D_MM)
     assert abs(own) > 2 * abs(frame) and abs(own) > 0.005 * D_MM, (frame / D_MM, own / D_MM)
+
+
+@pytest.mark.parametrize("where", ["top", "bottom"])
+def test_beads_missing_do_not_bias_h_cm_on_the_second_forward_model(tmp_path, where):
+    """The same on the second forward model (:mod:`vision.synthetic_lab`), a simulated column
+    that flies (eps = 0.8, Gamma = 2.1): its frames decoded, and in 15 % of them, at random,
+    the top (or the bottom) bead painted over with the video's median frame (a bead lost in
+    the background), written as ``frames/*.png``.  h_cm within 1.5 % of d of the unpainted
+    frames' (measured: +0.03 % top, +0.83 % bottom) and 10 % of the naive shift."""
+    cv2 = pytest.importorskip("cv2")
+    from beadcol.fitting.sim_vision import sim_trajectory
+    from beadcol.vision.synthetic_lab import lab_case, render_lab_run
+    seed = 700
+    tr, _, _ = sim_trajectory(N_FRAMES + 10, beads=4, eps=0.8, diameter_mm=D_MM,
+                              frequency_hz=21.0, amplitude_mm=1.2, transient_periods=40, seed=seed)
+    n_t = int(np.searchsorted(tr.t_s, tr.t_s[0] + (N_FRAMES + 1) / 50.0))
+    truth = render_lab_run(tmp_path / "lab", tr.t_s[:n_t], tr.z_m[:n_t], tr.plate_z_m[:n_t],
+                           bead_diameter_mm=D_MM, frequency_hz=21.0, amplitude_mm=1.2,
+                           nuisances=lab_case("clean"), progress=False,
+                           rng=np.random.default_rng(seed))
+    cap = cv2.VideoCapture(str(truth.video_path))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    cap.release()
+    frames = np.array(frames)
+    background = np.median(frames, axis=0).astype(frames.dtype)
+    bead = 3 if where == "top" else 0
+    lost = np.flatnonzero(np.random.default_rng(seed + 1).random(len(frames)) < LOSS / 2)
+    painted = frames.copy()
+    yy, xx = np.mgrid[:frames.shape[1], :frames.shape[2]]
+    r = 4 * truth.dot_sigma_px + 2
+    for k in lost:
+        m = (xx - truth.x_px[k, bead]) ** 2 + (yy - truth.y_px[k, bead]) ** 2 < r * r
+        painted[k][m] = background[m]
+    for name, video in (("complete", frames), ("missing", painted)):
+        (tmp_path / name / "frames").mkdir(parents=True)
+        (tmp_path / name / "experiment.toml").write_bytes(
+            (tmp_path / "lab" / "experiment.toml").read_bytes())
+        for i, f in enumerate(video):
+            cv2.imwrite(str(tmp_path / name / "frames" / f"{i:05d}.png"), f)
+    full = analyse_run(tmp_path / "complete")
+    miss = analyse_run(tmp_path / "missing")
+    assert miss.frames_partial == pytest.approx(lost.size, abs=3)
+    zc = [f"z{i}_mm" for i in range(1, 5)]
+    d_naive = float(np.nanmean(miss.heights[zc].to_numpy(), axis=1).mean()) - full.h_cm_mm
+    assert abs(d_naive) > 0.1 * D_MM
+    d_h = miss.h_cm_mm - full.h_cm_mm
+    assert abs(d_h) < 0.015 * D_MM and abs(d_h) < 0.1 * abs(d_naive), (d_h, d_naive)
+    assert abs(full.h_cm_mm - truth.h_cm_mm()) < 0.01 * D_MM
