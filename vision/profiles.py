@@ -1012,7 +1012,7 @@ class _ReferenceFrames:
     """
 
     MIN_FRAMES = 20
-    MAX_FRAMES = 4000
+    MAX_FRAMES = 2000
 
     def __init__(self, R: np.ndarray, d_px: float):
         if R.shape[0] > self.MAX_FRAMES:  # evenly spread over the video
@@ -1076,36 +1076,47 @@ class _ReferenceFrames:
                 continue
             sf = np.full(N, np.nan)
             sf[lab] = s
+            lw = self.kernel(s, lab)
             fills = []
             for i in np.setdiff1d(np.arange(N), lab):
                 lo, hi = _room(sf, lab, i, floor, self.d_px)
-                u, w = self.fill(sf, lab, i, lo, hi)
+                u, w = self.fill(sf, lab, i, lo, hi, lw)
                 if w is None:
                     break
                 fills.append((u, w))
             else:
                 key = tuple(np.setdiff1d(np.arange(N), lab).tolist())
-                hyps.append((key, self.log_density(s, lab) - cost, fills))
+                hyps.append((key, self.log_density(s, lab, lw) - cost, fills))
         return hyps or None
 
-    def log_density(self, s: np.ndarray, have: np.ndarray) -> float:
-        """Log kernel density of heights ``s`` (px) as beads ``have`` (per px^k)."""
+    def log_density(self, s: np.ndarray, have: np.ndarray, lw: np.ndarray | None = None
+                    ) -> float:
+        """Log kernel density of heights ``s`` (px) as beads ``have`` (per px^k); ``lw`` the
+        frames' :meth:`kernel` weights, when already computed."""
         b = self._bandwidth(have)
-        X = gaps_of(self.R[:, have])
-        lw = -0.5 * np.sum(((gaps_of(s[None, :]) - X) / b[None, :]) ** 2, axis=1)
+        if lw is None:
+            lw = self.kernel(s, have)
         mx = float(lw.max())
-        return mx + math.log(float(np.exp(lw - mx).sum())) - math.log(X.shape[0]) \
+        return mx + math.log(float(np.exp(lw - mx).sum())) - math.log(lw.size) \
             - float(np.log(b).sum()) - 0.5 * have.size * math.log(2 * math.pi)
 
-    def fill(self, s: np.ndarray, have: np.ndarray, i: int, lo: float, hi: float):
+    def kernel(self, s: np.ndarray, have: np.ndarray) -> np.ndarray:
+        """Log kernel weight of each complete frame for found heights ``s`` as beads ``have``
+        (up to a constant: see :meth:`log_density`)."""
+        b = self._bandwidth(have)
+        q = ((gaps_of(s[None, :]) - gaps_of(self.R[:, have])) / b[None, :]) ** 2
+        return -0.5 * q.sum(axis=1)
+
+    def fill(self, s: np.ndarray, have: np.ndarray, i: int, lo: float, hi: float,
+             lw: np.ndarray | None = None):
         """Heights (px) and weights (summing to 1) of bead ``i`` missing from a frame with
         heights ``s`` (NaN where not found; ``have`` the beads found), restricted to
-        ``(lo, hi)``; ``(None, None)`` when no reference frame puts it there."""
+        ``(lo, hi)``; ``(None, None)`` when no reference frame puts it there.  ``lw``: the
+        frames' :meth:`kernel` weights, when already computed."""
         if not have.size:
             return None, None
-        b = self._bandwidth(have)
-        q = ((gaps_of(s[have][None, :]) - gaps_of(self.R[:, have])) / b[None, :]) ** 2
-        lw = -0.5 * q.sum(axis=1)
+        if lw is None:
+            lw = self.kernel(s[have], have)
         dn = np.abs(have - i)
         nb = have[np.flatnonzero(dn == dn.min())[0]]
         u = s[nb] + self.R[:, i] - self.R[:, nb]
