@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from beadcol.vision import analyse_run
 from beadcol.vision.synthetic import Trajectory, render_run
@@ -186,3 +187,31 @@ def test_beads_missing_do_not_bias_h_cm_on_the_second_forward_model(tmp_path, wh
     d_h = miss.h_cm_mm - full.h_cm_mm
     assert abs(d_h) < 0.015 * D_MM and abs(d_h) < 0.1 * abs(d_naive), (d_h, d_naive)
     assert abs(full.h_cm_mm - truth.h_cm_mm()) < 0.01 * D_MM
+
+
+@settings(max_examples=40, deadline=None)
+@given(n_beads=st.integers(3, 7), seed=st.integers(0, 2 ** 31 - 1), n_missing=st.integers(1, 2))
+def test_every_numbering_fills_its_missing_beads_inside_their_room(n_beads, seed, n_missing):
+    """Invariants of the fill-in over numberings: each numbering allowed fills exactly the
+    beads it leaves out, each with weights summing to 1, inside the room the beads found
+    leave it; the numbering that leaves out the beads really missing is among them."""
+    from beadcol.vision.profiles import _ReferenceFrames, _room
+    rng = np.random.default_rng(seed)
+    d = 15.0
+    R = np.cumsum(d + rng.exponential(4.0, (300, n_beads)), axis=1) - d / 2
+    ref = _ReferenceFrames(R, d)
+    true = R[rng.integers(300)]
+    lost = np.sort(rng.choice(n_beads, size=min(n_missing, n_beads - 1), replace=False))
+    keep = np.setdiff1d(np.arange(n_beads), lost)
+    mix = ref.mixture(true[keep], 0.0, np.inf, 3.0, [])
+    assert mix is not None
+    assert tuple(lost.tolist()) in [m[0] for m in mix]
+    for missing, ll, fills in mix:
+        assert np.isfinite(ll) and len(fills) == len(missing)
+        lab = np.setdiff1d(np.arange(n_beads), missing)
+        sf = np.full(n_beads, np.nan)
+        sf[lab] = true[keep]
+        for i, (u, w) in zip(missing, fills):
+            lo, hi = _room(sf, lab, i, 0.0, d)
+            assert w.sum() == pytest.approx(1.0)
+            assert np.all(w[(u <= lo) | (u >= hi)] == 0)
