@@ -59,25 +59,30 @@ _REST = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @jit
-def _cascade_step(c, z, v):
-    """One sample ``v`` through the sections ``c`` (:func:`_cascade`) in state ``z`` (8
-    floats): ``(output, new state)`` -- the same arithmetic, in the same order, as
-    :func:`_sos_py` (an added pass-through section changes no bit)."""
+def _cascade_step(c, z, v, m):
+    """One sample ``v`` through the first ``m`` (1 to 4) sections ``c`` (:func:`_cascade`)
+    in state ``z`` (8 floats): ``(output, new state)`` -- the same arithmetic, in the same
+    order, as :func:`_sos_py`.  The sections past ``m`` are pass-throughs, skipped (run,
+    they would change no bit: ``1 v + 0``); their state stays at rest."""
     y = c[0] * v + z[0]
     z0 = c[1] * v - c[3] * y + z[1]
     z1 = c[2] * v - c[4] * y
-    v = y
-    y = c[5] * v + z[2]
-    z2 = c[6] * v - c[8] * y + z[3]
-    z3 = c[7] * v - c[9] * y
-    v = y
-    y = c[10] * v + z[4]
-    z4 = c[11] * v - c[13] * y + z[5]
-    z5 = c[12] * v - c[14] * y
-    v = y
-    y = c[15] * v + z[6]
-    z6 = c[16] * v - c[18] * y + z[7]
-    z7 = c[17] * v - c[19] * y
+    z2, z3, z4, z5, z6, z7 = z[2], z[3], z[4], z[5], z[6], z[7]
+    if m > 1:
+        v = y
+        y = c[5] * v + z[2]
+        z2 = c[6] * v - c[8] * y + z[3]
+        z3 = c[7] * v - c[9] * y
+        if m > 2:
+            v = y
+            y = c[10] * v + z[4]
+            z4 = c[11] * v - c[13] * y + z[5]
+            z5 = c[12] * v - c[14] * y
+            if m > 3:
+                v = y
+                y = c[15] * v + z[6]
+                z6 = c[16] * v - c[18] * y + z[7]
+                z7 = c[17] * v - c[19] * y
     return y, (z0, z1, z2, z3, z4, z5, z6, z7)
 
 
@@ -97,13 +102,14 @@ def _band_energy(sos, x, offset, lead, block, y_out, out):
     (``y_out.size == out.size * block``).
     """
     c = _cascade(sos)
+    m = sos.shape[0]
     z = _REST
     for i in range(lead, 0, -1):
-        v, z = _cascade_step(c, z, x[i] - offset)
+        v, z = _cascade_step(c, z, x[i] - offset, m)
     for j in range(out.size):
         acc = 0.0
         for i in range(j * block, (j + 1) * block):
-            v, z = _cascade_step(c, z, x[i] - offset)
+            v, z = _cascade_step(c, z, x[i] - offset, m)
             y_out[i] = v
             acc += v * v
         out[j] = acc
@@ -123,9 +129,10 @@ def _sosfilt(sos, x, out):
     """``x`` through the sections ``sos`` from rest, into ``out`` (scipy's ``sosfilt``
     with zero initial state; main body of ``condition.noise_statistics``)."""
     c = _cascade(sos)
+    m = sos.shape[0]
     z = _REST
     for i in range(x.size):
-        v, z = _cascade_step(c, z, x[i])
+        v, z = _cascade_step(c, z, x[i], m)
         out[i] = v
 
 
@@ -149,6 +156,7 @@ def _filtfilt_rows(sos, x, starts, pad, out):
     """
     n = x.size
     c = _cascade(sos)
+    m = sos.shape[0]
     length = out.shape[1]
     w = length + 2 * pad
     buf = np.empty(w)
@@ -168,11 +176,11 @@ def _filtfilt_rows(sos, x, starts, pad, out):
         mean /= w
         z = _REST
         for i in range(w):
-            v, z = _cascade_step(c, z, buf[i] - mean)
+            v, z = _cascade_step(c, z, buf[i] - mean, m)
             buf[i] = v
         z = _REST
         for i in range(w - 1, -1, -1):
-            v, z = _cascade_step(c, z, buf[i])
+            v, z = _cascade_step(c, z, buf[i], m)
             buf[i] = v
         for i in range(length):
             out[k, i] = buf[pad + i]
