@@ -202,6 +202,94 @@ def _filtfilt_rows_py(sos, x, starts, pad, out):
 
 
 # --------------------------------------------------------------------------------------
+# template matching: windows cut, correlated at lags, their energies
+# --------------------------------------------------------------------------------------
+@jit
+def _gather_rows(rows, starts, out):
+    """``out[k, i] = rows[k, clip(starts[k] + i, 0, n - 1)]`` (``n = rows.shape[1]``):
+    windows cut from each row, its end samples repeated past its ends (main body of the
+    windows' re-cutting in ``timing.time_impacts``)."""
+    n = rows.shape[1]
+    for k in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            j = starts[k] + i
+            if j < 0:
+                j = 0
+            elif j > n - 1:
+                j = n - 1
+            out[k, i] = rows[k, j]
+
+
+def _gather_rows_py(rows, starts, out):
+    idx = np.clip(np.asarray(starts)[:, None] + np.arange(out.shape[1]), 0, rows.shape[1] - 1)
+    out[:, :] = np.take_along_axis(rows, idx, axis=1)
+
+
+@jit
+def _lagged_products(rows, tmpl, a, r, c, e):
+    """Correlations and energies of the windows at lags ``-r..r`` (main body of the
+    template match in ``timing.time_impacts``): with ``L = tmpl.size`` and ``s = a + g``,
+    ``c[k, g + r] = rows[k, s : s + L] @ tmpl`` and ``e[k, g + r] = cs[s + L] - cs[s]``,
+    ``cs`` the running sum of ``rows[k] ** 2`` from 0 (summed in index order, as
+    ``numpy.cumsum``)."""
+    L = tmpl.size
+    w = 2 * r + 1
+    cs = np.empty(a + r + L + 1)
+    acc = np.empty(w)
+    for k in range(rows.shape[0]):
+        cs[0] = 0.0
+        for i in range(a + r + L):
+            cs[i + 1] = cs[i] + rows[k, i] ** 2
+        # every lag's sum in the order of i, the lags side by side (independent sums)
+        acc[:] = 0.0
+        row = rows[k, a - r:]
+        for i in range(L):
+            t = tmpl[i]
+            for g in range(w):
+                acc[g] += row[g + i] * t
+        for g in range(w):
+            s = a - r + g
+            c[k, g] = acc[g]
+            e[k, g] = cs[s + L] - cs[s]
+
+
+def _lagged_products_py(rows, tmpl, a, r, c, e):
+    L = tmpl.size
+    win = np.lib.stride_tricks.sliding_window_view(rows, L, axis=1)[:, a - r: a + r + 1, :]
+    c[:, :] = win @ tmpl
+    cs = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows ** 2, axis=1)], axis=1)
+    s = a - r + np.arange(2 * r + 1)
+    e[:, :] = cs[:, s + L] - cs[:, s]
+
+
+@jit
+def _box_energy(rows, smooth, out):
+    """Energy envelope of each row: ``out[k, i]`` is the mean of ``rows[k] ** 2`` over
+    ``[i - smooth // 2, i - smooth // 2 + smooth)`` clipped to the row (as
+    ``numpy.convolve(v, ones(smooth) / smooth, 'same')`` of the squares, from running
+    sums in index order)."""
+    n = rows.shape[1]
+    h0 = smooth // 2
+    cs = np.empty(n + 1)
+    for k in range(rows.shape[0]):
+        cs[0] = 0.0
+        for i in range(n):
+            cs[i + 1] = cs[i] + rows[k, i] ** 2
+        for i in range(n):
+            hi = min(max(i - h0 + smooth, 0), n)
+            lo = min(max(i - h0, 0), n)
+            out[k, i] = (cs[hi] - cs[lo]) / smooth
+
+
+def _box_energy_py(rows, smooth, out):
+    n = rows.shape[1]
+    cs = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows ** 2, axis=1)], axis=1)
+    h0 = smooth // 2
+    i = np.arange(n)
+    out[:, :] = (cs[:, np.clip(i - h0 + smooth, 0, n)] - cs[:, np.clip(i - h0, 0, n)]) / smooth
+
+
+# --------------------------------------------------------------------------------------
 # change point: Akaike's criterion on two variances
 # --------------------------------------------------------------------------------------
 @jit
@@ -378,10 +466,12 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
 
 _NUMBA = SimpleNamespace(band_energy=_band_energy, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
                          aic_pick=_aic_pick, render_clicks=_render_clicks,
-                         inelastic_next=_inelastic_next)
+                         inelastic_next=_inelastic_next, gather_rows=_gather_rows,
+                         lagged_products=_lagged_products, box_energy=_box_energy)
 _PYTHON = SimpleNamespace(band_energy=_band_energy_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
                           aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
-                          inelastic_next=_inelastic_next_py)
+                          inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
+                          lagged_products=_lagged_products_py, box_energy=_box_energy_py)
 
 
 def kernels(engine: str = "auto") -> SimpleNamespace:

@@ -129,28 +129,29 @@ def _shifted_mean(rows: np.ndarray, d: np.ndarray) -> np.ndarray:
     return np.fft.irfft(spec.mean(axis=0), n)
 
 
-def _lagged(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int) -> np.ndarray:
-    """``c[k, g + r] = rows[k, a + g : a + g + L] @ tmpl`` for lags ``g`` in ``-r..r``
-    (``L = tmpl.size``), shape (K, 2r + 1)."""
-    win = np.lib.stride_tricks.sliding_window_view(rows, tmpl.size, axis=1)
-    return win[:, a - r: a + r + 1, :] @ tmpl
+def _lagged(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int, kern) -> tuple:
+    """``(c, e)``: ``c[k, g + r] = rows[k, a + g : a + g + L] @ tmpl`` for lags ``g`` in
+    ``-r..r`` (``L = tmpl.size``) and ``e[k, g + r]`` the energy of that stretch, shapes
+    (K, 2r + 1) (``kern.lagged_products``)."""
+    rows = np.ascontiguousarray(rows, dtype=float)
+    c = np.empty((rows.shape[0], 2 * r + 1))
+    e = np.empty_like(c)
+    kern.lagged_products(rows, np.ascontiguousarray(tmpl, dtype=float), int(a), int(r), c, e)
+    return c, e
 
 
-def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int):
+def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int, kern):
     """Shift (samples, sub-sample) of each row against ``tmpl`` placed at ``a``, lags
     +-r, and the normalised correlation there."""
-    L = tmpl.size
     lags = np.arange(-r, r + 1)
-    c = _lagged(rows, tmpl, a, r)
+    c, e = _lagged(rows, tmpl, a, r, kern)
     j = np.clip(np.argmax(c, axis=1), 1, 2 * r - 1)
     k = np.arange(rows.shape[0])
     y0, y1, y2 = c[k, j - 1], c[k, j], c[k, j + 1]
     den = y0 - 2 * y1 + y2
     frac = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
     shift = lags[j] + np.clip(frac, -1, 1)
-    cs = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows ** 2, axis=1)], axis=1)
-    start = a + lags[j]
-    seg_norm = np.sqrt(np.maximum(cs[k, start + L] - cs[k, start], 0.0))
+    seg_norm = np.sqrt(np.maximum(e[k, j], 0.0))
     rho = y1 / np.maximum(seg_norm * np.linalg.norm(tmpl), 1e-300)
     return shift, rho
 
@@ -407,31 +408,31 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     return t0, lam
 
 
-def _envelope_lag(segs, loud, pad_w, L, r, smooth):
+def _envelope_lag(segs, loud, pad_w, L, r, smooth, kern):
     """Integer lag of each window's energy envelope (boxcar of ``smooth`` samples)
     against the louder windows' mean envelope, within +-r: a ringing's waveform
     correlation has a peak at every cycle, its envelope's only one."""
-    n = segs.shape[1]
-    cs = np.concatenate([np.zeros((segs.shape[0], 1)), np.cumsum(segs ** 2, axis=1)], axis=1)
-    # np.convolve(v, ones(smooth) / smooth, 'same'): sample i sums v[i - h0 : i - h0 + smooth]
-    h0 = smooth // 2
-    i = np.arange(n)
-    env = (cs[:, np.clip(i - h0 + smooth, 0, n)] - cs[:, np.clip(i - h0, 0, n)]) / smooth
+    env = np.empty_like(segs)
+    kern.box_energy(segs, int(smooth), env)
     ref = env[loud, pad_w: pad_w + L].mean(axis=0)
     ref = ref - ref.mean()  # (so a window's own mean drops out of its correlation)
     lags = np.arange(-r, r + 1)
-    return lags[np.argmax(_lagged(env, ref, pad_w, r), axis=1)]
+    return lags[np.argmax(_lagged(env, ref, pad_w, r, kern)[0], axis=1)]
 
 
-def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring):
+def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring, kern):
     """The template rounds on one group of windows: times (s, the filters' delays
     removed), shifts, correlations, template, its onset and the correlations before the
     wide search.  ``wide_rows(sel)``: the
     long, gently high-passed windows of the impacts ``sel`` (the template's onset)."""
     wide = max(2, int(round(0.5e-3 * fs)))
     pad_w = wide + 2
-    cut = lambda p: np.take_along_axis(
-        rows, np.clip(p[:, None] - pre - pad_w + np.arange(L + 2 * pad_w), 0, span - 1), axis=1)
+    rows = np.ascontiguousarray(rows)
+
+    def cut(p):
+        out = np.empty((p.size, L + 2 * pad_w))
+        kern.gather_rows(rows, np.ascontiguousarray(p - pre - pad_w, dtype=np.int64), out)
+        return out
     segs = cut(pick)
     # the first template from the louder half: a faint impact's coarse onset may be off
     energy = np.sum(segs[:, pad_w: pad_w + L] ** 2, axis=1)
@@ -439,26 +440,26 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
     tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
     for it in range(iterations + 1):
         if it == 0:  # the energy envelopes place each window to a ringing cycle first
-            g = _envelope_lag(segs, loud, pad_w, L, wide, max(2, int(round(0.2e-3 * fs))))
+            g = _envelope_lag(segs, loud, pad_w, L, wide, max(2, int(round(0.2e-3 * fs))),
+                              kern)
             base, pick = base + g, pick + g
             segs = cut(pick)
             tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
-        shift, rho = _match(segs, tmpl, pad_w, 2)
+        shift, rho = _match(segs, tmpl, pad_w, 2, kern)
         good = _template_rows(rho)
         tmpl = _shifted_mean(segs[good], -shift[good])[pad_w: pad_w + L]
         if it == 0:  # re-cut the windows about the new shifts
             step = np.round(shift).astype(np.int64)
             base, pick = base + step, pick + step
             segs = cut(pick)
-    shift, rho = _match(segs, tmpl, pad_w, 2)
+    shift, rho = _match(segs, tmpl, pad_w, 2, kern)
     # a window may sit a ringing cycle or more off (its envelope misled by noise or a
     # neighbour): the template searched over the envelope's whole range, moved where its
     # correlation is higher by WIDE_GAIN
     rho_first = rho.copy()
     lags = np.arange(-wide, wide + 1)
-    cw = _lagged(segs, tmpl, pad_w, wide)
-    cs = np.concatenate([np.zeros((rho.size, 1)), np.cumsum(segs ** 2, axis=1)], 1)
-    norm = np.sqrt(np.maximum(cs[:, pad_w + lags + L] - cs[:, pad_w + lags], 1e-300))
+    cw, ew = _lagged(segs, tmpl, pad_w, wide, kern)
+    norm = np.sqrt(np.maximum(ew, 1e-300))
     rw = cw / (norm * max(float(np.linalg.norm(tmpl)), 1e-300))
     best = np.argmax(rw, axis=1)
     move = rw[np.arange(rho.size), best] > rho + WIDE_GAIN
@@ -466,13 +467,13 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
         step = np.where(move, lags[best], 0)
         base, pick = base + step, pick + step
         segs = cut(pick)
-        shift, rho = _match(segs, tmpl, pad_w, 2)
+        shift, rho = _match(segs, tmpl, pad_w, 2, kern)
     good = _template_rows(rho)
     long_n = pre + ring
     rw_ = wide_rows(good)
-    wide_segs = np.take_along_axis(
-        rw_, np.clip(pick[good, None] - pre - pad_w + np.arange(long_n + 2 * pad_w), 0,
-                     rw_.shape[1] - 1), axis=1)
+    wide_segs = np.empty((good.size, long_n + 2 * pad_w))
+    kern.gather_rows(rw_, np.ascontiguousarray(pick[good] - pre - pad_w, dtype=np.int64),
+                     wide_segs)
     wide_t = _shifted_mean(wide_segs, -shift[good])[pad_w: pad_w + long_n]
     near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
 
@@ -524,6 +525,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
     L = pre + post
     sos = butterworth_sos(fs, low_hz, None)
+    kern = kernels(engine)
     if mic_band_hz is None and mic_high_hz:
         mic_band_hz = (1e-3, float(mic_high_hz))
     mic_delay = math.sqrt(2.0) / (2 * math.pi * mic_band_hz[1]) if mic_band_hz else 0.0
@@ -571,7 +573,8 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         """Time the impacts ``g`` with at most ``budget`` templates: ``(idx, t, shift,
         rho, template, onset, rho before the wide search)`` per template used."""
         tg, sg, rg, tmpl, on, r1 = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
-                                       iterations, lambda sel: wide_of(g[sel]), onset_of, ring)
+                                       iterations, lambda sel: wide_of(g[sel]), onset_of, ring,
+                                       kern)
         # impacts that ring otherwise (another branch of a period-n state): their own
         # template -- if they match it: a few windows that match nothing stay with this one
         odd = rg < 0.7 * np.median(rg)

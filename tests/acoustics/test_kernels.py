@@ -132,3 +132,40 @@ def test_filters_of_one_to_four_sections_equal_their_reference_to_the_bit(rng, h
     assert np.array_equal(y1, y2)
     with pytest.raises(ValueError, match="at most 4"):
         k._sosfilt(np.vstack([sos] * 5), x, a)
+
+
+@given(k_rows=st.integers(1, 6), r=st.integers(1, 12), L=st.integers(1, 40),
+       extra=st.integers(0, 10), seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_template_match_kernels_agree_with_reference_and_brute_force(k_rows, r, L, extra, seed):
+    """Lagged correlations and energies, energy envelopes and re-cut windows: the kernels
+    equal their references to the bit (sums in the same order) and a brute-force loop to
+    rounding."""
+    rng = np.random.default_rng(seed)
+    a = r + int(rng.integers(0, 5))
+    rows = rng.standard_normal((k_rows, a + r + L + extra)) * 10.0 ** rng.uniform(-3, 3)
+    tmpl = rng.standard_normal(L)
+    c1, e1, c2, e2 = (np.empty((k_rows, 2 * r + 1)) for _ in range(4))
+    k._lagged_products(rows, tmpl, a, r, c1, e1)
+    k._lagged_products_py(rows, tmpl, a, r, c2, e2)
+    assert np.array_equal(c1, c2) and np.array_equal(e1, e2)
+    for i in range(k_rows):
+        for g in range(-r, r + 1):
+            seg = rows[i, a + g: a + g + L]
+            scale = np.abs(seg).max() * np.abs(tmpl).max() * L
+            assert abs(c1[i, g + r] - seg @ tmpl) <= 1e-12 * scale
+            assert abs(e1[i, g + r] - seg @ seg) <= 1e-12 * (rows[i] ** 2).sum()
+    smooth = int(rng.integers(1, rows.shape[1] + 3))
+    v1, v2 = np.empty_like(rows), np.empty_like(rows)
+    k._box_energy(rows, smooth, v1)
+    k._box_energy_py(rows, smooth, v2)
+    assert np.array_equal(v1, v2)
+    ref = np.array([np.convolve(v, np.ones(smooth) / smooth, "same") for v in rows ** 2])
+    if smooth <= rows.shape[1]:  # (numpy's 'same' takes the longer input's length)
+        np.testing.assert_allclose(v1, ref, rtol=1e-9, atol=1e-12 * (rows ** 2).sum())
+    starts = rng.integers(-5, rows.shape[1] + 5, k_rows)
+    g1, g2 = np.empty((k_rows, 7)), np.empty((k_rows, 7))
+    k._gather_rows(rows, starts, g1)
+    k._gather_rows_py(rows, starts, g2)
+    assert np.array_equal(g1, g2)
+    assert np.array_equal(g1[0], rows[0, np.clip(starts[0] + np.arange(7), 0, rows.shape[1] - 1)])
