@@ -421,9 +421,9 @@ def _envelope_lag(segs, loud, pad_w, L, r, smooth, kern):
 
 
 def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring, kern):
-    """The template rounds on one group of windows: times (s, the filters' delays
-    removed), shifts, correlations, template, its onset and the correlations before the
-    wide search.  ``wide_rows(sel)``: the
+    """The template rounds on one group of windows: ``place`` (called, the times in s
+    with the filters' delays removed and the template's onset), shifts, correlations,
+    template and the correlations before the wide search.  ``wide_rows(sel)``: the
     long, gently high-passed windows of the impacts ``sel`` (the template's onset)."""
     wide = max(2, int(round(0.5e-3 * fs)))
     pad_w = wide + 2
@@ -469,19 +469,24 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
         segs = cut(pick)
         shift, rho = _match(segs, tmpl, pad_w, 2, kern)
     good = _template_rows(rho)
-    long_n = pre + ring
-    rw_ = wide_rows(good)
-    wide_segs = np.empty((good.size, long_n + 2 * pad_w))
-    kern.gather_rows(rw_, np.ascontiguousarray(pick[good] - pre - pad_w, dtype=np.int64),
-                     wide_segs)
-    wide_t = _shifted_mean(wide_segs, -shift[good])[pad_w: pad_w + long_n]
-    near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
 
-    def rise():
-        on = template_onset(wide_t[:L], search=(pre - near, pre + 3 * near))
-        return on if math.isfinite(on) else float(pre)
-    on, delay = onset_of(wide_t, rise)
-    return (base - pre + on + shift) / fs - delay, shift, rho, tmpl, on, rho_first
+    def place():
+        """The template's onset (made only for a template kept): the impacts' times and
+        the onset."""
+        long_n = pre + ring
+        rw_ = wide_rows(good)
+        wide_segs = np.empty((good.size, long_n + 2 * pad_w))
+        kern.gather_rows(rw_, np.ascontiguousarray(pick[good] - pre - pad_w, dtype=np.int64),
+                         wide_segs)
+        wide_t = _shifted_mean(wide_segs, -shift[good])[pad_w: pad_w + long_n]
+        near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
+
+        def rise():
+            on = template_onset(wide_t[:L], search=(pre - near, pre + 3 * near))
+            return on if math.isfinite(on) else float(pre)
+        on, delay = onset_of(wide_t, rise)
+        return (base - pre + on + shift) / fs - delay, on
+    return place, shift, rho, tmpl, rho_first
 
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
@@ -570,9 +575,9 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     templates, onsets = [], []
 
     def solve(g, budget):
-        """Time the impacts ``g`` with at most ``budget`` templates: ``(idx, t, shift,
-        rho, template, onset, rho before the wide search)`` per template used."""
-        tg, sg, rg, tmpl, on, r1 = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
+        """The impacts ``g`` matched with at most ``budget`` templates: ``(idx, place,
+        shift, rho, template, rho before the wide search)`` per template used."""
+        pl, sg, rg, tmpl, r1 = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
                                        iterations, lambda sel: wide_of(g[sel]), onset_of, ring,
                                        kern)
         # impacts that ring otherwise (another branch of a period-n state): their own
@@ -582,8 +587,9 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
             own = solve(g[odd], 1)[0]
             if np.median(own[3]) >= max(0.7 * np.median(rg), np.median(rg[odd]) + 0.1):
                 return solve(g[~odd], budget - 1) + [own]
-        return [(g, tg, sg, rg, tmpl, on, r1)]
-    for g, tg, sg, rg, tmpl, on, r1 in solve(np.arange(c.size), max_templates):
+        return [(g, pl, sg, rg, tmpl, r1)]
+    for g, pl, sg, rg, tmpl, r1 in solve(np.arange(c.size), max_templates):
+        tg, on = pl()
         t[g], shift[g], rho[g], rho_first[g] = tg, sg, rg, r1
         templates.append(tmpl)
         onsets.append(on)
