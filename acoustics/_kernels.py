@@ -290,6 +290,135 @@ def _box_energy_py(rows, smooth, out):
 
 
 # --------------------------------------------------------------------------------------
+# ringing onset: least squares over real amplitudes at every candidate onset
+# --------------------------------------------------------------------------------------
+@jit
+def _phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r):
+    """Residuals of the ringing fits at every candidate onset (main body of
+    ``timing.phase_onsets``).
+
+    For row ``i`` and candidate ``t`` the modes' complex amplitudes are ``re + 1j si``
+    (shape (I, T, M)); the fit's normal equations are ``G a = h`` with ``G[p, q] = si_p
+    si_q cc[p, q] + si_p re_q cd[p, q] + re_p si_q cd[q, p] + re_p re_q dd[p, q]`` (plus
+    ``1e-12 trace(G)`` on the diagonal) and ``h[p] = si_p cy[i, p] + re_p dy[i, p]``;
+    ``r[i, t] = yy[i] - h . a``.
+    """
+    n_i, n_t, m = si.shape
+    gram = np.empty((m, m))
+    h = np.empty(m)
+    for i in range(n_i):
+        for t in range(n_t):
+            for p in range(m):
+                sp, rp = si[i, t, p], re[i, t, p]
+                for q in range(m):
+                    sq, rq = si[i, t, q], re[i, t, q]
+                    gram[p, q] = (sp * sq * cc[p, q] + sp * rq * cd[p, q]
+                                  + rp * sq * cd[q, p] + rp * rq * dd[p, q])
+                h[p] = sp * cy[i, p] + rp * dy[i, p]
+            tr = 0.0
+            for p in range(m):
+                tr += gram[p, p]
+            for p in range(m):
+                gram[p, p] += 1e-12 * tr
+            coef = np.linalg.solve(gram, h)
+            acc = 0.0
+            for p in range(m):
+                acc += h[p] * coef[p]
+            r[i, t] = yy[i] - acc
+
+
+def _phase_residuals_py(si, re, cc, cd, dd, cy, dy, yy, r):
+    gram = (si[..., :, None] * si[..., None, :] * cc + si[..., :, None] * re[..., None, :] * cd
+            + re[..., :, None] * si[..., None, :] * cd.T + re[..., :, None] * re[..., None, :] * dd)
+    h = si * cy[:, None, :] + re * dy[:, None, :]
+    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(si.shape[2])
+    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
+    r[:, :] = yy[:, None] - np.einsum("itm,itm->it", h, coef)
+
+
+@jit
+def _struck_residuals(rows, t0s, lc, gain, f, r):
+    """Residuals of the struck-from-rest fits (main body of ``timing.struck_residuals``).
+
+    Row ``i`` (samples ``n = 0..N-1``) at candidate onset ``t0s[i, t]`` is fitted by the
+    columns of ``f`` (N, kf; free components, orthonormal) and the modes ``b[n, q] =
+    Im(gain[q] exp(lc[q] (n - t0)))`` for ``n >= t0``, 0 before, with real amplitudes:
+    normal equations with ``1e-12`` times the modes' block's trace on its diagonal;
+    ``r[i, t] = rows[i] . rows[i] - h . a``.
+    """
+    n_i, n = rows.shape
+    kf, m = f.shape[1], lc.size
+    d = kf + m
+    b = np.empty((n, m))
+    gram = np.empty((d, d))
+    h = np.empty(d)
+    for i in range(n_i):
+        yy = 0.0
+        for j in range(n):
+            yy += rows[i, j] * rows[i, j]
+        for t in range(t0s.shape[1]):
+            t0 = t0s[i, t]
+            for j in range(n):
+                u = j - t0
+                for q in range(m):
+                    b[j, q] = (gain[q] * np.exp(lc[q] * u)).imag if u >= 0 else 0.0
+            for p in range(d):
+                for q in range(p, d):
+                    acc = 0.0
+                    if q < kf:
+                        for j in range(n):
+                            acc += f[j, p] * f[j, q]
+                    elif p < kf:
+                        for j in range(n):
+                            acc += f[j, p] * b[j, q - kf]
+                    else:
+                        for j in range(n):
+                            acc += b[j, p - kf] * b[j, q - kf]
+                    gram[p, q] = acc
+                    gram[q, p] = acc
+                acc = 0.0
+                if p < kf:
+                    for j in range(n):
+                        acc += rows[i, j] * f[j, p]
+                else:
+                    for j in range(n):
+                        acc += b[j, p - kf] * rows[i, j]
+                h[p] = acc
+            tr = 0.0
+            for p in range(kf, d):
+                tr += gram[p, p]
+            for p in range(kf, d):
+                gram[p, p] += 1e-12 * tr
+            coef = np.linalg.solve(gram, h)
+            acc = 0.0
+            for p in range(d):
+                acc += h[p] * coef[p]
+            r[i, t] = yy - acc
+
+
+def _struck_residuals_py(rows, t0s, lc, gain, f, r):
+    n = np.arange(rows.shape[1], dtype=float)
+    u = n[None, None, :] - t0s[:, :, None]  # (I, T, N)
+    b = np.where(u[..., None] >= 0, (gain * np.exp(lc * np.maximum(u, 0.0)[..., None])
+                                     ).imag, 0.0)  # (I, T, N, M)
+    kf, m = f.shape[1], lc.size
+    gram = np.empty(b.shape[:2] + (kf + m, kf + m))
+    gram[..., :kf, :kf] = f.T @ f
+    fb = np.einsum("nk,itnm->itkm", f, b)
+    gram[..., :kf, kf:] = fb
+    gram[..., kf:, :kf] = np.swapaxes(fb, -1, -2)
+    gram[..., kf:, kf:] = np.einsum("itnm,itnj->itmj", b, b)
+    h = np.empty(b.shape[:2] + (kf + m,))
+    h[..., :kf] = (rows @ f)[:, None, :]
+    h[..., kf:] = np.einsum("itnm,in->itm", b, rows)
+    diag = np.concatenate([np.zeros(kf), np.ones(m)])  # (the modes' block only)
+    ridge = (1e-12 * np.trace(gram[..., kf:, kf:], axis1=-2, axis2=-1)[..., None, None]
+             * np.diag(diag))
+    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
+    r[:, :] = np.einsum("in,in->i", rows, rows)[:, None] - np.einsum("itm,itm->it", h, coef)
+
+
+# --------------------------------------------------------------------------------------
 # change point: Akaike's criterion on two variances
 # --------------------------------------------------------------------------------------
 @jit
@@ -467,11 +596,14 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
 _NUMBA = SimpleNamespace(band_energy=_band_energy, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
                          aic_pick=_aic_pick, render_clicks=_render_clicks,
                          inelastic_next=_inelastic_next, gather_rows=_gather_rows,
-                         lagged_products=_lagged_products, box_energy=_box_energy)
+                         lagged_products=_lagged_products, box_energy=_box_energy,
+                         phase_residuals=_phase_residuals, struck_residuals=_struck_residuals)
 _PYTHON = SimpleNamespace(band_energy=_band_energy_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
                           aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
                           inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
-                          lagged_products=_lagged_products_py, box_energy=_box_energy_py)
+                          lagged_products=_lagged_products_py, box_energy=_box_energy_py,
+                          phase_residuals=_phase_residuals_py,
+                          struck_residuals=_struck_residuals_py)
 
 
 def kernels(engine: str = "auto") -> SimpleNamespace:

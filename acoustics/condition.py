@@ -135,7 +135,7 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     if n_seg < 8:
         raise ParameterError(f"x: {x.size} samples hold fewer than 8 training segments of {L}")
     starts = np.linspace(0, x.size - L, n_seg).astype(np.int64)
-    seg = x[starts[:, None] + np.arange(L)]
+    seg = np.lib.stride_tricks.sliding_window_view(x, L)[starts]  # (rows copied whole)
     seg = seg - seg.mean(axis=1, keepdims=True)
     win = np.hanning(L)
     p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))

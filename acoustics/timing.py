@@ -249,7 +249,7 @@ def pencil_rates(y: np.ndarray, *, max_poles: int = 16, floor_factor: float = 3.
 
 def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, search: float,
                  length: int, click: np.ndarray, gain_of_modes: np.ndarray,
-                 step: float = 1 / 16) -> tuple[np.ndarray, np.ndarray]:
+                 step: float = 1 / 16, engine: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Onsets (samples into each row) of clicks ringing in the modes ``lam`` struck from
     rest (see :func:`ringing_onset`), one per row of ``rows`` within ``guesses +-
     search``, each fitted on ``length`` samples of its row from ``guess + search + 2``
@@ -282,13 +282,10 @@ def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, sear
     # matrices, every onset of every row at once
     c = gain_of_modes[None, None, :] * np.exp(lc[None, None, :] * (a[:, None, None]
                                                                    - t0s[:, :, None]))
-    si, re = c.imag, c.real
-    gram = (si[..., :, None] * si[..., None, :] * cc + si[..., :, None] * re[..., None, :] * cd
-            + re[..., :, None] * si[..., None, :] * cd.T + re[..., :, None] * re[..., None, :] * dd)
-    h = si * cy[:, None, :] + re * dy[:, None, :]
-    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(lc.size)
-    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
-    r = yy[:, None] - np.einsum("itm,itm->it", h, coef)
+    r = np.empty(t0s.shape)
+    c_ = lambda v: np.ascontiguousarray(v, dtype=float)
+    kernels(engine).phase_residuals(c_(c.imag), c_(c.real), c_(cc), c_(cd), c_(dd), c_(cy),
+                                    c_(dy), c_(yy), r)
     k = np.argmin(r, axis=1)
     idx = np.arange(r.shape[0])
     kk = np.clip(k, 1, u.size - 2)
@@ -301,7 +298,8 @@ def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, sear
 
 
 def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
-                     click: np.ndarray, gain_of_modes: np.ndarray) -> np.ndarray:
+                     click: np.ndarray, gain_of_modes: np.ndarray, engine: str = "auto"
+                     ) -> np.ndarray:
     """Residual (least squares over the whole row) of each row of ``rows`` fitted by zero
     before each of its candidate onsets ``t0s[i]`` (samples) and the modes ``lam[click]``
     started there with real amplitudes after it (gains ``gain_of_modes``), the other
@@ -315,31 +313,17 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
         free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
     # (orthonormal: the free exponentials may grow or decay steeply over the row)
     f = np.linalg.qr(np.array(free).T)[0] if free else np.zeros((n.size, 0))
-    lc = lam[click]
-    u = n[None, None, :] - t0s[:, :, None]  # (I, T, N)
-    b = np.where(u[..., None] >= 0, (gain_of_modes * np.exp(lc * np.maximum(u, 0.0)[..., None])
-                                     ).imag, 0.0)  # (I, T, N, M)
-    kf, m = f.shape[1], lc.size
-    # normal equations of [free | modes] for every row and candidate
-    gram = np.empty(b.shape[:2] + (kf + m, kf + m))
-    gram[..., :kf, :kf] = f.T @ f
-    fb = np.einsum("nk,itnm->itkm", f, b)
-    gram[..., :kf, kf:] = fb
-    gram[..., kf:, :kf] = np.swapaxes(fb, -1, -2)
-    gram[..., kf:, kf:] = np.einsum("itnm,itnj->itmj", b, b)
-    h = np.empty(b.shape[:2] + (kf + m,))
-    h[..., :kf] = (rows @ f)[:, None, :]
-    h[..., kf:] = np.einsum("itnm,in->itm", b, rows)
-    diag = np.concatenate([np.zeros(kf), np.ones(m)])  # (the modes' block only)
-    ridge = (1e-12 * np.trace(gram[..., kf:, kf:], axis1=-2, axis2=-1)[..., None, None]
-             * np.diag(diag))
-    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
-    return np.einsum("in,in->i", rows, rows)[:, None] - np.einsum("itm,itm->it", h, coef)
+    r = np.empty(t0s.shape)
+    kernels(engine).struck_residuals(np.ascontiguousarray(rows), np.ascontiguousarray(t0s),
+                                     np.ascontiguousarray(lam[click], dtype=complex),
+                                     np.ascontiguousarray(gain_of_modes, dtype=complex),
+                                     np.ascontiguousarray(f, dtype=float), r)
+    return r
 
 
 def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
                  gain_of_modes: np.ndarray, lo: float, hi: float, step: float = 1.0,
-                 after: int | None = None) -> float:
+                 after: int | None = None, engine: str = "auto") -> float:
     """Onset (samples into ``y``) of a click struck from rest, within ``[lo, hi]``: the
     instant ``t0`` for which ``y`` is best fitted by zero before ``t0`` and the click's
     modes started at ``t0`` (:func:`struck_residuals`), on a grid of ``step`` samples.
@@ -352,14 +336,15 @@ def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
         y = y[: int(math.ceil(hi)) + int(after)]
     t0s = np.arange(lo, hi + 1e-9, step)
     r = struck_residuals(y[None, :], t0s[None, :], lam, click=click,
-                         gain_of_modes=gain_of_modes)[0]
+                         gain_of_modes=gain_of_modes, engine=engine)[0]
     return float(t0s[int(np.argmin(r))])
 
 
 def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
                   search: float, fit_end: int, free_below_hz: float,
                   gain=None, step: float = 1 / 16, pencil: dict | None = None,
-                  coarse: tuple[float, float] | None = None) -> tuple[float, np.ndarray]:
+                  coarse: tuple[float, float] | None = None, engine: str = "auto"
+                  ) -> tuple[float, np.ndarray]:
     """Onset of a click (samples into ``template``) from the phases of its ringing.
 
     A structure struck from rest by a short force rings in each mode as ``A exp(lam (t -
@@ -389,12 +374,13 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     g = gain(lam[click]) if gain is not None else np.ones(int(click.sum()), complex)
     if coarse is not None:  # the ringing cycle first, the phases then
         guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g,
-                             lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)))
+                             lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)),
+                             engine=engine)
         a = int(math.ceil(guess + search)) + 2
     t0, _ = phase_onsets(template[None, :], np.array([guess]), lam, search=search,
-                         length=b - a, click=click, gain_of_modes=g, step=0.25)
+                         length=b - a, click=click, gain_of_modes=g, step=0.25, engine=engine)
     t0, _ = phase_onsets(template[None, :], t0, lam, search=0.5, length=b - a, click=click,
-                         gain_of_modes=g, step=step)
+                         gain_of_modes=g, step=step, engine=engine)
     t0 = float(t0[0])
     if coarse is not None:  # the modes again from the ringing right after the onset
         a = int(math.ceil(t0 + 1.0)) + 2
@@ -403,7 +389,8 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
         if click2.any():
             g2 = gain(lam2[click2]) if gain is not None else np.ones(int(click2.sum()), complex)
             t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5,
-                                 length=b - a, click=click2, gain_of_modes=g2, step=step)
+                                 length=b - a, click=click2, gain_of_modes=g2, step=step,
+                                 engine=engine)
             t0, lam = float(t1[0]), lam2
     return t0, lam
 
@@ -562,7 +549,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         search_t = max(2.0, 80e-6 * fs)
         t0, lam = ringing_onset(wide_t, fs, guess=float(pre), search=search_t,
                                 fit_end=wide_t.size, free_below_hz=0.8 * low_hz, gain=gain,
-                                coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs))
+                                coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs), engine=engine)
         if not math.isfinite(t0):
             return rise(), mic_delay
         click = (lam.imag * fs / (2 * math.pi) >= 0.8 * low_hz) & (lam.real < 0)

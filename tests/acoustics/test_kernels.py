@@ -169,3 +169,32 @@ def test_template_match_kernels_agree_with_reference_and_brute_force(k_rows, r, 
     k._gather_rows_py(rows, starts, g2)
     assert np.array_equal(g1, g2)
     assert np.array_equal(g1[0], rows[0, np.clip(starts[0] + np.arange(7), 0, rows.shape[1] - 1)])
+
+
+@given(m=st.integers(1, 6), kf=st.integers(0, 3), seed=st.integers(0, 2 ** 31))
+@settings(max_examples=25, deadline=None)
+def test_ringing_fit_kernels_agree_with_reference(m, kf, seed):
+    """The ringing onset's least-squares residuals at every candidate onset: kernels and
+    references (numpy's batched Gram matrices and solves) agree to rounding."""
+    rng = np.random.default_rng(seed)
+    n_i, n_t, n = 2, 7, 40
+    si, re = rng.standard_normal((2, n_i, n_t, m))
+    basis = rng.standard_normal((n, m)) + 1j * rng.standard_normal((n, m))
+    cr, dr = basis.real, basis.imag
+    cc, cd, dd = cr.T @ cr, cr.T @ dr, dr.T @ dr
+    y = rng.standard_normal((n_i, n))
+    cy, dy, yy = y @ cr, y @ dr, np.einsum("in,in->i", y, y)
+    r1, r2 = np.empty((n_i, n_t)), np.empty((n_i, n_t))
+    k._phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r1)
+    k._phase_residuals_py(si, re, cc, cd, dd, cy, dy, yy, r2)
+    np.testing.assert_allclose(r1, r2, rtol=1e-9, atol=1e-9 * yy.max())
+    # struck from rest: modes decaying from candidate onsets, free components orthonormal
+    lam = -rng.uniform(0.01, 0.2, m) + 1j * rng.uniform(0.2, 2.5, m)
+    gain = rng.uniform(0.5, 2, m) * np.exp(1j * rng.uniform(-1, 1, m))
+    f = np.linalg.qr(rng.standard_normal((n, kf)))[0] if kf else np.zeros((n, 0))
+    t0s = rng.uniform(-3, n - 5, (n_i, n_t))
+    s1, s2 = np.empty((n_i, n_t)), np.empty((n_i, n_t))
+    k._struck_residuals(y, t0s, lam, gain, f, s1)
+    k._struck_residuals_py(y, t0s, lam, gain, f, s2)
+    np.testing.assert_allclose(s1, s2, rtol=1e-9, atol=1e-9 * yy.max())
+    assert np.all(s1 >= -1e-9 * yy.max()) and np.all(s1 <= yy[:, None] * (1 + 1e-9))
