@@ -154,36 +154,53 @@ def _filtfilt_rows(sos, x, starts, pad, out):
     ``pad`` samples each side (mirrored at the trace's ends) and with the window's
     mean removed first; the widening absorbs both passes' start-up transients.
     """
-    n = x.size
     c = _cascade(sos)
     m = sos.shape[0]
     length = out.shape[1]
     w = length + 2 * pad
-    buf = np.empty(w)
-    for k in range(starts.size):
-        a = starts[k] - pad
-        mean = 0.0
+    buf = np.empty((2, w))
+    # two rows at a time, side by side: two independent recursions keep the core busy
+    # (each row's arithmetic is unchanged; an odd last row is paired with itself)
+    for k0 in range(0, starts.size, 2):
+        k1 = min(k0 + 1, starts.size - 1)
+        m0 = _mirrored(x, starts[k0] - pad, buf[0])
+        m1 = _mirrored(x, starts[k1] - pad, buf[1])
+        za = _REST
+        zb = _REST
         for i in range(w):
-            j = a + i
-            if j < 0:
-                j = -j
-            if j >= n:
-                j = 2 * (n - 1) - j
-            if j < 0:
-                j = 0
-            buf[i] = x[j]
-            mean += x[j]
-        mean /= w
-        z = _REST
-        for i in range(w):
-            v, z = _cascade_step(c, z, buf[i] - mean, m)
-            buf[i] = v
-        z = _REST
+            va, za = _cascade_step(c, za, buf[0, i] - m0, m)
+            vb, zb = _cascade_step(c, zb, buf[1, i] - m1, m)
+            buf[0, i] = va
+            buf[1, i] = vb
+        za = _REST
+        zb = _REST
         for i in range(w - 1, -1, -1):
-            v, z = _cascade_step(c, z, buf[i], m)
-            buf[i] = v
+            va, za = _cascade_step(c, za, buf[0, i], m)
+            vb, zb = _cascade_step(c, zb, buf[1, i], m)
+            buf[0, i] = va
+            buf[1, i] = vb
         for i in range(length):
-            out[k, i] = buf[pad + i]
+            out[k0, i] = buf[0, pad + i]
+            out[k1, i] = buf[1, pad + i]
+
+
+@jit
+def _mirrored(x, a, buf):
+    """``buf[i] = x[a + i]``, the index mirrored at the trace's ends; returns the mean of
+    ``buf`` (summed in index order)."""
+    n = x.size
+    mean = 0.0
+    for i in range(buf.size):
+        j = a + i
+        if j < 0:
+            j = -j
+        if j >= n:
+            j = 2 * (n - 1) - j
+        if j < 0:
+            j = 0
+        buf[i] = x[j]
+        mean += x[j]
+    return mean / buf.size
 
 
 def _filtfilt_rows_py(sos, x, starts, pad, out):
