@@ -280,6 +280,46 @@ def _lagged_products_py(rows, tmpl, a, r, c, e):
 
 
 @jit
+def _match_rows(rows, tmpl, a, r, shift, rho):
+    """Each row matched to ``tmpl`` placed at ``a``, lags ``-r..r`` (main body of the
+    template match in ``timing.time_impacts``): ``shift[k]`` the lag of the best
+    correlation (:func:`_lagged_products`; kept off the range's ends) refined by a
+    parabola through it and its neighbours (at most one sample), ``rho[k]`` the
+    correlation there normalised by both energies."""
+    L = tmpl.size
+    c = np.empty((rows.shape[0], 2 * r + 1))
+    e = np.empty_like(c)
+    _lagged_products(rows, tmpl, a, r, c, e)
+    tn = 0.0
+    for i in range(L):
+        tn += tmpl[i] * tmpl[i]
+    tn = math.sqrt(tn)
+    for k in range(rows.shape[0]):
+        j = 0
+        for g in range(1, 2 * r + 1):
+            if c[k, g] > c[k, j]:
+                j = g
+        j = min(max(j, 1), 2 * r - 1)
+        y0, y1, y2 = c[k, j - 1], c[k, j], c[k, j + 1]
+        den = y0 - 2 * y1 + y2
+        frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+        shift[k] = (j - r) + min(max(frac, -1.0), 1.0)
+        rho[k] = y1 / max(math.sqrt(max(e[k, j], 0.0)) * tn, 1e-300)
+
+
+def _match_rows_py(rows, tmpl, a, r, shift, rho):
+    c, e = np.empty((2, rows.shape[0], 2 * r + 1))
+    _lagged_products_py(rows, tmpl, a, r, c, e)
+    j = np.clip(np.argmax(c, axis=1), 1, 2 * r - 1)
+    k = np.arange(rows.shape[0])
+    y0, y1, y2 = c[k, j - 1], c[k, j], c[k, j + 1]
+    den = y0 - 2 * y1 + y2
+    frac = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
+    shift[:] = (j - r) + np.clip(frac, -1, 1)
+    rho[:] = y1 / np.maximum(np.sqrt(np.maximum(e[k, j], 0.0)) * np.linalg.norm(tmpl), 1e-300)
+
+
+@jit
 def _box_energy(rows, smooth, out):
     """Energy envelope of each row: ``out[k, i]`` is the mean of ``rows[k] ** 2`` over
     ``[i - smooth // 2, i - smooth // 2 + smooth)`` clipped to the row (as
@@ -614,11 +654,13 @@ _NUMBA = SimpleNamespace(band_energy=_band_energy, sosfilt=_sosfilt, filtfilt_ro
                          aic_pick=_aic_pick, render_clicks=_render_clicks,
                          inelastic_next=_inelastic_next, gather_rows=_gather_rows,
                          lagged_products=_lagged_products, box_energy=_box_energy,
+                         match_rows=_match_rows,
                          phase_residuals=_phase_residuals, struck_residuals=_struck_residuals)
 _PYTHON = SimpleNamespace(band_energy=_band_energy_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
                           aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
                           inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
                           lagged_products=_lagged_products_py, box_energy=_box_energy_py,
+                          match_rows=_match_rows_py,
                           phase_residuals=_phase_residuals_py,
                           struck_residuals=_struck_residuals_py)
 

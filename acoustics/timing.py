@@ -142,17 +142,10 @@ def _lagged(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int, kern) -> tuple:
 
 def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int, kern):
     """Shift (samples, sub-sample) of each row against ``tmpl`` placed at ``a``, lags
-    +-r, and the normalised correlation there."""
-    lags = np.arange(-r, r + 1)
-    c, e = _lagged(rows, tmpl, a, r, kern)
-    j = np.clip(np.argmax(c, axis=1), 1, 2 * r - 1)
-    k = np.arange(rows.shape[0])
-    y0, y1, y2 = c[k, j - 1], c[k, j], c[k, j + 1]
-    den = y0 - 2 * y1 + y2
-    frac = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
-    shift = lags[j] + np.clip(frac, -1, 1)
-    seg_norm = np.sqrt(np.maximum(e[k, j], 0.0))
-    rho = y1 / np.maximum(seg_norm * np.linalg.norm(tmpl), 1e-300)
+    +-r, and the normalised correlation there (``kern.match_rows``)."""
+    shift, rho = np.empty(rows.shape[0]), np.empty(rows.shape[0])
+    kern.match_rows(np.ascontiguousarray(rows, dtype=float),
+                    np.ascontiguousarray(tmpl, dtype=float), int(a), int(r), shift, rho)
     return shift, rho
 
 

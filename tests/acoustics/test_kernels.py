@@ -169,6 +169,20 @@ def test_template_match_kernels_agree_with_reference_and_brute_force(k_rows, r, 
     k._gather_rows_py(rows, starts, g2)
     assert np.array_equal(g1, g2)
     assert np.array_equal(g1[0], rows[0, np.clip(starts[0] + np.arange(7), 0, rows.shape[1] - 1)])
+    if r >= 2:  # the match: best lag refined by a parabola, the correlation there
+        s1, p1, s2, p2 = (np.empty(k_rows) for _ in range(4))
+        k._match_rows(rows, tmpl, a, r, s1, p1)
+        k._match_rows_py(rows, tmpl, a, r, s2, p2)
+        np.testing.assert_allclose(s1, s2, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(p1, p2, rtol=1e-12, atol=1e-15)
+        # a row holding the template itself at lag g is found there, correlation 1
+        g = int(rng.integers(-r + 1, r))
+        row = rng.standard_normal((1, rows.shape[1])) * 1e-9
+        row[0, a + g: a + g + L] = 3.0 * tmpl
+        sh, rh = np.empty(1), np.empty(1)
+        k._match_rows(row, tmpl, a, r, sh, rh)
+        if L >= 3:
+            assert abs(sh[0] - g) < 0.5 and abs(rh[0] - 1.0) < 1e-6
 
 
 @given(m=st.integers(1, 6), kf=st.integers(0, 3), seed=st.integers(0, 2 ** 31))
