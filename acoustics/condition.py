@@ -105,6 +105,16 @@ class Band:
                 f" {self.segments} segments)")
 
 
+def _median_rows(a: np.ndarray) -> np.ndarray:
+    """``numpy.median(a, axis=1)``, the same values: one selection of the upper middle
+    element, the lower one (an even count) the largest of those left of it."""
+    a = np.ascontiguousarray(a)
+    n = a.shape[1]
+    q = np.partition(a, n // 2, axis=1)
+    hi = q[:, n // 2]
+    return hi if n % 2 else (q[:, : n // 2].max(axis=1) + hi) / 2
+
+
 def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.0,
                segments: int = 384, segment_s: float = 5e-3) -> Band:
     """Learn the detection band of a microphone trace (see the module docstring).
@@ -140,7 +150,7 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     win = np.hanning(L)
     p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
     freqs = np.fft.rfftfreq(L, 1.0 / fs)
-    floor = np.median(p, axis=0) / math.log(2.0)
+    floor = _median_rows(p.T) / math.log(2.0)
     excess = np.maximum(p.mean(axis=0) - floor, 0.0)
     k_lo = int(np.searchsorted(freqs, min_low_hz))
     k_hi = int(np.searchsorted(freqs, 0.45 * fs, side="right"))
