@@ -145,3 +145,26 @@ def test_timing_against_the_lab_models_contacts(tmp_path, state):
     e = np.concatenate(e)
     assert e.size > 100
     assert abs(e.mean()) < 4e-6 and np.sqrt(np.mean(e ** 2)) < 10e-6, (e.mean(), e.std())
+
+
+def test_time_impacts_kernels_agree_with_their_references(tmp_path):
+    """The same impacts timed by the numba kernels and by their pure-Python references
+    (``engine='python'``, every kernel of the template rounds and the ringing fits) on a
+    period-2 trace of the first model: the same times to 1e-9 s."""
+    from beadcol.acoustics.classify import click_features
+    from beadcol.acoustics.condition import learn_band
+    from beadcol.acoustics.detect import detect_events
+    from beadcol.acoustics.timing import time_impacts
+    from beadcol.acoustics.traces import open_trace
+    from beadcol.benchmarks.audio import _render_ours
+    _render_ours(tmp_path / "r", "period2", "none", 20.0, 1.0, np.random.default_rng(5))
+    tr = open_trace(tmp_path / "r" / "mic.wav")
+    x, fs = tr.read_channel(0), tr.sample_rate_hz
+    band = learn_band(x, fs)
+    feat = click_features(x, detect_events(x, fs, band), band)
+    coarse = np.sort(feat.onset_sample)[:24]
+    a = time_impacts(x, fs, coarse, low_hz=band.low_hz, engine="numba")
+    b = time_impacts(x, fs, coarse, low_hz=band.low_hz, engine="python")
+    assert a.t_s.size == coarse.size and np.all(np.isfinite(a.t_s))
+    np.testing.assert_allclose(a.t_s, b.t_s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.correlation, b.correlation, rtol=0, atol=1e-9)
