@@ -350,6 +350,32 @@ def _box_energy_py(rows, smooth, out):
 # ringing onset: least squares over real amplitudes at every candidate onset
 # --------------------------------------------------------------------------------------
 @jit
+def _spd_quadratic(g, h, l):
+    """``h . G^-1 h`` for a symmetric positive definite ``G`` (``g``, overwritten by
+    nothing; ``l`` scratch of its shape): the Cholesky factor ``G = L L^T``, then ``|L^-1
+    h|^2``.  (The fits' normal equations: what the least squares explains.)"""
+    m = h.size
+    for p in range(m):
+        for q in range(p + 1):
+            acc = g[p, q]
+            for k in range(q):
+                acc -= l[p, k] * l[q, k]
+            if p == q:
+                l[p, p] = math.sqrt(acc) if acc > 0.0 else 1e-300
+            else:
+                l[p, q] = acc / l[q, q]
+    out = 0.0
+    w = np.empty(m)
+    for p in range(m):
+        acc = h[p]
+        for k in range(p):
+            acc -= l[p, k] * w[k]
+        w[p] = acc / l[p, p]
+        out += w[p] * w[p]
+    return out
+
+
+@jit
 def _phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r):
     """Residuals of the ringing fits at every candidate onset (main body of
     ``timing.phase_onsets``).
@@ -362,6 +388,7 @@ def _phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r):
     """
     n_i, n_t, m = si.shape
     gram = np.empty((m, m))
+    chol = np.empty((m, m))
     h = np.empty(m)
     for i in range(n_i):
         for t in range(n_t):
@@ -377,11 +404,7 @@ def _phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r):
                 tr += gram[p, p]
             for p in range(m):
                 gram[p, p] += 1e-12 * tr
-            coef = np.linalg.solve(gram, h)
-            acc = 0.0
-            for p in range(m):
-                acc += h[p] * coef[p]
-            r[i, t] = yy[i] - acc
+            r[i, t] = yy[i] - _spd_quadratic(gram, h, chol)
 
 
 def _phase_residuals_py(si, re, cc, cd, dd, cy, dy, yy, r):
@@ -391,6 +414,78 @@ def _phase_residuals_py(si, re, cc, cd, dd, cy, dy, yy, r):
     ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(si.shape[2])
     coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
     r[:, :] = yy[:, None] - np.einsum("itm,itm->it", h, coef)
+
+
+@jit
+def _phase_fit(y, a, lf, lc, gain, t0s, r):
+    """Residuals of the ringing fits at every candidate onset (main body of
+    ``timing.phase_onsets``): row ``i`` of ``y`` (its segment from sample ``a[i]``) fitted
+    by the modes ``lc`` started at ``t0s[i, t]`` with real amplitudes (gains ``gain``),
+    the modes ``lf`` with free phases projected out first (:func:`_phase_residuals`)."""
+    n_i, n = y.shape
+    kf = 0
+    for lm in lf:
+        kf += 2 if abs(lm.imag) > 1e-9 else 1
+    m = lc.size
+    cr = np.empty((n, m))
+    dr = np.empty((n, m))
+    for j in range(n):
+        for q in range(m):
+            e = np.exp(lc[q] * j)
+            cr[j, q], dr[j, q] = e.real, e.imag
+    yr = y.copy()
+    if kf:
+        fm = np.empty((n, kf))
+        col = 0
+        for lm in lf:
+            for j in range(n):
+                e = np.exp(lm * j)
+                fm[j, col] = e.real
+                if abs(lm.imag) > 1e-9:
+                    fm[j, col + 1] = e.imag
+            col += 2 if abs(lm.imag) > 1e-9 else 1
+        q_, _ = np.linalg.qr(fm)
+        qt = np.ascontiguousarray(q_.T)
+        yr = y - (y @ q_) @ qt
+        cr = cr - q_ @ (qt @ cr)
+        dr = dr - q_ @ (qt @ dr)
+    crt, drt = np.ascontiguousarray(cr.T), np.ascontiguousarray(dr.T)
+    cc, cd, dd = crt @ cr, crt @ dr, drt @ dr
+    cy, dy = yr @ cr, yr @ dr
+    yy = np.empty(n_i)
+    for i in range(n_i):
+        acc = 0.0
+        for j in range(n):
+            acc += yr[i, j] * yr[i, j]
+        yy[i] = acc
+    n_t = t0s.shape[1]
+    si = np.empty((n_i, n_t, m))
+    re = np.empty((n_i, n_t, m))
+    for i in range(n_i):
+        for t in range(n_t):
+            for q in range(m):
+                c = gain[q] * np.exp(lc[q] * (a[i] - t0s[i, t]))
+                si[i, t, q], re[i, t, q] = c.imag, c.real
+    _phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r)
+
+
+def _phase_fit_py(y, a, lf, lc, gain, t0s, r):
+    n = np.arange(y.shape[1])
+    free = []
+    for lm in lf:
+        e = np.exp(lm * n)
+        free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
+    ec = np.exp(lc[None, :] * n[:, None])  # (N, M) modes from the segment's start
+    yr, cr, dr = y, ec.real, ec.imag
+    if free:  # the free components projected out of the data and of the click modes
+        q, _ = np.linalg.qr(np.array(free).T)
+        yr = y - (y @ q) @ q.T
+        cr, dr = cr - q @ (q.T @ cr), dr - q @ (q.T @ dr)
+    cc, cd, dd = cr.T @ cr, cr.T @ dr, dr.T @ dr
+    cy, dy = yr @ cr, yr @ dr  # (I, M)
+    yy = np.einsum("in,in->i", yr, yr)
+    c = gain[None, None, :] * np.exp(lc[None, None, :] * (a[:, None, None] - t0s[:, :, None]))
+    _phase_residuals_py(c.imag, c.real, cc, cd, dd, cy, dy, yy, r)
 
 
 @jit
@@ -655,13 +750,14 @@ _NUMBA = SimpleNamespace(band_energy=_band_energy, sosfilt=_sosfilt, filtfilt_ro
                          inelastic_next=_inelastic_next, gather_rows=_gather_rows,
                          lagged_products=_lagged_products, box_energy=_box_energy,
                          match_rows=_match_rows,
-                         phase_residuals=_phase_residuals, struck_residuals=_struck_residuals)
+                         phase_residuals=_phase_residuals, phase_fit=_phase_fit,
+                         struck_residuals=_struck_residuals)
 _PYTHON = SimpleNamespace(band_energy=_band_energy_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
                           aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
                           inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
                           lagged_products=_lagged_products_py, box_energy=_box_energy_py,
                           match_rows=_match_rows_py,
-                          phase_residuals=_phase_residuals_py,
+                          phase_residuals=_phase_residuals_py, phase_fit=_phase_fit_py,
                           struck_residuals=_struck_residuals_py)
 
 

@@ -254,31 +254,15 @@ def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, sear
     a = np.ceil(g0 + search).astype(np.int64) + 2
     n = np.arange(length)
     y = np.take_along_axis(rows, np.clip(a[:, None] + n, 0, rows.shape[1] - 1), axis=1)
-    free = []
-    for lm in lam[~click]:
-        e = np.exp(lm * n)
-        free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
-    lc = lam[click]
-    ec = np.exp(lc[None, :] * n[:, None])  # (N, M) modes from the segment's start
-    yr, cr, dr = y, ec.real, ec.imag
-    if free:  # the free components projected out of the data and of the click modes
-        q, _ = np.linalg.qr(np.array(free).T)
-        yr = y - (y @ q) @ q.T
-        cr, dr = cr - q @ (q.T @ cr), dr - q @ (q.T @ dr)
-    cc, cd, dd = cr.T @ cr, cr.T @ dr, dr.T @ dr
-    cy, dy = yr @ cr, yr @ dr  # (I, M)
-    yy = np.einsum("in,in->i", yr, yr)
     u = np.arange(-search, search + 1e-9, step)
     t0s = g0[:, None] + u[None, :]  # (I, T)
-    # mode m at segment sample n: Im(c_m exp(lam_m n)), c_m = g_m exp(lam_m (a - t0))
-    # = Im(c_m) Re(e) + Re(c_m) Im(e): least squares over real amplitudes from the Gram
-    # matrices, every onset of every row at once
-    c = gain_of_modes[None, None, :] * np.exp(lc[None, None, :] * (a[:, None, None]
-                                                                   - t0s[:, :, None]))
+    # mode m at segment sample n: Im(c_m exp(lam_m n)), c_m = g_m exp(lam_m (a - t0)):
+    # least squares over real amplitudes, every onset of every row (``phase_fit``)
     r = np.empty(t0s.shape)
-    c_ = lambda v: np.ascontiguousarray(v, dtype=float)
-    kernels(engine).phase_residuals(c_(c.imag), c_(c.real), c_(cc), c_(cd), c_(dd), c_(cy),
-                                    c_(dy), c_(yy), r)
+    kernels(engine).phase_fit(np.ascontiguousarray(y, dtype=float), a,
+                              np.ascontiguousarray(lam[~click], dtype=complex),
+                              np.ascontiguousarray(lam[click], dtype=complex),
+                              np.ascontiguousarray(gain_of_modes, dtype=complex), t0s, r)
     k = np.argmin(r, axis=1)
     idx = np.arange(r.shape[0])
     kk = np.clip(k, 1, u.size - 2)

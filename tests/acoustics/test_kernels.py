@@ -189,7 +189,8 @@ def test_template_match_kernels_agree_with_reference_and_brute_force(k_rows, r, 
 @settings(max_examples=25, deadline=None)
 def test_ringing_fit_kernels_agree_with_reference(m, kf, seed):
     """The ringing onset's least-squares residuals at every candidate onset: kernels and
-    references (numpy's batched Gram matrices and solves) agree to rounding."""
+    references (numpy's batched Gram matrices and solves) agree to rounding, and no fit
+    explains more than the data's energy."""
     rng = np.random.default_rng(seed)
     n_i, n_t, n = 2, 7, 40
     si, re = rng.standard_normal((2, n_i, n_t, m))
@@ -202,6 +203,17 @@ def test_ringing_fit_kernels_agree_with_reference(m, kf, seed):
     k._phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r1)
     k._phase_residuals_py(si, re, cc, cd, dd, cy, dy, yy, r2)
     np.testing.assert_allclose(r1, r2, rtol=1e-9, atol=1e-9 * yy.max())
+    # the whole fit: modes from the segment's start, free ones projected out
+    lam_c = -rng.uniform(0.01, 0.2, m) + 1j * rng.uniform(0.2, 2.5, m)
+    lam_f = np.concatenate([[-0.001 + 0.05j], [-0.01 + 0j]])[: kf]
+    gain_c = rng.uniform(0.5, 2, m) * np.exp(1j * rng.uniform(-1, 1, m))
+    a0 = np.array([12, 15], dtype=np.int64)
+    t0c = a0[:, None] - 6.0 + np.linspace(-2, 2, n_t)[None, :]
+    f1, f2 = np.empty((n_i, n_t)), np.empty((n_i, n_t))
+    k._phase_fit(y, a0, lam_f.astype(complex), lam_c, gain_c, t0c, f1)
+    k._phase_fit_py(y, a0, lam_f.astype(complex), lam_c, gain_c, t0c, f2)
+    np.testing.assert_allclose(f1, f2, rtol=1e-9, atol=1e-9 * yy.max())
+    assert np.all(f1 >= -1e-9 * yy.max()) and np.all(f1 <= yy[:, None] * (1 + 1e-9))
     # struck from rest: modes decaying from candidate onsets, free components orthonormal
     lam = -rng.uniform(0.01, 0.2, m) + 1j * rng.uniform(0.2, 2.5, m)
     gain = rng.uniform(0.5, 2, m) * np.exp(1j * rng.uniform(-1, 1, m))
