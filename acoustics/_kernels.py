@@ -351,9 +351,11 @@ def _box_energy_py(rows, smooth, out):
 # --------------------------------------------------------------------------------------
 @jit
 def _spd_quadratic(g, h, l):
-    """``h . G^-1 h`` for a symmetric positive definite ``G`` (``g``, overwritten by
-    nothing; ``l`` scratch of its shape): the Cholesky factor ``G = L L^T``, then ``|L^-1
-    h|^2``.  (The fits' normal equations: what the least squares explains.)"""
+    """``h . G^-1 h`` for a symmetric positive semi-definite ``G`` (``g``, left as it is;
+    ``l`` scratch of its shape): the Cholesky factor ``G = L L^T``, then ``|L^-1 h|^2``
+    (the fits' normal equations: the energy the least squares explains).  A pivot that is
+    not positive is taken as ``1e-300``: a column of zeros (with ``h`` zero there) then
+    explains nothing."""
     m = h.size
     for p in range(m):
         for q in range(p + 1):
@@ -494,7 +496,8 @@ def _struck_residuals(rows, t0s, lc, gain, f, r):
 
     Row ``i`` (samples ``n = 0..N-1``) at candidate onset ``t0s[i, t]`` is fitted by the
     columns of ``f`` (N, kf; free components, orthonormal) and the modes ``b[n, q] =
-    Im(gain[q] exp(lc[q] (n - t0)))`` for ``n >= t0``, 0 before, with real amplitudes:
+    Im(gain[q] exp(lc[q] (n - t0)))`` for ``n >= t0``, 0 before (from its first sample by
+    one step ``exp(lc[q])`` a sample), with real amplitudes:
     normal equations with ``1e-12`` times the modes' block's trace on its diagonal;
     ``r[i, t] = rows[i] . rows[i] - h . a``.
     """
@@ -504,16 +507,20 @@ def _struck_residuals(rows, t0s, lc, gain, f, r):
     b = np.empty((n, m))
     gram = np.empty((d, d))
     h = np.empty(d)
+    z = np.exp(lc)  # one sample's step of each mode
     for i in range(n_i):
         yy = 0.0
         for j in range(n):
             yy += rows[i, j] * rows[i, j]
         for t in range(t0s.shape[1]):
             t0 = t0s[i, t]
-            for j in range(n):
-                u = j - t0
-                for q in range(m):
-                    b[j, q] = (gain[q] * np.exp(lc[q] * u)).imag if u >= 0 else 0.0
+            j0 = min(max(int(math.ceil(t0)), 0), n)
+            b[:j0, :] = 0.0
+            for q in range(m):  # the mode from its first sample on, step by step
+                e = gain[q] * np.exp(lc[q] * (j0 - t0))
+                for j in range(j0, n):
+                    b[j, q] = e.imag
+                    e = e * z[q]
             for p in range(d):
                 for q in range(p, d):
                     acc = 0.0
