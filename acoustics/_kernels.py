@@ -59,25 +59,30 @@ _REST = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @jit
-def _cascade_step(c, z, v):
-    """One sample ``v`` through the sections ``c`` (:func:`_cascade`) in state ``z`` (8
-    floats): ``(output, new state)`` -- the same arithmetic, in the same order, as
-    :func:`_sos_py` (an added pass-through section changes no bit)."""
+def _cascade_step(c, z, v, m):
+    """One sample ``v`` through the first ``m`` (1 to 4) sections ``c`` (:func:`_cascade`)
+    in state ``z`` (8 floats): ``(output, new state)`` -- the same arithmetic, in the same
+    order, as :func:`_sos_py`.  The sections past ``m`` are pass-throughs, skipped (run,
+    they would change no bit: ``1 v + 0``); their state stays at rest."""
     y = c[0] * v + z[0]
     z0 = c[1] * v - c[3] * y + z[1]
     z1 = c[2] * v - c[4] * y
-    v = y
-    y = c[5] * v + z[2]
-    z2 = c[6] * v - c[8] * y + z[3]
-    z3 = c[7] * v - c[9] * y
-    v = y
-    y = c[10] * v + z[4]
-    z4 = c[11] * v - c[13] * y + z[5]
-    z5 = c[12] * v - c[14] * y
-    v = y
-    y = c[15] * v + z[6]
-    z6 = c[16] * v - c[18] * y + z[7]
-    z7 = c[17] * v - c[19] * y
+    z2, z3, z4, z5, z6, z7 = z[2], z[3], z[4], z[5], z[6], z[7]
+    if m > 1:
+        v = y
+        y = c[5] * v + z[2]
+        z2 = c[6] * v - c[8] * y + z[3]
+        z3 = c[7] * v - c[9] * y
+        if m > 2:
+            v = y
+            y = c[10] * v + z[4]
+            z4 = c[11] * v - c[13] * y + z[5]
+            z5 = c[12] * v - c[14] * y
+            if m > 3:
+                v = y
+                y = c[15] * v + z[6]
+                z6 = c[16] * v - c[18] * y + z[7]
+                z7 = c[17] * v - c[19] * y
     return y, (z0, z1, z2, z3, z4, z5, z6, z7)
 
 
@@ -97,13 +102,14 @@ def _band_energy(sos, x, offset, lead, block, y_out, out):
     (``y_out.size == out.size * block``).
     """
     c = _cascade(sos)
+    m = sos.shape[0]
     z = _REST
     for i in range(lead, 0, -1):
-        v, z = _cascade_step(c, z, x[i] - offset)
+        v, z = _cascade_step(c, z, x[i] - offset, m)
     for j in range(out.size):
         acc = 0.0
         for i in range(j * block, (j + 1) * block):
-            v, z = _cascade_step(c, z, x[i] - offset)
+            v, z = _cascade_step(c, z, x[i] - offset, m)
             y_out[i] = v
             acc += v * v
         out[j] = acc
@@ -123,9 +129,10 @@ def _sosfilt(sos, x, out):
     """``x`` through the sections ``sos`` from rest, into ``out`` (scipy's ``sosfilt``
     with zero initial state; main body of ``condition.noise_statistics``)."""
     c = _cascade(sos)
+    m = sos.shape[0]
     z = _REST
     for i in range(x.size):
-        v, z = _cascade_step(c, z, x[i])
+        v, z = _cascade_step(c, z, x[i], m)
         out[i] = v
 
 
@@ -147,35 +154,53 @@ def _filtfilt_rows(sos, x, starts, pad, out):
     ``pad`` samples each side (mirrored at the trace's ends) and with the window's
     mean removed first; the widening absorbs both passes' start-up transients.
     """
-    n = x.size
     c = _cascade(sos)
+    m = sos.shape[0]
     length = out.shape[1]
     w = length + 2 * pad
-    buf = np.empty(w)
-    for k in range(starts.size):
-        a = starts[k] - pad
-        mean = 0.0
+    buf = np.empty((2, w))
+    # two rows at a time, side by side: two independent recursions keep the core busy
+    # (each row's arithmetic is unchanged; an odd last row is paired with itself)
+    for k0 in range(0, starts.size, 2):
+        k1 = min(k0 + 1, starts.size - 1)
+        m0 = _mirrored(x, starts[k0] - pad, buf[0])
+        m1 = _mirrored(x, starts[k1] - pad, buf[1])
+        za = _REST
+        zb = _REST
         for i in range(w):
-            j = a + i
-            if j < 0:
-                j = -j
-            if j >= n:
-                j = 2 * (n - 1) - j
-            if j < 0:
-                j = 0
-            buf[i] = x[j]
-            mean += x[j]
-        mean /= w
-        z = _REST
-        for i in range(w):
-            v, z = _cascade_step(c, z, buf[i] - mean)
-            buf[i] = v
-        z = _REST
+            va, za = _cascade_step(c, za, buf[0, i] - m0, m)
+            vb, zb = _cascade_step(c, zb, buf[1, i] - m1, m)
+            buf[0, i] = va
+            buf[1, i] = vb
+        za = _REST
+        zb = _REST
         for i in range(w - 1, -1, -1):
-            v, z = _cascade_step(c, z, buf[i])
-            buf[i] = v
+            va, za = _cascade_step(c, za, buf[0, i], m)
+            vb, zb = _cascade_step(c, zb, buf[1, i], m)
+            buf[0, i] = va
+            buf[1, i] = vb
         for i in range(length):
-            out[k, i] = buf[pad + i]
+            out[k0, i] = buf[0, pad + i]
+            out[k1, i] = buf[1, pad + i]
+
+
+@jit
+def _mirrored(x, a, buf):
+    """``buf[i] = x[a + i]``, the index mirrored at the trace's ends; returns the mean of
+    ``buf`` (summed in index order)."""
+    n = x.size
+    mean = 0.0
+    for i in range(buf.size):
+        j = a + i
+        if j < 0:
+            j = -j
+        if j >= n:
+            j = 2 * (n - 1) - j
+        if j < 0:
+            j = 0
+        buf[i] = x[j]
+        mean += x[j]
+    return mean / buf.size
 
 
 def _filtfilt_rows_py(sos, x, starts, pad, out):
@@ -191,6 +216,365 @@ def _filtfilt_rows_py(sos, x, starts, pad, out):
             for i in seq:
                 buf[i] = _sos_py(sos, buf[i], z)
         out[k] = buf[pad:pad + length]
+
+
+# --------------------------------------------------------------------------------------
+# template matching: windows cut, correlated at lags, their energies
+# --------------------------------------------------------------------------------------
+@jit
+def _gather_rows(rows, starts, out):
+    """``out[k, i] = rows[k, clip(starts[k] + i, 0, n - 1)]`` (``n = rows.shape[1]``):
+    windows cut from each row, its end samples repeated past its ends (main body of the
+    windows' re-cutting in ``timing.time_impacts``)."""
+    n = rows.shape[1]
+    for k in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            j = starts[k] + i
+            if j < 0:
+                j = 0
+            elif j > n - 1:
+                j = n - 1
+            out[k, i] = rows[k, j]
+
+
+def _gather_rows_py(rows, starts, out):
+    idx = np.clip(np.asarray(starts)[:, None] + np.arange(out.shape[1]), 0, rows.shape[1] - 1)
+    out[:, :] = np.take_along_axis(rows, idx, axis=1)
+
+
+@jit
+def _lagged_products(rows, tmpl, a, r, c, e):
+    """Correlations and energies of the windows at lags ``-r..r`` (main body of the
+    template match in ``timing.time_impacts``): with ``L = tmpl.size`` and ``s = a + g``,
+    ``c[k, g + r] = rows[k, s : s + L] @ tmpl`` and ``e[k, g + r] = cs[s + L] - cs[s]``,
+    ``cs`` the running sum of ``rows[k] ** 2`` from 0 (summed in index order, as
+    ``numpy.cumsum``)."""
+    L = tmpl.size
+    w = 2 * r + 1
+    cs = np.empty(a + r + L + 1)
+    acc = np.empty(w)
+    for k in range(rows.shape[0]):
+        cs[0] = 0.0
+        for i in range(a + r + L):
+            cs[i + 1] = cs[i] + rows[k, i] ** 2
+        # every lag's sum in the order of i, the lags side by side (independent sums)
+        acc[:] = 0.0
+        row = rows[k, a - r:]
+        for i in range(L):
+            t = tmpl[i]
+            for g in range(w):
+                acc[g] += row[g + i] * t
+        for g in range(w):
+            s = a - r + g
+            c[k, g] = acc[g]
+            e[k, g] = cs[s + L] - cs[s]
+
+
+def _lagged_products_py(rows, tmpl, a, r, c, e):
+    L = tmpl.size
+    win = np.lib.stride_tricks.sliding_window_view(rows, L, axis=1)[:, a - r: a + r + 1, :]
+    c[:, :] = win @ tmpl
+    cs = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows ** 2, axis=1)], axis=1)
+    s = a - r + np.arange(2 * r + 1)
+    e[:, :] = cs[:, s + L] - cs[:, s]
+
+
+@jit
+def _match_rows(rows, tmpl, a, r, shift, rho):
+    """Each row matched to ``tmpl`` placed at ``a``, lags ``-r..r`` (main body of the
+    template match in ``timing.time_impacts``): ``shift[k]`` the lag of the best
+    correlation (:func:`_lagged_products`; kept off the range's ends) refined by a
+    parabola through it and its neighbours (at most one sample), ``rho[k]`` the
+    correlation there normalised by both energies."""
+    L = tmpl.size
+    c = np.empty((rows.shape[0], 2 * r + 1))
+    e = np.empty_like(c)
+    _lagged_products(rows, tmpl, a, r, c, e)
+    tn = 0.0
+    for i in range(L):
+        tn += tmpl[i] * tmpl[i]
+    tn = math.sqrt(tn)
+    for k in range(rows.shape[0]):
+        j = 0
+        for g in range(1, 2 * r + 1):
+            if c[k, g] > c[k, j]:
+                j = g
+        j = min(max(j, 1), 2 * r - 1)
+        y0, y1, y2 = c[k, j - 1], c[k, j], c[k, j + 1]
+        den = y0 - 2 * y1 + y2
+        frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+        shift[k] = (j - r) + min(max(frac, -1.0), 1.0)
+        rho[k] = y1 / max(math.sqrt(max(e[k, j], 0.0)) * tn, 1e-300)
+
+
+def _match_rows_py(rows, tmpl, a, r, shift, rho):
+    c, e = np.empty((2, rows.shape[0], 2 * r + 1))
+    _lagged_products_py(rows, tmpl, a, r, c, e)
+    j = np.clip(np.argmax(c, axis=1), 1, 2 * r - 1)
+    k = np.arange(rows.shape[0])
+    y0, y1, y2 = c[k, j - 1], c[k, j], c[k, j + 1]
+    den = y0 - 2 * y1 + y2
+    frac = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
+    shift[:] = (j - r) + np.clip(frac, -1, 1)
+    rho[:] = y1 / np.maximum(np.sqrt(np.maximum(e[k, j], 0.0)) * np.linalg.norm(tmpl), 1e-300)
+
+
+@jit
+def _box_energy(rows, smooth, out):
+    """Energy envelope of each row: ``out[k, i]`` is the mean of ``rows[k] ** 2`` over
+    ``[i - smooth // 2, i - smooth // 2 + smooth)`` clipped to the row (as
+    ``numpy.convolve(v, ones(smooth) / smooth, 'same')`` of the squares, from running
+    sums in index order)."""
+    n = rows.shape[1]
+    h0 = smooth // 2
+    cs = np.empty(n + 1)
+    for k in range(rows.shape[0]):
+        cs[0] = 0.0
+        for i in range(n):
+            cs[i + 1] = cs[i] + rows[k, i] ** 2
+        for i in range(n):
+            hi = min(max(i - h0 + smooth, 0), n)
+            lo = min(max(i - h0, 0), n)
+            out[k, i] = (cs[hi] - cs[lo]) / smooth
+
+
+def _box_energy_py(rows, smooth, out):
+    n = rows.shape[1]
+    cs = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows ** 2, axis=1)], axis=1)
+    h0 = smooth // 2
+    i = np.arange(n)
+    out[:, :] = (cs[:, np.clip(i - h0 + smooth, 0, n)] - cs[:, np.clip(i - h0, 0, n)]) / smooth
+
+
+# --------------------------------------------------------------------------------------
+# ringing onset: least squares over real amplitudes at every candidate onset
+# --------------------------------------------------------------------------------------
+@jit
+def _spd_quadratic(g, h, l):
+    """``h . G^-1 h`` for a symmetric positive semi-definite ``G`` (``g``, left as it is;
+    ``l`` scratch of its shape): the Cholesky factor ``G = L L^T``, then ``|L^-1 h|^2``
+    (the fits' normal equations: the energy the least squares explains).  A pivot that is
+    not positive is taken as ``1e-300``: a column of zeros (with ``h`` zero there) then
+    explains nothing."""
+    m = h.size
+    for p in range(m):
+        for q in range(p + 1):
+            acc = g[p, q]
+            for k in range(q):
+                acc -= l[p, k] * l[q, k]
+            if p == q:
+                l[p, p] = math.sqrt(acc) if acc > 0.0 else 1e-300
+            else:
+                l[p, q] = acc / l[q, q]
+    out = 0.0
+    w = np.empty(m)
+    for p in range(m):
+        acc = h[p]
+        for k in range(p):
+            acc -= l[p, k] * w[k]
+        w[p] = acc / l[p, p]
+        out += w[p] * w[p]
+    return out
+
+
+@jit
+def _phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r):
+    """Residuals of the ringing fits at every candidate onset (main body of
+    ``timing.phase_onsets``).
+
+    For row ``i`` and candidate ``t`` the modes' complex amplitudes are ``re + 1j si``
+    (shape (I, T, M)); the fit's normal equations are ``G a = h`` with ``G[p, q] = si_p
+    si_q cc[p, q] + si_p re_q cd[p, q] + re_p si_q cd[q, p] + re_p re_q dd[p, q]`` (plus
+    ``1e-12 trace(G)`` on the diagonal) and ``h[p] = si_p cy[i, p] + re_p dy[i, p]``;
+    ``r[i, t] = yy[i] - h . a``.
+    """
+    n_i, n_t, m = si.shape
+    gram = np.empty((m, m))
+    chol = np.empty((m, m))
+    h = np.empty(m)
+    for i in range(n_i):
+        for t in range(n_t):
+            for p in range(m):
+                sp, rp = si[i, t, p], re[i, t, p]
+                for q in range(m):
+                    sq, rq = si[i, t, q], re[i, t, q]
+                    gram[p, q] = (sp * sq * cc[p, q] + sp * rq * cd[p, q]
+                                  + rp * sq * cd[q, p] + rp * rq * dd[p, q])
+                h[p] = sp * cy[i, p] + rp * dy[i, p]
+            tr = 0.0
+            for p in range(m):
+                tr += gram[p, p]
+            for p in range(m):
+                gram[p, p] += 1e-12 * tr
+            r[i, t] = yy[i] - _spd_quadratic(gram, h, chol)
+
+
+def _phase_residuals_py(si, re, cc, cd, dd, cy, dy, yy, r):
+    gram = (si[..., :, None] * si[..., None, :] * cc + si[..., :, None] * re[..., None, :] * cd
+            + re[..., :, None] * si[..., None, :] * cd.T + re[..., :, None] * re[..., None, :] * dd)
+    h = si * cy[:, None, :] + re * dy[:, None, :]
+    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(si.shape[2])
+    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
+    r[:, :] = yy[:, None] - np.einsum("itm,itm->it", h, coef)
+
+
+@jit
+def _phase_fit(y, a, lf, lc, gain, t0s, r):
+    """Residuals of the ringing fits at every candidate onset (main body of
+    ``timing.phase_onsets``): row ``i`` of ``y`` (its segment from sample ``a[i]``) fitted
+    by the modes ``lc`` started at ``t0s[i, t]`` with real amplitudes (gains ``gain``),
+    the modes ``lf`` with free phases projected out first (:func:`_phase_residuals`)."""
+    n_i, n = y.shape
+    kf = 0
+    for lm in lf:
+        kf += 2 if abs(lm.imag) > 1e-9 else 1
+    m = lc.size
+    cr = np.empty((n, m))
+    dr = np.empty((n, m))
+    for j in range(n):
+        for q in range(m):
+            e = np.exp(lc[q] * j)
+            cr[j, q], dr[j, q] = e.real, e.imag
+    yr = y.copy()
+    if kf:
+        fm = np.empty((n, kf))
+        col = 0
+        for lm in lf:
+            for j in range(n):
+                e = np.exp(lm * j)
+                fm[j, col] = e.real
+                if abs(lm.imag) > 1e-9:
+                    fm[j, col + 1] = e.imag
+            col += 2 if abs(lm.imag) > 1e-9 else 1
+        q_, _ = np.linalg.qr(fm)
+        qt = np.ascontiguousarray(q_.T)
+        yr = y - (y @ q_) @ qt
+        cr = cr - q_ @ (qt @ cr)
+        dr = dr - q_ @ (qt @ dr)
+    crt, drt = np.ascontiguousarray(cr.T), np.ascontiguousarray(dr.T)
+    cc, cd, dd = crt @ cr, crt @ dr, drt @ dr
+    cy, dy = yr @ cr, yr @ dr
+    yy = np.empty(n_i)
+    for i in range(n_i):
+        acc = 0.0
+        for j in range(n):
+            acc += yr[i, j] * yr[i, j]
+        yy[i] = acc
+    n_t = t0s.shape[1]
+    si = np.empty((n_i, n_t, m))
+    re = np.empty((n_i, n_t, m))
+    for i in range(n_i):
+        for t in range(n_t):
+            for q in range(m):
+                c = gain[q] * np.exp(lc[q] * (a[i] - t0s[i, t]))
+                si[i, t, q], re[i, t, q] = c.imag, c.real
+    _phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r)
+
+
+def _phase_fit_py(y, a, lf, lc, gain, t0s, r):
+    n = np.arange(y.shape[1])
+    free = []
+    for lm in lf:
+        e = np.exp(lm * n)
+        free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
+    ec = np.exp(lc[None, :] * n[:, None])  # (N, M) modes from the segment's start
+    yr, cr, dr = y, ec.real, ec.imag
+    if free:  # the free components projected out of the data and of the click modes
+        q, _ = np.linalg.qr(np.array(free).T)
+        yr = y - (y @ q) @ q.T
+        cr, dr = cr - q @ (q.T @ cr), dr - q @ (q.T @ dr)
+    cc, cd, dd = cr.T @ cr, cr.T @ dr, dr.T @ dr
+    cy, dy = yr @ cr, yr @ dr  # (I, M)
+    yy = np.einsum("in,in->i", yr, yr)
+    c = gain[None, None, :] * np.exp(lc[None, None, :] * (a[:, None, None] - t0s[:, :, None]))
+    _phase_residuals_py(c.imag, c.real, cc, cd, dd, cy, dy, yy, r)
+
+
+@jit
+def _struck_residuals(rows, t0s, lc, gain, f, r):
+    """Residuals of the struck-from-rest fits (main body of ``timing.struck_residuals``).
+
+    Row ``i`` (samples ``n = 0..N-1``) at candidate onset ``t0s[i, t]`` is fitted by the
+    columns of ``f`` (N, kf; free components, orthonormal) and the modes ``b[n, q] =
+    Im(gain[q] exp(lc[q] (n - t0)))`` for ``n >= t0``, 0 before (from its first sample by
+    one step ``exp(lc[q])`` a sample), with real amplitudes:
+    normal equations with ``1e-12`` times the modes' block's trace on its diagonal;
+    ``r[i, t] = rows[i] . rows[i] - h . a``.
+    """
+    n_i, n = rows.shape
+    kf, m = f.shape[1], lc.size
+    d = kf + m
+    b = np.empty((n, m))
+    gram = np.empty((d, d))
+    h = np.empty(d)
+    z = np.exp(lc)  # one sample's step of each mode
+    for i in range(n_i):
+        yy = 0.0
+        for j in range(n):
+            yy += rows[i, j] * rows[i, j]
+        for t in range(t0s.shape[1]):
+            t0 = t0s[i, t]
+            j0 = min(max(int(math.ceil(t0)), 0), n)
+            b[:j0, :] = 0.0
+            for q in range(m):  # the mode from its first sample on, step by step
+                e = gain[q] * np.exp(lc[q] * (j0 - t0))
+                for j in range(j0, n):
+                    b[j, q] = e.imag
+                    e = e * z[q]
+            for p in range(d):
+                for q in range(p, d):
+                    acc = 0.0
+                    if q < kf:
+                        for j in range(n):
+                            acc += f[j, p] * f[j, q]
+                    elif p < kf:
+                        for j in range(n):
+                            acc += f[j, p] * b[j, q - kf]
+                    else:
+                        for j in range(n):
+                            acc += b[j, p - kf] * b[j, q - kf]
+                    gram[p, q] = acc
+                    gram[q, p] = acc
+                acc = 0.0
+                if p < kf:
+                    for j in range(n):
+                        acc += rows[i, j] * f[j, p]
+                else:
+                    for j in range(n):
+                        acc += b[j, p - kf] * rows[i, j]
+                h[p] = acc
+            tr = 0.0
+            for p in range(kf, d):
+                tr += gram[p, p]
+            for p in range(kf, d):
+                gram[p, p] += 1e-12 * tr
+            coef = np.linalg.solve(gram, h)
+            acc = 0.0
+            for p in range(d):
+                acc += h[p] * coef[p]
+            r[i, t] = yy - acc
+
+
+def _struck_residuals_py(rows, t0s, lc, gain, f, r):
+    n = np.arange(rows.shape[1], dtype=float)
+    u = n[None, None, :] - t0s[:, :, None]  # (I, T, N)
+    b = np.where(u[..., None] >= 0, (gain * np.exp(lc * np.maximum(u, 0.0)[..., None])
+                                     ).imag, 0.0)  # (I, T, N, M)
+    kf, m = f.shape[1], lc.size
+    gram = np.empty(b.shape[:2] + (kf + m, kf + m))
+    gram[..., :kf, :kf] = f.T @ f
+    fb = np.einsum("nk,itnm->itkm", f, b)
+    gram[..., :kf, kf:] = fb
+    gram[..., kf:, :kf] = np.swapaxes(fb, -1, -2)
+    gram[..., kf:, kf:] = np.einsum("itnm,itnj->itmj", b, b)
+    h = np.empty(b.shape[:2] + (kf + m,))
+    h[..., :kf] = (rows @ f)[:, None, :]
+    h[..., kf:] = np.einsum("itnm,in->itm", b, rows)
+    diag = np.concatenate([np.zeros(kf), np.ones(m)])  # (the modes' block only)
+    ridge = (1e-12 * np.trace(gram[..., kf:, kf:], axis1=-2, axis2=-1)[..., None, None]
+             * np.diag(diag))
+    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
+    r[:, :] = np.einsum("in,in->i", rows, rows)[:, None] - np.einsum("itm,itm->it", h, coef)
 
 
 # --------------------------------------------------------------------------------------
@@ -370,10 +754,18 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
 
 _NUMBA = SimpleNamespace(band_energy=_band_energy, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
                          aic_pick=_aic_pick, render_clicks=_render_clicks,
-                         inelastic_next=_inelastic_next)
+                         inelastic_next=_inelastic_next, gather_rows=_gather_rows,
+                         lagged_products=_lagged_products, box_energy=_box_energy,
+                         match_rows=_match_rows,
+                         phase_residuals=_phase_residuals, phase_fit=_phase_fit,
+                         struck_residuals=_struck_residuals)
 _PYTHON = SimpleNamespace(band_energy=_band_energy_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
                           aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
-                          inelastic_next=_inelastic_next_py)
+                          inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
+                          lagged_products=_lagged_products_py, box_energy=_box_energy_py,
+                          match_rows=_match_rows_py,
+                          phase_residuals=_phase_residuals_py, phase_fit=_phase_fit_py,
+                          struck_residuals=_struck_residuals_py)
 
 
 def kernels(engine: str = "auto") -> SimpleNamespace:

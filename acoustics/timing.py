@@ -129,29 +129,23 @@ def _shifted_mean(rows: np.ndarray, d: np.ndarray) -> np.ndarray:
     return np.fft.irfft(spec.mean(axis=0), n)
 
 
-def _lagged(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int) -> np.ndarray:
-    """``c[k, g + r] = rows[k, a + g : a + g + L] @ tmpl`` for lags ``g`` in ``-r..r``
-    (``L = tmpl.size``), shape (K, 2r + 1)."""
-    win = np.lib.stride_tricks.sliding_window_view(rows, tmpl.size, axis=1)
-    return win[:, a - r: a + r + 1, :] @ tmpl
+def _lagged(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int, kern) -> tuple:
+    """``(c, e)``: ``c[k, g + r] = rows[k, a + g : a + g + L] @ tmpl`` for lags ``g`` in
+    ``-r..r`` (``L = tmpl.size``) and ``e[k, g + r]`` the energy of that stretch, shapes
+    (K, 2r + 1) (``kern.lagged_products``)."""
+    rows = np.ascontiguousarray(rows, dtype=float)
+    c = np.empty((rows.shape[0], 2 * r + 1))
+    e = np.empty_like(c)
+    kern.lagged_products(rows, np.ascontiguousarray(tmpl, dtype=float), int(a), int(r), c, e)
+    return c, e
 
 
-def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int):
+def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int, kern):
     """Shift (samples, sub-sample) of each row against ``tmpl`` placed at ``a``, lags
-    +-r, and the normalised correlation there."""
-    L = tmpl.size
-    lags = np.arange(-r, r + 1)
-    c = _lagged(rows, tmpl, a, r)
-    j = np.clip(np.argmax(c, axis=1), 1, 2 * r - 1)
-    k = np.arange(rows.shape[0])
-    y0, y1, y2 = c[k, j - 1], c[k, j], c[k, j + 1]
-    den = y0 - 2 * y1 + y2
-    frac = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
-    shift = lags[j] + np.clip(frac, -1, 1)
-    cs = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows ** 2, axis=1)], axis=1)
-    start = a + lags[j]
-    seg_norm = np.sqrt(np.maximum(cs[k, start + L] - cs[k, start], 0.0))
-    rho = y1 / np.maximum(seg_norm * np.linalg.norm(tmpl), 1e-300)
+    +-r, and the normalised correlation there (``kern.match_rows``)."""
+    shift, rho = np.empty(rows.shape[0]), np.empty(rows.shape[0])
+    kern.match_rows(np.ascontiguousarray(rows, dtype=float),
+                    np.ascontiguousarray(tmpl, dtype=float), int(a), int(r), shift, rho)
     return shift, rho
 
 
@@ -248,7 +242,7 @@ def pencil_rates(y: np.ndarray, *, max_poles: int = 16, floor_factor: float = 3.
 
 def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, search: float,
                  length: int, click: np.ndarray, gain_of_modes: np.ndarray,
-                 step: float = 1 / 16) -> tuple[np.ndarray, np.ndarray]:
+                 step: float = 1 / 16, engine: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Onsets (samples into each row) of clicks ringing in the modes ``lam`` struck from
     rest (see :func:`ringing_onset`), one per row of ``rows`` within ``guesses +-
     search``, each fitted on ``length`` samples of its row from ``guess + search + 2``
@@ -260,34 +254,15 @@ def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, sear
     a = np.ceil(g0 + search).astype(np.int64) + 2
     n = np.arange(length)
     y = np.take_along_axis(rows, np.clip(a[:, None] + n, 0, rows.shape[1] - 1), axis=1)
-    free = []
-    for lm in lam[~click]:
-        e = np.exp(lm * n)
-        free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
-    lc = lam[click]
-    ec = np.exp(lc[None, :] * n[:, None])  # (N, M) modes from the segment's start
-    yr, cr, dr = y, ec.real, ec.imag
-    if free:  # the free components projected out of the data and of the click modes
-        q, _ = np.linalg.qr(np.array(free).T)
-        yr = y - (y @ q) @ q.T
-        cr, dr = cr - q @ (q.T @ cr), dr - q @ (q.T @ dr)
-    cc, cd, dd = cr.T @ cr, cr.T @ dr, dr.T @ dr
-    cy, dy = yr @ cr, yr @ dr  # (I, M)
-    yy = np.einsum("in,in->i", yr, yr)
     u = np.arange(-search, search + 1e-9, step)
     t0s = g0[:, None] + u[None, :]  # (I, T)
-    # mode m at segment sample n: Im(c_m exp(lam_m n)), c_m = g_m exp(lam_m (a - t0))
-    # = Im(c_m) Re(e) + Re(c_m) Im(e): least squares over real amplitudes from the Gram
-    # matrices, every onset of every row at once
-    c = gain_of_modes[None, None, :] * np.exp(lc[None, None, :] * (a[:, None, None]
-                                                                   - t0s[:, :, None]))
-    si, re = c.imag, c.real
-    gram = (si[..., :, None] * si[..., None, :] * cc + si[..., :, None] * re[..., None, :] * cd
-            + re[..., :, None] * si[..., None, :] * cd.T + re[..., :, None] * re[..., None, :] * dd)
-    h = si * cy[:, None, :] + re * dy[:, None, :]
-    ridge = 1e-12 * np.trace(gram, axis1=-2, axis2=-1)[..., None, None] * np.eye(lc.size)
-    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
-    r = yy[:, None] - np.einsum("itm,itm->it", h, coef)
+    # mode m at segment sample n: Im(c_m exp(lam_m n)), c_m = g_m exp(lam_m (a - t0)):
+    # least squares over real amplitudes, every onset of every row (``phase_fit``)
+    r = np.empty(t0s.shape)
+    kernels(engine).phase_fit(np.ascontiguousarray(y, dtype=float), a,
+                              np.ascontiguousarray(lam[~click], dtype=complex),
+                              np.ascontiguousarray(lam[click], dtype=complex),
+                              np.ascontiguousarray(gain_of_modes, dtype=complex), t0s, r)
     k = np.argmin(r, axis=1)
     idx = np.arange(r.shape[0])
     kk = np.clip(k, 1, u.size - 2)
@@ -300,7 +275,8 @@ def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, sear
 
 
 def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
-                     click: np.ndarray, gain_of_modes: np.ndarray) -> np.ndarray:
+                     click: np.ndarray, gain_of_modes: np.ndarray, engine: str = "auto"
+                     ) -> np.ndarray:
     """Residual (least squares over the whole row) of each row of ``rows`` fitted by zero
     before each of its candidate onsets ``t0s[i]`` (samples) and the modes ``lam[click]``
     started there with real amplitudes after it (gains ``gain_of_modes``), the other
@@ -314,31 +290,17 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
         free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
     # (orthonormal: the free exponentials may grow or decay steeply over the row)
     f = np.linalg.qr(np.array(free).T)[0] if free else np.zeros((n.size, 0))
-    lc = lam[click]
-    u = n[None, None, :] - t0s[:, :, None]  # (I, T, N)
-    b = np.where(u[..., None] >= 0, (gain_of_modes * np.exp(lc * np.maximum(u, 0.0)[..., None])
-                                     ).imag, 0.0)  # (I, T, N, M)
-    kf, m = f.shape[1], lc.size
-    # normal equations of [free | modes] for every row and candidate
-    gram = np.empty(b.shape[:2] + (kf + m, kf + m))
-    gram[..., :kf, :kf] = f.T @ f
-    fb = np.einsum("nk,itnm->itkm", f, b)
-    gram[..., :kf, kf:] = fb
-    gram[..., kf:, :kf] = np.swapaxes(fb, -1, -2)
-    gram[..., kf:, kf:] = np.einsum("itnm,itnj->itmj", b, b)
-    h = np.empty(b.shape[:2] + (kf + m,))
-    h[..., :kf] = (rows @ f)[:, None, :]
-    h[..., kf:] = np.einsum("itnm,in->itm", b, rows)
-    diag = np.concatenate([np.zeros(kf), np.ones(m)])  # (the modes' block only)
-    ridge = (1e-12 * np.trace(gram[..., kf:, kf:], axis1=-2, axis2=-1)[..., None, None]
-             * np.diag(diag))
-    coef = np.linalg.solve(gram + ridge, h[..., None])[..., 0]
-    return np.einsum("in,in->i", rows, rows)[:, None] - np.einsum("itm,itm->it", h, coef)
+    r = np.empty(t0s.shape)
+    kernels(engine).struck_residuals(np.ascontiguousarray(rows), np.ascontiguousarray(t0s),
+                                     np.ascontiguousarray(lam[click], dtype=complex),
+                                     np.ascontiguousarray(gain_of_modes, dtype=complex),
+                                     np.ascontiguousarray(f, dtype=float), r)
+    return r
 
 
 def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
                  gain_of_modes: np.ndarray, lo: float, hi: float, step: float = 1.0,
-                 after: int | None = None) -> float:
+                 after: int | None = None, engine: str = "auto") -> float:
     """Onset (samples into ``y``) of a click struck from rest, within ``[lo, hi]``: the
     instant ``t0`` for which ``y`` is best fitted by zero before ``t0`` and the click's
     modes started at ``t0`` (:func:`struck_residuals`), on a grid of ``step`` samples.
@@ -351,14 +313,15 @@ def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
         y = y[: int(math.ceil(hi)) + int(after)]
     t0s = np.arange(lo, hi + 1e-9, step)
     r = struck_residuals(y[None, :], t0s[None, :], lam, click=click,
-                         gain_of_modes=gain_of_modes)[0]
+                         gain_of_modes=gain_of_modes, engine=engine)[0]
     return float(t0s[int(np.argmin(r))])
 
 
 def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
                   search: float, fit_end: int, free_below_hz: float,
                   gain=None, step: float = 1 / 16, pencil: dict | None = None,
-                  coarse: tuple[float, float] | None = None) -> tuple[float, np.ndarray]:
+                  coarse: tuple[float, float] | None = None, engine: str = "auto"
+                  ) -> tuple[float, np.ndarray]:
     """Onset of a click (samples into ``template``) from the phases of its ringing.
 
     A structure struck from rest by a short force rings in each mode as ``A exp(lam (t -
@@ -388,12 +351,13 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     g = gain(lam[click]) if gain is not None else np.ones(int(click.sum()), complex)
     if coarse is not None:  # the ringing cycle first, the phases then
         guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g,
-                             lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)))
+                             lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)),
+                             engine=engine)
         a = int(math.ceil(guess + search)) + 2
     t0, _ = phase_onsets(template[None, :], np.array([guess]), lam, search=search,
-                         length=b - a, click=click, gain_of_modes=g, step=0.25)
+                         length=b - a, click=click, gain_of_modes=g, step=0.25, engine=engine)
     t0, _ = phase_onsets(template[None, :], t0, lam, search=0.5, length=b - a, click=click,
-                         gain_of_modes=g, step=step)
+                         gain_of_modes=g, step=step, engine=engine)
     t0 = float(t0[0])
     if coarse is not None:  # the modes again from the ringing right after the onset
         a = int(math.ceil(t0 + 1.0)) + 2
@@ -402,36 +366,37 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
         if click2.any():
             g2 = gain(lam2[click2]) if gain is not None else np.ones(int(click2.sum()), complex)
             t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5,
-                                 length=b - a, click=click2, gain_of_modes=g2, step=step)
+                                 length=b - a, click=click2, gain_of_modes=g2, step=step,
+                                 engine=engine)
             t0, lam = float(t1[0]), lam2
     return t0, lam
 
 
-def _envelope_lag(segs, loud, pad_w, L, r, smooth):
+def _envelope_lag(segs, loud, pad_w, L, r, smooth, kern):
     """Integer lag of each window's energy envelope (boxcar of ``smooth`` samples)
     against the louder windows' mean envelope, within +-r: a ringing's waveform
     correlation has a peak at every cycle, its envelope's only one."""
-    n = segs.shape[1]
-    cs = np.concatenate([np.zeros((segs.shape[0], 1)), np.cumsum(segs ** 2, axis=1)], axis=1)
-    # np.convolve(v, ones(smooth) / smooth, 'same'): sample i sums v[i - h0 : i - h0 + smooth]
-    h0 = smooth // 2
-    i = np.arange(n)
-    env = (cs[:, np.clip(i - h0 + smooth, 0, n)] - cs[:, np.clip(i - h0, 0, n)]) / smooth
+    env = np.empty_like(segs)
+    kern.box_energy(segs, int(smooth), env)
     ref = env[loud, pad_w: pad_w + L].mean(axis=0)
     ref = ref - ref.mean()  # (so a window's own mean drops out of its correlation)
     lags = np.arange(-r, r + 1)
-    return lags[np.argmax(_lagged(env, ref, pad_w, r), axis=1)]
+    return lags[np.argmax(_lagged(env, ref, pad_w, r, kern)[0], axis=1)]
 
 
-def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring):
-    """The template rounds on one group of windows: times (s, the filters' delays
-    removed), shifts, correlations, template, its onset and the correlations before the
-    wide search.  ``wide_rows(sel)``: the
+def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring, kern):
+    """The template rounds on one group of windows: ``place`` (called, the times in s
+    with the filters' delays removed and the template's onset), shifts, correlations,
+    template and the correlations before the wide search.  ``wide_rows(sel)``: the
     long, gently high-passed windows of the impacts ``sel`` (the template's onset)."""
     wide = max(2, int(round(0.5e-3 * fs)))
     pad_w = wide + 2
-    cut = lambda p: np.take_along_axis(
-        rows, np.clip(p[:, None] - pre - pad_w + np.arange(L + 2 * pad_w), 0, span - 1), axis=1)
+    rows = np.ascontiguousarray(rows)
+
+    def cut(p):
+        out = np.empty((p.size, L + 2 * pad_w))
+        kern.gather_rows(rows, np.ascontiguousarray(p - pre - pad_w, dtype=np.int64), out)
+        return out
     segs = cut(pick)
     # the first template from the louder half: a faint impact's coarse onset may be off
     energy = np.sum(segs[:, pad_w: pad_w + L] ** 2, axis=1)
@@ -439,26 +404,26 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
     tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
     for it in range(iterations + 1):
         if it == 0:  # the energy envelopes place each window to a ringing cycle first
-            g = _envelope_lag(segs, loud, pad_w, L, wide, max(2, int(round(0.2e-3 * fs))))
+            g = _envelope_lag(segs, loud, pad_w, L, wide, max(2, int(round(0.2e-3 * fs))),
+                              kern)
             base, pick = base + g, pick + g
             segs = cut(pick)
             tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
-        shift, rho = _match(segs, tmpl, pad_w, 2)
+        shift, rho = _match(segs, tmpl, pad_w, 2, kern)
         good = _template_rows(rho)
         tmpl = _shifted_mean(segs[good], -shift[good])[pad_w: pad_w + L]
         if it == 0:  # re-cut the windows about the new shifts
             step = np.round(shift).astype(np.int64)
             base, pick = base + step, pick + step
             segs = cut(pick)
-    shift, rho = _match(segs, tmpl, pad_w, 2)
+    shift, rho = _match(segs, tmpl, pad_w, 2, kern)
     # a window may sit a ringing cycle or more off (its envelope misled by noise or a
     # neighbour): the template searched over the envelope's whole range, moved where its
     # correlation is higher by WIDE_GAIN
     rho_first = rho.copy()
     lags = np.arange(-wide, wide + 1)
-    cw = _lagged(segs, tmpl, pad_w, wide)
-    cs = np.concatenate([np.zeros((rho.size, 1)), np.cumsum(segs ** 2, axis=1)], 1)
-    norm = np.sqrt(np.maximum(cs[:, pad_w + lags + L] - cs[:, pad_w + lags], 1e-300))
+    cw, ew = _lagged(segs, tmpl, pad_w, wide, kern)
+    norm = np.sqrt(np.maximum(ew, 1e-300))
     rw = cw / (norm * max(float(np.linalg.norm(tmpl)), 1e-300))
     best = np.argmax(rw, axis=1)
     move = rw[np.arange(rho.size), best] > rho + WIDE_GAIN
@@ -466,21 +431,26 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
         step = np.where(move, lags[best], 0)
         base, pick = base + step, pick + step
         segs = cut(pick)
-        shift, rho = _match(segs, tmpl, pad_w, 2)
+        shift, rho = _match(segs, tmpl, pad_w, 2, kern)
     good = _template_rows(rho)
-    long_n = pre + ring
-    rw_ = wide_rows(good)
-    wide_segs = np.take_along_axis(
-        rw_, np.clip(pick[good, None] - pre - pad_w + np.arange(long_n + 2 * pad_w), 0,
-                     rw_.shape[1] - 1), axis=1)
-    wide_t = _shifted_mean(wide_segs, -shift[good])[pad_w: pad_w + long_n]
-    near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
 
-    def rise():
-        on = template_onset(wide_t[:L], search=(pre - near, pre + 3 * near))
-        return on if math.isfinite(on) else float(pre)
-    on, delay = onset_of(wide_t, rise)
-    return (base - pre + on + shift) / fs - delay, shift, rho, tmpl, on, rho_first
+    def place():
+        """The template's onset (made only for a template kept): the impacts' times and
+        the onset."""
+        long_n = pre + ring
+        rw_ = wide_rows(good)
+        wide_segs = np.empty((good.size, long_n + 2 * pad_w))
+        kern.gather_rows(rw_, np.ascontiguousarray(pick[good] - pre - pad_w, dtype=np.int64),
+                         wide_segs)
+        wide_t = _shifted_mean(wide_segs, -shift[good])[pad_w: pad_w + long_n]
+        near = max(2, int(round(0.15e-3 * fs)))  # (the windows' coarse onsets sit at ``pre``)
+
+        def rise():
+            on = template_onset(wide_t[:L], search=(pre - near, pre + 3 * near))
+            return on if math.isfinite(on) else float(pre)
+        on, delay = onset_of(wide_t, rise)
+        return (base - pre + on + shift) / fs - delay, on
+    return place, shift, rho, tmpl, rho_first
 
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
@@ -524,6 +494,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
     L = pre + post
     sos = butterworth_sos(fs, low_hz, None)
+    kern = kernels(engine)
     if mic_band_hz is None and mic_high_hz:
         mic_band_hz = (1e-3, float(mic_high_hz))
     mic_delay = math.sqrt(2.0) / (2 * math.pi * mic_band_hz[1]) if mic_band_hz else 0.0
@@ -555,7 +526,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         search_t = max(2.0, 80e-6 * fs)
         t0, lam = ringing_onset(wide_t, fs, guess=float(pre), search=search_t,
                                 fit_end=wide_t.size, free_below_hz=0.8 * low_hz, gain=gain,
-                                coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs))
+                                coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs), engine=engine)
         if not math.isfinite(t0):
             return rise(), mic_delay
         click = (lam.imag * fs / (2 * math.pi) >= 0.8 * low_hz) & (lam.real < 0)
@@ -568,10 +539,11 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     templates, onsets = [], []
 
     def solve(g, budget):
-        """Time the impacts ``g`` with at most ``budget`` templates: ``(idx, t, shift,
-        rho, template, onset, rho before the wide search)`` per template used."""
-        tg, sg, rg, tmpl, on, r1 = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
-                                       iterations, lambda sel: wide_of(g[sel]), onset_of, ring)
+        """The impacts ``g`` matched with at most ``budget`` templates: ``(idx, place,
+        shift, rho, template, rho before the wide search)`` per template used."""
+        pl, sg, rg, tmpl, r1 = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
+                                       iterations, lambda sel: wide_of(g[sel]), onset_of, ring,
+                                       kern)
         # impacts that ring otherwise (another branch of a period-n state): their own
         # template -- if they match it: a few windows that match nothing stay with this one
         odd = rg < 0.7 * np.median(rg)
@@ -579,8 +551,9 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
             own = solve(g[odd], 1)[0]
             if np.median(own[3]) >= max(0.7 * np.median(rg), np.median(rg[odd]) + 0.1):
                 return solve(g[~odd], budget - 1) + [own]
-        return [(g, tg, sg, rg, tmpl, on, r1)]
-    for g, tg, sg, rg, tmpl, on, r1 in solve(np.arange(c.size), max_templates):
+        return [(g, pl, sg, rg, tmpl, r1)]
+    for g, pl, sg, rg, tmpl, r1 in solve(np.arange(c.size), max_templates):
+        tg, on = pl()
         t[g], shift[g], rho[g], rho_first[g] = tg, sg, rg, r1
         templates.append(tmpl)
         onsets.append(on)

@@ -132,3 +132,95 @@ def test_filters_of_one_to_four_sections_equal_their_reference_to_the_bit(rng, h
     assert np.array_equal(y1, y2)
     with pytest.raises(ValueError, match="at most 4"):
         k._sosfilt(np.vstack([sos] * 5), x, a)
+
+
+@given(k_rows=st.integers(1, 6), r=st.integers(1, 12), L=st.integers(1, 40),
+       extra=st.integers(0, 10), seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_template_match_kernels_agree_with_reference_and_brute_force(k_rows, r, L, extra, seed):
+    """Lagged correlations and energies, energy envelopes and re-cut windows: the kernels
+    equal their references to the bit (sums in the same order) and a brute-force loop to
+    rounding."""
+    rng = np.random.default_rng(seed)
+    a = r + int(rng.integers(0, 5))
+    rows = rng.standard_normal((k_rows, a + r + L + extra)) * 10.0 ** rng.uniform(-3, 3)
+    tmpl = rng.standard_normal(L)
+    c1, e1, c2, e2 = (np.empty((k_rows, 2 * r + 1)) for _ in range(4))
+    k._lagged_products(rows, tmpl, a, r, c1, e1)
+    k._lagged_products_py(rows, tmpl, a, r, c2, e2)
+    assert np.array_equal(c1, c2) and np.array_equal(e1, e2)
+    for i in range(k_rows):
+        for g in range(-r, r + 1):
+            seg = rows[i, a + g: a + g + L]
+            scale = np.abs(seg).max() * np.abs(tmpl).max() * L
+            assert abs(c1[i, g + r] - seg @ tmpl) <= 1e-12 * scale
+            assert abs(e1[i, g + r] - seg @ seg) <= 1e-12 * (rows[i] ** 2).sum()
+    smooth = int(rng.integers(1, rows.shape[1] + 3))
+    v1, v2 = np.empty_like(rows), np.empty_like(rows)
+    k._box_energy(rows, smooth, v1)
+    k._box_energy_py(rows, smooth, v2)
+    assert np.array_equal(v1, v2)
+    ref = np.array([np.convolve(v, np.ones(smooth) / smooth, "same") for v in rows ** 2])
+    if smooth <= rows.shape[1]:  # (numpy's 'same' takes the longer input's length)
+        np.testing.assert_allclose(v1, ref, rtol=1e-9, atol=1e-12 * (rows ** 2).sum())
+    starts = rng.integers(-5, rows.shape[1] + 5, k_rows)
+    g1, g2 = np.empty((k_rows, 7)), np.empty((k_rows, 7))
+    k._gather_rows(rows, starts, g1)
+    k._gather_rows_py(rows, starts, g2)
+    assert np.array_equal(g1, g2)
+    assert np.array_equal(g1[0], rows[0, np.clip(starts[0] + np.arange(7), 0, rows.shape[1] - 1)])
+    if r >= 2:  # the match: best lag refined by a parabola, the correlation there
+        s1, p1, s2, p2 = (np.empty(k_rows) for _ in range(4))
+        k._match_rows(rows, tmpl, a, r, s1, p1)
+        k._match_rows_py(rows, tmpl, a, r, s2, p2)
+        np.testing.assert_allclose(s1, s2, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(p1, p2, rtol=1e-12, atol=1e-15)
+        # a row holding the template itself at lag g is found there, correlation 1
+        g = int(rng.integers(-r + 1, r))
+        row = rng.standard_normal((1, rows.shape[1])) * 1e-9
+        row[0, a + g: a + g + L] = 3.0 * tmpl
+        sh, rh = np.empty(1), np.empty(1)
+        k._match_rows(row, tmpl, a, r, sh, rh)
+        if L >= 3:
+            assert abs(sh[0] - g) < 0.5 and abs(rh[0] - 1.0) < 1e-6
+
+
+@given(m=st.integers(1, 6), kf=st.integers(0, 3), seed=st.integers(0, 2 ** 31))
+@settings(max_examples=25, deadline=None)
+def test_ringing_fit_kernels_agree_with_reference(m, kf, seed):
+    """The ringing onset's least-squares residuals at every candidate onset: kernels and
+    references (numpy's batched Gram matrices and solves) agree to rounding, and no fit
+    explains more than the data's energy."""
+    rng = np.random.default_rng(seed)
+    n_i, n_t, n = 2, 7, 40
+    si, re = rng.standard_normal((2, n_i, n_t, m))
+    basis = rng.standard_normal((n, m)) + 1j * rng.standard_normal((n, m))
+    cr, dr = basis.real, basis.imag
+    cc, cd, dd = cr.T @ cr, cr.T @ dr, dr.T @ dr
+    y = rng.standard_normal((n_i, n))
+    cy, dy, yy = y @ cr, y @ dr, np.einsum("in,in->i", y, y)
+    r1, r2 = np.empty((n_i, n_t)), np.empty((n_i, n_t))
+    k._phase_residuals(si, re, cc, cd, dd, cy, dy, yy, r1)
+    k._phase_residuals_py(si, re, cc, cd, dd, cy, dy, yy, r2)
+    np.testing.assert_allclose(r1, r2, rtol=1e-9, atol=1e-9 * yy.max())
+    # the whole fit: modes from the segment's start, free ones projected out
+    lam_c = -rng.uniform(0.01, 0.2, m) + 1j * rng.uniform(0.2, 2.5, m)
+    lam_f = np.concatenate([[-0.001 + 0.05j], [-0.01 + 0j]])[: kf]
+    gain_c = rng.uniform(0.5, 2, m) * np.exp(1j * rng.uniform(-1, 1, m))
+    a0 = np.array([12, 15], dtype=np.int64)
+    t0c = a0[:, None] - 6.0 + np.linspace(-2, 2, n_t)[None, :]
+    f1, f2 = np.empty((n_i, n_t)), np.empty((n_i, n_t))
+    k._phase_fit(y, a0, lam_f.astype(complex), lam_c, gain_c, t0c, f1)
+    k._phase_fit_py(y, a0, lam_f.astype(complex), lam_c, gain_c, t0c, f2)
+    np.testing.assert_allclose(f1, f2, rtol=1e-9, atol=1e-9 * yy.max())
+    assert np.all(f1 >= -1e-9 * yy.max()) and np.all(f1 <= yy[:, None] * (1 + 1e-9))
+    # struck from rest: modes decaying from candidate onsets, free components orthonormal
+    lam = -rng.uniform(0.01, 0.2, m) + 1j * rng.uniform(0.2, 2.5, m)
+    gain = rng.uniform(0.5, 2, m) * np.exp(1j * rng.uniform(-1, 1, m))
+    f = np.linalg.qr(rng.standard_normal((n, kf)))[0] if kf else np.zeros((n, 0))
+    t0s = rng.uniform(-3, n - 5, (n_i, n_t))
+    s1, s2 = np.empty((n_i, n_t)), np.empty((n_i, n_t))
+    k._struck_residuals(y, t0s, lam, gain, f, s1)
+    k._struck_residuals_py(y, t0s, lam, gain, f, s2)
+    np.testing.assert_allclose(s1, s2, rtol=1e-9, atol=1e-9 * yy.max())
+    assert np.all(s1 >= -1e-9 * yy.max()) and np.all(s1 <= yy[:, None] * (1 + 1e-9))
