@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -398,6 +398,10 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                                clicks_s=feat.onset_sample / fs)
         if len(search.events):
             extra = click_features(x, search.events, band, engine=engine)
+            if search.onset_sample is not None:
+                # the matched filter's landings: its lag is their onset
+                extra = replace(extra, onset_sample=np.where(
+                    search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
                                    for n in ("onset_sample", "amplitude", "snr_db",
                                              "centroid_hz", "level")))

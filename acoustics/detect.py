@@ -31,6 +31,7 @@ from statistics import NormalDist
 import numpy as np
 
 from beadcol.acoustics._kernels import kernels
+from beadcol.acoustics._matched import matched_filter
 from beadcol.acoustics.condition import Band, noise_statistics
 from beadcol.common.errors import ParameterError
 
@@ -270,6 +271,7 @@ class LockedSearch:
     threshold_ratio: float
     branch_phases_s: tuple = ()
     cycle_s: float = float("nan")
+    onset_sample: np.ndarray | None = None
 
     def off_branch(self, t_s: np.ndarray, width_s: float = 1e-3) -> np.ndarray:
         """Times farther than ``width_s`` from every branch's phase (none when the
@@ -337,7 +339,10 @@ def _branch_phases(t, cycle_s, width_s):
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
-                  min_locked: float = 0.6, clicks_s: np.ndarray | None = None) -> LockedSearch:
+                  min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
+                  matched: bool = True, matched_length_s: float | None = None,
+                  matched_half_width_s: float = 0.3e-3, per_branch: bool = True
+                  ) -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
@@ -415,7 +420,21 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
     ratio = s_ / mu
     cond = s_ > r_t * mu + JUMP_FACTOR * excess  # (the first pass's test: not a ringing's tail)
-    found = []
+    mfs = {}
+    if matched and cand.size and events.band_passed is not None:
+        length = matched_length_s if matched_length_s is not None else w * block_s
+        onsets = np.round(t * fs).astype(np.int64)
+        mfs[None] = matched_filter(events.band_passed, fs, onsets, length_s=length)
+        if per_branch:
+            for c in centres:
+                near = np.abs(np.angle(np.exp(2j * np.pi * (t - c) / cyc))) * cyc / (2 * np.pi)
+                if np.sum(near <= width_s) >= 8:
+                    mfs[c] = matched_filter(events.band_passed, fs, onsets[near <= width_s],
+                                            length_s=length)
+    mh = max(1, int(round(matched_half_width_s * fs)))
+    z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
+           if mfs else np.inf)
+    found, onset = [], []
     for tc in cand:
         a = int(round(tc / block_s)) - half - w  # (S_j sums the w blocks from j on)
         a, b = max(0, a), min(ratio.size, int(round(tc / block_s)) + half + 1)
@@ -424,10 +443,26 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         over = np.flatnonzero(cond[a:b])
         if over.size:
             found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
+            onset.append(-1)
+            continue
+        ph = np.mod(tc, cyc)
+        c = min(centres, key=lambda q: abs(np.angle(np.exp(2j * np.pi * (ph - q) / cyc))))
+        mf = mfs.get(c) or mfs.get(None)
+        if mf is not None:
+            i0 = int(round(tc * fs)) - mf.lead_samples
+            lo, hi = max(0, i0 - mh), min(mf.z.size, i0 + mh + 1)
+            if hi > lo:
+                j = lo + int(np.argmax(mf.z[lo:hi]))
+                if mf.z[j] > z_t:
+                    blk = min(ratio.size - 1, (j + mf.lead_samples) // bs)
+                    found.append((blk, min(ratio.size - 1, blk + w - 1),
+                                  float(ratio[blk])))
+                    onset.append(j + mf.lead_samples)
     if not found:
         return empty(n_locked, int(cand.size), r_t, centres)
     s0, s1, pk = map(np.asarray, zip(*found))
     out = LockedSearch(replace(events, start_block=s0.astype(np.int64),
                                end_block=s1.astype(np.int64), peak_ratio=pk),
-                       n_locked, int(cand.size), r_t, tuple(centres), cyc)
+                       n_locked, int(cand.size), r_t, tuple(centres), cyc,
+                       onset_sample=np.asarray(onset, np.int64))
     return out
