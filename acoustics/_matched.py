@@ -47,6 +47,19 @@ class MatchedFilter:
         independent lags (one-sided normal tail, Bonferroni)."""
         return float(NormalDist().inv_cdf(1.0 - alpha / max(trials, 1.0)))
 
+    def refine(self, onsets: np.ndarray, half_width_samples: int, min_z: float) -> np.ndarray:
+        """Each onset (samples) moved to the output's peak within ``half_width_samples``
+        of it where that peak exceeds ``min_z``; else left."""
+        o = np.asarray(onsets, np.int64).copy()
+        h = int(half_width_samples)
+        for i, u in enumerate(o):
+            lo, hi = max(0, u - self.lead_samples - h), min(self.z.size, u - self.lead_samples + h + 1)
+            if hi > lo:
+                j = lo + int(np.argmax(self.z[lo:hi]))
+                if self.z[j] > min_z:
+                    o[i] = j + self.lead_samples
+        return o
+
 
 def _noise_psd(y: np.ndarray, seg: int) -> tuple[np.ndarray, np.ndarray]:
     """Power spectrum (Hann, ``seg`` samples) of the quieter half of the trace's

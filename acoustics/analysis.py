@@ -44,6 +44,9 @@ from beadcol.common.runfolder import read_experiment
 
 log = logging.getLogger(__name__)
 
+_ONSET_HALF_S = 1e-3
+_ONSET_MIN_Z = 5.0
+_ONSET_MAX_SNR_DB = 15.0
 __all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",
            "PHASE_METHODS", "STAGES"]
 
@@ -422,6 +425,13 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
     clock("classify")
     coarse = feat.onset_sample[order][first]
+    if search is not None and search.matched is not None and _ONSET_HALF_S > 0:
+        # the landings' matched filter places each impact's onset (the change point of
+        # a faint click strays by ringing cycles)
+        faint = feat.snr_db[order][first] < _ONSET_MAX_SNR_DB
+        coarse = coarse.copy()
+        coarse[faint] = search.matched.refine(coarse[faint], int(round(_ONSET_HALF_S * fs)),
+                                              _ONSET_MIN_Z)
     if refine and first.size >= 3:
         tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
                            onset=onset, engine=engine)

@@ -31,7 +31,7 @@ from statistics import NormalDist
 import numpy as np
 
 from beadcol.acoustics._kernels import kernels
-from beadcol.acoustics._matched import matched_filter
+from beadcol.acoustics._matched import MatchedFilter, matched_filter
 from beadcol.acoustics.condition import Band, noise_statistics
 from beadcol.common.errors import ParameterError
 
@@ -272,6 +272,7 @@ class LockedSearch:
     branch_phases_s: tuple = ()
     cycle_s: float = float("nan")
     onset_sample: np.ndarray | None = None
+    matched: MatchedFilter | None = field(default=None, repr=False)
 
     def off_branch(self, t_s: np.ndarray, width_s: float = 1e-3) -> np.ndarray:
         """Times farther than ``width_s`` from every branch's phase (none when the
@@ -340,7 +341,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
                   min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
-                  matched: bool = True, matched_length_s: float | None = None,
+                  matched: bool = True, matched_length_s: float = 4e-3,
                   matched_half_width_s: float = 0.3e-3, per_branch: bool = True
                   ) -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
@@ -422,7 +423,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     cond = s_ > r_t * mu + JUMP_FACTOR * excess  # (the first pass's test: not a ringing's tail)
     mfs = {}
     if matched and cand.size and events.band_passed is not None:
-        length = matched_length_s if matched_length_s is not None else w * block_s
+        length = matched_length_s
         onsets = np.round(t * fs).astype(np.int64)
         mfs[None] = matched_filter(events.band_passed, fs, onsets, length_s=length)
         if per_branch:
@@ -459,10 +460,12 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                                   float(ratio[blk])))
                     onset.append(j + mf.lead_samples)
     if not found:
-        return empty(n_locked, int(cand.size), r_t, centres)
+        out = empty(n_locked, int(cand.size), r_t, centres)
+        out.matched = mfs.get(None)
+        return out
     s0, s1, pk = map(np.asarray, zip(*found))
     out = LockedSearch(replace(events, start_block=s0.astype(np.int64),
                                end_block=s1.astype(np.int64), peak_ratio=pk),
                        n_locked, int(cand.size), r_t, tuple(centres), cyc,
-                       onset_sample=np.asarray(onset, np.int64))
+                       onset_sample=np.asarray(onset, np.int64), matched=mfs.get(None))
     return out
