@@ -9,7 +9,9 @@ The stages, each a module with a typed result:
 4. impacts -- plate clicks grouped by the project's one chatter rule
    (:func:`beadcol.common.impacts.group_impacts`, gap ``0.1 / f``: the rule the
    simulation uses), so measured and simulated ``T_fl`` mean the same thing; then
-   :func:`.detect.locked_search` for faint landings where the drive says they are due;
+   :func:`.detect.locked_search` for faint landings where the drive says they are due
+   (their energy, then the landings' whitened matched filter), whose matched filter
+   also places the faint impacts' coarse onsets;
 5. :mod:`.timing` -- sub-sample impact times from the impacts' common waveform (in a
    phase-locked state, an impact off every branch's phase that rings unlike the
    landings is dropped as a mid-flight click);
@@ -45,6 +47,10 @@ from beadcol.common.runfolder import read_experiment
 log = logging.getLogger(__name__)
 
 _ONSET_HALF_S = 1e-3
+"""An impact's coarse onset moves to the landings' matched filter's peak within this
+(s) of it, where that peak exceeds ``_ONSET_MIN_Z`` (its noise spread 1) and the
+click's peak SNR is below ``_ONSET_MAX_SNR_DB`` (a louder click's change point holds;
+the matched filter of a trace whose loudest clicks are not landings would move it)."""
 _ONSET_MIN_Z = 5.0
 _ONSET_MAX_SNR_DB = 15.0
 __all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",

@@ -263,6 +263,12 @@ class LockedSearch:
         Each branch's phase (s into the cycle of ``cycle_periods`` periods).
     cycle_s : float
         ``cycle_periods / f`` (s).
+    onset_sample : ndarray of int, optional
+        Per landing found, its onset from the matched filter's lag (-1: found by its
+        energy, its onset left to :func:`.classify.click_features`).
+    matched : MatchedFilter, optional
+        The whitened matched filter of all the landings found by the first pass (None:
+        not built -- nothing to search, fewer than 5 landings, ``matched=False``).
     """
 
     events: Events
@@ -358,7 +364,14 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     ``+-half_width_s`` there is tested: its largest ``S / floor`` against the Gamma
     quantile at ``1 - alpha / M``, ``M`` now the number of independent windows
     searched -- far fewer than the whole trace's, so the threshold is lower -- with
-    the first pass's allowance for an earlier click's ringing.  Windows
+    the first pass's allowance for an earlier click's ringing.  A window the energy
+    test leaves is tested again by the landings' whitened matched filter
+    (:mod:`._matched`: the noise spectrum of the trace's quietest segments divided out,
+    the template the mean of the found landings, ``matched_length_s`` long, of the
+    branch's own landings where it has 8 found, else of all): its largest output within
+    ``matched_half_width_s`` of the due time against the normal quantile at
+    ``1 - alpha / M``, ``M`` the lags searched over two; its lag is the landing's onset
+    (:attr:`LockedSearch.onset_sample`; ``matched=False``: energy only).  Windows
     within ``gap_s`` of a found impact are not searched, nor those holding a click
     the first pass detected and classified (``clicks_s``: an echo or a bead-bead
     click recurring at a fixed phase is not a landing).  Chaotic states (no
