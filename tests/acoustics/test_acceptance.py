@@ -33,7 +33,8 @@ TIMING_NOT_MET = {
                                   "slip by ringing cycles",
 }
 DETECTION_NOT_MET = {
-    ("lab", "period2", "all"): "1 missed and 1 false of 150 impacts in 3 draws; the "
+    ("lab", "period2", "all"): "1 missed and 4 false of 150 impacts in 3 draws (two echoes "
+                               "12 and 18 ms behind a landing, one ringing-cycle slip); the "
                                "branches wrong in a draw",
     ("ours", "period2w", "echo"): "1 false of 150 (T_fl count 2.04 % off)",
 }
@@ -81,9 +82,9 @@ def _matrix_known(model, state, nuisance, snr):
                 "overlapping, a quarter of the impacts more than 6 dB below the trace's SNR "
                 "(the lab model's down to -12 dB): 20-50 % missed or false")
     if snr < 20 and state in ("period2", "period2w"):
-        return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR; the first model's oracle "
-                "matched filter misses ~6 % of its landings) and ringing-cycle slips of the "
-                "timing turn into missed + false pairs")
+        return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR: the whitened matched "
+                "filter still leaves 7-12 % of the impacts missed, the lab model's 6-46 %) and "
+                "ringing-cycle slips of the timing turn into missed + false pairs")
     if snr < 20 and model == "ours":
         return "10 dB, first model: ringing-cycle slips of the timing (missed + false pairs)"
     return None
