@@ -348,8 +348,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
                   min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
                   matched: bool = True, matched_length_s: float = 4e-3,
-                  matched_half_width_s: float = 0.3e-3, per_branch: bool = True
-                  ) -> LockedSearch:
+                  matched_half_width_s: float = 0.3e-3) -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
@@ -367,8 +366,8 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     the first pass's allowance for an earlier click's ringing.  A window the energy
     test leaves is tested again by the landings' whitened matched filter
     (:mod:`._matched`: the noise spectrum of the trace's quietest segments divided out,
-    the template the mean of the found landings, ``matched_length_s`` long, of the
-    branch's own landings where it has 8 found, else of all): its largest output within
+    the template the mean of the found landings, ``matched_length_s`` long): its largest
+    output within
     ``matched_half_width_s`` of the due time against the normal quantile at
     ``1 - alpha / M``, ``M`` the lags searched over two; its lag is the landing's onset
     (:attr:`LockedSearch.onset_sample`; ``matched=False``: energy only).  Windows
@@ -434,20 +433,14 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
     ratio = s_ / mu
     cond = s_ > r_t * mu + JUMP_FACTOR * excess  # (the first pass's test: not a ringing's tail)
-    mfs = {}
+    mf = None
     if matched and cand.size and events.band_passed is not None:
         length = matched_length_s
         onsets = np.round(t * fs).astype(np.int64)
-        mfs[None] = matched_filter(events.band_passed, fs, onsets, length_s=length)
-        if per_branch:
-            for c in centres:
-                near = np.abs(np.angle(np.exp(2j * np.pi * (t - c) / cyc))) * cyc / (2 * np.pi)
-                if np.sum(near <= width_s) >= 8:
-                    mfs[c] = matched_filter(events.band_passed, fs, onsets[near <= width_s],
-                                            length_s=length)
+        mf = matched_filter(events.band_passed, fs, onsets, length_s=length)
     mh = max(1, int(round(matched_half_width_s * fs)))
     z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
-           if mfs else np.inf)
+           if mf is not None else np.inf)
     found, onset = [], []
     for tc in cand:
         a = int(round(tc / block_s)) - half - w  # (S_j sums the w blocks from j on)
@@ -459,9 +452,6 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
             found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
             onset.append(-1)
             continue
-        ph = np.mod(tc, cyc)
-        c = min(centres, key=lambda q: abs(np.angle(np.exp(2j * np.pi * (ph - q) / cyc))))
-        mf = mfs.get(c) or mfs.get(None)
         if mf is not None:
             i0 = int(round(tc * fs)) - mf.lead_samples
             lo, hi = max(0, i0 - mh), min(mf.z.size, i0 + mh + 1)
@@ -474,11 +464,11 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                     onset.append(j + mf.lead_samples)
     if not found:
         out = empty(n_locked, int(cand.size), r_t, centres)
-        out.matched = mfs.get(None)
+        out.matched = mf
         return out
     s0, s1, pk = map(np.asarray, zip(*found))
     out = LockedSearch(replace(events, start_block=s0.astype(np.int64),
                                end_block=s1.astype(np.int64), peak_ratio=pk),
                        n_locked, int(cand.size), r_t, tuple(centres), cyc,
-                       onset_sample=np.asarray(onset, np.int64), matched=mfs.get(None))
+                       onset_sample=np.asarray(onset, np.int64), matched=mf)
     return out
