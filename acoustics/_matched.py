@@ -113,7 +113,8 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     f_all = np.fft.rfftfreq(nfft)
     p = np.interp(f_all, f_seg, psd)
     p = np.maximum(p, 1e-4 * p.max())
-    yw = np.fft.irfft(np.fft.rfft(y, nfft) / np.sqrt(p), nfft)[:n]
+    yw_f = np.fft.rfft(y, nfft) / np.sqrt(p)
+    yw = np.fft.irfft(yw_f, nfft)[:n]
     o = np.asarray(onsets, np.int64) - lead
     o = o[(o - sh >= 0) & (o + lt + sh <= n)]
     if o.size < 5:
@@ -132,7 +133,7 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     tpl = np.mean([yw[i:i + lt] for i in o], axis=0)
     tpl = tpl / np.sqrt(np.sum(tpl ** 2))
     # output at every start sample: correlation of the whitened trace with the template
-    c = np.fft.irfft(np.fft.rfft(yw, nfft) * np.conj(np.fft.rfft(tpl, nfft)), nfft)[:n]
+    c = np.fft.irfft(yw_f * np.conj(np.fft.rfft(tpl, nfft)), nfft)[:n]
     q = c[quiet]
     sigma = 1.4826 * float(np.median(np.abs(q - np.median(q)))) if q.size else float(np.std(c))
     shift = int(np.median(o - o_start))
