@@ -83,7 +83,7 @@ def _matrix_known(model, state, nuisance, snr):
                 "(the lab model's down to -12 dB): 20-50 % missed or false")
     if snr < 20 and state in ("period2", "period2w"):
         return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR: the whitened matched "
-                "filter still leaves 7-12 % of the impacts missed, the lab model's 6-46 %) and "
+                "filter still leaves 2-12 % of the impacts missed, the lab model's 1-46 %) and "
                 "ringing-cycle slips of the timing turn into missed + false pairs")
     if snr < 20 and model == "ours":
         return "10 dB, first model: ringing-cycle slips of the timing (missed + false pairs)"
