@@ -9,7 +9,9 @@ The stages, each a module with a typed result:
 4. impacts -- plate clicks grouped by the project's one chatter rule
    (:func:`beadcol.common.impacts.group_impacts`, gap ``0.1 / f``: the rule the
    simulation uses), so measured and simulated ``T_fl`` mean the same thing; then
-   :func:`.detect.locked_search` for faint landings where the drive says they are due;
+   :func:`.detect.locked_search` for faint landings where the drive says they are due
+   (their energy, then the landings' whitened matched filter), whose matched filter
+   also places the faint impacts' coarse onsets;
 5. :mod:`.timing` -- sub-sample impact times from the impacts' common waveform (in a
    phase-locked state, an impact off every branch's phase that rings unlike the
    landings is dropped as a mid-flight click);
@@ -24,7 +26,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -44,6 +46,13 @@ from beadcol.common.runfolder import read_experiment
 
 log = logging.getLogger(__name__)
 
+_ONSET_HALF_S = 1e-3
+"""An impact's coarse onset moves to the landings' matched filter's peak within this
+(s) of it, where that peak exceeds ``_ONSET_MIN_Z`` (its noise spread 1) and the
+click's peak SNR is below ``_ONSET_MAX_SNR_DB`` (a louder click's change point holds;
+the matched filter of a trace whose loudest clicks are not landings would move it)."""
+_ONSET_MIN_Z = 5.0
+_ONSET_MAX_SNR_DB = 15.0
 __all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",
            "PHASE_METHODS", "STAGES"]
 
@@ -398,6 +407,10 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                                clicks_s=feat.onset_sample / fs)
         if len(search.events):
             extra = click_features(x, search.events, band, engine=engine)
+            if search.onset_sample is not None:
+                # the matched filter's landings: its lag is their onset
+                extra = replace(extra, onset_sample=np.where(
+                    search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
                                    for n in ("onset_sample", "amplitude", "snr_db",
                                              "centroid_hz", "level")))
@@ -418,6 +431,13 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
     clock("classify")
     coarse = feat.onset_sample[order][first]
+    if search is not None and search.matched is not None and _ONSET_HALF_S > 0:
+        # the landings' matched filter places each impact's onset (the change point of
+        # a faint click strays by ringing cycles)
+        faint = feat.snr_db[order][first] < _ONSET_MAX_SNR_DB
+        coarse = coarse.copy()
+        coarse[faint] = search.matched.refine(coarse[faint], int(round(_ONSET_HALF_S * fs)),
+                                              _ONSET_MIN_Z)
     if refine and first.size >= 3:
         tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
                            onset=onset, engine=engine)

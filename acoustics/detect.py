@@ -31,6 +31,7 @@ from statistics import NormalDist
 import numpy as np
 
 from beadcol.acoustics._kernels import kernels
+from beadcol.acoustics._matched import MatchedFilter, matched_filter
 from beadcol.acoustics.condition import Band, noise_statistics
 from beadcol.common.errors import ParameterError
 
@@ -262,6 +263,12 @@ class LockedSearch:
         Each branch's phase (s into the cycle of ``cycle_periods`` periods).
     cycle_s : float
         ``cycle_periods / f`` (s).
+    onset_sample : ndarray of int, optional
+        Per landing found, its onset from the matched filter's lag (-1: found by its
+        energy, its onset left to :func:`.classify.click_features`).
+    matched : MatchedFilter, optional
+        The whitened matched filter of all the landings found by the first pass (None:
+        not built -- nothing to search, fewer than 5 landings, ``matched=False``).
     """
 
     events: Events
@@ -270,6 +277,8 @@ class LockedSearch:
     threshold_ratio: float
     branch_phases_s: tuple = ()
     cycle_s: float = float("nan")
+    onset_sample: np.ndarray | None = None
+    matched: MatchedFilter | None = field(default=None, repr=False)
 
     def off_branch(self, t_s: np.ndarray, width_s: float = 1e-3) -> np.ndarray:
         """Times farther than ``width_s`` from every branch's phase (none when the
@@ -337,7 +346,9 @@ def _branch_phases(t, cycle_s, width_s):
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
-                  min_locked: float = 0.6, clicks_s: np.ndarray | None = None) -> LockedSearch:
+                  min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
+                  matched: bool = True, matched_length_s: float = 4e-3,
+                  matched_half_width_s: float = 0.3e-3) -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
@@ -352,7 +363,14 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     ``+-half_width_s`` there is tested: its largest ``S / floor`` against the Gamma
     quantile at ``1 - alpha / M``, ``M`` now the number of independent windows
     searched -- far fewer than the whole trace's, so the threshold is lower -- with
-    the first pass's allowance for an earlier click's ringing.  Windows
+    the first pass's allowance for an earlier click's ringing.  A window the energy
+    test leaves is tested again by the landings' whitened matched filter
+    (:mod:`._matched`: the noise spectrum of the trace's quietest segments divided out,
+    the template the mean of the found landings, ``matched_length_s`` long): its largest
+    output within
+    ``matched_half_width_s`` of the due time against the normal quantile at
+    ``1 - alpha / M``, ``M`` the lags searched over two; its lag is the landing's onset
+    (:attr:`LockedSearch.onset_sample`; ``matched=False``: energy only).  Windows
     within ``gap_s`` of a found impact are not searched, nor those holding a click
     the first pass detected and classified (``clicks_s``: an echo or a bead-bead
     click recurring at a fixed phase is not a landing).  Chaotic states (no
@@ -415,7 +433,15 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
     ratio = s_ / mu
     cond = s_ > r_t * mu + JUMP_FACTOR * excess  # (the first pass's test: not a ringing's tail)
-    found = []
+    mf = None
+    if matched and cand.size and events.band_passed is not None:
+        length = matched_length_s
+        onsets = np.round(t * fs).astype(np.int64)
+        mf = matched_filter(events.band_passed, fs, onsets, length_s=length)
+    mh = max(1, int(round(matched_half_width_s * fs)))
+    z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
+           if mf is not None else np.inf)
+    found, onset = [], []
     for tc in cand:
         a = int(round(tc / block_s)) - half - w  # (S_j sums the w blocks from j on)
         a, b = max(0, a), min(ratio.size, int(round(tc / block_s)) + half + 1)
@@ -424,10 +450,25 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         over = np.flatnonzero(cond[a:b])
         if over.size:
             found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
+            onset.append(-1)
+            continue
+        if mf is not None:
+            i0 = int(round(tc * fs)) - mf.lead_samples
+            lo, hi = max(0, i0 - mh), min(mf.z.size, i0 + mh + 1)
+            if hi > lo:
+                j = lo + int(np.argmax(mf.z[lo:hi]))
+                if mf.z[j] > z_t:
+                    blk = min(ratio.size - 1, (j + mf.lead_samples) // bs)
+                    found.append((blk, min(ratio.size - 1, blk + w - 1),
+                                  float(ratio[blk])))
+                    onset.append(j + mf.lead_samples)
     if not found:
-        return empty(n_locked, int(cand.size), r_t, centres)
+        out = empty(n_locked, int(cand.size), r_t, centres)
+        out.matched = mf
+        return out
     s0, s1, pk = map(np.asarray, zip(*found))
     out = LockedSearch(replace(events, start_block=s0.astype(np.int64),
                                end_block=s1.astype(np.int64), peak_ratio=pk),
-                       n_locked, int(cand.size), r_t, tuple(centres), cyc)
+                       n_locked, int(cand.size), r_t, tuple(centres), cyc,
+                       onset_sample=np.asarray(onset, np.int64), matched=mf)
     return out
