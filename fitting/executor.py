@@ -18,7 +18,7 @@ import functools
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
 
-__all__ = ["make_executor", "simulation_version", "warm_kernels", "worker_count"]
+__all__ = ["make_executor", "simulation_version", "source_hash", "warm_kernels", "worker_count"]
 
 _SINGLE_THREAD_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
                       "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -37,6 +37,21 @@ def worker_count(workers: int | None = None) -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def source_hash(*modules) -> str:
+    """A hash (12 hex digits) of the ``.py`` files of the given packages or modules: the
+    part of a stored result's key that changes when the code that made it changes."""
+    import hashlib
+    from pathlib import Path
+    h = hashlib.sha256()
+    for mod in modules:
+        f = Path(mod.__file__)
+        files = sorted(f.parent.glob("*.py")) if f.name == "__init__.py" else [f]
+        for p in files:
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
 @functools.lru_cache(maxsize=1)
 def simulation_version() -> str:
     """beadcol's version and a hash of the sources a simulation's numbers depend on.
@@ -45,17 +60,10 @@ def simulation_version() -> str:
     of finished simulations (sweeps, a fit's design) put it in their keys, so that a change
     of the simulation invalidates them and nothing else does.
     """
-    import hashlib
-    from pathlib import Path
     from beadcol import __version__
     import beadcol.common as common
     import beadcol.sim as sim
-    h = hashlib.sha256()
-    for mod in (sim, common):
-        for p in sorted(Path(mod.__file__).parent.glob("*.py")):
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
-    return f"{__version__}+{h.hexdigest()[:12]}"
+    return f"{__version__}+{source_hash(sim, common)}"
 
 
 def _init_worker() -> None:

@@ -17,10 +17,12 @@ reason (:attr:`ObservedRun.skipped`); it never stops the other recordings.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,12 +37,31 @@ from beadcol.fitting.summaries import (MAX_VIDEO_BINS, MIN_BLOCKS, AudioSummaryD
                                        video_bins, video_frame_summaries)
 
 __all__ = ["ObservedSummary", "ObservedRun", "observe_run", "summarise_video_heights",
-           "summarise_flights", "thin_edges", "ANALYSIS_VERSION"]
+           "summarise_flights", "thin_edges", "analysis_version"]
 
 log = logging.getLogger(__name__)
 
-#: Version of the reduction from analyser outputs to summaries (part of the reuse key).
-ANALYSIS_VERSION = 2
+
+@functools.lru_cache(maxsize=2)
+def analysis_version(kind: str) -> str:
+    """beadcol's version and a hash of the sources a recording's summary depends on: the
+    analyser (:mod:`beadcol.vision` for ``'video'``, :mod:`beadcol.acoustics` for
+    ``'audio'``), :mod:`beadcol.common`, and the reduction to summaries (this module and
+    :mod:`beadcol.fitting.summaries`).  Part of the key under which an analysed recording
+    is reused, so that a changed analyser analyses again."""
+    from beadcol import __version__
+    import beadcol.common as common
+    from beadcol.fitting import summaries
+    from beadcol.fitting.executor import source_hash
+    if kind == "video":
+        import beadcol.vision as analyser
+    elif kind == "audio":
+        import beadcol.acoustics as analyser
+    else:
+        raise ValueError(f"kind: expected 'video' or 'audio', got {kind!r}")
+    return f"{__version__}+{source_hash(analyser, common, summaries, sys.modules[__name__])}"
+
+
 #: Fewest frames with every bead found that a video needs; fewest flights for a trace.
 MIN_VIDEO_FRAMES = 4 * MIN_BLOCKS
 MIN_FLIGHTS = 4 * MIN_BLOCKS
@@ -228,10 +249,9 @@ def _fingerprint(path: Path) -> str:
 
 
 def _reuse_key(exp: Experiment, kind: str, recording: Path) -> str:
-    from beadcol import __version__
     h = hashlib.sha256()
     h.update((exp.folder / "experiment.toml").read_bytes())
-    h.update(f"{kind}|{__version__}|{ANALYSIS_VERSION}|{_fingerprint(recording)}".encode())
+    h.update(f"{kind}|{analysis_version(kind)}|{_fingerprint(recording)}".encode())
     return h.hexdigest()[:32]
 
 
