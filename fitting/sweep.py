@@ -610,9 +610,6 @@ def store_read(path: Path) -> dict | None:
         return None
 
 
-_store_write, _store_read = store_write, store_read
-
-
 def run_sweep(spec: SweepSpec | Mapping | str | os.PathLike, out: str | os.PathLike | None = None, *,
               scheduler: str | None = None, workers: int | None = None, executor=None,
               progress: bool = False, write: bool = True) -> SweepResult:
@@ -659,7 +656,7 @@ def run_sweep(spec: SweepSpec | Mapping | str | os.PathLike, out: str | os.PathL
         if k in seen:  # the same run twice in a spec: computed once
             continue
         seen[k] = i
-        got = _store_read(store / f"{k}.json") if store is not None else None
+        got = store_read(store / f"{k}.json") if store is not None else None
         if got is not None and "error" not in got:
             rows[i] = got
         else:
@@ -699,7 +696,7 @@ def run_sweep(spec: SweepSpec | Mapping | str | os.PathLike, out: str | os.PathL
                     row["code_version"] = version
                     row = _plain(row)  # a stored row and a fresh one are the same values
                     if store is not None:
-                        _store_write(row, store / f"{keys[i]}.json")
+                        store_write(row, store / f"{keys[i]}.json")
                     rows[i] = row
                     done += 1
                     cpu += float(row.get("worker_cpu_s", 0.0))
