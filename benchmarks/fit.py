@@ -81,11 +81,27 @@ def _coverage_real(n, lo, hi, ex, seed=8):
     return r, plates, time.perf_counter() - t
 
 
+def _fit_video(folder, row, ex, t_render):
+    """One rendered run fitted from its video as ``beadcol fit`` does: ``row`` (holding
+    ``truth``) with the fit's figures, or with ``error`` when the video was unusable (said,
+    and the bench goes on); and the FitResult or None."""
+    from beadcol.common.errors import InputError
+    from beadcol.fitting.fit import FitSettings, fit_restitution
+    t = time.perf_counter()
+    try:
+        fr = fit_restitution([folder], settings=FitSettings(eps_range=(0.85, 0.99)),
+                             executor=ex, kinds=("video",))
+    except InputError as exc:
+        return {**row, "error": str(exc)}, None
+    eps = row["truth"]
+    return {**row, "eps": fr.eps, "eps_err": fr.eps_err, "pull": (fr.eps - eps) / fr.eps_err,
+            "render_s": t_render, "fit_s": time.perf_counter() - t, "timings_s": fr.timings_s,
+            "chi2_dof": fr.chi2_dof}, fr
+
+
 def _pipeline(n, ex, lo, hi, seed=11, eps_plate=0.95):
     """Whole pipeline on videos of the first forward model; each group (``seed``) has its
     own simulations, so that the groups' errors are independent."""
-    from beadcol.common.errors import InputError
-    from beadcol.fitting.fit import FitSettings, fit_restitution
     from beadcol.fitting.sim_vision import sim_trajectory
     from beadcol.vision.synthetic import make_demo
     rng = np.random.default_rng(seed)
@@ -98,24 +114,13 @@ def _pipeline(n, ex, lo, hi, seed=11, eps_plate=0.95):
             folder = Path(tmp) / f"lab{i}"
             make_demo(folder, tr, seed=seed + i, n_frames=300)
             t_render = time.perf_counter() - t
-            t = time.perf_counter()
-            try:
-                fr = fit_restitution([folder], settings=FitSettings(eps_range=(0.85, 0.99)),
-                                     executor=ex, kinds=("video",))
-            except InputError as exc:  # the video was unusable: say so, go on
-                rows.append({"truth": eps, "eps_plate": eps_plate, "error": str(exc)})
-                continue
-            rows.append({"truth": eps, "eps_plate": eps_plate, "eps": fr.eps, "eps_err": fr.eps_err,
-                         "pull": (fr.eps - eps) / fr.eps_err, "render_s": t_render,
-                         "fit_s": time.perf_counter() - t, "timings_s": fr.timings_s,
-                         "chi2_dof": fr.chi2_dof})
+            rows.append(_fit_video(folder, {"truth": eps, "eps_plate": eps_plate}, ex,
+                                   t_render)[0])
     return rows
 
 
 def _pipeline_lab(n, ex, lo, hi, case, seed=31, eps_plate=1.0):
     """Whole pipeline on videos of the second forward model (vision.synthetic_lab)."""
-    from beadcol.common.errors import InputError
-    from beadcol.fitting.fit import FitSettings, fit_restitution
     from beadcol.fitting.sim_vision import REFERENCE, sim_trajectory
     from beadcol.vision.synthetic_lab import lab_case, render_lab_run
     rng = np.random.default_rng(seed)
@@ -136,20 +141,13 @@ def _pipeline_lab(n, ex, lo, hi, case, seed=31, eps_plate=1.0):
             t_render = time.perf_counter() - t
             row = {"renderer": "lab", "case": case, "truth": eps, "eps_plate": eps_plate,
                    "h_cm_true_mm": truth.h_cm_mm()}
-            t = time.perf_counter()
-            try:
-                fr = fit_restitution([folder], settings=FitSettings(eps_range=(0.85, 0.99)),
-                                     executor=ex, kinds=("video",))
-            except InputError as exc:  # the video was unusable: say so, go on
-                rows.append({**row, "error": str(exc)})
-                continue
-            h = fr.runs[0]["observables"]["video"]
-            rows.append({**row, "eps": fr.eps, "eps_err": fr.eps_err,
-                         "pull": (fr.eps - eps) / fr.eps_err, "render_s": t_render,
-                         "fit_s": time.perf_counter() - t, "timings_s": fr.timings_s,
-                         "chi2_dof": fr.chi2_dof, "h_cm_measured_mm": h["measured"][0],
-                         "h_cm_measured_err_mm": h["measured_err"][0],
-                         "poor_fit": any(w.startswith("poor fit") for w in fr.warnings)})
+            row, fr = _fit_video(folder, row, ex, t_render)
+            if fr is not None:
+                h = fr.runs[0]["observables"]["video"]
+                row.update(h_cm_measured_mm=h["measured"][0],
+                           h_cm_measured_err_mm=h["measured_err"][0],
+                           poor_fit=any(w.startswith("poor fit") for w in fr.warnings))
+            rows.append(row)
     return rows
 
 
