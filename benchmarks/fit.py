@@ -17,7 +17,16 @@
    from the first and from the analysis), for each of --lab-cases (its robustness matrix's
    names: 'clean', one nuisance, 'all'); beside eps, the h_cm the vision pipeline measured
    against the truth of the same frames, so that a vision error shows as such.
-3. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
+3. Whole-pipeline coverage (--pipeline-coverage N, run alone): N recordings at known eps,
+   each a fresh simulation rendered as a 300-frame video by the two forward models in turn
+   (vision.synthetic with the demo's camera, vision.synthetic_lab with --lab-case-coverage),
+   analysed by the vision pipeline and fitted (fitting.calibration.pipeline_coverage);
+   every finished recording is stored under --store at once, so an interrupted run
+   continues where it stopped.  --pipeline-design shared: groups of --per-design
+   recordings share one design's simulations (24 points x 4 seeds, eps_plate 1) through
+   the store; own: each fitted as beadcol fit fits a video, simulations of its own.
+   Prints the coverage, the SBC ranks and the cost per recording.
+4. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
    fit of the aluminium demo trace) and how the run time trades against the error of eps:
    periods per design point and replicates.
 """
@@ -49,6 +58,20 @@ def register_args(p) -> None:
     p.add_argument("--lab-cases", default="clean,all", metavar="CASE[,CASE...]",
                    help="nuisance cases of the second forward model's whole-pipeline runs "
                         "(vision.synthetic_lab names; default clean,all; 'none' skips them)")
+    p.add_argument("--pipeline-coverage", type=int, default=0, metavar="N",
+                   help="run only the whole-pipeline coverage: N rendered recordings through "
+                        "vision and the fit, resumable from --store (default 0: not run)")
+    p.add_argument("--store", type=Path, default=None, metavar="DIR",
+                   help="where --pipeline-coverage keeps each finished recording and the "
+                        "design's simulations (default beadcol-out/bench-fit-pipeline)")
+    p.add_argument("--pipeline-design", choices=("shared", "own"), default="shared",
+                   help="shared: --per-design recordings share one design's simulations; "
+                        "own: each fitted as beadcol fit fits it (default shared)")
+    p.add_argument("--per-design", type=int, default=20, metavar="K",
+                   help="recordings sharing one design with --pipeline-design shared (default 20)")
+    p.add_argument("--lab-case-coverage", default="clean", metavar="CASE",
+                   help="the second forward model's nuisances in --pipeline-coverage "
+                        "(vision.synthetic_lab names; default clean)")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quick", action="store_true", help="40 recordings, 1 pipeline run, no trade-off")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -164,10 +187,60 @@ def _tradeoff(ex, lo, hi):
     return rows
 
 
+def _coverage_dict(c, n) -> dict:
+    return {"recordings": int(c.truth.size), "cover68": c.cover68, "cover95": c.cover95,
+            "cover68_binomial_err": float(np.sqrt(0.68 * 0.32 / n)),
+            "cover95_binomial_err": float(np.sqrt(0.95 * 0.05 / n)),
+            "sbc_rank_hist": c.rank_hist.tolist(), "sbc_ks_p": c.rank_ks_p, "bias": c.bias,
+            "rmse": c.rmse, "median_err": float(np.median(c.eps_err)),
+            "max_abs_pull": float(np.max(np.abs((c.eps - c.truth) / c.eps_err)))}
+
+
+def _pipeline_coverage(args, lo, hi) -> int:
+    from beadcol.fitting.calibration import pipeline_coverage
+    from beadcol.fitting.cli._common import DEFAULT_OUT
+    from beadcol.fitting.executor import make_executor, warm_kernels
+    store = args.store if args.store is not None else DEFAULT_OUT / "bench-fit-pipeline"
+    warm_kernels()
+    out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                       "load_1min": os.getloadavg()[0]}}
+    with make_executor(None, args.workers) as ex:
+        r = pipeline_coverage(args.pipeline_coverage, store, eps_truth=(lo, hi),
+                              design=args.pipeline_design, per_design=args.per_design,
+                              lab_case=args.lab_case_coverage, executor=ex,
+                              progress=not args.json)
+    fitted_now = args.pipeline_coverage - r.resumed
+    pc = {"recordings": int(len(r.rows)), "failed": r.failed, "resumed": r.resumed,
+          "store": str(store), "design": args.pipeline_design, "wall_s": r.wall_s,
+          "s_per_recording": r.wall_s / fitted_now if fitted_now > 0 else None,
+          "cost_s": r.cost_s(), "load_1min_after": os.getloadavg()[0]}
+    if r.coverage is not None:
+        pc.update(_coverage_dict(r.coverage, r.coverage.truth.size))
+        pc["by_renderer"] = {k: _coverage_dict(c, c.truth.size) for k, c in r.by_renderer.items()}
+    out["pipeline_coverage"] = pc
+    if args.json:
+        from beadcol.common.tables import jsonable
+        print(json.dumps(jsonable(out)))
+        return 0
+    print(f"[pipeline coverage]  {r.summary()}", flush=True)
+    if fitted_now > 0:
+        print(f"[pipeline coverage]  {fitted_now} recordings in {r.wall_s:.0f} s: "
+              f"{r.wall_s / fitted_now:.2f} s per recording on {_workers(args)} worker(s) "
+              f"(load {os.getloadavg()[0]:.1f})", flush=True)
+    return 0
+
+
+def _workers(args) -> int:
+    from beadcol.fitting.executor import worker_count
+    return worker_count(args.workers)
+
+
 def run(args) -> int:
     from beadcol.fitting.executor import make_executor, warm_kernels
     from beadcol.fitting.fit import FitSettings
     lo, hi = (float(x) for x in args.eps_truth.split(","))
+    if args.pipeline_coverage:
+        return _pipeline_coverage(args, lo, hi)
     n = 40 if args.quick else args.recordings
     warm_kernels()
     out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),

@@ -142,8 +142,6 @@ def coverage(conditions: Conditions, truths, *, settings=None, executor=None, ca
     """
     from dataclasses import replace
 
-    from scipy.stats import kstest
-
     from beadcol.fitting.design import SimCache
     from beadcol.fitting.fit import FitSettings, fit_observed
     if settings is None:
@@ -173,11 +171,23 @@ def coverage(conditions: Conditions, truths, *, settings=None, executor=None, ca
         s = replace(settings, seed=settings.seed + 100_003 * seed + i) if real_path else settings
         res = fit_observed([run], settings=s, executor=executor, cache_dir=cache,
                            sim_cache=SimCache(None) if real_path and cache is None else mem)
-        g = res.grid
-        cdf = np.cumsum(g["posterior"].to_numpy()) * (g["eps"].iloc[1] - g["eps"].iloc[0])
-        rank = float(np.interp(truths[i], g["eps"], cdf / cdf[-1]))
-        rows.append((res.eps, res.eps_err, *res.eps_interval_68, *res.eps_interval_95, rank))
-    a = np.array(rows)
+        rows.append((res.eps, res.eps_err, *res.eps_interval_68, *res.eps_interval_95,
+                     _rank(res, float(truths[i]))))
+    return _coverage_result(truths, rows)
+
+
+def _rank(res, truth: float) -> float:
+    """The SBC rank of ``truth``: the fit's posterior CDF there (in [0, 1])."""
+    g = res.grid
+    cdf = np.cumsum(g["posterior"].to_numpy()) * (g["eps"].iloc[1] - g["eps"].iloc[0])
+    return float(np.interp(truth, g["eps"], cdf / cdf[-1]))
+
+
+def _coverage_result(truths, rows) -> CoverageResult:
+    """CoverageResult from the truths and per fit (eps, eps_err, lo68, hi68, lo95, hi95, rank)."""
+    from scipy.stats import kstest
+    truths = np.asarray(truths, float)
+    a = np.array(rows, float).reshape(-1, 7)
     eps, err, lo68, hi68, lo95, hi95, rank = a.T
     c68 = float(np.mean((truths >= lo68) & (truths <= hi68)))
     c95 = float(np.mean((truths >= lo95) & (truths <= hi95)))
@@ -187,3 +197,357 @@ def coverage(conditions: Conditions, truths, *, settings=None, executor=None, ca
                           rank_hist=np.histogram(rank, bins=10, range=(0, 1))[0],
                           bias=float(np.mean(eps - truths)),
                           rmse=float(np.sqrt(np.mean((eps - truths) ** 2))))
+
+
+# ------------------------------------------------------------ the whole pipeline, resumable
+#: The forward models whose videos a whole-pipeline coverage alternates between.
+RENDERERS = ("synthetic", "synthetic_lab")
+#: The design the recordings of one group share (``design='shared'``): 24 points of eps in
+#: [0.85, 0.99], 4 seeds each, no refinement, eps_plate held at 1 (the recordings' value).
+SHARED_DESIGN = dict(stages=0, points=24, replicates=4, eps_range=(0.85, 0.99),
+                     eps_plate_prior=None)
+#: Frames of the long simulated recording whose quantiles give a group's bin edges.
+EDGE_FRAMES = 3000
+
+
+@dataclass
+class PipelineCoverageResult:
+    """Coverage of the fit's intervals through the whole pipeline (render -> vision -> fit).
+
+    Attributes
+    ----------
+    coverage : CoverageResult or None
+        Over every fitted recording (None when none was fitted).
+    by_renderer : dict
+        Forward model name -> CoverageResult of its recordings.
+    rows : DataFrame
+        One row per recording: ``index``, ``renderer``, ``truth``, ``eps_plate``, ``eps``,
+        ``eps_err``, ``lo68``, ``hi68``, ``lo95``, ``hi95``, ``rank``, ``chi2_dof``,
+        ``h_cm_measured_mm``, ``h_cm_true_mm``, ``render_s``, ``observe_s``, ``fit_s``,
+        ``new_simulations``, ``error`` (why a recording was not fitted, else empty).
+    resumed : int
+        Recordings read back from the store rather than fitted in this call.
+    wall_s : float
+        Wall time of this call.
+    store : str
+    """
+
+    coverage: CoverageResult | None
+    by_renderer: dict
+    rows: "object"
+    resumed: int
+    wall_s: float
+    store: str
+
+    @property
+    def failed(self) -> int:
+        return int((self.rows["error"] != "").sum()) if len(self.rows) else 0
+
+    def cost_s(self) -> dict:
+        """Median seconds per fitted recording (as measured when it was fitted): ``render``
+        (its simulation and video), ``observe`` (the vision pipeline), ``fit``, and
+        ``new_simulations`` (the median count of simulations its fit ran)."""
+        r = self.rows[self.rows["error"] == ""]
+        if not len(r):
+            return {}
+        return {"render": float(r["render_s"].median()), "observe": float(r["observe_s"].median()),
+                "fit": float(r["fit_s"].median()),
+                "new_simulations": float(r["new_simulations"].median())}
+
+    def summary(self) -> str:
+        n = len(self.rows)
+        lines = [f"{n} recordings through render -> vision -> fit ({self.resumed} read back "
+                 f"from {self.store}, {self.failed} not fitted)"]
+        if self.coverage is not None:
+            lines.append(f"  all: {self.coverage.summary()}")
+        for name, c in self.by_renderer.items():
+            lines.append(f"  {name}: {c.summary()}")
+        c = self.cost_s()
+        if c:
+            lines.append(f"  per recording (median): render {c['render']:.2f} s, vision "
+                         f"{c['observe']:.2f} s, fit {c['fit']:.2f} s "
+                         f"({c['new_simulations']:.0f} new simulations)")
+        for _, r in self.rows[self.rows["error"] != ""].iterrows():
+            lines.append(f"  recording {r['index']} ({r['renderer']}) not fitted: {r['error']}")
+        return "\n".join(lines)
+
+
+class _CountingCache:
+    """A SimCache that counts the simulations put in it (the ones run, not reused)."""
+
+    def __init__(self, cache):
+        self.cache, self.new = cache, 0
+
+    def get(self, key):
+        return self.cache.get(key)
+
+    def put(self, r):
+        self.new += 1
+        self.cache.put(r)
+
+
+def _draw(seed: int, i: int, lo: float, hi: float, design: str) -> dict:
+    """Recording ``i``'s truth and seeds: a function of (seed, i) only, so that a resumed
+    run draws what the interrupted one would have."""
+    from beadcol.fitting.fit import DEFAULT_EPS_PLATE_PRIOR
+    rng = np.random.default_rng([seed, i])
+    eps = float(rng.uniform(lo, hi))
+    plate = float(rng.uniform(*DEFAULT_EPS_PLATE_PRIOR))
+    sim_seed, render_seed = (int(x) for x in rng.integers(1, 2 ** 31, 2))
+    return {"eps": eps, "eps_plate": 1.0 if design == "shared" else plate,
+            "sim_seed": sim_seed, "render_seed": render_seed}
+
+
+def _group_edges(conditions: Conditions, seed: int, group: int, lo: float, hi: float,
+                 fps: float) -> tuple:
+    """The bin edges a group of recordings shares: the quantiles (at most MAX_VIDEO_BINS
+    bins) of a long simulated recording at the truth range's middle; each recording thins
+    them to what its blocks support (:func:`beadcol.fitting.observed.thin_edges`)."""
+    from beadcol.fitting.summaries import MAX_VIDEO_BINS, video_bins
+    from beadcol.sim import Observables, SimParams, simulate
+    c = conditions
+    p = SimParams(beads=c.beads, eps=0.5 * (lo + hi), eps_plate=1.0, frequency_hz=c.frequency_hz,
+                  amplitude_m=c.amplitude_m, diameter_m=c.diameter_m)
+    t0 = 200.0 / c.frequency_hz
+    r = simulate(p, periods=200.0 + EDGE_FRAMES / fps * c.frequency_hz, transient_periods=200.0,
+                 seed=int(np.random.default_rng([seed, group, 7]).integers(1, 2 ** 31)),
+                 observables=Observables(frame_rate_hz=fps, trajectory_start_s=t0))
+    z = r.trajectory[[f"z{k + 1}_m" for k in range(c.beads)]].to_numpy(float) * 1e3
+    return tuple(float(x) for x in video_bins(z, MAX_VIDEO_BINS))
+
+
+def _render_and_observe(job: dict) -> dict:
+    """One recording (in a worker): simulate at the truth, render the video with forward
+    model ``job['renderer']``, analyse it with the vision pipeline, reduce it to summaries.
+    Returns the ObservedRun (``run``) or the reason it is unusable (``error``), the true
+    h_cm of the rendered frames and the times."""
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from beadcol.common.errors import InputError
+    from beadcol.fitting.observed import observe_run
+    from beadcol.fitting.sim_vision import REFERENCE, sim_trajectory
+    n, fps = job["n_frames"], 50.0
+    t = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="beadcol-pipe-") as tmp:
+        folder = Path(tmp) / "run"  # one name: the name is part of the design's seeds
+        tr, _, _ = sim_trajectory(n, fps=fps, seed=job["sim_seed"], eps=job["eps"],
+                                  eps_plate=job["eps_plate"])
+        if job["renderer"] == "synthetic":
+            from beadcol.vision.synthetic import make_demo
+            h_true = float(make_demo(folder, tr, seed=job["render_seed"] % 2 ** 31,
+                                     n_frames=n)["h_cm_mm"])
+        else:
+            from beadcol.vision.synthetic_lab import lab_case, render_lab_run
+            n_t = int(np.searchsorted(tr.t_s, tr.t_s[0] + (n + 1) / fps))
+            truth = render_lab_run(folder, tr.t_s[:n_t], tr.z_m[:n_t], tr.plate_z_m[:n_t],
+                                   bead_diameter_mm=REFERENCE["diameter_mm"],
+                                   frequency_hz=REFERENCE["frequency_hz"],
+                                   amplitude_mm=REFERENCE["amplitude_mm"],
+                                   nuisances=lab_case(job["lab_case"]),
+                                   rng=np.random.default_rng(job["render_seed"]), progress=False)
+            h_true = float(truth.h_cm_mm())
+        t_render = time.perf_counter() - t
+        t = time.perf_counter()
+        out = {"h_cm_true_mm": h_true, "render_s": t_render}
+        try:
+            run = observe_run(folder, kinds=("video",), edges_mm=job["edges_mm"])
+        except InputError as exc:
+            return {**out, "error": str(exc), "observe_s": time.perf_counter() - t}
+        out["observe_s"] = time.perf_counter() - t
+        if not run.summaries:
+            return {**out, "error": "; ".join(why for _, why in run.skipped) or "no summary"}
+        return {**out, "run": run}
+
+
+def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "shared",
+                      per_design: int = 20, n_frames: int = 300, lab_case: str = "clean",
+                      seed: int = 1, settings=None, executor=None,
+                      progress: bool = False) -> PipelineCoverageResult:
+    """Coverage of the fit's intervals over recordings rendered and analysed end to end.
+
+    Recording ``i`` (``i = 0 .. n-1``) is a fresh simulation at a true eps drawn uniformly
+    from ``eps_truth``, rendered as a video of ``n_frames`` frames at 50 fps by the forward
+    model ``RENDERERS[i % 2]`` (:func:`beadcol.vision.synthetic.make_demo`: the demo's
+    camera, scale from the bead diameter; :func:`beadcol.vision.synthetic_lab.render_lab_run`
+    with the nuisances ``lab_case``), analysed by the vision pipeline and fitted.  Each
+    finished recording's row is written atomically to ``store/rows/`` at once, and the
+    design's simulations to ``store/sims/`` (the sweeps' store), so that an interrupted
+    call continues where it stopped.
+
+    Parameters
+    ----------
+    n : int
+        Recordings (the store may already hold some of them).
+    store : path
+        The store's folder; it remembers these arguments (``store/coverage.json``) and
+        refuses others.
+    eps_truth : (float, float)
+    design : {'shared', 'own'}
+        ``'shared'``: the recordings of a group of ``per_design`` consecutive ones share
+        one design (:data:`SHARED_DESIGN`, eps_plate 1 in recordings and fit) and its bin
+        edges, so that its simulations are run once per group; the groups' designs are
+        independent.  ``'own'``: each recording is fitted as ``beadcol fit`` fits a video
+        (its own bins, :class:`beadcol.fitting.fit.FitSettings`'s default design and
+        refinement, eps marginalised over eps_plate's prior; the recording's eps_plate
+        drawn from that prior) with simulations of its own.
+    per_design : int
+    n_frames : int
+    lab_case : str
+        The second forward model's nuisances (:func:`beadcol.vision.synthetic_lab.lab_case`).
+    seed : int
+        Draws the truths, the recordings' and the designs' seeds.
+    settings : FitSettings, optional
+        Instead of the design's default (tests use a smaller one).
+    executor : concurrent.futures.Executor, optional
+        Renders and analyses recordings ahead of the fits, and runs the simulations.
+    progress : bool
+        A tqdm bar over the recordings.
+
+    Returns
+    -------
+    PipelineCoverageResult
+
+    Raises
+    ------
+    ParameterError
+        Bad arguments, or a store made with other arguments.
+    KeyboardInterrupt
+        The recordings finished so far are in the store.
+    """
+    import time
+    from dataclasses import asdict, replace
+    from pathlib import Path
+
+    import pandas as pd
+
+    from beadcol.common.errors import ParameterError
+    from beadcol.fitting.design import SimCache
+    from beadcol.fitting.fit import FitSettings, fit_observed
+    from beadcol.fitting.sim_vision import REFERENCE
+    from beadcol.fitting.sweep import store_read, store_write
+    from beadcol.vision.synthetic_lab import lab_case as _check_case
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ParameterError(f"n: expected an integer >= 1, got {n!r}")
+    if design not in ("shared", "own"):
+        raise ParameterError(f"design: expected 'shared' or 'own', got {design!r}")
+    if isinstance(per_design, bool) or not isinstance(per_design, int) or per_design < 1:
+        raise ParameterError(f"per_design: expected an integer >= 1, got {per_design!r}")
+    lo, hi = (float(x) for x in eps_truth)
+    if not 0 < lo < hi < 1:
+        raise ParameterError(f"eps_truth: expected 0 < low < high < 1, got {lo}, {hi}")
+    _check_case(lab_case)
+    if settings is None:
+        settings = FitSettings(**SHARED_DESIGN) if design == "shared" else \
+            FitSettings(eps_range=(0.85, 0.99))
+    if design == "shared" and (settings.eps_plate_prior is not None or settings.eps_plate != 1):
+        raise ParameterError("settings: a shared design holds eps_plate at 1 "
+                             "(eps_plate=1, eps_plate_prior=None)")
+    t_start = time.perf_counter()
+    store = Path(store)
+    cfg = {"n_frames": n_frames, "eps_truth": [lo, hi], "design": design,
+           "per_design": per_design if design == "shared" else None, "lab_case": lab_case,
+           "seed": seed, "renderers": list(RENDERERS),
+           "settings": {k: (list(v) if isinstance(v, tuple) else v)
+                        for k, v in asdict(settings).items()}}
+    cfg_path = store / "coverage.json"
+    old = store_read(cfg_path)
+    if old is not None and old != _as_stored(cfg):
+        diff = ", ".join(f"{k}: stored {old.get(k)!r}, asked {_as_stored(cfg).get(k)!r}"
+                         for k in cfg if old.get(k) != _as_stored(cfg).get(k))
+        raise ParameterError(f"{store}: the store holds a coverage run with other arguments "
+                             f"({diff}); give another --store or the same arguments")
+    store.mkdir(parents=True, exist_ok=True)
+    store_write(cfg, cfg_path)
+    cache = _CountingCache(SimCache(store / "sims"))
+    cond = Conditions(beads=REFERENCE["beads"], diameter_m=REFERENCE["diameter_mm"] * 1e-3,
+                      frequency_hz=REFERENCE["frequency_hz"],
+                      amplitude_m=REFERENCE["amplitude_mm"] * 1e-3)
+    row_path = [store / "rows" / f"{i:05d}.json" for i in range(n)]
+    rows = {i: store_read(p) for i, p in enumerate(row_path)}
+    rows = {i: r for i, r in rows.items() if r is not None}
+    resumed = len(rows)
+    edges: dict = {}
+
+    def job(i):
+        d = _draw(seed, i, lo, hi, design)
+        g = i // per_design
+        e = None
+        if design == "shared":
+            if g not in edges:
+                edges[g] = _group_edges(cond, seed, g, lo, hi, 50.0)
+            e = edges[g]
+        return {"index": i, "renderer": RENDERERS[i % len(RENDERERS)], "n_frames": n_frames,
+                "lab_case": lab_case, "edges_mm": e, **d}
+
+    todo = [i for i in range(n) if i not in rows]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=n, initial=resumed, desc="pipeline coverage", unit="recording")
+    ahead = 2 * max(1, getattr(executor, "_max_workers", 2)) if executor is not None else 0
+    pending: dict = {}
+    try:
+        for k, i in enumerate(todo):
+            if executor is not None:
+                for j in todo[k:k + ahead + 1]:
+                    if j not in pending:
+                        jj = job(j)
+                        pending[j] = (jj, executor.submit(_render_and_observe, jj))
+                jb, fut = pending.pop(i)
+                got = fut.result()
+            else:
+                jb = job(i)
+                got = _render_and_observe(jb)
+            row = {"index": i, "renderer": jb["renderer"], "truth": jb["eps"],
+                   "eps_plate": jb["eps_plate"], "h_cm_true_mm": got["h_cm_true_mm"],
+                   "render_s": got["render_s"], "observe_s": got["observe_s"], "error": ""}
+            if "run" in got:
+                run = got["run"]
+                s = replace(settings, seed=(1_000_003 * seed + (i // per_design if design ==
+                                                                   "shared" else 7919 * i + 1))
+                            % 2 ** 31)
+                cache.new = 0
+                t = time.perf_counter()
+                res = fit_observed([run], settings=s, executor=executor, sim_cache=cache)
+                row.update(eps=res.eps, eps_err=res.eps_err, lo68=res.eps_interval_68[0],
+                           hi68=res.eps_interval_68[1], lo95=res.eps_interval_95[0],
+                           hi95=res.eps_interval_95[1], rank=_rank(res, jb["eps"]),
+                           chi2_dof=res.chi2_dof, h_cm_measured_mm=float(run.summaries[0].value[0]),
+                           fit_s=time.perf_counter() - t, new_simulations=cache.new)
+            else:
+                row["error"] = got["error"]
+            store_write(row, row_path[i])
+            rows[i] = store_read(row_path[i])
+            if bar is not None:
+                bar.update(1)
+    except BaseException:
+        for _, f in pending.values():
+            f.cancel()
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    df = pd.DataFrame([rows[i] for i in sorted(rows)])
+    for col in ("fit_s", "new_simulations", "render_s", "observe_s"):
+        if col not in df:
+            df[col] = np.nan
+    ok = df[df["error"] == ""]
+    cols = ["eps", "eps_err", "lo68", "hi68", "lo95", "hi95", "rank"]
+
+    def cov(sel):
+        return _coverage_result(sel["truth"], sel[cols].to_numpy(float)) if len(sel) else None
+
+    by = {name: cov(ok[ok["renderer"] == name]) for name in RENDERERS
+          if (ok["renderer"] == name).any()}
+    return PipelineCoverageResult(coverage=cov(ok), by_renderer=by, rows=df, resumed=resumed,
+                                  wall_s=time.perf_counter() - t_start, store=str(store))
+
+
+def _as_stored(d):
+    """``d`` as the store writes it and reads it back (tuples to lists, non-finite to null)."""
+    import json
+
+    from beadcol.fitting.sweep import _plain
+    return json.loads(json.dumps(_plain(d), sort_keys=True))

@@ -310,7 +310,8 @@ def _store(cache_dir: Path | None, key: str, data: np.ndarray, details: dict) ->
 
 
 def observe_run(folder: str | Path, *, cache_dir: str | Path | None = None,
-                kinds: tuple = ("video", "audio"), progress: bool = False) -> ObservedRun:
+                kinds: tuple = ("video", "audio"), progress: bool = False,
+                edges_mm: tuple | None = None) -> ObservedRun:
     """Analyse (or reuse the analysis of) a run folder's recordings; reduce to summaries.
 
     Parameters
@@ -322,6 +323,11 @@ def observe_run(folder: str | Path, *, cache_dir: str | Path | None = None,
     kinds : tuple
         Which recordings to use, of ``'video'``, ``'audio'``.
     progress : bool
+    edges_mm : tuple, optional
+        Inner bin edges of the video summary (mm) instead of the recording's own quantiles,
+        thinned as :func:`summarise_video_heights` thins them: recordings of the same
+        conditions given the same edges share a design's simulations
+        (:func:`beadcol.fitting.calibration.pipeline_coverage`).
 
     Raises
     ------
@@ -354,7 +360,8 @@ def observe_run(folder: str | Path, *, cache_dir: str | Path | None = None,
                 if frac < MIN_DETECTED_FRACTION:
                     raise InputError(f"every bead found in only {100 * frac:.0f} % of the frames "
                                      f"(need >= {100 * MIN_DETECTED_FRACTION:.0f} %)")
-                s = summarise_video_heights(data, cal_err_mm=det.get("h_cm_cal_err_mm", 0.0))
+                s = summarise_video_heights(data, cal_err_mm=det.get("h_cm_cal_err_mm", 0.0),
+                                            edges_mm=edges_mm)
             else:
                 s = summarise_flights(data, exp.frequency_hz)
         except InputError as exc:
