@@ -206,6 +206,13 @@ RENDERERS = ("synthetic", "synthetic_lab")
 #: [0.85, 0.99], 4 seeds each, no refinement, eps_plate held at 1 (the recordings' value).
 SHARED_DESIGN = dict(stages=0, points=24, replicates=4, eps_range=(0.85, 0.99),
                      eps_plate_prior=None)
+#: The first forward model's camera in a whole-pipeline coverage: the demo's
+#: (:data:`beadcol.vision.synthetic.DEMO_CAMERA`: scale, tilt, glare, hot pixels, MJPG) with
+#: the view reaching 125 mm above the plate instead of 68 mm.  The demo's view is framed for
+#: eps = 0.92; above eps ~ 0.945 the top bead flies out of it (simulated 300-frame runs:
+#: above 66 mm in 59-72 % of the time at eps = 0.95, up to 117 mm at 0.96), and in 4 of 12
+#: recordings at 0.95-0.96 every bead was found in only 18-44 % of the frames.
+PIPELINE_VIEW = dict(height_px=896, plate_y_px=836.4)
 #: Frames of the long simulated recording whose quantiles give a group's bin edges.
 EDGE_FRAMES = 3000
 
@@ -335,9 +342,11 @@ def _render_and_observe(job: dict) -> dict:
         tr, _, _ = sim_trajectory(n, fps=fps, seed=job["sim_seed"], eps=job["eps"],
                                   eps_plate=job["eps_plate"])
         if job["renderer"] == "synthetic":
-            from beadcol.vision.synthetic import make_demo
-            h_true = float(make_demo(folder, tr, seed=job["render_seed"] % 2 ** 31,
-                                     n_frames=n)["h_cm_mm"])
+            from dataclasses import replace
+
+            from beadcol.vision.synthetic import DEMO_CAMERA, make_demo
+            h_true = float(make_demo(folder, tr, seed=job["render_seed"], n_frames=n,
+                                     camera=replace(DEMO_CAMERA, **PIPELINE_VIEW))["h_cm_mm"])
         else:
             from beadcol.vision.synthetic_lab import lab_case, render_lab_run
             n_t = int(np.searchsorted(tr.t_s, tr.t_s[0] + (n + 1) / fps))
@@ -370,7 +379,7 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
     Recording ``i`` (``i = 0 .. n-1``) is a fresh simulation at a true eps drawn uniformly
     from ``eps_truth``, rendered as a video of ``n_frames`` frames at 50 fps by the forward
     model ``RENDERERS[i % 2]`` (:func:`beadcol.vision.synthetic.make_demo`: the demo's
-    camera, scale from the bead diameter; :func:`beadcol.vision.synthetic_lab.render_lab_run`
+    camera with a taller view, :data:`PIPELINE_VIEW`, scale from the bead diameter; :func:`beadcol.vision.synthetic_lab.render_lab_run`
     with the nuisances ``lab_case``), analysed by the vision pipeline and fitted.  Each
     finished recording's row is written atomically to ``store/rows/`` at once, and the
     design's simulations to ``store/sims/`` (the sweeps' store), so that an interrupted
