@@ -26,7 +26,8 @@ from beadcol.common.runfolder import Experiment
 from beadcol.fitting.design import Conditions
 from beadcol.fitting.observed import ObservedRun, summarise_video_heights
 
-__all__ = ["simulated_video_run", "coverage", "CoverageResult"]
+__all__ = ["simulated_video_run", "simulated_audio_run", "coverage", "CoverageResult",
+           "pipeline_coverage", "PipelineCoverageResult"]
 
 
 def simulated_video_run(conditions: Conditions, eps: float, seed: int, *, n_frames: int = 300,
@@ -73,6 +74,54 @@ def simulated_video_run(conditions: Conditions, eps: float, seed: int, *, n_fram
     exp = Experiment(folder=Path(name), beads=c.beads,
                      bead_diameter_mm=c.diameter_m * 1e3, frequency_hz=c.frequency_hz,
                      amplitude_mm=c.amplitude_m * 1e3, material="synthetic", fps=fps)
+    return ObservedRun(folder=exp.folder, name=name, experiment=exp, conditions=c,
+                       summaries=[s], skipped=[])
+
+
+def simulated_audio_run(conditions: Conditions, eps: float, seed: int, *,
+                        duration_s: float = 10.0, eps_plate: float = 1.0,
+                        transient_periods: float = 200.0, timing_err_s: float = 1e-5,
+                        rng: np.random.Generator | None = None,
+                        name: str = "synthetic") -> ObservedRun:
+    """An observable-level synthetic microphone recording at a known eps.
+
+    A fresh simulation (``seed``) of ``duration_s`` after ``transient_periods``; its plate
+    impacts (first collision of each group, the analyser's rule) are moved by a Gaussian
+    timing error of ``timing_err_s`` each (drawn from ``rng``) and reduced to the audio
+    summary exactly as a trace's flight times (:func:`observed.summarise_flights`).
+
+    Parameters
+    ----------
+    conditions : Conditions
+    eps, eps_plate : float
+    seed : int
+    duration_s : float
+        The recording's length (s).
+    transient_periods : float
+    timing_err_s : float
+        Standard deviation of each impact time's error (s).
+    rng : numpy.random.Generator, optional
+    name : str
+    """
+    from pathlib import Path
+
+    from beadcol.fitting.observed import summarise_flights
+    from beadcol.sim import Observables, SimParams, simulate
+    c = conditions
+    p = SimParams(beads=c.beads, eps=eps, eps_plate=eps_plate, frequency_hz=c.frequency_hz,
+                  amplitude_m=c.amplitude_m, diameter_m=c.diameter_m)
+    r = simulate(p, periods=transient_periods + duration_s * c.frequency_hz,
+                 transient_periods=transient_periods, seed=seed,
+                 observables=Observables(flight_times=True))
+    ft = np.asarray(r.flight_times_s if r.flight_times_s is not None else [], float)
+    rng = rng if rng is not None else np.random.default_rng(seed)
+    impacts = np.concatenate([[0.0], np.cumsum(ft)])
+    impacts = impacts + rng.normal(0.0, timing_err_s, impacts.size)
+    s = summarise_flights(np.diff(impacts), c.frequency_hz)
+    s.details.update(recording="simulated (observable level)")
+    exp = Experiment(folder=Path(name), beads=c.beads, bead_diameter_mm=c.diameter_m * 1e3,
+                     frequency_hz=c.frequency_hz, amplitude_mm=c.amplitude_m * 1e3,
+                     material="synthetic")
     return ObservedRun(folder=exp.folder, name=name, experiment=exp, conditions=c,
                        summaries=[s], skipped=[])
 

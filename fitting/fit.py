@@ -49,7 +49,7 @@ from beadcol.fitting.likelihood import (chi2_terms, deviance_terms, posterior_1d
                                         posterior_2d, profile_interval)
 from beadcol.fitting.observed import ObservedRun, observe_run
 
-__all__ = ["fit_restitution", "fit_observed", "FitResult", "FitSettings"]
+__all__ = ["fit_restitution", "fit_observed", "FitResult", "FitSettings", "bound_kind"]
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +66,24 @@ DEFAULT_EPS_PLATE_PRIOR = (0.9, 1.0)
 #: posterior quantiles taken of each.
 PLATE_PRIOR_POINTS = 41
 PLATE_QUANTILES = 2001
+#: A side of eps's posterior is flat when the posterior density at the prior range's end
+#: is within this factor of its peak: the likelihood ratio of the end to the best value is
+#: above the 95 % level (exp(-3.84 / 2), one parameter), so the recordings do not exclude the
+#: range's end and the interval's end on that side is the prior's, not the data's.
+FLAT_END_RATIO = math.exp(-3.84 / 2.0)
+#: The one-sided 95 % bound's likelihood ratio to the best value: exp(-2.706 / 2)
+#: (Delta chi2 = 2.706, chi2 with one degree of freedom at 90 %, i.e. 95 % on one side).
+ONE_SIDED_RATIO = math.exp(-2.706 / 2.0)
+#: Bisection steps that place a one-sided bound's design edge between the last simulated
+#: eps the recordings agree with and the first they exclude (:func:`_design_edge`); each
+#: halves the bracket in u = -log(1 - eps) at ``refine_replicates`` simulations per run.
+EDGE_STEPS = 5
+#: A design point is excluded by the recordings when their chi2 against its simulations'
+#: mean exceeds chi2's quantile at this level (strict, so that walking along many agreeing
+#: points does not stop at one by chance: the bound errs high, the safe side).
+EDGE_EXCLUDE_LEVEL = 0.999
+#: The share of the grid averaged at each end (and in the peak) for that comparison.
+FLAT_END_SHARE = 0.01
 #: Points of the dense grid (1-D), per axis (2-D).
 GRID_1D = 2001
 GRID_2D = 121
@@ -186,6 +204,20 @@ class FitResult:
     eps, eps_err : float
         Posterior median and 1-sigma error (half the central 68 % interval).
     eps_interval_68, eps_interval_95 : (float, float)
+        Central intervals.  When ``eps_bound_kind`` is set, the end on the flat side is
+        the prior range's, not the recordings'.
+    eps_bound_kind : {'upper', 'lower'} or None
+        ``'upper'``: the likelihood is flat down to the prior range's lower end (the
+        recordings exclude high eps only), so they bound eps from above and the result is
+        ``eps <= eps_upper_95``; ``'lower'`` the mirror; ``None``: both ends are excluded
+        (a two-sided interval), or neither (``constrained`` is then False).  Detected from
+        the posterior (:func:`bound_kind`).
+    eps_upper_95, eps_lower_95 : float or None
+        The one-sided 95 % bound (the posterior's 95 % or 5 % quantile) when
+        ``eps_bound_kind`` is ``'upper'`` or ``'lower'``.
+    eps_end_ratio : (float, float)
+        Posterior density at the prior range's lower and upper ends over its peak (what
+        ``eps_bound_kind`` is decided by: a side is flat above :data:`FLAT_END_RATIO`).
     eps_plate, eps_plate_err : float or None
         When fitted (else ``eps_plate_fixed`` holds the assumed value).
     eps_plate_fixed : float or None
@@ -269,9 +301,24 @@ class FitResult:
     eps_plate_prior: tuple | None = None
     eps_plate_shift: dict | None = None
     eps_err_at_eps_plate: float | None = None
+    eps_bound_kind: str | None = None
+    eps_upper_95: float | None = None
+    eps_lower_95: float | None = None
+    eps_end_ratio: tuple = (float("nan"), float("nan"))
+
+    def bound_text(self) -> str | None:
+        """The one-sided result in words (``'eps <= 0.701 (95 %, one-sided)'``), or None."""
+        if self.eps_bound_kind == "upper":
+            return f"eps <= {self.eps_upper_95:.4f} (95 %, one-sided)"
+        if self.eps_bound_kind == "lower":
+            return f"eps >= {self.eps_lower_95:.4f} (95 %, one-sided)"
+        return None
 
     def __repr__(self) -> str:
-        s = f"<FitResult eps={self.eps:.4f}+-{self.eps_err:.4f}"
+        if self.eps_bound_kind is not None:
+            s = f"<FitResult {self.bound_text().replace(' (95 %, one-sided)', ' (95%)')}"
+        else:
+            s = f"<FitResult eps={self.eps:.4f}+-{self.eps_err:.4f}"
         if self.eps_plate is not None:
             s += f" eps_plate={self.eps_plate:.4f}+-{self.eps_plate_err:.4f}"
         return s + f" chi2/dof={self.chi2_dof:.3g} runs={len(self.runs)}>"
@@ -281,6 +328,8 @@ class FitResult:
         d = {"eps": self.eps, "eps_err": self.eps_err,
              "eps_interval_68": list(self.eps_interval_68),
              "eps_interval_95": list(self.eps_interval_95),
+             "eps_bound_kind": self.eps_bound_kind, "eps_upper_95": self.eps_upper_95,
+             "eps_lower_95": self.eps_lower_95, "eps_end_ratio": list(self.eps_end_ratio),
              "chi2": self.chi2, "dof": self.dof, "chi2_dof": self.chi2_dof,
              "chi2_check": self.chi2_check, "params": list(self.params),
              "constrained": self.constrained, "success": self.success,
@@ -307,10 +356,14 @@ class FitResult:
 
     def to_frame(self) -> pd.DataFrame:
         """One row per fitted parameter: ``name``, ``value``, ``stderr``, ``lo68``, ``hi68``,
-        ``lo95``, ``hi95`` (as lmfit's parameter table)."""
+        ``lo95``, ``hi95`` (as lmfit's parameter table), and for eps ``bound_kind``,
+        ``upper95``, ``lower95`` (the one-sided bound, when the likelihood is flat on one
+        side)."""
         rows = [{"name": "eps", "value": self.eps, "stderr": self.eps_err,
                  "lo68": self.eps_interval_68[0], "hi68": self.eps_interval_68[1],
-                 "lo95": self.eps_interval_95[0], "hi95": self.eps_interval_95[1]}]
+                 "lo95": self.eps_interval_95[0], "hi95": self.eps_interval_95[1],
+                 "bound_kind": self.eps_bound_kind, "upper95": self.eps_upper_95,
+                 "lower95": self.eps_lower_95}]
         if self.eps_plate is not None:
             rows.append({"name": "eps_plate", "value": self.eps_plate,
                          "stderr": self.eps_plate_err, **self._plate_intervals})
@@ -333,10 +386,20 @@ class FitResult:
                  f"    chi-square       {self.chi2:.4g} ({self.dof} degrees of freedom; "
                  f"chi2/dof = {self.chi2_dof:.3g}; against fresh simulations at the best value "
                  f"{self.chi2_check:.4g})",
-                 "[[Variables]]",
-                 f"    eps:        {self.eps:.4f} +/- {self.eps_err:.4f}   68 %: "
-                 f"[{self.eps_interval_68[0]:.4f}, {self.eps_interval_68[1]:.4f}]   95 %: "
-                 f"[{self.eps_interval_95[0]:.4f}, {self.eps_interval_95[1]:.4f}]"]
+                 "[[Variables]]"]
+        if self.eps_bound_kind is None:
+            lines.append(f"    eps:        {self.eps:.4f} +/- {self.eps_err:.4f}   68 %: "
+                         f"[{self.eps_interval_68[0]:.4f}, {self.eps_interval_68[1]:.4f}]   "
+                         f"95 %: [{self.eps_interval_95[0]:.4f}, {self.eps_interval_95[1]:.4f}]")
+        else:
+            lo, hi = self.settings.eps_range
+            side, end = (("below", lo) if self.eps_bound_kind == "upper" else ("above", hi))
+            lines.append(f"    eps:        {self.bound_text()}; the likelihood is flat {side} "
+                         f"it to the prior range's end ({end:g}), so the recordings bound eps "
+                         "rather than measure it")
+            lines.append(f"                (posterior median {self.eps:.4f} +/- {self.eps_err:.4f}, "
+                         f"95 % [{self.eps_interval_95[0]:.4f}, {self.eps_interval_95[1]:.4f}]: "
+                         f"set by the prior range [{lo:g}, {hi:g}])")
         if self.eps_plate is not None:
             pi = self._plate_intervals
             lines.append(f"    eps_plate:  {self.eps_plate:.4f} +/- {self.eps_plate_err:.4f}   "
@@ -389,7 +452,10 @@ class FitResult:
             pad = 3 * (self.eps_interval_95[1] - self.eps_interval_95[0])
             ax.set_xlim(max(float(g["eps"].min()), self.eps_interval_95[0] - pad),
                         min(float(g["eps"].max()), self.eps_interval_95[1] + pad))
-            ax.set_title(f"eps = {self.eps:.4f} +- {self.eps_err:.4f}")
+            ax.set_title(self.bound_text() or f"eps = {self.eps:.4f} +- {self.eps_err:.4f}")
+            b = self.eps_upper_95 if self.eps_upper_95 is not None else self.eps_lower_95
+            if b is not None:
+                ax.axvline(b, color="C3", lw=1.2, label="one-sided 95 % bound")
         else:
             e1 = np.unique(g["eps"])
             e2 = np.unique(g["eps_plate"])
@@ -401,6 +467,169 @@ class FitResult:
             ax.set_title(f"68 % / 95 % regions; correlation {self.correlation:+.2f}")
         matplotlib.pyplot.tight_layout()
         return ax
+
+
+def bound_kind(grid: np.ndarray, density: np.ndarray) -> tuple:
+    """Whether a 1-D posterior bounds its parameter from one side only.
+
+    The posterior density, averaged over :data:`FLAT_END_SHARE` of the grid at each end, is
+    compared with its peak (averaged the same way): a ratio above :data:`FLAT_END_RATIO`
+    means the recordings do not exclude that end of the prior range at 95 % (for a flat
+    prior, the ratio is the likelihood ratio of the end to the best value).
+
+    Parameters
+    ----------
+    grid : ndarray, shape (G,)
+        Increasing, evenly spaced (the prior range's ends at its ends).
+    density : ndarray, shape (G,)
+        The posterior density on it (any normalisation).
+
+    Returns
+    -------
+    kind : {'upper', 'lower'} or None
+        ``'upper'``: only the lower end is not excluded (the parameter is bounded from
+        above); ``'lower'``: only the upper end; ``None``: both ends excluded or neither.
+    ratios : (float, float)
+        The lower end's and the upper end's ratio to the peak.
+
+    Examples
+    --------
+    >>> g = np.linspace(0.3, 0.95, 651)
+    >>> bound_kind(g, np.exp(-0.5 * ((g - 0.6) / 0.02) ** 2))[0] is None
+    True
+    >>> bound_kind(g, np.where(g < 0.7, 1.0, np.exp(-0.5 * ((g - 0.7) / 0.02) ** 2)))[0]
+    'upper'
+    """
+    g = np.asarray(grid, float)
+    p = np.nan_to_num(np.asarray(density, float), nan=0.0)
+    w = max(1, int(round(FLAT_END_SHARE * g.size)))
+    smooth = np.convolve(p, np.ones(w) / w, mode="valid")
+    peak = float(smooth.max())
+    if not peak > 0:
+        return None, (float("nan"), float("nan"))
+    r_lo, r_hi = float(smooth[0] / peak), float(smooth[-1] / peak)
+    flat_lo, flat_hi = r_lo >= FLAT_END_RATIO, r_hi >= FLAT_END_RATIO
+    kind = "upper" if flat_lo and not flat_hi else "lower" if flat_hi and not flat_lo else None
+    return kind, (r_lo, r_hi)
+
+
+def _one_sided(grid: np.ndarray, density: np.ndarray, kind: str | None) -> tuple:
+    """(upper 95 %, lower 95 %): the one-sided 95 % likelihood-ratio bound on the side
+    ``kind`` names (the other None).
+
+    With ``kind='upper'`` it is the largest eps whose posterior density (averaged as in
+    :func:`bound_kind`) is within :data:`ONE_SIDED_RATIO` of the peak: the likelihood ratio
+    test's one-sided 95 % bound (Delta chi2 = 2.71; for a flat prior the posterior density
+    is the likelihood).  It does not depend on how far the prior range runs into the flat
+    side, unlike the posterior's 95 % quantile, which moves down as the range is widened
+    there and missed truths near the flat region's edge (measured: recordings at eps =
+    0.42-0.63 on the aluminium demo's conditions gave a 95 % quantile of 0.601 for each).
+    """
+    if kind is None:
+        return None, None
+    g = np.asarray(grid, float)
+    p = np.nan_to_num(np.asarray(density, float), nan=0.0)
+    w = max(1, int(round(FLAT_END_SHARE * g.size)))
+    sm = np.convolve(p, np.ones(w) / w, mode="same")
+    r = sm / sm.max()
+    inside = np.flatnonzero(r >= ONE_SIDED_RATIO)
+    if kind == "upper":
+        k = int(inside.max())
+        if k + 1 >= g.size:
+            return float(g[-1]), None
+        # the crossing between k and k + 1, linear in log density
+        a, b = np.log(max(r[k], 1e-300)), np.log(max(r[k + 1], 1e-300))
+        x = g[k] + (g[k + 1] - g[k]) * (a - np.log(ONE_SIDED_RATIO)) / (a - b) if a > b else g[k]
+        return float(x), None
+    k = int(inside.min())
+    if k == 0:
+        return None, float(g[0])
+    a, b = np.log(max(r[k], 1e-300)), np.log(max(r[k - 1], 1e-300))
+    x = g[k] - (g[k] - g[k - 1]) * (a - np.log(ONE_SIDED_RATIO)) / (a - b) if a > b else g[k]
+    return None, float(x)
+
+
+def _agrees(runs, members) -> bool:
+    """Whether the recordings agree with one design point's simulations ``members`` (run
+    index, TaskResult): chi2 of each summary against the simulations' mean, with the
+    recording's covariance, the mean's (run-to-run / R) and, for video, the short-record
+    term (:func:`_short_record_cov`), summed over the runs, below chi2's
+    :data:`EDGE_EXCLUDE_LEVEL` quantile."""
+    from scipy.stats import chi2 as chi2_dist
+    total, k = 0.0, 0
+    for ri, r in enumerate(runs):
+        mine = [o for rj, o in members if rj == ri]
+        for s in r.summaries:
+            v = np.array([getattr(o, s.kind) for o in mine if getattr(o, s.kind) is not None],
+                         float)
+            if v.size == 0 or not np.all(np.isfinite(v)):
+                return False
+            n = v.shape[0]
+            C = np.atleast_2d(np.cov(v, rowvar=False, ddof=1)) if n > 1 else np.zeros_like(s.cov)
+            S = s.cov + C / n
+            if s.kind == "video":
+                segs = ([x for o in mine for x in (o.video_segments or [])],
+                        [x for o in mine for x in (o.video_segment_cov or [])])
+                if segs[0]:
+                    S = S + _short_record_cov([0], {0: segs}, len(s.value))[0]
+            rr = s.value - v.mean(axis=0)
+            try:
+                total += float(rr @ np.linalg.solve(S, rr))
+            except np.linalg.LinAlgError:
+                return False
+            k += len(s.value)
+    return bool(k > 0 and total <= chi2_dist.ppf(EDGE_EXCLUDE_LEVEL, k))
+
+
+def _design_edge(runs, results_all, kind, lo_hi, settings, fit_plate, executor, cache,
+                 progress) -> float | None:
+    """The one-sided bound the simulations themselves support: walking from the flat
+    end of the prior range over the design's eps values (at each eps_plate simulated),
+    the first the recordings exclude (:func:`_agrees`), after :data:`EDGE_STEPS` bisection
+    steps between it and the last agreeing one; the largest over eps_plate for ``'upper'``
+    (the smallest for ``'lower'``).
+
+    Why.  Where the column locks into a periodic state the summaries are constant in eps
+    up to a sharp edge (the aluminium demo's T_fl: exactly the same flights for eps up to
+    0.72, a jump between 0.74 and 0.76), and the emulator, a smoother, bends away from the
+    constant before the edge: its likelihood put the bound at 0.60 for recordings made at
+    0.42-0.68.  The design's own simulations show where the edge is.
+    """
+    from dataclasses import replace
+    groups: dict = {}
+    for ri, th, _, o in results_all:
+        key = round(float(o.eps_plate), 9) if not fit_plate else None
+        groups.setdefault(key, {}).setdefault(round(float(o.eps), 12), []).append((ri, o))
+    edges = []
+    for ep, pts in groups.items():
+        order = sorted(pts) if kind == "upper" else sorted(pts, reverse=True)
+        last = first_ex = None
+        for e in order:
+            if _agrees(runs, pts[e]):
+                last = e
+            else:
+                first_ex = e
+                break
+        if last is None:
+            continue
+        if first_ex is None:
+            edges.append(lo_hi[1] if kind == "upper" else lo_hi[0])
+            continue
+        side = replace(settings, eps_plate=ep if ep is not None else settings.eps_plate)
+        for step in range(EDGE_STEPS):
+            mid = float(from_u(0.5 * (to_u(last) + to_u(first_ex))))
+            tasks, index = _tasks_for(runs, [[mid]], settings.refine_replicates, 300 + step,
+                                      side, False)
+            out = run_tasks(tasks, executor, cache=cache, progress=progress,
+                            desc=f"bound's edge {step + 1}/{EDGE_STEPS}")
+            if _agrees(runs, [(i[0], o) for i, o in zip(index, out)]):
+                last = mid
+            else:
+                first_ex = mid
+        edges.append(first_ex)
+    if not edges:
+        return None
+    return float(max(edges) if kind == "upper" else min(edges))
 
 
 def _hpd_levels(P: np.ndarray, masses) -> list:
@@ -590,13 +819,35 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
         msg = ("the recordings do not constrain eps: its 68 % interval covers more than half "
                f"of the prior range [{ranges[0][0]:g}, {ranges[0][1]:g}]")
         warnings.append(msg)
-    if not fit_plate:
+    bkind, end_ratio = bound_kind(axes[0], p1["posterior"])
+    upper95, lower95 = _one_sided(axes[0], p1["posterior"], bkind)
+    if bkind is not None and not fit_plate:
+        t = time.perf_counter()
+        edge = _design_edge(runs, results_all, bkind, ranges[0], settings, fit_plate, executor,
+                            cache, progress)
+        t_sim += time.perf_counter() - t
+        if edge is not None and bkind == "upper":
+            upper95 = max(upper95, edge)
+        elif edge is not None:
+            lower95 = min(lower95, edge)
+    if bkind is not None:
+        side, end = ("below", ranges[0][0]) if bkind == "upper" else ("above", ranges[0][1])
+        bound = upper95 if bkind == "upper" else lower95
+        warnings.append(
+            f"the recordings bound eps from {'above' if bkind == 'upper' else 'below'} only: "
+            f"eps {'<=' if bkind == 'upper' else '>='} {bound:.4f} (95 %, one-sided); the "
+            f"likelihood is flat {side} it to the prior range's end ({end:g}; posterior "
+            f"density there {end_ratio[0 if bkind == 'upper' else 1]:.2f} of its peak), so "
+            f"eps +- eps_err and the two-sided intervals are set by that end, not by the data")
+    elif not fit_plate:
         flat = float(np.mean(dev - dev.min() < 1.0))
         if constrained and flat > 0.25:
             warnings.append(f"the likelihood is flat (within 1 of its best) over {100 * flat:.0f} % "
                             "of the prior range: the recordings bound eps rather than measure "
                             "it, and the interval reflects the prior range")
     for lim, name in ((ranges[0][0], "lower"), (ranges[0][1], "upper")):
+        if (bkind, name) in (("upper", "lower"), ("lower", "upper")):
+            continue  # the flat side: widening the range moves the interval, not the bound
         if abs(p1["median"] - lim) < 2 * max(p1["err"], 1e-4):
             warnings.append(f"eps lies within 2 sigma of the prior range's {name} end ({lim:g}); "
                             "widen --eps-range")
@@ -671,7 +922,9 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
                      eps_plate_profile_68=prof68, eps_plate_profile_95=prof95,
                      eps_plate_prior=None if plate is None else plate["prior"],
                      eps_plate_shift=None if plate is None else plate["shift"],
-                     eps_err_at_eps_plate=None if plate is None else float(post["err"]))
+                     eps_err_at_eps_plate=None if plate is None else float(post["err"]),
+                     eps_bound_kind=bkind, eps_upper_95=upper95, eps_lower_95=lower95,
+                     eps_end_ratio=end_ratio)
 
 
 def _run_design(runs, axes, grid, ranges, first, settings, fit_plate, executor, cache,

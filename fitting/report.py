@@ -201,17 +201,33 @@ def write_report(res, folder: str | Path) -> Path:
                      + (f"; eps moves {moved}" if moved else "")
                      + f"). With eps_plate held at {res.eps_plate_fixed:g} the error would be "
                      f"{res.eps_err_at_eps_plate:.4f}.</p>")
+    value = (f'<p class="value">eps = <span id="eps">{res.eps:.4f}</span> &plusmn; '
+             f'<span id="eps-err">{res.eps_err:.4f}</span>\n(68 %: {res.eps_interval_68[0]:.4f} '
+             f'&ndash; {res.eps_interval_68[1]:.4f};\n95 %: {res.eps_interval_95[0]:.4f} &ndash; '
+             f'{res.eps_interval_95[1]:.4f})</p>')
+    if res.eps_bound_kind is not None:
+        lo, hi = res.settings.eps_range
+        up = res.eps_bound_kind == "upper"
+        bound = res.eps_upper_95 if up else res.eps_lower_95
+        value = (f'<p class="value"><span id="eps-bound">eps {"&le;" if up else "&ge;"} '
+                 f'{bound:.4f}</span> (95 %, one-sided)</p>\n'
+                 f'<p>The recordings bound eps from {"above" if up else "below"} only: the '
+                 f'likelihood is flat {"below" if up else "above"} the bound down to the prior '
+                 f'range\'s end ({lo if up else hi:g}). The posterior median '
+                 f'<span id="eps">{res.eps:.4f}</span> &plusmn; <span id="eps-err">'
+                 f'{res.eps_err:.4f}</span> and its 95 % interval {res.eps_interval_95[0]:.4f} '
+                 f'&ndash; {res.eps_interval_95[1]:.4f} are set by the prior range '
+                 f'[{lo:g}, {hi:g}], not by the data.</p>')
     body = "".join(f"<figure><img src='{f}' alt='{html.escape(t)}'><figcaption>{t}</figcaption>"
                    "</figure>" for t, f in figs)
+    title = res.bound_text() or f"eps = {res.eps:.4f}"
     page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>beadcol fit: eps = {res.eps:.4f}</title>
+<html lang="en"><head><meta charset="utf-8"><title>beadcol fit: {title}</title>
 <style>body{{font-family:sans-serif;max-width:60em;margin:2em auto;padding:0 1em}}
 img{{max-width:100%}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:2px 6px}}
 .value{{font-size:1.4em}}</style></head><body>
 <h1>Restitution fit</h1>
-<p class="value">eps = <span id="eps">{res.eps:.4f}</span> &plusmn; <span id="eps-err">{res.eps_err:.4f}</span>
-(68 %: {res.eps_interval_68[0]:.4f} &ndash; {res.eps_interval_68[1]:.4f};
-95 %: {res.eps_interval_95[0]:.4f} &ndash; {res.eps_interval_95[1]:.4f})</p>
+{value}
 {plate}
 <p>chi2/dof = <span id="chi2-dof">{res.chi2_dof:.3g}</span> ({res.dof} degrees of freedom);
 {len(res.design)} simulations of {res.settings.periods:g} periods; {html.escape(res.message)}.</p>

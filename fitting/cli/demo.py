@@ -80,7 +80,10 @@ def run(args) -> int:
     elif not args.quiet:
         for mat, (folders, res) in results.items():
             truths = payload["materials"][mat]["truth_eps"]
-            print(f"[{mat}] {len(folders)} run(s): eps = {res.eps:.4f} +- {res.eps_err:.4f}"
+            value = (f"{res.bound_text()}, the recordings bound it from "
+                     f"{'above' if res.eps_bound_kind == 'upper' else 'below'} only"
+                     if res.eps_bound_kind else f"eps = {res.eps:.4f} +- {res.eps_err:.4f}")
+            print(f"[{mat}] {len(folders)} run(s): {value}"
                   + (f" (made with eps = {', '.join(f'{t:g}' for t in truths)})" if truths else "")
                   + f"; chi2/dof = {res.chi2_dof:.3g}")
             for w in res.warnings:

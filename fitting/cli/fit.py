@@ -37,7 +37,10 @@ def register(subparsers) -> None:
                     "emulated smoothly over eps, and scored with a Gaussian synthetic likelihood; "
                     "the design is refined where the likelihood lives.  Writes the report "
                     "(index.html, PNG, CSV) into --out (default beadcol-out/fit).",
-        epilog="JSON keys: eps, eps_err, eps_interval_68, eps_interval_95, chi2, dof, chi2_dof, "
+        epilog="JSON keys: eps, eps_err, eps_interval_68, eps_interval_95, eps_bound_kind "
+               "('upper' or 'lower' when the likelihood is flat on one side and the recordings "
+               "only bound eps, else null), eps_upper_95, eps_lower_95 (that one-sided 95 % "
+               "bound), eps_end_ratio, chi2, dof, chi2_dof, "
                "runs (per run: its observables measured and simulated at the best eps), report; "
                "with --params eps,eps_plate also eps_plate, eps_plate_err, correlation, "
                "eps_plate_identified, eps_plate_interval_68/_95, eps_plate_profile_68/_95; "
