@@ -581,13 +581,14 @@ def _agrees(runs, members) -> bool:
     return bool(k > 0 and total <= chi2_dist.ppf(EDGE_EXCLUDE_LEVEL, k))
 
 
-def _design_edge(runs, results_all, kind, lo_hi, settings, fit_plate, executor, cache,
-                 progress) -> float | None:
+def _design_edge(runs, results_all, kind, settings, fit_plate, executor, cache,
+                 progress) -> tuple:
     """The one-sided bound the simulations themselves support: walking from the flat
     end of the prior range over the design's eps values (at each eps_plate simulated),
     the first the recordings exclude (:func:`_agrees`), after :data:`EDGE_STEPS` bisection
     steps between it and the last agreeing one; the largest over eps_plate for ``'upper'``
-    (the smallest for ``'lower'``).
+    (the smallest for ``'lower'``), or None when no design has both an agreeing and an
+    excluded point; and the bisection's simulations (as ``results_all``'s entries).
 
     Why.  Where the column locks into a periodic state the summaries are constant in eps
     up to a sharp edge (the aluminium demo's T_fl: exactly the same flights for eps up to
@@ -600,7 +601,7 @@ def _design_edge(runs, results_all, kind, lo_hi, settings, fit_plate, executor, 
     for ri, th, _, o in results_all:
         key = round(float(o.eps_plate), 9) if not fit_plate else None
         groups.setdefault(key, {}).setdefault(round(float(o.eps), 12), []).append((ri, o))
-    edges = []
+    edges, extra = [], []
     for ep, pts in groups.items():
         order = sorted(pts) if kind == "upper" else sorted(pts, reverse=True)
         last = first_ex = None
@@ -610,10 +611,9 @@ def _design_edge(runs, results_all, kind, lo_hi, settings, fit_plate, executor, 
             else:
                 first_ex = e
                 break
-        if last is None:
-            continue
-        if first_ex is None:
-            edges.append(lo_hi[1] if kind == "upper" else lo_hi[0])
+        if last is None or first_ex is None:
+            # nothing agrees, or nothing is excluded within this design's range (the repeated
+            # fits at the ends of eps_plate's prior cover part of the range only): no edge
             continue
         side = replace(settings, eps_plate=ep if ep is not None else settings.eps_plate)
         for step in range(EDGE_STEPS):
@@ -622,14 +622,15 @@ def _design_edge(runs, results_all, kind, lo_hi, settings, fit_plate, executor, 
                                       side, False)
             out = run_tasks(tasks, executor, cache=cache, progress=progress,
                             desc=f"bound's edge {step + 1}/{EDGE_STEPS}")
+            extra += [(i[0], i[1], i[2], o) for i, o in zip(index, out)]
             if _agrees(runs, [(i[0], o) for i, o in zip(index, out)]):
                 last = mid
             else:
                 first_ex = mid
         edges.append(first_ex)
     if not edges:
-        return None
-    return float(max(edges) if kind == "upper" else min(edges))
+        return None, extra
+    return float(max(edges) if kind == "upper" else min(edges)), extra
 
 
 def _hpd_levels(P: np.ndarray, masses) -> list:
@@ -823,8 +824,9 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
     upper95, lower95 = _one_sided(axes[0], p1["posterior"], bkind)
     if bkind is not None and not fit_plate:
         t = time.perf_counter()
-        edge = _design_edge(runs, results_all, bkind, ranges[0], settings, fit_plate, executor,
-                            cache, progress)
+        edge, extra = _design_edge(runs, results_all, bkind, settings, fit_plate, executor,
+                                   cache, progress)
+        results_all = results_all + extra
         t_sim += time.perf_counter() - t
         if edge is not None and bkind == "upper":
             upper95 = max(upper95, edge)
