@@ -231,6 +231,12 @@ class FitResult:
     eps_err_at_eps_plate : float or None
         eps's error with eps_plate held at ``eps_plate_fixed`` (the marginal's less
         what eps_plate adds).
+    eps_interval_68_any_plate, eps_interval_95_any_plate : (float, float) or None
+        When marginalised: the union over eps_plate's prior of eps's central intervals at
+        fixed eps_plate (spanned by the prior's ends).  The marginal's intervals cover at
+        their rates averaged over the prior only; these cover at least at their rates
+        whatever eps_plate is in the prior, and over-cover in its middle (docs/fitting.md,
+        "At the ends of eps_plate's prior").
     correlation : float or None
         Posterior correlation of eps and eps_plate (2-D fits).
     eps_plate_identified : bool or None
@@ -301,6 +307,8 @@ class FitResult:
     eps_plate_prior: tuple | None = None
     eps_plate_shift: dict | None = None
     eps_err_at_eps_plate: float | None = None
+    eps_interval_68_any_plate: tuple | None = None
+    eps_interval_95_any_plate: tuple | None = None
     eps_bound_kind: str | None = None
     eps_upper_95: float | None = None
     eps_lower_95: float | None = None
@@ -352,6 +360,10 @@ class FitResult:
                                     else list(self.eps_plate_prior))
             d["eps_plate_shift"] = self.eps_plate_shift
             d["eps_err_at_eps_plate"] = self.eps_err_at_eps_plate
+            d["eps_interval_68_any_plate"] = (None if self.eps_interval_68_any_plate is None
+                                              else list(self.eps_interval_68_any_plate))
+            d["eps_interval_95_any_plate"] = (None if self.eps_interval_95_any_plate is None
+                                              else list(self.eps_interval_95_any_plate))
         return d
 
     def to_frame(self) -> pd.DataFrame:
@@ -400,6 +412,12 @@ class FitResult:
             lines.append(f"                (posterior median {self.eps:.4f} +/- {self.eps_err:.4f}, "
                          f"95 % [{self.eps_interval_95[0]:.4f}, {self.eps_interval_95[1]:.4f}]: "
                          f"set by the prior range [{lo:g}, {hi:g}])")
+        if self.eps_interval_68_any_plate is not None and self.eps_bound_kind is None:
+            a, b = self.eps_interval_68_any_plate
+            c, e = self.eps_interval_95_any_plate
+            lines.append(f"    eps for any eps_plate in [{self.eps_plate_prior[0]:g}, "
+                         f"{self.eps_plate_prior[1]:g}]:   68 %: [{a:.4f}, {b:.4f}]   95 %: "
+                         f"[{c:.4f}, {e:.4f}]")
         if self.eps_plate is not None:
             pi = self._plate_intervals
             lines.append(f"    eps_plate:  {self.eps_plate:.4f} +/- {self.eps_plate_err:.4f}   "
@@ -925,6 +943,8 @@ def fit_observed(runs: list[ObservedRun], *, params=("eps",), settings: FitSetti
                      eps_plate_prior=None if plate is None else plate["prior"],
                      eps_plate_shift=None if plate is None else plate["shift"],
                      eps_err_at_eps_plate=None if plate is None else float(post["err"]),
+                     eps_interval_68_any_plate=None if plate is None else plate["any68"],
+                     eps_interval_95_any_plate=None if plate is None else plate["any95"],
                      eps_bound_kind=bkind, eps_upper_95=upper95, eps_lower_95=lower95,
                      eps_end_ratio=end_ratio)
 
@@ -1043,6 +1063,13 @@ def _marginalise_plate(runs, axes, grid, ranges, dev, dev_own, post, settings, e
     pooled, w = pooled[order], w[order]
     cw = np.cumsum(w) - 0.5 * w
     lo95, lo68, med, hi68, hi95 = np.interp((0.025, 0.16, 0.5, 0.84, 0.975), cw, pooled)
+    # whatever eps_plate is in the prior: the conditional posterior at each eps_plate is the
+    # interpolation of the ends' quantile functions, so the union of its central intervals
+    # over the prior is spanned by the ends'
+    qs = [q0] + list(ends.values())
+    k = {p: int(round(p * PLATE_QUANTILES - 0.5)) for p in (0.025, 0.16, 0.84, 0.975)}
+    any68 = (float(min(q[k[0.16]] for q in qs)), float(max(q[k[0.84]] for q in qs)))
+    any95 = (float(min(q[k[0.025]] for q in qs)), float(max(q[k[0.975]] for q in qs)))
     dens, _ = np.histogram(pooled, weights=w,
                            bins=np.concatenate([[g[0] - 0.5 * (g[1] - g[0])],
                                                 0.5 * (g[1:] + g[:-1]),
@@ -1064,6 +1091,7 @@ def _marginalise_plate(runs, axes, grid, ranges, dev, dev_own, post, settings, e
                f"eps_plate = {p0:g} is {rel}, and the error bar holds that "
                f"({post['err']:.4f} at eps_plate = {p0:g} alone)")
     return {"posterior": marg, "prior": (lo, hi), "shift": shift, "evidence_ratio": weight,
+            "any68": any68, "any95": any95,
             "results": results, "timings": (t_sim, t_emu), "message": msg}
 
 

@@ -200,7 +200,12 @@ def write_report(res, folder: str | Path) -> Path:
                      f"[{lo:g}, {hi:g}] (uniform; the simulations at {res.eps_plate_fixed:g}"
                      + (f"; eps moves {moved}" if moved else "")
                      + f"). With eps_plate held at {res.eps_plate_fixed:g} the error would be "
-                     f"{res.eps_err_at_eps_plate:.4f}.</p>")
+                     f"{res.eps_err_at_eps_plate:.4f}."
+                     + ("" if res.eps_interval_68_any_plate is None else
+                        " Whatever eps_plate is in [{:g}, {:g}]: 68 % {:.4f} &ndash; {:.4f}, "
+                        "95 % {:.4f} &ndash; {:.4f}.".format(lo, hi, *res.eps_interval_68_any_plate,
+                                                            *res.eps_interval_95_any_plate))
+                     + "</p>")
     value = (f'<p class="value">eps = <span id="eps">{res.eps:.4f}</span> &plusmn; '
              f'<span id="eps-err">{res.eps_err:.4f}</span>\n(68 %: {res.eps_interval_68[0]:.4f} '
              f'&ndash; {res.eps_interval_68[1]:.4f};\n95 %: {res.eps_interval_95[0]:.4f} &ndash; '

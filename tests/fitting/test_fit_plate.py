@@ -121,3 +121,23 @@ def test_repeated_fit_is_read_inside_its_designs_range(monkeypatch):
                                posterior_1d(g, main), FitSettings(), None, None, False)
     assert out["shift"]["0.9"] == pytest.approx(0.015, abs=5e-4)
     assert 0.92 < out["posterior"]["median"] < 0.935
+
+
+def test_the_any_plate_interval_holds_each_ends_interval(fits):
+    """The union over eps_plate's prior of eps's conditional intervals: it holds the
+    interval at eps_plate held at the design's value (the fixed fit's, same simulations)
+    and the marginal's, and its width carries the ridge's shift across the prior."""
+    marg, fixed = fits
+    for name, width in (("68", 1.0), ("95", 1.96)):
+        a, b = getattr(marg, f"eps_interval_{name}_any_plate")
+        lo, hi = getattr(marg, f"eps_interval_{name}")
+        flo, fhi = getattr(fixed, f"eps_interval_{name}")
+        assert a <= lo and hi <= b, (a, b, lo, hi)
+        tol = 2 * (0.99 - 0.85) / 2000  # two steps of the dense grid (quantiles read apart)
+        assert a <= flo + tol and fhi - tol <= b, (a, b, flo, fhi)
+        # the shift moves the conditional interval at eps_plate = 0.9 upward by it
+        assert b - a >= marg.eps_plate_shift["0.9"] + 0.5 * (fhi - flo), marg.summary()
+    d = marg.to_dict()
+    assert d["eps_interval_68_any_plate"] == list(marg.eps_interval_68_any_plate)
+    assert fixed.to_dict()["eps_interval_68_any_plate"] is None
+    assert "for any eps_plate in [0.9, 1]" in marg.summary()
