@@ -45,7 +45,7 @@ def register(subparsers) -> None:
                "with --params eps,eps_plate also eps_plate, eps_plate_err, correlation, "
                "eps_plate_identified, eps_plate_interval_68/_95, eps_plate_profile_68/_95; "
                "else eps_plate_fixed, eps_plate_prior, eps_plate_shift, "
-               "eps_err_at_eps_plate.  "
+               "eps_err_at_eps_plate, eps_interval_68_any_plate, eps_interval_95_any_plate.  "
                "Exit 1: a run folder without recordings, runs of different materials, no "
                "usable recording; 2: bad option; 130: interrupted (finished simulations are "
                "kept in --cache and reused by the next run).")
