@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 from beadcol.common.runfolder import Experiment
 from beadcol.fitting.design import Conditions
@@ -290,7 +291,7 @@ class PipelineCoverageResult:
 
     coverage: CoverageResult | None
     by_renderer: dict
-    rows: "object"
+    rows: pd.DataFrame
     resumed: int
     wall_s: float
     store: str
@@ -477,8 +478,6 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
     import time
     from dataclasses import asdict, replace
     from pathlib import Path
-
-    import pandas as pd
 
     from beadcol.common.errors import ParameterError
     from beadcol.fitting.design import SimCache

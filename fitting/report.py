@@ -211,18 +211,18 @@ def write_report(res, folder: str | Path) -> Path:
              f'&ndash; {res.eps_interval_68[1]:.4f};\n95 %: {res.eps_interval_95[0]:.4f} &ndash; '
              f'{res.eps_interval_95[1]:.4f})</p>')
     if res.eps_bound_kind is not None:
-        lo, hi = res.settings.eps_range
+        elo, ehi = res.settings.eps_range
         up = res.eps_bound_kind == "upper"
         bound = res.eps_upper_95 if up else res.eps_lower_95
         value = (f'<p class="value"><span id="eps-bound">eps {"&le;" if up else "&ge;"} '
                  f'{bound:.4f}</span> (95 %, one-sided)</p>\n'
                  f'<p>The recordings bound eps from {"above" if up else "below"} only: the '
-                 f'likelihood is flat {"below" if up else "above"} the bound down to the prior '
-                 f'range\'s end ({lo if up else hi:g}). The posterior median '
+                 f'likelihood is flat {"below" if up else "above"} the bound to the prior '
+                 f'range\'s end ({elo if up else ehi:g}). The posterior median '
                  f'<span id="eps">{res.eps:.4f}</span> &plusmn; <span id="eps-err">'
                  f'{res.eps_err:.4f}</span> and its 95 % interval {res.eps_interval_95[0]:.4f} '
                  f'&ndash; {res.eps_interval_95[1]:.4f} are set by the prior range '
-                 f'[{lo:g}, {hi:g}], not by the data.</p>')
+                 f'[{elo:g}, {ehi:g}], not by the data.</p>')
     body = "".join(f"<figure><img src='{f}' alt='{html.escape(t)}'><figcaption>{t}</figcaption>"
                    "</figure>" for t, f in figs)
     title = res.bound_text() or f"eps = {res.eps:.4f}"

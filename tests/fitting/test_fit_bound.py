@@ -115,3 +115,19 @@ def test_a_well_determined_fit_still_reports_an_interval():
     assert max(r.eps_end_ratio) < 1e-3, r.eps_end_ratio
     assert "one-sided" not in r.summary() and "95 %: [" in r.summary()
     assert r.eps_interval_95[0] <= 0.93 + 0.01 and 0.93 - 0.01 <= r.eps_interval_95[1]
+
+
+@pytest.mark.slow
+def test_the_bound_holds_the_truth_at_its_rate_over_40_recordings():
+    """Truths uniform over the flat region [0.3, 0.74]: the upper bound holds the truth
+    in at least 95 % of them (binomial: 36 of 40 or more)."""
+    rng = np.random.default_rng(1600)
+    truths = rng.uniform(0.3, 0.74, 40)
+    cache = SimCache(None)
+    held = kinds = 0
+    for k, t in enumerate(truths):
+        r = fit_observed([simulated_audio_run(AL, float(t), seed=9000 + k)], settings=AL_SET,
+                         sim_cache=cache)
+        kinds += r.eps_bound_kind == "upper"
+        held += r.eps_bound_kind == "upper" and t <= r.eps_upper_95
+    assert kinds == 40 and held >= 36, (kinds, held)
