@@ -103,6 +103,20 @@ def test_a_store_of_other_arguments_is_refused(slice_store):
         pipeline_coverage(3, store, **{**kw, "design": "mine"})
 
 
+def test_own_designs_fit_as_beadcol_fit_does(tmp_path):
+    """design='own': the recording's eps_plate drawn from the prior, eps marginalised over
+    it, simulations of its own (none shared, so all run)."""
+    s = FitSettings(stages=0, points=8, replicates=3, refine_points=6, refine_replicates=3,
+                    periods=400, check_replicates=2, eps_range=(0.85, 0.99))
+    r = pipeline_coverage(1, tmp_path / "own", design="own", settings=s, seed=3)
+    row = r.rows.iloc[0]
+    assert row["error"] == "", r.summary()
+    assert 0.9 <= row["eps_plate"] <= 1.0 and row["eps_plate"] != 1.0
+    assert abs(row["eps"] - row["truth"]) < 0.02, r.summary()
+    # the design at eps_plate 1, the repeat at 0.9, the checks
+    assert row["new_simulations"] == 8 * 3 + 6 * 3 + 2, row
+
+
 @pytest.mark.slow
 def test_pipeline_coverage_of_200_recordings(tmp_path):
     """The calibration: 200 recordings, 68 % and 95 % intervals within +-5 % of their rate,
