@@ -19,7 +19,8 @@
    against the truth of the same frames, so that a vision error shows as such.
 3. Whole-pipeline coverage (--pipeline-coverage N, run alone): N recordings at known eps,
    each a fresh simulation rendered as a 300-frame video by the two forward models in turn
-   (vision.synthetic with the demo's camera, vision.synthetic_lab with --lab-case-coverage),
+   (vision.synthetic with the demo's camera, its view reaching 125 mm above the plate;
+   vision.synthetic_lab with --lab-case-coverage),
    analysed by the vision pipeline and fitted (fitting.calibration.pipeline_coverage);
    every finished recording is stored under --store at once, so an interrupted run
    continues where it stopped.  --pipeline-design shared: groups of --per-design
