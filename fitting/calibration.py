@@ -281,7 +281,9 @@ class PipelineCoverageResult:
         One row per recording: ``index``, ``renderer``, ``truth``, ``eps_plate``, ``eps``,
         ``eps_err``, ``lo68``, ``hi68``, ``lo95``, ``hi95``, ``rank``, ``chi2_dof``,
         ``h_cm_measured_mm``, ``h_cm_true_mm``, ``render_s``, ``observe_s``, ``fit_s``,
-        ``new_simulations``, ``error`` (why a recording was not fitted, else empty).
+        ``new_simulations``, ``error`` (why a recording was not fitted, else empty),
+        ``code`` (a hash of the sources of sim, vision, fitting and common that made it;
+        :meth:`summary` says when a resumed store holds rows of several).
     resumed : int
         Recordings read back from the store rather than fitted in this call.
     wall_s : float
@@ -324,6 +326,10 @@ class PipelineCoverageResult:
             lines.append(f"  per recording (median): render {c['render']:.2f} s, vision "
                          f"{c['observe']:.2f} s, fit {c['fit']:.2f} s "
                          f"({c['new_simulations']:.0f} new simulations)")
+        codes = self.rows["code"].dropna().unique() if "code" in self.rows else []
+        if len(codes) > 1:
+            lines.append(f"  the rows were made by {len(codes)} versions of the code "
+                         f"({', '.join(codes)}): the store was resumed after a change")
         for _, r in self.rows[self.rows["error"] != ""].iterrows():
             lines.append(f"  recording {r['index']} ({r['renderer']}) not fitted: {r['error']}")
         return "\n".join(lines)
@@ -538,6 +544,12 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
         return {"index": i, "renderer": RENDERERS[i % len(RENDERERS)], "n_frames": n_frames,
                 "lab_case": lab_case, "edges_mm": e, **d}
 
+    import beadcol.common
+    import beadcol.fitting
+    import beadcol.sim
+    import beadcol.vision
+    from beadcol.fitting.executor import source_hash
+    code = source_hash(beadcol.sim, beadcol.vision, beadcol.fitting, beadcol.common)
     todo = [i for i in range(n) if i not in rows]
     bar = None
     if progress:
@@ -557,7 +569,7 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
             else:
                 jb = job(i)
                 got = _render_and_observe(jb)
-            row = {"index": i, "renderer": jb["renderer"], "truth": jb["eps"],
+            row = {"index": i, "renderer": jb["renderer"], "code": code, "truth": jb["eps"],
                    "eps_plate": jb["eps_plate"], "h_cm_true_mm": got["h_cm_true_mm"],
                    "render_s": got["render_s"], "observe_s": got["observe_s"], "error": ""}
             if "run" in got:

@@ -55,6 +55,7 @@ def test_interrupted_call_keeps_finished_recordings_and_resumes(slice_store):
     assert res.resumed == 1
     assert sorted(p.name for p in (store / "rows").iterdir()) == [f"{i:05d}.json" for i in range(3)]
     assert list(res.rows["index"]) == [0, 1, 2]
+    assert res.rows["code"].nunique() == 1 and "versions of the code" not in res.summary()
     assert list(res.rows["renderer"]) == ["synthetic", "synthetic_lab", "synthetic"]
 
 
