@@ -226,6 +226,11 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     keys = np.unique(np.concatenate([fr * nb + bb + o for o in (-1, 0, 1)]))
     occ = np.bincount(keys % nb, minlength=nb)
     static = occ[bb] / n_looked > STATIC_FRACTION
+    # a piece of a long run (a streak, or a slice of one) is static when its height is lit in
+    # most frames: a bright structure on the axis is one long run, cut into dots' worth of
+    # light whose number and places change as beads pass through it, so its slices wander
+    # by pixels between frames while the light they cut stays put
+    static |= _lit_static(C, fr, b0, nb, n_looked) & ~point_kind(C)
     # -- shape: light against the moving point-like spots', place across the axis
     kind = C[:, C_KIND].astype(np.int64)
     mass = C[:, C_MASS]
@@ -408,7 +413,6 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     # -- identities: order along the axis, with room below for the beads not found
     bead = np.full(n, -1, np.int64)
     H = np.full((n_frames, N), np.nan)
-    last = np.full(N, np.nan)
     ci = np.flatnonzero(chosen == 1)
     starts = offsets_of(fr[ci], n_frames) if ci.size else np.zeros(n_frames + 1, np.int64)
     base = np.where(np.isfinite(plate), plate + 0.5 * d_px, e1)
@@ -422,22 +426,37 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     if comp.size:
         Hc[comp] = s[ci[starts[comp][:, None] + np.arange(N)[None, :]]] - base[comp][:, None]
     dist = _bead_distributions(Hc, np.isin(np.arange(n_frames), comp), 0.0, d_px)
-    for f in range(n_frames):
-        a, z = starts[f], starts[f + 1]
-        if z == a:
-            continue
-        j = ci[a:z]
-        k = z - a
-        if k == N:
-            lab = np.arange(N)
-        else:
-            b_f = base[f] if np.isfinite(base[f]) else 0.0
-            lab = _assign(s[j], _fit_costs(s[j] - b_f, last - b_f, dist, d_px), base[f], top,
-                          d_px, tol, blind,
-                          None if dist is None else (dist[0] + b_f, dist[2]))
-        bead[j] = lab
-        H[f, lab] = s[j]
-        last[lab] = s[j]
+    part = np.flatnonzero((cnt > 0) & (cnt < N))
+
+    def number(dist):
+        last = np.full(N, np.nan)
+        for f in range(n_frames):
+            a, z = starts[f], starts[f + 1]
+            if z == a:
+                continue
+            j = ci[a:z]
+            if z - a == N:
+                lab = np.arange(N)
+            else:
+                b_f = base[f] if np.isfinite(base[f]) else 0.0
+                lab = _assign(s[j], _fit_costs(s[j] - b_f, last - b_f, dist, d_px), base[f],
+                              top, d_px, tol, blind,
+                              None if dist is None else (dist[0] + b_f, dist[2]))
+            bead[j] = lab
+            H[f] = np.nan
+            H[f, lab] = s[j]
+            last[lab] = s[j]
+
+    number(dist)
+    if part.size:
+        # again, each bead's distribution now from every frame it was numbered in: the
+        # complete frames alone are a biased sample when beads go missing often (where light
+        # hides a bead, the frames that show all N have it elsewhere)
+        Ha = H - base[:, None]
+        use = np.isfinite(base) & (cnt > 0)
+        dist2 = _bead_distributions(Ha, use, 0.0, d_px)
+        if dist2 is not None:
+            number(dist2)
     found = np.where(looked, n_ch, -1)
     F = np.full(n_frames, np.nan)
     F[fid_idx >= 0] = s[fid_idx[fid_idx >= 0]]
@@ -450,6 +469,34 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
                      dot_mass=m0, moving=moving, counts=counts,
                      candidates_per_frame=float(np.median(per_frame[looked])) if looked.any() else 0.0,
                      beadlike_per_frame=float(np.median(bl)) if bl.size else 0.0)
+
+
+def point_kind(C: np.ndarray) -> np.ndarray:
+    """Whether each spot of a candidate table is point-like (a fitted dot or a centroid)."""
+    kind = C[:, C_KIND].astype(np.int64)
+    return (kind == K.KIND_FIT) | (kind == K.KIND_CENTROID)
+
+
+def _lit_static(C: np.ndarray, fr: np.ndarray, b0: int, nb: int, n_looked: int) -> np.ndarray:
+    """Whether each spot's height (px) lies inside some spot's run of light in more than
+    :data:`STATIC_FRACTION` of the frames looked at.
+
+    A spot's run spans ``[s - (end - y), s + (y - start)]`` along the axis (rows grow
+    downwards, heights upwards); the 1-px height bins ``b0 .. b0 + nb - 1`` it covers count
+    once per frame.
+    """
+    s = C[:, C_S]
+    lo = np.floor(s - (C[:, C_END] - C[:, C_Y])).astype(np.int64) - b0
+    hi = np.floor(s + (C[:, C_Y] - C[:, C_START])).astype(np.int64) - b0
+    lo = np.clip(lo, 0, nb - 1)
+    hi = np.clip(np.maximum(hi, lo), 0, nb - 1)
+    n_f = int(fr.max()) + 1 if fr.size else 0
+    lit = np.zeros((n_f, nb + 1), np.int64)
+    np.add.at(lit, (fr, lo), 1)
+    np.add.at(lit, (fr, hi + 1), -1)
+    frac = (np.cumsum(lit, axis=1)[:, :nb] > 0).sum(axis=0) / max(n_looked, 1)
+    bc = np.clip(np.floor(s).astype(np.int64) - b0, 0, nb - 1)
+    return frac[bc] > STATIC_FRACTION
 
 
 def offsets_of(fr: np.ndarray, n_frames: int) -> np.ndarray:
@@ -573,7 +620,9 @@ def _assign(s: np.ndarray, fit: np.ndarray, base: float, top: float, d_px: float
     height distribution at the edges, px, ``F`` of shape (N, E)), a bead ``n`` not found also
     costs ``-FIT_WEIGHT log P_n(room)``, the probability that it lies in the room the
     numbering leaves it (between its neighbours found, 0.85 diameters from each per bead
-    between them), floored at 1e-6.
+    between them), floored at 1e-6 -- unless a static structure lies in that room: the
+    complete frames never hold a bead where light hides it, so they cannot tell how often
+    one is there.
     """
     k = s.size
     N = fit.shape[1]
@@ -588,10 +637,12 @@ def _assign(s: np.ndarray, fit: np.ndarray, base: float, top: float, d_px: float
             return 0.0
         if np.isfinite(lo) and hi - lo < (m + 1) * room - tol:
             return INF
-        hidden = any(b0 < hi and b1 > lo for b0, b1 in blind) or (
-            np.isfinite(lo) and lo + m * room > top)
+        in_blind = any(b0 < hi and b1 > lo for b0, b1 in blind)
+        hidden = in_blind or (np.isfinite(lo) and lo + m * room > top)
         c = m * (0.1 if hidden else MISS_COST_SEEN)
-        if cdf is not None:
+        # (the complete frames say nothing of how often a bead lies where static light hides
+        # it: a bead there is never found, so its distribution there is not charged)
+        if cdf is not None and not in_blind:
             edges, F = cdf
             for q in range(m):
                 a = lo + (q + 1) * room if np.isfinite(lo) else -INF
@@ -636,22 +687,23 @@ weighs as much as one bead not found where nothing hides it."""
 
 
 def _bead_distributions(H: np.ndarray, complete: np.ndarray, lo: float, d_px: float):
-    """Each bead's height distribution over the complete frames: (edges, log-density, CDF at
-    the edges), bins of a quarter diameter, smoothed over a diameter, floored at 1e-3 of one
-    frame's weight per bin (a bead may be where it has not been seen); None when too few
-    complete frames."""
+    """Each bead's height distribution over the frames ``complete`` (where it was found in
+    them: NaN heights are left out): (edges, log-density, CDF at the edges), bins of a quarter
+    diameter, smoothed over a diameter, floored at 1e-3 of one frame's weight per bin (a bead
+    may be where it has not been seen); None when a bead was found in fewer than 10 of them."""
     Hc = H[complete]
-    if Hc.shape[0] < 10 or not np.isfinite(Hc).all():
+    if Hc.shape[0] < 10 or np.any(np.sum(np.isfinite(Hc), axis=0) < 10):
         return None
     w = 0.25 * d_px
-    top = float(np.max(Hc)) + 4 * d_px
+    top = float(np.nanmax(Hc)) + 4 * d_px
     edges = np.arange(lo - 4 * d_px, top + w, w)
     kern = np.exp(-0.5 * (np.arange(-4, 5) / 2.0) ** 2)
     kern /= kern.sum()
     L = np.empty((H.shape[1], edges.size - 1))
     F = np.zeros((H.shape[1], edges.size))
     for i in range(H.shape[1]):
-        c = np.histogram(Hc[:, i], edges)[0].astype(float)
+        hi_ = Hc[:, i]
+        c = np.histogram(hi_[np.isfinite(hi_)], edges)[0].astype(float)
         c = np.convolve(c, kern, mode="same") + 1e-3
         L[i] = np.log(c / (c.sum() * w))
         F[i, 1:] = np.cumsum(c) / c.sum()
