@@ -731,9 +731,15 @@ def gravity_from_heights(heights_px, fps, *, noise_px: float | None = None,
 def _contact_edge(b, wt, a_px, noise):
     """Lower edge of ``b - a_px sin(wt + phi)`` over the phase ``phi`` that raises it most.
 
-    Returns ``(edge, phi, fit_err)``: the edge by :func:`scale_from_distances` (px), the phase
-    (rad) and the edge fit's curvature error.  The phase maximises a low order statistic (the
-    ``M/200``-th smallest) on a grid of 240, refined on a grid 40x finer.
+    Returns ``(edge, phi, spacing)``: the edge (px), the phase (rad) and the spacing of the
+    two lowest values (px).  The phase maximises a low order statistic (the ``M/200``-th
+    smallest) on a grid of 240, refined on a grid 40x finer.  The edge is the lowest value:
+    the bottom bead's gap to the plate is never negative and is zero at each contact, and a
+    video samples a contact's neighbourhood sparsely (the bead arrives and leaves at the
+    relative speed of the impact), so the values above the edge spread out from it rather
+    than pile up into a peak whose centre could be fitted: a fitted peak reads 0.2-0.4 px
+    high on the first forward model's columns, and far more where the bead seldom rests.
+    The spacing of the two lowest values measures how closely a contact was caught.
     """
     j = max(2, b.size // 200)
 
@@ -745,12 +751,8 @@ def _contact_edge(b, wt, a_px, noise):
     i = int(np.argmax(low_at(phis)))
     fine = phis[i] + np.linspace(-1, 1, 41) * (phis[1] - phis[0])
     phi = float(fine[int(np.argmax(low_at(fine)))])
-    r = b - a_px * np.sin(wt + phi)
-    shift = float(r.min()) - 10.0
-    edge = scale_from_distances(r - shift, noise_px=noise)
-    if not np.isfinite(edge.diameter_px):
-        return float(r.min()), phi, float(noise)
-    return float(edge.diameter_px + shift), phi, float(edge.diameter_err_px)
+    r = np.sort(b - a_px * np.sin(wt + phi))
+    return float(r[0]), phi, float(r[1] - r[0]) if r.size > 1 else float(noise)
 
 
 def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: float,
@@ -950,7 +952,7 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
             # of the stroke, so its height minus the plate's motion A sin(w t + phi) has its
             # lower edge at zero + d/2; the plate's phase is the one that raises that edge most
             wt = 2 * math.pi * float(frequency_hz) * kk / float(fps)
-            low_c, phi, e_fit = _contact_edge(b, wt, a_px, noise)
+            low_c, phi, spacing = _contact_edge(b, wt, a_px, noise)
             plate = a_px * np.sin(wt + phi)
             r = b - plate
             # the contacts line up (a wrong frequency smears them out): many more frames near
@@ -958,28 +960,40 @@ def calibrate(*, bead_diameter_mm: float, amplitude_mm: float, frequency_hz: flo
             tol = 0.05 * d_mm / scale
             n_near_c = int(np.sum(r < low_c + tol))
             n_near = int(np.sum(b < low + tol))
-            if n_near_c >= max(10, 2 * n_near):
-                groups = _frame_groups(b)
-                lows = []
-                if groups is not None:  # jackknife of the whole estimate (phase and edge)
-                    for g in range(JACKKNIFE_GROUPS):
-                        keep = groups != g
-                        lows.append(_contact_edge(b[keep], wt[keep], a_px, noise)[0])
-                lows = np.asarray([v for v in lows if np.isfinite(v)])
-                G = lows.size
-                zero_err = float(math.sqrt((G - 1) / G * np.sum((lows - lows.mean()) ** 2))) \
-                    if G >= 5 else e_fit
-                zero = low_c - 0.5 * d_mm / scale
-                # heights at contact are fixed in mm from the plate: the scale's pivot
-                near = r <= max(low_c + 2 * max(noise, zero_err), np.partition(r, 4)[4])
-                pivot = 0.5 * d_mm + float(np.mean(plate[near])) * scale
-                zsrc = ("bottom bead on the plate (fallback: the lower edge of its height minus "
-                        "the plate's motion at the drive's frequency and amplitude)")
-            else:
-                warnings.append("no fiducial: the bottom bead's contacts with the plate do not "
-                                "line up with a sinusoid at drive.frequency_hz (wrong frequency or "
-                                "fps?); z = 0 from its lowest position instead (reads high if it "
-                                "never rests on the plate at the bottom of the stroke)")
+            lined_up = n_near_c >= max(10, 2 * n_near)
+            groups = _frame_groups(b)
+            lows = []
+            if groups is not None:  # jackknife of the whole estimate (phase and edge)
+                for g in range(JACKKNIFE_GROUPS):
+                    keep = groups != g
+                    lows.append(_contact_edge(b[keep], wt[keep], a_px, noise)[0])
+            lows = np.asarray([v for v in lows if np.isfinite(v)])
+            G = lows.size
+            e_jk = float(math.sqrt((G - 1) / G * np.sum((lows - lows.mean()) ** 2))) \
+                if G >= 5 else spacing
+            # the bead's lowest gap is the plate's surface plus d/2 to within how closely a
+            # contact was caught: the spacing of the two lowest values (a bead that seldom
+            # rests on the plate leaves it wide) with the jackknife's spread
+            zero_low = zero
+            zero = low_c - 0.5 * d_mm / scale
+            zero_err = float(math.sqrt(e_jk ** 2 + spacing ** 2 + noise ** 2))
+            # heights at contact are fixed in mm from the plate: the scale's pivot
+            near = r <= max(low_c + 2 * max(noise, zero_err), np.partition(r, 4)[4])
+            pivot = 0.5 * d_mm + float(np.mean(plate[near])) * scale
+            zsrc = ("bottom bead on the plate (fallback: the lowest height of the bottom bead "
+                    "minus the plate's motion at the drive's frequency and amplitude)")
+            if not lined_up:
+                # few contacts caught (a column that seldom rests on the plate), or a wrong
+                # frequency: both the lowest height less the plate's motion and the lowest
+                # height at the bottom of the stroke bound the surface from above; the error
+                # spans half their difference
+                zero_err = max(zero_err, 0.5 * abs(zero_low - zero))
+                warnings.append(
+                    f"no fiducial: few frames catch the bottom bead on the plate ({n_near_c} "
+                    f"within d/20 of its lowest height less the plate's motion at "
+                    f"drive.frequency_hz; a wrong frequency or fps would do that too): z = 0 "
+                    f"from that lowest height, its error widened to "
+                    f"{zero_err * scale:.3f} mm; a fiducial places z = 0 better")
         if fiducial_offset_mm is not None:
             warnings.append("camera.fiducial_offset_mm is set but too few frames showed the "
                             "fiducial; z = 0 from the fallback")
