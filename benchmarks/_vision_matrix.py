@@ -119,7 +119,9 @@ def _score(res, h_true, rho_true, n_beads, rho_true_fn=None):
     return {"h_err_pct_d": 100.0 * (res.h_cm_mm - h_true) / D_MM,
             "l1_over_n": _l1(res, rho_true_fn, n_beads) if rho_true_fn is not None else fine,
             "l1_d10_over_n": fine,
-            "all_found": res.beads_detected_fraction, "imputed": res.imputed_fraction}
+            "all_found": res.beads_detected_fraction, "imputed": res.imputed_fraction,
+            "cal_err_pct_d": 100.0 * res.h_cm_cal_err_mm / D_MM,
+            "calibration_rough": bool(res.calibration_rough)}
 
 
 EXPOSURE_SAMPLES = 32
@@ -335,7 +337,8 @@ def _clean_speed(args, tmp: Path) -> dict:
 def report(m: dict) -> list:
     """The matrix as text: one row per case and setting, the two models side by side."""
     out = [f"[matrix]   {m['frames']} frames a video; h = h_cm error (% d), L1 = density L1 / N, "
-           f"all = frames with all beads; targets |h| < 1, L1 < 0.1, none refused"]
+           f"all = frames with all beads; targets |h| < 1, L1 < 0.1, none refused (* a case "
+           f"missing a target, r one missing it with its calibration flagged rough)"]
     rows = m["rows"]
     key = {}
     for r in rows:
@@ -347,7 +350,8 @@ def report(m: dict) -> list:
         if r.get("refused"):
             return f"{'REFUSED':>24s}"
         ok = abs(r["h_err_pct_d"]) < 1 and r["l1_over_n"] < 0.1
-        return f"{r['h_err_pct_d']:+8.2f} {r['l1_over_n']:6.3f} {r['all_found']:5.2f}{'  ' if ok else ' *'}"
+        mark = "  " if ok else (" r" if r.get("calibration_rough") else " *")
+        return f"{r['h_err_pct_d']:+8.2f} {r['l1_over_n']:6.3f} {r['all_found']:5.2f}{mark}"
 
     out.append(f"  {'case':18s} {'N':>3s} {'Gamma':>5s} {'scale':8s} | {'first model: h   L1   all':>24s}"
                f" | {'second model: h   L1   all':>24s}")
@@ -363,7 +367,12 @@ def report(m: dict) -> list:
         l1 = np.array([r["l1_over_n"] for r in ok])
         out.append(f"  {rend}: {len(rr)} cases, refused {len(rr) - len(ok)}, |h| < 1 % d in "
                    f"{int(np.sum(h < 1))}, L1 < 0.1 N in {int(np.sum(l1 < 0.1))}, both in "
-                   f"{int(np.sum((h < 1) & (l1 < 0.1)))} (* marks a case missing a target)")
+                   f"{int(np.sum((h < 1) & (l1 < 0.1)))} (* or r marks a case missing a target)")
+        miss = [r for r in ok if abs(r["h_err_pct_d"]) >= 1]
+        said = [r for r in miss if r.get("calibration_rough")
+                and abs(r["h_err_pct_d"]) < 2 * r["cal_err_pct_d"]]
+        out.append(f"    of the {len(miss)} missing the h_cm target, {len(said)} say so: flagged "
+                   f"calibration_rough, the error within twice the quoted calibration error")
         for r in rr:
             if r.get("refused"):
                 out.append(f"    refused {r['case']} N={r['beads']} Gamma={r['gamma']:g} "

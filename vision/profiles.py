@@ -49,6 +49,10 @@ logger = logging.getLogger(__name__)
 SUB = 4  # density sub-bins per crop row
 FAST_CALIB_EVERY = 2  # the fast path detects every 2nd frame after setup, for the calibration
 DETECT_CHUNK = 16  # frames per call of the detection kernels (full path)
+CAL_ROUGH_REL_D = 0.01
+"""h_cm's calibration error (scale and zero, shared by every frame) above this fraction of the
+bead diameter flags the calibration rough (``calibration_rough``, with a warning naming the
+part that dominates): the matrix's target for h_cm is 1 % of d."""
 
 
 @dataclass
@@ -104,6 +108,10 @@ class VideoResult:
         error of the heights themselves, shared by all frames.
     h_cm_cal_err_mm, fast_h_cm_err_mm : float
         The calibration part of ``h_cm_err_mm``; the whole error of ``fast_h_cm_mm``.
+    calibration_rough : bool
+        Whether ``h_cm_cal_err_mm`` exceeds :data:`CAL_ROUGH_REL_D` of the bead diameter (the
+        scale or the zero could not be measured well enough: a warning says which, and what
+        would do better).
     dilatation_err_mm : float or None
         Statistical and scale error of ``dilatation_mm`` (the zero cancels).
     z_cal_err_mm : ndarray
@@ -180,6 +188,7 @@ class VideoResult:
     imputed_fraction: float = 0.0
     selection: dict = field(default_factory=dict)
     bead_count: dict = field(default_factory=dict)
+    calibration_rough: bool = False
 
     def __repr__(self) -> str:
         return (f"VideoResult(run={self.run!r}, frames={self.frames}, fast={self.fast}, "
@@ -223,6 +232,7 @@ class VideoResult:
             "selection": dict(self.selection), "bead_count": dict(self.bead_count),
             "h_cm_mm": self.h_cm_mm, "h_cm_err_mm": self.h_cm_err_mm,
             "h_cm_stat_err_mm": self.h_cm_stat_err_mm, "h_cm_cal_err_mm": self.h_cm_cal_err_mm,
+            "calibration_rough": self.calibration_rough,
             "dilatation_mm": self.dilatation_mm, "dilatation_err_mm": self.dilatation_err_mm,
             "dilatation_lambda": self.dilatation_lambda,
             "plate_amplitude_mm": c.plate_amplitude_mm, "plate_frequency_hz": c.plate_frequency_hz,
@@ -761,6 +771,19 @@ class _State:
         fast_err_h = math.hypot(fast_stat, float(cal.z_err_mm(fast_h))) \
             if np.isfinite(fast_stat) else float(cal.z_err_mm(fast_h))
         _check_possible(h_cm, h_err, exp, path)
+        rough = bool(np.isfinite(cal_err) and cal_err > CAL_ROUGH_REL_D * d)
+        if rough:
+            z_part = float(cal.zero_err_mm)
+            s_part = math.sqrt(max(cal_err ** 2 - z_part ** 2, 0.0))
+            warnings.append(
+                f"calibration rough: h_cm's calibration error {cal_err:.3f} mm is "
+                f"{100 * cal_err / d:.1f} % of the bead diameter (more than "
+                f"{100 * CAL_ROUGH_REL_D:g} %): " + (
+                    f"the scale ({cal.scale_source}, +-{100 * cal.mm_per_px_err / mpp:.2f} %) "
+                    f"gives {s_part:.3f} mm of it; camera.mm_per_px in experiment.toml (or a "
+                    f"longer video, for gravity's) would do better" if s_part >= z_part else
+                    f"z = 0 ({cal.zero_source.split(' (')[0]}) gives {z_part:.3f} mm of it; a "
+                    f"fiducial on the plate (camera.fiducial_offset_mm) would do better"))
         frac = float(np.mean(complete[looked])) if n_look else 0.0
         sdict = sel.to_dict()
         sdict["fiducial_beside_axis"] = sdict_side
@@ -810,6 +833,7 @@ class _State:
             warnings=warnings, interrupted=interrupted,
             frames_partial=int(np.sum(looked & (found > 0) & (found < n_beads))),
             frames_empty=int(np.sum(looked & (found == 0))),
+            calibration_rough=rough,
             beads_found_mean=float(sdict["beads_found_mean"]), imputed_fraction=imputed_frac,
             selection=sdict, bead_count=bead_count)
 
