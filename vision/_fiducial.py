@@ -15,8 +15,9 @@ heights), within the plate's amplitude and half a diameter
 (:func:`choose_side_fiducial`); glare spots and texture lie elsewhere.
 
 Each frame gives a mark's position as the centroid of its light above half its peak,
-inside a window around the group's range, after each row's and then each column's lower
-quartile is taken out (the background, and lines crossing the window).
+inside a window around the group's range, after the camera's hot pixels in the window are
+replaced by their neighbours' median (one can outshine the mark) and each row's and then
+each column's lower quartile is taken out (the background, and lines crossing the window).
 """
 from __future__ import annotations
 
@@ -54,6 +55,9 @@ class SideFiducial:
     peak_threshold : float
         A frame shows the mark when its peak above the window's median exceeds this (grey
         levels): half the median peak of the setup frames, at least 5 noise levels.
+    hot_px : tuple of (int, int)
+        The camera's hot pixels (row, column) inside the window: each replaced by the median
+        of its neighbours before the mark is measured (one can outshine the mark).
     """
 
     x_px: float
@@ -61,6 +65,7 @@ class SideFiducial:
     y_hi_px: float
     half_width_px: int
     peak_threshold: float
+    hot_px: tuple = ()
 
     def to_dict(self) -> dict:
         return {"x_px": self.x_px, "y_lo_px": self.y_lo_px, "y_hi_px": self.y_hi_px,
@@ -89,6 +94,7 @@ def find_side_fiducials(frames, geom: ColumnGeometry, *, size_px: int = 15) -> l
     use = np.unique(np.linspace(0, len(frames) - 1, min(SEARCH_FRAMES, len(frames))).round()
                     .astype(int))
     frames = [frames[i] for i in use]
+    hot = np.asarray(geom.hot_pixels, float).reshape(-1, 2)  # (row, col)
     pts = []
     for k, f in enumerate(frames):
         sm = _tophat_map(f, size_px)
@@ -122,10 +128,14 @@ def find_side_fiducials(frames, geom: ColumnGeometry, *, size_px: int = 15) -> l
         taken |= m
         y_lo, y_hi = float(Q[:, 2].min()), float(Q[:, 2].max())
         pad = 0.5 * (y_hi - y_lo) + size_px
+        x0 = float(np.median(Q[:, 1]))
+        inside = (np.abs(hot[:, 1] - x0) <= size_px + 1) & (hot[:, 0] >= y_lo - pad - 1) & (
+            hot[:, 0] <= y_hi + pad + 1)
         found.append((nf, SideFiducial(
-            x_px=float(np.median(Q[:, 1])), y_lo_px=y_lo - pad, y_hi_px=y_hi + pad,
+            x_px=x0, y_lo_px=y_lo - pad, y_hi_px=y_hi + pad,
             half_width_px=int(size_px),
-            peak_threshold=max(0.5 * float(np.median(Q[:, 3])), 5.0 * max(noise, 0.3)))))
+            peak_threshold=max(0.5 * float(np.median(Q[:, 3])), 5.0 * max(noise, 0.3)),
+            hot_px=tuple((int(r), int(c)) for r, c in hot[inside]))))
     found.sort(key=lambda t: -t[0])
     return [f for _, f in found[:MAX_CANDIDATES]]
 
@@ -173,6 +183,11 @@ def measure_side_fiducial(frame: np.ndarray, fid: SideFiducial) -> tuple[float, 
     if r1 - r0 < 3 or c1 - c0 < 3:
         return math.nan, math.nan
     win = frame[r0:r1, c0:c1].astype(np.float64)
+    for r, c in fid.hot_px:  # each hot pixel by the median of its neighbours
+        i, j = r - r0, c - c0
+        if 0 <= i < win.shape[0] and 0 <= j < win.shape[1]:
+            nb = win[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2].ravel()
+            win[i, j] = float(np.median(np.delete(nb, np.argmax(nb))))
     # static lines through the window (the plate's or the base's edge, a stripe) taken out:
     # each row's lower quartile, then each column's
     v = win - np.quantile(win, 0.25, axis=1, keepdims=True)
