@@ -618,11 +618,11 @@ class _State:
         C = np.concatenate(self.cand) if self.cand else np.zeros((0, C_COLS))
         seg_off = np.concatenate(self.seg_off) if self.seg_off else np.zeros(0, np.int64)
         sigma_loc = max(0.05, 0.5 * g.psf_sigma_px / math.sqrt(max(g.mass_px / max(g.noise, 1e-9), 1)))
+        top_px = (g.y_ref_px - g.rows[0] + 0.5) / math.cos(math.atan(g.axis_slope))
         sel = select_beads(C, nfr, looked, n_beads=n_beads, has_fiducial=self.has_fid,
                            bead_diameter_mm=d, mm_per_px=exp.mm_per_px,
                            amplitude_mm=exp.amplitude_mm, fiducial_offset_mm=exp.fiducial_offset_mm,
-                           psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc,
-                           top_px=(g.y_ref_px - g.rows[0] + 0.5) / math.cos(math.atan(g.axis_slope)),
+                           psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc, top_px=top_px,
                            fps=fps, gravity_m_s2=exp.gravity_m_s2, engine=self.eng)
         S = sel.heights_px
         has_fid = self.has_fid and sel.fiducial_on_axis
@@ -643,6 +643,28 @@ class _State:
                 i = choose_side_fiducial(tracks, want, exp.amplitude_mm * ppm + 0.5 * dpx + 3.0)
                 if i is not None:
                     F, has_fid, side = tracks[i], True, self.side[i]
+                    # the plate's surface from the mark: where it rides with the plate, in
+                    # every frame it shows; a mark on the cell's face gives the mean surface,
+                    # so the lowest (less the amplitude): the beads chosen again above it
+                    # (the lower edge of the bottom bead's heights misses the floor of a
+                    # column that seldom lands at the bottom of the stroke)
+                    off = exp.fiducial_offset_mm * ppm
+                    a_px = exp.amplitude_mm * ppm
+                    ok = np.isfinite(F)
+                    spread = float(np.quantile(F[ok], 0.95) - np.quantile(F[ok], 0.05)) \
+                        if ok.sum() >= 10 else 0.0
+                    rides = spread > a_px
+                    sel = select_beads(
+                        C, nfr, looked, n_beads=n_beads, has_fiducial=False,
+                        bead_diameter_mm=d, mm_per_px=exp.mm_per_px,
+                        amplitude_mm=exp.amplitude_mm, fiducial_offset_mm=None,
+                        psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc, top_px=top_px,
+                        fps=fps, gravity_m_s2=exp.gravity_m_s2,
+                        surface_px=F + off if rides else None,
+                        surface_low_px=None if rides or not ok.any() else
+                        float(np.median(F[ok])) + off - a_px, engine=self.eng)
+                    sel.fiducial_on_axis = False
+                    S = sel.heights_px
         side_used = side is not None
         sdict_side = side.to_dict() if side_used else None
         found = sel.found

@@ -165,7 +165,8 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
                  has_fiducial: bool, bead_diameter_mm: float, mm_per_px: float | None,
                  amplitude_mm: float, fiducial_offset_mm: float | None, psf_sigma_px: float,
                  noise_px: float, top_px: float | None = None, fps: float | None = None,
-                 gravity_m_s2: float | None = None, engine: str = "numba") -> Selection:
+                 gravity_m_s2: float | None = None, surface_px=None,
+                 surface_low_px: float | None = None, engine: str = "numba") -> Selection:
     """Choose the beads and the fiducial among the spots of every frame.
 
     Parameters
@@ -195,6 +196,12 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
         fall (:func:`provisional_diameter_px`), which holds where beads seldom touch.
     gravity_m_s2 : float, optional
         The lab's acceleration of free fall (default :data:`vision.calibrate.GRAVITY_M_S2`).
+    surface_px : ndarray, shape (n_frames,), optional
+        The plate surface's height per frame (px; NaN where unknown), measured apart from the
+        spots along the axis (a fiducial beside the column that rides with the plate).
+    surface_low_px : float, optional
+        The plate surface's lowest height (px; a fiducial on the cell's face gives its mean,
+        less the amplitude): the floor of the frames ``surface_px`` leaves unknown.
     engine : {'numba', 'python'}
 
     Returns
@@ -386,7 +393,12 @@ def select_beads(cand: np.ndarray, n_frames: int, looked: np.ndarray, *, n_beads
     # that quantile in a few frames by up to a fraction of the stroke (half of it, at most half
     # a diameter: a reflection in the plate lies a diameter below the bead it mirrors)
     tol_e1 = max(tol, min(0.5 * amp_px, 0.5 * d_px))
-    floor = np.where(np.isfinite(plate), plate + 0.5 * d_px - tol, e1 - tol_e1)
+    if surface_px is not None:  # the plate's surface measured beside the column
+        sp = np.asarray(surface_px, float)
+        plate = np.where(np.isfinite(plate), plate, sp)
+    low_floor = e1 - tol_e1 if surface_low_px is None or not np.isfinite(surface_low_px) else \
+        float(surface_low_px) + 0.5 * d_px - tol
+    floor = np.where(np.isfinite(plate), plate + 0.5 * d_px - tol, low_floor)
     # -- the beads: bead-like, not the fiducial, above the floor, a diameter apart, N at most
     isfid = np.zeros(n, bool)
     isfid[fid_idx[fid_idx >= 0]] = True
