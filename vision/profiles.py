@@ -82,6 +82,10 @@ class VideoResult:
     frames_partial, frames_empty : int
         Frames with some but not all beads found (used: the missing beads are filled in, see
         :func:`_bead_density_blocks`), and with none (not used).
+    frames_duplicated : int
+        Frames that repeat the frame before them spot for spot (every spot's height and light
+        equal, while the beads move): a recorder's repeated frames, left out of the profile,
+        h_cm and the calibration (:func:`_repeated_frames`).
     beads_found_mean : float
         Beads found per frame looked at, on average.
     imputed_fraction : float
@@ -184,6 +188,7 @@ class VideoResult:
     outputs: dict = field(default_factory=dict)
     frames_partial: int = 0
     frames_empty: int = 0
+    frames_duplicated: int = 0
     beads_found_mean: float = 0.0
     imputed_fraction: float = 0.0
     selection: dict = field(default_factory=dict)
@@ -228,6 +233,7 @@ class VideoResult:
             "beads_detected_fraction": self.beads_detected_fraction,
             "frames_missing": self.frames_missing, "frames_extra": self.frames_extra,
             "frames_partial": self.frames_partial, "frames_empty": self.frames_empty,
+            "frames_duplicated": self.frames_duplicated,
             "beads_found_mean": self.beads_found_mean, "imputed_fraction": self.imputed_fraction,
             "selection": dict(self.selection), "bead_count": dict(self.bead_count),
             "h_cm_mm": self.h_cm_mm, "h_cm_err_mm": self.h_cm_err_mm,
@@ -692,6 +698,14 @@ class _State:
                 f"a diameter below the next one in most frames, so it is a bead; the zero comes "
                 f"from the bottom bead's heights")
         dist = np.diff(S, axis=1)  # (frames, N - 1), in frame order; NaN where a bead is missing
+        # a recorder's repeated frames: left out of the calibration, the profile and h_cm
+        dup = _repeated_frames(C, nfr, looked) if sel.moving else np.zeros(nfr, bool)
+        if dup.any():
+            S = np.where(dup[:, None], np.nan, S)
+            F = np.where(dup, np.nan, F)
+            warnings.append(f"{int(dup.sum())} frames repeat the frame before them spot for spot "
+                            f"(a recorder's repeated frames, e.g. frame {int(np.flatnonzero(dup)[0])}"
+                            f"): left out of the profile, h_cm and the calibration")
         cal = calibrate(bead_diameter_mm=d, amplitude_mm=exp.amplitude_mm,
                         frequency_hz=exp.frequency_hz, fps=fps, mm_per_px=exp.mm_per_px,
                         distances_px=dist, bottom_s_px=S[:, 0],
@@ -744,7 +758,7 @@ class _State:
         fast_stat = _sem_ips(hb)
         dil_err = None
         imputed_frac = 0.0
-        used = looked & (found > 0)
+        used = looked & (found > 0) & ~dup
         if self.fast:
             rho, err = fast_rho, fast_err
             h_cm = fast_h
@@ -855,9 +869,31 @@ class _State:
             warnings=warnings, interrupted=interrupted,
             frames_partial=int(np.sum(looked & (found > 0) & (found < n_beads))),
             frames_empty=int(np.sum(looked & (found == 0))),
+            frames_duplicated=int(dup.sum()),
             calibration_rough=rough,
             beads_found_mean=float(sdict["beads_found_mean"]), imputed_fraction=imputed_frac,
             selection=sdict, bead_count=bead_count)
+
+
+def _repeated_frames(C: np.ndarray, n_frames: int, looked: np.ndarray) -> np.ndarray:
+    """Frames (bool, shape (n_frames,)) whose spots repeat the previous frame's exactly: the
+    same number, every height and light equal to 1e-9 (relative).  Two frames of moving beads
+    never agree so (each has its own noise); a recorder that repeats a frame copies it.  None
+    when more than half the frames would be (a still, noiseless picture)."""
+    dup = np.zeros(n_frames, bool)
+    if not len(C):
+        return dup
+    fr = C[:, C_FRAME].astype(np.int64)
+    off = np.searchsorted(fr, np.arange(n_frames + 1))
+    for f in range(1, n_frames):
+        a, b, a0 = off[f], off[f + 1], off[f - 1]
+        if not (looked[f] and looked[f - 1]) or b == a or b - a != a - a0:
+            continue
+        x, y = C[a:b][:, [C_S, C_MASS]], C[a0:a][:, [C_S, C_MASS]]
+        dup[f] = bool(np.all(np.abs(x - y) <= 1e-9 * np.maximum(np.abs(y), 1.0)))
+    if dup.sum() > 0.5 * max(int(looked.sum()), 1):
+        dup[:] = False
+    return dup
 
 
 def _check_possible(h_cm, h_err, exp, path) -> None:
