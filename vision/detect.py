@@ -751,9 +751,12 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
     noise = geom.noise
     masses = [det.mass for det in
               _detections_of(*_detect_kernels(frames, geom, "gauss", eng), geom)]
-    counts = [m.size for m in masses]
-    good = [m for m, c in zip(masses, counts) if c == expected_dots]
-    allm = np.concatenate(good if good else masses) if masses else np.zeros(0)
+    # one dot's light: the median of each frame's brightest expected_dots spots (not of every
+    # spot, nor of the frames whose count is right: a bead's highlight outshines the faint
+    # light that comes with it -- the rims of its lit body, reflections, compression ripples
+    # -- which can outnumber the dots; a dot's light this low splits streaks into slivers)
+    allm = np.concatenate([np.sort(m)[::-1][:max(int(expected_dots), 1)] for m in masses]) \
+        if masses else np.zeros(0)
     if allm.size == 0:
         raise InputError(f"no dots found along the column's axis in frames 0..{len(frames) - 1}")
     geom = _replace(geom, mass_px=float(np.median(allm)))
