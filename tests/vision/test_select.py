@@ -94,9 +94,10 @@ def _assign_cost(lab, s, fit, base, top, d_px, tol, blind, cdf=None):
         m = len(ns)
         if np.isfinite(lo) and hi - lo < (m + 1) * room - tol:
             return np.inf
-        hidden = any(b0 < hi and b1 > lo for b0, b1 in blind) or lo + m * room > top
+        in_blind = any(b0 < hi and b1 > lo for b0, b1 in blind)
+        hidden = in_blind or lo + m * room > top
         c += m * (0.1 if hidden else MISS_COST_SEEN)
-        if cdf is not None:
+        if cdf is not None and not in_blind:  # a blind room's odds are not charged
             edges, F = cdf
             for q, n in enumerate(ns):
                 a, b = lo + (q + 1) * room, hi - (m - q) * room
