@@ -49,6 +49,10 @@ logger = logging.getLogger(__name__)
 SUB = 4  # density sub-bins per crop row
 FAST_CALIB_EVERY = 2  # the fast path detects every 2nd frame after setup, for the calibration
 DETECT_CHUNK = 16  # frames per call of the detection kernels (full path)
+CAL_ROUGH_REL_D = 0.01
+"""h_cm's calibration error (scale and zero, shared by every frame) above this fraction of the
+bead diameter flags the calibration rough (``calibration_rough``, with a warning naming the
+part that dominates): the matrix's target for h_cm is 1 % of d."""
 
 
 @dataclass
@@ -78,6 +82,10 @@ class VideoResult:
     frames_partial, frames_empty : int
         Frames with some but not all beads found (used: the missing beads are filled in, see
         :func:`_bead_density_blocks`), and with none (not used).
+    frames_duplicated : int
+        Frames that repeat the frame before them spot for spot (every spot's height and light
+        equal, while the beads move): a recorder's repeated frames, left out of the profile,
+        h_cm and the calibration (:func:`_repeated_frames`).
     beads_found_mean : float
         Beads found per frame looked at, on average.
     imputed_fraction : float
@@ -104,6 +112,10 @@ class VideoResult:
         error of the heights themselves, shared by all frames.
     h_cm_cal_err_mm, fast_h_cm_err_mm : float
         The calibration part of ``h_cm_err_mm``; the whole error of ``fast_h_cm_mm``.
+    calibration_rough : bool
+        Whether ``h_cm_cal_err_mm`` exceeds :data:`CAL_ROUGH_REL_D` of the bead diameter (the
+        scale or the zero could not be measured well enough: a warning says which, and what
+        would do better).
     dilatation_err_mm : float or None
         Statistical and scale error of ``dilatation_mm`` (the zero cancels).
     z_cal_err_mm : ndarray
@@ -176,10 +188,12 @@ class VideoResult:
     outputs: dict = field(default_factory=dict)
     frames_partial: int = 0
     frames_empty: int = 0
+    frames_duplicated: int = 0
     beads_found_mean: float = 0.0
     imputed_fraction: float = 0.0
     selection: dict = field(default_factory=dict)
     bead_count: dict = field(default_factory=dict)
+    calibration_rough: bool = False
 
     def __repr__(self) -> str:
         return (f"VideoResult(run={self.run!r}, frames={self.frames}, fast={self.fast}, "
@@ -219,10 +233,12 @@ class VideoResult:
             "beads_detected_fraction": self.beads_detected_fraction,
             "frames_missing": self.frames_missing, "frames_extra": self.frames_extra,
             "frames_partial": self.frames_partial, "frames_empty": self.frames_empty,
+            "frames_duplicated": self.frames_duplicated,
             "beads_found_mean": self.beads_found_mean, "imputed_fraction": self.imputed_fraction,
             "selection": dict(self.selection), "bead_count": dict(self.bead_count),
             "h_cm_mm": self.h_cm_mm, "h_cm_err_mm": self.h_cm_err_mm,
             "h_cm_stat_err_mm": self.h_cm_stat_err_mm, "h_cm_cal_err_mm": self.h_cm_cal_err_mm,
+            "calibration_rough": self.calibration_rough,
             "dilatation_mm": self.dilatation_mm, "dilatation_err_mm": self.dilatation_err_mm,
             "dilatation_lambda": self.dilatation_lambda,
             "plate_amplitude_mm": c.plate_amplitude_mm, "plate_frequency_hz": c.plate_frequency_hz,
@@ -608,11 +624,11 @@ class _State:
         C = np.concatenate(self.cand) if self.cand else np.zeros((0, C_COLS))
         seg_off = np.concatenate(self.seg_off) if self.seg_off else np.zeros(0, np.int64)
         sigma_loc = max(0.05, 0.5 * g.psf_sigma_px / math.sqrt(max(g.mass_px / max(g.noise, 1e-9), 1)))
+        top_px = (g.y_ref_px - g.rows[0] + 0.5) / math.cos(math.atan(g.axis_slope))
         sel = select_beads(C, nfr, looked, n_beads=n_beads, has_fiducial=self.has_fid,
                            bead_diameter_mm=d, mm_per_px=exp.mm_per_px,
                            amplitude_mm=exp.amplitude_mm, fiducial_offset_mm=exp.fiducial_offset_mm,
-                           psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc,
-                           top_px=(g.y_ref_px - g.rows[0] + 0.5) / math.cos(math.atan(g.axis_slope)),
+                           psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc, top_px=top_px,
                            fps=fps, gravity_m_s2=exp.gravity_m_s2, engine=self.eng)
         S = sel.heights_px
         has_fid = self.has_fid and sel.fiducial_on_axis
@@ -633,6 +649,28 @@ class _State:
                 i = choose_side_fiducial(tracks, want, exp.amplitude_mm * ppm + 0.5 * dpx + 3.0)
                 if i is not None:
                     F, has_fid, side = tracks[i], True, self.side[i]
+                    # the plate's surface from the mark: where it rides with the plate, in
+                    # every frame it shows; a mark on the cell's face gives the mean surface,
+                    # so the lowest (less the amplitude): the beads chosen again above it
+                    # (the lower edge of the bottom bead's heights misses the floor of a
+                    # column that seldom lands at the bottom of the stroke)
+                    off = exp.fiducial_offset_mm * ppm
+                    a_px = exp.amplitude_mm * ppm
+                    ok = np.isfinite(F)
+                    spread = float(np.quantile(F[ok], 0.95) - np.quantile(F[ok], 0.05)) \
+                        if ok.sum() >= 10 else 0.0
+                    rides = spread > a_px
+                    sel = select_beads(
+                        C, nfr, looked, n_beads=n_beads, has_fiducial=False,
+                        bead_diameter_mm=d, mm_per_px=exp.mm_per_px,
+                        amplitude_mm=exp.amplitude_mm, fiducial_offset_mm=None,
+                        psf_sigma_px=g.psf_sigma_px, noise_px=sigma_loc, top_px=top_px,
+                        fps=fps, gravity_m_s2=exp.gravity_m_s2,
+                        surface_px=F + off if rides else None,
+                        surface_low_px=None if rides or not ok.any() else
+                        float(np.median(F[ok])) + off - a_px, engine=self.eng)
+                    sel.fiducial_on_axis = False
+                    S = sel.heights_px
         side_used = side is not None
         sdict_side = side.to_dict() if side_used else None
         found = sel.found
@@ -660,6 +698,14 @@ class _State:
                 f"a diameter below the next one in most frames, so it is a bead; the zero comes "
                 f"from the bottom bead's heights")
         dist = np.diff(S, axis=1)  # (frames, N - 1), in frame order; NaN where a bead is missing
+        # a recorder's repeated frames: left out of the calibration, the profile and h_cm
+        dup = _repeated_frames(C, nfr, looked) if sel.moving else np.zeros(nfr, bool)
+        if dup.any():
+            S = np.where(dup[:, None], np.nan, S)
+            F = np.where(dup, np.nan, F)
+            warnings.append(f"{int(dup.sum())} frames repeat the frame before them spot for spot "
+                            f"(a recorder's repeated frames, e.g. frame {int(np.flatnonzero(dup)[0])}"
+                            f"): left out of the profile, h_cm and the calibration")
         cal = calibrate(bead_diameter_mm=d, amplitude_mm=exp.amplitude_mm,
                         frequency_hz=exp.frequency_hz, fps=fps, mm_per_px=exp.mm_per_px,
                         distances_px=dist, bottom_s_px=S[:, 0],
@@ -712,7 +758,7 @@ class _State:
         fast_stat = _sem_ips(hb)
         dil_err = None
         imputed_frac = 0.0
-        used = looked & (found > 0)
+        used = looked & (found > 0) & ~dup
         if self.fast:
             rho, err = fast_rho, fast_err
             h_cm = fast_h
@@ -761,6 +807,19 @@ class _State:
         fast_err_h = math.hypot(fast_stat, float(cal.z_err_mm(fast_h))) \
             if np.isfinite(fast_stat) else float(cal.z_err_mm(fast_h))
         _check_possible(h_cm, h_err, exp, path)
+        rough = bool(np.isfinite(cal_err) and cal_err > CAL_ROUGH_REL_D * d)
+        if rough:
+            z_part = float(cal.zero_err_mm)
+            s_part = math.sqrt(max(cal_err ** 2 - z_part ** 2, 0.0))
+            warnings.append(
+                f"calibration rough: h_cm's calibration error {cal_err:.3f} mm is "
+                f"{100 * cal_err / d:.1f} % of the bead diameter (more than "
+                f"{100 * CAL_ROUGH_REL_D:g} %): " + (
+                    f"the scale ({cal.scale_source}, +-{100 * cal.mm_per_px_err / mpp:.2f} %) "
+                    f"gives {s_part:.3f} mm of it; camera.mm_per_px in experiment.toml (or a "
+                    f"longer video, for gravity's) would do better" if s_part >= z_part else
+                    f"z = 0 ({cal.zero_source.split(' (')[0]}) gives {z_part:.3f} mm of it; a "
+                    f"fiducial on the plate (camera.fiducial_offset_mm) would do better"))
         frac = float(np.mean(complete[looked])) if n_look else 0.0
         sdict = sel.to_dict()
         sdict["fiducial_beside_axis"] = sdict_side
@@ -810,8 +869,31 @@ class _State:
             warnings=warnings, interrupted=interrupted,
             frames_partial=int(np.sum(looked & (found > 0) & (found < n_beads))),
             frames_empty=int(np.sum(looked & (found == 0))),
+            frames_duplicated=int(dup.sum()),
+            calibration_rough=rough,
             beads_found_mean=float(sdict["beads_found_mean"]), imputed_fraction=imputed_frac,
             selection=sdict, bead_count=bead_count)
+
+
+def _repeated_frames(C: np.ndarray, n_frames: int, looked: np.ndarray) -> np.ndarray:
+    """Frames (bool, shape (n_frames,)) whose spots repeat the previous frame's exactly: the
+    same number, every height and light equal to 1e-9 (relative).  Two frames of moving beads
+    never agree so (each has its own noise); a recorder that repeats a frame copies it.  None
+    when more than half the frames would be (a still, noiseless picture)."""
+    dup = np.zeros(n_frames, bool)
+    if not len(C):
+        return dup
+    fr = C[:, C_FRAME].astype(np.int64)
+    off = np.searchsorted(fr, np.arange(n_frames + 1))
+    for f in range(1, n_frames):
+        a, b, a0 = off[f], off[f + 1], off[f - 1]
+        if not (looked[f] and looked[f - 1]) or b == a or b - a != a - a0:
+            continue
+        x, y = C[a:b][:, [C_S, C_MASS]], C[a0:a][:, [C_S, C_MASS]]
+        dup[f] = bool(np.all(np.abs(x - y) <= 1e-9 * np.maximum(np.abs(y), 1.0)))
+    if dup.sum() > 0.5 * max(int(looked.sum()), 1):
+        dup[:] = False
+    return dup
 
 
 def _check_possible(h_cm, h_err, exp, path) -> None:
