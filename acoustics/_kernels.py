@@ -143,6 +143,112 @@ def _sosfilt_py(sos, x, out):
 
 
 # --------------------------------------------------------------------------------------
+# the detection threshold: window energies, the local floor, runs above the threshold
+# --------------------------------------------------------------------------------------
+@jit
+def _interp_ramp(xp, fp, out):
+    """``out[i] = numpy.interp(i, xp, fp)`` for ``i = 0 .. out.size - 1`` (``xp``
+    increasing, at least two points): numpy's arithmetic (slopes computed first, the
+    value at an exact knot taken as it is), the knots walked in order."""
+    n_p = xp.size
+    slopes = np.empty(n_p - 1)
+    for i in range(n_p - 1):
+        slopes[i] = (fp[i + 1] - fp[i]) / (xp[i + 1] - xp[i])
+    j = 0
+    for i in range(out.size):
+        x = float(i)
+        if x < xp[0]:
+            out[i] = fp[0]
+        elif x >= xp[n_p - 1]:
+            out[i] = fp[n_p - 1]
+        else:
+            while xp[j + 1] <= x:
+                j += 1
+            out[i] = fp[j] if xp[j] == x else slopes[j] * (x - xp[j]) + fp[j]
+
+
+@jit
+def _window_sums(e, w, s):
+    """``s[j] = e[j] + ... + e[j+w-1]``, the last blocks summing what is left (main body
+    of the window energies in ``detect.detect_events``): differences of the running
+    sum ``c[j] = e[0] + ... + e[j-1]`` taken in index order, as ``numpy.cumsum``."""
+    n = e.size
+    c = np.empty(n + 1)
+    c[0] = 0.0
+    for j in range(n):
+        c[j + 1] = c[j] + e[j]
+    for j in range(n):
+        s[j] = c[min(j + w, n)] - c[j]
+
+
+def _window_sums_py(e, w, s):
+    c = np.concatenate([[0.0], np.cumsum(e)])
+    j = np.arange(e.size)
+    s[:] = c[np.minimum(j + w, e.size)] - c[j]
+
+
+@jit
+def _threshold_runs(s, seg_mu, size, w, r_t, jump, mu, start, end, peak):
+    """The local floor and the runs above the detection threshold (main body of
+    ``detect.detect_events``); returns the number of runs.
+
+    ``mu``: the segments' floors ``seg_mu`` placed at their centres ``size (q + 1/2)``
+    and linearly interpolated between them (:func:`_interp_ramp`; one segment:
+    constant).  Block ``j`` is over the threshold when ``s[j] > r_t mu[j] + jump
+    max(s[j-w] - mu[j], 0)`` (the second term 0 for ``j < w``); run ``r`` covers blocks
+    ``start[r] .. end[r]``, and ``peak[r]`` is the largest ``s / mu`` from ``start[r]`` to
+    the next run's start (to the end for the last).  ``start``, ``end``, ``peak`` hold
+    ``s.size // 2 + 1`` entries at least.
+    """
+    n = s.size
+    n_seg = seg_mu.size
+    if n_seg == 1:
+        mu[:] = seg_mu[0]
+    else:
+        centres = np.empty(n_seg)
+        for q in range(n_seg):
+            centres[q] = size * (q + 0.5)
+        _interp_ramp(centres, seg_mu, mu)
+    runs = 0
+    inside = False
+    for j in range(n):
+        ex = 0.0
+        if j >= w:
+            d = s[j - w] - mu[j]
+            ex = d if d > 0.0 else 0.0
+        over = s[j] > r_t * mu[j] + jump * ex
+        if over and not inside:
+            start[runs] = j
+            peak[runs] = s[j] / mu[j]
+            runs += 1
+        elif runs > 0:
+            v = s[j] / mu[j]
+            if v > peak[runs - 1]:
+                peak[runs - 1] = v
+        if inside and not over:
+            end[runs - 1] = j - 1
+        inside = over
+    if inside:
+        end[runs - 1] = n - 1
+    return runs
+
+
+def _threshold_runs_py(s, seg_mu, size, w, r_t, jump, mu, start, end, peak):
+    n = s.size
+    j = np.arange(n)
+    mu[:] = seg_mu[0] if seg_mu.size == 1 else np.interp(j, size * (np.arange(seg_mu.size) + 0.5),
+                                                          seg_mu)
+    prev = np.concatenate([np.full(w, np.nan), s[:-w]])[:n]
+    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
+    d = np.diff(np.concatenate([[0], (s > r_t * mu + jump * excess).astype(np.int8), [0]]))
+    a, b = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+    start[:a.size], end[:a.size] = a, b
+    if a.size:
+        peak[:a.size] = np.maximum.reduceat(s / mu, a)
+    return a.size
+
+
+# --------------------------------------------------------------------------------------
 # zero-phase windows
 # --------------------------------------------------------------------------------------
 @jit
@@ -752,14 +858,14 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
     out[:, :] = t_off + 0.5 * (lo + hi)
 
 
-_NUMBA = SimpleNamespace(band_energy=_band_energy, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
+_NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums, threshold_runs=_threshold_runs, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
                          aic_pick=_aic_pick, render_clicks=_render_clicks,
                          inelastic_next=_inelastic_next, gather_rows=_gather_rows,
                          lagged_products=_lagged_products, box_energy=_box_energy,
                          match_rows=_match_rows,
                          phase_residuals=_phase_residuals, phase_fit=_phase_fit,
                          struck_residuals=_struck_residuals)
-_PYTHON = SimpleNamespace(band_energy=_band_energy_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
+_PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py, threshold_runs=_threshold_runs_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
                           aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
                           inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
                           lagged_products=_lagged_products_py, box_energy=_box_energy_py,

@@ -117,46 +117,27 @@ class Events:
                 f"energy decay {d})")
 
 
-def _window_sum(e: np.ndarray, w: int) -> np.ndarray:
-    """``S_j = e[j] + ... + e[j+w-1]`` (the last blocks sum what is left)."""
-    c = np.concatenate([[0.0], np.cumsum(e)])
-    j = np.arange(e.size)
-    return c[np.minimum(j + w, e.size)] - c[j]
-
-
-def _floor(s: np.ndarray, seg_blocks: int, q: float, k: float) -> np.ndarray:
-    """Noise mean of ``s`` per block: the ``q`` quantile per segment over the Gamma
-    quantile, interpolated between segment centres."""
-    n = s.size
+def _threshold_runs(e, w, k, alpha, seg_blocks, r_fixed=None, engine="auto"):
+    """Window energies ``S`` (:func:`._kernels._window_sums`), the floor (per segment of
+    ``seg_blocks`` the 10 % quantile of ``S`` over the Gamma quantile, interpolated
+    between segment centres), the threshold ``r_T`` and the runs above it with their
+    peak ``S / floor`` (:func:`._kernels._threshold_runs`)."""
+    kern = kernels(engine)
+    n = e.size
+    s = np.empty(n)
+    kern.window_sums(np.ascontiguousarray(e, dtype=np.float64), int(w), s)
     n_seg = max(1, int(round(n / seg_blocks)))
     size = n // n_seg
-    g = float(gamma_quantile(q, k))
-    mu = np.quantile(s[: n_seg * size].reshape(n_seg, size), q, axis=1, method="lower") / g
-    mu = np.maximum(mu, np.finfo(float).tiny)
-    if n_seg == 1:
-        return np.full(n, mu[0])
-    centres = size * (np.arange(n_seg) + 0.5)
-    return np.interp(np.arange(n), centres, mu)
-
-
-def _runs(cond: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """First and last index of each run of True."""
-    d = np.diff(np.concatenate([[0], cond.astype(np.int8), [0]]))
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
-
-
-def _threshold_runs(e, w, k, alpha, seg_blocks, r_fixed=None):
-    s = _window_sum(e, w)
-    mu = _floor(s, seg_blocks, 0.1, k)
-    m = max(1.0, e.size / w)
+    q = 0.1
+    kth = int(math.floor((size - 1) * q))  # (numpy's quantile method 'lower')
+    seg = np.partition(s[: n_seg * size].reshape(n_seg, size), kth, axis=1)[:, kth]
+    seg = np.maximum(seg / float(gamma_quantile(q, k)), np.finfo(float).tiny)
+    m = max(1.0, n / w)
     r_t = float(gamma_quantile(1.0 - alpha / m, k)) if r_fixed is None else float(r_fixed)
-    prev = np.concatenate([np.full(w, np.nan), s[:-w]])[: s.size]
-    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
-    cond = s > r_t * mu + JUMP_FACTOR * excess
-    a, b = _runs(cond)
-    peak = np.maximum.reduceat(s / mu, a) if a.size else np.zeros(0)
-    # (reduceat runs from a[i] to a[i+1]: the blocks between runs are below the peak)
-    return s, mu, r_t, a, b, peak
+    mu = np.empty(n)
+    a, b, peak = np.empty(n // 2 + 1, np.int64), np.empty(n // 2 + 1, np.int64), np.empty(n // 2 + 1)
+    runs = kern.threshold_runs(s, seg, size, int(w), r_t, JUMP_FACTOR, mu, a, b, peak)
+    return s, mu, r_t, a[:runs].copy(), b[:runs].copy(), peak[:runs].copy()
 
 
 def _decay_time(e, mu_block, a, peak, block_s, n_loud=40):
@@ -227,7 +208,8 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
     if window_s is None:
         w = max(1, int(round(1e-3 / block)))
         _, k = noise_statistics(band.sos, w * bs, engine=engine)
-        s, mu, _, a, _, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio)
+        s, mu, _, a, _, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio,
+                                                 engine)
         decay = _decay_time(e, mu / w, a, peak, block)
         if decay is not None:
             w = int(np.clip(round(1.26 * decay / block), round(0.3e-3 / block),
@@ -236,7 +218,8 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
     else:
         w = max(1, int(round(window_s / block)))
     _, k = noise_statistics(band.sos, w * bs, engine=engine)
-    s, mu, r_t, a, b, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio)
+    s, mu, r_t, a, b, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio,
+                                             engine)
     return Events(start_block=a.astype(np.int64), end_block=b.astype(np.int64),
                   peak_ratio=peak, block_samples=bs, window_blocks=w, threshold_ratio=r_t,
                   dof=k, alpha=alpha, energy=e, window_energy=s, floor=mu,

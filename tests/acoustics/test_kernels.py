@@ -224,3 +224,48 @@ def test_ringing_fit_kernels_agree_with_reference(m, kf, seed):
     k._struck_residuals_py(y, t0s, lam, gain, f, s2)
     np.testing.assert_allclose(s1, s2, rtol=1e-9, atol=1e-9 * yy.max())
     assert np.all(s1 >= -1e-9 * yy.max()) and np.all(s1 <= yy[:, None] * (1 + 1e-9))
+
+
+@given(n=st.integers(60, 3000), w=st.integers(1, 40), seg=st.integers(10, 400),
+       seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_threshold_runs_equal_reference_and_brute_force_to_the_bit(n, w, seg, seed):
+    from beadcol.acoustics.detect import _threshold_runs, gamma_quantile
+    r = np.random.default_rng(seed)
+    e = r.gamma(2.0, 1.0, n) * np.exp(np.linspace(0, 1, n))  # a drifting floor
+    hit = r.choice(n, size=max(1, n // 50), replace=False)
+    e[hit] += r.exponential(60.0, hit.size)  # sparse clicks
+    got = _threshold_runs(e, w, 3.0, 0.01, seg, engine="numba")
+    ref = _threshold_runs(e, w, 3.0, 0.01, seg, engine="python")
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(a, b)
+    s, mu, r_t, a, b, peak = got
+    # brute force, from the definitions (the floor: numpy's quantile and interp)
+    np.testing.assert_allclose(s, [e[j:j + w].sum() for j in range(n)], rtol=1e-12, atol=1e-9)
+    n_seg = max(1, int(round(n / seg)))
+    size = n // n_seg
+    q = np.quantile(s[: n_seg * size].reshape(n_seg, size), 0.1, axis=1, method="lower")
+    q = q / float(gamma_quantile(0.1, 3.0))
+    np.testing.assert_array_equal(mu, np.full(n, q[0]) if n_seg == 1 else
+                                  np.interp(np.arange(n), size * (np.arange(n_seg) + 0.5), q))
+    cond = np.array([s[j] > r_t * mu[j] + 1.5 * (max(s[j - w] - mu[j], 0.0) if j >= w else 0.0)
+                     for j in range(n)])
+    starts = [j for j in range(n) if cond[j] and (j == 0 or not cond[j - 1])]
+    ends = [j for j in range(n) if cond[j] and (j == n - 1 or not cond[j + 1])]
+    np.testing.assert_array_equal(a, starts)
+    np.testing.assert_array_equal(b, ends)
+    bounds = list(starts[1:]) + [n]
+    np.testing.assert_array_equal(peak, [np.max(s[i:j] / mu[i:j]) for i, j in zip(starts, bounds)])
+
+
+@given(n_p=st.integers(2, 30), n=st.integers(1, 2000), step=st.sampled_from([1.0, 0.5, 7.25, 100.0]),
+       seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_interp_ramp_is_numpys_interp_to_the_bit(n_p, n, step, seed):
+    r = np.random.default_rng(seed)
+    xp = np.cumsum(r.uniform(0.1, 2.0, n_p)) * step - 3.0  # knots on and between samples
+    xp[n_p // 2] = np.round(xp[n_p // 2])
+    fp = r.standard_normal(n_p)
+    out = np.empty(n)
+    k._interp_ramp(xp, fp, out)
+    np.testing.assert_array_equal(out, np.interp(np.arange(n), xp, fp))
