@@ -723,6 +723,56 @@ def _aic_pick_py(w, lo, hi):
     return arg
 
 
+@jit
+def _aic_onsets(y, starts, pre, post, lo, hi, out):
+    """Each detection's change point (main body of ``classify.click_features``):
+    ``out[i] = a + _aic_pick(y[a:b], max(2, s - pre + lo - a), min(b - a - 2, s - pre +
+    hi - a))`` with ``s = starts[i]``, ``a = max(0, s - pre)``, ``b = min(n, s + post)``."""
+    n = y.size
+    for i in range(starts.size):
+        s = starts[i]
+        a, b = max(0, s - pre), min(n, s + post)
+        out[i] = a + _aic_pick(y[a:b], max(2, s - pre + lo - a), min(b - a - 2, s - pre + hi - a))
+
+
+def _aic_onsets_py(y, starts, pre, post, lo, hi, out):
+    n = y.size
+    for i, s in enumerate(starts):
+        a, b = max(0, s - pre), min(n, s + post)
+        out[i] = a + _aic_pick_py(y[a:b], max(2, s - pre + lo - a), min(b - a - 2, s - pre + hi - a))
+
+
+# --------------------------------------------------------------------------------------
+# the room's echoes: pairs of clicks, the later one quieter
+# --------------------------------------------------------------------------------------
+@jit
+def _echo_pairs(t, a, j_hi, min_delay_s, ii, jj):
+    """Every pair ``i < j < j_hi[i]`` with ``t[j] - t[i] >= min_delay_s`` and ``a[j] <
+    a[i]``, in order of ``i`` then ``j``, into ``ii``, ``jj`` (main body of
+    ``classify.find_echoes``); returns their number."""
+    m = 0
+    for i in range(t.size):
+        for j in range(i + 1, j_hi[i]):
+            if t[j] - t[i] >= min_delay_s and a[j] < a[i]:
+                ii[m] = i
+                jj[m] = j
+                m += 1
+    return m
+
+
+def _echo_pairs_py(t, a, j_hi, min_delay_s, ii, jj):
+    got_i, got_j = [], []
+    for i in range(t.size):
+        j = np.arange(i + 1, j_hi[i])
+        j = j[(t[j] - t[i] >= min_delay_s) & (a[j] < a[i])]
+        got_i.append(np.full(j.size, i))
+        got_j.append(j)
+    m = int(sum(x.size for x in got_j))
+    if m:
+        ii[:m], jj[:m] = np.concatenate(got_i), np.concatenate(got_j)
+    return m
+
+
 # --------------------------------------------------------------------------------------
 # forward model: render damped ringings
 # --------------------------------------------------------------------------------------
@@ -859,14 +909,14 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
 
 
 _NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums, threshold_runs=_threshold_runs, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
-                         aic_pick=_aic_pick, render_clicks=_render_clicks,
+                         aic_pick=_aic_pick, aic_onsets=_aic_onsets, echo_pairs=_echo_pairs, render_clicks=_render_clicks,
                          inelastic_next=_inelastic_next, gather_rows=_gather_rows,
                          lagged_products=_lagged_products, box_energy=_box_energy,
                          match_rows=_match_rows,
                          phase_residuals=_phase_residuals, phase_fit=_phase_fit,
                          struck_residuals=_struck_residuals)
 _PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py, threshold_runs=_threshold_runs_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
-                          aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
+                          aic_pick=_aic_pick_py, aic_onsets=_aic_onsets_py, echo_pairs=_echo_pairs_py, render_clicks=_render_clicks_py,
                           inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
                           lagged_products=_lagged_products_py, box_energy=_box_energy_py,
                           match_rows=_match_rows_py,

@@ -91,12 +91,8 @@ class Classification:
 
 
 def _aic_onsets(y, starts, pre, post, lo, hi, engine):
-    k = kernels(engine)
     out = np.empty(starts.size, dtype=np.int64)
-    n = y.size
-    for i, s in enumerate(starts):
-        a, b = max(0, s - pre), min(n, s + post)
-        out[i] = a + k.aic_pick(y[a:b], max(2, s - pre + lo - a), min(b - a - 2, s - pre + hi - a))
+    kernels(engine).aic_onsets(y, np.asarray(starts, np.int64), pre, post, lo, hi, out)
     return out
 
 
@@ -251,7 +247,8 @@ class Echoes:
 
 def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
                 max_delay_s: float = 25e-3, bin_s: float = 0.1e-3, tol_s: float = 1e-3,
-                min_pairs: int = 5, min_share: float = 0.1, max_paths: int = 3) -> Echoes:
+                min_pairs: int = 5, min_share: float = 0.1, max_paths: int = 3,
+                engine: str = "auto") -> Echoes:
     """Echoes of the room: the one lag at which many clicks follow a louder one.
 
     Every pair of clicks ``(i, j)``, ``t_j - t_i`` between ``min_delay_s`` and
@@ -275,6 +272,8 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     min_delay_s : float
         Shortest lag tested (s): the chatter gap (an echo within it joins its
         click's chain and is harmless).
+    engine : {'auto', 'numba', 'python'}
+        The pairs' kernel (:func:`._kernels._echo_pairs`) or its reference.
     """
     t = np.asarray(t_s, float)
     a = np.asarray(amplitude, float)
@@ -283,13 +282,10 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     if k < 2 * min_pairs or not max_delay_s > min_delay_s:
         return none
     j_hi = np.searchsorted(t, t + max_delay_s, side="right")
-    ii, jj = [], []
-    for i in range(k):
-        j = np.arange(i + 1, j_hi[i])
-        j = j[(t[j] - t[i] >= min_delay_s) & (a[j] < a[i])]
-        ii.append(np.full(j.size, i))
-        jj.append(j)
-    ii, jj = np.concatenate(ii), np.concatenate(jj)
+    cap = int(np.sum(np.maximum(j_hi - np.arange(k) - 1, 0)))
+    ii, jj = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    m = kernels(engine).echo_pairs(t, a, j_hi.astype(np.int64), float(min_delay_s), ii, jj)
+    ii, jj = ii[:m], jj[:m]
     if ii.size < min_pairs:
         return none
     lag = t[jj] - t[ii]

@@ -269,3 +269,39 @@ def test_interp_ramp_is_numpys_interp_to_the_bit(n_p, n, step, seed):
     out = np.empty(n)
     k._interp_ramp(xp, fp, out)
     np.testing.assert_array_equal(out, np.interp(np.arange(n), xp, fp))
+
+
+@given(k_clicks=st.integers(0, 60), seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_echo_pairs_equal_reference_and_brute_force(k_clicks, seed):
+    r = np.random.default_rng(seed)
+    t = np.sort(r.uniform(0, 0.5, k_clicks))
+    a = r.integers(1, 4, k_clicks).astype(float)  # ties: equal loudness is no echo
+    j_hi = np.searchsorted(t, t + 25e-3, side="right").astype(np.int64)
+    cap = int(np.sum(np.maximum(j_hi - np.arange(k_clicks) - 1, 0)))
+    got = [np.empty(cap, np.int64) for _ in range(4)]
+    m1 = k._echo_pairs(t, a, j_hi, 4e-3, got[0], got[1])
+    m2 = k._echo_pairs_py(t, a, j_hi, 4e-3, got[2], got[3])
+    brute = [(i, j) for i in range(k_clicks) for j in range(i + 1, k_clicks)
+             if 4e-3 <= t[j] - t[i] <= 25e-3 and a[j] < a[i]]
+    assert m1 == m2 == len(brute)
+    assert list(zip(got[0][:m1], got[1][:m1])) == brute
+    assert list(zip(got[2][:m2], got[3][:m2])) == brute
+
+
+@given(seed=st.integers(0, 2 ** 31), n_starts=st.integers(0, 12))
+@settings(max_examples=25, deadline=None)
+def test_aic_onsets_are_each_windows_change_point(seed, n_starts):
+    r = np.random.default_rng(seed)
+    y = r.standard_normal(3000)
+    starts = np.sort(r.integers(0, 3000, n_starts)).astype(np.int64)
+    for s in starts:
+        y[s:s + 40] *= 30.0
+    a, b = np.empty(n_starts, np.int64), np.empty(n_starts, np.int64)
+    k._aic_onsets(y, starts, 50, 120, 40, 70, a)
+    k._aic_onsets_py(y, starts, 50, 120, 40, 70, b)
+    np.testing.assert_array_equal(a, b)
+    for i, s in enumerate(starts):
+        lo_, hi_ = max(0, s - 50), min(3000, s + 120)
+        assert a[i] == lo_ + k._aic_pick(y[lo_:hi_], max(2, s - 50 + 40 - lo_),
+                                         min(hi_ - lo_ - 2, s - 50 + 70 - lo_))
