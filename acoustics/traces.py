@@ -212,7 +212,10 @@ def _open_wav(path: Path) -> TraceReader:
     n = data_len // align
     if n == 0:
         raise InputError(f"{path}: the data chunk holds no samples")
-    mm = np.memmap(path, dtype=np.uint8, mode="r", offset=data_off, shape=(n, nch, width))
+    # a plain array viewing the mapped file (arithmetic on numpy.memmap results is an
+    # order of magnitude slower; the map stays open through the view's base)
+    mm = np.asarray(np.memmap(path, dtype=np.uint8, mode="r", offset=data_off,
+                              shape=(n, nch, width)))
 
     def channel(ch: int, start: int, stop: int) -> np.ndarray:
         raw = mm[start:stop, ch]
