@@ -248,6 +248,43 @@ def _threshold_runs_py(s, seg_mu, size, w, r_t, jump, mu, start, end, peak):
     return a.size
 
 
+@jit
+def _windows_over(s, mu, w, r_t, jump, lo, hi, first, last, peak):
+    """The first pass's test in given windows of blocks (main body of
+    ``detect.locked_search``): for window ``i`` (blocks ``lo[i] .. hi[i] - 1``),
+    ``first[i]``/``last[i]`` the first and last block with ``s[j] > r_t mu[j] + jump
+    max(s[j-w] - mu[j], 0)`` (the second term 0 for ``j < w``; -1 when none) and ``peak[i]``
+    the largest ``s / mu`` in the window (-inf when it is empty)."""
+    for i in range(lo.size):
+        first[i] = -1
+        last[i] = -1
+        top = -np.inf
+        for j in range(lo[i], hi[i]):
+            ex = 0.0
+            if j >= w:
+                d = s[j - w] - mu[j]
+                ex = d if d > 0.0 else 0.0
+            if s[j] > r_t * mu[j] + jump * ex:
+                if first[i] < 0:
+                    first[i] = j
+                last[i] = j
+            v = s[j] / mu[j]
+            if v > top:
+                top = v
+        peak[i] = top
+
+
+def _windows_over_py(s, mu, w, r_t, jump, lo, hi, first, last, peak):
+    prev = np.concatenate([np.full(w, np.nan), s[:-w]])[: s.size]
+    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
+    cond = s > r_t * mu + jump * excess
+    ratio = s / mu
+    for i, (a, b) in enumerate(zip(lo, hi)):
+        over = np.flatnonzero(cond[a:b])
+        first[i], last[i] = (a + over[0], a + over[-1]) if over.size else (-1, -1)
+        peak[i] = ratio[a:b].max() if b > a else -np.inf
+
+
 # --------------------------------------------------------------------------------------
 # zero-phase windows
 # --------------------------------------------------------------------------------------
@@ -908,14 +945,14 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
     out[:, :] = t_off + 0.5 * (lo + hi)
 
 
-_NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums, threshold_runs=_threshold_runs, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
+_NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums, threshold_runs=_threshold_runs, windows_over=_windows_over, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
                          aic_pick=_aic_pick, aic_onsets=_aic_onsets, echo_pairs=_echo_pairs, render_clicks=_render_clicks,
                          inelastic_next=_inelastic_next, gather_rows=_gather_rows,
                          lagged_products=_lagged_products, box_energy=_box_energy,
                          match_rows=_match_rows,
                          phase_residuals=_phase_residuals, phase_fit=_phase_fit,
                          struck_residuals=_struck_residuals)
-_PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py, threshold_runs=_threshold_runs_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
+_PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py, threshold_runs=_threshold_runs_py, windows_over=_windows_over_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
                           aic_pick=_aic_pick_py, aic_onsets=_aic_onsets_py, echo_pairs=_echo_pairs_py, render_clicks=_render_clicks_py,
                           inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
                           lagged_products=_lagged_products_py, box_energy=_box_energy_py,

@@ -331,7 +331,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
                   min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
                   matched: bool = True, matched_length_s: float = 4e-3,
-                  matched_half_width_s: float = 0.3e-3) -> LockedSearch:
+                  matched_half_width_s: float = 0.3e-3, engine: str = "auto") -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
@@ -357,7 +357,8 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     within ``gap_s`` of a found impact are not searched, nor those holding a click
     the first pass detected and classified (``clicks_s``: an echo or a bead-bead
     click recurring at a fixed phase is not a landing).  Chaotic states (no
-    phase-locking) are left as they are.
+    phase-locking) are left as they are.  ``engine`` (``'auto'``, ``'numba'``,
+    ``'python'``) runs the windows' test (:func:`._kernels._windows_over`) or its reference.
     """
     t = np.sort(np.asarray(impact_times_s, float))
     fs = float(sample_rate_hz)
@@ -412,10 +413,15 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     m = max(1.0, cand.size * (2 * half + 1) / w)
     r_t = float(gamma_quantile(1.0 - alpha / m, events.dof))
     s_, mu = events.window_energy, events.floor
-    prev = np.concatenate([np.full(w, np.nan), s_[:-w]])[: s_.size]
-    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
-    ratio = s_ / mu
-    cond = s_ > r_t * mu + JUMP_FACTOR * excess  # (the first pass's test: not a ringing's tail)
+    n_blk = s_.size
+    # each window's blocks over the first pass's test (not a ringing's tail) and its
+    # largest S / floor, tested in the windows only (_kernels._windows_over)
+    mid = [int(round(tc / block_s)) for tc in cand]
+    w_lo = np.array([max(0, i - half - w) for i in mid], np.int64)
+    w_hi = np.array([min(n_blk, i + half + 1) for i in mid], np.int64)
+    first, last = np.empty(w_lo.size, np.int64), np.empty(w_lo.size, np.int64)
+    top = np.empty(w_lo.size)
+    kernels(engine).windows_over(s_, mu, int(w), r_t, JUMP_FACTOR, w_lo, w_hi, first, last, top)
     mf = None
     if matched and cand.size and events.band_passed is not None:
         length = matched_length_s
@@ -425,14 +431,12 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
            if mf is not None else np.inf)
     found, onset = [], []
-    for tc in cand:
-        a = int(round(tc / block_s)) - half - w  # (S_j sums the w blocks from j on)
-        a, b = max(0, a), min(ratio.size, int(round(tc / block_s)) + half + 1)
-        if b - a < 1:
+    for i, tc in enumerate(cand):
+        # (S_j sums the w blocks from j on: the window from w blocks before)
+        if w_hi[i] - w_lo[i] < 1:
             continue
-        over = np.flatnonzero(cond[a:b])
-        if over.size:
-            found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
+        if first[i] >= 0:
+            found.append((int(first[i]), int(last[i]), float(top[i])))
             onset.append(-1)
             continue
         if mf is not None:
@@ -441,9 +445,8 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
             if hi > lo:
                 j = lo + int(np.argmax(mf.z[lo:hi]))
                 if mf.z[j] > z_t:
-                    blk = min(ratio.size - 1, (j + mf.lead_samples) // bs)
-                    found.append((blk, min(ratio.size - 1, blk + w - 1),
-                                  float(ratio[blk])))
+                    blk = min(n_blk - 1, (j + mf.lead_samples) // bs)
+                    found.append((blk, min(n_blk - 1, blk + w - 1), float(s_[blk] / mu[blk])))
                     onset.append(j + mf.lead_samples)
     if not found:
         out = empty(n_locked, int(cand.size), r_t, centres)

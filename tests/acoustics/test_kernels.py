@@ -305,3 +305,26 @@ def test_aic_onsets_are_each_windows_change_point(seed, n_starts):
         lo_, hi_ = max(0, s - 50), min(3000, s + 120)
         assert a[i] == lo_ + k._aic_pick(y[lo_:hi_], max(2, s - 50 + 40 - lo_),
                                          min(hi_ - lo_ - 2, s - 50 + 70 - lo_))
+
+
+@given(n=st.integers(20, 800), w=st.integers(1, 30), n_win=st.integers(0, 20),
+       seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_windows_over_equal_reference_and_brute_force(n, w, n_win, seed):
+    r = np.random.default_rng(seed)
+    s = r.gamma(3.0, 1.0, n)
+    s[r.choice(n, max(1, n // 30), replace=False)] += 40.0
+    mu = np.exp(np.linspace(0.5, 1.0, n))
+    lo = r.integers(0, n, n_win).astype(np.int64)
+    hi = np.minimum(lo + r.integers(0, 60, n_win), n).astype(np.int64)
+    out = [np.empty(n_win, np.int64), np.empty(n_win, np.int64), np.empty(n_win)]
+    ref = [np.empty(n_win, np.int64), np.empty(n_win, np.int64), np.empty(n_win)]
+    k._windows_over(s, mu, w, 2.0, 1.5, lo, hi, *out)
+    k._windows_over_py(s, mu, w, 2.0, 1.5, lo, hi, *ref)
+    for a, b in zip(out, ref):
+        np.testing.assert_array_equal(a, b)
+    for i in range(n_win):
+        over = [j for j in range(lo[i], hi[i])
+                if s[j] > 2.0 * mu[j] + 1.5 * (max(s[j - w] - mu[j], 0.0) if j >= w else 0.0)]
+        assert (out[0][i], out[1][i]) == ((over[0], over[-1]) if over else (-1, -1))
+        assert out[2][i] == (max(s[lo[i]:hi[i]] / mu[lo[i]:hi[i]]) if hi[i] > lo[i] else -np.inf)
