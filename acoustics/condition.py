@@ -18,6 +18,7 @@ low harmonics and the mains fundamental whatever the training finds).
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -184,17 +185,31 @@ def noise_statistics(sos: np.ndarray, window_samples: int, *, n_impulse: int = 4
     and the sum of ``window_samples`` squared filtered samples is close to a Gamma
     variable of shape ``k = N**2 / (2 sum_{|m|<N} (N-|m|) rho(m)**2)`` (its exact
     mean and variance; ``rho`` the filter's normalised autocorrelation), e.g. ``N/2``
-    for unfiltered white noise.
+    for unfiltered white noise.  The filter's autocorrelation is computed once per
+    filter (the detection asks for two windows of one band).
     """
-    imp = np.zeros(n_impulse)
-    imp[0] = 1.0
-    from beadcol.acoustics._kernels import kernels
-    h = np.empty(n_impulse)
-    kernels(engine).sosfilt(np.ascontiguousarray(sos, dtype=np.float64), imp, h)
-    gain = float(h @ h)
+    sos = np.ascontiguousarray(sos, dtype=np.float64)
+    gain, r = _autocorrelation(sos.tobytes(), sos.shape[0], int(n_impulse), engine)
     N = int(window_samples)
-    spec = np.fft.rfft(h, 2 * n_impulse)
-    r = np.fft.irfft(np.abs(spec) ** 2)[:n_impulse] / gain  # rho(m), m >= 0
     m = np.arange(1, min(N, n_impulse))
     s = N * r[0] ** 2 + 2.0 * np.sum((N - m) * r[m] ** 2)
     return gain, float(N * N / (2.0 * s))
+
+
+@functools.lru_cache(maxsize=16)
+def _autocorrelation(sos_bytes: bytes, sections: int, n_impulse: int, engine: str
+                     ) -> tuple[float, np.ndarray]:
+    """Power gain of the sections (``sos_bytes``, float64, ``sections`` x 6) and their
+    impulse response's normalised autocorrelation ``rho(m)``, ``m = 0 .. n_impulse - 1``
+    (read-only)."""
+    from beadcol.acoustics._kernels import kernels
+    sos = np.frombuffer(sos_bytes, dtype=np.float64).reshape(sections, 6)
+    imp = np.zeros(n_impulse)
+    imp[0] = 1.0
+    h = np.empty(n_impulse)
+    kernels(engine).sosfilt(np.ascontiguousarray(sos), imp, h)
+    gain = float(h @ h)
+    spec = np.fft.rfft(h, 2 * n_impulse)
+    r = np.fft.irfft(np.abs(spec) ** 2)[:n_impulse] / gain  # rho(m), m >= 0
+    r.flags.writeable = False
+    return gain, r
