@@ -235,7 +235,11 @@ def pencil_rates(y: np.ndarray, *, max_poles: int = 16, floor_factor: float = 3.
     if m < 1:
         return np.zeros(0, complex)
     v = vh[:m].T
-    z = np.linalg.eigvals(np.linalg.pinv(v[:-1]) @ v[1:])
+    # the pencil's m x m matrix pinv(v[:-1]) @ v[1:]: v's columns are orthonormal, so
+    # v[:-1]^T v[:-1] = I - u u^T (u its last row), inverted by Sherman and Morrison
+    u = v[-1]
+    a = v[:-1].T @ v[1:]
+    z = np.linalg.eigvals(a + np.outer(u, u @ a) / (1.0 - u @ u))
     lam = np.log(z.astype(complex))
     return lam[lam.imag > -1e-9]
 

@@ -52,6 +52,36 @@ def test_pencil_recovers_modes():
         assert np.min(np.abs(got - lm)) < 1e-4 * abs(lm)
 
 
+def _pencil_by_svd(y, max_poles=16, floor_factor=3.0):
+    """The matrix pencil as Hua and Sarkar write it: the Hankel matrix's SVD, the
+    shifted right singular vectors' pseudo-inverse."""
+    n = y.size
+    lp = int(np.clip(round(0.5 * n), 2, n - 2))
+    hank = y[np.arange(n - lp)[:, None] + np.arange(lp + 1)[None, :]]
+    _, sv, vh = np.linalg.svd(hank, full_matrices=False)
+    floor = float(np.median(sv[sv.size // 2:]))
+    m = int(min(max_poles, np.count_nonzero(sv > floor_factor * floor), lp - 1))
+    v = vh[:m].T
+    lam = np.log(np.linalg.eigvals(np.linalg.pinv(v[:-1]) @ v[1:]).astype(complex))
+    return lam[lam.imag > -1e-9]
+
+
+@given(seed=st.integers(0, 2 ** 31), n=st.integers(40, 160), modes=st.integers(1, 4),
+       noise=st.sampled_from([1e-6, 1e-3, 3e-2]))
+@settings(max_examples=30, deadline=None)
+def test_pencil_equals_the_svd_pencil(seed, n, modes, noise):
+    """The Sherman-Morrison inverse gives the rates of the textbook pencil (SVD,
+    pseudo-inverse), the noise's weak poles included, to rounding."""
+    r = np.random.default_rng(seed)
+    lam = -r.uniform(0.005, 0.1, modes) + 2j * np.pi * r.uniform(0.02, 0.4, modes)
+    k = np.arange(n)
+    y = sum((r.standard_normal() * np.exp(1j * r.uniform(0, 2 * np.pi)) * np.exp(lm * k)).imag
+            for lm in lam) + noise * r.standard_normal(n)
+    got, want = np.sort_complex(pencil_rates(y)), np.sort_complex(_pencil_by_svd(y))
+    assert got.size == want.size
+    np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
+
+
 def _struck(t0, modes, amps, n, oversample=8, tc=15e-6, mic=(20.0, 20000.0)):
     """A click struck from rest: half-sine force of ``tc`` centred on ``t0`` (samples at
     FS) on damped modes, through a causal microphone band-pass rendered at
