@@ -184,8 +184,13 @@ def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int = 1,
 
     try:
         if workers == 1 or len(folders) <= 1:
+            from threadpoolctl import threadpool_limits
             for i, f in enumerate(folders):
-                yield finish(i, *_analyse(str(f), kwargs))
+                # BLAS on one thread, as in the workers: the analysis' matrices are small
+                # (a few dozen rows), and BLAS threads on them cost more than they save
+                with threadpool_limits(1):
+                    got = _analyse(str(f), kwargs)
+                yield finish(i, *got)
             return
         import multiprocessing as mp
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
