@@ -154,17 +154,20 @@ def _interp_ramp(xp, fp, out):
     slopes = np.empty(n_p - 1)
     for i in range(n_p - 1):
         slopes[i] = (fp[i + 1] - fp[i]) / (xp[i + 1] - xp[i])
-    j = 0
-    for i in range(out.size):
-        x = float(i)
-        if x < xp[0]:
-            out[i] = fp[0]
-        elif x >= xp[n_p - 1]:
-            out[i] = fp[n_p - 1]
-        else:
-            while xp[j + 1] <= x:
-                j += 1
-            out[i] = fp[j] if xp[j] == x else slopes[j] * (x - xp[j]) + fp[j]
+    n = out.size
+    i = 0
+    while i < n and i < xp[0]:
+        out[i] = fp[0]
+        i += 1
+    for j in range(n_p - 1):  # the samples in [xp[j], xp[j + 1])
+        sl, x0, f0, x1 = slopes[j], xp[j], fp[j], xp[j + 1]
+        while i < n and i < x1:
+            x = float(i)
+            out[i] = f0 if x == x0 else sl * (x - x0) + f0
+            i += 1
+    while i < n:
+        out[i] = fp[n_p - 1]
+        i += 1
 
 
 @jit
@@ -211,6 +214,7 @@ def _threshold_runs(s, seg_mu, size, w, r_t, jump, mu, start, end, peak):
         _interp_ramp(centres, seg_mu, mu)
     runs = 0
     inside = False
+    top = 0.0
     for j in range(n):
         ex = 0.0
         if j >= w:
@@ -218,16 +222,22 @@ def _threshold_runs(s, seg_mu, size, w, r_t, jump, mu, start, end, peak):
             ex = d if d > 0.0 else 0.0
         over = s[j] > r_t * mu[j] + jump * ex
         if over and not inside:
+            if runs > 0:
+                peak[runs - 1] = top
             start[runs] = j
-            peak[runs] = s[j] / mu[j]
+            top = s[j] / mu[j]
             runs += 1
-        elif runs > 0:
+        elif runs > 0 and s[j] > top * mu[j] * (1.0 - 1e-12):
+            # (the division only where it may exceed the peak: a quotient rounded above
+            # ``top`` has ``s > top mu (1 - 2**-53)``, far above the test's margin)
             v = s[j] / mu[j]
-            if v > peak[runs - 1]:
-                peak[runs - 1] = v
+            if v > top:
+                top = v
         if inside and not over:
             end[runs - 1] = j - 1
         inside = over
+    if runs > 0:
+        peak[runs - 1] = top
     if inside:
         end[runs - 1] = n - 1
     return runs
