@@ -264,7 +264,10 @@ def test_threshold_runs_equal_reference_and_brute_force_to_the_bit(n, w, seg, se
 def test_interp_ramp_is_numpys_interp_to_the_bit(n_p, n, step, seed):
     r = np.random.default_rng(seed)
     xp = np.cumsum(r.uniform(0.1, 2.0, n_p)) * step - 3.0  # knots on and between samples
-    xp[n_p // 2] = np.round(xp[n_p // 2])
+    h = n_p // 2
+    on = np.round(xp[h])  # (one knot on a sample, the knots kept increasing)
+    if (h == 0 or on > xp[h - 1]) and (h == n_p - 1 or on < xp[h + 1]):
+        xp[h] = on
     fp = r.standard_normal(n_p)
     out = np.empty(n)
     k._interp_ramp(xp, fp, out)
