@@ -143,6 +143,159 @@ def _sosfilt_py(sos, x, out):
 
 
 # --------------------------------------------------------------------------------------
+# the detection threshold: window energies, the local floor, runs above the threshold
+# --------------------------------------------------------------------------------------
+@jit
+def _interp_ramp(xp, fp, out):
+    """``out[i] = numpy.interp(i, xp, fp)`` for ``i = 0 .. out.size - 1`` (``xp``
+    increasing, at least two points): numpy's arithmetic (slopes computed first, the
+    value at an exact knot taken as it is), the knots walked in order."""
+    n_p = xp.size
+    slopes = np.empty(n_p - 1)
+    for i in range(n_p - 1):
+        slopes[i] = (fp[i + 1] - fp[i]) / (xp[i + 1] - xp[i])
+    n = out.size
+    i = 0
+    while i < n and i < xp[0]:
+        out[i] = fp[0]
+        i += 1
+    for j in range(n_p - 1):  # the samples in [xp[j], xp[j + 1])
+        sl, x0, f0, x1 = slopes[j], xp[j], fp[j], xp[j + 1]
+        while i < n and i < x1:
+            x = float(i)
+            out[i] = f0 if x == x0 else sl * (x - x0) + f0
+            i += 1
+    while i < n:
+        out[i] = fp[n_p - 1]
+        i += 1
+
+
+@jit
+def _window_sums(e, w, s):
+    """``s[j] = e[j] + ... + e[j+w-1]``, the last blocks summing what is left (main body
+    of the window energies in ``detect.detect_events``): differences of the running
+    sum ``c[j] = e[0] + ... + e[j-1]`` taken in index order, as ``numpy.cumsum``."""
+    n = e.size
+    c = np.empty(n + 1)
+    c[0] = 0.0
+    for j in range(n):
+        c[j + 1] = c[j] + e[j]
+    for j in range(n):
+        s[j] = c[min(j + w, n)] - c[j]
+
+
+def _window_sums_py(e, w, s):
+    c = np.concatenate([[0.0], np.cumsum(e)])
+    j = np.arange(e.size)
+    s[:] = c[np.minimum(j + w, e.size)] - c[j]
+
+
+@jit
+def _threshold_runs(s, seg_mu, size, w, r_t, jump, mu, start, end, peak):
+    """The local floor and the runs above the detection threshold (main body of
+    ``detect.detect_events``); returns the number of runs.
+
+    ``mu``: the segments' floors ``seg_mu`` placed at their centres ``size (q + 1/2)``
+    and linearly interpolated between them (:func:`_interp_ramp`; one segment:
+    constant).  Block ``j`` is over the threshold when ``s[j] > r_t mu[j] + jump
+    max(s[j-w] - mu[j], 0)`` (the second term 0 for ``j < w``); run ``r`` covers blocks
+    ``start[r] .. end[r]``, and ``peak[r]`` is the largest ``s / mu`` from ``start[r]`` to
+    the next run's start (to the end for the last).  ``start``, ``end``, ``peak`` hold
+    ``s.size // 2 + 1`` entries at least.
+    """
+    n = s.size
+    n_seg = seg_mu.size
+    if n_seg == 1:
+        mu[:] = seg_mu[0]
+    else:
+        centres = np.empty(n_seg)
+        for q in range(n_seg):
+            centres[q] = size * (q + 0.5)
+        _interp_ramp(centres, seg_mu, mu)
+    runs = 0
+    inside = False
+    top = 0.0
+    for j in range(n):
+        ex = 0.0
+        if j >= w:
+            d = s[j - w] - mu[j]
+            ex = d if d > 0.0 else 0.0
+        over = s[j] > r_t * mu[j] + jump * ex
+        if over and not inside:
+            if runs > 0:
+                peak[runs - 1] = top
+            start[runs] = j
+            top = s[j] / mu[j]
+            runs += 1
+        elif runs > 0 and s[j] > top * mu[j] * (1.0 - 1e-12):
+            # (the division only where it may exceed the peak: a quotient rounded above
+            # ``top`` has ``s > top mu (1 - 2**-53)``, far above the test's margin)
+            v = s[j] / mu[j]
+            if v > top:
+                top = v
+        if inside and not over:
+            end[runs - 1] = j - 1
+        inside = over
+    if runs > 0:
+        peak[runs - 1] = top
+    if inside:
+        end[runs - 1] = n - 1
+    return runs
+
+
+def _threshold_runs_py(s, seg_mu, size, w, r_t, jump, mu, start, end, peak):
+    n = s.size
+    j = np.arange(n)
+    mu[:] = seg_mu[0] if seg_mu.size == 1 else np.interp(j, size * (np.arange(seg_mu.size) + 0.5),
+                                                          seg_mu)
+    prev = np.concatenate([np.full(w, np.nan), s[:-w]])[:n]
+    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
+    d = np.diff(np.concatenate([[0], (s > r_t * mu + jump * excess).astype(np.int8), [0]]))
+    a, b = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+    start[:a.size], end[:a.size] = a, b
+    if a.size:
+        peak[:a.size] = np.maximum.reduceat(s / mu, a)
+    return a.size
+
+
+@jit
+def _windows_over(s, mu, w, r_t, jump, lo, hi, first, last, peak):
+    """The first pass's test in given windows of blocks (main body of
+    ``detect.locked_search``): for window ``i`` (blocks ``lo[i] .. hi[i] - 1``),
+    ``first[i]``/``last[i]`` the first and last block with ``s[j] > r_t mu[j] + jump
+    max(s[j-w] - mu[j], 0)`` (the second term 0 for ``j < w``; -1 when none) and ``peak[i]``
+    the largest ``s / mu`` in the window (-inf when it is empty)."""
+    for i in range(lo.size):
+        first[i] = -1
+        last[i] = -1
+        top = -np.inf
+        for j in range(lo[i], hi[i]):
+            ex = 0.0
+            if j >= w:
+                d = s[j - w] - mu[j]
+                ex = d if d > 0.0 else 0.0
+            if s[j] > r_t * mu[j] + jump * ex:
+                if first[i] < 0:
+                    first[i] = j
+                last[i] = j
+            v = s[j] / mu[j]
+            if v > top:
+                top = v
+        peak[i] = top
+
+
+def _windows_over_py(s, mu, w, r_t, jump, lo, hi, first, last, peak):
+    prev = np.concatenate([np.full(w, np.nan), s[:-w]])[: s.size]
+    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
+    cond = s > r_t * mu + jump * excess
+    ratio = s / mu
+    for i, (a, b) in enumerate(zip(lo, hi)):
+        over = np.flatnonzero(cond[a:b])
+        first[i], last[i] = (a + over[0], a + over[-1]) if over.size else (-1, -1)
+        peak[i] = ratio[a:b].max() if b > a else -np.inf
+
+
+# --------------------------------------------------------------------------------------
 # zero-phase windows
 # --------------------------------------------------------------------------------------
 @jit
@@ -617,6 +770,56 @@ def _aic_pick_py(w, lo, hi):
     return arg
 
 
+@jit
+def _aic_onsets(y, starts, pre, post, lo, hi, out):
+    """Each detection's change point (main body of ``classify.click_features``):
+    ``out[i] = a + _aic_pick(y[a:b], max(2, s - pre + lo - a), min(b - a - 2, s - pre +
+    hi - a))`` with ``s = starts[i]``, ``a = max(0, s - pre)``, ``b = min(n, s + post)``."""
+    n = y.size
+    for i in range(starts.size):
+        s = starts[i]
+        a, b = max(0, s - pre), min(n, s + post)
+        out[i] = a + _aic_pick(y[a:b], max(2, s - pre + lo - a), min(b - a - 2, s - pre + hi - a))
+
+
+def _aic_onsets_py(y, starts, pre, post, lo, hi, out):
+    n = y.size
+    for i, s in enumerate(starts):
+        a, b = max(0, s - pre), min(n, s + post)
+        out[i] = a + _aic_pick_py(y[a:b], max(2, s - pre + lo - a), min(b - a - 2, s - pre + hi - a))
+
+
+# --------------------------------------------------------------------------------------
+# the room's echoes: pairs of clicks, the later one quieter
+# --------------------------------------------------------------------------------------
+@jit
+def _echo_pairs(t, a, j_hi, min_delay_s, ii, jj):
+    """Every pair ``i < j < j_hi[i]`` with ``t[j] - t[i] >= min_delay_s`` and ``a[j] <
+    a[i]``, in order of ``i`` then ``j``, into ``ii``, ``jj`` (main body of
+    ``classify.find_echoes``); returns their number."""
+    m = 0
+    for i in range(t.size):
+        for j in range(i + 1, j_hi[i]):
+            if t[j] - t[i] >= min_delay_s and a[j] < a[i]:
+                ii[m] = i
+                jj[m] = j
+                m += 1
+    return m
+
+
+def _echo_pairs_py(t, a, j_hi, min_delay_s, ii, jj):
+    got_i, got_j = [], []
+    for i in range(t.size):
+        j = np.arange(i + 1, j_hi[i])
+        j = j[(t[j] - t[i] >= min_delay_s) & (a[j] < a[i])]
+        got_i.append(np.full(j.size, i))
+        got_j.append(j)
+    m = int(sum(x.size for x in got_j))
+    if m:
+        ii[:m], jj[:m] = np.concatenate(got_i), np.concatenate(got_j)
+    return m
+
+
 # --------------------------------------------------------------------------------------
 # forward model: render damped ringings
 # --------------------------------------------------------------------------------------
@@ -752,15 +955,15 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
     out[:, :] = t_off + 0.5 * (lo + hi)
 
 
-_NUMBA = SimpleNamespace(band_energy=_band_energy, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
-                         aic_pick=_aic_pick, render_clicks=_render_clicks,
+_NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums, threshold_runs=_threshold_runs, windows_over=_windows_over, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
+                         aic_pick=_aic_pick, aic_onsets=_aic_onsets, echo_pairs=_echo_pairs, render_clicks=_render_clicks,
                          inelastic_next=_inelastic_next, gather_rows=_gather_rows,
                          lagged_products=_lagged_products, box_energy=_box_energy,
                          match_rows=_match_rows,
                          phase_residuals=_phase_residuals, phase_fit=_phase_fit,
                          struck_residuals=_struck_residuals)
-_PYTHON = SimpleNamespace(band_energy=_band_energy_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
-                          aic_pick=_aic_pick_py, render_clicks=_render_clicks_py,
+_PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py, threshold_runs=_threshold_runs_py, windows_over=_windows_over_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
+                          aic_pick=_aic_pick_py, aic_onsets=_aic_onsets_py, echo_pairs=_echo_pairs_py, render_clicks=_render_clicks_py,
                           inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
                           lagged_products=_lagged_products_py, box_energy=_box_energy_py,
                           match_rows=_match_rows_py,

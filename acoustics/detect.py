@@ -117,46 +117,27 @@ class Events:
                 f"energy decay {d})")
 
 
-def _window_sum(e: np.ndarray, w: int) -> np.ndarray:
-    """``S_j = e[j] + ... + e[j+w-1]`` (the last blocks sum what is left)."""
-    c = np.concatenate([[0.0], np.cumsum(e)])
-    j = np.arange(e.size)
-    return c[np.minimum(j + w, e.size)] - c[j]
-
-
-def _floor(s: np.ndarray, seg_blocks: int, q: float, k: float) -> np.ndarray:
-    """Noise mean of ``s`` per block: the ``q`` quantile per segment over the Gamma
-    quantile, interpolated between segment centres."""
-    n = s.size
+def _threshold_runs(e, w, k, alpha, seg_blocks, r_fixed=None, engine="auto"):
+    """Window energies ``S`` (:func:`._kernels._window_sums`), the floor (per segment of
+    ``seg_blocks`` the 10 % quantile of ``S`` over the Gamma quantile, interpolated
+    between segment centres), the threshold ``r_T`` and the runs above it with their
+    peak ``S / floor`` (:func:`._kernels._threshold_runs`)."""
+    kern = kernels(engine)
+    n = e.size
+    s = np.empty(n)
+    kern.window_sums(np.ascontiguousarray(e, dtype=np.float64), int(w), s)
     n_seg = max(1, int(round(n / seg_blocks)))
     size = n // n_seg
-    g = float(gamma_quantile(q, k))
-    mu = np.quantile(s[: n_seg * size].reshape(n_seg, size), q, axis=1, method="lower") / g
-    mu = np.maximum(mu, np.finfo(float).tiny)
-    if n_seg == 1:
-        return np.full(n, mu[0])
-    centres = size * (np.arange(n_seg) + 0.5)
-    return np.interp(np.arange(n), centres, mu)
-
-
-def _runs(cond: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """First and last index of each run of True."""
-    d = np.diff(np.concatenate([[0], cond.astype(np.int8), [0]]))
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
-
-
-def _threshold_runs(e, w, k, alpha, seg_blocks, r_fixed=None):
-    s = _window_sum(e, w)
-    mu = _floor(s, seg_blocks, 0.1, k)
-    m = max(1.0, e.size / w)
+    q = 0.1
+    kth = int(math.floor((size - 1) * q))  # (numpy's quantile method 'lower')
+    seg = np.partition(s[: n_seg * size].reshape(n_seg, size), kth, axis=1)[:, kth]
+    seg = np.maximum(seg / float(gamma_quantile(q, k)), np.finfo(float).tiny)
+    m = max(1.0, n / w)
     r_t = float(gamma_quantile(1.0 - alpha / m, k)) if r_fixed is None else float(r_fixed)
-    prev = np.concatenate([np.full(w, np.nan), s[:-w]])[: s.size]
-    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
-    cond = s > r_t * mu + JUMP_FACTOR * excess
-    a, b = _runs(cond)
-    peak = np.maximum.reduceat(s / mu, a) if a.size else np.zeros(0)
-    # (reduceat runs from a[i] to a[i+1]: the blocks between runs are below the peak)
-    return s, mu, r_t, a, b, peak
+    mu = np.empty(n)
+    a, b, peak = np.empty(n // 2 + 1, np.int64), np.empty(n // 2 + 1, np.int64), np.empty(n // 2 + 1)
+    runs = kern.threshold_runs(s, seg, size, int(w), r_t, JUMP_FACTOR, mu, a, b, peak)
+    return s, mu, r_t, a[:runs].copy(), b[:runs].copy(), peak[:runs].copy()
 
 
 def _decay_time(e, mu_block, a, peak, block_s, n_loud=40):
@@ -227,7 +208,8 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
     if window_s is None:
         w = max(1, int(round(1e-3 / block)))
         _, k = noise_statistics(band.sos, w * bs, engine=engine)
-        s, mu, _, a, _, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio)
+        s, mu, _, a, _, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio,
+                                                 engine)
         decay = _decay_time(e, mu / w, a, peak, block)
         if decay is not None:
             w = int(np.clip(round(1.26 * decay / block), round(0.3e-3 / block),
@@ -236,7 +218,8 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
     else:
         w = max(1, int(round(window_s / block)))
     _, k = noise_statistics(band.sos, w * bs, engine=engine)
-    s, mu, r_t, a, b, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio)
+    s, mu, r_t, a, b, peak = _threshold_runs(e, w, k, alpha, seg_blocks, threshold_ratio,
+                                             engine)
     return Events(start_block=a.astype(np.int64), end_block=b.astype(np.int64),
                   peak_ratio=peak, block_samples=bs, window_blocks=w, threshold_ratio=r_t,
                   dof=k, alpha=alpha, energy=e, window_energy=s, floor=mu,
@@ -348,7 +331,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
                   min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
                   matched: bool = True, matched_length_s: float = 4e-3,
-                  matched_half_width_s: float = 0.3e-3) -> LockedSearch:
+                  matched_half_width_s: float = 0.3e-3, engine: str = "auto") -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
@@ -374,7 +357,8 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     within ``gap_s`` of a found impact are not searched, nor those holding a click
     the first pass detected and classified (``clicks_s``: an echo or a bead-bead
     click recurring at a fixed phase is not a landing).  Chaotic states (no
-    phase-locking) are left as they are.
+    phase-locking) are left as they are.  ``engine`` (``'auto'``, ``'numba'``,
+    ``'python'``) runs the windows' test (:func:`._kernels._windows_over`) or its reference.
     """
     t = np.sort(np.asarray(impact_times_s, float))
     fs = float(sample_rate_hz)
@@ -429,10 +413,15 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     m = max(1.0, cand.size * (2 * half + 1) / w)
     r_t = float(gamma_quantile(1.0 - alpha / m, events.dof))
     s_, mu = events.window_energy, events.floor
-    prev = np.concatenate([np.full(w, np.nan), s_[:-w]])[: s_.size]
-    excess = np.where(np.isfinite(prev), np.maximum(prev - mu, 0.0), 0.0)
-    ratio = s_ / mu
-    cond = s_ > r_t * mu + JUMP_FACTOR * excess  # (the first pass's test: not a ringing's tail)
+    n_blk = s_.size
+    # each window's blocks over the first pass's test (not a ringing's tail) and its
+    # largest S / floor, tested in the windows only (_kernels._windows_over)
+    mid = [int(round(tc / block_s)) for tc in cand]
+    w_lo = np.array([max(0, i - half - w) for i in mid], np.int64)
+    w_hi = np.array([min(n_blk, i + half + 1) for i in mid], np.int64)
+    first, last = np.empty(w_lo.size, np.int64), np.empty(w_lo.size, np.int64)
+    top = np.empty(w_lo.size)
+    kernels(engine).windows_over(s_, mu, int(w), r_t, JUMP_FACTOR, w_lo, w_hi, first, last, top)
     mf = None
     if matched and cand.size and events.band_passed is not None:
         length = matched_length_s
@@ -442,14 +431,12 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
            if mf is not None else np.inf)
     found, onset = [], []
-    for tc in cand:
-        a = int(round(tc / block_s)) - half - w  # (S_j sums the w blocks from j on)
-        a, b = max(0, a), min(ratio.size, int(round(tc / block_s)) + half + 1)
-        if b - a < 1:
+    for i, tc in enumerate(cand):
+        # (S_j sums the w blocks from j on: the window from w blocks before)
+        if w_hi[i] - w_lo[i] < 1:
             continue
-        over = np.flatnonzero(cond[a:b])
-        if over.size:
-            found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
+        if first[i] >= 0:
+            found.append((int(first[i]), int(last[i]), float(top[i])))
             onset.append(-1)
             continue
         if mf is not None:
@@ -458,9 +445,8 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
             if hi > lo:
                 j = lo + int(np.argmax(mf.z[lo:hi]))
                 if mf.z[j] > z_t:
-                    blk = min(ratio.size - 1, (j + mf.lead_samples) // bs)
-                    found.append((blk, min(ratio.size - 1, blk + w - 1),
-                                  float(ratio[blk])))
+                    blk = min(n_blk - 1, (j + mf.lead_samples) // bs)
+                    found.append((blk, min(n_blk - 1, blk + w - 1), float(s_[blk] / mu[blk])))
                     onset.append(j + mf.lead_samples)
     if not found:
         out = empty(n_locked, int(cand.size), r_t, centres)

@@ -224,3 +224,110 @@ def test_ringing_fit_kernels_agree_with_reference(m, kf, seed):
     k._struck_residuals_py(y, t0s, lam, gain, f, s2)
     np.testing.assert_allclose(s1, s2, rtol=1e-9, atol=1e-9 * yy.max())
     assert np.all(s1 >= -1e-9 * yy.max()) and np.all(s1 <= yy[:, None] * (1 + 1e-9))
+
+
+@given(n=st.integers(60, 3000), w=st.integers(1, 40), seg=st.integers(10, 400),
+       seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_threshold_runs_equal_reference_and_brute_force_to_the_bit(n, w, seg, seed):
+    from beadcol.acoustics.detect import _threshold_runs, gamma_quantile
+    r = np.random.default_rng(seed)
+    e = r.gamma(2.0, 1.0, n) * np.exp(np.linspace(0, 1, n))  # a drifting floor
+    hit = r.choice(n, size=max(1, n // 50), replace=False)
+    e[hit] += r.exponential(60.0, hit.size)  # sparse clicks
+    got = _threshold_runs(e, w, 3.0, 0.01, seg, engine="numba")
+    ref = _threshold_runs(e, w, 3.0, 0.01, seg, engine="python")
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(a, b)
+    s, mu, r_t, a, b, peak = got
+    # brute force, from the definitions (the floor: numpy's quantile and interp)
+    np.testing.assert_allclose(s, [e[j:j + w].sum() for j in range(n)], rtol=1e-12, atol=1e-9)
+    n_seg = max(1, int(round(n / seg)))
+    size = n // n_seg
+    q = np.quantile(s[: n_seg * size].reshape(n_seg, size), 0.1, axis=1, method="lower")
+    q = q / float(gamma_quantile(0.1, 3.0))
+    np.testing.assert_array_equal(mu, np.full(n, q[0]) if n_seg == 1 else
+                                  np.interp(np.arange(n), size * (np.arange(n_seg) + 0.5), q))
+    cond = np.array([s[j] > r_t * mu[j] + 1.5 * (max(s[j - w] - mu[j], 0.0) if j >= w else 0.0)
+                     for j in range(n)])
+    starts = [j for j in range(n) if cond[j] and (j == 0 or not cond[j - 1])]
+    ends = [j for j in range(n) if cond[j] and (j == n - 1 or not cond[j + 1])]
+    np.testing.assert_array_equal(a, starts)
+    np.testing.assert_array_equal(b, ends)
+    bounds = list(starts[1:]) + [n]
+    np.testing.assert_array_equal(peak, [np.max(s[i:j] / mu[i:j]) for i, j in zip(starts, bounds)])
+
+
+@given(n_p=st.integers(2, 30), n=st.integers(1, 2000), step=st.sampled_from([1.0, 0.5, 7.25, 100.0]),
+       seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_interp_ramp_is_numpys_interp_to_the_bit(n_p, n, step, seed):
+    r = np.random.default_rng(seed)
+    xp = np.cumsum(r.uniform(0.1, 2.0, n_p)) * step - 3.0  # knots on and between samples
+    h = n_p // 2
+    on = np.round(xp[h])  # (one knot on a sample, the knots kept increasing)
+    if (h == 0 or on > xp[h - 1]) and (h == n_p - 1 or on < xp[h + 1]):
+        xp[h] = on
+    fp = r.standard_normal(n_p)
+    out = np.empty(n)
+    k._interp_ramp(xp, fp, out)
+    np.testing.assert_array_equal(out, np.interp(np.arange(n), xp, fp))
+
+
+@given(k_clicks=st.integers(0, 60), seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_echo_pairs_equal_reference_and_brute_force(k_clicks, seed):
+    r = np.random.default_rng(seed)
+    t = np.sort(r.uniform(0, 0.5, k_clicks))
+    a = r.integers(1, 4, k_clicks).astype(float)  # ties: equal loudness is no echo
+    j_hi = np.searchsorted(t, t + 25e-3, side="right").astype(np.int64)
+    cap = int(np.sum(np.maximum(j_hi - np.arange(k_clicks) - 1, 0)))
+    got = [np.empty(cap, np.int64) for _ in range(4)]
+    m1 = k._echo_pairs(t, a, j_hi, 4e-3, got[0], got[1])
+    m2 = k._echo_pairs_py(t, a, j_hi, 4e-3, got[2], got[3])
+    brute = [(i, j) for i in range(k_clicks) for j in range(i + 1, k_clicks)
+             if 4e-3 <= t[j] - t[i] <= 25e-3 and a[j] < a[i]]
+    assert m1 == m2 == len(brute)
+    assert list(zip(got[0][:m1], got[1][:m1])) == brute
+    assert list(zip(got[2][:m2], got[3][:m2])) == brute
+
+
+@given(seed=st.integers(0, 2 ** 31), n_starts=st.integers(0, 12))
+@settings(max_examples=25, deadline=None)
+def test_aic_onsets_are_each_windows_change_point(seed, n_starts):
+    r = np.random.default_rng(seed)
+    y = r.standard_normal(3000)
+    starts = np.sort(r.integers(0, 3000, n_starts)).astype(np.int64)
+    for s in starts:
+        y[s:s + 40] *= 30.0
+    a, b = np.empty(n_starts, np.int64), np.empty(n_starts, np.int64)
+    k._aic_onsets(y, starts, 50, 120, 40, 70, a)
+    k._aic_onsets_py(y, starts, 50, 120, 40, 70, b)
+    np.testing.assert_array_equal(a, b)
+    for i, s in enumerate(starts):
+        lo_, hi_ = max(0, s - 50), min(3000, s + 120)
+        assert a[i] == lo_ + k._aic_pick(y[lo_:hi_], max(2, s - 50 + 40 - lo_),
+                                         min(hi_ - lo_ - 2, s - 50 + 70 - lo_))
+
+
+@given(n=st.integers(20, 800), w=st.integers(1, 30), n_win=st.integers(0, 20),
+       seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_windows_over_equal_reference_and_brute_force(n, w, n_win, seed):
+    r = np.random.default_rng(seed)
+    s = r.gamma(3.0, 1.0, n)
+    s[r.choice(n, max(1, n // 30), replace=False)] += 40.0
+    mu = np.exp(np.linspace(0.5, 1.0, n))
+    lo = r.integers(0, n, n_win).astype(np.int64)
+    hi = np.minimum(lo + r.integers(0, 60, n_win), n).astype(np.int64)
+    out = [np.empty(n_win, np.int64), np.empty(n_win, np.int64), np.empty(n_win)]
+    ref = [np.empty(n_win, np.int64), np.empty(n_win, np.int64), np.empty(n_win)]
+    k._windows_over(s, mu, w, 2.0, 1.5, lo, hi, *out)
+    k._windows_over_py(s, mu, w, 2.0, 1.5, lo, hi, *ref)
+    for a, b in zip(out, ref):
+        np.testing.assert_array_equal(a, b)
+    for i in range(n_win):
+        over = [j for j in range(lo[i], hi[i])
+                if s[j] > 2.0 * mu[j] + 1.5 * (max(s[j - w] - mu[j], 0.0) if j >= w else 0.0)]
+        assert (out[0][i], out[1][i]) == ((over[0], over[-1]) if over else (-1, -1))
+        assert out[2][i] == (max(s[lo[i]:hi[i]] / mu[lo[i]:hi[i]]) if hi[i] > lo[i] else -np.inf)
