@@ -56,16 +56,48 @@ def test_filtfilt_rows_agree_and_are_zero_phase(rng):
     np.testing.assert_allclose(a[2], ref[300:380], rtol=1e-9, atol=1e-12)
 
 
+def _aic_argmin_brute(w, lo, hi):
+    """The change point minimising k log var(w[:k]) + (n - k) log var(w[k:]), from running
+    sums over every k at once (a reference written apart from the kernel's loop)."""
+    n = w.size
+    k = np.arange(1, n)
+    c1, c2 = np.cumsum(w)[:-1], np.cumsum(w ** 2)[:-1]
+    v1 = c2 / k - (c1 / k) ** 2
+    t1, t2 = w.sum() - c1, (w ** 2).sum() - c2
+    v2 = t2 / (n - k) - (t1 / (n - k)) ** 2
+    ok = (k >= max(lo, 2)) & (k < min(hi, n - 2)) & (v1 > 0) & (v2 > 0)
+    a = np.where(ok, k * np.log(np.where(ok, v1, 1.0)) + (n - k) * np.log(np.where(ok, v2, 1.0)),
+                 np.inf)
+    return int(k[np.argmin(a)])
+
+
 @given(n=st.integers(60, 200), cut=st.floats(0.25, 0.75), seed=st.integers(0, 2 ** 31))
 @settings(max_examples=30, deadline=None)
-def test_aic_pick_agrees_and_finds_a_variance_step(n, cut, seed):
+def test_aic_pick_agrees_with_its_reference_and_a_brute_force(n, cut, seed):
     r = np.random.default_rng(seed)
     w = r.standard_normal(n)
-    c = int(cut * n)
-    w[c:] *= 20.0
+    w[int(cut * n):] *= 20.0
     got = k._aic_pick(w, 0, n)
     assert got == k._aic_pick_py(w, 0, n)
-    assert abs(got - c) <= 3
+    assert got == _aic_argmin_brute(w, 0, n)
+
+
+def test_aic_pick_finds_a_variance_step():
+    """A 20x step in the noise's scale is found where it is: an estimate, so judged over many
+    draws (fixed seeds), not on each: the first samples after the step can be small by chance
+    and the pick then lands a few samples late."""
+    r = np.random.default_rng(20261222)
+    err = []
+    for _ in range(1000):
+        n = int(r.integers(60, 201))
+        c = int(r.uniform(0.25, 0.75) * n)
+        w = r.standard_normal(n)
+        w[c:] *= 20.0
+        err.append(abs(k._aic_pick(w, 0, n) - c))
+    err = np.asarray(err)
+    assert np.mean(err <= 1) >= 0.97
+    assert np.mean(err <= 3) >= 0.995
+    assert err.max() <= 8
 
 
 def test_render_clicks_agree():
