@@ -278,8 +278,13 @@ def _analyse_video(exp: Experiment, progress: bool) -> tuple[np.ndarray, dict]:
 
 def _analyse_audio(exp: Experiment, progress: bool) -> tuple[np.ndarray, dict]:
     """acoustics -> (flight times (s), details).  One trace takes well under a second: no bar."""
+    from threadpoolctl import threadpool_limits
+
     from beadcol.acoustics import analyse_run
-    res = analyse_run(exp.folder)
+    # BLAS on one thread, as ``beadcol audio`` runs it: the analysis' matrices are a few
+    # dozen rows, and two BLAS threads on them made one trace about 3x slower
+    with threadpool_limits(1):
+        res = analyse_run(exp.folder)
     det = {"branches_s": np.asarray(res.branches_s, float).tolist(), "period": res.period,
            "impacts": int(len(res.flight_times_s) + 1)}
     return np.asarray(res.flight_times_s, float), det
