@@ -17,7 +17,9 @@
    from the first and from the analysis), for each of --lab-cases (its robustness matrix's
    names: 'clean', one nuisance, 'all'); beside eps, the h_cm the vision pipeline measured
    against the truth of the same frames, so that a vision error shows as such.
-3. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
+3. With --wall-friction LIST, only the fit's accuracy on recordings of the soft-sphere
+   column with wall friction (beadcol.benchmarks.fit_losses).
+4. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
    fit of the aluminium demo trace) and how the run time trades against the error of eps:
    periods per design point and replicates.
 """
@@ -52,6 +54,8 @@ def register_args(p) -> None:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quick", action="store_true", help="40 recordings, 1 pipeline run, no trade-off")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    from beadcol.benchmarks import fit_losses
+    fit_losses.register_args(p)
 
 
 def _coverage(n, lo, hi, ex, settings, seed=7):
@@ -165,6 +169,9 @@ def _tradeoff(ex, lo, hi):
 
 
 def run(args) -> int:
+    if args.wall_friction is not None:  # the losses part alone (benchmarks/fit_losses.py)
+        from beadcol.benchmarks import fit_losses
+        return fit_losses.run(args)
     from beadcol.fitting.executor import make_executor, warm_kernels
     from beadcol.fitting.fit import FitSettings
     lo, hi = (float(x) for x in args.eps_truth.split(","))
