@@ -258,9 +258,13 @@ def run(args) -> int:
                       f"{s['within']}/{s['recordings']} within 0.01, {s['in95']}/"
                       f"{s['recordings']} inside their 95 % interval", flush=True)
             f = out["target_fails_at_m_s2"]
+            per = (f"; {rows[0]['dem_s']:.1f} s per soft-sphere recording (wall time on "
+                   f"{args.workers or os.cpu_count()} workers), "
+                   f"{np.median([r['fit_s'] for r in rows]):.1f} s per fit") if rows else ""
             print("[wall friction] the +-0.01 target "
                   + (f"fails from {f:g} m/s^2 on" if f is not None else
-                     "holds at every strength tried") + f" ({out['wall_s']:.0f} s)", flush=True)
+                     "holds at every strength tried") + f" ({out['wall_s']:.0f} s{per})",
+                  flush=True)
     if args.json:
         from beadcol.common.tables import jsonable
         print(json.dumps(jsonable(out)))
