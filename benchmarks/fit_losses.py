@@ -11,9 +11,9 @@ mean bias and how many recordings are within +-0.01 of the truth, and the weakes
 at which the +-0.01 target fails.
 
 First, the two models are compared without friction (``--compare-seeds``; 0 skips): h_cm and
-rho(z) of the soft-sphere column at contact times t_c and t_c/2 against the event-driven
+rho(z) of the soft-sphere column at its default contact time t_c and t_c/2 against the event-driven
 column's, N = 10, eps = 0.92, eps_plate = 1, the paper's Fig. 10 conditions (f = 21 Hz,
-A = 1.97 mm, Gamma = 3.5), each with the spread of its seeds as its error bar.
+A = 1.97 mm, Gamma = 3.5), with error bars from blocks of the runs (:func:`compare_engines`).
 """
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def register_args(p) -> None:
 
 def dem_heights(eps: float, seed: int, *, eps_plate: float = 1.0, wall_decel_m_s2: float = 0.0,
                 n_frames: int = 300, fps: float = 50.0, transient_periods: float = 200.0,
-                contact_time_s: float = 1e-4, conditions: dict | None = None):
+                contact_time_s: float | None = None, conditions: dict | None = None):
     """Bead heights (mm, shape (n_frames, N)) of the soft-sphere column at the frame times
     after the transient, and the run's h_cm (mm) over the same window."""
     from beadcol.sim.dem import DemParams, simulate_dem
@@ -52,7 +52,7 @@ def dem_heights(eps: float, seed: int, *, eps_plate: float = 1.0, wall_decel_m_s
     p = DemParams(beads=c["beads"], eps=eps, eps_plate=eps_plate,
                   frequency_hz=c["frequency_hz"], amplitude_m=c["amplitude_m"],
                   diameter_m=c["diameter_m"], wall_decel_m_s2=wall_decel_m_s2,
-                  contact_time_s=contact_time_s)
+                  **({} if contact_time_s is None else {"contact_time_s": contact_time_s}))
     periods = transient_periods + n_frames / fps * c["frequency_hz"] + 0.05
     r = simulate_dem(p, periods=periods, transient_periods=transient_periods, seed=seed,
                      frame_rate_hz=fps)
@@ -169,16 +169,21 @@ def r_start(periods: float) -> float:
 
 
 def compare_engines(seeds: int, ex, *, periods: float = 1000.0, fps: float = 97.0,
-                    contact_times_s=(1e-4, 5e-5), bin_mm: float = 1.495) -> dict:
+                    contact_times_s=(2.5e-5, 1.25e-5), bin_mm: float = 1.495,
+                    blocks_per_run: int = 8) -> dict:
     """h_cm and rho(z) of the soft-sphere column (at each contact time) against the
     event-driven column's, friction 0, N = 10, eps = 0.92, eps_plate = 1, Gamma = 3.5.
 
-    Each model runs ``seeds`` seeds of ``periods`` periods (h_cm averaged over the last
-    four fifths); rho(z) is the histogram of the bead centres sampled at ``fps`` (a rate
-    incommensurate with the drive) in bins of ``bin_mm`` (d/2), in beads per mm.  Error bars
-    are the standard errors of the seeds' means.  Returns per model: h_cm_mm, h_cm_se_mm,
-    and against the event-driven column: the h_cm difference in its combined sigma, and
-    chi2 of the profiles over the bins where either holds beads (and its bin count)."""
+    Each model runs ``seeds`` seeds of ``periods`` periods; the bead centres are sampled at
+    ``fps`` (a rate incommensurate with the drive) over the last four fifths, and each run's
+    samples are cut into ``blocks_per_run`` consecutive blocks (~4.8 s each at the defaults,
+    far longer than the column's correlation time), so that the error bars come from
+    ``seeds * blocks_per_run`` blocks.  h_cm is the samples' mean height (mm); rho(z) their
+    histogram in bins of ``bin_mm`` (d/2), in beads per mm.  Returns per model h_cm_mm,
+    h_cm_se_mm and, against the event-driven column, the h_cm difference in its combined
+    sigma and chi2 of the profiles over the bins where either holds beads (``rho_bins``);
+    ``event_driven_halves`` is the same chi2 of the event-driven column's first half of seeds
+    against its second (the statistic's own null)."""
     jobs_ed = [(s, periods, fps) for s in range(1, seeds + 1)]
     mapper = ex.map if ex is not None else map
     ed = list(mapper(_ed_job, jobs_ed))
@@ -187,25 +192,35 @@ def compare_engines(seeds: int, ex, *, periods: float = 1000.0, fps: float = 97.
     edges = np.arange(0.0, 80.0 + bin_mm, bin_mm)
 
     def stats(rs):
-        h = np.array([r[0] for r in rs])
-        prof = np.array([np.histogram(r[1].ravel(), edges)[0] / r[1].shape[0] / bin_mm
-                         for r in rs])
-        return (h.mean(), h.std(ddof=1) / math.sqrt(h.size), prof.mean(axis=0),
-                prof.std(axis=0, ddof=1) / math.sqrt(h.size))
+        h, prof = [], []
+        for _, z in rs:
+            for b in np.array_split(z, blocks_per_run):
+                h.append(b.mean())
+                prof.append(np.histogram(b.ravel(), edges)[0] / b.shape[0] / bin_mm)
+        h, prof = np.array(h), np.array(prof)
+        m = h.size
+        return h.mean(), h.std(ddof=1) / math.sqrt(m), prof.mean(axis=0), \
+            prof.std(axis=0, ddof=1) / math.sqrt(m)
 
-    h_e, se_e, p_e, pse_e = stats(ed)
-    out = {"event_driven": {"h_cm_mm": h_e, "h_cm_se_mm": se_e, "seeds": seeds}, "periods": periods,
-           "bin_mm": bin_mm, "z_mm": (0.5 * (edges[1:] + edges[:-1])).tolist(),
-           "rho_event_driven_per_mm": p_e.tolist()}
-    for tc, rs in dem.items():
-        h, se, p, pse = stats(rs)
-        var = pse ** 2 + pse_e ** 2
+    def chi2(a, b):
+        var = a[3] ** 2 + b[3] ** 2
         ok = var > 0
-        chi2 = float(np.sum((p[ok] - p_e[ok]) ** 2 / var[ok]))
-        out[f"dem_tc_{tc:g}_s"] = {"contact_time_s": tc, "h_cm_mm": h, "h_cm_se_mm": se,
-                                   "h_cm_diff_sigma": (h - h_e) / math.hypot(se, se_e),
-                                   "rho_chi2": chi2, "rho_bins": int(ok.sum()),
-                                   "rho_per_mm": p.tolist()}
+        return float(np.sum((a[2][ok] - b[2][ok]) ** 2 / var[ok])), int(ok.sum())
+
+    s_ed = stats(ed)
+    out = {"event_driven": {"h_cm_mm": s_ed[0], "h_cm_se_mm": s_ed[1], "seeds": seeds},
+           "periods": periods, "bin_mm": bin_mm, "blocks": seeds * blocks_per_run,
+           "z_mm": (0.5 * (edges[1:] + edges[:-1])).tolist(),
+           "rho_event_driven_per_mm": s_ed[2].tolist()}
+    if seeds >= 2:
+        c, k = chi2(stats(ed[:seeds // 2]), stats(ed[seeds // 2:]))
+        out["event_driven_halves"] = {"rho_chi2": c, "rho_bins": k}
+    for tc, rs in dem.items():
+        s = stats(rs)
+        c, k = chi2(s, s_ed)
+        out[f"dem_tc_{tc:g}_s"] = {"contact_time_s": tc, "h_cm_mm": s[0], "h_cm_se_mm": s[1],
+                                   "h_cm_diff_sigma": (s[0] - s_ed[0]) / math.hypot(s[1], s_ed[1]),
+                                   "rho_chi2": c, "rho_bins": k, "rho_per_mm": s[2].tolist()}
     return out
 
 
@@ -227,10 +242,14 @@ def run(args) -> int:
             out["compare_engines"] = cmp
             if not args.json:
                 e = cmp["event_driven"]
+                hv = cmp.get("event_driven_halves")
+                halves = (f"; its halves of seeds against each other: rho(z) chi2 "
+                          f"{hv['rho_chi2']:.1f} over {hv['rho_bins']} bins") if hv else ""
                 print(f"[reference column] N=10, eps 0.92, eps_p 1, Gamma 3.5, friction 0, "
-                      f"{args.compare_seeds} seeds x {cmp['periods']:g} periods each: "
-                      f"event-driven h_cm {e['h_cm_mm']:.3f} +- {e['h_cm_se_mm']:.3f} mm  "
-                      f"({time.perf_counter() - t:.0f} s)", flush=True)
+                      f"{args.compare_seeds} seeds x {cmp['periods']:g} periods each "
+                      f"({cmp['blocks']} blocks): event-driven h_cm {e['h_cm_mm']:.3f} +- "
+                      f"{e['h_cm_se_mm']:.3f} mm{halves}  ({time.perf_counter() - t:.0f} s)",
+                      flush=True)
                 for k, v in cmp.items():
                     if k.startswith("dem_"):
                         print(f"[reference column]   soft-sphere, t_c {v['contact_time_s']:g} s: "

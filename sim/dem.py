@@ -89,8 +89,11 @@ class DemParams:
         Bead diameter d (m, > 0).
     contact_time_s : float
         Duration t_c of an isolated collision (s, > 0); sets the stiffness (module
-        docstring).  Default 1e-4 s: 1/480 of the 21-Hz period, and N t_c = 1 ms for N = 10
-        against flights of ~20-50 ms.
+        docstring).  Default 2.5e-5 s: 1/1900 of the 21-Hz period, N t_c = 0.25 ms for
+        N = 10 against flights of ~20-50 ms.  Measured against the event-driven column
+        (N = 10, eps = 0.92, Gamma = 3.5; docs/sim.md): h_cm agrees within 0.1 mm at 1e-4,
+        5e-5 and 2.5e-5 s, rho(z) only at 2.5e-5 s (at 1e-4 s the top bead's highest
+        excursions are ~15 % more frequent).
     steps_per_contact : int
         Time steps per contact time (>= 10): dt = contact_time_s / steps_per_contact.
     wall_decel_m_s2 : float
@@ -112,7 +115,7 @@ class DemParams:
     frequency_hz: float = 21.0
     amplitude_m: float = 1.97e-3
     diameter_m: float = 2.99e-3
-    contact_time_s: float = 1e-4
+    contact_time_s: float = 2.5e-5
     steps_per_contact: int = 40
     wall_decel_m_s2: float = 0.0
     wall_gamma_1_s: float = 0.0

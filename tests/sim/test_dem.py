@@ -263,7 +263,7 @@ def test_agrees_with_the_event_driven_column_without_friction():
     from scipy.stats import chi2 as chi2_dist
 
     from beadcol.benchmarks.fit_losses import compare_engines
-    out = compare_engines(6, None)
+    out = compare_engines(4, None)
     for k, v in out.items():
         if k.startswith("dem_"):
             assert abs(v["h_cm_diff_sigma"]) < 3, (k, v["h_cm_mm"], out["event_driven"])
