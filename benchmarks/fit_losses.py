@@ -231,7 +231,16 @@ def run(args) -> int:
     import platform
 
     from beadcol.fitting.executor import make_executor, warm_kernels
-    strengths = [float(x) for x in args.wall_friction.split(",") if x.strip()]
+    from beadcol.common.errors import ParameterError, check_finite
+    try:
+        strengths = [check_finite("--wall-friction", x, lo=0, unit="m/s^2")
+                     for x in args.wall_friction.split(",") if x.strip()]
+    except ParameterError as exc:
+        raise ParameterError(f"{exc} (expected a comma-separated list of decelerations, "
+                             f"got {args.wall_friction!r})") from None
+    if not strengths:
+        raise ParameterError(f"--wall-friction: expected at least one deceleration (m/s^2), "
+                             f"got {args.wall_friction!r}")
     warm_kernels()
     out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                        "load_1min": os.getloadavg()[0]}}
