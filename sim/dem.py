@@ -91,9 +91,8 @@ class DemParams:
         Duration t_c of an isolated collision (s, > 0); sets the stiffness (module
         docstring).  Default 2.5e-5 s: 1/1900 of the 21-Hz period, N t_c = 0.25 ms for
         N = 10 against flights of ~20-50 ms.  Measured against the event-driven column
-        (N = 10, eps = 0.92, Gamma = 3.5; docs/sim.md): h_cm agrees within 0.1 mm at 1e-4,
-        5e-5 and 2.5e-5 s, rho(z) only at 2.5e-5 s (at 1e-4 s the top bead's highest
-        excursions are ~15 % more frequent).
+        (N = 10, eps = 0.92, Gamma = 3.5; docs/sim.md): h_cm agrees within 0.3 mm from 1e-4
+        to 1.25e-5 s; rho(z)'s top tail is ~15 % high at 1e-4 s, less from 2.5e-5 s on.
     steps_per_contact : int
         Time steps per contact time (>= 10): dt = contact_time_s / steps_per_contact.
     wall_decel_m_s2 : float
