@@ -39,7 +39,7 @@ def register_args(p) -> None:
                    help="the recordings' eps_plate (default 0.95, inside the fit's prior)")
     p.add_argument("--compare-seeds", type=int, default=4,
                    help="seeds per model of the soft-sphere/event-driven comparison "
-                        "(default 4; 0 skips it)")
+                        "at t_c and t_c/2 (default 4, about 10 min on 2 workers; 0 skips it)")
 
 
 def dem_heights(eps: float, seed: int, *, eps_plate: float = 1.0, wall_decel_m_s2: float = 0.0,
