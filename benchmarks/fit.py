@@ -27,7 +27,9 @@
    recordings share one design's simulations (24 points x 4 seeds, eps_plate 1) through
    the store; own: each fitted as beadcol fit fits a video, simulations of its own.
    Prints the coverage, the SBC ranks and the cost per recording.
-4. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
+4. With --wall-friction LIST, only the fit's accuracy on recordings of the soft-sphere
+   column with wall friction (beadcol.benchmarks.fit_losses).
+5. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
    fit of the aluminium demo trace) and how the run time trades against the error of eps:
    periods per design point and replicates.
 """
@@ -76,6 +78,8 @@ def register_args(p) -> None:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quick", action="store_true", help="40 recordings, 1 pipeline run, no trade-off")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    from beadcol.benchmarks import fit_losses
+    fit_losses.register_args(p)
 
 
 def _coverage(n, lo, hi, ex, settings, seed=7):
@@ -237,6 +241,9 @@ def _workers(args) -> int:
 
 
 def run(args) -> int:
+    if args.wall_friction is not None:  # the losses part alone (benchmarks/fit_losses.py)
+        from beadcol.benchmarks import fit_losses
+        return fit_losses.run(args)
     from beadcol.fitting.executor import make_executor, warm_kernels
     from beadcol.fitting.fit import FitSettings
     lo, hi = (float(x) for x in args.eps_truth.split(","))
