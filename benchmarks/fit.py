@@ -27,7 +27,7 @@
    recordings share one design's simulations (24 points x 4 seeds, eps_plate 1) through
    the store; own: each fitted as beadcol fit fits a video, simulations of its own.
    Prints the coverage, the SBC ranks and the cost per recording.
-4. With --wall-friction LIST, only the fit's accuracy on recordings of the soft-sphere
+4. With --wall-decel-m-s2 LIST, only the fit's accuracy on recordings of the soft-sphere
    column with wall friction (beadcol.benchmarks.fit_losses).
 5. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
    fit of the aluminium demo trace) and how the run time trades against the error of eps:
@@ -241,7 +241,7 @@ def _workers(args) -> int:
 
 
 def run(args) -> int:
-    if args.wall_friction is not None:  # the losses part alone (benchmarks/fit_losses.py)
+    if args.wall_decel_m_s2 is not None:  # the losses part alone (benchmarks/fit_losses.py)
         from beadcol.benchmarks import fit_losses
         return fit_losses.run(args)
     from beadcol.fitting.executor import make_executor, warm_kernels

@@ -1,4 +1,4 @@
-"""``beadcol bench fit --wall-friction LIST``: the fit's accuracy on recordings with losses it lacks.
+"""``beadcol bench fit --wall-decel-m-s2 LIST``: the fit's accuracy on recordings with losses it lacks.
 
 The fit's model (the event-driven column) loses energy only in collisions.  The recordings
 here come from the soft-sphere column (:mod:`beadcol.sim.dem`), a second model written apart
@@ -29,7 +29,7 @@ STEEL = dict(beads=10, diameter_m=2.99e-3, frequency_hz=21.0, amplitude_m=1.97e-
 
 def register_args(p) -> None:
     """The options of this part (added to ``beadcol bench fit``)."""
-    p.add_argument("--wall-friction", default=None, metavar="LIST",
+    p.add_argument("--wall-decel-m-s2", default=None, metavar="LIST",
                    help="run only the losses part: recordings of the soft-sphere column "
                         "(beadcol.sim.dem) with Coulomb wall friction of these decelerations "
                         "(m/s^2, comma-separated, e.g. 0,0.3,1,3), fitted with default settings")
@@ -225,7 +225,7 @@ def compare_engines(seeds: int, ex, *, periods: float = 1000.0, fps: float = 97.
 
 
 def run(args) -> int:
-    """The losses part of ``beadcol bench fit`` (when --wall-friction is given)."""
+    """The losses part of ``beadcol bench fit`` (when --wall-decel-m-s2 is given)."""
     import json
     import os
     import platform
@@ -233,14 +233,14 @@ def run(args) -> int:
     from beadcol.fitting.executor import make_executor, warm_kernels
     from beadcol.common.errors import ParameterError, check_finite
     try:
-        strengths = [check_finite("--wall-friction", x, lo=0, unit="m/s^2")
-                     for x in args.wall_friction.split(",") if x.strip()]
+        strengths = [check_finite("--wall-decel-m-s2", x, lo=0, unit="m/s^2")
+                     for x in args.wall_decel_m_s2.split(",") if x.strip()]
     except ParameterError as exc:
         raise ParameterError(f"{exc} (expected a comma-separated list of decelerations, "
-                             f"got {args.wall_friction!r})") from None
+                             f"got {args.wall_decel_m_s2!r})") from None
     if not strengths:
-        raise ParameterError(f"--wall-friction: expected at least one deceleration (m/s^2), "
-                             f"got {args.wall_friction!r}")
+        raise ParameterError(f"--wall-decel-m-s2: expected at least one deceleration (m/s^2), "
+                             f"got {args.wall_decel_m_s2!r}")
     warm_kernels()
     out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                        "load_1min": os.getloadavg()[0]}}
