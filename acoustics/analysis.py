@@ -52,6 +52,10 @@ _ONSET_HALF_S = 1e-3
 click's peak SNR is below ``_ONSET_MAX_SNR_DB`` (a louder click's change point holds;
 the matched filter of a trace whose loudest clicks are not landings would move it)."""
 _ONSET_MIN_Z = 5.0
+_FEATURES = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level")
+_BRANCH_WIDTH_S = 1e-3
+"""A click within this (s) of a branch's phase is on the branch
+(:meth:`.detect.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
 __all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",
            "PHASE_METHODS", "STAGES"]
@@ -404,18 +408,22 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     if second_pass and frequency_hz is not None:
         t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
         search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha,
-                               clicks_s=feat.onset_sample / fs)
+                               clicks_s=feat.onset_sample / fs,
+                               non_echo_s=feat.onset_sample[~echo_o] / fs)
         if len(search.events):
             extra = click_features(x, search.events, band, engine=engine)
             if search.onset_sample is not None:
                 # the matched filter's landings: its lag is their onset
                 extra = replace(extra, onset_sample=np.where(
                     search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
+            # a landing is found where it was due: an onset farther off is another
+            # click's, in the lead of the window's energy
+            keep = np.abs(extra.onset_sample / fs - search.due_s) <= _BRANCH_WIDTH_S
+            extra = ClickFeatures(*(getattr(extra, n)[keep] for n in _FEATURES))
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
-                                   for n in ("onset_sample", "amplitude", "snr_db",
-                                             "centroid_hz", "level")))
-            plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
-            echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
+                                   for n in _FEATURES))
+            plate_o = np.concatenate([plate_o, np.ones(int(keep.sum()), bool)])
+            echo_o = np.concatenate([echo_o, np.zeros(int(keep.sum()), bool)])
             # the room's echoes once more, among all the clicks: a weak path's echoes may
             # recur at a branch's phase and be found by the search
             order = np.argsort(feat.onset_sample, kind="stable")
@@ -424,11 +432,23 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             echo_o[order] |= echo.is_echo
             plate_o &= ~echo_o
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+    if search is not None and search.cycle_periods is not None:
+        # a click at a branch's phase is a landing's, whatever its spectrum (a faint
+        # landing's detection holds the louder bead-bead clicks that follow it)
+        plate_o = plate_o | ((search.branch_distance_s(feat.onset_sample / fs)
+                              <= _BRANCH_WIDTH_S) & ~echo_o)
     order = np.argsort(feat.onset_sample, kind="stable")
     t_click = feat.onset_sample[order] / fs
     opens, is_plate, is_echo = opens_o[order], plate_o[order], echo_o[order]
     plate = np.flatnonzero(is_plate)
-    first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
+    if search is not None and plate.size:
+        starts, demoted = search.impact_starts(t_click[plate], gap_s)
+        if demoted.any():
+            is_plate = is_plate.copy()
+            is_plate[plate[demoted]] = False
+        first = plate[starts]
+    else:
+        first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
     clock("classify")
     coarse = feat.onset_sample[order][first]
     if search is not None and search.matched is not None and _ONSET_HALF_S > 0:
@@ -449,7 +469,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             # the landings is a mid-flight click
             # the in-place correlation: the +-0.5 ms re-search would move an odd click
             # onto a landing-like stretch of its own ringing
-            odd = search.mid_flight(t_imp, rho0)
+            odd = search.mid_flight(t_imp, rho0) | search.between_landings(t_imp, trace.duration_s)
             if odd.any():
                 is_plate = is_plate.copy()
                 is_plate[first[odd]] = False
@@ -461,8 +481,11 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     owner = np.full(t_click.size, -1, dtype=np.int64)
     if first.size:
         chain = np.cumsum(opens) - 1
-        imp_chain = {int(chain[i]): k for k, i in enumerate(first)}
-        owner = np.array([imp_chain.get(int(c), -1) for c in chain], dtype=np.int64)
+        pos = np.sort(first)
+        k = np.searchsorted(pos, np.arange(t_click.size), side="right") - 1
+        own = np.argsort(first, kind="stable")  # (impact index of each sorted position)
+        owner = np.where((k >= 0) & (chain == chain[pos[np.maximum(k, 0)]]),
+                         own[np.maximum(k, 0)], -1).astype(np.int64)
     n_clicks = np.bincount(owner[owner >= 0], minlength=first.size) if first.size \
         else np.zeros(0, np.int64)
     drive = None

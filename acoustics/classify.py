@@ -221,6 +221,12 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
                           bead_hz=m_hi if plate_low else m_lo, ashman_d=float(d))
 
 
+def _poisson_quantile(mean: float, p: float) -> float:
+    """Smallest count ``c`` with ``P(X <= c) >= p`` for ``X`` Poisson of ``mean``."""
+    from scipy.stats import poisson
+    return float(poisson.ppf(p, max(mean, 1e-9)))
+
+
 @dataclass
 class Echoes:
     """Clicks that repeat an earlier, louder click at the room's echo delay
@@ -265,7 +271,8 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     ``max_paths`` in all: only the loudest clicks' echoes of a weak path are heard,
     and those clicks' strongest-path echo is heard too; so the next path is the lag at
     which quieter clicks follow the clicks that have a strongest-path echo (at least
-    ``min_pairs`` pairs, ten times the bins' median).
+    ``min_pairs`` pairs, and more than chance: above the Poisson quantile at
+    ``1 - 0.01 / bins`` of the bins' median).
 
     Parameters
     ----------
@@ -320,7 +327,9 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         if not use.any():
             break
         votes, back, d2 = best_lag(use)
-        if d2 is None or votes < min_pairs or votes < 10.0 * back:
+        # (the chance pairs' count per lag is Poisson: a weak path stands out of it at
+        # the 1 - 0.01 / bins quantile)
+        if d2 is None or votes < max(min_pairs, _poisson_quantile(back, 1.0 - 0.01 / nb)):
             break
         sel = use & (np.abs(lag - d2) <= tol_s)
         echo[jj[sel]] = True

@@ -269,6 +269,8 @@ class LockedSearch:
     matched : MatchedFilter, optional
         The whitened matched filter of all the landings found by the first pass (None:
         not built -- nothing to search, fewer than 5 landings, ``matched=False``).
+    due_s : ndarray, optional
+        Per landing found, the time (s) it was due.
     """
 
     events: Events
@@ -279,6 +281,7 @@ class LockedSearch:
     cycle_s: float = float("nan")
     onset_sample: np.ndarray | None = None
     matched: MatchedFilter | None = field(default=None, repr=False)
+    due_s: np.ndarray | None = None
 
     def off_branch(self, t_s: np.ndarray, width_s: float = 1e-3) -> np.ndarray:
         """Times farther than ``width_s`` from every branch's phase (none when the
@@ -291,6 +294,91 @@ class LockedSearch:
         d = np.min([np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cyc))) for c in
                     self.branch_phases_s], axis=0) * cyc / (2 * np.pi)
         return d > width_s
+
+    def branch_distance_s(self, t_s: np.ndarray) -> np.ndarray:
+        """Distance (s) of each time from the nearest branch's phase (inf when the
+        impacts are not phase-locked)."""
+        t = np.asarray(t_s, float)
+        if self.cycle_periods is None or not self.branch_phases_s:
+            return np.full(t.size, np.inf)
+        cyc = self.cycle_s
+        return np.min([np.abs(np.angle(np.exp(2j * np.pi * (t - c) / cyc))) for c in
+                       self.branch_phases_s], axis=0) * cyc / (2 * np.pi)
+
+    def impact_starts(self, t_s: np.ndarray, gap_s: float, width_s: float = 1e-3
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """The chatter grouping of plate clicks (:func:`common.impacts.group_impacts`),
+        anchored on the branches: a click on a branch's phase (within ``width_s``) opens
+        an impact of its own when it comes ``gap_s`` or more after its chain's first
+        click (a click between two landings bridged them), and a chain whose first
+        clicks lie off every branch's phase before such a click starts at it (those
+        clicks are mid-flight clicks or bursts that ran into the landing).
+
+        Parameters
+        ----------
+        t_s : ndarray, shape (K,)
+            Plate clicks' times (s), sorted.
+
+        Returns
+        -------
+        starts : ndarray of int
+            Index of each impact's first click.
+        demoted : ndarray of bool, shape (K,)
+            Clicks dropped from the plate's: off-branch heads of a chain that reaches
+            a branch's phase.
+        """
+        from beadcol.common.impacts import group_impacts
+        t = np.asarray(t_s, float)
+        demoted = np.zeros(t.size, bool)
+        if self.cycle_periods is None or t.size == 0:
+            return group_impacts(t, gap_s), demoted
+        on = self.branch_distance_s(t) <= width_s
+        starts = []
+        head = 0
+        for i in range(t.size):
+            if i == 0 or t[i] - t[i - 1] >= gap_s:
+                head = i
+                starts.append(i)
+            elif on[i] and t[i] - t[head] >= gap_s:
+                head = i
+                starts.append(i)
+            elif on[i] and not on[head] and starts and starts[-1] == head:
+                # an off-branch head running into a landing: the landing starts it
+                demoted[head:i] = True
+                starts[-1] = head = i
+        return np.asarray(starts, np.int64), demoted
+
+    def between_landings(self, t_s: np.ndarray, trace_s: float, width_s: float = 1e-3
+                         ) -> np.ndarray:
+        """Impacts off every branch's phase that lie between two due landings (of any
+        branch, in time order) which were both found (or fall outside the trace, which
+        ends at ``trace_s``): inside a flight whose two ends the state has, so not a
+        landing of the state (a mid-flight click, a burst, an echo).  An off-branch
+        impact next to a due landing not found is left (it may be that landing
+        displaced).  None when the impacts are not phase-locked."""
+        t = np.asarray(t_s, float)
+        out = np.zeros(t.size, bool)
+        if self.cycle_periods is None or not self.branch_phases_s or t.size == 0:
+            return out
+        d = self.branch_distance_s(t)
+        off, found = d > width_s, t[d <= width_s]
+        if not off.any() or found.size == 0:
+            return out
+        cyc = self.cycle_s
+        lo, hi = float(t.min()) - cyc, float(t.max()) + cyc
+        due = np.sort(np.concatenate([c + cyc * np.arange(np.floor((lo - c) / cyc),
+                                                         np.ceil((hi - c) / cyc) + 1)
+                                      for c in self.branch_phases_s]))
+        j = np.searchsorted(found, due)
+        near = np.minimum(np.abs(due - found[np.clip(j - 1, 0, found.size - 1)]),
+                          np.abs(found[np.clip(j, 0, found.size - 1)] - due))
+        present = (near <= width_s) | (due < 0) | (due > trace_s)  # (outside: unknowable)
+        k = np.searchsorted(due, t[off])
+        ok = (k >= 1) & (k < due.size)
+        both = np.zeros(k.size, bool)
+        both[ok] = present[k[ok] - 1] & present[k[ok]]
+        out[np.flatnonzero(off)] = both
+        return out
 
     def mid_flight(self, t_s: np.ndarray, correlation: np.ndarray, *, quantile: float = 0.05,
                    min_on: int = 10) -> np.ndarray:
@@ -313,6 +401,12 @@ class LockedSearch:
             return "drive-locked search: impacts not phase-locked, none searched"
         return (f"drive-locked search over {self.cycle_periods} period(s): {len(self.events)} "
                 f"of {self.windows} windows above {self.threshold_ratio:.2f} x floor")
+
+
+def _phase_distance(t, c, cycle_s):
+    """Distance (s) of times ``t`` from the phase ``c`` of a cycle of ``cycle_s``."""
+    return np.abs(np.angle(np.exp(2j * np.pi * (np.asarray(t, float) - c) / cycle_s))
+                  ) * cycle_s / (2 * np.pi)
 
 
 def _branch_phases(t, cycle_s, width_s):
@@ -348,7 +442,9 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
                   min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
                   matched: bool = True, matched_length_s: float = 4e-3,
-                  matched_half_width_s: float = 0.3e-3) -> LockedSearch:
+                  matched_half_width_s: float = 0.3e-3,
+                  min_occupancy: float = 0.5,
+                  non_echo_s: np.ndarray | None = None) -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
@@ -373,7 +469,11 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     (:attr:`LockedSearch.onset_sample`; ``matched=False``: energy only).  Windows
     within ``gap_s`` of a found impact are not searched, nor those holding a click
     the first pass detected and classified (``clicks_s``: an echo or a bead-bead
-    click recurring at a fixed phase is not a landing).  Chaotic states (no
+    click recurring at a fixed phase is not a landing).  A branch whose cycles hold a
+    click that is not an echo (``non_echo_s``; the landings found by the first pass and
+    by the search) in fewer than ``min_occupancy`` of the cycles is not one (a few
+    bursts' or echoes' clicks sharing a phase by chance): it is dropped with the
+    landings the search found on it.  Chaotic states (no
     phase-locking) are left as they are.
     """
     t = np.sort(np.asarray(impact_times_s, float))
@@ -418,7 +518,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         j = np.searchsorted(t, cand)
         d = np.minimum(np.abs(cand - t[np.clip(j - 1, 0, t.size - 1)]),
                        np.abs(t[np.clip(j, 0, t.size - 1)] - cand))
-        cand = cand[d >= gap_s]
+        cand = cand[d > half_width_s]
     if cand.size and clicks_s is not None and np.size(clicks_s):
         c = np.sort(np.asarray(clicks_s, float))
         j = np.searchsorted(c, cand)
@@ -441,27 +541,51 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     mh = max(1, int(round(matched_half_width_s * fs)))
     z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
            if mf is not None else np.inf)
-    found, onset = [], []
+    found, onset, due = [], [], []
     for tc in cand:
         a = int(round(tc / block_s)) - half - w  # (S_j sums the w blocks from j on)
         a, b = max(0, a), min(ratio.size, int(round(tc / block_s)) + half + 1)
         if b - a < 1:
             continue
         over = np.flatnonzero(cond[a:b])
-        if over.size:
-            found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
-            onset.append(-1)
-            continue
+        j = -1
         if mf is not None:
             i0 = int(round(tc * fs)) - mf.lead_samples
             lo, hi = max(0, i0 - mh), min(mf.z.size, i0 + mh + 1)
             if hi > lo:
                 j = lo + int(np.argmax(mf.z[lo:hi]))
-                if mf.z[j] > z_t:
-                    blk = min(ratio.size - 1, (j + mf.lead_samples) // bs)
-                    found.append((blk, min(ratio.size - 1, blk + w - 1),
-                                  float(ratio[blk])))
-                    onset.append(j + mf.lead_samples)
+                j = j if mf.z[j] > z_t else -1
+        if over.size:
+            # (its onset the matched filter's where it sees the landing: the window's
+            # energy rises from up to W blocks early, where another click may start)
+            found.append((a + over[0], a + over[-1], float(ratio[a:b].max())))
+            onset.append(j + mf.lead_samples if j >= 0 else -1)
+            due.append(tc)
+        elif j >= 0:
+            blk = min(ratio.size - 1, (j + mf.lead_samples) // bs)
+            found.append((blk, min(ratio.size - 1, blk + w - 1), float(ratio[blk])))
+            onset.append(j + mf.lead_samples)
+            due.append(tc)
+    # a branch is a phase the landings recur at in most cycles: one that the first pass
+    # and the search together fill in fewer than ``min_occupancy`` of the cycles is not
+    # (a few bursts' or echoes' clicks that happened to share a phase)
+    due_a = np.asarray(due, float)
+    cycles = max(1.0, t_end_s / cyc)
+    heard = np.concatenate([t, due_a] + ([np.asarray(non_echo_s, float)]
+                                          if non_echo_s is not None else []))
+    real = []
+    for c in centres:
+        on = heard[_phase_distance(heard, c, cyc) <= width_s]
+        real.append(np.unique(np.round((on - c) / cyc)).size / cycles >= min_occupancy)
+    if not all(real):
+        keep = np.ones(due_a.size, bool)
+        for c, ok in zip(centres, real):
+            if not ok:
+                keep &= _phase_distance(due_a, c, cyc) > width_s
+        found = [x for x, k in zip(found, keep) if k]
+        onset = [x for x, k in zip(onset, keep) if k]
+        due_a = due_a[keep]
+        centres = [c for c, ok in zip(centres, real) if ok]
     if not found:
         out = empty(n_locked, int(cand.size), r_t, centres)
         out.matched = mf
@@ -470,5 +594,6 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     out = LockedSearch(replace(events, start_block=s0.astype(np.int64),
                                end_block=s1.astype(np.int64), peak_ratio=pk),
                        n_locked, int(cand.size), r_t, tuple(centres), cyc,
-                       onset_sample=np.asarray(onset, np.int64), matched=mf)
+                       onset_sample=np.asarray(onset, np.int64), matched=mf,
+                       due_s=due_a)
     return out

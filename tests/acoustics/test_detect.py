@@ -43,3 +43,63 @@ def test_not_phase_locked_nothing_is_mid_flight():
     s = _search((), 0.08)
     s.cycle_periods = None
     assert not s.mid_flight(t, rho * 0.1).any()
+
+
+def _period2(rng, n_cycles=40, cycle_s=0.08, phases_s=(0.0166, 0.0229)):
+    """Two branches 6.3 ms apart (period2w's short flight), each landing followed by
+    chatter within 2 ms."""
+    land = np.sort(np.concatenate([k * cycle_s + np.array(phases_s) + rng.normal(0, 30e-6, 2)
+                                   for k in range(n_cycles)]))
+    chatter = land[:, None] + np.sort(rng.uniform(0.2e-3, 2e-3, (land.size, 2)), axis=1)
+    return land, np.sort(np.concatenate([land, chatter.ravel()]))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1))
+def test_branch_anchored_grouping_is_the_chatter_rule_on_landings_and_chatter(seed):
+    """Landings and their chatter alone: the anchored grouping is the chatter rule's,
+    nothing demoted."""
+    from beadcol.common.impacts import group_impacts
+    rng = np.random.default_rng(seed)
+    land, t = _period2(rng)
+    starts, demoted = _search((0.0166, 0.0229), 0.08).impact_starts(t, 4e-3)
+    assert np.array_equal(starts, group_impacts(t, 4e-3))
+    assert np.allclose(t[starts], land) and not demoted.any()
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1))
+def test_a_click_bridging_two_landings_does_not_merge_them(seed):
+    """A click between the two landings 6.3 ms apart, within the 4-ms gap of both, chains
+    them by the chatter rule; anchored on the branches each landing starts its impact.
+    A burst 1.5 ms before a landing (off both branches) that runs into it is demoted and
+    the landing starts the impact."""
+    from beadcol.common.impacts import group_impacts
+    rng = np.random.default_rng(seed)
+    land, t = _period2(rng)
+    k = rng.choice(land.size // 2, 8, replace=False)
+    bridge = land[2 * k] + rng.uniform(2.6e-3, 3.6e-3, k.size)  # (before the second's)
+    early = land[2 * k[4:]] - rng.uniform(1.3e-3, 1.8e-3, 4)
+    t_all = np.sort(np.concatenate([t, bridge, early]))
+    assert group_impacts(t_all, 4e-3).size < land.size
+    starts, demoted = _search((0.0166, 0.0229), 0.08).impact_starts(t_all, 4e-3)
+    assert np.allclose(t_all[starts], land)
+    assert np.isin(t_all[demoted], early).all() and demoted.sum() == early.size
+
+
+def test_impacts_inside_a_flight_whose_two_landings_were_found_are_not_landings():
+    """Off-branch impacts between two found landings are flagged; one next to a landing
+    not found is left (it may be that landing displaced); so is one before the first due
+    landing inside the trace when the previous due time lies before the trace."""
+    rng = np.random.default_rng(4)
+    land, _ = _period2(rng)
+    s = _search((0.0166, 0.0229), 0.08)
+    mid = land[10:20:2] + 30e-3  # (mid-flight of the long flight)
+    gone = 25  # a landing not found, and an impact 3 ms after its due time
+    displaced = land[gone] + 3e-3
+    edge = 0.005  # before the first landing; the due time before it is outside the trace
+    found = np.delete(land, gone)
+    t = np.sort(np.concatenate([found, mid, [displaced, edge]]))
+    flag = s.between_landings(t, trace_s=40 * 0.08)
+    assert set(np.round(t[flag], 6)) == set(np.round(np.concatenate([mid, [edge]]), 6))
+    assert not flag[np.isin(t, found)].any()
