@@ -263,8 +263,9 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     Every pair of clicks ``(i, j)``, ``t_j - t_i`` between ``min_delay_s`` and
     ``max_delay_s`` with ``j`` the quieter, votes for its lag in bins of ``bin_s``;
     a reflection makes one bin (with its neighbours) hold ``min_share`` of the clicks or
-    more and ten times the median of the bins (the background of chance pairs; a mean
-    would hold the echo paths' own pairs) -- landings recur at the drive's periods,
+    more and stand above the chance pairs (the Poisson quantile at ``1 - 0.01 / bins``
+    of the bins' median, the background of chance pairs; a mean would hold the echo
+    paths' own pairs) -- landings recur at the drive's periods,
     never at one lag that short.  Each click then found at that lag (+-``tol_s``:
     an echo's coarse onset is less sharp than its source's) behind a louder one --
     the source, or an echo of it -- is an echo.  A room has weaker paths too, up to
@@ -311,8 +312,10 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         return h3[b], float(np.median(h3)), (float(np.median(lag[sel])) if sel.any() else None)
 
     votes, back, delay = best_lag(np.ones(lag.size, bool))
+    # (the chance pairs' count per lag is Poisson: a path stands out of it at the
+    # 1 - 0.01 / bins quantile)
     if (delay is None or votes < max(min_pairs, min_share * k)
-            or votes < 10.0 * back):
+            or votes < _poisson_quantile(back, 1.0 - 0.01 / nb)):
         return none
     sel = np.abs(lag - delay) <= tol_s
     echo = np.zeros(k, bool)
@@ -327,8 +330,6 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         if not use.any():
             break
         votes, back, d2 = best_lag(use)
-        # (the chance pairs' count per lag is Poisson: a weak path stands out of it at
-        # the 1 - 0.01 / bins quantile)
         if d2 is None or votes < max(min_pairs, _poisson_quantile(back, 1.0 - 0.01 / nb)):
             break
         sel = use & (np.abs(lag - d2) <= tol_s)

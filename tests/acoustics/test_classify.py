@@ -64,3 +64,37 @@ def test_no_room_no_echo(seed):
     t, a, _ = _room(rng, (), ())
     e = find_echoes(t, a, min_delay_s=4e-3)
     assert e.delay_s is None and not e.is_echo.any()
+
+
+def _bursts(rng, t_end_s, n_bursts=3, per_burst=40):
+    """Background bursts: ``per_burst`` clicks of random loudness within 50-300 ms each."""
+    t, a = [], []
+    for _ in range(n_bursts):
+        t0, dur = rng.uniform(0, t_end_s), rng.uniform(0.05, 0.3)
+        t.append(t0 + np.sort(rng.uniform(0, dur, per_burst)))
+        a.append(10 ** rng.uniform(-0.5, 0.7, per_burst))
+    return np.concatenate(t), np.concatenate(a)
+
+
+@pytest.mark.parametrize("seed", [3, 8, 21])
+def test_a_weak_path_is_found_above_the_chance_pairs_of_bursts(seed):
+    """Three paths (6.3, 11.7, 17.9 ms; gains 0.15, 0.08, 0.05) and three bursts of 40
+    clicks each, whose chance pairs fill every lag: the weakest path's echoes (heard behind
+    the loudest sources only) are still found -- their count stands above the chance
+    pairs' Poisson spread.  A source is taken for an echo only by chance, inside a
+    burst's reach (within 25 ms after a louder burst click at a path's lag): at most 2
+    of the 80."""
+    rng = np.random.default_rng(seed)
+    t, a, is_echo = _room(rng, (6.3e-3, 11.7e-3, 17.9e-3), (0.15, 0.08, 0.05), n_clicks=80,
+                          weak_path_min=0.3)
+    tb, ab = _bursts(rng, t.max())
+    t2, a2 = np.concatenate([t, tb]), np.concatenate([a, ab])
+    src = np.concatenate([~is_echo, np.zeros(tb.size, bool)])
+    echo = np.concatenate([is_echo, np.zeros(tb.size, bool)])
+    o = np.argsort(t2)
+    e = find_echoes(t2[o], a2[o], min_delay_s=4e-3)
+    assert len(e.delays_s) == 3
+    assert sorted(round(d * 1e3) for d in e.delays_s) == [6, 12, 18]
+    bad = t2[o][e.is_echo & src[o]]
+    assert bad.size <= 2 and all(np.any((tb < x) & (tb > x - 25e-3)) for x in bad)
+    assert np.mean(e.is_echo[echo[o]]) >= 0.9
