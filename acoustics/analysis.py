@@ -432,6 +432,17 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             echo_o[order] |= echo.is_echo
             plate_o &= ~echo_o
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+    if search is not None and search.cycle_periods is not None and search.branch_phases_s:
+        # a "branch" most of whose clicks are echoes is an echo path behind a branch
+        # (its echoes recur at a fixed phase too): its clicks are echoes
+        member = search.branch_members(feat.onset_sample / fs, _BRANCH_WIDTH_S)
+        echoic = np.array([m.any() and echo_o[m].mean() > 0.5 for m in member])
+        if echoic.any():
+            echo_o = echo_o | member[echoic].any(axis=0)
+            plate_o &= ~echo_o
+            opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+            search = replace(search, branch_phases_s=tuple(
+                c for c, e in zip(search.branch_phases_s, echoic) if not e))
     if search is not None and search.cycle_periods is not None:
         # a click at a branch's phase is a landing's, whatever its spectrum (a faint
         # landing's detection holds the louder bead-bead clicks that follow it), and

@@ -305,6 +305,15 @@ class LockedSearch:
         return np.min([np.abs(np.angle(np.exp(2j * np.pi * (t - c) / cyc))) for c in
                        self.branch_phases_s], axis=0) * cyc / (2 * np.pi)
 
+    def branch_members(self, t_s: np.ndarray, width_s: float = 1e-3) -> np.ndarray:
+        """Per branch, which times lie within ``width_s`` of its phase: shape
+        (branches, K)."""
+        t = np.asarray(t_s, float)
+        if self.cycle_periods is None or not self.branch_phases_s:
+            return np.zeros((0, t.size), bool)
+        return np.array([_phase_distance(t, c, self.cycle_s) <= width_s
+                         for c in self.branch_phases_s])
+
     def impact_starts(self, t_s: np.ndarray, gap_s: float, width_s: float = 1e-3
                       ) -> tuple[np.ndarray, np.ndarray]:
         """The chatter grouping of plate clicks (:func:`common.impacts.group_impacts`),
