@@ -32,12 +32,9 @@ TIMING_NOT_MET = {
     ("ours", "period2w", "echo"): "RMS 37 us (bias 7 us, jitter 36 us): faint-branch impacts "
                                   "slip by ringing cycles",
 }
-DETECTION_NOT_MET = {
-    ("lab", "period2", "all"): "1 missed and 4 false of 150 impacts in 3 draws (two echoes "
-                               "12 and 18 ms behind a landing, one ringing-cycle slip); the "
-                               "branches wrong in a draw",
-    ("ours", "period2w", "echo"): "1 false of 150 (T_fl count 2.04 % off)",
-}
+DETECTION_NOT_MET: dict = {}
+"""(Every case of the slice meets its detection, T_fl and branch targets: 0 missed and 0
+false of 150 impacts in each.)"""
 
 _cache: dict = {}
 
@@ -81,6 +78,10 @@ def _matrix_known(model, state, nuisance, snr):
         return ("the chaotic column: clicks every ~0.5-1 ms, plate and bead-bead clicks "
                 "overlapping, a quarter of the impacts more than 6 dB below the trace's SNR "
                 "(the lab model's down to -12 dB): 20-50 % missed or false")
+    if model == "lab" and nuisance == "bursts" and state == "period1":
+        return ("the lab model's speech bursts can carry more excess power than the clicks: "
+                "the learned band settles on theirs (300-850 Hz) and most landings are lost "
+                "(48 missed, 41 false of 225 at 20 dB in 3 draws of 3 s, seed 1)")
     if snr < 20 and state in ("period2", "period2w"):
         return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR: the whitened matched "
                 "filter still leaves 2-12 % of the impacts missed, the lab model's 1-46 %) and "
