@@ -459,7 +459,9 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             near = np.full(t_o.size, np.inf)
         alone = echo_o & on & (near > _BRANCH_WIDTH_S)
         plate_o = plate_o | (on & ~echo_o) | alone
-        echo_o = echo_o & ~alone
+        if alone.any():
+            echo_o = echo_o & ~alone
+            opens_o = _chain_openers(t_o, ~echo_o, gap_s)
     order = np.argsort(feat.onset_sample, kind="stable")
     t_click = feat.onset_sample[order] / fs
     opens, is_plate, is_echo = opens_o[order], plate_o[order], echo_o[order]
