@@ -47,18 +47,26 @@ class MatchedFilter:
         independent lags (one-sided normal tail, Bonferroni)."""
         return float(NormalDist().inv_cdf(1.0 - alpha / max(trials, 1.0)))
 
-    def refine(self, onsets: np.ndarray, half_width_samples: int, min_z: float) -> np.ndarray:
-        """Each onset (samples) moved to the output's peak within ``half_width_samples``
-        of it where that peak exceeds ``min_z``; else left."""
+    def peaks(self, onsets: np.ndarray, half_width_samples: int, min_z: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """The onset (samples) at the output's peak within ``half_width_samples`` of each
+        of ``onsets``, and whether that peak exceeds ``min_z`` (where not, the onset is
+        left)."""
         o = np.asarray(onsets, np.int64).copy()
+        ok = np.zeros(o.size, bool)
         h = int(half_width_samples)
         for i, u in enumerate(o):
             lo, hi = max(0, u - self.lead_samples - h), min(self.z.size, u - self.lead_samples + h + 1)
             if hi > lo:
                 j = lo + int(np.argmax(self.z[lo:hi]))
                 if self.z[j] > min_z:
-                    o[i] = j + self.lead_samples
-        return o
+                    o[i], ok[i] = j + self.lead_samples, True
+        return o, ok
+
+    def refine(self, onsets: np.ndarray, half_width_samples: int, min_z: float) -> np.ndarray:
+        """Each onset (samples) moved to the output's peak within ``half_width_samples``
+        of it where that peak exceeds ``min_z``; else left."""
+        return self.peaks(onsets, half_width_samples, min_z)[0]
 
 
 def _noise_psd(y: np.ndarray, seg: int) -> tuple[np.ndarray, np.ndarray]:

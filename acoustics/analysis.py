@@ -36,6 +36,7 @@ import pandas as pd
 from beadcol.acoustics.classify import (ClickFeatures, classify_clicks, click_features,
                                         find_echoes)
 from beadcol.acoustics.condition import learn_band
+from beadcol.acoustics._matched import matched_filter
 from beadcol.acoustics.detect import detect_events, locked_search
 from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
 from beadcol.acoustics.timing import time_impacts
@@ -52,6 +53,12 @@ _ONSET_HALF_S = 1e-3
 click's peak SNR is below ``_ONSET_MAX_SNR_DB`` (a louder click's change point holds;
 the matched filter of a trace whose loudest clicks are not landings would move it)."""
 _ONSET_MIN_Z = 5.0
+_ONSET_DUE_HALF_S = 0.3e-3
+"""In a phase-locked state a faint impact within the chatter gap of the time its branch
+was due takes the matched filter's peak within this (s) of that time as its onset, where
+the peak exceeds ``_ONSET_MIN_Z`` (the drive knows the landing's time better than the
+faint click's change point; 10 dB, 3 draws of 3 s per periodic case: missed/false
+115/67 -> 110/63 first model, 414/48 -> 388/23 lab)."""
 _FEATURES = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level")
 _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
@@ -476,13 +483,25 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
     clock("classify")
     coarse = feat.onset_sample[order][first]
-    if search is not None and search.matched is not None and _ONSET_HALF_S > 0:
-        # the landings' matched filter places each impact's onset (the change point of
-        # a faint click strays by ringing cycles)
-        faint = feat.snr_db[order][first] < _ONSET_MAX_SNR_DB
+    faint = feat.snr_db[order][first] < _ONSET_MAX_SNR_DB
+    mf = search.matched if search is not None else None
+    if (mf is None and search is not None and search.cycle_periods is not None
+            and faint.any() and first.size >= 5):
+        mf = matched_filter(ev.band_passed, fs, coarse, length_s=4e-3)
+    if mf is not None and _ONSET_HALF_S > 0:
+        # the landings' matched filter places each faint impact's onset (the change
+        # point of a faint click strays by ringing cycles): at the time the drive says it
+        # was due where the filter sees it there, else within 1 ms of its change point
+        # (a locked state whose search had no window to test builds the filter here)
         coarse = coarse.copy()
-        coarse[faint] = search.matched.refine(coarse[faint], int(round(_ONSET_HALF_S * fs)),
-                                              _ONSET_MIN_Z)
+        c = coarse[faint]
+        due = search.due_time_s(c / fs)
+        near_due = np.abs(c / fs - due) <= gap_s
+        at_due, seen = mf.peaks(np.round(due * fs).astype(np.int64),
+                                int(round(_ONSET_DUE_HALF_S * fs)), _ONSET_MIN_Z)
+        c = np.where(near_due & seen, at_due,
+                     mf.refine(c, int(round(_ONSET_HALF_S * fs)), _ONSET_MIN_Z))
+        coarse[faint] = c
     if refine and first.size >= 3:
         tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
                            onset=onset, engine=engine)

@@ -314,6 +314,17 @@ class LockedSearch:
         return np.array([_phase_distance(t, c, self.cycle_s) <= width_s
                          for c in self.branch_phases_s])
 
+    def due_time_s(self, t_s: np.ndarray) -> np.ndarray:
+        """The instant (s) of the branch's phase nearest each time (the times themselves
+        when the impacts are not phase-locked)."""
+        t = np.asarray(t_s, float)
+        if self.cycle_periods is None or not self.branch_phases_s or t.size == 0:
+            return t.copy()
+        cyc = self.cycle_s
+        d = np.array([np.angle(np.exp(2j * np.pi * (t - c) / cyc)) * cyc / (2 * np.pi)
+                      for c in self.branch_phases_s])  # (signed: t minus the instant)
+        return t - d[np.argmin(np.abs(d), axis=0), np.arange(t.size)]
+
     def impact_starts(self, t_s: np.ndarray, gap_s: float, width_s: float = 1e-3
                       ) -> tuple[np.ndarray, np.ndarray]:
         """The chatter grouping of plate clicks (:func:`common.impacts.group_impacts`),

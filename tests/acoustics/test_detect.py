@@ -103,3 +103,16 @@ def test_impacts_inside_a_flight_whose_two_landings_were_found_are_not_landings(
     flag = s.between_landings(t, trace_s=40 * 0.08)
     assert set(np.round(t[flag], 6)) == set(np.round(np.concatenate([mid, [edge]]), 6))
     assert not flag[np.isin(t, found)].any()
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1))
+def test_due_time_is_the_nearest_branch_instant(seed):
+    """Times within 5 ms of a landing of either branch map to that landing's instant."""
+    rng = np.random.default_rng(seed)
+    s = _search((0.0166, 0.0229), 0.08)
+    k = rng.integers(0, 40, 50)
+    b = rng.integers(0, 2, 50)
+    instant = 0.08 * k + np.array([0.0166, 0.0229])[b]
+    dt = rng.uniform(-3e-3, 3e-3, 50)  # (nearer its own branch than the other, 6.3 ms away)
+    assert np.allclose(s.due_time_s(instant + dt), instant, atol=1e-12)
