@@ -83,9 +83,11 @@ def _matrix_known(model, state, nuisance, snr):
                 "the learned band settles on theirs (300-850 Hz) and most landings are lost "
                 "(48 missed, 41 false of 225 at 20 dB in 3 draws of 3 s, seed 1)")
     if snr < 20 and state in ("period2", "period2w"):
-        return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR: the whitened matched "
-                "filter still leaves 2-12 % of the impacts missed, the lab model's 1-46 %) and "
-                "ringing-cycle slips of the timing turn into missed + false pairs")
+        return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR: 1-8 % of the impacts "
+                "missed in the first model, 0-33 % in the lab model, where in some draws the "
+                "first pass finds none of the branch's landings and the drive-locked search "
+                "does not know the branch) and ringing-cycle slips of the timing (missed + "
+                "false pairs)")
     if snr < 20 and model == "ours":
         return "10 dB, first model: ringing-cycle slips of the timing (missed + false pairs)"
     return None
