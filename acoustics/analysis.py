@@ -452,23 +452,9 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 c for c, e in zip(search.branch_phases_s, echoic) if not e))
     if search is not None and search.cycle_periods is not None:
         # a click at a branch's phase is a landing's, whatever its spectrum (a faint
-        # landing's detection holds the louder bead-bead clicks that follow it), and
-        # even if it lies at an echo's lag behind a louder click, where no other
-        # landing is found (an echo does not eat a landing the drive says is due)
-        t_o = feat.onset_sample / fs
-        on = search.branch_distance_s(t_o) <= _BRANCH_WIDTH_S
-        landing = np.sort(t_o[plate_o & ~echo_o & on])
-        if landing.size:
-            j = np.searchsorted(landing, t_o)
-            near = np.minimum(np.abs(t_o - landing[np.clip(j - 1, 0, landing.size - 1)]),
-                              np.abs(landing[np.clip(j, 0, landing.size - 1)] - t_o))
-        else:
-            near = np.full(t_o.size, np.inf)
-        alone = echo_o & on & (near > _BRANCH_WIDTH_S)
-        plate_o = plate_o | (on & ~echo_o) | alone
-        if alone.any():
-            echo_o = echo_o & ~alone
-            opens_o = _chain_openers(t_o, ~echo_o, gap_s)
+        # landing's detection holds the louder bead-bead clicks that follow it)
+        plate_o = plate_o | ((search.branch_distance_s(feat.onset_sample / fs)
+                              <= _BRANCH_WIDTH_S) & ~echo_o)
     order = np.argsort(feat.onset_sample, kind="stable")
     t_click = feat.onset_sample[order] / fs
     opens, is_plate, is_echo = opens_o[order], plate_o[order], echo_o[order]
