@@ -423,14 +423,10 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 # the matched filter's landings: its lag is their onset
                 extra = replace(extra, onset_sample=np.where(
                     search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
-            # a landing is found where it was due: an onset farther off is another
-            # click's, in the lead of the window's energy
-            keep = np.abs(extra.onset_sample / fs - search.due_s) <= _BRANCH_WIDTH_S
-            extra = ClickFeatures(*(getattr(extra, n)[keep] for n in _FEATURES))
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
                                    for n in _FEATURES))
-            plate_o = np.concatenate([plate_o, np.ones(int(keep.sum()), bool)])
-            echo_o = np.concatenate([echo_o, np.zeros(int(keep.sum()), bool)])
+            plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
+            echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
             # the room's echoes once more, among all the clicks: a weak path's echoes may
             # recur at a branch's phase and be found by the search
             order = np.argsort(feat.onset_sample, kind="stable")
