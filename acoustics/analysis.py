@@ -53,6 +53,9 @@ _ONSET_HALF_S = 1e-3
 click's peak SNR is below ``_ONSET_MAX_SNR_DB`` (a louder click's change point holds;
 the matched filter of a trace whose loudest clicks are not landings would move it)."""
 _ONSET_MIN_Z = 5.0
+_ONSET_STRAY_S = 0.1e-3
+"""A faint impact farther than this (s) from its due time has strayed (a ringing cycle at
+the landings' 3-4 kHz is 0.25-0.3 ms)."""
 _ONSET_DUE_HALF_S = 0.3e-3
 """In a phase-locked state a faint impact within the chatter gap of the time its branch
 was due takes the matched filter's peak within this (s) of that time as its onset, where
@@ -468,8 +471,13 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     faint = feat.snr_db[order][first] < _ONSET_MAX_SNR_DB
     mf = search.matched if search is not None else None
     if (mf is None and search is not None and search.cycle_periods is not None
-            and faint.any() and first.size >= 5):
-        mf = matched_filter(ev.band_passed, fs, coarse, length_s=4e-3)
+            and first.size >= 5):
+        # (built only when a faint impact strays from its due time: three transforms of
+        # the whole trace)
+        c = coarse[faint] / fs
+        off = np.abs(c - search.due_time_s(c))
+        if np.any((off > _ONSET_STRAY_S) & (off <= gap_s)):
+            mf = matched_filter(ev.band_passed, fs, coarse, length_s=4e-3)
     if mf is not None and _ONSET_HALF_S > 0:
         # the landings' matched filter places each faint impact's onset (the change
         # point of a faint click strays by ringing cycles): at the time the drive says it
