@@ -36,6 +36,7 @@ import pandas as pd
 from beadcol.acoustics.classify import (ClickFeatures, classify_clicks, click_features,
                                         find_echoes)
 from beadcol.acoustics.condition import learn_band
+from beadcol.acoustics._matched import matched_filter
 from beadcol.acoustics.detect import detect_events, locked_search
 from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
 from beadcol.acoustics.timing import time_impacts
@@ -52,6 +53,19 @@ _ONSET_HALF_S = 1e-3
 click's peak SNR is below ``_ONSET_MAX_SNR_DB`` (a louder click's change point holds;
 the matched filter of a trace whose loudest clicks are not landings would move it)."""
 _ONSET_MIN_Z = 5.0
+_ONSET_STRAY_S = 0.1e-3
+"""A faint impact farther than this (s) from its due time has strayed (a ringing cycle at
+the landings' 3-4 kHz is 0.25-0.3 ms)."""
+_ONSET_DUE_HALF_S = 0.3e-3
+"""In a phase-locked state a faint impact within the chatter gap of the time its branch
+was due takes the matched filter's peak within this (s) of that time as its onset, where
+the peak exceeds ``_ONSET_MIN_Z`` (the drive knows the landing's time better than the
+faint click's change point; 10 dB, 3 draws of 3 s per periodic case: missed/false
+115/67 -> 110/63 first model, 414/48 -> 388/23 lab)."""
+_FEATURES = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level")
+_BRANCH_WIDTH_S = 1e-3
+"""A click within this (s) of a branch's phase is on the branch
+(:meth:`.detect.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
 __all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",
            "PHASE_METHODS", "STAGES"]
@@ -404,7 +418,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     if second_pass and frequency_hz is not None:
         t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
         search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha,
-                               clicks_s=feat.onset_sample / fs)
+                               clicks_s=feat.onset_sample / fs,
+                               non_echo_s=feat.onset_sample[~echo_o] / fs)
         if len(search.events):
             extra = click_features(x, search.events, band, engine=engine)
             if search.onset_sample is not None:
@@ -412,8 +427,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 extra = replace(extra, onset_sample=np.where(
                     search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
-                                   for n in ("onset_sample", "amplitude", "snr_db",
-                                             "centroid_hz", "level")))
+                                   for n in _FEATURES))
             plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
             echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
             # the room's echoes once more, among all the clicks: a weak path's echoes may
@@ -424,20 +438,60 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             echo_o[order] |= echo.is_echo
             plate_o &= ~echo_o
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+    if search is not None and search.cycle_periods is not None and search.branch_phases_s:
+        # a "branch" most of whose clicks are echoes is an echo path behind a branch
+        # (its echoes recur at a fixed phase too): its clicks are echoes
+        member = search.branch_members(feat.onset_sample / fs, _BRANCH_WIDTH_S)
+        echoic = np.array([m.any() and echo_o[m].mean() > 0.5 for m in member])
+        if echoic.any():
+            echo_o = echo_o | member[echoic].any(axis=0)
+            plate_o &= ~echo_o
+            opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+            search = replace(search, branch_phases_s=tuple(
+                c for c, e in zip(search.branch_phases_s, echoic) if not e))
+    if search is not None and search.cycle_periods is not None:
+        # a click at a branch's phase is a landing's, whatever its spectrum (a faint
+        # landing's detection holds the louder bead-bead clicks that follow it)
+        plate_o = plate_o | ((search.branch_distance_s(feat.onset_sample / fs)
+                              <= _BRANCH_WIDTH_S) & ~echo_o)
     order = np.argsort(feat.onset_sample, kind="stable")
     t_click = feat.onset_sample[order] / fs
     opens, is_plate, is_echo = opens_o[order], plate_o[order], echo_o[order]
     plate = np.flatnonzero(is_plate)
-    first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
+    if search is not None and plate.size:
+        starts, demoted = search.impact_starts(t_click[plate], gap_s)
+        if demoted.any():
+            is_plate = is_plate.copy()
+            is_plate[plate[demoted]] = False
+        first = plate[starts]
+    else:
+        first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
     clock("classify")
     coarse = feat.onset_sample[order][first]
-    if search is not None and search.matched is not None and _ONSET_HALF_S > 0:
-        # the landings' matched filter places each impact's onset (the change point of
-        # a faint click strays by ringing cycles)
-        faint = feat.snr_db[order][first] < _ONSET_MAX_SNR_DB
+    faint = feat.snr_db[order][first] < _ONSET_MAX_SNR_DB
+    mf = search.matched if search is not None else None
+    if (mf is None and search is not None and search.cycle_periods is not None
+            and first.size >= 5):
+        # (built only when a faint impact strays from its due time: three transforms of
+        # the whole trace)
+        c = coarse[faint] / fs
+        off = np.abs(c - search.due_time_s(c))
+        if np.any((off > _ONSET_STRAY_S) & (off <= gap_s)):
+            mf = matched_filter(ev.band_passed, fs, coarse, length_s=4e-3)
+    if mf is not None and _ONSET_HALF_S > 0:
+        # the landings' matched filter places each faint impact's onset (the change
+        # point of a faint click strays by ringing cycles): at the time the drive says it
+        # was due where the filter sees it there, else within 1 ms of its change point
+        # (a locked state whose search had no window to test builds the filter here)
         coarse = coarse.copy()
-        coarse[faint] = search.matched.refine(coarse[faint], int(round(_ONSET_HALF_S * fs)),
-                                              _ONSET_MIN_Z)
+        c = coarse[faint]
+        due = search.due_time_s(c / fs)
+        near_due = np.abs(c / fs - due) <= gap_s
+        at_due, seen = mf.peaks(np.round(due * fs).astype(np.int64),
+                                int(round(_ONSET_DUE_HALF_S * fs)), _ONSET_MIN_Z)
+        c = np.where(near_due & seen, at_due,
+                     mf.refine(c, int(round(_ONSET_HALF_S * fs)), _ONSET_MIN_Z))
+        coarse[faint] = c
     if refine and first.size >= 3:
         tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
                            onset=onset, engine=engine)
@@ -449,7 +503,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             # the landings is a mid-flight click
             # the in-place correlation: the +-0.5 ms re-search would move an odd click
             # onto a landing-like stretch of its own ringing
-            odd = search.mid_flight(t_imp, rho0)
+            odd = search.mid_flight(t_imp, rho0) | search.between_landings(t_imp, trace.duration_s)
             if odd.any():
                 is_plate = is_plate.copy()
                 is_plate[first[odd]] = False
@@ -461,8 +515,11 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     owner = np.full(t_click.size, -1, dtype=np.int64)
     if first.size:
         chain = np.cumsum(opens) - 1
-        imp_chain = {int(chain[i]): k for k, i in enumerate(first)}
-        owner = np.array([imp_chain.get(int(c), -1) for c in chain], dtype=np.int64)
+        pos = np.sort(first)
+        k = np.searchsorted(pos, np.arange(t_click.size), side="right") - 1
+        own = np.argsort(first, kind="stable")  # (impact index of each sorted position)
+        owner = np.where((k >= 0) & (chain == chain[pos[np.maximum(k, 0)]]),
+                         own[np.maximum(k, 0)], -1).astype(np.int64)
     n_clicks = np.bincount(owner[owner >= 0], minlength=first.size) if first.size \
         else np.zeros(0, np.int64)
     drive = None

@@ -217,6 +217,12 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
                           bead_hz=m_hi if plate_low else m_lo, ashman_d=float(d))
 
 
+def _poisson_quantile(mean: float, p: float) -> float:
+    """Smallest count ``c`` with ``P(X <= c) >= p`` for ``X`` Poisson of ``mean``."""
+    from scipy.stats import poisson
+    return float(poisson.ppf(p, max(mean, 1e-9)))
+
+
 @dataclass
 class Echoes:
     """Clicks that repeat an earlier, louder click at the room's echo delay
@@ -254,15 +260,17 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     Every pair of clicks ``(i, j)``, ``t_j - t_i`` between ``min_delay_s`` and
     ``max_delay_s`` with ``j`` the quieter, votes for its lag in bins of ``bin_s``;
     a reflection makes one bin (with its neighbours) hold ``min_share`` of the clicks or
-    more and ten times the median of the bins (the background of chance pairs; a mean
-    would hold the echo paths' own pairs) -- landings recur at the drive's periods,
+    more and stand above the chance pairs (the Poisson quantile at ``1 - 0.01 / bins``
+    of the bins' median, the background of chance pairs; a mean would hold the echo
+    paths' own pairs) -- landings recur at the drive's periods,
     never at one lag that short.  Each click then found at that lag (+-``tol_s``:
     an echo's coarse onset is less sharp than its source's) behind a louder one --
     the source, or an echo of it -- is an echo.  A room has weaker paths too, up to
     ``max_paths`` in all: only the loudest clicks' echoes of a weak path are heard,
     and those clicks' strongest-path echo is heard too; so the next path is the lag at
     which quieter clicks follow the clicks that have a strongest-path echo (at least
-    ``min_pairs`` pairs, ten times the bins' median).
+    ``min_pairs`` pairs, and more than chance: above the Poisson quantile at
+    ``1 - 0.01 / bins`` of the bins' median).
 
     Parameters
     ----------
@@ -300,8 +308,10 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         return h3[b], float(np.median(h3)), (float(np.median(lag[sel])) if sel.any() else None)
 
     votes, back, delay = best_lag(np.ones(lag.size, bool))
+    # (the chance pairs' count per lag is Poisson: a path stands out of it at the
+    # 1 - 0.01 / bins quantile)
     if (delay is None or votes < max(min_pairs, min_share * k)
-            or votes < 10.0 * back):
+            or votes < _poisson_quantile(back, 1.0 - 0.01 / nb)):
         return none
     sel = np.abs(lag - delay) <= tol_s
     echo = np.zeros(k, bool)
@@ -316,7 +326,7 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
         if not use.any():
             break
         votes, back, d2 = best_lag(use)
-        if d2 is None or votes < min_pairs or votes < 10.0 * back:
+        if d2 is None or votes < max(min_pairs, _poisson_quantile(back, 1.0 - 0.01 / nb)):
             break
         sel = use & (np.abs(lag - d2) <= tol_s)
         echo[jj[sel]] = True
