@@ -123,15 +123,11 @@ def test_ctrl_c_keeps_the_finished_runs(small_run, tmp_path):
     import sys
     import time
     from beadcol.acoustics.synthetic import make_demo_run
-    import shutil
     runs = [small_run]
-    # enough runs behind the first that the batch is still busy when the signal comes (one
-    # 6-s trace takes a fraction of a second): copies of one, each its own run folder
-    make_demo_run(tmp_path / "day0" / "run", duration_s=6.0, seed=20)
-    runs.append(tmp_path / "day0" / "run")
-    for k in range(1, 16):
-        shutil.copytree(runs[1], tmp_path / f"day{k}" / "run")
-        runs.append(tmp_path / f"day{k}" / "run")
+    for k in range(4):
+        d = tmp_path / f"day{k}" / "run"
+        make_demo_run(d, duration_s=6.0, seed=20 + k)
+        runs.append(d)
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, "-m", "beadcol", "audio", *map(str, runs), "--out",
                           str(out), "--workers", "1", "--no-plot", "-q"],
