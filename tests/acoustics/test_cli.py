@@ -114,6 +114,15 @@ def test_several_runs_in_workers(small_run, tmp_path, capsys):
     assert "--workers: expected >= 1" in capsys.readouterr().err
 
 
+
+def _default_sigint():
+    """In the child before exec: Ctrl-C's default action, whatever the suite inherited (a
+    shell starts background jobs with SIGINT ignored, and an ignored signal stays ignored
+    across exec, so Python would install no KeyboardInterrupt handler)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_keeps_the_finished_runs(small_run, tmp_path):
     """SIGINT during a batch: exit 130, the runs finished before it are in --out whole,
     no run half-written."""
@@ -131,7 +140,8 @@ def test_ctrl_c_keeps_the_finished_runs(small_run, tmp_path):
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, "-m", "beadcol", "audio", *map(str, runs), "--out",
                           str(out), "--workers", "1", "--no-plot", "-q"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=_default_sigint)
     first = out / small_run.name / "summary.json"
     t0 = time.monotonic()
     while not first.exists() and p.poll() is None and time.monotonic() - t0 < 300:

@@ -123,6 +123,15 @@ def test_closed_stdout_exits_quietly(tmp_path):
     assert rc == 141
 
 
+
+def _default_sigint():
+    """In the child before exec: Ctrl-C's default action, whatever the suite inherited (a
+    shell starts background jobs with SIGINT ignored, and an ignored signal stays ignored
+    across exec, so Python would install no KeyboardInterrupt handler)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_a_slow_run_at_once_and_keeps_its_flights(tmp_path):
     """SIGINT during a long, costly-per-event run: out within a second or two, results kept."""
     args = [sys.executable, "-m", "beadcol", "simulate", "--beads", "300", "--eps", "0.99",
@@ -132,7 +141,8 @@ def test_ctrl_c_stops_a_slow_run_at_once_and_keeps_its_flights(tmp_path):
     subprocess.run(args + ["--periods", "4"], capture_output=True, check=True, cwd=tmp_path)
     reach = time.monotonic() - t0
     p = subprocess.Popen(args + ["--periods", "1e6"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                         preexec_fn=_default_sigint)
     time.sleep(max(8.0, 2.0 * reach))  # well into the averaging, with flights recorded
     assert p.poll() is None, p.communicate()
     t0 = time.monotonic()
