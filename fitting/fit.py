@@ -213,8 +213,10 @@ class FitResult:
         (a two-sided interval), or neither (``constrained`` is then False).  Detected from
         the posterior (:func:`bound_kind`).
     eps_upper_95, eps_lower_95 : float or None
-        The one-sided 95 % bound (the posterior's 95 % or 5 % quantile) when
-        ``eps_bound_kind`` is ``'upper'`` or ``'lower'``.
+        The one-sided 95 % bound when ``eps_bound_kind`` is ``'upper'`` or ``'lower'``:
+        the likelihood-ratio bound (Delta chi2 = 2.71 from the best value, :func:`_one_sided`),
+        moved out to the first design point the recordings exclude where the design's own
+        simulations still agree with them beyond it (:func:`_design_edge`).
     eps_end_ratio : (float, float)
         Posterior density at the prior range's lower and upper ends over its peak (what
         ``eps_bound_kind`` is decided by: a side is flat above :data:`FLAT_END_RATIO`).
