@@ -26,6 +26,7 @@ import json
 import math
 import os
 import platform
+import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -274,6 +275,8 @@ def _run_all(args: argparse.Namespace) -> int:
         exp_true = replace(read_experiment(folder), mm_per_px=base.mm_per_px)
         r_true = analyse_run(exp_true)
         r_fast = analyse_run(exp_true, fast=True)
+        # the fast path calibrating itself: its gravity scale has fewer triples
+        c_f = analyse_run(exp, fast=True).calibration
         # the same trajectory filmed without a fiducial, the scale given: the fallback zero
         nofid = tmp / f"scale{j}_nofid"
         info_n = render_run(nofid, traj, replace(cam_s, fiducial_offset_mm=None),
@@ -282,14 +285,18 @@ def _run_all(args: argparse.Namespace) -> int:
         r_n = analyse_run(nofid)
         # and without the scale given: the diameter's and the gravity's combined, fallback zero
         r_nc = analyse_run(replace(read_experiment(nofid), mm_per_px=None, gravity_m_s2=G_M_S2))
+        # and at the diameter's scale alone, fallback zero
+        c_nc = r_nc.calibration
+        r_nd = analyse_run(replace(read_experiment(nofid), mm_per_px=c_nc.mm_per_px_diameter,
+                                   gravity_m_s2=G_M_S2))
         shutil.rmtree(nofid, ignore_errors=True)
         d_true = 2.99 / base.mm_per_px
         d_px = r.calibration.scale_fit.diameter_px
 
-        def pull(res, s, e):  # h_cm against the truth in units of its calibration error at s
+        def pull(res, s, e, h_true=info["h_cm_mm"]):  # h_cm - truth in its calibration error at s
             cal = math.hypot(res.calibration.zero_err_mm,
                              (res.h_cm_mm - res.calibration.scale_pivot_mm) * e / s)
-            return (res.h_cm_mm - info["h_cm_mm"]) / cal
+            return (res.h_cm_mm - h_true) / cal
         truth = pd.read_parquet(folder / "truth.parquet")
         zt = truth[[f"z{i}_mm" for i in range(1, 11)]].to_numpy(float)
         gaps = np.sort(np.diff(zt, axis=1).ravel()) / base.mm_per_px - d_true
@@ -343,6 +350,13 @@ def _run_all(args: argparse.Namespace) -> int:
                            "nofid_combined_cal_pull":
                                (r_nc.h_cm_mm - info_n["h_cm_mm"]) / r_nc.h_cm_cal_err_mm,
                            "nofid_combined_source": r_nc.calibration.scale_source,
+                           "nofid_diameter_error_pct_d":
+                               100 * (r_nd.h_cm_mm - info_n["h_cm_mm"]) / 2.99,
+                           "nofid_diameter_cal_pull": pull(r_nd, c_nc.mm_per_px_diameter,
+                                                           c_nc.mm_per_px_diameter_err,
+                                                           info_n["h_cm_mm"]),
+                           "true_scale_cal_pull":
+                               (r_true.h_cm_mm - info["h_cm_mm"]) / r_true.h_cm_cal_err_mm,
                            "h_cm_error_pct_d_true_scale":
                                100 * (r_true.h_cm_mm - info["h_cm_mm"]) / 2.99,
                            # the calibration error against the truth of the same frames
@@ -350,11 +364,19 @@ def _run_all(args: argparse.Namespace) -> int:
                            "cal_pull": pull(r_d, c.mm_per_px_diameter, c.mm_per_px_diameter_err),
                            "h_cm_stat_err_mm": r.h_cm_stat_err_mm,
                            "h_cm_true_mm": info["h_cm_mm"],
+                           "fast_gravity_ok": c_f.mm_per_px_gravity is not None,
+                           "fast_scale_gravity_err_pct": 100 * (c_f.mm_per_px_gravity
+                                                                / base.mm_per_px - 1)
+                           if c_f.mm_per_px_gravity is not None else None,
+                           "fast_scale_source": c_f.scale_source,
                            "fast_error_pct_d_true_scale":
                                100 * (r_fast.h_cm_mm - info["h_cm_mm"]) / 2.99,
                            "nofid_error_pct_d": 100 * (r_n.h_cm_mm - info_n["h_cm_mm"]) / 2.99,
                            "nofid_cal_pull": (r_n.h_cm_mm - info_n["h_cm_mm"]) / r_n.h_cm_cal_err_mm})
         shutil.rmtree(folder, ignore_errors=True)
+        print(f"scale run {j + 1}/{args.scale_videos}: h_cm error "
+              f"{scale_rows[-1]['h_cm_error_pct_d_combined']:+.2f} % d", file=sys.stderr,
+              flush=True)
     res["scale_from_diameter"] = scale_rows
     if scale_rows:
         # the information in the distances: the edge's Cramer--Rao bound for one video, with
