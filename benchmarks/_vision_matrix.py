@@ -124,6 +124,21 @@ def _score(res, h_true, rho_true, n_beads, rho_true_fn=None):
             "calibration_rough": bool(res.calibration_rough)}
 
 
+def _calibration(res, true_mm_per_px: float) -> dict:
+    """The case's scales against the true one: each measured scale's error and pull (None
+    where it was not measured), and the scale used."""
+    c = res.calibration
+    out = {"scale_source": c.scale_source, "mm_per_px_true": float(true_mm_per_px)}
+    for name, s, e in (("diameter", c.mm_per_px_diameter, c.mm_per_px_diameter_err),
+                       ("gravity", c.mm_per_px_gravity, c.mm_per_px_gravity_err),
+                       ("used", c.mm_per_px, c.mm_per_px_err)):
+        ok = s is not None and np.isfinite(s)
+        out[f"scale_{name}_err_pct"] = 100.0 * (s / true_mm_per_px - 1) if ok else None
+        out[f"scale_{name}_pull"] = ((s - true_mm_per_px) / e if ok and e is not None
+                                     and np.isfinite(e) and e > 0 else None)
+    return out
+
+
 EXPOSURE_SAMPLES = 32
 """Instants per exposure at which the truth's density samples the trajectory."""
 L1_BIN_D = 0.5
@@ -262,6 +277,7 @@ def run_matrix(args, tmp: Path) -> dict:
                     t_start, exp_s = t_start + exp_s / 2, 0.0
             row.update(_score(res, h_true, rho_true, n_beads,
                               lambda e: _exposure_density(tr, t_start, exp_s, e)), refused=None)
+            row.update(_calibration(res, cam.mm_per_px if rend == "first" else truth.mm_per_px))
             done(row)
             shutil.rmtree(folder, ignore_errors=True)
     except KeyboardInterrupt:  # the finished cases are reported

@@ -59,6 +59,20 @@ def test_sparse_column_without_mm_per_px_meets_the_targets(sparse, renderer, cas
     assert r["l1_over_n"] < 0.1, r
 
 
+@pytest.mark.parametrize("renderer, case", SPARSE)
+def test_rows_score_the_scales_against_the_true_one(sparse, matrix, renderer, case):
+    """Without ``mm_per_px`` the gravity scale is found on the flying column and lies within
+    3 of its quoted errors of the renderer's true scale; with it, the scale used is the
+    written one."""
+    (r,) = [r for r in sparse["rows"] if (r["renderer"], r["case"]) == (renderer, case)]
+    assert r["scale_gravity_pull"] is not None, r
+    assert abs(r["scale_gravity_pull"]) < 3, r
+    assert abs(r["scale_used_pull"]) < 3, r
+    (g,) = [g for g in matrix["rows"] if (g["renderer"], g["case"]) == (renderer, case)]
+    assert g["scale_source"] == "experiment.toml", g
+    assert abs(g["scale_used_err_pct"]) < 1e-9, g
+
+
 def test_l1_bins_do_not_score_the_truths_own_sampling():
     """The matrix's L1 compares densities, not the sampling of 150 frames: the truth's own
     heights moved by 1 % of d (within the h_cm target) stay far inside the L1 target on the
