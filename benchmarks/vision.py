@@ -535,9 +535,26 @@ def _report(r: dict) -> str:
                    f"sigma: scale from the diameter {np.mean(cp < 1):.2f}/{np.mean(cp < 2):.2f}; "
                    f"no fiducial, scale given {np.mean(npull < 1):.2f}/{np.mean(npull < 2):.2f} "
                    f"(its h_cm error mean {ne.mean():+.2f}, rms {np.sqrt(np.mean(ne ** 2)):.2f} % d)")
+        if all("nofid_diameter_cal_pull" in x for x in rows):
+            nd = np.array([x["nofid_diameter_error_pct_d"] for x in rows])
+            ndp = np.abs([x["nofid_diameter_cal_pull"] for x in rows])
+            tp = np.abs([x["true_scale_cal_pull"] for x in rows])
+            te = np.array([x["h_cm_error_pct_d_true_scale"] for x in rows])
+            out.append(f"  no fiducial, scale from the diameter alone: h_cm error mean "
+                       f"{nd.mean():+.2f}, rms {np.sqrt(np.mean(nd ** 2)):.2f} % d, calibration "
+                       f"error covers {np.mean(ndp < 1):.2f}/{np.mean(ndp < 2):.2f}; scale "
+                       f"given, fiducial: h_cm error mean {te.mean():+.2f}, rms "
+                       f"{np.sqrt(np.mean(te ** 2)):.2f} % d, covers {np.mean(tp < 1):.2f}/"
+                       f"{np.mean(tp < 2):.2f}")
         if ht.size >= 3:
             out.append(f"  statistical error of h_cm: median {np.median(st):.3f} mm against the "
                        f"spread of the runs' true time averages {np.std(ht, ddof=1):.3f} mm")
+            hc_mm = ht + 2.99e-2 * np.array([x["h_cm_error_pct_d_combined"] for x in rows])
+            tot = np.hypot(st, [x["h_cm_cal_err_mm"] for x in rows])
+            tpull = np.abs(hc_mm - ht.mean()) / tot
+            out.append(f"  total error (scale measured, fiducial) covers the mean of the runs' "
+                       f"truths within 1/2 sigma: {np.mean(tpull < 1):.2f}/"
+                       f"{np.mean(tpull < 2):.2f}")
         out.append(f"  fast path, scale given: h_cm error mean {fe.mean():+.2f}, rms "
                    f"{np.sqrt(np.mean(fe ** 2)):.2f} % d")
         out += _gravity_rows(rows)
@@ -588,6 +605,11 @@ def _gravity_rows(rows) -> list:
                    f"error rms {np.sqrt(np.mean(hg ** 2)):.2f} % d, within 1 % d in "
                    f"{int(np.sum(np.abs(hg) < 1))}/{hg.size}, calibration error covers "
                    f"{cov('cal_pull_gravity')}")
+    fg = stats("fast_scale_gravity_err_pct")
+    if any("fast_gravity_ok" in x for x in rows):
+        out.append(f"  fast path calibrating itself: gravity found in "
+                   f"{sum(bool(x.get('fast_gravity_ok')) for x in rows)}/{len(rows)} runs"
+                   + (f", scale error rms {np.sqrt(np.mean(fg ** 2)):.3f} %" if fg.size else ""))
     sc, hc = stats("scale_combined_err_pct"), stats("h_cm_error_pct_d_combined")
     nc = stats("nofid_combined_error_pct_d")
     srcs = sorted({x["scale_source"] for x in rows})
