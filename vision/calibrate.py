@@ -482,10 +482,10 @@ EDGE_SYSTEMATIC_REL = 0.01
 jackknife and noise terms.  The edge of the neighbour distances reads long wherever the beads'
 exposure-mean distances seldom come down to d (pairs colliding within an exposure, sparse or
 flying columns, streaks).  Measured on the robustness matrix's videos without ``mm_per_px``
-(both forward models, 150 frames, 148 videos): the diameter's scale was off by an RMS of 1.4 %
+(both forward models, 150 frames, 148 videos): the diameter's scale was off by an RMS of 1.5 %
 at N = 6 and 0.4-0.9 % at N = 10, mostly low, against a median quoted error (without this
-term) of 0.25-0.9 %.  With it, the scale from gravity, where it is found, dominates the
-combination, as its precision (0.01-0.2 % there) deserves."""
+term) of 0.3-0.8 %.  With it, the scale from gravity, where it is found, dominates the
+combination, as its precision (0.00-0.26 % off there) deserves."""
 
 
 def _frame_groups(a) -> np.ndarray | None:
