@@ -1,14 +1,21 @@
 """Stage 1, conditioning: the band where the trace's clicks stand above its noise.
 
 Nothing about the clicks is assumed but that they are short and sparse.  The
-trace is cut into short segments (about 5 ms, Hann-windowed), spread evenly over
-the recording; for each frequency bin the *median* periodogram over the segments is
-the persistent part -- white noise, the shaker's hum at f and its harmonics, mains
-lines, drift -- and the *mean* minus that floor is what the sparse clicks add.  The
+trace is cut into blocks of ``block`` contiguous short segments (about 5 ms each,
+Hann-windowed; 8 segments make a block of about 40 ms), the blocks spread evenly
+over the recording.  Within a block, for each frequency bin, the *median*
+periodogram over its segments is the part that lasts longer than a click -- white
+noise, the shaker's hum at f and its harmonics, mains lines, drift, and a
+background sound (speech, a door, a passing vehicle) that fills most of the block --
+and the block's *mean* minus that floor is what the clicks add: sound that stands out
+of one or two segments of the block.  A background burst of tens to hundreds of
+milliseconds lifts the floor of the blocks it covers and adds excess only at its
+edges; a landing's clicks, a few milliseconds long, add excess in every block they
+occur in.  ``floor_psd`` and ``excess_psd`` are the averages over the blocks.  The
 detection band ``[low_hz, high_hz]`` is the contiguous run of bins that maximises
 an energy detector's deflection, ``sum(excess) / sqrt(sum(floor**2))``: bins
-holding a strong line add to the floor's square sum and stay out, bins where clicks
-add power come in.  The band is realised as a 4th-order Butterworth high-pass at
+holding a strong line or a long background sound add to the floor's square sum and
+stay out, bins where clicks add power come in.  The band is realised as a 4th-order Butterworth high-pass at
 ``low_hz`` (the hum, its harmonics and DC fall by 80 dB a decade below it) and,
 unless ``high_hz`` reaches 0.4 of the sample rate, a 2nd-order Butterworth low-pass
 at ``high_hz``.
@@ -80,11 +87,13 @@ class Band:
     freqs_hz : ndarray, shape (B,)
         Bin centres of the training spectra.
     floor_psd : ndarray, shape (B,)
-        Persistent power per bin (median periodogram / ln 2: the mean of the noise).
+        Power per bin lasting longer than a click: each block's median periodogram over
+        its segments, scaled to the mean of exponentially distributed noise, averaged
+        over the blocks.
     excess_psd : ndarray, shape (B,)
-        Power the sparse clicks add per bin (mean periodogram minus ``floor_psd``).
+        Power the short clicks add per bin (mean periodogram minus ``floor_psd``).
     segments : int
-        Training segments used.
+        Training segments used (a whole number of blocks).
     learned : bool
         False when the training found no excess power (a trace without clicks): the
         band is then the default ``[max(min_low_hz, 1 kHz), 0.4 fs]``.
@@ -116,8 +125,15 @@ def _median_rows(a: np.ndarray) -> np.ndarray:
     return hi if n % 2 else (q[:, : n // 2].max(axis=1) + hi) / 2
 
 
+def _median_of_exponentials(n: int) -> float:
+    """Expected sample median of ``n`` iid unit-mean exponential variables (the mean of
+    the two middle order statistics when ``n`` is even): ``E[X_(k)] = sum_{i=n-k+1}^{n} 1/i``."""
+    order = lambda k: sum(1.0 / i for i in range(n - k + 1, n + 1))  # noqa: E731
+    return order(n // 2 + 1) if n % 2 else 0.5 * (order(n // 2) + order(n // 2 + 1))
+
+
 def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.0,
-               segments: int = 384, segment_s: float = 5e-3) -> Band:
+               segments: int = 384, segment_s: float = 5e-3, block: int = 8) -> Band:
     """Learn the detection band of a microphone trace (see the module docstring).
 
     Parameters
@@ -128,9 +144,14 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     min_low_hz : float
         Lowest allowed lower corner (Hz).
     segments : int
-        Training segments, spread evenly over the trace (fewer if it is short).
+        Training segments, in blocks spread evenly over the trace (fewer if it is
+        short).
     segment_s : float
         Segment length (s), rounded to a power of two of samples (64-2048).
+    block : int
+        Contiguous segments per block (>= 3): sound lasting more than about half a
+        block (``block * segment_s / 2``, 20 ms by default) counts as floor, not as
+        clicks.
 
     Returns
     -------
@@ -140,18 +161,28 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     if not 0 < min_low_hz < 0.3 * fs:
         raise ParameterError(f"min_low_hz: expected 0 < min_low_hz < {0.3 * fs:g} Hz, got "
                              f"{min_low_hz!r}")
+    if not (isinstance(block, (int, np.integer)) and block >= 3):
+        raise ParameterError(f"block: expected an integer >= 3, got {block!r}")
     x = np.asarray(x, dtype=np.float64)
     L = int(2 ** np.clip(round(math.log2(max(segment_s * fs, 2.0))), 6, 11))
     n_seg = int(min(segments, x.size // L))
     if n_seg < 8:
         raise ParameterError(f"x: {x.size} samples hold fewer than 8 training segments of {L}")
-    starts = np.linspace(0, x.size - L, n_seg).astype(np.int64)
+    K = int(min(block, n_seg))
+    n_blk = n_seg // K
+    n_seg = n_blk * K
+    first = np.linspace(0, x.size - K * L, n_blk).astype(np.int64)
+    starts = (first[:, None] + L * np.arange(K)[None, :]).ravel()
     seg = np.lib.stride_tricks.sliding_window_view(x, L)[starts]  # (rows copied whole)
     seg = seg - seg.mean(axis=1, keepdims=True)
     win = np.hanning(L)
     p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
     freqs = np.fft.rfftfreq(L, 1.0 / fs)
-    floor = _median_rows(p.T) / math.log(2.0)
+    B = freqs.size
+    # per block and bin: the median over the block's K segments -> rows (n_blk * B, K)
+    by_block = p.reshape(n_blk, K, B).transpose(0, 2, 1).reshape(n_blk * B, K)
+    block_floor = _median_rows(by_block).reshape(n_blk, B) / _median_of_exponentials(K)
+    floor = block_floor.mean(axis=0)
     excess = np.maximum(p.mean(axis=0) - floor, 0.0)
     k_lo = int(np.searchsorted(freqs, min_low_hz))
     k_hi = int(np.searchsorted(freqs, 0.45 * fs, side="right"))
