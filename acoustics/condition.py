@@ -3,19 +3,22 @@
 Nothing about the clicks is assumed but that they are short and sparse.  The
 trace is cut into blocks of ``block`` contiguous short segments (about 5 ms each,
 Hann-windowed; 8 segments make a block of about 40 ms), the blocks spread evenly
-over the recording.  Within a block, for each frequency bin, the *median*
-periodogram over its segments is the part that lasts longer than a click -- white
-noise, the shaker's hum at f and its harmonics, mains lines, drift, and a
-background sound (speech, a door, a passing vehicle) that fills most of the block --
-and the block's *mean* minus that floor is what the clicks add: sound that stands out
-of one or two segments of the block.  A background burst of tens to hundreds of
-milliseconds lifts the floor of the blocks it covers and adds excess only at its
-edges; a landing's clicks, a few milliseconds long, add excess in every block they
-occur in.  ``floor_psd`` and ``excess_psd`` are the averages over the blocks.  The
-detection band ``[low_hz, high_hz]`` is the contiguous run of bins that maximises
-an energy detector's deflection, ``sum(excess) / sqrt(sum(floor**2))``: bins
-holding a strong line or a long background sound add to the floor's square sum and
-stay out, bins where clicks add power come in.  The band is realised as a 4th-order Butterworth high-pass at
+over the recording.  Within a block, for each frequency bin, the *lower quartile* of
+the periodogram over its segments (scaled to the mean of exponentially distributed
+noise) is the part that lasts longer than a click -- white noise, the shaker's hum
+at f and its harmonics, mains lines, drift, and a background sound (speech, a door,
+a passing vehicle) that fills most of the block -- and the block's *mean* minus that
+floor is what the clicks add: sound standing out of a few segments of the block, a
+landing's clicks with their ringing and echoes.  A background burst of tens to
+hundreds of milliseconds lifts the floor of the blocks it covers and adds excess
+only at its edges; clicks add excess in every block they occur in.  ``floor_psd``
+and ``excess_psd`` are the averages over the blocks.  The detection band
+``[low_hz, high_hz]`` is the contiguous run of bins that maximises an energy
+detector's deflection, ``sum(excess) / sqrt(sum(floor**2))``: bins holding a strong
+line or a long background sound add to the floor's square sum and stay out, bins
+where clicks add power come in.
+
+The band is realised as a 4th-order Butterworth high-pass at
 ``low_hz`` (the hum, its harmonics and DC fall by 80 dB a decade below it) and,
 unless ``high_hz`` reaches 0.4 of the sample rate, a 2nd-order Butterworth low-pass
 at ``high_hz``.
@@ -87,9 +90,9 @@ class Band:
     freqs_hz : ndarray, shape (B,)
         Bin centres of the training spectra.
     floor_psd : ndarray, shape (B,)
-        Power per bin lasting longer than a click: each block's median periodogram over
-        its segments, scaled to the mean of exponentially distributed noise, averaged
-        over the blocks.
+        Power per bin lasting longer than a click: each block's lower-quartile
+        periodogram over its segments, scaled to the mean of exponentially distributed
+        noise, averaged over the blocks.
     excess_psd : ndarray, shape (B,)
         Power the short clicks add per bin (mean periodogram minus ``floor_psd``).
     segments : int
@@ -115,21 +118,10 @@ class Band:
                 f" {self.segments} segments)")
 
 
-def _median_rows(a: np.ndarray) -> np.ndarray:
-    """``numpy.median(a, axis=1)``, the same values: one selection of the upper middle
-    element, the lower one (an even count) the largest of those left of it."""
-    a = np.ascontiguousarray(a)
-    n = a.shape[1]
-    q = np.partition(a, n // 2, axis=1)
-    hi = q[:, n // 2]
-    return hi if n % 2 else (q[:, : n // 2].max(axis=1) + hi) / 2
-
-
-def _median_of_exponentials(n: int) -> float:
-    """Expected sample median of ``n`` iid unit-mean exponential variables (the mean of
-    the two middle order statistics when ``n`` is even): ``E[X_(k)] = sum_{i=n-k+1}^{n} 1/i``."""
-    order = lambda k: sum(1.0 / i for i in range(n - k + 1, n + 1))  # noqa: E731
-    return order(n // 2 + 1) if n % 2 else 0.5 * (order(n // 2) + order(n // 2 + 1))
+def _expected_order_statistic(n: int, r: int) -> float:
+    """Expected ``r``-th smallest of ``n`` iid unit-mean exponential variables,
+    ``sum_{i=n-r+1}^{n} 1/i`` (Renyi's representation)."""
+    return sum(1.0 / i for i in range(n - r + 1, n + 1))
 
 
 def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.0,
@@ -149,9 +141,8 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     segment_s : float
         Segment length (s), rounded to a power of two of samples (64-2048).
     block : int
-        Contiguous segments per block (>= 3): sound lasting more than about half a
-        block (``block * segment_s / 2``, 20 ms by default) counts as floor, not as
-        clicks.
+        Contiguous segments per block (>= 3): sound lasting more than about three
+        quarters of a block (30 ms by default) counts as floor, not as clicks.
 
     Returns
     -------
@@ -179,9 +170,11 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
     freqs = np.fft.rfftfreq(L, 1.0 / fs)
     B = freqs.size
-    # per block and bin: the median over the block's K segments -> rows (n_blk * B, K)
+    # per block and bin: the lower quartile over the block's K segments -> rows (n_blk * B, K)
     by_block = p.reshape(n_blk, K, B).transpose(0, 2, 1).reshape(n_blk * B, K)
-    block_floor = _median_rows(by_block).reshape(n_blk, B) / _median_of_exponentials(K)
+    r = max(1, K // 4)  # the lower quartile
+    q = np.partition(by_block, r - 1, axis=1)[:, r - 1]
+    block_floor = q.reshape(n_blk, B) / _expected_order_statistic(K, r)
     floor = block_floor.mean(axis=0)
     excess = np.maximum(p.mean(axis=0) - floor, 0.0)
     k_lo = int(np.searchsorted(freqs, min_low_hz))
