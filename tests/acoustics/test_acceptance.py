@@ -25,11 +25,9 @@ FAST = [("ours", "period2", "none"), ("lab", "period2", "none"), ("ours", "perio
 """At 20 dB: the plain period-2 state, hum, bead-bead clicks, clipping of most impacts, every
 nuisance together, echoes over the faint second branch."""
 TIMING_NOT_MET = {
-    ("ours", "period2", "clip"): "RMS 25 us (bias 1 us, jitter 25 us): the clipped impacts' "
-                                 "waveforms differ from the template",
     ("lab", "period2", "all"): "RMS 24 us (bias 23 us, jitter 6 us): the lab model's recorder "
                                "low-pass, not declared in experiment.toml, delays every impact",
-    ("ours", "period2w", "echo"): "RMS 37 us (bias 7 us, jitter 36 us): faint-branch impacts "
+    ("ours", "period2w", "echo"): "RMS 27 us (bias 5 us, jitter 26 us): faint-branch impacts "
                                   "slip by ringing cycles",
 }
 DETECTION_NOT_MET: dict = {}
@@ -78,10 +76,6 @@ def _matrix_known(model, state, nuisance, snr):
         return ("the chaotic column: clicks every ~0.5-1 ms, plate and bead-bead clicks "
                 "overlapping, a quarter of the impacts more than 6 dB below the trace's SNR "
                 "(the lab model's down to -12 dB): 20-50 % missed or false")
-    if model == "lab" and nuisance == "bursts" and state == "period1":
-        return ("the lab model's speech bursts can carry more excess power than the clicks: "
-                "the learned band settles on theirs (300-850 Hz) and most landings are lost "
-                "(48 missed, 41 false of 225 at 20 dB in 3 draws of 3 s, seed 1)")
     if snr < 20 and state in ("period2", "period2w"):
         return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR: 1-8 % of the impacts "
                 "missed in the first model, 0-33 % in the lab model, where in some draws the "
