@@ -11,8 +11,8 @@ a passing vehicle) that fills most of the block -- and the block's *mean* minus 
 floor is what the clicks add: sound standing out of a few segments of the block, a
 landing's clicks with their ringing and echoes.  A background burst of tens to
 hundreds of milliseconds lifts the floor of the blocks it covers and adds excess
-only at its edges; clicks add excess in every block they occur in.  ``floor_psd``
-and ``excess_psd`` are the averages over the blocks.  The detection band
+only at its edges; clicks add excess in every block they occur in.  Averaged over
+the blocks, these give the floor and excess of the band's choice.  The detection band
 ``[low_hz, high_hz]`` is the contiguous run of bins that maximises an energy
 detector's deflection, ``sum(excess) / sqrt(sum(floor**2))``: bins holding a strong
 line or a long background sound add to the floor's square sum and stay out, bins
@@ -90,11 +90,12 @@ class Band:
     freqs_hz : ndarray, shape (B,)
         Bin centres of the training spectra.
     floor_psd : ndarray, shape (B,)
-        Power per bin lasting longer than a click: each block's lower-quartile
-        periodogram over its segments, scaled to the mean of exponentially distributed
-        noise, averaged over the blocks.
+        The trace's noise per bin: the median periodogram over all segments / ln 2
+        (the mean of exponentially distributed noise).
     excess_psd : ndarray, shape (B,)
-        Power the short clicks add per bin (mean periodogram minus ``floor_psd``).
+        Power the sparse sounds add per bin (mean periodogram minus ``floor_psd``).
+        The band itself is chosen on the block-local floor and excess (module
+        docstring), which leave long background sounds out.
     segments : int
         Training segments used (a whole number of blocks).
     learned : bool
@@ -174,12 +175,14 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     by_block = p.reshape(n_blk, K, B).transpose(0, 2, 1).reshape(n_blk * B, K)
     r = max(1, K // 4)  # the lower quartile
     q = np.partition(by_block, r - 1, axis=1)[:, r - 1]
-    block_floor = q.reshape(n_blk, B) / _expected_order_statistic(K, r)
-    floor = block_floor.mean(axis=0)
+    short_floor = (q.reshape(n_blk, B) / _expected_order_statistic(K, r)).mean(axis=0)
+    short_excess = np.maximum(p.mean(axis=0) - short_floor, 0.0)
+    # the whole trace's noise per bin (what the click features subtract): the median
+    floor = np.median(p, axis=0) / math.log(2.0)
     excess = np.maximum(p.mean(axis=0) - floor, 0.0)
     k_lo = int(np.searchsorted(freqs, min_low_hz))
     k_hi = int(np.searchsorted(freqs, 0.45 * fs, side="right"))
-    e, f2 = excess[k_lo:k_hi], floor[k_lo:k_hi] ** 2
+    e, f2 = short_excess[k_lo:k_hi], short_floor[k_lo:k_hi] ** 2
     ce, cf = np.concatenate([[0.0], np.cumsum(e)]), np.concatenate([[0.0], np.cumsum(f2)])
     # deflection of every contiguous band [i, j): sum(e) / sqrt(sum(floor^2))
     i, j = np.triu_indices(e.size + 1, 1)
