@@ -32,8 +32,8 @@ def test_expected_order_statistic_closed_forms():
 
 def test_white_noise_floor_is_its_psd():
     """White noise of variance s2 sampled at fs has the (two-sided, the periodogram's
-    scaling here) PSD s2 / fs: the learned floor within 5 % of it (48 blocks of 8
-    segments) and the excess a small fraction of it."""
+    scaling here) PSD s2 / fs: the learned floor within 5 % of it (384 segments) and
+    the excess a small fraction of it."""
     fs, s2 = 50_000.0, 4.0
     x = np.random.default_rng(3).normal(0, math.sqrt(s2), int(3 * fs))
     b = learn_band(x, fs)
