@@ -1,14 +1,24 @@
 """Stage 1, conditioning: the band where the trace's clicks stand above its noise.
 
 Nothing about the clicks is assumed but that they are short and sparse.  The
-trace is cut into short segments (about 5 ms, Hann-windowed), spread evenly over
-the recording; for each frequency bin the *median* periodogram over the segments is
-the persistent part -- white noise, the shaker's hum at f and its harmonics, mains
-lines, drift -- and the *mean* minus that floor is what the sparse clicks add.  The
-detection band ``[low_hz, high_hz]`` is the contiguous run of bins that maximises
-an energy detector's deflection, ``sum(excess) / sqrt(sum(floor**2))``: bins
-holding a strong line add to the floor's square sum and stay out, bins where clicks
-add power come in.  The band is realised as a 4th-order Butterworth high-pass at
+trace is cut into blocks of ``block`` contiguous short segments (about 5 ms each,
+Hann-windowed; 8 segments make a block of about 40 ms), the blocks spread evenly
+over the recording.  Within a block, for each frequency bin, the *lower quartile* of
+the periodogram over its segments (scaled to the mean of exponentially distributed
+noise) is the part that lasts longer than a click -- white noise, the shaker's hum
+at f and its harmonics, mains lines, drift, and a background sound (speech, a door,
+a passing vehicle) that fills most of the block -- and the block's *mean* minus that
+floor is what the clicks add: sound standing out of a few segments of the block, a
+landing's clicks with their ringing and echoes.  A background burst of tens to
+hundreds of milliseconds lifts the floor of the blocks it covers and adds excess
+only at its edges; clicks add excess in every block they occur in.  Averaged over
+the blocks, these give the floor and excess of the band's choice.  The detection band
+``[low_hz, high_hz]`` is the contiguous run of bins that maximises an energy
+detector's deflection, ``sum(excess) / sqrt(sum(floor**2))``: bins holding a strong
+line or a long background sound add to the floor's square sum and stay out, bins
+where clicks add power come in.
+
+The band is realised as a 4th-order Butterworth high-pass at
 ``low_hz`` (the hum, its harmonics and DC fall by 80 dB a decade below it) and,
 unless ``high_hz`` reaches 0.4 of the sample rate, a 2nd-order Butterworth low-pass
 at ``high_hz``.
@@ -80,11 +90,14 @@ class Band:
     freqs_hz : ndarray, shape (B,)
         Bin centres of the training spectra.
     floor_psd : ndarray, shape (B,)
-        Persistent power per bin (median periodogram / ln 2: the mean of the noise).
+        The trace's noise per bin: the median periodogram over all segments / ln 2
+        (the mean of exponentially distributed noise).
     excess_psd : ndarray, shape (B,)
-        Power the sparse clicks add per bin (mean periodogram minus ``floor_psd``).
+        Power the sparse sounds add per bin (mean periodogram minus ``floor_psd``).
+        The band itself is chosen on the block-local floor and excess (module
+        docstring), which leave long background sounds out.
     segments : int
-        Training segments used.
+        Training segments used (a whole number of blocks).
     learned : bool
         False when the training found no excess power (a trace without clicks): the
         band is then the default ``[max(min_low_hz, 1 kHz), 0.4 fs]``.
@@ -106,18 +119,14 @@ class Band:
                 f" {self.segments} segments)")
 
 
-def _median_rows(a: np.ndarray) -> np.ndarray:
-    """``numpy.median(a, axis=1)``, the same values: one selection of the upper middle
-    element, the lower one (an even count) the largest of those left of it."""
-    a = np.ascontiguousarray(a)
-    n = a.shape[1]
-    q = np.partition(a, n // 2, axis=1)
-    hi = q[:, n // 2]
-    return hi if n % 2 else (q[:, : n // 2].max(axis=1) + hi) / 2
+def _expected_order_statistic(n: int, r: int) -> float:
+    """Expected ``r``-th smallest of ``n`` iid unit-mean exponential variables,
+    ``sum_{i=n-r+1}^{n} 1/i`` (Renyi's representation)."""
+    return sum(1.0 / i for i in range(n - r + 1, n + 1))
 
 
 def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.0,
-               segments: int = 384, segment_s: float = 5e-3) -> Band:
+               segments: int = 384, segment_s: float = 5e-3, block: int = 8) -> Band:
     """Learn the detection band of a microphone trace (see the module docstring).
 
     Parameters
@@ -128,9 +137,13 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     min_low_hz : float
         Lowest allowed lower corner (Hz).
     segments : int
-        Training segments, spread evenly over the trace (fewer if it is short).
+        Training segments, in blocks spread evenly over the trace (fewer if it is
+        short).
     segment_s : float
         Segment length (s), rounded to a power of two of samples (64-2048).
+    block : int
+        Contiguous segments per block (>= 3): sound lasting more than about three
+        quarters of a block (30 ms by default) counts as floor, not as clicks.
 
     Returns
     -------
@@ -140,22 +153,36 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     if not 0 < min_low_hz < 0.3 * fs:
         raise ParameterError(f"min_low_hz: expected 0 < min_low_hz < {0.3 * fs:g} Hz, got "
                              f"{min_low_hz!r}")
+    if not (isinstance(block, (int, np.integer)) and block >= 3):
+        raise ParameterError(f"block: expected an integer >= 3, got {block!r}")
     x = np.asarray(x, dtype=np.float64)
     L = int(2 ** np.clip(round(math.log2(max(segment_s * fs, 2.0))), 6, 11))
     n_seg = int(min(segments, x.size // L))
     if n_seg < 8:
         raise ParameterError(f"x: {x.size} samples hold fewer than 8 training segments of {L}")
-    starts = np.linspace(0, x.size - L, n_seg).astype(np.int64)
+    K = int(min(block, n_seg))
+    n_blk = n_seg // K
+    n_seg = n_blk * K
+    first = np.linspace(0, x.size - K * L, n_blk).astype(np.int64)
+    starts = (first[:, None] + L * np.arange(K)[None, :]).ravel()
     seg = np.lib.stride_tricks.sliding_window_view(x, L)[starts]  # (rows copied whole)
     seg = seg - seg.mean(axis=1, keepdims=True)
     win = np.hanning(L)
     p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
     freqs = np.fft.rfftfreq(L, 1.0 / fs)
-    floor = _median_rows(p.T) / math.log(2.0)
+    B = freqs.size
+    # per block and bin: the lower quartile over the block's K segments -> rows (n_blk * B, K)
+    by_block = p.reshape(n_blk, K, B).transpose(0, 2, 1).reshape(n_blk * B, K)
+    r = max(1, K // 4)  # the lower quartile
+    q = np.partition(by_block, r - 1, axis=1)[:, r - 1]
+    short_floor = (q.reshape(n_blk, B) / _expected_order_statistic(K, r)).mean(axis=0)
+    short_excess = np.maximum(p.mean(axis=0) - short_floor, 0.0)
+    # the whole trace's noise per bin (what the click features subtract): the median
+    floor = np.median(p, axis=0) / math.log(2.0)
     excess = np.maximum(p.mean(axis=0) - floor, 0.0)
     k_lo = int(np.searchsorted(freqs, min_low_hz))
     k_hi = int(np.searchsorted(freqs, 0.45 * fs, side="right"))
-    e, f2 = excess[k_lo:k_hi], floor[k_lo:k_hi] ** 2
+    e, f2 = short_excess[k_lo:k_hi], short_floor[k_lo:k_hi] ** 2
     ce, cf = np.concatenate([[0.0], np.cumsum(e)]), np.concatenate([[0.0], np.cumsum(f2)])
     # deflection of every contiguous band [i, j): sum(e) / sqrt(sum(floor^2))
     i, j = np.triu_indices(e.size + 1, 1)
