@@ -409,7 +409,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     feat = click_features(x, ev, band, engine=engine)
     order = np.argsort(feat.onset_sample, kind="stable")
     echo_o = np.zeros(order.size, bool)
-    echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order], min_delay_s=gap_s)
+    echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order], min_delay_s=gap_s,
+                       engine=engine)
     echo_o[order] = echo.is_echo
     opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     cls = classify_clicks(feat, opens_o, use=~echo_o)
@@ -419,7 +420,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
         search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha,
                                clicks_s=feat.onset_sample / fs,
-                               non_echo_s=feat.onset_sample[~echo_o] / fs)
+                               non_echo_s=feat.onset_sample[~echo_o] / fs, engine=engine)
         if len(search.events):
             extra = click_features(x, search.events, band, engine=engine)
             if search.onset_sample is not None:
@@ -434,7 +435,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             # recur at a branch's phase and be found by the search
             order = np.argsort(feat.onset_sample, kind="stable")
             echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order],
-                               min_delay_s=gap_s)
+                               min_delay_s=gap_s, engine=engine)
             echo_o[order] |= echo.is_echo
             plate_o &= ~echo_o
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)

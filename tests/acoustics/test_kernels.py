@@ -363,3 +363,17 @@ def test_windows_over_equal_reference_and_brute_force(n, w, n_win, seed):
                 if s[j] > 2.0 * mu[j] + 1.5 * (max(s[j - w] - mu[j], 0.0) if j >= w else 0.0)]
         assert (out[0][i], out[1][i]) == ((over[0], over[-1]) if over else (-1, -1))
         assert out[2][i] == (max(s[lo[i]:hi[i]] / mu[lo[i]:hi[i]]) if hi[i] > lo[i] else -np.inf)
+
+
+def test_whole_analysis_on_the_reference_kernels_equals_the_compiled_one(tmp_path):
+    """``analyse_run(engine='python')`` runs every stage on the pure-Python references
+    (detection, change points, echoes, the drive-locked search, timing): the same impact
+    times as the compiled kernels, to the bit."""
+    from beadcol.acoustics import analyse_run
+    from beadcol.acoustics.synthetic import make_demo_run
+    d = tmp_path / "run"
+    make_demo_run(d, duration_s=2.0, seed=3)
+    a, b = analyse_run(d), analyse_run(d, engine="python")
+    assert len(a.impact_times_s) > 20
+    np.testing.assert_array_equal(a.impact_times_s, b.impact_times_s)
+    np.testing.assert_array_equal(a.flight_times_s, b.flight_times_s)
