@@ -5,7 +5,8 @@ This module is the fit's only caller of :mod:`beadcol.vision` and :mod:`beadcol.
 (or an earlier analysis is reused: same recording bytes, same ``experiment.toml``, same
 analyser version), then reduced to its summary vector (:mod:`beadcol.fitting.summaries`):
 
-* video -> per-frame bead heights -> ``h_cm_mm`` and the bead counts in height bins;
+* video -> per-frame bead heights (a bead vision did not find drawn from its fill-in) ->
+  ``h_cm_mm`` and the bead counts in height bins;
   covariance from block means of the per-frame values, plus the calibration's share (the
   heights' zero and scale errors move every frame together: a rank-one term, the change
   of the summaries when all heights shift by the calibration error);
@@ -62,11 +63,17 @@ def analysis_version(kind: str) -> str:
     return f"{__version__}+{source_hash(analyser, common, summaries, sys.modules[__name__])}"
 
 
-#: Fewest frames with every bead found that a video needs; fewest flights for a trace.
+#: Fewest usable frames (every bead found or filled in) that a video needs; fewest flights
+#: for a trace.
 MIN_VIDEO_FRAMES = 4 * MIN_BLOCKS
 MIN_FLIGHTS = 4 * MIN_BLOCKS
-#: Smallest fraction of frames with every bead found for the video to be used.
-MIN_DETECTED_FRACTION = 0.5
+#: Largest fraction of a video's bead positions that vision filled in (beads it did not find
+#: in frames where it found others) for the video to be used.  Below it, each frame with a
+#: bead missing enters the summaries with the missing heights drawn from vision's fill-in
+#: (:attr:`beadcol.vision.VideoResult.filled_heights_mm`), so that frames are not dropped
+#: for where their beads are: leaving them out biases the profile wherever light hides a
+#: stretch of the column or the top bead leaves the view.
+MAX_FILLED_FRACTION = 0.2
 #: Timing floor of the audio summaries (drive periods, standard deviation).
 AUDIO_FLOOR_PERIODS = 1e-3
 
@@ -171,7 +178,7 @@ def summarise_video_heights(heights_mm: np.ndarray, *, cal_err_mm: float = 0.0,
     ok = np.all(np.isfinite(z), axis=1)
     n_ok = int(ok.sum())
     if n_ok < MIN_VIDEO_FRAMES:
-        raise InputError(f"{n_ok} frames with every bead found; need >= {MIN_VIDEO_FRAMES}")
+        raise InputError(f"{n_ok} frames with every bead's height; need >= {MIN_VIDEO_FRAMES}")
     zo = z[ok]
     # The summary may have no more components than its block estimate can support: the
     # inverse of a K x K covariance estimated from n blocks is biased by (n - 1)/(n - K - 2)
@@ -256,19 +263,24 @@ def _reuse_key(exp: Experiment, kind: str, recording: Path) -> str:
 
 
 def _analyse_video(exp: Experiment, progress: bool) -> tuple[np.ndarray, dict]:
-    """vision -> (heights (T, N) mm, NaN rows for frames without every bead; details)."""
+    """vision -> (heights (T, N) mm, missing beads drawn from vision's fill-in, NaN rows for
+    frames not used; details)."""
     from beadcol.vision import analyse_run
     res = analyse_run(exp, out_dir=None, progress=progress, overlay=False)
     h = res.to_frame()
     if h is None or len(h) == 0:
         raise InputError("the video analysis gave no per-frame heights")
     cols = [f"z{i + 1}_mm" for i in range(exp.beads)]
-    z = np.array(h[cols].to_numpy(float), copy=True)
-    if "status" in h:
-        z[(h["status"] != "ok").to_numpy()] = np.nan
+    if res.filled_heights_mm is not None:  # missing beads drawn from vision's fill-in
+        z = np.array(res.filled_heights_mm, float, copy=True)
+    else:  # the fast path: the complete frames only
+        z = np.array(h[cols].to_numpy(float), copy=True)
+        if "status" in h:
+            z[(h["status"] != "ok").to_numpy()] = np.nan
     det = {"fps": float(res.fps) if res.fps else None, "h_cm_mm": float(res.h_cm_mm), "h_cm_err_mm": float(res.h_cm_err_mm),
            "h_cm_cal_err_mm": float(res.h_cm_cal_err_mm),
            "beads_detected_fraction": float(res.beads_detected_fraction),
+           "imputed_fraction": float(res.imputed_fraction or 0.0),
            "frames": int(res.frames), "z_mm": np.asarray(res.z_mm, float).tolist(),
            "density_per_mm": np.asarray(res.density_per_mm, float).tolist(),
            "density_err_per_mm": np.asarray(res.density_err_per_mm, float).tolist(),
@@ -361,10 +373,13 @@ def observe_run(folder: str | Path, *, cache_dir: str | Path | None = None,
                 _store(cache, key, *got)
             data, det = got
             if kind == "video":
-                frac = det.get("beads_detected_fraction", 1.0)
-                if frac < MIN_DETECTED_FRACTION:
-                    raise InputError(f"every bead found in only {100 * frac:.0f} % of the frames "
-                                     f"(need >= {100 * MIN_DETECTED_FRACTION:.0f} %)")
+                filled = det.get("imputed_fraction") or 0.0
+                if filled > MAX_FILLED_FRACTION:
+                    frac = det.get("beads_detected_fraction", 1.0)
+                    raise InputError(
+                        f"{100 * filled:.0f} % of the bead positions filled in (every bead "
+                        f"found in {100 * frac:.0f} % of the frames); at most "
+                        f"{100 * MAX_FILLED_FRACTION:.0f} % can be fitted")
                 s = summarise_video_heights(data, cal_err_mm=det.get("h_cm_cal_err_mm", 0.0),
                                             edges_mm=edges_mm)
             else:

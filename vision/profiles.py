@@ -138,6 +138,13 @@ class VideoResult:
     geometry : ColumnGeometry
     heights : pandas.DataFrame or None
         Per-frame table (see :meth:`to_frame`); None on the fast path.
+    filled_heights_mm : ndarray or None
+        Shape ``(frames, N)``: each used frame's bead heights (mm, ascending), a missing bead
+        given one draw from the distribution it is filled in with for the profile and h_cm
+        (:func:`_bead_density_blocks`); NaN rows for frames not used.  For whoever needs
+        complete frames (the fit's summaries): their average over frames is the profile's
+        and h_cm's, and the draws' scatter is part of the frames' own.  None on the fast
+        path.
     warnings : list of str
     interrupted : bool
         True when the run was interrupted: the results cover the frames read.
@@ -194,6 +201,7 @@ class VideoResult:
     selection: dict = field(default_factory=dict)
     bead_count: dict = field(default_factory=dict)
     calibration_rough: bool = False
+    filled_heights_mm: np.ndarray | None = field(default=None, repr=False)
 
     def __repr__(self) -> str:
         return (f"VideoResult(run={self.run!r}, frames={self.frames}, fast={self.fast}, "
@@ -765,14 +773,17 @@ class _State:
             h_stat = fast_stat
             dil = lam = None
             heights = None
+            filled = None
             l1 = None
         else:
-            H, HF, fill_sum, fill_n = _bead_density_blocks(C, seg_off, self.segs, sel, used,
+            H, HF, fill_sum, fill_n, fill_draw = _bead_density_blocks(C, seg_off, self.segs, sel, used,
                                                            self.block, n_rows * SUB, g, z_sub,
                                                            self.eng)
             rho, err = _density_from_blocks(H, HF, z_sub, edges)
             imputed_frac = float(np.sum(fill_n[used])) / max(float(used.sum()) * n_beads, 1.0)
             h_all = (np.nansum(Z, axis=1) + fill_sum) / n_beads
+            filled = np.sort(np.concatenate([Z, fill_draw], axis=1), axis=1)[:, :n_beads]
+            filled[~used | (np.isfinite(filled).sum(axis=1) < n_beads)] = np.nan
             hk = h_all[used]
             h_cm = float(np.mean(hk))
             h_stat = _sem_ips(hk)
@@ -866,6 +877,7 @@ class _State:
             dilatation_lambda=lam, z_mm=zc, density_per_mm=rho, density_err_per_mm=err,
             fast=self.fast, fast_density_per_mm=fast_rho, fast_h_cm_mm=float(fast_h),
             fast_vs_full_l1=l1, calibration=cal, geometry=g, heights=heights,
+            filled_heights_mm=filled,
             warnings=warnings, interrupted=interrupted,
             frames_partial=int(np.sum(looked & (found > 0) & (found < n_beads))),
             frames_empty=int(np.sum(looked & (found == 0))),
@@ -943,8 +955,12 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
     above it, by the diameters between them, and into the blind stretch when its room
     reaches one.  Frames where no bead was found add nothing.
 
-    Returns ``(H, HF, fill_sum, fill_n)``: histograms (blocks, n_sub), frames per block, and
-    per frame the sum of the filled-in mean heights (mm) and the number of beads filled in.
+    Returns ``(H, HF, fill_sum, fill_n, fill_draw)``: histograms (blocks, n_sub), frames per
+    block, per frame the sum of the filled-in mean heights (mm) and the number of beads
+    filled in, and one draw of each missing bead's height from its filled-in distribution
+    (``(frames, N)`` mm, NaN where nothing was filled in; the numbering drawn by its
+    posterior probability, then each bead's height by its weights; a generator of fixed
+    seed, so that an analysis repeats to the bit).
     """
     nfr, N = sel.heights_px.shape
     nblk = max(1, int(math.ceil(nfr / block)))
@@ -964,6 +980,8 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
     HF = np.bincount(np.flatnonzero(used) // block, minlength=nblk).astype(float)
     fill_sum = np.zeros(nfr)
     fill_n = np.zeros(nfr, np.int64)
+    fill_draw = np.full((nfr, N), np.nan)
+    rng = np.random.default_rng(FILL_DRAW_SEED)
     S = sel.heights_px
     dpx = sel.diameter_px
     th = math.atan(g.axis_slope)
@@ -1043,6 +1061,7 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
             w = m / tot
             H[f // block, j0:j0 + w.size] += w
             fill_sum[f] += float(w @ z_sub[j0:j0 + w.size])
+            fill_draw[f, i] = z_sub[j0 + rng.choice(w.size, p=w)]
     # which beads go missing, and how often, from the video itself: the prior of each way of
     # numbering by expectation-maximisation over the frames it is open in
     keys = sorted({k for _, mix in mixed for k, _, _ in mix})
@@ -1054,10 +1073,20 @@ def _bead_density_blocks(C, seg_off, segs, sel, used, block, n_sub, g, z_sub, en
                 tot[k] += p
         prior = {k: max(v / len(mixed), 1e-6) for k, v in tot.items()}
     for f, mix in mixed:
-        for p, (_, _, fills) in zip(_posterior(mix, prior), mix):
+        post = _posterior(mix, prior)
+        for p, (_, _, fills) in zip(post, mix):
             if p > 1e-9:
                 fill_sum[f] += sum(deposit(f, u + fl[f], w * p) for u, w in fills)
-    return H, HF, fill_sum, fill_n
+        _, _, fills = mix[rng.choice(len(mix), p=post / post.sum())]
+        for k, (u, w) in enumerate(fills):
+            j = rng.choice(w.size, p=w / w.sum())
+            fill_draw[f, k] = float(np.interp(sub_of(u[j] + fl[f]), idx, z_sub))
+    return H, HF, fill_sum, fill_n, fill_draw
+
+
+FILL_DRAW_SEED = 20240601
+"""Seed of the filled-in draws (:func:`_bead_density_blocks`): a fixed one, so that the same
+video gives the same draws."""
 
 
 EM_ITERATIONS = 30
