@@ -654,17 +654,13 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
         ring = (1, max(1, min(3, edge - 1 - hb)))
     # the rows where the band and the background beside it fit in the picture (a tilted
     # column may leave it at the top or the bottom: the rows beyond are not looked at)
-    r0, r1 = _rows_inside(a, b, yc, h, w, hb + 4, hb + 5)
+    r0, r1, c0, c1 = _window(a, b, yc, h, w, hb)
     if r1 - r0 < min(h, 20):
         raise InputError(f"the column's axis (x = {a:.1f} px at row {yc:.0f}, tilt "
                          f"{-math.degrees(math.atan(b)):.1f} deg) runs too close to the image "
                          f"edge to work beside it")
     if (r0, r1) != (0, h):
         logger.info("column: rows %d..%d only (the band leaves the picture beyond)", r0, r1 - 1)
-    ys = np.array([float(r0), r1 - 1.0])
-    xs = a + b * (ys - yc)
-    c0 = max(int(math.floor(xs.min())) - hb - 4, 0)
-    c1 = min(int(math.ceil(xs.max())) + hb + 5, w)
     geom = ColumnGeometry(shape=shape, axis_x_px=a, axis_slope=b, y_ref_px=yc, rows=(r0, r1),
                           cols=(c0, c1), half_band_px=hb, psf_sigma_px=sigma, noise=1.0,
                           threshold=np.inf, threshold_sigma=float(threshold_sigma), mass_px=0.0,
@@ -705,8 +701,13 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
             ends = np.array([geom.rows[0], geom.rows[1] - 1.0]) - yc
             moved = float(np.max(np.abs((a_new + b_new * ends)
                                         - (geom.axis_x_px + geom.axis_slope * ends))))
-            geom = _replace(geom, axis_x_px=a_new, axis_slope=b_new,
-                            axis_rms_px=float(np.std(r[keep])))
+            # the band's rows and columns follow the axis (a refined tilt moves its ends by
+            # pixels, out of a window cut to the coarse axis)
+            r0n, r1n, c0n, c1n = _window(a_new, b_new, yc, h, w, geom.half_band_px)
+            if r1n - r0n < min(h, 20):
+                break
+            geom = _replace(geom, axis_x_px=a_new, axis_slope=b_new, rows=(r0n, r1n),
+                            cols=(c0n, c1n), axis_rms_px=float(np.std(r[keep])))
             if moved < 0.1:
                 done = True
                 break
@@ -763,6 +764,17 @@ def _find_column(frames, expected_dots, max_tilt_deg, threshold_sigma, size, eng
     logger.info("column: axis x=%.2f px at row %.0f, tilt %.2f deg, sigma %.2f px, noise %.3g, "
                 "%d hot pixels", geom.axis_x_px, yc, geom.tilt_deg, sigma, noise, len(hot))
     return geom
+
+
+def _window(a: float, b: float, yc: float, h: int, w: int, hb: int) -> tuple:
+    """The rows ``(r0, r1)`` where the band about the axis ``x = a + b (y - yc)`` and the
+    background beside it fit in an ``h`` x ``w`` picture, and the columns ``(c0, c1)`` that
+    hold them."""
+    r0, r1 = _rows_inside(a, b, yc, h, w, hb + 4, hb + 5)
+    xs = a + b * (np.array([float(r0), r1 - 1.0]) - yc)
+    c0 = max(int(math.floor(xs.min())) - hb - 4, 0)
+    c1 = min(int(math.ceil(xs.max())) + hb + 5, w)
+    return r0, r1, c0, c1
 
 
 def _replace(geom: ColumnGeometry, **kw) -> ColumnGeometry:
