@@ -29,7 +29,10 @@
    Prints the coverage, the SBC ranks and the cost per recording.
 4. With --wall-decel-m-s2 LIST, only the fit's accuracy on recordings of the soft-sphere
    column with wall friction (beadcol.benchmarks.fit_losses).
-5. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
+5. With --fill-videos N, only the video summaries of frames with beads missing
+   (beadcol.benchmarks.fit_fill): lab-model videos' complete frames and filled-in frames
+   against the truth of the same frames.
+6. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
    fit of the aluminium demo trace) and how the run time trades against the error of eps:
    periods per design point and replicates.
 """
@@ -78,8 +81,9 @@ def register_args(p) -> None:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quick", action="store_true", help="40 recordings, 1 pipeline run, no trade-off")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    from beadcol.benchmarks import fit_losses
+    from beadcol.benchmarks import fit_fill, fit_losses
     fit_losses.register_args(p)
+    fit_fill.register_args(p)
 
 
 def _coverage(n, lo, hi, ex, settings, seed=7):
@@ -244,6 +248,9 @@ def run(args) -> int:
     if args.wall_decel_m_s2 is not None:  # the losses part alone (benchmarks/fit_losses.py)
         from beadcol.benchmarks import fit_losses
         return fit_losses.run(args)
+    if args.fill_videos:  # the missing-beads part alone (benchmarks/fit_fill.py)
+        from beadcol.benchmarks import fit_fill
+        return fit_fill.run(args)
     from beadcol.fitting.executor import make_executor, warm_kernels
     from beadcol.fitting.fit import FitSettings
     lo, hi = (float(x) for x in args.eps_truth.split(","))
