@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from beadcol.acoustics._matched import matched_filter
+from beadcol.acoustics._matched import correlate_windows, matched_filter
 
 FS = 50_000.0
 
@@ -60,3 +60,40 @@ def test_too_few_landings_give_no_filter():
     rng = np.random.default_rng(1)
     y, loud_at, _ = _trace(rng, n=30_000, loud=4)
     assert matched_filter(y, FS, loud_at, length_s=2e-3) is None
+
+
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(1, 300), width=st.integers(1, 80), taps=st.integers(1, 60),
+       starts=st.lists(st.integers(-120, 350), min_size=1, max_size=6),
+       seed=st.integers(0, 2 ** 31 - 1))
+def test_correlate_windows_is_the_correlation_over_each_window(n, width, taps, starts, seed):
+    """Against numpy.correlate on the zero-padded trace, window by window (windows
+    reaching past either end included)."""
+    rng = np.random.default_rng(seed)
+    y, k = rng.normal(size=n), rng.normal(size=taps)
+    got = correlate_windows(y, np.array(starts), width, k)
+    pad = 500
+    yp = np.concatenate([np.zeros(pad), y, np.zeros(pad)])
+    for row, s in zip(got, starts):
+        ref = np.correlate(yp[pad + s:pad + s + width + taps - 1], k, mode="valid")
+        np.testing.assert_allclose(row, ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max()))
+
+
+def test_windows_and_peaks_agree_with_the_whole_output():
+    """z_windows and peaks read the same output as the whole-trace z (brute force:
+    argmax over the slice of z), at the trace's ends too."""
+    rng = np.random.default_rng(3)
+    y, loud_at, faint_at = _trace(rng, faint_amp=1.5 * 2.3)
+    mf = matched_filter(y, FS, loud_at, length_s=2e-3)
+    z = mf.z
+    assert z.size == y.size
+    np.testing.assert_allclose(mf.z_windows(faint_at[:5] - 7, 30),
+                               np.array([z[i - 7:i + 23] for i in faint_at[:5]]), atol=1e-9)
+    probe = np.concatenate([faint_at, [3, y.size - 2]])
+    h = 15
+    got, ok = mf.peaks(probe, h, 4.0)
+    for u, g, k in zip(probe, got, ok):
+        lo, hi = max(0, u - mf.lead_samples - h), min(z.size, u - mf.lead_samples + h + 1)
+        j = lo + int(np.argmax(z[lo:hi]))
+        assert k == (z[j] > 4.0)
+        assert g == (j + mf.lead_samples if k else u)
