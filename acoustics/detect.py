@@ -551,18 +551,18 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     mh = max(1, int(round(matched_half_width_s * fs)))
     z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
            if mf is not None else np.inf)
+    if mf is not None and cand.size:
+        # the matched filter's peak within mh of each due time, where above z_t
+        seen_at, seen = mf.peaks(np.array([int(round(tc * fs)) for tc in cand], np.int64),
+                                 mh, z_t)
     found, onset, due = [], [], []
     for i, tc in enumerate(cand):
         # (S_j sums the w blocks from j on: the window from w blocks before)
         if w_hi[i] - w_lo[i] < 1:
             continue
         j = -1
-        if mf is not None:
-            i0 = int(round(tc * fs)) - mf.lead_samples
-            lo, hi = max(0, i0 - mh), min(mf.z.size, i0 + mh + 1)
-            if hi > lo:
-                j = lo + int(np.argmax(mf.z[lo:hi]))
-                j = j if mf.z[j] > z_t else -1
+        if mf is not None and seen[i]:
+            j = int(seen_at[i]) - mf.lead_samples
         if first[i] >= 0:
             # (its onset the matched filter's where it sees the landing: the window's
             # energy rises from up to W blocks early, where another click may start)
