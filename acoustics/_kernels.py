@@ -92,13 +92,14 @@ def _cascade_step(c, z, v, m):
 @jit
 def _band_energy(sos, x, offset, lead, block, y_out, out):
     """The band-passed trace and its block energies (main body of
-    ``detect.detect_events``).
+    ``detect.detect_events``; the impulse response of ``condition.noise_statistics``).
 
     ``y_out`` = the cascade of second-order sections ``sos`` (shape (m, 6), scipy's
     layout, transposed direct form II) applied to ``x - offset``, its state settled
     on the first ``lead`` samples played backwards (a mirror image joins the trace
-    without a step, so the filter starts without a start-up transient);
-    ``out[j] = sum(y_out[j*block:(j+1)*block]**2)`` for ``j < out.size``
+    without a step, so the filter starts without a start-up transient; with ``lead = 0``
+    and ``offset = 0`` it is scipy's ``sosfilt`` from rest, and ``block = 1`` the
+    squares); ``out[j] = sum(y_out[j*block:(j+1)*block]**2)`` for ``j < out.size``
     (``y_out.size == out.size * block``).
     """
     c = _cascade(sos)
@@ -122,24 +123,6 @@ def _band_energy_py(sos, x, offset, lead, block, y_out, out):
     for i in range(y_out.size):
         y_out[i] = _sos_py(sos, x[i] - offset, z)
     out[:] = (y_out ** 2).reshape(out.size, block).sum(axis=1)
-
-
-@jit
-def _sosfilt(sos, x, out):
-    """``x`` through the sections ``sos`` from rest, into ``out`` (scipy's ``sosfilt``
-    with zero initial state; main body of ``condition.noise_statistics``)."""
-    c = _cascade(sos)
-    m = sos.shape[0]
-    z = _REST
-    for i in range(x.size):
-        v, z = _cascade_step(c, z, x[i], m)
-        out[i] = v
-
-
-def _sosfilt_py(sos, x, out):
-    z = np.zeros((sos.shape[0], 2))
-    for i in range(x.size):
-        out[i] = _sos_py(sos, x[i], z)
 
 
 # --------------------------------------------------------------------------------------
@@ -955,14 +938,14 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
     out[:, :] = t_off + 0.5 * (lo + hi)
 
 
-_NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums, threshold_runs=_threshold_runs, windows_over=_windows_over, sosfilt=_sosfilt, filtfilt_rows=_filtfilt_rows,
+_NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums, threshold_runs=_threshold_runs, windows_over=_windows_over, filtfilt_rows=_filtfilt_rows,
                          aic_pick=_aic_pick, aic_onsets=_aic_onsets, echo_pairs=_echo_pairs, render_clicks=_render_clicks,
                          inelastic_next=_inelastic_next, gather_rows=_gather_rows,
                          lagged_products=_lagged_products, box_energy=_box_energy,
                          match_rows=_match_rows,
                          phase_residuals=_phase_residuals, phase_fit=_phase_fit,
                          struck_residuals=_struck_residuals)
-_PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py, threshold_runs=_threshold_runs_py, windows_over=_windows_over_py, sosfilt=_sosfilt_py, filtfilt_rows=_filtfilt_rows_py,
+_PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py, threshold_runs=_threshold_runs_py, windows_over=_windows_over_py, filtfilt_rows=_filtfilt_rows_py,
                           aic_pick=_aic_pick_py, aic_onsets=_aic_onsets_py, echo_pairs=_echo_pairs_py, render_clicks=_render_clicks_py,
                           inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
                           lagged_products=_lagged_products_py, box_energy=_box_energy_py,

@@ -233,8 +233,8 @@ def _autocorrelation(sos_bytes: bytes, sections: int, n_impulse: int, engine: st
     sos = np.frombuffer(sos_bytes, dtype=np.float64).reshape(sections, 6)
     imp = np.zeros(n_impulse)
     imp[0] = 1.0
-    h = np.empty(n_impulse)
-    kernels(engine).sosfilt(np.ascontiguousarray(sos), imp, h)
+    h, h2 = np.empty(n_impulse), np.empty(n_impulse)
+    kernels(engine).band_energy(np.ascontiguousarray(sos), imp, 0.0, 0, 1, h, h2)
     gain = float(h @ h)
     spec = np.fft.rfft(h, 2 * n_impulse)
     r = np.fft.irfft(np.abs(spec) ** 2)[:n_impulse] / gain  # rho(m), m >= 0

@@ -23,13 +23,18 @@ def test_butterworth_equals_scipy(lo, hi, fs):
     np.testing.assert_allclose(np.abs(h1), np.abs(h2), rtol=1e-9, atol=1e-12)
 
 
+def _sosfilt(fn, sos, x, out):
+    """The band-energy kernel (or its reference) as a plain filter from rest."""
+    fn(sos, x, 0.0, 0, 1, out, np.empty(out.size))
+
+
 def test_sosfilt_and_band_energy_agree_with_reference_and_scipy(rng):
     from scipy.signal import sosfilt
     sos = butterworth_sos(50e3, 800.0, 9000.0)
     x = rng.standard_normal(3000) + 0.3
     a, b = np.empty(3000), np.empty(3000)
-    k._sosfilt(sos, x, a)
-    k._sosfilt_py(sos, x, b)
+    _sosfilt(k._band_energy, sos, x, a)
+    _sosfilt(k._band_energy_py, sos, x, b)
     np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(a, sosfilt(sos, x), rtol=1e-10, atol=1e-12)
     y1, y2, e1, e2 = np.empty(2995), np.empty(2995), np.empty(599), np.empty(599)
@@ -155,15 +160,15 @@ def test_filters_of_one_to_four_sections_equal_their_reference_to_the_bit(rng, h
     sos = butterworth_sos(50e3, 800.0, lp, high_pass_order=hp, low_pass_order=lp_order)
     x = rng.standard_normal(2000) + 0.3
     a, b = np.empty(2000), np.empty(2000)
-    k._sosfilt(sos, x, a)
-    k._sosfilt_py(sos, x, b)
+    _sosfilt(k._band_energy, sos, x, a)
+    _sosfilt(k._band_energy_py, sos, x, b)
     assert np.array_equal(a, b)
     y1, y2, e1, e2 = np.empty(2000), np.empty(2000), np.empty(400), np.empty(400)
     k._band_energy(sos, x, 0.3, 100, 5, y1, e1)
     k._band_energy_py(sos, x, 0.3, 100, 5, y2, e2)
     assert np.array_equal(y1, y2)
     with pytest.raises(ValueError, match="at most 4"):
-        k._sosfilt(np.vstack([sos] * 5), x, a)
+        _sosfilt(k._band_energy, np.vstack([sos] * 5), x, a)
 
 
 @given(k_rows=st.integers(1, 6), r=st.integers(1, 12), L=st.integers(1, 40),
