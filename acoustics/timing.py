@@ -322,10 +322,9 @@ def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
 
 
 def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
-                  search: float, fit_end: int, free_below_hz: float,
-                  gain=None, step: float = 1 / 16, pencil: dict | None = None,
-                  coarse: tuple[float, float] | None = None, engine: str = "auto"
-                  ) -> tuple[float, np.ndarray]:
+                  search: float, fit_end: int, free_below_hz: float, gain,
+                  step: float = 1 / 16, coarse: tuple[float, float] | None = None,
+                  engine: str = "auto") -> tuple[float, np.ndarray]:
     """Onset of a click (samples into ``template``) from the phases of its ringing.
 
     A structure struck from rest by a short force rings in each mode as ``A exp(lam (t -
@@ -348,11 +347,11 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     b = int(min(fit_end, template.size))
     if b - a < 12:
         return float("nan"), np.zeros(0, complex)
-    lam = pencil_rates(np.asarray(template[a:b], float), **(pencil or {}))
+    lam = pencil_rates(np.asarray(template[a:b], float))
     click = (lam.imag * fs / (2 * math.pi) >= free_below_hz) & (lam.real < 0)
     if not click.any():
         return float("nan"), lam
-    g = gain(lam[click]) if gain is not None else np.ones(int(click.sum()), complex)
+    g = gain(lam[click])
     if coarse is not None:  # the ringing cycle first, the phases then
         guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g,
                              lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)),
@@ -365,12 +364,12 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     t0 = float(t0[0])
     if coarse is not None:  # the modes again from the ringing right after the onset
         a = int(math.ceil(t0 + 1.0)) + 2
-        lam2 = pencil_rates(np.asarray(template[a:b], float), **(pencil or {}))
+        lam2 = pencil_rates(np.asarray(template[a:b], float))
         click2 = (lam2.imag * fs / (2 * math.pi) >= free_below_hz) & (lam2.real < 0)
         if click2.any():
-            g2 = gain(lam2[click2]) if gain is not None else np.ones(int(click2.sum()), complex)
             t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5,
-                                 length=b - a, click=click2, gain_of_modes=g2, step=step,
+                                 length=b - a, click=click2, gain_of_modes=gain(lam2[click2]),
+                                 step=step,
                                  engine=engine)
             t0, lam = float(t1[0]), lam2
     return t0, lam
@@ -459,7 +458,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
                  low_hz: float, mic_band_hz: tuple[float, float] | None = None,
-                 mic_high_hz: float | None = None, onset: str = "ringing",
+                 onset: str = "ringing",
                  pre_s: float = 0.3e-3, post_s: float = 0.6e-3, ring_s: float = 2.0e-3,
                  iterations: int = 2, max_templates: int = 3, engine: str = "auto"
                  ) -> ImpactTiming:
@@ -477,8 +476,6 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         Corner of the zero-phase high-pass (Hz): the detection band's lower one.
     mic_band_hz : (low, high), optional
         The microphone's band (Hz, data sheet): its phase at each mode is removed.
-    mic_high_hz : float, optional
-        Only the microphone's upper corner (Hz), when its band is not given.
     onset : {'ringing', 'rise'}
         The templates' onset: from the phases of their ringing (:func:`ringing_onset`,
         the microphone's phase removed mode by mode), or where a power-law rise fits
@@ -499,8 +496,6 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     L = pre + post
     sos = butterworth_sos(fs, low_hz, None)
     kern = kernels(engine)
-    if mic_band_hz is None and mic_high_hz:
-        mic_band_hz = (1e-3, float(mic_high_hz))
     mic_delay = math.sqrt(2.0) / (2 * math.pi * mic_band_hz[1]) if mic_band_hz else 0.0
     if c.size == 0:
         return ImpactTiming(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(L), float("nan"),
