@@ -53,8 +53,10 @@ def correlate_windows(y: np.ndarray, starts: np.ndarray, width: int, kernel: np.
         a, b = max(lo, 0), min(hi, y.size)
         if b > a:
             part[a - lo:b - lo] = y[a:b]
-    seg = np.lib.stride_tricks.sliding_window_view(part, need)[s - lo]
-    spec = np.fft.rfft(seg, nfft, axis=1) * np.conj(np.fft.rfft(k, nfft))[None, :]
+    seg = np.zeros((s.size, nfft))
+    seg[:, :need] = np.lib.stride_tricks.sliding_window_view(part, need)[s - lo]
+    spec = np.fft.rfft(seg, axis=1)
+    spec *= np.conj(np.fft.rfft(k, nfft))
     return np.fft.irfft(spec, nfft, axis=1)[:, :width]
 
 
@@ -221,7 +223,8 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     # by their band-passed energy; the whitened trace about each, far enough for the
     # alignment's shifts
     if o.size > 2 * max_landings:
-        raw = np.array([np.dot(y[i:i + lt], y[i:i + lt]) for i in o])
+        w = np.lib.stride_tricks.sliding_window_view(y, lt)[o]
+        raw = np.einsum("ij,ij->i", w, w)
         o = o[np.sort(np.argsort(raw)[::-1][:2 * max_landings])]
     pad = rounds * sh
     yw = correlate_windows(y, o - pad - h, lt + 2 * pad, hw)
@@ -230,10 +233,14 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     o, yw = o[pick], yw[pick]
     pos = np.full(o.size, pad)
     rows = np.arange(o.size)[:, None]
+    lags = np.arange(-sh, sh + 1)
+    nfft = 1 << int(np.ceil(np.log2(yw.shape[1])))
+    spec = np.fft.rfft(yw, nfft, axis=1)
     for _ in range(rounds):
         tpl = np.mean(yw[rows, pos[:, None] + np.arange(lt)], axis=0)
-        pos = np.array([p - sh + int(np.argmax(np.correlate(w[p - sh:p + lt + sh], tpl, "valid")))
-                        for w, p in zip(yw, pos)])
+        # (every row's correlation with the template at every lag, then the lags allowed)
+        c = np.fft.irfft(spec * np.conj(np.fft.rfft(tpl, nfft)), nfft, axis=1)
+        pos = pos + lags[np.argmax(c[rows, pos[:, None] + lags], axis=1)]
     tpl = np.mean(yw[rows, pos[:, None] + np.arange(lt)], axis=0)
     tpl = tpl / np.sqrt(np.sum(tpl ** 2))
     kernel = np.convolve(hw, tpl)
