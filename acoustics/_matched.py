@@ -16,7 +16,6 @@ batched transforms of a few thousand samples (:func:`correlate_windows`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from statistics import NormalDist
 
 import numpy as np
 
@@ -77,8 +76,6 @@ class MatchedFilter:
         Spread of the unscaled output over quiet segments (1.4826 MAD).
     size : int
         Samples of the trace (lags ``0 .. size - 1``).
-    template_samples : int
-        Length of the template (samples).
     lead_samples : int
         Samples from the template's start to a landing's onset, in the convention of
         the onsets it was built from (the output's peak at ``i``: a landing at
@@ -92,18 +89,14 @@ class MatchedFilter:
     kernel_lead: int
     sigma: float
     size: int
-    template_samples: int
     lead_samples: int
     landings: int
 
     def z_windows(self, starts: np.ndarray, width: int) -> np.ndarray:
         """The output (noise spread 1) over ``width`` lags from each of ``starts``: shape
-        (len(starts), width); lags outside the trace read 0 there."""
+        (len(starts), width) (the trace read as zero past its ends)."""
         s = np.asarray(starts, np.int64).reshape(-1)
-        out = correlate_windows(self.y, s - self.kernel_lead, width, self.kernel) / self.sigma
-        lag = s[:, None] + np.arange(int(width))[None, :]
-        out[(lag < 0) | (lag >= self.size)] = 0.0
-        return out
+        return correlate_windows(self.y, s - self.kernel_lead, width, self.kernel) / self.sigma
 
     @property
     def z(self) -> np.ndarray:
@@ -112,11 +105,6 @@ class MatchedFilter:
         chunk = 1 << 14
         starts = np.arange(0, self.size, chunk)
         return self.z_windows(starts, chunk).reshape(-1)[: self.size]
-
-    def threshold(self, alpha: float, trials: float) -> float:
-        """The output a noise maximum exceeds with probability ``alpha`` over ``trials``
-        independent lags (one-sided normal tail, Bonferroni)."""
-        return float(NormalDist().inv_cdf(1.0 - alpha / max(trials, 1.0)))
 
     def peaks(self, onsets: np.ndarray, half_width_samples: int, min_z: float
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -137,20 +125,6 @@ class MatchedFilter:
         ok = top > min_z
         o[ok] = lo[ok] + j[ok] + self.lead_samples
         return o, ok
-
-    def refine(self, onsets: np.ndarray, half_width_samples: int, min_z: float) -> np.ndarray:
-        """Each onset (samples) moved to the output's peak within ``half_width_samples``
-        of it where that peak exceeds ``min_z``; else left."""
-        return self.peaks(onsets, half_width_samples, min_z)[0]
-
-
-def _quiet_segments(y: np.ndarray, seg: int) -> np.ndarray:
-    """Starts (samples) of the trace's quiet segments of ``seg`` samples: the 30 % of
-    least energy."""
-    n_seg = y.size // seg
-    ys = y[: n_seg * seg].reshape(n_seg, seg)
-    en = np.einsum("ij,ij->i", ys, ys)
-    return np.flatnonzero(en <= np.quantile(en, 0.3)) * seg
 
 
 def _whitening_fir(y: np.ndarray, quiet: np.ndarray, seg: int, taps: int,
@@ -216,7 +190,9 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     o = o[(o - sh >= 0) & (o + lt + sh <= n)]
     if o.size < 5:
         return None
-    quiet = _quiet_segments(y, seg)
+    ys = y[: n // seg * seg].reshape(-1, seg)
+    en = np.einsum("ij,ij->i", ys, ys)
+    quiet = np.flatnonzero(en <= np.quantile(en, 0.3)) * seg  # (starts of the quiet segments)
     hw = _whitening_fir(y, quiet, seg, fir_segments * seg)
     h = hw.size // 2
     # the loudest landings by their whitened energy, among the loudest twice as many
@@ -250,5 +226,5 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     sigma = 1.4826 * float(np.median(np.abs(q - np.median(q))))
     shift = int(np.median(pos - pad))
     return MatchedFilter(y=y, kernel=kernel, kernel_lead=h,
-                         sigma=max(sigma, np.finfo(float).tiny), size=n, template_samples=lt,
+                         sigma=max(sigma, np.finfo(float).tiny), size=n,
                          lead_samples=lead - shift, landings=int(o.size))

@@ -2,6 +2,8 @@
 noise of known spectrum, ringing landings at known samples."""
 from __future__ import annotations
 
+from statistics import NormalDist
+
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
@@ -48,7 +50,7 @@ def test_noise_output_is_unit_and_faint_landings_peak_at_their_onset(seed):
     quiet = np.concatenate([mf.z[i + 400:i + 1000] for i in loud_at[:-1]])
     assert 0.85 < np.std(quiet) < 1.15
     h = 15
-    thr = mf.threshold(0.01, faint_at.size * (2 * h + 1) / 2)
+    thr = NormalDist().inv_cdf(1.0 - 0.01 / (faint_at.size * (2 * h + 1) / 2))
     peaks = np.array([i - h + np.argmax(mf.z[i - mf.lead_samples - h:i - mf.lead_samples + h + 1])
                       for i in faint_at])
     assert np.mean(np.abs(peaks - faint_at) <= 2) >= 0.9
