@@ -491,7 +491,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         at_due, seen = mf.peaks(np.round(due * fs).astype(np.int64),
                                 int(round(_ONSET_DUE_HALF_S * fs)), _ONSET_MIN_Z)
         c = np.where(near_due & seen, at_due,
-                     mf.refine(c, int(round(_ONSET_HALF_S * fs)), _ONSET_MIN_Z))
+                     mf.peaks(c, int(round(_ONSET_HALF_S * fs)), _ONSET_MIN_Z)[0])
         coarse[faint] = c
     if refine and first.size >= 3:
         tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
