@@ -3,7 +3,7 @@
 The band-passed trace's noise is coloured (the band's filter, the microphone's
 response, a hum's residue): its spectrum is learned once from the trace's quiet
 segments (the 30 % of least energy, which clicks seldom reach) and the trace is divided
-by its root -- an FIR of two segments' length, the inverse root's impulse response cut
+by its root -- an FIR of four segments' length, the inverse root's impulse response cut
 under a Hann taper (:func:`_whitening_fir`).  In the whitened trace the landings' mean
 waveform (their template: the loudest landings already found, aligned on one another)
 is the matched filter; its output over the noise alone is close to a unit normal,
@@ -22,6 +22,12 @@ import numpy as np
 __all__ = ["MatchedFilter", "matched_filter", "correlate_windows"]
 
 
+def _fast_length(n: int) -> int:
+    """The smallest ``2**k`` or ``3 * 2**k`` not below ``n`` (a fast transform length)."""
+    p = 1 << int(np.ceil(np.log2(max(n, 1))))
+    return 3 * p // 4 if 3 * p // 4 >= n else p
+
+
 def correlate_windows(y: np.ndarray, starts: np.ndarray, width: int, kernel: np.ndarray
                       ) -> np.ndarray:
     """``out[j, i] = sum_q y[starts[j] + i + q] * kernel[q]`` for ``i < width``, with ``y``
@@ -29,7 +35,7 @@ def correlate_windows(y: np.ndarray, starts: np.ndarray, width: int, kernel: np.
     of ``width`` lags from each of ``starts``.
 
     Computed by one batched real FFT of the windows' samples (``width + len(kernel) - 1``
-    of them, rounded up to a power of two); ``tests/acoustics/test_matched.py`` checks it
+    of them, rounded up to a power of two or three times one); ``tests/acoustics/test_matched.py`` checks it
     against ``numpy.correlate`` window by window.
 
     Returns
@@ -43,7 +49,7 @@ def correlate_windows(y: np.ndarray, starts: np.ndarray, width: int, kernel: np.
     if s.size == 0 or width <= 0:
         return np.zeros((s.size, max(width, 0)))
     need = width + k.size - 1
-    nfft = 1 << int(np.ceil(np.log2(need)))
+    nfft = _fast_length(need)
     lo, hi = int(s.min()), int(s.max()) + need
     if lo >= 0 and hi <= y.size:
         part, lo = y, 0
@@ -147,8 +153,8 @@ def _whitening_fir(y: np.ndarray, quiet: np.ndarray, seg: int, taps: int,
 
 def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
                    length_s: float, lead_s: float = 0.2e-3, max_landings: int = 64,
-                   rounds: int = 2, max_shift_s: float = 0.3e-3, fir_segments: int = 2,
-                   spread_segments: int | None = 64) -> MatchedFilter | None:
+                   rounds: int = 2, max_shift_s: float = 0.3e-3, fir_segments: int = 4,
+                   spread_segments: int | None = 128) -> MatchedFilter | None:
     """The whitened matched filter of the landings at ``onsets`` (samples) over ``y``.
 
     Parameters
@@ -210,7 +216,7 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     pos = np.full(o.size, pad)
     rows = np.arange(o.size)[:, None]
     lags = np.arange(-sh, sh + 1)
-    nfft = 1 << int(np.ceil(np.log2(yw.shape[1])))
+    nfft = _fast_length(yw.shape[1])
     spec = np.fft.rfft(yw, nfft, axis=1)
     for _ in range(rounds):
         tpl = np.mean(yw[rows, pos[:, None] + np.arange(lt)], axis=0)
