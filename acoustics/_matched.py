@@ -35,8 +35,9 @@ def correlate_windows(y: np.ndarray, starts: np.ndarray, width: int, kernel: np.
     of ``width`` lags from each of ``starts``.
 
     Computed by one batched real FFT of the windows' samples (``width + len(kernel) - 1``
-    of them, rounded up to a power of two or three times one); ``tests/acoustics/test_matched.py`` checks it
-    against ``numpy.correlate`` window by window.
+    of them, rounded up to a power of two or three times one);
+    ``tests/acoustics/test_matched.py`` checks it against ``numpy.correlate`` window by
+    window.
 
     Returns
     -------
