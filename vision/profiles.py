@@ -105,9 +105,10 @@ class VideoResult:
         Height of the centre of mass above the plate's mean surface (mm) and its
         error: the statistical (``h_cm_stat_err_mm``) and the calibration
         (``h_cm_cal_err_mm``) parts in quadrature.  The statistical part is the error
-        of this video's time average as an estimate of the long-time mean (the
-        integrated autocorrelation of the per-frame heights, Geyer's initial positive
-        sequence: the column's motion is correlated over tens of frames); the
+        of this video's time average as an estimate of the long-time mean (the per-frame
+        heights' spectral density at zero frequency, from a low-frequency spectral model
+        fitted to their periodogram, see :func:`_sem`: the column's motion is correlated
+        over tens of frames); the
         calibration part (scale and zero, see :meth:`Calibration.z_err_mm`) is the
         error of the heights themselves, shared by all frames.
     h_cm_cal_err_mm, fast_h_cm_err_mm : float
@@ -755,7 +756,7 @@ class _State:
         PB = PB / flat[None, :] if len(PB) else PB
         fast_rho, fast_err, fast_h = _fast_density(PB, PF, z_row, beadsel, edges, n_beads)
         hb = _block_means_profile(PB, PF, z_row, beadsel, n_beads)
-        fast_stat = _sem_ips(hb)
+        fast_stat = _sem(hb)
         dil_err = None
         imputed_frac = 0.0
         used = looked & (found > 0) & ~dup
@@ -775,14 +776,14 @@ class _State:
             h_all = (np.nansum(Z, axis=1) + fill_sum) / n_beads
             hk = h_all[used]
             h_cm = float(np.mean(hk))
-            h_stat = _sem_ips(hk)
+            h_stat = _sem(hk)
             ends_ok = np.isfinite(Z[:, 0]) & np.isfinite(Z[:, -1])
             spread = Z[ends_ok][:, -1] - Z[ends_ok][:, 0]
             if spread.size:
                 dil = float(np.mean(spread) - (n_beads - 1) * d)
                 # the spread z_N - z_1 scales with the scale (no pivot); the zero cancels
                 rel = cal.mm_per_px_err / mpp if np.isfinite(cal.mm_per_px_err) else 0.0
-                dil_err = float(np.hypot(_sem_ips(spread), np.mean(spread) * rel))
+                dil_err = float(np.hypot(_sem(spread), np.mean(spread) * rel))
                 aw2 = (exp.amplitude_mm * 1e-3 * exp.omega_rad_s) ** 2 / G_M_S2 * 1e3  # mm
                 lam = dil / aw2 if aw2 > 0 else None
             else:
@@ -1241,37 +1242,69 @@ def _flat_field(my: np.ndarray, n_rows: int) -> np.ndarray:
     return f / np.median(m)
 
 
-def _sem_ips(x) -> float:
-    """Standard error of the mean of a correlated series (Geyer's initial positive sequence).
+SEM_BAND = 0.1
+"""The statistical error's spectral fit uses the periodogram below this many cycles per sample
+(a fifth of the Nyquist frequency), and at least :data:`SEM_MIN_ORDINATES` ordinates."""
+SEM_MIN_ORDINATES = 6
+SEM_FC_GRID = 64  # corner frequencies tried, log-spaced from 1/n to 1/2 cycles per sample
+SEM_IRLS_STEPS = 30  # fixed-point steps of the amplitudes at each corner (converged to ~1e-4)
 
-    ``var(mean) = var(x) tau / n`` with the integrated autocorrelation time
-    ``tau = -1 + 2 sum_k (r_2k + r_2k+1)`` summed while the pair sums stay positive.  The
-    column's heights are correlated over tens of frames, so blocks of ~15 frames (the
-    previous estimate) gave errors ~1.7x too small against the spread of 39 simulated runs.
+
+def _sem(x) -> float:
+    """Standard error of the mean of a correlated series (a spectral model at low frequency).
+
+    ``var(mean) = S(0) / n``, ``S`` the series' spectral density (per sample).  ``S`` is fitted
+    to the periodogram ``I_k = |sum_t y_t exp(-2 pi i k t / n)|^2 / n`` of the mean-free series
+    at its lowest frequencies ``f_k = k / n``, ``k = 1 .. max(6, SEM_BAND n)``, by the Whittle
+    likelihood ``-sum_k [log S(f_k) + I_k / S(f_k)]``, with the spectrum of a first-order
+    autoregressive process in white noise::
+
+        S(f) = a / (1 + (f / f_c)^2) + b,        S(0) = a + b,
+
+    ``a, b >= 0`` and the corner ``f_c`` in ``[1 / n, 1 / 2]``: for each of
+    :data:`SEM_FC_GRID` corners the amplitudes are the likelihood's fixed point (iteratively
+    reweighted least squares, weights ``1 / S^2``), and the best corner is kept.  The column's
+    height is correlated over ~20 frames at 50 fps, so a 300-frame video holds ~15 independent
+    stretches: estimates that sum the autocorrelation up to a data-chosen lag (Geyer's initial
+    sequences, Sokal's window) or average batches read the correlation time short and hold the
+    long-time mean within 1 sigma in ~0.6 of such videos; the model fills in the part of
+    ``S(0)`` below the lowest frequency the video resolves from the shape above it.  The
+    periodogram leaves out ``k = 0``, so subtracting the series' mean costs nothing.  A
+    spectral peak at low frequency (a slow oscillation of the column, not locked to the
+    drive) is not modelled: the error then errs high.  NaNs are dropped (the series is taken
+    as contiguous).
     """
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     n = x.size
-    if n < 4:
+    if n < 8:
         return float("nan")
     y = x - x.mean()
-    v0 = float(y @ y) / n
-    if v0 <= 0:
+    P = np.abs(np.fft.rfft(y)[1:]) ** 2 / n
+    P = P[:min(max(SEM_MIN_ORDINATES, int(SEM_BAND * n)), P.size)]
+    if not np.any(P > 0):
         return 0.0
-    f = np.fft.rfft(y, 2 * n)
-    r = np.fft.irfft(f * np.conj(f), 2 * n)[:n] / (n * v0)
-    s = 0.0
-    m = 0
-    for k in range(n // 2):
-        g = r[2 * k] + r[2 * k + 1]
-        if g <= 0:
-            break
-        s += g
-        m = 2 * k + 1
-    # the autocorrelation about the series' own mean is low by ~ tau / n at every lag, so the
-    # sum to lag m is low by ~ (2 m + 1) tau / n: undone (at most 2x)
-    tau = max(1.0, 2.0 * s - 1.0) / max(1.0 - (2 * m + 2) / n, 0.5)
-    return float(math.sqrt(v0 * n / (n - 1) * tau / n))
+    f = np.arange(1, P.size + 1) / n
+    fc = np.geomspace(1.0 / n, 0.5, SEM_FC_GRID)[:, None]
+    lor = 1.0 / (1.0 + (f[None, :] / fc) ** 2)  # (corners, ordinates)
+    floor = 1e-12 * float(P.mean())
+    a = np.full(SEM_FC_GRID, float(P[:3].mean()))
+    b = np.full(SEM_FC_GRID, 0.1 * float(P.mean()))
+    with np.errstate(all="ignore"):
+        for _ in range(SEM_IRLS_STEPS):
+            w = 1.0 / (a[:, None] * lor + b[:, None]) ** 2
+            a11, a12, a22 = np.sum(w * lor * lor, 1), np.sum(w * lor, 1), np.sum(w, 1)
+            r1, r2 = np.sum(w * lor * P, 1), np.sum(w * P, 1)
+            det = a11 * a22 - a12 ** 2
+            a = np.maximum((a22 * r1 - a12 * r2) / det, floor)
+            b = np.maximum((a11 * r2 - a12 * r1) / det, floor)
+            # a corner whose two shapes cannot be told apart (det ~ 0): the white part alone
+            bad = ~(np.isfinite(a) & np.isfinite(b))
+            a[bad], b[bad] = floor, float(P.mean())
+        S = a[:, None] * lor + b[:, None]
+        nll = np.sum(np.log(S) + P / S, 1)
+    i = int(np.argmin(np.where(np.isfinite(nll), nll, np.inf)))
+    return float(math.sqrt((a[i] + b[i]) / n))
 
 
 def _histograms(x, edges, W) -> np.ndarray:
