@@ -48,6 +48,9 @@ def register_args(parser: argparse.ArgumentParser) -> None:
                         help="exposure of the scale-from-diameter check's runs (default the "
                              "reference camera's 1 ms; 0: no motion blur)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--stat-stretches", type=int, default=0,
+                        help="run only the statistical error's study: this many 300-frame "
+                             "stretches of one long simulation per column (0: skip)")
     from beadcol.benchmarks._vision_matrix import register_args as _matrix_args
     _matrix_args(parser)
 
@@ -60,6 +63,30 @@ def _trajectory(rng, n_frames, fps=50.0):
     """The benchmark's trajectories: the simulation, seeded from ``rng``."""
     tr, _, _ = sim_trajectory(n_frames, fps=fps, seed=int(rng.integers(1 << 31)))
     return tr
+
+
+LONG_TIME_FRAMES = 200_000
+
+
+def _long_time_h_cm(seed: int, n_frames: int = LONG_TIME_FRAMES, fps: float = 50.0) -> dict:
+    """The reference column's long-time mean h_cm (mm): one simulation ``n_frames / fps`` long.
+
+    The same conditions as :func:`_trajectory`'s runs (``fitting.sim_vision.REFERENCE``), the
+    bead heights sampled at the frame rate; the mean's own error is :func:`vision.profiles._sem`
+    of the series.
+    """
+    from beadcol.sim import Observables, SimParams, simulate
+    from beadcol.vision.profiles import _sem
+    R = REFERENCE
+    p = SimParams(beads=R["beads"], eps=R["eps"], eps_plate=R["eps_plate"],
+                  frequency_hz=R["frequency_hz"], amplitude_m=R["amplitude_mm"] * 1e-3,
+                  diameter_m=R["diameter_mm"] * 1e-3)
+    t0 = 200.0 / p.frequency_hz
+    r = simulate(p, periods=200.0 + n_frames / fps * p.frequency_hz, transient_periods=200.0,
+                 seed=seed, observables=Observables(frame_rate_hz=fps, trajectory_start_s=t0))
+    z = r.trajectory[[f"z{i + 1}_m" for i in range(R["beads"])]].to_numpy(float) * 1e3
+    h = z.mean(axis=1)
+    return {"h_cm_mm": float(h.mean()), "h_cm_err_mm": _sem(h), "frames": int(h.size)}
 
 
 def _decode(path: Path) -> tuple[int, float]:
@@ -137,7 +164,74 @@ def _match(py, px, ty, tx, tol=3.0):
     return errs
 
 
+STAT_COLUMNS = ((10, 1.97), (10, 1.51), (6, 2.48))
+"""The statistical error's study: (beads, amplitude in mm) at 21 Hz, d = 2.99 mm, eps = 0.92:
+the reference column (Gamma = 3.5) and the matrix's N = 10, Gamma = 2.7 and N = 6, Gamma = 4.4."""
+
+
+def _stat_error_study(n_stretches: int, stretch: int = 300, fps: float = 50.0,
+                      seed: int = 7) -> list:
+    """h_cm's statistical error on stretches of one long simulation per column.
+
+    Each column is simulated for ``n_stretches * stretch`` frames (bead heights at the frame
+    rate); each stretch's mean of the per-frame mean height is an h_cm, the whole series'
+    mean the long-time mean.  Reported: the median quoted error over the spread of the
+    stretches' means, the coverage (1 / 2 sigma), and the coverage with the correlation time
+    known (the whole series' ``n var(mean) / var(h)`` of the stretches, with each stretch's
+    own variance).
+    """
+    from beadcol.sim import Observables, SimParams, simulate
+    from beadcol.vision.profiles import _sem
+    rows = []
+    for beads, amp in STAT_COLUMNS:
+        p = SimParams(beads=beads, eps=0.92, eps_plate=1.0, frequency_hz=21.0,
+                      amplitude_m=amp * 1e-3, diameter_m=2.99e-3)
+        n = n_stretches * stretch
+        t0 = 200.0 / p.frequency_hz
+        r = simulate(p, periods=200.0 + n / fps * p.frequency_hz, transient_periods=200.0,
+                     seed=seed, observables=Observables(frame_rate_hz=fps, trajectory_start_s=t0))
+        z = r.trajectory[[f"z{i + 1}_m" for i in range(beads)]].to_numpy(float) * 1e3
+        h = z.mean(axis=1)[:n]
+        m = h.reshape(-1, stretch)
+        means = m.mean(axis=1)
+        se = np.array([_sem(x) for x in m])
+        pull = np.abs(means - h.mean()) / se
+        tau = stretch * float(np.mean((means - h.mean()) ** 2)) / float(np.var(h))
+        se_k = np.sqrt(m.var(axis=1, ddof=1) * tau / stretch)
+        pk = np.abs(means - h.mean()) / se_k
+        spread = float(np.std(means, ddof=1))
+        rows.append({"beads": beads, "gamma": amp * 1e-3 * (2 * math.pi * 21.0) ** 2 / G_M_S2,
+                     "stretches": int(m.shape[0]), "frames": stretch,
+                     "spread_mm": spread, "median_err_mm": float(np.median(se)),
+                     "err_scatter": float(np.std(se) / np.mean(se)),
+                     "cover_1": float(np.mean(pull < 1)), "cover_2": float(np.mean(pull < 2)),
+                     "tau_frames": tau, "known_tau_cover_1": float(np.mean(pk < 1)),
+                     "known_tau_cover_2": float(np.mean(pk < 2))})
+    return rows
+
+
+def _stat_report(rows) -> str:
+    out = [f"[stat error] h_cm's statistical error on {rows[0]['stretches']} stretches of "
+           f"{rows[0]['frames']} frames of one simulation per column (truth: its long-time mean)"]
+    for x in rows:
+        out.append(f"  N={x['beads']} Gamma={x['gamma']:.2f}: median error {x['median_err_mm']:.3f} "
+                   f"mm / spread of the means {x['spread_mm']:.3f} mm = "
+                   f"{x['median_err_mm'] / x['spread_mm']:.2f} (scatter {100 * x['err_scatter']:.0f} "
+                   f"%), covers {x['cover_1']:.2f}/{x['cover_2']:.2f} within 1/2 sigma; with the "
+                   f"correlation time known ({x['tau_frames']:.1f} frames) "
+                   f"{x['known_tau_cover_1']:.2f}/{x['known_tau_cover_2']:.2f}")
+    return "\n".join(out)
+
+
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "stat_stretches", 0) > 0:
+        rows = _stat_error_study(int(args.stat_stretches))
+        if args.json:
+            from beadcol.fitting.cli import emit_json
+            emit_json({"stat_error": rows})
+        else:
+            print(_stat_report(rows))
+        return 0
     if getattr(args, "matrix", "no") == "only":
         return _run_matrix_only(args)
     return _run_all(args)
@@ -387,6 +481,7 @@ def _run_all(args: argparse.Namespace) -> int:
         crb = _edge_fisher_bound(g_all, noise, n_dist)
         d_true = 2.99 / base.mm_per_px
         lever = float(np.mean([x["h_cm_true_mm"] for x in scale_rows])) + base.fiducial_offset_mm
+        res["long_time"] = _long_time_h_cm(10_000 + args.seed)  # its own seed: rng stays as it was
         res["scale_edge_bound"] = {
             "distance_noise_px": noise, "distances_per_video": n_dist,
             "true_gap_fraction_below": {str(v): float(np.mean(g_all < v))
@@ -547,14 +642,20 @@ def _report(r: dict) -> str:
                        f"{np.sqrt(np.mean(te ** 2)):.2f} % d, covers {np.mean(tp < 1):.2f}/"
                        f"{np.mean(tp < 2):.2f}")
         if ht.size >= 3:
+            lt = r.get("long_time")
+            h_lt = lt["h_cm_mm"] if lt else ht.mean()
+            lt_name = (f"the long-time mean {h_lt:.3f} +- {lt['h_cm_err_mm']:.3f} mm "
+                       f"({lt['frames']} frames simulated)" if lt else "the mean of the runs' truths")
             out.append(f"  statistical error of h_cm: median {np.median(st):.3f} mm against the "
                        f"spread of the runs' true time averages {np.std(ht, ddof=1):.3f} mm")
+            spull = np.abs(ht - h_lt) / st
+            out.append(f"  statistical error covers {lt_name} with the runs' true time averages "
+                       f"within 1/2 sigma: {np.mean(spull < 1):.2f}/{np.mean(spull < 2):.2f}")
             hc_mm = ht + 2.99e-2 * np.array([x["h_cm_error_pct_d_combined"] for x in rows])
             tot = np.hypot(st, [x["h_cm_cal_err_mm"] for x in rows])
-            tpull = np.abs(hc_mm - ht.mean()) / tot
-            out.append(f"  total error (scale measured, fiducial) covers the mean of the runs' "
-                       f"truths within 1/2 sigma: {np.mean(tpull < 1):.2f}/"
-                       f"{np.mean(tpull < 2):.2f}")
+            tpull = np.abs(hc_mm - h_lt) / tot
+            out.append(f"  total error (scale measured, fiducial) covers it within 1/2 sigma: "
+                       f"{np.mean(tpull < 1):.2f}/{np.mean(tpull < 2):.2f}")
         out.append(f"  fast path, scale given: h_cm error mean {fe.mean():+.2f}, rms "
                    f"{np.sqrt(np.mean(fe ** 2)):.2f} % d")
         out += _gravity_rows(rows)
