@@ -257,6 +257,7 @@ def _run_all(args: argparse.Namespace) -> int:
     import shutil
     import pandas as pd
     from beadcol.vision import analyse_run, decode_rate, detect_frame, find_column, open_video
+    from beadcol.vision.profiles import _sem
     from beadcol.vision.synthetic import DEMO_CAMERA, crb_px, render_run
 
     rng = np.random.default_rng(args.seed)
@@ -457,6 +458,8 @@ def _run_all(args: argparse.Namespace) -> int:
                            "h_cm_cal_err_mm": r.h_cm_cal_err_mm,  # combined
                            "cal_pull": pull(r_d, c.mm_per_px_diameter, c.mm_per_px_diameter_err),
                            "h_cm_stat_err_mm": r.h_cm_stat_err_mm,
+                           # the same error read from the true per-frame heights of these frames
+                           "h_cm_stat_err_true_series_mm": _sem(zt.mean(axis=1)),
                            "h_cm_true_mm": info["h_cm_mm"],
                            "fast_gravity_ok": c_f.mm_per_px_gravity is not None,
                            "fast_scale_gravity_err_pct": 100 * (c_f.mm_per_px_gravity
@@ -651,6 +654,13 @@ def _report(r: dict) -> str:
             spull = np.abs(ht - h_lt) / st
             out.append(f"  statistical error covers {lt_name} with the runs' true time averages "
                        f"within 1/2 sigma: {np.mean(spull < 1):.2f}/{np.mean(spull < 2):.2f}")
+            if all("h_cm_stat_err_true_series_mm" in x for x in rows):
+                stt = np.array([x["h_cm_stat_err_true_series_mm"] for x in rows])
+                tpl = np.abs(ht - h_lt) / stt
+                out.append(f"  the same error read from the true heights of the same frames: median "
+                           f"{np.median(stt):.3f} mm, covers {np.mean(tpl < 1):.2f}/"
+                           f"{np.mean(tpl < 2):.2f}; measured / true median "
+                           f"{np.median(st / stt):.3f}")
             hc_mm = ht + 2.99e-2 * np.array([x["h_cm_error_pct_d_combined"] for x in rows])
             tot = np.hypot(st, [x["h_cm_cal_err_mm"] for x in rows])
             tpull = np.abs(hc_mm - h_lt) / tot

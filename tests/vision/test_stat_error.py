@@ -101,3 +101,11 @@ def test_short_constant_and_missing_series():
     y = x.copy()
     y[[5, 50]] = np.nan
     assert _sem(y) == _sem(np.delete(x, [5, 50]))
+
+
+def test_the_benchs_study_reports_each_column():
+    from beadcol.benchmarks.vision import STAT_COLUMNS, _stat_error_study, _stat_report
+    rows = _stat_error_study(6, stretch=100)
+    assert [(r["beads"], r["stretches"]) for r in rows] == [(b, 6) for b, _ in STAT_COLUMNS]
+    assert all(r["spread_mm"] > 0 and r["median_err_mm"] > 0 for r in rows)
+    assert _stat_report(rows).count("covers") == len(STAT_COLUMNS)
