@@ -1272,13 +1272,16 @@ def _sem(x) -> float:
     periodogram leaves out ``k = 0``, so subtracting the series' mean costs nothing.  A
     spectral peak at low frequency (a slow oscillation of the column, not locked to the
     drive) is not modelled: the error then errs high.  NaNs are dropped (the series is taken
-    as contiguous).
+    as contiguous).  A series of 4 to 7 values is too short to show its correlation and is
+    taken as independent (``std / sqrt(n)``); one of fewer gives NaN.
     """
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     n = x.size
-    if n < 8:
+    if n < 4:
         return float("nan")
+    if n < 8:
+        return float(np.std(x, ddof=1) / math.sqrt(n))
     y = x - x.mean()
     P = np.abs(np.fft.rfft(y)[1:]) ** 2 / n
     P = P[:min(max(SEM_MIN_ORDINATES, int(SEM_BAND * n)), P.size)]

@@ -95,7 +95,8 @@ def test_the_error_moves_with_the_series_scale_and_ignores_its_offset(seed, c, k
 
 
 def test_short_constant_and_missing_series():
-    assert math.isnan(_sem(np.arange(7.0)))
+    assert math.isnan(_sem(np.arange(3.0)))
+    assert _sem(np.arange(7.0)) == pytest.approx(np.std(np.arange(7.0), ddof=1) / math.sqrt(7))
     assert _sem(np.full(50, 3.0)) == 0.0
     x = np.random.default_rng(0).normal(size=200)
     y = x.copy()
