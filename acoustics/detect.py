@@ -440,6 +440,107 @@ def _branch_phases(t, cycle_s, width_s):
     return centres, float(np.mean(d.min(axis=0) <= width_s)), float(occupancy)
 
 
+def _cycle_fit(t, centres, cycle_s, width_s):
+    """The cycle (s) and a reference instant (s) of the branches' landings: a straight
+    line through the members of the branch with most of them, time against cycle index
+    (a recorder's clock off the stated drive stretches the cycle in trace time)."""
+    best, t_ref, cyc = -1, float(centres[0]), float(cycle_s)
+    for c in centres:
+        k = np.round((t - c) / cycle_s)
+        near = np.abs(t - (c + k * cycle_s)) <= width_s
+        if near.sum() > best:
+            best = int(near.sum())
+            if near.sum() >= 3 and np.ptp(k[near]) > 0:
+                slope, icpt = np.polyfit(k[near], t[near], 1)
+                cyc, t_ref = float(slope), float(icpt)
+            else:
+                t_ref = float(c)
+    return cyc, t_ref
+
+
+def _folded_branches(events: Events, block_s: float, cycle_s: float, t_ref_s: float, known_s,
+                     *, alpha: float, exclude_s: float) -> list:
+    """Phases (s after ``t_ref_s``, in [0, cycle)) of branches the first pass missed.
+
+    The window energies over their floor, ``S / floor``, outside every detection (from
+    ``W`` blocks before its run to ``W`` after), are averaged over the cycles at each
+    phase of the drive-locked cycle (blocks of 0.1 ms).  A phase whose mean stands above
+    the fold's own spread (median and MAD over the phases) by the normal quantile at
+    ``1 - alpha / M`` (``M = cycle / W``, the cycle's independent windows) and lies
+    farther than ``exclude_s`` from every branch ``known_s`` (phases after ``t_ref_s``;
+    the chatter gap: a click nearer belongs to that branch's impact) holds a landing in
+    most cycles, too faint to be detected in any one.  Its phase is the onset of the
+    folded block energy's rise there: the first phase, from ``W`` blocks before the
+    peak of ``S``, where the block energies' fold reaches half its largest excess (``S``
+    sums ``W`` blocks and plateaus over a slow click)."""
+    s_, mu, e = events.window_energy, events.floor, events.energy
+    w, n = events.window_blocks, events.window_energy.size
+    nb = int(round(cycle_s / block_s))
+    if nb < 4 * w or n < 2 * nb:
+        return []
+    lo = np.clip(events.start_block - w, 0, n)
+    hi = np.clip(events.end_block + w + 1, 0, n)
+    d = np.zeros(n + 1, np.int64)
+    np.add.at(d, lo, 1)
+    np.add.at(d, hi, -1)
+    j = np.flatnonzero(np.cumsum(d)[:n] == 0)
+    ph = np.mod(j * block_s - t_ref_s, cycle_s)
+    b = np.minimum((ph / cycle_s * nb).astype(np.int64), nb - 1)
+    cnt = np.bincount(b, minlength=nb)
+    ok = cnt >= 0.5 * n / nb
+    if ok.sum() < 4 * w:
+        return []
+    m = np.maximum(cnt, 1)
+    f = np.where(ok, np.bincount(b, weights=s_[j] / mu[j], minlength=nb) / m, np.nan)
+    g = np.where(ok, np.bincount(b, weights=e[j] * w / mu[j], minlength=nb) / m, np.nan)
+    med = float(np.nanmedian(f))
+    mad = 1.4826 * float(np.nanmedian(np.abs(f - med)))
+    if not mad > 0:
+        return []
+    z = np.where(np.isfinite(f), (f - med) / mad, -np.inf)
+    bins = np.arange(nb)
+    for q in known_s:  # (the known branches' chatter)
+        z[_phase_distance(bins * block_s + 0.5 * block_s, q, cycle_s) <= exclude_s] = -np.inf
+    z_t = NormalDist().inv_cdf(1.0 - alpha / max(1.0, nb / w))
+    ja = np.arange(n)
+    ba = np.minimum((np.mod(ja * block_s - t_ref_s, cycle_s) / cycle_s * nb).astype(np.int64),
+                    nb - 1)
+    ga = np.bincount(ba, weights=e * w / mu, minlength=nb) / np.maximum(
+        np.bincount(ba, minlength=nb), 1)
+
+    def half_rise(prof, i, before):
+        """First bin from ``before`` blocks ahead of ``i`` to ``w`` after where the
+        3-block mean of ``prof`` reaches half its largest excess over the median."""
+        idx = np.arange(i - before - 1, i + w + 2) % nb
+        gs = np.convolve(prof[idx], np.ones(3) / 3, "valid") - float(np.nanmedian(prof))
+        return i - before + (int(np.flatnonzero(gs >= 0.5 * gs.max())[0]) if gs.max() > 0
+                             else before)
+
+    # the rise's onset, calibrated on the known branches: the half-rise of the block
+    # energies folded over every block, against each known branch's phase (a click's
+    # energy peaks a few blocks after its onset)
+    lag = float(np.median([np.angle(np.exp(2j * np.pi * (half_rise(ga, int(q / block_s), 2 * w)
+                                                           * block_s - q) / cycle_s))
+                           * cycle_s / (2 * np.pi) for q in known_s])) if known_s else 0.0
+    g = np.where(np.isfinite(g), g, np.nanmedian(g))
+    zq = np.where(np.isfinite(z), z, np.inf)  # (masked phases: clicks in most cycles)
+    quiet = max(1, int(round(exclude_s / block_s)))
+    out = []
+    for _ in range(4):
+        i = int(np.argmax(z))
+        if not z[i] > z_t:
+            break
+        z[np.arange(i - w, i + w + 1) % nb] = -np.inf
+        c = float(np.mod(half_rise(g, i, w) * block_s - lag, cycle_s))
+        # a landing opens a chain: the fold is quiet for the chatter gap before its rise
+        ic = int(round(c / block_s))
+        if np.median(zq[np.arange(ic - w - quiet, ic - w) % nb]) > 1.0:
+            continue
+        if all(_phase_distance(c, q, cycle_s) > exclude_s for q in list(known_s) + out):
+            out.append(c)
+    return out
+
+
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
@@ -447,7 +548,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                   matched: bool = True, matched_length_s: float = 4e-3,
                   matched_half_width_s: float = 0.3e-3,
                   min_occupancy: float = 0.5,
-                  non_echo_s: np.ndarray | None = None,
+                  non_echo_s: np.ndarray | None = None, fold: bool = True,
                   engine: str = "auto") -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
@@ -518,6 +619,18 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         cand += [tb[0] - j * cyc for j in range(1, int((tb[0] - 2 * half_width_s) / cyc) + 1)]
         cand += [tb[-1] + j * cyc for j in range(1, int((t_end_s - tb[-1] - 2 * half_width_s)
                                                         / cyc) + 1)]
+    if fold:
+        # branches the first pass missed, from the energy folded on the cycle
+        cyc_fit, t_ref = _cycle_fit(t, centres, cyc, width_s)
+        known = [float(np.mod(c - t_ref, cyc_fit)) for c in centres]
+        new = _folded_branches(events, block_s, cyc_fit, t_ref, known, alpha=alpha,
+                               exclude_s=gap_s)
+        for p in new:
+            t0 = t_ref + p
+            k = np.arange(np.ceil((2 * half_width_s - t0) / cyc_fit),
+                          np.floor((t_end_s - 2 * half_width_s - t0) / cyc_fit) + 1)
+            cand += list(t0 + k * cyc_fit)
+            centres = centres + [float(np.mod(t0, cyc))]
     cand = np.asarray(cand)
     if cand.size:
         j = np.searchsorted(t, cand)
