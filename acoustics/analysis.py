@@ -67,6 +67,9 @@ _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
 (:meth:`.detect.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
+_SLIP_S = 0.4e-3
+"""An impact timed farther than this (s) from its branch's phase, whose coarse onset was
+on it, slipped by ringing cycles in the timing stage (:func:`_unslip`)."""
 __all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",
            "PHASE_METHODS", "STAGES"]
 
@@ -279,6 +282,38 @@ def _clipped(x: np.ndarray, onsets: np.ndarray, n: int) -> np.ndarray:
     idx = np.clip(onsets[:, None] + np.arange(n), 0, x.size - 1)
     w = x[idx]
     return (np.count_nonzero(w >= hi, axis=1) + np.count_nonzero(w <= lo, axis=1)) >= 2
+
+
+def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> np.ndarray:
+    """Impact times with the timing stage's ringing-cycle slips undone, in a phase-locked
+    state: an impact the timing stage moved farther than :data:`_SLIP_S` from its branch's
+    phase (the median, over the branch's impacts, of their time less the instant the
+    branch was due), where its coarse onset lay within half that of the branch's coarse
+    phase, takes its coarse onset plus the branch's median move from coarse to timed
+    (the faint click's correlation peaked on a later or earlier cycle of its ringing)."""
+    t = np.asarray(t_s, float).copy()
+    if search.cycle_periods is None or not search.branch_phases_s or t.size < 3:
+        return t
+    due = search.due_time_s(t)
+    member = np.argmin(np.array([_phase_dist(t, c, search.cycle_s)
+                                 for c in search.branch_phases_s]), axis=0)
+    for b in range(len(search.branch_phases_s)):
+        on = member == b
+        if on.sum() < 3:
+            continue
+        dev, dev_c = t[on] - due[on], coarse_s[on] - due[on]
+        ref, ref_c = float(np.median(dev)), float(np.median(dev_c))
+        slip = (np.abs(dev - ref) > _SLIP_S) & (np.abs(dev_c - ref_c) <= 0.5 * _SLIP_S)
+        if slip.any() and (~slip).sum() >= 3:
+            move = float(np.median((t[on] - coarse_s[on])[~slip]))
+            idx = np.flatnonzero(on)[slip]
+            t[idx] = coarse_s[idx] + move
+    return t
+
+
+def _phase_dist(t, c, cycle_s):
+    return np.abs(np.angle(np.exp(2j * np.pi * (np.asarray(t, float) - c) / cycle_s))
+                  ) * cycle_s / (2 * np.pi)
 
 
 def _impacts_of(t_s: np.ndarray, plate: np.ndarray, gap_s: float) -> np.ndarray:
@@ -499,6 +534,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         t_imp, rho, rho0 = tim.t_s, tim.correlation, tim.correlation_in_place
         o = np.argsort(t_imp, kind="stable")
         t_imp, rho, rho0, first = t_imp[o], rho[o], rho0[o], first[o]
+        t_coarse = coarse[o] / fs
         if search is not None and t_imp.size:
             # a phase-locked state: an "impact" off every branch's phase that rings unlike
             # the landings is a mid-flight click
@@ -508,7 +544,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             if odd.any():
                 is_plate = is_plate.copy()
                 is_plate[first[odd]] = False
-                t_imp, rho, first = t_imp[~odd], rho[~odd], first[~odd]
+                t_imp, rho, first, t_coarse = t_imp[~odd], rho[~odd], first[~odd], t_coarse[~odd]
+            t_imp = _unslip(t_imp, t_coarse, search)
     else:
         t_imp, rho = coarse / fs, np.full(first.size, np.nan)
     clock("timing")
