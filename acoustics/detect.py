@@ -38,6 +38,9 @@ from beadcol.common.errors import ParameterError
 __all__ = ["Events", "LockedSearch", "detect_events", "gamma_quantile", "locked_search"]
 
 JUMP_FACTOR = 1.5
+_DUE_NEIGHBOURS = 8
+"""A branch's landing is due on the drive's cycle offset by the median residual of this
+many of the branch's landings found nearest in cycles (:func:`locked_search`)."""
 
 
 def gamma_quantile(p: float | np.ndarray, k: float | np.ndarray) -> np.ndarray:
@@ -606,22 +609,26 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         return empty(None, 0, float("nan"))
     cyc = n_locked / frequency_hz
     cand = []
+    cyc_fit, t_ref = _cycle_fit(t, centres, cyc, width_s)
     for c in centres:
         k = np.round((t - c) / cyc)
         near = np.abs(t - (c + k * cyc)) <= width_s
-        tb, kb = t[near], k[near].astype(np.int64)
+        tb = t[near]
         if tb.size < 2:
             continue
-        for i in range(tb.size - 1):
-            for m in range(kb[i] + 1, kb[i + 1]):  # cycles skipped between two found
-                cand.append(tb[i] + (tb[i + 1] - tb[i]) * (m - kb[i]) / (kb[i + 1] - kb[i]))
-        # and the cycles before the first found and after the last, within the trace
-        cand += [tb[0] - j * cyc for j in range(1, int((tb[0] - 2 * half_width_s) / cyc) + 1)]
-        cand += [tb[-1] + j * cyc for j in range(1, int((t_end_s - tb[-1] - 2 * half_width_s)
-                                                        / cyc) + 1)]
+        # each cycle of the branch within the trace where no landing was found: due on
+        # the drive's cycle, offset by the median residual of the branch's nearest
+        # landings found (robust to one landing found a ringing cycle off)
+        kb = np.round((tb - tb[0]) / cyc_fit).astype(np.int64)
+        res = tb - (tb[0] + kb * cyc_fit)
+        m = np.arange(int(np.ceil((2 * half_width_s - tb[0]) / cyc_fit)),
+                      int(np.floor((t_end_s - 2 * half_width_s - tb[0]) / cyc_fit)) + 1)
+        m = m[~np.isin(m, kb)]
+        for mi in m:
+            nearest = np.argsort(np.abs(kb - mi), kind="stable")[:_DUE_NEIGHBOURS]
+            cand.append(tb[0] + mi * cyc_fit + float(np.median(res[nearest])))
     if fold:
         # branches the first pass missed, from the energy folded on the cycle
-        cyc_fit, t_ref = _cycle_fit(t, centres, cyc, width_s)
         known = [float(np.mod(c - t_ref, cyc_fit)) for c in centres]
         new = _folded_branches(events, block_s, cyc_fit, t_ref, known, alpha=alpha,
                                exclude_s=gap_s)
