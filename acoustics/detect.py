@@ -41,6 +41,9 @@ JUMP_FACTOR = 1.5
 _DUE_NEIGHBOURS = 8
 """A branch's landing is due on the drive's cycle offset by the median residual of this
 many of the branch's landings found nearest in cycles (:func:`locked_search`)."""
+_MF_PLACE_Z = 5.0
+"""A landing found by the first pass is placed by the matched filter's peak (for the due
+times) where that peak exceeds this (its noise spread 1)."""
 
 
 def gamma_quantile(p: float | np.ndarray, k: float | np.ndarray) -> np.ndarray:
@@ -443,6 +446,28 @@ def _branch_phases(t, cycle_s, width_s):
     return centres, float(np.mean(d.min(axis=0) <= width_s)), float(occupancy)
 
 
+def _branch_dues(tb: np.ndarray, cycle_s: float, lo_s: float, hi_s: float, *,
+                 at: np.ndarray | None = None) -> np.ndarray:
+    """When a branch's landings are due (s) in each cycle between ``lo_s`` and ``hi_s``
+    where none of its landings ``tb`` (sorted, s) was found -- or, given ``at``, in the
+    cycles of those times: on the drive's cycle, offset by the median residual of the
+    branch's :data:`_DUE_NEIGHBOURS` landings found nearest in cycles (robust to one
+    landing found a ringing cycle off, and following a slow drift of the phase)."""
+    kb = np.round((tb - tb[0]) / cycle_s).astype(np.int64)
+    res = tb - (tb[0] + kb * cycle_s)
+    if at is None:
+        m = np.arange(int(np.ceil((lo_s - tb[0]) / cycle_s)),
+                      int(np.floor((hi_s - tb[0]) / cycle_s)) + 1)
+        m = m[~np.isin(m, kb)]
+    else:
+        m = np.round((np.asarray(at, float) - tb[0]) / cycle_s).astype(np.int64)
+    out = np.empty(m.size)
+    for i, mi in enumerate(m):
+        nearest = np.argsort(np.abs(kb - mi), kind="stable")[:_DUE_NEIGHBOURS]
+        out[i] = tb[0] + mi * cycle_s + float(np.median(res[nearest]))
+    return out
+
+
 def _cycle_fit(t, centres, cycle_s, width_s):
     """The cycle (s) and a reference instant (s) of the branches' landings: a straight
     line through the members of the branch with most of them, time against cycle index
@@ -550,6 +575,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                   min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
                   matched: bool = True, matched_length_s: float = 4e-3,
                   matched_half_width_s: float = 0.3e-3,
+                  matched_due_half_width_s: float = 0.15e-3,
                   min_occupancy: float = 0.5,
                   non_echo_s: np.ndarray | None = None, fold: bool = True,
                   engine: str = "auto") -> LockedSearch:
@@ -608,25 +634,18 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     if n_locked is None:
         return empty(None, 0, float("nan"))
     cyc = n_locked / frequency_hz
-    cand = []
     cyc_fit, t_ref = _cycle_fit(t, centres, cyc, width_s)
+    members = []  # (each branch's landings found by the first pass)
     for c in centres:
         k = np.round((t - c) / cyc)
-        near = np.abs(t - (c + k * cyc)) <= width_s
-        tb = t[near]
-        if tb.size < 2:
-            continue
-        # each cycle of the branch within the trace where no landing was found: due on
-        # the drive's cycle, offset by the median residual of the branch's nearest
-        # landings found (robust to one landing found a ringing cycle off)
-        kb = np.round((tb - tb[0]) / cyc_fit).astype(np.int64)
-        res = tb - (tb[0] + kb * cyc_fit)
-        m = np.arange(int(np.ceil((2 * half_width_s - tb[0]) / cyc_fit)),
-                      int(np.floor((t_end_s - 2 * half_width_s - tb[0]) / cyc_fit)) + 1)
-        m = m[~np.isin(m, kb)]
-        for mi in m:
-            nearest = np.argsort(np.abs(kb - mi), kind="stable")[:_DUE_NEIGHBOURS]
-            cand.append(tb[0] + mi * cyc_fit + float(np.median(res[nearest])))
+        members.append(t[np.abs(t - (c + k * cyc)) <= width_s])
+    lo_s, hi_s = 2 * half_width_s, t_end_s - 2 * half_width_s
+    cand, owner = [], []
+    for b, tb in enumerate(members):
+        if tb.size >= 2:
+            d = _branch_dues(tb, cyc_fit, lo_s, hi_s)
+            cand += list(d)
+            owner += [b] * d.size
     if fold:
         # branches the first pass missed, from the energy folded on the cycle
         known = [float(np.mod(c - t_ref, cyc_fit)) for c in centres]
@@ -634,22 +653,22 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
                                exclude_s=gap_s)
         for p in new:
             t0 = t_ref + p
-            k = np.arange(np.ceil((2 * half_width_s - t0) / cyc_fit),
-                          np.floor((t_end_s - 2 * half_width_s - t0) / cyc_fit) + 1)
+            k = np.arange(np.ceil((lo_s - t0) / cyc_fit), np.floor((hi_s - t0) / cyc_fit) + 1)
             cand += list(t0 + k * cyc_fit)
+            owner += [-1] * k.size
             centres = centres + [float(np.mod(t0, cyc))]
-    cand = np.asarray(cand)
+    cand, owner = np.asarray(cand), np.asarray(owner, np.int64)
     if cand.size:
         j = np.searchsorted(t, cand)
         d = np.minimum(np.abs(cand - t[np.clip(j - 1, 0, t.size - 1)]),
                        np.abs(t[np.clip(j, 0, t.size - 1)] - cand))
-        cand = cand[d > half_width_s]
+        cand, owner = cand[d > half_width_s], owner[d > half_width_s]
     if cand.size and clicks_s is not None and np.size(clicks_s):
         c = np.sort(np.asarray(clicks_s, float))
         j = np.searchsorted(c, cand)
         d = np.minimum(np.abs(cand - c[np.clip(j - 1, 0, c.size - 1)]),
                        np.abs(c[np.clip(j, 0, c.size - 1)] - cand))
-        cand = cand[d > half_width_s]
+        cand, owner = cand[d > half_width_s], owner[d > half_width_s]
     half = max(1, int(round(half_width_s / block_s)))
     m = max(1.0, cand.size * (2 * half + 1) / w)
     r_t = float(gamma_quantile(1.0 - alpha / m, events.dof))
@@ -668,8 +687,22 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         length = matched_length_s
         onsets = np.round(t * fs).astype(np.int64)
         mf = matched_filter(events.band_passed, fs, onsets, length_s=length)
-    mh = max(1, int(round(matched_half_width_s * fs)))
-    z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
+    mh0 = max(1, int(round(matched_half_width_s * fs)))
+    mh = np.full(cand.size, mh0, np.int64)
+    due_mf = cand.copy()
+    if mf is not None and cand.size:
+        # the due times again from the branches' landings placed by the matched filter
+        # (their coarse onsets scatter by ringing cycles), and a narrower search there
+        mh_b = max(1, int(round(matched_due_half_width_s * fs)))
+        for b, tb in enumerate(members):
+            sel = owner == b
+            if not sel.any():
+                continue
+            on, ok = mf.peaks(np.round(tb * fs).astype(np.int64), mh0, _MF_PLACE_Z)
+            if ok.sum() >= 2:
+                due_mf[sel] = _branch_dues(on[ok] / fs, cyc_fit, lo_s, hi_s, at=cand[sel])
+                mh[sel] = mh_b
+    z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, float(np.sum(2 * mh + 1)) / 2.0))
            if mf is not None else np.inf)
     found, onset, due = [], [], []
     for i, tc in enumerate(cand):
@@ -678,8 +711,8 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
             continue
         j = -1
         if mf is not None:
-            i0 = int(round(tc * fs)) - mf.lead_samples
-            lo, hi = max(0, i0 - mh), min(mf.z.size, i0 + mh + 1)
+            i0 = int(round(due_mf[i] * fs)) - mf.lead_samples
+            lo, hi = max(0, i0 - mh[i]), min(mf.z.size, i0 + mh[i] + 1)
             if hi > lo:
                 j = lo + int(np.argmax(mf.z[lo:hi]))
                 j = j if mf.z[j] > z_t else -1
@@ -688,12 +721,12 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
             # energy rises from up to W blocks early, where another click may start)
             found.append((int(first[i]), int(last[i]), float(top[i])))
             onset.append(j + mf.lead_samples if j >= 0 else -1)
-            due.append(tc)
+            due.append(due_mf[i])
         elif j >= 0:
             blk = min(n_blk - 1, (j + mf.lead_samples) // bs)
             found.append((blk, min(n_blk - 1, blk + w - 1), float(s_[blk] / mu[blk])))
             onset.append(j + mf.lead_samples)
-            due.append(tc)
+            due.append(due_mf[i])
     # a branch is a phase the landings recur at in most cycles: one that the first pass
     # and the search together fill in fewer than ``min_occupancy`` of the cycles is not
     # (a few bursts' or echoes' clicks that happened to share a phase)
