@@ -286,11 +286,12 @@ def _clipped(x: np.ndarray, onsets: np.ndarray, n: int) -> np.ndarray:
 
 def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> np.ndarray:
     """Impact times with the timing stage's ringing-cycle slips undone, in a phase-locked
-    state: an impact the timing stage moved farther than :data:`_SLIP_S` from its branch's
-    phase (the median, over the branch's impacts, of their time less the instant the
-    branch was due), where its coarse onset lay within half that of the branch's coarse
-    phase, takes its coarse onset plus the branch's median move from coarse to timed
-    (the faint click's correlation peaked on a later or earlier cycle of its ringing)."""
+    state.  An impact timed farther than :data:`_SLIP_S` from its branch's phase (the
+    median, over the branch's impacts, of their time less the instant the branch was due)
+    has slipped (the faint click's correlation peaked on another cycle of its ringing):
+    where its coarse onset lay within half that of the branch's coarse phase, it takes its
+    coarse onset plus the branch's median move from coarse to timed; else (the coarse
+    onset strayed too) the branch's phase at its cycle."""
     t = np.asarray(t_s, float).copy()
     if search.cycle_periods is None or not search.branch_phases_s or t.size < 3:
         return t
@@ -303,11 +304,13 @@ def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> np.ndarray:
             continue
         dev, dev_c = t[on] - due[on], coarse_s[on] - due[on]
         ref, ref_c = float(np.median(dev)), float(np.median(dev_c))
-        slip = (np.abs(dev - ref) > _SLIP_S) & (np.abs(dev_c - ref_c) <= 0.5 * _SLIP_S)
-        if slip.any() and (~slip).sum() >= 3:
-            move = float(np.median((t[on] - coarse_s[on])[~slip]))
-            idx = np.flatnonzero(on)[slip]
-            t[idx] = coarse_s[idx] + move
+        far = np.abs(dev - ref) > _SLIP_S
+        slip = far & (np.abs(dev_c - ref_c) <= 0.5 * _SLIP_S)
+        if far.any() and (~far).sum() >= 3:
+            move = float(np.median((t[on] - coarse_s[on])[~far]))
+            idx = np.flatnonzero(on)
+            t[idx[slip]] = coarse_s[idx[slip]] + move
+            t[idx[far & ~slip]] = due[idx[far & ~slip]] + ref
     return t
 
 
