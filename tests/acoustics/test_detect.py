@@ -116,3 +116,97 @@ def test_due_time_is_the_nearest_branch_instant(seed):
     instant = 0.08 * k + np.array([0.0166, 0.0229])[b]
     dt = rng.uniform(-3e-3, 3e-3, 50)  # (nearer its own branch than the other, 6.3 ms away)
     assert np.allclose(s.due_time_s(instant + dt), instant, atol=1e-12)
+
+
+def _faint_branch_trace(rng, faint_amp, *, fs=50_000.0, duration_s=3.0, cycle_s=0.08,
+                        loud_s=0.0228, faint_s=0.0165, loud_amp=40.0):
+    """White noise (sigma 1) with a loud landing at ``loud_s`` into each cycle and, when
+    ``faint_amp`` > 0, a faint one at ``faint_s`` (3.5 kHz, 1 ms decay; jitter 20 us)."""
+    n = int(duration_s * fs)
+    x = rng.normal(0.0, 1.0, n)
+    tk = np.arange(int(6e-3 * fs)) / fs
+    ring = np.exp(-tk / 1e-3) * np.sin(2 * np.pi * 3500.0 * tk)
+    for k in range(int(duration_s / cycle_s) + 1):
+        for ph, a in ((loud_s, loud_amp), (faint_s, faint_amp)):
+            i = int(round((k * cycle_s + ph + rng.normal(0, 20e-6)) * fs))
+            if a > 0 and i + ring.size < n:
+                x[i:i + ring.size] += a * ring
+    return x, fs
+
+
+def _first_pass(x, fs):
+    from beadcol.acoustics.classify import click_features
+    from beadcol.acoustics.condition import learn_band
+    from beadcol.acoustics.detect import detect_events
+    band = learn_band(x, fs)
+    ev = detect_events(x, fs, band)
+    return ev, np.sort(click_features(x, ev, band).onset_sample / fs)
+
+
+def test_folded_energy_finds_a_branch_the_first_pass_misses():
+    """A faint landing (peak 1.2 sigma: the first pass finds none of it) 6.3 ms before
+    each loud one: the fold finds its branch, 6.3 ms before the loud one's within 0.3 ms,
+    and the search then finds most of its landings; without the fold, none."""
+    from beadcol.acoustics.detect import locked_search
+    x, fs = _faint_branch_trace(np.random.default_rng(3), 1.2)
+    ev, t = _first_pass(x, fs)
+    assert np.sum(np.abs(np.mod(t, 0.08) - 0.0165) < 1e-3) == 0
+    got = locked_search(ev, t, fs, 25.0, gap_s=4e-3)
+    assert len(got.branch_phases_s) == 2
+    loud, faint = got.branch_phases_s
+    assert abs(faint - loud + 6.3e-3) < 0.3e-3, got.branch_phases_s
+    assert np.sum(np.abs(np.mod(got.due_s - faint + 0.04, 0.08) - 0.04) < 1e-3) >= 0.8 * 37
+    assert len(locked_search(ev, t, fs, 25.0, gap_s=4e-3, fold=False).events) == 0
+
+
+def test_folded_energy_finds_no_branch_in_noise_alone():
+    """Loud landings only: in 10 traces the fold adds no branch (alpha 0.01 per trace)."""
+    from beadcol.acoustics.detect import locked_search
+    extra = 0
+    for seed in range(10):
+        x, fs = _faint_branch_trace(np.random.default_rng(100 + seed), 0.0)
+        ev, t = _first_pass(x, fs)
+        got = locked_search(ev, t, fs, 25.0, gap_s=4e-3)
+        extra += len(got.branch_phases_s) - 1
+    assert extra == 0
+
+
+def test_due_times_follow_the_branch_not_one_landing_a_cycle_off():
+    """A branch on a 80-ms cycle with one landing found 0.57 ms late (two ringing cycles):
+    the missing landings next to it are due on the branch's phase, not shifted."""
+    from beadcol.acoustics.detect import _branch_dues
+    cyc = 0.08
+    k = np.array([0, 1, 2, 3, 5, 6, 7, 9, 10])
+    tb = 0.0165 + k * cyc
+    tb[4] += 0.57e-3  # (cycle 5: found late)
+    due = _branch_dues(tb, cyc, 0.0, 0.9)
+    np.testing.assert_allclose(due, 0.0165 + np.array([4, 8, 11]) * cyc, atol=1e-12)
+    at = _branch_dues(tb, cyc, 0.0, 0.9, at=np.array([0.0165 + 5 * cyc]))
+    np.testing.assert_allclose(at, 0.0165 + 5 * cyc, atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1))
+def test_timing_slips_are_undone_and_nothing_else_moves(seed):
+    """Two branches, impacts timed 30 us (sd) about their phase, coarse onsets 60 us
+    about it: none moves.  Then one impact timed two ringing cycles (0.6 ms) late with
+    its coarse onset on the phase takes its coarse onset plus the branch's move; one
+    whose coarse onset is off too takes the branch's phase; the others stay."""
+    from beadcol.acoustics.analysis import _unslip
+    rng = np.random.default_rng(seed)
+    s = _search((0.012, 0.058), 0.08)
+    t = np.sort(np.concatenate([k * 0.08 + np.array([0.012, 0.058]) for k in range(40)]))
+    timed = t + 50e-6 + rng.normal(0, 30e-6, t.size)
+    coarse = t - 80e-6 + rng.normal(0, 60e-6, t.size)
+    np.testing.assert_array_equal(_unslip(timed, coarse, s), timed)
+    bad = timed.copy()
+    bad[10] += 0.6e-3
+    bad[31] -= 0.6e-3
+    coarse[31] += 0.7e-3
+    got = _unslip(bad, coarse, s)
+    assert abs(got[10] - t[10] - 50e-6) < 0.2e-3 and abs(got[31] - t[31] - 50e-6) < 0.1e-3
+    keep = np.ones(t.size, bool)
+    keep[[10, 31]] = False
+    np.testing.assert_array_equal(got[keep], bad[keep])
+    s.cycle_periods = None
+    np.testing.assert_array_equal(_unslip(bad, coarse, s), bad)
