@@ -67,7 +67,7 @@ _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
 (:meth:`.detect.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
-_SLIP_S = 0.4e-3
+_SLIP_S = 0.2e-3
 """An impact timed farther than this (s) from its branch's phase, whose coarse onset was
 on it, slipped by ringing cycles in the timing stage (:func:`_unslip`)."""
 __all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",
@@ -284,17 +284,20 @@ def _clipped(x: np.ndarray, onsets: np.ndarray, n: int) -> np.ndarray:
     return (np.count_nonzero(w >= hi, axis=1) + np.count_nonzero(w <= lo, axis=1)) >= 2
 
 
-def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> np.ndarray:
+def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> tuple[np.ndarray, int, int]:
     """Impact times with the timing stage's ringing-cycle slips undone, in a phase-locked
     state.  An impact timed farther than :data:`_SLIP_S` from its branch's phase (the
     median, over the branch's impacts, of their time less the instant the branch was due)
     has slipped (the faint click's correlation peaked on another cycle of its ringing):
     where its coarse onset lay within half that of the branch's coarse phase, it takes its
     coarse onset plus the branch's median move from coarse to timed; else (the coarse
-    onset strayed too) the branch's phase at its cycle."""
+    onset strayed too) the branch's phase at its cycle.  Returns the times and how many
+    impacts took each of the two (the state's landings assumed to keep their phase within
+    :data:`_SLIP_S`)."""
     t = np.asarray(t_s, float).copy()
+    n_coarse = n_phase = 0
     if search.cycle_periods is None or not search.branch_phases_s or t.size < 3:
-        return t
+        return t, n_coarse, n_phase
     due = search.due_time_s(t)
     member = np.argmin(np.array([_phase_dist(t, c, search.cycle_s)
                                  for c in search.branch_phases_s]), axis=0)
@@ -311,7 +314,9 @@ def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> np.ndarray:
             idx = np.flatnonzero(on)
             t[idx[slip]] = coarse_s[idx[slip]] + move
             t[idx[far & ~slip]] = due[idx[far & ~slip]] + ref
-    return t
+            n_coarse += int(slip.sum())
+            n_phase += int((far & ~slip).sum())
+    return t, n_coarse, n_phase
 
 
 def _phase_dist(t, c, cycle_s):
@@ -403,6 +408,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         The trace holds too little to analyse, or contradicts the stated drive.
     """
     clock = _Clock(on_stage)
+    unslipped = [0, 0]
     if not isinstance(trace, TraceReader):
         raise ParameterError(f"trace: expected a TraceReader (acoustics.open_trace), got "
                              f"{type(trace).__name__}")
@@ -548,7 +554,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 is_plate = is_plate.copy()
                 is_plate[first[odd]] = False
                 t_imp, rho, first, t_coarse = t_imp[~odd], rho[~odd], first[~odd], t_coarse[~odd]
-            t_imp = _unslip(t_imp, t_coarse, search)
+            t_imp, *unslipped = _unslip(t_imp, t_coarse, search)
     else:
         t_imp, rho = coarse / fs, np.full(first.size, np.nan)
     clock("timing")
@@ -610,6 +616,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 "threshold_ratio": ev.threshold_ratio, "classes": cls.summary(),
                 "echo": echo.summary(), "echo_delay_s": echo.delay_s,
                 "locked_search": search.summary() if search is not None else None,
+                "retimed_from_coarse_onset": unslipped[0],
+                "placed_at_branch_phase": unslipped[1],
                 "mic_band_hz": None if mic_band_hz is None else list(map(float, mic_band_hz))})
 
 

@@ -198,15 +198,16 @@ def test_timing_slips_are_undone_and_nothing_else_moves(seed):
     t = np.sort(np.concatenate([k * 0.08 + np.array([0.012, 0.058]) for k in range(40)]))
     timed = t + 50e-6 + rng.normal(0, 30e-6, t.size)
     coarse = t - 80e-6 + rng.normal(0, 60e-6, t.size)
-    np.testing.assert_array_equal(_unslip(timed, coarse, s), timed)
+    np.testing.assert_array_equal(_unslip(timed, coarse, s)[0], timed)
     bad = timed.copy()
     bad[10] += 0.6e-3
     bad[31] -= 0.6e-3
     coarse[31] += 0.7e-3
-    got = _unslip(bad, coarse, s)
+    got, n_coarse, n_phase = _unslip(bad, coarse, s)
+    assert n_coarse + n_phase == 2 and n_phase >= 1
     assert abs(got[10] - t[10] - 50e-6) < 0.2e-3 and abs(got[31] - t[31] - 50e-6) < 0.1e-3
     keep = np.ones(t.size, bool)
     keep[[10, 31]] = False
     np.testing.assert_array_equal(got[keep], bad[keep])
     s.cycle_periods = None
-    np.testing.assert_array_equal(_unslip(bad, coarse, s), bad)
+    np.testing.assert_array_equal(_unslip(bad, coarse, s)[0], bad)
