@@ -27,8 +27,6 @@ nuisance together, echoes over the faint second branch."""
 TIMING_NOT_MET = {
     ("lab", "period2", "all"): "RMS 24 us (bias 23 us, jitter 6 us): the lab model's recorder "
                                "low-pass, not declared in experiment.toml, delays every impact",
-    ("ours", "period2w", "echo"): "RMS 27 us (bias 5 us, jitter 26 us): faint-branch impacts "
-                                  "slip by ringing cycles",
 }
 DETECTION_NOT_MET: dict = {}
 """(Every case of the slice meets its detection, T_fl and branch targets: 0 missed and 0
