@@ -980,3 +980,56 @@ def kernels(engine: str = "auto") -> SimpleNamespace:
         return _PYTHON
     from beadcol.common.errors import ParameterError
     raise ParameterError(f"engine: expected one of {', '.join(map(repr, ENGINES))}, got {engine!r}")
+
+
+@jit
+def _fold_cycle(s, mu, e, keep, w, a, c, nb, cnt, f, g, cnt_all, g_all):
+    """The window and block energies folded on a cycle (main body of
+    ``detect._folded_branches``): block ``j``'s phase is ``p_j = j a - c`` modulo ``nb``,
+    stepped from block to block (``p_0 = (-c) mod nb``, then ``+ a``, less ``nb`` on
+    reaching it), its bin ``floor(p_j)``; per bin, over the blocks with ``keep`` (outside
+    every detection) ``cnt`` counts them, ``f`` sums ``s / mu`` and ``g`` sums ``e w /
+    mu``; over every block ``cnt_all`` and ``g_all``.  The five outputs (length ``nb``)
+    are overwritten."""
+    for k in range(nb):
+        cnt[k] = 0.0
+        f[k] = 0.0
+        g[k] = 0.0
+        cnt_all[k] = 0.0
+        g_all[k] = 0.0
+    p = (-c) % nb
+    for j in range(s.size):
+        k = int(p)
+        if k > nb - 1:
+            k = nb - 1
+        eb = e[j] * (w / mu[j])
+        cnt_all[k] += 1.0
+        g_all[k] += eb
+        if keep[j]:
+            cnt[k] += 1.0
+            f[k] += s[j] / mu[j]
+            g[k] += eb
+        p += a
+        if p >= nb:
+            p -= nb
+
+
+def _fold_cycle_py(s, mu, e, keep, w, a, c, nb, cnt, f, g, cnt_all, g_all):
+    k = np.empty(s.size, np.int64)
+    p = (-c) % nb
+    for j in range(s.size):  # (the phases stepped as the kernel steps them)
+        k[j] = min(int(p), nb - 1)
+        p += a
+        if p >= nb:
+            p -= nb
+    eb = e * (w / mu)
+    kp = np.asarray(keep, bool)
+    cnt_all[:] = np.bincount(k, minlength=nb)
+    g_all[:] = np.bincount(k, weights=eb, minlength=nb)
+    cnt[:] = np.bincount(k[kp], minlength=nb)
+    f[:] = np.bincount(k[kp], weights=(s / mu)[kp], minlength=nb)
+    g[:] = np.bincount(k[kp], weights=eb[kp], minlength=nb)
+
+
+_NUMBA.fold_cycle = _fold_cycle
+_PYTHON.fold_cycle = _fold_cycle_py
