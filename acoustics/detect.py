@@ -487,7 +487,7 @@ def _cycle_fit(t, centres, cycle_s, width_s):
 
 
 def _folded_branches(events: Events, block_s: float, cycle_s: float, t_ref_s: float, known_s,
-                     *, alpha: float, exclude_s: float) -> list:
+                     *, alpha: float, exclude_s: float, engine: str = "auto") -> list:
     """Phases (s after ``t_ref_s``, in [0, cycle)) of branches the first pass missed.
 
     The window energies over their floor, ``S / floor``, outside every detection (from
@@ -511,16 +511,16 @@ def _folded_branches(events: Events, block_s: float, cycle_s: float, t_ref_s: fl
     d = np.zeros(n + 1, np.int64)
     np.add.at(d, lo, 1)
     np.add.at(d, hi, -1)
-    j = np.flatnonzero(np.cumsum(d)[:n] == 0)
-    ph = np.mod(j * block_s - t_ref_s, cycle_s)
-    b = np.minimum((ph / cycle_s * nb).astype(np.int64), nb - 1)
-    cnt = np.bincount(b, minlength=nb)
+    keep = np.cumsum(d)[:n] == 0
+    cnt, tot_f, tot_g, cnt_all, tot_ga = (np.empty(nb) for _ in range(5))
+    kernels(engine).fold_cycle(s_, mu, e, keep, float(w), block_s * nb / cycle_s,
+                               t_ref_s * nb / cycle_s, nb, cnt, tot_f, tot_g, cnt_all, tot_ga)
     ok = cnt >= 0.5 * n / nb
     if ok.sum() < 4 * w:
         return []
     m = np.maximum(cnt, 1)
-    f = np.where(ok, np.bincount(b, weights=s_[j] / mu[j], minlength=nb) / m, np.nan)
-    g = np.where(ok, np.bincount(b, weights=e[j] * w / mu[j], minlength=nb) / m, np.nan)
+    f = np.where(ok, tot_f / m, np.nan)
+    g = np.where(ok, tot_g / m, np.nan)
     med = float(np.nanmedian(f))
     mad = 1.4826 * float(np.nanmedian(np.abs(f - med)))
     if not mad > 0:
@@ -530,27 +530,26 @@ def _folded_branches(events: Events, block_s: float, cycle_s: float, t_ref_s: fl
     for q in known_s:  # (the known branches' chatter)
         z[_phase_distance(bins * block_s + 0.5 * block_s, q, cycle_s) <= exclude_s] = -np.inf
     z_t = NormalDist().inv_cdf(1.0 - alpha / max(1.0, nb / w))
-    ja = np.arange(n)
-    ba = np.minimum((np.mod(ja * block_s - t_ref_s, cycle_s) / cycle_s * nb).astype(np.int64),
-                    nb - 1)
-    ga = np.bincount(ba, weights=e * w / mu, minlength=nb) / np.maximum(
-        np.bincount(ba, minlength=nb), 1)
+    ga = tot_ga / np.maximum(cnt_all, 1)
 
-    def half_rise(prof, i, before):
+    def half_rise(prof, base, i, before):
         """First bin from ``before`` blocks ahead of ``i`` to ``w`` after where the
-        3-block mean of ``prof`` reaches half its largest excess over the median."""
+        3-block mean of ``prof`` reaches half its largest excess over ``base``."""
         idx = np.arange(i - before - 1, i + w + 2) % nb
-        gs = np.convolve(prof[idx], np.ones(3) / 3, "valid") - float(np.nanmedian(prof))
+        gs = np.convolve(prof[idx], np.ones(3) / 3, "valid") - base
         return i - before + (int(np.flatnonzero(gs >= 0.5 * gs.max())[0]) if gs.max() > 0
                              else before)
 
     # the rise's onset, calibrated on the known branches: the half-rise of the block
     # energies folded over every block, against each known branch's phase (a click's
     # energy peaks a few blocks after its onset)
-    lag = float(np.median([np.angle(np.exp(2j * np.pi * (half_rise(ga, int(q / block_s), 2 * w)
+    ga_med = float(np.median(ga))
+    lag = float(np.median([np.angle(np.exp(2j * np.pi * (half_rise(ga, ga_med, int(q / block_s),
+                                                                   2 * w)
                                                            * block_s - q) / cycle_s))
                            * cycle_s / (2 * np.pi) for q in known_s])) if known_s else 0.0
-    g = np.where(np.isfinite(g), g, np.nanmedian(g))
+    g_med = float(np.nanmedian(g))
+    g = np.where(np.isfinite(g), g, g_med)
     zq = np.where(np.isfinite(z), z, np.inf)  # (masked phases: clicks in most cycles)
     quiet = max(1, int(round(exclude_s / block_s)))
     out = []
@@ -559,7 +558,7 @@ def _folded_branches(events: Events, block_s: float, cycle_s: float, t_ref_s: fl
         if not z[i] > z_t:
             break
         z[np.arange(i - w, i + w + 1) % nb] = -np.inf
-        c = float(np.mod(half_rise(g, i, w) * block_s - lag, cycle_s))
+        c = float(np.mod(half_rise(g, g_med, i, w) * block_s - lag, cycle_s))
         # a landing opens a chain: the fold is quiet for the chatter gap before its rise
         ic = int(round(c / block_s))
         if np.median(zq[np.arange(ic - w - quiet, ic - w) % nb]) > 1.0:
@@ -650,7 +649,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         # branches the first pass missed, from the energy folded on the cycle
         known = [float(np.mod(c - t_ref, cyc_fit)) for c in centres]
         new = _folded_branches(events, block_s, cyc_fit, t_ref, known, alpha=alpha,
-                               exclude_s=gap_s)
+                               exclude_s=gap_s, engine=engine)
         for p in new:
             t0 = t_ref + p
             k = np.arange(np.ceil((lo_s - t0) / cyc_fit), np.floor((hi_s - t0) / cyc_fit) + 1)

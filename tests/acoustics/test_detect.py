@@ -211,3 +211,35 @@ def test_timing_slips_are_undone_and_nothing_else_moves(seed):
     np.testing.assert_array_equal(got[keep], bad[keep])
     s.cycle_periods = None
     np.testing.assert_array_equal(_unslip(bad, coarse, s)[0], bad)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(1, 3000), nb=st.integers(1, 900),
+       c=st.floats(-5e3, 5e3))
+def test_fold_kernel_equals_its_reference(seed, n, nb, c):
+    """``_kernels._fold_cycle`` and its Python reference give the same folds to the bit,
+    and they are the folds by definition (bins of the phase ``j a - c`` modulo ``nb``)."""
+    from beadcol.acoustics._kernels import kernels
+    rng = np.random.default_rng(seed)
+    s, e = rng.random(n) * 5, rng.random(n)
+    mu = rng.random(n) + 0.5
+    keep = rng.random(n) > 0.3
+    a = nb / (nb + rng.uniform(-0.5, 0.5))
+    outs = {}
+    for engine in ("numba", "python"):
+        o = [np.full(nb, np.nan) for _ in range(5)]
+        kernels(engine).fold_cycle(s, mu, e, keep, 7.0, a, c, nb, *o)
+        outs[engine] = o
+    for x, y in zip(*outs.values()):
+        np.testing.assert_array_equal(x, y)
+    cnt, f, g, cnt_all, g_all = outs["numba"]
+    ph = np.mod(np.arange(n) * a - c, nb)
+    k = np.clip(np.floor(ph).astype(np.int64), 0, nb - 1)
+    edge = np.abs(ph - np.round(ph)) < 1e-7  # (a phase stepped may round across a bin edge)
+    if not edge.any():
+        np.testing.assert_array_equal(cnt_all, np.bincount(k, minlength=nb))
+        np.testing.assert_allclose(f, np.bincount(k[keep], (s / mu)[keep], minlength=nb),
+                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(g_all, np.bincount(k, e * 7.0 / mu, minlength=nb),
+                                   rtol=1e-9, atol=1e-12)
+    assert cnt_all.sum() == n and cnt.sum() == keep.sum()
