@@ -75,13 +75,11 @@ def _matrix_known(model, state, nuisance, snr):
                 "overlapping, a quarter of the impacts more than 6 dB below the trace's SNR "
                 "(the lab model's down to -12 dB): 20-50 % missed or false")
     if snr < 20 and state in ("period2", "period2w"):
-        return ("10 dB: the faint branch (period2w ~2-3 dB peak SNR: 1-8 % of the impacts "
-                "missed in the first model, 0-33 % in the lab model, where in some draws the "
-                "first pass finds none of the branch's landings and the drive-locked search "
-                "does not know the branch) and ringing-cycle slips of the timing (missed + "
-                "false pairs)")
-    if snr < 20 and model == "ours":
-        return "10 dB, first model: ringing-cycle slips of the timing (missed + false pairs)"
+        return ("10 dB: the faint branch of period2w (~2-3 dB peak SNR) keeps 0-5 % of the "
+                "impacts missed (landings whose matched-filter output stays below its "
+                "threshold; beadcol bench audio --draws 3 --duration-s 3: 37 of 1998 first "
+                "model, 111 of 3648 lab, none false), and one miss in a draw puts its T_fl "
+                "and branches off; lab period2 all 3 and click_scatter 1 missed")
     return None
 
 
@@ -108,9 +106,7 @@ def _timing_known(model, state, nuisance, snr):
         return "the chaotic column: merged and mixed clicks, jitter 30-75 us"
     if model == "lab" and nuisance in ("band_pass", "all"):
         return ("the lab model's recorder low-pass, not declared in experiment.toml, delays "
-                "every impact by +18 to +45 us")
-    if model == "ours" and nuisance == "clip":
-        return "clipped impacts ring unlike the template: jitter ~21 us"
+                "every impact by +22 to +45 us")
     return None
 
 
