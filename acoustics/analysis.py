@@ -287,11 +287,12 @@ def _clipped(x: np.ndarray, onsets: np.ndarray, n: int) -> np.ndarray:
 def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> tuple[np.ndarray, int, int]:
     """Impact times with the timing stage's ringing-cycle slips undone, in a phase-locked
     state.  An impact timed farther than :data:`_SLIP_S` from its branch's phase (the
-    median, over the branch's impacts, of their time less the instant the branch was due)
-    has slipped (the faint click's correlation peaked on another cycle of its ringing):
-    where its coarse onset lay within half that of the branch's coarse phase, it takes its
-    coarse onset plus the branch's median move from coarse to timed; else (the coarse
-    onset strayed too) the branch's phase at its cycle.  Returns the times and how many
+    branch's impacts' time less the instant the branch was due, a line in time:
+    :func:`_drift_line`) has slipped (the faint click's correlation peaked on another
+    cycle of its ringing): where its coarse onset lay within half that of the branch's
+    coarse phase (the same line through the coarse onsets), it takes its coarse onset
+    plus the branch's median move from coarse to timed; else (the coarse onset strayed
+    too) the branch's phase at its cycle.  Returns the times and how many
     impacts took each of the two (the state's landings assumed to keep their phase within
     :data:`_SLIP_S`)."""
     t = np.asarray(t_s, float).copy()
@@ -306,17 +307,33 @@ def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> tuple[np.ndarray, 
         if on.sum() < 3:
             continue
         dev, dev_c = t[on] - due[on], coarse_s[on] - due[on]
-        ref, ref_c = float(np.median(dev)), float(np.median(dev_c))
+        ref, ref_c = _drift_line(t[on], dev), _drift_line(t[on], dev_c)
         far = np.abs(dev - ref) > _SLIP_S
         slip = far & (np.abs(dev_c - ref_c) <= 0.5 * _SLIP_S)
         if far.any() and (~far).sum() >= 3:
             move = float(np.median((t[on] - coarse_s[on])[~far]))
             idx = np.flatnonzero(on)
             t[idx[slip]] = coarse_s[idx[slip]] + move
-            t[idx[far & ~slip]] = due[idx[far & ~slip]] + ref
+            t[idx[far & ~slip]] = due[idx[far & ~slip]] + ref[far & ~slip]
             n_coarse += int(slip.sum())
             n_phase += int((far & ~slip).sum())
     return t, n_coarse, n_phase
+
+
+def _drift_line(t: np.ndarray, dev: np.ndarray) -> np.ndarray:
+    """A branch's deviations from its due instants as a straight line in time, at each
+    time ``t`` (a recorder's clock off the stated drive makes them drift: 40 ppm is
+    0.6 ms over 15 s): least squares over the deviations within :data:`_SLIP_S` of their
+    median, then twice again over those within it of the line (the slipped ones, a
+    ringing cycle or more off, left out from the start)."""
+    line = np.full(t.size, float(np.median(dev)))
+    for _ in range(3):
+        use = np.abs(dev - line) <= _SLIP_S
+        if use.sum() < 3 or np.ptp(t[use]) <= 0:
+            break
+        slope, icpt = np.polyfit(t[use], dev[use], 1)
+        line = icpt + slope * t
+    return line
 
 
 def _phase_dist(t, c, cycle_s):

@@ -243,3 +243,22 @@ def test_fold_kernel_equals_its_reference(seed, n, nb, c):
         np.testing.assert_allclose(g_all, np.bincount(k, e * 7.0 / mu, minlength=nb),
                                    rtol=1e-9, atol=1e-12)
     assert cnt_all.sum() == n and cnt.sum() == keep.sum()
+
+
+def test_a_clock_drift_is_not_taken_for_slips():
+    """A recorder's clock 40 ppm fast over 15 s moves the landings 0.6 ms off the stated
+    drive's phases by the end: nothing moves; a slip of 0.3 ms at the end is still undone."""
+    from beadcol.acoustics.analysis import _unslip
+    rng = np.random.default_rng(4)
+    s = _search((0.012, 0.058), 0.08)
+    t = np.sort(np.concatenate([k * 0.08 + np.array([0.012, 0.058]) for k in range(187)]))
+    t = t * (1 + 40e-6)
+    timed = t + rng.normal(0, 5e-6, t.size)
+    coarse = t - 80e-6 + rng.normal(0, 20e-6, t.size)
+    got, n_coarse, n_phase = _unslip(timed, coarse, s)
+    np.testing.assert_array_equal(got, timed)
+    assert n_coarse == n_phase == 0
+    bad = timed.copy()
+    bad[-3] += 0.3e-3
+    got, n_coarse, n_phase = _unslip(bad, coarse, s)
+    assert n_coarse == 1 and abs(got[-3] - t[-3]) < 60e-6
