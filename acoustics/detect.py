@@ -42,6 +42,9 @@ _DUE_NEIGHBOURS = 8
 """A branch's landing is due on the drive's cycle offset by the median residual of this
 many of the branch's landings found nearest in cycles (:func:`locked_search`)."""
 _MF_PLACE_Z = 5.0
+_FOLD_PLACE_S = 0.5e-3
+"""A branch the folded energy found is placed by the matched filter's output folded on
+its cycles, within this (s) of the fold's phase (:func:`locked_search`)."""
 """A landing found by the first pass is placed by the matched filter's peak (for the due
 times) where that peak exceeds this (its noise spread 1)."""
 
@@ -650,11 +653,11 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         known = [float(np.mod(c - t_ref, cyc_fit)) for c in centres]
         new = _folded_branches(events, block_s, cyc_fit, t_ref, known, alpha=alpha,
                                exclude_s=gap_s, engine=engine)
-        for p in new:
+        for q, p in enumerate(new):
             t0 = t_ref + p
             k = np.arange(np.ceil((lo_s - t0) / cyc_fit), np.floor((hi_s - t0) / cyc_fit) + 1)
             cand += list(t0 + k * cyc_fit)
-            owner += [-1] * k.size
+            owner += [-1 - q] * k.size
             centres = centres + [float(np.mod(t0, cyc))]
     cand, owner = np.asarray(cand), np.asarray(owner, np.int64)
     if cand.size:
@@ -700,6 +703,17 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
             on, ok = mf.peaks(np.round(tb * fs).astype(np.int64), mh0, _MF_PLACE_Z)
             if ok.sum() >= 2:
                 due_mf[sel] = _branch_dues(on[ok] / fs, cyc_fit, lo_s, hi_s, at=cand[sel])
+                mh[sel] = mh_b
+        for q in np.unique(owner[owner < 0]):
+            # a branch the fold found: its phase from the filter's output folded on its
+            # cycles (the landings' waveform coherent over them), within +-0.5 ms
+            sel = owner == q
+            i0 = np.round(cand[sel] * fs).astype(np.int64) - mf.lead_samples
+            h = max(1, int(round(_FOLD_PLACE_S * fs)))
+            i0 = i0[(i0 - h >= 0) & (i0 + h < mf.z.size)]
+            if i0.size >= 3:
+                zf = np.mean(mf.z[i0[:, None] + np.arange(-h, h + 1)], axis=0)
+                due_mf[sel] = cand[sel] + (int(np.argmax(zf)) - h) / fs
                 mh[sel] = mh_b
     z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, float(np.sum(2 * mh + 1)) / 2.0))
            if mf is not None else np.inf)
