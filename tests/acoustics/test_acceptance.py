@@ -78,7 +78,7 @@ def _matrix_known(model, state, nuisance, snr):
         return ("10 dB: the faint branch of period2w (~2-3 dB peak SNR) keeps 0-5 % of the "
                 "impacts missed (landings whose matched-filter output stays below its "
                 "threshold; beadcol bench audio --draws 3 --duration-s 3: 37 of 1998 first "
-                "model, 111 of 3648 lab, none false), and one miss in a draw puts its T_fl "
+                "model, 105 of 3648 lab, none false), and one miss in a draw puts its T_fl "
                 "and branches off; lab period2 all 3 and click_scatter 1 missed")
     return None
 
