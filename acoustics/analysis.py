@@ -67,6 +67,9 @@ _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
 (:meth:`.detect.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
+_SLIP_S = 0.2e-3
+"""An impact timed farther than this (s) from its branch's phase, whose coarse onset was
+on it, slipped by ringing cycles in the timing stage (:func:`_unslip`)."""
 __all__ = ["FlightTimeResult", "analyse_trace", "analyse_run", "bifurcation_diagram",
            "PHASE_METHODS", "STAGES"]
 
@@ -281,6 +284,63 @@ def _clipped(x: np.ndarray, onsets: np.ndarray, n: int) -> np.ndarray:
     return (np.count_nonzero(w >= hi, axis=1) + np.count_nonzero(w <= lo, axis=1)) >= 2
 
 
+def _unslip(t_s: np.ndarray, coarse_s: np.ndarray, search) -> tuple[np.ndarray, int, int]:
+    """Impact times with the timing stage's ringing-cycle slips undone, in a phase-locked
+    state.  An impact timed farther than :data:`_SLIP_S` from its branch's phase (the
+    branch's impacts' time less the instant the branch was due, a line in time:
+    :func:`_drift_line`) has slipped (the faint click's correlation peaked on another
+    cycle of its ringing): where its coarse onset lay within half that of the branch's
+    coarse phase (the same line through the coarse onsets), it takes its coarse onset
+    plus the branch's median move from coarse to timed; else (the coarse onset strayed
+    too) the branch's phase at its cycle.  Returns the times and how many
+    impacts took each of the two (the state's landings assumed to keep their phase within
+    :data:`_SLIP_S`)."""
+    t = np.asarray(t_s, float).copy()
+    n_coarse = n_phase = 0
+    if search.cycle_periods is None or not search.branch_phases_s or t.size < 3:
+        return t, n_coarse, n_phase
+    due = search.due_time_s(t)
+    member = np.argmin(np.array([_phase_dist(t, c, search.cycle_s)
+                                 for c in search.branch_phases_s]), axis=0)
+    for b in range(len(search.branch_phases_s)):
+        on = member == b
+        if on.sum() < 3:
+            continue
+        dev, dev_c = t[on] - due[on], coarse_s[on] - due[on]
+        ref, ref_c = _drift_line(t[on], dev), _drift_line(t[on], dev_c)
+        far = np.abs(dev - ref) > _SLIP_S
+        slip = far & (np.abs(dev_c - ref_c) <= 0.5 * _SLIP_S)
+        if far.any() and (~far).sum() >= 3:
+            move = float(np.median((t[on] - coarse_s[on])[~far]))
+            idx = np.flatnonzero(on)
+            t[idx[slip]] = coarse_s[idx[slip]] + move
+            t[idx[far & ~slip]] = due[idx[far & ~slip]] + ref[far & ~slip]
+            n_coarse += int(slip.sum())
+            n_phase += int((far & ~slip).sum())
+    return t, n_coarse, n_phase
+
+
+def _drift_line(t: np.ndarray, dev: np.ndarray) -> np.ndarray:
+    """A branch's deviations from its due instants as a straight line in time, at each
+    time ``t`` (a recorder's clock off the stated drive makes them drift: 40 ppm is
+    0.6 ms over 15 s): least squares over the deviations within :data:`_SLIP_S` of their
+    median, then twice again over those within it of the line (the slipped ones, a
+    ringing cycle or more off, left out from the start)."""
+    line = np.full(t.size, float(np.median(dev)))
+    for _ in range(3):
+        use = np.abs(dev - line) <= _SLIP_S
+        if use.sum() < 3 or np.ptp(t[use]) <= 0:
+            break
+        slope, icpt = np.polyfit(t[use], dev[use], 1)
+        line = icpt + slope * t
+    return line
+
+
+def _phase_dist(t, c, cycle_s):
+    return np.abs(np.angle(np.exp(2j * np.pi * (np.asarray(t, float) - c) / cycle_s))
+                  ) * cycle_s / (2 * np.pi)
+
+
 def _impacts_of(t_s: np.ndarray, plate: np.ndarray, gap_s: float) -> np.ndarray:
     """Times of the impacts (first plate click of each chain, sorted)."""
     tp = np.sort(t_s[plate])
@@ -365,6 +425,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         The trace holds too little to analyse, or contradicts the stated drive.
     """
     clock = _Clock(on_stage)
+    unslipped = [0, 0]
     if not isinstance(trace, TraceReader):
         raise ParameterError(f"trace: expected a TraceReader (acoustics.open_trace), got "
                              f"{type(trace).__name__}")
@@ -499,6 +560,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         t_imp, rho, rho0 = tim.t_s, tim.correlation, tim.correlation_in_place
         o = np.argsort(t_imp, kind="stable")
         t_imp, rho, rho0, first = t_imp[o], rho[o], rho0[o], first[o]
+        t_coarse = coarse[o] / fs
         if search is not None and t_imp.size:
             # a phase-locked state: an "impact" off every branch's phase that rings unlike
             # the landings is a mid-flight click
@@ -508,7 +570,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             if odd.any():
                 is_plate = is_plate.copy()
                 is_plate[first[odd]] = False
-                t_imp, rho, first = t_imp[~odd], rho[~odd], first[~odd]
+                t_imp, rho, first, t_coarse = t_imp[~odd], rho[~odd], first[~odd], t_coarse[~odd]
+            t_imp, *unslipped = _unslip(t_imp, t_coarse, search)
     else:
         t_imp, rho = coarse / fs, np.full(first.size, np.nan)
     clock("timing")
@@ -570,6 +633,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 "threshold_ratio": ev.threshold_ratio, "classes": cls.summary(),
                 "echo": echo.summary(), "echo_delay_s": echo.delay_s,
                 "locked_search": search.summary() if search is not None else None,
+                "retimed_from_coarse_onset": unslipped[0],
+                "placed_at_branch_phase": unslipped[1],
                 "mic_band_hz": None if mic_band_hz is None else list(map(float, mic_band_hz))})
 
 

@@ -38,6 +38,15 @@ from beadcol.common.errors import ParameterError
 __all__ = ["Events", "LockedSearch", "detect_events", "gamma_quantile", "locked_search"]
 
 JUMP_FACTOR = 1.5
+_DUE_NEIGHBOURS = 8
+"""A branch's landing is due on the drive's cycle offset by the median residual of this
+many of the branch's landings found nearest in cycles (:func:`locked_search`)."""
+_MF_PLACE_Z = 5.0
+_FOLD_PLACE_S = 0.5e-3
+"""A branch the folded energy found is placed by the matched filter's output folded on
+its cycles, within this (s) of the fold's phase (:func:`locked_search`)."""
+"""A landing found by the first pass is placed by the matched filter's peak (for the due
+times) where that peak exceeds this (its noise spread 1)."""
 
 
 def gamma_quantile(p: float | np.ndarray, k: float | np.ndarray) -> np.ndarray:
@@ -440,14 +449,137 @@ def _branch_phases(t, cycle_s, width_s):
     return centres, float(np.mean(d.min(axis=0) <= width_s)), float(occupancy)
 
 
+def _branch_dues(tb: np.ndarray, cycle_s: float, lo_s: float, hi_s: float, *,
+                 at: np.ndarray | None = None) -> np.ndarray:
+    """When a branch's landings are due (s) in each cycle between ``lo_s`` and ``hi_s``
+    where none of its landings ``tb`` (sorted, s) was found -- or, given ``at``, in the
+    cycles of those times: on the drive's cycle, offset by the median residual of the
+    branch's :data:`_DUE_NEIGHBOURS` landings found nearest in cycles (robust to one
+    landing found a ringing cycle off, and following a slow drift of the phase)."""
+    kb = np.round((tb - tb[0]) / cycle_s).astype(np.int64)
+    res = tb - (tb[0] + kb * cycle_s)
+    if at is None:
+        m = np.arange(int(np.ceil((lo_s - tb[0]) / cycle_s)),
+                      int(np.floor((hi_s - tb[0]) / cycle_s)) + 1)
+        m = m[~np.isin(m, kb)]
+    else:
+        m = np.round((np.asarray(at, float) - tb[0]) / cycle_s).astype(np.int64)
+    out = np.empty(m.size)
+    for i, mi in enumerate(m):
+        nearest = np.argsort(np.abs(kb - mi), kind="stable")[:_DUE_NEIGHBOURS]
+        out[i] = tb[0] + mi * cycle_s + float(np.median(res[nearest]))
+    return out
+
+
+def _cycle_fit(t, centres, cycle_s, width_s):
+    """The cycle (s) and a reference instant (s) of the branches' landings: a straight
+    line through the members of the branch with most of them, time against cycle index
+    (a recorder's clock off the stated drive stretches the cycle in trace time)."""
+    best, t_ref, cyc = -1, float(centres[0]), float(cycle_s)
+    for c in centres:
+        k = np.round((t - c) / cycle_s)
+        near = np.abs(t - (c + k * cycle_s)) <= width_s
+        if near.sum() > best:
+            best = int(near.sum())
+            if near.sum() >= 3 and np.ptp(k[near]) > 0:
+                slope, icpt = np.polyfit(k[near], t[near], 1)
+                cyc, t_ref = float(slope), float(icpt)
+            else:
+                t_ref = float(c)
+    return cyc, t_ref
+
+
+def _folded_branches(events: Events, block_s: float, cycle_s: float, t_ref_s: float, known_s,
+                     *, alpha: float, exclude_s: float, engine: str = "auto") -> list:
+    """Phases (s after ``t_ref_s``, in [0, cycle)) of branches the first pass missed.
+
+    The window energies over their floor, ``S / floor``, outside every detection (from
+    ``W`` blocks before its run to ``W`` after), are averaged over the cycles at each
+    phase of the drive-locked cycle (blocks of 0.1 ms).  A phase whose mean stands above
+    the fold's own spread (median and MAD over the phases) by the normal quantile at
+    ``1 - alpha / M`` (``M = cycle / W``, the cycle's independent windows) and lies
+    farther than ``exclude_s`` from every branch ``known_s`` (phases after ``t_ref_s``;
+    the chatter gap: a click nearer belongs to that branch's impact) holds a landing in
+    most cycles, too faint to be detected in any one.  Its phase is the onset of the
+    folded block energy's rise there: the first phase, from ``W`` blocks before the
+    peak of ``S``, where the block energies' fold reaches half its largest excess (``S``
+    sums ``W`` blocks and plateaus over a slow click)."""
+    s_, mu, e = events.window_energy, events.floor, events.energy
+    w, n = events.window_blocks, events.window_energy.size
+    nb = int(round(cycle_s / block_s))
+    if nb < 4 * w or n < 2 * nb:
+        return []
+    lo = np.clip(events.start_block - w, 0, n)
+    hi = np.clip(events.end_block + w + 1, 0, n)
+    d = np.zeros(n + 1, np.int64)
+    np.add.at(d, lo, 1)
+    np.add.at(d, hi, -1)
+    keep = np.cumsum(d)[:n] == 0
+    cnt, tot_f, tot_g, cnt_all, tot_ga = (np.empty(nb) for _ in range(5))
+    kernels(engine).fold_cycle(s_, mu, e, keep, float(w), block_s * nb / cycle_s,
+                               t_ref_s * nb / cycle_s, nb, cnt, tot_f, tot_g, cnt_all, tot_ga)
+    ok = cnt >= 0.5 * n / nb
+    if ok.sum() < 4 * w:
+        return []
+    m = np.maximum(cnt, 1)
+    f = np.where(ok, tot_f / m, np.nan)
+    g = np.where(ok, tot_g / m, np.nan)
+    med = float(np.nanmedian(f))
+    mad = 1.4826 * float(np.nanmedian(np.abs(f - med)))
+    if not mad > 0:
+        return []
+    z = np.where(np.isfinite(f), (f - med) / mad, -np.inf)
+    bins = np.arange(nb)
+    for q in known_s:  # (the known branches' chatter)
+        z[_phase_distance(bins * block_s + 0.5 * block_s, q, cycle_s) <= exclude_s] = -np.inf
+    z_t = NormalDist().inv_cdf(1.0 - alpha / max(1.0, nb / w))
+    ga = tot_ga / np.maximum(cnt_all, 1)
+
+    def half_rise(prof, base, i, before):
+        """First bin from ``before`` blocks ahead of ``i`` to ``w`` after where the
+        3-block mean of ``prof`` reaches half its largest excess over ``base``."""
+        idx = np.arange(i - before - 1, i + w + 2) % nb
+        gs = np.convolve(prof[idx], np.ones(3) / 3, "valid") - base
+        return i - before + (int(np.flatnonzero(gs >= 0.5 * gs.max())[0]) if gs.max() > 0
+                             else before)
+
+    # the rise's onset, calibrated on the known branches: the half-rise of the block
+    # energies folded over every block, against each known branch's phase (a click's
+    # energy peaks a few blocks after its onset)
+    ga_med = float(np.median(ga))
+    lag = float(np.median([np.angle(np.exp(2j * np.pi * (half_rise(ga, ga_med, int(q / block_s),
+                                                                   2 * w)
+                                                           * block_s - q) / cycle_s))
+                           * cycle_s / (2 * np.pi) for q in known_s])) if known_s else 0.0
+    g_med = float(np.nanmedian(g))
+    g = np.where(np.isfinite(g), g, g_med)
+    zq = np.where(np.isfinite(z), z, np.inf)  # (masked phases: clicks in most cycles)
+    quiet = max(1, int(round(exclude_s / block_s)))
+    out = []
+    for _ in range(4):
+        i = int(np.argmax(z))
+        if not z[i] > z_t:
+            break
+        z[np.arange(i - w, i + w + 1) % nb] = -np.inf
+        c = float(np.mod(half_rise(g, g_med, i, w) * block_s - lag, cycle_s))
+        # a landing opens a chain: the fold is quiet for the chatter gap before its rise
+        ic = int(round(c / block_s))
+        if np.median(zq[np.arange(ic - w - quiet, ic - w) % nb]) > 1.0:
+            continue
+        if all(_phase_distance(c, q, cycle_s) > exclude_s for q in list(known_s) + out):
+            out.append(c)
+    return out
+
+
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
                   min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
                   matched: bool = True, matched_length_s: float = 4e-3,
                   matched_half_width_s: float = 0.3e-3,
+                  matched_due_half_width_s: float = 0.15e-3,
                   min_occupancy: float = 0.5,
-                  non_echo_s: np.ndarray | None = None,
+                  non_echo_s: np.ndarray | None = None, fold: bool = True,
                   engine: str = "auto") -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
@@ -504,32 +636,41 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     if n_locked is None:
         return empty(None, 0, float("nan"))
     cyc = n_locked / frequency_hz
-    cand = []
+    cyc_fit, t_ref = _cycle_fit(t, centres, cyc, width_s)
+    members = []  # (each branch's landings found by the first pass)
     for c in centres:
         k = np.round((t - c) / cyc)
-        near = np.abs(t - (c + k * cyc)) <= width_s
-        tb, kb = t[near], k[near].astype(np.int64)
-        if tb.size < 2:
-            continue
-        for i in range(tb.size - 1):
-            for m in range(kb[i] + 1, kb[i + 1]):  # cycles skipped between two found
-                cand.append(tb[i] + (tb[i + 1] - tb[i]) * (m - kb[i]) / (kb[i + 1] - kb[i]))
-        # and the cycles before the first found and after the last, within the trace
-        cand += [tb[0] - j * cyc for j in range(1, int((tb[0] - 2 * half_width_s) / cyc) + 1)]
-        cand += [tb[-1] + j * cyc for j in range(1, int((t_end_s - tb[-1] - 2 * half_width_s)
-                                                        / cyc) + 1)]
-    cand = np.asarray(cand)
+        members.append(t[np.abs(t - (c + k * cyc)) <= width_s])
+    lo_s, hi_s = 2 * half_width_s, t_end_s - 2 * half_width_s
+    cand, owner = [], []
+    for b, tb in enumerate(members):
+        if tb.size >= 2:
+            d = _branch_dues(tb, cyc_fit, lo_s, hi_s)
+            cand += list(d)
+            owner += [b] * d.size
+    if fold:
+        # branches the first pass missed, from the energy folded on the cycle
+        known = [float(np.mod(c - t_ref, cyc_fit)) for c in centres]
+        new = _folded_branches(events, block_s, cyc_fit, t_ref, known, alpha=alpha,
+                               exclude_s=gap_s, engine=engine)
+        for q, p in enumerate(new):
+            t0 = t_ref + p
+            k = np.arange(np.ceil((lo_s - t0) / cyc_fit), np.floor((hi_s - t0) / cyc_fit) + 1)
+            cand += list(t0 + k * cyc_fit)
+            owner += [-1 - q] * k.size
+            centres = centres + [float(np.mod(t0, cyc))]
+    cand, owner = np.asarray(cand), np.asarray(owner, np.int64)
     if cand.size:
         j = np.searchsorted(t, cand)
         d = np.minimum(np.abs(cand - t[np.clip(j - 1, 0, t.size - 1)]),
                        np.abs(t[np.clip(j, 0, t.size - 1)] - cand))
-        cand = cand[d > half_width_s]
+        cand, owner = cand[d > half_width_s], owner[d > half_width_s]
     if cand.size and clicks_s is not None and np.size(clicks_s):
         c = np.sort(np.asarray(clicks_s, float))
         j = np.searchsorted(c, cand)
         d = np.minimum(np.abs(cand - c[np.clip(j - 1, 0, c.size - 1)]),
                        np.abs(c[np.clip(j, 0, c.size - 1)] - cand))
-        cand = cand[d > half_width_s]
+        cand, owner = cand[d > half_width_s], owner[d > half_width_s]
     half = max(1, int(round(half_width_s / block_s)))
     m = max(1.0, cand.size * (2 * half + 1) / w)
     r_t = float(gamma_quantile(1.0 - alpha / m, events.dof))
@@ -548,13 +689,42 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         length = matched_length_s
         onsets = np.round(t * fs).astype(np.int64)
         mf = matched_filter(events.band_passed, fs, onsets, length_s=length)
-    mh = max(1, int(round(matched_half_width_s * fs)))
-    z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, cand.size * (2 * mh + 1) / 2.0))
+    mh0 = max(1, int(round(matched_half_width_s * fs)))
+    mh = np.full(cand.size, mh0, np.int64)
+    due_mf = cand.copy()
+    if mf is not None and cand.size:
+        # the due times again from the branches' landings placed by the matched filter
+        # (their coarse onsets scatter by ringing cycles), and a narrower search there
+        mh_b = max(1, int(round(matched_due_half_width_s * fs)))
+        for b, tb in enumerate(members):
+            sel = owner == b
+            if not sel.any():
+                continue
+            on, ok = mf.peaks(np.round(tb * fs).astype(np.int64), mh0, _MF_PLACE_Z)
+            if ok.sum() >= 2:
+                due_mf[sel] = _branch_dues(on[ok] / fs, cyc_fit, lo_s, hi_s, at=cand[sel])
+                mh[sel] = mh_b
+        for q in np.unique(owner[owner < 0]):
+            # a branch the fold found: its phase from the filter's output folded on its
+            # cycles (the landings' waveform coherent over them), within +-0.5 ms
+            sel = owner == q
+            i0 = np.round(cand[sel] * fs).astype(np.int64) - mf.lead_samples
+            h = max(1, int(round(_FOLD_PLACE_S * fs)))
+            i0 = i0[(i0 - h >= 0) & (i0 + h < mf.size)]
+            if i0.size >= 3:
+                zf = np.mean(mf.z_windows(i0 - h, 2 * h + 1), axis=0)
+                due_mf[sel] = cand[sel] + (int(np.argmax(zf)) - h) / fs
+                mh[sel] = mh_b
+    z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, float(np.sum(2 * mh + 1)) / 2.0))
            if mf is not None else np.inf)
     if mf is not None and cand.size:
         # the matched filter's peak within mh of each due time, where above z_t
-        seen_at, seen = mf.peaks(np.array([int(round(tc * fs)) for tc in cand], np.int64),
-                                 mh, z_t)
+        seen_at = np.zeros(cand.size, np.int64)
+        seen = np.zeros(cand.size, bool)
+        due_i = np.round(due_mf * fs).astype(np.int64)
+        for hw in np.unique(mh):
+            s_hw = mh == hw
+            seen_at[s_hw], seen[s_hw] = mf.peaks(due_i[s_hw], int(hw), z_t)
     found, onset, due = [], [], []
     for i, tc in enumerate(cand):
         # (S_j sums the w blocks from j on: the window from w blocks before)
@@ -568,12 +738,12 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
             # energy rises from up to W blocks early, where another click may start)
             found.append((int(first[i]), int(last[i]), float(top[i])))
             onset.append(j + mf.lead_samples if j >= 0 else -1)
-            due.append(tc)
+            due.append(due_mf[i])
         elif j >= 0:
             blk = min(n_blk - 1, (j + mf.lead_samples) // bs)
             found.append((blk, min(n_blk - 1, blk + w - 1), float(s_[blk] / mu[blk])))
             onset.append(j + mf.lead_samples)
-            due.append(tc)
+            due.append(due_mf[i])
     # a branch is a phase the landings recur at in most cycles: one that the first pass
     # and the search together fill in fewer than ``min_occupancy`` of the cycles is not
     # (a few bursts' or echoes' clicks that happened to share a phase)
