@@ -28,7 +28,8 @@ from beadcol.fitting.design import Conditions
 from beadcol.fitting.observed import ObservedRun, summarise_video_heights
 
 __all__ = ["simulated_video_run", "simulated_audio_run", "coverage", "CoverageResult",
-           "pipeline_coverage", "PipelineCoverageResult"]
+           "pipeline_coverage", "PipelineCoverageResult", "audio_pipeline_coverage",
+           "AUDIO_REGIMES"]
 
 
 def simulated_video_run(conditions: Conditions, eps: float, seed: int, *, n_frames: int = 300,
@@ -161,6 +162,11 @@ class CoverageResult:
     bias: float
     rmse: float
 
+    def within(self, tol: float) -> float:
+        """Fraction of recordings whose fitted eps is within ``tol`` of the truth."""
+        return float(np.mean(np.abs(self.eps - self.truth) <= tol)) if self.truth.size else \
+            float("nan")
+
     def summary(self) -> str:
         n = self.truth.size
         return (f"{n} recordings: 68 % interval covers {100 * self.cover68:.1f} % "
@@ -168,7 +174,9 @@ class CoverageResult:
                 f"{100 * self.cover95:.1f} % (+- {100 * np.sqrt(0.95 * 0.05 / n):.1f}); "
                 f"SBC ranks KS p = {self.rank_ks_p:.3g}, histogram {self.rank_hist.tolist()}; "
                 f"bias {self.bias:+.4f}, rmse {self.rmse:.4f}, median error bar "
-                f"{float(np.median(self.eps_err)):.4f}")
+                f"{float(np.median(self.eps_err)):.4f}; within +-0.01: "
+                f"{100 * self.within(0.01):.1f} %, +-0.005: {100 * self.within(0.005):.1f} % "
+                f"(largest {float(np.max(np.abs(self.eps - self.truth))):.4f})")
 
 
 def coverage(conditions: Conditions, truths, *, settings=None, executor=None, cache_dir=None,
@@ -297,6 +305,7 @@ class PipelineCoverageResult:
     resumed: int
     wall_s: float
     store: str
+    analyser: str = "vision"
 
     @property
     def failed(self) -> int:
@@ -313,17 +322,39 @@ class PipelineCoverageResult:
                 "fit": float(r["fit_s"].median()),
                 "new_simulations": float(r["new_simulations"].median())}
 
+    def bounds(self) -> dict:
+        """The fitted recordings whose eps is only bounded (``bound_kind`` 'upper' or
+        'lower', :func:`beadcol.fitting.fit.bound_kind`): how many, and the fraction whose
+        95 % one-sided bound holds the truth (at least 0.95 when calibrated).  Their
+        two-sided intervals are the prior range's and are left out of :attr:`coverage`."""
+        r = self.rows[self.rows["error"] == ""]
+        kind = r["bound_kind"] if "bound_kind" in r else pd.Series("", index=r.index)
+        up, lo = r[kind == "upper"], r[kind == "lower"]
+        held = int((up["truth"] <= up["eps_upper_95"]).sum() +
+                   (lo["truth"] >= lo["eps_lower_95"]).sum())
+        n = len(up) + len(lo)
+        return {"fitted": int(len(r)), "interval": int(len(r) - n), "upper": int(len(up)),
+                "lower": int(len(lo)), "bound_holds": held / n if n else float("nan"),
+                "upper_95_median": float(up["eps_upper_95"].median()) if len(up) else float("nan")}
+
     def summary(self) -> str:
         n = len(self.rows)
-        lines = [f"{n} recordings through render -> vision -> fit ({self.resumed} read back "
-                 f"from {self.store}, {self.failed} not fitted)"]
+        lines = [f"{n} recordings through render -> {self.analyser} -> fit ({self.resumed} read "
+                 f"back from {self.store}, {self.failed} not fitted)"]
         if self.coverage is not None:
             lines.append(f"  all: {self.coverage.summary()}")
         for name, c in self.by_renderer.items():
             lines.append(f"  {name}: {c.summary()}")
+        b = self.bounds()
+        if b["upper"] or b["lower"]:
+            lines.append(f"  one-sided bounds: {b['upper']} upper, {b['lower']} lower of "
+                         f"{b['fitted']} fitted ({b['interval']} two-sided intervals, counted "
+                         f"above); the 95 % bound holds the truth in "
+                         f"{100 * b['bound_holds']:.1f} % (median upper bound "
+                         f"{b['upper_95_median']:.4f})")
         c = self.cost_s()
         if c:
-            lines.append(f"  per recording (median): render {c['render']:.2f} s, vision "
+            lines.append(f"  per recording (median): render {c['render']:.2f} s, {self.analyser} "
                          f"{c['observe']:.2f} s, fit {c['fit']:.2f} s "
                          f"({c['new_simulations']:.0f} new simulations)")
         codes = self.rows["code"].dropna().unique() if "code" in self.rows else []
@@ -489,7 +520,6 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
     from beadcol.fitting.design import SimCache
     from beadcol.fitting.fit import FitSettings, fit_observed
     from beadcol.fitting.sim_vision import REFERENCE
-    from beadcol.fitting.sweep import store_read, store_write
     from beadcol.vision.synthetic_lab import lab_case as _check_case
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ParameterError(f"n: expected an integer >= 1, got {n!r}")
@@ -514,23 +544,12 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
            "seed": seed, "renderers": list(RENDERERS),
            "settings": {k: (list(v) if isinstance(v, tuple) else v)
                         for k, v in asdict(settings).items()}}
-    cfg_path = store / "coverage.json"
-    old = store_read(cfg_path)
-    if old is not None and old != _as_stored(cfg):
-        diff = ", ".join(f"{k}: stored {old.get(k)!r}, asked {_as_stored(cfg).get(k)!r}"
-                         for k in cfg if old.get(k) != _as_stored(cfg).get(k))
-        raise ParameterError(f"{store}: the store holds a coverage run with other arguments "
-                             f"({diff}); give another --store or the same arguments")
-    store.mkdir(parents=True, exist_ok=True)
-    store_write(cfg, cfg_path)
+    rows, row_path = _open_store(store, cfg, n)
+    resumed = len(rows)
     cache = _CountingCache(SimCache(store / "sims"))
     cond = Conditions(beads=REFERENCE["beads"], diameter_m=REFERENCE["diameter_mm"] * 1e-3,
                       frequency_hz=REFERENCE["frequency_hz"],
                       amplitude_m=REFERENCE["amplitude_mm"] * 1e-3)
-    row_path = [store / "rows" / f"{i:05d}.json" for i in range(n)]
-    rows = {i: store_read(p) for i, p in enumerate(row_path)}
-    rows = {i: r for i, r in rows.items() if r is not None}
-    resumed = len(rows)
     edges: dict = {}
 
     def job(i):
@@ -550,11 +569,79 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
     import beadcol.vision
     from beadcol.fitting.executor import source_hash
     code = source_hash(beadcol.sim, beadcol.vision, beadcol.fitting, beadcol.common)
+
+    def fit(jb, got):
+        run = got["run"]
+        s = replace(settings, seed=(1_000_003 * seed + (jb["index"] // per_design if design ==
+                                                        "shared" else 7919 * jb["index"] + 1))
+                    % 2 ** 31)
+        cache.new = 0
+        t = time.perf_counter()
+        res = fit_observed([run], settings=s, executor=executor, sim_cache=cache)
+        return {**_fit_row(res, jb["eps"]),
+                "h_cm_measured_mm": float(run.summaries[0].value[0]),
+                "fit_s": time.perf_counter() - t, "new_simulations": cache.new}
+
+    def row0(jb, got):
+        return {"index": jb["index"], "renderer": jb["renderer"], "code": code,
+                "truth": jb["eps"], "eps_plate": jb["eps_plate"],
+                "h_cm_true_mm": got["h_cm_true_mm"], "render_s": got["render_s"],
+                "observe_s": got["observe_s"], "error": ""}
+
+    _stored_loop(rows, row_path, job, _render_and_observe, row0, fit, executor, progress,
+                 "pipeline coverage")
+    return _pipeline_result(rows, RENDERERS, resumed, t_start, store)
+
+
+def _open_store(store, cfg: dict, n: int) -> tuple[dict, list]:
+    """Open (or make) a coverage store for the arguments ``cfg``: the rows already there
+    (index -> row) and the paths of the ``n`` recordings' rows.  A store made with other
+    arguments is refused, naming the ones that differ."""
+    from pathlib import Path
+
+    from beadcol.common.errors import ParameterError
+    from beadcol.fitting.sweep import store_read, store_write
+    store = Path(store)
+    cfg_path = store / "coverage.json"
+    old = store_read(cfg_path)
+    if old is not None and old != _as_stored(cfg):
+        diff = ", ".join(f"{k}: stored {old.get(k)!r}, asked {_as_stored(cfg).get(k)!r}"
+                         for k in cfg if old.get(k) != _as_stored(cfg).get(k))
+        raise ParameterError(f"{store}: the store holds a coverage run with other arguments "
+                             f"({diff}); give another --store or the same arguments")
+    store.mkdir(parents=True, exist_ok=True)
+    store_write(cfg, cfg_path)
+    row_path = [store / "rows" / f"{i:05d}.json" for i in range(n)]
+    rows = {i: store_read(q) for i, q in enumerate(row_path)}
+    return {i: r for i, r in rows.items() if r is not None}, row_path
+
+
+def _fit_row(res, truth: float) -> dict:
+    """A stored row's figures of one fit against its truth."""
+    return dict(eps=res.eps, eps_err=res.eps_err, lo68=res.eps_interval_68[0],
+                hi68=res.eps_interval_68[1], lo95=res.eps_interval_95[0],
+                hi95=res.eps_interval_95[1], rank=_rank(res, truth), chi2_dof=res.chi2_dof,
+                bound_kind=res.eps_bound_kind or "", eps_upper_95=res.eps_upper_95,
+                eps_lower_95=res.eps_lower_95)
+
+
+def _stored_loop(rows: dict, row_path: list, job, work, row0, fit, executor, progress: bool,
+                 desc: str) -> None:
+    """Make the recordings missing from ``rows``, each finished one stored at once.
+
+    ``job(i)`` describes recording ``i``; ``work(job)`` (on the executor's workers, ahead
+    of the fits) makes and analyses it, returning ``run`` or ``error``; ``row0(job, got)``
+    is its row without a fit and ``fit(job, got)`` the fit's columns.  Each row is written
+    atomically to ``row_path[i]`` (and read back into ``rows``) as soon as it is done, so
+    that a Ctrl-C loses at most the recordings in flight.
+    """
+    from beadcol.fitting.sweep import store_read, store_write
+    n = len(row_path)
     todo = [i for i in range(n) if i not in rows]
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=n, initial=resumed, desc="pipeline coverage", unit="recording")
+        bar = tqdm(total=n, initial=n - len(todo), desc=desc, unit="recording")
     ahead = 2 * max(1, getattr(executor, "_max_workers", 2)) if executor is not None else 0
     pending: dict = {}
     try:
@@ -563,28 +650,15 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
                 for j in todo[k:k + ahead + 1]:
                     if j not in pending:
                         jj = job(j)
-                        pending[j] = (jj, executor.submit(_render_and_observe, jj))
+                        pending[j] = (jj, executor.submit(work, jj))
                 jb, fut = pending.pop(i)
                 got = fut.result()
             else:
                 jb = job(i)
-                got = _render_and_observe(jb)
-            row = {"index": i, "renderer": jb["renderer"], "code": code, "truth": jb["eps"],
-                   "eps_plate": jb["eps_plate"], "h_cm_true_mm": got["h_cm_true_mm"],
-                   "render_s": got["render_s"], "observe_s": got["observe_s"], "error": ""}
+                got = work(jb)
+            row = row0(jb, got)
             if "run" in got:
-                run = got["run"]
-                s = replace(settings, seed=(1_000_003 * seed + (i // per_design if design ==
-                                                                   "shared" else 7919 * i + 1))
-                            % 2 ** 31)
-                cache.new = 0
-                t = time.perf_counter()
-                res = fit_observed([run], settings=s, executor=executor, sim_cache=cache)
-                row.update(eps=res.eps, eps_err=res.eps_err, lo68=res.eps_interval_68[0],
-                           hi68=res.eps_interval_68[1], lo95=res.eps_interval_95[0],
-                           hi95=res.eps_interval_95[1], rank=_rank(res, jb["eps"]),
-                           chi2_dof=res.chi2_dof, h_cm_measured_mm=float(run.summaries[0].value[0]),
-                           fit_s=time.perf_counter() - t, new_simulations=cache.new)
+                row.update(fit(jb, got))
             else:
                 row["error"] = got["error"]
             store_write(row, row_path[i])
@@ -598,20 +672,247 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
     finally:
         if bar is not None:
             bar.close()
+
+
+def _pipeline_result(rows: dict, renderers, resumed: int, t_start: float, store,
+                     analyser: str = "vision") -> "PipelineCoverageResult":
+    """The result over the stored rows: coverage of the two-sided intervals (all of them,
+    and by forward model), and the one-sided bounds' rate of holding the truth."""
+    import time
     df = pd.DataFrame([rows[i] for i in sorted(rows)])
     for col in ("fit_s", "new_simulations", "render_s", "observe_s"):
         if col not in df:
             df[col] = np.nan
+    if "bound_kind" not in df:
+        df["bound_kind"] = ""
+    df["bound_kind"] = df["bound_kind"].fillna("")
     ok = df[df["error"] == ""]
+    two = ok[ok["bound_kind"] == ""]
     cols = ["eps", "eps_err", "lo68", "hi68", "lo95", "hi95", "rank"]
 
     def cov(sel):
         return _coverage_result(sel["truth"], sel[cols].to_numpy(float)) if len(sel) else None
 
-    by = {name: cov(ok[ok["renderer"] == name]) for name in RENDERERS
-          if (ok["renderer"] == name).any()}
-    return PipelineCoverageResult(coverage=cov(ok), by_renderer=by, rows=df, resumed=resumed,
-                                  wall_s=time.perf_counter() - t_start, store=str(store))
+    by = {name: cov(two[two["renderer"] == name]) for name in renderers
+          if (two["renderer"] == name).any()}
+    return PipelineCoverageResult(coverage=cov(two), by_renderer=by, rows=df, resumed=resumed,
+                                  wall_s=time.perf_counter() - t_start, store=str(store),
+                                  analyser=analyser)
+
+
+# --------------------------------------------------- the whole pipeline from microphone traces
+#: Conditions of the audio whole-pipeline coverage (f = 25 Hz, d = 2.99 mm, eps_plate 1
+#: unless drawn).  Where T_fl carries eps was measured on simulations (3 seeds x 250
+#: periods per point, mean T_fl f +- its seed-to-seed scatter):
+#:
+#: * ``steel-n5``: 5 beads at Gamma 3.6, a steel-like eps in [0.88, 0.94].  The column is
+#:   fluidized: several impacts a period, and the mean flight grows steadily with eps
+#:   (0.526 +- 0.007, 0.610 +- 0.009, 0.727 +- 0.012, 0.895 +- 0.060 periods at eps = 0.86,
+#:   0.89, 0.92, 0.95), by about 4.5 periods per unit eps against a 0.01 scatter: a trace
+#:   places eps.  Below 0.86 the mean is flat (0.520 at 0.83), hence the range.
+#: * ``aluminium-n10``: the paper's aluminium block, 10 beads at Gamma 4.1 (the demo's
+#:   conditions), eps in [0.4, 0.72].  The column lands as one inelastic block in a
+#:   period-2 state whose flights are the same for every eps up to about 0.74 (mean and
+#:   spread 0.9992 and 0.2016 periods at 0.70, 0.72 and 0.74 to four digits); from 0.76 the
+#:   state changes, but not steadily (mean 0.795, 0.856, 0.889, 0.999, 1.000 at 0.76 ... 0.84,
+#:   with multistable seeds).  A trace there bounds eps from above only; its one-sided 95 %
+#:   bound must hold the truth at least 95 % of the time.
+#:
+#: Ten beads in the fluidized regime (eps >= 0.88) were tried too: the mean flight is not
+#: monotonic in eps there (Gamma 3.2: 0.388, 0.344, 0.371 at eps 0.90, 0.93, 0.96).
+AUDIO_REGIMES = {
+    "steel-n5": dict(beads=5, diameter_mm=2.99, frequency_hz=25.0, gamma=3.6,
+                     eps_truth=(0.88, 0.94), eps_range=(0.8, 0.97)),
+    "aluminium-n10": dict(beads=10, diameter_mm=2.99, frequency_hz=25.0, gamma=4.1,
+                          eps_truth=(0.4, 0.72), eps_range=(0.3, 0.95)),
+}
+
+
+def _audio_design(regime: str, design: str):
+    """The fit's settings of an audio coverage: ``shared`` as :data:`SHARED_DESIGN` over
+    the regime's prior range; ``own`` as ``beadcol fit --eps-range`` the regime's range."""
+    from beadcol.fitting.fit import FitSettings
+    rng_ = AUDIO_REGIMES[regime]["eps_range"]
+    if design == "shared":
+        return FitSettings(**{**SHARED_DESIGN, "eps_range": rng_})
+    return FitSettings(eps_range=rng_)
+
+
+def _render_and_analyse_trace(job: dict) -> dict:
+    """One recording (in a worker): simulate the regime's column at the truth, render its
+    collisions as a trace with forward model ``job['renderer']``
+    (:func:`beadcol.fitting.sim_audio.render_trace`), analyse it with the acoustic pipeline
+    and reduce it to the audio summary (:func:`beadcol.fitting.observed.observe_run`).
+    Returns the ObservedRun (``run``) or why it is unusable (``error``), the simulation's
+    own flights' mean and spread, and the times."""
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from beadcol.common.errors import InputError
+    from beadcol.fitting.observed import observe_run
+    from beadcol.fitting.sim_audio import render_trace, simulate_collisions
+    g = AUDIO_REGIMES[job["regime"]]
+    d_m = g["diameter_mm"] * 1e-3
+    t = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="beadcol-apipe-") as tmp:
+        folder = Path(tmp) / "run"  # one name: the name is part of the design's seeds
+        sim = simulate_collisions(g["gamma"], frequency_hz=g["frequency_hz"],
+                                  duration_s=job["duration_s"], beads=g["beads"], eps=job["eps"],
+                                  eps_plate=job["eps_plate"], diameter_m=d_m,
+                                  transient_periods=200, seed=job["sim_seed"])
+        truth = render_trace(folder, sim, job["renderer"], beads=g["beads"], diameter_m=d_m,
+                             snr_db=job["snr_db"], case=job["case"],
+                             rng=np.random.default_rng(job["render_seed"]))
+        out = {**{k + "_true": v for k, v in truth.items()},
+               "render_s": time.perf_counter() - t}
+        t = time.perf_counter()
+        try:
+            run = observe_run(folder, kinds=("audio",))
+        except InputError as exc:
+            return {**out, "error": str(exc), "observe_s": time.perf_counter() - t}
+        out["observe_s"] = time.perf_counter() - t
+        if not run.summaries:
+            return {**out, "error": "; ".join(why for _, why in run.skipped) or "no summary"}
+        return {**out, "run": run}
+
+
+def audio_pipeline_coverage(n: int, store, *, regime: str = "steel-n5", design: str = "shared",
+                            per_design: int = 20, duration_s: float = 8.0,
+                            snr_db=(20.0, 40.0), case: str = "all", eps_truth=None,
+                            seed: int = 1, settings=None, executor=None,
+                            progress: bool = False) -> PipelineCoverageResult:
+    """Coverage of the fit's intervals over microphone traces rendered and analysed end to end.
+
+    Recording ``i`` is a fresh simulation of the regime's column (:data:`AUDIO_REGIMES`) at
+    a true eps drawn uniformly from ``eps_truth`` (default the regime's), ``duration_s``
+    recorded after 200 periods, its collision log rendered as a trace by the forward model
+    ``AUDIO_RENDERERS[i % 2]`` with the nuisances ``case`` at an SNR drawn uniformly from
+    ``snr_db`` (:func:`beadcol.fitting.sim_audio.render_trace`), analysed by
+    :func:`beadcol.acoustics.analyse_run` and fitted as ``beadcol fit`` fits a trace.  Rows
+    and the design's simulations are stored as :func:`pipeline_coverage` stores them
+    (resumable; a store of other arguments is refused).  Where a fit only bounds eps
+    (``bound_kind``), its two-sided interval is the prior's: it is left out of the coverage
+    and counted by :meth:`PipelineCoverageResult.bounds` instead.
+
+    Parameters
+    ----------
+    n : int
+    store : path
+    regime : str
+        A key of :data:`AUDIO_REGIMES`.
+    design : {'shared', 'own'}
+        As :func:`pipeline_coverage`'s (``shared``: eps_plate 1 in recordings and fit,
+        groups of ``per_design`` share a design; ``own``: the default design with its
+        refinement over the regime's prior range, eps marginalised over eps_plate's prior,
+        the recording's eps_plate drawn from it).
+    per_design : int
+    duration_s : float
+        The recording's length (s).
+    snr_db : float or (float, float)
+        The SNR, or the range it is drawn from uniformly (dB).
+    case : {'clean', 'all'}
+        The forward models' nuisances (:func:`beadcol.fitting.sim_audio.first_model_nuisances`,
+        :func:`beadcol.acoustics.synthetic_lab.lab_case`).
+    eps_truth : (float, float), optional
+    seed : int
+    settings : FitSettings, optional
+    executor : concurrent.futures.Executor, optional
+    progress : bool
+
+    Returns
+    -------
+    PipelineCoverageResult
+
+    Raises
+    ------
+    ParameterError
+        Bad arguments, or a store made with other arguments.
+    KeyboardInterrupt
+        The recordings finished so far are in the store.
+    """
+    import time
+    from dataclasses import asdict, replace
+    from pathlib import Path
+
+    from beadcol.common.errors import ParameterError, check_finite
+    from beadcol.fitting.design import SimCache
+    from beadcol.fitting.fit import fit_observed
+    from beadcol.fitting.sim_audio import AUDIO_RENDERERS, first_model_nuisances
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ParameterError(f"n: expected an integer >= 1, got {n!r}")
+    if regime not in AUDIO_REGIMES:
+        raise ParameterError(f"regime: expected one of {', '.join(AUDIO_REGIMES)}, got {regime!r}")
+    if design not in ("shared", "own"):
+        raise ParameterError(f"design: expected 'shared' or 'own', got {design!r}")
+    if isinstance(per_design, bool) or not isinstance(per_design, int) or per_design < 1:
+        raise ParameterError(f"per_design: expected an integer >= 1, got {per_design!r}")
+    first_model_nuisances(case)
+    check_finite("duration_s", duration_s, lo=1.0, hi=600.0, unit="s")
+    snr = np.broadcast_to(np.asarray(snr_db, float), (2,)) if np.ndim(snr_db) == 0 else \
+        np.asarray(snr_db, float)
+    if snr.shape != (2,) or not np.all(np.isfinite(snr)) or snr[0] > snr[1]:
+        raise ParameterError(f"snr_db: expected a number or (low, high), got {snr_db!r}")
+    reg = AUDIO_REGIMES[regime]
+    lo, hi = (float(x) for x in (eps_truth if eps_truth is not None else reg["eps_truth"]))
+    if not 0 < lo < hi < 1:
+        raise ParameterError(f"eps_truth: expected 0 < low < high < 1, got {lo}, {hi}")
+    if settings is None:
+        settings = _audio_design(regime, design)
+    if design == "shared" and (settings.eps_plate_prior is not None or settings.eps_plate != 1):
+        raise ParameterError("settings: a shared design holds eps_plate at 1 "
+                             "(eps_plate=1, eps_plate_prior=None)")
+    t_start = time.perf_counter()
+    store = Path(store)
+    cfg = {"kind": "audio", "regime": regime, "conditions": reg, "duration_s": float(duration_s),
+           "eps_truth": [lo, hi], "design": design,
+           "per_design": per_design if design == "shared" else None, "case": case,
+           "snr_db": [float(snr[0]), float(snr[1])], "seed": seed,
+           "renderers": list(AUDIO_RENDERERS),
+           "settings": {k: (list(v) if isinstance(v, tuple) else v)
+                        for k, v in asdict(settings).items()}}
+    rows, row_path = _open_store(store, cfg, n)
+    resumed = len(rows)
+    cache = _CountingCache(SimCache(store / "sims"))
+
+    def job(i):
+        d = _draw(seed, i, lo, hi, design)
+        u = float(np.random.default_rng([seed, i, 3]).uniform())
+        return {"index": i, "renderer": AUDIO_RENDERERS[i % len(AUDIO_RENDERERS)],
+                "regime": regime, "duration_s": float(duration_s), "case": case,
+                "snr_db": float(snr[0] + u * (snr[1] - snr[0])), **d}
+
+    import beadcol.acoustics
+    import beadcol.common
+    import beadcol.fitting
+    import beadcol.sim
+    from beadcol.fitting.executor import source_hash
+    code = source_hash(beadcol.sim, beadcol.acoustics, beadcol.fitting, beadcol.common)
+
+    def fit(jb, got):
+        run = got["run"]
+        s = replace(settings, seed=(1_000_003 * seed + (jb["index"] // per_design if design ==
+                                                        "shared" else 7919 * jb["index"] + 1))
+                    % 2 ** 31)
+        cache.new = 0
+        t = time.perf_counter()
+        res = fit_observed([run], settings=s, executor=executor, sim_cache=cache)
+        sa = run.summaries[0]
+        return {**_fit_row(res, jb["eps"]), "t_fl_mean_periods": float(sa.value[0]),
+                "t_fl_std_periods": float(sa.value[1]),
+                "t_fl_mean_err_periods": float(sa.err[0]),
+                "fit_s": time.perf_counter() - t, "new_simulations": cache.new}
+
+    def row0(jb, got):
+        return {"index": jb["index"], "renderer": jb["renderer"], "code": code,
+                "truth": jb["eps"], "eps_plate": jb["eps_plate"], "snr_db": jb["snr_db"],
+                "t_fl_mean_periods_true": got["t_fl_mean_periods_true"],
+                "t_fl_std_periods_true": got["t_fl_std_periods_true"],
+                "render_s": got["render_s"], "observe_s": got["observe_s"], "error": ""}
+
+    _stored_loop(rows, row_path, job, _render_and_analyse_trace, row0, fit, executor, progress,
+                 f"audio pipeline coverage ({regime})")
+    return _pipeline_result(rows, AUDIO_RENDERERS, resumed, t_start, store, analyser="acoustics")
 
 
 def _as_stored(d):

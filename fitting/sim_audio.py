@@ -130,3 +130,78 @@ def make_simulated_demo_run(folder, **overrides):
     tr.params["demo"].update(sim={k: p[k] for k in ("eps", "eps_plate", "diameter_m",
                                                     "transient_periods", "sim_seed")})
     return tr, run
+
+
+#: The forward models a simulated run's collisions can be rendered by
+#: (:func:`render_trace`): :mod:`beadcol.acoustics.synthetic` and the independent
+#: :mod:`beadcol.acoustics.synthetic_lab`.
+AUDIO_RENDERERS = ("synthetic", "synthetic_lab")
+
+
+def first_model_nuisances(case: str):
+    """The first forward model's nuisances for ``case``: ``'clean'`` (its hum, offset and
+    noise only) or ``'all'`` (as ``beadcol bench audio``'s ``all`` without clipping and
+    16-bit codes: mains at 3x the median impact peak and its odd harmonics, a drift of 2x,
+    one echo 12 ms later at 0.4, two background bursts a second)."""
+    from beadcol.acoustics.synthetic import Nuisances
+    if case == "clean":
+        return Nuisances()
+    if case == "all":
+        return Nuisances(mains_rel=3.0, drift_rel=2.0, echo_delay_s=12e-3, echo_gain=0.4,
+                         bursts_per_s=2.0)
+    raise ParameterError(f"case: expected 'clean' or 'all', got {case!r}")
+
+
+def render_trace(folder, run: SimulatedRun, renderer: str, *, beads: int, diameter_m: float,
+                 snr_db: float, case: str, rng: np.random.Generator,
+                 material: str = "synthetic") -> dict:
+    """Render a simulated run's collisions as a microphone recording in a run folder.
+
+    Parameters
+    ----------
+    folder : path
+        The run folder to write (``experiment.toml``, ``mic.wav`` and the forward model's
+        truth files).
+    run : SimulatedRun
+        From :func:`simulate_collisions` (sim time base: drive phase 0).
+    renderer : {'synthetic', 'synthetic_lab'}
+        ``'synthetic'``: :func:`beadcol.acoustics.synthesize_trace` (8-bit scope codes, a
+        drive channel) with :func:`first_model_nuisances`; ``'synthetic_lab'``:
+        :func:`beadcol.acoustics.synthetic_lab.render_lab_trace` (16-bit sound card, no
+        drive channel) with :func:`beadcol.acoustics.synthetic_lab.lab_case`.
+    beads, diameter_m : int, float
+        Written to ``experiment.toml``.
+    snr_db : float
+    case : {'clean', 'all'}
+        The forward model's nuisances.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    dict
+        ``t_fl_mean_periods``, ``t_fl_std_periods``: the simulation's own flights in the
+        window (its impacts grouped by the analyser's rule), in drive periods.
+    """
+    from pathlib import Path
+    log, f = run.log, run.log.frequency_hz
+    folder = Path(folder)
+    if renderer == "synthetic":
+        from beadcol.acoustics.synthetic import synthesize_trace, with_nuisances
+        tr = synthesize_trace(log.t_s, log.pair, log.v_rel_m_s, frequency_hz=f,
+                              amplitude_mm=log.amplitude_mm, snr_db=snr_db,
+                              t_start_s=run.t_start_s, duration_s=run.duration_s,
+                              drive_phase_rad=0.0, rng=rng)
+        tr = with_nuisances(tr, first_model_nuisances(case), rng=rng)
+        tr.write_run(folder, beads=beads, bead_diameter_mm=diameter_m * 1e3, material=material)
+    elif renderer == "synthetic_lab":
+        from beadcol.acoustics.synthetic_lab import lab_case, render_lab_trace
+        render_lab_trace(folder, log.t_s, np.where(log.pair == 0, "plate", "bead"),
+                         log.v_rel_m_s, beads=beads, bead_diameter_mm=diameter_m * 1e3,
+                         frequency_hz=f, amplitude_mm=log.amplitude_mm,
+                         duration_s=run.duration_s, t_start_s=run.t_start_s, snr_db=snr_db,
+                         nuisances=lab_case(case), rng=rng, material=material)
+    else:
+        raise ParameterError(f"renderer: expected one of {AUDIO_RENDERERS}, got {renderer!r}")
+    x = np.asarray(run.flight_times_s, float) * f
+    return {"t_fl_mean_periods": float(x.mean()) if x.size else float("nan"),
+            "t_fl_std_periods": float(x.std()) if x.size else float("nan")}
