@@ -75,6 +75,21 @@ def register_args(p) -> None:
     p.add_argument("--lab-case-coverage", default="clean", metavar="CASE",
                    help="the second forward model's nuisances in --pipeline-coverage "
                         "(vision.synthetic_lab names; default clean)")
+    p.add_argument("--audio-pipeline-coverage", type=int, default=0, metavar="N",
+                   help="run only the whole-pipeline coverage from microphone traces: N "
+                        "simulated runs rendered by the two acoustic forward models in turn, "
+                        "analysed and fitted, resumable from --store (default 0: not run)")
+    p.add_argument("--audio-regime", default="steel-n5", metavar="NAME",
+                   help="the column of --audio-pipeline-coverage (fitting.calibration."
+                        "AUDIO_REGIMES: steel-n5, where T_fl measures eps; aluminium-n10, "
+                        "where it bounds eps from above; default steel-n5)")
+    p.add_argument("--audio-case", choices=("clean", "all"), default="all",
+                   help="the acoustic forward models' nuisances (default all)")
+    p.add_argument("--snr-db", default="20,40", metavar="DB|LOW,HIGH",
+                   help="the traces' SNR, or the range it is drawn from (default 20,40)")
+    p.add_argument("--duration-s", type=float, default=None,
+                   help="length of each trace of --audio-pipeline-coverage (s, default the "
+                        "regime's: 30 for steel-n5, 8 for aluminium-n10)")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quick", action="store_true", help="40 recordings, 1 pipeline run, no trade-off")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -194,6 +209,7 @@ def _tradeoff(ex, lo, hi):
 
 def _coverage_dict(c, n) -> dict:
     return {"recordings": int(c.truth.size), "cover68": c.cover68, "cover95": c.cover95,
+            "within_0p01": c.within(0.01), "within_0p005": c.within(0.005),
             "cover68_binomial_err": float(np.sqrt(0.68 * 0.32 / n)),
             "cover95_binomial_err": float(np.sqrt(0.95 * 0.05 / n)),
             "sbc_rank_hist": c.rank_hist.tolist(), "sbc_ks_p": c.rank_ks_p, "bias": c.bias,
@@ -235,6 +251,58 @@ def _pipeline_coverage(args, lo, hi) -> int:
     return 0
 
 
+def _audio_pipeline_coverage(args) -> int:
+    from beadcol.fitting.calibration import AUDIO_REGIMES, audio_pipeline_coverage
+    from beadcol.fitting.cli._common import DEFAULT_OUT
+    from beadcol.fitting.executor import make_executor, warm_kernels
+    store = (args.store if args.store is not None else
+             DEFAULT_OUT / f"bench-fit-audio-{args.audio_regime}")
+    snr = tuple(float(x) for x in args.snr_db.split(","))
+    eps_truth = None
+    if args.eps_truth != "0.91,0.96":  # the video parts' default: the regime's own range then
+        eps_truth = tuple(float(x) for x in args.eps_truth.split(","))
+    warm_kernels()
+    out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                       "load_1min": os.getloadavg()[0]}}
+    with make_executor(None, args.workers) as ex:
+        r = audio_pipeline_coverage(args.audio_pipeline_coverage, store,
+                                    regime=args.audio_regime, design=args.pipeline_design,
+                                    per_design=args.per_design, duration_s=args.duration_s,
+                                    snr_db=snr if len(snr) == 2 else snr[0],
+                                    case=args.audio_case, eps_truth=eps_truth, executor=ex,
+                                    progress=not args.json)
+    fitted_now = args.audio_pipeline_coverage - r.resumed
+    pc = {"recordings": int(len(r.rows)), "failed": r.failed, "resumed": r.resumed,
+          "store": str(store), "design": args.pipeline_design, "regime": args.audio_regime,
+          "conditions": AUDIO_REGIMES[args.audio_regime], "case": args.audio_case,
+          "wall_s": r.wall_s,
+          "s_per_recording": r.wall_s / fitted_now if fitted_now > 0 else None,
+          "cost_s": r.cost_s(), "bounds": r.bounds(), "load_1min_after": os.getloadavg()[0]}
+    if r.coverage is not None:
+        pc.update(_coverage_dict(r.coverage, r.coverage.truth.size))
+        pc["by_renderer"] = {k: _coverage_dict(c, c.truth.size) for k, c in r.by_renderer.items()}
+    ok = r.rows[r.rows["error"] == ""]
+    if len(ok):
+        rel = ok["t_fl_mean_periods"] / ok["t_fl_mean_periods_true"] - 1
+        pc["t_fl_mean_read_rel"] = {"median": float(rel.median()),
+                                    "max_abs": float(rel.abs().max())}
+    out["audio_pipeline_coverage"] = pc
+    if args.json:
+        from beadcol.common.tables import jsonable
+        print(json.dumps(jsonable(out)))
+        return 0
+    print(f"[audio pipeline coverage, {args.audio_regime}]  {r.summary()}", flush=True)
+    if len(ok):
+        print(f"[audio pipeline coverage]  mean T_fl read by the analysis against the "
+              f"simulation's own: median {100 * rel.median():+.1f} %, largest "
+              f"{100 * rel.abs().max():.1f} %", flush=True)
+    if fitted_now > 0:
+        print(f"[audio pipeline coverage]  {fitted_now} recordings in {r.wall_s:.0f} s: "
+              f"{r.wall_s / fitted_now:.2f} s per recording on {_workers(args)} worker(s) "
+              f"(load {os.getloadavg()[0]:.1f})", flush=True)
+    return 0
+
+
 def _workers(args) -> int:
     from beadcol.fitting.executor import worker_count
     return worker_count(args.workers)
@@ -249,6 +317,8 @@ def run(args) -> int:
     lo, hi = (float(x) for x in args.eps_truth.split(","))
     if args.pipeline_coverage:
         return _pipeline_coverage(args, lo, hi)
+    if args.audio_pipeline_coverage:
+        return _audio_pipeline_coverage(args)
     n = 40 if args.quick else args.recordings
     warm_kernels()
     out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),

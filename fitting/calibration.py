@@ -720,11 +720,19 @@ def _pipeline_result(rows: dict, renderers, resumed: int, t_start: float, store,
 #:
 #: Ten beads in the fluidized regime (eps >= 0.88) were tried too: the mean flight is not
 #: monotonic in eps there (Gamma 3.2: 0.388, 0.344, 0.371 at eps 0.90, 0.93, 0.96).
+#:
+#: ``duration_s`` is the recordings' default length: an 8-s trace of the fluidized column
+#: places eps only to about 0.02 (its mean flight scatters by 0.03-0.05 periods between
+#: seeds), a 30-s one to about 0.005; ``periods`` is the design's simulation length, two
+#: recordings long so that the short-record covariance
+#: (:func:`beadcol.fitting.fit._short_record_cov`) has segments to measure.
 AUDIO_REGIMES = {
     "steel-n5": dict(beads=5, diameter_mm=2.99, frequency_hz=25.0, gamma=3.6,
-                     eps_truth=(0.88, 0.94), eps_range=(0.8, 0.97)),
+                     eps_truth=(0.88, 0.94), eps_range=(0.8, 0.97), duration_s=30.0,
+                     periods=2000.0),
     "aluminium-n10": dict(beads=10, diameter_mm=2.99, frequency_hz=25.0, gamma=4.1,
-                          eps_truth=(0.4, 0.72), eps_range=(0.3, 0.95)),
+                          eps_truth=(0.4, 0.72), eps_range=(0.3, 0.95), duration_s=8.0,
+                          periods=1000.0),
 }
 
 
@@ -732,10 +740,11 @@ def _audio_design(regime: str, design: str):
     """The fit's settings of an audio coverage: ``shared`` as :data:`SHARED_DESIGN` over
     the regime's prior range; ``own`` as ``beadcol fit --eps-range`` the regime's range."""
     from beadcol.fitting.fit import FitSettings
-    rng_ = AUDIO_REGIMES[regime]["eps_range"]
+    g = AUDIO_REGIMES[regime]
     if design == "shared":
-        return FitSettings(**{**SHARED_DESIGN, "eps_range": rng_})
-    return FitSettings(eps_range=rng_)
+        return FitSettings(**{**SHARED_DESIGN, "eps_range": g["eps_range"],
+                              "periods": g["periods"]})
+    return FitSettings(eps_range=g["eps_range"], periods=g["periods"])
 
 
 def _render_and_analyse_trace(job: dict) -> dict:
@@ -778,7 +787,7 @@ def _render_and_analyse_trace(job: dict) -> dict:
 
 
 def audio_pipeline_coverage(n: int, store, *, regime: str = "steel-n5", design: str = "shared",
-                            per_design: int = 20, duration_s: float = 8.0,
+                            per_design: int = 20, duration_s: float | None = None,
                             snr_db=(20.0, 40.0), case: str = "all", eps_truth=None,
                             seed: int = 1, settings=None, executor=None,
                             progress: bool = False) -> PipelineCoverageResult:
@@ -807,8 +816,8 @@ def audio_pipeline_coverage(n: int, store, *, regime: str = "steel-n5", design: 
         refinement over the regime's prior range, eps marginalised over eps_plate's prior,
         the recording's eps_plate drawn from it).
     per_design : int
-    duration_s : float
-        The recording's length (s).
+    duration_s : float, optional
+        The recording's length (s; default the regime's).
     snr_db : float or (float, float)
         The SNR, or the range it is drawn from uniformly (dB).
     case : {'clean', 'all'}
@@ -848,6 +857,8 @@ def audio_pipeline_coverage(n: int, store, *, regime: str = "steel-n5", design: 
     if isinstance(per_design, bool) or not isinstance(per_design, int) or per_design < 1:
         raise ParameterError(f"per_design: expected an integer >= 1, got {per_design!r}")
     first_model_nuisances(case)
+    if regime in AUDIO_REGIMES and duration_s is None:
+        duration_s = AUDIO_REGIMES[regime]["duration_s"]
     check_finite("duration_s", duration_s, lo=1.0, hi=600.0, unit="s")
     snr = np.broadcast_to(np.asarray(snr_db, float), (2,)) if np.ndim(snr_db) == 0 else \
         np.asarray(snr_db, float)

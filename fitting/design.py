@@ -72,6 +72,9 @@ class SimTask:
         frames) and return each segment's mean and its block-estimated covariance: how
         well a recording of that length estimates its own covariance (see
         :func:`beadcol.fitting.fit._short_record_cov`).
+    segment_s : float
+        The same for the audio summary: cut the flights into segments as long as the
+        recording (s) and return each one's summary and its block-estimated covariance.
     """
 
     conditions: Conditions
@@ -85,11 +88,14 @@ class SimTask:
     profile: bool = False
     frame_rate_hz: float | None = None
     segment_frames: int = 0
+    segment_s: float = 0.0
 
     def key(self) -> str:
         """A stable hash of the task and of the simulation's code (the cache key)."""
         from beadcol.fitting.executor import simulation_version
         d = asdict(self)
+        if not d["segment_s"]:  # (absent from the keys of tasks without audio segments)
+            del d["segment_s"]
         d["_v"] = 1
         d["_code"] = simulation_version()
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=float).encode()).hexdigest()
@@ -107,6 +113,8 @@ class TaskResult:
     audio: list | None = None
     video_segments: list | None = None
     video_segment_cov: list | None = None
+    audio_segments: list | None = None
+    audio_segment_cov: list | None = None
     profile_z_mm: list | None = None
     profile_per_mm: list | None = None
     flight_times_periods: list | None = None
@@ -176,10 +184,35 @@ def simulate_task(task: SimTask) -> TaskResult:
             out.audio = [float(m[0]), float(math.sqrt(max(m[1] - m[0] ** 2, 0.0)))]
         else:
             out.audio = [float("nan"), float("nan")]
+        if task.segment_s > 0 and ft.size >= 2:
+            out.audio_segments, out.audio_segment_cov = _audio_segments(
+                ft, c.frequency_hz, float(task.segment_s))
         if task.profile:
             out.flight_times_periods = (ft * c.frequency_hz).tolist()
     out.wall_s = time.perf_counter() - t
     return out
+
+
+def _audio_segments(flight_times_s: np.ndarray, frequency_hz: float, segment_s: float):
+    """The audio summary and its block-estimated covariance of each ``segment_s`` long
+    stretch of a simulation's flights (as :func:`beadcol.fitting.observed.summarise_flights`
+    reduces a recording of that length, without its timing floor: the floor is no part of
+    the block estimate whose shortfall the segments measure, and left in, it would cancel
+    the recording's own floor where the flights do not scatter at all, a locked state);
+    stretches too short for a block estimate end the list."""
+    from beadcol.fitting.observed import AUDIO_FLOOR_PERIODS, summarise_flights
+    ft = np.asarray(flight_times_s, float)
+    t = np.concatenate([[0.0], np.cumsum(ft)])
+    segs, covs = [], []
+    for k in range(int(t[-1] // segment_s)):
+        sel = (t[:-1] >= k * segment_s) & (t[1:] <= (k + 1) * segment_s)
+        try:
+            sm = summarise_flights(ft[sel], frequency_hz)
+        except (InputError, ParameterError):
+            break
+        segs.append(sm.value.tolist())
+        covs.append((sm.cov - np.eye(2) * AUDIO_FLOOR_PERIODS ** 2).tolist())
+    return segs, covs
 
 
 class SimCache:

@@ -573,7 +573,7 @@ def _agrees(runs, members) -> bool:
     """Whether the recordings agree with one design point's simulations ``members`` (run
     index, TaskResult): chi2 of each summary against the simulations' mean, with the
     recording's covariance, the mean's (run-to-run / R) and, for video, the short-record
-    term (:func:`_short_record_cov`), summed over the runs, below chi2's
+    term (:func:`_short_record_cov`, video and audio), summed over the runs, below chi2's
     :data:`EDGE_EXCLUDE_LEVEL` quantile."""
     from scipy.stats import chi2 as chi2_dist
     total, k = 0.0, 0
@@ -587,11 +587,10 @@ def _agrees(runs, members) -> bool:
             n = v.shape[0]
             C = np.atleast_2d(np.cov(v, rowvar=False, ddof=1)) if n > 1 else np.zeros_like(s.cov)
             S = s.cov + C / n
-            if s.kind == "video":
-                segs = ([x for o in mine for x in (o.video_segments or [])],
-                        [x for o in mine for x in (o.video_segment_cov or [])])
-                if segs[0]:
-                    S = S + _short_record_cov([0], {0: segs}, len(s.value))[0]
+            segs = ([x for o in mine for x in (getattr(o, f"{s.kind}_segments") or [])],
+                    [x for o in mine for x in (getattr(o, f"{s.kind}_segment_cov") or [])])
+            if segs[0]:
+                S = S + _short_record_cov([0], {0: segs}, len(s.value))[0]
             rr = s.value - v.mean(axis=0)
             try:
                 total += float(rr @ np.linalg.solve(S, rr))
@@ -769,6 +768,9 @@ def _tasks_for(runs, thetas, reps, stage, settings, fit_plate, profile=False):
         edges = sv.edges_mm if sv is not None else ()
         fps = sv.details.get("fps") if sv is not None else None
         seg = int(sv.details.get("frames_used", 0)) if sv is not None and fps else 0
+        sa = r.summary("audio")
+        seg_s = (float(np.sum(sa.details.get("t_fl_periods", []))) / r.conditions.frequency_hz
+                 if sa is not None else 0.0)
         for th in thetas:
             th = np.atleast_1d(th)
             for rep in range(reps):
@@ -779,7 +781,7 @@ def _tasks_for(runs, thetas, reps, stage, settings, fit_plate, profile=False):
                                      transient_periods=float(settings.transient_periods),
                                      kinds=r.kinds, edges_mm=tuple(edges), profile=profile,
                                      frame_rate_hz=float(fps) if fps else None,
-                                     segment_frames=seg))
+                                     segment_frames=seg, segment_s=seg_s))
                 index.append((ri, tuple(float(x) for x in th), stage))
     return tasks, index
 
@@ -1131,10 +1133,10 @@ def _score(runs, results_all, grid, likelihood="gauss", emulator_logdet=True):
                 if v is None:
                     continue
                 pts.setdefault(th, []).append(v)
-                if s.kind == "video" and o.video_segments:
+                if getattr(o, f"{s.kind}_segments"):
                     sg = segs.setdefault(th, ([], []))
-                    sg[0].extend(o.video_segments)
-                    sg[1].extend(o.video_segment_cov)
+                    sg[0].extend(getattr(o, f"{s.kind}_segments"))
+                    sg[1].extend(getattr(o, f"{s.kind}_segment_cov"))
             thetas = list(pts)
             extra = _short_record_cov(thetas, segs, len(s.value)) if segs else None
             emu = Emulator(np.array(thetas), [np.array(pts[t]) for t in thetas], extra=extra)
@@ -1168,8 +1170,11 @@ def _short_record_cov(thetas, segs, K):
     recordings at eps = 0.915).  The design's simulations, cut into segments as long as the
     recording and sampled at its frame rate, measure both the actual scatter of a
     recording's summaries and the mean of their block estimates; the difference is added
-    to the likelihood's covariance.  Returns a list of (K, K) arrays (zeros where too few
-    segments).
+    to the likelihood's covariance.  A microphone trace's flights are cut the same way, in
+    segments as long as the recording (s): in a fluidized column of 5 beads at Gamma 3.6 the
+    mean flight of 8-s recordings scatters by 0.029 and 0.053 periods (16 seeds, eps = 0.89
+    and 0.92) against block estimates of 0.021 and 0.025.  Returns a list of (K, K) arrays
+    (zeros where too few segments).
     """
     out = []
     for th in thetas:

@@ -1,0 +1,121 @@
+"""Coverage through the whole pipeline from microphone traces
+(fitting.calibration.audio_pipeline_coverage).
+
+Simulated runs at known eps are rendered by both acoustic forward models in turn
+(fitting.sim_audio.render_trace), analysed by the acoustic pipeline and fitted.  The fast
+slice runs the machinery on two traces of the aluminium block (few collisions: quick to
+render), where the analysis reads the period-2 flights exactly and the fit can only bound
+eps from above: each bound must hold its truth, an interrupted call must resume, a finished
+store must be read back without rendering, a store of other arguments must be refused.
+The calibration itself (``beadcol bench fit --audio-pipeline-coverage N``) is marked slow.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from beadcol.common.errors import ParameterError
+from beadcol.fitting import calibration
+from beadcol.fitting.calibration import AUDIO_REGIMES, audio_pipeline_coverage
+from beadcol.fitting.design import _audio_segments
+from beadcol.fitting.fit import FitSettings
+from beadcol.fitting.observed import AUDIO_FLOOR_PERIODS, summarise_flights
+
+SMALL = FitSettings(stages=0, points=8, replicates=2, periods=400, check_replicates=2,
+                    eps_range=AUDIO_REGIMES["aluminium-n10"]["eps_range"],
+                    eps_plate_prior=None)
+
+
+@pytest.fixture(scope="module")
+def slice_store(tmp_path_factory):
+    """Two traces sharing a design; the first call interrupted in the second's fit."""
+    store = tmp_path_factory.mktemp("apipe") / "store"
+    kw = dict(regime="aluminium-n10", settings=SMALL, per_design=2, seed=4, duration_s=6.0)
+    import beadcol.fitting.fit as fitmod  # looked up when audio_pipeline_coverage is called
+    orig = fitmod.fit_observed
+    calls = []
+
+    def interrupted(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return orig(*a, **k)
+
+    fitmod.fit_observed = interrupted
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            audio_pipeline_coverage(2, store, **kw)
+    finally:
+        fitmod.fit_observed = orig
+    stored = sorted(p.name for p in (store / "rows").iterdir())
+    return store, kw, stored, audio_pipeline_coverage(2, store, **kw)
+
+
+def test_interrupted_call_keeps_the_finished_trace_and_resumes(slice_store):
+    store, _, stored, res = slice_store
+    assert stored == ["00000.json"]
+    assert res.resumed == 1
+    assert list(res.rows["renderer"]) == ["synthetic", "synthetic_lab"]
+    assert (res.rows["error"] == "").all(), res.summary()
+    assert res.rows["snr_db"].between(20, 40).all()
+
+
+def test_the_analysis_reads_the_flights_and_the_bound_holds_the_truth(slice_store):
+    _, _, _, res = slice_store
+    r = res.rows
+    # the block lands in the same period-2 state at every eps here: the analysis must read
+    # the simulation's own mean flight (0.999 periods), and the fit can only bound eps
+    np.testing.assert_allclose(r["t_fl_mean_periods"], r["t_fl_mean_periods_true"], rtol=0.01)
+    assert (r["bound_kind"] == "upper").all(), res.summary()
+    assert (r["truth"] <= r["eps_upper_95"]).all(), res.summary()
+    b = res.bounds()
+    assert b["upper"] == 2 and b["bound_holds"] == 1.0 and b["interval"] == 0
+    assert res.coverage is None  # no two-sided interval to count
+    assert "one-sided bounds: 2 upper" in res.summary()
+
+
+def test_a_finished_store_is_read_back_without_rendering(slice_store, monkeypatch):
+    store, kw, _, res = slice_store
+
+    def no(job):
+        raise AssertionError(f"trace {job['index']} rendered again")
+
+    monkeypatch.setattr(calibration, "_render_and_analyse_trace", no)
+    again = audio_pipeline_coverage(2, store, **kw)
+    assert again.resumed == 2
+    np.testing.assert_allclose(again.rows["eps_upper_95"], res.rows["eps_upper_95"])
+
+
+def test_a_store_of_other_arguments_or_bad_arguments_are_refused(slice_store):
+    store, kw, _, _ = slice_store
+    with pytest.raises(ParameterError, match="case: stored 'all', asked 'clean'"):
+        audio_pipeline_coverage(2, store, **{**kw, "case": "clean"})
+    with pytest.raises(ParameterError, match="regime: expected one of"):
+        audio_pipeline_coverage(2, store, **{**kw, "regime": "brass"})
+    with pytest.raises(ParameterError, match="snr_db"):
+        audio_pipeline_coverage(2, store, **{**kw, "snr_db": (40, 20)})
+
+
+def test_audio_segments_are_the_recordings_summaries_of_each_stretch():
+    rng = np.random.default_rng(2)
+    ft = rng.uniform(0.01, 0.05, 2000)  # 60 s of flights
+    segs, covs = _audio_segments(ft, 25.0, 10.0)
+    t = np.concatenate([[0.0], np.cumsum(ft)])
+    assert len(segs) == int(t[-1] // 10.0)
+    for k in (0, len(segs) - 1):
+        sel = (t[:-1] >= 10.0 * k) & (t[1:] <= 10.0 * (k + 1))
+        s = summarise_flights(ft[sel], 25.0)
+        np.testing.assert_allclose(segs[k], s.value)
+        # the block estimate alone: the recording's timing floor is not part of it
+        np.testing.assert_allclose(covs[k], s.cov - np.eye(2) * AUDIO_FLOOR_PERIODS ** 2)
+
+
+def test_a_locked_states_segments_add_no_covariance():
+    """Flights all alike (period 1): the segments neither scatter nor have a block
+    variance, so the short-record term is zero, not minus the timing floor."""
+    from beadcol.fitting.fit import _short_record_cov
+    ft = np.full(3000, 0.04)
+    segs, covs = _audio_segments(ft, 25.0, 8.0)
+    assert len(segs) >= 4
+    extra = _short_record_cov([0], {0: (segs, covs)}, 2)[0]
+    np.testing.assert_allclose(extra, 0.0, atol=1e-12)
