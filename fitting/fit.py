@@ -573,8 +573,12 @@ def _agrees(runs, members) -> bool:
     """Whether the recordings agree with one design point's simulations ``members`` (run
     index, TaskResult): chi2 of each summary against the simulations' mean, with the
     recording's covariance, the mean's (run-to-run / R) and, for video, the short-record
-    term (:func:`_short_record_cov`, video and audio), summed over the runs, below chi2's
-    :data:`EDGE_EXCLUDE_LEVEL` quantile."""
+    term (:func:`_short_record_cov`), summed over the runs, below chi2's
+    :data:`EDGE_EXCLUDE_LEVEL` quantile.  A trace's short-record term is left out here:
+    where a locked column's edge is multistable (the aluminium demo's conditions at eps
+    0.76-0.84: seeds land in different states), its segments scatter by tenths of a period,
+    and with that term every point of the multistable region agreed with a locked trace (the
+    bound of observable-level traces at 0.35-0.72 moved from below 0.76 to 0.83)."""
     from scipy.stats import chi2 as chi2_dist
     total, k = 0.0, 0
     for ri, r in enumerate(runs):
@@ -587,10 +591,11 @@ def _agrees(runs, members) -> bool:
             n = v.shape[0]
             C = np.atleast_2d(np.cov(v, rowvar=False, ddof=1)) if n > 1 else np.zeros_like(s.cov)
             S = s.cov + C / n
-            segs = ([x for o in mine for x in (getattr(o, f"{s.kind}_segments") or [])],
-                    [x for o in mine for x in (getattr(o, f"{s.kind}_segment_cov") or [])])
-            if segs[0]:
-                S = S + _short_record_cov([0], {0: segs}, len(s.value))[0]
+            if s.kind == "video":
+                segs = ([x for o in mine for x in (o.video_segments or [])],
+                        [x for o in mine for x in (o.video_segment_cov or [])])
+                if segs[0]:
+                    S = S + _short_record_cov([0], {0: segs}, len(s.value))[0]
             rr = s.value - v.mean(axis=0)
             try:
                 total += float(rr @ np.linalg.solve(S, rr))
