@@ -774,8 +774,10 @@ def _tasks_for(runs, thetas, reps, stage, settings, fit_plate, profile=False):
         fps = sv.details.get("fps") if sv is not None else None
         seg = int(sv.details.get("frames_used", 0)) if sv is not None and fps else 0
         sa = r.summary("audio")
-        seg_s = (float(np.sum(sa.details.get("t_fl_periods", []))) / r.conditions.frequency_hz
-                 if sa is not None else 0.0)
+        # the trace's length to the second (its flights span it less part of a flight), so
+        # that traces of one length share the design's simulations
+        seg_s = (float(max(1, round(np.sum(sa.details.get("t_fl_periods", [])) /
+                                    r.conditions.frequency_hz))) if sa is not None else 0.0)
         for th in thetas:
             th = np.atleast_1d(th)
             for rep in range(reps):

@@ -74,6 +74,16 @@ def test_the_analysis_reads_the_flights_and_the_bound_holds_the_truth(slice_stor
     assert "one-sided bounds: 2 upper" in res.summary()
 
 
+def test_traces_of_one_group_share_the_designs_simulations(slice_store):
+    """The design's simulations are keyed by the trace's length to the second, so the
+    second trace of a group runs only its checks and its bound's edge, not the design."""
+    _, _, _, res = slice_store
+    r = res.rows.set_index("index")
+    design = SMALL.points * SMALL.replicates
+    assert r.loc[0, "new_simulations"] >= design + SMALL.check_replicates
+    assert r.loc[1, "new_simulations"] < design, r
+
+
 def test_a_finished_store_is_read_back_without_rendering(slice_store, monkeypatch):
     store, kw, _, res = slice_store
 
