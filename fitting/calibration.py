@@ -345,6 +345,17 @@ class PipelineCoverageResult:
             lines.append(f"  all: {self.coverage.summary()}")
         for name, c in self.by_renderer.items():
             lines.append(f"  {name}: {c.summary()}")
+        flagged = self.rows["poor_fit"].fillna(False).astype(bool) if "poor_fit" in self.rows \
+            else None
+        if flagged is not None and flagged.any():
+            good = self.rows[(self.rows["error"] == "") & ~flagged &
+                             (self.rows["bound_kind"] == "")]
+            c = _coverage_result(good["truth"], good[["eps", "eps_err", "lo68", "hi68", "lo95",
+                                                      "hi95", "rank"]].to_numpy(float)) \
+                if len(good) else None
+            lines.append(f"  {int(flagged.sum())} fits warned 'poor fit' (the trace unlike every "
+                         "simulation); without them" +
+                         (f": {c.summary()}" if c is not None else ": none left"))
         b = self.bounds()
         if b["upper"] or b["lower"]:
             lines.append(f"  one-sided bounds: {b['upper']} upper, {b['lower']} lower of "
@@ -622,7 +633,8 @@ def _fit_row(res, truth: float) -> dict:
                 hi68=res.eps_interval_68[1], lo95=res.eps_interval_95[0],
                 hi95=res.eps_interval_95[1], rank=_rank(res, truth), chi2_dof=res.chi2_dof,
                 bound_kind=res.eps_bound_kind or "", eps_upper_95=res.eps_upper_95,
-                eps_lower_95=res.eps_lower_95)
+                eps_lower_95=res.eps_lower_95, chi2_check=res.chi2_check,
+                poor_fit=any(w.startswith("poor fit") for w in res.warnings))
 
 
 def _stored_loop(rows: dict, row_path: list, job, work, row0, fit, executor, progress: bool,
