@@ -27,6 +27,15 @@
    recordings share one design's simulations (24 points x 4 seeds, eps_plate 1) through
    the store; own: each fitted as beadcol fit fits a video, simulations of its own.
    Prints the coverage, the SBC ranks and the cost per recording.
+3b. Whole-pipeline coverage from microphone traces (--audio-pipeline-coverage N, run
+   alone): N fresh simulations of --audio-regime's column (fitting.calibration.AUDIO_REGIMES:
+   steel-n5, 5 beads at Gamma 3.6 where the mean flight grows with eps; aluminium-n10, the
+   demo's block, where it only bounds eps), each recorded --duration-s and rendered as a
+   trace by acoustics.synthetic and acoustics.synthetic_lab in turn (--audio-case
+   nuisances, SNR drawn from --snr-db), analysed by acoustics.analyse_run and fitted
+   (fitting.calibration.audio_pipeline_coverage), resumable from --store.  Prints the
+   coverage of the two-sided intervals, how often the one-sided bounds hold the truth, the
+   mean T_fl the analysis read against the simulation's own, and the cost per recording.
 4. With --wall-decel-m-s2 LIST, only the fit's accuracy on recordings of the soft-sphere
    column with wall friction (beadcol.benchmarks.fit_losses).
 5. Where the time goes (video and audio analysis, simulation, emulator; the audio from a
@@ -65,8 +74,9 @@ def register_args(p) -> None:
                    help="run only the whole-pipeline coverage: N rendered recordings through "
                         "vision and the fit, resumable from --store (default 0: not run)")
     p.add_argument("--store", type=Path, default=None, metavar="DIR",
-                   help="where --pipeline-coverage keeps each finished recording and the "
-                        "design's simulations (default beadcol-out/bench-fit-pipeline)")
+                   help="where --pipeline-coverage or --audio-pipeline-coverage keeps each "
+                        "finished recording and the design's simulations (default "
+                        "beadcol-out/bench-fit-pipeline, beadcol-out/bench-fit-audio-REGIME)")
     p.add_argument("--pipeline-design", choices=("shared", "own"), default="shared",
                    help="shared: --per-design recordings share one design's simulations; "
                         "own: each fitted as beadcol fit fits it (default shared)")
