@@ -129,3 +129,54 @@ def test_a_locked_states_segments_add_no_covariance():
     assert len(segs) >= 4
     extra = _short_record_cov([0], {0: (segs, covs)}, 2)[0]
     np.testing.assert_allclose(extra, 0.0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_aluminium_blocks_bounds_hold_their_truth(tmp_path):
+    """100 traces of the block (``beadcol bench fit --audio-pipeline-coverage 100
+    --audio-regime aluminium-n10``): each fit a one-sided bound, holding its truth at
+    least at the bound's 95 % rate, and the analysis reading the simulation's flights."""
+    from beadcol.fitting.executor import make_executor
+    with make_executor() as ex:
+        r = audio_pipeline_coverage(100, tmp_path / "store", regime="aluminium-n10", executor=ex)
+    assert r.failed == 0, r.summary()
+    b = r.bounds()
+    assert b["upper"] == 100, r.summary()
+    assert b["bound_holds"] >= 0.95, r.summary()
+    np.testing.assert_allclose(r.rows["t_fl_mean_periods"], r.rows["t_fl_mean_periods_true"],
+                               rtol=0.01)
+
+
+@pytest.fixture(scope="module")
+def steel_clean(tmp_path_factory):
+    """100 traces of the fluidized 5-bead column, both forward models without their extra
+    nuisances (``--audio-pipeline-coverage 100 --audio-regime steel-n5 --audio-case clean``)."""
+    from beadcol.fitting.executor import make_executor
+    with make_executor() as ex:
+        return audio_pipeline_coverage(100, tmp_path_factory.mktemp("steel") / "store",
+                                       regime="steel-n5", case="clean", executor=ex)
+
+
+@pytest.mark.slow
+def test_lab_traces_of_the_fluidized_column_place_eps(steel_clean):
+    """Where the analysis reads the trace (the lab model's clean traces: mean flight within a
+    few %), the intervals cover within their binomial bands and eps lands within +-0.01
+    of the truth in most traces."""
+    r = steel_clean
+    c = r.by_renderer["synthetic_lab"]
+    n = c.truth.size
+    assert n >= 40, r.summary()
+    assert abs(c.cover68 - 0.68) <= 3 * np.sqrt(0.68 * 0.32 / n), r.summary()
+    assert c.cover95 >= 0.95 - 3 * np.sqrt(0.95 * 0.05 / n), r.summary()
+    assert c.rmse < 0.01 and c.within(0.01) >= 0.8, r.summary()
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the acoustic analysis misreads the first forward "
+                   "model's traces of a fluidized column (bead-bead clicks counted as plate "
+                   "impacts, faint landings missed: mean T_fl 10-57 % off), so eps with it")
+def test_every_trace_of_the_fluidized_column_places_eps(steel_clean):
+    r = steel_clean
+    assert r.bounds()["upper"] == 0, r.summary()
+    c = r.coverage
+    assert abs(c.cover68 - 0.68) <= 0.05 and abs(c.cover95 - 0.95) <= 0.05, r.summary()
