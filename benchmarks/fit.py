@@ -89,6 +89,10 @@ def register_args(p) -> None:
                    help="run only the whole-pipeline coverage from microphone traces: N "
                         "simulated runs rendered by the two acoustic forward models in turn, "
                         "analysed and fitted, resumable from --store (default 0: not run)")
+    p.add_argument("--combined-pipeline-coverage", type=int, default=0, metavar="N",
+                   help="run only the coverage of fits of runs filmed and recorded at once "
+                        "(video and trace of one simulation in one chi2; the lab forward "
+                        "models), resumable from --store (default 0: not run)")
     p.add_argument("--audio-regime", default="steel-n5", metavar="NAME",
                    help="the column of --audio-pipeline-coverage (fitting.calibration."
                         "AUDIO_REGIMES: steel-n5, where T_fl measures eps; aluminium-n10, "
@@ -313,6 +317,42 @@ def _audio_pipeline_coverage(args) -> int:
     return 0
 
 
+def _combined_pipeline_coverage(args, lo, hi) -> int:
+    from beadcol.fitting.calibration import combined_pipeline_coverage
+    from beadcol.fitting.cli._common import DEFAULT_OUT
+    from beadcol.fitting.executor import make_executor, warm_kernels
+    store = args.store if args.store is not None else DEFAULT_OUT / "bench-fit-combined"
+    snr = tuple(float(x) for x in args.snr_db.split(","))
+    warm_kernels()
+    with make_executor(None, args.workers) as ex:
+        r = combined_pipeline_coverage(args.combined_pipeline_coverage, store, eps_truth=(lo, hi),
+                                       case=args.audio_case,
+                                       snr_db=snr if len(snr) == 2 else (snr[0], snr[0]),
+                                       executor=ex, progress=not args.json)
+    ok = r.rows[r.rows["error"] == ""]
+    pc = {"recordings": int(len(r.rows)), "failed": r.failed, "resumed": r.resumed,
+          "store": str(store), "wall_s": r.wall_s, "cost_s": r.cost_s(), "bounds": r.bounds()}
+    if r.coverage is not None:
+        pc.update(_coverage_dict(r.coverage, r.coverage.truth.size))
+    if len(ok):
+        d, dv = ok["eps"] - ok["truth"], ok["eps_video"] - ok["truth"]
+        pc["video_alone"] = {"rmse": float(np.sqrt(np.mean(dv ** 2))),
+                             "median_err": float(ok["eps_err_video"].median())}
+        pc["video_and_trace"] = {"rmse": float(np.sqrt(np.mean(d ** 2))),
+                                 "median_err": float(ok["eps_err"].median())}
+    if args.json:
+        from beadcol.common.tables import jsonable
+        print(json.dumps(jsonable({"combined_pipeline_coverage": pc})))
+        return 0
+    print(f"[combined coverage]  {r.summary()}", flush=True)
+    if len(ok):
+        print(f"[combined coverage]  video alone: rmse {pc['video_alone']['rmse']:.4f}, median "
+              f"error bar {pc['video_alone']['median_err']:.4f}; video and trace: rmse "
+              f"{pc['video_and_trace']['rmse']:.4f}, median error bar "
+              f"{pc['video_and_trace']['median_err']:.4f}", flush=True)
+    return 0
+
+
 def _workers(args) -> int:
     from beadcol.fitting.executor import worker_count
     return worker_count(args.workers)
@@ -329,6 +369,8 @@ def run(args) -> int:
         return _pipeline_coverage(args, lo, hi)
     if args.audio_pipeline_coverage:
         return _audio_pipeline_coverage(args)
+    if args.combined_pipeline_coverage:
+        return _combined_pipeline_coverage(args, lo, hi)
     n = 40 if args.quick else args.recordings
     warm_kernels()
     out = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),

@@ -29,7 +29,7 @@ from beadcol.fitting.observed import ObservedRun, summarise_video_heights
 
 __all__ = ["simulated_video_run", "simulated_audio_run", "coverage", "CoverageResult",
            "pipeline_coverage", "PipelineCoverageResult", "audio_pipeline_coverage",
-           "AUDIO_REGIMES"]
+           "AUDIO_REGIMES", "combined_pipeline_coverage"]
 
 
 def simulated_video_run(conditions: Conditions, eps: float, seed: int, *, n_frames: int = 300,
@@ -936,6 +936,184 @@ def audio_pipeline_coverage(n: int, store, *, regime: str = "steel-n5", design: 
     _stored_loop(rows, row_path, job, _render_and_analyse_trace, row0, fit, executor, progress,
                  f"audio pipeline coverage ({regime})")
     return _pipeline_result(rows, AUDIO_RENDERERS, resumed, t_start, store, analyser="acoustics")
+
+
+# ------------------------------------------- one simulated run, filmed and recorded at once
+def _render_and_observe_both(job: dict) -> dict:
+    """One run (in a worker) filmed and recorded at once: a single simulation of the
+    reference column (:data:`beadcol.fitting.sim_vision.REFERENCE`) at the truth, its
+    trajectory rendered as a 300-frame video by :mod:`beadcol.vision.synthetic_lab` and its
+    collisions over the same 6 s as a trace by :mod:`beadcol.acoustics.synthetic_lab`
+    (``job['case']``), both in one run folder, analysed by both pipelines.  Returns the
+    ObservedRun (``run``, with both summaries) or why it is unusable (``error``)."""
+    import math
+    import shutil
+    import tempfile
+    import time
+    import tomllib
+    from pathlib import Path
+
+    from beadcol.acoustics.synthetic import CollisionLog
+    from beadcol.common.errors import InputError
+    from beadcol.common.runfolder import write_experiment
+    from beadcol.fitting.observed import observe_run
+    from beadcol.fitting.sim_audio import SimulatedRun, render_trace
+    from beadcol.fitting.sim_vision import REFERENCE
+    from beadcol.sim import Observables, SimParams, simulate
+    from beadcol.vision.synthetic_lab import lab_case, render_lab_run
+    g = REFERENCE
+    n, fps, f = job["n_frames"], 50.0, g["frequency_hz"]
+    dur = n / fps
+    t = time.perf_counter()
+    p = SimParams(beads=g["beads"], eps=job["eps"], eps_plate=job["eps_plate"], frequency_hz=f,
+                  amplitude_m=g["amplitude_mm"] * 1e-3, diameter_m=g["diameter_mm"] * 1e-3)
+    t0 = 200.0 / f
+    r = simulate(p, periods=200.0 + math.ceil(dur * f) + 2, transient_periods=200.0,
+                 seed=job["sim_seed"], observables=Observables(
+                     frame_rate_hz=5000.0, trajectory_start_s=t0, collisions=True,
+                     flight_times=True))
+    tr = r.trajectory
+    ts = tr.t_s.to_numpy(float)
+    z = tr[[f"z{i + 1}_m" for i in range(g["beads"])]].to_numpy(float)
+    c = r.collisions
+    tc = c["t_s"].to_numpy()
+    keep = (tc >= t0) & (tc < t0 + dur)
+    imp = r.impacts
+    ti = imp.loc[imp["impact"].to_numpy(), "t_s"].to_numpy()
+    ti = ti[(ti >= t0) & (ti < t0 + dur)]
+    log = CollisionLog(t_s=tc[keep], pair=c["pair"].to_numpy().astype(np.int64)[keep],
+                       v_rel_m_s=c["v_rel_m_s"].to_numpy()[keep], frequency_hz=f,
+                       amplitude_mm=g["amplitude_mm"], landing_times_s=ti)
+    sim = SimulatedRun(log=log, t_start_s=t0, duration_s=dur, impact_times_s=ti,
+                       flight_times_s=np.diff(ti), gamma=p.gamma, result=r)
+    rng = np.random.default_rng(job["render_seed"])
+    with tempfile.TemporaryDirectory(prefix="beadcol-both-") as tmp:
+        fv, fa, folder = Path(tmp) / "v", Path(tmp) / "a", Path(tmp) / "run"
+        n_t = int(np.searchsorted(ts, ts[0] + (n + 1) / fps))
+        truth = render_lab_run(fv, ts[:n_t], z[:n_t], tr.plate_z_m.to_numpy(float)[:n_t],
+                               bead_diameter_mm=g["diameter_mm"], frequency_hz=f,
+                               amplitude_mm=g["amplitude_mm"], nuisances=lab_case("clean"),
+                               rng=rng, progress=False)
+        a_truth = render_trace(fa, sim, "synthetic_lab", beads=g["beads"],
+                               diameter_m=g["diameter_mm"] * 1e-3, snr_db=job["snr_db"],
+                               case=job["case"], rng=rng)
+        folder.mkdir()
+        for src in (fv, fa):
+            for item in src.iterdir():
+                if item.name in ("experiment.toml", "truth.json", "truth.csv"):
+                    continue
+                (shutil.copytree if item.is_dir() else shutil.copy2)(item, folder / item.name)
+        cv = tomllib.loads((fv / "experiment.toml").read_text())
+        ca = tomllib.loads((fa / "experiment.toml").read_text())
+        write_experiment(folder, beads=g["beads"], bead_diameter_mm=g["diameter_mm"],
+                         frequency_hz=f, amplitude_mm=g["amplitude_mm"], material="steel",
+                         camera=cv.get("camera"), microphone=ca.get("microphone"))
+        out = {"h_cm_true_mm": float(truth.h_cm_mm()), "render_s": time.perf_counter() - t,
+               **{k + "_true": v for k, v in a_truth.items()}}
+        t = time.perf_counter()
+        try:
+            run = observe_run(folder, kinds=("video", "audio"))
+        except InputError as exc:
+            return {**out, "error": str(exc), "observe_s": time.perf_counter() - t}
+        out["observe_s"] = time.perf_counter() - t
+        if len(run.summaries) < 2:
+            return {**out, "error": "; ".join(why for _, why in run.skipped) or "no summary"}
+        return {**out, "run": run}
+
+
+def combined_pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), case: str = "clean",
+                               snr_db=(20.0, 40.0), seed: int = 1, settings=None,
+                               executor=None, progress: bool = False) -> PipelineCoverageResult:
+    """Coverage of fits of one simulated run filmed and recorded at once: video and trace in
+    one chi2 (:func:`_render_and_observe_both`), each run fitted as ``beadcol fit`` fits a
+    run folder with both recordings (the default design and refinement over
+    [0.85, 0.99], eps marginalised over eps_plate's prior, the run's eps_plate drawn from
+    it).  Stored and resumable as :func:`pipeline_coverage`; rows also hold the fit of the
+    video alone (``eps_video``, ``eps_err_video``), with the same design seeds, so that the
+    trace's share shows.
+
+    Parameters
+    ----------
+    n : int
+    store : path
+    eps_truth : (float, float)
+    case : {'clean', 'all'}
+        The acoustic lab model's nuisances (the video's are its ``clean`` case).
+    snr_db : (float, float)
+    seed : int
+    settings : FitSettings, optional
+    executor : concurrent.futures.Executor, optional
+    progress : bool
+    """
+    import time
+    from dataclasses import asdict, replace
+
+    from beadcol.common.errors import ParameterError
+    from beadcol.fitting.design import SimCache
+    from beadcol.fitting.fit import FitSettings, fit_observed
+    from pathlib import Path
+
+    from beadcol.fitting.observed import ObservedRun
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ParameterError(f"n: expected an integer >= 1, got {n!r}")
+    lo, hi = (float(x) for x in eps_truth)
+    if not 0 < lo < hi < 1:
+        raise ParameterError(f"eps_truth: expected 0 < low < high < 1, got {lo}, {hi}")
+    settings = settings if settings is not None else FitSettings(eps_range=(0.85, 0.99))
+    snr = np.asarray(snr_db, float)
+    t_start = time.perf_counter()
+    cfg = {"kind": "video+audio", "n_frames": 300, "eps_truth": [lo, hi], "case": case,
+           "snr_db": [float(snr[0]), float(snr[1])], "seed": seed,
+           "settings": {k: (list(v) if isinstance(v, tuple) else v)
+                        for k, v in asdict(settings).items()}}
+    rows, row_path = _open_store(store, cfg, n)
+    resumed = len(rows)
+    cache = _CountingCache(SimCache(Path(store) / "sims"))
+
+    def job(i):
+        d = _draw(seed, i, lo, hi, "own")
+        u = float(np.random.default_rng([seed, i, 3]).uniform())
+        return {"index": i, "renderer": "synthetic_lab", "n_frames": 300, "case": case,
+                "snr_db": float(snr[0] + u * (snr[1] - snr[0])), **d}
+
+    import beadcol.acoustics
+    import beadcol.common
+    import beadcol.fitting
+    import beadcol.sim
+    import beadcol.vision
+    from beadcol.fitting.executor import source_hash
+    code = source_hash(beadcol.sim, beadcol.vision, beadcol.acoustics, beadcol.fitting,
+                       beadcol.common)
+
+    def fit(jb, got):
+        run = got["run"]
+        s = replace(settings, seed=(1_000_003 * seed + 7919 * jb["index"] + 1) % 2 ** 31)
+        cache.new = 0
+        t = time.perf_counter()
+        res = fit_observed([run], settings=s, executor=executor, sim_cache=cache)
+        fit_s = time.perf_counter() - t
+        new = cache.new
+        video = ObservedRun(folder=run.folder, name=run.name, experiment=run.experiment,
+                            conditions=run.conditions, summaries=[run.summary("video")],
+                            skipped=[])
+        rv = fit_observed([video], settings=s, executor=executor, sim_cache=cache)
+        sa = run.summary("audio")
+        return {**_fit_row(res, jb["eps"]), "eps_video": rv.eps, "eps_err_video": rv.eps_err,
+                "h_cm_measured_mm": float(run.summary("video").value[0]),
+                "t_fl_mean_periods": float(sa.value[0]), "fit_s": fit_s,
+                "new_simulations": new}
+
+    def row0(jb, got):
+        return {"index": jb["index"], "renderer": "synthetic_lab", "code": code,
+                "truth": jb["eps"], "eps_plate": jb["eps_plate"], "snr_db": jb["snr_db"],
+                "h_cm_true_mm": got["h_cm_true_mm"],
+                "t_fl_mean_periods_true": got["t_fl_mean_periods_true"],
+                "render_s": got["render_s"], "observe_s": got["observe_s"], "error": ""}
+
+    _stored_loop(rows, row_path, job, _render_and_observe_both, row0, fit, executor, progress,
+                 "combined coverage")
+    return _pipeline_result(rows, ("synthetic_lab",), resumed, t_start, store,
+                            analyser="vision + acoustics")
 
 
 def _as_stored(d):
