@@ -277,26 +277,33 @@ EDGE_FRAMES = 3000
 
 @dataclass
 class PipelineCoverageResult:
-    """Coverage of the fit's intervals through the whole pipeline (render -> vision -> fit).
+    """Coverage of the fit's intervals through the whole pipeline (render -> analysis -> fit).
 
     Attributes
     ----------
     coverage : CoverageResult or None
-        Over every fitted recording (None when none was fitted).
+        Over every fitted recording with a two-sided interval (None when there is none);
+        the fits that only bound eps are in :meth:`bounds`.
     by_renderer : dict
-        Forward model name -> CoverageResult of its recordings.
+        Forward model name -> CoverageResult of its recordings (two-sided ones).
     rows : DataFrame
         One row per recording: ``index``, ``renderer``, ``truth``, ``eps_plate``, ``eps``,
         ``eps_err``, ``lo68``, ``hi68``, ``lo95``, ``hi95``, ``rank``, ``chi2_dof``,
-        ``h_cm_measured_mm``, ``h_cm_true_mm``, ``render_s``, ``observe_s``, ``fit_s``,
+        ``chi2_check``, ``poor_fit``, ``bound_kind`` (``''``, ``'upper'`` or ``'lower'``),
+        ``eps_upper_95``, ``eps_lower_95``, ``render_s``, ``observe_s``, ``fit_s``,
         ``new_simulations``, ``error`` (why a recording was not fitted, else empty),
-        ``code`` (a hash of the sources of sim, vision, fitting and common that made it;
-        :meth:`summary` says when a resumed store holds rows of several).
+        ``code`` (a hash of the sources of the packages that made it; :meth:`summary` says
+        when a resumed store holds rows of several); videos also ``h_cm_measured_mm``,
+        ``h_cm_true_mm``; traces ``snr_db``, ``t_fl_mean_periods`` and
+        ``t_fl_std_periods`` (read by the analysis), ``t_fl_mean_err_periods``,
+        ``t_fl_mean_periods_true`` and ``t_fl_std_periods_true`` (the simulation's own).
     resumed : int
         Recordings read back from the store rather than fitted in this call.
     wall_s : float
         Wall time of this call.
     store : str
+    analyser : str
+        What read the recordings (``'vision'``, ``'acoustics'``), for the summary.
     """
 
     coverage: CoverageResult | None
