@@ -583,6 +583,7 @@ def _phase_fit(y, a, lf, lc, gain, t0s, r):
                     fm[j, col + 1] = e.imag
             col += 2 if abs(lm.imag) > 1e-9 else 1
         q_, _ = np.linalg.qr(fm)
+        q_ = np.ascontiguousarray(q_)  # numba's qr returns Fortran order
         qt = np.ascontiguousarray(q_.T)
         yr = y - (y @ q_) @ qt
         cr = cr - q_ @ (qt @ cr)
