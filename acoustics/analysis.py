@@ -474,7 +474,8 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                        engine=engine)
     echo_o[order] = echo.is_echo
     opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
-    cls = classify_clicks(feat, opens_o, use=~echo_o)
+    cls = classify_clicks(feat, opens_o, use=~echo_o, drive_phase_rad=(
+        None if frequency_hz is None else 2 * np.pi * frequency_hz * feat.onset_sample / fs))
     plate_o = cls.is_plate & ~echo_o
     search = None
     if second_pass and frequency_hz is not None:

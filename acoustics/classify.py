@@ -13,10 +13,17 @@ when the two classes are distinct -- centres at least 1.5x apart and Ashman's D
 above 2 -- and each holds at least 3 clicks; otherwise every click is a plate click.
 The plate's class is the one holding most of the clicks that open a chain (follow a
 quiet gap of the grouping rule): every flight ends with a landing, and a landing
-opens a chain, so landings outnumber the bead-bead clicks of mid-flight there --
-the one physical assumption of the stage.  (A landing's first click may itself
-carry the beads' modes -- a block landing as one cluster rings in both -- so the
-class's pitch is not assumed.)
+opens a chain, so landings outnumber the bead-bead clicks of mid-flight there.
+(A landing's first click may itself carry the beads' modes -- a block landing as
+one cluster rings in both -- so the class's pitch is not assumed.)  In a fluidized
+column that count misleads: the beads collide all through the flights, their clicks
+outnumber the landings several times and open chains about as often as the landings
+do.  So where the two classes open chains at like rates (the larger share less than
+:data:`OPENER_SHARE_RATIO` times the smaller; a block's chatter seldom opens one),
+the plate's class is the one whose clicks keep to the drive's phase the more (the
+length of the mean of ``exp(i 2 pi f t)`` over its clicks): a landing meets the
+plate while it moves in a part of its cycle, the beads meet each other at any
+phase -- given the drive's frequency; without it the count decides.
 """
 from __future__ import annotations
 
@@ -30,7 +37,11 @@ from beadcol.acoustics.condition import Band
 from beadcol.acoustics.detect import Events
 
 __all__ = ["ClickFeatures", "Classification", "Echoes", "click_features", "classify_clicks",
-           "find_echoes"]
+           "find_echoes", "OPENER_SHARE_RATIO"]
+
+#: Below this ratio of the two classes' chain-opening shares the drive's phase picks
+#: the plate's class (module docstring).
+OPENER_SHARE_RATIO = 1.5
 
 
 @dataclass
@@ -110,6 +121,24 @@ def group_delay_s(sos: np.ndarray, frequency_hz: float, sample_rate_hz: float) -
     return float(-d / (2 * dw) / sample_rate_hz)
 
 
+#: Times the trace's noise floor a bin must hold in the samples before a click's onset
+#: to count as the ringing of an earlier click (:func:`click_features`).
+_RINGING_FLOOR_X = 4.0
+
+
+def _short_psd(x: np.ndarray, starts: np.ndarray, L: int, fs: float) -> np.ndarray:
+    """Hann-windowed periodograms of the ``L`` samples from each start, a quadratic
+    fit removed first (the hum and the drift in so short a window), shape (K, L//2+1)."""
+    idx = np.clip(np.asarray(starts)[:, None] + np.arange(L), 0, x.size - 1)
+    seg = x[idx]
+    t = np.linspace(-1, 1, L)
+    basis = np.vstack([np.ones(L), t, t * t]).T
+    coef, *_ = np.linalg.lstsq(basis, seg.T, rcond=None)
+    seg = seg - (basis @ coef).T
+    win = np.hanning(L)
+    return np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
+
+
 def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "auto"
                    ) -> ClickFeatures:
     """Onset, amplitude and spectral centroid of every detected click.
@@ -139,21 +168,23 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     snr = 20 * np.log10(np.maximum(amp, 1e-300) / math.sqrt(events.noise_var))
     # short spectra of the raw samples from each onset
     L = int(2 ** np.clip(round(math.log2(0.6e-3 * fs)), 4, 8))
-    idx = np.clip(on[:, None] + np.arange(L), 0, x.size - 1)
-    seg = x[idx]
-    t = np.linspace(-1, 1, L)
-    basis = np.vstack([np.ones(L), t, t * t]).T
-    coef, *_ = np.linalg.lstsq(basis, seg.T, rcond=None)
-    seg = seg - (basis @ coef).T
-    win = np.hanning(L)
-    p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
+    p = _short_psd(x, on, L, fs)
     f = np.fft.rfftfreq(L, 1.0 / fs)
     floor = np.interp(f, band.freqs_hz, band.floor_psd)
-    # the bins where the training found the clicks' power: the others hold only noise
+    # what still rings from an earlier click (the plate's modes last milliseconds, and
+    # in a fluidized column the next click often comes within them): the L samples
+    # before the onset, where they stand well above the noise, are floor too
+    pre = _short_psd(x, np.maximum(on - L, 0), L, fs)
+    floor = np.where(pre > _RINGING_FLOOR_X * floor[None, :], pre, floor[None, :])
+    # the bins where the training found the clicks' power, above the drive's harmonics:
+    # the others hold only noise.  Not only the detection band's: where bead-bead clicks
+    # outnumber the landings the band may hold the beads' modes alone, and the plate's
+    # lower ones are what tell a landing apart.
     excess = np.interp(f, band.freqs_hz, band.excess_psd)
-    sel = (f >= band.low_hz) & (excess >= 0.02 * excess.max()) if excess.max() > 0 \
-        else f >= band.low_hz
-    ex = p[:, sel] - floor[sel]  # (unclipped: the noise's fluctuations average out)
+    above = f >= band.min_low_hz
+    top = float(excess[above].max()) if above.any() else 0.0
+    sel = above & (excess >= 0.02 * top) if top > 0 else above
+    ex = p[:, sel] - floor[:, sel]  # (unclipped: the noise's fluctuations average out)
     tot = ex.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         cen = np.where(tot > 0, (ex * f[sel]).sum(axis=1) / tot, np.nan)
@@ -165,7 +196,8 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
 
 def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_ratio: float = 1.5,
                     min_d: float = 2.0, min_class: int = 3, min_snr_db: float = 20.0,
-                    use: np.ndarray | None = None) -> Classification:
+                    use: np.ndarray | None = None,
+                    drive_phase_rad: np.ndarray | None = None) -> Classification:
     """Split the clicks into plate and bead-bead by their centroids (module docstring).
 
     Parameters
@@ -181,6 +213,9 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
         click's centroid is mostly the noise's); all are then assigned by it.
     use : ndarray of bool, shape (K,), optional
         The clicks that may train the split (e.g. not the echoes).
+    drive_phase_rad : ndarray, shape (K,), optional
+        Each click's drive phase (``2 pi f t``, rad): picks the plate's class where
+        the two open chains at like rates (module docstring).
     """
     c = features.centroid_hz
     k = c.size
@@ -210,6 +245,12 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
     low = np.log(np.where(ok, c, 1.0)) < split
     opens = np.asarray(opens_chain, bool) & train
     plate_low = np.count_nonzero(low & opens) >= np.count_nonzero(~low & opens)
+    if drive_phase_rad is not None:
+        share = [np.count_nonzero(m & opens) / max(np.count_nonzero(m & train), 1)
+                 for m in (low, ~low)]
+        if max(share) < OPENER_SHARE_RATIO * min(share):
+            z = np.exp(1j * np.asarray(drive_phase_rad, float))
+            plate_low = abs(z[low & train].mean()) >= abs(z[~low & train].mean())
     is_plate = ~ok | (low if plate_low else ~low)
     m_lo, m_hi = float(math.exp(lo.mean())), float(math.exp(hi.mean()))
     return Classification(is_plate=is_plate, split_hz=float(math.exp(split)),

@@ -98,6 +98,9 @@ class Band:
         docstring), which leave long background sounds out.
     segments : int
         Training segments used (a whole number of blocks).
+    min_low_hz : float
+        The lowest lower corner the training allowed (Hz): the bottom of the range
+        where the clicks' own spectra are read (:func:`.classify.click_features`).
     learned : bool
         False when the training found no excess power (a trace without clicks): the
         band is then the default ``[max(min_low_hz, 1 kHz), 0.4 fs]``.
@@ -112,6 +115,7 @@ class Band:
     excess_psd: np.ndarray = field(repr=False)
     segments: int
     learned: bool
+    min_low_hz: float = 300.0
 
     def summary(self) -> str:
         hi = f"{self.high_hz:.0f}" if self.high_hz is not None else "-"
@@ -201,7 +205,8 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     high = hi if hi < 0.4 * fs else None
     return Band(low_hz=float(lo), high_hz=None if high is None else float(high),
                 sos=butterworth_sos(fs, lo, high), sample_rate_hz=fs, freqs_hz=freqs,
-                floor_psd=floor, excess_psd=excess, segments=n_seg, learned=learned)
+                floor_psd=floor, excess_psd=excess, segments=n_seg, learned=learned,
+                min_low_hz=float(min_low_hz))
 
 
 def noise_statistics(sos: np.ndarray, window_samples: int, *, n_impulse: int = 4096,
