@@ -23,7 +23,9 @@ do.  So where the two classes open chains at like rates (the larger share less t
 the plate's class is the one whose clicks keep to the drive's phase the more (the
 length of the mean of ``exp(i 2 pi f t)`` over its clicks): a landing meets the
 plate while it moves in a part of its cycle, the beads meet each other at any
-phase -- given the drive's frequency; without it the count decides.
+phase -- given the drive's frequency, and where the two lengths differ by more than
+twice ``sqrt(1/n_1 + 1/n_2)`` (``n`` the classes' sizes; the length's scatter over
+``n`` random phases is about ``1/sqrt(n)``); otherwise the count decides.
 """
 from __future__ import annotations
 
@@ -250,7 +252,10 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
                  for m in (low, ~low)]
         if max(share) < OPENER_SHARE_RATIO * min(share):
             z = np.exp(1j * np.asarray(drive_phase_rad, float))
-            plate_low = abs(z[low & train].mean()) >= abs(z[~low & train].mean())
+            r_lo, r_hi = abs(z[low & train].mean()), abs(z[~low & train].mean())
+            n_lo, n_hi = np.count_nonzero(low & train), np.count_nonzero(~low & train)
+            if abs(r_lo - r_hi) > 2.0 * math.sqrt(1.0 / n_lo + 1.0 / n_hi):
+                plate_low = r_lo > r_hi
     is_plate = ~ok | (low if plate_low else ~low)
     m_lo, m_hi = float(math.exp(lo.mean())), float(math.exp(hi.mean()))
     return Classification(is_plate=is_plate, split_hz=float(math.exp(split)),
