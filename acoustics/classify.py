@@ -24,8 +24,9 @@ the plate's class is the one whose clicks keep to the drive's phase the more (th
 length of the mean of ``exp(i 2 pi f t)`` over its clicks): a landing meets the
 plate while it moves in a part of its cycle, the beads meet each other at any
 phase -- given the drive's frequency, and where the two lengths differ by more than
-twice ``sqrt(1/n_1 + 1/n_2)`` (``n`` the classes' sizes; the length's scatter over
-``n`` random phases is about ``1/sqrt(n)``); otherwise the count decides.
+1.5 ``sqrt(1/n_1 + 1/n_2)`` (``n`` the classes' training clicks; the difference of two
+lengths of like classes scatters by about 0.7 of that: 1.5 is about two of its
+standard deviations); otherwise the count decides.
 """
 from __future__ import annotations
 
@@ -44,6 +45,9 @@ __all__ = ["ClickFeatures", "Classification", "Echoes", "click_features", "class
 #: Below this ratio of the two classes' chain-opening shares the drive's phase picks
 #: the plate's class (module docstring).
 OPENER_SHARE_RATIO = 1.5
+#: How many ``sqrt(1/n_1 + 1/n_2)`` the classes' drive-phase coherence lengths must
+#: differ by for the phase to pick the plate's class (module docstring).
+_PHASE_SCATTER_X = 1.5
 
 
 @dataclass
@@ -254,7 +258,7 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
             z = np.exp(1j * np.asarray(drive_phase_rad, float))
             r_lo, r_hi = abs(z[low & train].mean()), abs(z[~low & train].mean())
             n_lo, n_hi = np.count_nonzero(low & train), np.count_nonzero(~low & train)
-            if abs(r_lo - r_hi) > 2.0 * math.sqrt(1.0 / n_lo + 1.0 / n_hi):
+            if abs(r_lo - r_hi) > _PHASE_SCATTER_X * math.sqrt(1.0 / n_lo + 1.0 / n_hi):
                 plate_low = r_lo > r_hi
     is_plate = ~ok | (low if plate_low else ~low)
     m_lo, m_hi = float(math.exp(lo.mean())), float(math.exp(hi.mean()))
