@@ -127,11 +127,6 @@ def group_delay_s(sos: np.ndarray, frequency_hz: float, sample_rate_hz: float) -
     return float(-d / (2 * dw) / sample_rate_hz)
 
 
-#: Times the trace's noise floor a bin must hold in the samples before a click's onset
-#: to count as the ringing of an earlier click (:func:`click_features`).
-_RINGING_FLOOR_X = 4.0
-
-
 def _short_psd(x: np.ndarray, starts: np.ndarray, L: int, fs: float) -> np.ndarray:
     """Hann-windowed periodograms of the ``L`` samples from each start, a quadratic
     fit removed first (the hum and the drift in so short a window), shape (K, L//2+1)."""
@@ -177,11 +172,6 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     p = _short_psd(x, on, L, fs)
     f = np.fft.rfftfreq(L, 1.0 / fs)
     floor = np.interp(f, band.freqs_hz, band.floor_psd)
-    # what still rings from an earlier click (the plate's modes last milliseconds, and
-    # in a fluidized column the next click often comes within them): the L samples
-    # before the onset, where they stand well above the noise, are floor too
-    pre = _short_psd(x, np.maximum(on - L, 0), L, fs)
-    floor = np.where(pre > _RINGING_FLOOR_X * floor[None, :], pre, floor[None, :])
     # the bins where the training found the clicks' power, above the drive's harmonics:
     # the others hold only noise.  Not only the detection band's: where bead-bead clicks
     # outnumber the landings the band may hold the beads' modes alone, and the plate's
@@ -190,7 +180,7 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     above = f >= band.min_low_hz
     top = float(excess[above].max()) if above.any() else 0.0
     sel = above & (excess >= 0.02 * top) if top > 0 else above
-    ex = p[:, sel] - floor[:, sel]  # (unclipped: the noise's fluctuations average out)
+    ex = p[:, sel] - floor[sel]  # (unclipped: the noise's fluctuations average out)
     tot = ex.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         cen = np.where(tot > 0, (ex * f[sel]).sum(axis=1) / tot, np.nan)
