@@ -5,7 +5,9 @@ trace near its detection, less the band's group delay) and a spectral centroid:
 a short Hann-windowed spectrum of the raw samples from its onset on (about 0.6 ms;
 a quadratic fit removed first, which takes the hum and the drift out of so short a
 window), less the noise floor learned by :mod:`.condition`, weighted over the
-bins above its lower corner.  Plate collisions ring in the plate's low modes,
+bins above its ``min_low_hz`` where the training found the clicks' power -- not the
+detection band's alone, which may hold only the beads' modes where their clicks
+outnumber the landings.  Plate collisions ring in the plate's low modes,
 bead-bead clicks in the beads' higher ones; the log-centroids of the clicks at least
 20 dB above the noise (a fainter click's centroid is mostly the noise's) are split in
 two by the threshold of least within-class variance (Otsu).  The split is used only
