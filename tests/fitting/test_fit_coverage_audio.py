@@ -172,9 +172,10 @@ def test_lab_traces_of_the_fluidized_column_place_eps(steel_clean):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the acoustic analysis misreads the first forward "
-                   "model's traces of a fluidized column (bead-bead clicks counted as plate "
-                   "impacts, faint landings missed: mean T_fl 10-57 % off), so eps with it")
+@pytest.mark.xfail(strict=True, reason="the acoustic analysis misses 15-20 % of the first "
+                   "forward model's landings of a fluidized column (inside other clicks' "
+                   "ringing) and takes faint bead-bead clicks for landings: on 20 such traces "
+                   "the intervals covered 30 % / 60 %, rmse 0.015")
 def test_every_trace_of_the_fluidized_column_places_eps(steel_clean):
     r = steel_clean
     assert r.bounds()["upper"] == 0, r.summary()
