@@ -960,11 +960,10 @@ def _render_and_observe_both(job: dict) -> dict:
     import tomllib
     from pathlib import Path
 
-    from beadcol.acoustics.synthetic import CollisionLog
     from beadcol.common.errors import InputError
     from beadcol.common.runfolder import write_experiment
     from beadcol.fitting.observed import observe_run
-    from beadcol.fitting.sim_audio import SimulatedRun, render_trace
+    from beadcol.fitting.sim_audio import recording_window, render_trace
     from beadcol.fitting.sim_vision import REFERENCE
     from beadcol.sim import Observables, SimParams, simulate
     from beadcol.vision.synthetic_lab import lab_case, render_lab_run
@@ -982,17 +981,7 @@ def _render_and_observe_both(job: dict) -> dict:
     tr = r.trajectory
     ts = tr.t_s.to_numpy(float)
     z = tr[[f"z{i + 1}_m" for i in range(g["beads"])]].to_numpy(float)
-    c = r.collisions
-    tc = c["t_s"].to_numpy()
-    keep = (tc >= t0) & (tc < t0 + dur)
-    imp = r.impacts
-    ti = imp.loc[imp["impact"].to_numpy(), "t_s"].to_numpy()
-    ti = ti[(ti >= t0) & (ti < t0 + dur)]
-    log = CollisionLog(t_s=tc[keep], pair=c["pair"].to_numpy().astype(np.int64)[keep],
-                       v_rel_m_s=c["v_rel_m_s"].to_numpy()[keep], frequency_hz=f,
-                       amplitude_mm=g["amplitude_mm"], landing_times_s=ti)
-    sim = SimulatedRun(log=log, t_start_s=t0, duration_s=dur, impact_times_s=ti,
-                       flight_times_s=np.diff(ti), gamma=p.gamma, result=r)
+    sim = recording_window(r, t0, dur)
     rng = np.random.default_rng(job["render_seed"])
     with tempfile.TemporaryDirectory(prefix="beadcol-both-") as tmp:
         fv, fa, folder = Path(tmp) / "v", Path(tmp) / "a", Path(tmp) / "run"

@@ -87,17 +87,26 @@ def simulate_collisions(gamma: float, *, frequency_hz: float = 25.0, duration_s:
     periods = int(math.ceil(dur * f)) + 2
     r = simulate(p, periods=transient_periods + periods, transient_periods=transient_periods,
                  seed=seed, observables=Observables(collisions=True, flight_times=True))
-    c = r.collisions
+    return recording_window(r, t0, dur)
+
+
+def recording_window(result, t_start_s: float, duration_s: float) -> SimulatedRun:
+    """The collision log and the plate impacts of a simulation's run over the window
+    ``[t_start_s, t_start_s + duration_s)`` (the result's ``collisions`` and ``impacts``
+    observables on)."""
+    p = result.params
+    t0, dur = float(t_start_s), float(duration_s)
+    c = result.collisions
     t = c["t_s"].to_numpy()
     keep = (t >= t0) & (t < t0 + dur)
-    imp = r.impacts
+    imp = result.impacts
     ti = imp.loc[imp["impact"].to_numpy(), "t_s"].to_numpy()
     ti = ti[(ti >= t0) & (ti < t0 + dur)]
     log = CollisionLog(t_s=t[keep], pair=c["pair"].to_numpy().astype(np.int64)[keep],
-                       v_rel_m_s=c["v_rel_m_s"].to_numpy()[keep], frequency_hz=f,
+                       v_rel_m_s=c["v_rel_m_s"].to_numpy()[keep], frequency_hz=p.frequency_hz,
                        amplitude_mm=p.amplitude_m * 1e3, landing_times_s=ti)
     return SimulatedRun(log=log, t_start_s=t0, duration_s=dur, impact_times_s=ti,
-                        flight_times_s=np.diff(ti), gamma=p.gamma, result=r)
+                        flight_times_s=np.diff(ti), gamma=p.gamma, result=result)
 
 
 DEMO_SIM = dict(gamma=4.1, frequency_hz=25.0, duration_s=8.0, beads=10, eps=0.6, eps_plate=1.0,

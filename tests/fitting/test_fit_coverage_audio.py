@@ -20,6 +20,7 @@ from beadcol.fitting.calibration import AUDIO_REGIMES, audio_pipeline_coverage
 from beadcol.fitting.design import _audio_segments
 from beadcol.fitting.fit import FitSettings
 from beadcol.fitting.observed import AUDIO_FLOOR_PERIODS, summarise_flights
+from tests.fitting._interrupt import interrupted_at_second_fit
 
 SMALL = FitSettings(stages=0, points=8, replicates=2, periods=400, check_replicates=2,
                     eps_range=AUDIO_REGIMES["aluminium-n10"]["eps_range"],
@@ -31,22 +32,7 @@ def slice_store(tmp_path_factory):
     """Two traces sharing a design; the first call interrupted in the second's fit."""
     store = tmp_path_factory.mktemp("apipe") / "store"
     kw = dict(regime="aluminium-n10", settings=SMALL, per_design=2, seed=4, duration_s=6.0)
-    import beadcol.fitting.fit as fitmod  # looked up when audio_pipeline_coverage is called
-    orig = fitmod.fit_observed
-    calls = []
-
-    def interrupted(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return orig(*a, **k)
-
-    fitmod.fit_observed = interrupted
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            audio_pipeline_coverage(2, store, **kw)
-    finally:
-        fitmod.fit_observed = orig
+    interrupted_at_second_fit(audio_pipeline_coverage, 2, store, **kw)
     stored = sorted(p.name for p in (store / "rows").iterdir())
     return store, kw, stored, audio_pipeline_coverage(2, store, **kw)
 

@@ -17,6 +17,7 @@ from beadcol.common.errors import ParameterError
 from beadcol.fitting import calibration
 from beadcol.fitting.calibration import pipeline_coverage
 from beadcol.fitting.fit import FitSettings
+from tests.fitting._interrupt import interrupted_at_second_fit
 
 SMALL = FitSettings(stages=0, points=10, replicates=3, periods=500, check_replicates=2,
                     eps_range=(0.85, 0.99), eps_plate_prior=None)
@@ -28,22 +29,7 @@ def slice_store(tmp_path_factory):
     """Three recordings in one group; the first call interrupted in the second's fit."""
     store = tmp_path_factory.mktemp("pipe") / "store"
     kw = dict(settings=SMALL, per_design=3, seed=5)
-    import beadcol.fitting.fit as fitmod  # pipeline_coverage looks the fit up when called
-    orig = fitmod.fit_observed
-    calls = []
-
-    def interrupted(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return orig(*a, **k)
-
-    fitmod.fit_observed = interrupted
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            pipeline_coverage(3, store, **kw)
-    finally:
-        fitmod.fit_observed = orig
+    interrupted_at_second_fit(pipeline_coverage, 3, store, **kw)
     stored_after_interrupt = sorted(p.name for p in (store / "rows").iterdir())
     res = pipeline_coverage(3, store, **kw)
     return store, kw, stored_after_interrupt, res
