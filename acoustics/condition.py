@@ -129,6 +129,28 @@ def _expected_order_statistic(n: int, r: int) -> float:
     return sum(1.0 / i for i in range(n - r + 1, n + 1))
 
 
+def _rth_smallest(a: np.ndarray, r: int) -> np.ndarray:
+    """The ``r``-th smallest of ``a`` along its axis 1 (shape (n, K, B) -> (n, B)): the
+    ``r`` smallest kept in order while the ``K`` slices are merged in, elementwise
+    (``numpy.partition(a, r - 1, axis=1)[:, r - 1]`` without its per-row cost)."""
+    low = [np.full(a[:, 0].shape, np.inf) for _ in range(r)]
+    for k in range(a.shape[1]):
+        v = a[:, k]
+        for i in range(r):
+            lo = np.minimum(low[i], v)
+            v = np.maximum(low[i], v)
+            low[i] = lo
+    return low[r - 1]
+
+
+def _median_rows(a: np.ndarray) -> np.ndarray:
+    """``numpy.median(a, axis=1)`` from a sort of each row (numpy's sort is vectorised;
+    its selection, per row, is several times slower here); the same values."""
+    s = np.sort(a, axis=1)
+    n = s.shape[1]
+    return s[:, n // 2] if n % 2 else (s[:, n // 2 - 1] + s[:, n // 2]) / 2
+
+
 def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.0,
                segments: int = 384, segment_s: float = 5e-3, block: int = 8) -> Band:
     """Learn the detection band of a microphone trace (see the module docstring).
@@ -168,22 +190,22 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     n_blk = n_seg // K
     n_seg = n_blk * K
     first = np.linspace(0, x.size - K * L, n_blk).astype(np.int64)
-    starts = (first[:, None] + L * np.arange(K)[None, :]).ravel()
-    seg = np.lib.stride_tricks.sliding_window_view(x, L)[starts]  # (rows copied whole)
-    seg = seg - seg.mean(axis=1, keepdims=True)
+    # each block's K segments are contiguous: one slice copied per block
+    seg = np.concatenate([x[a: a + K * L] for a in first]).reshape(n_seg, L)
+    seg -= seg.mean(axis=1, keepdims=True)
     win = np.hanning(L)
     p = np.abs(np.fft.rfft(seg * win, axis=1)) ** 2 / (fs * np.sum(win ** 2))
     freqs = np.fft.rfftfreq(L, 1.0 / fs)
     B = freqs.size
     # per block and bin: the lower quartile over the block's K segments -> rows (n_blk * B, K)
-    by_block = p.reshape(n_blk, K, B).transpose(0, 2, 1).reshape(n_blk * B, K)
     r = max(1, K // 4)  # the lower quartile
-    q = np.partition(by_block, r - 1, axis=1)[:, r - 1]
-    short_floor = (q.reshape(n_blk, B) / _expected_order_statistic(K, r)).mean(axis=0)
-    short_excess = np.maximum(p.mean(axis=0) - short_floor, 0.0)
+    q = _rth_smallest(p.reshape(n_blk, K, B), r)
+    short_floor = (q / _expected_order_statistic(K, r)).mean(axis=0)
+    mean_p = p.mean(axis=0)
+    short_excess = np.maximum(mean_p - short_floor, 0.0)
     # the whole trace's noise per bin (what the click features subtract): the median
-    floor = np.median(p, axis=0) / math.log(2.0)
-    excess = np.maximum(p.mean(axis=0) - floor, 0.0)
+    floor = _median_rows(p.T) / math.log(2.0)
+    excess = np.maximum(mean_p - floor, 0.0)
     k_lo = int(np.searchsorted(freqs, min_low_hz))
     k_hi = int(np.searchsorted(freqs, 0.45 * fs, side="right"))
     e, f2 = short_excess[k_lo:k_hi], short_floor[k_lo:k_hi] ** 2

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from beadcol.acoustics.condition import _expected_order_statistic, learn_band
+from beadcol.acoustics.condition import (_expected_order_statistic, _median_rows,
+                                        _rth_smallest, learn_band)
 from beadcol.common.errors import ParameterError
 
 
@@ -22,6 +23,25 @@ def test_expected_order_statistic_matches_sampling(n, seed):
         want = _expected_order_statistic(n, r)
         se = s[:, r - 1].std() / math.sqrt(s.shape[0])
         assert abs(s[:, r - 1].mean() - want) < 5 * se
+
+
+@given(n=st.integers(1, 6), k=st.integers(1, 12), b=st.integers(1, 9), seed=st.integers(0, 2 ** 31),
+       ties=st.booleans())
+@settings(max_examples=60, deadline=None)
+def test_order_statistics_equal_numpys(n, k, b, seed, ties):
+    """The training's order statistics are numpy's to the bit: the r-th smallest of each
+    block's segments (``numpy.partition``) and each bin's median (``numpy.median``), with
+    ties and odd or even counts."""
+    rng = np.random.default_rng(seed)
+    a = rng.exponential(size=(n, k, b))
+    if ties:
+        a = np.round(a, 1)
+    for r in range(1, k + 1):
+        want = np.partition(a, r - 1, axis=1)[:, r - 1, :]
+        assert np.array_equal(_rth_smallest(a, r), want)
+    m = a.reshape(n * k, b)
+    assert np.array_equal(_median_rows(np.ascontiguousarray(m.T)), np.median(m, axis=0))
+    assert np.array_equal(_median_rows(m.T), np.median(m, axis=0))
 
 
 def test_expected_order_statistic_closed_forms():
