@@ -899,7 +899,13 @@ def _inelastic_next(t_land, omega, gamma, g, phi0, out):
             v0 = a * omega * math.cos(omega * t_off + phi0[p])
             tau = dt
             for _ in range(64 * 4):
-                h = z0 + v0 * tau - 0.5 * g * tau * tau - a * math.sin(omega * (t_off + tau) + phi0[p])
+                par = z0 + v0 * tau - 0.5 * g * tau * tau
+                # above the plate's crest the step needs no sine: ``par - a > 0`` implies
+                # ``par - a sin(.) > 0`` in floating point too (rounding is monotonic)
+                if par - a > 0.0:
+                    tau += dt
+                    continue
+                h = par - a * math.sin(omega * (t_off + tau) + phi0[p])
                 if h <= 0.0:
                     break
                 tau += dt

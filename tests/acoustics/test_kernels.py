@@ -152,6 +152,24 @@ def test_inelastic_next_agrees_with_reference_and_the_renderer():
     np.testing.assert_allclose(a[0], t[1:], rtol=0, atol=1e-6)
 
 
+@given(gamma=st.floats(1.02, 12.0), f=st.floats(5.0, 120.0), seed=st.integers(0, 2 ** 31))
+@settings(max_examples=25, deadline=None)
+def test_inelastic_next_equals_reference_over_drives(gamma, f, seed):
+    """Over drives from barely above Gamma = 1 to high Gamma (flights of up to several
+    periods, marched above the plate's crest without a sine): the kernel's landings
+    equal the reference's to 1e-9 s."""
+    import math
+    from beadcol.acoustics._kernels import _inelastic_next, _inelastic_next_py
+    from beadcol.common.constants import G_M_S2
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0.0, 2.0, 30))
+    phi = rng.uniform(0.0, 2 * math.pi, 3)
+    a, b = np.empty((3, t.size)), np.empty((3, t.size))
+    _inelastic_next(t, 2 * math.pi * f, gamma, G_M_S2, phi, a)
+    _inelastic_next_py(t, 2 * math.pi * f, gamma, G_M_S2, phi, b)
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("hp, lp, lp_order", [(2, None, 2), (4, None, 2), (4, 9000.0, 2),
                                               (4, 9000.0, 4)])
 def test_filters_of_one_to_four_sections_equal_their_reference_to_the_bit(rng, hp, lp, lp_order):
