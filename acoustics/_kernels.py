@@ -281,65 +281,97 @@ def _windows_over_py(s, mu, w, r_t, jump, lo, hi, first, last, peak):
 # --------------------------------------------------------------------------------------
 # zero-phase windows
 # --------------------------------------------------------------------------------------
+ROW_LANES = 16
+"""Windows :func:`_filtfilt_rows` filters side by side, as ``timing.zero_phase_windows``
+calls it (the compiler's vector lanes; passed at run time, a count the compiler does not
+see vectorises better)."""
+
+
 @jit
-def _filtfilt_rows(sos, x, starts, pad, out):
+def _filtfilt_rows(sos, x, starts, pad, out, lanes):
     """Zero-phase band-passed windows (main body of ``timing.zero_phase_windows``).
 
     Row k of ``out`` (shape (K, L)) is samples ``starts[k] .. starts[k] + L`` of
     ``x`` filtered forwards and then backwards by ``sos``, over the window widened by
     ``pad`` samples each side (mirrored at the trace's ends) and with the window's
     mean removed first; the widening absorbs both passes' start-up transients.
+
+    ``lanes`` windows at a time, one per column of a buffer: each step of the recursion
+    runs on all of them, which the compiler vectorises.  Each window's arithmetic is
+    :func:`_sos_py`'s, in its order (a short last group repeats its last window).
     """
-    c = _cascade(sos)
     m = sos.shape[0]
+    if m > MAX_SECTIONS:
+        raise ValueError("at most 4 second-order sections")
+    n = x.size
     length = out.shape[1]
     w = length + 2 * pad
-    buf = np.empty((2, w))
-    # two rows at a time, side by side: two independent recursions keep the core busy
-    # (each row's arithmetic is unchanged; an odd last row is paired with itself)
-    for k0 in range(0, starts.size, 2):
-        k1 = min(k0 + 1, starts.size - 1)
-        m0 = _mirrored(x, starts[k0] - pad, buf[0])
-        m1 = _mirrored(x, starts[k1] - pad, buf[1])
-        za = _REST
-        zb = _REST
+    n_rows = starts.size
+    G = max(1, lanes)
+    b0, b1, b2, a1, a2 = np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    for s in range(m):
+        b0[s], b1[s], b2[s], a1[s], a2[s] = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+    buf = np.empty((w, G))
+    mean = np.empty(G)
+    z0, z1, v = np.empty((m, G)), np.empty((m, G)), np.empty(G)
+    for k0 in range(0, n_rows, G):
+        for g in range(G):
+            a = starts[min(k0 + g, n_rows - 1)] - pad
+            acc = 0.0
+            for i in range(w):  # (the index mirrored at the trace's ends; summed in order)
+                j = a + i
+                if j < 0:
+                    j = -j
+                if j >= n:
+                    j = 2 * (n - 1) - j
+                if j < 0:
+                    j = 0
+                buf[i, g] = x[j]
+                acc += x[j]
+            mean[g] = acc / w
+        # forwards, the mean removed, then backwards, each from rest
+        for s in range(m):
+            for g in range(G):
+                z0[s, g] = 0.0
+                z1[s, g] = 0.0
         for i in range(w):
-            va, za = _cascade_step(c, za, buf[0, i] - m0, m)
-            vb, zb = _cascade_step(c, zb, buf[1, i] - m1, m)
-            buf[0, i] = va
-            buf[1, i] = vb
-        za = _REST
-        zb = _REST
+            row = buf[i]
+            for g in range(G):
+                v[g] = row[g] - mean[g]
+            for s in range(m):
+                c0, c1, c2, d1, d2 = b0[s], b1[s], b2[s], a1[s], a2[s]
+                zs0, zs1 = z0[s], z1[s]
+                for g in range(G):
+                    y = c0 * v[g] + zs0[g]
+                    zs0[g] = c1 * v[g] - d1 * y + zs1[g]
+                    zs1[g] = c2 * v[g] - d2 * y
+                    v[g] = y
+            for g in range(G):
+                row[g] = v[g]
+        for s in range(m):
+            for g in range(G):
+                z0[s, g] = 0.0
+                z1[s, g] = 0.0
         for i in range(w - 1, -1, -1):
-            va, za = _cascade_step(c, za, buf[0, i], m)
-            vb, zb = _cascade_step(c, zb, buf[1, i], m)
-            buf[0, i] = va
-            buf[1, i] = vb
-        for i in range(length):
-            out[k0, i] = buf[0, pad + i]
-            out[k1, i] = buf[1, pad + i]
+            row = buf[i]
+            for g in range(G):
+                v[g] = row[g]
+            for s in range(m):
+                c0, c1, c2, d1, d2 = b0[s], b1[s], b2[s], a1[s], a2[s]
+                zs0, zs1 = z0[s], z1[s]
+                for g in range(G):
+                    y = c0 * v[g] + zs0[g]
+                    zs0[g] = c1 * v[g] - d1 * y + zs1[g]
+                    zs1[g] = c2 * v[g] - d2 * y
+                    v[g] = y
+            for g in range(G):
+                row[g] = v[g]
+        for g in range(min(G, n_rows - k0)):
+            for i in range(length):
+                out[k0 + g, i] = buf[pad + i, g]
 
 
-@jit
-def _mirrored(x, a, buf):
-    """``buf[i] = x[a + i]``, the index mirrored at the trace's ends; returns the mean of
-    ``buf`` (summed in index order)."""
-    n = x.size
-    mean = 0.0
-    for i in range(buf.size):
-        j = a + i
-        if j < 0:
-            j = -j
-        if j >= n:
-            j = 2 * (n - 1) - j
-        if j < 0:
-            j = 0
-        buf[i] = x[j]
-        mean += x[j]
-    return mean / buf.size
-
-
-def _filtfilt_rows_py(sos, x, starts, pad, out):
+def _filtfilt_rows_py(sos, x, starts, pad, out, lanes=1):
     n, length = x.size, out.shape[1]
     for k, s0 in enumerate(starts):
         j = np.arange(s0 - pad, s0 + length + pad)

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from beadcol.acoustics._kernels import kernels
+from beadcol.acoustics._kernels import ROW_LANES, kernels
 from beadcol.acoustics.condition import butterworth_sos
 from beadcol.common.errors import ParameterError
 
@@ -116,7 +116,7 @@ def zero_phase_windows(x: np.ndarray, sos: np.ndarray, starts: np.ndarray, lengt
     shape (K, length) (see :func:`beadcol.acoustics._kernels._filtfilt_rows`)."""
     out = np.empty((len(starts), int(length)))
     kernels(engine).filtfilt_rows(np.ascontiguousarray(sos), np.ascontiguousarray(x),
-                                  np.asarray(starts, dtype=np.int64), int(pad), out)
+                                  np.asarray(starts, dtype=np.int64), int(pad), out, ROW_LANES)
     return out
 
 

@@ -51,7 +51,7 @@ def test_filtfilt_rows_agree_and_are_zero_phase(rng):
     x = rng.standard_normal(4000)
     starts = np.array([0, 5, 1500, 3900], dtype=np.int64)
     a, b = np.empty((4, 80)), np.empty((4, 80))
-    k._filtfilt_rows(sos, x, starts, 300, a)
+    k._filtfilt_rows(sos, x, starts, 300, a, k.ROW_LANES)
     k._filtfilt_rows_py(sos, x, starts, 300, b)
     np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
     # inside the trace (no mirroring) a row is scipy's filter run forwards then backwards
@@ -59,6 +59,27 @@ def test_filtfilt_rows_agree_and_are_zero_phase(rng):
     w = x[1200:1880] - x[1200:1880].mean()
     ref = sosfilt(sos, sosfilt(sos, w)[::-1])[::-1]
     np.testing.assert_allclose(a[2], ref[300:380], rtol=1e-9, atol=1e-12)
+
+
+@given(rows=st.integers(1, 40), lanes=st.integers(1, 20), length=st.integers(1, 60),
+       pad=st.integers(0, 40), sections=st.sampled_from([(2, None), (4, None), (4, 9000.0)]),
+       seed=st.integers(0, 2 ** 31))
+@settings(max_examples=40, deadline=None)
+def test_filtfilt_rows_side_by_side_equal_the_reference_to_the_bit(rows, lanes, length, pad,
+                                                                   sections, seed):
+    """Windows filtered side by side in lanes (any count, a short last group, windows
+    mirrored at either end of the trace) are those filtered one at a time to the bit,
+    and the reference's (its mean summed pairwise) to rounding."""
+    rng = np.random.default_rng(seed)
+    sos = butterworth_sos(50e3, 800.0, sections[1], high_pass_order=sections[0])
+    x = rng.standard_normal(int(rng.integers(length + 2 * pad + 2, 600))) + 0.3
+    starts = rng.integers(-pad - 5, x.size + 5, rows).astype(np.int64)
+    a, one, b = np.empty((rows, length)), np.empty((rows, length)), np.empty((rows, length))
+    k._filtfilt_rows(sos, x, starts, pad, a, lanes)
+    k._filtfilt_rows(sos, x, starts, pad, one, 1)
+    k._filtfilt_rows_py(sos, x, starts, pad, b)
+    assert np.array_equal(a, one)
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
 
 
 def _aic_argmin_brute(w, lo, hi):
