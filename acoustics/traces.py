@@ -222,15 +222,24 @@ def _open_wav(path: Path) -> TraceReader:
         if kind == "float":
             return np.ascontiguousarray(raw).view("<f4" if bits == 32 else "<f8")[:, 0] \
                 .astype(np.float64)
+        # (one float array, converted in place: the same values as the expressions
+        # ``(v - 128) / 128`` and ``v / 2**(bits - 1)``)
         if bits == 8:
-            return (raw[:, 0].astype(np.float64) - 128.0) * (1.0 / 128.0)
+            out = raw[:, 0].astype(np.float64)
+            out -= 128.0
+            out *= 1.0 / 128.0
+            return out
         if bits == 24:
             v = (raw[:, 0].astype(np.int32) | (raw[:, 1].astype(np.int32) << 8)
                  | (raw[:, 2].astype(np.int32) << 16))
             v = np.where(v >= 1 << 23, v - (1 << 24), v)
-            return v.astype(np.float64) * (1.0 / float(1 << 23))
+            out = v.astype(np.float64)
+            out *= 1.0 / float(1 << 23)
+            return out
         v = np.ascontiguousarray(raw).view("<i2" if bits == 16 else "<i4")[:, 0]
-        return v.astype(np.float64) * (1.0 / float(1 << (bits - 1)))
+        out = v.astype(np.float64)
+        out *= 1.0 / float(1 << (bits - 1))
+        return out
 
     return TraceReader(path=path, sample_rate_hz=float(rate), n_samples=int(n), n_channels=nch,
                        unit="FS" if kind == "int" else "1", format="wav",

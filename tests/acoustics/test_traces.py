@@ -25,6 +25,19 @@ def test_wav_int_roundtrip(tmp_path, rng, bits, ch):
         np.testing.assert_array_equal(tr.read_channel(c, 17, 2999), tr.read()[17:2999, c])
 
 
+@pytest.mark.parametrize("bits", [8, 16, 32])
+def test_wav_int_samples_are_the_codes_over_full_scale(tmp_path, rng, bits):
+    """Each PCM sample reads as its integer code over full scale, exactly (the codes
+    read by scipy's WAV reader, written apart from ours)."""
+    from scipy.io import wavfile
+    write_wav(tmp_path / "a.wav", _signal(rng, ch=2), 48000.0, bits=bits)
+    _, codes = wavfile.read(tmp_path / "a.wav")
+    codes = codes.astype(np.int64) - (128 if bits == 8 else 0)
+    tr = open_trace(tmp_path / "a.wav")
+    for c in range(2):
+        assert np.array_equal(tr.read_channel(c), codes[:, c] / float(1 << (bits - 1)))
+
+
 def test_wav_float_and_extensible(tmp_path, rng):
     from scipy.io import wavfile
     x = _signal(rng).astype(np.float32)
