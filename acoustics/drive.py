@@ -42,7 +42,7 @@ from beadcol.acoustics._kernels import kernels
 from beadcol.common.errors import InputError, ParameterError
 from beadcol.common.runfolder import G_M_S2
 
-__all__ = ["DriveFit", "fit_drive_channel", "check_drive", "fit_inelastic_phase",
+__all__ = ["DriveFit", "fit_drive_channel", "check_drive", "fit_inelastic_phase", "fit_line",
            "rayleigh_z"]
 
 
@@ -224,6 +224,21 @@ class _LandingDelay:
             v[bad] = self._exact(p[bad])
         out[go] = v
         return out
+
+
+def fit_line(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least-squares line ``y = intercept + slope t`` through points (a clock's drift off
+    the drive: impacts' deviations from their due instants over time).
+
+    Returns ``(slope, intercept)``, as ``numpy.polyfit(t, y, 1)`` (to rounding), from the
+    centred sums: a few array passes in place of a least-squares solver.  ``t`` must
+    hold two distinct values or more.
+    """
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    tm, ym = t.mean(), y.mean()
+    dt = t - tm
+    slope = float(dt @ (y - ym) / (dt @ dt))
+    return slope, float(ym - slope * tm)
 
 
 def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: float,

@@ -94,3 +94,30 @@ def test_landing_delay_table_agrees_with_the_kernel(gamma, seed):
     kernels("numba").inelastic_next(t, w, gamma, G_M_S2, phi, exact)
     got = t[None, :] + _LandingDelay(w, gamma, kernels("numba"))(w * t[None, :] + phi[:, None])
     assert np.max(np.abs(got - exact)) < 1e-6
+
+
+@given(n=st.integers(2, 60), scale=st.floats(1e-3, 1e3), offset=st.floats(-10.0, 10.0),
+       seed=st.integers(0, 2 ** 31))
+@settings(max_examples=50, deadline=None)
+def test_fit_line_is_least_squares(n, scale, offset, seed):
+    """The drift line against the exact least-squares line (rational arithmetic on the
+    same points) and against numpy's polynomial fit, to rounding; exact on a line."""
+    from fractions import Fraction
+    from beadcol.acoustics.drive import fit_line
+    rng = np.random.default_rng(seed)
+    t = scale * (offset + np.sort(rng.uniform(0.0, 1.0, n)))
+    if np.ptp(t) < 1e-3 * scale:
+        return
+    y = 1e-4 * rng.standard_normal(n) + 3e-5 * t / scale
+    slope, icpt = fit_line(t, y)
+    tf, yf = [Fraction(v) for v in t], [Fraction(v) for v in y]
+    tm, ym = sum(tf) / n, sum(yf) / n
+    s_ex = sum((a - tm) * (b - ym) for a, b in zip(tf, yf)) / sum((a - tm) ** 2 for a in tf)
+    i_ex = ym - s_ex * tm
+    span = float(np.abs(y).max())
+    for fit in ((slope, icpt), tuple(np.polyfit(t, y, 1))):
+        line = fit[1] + fit[0] * t
+        exact = np.array([float(i_ex + s_ex * a) for a in tf])
+        np.testing.assert_allclose(line, exact, rtol=0, atol=1e-10 * span)
+    s2, i2 = fit_line(t, 2.5 - 0.75 * t)
+    assert s2 == pytest.approx(-0.75, rel=1e-9) and i2 == pytest.approx(2.5, rel=1e-9)
