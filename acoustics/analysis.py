@@ -38,7 +38,8 @@ from beadcol.acoustics.classify import (ClickFeatures, classify_clicks, click_fe
 from beadcol.acoustics.condition import learn_band
 from beadcol.acoustics._matched import matched_filter
 from beadcol.acoustics.detect import detect_events, locked_search
-from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
+from beadcol.acoustics.drive import (DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase,
+                                    fit_line)
 from beadcol.acoustics.timing import time_impacts
 from beadcol.acoustics.traces import TraceReader, open_trace
 from beadcol.common.errors import InputError, ParameterError, check_finite
@@ -331,7 +332,7 @@ def _drift_line(t: np.ndarray, dev: np.ndarray) -> np.ndarray:
         use = np.abs(dev - line) <= _SLIP_S
         if use.sum() < 3 or np.ptp(t[use]) <= 0:
             break
-        slope, icpt = np.polyfit(t[use], dev[use], 1)
+        slope, icpt = fit_line(t[use], dev[use])
         line = icpt + slope * t
     return line
 
