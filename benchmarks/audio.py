@@ -254,31 +254,46 @@ def targets_met(row: dict) -> list[str]:
 
 def _speed(duration_s, repeats, seed):
     """Throughput on one trace (50 kHz, 8 bit, period 2, 20 dB): audio s per wall s, and
-    each stage's median time from the analysis' ``on_stage`` hook."""
+    each stage's median time from the analysis' ``on_stage`` hook; the same in CPU time
+    of this thread (``time.thread_time``: what the other processes of a shared machine
+    take from it does not count), the stages' read at each call of the hook."""
     from beadcol import acoustics
     from beadcol.acoustics.traces import open_trace
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp) / "speed"
         _render_ours(d, "period2", "none", 20.0, duration_s, np.random.default_rng(seed))
         acoustics.analyse_run(d)  # warm-up: numba cache, imports
-        t_an, t_rd, stages = [], [], []
+        t_an, t_rd, stages, t_cpu, stages_cpu = [], [], [], [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
             tr = open_trace(d / "mic.wav")
             tr.read_channel(0)
             t_rd.append(time.perf_counter() - t0)
             got: dict[str, float] = {}
-            hook = lambda name, sec: got.__setitem__(name, got.get(name, 0.0) + sec)
-            t0 = time.perf_counter()
+            cpu: dict[str, float] = {}
+            last = [0.0]
+
+            def hook(name, sec):
+                now = time.thread_time()
+                got[name] = got.get(name, 0.0) + sec
+                cpu[name] = cpu.get(name, 0.0) + now - last[0]
+                last[0] = now
+            t0, last[0] = time.perf_counter(), time.thread_time()
+            c0 = last[0]
             r = acoustics.analyse_run(d, on_stage=hook)
             r.to_dict()
+            t_cpu.append(time.thread_time() - c0)
             t_an.append(time.perf_counter() - t0)
             stages.append(got)
-    med = float(np.median(t_an))
+            stages_cpu.append(cpu)
+    med, med_cpu = float(np.median(t_an)), float(np.median(t_cpu))
     return dict(duration_s=duration_s, analysis_ms=med * 1e3, x_realtime=duration_s / med,
                 read_x=duration_s / float(np.median(t_rd)),
                 stages_ms={k: 1e3 * float(np.median([s.get(k, 0.0) for s in stages]))
-                           for k in stages[0]})
+                           for k in stages[0]},
+                analysis_cpu_ms=med_cpu * 1e3, x_realtime_cpu=duration_s / med_cpu,
+                stages_cpu_ms={k: 1e3 * float(np.median([s.get(k, 0.0) for s in stages_cpu]))
+                               for k in stages_cpu[0]})
 
 
 def _cell(r):
@@ -317,6 +332,10 @@ def run(args) -> int:
     print(f"speed: {sp['duration_s']:g}-s trace analysed in {sp['analysis_ms']:.1f} ms: "
           f"{sp['x_realtime']:.0f}x real time (reading the file alone {sp['read_x']:.0f}x); "
           f"stages ms {({k: round(v, 2) for k, v in sp['stages_ms'].items()})}")
+    print(f"speed, CPU time of this thread: {sp['analysis_cpu_ms']:.1f} ms, "
+          f"{sp['x_realtime_cpu']:.0f}x real time; stages ms "
+          f"{({k: round(v, 2) for k, v in sp['stages_cpu_ms'].items()})} (read: from the "
+          "call, with experiment.toml)")
     print(f"{args.draws} draw(s) of {args.duration_s:g} s per case; per model: missed/impacts, "
           "false, refused runs, timing bias and jitter (us), T_fl mean and count error (%, "
           "worst draw), branches, targets")
