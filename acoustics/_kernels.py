@@ -372,6 +372,7 @@ def _filtfilt_rows(sos, x, starts, pad, out, lanes):
 
 
 def _filtfilt_rows_py(sos, x, starts, pad, out, lanes=1):
+    # (one window at a time, whatever ``lanes``; its mean summed pairwise, by numpy)
     n, length = x.size, out.shape[1]
     for k, s0 in enumerate(starts):
         j = np.arange(s0 - pad, s0 + length + pad)
