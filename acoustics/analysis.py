@@ -33,9 +33,9 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from beadcol.acoustics.classify import (ClickFeatures, classify_clicks, click_features,
-                                        find_echoes)
-from beadcol.acoustics.condition import learn_band
+from beadcol.acoustics.classify import (ClickFeatures, assign_clicks, classify_clicks,
+                                        click_features, find_echoes)
+from beadcol.acoustics.condition import butterworth_sos, learn_band
 from beadcol.acoustics._matched import matched_filter
 from beadcol.acoustics.detect import detect_events, locked_search
 from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
@@ -67,6 +67,11 @@ _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
 (:meth:`.detect.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
+_PLATE_BAND_X = 1.6
+"""The plate's band, where the detection band misses it: its class's centroid times and
+over this, below the split."""
+_PLATE_BAND_SAME_S = 0.3e-3
+"""A click the plate's band finds within this (s) of a click found already is that click."""
 _SLIP_S = 0.2e-3
 """An impact timed farther than this (s) from its branch's phase, whose coarse onset was
 on it, slipped by ringing cycles in the timing stage (:func:`_unslip`)."""
@@ -477,6 +482,36 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     cls = classify_clicks(feat, opens_o, use=~echo_o, drive_phase_rad=(
         None if frequency_hz is None else 2 * np.pi * frequency_hz * feat.onset_sample / fs))
     plate_o = cls.is_plate & ~echo_o
+    plate_band = None
+    if cls.split_hz is not None and cls.plate_hz < cls.split_hz:
+        # a landing in the ringing of a bead-bead click rises in the plate's band, which
+        # the detection band may miss (where bead-bead clicks outnumber the landings) or
+        # share with the beads' louder modes: the same detector run on that band finds it
+        lo2 = max(band.min_low_hz, cls.plate_hz / _PLATE_BAND_X)
+        hi2 = min(cls.split_hz, cls.plate_hz * _PLATE_BAND_X)
+        if hi2 > 1.2 * lo2:
+            plate_band = replace(band, low_hz=float(lo2), high_hz=float(hi2),
+                                 sos=butterworth_sos(fs, lo2, hi2))
+            ev2 = detect_events(x, fs, plate_band, alpha=alpha,
+                                window_s=min(ev.window_blocks * ev.block_samples / fs, 1e-3),
+                                engine=engine)
+            f2 = click_features(x, ev2, band, engine=engine)
+            t_all = np.sort(feat.onset_sample)
+            i = np.clip(np.searchsorted(t_all, f2.onset_sample), 1, max(t_all.size - 1, 1))
+            near = np.minimum(np.abs(t_all[i - 1] - f2.onset_sample),
+                              np.abs(t_all[np.minimum(i, t_all.size - 1)] - f2.onset_sample))
+            new = (near > _PLATE_BAND_SAME_S * fs) & assign_clicks(f2, cls)
+            if new.any():
+                feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(f2, n)[new]])
+                                       for n in _FEATURES))
+                plate_o = np.concatenate([plate_o, np.ones(int(new.sum()), bool)])
+                order = np.argsort(feat.onset_sample, kind="stable")
+                echo_o = np.zeros(order.size, bool)
+                echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order],
+                                   min_delay_s=gap_s, engine=engine)
+                echo_o[order] = echo.is_echo
+                plate_o &= ~echo_o
+                opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     search = None
     if second_pass and frequency_hz is not None:
         t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)

@@ -41,8 +41,8 @@ from beadcol.acoustics._kernels import kernels
 from beadcol.acoustics.condition import Band
 from beadcol.acoustics.detect import Events
 
-__all__ = ["ClickFeatures", "Classification", "Echoes", "click_features", "classify_clicks",
-           "find_echoes", "OPENER_SHARE_RATIO"]
+__all__ = ["ClickFeatures", "Classification", "Echoes", "assign_clicks", "click_features",
+           "classify_clicks", "find_echoes", "OPENER_SHARE_RATIO"]
 
 #: Below this ratio of the two classes' chain-opening shares the drive's phase picks
 #: the plate's class (module docstring).
@@ -182,7 +182,15 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     above = f >= band.min_low_hz
     top = float(excess[above].max()) if above.any() else 0.0
     sel = above & (excess >= 0.02 * top) if top > 0 else above
-    ex = p[:, sel] - floor[sel]  # (unclipped: the noise's fluctuations average out)
+    # what the click adds: its spectrum less the ringing it starts in (the same length
+    # just before its onset) where that ringing stands above the noise, else less the
+    # noise floor (unclipped: the noise's fluctuations average out)
+    gap = max(1, int(round(0.05e-3 * fs)))
+    before = _short_psd(x, np.maximum(on - L - gap, 0), L, fs)[:, sel]
+    fl = floor[sel]
+    rings = ((before - fl).sum(axis=1) > 3.0 * math.sqrt(2.0 * float(np.sum(fl * fl))))
+    rings &= on >= L + gap
+    ex = p[:, sel] - np.where(rings[:, None], before, fl[None, :])
     tot = ex.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         cen = np.where(tot > 0, (ex * f[sel]).sum(axis=1) / tot, np.nan)
@@ -252,11 +260,23 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
             n_lo, n_hi = np.count_nonzero(low & train), np.count_nonzero(~low & train)
             if abs(r_lo - r_hi) > _PHASE_SCATTER_X * math.sqrt(1.0 / n_lo + 1.0 / n_hi):
                 plate_low = r_lo > r_hi
-    is_plate = ~ok | (low if plate_low else ~low)
+    is_plate = ok & (low if plate_low else ~low)
     m_lo, m_hi = float(math.exp(lo.mean())), float(math.exp(hi.mean()))
     return Classification(is_plate=is_plate, split_hz=float(math.exp(split)),
                           plate_hz=m_lo if plate_low else m_hi,
                           bead_hz=m_hi if plate_low else m_lo, ashman_d=float(d))
+
+
+def assign_clicks(features: ClickFeatures, classes: Classification) -> np.ndarray:
+    """Plate or not for clicks that did not train ``classes``: by the side of its split
+    their centroid lies on (a click with no centroid, which adds no power above what it
+    starts in, is not a plate click); all plate when the clicks form one class."""
+    c = features.centroid_hz
+    if classes.split_hz is None:
+        return np.ones(c.size, bool)
+    ok = np.isfinite(c) & (c > 0)
+    low = np.where(ok, c, np.inf) < classes.split_hz
+    return ok & (low if classes.plate_hz < classes.split_hz else ~low)
 
 
 def _poisson_quantile(mean: float, p: float) -> float:
