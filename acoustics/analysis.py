@@ -346,6 +346,20 @@ def _phase_dist(t, c, cycle_s):
                   ) * cycle_s / (2 * np.pi)
 
 
+def _echoes(feat: ClickFeatures, fs: float, gap_s: float, engine: str,
+            is_plate: np.ndarray | None = None):
+    """The room's echoes among the clicks (:func:`.classify.find_echoes`), per click in
+    ``feat``'s order, with the :class:`.classify.Echoes` found; given each click's
+    class (``is_plate``), only the echoes of a source of their own class."""
+    order = np.argsort(feat.onset_sample, kind="stable")
+    echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order], min_delay_s=gap_s,
+                       engine=engine)
+    out = np.zeros(order.size, bool)
+    out[order] = echo.is_echo if is_plate is None else echo.of_like_class(
+        np.asarray(is_plate, bool)[order])
+    return out, echo
+
+
 def _impacts_of(t_s: np.ndarray, plate: np.ndarray, gap_s: float) -> np.ndarray:
     """Times of the impacts (first plate click of each chain, sorted)."""
     tp = np.sort(t_s[plate])
@@ -473,15 +487,11 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     ev = detect_events(x, fs, band, alpha=alpha, threshold_ratio=threshold, engine=engine)
     clock("detect")
     feat = click_features(x, ev, band, engine=engine)
-    order = np.argsort(feat.onset_sample, kind="stable")
-    echo_o = np.zeros(order.size, bool)
-    echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order], min_delay_s=gap_s,
-                       engine=engine)
-    echo_o[order] = echo.is_echo
+    echo_o, echo = _echoes(feat, fs, gap_s, engine)
     opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     cls = classify_clicks(feat, opens_o, use=~echo_o, drive_phase_rad=(
         None if frequency_hz is None else 2 * np.pi * frequency_hz * feat.onset_sample / fs))
-    plate_o = cls.is_plate & ~echo_o
+    klass_o = cls.is_plate
     plate_band = None
     if cls.split_hz is not None and cls.plate_hz < cls.split_hz:
         # a landing in the ringing of a bead-bead click rises in the plate's band, which
@@ -504,14 +514,12 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             if new.any():
                 feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(f2, n)[new]])
                                        for n in _FEATURES))
-                plate_o = np.concatenate([plate_o, np.ones(int(new.sum()), bool)])
-                order = np.argsort(feat.onset_sample, kind="stable")
-                echo_o = np.zeros(order.size, bool)
-                echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order],
-                                   min_delay_s=gap_s, engine=engine)
-                echo_o[order] = echo.is_echo
-                plate_o &= ~echo_o
-                opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+                klass_o = np.concatenate([klass_o, np.ones(int(new.sum()), bool)])
+    if cls.split_hz is not None:
+        # the echoes once more, each of its source's class
+        echo_o, echo = _echoes(feat, fs, gap_s, engine, klass_o)
+        opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+    plate_o = klass_o & ~echo_o
     search = None
     if second_pass and frequency_hz is not None:
         t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
@@ -530,10 +538,10 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
             # the room's echoes once more, among all the clicks: a weak path's echoes may
             # recur at a branch's phase and be found by the search
-            order = np.argsort(feat.onset_sample, kind="stable")
-            echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order],
-                               min_delay_s=gap_s, engine=engine)
-            echo_o[order] |= echo.is_echo
+            klass_o = np.concatenate([klass_o, np.ones(len(search.events), bool)])
+            again, echo = _echoes(feat, fs, gap_s, engine,
+                                  klass_o if cls.split_hz is not None else None)
+            echo_o |= again
             plate_o &= ~echo_o
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     if search is not None and search.cycle_periods is not None and search.branch_phases_s:

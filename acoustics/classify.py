@@ -279,6 +279,13 @@ def assign_clicks(features: ClickFeatures, classes: Classification) -> np.ndarra
     return ok & (low if classes.plate_hz < classes.split_hz else ~low)
 
 
+def _like_gain(a_source: np.ndarray, a_echo: np.ndarray) -> np.ndarray:
+    """Pairs of one echo path whose loudness ratio is no more than twice the path's
+    median ratio (its gain): a louder "echo" is a click of its own."""
+    r = a_echo / np.maximum(a_source, 1e-300)
+    return r <= 2.0 * np.median(r) if r.size else np.zeros(0, bool)
+
+
 def _poisson_quantile(mean: float, p: float) -> float:
     """Smallest count ``c`` with ``P(X <= c) >= p`` for ``X`` Poisson of ``mean``."""
     from scipy.stats import poisson
@@ -305,6 +312,20 @@ class Echoes:
     delay_s: float | None
     pairs: int
     delays_s: tuple = ()
+    source_pairs: tuple | None = None
+    """``(i, j)``: index arrays of every (louder click, its echo) pair at a path's lag."""
+
+    def of_like_class(self, is_plate: np.ndarray) -> np.ndarray:
+        """The echoes with a possible source of their own class (``is_plate`` per click): a
+        click at the echo's lag behind louder clicks of the other class only is a click
+        of its own (in a fluidized column, a landing after a bead-bead click)."""
+        if self.source_pairs is None:
+            return self.is_echo
+        p = np.asarray(is_plate, bool)
+        i, j, loud = self.source_pairs
+        out = np.zeros(self.is_echo.size, bool)
+        out[j[(p[i] == p[j]) & loud]] = True
+        return out & self.is_echo
 
     def summary(self) -> str:
         if self.delay_s is None:
@@ -378,6 +399,7 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     sel = np.abs(lag - delay) <= tol_s
     echo = np.zeros(k, bool)
     echo[jj[sel]] = True
+    src_i, src_j, src_ok = [ii[sel]], [jj[sel]], [_like_gain(a[ii[sel]], a[jj[sel]])]
     has_echo = np.zeros(k, bool)
     has_echo[ii[sel]] = True
     delays, n_pairs = [delay], int(sel.sum())
@@ -392,7 +414,11 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
             break
         sel = use & (np.abs(lag - d2) <= tol_s)
         echo[jj[sel]] = True
+        src_i.append(ii[sel])
+        src_j.append(jj[sel])
+        src_ok.append(_like_gain(a[ii[sel]], a[jj[sel]]))
         delays.append(d2)
         n_pairs += int(sel.sum())
-    return Echoes(echo, delays[0], n_pairs, tuple(delays))
+    return Echoes(echo, delays[0], n_pairs, tuple(delays),
+                  (np.concatenate(src_i), np.concatenate(src_j), np.concatenate(src_ok)))
 
