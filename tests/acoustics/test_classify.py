@@ -98,3 +98,40 @@ def test_a_weak_path_is_found_above_the_chance_pairs_of_bursts(seed):
     bad = t2[o][e.is_echo & src[o]]
     assert bad.size <= 2 and all(np.any((tb < x) & (tb > x - 25e-3)) for x in bad)
     assert np.mean(e.is_echo[echo[o]]) >= 0.9
+
+
+def test_a_landing_at_the_echo_lag_behind_a_louder_click_of_the_other_class_is_kept():
+    """A room's echo (6.3 ms, gain 0.3) of every click; then landings placed at that lag
+    (+-0.5 ms) behind louder bead-bead clicks, and louder ones at that lag behind
+    landings: by lag and loudness alone the first are echoes (the pairs' test votes for
+    them), but an echo repeats a click of its own class and at the path's gain, so
+    neither kind is an echo; the room's echoes stay echoes."""
+    rng = np.random.default_rng(8)
+    t, a, is_echo = _room(rng, (6.3e-3,), (0.3,), n_clicks=200)
+    plate = rng.random(t.size) < 0.5
+    src = np.flatnonzero(~is_echo)
+    plate[is_echo] = False
+    # each echo takes its source's class
+    for j in np.flatnonzero(is_echo):
+        i = src[np.argmin(np.abs(t[src] + 6.3e-3 - t[j]))]
+        plate[j] = plate[i]
+    beads = src[~plate[src]][:25]
+    landings = src[plate[src]][:25]
+    t_new = np.concatenate([t[beads] + 6.3e-3 + rng.uniform(-0.5e-3, 0.5e-3, beads.size),
+                            t[landings] + 6.3e-3 + rng.uniform(-0.5e-3, 0.5e-3, landings.size)])
+    a_new = np.concatenate([0.9 * a[beads], 0.95 * a[landings]])
+    p_new = np.concatenate([np.ones(beads.size, bool), np.ones(landings.size, bool)])
+    tt = np.concatenate([t, t_new])
+    aa = np.concatenate([a, a_new])
+    pp = np.concatenate([plate, p_new])
+    new = np.arange(tt.size) >= t.size
+    o = np.argsort(tt)
+    e = find_echoes(tt[o], aa[o], min_delay_s=4e-3)
+    assert e.delay_s == pytest.approx(6.3e-3, abs=0.2e-3)
+    kept = e.of_like_class(pp[o])
+    is_new = new[o]
+    room = np.concatenate([is_echo, np.zeros(t_new.size, bool)])[o]
+    assert not kept[is_new].any()
+    assert np.mean(kept[room]) >= 0.9
+    # by lag and loudness alone many of the new clicks would be echoes
+    assert np.mean(e.is_echo[is_new]) >= 0.5

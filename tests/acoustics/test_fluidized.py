@@ -61,17 +61,24 @@ def test_the_openers_decide_in_a_block_state_whatever_the_phase():
     assert np.mean(c.is_plate == plate) > 0.99
 
 
-@pytest.mark.parametrize("renderer,case,seed", [("synthetic", "clean", 3),
-                                                ("synthetic", "clean", 5),
-                                                ("synthetic_lab", "all", 3)])
-def test_a_fluidized_column_s_landings_are_found(tmp_path, renderer, case, seed):
+@pytest.mark.parametrize("renderer,case,seed,max_missed,max_false", [
+    ("synthetic", "clean", 3, 0.15, 0.10),
+    ("synthetic", "clean", 5, 0.15, 0.10),
+    ("synthetic", "all", 3, 0.20, 0.15),
+    ("synthetic_lab", "all", 11, 0.15, 0.10)])
+def test_a_fluidized_column_s_landings_are_found(tmp_path, renderer, case, seed, max_missed,
+                                                 max_false):
     """8 s of the simulated steel-n5 column rendered at 30 dB: the impacts found match
-    the simulation's (within 1 ms) for at least 70 % of them, with false ones at most
-    40 % of the true count -- the two classes taken the wrong way round match under 10 %
-    and give over 100 % false.  (These bounds are far looser than the acceptance targets
-    of the periodic states: in this state the analyser still misses faint landings and
-    takes faint bead-bead clicks, whose centroid is mostly the noise's and the ringing's,
-    for landings: 15-30 % false, 75-85 % matched on these traces.)"""
+    the simulation's (within 1 ms) but for at most ``max_missed`` of them, with false ones
+    at most ``max_false`` of the true count.  A landing a millisecond after a bead-bead
+    click rises above that click's ringing, and a bead-bead click in a landing's
+    ringing does not: the class is read from the power a click adds to what it starts
+    in; a click that adds none is no landing; a landing at the room's echo lag behind a
+    bead-bead click is not its echo.  (Read from the whole short spectrum, the classes
+    mix: 22-25 % missed and 14-31 % false on the first model's clean traces, 18 % missed
+    on the lab model's.)  The bounds are far looser than the acceptance targets of the
+    periodic states: landings within a millisecond of a bead-bead click are still
+    missed (8-11 % clean, 15-20 % with the first model's nuisances)."""
     from beadcol.acoustics import analyse_run
     from beadcol.fitting.sim_audio import render_trace, simulate_collisions
     run = simulate_collisions(3.6, frequency_hz=F_HZ, duration_s=8.0, beads=5, eps=0.91,
@@ -82,7 +89,7 @@ def test_a_fluidized_column_s_landings_are_found(tmp_path, renderer, case, seed)
     found = r.impact_times_s
     truth = run.impact_times_s - run.t_start_s
     assert truth.size > 250
-    matched = np.min(np.abs(truth[:, None] - found[None, :]), axis=1) <= 1e-3
+    missed = np.min(np.abs(truth[:, None] - found[None, :]), axis=1) > 1e-3
     false = np.min(np.abs(found[:, None] - truth[None, :]), axis=1) > 1e-3
-    assert matched.mean() >= 0.70, (matched.sum(), truth.size, r.params["classes"])
-    assert false.sum() <= 0.40 * truth.size, (false.sum(), truth.size, r.params["classes"])
+    assert missed.mean() <= max_missed, (missed.sum(), truth.size, r.params["classes"])
+    assert false.sum() <= max_false * truth.size, (false.sum(), truth.size, r.params["classes"])
