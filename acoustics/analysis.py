@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from beadcol.acoustics.classify import (ClickFeatures, assign_clicks, classify_clicks,
-                                        click_features, find_echoes)
+                                        click_features, find_echoes, later_clicks)
 from beadcol.acoustics.condition import butterworth_sos, learn_band
 from beadcol.acoustics._matched import matched_filter
 from beadcol.acoustics.detect import detect_events, locked_search
@@ -505,7 +505,10 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             ev2 = detect_events(x, fs, plate_band, alpha=alpha,
                                 window_s=min(ev.window_blocks * ev.block_samples / fs, 1e-3),
                                 engine=engine)
-            f2 = click_features(x, ev2, band, engine=engine)
+            f2 = click_features(x, ev2, plate_band, engine=engine)
+            l2 = later_clicks(x, ev2, plate_band, f2, engine=engine)
+            f2 = ClickFeatures(*(np.concatenate([getattr(f2, n), getattr(l2, n)])
+                                 for n in _FEATURES))
             t_all = np.sort(feat.onset_sample)
             i = np.clip(np.searchsorted(t_all, f2.onset_sample), 1, max(t_all.size - 1, 1))
             near = np.minimum(np.abs(t_all[i - 1] - f2.onset_sample),

@@ -42,7 +42,7 @@ from beadcol.acoustics.condition import Band
 from beadcol.acoustics.detect import Events
 
 __all__ = ["ClickFeatures", "Classification", "Echoes", "assign_clicks", "click_features",
-           "classify_clicks", "find_echoes", "OPENER_SHARE_RATIO"]
+           "classify_clicks", "find_echoes", "later_clicks", "OPENER_SHARE_RATIO"]
 
 #: Below this ratio of the two classes' chain-opening shares the drive's phase picks
 #: the plate's class (module docstring).
@@ -165,10 +165,23 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     centre = float(np.sqrt(band.low_hz * (band.high_hz or 0.4 * fs)))
     on = on - int(round(group_delay_s(band.sos, centre, fs) * fs))
     on = np.clip(on, 0, x.size - 1)
+    amp, snr, cen = _onset_features(x, y, on, band, events.noise_var)
+    level = np.sqrt(events.peak_ratio * events.floor[np.clip(events.start_block, 0,
+                                                             events.floor.size - 1)])
+    return ClickFeatures(onset_sample=on.astype(np.int64), amplitude=amp, snr_db=snr,
+                         centroid_hz=cen, level=level)
+
+
+def _onset_features(x: np.ndarray, y: np.ndarray, on: np.ndarray, band: Band,
+                    noise_var: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Amplitude, SNR (dB) and the centroid of the power added, of clicks at onsets
+    ``on`` (samples) of the raw trace ``x`` and its band-passed ``y``
+    (:func:`click_features`)."""
+    fs = band.sample_rate_hz
     na = int(round(0.5e-3 * fs))
     idx = np.clip(on[:, None] + np.arange(na), 0, y.size - 1)
     amp = np.max(np.abs(y[idx]), axis=1) if on.size else np.zeros(0)
-    snr = 20 * np.log10(np.maximum(amp, 1e-300) / math.sqrt(events.noise_var))
+    snr = 20 * np.log10(np.maximum(amp, 1e-300) / math.sqrt(noise_var))
     # short spectra of the raw samples from each onset
     L = int(2 ** np.clip(round(math.log2(0.6e-3 * fs)), 4, 8))
     p = _short_psd(x, on, L, fs)
@@ -194,8 +207,36 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     tot = ex.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         cen = np.where(tot > 0, (ex * f[sel]).sum(axis=1) / tot, np.nan)
-    level = np.sqrt(events.peak_ratio * events.floor[np.clip(events.start_block, 0,
-                                                             events.floor.size - 1)])
+    return amp, snr, cen
+
+
+def later_clicks(x: np.ndarray, events: Events, band: Band, features: ClickFeatures, *,
+                 min_rise: float = 4.0, engine: str = "auto") -> ClickFeatures:
+    """Clicks that start within another's detection, 0.1-1.4 ms after its onset.
+
+    The detector reports one click per run above its threshold, and a landing a
+    millisecond after a bead-bead click keeps the run going.  So after each click's
+    onset (from 0.1 ms on, for 1.3 ms) the band-passed trace's change point is sought
+    again (Akaike's criterion, as for the onsets), and kept where the power of the
+    0.3 ms after it is at least ``min_rise`` times that of the 0.3 ms before and stands
+    10 dB above the noise: a new click rising in the ringing, not the ringing's decay.
+    Its level (for the echo test) is its parent's scaled by their amplitudes.
+    """
+    fs = band.sample_rate_hz
+    y = events.band_passed
+    d0, post = int(round(0.1e-3 * fs)), int(round(1.3e-3 * fs))
+    n = int(round(0.3e-3 * fs))
+    s = np.clip(features.onset_sample + d0, 0, max(y.size - post - 1, 0))
+    c = _aic_onsets(y, s, 0, post, 0, post, engine)
+    idx_a = np.clip(c[:, None] + np.arange(n), 0, y.size - 1)
+    idx_b = np.clip(c[:, None] - n + np.arange(n), 0, y.size - 1)
+    p_a, p_b = np.mean(y[idx_a] ** 2, axis=1), np.mean(y[idx_b] ** 2, axis=1)
+    keep = (p_a >= min_rise * p_b) & (p_a - p_b >= 10.0 * events.noise_var)
+    centre = float(np.sqrt(band.low_hz * (band.high_hz or 0.4 * fs)))
+    on = np.clip(c[keep] - int(round(group_delay_s(band.sos, centre, fs) * fs)), 0, x.size - 1)
+    amp, snr, cen = _onset_features(x, y, on, band, events.noise_var)
+    parent = features.amplitude[keep]
+    level = features.level[keep] * amp / np.maximum(parent, 1e-300)
     return ClickFeatures(onset_sample=on.astype(np.int64), amplitude=amp, snr_db=snr,
                          centroid_hz=cen, level=level)
 
