@@ -62,7 +62,7 @@ was due takes the matched filter's peak within this (s) of that time as its onse
 the peak exceeds ``_ONSET_MIN_Z`` (the drive knows the landing's time better than the
 faint click's change point; 10 dB, 3 draws of 3 s per periodic case: missed/false
 115/67 -> 110/63 first model, 414/48 -> 388/23 lab)."""
-_FEATURES = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level")
+_FEATURES = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level", "added_power")
 _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
 (:meth:`.detect.LockedSearch.branch_distance_s`)."""
@@ -508,7 +508,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             f2 = click_features(x, ev2, plate_band, engine=engine)
             l2 = later_clicks(x, ev2, plate_band, f2, engine=engine)
             f2 = ClickFeatures(*(np.concatenate([getattr(f2, n), getattr(l2, n)])
-                                 for n in _FEATURES))
+                                 for n in _FEATURES), added_hz=f2.added_hz)
             t_all = np.sort(feat.onset_sample)
             i = np.clip(np.searchsorted(t_all, f2.onset_sample), 1, max(t_all.size - 1, 1))
             near = np.minimum(np.abs(t_all[i - 1] - f2.onset_sample),
@@ -516,7 +516,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
             new = (near > _PLATE_BAND_SAME_S * fs) & assign_clicks(f2, cls)
             if new.any():
                 feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(f2, n)[new]])
-                                       for n in _FEATURES))
+                                       for n in _FEATURES), added_hz=feat.added_hz)
                 klass_o = np.concatenate([klass_o, np.ones(int(new.sum()), bool)])
     if cls.split_hz is not None:
         # the echoes once more, each of its source's class
@@ -536,7 +536,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 extra = replace(extra, onset_sample=np.where(
                     search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
-                                   for n in _FEATURES))
+                                   for n in _FEATURES), added_hz=feat.added_hz)
             plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
             echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
             # the room's echoes once more, among all the clicks: a weak path's echoes may

@@ -33,7 +33,7 @@ standard deviations); otherwise the count decides.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -71,6 +71,10 @@ class ClickFeatures:
         Root of the largest band-passed window energy of its detection (trace unit x
         sqrt(samples)): the click's loudness over its whole ringing, which the echo
         test compares (a slowly rising click peaks after ``amplitude``'s 0.5 ms).
+    added_power : ndarray, shape (K, B), optional
+        The power each click adds per bin of ``added_hz`` (the bins its centroid is read
+        over), over the ringing it starts in or the noise floor.
+    added_hz : ndarray, shape (B,), optional
     """
 
     onset_sample: np.ndarray
@@ -78,6 +82,8 @@ class ClickFeatures:
     snr_db: np.ndarray
     centroid_hz: np.ndarray
     level: np.ndarray
+    added_power: np.ndarray | None = field(default=None, repr=False)
+    added_hz: np.ndarray | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -165,11 +171,11 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     centre = float(np.sqrt(band.low_hz * (band.high_hz or 0.4 * fs)))
     on = on - int(round(group_delay_s(band.sos, centre, fs) * fs))
     on = np.clip(on, 0, x.size - 1)
-    amp, snr, cen = _onset_features(x, y, on, band, events.noise_var)
+    amp, snr, cen, ex, f_hz = _onset_features(x, y, on, band, events.noise_var)
     level = np.sqrt(events.peak_ratio * events.floor[np.clip(events.start_block, 0,
                                                              events.floor.size - 1)])
     return ClickFeatures(onset_sample=on.astype(np.int64), amplitude=amp, snr_db=snr,
-                         centroid_hz=cen, level=level)
+                         centroid_hz=cen, level=level, added_power=ex, added_hz=f_hz)
 
 
 def _onset_features(x: np.ndarray, y: np.ndarray, on: np.ndarray, band: Band,
@@ -207,7 +213,7 @@ def _onset_features(x: np.ndarray, y: np.ndarray, on: np.ndarray, band: Band,
     tot = ex.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         cen = np.where(tot > 0, (ex * f[sel]).sum(axis=1) / tot, np.nan)
-    return amp, snr, cen
+    return amp, snr, cen, ex, f[sel]
 
 
 def later_clicks(x: np.ndarray, events: Events, band: Band, features: ClickFeatures, *,
@@ -234,11 +240,11 @@ def later_clicks(x: np.ndarray, events: Events, band: Band, features: ClickFeatu
     keep = (p_a >= min_rise * p_b) & (p_a - p_b >= 10.0 * events.noise_var)
     centre = float(np.sqrt(band.low_hz * (band.high_hz or 0.4 * fs)))
     on = np.clip(c[keep] - int(round(group_delay_s(band.sos, centre, fs) * fs)), 0, x.size - 1)
-    amp, snr, cen = _onset_features(x, y, on, band, events.noise_var)
+    amp, snr, cen, ex, f_hz = _onset_features(x, y, on, band, events.noise_var)
     parent = features.amplitude[keep]
     level = features.level[keep] * amp / np.maximum(parent, 1e-300)
     return ClickFeatures(onset_sample=on.astype(np.int64), amplitude=amp, snr_db=snr,
-                         centroid_hz=cen, level=level)
+                         centroid_hz=cen, level=level, added_power=ex, added_hz=f_hz)
 
 
 def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_ratio: float = 1.5,
@@ -315,6 +321,14 @@ def assign_clicks(features: ClickFeatures, classes: Classification) -> np.ndarra
     c = features.centroid_hz
     if classes.split_hz is None:
         return np.ones(c.size, bool)
+    if features.added_power is not None:
+        # the power added on either side of the split, each bin alike (a faint click's
+        # centroid leans on the noise of the bins farthest from it)
+        lo = features.added_hz < classes.split_hz
+        p_lo = features.added_power[:, lo].sum(axis=1)
+        p_hi = features.added_power[:, ~lo].sum(axis=1)
+        plate_low = classes.plate_hz < classes.split_hz
+        return (p_lo > p_hi) & (p_lo > 0) if plate_low else (p_hi > p_lo) & (p_hi > 0)
     ok = np.isfinite(c) & (c > 0)
     low = np.where(ok, c, np.inf) < classes.split_hz
     return ok & (low if classes.plate_hz < classes.split_hz else ~low)
