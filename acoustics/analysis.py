@@ -4,8 +4,11 @@ The stages, each a module with a typed result:
 
 1. :mod:`.condition` -- the detection band, learned from the trace;
 2. :mod:`.detect` -- clicks by their energy above the trace's own noise floor;
-3. :mod:`.classify` -- coarse onsets, spectral centroids, the room's echoes, plate vs
-   bead-bead;
+3. :mod:`.classify` -- coarse onsets, spectral centroids of the power each click adds,
+   the room's echoes, plate vs bead-bead; where the classes split, the detector once more
+   in the plate's band (:data:`_PLATE_BAND_X`), for landings that share a bead-bead
+   click's detection (:func:`.classify.later_clicks`), and the echoes again, each of a
+   source of its own class (:meth:`.classify.Echoes.of_like_class`);
 4. impacts -- plate clicks grouped by the project's one chatter rule
    (:func:`beadcol.common.impacts.group_impacts`, gap ``0.1 / f``: the rule the
    simulation uses), so measured and simulated ``T_fl`` mean the same thing; then

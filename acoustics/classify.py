@@ -4,15 +4,20 @@ Each detected click gets a coarse onset (Akaike's change point of the band-passe
 trace near its detection, less the band's group delay) and a spectral centroid:
 a short Hann-windowed spectrum of the raw samples from its onset on (about 0.6 ms;
 a quadratic fit removed first, which takes the hum and the drift out of so short a
-window), less the noise floor learned by :mod:`.condition`, weighted over the
-bins above its ``min_low_hz`` where the training found the clicks' power -- not the
-detection band's alone, which may hold only the beads' modes where their clicks
-outnumber the landings.  Plate collisions ring in the plate's low modes,
+window), less what it starts in: the spectrum of the same length just before its
+onset where that stretch rings above the noise (a bead-bead click in a landing's
+4-ms ringing is read without the plate's modes, a landing a millisecond after a
+bead-bead click without the beads'), else the noise floor learned by
+:mod:`.condition`; weighted over the bins above its ``min_low_hz`` where the training
+found the clicks' power -- not the detection band's alone, which may hold only the
+beads' modes where their clicks outnumber the landings.  A click that adds no power
+there has no centroid and is not a plate click.  Plate collisions ring in the plate's low modes,
 bead-bead clicks in the beads' higher ones; the log-centroids of the clicks at least
 20 dB above the noise (a fainter click's centroid is mostly the noise's) are split in
 two by the threshold of least within-class variance (Otsu).  The split is used only
 when the two classes are distinct -- centres at least 1.5x apart and Ashman's D
-above 2 -- and each holds at least 3 clicks; otherwise every click is a plate click.
+above 2 -- and each holds at least 3 clicks; otherwise every click is a plate click (a click
+without a centroid too).
 The plate's class is the one holding most of the clicks that open a chain (follow a
 quiet gap of the grouping rule): every flight ends with a landing, and a landing
 opens a chain, so landings outnumber the bead-bead clicks of mid-flight there.
