@@ -71,8 +71,8 @@ _BRANCH_WIDTH_S = 1e-3
 (:meth:`.detect.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
 _PLATE_BAND_X = 1.6
-"""The plate's band, where the detection band misses it: its class's centroid times and
-over this, below the split."""
+"""The plate's band, searched again where the classes split: its class's centroid times
+and over this, below the split."""
 _PLATE_BAND_SAME_S = 0.3e-3
 """A click the plate's band finds within this (s) of a click found already is that click."""
 _SLIP_S = 0.2e-3
@@ -495,7 +495,6 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     cls = classify_clicks(feat, opens_o, use=~echo_o, drive_phase_rad=(
         None if frequency_hz is None else 2 * np.pi * frequency_hz * feat.onset_sample / fs))
     klass_o = cls.is_plate
-    plate_band = None
     if cls.split_hz is not None and cls.plate_hz < cls.split_hz:
         # a landing in the ringing of a bead-bead click rises in the plate's band, which
         # the detection band may miss (where bead-bead clicks outnumber the landings) or
