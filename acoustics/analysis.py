@@ -4,8 +4,11 @@ The stages, each a module with a typed result:
 
 1. :mod:`.condition` -- the detection band, learned from the trace;
 2. :mod:`.detect` -- clicks by their energy above the trace's own noise floor;
-3. :mod:`.classify` -- coarse onsets, spectral centroids, the room's echoes, plate vs
-   bead-bead;
+3. :mod:`.classify` -- coarse onsets, spectral centroids of the power each click adds,
+   the room's echoes, plate vs bead-bead; where the classes split, the detector once more
+   in the plate's band (:data:`_PLATE_BAND_X`), for landings that share a bead-bead
+   click's detection (:func:`.classify.later_clicks`), and the echoes again, each of a
+   source of its own class (:meth:`.classify.Echoes.of_like_class`);
 4. impacts -- plate clicks grouped by the project's one chatter rule
    (:func:`beadcol.common.impacts.group_impacts`, gap ``0.1 / f``: the rule the
    simulation uses), so measured and simulated ``T_fl`` mean the same thing; then
@@ -33,9 +36,9 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from beadcol.acoustics.classify import (ClickFeatures, classify_clicks, click_features,
-                                        find_echoes)
-from beadcol.acoustics.condition import learn_band
+from beadcol.acoustics.classify import (ClickFeatures, assign_clicks, classify_clicks,
+                                        click_features, find_echoes, later_clicks)
+from beadcol.acoustics.condition import butterworth_sos, learn_band
 from beadcol.acoustics._matched import matched_filter
 from beadcol.acoustics.detect import detect_events, locked_search
 from beadcol.acoustics.drive import (DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase,
@@ -63,11 +66,16 @@ was due takes the matched filter's peak within this (s) of that time as its onse
 the peak exceeds ``_ONSET_MIN_Z`` (the drive knows the landing's time better than the
 faint click's change point; 10 dB, 3 draws of 3 s per periodic case: missed/false
 115/67 -> 110/63 first model, 414/48 -> 388/23 lab)."""
-_FEATURES = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level")
+_FEATURES = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level", "added_power")
 _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
 (:meth:`.detect.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
+_PLATE_BAND_X = 1.6
+"""The plate's band, searched again where the classes split: its class's centroid times
+and over this, below the split."""
+_PLATE_BAND_SAME_S = 0.3e-3
+"""A click the plate's band finds within this (s) of a click found already is that click."""
 _SLIP_S = 0.2e-3
 """An impact timed farther than this (s) from its branch's phase, whose coarse onset was
 on it, slipped by ringing cycles in the timing stage (:func:`_unslip`)."""
@@ -342,6 +350,20 @@ def _phase_dist(t, c, cycle_s):
                   ) * cycle_s / (2 * np.pi)
 
 
+def _echoes(feat: ClickFeatures, fs: float, gap_s: float, engine: str,
+            is_plate: np.ndarray | None = None):
+    """The room's echoes among the clicks (:func:`.classify.find_echoes`), per click in
+    ``feat``'s order, with the :class:`.classify.Echoes` found; given each click's
+    class (``is_plate``), only the echoes of a source of their own class."""
+    order = np.argsort(feat.onset_sample, kind="stable")
+    echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order], min_delay_s=gap_s,
+                       engine=engine)
+    out = np.zeros(order.size, bool)
+    out[order] = echo.is_echo if is_plate is None else echo.of_like_class(
+        np.asarray(is_plate, bool)[order])
+    return out, echo
+
+
 def _impacts_of(t_s: np.ndarray, plate: np.ndarray, gap_s: float) -> np.ndarray:
     """Times of the impacts (first plate click of each chain, sorted)."""
     tp = np.sort(t_s[plate])
@@ -469,15 +491,41 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
     ev = detect_events(x, fs, band, alpha=alpha, threshold_ratio=threshold, engine=engine)
     clock("detect")
     feat = click_features(x, ev, band, engine=engine)
-    order = np.argsort(feat.onset_sample, kind="stable")
-    echo_o = np.zeros(order.size, bool)
-    echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order], min_delay_s=gap_s,
-                       engine=engine)
-    echo_o[order] = echo.is_echo
+    echo_o, echo = _echoes(feat, fs, gap_s, engine)
     opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     cls = classify_clicks(feat, opens_o, use=~echo_o, drive_phase_rad=(
         None if frequency_hz is None else 2 * np.pi * frequency_hz * feat.onset_sample / fs))
-    plate_o = cls.is_plate & ~echo_o
+    klass_o = cls.is_plate
+    if cls.split_hz is not None and cls.plate_hz < cls.split_hz:
+        # a landing in the ringing of a bead-bead click rises in the plate's band, which
+        # the detection band may miss (where bead-bead clicks outnumber the landings) or
+        # share with the beads' louder modes: the same detector run on that band finds it
+        lo2 = max(band.min_low_hz, cls.plate_hz / _PLATE_BAND_X)
+        hi2 = min(cls.split_hz, cls.plate_hz * _PLATE_BAND_X)
+        if hi2 > 1.2 * lo2:
+            plate_band = replace(band, low_hz=float(lo2), high_hz=float(hi2),
+                                 sos=butterworth_sos(fs, lo2, hi2))
+            ev2 = detect_events(x, fs, plate_band, alpha=alpha,
+                                window_s=min(ev.window_blocks * ev.block_samples / fs, 1e-3),
+                                engine=engine)
+            f2 = click_features(x, ev2, plate_band, engine=engine)
+            l2 = later_clicks(x, ev2, plate_band, f2, engine=engine)
+            f2 = ClickFeatures(*(np.concatenate([getattr(f2, n), getattr(l2, n)])
+                                 for n in _FEATURES), added_hz=f2.added_hz)
+            t_all = np.sort(feat.onset_sample)
+            i = np.clip(np.searchsorted(t_all, f2.onset_sample), 1, max(t_all.size - 1, 1))
+            near = np.minimum(np.abs(t_all[i - 1] - f2.onset_sample),
+                              np.abs(t_all[np.minimum(i, t_all.size - 1)] - f2.onset_sample))
+            new = (near > _PLATE_BAND_SAME_S * fs) & assign_clicks(f2, cls)
+            if new.any():
+                feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(f2, n)[new]])
+                                       for n in _FEATURES), added_hz=feat.added_hz)
+                klass_o = np.concatenate([klass_o, np.ones(int(new.sum()), bool)])
+    if cls.split_hz is not None:
+        # the echoes once more, each of its source's class
+        echo_o, echo = _echoes(feat, fs, gap_s, engine, klass_o)
+        opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
+    plate_o = klass_o & ~echo_o
     search = None
     if second_pass and frequency_hz is not None:
         t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
@@ -491,15 +539,15 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 extra = replace(extra, onset_sample=np.where(
                     search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
             feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
-                                   for n in _FEATURES))
+                                   for n in _FEATURES), added_hz=feat.added_hz)
             plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
             echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
             # the room's echoes once more, among all the clicks: a weak path's echoes may
             # recur at a branch's phase and be found by the search
-            order = np.argsort(feat.onset_sample, kind="stable")
-            echo = find_echoes(feat.onset_sample[order] / fs, feat.level[order],
-                               min_delay_s=gap_s, engine=engine)
-            echo_o[order] |= echo.is_echo
+            klass_o = np.concatenate([klass_o, np.ones(len(search.events), bool)])
+            again, echo = _echoes(feat, fs, gap_s, engine,
+                                  klass_o if cls.split_hz is not None else None)
+            echo_o |= again
             plate_o &= ~echo_o
             opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
     if search is not None and search.cycle_periods is not None and search.branch_phases_s:

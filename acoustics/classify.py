@@ -4,15 +4,20 @@ Each detected click gets a coarse onset (Akaike's change point of the band-passe
 trace near its detection, less the band's group delay) and a spectral centroid:
 a short Hann-windowed spectrum of the raw samples from its onset on (about 0.6 ms;
 a quadratic fit removed first, which takes the hum and the drift out of so short a
-window), less the noise floor learned by :mod:`.condition`, weighted over the
-bins above its ``min_low_hz`` where the training found the clicks' power -- not the
-detection band's alone, which may hold only the beads' modes where their clicks
-outnumber the landings.  Plate collisions ring in the plate's low modes,
+window), less what it starts in: the spectrum of the same length just before its
+onset where that stretch rings above the noise (a bead-bead click in a landing's
+4-ms ringing is read without the plate's modes, a landing a millisecond after a
+bead-bead click without the beads'), else the noise floor learned by
+:mod:`.condition`; weighted over the bins above its ``min_low_hz`` where the training
+found the clicks' power -- not the detection band's alone, which may hold only the
+beads' modes where their clicks outnumber the landings.  A click that adds no power
+there has no centroid and is not a plate click.  Plate collisions ring in the plate's low modes,
 bead-bead clicks in the beads' higher ones; the log-centroids of the clicks at least
 20 dB above the noise (a fainter click's centroid is mostly the noise's) are split in
 two by the threshold of least within-class variance (Otsu).  The split is used only
 when the two classes are distinct -- centres at least 1.5x apart and Ashman's D
-above 2 -- and each holds at least 3 clicks; otherwise every click is a plate click.
+above 2 -- and each holds at least 3 clicks; otherwise every click is a plate click (a click
+without a centroid too).
 The plate's class is the one holding most of the clicks that open a chain (follow a
 quiet gap of the grouping rule): every flight ends with a landing, and a landing
 opens a chain, so landings outnumber the bead-bead clicks of mid-flight there.
@@ -33,7 +38,7 @@ standard deviations); otherwise the count decides.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -41,8 +46,8 @@ from beadcol.acoustics._kernels import kernels
 from beadcol.acoustics.condition import Band
 from beadcol.acoustics.detect import Events
 
-__all__ = ["ClickFeatures", "Classification", "Echoes", "click_features", "classify_clicks",
-           "find_echoes", "OPENER_SHARE_RATIO"]
+__all__ = ["ClickFeatures", "Classification", "Echoes", "assign_clicks", "click_features",
+           "classify_clicks", "find_echoes", "later_clicks", "OPENER_SHARE_RATIO"]
 
 #: Below this ratio of the two classes' chain-opening shares the drive's phase picks
 #: the plate's class (module docstring).
@@ -71,6 +76,10 @@ class ClickFeatures:
         Root of the largest band-passed window energy of its detection (trace unit x
         sqrt(samples)): the click's loudness over its whole ringing, which the echo
         test compares (a slowly rising click peaks after ``amplitude``'s 0.5 ms).
+    added_power : ndarray, shape (K, B), optional
+        The power each click adds per bin of ``added_hz`` (the bins its centroid is read
+        over), over the ringing it starts in or the noise floor.
+    added_hz : ndarray, shape (B,), optional
     """
 
     onset_sample: np.ndarray
@@ -78,6 +87,8 @@ class ClickFeatures:
     snr_db: np.ndarray
     centroid_hz: np.ndarray
     level: np.ndarray
+    added_power: np.ndarray | None = field(default=None, repr=False)
+    added_hz: np.ndarray | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -165,10 +176,23 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     centre = float(np.sqrt(band.low_hz * (band.high_hz or 0.4 * fs)))
     on = on - int(round(group_delay_s(band.sos, centre, fs) * fs))
     on = np.clip(on, 0, x.size - 1)
+    amp, snr, cen, ex, f_hz = _onset_features(x, y, on, band, events.noise_var)
+    level = np.sqrt(events.peak_ratio * events.floor[np.clip(events.start_block, 0,
+                                                             events.floor.size - 1)])
+    return ClickFeatures(onset_sample=on.astype(np.int64), amplitude=amp, snr_db=snr,
+                         centroid_hz=cen, level=level, added_power=ex, added_hz=f_hz)
+
+
+def _onset_features(x: np.ndarray, y: np.ndarray, on: np.ndarray, band: Band,
+                    noise_var: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Amplitude, SNR (dB) and the centroid of the power added, of clicks at onsets
+    ``on`` (samples) of the raw trace ``x`` and its band-passed ``y``
+    (:func:`click_features`)."""
+    fs = band.sample_rate_hz
     na = int(round(0.5e-3 * fs))
     idx = np.clip(on[:, None] + np.arange(na), 0, y.size - 1)
     amp = np.max(np.abs(y[idx]), axis=1) if on.size else np.zeros(0)
-    snr = 20 * np.log10(np.maximum(amp, 1e-300) / math.sqrt(events.noise_var))
+    snr = 20 * np.log10(np.maximum(amp, 1e-300) / math.sqrt(noise_var))
     # short spectra of the raw samples from each onset
     L = int(2 ** np.clip(round(math.log2(0.6e-3 * fs)), 4, 8))
     p = _short_psd(x, on, L, fs)
@@ -182,14 +206,50 @@ def click_features(x: np.ndarray, events: Events, band: Band, *, engine: str = "
     above = f >= band.min_low_hz
     top = float(excess[above].max()) if above.any() else 0.0
     sel = above & (excess >= 0.02 * top) if top > 0 else above
-    ex = p[:, sel] - floor[sel]  # (unclipped: the noise's fluctuations average out)
+    # what the click adds: its spectrum less the ringing it starts in (the same length
+    # just before its onset) where that ringing stands above the noise, else less the
+    # noise floor (unclipped: the noise's fluctuations average out)
+    gap = max(1, int(round(0.05e-3 * fs)))
+    before = _short_psd(x, np.maximum(on - L - gap, 0), L, fs)[:, sel]
+    fl = floor[sel]
+    rings = ((before - fl).sum(axis=1) > 3.0 * math.sqrt(2.0 * float(np.sum(fl * fl))))
+    rings &= on >= L + gap
+    ex = p[:, sel] - np.where(rings[:, None], before, fl[None, :])
     tot = ex.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         cen = np.where(tot > 0, (ex * f[sel]).sum(axis=1) / tot, np.nan)
-    level = np.sqrt(events.peak_ratio * events.floor[np.clip(events.start_block, 0,
-                                                             events.floor.size - 1)])
+    return amp, snr, cen, ex, f[sel]
+
+
+def later_clicks(x: np.ndarray, events: Events, band: Band, features: ClickFeatures, *,
+                 min_rise: float = 4.0, engine: str = "auto") -> ClickFeatures:
+    """Clicks that start within another's detection, 0.1-1.4 ms after its onset.
+
+    The detector reports one click per run above its threshold, and a landing a
+    millisecond after a bead-bead click keeps the run going.  So after each click's
+    onset (from 0.1 ms on, for 1.3 ms) the band-passed trace's change point is sought
+    again (Akaike's criterion, as for the onsets), and kept where the power of the
+    0.3 ms after it is at least ``min_rise`` times that of the 0.3 ms before and stands
+    10 dB above the noise: a new click rising in the ringing, not the ringing's decay.
+    Its level (for the echo test) is its parent's scaled by their amplitudes.
+    """
+    fs = band.sample_rate_hz
+    y = events.band_passed
+    d0, post = int(round(0.1e-3 * fs)), int(round(1.3e-3 * fs))
+    n = int(round(0.3e-3 * fs))
+    s = np.clip(features.onset_sample + d0, 0, max(y.size - post - 1, 0))
+    c = _aic_onsets(y, s, 0, post, 0, post, engine)
+    idx_a = np.clip(c[:, None] + np.arange(n), 0, y.size - 1)
+    idx_b = np.clip(c[:, None] - n + np.arange(n), 0, y.size - 1)
+    p_a, p_b = np.mean(y[idx_a] ** 2, axis=1), np.mean(y[idx_b] ** 2, axis=1)
+    keep = (p_a >= min_rise * p_b) & (p_a - p_b >= 10.0 * events.noise_var)
+    centre = float(np.sqrt(band.low_hz * (band.high_hz or 0.4 * fs)))
+    on = np.clip(c[keep] - int(round(group_delay_s(band.sos, centre, fs) * fs)), 0, x.size - 1)
+    amp, snr, cen, ex, f_hz = _onset_features(x, y, on, band, events.noise_var)
+    parent = features.amplitude[keep]
+    level = features.level[keep] * amp / np.maximum(parent, 1e-300)
     return ClickFeatures(onset_sample=on.astype(np.int64), amplitude=amp, snr_db=snr,
-                         centroid_hz=cen, level=level)
+                         centroid_hz=cen, level=level, added_power=ex, added_hz=f_hz)
 
 
 def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_ratio: float = 1.5,
@@ -252,11 +312,38 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
             n_lo, n_hi = np.count_nonzero(low & train), np.count_nonzero(~low & train)
             if abs(r_lo - r_hi) > _PHASE_SCATTER_X * math.sqrt(1.0 / n_lo + 1.0 / n_hi):
                 plate_low = r_lo > r_hi
-    is_plate = ~ok | (low if plate_low else ~low)
+    is_plate = ok & (low if plate_low else ~low)
     m_lo, m_hi = float(math.exp(lo.mean())), float(math.exp(hi.mean()))
     return Classification(is_plate=is_plate, split_hz=float(math.exp(split)),
                           plate_hz=m_lo if plate_low else m_hi,
                           bead_hz=m_hi if plate_low else m_lo, ashman_d=float(d))
+
+
+def assign_clicks(features: ClickFeatures, classes: Classification) -> np.ndarray:
+    """Plate or not for clicks that did not train ``classes``: by the side of its split
+    their centroid lies on (a click with no centroid, which adds no power above what it
+    starts in, is not a plate click); all plate when the clicks form one class."""
+    c = features.centroid_hz
+    if classes.split_hz is None:
+        return np.ones(c.size, bool)
+    if features.added_power is not None:
+        # the power added on either side of the split, each bin alike (a faint click's
+        # centroid leans on the noise of the bins farthest from it)
+        lo = features.added_hz < classes.split_hz
+        p_lo = features.added_power[:, lo].sum(axis=1)
+        p_hi = features.added_power[:, ~lo].sum(axis=1)
+        plate_low = classes.plate_hz < classes.split_hz
+        return (p_lo > p_hi) & (p_lo > 0) if plate_low else (p_hi > p_lo) & (p_hi > 0)
+    ok = np.isfinite(c) & (c > 0)
+    low = np.where(ok, c, np.inf) < classes.split_hz
+    return ok & (low if classes.plate_hz < classes.split_hz else ~low)
+
+
+def _like_gain(a_source: np.ndarray, a_echo: np.ndarray) -> np.ndarray:
+    """Pairs of one echo path whose loudness ratio is no more than twice the path's
+    median ratio (its gain): a louder "echo" is a click of its own."""
+    r = a_echo / np.maximum(a_source, 1e-300)
+    return r <= 2.0 * np.median(r) if r.size else np.zeros(0, bool)
 
 
 def _poisson_quantile(mean: float, p: float) -> float:
@@ -285,6 +372,20 @@ class Echoes:
     delay_s: float | None
     pairs: int
     delays_s: tuple = ()
+    source_pairs: tuple | None = None
+    """``(i, j)``: index arrays of every (louder click, its echo) pair at a path's lag."""
+
+    def of_like_class(self, is_plate: np.ndarray) -> np.ndarray:
+        """The echoes with a possible source of their own class (``is_plate`` per click): a
+        click at the echo's lag behind louder clicks of the other class only is a click
+        of its own (in a fluidized column, a landing after a bead-bead click)."""
+        if self.source_pairs is None:
+            return self.is_echo
+        p = np.asarray(is_plate, bool)
+        i, j, loud = self.source_pairs
+        out = np.zeros(self.is_echo.size, bool)
+        out[j[(p[i] == p[j]) & loud]] = True
+        return out & self.is_echo
 
     def summary(self) -> str:
         if self.delay_s is None:
@@ -358,6 +459,7 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     sel = np.abs(lag - delay) <= tol_s
     echo = np.zeros(k, bool)
     echo[jj[sel]] = True
+    src_i, src_j, src_ok = [ii[sel]], [jj[sel]], [_like_gain(a[ii[sel]], a[jj[sel]])]
     has_echo = np.zeros(k, bool)
     has_echo[ii[sel]] = True
     delays, n_pairs = [delay], int(sel.sum())
@@ -372,7 +474,11 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
             break
         sel = use & (np.abs(lag - d2) <= tol_s)
         echo[jj[sel]] = True
+        src_i.append(ii[sel])
+        src_j.append(jj[sel])
+        src_ok.append(_like_gain(a[ii[sel]], a[jj[sel]]))
         delays.append(d2)
         n_pairs += int(sel.sum())
-    return Echoes(echo, delays[0], n_pairs, tuple(delays))
+    return Echoes(echo, delays[0], n_pairs, tuple(delays),
+                  (np.concatenate(src_i), np.concatenate(src_j), np.concatenate(src_ok)))
 
