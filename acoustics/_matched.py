@@ -15,11 +15,13 @@ batched transforms of a few thousand samples (:func:`correlate_windows`).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MatchedFilter", "matched_filter", "correlate_windows"]
+__all__ = ["MatchedFilter", "matched_filter", "correlate_windows", "window_max_sf",
+           "landing_posterior"]
 
 
 def _fast_length(n: int) -> int:
@@ -89,6 +91,12 @@ class MatchedFilter:
         ``i + lead_samples``).
     landings : int
         Landings averaged into the template.
+    whitening : ndarray, optional
+        The whitening FIR (centre at ``kernel_lead``), for :meth:`restack`.
+    template : ndarray, optional
+        The unit-norm template in the whitened trace.
+    quiet_starts : ndarray of int, optional
+        Starts (samples) of the quiet segments the FIR was learned on.
     """
 
     y: np.ndarray = field(repr=False)
@@ -98,6 +106,9 @@ class MatchedFilter:
     size: int
     lead_samples: int
     landings: int
+    whitening: np.ndarray | None = field(default=None, repr=False)
+    template: np.ndarray | None = field(default=None, repr=False)
+    quiet_starts: np.ndarray | None = field(default=None, repr=False)
 
     def z_windows(self, starts: np.ndarray, width: int) -> np.ndarray:
         """The output (noise spread 1) over ``width`` lags from each of ``starts``: shape
@@ -113,25 +124,157 @@ class MatchedFilter:
         starts = np.arange(0, self.size, chunk)
         return self.z_windows(starts, chunk).reshape(-1)[: self.size]
 
+    def peak_values(self, onsets: np.ndarray, half_width_samples: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The onset (samples) at the output's peak within ``half_width_samples`` of each
+        of ``onsets``, and that peak's output (-inf where no lag lies inside the trace)."""
+        o = np.asarray(onsets, np.int64).reshape(-1)
+        h = int(half_width_samples)
+        if o.size == 0:
+            return o.copy(), np.zeros(0)
+        lo = o - self.lead_samples - h
+        z = self.z_windows(lo, 2 * h + 1)
+        lag = lo[:, None] + np.arange(2 * h + 1)[None, :]
+        z[(lag < 0) | (lag >= self.size)] = -np.inf
+        j = np.argmax(z, axis=1)
+        return lo + j + self.lead_samples, z[np.arange(o.size), j]
+
     def peaks(self, onsets: np.ndarray, half_width_samples: int, min_z: float
               ) -> tuple[np.ndarray, np.ndarray]:
         """The onset (samples) at the output's peak within ``half_width_samples`` of each
         of ``onsets``, and whether that peak exceeds ``min_z`` (where not, the onset is
         left).  Lags outside the trace are not searched."""
         o = np.asarray(onsets, np.int64).copy().reshape(-1)
-        ok = np.zeros(o.size, bool)
-        h = int(half_width_samples)
-        if o.size == 0:
-            return o, ok
-        lo = o - self.lead_samples - h
-        z = self.z_windows(lo, 2 * h + 1)
-        lag = lo[:, None] + np.arange(2 * h + 1)[None, :]
-        z[(lag < 0) | (lag >= self.size)] = -np.inf
-        j = np.argmax(z, axis=1)
-        top = z[np.arange(o.size), j]
+        at, top = self.peak_values(o, half_width_samples)
         ok = top > min_z
-        o[ok] = lo[ok] + j[ok] + self.lead_samples
+        o[ok] = at[ok]
         return o, ok
+
+    @property
+    def rate_per_lag(self) -> float:
+        """Expected up-crossings of the level 0 per lag by the output over white noise,
+        ``sqrt(lambda_2) / (2 pi)`` (Rice), ``lambda_2 = 2 (1 - rho_1)`` from the
+        template's autocorrelation at one lag (the output's, in the whitened trace)."""
+        if self.template is None:
+            return 0.5  # (the lags counted over two)
+        t = self.template
+        rho1 = float(np.dot(t[:-1], t[1:]) / max(np.dot(t, t), np.finfo(float).tiny))
+        return float(np.sqrt(max(2.0 * (1.0 - rho1), 0.0)) / (2.0 * np.pi))
+
+    def spread(self, starts: np.ndarray, width: int) -> float:
+        """The output's spread (1.4826 MAD, in units of :attr:`sigma`) over the windows
+        of ``width`` lags from each of ``starts``: 1 where the noise there is the quiet
+        segments' noise."""
+        q = self.z_windows(starts, width).reshape(-1)
+        return 1.4826 * float(np.median(np.abs(q - np.median(q)))) if q.size else 1.0
+
+    def restack(self, onsets: np.ndarray, *, length_s: float, sample_rate_hz: float,
+                lead_s: float = 0.2e-3, max_landings: int = 64, rounds: int = 2,
+                max_shift_s: float = 0.3e-3,
+                outside: tuple[np.ndarray, np.ndarray] | None = None
+                ) -> "MatchedFilter | None":
+        """The filter of the landings at ``onsets`` (samples, the onset convention of
+        this filter's) with this filter's whitening: their own coherent stack as the
+        template (a branch's waveform).  Its output is scaled by its spread over the
+        segments that overlap none of the sample ranges ``outside = (lo, hi)`` (the
+        noise wherever no click was detected; default: over the quiet segments, the
+        least energetic 30 %, whose spread is the lower).  None with fewer than 5
+        landings inside the trace or no whitening kept."""
+        if self.whitening is None or self.quiet_starts is None:
+            return None
+        fs = float(sample_rate_hz)
+        noise = None
+        if outside is not None:
+            seg = _segment(length_s, fs)
+            n_seg = self.size // seg
+            d = np.zeros(n_seg + 1, np.int64)
+            lo = np.clip(np.asarray(outside[0], np.int64) // seg, 0, n_seg)
+            hi = np.clip((np.asarray(outside[1], np.int64) + seg - 1) // seg, 0, n_seg)
+            np.add.at(d, lo, 1)
+            np.add.at(d, hi, -1)
+            noise = np.flatnonzero(np.cumsum(d)[:n_seg] == 0) * seg
+            if noise.size < 8:
+                noise = None
+        return _stack(self.y, fs, np.asarray(onsets, np.int64), self.whitening,
+                      self.quiet_starts, length_s=length_s, lead_s=lead_s,
+                      max_landings=max_landings, rounds=rounds, max_shift_s=max_shift_s,
+                      noise_starts=noise)
+
+
+def window_max_sf(u: np.ndarray | float, lags: np.ndarray | int, rate_per_lag: float
+                  ) -> np.ndarray:
+    """Chance that the output over noise alone (unit normal at each lag, smooth between
+    lags) exceeds ``u`` somewhere in a window of ``lags`` lags: its first lag's tail
+    plus the expected up-crossings of ``u`` over the rest (Rice's formula,
+    ``(lags - 1) rate exp(-u**2 / 2)``), at most 1."""
+    u = np.asarray(u, float)
+    q = 0.5 * _erfc(u / np.sqrt(2.0))
+    up = (np.asarray(lags, float) - 1.0) * float(rate_per_lag) * np.exp(-0.5 * u * u)
+    return np.minimum(1.0, q + up)
+
+
+_erfc = np.vectorize(math.erfc, otypes=[float])
+
+
+def landing_posterior(z_windows: np.ndarray, lags: np.ndarray, z_landings: np.ndarray,
+                      rate_per_lag: float, *, iterations: int = 30) -> np.ndarray:
+    """Chance that each searched window of one branch holds no landing, from the whole
+    branch (a two-class mixture over its cycles).
+
+    A branch's cycles each hold a landing (chance ``p``), whose output peaks near
+    ``N(mu, s)`` -- the branch's amplitude law, ``mu`` and ``s`` the median and the
+    1.4826 MAD of the output over every cycle (``z_landings``, the landings already
+    found, and ``z_windows``; ``s`` at least 1, the noise's own spread) -- or none,
+    the window's largest output over noise alone (density from
+    :func:`window_max_sf`).  ``p`` is fitted over the cycles by expectation-maximisation
+    (the landings found counted as holding one; Laplace's rule, one cycle of each kind
+    added), and each window's chance of holding none is its posterior,
+    ``(1 - p) f0(z) / ((1 - p) f0(z) + p f1(z))``.
+
+    Parameters
+    ----------
+    z_windows : ndarray, shape (K,)
+        Largest output within each searched window.
+    lags : ndarray of int, shape (K,)
+        Lags each window searched.
+    z_landings : ndarray
+        The output at the branch's landings already found.
+    rate_per_lag : float
+        :attr:`MatchedFilter.rate_per_lag`.
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        Each window's chance of holding no landing.
+    """
+    zw = np.asarray(z_windows, float)
+    zl = np.asarray(z_landings, float)
+    zl = zl[np.isfinite(zl)]
+    if zw.size == 0:
+        return np.zeros(0)
+    ok = np.isfinite(zw)
+    allz = np.concatenate([zl, zw[ok]])
+    mu = float(np.median(allz))
+    s = max(1.0, 1.4826 * float(np.median(np.abs(allz - mu))))
+    z = np.where(ok, zw, -10.0)
+    f1 = np.exp(-0.5 * ((z - mu) / s) ** 2) / (s * np.sqrt(2 * np.pi))
+    m = np.asarray(lags, float)
+    # the window maximum's density: -d/du of window_max_sf
+    f0 = (np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)
+          + (m - 1.0) * float(rate_per_lag) * np.maximum(z, 0.0) * np.exp(-0.5 * z * z))
+    f0 = np.maximum(f0, 1e-300)
+    p = 0.5
+    for _ in range(int(iterations)):
+        r = p * f1 / (p * f1 + (1 - p) * f0)
+        p = (zl.size + float(np.sum(r)) + 1.0) / (zl.size + zw.size + 2.0)
+    return (1 - p) * f0 / ((1 - p) * f0 + p * f1)
+
+
+def _segment(length_s: float, fs: float) -> int:
+    """A noise segment (samples): twice the template's length, rounded up to a power of
+    two (64 at least)."""
+    lt = max(8, int(round(length_s * fs)))
+    return 1 << int(np.ceil(np.log2(max(64, 2 * lt))))
 
 
 def _whitening_fir(y: np.ndarray, quiet: np.ndarray, seg: int, taps: int,
@@ -190,7 +333,7 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     lt = max(8, int(round(length_s * fs)))
     lead = int(round(lead_s * fs))
     sh = max(1, int(round(max_shift_s * fs)))
-    seg = 1 << int(np.ceil(np.log2(max(64, 2 * lt))))
+    seg = _segment(length_s, fs)
     if n < 8 * seg:
         return None
     o = np.asarray(onsets, np.int64) - lead
@@ -201,6 +344,26 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     en = np.einsum("ij,ij->i", ys, ys)
     quiet = np.flatnonzero(en <= np.quantile(en, 0.3)) * seg  # (starts of the quiet segments)
     hw = _whitening_fir(y, quiet, seg, fir_segments * seg)
+    return _stack(y, fs, np.asarray(onsets, np.int64), hw, quiet, length_s=length_s,
+                  lead_s=lead_s, max_landings=max_landings, rounds=rounds,
+                  max_shift_s=max_shift_s, spread_segments=spread_segments)
+
+
+def _stack(y: np.ndarray, fs: float, onsets: np.ndarray, hw: np.ndarray, quiet: np.ndarray,
+           *, length_s: float, lead_s: float, max_landings: int, rounds: int,
+           max_shift_s: float, spread_segments: int | None = 128,
+           noise_starts: np.ndarray | None = None) -> MatchedFilter | None:
+    """The filter of the landings at ``onsets`` with the whitening FIR ``hw`` (learned on
+    the segments starting at ``quiet``): :func:`matched_filter` past its FIR."""
+    n = y.size
+    lt = max(8, int(round(length_s * fs)))
+    lead = int(round(lead_s * fs))
+    sh = max(1, int(round(max_shift_s * fs)))
+    seg = _segment(length_s, fs)
+    o = np.asarray(onsets, np.int64) - lead
+    o = o[(o - sh >= 0) & (o + lt + sh <= n)]
+    if o.size < 5:
+        return None
     h = hw.size // 2
     # the loudest landings by their whitened energy, among the loudest twice as many
     # by their band-passed energy; the whitened trace about each, far enough for the
@@ -227,11 +390,14 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     tpl = np.mean(yw[rows, pos[:, None] + np.arange(lt)], axis=0)
     tpl = tpl / np.sqrt(np.sum(tpl ** 2))
     kernel = np.convolve(hw, tpl)
-    if spread_segments is not None and quiet.size > spread_segments:
-        quiet = quiet[np.linspace(0, quiet.size - 1, spread_segments).round().astype(np.int64)]
-    q = correlate_windows(y, quiet - h, seg, kernel).reshape(-1)
+    spread_at = quiet if noise_starts is None else np.asarray(noise_starts, np.int64)
+    if spread_segments is not None and spread_at.size > spread_segments:
+        spread_at = spread_at[np.linspace(0, spread_at.size - 1, spread_segments).round()
+                              .astype(np.int64)]
+    q = correlate_windows(y, spread_at - h, seg, kernel).reshape(-1)
     sigma = 1.4826 * float(np.median(np.abs(q - np.median(q))))
     shift = int(np.median(pos - pad))
     return MatchedFilter(y=y, kernel=kernel, kernel_lead=h,
                          sigma=max(sigma, np.finfo(float).tiny), size=n,
-                         lead_samples=lead - shift, landings=int(o.size))
+                         lead_samples=lead - shift, landings=int(o.size), whitening=hw,
+                         template=tpl, quiet_starts=quiet)

@@ -571,6 +571,124 @@ def _folded_branches(events: Events, block_s: float, cycle_s: float, t_ref_s: fl
     return out
 
 
+def _loo_residual(on_s: np.ndarray, cycle_s: float) -> np.ndarray:
+    """Each landing's time (s, sorted) less the time :func:`_branch_dues` predicts for its
+    cycle from the branch's other landings (its :data:`_DUE_NEIGHBOURS` nearest in
+    cycles, itself left out)."""
+    kb = np.round((on_s - on_s[0]) / cycle_s).astype(np.int64)
+    res = on_s - (on_s[0] + kb * cycle_s)
+    out = np.empty(on_s.size)
+    for i in range(on_s.size):
+        d = np.abs(kb - kb[i]).astype(float)
+        d[i] = np.inf
+        near = np.argsort(d, kind="stable")[:min(_DUE_NEIGHBOURS, on_s.size - 1)]
+        out[i] = res[i] - float(np.median(res[near]))
+    return out
+
+
+def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.ndarray,
+                   owner: np.ndarray, members: list, cycle_s: float, lo_s: float, hi_s: float,
+                   fs: float, *, length_s: float, place_half: int, due_half: int, alpha: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The matched filter's test of the windows where a branch's landing is due, each
+    branch's windows judged together with the branch (:func:`._matched.landing_posterior`).
+
+    Per branch: its landings found by the first pass, placed by the filter of all the
+    landings (its peak within ``place_half`` samples, above :data:`_MF_PLACE_Z`), make
+    the branch's own template (:meth:`.MatchedFilter.restack`: its waveform; the
+    filter of all the landings where it has fewer than 5), whose output is scaled by
+    its spread over the segments that hold no detection and no window.  The landings
+    placed again by that filter give the due times (:func:`_branch_dues`) and the
+    prediction's scatter, each landing against its neighbours' prediction (1.4826 MAD
+    of :func:`_loo_residual`): a window spans three times that scatter each side, two
+    lags at least and ``due_half`` at most.  A branch the fold found (no landings) is
+    placed from the output folded on its cycles, within :data:`_FOLD_PLACE_S` of the
+    fold's phase, and searched over ``due_half``.  Each window's chance of holding no
+    landing comes from the mixture of its branch's cycles; the windows are taken in
+    order of that chance while its sum (the expected false landings of the trace)
+    stays within ``alpha``.
+
+    Returns
+    -------
+    seen_at : ndarray of int
+        Per window, the onset (samples) at the output's peak.
+    seen : ndarray of bool
+        Windows taken as holding a landing.
+    due_s : ndarray
+        Per window, the time (s) its landing was due.
+    """
+    from beadcol.acoustics._matched import landing_posterior
+    bs, w = events.block_samples, events.window_blocks
+    lead = int(round(0.5e-3 * fs))
+    lt = int(round(length_s * fs))
+    ci = np.round(cand * fs).astype(np.int64)
+    outside = (np.concatenate([(events.start_block - w) * bs, ci - lead]),
+               np.concatenate([(events.end_block + w + 1) * bs, ci + lt]))
+    kw = dict(length_s=length_s, sample_rate_hz=fs, outside=outside)
+    seen_at = np.zeros(cand.size, np.int64)
+    due_s = cand.copy()
+    lfdr = np.ones(cand.size)
+    every = {}
+
+    def all_landings():
+        if "f" not in every:
+            every["f"] = mf.restack(np.round(t * fs).astype(np.int64), **kw) or mf
+        return every["f"]
+
+    for b in np.unique(owner):
+        sel = np.flatnonzero(owner == b)
+        if b >= 0:
+            tb = members[b]
+            on = np.zeros(0, np.int64)
+            if tb.size >= 2:
+                # the branch's landings placed coherently: each at its cycle's time from
+                # its neighbours' coarse onsets (a faint click's change point strays by
+                # ringing cycles), moved by the filter's output folded over them, then at
+                # the output's peak near there
+                lk = np.round(_branch_dues(tb, cycle_s, lo_s, hi_s, at=tb) * fs).astype(np.int64)
+                hf = max(1, int(round(_FOLD_PLACE_S * fs)))
+                i0 = lk - mf.lead_samples
+                v = (i0 - hf >= 0) & (i0 + hf < mf.size)
+                if v.any():
+                    lk = lk + int(np.argmax(np.mean(mf.z_windows(i0[v] - hf, 2 * hf + 1),
+                                                    axis=0))) - hf
+                on, z0 = mf.peak_values(lk, due_half)
+                on = np.sort(on[z0 > _MF_PLACE_Z])
+            fb = (mf.restack(on, **kw) if on.size >= 5 else None) or all_landings()
+            if on.size >= 2:
+                on, z_on = fb.peak_values(on, due_half)
+                o = np.argsort(on)
+                on, z_on = on[o], z_on[o]
+                due_s[sel] = _branch_dues(on / fs, cycle_s, lo_s, hi_s, at=cand[sel])
+                r = _loo_residual(on / fs, cycle_s) if on.size >= 3 else np.zeros(1)
+                scatter = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+                # (the prediction, a median of the neighbours' residuals, strays less
+                # than one landing's placement: by about sqrt(pi / 2 / n) of it)
+                h = int(np.clip(np.ceil(3 * scatter * np.sqrt(np.pi / 2 / _DUE_NEIGHBOURS) * fs),
+                                1, due_half))
+            else:
+                z_on, h = np.zeros(0), place_half
+        else:
+            fb, z_on, h = all_landings(), np.zeros(0), due_half
+            i0 = np.round(cand[sel] * fs).astype(np.int64) - fb.lead_samples
+            hf = max(1, int(round(_FOLD_PLACE_S * fs)))
+            i0 = i0[(i0 - hf >= 0) & (i0 + hf < fb.size)]
+            if i0.size >= 3:
+                # the landings' waveform coherent over the branch's cycles
+                zf = np.mean(fb.z_windows(i0 - hf, 2 * hf + 1), axis=0)
+                due_s[sel] = cand[sel] + (int(np.argmax(zf)) - hf) / fs
+            else:
+                h = place_half
+        d_i = np.round(due_s[sel] * fs).astype(np.int64)
+        seen_at[sel], z = fb.peak_values(d_i, h)
+        lfdr[sel] = landing_posterior(z, np.full(sel.size, 2 * h + 1), z_on, fb.rate_per_lag)
+    order = np.argsort(lfdr, kind="stable")
+    take = order[np.cumsum(lfdr[order]) <= alpha]
+    seen = np.zeros(cand.size, bool)
+    seen[take] = True
+    return seen_at, seen, due_s
+
+
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
@@ -690,41 +808,14 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         onsets = np.round(t * fs).astype(np.int64)
         mf = matched_filter(events.band_passed, fs, onsets, length_s=length)
     mh0 = max(1, int(round(matched_half_width_s * fs)))
-    mh = np.full(cand.size, mh0, np.int64)
     due_mf = cand.copy()
+    seen_at = np.zeros(cand.size, np.int64)
+    seen = np.zeros(cand.size, bool)
     if mf is not None and cand.size:
-        # the due times again from the branches' landings placed by the matched filter
-        # (their coarse onsets scatter by ringing cycles), and a narrower search there
-        mh_b = max(1, int(round(matched_due_half_width_s * fs)))
-        for b, tb in enumerate(members):
-            sel = owner == b
-            if not sel.any():
-                continue
-            on, ok = mf.peaks(np.round(tb * fs).astype(np.int64), mh0, _MF_PLACE_Z)
-            if ok.sum() >= 2:
-                due_mf[sel] = _branch_dues(on[ok] / fs, cyc_fit, lo_s, hi_s, at=cand[sel])
-                mh[sel] = mh_b
-        for q in np.unique(owner[owner < 0]):
-            # a branch the fold found: its phase from the filter's output folded on its
-            # cycles (the landings' waveform coherent over them), within +-0.5 ms
-            sel = owner == q
-            i0 = np.round(cand[sel] * fs).astype(np.int64) - mf.lead_samples
-            h = max(1, int(round(_FOLD_PLACE_S * fs)))
-            i0 = i0[(i0 - h >= 0) & (i0 + h < mf.size)]
-            if i0.size >= 3:
-                zf = np.mean(mf.z_windows(i0 - h, 2 * h + 1), axis=0)
-                due_mf[sel] = cand[sel] + (int(np.argmax(zf)) - h) / fs
-                mh[sel] = mh_b
-    z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, float(np.sum(2 * mh + 1)) / 2.0))
-           if mf is not None else np.inf)
-    if mf is not None and cand.size:
-        # the matched filter's peak within mh of each due time, where above z_t
-        seen_at = np.zeros(cand.size, np.int64)
-        seen = np.zeros(cand.size, bool)
-        due_i = np.round(due_mf * fs).astype(np.int64)
-        for hw in np.unique(mh):
-            s_hw = mh == hw
-            seen_at[s_hw], seen[s_hw] = mf.peaks(due_i[s_hw], int(hw), z_t)
+        seen_at, seen, due_mf = _joint_windows(
+            mf, events, t, cand, owner, members, cyc_fit, lo_s, hi_s, fs,
+            length_s=matched_length_s, place_half=mh0,
+            due_half=max(1, int(round(matched_due_half_width_s * fs))), alpha=alpha)
     found, onset, due = [], [], []
     for i, tc in enumerate(cand):
         # (S_j sums the w blocks from j on: the window from w blocks before)
