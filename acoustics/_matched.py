@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["MatchedFilter", "matched_filter", "correlate_windows", "window_max_sf",
-           "landing_posterior"]
+           "landing_posterior", "take_within"]
 
 
 def _fast_length(n: int) -> int:
@@ -401,3 +401,14 @@ def _stack(y: np.ndarray, fs: float, onsets: np.ndarray, hw: np.ndarray, quiet: 
                          sigma=max(sigma, np.finfo(float).tiny), size=n,
                          lead_samples=lead - shift, landings=int(o.size), whitening=hw,
                          template=tpl, quiet_starts=quiet)
+
+
+def take_within(p_none: np.ndarray, alpha: float) -> np.ndarray:
+    """Which windows to take as holding a landing: in order of their chance of holding
+    none (``p_none``), as long as the sum of those chances -- the expected number of
+    false landings among the windows taken -- stays within ``alpha``."""
+    p = np.asarray(p_none, float)
+    order = np.argsort(p, kind="stable")
+    out = np.zeros(p.size, bool)
+    out[order[np.cumsum(p[order]) <= alpha]] = True
+    return out

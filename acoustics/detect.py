@@ -31,7 +31,8 @@ from statistics import NormalDist
 import numpy as np
 
 from beadcol.acoustics._kernels import kernels
-from beadcol.acoustics._matched import MatchedFilter, matched_filter
+from beadcol.acoustics._matched import (MatchedFilter, landing_posterior, matched_filter,
+                                        take_within)
 from beadcol.acoustics.condition import Band, noise_statistics
 from beadcol.common.errors import ParameterError
 
@@ -617,7 +618,6 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
     due_s : ndarray
         Per window, the time (s) its landing was due.
     """
-    from beadcol.acoustics._matched import landing_posterior
     bs, w = events.block_samples, events.window_blocks
     lead = int(round(0.5e-3 * fs))
     lt = int(round(length_s * fs))
@@ -641,11 +641,13 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
             tb = members[b]
             on = np.zeros(0, np.int64)
             if tb.size >= 2:
-                # the branch's landings placed coherently: each at its cycle's time from
-                # its neighbours' coarse onsets (a faint click's change point strays by
-                # ringing cycles), moved by the filter's output folded over them, then at
-                # the output's peak near there
-                lk = np.round(_branch_dues(tb, cycle_s, lo_s, hi_s, at=tb) * fs).astype(np.int64)
+                # the branch's landings placed coherently: each at its cycle's time on the
+                # drive's cycle, offset by the median residual of all the branch's coarse
+                # onsets (a faint click's change point strays by ringing cycles), moved by
+                # the filter's output folded over them, then at the output's peak near there
+                kb = np.round((tb - tb[0]) / cycle_s)
+                lk = tb[0] + kb * cycle_s + float(np.median(tb - tb[0] - kb * cycle_s))
+                lk = np.round(lk * fs).astype(np.int64)
                 hf = max(1, int(round(_FOLD_PLACE_S * fs)))
                 i0 = lk - mf.lead_samples
                 v = (i0 - hf >= 0) & (i0 + hf < mf.size)
@@ -682,11 +684,7 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
         d_i = np.round(due_s[sel] * fs).astype(np.int64)
         seen_at[sel], z = fb.peak_values(d_i, h)
         lfdr[sel] = landing_posterior(z, np.full(sel.size, 2 * h + 1), z_on, fb.rate_per_lag)
-    order = np.argsort(lfdr, kind="stable")
-    take = order[np.cumsum(lfdr[order]) <= alpha]
-    seen = np.zeros(cand.size, bool)
-    seen[take] = True
-    return seen_at, seen, due_s
+    return seen_at, take_within(lfdr, alpha), due_s
 
 
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
