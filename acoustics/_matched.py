@@ -161,13 +161,6 @@ class MatchedFilter:
         rho1 = float(np.dot(t[:-1], t[1:]) / max(np.dot(t, t), np.finfo(float).tiny))
         return float(np.sqrt(max(2.0 * (1.0 - rho1), 0.0)) / (2.0 * np.pi))
 
-    def spread(self, starts: np.ndarray, width: int) -> float:
-        """The output's spread (1.4826 MAD, in units of :attr:`sigma`) over the windows
-        of ``width`` lags from each of ``starts``: 1 where the noise there is the quiet
-        segments' noise."""
-        q = self.z_windows(starts, width).reshape(-1)
-        return 1.4826 * float(np.median(np.abs(q - np.median(q)))) if q.size else 1.0
-
     def restack(self, onsets: np.ndarray, *, length_s: float, sample_rate_hz: float,
                 lead_s: float = 0.2e-3, max_landings: int = 64, rounds: int = 2,
                 max_shift_s: float = 0.3e-3,

@@ -605,9 +605,10 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
     lags at least and ``due_half`` at most.  A branch the fold found (no landings) is
     placed from the output folded on its cycles, within :data:`_FOLD_PLACE_S` of the
     fold's phase, and searched over ``due_half``.  Each window's chance of holding no
-    landing comes from the mixture of its branch's cycles; the windows are taken in
-    order of that chance while its sum (the expected false landings of the trace)
-    stays within ``alpha``.
+    landing comes from the mixture of its branch's cycles; a branch's windows are taken
+    in order of that chance while its sum (the expected false landings) stays within
+    the branch's share of ``alpha``, in proportion to its windows (a phantom branch --
+    an echo path's clicks -- does not spend a real one's).
 
     Returns
     -------
@@ -684,7 +685,11 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
         d_i = np.round(due_s[sel] * fs).astype(np.int64)
         seen_at[sel], z = fb.peak_values(d_i, h)
         lfdr[sel] = landing_posterior(z, np.full(sel.size, 2 * h + 1), z_on, fb.rate_per_lag)
-    return seen_at, take_within(lfdr, alpha), due_s
+    seen = np.zeros(cand.size, bool)
+    for b in np.unique(owner):  # (each branch spends its windows' share of the budget)
+        sel = owner == b
+        seen[sel] = take_within(lfdr[sel], alpha * sel.sum() / cand.size)
+    return seen_at, seen, due_s
 
 
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
@@ -714,11 +719,14 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     the first pass's allowance for an earlier click's ringing.  A window the energy
     test leaves is tested again by the landings' whitened matched filter
     (:mod:`._matched`: the noise spectrum of the trace's quietest segments divided out,
-    the template the mean of the found landings, ``matched_length_s`` long): its largest
-    output within
-    ``matched_half_width_s`` of the due time against the normal quantile at
-    ``1 - alpha / M``, ``M`` the lags searched over two; its lag is the landing's onset
-    (:attr:`LockedSearch.onset_sample`; ``matched=False``: energy only).  Windows
+    the template the mean of the found landings, ``matched_length_s`` long), each
+    branch's windows together with the branch (:func:`_joint_windows`: the branch's own
+    stack as template, windows as wide as the due times' scatter, each window's chance
+    of holding no landing from the mixture over the branch's cycles, windows taken
+    while the sum of those chances stays within the branch's share of ``alpha``); the
+    output's peak in the
+    window is the landing's onset (:attr:`LockedSearch.onset_sample`;
+    ``matched=False``: energy only).  Windows
     within ``gap_s`` of a found impact are not searched, nor those holding a click
     the first pass detected and classified (``clicks_s``: an echo or a bead-bead
     click recurring at a fixed phase is not a landing).  A branch whose cycles hold a
