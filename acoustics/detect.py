@@ -32,7 +32,7 @@ import numpy as np
 
 from beadcol.acoustics._kernels import kernels
 from beadcol.acoustics._matched import (MatchedFilter, landing_posterior, matched_filter,
-                                        take_within)
+                                        take_within, window_max_sf)
 from beadcol.acoustics.condition import Band, noise_statistics
 from beadcol.common.errors import ParameterError
 
@@ -608,7 +608,11 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
     landing comes from the mixture of its branch's cycles; a branch's windows are taken
     in order of that chance while its sum (the expected false landings) stays within
     the branch's share of ``alpha``, in proportion to its windows (a phantom branch --
-    an echo path's clicks -- does not spend a real one's).
+    an echo path's clicks -- does not spend a real one's); the budget left is spent on
+    the windows left, each alone, where its output is unlikely over noise
+    (:func:`._matched.window_max_sf` within the budget left over those windows: a
+    landing far softer than its branch's others, which the mixture's normal law
+    doubts).
 
     Returns
     -------
@@ -628,7 +632,7 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
     kw = dict(length_s=length_s, sample_rate_hz=fs, outside=outside)
     seen_at = np.zeros(cand.size, np.int64)
     due_s = cand.copy()
-    lfdr = np.ones(cand.size)
+    lfdr, tail = np.ones(cand.size), np.ones(cand.size)
     every = {}
 
     def all_landings():
@@ -685,10 +689,16 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
         d_i = np.round(due_s[sel] * fs).astype(np.int64)
         seen_at[sel], z = fb.peak_values(d_i, h)
         lfdr[sel] = landing_posterior(z, np.full(sel.size, 2 * h + 1), z_on, fb.rate_per_lag)
+        tail[sel] = window_max_sf(z, 2 * h + 1, fb.rate_per_lag)
     seen = np.zeros(cand.size, bool)
     for b in np.unique(owner):  # (each branch spends its windows' share of the budget)
         sel = owner == b
         seen[sel] = take_within(lfdr[sel], alpha * sel.sum() / cand.size)
+    # the budget left, over the windows left, each alone (a landing far softer than its
+    # branch's others, which the mixture's normal law doubts)
+    left = alpha - float(np.sum(lfdr[seen]))
+    if left > 0 and not seen.all():
+        seen |= tail <= left / float(np.sum(~seen))
     return seen_at, seen, due_s
 
 
@@ -723,8 +733,8 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     branch's windows together with the branch (:func:`_joint_windows`: the branch's own
     stack as template, windows as wide as the due times' scatter, each window's chance
     of holding no landing from the mixture over the branch's cycles, windows taken
-    while the sum of those chances stays within the branch's share of ``alpha``); the
-    output's peak in the
+    while the sum of those chances stays within the branch's share of ``alpha``, the
+    budget left spent on each window left alone); the output's peak in the
     window is the landing's onset (:attr:`LockedSearch.onset_sample`;
     ``matched=False``: energy only).  Windows
     within ``gap_s`` of a found impact are not searched, nor those holding a click
