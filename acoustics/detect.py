@@ -609,10 +609,10 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
     in order of that chance while its sum (the expected false landings) stays within
     the branch's share of ``alpha``, in proportion to its windows (a phantom branch --
     an echo path's clicks -- does not spend a real one's); the budget left is spent on
-    the windows left, each alone, where its output is unlikely over noise
-    (:func:`._matched.window_max_sf` within the budget left over those windows: a
-    landing far softer than its branch's others, which the mixture's normal law
-    doubts).
+    the windows left, each alone, where its output's peak over ``due_half`` is unlikely
+    over noise (:func:`._matched.window_max_sf` within the budget left over those
+    windows: a landing far softer than its branch's others, which the mixture's normal
+    law doubts, or one whose due time was placed off by part of a ringing cycle).
 
     Returns
     -------
@@ -633,6 +633,7 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
     seen_at = np.zeros(cand.size, np.int64)
     due_s = cand.copy()
     lfdr, tail = np.ones(cand.size), np.ones(cand.size)
+    wide_at = np.zeros(cand.size, np.int64)
     every = {}
 
     def all_landings():
@@ -689,7 +690,10 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
         d_i = np.round(due_s[sel] * fs).astype(np.int64)
         seen_at[sel], z = fb.peak_values(d_i, h)
         lfdr[sel] = landing_posterior(z, np.full(sel.size, 2 * h + 1), z_on, fb.rate_per_lag)
-        tail[sel] = window_max_sf(z, 2 * h + 1, fb.rate_per_lag)
+        # (and over the whole search width, for the test of each window alone: a due
+        # time placed off by part of a ringing cycle)
+        wide_at[sel], z_w = fb.peak_values(d_i, due_half)
+        tail[sel] = window_max_sf(z_w, 2 * due_half + 1, fb.rate_per_lag)
     seen = np.zeros(cand.size, bool)
     for b in np.unique(owner):  # (each branch spends its windows' share of the budget)
         sel = owner == b
@@ -698,7 +702,9 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
     # branch's others, which the mixture's normal law doubts)
     left = alpha - float(np.sum(lfdr[seen]))
     if left > 0 and not seen.all():
-        seen |= tail <= left / float(np.sum(~seen))
+        alone = ~seen & (tail <= left / float(np.sum(~seen)))
+        seen_at[alone] = wide_at[alone]
+        seen |= alone
     return seen_at, seen, due_s
 
 
