@@ -128,16 +128,25 @@ class MatchedFilter:
                     ) -> tuple[np.ndarray, np.ndarray]:
         """The onset (samples) at the output's peak within ``half_width_samples`` of each
         of ``onsets``, and that peak's output (-inf where no lag lies inside the trace)."""
+        return self.nested_peaks(onsets, half_width_samples, half_width_samples)[:2]
+
+    def nested_peaks(self, onsets: np.ndarray, half_width_samples: int, inner_samples: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`peak_values` within ``half_width_samples`` and within ``inner_samples``
+        (at most as wide) of each of ``onsets``, from one evaluation of the output:
+        ``(onset, peak, inner onset, inner peak)``."""
         o = np.asarray(onsets, np.int64).reshape(-1)
-        h = int(half_width_samples)
+        h, k = int(half_width_samples), min(int(inner_samples), int(half_width_samples))
         if o.size == 0:
-            return o.copy(), np.zeros(0)
+            return o.copy(), np.zeros(0), o.copy(), np.zeros(0)
         lo = o - self.lead_samples - h
         z = self.z_windows(lo, 2 * h + 1)
         lag = lo[:, None] + np.arange(2 * h + 1)[None, :]
         z[(lag < 0) | (lag >= self.size)] = -np.inf
+        rows = np.arange(o.size)
         j = np.argmax(z, axis=1)
-        return lo + j + self.lead_samples, z[np.arange(o.size), j]
+        i = h - k + np.argmax(z[:, h - k:h + k + 1], axis=1)
+        return (lo + j + self.lead_samples, z[rows, j], lo + i + self.lead_samples, z[rows, i])
 
     def peaks(self, onsets: np.ndarray, half_width_samples: int, min_z: float
               ) -> tuple[np.ndarray, np.ndarray]:

@@ -688,12 +688,11 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
             else:
                 h = place_half
         d_i = np.round(due_s[sel] * fs).astype(np.int64)
-        seen_at[sel], z = fb.peak_values(d_i, h)
-        lfdr[sel] = landing_posterior(z, np.full(sel.size, 2 * h + 1), z_on, fb.rate_per_lag)
         # (and over the whole search width, for the test of each window alone: a due
         # time placed off by part of a ringing cycle)
-        wide_at[sel], z_w = fb.peak_values(d_i, due_half)
-        tail[sel] = window_max_sf(z_w, 2 * due_half + 1, fb.rate_per_lag)
+        wide_at[sel], z_w, seen_at[sel], z = fb.nested_peaks(d_i, max(h, due_half), h)
+        lfdr[sel] = landing_posterior(z, np.full(sel.size, 2 * h + 1), z_on, fb.rate_per_lag)
+        tail[sel] = window_max_sf(z_w, 2 * max(h, due_half) + 1, fb.rate_per_lag)
     seen = np.zeros(cand.size, bool)
     for b in np.unique(owner):  # (each branch spends its windows' share of the budget)
         sel = owner == b
