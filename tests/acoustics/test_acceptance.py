@@ -75,11 +75,13 @@ def _matrix_known(model, state, nuisance, snr):
                 "overlapping, a quarter of the impacts more than 6 dB below the trace's SNR "
                 "(the lab model's down to -12 dB): 20-50 % missed or false")
     if snr < 20 and state in ("period2", "period2w"):
-        return ("10 dB: the faint branch of period2w (~2-3 dB peak SNR) keeps 0-5 % of the "
-                "impacts missed (landings whose matched-filter output stays below its "
-                "threshold; beadcol bench audio --draws 3 --duration-s 3: 37 of 1998 first "
-                "model, 105 of 3648 lab, none false), and one miss in a draw puts its T_fl "
-                "and branches off; lab period2 all 3 and click_scatter 1 missed")
+        return ("10 dB: the faint branch of period2w (~2-3 dB peak SNR) keeps 0-3.5 % of "
+                "the impacts missed (landings whose matched-filter output stays below about "
+                "3.0-3.4 noise spreads even judged with their branch; beadcol bench audio "
+                "--states period2w --snr-db 10 --draws 3 --duration-s 3: 19 of 1998 first "
+                "model, 57 of 3648 lab, none false; --draws 10: 76 of 6660, 269 of 12160), "
+                "and one miss in a draw puts its T_fl and branches off; lab period2 all 3 "
+                "missed")
     return None
 
 
