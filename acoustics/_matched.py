@@ -12,6 +12,12 @@ scaled by the output's own spread over some of the quiet segments.
 Nothing is computed over the whole trace: the whitened landings, the spread and the
 output are evaluated over the windows they need (:meth:`MatchedFilter.z_windows`), by
 batched transforms of a few thousand samples (:func:`correlate_windows`).
+
+A branch of landings gets its own filter with the same whitening
+(:meth:`MatchedFilter.restack`); its windows are judged together
+(:func:`landing_posterior`: each window's chance of holding no landing, from the
+mixture over the branch's cycles, with the window maximum's tail over noise from
+:func:`window_max_sf`) and taken within a false-landing budget (:func:`take_within`).
 """
 from __future__ import annotations
 
