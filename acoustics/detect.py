@@ -31,7 +31,8 @@ from statistics import NormalDist
 import numpy as np
 
 from beadcol.acoustics._kernels import kernels
-from beadcol.acoustics._matched import MatchedFilter, matched_filter
+from beadcol.acoustics._matched import (MatchedFilter, landing_posterior, matched_filter,
+                                        take_within, window_max_sf)
 from beadcol.acoustics.condition import Band, noise_statistics
 from beadcol.common.errors import ParameterError
 
@@ -571,6 +572,141 @@ def _folded_branches(events: Events, block_s: float, cycle_s: float, t_ref_s: fl
     return out
 
 
+def _loo_residual(on_s: np.ndarray, cycle_s: float) -> np.ndarray:
+    """Each landing's time (s, sorted) less the time :func:`_branch_dues` predicts for its
+    cycle from the branch's other landings (its :data:`_DUE_NEIGHBOURS` nearest in
+    cycles, itself left out)."""
+    kb = np.round((on_s - on_s[0]) / cycle_s).astype(np.int64)
+    res = on_s - (on_s[0] + kb * cycle_s)
+    out = np.empty(on_s.size)
+    for i in range(on_s.size):
+        d = np.abs(kb - kb[i]).astype(float)
+        d[i] = np.inf
+        near = np.argsort(d, kind="stable")[:min(_DUE_NEIGHBOURS, on_s.size - 1)]
+        out[i] = res[i] - float(np.median(res[near]))
+    return out
+
+
+def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.ndarray,
+                   owner: np.ndarray, members: list, cycle_s: float, lo_s: float, hi_s: float,
+                   fs: float, *, length_s: float, place_half: int, due_half: int, alpha: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The matched filter's test of the windows where a branch's landing is due, each
+    branch's windows judged together with the branch (:func:`._matched.landing_posterior`).
+
+    Per branch: its landings found by the first pass, placed by the filter of all the
+    landings (its peak within ``place_half`` samples, above :data:`_MF_PLACE_Z`), make
+    the branch's own template (:meth:`.MatchedFilter.restack`: its waveform; the
+    filter of all the landings where it has fewer than 5), whose output is scaled by
+    its spread over the segments that hold no detection and no window.  The landings
+    placed again by that filter give the due times (:func:`_branch_dues`) and the
+    prediction's scatter, each landing against its neighbours' prediction (1.4826 MAD
+    of :func:`_loo_residual`): a window spans three times that scatter each side, two
+    lags at least and ``due_half`` at most.  A branch the fold found (no landings) is
+    placed from the output folded on its cycles, within :data:`_FOLD_PLACE_S` of the
+    fold's phase, and searched over ``due_half``.  Each window's chance of holding no
+    landing comes from the mixture of its branch's cycles; a branch's windows are taken
+    in order of that chance while its sum (the expected false landings) stays within
+    the branch's share of ``alpha``, in proportion to its windows (a phantom branch --
+    an echo path's clicks -- does not spend a real one's); the budget left is spent on
+    the windows left, each alone, where its output's peak over ``due_half`` is unlikely
+    over noise (:func:`._matched.window_max_sf` within the budget left over those
+    windows: a landing far softer than its branch's others, which the mixture's normal
+    law doubts, or one whose due time was placed off by part of a ringing cycle).
+
+    Returns
+    -------
+    seen_at : ndarray of int
+        Per window, the onset (samples) at the output's peak.
+    seen : ndarray of bool
+        Windows taken as holding a landing.
+    due_s : ndarray
+        Per window, the time (s) its landing was due.
+    """
+    bs, w = events.block_samples, events.window_blocks
+    lead = int(round(0.5e-3 * fs))
+    lt = int(round(length_s * fs))
+    ci = np.round(cand * fs).astype(np.int64)
+    outside = (np.concatenate([(events.start_block - w) * bs, ci - lead]),
+               np.concatenate([(events.end_block + w + 1) * bs, ci + lt]))
+    kw = dict(length_s=length_s, sample_rate_hz=fs, outside=outside)
+    seen_at = np.zeros(cand.size, np.int64)
+    due_s = cand.copy()
+    lfdr, tail = np.ones(cand.size), np.ones(cand.size)
+    wide_at = np.zeros(cand.size, np.int64)
+    every = {}
+
+    def all_landings():
+        if "f" not in every:
+            every["f"] = mf.restack(np.round(t * fs).astype(np.int64), **kw) or mf
+        return every["f"]
+
+    for b in np.unique(owner):
+        sel = np.flatnonzero(owner == b)
+        if b >= 0:
+            tb = members[b]
+            on = np.zeros(0, np.int64)
+            if tb.size >= 2:
+                # the branch's landings placed coherently: each at its cycle's time on the
+                # drive's cycle, offset by the median residual of all the branch's coarse
+                # onsets (a faint click's change point strays by ringing cycles), moved by
+                # the filter's output folded over them, then at the output's peak near there
+                kb = np.round((tb - tb[0]) / cycle_s)
+                lk = tb[0] + kb * cycle_s + float(np.median(tb - tb[0] - kb * cycle_s))
+                lk = np.round(lk * fs).astype(np.int64)
+                hf = max(1, int(round(_FOLD_PLACE_S * fs)))
+                i0 = lk - mf.lead_samples
+                v = (i0 - hf >= 0) & (i0 + hf < mf.size)
+                if v.any():
+                    lk = lk + int(np.argmax(np.mean(mf.z_windows(i0[v] - hf, 2 * hf + 1),
+                                                    axis=0))) - hf
+                on, z0 = mf.peak_values(lk, due_half)
+                on = np.sort(on[z0 > _MF_PLACE_Z])
+            fb = (mf.restack(on, **kw) if on.size >= 5 else None) or all_landings()
+            if on.size >= 2:
+                on, z_on = fb.peak_values(on, due_half)
+                o = np.argsort(on)
+                on, z_on = on[o], z_on[o]
+                due_s[sel] = _branch_dues(on / fs, cycle_s, lo_s, hi_s, at=cand[sel])
+                r = _loo_residual(on / fs, cycle_s) if on.size >= 3 else np.zeros(1)
+                scatter = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+                # (the prediction, a median of the neighbours' residuals, strays less
+                # than one landing's placement: by about sqrt(pi / 2 / n) of it)
+                h = int(np.clip(np.ceil(3 * scatter * np.sqrt(np.pi / 2 / _DUE_NEIGHBOURS) * fs),
+                                1, due_half))
+            else:
+                z_on, h = np.zeros(0), place_half
+        else:
+            fb, z_on, h = all_landings(), np.zeros(0), due_half
+            i0 = np.round(cand[sel] * fs).astype(np.int64) - fb.lead_samples
+            hf = max(1, int(round(_FOLD_PLACE_S * fs)))
+            i0 = i0[(i0 - hf >= 0) & (i0 + hf < fb.size)]
+            if i0.size >= 3:
+                # the landings' waveform coherent over the branch's cycles
+                zf = np.mean(fb.z_windows(i0 - hf, 2 * hf + 1), axis=0)
+                due_s[sel] = cand[sel] + (int(np.argmax(zf)) - hf) / fs
+            else:
+                h = place_half
+        d_i = np.round(due_s[sel] * fs).astype(np.int64)
+        # (and over the whole search width, for the test of each window alone: a due
+        # time placed off by part of a ringing cycle)
+        wide_at[sel], z_w, seen_at[sel], z = fb.nested_peaks(d_i, max(h, due_half), h)
+        lfdr[sel] = landing_posterior(z, np.full(sel.size, 2 * h + 1), z_on, fb.rate_per_lag)
+        tail[sel] = window_max_sf(z_w, 2 * max(h, due_half) + 1, fb.rate_per_lag)
+    seen = np.zeros(cand.size, bool)
+    for b in np.unique(owner):  # (each branch spends its windows' share of the budget)
+        sel = owner == b
+        seen[sel] = take_within(lfdr[sel], alpha * sel.sum() / cand.size)
+    # the budget left, over the windows left, each alone (a landing far softer than its
+    # branch's others, which the mixture's normal law doubts)
+    left = alpha - float(np.sum(lfdr[seen]))
+    if left > 0 and not seen.all():
+        alone = ~seen & (tail <= left / float(np.sum(~seen)))
+        seen_at[alone] = wide_at[alone]
+        seen |= alone
+    return seen_at, seen, due_s
+
+
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
                   half_width_s: float = 1e-3, width_s: float = 1e-3,
@@ -598,11 +734,14 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     the first pass's allowance for an earlier click's ringing.  A window the energy
     test leaves is tested again by the landings' whitened matched filter
     (:mod:`._matched`: the noise spectrum of the trace's quietest segments divided out,
-    the template the mean of the found landings, ``matched_length_s`` long): its largest
-    output within
-    ``matched_half_width_s`` of the due time against the normal quantile at
-    ``1 - alpha / M``, ``M`` the lags searched over two; its lag is the landing's onset
-    (:attr:`LockedSearch.onset_sample`; ``matched=False``: energy only).  Windows
+    the template the mean of the found landings, ``matched_length_s`` long), each
+    branch's windows together with the branch (:func:`_joint_windows`: the branch's own
+    stack as template, windows as wide as the due times' scatter, each window's chance
+    of holding no landing from the mixture over the branch's cycles, windows taken
+    while the sum of those chances stays within the branch's share of ``alpha``, the
+    budget left spent on each window left alone); the output's peak in the
+    window is the landing's onset (:attr:`LockedSearch.onset_sample`;
+    ``matched=False``: energy only).  Windows
     within ``gap_s`` of a found impact are not searched, nor those holding a click
     the first pass detected and classified (``clicks_s``: an echo or a bead-bead
     click recurring at a fixed phase is not a landing).  A branch whose cycles hold a
@@ -690,41 +829,14 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
         onsets = np.round(t * fs).astype(np.int64)
         mf = matched_filter(events.band_passed, fs, onsets, length_s=length)
     mh0 = max(1, int(round(matched_half_width_s * fs)))
-    mh = np.full(cand.size, mh0, np.int64)
     due_mf = cand.copy()
+    seen_at = np.zeros(cand.size, np.int64)
+    seen = np.zeros(cand.size, bool)
     if mf is not None and cand.size:
-        # the due times again from the branches' landings placed by the matched filter
-        # (their coarse onsets scatter by ringing cycles), and a narrower search there
-        mh_b = max(1, int(round(matched_due_half_width_s * fs)))
-        for b, tb in enumerate(members):
-            sel = owner == b
-            if not sel.any():
-                continue
-            on, ok = mf.peaks(np.round(tb * fs).astype(np.int64), mh0, _MF_PLACE_Z)
-            if ok.sum() >= 2:
-                due_mf[sel] = _branch_dues(on[ok] / fs, cyc_fit, lo_s, hi_s, at=cand[sel])
-                mh[sel] = mh_b
-        for q in np.unique(owner[owner < 0]):
-            # a branch the fold found: its phase from the filter's output folded on its
-            # cycles (the landings' waveform coherent over them), within +-0.5 ms
-            sel = owner == q
-            i0 = np.round(cand[sel] * fs).astype(np.int64) - mf.lead_samples
-            h = max(1, int(round(_FOLD_PLACE_S * fs)))
-            i0 = i0[(i0 - h >= 0) & (i0 + h < mf.size)]
-            if i0.size >= 3:
-                zf = np.mean(mf.z_windows(i0 - h, 2 * h + 1), axis=0)
-                due_mf[sel] = cand[sel] + (int(np.argmax(zf)) - h) / fs
-                mh[sel] = mh_b
-    z_t = (NormalDist().inv_cdf(1.0 - alpha / max(1.0, float(np.sum(2 * mh + 1)) / 2.0))
-           if mf is not None else np.inf)
-    if mf is not None and cand.size:
-        # the matched filter's peak within mh of each due time, where above z_t
-        seen_at = np.zeros(cand.size, np.int64)
-        seen = np.zeros(cand.size, bool)
-        due_i = np.round(due_mf * fs).astype(np.int64)
-        for hw in np.unique(mh):
-            s_hw = mh == hw
-            seen_at[s_hw], seen[s_hw] = mf.peaks(due_i[s_hw], int(hw), z_t)
+        seen_at, seen, due_mf = _joint_windows(
+            mf, events, t, cand, owner, members, cyc_fit, lo_s, hi_s, fs,
+            length_s=matched_length_s, place_half=mh0,
+            due_half=max(1, int(round(matched_due_half_width_s * fs))), alpha=alpha)
     found, onset, due = [], [], []
     for i, tc in enumerate(cand):
         # (S_j sums the w blocks from j on: the window from w blocks before)
