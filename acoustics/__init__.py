@@ -11,7 +11,7 @@ Public API (every other name is private):
   :class:`Classification`), :func:`time_impacts` (:class:`ImpactTiming`),
   :func:`fit_drive_channel` (:class:`DriveFit`), :func:`check_drive`,
   :func:`fit_inelastic_phase`;
-* many runs -- :func:`iter_analyse_runs`, :func:`analyse_runs` (:class:`RunOutcome`),
+* many runs -- :func:`iter_analyse_runs` (:class:`RunOutcome`),
   :func:`write_outputs`, :func:`output_names`;
 * figures -- :func:`plot_trace`, :func:`plot_bifurcation`;
 * forward model -- :func:`synthesize_trace`, :class:`SyntheticTrace`,
@@ -35,8 +35,7 @@ from beadcol.acoustics.timing import ImpactTiming, time_impacts
 from beadcol.acoustics.drive import DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase
 from beadcol.acoustics.analysis import (FlightTimeResult, analyse_run, analyse_trace,
                                         bifurcation_diagram)
-from beadcol.acoustics.batch import (RunOutcome, analyse_runs, iter_analyse_runs, output_names,
-                                     write_outputs)
+from beadcol.acoustics.batch import RunOutcome, iter_analyse_runs, output_names, write_outputs
 from beadcol.acoustics.plots import plot_bifurcation, plot_trace
 from beadcol.acoustics.synthetic import (CollisionLog, SyntheticTrace, block_collisions,
                                          inelastic_block_landings, synthesize_trace)
@@ -47,7 +46,7 @@ __all__ = [
     "click_features", "classify_clicks", "ImpactTiming", "time_impacts", "DriveFit",
     "fit_drive_channel", "check_drive", "fit_inelastic_phase",
     "FlightTimeResult", "analyse_run", "analyse_trace", "bifurcation_diagram",
-    "RunOutcome", "iter_analyse_runs", "analyse_runs", "output_names", "write_outputs",
+    "RunOutcome", "iter_analyse_runs", "output_names", "write_outputs",
     "plot_trace", "plot_bifurcation",
     "CollisionLog", "SyntheticTrace", "block_collisions", "inelastic_block_landings",
     "synthesize_trace", "quiet",

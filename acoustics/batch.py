@@ -23,7 +23,7 @@ from typing import Iterable, Iterator
 from beadcol.acoustics.analysis import FlightTimeResult, analyse_run
 from beadcol.common.errors import BeadcolError, ParameterError
 
-__all__ = ["RunOutcome", "iter_analyse_runs", "analyse_runs", "output_names", "write_outputs"]
+__all__ = ["RunOutcome", "iter_analyse_runs", "output_names", "write_outputs"]
 
 
 @dataclass
@@ -209,9 +209,3 @@ def iter_analyse_runs(folders: Iterable[str | Path], *, workers: int = 1,
         if bar is not None:
             bar.close()
 
-
-def analyse_runs(folders: Iterable[str | Path], **kwargs) -> list[RunOutcome]:
-    """:func:`iter_analyse_runs`, collected in the order of ``folders``."""
-    folders = [Path(f) for f in folders]
-    rank = {n: i for i, n in enumerate(output_names(folders))}
-    return sorted(iter_analyse_runs(folders, **kwargs), key=lambda o: rank[o.name])
