@@ -63,6 +63,12 @@ WIDE_GAIN = 0.05
 """Correlation a window must gain to be moved by the wide search (:func:`time_impacts`)."""
 TEMPLATE_ROWS = 64
 """Windows averaged into a template at most: those matching it best."""
+PRE_S, POST_S = 0.3e-3, 0.6e-3
+"""The template's extent before and after the coarse onset (s)."""
+RING_S = 2.0e-3
+"""Length of the ringing after the onset whose modes place the template (s)."""
+ITERATIONS, MAX_TEMPLATES = 2, 3
+"""Template rounds after the first; templates at most (branches that ring otherwise)."""
 
 
 def _template_rows(rho: np.ndarray) -> np.ndarray:
@@ -149,38 +155,32 @@ def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int, kern):
     return shift, rho
 
 
-def template_onset(template: np.ndarray, *, upsample: int = 8, rise: float = 0.25,
-                   powers: tuple = (1.0, 1.5, 2.0, 3.0),
-                   search: tuple[float, float] | None = None) -> float:
+def template_onset(template: np.ndarray, *, search: tuple[float, float]) -> float:
     """Onset of a click waveform (samples): where a power-law rise from rest,
     ``a (t - t0)**p`` for ``t > t0`` and 0 before, fits its start best (least squares
-    over ``t0`` on the template interpolated ``upsample`` times and ``p`` in
-    ``powers``), the fit spanning the samples up to the first to reach ``rise`` of the
-    template's peak.  Any structure struck from rest starts so to leading order: a
+    over ``t0`` on the template interpolated 8 times and ``p`` in 1, 1.5, 2, 3), the fit
+    spanning the samples up to the first to reach a quarter of the template's peak.  Any structure struck from rest starts so to leading order: a
     single mode as ``p = 1``, modes whose first slopes cancel, or a smooth contact
     force, with higher ``p``.  ``search`` bounds ``t0`` (samples).  NaN when the
     template is zero."""
-    n = template.size
+    n, upsample = template.size, 8
     up = np.fft.irfft(np.fft.rfft(template), n * upsample) * upsample
     mag = np.abs(up)
     peak = float(mag.max())
     if not peak > 0:
         return float("nan")
-    end = int(np.flatnonzero(mag >= rise * peak)[0]) + 1
+    end = int(np.flatnonzero(mag >= 0.25 * peak)[0]) + 1
     if end < 4:
         return 0.0
     i = np.arange(end, dtype=float)
     # a constant and a slope (what the hum leaves in so short a window) projected out
     q, _ = np.linalg.qr(np.vstack([np.ones(end), i / end]).T)
-    proj = lambda v: v - q @ (q.T @ v)
-    u = proj(up[:end])
+    u = up[:end] - q @ (q.T @ up[:end])
     uu = float(u @ u)
     best, arg = np.inf, 0.0
-    k_lo, k_hi = 0, end - 2
-    if search is not None:
-        k_lo = int(np.clip(math.floor(search[0] * upsample), 0, end - 3))
-        k_hi = int(np.clip(math.ceil(search[1] * upsample), k_lo + 1, end - 2))
-    for p in powers:
+    k_lo = int(np.clip(math.floor(search[0] * upsample), 0, end - 3))
+    k_hi = int(np.clip(math.ceil(search[1] * upsample), k_lo + 1, end - 2))
+    for p in (1.0, 1.5, 2.0, 3.0):
         b = np.maximum(i[:, None] - i[None, k_lo:k_hi], 0.0) ** p  # column k: onset at k_lo + k
         b = b - q @ (q.T @ b)
         bb = np.einsum("ij,ij->j", b, b)
@@ -218,20 +218,18 @@ def zero_phase_response(sos: np.ndarray, lam_per_sample: np.ndarray) -> np.ndarr
     return h(z) * h(1.0 / z)
 
 
-def pencil_rates(y: np.ndarray, *, max_poles: int = 16, floor_factor: float = 3.0,
-                 rows: float = 0.5) -> np.ndarray:
+def pencil_rates(y: np.ndarray) -> np.ndarray:
     """Complex rates ``lam`` (per sample, ``Im lam > -1e-9``) of the damped exponentials
     that make up ``y``: the matrix pencil of Hua and Sarkar on the Hankel matrix of ``y``
-    (pencil parameter ``rows`` of its length), keeping the singular vectors above
-    ``floor_factor`` times the noise's singular values (the median of the smaller half),
-    at most ``max_poles``."""
+    (pencil parameter half its length), keeping the singular vectors above 3 times the
+    noise's singular values (the median of the smaller half), at most 16."""
     y = np.asarray(y, float)
     n = y.size
-    lp = int(np.clip(round(rows * n), 2, n - 2))
+    lp = int(np.clip(round(0.5 * n), 2, n - 2))
     hank = y[np.arange(n - lp)[:, None] + np.arange(lp + 1)[None, :]]
     _, sv, vh = np.linalg.svd(hank, full_matrices=False)
     floor = float(np.median(sv[sv.size // 2:])) if sv.size >= 4 else 0.0
-    m = int(min(max_poles, np.count_nonzero(sv > floor_factor * floor), lp - 1))
+    m = int(min(16, np.count_nonzero(sv > 3.0 * floor), lp - 1))
     if m < 1:
         return np.zeros(0, complex)
     v = vh[:m].T
@@ -303,19 +301,17 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
 
 
 def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
-                 gain_of_modes: np.ndarray, lo: float, hi: float, step: float = 1.0,
-                 after: int | None = None, engine: str = "auto") -> float:
+                 gain_of_modes: np.ndarray, lo: float, hi: float, after: int,
+                 engine: str = "auto") -> float:
     """Onset (samples into ``y``) of a click struck from rest, within ``[lo, hi]``: the
     instant ``t0`` for which ``y`` is best fitted by zero before ``t0`` and the click's
-    modes started at ``t0`` (:func:`struck_residuals`), on a grid of ``step`` samples.
+    modes started at ``t0`` (:func:`struck_residuals`), on a grid of whole samples.
     Unlike the ringing's phases alone (:func:`phase_onsets`) it tells a ringing cycle from
     the next: one cycle late leaves a cycle of ringing unexplained, one early puts
     ringing where there is none.  The fit spans ``y`` up to ``after`` samples past
-    ``hi`` (default: all of it)."""
-    y = np.asarray(y, float)
-    if after is not None:
-        y = y[: int(math.ceil(hi)) + int(after)]
-    t0s = np.arange(lo, hi + 1e-9, step)
+    ``hi``."""
+    y = np.asarray(y, float)[: int(math.ceil(hi)) + int(after)]
+    t0s = np.arange(lo, hi + 1e-9)
     r = struck_residuals(y[None, :], t0s[None, :], lam, click=click,
                          gain_of_modes=gain_of_modes, engine=engine)[0]
     return float(t0s[int(np.argmin(r))])
@@ -387,7 +383,7 @@ def _envelope_lag(segs, loud, pad_w, L, r, smooth, kern):
     return lags[np.argmax(_lagged(env, ref, pad_w, r, kern)[0], axis=1)]
 
 
-def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring, kern):
+def _rounds(rows, pick, base, pre, L, fs, wide_rows, onset_of, ring, kern):
     """The template rounds on one group of windows: ``place`` (called, the times in s
     with the filters' delays removed and the template's onset), shifts, correlations,
     template and the correlations before the wide search.  ``wide_rows(sel)``: the
@@ -405,7 +401,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
     energy = np.sum(segs[:, pad_w: pad_w + L] ** 2, axis=1)
     loud = energy >= np.median(energy)
     tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
-    for it in range(iterations + 1):
+    for it in range(ITERATIONS + 1):
         if it == 0:  # the energy envelopes place each window to a ringing cycle first
             g = _envelope_lag(segs, loud, pad_w, L, wide, max(2, int(round(0.2e-3 * fs))),
                               kern)
@@ -458,10 +454,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
                  low_hz: float, mic_band_hz: tuple[float, float] | None = None,
-                 onset: str = "ringing",
-                 pre_s: float = 0.3e-3, post_s: float = 0.6e-3, ring_s: float = 2.0e-3,
-                 iterations: int = 2, max_templates: int = 3, engine: str = "auto"
-                 ) -> ImpactTiming:
+                 onset: str = "ringing", engine: str = "auto") -> ImpactTiming:
     """Sub-sample impact times (see the module docstring).
 
     Parameters
@@ -481,18 +474,12 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         the microphone's phase removed mode by mode), or where a power-law rise fits
         their start (:func:`template_onset`, less the microphone's low-frequency group
         delay).
-    pre_s, post_s : float
-        Template extent before and after the onset (s).
-    ring_s : float
-        Length of the ringing after the onset whose modes place the template (s).
-    iterations : int
-        Template rounds after the first.
     """
     if onset not in ("ringing", "rise"):
         raise ParameterError(f"onset: expected 'ringing' or 'rise', got {onset!r}")
     fs = float(sample_rate_hz)
     c = np.asarray(coarse_onsets, dtype=np.int64)
-    pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
+    pre, post = int(round(PRE_S * fs)), int(round(POST_S * fs))
     L = pre + post
     sos = butterworth_sos(fs, low_hz, None)
     kern = kernels(engine)
@@ -502,7 +489,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
                             mic_delay, correlation_in_place=np.zeros(0))
     # zero-phase windows from 1 ms before the coarse onset
     lead, search = int(round(1e-3 * fs)), int(round(0.4e-3 * fs))
-    ring = int(round(ring_s * fs))
+    ring = int(round(RING_S * fs))
     # (a window moves by the envelope's lag and the wide search, each up to 0.5 ms)
     wide = max(2, int(round(0.5e-3 * fs)))
     span = lead + 3 * wide + post + 4
@@ -540,9 +527,8 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     def solve(g, budget):
         """The impacts ``g`` matched with at most ``budget`` templates: ``(idx, place,
         shift, rho, template, rho before the wide search)`` per template used."""
-        pl, sg, rg, tmpl, r1 = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
-                                       iterations, lambda sel: wide_of(g[sel]), onset_of, ring,
-                                       kern)
+        pl, sg, rg, tmpl, r1 = _rounds(rows[g], pick[g], base[g], pre, L, fs,
+                                       lambda sel: wide_of(g[sel]), onset_of, ring, kern)
         # impacts that ring otherwise (another branch of a period-n state): their own
         # template -- if they match it: a few windows that match nothing stay with this one
         odd = rg < 0.7 * np.median(rg)
@@ -551,7 +537,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
             if np.median(own[3]) >= max(0.7 * np.median(rg), np.median(rg[odd]) + 0.1):
                 return solve(g[~odd], budget - 1) + [own]
         return [(g, pl, sg, rg, tmpl, r1)]
-    for g, pl, sg, rg, tmpl, r1 in solve(np.arange(c.size), max_templates):
+    for g, pl, sg, rg, tmpl, r1 in solve(np.arange(c.size), MAX_TEMPLATES):
         tg, on = pl()
         t[g], shift[g], rho[g], rho_first[g] = tg, sg, rg, r1
         templates.append(tmpl)
