@@ -31,43 +31,42 @@ def _sos_py(sos, v, z):
     return v
 
 
-MAX_SECTIONS = 4
-"""Sections the kernels' filters take (``condition.butterworth_sos`` makes at most 4)."""
+MAX_SECTIONS = 3
+"""Sections the kernels' filters take (``condition.butterworth_sos`` makes at most 3)."""
 
 
 @jit
 def _cascade(sos):
-    """The coefficients of up to four sections as one tuple (b0, b1, b2, a1, a2 each),
+    """The coefficients of up to three sections as one tuple (b0, b1, b2, a1, a2 each),
     missing sections passing the signal through unchanged: the filters' state then
     lives in registers (:func:`_cascade_step`), not in an array."""
-    if sos.shape[0] > 4:
-        raise ValueError("at most 4 second-order sections")
-    c = np.zeros((4, 5))
-    for s in range(4):
+    if sos.shape[0] > 3:
+        raise ValueError("at most 3 second-order sections")
+    c = np.zeros((3, 5))
+    for s in range(3):
         if s < sos.shape[0]:
             c[s, 0], c[s, 1], c[s, 2] = sos[s, 0], sos[s, 1], sos[s, 2]
             c[s, 3], c[s, 4] = sos[s, 4], sos[s, 5]
         else:
             c[s, 0] = 1.0
     return (c[0, 0], c[0, 1], c[0, 2], c[0, 3], c[0, 4], c[1, 0], c[1, 1], c[1, 2], c[1, 3],
-            c[1, 4], c[2, 0], c[2, 1], c[2, 2], c[2, 3], c[2, 4], c[3, 0], c[3, 1], c[3, 2],
-            c[3, 3], c[3, 4])
+            c[1, 4], c[2, 0], c[2, 1], c[2, 2], c[2, 3], c[2, 4])
 
 
-_REST = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-"""The state of four sections at rest."""
+_REST = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+"""The state of three sections at rest."""
 
 
 @jit
 def _cascade_step(c, z, v, m):
-    """One sample ``v`` through the first ``m`` (1 to 4) sections ``c`` (:func:`_cascade`)
-    in state ``z`` (8 floats): ``(output, new state)`` -- the same arithmetic, in the same
+    """One sample ``v`` through the first ``m`` (1 to 3) sections ``c`` (:func:`_cascade`)
+    in state ``z`` (6 floats): ``(output, new state)`` -- the same arithmetic, in the same
     order, as :func:`_sos_py`.  The sections past ``m`` are pass-throughs, skipped (run,
     they would change no bit: ``1 v + 0``); their state stays at rest."""
     y = c[0] * v + z[0]
     z0 = c[1] * v - c[3] * y + z[1]
     z1 = c[2] * v - c[4] * y
-    z2, z3, z4, z5, z6, z7 = z[2], z[3], z[4], z[5], z[6], z[7]
+    z2, z3, z4, z5 = z[2], z[3], z[4], z[5]
     if m > 1:
         v = y
         y = c[5] * v + z[2]
@@ -78,12 +77,7 @@ def _cascade_step(c, z, v, m):
             y = c[10] * v + z[4]
             z4 = c[11] * v - c[13] * y + z[5]
             z5 = c[12] * v - c[14] * y
-            if m > 3:
-                v = y
-                y = c[15] * v + z[6]
-                z6 = c[16] * v - c[18] * y + z[7]
-                z7 = c[17] * v - c[19] * y
-    return y, (z0, z1, z2, z3, z4, z5, z6, z7)
+    return y, (z0, z1, z2, z3, z4, z5)
 
 
 # --------------------------------------------------------------------------------------
@@ -302,7 +296,7 @@ def _filtfilt_rows(sos, x, starts, pad, out, lanes):
     """
     m = sos.shape[0]
     if m > MAX_SECTIONS:
-        raise ValueError("at most 4 second-order sections")
+        raise ValueError("at most 3 second-order sections")
     n = x.size
     length = out.shape[1]
     w = length + 2 * pad

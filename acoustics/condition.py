@@ -1,7 +1,7 @@
 """Stage 1, conditioning: the band where the trace's clicks stand above its noise.
 
 Nothing about the clicks is assumed but that they are short and sparse.  The
-trace is cut into blocks of ``block`` contiguous short segments (about 5 ms each,
+trace is cut into blocks of contiguous short segments (about 5 ms each,
 Hann-windowed; 8 segments make a block of about 40 ms), the blocks spread evenly
 over the recording.  Within a block, for each frequency bin, the *lower quartile* of
 the periodogram over its segments (scaled to the mean of exponentially distributed
@@ -38,6 +38,13 @@ from beadcol.common.errors import ParameterError
 
 __all__ = ["Band", "learn_band", "butterworth_sos", "noise_statistics"]
 
+SEGMENTS, SEGMENT_S, BLOCK = 384, 5e-3, 8
+"""Training segments (in blocks spread evenly over the trace; fewer if it is short), their
+length (s; rounded to a power of two of samples, 64-2048), segments per block: sound
+lasting more than about three quarters of a block (30 ms) counts as floor, not clicks."""
+N_IMPULSE = 4096
+"""Samples of the impulse response whose autocorrelation :func:`noise_statistics` takes."""
+
 
 def _section(kind: str, fc_hz: float, fs_hz: float, q: float) -> np.ndarray:
     """One bilinear-transformed (pre-warped) 2nd-order section, scipy's sos layout."""
@@ -51,9 +58,9 @@ def _section(kind: str, fc_hz: float, fs_hz: float, q: float) -> np.ndarray:
 
 
 def butterworth_sos(sample_rate_hz: float, low_hz: float | None, high_hz: float | None,
-                    *, high_pass_order: int = 4, low_pass_order: int = 2) -> np.ndarray:
+                    *, high_pass_order: int = 4) -> np.ndarray:
     """Second-order sections of a Butterworth high-pass at ``low_hz`` (order 2 or 4)
-    followed by a low-pass at ``high_hz`` (order 2 or 4); either may be None.
+    followed by a 2nd-order low-pass at ``high_hz``; either may be None.
 
     Returns an array of shape (m, 6) in ``scipy.signal.sosfilt``'s layout; its
     response equals ``scipy.signal.butter``'s of the same order and corner
@@ -62,7 +69,7 @@ def butterworth_sos(sample_rate_hz: float, low_hz: float | None, high_hz: float 
     qs = {2: (math.sqrt(0.5),), 4: (1.0 / (2 * math.cos(math.pi / 8)),
                                      1.0 / (2 * math.cos(3 * math.pi / 8)))}
     rows = []
-    for kind, fc, order in (("hp", low_hz, high_pass_order), ("lp", high_hz, low_pass_order)):
+    for kind, fc, order in (("hp", low_hz, high_pass_order), ("lp", high_hz, 2)):
         if fc is None:
             continue
         if order not in qs:
@@ -151,8 +158,7 @@ def _median_rows(a: np.ndarray) -> np.ndarray:
     return s[:, n // 2] if n % 2 else (s[:, n // 2 - 1] + s[:, n // 2]) / 2
 
 
-def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.0,
-               segments: int = 384, segment_s: float = 5e-3, block: int = 8) -> Band:
+def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.0) -> Band:
     """Learn the detection band of a microphone trace (see the module docstring).
 
     Parameters
@@ -162,14 +168,6 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     sample_rate_hz : float
     min_low_hz : float
         Lowest allowed lower corner (Hz).
-    segments : int
-        Training segments, in blocks spread evenly over the trace (fewer if it is
-        short).
-    segment_s : float
-        Segment length (s), rounded to a power of two of samples (64-2048).
-    block : int
-        Contiguous segments per block (>= 3): sound lasting more than about three
-        quarters of a block (30 ms by default) counts as floor, not as clicks.
 
     Returns
     -------
@@ -179,14 +177,12 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
     if not 0 < min_low_hz < 0.3 * fs:
         raise ParameterError(f"min_low_hz: expected 0 < min_low_hz < {0.3 * fs:g} Hz, got "
                              f"{min_low_hz!r}")
-    if not (isinstance(block, (int, np.integer)) and block >= 3):
-        raise ParameterError(f"block: expected an integer >= 3, got {block!r}")
     x = np.asarray(x, dtype=np.float64)
-    L = int(2 ** np.clip(round(math.log2(max(segment_s * fs, 2.0))), 6, 11))
-    n_seg = int(min(segments, x.size // L))
+    L = int(2 ** np.clip(round(math.log2(max(SEGMENT_S * fs, 2.0))), 6, 11))
+    n_seg = int(min(SEGMENTS, x.size // L))
     if n_seg < 8:
         raise ParameterError(f"x: {x.size} samples hold fewer than 8 training segments of {L}")
-    K = int(min(block, n_seg))
+    K = int(min(BLOCK, n_seg))
     n_blk = n_seg // K
     n_seg = n_blk * K
     first = np.linspace(0, x.size - K * L, n_blk).astype(np.int64)
@@ -231,8 +227,8 @@ def learn_band(x: np.ndarray, sample_rate_hz: float, *, min_low_hz: float = 300.
                 min_low_hz=float(min_low_hz))
 
 
-def noise_statistics(sos: np.ndarray, window_samples: int, *, n_impulse: int = 4096,
-                     engine: str = "auto") -> tuple[float, float]:
+def noise_statistics(sos: np.ndarray, window_samples: int, *, engine: str = "auto"
+                     ) -> tuple[float, float]:
     """White noise through ``sos``: its power gain and the shape of its window energy.
 
     Returns ``(gain, k)``: the filtered noise has ``gain`` times the input's variance,
@@ -243,9 +239,9 @@ def noise_statistics(sos: np.ndarray, window_samples: int, *, n_impulse: int = 4
     filter (the detection asks for two windows of one band).
     """
     sos = np.ascontiguousarray(sos, dtype=np.float64)
-    gain, r = _autocorrelation(sos.tobytes(), sos.shape[0], int(n_impulse), engine)
+    gain, r = _autocorrelation(sos.tobytes(), sos.shape[0], N_IMPULSE, engine)
     N = int(window_samples)
-    m = np.arange(1, min(N, n_impulse))
+    m = np.arange(1, min(N, N_IMPULSE))
     s = N * r[0] ** 2 + 2.0 * np.sum((N - m) * r[m] ** 2)
     return gain, float(N * N / (2.0 * s))
 

@@ -9,7 +9,6 @@ from hypothesis import given, settings, strategies as st
 
 from beadcol.acoustics.condition import (_expected_order_statistic, _median_rows,
                                         _rth_smallest, learn_band)
-from beadcol.common.errors import ParameterError
 
 
 @given(n=st.integers(1, 12), seed=st.integers(0, 2 ** 31))
@@ -95,8 +94,3 @@ def test_long_loud_bursts_do_not_take_the_band(burst_amp):
     assert b.learned
     assert b.low_hz > 900 and b.low_hz < 3200 < (b.high_hz or fs)
 
-
-def test_block_must_be_an_integer_of_at_least_three():
-    x = np.random.default_rng(0).normal(size=50_000)
-    with pytest.raises(ParameterError, match="block"):
-        learn_band(x, 50_000.0, block=2)

@@ -191,12 +191,12 @@ def test_inelastic_next_equals_reference_over_drives(gamma, f, seed):
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("hp, lp, lp_order", [(2, None, 2), (4, None, 2), (4, 9000.0, 2),
-                                              (4, 9000.0, 4)])
-def test_filters_of_one_to_four_sections_equal_their_reference_to_the_bit(rng, hp, lp, lp_order):
-    """The kernels hold up to four sections' state in registers: the same arithmetic as
-    the references' array-held step, so the same bits; a fifth section is refused."""
-    sos = butterworth_sos(50e3, 800.0, lp, high_pass_order=hp, low_pass_order=lp_order)
+@pytest.mark.parametrize("hp, lp", [(2, None), (4, None), (2, 9000.0), (4, 9000.0)])
+def test_filters_of_one_to_three_sections_equal_their_reference_to_the_bit(rng, hp, lp):
+    """The kernels hold up to three sections' state in registers (as many as
+    ``butterworth_sos`` makes): the same arithmetic as the references' array-held step, so
+    the same bits; a fourth section is refused."""
+    sos = butterworth_sos(50e3, 800.0, lp, high_pass_order=hp)
     x = rng.standard_normal(2000) + 0.3
     a, b = np.empty(2000), np.empty(2000)
     _sosfilt(k._band_energy, sos, x, a)
@@ -206,8 +206,8 @@ def test_filters_of_one_to_four_sections_equal_their_reference_to_the_bit(rng, h
     k._band_energy(sos, x, 0.3, 100, 5, y1, e1)
     k._band_energy_py(sos, x, 0.3, 100, 5, y2, e2)
     assert np.array_equal(y1, y2)
-    with pytest.raises(ValueError, match="at most 4"):
-        _sosfilt(k._band_energy, np.vstack([sos] * 5), x, a)
+    with pytest.raises(ValueError, match="at most 3"):
+        _sosfilt(k._band_energy, np.vstack([sos] * 4), x, a)
 
 
 @given(k_rows=st.integers(1, 6), r=st.integers(1, 12), L=st.integers(1, 40),
