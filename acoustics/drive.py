@@ -68,8 +68,7 @@ class DriveFit:
         return (2 * np.pi * self.frequency_hz * np.asarray(t_s) + self.phase_rad) % (2 * np.pi)
 
 
-def fit_drive_channel(d: np.ndarray, sample_rate_hz: float, *, block_s: float = 1.0
-                      ) -> DriveFit:
+def fit_drive_channel(d: np.ndarray, sample_rate_hz: float) -> DriveFit:
     """Fit the drive reference ``d(t) = R sin(2 pi f t + phi) + c`` (module docstring).
 
     Parameters
@@ -77,8 +76,6 @@ def fit_drive_channel(d: np.ndarray, sample_rate_hz: float, *, block_s: float = 
     d : ndarray, shape (n,)
         The drive channel.
     sample_rate_hz : float
-    block_s : float
-        Length of the blocks whose phases are fitted by a line (s).
     """
     fs = float(sample_rate_hz)
     d = np.asarray(d, dtype=np.float64)
@@ -97,7 +94,7 @@ def fit_drive_channel(d: np.ndarray, sample_rate_hz: float, *, block_s: float = 
     if f <= 0:
         raise InputError("drive channel: no sinusoid found")
     w = 2 * np.pi * f
-    nb = max(int(block_s * fsq), int(2 * fsq / f))
+    nb = max(int(fsq), int(2 * fsq / f))  # blocks of 1 s (2 cycles at least)
     tm, ph, amp = [], [], []
     for a0 in range(0, v.size, nb):
         seg = v[a0: a0 + nb]
@@ -183,13 +180,12 @@ class _LandingDelay:
     flight; landed where the plate pulls away faster than g it takes off at once, on a
     flight that depends on that phase.  The flights of that interval are computed once on
     ``nodes`` phases by the landing kernel (``_kernels._inelastic_next``) and interpolated
-    linearly; phases in a cell where the interpolation is not good to ``tol_s`` (by the
+    linearly; phases in a cell where the interpolation is not good to 1 us (by the
     second differences: near a flight that grazes the plate and jumps a cycle) are
-    computed by the kernel itself.  Agrees with the kernel to ``tol_s`` (tested).
+    computed by the kernel itself.  Agrees with the kernel to 1 us (tested).
     """
 
-    def __init__(self, omega: float, gamma: float, kern, *, nodes: int = 256,
-                 tol_s: float = 1e-6):
+    def __init__(self, omega: float, gamma: float, kern, *, nodes: int = 256):
         self.omega, self.gamma, self.kern = float(omega), float(gamma), kern
         self.off = math.asin(1.0 / gamma)
         # the interval's last node just inside it (at its end the block rests)
@@ -201,7 +197,7 @@ class _LandingDelay:
         err = np.full(nodes - 1, np.inf)
         err[1:] = d2
         err[:-1] = np.maximum(err[:-1], d2)
-        self.bad_cell = err > tol_s
+        self.bad_cell = err > 1e-6
 
     def _exact(self, phase: np.ndarray) -> np.ndarray:
         out = np.empty((phase.size, 1))
@@ -242,18 +238,18 @@ def fit_line(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def fit_inelastic_phase(impact_times_s: np.ndarray, frequency_hz: float, gamma: float,
-                        *, max_impacts: int = 40, engine: str = "auto") -> tuple[float, float]:
+                        *, engine: str = "auto") -> tuple[float, float]:
     """Drive phase at t = 0 from the impacts alone, by the completely inelastic block.
 
     Returns ``(phi0_rad, rms_s)``: the phase offset minimising the RMS error of each
-    landing predicted from the previous one (a grid of 72 phases refined twice by
-    grids 20x finer), and that RMS (s).  A landing's successor depends on its drive
+    landing predicted from the previous one over the first 40 flights (a grid of 72
+    phases refined twice by grids 20x finer), and that RMS (s).  A landing's successor depends on its drive
     phase alone (:class:`_LandingDelay`, from the kernel ``_kernels._inelastic_next``),
     so the grids cost one table; the RMS at the phase found is computed by the kernel
     directly.  Meaningful for a condensed block (low restitution); the RMS tells how
     well the model fits.
     """
-    t = np.asarray(impact_times_s, float)[: max_impacts + 1]
+    t = np.asarray(impact_times_s, float)[:41]  # (40 flights)
     if t.size < 3:
         raise ParameterError("impact_times_s: need at least 3 impacts to fit the drive phase")
     if not gamma > 1:

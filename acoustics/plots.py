@@ -35,11 +35,11 @@ def plot_bifurcation(diagram: pd.DataFrame, path: str | Path, *, frequency_hz: f
 
 
 def plot_trace(trace: TraceReader, result, path: str | Path, *,
-               channel: int = 0, max_points: int = 20000, zoom_impacts: int = 3) -> Path:
+               channel: int = 0) -> Path:
     """PNG of the trace (min/max envelope, bounded memory) with the impacts marked.
 
     Top: the whole trace, impacts as red ticks, bead-bead clicks grey; bottom: a
-    zoom on the first ``zoom_impacts`` impacts' cascades.
+    zoom on the first 3 impacts' cascades.
     """
     import matplotlib
     matplotlib.use("Agg")
@@ -47,7 +47,7 @@ def plot_trace(trace: TraceReader, result, path: str | Path, *,
     from beadcol.common.tables import atomic_path
     n = trace.n_samples
     fs = trace.sample_rate_hz
-    bins = max(1, int(math.ceil(n / (max_points // 2))))
+    bins = max(1, int(math.ceil(n / 10000)))  # (20000 points at most)
     mins, maxs, tb = [], [], []
     step = bins * max(1, (1 << 20) // bins)
     for a in range(0, n, step):
@@ -75,7 +75,7 @@ def plot_trace(trace: TraceReader, result, path: str | Path, *,
     ax = axes[1]
     if ti.size:
         a = max(0, int((ti[0] - 2e-3) * fs))
-        last = ti[min(zoom_impacts, ti.size) - 1]
+        last = ti[min(3, ti.size) - 1]
         b = min(n, int((last + 6e-3) * fs))
         b = min(b, a + int(0.5 * fs))
         x = trace.read_channel(channel, a, b)
