@@ -972,20 +972,20 @@ def _inelastic_next_py(t_land, omega, gamma, g, phi0, out):
     out[:, :] = t_off + 0.5 * (lo + hi)
 
 
-_NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums, threshold_runs=_threshold_runs, windows_over=_windows_over, filtfilt_rows=_filtfilt_rows,
-                         aic_pick=_aic_pick, aic_onsets=_aic_onsets, echo_pairs=_echo_pairs, render_clicks=_render_clicks,
-                         inelastic_next=_inelastic_next, gather_rows=_gather_rows,
-                         lagged_products=_lagged_products, box_energy=_box_energy,
-                         match_rows=_match_rows,
-                         phase_residuals=_phase_residuals, phase_fit=_phase_fit,
+_NUMBA = SimpleNamespace(band_energy=_band_energy, window_sums=_window_sums,
+                         threshold_runs=_threshold_runs, windows_over=_windows_over,
+                         filtfilt_rows=_filtfilt_rows, aic_onsets=_aic_onsets,
+                         echo_pairs=_echo_pairs, inelastic_next=_inelastic_next,
+                         gather_rows=_gather_rows, lagged_products=_lagged_products,
+                         box_energy=_box_energy, match_rows=_match_rows, phase_fit=_phase_fit,
                          struck_residuals=_struck_residuals)
-_PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py, threshold_runs=_threshold_runs_py, windows_over=_windows_over_py, filtfilt_rows=_filtfilt_rows_py,
-                          aic_pick=_aic_pick_py, aic_onsets=_aic_onsets_py, echo_pairs=_echo_pairs_py, render_clicks=_render_clicks_py,
-                          inelastic_next=_inelastic_next_py, gather_rows=_gather_rows_py,
-                          lagged_products=_lagged_products_py, box_energy=_box_energy_py,
-                          match_rows=_match_rows_py,
-                          phase_residuals=_phase_residuals_py, phase_fit=_phase_fit_py,
-                          struck_residuals=_struck_residuals_py)
+_PYTHON = SimpleNamespace(band_energy=_band_energy_py, window_sums=_window_sums_py,
+                          threshold_runs=_threshold_runs_py, windows_over=_windows_over_py,
+                          filtfilt_rows=_filtfilt_rows_py, aic_onsets=_aic_onsets_py,
+                          echo_pairs=_echo_pairs_py, inelastic_next=_inelastic_next_py,
+                          gather_rows=_gather_rows_py, lagged_products=_lagged_products_py,
+                          box_energy=_box_energy_py, match_rows=_match_rows_py,
+                          phase_fit=_phase_fit_py, struck_residuals=_struck_residuals_py)
 
 
 def kernels(engine: str = "auto") -> SimpleNamespace:

@@ -149,7 +149,7 @@ def test_noise_statistics_against_simulated_noise(rng):
 
 
 def test_engine_names():
-    assert k.kernels("python").aic_pick is k._aic_pick_py
+    assert k.kernels("python").aic_onsets is k._aic_onsets_py
     from beadcol.common.errors import ParameterError
     with pytest.raises(ParameterError, match="engine: expected one of"):
         k.kernels("fortran")
