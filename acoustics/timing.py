@@ -244,7 +244,7 @@ def pencil_rates(y: np.ndarray) -> np.ndarray:
 
 def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, search: float,
                  length: int, click: np.ndarray, gain_of_modes: np.ndarray,
-                 step: float = 1 / 16, engine: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+                 step: float, engine: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Onsets (samples into each row) of clicks ringing in the modes ``lam`` struck from
     rest (see :func:`ringing_onset`), one per row of ``rows`` within ``guesses +-
     search``, each fitted on ``length`` samples of its row from ``guess + search + 2``
@@ -317,26 +317,28 @@ def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
     return float(t0s[int(np.argmin(r))])
 
 
+def _click_modes(lam: np.ndarray, fs: float, free_below_hz: float) -> np.ndarray:
+    """The decaying modes of the rates ``lam`` (per sample) at ``free_below_hz`` or above."""
+    return (lam.imag * fs / (2 * math.pi) >= free_below_hz) & (lam.real < 0)
+
+
 def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
                   search: float, fit_end: int, free_below_hz: float, gain,
-                  step: float = 1 / 16, coarse: tuple[float, float] | None = None,
-                  engine: str = "auto") -> tuple[float, np.ndarray]:
-    """Onset of a click (samples into ``template``) from the phases of its ringing.
+                  coarse: tuple[float, float] | None = None, engine: str = "auto"
+                  ) -> tuple[float, np.ndarray]:
+    """Onset of a click (samples into ``template``) from the phases of its ringing
+    (module docstring: a structure struck from rest rings in every mode from one instant).
 
-    A structure struck from rest by a short force rings in each mode as ``A exp(lam (t -
-    t0))`` with ``A`` real: every mode starts at zero with the same instant ``t0``, the
-    force's centroid (to second order in the contact's duration times the mode's
-    frequency).  The template's modes -- their complex rates ``lam`` -- come from the
-    matrix pencil (:func:`pencil_rates`) of its ringing from ``guess + search`` to
-    ``fit_end``; ``t0`` is then the instant, within ``guess +- search``, for which the
-    ringing is best fitted (least squares) by such modes with real amplitudes, each mode's
-    phase corrected by ``gain(lam)`` (the complex gain of the filters between the click and
-    the template: the microphone's, the zero-phase high-pass), modes below
-    ``free_below_hz`` (the hum's residue, a filter's transient) fitted with free phases
-    (:func:`phase_onsets`).  Amplitude-independent by construction; a grid of a quarter
-    sample, then of ``step`` samples within half a sample, refined by a parabola.
-    Returns ``(t0, lam)``; ``t0`` NaN when the ringing holds no mode above
-    ``free_below_hz``.
+    The modes (complex rates ``lam``) are the matrix pencil's (:func:`pencil_rates`) of
+    the ringing from ``guess + search`` to ``fit_end``; ``t0`` is the instant within
+    ``guess +- search`` whose phases, each corrected by ``gain(lam)`` (the complex gain of
+    the filters between the click and the template), fit the ringing best with real
+    amplitudes (:func:`phase_onsets`), modes below ``free_below_hz`` with free phases: on
+    a grid of a quarter sample, then of 1/16 sample within half a sample, refined by a
+    parabola.  With ``coarse = (lo, hi)`` the ringing cycle is first found within it
+    (:func:`struck_onset`), and the modes are estimated again from the ringing right
+    after the onset.  Returns ``(t0, lam)``; ``t0`` NaN when the ringing holds no mode
+    above ``free_below_hz``.
     """
     fs = float(sample_rate_hz)
     a = int(math.ceil(max(guess, coarse[1] if coarse is not None else guess) + search)) + 2
@@ -344,7 +346,7 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     if b - a < 12:
         return float("nan"), np.zeros(0, complex)
     lam = pencil_rates(np.asarray(template[a:b], float))
-    click = (lam.imag * fs / (2 * math.pi) >= free_below_hz) & (lam.real < 0)
+    click = _click_modes(lam, fs, free_below_hz)
     if not click.any():
         return float("nan"), lam
     g = gain(lam[click])
@@ -356,17 +358,16 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     t0, _ = phase_onsets(template[None, :], np.array([guess]), lam, search=search,
                          length=b - a, click=click, gain_of_modes=g, step=0.25, engine=engine)
     t0, _ = phase_onsets(template[None, :], t0, lam, search=0.5, length=b - a, click=click,
-                         gain_of_modes=g, step=step, engine=engine)
+                         gain_of_modes=g, step=1 / 16, engine=engine)
     t0 = float(t0[0])
     if coarse is not None:  # the modes again from the ringing right after the onset
         a = int(math.ceil(t0 + 1.0)) + 2
         lam2 = pencil_rates(np.asarray(template[a:b], float))
-        click2 = (lam2.imag * fs / (2 * math.pi) >= free_below_hz) & (lam2.real < 0)
+        click2 = _click_modes(lam2, fs, free_below_hz)
         if click2.any():
             t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5,
                                  length=b - a, click=click2, gain_of_modes=gain(lam2[click2]),
-                                 step=step,
-                                 engine=engine)
+                                 step=1 / 16, engine=engine)
             t0, lam = float(t1[0]), lam2
     return t0, lam
 
@@ -515,7 +516,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
                                 coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs), engine=engine)
         if not math.isfinite(t0):
             return rise(), mic_delay
-        click = (lam.imag * fs / (2 * math.pi) >= 0.8 * low_hz) & (lam.real < 0)
+        click = _click_modes(lam, fs, 0.8 * low_hz)
         modes.append(np.sort(lam[click].imag * fs / (2 * math.pi)))
         return t0, 0.0
     pick = np.full(c.size, lead, dtype=np.int64)
