@@ -114,11 +114,8 @@ def write_outputs(result: FlightTimeResult, folder: str | Path, *, fmt: str = "p
 def _init_worker(log_level: int) -> None:
     """In each worker: BLAS on one thread (one analysis per core), the caller's log
     level, and Ctrl-C ignored (the caller handles it and cancels what has not started)."""
-    try:
-        from threadpoolctl import threadpool_limits
-        threadpool_limits(1)
-    except ImportError:  # pragma: no cover - a dependency
-        pass
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)
     logging.getLogger("beadcol.acoustics").setLevel(log_level)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 

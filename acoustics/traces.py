@@ -1,8 +1,7 @@
 """Reading microphone traces: WAV files and oscilloscope CSV exports.
 
 :func:`open_trace` returns a :class:`TraceReader`: sample rate, samples, channels,
-unit, and the samples of one channel (:meth:`TraceReader.read_channel`) or of all
-(:meth:`TraceReader.read`).
+unit, and the samples of one channel (:meth:`TraceReader.read_channel`).
 
 WAV
     RIFF/WAVE, integer PCM of 8 (unsigned), 16, 24 or 32 bits, IEEE float of 32 or
@@ -96,11 +95,6 @@ class TraceReader:
         if stop <= start:
             return np.zeros(0)
         return self._channel(int(channel), start, stop)
-
-    def read(self, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """Samples ``[start, stop)`` of every channel, float64, shape (n, n_channels)."""
-        return np.column_stack([self.read_channel(c, start, stop)
-                                for c in range(self.n_channels)])
 
     def summary(self) -> str:
         """One line: file, format, channels, rate, length, unit."""

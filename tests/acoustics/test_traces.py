@@ -20,9 +20,9 @@ def test_wav_int_roundtrip(tmp_path, rng, bits, ch):
     tr = open_trace(tmp_path / "a.wav")
     assert (tr.n_channels, tr.n_samples, tr.sample_rate_hz, tr.bits) == (ch, 3000, 48000.0, bits)
     assert tr.unit == "FS" and tr.full_scale == 1.0
-    np.testing.assert_allclose(tr.read(), x, atol=1.0 / 2 ** (bits - 1))
     for c in range(ch):
-        np.testing.assert_array_equal(tr.read_channel(c, 17, 2999), tr.read()[17:2999, c])
+        np.testing.assert_allclose(tr.read_channel(c), x[:, c], atol=1.0 / 2 ** (bits - 1))
+        np.testing.assert_array_equal(tr.read_channel(c, 17, 2999), tr.read_channel(c)[17:2999])
 
 
 @pytest.mark.parametrize("bits", [8, 16, 32])
@@ -43,7 +43,8 @@ def test_wav_float_and_extensible(tmp_path, rng):
     x = _signal(rng).astype(np.float32)
     wavfile.write(tmp_path / "f.wav", 50000, x)
     tr = open_trace(tmp_path / "f.wav")
-    np.testing.assert_array_equal(tr.read(), x.astype(np.float64))
+    for c in range(x.shape[1]):
+        np.testing.assert_array_equal(tr.read_channel(c), x[:, c].astype(np.float64))
     np.testing.assert_array_equal(tr.read_channel(1, 5, 2000), x[5:2000, 1])
     assert tr.unit == "1"
 
@@ -95,8 +96,8 @@ def test_csv_layouts(tmp_path, rng, layout):
     tr = open_trace(p)
     assert tr.n_samples == 600 and tr.unit == "V"
     assert tr.sample_rate_hz == pytest.approx(FS, rel=1e-4)
-    np.testing.assert_allclose(tr.read()[:, 0], v, atol=2e-6)
-    np.testing.assert_allclose(tr.read(100, 300)[:, 0], v[100:300], atol=2e-6)
+    np.testing.assert_allclose(tr.read_channel(0), v, atol=2e-6)
+    np.testing.assert_allclose(tr.read_channel(0, 100, 300), v[100:300], atol=2e-6)
 
 
 def test_csv_without_time_needs_rate(tmp_path):
@@ -113,7 +114,7 @@ def test_csv_damaged_row_names_line(tmp_path):
     lines[30] = f"{29 / FS:.7e},oops"
     p.write_text("\n".join(lines) + "\n")
     with pytest.raises(InputError, match=r"mic\.csv: line 31: missing or non-numeric"):
-        open_trace(p).read()
+        open_trace(p)
 
 
 def test_csv_rate_disagreement(tmp_path):
