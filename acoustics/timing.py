@@ -288,7 +288,9 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
     n = np.arange(rows.shape[1], dtype=float)
     free = []
     for lm in lam[~click]:
-        e = np.exp(lm * (n - n.size / 2))
+        # (from the row's middle; a rate too steep for that, from the end where it is largest)
+        ref = n.size / 2 if abs(lm.real) * n.size < 1400 else (n.size - 1) * (lm.real > 0)
+        e = np.exp(lm * (n - ref))
         free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
     # (orthonormal: the free exponentials may grow or decay steeply over the row)
     f = np.linalg.qr(np.array(free).T)[0] if free else np.zeros((n.size, 0))

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 from scipy import signal
 
 from beadcol.acoustics.condition import butterworth_sos
@@ -104,6 +104,7 @@ def _struck(t0, modes, amps, n, oversample=8, tc=15e-6, mic=(20.0, 20000.0)):
 
 @settings(max_examples=12, deadline=None)
 @given(t0=st.floats(40.0, 41.0), scale=st.floats(-3.0, 3.0), seed=st.integers(0, 2**31))
+@example(t0=40.670306646738474, scale=1.16, seed=1965609539)  # a free mode of rate -35/sample
 def test_ringing_onset_finds_the_force_centroid_whatever_the_amplitude(t0, scale, seed):
     """Clicks struck at a sub-sample instant, modes weighted at random, any amplitude and
     sign: the onset is the force's centroid within 1 us, after the microphone's and the
@@ -118,7 +119,9 @@ def test_ringing_onset_finds_the_force_centroid_whatever_the_amplitude(t0, scale
     sos = butterworth_sos(FS, 1000.0, None, high_pass_order=2)
     y = signal.sosfiltfilt(sos, x, padtype=None)[200:]
     gain = lambda lam: zero_phase_response(sos, lam) * mic_response(lam * FS, mic)
-    kw = dict(guess=round(t0) + 0.6, search=4.0, fit_end=140, free_below_hz=1500.0, gain=gain)
+    g0 = round(t0) + 0.6  # (the search ranges time_impacts gives, at 50 kHz)
+    kw = dict(guess=g0, search=4.0, fit_end=140, free_below_hz=1500.0, gain=gain,
+              coarse=(g0 - 0.25e-3 * FS, g0 + 0.45e-3 * FS))
     got, _ = ringing_onset(y, FS, **kw)
     assert abs(got - t0) / FS < 1e-6
     if abs(scale) > 1e-3:
