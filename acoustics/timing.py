@@ -326,24 +326,24 @@ def _click_modes(lam: np.ndarray, fs: float, free_below_hz: float) -> np.ndarray
 
 def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
                   search: float, fit_end: int, free_below_hz: float, gain,
-                  coarse: tuple[float, float] | None = None, engine: str = "auto"
+                  coarse: tuple[float, float], engine: str = "auto"
                   ) -> tuple[float, np.ndarray]:
     """Onset of a click (samples into ``template``) from the phases of its ringing
     (module docstring: a structure struck from rest rings in every mode from one instant).
 
     The modes (complex rates ``lam``) are the matrix pencil's (:func:`pencil_rates`) of
-    the ringing from ``guess + search`` to ``fit_end``; ``t0`` is the instant within
-    ``guess +- search`` whose phases, each corrected by ``gain(lam)`` (the complex gain of
-    the filters between the click and the template), fit the ringing best with real
-    amplitudes (:func:`phase_onsets`), modes below ``free_below_hz`` with free phases: on
-    a grid of a quarter sample, then of 1/16 sample within half a sample, refined by a
-    parabola.  With ``coarse = (lo, hi)`` the ringing cycle is first found within it
-    (:func:`struck_onset`), and the modes are estimated again from the ringing right
-    after the onset.  Returns ``(t0, lam)``; ``t0`` NaN when the ringing holds no mode
+    the ringing from ``max(guess, coarse[1]) + search`` to ``fit_end``.  The ringing cycle
+    is found first within ``coarse = (lo, hi)`` (:func:`struck_onset`); then ``t0`` is
+    the instant within ``search`` of it whose phases, each corrected by ``gain(lam)`` (the
+    complex gain of the filters between the click and the template), fit the ringing best
+    with real amplitudes (:func:`phase_onsets`), modes below ``free_below_hz`` with free
+    phases: on a grid of a quarter sample, then of 1/16 sample within half a sample,
+    refined by a parabola; and once more with the modes estimated again from the ringing
+    right after ``t0``.  Returns ``(t0, lam)``; ``t0`` NaN when the ringing holds no mode
     above ``free_below_hz``.
     """
     fs = float(sample_rate_hz)
-    a = int(math.ceil(max(guess, coarse[1] if coarse is not None else guess) + search)) + 2
+    a = int(math.ceil(max(guess, coarse[1]) + search)) + 2
     b = int(min(fit_end, template.size))
     if b - a < 12:
         return float("nan"), np.zeros(0, complex)
@@ -352,25 +352,24 @@ def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
     if not click.any():
         return float("nan"), lam
     g = gain(lam[click])
-    if coarse is not None:  # the ringing cycle first, the phases then
-        guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g,
-                             lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)),
-                             engine=engine)
-        a = int(math.ceil(guess + search)) + 2
+    # the ringing cycle first, the phases then
+    guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g, lo=coarse[0],
+                         hi=coarse[1], after=int(round(0.6e-3 * fs)), engine=engine)
+    a = int(math.ceil(guess + search)) + 2
     t0, _ = phase_onsets(template[None, :], np.array([guess]), lam, search=search,
                          length=b - a, click=click, gain_of_modes=g, step=0.25, engine=engine)
     t0, _ = phase_onsets(template[None, :], t0, lam, search=0.5, length=b - a, click=click,
                          gain_of_modes=g, step=1 / 16, engine=engine)
     t0 = float(t0[0])
-    if coarse is not None:  # the modes again from the ringing right after the onset
-        a = int(math.ceil(t0 + 1.0)) + 2
-        lam2 = pencil_rates(np.asarray(template[a:b], float))
-        click2 = _click_modes(lam2, fs, free_below_hz)
-        if click2.any():
-            t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5,
-                                 length=b - a, click=click2, gain_of_modes=gain(lam2[click2]),
-                                 step=1 / 16, engine=engine)
-            t0, lam = float(t1[0]), lam2
+    # the modes again from the ringing right after the onset
+    a = int(math.ceil(t0 + 1.0)) + 2
+    lam2 = pencil_rates(np.asarray(template[a:b], float))
+    click2 = _click_modes(lam2, fs, free_below_hz)
+    if click2.any():
+        t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5, length=b - a,
+                             click=click2, gain_of_modes=gain(lam2[click2]), step=1 / 16,
+                             engine=engine)
+        t0, lam = float(t1[0]), lam2
     return t0, lam
 
 
