@@ -63,6 +63,12 @@ WIDE_GAIN = 0.05
 """Correlation a window must gain to be moved by the wide search (:func:`time_impacts`)."""
 TEMPLATE_ROWS = 64
 """Windows averaged into a template at most: those matching it best."""
+PRE_S, POST_S = 0.3e-3, 0.6e-3
+"""The template's extent before and after the coarse onset (s)."""
+RING_S = 2.0e-3
+"""Length of the ringing after the onset whose modes place the template (s)."""
+ITERATIONS, MAX_TEMPLATES = 2, 3
+"""Template rounds after the first; templates at most (branches that ring otherwise)."""
 
 
 def _template_rows(rho: np.ndarray) -> np.ndarray:
@@ -149,38 +155,32 @@ def _match(rows: np.ndarray, tmpl: np.ndarray, a: int, r: int, kern):
     return shift, rho
 
 
-def template_onset(template: np.ndarray, *, upsample: int = 8, rise: float = 0.25,
-                   powers: tuple = (1.0, 1.5, 2.0, 3.0),
-                   search: tuple[float, float] | None = None) -> float:
+def template_onset(template: np.ndarray, *, search: tuple[float, float]) -> float:
     """Onset of a click waveform (samples): where a power-law rise from rest,
     ``a (t - t0)**p`` for ``t > t0`` and 0 before, fits its start best (least squares
-    over ``t0`` on the template interpolated ``upsample`` times and ``p`` in
-    ``powers``), the fit spanning the samples up to the first to reach ``rise`` of the
-    template's peak.  Any structure struck from rest starts so to leading order: a
+    over ``t0`` on the template interpolated 8 times and ``p`` in 1, 1.5, 2, 3), the fit
+    spanning the samples up to the first to reach a quarter of the template's peak.  Any structure struck from rest starts so to leading order: a
     single mode as ``p = 1``, modes whose first slopes cancel, or a smooth contact
     force, with higher ``p``.  ``search`` bounds ``t0`` (samples).  NaN when the
     template is zero."""
-    n = template.size
+    n, upsample = template.size, 8
     up = np.fft.irfft(np.fft.rfft(template), n * upsample) * upsample
     mag = np.abs(up)
     peak = float(mag.max())
     if not peak > 0:
         return float("nan")
-    end = int(np.flatnonzero(mag >= rise * peak)[0]) + 1
+    end = int(np.flatnonzero(mag >= 0.25 * peak)[0]) + 1
     if end < 4:
         return 0.0
     i = np.arange(end, dtype=float)
     # a constant and a slope (what the hum leaves in so short a window) projected out
     q, _ = np.linalg.qr(np.vstack([np.ones(end), i / end]).T)
-    proj = lambda v: v - q @ (q.T @ v)
-    u = proj(up[:end])
+    u = up[:end] - q @ (q.T @ up[:end])
     uu = float(u @ u)
     best, arg = np.inf, 0.0
-    k_lo, k_hi = 0, end - 2
-    if search is not None:
-        k_lo = int(np.clip(math.floor(search[0] * upsample), 0, end - 3))
-        k_hi = int(np.clip(math.ceil(search[1] * upsample), k_lo + 1, end - 2))
-    for p in powers:
+    k_lo = int(np.clip(math.floor(search[0] * upsample), 0, end - 3))
+    k_hi = int(np.clip(math.ceil(search[1] * upsample), k_lo + 1, end - 2))
+    for p in (1.0, 1.5, 2.0, 3.0):
         b = np.maximum(i[:, None] - i[None, k_lo:k_hi], 0.0) ** p  # column k: onset at k_lo + k
         b = b - q @ (q.T @ b)
         bb = np.einsum("ij,ij->j", b, b)
@@ -218,20 +218,18 @@ def zero_phase_response(sos: np.ndarray, lam_per_sample: np.ndarray) -> np.ndarr
     return h(z) * h(1.0 / z)
 
 
-def pencil_rates(y: np.ndarray, *, max_poles: int = 16, floor_factor: float = 3.0,
-                 rows: float = 0.5) -> np.ndarray:
+def pencil_rates(y: np.ndarray) -> np.ndarray:
     """Complex rates ``lam`` (per sample, ``Im lam > -1e-9``) of the damped exponentials
     that make up ``y``: the matrix pencil of Hua and Sarkar on the Hankel matrix of ``y``
-    (pencil parameter ``rows`` of its length), keeping the singular vectors above
-    ``floor_factor`` times the noise's singular values (the median of the smaller half),
-    at most ``max_poles``."""
+    (pencil parameter half its length), keeping the singular vectors above 3 times the
+    noise's singular values (the median of the smaller half), at most 16."""
     y = np.asarray(y, float)
     n = y.size
-    lp = int(np.clip(round(rows * n), 2, n - 2))
+    lp = int(np.clip(round(0.5 * n), 2, n - 2))
     hank = y[np.arange(n - lp)[:, None] + np.arange(lp + 1)[None, :]]
     _, sv, vh = np.linalg.svd(hank, full_matrices=False)
     floor = float(np.median(sv[sv.size // 2:])) if sv.size >= 4 else 0.0
-    m = int(min(max_poles, np.count_nonzero(sv > floor_factor * floor), lp - 1))
+    m = int(min(16, np.count_nonzero(sv > 3.0 * floor), lp - 1))
     if m < 1:
         return np.zeros(0, complex)
     v = vh[:m].T
@@ -246,7 +244,7 @@ def pencil_rates(y: np.ndarray, *, max_poles: int = 16, floor_factor: float = 3.
 
 def phase_onsets(rows: np.ndarray, guesses: np.ndarray, lam: np.ndarray, *, search: float,
                  length: int, click: np.ndarray, gain_of_modes: np.ndarray,
-                 step: float = 1 / 16, engine: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+                 step: float, engine: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Onsets (samples into each row) of clicks ringing in the modes ``lam`` struck from
     rest (see :func:`ringing_onset`), one per row of ``rows`` within ``guesses +-
     search``, each fitted on ``length`` samples of its row from ``guess + search + 2``
@@ -290,7 +288,9 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
     n = np.arange(rows.shape[1], dtype=float)
     free = []
     for lm in lam[~click]:
-        e = np.exp(lm * (n - n.size / 2))
+        # (from the row's middle; a rate too steep for that, from the end where it is largest)
+        ref = n.size / 2 if abs(lm.real) * n.size < 1400 else (n.size - 1) * (lm.real > 0)
+        e = np.exp(lm * (n - ref))
         free += [e.real] + ([e.imag] if abs(lm.imag) > 1e-9 else [])
     # (orthonormal: the free exponentials may grow or decay steeply over the row)
     f = np.linalg.qr(np.array(free).T)[0] if free else np.zeros((n.size, 0))
@@ -303,75 +303,73 @@ def struck_residuals(rows: np.ndarray, t0s: np.ndarray, lam: np.ndarray, *,
 
 
 def struck_onset(y: np.ndarray, lam: np.ndarray, *, click: np.ndarray,
-                 gain_of_modes: np.ndarray, lo: float, hi: float, step: float = 1.0,
-                 after: int | None = None, engine: str = "auto") -> float:
+                 gain_of_modes: np.ndarray, lo: float, hi: float, after: int,
+                 engine: str = "auto") -> float:
     """Onset (samples into ``y``) of a click struck from rest, within ``[lo, hi]``: the
     instant ``t0`` for which ``y`` is best fitted by zero before ``t0`` and the click's
-    modes started at ``t0`` (:func:`struck_residuals`), on a grid of ``step`` samples.
+    modes started at ``t0`` (:func:`struck_residuals`), on a grid of whole samples.
     Unlike the ringing's phases alone (:func:`phase_onsets`) it tells a ringing cycle from
     the next: one cycle late leaves a cycle of ringing unexplained, one early puts
     ringing where there is none.  The fit spans ``y`` up to ``after`` samples past
-    ``hi`` (default: all of it)."""
-    y = np.asarray(y, float)
-    if after is not None:
-        y = y[: int(math.ceil(hi)) + int(after)]
-    t0s = np.arange(lo, hi + 1e-9, step)
+    ``hi``."""
+    y = np.asarray(y, float)[: int(math.ceil(hi)) + int(after)]
+    t0s = np.arange(lo, hi + 1e-9)
     r = struck_residuals(y[None, :], t0s[None, :], lam, click=click,
                          gain_of_modes=gain_of_modes, engine=engine)[0]
     return float(t0s[int(np.argmin(r))])
 
 
+def _click_modes(lam: np.ndarray, fs: float, free_below_hz: float) -> np.ndarray:
+    """The decaying modes of the rates ``lam`` (per sample) at ``free_below_hz`` or above."""
+    return (lam.imag * fs / (2 * math.pi) >= free_below_hz) & (lam.real < 0)
+
+
 def ringing_onset(template: np.ndarray, sample_rate_hz: float, *, guess: float,
                   search: float, fit_end: int, free_below_hz: float, gain,
-                  step: float = 1 / 16, coarse: tuple[float, float] | None = None,
-                  engine: str = "auto") -> tuple[float, np.ndarray]:
-    """Onset of a click (samples into ``template``) from the phases of its ringing.
+                  coarse: tuple[float, float], engine: str = "auto"
+                  ) -> tuple[float, np.ndarray]:
+    """Onset of a click (samples into ``template``) from the phases of its ringing
+    (module docstring: a structure struck from rest rings in every mode from one instant).
 
-    A structure struck from rest by a short force rings in each mode as ``A exp(lam (t -
-    t0))`` with ``A`` real: every mode starts at zero with the same instant ``t0``, the
-    force's centroid (to second order in the contact's duration times the mode's
-    frequency).  The template's modes -- their complex rates ``lam`` -- come from the
-    matrix pencil (:func:`pencil_rates`) of its ringing from ``guess + search`` to
-    ``fit_end``; ``t0`` is then the instant, within ``guess +- search``, for which the
-    ringing is best fitted (least squares) by such modes with real amplitudes, each mode's
-    phase corrected by ``gain(lam)`` (the complex gain of the filters between the click and
-    the template: the microphone's, the zero-phase high-pass), modes below
-    ``free_below_hz`` (the hum's residue, a filter's transient) fitted with free phases
-    (:func:`phase_onsets`).  Amplitude-independent by construction; a grid of a quarter
-    sample, then of ``step`` samples within half a sample, refined by a parabola.
-    Returns ``(t0, lam)``; ``t0`` NaN when the ringing holds no mode above
-    ``free_below_hz``.
+    The modes (complex rates ``lam``) are the matrix pencil's (:func:`pencil_rates`) of
+    the ringing from ``max(guess, coarse[1]) + search`` to ``fit_end``.  The ringing cycle
+    is found first within ``coarse = (lo, hi)`` (:func:`struck_onset`); then ``t0`` is
+    the instant within ``search`` of it whose phases, each corrected by ``gain(lam)`` (the
+    complex gain of the filters between the click and the template), fit the ringing best
+    with real amplitudes (:func:`phase_onsets`), modes below ``free_below_hz`` with free
+    phases: on a grid of a quarter sample, then of 1/16 sample within half a sample,
+    refined by a parabola; and once more with the modes estimated again from the ringing
+    right after ``t0``.  Returns ``(t0, lam)``; ``t0`` NaN when the ringing holds no mode
+    above ``free_below_hz``.
     """
     fs = float(sample_rate_hz)
-    a = int(math.ceil(max(guess, coarse[1] if coarse is not None else guess) + search)) + 2
+    a = int(math.ceil(max(guess, coarse[1]) + search)) + 2
     b = int(min(fit_end, template.size))
     if b - a < 12:
         return float("nan"), np.zeros(0, complex)
     lam = pencil_rates(np.asarray(template[a:b], float))
-    click = (lam.imag * fs / (2 * math.pi) >= free_below_hz) & (lam.real < 0)
+    click = _click_modes(lam, fs, free_below_hz)
     if not click.any():
         return float("nan"), lam
     g = gain(lam[click])
-    if coarse is not None:  # the ringing cycle first, the phases then
-        guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g,
-                             lo=coarse[0], hi=coarse[1], after=int(round(0.6e-3 * fs)),
-                             engine=engine)
-        a = int(math.ceil(guess + search)) + 2
+    # the ringing cycle first, the phases then
+    guess = struck_onset(template[: b], lam, click=click, gain_of_modes=g, lo=coarse[0],
+                         hi=coarse[1], after=int(round(0.6e-3 * fs)), engine=engine)
+    a = int(math.ceil(guess + search)) + 2
     t0, _ = phase_onsets(template[None, :], np.array([guess]), lam, search=search,
                          length=b - a, click=click, gain_of_modes=g, step=0.25, engine=engine)
     t0, _ = phase_onsets(template[None, :], t0, lam, search=0.5, length=b - a, click=click,
-                         gain_of_modes=g, step=step, engine=engine)
+                         gain_of_modes=g, step=1 / 16, engine=engine)
     t0 = float(t0[0])
-    if coarse is not None:  # the modes again from the ringing right after the onset
-        a = int(math.ceil(t0 + 1.0)) + 2
-        lam2 = pencil_rates(np.asarray(template[a:b], float))
-        click2 = (lam2.imag * fs / (2 * math.pi) >= free_below_hz) & (lam2.real < 0)
-        if click2.any():
-            t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5,
-                                 length=b - a, click=click2, gain_of_modes=gain(lam2[click2]),
-                                 step=step,
-                                 engine=engine)
-            t0, lam = float(t1[0]), lam2
+    # the modes again from the ringing right after the onset
+    a = int(math.ceil(t0 + 1.0)) + 2
+    lam2 = pencil_rates(np.asarray(template[a:b], float))
+    click2 = _click_modes(lam2, fs, free_below_hz)
+    if click2.any():
+        t1, _ = phase_onsets(template[None, :], np.array([t0]), lam2, search=0.5, length=b - a,
+                             click=click2, gain_of_modes=gain(lam2[click2]), step=1 / 16,
+                             engine=engine)
+        t0, lam = float(t1[0]), lam2
     return t0, lam
 
 
@@ -387,7 +385,7 @@ def _envelope_lag(segs, loud, pad_w, L, r, smooth, kern):
     return lags[np.argmax(_lagged(env, ref, pad_w, r, kern)[0], axis=1)]
 
 
-def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of, ring, kern):
+def _rounds(rows, pick, base, pre, L, fs, wide_rows, onset_of, ring, kern):
     """The template rounds on one group of windows: ``place`` (called, the times in s
     with the filters' delays removed and the template's onset), shifts, correlations,
     template and the correlations before the wide search.  ``wide_rows(sel)``: the
@@ -405,7 +403,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
     energy = np.sum(segs[:, pad_w: pad_w + L] ** 2, axis=1)
     loud = energy >= np.median(energy)
     tmpl = segs[loud, pad_w: pad_w + L].mean(axis=0)
-    for it in range(iterations + 1):
+    for it in range(ITERATIONS + 1):
         if it == 0:  # the energy envelopes place each window to a ringing cycle first
             g = _envelope_lag(segs, loud, pad_w, L, wide, max(2, int(round(0.2e-3 * fs))),
                               kern)
@@ -458,10 +456,7 @@ def _rounds(rows, pick, base, pre, L, span, fs, iterations, wide_rows, onset_of,
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
                  low_hz: float, mic_band_hz: tuple[float, float] | None = None,
-                 onset: str = "ringing",
-                 pre_s: float = 0.3e-3, post_s: float = 0.6e-3, ring_s: float = 2.0e-3,
-                 iterations: int = 2, max_templates: int = 3, engine: str = "auto"
-                 ) -> ImpactTiming:
+                 onset: str = "ringing", engine: str = "auto") -> ImpactTiming:
     """Sub-sample impact times (see the module docstring).
 
     Parameters
@@ -481,18 +476,12 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         the microphone's phase removed mode by mode), or where a power-law rise fits
         their start (:func:`template_onset`, less the microphone's low-frequency group
         delay).
-    pre_s, post_s : float
-        Template extent before and after the onset (s).
-    ring_s : float
-        Length of the ringing after the onset whose modes place the template (s).
-    iterations : int
-        Template rounds after the first.
     """
     if onset not in ("ringing", "rise"):
         raise ParameterError(f"onset: expected 'ringing' or 'rise', got {onset!r}")
     fs = float(sample_rate_hz)
     c = np.asarray(coarse_onsets, dtype=np.int64)
-    pre, post = int(round(pre_s * fs)), int(round(post_s * fs))
+    pre, post = int(round(PRE_S * fs)), int(round(POST_S * fs))
     L = pre + post
     sos = butterworth_sos(fs, low_hz, None)
     kern = kernels(engine)
@@ -502,7 +491,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
                             mic_delay, correlation_in_place=np.zeros(0))
     # zero-phase windows from 1 ms before the coarse onset
     lead, search = int(round(1e-3 * fs)), int(round(0.4e-3 * fs))
-    ring = int(round(ring_s * fs))
+    ring = int(round(RING_S * fs))
     # (a window moves by the envelope's lag and the wide search, each up to 0.5 ms)
     wide = max(2, int(round(0.5e-3 * fs)))
     span = lead + 3 * wide + post + 4
@@ -528,7 +517,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
                                 coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs), engine=engine)
         if not math.isfinite(t0):
             return rise(), mic_delay
-        click = (lam.imag * fs / (2 * math.pi) >= 0.8 * low_hz) & (lam.real < 0)
+        click = _click_modes(lam, fs, 0.8 * low_hz)
         modes.append(np.sort(lam[click].imag * fs / (2 * math.pi)))
         return t0, 0.0
     pick = np.full(c.size, lead, dtype=np.int64)
@@ -540,9 +529,8 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     def solve(g, budget):
         """The impacts ``g`` matched with at most ``budget`` templates: ``(idx, place,
         shift, rho, template, rho before the wide search)`` per template used."""
-        pl, sg, rg, tmpl, r1 = _rounds(rows[g], pick[g], base[g], pre, L, span, fs,
-                                       iterations, lambda sel: wide_of(g[sel]), onset_of, ring,
-                                       kern)
+        pl, sg, rg, tmpl, r1 = _rounds(rows[g], pick[g], base[g], pre, L, fs,
+                                       lambda sel: wide_of(g[sel]), onset_of, ring, kern)
         # impacts that ring otherwise (another branch of a period-n state): their own
         # template -- if they match it: a few windows that match nothing stay with this one
         odd = rg < 0.7 * np.median(rg)
@@ -551,7 +539,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
             if np.median(own[3]) >= max(0.7 * np.median(rg), np.median(rg[odd]) + 0.1):
                 return solve(g[~odd], budget - 1) + [own]
         return [(g, pl, sg, rg, tmpl, r1)]
-    for g, pl, sg, rg, tmpl, r1 in solve(np.arange(c.size), max_templates):
+    for g, pl, sg, rg, tmpl, r1 in solve(np.arange(c.size), MAX_TEMPLATES):
         tg, on = pl()
         t[g], shift[g], rho[g], rho_first[g] = tg, sg, rg, r1
         templates.append(tmpl)
