@@ -391,8 +391,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   check: bool = True, alpha: float = 0.01, threshold: float | None = None,
                   min_low_hz: float = 300.0,
                   mic_band_hz: tuple[float, float] | None = (20.0, 20_000.0),
-                  experiment: str | Path | None = None, onset: str = "ringing",
-                  engine: str = "auto",
+                  experiment: str | Path | None = None, engine: str = "auto",
                   on_stage: Callable[[str, float], None] | None = None) -> FlightTimeResult:
     """Impacts, drive phases, ``T_fl`` and branches of one microphone trace.
 
@@ -432,8 +431,6 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         times (:func:`.timing.time_impacts`).  None: nothing removed.
     experiment : path, optional
         The ``experiment.toml`` named by the checks' messages.
-    onset : {'ringing', 'rise'}
-        How the impacts' template is placed in time (:func:`.timing.time_impacts`).
     engine : {'auto', 'numba', 'python'}
     on_stage : callable, optional
         ``on_stage(name, seconds)`` after each stage of :data:`STAGES`.
@@ -606,7 +603,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         coarse[faint] = c
     if refine and first.size >= 3:
         tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
-                           onset=onset, engine=engine)
+                           engine=engine)
         t_imp, rho, rho0 = tim.t_s, tim.correlation, tim.correlation_in_place
         o = np.argsort(t_imp, kind="stable")
         t_imp, rho, rho0, first = t_imp[o], rho[o], rho0[o], first[o]

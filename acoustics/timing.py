@@ -16,7 +16,7 @@ correlation (5 % of them at least, and 5 or more) -- another branch of a period-
 state, whose landing rings otherwise -- get a template of their own when they match it
 (up to three templates).
 
-*The template's onset* (``onset='ringing'``) rests on one property of a structure struck
+*The template's onset* rests on one property of a structure struck
 from rest by a short force, whatever its modes: each mode rings as ``A exp(lam (t -
 t0))`` with ``A`` real, all from the same instant ``t0`` -- the force's centroid, to
 second order in the contact's duration times the mode's frequency; so the mode's phase
@@ -35,13 +35,9 @@ order Butterworth corners; default 20 Hz-20 kHz).  Modes below 0.8 of the band's
 (the hum's residue, the high-pass's own transient) are fitted with free phases.  An
 impact time is ``(window start + template onset + shift) / fs``.  A filter the
 experiment does not declare (a recorder's anti-alias low-pass) delays every impact by
-its phase delay.
-
-``onset='rise'`` places the template where a power-law rise from rest ``a (t -
-t0)**p`` fits its start best (:func:`template_onset`), on windows high-passed at half
-the band's corner (2nd order, zero phase: less smear of the start), and subtracts the
-microphone's low-frequency group delay ``sqrt(2) / (2 pi f_high)``: the comparison of
-``beadcol bench audio --onset rise``.
+its phase delay.  Where the ringing gives no onset, the template is placed where a
+power-law rise from rest ``a (t - t0)**p`` fits its start best (:func:`template_onset`),
+less the microphone's low-frequency group delay ``sqrt(2) / (2 pi f_high)``.
 """
 from __future__ import annotations
 
@@ -52,7 +48,6 @@ import numpy as np
 
 from beadcol.acoustics._kernels import ROW_LANES, kernels
 from beadcol.acoustics.condition import butterworth_sos
-from beadcol.common.errors import ParameterError
 
 __all__ = ["ImpactTiming", "time_impacts", "ringing_onset", "phase_onsets", "struck_onset",
            "struck_residuals", "pencil_rates", "mic_response", "zero_phase_response",
@@ -97,8 +92,9 @@ class ImpactTiming:
     template_onset_samples : float
         The template's onset within it (samples).
     mic_delay_s : float
-        The microphone's low-frequency group delay subtracted (s; ``onset='rise'``; the
-        ringing onset removes the microphone's phase mode by mode instead).
+        The microphone's low-frequency group delay subtracted (s) where the last
+        template's onset came from its rise; 0 where from its ringing, which removes the
+        microphone's phase mode by mode.
     modes_hz : tuple of tuples of float
         Per template, the frequencies of the modes whose phases placed it (Hz).
     correlation_in_place : ndarray, shape (K,)
@@ -456,7 +452,7 @@ def _rounds(rows, pick, base, pre, L, fs, wide_rows, onset_of, ring, kern):
 
 def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray, *,
                  low_hz: float, mic_band_hz: tuple[float, float] | None = None,
-                 onset: str = "ringing", engine: str = "auto") -> ImpactTiming:
+                 engine: str = "auto") -> ImpactTiming:
     """Sub-sample impact times (see the module docstring).
 
     Parameters
@@ -471,14 +467,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         Corner of the zero-phase high-pass (Hz): the detection band's lower one.
     mic_band_hz : (low, high), optional
         The microphone's band (Hz, data sheet): its phase at each mode is removed.
-    onset : {'ringing', 'rise'}
-        The templates' onset: from the phases of their ringing (:func:`ringing_onset`,
-        the microphone's phase removed mode by mode), or where a power-law rise fits
-        their start (:func:`template_onset`, less the microphone's low-frequency group
-        delay).
     """
-    if onset not in ("ringing", "rise"):
-        raise ParameterError(f"onset: expected 'ringing' or 'rise', got {onset!r}")
     fs = float(sample_rate_hz)
     c = np.asarray(coarse_onsets, dtype=np.int64)
     pre, post = int(round(PRE_S * fs)), int(round(POST_S * fs))
@@ -496,27 +485,27 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     wide = max(2, int(round(0.5e-3 * fs)))
     span = lead + 3 * wide + post + 4
     rows = zero_phase_windows(x, sos, c - lead, span, lead, engine=engine)
-    # the template's onset: from the ringing, on the same high-pass (the hum's residue
-    # biases the phases); from the rise, on a gentler one (less smear of the start)
-    sos_w = sos if onset == "ringing" else butterworth_sos(fs, 0.5 * low_hz, None,
-                                                           high_pass_order=2)
-    wide_of = lambda idx: zero_phase_windows(x, sos_w, c[idx] - lead, lead + 3 * wide + ring + 4,
+    # the template's onset from the ringing, on the same high-pass (the hum's residue
+    # biases the phases)
+    wide_of = lambda idx: zero_phase_windows(x, sos, c[idx] - lead, lead + 3 * wide + ring + 4,
                                              lead, engine=engine)
     modes = []
 
     def gain(lam):
-        g = zero_phase_response(sos_w, lam)
+        g = zero_phase_response(sos, lam)
         return g * mic_response(lam * fs, mic_band_hz) if mic_band_hz else g
 
+    last_delay = [0.0]
+
     def onset_of(wide_t, rise):
-        if onset == "rise":
-            return rise(), mic_delay
         search_t = max(2.0, 80e-6 * fs)
         t0, lam = ringing_onset(wide_t, fs, guess=float(pre), search=search_t,
                                 fit_end=wide_t.size, free_below_hz=0.8 * low_hz, gain=gain,
                                 coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs), engine=engine)
         if not math.isfinite(t0):
+            last_delay[0] = mic_delay
             return rise(), mic_delay
+        last_delay[0] = 0.0
         click = _click_modes(lam, fs, 0.8 * low_hz)
         modes.append(np.sort(lam[click].imag * fs / (2 * math.pi)))
         return t0, 0.0
@@ -547,5 +536,5 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     tmpl, on = templates[-1], onsets[-1]
     return ImpactTiming(t_s=t, shift_samples=shift, correlation=rho,
                         correlation_in_place=rho_first, template=tmpl,
-                        template_onset_samples=on, mic_delay_s=mic_delay if onset == "rise"
-                        else 0.0, modes_hz=tuple(map(tuple, modes)))
+                        template_onset_samples=on, mic_delay_s=last_delay[0],
+                        modes_hz=tuple(map(tuple, modes)))

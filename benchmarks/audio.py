@@ -73,9 +73,6 @@ def register_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed-duration-s", type=float, default=10.0,
                         help="length of the trace timed for the throughput figure (s)")
     parser.add_argument("--repeats", type=int, default=7, help="timed repeats (median)")
-    parser.add_argument("--onset", choices=["ringing", "rise"], default="ringing",
-                        help="how the impacts' template is placed in time "
-                             "(acoustics.timing.time_impacts)")
     parser.add_argument("--json", action="store_true")
 
 
@@ -183,16 +180,14 @@ MODELS = {"ours": _render_ours, "lab": _render_lab}
 
 
 def evaluate_case(model: str, state: str, nuisance: str, snr_db: float, *, draws: int,
-                  duration_s: float, seed: int, folder: Path, onset: str = "ringing"
-                  ) -> dict | None:
+                  duration_s: float, seed: int, folder: Path) -> dict | None:
     """Render ``draws`` traces of one case with ``model``, analyse each, and score them
     against the truth; None when the model has no such nuisance.
 
     Returns a dict: ``impacts``, ``missed``, ``false`` (summed), ``errors`` (runs the
     analysis refused), ``rms_us`` / ``bias_us`` / ``jitter_us`` of the matched impacts'
     timing errors, the largest ``tfl_mean_rel`` and ``count_rel`` over the draws, and
-    ``branches_ok`` (None where the truth is not periodic).  ``onset`` is passed to
-    :func:`beadcol.acoustics.analyse_run`.
+    ``branches_ok`` (None where the truth is not periodic).
     """
     from beadcol import acoustics
     from beadcol.common.errors import BeadcolError
@@ -205,7 +200,7 @@ def evaluate_case(model: str, state: str, nuisance: str, snr_db: float, *, draws
         d = Path(folder) / f"{model}-{state}-{nuisance}-{snr_db:g}-{k}"
         t_true, tfl_true = MODELS[model](d, state, nuisance, snr_db, duration_s, rng)
         try:
-            res = acoustics.analyse_run(d, onset=onset)
+            res = acoustics.analyse_run(d)
         except BeadcolError:
             acc["errors"] += 1
             acc["missed"] += len(t_true)
@@ -317,7 +312,7 @@ def run(args) -> int:
                     for model in args.models:
                         r = evaluate_case(model, state, nu, snr, draws=args.draws,
                                           duration_s=args.duration_s, seed=args.seed,
-                                          folder=Path(tmp), onset=args.onset)
+                                          folder=Path(tmp))
                         if r is not None:
                             r["targets_missed"] = targets_met(r)
                             rows.append(r)
