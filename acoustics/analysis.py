@@ -17,7 +17,8 @@ The stages, each a module with a typed result:
    also places the faint impacts' coarse onsets;
 5. :mod:`.timing` -- sub-sample impact times from the impacts' common waveform (in a
    phase-locked state, an impact off every branch's phase that rings unlike the
-   landings is dropped as a mid-flight click);
+   landings is dropped as a mid-flight click; a faint impact ringing far unlike the
+   others amid a burst's raised energy is dropped as the burst's, :func:`_burst_unlike`);
 6. :mod:`.drive` -- the stated drive checked against the trace, drive phases.
 
 :func:`analyse_trace` runs them; ``on_stage(name, seconds)``, when given, is called
@@ -75,6 +76,17 @@ _PLATE_BAND_X = 1.6
 and over this, below the split."""
 _PLATE_BAND_SAME_S = 0.3e-3
 """A click the plate's band finds within this (s) of a click found already is that click."""
+_UNLIKE_MAD_X = 6.0
+_UNLIKE_MAX_RHO = 0.8
+_UNLIKE_MAX_SNR_DB = 20.0
+_BURST_HALF_S = 30e-3
+_BURST_X = 2.5
+"""A faint impact (peak SNR under ``_UNLIKE_MAX_SNR_DB``) whose correlation with the
+impacts' template lies ``_UNLIKE_MAD_X`` robust spreads (1.4826 MAD) below the impacts'
+median and under ``_UNLIKE_MAX_RHO`` (a landing's ringing is like the others' even in a
+burst), inside a burst -- the median energy of the ``_BURST_HALF_S`` either side over
+``_BURST_X`` times its median about all the impacts (the column's own ringing) -- is the
+burst's, not a landing (:func:`_burst_unlike`)."""
 _SLIP_S = 0.2e-3
 """An impact timed farther than this (s) from its branch's phase, whose coarse onset was
 on it, slipped by ringing cycles in the timing stage (:func:`_unslip`)."""
@@ -363,6 +375,31 @@ def _echoes(feat: ClickFeatures, fs: float, gap_s: float, engine: str,
     return out, echo
 
 
+def _burst_unlike(t_s: np.ndarray, rho: np.ndarray, snr_db: np.ndarray, ev, fs: float
+                  ) -> np.ndarray:
+    """The impacts at ``t_s`` (s) that are a burst's sounds (:data:`_BURST_X`): faint, their
+    template correlation ``rho`` far below the impacts' own, amid a burst's raised
+    energy (a door, speech: its onsets pass the detector and its spectrum may lean to
+    the plate's side; a landing rings like the other landings even there)."""
+    out = np.zeros(t_s.size, bool)
+    if t_s.size < 20:
+        return out
+    med = float(np.median(rho))
+    mad = 1.4826 * float(np.median(np.abs(rho - med)))
+    cand = ((rho < min(med - _UNLIKE_MAD_X * mad, _UNLIKE_MAX_RHO))
+            & (snr_db < _UNLIKE_MAX_SNR_DB))
+    if not cand.any():
+        return out
+    bs, nb = ev.block_samples, ev.energy.size
+    blk = np.clip((t_s * fs / bs).astype(np.int64), 0, nb - 1)
+    h = int(round(_BURST_HALF_S * fs / bs))
+    idx = blk[:, None] + np.arange(-h, h + 1)[None, :]
+    # (only the trace's own blocks: a window past either end is shorter)
+    local = np.nanmedian(np.where((idx >= 0) & (idx < nb), ev.energy[np.clip(idx, 0, nb - 1)],
+                                  np.nan), axis=1)
+    return cand & (local > _BURST_X * np.median(local))
+
+
 def _impacts_of(t_s: np.ndarray, plate: np.ndarray, gap_s: float) -> np.ndarray:
     """Times of the impacts (first plate click of each chain, sorted)."""
     tp = np.sort(t_s[plate])
@@ -621,6 +658,11 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                 is_plate[first[odd]] = False
                 t_imp, rho, first, t_coarse = t_imp[~odd], rho[~odd], first[~odd], t_coarse[~odd]
             t_imp, *unslipped = _unslip(t_imp, t_coarse, search)
+        burst = _burst_unlike(t_imp, rho, feat.snr_db[order][first], ev, fs)
+        if burst.any():
+            is_plate = is_plate.copy()
+            is_plate[first[burst]] = False
+            t_imp, rho, first = t_imp[~burst], rho[~burst], first[~burst]
     else:
         t_imp, rho = coarse / fs, np.full(first.size, np.nan)
     clock("timing")

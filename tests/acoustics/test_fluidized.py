@@ -93,3 +93,34 @@ def test_a_fluidized_column_s_landings_are_found(tmp_path, renderer, case, seed,
     false = np.min(np.abs(found[:, None] - truth[None, :]), axis=1) > 1e-3
     assert missed.mean() <= max_missed, (missed.sum(), truth.size, r.params["classes"])
     assert false.sum() <= max_false * truth.size, (false.sum(), truth.size, r.params["classes"])
+
+
+def test_a_burst_s_sounds_are_not_landings(tmp_path):
+    """The lab model's background bursts (a door, speech: 50-300 ms, up to three times a
+    landing's peak) over 8 s of the steel-n5 column at 30 dB, four draws: their onsets
+    pass the detector and some lean to the plate's side of the split.  A faint impact
+    that rings far unlike the others amid a burst's raised energy is the burst's.  False
+    impacts inside the bursts: 36 of the four draws' 1194 landings (60 without that
+    rule), 106 landings missed (105 without it)."""
+    import json
+
+    from beadcol.acoustics import analyse_run
+    from beadcol.fitting.sim_audio import render_trace, simulate_collisions
+    in_bursts = missed = 0
+    for seed in (13, 15, 19, 20):
+        run = simulate_collisions(3.6, frequency_hz=F_HZ, duration_s=8.0, beads=5, eps=0.91,
+                                  diameter_m=2.99e-3, transient_periods=200, seed=seed)
+        d = tmp_path / str(seed)
+        render_trace(d, run, "synthetic_lab", beads=5, diameter_m=2.99e-3, snr_db=30.0,
+                     case="all", rng=np.random.default_rng(seed))
+        bursts = json.loads((d / "truth.json").read_text())["bursts"]
+        b0 = np.asarray(bursts["start_s"])
+        b1 = b0 + np.asarray(bursts["duration_s"])
+        found = analyse_run(d).impact_times_s
+        truth = run.impact_times_s - run.t_start_s
+        false = np.min(np.abs(found[:, None] - truth[None, :]), axis=1) > 1e-3
+        inside = np.any((found[:, None] >= b0) & (found[:, None] <= b1), axis=1)
+        in_bursts += int(np.sum(false & inside))
+        missed += int(np.sum(np.min(np.abs(truth[:, None] - found[None, :]), axis=1) > 1e-3))
+    assert in_bursts <= 45, in_bursts
+    assert missed <= 106, missed  # (105 without the rule)
