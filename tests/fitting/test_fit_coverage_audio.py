@@ -158,10 +158,10 @@ def test_lab_traces_of_the_fluidized_column_place_eps(steel_clean):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the acoustic analysis misses 15-20 % of the first "
-                   "forward model's landings of a fluidized column (inside other clicks' "
-                   "ringing) and takes faint bead-bead clicks for landings: on 20 such traces "
-                   "the intervals covered 30 % / 60 %, rmse 0.015")
+@pytest.mark.xfail(strict=True, reason="the acoustic analysis reads a fluidized column's mean "
+                   "flight +1.3 % long on the median (largest 6 %: landings inside other "
+                   "clicks' ringing missed): on these 100 traces the 68 % intervals covered "
+                   "60 % (both forward models), the 95 % ones 95 %, rmse 0.006")
 def test_every_trace_of_the_fluidized_column_places_eps(steel_clean):
     r = steel_clean
     assert r.bounds()["upper"] == 0, r.summary()
