@@ -36,18 +36,19 @@ from beadcol.acoustics._matched import (MatchedFilter, landing_posterior, matche
 from beadcol.acoustics.condition import Band, noise_statistics
 from beadcol.common.errors import ParameterError
 
-__all__ = ["Events", "LockedSearch", "detect_events", "gamma_quantile", "locked_search"]
+__all__ = ["Events", "LockedSearch", "LockedSettings", "detect_events", "gamma_quantile",
+           "locked_search"]
 
 JUMP_FACTOR = 1.5
 _DUE_NEIGHBOURS = 8
 """A branch's landing is due on the drive's cycle offset by the median residual of this
 many of the branch's landings found nearest in cycles (:func:`locked_search`)."""
 _MF_PLACE_Z = 5.0
-_FOLD_PLACE_S = 0.5e-3
-"""A branch the folded energy found is placed by the matched filter's output folded on
-its cycles, within this (s) of the fold's phase (:func:`locked_search`)."""
 """A landing found by the first pass is placed by the matched filter's peak (for the due
 times) where that peak exceeds this (its noise spread 1)."""
+_FOLD_PLACE_S = 0.5e-3
+"""A branch the folded energy found is placed by the matched filter's output folded on
+its cycles, within this (s) of the fold's phase (:func:`_joint_windows`)."""
 
 
 def gamma_quantile(p: float | np.ndarray, k: float | np.ndarray) -> np.ndarray:
@@ -261,7 +262,7 @@ class LockedSearch:
         energy, its onset left to :func:`.classify.click_features`).
     matched : MatchedFilter, optional
         The whitened matched filter of all the landings found by the first pass (None:
-        not built -- nothing to search, fewer than 5 landings, ``matched=False``).
+        not built -- nothing to search, fewer than 5 landings, no band-passed trace).
     due_s : ndarray, optional
         Per landing found, the time (s) it was due.
     """
@@ -587,86 +588,290 @@ def _loo_residual(on_s: np.ndarray, cycle_s: float) -> np.ndarray:
     return out
 
 
-def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.ndarray,
-                   owner: np.ndarray, members: list, cycle_s: float, lo_s: float, hi_s: float,
-                   fs: float, *, length_s: float, place_half: int, due_half: int, alpha: float
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class LockedSettings:
+    """Tuning of the drive-locked search (:func:`locked_search`).
+
+    Attributes
+    ----------
+    half_width_s : float
+        Half width (s) of the energy test's window about a due time; due times nearer
+        than this to a found impact or a detected click are not searched.
+    width_s : float
+        Half width (s) of a branch's phase cluster.
+    min_locked : float
+        Share of the impacts within ``width_s`` of a branch for the state to be
+        phase-locked.
+    min_occupancy : float
+        Share of the cycles a branch's clicks must fill for it to be a branch.
+    fold : bool
+        Look for branches the first pass missed in the energy folded on the cycle.
+    matched_length_s : float
+        Length (s) of the matched filter's template.
+    matched_half_width_s : float
+        Half width (s) of the matched filter's window where a branch's due times
+        scatter unknown.
+    matched_due_half_width_s : float
+        Largest half width (s) of the matched filter's window about a due time.
+    """
+
+    half_width_s: float = 1e-3
+    width_s: float = 1e-3
+    min_locked: float = 0.6
+    min_occupancy: float = 0.5
+    fold: bool = True
+    matched_length_s: float = 4e-3
+    matched_half_width_s: float = 0.3e-3
+    matched_due_half_width_s: float = 0.15e-3
+
+    def span_s(self, events: Events, fs: float) -> tuple[float, float]:
+        """First and last time (s) a window may be centred at in the trace of ``events``."""
+        t_end_s = events.energy.size * events.block_samples / fs
+        return 2 * self.half_width_s, t_end_s - 2 * self.half_width_s
+
+
+LOCKED = LockedSettings()
+"""The default :class:`LockedSettings`."""
+
+
+@dataclass(frozen=True)
+class _Lock:
+    """The impacts' phase-locking: ``cycle_periods`` drive periods of ``cycle_s`` (s);
+    the fitted cycle ``fit_cycle_s`` (s) and reference instant ``t_ref_s`` (s); per
+    branch its phase ``centres`` (s) and its landings ``members`` (s)."""
+
+    cycle_periods: int
+    cycle_s: float
+    fit_cycle_s: float
+    t_ref_s: float
+    centres: list
+    members: list
+
+
+@dataclass(frozen=True)
+class _Windows:
+    """Where landings are due: per window its time ``due_s`` (s) and its branch
+    ``owner`` (index into the lock's branches; ``-1 - q`` the fold's ``q``-th); every
+    branch's phase ``centres`` (s, the fold's last)."""
+
+    due_s: np.ndarray
+    owner: np.ndarray
+    centres: list
+
+
+@dataclass(frozen=True)
+class _EnergyTest:
+    """Per window its blocks ``lo .. hi - 1``, its first and last block over the
+    ``threshold_ratio`` test (-1: none) and its largest ``S / floor`` ``top``."""
+
+    threshold_ratio: float
+    lo: np.ndarray
+    hi: np.ndarray
+    first: np.ndarray
+    last: np.ndarray
+    top: np.ndarray
+
+
+@dataclass(frozen=True)
+class _MatchedTest:
+    """Per window whether the matched filter sees a landing (``seen``), its onset
+    (samples, ``seen_at``) and the time (s) the landing was due (``due_s``)."""
+
+    seen: np.ndarray
+    seen_at: np.ndarray
+    due_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Found:
+    """Landings found: blocks, peak ``S / floor``, onset (samples; -1: left to
+    :func:`.classify.click_features`) and due time (s) of each."""
+
+    start_block: np.ndarray
+    end_block: np.ndarray
+    peak_ratio: np.ndarray
+    onset_sample: np.ndarray
+    due_s: np.ndarray
+
+    def take(self, keep: np.ndarray) -> "_Found":
+        return _Found(*(getattr(self, f)[keep] for f in
+                        ("start_block", "end_block", "peak_ratio", "onset_sample", "due_s")))
+
+
+def _lock(t: np.ndarray, frequency_hz: float, s: LockedSettings) -> _Lock | None:
+    """The phase-locking of the impacts ``t`` (s, sorted) on 1, 2 or 4 drive periods of
+    ``1 / frequency_hz`` (Hz): the first for which ``s.min_locked`` of them lie on a
+    branch and the strongest branch lands in 70 % of the cycles or more (else None:
+    fewer than 8 impacts, no drive, a chaotic state)."""
+    if t.size < 8 or not frequency_hz > 0:
+        return None
+    for n in (1, 2, 4):
+        centres, frac, occupancy = _branch_phases(t, n / frequency_hz, s.width_s)
+        if centres and frac >= s.min_locked and occupancy >= 0.7:
+            break  # (and a branch lands in most cycles: not a period-2n state)
+    else:
+        return None
+    cyc = n / frequency_hz
+    cyc_fit, t_ref = _cycle_fit(t, centres, cyc, s.width_s)
+    members = [t[np.abs(t - (c + np.round((t - c) / cyc) * cyc)) <= s.width_s]
+               for c in centres]
+    return _Lock(n, cyc, cyc_fit, t_ref, centres, members)
+
+
+def _farther_than(x: np.ndarray, ref, d: float) -> np.ndarray:
+    """Which of ``x`` lie farther than ``d`` from every one of ``ref`` (all without ``ref``)."""
+    if x.size == 0 or ref is None or np.size(ref) == 0:
+        return np.ones(x.size, bool)
+    r = np.sort(np.asarray(ref, float))
+    j = np.searchsorted(r, x)
+    return np.minimum(np.abs(x - r[np.clip(j - 1, 0, r.size - 1)]),
+                      np.abs(r[np.clip(j, 0, r.size - 1)] - x)) > d
+
+
+def _due_windows(events: Events, t: np.ndarray, lock: _Lock, fs: float, *, gap_s: float,
+                 alpha: float, clicks_s, s: LockedSettings, engine: str) -> _Windows:
+    """The cycles where a branch's landing is due and none was found (:func:`_branch_dues`),
+    and every cycle of the branches the fold finds (:func:`_folded_branches`), less
+    those within ``s.half_width_s`` of an impact ``t`` or a click ``clicks_s`` (s)."""
+    lo_s, hi_s = s.span_s(events, fs)
+    cyc_fit, t_ref = lock.fit_cycle_s, lock.t_ref_s
+    cand, owner = [], []
+    for b, tb in enumerate(lock.members):
+        if tb.size >= 2:
+            d = _branch_dues(tb, cyc_fit, lo_s, hi_s)
+            cand += list(d)
+            owner += [b] * d.size
+    centres = list(lock.centres)
+    if s.fold:
+        known = [float(np.mod(c - t_ref, cyc_fit)) for c in lock.centres]
+        new = _folded_branches(events, events.block_samples / fs, cyc_fit, t_ref, known,
+                               alpha=alpha, exclude_s=gap_s, engine=engine)
+        for q, p in enumerate(new):
+            t0 = t_ref + p
+            k = np.arange(np.ceil((lo_s - t0) / cyc_fit), np.floor((hi_s - t0) / cyc_fit) + 1)
+            cand += list(t0 + k * cyc_fit)
+            owner += [-1 - q] * k.size
+            centres.append(float(np.mod(t0, lock.cycle_s)))
+    cand, owner = np.asarray(cand), np.asarray(owner, np.int64)
+    for ref in (t, clicks_s):
+        keep = _farther_than(cand, ref, s.half_width_s)
+        cand, owner = cand[keep], owner[keep]
+    return _Windows(cand, owner, centres)
+
+
+def _energy_test(events: Events, due_s: np.ndarray, fs: float, *, alpha: float,
+                 s: LockedSettings, engine: str) -> _EnergyTest:
+    """The first pass's test (:func:`_kernels._windows_over`) in the windows of
+    ``+-s.half_width_s`` about ``due_s`` (s), against the Gamma quantile at
+    ``1 - alpha / M``, ``M`` the windows' independent energy windows."""
+    bs, w = events.block_samples, events.window_blocks
+    block_s = bs / fs
+    half = max(1, int(round(s.half_width_s / block_s)))
+    m = max(1.0, due_s.size * (2 * half + 1) / w)
+    r_t = float(gamma_quantile(1.0 - alpha / m, events.dof))
+    n_blk = events.window_energy.size
+    # (S_j sums the w blocks from j on: the window from w blocks before)
+    mid = [int(round(tc / block_s)) for tc in due_s]
+    lo = np.array([max(0, i - half - w) for i in mid], np.int64)
+    hi = np.array([min(n_blk, i + half + 1) for i in mid], np.int64)
+    first, last, top = np.empty(lo.size, np.int64), np.empty(lo.size, np.int64), np.empty(lo.size)
+    kernels(engine).windows_over(events.window_energy, events.floor, int(w), r_t, JUMP_FACTOR,
+                                 lo, hi, first, last, top)
+    return _EnergyTest(r_t, lo, hi, first, last, top)
+
+
+def _branch_filter(mf: MatchedFilter, tb: np.ndarray, cycle_s: float, fs: float,
+                   due_half: int, every) -> tuple:
+    """A branch's filter (its own stack of its landings ``tb`` (s), where 5 or more are
+    placed; else ``every()``, the filter of all the landings) and its landings' onsets
+    (samples, sorted) and peak outputs there.
+
+    The branch's landings are placed coherently: each at its cycle's time on the drive's
+    cycle, offset by the median residual of all the branch's coarse onsets (a faint
+    click's change point strays by ringing cycles), moved by the filter's output folded
+    over them, then at the output's peak near there (above :data:`_MF_PLACE_Z`)."""
+    on = np.zeros(0, np.int64)
+    if tb.size >= 2:
+        kb = np.round((tb - tb[0]) / cycle_s)
+        lk = tb[0] + kb * cycle_s + float(np.median(tb - tb[0] - kb * cycle_s))
+        lk = np.round(lk * fs).astype(np.int64)
+        hf = max(1, int(round(_FOLD_PLACE_S * fs)))
+        i0 = lk - mf.lead_samples
+        v = (i0 - hf >= 0) & (i0 + hf < mf.size)
+        if v.any():
+            lk = lk + int(np.argmax(np.mean(mf.z_windows(i0[v] - hf, 2 * hf + 1), axis=0))) - hf
+        on, z0 = mf.peak_values(lk, due_half)
+        on = np.sort(on[z0 > _MF_PLACE_Z])
+    fb = (mf.restack(on, **every.kw) if on.size >= 5 else None) or every()
+    if on.size < 2:
+        return fb, on, np.zeros(0)
+    on, z_on = fb.peak_values(on, due_half)
+    o = np.argsort(on)
+    return fb, on[o], z_on[o]
+
+
+class _Every:
+    """The filter of all the landings restacked outside the detections and windows
+    (built once, on first call)."""
+
+    def __init__(self, mf, onsets, kw):
+        self.mf, self.onsets, self.kw, self.fb = mf, onsets, kw, None
+
+    def __call__(self):
+        if self.fb is None:
+            self.fb = self.mf.restack(self.onsets, **self.kw) or self.mf
+        return self.fb
+
+
+def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, lock: _Lock,
+                   win: _Windows, fs: float, *, alpha: float, s: LockedSettings
+                   ) -> _MatchedTest:
     """The matched filter's test of the windows where a branch's landing is due, each
     branch's windows judged together with the branch (:func:`._matched.landing_posterior`).
 
     Per branch: its landings found by the first pass, placed by the filter of all the
-    landings (its peak within ``place_half`` samples, above :data:`_MF_PLACE_Z`), make
-    the branch's own template (:meth:`.MatchedFilter.restack`: its waveform; the
-    filter of all the landings where it has fewer than 5), whose output is scaled by
-    its spread over the segments that hold no detection and no window.  The landings
-    placed again by that filter give the due times (:func:`_branch_dues`) and the
-    prediction's scatter, each landing against its neighbours' prediction (1.4826 MAD
-    of :func:`_loo_residual`): a window spans three times that scatter each side, two
-    lags at least and ``due_half`` at most.  A branch the fold found (no landings) is
-    placed from the output folded on its cycles, within :data:`_FOLD_PLACE_S` of the
-    fold's phase, and searched over ``due_half``.  Each window's chance of holding no
-    landing comes from the mixture of its branch's cycles; a branch's windows are taken
-    in order of that chance while its sum (the expected false landings) stays within
-    the branch's share of ``alpha``, in proportion to its windows (a phantom branch --
-    an echo path's clicks -- does not spend a real one's); the budget left is spent on
-    the windows left, each alone, where its output's peak over ``due_half`` is unlikely
-    over noise (:func:`._matched.window_max_sf` within the budget left over those
-    windows: a landing far softer than its branch's others, which the mixture's normal
-    law doubts, or one whose due time was placed off by part of a ringing cycle).
-
-    Returns
-    -------
-    seen_at : ndarray of int
-        Per window, the onset (samples) at the output's peak.
-    seen : ndarray of bool
-        Windows taken as holding a landing.
-    due_s : ndarray
-        Per window, the time (s) its landing was due.
+    landings (:func:`_branch_filter`), make the branch's own template
+    (:meth:`.MatchedFilter.restack`: its waveform; the filter of all the landings where
+    it has fewer than 5), whose output is scaled by its spread over the segments that
+    hold no detection and no window.  The landings placed again by that filter give the
+    due times (:func:`_branch_dues`) and the prediction's scatter, each landing against
+    its neighbours' prediction (1.4826 MAD of :func:`_loo_residual`): a window spans
+    three times that scatter each side, two lags at least and
+    ``s.matched_due_half_width_s`` at most (``s.matched_half_width_s`` where fewer than
+    2 landings are placed).  A branch the fold found (no landings) is placed from the
+    output folded on its cycles, within :data:`_FOLD_PLACE_S` of the fold's phase, and
+    searched over the largest width.  Each window's chance of holding no landing comes
+    from the mixture of its branch's cycles; a branch's windows are taken in order of
+    that chance while its sum (the expected false landings) stays within the branch's
+    share of ``alpha``, in proportion to its windows (a phantom branch -- an echo path's
+    clicks -- does not spend a real one's); the budget left is spent on the windows
+    left, each alone, where its output's peak over the largest width is unlikely over
+    noise (:func:`._matched.window_max_sf` within the budget left over those windows: a
+    landing far softer than its branch's others, which the mixture's normal law doubts,
+    or one whose due time was placed off by part of a ringing cycle).
     """
+    cand, owner, cycle_s = win.due_s, win.owner, lock.fit_cycle_s
+    lo_s, hi_s = s.span_s(events, fs)
+    place_half = max(1, int(round(s.matched_half_width_s * fs)))
+    due_half = max(1, int(round(s.matched_due_half_width_s * fs)))
     bs, w = events.block_samples, events.window_blocks
     lead = int(round(0.5e-3 * fs))
-    lt = int(round(length_s * fs))
+    lt = int(round(s.matched_length_s * fs))
     ci = np.round(cand * fs).astype(np.int64)
     outside = (np.concatenate([(events.start_block - w) * bs, ci - lead]),
                np.concatenate([(events.end_block + w + 1) * bs, ci + lt]))
-    kw = dict(length_s=length_s, sample_rate_hz=fs, outside=outside)
+    every = _Every(mf, np.round(t * fs).astype(np.int64),
+                   dict(length_s=s.matched_length_s, sample_rate_hz=fs, outside=outside))
     seen_at = np.zeros(cand.size, np.int64)
     due_s = cand.copy()
     lfdr, tail = np.ones(cand.size), np.ones(cand.size)
     wide_at = np.zeros(cand.size, np.int64)
-    every = {}
-
-    def all_landings():
-        if "f" not in every:
-            every["f"] = mf.restack(np.round(t * fs).astype(np.int64), **kw) or mf
-        return every["f"]
-
     for b in np.unique(owner):
         sel = np.flatnonzero(owner == b)
         if b >= 0:
-            tb = members[b]
-            on = np.zeros(0, np.int64)
-            if tb.size >= 2:
-                # the branch's landings placed coherently: each at its cycle's time on the
-                # drive's cycle, offset by the median residual of all the branch's coarse
-                # onsets (a faint click's change point strays by ringing cycles), moved by
-                # the filter's output folded over them, then at the output's peak near there
-                kb = np.round((tb - tb[0]) / cycle_s)
-                lk = tb[0] + kb * cycle_s + float(np.median(tb - tb[0] - kb * cycle_s))
-                lk = np.round(lk * fs).astype(np.int64)
-                hf = max(1, int(round(_FOLD_PLACE_S * fs)))
-                i0 = lk - mf.lead_samples
-                v = (i0 - hf >= 0) & (i0 + hf < mf.size)
-                if v.any():
-                    lk = lk + int(np.argmax(np.mean(mf.z_windows(i0[v] - hf, 2 * hf + 1),
-                                                    axis=0))) - hf
-                on, z0 = mf.peak_values(lk, due_half)
-                on = np.sort(on[z0 > _MF_PLACE_Z])
-            fb = (mf.restack(on, **kw) if on.size >= 5 else None) or all_landings()
+            fb, on, z_on = _branch_filter(mf, lock.members[b], cycle_s, fs, due_half, every)
+            h = place_half
             if on.size >= 2:
-                on, z_on = fb.peak_values(on, due_half)
-                o = np.argsort(on)
-                on, z_on = on[o], z_on[o]
                 due_s[sel] = _branch_dues(on / fs, cycle_s, lo_s, hi_s, at=cand[sel])
                 r = _loo_residual(on / fs, cycle_s) if on.size >= 3 else np.zeros(1)
                 scatter = 1.4826 * float(np.median(np.abs(r - np.median(r))))
@@ -674,10 +879,8 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
                 # than one landing's placement: by about sqrt(pi / 2 / n) of it)
                 h = int(np.clip(np.ceil(3 * scatter * np.sqrt(np.pi / 2 / _DUE_NEIGHBOURS) * fs),
                                 1, due_half))
-            else:
-                z_on, h = np.zeros(0), place_half
         else:
-            fb, z_on, h = all_landings(), np.zeros(0), due_half
+            fb, z_on, h = every(), np.zeros(0), due_half
             i0 = np.round(cand[sel] * fs).astype(np.int64) - fb.lead_samples
             hf = max(1, int(round(_FOLD_PLACE_S * fs)))
             i0 = i0[(i0 - hf >= 0) & (i0 + hf < fb.size)]
@@ -697,193 +900,152 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, cand: np.nd
     for b in np.unique(owner):  # (each branch spends its windows' share of the budget)
         sel = owner == b
         seen[sel] = take_within(lfdr[sel], alpha * sel.sum() / cand.size)
-    # the budget left, over the windows left, each alone (a landing far softer than its
-    # branch's others, which the mixture's normal law doubts)
+    # the budget left, over the windows left, each alone
     left = alpha - float(np.sum(lfdr[seen]))
     if left > 0 and not seen.all():
         alone = ~seen & (tail <= left / float(np.sum(~seen)))
         seen_at[alone] = wide_at[alone]
         seen |= alone
-    return seen_at, seen, due_s
+    return _MatchedTest(seen, seen_at, due_s)
+
+
+def _found(events: Events, due_s: np.ndarray, energy: _EnergyTest,
+           mt: _MatchedTest | None, lead: int) -> _Found:
+    """The windows' landings: those over the energy test (their onset the matched
+    filter's where it sees the landing: the window's energy rises from up to ``W``
+    blocks early, where another click may start), then those the matched filter alone
+    sees (their blocks from its onset)."""
+    bs, w = events.block_samples, events.window_blocks
+    s_, mu, n_blk = events.window_energy, events.floor, events.window_energy.size
+    s0, s1, pk, onset, due = [], [], [], [], []
+    for i in range(energy.lo.size):
+        if energy.hi[i] - energy.lo[i] < 1:
+            continue
+        j = int(mt.seen_at[i]) - lead if mt is not None and mt.seen[i] else -1
+        if energy.first[i] >= 0:
+            s0.append(int(energy.first[i]))
+            s1.append(int(energy.last[i]))
+            pk.append(float(energy.top[i]))
+        elif j >= 0:
+            blk = min(n_blk - 1, (j + lead) // bs)
+            s0.append(blk)
+            s1.append(min(n_blk - 1, blk + w - 1))
+            pk.append(float(s_[blk] / mu[blk]))
+        else:
+            continue
+        onset.append(j + lead if j >= 0 else -1)
+        due.append(mt.due_s[i] if mt is not None else due_s[i])
+    return _Found(np.asarray(s0, np.int64), np.asarray(s1, np.int64), np.asarray(pk, float),
+                  np.asarray(onset, np.int64), np.asarray(due, float))
+
+
+def _real_branches(heard_s: np.ndarray, centres: list, cycle_s: float, t_end_s: float,
+                   s: LockedSettings) -> list:
+    """Per branch, whether the clicks ``heard_s`` (s) fill ``s.min_occupancy`` of its
+    cycles or more: a branch is a phase the landings recur at in most cycles, not a few
+    bursts' or echoes' clicks that happened to share a phase."""
+    cycles = max(1.0, t_end_s / cycle_s)
+    real = []
+    for c in centres:
+        on = heard_s[_phase_distance(heard_s, c, cycle_s) <= s.width_s]
+        real.append(np.unique(np.round((on - c) / cycle_s)).size / cycles >= s.min_occupancy)
+    return real
 
 
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
                   frequency_hz: float, *, gap_s: float, alpha: float = 0.01,
-                  half_width_s: float = 1e-3, width_s: float = 1e-3,
-                  min_locked: float = 0.6, clicks_s: np.ndarray | None = None,
-                  matched: bool = True, matched_length_s: float = 4e-3,
-                  matched_half_width_s: float = 0.3e-3,
-                  matched_due_half_width_s: float = 0.15e-3,
-                  min_occupancy: float = 0.5,
-                  non_echo_s: np.ndarray | None = None, fold: bool = True,
-                  engine: str = "auto") -> LockedSearch:
+                  clicks_s: np.ndarray | None = None, non_echo_s: np.ndarray | None = None,
+                  settings: LockedSettings = LOCKED, engine: str = "auto") -> LockedSearch:
     """Landings too faint for :func:`detect_events`, where the drive says they are due.
 
     In a periodic state the impacts recur at fixed phases of ``n`` drive periods
-    (``n`` the smallest of 1, 2, 4 for which ``min_locked`` of the impacts lie within
-    ``width_s`` of a phase cluster -- a branch, a tenth of the cycles or more -- and the
-    strongest branch lands in 70 % of the cycles or more; ``min_locked`` leaves room for
-    the mid-flight clicks and bursts taken for impacts, which :meth:`LockedSearch.mid_flight`
-    then finds).  Each branch's landings follow one
-    another by ``n`` periods; where one is missing between two found (the cycle
-    index skips), its time is interpolated between them (before the first and after
-    the last, extrapolated by ``n`` periods), and the window of
-    ``+-half_width_s`` there is tested: its largest ``S / floor`` against the Gamma
-    quantile at ``1 - alpha / M``, ``M`` now the number of independent windows
-    searched -- far fewer than the whole trace's, so the threshold is lower -- with
-    the first pass's allowance for an earlier click's ringing.  A window the energy
-    test leaves is tested again by the landings' whitened matched filter
-    (:mod:`._matched`: the noise spectrum of the trace's quietest segments divided out,
-    the template the mean of the found landings, ``matched_length_s`` long), each
-    branch's windows together with the branch (:func:`_joint_windows`: the branch's own
-    stack as template, windows as wide as the due times' scatter, each window's chance
-    of holding no landing from the mixture over the branch's cycles, windows taken
-    while the sum of those chances stays within the branch's share of ``alpha``, the
-    budget left spent on each window left alone); the output's peak in the
-    window is the landing's onset (:attr:`LockedSearch.onset_sample`;
-    ``matched=False``: energy only).  Windows
-    within ``gap_s`` of a found impact are not searched, nor those holding a click
-    the first pass detected and classified (``clicks_s``: an echo or a bead-bead
-    click recurring at a fixed phase is not a landing).  A branch whose cycles hold a
-    click that is not an echo (``non_echo_s``; the landings found by the first pass and
-    by the search) in fewer than ``min_occupancy`` of the cycles is not one (a few
-    bursts' or echoes' clicks sharing a phase by chance): it is dropped with the
-    landings the search found on it.  Chaotic states (no
-    phase-locking) are left as they are.  ``engine`` (``'auto'``, ``'numba'``,
-    ``'python'``) runs the windows' test (:func:`._kernels._windows_over`) or its reference.
+    (:func:`_lock`: ``n`` the smallest of 1, 2, 4 for which ``settings.min_locked`` of
+    the impacts lie within ``settings.width_s`` of a phase cluster -- a branch, a tenth
+    of the cycles or more -- and the strongest branch lands in 70 % of the cycles or
+    more; ``min_locked`` leaves room for the mid-flight clicks and bursts taken for
+    impacts, which :meth:`LockedSearch.mid_flight` then finds).  Each branch's landings
+    follow one another by ``n`` periods; where one is missing, its due time
+    (:func:`_due_windows`) is tested, first by its energy (:func:`_energy_test`: the
+    window's largest ``S / floor`` within ``settings.half_width_s`` against the Gamma
+    quantile at ``1 - alpha / M``, ``M`` now the number of independent windows searched
+    -- far fewer than the whole trace's, so the threshold is lower -- with the first
+    pass's allowance for an earlier click's ringing), then, where the energy test leaves
+    it, by the landings' whitened matched filter (:mod:`._matched`, each branch's
+    windows together with the branch: :func:`_joint_windows`), whose output's peak is
+    the landing's onset (:attr:`LockedSearch.onset_sample`).  A branch whose cycles hold
+    a click that is not an echo in fewer than ``settings.min_occupancy`` of the cycles
+    is not one (:func:`_real_branches`): it is dropped with the landings the search
+    found on it.  Chaotic states (no phase-locking) are left as they are.
+
+    Parameters
+    ----------
+    events : Events
+        The first pass's detections (:func:`detect_events`).
+    impact_times_s : ndarray
+        The first pass's impacts (s).
+    sample_rate_hz : float
+        The trace's sample rate (Hz).
+    frequency_hz : float
+        The drive's frequency (Hz).
+    gap_s : float
+        The chatter gap (s): windows within it of a found impact are not searched, nor
+        is a folded branch within it of a known one.
+    alpha : float
+        False landings per trace the tests allow.
+    clicks_s : ndarray, optional
+        Clicks the first pass detected and classified (s): windows holding one are not
+        searched (an echo or a bead-bead click recurring at a fixed phase is not a
+        landing).
+    non_echo_s : ndarray, optional
+        Clicks that are not echoes (s), with the landings found, for the branches'
+        occupancy.
+    settings : LockedSettings
+        The search's tuning.
+    engine : {'auto', 'numba', 'python'}
+        Runs the windows' test (:func:`._kernels._windows_over`) or its reference.
+
+    Returns
+    -------
+    LockedSearch
     """
+    s = settings
     t = np.sort(np.asarray(impact_times_s, float))
     fs = float(sample_rate_hz)
-    bs, w = events.block_samples, events.window_blocks
-    t_end_s = events.energy.size * bs / fs
-    block_s = bs / fs
-    def empty(n, m, r, phases=()):
-        out = LockedSearch(replace(events, start_block=np.zeros(0, np.int64),
-                                   end_block=np.zeros(0, np.int64), peak_ratio=np.zeros(0)),
-                           n, m, r, tuple(phases),
-                           (n / frequency_hz) if n else float("nan"))
-        return out
-    if t.size < 8 or not frequency_hz > 0:
-        return empty(None, 0, float("nan"))
-    n_locked, centres = None, []
-    span = t[-1] - t[0]
-    for n in (1, 2, 4):
-        centres, frac, occupancy = _branch_phases(t, n / frequency_hz, width_s)
-        if centres and frac >= min_locked and occupancy >= 0.7:
-            n_locked = n  # (and a branch lands in most cycles: not a period-2n state)
-            break
-    if n_locked is None:
-        return empty(None, 0, float("nan"))
-    cyc = n_locked / frequency_hz
-    cyc_fit, t_ref = _cycle_fit(t, centres, cyc, width_s)
-    members = []  # (each branch's landings found by the first pass)
-    for c in centres:
-        k = np.round((t - c) / cyc)
-        members.append(t[np.abs(t - (c + k * cyc)) <= width_s])
-    lo_s, hi_s = 2 * half_width_s, t_end_s - 2 * half_width_s
-    cand, owner = [], []
-    for b, tb in enumerate(members):
-        if tb.size >= 2:
-            d = _branch_dues(tb, cyc_fit, lo_s, hi_s)
-            cand += list(d)
-            owner += [b] * d.size
-    if fold:
-        # branches the first pass missed, from the energy folded on the cycle
-        known = [float(np.mod(c - t_ref, cyc_fit)) for c in centres]
-        new = _folded_branches(events, block_s, cyc_fit, t_ref, known, alpha=alpha,
-                               exclude_s=gap_s, engine=engine)
-        for q, p in enumerate(new):
-            t0 = t_ref + p
-            k = np.arange(np.ceil((lo_s - t0) / cyc_fit), np.floor((hi_s - t0) / cyc_fit) + 1)
-            cand += list(t0 + k * cyc_fit)
-            owner += [-1 - q] * k.size
-            centres = centres + [float(np.mod(t0, cyc))]
-    cand, owner = np.asarray(cand), np.asarray(owner, np.int64)
-    if cand.size:
-        j = np.searchsorted(t, cand)
-        d = np.minimum(np.abs(cand - t[np.clip(j - 1, 0, t.size - 1)]),
-                       np.abs(t[np.clip(j, 0, t.size - 1)] - cand))
-        cand, owner = cand[d > half_width_s], owner[d > half_width_s]
-    if cand.size and clicks_s is not None and np.size(clicks_s):
-        c = np.sort(np.asarray(clicks_s, float))
-        j = np.searchsorted(c, cand)
-        d = np.minimum(np.abs(cand - c[np.clip(j - 1, 0, c.size - 1)]),
-                       np.abs(c[np.clip(j, 0, c.size - 1)] - cand))
-        cand, owner = cand[d > half_width_s], owner[d > half_width_s]
-    half = max(1, int(round(half_width_s / block_s)))
-    m = max(1.0, cand.size * (2 * half + 1) / w)
-    r_t = float(gamma_quantile(1.0 - alpha / m, events.dof))
-    s_, mu = events.window_energy, events.floor
-    n_blk = s_.size
-    # each window's blocks over the first pass's test (not a ringing's tail) and its
-    # largest S / floor, tested in the windows only (_kernels._windows_over)
-    mid = [int(round(tc / block_s)) for tc in cand]
-    w_lo = np.array([max(0, i - half - w) for i in mid], np.int64)
-    w_hi = np.array([min(n_blk, i + half + 1) for i in mid], np.int64)
-    first, last = np.empty(w_lo.size, np.int64), np.empty(w_lo.size, np.int64)
-    top = np.empty(w_lo.size)
-    kernels(engine).windows_over(s_, mu, int(w), r_t, JUMP_FACTOR, w_lo, w_hi, first, last, top)
-    mf = None
-    if matched and cand.size and events.band_passed is not None:
-        length = matched_length_s
-        onsets = np.round(t * fs).astype(np.int64)
-        mf = matched_filter(events.band_passed, fs, onsets, length_s=length)
-    mh0 = max(1, int(round(matched_half_width_s * fs)))
-    due_mf = cand.copy()
-    seen_at = np.zeros(cand.size, np.int64)
-    seen = np.zeros(cand.size, bool)
-    if mf is not None and cand.size:
-        seen_at, seen, due_mf = _joint_windows(
-            mf, events, t, cand, owner, members, cyc_fit, lo_s, hi_s, fs,
-            length_s=matched_length_s, place_half=mh0,
-            due_half=max(1, int(round(matched_due_half_width_s * fs))), alpha=alpha)
-    found, onset, due = [], [], []
-    for i, tc in enumerate(cand):
-        # (S_j sums the w blocks from j on: the window from w blocks before)
-        if w_hi[i] - w_lo[i] < 1:
-            continue
-        j = -1
-        if mf is not None and seen[i]:
-            j = int(seen_at[i]) - mf.lead_samples
-        if first[i] >= 0:
-            # (its onset the matched filter's where it sees the landing: the window's
-            # energy rises from up to W blocks early, where another click may start)
-            found.append((int(first[i]), int(last[i]), float(top[i])))
-            onset.append(j + mf.lead_samples if j >= 0 else -1)
-            due.append(due_mf[i])
-        elif j >= 0:
-            blk = min(n_blk - 1, (j + mf.lead_samples) // bs)
-            found.append((blk, min(n_blk - 1, blk + w - 1), float(s_[blk] / mu[blk])))
-            onset.append(j + mf.lead_samples)
-            due.append(due_mf[i])
-    # a branch is a phase the landings recur at in most cycles: one that the first pass
-    # and the search together fill in fewer than ``min_occupancy`` of the cycles is not
-    # (a few bursts' or echoes' clicks that happened to share a phase)
-    due_a = np.asarray(due, float)
-    cycles = max(1.0, t_end_s / cyc)
-    heard = np.concatenate([t, due_a] + ([np.asarray(non_echo_s, float)]
-                                          if non_echo_s is not None else []))
-    real = []
-    for c in centres:
-        on = heard[_phase_distance(heard, c, cyc) <= width_s]
-        real.append(np.unique(np.round((on - c) / cyc)).size / cycles >= min_occupancy)
+    lock = _lock(t, frequency_hz, s)
+
+    def empty(m=0, r=float("nan"), phases=(), mf=None):
+        return LockedSearch(replace(events, start_block=np.zeros(0, np.int64),
+                                    end_block=np.zeros(0, np.int64), peak_ratio=np.zeros(0)),
+                            lock and lock.cycle_periods, m, r, tuple(phases),
+                            lock.cycle_s if lock else float("nan"), matched=mf)
+    if lock is None:
+        return empty()
+    win = _due_windows(events, t, lock, fs, gap_s=gap_s, alpha=alpha, clicks_s=clicks_s,
+                       s=s, engine=engine)
+    energy = _energy_test(events, win.due_s, fs, alpha=alpha, s=s, engine=engine)
+    mf = mt = None
+    if win.due_s.size and events.band_passed is not None:
+        mf = matched_filter(events.band_passed, fs, np.round(t * fs).astype(np.int64),
+                            length_s=s.matched_length_s)
+    if mf is not None:
+        mt = _joint_windows(mf, events, t, lock, win, fs, alpha=alpha, s=s)
+    got = _found(events, win.due_s, energy, mt, mf.lead_samples if mf is not None else 0)
+    heard = np.concatenate([t, got.due_s] + ([np.asarray(non_echo_s, float)]
+                                              if non_echo_s is not None else []))
+    t_end_s = events.energy.size * events.block_samples / fs
+    real = _real_branches(heard, win.centres, lock.cycle_s, t_end_s, s)
+    centres = win.centres
     if not all(real):
-        keep = np.ones(due_a.size, bool)
+        keep = np.ones(got.due_s.size, bool)
         for c, ok in zip(centres, real):
             if not ok:
-                keep &= _phase_distance(due_a, c, cyc) > width_s
-        found = [x for x, k in zip(found, keep) if k]
-        onset = [x for x, k in zip(onset, keep) if k]
-        due_a = due_a[keep]
+                keep &= _phase_distance(got.due_s, c, lock.cycle_s) > s.width_s
+        got = got.take(keep)
         centres = [c for c, ok in zip(centres, real) if ok]
-    if not found:
-        out = empty(n_locked, int(cand.size), r_t, centres)
-        out.matched = mf
-        return out
-    s0, s1, pk = map(np.asarray, zip(*found))
-    out = LockedSearch(replace(events, start_block=s0.astype(np.int64),
-                               end_block=s1.astype(np.int64), peak_ratio=pk),
-                       n_locked, int(cand.size), r_t, tuple(centres), cyc,
-                       onset_sample=np.asarray(onset, np.int64), matched=mf,
-                       due_s=due_a)
-    return out
+    if got.due_s.size == 0:
+        return empty(int(win.due_s.size), energy.threshold_ratio, centres, mf)
+    return LockedSearch(replace(events, start_block=got.start_block, end_block=got.end_block,
+                                peak_ratio=got.peak_ratio),
+                        lock.cycle_periods, int(win.due_s.size), energy.threshold_ratio,
+                        tuple(centres), lock.cycle_s, onset_sample=got.onset_sample,
+                        matched=mf, due_s=got.due_s)

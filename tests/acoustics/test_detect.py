@@ -147,7 +147,7 @@ def test_folded_energy_finds_a_branch_the_first_pass_misses():
     """A faint landing (peak 1.2 sigma: the first pass finds none of it) 6.3 ms before
     each loud one: the fold finds its branch, 6.3 ms before the loud one's within 0.3 ms,
     and the search then finds most of its landings; without the fold, none."""
-    from beadcol.acoustics.detect import locked_search
+    from beadcol.acoustics.detect import LockedSettings, locked_search
     x, fs = _faint_branch_trace(np.random.default_rng(3), 1.2)
     ev, t = _first_pass(x, fs)
     assert np.sum(np.abs(np.mod(t, 0.08) - 0.0165) < 1e-3) == 0
@@ -156,7 +156,8 @@ def test_folded_energy_finds_a_branch_the_first_pass_misses():
     loud, faint = got.branch_phases_s
     assert abs(faint - loud + 6.3e-3) < 0.3e-3, got.branch_phases_s
     assert np.sum(np.abs(np.mod(got.due_s - faint + 0.04, 0.08) - 0.04) < 1e-3) >= 0.8 * 37
-    assert len(locked_search(ev, t, fs, 25.0, gap_s=4e-3, fold=False).events) == 0
+    assert len(locked_search(ev, t, fs, 25.0, gap_s=4e-3,
+                             settings=LockedSettings(fold=False)).events) == 0
 
 
 def test_folded_energy_finds_no_branch_in_noise_alone():
