@@ -24,6 +24,7 @@ an energy detector's deflection for an exponentially decaying energy), between
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from statistics import NormalDist
@@ -280,14 +281,9 @@ class LockedSearch:
     def off_branch(self, t_s: np.ndarray, width_s: float = 1e-3) -> np.ndarray:
         """Times farther than ``width_s`` from every branch's phase (none when the
         impacts are not phase-locked)."""
-        t = np.asarray(t_s, float)
         if self.cycle_periods is None or not self.branch_phases_s:
-            return np.zeros(t.size, bool)
-        cyc = self.cycle_s
-        ph = np.mod(t, cyc)
-        d = np.min([np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cyc))) for c in
-                    self.branch_phases_s], axis=0) * cyc / (2 * np.pi)
-        return d > width_s
+            return np.zeros(np.size(t_s), bool)
+        return self.branch_distance_s(np.mod(np.asarray(t_s, float), self.cycle_s)) > width_s
 
     def branch_distance_s(self, t_s: np.ndarray) -> np.ndarray:
         """Distance (s) of each time from the nearest branch's phase (inf when the
@@ -295,9 +291,8 @@ class LockedSearch:
         t = np.asarray(t_s, float)
         if self.cycle_periods is None or not self.branch_phases_s:
             return np.full(t.size, np.inf)
-        cyc = self.cycle_s
-        return np.min([np.abs(np.angle(np.exp(2j * np.pi * (t - c) / cyc))) for c in
-                       self.branch_phases_s], axis=0) * cyc / (2 * np.pi)
+        return np.min([_phase_distance(t, c, self.cycle_s) for c in self.branch_phases_s],
+                      axis=0)
 
     def branch_members(self, t_s: np.ndarray, width_s: float = 1e-3) -> np.ndarray:
         """Per branch, which times lie within ``width_s`` of its phase: shape
@@ -436,8 +431,7 @@ def _branch_phases(t, cycle_s, width_s):
         if h[b] < h[(b - 1) % nb] or h[b] < h[(b + 1) % nb]:
             continue  # (a cluster's peak bin only)
         c = (b + 0.5) * cycle_s / nb
-        near = np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cycle_s))) * cycle_s / (2 * np.pi)
-        sel = near <= width_s
+        sel = _phase_distance(ph, c, cycle_s) <= width_s
         if sel.any():
             c = float(np.mod(c + np.mean(np.angle(np.exp(2j * np.pi * (ph[sel] - c) / cycle_s)))
                              * cycle_s / (2 * np.pi), cycle_s))
@@ -445,8 +439,7 @@ def _branch_phases(t, cycle_s, width_s):
                 centres.append(c)
     if not centres:
         return [], 0.0, 0.0
-    d = np.array([np.abs(np.angle(np.exp(2j * np.pi * (ph - c) / cycle_s))) for c in centres]
-                 ) * cycle_s / (2 * np.pi)
+    d = np.array([_phase_distance(ph, c, cycle_s) for c in centres])
     occupancy = np.max(np.sum(d <= width_s, axis=1)) / cycles
     return centres, float(np.mean(d.min(axis=0) <= width_s)), float(occupancy)
 
@@ -781,10 +774,10 @@ def _energy_test(events: Events, due_s: np.ndarray, fs: float, *, alpha: float,
 
 
 def _branch_filter(mf: MatchedFilter, tb: np.ndarray, cycle_s: float, fs: float,
-                   due_half: int, every) -> tuple:
-    """A branch's filter (its own stack of its landings ``tb`` (s), where 5 or more are
-    placed; else ``every()``, the filter of all the landings) and its landings' onsets
-    (samples, sorted) and peak outputs there.
+                   due_half: int, kw: dict, every) -> tuple:
+    """A branch's filter (its own stack of its landings ``tb`` (s), restacked with
+    ``kw``, where 5 or more are placed; else ``every()``, the filter of all the
+    landings) and its landings' onsets (samples, sorted) and peak outputs there.
 
     The branch's landings are placed coherently: each at its cycle's time on the drive's
     cycle, offset by the median residual of all the branch's coarse onsets (a faint
@@ -802,25 +795,12 @@ def _branch_filter(mf: MatchedFilter, tb: np.ndarray, cycle_s: float, fs: float,
             lk = lk + int(np.argmax(np.mean(mf.z_windows(i0[v] - hf, 2 * hf + 1), axis=0))) - hf
         on, z0 = mf.peak_values(lk, due_half)
         on = np.sort(on[z0 > _MF_PLACE_Z])
-    fb = (mf.restack(on, **every.kw) if on.size >= 5 else None) or every()
+    fb = (mf.restack(on, **kw) if on.size >= 5 else None) or every()
     if on.size < 2:
         return fb, on, np.zeros(0)
     on, z_on = fb.peak_values(on, due_half)
     o = np.argsort(on)
     return fb, on[o], z_on[o]
-
-
-class _Every:
-    """The filter of all the landings restacked outside the detections and windows
-    (built once, on first call)."""
-
-    def __init__(self, mf, onsets, kw):
-        self.mf, self.onsets, self.kw, self.fb = mf, onsets, kw, None
-
-    def __call__(self):
-        if self.fb is None:
-            self.fb = self.mf.restack(self.onsets, **self.kw) or self.mf
-        return self.fb
 
 
 def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, lock: _Lock,
@@ -860,8 +840,9 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, lock: _Lock
     ci = np.round(cand * fs).astype(np.int64)
     outside = (np.concatenate([(events.start_block - w) * bs, ci - lead]),
                np.concatenate([(events.end_block + w + 1) * bs, ci + lt]))
-    every = _Every(mf, np.round(t * fs).astype(np.int64),
-                   dict(length_s=s.matched_length_s, sample_rate_hz=fs, outside=outside))
+    kw = dict(length_s=s.matched_length_s, sample_rate_hz=fs, outside=outside)
+    # (the filter of all the landings restacked outside the detections and windows)
+    every = functools.cache(lambda: mf.restack(np.round(t * fs).astype(np.int64), **kw) or mf)
     seen_at = np.zeros(cand.size, np.int64)
     due_s = cand.copy()
     lfdr, tail = np.ones(cand.size), np.ones(cand.size)
@@ -869,7 +850,7 @@ def _joint_windows(mf: MatchedFilter, events: Events, t: np.ndarray, lock: _Lock
     for b in np.unique(owner):
         sel = np.flatnonzero(owner == b)
         if b >= 0:
-            fb, on, z_on = _branch_filter(mf, lock.members[b], cycle_s, fs, due_half, every)
+            fb, on, z_on = _branch_filter(mf, lock.members[b], cycle_s, fs, due_half, kw, every)
             h = place_half
             if on.size >= 2:
                 due_s[sel] = _branch_dues(on / fs, cycle_s, lo_s, hi_s, at=cand[sel])
