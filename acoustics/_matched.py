@@ -29,6 +29,21 @@ import numpy as np
 __all__ = ["MatchedFilter", "matched_filter", "correlate_windows", "window_max_sf",
            "landing_posterior", "take_within"]
 
+_LEAD_S = 0.2e-3
+"""The template starts this long (s) before a landing's onset."""
+_MAX_LANDINGS = 64
+"""The loudest this many landings by whitened energy (among the twice as many loudest in
+the band-passed trace) make the template."""
+_ROUNDS = 2
+"""Alignment rounds: each landing shifted (up to :data:`_MAX_SHIFT_S`) to its best
+correlation with the mean of the landings, then averaged again."""
+_MAX_SHIFT_S = 0.3e-3
+_FIR_SEGMENTS = 4
+"""The whitening FIR's length in noise segments (:func:`_segment`)."""
+_SPREAD_SEGMENTS = 128
+"""The output's spread is measured on this many segments at most, spread evenly over
+the quiet (or given noise) segments."""
+
 
 def _fast_length(n: int) -> int:
     """The smallest ``2**k`` or ``3 * 2**k`` not below ``n`` (a fast transform length)."""
@@ -177,8 +192,6 @@ class MatchedFilter:
         return float(np.sqrt(max(2.0 * (1.0 - rho1), 0.0)) / (2.0 * np.pi))
 
     def restack(self, onsets: np.ndarray, *, length_s: float, sample_rate_hz: float,
-                lead_s: float = 0.2e-3, max_landings: int = 64, rounds: int = 2,
-                max_shift_s: float = 0.3e-3,
                 outside: tuple[np.ndarray, np.ndarray] | None = None
                 ) -> "MatchedFilter | None":
         """The filter of the landings at ``onsets`` (samples, the onset convention of
@@ -204,9 +217,7 @@ class MatchedFilter:
             if noise.size < 8:
                 noise = None
         return _stack(self.y, fs, np.asarray(onsets, np.int64), self.whitening,
-                      self.quiet_starts, length_s=length_s, lead_s=lead_s,
-                      max_landings=max_landings, rounds=rounds, max_shift_s=max_shift_s,
-                      noise_starts=noise)
+                      self.quiet_starts, length_s=length_s, noise_starts=noise)
 
 
 def window_max_sf(u: np.ndarray | float, lags: np.ndarray | int, rate_per_lag: float
@@ -304,9 +315,7 @@ def _whitening_fir(y: np.ndarray, quiet: np.ndarray, seg: int, taps: int,
 
 
 def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
-                   length_s: float, lead_s: float = 0.2e-3, max_landings: int = 64,
-                   rounds: int = 2, max_shift_s: float = 0.3e-3, fir_segments: int = 4,
-                   spread_segments: int | None = 128) -> MatchedFilter | None:
+                   length_s: float) -> MatchedFilter | None:
     """The whitened matched filter of the landings at ``onsets`` (samples) over ``y``.
 
     Parameters
@@ -315,20 +324,10 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
         The band-passed trace.
     sample_rate_hz : float
     onsets : ndarray of int
-        Detected onsets (samples) of the landings found; the loudest ``max_landings``
-        by whitened energy (among the ``2 * max_landings`` loudest in ``y``) make the
-        template.
+        Detected onsets (samples) of the landings found; the loudest
+        :data:`_MAX_LANDINGS` make the template, aligned in :data:`_ROUNDS` rounds.
     length_s : float
-        Template length (s) from ``lead_s`` before the onset.
-    rounds : int
-        Alignment rounds: each landing shifted (up to ``max_shift_s``) to its best
-        correlation with the mean of the landings, then averaged again.
-    fir_segments : int
-        The whitening FIR's length in noise segments (a segment: twice the template's
-        length, rounded up to a power of two of samples).
-    spread_segments : int, optional
-        Quiet segments (at most, spread evenly over them) the output's spread is
-        measured on; None: all.
+        Template length (s) from :data:`_LEAD_S` before the onset.
 
     Returns
     -------
@@ -339,8 +338,8 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     y = np.ascontiguousarray(y, dtype=np.float64)
     n = y.size
     lt = max(8, int(round(length_s * fs)))
-    lead = int(round(lead_s * fs))
-    sh = max(1, int(round(max_shift_s * fs)))
+    lead = int(round(_LEAD_S * fs))
+    sh = max(1, int(round(_MAX_SHIFT_S * fs)))
     seg = _segment(length_s, fs)
     if n < 8 * seg:
         return None
@@ -351,22 +350,19 @@ def matched_filter(y: np.ndarray, sample_rate_hz: float, onsets: np.ndarray, *,
     ys = y[: n // seg * seg].reshape(-1, seg)
     en = np.einsum("ij,ij->i", ys, ys)
     quiet = np.flatnonzero(en <= np.quantile(en, 0.3)) * seg  # (starts of the quiet segments)
-    hw = _whitening_fir(y, quiet, seg, fir_segments * seg)
-    return _stack(y, fs, np.asarray(onsets, np.int64), hw, quiet, length_s=length_s,
-                  lead_s=lead_s, max_landings=max_landings, rounds=rounds,
-                  max_shift_s=max_shift_s, spread_segments=spread_segments)
+    hw = _whitening_fir(y, quiet, seg, _FIR_SEGMENTS * seg)
+    return _stack(y, fs, np.asarray(onsets, np.int64), hw, quiet, length_s=length_s)
 
 
 def _stack(y: np.ndarray, fs: float, onsets: np.ndarray, hw: np.ndarray, quiet: np.ndarray,
-           *, length_s: float, lead_s: float, max_landings: int, rounds: int,
-           max_shift_s: float, spread_segments: int | None = 128,
-           noise_starts: np.ndarray | None = None) -> MatchedFilter | None:
+           *, length_s: float, noise_starts: np.ndarray | None = None
+           ) -> MatchedFilter | None:
     """The filter of the landings at ``onsets`` with the whitening FIR ``hw`` (learned on
     the segments starting at ``quiet``): :func:`matched_filter` past its FIR."""
     n = y.size
     lt = max(8, int(round(length_s * fs)))
-    lead = int(round(lead_s * fs))
-    sh = max(1, int(round(max_shift_s * fs)))
+    lead = int(round(_LEAD_S * fs))
+    sh = max(1, int(round(_MAX_SHIFT_S * fs)))
     seg = _segment(length_s, fs)
     o = np.asarray(onsets, np.int64) - lead
     o = o[(o - sh >= 0) & (o + lt + sh <= n)]
@@ -376,6 +372,7 @@ def _stack(y: np.ndarray, fs: float, onsets: np.ndarray, hw: np.ndarray, quiet: 
     # the loudest landings by their whitened energy, among the loudest twice as many
     # by their band-passed energy; the whitened trace about each, far enough for the
     # alignment's shifts
+    max_landings, rounds = _MAX_LANDINGS, _ROUNDS
     if o.size > 2 * max_landings:
         w = np.lib.stride_tricks.sliding_window_view(y, lt)[o]
         raw = np.einsum("ij,ij->i", w, w)
@@ -399,8 +396,8 @@ def _stack(y: np.ndarray, fs: float, onsets: np.ndarray, hw: np.ndarray, quiet: 
     tpl = tpl / np.sqrt(np.sum(tpl ** 2))
     kernel = np.convolve(hw, tpl)
     spread_at = quiet if noise_starts is None else np.asarray(noise_starts, np.int64)
-    if spread_segments is not None and spread_at.size > spread_segments:
-        spread_at = spread_at[np.linspace(0, spread_at.size - 1, spread_segments).round()
+    if spread_at.size > _SPREAD_SEGMENTS:
+        spread_at = spread_at[np.linspace(0, spread_at.size - 1, _SPREAD_SEGMENTS).round()
                               .astype(np.int64)]
     q = correlate_windows(y, spread_at - h, seg, kernel).reshape(-1)
     sigma = 1.4826 * float(np.median(np.abs(q - np.median(q))))
