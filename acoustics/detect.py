@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from statistics import NormalDist
 
@@ -637,8 +638,8 @@ class _Lock:
     cycle_s: float
     fit_cycle_s: float
     t_ref_s: float
-    centres: list
-    members: list
+    centres: list[float]
+    members: list[np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -649,7 +650,7 @@ class _Windows:
 
     due_s: np.ndarray
     owner: np.ndarray
-    centres: list
+    centres: list[float]
 
 
 @dataclass(frozen=True)
@@ -774,7 +775,8 @@ def _energy_test(events: Events, due_s: np.ndarray, fs: float, *, alpha: float,
 
 
 def _branch_filter(mf: MatchedFilter, tb: np.ndarray, cycle_s: float, fs: float,
-                   due_half: int, kw: dict, every) -> tuple:
+                   due_half: int, kw: dict, every: Callable[[], MatchedFilter]
+                   ) -> tuple[MatchedFilter, np.ndarray, np.ndarray]:
     """A branch's filter (its own stack of its landings ``tb`` (s), restacked with
     ``kw``, where 5 or more are placed; else ``every()``, the filter of all the
     landings) and its landings' onsets (samples, sorted) and peak outputs there.
@@ -920,17 +922,21 @@ def _found(events: Events, due_s: np.ndarray, energy: _EnergyTest,
                   np.asarray(onset, np.int64), np.asarray(due, float))
 
 
-def _real_branches(heard_s: np.ndarray, centres: list, cycle_s: float, t_end_s: float,
-                   s: LockedSettings) -> list:
-    """Per branch, whether the clicks ``heard_s`` (s) fill ``s.min_occupancy`` of its
-    cycles or more: a branch is a phase the landings recur at in most cycles, not a few
-    bursts' or echoes' clicks that happened to share a phase."""
+def _real_branches(got: _Found, heard_s: np.ndarray, centres: list[float], cycle_s: float,
+                   t_end_s: float, s: LockedSettings) -> tuple[_Found, list[float]]:
+    """The branches whose cycles the clicks ``heard_s`` (s) fill ``s.min_occupancy`` of or
+    more, and the landings ``got`` less those on another branch: a branch is a phase the
+    landings recur at in most cycles, not a few bursts' or echoes' clicks that happened
+    to share a phase."""
     cycles = max(1.0, t_end_s / cycle_s)
-    real = []
+    keep, real = np.ones(got.due_s.size, bool), []
     for c in centres:
         on = heard_s[_phase_distance(heard_s, c, cycle_s) <= s.width_s]
-        real.append(np.unique(np.round((on - c) / cycle_s)).size / cycles >= s.min_occupancy)
-    return real
+        if np.unique(np.round((on - c) / cycle_s)).size / cycles >= s.min_occupancy:
+            real.append(c)
+        else:
+            keep &= _phase_distance(got.due_s, c, cycle_s) > s.width_s
+    return (got, real) if keep.all() else (got.take(keep), real)
 
 
 def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: float,
@@ -997,7 +1003,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     def empty(m=0, r=float("nan"), phases=(), mf=None):
         return LockedSearch(replace(events, start_block=np.zeros(0, np.int64),
                                     end_block=np.zeros(0, np.int64), peak_ratio=np.zeros(0)),
-                            lock and lock.cycle_periods, m, r, tuple(phases),
+                            lock.cycle_periods if lock else None, m, r, tuple(phases),
                             lock.cycle_s if lock else float("nan"), matched=mf)
     if lock is None:
         return empty()
@@ -1014,15 +1020,7 @@ def locked_search(events: Events, impact_times_s: np.ndarray, sample_rate_hz: fl
     heard = np.concatenate([t, got.due_s] + ([np.asarray(non_echo_s, float)]
                                               if non_echo_s is not None else []))
     t_end_s = events.energy.size * events.block_samples / fs
-    real = _real_branches(heard, win.centres, lock.cycle_s, t_end_s, s)
-    centres = win.centres
-    if not all(real):
-        keep = np.ones(got.due_s.size, bool)
-        for c, ok in zip(centres, real):
-            if not ok:
-                keep &= _phase_distance(got.due_s, c, lock.cycle_s) > s.width_s
-        got = got.take(keep)
-        centres = [c for c, ok in zip(centres, real) if ok]
+    got, centres = _real_branches(got, heard, win.centres, lock.cycle_s, t_end_s, s)
     if got.due_s.size == 0:
         return empty(int(win.due_s.size), energy.threshold_ratio, centres, mf)
     return LockedSearch(replace(events, start_block=got.start_block, end_block=got.end_block,
