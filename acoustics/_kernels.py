@@ -238,7 +238,7 @@ def _threshold_runs_py(s, seg_mu, size, w, r_t, jump, mu, start, end, peak):
 @jit
 def _windows_over(s, mu, w, r_t, jump, lo, hi, first, last, peak):
     """The first pass's test in given windows of blocks (main body of
-    ``detect.locked_search``): for window ``i`` (blocks ``lo[i] .. hi[i] - 1``),
+    ``locked.locked_search``): for window ``i`` (blocks ``lo[i] .. hi[i] - 1``),
     ``first[i]``/``last[i]`` the first and last block with ``s[j] > r_t mu[j] + jump
     max(s[j-w] - mu[j], 0)`` (the second term 0 for ``j < w``; -1 when none) and ``peak[i]``
     the largest ``s / mu`` in the window (-inf when it is empty)."""
@@ -1002,7 +1002,7 @@ def kernels(engine: str = "auto") -> SimpleNamespace:
 @jit
 def _fold_cycle(s, mu, e, keep, w, a, c, nb, cnt, f, g, cnt_all, g_all):
     """The window and block energies folded on a cycle (main body of
-    ``detect._folded_branches``): block ``j``'s phase is ``p_j = j a - c`` modulo ``nb``,
+    ``locked._folded_branches``): block ``j``'s phase is ``p_j = j a - c`` modulo ``nb``,
     stepped from block to block (``p_0 = (-c) mod nb``, then ``+ a``, less ``nb`` on
     reaching it), its bin ``floor(p_j)``; per bin, over the blocks with ``keep`` (outside
     every detection) ``cnt`` counts them, ``f`` sums ``s / mu`` and ``g`` sums ``e w /

@@ -1,4 +1,4 @@
-"""A whitened matched filter for the drive-locked search (:func:`.detect.locked_search`).
+"""A whitened matched filter for the drive-locked search (:func:`.locked.locked_search`).
 
 The band-passed trace's noise is coloured (the band's filter, the microphone's
 response, a hum's residue): its spectrum is learned once from the trace's quiet

@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from beadcol.acoustics.detect import Events, LockedSearch
+from beadcol.acoustics.detect import Events
+from beadcol.acoustics.locked import LockedSearch
 
 
 def _search(phases_s, cycle_s):
@@ -147,7 +148,7 @@ def test_folded_energy_finds_a_branch_the_first_pass_misses():
     """A faint landing (peak 1.2 sigma: the first pass finds none of it) 6.3 ms before
     each loud one: the fold finds its branch, 6.3 ms before the loud one's within 0.3 ms,
     and the search then finds most of its landings; without the fold, none."""
-    from beadcol.acoustics.detect import LockedSettings, locked_search
+    from beadcol.acoustics.locked import LockedSettings, locked_search
     x, fs = _faint_branch_trace(np.random.default_rng(3), 1.2)
     ev, t = _first_pass(x, fs)
     assert np.sum(np.abs(np.mod(t, 0.08) - 0.0165) < 1e-3) == 0
@@ -162,7 +163,7 @@ def test_folded_energy_finds_a_branch_the_first_pass_misses():
 
 def test_folded_energy_finds_no_branch_in_noise_alone():
     """Loud landings only: in 10 traces the fold adds no branch (alpha 0.01 per trace)."""
-    from beadcol.acoustics.detect import locked_search
+    from beadcol.acoustics.locked import locked_search
     extra = 0
     for seed in range(10):
         x, fs = _faint_branch_trace(np.random.default_rng(100 + seed), 0.0)
@@ -175,7 +176,7 @@ def test_folded_energy_finds_no_branch_in_noise_alone():
 def test_due_times_follow_the_branch_not_one_landing_a_cycle_off():
     """A branch on a 80-ms cycle with one landing found 0.57 ms late (two ringing cycles):
     the missing landings next to it are due on the branch's phase, not shifted."""
-    from beadcol.acoustics.detect import _branch_dues
+    from beadcol.acoustics.locked import _branch_dues
     cyc = 0.08
     k = np.array([0, 1, 2, 3, 5, 6, 7, 9, 10])
     tb = 0.0165 + k * cyc
@@ -263,3 +264,14 @@ def test_a_clock_drift_is_not_taken_for_slips():
     bad[-3] += 0.3e-3
     got, n_coarse, n_phase = _unslip(bad, coarse, s)
     assert n_coarse == 1 and abs(got[-3] - t[-3]) < 60e-6
+
+
+def test_the_locked_search_is_importable_from_detect_too():
+    """``detect`` hands out the drive-locked search's names from :mod:`.locked` (one
+    object each) and no others."""
+    import pytest
+    from beadcol.acoustics import detect, locked
+    for name in ("LockedSearch", "LockedSettings", "locked_search"):
+        assert getattr(detect, name) is getattr(locked, name)
+    with pytest.raises(AttributeError):
+        detect.no_such_name
