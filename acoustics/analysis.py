@@ -37,13 +37,12 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from beadcol.acoustics.classify import (ClickFeatures, assign_clicks, classify_clicks,
-                                        click_features, find_echoes, later_clicks)
-from beadcol.acoustics.condition import butterworth_sos, learn_band
+from beadcol.acoustics.classify import (Classification, ClickFeatures, Echoes, assign_clicks,
+                                        classify_clicks, click_features, find_echoes, later_clicks)
+from beadcol.acoustics.condition import Band, butterworth_sos, learn_band
 from beadcol.acoustics._matched import matched_filter
-from beadcol.acoustics.detect import detect_events, locked_search
-from beadcol.acoustics.drive import (DriveFit, check_drive, fit_drive_channel, fit_inelastic_phase,
-                                    fit_line)
+from beadcol.acoustics.detect import Events, LockedSearch, detect_events, locked_search
+from beadcol.acoustics.drive import check_drive, fit_drive_channel, fit_inelastic_phase, fit_line
 from beadcol.acoustics.timing import time_impacts
 from beadcol.acoustics.traces import TraceReader, open_trace
 from beadcol.common.errors import InputError, ParameterError, check_finite
@@ -67,7 +66,6 @@ was due takes the matched filter's peak within this (s) of that time as its onse
 the peak exceeds ``_ONSET_MIN_Z`` (the drive knows the landing's time better than the
 faint click's change point; 10 dB, 3 draws of 3 s per periodic case: missed/false
 115/67 -> 110/63 first model, 414/48 -> 388/23 lab)."""
-_FEATURES = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level", "added_power")
 _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
 (:meth:`.detect.LockedSearch.branch_distance_s`)."""
@@ -421,6 +419,311 @@ class _Clock:
         self.t = now
 
 
+@dataclass(frozen=True)
+class _Settings:
+    """The checked settings the stages read: sample rate (Hz), chatter gap and branch
+    tolerance (s), drive frequency (Hz) and Gamma, false clicks per trace, engine."""
+
+    fs: float
+    gap_s: float
+    branch_tol_s: float
+    frequency_hz: float | None
+    gamma: float | None
+    alpha: float
+    engine: str
+
+
+@dataclass
+class _Clicks:
+    """The clicks found (:func:`_classify`, :func:`_locked_search`).
+
+    ``is_plate``: of the plate's class (by its spectrum, or a landing of the locked
+    search: found by it or at a branch's phase); ``is_echo``: a room's echo (an echo is
+    never a plate click); ``echoes``: the last echo search.
+    """
+
+    features: ClickFeatures
+    is_plate: np.ndarray
+    is_echo: np.ndarray
+    classes: Classification
+    echoes: Echoes
+    search: LockedSearch | None = None
+
+    def in_time_order(self) -> _Clicks:
+        o = np.argsort(self.features.onset_sample, kind="stable")
+        return replace(self, features=self.features.take(o), is_plate=self.is_plate[o],
+                       is_echo=self.is_echo[o])
+
+
+@dataclass
+class _Impacts:
+    """Impacts of the clicks in time order (:func:`_group`): each click a plate one
+    (``is_plate``), each impact's first click (``first``, index of the clicks)."""
+
+    is_plate: np.ndarray
+    first: np.ndarray
+
+
+@dataclass
+class _Timed:
+    """Impact times ``t_s`` (s) and template correlations, the index of each impact's
+    first click, and how many impacts :func:`_unslip` retimed from their coarse onset
+    and placed at their branch's phase (:func:`_time`)."""
+
+    t_s: np.ndarray
+    correlation: np.ndarray
+    first: np.ndarray
+    unslipped: tuple[int, int] = (0, 0)
+
+
+@dataclass
+class _Phases:
+    """Drive phase of each impact (rad), its source, the phase at the first sample (rad),
+    the inelastic fit's RMS (s) and the drive checks' warnings (:func:`_drive`)."""
+
+    phase_rad: np.ndarray
+    source: str
+    offset_rad: float | None
+    fit_rms_s: float | None
+    warnings: list
+
+
+def _settings(trace: TraceReader, frequency_hz, gamma, channel, drive_channel, gap_s,
+              branch_tol_s, phase, alpha, mic_band_hz, engine) -> _Settings:
+    """The arguments of :func:`analyse_trace` checked, the defaults filled in."""
+    if not isinstance(trace, TraceReader):
+        raise ParameterError(f"trace: expected a TraceReader (acoustics.open_trace), got "
+                             f"{type(trace).__name__}")
+    if phase not in PHASE_METHODS:
+        raise ParameterError(f"phase: expected one of {', '.join(map(repr, PHASE_METHODS))}, "
+                             f"got {phase!r}")
+    if frequency_hz is not None:
+        frequency_hz = check_finite("frequency_hz", frequency_hz, lo=0, lo_open=True, unit="Hz")
+    if gamma is not None:
+        gamma = check_finite("gamma", gamma, lo=0)
+    for name, ch in (("channel", channel), ("drive_channel", drive_channel)):
+        if ch is not None and not (isinstance(ch, (int, np.integer)) and 0 <= ch < trace.n_channels):
+            raise ParameterError(f"{name}: {trace.path} has channels 0..{trace.n_channels - 1}, "
+                                 f"got {ch!r}")
+    if drive_channel is not None and drive_channel == channel:
+        raise ParameterError(f"drive_channel: must differ from the microphone channel {channel}")
+    if gap_s is None:
+        if frequency_hz is None:
+            raise ParameterError("gap_s: give the chatter gap or the drive frequency_hz")
+        gap_s = ImpactGrouping.for_drive(frequency_hz).gap_s
+    gap_s = check_finite("gap_s", gap_s, lo=0, lo_open=True, unit="s")
+    if branch_tol_s is None:
+        branch_tol_s = 0.01 / frequency_hz if frequency_hz else 0.5e-3
+    branch_tol_s = check_finite("branch_tol_s", branch_tol_s, lo=0, lo_open=True, unit="s")
+    if phase == "reference" and drive_channel is None:
+        raise ParameterError("phase='reference' needs a drive_channel")
+    if phase == "inelastic-fit" and (frequency_hz is None or gamma is None or gamma <= 1):
+        raise ParameterError("phase='inelastic-fit' needs frequency_hz and gamma > 1")
+    if mic_band_hz is not None and not (len(mic_band_hz) == 2 and 0 < mic_band_hz[0] < mic_band_hz[1]):
+        raise ParameterError(f"mic_band_hz: expected (low, high) with 0 < low < high (Hz), got "
+                             f"{mic_band_hz!r}")
+    return _Settings(trace.sample_rate_hz, gap_s, branch_tol_s, frequency_hz, gamma, alpha, engine)
+
+
+def _band(trace: TraceReader, x: np.ndarray, min_low_hz: float) -> Band:
+    """Stage 1: the detection band (:func:`.condition.learn_band`)."""
+    try:
+        return learn_band(x, trace.sample_rate_hz, min_low_hz=min_low_hz)
+    except ParameterError as exc:
+        raise InputError(f"{trace.path}: too short to analyse ({exc})") from None
+
+
+def _classify(x: np.ndarray, band: Band, ev: Events, s: _Settings) -> _Clicks:
+    """Stage 3: each click's features, the room's echoes, plate vs bead-bead; where the
+    classes split, the plate's band's clicks (:func:`_plate_band_clicks`) and the echoes
+    again, each of a source of its own class."""
+    feat = click_features(x, ev, band, engine=s.engine)
+    is_echo, echoes = _echoes(feat, s.fs, s.gap_s, s.engine)
+    cls = classify_clicks(feat, _chain_openers(feat.onset_sample / s.fs, ~is_echo, s.gap_s),
+                          use=~is_echo, drive_phase_rad=None if s.frequency_hz is None else
+                          2 * np.pi * s.frequency_hz * feat.onset_sample / s.fs)
+    is_plate = cls.is_plate
+    if cls.split_hz is None:
+        return _Clicks(feat, is_plate, is_echo, cls, echoes)
+    more = _plate_band_clicks(x, band, ev, feat, cls, s) if cls.plate_hz < cls.split_hz else None
+    if more is not None:
+        feat = feat.joined(more)
+        is_plate = np.concatenate([is_plate, np.ones(more.onset_sample.size, bool)])
+    is_echo, echoes = _echoes(feat, s.fs, s.gap_s, s.engine, is_plate)
+    return _Clicks(feat, is_plate, is_echo, cls, echoes)
+
+
+def _plate_band_clicks(x: np.ndarray, band: Band, ev: Events, feat: ClickFeatures,
+                       cls: Classification, s: _Settings) -> ClickFeatures | None:
+    """The plate clicks the detector finds in the plate's band (:data:`_PLATE_BAND_X`)
+    that ``feat`` lacks, or None: a landing in the ringing of a bead-bead click rises in
+    the plate's band, which the detection band may miss (where bead-bead clicks
+    outnumber the landings) or share with the beads' louder modes."""
+    lo = max(band.min_low_hz, cls.plate_hz / _PLATE_BAND_X)
+    hi = min(cls.split_hz, cls.plate_hz * _PLATE_BAND_X)
+    if not hi > 1.2 * lo:
+        return None
+    plate_band = replace(band, low_hz=float(lo), high_hz=float(hi),
+                         sos=butterworth_sos(s.fs, lo, hi))
+    ev2 = detect_events(x, s.fs, plate_band, alpha=s.alpha,
+                        window_s=min(ev.window_blocks * ev.block_samples / s.fs, 1e-3),
+                        engine=s.engine)
+    f2 = click_features(x, ev2, plate_band, engine=s.engine)
+    f2 = f2.joined(later_clicks(x, ev2, plate_band, f2, engine=s.engine))
+    t_all = np.sort(feat.onset_sample)
+    i = np.clip(np.searchsorted(t_all, f2.onset_sample), 1, max(t_all.size - 1, 1))
+    near = np.minimum(np.abs(t_all[i - 1] - f2.onset_sample),
+                      np.abs(t_all[np.minimum(i, t_all.size - 1)] - f2.onset_sample))
+    new = (near > _PLATE_BAND_SAME_S * s.fs) & assign_clicks(f2, cls)
+    return f2.take(new) if new.any() else None
+
+
+def _locked_search(x: np.ndarray, band: Band, ev: Events, clicks: _Clicks,
+                   s: _Settings) -> _Clicks:
+    """Stage 4: the drive-locked search (:func:`.detect.locked_search`) for landings too
+    faint for the first pass, its matched filter's lag their onset; the room's echoes
+    once more among all the clicks (a weak path's echoes may recur at a branch's phase
+    and be found by the search); a "branch" most of whose clicks are echoes is an echo
+    path behind a branch, its clicks echoes; a click at a branch's phase is a landing's,
+    whatever its spectrum (a faint landing's detection holds the louder bead-bead
+    clicks that follow it)."""
+    feat, is_plate, is_echo, echoes = clicks.features, clicks.is_plate, clicks.is_echo, clicks.echoes
+    t = feat.onset_sample / s.fs
+    search = locked_search(ev, _impacts_of(t, is_plate & ~is_echo, s.gap_s), s.fs,
+                           s.frequency_hz, gap_s=s.gap_s, alpha=s.alpha, clicks_s=t,
+                           non_echo_s=t[~is_echo], engine=s.engine)
+    n = len(search.events)
+    if n:
+        extra = click_features(x, search.events, band, engine=s.engine)
+        if search.onset_sample is not None:
+            extra = replace(extra, onset_sample=np.where(
+                search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
+        feat = feat.joined(extra)
+        is_plate = np.concatenate([is_plate, np.ones(n, bool)])
+        again, echoes = _echoes(feat, s.fs, s.gap_s, s.engine,
+                                is_plate if clicks.classes.split_hz is not None else None)
+        is_echo = np.concatenate([is_echo, np.zeros(n, bool)]) | again
+        t = feat.onset_sample / s.fs
+    if search.cycle_periods is not None and search.branch_phases_s:
+        member = search.branch_members(t, _BRANCH_WIDTH_S)
+        echoic = np.array([m.any() and is_echo[m].mean() > 0.5 for m in member])
+        if echoic.any():
+            is_echo = is_echo | member[echoic].any(axis=0)
+            search = replace(search, branch_phases_s=tuple(
+                c for c, e in zip(search.branch_phases_s, echoic) if not e))
+    if search.cycle_periods is not None:
+        is_plate = is_plate | ((search.branch_distance_s(t) <= _BRANCH_WIDTH_S) & ~is_echo)
+    return replace(clicks, features=feat, is_plate=is_plate, is_echo=is_echo, echoes=echoes,
+                   search=search)
+
+
+def _group(clicks: _Clicks, s: _Settings) -> _Impacts:
+    """Stage 4: the plate clicks (in time order) grouped into impacts by the chatter rule,
+    or, after a locked search, by :meth:`.detect.LockedSearch.impact_starts` (which may
+    take a click off the plate's)."""
+    is_plate = clicks.is_plate & ~clicks.is_echo
+    plate = np.flatnonzero(is_plate)
+    t = clicks.features.onset_sample[plate] / s.fs
+    if clicks.search is None or not plate.size:
+        first = plate[group_impacts(t, s.gap_s)] if plate.size else np.zeros(0, np.int64)
+        return _Impacts(is_plate, first)
+    starts, demoted = clicks.search.impact_starts(t, s.gap_s)
+    is_plate[plate[demoted]] = False
+    return _Impacts(is_plate, plate[starts])
+
+
+def _coarse_onsets(ev: Events, clicks: _Clicks, first: np.ndarray, s: _Settings) -> np.ndarray:
+    """Each impact's coarse onset (sample): its first click's, or, for a faint one in a
+    locked state, where the landings' matched filter places it (the change point of a
+    faint click strays by ringing cycles): at the time the drive says it was due where
+    the filter sees it there, else within :data:`_ONSET_HALF_S` of its change point.
+    (Where the search built no filter, it is built when a faint impact strays from its
+    due time: three transforms of the whole trace.)"""
+    fs, search = s.fs, clicks.search
+    coarse = clicks.features.onset_sample[first]
+    if search is None:
+        return coarse
+    faint = clicks.features.snr_db[first] < _ONSET_MAX_SNR_DB
+    mf = search.matched
+    if mf is None and search.cycle_periods is not None and first.size >= 5:
+        c = coarse[faint] / fs
+        off = np.abs(c - search.due_time_s(c))
+        if np.any((off > _ONSET_STRAY_S) & (off <= s.gap_s)):
+            mf = matched_filter(ev.band_passed, fs, coarse, length_s=4e-3)
+    if mf is None:
+        return coarse
+    c = coarse[faint]
+    due = search.due_time_s(c / fs)
+    near_due = np.abs(c / fs - due) <= s.gap_s
+    at_due, seen = mf.peaks(np.round(due * fs).astype(np.int64),
+                            int(round(_ONSET_DUE_HALF_S * fs)), _ONSET_MIN_Z)
+    coarse[faint] = np.where(near_due & seen, at_due,
+                             mf.peaks(c, int(round(_ONSET_HALF_S * fs)), _ONSET_MIN_Z)[0])
+    return coarse
+
+
+def _time(x: np.ndarray, band: Band, ev: Events, clicks: _Clicks, first: np.ndarray,
+          coarse: np.ndarray, s: _Settings, mic_band_hz, duration_s: float) -> _Timed:
+    """Stage 5: sub-sample impact times (:func:`.timing.time_impacts`), in time order.  In
+    a phase-locked state an impact off every branch's phase that rings unlike the
+    landings (its in-place correlation: the +-0.5 ms re-search would move an odd click
+    onto a landing-like stretch of its own ringing) is a mid-flight click, dropped, and
+    slipped ringing cycles are undone (:func:`_unslip`); a burst's sound
+    (:func:`_burst_unlike`) is dropped."""
+    tim = time_impacts(x, s.fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
+                       engine=s.engine)
+    o = np.argsort(tim.t_s, kind="stable")
+    t, rho, first, t_coarse = tim.t_s[o], tim.correlation[o], first[o], coarse[o] / s.fs
+    unslipped = (0, 0)
+    if clicks.search is not None:
+        ok = ~(clicks.search.mid_flight(t, tim.correlation_in_place[o])
+               | clicks.search.between_landings(t, duration_s))
+        t, *unslipped = _unslip(t[ok], t_coarse[ok], clicks.search)
+        rho, first = rho[ok], first[ok]
+    ok = ~_burst_unlike(t, rho, clicks.features.snr_db[first], ev, s.fs)
+    return _Timed(t[ok], rho[ok], first[ok], tuple(unslipped))
+
+
+def _drive(trace: TraceReader, t_s: np.ndarray, s: _Settings, drive_channel: int | None,
+           phase: str, check: bool, experiment) -> _Phases:
+    """Stage 6: the stated drive checked against the impacts (:func:`.drive.check_drive`),
+    their drive phases by ``phase``."""
+    drive = None
+    if drive_channel is not None and phase in ("auto", "reference"):
+        drive = fit_drive_channel(trace.read_channel(drive_channel), s.fs)
+    warnings = []
+    if check and s.frequency_hz is not None:
+        warnings = check_drive(t_s, frequency_hz=s.frequency_hz, gamma=s.gamma, drive=drive,
+                               experiment=experiment or "experiment.toml")
+        for w in warnings:
+            log.warning(w)
+    f, gamma = s.frequency_hz, s.gamma
+    if phase == "auto":
+        phase = ("reference" if drive is not None else
+                 "inelastic-fit" if (f and gamma and gamma > 1 and t_s.size >= 3) else "none")
+    if phase == "reference":
+        return _Phases(drive.phase_at(t_s), "reference", drive.phase_rad, None, warnings)
+    if phase == "inelastic-fit" and t_s.size >= 3:
+        phi0, rms = fit_inelastic_phase(t_s, f, gamma)
+        return _Phases((2 * np.pi * f * t_s + phi0) % (2 * np.pi), "inelastic-fit", phi0, rms,
+                       warnings)
+    return _Phases(np.full(t_s.size, np.nan), "none", None, None, warnings)
+
+
+def _owners(opens: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """Per click (time order): the impact whose gap-chain holds it (index of ``first``),
+    -1 if none; ``opens``: does the click open a chain (:func:`_chain_openers`)."""
+    i = np.arange(opens.size)
+    if not first.size:
+        return np.full(i.size, -1, dtype=np.int64)
+    chain = np.cumsum(opens) - 1
+    pos = np.sort(first)
+    k = np.searchsorted(pos, i, side="right") - 1
+    k0 = np.maximum(k, 0)
+    own = np.argsort(first, kind="stable")  # (impact index of each sorted position)
+    return np.where((k >= 0) & (chain == chain[pos[k0]]), own[k0], -1).astype(np.int64)
+
+
 def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   gamma: float | None = None, channel: int = 0, drive_channel: int | None = None,
                   gap_s: float | None = None, branch_tol_s: float | None = None,
@@ -482,248 +785,59 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         The trace holds too little to analyse, or contradicts the stated drive.
     """
     clock = _Clock(on_stage)
-    unslipped = [0, 0]
-    if not isinstance(trace, TraceReader):
-        raise ParameterError(f"trace: expected a TraceReader (acoustics.open_trace), got "
-                             f"{type(trace).__name__}")
-    if phase not in PHASE_METHODS:
-        raise ParameterError(f"phase: expected one of {', '.join(map(repr, PHASE_METHODS))}, "
-                             f"got {phase!r}")
-    if frequency_hz is not None:
-        frequency_hz = check_finite("frequency_hz", frequency_hz, lo=0, lo_open=True, unit="Hz")
-    if gamma is not None:
-        gamma = check_finite("gamma", gamma, lo=0)
-    for name, ch in (("channel", channel), ("drive_channel", drive_channel)):
-        if ch is not None and not (isinstance(ch, (int, np.integer)) and 0 <= ch < trace.n_channels):
-            raise ParameterError(f"{name}: {trace.path} has channels 0..{trace.n_channels - 1}, "
-                                 f"got {ch!r}")
-    if drive_channel is not None and drive_channel == channel:
-        raise ParameterError(f"drive_channel: must differ from the microphone channel {channel}")
-    if gap_s is None:
-        if frequency_hz is None:
-            raise ParameterError("gap_s: give the chatter gap or the drive frequency_hz")
-        gap_s = ImpactGrouping.for_drive(frequency_hz).gap_s
-    gap_s = check_finite("gap_s", gap_s, lo=0, lo_open=True, unit="s")
-    if branch_tol_s is None:
-        branch_tol_s = 0.01 / frequency_hz if frequency_hz else 0.5e-3
-    branch_tol_s = check_finite("branch_tol_s", branch_tol_s, lo=0, lo_open=True, unit="s")
-    if phase == "reference" and drive_channel is None:
-        raise ParameterError("phase='reference' needs a drive_channel")
-    if phase == "inelastic-fit" and (frequency_hz is None or gamma is None or gamma <= 1):
-        raise ParameterError("phase='inelastic-fit' needs frequency_hz and gamma > 1")
-    if mic_band_hz is not None and not (len(mic_band_hz) == 2 and 0 < mic_band_hz[0] < mic_band_hz[1]):
-        raise ParameterError(f"mic_band_hz: expected (low, high) with 0 < low < high (Hz), got "
-                             f"{mic_band_hz!r}")
-    fs = trace.sample_rate_hz
+    s = _settings(trace, frequency_hz, gamma, channel, drive_channel, gap_s, branch_tol_s, phase,
+                  alpha, mic_band_hz, engine)
     x = trace.read_channel(channel)
     clock("read")
-    try:
-        band = learn_band(x, fs, min_low_hz=min_low_hz)
-    except ParameterError as exc:
-        raise InputError(f"{trace.path}: too short to analyse ({exc})") from None
+    band = _band(trace, x, min_low_hz)
     clock("condition")
-    ev = detect_events(x, fs, band, alpha=alpha, threshold_ratio=threshold, engine=engine)
+    ev = detect_events(x, s.fs, band, alpha=alpha, threshold_ratio=threshold, engine=engine)
     clock("detect")
-    feat = click_features(x, ev, band, engine=engine)
-    echo_o, echo = _echoes(feat, fs, gap_s, engine)
-    opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
-    cls = classify_clicks(feat, opens_o, use=~echo_o, drive_phase_rad=(
-        None if frequency_hz is None else 2 * np.pi * frequency_hz * feat.onset_sample / fs))
-    klass_o = cls.is_plate
-    if cls.split_hz is not None and cls.plate_hz < cls.split_hz:
-        # a landing in the ringing of a bead-bead click rises in the plate's band, which
-        # the detection band may miss (where bead-bead clicks outnumber the landings) or
-        # share with the beads' louder modes: the same detector run on that band finds it
-        lo2 = max(band.min_low_hz, cls.plate_hz / _PLATE_BAND_X)
-        hi2 = min(cls.split_hz, cls.plate_hz * _PLATE_BAND_X)
-        if hi2 > 1.2 * lo2:
-            plate_band = replace(band, low_hz=float(lo2), high_hz=float(hi2),
-                                 sos=butterworth_sos(fs, lo2, hi2))
-            ev2 = detect_events(x, fs, plate_band, alpha=alpha,
-                                window_s=min(ev.window_blocks * ev.block_samples / fs, 1e-3),
-                                engine=engine)
-            f2 = click_features(x, ev2, plate_band, engine=engine)
-            l2 = later_clicks(x, ev2, plate_band, f2, engine=engine)
-            f2 = ClickFeatures(*(np.concatenate([getattr(f2, n), getattr(l2, n)])
-                                 for n in _FEATURES), added_hz=f2.added_hz)
-            t_all = np.sort(feat.onset_sample)
-            i = np.clip(np.searchsorted(t_all, f2.onset_sample), 1, max(t_all.size - 1, 1))
-            near = np.minimum(np.abs(t_all[i - 1] - f2.onset_sample),
-                              np.abs(t_all[np.minimum(i, t_all.size - 1)] - f2.onset_sample))
-            new = (near > _PLATE_BAND_SAME_S * fs) & assign_clicks(f2, cls)
-            if new.any():
-                feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(f2, n)[new]])
-                                       for n in _FEATURES), added_hz=feat.added_hz)
-                klass_o = np.concatenate([klass_o, np.ones(int(new.sum()), bool)])
-    if cls.split_hz is not None:
-        # the echoes once more, each of its source's class
-        echo_o, echo = _echoes(feat, fs, gap_s, engine, klass_o)
-        opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
-    plate_o = klass_o & ~echo_o
-    search = None
-    if second_pass and frequency_hz is not None:
-        t_first = _impacts_of(feat.onset_sample / fs, plate_o, gap_s)
-        search = locked_search(ev, t_first, fs, frequency_hz, gap_s=gap_s, alpha=alpha,
-                               clicks_s=feat.onset_sample / fs,
-                               non_echo_s=feat.onset_sample[~echo_o] / fs, engine=engine)
-        if len(search.events):
-            extra = click_features(x, search.events, band, engine=engine)
-            if search.onset_sample is not None:
-                # the matched filter's landings: its lag is their onset
-                extra = replace(extra, onset_sample=np.where(
-                    search.onset_sample >= 0, search.onset_sample, extra.onset_sample))
-            feat = ClickFeatures(*(np.concatenate([getattr(feat, n), getattr(extra, n)])
-                                   for n in _FEATURES), added_hz=feat.added_hz)
-            plate_o = np.concatenate([plate_o, np.ones(len(search.events), bool)])
-            echo_o = np.concatenate([echo_o, np.zeros(len(search.events), bool)])
-            # the room's echoes once more, among all the clicks: a weak path's echoes may
-            # recur at a branch's phase and be found by the search
-            klass_o = np.concatenate([klass_o, np.ones(len(search.events), bool)])
-            again, echo = _echoes(feat, fs, gap_s, engine,
-                                  klass_o if cls.split_hz is not None else None)
-            echo_o |= again
-            plate_o &= ~echo_o
-            opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
-    if search is not None and search.cycle_periods is not None and search.branch_phases_s:
-        # a "branch" most of whose clicks are echoes is an echo path behind a branch
-        # (its echoes recur at a fixed phase too): its clicks are echoes
-        member = search.branch_members(feat.onset_sample / fs, _BRANCH_WIDTH_S)
-        echoic = np.array([m.any() and echo_o[m].mean() > 0.5 for m in member])
-        if echoic.any():
-            echo_o = echo_o | member[echoic].any(axis=0)
-            plate_o &= ~echo_o
-            opens_o = _chain_openers(feat.onset_sample / fs, ~echo_o, gap_s)
-            search = replace(search, branch_phases_s=tuple(
-                c for c, e in zip(search.branch_phases_s, echoic) if not e))
-    if search is not None and search.cycle_periods is not None:
-        # a click at a branch's phase is a landing's, whatever its spectrum (a faint
-        # landing's detection holds the louder bead-bead clicks that follow it)
-        plate_o = plate_o | ((search.branch_distance_s(feat.onset_sample / fs)
-                              <= _BRANCH_WIDTH_S) & ~echo_o)
-    order = np.argsort(feat.onset_sample, kind="stable")
-    t_click = feat.onset_sample[order] / fs
-    opens, is_plate, is_echo = opens_o[order], plate_o[order], echo_o[order]
-    plate = np.flatnonzero(is_plate)
-    if search is not None and plate.size:
-        starts, demoted = search.impact_starts(t_click[plate], gap_s)
-        if demoted.any():
-            is_plate = is_plate.copy()
-            is_plate[plate[demoted]] = False
-        first = plate[starts]
-    else:
-        first = plate[group_impacts(t_click[plate], gap_s)] if plate.size else np.zeros(0, np.int64)
+    clicks = _classify(x, band, ev, s)
+    if second_pass and s.frequency_hz is not None:
+        clicks = _locked_search(x, band, ev, clicks, s)
+    clicks = clicks.in_time_order()
+    grouped = _group(clicks, s)
     clock("classify")
-    coarse = feat.onset_sample[order][first]
-    faint = feat.snr_db[order][first] < _ONSET_MAX_SNR_DB
-    mf = search.matched if search is not None else None
-    if (mf is None and search is not None and search.cycle_periods is not None
-            and first.size >= 5):
-        # (built only when a faint impact strays from its due time: three transforms of
-        # the whole trace)
-        c = coarse[faint] / fs
-        off = np.abs(c - search.due_time_s(c))
-        if np.any((off > _ONSET_STRAY_S) & (off <= gap_s)):
-            mf = matched_filter(ev.band_passed, fs, coarse, length_s=4e-3)
-    if mf is not None and _ONSET_HALF_S > 0:
-        # the landings' matched filter places each faint impact's onset (the change
-        # point of a faint click strays by ringing cycles): at the time the drive says it
-        # was due where the filter sees it there, else within 1 ms of its change point
-        # (a locked state whose search had no window to test builds the filter here)
-        coarse = coarse.copy()
-        c = coarse[faint]
-        due = search.due_time_s(c / fs)
-        near_due = np.abs(c / fs - due) <= gap_s
-        at_due, seen = mf.peaks(np.round(due * fs).astype(np.int64),
-                                int(round(_ONSET_DUE_HALF_S * fs)), _ONSET_MIN_Z)
-        c = np.where(near_due & seen, at_due,
-                     mf.peaks(c, int(round(_ONSET_HALF_S * fs)), _ONSET_MIN_Z)[0])
-        coarse[faint] = c
-    if refine and first.size >= 3:
-        tim = time_impacts(x, fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
-                           engine=engine)
-        t_imp, rho, rho0 = tim.t_s, tim.correlation, tim.correlation_in_place
-        o = np.argsort(t_imp, kind="stable")
-        t_imp, rho, rho0, first = t_imp[o], rho[o], rho0[o], first[o]
-        t_coarse = coarse[o] / fs
-        if search is not None and t_imp.size:
-            # a phase-locked state: an "impact" off every branch's phase that rings unlike
-            # the landings is a mid-flight click
-            # the in-place correlation: the +-0.5 ms re-search would move an odd click
-            # onto a landing-like stretch of its own ringing
-            odd = search.mid_flight(t_imp, rho0) | search.between_landings(t_imp, trace.duration_s)
-            if odd.any():
-                is_plate = is_plate.copy()
-                is_plate[first[odd]] = False
-                t_imp, rho, first, t_coarse = t_imp[~odd], rho[~odd], first[~odd], t_coarse[~odd]
-            t_imp, *unslipped = _unslip(t_imp, t_coarse, search)
-        burst = _burst_unlike(t_imp, rho, feat.snr_db[order][first], ev, fs)
-        if burst.any():
-            is_plate = is_plate.copy()
-            is_plate[first[burst]] = False
-            t_imp, rho, first = t_imp[~burst], rho[~burst], first[~burst]
-    else:
-        t_imp, rho = coarse / fs, np.full(first.size, np.nan)
+    coarse = _coarse_onsets(ev, clicks, grouped.first, s)
+    timed = (_time(x, band, ev, clicks, grouped.first, coarse, s, mic_band_hz, trace.duration_s)
+             if refine and grouped.first.size >= 3 else
+             _Timed(coarse / s.fs, np.full(coarse.size, np.nan), grouped.first))
     clock("timing")
-    # chain membership: each click to the impact whose gap-chain holds it
-    owner = np.full(t_click.size, -1, dtype=np.int64)
-    if first.size:
-        chain = np.cumsum(opens) - 1
-        pos = np.sort(first)
-        k = np.searchsorted(pos, np.arange(t_click.size), side="right") - 1
-        own = np.argsort(first, kind="stable")  # (impact index of each sorted position)
-        owner = np.where((k >= 0) & (chain == chain[pos[np.maximum(k, 0)]]),
-                         own[np.maximum(k, 0)], -1).astype(np.int64)
-    n_clicks = np.bincount(owner[owner >= 0], minlength=first.size) if first.size \
-        else np.zeros(0, np.int64)
-    drive = None
-    if drive_channel is not None and phase in ("auto", "reference"):
-        drive = fit_drive_channel(trace.read_channel(drive_channel), fs)
-    warnings = []
-    if check and frequency_hz is not None:
-        warnings = check_drive(t_imp, frequency_hz=frequency_hz, gamma=gamma, drive=drive,
-                               experiment=experiment or "experiment.toml")
-        for w_ in warnings:
-            log.warning(w_)
-    phase_rad = np.full(t_imp.size, np.nan)
-    phase_source, phi0, fit_rms = "none", None, None
-    if phase == "auto":
-        phase = ("reference" if drive is not None else
-                 "inelastic-fit" if (frequency_hz and gamma and gamma > 1 and t_imp.size >= 3)
-                 else "none")
-    if phase == "reference":
-        phase_rad, phi0, phase_source = drive.phase_at(t_imp), drive.phase_rad, "reference"
-    elif phase == "inelastic-fit" and t_imp.size >= 3:
-        phi0, fit_rms = fit_inelastic_phase(t_imp, frequency_hz, gamma)
-        phase_rad = (2 * np.pi * frequency_hz * t_imp + phi0) % (2 * np.pi)
-        phase_source = "inelastic-fit"
+    phases = _drive(trace, timed.t_s, s, drive_channel, phase, check, experiment)
     clock("drive")
-    a = feat.amplitude[order]
-    impacts = pd.DataFrame({"t_s": t_imp, "phase_rad": phase_rad, "amplitude": a[first],
-                            "snr_db": feat.snr_db[order][first], "clicks": n_clicks.astype(np.int64),
-                            "clipped": _clipped(x, feat.onset_sample[order][first],
-                                                int(round(0.5e-3 * fs))),
-                            "correlation": rho})
-    kind = np.where(is_echo, "echo", np.where(is_plate, "plate", "bead"))
-    clicks = pd.DataFrame({"t_s": t_click, "kind": kind,
-                           "amplitude": a, "snr_db": feat.snr_db[order],
-                           "centroid_hz": feat.centroid_hz[order], "impact": owner})
-    tfl = flight_times(t_imp)
-    branches = find_branches(tfl, branch_tol_s) if tfl.size else np.zeros(0)
-    period = detect_period(tfl, branch_tol_s) if tfl.size else None
+    is_plate = grouped.is_plate.copy()
+    is_plate[np.setdiff1d(grouped.first, timed.first)] = False  # (dropped by the timing)
+    feat, first, t_click = clicks.features, timed.first, clicks.features.onset_sample / s.fs
+    owner = _owners(_chain_openers(t_click, ~clicks.is_echo, s.gap_s), first)
+    impacts = pd.DataFrame({
+        "t_s": timed.t_s, "phase_rad": phases.phase_rad, "amplitude": feat.amplitude[first],
+        "snr_db": feat.snr_db[first],
+        "clicks": np.bincount(owner[owner >= 0], minlength=first.size).astype(np.int64),
+        "clipped": _clipped(x, feat.onset_sample[first], int(round(0.5e-3 * s.fs))),
+        "correlation": timed.correlation})
+    kind = np.where(clicks.is_echo, "echo", np.where(is_plate, "plate", "bead"))
+    tfl = flight_times(timed.t_s)
+    search, echoes = clicks.search, clicks.echoes
     return FlightTimeResult(
-        impacts=impacts, clicks=clicks, flight_times_s=tfl, branches_s=np.asarray(branches),
-        period=period, sample_rate_hz=fs, duration_s=trace.duration_s,
-        noise_rms=math.sqrt(ev.noise_var), frequency_hz=frequency_hz, gamma=gamma, gap_s=gap_s,
-        branch_tol_s=branch_tol_s, phase_source=phase_source, phase_offset_rad=phi0,
-        phase_fit_rms_s=fit_rms, band_hz=(band.low_hz, band.high_hz), unit=trace.unit,
-        source=str(trace.path), timings_s=dict(clock.times), warnings=list(warnings),
+        impacts=impacts, clicks=pd.DataFrame({
+            "t_s": t_click, "kind": kind, "amplitude": feat.amplitude, "snr_db": feat.snr_db,
+            "centroid_hz": feat.centroid_hz, "impact": owner}),
+        flight_times_s=tfl,
+        branches_s=np.asarray(find_branches(tfl, s.branch_tol_s) if tfl.size else np.zeros(0)),
+        period=detect_period(tfl, s.branch_tol_s) if tfl.size else None,
+        sample_rate_hz=s.fs, duration_s=trace.duration_s, noise_rms=math.sqrt(ev.noise_var),
+        frequency_hz=s.frequency_hz, gamma=s.gamma, gap_s=s.gap_s, branch_tol_s=s.branch_tol_s,
+        phase_source=phases.source, phase_offset_rad=phases.offset_rad,
+        phase_fit_rms_s=phases.fit_rms_s, band_hz=(band.low_hz, band.high_hz), unit=trace.unit,
+        source=str(trace.path), timings_s=dict(clock.times), warnings=list(phases.warnings),
         params={"alpha": alpha, "min_low_hz": min_low_hz, "refine": refine, "check": check,
-                "window_s": ev.window_blocks * ev.block_samples / fs,
-                "threshold_ratio": ev.threshold_ratio, "classes": cls.summary(),
-                "echo": echo.summary(), "echo_delay_s": echo.delay_s,
+                "window_s": ev.window_blocks * ev.block_samples / s.fs,
+                "threshold_ratio": ev.threshold_ratio, "classes": clicks.classes.summary(),
+                "echo": echoes.summary(), "echo_delay_s": echoes.delay_s,
                 "locked_search": search.summary() if search is not None else None,
-                "retimed_from_coarse_onset": unslipped[0],
-                "placed_at_branch_phase": unslipped[1],
+                "retimed_from_coarse_onset": timed.unslipped[0],
+                "placed_at_branch_phase": timed.unslipped[1],
                 "mic_band_hz": None if mic_band_hz is None else list(map(float, mic_band_hz))})
 
 

@@ -90,6 +90,18 @@ class ClickFeatures:
     added_power: np.ndarray | None = field(default=None, repr=False)
     added_hz: np.ndarray | None = field(default=None, repr=False)
 
+    def take(self, rows: np.ndarray) -> ClickFeatures:
+        """The clicks ``rows`` (a boolean mask or indices) selects, in that order."""
+        return ClickFeatures(*(getattr(self, n)[rows] for n in _PER_CLICK), added_hz=self.added_hz)
+
+    def joined(self, other: ClickFeatures) -> ClickFeatures:
+        """These clicks followed by ``other``'s (the bins ``added_hz`` these clicks')."""
+        return ClickFeatures(*(np.concatenate([getattr(self, n), getattr(other, n)])
+                               for n in _PER_CLICK), added_hz=self.added_hz)
+
+
+_PER_CLICK = ("onset_sample", "amplitude", "snr_db", "centroid_hz", "level", "added_power")
+
 
 @dataclass
 class Classification:
