@@ -399,12 +399,6 @@ def _burst_unlike(t_s: np.ndarray, rho: np.ndarray, snr_db: np.ndarray, ev, fs: 
     return cand & (local > _BURST_X * np.median(local))
 
 
-def _impacts_of(t_s: np.ndarray, plate: np.ndarray, gap_s: float) -> np.ndarray:
-    """Times of the impacts (first plate click of each chain, sorted)."""
-    tp = np.sort(t_s[plate])
-    return tp[group_impacts(tp, gap_s)] if tp.size else tp
-
-
 class _Clock:
     """Calls ``on_stage(name, seconds)`` and records the stage times."""
 
@@ -421,15 +415,25 @@ class _Clock:
 
 @dataclass(frozen=True)
 class _Settings:
-    """The checked settings the stages read: sample rate (Hz), chatter gap and branch
-    tolerance (s), drive frequency (Hz) and Gamma, false clicks per trace, engine."""
+    """The keyword arguments of :func:`analyse_trace` checked, the defaults filled in, and
+    the trace's sample rate ``fs`` (Hz)."""
 
     fs: float
-    gap_s: float
-    branch_tol_s: float
     frequency_hz: float | None
     gamma: float | None
+    channel: int
+    drive_channel: int | None
+    gap_s: float
+    branch_tol_s: float
+    phase: str
+    refine: bool
+    second_pass: bool
+    check: bool
     alpha: float
+    threshold: float | None
+    min_low_hz: float
+    mic_band_hz: tuple[float, float] | None
+    experiment: str | Path | None
     engine: str
 
 
@@ -488,8 +492,8 @@ class _Phases:
     warnings: list
 
 
-def _settings(trace: TraceReader, frequency_hz, gamma, channel, drive_channel, gap_s,
-              branch_tol_s, phase, alpha, mic_band_hz, engine) -> _Settings:
+def _settings(trace: TraceReader, *, frequency_hz, gamma, channel, drive_channel, gap_s,
+              branch_tol_s, phase, mic_band_hz, **rest) -> _Settings:
     """The arguments of :func:`analyse_trace` checked, the defaults filled in."""
     if not isinstance(trace, TraceReader):
         raise ParameterError(f"trace: expected a TraceReader (acoustics.open_trace), got "
@@ -522,7 +526,9 @@ def _settings(trace: TraceReader, frequency_hz, gamma, channel, drive_channel, g
     if mic_band_hz is not None and not (len(mic_band_hz) == 2 and 0 < mic_band_hz[0] < mic_band_hz[1]):
         raise ParameterError(f"mic_band_hz: expected (low, high) with 0 < low < high (Hz), got "
                              f"{mic_band_hz!r}")
-    return _Settings(trace.sample_rate_hz, gap_s, branch_tol_s, frequency_hz, gamma, alpha, engine)
+    return _Settings(fs=trace.sample_rate_hz, frequency_hz=frequency_hz, gamma=gamma,
+                     channel=channel, drive_channel=drive_channel, gap_s=gap_s,
+                     branch_tol_s=branch_tol_s, phase=phase, mic_band_hz=mic_band_hz, **rest)
 
 
 def _band(trace: TraceReader, x: np.ndarray, min_low_hz: float) -> Band:
@@ -587,9 +593,11 @@ def _locked_search(x: np.ndarray, band: Band, ev: Events, clicks: _Clicks,
     path behind a branch, its clicks echoes; a click at a branch's phase is a landing's,
     whatever its spectrum (a faint landing's detection holds the louder bead-bead
     clicks that follow it)."""
-    feat, is_plate, is_echo, echoes = clicks.features, clicks.is_plate, clicks.is_echo, clicks.echoes
+    feat, is_plate, is_echo = clicks.features, clicks.is_plate, clicks.is_echo
+    echoes = clicks.echoes
     t = feat.onset_sample / s.fs
-    search = locked_search(ev, _impacts_of(t, is_plate & ~is_echo, s.gap_s), s.fs,
+    tp = np.sort(t[is_plate & ~is_echo])  # (the first pass's impacts' times)
+    search = locked_search(ev, tp[group_impacts(tp, s.gap_s)] if tp.size else tp, s.fs,
                            s.frequency_hz, gap_s=s.gap_s, alpha=s.alpha, clicks_s=t,
                            non_echo_s=t[~is_echo], engine=s.engine)
     n = len(search.events)
@@ -663,14 +671,18 @@ def _coarse_onsets(ev: Events, clicks: _Clicks, first: np.ndarray, s: _Settings)
 
 
 def _time(x: np.ndarray, band: Band, ev: Events, clicks: _Clicks, first: np.ndarray,
-          coarse: np.ndarray, s: _Settings, mic_band_hz, duration_s: float) -> _Timed:
-    """Stage 5: sub-sample impact times (:func:`.timing.time_impacts`), in time order.  In
-    a phase-locked state an impact off every branch's phase that rings unlike the
-    landings (its in-place correlation: the +-0.5 ms re-search would move an odd click
-    onto a landing-like stretch of its own ringing) is a mid-flight click, dropped, and
-    slipped ringing cycles are undone (:func:`_unslip`); a burst's sound
-    (:func:`_burst_unlike`) is dropped."""
-    tim = time_impacts(x, s.fs, coarse, low_hz=band.low_hz, mic_band_hz=mic_band_hz,
+          s: _Settings, duration_s: float) -> _Timed:
+    """Stage 5: the impacts' coarse onsets (:func:`_coarse_onsets`); with ``s.refine`` and
+    three impacts or more, sub-sample times (:func:`.timing.time_impacts`) in time order,
+    else the coarse onsets.  In a phase-locked state an impact off every branch's phase
+    that rings unlike the landings (its in-place correlation: the +-0.5 ms re-search
+    would move an odd click onto a landing-like stretch of its own ringing) is a
+    mid-flight click, dropped, and slipped ringing cycles are undone (:func:`_unslip`);
+    a burst's sound (:func:`_burst_unlike`) is dropped.  ``duration_s``: the trace's (s)."""
+    coarse = _coarse_onsets(ev, clicks, first, s)
+    if not (s.refine and first.size >= 3):
+        return _Timed(coarse / s.fs, np.full(first.size, np.nan), first)
+    tim = time_impacts(x, s.fs, coarse, low_hz=band.low_hz, mic_band_hz=s.mic_band_hz,
                        engine=s.engine)
     o = np.argsort(tim.t_s, kind="stable")
     t, rho, first, t_coarse = tim.t_s[o], tim.correlation[o], first[o], coarse[o] / s.fs
@@ -684,17 +696,15 @@ def _time(x: np.ndarray, band: Band, ev: Events, clicks: _Clicks, first: np.ndar
     return _Timed(t[ok], rho[ok], first[ok], tuple(unslipped))
 
 
-def _drive(trace: TraceReader, t_s: np.ndarray, s: _Settings, drive_channel: int | None,
-           phase: str, check: bool, experiment) -> _Phases:
-    """Stage 6: the stated drive checked against the impacts (:func:`.drive.check_drive`),
-    their drive phases by ``phase``."""
-    drive = None
-    if drive_channel is not None and phase in ("auto", "reference"):
-        drive = fit_drive_channel(trace.read_channel(drive_channel), s.fs)
-    warnings = []
-    if check and s.frequency_hz is not None:
+def _drive(trace: TraceReader, t_s: np.ndarray, s: _Settings) -> _Phases:
+    """Stage 6: the stated drive checked against the impacts at ``t_s`` (s)
+    (:func:`.drive.check_drive`), their drive phases by ``s.phase``."""
+    drive, phase, warnings = None, s.phase, []
+    if s.drive_channel is not None and phase in ("auto", "reference"):
+        drive = fit_drive_channel(trace.read_channel(s.drive_channel), s.fs)
+    if s.check and s.frequency_hz is not None:
         warnings = check_drive(t_s, frequency_hz=s.frequency_hz, gamma=s.gamma, drive=drive,
-                               experiment=experiment or "experiment.toml")
+                               experiment=s.experiment or "experiment.toml")
         for w in warnings:
             log.warning(w)
     f, gamma = s.frequency_hz, s.gamma
@@ -722,6 +732,47 @@ def _owners(opens: np.ndarray, first: np.ndarray) -> np.ndarray:
     k0 = np.maximum(k, 0)
     own = np.argsort(first, kind="stable")  # (impact index of each sorted position)
     return np.where((k >= 0) & (chain == chain[pos[k0]]), own[k0], -1).astype(np.int64)
+
+
+def _result(trace: TraceReader, x: np.ndarray, s: _Settings, band: Band, ev: Events,
+            clicks: _Clicks, grouped: _Impacts, timed: _Timed, phases: _Phases,
+            timings_s: dict) -> FlightTimeResult:
+    """The stages' results as a :class:`FlightTimeResult`: each click's impact (by its
+    gap-chain), the flight times, branches and period."""
+    is_plate = grouped.is_plate.copy()
+    is_plate[np.setdiff1d(grouped.first, timed.first)] = False  # (dropped by the timing)
+    feat, first, t_click = clicks.features, timed.first, clicks.features.onset_sample / s.fs
+    owner = _owners(_chain_openers(t_click, ~clicks.is_echo, s.gap_s), first)
+    impacts = pd.DataFrame({
+        "t_s": timed.t_s, "phase_rad": phases.phase_rad, "amplitude": feat.amplitude[first],
+        "snr_db": feat.snr_db[first],
+        "clicks": np.bincount(owner[owner >= 0], minlength=first.size).astype(np.int64),
+        "clipped": _clipped(x, feat.onset_sample[first], int(round(0.5e-3 * s.fs))),
+        "correlation": timed.correlation})
+    kind = np.where(clicks.is_echo, "echo", np.where(is_plate, "plate", "bead"))
+    tfl = flight_times(timed.t_s)
+    search, echoes = clicks.search, clicks.echoes
+    return FlightTimeResult(
+        impacts=impacts, clicks=pd.DataFrame({
+            "t_s": t_click, "kind": kind, "amplitude": feat.amplitude, "snr_db": feat.snr_db,
+            "centroid_hz": feat.centroid_hz, "impact": owner}),
+        flight_times_s=tfl,
+        branches_s=np.asarray(find_branches(tfl, s.branch_tol_s) if tfl.size else np.zeros(0)),
+        period=detect_period(tfl, s.branch_tol_s) if tfl.size else None,
+        sample_rate_hz=s.fs, duration_s=trace.duration_s, noise_rms=math.sqrt(ev.noise_var),
+        frequency_hz=s.frequency_hz, gamma=s.gamma, gap_s=s.gap_s, branch_tol_s=s.branch_tol_s,
+        phase_source=phases.source, phase_offset_rad=phases.offset_rad,
+        phase_fit_rms_s=phases.fit_rms_s, band_hz=(band.low_hz, band.high_hz), unit=trace.unit,
+        source=str(trace.path), timings_s=dict(timings_s), warnings=list(phases.warnings),
+        params={"alpha": s.alpha, "min_low_hz": s.min_low_hz, "refine": s.refine, "check": s.check,
+                "window_s": ev.window_blocks * ev.block_samples / s.fs,
+                "threshold_ratio": ev.threshold_ratio, "classes": clicks.classes.summary(),
+                "echo": echoes.summary(), "echo_delay_s": echoes.delay_s,
+                "locked_search": search.summary() if search is not None else None,
+                "retimed_from_coarse_onset": timed.unslipped[0],
+                "placed_at_branch_phase": timed.unslipped[1],
+                "mic_band_hz": None if s.mic_band_hz is None else
+                list(map(float, s.mic_band_hz))})
 
 
 def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
@@ -785,60 +836,28 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         The trace holds too little to analyse, or contradicts the stated drive.
     """
     clock = _Clock(on_stage)
-    s = _settings(trace, frequency_hz, gamma, channel, drive_channel, gap_s, branch_tol_s, phase,
-                  alpha, mic_band_hz, engine)
+    s = _settings(trace, frequency_hz=frequency_hz, gamma=gamma, channel=channel,
+                  drive_channel=drive_channel, gap_s=gap_s, branch_tol_s=branch_tol_s,
+                  phase=phase, refine=refine, second_pass=second_pass, check=check, alpha=alpha,
+                  threshold=threshold, min_low_hz=min_low_hz, mic_band_hz=mic_band_hz,
+                  experiment=experiment, engine=engine)
     x = trace.read_channel(channel)
     clock("read")
-    band = _band(trace, x, min_low_hz)
+    band = _band(trace, x, s.min_low_hz)
     clock("condition")
-    ev = detect_events(x, s.fs, band, alpha=alpha, threshold_ratio=threshold, engine=engine)
+    ev = detect_events(x, s.fs, band, alpha=s.alpha, threshold_ratio=s.threshold, engine=s.engine)
     clock("detect")
     clicks = _classify(x, band, ev, s)
-    if second_pass and s.frequency_hz is not None:
+    if s.second_pass and s.frequency_hz is not None:
         clicks = _locked_search(x, band, ev, clicks, s)
     clicks = clicks.in_time_order()
     grouped = _group(clicks, s)
     clock("classify")
-    coarse = _coarse_onsets(ev, clicks, grouped.first, s)
-    timed = (_time(x, band, ev, clicks, grouped.first, coarse, s, mic_band_hz, trace.duration_s)
-             if refine and grouped.first.size >= 3 else
-             _Timed(coarse / s.fs, np.full(coarse.size, np.nan), grouped.first))
+    timed = _time(x, band, ev, clicks, grouped.first, s, trace.duration_s)
     clock("timing")
-    phases = _drive(trace, timed.t_s, s, drive_channel, phase, check, experiment)
+    phases = _drive(trace, timed.t_s, s)
     clock("drive")
-    is_plate = grouped.is_plate.copy()
-    is_plate[np.setdiff1d(grouped.first, timed.first)] = False  # (dropped by the timing)
-    feat, first, t_click = clicks.features, timed.first, clicks.features.onset_sample / s.fs
-    owner = _owners(_chain_openers(t_click, ~clicks.is_echo, s.gap_s), first)
-    impacts = pd.DataFrame({
-        "t_s": timed.t_s, "phase_rad": phases.phase_rad, "amplitude": feat.amplitude[first],
-        "snr_db": feat.snr_db[first],
-        "clicks": np.bincount(owner[owner >= 0], minlength=first.size).astype(np.int64),
-        "clipped": _clipped(x, feat.onset_sample[first], int(round(0.5e-3 * s.fs))),
-        "correlation": timed.correlation})
-    kind = np.where(clicks.is_echo, "echo", np.where(is_plate, "plate", "bead"))
-    tfl = flight_times(timed.t_s)
-    search, echoes = clicks.search, clicks.echoes
-    return FlightTimeResult(
-        impacts=impacts, clicks=pd.DataFrame({
-            "t_s": t_click, "kind": kind, "amplitude": feat.amplitude, "snr_db": feat.snr_db,
-            "centroid_hz": feat.centroid_hz, "impact": owner}),
-        flight_times_s=tfl,
-        branches_s=np.asarray(find_branches(tfl, s.branch_tol_s) if tfl.size else np.zeros(0)),
-        period=detect_period(tfl, s.branch_tol_s) if tfl.size else None,
-        sample_rate_hz=s.fs, duration_s=trace.duration_s, noise_rms=math.sqrt(ev.noise_var),
-        frequency_hz=s.frequency_hz, gamma=s.gamma, gap_s=s.gap_s, branch_tol_s=s.branch_tol_s,
-        phase_source=phases.source, phase_offset_rad=phases.offset_rad,
-        phase_fit_rms_s=phases.fit_rms_s, band_hz=(band.low_hz, band.high_hz), unit=trace.unit,
-        source=str(trace.path), timings_s=dict(clock.times), warnings=list(phases.warnings),
-        params={"alpha": alpha, "min_low_hz": min_low_hz, "refine": refine, "check": check,
-                "window_s": ev.window_blocks * ev.block_samples / s.fs,
-                "threshold_ratio": ev.threshold_ratio, "classes": clicks.classes.summary(),
-                "echo": echoes.summary(), "echo_delay_s": echoes.delay_s,
-                "locked_search": search.summary() if search is not None else None,
-                "retimed_from_coarse_onset": timed.unslipped[0],
-                "placed_at_branch_phase": timed.unslipped[1],
-                "mic_band_hz": None if mic_band_hz is None else list(map(float, mic_band_hz))})
+    return _result(trace, x, s, band, ev, clicks, grouped, timed, phases, clock.times)
 
 
 def analyse_run(folder: str | Path, **kwargs) -> FlightTimeResult:
