@@ -107,10 +107,10 @@ IMPACT_COLUMNS = {
 }
 
 
-def _block_sem(x: np.ndarray, blocks: int = 10) -> float:
+def _block_sem(x: np.ndarray) -> float:
     """Standard error of the mean of a time-correlated series by batch means:
-    ``std(block means) / sqrt(blocks)`` over ``blocks`` contiguous blocks."""
-    x = np.asarray(x, float)
+    ``std(block means) / sqrt(10)`` over 10 contiguous blocks."""
+    blocks, x = 10, np.asarray(x, float)
     if x.size < 2 * blocks:
         return float(np.std(x, ddof=1) / math.sqrt(x.size)) if x.size > 1 else float("nan")
     m = x.size // blocks
@@ -421,7 +421,6 @@ class _Settings:
     fs: float
     frequency_hz: float | None
     gamma: float | None
-    channel: int
     drive_channel: int | None
     gap_s: float
     branch_tol_s: float
@@ -527,7 +526,7 @@ def _settings(trace: TraceReader, *, frequency_hz, gamma, channel, drive_channel
         raise ParameterError(f"mic_band_hz: expected (low, high) with 0 < low < high (Hz), got "
                              f"{mic_band_hz!r}")
     return _Settings(fs=trace.sample_rate_hz, frequency_hz=frequency_hz, gamma=gamma,
-                     channel=channel, drive_channel=drive_channel, gap_s=gap_s,
+                     drive_channel=drive_channel, gap_s=gap_s,
                      branch_tol_s=branch_tol_s, phase=phase, mic_band_hz=mic_band_hz, **rest)
 
 

@@ -55,6 +55,16 @@ OPENER_SHARE_RATIO = 1.5
 #: How many ``sqrt(1/n_1 + 1/n_2)`` the classes' drive-phase coherence lengths must
 #: differ by for the phase to pick the plate's class (module docstring).
 _PHASE_SCATTER_X = 1.5
+#: The split's least centre ratio, Ashman's D and class size; the least SNR (dB) of a
+#: click that trains it (a fainter click's centroid is mostly the noise's).
+_MIN_RATIO, _MIN_D, _MIN_CLASS, _MIN_SNR_DB = 1.5, 2.0, 3, 20.0
+#: A later click's power over that of the 0.3 ms before it (:func:`later_clicks`).
+_MIN_RISE = 4.0
+#: The echo search (:func:`find_echoes`): longest lag (s), the lags' bin (s), an echo's
+#: distance from its path's lag (s), least pairs of a path, least share of the clicks
+#: in the strongest path's bin.
+_ECHO_MAX_DELAY_S, _ECHO_BIN_S, _ECHO_TOL_S, _ECHO_MIN_PAIRS, _ECHO_MIN_SHARE = (
+    25e-3, 0.1e-3, 1e-3, 5, 0.1)
 
 
 @dataclass
@@ -234,14 +244,14 @@ def _onset_features(x: np.ndarray, y: np.ndarray, on: np.ndarray, band: Band,
 
 
 def later_clicks(x: np.ndarray, events: Events, band: Band, features: ClickFeatures, *,
-                 min_rise: float = 4.0, engine: str = "auto") -> ClickFeatures:
+                 engine: str = "auto") -> ClickFeatures:
     """Clicks that start within another's detection, 0.1-1.4 ms after its onset.
 
     The detector reports one click per run above its threshold, and a landing a
     millisecond after a bead-bead click keeps the run going.  So after each click's
     onset (from 0.1 ms on, for 1.3 ms) the band-passed trace's change point is sought
     again (Akaike's criterion, as for the onsets), and kept where the power of the
-    0.3 ms after it is at least ``min_rise`` times that of the 0.3 ms before and stands
+    0.3 ms after it is at least :data:`_MIN_RISE` times that of the 0.3 ms before and stands
     10 dB above the noise: a new click rising in the ringing, not the ringing's decay.
     Its level (for the echo test) is its parent's scaled by their amplitudes.
     """
@@ -254,7 +264,7 @@ def later_clicks(x: np.ndarray, events: Events, band: Band, features: ClickFeatu
     idx_a = np.clip(c[:, None] + np.arange(n), 0, y.size - 1)
     idx_b = np.clip(c[:, None] - n + np.arange(n), 0, y.size - 1)
     p_a, p_b = np.mean(y[idx_a] ** 2, axis=1), np.mean(y[idx_b] ** 2, axis=1)
-    keep = (p_a >= min_rise * p_b) & (p_a - p_b >= 10.0 * events.noise_var)
+    keep = (p_a >= _MIN_RISE * p_b) & (p_a - p_b >= 10.0 * events.noise_var)
     centre = float(np.sqrt(band.low_hz * (band.high_hz or 0.4 * fs)))
     on = np.clip(c[keep] - int(round(group_delay_s(band.sos, centre, fs) * fs)), 0, x.size - 1)
     amp, snr, cen, ex, f_hz = _onset_features(x, y, on, band, events.noise_var)
@@ -264,8 +274,7 @@ def later_clicks(x: np.ndarray, events: Events, band: Band, features: ClickFeatu
                          centroid_hz=cen, level=level, added_power=ex, added_hz=f_hz)
 
 
-def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_ratio: float = 1.5,
-                    min_d: float = 2.0, min_class: int = 3, min_snr_db: float = 20.0,
+def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *,
                     use: np.ndarray | None = None,
                     drive_phase_rad: np.ndarray | None = None) -> Classification:
     """Split the clicks into plate and bead-bead by their centroids (module docstring).
@@ -276,11 +285,6 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
     opens_chain : ndarray of bool, shape (K,)
         Clicks that follow a quiet gap (the grouping gap): every flight ends with a
         landing there, so the class holding most of them is the plate's.
-    min_ratio, min_d, min_class
-        The two classes' least centre ratio, Ashman's D and size.
-    min_snr_db : float
-        Only clicks at least this far above the noise train the split (a fainter
-        click's centroid is mostly the noise's); all are then assigned by it.
     use : ndarray of bool, shape (K,), optional
         The clicks that may train the split (e.g. not the echoes).
     drive_phase_rad : ndarray, shape (K,), optional
@@ -290,26 +294,24 @@ def classify_clicks(features: ClickFeatures, opens_chain: np.ndarray, *, min_rat
     c = features.centroid_hz
     k = c.size
     ok = np.isfinite(c) & (c > 0)
-    train = ok & (features.snr_db >= min_snr_db)
+    train = ok & (features.snr_db >= _MIN_SNR_DB)
     if use is not None:
         train &= np.asarray(use, bool)
     one = Classification(is_plate=np.ones(k, bool), split_hz=None, plate_hz=None, bead_hz=None,
                          ashman_d=None)
-    if train.sum() < 2 * min_class:
+    if train.sum() < 2 * _MIN_CLASS:
         return one
     v = np.sort(np.log(c[train]))
     n = v.size
     cs, cs2 = np.cumsum(v), np.cumsum(v * v)
-    i = np.arange(min_class, n - min_class + 1)  # split after i values
+    i = np.arange(_MIN_CLASS, n - _MIN_CLASS + 1)  # split after i values
     m1, m2 = cs[i - 1] / i, (cs[-1] - cs[i - 1]) / (n - i)
     within = (cs2[i - 1] - i * m1 ** 2) + ((cs2[-1] - cs2[i - 1]) - (n - i) * m2 ** 2)
-    if i.size == 0:
-        return one
     b = int(np.argmin(within))
     j = int(i[b])
     lo, hi = v[:j], v[j:]
     d = math.sqrt(2.0) * (hi.mean() - lo.mean()) / math.sqrt(max(lo.var() + hi.var(), 1e-30))
-    if math.exp(hi.mean() - lo.mean()) < min_ratio or d < min_d:
+    if math.exp(hi.mean() - lo.mean()) < _MIN_RATIO or d < _MIN_D:
         return one
     split = 0.5 * (v[j - 1] + v[j])
     low = np.log(np.where(ok, c, 1.0)) < split
@@ -407,24 +409,22 @@ class Echoes:
 
 
 def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
-                max_delay_s: float = 25e-3, bin_s: float = 0.1e-3, tol_s: float = 1e-3,
-                min_pairs: int = 5, min_share: float = 0.1, max_paths: int = 3,
-                engine: str = "auto") -> Echoes:
+                max_paths: int = 3, engine: str = "auto") -> Echoes:
     """Echoes of the room: the one lag at which many clicks follow a louder one.
 
     Every pair of clicks ``(i, j)``, ``t_j - t_i`` between ``min_delay_s`` and
-    ``max_delay_s`` with ``j`` the quieter, votes for its lag in bins of ``bin_s``;
-    a reflection makes one bin (with its neighbours) hold ``min_share`` of the clicks or
-    more and stand above the chance pairs (the Poisson quantile at ``1 - 0.01 / bins``
-    of the bins' median, the background of chance pairs; a mean would hold the echo
-    paths' own pairs) -- landings recur at the drive's periods,
-    never at one lag that short.  Each click then found at that lag (+-``tol_s``:
+    :data:`_ECHO_MAX_DELAY_S` with ``j`` the quieter, votes for its lag in bins of
+    :data:`_ECHO_BIN_S`; a reflection makes one bin (with its neighbours) hold
+    :data:`_ECHO_MIN_SHARE` of the clicks or more and stand above the chance pairs (the
+    Poisson quantile at ``1 - 0.01 / bins`` of the bins' median, the background of
+    chance pairs; a mean would hold the echo paths' own pairs) -- landings recur at the
+    drive's periods, never at one lag that short.  Each click then found at that lag (+-:data:`_ECHO_TOL_S`:
     an echo's coarse onset is less sharp than its source's) behind a louder one --
     the source, or an echo of it -- is an echo.  A room has weaker paths too, up to
     ``max_paths`` in all: only the loudest clicks' echoes of a weak path are heard,
     and those clicks' strongest-path echo is heard too; so the next path is the lag at
     which quieter clicks follow the clicks that have a strongest-path echo (at least
-    ``min_pairs`` pairs, and more than chance: above the Poisson quantile at
+    :data:`_ECHO_MIN_PAIRS` pairs, and more than chance: above the Poisson quantile at
     ``1 - 0.01 / bins`` of the bins' median).
 
     Parameters
@@ -442,33 +442,33 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     a = np.asarray(amplitude, float)
     k = t.size
     none = Echoes(np.zeros(k, bool), None, 0)
-    if k < 2 * min_pairs or not max_delay_s > min_delay_s:
+    if k < 2 * _ECHO_MIN_PAIRS or not _ECHO_MAX_DELAY_S > min_delay_s:
         return none
-    j_hi = np.searchsorted(t, t + max_delay_s, side="right")
+    j_hi = np.searchsorted(t, t + _ECHO_MAX_DELAY_S, side="right")
     cap = int(np.sum(np.maximum(j_hi - np.arange(k) - 1, 0)))
     ii, jj = np.empty(cap, np.int64), np.empty(cap, np.int64)
     m = kernels(engine).echo_pairs(t, a, j_hi.astype(np.int64), float(min_delay_s), ii, jj)
     ii, jj = ii[:m], jj[:m]
-    if ii.size < min_pairs:
+    if ii.size < _ECHO_MIN_PAIRS:
         return none
     lag = t[jj] - t[ii]
-    nb = int(math.ceil((max_delay_s - min_delay_s) / bin_s))
+    nb = int(math.ceil((_ECHO_MAX_DELAY_S - min_delay_s) / _ECHO_BIN_S))
 
     def best_lag(use):
-        h = np.bincount(np.minimum(((lag[use] - min_delay_s) / bin_s).astype(np.int64), nb - 1),
-                        minlength=nb).astype(float)
+        h = np.bincount(np.minimum(((lag[use] - min_delay_s) / _ECHO_BIN_S).astype(np.int64),
+                                   nb - 1), minlength=nb).astype(float)
         h3 = np.convolve(h, np.ones(3), "same")
         b = int(np.argmax(h3))
-        sel = use & (np.abs(lag - (min_delay_s + (b + 0.5) * bin_s)) <= 1.5 * bin_s)
+        sel = use & (np.abs(lag - (min_delay_s + (b + 0.5) * _ECHO_BIN_S)) <= 1.5 * _ECHO_BIN_S)
         return h3[b], float(np.median(h3)), (float(np.median(lag[sel])) if sel.any() else None)
 
     votes, back, delay = best_lag(np.ones(lag.size, bool))
     # (the chance pairs' count per lag is Poisson: a path stands out of it at the
     # 1 - 0.01 / bins quantile)
-    if (delay is None or votes < max(min_pairs, min_share * k)
+    if (delay is None or votes < max(_ECHO_MIN_PAIRS, _ECHO_MIN_SHARE * k)
             or votes < _poisson_quantile(back, 1.0 - 0.01 / nb)):
         return none
-    sel = np.abs(lag - delay) <= tol_s
+    sel = np.abs(lag - delay) <= _ECHO_TOL_S
     echo = np.zeros(k, bool)
     echo[jj[sel]] = True
     src_i, src_j, src_ok = [ii[sel]], [jj[sel]], [_like_gain(a[ii[sel]], a[jj[sel]])]
@@ -478,13 +478,13 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     # the room's weaker paths: heard only behind the loudest clicks, whose strongest-path
     # echo is heard too
     for _ in range(max_paths - 1):
-        use = has_echo[ii] & np.all([np.abs(lag - d) > tol_s for d in delays], axis=0)
+        use = has_echo[ii] & np.all([np.abs(lag - d) > _ECHO_TOL_S for d in delays], axis=0)
         if not use.any():
             break
         votes, back, d2 = best_lag(use)
-        if d2 is None or votes < max(min_pairs, _poisson_quantile(back, 1.0 - 0.01 / nb)):
+        if d2 is None or votes < max(_ECHO_MIN_PAIRS, _poisson_quantile(back, 1.0 - 0.01 / nb)):
             break
-        sel = use & (np.abs(lag - d2) <= tol_s)
+        sel = use & (np.abs(lag - d2) <= _ECHO_TOL_S)
         echo[jj[sel]] = True
         src_i.append(ii[sel])
         src_j.append(jj[sel])
