@@ -453,6 +453,7 @@ class _Clicks:
     search: LockedSearch | None = None
 
     def in_time_order(self) -> _Clicks:
+        """The same clicks sorted by onset (ties in the order found)."""
         o = np.argsort(self.features.onset_sample, kind="stable")
         return replace(self, features=self.features.take(o), is_plate=self.is_plate[o],
                        is_echo=self.is_echo[o])

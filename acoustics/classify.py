@@ -418,14 +418,14 @@ def find_echoes(t_s: np.ndarray, amplitude: np.ndarray, *, min_delay_s: float,
     :data:`_ECHO_MIN_SHARE` of the clicks or more and stand above the chance pairs (the
     Poisson quantile at ``1 - 0.01 / bins`` of the bins' median, the background of
     chance pairs; a mean would hold the echo paths' own pairs) -- landings recur at the
-    drive's periods, never at one lag that short.  Each click then found at that lag (+-:data:`_ECHO_TOL_S`:
-    an echo's coarse onset is less sharp than its source's) behind a louder one --
-    the source, or an echo of it -- is an echo.  A room has weaker paths too, up to
-    ``max_paths`` in all: only the loudest clicks' echoes of a weak path are heard,
-    and those clicks' strongest-path echo is heard too; so the next path is the lag at
-    which quieter clicks follow the clicks that have a strongest-path echo (at least
-    :data:`_ECHO_MIN_PAIRS` pairs, and more than chance: above the Poisson quantile at
-    ``1 - 0.01 / bins`` of the bins' median).
+    drive's periods, never at one lag that short.  Each click then found at that lag
+    (+- :data:`_ECHO_TOL_S`: an echo's coarse onset is less sharp than its source's)
+    behind a louder one -- the source, or an echo of it -- is an echo.  A room has
+    weaker paths too, up to ``max_paths`` in all: only the loudest clicks' echoes of a
+    weak path are heard, and those clicks' strongest-path echo is heard too; so the
+    next path is the lag at which quieter clicks follow the clicks that have a
+    strongest-path echo (at least :data:`_ECHO_MIN_PAIRS` pairs, and more than chance:
+    above the Poisson quantile at ``1 - 0.01 / bins`` of the bins' median).
 
     Parameters
     ----------
