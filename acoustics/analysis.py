@@ -12,7 +12,7 @@ The stages, each a module with a typed result:
 4. impacts -- plate clicks grouped by the project's one chatter rule
    (:func:`beadcol.common.impacts.group_impacts`, gap ``0.1 / f``: the rule the
    simulation uses), so measured and simulated ``T_fl`` mean the same thing; then
-   :func:`.detect.locked_search` for faint landings where the drive says they are due
+   :func:`.locked.locked_search` for faint landings where the drive says they are due
    (their energy, then the landings' whitened matched filter), whose matched filter
    also places the faint impacts' coarse onsets;
 5. :mod:`.timing` -- sub-sample impact times from the impacts' common waveform (in a
@@ -41,7 +41,8 @@ from beadcol.acoustics.classify import (Classification, ClickFeatures, Echoes, a
                                         classify_clicks, click_features, find_echoes, later_clicks)
 from beadcol.acoustics.condition import Band, butterworth_sos, learn_band
 from beadcol.acoustics._matched import matched_filter
-from beadcol.acoustics.detect import Events, LockedSearch, detect_events, locked_search
+from beadcol.acoustics.detect import Events, detect_events
+from beadcol.acoustics.locked import LockedSearch, locked_search
 from beadcol.acoustics.drive import check_drive, fit_drive_channel, fit_inelastic_phase, fit_line
 from beadcol.acoustics.timing import time_impacts
 from beadcol.acoustics.traces import TraceReader, open_trace
@@ -68,7 +69,7 @@ faint click's change point; 10 dB, 3 draws of 3 s per periodic case: missed/fals
 115/67 -> 110/63 first model, 414/48 -> 388/23 lab)."""
 _BRANCH_WIDTH_S = 1e-3
 """A click within this (s) of a branch's phase is on the branch
-(:meth:`.detect.LockedSearch.branch_distance_s`)."""
+(:meth:`.locked.LockedSearch.branch_distance_s`)."""
 _ONSET_MAX_SNR_DB = 15.0
 _PLATE_BAND_X = 1.6
 """The plate's band, searched again where the classes split: its class's centroid times
@@ -586,7 +587,7 @@ def _plate_band_clicks(x: np.ndarray, band: Band, ev: Events, feat: ClickFeature
 
 def _locked_search(x: np.ndarray, band: Band, ev: Events, clicks: _Clicks,
                    s: _Settings) -> _Clicks:
-    """Stage 4: the drive-locked search (:func:`.detect.locked_search`) for landings too
+    """Stage 4: the drive-locked search (:func:`.locked.locked_search`) for landings too
     faint for the first pass, its matched filter's lag their onset; the room's echoes
     once more among all the clicks (a weak path's echoes may recur at a branch's phase
     and be found by the search); a "branch" most of whose clicks are echoes is an echo
@@ -627,7 +628,7 @@ def _locked_search(x: np.ndarray, band: Band, ev: Events, clicks: _Clicks,
 
 def _group(clicks: _Clicks, s: _Settings) -> _Impacts:
     """Stage 4: the plate clicks (in time order) grouped into impacts by the chatter rule,
-    or, after a locked search, by :meth:`.detect.LockedSearch.impact_starts` (which may
+    or, after a locked search, by :meth:`.locked.LockedSearch.impact_starts` (which may
     take a click off the plate's)."""
     is_plate = clicks.is_plate & ~clicks.is_echo
     plate = np.flatnonzero(is_plate)
@@ -809,7 +810,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
         Check the stated drive against the trace (:func:`.drive.check_drive`).
     second_pass : bool
         Search the drive-locked windows where a landing is due for landings too faint
-        for the first pass (:func:`.detect.locked_search`).
+        for the first pass (:func:`.locked.locked_search`).
     alpha : float
         False clicks per trace the detection threshold allows.
     threshold : float, optional

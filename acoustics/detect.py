@@ -221,11 +221,3 @@ def detect_events(x: np.ndarray, sample_rate_hz: float, band: Band, *, alpha: fl
                   peak_ratio=peak, block_samples=bs, window_blocks=w, threshold_ratio=r_t,
                   dof=k, alpha=alpha, energy=e, window_energy=s, floor=mu,
                   noise_var=float(np.median(mu) / (w * bs)), decay_s=decay, band_passed=y)
-
-
-def __getattr__(name: str):
-    """The drive-locked search's names (:mod:`.locked`), importable from here too."""
-    if name in ("LockedSearch", "LockedSettings", "locked_search"):
-        from beadcol.acoustics import locked
-        return getattr(locked, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

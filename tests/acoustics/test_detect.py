@@ -264,14 +264,3 @@ def test_a_clock_drift_is_not_taken_for_slips():
     bad[-3] += 0.3e-3
     got, n_coarse, n_phase = _unslip(bad, coarse, s)
     assert n_coarse == 1 and abs(got[-3] - t[-3]) < 60e-6
-
-
-def test_the_locked_search_is_importable_from_detect_too():
-    """``detect`` hands out the drive-locked search's names from :mod:`.locked` (one
-    object each) and no others."""
-    import pytest
-    from beadcol.acoustics import detect, locked
-    for name in ("LockedSearch", "LockedSettings", "locked_search"):
-        assert getattr(detect, name) is getattr(locked, name)
-    with pytest.raises(AttributeError):
-        detect.no_such_name
