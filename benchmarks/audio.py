@@ -73,6 +73,12 @@ def register_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed-duration-s", type=float, default=10.0,
                         help="length of the trace timed for the throughput figure (s)")
     parser.add_argument("--repeats", type=int, default=7, help="timed repeats (median)")
+    parser.add_argument("--fluidized", type=int, default=0, metavar="K",
+                        help="run alone: K fresh traces per forward model and case (clean, all) "
+                             "of the fit's fluidized column (fitting.calibration.AUDIO_REGIMES "
+                             "steel-n5), scored against the simulation's impacts and flights")
+    parser.add_argument("--fluidized-duration-s", type=float, default=10.0,
+                        help="length of each --fluidized trace (s)")
     parser.add_argument("--json", action="store_true")
 
 
@@ -301,7 +307,88 @@ def _cell(r):
             f"{100 * r['count_rel_max']:5.1f} {br:5} {'ok' if not miss else ','.join(miss)}")
 
 
+FLUIDIZED_TOL_S = 1e-3
+"""A detection within this (s) of a simulated impact matches it, in the fluidized study: its
+landings follow other collisions by a millisecond or less, so a detection matched more
+tightly would count timing as detection."""
+
+
+def _recorded_impacts(folder: Path) -> np.ndarray:
+    """The plate impacts' onsets as the forward model recorded them (s, the trace's time
+    base: a recorder's clock error and the sound's delay included), from its truth files:
+    ``truth.csv``'s ``t_onset_trace_s`` (:mod:`beadcol.acoustics.synthetic`) or
+    ``truth.json``'s ``impacts.onset_s`` (:mod:`beadcol.acoustics.synthetic_lab`)."""
+    import pandas as pd
+    t = pd.read_csv(Path(folder) / "truth.csv")
+    if "t_onset_trace_s" in t.columns:
+        return t["t_onset_trace_s"][t["impact"].astype(bool)].to_numpy(float)
+    return np.asarray(json.loads((Path(folder) / "truth.json").read_text())["impacts"]["onset_s"],
+                      float)
+
+
+def fluidized(k: int, duration_s: float, seed: int, folder: Path) -> list[dict]:
+    """``k`` fresh traces per forward model and case (``clean``, ``all``) of the fit's
+    fluidized column (``steel-n5``: 5 beads at Gamma 3.6, eps uniform in [0.88, 0.94], SNR
+    uniform in [20, 40] dB), each simulated, rendered by :func:`beadcol.fitting.sim_audio.
+    render_trace` and analysed by :func:`beadcol.acoustics.analyse_run`.  One dict per
+    trace: ``model``, ``case``, ``draw``, ``eps``, ``snr_db``, ``impacts`` (simulated),
+    ``missed``, ``false`` (within :data:`FLUIDIZED_TOL_S`) and ``tfl_mean_rel`` (the mean
+    T_fl read over the simulation's, less 1); the impacts are the forward model's as
+    recorded (:func:`_recorded_impacts`)."""
+    from beadcol import acoustics
+    from beadcol.fitting.calibration import AUDIO_REGIMES
+    from beadcol.fitting.sim_audio import render_trace, simulate_collisions
+    reg = AUDIO_REGIMES["steel-n5"]
+    out = []
+    for mi, (model, renderer) in enumerate((("ours", "synthetic"), ("lab", "synthetic_lab"))):
+        for ci, case in enumerate(("clean", "all")):
+            for j in range(k):
+                rng = np.random.default_rng([seed, j, mi, ci, 5])
+                eps, snr = float(rng.uniform(*reg["eps_truth"])), float(rng.uniform(20.0, 40.0))
+                run = simulate_collisions(reg["gamma"], frequency_hz=reg["frequency_hz"],
+                                          duration_s=duration_s, beads=reg["beads"], eps=eps,
+                                          diameter_m=reg["diameter_mm"] * 1e-3,
+                                          transient_periods=200,
+                                          seed=int(rng.integers(1 << 31)))
+                d = Path(folder) / f"fluidized-{model}-{case}-{j}"
+                render_trace(d, run, renderer, beads=reg["beads"],
+                             diameter_m=reg["diameter_mm"] * 1e-3, snr_db=snr, case=case,
+                             rng=rng)
+                r = acoustics.analyse_run(d)
+                t_true = _recorded_impacts(d)
+                _, missed, false = _match(r.impact_times_s, t_true, tol=FLUIDIZED_TOL_S)
+                out.append(dict(model=model, case=case, draw=j, eps=eps, snr_db=snr,
+                                impacts=int(t_true.size), missed=missed,
+                                false=false, tfl_mean_rel=float(
+                                    r.flight_time_mean_s / np.mean(run.flight_times_s) - 1)))
+    return out
+
+
+def _run_fluidized(args) -> int:
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1), tempfile.TemporaryDirectory() as tmp:
+        rows = fluidized(args.fluidized, args.fluidized_duration_s, args.seed, Path(tmp))
+    if args.json:
+        from beadcol.common.tables import jsonable
+        print(json.dumps(jsonable({"fluidized": rows})))
+        return 0
+    print(f"fluidized column (steel-n5), {args.fluidized} trace(s) of "
+          f"{args.fluidized_duration_s:g} s per model and case; missed and false within "
+          f"{FLUIDIZED_TOL_S * 1e3:g} ms of the impacts as recorded")
+    for model in ("ours", "lab"):
+        for case in ("clean", "all"):
+            g = [r for r in rows if r["model"] == model and r["case"] == case]
+            n = sum(r["impacts"] for r in g)
+            e = 100 * np.abs([r["tfl_mean_rel"] for r in g])
+            print(f"  {model:4} {case:5}: missed {100 * sum(r['missed'] for r in g) / n:5.1f} %, "
+                  f"false {100 * sum(r['false'] for r in g) / n:5.1f} % of {n}; mean T_fl "
+                  f"error median {np.median(e):.1f} %, largest {e.max():.1f} %")
+    return 0
+
+
 def run(args) -> int:
+    if args.fluidized:
+        return _run_fluidized(args)
     from threadpoolctl import threadpool_limits
     rows = []
     with threadpool_limits(1), tempfile.TemporaryDirectory() as tmp:

@@ -124,3 +124,19 @@ def test_a_burst_s_sounds_are_not_landings(tmp_path):
         missed += int(np.sum(np.min(np.abs(truth[:, None] - found[None, :]), axis=1) > 1e-3))
     assert in_bursts <= 45, in_bursts
     assert missed <= 106, missed  # (105 without the rule)
+
+
+def test_the_bench_scores_fresh_fluidized_traces(tmp_path):
+    """``beadcol bench audio --fluidized K``: one row per model, case and draw, scored
+    against the simulation; the lab model's clean trace is read (landings and the mean
+    flight), so the scoring matches detections to the simulated impacts."""
+    from beadcol.benchmarks.audio import fluidized
+    rows = fluidized(1, 6.0, 3, tmp_path)
+    assert [(r["model"], r["case"]) for r in rows] == [
+        ("ours", "clean"), ("ours", "all"), ("lab", "clean"), ("lab", "all")]
+    for r in rows:
+        assert r["impacts"] > 100 and 0 <= r["missed"] <= r["impacts"] and r["false"] >= 0
+        assert 0.88 <= r["eps"] <= 0.94 and 20 <= r["snr_db"] <= 40
+    lab = rows[2]
+    assert lab["missed"] < 0.05 * lab["impacts"] and lab["false"] < 0.05 * lab["impacts"], lab
+    assert abs(lab["tfl_mean_rel"]) < 0.03, lab
