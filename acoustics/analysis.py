@@ -422,6 +422,7 @@ class _Settings:
     fs: float
     frequency_hz: float | None
     gamma: float | None
+    channel: int
     drive_channel: int | None
     gap_s: float
     branch_tol_s: float
@@ -528,7 +529,7 @@ def _settings(trace: TraceReader, *, frequency_hz, gamma, channel, drive_channel
         raise ParameterError(f"mic_band_hz: expected (low, high) with 0 < low < high (Hz), got "
                              f"{mic_band_hz!r}")
     return _Settings(fs=trace.sample_rate_hz, frequency_hz=frequency_hz, gamma=gamma,
-                     drive_channel=drive_channel, gap_s=gap_s,
+                     channel=channel, drive_channel=drive_channel, gap_s=gap_s,
                      branch_tol_s=branch_tol_s, phase=phase, mic_band_hz=mic_band_hz, **rest)
 
 
@@ -765,7 +766,8 @@ def _result(trace: TraceReader, x: np.ndarray, s: _Settings, band: Band, ev: Eve
         phase_source=phases.source, phase_offset_rad=phases.offset_rad,
         phase_fit_rms_s=phases.fit_rms_s, band_hz=(band.low_hz, band.high_hz), unit=trace.unit,
         source=str(trace.path), timings_s=dict(timings_s), warnings=list(phases.warnings),
-        params={"alpha": s.alpha, "min_low_hz": s.min_low_hz, "refine": s.refine, "check": s.check,
+        params={"channel": s.channel, "alpha": s.alpha, "min_low_hz": s.min_low_hz,
+                "refine": s.refine, "check": s.check,
                 "window_s": ev.window_blocks * ev.block_samples / s.fs,
                 "threshold_ratio": ev.threshold_ratio, "classes": clicks.classes.summary(),
                 "echo": echoes.summary(), "echo_delay_s": echoes.delay_s,
@@ -842,7 +844,7 @@ def analyse_trace(trace: TraceReader, *, frequency_hz: float | None = None,
                   phase=phase, refine=refine, second_pass=second_pass, check=check, alpha=alpha,
                   threshold=threshold, min_low_hz=min_low_hz, mic_band_hz=mic_band_hz,
                   experiment=experiment, engine=engine)
-    x = trace.read_channel(channel)
+    x = trace.read_channel(s.channel)
     clock("read")
     band = _band(trace, x, s.min_low_hz)
     clock("condition")

@@ -107,7 +107,8 @@ def write_outputs(result: FlightTimeResult, folder: str | Path, *, fmt: str = "p
     if plot:
         from beadcol.acoustics.plots import plot_trace
         from beadcol.acoustics.traces import open_trace
-        plot_trace(open_trace(result.source), result, folder / "trace.png")
+        plot_trace(open_trace(result.source, sample_rate_hz=result.sample_rate_hz), result,
+                   folder / "trace.png", channel=int(result.params.get("channel", 0)))
     return folder
 
 

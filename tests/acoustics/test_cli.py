@@ -172,3 +172,26 @@ def test_stated_drive_far_off_names_the_field(small_run, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "drive.frequency_hz" in err and "experiment.toml" in err
     assert not out.exists()
+
+
+def test_a_csv_without_time_column_is_plotted(tmp_path, capsys):
+    """A CSV of samples alone, its rate in ``experiment.toml``: ``trace.png`` is drawn from the
+    same channel at the same rate as the analysis read (the result's ``params['channel']``,
+    ``sample_rate_hz``), not refused for want of a time column."""
+    import math
+    from beadcol.acoustics import synthetic_lab as lab
+    from beadcol.acoustics.synthetic import block_collisions
+    f, gamma = 25.0, 4.1
+    a_mm = gamma * 9.81 / (2 * math.pi * f) ** 2 * 1e3
+    rng = np.random.default_rng(4)
+    log = block_collisions(f, a_mm, 1.1, rng=rng)
+    lab.render_lab_trace(tmp_path / "r", log.t_s, np.where(log.pair == 0, "plate", "bead"),
+                         log.v_rel_m_s, beads=10, bead_diameter_mm=3.0, frequency_hz=f,
+                         amplitude_mm=a_mm, duration_s=1.0, sample_rate_hz=50_000,
+                         snr_db=20.0, fmt="csv", bits=8, nuisances=lab.lab_case("clean"),
+                         rng=rng, csv_layout="no_time")
+    assert main(["audio", str(tmp_path / "r"), "--out", str(tmp_path / "out"), "-q"]) == 0
+    png = tmp_path / "out" / "trace.png"
+    assert png.is_file() and png.stat().st_size > 10_000
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["params"]["channel"] == 0
