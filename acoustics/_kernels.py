@@ -282,6 +282,21 @@ see vectorises better)."""
 
 
 @jit
+def _lanes_cascade(v, z0, z1, b0, b1, b2, a1, a2):
+    """One sample of each lane ``v`` (shape (G,)) through the second-order sections
+    ``b0 .. a2`` (shape (m,)) in place, their states ``z0``, ``z1`` (shape (m, G)) updated
+    (transposed direct form II, :func:`_sos_py`'s order)."""
+    for s in range(b0.size):
+        c0, c1, c2, d1, d2 = b0[s], b1[s], b2[s], a1[s], a2[s]
+        zs0, zs1 = z0[s], z1[s]
+        for g in range(v.size):
+            y = c0 * v[g] + zs0[g]
+            zs0[g] = c1 * v[g] - d1 * y + zs1[g]
+            zs1[g] = c2 * v[g] - d2 * y
+            v[g] = y
+
+
+@jit
 def _filtfilt_rows(sos, x, starts, pad, out, lanes):
     """Zero-phase band-passed windows (main body of ``timing.zero_phase_windows``).
 
@@ -332,14 +347,7 @@ def _filtfilt_rows(sos, x, starts, pad, out, lanes):
             row = buf[i]
             for g in range(G):
                 v[g] = row[g] - mean[g]
-            for s in range(m):
-                c0, c1, c2, d1, d2 = b0[s], b1[s], b2[s], a1[s], a2[s]
-                zs0, zs1 = z0[s], z1[s]
-                for g in range(G):
-                    y = c0 * v[g] + zs0[g]
-                    zs0[g] = c1 * v[g] - d1 * y + zs1[g]
-                    zs1[g] = c2 * v[g] - d2 * y
-                    v[g] = y
+            _lanes_cascade(v, z0, z1, b0, b1, b2, a1, a2)
             for g in range(G):
                 row[g] = v[g]
         for s in range(m):
@@ -350,14 +358,7 @@ def _filtfilt_rows(sos, x, starts, pad, out, lanes):
             row = buf[i]
             for g in range(G):
                 v[g] = row[g]
-            for s in range(m):
-                c0, c1, c2, d1, d2 = b0[s], b1[s], b2[s], a1[s], a2[s]
-                zs0, zs1 = z0[s], z1[s]
-                for g in range(G):
-                    y = c0 * v[g] + zs0[g]
-                    zs0[g] = c1 * v[g] - d1 * y + zs1[g]
-                    zs1[g] = c2 * v[g] - d2 * y
-                    v[g] = y
+            _lanes_cascade(v, z0, z1, b0, b1, b2, a1, a2)
             for g in range(G):
                 row[g] = v[g]
         for g in range(min(G, n_rows - k0)):
