@@ -432,8 +432,8 @@ def _rounds(rows, pick, base, pre, L, fs, wide_rows, onset_of, ring, kern):
     good = _template_rows(rho)
 
     def place():
-        """The template's onset (made only for a template kept): the impacts' times and
-        the onset."""
+        """The template's onset (made only for a template kept): the impacts' times,
+        the onset and the delay subtracted (s)."""
         long_n = pre + ring
         rw_ = wide_rows(good)
         wide_segs = np.empty((good.size, long_n + 2 * pad_w))
@@ -446,7 +446,7 @@ def _rounds(rows, pick, base, pre, L, fs, wide_rows, onset_of, ring, kern):
             on = template_onset(wide_t[:L], search=(pre - near, pre + 3 * near))
             return on if math.isfinite(on) else float(pre)
         on, delay = onset_of(wide_t, rise)
-        return (base - pre + on + shift) / fs - delay, on
+        return (base - pre + on + shift) / fs - delay, on, delay
     return place, shift, rho, tmpl, rho_first
 
 
@@ -495,17 +495,13 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
         g = zero_phase_response(sos, lam)
         return g * mic_response(lam * fs, mic_band_hz) if mic_band_hz else g
 
-    last_delay = [0.0]
-
     def onset_of(wide_t, rise):
         search_t = max(2.0, 80e-6 * fs)
         t0, lam = ringing_onset(wide_t, fs, guess=float(pre), search=search_t,
                                 fit_end=wide_t.size, free_below_hz=0.8 * low_hz, gain=gain,
                                 coarse=(pre - 0.25e-3 * fs, pre + 0.45e-3 * fs), engine=engine)
         if not math.isfinite(t0):
-            last_delay[0] = mic_delay
             return rise(), mic_delay
-        last_delay[0] = 0.0
         click = _click_modes(lam, fs, 0.8 * low_hz)
         modes.append(np.sort(lam[click].imag * fs / (2 * math.pi)))
         return t0, 0.0
@@ -513,7 +509,7 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
     base = c - lead + pick  # integer onsets
     t = np.zeros(c.size)
     shift, rho, rho_first = np.zeros(c.size), np.zeros(c.size), np.zeros(c.size)
-    templates, onsets = [], []
+    templates, onsets, delays = [], [], []
 
     def solve(g, budget):
         """The impacts ``g`` matched with at most ``budget`` templates: ``(idx, place,
@@ -529,12 +525,13 @@ def time_impacts(x: np.ndarray, sample_rate_hz: float, coarse_onsets: np.ndarray
                 return solve(g[~odd], budget - 1) + [own]
         return [(g, pl, sg, rg, tmpl, r1)]
     for g, pl, sg, rg, tmpl, r1 in solve(np.arange(c.size), MAX_TEMPLATES):
-        tg, on = pl()
+        tg, on, delay = pl()
         t[g], shift[g], rho[g], rho_first[g] = tg, sg, rg, r1
         templates.append(tmpl)
         onsets.append(on)
+        delays.append(delay)
     tmpl, on = templates[-1], onsets[-1]
     return ImpactTiming(t_s=t, shift_samples=shift, correlation=rho,
                         correlation_in_place=rho_first, template=tmpl,
-                        template_onset_samples=on, mic_delay_s=last_delay[0],
+                        template_onset_samples=on, mic_delay_s=delays[-1],
                         modes_hz=tuple(map(tuple, modes)))
