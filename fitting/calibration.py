@@ -475,6 +475,18 @@ def _render_and_observe(job: dict) -> dict:
         return {**out, "run": run}
 
 
+def _check_coverage_args(n, design: str, per_design) -> None:
+    """The arguments the whole-pipeline coverages share: ``n`` recordings (an integer >= 1),
+    ``design`` ('shared' or 'own') and ``per_design`` recordings per shared design (>= 1)."""
+    from beadcol.common.errors import ParameterError
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ParameterError(f"n: expected an integer >= 1, got {n!r}")
+    if design not in ("shared", "own"):
+        raise ParameterError(f"design: expected 'shared' or 'own', got {design!r}")
+    if isinstance(per_design, bool) or not isinstance(per_design, int) or per_design < 1:
+        raise ParameterError(f"per_design: expected an integer >= 1, got {per_design!r}")
+
+
 def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "shared",
                       per_design: int = 20, n_frames: int = 300, lab_case: str = "clean",
                       seed: int = 1, settings=None, executor=None,
@@ -539,12 +551,7 @@ def pipeline_coverage(n: int, store, *, eps_truth=(0.91, 0.96), design: str = "s
     from beadcol.fitting.fit import FitSettings, fit_observed
     from beadcol.fitting.sim_vision import REFERENCE
     from beadcol.vision.synthetic_lab import lab_case as _check_case
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ParameterError(f"n: expected an integer >= 1, got {n!r}")
-    if design not in ("shared", "own"):
-        raise ParameterError(f"design: expected 'shared' or 'own', got {design!r}")
-    if isinstance(per_design, bool) or not isinstance(per_design, int) or per_design < 1:
-        raise ParameterError(f"per_design: expected an integer >= 1, got {per_design!r}")
+    _check_coverage_args(n, design, per_design)
     lo, hi = (float(x) for x in eps_truth)
     if not 0 < lo < hi < 1:
         raise ParameterError(f"eps_truth: expected 0 < low < high < 1, got {lo}, {hi}")
@@ -867,16 +874,11 @@ def audio_pipeline_coverage(n: int, store, *, regime: str = "steel-n5", design: 
     from beadcol.fitting.design import SimCache
     from beadcol.fitting.fit import fit_observed
     from beadcol.fitting.sim_audio import AUDIO_RENDERERS, first_model_nuisances
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ParameterError(f"n: expected an integer >= 1, got {n!r}")
+    _check_coverage_args(n, design, per_design)
     if regime not in AUDIO_REGIMES:
         raise ParameterError(f"regime: expected one of {', '.join(AUDIO_REGIMES)}, got {regime!r}")
-    if design not in ("shared", "own"):
-        raise ParameterError(f"design: expected 'shared' or 'own', got {design!r}")
-    if isinstance(per_design, bool) or not isinstance(per_design, int) or per_design < 1:
-        raise ParameterError(f"per_design: expected an integer >= 1, got {per_design!r}")
     first_model_nuisances(case)
-    if regime in AUDIO_REGIMES and duration_s is None:
+    if duration_s is None:
         duration_s = AUDIO_REGIMES[regime]["duration_s"]
     check_finite("duration_s", duration_s, lo=1.0, hi=600.0, unit="s")
     snr = np.broadcast_to(np.asarray(snr_db, float), (2,)) if np.ndim(snr_db) == 0 else \
